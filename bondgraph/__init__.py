@@ -1,0 +1,1 @@
+"""Bond graphs: model loading, validation, causality and symbolic equations."""

@@ -1,0 +1,461 @@
+"""Symbolic state equations of a causal bond graph.
+
+:func:`state_equations` follows the causal order fixed by
+:func:`~bgc.bondgraph.causality.assign_causality`: every element contributes its
+constitutive relations oriented by causality, the relations are resolved by
+substitution (:mod:`bgc.bondgraph.resolve`), dependent storage (derivative
+causality) is eliminated by solving for the state derivatives, and the
+displacement and momentum signals that are needed become states unless the
+junction structure makes them a constant combination of other states.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import sympy
+
+from .causality import DERIVATIVE, CausalAssignment
+from .elements import Assign, AssignRate, Family, NotInvertibleError, Port, Rate, Relation
+from .errors import ModelError, NoSolutionError, Problem
+from .model import TIME, Element, Model
+from .resolve import Loop, resolve
+
+
+@dataclass(frozen=True)
+class Offset:
+    """A signal that is a combination of states plus an integration constant."""
+
+    signal: str
+    detector: str
+    combination: sympy.Expr
+    parameter: str
+    value: float
+
+
+@dataclass(frozen=True)
+class InputDerivative:
+    """A derivative of an input that the equations need (from dependent storage)."""
+
+    symbol: sympy.Symbol
+    input: str
+    order: int
+
+
+@dataclass(frozen=True)
+class StateInfo:
+    """Where a state comes from."""
+
+    name: str
+    kind: str  # "p" (momentum of I), "q" (displacement of C) or "signal"
+    element: str  # storage element, or the detector of the signal
+    physical: str  # what it is, in words
+
+
+@dataclass(frozen=True, eq=False)
+class Equations:
+    """The symbolic equations of a compiled bond graph.
+
+    Attributes
+    ----------
+    model, causality
+        The inputs of this stage.
+    states : tuple of StateInfo
+        Ordered: storage in integral causality (file order), then signal states.
+    rates : mapping of Symbol to Expr
+        ``d/dt state = rate`` in terms of states, inputs, input derivatives, ``t``.
+    outputs : mapping of str to Expr
+        Detector id -> the measured quantity, in the same terms.
+    signals : mapping of str to Expr
+        Named signal -> its expression in the same terms.
+    efforts, flows : mapping of int to Expr
+        Every power bond's effort and flow.
+    dependent : mapping of str to Expr
+        Storage in derivative causality -> its (eliminated) state as an expression.
+    offsets : tuple of Offset
+    input_derivatives : tuple of InputDerivative
+    loops : tuple of Loop
+        Algebraic loops that were solved.
+    warnings : tuple of str
+    """
+
+    model: Model
+    causality: CausalAssignment
+    states: tuple[StateInfo, ...]
+    state_symbols: tuple[sympy.Symbol, ...]
+    rates: Mapping[sympy.Symbol, sympy.Expr]
+    outputs: Mapping[str, sympy.Expr]
+    signals: Mapping[str, sympy.Expr]
+    efforts: Mapping[int, sympy.Expr]
+    flows: Mapping[int, sympy.Expr]
+    dependent: Mapping[str, sympy.Expr]
+    offsets: tuple[Offset, ...]
+    input_derivatives: tuple[InputDerivative, ...]
+    loops: tuple[Loop, ...]
+    warnings: tuple[str, ...]
+
+    @property
+    def input_symbols(self) -> tuple[sympy.Symbol, ...]:
+        """The inputs, then the input derivatives the equations use."""
+        return (*(self.model.symbols[u] for u in self.model.inputs),
+                *(d.symbol for d in self.input_derivatives))
+
+
+def effort_symbol(bond: int) -> sympy.Symbol:
+    """The internal symbol of a bond's effort (not a valid model name)."""
+    return sympy.Symbol(f"e[{bond}]", real=True)
+
+
+def flow_symbol(bond: int) -> sympy.Symbol:
+    """The internal symbol of a bond's flow (not a valid model name)."""
+    return sympy.Symbol(f"f[{bond}]", real=True)
+
+
+def rate_symbol(state: sympy.Symbol) -> sympy.Symbol:
+    """The internal symbol for ``d/dt state`` before the state derivatives are solved."""
+    return sympy.Symbol(f"der({state.name})", real=True)
+
+
+def state_symbol(element: Element) -> sympy.Symbol:
+    """``p_<id>`` for an I, ``q_<id>`` for a C."""
+    return sympy.Symbol(f"{element.type.state_prefix}_{element.id}", real=True)
+
+
+def _ports(model: Model, causality: CausalAssignment, element: Element) -> list[Port]:
+    return [
+        Port(b.index, effort_symbol(b.index), flow_symbol(b.index),
+             causality.effort_in(b.index, element.id), 1 if b.head == element.id else -1)
+        for b in model.power_bonds_of(element.id)
+    ]
+
+
+def _relations(model: Model, causality: CausalAssignment,
+               families: set[Family]) -> list[Relation]:
+    relations: list[Relation] = []
+    problems = []
+    for element in model.elements:
+        if element.family not in families or element.type.equations is None:
+            continue
+        state = state_symbol(element) if element.family is Family.STORAGE else None
+        try:
+            relations += element.type.equations(element.id, element.attrs,
+                                                _ports(model, causality, element), state)
+        except NotInvertibleError as exc:
+            law = exc.law
+            problems.append(Problem(
+                model.file, element.line, element.id,
+                f"its causality needs {law.input} from {law.output}, but the law "
+                f"{law.output} = {_law_text(law)} has no unique inverse; write the law the "
+                f"other way round"))
+    if problems:
+        raise ModelError(problems)
+    return relations
+
+
+def _law_text(law) -> str:
+    return str(law.expression.xreplace({law.variable: sympy.Symbol(law.input)}))
+
+
+def _common_variable(model: Model, causality: CausalAssignment, junction: str) -> sympy.Symbol:
+    """The common flow of a 1-junction or common effort of a 0-junction."""
+    element = model.by_id[junction]
+    bonds = model.power_bonds_of(junction)
+    if element.type.name == "1":
+        strong = next(b for b in bonds if not causality.effort_in(b.index, junction))
+        return flow_symbol(strong.index)
+    strong = next(b for b in bonds if causality.effort_in(b.index, junction))
+    return effort_symbol(strong.index)
+
+
+def _linear_terms(expression: sympy.Expr) -> dict[sympy.Symbol, sympy.Expr]:
+    """A junction-structure expression as {bond symbol: coefficient}."""
+    terms: dict[sympy.Symbol, sympy.Expr] = {}
+    for term in sympy.Add.make_args(sympy.expand(expression)):
+        bond_symbols = [s for s in term.free_symbols if s.name[:2] in ("e[", "f[")]
+        if len(bond_symbols) != 1:
+            return {}
+        (symbol,) = bond_symbols
+        coefficient = term / symbol
+        if symbol in coefficient.free_symbols:
+            return {}
+        terms[symbol] = terms.get(symbol, sympy.Integer(0)) + coefficient
+    return terms
+
+
+def _combination(target: dict[sympy.Symbol, sympy.Expr],
+                 candidates: list[tuple[sympy.Symbol, dict[sympy.Symbol, sympy.Expr]]],
+                 constants: set[sympy.Symbol]) -> sympy.Expr | None:
+    """Constant coefficients c with sum(c_i * candidate_i) == target, as sum(c_i * state_i)."""
+    if not target:
+        return None
+    support = set(target)
+    chosen: list[tuple[sympy.Symbol, dict[sympy.Symbol, sympy.Expr]]] = []
+    pending = list(candidates)
+    grew = True
+    while grew:
+        grew = False
+        for item in list(pending):
+            if support & set(item[1]):
+                chosen.append(item)
+                support |= set(item[1])
+                pending.remove(item)
+                grew = True
+    if not chosen:
+        return None
+    unknowns = sympy.symbols(f"c0:{len(chosen)}")
+    equations = []
+    for symbol in sorted(support, key=str):
+        lhs = sympy.Add(*(c * form.get(symbol, 0) for c, (_, form) in zip(unknowns, chosen,
+                                                                           strict=True)))
+        equations.append(lhs - target.get(symbol, 0))
+    solutions = sympy.linsolve(equations, unknowns)
+    if not solutions:
+        return None
+    (solution,) = solutions
+    free = set().union(*(s.free_symbols for s in solution)) & set(unknowns)
+    solution = [sympy.simplify(s.xreplace({f: 0 for f in free})) for s in solution]
+    if any(not s.free_symbols <= constants for s in solution):
+        return None
+    return sympy.Add(*(c * state for c, (state, _) in zip(solution, chosen, strict=True)))
+
+
+def _total_derivative(expression: sympy.Expr, state_rates: Mapping[sympy.Symbol, sympy.Symbol],
+                      input_rates: dict[sympy.Symbol, sympy.Symbol],
+                      make_input_rate) -> sympy.Expr:
+    """d/dt of an expression of states, inputs (and their derivatives) and t."""
+    total = sympy.diff(expression, TIME)
+    for symbol in sorted(expression.free_symbols, key=str):
+        if symbol in state_rates:
+            total += sympy.diff(expression, symbol) * state_rates[symbol]
+        elif symbol in input_rates or make_input_rate(symbol) is not None:
+            rate = input_rates.get(symbol) or make_input_rate(symbol)
+            total += sympy.diff(expression, symbol) * rate
+    return total
+
+
+def state_equations(model: Model, causality: CausalAssignment) -> Equations:
+    """Derive the state and output equations of a causal bond graph.
+
+    Parameters
+    ----------
+    model : Model
+    causality : CausalAssignment
+        From :func:`~bgc.bondgraph.causality.assign_causality` (integral preference).
+
+    Returns
+    -------
+    Equations
+
+    Raises
+    ------
+    ModelError
+        When a law would have to be inverted and cannot be.
+    NoSolutionError
+        When an algebraic loop is nonlinear or singular, or dependent storage
+        cannot be eliminated.
+    """
+    warnings: list[str] = []
+    symbols = model.symbols
+    parameters = {symbols[p.name] for p in model.parameters}
+    relations = _relations(model, causality, {f for f in Family if f is not Family.DETECTOR})
+
+    storage_states: list[StateInfo] = []
+    rate_of: dict[sympy.Symbol, sympy.Symbol] = {}  # state -> variable equal to its rate
+    for relation in relations:
+        if isinstance(relation, Rate):
+            element = model.by_id[relation.element]
+            kind = element.type.state_prefix
+            storage_states.append(StateInfo(
+                relation.state.name, kind, element.id,
+                f"{'momentum' if kind == 'p' else 'displacement'} of {element.type.name} "
+                f"'{element.id}'"))
+            rate_of[relation.state] = relation.variable
+    order = {e.id: i for i, e in enumerate(model.elements)}
+    storage_states.sort(key=lambda s: order[s.element])
+
+    # Signals: flow/effort signals are junction variables; displacement/momentum signals
+    # are states or combinations of states.
+    used_signals: set[str] = set()
+    for element in model.elements:
+        for value in element.attrs.values():
+            expression = getattr(value, "expression", value)
+            if isinstance(expression, sympy.Basic):
+                used_signals |= {s.name for s in expression.free_symbols}
+    integrating = []
+    junction_of = {}
+    for detector in model.detectors:
+        (bond,) = model.bonds_of[detector.id]
+        junction_of[detector.id] = _common_variable(model, causality, bond.other(detector.id))
+        if detector.attrs["measures"] in ("displacement", "momentum"):
+            integrating.append(detector)
+    integrating.sort(key=lambda d: (d.attrs.get("signal") not in used_signals, order[d.id]))
+
+    structure = [r for r in relations
+                 if isinstance(r, Assign) and model.by_id[r.element].family
+                 in (Family.JUNCTION, Family.TWO_PORT)]
+    structure_values = resolve({r.target: r.expression for r in structure},
+                               {r.target: r.element for r in structure}).values
+
+    def structural_form(variable: sympy.Symbol) -> dict[sympy.Symbol, sympy.Expr]:
+        return _linear_terms(structure_values.get(variable, variable))
+
+    candidates = [(sympy.Symbol(s.name, real=True), structural_form(rate_of[sympy.Symbol(
+        s.name, real=True)])) for s in storage_states]
+    signal_states: list[StateInfo] = []
+    combinations: dict[str, sympy.Expr] = {}
+    offsets: list[Offset] = []
+    parameter_by_name = {p.name: p for p in model.parameters}
+    for detector in integrating:
+        name = detector.attrs.get("signal") or f"{detector.id}_signal"
+        derivative = junction_of[detector.id]
+        form = structural_form(derivative)
+        combination = _combination(form, candidates, parameters)
+        if combination is not None:
+            offset_name = f"{name}_offset"
+            offset = parameter_by_name.get(offset_name)
+            offsets.append(Offset(name, detector.id, combination, offset_name,
+                                  offset.value if offset else 0.0))
+            combinations[name] = combination + (symbols[offset_name] if offset else 0)
+            continue
+        symbol = sympy.Symbol(name, real=True)
+        what = "displacement" if detector.attrs["measures"] == "displacement" else "momentum"
+        signal_states.append(StateInfo(name, "signal", detector.id,
+                                       f"{what} measured by '{detector.id}'"))
+        rate_of[symbol] = derivative
+        candidates.append((symbol, form))
+
+    states = (*storage_states, *signal_states)
+    state_syms = tuple(sympy.Symbol(s.name, real=True) for s in states)
+    # Signal symbols in expressions are the model's symbols (same name, same assumptions).
+    assignments: dict[sympy.Symbol, sympy.Expr] = {}
+    owners: dict[sympy.Symbol, str] = {}
+    special = {}
+    rates = {s: rate_symbol(s) for s in state_syms}
+    input_rates: dict[sympy.Symbol, sympy.Symbol] = {}
+    input_derivatives: dict[sympy.Symbol, InputDerivative] = {}
+    user_names = set(symbols)
+
+    def make_input_rate(symbol: sympy.Symbol) -> sympy.Symbol | None:
+        base = input_derivatives.get(symbol)
+        if symbol.name in model.inputs:
+            name, order_, source = f"d{symbol.name}_dt", 1, symbol.name
+        elif base is not None:
+            order_, source = base.order + 1, base.input
+            name = f"d{order_}{source}_dt{order_}"
+        else:
+            return None
+        if name in user_names:
+            raise ModelError([Problem(model.file, None, "names",
+                                      f"bgc needs the name '{name}' for a derivative of input "
+                                      f"'{source}', but the model already uses it")])
+        rate = sympy.Symbol(name, real=True)
+        input_rates[symbol] = rate
+        input_derivatives[rate] = InputDerivative(rate, source, order_)
+        return rate
+
+    special_values: dict[str, sympy.Expr] = {}
+    for relation in relations:
+        if isinstance(relation, Assign):
+            assignments[relation.target] = relation.expression
+            owners[relation.target] = relation.element
+        elif isinstance(relation, AssignRate):
+            assignments[relation.target] = relation.expression
+            owners[relation.target] = relation.element
+
+            def derivative(value, element=relation.element):
+                if any(s.name.startswith("der(") for s in value.free_symbols):
+                    raise NoSolutionError(
+                        f"'{element}' is in derivative causality and its state depends on "
+                        "another eliminated derivative; bgc does not eliminate second-order "
+                        "dependencies")
+                special_values[element] = value
+                return _total_derivative(value, rates, input_rates, make_input_rate)
+
+            special[relation.target] = derivative
+    for detector in model.detectors:
+        name = detector.attrs.get("signal")
+        if name is None:
+            continue
+        signal = symbols[name]
+        if detector.attrs["measures"] in ("flow", "effort"):
+            assignments[signal] = junction_of[detector.id]
+            owners[signal] = detector.id
+        elif name in combinations:
+            assignments[signal] = combinations[name]
+            owners[signal] = detector.id
+    resolution = resolve(assignments, owners, special)
+    values = resolution.values
+    for loop in resolution.loops:
+        warnings.append(f"algebraic loop through {', '.join(loop.elements)} solved symbolically")
+
+    def value_of(variable: sympy.Expr) -> sympy.Expr:
+        return variable.xreplace({s: values[s] for s in variable.free_symbols if s in values})
+
+    raw_rates = {s: value_of(rate_of[s]) for s in state_syms}
+    solved = _solve_state_derivatives(raw_rates, rates, model)
+    final_rates = {s: raw_rates[s].xreplace(solved) if solved else raw_rates[s]
+                   for s in state_syms}
+
+    def final(expression: sympy.Expr) -> sympy.Expr:
+        expression = value_of(expression)
+        return expression.xreplace(solved) if solved else expression
+
+    outputs = {}
+    for detector in model.detectors:
+        name = detector.attrs.get("signal") or f"{detector.id}_signal"
+        if detector.attrs["measures"] in ("flow", "effort"):
+            outputs[detector.id] = final(junction_of[detector.id])
+        elif name in combinations:
+            outputs[detector.id] = final(combinations[name])
+        else:
+            outputs[detector.id] = sympy.Symbol(name, real=True)
+    signals = {d.attrs["signal"]: outputs[d.id] for d in model.detectors
+               if d.attrs.get("signal")}
+    power = [b for b in model.bonds if b.power]
+    efforts = {b.index: final(effort_symbol(b.index)) for b in power}
+    flows = {b.index: final(flow_symbol(b.index)) for b in power}
+    dependent = {element: final(value) for element, value in sorted(
+        special_values.items(), key=lambda kv: order[kv[0]])}
+
+    for d in sorted(input_derivatives.values(), key=lambda d: (d.input, d.order)):
+        used_in = [s.name for s in state_syms if d.symbol in final_rates[s].free_symbols]
+        used_in += [k for k, v in outputs.items() if d.symbol in v.free_symbols]
+        if used_in:
+            warnings.append(f"derivative {d.symbol} of input '{d.input}' appears in the "
+                            f"equations of {', '.join(used_in)} (from dependent storage)")
+    needed = set().union(*(v.free_symbols for v in (*final_rates.values(), *outputs.values())),
+                         set())
+    return Equations(
+        model=model, causality=causality, states=states, state_symbols=state_syms,
+        rates=final_rates, outputs=outputs, signals=signals, efforts=efforts, flows=flows,
+        dependent=dependent, offsets=tuple(offsets),
+        input_derivatives=tuple(d for d in sorted(input_derivatives.values(),
+                                                  key=lambda d: (d.input, d.order))
+                                if d.symbol in needed),
+        loops=resolution.loops, warnings=(*causality.warnings, *warnings),
+    )
+
+
+def _solve_state_derivatives(raw_rates: Mapping[sympy.Symbol, sympy.Expr],
+                             rates: Mapping[sympy.Symbol, sympy.Symbol],
+                             model: Model) -> dict[sympy.Symbol, sympy.Expr]:
+    """Solve the linear equations that dependent storage makes between state derivatives."""
+    by_rate = {r: s for s, r in rates.items()}
+    involved: set[sympy.Symbol] = set()
+    frontier = {r for v in raw_rates.values() for r in v.free_symbols if r in by_rate}
+    while frontier:
+        involved |= frontier
+        frontier = {r for rate in frontier for r in raw_rates[by_rate[rate]].free_symbols
+                    if r in by_rate} - involved
+    if not involved:
+        return {}
+    unknowns = sorted(involved, key=str)
+    equations = [r - raw_rates[by_rate[r]] for r in unknowns]
+    matrix, rhs = sympy.linear_eq_to_matrix(equations, unknowns)
+    if sympy.simplify(matrix.det(method="berkowitz")) == 0:
+        raise NoSolutionError(
+            "the state derivatives coupled by dependent storage are not determined "
+            f"({', '.join(by_rate[r].name for r in unknowns)})")
+    solution = matrix.LUsolve(rhs)
+    return {r: sympy.simplify(v) for r, v in zip(unknowns, solution, strict=True)}

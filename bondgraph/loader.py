@@ -1,0 +1,552 @@
+"""Load and validate a ``bgc: 1`` model file.
+
+:func:`load_model` reads YAML 1.2 with ruamel.yaml (which keeps line numbers
+and rejects duplicate keys), checks the whole model and either returns a frozen
+:class:`~bgc.bondgraph.model.Model` or raises one
+:class:`~bgc.bondgraph.errors.ModelError` listing every problem found, each
+with file, line, element and what was expected and found.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import sympy
+from ruamel.yaml import YAML
+from ruamel.yaml.comments import CommentedMap, CommentedSeq
+from ruamel.yaml.error import MarkedYAMLError, YAMLError
+
+from .elements import DETECTOR_JUNCTION, TYPE_NAMES, Family, Law, linear_law
+from .errors import ModelError, Problem, did_you_mean
+from .expr import RESERVED_NAMES, ExpressionError, is_identifier, parse_expression, parse_law
+from .model import TIME, Bond, Element, Model, Parameter
+
+FORMAT_VERSION = 1
+MAX_FILE_BYTES = 20_000_000
+
+TOP_LEVEL_KEYS = ("bgc", "name", "description", "parameters", "inputs", "elements", "bonds")
+#: Sections that later stages of bgc will read; accepted and kept, not yet used.
+RESERVED_SECTIONS = ("observer", "faults", "disturbances", "initial", "detection", "scenarios")
+PARAMETER_KEYS = ("value", "unit", "description")
+
+
+@dataclass
+class _Collector:
+    """Collects problems while the model is checked (local to one load)."""
+
+    file: str
+    problems: list[Problem] = field(default_factory=list)
+
+    def add(self, line: int | None, where: str, message: str) -> None:
+        self.problems.append(Problem(self.file, line, where, message))
+
+
+def _line(node: Any, key: Any = None) -> int | None:
+    """1-based line of ``node[key]`` (or of ``node``) in the YAML file, if known."""
+    try:
+        if key is None:
+            return int(node.lc.line) + 1
+        if isinstance(node, CommentedMap):
+            return int(node.lc.key(key)[0]) + 1
+        if isinstance(node, CommentedSeq):
+            return int(node.lc.item(key)[0]) + 1
+    except (AttributeError, KeyError, IndexError, TypeError):
+        pass
+    return None
+
+
+def _plain(node: Any) -> Any:
+    """ruamel containers -> plain dicts, lists and scalars."""
+    if isinstance(node, Mapping):
+        return {str(k): _plain(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_plain(v) for v in node]
+    if isinstance(node, str):
+        return str(node)
+    return node
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, Mapping):
+        return "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    if value is None:
+        return "nothing"
+    return f"{type(value).__name__} {value!r}" if not isinstance(value, str) else repr(value)
+
+
+def _number(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    number = float(value)
+    return number if math.isfinite(number) else None
+
+
+def parse_yaml(text: str, file: str) -> Any:
+    """Parse YAML 1.2 text; syntax errors and duplicate keys become a ModelError."""
+    yaml = YAML(typ="rt", pure=True)
+    yaml.allow_duplicate_keys = False
+    try:
+        return yaml.load(text)
+    except MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark is not None else None
+        what = " ".join(str(x) for x in (exc.context, exc.problem) if x)
+        raise ModelError([Problem(file, line, "yaml", f"invalid YAML: {what}")]) from None
+    except YAMLError as exc:
+        raise ModelError([Problem(file, None, "yaml", f"invalid YAML: {exc}")]) from None
+
+
+def load_model(path: str | Path) -> Model:
+    """Read, parse and validate a model file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Model
+
+    Raises
+    ------
+    ModelError
+        Listing every problem in the file.
+    """
+    file = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ModelError([Problem(file, None, "file", f"cannot read: {exc.strerror}")]) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ModelError([Problem(file, None, "file",
+                                  f"larger than {MAX_FILE_BYTES} bytes ({len(raw)})")])
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelError([Problem(file, None, "file", f"not UTF-8 text: {exc.reason}")]) from None
+    return load_model_text(text, file)
+
+
+def load_model_text(text: str, file: str = "<string>") -> Model:
+    """Parse and validate a model given as YAML text.
+
+    Examples
+    --------
+    >>> m = load_model_text('''
+    ... bgc: 1
+    ... name: rc
+    ... parameters: {R: 1.0, C: 2.0}
+    ... inputs: [V]
+    ... elements:
+    ...   src: {type: Se, effort: V}
+    ...   j: {type: "1"}
+    ...   r: {type: R, resistance: R}
+    ...   c: {type: C, capacitance: C}
+    ... bonds: [src -> j, j -> r, j -> c]
+    ... ''')
+    >>> [e.id for e in m.elements], len(m.bonds)
+    (['src', 'j', 'r', 'c'], 3)
+    """
+    document = parse_yaml(text, file)
+    return _Validator(file, _Collector(file)).run(document)
+
+
+@dataclass
+class _Validator:
+    file: str
+    out: _Collector
+
+    def run(self, doc: Any) -> Model:
+        out = self.out
+        if not isinstance(doc, CommentedMap):
+            out.add(1, "model", f"expected a mapping with keys {', '.join(TOP_LEVEL_KEYS)}, "
+                                f"found {_describe(doc)}")
+            raise ModelError(out.problems)
+        for key in doc:
+            if key not in TOP_LEVEL_KEYS and key not in RESERVED_SECTIONS:
+                known = (*TOP_LEVEL_KEYS, *RESERVED_SECTIONS)
+                out.add(_line(doc, key), str(key),
+                        f"unknown section{did_you_mean(str(key), known)}; "
+                        f"expected one of {', '.join(known)}")
+        version = doc.get("bgc")
+        if version is None:
+            out.add(1, "bgc", f"missing format version: expected 'bgc: {FORMAT_VERSION}'")
+        elif isinstance(version, bool) or version != FORMAT_VERSION:
+            out.add(_line(doc, "bgc"), "bgc",
+                    f"expected format version {FORMAT_VERSION}, found {_describe(version)}")
+        name = doc.get("name")
+        if not is_identifier(name):
+            out.add(_line(doc, "name") or 1, "name",
+                    f"expected the model name as an identifier, found {_describe(name)}")
+        description = doc.get("description", "")
+        if not isinstance(description, str):
+            out.add(_line(doc, "description"), "description",
+                    f"expected text, found {_describe(description)}")
+            description = ""
+
+        parameters = self.parameters(doc)
+        inputs = self.inputs(doc)
+        elements_node = doc.get("elements")
+        element_nodes = self.element_nodes(doc, elements_node)
+        signals = self.signals(elements_node, element_nodes)
+        symbols = self.symbols(doc, parameters, inputs, signals)
+        elements = [e for e in (self.element(elements_node, k, v, symbols)
+                                for k, v in element_nodes.items()) if e is not None]
+        by_id = {e.id: e for e in elements}
+        bonds = self.bonds(doc, element_nodes, by_id)
+        self.check_generated_names(elements_node, elements, symbols)
+        self.check_ports(elements_node, elements, bonds, by_id)
+        if not any(e.family is not Family.DETECTOR for e in elements) and element_nodes:
+            out.add(_line(doc, "elements"), "elements", "no power elements: only detectors")
+
+        reserved = {k: _plain(doc[k]) for k in RESERVED_SECTIONS if k in doc}
+        warnings = [f"section '{k}' is reserved for a later version of bgc and is not used yet"
+                    for k in reserved]
+        used = set()
+        for element in elements:
+            for value in element.attrs.values():
+                if isinstance(value, sympy.Basic):
+                    used |= {s.name for s in value.free_symbols}
+                elif isinstance(value, Law):
+                    used |= {s.name for s in value.expression.free_symbols}
+        for p in parameters:
+            if p.name not in used and not p.name.endswith("_offset"):
+                warnings.append(f"parameter '{p.name}' is not used by any element")
+        for u in inputs:
+            if u not in used:
+                warnings.append(f"input '{u}' is not used by any element")
+
+        if out.problems:
+            raise ModelError(sorted(out.problems, key=lambda p: (p.line or 0, p.where)))
+        assert isinstance(name, str)
+        return Model(
+            file=self.file, name=name, description=description,
+            parameters=tuple(parameters), inputs=tuple(inputs), elements=tuple(elements),
+            bonds=tuple(bonds), symbols=symbols, reserved=reserved, warnings=tuple(warnings),
+        )
+
+    # --- sections ---------------------------------------------------------------------
+
+    def parameters(self, doc: CommentedMap) -> list[Parameter]:
+        node = doc.get("parameters", CommentedMap())
+        if node is None:
+            return []
+        if not isinstance(node, CommentedMap):
+            self.out.add(_line(doc, "parameters"), "parameters",
+                         f"expected a mapping name: value, found {_describe(node)}")
+            return []
+        parameters = []
+        for name, spec in node.items():
+            where, line = f"parameters.{name}", _line(node, name)
+            if not is_identifier(name) or name in RESERVED_NAMES:
+                self.out.add(line, where, f"expected a parameter name (an identifier, not a "
+                                          f"keyword or one of {', '.join(sorted(RESERVED_NAMES))}"
+                                          f"), found {name!r}")
+                continue
+            unit = description = None
+            value: Any = spec
+            if isinstance(spec, CommentedMap):
+                for key in spec:
+                    if key not in PARAMETER_KEYS:
+                        self.out.add(_line(spec, key), where,
+                                     f"unknown key '{key}'{did_you_mean(str(key), PARAMETER_KEYS)};"
+                                     f" expected {', '.join(PARAMETER_KEYS)}")
+                if "value" not in spec:
+                    self.out.add(line, where, "missing 'value'")
+                    continue
+                value = spec["value"]
+                unit, description = spec.get("unit"), spec.get("description")
+                for key, text in (("unit", unit), ("description", description)):
+                    if text is not None and not isinstance(text, str):
+                        self.out.add(_line(spec, key), where,
+                                     f"expected {key} as text, found {_describe(text)}")
+                line = _line(spec, "value") or line
+            number = _number(value)
+            if number is None:
+                self.out.add(line, where, f"expected a finite number, found {_describe(value)}")
+                continue
+            parameters.append(Parameter(str(name), number,
+                                        str(unit) if isinstance(unit, str) else None,
+                                        str(description) if isinstance(description, str) else None,
+                                        line))
+        return parameters
+
+    def inputs(self, doc: CommentedMap) -> list[str]:
+        node = doc.get("inputs", [])
+        if node is None:
+            return []
+        if not isinstance(node, list):
+            self.out.add(_line(doc, "inputs"), "inputs",
+                         f"expected a list of input names, found {_describe(node)}")
+            return []
+        names = []
+        for i, name in enumerate(node):
+            if not is_identifier(name) or name in RESERVED_NAMES:
+                self.out.add(_line(node, i), f"inputs[{i}]",
+                             f"expected an input name (an identifier), found {_describe(name)}")
+            else:
+                names.append(str(name))
+        return names
+
+    def element_nodes(self, doc: CommentedMap, node: Any) -> dict[str, CommentedMap]:
+        if node is None:
+            self.out.add(1, "elements", "missing section 'elements'")
+            return {}
+        if not isinstance(node, CommentedMap):
+            self.out.add(_line(doc, "elements"), "elements",
+                         f"expected a mapping id: {{type, ...}}, found {_describe(node)}")
+            return {}
+        nodes = {}
+        for key, spec in node.items():
+            where, line = f"elements.{key}", _line(node, key)
+            if not is_identifier(key):
+                self.out.add(line, where,
+                             f"expected an element id (an identifier), found {key!r}")
+                continue
+            if not isinstance(spec, CommentedMap):
+                self.out.add(line, where,
+                             f"expected a mapping {{type: ..., ...}}, found {_describe(spec)}")
+                continue
+            nodes[str(key)] = spec
+        return nodes
+
+    def signals(self, elements_node: Any, nodes: Mapping[str, CommentedMap]) -> dict[str, str]:
+        """Signal name -> detector id, for detectors that name their signal."""
+        signals: dict[str, str] = {}
+        for key, spec in nodes.items():
+            if "signal" not in spec:
+                continue
+            signal = spec["signal"]
+            where = f"elements.{key}"
+            if not is_identifier(signal) or signal in RESERVED_NAMES:
+                self.out.add(_line(spec, "signal"), where,
+                             f"expected a signal name (an identifier), found {_describe(signal)}")
+            elif signal in signals:
+                self.out.add(_line(spec, "signal"), where,
+                             f"signal '{signal}' is already measured by '{signals[signal]}'")
+            else:
+                signals[str(signal)] = key
+        return signals
+
+    def symbols(self, doc: CommentedMap, parameters: list[Parameter], inputs: list[str],
+                signals: Mapping[str, str]) -> dict[str, sympy.Symbol]:
+        owners: dict[str, str] = {}
+        kinds = (("parameter", [p.name for p in parameters]), ("input", inputs),
+                 ("signal", list(signals)))
+        for kind, names in kinds:
+            for name in names:
+                if name in owners:
+                    section = {"parameter": "parameters", "input": "inputs",
+                               "signal": "elements"}[kind]
+                    self.out.add(_line(doc, section), f"{section}.{name}",
+                                 f"name '{name}' is both a {owners[name]} and a {kind}")
+                else:
+                    owners[name] = kind
+        symbols = {name: sympy.Symbol(name, real=True) for name in owners}
+        symbols["t"] = TIME
+        return symbols
+
+    def element(self, elements_node: CommentedMap, key: str, spec: CommentedMap,
+                symbols: Mapping[str, sympy.Symbol]) -> Element | None:
+        where, line = f"elements.{key}", _line(elements_node, key)
+        written = spec.get("type")
+        if isinstance(written, int) and not isinstance(written, bool) and written in (0, 1):
+            written = str(written)
+        if not isinstance(written, str) or written not in TYPE_NAMES:
+            self.out.add(_line(spec, "type") or line, where,
+                         f"unknown element type {_describe(written)}"
+                         f"{did_you_mean(str(written), TYPE_NAMES)}; "
+                         f"expected one of {', '.join(TYPE_NAMES)}")
+            return None
+        etype = TYPE_NAMES[written]
+        ok = True
+        for field_name in spec:
+            if field_name != "type" and field_name not in etype.fields:
+                allowed = ", ".join(etype.fields) or "no other fields"
+                self.out.add(_line(spec, field_name), where,
+                             f"unknown field '{field_name}' for {etype.name}"
+                             f"{did_you_mean(str(field_name), etype.fields)}; allowed: {allowed}")
+                ok = False
+        attrs: dict[str, object] = {}
+        for field_name, fspec in etype.fields.items():
+            if field_name not in spec:
+                if fspec.required:
+                    self.out.add(line, where, f"{etype.name} needs '{field_name}'")
+                    ok = False
+                continue
+            value, fline = spec[field_name], _line(spec, field_name)
+            if fspec.kind == "expr":
+                try:
+                    attrs[field_name] = parse_expression(value, symbols)
+                except ExpressionError as exc:
+                    self.out.add(fline, where, f"{field_name}: {exc}")
+                    ok = False
+            elif fspec.kind == "choice":
+                if value not in fspec.choices:
+                    self.out.add(fline, where, f"{field_name}: expected one of "
+                                               f"{', '.join(fspec.choices)}, found {_describe(value)}")
+                    ok = False
+                else:
+                    attrs[field_name] = str(value)
+            elif fspec.kind == "bool":
+                if not isinstance(value, bool):
+                    self.out.add(fline, where,
+                                 f"{field_name}: expected true or false, found {_describe(value)}")
+                    ok = False
+                else:
+                    attrs[field_name] = value
+            elif fspec.kind == "name":
+                attrs[field_name] = str(value)  # checked in signals()
+        if etype.law_form:
+            law = self.law(etype, spec, attrs, symbols, where, line)
+            if law is None:
+                return None
+            attrs = {"law": law}
+        if etype.family is Family.SOURCE:
+            attrs.setdefault("known", True)
+        return Element(key, etype, written, attrs, line) if ok else None
+
+    def law(self, etype: Any, spec: CommentedMap, attrs: dict[str, object],
+            symbols: Mapping[str, sympy.Symbol], where: str, line: int | None) -> Law | None:
+        coefficient_field = next(k for k in etype.fields if k != "law")
+        given = [k for k in (coefficient_field, "law") if k in spec]
+        if len(given) != 1:
+            self.out.add(line, where, f"{etype.name} needs exactly one of '{coefficient_field}' "
+                                      f"or 'law', found {len(given)}")
+            return None
+        if coefficient_field in spec:
+            coefficient = attrs.get(coefficient_field)
+            if not isinstance(coefficient, sympy.Expr):
+                return None
+            if TIME in coefficient.free_symbols:
+                self.out.add(_line(spec, coefficient_field), where,
+                             f"{coefficient_field} may not depend on t; use 'law'")
+                return None
+            if coefficient.is_zero:
+                self.out.add(_line(spec, coefficient_field), where,
+                             f"{coefficient_field} must not be zero")
+                return None
+            return linear_law(etype, coefficient)
+        try:
+            output, inp, expression, variable = parse_law(spec["law"], etype.law_form, symbols)
+        except ExpressionError as exc:
+            self.out.add(_line(spec, "law"), where, f"law: {exc}")
+            return None
+        return Law(output, inp, expression, variable)
+
+    def bonds(self, doc: CommentedMap, nodes: Mapping[str, CommentedMap],
+              by_id: Mapping[str, Element]) -> list[Bond]:
+        node = doc.get("bonds")
+        if node is None:
+            self.out.add(1, "bonds", "missing section 'bonds'")
+            return []
+        if not isinstance(node, list):
+            self.out.add(_line(doc, "bonds"), "bonds",
+                         f"expected a list of 'a -> b' bonds, found {_describe(node)}")
+            return []
+        bonds = []
+        for i, text in enumerate(node):
+            where, line = f"bonds[{i}]", _line(node, i)
+            parts = text.split("->") if isinstance(text, str) else []
+            if len(parts) != 2 or not all(p.strip() for p in parts):
+                self.out.add(line, where, f"expected 'tail -> head', found {_describe(text)}")
+                continue
+            tail, head = (p.strip() for p in parts)
+            missing = [e for e in (tail, head) if e not in nodes]
+            for e in missing:
+                self.out.add(line, where, f"bond '{text}' refers to unknown element '{e}'"
+                                          f"{did_you_mean(e, nodes)}")
+            if missing:
+                continue
+            if tail == head:
+                self.out.add(line, where, f"bond '{text}' connects '{tail}' to itself")
+                continue
+            if tail not in by_id or head not in by_id:
+                continue  # the element itself is invalid and already reported
+            power = not (by_id[head].family is Family.DETECTOR
+                         or by_id[tail].family is Family.DETECTOR)
+            bonds.append(Bond(i + 1, tail, head, power, line))
+        return bonds
+
+    def check_generated_names(self, node: Any, elements: list[Element],
+                              symbols: Mapping[str, sympy.Symbol]) -> None:
+        taken: dict[str, str] = {name: "a model name" for name in symbols}
+        for e in elements:
+            if e.family is Family.DETECTOR:
+                if e.id in taken:
+                    self.out.add(_line(node, e.id), f"elements.{e.id}",
+                                 f"detector id '{e.id}' names an output and clashes with "
+                                 f"{taken[e.id]}")
+                taken[e.id] = f"detector '{e.id}'"
+        for e in elements:
+            if e.family is Family.STORAGE:
+                state = f"{e.type.state_prefix}_{e.id}"
+                if state in taken:
+                    self.out.add(_line(node, e.id), f"elements.{e.id}",
+                                 f"its state '{state}' clashes with {taken[state]}")
+                taken[state] = f"the state of '{e.id}'"
+
+    def check_ports(self, node: Any, elements: list[Element], bonds: list[Bond],
+                    by_id: Mapping[str, Element]) -> None:
+        into: dict[str, list[Bond]] = {e.id: [] for e in elements}
+        out_of: dict[str, list[Bond]] = {e.id: [] for e in elements}
+        for b in bonds:
+            into[b.head].append(b)
+            out_of[b.tail].append(b)
+        for e in elements:
+            where, line = f"elements.{e.id}", _line(node, e.id)
+            if e.family is Family.DETECTOR:
+                self.check_detector(e, into[e.id], out_of[e.id], by_id, where, line)
+                continue
+            power_in = [b for b in into[e.id] if b.power]
+            power_out = [b for b in out_of[e.id] if b.power]
+            for count, (low, high), direction in (
+                (len(power_in), e.type.ports.into, "into"),
+                (len(power_out), e.type.ports.out_of, "out of"),
+            ):
+                if count < low or (high is not None and count > high):
+                    expected = f"{low}" if low == high else (
+                        f"at least {low}" if high is None else f"{low} to {high}")
+                    self.out.add(line, where,
+                                 f"{e.type.name} needs {expected} power bond(s) {direction} it, "
+                                 f"found {count}" + _bond_list(power_in if direction == "into"
+                                                               else power_out))
+            if e.family is Family.JUNCTION and len(power_in) + len(power_out) == 0:
+                self.out.add(line, where, "junction has no power bonds")
+
+    def check_detector(self, e: Element, into: list[Bond], out_of: list[Bond],
+                       by_id: Mapping[str, Element], where: str, line: int | None) -> None:
+        junction_type = DETECTOR_JUNCTION[e.type.name]
+        if out_of:
+            self.out.add(out_of[0].line, where,
+                         f"a detector only receives a bond (junction -> {e.id}), found '{out_of[0]}'")
+        if len(into) + len(out_of) != 1:
+            self.out.add(line, where, f"a detector needs exactly one bond, found "
+                                      f"{len(into) + len(out_of)}" + _bond_list(into + out_of))
+            return
+        if into:
+            source = by_id[into[0].tail]
+            if source.family is not Family.JUNCTION or source.type.name != junction_type:
+                self.out.add(into[0].line, where,
+                             f"{e.type.name} must be bonded from a {junction_type}-junction, "
+                             f"found {source.type.name} '{source.id}'")
+
+
+def _bond_list(bonds: list[Bond]) -> str:
+    return f" ({', '.join(repr(str(b)) for b in bonds)})" if bonds else ""
+
+
+def iter_expressions(model: Model) -> Iterator[tuple[Element, str, sympy.Expr]]:
+    """Every expression of the model: (element, field, expression)."""
+    for element in model.elements:
+        for key, value in element.attrs.items():
+            if isinstance(value, sympy.Expr):
+                yield element, key, value
+            elif isinstance(value, Law):
+                yield element, key, value.expression

@@ -1,0 +1,148 @@
+"""The validated model: frozen values produced by :mod:`bgc.bondgraph.loader`."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import networkx as nx
+import sympy
+
+from .elements import ElementType, Family
+
+#: The symbol for time in every expression.
+TIME = sympy.Symbol("t")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A named numeric parameter."""
+
+    name: str
+    value: float
+    unit: str | None = None
+    description: str | None = None
+    line: int | None = None
+
+
+@dataclass(frozen=True)
+class Element:
+    """One element of the bond graph.
+
+    ``attrs`` holds the parsed fields: sympy expressions (``effort``, ``modulus``),
+    a :class:`~bgc.bondgraph.elements.Law` under ``"law"`` for storage and
+    resistors, strings for detectors (``measures``, ``signal``).
+    """
+
+    id: str
+    type: ElementType
+    written_type: str
+    attrs: Mapping[str, object]
+    line: int | None = None
+
+    @property
+    def family(self) -> Family:
+        return self.type.family
+
+
+@dataclass(frozen=True)
+class Bond:
+    """A bond ``tail -> head``: positive power flows from tail to head.
+
+    ``index`` is 1-based in file order. A bond to a detector is a signal bond
+    (``power`` is False): it carries no power and gets no causal stroke.
+    """
+
+    index: int
+    tail: str
+    head: str
+    power: bool
+    line: int | None = None
+
+    def other(self, element: str) -> str:
+        """The element at the other end of the bond."""
+        return self.head if element == self.tail else self.tail
+
+    def __str__(self) -> str:
+        return f"{self.tail} -> {self.head}"
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A validated bond-graph model.
+
+    Attributes
+    ----------
+    file : str
+        Where the model came from.
+    name, description : str
+    parameters : tuple of Parameter
+        In file order.
+    inputs : tuple of str
+        Input names, in file order.
+    elements : tuple of Element
+        In file order.
+    bonds : tuple of Bond
+        In file order.
+    symbols : mapping of str to sympy.Symbol
+        Every name an expression may use: parameters, inputs, signals and ``t``.
+    reserved : mapping of str to object
+        Sections reserved for later stages (``observer``, ``faults``, ...), as plain data.
+    warnings : tuple of str
+    """
+
+    file: str
+    name: str
+    description: str
+    parameters: tuple[Parameter, ...]
+    inputs: tuple[str, ...]
+    elements: tuple[Element, ...]
+    bonds: tuple[Bond, ...]
+    symbols: Mapping[str, sympy.Symbol]
+    reserved: Mapping[str, object] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+
+    @cached_property
+    def by_id(self) -> Mapping[str, Element]:
+        """Elements by id."""
+        return {e.id: e for e in self.elements}
+
+    @cached_property
+    def bonds_of(self) -> Mapping[str, tuple[Bond, ...]]:
+        """Each element's bonds (power and signal), in file order."""
+        table: dict[str, list[Bond]] = {e.id: [] for e in self.elements}
+        for bond in self.bonds:
+            table[bond.tail].append(bond)
+            table[bond.head].append(bond)
+        return {k: tuple(v) for k, v in table.items()}
+
+    def power_bonds_of(self, element: str) -> tuple[Bond, ...]:
+        """An element's power bonds; for two-ports, port 1 (the bond in) first."""
+        bonds = [b for b in self.bonds_of[element] if b.power]
+        if self.by_id[element].family is Family.TWO_PORT:
+            bonds.sort(key=lambda b: b.tail == element)
+        return tuple(bonds)
+
+    @cached_property
+    def parameter_values(self) -> Mapping[sympy.Symbol, float]:
+        """Parameter symbol -> numeric value."""
+        return {self.symbols[p.name]: p.value for p in self.parameters}
+
+    @cached_property
+    def detectors(self) -> tuple[Element, ...]:
+        """Detectors in file order: the model's outputs."""
+        return tuple(e for e in self.elements if e.family is Family.DETECTOR)
+
+    def graph(self) -> nx.MultiDiGraph:
+        """The bond graph as a networkx multigraph (a new copy each call).
+
+        Nodes are element ids with attribute ``element``; edges go ``tail -> head``
+        with key ``index`` and attribute ``bond``.
+        """
+        graph = nx.MultiDiGraph(name=self.name)
+        for element in self.elements:
+            graph.add_node(element.id, element=element)
+        for bond in self.bonds:
+            graph.add_edge(bond.tail, bond.head, key=bond.index, bond=bond)
+        return graph

@@ -1,0 +1,133 @@
+"""Solving a causal system of assignments ``variable := expression`` by substitution.
+
+The bond graph's causal order gives one assignment per unknown variable. They are
+resolved in topological order of their dependencies, so the cost grows with the
+size of the graph, not with the square of it; strongly connected groups (zero-order
+or algebraic loops) are solved together, symbolically, when they are linear.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import networkx as nx
+import sympy
+from sympy.solvers.solveset import NonlinearError
+
+from .errors import NoSolutionError
+
+#: Loops with at most this many variables are simplified with ``sympy.simplify``.
+SIMPLIFY_LIMIT = 6
+
+
+@dataclass(frozen=True)
+class Loop:
+    """An algebraic loop that was solved: its variables and the elements they belong to."""
+
+    variables: tuple[sympy.Symbol, ...]
+    elements: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Resolution:
+    """Every assigned variable in terms of the free symbols, and the loops solved."""
+
+    values: Mapping[sympy.Symbol, sympy.Expr]
+    loops: tuple[Loop, ...]
+
+
+def _substitute(expression: sympy.Expr, values: Mapping[sympy.Symbol, sympy.Expr]) -> sympy.Expr:
+    mapping = {s: values[s] for s in expression.free_symbols if s in values}
+    return expression.xreplace(mapping) if mapping else expression
+
+
+def resolve(
+    assignments: Mapping[sympy.Symbol, sympy.Expr],
+    owners: Mapping[sympy.Symbol, str],
+    special: Mapping[sympy.Symbol, Callable[[sympy.Expr], sympy.Expr]] | None = None,
+) -> Resolution:
+    """Resolve assignments into expressions over the symbols that are not assigned.
+
+    Parameters
+    ----------
+    assignments : mapping of Symbol to Expr
+        ``variable := expression`` (expressions may use other variables).
+    owners : mapping of Symbol to str
+        The element that each assignment comes from, for messages.
+    special : mapping of Symbol to callable, optional
+        Variables whose value is ``f(resolved expression)`` rather than the
+        expression itself (for example a time derivative); such a variable may
+        not be part of a loop.
+
+    Returns
+    -------
+    Resolution
+
+    Raises
+    ------
+    NoSolutionError
+        For a loop that is nonlinear or singular, naming its elements.
+
+    Examples
+    --------
+    >>> a, b, c, x = sympy.symbols("a b c x")
+    >>> r = resolve({a: b + 1, b: 2 * x, c: x - c / 2}, {a: "A", b: "B", c: "C"})
+    >>> r.values[a], r.values[c]
+    (2*x + 1, 2*x/3)
+    """
+    special = special or {}
+    graph = nx.DiGraph()
+    graph.add_nodes_from(assignments)
+    for target, expression in assignments.items():
+        for symbol in expression.free_symbols:
+            if symbol in assignments:
+                graph.add_edge(symbol, target)
+    condensed = nx.condensation(graph)
+    order = nx.lexicographical_topological_sort(
+        condensed, key=lambda n: min(str(v) for v in condensed.nodes[n]["members"]))
+    values: dict[sympy.Symbol, sympy.Expr] = {}
+    loops: list[Loop] = []
+    for component in order:
+        members = condensed.nodes[component]["members"]
+        if len(members) == 1:
+            (target,) = members
+            if not graph.has_edge(target, target):
+                value = _substitute(assignments[target], values)
+                if target in special:
+                    value = special[target](value)
+                values[target] = value
+                continue
+        variables = tuple(sorted(members, key=str))
+        elements = tuple(sorted({owners[v] for v in variables}))
+        if any(v in special for v in variables):
+            raise NoSolutionError(
+                f"a derivative is part of an algebraic loop through {', '.join(elements)}; "
+                "bgc cannot eliminate it")
+        values.update(_solve_loop(variables, elements, assignments, values))
+        loops.append(Loop(variables, elements))
+    return Resolution(values, tuple(loops))
+
+
+def _solve_loop(
+    variables: tuple[sympy.Symbol, ...],
+    elements: tuple[str, ...],
+    assignments: Mapping[sympy.Symbol, sympy.Expr],
+    values: Mapping[sympy.Symbol, sympy.Expr],
+) -> dict[sympy.Symbol, sympy.Expr]:
+    equations = [v - _substitute(assignments[v], values) for v in variables]
+    names = ", ".join(elements)
+    try:
+        matrix, rhs = sympy.linear_eq_to_matrix(equations, variables)
+    except NonlinearError:
+        raise NoSolutionError(
+            f"the algebraic loop through {names} is nonlinear in "
+            f"{', '.join(map(str, variables))}; bgc solves only linear loops symbolically"
+        ) from None
+    determinant = matrix.det(method="berkowitz")
+    if sympy.simplify(determinant) == 0:
+        raise NoSolutionError(f"the algebraic loop through {names} is singular: "
+                              "its equations do not determine its variables")
+    solution = matrix.LUsolve(rhs)
+    tidy = sympy.simplify if len(variables) <= SIMPLIFY_LIMIT else sympy.cancel
+    return {v: tidy(s) for v, s in zip(variables, solution, strict=True)}
