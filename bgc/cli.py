@@ -1,1 +1,138 @@
-def main(): print("hi")
+"""The ``bgc`` command line.
+
+``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
+``bgc generate chain N [--velocity-sensors]``. Exit status: 0 success,
+2 invalid input (nothing written), 3 a valid model whose problem has no solution.
+User errors are printed without a traceback; a bug in bgc keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import bgc
+from bgc.bondgraph.errors import BgcError, ModelError, NoSolutionError
+from bgc.bondgraph.generators import chain_model_text
+from bgc.bondgraph.loader import load_model
+
+EXIT_OK, EXIT_INVALID, EXIT_NO_SOLUTION = 0, 2, 3
+PROGRESS_AFTER = 1.0  # seconds: a compile that takes longer shows its stages
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bgc", description="Symbolic bond-graph compiler for model-based fault detection.")
+    parser.add_argument("--version", action="version", version=f"bgc {bgc.__version__}")
+    commands = parser.add_subparsers(dest="command", required=True)
+    compile_ = commands.add_parser("compile", help="compile a model: equations, report")
+    compile_.add_argument("model", type=Path, help="the model file (YAML, format bgc: 1)")
+    compile_.add_argument("-o", "--outdir", type=Path,
+                          help="output folder (default build/<name>/)")
+    compile_.add_argument("-q", "--quiet", action="store_true",
+                          help="no progress and no summary")
+    check = commands.add_parser("check", help="validate a model and report its problems")
+    check.add_argument("model", type=Path)
+    generate = commands.add_parser("generate", help="print a generated model (YAML)")
+    generate.add_argument("family", choices=["chain"], help="chain: N mass-spring-damper cells")
+    generate.add_argument("cells", type=int, help="number of cells")
+    generate.add_argument("--velocity-sensors", action="store_true",
+                          help="a flow detector on every 1-junction")
+    return parser
+
+
+class _Progress:
+    """Prints stages on stderr once a compile has run longer than a second."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.shown = False
+
+    def __call__(self, stage: str, elapsed: float) -> None:
+        if self.quiet or elapsed < PROGRESS_AFTER:
+            return
+        self.shown = True
+        print(f"bgc: {stage} done ({elapsed:.1f} s)", file=sys.stderr, flush=True)
+
+
+def _summary(compiled) -> str:
+    plant = compiled.plant
+    equations = plant.equations
+    lines = [f"{compiled.model.name}: {len(plant.states)} states "
+             f"({', '.join(s.name for s in plant.states)}), {len(plant.outputs)} outputs, "
+             f"{len(plant.inputs)} inputs"]
+    for state in plant.states:
+        lines.append(f"  d/dt {state} = {equations.rates[state]}")
+    for name, expression in equations.outputs.items():
+        lines.append(f"  {name} = {expression}")
+    lipschitz = plant.lipschitz
+    lines.append("  Lipschitz bound of phi: " + (f"{lipschitz.bound:.6g}"
+                 if lipschitz.globally_lipschitz else "not globally Lipschitz"))
+    for warning in compiled.warnings:
+        lines.append(f"  warning: {warning}")
+    return "\n".join(lines)
+
+
+def _compile(args: argparse.Namespace) -> int:
+    from bgc.pipeline import compile_model, render, write_outputs
+
+    started = time.perf_counter()
+    compiled = compile_model(args.model, progress=_Progress(args.quiet))
+    files = render(compiled)
+    outdir = args.outdir or Path("build") / compiled.model.name
+    timings = {"stages_s": {k: round(v, 6) for k, v in compiled.timings.items()},
+               "total_s": round(time.perf_counter() - started, 6)}
+    files["timings.json"] = json.dumps(timings, indent=1) + "\n"
+    write_outputs(files, outdir)
+    if not args.quiet:
+        print(_summary(compiled))
+        print(f"wrote {', '.join(sorted(files))} to {outdir}")
+    return EXIT_OK
+
+
+def _check(args: argparse.Namespace) -> int:
+    from bgc.bondgraph.causality import assign_causality
+
+    model = load_model(args.model)
+    assign_causality(model)
+    print(f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds)")
+    for warning in model.warnings:
+        print(f"  warning: {warning}")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``bgc`` command line; returns the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "compile":
+            return _compile(args)
+        if args.command == "check":
+            return _check(args)
+        if args.command == "generate":
+            if args.cells < 1:
+                print("bgc: error: the chain needs at least 1 cell", file=sys.stderr)
+                return EXIT_INVALID
+            sys.stdout.write(chain_model_text(args.cells, args.velocity_sensors))
+            return EXIT_OK
+    except ModelError as exc:
+        count = len(exc.problems)
+        print(f"bgc: {count} problem{'s' if count != 1 else ''} in the model:", file=sys.stderr)
+        for problem in exc.problems:
+            print(f"  {problem}", file=sys.stderr)
+        return EXIT_INVALID
+    except NoSolutionError as exc:
+        print(f"bgc: no solution: {exc}", file=sys.stderr)
+        return EXIT_NO_SOLUTION
+    except BgcError as exc:
+        print(f"bgc: error: {exc}", file=sys.stderr)
+        return EXIT_INVALID
+    raise AssertionError(f"unhandled command {args.command}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -292,7 +292,7 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
     integrating.sort(key=lambda d: (d.attrs.get("signal") not in used_signals, order[d.id]))
 
     structure = [r for r in relations
-                 if isinstance(r, Assign) and model.by_id[r.element].family
+                 if integrating and isinstance(r, Assign) and model.by_id[r.element].family
                  in (Family.JUNCTION, Family.TWO_PORT)]
     structure_values = resolve({r.target: r.expression for r in structure},
                                {r.target: r.element for r in structure}).values
@@ -301,7 +301,7 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
         return _linear_terms(structure_values.get(variable, variable))
 
     candidates = [(sympy.Symbol(s.name, real=True), structural_form(rate_of[sympy.Symbol(
-        s.name, real=True)])) for s in storage_states]
+        s.name, real=True)])) for s in storage_states] if integrating else []
     signal_states: list[StateInfo] = []
     combinations: dict[str, sympy.Expr] = {}
     offsets: list[Offset] = []

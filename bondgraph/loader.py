@@ -1,6 +1,6 @@
 """Load and validate a ``bgc: 1`` model file.
 
-:func:`load_model` reads YAML 1.2 with ruamel.yaml (which keeps line numbers
+:func:`load_model` reads YAML 1.2 (:mod:`bgc.bondgraph.yamlio` keeps line numbers
 and rejects duplicate keys), checks the whole model and either returns a frozen
 :class:`~bgc.bondgraph.model.Model` or raises one
 :class:`~bgc.bondgraph.errors.ModelError` listing every problem found, each
@@ -16,14 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import sympy
-from ruamel.yaml import YAML
-from ruamel.yaml.comments import CommentedMap, CommentedSeq
-from ruamel.yaml.error import MarkedYAMLError, YAMLError
 
 from .elements import DETECTOR_JUNCTION, TYPE_NAMES, Family, Law, linear_law
 from .errors import ModelError, Problem, did_you_mean
 from .expr import RESERVED_NAMES, ExpressionError, is_identifier, parse_expression, parse_law
 from .model import TIME, Bond, Element, Model, Parameter
+from .yamlio import LocatedMap, read_yaml
+from .yamlio import line_of as _line
 
 FORMAT_VERSION = 1
 MAX_FILE_BYTES = 20_000_000
@@ -43,20 +42,6 @@ class _Collector:
 
     def add(self, line: int | None, where: str, message: str) -> None:
         self.problems.append(Problem(self.file, line, where, message))
-
-
-def _line(node: Any, key: Any = None) -> int | None:
-    """1-based line of ``node[key]`` (or of ``node``) in the YAML file, if known."""
-    try:
-        if key is None:
-            return int(node.lc.line) + 1
-        if isinstance(node, CommentedMap):
-            return int(node.lc.key(key)[0]) + 1
-        if isinstance(node, CommentedSeq):
-            return int(node.lc.item(key)[0]) + 1
-    except (AttributeError, KeyError, IndexError, TypeError):
-        pass
-    return None
 
 
 def _plain(node: Any) -> Any:
@@ -85,21 +70,6 @@ def _number(value: Any) -> float | None:
         return None
     number = float(value)
     return number if math.isfinite(number) else None
-
-
-def parse_yaml(text: str, file: str) -> Any:
-    """Parse YAML 1.2 text; syntax errors and duplicate keys become a ModelError."""
-    yaml = YAML(typ="rt", pure=True)
-    yaml.allow_duplicate_keys = False
-    try:
-        return yaml.load(text)
-    except MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line = mark.line + 1 if mark is not None else None
-        what = " ".join(str(x) for x in (exc.context, exc.problem) if x)
-        raise ModelError([Problem(file, line, "yaml", f"invalid YAML: {what}")]) from None
-    except YAMLError as exc:
-        raise ModelError([Problem(file, None, "yaml", f"invalid YAML: {exc}")]) from None
 
 
 def load_model(path: str | Path) -> Model:
@@ -153,7 +123,7 @@ def load_model_text(text: str, file: str = "<string>") -> Model:
     >>> [e.id for e in m.elements], len(m.bonds)
     (['src', 'j', 'r', 'c'], 3)
     """
-    document = parse_yaml(text, file)
+    document = read_yaml(text, file)
     return _Validator(file, _Collector(file)).run(document)
 
 
@@ -164,7 +134,7 @@ class _Validator:
 
     def run(self, doc: Any) -> Model:
         out = self.out
-        if not isinstance(doc, CommentedMap):
+        if not isinstance(doc, LocatedMap):
             out.add(1, "model", f"expected a mapping with keys {', '.join(TOP_LEVEL_KEYS)}, "
                                 f"found {_describe(doc)}")
             raise ModelError(out.problems)
@@ -233,11 +203,11 @@ class _Validator:
 
     # --- sections ---------------------------------------------------------------------
 
-    def parameters(self, doc: CommentedMap) -> list[Parameter]:
-        node = doc.get("parameters", CommentedMap())
+    def parameters(self, doc: LocatedMap) -> list[Parameter]:
+        node = doc.get("parameters", LocatedMap())
         if node is None:
             return []
-        if not isinstance(node, CommentedMap):
+        if not isinstance(node, LocatedMap):
             self.out.add(_line(doc, "parameters"), "parameters",
                          f"expected a mapping name: value, found {_describe(node)}")
             return []
@@ -251,7 +221,7 @@ class _Validator:
                 continue
             unit = description = None
             value: Any = spec
-            if isinstance(spec, CommentedMap):
+            if isinstance(spec, LocatedMap):
                 for key in spec:
                     if key not in PARAMETER_KEYS:
                         self.out.add(_line(spec, key), where,
@@ -277,7 +247,7 @@ class _Validator:
                                         line))
         return parameters
 
-    def inputs(self, doc: CommentedMap) -> list[str]:
+    def inputs(self, doc: LocatedMap) -> list[str]:
         node = doc.get("inputs", [])
         if node is None:
             return []
@@ -294,11 +264,11 @@ class _Validator:
                 names.append(str(name))
         return names
 
-    def element_nodes(self, doc: CommentedMap, node: Any) -> dict[str, CommentedMap]:
+    def element_nodes(self, doc: LocatedMap, node: Any) -> dict[str, LocatedMap]:
         if node is None:
             self.out.add(1, "elements", "missing section 'elements'")
             return {}
-        if not isinstance(node, CommentedMap):
+        if not isinstance(node, LocatedMap):
             self.out.add(_line(doc, "elements"), "elements",
                          f"expected a mapping id: {{type, ...}}, found {_describe(node)}")
             return {}
@@ -309,14 +279,14 @@ class _Validator:
                 self.out.add(line, where,
                              f"expected an element id (an identifier), found {key!r}")
                 continue
-            if not isinstance(spec, CommentedMap):
+            if not isinstance(spec, LocatedMap):
                 self.out.add(line, where,
                              f"expected a mapping {{type: ..., ...}}, found {_describe(spec)}")
                 continue
             nodes[str(key)] = spec
         return nodes
 
-    def signals(self, elements_node: Any, nodes: Mapping[str, CommentedMap]) -> dict[str, str]:
+    def signals(self, elements_node: Any, nodes: Mapping[str, LocatedMap]) -> dict[str, str]:
         """Signal name -> detector id, for detectors that name their signal."""
         signals: dict[str, str] = {}
         for key, spec in nodes.items():
@@ -334,7 +304,7 @@ class _Validator:
                 signals[str(signal)] = key
         return signals
 
-    def symbols(self, doc: CommentedMap, parameters: list[Parameter], inputs: list[str],
+    def symbols(self, doc: LocatedMap, parameters: list[Parameter], inputs: list[str],
                 signals: Mapping[str, str]) -> dict[str, sympy.Symbol]:
         owners: dict[str, str] = {}
         kinds = (("parameter", [p.name for p in parameters]), ("input", inputs),
@@ -352,7 +322,7 @@ class _Validator:
         symbols["t"] = TIME
         return symbols
 
-    def element(self, elements_node: CommentedMap, key: str, spec: CommentedMap,
+    def element(self, elements_node: LocatedMap, key: str, spec: LocatedMap,
                 symbols: Mapping[str, sympy.Symbol]) -> Element | None:
         where, line = f"elements.{key}", _line(elements_node, key)
         written = spec.get("type")
@@ -412,7 +382,7 @@ class _Validator:
             attrs.setdefault("known", True)
         return Element(key, etype, written, attrs, line) if ok else None
 
-    def law(self, etype: Any, spec: CommentedMap, attrs: dict[str, object],
+    def law(self, etype: Any, spec: LocatedMap, attrs: dict[str, object],
             symbols: Mapping[str, sympy.Symbol], where: str, line: int | None) -> Law | None:
         coefficient_field = next(k for k in etype.fields if k != "law")
         given = [k for k in (coefficient_field, "law") if k in spec]
@@ -440,7 +410,7 @@ class _Validator:
             return None
         return Law(output, inp, expression, variable)
 
-    def bonds(self, doc: CommentedMap, nodes: Mapping[str, CommentedMap],
+    def bonds(self, doc: LocatedMap, nodes: Mapping[str, LocatedMap],
               by_id: Mapping[str, Element]) -> list[Bond]:
         node = doc.get("bonds")
         if node is None:

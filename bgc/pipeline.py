@@ -1,0 +1,110 @@
+"""The compiler as a chain of stages: load -> causality -> equations -> plant -> emit.
+
+Each stage is a pure function of the previous stage's frozen value.
+:func:`compile_model` runs the chain and records how long each stage took;
+:func:`write_outputs` renders the result and writes it atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bgc.bondgraph.causality import assign_causality
+from bgc.bondgraph.equations import state_equations
+from bgc.bondgraph.loader import load_model
+from bgc.bondgraph.model import Model
+from bgc.bondgraph.plant import Plant, plant_form
+from bgc.codegen.json_report import compiled_json
+from bgc.codegen.markdown import compiled_markdown
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """Everything ``bgc compile`` derives from one model."""
+
+    model: Model
+    plant: Plant
+    timings: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def equations(self):
+        return self.plant.equations
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        return (*self.model.warnings, *self.plant.equations.warnings)
+
+
+def _timed(stages: dict[str, float], name: str, progress: Progress | None, start: float,
+           function, *args):
+    began = time.perf_counter()
+    result = function(*args)
+    stages[name] = time.perf_counter() - began
+    if progress is not None:
+        progress(name, time.perf_counter() - start)
+    return result
+
+
+def compile_model(path: str | Path, progress: Progress | None = None) -> Compiled:
+    """Run every stage of the compiler on a model file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The model file.
+    progress : callable, optional
+        Called as ``progress(stage, seconds_since_start)`` after each stage.
+
+    Returns
+    -------
+    Compiled
+
+    Raises
+    ------
+    ModelError
+        If the model is invalid (every problem listed).
+    NoSolutionError
+        If the model is valid but its equations cannot be derived.
+    """
+    start = time.perf_counter()
+    stages: dict[str, float] = {}
+    model = _timed(stages, "load", progress, start, load_model, path)
+    causality = _timed(stages, "causality", progress, start, assign_causality, model)
+    equations = _timed(stages, "equations", progress, start, state_equations, model, causality)
+    plant = _timed(stages, "plant", progress, start, plant_form, equations)
+    return Compiled(model, plant, stages)
+
+
+def render(compiled: Compiled) -> dict[str, str]:
+    """The output files of a compiled model: file name -> text (deterministic)."""
+    name = compiled.model.name
+    return {
+        f"{name}.json": compiled_json(compiled.plant),
+        f"{name}.md": compiled_markdown(compiled.plant),
+    }
+
+
+def write_outputs(files: Mapping[str, str], outdir: Path) -> None:
+    """Write files into ``outdir`` through a temporary folder, then move them in place.
+
+    Nothing is written unless every file could be rendered; each file appears
+    whole or not at all.
+    """
+    outdir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
+    try:
+        for name, text in files.items():
+            (staging / name).write_text(text, encoding="utf-8")
+        outdir.mkdir(exist_ok=True)
+        for name in files:
+            os.replace(staging / name, outdir / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

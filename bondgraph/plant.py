@@ -1,0 +1,207 @@
+"""The plant in the observer's form: x' = A x + B u + phi(x, u), y = C x + D u + phi_y(x, u).
+
+:func:`plant_form` splits the state and output equations term by term: a term
+that is a coefficient free of states, inputs and ``t`` times one state (input)
+goes into A or C (B or D); every other term stays in phi or phi_y, with no
+linearisation. The nonlinear part is described as ``phi = G · psi(H x, u)``
+(where it enters, what it reads), with a Lipschitz bound in x.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import sympy
+
+from .equations import Equations
+from .intervals import LipschitzBound, lipschitz_bound
+from .model import TIME
+
+
+@dataclass(frozen=True)
+class SparseMatrix:
+    """A matrix kept as its nonzero entries ``(row, col) -> expression``."""
+
+    shape: tuple[int, int]
+    entries: Mapping[tuple[int, int], sympy.Expr]
+
+    def to_sympy(self) -> sympy.Matrix:
+        """A dense sympy matrix (only for small systems)."""
+        matrix = sympy.zeros(*self.shape)
+        for (i, j), value in self.entries.items():
+            matrix[i, j] = value
+        return matrix
+
+
+@dataclass(frozen=True)
+class Nonlinearity:
+    """``phi = G · psi(H x, u)``.
+
+    ``psi`` are the distinct nonlinear terms; ``G`` (n x len(psi)) says where they
+    enter; ``reads`` are the indices of the states that psi reads (H selects them)
+    and ``reads_inputs`` the inputs it reads.
+    """
+
+    psi: tuple[sympy.Expr, ...]
+    G: SparseMatrix
+    reads: tuple[int, ...]
+    reads_inputs: tuple[int, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class Plant:
+    """The split plant; ``inputs`` are the model's inputs, then any input derivatives."""
+
+    equations: Equations
+    states: tuple[sympy.Symbol, ...]
+    inputs: tuple[sympy.Symbol, ...]
+    outputs: tuple[str, ...]
+    A: SparseMatrix
+    B: SparseMatrix
+    C: SparseMatrix
+    D: SparseMatrix
+    phi: tuple[sympy.Expr, ...]
+    phi_y: tuple[sympy.Expr, ...]
+    nonlinearity: Nonlinearity
+    lipschitz: LipschitzBound
+
+
+def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
+                 inputs: Mapping[sympy.Symbol, int]) -> tuple[
+                     dict[int, sympy.Expr], dict[int, sympy.Expr], sympy.Expr]:
+    """Split an expression into linear state terms, linear input terms and the rest.
+
+    Returns
+    -------
+    state_coefficients, input_coefficients : dict of int to Expr
+        Coefficients by state (input) index, each free of states, inputs and t.
+    rest : Expr
+        Everything else.
+
+    Examples
+    --------
+    >>> x, u, k = sympy.symbols("x u k")
+    >>> split_linear(-k * x + 2 * u - sympy.sin(x), {x: 0}, {u: 0})
+    ({0: -k}, {0: 2}, -sin(x))
+    """
+    variables = {*states, *inputs, TIME}
+    state_terms: dict[int, sympy.Expr] = {}
+    input_terms: dict[int, sympy.Expr] = {}
+    rest = []
+    for term in _terms(expression, variables):
+        coefficient, factor = _separate(term, variables)
+        if factor in states:
+            index = states[factor]
+            state_terms[index] = state_terms.get(index, sympy.Integer(0)) + coefficient
+        elif factor in inputs:
+            index = inputs[factor]
+            input_terms[index] = input_terms.get(index, sympy.Integer(0)) + coefficient
+        else:
+            rest.append(term)
+    return ({k: v for k, v in state_terms.items() if v != 0},
+            {k: v for k, v in input_terms.items() if v != 0}, sympy.Add(*rest))
+
+
+def _terms(expression: sympy.Expr, variables: set[sympy.Symbol]) -> list[sympy.Expr]:
+    """The additive terms of an expression, expanding only terms that need it.
+
+    A term is expanded when its variable-dependent part is not a single variable
+    (so ``k*(x + u)`` gives ``k*x`` and ``k*u``); terms already of the form
+    coefficient times variable are kept as they are, which keeps this linear in
+    the size of the equations.
+    """
+    terms = []
+    for term in sympy.Add.make_args(expression):
+        _, factor = _separate(term, variables)
+        if factor == 1 or factor in variables or not factor.has(sympy.Add):
+            terms.append(term)
+        else:
+            expanded = sympy.expand(term, power_base=False, power_exp=False, log=False)
+            terms.extend(sympy.Add.make_args(expanded))
+    return terms
+
+
+def _separate(term: sympy.Expr, variables: set[sympy.Symbol]) -> tuple[sympy.Expr, sympy.Expr]:
+    """(coefficient free of ``variables``, the rest) of a product."""
+    if not (term.free_symbols & variables):
+        return term, sympy.Integer(1)
+    if term in variables:
+        return sympy.Integer(1), term
+    if term.is_Mul:
+        free, dependent = [], []
+        for factor in term.args:
+            (dependent if factor.free_symbols & variables else free).append(factor)
+        return sympy.Mul(*free), sympy.Mul(*dependent)
+    return sympy.Integer(1), term
+
+
+def _describe_nonlinearity(phi: Sequence[sympy.Expr], states: Mapping[sympy.Symbol, int],
+                           inputs: Mapping[sympy.Symbol, int]) -> Nonlinearity:
+    variables = {*states, *inputs, TIME}
+    columns: dict[sympy.Expr, dict[int, sympy.Expr]] = {}
+    for i, f in enumerate(phi):
+        if f == 0:
+            continue
+        for term in sympy.Add.make_args(f):
+            coefficient, factor = _separate(term, variables)
+            column = columns.setdefault(factor, {})
+            column[i] = column.get(i, sympy.Integer(0)) + coefficient
+    psi = tuple(sorted(columns, key=sympy.default_sort_key))
+    entries = {(i, k): c for k, p in enumerate(psi) for i, c in columns[p].items() if c != 0}
+    read = set().union(*(p.free_symbols for p in psi), set())
+    return Nonlinearity(
+        psi=psi,
+        G=SparseMatrix((len(phi), len(psi)), entries),
+        reads=tuple(sorted(states[s] for s in read if s in states)),
+        reads_inputs=tuple(sorted(inputs[s] for s in read if s in inputs)),
+    )
+
+
+def plant_form(equations: Equations) -> Plant:
+    """Split the equations into linear matrices and nonlinear terms.
+
+    Parameters
+    ----------
+    equations : Equations
+
+    Returns
+    -------
+    Plant
+    """
+    states = {s: i for i, s in enumerate(equations.state_symbols)}
+    inputs = {u: i for i, u in enumerate(equations.input_symbols)}
+    outputs = tuple(equations.outputs)
+    a_entries: dict[tuple[int, int], sympy.Expr] = {}
+    b_entries: dict[tuple[int, int], sympy.Expr] = {}
+    c_entries: dict[tuple[int, int], sympy.Expr] = {}
+    d_entries: dict[tuple[int, int], sympy.Expr] = {}
+    phi = []
+    for i, state in enumerate(equations.state_symbols):
+        linear_x, linear_u, rest = split_linear(equations.rates[state], states, inputs)
+        a_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
+        b_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
+        phi.append(rest)
+    phi_y = []
+    for i, name in enumerate(outputs):
+        linear_x, linear_u, rest = split_linear(equations.outputs[name], states, inputs)
+        c_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
+        d_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
+        phi_y.append(rest)
+    n, m, p = len(states), len(inputs), len(outputs)
+    lipschitz = lipschitz_bound(phi, list(equations.state_symbols),
+                                equations.model.parameter_values)
+    return Plant(
+        equations=equations,
+        states=equations.state_symbols,
+        inputs=equations.input_symbols,
+        outputs=outputs,
+        A=SparseMatrix((n, n), a_entries),
+        B=SparseMatrix((n, m), b_entries),
+        C=SparseMatrix((p, n), c_entries),
+        D=SparseMatrix((p, m), d_entries),
+        phi=tuple(phi),
+        phi_y=tuple(phi_y),
+        nonlinearity=_describe_nonlinearity(phi, states, inputs),
+        lipschitz=lipschitz,
+    )

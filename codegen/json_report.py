@@ -1,0 +1,190 @@
+"""The ``<name>.json`` output (format ``bgc-compiled/1``), documented in docs/json-format.md.
+
+Expressions are written with sympy's string printer; they parse back with
+``sympy.sympify(text, locals=symbols)`` where ``symbols`` maps every name listed
+under ``"symbols"`` to a ``sympy.Symbol`` (see :func:`parse_back`). Matrices are
+sparse: only nonzero entries, each with its expression and numeric value.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import sympy
+
+import bgc
+from bgc.bondgraph.elements import Family
+from bgc.bondgraph.plant import Plant, SparseMatrix
+
+FORMAT = "bgc-compiled/1"
+
+
+def expression_text(expression: sympy.Expr) -> str:
+    """The expression as text that :func:`parse_back` reads.
+
+    Terms are printed in sympy's canonical argument order (``order="none"``),
+    which is deterministic and much faster than sorting them for display.
+    """
+    return sympy.sstr(expression, order="none")
+
+
+def numeric(expression: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> float | None:
+    """The value of a parameter-only expression, or None if it is not a finite number."""
+    try:
+        value = float(expression.xreplace({s: sympy.Float(v) for s, v in values.items()
+                                           if s in expression.free_symbols}))
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
+
+
+def _matrix(matrix: SparseMatrix, values: Mapping[sympy.Symbol, float]) -> dict[str, Any]:
+    return {
+        "shape": list(matrix.shape),
+        "entries": [
+            {"row": i, "col": j, "expr": expression_text(e), "value": numeric(e, values)}
+            for (i, j), e in sorted(matrix.entries.items())
+        ],
+    }
+
+
+def _symbols(plant: Plant) -> dict[str, str]:
+    equations = plant.equations
+    model = equations.model
+    kinds: dict[str, str] = {}
+    for p in model.parameters:
+        kinds[p.name] = "parameter"
+    for u in model.inputs:
+        kinds[u] = "input"
+    for d in equations.input_derivatives:
+        kinds[d.symbol.name] = "input_derivative"
+    for s in equations.states:
+        kinds[s.name] = "state"
+    for d in model.detectors:
+        signal = d.attrs.get("signal")
+        if isinstance(signal, str) and signal not in kinds:
+            kinds[signal] = "signal"
+    kinds["t"] = "time"
+    return kinds
+
+
+def parse_back(text: str, symbols: Mapping[str, str]) -> sympy.Expr:
+    """Parse an expression string of the JSON output (the documented way).
+
+    Examples
+    --------
+    >>> parse_back("K*q_C_s + I", {"K": "parameter", "q_C_s": "state", "I": "parameter"})
+    I + K*q_C_s
+    """
+    names = {name: sympy.Symbol(name, real=True) for name in symbols}
+    return sympy.sympify(text, locals=names)
+
+
+def compiled_document(plant: Plant) -> dict[str, Any]:
+    """The JSON document as plain data."""
+    equations = plant.equations
+    model = equations.model
+    causality = equations.causality
+    values = model.parameter_values
+    text = expression_text
+    bonds = []
+    for bond in model.bonds:
+        if not bond.power:
+            bonds.append({"bond": bond.index, "from": bond.tail, "to": bond.head,
+                          "kind": "signal"})
+            continue
+        effort_to = causality.effort_to[bond.index]
+        bonds.append({
+            "bond": bond.index, "from": bond.tail, "to": bond.head, "kind": "power",
+            "effort_to": effort_to, "flow_to": bond.other(effort_to),
+            "stroke": "head" if effort_to == bond.head else "tail",
+            "set_by": causality.origin[bond.index],
+            "effort": text(equations.efforts[bond.index]),
+            "flow": text(equations.flows[bond.index]),
+        })
+    elements = {}
+    for element in model.elements:
+        entry: dict[str, Any] = {"type": element.type.name}
+        if element.family is Family.STORAGE:
+            entry["causality"] = causality.storage[element.id]
+        elif element.family is Family.RESISTOR:
+            entry["causality"] = causality.resistors[element.id]
+        elif element.family is Family.DETECTOR:
+            (bond,) = model.bonds_of[element.id]
+            entry.update(measures=element.attrs["measures"], junction=bond.other(element.id))
+            if element.attrs.get("signal"):
+                entry["signal"] = element.attrs["signal"]
+        elements[element.id] = entry
+    lipschitz = plant.lipschitz
+    nonlinearity = plant.nonlinearity
+    state_names = [s.name for s in plant.states]
+    return {
+        "format": FORMAT,
+        "bgc_version": bgc.__version__,
+        "name": model.name,
+        "description": model.description,
+        "parameters": {p.name: p.value for p in model.parameters},
+        "units": {p.name: p.unit for p in model.parameters if p.unit},
+        "inputs": list(model.inputs),
+        "input_derivatives": [{"name": d.symbol.name, "input": d.input, "order": d.order}
+                              for d in equations.input_derivatives],
+        "outputs": list(plant.outputs),
+        "signals": {name: text(e) for name, e in equations.signals.items()},
+        "states": state_names,
+        "state_info": [{"name": s.name, "kind": s.kind, "element": s.element,
+                        "description": s.physical} for s in equations.states],
+        "state_equations": {s.name: text(equations.rates[s]) for s in plant.states},
+        "output_equations": {y: text(e) for y, e in equations.outputs.items()},
+        "elements": elements,
+        "causality": bonds,
+        "dependent_storage": {element: text(e) for element, e in equations.dependent.items()},
+        "offsets": [{"signal": o.signal, "detector": o.detector,
+                     "combination": text(o.combination), "parameter": o.parameter,
+                     "value": o.value} for o in equations.offsets],
+        "algebraic_loops": [{"elements": list(loop.elements),
+                             "variables": [v.name for v in loop.variables]}
+                            for loop in equations.loops],
+        "plant": {
+            "states": state_names,
+            "inputs": [u.name for u in plant.inputs],
+            "outputs": list(plant.outputs),
+            "A": _matrix(plant.A, values),
+            "B": _matrix(plant.B, values),
+            "C": _matrix(plant.C, values),
+            "D": _matrix(plant.D, values),
+            "phi": {state_names[i]: text(f) for i, f in enumerate(plant.phi) if f != 0},
+            "phi_y": {plant.outputs[i]: text(f) for i, f in enumerate(plant.phi_y) if f != 0},
+            "psi": [text(p) for p in nonlinearity.psi],
+            "G": _matrix(nonlinearity.G, values),
+            "H": {"shape": [len(nonlinearity.reads), len(state_names)],
+                  "entries": [{"row": k, "col": j, "expr": "1", "value": 1.0}
+                              for k, j in enumerate(nonlinearity.reads)]},
+            "psi_inputs": [plant.inputs[j].name for j in nonlinearity.reads_inputs],
+            "lipschitz": {
+                "norm": "2",
+                "variables": "states",
+                "bound": lipschitz.bound if lipschitz.globally_lipschitz else None,
+                "globally_lipschitz": lipschitz.globally_lipschitz,
+                "jacobian_bounds": [{"row": i, "col": j, "value": v}
+                                    for i, j, v in lipschitz.entries],
+                "unbounded": [{"row": i, "state": s} for i, s in lipschitz.unbounded],
+            },
+        },
+        "symbols": _symbols(plant),
+        "warnings": list((*model.warnings, *equations.warnings)),
+    }
+
+
+def compiled_json(plant: Plant) -> str:
+    """The JSON output as text (byte-identical for the same model)."""
+    document = compiled_document(plant)
+    return json.dumps(document, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def digest(text: str) -> str:
+    """SHA-256 of a text, for content digests."""
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()

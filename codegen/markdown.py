@@ -1,0 +1,147 @@
+"""The ``<name>.md`` report: causality, states, equations in LaTeX, plant, warnings."""
+
+from __future__ import annotations
+
+import sympy
+
+from bgc.bondgraph.plant import Plant, SparseMatrix
+from bgc.codegen.json_report import expression_text
+
+#: Above this many states the report lists matrix entries instead of printing matrices.
+DENSE_LIMIT = 12
+#: Above this many states the equations are listed as text instead of LaTeX.
+LATEX_LIMIT = 60
+
+
+def latex_name(name: str) -> str:
+    """LaTeX for a bgc name: the first underscore starts the subscript.
+
+    Examples
+    --------
+    >>> latex_name("p_I_m"), latex_name("theta_l"), latex_name("Jm")
+    ('p_{I\\\\_m}', '\\\\theta_{l}', 'Jm')
+    """
+    head, _, tail = name.partition("_")
+    greek = {"alpha", "beta", "gamma", "delta", "epsilon", "zeta", "eta", "theta", "iota",
+             "kappa", "lambda", "mu", "nu", "xi", "pi", "rho", "sigma", "tau", "upsilon",
+             "phi", "chi", "psi", "omega", "Gamma", "Delta", "Theta", "Lambda", "Xi", "Pi",
+             "Sigma", "Upsilon", "Phi", "Psi", "Omega"}
+
+    def word(w: str) -> str:
+        return f"\\{w}" if w in greek else w.replace("_", "\\_")
+
+    if not tail:
+        return word(head)
+    subscript = "\\_".join(word(p) for p in tail.split("_"))
+    return f"{word(head)}_{{{subscript}}}"
+
+
+def _latex(expression: sympy.Expr) -> str:
+    names = {s: latex_name(s.name) for s in expression.free_symbols
+             if isinstance(s, sympy.Symbol)}
+    return sympy.latex(expression, symbol_names=names)
+
+
+def _matrix_latex(matrix: SparseMatrix) -> str:
+    return _latex(matrix.to_sympy())
+
+
+def compiled_markdown(plant: Plant) -> str:
+    """The readable report of a compiled model (deterministic text)."""
+    equations = plant.equations
+    model = equations.model
+    causality = equations.causality
+    lines = [f"# {model.name}", ""]
+    if model.description:
+        lines += [model.description, ""]
+    lines += [
+        f"- states: {len(plant.states)} ({', '.join(s.name for s in plant.states) or 'none'})",
+        f"- inputs: {', '.join(u.name for u in plant.inputs) or 'none'}",
+        f"- outputs: {', '.join(plant.outputs) or 'none'}",
+        f"- algebraic loops solved: {len(equations.loops)}",
+        "",
+    ]
+    warnings = (*model.warnings, *equations.warnings)
+    lines += ["## Warnings", ""]
+    lines += [f"- {w}" for w in warnings] if warnings else ["None."]
+    lines += ["", "## Causality", "",
+              "| bond | from | to | effort received by | causal stroke at | set by |",
+              "|---|---|---|---|---|---|"]
+    for bond in model.bonds:
+        if not bond.power:
+            lines.append(f"| {bond.index} | {bond.tail} | {bond.head} | (signal bond) | - | - |")
+            continue
+        to = causality.effort_to[bond.index]
+        lines.append(f"| {bond.index} | {bond.tail} | {bond.head} | {to} | "
+                     f"{'head' if to == bond.head else 'tail'} | {causality.origin[bond.index]} |")
+    storage = {**causality.storage, **causality.resistors}
+    if storage:
+        lines += ["", "| element | causality |", "|---|---|"]
+        lines += [f"| {k} | {v} |" for k, v in storage.items()]
+    lines += ["", "## States", "", "| state | what it is |", "|---|---|"]
+    lines += [f"| `{s.name}` | {s.physical} |" for s in equations.states]
+    lines += ["", "## State equations", ""]
+    as_latex = len(plant.states) <= LATEX_LIMIT
+    if not as_latex:
+        lines += ["```"]
+        lines += [f"d/dt {s} = {expression_text(equations.rates[s])}" for s in plant.states]
+        lines += ["```", ""]
+    for state in plant.states if as_latex else ():
+        lines += ["$$", f"\\dot{{{latex_name(state.name)}}} = {_latex(equations.rates[state])}",
+                  "$$", ""]
+    lines += ["## Outputs", ""]
+    for name, expression in equations.outputs.items():
+        if as_latex:
+            lines += ["$$", f"{latex_name(name)} = {_latex(expression)}", "$$", ""]
+        else:
+            lines.append(f"- `{name} = {expression_text(expression)}`")
+    lines += [] if as_latex else [""]
+    if equations.signals:
+        lines += ["## Signals", ""]
+        lines += [f"- `{name}` = `{e}`" for name, e in equations.signals.items()]
+        lines.append("")
+    if equations.offsets:
+        lines += ["## Offsets", ""]
+        for o in equations.offsets:
+            lines.append(f"- `{o.signal}` = `{o.combination}` + `{o.parameter}` "
+                         f"(integration constant, value {o.value}; declare a parameter "
+                         f"`{o.parameter}` to set it)")
+        lines.append("")
+    if equations.dependent:
+        lines += ["## Dependent storage (eliminated)", ""]
+        lines += [f"- `{k}`: state = `{v}`" for k, v in equations.dependent.items()]
+        lines.append("")
+    lines += ["## Plant", "",
+              "x' = A x + B u + phi(x, u), y = C x + D u + phi_y(x, u)", ""]
+    if len(plant.states) <= DENSE_LIMIT:
+        for label, matrix in (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D)):
+            lines += ["$$", f"{label} = {_matrix_latex(matrix)}", "$$", ""]
+    else:
+        for label, matrix in (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D)):
+            lines.append(f"- {label}: {matrix.shape[0]} x {matrix.shape[1]}, "
+                         f"{len(matrix.entries)} nonzero entries (listed in the JSON)")
+        lines.append("")
+    nonzero = [(plant.states[i].name, f) for i, f in enumerate(plant.phi) if f != 0]
+    if nonzero:
+        lines += ["Nonlinear terms phi:", ""]
+        lines += [f"- `{name}`: `{f}`" for name, f in nonzero]
+        psi = plant.nonlinearity.psi
+        lines += ["", f"phi = G psi(H x, u) with psi = ({', '.join(f'`{p}`' for p in psi)}), "
+                      f"reading states "
+                      f"{', '.join(plant.states[j].name for j in plant.nonlinearity.reads)}.", ""]
+    else:
+        lines += ["phi = 0: the state equations are linear.", ""]
+    nonzero_y = [(plant.outputs[i], f) for i, f in enumerate(plant.phi_y) if f != 0]
+    if nonzero_y:
+        lines += ["Nonlinear output terms phi_y:", ""]
+        lines += [f"- `{name}`: `{f}`" for name, f in nonzero_y]
+        lines.append("")
+    lipschitz = plant.lipschitz
+    if lipschitz.globally_lipschitz:
+        lines.append(f"Lipschitz bound of phi in x (2-norm, from interval bounds on its "
+                     f"Jacobian): {lipschitz.bound:.6g}")
+    else:
+        entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
+        lines.append(f"phi is not globally Lipschitz in x: unbounded Jacobian entries {entries}")
+    lines.append("")
+    return "\n".join(lines)
