@@ -512,7 +512,7 @@ def time_bgc(n: int, timeout: float, workdir: Path) -> Cell:
         CPU and wall seconds, or ``note`` = ``error: ...`` / ``timeout``.
     """
     if not BGC.exists():
-        return Cell(note=f"error: {BGC.relative_to(REPO)} missing")
+        return Cell(note=f"error: {BGC} missing")
     model = workdir / f"chain_{n}.yaml"
     model.write_text(chain_yaml(n))
     outdir = workdir / f"out_{n}"
@@ -722,7 +722,8 @@ def render(
         header += [f"{peer.name} CPU s", f"{peer.name}/bgc"]
     rows = []
     for n in sizes:
-        row = [str(n), fmt_seconds(bgc[n], bgc[n].cpu), fmt_seconds(bgc[n], bgc[n].wall)]
+        wall = "-" if bgc[n].wall is None else fmt_seconds(bgc[n], bgc[n].wall)
+        row = [str(n), fmt_seconds(bgc[n], bgc[n].cpu), wall]
         for peer in peers:
             row += [
                 fmt_seconds(cells[peer.name, n], cells[peer.name, n].cpu),

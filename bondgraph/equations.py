@@ -387,14 +387,21 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
     resolution = resolve(assignments, owners, special)
     values = resolution.values
     for loop in resolution.loops:
-        warnings.append(f"algebraic loop through {', '.join(loop.elements)} solved symbolically")
+        kinds: dict[bool, list[str]] = {True: [], False: []}
+        for element in loop.elements:
+            kinds[model.by_id[element].family is Family.RESISTOR].append(element)
+        warnings.append(
+            f"algebraic loop through {', '.join(kinds[True]) or 'the junction structure'}"
+            + (f" (junctions/two-ports {', '.join(kinds[False])})" if kinds[False] else "")
+            + " solved symbolically")
 
     def value_of(variable: sympy.Expr) -> sympy.Expr:
         return variable.xreplace({s: values[s] for s in variable.free_symbols if s in values})
 
     raw_rates = {s: value_of(rate_of[s]) for s in state_syms}
     solved = _solve_state_derivatives(raw_rates, rates, model)
-    final_rates = {s: raw_rates[s].xreplace(solved) if solved else raw_rates[s]
+    final_rates = {s: sympy.simplify(raw_rates[s].xreplace(solved))
+                   if raw_rates[s].free_symbols & set(solved) else raw_rates[s]
                    for s in state_syms}
 
     def final(expression: sympy.Expr) -> sympy.Expr:

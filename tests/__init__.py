@@ -1,0 +1,1 @@
+"""bgc test suite."""

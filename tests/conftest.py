@@ -1,0 +1,46 @@
+"""Shared helpers for the tests: paths and compiling zoo models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import sympy
+
+from bgc.bondgraph.causality import assign_causality
+from bgc.bondgraph.equations import Equations, state_equations
+from bgc.bondgraph.loader import load_model, load_model_text
+from bgc.bondgraph.plant import Plant, plant_form
+
+ROOT = Path(__file__).resolve().parent.parent
+MODELS = ROOT / "models"
+
+
+def compile_text(text: str) -> Plant:
+    """Load, assign causality, derive and split a model given as YAML text."""
+    model = load_model_text(text, "test.yaml")
+    return plant_form(state_equations(model, assign_causality(model)))
+
+
+def compile_zoo(name: str) -> Plant:
+    """The same for ``models/<name>.yaml``."""
+    model = load_model(MODELS / f"{name}.yaml")
+    return plant_form(state_equations(model, assign_causality(model)))
+
+
+def same(a: sympy.Expr, b: sympy.Expr) -> bool:
+    """Symbolic equality: ``simplify(a - b) == 0``."""
+    return sympy.simplify(sympy.sympify(a) - sympy.sympify(b)) == 0
+
+
+def symbols_of(equations: Equations) -> dict[str, sympy.Symbol]:
+    """Every model name and state as the symbol bgc uses (real=True)."""
+    names = dict(equations.model.symbols)
+    names.update({s.name: s for s in equations.state_symbols})
+    names.update({d.symbol.name: d.symbol for d in equations.input_derivatives})
+    return names
+
+
+@pytest.fixture(scope="session")
+def manipulator() -> Plant:
+    return compile_zoo("single_link_manipulator")

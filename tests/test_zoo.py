@@ -1,0 +1,114 @@
+"""Each zoo model's equations against equations derived by hand.
+
+The references below are written from the physics of each system (Newton,
+Kirchhoff), not from bgc's output; comparison is symbolic.
+"""
+
+from __future__ import annotations
+
+import sympy
+
+from .conftest import compile_zoo, same, symbols_of
+
+
+def check_rates(plant, expected: dict[str, str]) -> None:
+    eqs = plant.equations
+    names = symbols_of(eqs)
+    assert [s.name for s in eqs.states] == list(expected)
+    for state, reference in expected.items():
+        got = eqs.rates[names[state]]
+        assert same(got, sympy.sympify(reference, locals=names)), (state, got, reference)
+
+
+def check_outputs(plant, expected: dict[str, str]) -> None:
+    eqs = plant.equations
+    names = symbols_of(eqs)
+    assert list(eqs.outputs) == list(expected)
+    for output, reference in expected.items():
+        assert same(eqs.outputs[output], sympy.sympify(reference, locals=names)), output
+
+
+def test_single_link_manipulator_is_the_paper_68_to_71(manipulator):
+    # Paper (68)-(71) with x1 = p_I_m = Jm*omega_m, x2 = q_C_s = theta_m - theta_l,
+    # x3 = p_I_l = Jl*omega_l, x4 = theta_l; ERRATA 1 and 2 (A(2,3) = -1/Jl, A(3,4) = 0).
+    check_rates(manipulator, {
+        "p_I_m": "-B/Jm*p_I_m - K*q_C_s + k_tau*u",
+        "q_C_s": "p_I_m/Jm - p_I_l/Jl",
+        "p_I_l": "K*q_C_s - m*g*h*sin(theta_l)",
+        "theta_l": "p_I_l/Jl",
+    })
+    check_outputs(manipulator, {"y1": "q_C_s + theta_l", "y2": "theta_l"})
+    eqs = manipulator.equations
+    assert [str(o.signal) for o in eqs.offsets] == ["theta_m"]
+    assert eqs.offsets[0].value == 0.0
+    assert same(eqs.signals["theta_m"], sympy.Symbol("q_C_s", real=True)
+                + sympy.Symbol("theta_l", real=True))
+
+
+def test_manipulator_as_printed_has_three_states_and_dependent_motor_inertia():
+    # ERRATA 7: Se:V -> GY:k_tau imposes omega_m = V/k_tau; I:Jm is dependent.
+    plant = compile_zoo("single_link_manipulator_voltage")
+    check_rates(plant, {
+        "q_C_s": "V/k_tau - p_I_l/Jl",
+        "p_I_l": "K*q_C_s - m*g*h*sin(theta_l)",
+        "theta_l": "p_I_l/Jl",
+    })
+    check_outputs(plant, {"y1": "q_C_s + theta_l", "y2": "theta_l"})
+    eqs = plant.equations
+    assert eqs.causality.storage["I_m"] == "derivative"
+    names = symbols_of(eqs)
+    assert same(eqs.dependent["I_m"], sympy.sympify("Jm*V/k_tau", locals=names))
+    assert any("I_m" in w and "derivative" in w for w in eqs.warnings)
+
+
+def test_series_rlc():
+    # L di/dt = V - R i - v_C, C dv_C/dt = i; p = L i, q = C v_C.
+    plant = compile_zoo("series_rlc")
+    check_rates(plant, {"p_l1": "V - R*p_l1/L - q_c1/C", "q_c1": "p_l1/L"})
+    check_outputs(plant, {"ammeter": "p_l1/L", "voltmeter": "q_c1/C"})
+
+
+def test_dc_motor_with_rigid_gearbox():
+    # Electrical: L_a di/dt = V - R_a i - k_m w.  Rigid gear w_L = n w: the reflected
+    # load adds n^2 J_L to the rotor inertia and n^2 b_L to its friction:
+    # (J_m + n^2 J_L) dw/dt = k_m i - (b_m + n^2 b_L) w, with p_Jm = J_m w.
+    plant = compile_zoo("dc_motor_gearbox")
+    check_rates(plant, {
+        "p_La": "V - R_a*p_La/L_a - k_m*p_Jm/J_m",
+        "p_Jm": "J_m*(k_m*p_La/L_a - (b_m + n**2*b_L)*p_Jm/J_m)/(J_m + n**2*J_L)",
+        "theta_L": "n*p_Jm/J_m",
+    })
+    check_outputs(plant, {"current": "p_La/L_a", "speed": "n*p_Jm/J_m", "angle": "theta_L"})
+    eqs = plant.equations
+    assert eqs.causality.storage == {"La": "integral", "Jm": "integral", "JL": "derivative"}
+    assert any("JL" in w for w in eqs.warnings)
+
+
+def test_resistive_ladder_algebraic_loop():
+    # Node a: (V - u_a)/R1 = u_a/R2 + (u_a - u_c)/R3, u_c = q/C; dq/dt = (u_a - u_c)/R3.
+    plant = compile_zoo("resistive_ladder")
+    names = symbols_of(plant.equations)
+    V, R1, R2, R3, C, q = (names[k] for k in ("V", "R1", "R2", "R3", "C", "q_cap"))
+    u_c = q / C
+    u_a = (V / R1 + u_c / R3) / (1 / R1 + 1 / R2 + 1 / R3)
+    eqs = plant.equations
+    assert same(eqs.rates[q], (u_a - u_c) / R3)
+    assert same(eqs.outputs["v_a"], u_a)
+    assert same(eqs.outputs["i_in"], (V - u_a) / R1)
+    assert len(eqs.loops) == 1
+    assert {"r1", "r2", "r3"} <= set(eqs.loops[0].elements)
+    assert any("algebraic loop" in w and "r1" in w for w in eqs.warnings)
+
+
+def test_chain_of_five_cells():
+    # Mass k: m v_k' = k_s (x_{k-1} - x_k) - b v_k (+ F for the first); spring k: x_k' =
+    # v_k - v_{k+1}, the last spring tied to a wall.
+    plant = compile_zoo("chain_5")
+    expected = {}
+    for k in range(1, 6):
+        force = "F" if k == 1 else f"k_s*q_C_{k - 1}"
+        expected[f"p_I_{k}"] = f"{force} - k_s*q_C_{k} - b*p_I_{k}/m"
+        expected[f"q_C_{k}"] = f"p_I_{k}/m" + (f" - p_I_{k + 1}/m" if k < 5 else "")
+    check_rates(plant, dict(sorted(expected.items(), key=lambda kv: (
+        int(kv[0].rsplit("_", 1)[1]), kv[0][0] == "q"))))
+    check_outputs(plant, {f"v{k}": f"p_I_{k}/m" for k in range(1, 6)})
