@@ -87,10 +87,8 @@ class _Scap:
             return
         if current is not None:
             first = self.origin[bond.index]
-            raise _Conflict(
-                f"causal conflict on bond {bond.index} '{bond}': '{first}' makes "
-                f"'{current}' receive its effort, '{origin}' makes '{effort_to}' receive it",
-                (first, origin), bond.line)
+            raise _Conflict(self.describe_bond(bond, first, current, origin, effort_to),
+                            (first, origin), bond.line)
         self.effort_to[bond.index] = effort_to
         self.origin[bond.index] = origin
         self.trail.append(bond.index)
@@ -146,6 +144,21 @@ class _Scap:
             position, bond = unknown[0]
             effort_in = rule.literal(position)
             self.set(bond, element.id if effort_in else bond.other(element.id), origin, worklist)
+
+    def describe_bond(self, bond: Bond, first: str, current: str, second: str,
+                      wanted: str) -> str:
+        by_id = self.model.by_id
+        junctions = [by_id[e] for e in (bond.head, bond.tail)
+                     if by_id[e].family is Family.JUNCTION]
+        if junctions:
+            junction = junctions[0]
+            what = "effort" if junction.type.name == "0" else "flow"
+            return (f"causal conflict between '{first}' and '{second}' at "
+                    f"{junction.type.name}-junction '{junction.id}' (bond {bond.index} "
+                    f"'{bond}'): both determine its {what}")
+        return (f"causal conflict between '{first}' and '{second}' on bond {bond.index} "
+                f"'{bond}': '{first}' needs '{current}' to receive the effort, '{second}' "
+                f"needs '{wanted}' to")
 
     def culprits(self, element: Element, true: list[Bond]) -> tuple[str, ...]:
         bonds = true if true else list(self.ports[element.id])
@@ -280,10 +293,13 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
             if isinstance(rule, Storage):
                 mode = INTEGRAL if effort_in == rule.integral_effort_in else DERIVATIVE
                 storage_causality[element.id] = mode
-                if mode != storage and scap.origin[bond.index] != element.id:
+                if mode != storage:
+                    origin = scap.origin[bond.index]
+                    cause = (f"by '{origin}'" if origin != element.id
+                             else f"({storage} causality leads to a causal conflict)")
                     warnings.append(
                         f"{element.type.name} '{element.id}' is forced into {mode} causality "
-                        f"by '{scap.origin[bond.index]}'"
+                        f"{cause}"
                         + (": it is dependent storage and is eliminated (not a state)"
                            if mode == DERIVATIVE else ""))
             else:

@@ -113,8 +113,11 @@ class _Translator:
                               f"found {_describe(node)}")
 
     def _call(self, node: ast.Call, depth: int) -> sympy.Expr:
-        if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
-            name = node.func.id if isinstance(node.func, ast.Name) else _describe(node.func)
+        if not isinstance(node.func, ast.Name):
+            raise ExpressionError(f"expected a call of a known function, found a call of "
+                                  f"{_describe(node.func)}")
+        if node.func.id not in FUNCTIONS:
+            name = node.func.id
             raise ExpressionError(
                 f"unknown function '{name}'{did_you_mean(name, FUNCTIONS)}; "
                 f"known: {', '.join(sorted(FUNCTIONS))}"

@@ -131,6 +131,10 @@ def load_model_text(text: str, file: str = "<string>") -> Model:
 class _Validator:
     file: str
     out: _Collector
+    #: Names declared with an invalid value: known to expressions, not to the model.
+    declared: list[str] = field(default_factory=list)
+    #: Elements with a bond to an element of unknown type (their ports are not checked).
+    incomplete: set[str] = field(default_factory=set)
 
     def run(self, doc: Any) -> Model:
         out = self.out
@@ -240,6 +244,7 @@ class _Validator:
             number = _number(value)
             if number is None:
                 self.out.add(line, where, f"expected a finite number, found {_describe(value)}")
+                self.declared.append(str(name))
                 continue
             parameters.append(Parameter(str(name), number,
                                         str(unit) if isinstance(unit, str) else None,
@@ -318,7 +323,7 @@ class _Validator:
                                  f"name '{name}' is both a {owners[name]} and a {kind}")
                 else:
                     owners[name] = kind
-        symbols = {name: sympy.Symbol(name, real=True) for name in owners}
+        symbols = {name: sympy.Symbol(name, real=True) for name in (*owners, *self.declared)}
         symbols["t"] = TIME
         return symbols
 
@@ -376,11 +381,11 @@ class _Validator:
         if etype.law_form:
             law = self.law(etype, spec, attrs, symbols, where, line)
             if law is None:
-                return None
+                return Element(key, etype, written, attrs, line)
             attrs = {"law": law}
         if etype.family is Family.SOURCE:
             attrs.setdefault("known", True)
-        return Element(key, etype, written, attrs, line) if ok else None
+        return Element(key, etype, written, attrs, line)
 
     def law(self, etype: Any, spec: LocatedMap, attrs: dict[str, object],
             symbols: Mapping[str, sympy.Symbol], where: str, line: int | None) -> Law | None:
@@ -438,7 +443,8 @@ class _Validator:
                 self.out.add(line, where, f"bond '{text}' connects '{tail}' to itself")
                 continue
             if tail not in by_id or head not in by_id:
-                continue  # the element itself is invalid and already reported
+                self.incomplete |= {tail, head}
+                continue  # an element of unknown type, already reported
             power = not (by_id[head].family is Family.DETECTOR
                          or by_id[tail].family is Family.DETECTOR)
             bonds.append(Bond(i + 1, tail, head, power, line))
@@ -471,6 +477,8 @@ class _Validator:
             out_of[b.tail].append(b)
         for e in elements:
             where, line = f"elements.{e.id}", _line(node, e.id)
+            if e.id in self.incomplete:
+                continue
             if e.family is Family.DETECTOR:
                 self.check_detector(e, into[e.id], out_of[e.id], by_id, where, line)
                 continue
@@ -481,12 +489,12 @@ class _Validator:
                 (len(power_out), e.type.ports.out_of, "out of"),
             ):
                 if count < low or (high is not None and count > high):
-                    expected = f"{low}" if low == high else (
+                    expected = f"exactly {low}" if low == high else (
                         f"at least {low}" if high is None else f"{low} to {high}")
                     self.out.add(line, where,
-                                 f"{e.type.name} needs {expected} power bond(s) {direction} it, "
-                                 f"found {count}" + _bond_list(power_in if direction == "into"
-                                                               else power_out))
+                                 f"a {e.type.name} takes {expected} power bond(s) {direction} "
+                                 f"it ({_DIRECTIONS[e.family]}), found {count}"
+                                 + _bond_list(power_in if direction == "into" else power_out))
             if e.family is Family.JUNCTION and len(power_in) + len(power_out) == 0:
                 self.out.add(line, where, "junction has no power bonds")
 
@@ -506,6 +514,15 @@ class _Validator:
                 self.out.add(into[0].line, where,
                              f"{e.type.name} must be bonded from a {junction_type}-junction, "
                              f"found {source.type.name} '{source.id}'")
+
+
+_DIRECTIONS = {
+    Family.SOURCE: "a source's bond points away from it: 'source -> junction'",
+    Family.STORAGE: "storage is bonded 'junction -> element'",
+    Family.RESISTOR: "a resistor is bonded 'junction -> element'",
+    Family.TWO_PORT: "port 1 is the bond into it, port 2 the bond out of it",
+    Family.JUNCTION: "",
+}
 
 
 def _bond_list(bonds: list[Bond]) -> str:

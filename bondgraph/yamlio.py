@@ -20,7 +20,8 @@ from .errors import ModelError, Problem
 #: Upper bound on the number of nodes built (aliases can multiply a small file).
 MAX_NODES = 2_000_000
 
-_CORE_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("null", "bool", "int", "float", "str")}
+_ALLOWED_TAGS = {f"tag:yaml.org,2002:{t}"
+                 for t in ("null", "bool", "int", "float", "str", "map", "seq")}
 
 
 class LocatedMap(dict):
@@ -56,42 +57,43 @@ class _Builder:
         self.count = 0
         self.problems: list[Problem] = []
 
-    def build(self, node: Node) -> Any:
+    def build(self, node: Node, path: str = "") -> Any:
         self.count += 1
         if self.count > MAX_NODES:
             raise ModelError([Problem(self.file, None, "yaml",
                                       f"more than {MAX_NODES} YAML nodes (alias expansion?)")])
         line = node.start_mark.line + 1
+        if node.tag not in _ALLOWED_TAGS:
+            self.problems.append(Problem(self.file, line, path or "yaml",
+                                         f"tag '{node.tag}' is not allowed in a model file"))
+            return None
         if isinstance(node, MappingNode):
             result = LocatedMap()
             result.line, result.key_lines = line, {}
             for key_node, value_node in node.value:
-                key = self.build(key_node)
+                key = self.build(key_node, path)
                 key_line = key_node.start_mark.line + 1
                 if not isinstance(key, str | int | float | bool) or key is None:
                     self.problems.append(Problem(self.file, key_line, "yaml",
                                                  "expected a plain key, found a complex key"))
                     continue
+                where = f"{path}.{key}" if path else str(key)
                 if key in result:
                     self.problems.append(Problem(
-                        self.file, key_line, str(key),
+                        self.file, key_line, where,
                         f"duplicate key '{key}' (first on line {result.key_lines[key]})"))
                     continue
-                result[key] = self.build(value_node)
+                result[key] = self.build(value_node, where)
                 result.key_lines[key] = key_line
             return result
         if isinstance(node, SequenceNode):
             items = LocatedList()
             items.line, items.item_lines = line, []
-            for item in node.value:
-                items.append(self.build(item))
+            for i, item in enumerate(node.value):
+                items.append(self.build(item, f"{path}[{i}]"))
                 items.item_lines.append(item.start_mark.line + 1)
             return items
         assert isinstance(node, ScalarNode)
-        if node.tag not in _CORE_TAGS:
-            self.problems.append(Problem(self.file, line, "yaml",
-                                         f"tag '{node.tag}' is not allowed in a model file"))
-            return None
         return self.yaml.constructor.construct_object(node, deep=True)
 
 
