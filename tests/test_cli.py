@@ -1,0 +1,148 @@
+"""The command line: exit codes, messages without tracebacks, atomic and deterministic output."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import sympy
+
+from bgc.cli import main
+from bgc.codegen.json_report import parse_back
+
+from .conftest import MODELS, same
+from .test_errors import GOOD, NONLINEAR_LOOP
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bgc.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=300)
+
+
+def test_compile_writes_json_report_and_timings(tmp_path: Path):
+    out = tmp_path / "out"
+    result = run("compile", str(MODELS / "single_link_manipulator.yaml"), "-o", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "4 states (p_I_m, q_C_s, p_I_l, theta_l)" in result.stdout
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["single_link_manipulator.json", "single_link_manipulator.md",
+                     "timings.json"]
+    document = json.loads((out / "single_link_manipulator.json").read_text())
+    assert document["format"] == "bgc-compiled/1"
+    assert document["states"] == ["p_I_m", "q_C_s", "p_I_l", "theta_l"]
+    assert document["outputs"] == ["y1", "y2"]
+    report = (out / "single_link_manipulator.md").read_text()
+    assert "## Causality" in report and "\\dot{p_{I\\_m}}" in report
+
+
+def test_default_outdir_is_build_name(tmp_path: Path):
+    model = tmp_path / "rc.yaml"
+    model.write_text(GOOD)
+    result = run("compile", str(model), "-q", cwd=tmp_path)
+    assert result.returncode == 0 and result.stdout == ""
+    assert (tmp_path / "build" / "rc" / "rc.json").exists()
+
+
+def test_output_is_byte_identical_across_runs(tmp_path: Path):
+    for name in ("single_link_manipulator", "dc_motor_gearbox", "resistive_ladder"):
+        first, second = tmp_path / f"{name}1", tmp_path / f"{name}2"
+        for out in (first, second):
+            assert main(["compile", str(MODELS / f"{name}.yaml"), "-o", str(out), "-q"]) == 0
+        for suffix in (".json", ".md"):
+            assert (first / f"{name}{suffix}").read_bytes() == \
+                (second / f"{name}{suffix}").read_bytes()
+
+
+def test_output_is_byte_identical_across_processes(tmp_path: Path):
+    # Separate interpreters have different hash seeds: output must not depend on them.
+    texts = []
+    for seed in ("1", "2"):
+        out = tmp_path / seed
+        subprocess.run([sys.executable, "-m", "bgc.cli", "compile",
+                        str(MODELS / "dc_motor_gearbox.yaml"), "-o", str(out), "-q"],
+                       check=True, env={"PYTHONHASHSEED": seed, "PATH": "/usr/bin:/bin"})
+        texts.append((out / "dc_motor_gearbox.json").read_bytes())
+    assert texts[0] == texts[1]
+
+
+def test_invalid_model_exits_2_without_traceback_and_writes_nothing(tmp_path: Path):
+    model = tmp_path / "bad.yaml"
+    model.write_text(GOOD.replace("type: R,", "type: Q,").replace("effort: V}", "effort: W}"))
+    out = tmp_path / "out"
+    result = run("compile", str(model), "-o", str(out))
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert "2 problems" in result.stderr and f"{model}:8: elements.r" in result.stderr
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [model]
+
+
+def test_check_reports_and_exits(tmp_path: Path):
+    model = tmp_path / "good.yaml"
+    model.write_text(GOOD)
+    result = run("check", str(model))
+    assert result.returncode == 0 and "valid" in result.stdout
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(GOOD.replace("- j -> c", "- j -> cc"))
+    result = run("check", str(bad))
+    assert result.returncode == 2 and "unknown element 'cc'" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_unsolvable_model_exits_3(tmp_path: Path):
+    model = tmp_path / "loop.yaml"
+    model.write_text(NONLINEAR_LOOP)
+    out = tmp_path / "out"
+    result = run("compile", str(model), "-o", str(out))
+    assert result.returncode == 3, result.stderr
+    assert "nonlinear" in result.stderr and "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_progress_on_stderr_for_a_slow_compile(tmp_path: Path):
+    model = tmp_path / "chain.yaml"
+    result = run("generate", "chain", "300")
+    model.write_text(result.stdout)
+    loud = run("compile", str(model), "-o", str(tmp_path / "a"))
+    assert loud.returncode == 0
+    assert "bgc: " in loud.stderr and "done" in loud.stderr
+    quiet = run("compile", str(model), "-o", str(tmp_path / "b"), "-q")
+    assert quiet.returncode == 0 and quiet.stderr == "" and quiet.stdout == ""
+
+
+def test_json_expressions_parse_back_with_the_symbol_table(tmp_path: Path):
+    assert main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o",
+                 str(tmp_path), "-q"]) == 0
+    document = json.loads((tmp_path / "single_link_manipulator.json").read_text())
+    symbols = document["symbols"]
+    assert symbols["K"] == "parameter" and symbols["theta_l"] == "state"
+    rate = parse_back(document["state_equations"]["p_I_l"], symbols)
+    K, q, m, g, h, theta = sympy.symbols("K q_C_s m g h theta_l", real=True)
+    assert same(rate, K * q - m * g * h * sympy.sin(theta))
+    for entry in document["plant"]["A"]["entries"]:
+        value = parse_back(entry["expr"], symbols).subs(
+            {sympy.Symbol(k, real=True): v for k, v in document["parameters"].items()})
+        assert abs(float(value) - entry["value"]) <= 1e-12 * max(1.0, abs(entry["value"]))
+
+
+def test_names_that_are_sympy_builtins_parse_back(tmp_path: Path):
+    text = GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, E: 3.0, I: 4.0, S: 5.0}")
+    text = text.replace("effort: V}", "effort: V*E*I*S}")
+    model = tmp_path / "builtin.yaml"
+    model.write_text(text)
+    assert main(["compile", str(model), "-o", str(tmp_path / "o"), "-q"]) == 0
+    document = json.loads((tmp_path / "o" / "rc.json").read_text())
+    rate = parse_back(document["state_equations"]["q_c"], document["symbols"])
+    assert {s.name for s in rate.free_symbols} >= {"E", "I", "S", "V"}
+    assert not rate.has(sympy.I) and not rate.has(sympy.E)
+
+
+def test_generate_chain_is_a_valid_model(tmp_path: Path):
+    result = run("generate", "chain", "4", "--velocity-sensors")
+    assert result.returncode == 0
+    model = tmp_path / "chain.yaml"
+    model.write_text(result.stdout)
+    assert main(["check", str(model)]) == 0
+    assert run("generate", "chain", "0").returncode == 2
