@@ -19,7 +19,9 @@ each I, ``q_k`` of each C).
   success only if it exits 0 *and* writes at least one file into ``OUTDIR``.
   Its CPU time is the ``RUSAGE_CHILDREN`` delta around the subprocess (whole
   process: interpreter start-up, imports, parsing, derivation, code
-  generation); its wall time is measured too.
+  generation); its wall time is measured too.  The second table also shows
+  ``total_s`` from the ``timings.json`` bgc writes (its own in-process timer,
+  start-up and imports excluded), or ``-`` if there is none.
 * **bondgraph** (PyPI ``bondgraph``) -- ``BondGraph.get_state_equations()``.
   Symbolic ``m``, ``b``, ``F`` and compliance ``1/k_s`` (a SymPy expression).
 * **BondGraphTools** (PyPI ``BondGraphTools``) -- ``model.constitutive_relations``
@@ -66,6 +68,26 @@ Usage
 
 Runs take several minutes on two cores (the slow peers dominate).  Delete
 ``benchmarks/.peers/<peer>`` to rebuild a venv from scratch.
+
+Measured
+--------
+Two cores, host Python 3.11.7; bondgraph 0.2.0 and BondGraphTools 0.4.6 on
+Python 3.11.7, pyBondGraph 0.4.1 on Python 3.13.0 (pyenv); SymPy 1.14.0 in
+every venv, no pins needed.  Whole-process CPU seconds:
+
+====  =====  =========  ==============  ===========
+N     bgc    bondgraph  BondGraphTools  pybondgraph
+====  =====  =========  ==============  ===========
+5     1.04   0.44       4.24            1.76
+20    1.23   1.28       27.2            7.56
+50    1.30   65.1       159.1           70.3
+====  =====  =========  ==============  ===========
+
+All three peers give the right equations for every N.  bgc's number is mostly
+interpreter start-up and imports (its own ``total_s`` is 0.29 s at N = 50),
+which is why bondgraph beats it at N = 5.  BondGraphTools at N = 50 uses about
+160 of its 200 s timeout, so on a slower machine that cell may read
+``timeout``.
 """
 
 from __future__ import annotations
@@ -367,7 +389,8 @@ class Cell:
     cpu : float or None
         Whole-process CPU seconds.
     derive : float or None
-        CPU seconds of the derivation alone (peers only).
+        Seconds of the work alone, start-up and imports excluded (peers: CPU
+        of building and deriving; bgc: its own ``total_s``).
     wall : float or None
         Wall-clock seconds (bgc only).
     note : str
@@ -524,7 +547,28 @@ def time_bgc(n: int, timeout: float, workdir: Path) -> Cell:
         return Cell(note=f"error: exit {outcome.returncode}: {last_line(outcome.stderr)}")
     if not outdir.is_dir() or not any(outdir.iterdir()):
         return Cell(note="error: exit 0 but no output written")
-    return Cell(cpu=outcome.cpu, wall=outcome.wall)
+    return Cell(cpu=outcome.cpu, wall=outcome.wall, derive=bgc_own_total(outdir))
+
+
+def bgc_own_total(outdir: Path) -> float | None:
+    """Read bgc's own in-process total time from ``OUTDIR/timings.json``.
+
+    Parameters
+    ----------
+    outdir : Path
+        bgc's output directory.
+
+    Returns
+    -------
+    float or None
+        ``total_s`` (load to generated code, start-up and imports excluded),
+        or ``None`` if bgc wrote no such file.
+    """
+    try:
+        total = json.loads((outdir / "timings.json").read_text())["total_s"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return float(total) if isinstance(total, int | float) else None
 
 
 def find_python(minimum: tuple[int, int]) -> Path | None:
@@ -730,9 +774,10 @@ def render(
                 fmt_ratio(cells[peer.name, n], bgc[n]),
             ]
         rows.append(row)
-    derive_header = ["N"] + [f"{peer.name} derive s" for peer in peers]
+    derive_header = ["N", "bgc own s"] + [f"{peer.name} derive s" for peer in peers]
     derive_rows = [
-        [str(n)] + [fmt_seconds(cells[p.name, n], cells[p.name, n].derive) for p in peers]
+        [str(n), "-" if bgc[n].derive is None else fmt_seconds(bgc[n], bgc[n].derive)]
+        + [fmt_seconds(cells[p.name, n], cells[p.name, n].derive) for p in peers]
         for n in sizes
     ]
     lines = [
@@ -742,7 +787,8 @@ def render(
         "",
         *markdown_table(header, rows),
         "",
-        "Peer CPU seconds of model building + derivation only (imports excluded):",
+        "In-process seconds, start-up and imports excluded (bgc: total_s of its "
+        "timings.json; peers: CPU of model building + derivation):",
         "",
         *markdown_table(derive_header, derive_rows),
         "",

@@ -232,8 +232,8 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
         try:
             scap.choose(element, bond, effort_in)
         except _Conflict as exc:
-            problems.append(Problem(model.file, exc.line or element.line, element.id,
-                                    exc.message))
+            problems.append(Problem(model.file, exc.line or element.line,
+                                    f"elements.{element.id}", exc.message))
 
     for index, effort_to in (fixed or {}).items():
         bond = next(b for b in model.bonds if b.index == index)
@@ -256,7 +256,7 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
             try:
                 scap.choose(element, bond, not first)
             except _Conflict:
-                problems.append(Problem(model.file, exc_first.line, element.id,
+                problems.append(Problem(model.file, exc_first.line, f"elements.{element.id}",
                                         exc_first.message))
 
     for element in model.elements:
@@ -278,7 +278,8 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
                 try:
                     scap.choose(prefer_head, bond, False)
                 except _Conflict as exc:
-                    problems.append(Problem(model.file, exc.line, bond.head, exc.message))
+                    problems.append(Problem(model.file, exc.line, f"bond {bond.index}",
+                                            exc.message))
     if problems:
         raise CausalityError(problems)
 

@@ -144,7 +144,7 @@ def _relations(model: Model, causality: CausalAssignment,
         except NotInvertibleError as exc:
             law = exc.law
             problems.append(Problem(
-                model.file, element.line, element.id,
+                model.file, element.line, f"elements.{element.id}",
                 f"its causality needs {law.input} from {law.output}, but the law "
                 f"{law.output} = {_law_text(law)} has no unique inverse; write the law the "
                 f"other way round"))

@@ -2,8 +2,8 @@
 
 A model file is untrusted input, so its expressions are never given to
 ``eval``, ``sympify`` or ``parse_expr``. They are parsed with :mod:`ast` and
-only a whitelist of nodes is translated to sympy: numbers, ``+ - * / **`` (and
-``^`` as a power), unary minus, calls of the functions in :data:`FUNCTIONS`,
+only a whitelist of nodes is translated to sympy: finite numbers, ``+ - * / **``,
+unary minus, calls of the functions in :data:`FUNCTIONS`,
 and names the caller declares. Anything else is an :class:`ExpressionError`.
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import keyword
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -55,7 +56,6 @@ _BINARY = {
     ast.Mult: lambda a, b: a * b,
     ast.Div: lambda a, b: a / b,
     ast.Pow: lambda a, b: a**b,
-    ast.BitXor: lambda a, b: a**b,
 }
 
 
@@ -71,7 +71,8 @@ def is_identifier(name: object) -> bool:
     >>> is_identifier("theta_l"), is_identifier("lambda"), is_identifier("2x")
     (True, False, False)
     """
-    return isinstance(name, str) and name.isidentifier() and not keyword.iskeyword(name)
+    return (isinstance(name, str) and name.isascii() and name.isidentifier()
+            and not keyword.iskeyword(name))
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,8 @@ class _Translator:
             value = node.value
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ExpressionError(f"expected a number, found {value!r}")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ExpressionError(f"expected a finite number, found {value!r}")
             return sympy.Integer(value) if isinstance(value, int) else sympy.Float(repr(value))
         if isinstance(node, ast.Name):
             if node.id in self.names:
@@ -99,9 +102,12 @@ class _Translator:
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
             operand = self(node.operand, depth + 1)
             return -operand if isinstance(node.op, ast.USub) else operand
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitXor):
+            raise ExpressionError("'^' is not a power here (Python reads it as xor, with a "
+                                  "lower precedence than +); write x**2")
         if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
             left, right = self(node.left, depth + 1), self(node.right, depth + 1)
-            if isinstance(node.op, ast.Pow | ast.BitXor) and right.is_number:
+            if isinstance(node.op, ast.Pow) and right.is_number:
                 if abs(float(right)) > MAX_EXPONENT:
                     raise ExpressionError(f"exponent {right} is larger than {MAX_EXPONENT}")
             if isinstance(node.op, ast.Div) and right == 0:
@@ -182,6 +188,8 @@ def parse_expression(text: object, names: Mapping[str, sympy.Symbol]) -> sympy.E
     if isinstance(text, bool):
         raise ExpressionError(f"expected an expression, found the boolean {text}")
     if isinstance(text, int | float):
+        if isinstance(text, float) and not math.isfinite(text):
+            raise ExpressionError(f"expected a finite number, found {text!r}")
         return sympy.Integer(text) if isinstance(text, int) else sympy.Float(repr(text))
     if not isinstance(text, str):
         raise ExpressionError(f"expected an expression, found {type(text).__name__}")
@@ -236,7 +244,7 @@ def parse_law(
     if left not in allowed:
         raise ExpressionError(f"expected a law of the form {forms}, found {text!r}")
     variable_name = allowed[left]
-    clash = set(allowed) & set(names)
+    clash = (set(allowed) | set(allowed.values())) & set(names)
     if clash:
         raise ExpressionError(
             f"the law's variables {sorted(allowed)} clash with model names {sorted(clash)}"

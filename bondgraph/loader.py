@@ -295,7 +295,9 @@ class _Validator:
         """Signal name -> detector id, for detectors that name their signal."""
         signals: dict[str, str] = {}
         for key, spec in nodes.items():
-            if "signal" not in spec:
+            written = spec.get("type")
+            if "signal" not in spec or TYPE_NAMES.get(written) is None or \
+                    TYPE_NAMES[written].family is not Family.DETECTOR:
                 continue
             signal = spec["signal"]
             where = f"elements.{key}"
@@ -385,6 +387,9 @@ class _Validator:
             attrs = {"law": law}
         if etype.family is Family.SOURCE:
             attrs.setdefault("known", True)
+        modulus = attrs.get("modulus")
+        if isinstance(modulus, sympy.Expr) and modulus.is_zero:
+            self.out.add(_line(spec, "modulus"), where, "modulus must not be zero")
         return Element(key, etype, written, attrs, line)
 
     def law(self, etype: Any, spec: LocatedMap, attrs: dict[str, object],
@@ -427,7 +432,7 @@ class _Validator:
             return []
         bonds = []
         for i, text in enumerate(node):
-            where, line = f"bonds[{i}]", _line(node, i)
+            where, line = f"bond {i + 1}", _line(node, i)
             parts = text.split("->") if isinstance(text, str) else []
             if len(parts) != 2 or not all(p.strip() for p in parts):
                 self.out.add(line, where, f"expected 'tail -> head', found {_describe(text)}")
@@ -453,6 +458,15 @@ class _Validator:
     def check_generated_names(self, node: Any, elements: list[Element],
                               symbols: Mapping[str, sympy.Symbol]) -> None:
         taken: dict[str, str] = {name: "a model name" for name in symbols}
+        for e in elements:
+            if e.family is Family.DETECTOR and "signal" not in e.attrs and \
+                    e.attrs.get("measures") in ("displacement", "momentum"):
+                unnamed = f"{e.id}_signal"
+                if unnamed in taken:
+                    self.out.add(_line(node, e.id), f"elements.{e.id}",
+                                 f"its unnamed signal '{unnamed}' clashes with {taken[unnamed]}; "
+                                 f"give the detector a 'signal' name")
+                taken[unnamed] = f"the signal of '{e.id}'"
         for e in elements:
             if e.family is Family.DETECTOR:
                 if e.id in taken:

@@ -55,7 +55,7 @@ def test_unknown_element_type_with_suggestion():
 
 def test_bond_to_unknown_element():
     p = one(GOOD.replace("  - j -> c\n", "  - j -> c\n  - j -> cap\n"))
-    assert p.line == 14 and p.where == "bonds[3]"
+    assert p.line == 14 and p.where == "bond 4"
     assert "unknown element 'cap'" in p.message
 
 
@@ -252,4 +252,30 @@ def test_law_that_cannot_be_inverted():
     with pytest.raises(ModelError) as info:
         state_equations(model, assign_causality(model))
     (p,) = info.value.problems
-    assert p.where == "r" and "no unique inverse" in p.message
+    assert p.where == "elements.r" and "no unique inverse" in p.message
+
+
+def test_caret_is_refused_with_a_hint():
+    p = one(GOOD.replace("resistance: R}", "resistance: \"R^2 + 1\"}"))
+    assert "write x**2" in p.message
+
+
+def test_law_variable_clashing_with_a_model_name():
+    p = one(GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, q: 1.0}")
+            .replace("capacitance: C}", "law: \"e = q/C\"}"))
+    assert p.where == "elements.c" and "clash with model names ['q']" in p.message
+
+
+def test_zero_modulus_and_non_finite_constants():
+    text = GOOD.replace("  j:   {type: \"1\"}", "  j:   {type: \"1\"}\n  tf: {type: TF, modulus: 0}\n"
+                        "  k: {type: \"1\"}")
+    text = text.replace("  - j -> c\n", "  - j -> tf\n  - tf -> k\n  - k -> c\n")
+    p = one(text)
+    assert p.where == "elements.tf" and "modulus must not be zero" in p.message
+    p = one(GOOD.replace("resistance: R}", "resistance: 1e999}"))
+    assert "finite" in p.message
+
+
+def test_non_ascii_names_are_refused():
+    p = one(GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, Rä: 1.0}"))
+    assert p.where == "parameters.Rä"

@@ -1,0 +1,420 @@
+"""The JSON Schema of the model format (bondgraph/schema/model.schema.json).
+
+The schema must accept every model in models/, be a valid draft 2020-12 schema, reject
+structurally wrong documents, and stay in step with the loader: the fields each element
+type allows, the detector choices and the reserved names are compared with the code.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import json
+import keyword
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pytest
+from bgc.bondgraph import expr, loader
+from bgc.bondgraph.elements import TYPE_NAMES
+from bgc.bondgraph.errors import ModelError
+from bgc.bondgraph.generators import chain_model_text
+from bgc.bondgraph.yamlio import read_yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+SCHEMA_FILE = ROOT / "bondgraph" / "schema" / "model.schema.json"
+MODEL_FILES = sorted((ROOT / "models").glob("*.yaml"))
+
+
+def _packaged_schema_text() -> str:
+    resource = importlib.resources.files("bgc.bondgraph") / "schema" / "model.schema.json"
+    return resource.read_text(encoding="utf-8")
+
+
+SCHEMA: dict[str, Any] = json.loads(_packaged_schema_text())
+VALIDATOR = jsonschema.Draft202012Validator(SCHEMA)
+
+
+def _resolve(node: dict[str, Any]) -> dict[str, Any]:
+    """Follow a local ``$ref`` ("#/$defs/...") to the subschema it names."""
+    while "$ref" in node:
+        ref = node["$ref"]
+        assert ref.startswith("#/"), ref
+        target: Any = SCHEMA
+        for part in ref[2:].split("/"):
+            target = target[part]
+        node = target
+    return node
+
+
+def _type_branches() -> dict[object, dict[str, Any]]:
+    """Type name as written (str, or int for junctions) -> the subschema applied to it.
+
+    Read from the ``allOf`` of ``$defs/element``: each branch is
+    ``if: {properties: {type: {enum: [...]}}} then: {$ref: ...}``.
+    """
+    branches: dict[object, dict[str, Any]] = {}
+    for branch in SCHEMA["$defs"]["element"]["allOf"]:
+        names = branch["if"]["properties"]["type"]["enum"]
+        assert "type" in branch["if"]["required"], "the 'if' must require 'type'"
+        target = _resolve(branch["then"])
+        for name in names:
+            assert name not in branches, f"type {name!r} has two branches"
+            branches[name] = target
+    return branches
+
+
+def _errors(document: Any) -> list[str]:
+    return [e.message for e in VALIDATOR.iter_errors(document)]
+
+
+def _loads(text: str) -> bool:
+    try:
+        loader.load_model_text(text)
+    except ModelError:
+        return False
+    return True
+
+
+RC = """\
+bgc: 1
+name: rc
+parameters: {R: 1.0, C: {value: 2.0, unit: F, description: capacitance}}
+inputs: [V]
+elements:
+  src: {type: Se, effort: V}
+  j: {type: "1"}
+  r: {type: R, resistance: R}
+  c: {type: C, capacitance: C}
+  i: {type: Df, measures: flow, signal: current}
+bonds: [src -> j, j -> r, j -> c, j -> i]
+"""
+
+
+def _rc() -> dict[str, Any]:
+    return json.loads(json.dumps(read_yaml(RC, "rc.yaml")))
+
+
+# --- the schema file ------------------------------------------------------------------
+
+
+def test_schema_is_valid_draft_2020_12():
+    jsonschema.Draft202012Validator.check_schema(SCHEMA)
+    assert SCHEMA["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    assert SCHEMA["$id"] == "https://bgc.invalid/schema/model-1.json"
+    assert SCHEMA["title"]
+    assert "bgc check" in SCHEMA["description"]
+
+
+def test_schema_is_packaged_as_resource():
+    resource = importlib.resources.files("bgc.bondgraph") / "schema" / "model.schema.json"
+    assert resource.is_file()
+    assert _packaged_schema_text() == SCHEMA_FILE.read_text(encoding="utf-8")
+
+
+def test_every_property_has_a_description():
+    missing = []
+
+    def walk(node: Any, path: str) -> None:
+        if isinstance(node, dict):
+            for name, sub in node.get("properties", {}).items():
+                if not (isinstance(sub, dict) and sub.get("description")):
+                    missing.append(f"{path}/properties/{name}")
+            for key, value in node.items():
+                if key != "if":  # a condition selects a branch; it defines no property
+                    walk(value, f"{path}/{key}")
+        elif isinstance(node, list):
+            for i, value in enumerate(node):
+                walk(value, f"{path}/{i}")
+
+    walk(SCHEMA, "#")
+    assert not missing
+
+
+def test_top_level_sections_match_loader():
+    properties = set(SCHEMA["properties"])
+    assert properties == {*loader.TOP_LEVEL_KEYS, *loader.RESERVED_SECTIONS}
+    assert SCHEMA["additionalProperties"] is False
+    assert set(SCHEMA["required"]) == {"bgc", "name", "elements", "bonds"}
+    assert SCHEMA["properties"]["bgc"]["const"] == loader.FORMAT_VERSION
+    parameter = SCHEMA["$defs"]["parameter"]
+    assert set(parameter["properties"]) == set(loader.PARAMETER_KEYS)
+
+
+def test_reserved_words_match_code():
+    assert set(SCHEMA["$defs"]["identifier"]["not"]["enum"]) == set(keyword.kwlist)
+    assert set(SCHEMA["$defs"]["symbolName"]["not"]["enum"]) == set(expr.RESERVED_NAMES)
+    assert SCHEMA["$defs"]["expression"]["maxLength"] == expr.MAX_LENGTH
+
+
+# --- (a) every model in the zoo is valid ---------------------------------------------
+
+
+@pytest.mark.parametrize("path", MODEL_FILES, ids=[p.name for p in MODEL_FILES])
+def test_zoo_model_validates(path: Path):
+    document = read_yaml(path.read_text(encoding="utf-8"), str(path))
+    assert _errors(document) == []
+
+
+def test_zoo_is_not_empty():
+    assert any(p.name == "single_link_manipulator.yaml" for p in MODEL_FILES)
+
+
+@pytest.mark.parametrize("sensors", [False, True])
+def test_generated_chain_validates(sensors: bool):
+    document = read_yaml(chain_model_text(3, velocity_sensors=sensors), "chain.yaml")
+    assert _errors(document) == []
+
+
+# --- (c) invalid documents are rejected ------------------------------------------------
+
+
+def _unknown_section(d):
+    d["foo"] = 1
+
+
+def _resistance_and_law(d):
+    d["elements"]["r"] = {"type": "R", "resistance": "R", "law": "e = R*f"}
+
+
+def _df_measures_effort(d):
+    d["elements"]["i"] = {"type": "Df", "measures": "effort"}
+
+
+def _parameter_extra_key(d):
+    d["parameters"]["C"] = {"value": 2.0, "units": "F"}
+
+
+def _bond_without_arrow(d):
+    d["bonds"][0] = "src j"
+
+
+def _missing_bonds(d):
+    del d["bonds"]
+
+
+def _wrong_version(d):
+    d["bgc"] = 2
+
+
+def _boolean_version(d):
+    d["bgc"] = True
+
+
+def _name_not_identifier(d):
+    d["name"] = "rc circuit"
+
+
+def _name_keyword(d):
+    d["name"] = "lambda"
+
+
+def _parameter_not_number(d):
+    d["parameters"]["R"] = "one"
+
+
+def _parameter_without_value(d):
+    d["parameters"]["C"] = {"unit": "F"}
+
+
+def _parameter_reserved_name(d):
+    d["parameters"]["pi"] = 3.0
+
+
+def _input_reserved_name(d):
+    d["inputs"] = ["t"]
+
+
+def _duplicate_input(d):
+    d["inputs"] = ["V", "V"]
+
+
+def _unknown_type(d):
+    d["elements"]["r"] = {"type": "Q", "resistance": "R"}
+
+
+def _field_of_other_type(d):
+    d["elements"]["src"] = {"type": "Se", "flow": "V"}
+
+
+def _junction_with_field(d):
+    d["elements"]["j"] = {"type": "1", "modulus": 2}
+
+
+def _r_without_coefficient(d):
+    d["elements"]["r"] = {"type": "R"}
+
+
+def _tf_without_modulus(d):
+    d["elements"]["tf"] = {"type": "TF"}
+
+
+def _missing_type(d):
+    d["elements"]["r"] = {"resistance": "R"}
+
+
+def _boolean_expression(d):
+    d["elements"]["src"] = {"type": "Se", "effort": True}
+
+
+def _empty_expression(d):
+    d["elements"]["src"] = {"type": "Se", "effort": "  "}
+
+
+def _c_law_wrong_form(d):
+    d["elements"]["c"] = {"type": "C", "law": "f = q/C"}
+
+
+def _law_not_string(d):
+    d["elements"]["r"] = {"type": "R", "law": 3}
+
+
+def _known_not_boolean(d):
+    d["elements"]["src"] = {"type": "Se", "effort": "V", "known": "no"}
+
+
+def _signal_not_identifier(d):
+    d["elements"]["i"] = {"type": "Df", "measures": "flow", "signal": "2x"}
+
+
+def _element_id_not_identifier(d):
+    d["elements"]["my-resistor"] = {"type": "R", "resistance": "R"}
+
+
+def _two_arrows(d):
+    d["bonds"][0] = "src -> j -> r"
+
+
+INVALID = {
+    "unknown top-level key": _unknown_section,
+    "R with resistance and law": _resistance_and_law,
+    "Df measures effort": _df_measures_effort,
+    "parameter with extra key": _parameter_extra_key,
+    "bond without arrow": _bond_without_arrow,
+    "missing bonds": _missing_bonds,
+    "wrong version": _wrong_version,
+    "boolean version": _boolean_version,
+    "name not an identifier": _name_not_identifier,
+    "name is a keyword": _name_keyword,
+    "parameter not a number": _parameter_not_number,
+    "parameter without value": _parameter_without_value,
+    "parameter with reserved name": _parameter_reserved_name,
+    "input with reserved name": _input_reserved_name,
+    "duplicate input": _duplicate_input,
+    "unknown element type": _unknown_type,
+    "field of another type": _field_of_other_type,
+    "junction with a field": _junction_with_field,
+    "R without resistance or law": _r_without_coefficient,
+    "TF without modulus": _tf_without_modulus,
+    "element without type": _missing_type,
+    "boolean expression": _boolean_expression,
+    "blank expression": _empty_expression,
+    "C law of the wrong form": _c_law_wrong_form,
+    "law not a string": _law_not_string,
+    "known not a boolean": _known_not_boolean,
+    "signal not an identifier": _signal_not_identifier,
+    "element id not an identifier": _element_id_not_identifier,
+    "bond with two arrows": _two_arrows,
+}
+
+
+def test_base_document_is_valid():
+    assert _errors(_rc()) == []
+    assert _loads(RC)
+
+
+@pytest.mark.parametrize("change", INVALID.values(), ids=list(INVALID))
+def test_invalid_document_is_rejected(change):
+    document = _rc()
+    change(document)
+    assert _errors(document), "the schema accepted an invalid document"
+
+
+@pytest.mark.parametrize("change", INVALID.values(), ids=list(INVALID))
+def test_loader_rejects_it_too(change):
+    document = _rc()
+    change(document)
+    assert not _loads(json.dumps(document)), "the loader accepted what the schema rejects"
+
+
+VALID = {
+    "integer junction types": "  j: {type: 1}\n",
+    "MSe alias with a signal": "  src: {type: MSe, effort: 2*current + sin(t)}\n",
+    "numeric expression": "  r: {type: R, resistance: 4.7}\n",
+    "R law f = g(e)": '  r: {type: R, law: "f = e/R + e**3"}\n',
+    "C law": '  c: {type: C, law: "e = q/C + q**3"}\n',
+    "source known false": "  src: {type: Se, effort: V, known: false}\n",
+}
+
+
+@pytest.mark.parametrize("line", VALID.values(), ids=list(VALID))
+def test_valid_variants_are_accepted_by_both(line: str):
+    element_id = line.split(":")[0].strip()
+    lines = [x for x in RC.splitlines(keepends=True) if not x.startswith(f"  {element_id}:")]
+    at = lines.index("elements:\n") + 1
+    text = "".join([*lines[:at], line, *lines[at:]])
+    assert _errors(read_yaml(text, "rc.yaml")) == []
+    assert _loads(text)
+
+
+def test_empty_sections_and_reserved_sections():
+    document = _rc()
+    document["parameters"] = None
+    document["inputs"] = None
+    document["elements"]["src"]["effort"] = 1
+    document["elements"]["r"]["resistance"] = 2
+    document["elements"]["c"]["capacitance"] = 3
+    for section in loader.RESERVED_SECTIONS:
+        document[section] = {"anything": [1, 2, 3]}
+    assert _errors(document) == []
+    assert _loads(json.dumps(document))
+
+
+# --- (d) the schema allows exactly each type's fields ----------------------------------
+
+
+def test_schema_covers_every_type_name():
+    branches = _type_branches()
+    written = {name for name in branches if isinstance(name, str)}
+    assert written == set(TYPE_NAMES)
+    assert {name for name in branches if not isinstance(name, str)} == {0, 1}
+    assert branches[0] is branches["0"] and branches[1] is branches["1"]
+    enum = SCHEMA["$defs"]["elementTypeName"]["enum"]
+    assert sorted(map(str, enum)) == sorted([*TYPE_NAMES, "0", "1"])
+
+
+@pytest.mark.parametrize("name", list(TYPE_NAMES))
+def test_schema_fields_match_element_type(name: str):
+    etype = TYPE_NAMES[name]
+    target = _type_branches()[name]
+    assert target["additionalProperties"] is False
+    assert set(target["properties"]) == {*etype.fields, "type"}
+    required = {k for k, spec in etype.fields.items() if spec.required}
+    assert set(target.get("required", [])) == {"type", *required}
+    for field_name, spec in etype.fields.items():
+        if spec.kind == "choice":
+            assert set(target["properties"][field_name]["enum"]) == set(spec.choices)
+    if etype.law_form:
+        coefficient = next(k for k in etype.fields if k != "law")
+        alternatives = [set(alt["required"]) for alt in target["oneOf"]]
+        assert sorted(alternatives, key=sorted) == sorted([{coefficient}, {"law"}], key=sorted)
+
+
+# --- docs/model-format.md --------------------------------------------------------------
+
+
+def _documented_models() -> list[str]:
+    text = (ROOT / "docs" / "model-format.md").read_text(encoding="utf-8")
+    blocks = text.split("```yaml\n")[1:]
+    return [b.split("```")[0] for b in blocks if b.startswith("bgc:")]
+
+
+def test_documented_example_is_the_zoo_file_and_valid():
+    documented = _documented_models()
+    assert documented, "docs/model-format.md has no complete example"
+    zoo = ROOT / "models" / "single_link_manipulator.yaml"
+    example = read_yaml(documented[0], "model-format.md")
+    assert example == read_yaml(zoo.read_text(encoding="utf-8"), str(zoo))
+    for text in documented:
+        assert _errors(read_yaml(text, "model-format.md")) == []
+        assert _loads(text)
