@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import sympy
 
-from .causality import DERIVATIVE, CausalAssignment
+from .causality import CausalAssignment
 from .elements import Assign, AssignRate, Family, NotInvertibleError, Port, Rate, Relation
 from .errors import ModelError, NoSolutionError, Problem
 from .model import TIME, Element, Model
@@ -287,9 +287,9 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
     for detector in model.detectors:
         (bond,) = model.bonds_of[detector.id]
         junction_of[detector.id] = _common_variable(model, causality, bond.other(detector.id))
-        if detector.attrs["measures"] in ("displacement", "momentum"):
+        if detector.measures in ("displacement", "momentum"):
             integrating.append(detector)
-    integrating.sort(key=lambda d: (d.attrs.get("signal") not in used_signals, order[d.id]))
+    integrating.sort(key=lambda d: (d.signal not in used_signals, order[d.id]))
 
     structure = [r for r in relations
                  if integrating and isinstance(r, Assign) and model.by_id[r.element].family
@@ -307,7 +307,7 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
     offsets: list[Offset] = []
     parameter_by_name = {p.name: p for p in model.parameters}
     for detector in integrating:
-        name = detector.attrs.get("signal") or f"{detector.id}_signal"
+        name = detector.signal or f"{detector.id}_signal"
         derivative = junction_of[detector.id]
         form = structural_form(derivative)
         combination = _combination(form, candidates, parameters)
@@ -319,7 +319,7 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
             combinations[name] = combination + (symbols[offset_name] if offset else 0)
             continue
         symbol = sympy.Symbol(name, real=True)
-        what = "displacement" if detector.attrs["measures"] == "displacement" else "momentum"
+        what = "displacement" if detector.measures == "displacement" else "momentum"
         signal_states.append(StateInfo(name, "signal", detector.id,
                                        f"{what} measured by '{detector.id}'"))
         rate_of[symbol] = derivative
@@ -374,11 +374,11 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
 
             special[relation.target] = derivative
     for detector in model.detectors:
-        name = detector.attrs.get("signal")
-        if name is None:
+        if detector.signal is None:
             continue
+        name = detector.signal
         signal = symbols[name]
-        if detector.attrs["measures"] in ("flow", "effort"):
+        if detector.measures in ("flow", "effort"):
             assignments[signal] = junction_of[detector.id]
             owners[signal] = detector.id
         elif name in combinations:
@@ -388,8 +388,8 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
     values = resolution.values
     for loop in resolution.loops:
         kinds: dict[bool, list[str]] = {True: [], False: []}
-        for element in loop.elements:
-            kinds[model.by_id[element].family is Family.RESISTOR].append(element)
+        for owner in loop.elements:
+            kinds[model.by_id[owner].family is Family.RESISTOR].append(owner)
         warnings.append(
             f"algebraic loop through {', '.join(kinds[True]) or 'the junction structure'}"
             + (f" (junctions/two-ports {', '.join(kinds[False])})" if kinds[False] else "")
@@ -410,15 +410,14 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
 
     outputs = {}
     for detector in model.detectors:
-        name = detector.attrs.get("signal") or f"{detector.id}_signal"
-        if detector.attrs["measures"] in ("flow", "effort"):
+        name = detector.signal or f"{detector.id}_signal"
+        if detector.measures in ("flow", "effort"):
             outputs[detector.id] = final(junction_of[detector.id])
         elif name in combinations:
             outputs[detector.id] = final(combinations[name])
         else:
             outputs[detector.id] = sympy.Symbol(name, real=True)
-    signals = {d.attrs["signal"]: outputs[d.id] for d in model.detectors
-               if d.attrs.get("signal")}
+    signals = {d.signal: outputs[d.id] for d in model.detectors if d.signal is not None}
     power = [b for b in model.bonds if b.power]
     efforts = {b.index: final(effort_symbol(b.index)) for b in power}
     flows = {b.index: final(flow_symbol(b.index)) for b in power}

@@ -107,9 +107,9 @@ class _Translator:
                                   "lower precedence than +); write x**2")
         if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
             left, right = self(node.left, depth + 1), self(node.right, depth + 1)
-            if isinstance(node.op, ast.Pow) and right.is_number:
-                if abs(float(right)) > MAX_EXPONENT:
-                    raise ExpressionError(f"exponent {right} is larger than {MAX_EXPONENT}")
+            if isinstance(node.op, ast.Pow) and right.is_number and \
+                    abs(float(right)) > MAX_EXPONENT:
+                raise ExpressionError(f"exponent {right} is larger than {MAX_EXPONENT}")
             if isinstance(node.op, ast.Div) and right == 0:
                 raise ExpressionError("division by zero")
             return _BINARY[type(node.op)](left, right)

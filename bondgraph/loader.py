@@ -170,7 +170,7 @@ class _Validator:
         element_nodes = self.element_nodes(doc, elements_node)
         signals = self.signals(elements_node, element_nodes)
         symbols = self.symbols(doc, parameters, inputs, signals)
-        elements = [e for e in (self.element(elements_node, k, v, symbols)
+        elements = [e for e in (self.element(doc["elements"], k, v, symbols)
                                 for k, v in element_nodes.items()) if e is not None]
         by_id = {e.id: e for e in elements}
         bonds = self.bonds(doc, element_nodes, by_id)
@@ -295,9 +295,8 @@ class _Validator:
         """Signal name -> detector id, for detectors that name their signal."""
         signals: dict[str, str] = {}
         for key, spec in nodes.items():
-            written = spec.get("type")
-            if "signal" not in spec or TYPE_NAMES.get(written) is None or \
-                    TYPE_NAMES[written].family is not Family.DETECTOR:
+            etype = TYPE_NAMES.get(str(spec.get("type")))
+            if "signal" not in spec or etype is None or etype.family is not Family.DETECTOR:
                 continue
             signal = spec["signal"]
             where = f"elements.{key}"
@@ -342,20 +341,17 @@ class _Validator:
                          f"expected one of {', '.join(TYPE_NAMES)}")
             return None
         etype = TYPE_NAMES[written]
-        ok = True
         for field_name in spec:
             if field_name != "type" and field_name not in etype.fields:
                 allowed = ", ".join(etype.fields) or "no other fields"
                 self.out.add(_line(spec, field_name), where,
                              f"unknown field '{field_name}' for {etype.name}"
                              f"{did_you_mean(str(field_name), etype.fields)}; allowed: {allowed}")
-                ok = False
         attrs: dict[str, object] = {}
         for field_name, fspec in etype.fields.items():
             if field_name not in spec:
                 if fspec.required:
                     self.out.add(line, where, f"{etype.name} needs '{field_name}'")
-                    ok = False
                 continue
             value, fline = spec[field_name], _line(spec, field_name)
             if fspec.kind == "expr":
@@ -363,19 +359,17 @@ class _Validator:
                     attrs[field_name] = parse_expression(value, symbols)
                 except ExpressionError as exc:
                     self.out.add(fline, where, f"{field_name}: {exc}")
-                    ok = False
             elif fspec.kind == "choice":
                 if value not in fspec.choices:
-                    self.out.add(fline, where, f"{field_name}: expected one of "
-                                               f"{', '.join(fspec.choices)}, found {_describe(value)}")
-                    ok = False
+                    choices = ", ".join(fspec.choices)
+                    self.out.add(fline, where, f"{field_name}: expected one of {choices}, "
+                                               f"found {_describe(value)}")
                 else:
                     attrs[field_name] = str(value)
             elif fspec.kind == "bool":
                 if not isinstance(value, bool):
                     self.out.add(fline, where,
                                  f"{field_name}: expected true or false, found {_describe(value)}")
-                    ok = False
                 else:
                     attrs[field_name] = value
             elif fspec.kind == "name":
@@ -517,7 +511,8 @@ class _Validator:
         junction_type = DETECTOR_JUNCTION[e.type.name]
         if out_of:
             self.out.add(out_of[0].line, where,
-                         f"a detector only receives a bond (junction -> {e.id}), found '{out_of[0]}'")
+                         f"a detector only receives a bond (junction -> {e.id}), "
+                         f"found '{out_of[0]}'")
         if len(into) + len(out_of) != 1:
             self.out.add(line, where, f"a detector needs exactly one bond, found "
                                       f"{len(into) + len(out_of)}" + _bond_list(into + out_of))

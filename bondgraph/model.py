@@ -45,6 +45,18 @@ class Element:
     def family(self) -> Family:
         return self.type.family
 
+    @property
+    def signal(self) -> str | None:
+        """A detector's signal name, if it has one."""
+        value = self.attrs.get("signal")
+        return value if isinstance(value, str) else None
+
+    @property
+    def measures(self) -> str | None:
+        """What a detector measures: effort, flow, momentum or displacement."""
+        value = self.attrs.get("measures")
+        return value if isinstance(value, str) else None
+
 
 @dataclass(frozen=True)
 class Bond:

@@ -129,7 +129,8 @@ def _separate(term: sympy.Expr, variables: set[sympy.Symbol]) -> tuple[sympy.Exp
     if term in variables:
         return sympy.Integer(1), term
     if term.is_Mul:
-        free, dependent = [], []
+        free: list[sympy.Expr] = []
+        dependent: list[sympy.Expr] = []
         for factor in term.args:
             (dependent if factor.free_symbols & variables else free).append(factor)
         return sympy.Mul(*free), sympy.Mul(*dependent)

@@ -73,11 +73,12 @@ class _Builder:
             for key_node, value_node in node.value:
                 key = self.build(key_node, path)
                 key_line = key_node.start_mark.line + 1
-                if not isinstance(key, str | int | float | bool) or key is None:
+                if not isinstance(key, str | int | float | bool):
                     self.problems.append(Problem(self.file, key_line, "yaml",
                                                  "expected a plain key, found a complex key"))
                     continue
-                where = f"{path}.{key}" if path else str(key)
+                key = str(key)
+                where = f"{path}.{key}" if path else key
                 if key in result:
                     self.problems.append(Problem(
                         self.file, key_line, where,

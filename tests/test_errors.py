@@ -67,7 +67,8 @@ def test_wrong_direction_of_a_bond():
 
 
 def test_two_port_needs_one_bond_in_and_one_out():
-    text = GOOD.replace("  j:   {type: \"1\"}", "  j:   {type: \"1\"}\n  tf: {type: TF, modulus: 2}")
+    text = GOOD.replace("  j:   {type: \"1\"}",
+                        "  j:   {type: \"1\"}\n  tf: {type: TF, modulus: 2}")
     text = text.replace("  - j -> c\n", "  - j -> tf\n  - c -> tf\n")
     found = problems(text)
     assert any(p.where == "elements.tf" and "out of it" in p.message for p in found)
@@ -267,8 +268,8 @@ def test_law_variable_clashing_with_a_model_name():
 
 
 def test_zero_modulus_and_non_finite_constants():
-    text = GOOD.replace("  j:   {type: \"1\"}", "  j:   {type: \"1\"}\n  tf: {type: TF, modulus: 0}\n"
-                        "  k: {type: \"1\"}")
+    text = GOOD.replace("  j:   {type: \"1\"}",
+                        "  j:   {type: \"1\"}\n  tf: {type: TF, modulus: 0}\n  k: {type: \"1\"}")
     text = text.replace("  - j -> c\n", "  - j -> tf\n  - tf -> k\n  - k -> c\n")
     p = one(text)
     assert p.where == "elements.tf" and "modulus must not be zero" in p.message

@@ -15,6 +15,7 @@ from typing import Any
 
 import jsonschema
 import pytest
+
 from bgc.bondgraph import expr, loader
 from bgc.bondgraph.elements import TYPE_NAMES
 from bgc.bondgraph.errors import ModelError
