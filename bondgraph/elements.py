@@ -59,7 +59,7 @@ class Law:
 
     def inverse(self) -> Law | None:
         """The law solved for its input, or ``None`` when there is no unique inverse."""
-        y = sympy.Symbol(f"__law_{self.output}")
+        y = sympy.Symbol(f"__law_{self.output}", real=True)
         if self.linear_coefficient is not None:
             return Law(self.input, self.output, y / self.linear_coefficient, y,
                        1 / self.linear_coefficient)
@@ -67,10 +67,30 @@ class Law:
             solutions = sympy.solve(sympy.Eq(self.expression, y), self.variable, dict=False)
         except (NotImplementedError, ValueError, TypeError):
             return None
-        real = [s for s in solutions if not s.has(sympy.I)]
+        real = [s for s in solutions if self._is_real_inverse(s, y)]
         if len(real) != 1:
             return None
         return Law(self.input, self.output, real[0], y)
+
+    def _is_real_inverse(self, candidate: sympy.Expr, y: sympy.Symbol) -> bool:
+        """Whether ``candidate(y)`` is real and solves the law at some sample points.
+
+        Other symbols (parameters) take a positive sample value.
+        """
+        others = {s: sympy.Float(1.3) for s in (candidate.free_symbols
+                                                 | self.expression.free_symbols)
+                  if s not in (y, self.variable)}
+        for value in (-2.3, -0.7, 0.4, 1.9, 5.1):
+            try:
+                x = complex(candidate.xreplace({**others, y: sympy.Float(value)}).evalf())
+                if abs(x.imag) > 1e-12 * max(1.0, abs(x.real)):
+                    continue
+                back = complex(self.apply(sympy.Float(x.real)).xreplace(others).evalf())
+            except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+                continue
+            if abs(back - value) <= 1e-9 * max(1.0, abs(value)):
+                return True
+        return False
 
 
 @dataclass(frozen=True)
@@ -383,7 +403,7 @@ def linear_law(family_type: ElementType, coefficient: sympy.Expr) -> Law:
     C: e = q/C. I: f = p/I. R: e = R·f.
     """
     ((output, inp),) = [next(iter(family_type.law_form.items()))]
-    variable = sympy.Symbol(f"__law_{inp}")
+    variable = sympy.Symbol(f"__law_{inp}", real=True)
     if family_type.name == "R":
         return Law(output, inp, coefficient * variable, variable, coefficient)
     return Law(output, inp, variable / coefficient, variable, 1 / coefficient)

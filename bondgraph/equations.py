@@ -146,8 +146,9 @@ def _relations(model: Model, causality: CausalAssignment,
             problems.append(Problem(
                 model.file, element.line, f"elements.{element.id}",
                 f"its causality needs {law.input} from {law.output}, but the law "
-                f"{law.output} = {_law_text(law)} has no unique inverse; write the law the "
-                f"other way round"))
+                f"{law.output} = {_law_text(law)} has no unique real inverse"
+                + ("; write it as the inverse law" if element.family is Family.RESISTOR
+                   else "; give a law with a unique inverse or change the causality")))
     if problems:
         raise ModelError(problems)
     return relations

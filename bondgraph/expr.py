@@ -249,6 +249,6 @@ def parse_law(
         raise ExpressionError(
             f"the law's variables {sorted(allowed)} clash with model names {sorted(clash)}"
         )
-    variable = sympy.Symbol(f"__law_{variable_name}")
+    variable = sympy.Symbol(f"__law_{variable_name}", real=True)
     expression = parse_expression(right, {**names, variable_name: variable})
     return left, variable_name, expression, variable

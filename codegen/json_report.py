@@ -169,7 +169,8 @@ def compiled_document(plant: Plant) -> dict[str, Any]:
                 "variables": "states",
                 "bound": lipschitz.bound if lipschitz.globally_lipschitz else None,
                 "globally_lipschitz": lipschitz.globally_lipschitz,
-                "jacobian_bounds": [{"row": i, "col": j, "value": v}
+                "jacobian_bounds": [{"row": i, "col": j,
+                                     "value": v if math.isfinite(v) else None}
                                     for i, j, v in lipschitz.entries],
                 "unbounded": [{"row": i, "state": s} for i, s in lipschitz.unbounded],
             },

@@ -253,7 +253,7 @@ def test_law_that_cannot_be_inverted():
     with pytest.raises(ModelError) as info:
         state_equations(model, assign_causality(model))
     (p,) = info.value.problems
-    assert p.where == "elements.r" and "no unique inverse" in p.message
+    assert p.where == "elements.r" and "no unique real inverse" in p.message
 
 
 def test_caret_is_refused_with_a_hint():
