@@ -221,18 +221,142 @@ def _combination(target: dict[sympy.Symbol, sympy.Expr],
     return sympy.Add(*(c * state for c, (state, _) in zip(solution, chosen, strict=True)))
 
 
+class _InputRates:
+    """Names the derivatives of inputs as dependent storage needs them (one derivation)."""
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.rate_of: dict[sympy.Symbol, sympy.Symbol] = {}
+        self.derivatives: dict[sympy.Symbol, InputDerivative] = {}
+
+    def __call__(self, symbol: sympy.Symbol) -> sympy.Symbol | None:
+        """The symbol for d/dt ``symbol`` if it is an input or an input derivative."""
+        if symbol in self.rate_of:
+            return self.rate_of[symbol]
+        base = self.derivatives.get(symbol)
+        if symbol.name in self.model.inputs:
+            name, order, source = f"d{symbol.name}_dt", 1, symbol.name
+        elif base is not None:
+            order, source = base.order + 1, base.input
+            name = f"d{order}{source}_dt{order}"
+        else:
+            return None
+        if name in self.model.symbols:
+            raise ModelError([Problem(self.model.file, None, "names",
+                                      f"bgc needs the name '{name}' for a derivative of input "
+                                      f"'{source}', but the model already uses it")])
+        rate = sympy.Symbol(name, real=True)
+        self.rate_of[symbol] = rate
+        self.derivatives[rate] = InputDerivative(rate, source, order)
+        return rate
+
+
 def _total_derivative(expression: sympy.Expr, state_rates: Mapping[sympy.Symbol, sympy.Symbol],
-                      input_rates: dict[sympy.Symbol, sympy.Symbol],
-                      make_input_rate) -> sympy.Expr:
+                      input_rates: _InputRates) -> sympy.Expr:
     """d/dt of an expression of states, inputs (and their derivatives) and t."""
     total = sympy.diff(expression, TIME)
     for symbol in sorted(expression.free_symbols, key=str):
-        if symbol in state_rates:
-            total += sympy.diff(expression, symbol) * state_rates[symbol]
-        elif symbol in input_rates or make_input_rate(symbol) is not None:
-            rate = input_rates.get(symbol) or make_input_rate(symbol)
+        rate = state_rates.get(symbol) or input_rates(symbol)
+        if rate is not None:
             total += sympy.diff(expression, symbol) * rate
     return total
+
+
+def _storage_states(model: Model, relations: list[Relation]) -> tuple[
+        list[StateInfo], dict[sympy.Symbol, sympy.Symbol]]:
+    """States of storage in integral causality (file order) and the variable of each rate."""
+    order = {e.id: i for i, e in enumerate(model.elements)}
+    states: list[StateInfo] = []
+    rate_of: dict[sympy.Symbol, sympy.Symbol] = {}
+    for relation in relations:
+        if isinstance(relation, Rate):
+            element = model.by_id[relation.element]
+            kind = element.type.state_prefix
+            states.append(StateInfo(
+                relation.state.name, kind, element.id,
+                f"{'momentum' if kind == 'p' else 'displacement'} of {element.type.name} "
+                f"'{element.id}'"))
+            rate_of[relation.state] = relation.variable
+    states.sort(key=lambda s: order[s.element])
+    return states, rate_of
+
+
+@dataclass(frozen=True)
+class _SignalChoice:
+    states: tuple[StateInfo, ...]
+    rates: Mapping[sympy.Symbol, sympy.Symbol]
+    combinations: Mapping[str, sympy.Expr]
+    offsets: tuple[Offset, ...]
+
+
+def _signal_name(detector: Element) -> str:
+    return detector.signal or f"{detector.id}_signal"
+
+
+def _signal_states(model: Model, relations: list[Relation],
+                   storage_rates: Mapping[sympy.Symbol, sympy.Symbol],
+                   junction_of: Mapping[str, sympy.Symbol]) -> _SignalChoice:
+    """Which displacement/momentum signals are states, and which are state combinations.
+
+    Signals read by expressions are decided first, then signals only measured, each
+    in file order. A signal whose derivative is, through the junction structure alone,
+    a constant combination of the derivatives of the states chosen so far is that
+    combination plus an offset; otherwise it becomes a state.
+    """
+    order = {e.id: i for i, e in enumerate(model.elements)}
+    used: set[str] = set()
+    for element in model.elements:
+        for value in element.attrs.values():
+            expression = getattr(value, "expression", value)
+            if isinstance(expression, sympy.Basic):
+                used |= {s.name for s in expression.free_symbols}
+    integrating = sorted((d for d in model.detectors if d.measures in ("displacement",
+                                                                         "momentum")),
+                         key=lambda d: (d.signal not in used, order[d.id]))
+    if not integrating:
+        return _SignalChoice((), {}, {}, ())
+    structure = [r for r in relations if isinstance(r, Assign)
+                 and model.by_id[r.element].family in (Family.JUNCTION, Family.TWO_PORT)]
+    structure_values = resolve({r.target: r.expression for r in structure},
+                               {r.target: r.element for r in structure}).values
+
+    def structural_form(variable: sympy.Symbol) -> dict[sympy.Symbol, sympy.Expr]:
+        return _linear_terms(structure_values.get(variable, variable))
+
+    constants = {model.symbols[p.name] for p in model.parameters}
+    parameters = {p.name: p for p in model.parameters}
+    candidates = [(state, structural_form(variable)) for state, variable in
+                  storage_rates.items()]
+    states: list[StateInfo] = []
+    rates: dict[sympy.Symbol, sympy.Symbol] = {}
+    combinations: dict[str, sympy.Expr] = {}
+    offsets: list[Offset] = []
+    for detector in integrating:
+        name = _signal_name(detector)
+        derivative = junction_of[detector.id]
+        form = structural_form(derivative)
+        combination = _combination(form, candidates, constants)
+        if combination is not None:
+            declared = parameters.get(f"{name}_offset")
+            offsets.append(Offset(name, detector.id, combination, f"{name}_offset",
+                                  declared.value if declared else 0.0))
+            combinations[name] = combination + (model.symbols[declared.name] if declared else 0)
+            continue
+        symbol = sympy.Symbol(name, real=True)
+        states.append(StateInfo(name, "signal", detector.id,
+                                f"{detector.measures} measured by '{detector.id}'"))
+        rates[symbol] = derivative
+        candidates.append((symbol, form))
+    return _SignalChoice(tuple(states), rates, combinations, tuple(offsets))
+
+
+def _loop_warning(model: Model, loop: Loop) -> str:
+    kinds: dict[bool, list[str]] = {True: [], False: []}
+    for owner in loop.elements:
+        kinds[model.by_id[owner].family is Family.RESISTOR].append(owner)
+    return (f"algebraic loop through {', '.join(kinds[True]) or 'the junction structure'}"
+            + (f" (junctions/two-ports {', '.join(kinds[False])})" if kinds[False] else "")
+            + " solved symbolically")
 
 
 def state_equations(model: Model, causality: CausalAssignment) -> Equations:
@@ -256,151 +380,62 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
         When an algebraic loop is nonlinear or singular, or dependent storage
         cannot be eliminated.
     """
-    warnings: list[str] = []
-    symbols = model.symbols
-    parameters = {symbols[p.name] for p in model.parameters}
     relations = _relations(model, causality, {f for f in Family if f is not Family.DETECTOR})
-
-    storage_states: list[StateInfo] = []
-    rate_of: dict[sympy.Symbol, sympy.Symbol] = {}  # state -> variable equal to its rate
-    for relation in relations:
-        if isinstance(relation, Rate):
-            element = model.by_id[relation.element]
-            kind = element.type.state_prefix
-            storage_states.append(StateInfo(
-                relation.state.name, kind, element.id,
-                f"{'momentum' if kind == 'p' else 'displacement'} of {element.type.name} "
-                f"'{element.id}'"))
-            rate_of[relation.state] = relation.variable
     order = {e.id: i for i, e in enumerate(model.elements)}
-    storage_states.sort(key=lambda s: order[s.element])
-
-    # Signals: flow/effort signals are junction variables; displacement/momentum signals
-    # are states or combinations of states.
-    used_signals: set[str] = set()
-    for element in model.elements:
-        for value in element.attrs.values():
-            expression = getattr(value, "expression", value)
-            if isinstance(expression, sympy.Basic):
-                used_signals |= {s.name for s in expression.free_symbols}
-    integrating = []
     junction_of = {}
     for detector in model.detectors:
         (bond,) = model.bonds_of[detector.id]
         junction_of[detector.id] = _common_variable(model, causality, bond.other(detector.id))
-        if detector.measures in ("displacement", "momentum"):
-            integrating.append(detector)
-    integrating.sort(key=lambda d: (d.signal not in used_signals, order[d.id]))
-
-    structure = [r for r in relations
-                 if integrating and isinstance(r, Assign) and model.by_id[r.element].family
-                 in (Family.JUNCTION, Family.TWO_PORT)]
-    structure_values = resolve({r.target: r.expression for r in structure},
-                               {r.target: r.element for r in structure}).values
-
-    def structural_form(variable: sympy.Symbol) -> dict[sympy.Symbol, sympy.Expr]:
-        return _linear_terms(structure_values.get(variable, variable))
-
-    candidates = [(sympy.Symbol(s.name, real=True), structural_form(rate_of[sympy.Symbol(
-        s.name, real=True)])) for s in storage_states] if integrating else []
-    signal_states: list[StateInfo] = []
-    combinations: dict[str, sympy.Expr] = {}
-    offsets: list[Offset] = []
-    parameter_by_name = {p.name: p for p in model.parameters}
-    for detector in integrating:
-        name = detector.signal or f"{detector.id}_signal"
-        derivative = junction_of[detector.id]
-        form = structural_form(derivative)
-        combination = _combination(form, candidates, parameters)
-        if combination is not None:
-            offset_name = f"{name}_offset"
-            offset = parameter_by_name.get(offset_name)
-            offsets.append(Offset(name, detector.id, combination, offset_name,
-                                  offset.value if offset else 0.0))
-            combinations[name] = combination + (symbols[offset_name] if offset else 0)
-            continue
-        symbol = sympy.Symbol(name, real=True)
-        what = "displacement" if detector.measures == "displacement" else "momentum"
-        signal_states.append(StateInfo(name, "signal", detector.id,
-                                       f"{what} measured by '{detector.id}'"))
-        rate_of[symbol] = derivative
-        candidates.append((symbol, form))
-
-    states = (*storage_states, *signal_states)
+    storage, rate_of = _storage_states(model, relations)
+    signals_choice = _signal_states(model, relations, rate_of, junction_of)
+    rate_of.update(signals_choice.rates)
+    combinations = signals_choice.combinations
+    states = (*storage, *signals_choice.states)
     state_syms = tuple(sympy.Symbol(s.name, real=True) for s in states)
-    # Signal symbols in expressions are the model's symbols (same name, same assumptions).
+
+    # Every causal relation as an assignment; storage in derivative causality assigns the
+    # total time derivative of its (resolved) state, with der(x) symbols for state rates.
     assignments: dict[sympy.Symbol, sympy.Expr] = {}
     owners: dict[sympy.Symbol, str] = {}
     special = {}
     rates = {s: rate_symbol(s) for s in state_syms}
-    input_rates: dict[sympy.Symbol, sympy.Symbol] = {}
-    input_derivatives: dict[sympy.Symbol, InputDerivative] = {}
-    user_names = set(symbols)
-
-    def make_input_rate(symbol: sympy.Symbol) -> sympy.Symbol | None:
-        base = input_derivatives.get(symbol)
-        if symbol.name in model.inputs:
-            name, order_, source = f"d{symbol.name}_dt", 1, symbol.name
-        elif base is not None:
-            order_, source = base.order + 1, base.input
-            name = f"d{order_}{source}_dt{order_}"
-        else:
-            return None
-        if name in user_names:
-            raise ModelError([Problem(model.file, None, "names",
-                                      f"bgc needs the name '{name}' for a derivative of input "
-                                      f"'{source}', but the model already uses it")])
-        rate = sympy.Symbol(name, real=True)
-        input_rates[symbol] = rate
-        input_derivatives[rate] = InputDerivative(rate, source, order_)
-        return rate
-
-    special_values: dict[str, sympy.Expr] = {}
+    input_rates = _InputRates(model)
+    dependent_values: dict[str, sympy.Expr] = {}
     for relation in relations:
-        if isinstance(relation, Assign):
+        if isinstance(relation, Assign | AssignRate):
             assignments[relation.target] = relation.expression
             owners[relation.target] = relation.element
-        elif isinstance(relation, AssignRate):
-            assignments[relation.target] = relation.expression
-            owners[relation.target] = relation.element
+        if isinstance(relation, AssignRate):
 
-            def derivative(value, element=relation.element):
+            def derivative(value: sympy.Expr, element: str = relation.element) -> sympy.Expr:
                 if any(s.name.startswith("der(") for s in value.free_symbols):
                     raise NoSolutionError(
                         f"'{element}' is in derivative causality and its state depends on "
                         "another eliminated derivative; bgc does not eliminate second-order "
                         "dependencies")
-                special_values[element] = value
-                return _total_derivative(value, rates, input_rates, make_input_rate)
+                dependent_values[element] = value
+                return _total_derivative(value, rates, input_rates)
 
             special[relation.target] = derivative
     for detector in model.detectors:
         if detector.signal is None:
             continue
-        name = detector.signal
-        signal = symbols[name]
+        signal = model.symbols[detector.signal]
         if detector.measures in ("flow", "effort"):
             assignments[signal] = junction_of[detector.id]
             owners[signal] = detector.id
-        elif name in combinations:
-            assignments[signal] = combinations[name]
+        elif detector.signal in combinations:
+            assignments[signal] = combinations[detector.signal]
             owners[signal] = detector.id
     resolution = resolve(assignments, owners, special)
     values = resolution.values
-    for loop in resolution.loops:
-        kinds: dict[bool, list[str]] = {True: [], False: []}
-        for owner in loop.elements:
-            kinds[model.by_id[owner].family is Family.RESISTOR].append(owner)
-        warnings.append(
-            f"algebraic loop through {', '.join(kinds[True]) or 'the junction structure'}"
-            + (f" (junctions/two-ports {', '.join(kinds[False])})" if kinds[False] else "")
-            + " solved symbolically")
+    warnings = [_loop_warning(model, loop) for loop in resolution.loops]
 
     def value_of(variable: sympy.Expr) -> sympy.Expr:
         return variable.xreplace({s: values[s] for s in variable.free_symbols if s in values})
 
     raw_rates = {s: value_of(rate_of[s]) for s in state_syms}
-    solved = _solve_state_derivatives(raw_rates, rates, model)
+    solved = _solve_state_derivatives(raw_rates, rates)
     final_rates = {s: sympy.simplify(raw_rates[s].xreplace(solved))
                    if raw_rates[s].free_symbols & set(solved) else raw_rates[s]
                    for s in state_syms}
@@ -411,42 +446,39 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
 
     outputs = {}
     for detector in model.detectors:
-        name = detector.signal or f"{detector.id}_signal"
+        name = _signal_name(detector)
         if detector.measures in ("flow", "effort"):
             outputs[detector.id] = final(junction_of[detector.id])
         elif name in combinations:
             outputs[detector.id] = final(combinations[name])
         else:
             outputs[detector.id] = sympy.Symbol(name, real=True)
-    signals = {d.signal: outputs[d.id] for d in model.detectors if d.signal is not None}
     power = [b for b in model.bonds if b.power]
-    efforts = {b.index: final(effort_symbol(b.index)) for b in power}
-    flows = {b.index: final(flow_symbol(b.index)) for b in power}
-    dependent = {element: final(value) for element, value in sorted(
-        special_values.items(), key=lambda kv: order[kv[0]])}
-
-    for d in sorted(input_derivatives.values(), key=lambda d: (d.input, d.order)):
+    derivatives = sorted(input_rates.derivatives.values(), key=lambda d: (d.input, d.order))
+    for d in derivatives:
         used_in = [s.name for s in state_syms if d.symbol in final_rates[s].free_symbols]
         used_in += [k for k, v in outputs.items() if d.symbol in v.free_symbols]
         if used_in:
             warnings.append(f"derivative {d.symbol} of input '{d.input}' appears in the "
                             f"equations of {', '.join(used_in)} (from dependent storage)")
-    needed = set().union(*(v.free_symbols for v in (*final_rates.values(), *outputs.values())),
-                         set())
+    needed = set().union(*(v.free_symbols for v in (*final_rates.values(), *outputs.values())))
     return Equations(
         model=model, causality=causality, states=states, state_symbols=state_syms,
-        rates=final_rates, outputs=outputs, signals=signals, efforts=efforts, flows=flows,
-        dependent=dependent, offsets=tuple(offsets),
-        input_derivatives=tuple(d for d in sorted(input_derivatives.values(),
-                                                  key=lambda d: (d.input, d.order))
-                                if d.symbol in needed),
+        rates=final_rates, outputs=outputs,
+        signals={d.signal: outputs[d.id] for d in model.detectors if d.signal is not None},
+        efforts={b.index: final(effort_symbol(b.index)) for b in power},
+        flows={b.index: final(flow_symbol(b.index)) for b in power},
+        dependent={element: final(value) for element, value in sorted(
+            dependent_values.items(), key=lambda kv: order[kv[0]])},
+        offsets=signals_choice.offsets,
+        input_derivatives=tuple(d for d in derivatives if d.symbol in needed),
         loops=resolution.loops, warnings=(*causality.warnings, *warnings),
     )
 
 
 def _solve_state_derivatives(raw_rates: Mapping[sympy.Symbol, sympy.Expr],
-                             rates: Mapping[sympy.Symbol, sympy.Symbol],
-                             model: Model) -> dict[sympy.Symbol, sympy.Expr]:
+                             rates: Mapping[sympy.Symbol, sympy.Symbol]
+                             ) -> dict[sympy.Symbol, sympy.Expr]:
     """Solve the linear equations that dependent storage makes between state derivatives."""
     by_rate = {r: s for s, r in rates.items()}
     involved: set[sympy.Symbol] = set()
