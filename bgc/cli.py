@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -21,7 +22,8 @@ from bgc.bondgraph.generators import chain_model_text
 from bgc.bondgraph.loader import load_model
 
 EXIT_OK, EXIT_INVALID, EXIT_NO_SOLUTION = 0, 2, 3
-PROGRESS_AFTER = 1.0  # seconds: a compile that takes longer shows its stages
+#: Seconds after which a compile shows its stages on stderr (env BGC_PROGRESS_AFTER).
+PROGRESS_AFTER = 1.0
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,12 +52,11 @@ class _Progress:
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
-        self.shown = False
+        self.after = float(os.environ.get("BGC_PROGRESS_AFTER", PROGRESS_AFTER))
 
     def __call__(self, stage: str, elapsed: float) -> None:
-        if self.quiet or elapsed < PROGRESS_AFTER:
+        if self.quiet or elapsed < self.after:
             return
-        self.shown = True
         print(f"bgc: {stage} done ({elapsed:.1f} s)", file=sys.stderr, flush=True)
 
 

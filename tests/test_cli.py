@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,9 +17,11 @@ from .conftest import MODELS, same
 from .test_errors import GOOD, NONLINEAR_LOOP
 
 
-def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+def run(*args: str, cwd: Path | None = None, env: dict[str, str] | None = None
+        ) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "bgc.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
+                          text=True, cwd=cwd, timeout=300,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def test_compile_writes_json_report_and_timings(tmp_path: Path):
@@ -102,13 +105,17 @@ def test_unsolvable_model_exits_3(tmp_path: Path):
 
 
 def test_progress_on_stderr_for_a_slow_compile(tmp_path: Path):
+    # "Slow" is set to 0 s so that the test does not depend on the machine's speed.
     model = tmp_path / "chain.yaml"
-    result = run("generate", "chain", "300")
-    model.write_text(result.stdout)
-    loud = run("compile", str(model), "-o", str(tmp_path / "a"))
+    model.write_text(run("generate", "chain", "3").stdout)
+    slow = {"BGC_PROGRESS_AFTER": "0"}
+    loud = run("compile", str(model), "-o", str(tmp_path / "a"), env=slow)
     assert loud.returncode == 0
-    assert "bgc: " in loud.stderr and "done" in loud.stderr
-    quiet = run("compile", str(model), "-o", str(tmp_path / "b"), "-q")
+    stages = [line.split()[1] for line in loud.stderr.splitlines()]
+    assert stages == ["load", "causality", "equations", "plant"]
+    fast = run("compile", str(model), "-o", str(tmp_path / "c"), env={"BGC_PROGRESS_AFTER": "60"})
+    assert fast.returncode == 0 and fast.stderr == ""
+    quiet = run("compile", str(model), "-o", str(tmp_path / "b"), "-q", env=slow)
     assert quiet.returncode == 0 and quiet.stderr == "" and quiet.stdout == ""
 
 
