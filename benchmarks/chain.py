@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 CHILD = r"""
@@ -38,8 +40,6 @@ def measure(cells: int, workdir: Path, extra: list[str]) -> dict:
                            *extra], check=True, capture_output=True, text=True).stdout
     model.write_text(text)
     outdir = workdir / f"out_{cells}"
-    import time
-
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", CHILD, str(model), str(outdir)],
                           check=True, capture_output=True, text=True)
@@ -51,6 +51,16 @@ def measure(cells: int, workdir: Path, extra: list[str]) -> dict:
     return figures
 
 
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown cpu"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[10, 50, 100, 200, 500, 1000])
@@ -59,7 +69,7 @@ def main() -> None:
     args = parser.parse_args()
     extra = ["--velocity-sensors"] if args.velocity_sensors else []
     print(f"bgc chain benchmark: Python {platform.python_version()}, {platform.machine()}, "
-          f"{platform.processor() or 'cpu'}")
+          f"{_cpu()}, {os.cpu_count()} cores")
     print()
     print("| N | states | wall s (process) | CPU s | compile s | load | causality | equations "
           "| plant | peak RSS MB | compile ms/cell |")
