@@ -1,0 +1,283 @@
+"""The reference documentation agrees with the code: docs/json-format.md and docs/cli.md.
+
+docs/json-format.md marks what these tests read with HTML comments:
+
+- ``<!-- keys: PATH -->`` before a table whose first column is `` `key` ``: the keys found
+  at PATH in the compiled documents (``.`` the document, ``a.b`` a key, ``[]`` every item of a
+  list, ``*`` every value of an object, ``timings`` the file timings.json);
+- ``<!-- example: MODEL PATH -->`` before a JSON block: the value at PATH in the document of
+  ``models/MODEL.yaml`` (``@NAME``: of the YAML block marked ``<!-- model: NAME -->``); an
+  object block is an excerpt, each of its keys equal to the document's;
+- ``<!-- model: NAME -->`` before a YAML block: a model compiled by these tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import pytest
+import sympy
+
+from bgc.cli import EXIT_INVALID, EXIT_NO_SOLUTION, EXIT_OK, _parser, main
+from bgc.codegen.json_report import compiled_document, parse_back
+from bgc.pipeline import compile_model
+
+from .conftest import MODELS, ROOT
+
+JSON_DOC = ROOT / "docs" / "json-format.md"
+CLI_DOC = ROOT / "docs" / "cli.md"
+MANIPULATOR = MODELS / "single_link_manipulator.yaml"
+
+MARKER = re.compile(r"^<!--\s*(keys|example|model):\s*(.*?)\s*-->\s*$")
+FENCE = re.compile(r"^```(\w*)\s*$")
+CODE_SPAN = re.compile(r"`([^`\n]+)`")
+PATH_TOKEN = re.compile(r"\.?(?:([A-Za-z_]\w*)|\[(\d*)\]|(\*))")
+
+
+def _document(path: Path) -> dict[str, Any]:
+    """The compiled document as a reader of the JSON file sees it."""
+    return json.loads(json.dumps(compiled_document(compile_model(path).plant)))
+
+
+def _after(lines: list[str], start: int) -> int:
+    """Index of the first non-blank line at or after ``start``."""
+    while start < len(lines) and not lines[start].strip():
+        start += 1
+    return start
+
+
+def _fenced_block(lines: list[str], start: int, language: str) -> str:
+    i = _after(lines, start)
+    opening = FENCE.match(lines[i]) if i < len(lines) else None
+    assert opening and opening.group(1) == language, \
+        f"line {i + 1}: expected a ```{language} block after the marker"
+    end = next(j for j in range(i + 1, len(lines)) if lines[j].strip() == "```")
+    return "\n".join(lines[i + 1:end])
+
+
+def _table_keys(lines: list[str], start: int) -> list[str]:
+    i = _after(lines, start)
+    rows = []
+    while i < len(lines) and lines[i].startswith("|"):
+        rows.append(lines[i])
+        i += 1
+    assert len(rows) >= 3, f"line {start + 1}: expected a table after the keys marker"
+    keys = []
+    for row in rows[2:]:
+        first = row.strip("|").split("|")[0].strip()
+        match = re.fullmatch(r"`([^`]+)`", first)
+        assert match, f"first column of table row {row!r} is not a `key`"
+        keys.append(match.group(1))
+    return keys
+
+
+def _markers(text: str) -> list[tuple[str, str, int]]:
+    lines = text.splitlines()
+    return [(m.group(1), m.group(2), i + 1) for i, line in enumerate(lines)
+            if (m := MARKER.match(line))]
+
+
+def _values_at(value: Any, path: str) -> list[Any]:
+    """Every value found at ``path``; a missing key or index gives nothing."""
+    values = [value]
+    if path == ".":
+        return values
+    position = 0
+    while position < len(path):
+        match = PATH_TOKEN.match(path, position)
+        assert match and match.end() > position, f"bad path {path!r}"
+        position = match.end()
+        key, index, star = match.groups()
+        found = []
+        for v in values:
+            if key is not None and isinstance(v, dict) and key in v:
+                found.append(v[key])
+            elif index is not None and isinstance(v, list):
+                found += v if index == "" else v[int(index):int(index) + 1]
+            elif star is not None and isinstance(v, dict):
+                found += list(v.values())
+        values = found
+    return values
+
+
+@pytest.fixture(scope="module")
+def json_doc() -> str:
+    return JSON_DOC.read_text(encoding="utf-8")
+
+
+@pytest.fixture(scope="module")
+def manipulator() -> dict[str, Any]:
+    return _document(MANIPULATOR)
+
+
+@pytest.fixture(scope="module")
+def documents(json_doc: str, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The documents of every zoo model and of every model written in json-format.md."""
+    folder = tmp_path_factory.mktemp("doc_models")
+    lines = json_doc.splitlines()
+    result = {path.stem: _document(path) for path in sorted(MODELS.glob("*.yaml"))}
+    for kind, name, line in _markers(json_doc):
+        if kind == "model":
+            model = folder / f"{name}.yaml"
+            model.write_text(_fenced_block(lines, line, "yaml") + "\n", encoding="utf-8")
+            result[f"@{name}"] = _document(model)
+    return result
+
+
+@pytest.fixture(scope="module")
+def timings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("timings") / "out"
+    assert main(["compile", str(MANIPULATOR), "-o", str(out), "-q"]) == EXIT_OK
+    return json.loads((out / "timings.json").read_text(encoding="utf-8"))
+
+
+# --- docs/json-format.md ----------------------------------------------------------------
+
+
+def test_every_top_level_and_plant_key_is_documented(json_doc: str, manipulator):
+    mentioned = set(CODE_SPAN.findall(json_doc))
+    assert set(manipulator) - mentioned == set()
+    assert set(manipulator["plant"]) - mentioned == set()
+
+
+def test_key_tables_list_exactly_the_keys_in_the_output(json_doc: str, documents, timings):
+    lines = json_doc.splitlines()
+    tables = {path: _table_keys(lines, line) for kind, path, line in _markers(json_doc)
+              if kind == "keys"}
+    assert {".", "plant"} <= set(tables), "the top-level and plant key tables are marked"
+    for path, keys in tables.items():
+        assert len(keys) == len(set(keys)), f"{path}: a key is listed twice"
+        if path == "timings":
+            found = [timings]
+        else:
+            found = [v for document in documents.values() for v in _values_at(document, path)]
+        objects = [v for v in found if isinstance(v, dict)]
+        assert objects, f"{path}: no model on the page or in models/ has such an object"
+        actual = set().union(*(set(o) for o in objects))
+        assert set(keys) - actual == set(), f"{path}: documented keys bgc does not write"
+        assert actual - set(keys) == set(), f"{path}: keys bgc writes that the table lacks"
+
+
+def test_every_sparse_matrix_has_the_documented_keys(json_doc: str, manipulator):
+    lines = json_doc.splitlines()
+    (line,) = [n for kind, path, n in _markers(json_doc) if kind == "keys" and path == "plant.A"]
+    (entry_line,) = [n for kind, path, n in _markers(json_doc)
+                     if kind == "keys" and path == "plant.A.entries[]"]
+    matrix_keys, entry_keys = set(_table_keys(lines, line)), set(_table_keys(lines, entry_line))
+    for name in ("A", "B", "C", "D", "G", "H"):
+        matrix = manipulator["plant"][name]
+        assert set(matrix) == matrix_keys, name
+        assert all(set(entry) == entry_keys for entry in matrix["entries"]), name
+
+
+def test_examples_are_real_output(json_doc: str, documents):
+    lines = json_doc.splitlines()
+    examples = [(spec, line) for kind, spec, line in _markers(json_doc) if kind == "example"]
+    assert examples
+    for spec, line in examples:
+        source, _, path = spec.partition(" ")
+        assert source in documents, f"line {line}: unknown model {source!r}"
+        shown = json.loads(_fenced_block(lines, line, "json"))
+        (actual,) = _values_at(documents[source], path or ".")
+        if isinstance(shown, dict) and isinstance(actual, dict):
+            assert shown, f"line {line}: empty excerpt"
+            for key, value in shown.items():
+                assert key in actual, f"line {line}: {source} {path}: no key {key!r}"
+                assert actual[key] == value, f"line {line}: {source} {path}: {key!r} differs"
+        else:
+            assert shown == actual, f"line {line}: {source} {path} differs"
+
+
+def test_timings_keys_are_documented(json_doc: str, timings):
+    mentioned = set(CODE_SPAN.findall(json_doc))
+    assert set(timings) | set(timings["stages_s"]) <= mentioned
+
+
+def _expressions(document: dict[str, Any]) -> list[str]:
+    """The expression strings that must parse back with the document's symbols alone."""
+    plant = document["plant"]
+    texts = [*document["signals"].values(), *document["state_equations"].values(),
+             *document["output_equations"].values(), *document["dependent_storage"].values(),
+             *(o["combination"] for o in document["offsets"]),
+             *plant["phi"].values(), *plant["phi_y"].values(), *plant["psi"]]
+    for name in ("A", "B", "C", "D", "G", "H"):
+        texts += [entry["expr"] for entry in plant[name]["entries"]]
+    return texts
+
+
+def test_expressions_parse_back_with_the_symbol_table(documents):
+    for source, document in documents.items():
+        symbols = document["symbols"]
+        names = {sympy.Symbol(name, real=True) for name in symbols}
+        for text in _expressions(document):
+            expression = parse_back(text, symbols)
+            assert expression.free_symbols <= names, f"{source}: {text}"
+            assert expression == sympy.sympify(
+                text, locals={n: sympy.Symbol(n, real=True) for n in symbols})
+
+
+def test_internal_variables_never_appear_in_expressions(documents):
+    internal = re.compile(r"\b[ef]\[\d+\]|der\(|__law")
+    for source, document in documents.items():
+        bonds = [b[k] for b in document["causality"] for k in ("effort", "flow") if k in b]
+        for text in [*_expressions(document), *bonds]:
+            assert not internal.search(text), f"{source}: {text}"
+
+
+# --- docs/cli.md --------------------------------------------------------------------------
+
+
+def _code_text(markdown: str) -> str:
+    """Everything inside code spans and fenced code blocks."""
+    blocks = re.findall(r"^```[^\n]*\n(.*?)^```", markdown, flags=re.S | re.M)
+    outside = re.sub(r"^```[^\n]*\n.*?^```", "", markdown, flags=re.S | re.M)
+    return "\n".join([*blocks, *CODE_SPAN.findall(outside)])
+
+
+def _in_code(token: str, code: str) -> bool:
+    return re.search(rf"(?<![\w-]){re.escape(token)}(?![\w-])", code) is not None
+
+
+def _commands(parser: argparse.ArgumentParser):
+    """(subcommand name, its parser) for every subcommand."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            yield from action.choices.items()
+
+
+def _arguments(parser: argparse.ArgumentParser) -> list[str]:
+    """Every option string, positional argument and positional choice of a parser."""
+    tokens = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            continue
+        if action.option_strings:
+            tokens += action.option_strings
+        else:
+            tokens.append(action.dest)
+            tokens += [str(c) for c in action.choices or ()]
+    return tokens
+
+
+def test_every_command_and_option_is_documented():
+    markdown = CLI_DOC.read_text(encoding="utf-8")
+    code = _code_text(markdown)
+    parser = _parser()
+    commands = dict(_commands(parser))
+    assert set(commands) == {"compile", "check", "generate"}
+    missing = [t for t in _arguments(parser) if not _in_code(t, code)]
+    for name, subparser in commands.items():
+        if not re.search(rf"^#+ `bgc {name}`", markdown, flags=re.M):
+            missing.append(f"section `bgc {name}`")
+        missing += [f"{name} {t}" for t in _arguments(subparser) if not _in_code(t, code)]
+    assert missing == []
+
+
+def test_exit_statuses_are_documented():
+    markdown = CLI_DOC.read_text(encoding="utf-8")
+    rows = {int(m) for m in re.findall(r"^\| (\d+) \|", markdown, flags=re.M)}
+    assert {EXIT_OK, EXIT_INVALID, EXIT_NO_SOLUTION} <= rows
