@@ -24,6 +24,8 @@ from bgc.bondgraph.loader import load_model
 EXIT_OK, EXIT_INVALID, EXIT_NO_SOLUTION = 0, 2, 3
 #: Seconds after which a compile shows its stages on stderr (env BGC_PROGRESS_AFTER).
 PROGRESS_AFTER = 1.0
+#: The summary printed by compile shows at most this many equations of each kind.
+SUMMARY_LIMIT = 20
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,7 +54,10 @@ class _Progress:
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
-        self.after = float(os.environ.get("BGC_PROGRESS_AFTER", PROGRESS_AFTER))
+        try:
+            self.after = float(os.environ.get("BGC_PROGRESS_AFTER", PROGRESS_AFTER))
+        except ValueError:
+            self.after = PROGRESS_AFTER
 
     def __call__(self, stage: str, elapsed: float) -> None:
         if self.quiet or elapsed < self.after:
@@ -63,13 +68,18 @@ class _Progress:
 def _summary(compiled) -> str:
     plant = compiled.plant
     equations = plant.equations
+    shown = plant.states[:SUMMARY_LIMIT]
+    more = f", ... {len(plant.states) - len(shown)} more" if len(shown) < len(plant.states) \
+        else ""
     lines = [f"{compiled.model.name}: {len(plant.states)} states "
-             f"({', '.join(s.name for s in plant.states)}), {len(plant.outputs)} outputs, "
+             f"({', '.join(s.name for s in shown)}{more}), {len(plant.outputs)} outputs, "
              f"{len(plant.inputs)} inputs"]
-    for state in plant.states:
+    for state in shown:
         lines.append(f"  d/dt {state} = {equations.rates[state]}")
-    for name, expression in equations.outputs.items():
+    for name, expression in list(equations.outputs.items())[:SUMMARY_LIMIT]:
         lines.append(f"  {name} = {expression}")
+    if more or len(equations.outputs) > SUMMARY_LIMIT:
+        lines.append("  (all equations are in the JSON and Markdown outputs)")
     lipschitz = plant.lipschitz
     lines.append("  Lipschitz bound of phi: " + (f"{lipschitz.bound:.6g}"
                  if lipschitz.globally_lipschitz else "not globally Lipschitz"))
@@ -88,7 +98,10 @@ def _compile(args: argparse.Namespace) -> int:
     timings = {"stages_s": {k: round(v, 6) for k, v in compiled.timings.items()},
                "total_s": round(time.perf_counter() - started, 6)}
     files["timings.json"] = json.dumps(timings, indent=1) + "\n"
-    write_outputs(files, outdir)
+    try:
+        write_outputs(files, outdir)
+    except OSError as exc:
+        raise BgcError(f"cannot write to {outdir}: {exc.strerror or exc}") from None
     if not args.quiet:
         print(_summary(compiled))
         print(f"wrote {', '.join(sorted(files))} to {outdir}")
@@ -97,11 +110,13 @@ def _compile(args: argparse.Namespace) -> int:
 
 def _check(args: argparse.Namespace) -> int:
     from bgc.bondgraph.causality import assign_causality
+    from bgc.bondgraph.equations import state_equations
 
     model = load_model(args.model)
-    assign_causality(model)
-    print(f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds)")
-    for warning in model.warnings:
+    equations = state_equations(model, assign_causality(model))
+    print(f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds, "
+          f"{len(equations.states)} states)")
+    for warning in (*model.warnings, *equations.warnings):
         print(f"  warning: {warning}")
     return EXIT_OK
 

@@ -95,15 +95,20 @@ def render(compiled: Compiled) -> dict[str, str]:
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:
     """Write files into ``outdir`` through a temporary folder, then move them in place.
 
-    Nothing is written unless every file could be rendered; each file appears
-    whole or not at all.
+    Nothing is written unless every file could be rendered. A new ``outdir``
+    appears whole at once; in an existing one each file is replaced whole (other
+    files there are left alone).
     """
     outdir.parent.mkdir(parents=True, exist_ok=True)
+    if outdir.exists() and not outdir.is_dir():
+        raise NotADirectoryError(20, "exists and is not a folder", str(outdir))
     staging = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
     try:
         for name, text in files.items():
             (staging / name).write_text(text, encoding="utf-8")
-        outdir.mkdir(exist_ok=True)
+        if not outdir.exists():
+            staging.rename(outdir)  # the whole folder appears at once
+            return
         for name in files:
             os.replace(staging / name, outdir / name)
     finally:

@@ -41,6 +41,8 @@ class CausalAssignment:
         Resistor id -> ``"resistance"`` (receives flow) or ``"conductance"``.
     arbitrary : tuple of int
         Bonds of the junction structure whose causality had to be chosen freely.
+    skipped : tuple of str
+        Optional sources that could not be imposed (see :func:`assign_causality`).
     warnings : tuple of str
     """
 
@@ -50,6 +52,7 @@ class CausalAssignment:
     resistors: Mapping[str, str]
     arbitrary: tuple[int, ...] = ()
     warnings: tuple[str, ...] = ()
+    skipped: tuple[str, ...] = ()
 
     def effort_in(self, bond: int, element: str) -> bool:
         """Whether ``element`` receives effort on ``bond``."""
@@ -185,7 +188,7 @@ def _law_prefers_effort_in(element: Element) -> bool:
 
 
 def assign_causality(model: Model, storage: str = INTEGRAL,
-                     fixed: Mapping[int, str] | None = None) -> CausalAssignment:
+                     optional: frozenset[str] = frozenset()) -> CausalAssignment:
     """Assign causality to every power bond of ``model`` with SCAP.
 
     Parameters
@@ -193,9 +196,11 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
     model : Model
     storage : {"integral", "derivative"}
         The preferred causality of storage elements.
-    fixed : mapping of int to str, optional
-        Bonds whose causality is imposed from outside (bond index -> element that
-        receives effort), applied before the sources.
+    optional : frozenset of str
+        Sources imposed after all the others and skipped, not reported, when they
+        conflict (the dualised detectors of causality inversion). Skipped sources are
+        listed in ``skipped``; their bonds are then left to the later phases, so a
+        caller that skips some should remove them and assign again.
 
     Returns
     -------
@@ -204,7 +209,7 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
     Raises
     ------
     CausalityError
-        If sources (or ``fixed``) impose conflicting causality; every conflict is listed.
+        If sources impose conflicting causality; every conflict is listed.
 
     Examples
     --------
@@ -235,16 +240,22 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
             problems.append(Problem(model.file, exc.line or element.line,
                                     f"elements.{element.id}", exc.message))
 
-    for index, effort_to in (fixed or {}).items():
-        bond = next(b for b in model.bonds if b.index == index)
-        impose(model.by_id[effort_to], bond, True)
+    skipped = []
     for element in model.elements:
         rule = element.type.causality
-        if isinstance(rule, Fixed):
+        if isinstance(rule, Fixed) and element.id not in optional:
             (bond,) = scap.ports[element.id]
             impose(element, bond, rule.effort_in)
     if problems:
         raise CausalityError(problems)
+    for element in model.elements:
+        rule = element.type.causality
+        if isinstance(rule, Fixed) and element.id in optional:
+            (bond,) = scap.ports[element.id]
+            try:
+                scap.choose(element, bond, rule.effort_in)
+            except _Conflict:
+                skipped.append(element.id)
 
     def prefer(element: Element, first: bool) -> None:
         (bond,) = scap.ports[element.id]
@@ -320,4 +331,5 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
         resistors=resistor_causality,
         arbitrary=tuple(arbitrary),
         warnings=tuple(warnings),
+        skipped=tuple(skipped),
     )

@@ -75,6 +75,7 @@ class Equations:
         Storage in derivative causality -> its (eliminated) state as an expression.
     offsets : tuple of Offset
     input_derivatives : tuple of InputDerivative
+        Every input derivative the equations use (states, outputs, bond variables).
     loops : tuple of Loop
         Algebraic loops that were solved.
     warnings : tuple of str
@@ -97,9 +98,12 @@ class Equations:
 
     @property
     def input_symbols(self) -> tuple[sympy.Symbol, ...]:
-        """The inputs, then the input derivatives the equations use."""
+        """The plant's inputs: the model's, then the input derivatives that the state or
+        output equations use."""
+        used = set().union(*(e.free_symbols for e in (*self.rates.values(),
+                                                       *self.outputs.values())))
         return (*(self.model.symbols[u] for u in self.model.inputs),
-                *(d.symbol for d in self.input_derivatives))
+                *(d.symbol for d in self.input_derivatives if d.symbol in used))
 
 
 def effort_symbol(bond: int) -> sympy.Symbol:
@@ -130,8 +134,16 @@ def _ports(model: Model, causality: CausalAssignment, element: Element) -> list[
     ]
 
 
-def _relations(model: Model, causality: CausalAssignment,
-               families: set[Family]) -> list[Relation]:
+def element_relations(model: Model, causality: CausalAssignment,
+                      families: set[Family] | None = None) -> list[Relation]:
+    """Every element's constitutive relations, oriented by causality (file order).
+
+    Raises
+    ------
+    ModelError
+        When a law would have to be inverted and has no unique real inverse.
+    """
+    families = families or {f for f in Family if f is not Family.DETECTOR}
     relations: list[Relation] = []
     problems = []
     for element in model.elements:
@@ -380,7 +392,7 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
         When an algebraic loop is nonlinear or singular, or dependent storage
         cannot be eliminated.
     """
-    relations = _relations(model, causality, {f for f in Family if f is not Family.DETECTOR})
+    relations = element_relations(model, causality)
     order = {e.id: i for i, e in enumerate(model.elements)}
     junction_of = {}
     for detector in model.detectors:
@@ -461,15 +473,18 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
         if used_in:
             warnings.append(f"derivative {d.symbol} of input '{d.input}' appears in the "
                             f"equations of {', '.join(used_in)} (from dependent storage)")
-    needed = set().union(*(v.free_symbols for v in (*final_rates.values(), *outputs.values())))
+    efforts = {b.index: final(effort_symbol(b.index)) for b in power}
+    flows = {b.index: final(flow_symbol(b.index)) for b in power}
+    dependent = {element: final(value) for element, value in sorted(
+        dependent_values.items(), key=lambda kv: order[kv[0]])}
+    needed = set().union(*(v.free_symbols for v in (*final_rates.values(), *outputs.values(),
+                                                      *efforts.values(), *flows.values(),
+                                                      *dependent.values())))
     return Equations(
         model=model, causality=causality, states=states, state_symbols=state_syms,
         rates=final_rates, outputs=outputs,
         signals={d.signal: outputs[d.id] for d in model.detectors if d.signal is not None},
-        efforts={b.index: final(effort_symbol(b.index)) for b in power},
-        flows={b.index: final(flow_symbol(b.index)) for b in power},
-        dependent={element: final(value) for element, value in sorted(
-            dependent_values.items(), key=lambda kv: order[kv[0]])},
+        efforts=efforts, flows=flows, dependent=dependent,
         offsets=signals_choice.offsets,
         input_derivatives=tuple(d for d in derivatives if d.symbol in needed),
         loops=resolution.loops, warnings=(*causality.warnings, *warnings),

@@ -43,8 +43,16 @@ FUNCTIONS: Mapping[str, tuple[Callable[..., sympy.Expr], int]] = {
 #: Named constants every expression may use.
 CONSTANTS: Mapping[str, sympy.Expr] = {"pi": sympy.pi}
 
+#: Function names that sympy's printer can write into bgc's output; a model name equal to
+#: one would not parse back.
+PRINTED_FUNCTIONS = frozenset({
+    "Abs", "Min", "Max", "Heaviside", "DiracDelta", "Derivative", "Integral", "Piecewise",
+    "asinh", "acosh", "atanh", "sec", "csc", "cot", "LambertW", "re", "im", "arg",
+    "conjugate", "floor", "ceiling", "Function", "Symbol", "Float", "Integer", "Rational",
+})
+
 #: Names a model may not give to its own parameters, inputs or signals.
-RESERVED_NAMES = frozenset(FUNCTIONS) | frozenset(CONSTANTS) | {"t"}
+RESERVED_NAMES = frozenset(FUNCTIONS) | frozenset(CONSTANTS) | {"t"} | PRINTED_FUNCTIONS
 
 MAX_LENGTH = 10_000
 MAX_DEPTH = 200

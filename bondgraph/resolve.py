@@ -109,6 +109,14 @@ def resolve(
     return Resolution(values, tuple(loops))
 
 
+def _describe(variable: sympy.Symbol) -> str:
+    """``e[3]`` -> ``effort of bond 3``; other names as they are."""
+    name = variable.name
+    if name[1:2] == "[" and name[:1] in "ef":
+        return f"{'effort' if name[0] == 'e' else 'flow'} of bond {name[2:-1]}"
+    return name
+
+
 def _solve_loop(
     variables: tuple[sympy.Symbol, ...],
     elements: tuple[str, ...],
@@ -117,12 +125,13 @@ def _solve_loop(
 ) -> dict[sympy.Symbol, sympy.Expr]:
     equations = [v - _substitute(assignments[v], values) for v in variables]
     names = ", ".join(elements)
+    described = ", ".join(_describe(v) for v in variables)
     try:
         matrix, rhs = sympy.linear_eq_to_matrix(equations, variables)
     except NonlinearError:
         raise NoSolutionError(
-            f"the algebraic loop through {names} is nonlinear in "
-            f"{', '.join(map(str, variables))}; bgc solves only linear loops symbolically"
+            f"the algebraic loop through {names} is nonlinear in {described}; "
+            "bgc solves only linear loops symbolically"
         ) from None
     determinant = matrix.det(method="berkowitz")
     if sympy.simplify(determinant) == 0:

@@ -84,6 +84,12 @@ def parse_back(text: str, symbols: Mapping[str, str]) -> sympy.Expr:
     return sympy.sympify(text, locals=names)
 
 
+def _bond_variable(variable: sympy.Symbol) -> str:
+    """``e[3]`` -> ``"effort of bond 3"`` (internal names stay inside bgc)."""
+    kind = {"e": "effort", "f": "flow"}.get(variable.name[:1], variable.name)
+    return f"{kind} of bond {variable.name[2:-1]}" if variable.name[1:2] == "[" else kind
+
+
 def compiled_document(plant: Plant) -> dict[str, Any]:
     """The JSON document as plain data."""
     equations = plant.equations
@@ -146,7 +152,7 @@ def compiled_document(plant: Plant) -> dict[str, Any]:
                      "combination": text(o.combination), "parameter": o.parameter,
                      "value": o.value} for o in equations.offsets],
         "algebraic_loops": [{"elements": list(loop.elements),
-                             "variables": [v.name for v in loop.variables]}
+                             "variables": [_bond_variable(v) for v in loop.variables]}
                             for loop in equations.loops],
         "plant": {
             "states": state_names,
