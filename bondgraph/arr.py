@@ -16,18 +16,18 @@ Signals are functions of time: detector ``y1`` measures ``y1(t)``, input ``u`` i
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import networkx as nx
 import sympy
 
-from .causality import DERIVATIVE, CausalAssignment, assign_causality
+from .causality import DERIVATIVE, INTEGRAL, CausalAssignment, assign_causality
 from .elements import ELEMENT_TYPES, Assign, AssignRate, Family, Law, Rate
 from .equations import effort_symbol, element_relations, flow_symbol, state_symbol
 from .errors import ModelError, Problem
 from .model import TIME, Bond, Element, Model
-from .resolve import resolve
+from .resolve import DerivativeLoopError, resolve
 
 
 def signal(name: str) -> sympy.Expr:
@@ -174,14 +174,19 @@ def _unknowns(expression: sympy.Expr, names: set[str]) -> set[sympy.Expr]:
     return {f for f in expression.atoms(sympy.Function) if f.func.__name__ in names}
 
 
-def _support(graph: nx.DiGraph, owners: Mapping[sympy.Symbol, str],
-             variables: Iterable[sympy.Symbol]) -> set[str]:
-    found: set[str] = set()
-    for variable in variables:
-        if variable in graph:
-            nodes = nx.ancestors(graph, variable) | {variable}
-            found |= {owners[n] for n in nodes if n in owners}
-    return found
+def _supports(graph: nx.DiGraph, owners: Mapping[sympy.Symbol, str]
+              ) -> dict[sympy.Symbol, frozenset[str]]:
+    """For every variable, the elements whose relations it is computed from."""
+    supports: dict[sympy.Symbol, frozenset[str]] = {}
+    condensed = nx.condensation(graph)
+    for component in nx.topological_sort(condensed):
+        members = condensed.nodes[component]["members"]
+        found = {owners[m] for m in members if m in owners}
+        for predecessor in condensed.predecessors(component):
+            found |= supports[next(iter(condensed.nodes[predecessor]["members"]))]
+        for m in members:
+            supports[m] = frozenset(found)
+    return supports
 
 
 def _normalise(expression: sympy.Expr, own: sympy.Expr, values: Mapping[sympy.Symbol, float]
@@ -201,6 +206,67 @@ def _normalise(expression: sympy.Expr, own: sympy.Expr, values: Mapping[sympy.Sy
     except TypeError:
         negative = False
     return -expression if negative else expression
+
+
+@dataclass(frozen=True)
+class _Inversion:
+    """The dual model, its causality and every bond variable resolved."""
+
+    dual: Model
+    causality: CausalAssignment
+    kept: frozenset[str]
+    relations: tuple
+    values: Mapping[sympy.Symbol, sympy.Expr]
+    graph: nx.DiGraph
+    owners: Mapping[sympy.Symbol, str]
+    loops: tuple
+
+
+def _invert(model: Model) -> _Inversion:
+    """Dualise, assign derivative causality and resolve, with two fall-backs.
+
+    A detector that cannot be dualised (its junction's variable is already imposed)
+    stays a detector and gives a static relation. Storage whose derivative causality
+    puts a derivative inside an algebraic loop is given integral causality instead.
+    """
+    detectors = [d.id for d in model.detectors]
+    kept: frozenset[str] = frozenset()
+    integral: dict[str, str] = {}
+    for _ in range(len(model.elements) + len(detectors) + 1):
+        dual = dualise(model, kept)
+        causality = assign_causality(dual, storage=DERIVATIVE, prefer=integral,
+                                     optional=frozenset(d for d in detectors if d not in kept))
+        if causality.skipped:
+            kept |= frozenset(causality.skipped)
+            continue
+        relations = tuple(element_relations(dual, causality))
+        states = {r.state: signal(r.state.name) for r in relations if isinstance(r, Rate)}
+        assignments: dict[sympy.Symbol, sympy.Expr] = {}
+        owners: dict[sympy.Symbol, str] = {}
+        special = {}
+        for relation in relations:
+            if isinstance(relation, Assign | AssignRate):
+                assignments[relation.target] = relation.expression.xreplace(states)
+                owners[relation.target] = relation.element
+            if isinstance(relation, AssignRate):
+                special[relation.target] = lambda value: sympy.diff(value, TIME)
+        try:
+            resolution = resolve(assignments, owners, special)
+        except DerivativeLoopError as exc:
+            culprits = [e for e in exc.elements
+                        if causality.storage.get(e) == DERIVATIVE and e not in integral]
+            if not culprits:
+                raise
+            integral.update({e: INTEGRAL for e in culprits})
+            continue
+        graph = nx.DiGraph()
+        for target, expression in assignments.items():
+            graph.add_node(target)
+            graph.add_edges_from((s, target) for s in expression.free_symbols
+                                 if s in assignments)
+        return _Inversion(dual, causality, kept, relations, resolution.values, graph, owners,
+                          resolution.loops)
+    raise AssertionError("causality inversion did not settle")  # each pass adds a fall-back
 
 
 def derive_arrs(model: Model) -> ARRSet:
@@ -226,148 +292,143 @@ def derive_arrs(model: Model) -> ARRSet:
         raise ModelError([Problem(model.file, None, "elements",
                                   "the model has no detectors (De or Df): there is nothing to "
                                   "derive ARRs from")])
-    kept: frozenset[str] = frozenset()
-    while True:
-        dual = dualise(model, kept)
-        causality = assign_causality(dual, storage=DERIVATIVE,
-                                     optional=frozenset(d for d in detectors if d not in kept))
-        if not causality.skipped:
-            break
-        kept |= frozenset(causality.skipped)
-    relations = element_relations(dual, causality)
-    states = {r.state: signal(r.state.name) for r in relations if isinstance(r, Rate)}
-    rate_of = {r.state: r.variable for r in relations if isinstance(r, Rate)}
-    storage_of = {r.state: r.element for r in relations if isinstance(r, Rate)}
-    assignments: dict[sympy.Symbol, sympy.Expr] = {}
-    owners: dict[sympy.Symbol, str] = {}
-    special = {}
-    for relation in relations:
-        if isinstance(relation, Assign | AssignRate):
-            assignments[relation.target] = relation.expression.xreplace(states)
-            owners[relation.target] = relation.element
-        if isinstance(relation, AssignRate):
-            special[relation.target] = lambda value: sympy.diff(value, TIME)
-    resolution = resolve(assignments, owners, special)
-    values = resolution.values
-    graph = nx.DiGraph()
-    for target, expression in assignments.items():
-        graph.add_node(target)
-        graph.add_edges_from((s, target) for s in expression.free_symbols if s in assignments)
+    inversion = _invert(model)
+    dual, causality, kept = inversion.dual, inversion.causality, inversion.kept
+    values = inversion.values
+    supports = _supports(inversion.graph, inversion.owners)
 
-    def value_of(variable: sympy.Symbol) -> sympy.Expr:
-        return values.get(variable, variable)
+    def support_of(variable: sympy.Symbol) -> set[str]:
+        return set(supports.get(variable, frozenset()))
 
     warnings: list[str] = list(causality.warnings)
-    for loop in resolution.loops:
+    for loop in inversion.loops:
         warnings.append(f"algebraic loop through {', '.join(loop.elements)} solved symbolically")
 
-    # Raw relations, one per detector, with their structural support.
-    raw: dict[str, sympy.Expr] = {}
+    # One relation per detector, with its structural support.
+    relations: dict[str, sympy.Expr] = {}
     support: dict[str, set[str]] = {}
     for sensor in model.detectors:
         (bond,) = dual.bonds_of[sensor.id]
         if sensor.id not in kept:
             variable = effort_symbol(bond.index) if sensor.type.name == "Df" \
                 else flow_symbol(bond.index)
-            raw[sensor.id] = value_of(variable)
-            support[sensor.id] = _support(graph, owners, [variable]) | {sensor.id}
-            continue
-        junction = bond.other(sensor.id)
-        variable = _junction_variable(dual, causality, junction)
-        predicted = value_of(variable)
-        measured = signal(sensor.id)
-        if sensor.measures in ("displacement", "momentum"):
-            measured = sympy.Derivative(measured, TIME)
-        raw[sensor.id] = measured - predicted
-        support[sensor.id] = _support(graph, owners, [variable]) | {sensor.id}
+            relations[sensor.id] = values.get(variable, variable)
+        else:
+            variable = _junction_variable(dual, causality, bond.other(sensor.id))
+            measured = signal(sensor.id)
+            if sensor.measures in ("displacement", "momentum"):
+                measured = sympy.Derivative(measured, TIME)
+            relations[sensor.id] = measured - values.get(variable, variable)
+        support[sensor.id] = support_of(variable) | {sensor.id}
 
-    # Storage left in integral causality: its state is the integral of its rate.
-    offsets: list[StorageOffset] = []
-    state_names = {s.name for s in states}
-    rates = {states[s]: value_of(rate_of[s]) for s in states}
-    rate_support = {states[s]: _support(graph, owners, [rate_of[s]]) | {storage_of[s]}
-                    for s in states}
+    # Storage left in integral causality: a state whose rate is known is its integral
+    # (exact when the rate is a derivative of measured signals); the others stay unknown.
+    rates = {signal(r.state.name): (r.element, r.variable) for r in inversion.relations
+             if isinstance(r, Rate)}
+    state_names = {state.func.__name__ for state in rates}
     parameters = {p.name: p for p in model.parameters}
-    pending = dict(rates)
-    resolved_states: dict[sympy.Expr, sympy.Expr] = {}
-    progress = True
-    while progress:
-        progress = False
-        for state, rate in list(pending.items()):
-            rate = rate.xreplace(resolved_states).doit() if resolved_states else rate
-            if _unknowns(rate, state_names):
-                pending[state] = rate
+    offsets: list[StorageOffset] = []
+    known_states: dict[sympy.Expr, sympy.Expr] = {}
+    state_rates = {state: values.get(variable, variable) for state, (_, variable) in
+                   rates.items()}
+    state_support = {state: support_of(variable) | {element}
+                     for state, (element, variable) in rates.items()}
+    changed = True
+    while changed:
+        changed = False
+        for state in [s for s in state_rates if s not in known_states]:
+            rate = _replace(state_rates[state], known_states)
+            if _unknowns(rate, state_names - {s.func.__name__ for s in known_states}):
                 continue
-            del pending[state]
             antiderivative, exact = _integrate(rate)
             name = state.func.__name__
             declared = parameters.get(f"{name}_offset")
-            offset = model.symbols[declared.name] if declared else sympy.Integer(0)
-            offsets.append(StorageOffset(storage_of[sympy.Symbol(name, real=True)], name,
-                                         antiderivative, f"{name}_offset",
-                                         declared.value if declared else 0.0, exact))
-            resolved_states[state] = antiderivative + offset
-            progress = True
-    for name, expression in raw.items():
-        used = _unknowns(expression, state_names)
-        if resolved_states:
-            expression = expression.xreplace(resolved_states).doit()
-        for state in used:
-            support[name] |= rate_support[state]
-        raw[name] = expression
+            offsets.append(StorageOffset(rates[state][0], name, antiderivative,
+                                         f"{name}_offset", declared.value if declared else 0.0,
+                                         exact))
+            known_states[state] = antiderivative + (model.symbols[declared.name] if declared
+                                                    else 0)
+            changed = True
+    for name, expression in relations.items():
+        for state in _unknowns(expression, state_names):
+            support[name] |= state_support[state]
+        relations[name] = _replace(expression, known_states)
 
-    # Unknowns left (sources declared unknown, states that are not integrals of measured
-    # signals) are eliminated by combining relations where they enter linearly.
-    unknown_names = state_names | {e.id for e in model.elements
-                                   if e.family is Family.SOURCE
-                                   and not e.attrs.get("known", True)}
+    # Unknowns (sources declared unknown, states that are not integrals of measured
+    # signals) are eliminated by solving a relation for them and substituting.
+    unknown_sources = {e.id for e in model.elements
+                       if e.family is Family.SOURCE and not e.attrs.get("known", True)}
+    pool: dict[str, sympy.Expr] = dict(relations)
+    owner_of: dict[str, str] = {d: d for d in detectors}
+    for state in state_rates:
+        if state not in known_states:
+            key = f"state {state.func.__name__}"
+            pool[key] = sympy.Derivative(state, TIME) - _replace(state_rates[state],
+                                                                 known_states)
+            owner_of[key] = ""
+            support[key] = set(state_support[state])
     order = {d: i for i, d in enumerate(detectors)}
-    active = dict(raw)
     combined: dict[str, list[str]] = {d: [] for d in detectors}
     no_arr: dict[str, str] = {}
-    for atom in sorted({a for e in active.values() for a in _unknowns(e, unknown_names)},
+    unknown_names = (state_names - {s.func.__name__ for s in known_states}) | unknown_sources
+    for atom in sorted({a for e in pool.values() for a in _unknowns(e, unknown_names)},
                        key=sympy.default_sort_key):
-        holders = sorted((d for d, e in active.items() if e.has(atom)), key=order.__getitem__)
+        holders = [k for k, e in pool.items() if e.has(atom)]
         if not holders:
             continue
-        linear = [d for d in holders if not sympy.diff(active[d], atom).has(atom)
-                  and not _unknowns(sympy.diff(active[d], atom), unknown_names)]
-        if len(linear) < len(holders) or len(holders) == 1:
-            for d in holders:
-                no_arr[d] = f"its relation depends on the unknown {atom.func.__name__}"
-                del active[d]
+        solver = next((k for k in holders if _solvable(pool[k], atom, unknown_names)), None)
+        if solver is None:
+            for k in holders:
+                if owner_of[k]:
+                    no_arr[owner_of[k]] = (f"its relation depends on the unknown "
+                                           f"{atom.func.__name__}, which bgc cannot eliminate")
+                del pool[k]
             continue
-        pivot, *others = holders
-        pivot_coefficient = sympy.diff(active[pivot], atom)
-        for d in others:
-            coefficient = sympy.diff(active[d], atom)
-            active[d] = sympy.expand(pivot_coefficient * active[d] - coefficient * active[pivot])
-            support[d] |= support[pivot]
-            combined[d] += [pivot, *combined[pivot]]
-        no_arr[pivot] = (f"its relation was used to eliminate the unknown "
-                         f"{atom.func.__name__} from the ARR of {', '.join(others)}")
-        del active[pivot]
+        solution = sympy.solve(pool[solver], atom)[0]
+        consumer = owner_of[solver]
+        del pool[solver]
+        takers = []
+        for k in holders:
+            if k == solver:
+                continue
+            pool[k] = _replace(pool[k], {atom: solution})
+            support[k] |= support[solver]
+            if not owner_of[k] and consumer:
+                owner_of[k], consumer = consumer, ""  # the state's equation becomes its ARR
+            takers.append(owner_of[k] or k)
+            if owner_of[k] and owner_of[solver] and owner_of[solver] != owner_of[k]:
+                combined[owner_of[k]].append(owner_of[solver])
+        if consumer:
+            no_arr[consumer] = (f"its relation was used to eliminate the unknown "
+                                f"{atom.func.__name__}"
+                                + (f" from {', '.join(t for t in takers if t)}" if takers else ""))
+    active = {owner_of[k]: e for k, e in pool.items() if owner_of[k]
+              and not _unknowns(e, unknown_names)}
+    for k in pool:
+        if owner_of[k] and owner_of[k] not in active and owner_of[k] not in no_arr:
+            no_arr[owner_of[k]] = "its relation keeps an unknown"
     for d, expression in list(active.items()):
         if sympy.expand(expression) == 0:
             no_arr[d] = "its relation is identically zero (no redundancy)"
             del active[d]
 
-    values_num = model.parameter_values
     arrs = []
+    arr_support = {owner_of[k]: support[k] for k in pool if owner_of[k]}
     for name in detectors:
         if name not in active:
             continue
-        expression = _normalise(sympy.expand(active[name]), signal(name), values_num)
+        expression = _normalise(_tidy(active[name]), signal(name),
+                                model.parameter_values)
         arrs.append(ARR(
             detector=name,
             expression=expression,
             kind="static" if name in kept else "dynamic",
-            elements=tuple(e.id for e in model.elements if e.id in support[name]
+            elements=tuple(e.id for e in model.elements if e.id in arr_support[name]
                            and e.family is not Family.JUNCTION),
             integrals=expression.has(sympy.Integral),
-            combined=tuple(combined[name]),
+            combined=tuple(dict.fromkeys(combined[name])),
         ))
-    for name, reason in no_arr.items():
+    for name, reason in sorted(no_arr.items(), key=lambda kv: order[kv[0]]):
         warnings.append(f"detector '{name}' gives no ARR: {reason}")
     for offset in offsets:
         if not offset.exact:
@@ -381,6 +442,33 @@ def derive_arrs(model: Model) -> ARRSet:
         arrs=tuple(arrs), no_arr=dict(sorted(no_arr.items(), key=lambda kv: order[kv[0]])),
         offsets=tuple(offsets), warnings=tuple(warnings),
     )
+
+
+def _replace(expression: sympy.Expr, values: Mapping[sympy.Expr, sympy.Expr]) -> sympy.Expr:
+    """Substitute functions of time (and so their derivatives) and evaluate derivatives."""
+    present = {f: values[f] for f in expression.atoms(sympy.Function) if f in values}
+    if not present:
+        return expression
+    return expression.subs(present).doit(integrals=False)
+
+
+def _tidy(expression: sympy.Expr) -> sympy.Expr:
+    """Expand, keeping each integral whole (its integrand expanded on its own)."""
+    integrals = sorted(expression.atoms(sympy.Integral), key=sympy.default_sort_key)
+    if not integrals:
+        return sympy.expand(expression)
+    placeholders = {i: sympy.Dummy(f"integral{k}") for k, i in enumerate(integrals)}
+    expanded = sympy.expand(expression.xreplace(placeholders))
+    return expanded.xreplace({d: sympy.Integral(sympy.expand(i.function), *i.limits)
+                              for i, d in placeholders.items()})
+
+
+def _solvable(expression: sympy.Expr, atom: sympy.Expr, unknowns: set[str]) -> bool:
+    """Whether ``expression`` is linear in ``atom`` (no derivative of it) with a known slope."""
+    if any(d.expr == atom for d in expression.atoms(sympy.Derivative)):
+        return False
+    slope = sympy.diff(expression, atom)
+    return slope != 0 and not slope.has(atom) and not _unknowns(slope, unknowns)
 
 
 def _junction_variable(model: Model, causality: CausalAssignment, junction: str

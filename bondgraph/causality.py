@@ -188,7 +188,8 @@ def _law_prefers_effort_in(element: Element) -> bool:
 
 
 def assign_causality(model: Model, storage: str = INTEGRAL,
-                     optional: frozenset[str] = frozenset()) -> CausalAssignment:
+                     optional: frozenset[str] = frozenset(),
+                     prefer: Mapping[str, str] | None = None) -> CausalAssignment:
     """Assign causality to every power bond of ``model`` with SCAP.
 
     Parameters
@@ -201,6 +202,8 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
         conflict (the dualised detectors of causality inversion). Skipped sources are
         listed in ``skipped``; their bonds are then left to the later phases, so a
         caller that skips some should remove them and assign again.
+    prefer : mapping of str to str, optional
+        Storage id -> preferred causality, overriding ``storage`` for that element.
 
     Returns
     -------
@@ -257,7 +260,9 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
             except _Conflict:
                 skipped.append(element.id)
 
-    def prefer(element: Element, first: bool) -> None:
+    overrides = prefer
+
+    def choose(element: Element, first: bool) -> None:
         (bond,) = scap.ports[element.id]
         if bond.index in scap.effort_to:
             return
@@ -274,10 +279,11 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
         rule = element.type.causality
         if isinstance(rule, Storage):
             integral = rule.integral_effort_in
-            prefer(element, integral if storage == INTEGRAL else not integral)
+            wanted = (overrides or {}).get(element.id, storage)
+            choose(element, integral if wanted == INTEGRAL else not integral)
     for element in model.elements:
         if isinstance(element.type.causality, Free):
-            prefer(element, _law_prefers_effort_in(element))
+            choose(element, _law_prefers_effort_in(element))
     arbitrary = []
     for bond in model.bonds:
         if bond.power and bond.index not in scap.effort_to:
@@ -305,7 +311,7 @@ def assign_causality(model: Model, storage: str = INTEGRAL,
             if isinstance(rule, Storage):
                 mode = INTEGRAL if effort_in == rule.integral_effort_in else DERIVATIVE
                 storage_causality[element.id] = mode
-                if mode != storage:
+                if mode != (overrides or {}).get(element.id, storage):
                     origin = scap.origin[bond.index]
                     cause = (f"by '{origin}'" if origin != element.id
                              else f"({storage} causality leads to a causal conflict)")

@@ -21,6 +21,14 @@ from .errors import NoSolutionError
 SIMPLIFY_LIMIT = 6
 
 
+class DerivativeLoopError(NoSolutionError):
+    """A time derivative (storage in derivative causality) is part of an algebraic loop."""
+
+    def __init__(self, message: str, elements: tuple[str, ...]):
+        super().__init__(message)
+        self.elements = elements
+
+
 @dataclass(frozen=True)
 class Loop:
     """An algebraic loop that was solved: its variables and the elements they belong to."""
@@ -101,9 +109,9 @@ def resolve(
         variables = tuple(sorted(members, key=str))
         elements = tuple(sorted({owners[v] for v in variables}))
         if any(v in special for v in variables):
-            raise NoSolutionError(
+            raise DerivativeLoopError(
                 f"a derivative is part of an algebraic loop through {', '.join(elements)}; "
-                "bgc cannot eliminate it")
+                "bgc cannot eliminate it", elements)
         values.update(_solve_loop(variables, elements, assignments, values))
         loops.append(Loop(variables, elements))
     return Resolution(values, tuple(loops))
