@@ -322,45 +322,49 @@ def _junction_equations(common: str) -> EquationBuilder:
 
 
 _EXPR = FieldSpec("expr", required=True)
+#: Whether the element appears as a column of the fault signature matrix (default true).
+_FAULTABLE = FieldSpec("bool", description="false: not a column of the fault signature matrix")
+#: Whether a source's value is known (default true); unknown sources are eliminated from ARRs.
+_KNOWN = FieldSpec("bool", description="false: an unknown input or disturbance")
 
 ELEMENT_TYPES: Mapping[str, ElementType] = {
     t.name: t
     for t in (
         ElementType(
-            "Se", Family.SOURCE, {"effort": _EXPR, "known": FieldSpec("bool")},
+            "Se", Family.SOURCE, {"effort": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
             PortCount((0, 0), (1, 1)), Fixed(effort_in=False), _source_equations("effort"),
             "effort source", aliases=("MSe",),
         ),
         ElementType(
-            "Sf", Family.SOURCE, {"flow": _EXPR, "known": FieldSpec("bool")},
+            "Sf", Family.SOURCE, {"flow": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
             PortCount((0, 0), (1, 1)), Fixed(effort_in=True), _source_equations("flow"),
             "flow source", aliases=("MSf",),
         ),
         ElementType(
             "C", Family.STORAGE,
-            {"capacitance": FieldSpec("expr"), "law": FieldSpec("law")},
+            {"capacitance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE},
             PortCount((1, 1), (0, 0)), Storage(integral_effort_in=False), _storage_equations,
             "capacitor: e = q/C or e = g(q)", state_prefix="q", law_form={"e": "q"},
         ),
         ElementType(
             "I", Family.STORAGE,
-            {"inertance": FieldSpec("expr"), "law": FieldSpec("law")},
+            {"inertance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE},
             PortCount((1, 1), (0, 0)), Storage(integral_effort_in=True), _storage_equations,
             "inertia: f = p/I or f = g(p)", state_prefix="p", law_form={"f": "p"},
         ),
         ElementType(
             "R", Family.RESISTOR,
-            {"resistance": FieldSpec("expr"), "law": FieldSpec("law")},
+            {"resistance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE},
             PortCount((1, 1), (0, 0)), Free(), _resistor_equations,
             "resistor: e = R·f, e = g(f) or f = g(e)", law_form={"e": "f", "f": "e"},
         ),
         ElementType(
-            "TF", Family.TWO_PORT, {"modulus": _EXPR},
+            "TF", Family.TWO_PORT, {"modulus": _EXPR, "faultable": _FAULTABLE},
             PortCount((1, 1), (1, 1)), ExactlyOne((True, True)), _tf_equations,
             "transformer: e1 = n·e2, f2 = n·f1", aliases=("MTF",),
         ),
         ElementType(
-            "GY", Family.TWO_PORT, {"modulus": _EXPR},
+            "GY", Family.TWO_PORT, {"modulus": _EXPR, "faultable": _FAULTABLE},
             PortCount((1, 1), (1, 1)), ExactlyOne((True, False)), _gy_equations,
             "gyrator: e1 = r·f2, e2 = r·f1", aliases=("MGY",),
         ),
@@ -375,13 +379,13 @@ ELEMENT_TYPES: Mapping[str, ElementType] = {
         ElementType(
             "De", Family.DETECTOR,
             {"measures": FieldSpec("choice", True, ("effort", "momentum")),
-             "signal": FieldSpec("name")},
+             "signal": FieldSpec("name"), "faultable": _FAULTABLE},
             PortCount((1, 1), (0, 0)), None, None, "effort detector, on a 0-junction",
         ),
         ElementType(
             "Df", Family.DETECTOR,
             {"measures": FieldSpec("choice", True, ("flow", "displacement")),
-             "signal": FieldSpec("name")},
+             "signal": FieldSpec("name"), "faultable": _FAULTABLE},
             PortCount((1, 1), (0, 0)), None, None, "flow detector, on a 1-junction",
         ),
     )

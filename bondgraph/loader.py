@@ -378,7 +378,9 @@ class _Validator:
             law = self.law(etype, spec, attrs, symbols, where, line)
             if law is None:
                 return Element(key, etype, written, attrs, line)
-            attrs = {"law": law}
+            coefficient_field = next(k for k in etype.fields if k != "law")
+            attrs = {"law": law, **{k: v for k, v in attrs.items()
+                                    if k not in ("law", coefficient_field)}}
         if etype.family is Family.SOURCE:
             attrs.setdefault("known", True)
         modulus = attrs.get("modulus")

@@ -32,6 +32,10 @@ TAU = sympy.Symbol("tau", real=True)
 UPSILON_MODES = ("per-output", "uniform", "gamma")
 
 
+class NotLipschitzError(ValueError):
+    """Psi is not globally Lipschitz in y: no Upsilon exists."""
+
+
 @dataclass(frozen=True)
 class ResidualForm:
     """The ARRs of form (8), as matrices; rows are ARRs (by detector), columns outputs/inputs.
@@ -174,7 +178,9 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
     Raises
     ------
     ValueError
-        For an unknown mode, a missing gamma, or Psi that is not globally Lipschitz in y.
+        For an unknown mode or a missing gamma.
+    NotLipschitzError
+        If Psi is not globally Lipschitz in y.
     """
     if mode not in UPSILON_MODES:
         raise ValueError(f"upsilon mode must be one of {', '.join(UPSILON_MODES)}, found {mode!r}")
@@ -192,8 +198,8 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
             rest = sympy.Mul(*(f for f in factors if f.free_symbols - set(values)))
             sup = bound(rest.xreplace(numbers), {}).magnitude
             if not math.isfinite(sup):
-                raise ValueError(f"Psi is not globally Lipschitz in {y}: d/d{y} of {psi} is "
-                                 "unbounded")
+                raise NotLipschitzError(f"Psi is not globally Lipschitz in {y}: d/d{y} of "
+                                        f"{psi} is unbounded")
             sign = float(coefficient.xreplace(numbers)) if coefficient.free_symbols else \
                 float(coefficient)
             magnitude = coefficient if sign >= 0 else -coefficient

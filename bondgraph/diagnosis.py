@@ -1,0 +1,74 @@
+"""The fault-diagnosis stage: ARRs, residual forms, EARRs, IEARRs and the ARR-FSM."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .arr import ARRSet, derive_arrs
+from .fsm import FaultSignature, fault_signature
+from .model import Model
+from .residuals import (
+    EARR,
+    IEARR,
+    NotLipschitzError,
+    ResidualForm,
+    Upsilon,
+    earr,
+    iearr,
+    m3n,
+    residual_form,
+    upsilon,
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Diagnosis:
+    """Everything derived for fault detection; forms are None when Psi is not Lipschitz."""
+
+    arrs: ARRSet
+    form: ResidualForm
+    fsm: FaultSignature
+    upsilon: Upsilon | None
+    earr: EARR | None
+    iearr: IEARR | None
+    warnings: tuple[str, ...]
+
+    @property
+    def m3n(self):
+        return None if self.upsilon is None else m3n(self.form, self.upsilon)
+
+
+def diagnose(model: Model, upsilon_mode: str = "per-output",
+             gamma: float | None = None) -> Diagnosis | None:
+    """Derive the diagnosis of a model, or None (with nothing to report) if it has no detectors.
+
+    Parameters
+    ----------
+    model : Model
+    upsilon_mode : {"per-output", "uniform", "gamma"}
+        How Upsilon is chosen (see :class:`~bgc.bondgraph.residuals.Upsilon`).
+    gamma : float, optional
+        The value for mode ``"gamma"``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown Upsilon mode or a missing gamma.
+    NoSolutionError
+        If an algebraic loop of the inverted causality cannot be solved.
+    """
+    if not model.detectors:
+        return None
+    arrs = derive_arrs(model)
+    form = residual_form(arrs)
+    warnings = list(arrs.warnings)
+    for detector, problem in form.not_of_form.items():
+        warnings.append(f"the ARR of '{detector}' is not of the form (8): {problem}")
+    try:
+        weights = upsilon(form, model.parameter_values, upsilon_mode, gamma)
+    except NotLipschitzError as exc:
+        warnings.append(f"no linear EARR or IEARR: {exc}")
+        return Diagnosis(arrs, form, fault_signature(arrs), None, None, None, tuple(warnings))
+    errors = earr(form, weights)
+    return Diagnosis(arrs, form, fault_signature(arrs), weights, errors,
+                     iearr(form, weights, errors), tuple(warnings))
