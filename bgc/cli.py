@@ -39,6 +39,13 @@ def _parser() -> argparse.ArgumentParser:
                           help="output folder (default build/<name>/)")
     compile_.add_argument("-q", "--quiet", action="store_true",
                           help="no progress and no summary")
+    compile_.add_argument("--upsilon", choices=["per-output", "uniform", "gamma"],
+                          default="per-output",
+                          help="how M3n bounds Psi: each output's Lipschitz bound (default), "
+                               "one bound on every output (19), or a given gamma (the paper's "
+                               "(64))")
+    compile_.add_argument("--gamma", type=float,
+                          help="the value for --upsilon gamma (e.g. the observer's gamma)")
     check = commands.add_parser("check", help="validate a model and report its problems")
     check.add_argument("model", type=Path)
     generate = commands.add_parser("generate", help="print a generated model (YAML)")
@@ -83,6 +90,10 @@ def _summary(compiled) -> str:
     lipschitz = plant.lipschitz
     lines.append("  Lipschitz bound of phi: " + (f"{lipschitz.bound:.6g}"
                  if lipschitz.globally_lipschitz else "not globally Lipschitz"))
+    diagnosis = compiled.diagnosis
+    if diagnosis is not None:
+        for arr in diagnosis.arrs.arrs[:SUMMARY_LIMIT]:
+            lines.append(f"  ARR {arr.detector}: {arr.expression}")
     for warning in compiled.warnings:
         lines.append(f"  warning: {warning}")
     return "\n".join(lines)
@@ -92,7 +103,10 @@ def _compile(args: argparse.Namespace) -> int:
     from bgc.pipeline import compile_model, render, write_outputs
 
     started = time.perf_counter()
-    compiled = compile_model(args.model, progress=_Progress(args.quiet))
+    if (args.upsilon == "gamma") != (args.gamma is not None):
+        raise BgcError("--gamma G goes with --upsilon gamma, and --upsilon gamma needs --gamma")
+    compiled = compile_model(args.model, progress=_Progress(args.quiet), upsilon=args.upsilon,
+                             gamma=args.gamma)
     files = render(compiled)
     outdir = args.outdir or Path("build") / compiled.model.name
     timings = {"stages_s": {k: round(v, 6) for k, v in compiled.timings.items()},

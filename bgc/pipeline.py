@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bgc.bondgraph.causality import assign_causality
+from bgc.bondgraph.diagnosis import Diagnosis, diagnose
 from bgc.bondgraph.equations import state_equations
 from bgc.bondgraph.loader import load_model
 from bgc.bondgraph.model import Model
@@ -32,6 +33,7 @@ class Compiled:
 
     model: Model
     plant: Plant
+    diagnosis: Diagnosis | None = None
     timings: Mapping[str, float] = field(default_factory=dict)
 
     @property
@@ -40,7 +42,10 @@ class Compiled:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        return (*self.model.warnings, *self.plant.equations.warnings)
+        diagnosis = self.diagnosis.warnings if self.diagnosis else (
+            "no detectors: no ARRs",)
+        return (*self.model.warnings, *self.plant.equations.warnings,
+                *(f"ARRs: {w}" for w in diagnosis))
 
 
 def _timed(stages: dict[str, float], name: str, progress: Progress | None, start: float,
@@ -53,7 +58,8 @@ def _timed(stages: dict[str, float], name: str, progress: Progress | None, start
     return result
 
 
-def compile_model(path: str | Path, progress: Progress | None = None) -> Compiled:
+def compile_model(path: str | Path, progress: Progress | None = None,
+                  upsilon: str = "per-output", gamma: float | None = None) -> Compiled:
     """Run every stage of the compiler on a model file.
 
     Parameters
@@ -62,6 +68,8 @@ def compile_model(path: str | Path, progress: Progress | None = None) -> Compile
         The model file.
     progress : callable, optional
         Called as ``progress(stage, seconds_since_start)`` after each stage.
+    upsilon, gamma
+        How the residual forms bound Psi (see :func:`bgc.bondgraph.residuals.upsilon`).
 
     Returns
     -------
@@ -80,15 +88,16 @@ def compile_model(path: str | Path, progress: Progress | None = None) -> Compile
     causality = _timed(stages, "causality", progress, start, assign_causality, model)
     equations = _timed(stages, "equations", progress, start, state_equations, model, causality)
     plant = _timed(stages, "plant", progress, start, plant_form, equations)
-    return Compiled(model, plant, stages)
+    diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma)
+    return Compiled(model, plant, diagnosis, stages)
 
 
 def render(compiled: Compiled) -> dict[str, str]:
     """The output files of a compiled model: file name -> text (deterministic)."""
     name = compiled.model.name
     return {
-        f"{name}.json": compiled_json(compiled.plant),
-        f"{name}.md": compiled_markdown(compiled.plant),
+        f"{name}.json": compiled_json(compiled.plant, compiled.diagnosis),
+        f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis),
     }
 
 

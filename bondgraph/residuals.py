@@ -80,7 +80,7 @@ def _derivative_atom(term_factor: sympy.Expr, functions: Mapping[sympy.Expr, int
     if term_factor in functions:
         return functions[term_factor], 0
     if isinstance(term_factor, sympy.Derivative) and term_factor.expr in functions:
-        return functions[term_factor.expr], term_factor.derivative_count
+        return functions[term_factor.expr], int(term_factor.derivative_count)
     return None
 
 
@@ -330,7 +330,7 @@ def integral_terms(matrices: Sequence[sympy.Matrix], row: int, n: int) -> list[I
         m = derivatives[0].derivative_count if derivatives else 0
         atom = derivatives[0] if derivatives else transforms[j]
         coefficient, power = (term / atom).as_coeff_exponent(s)
-        terms.append(IntegralTerm(j, sympy.simplify(coefficient * (-1)**m), -int(power), m))
+        terms.append(IntegralTerm(j, sympy.simplify(coefficient * (-1)**m), -int(power), int(m)))
     terms.sort(key=lambda t: (t.output, -t.integrations, t.t_power))
     return terms
 

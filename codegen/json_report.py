@@ -17,29 +17,13 @@ from typing import Any
 import sympy
 
 import bgc
+from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.elements import Family
 from bgc.bondgraph.plant import Plant, SparseMatrix
+from bgc.codegen.diagnosis_report import diagnosis_document
+from bgc.codegen.text import expression_text, numeric
 
 FORMAT = "bgc-compiled/1"
-
-
-def expression_text(expression: sympy.Expr) -> str:
-    """The expression as text that :func:`parse_back` reads.
-
-    Terms are printed in sympy's canonical argument order (``order="none"``),
-    which is deterministic and much faster than sorting them for display.
-    """
-    return sympy.sstr(expression, order="none")
-
-
-def numeric(expression: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> float | None:
-    """The value of a parameter-only expression, or None if it is not a finite number."""
-    try:
-        value = float(expression.xreplace({s: sympy.Float(v) for s, v in values.items()
-                                           if s in expression.free_symbols}))
-    except (TypeError, ValueError):
-        return None
-    return value if math.isfinite(value) else None
 
 
 def _matrix(matrix: SparseMatrix, values: Mapping[sympy.Symbol, float]) -> dict[str, Any]:
@@ -90,8 +74,8 @@ def _bond_variable(variable: sympy.Symbol) -> str:
     return f"{kind} of bond {variable.name[2:-1]}" if variable.name[1:2] == "[" else kind
 
 
-def compiled_document(plant: Plant) -> dict[str, Any]:
-    """The JSON document as plain data."""
+def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None) -> dict[str, Any]:
+    """The JSON document as plain data (with the diagnosis sections when given)."""
     equations = plant.equations
     model = equations.model
     causality = equations.causality
@@ -148,9 +132,12 @@ def compiled_document(plant: Plant) -> dict[str, Any]:
         "elements": elements,
         "causality": bonds,
         "dependent_storage": {element: text(e) for element, e in equations.dependent.items()},
-        "offsets": [{"signal": o.signal, "detector": o.detector,
+        "offsets": [{"kind": "signal", "signal": o.signal, "detector": o.detector,
                      "combination": text(o.combination), "parameter": o.parameter,
-                     "value": o.value} for o in equations.offsets],
+                     "value": o.value} for o in equations.offsets]
+        + [{"kind": "storage", "element": o.element, "state": o.state,
+            "combination": text(o.combination), "parameter": o.parameter, "value": o.value,
+            "exact": o.exact} for o in (diagnosis.arrs.offsets if diagnosis else ())],
         "algebraic_loops": [{"elements": list(loop.elements),
                              "variables": [_bond_variable(v) for v in loop.variables]}
                             for loop in equations.loops],
@@ -182,13 +169,16 @@ def compiled_document(plant: Plant) -> dict[str, Any]:
             },
         },
         "symbols": _symbols(plant),
-        "warnings": list((*model.warnings, *equations.warnings)),
+        **diagnosis_document(diagnosis, values),
+        "warnings": list((*model.warnings, *equations.warnings,
+                          *(f"ARRs: {w}" for w in (diagnosis.warnings if diagnosis
+                                                   else ("no detectors: no ARRs",))))),
     }
 
 
-def compiled_json(plant: Plant) -> str:
+def compiled_json(plant: Plant, diagnosis: Diagnosis | None = None) -> str:
     """The JSON output as text (byte-identical for the same model)."""
-    document = compiled_document(plant)
+    document = compiled_document(plant, diagnosis)
     return json.dumps(document, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
 
 

@@ -4,36 +4,15 @@ from __future__ import annotations
 
 import sympy
 
+from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.plant import Plant, SparseMatrix
-from bgc.codegen.json_report import expression_text
+from bgc.codegen.diagnosis_report import diagnosis_markdown
+from bgc.codegen.text import expression_text, latex_name
 
 #: Above this many states the report lists matrix entries instead of printing matrices.
 DENSE_LIMIT = 12
 #: Above this many states the equations are listed as text instead of LaTeX.
 LATEX_LIMIT = 60
-
-
-def latex_name(name: str) -> str:
-    """LaTeX for a bgc name: the first underscore starts the subscript.
-
-    Examples
-    --------
-    >>> latex_name("p_I_m"), latex_name("theta_l"), latex_name("Jm")
-    ('p_{I\\\\_m}', '\\\\theta_{l}', 'Jm')
-    """
-    head, _, tail = name.partition("_")
-    greek = {"alpha", "beta", "gamma", "delta", "epsilon", "zeta", "eta", "theta", "iota",
-             "kappa", "lambda", "mu", "nu", "xi", "pi", "rho", "sigma", "tau", "upsilon",
-             "phi", "chi", "psi", "omega", "Gamma", "Delta", "Theta", "Lambda", "Xi", "Pi",
-             "Sigma", "Upsilon", "Phi", "Psi", "Omega"}
-
-    def word(w: str) -> str:
-        return f"\\{w}" if w in greek else w.replace("_", "\\_")
-
-    if not tail:
-        return word(head)
-    subscript = "\\_".join(word(p) for p in tail.split("_"))
-    return f"{word(head)}_{{{subscript}}}"
 
 
 def _latex(expression: sympy.Expr) -> str:
@@ -46,7 +25,7 @@ def _matrix_latex(matrix: SparseMatrix) -> str:
     return _latex(matrix.to_sympy())
 
 
-def compiled_markdown(plant: Plant) -> str:
+def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None) -> str:
     """The readable report of a compiled model (deterministic text)."""
     equations = plant.equations
     model = equations.model
@@ -144,4 +123,5 @@ def compiled_markdown(plant: Plant) -> str:
         entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
         lines.append(f"phi is not globally Lipschitz in x: unbounded Jacobian entries {entries}")
     lines.append("")
+    lines += diagnosis_markdown(diagnosis)
     return "\n".join(lines)

@@ -112,7 +112,7 @@ def test_progress_on_stderr_for_a_slow_compile(tmp_path: Path):
     loud = run("compile", str(model), "-o", str(tmp_path / "a"), env=slow)
     assert loud.returncode == 0
     stages = [line.split()[1] for line in loud.stderr.splitlines()]
-    assert stages == ["load", "causality", "equations", "plant"]
+    assert stages == ["load", "causality", "equations", "plant", "arrs"]
     fast = run("compile", str(model), "-o", str(tmp_path / "c"), env={"BGC_PROGRESS_AFTER": "60"})
     assert fast.returncode == 0 and fast.stderr == ""
     quiet = run("compile", str(model), "-o", str(tmp_path / "b"), "-q", env=slow)

@@ -1,0 +1,188 @@
+"""The fault-diagnosis sections of ``<name>.json`` and ``<name>.md``.
+
+ARR-related expressions are written with signals as functions of time:
+``Derivative(y1(t), (t, 2))``, ``u(t)``, ``e_y1(t)``. They parse back with
+:func:`parse_back_functions`, which makes every name listed under
+``"functions"`` a ``sympy.Function`` and every other name a real symbol.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import sympy
+
+from bgc.bondgraph.diagnosis import Diagnosis
+from bgc.bondgraph.residuals import SIGMA, WINDOW, WindowForm
+from bgc.codegen.text import expression_text, latex_name, numeric
+
+EARR_NOTE = ("The linear form (18) replaces Psi(y, u) - Psi(y_hat, u) by Upsilon e_y: it is a "
+             "surrogate, not a bound, and can differ from the exact form (16) by up to "
+             "2 Upsilon |e_y| with either sign.")
+FSM_NOTE = ("This is the structural signature of the ARRs (ARR-FSM). Through the observer "
+            "every fault reaches the output error e_y, so the EARRs and IEARRs do not inherit "
+            "this structure.")
+
+
+def parse_back_functions(text: str, symbols: Mapping[str, str],
+                         functions: list[str]) -> sympy.Expr:
+    """Parse an ARR-section expression: ``functions`` are functions of t, the rest symbols."""
+    names: dict[str, Any] = {name: sympy.Symbol(name, real=True) for name in symbols}
+    names.update({name: sympy.Function(name, real=True) for name in functions})
+    names.update({"t": sympy.Symbol("t"), "sigma": SIGMA, "T": WINDOW,
+                  "tau": sympy.Symbol("tau", real=True)})
+    return sympy.sympify(text, locals=names)
+
+
+def _dense(matrix: sympy.Matrix, values: Mapping[sympy.Symbol, float]) -> dict[str, Any]:
+    return {
+        "shape": [matrix.rows, matrix.cols],
+        "expr": [[expression_text(matrix[i, j]) for j in range(matrix.cols)]
+                 for i in range(matrix.rows)],
+        "value": [[numeric(matrix[i, j], values) for j in range(matrix.cols)]
+                  for i in range(matrix.rows)],
+    }
+
+
+def _window(form: WindowForm, kernel: sympy.Expr) -> dict[str, Any]:
+    return {"order": form.order, "kernel": expression_text(kernel),
+            "boundary": [expression_text(b) for b in form.boundary],
+            "weights": [expression_text(w) for w in form.weights]}
+
+
+def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol, float]
+                       ) -> dict[str, Any]:
+    """The JSON sections ``arrs`` ... ``fsm`` (empty ones when there is no detector)."""
+    if diagnosis is None:
+        return {"arrs": [], "no_arr": {}, "functions": [], "residual_form": None,
+                "earr": None, "iearr": None, "fsm": None}
+    arrs, form = diagnosis.arrs, diagnosis.form
+    functions = [f.func.__name__ for f in (*arrs.outputs, *arrs.inputs)]
+    functions += [e.id for e in arrs.model.elements if not e.attrs.get("known", True)]
+    residual: dict[str, Any] = {
+        "rows": list(form.rows),
+        "outputs": [y.func.__name__ for y in form.outputs],
+        "inputs": [u.func.__name__ for u in form.inputs],
+        "row_orders": list(form.row_orders),
+        "M": [_dense(m, values) for m in form.M],
+        "N": [_dense(n, values) for n in form.N],
+        "Psi": [expression_text(p) for p in form.Psi],
+        "not_of_form": dict(form.not_of_form),
+    }
+    document: dict[str, Any] = {
+        "arrs": [{"detector": a.detector, "expression": expression_text(a.expression),
+                  "kind": a.kind, "elements": list(a.elements), "integrals": a.integrals,
+                  "combined": list(a.combined)} for a in arrs.arrs],
+        "no_arr": dict(arrs.no_arr),
+        "functions": functions,
+        "residual_form": residual,
+        "earr": None, "iearr": None,
+    }
+    weights = diagnosis.upsilon
+    if weights is not None and diagnosis.earr is not None and diagnosis.iearr is not None:
+        residual["Upsilon"] = {"mode": weights.mode, "gamma": weights.gamma,
+                               "expr": [expression_text(v) for v in weights.values],
+                               "value": list(weights.numeric)}
+        m3n = diagnosis.m3n
+        assert m3n is not None
+        residual["M3n"] = _dense(m3n, values)
+        errors = diagnosis.earr
+        functions += [e.func.__name__ for e in errors.errors]
+        document["earr"] = {
+            "errors": [e.func.__name__ for e in errors.errors],
+            "exact": [expression_text(e) for e in errors.exact],
+            "linear": [expression_text(e) for e in errors.linear],
+            "note": EARR_NOTE,
+        }
+        integral = diagnosis.iearr
+        document["iearr"] = {
+            "orders": list(integral.orders),
+            "absolute": [{"expression": expression_text(expr),
+                          "terms": [{"output": t.output, "coefficient":
+                                     expression_text(t.coefficient),
+                                     "integrations": t.integrations, "t_power": t.t_power}
+                                    for t in terms]}
+                         for expr, terms in zip(integral.absolute_expressions,
+                                                integral.absolute, strict=True)],
+            "window": [_window(w, k) for w, k in zip(integral.window, integral.kernels,
+                                                      strict=True)],
+            "exact": [{**_window(w, k), "nonlinear_integrand": expression_text(i)}
+                      for w, k, i in zip(integral.exact_window, integral.kernels,
+                                         integral.exact_integrand, strict=True)],
+            "note": ("absolute: the paper's form in time t from 0 (its weights grow with t); "
+                     "window: IEARR_T(t) = sum_j boundary_j e_j(t) + integral over s in "
+                     "[t - T, t] of weights_j(sigma) e_j(s), sigma = s - t + T; exact: the same "
+                     "with M[0] for M3n plus the window integral of nonlinear_integrand."),
+        }
+    fsm = diagnosis.fsm
+    document["fsm"] = {"rows": list(fsm.rows), "columns": list(fsm.columns),
+                       "matrix": [list(r) for r in fsm.matrix],
+                       "Db": dict(fsm.detectable), "Ib": dict(fsm.isolable), "note": FSM_NOTE}
+    return document
+
+
+def diagnosis_markdown(diagnosis: Diagnosis | None) -> list[str]:
+    """The report's fault-diagnosis sections, as lines."""
+    def latex(expression: sympy.Expr) -> str:
+        names = {s: latex_name(s.name) for s in expression.free_symbols
+                 if isinstance(s, sympy.Symbol)}
+        return sympy.latex(expression, symbol_names=names)
+
+    if diagnosis is None:
+        return ["## Analytical redundancy relations", "", "No detectors: no ARRs.", ""]
+    arrs, form = diagnosis.arrs, diagnosis.form
+    lines = ["## Analytical redundancy relations", "",
+             "By causality inversion: each detector is dualised into a source of its "
+             "measurement, storage takes derivative causality where it can, and the balance of "
+             "the detector's junction is the ARR.", ""]
+    for a in arrs.arrs:
+        lines += [f"ARR of `{a.detector}` ({a.kind}):", "", "$$", latex(a.expression) + " = 0",
+                  "$$", ""]
+    for detector, reason in arrs.no_arr.items():
+        lines.append(f"- `{detector}` gives no ARR: {reason}")
+    for offset in arrs.offsets:
+        how = "exact" if offset.exact else "keeps an integral: unknown initial condition"
+        lines.append(f"- `{offset.state}` (of `{offset.element}`) = `{offset.combination}` + "
+                     f"`{offset.parameter}` ({how})")
+    lines += ["", "## Residual form (8)", ""]
+    for k, m in enumerate(form.M):
+        lines += ["$$", f"M_{{{k}}} = {latex(m)}", "$$", ""]
+    for k, n in enumerate(form.N):
+        lines += ["$$", f"N_{{{k}}} = {latex(n)}", "$$", ""]
+    lines += ["$$", f"\\Psi = {latex(sympy.Matrix(form.Psi))}", "$$", ""]
+    for detector, problem in form.not_of_form.items():
+        lines.append(f"- the ARR of `{detector}` is not of form (8): {problem}")
+    if diagnosis.upsilon is not None and diagnosis.earr is not None and diagnosis.m3n is not None:
+        weights = diagnosis.upsilon
+        lines += [f"Upsilon ({weights.mode}): "
+                  + ", ".join(f"`{y.func.__name__}`: {v}" for y, v in zip(
+                      form.outputs, weights.values, strict=True)), "",
+                  "$$", f"M_{{3n}} = {latex(diagnosis.m3n)}", "$$", "",
+                  "## EARRs", "", EARR_NOTE, ""]
+        for exact, linear in zip(diagnosis.earr.exact, diagnosis.earr.linear, strict=True):
+            lines += ["Exact (16):", "", "$$", latex(exact), "$$", "", "Linear (18):", "", "$$",
+                      latex(linear), "$$", ""]
+        assert diagnosis.iearr is not None
+        lines += ["## IEARRs", ""]
+        for expr, window, kernel in zip(diagnosis.iearr.absolute_expressions,
+                                        diagnosis.iearr.window, diagnosis.iearr.kernels,
+                                        strict=True):
+            lines += ["Absolute time (the paper's (47)):", "", "$$", latex(expr), "$$", "",
+                      f"Sliding window of length T, kernel ${latex(kernel)}$, "
+                      f"$\\sigma = s - t + T$:", ""]
+            for j, (b, w) in enumerate(zip(window.boundary, window.weights, strict=True)):
+                if b != 0 or w != 0:
+                    lines.append(f"- `{form.outputs[j].func.__name__}`: boundary `{b}`, "
+                                 f"weight `{w}`")
+            lines.append("")
+    fsm = diagnosis.fsm
+    lines += ["## Fault signature matrix (ARR-FSM)", "", FSM_NOTE, "",
+              "| ARR | " + " | ".join(fsm.columns) + " |",
+              "|---|" + "---|" * len(fsm.columns)]
+    for row, values in zip(fsm.rows, fsm.matrix, strict=True):
+        lines.append(f"| {row} | " + " | ".join(str(v) for v in values) + " |")
+    lines.append("| Db | " + " | ".join(str(int(fsm.detectable[c])) for c in fsm.columns) + " |")
+    lines.append("| Ib | " + " | ".join(str(int(fsm.isolable[c])) for c in fsm.columns) + " |")
+    lines.append("")
+    return lines

@@ -1,0 +1,50 @@
+"""Printing sympy expressions for bgc's outputs: text for JSON, names for LaTeX."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import sympy
+
+
+def expression_text(expression: sympy.Expr) -> str:
+    """The expression as text that :func:`parse_back` reads.
+
+    Terms are printed in sympy's canonical argument order (``order="none"``),
+    which is deterministic and much faster than sorting them for display.
+    """
+    return sympy.sstr(expression, order="none")
+
+
+def numeric(expression: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> float | None:
+    """The value of a parameter-only expression, or None if it is not a finite number."""
+    try:
+        value = float(expression.xreplace({s: sympy.Float(v) for s, v in values.items()
+                                           if s in expression.free_symbols}))
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
+
+
+def latex_name(name: str) -> str:
+    """LaTeX for a bgc name: the first underscore starts the subscript.
+
+    Examples
+    --------
+    >>> latex_name("p_I_m"), latex_name("theta_l"), latex_name("Jm")
+    ('p_{I\\\\_m}', '\\\\theta_{l}', 'Jm')
+    """
+    head, _, tail = name.partition("_")
+    greek = {"alpha", "beta", "gamma", "delta", "epsilon", "zeta", "eta", "theta", "iota",
+             "kappa", "lambda", "mu", "nu", "xi", "pi", "rho", "sigma", "tau", "upsilon",
+             "phi", "chi", "psi", "omega", "Gamma", "Delta", "Theta", "Lambda", "Xi", "Pi",
+             "Sigma", "Upsilon", "Phi", "Psi", "Omega"}
+
+    def word(w: str) -> str:
+        return f"\\{w}" if w in greek else w.replace("_", "\\_")
+
+    if not tail:
+        return word(head)
+    subscript = "\\_".join(word(p) for p in tail.split("_"))
+    return f"{word(head)}_{{{subscript}}}"
