@@ -321,7 +321,7 @@ def integral_terms(matrices: Sequence[sympy.Matrix], row: int, n: int) -> list[I
     transformed = sympy.expand(sympy.diff(laplace, s, n) * s**(-n))
     if any(transformed.has(c) for c in initial.values()):
         raise AssertionError("initial conditions did not vanish")  # cannot happen for k <= n
-    terms = []
+    collected: dict[tuple[int, int, int], sympy.Expr] = {}
     for term in sympy.Add.make_args(transformed):
         if term == 0:
             continue
@@ -330,7 +330,10 @@ def integral_terms(matrices: Sequence[sympy.Matrix], row: int, n: int) -> list[I
         m = derivatives[0].derivative_count if derivatives else 0
         atom = derivatives[0] if derivatives else transforms[j]
         coefficient, power = (term / atom).as_coeff_exponent(s)
-        terms.append(IntegralTerm(j, sympy.simplify(coefficient * (-1)**m), -int(power), int(m)))
+        key = (j, -int(power), int(m))
+        collected[key] = collected.get(key, sympy.Integer(0)) + coefficient * (-1)**m
+    terms = [IntegralTerm(j, sympy.simplify(c), p, m) for (j, p, m), c in collected.items()
+             if sympy.simplify(c) != 0]
     terms.sort(key=lambda t: (t.output, -t.integrations, t.t_power))
     return terms
 
