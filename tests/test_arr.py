@@ -31,7 +31,6 @@ from bgc.bondgraph.residuals import (
     WINDOW,
     integral_terms,
     m3n,
-    residual_form,
     upsilon,
     window_form,
     window_kernel,
