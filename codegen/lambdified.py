@@ -1,0 +1,355 @@
+"""In-process numeric residuals over sampled signals (the "lambdified" route).
+
+:func:`numeric_residuals` turns a :class:`~bgc.bondgraph.diagnosis.Diagnosis` into
+numpy callables for ARRs, EARRs (exact and linear) and IEARRs (absolute time and
+sliding window). Signals are sampled at a constant step ``dt``; arrays have one
+row per sample.
+
+Derivatives of sampled signals use one causal estimator everywhere
+(:func:`causal_derivative`): the backward finite difference on the last
+``order + 2`` samples, exact for polynomials of degree ``order + 1`` (error
+O(dt²)). It is applied to y and u for ARRs and to e_y for EARRs. The first
+``order + 1`` samples have no estimate (NaN).
+
+Integrals of sampled signals are cumulative trapezoids from the first sample;
+sliding-window integrals are trapezoid-weighted convolutions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import sympy
+
+from bgc.bondgraph.diagnosis import Diagnosis
+from bgc.bondgraph.model import TIME
+from bgc.bondgraph.residuals import SIGMA, WINDOW
+
+
+def backward_weights(order: int) -> np.ndarray:
+    """Weights w_i (i = 0 for the newest sample) with x^(order)(t_k) ≈ sum_i w_i x_{k-i} / dt^order.
+
+    Fornberg's recurrence on the nodes 0, -1, ..., -(order + 1).
+
+    Examples
+    --------
+    >>> backward_weights(1)
+    array([ 1.5, -2. ,  0.5])
+    """
+    nodes = -np.arange(order + 2, dtype=float)
+    n = len(nodes)
+    c = np.zeros((n, order + 1))
+    c[0, 0] = 1.0
+    c1, c4 = 1.0, nodes[0]
+    for i in range(1, n):
+        mn = min(i, order)
+        c2, c5, c4 = 1.0, c4, nodes[i]
+        for j in range(i):
+            c3 = nodes[i] - nodes[j]
+            c2 *= c3
+            if j == i - 1:
+                for k in range(mn, 0, -1):
+                    c[i, k] = c1 * (k * c[i - 1, k - 1] - c5 * c[i - 1, k]) / c2
+                c[i, 0] = -c1 * c5 * c[i - 1, 0] / c2
+            for k in range(mn, 0, -1):
+                c[j, k] = (c4 * c[j, k] - k * c[j, k - 1]) / c3
+            c[j, 0] = c4 * c[j, 0] / c3
+        c1 = c2
+    return c[:, order]
+
+
+def causal_derivative(x: np.ndarray, dt: float, order: int) -> np.ndarray:
+    """The ``order``-th derivative of samples ``x`` (axis 0), from past samples only."""
+    x = np.asarray(x, dtype=float)
+    if order == 0:
+        return x.copy()
+    weights = backward_weights(order)
+    out = np.full_like(x, np.nan)
+    span = len(weights)
+    if len(x) >= span:
+        acc = np.zeros_like(x[span - 1:])
+        for i, w in enumerate(weights):
+            acc += w * x[span - 1 - i: len(x) - i]
+        out[span - 1:] = acc / dt**order
+    return out
+
+
+def cumulative_integral(x: np.ndarray, dt: float) -> np.ndarray:
+    """∫ from the first sample, by trapezoids (axis 0)."""
+    x = np.asarray(x, dtype=float)
+    out = np.zeros_like(x)
+    out[1:] = np.cumsum((x[1:] + x[:-1]) * (dt / 2), axis=0)
+    return out
+
+
+def window_integral(x: np.ndarray, weight: np.ndarray, dt: float) -> np.ndarray:
+    """∫_{t-T}^t w(s - t + T) x(s) ds, trapezoids; ``weight`` holds w at sigma = 0, dt, .., T.
+
+    The window spans ``len(weight) - 1`` steps; the first ones are NaN until it is full.
+    """
+    window = len(weight) - 1
+    taps = np.asarray(weight, dtype=float) * dt
+    taps[0] *= 0.5
+    taps[-1] *= 0.5
+    out = np.full(len(x), np.nan)
+    if len(x) > window:
+        out[window:] = np.convolve(x, taps[::-1], mode="valid")
+    return out
+
+
+def evaluation_function(r: np.ndarray, dt: float, samples: int, t0: int = 0) -> np.ndarray:
+    """J_L (52) per residual column: sqrt(sum over the last L_w samples of r² · dt).
+
+    NaN before the settling sample ``t0`` and until a full window has been seen since t0;
+    NaN residual samples count as missing (the whole window is NaN).
+    """
+    r = np.atleast_2d(np.asarray(r, dtype=float).T).T
+    squared = r**2 * dt
+    out = np.full_like(squared, np.nan)
+    start = t0 + samples - 1
+    if len(r) > start:
+        csum = np.cumsum(np.vstack([np.zeros((1, r.shape[1])), squared[t0:]]), axis=0)
+        out[start:] = np.sqrt(csum[samples:] - csum[:-samples])
+    return out
+
+
+def threshold(fault_free: Sequence[np.ndarray], margin: float = 1.0) -> np.ndarray:
+    """Threshold per residual: margin × sup of J_L over fault-free runs (ERRATA 10).
+
+    ``fault_free`` is a list of J_L arrays (n_samples, n_residuals); NaNs are ignored.
+    """
+    stacked = np.vstack([np.atleast_2d(j) for j in fault_free])
+    return margin * np.nanmax(stacked, axis=0)
+
+
+def _atoms(expression: sympy.Expr) -> dict[tuple[str, int], sympy.Expr]:
+    atoms: dict[tuple[str, int], sympy.Expr] = {}
+    for d in expression.atoms(sympy.Derivative):
+        atoms[d.expr.func.__name__, int(d.derivative_count)] = d
+    for f in expression.atoms(sympy.Function):
+        if not isinstance(f, sympy.Derivative) and f.args == (TIME,):
+            atoms.setdefault((f.func.__name__, 0), f)
+    return atoms
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    function: Callable[..., np.ndarray]
+    slots: tuple[tuple[str, int], ...]  # (signal name, derivative order) per argument
+    integrals: tuple[Callable[..., np.ndarray], ...]
+    integral_slots: tuple[tuple[tuple[str, int], ...], ...]
+
+
+def _compile(expressions: Sequence[sympy.Expr], values: Mapping[sympy.Symbol, float]
+             ) -> _Compiled:
+    """Lambdify expressions in signals f(t) and their derivatives (and integrals of them)."""
+    numbers = {s: sympy.Float(v) for s, v in values.items()}
+    integrals = sorted({i for e in expressions for i in e.atoms(sympy.Integral)},
+                       key=sympy.default_sort_key)
+    placeholders = {i: sympy.Symbol(f"_integral{k}") for k, i in enumerate(integrals)}
+    expressions = [e.xreplace(placeholders).xreplace(numbers) for e in expressions]
+    atoms: dict[tuple[str, int], sympy.Expr] = {}
+    for e in expressions:
+        atoms.update(_atoms(e))
+    slots = tuple(sorted(atoms))
+    symbols = [sympy.Symbol(f"_{name}_{k}") for name, k in slots]
+    mapping = {atoms[s]: sym for s, sym in zip(slots, symbols, strict=True)}
+    body = [e.xreplace(mapping) for e in expressions]
+    function = sympy.lambdify([TIME, *symbols, *placeholders.values()], body, "numpy")
+    integrands = []
+    integrand_slots = []
+    for integral in integrals:
+        inner = integral.function.xreplace(numbers)
+        inner_atoms = _atoms(inner)
+        keys = tuple(sorted(inner_atoms))
+        inner_symbols = [sympy.Symbol(f"_{n}_{k}") for n, k in keys]
+        integrands.append(sympy.lambdify([TIME, *inner_symbols], inner.xreplace(
+            {inner_atoms[k]: s for k, s in zip(keys, inner_symbols, strict=True)}), "numpy"))
+        integrand_slots.append(keys)
+    return _Compiled(function, slots, tuple(integrands), tuple(integrand_slots))
+
+
+def _evaluate(compiled: _Compiled, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float
+              ) -> np.ndarray:
+    cache: dict[tuple[str, int], np.ndarray] = {}
+
+    def slot(key: tuple[str, int]) -> np.ndarray:
+        if key not in cache:
+            cache[key] = causal_derivative(signals[key[0]], dt, key[1])
+        return cache[key]
+
+    integral_values = []
+    for integrand, keys in zip(compiled.integrals, compiled.integral_slots, strict=True):
+        values = np.broadcast_to(integrand(t, *(slot(k) for k in keys)), t.shape)
+        integral_values.append(cumulative_integral(values, dt))
+    rows = compiled.function(t, *(slot(k) for k in compiled.slots), *integral_values)
+    return np.column_stack([np.broadcast_to(np.asarray(r, dtype=float), t.shape) for r in rows])
+
+
+@dataclass(frozen=True)
+class NumericResiduals:
+    """numpy callables over sampled signals; see the module docstring for conventions.
+
+    ``outputs``, ``inputs`` name the columns of ``y`` and ``u``; rows of every result
+    follow ``arr_rows`` (ARRs) or ``rows`` (residual forms), by detector.
+    """
+
+    outputs: tuple[str, ...]
+    inputs: tuple[str, ...]
+    arr_rows: tuple[str, ...]
+    rows: tuple[str, ...]
+    _arr: _Compiled
+    _earr_exact: _Compiled | None
+    _earr_linear: _Compiled | None
+    _absolute: tuple[tuple[tuple[int, float, int, int], ...], ...]
+    _window: tuple[tuple[tuple[sympy.Expr, sympy.Expr], ...], ...]
+    _exact_window: tuple[tuple[tuple[sympy.Expr, sympy.Expr], ...], ...]
+    _nonlinear: tuple[tuple[sympy.Expr, _Compiled], ...]
+
+    def _signals(self, y: np.ndarray, u: np.ndarray | None,
+                 e: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        y = np.atleast_2d(np.asarray(y, dtype=float).T).T
+        if y.shape[1] != len(self.outputs):
+            raise ValueError(f"y needs {len(self.outputs)} columns ({', '.join(self.outputs)}), "
+                             f"found {y.shape[1]}")
+        signals = {name: y[:, j] for j, name in enumerate(self.outputs)}
+        if self.inputs:
+            if u is None:
+                raise ValueError(f"u needs {len(self.inputs)} columns ({', '.join(self.inputs)})")
+            u = np.atleast_2d(np.asarray(u, dtype=float).T).T
+            if u.shape != (len(y), len(self.inputs)):
+                raise ValueError(f"u needs shape ({len(y)}, {len(self.inputs)}), found {u.shape}")
+            signals.update({name: u[:, j] for j, name in enumerate(self.inputs)})
+        if e is not None:
+            e = np.atleast_2d(np.asarray(e, dtype=float).T).T
+            if e.shape != y.shape:
+                raise ValueError(f"e needs the shape of y {y.shape}, found {e.shape}")
+            signals.update({f"e_{name}": e[:, j] for j, name in enumerate(self.outputs)})
+        return signals
+
+    def arrs(self, t: np.ndarray, y: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        """ARR residuals (n, n_arrs) from sampled outputs and inputs."""
+        t = np.asarray(t, dtype=float)
+        return _evaluate(self._arr, t, self._signals(y, u), _step(t))
+
+    def earrs(self, t: np.ndarray, e: np.ndarray, y: np.ndarray, u: np.ndarray | None = None,
+              form: str = "linear") -> np.ndarray:
+        """EARR residuals (n, n_rows): ``form`` "linear" (18) or "exact" (16)."""
+        compiled = self._earr_linear if form == "linear" else self._earr_exact
+        if compiled is None or form not in ("linear", "exact"):
+            raise ValueError(f"no {form!r} EARR for this model")
+        t = np.asarray(t, dtype=float)
+        return _evaluate(compiled, t, self._signals(y, u, e), _step(t))
+
+    def iearrs_absolute(self, t: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """The paper's IEARRs (47), in time from the first sample (linear form)."""
+        t = np.asarray(t, dtype=float)
+        dt = _step(t)
+        e = np.atleast_2d(np.asarray(e, dtype=float).T).T
+        local = t - t[0]
+        out = np.zeros((len(t), len(self._absolute)))
+        for i, terms in enumerate(self._absolute):
+            for output, coefficient, integrations, power in terms:
+                values = local**power * e[:, output]
+                for _ in range(integrations):
+                    values = cumulative_integral(values, dt)
+                out[:, i] += coefficient * values
+        return out
+
+    def iearrs_window(self, t: np.ndarray, e: np.ndarray, window: int,
+                      y: np.ndarray | None = None, u: np.ndarray | None = None,
+                      form: str = "linear") -> np.ndarray:
+        """Sliding-window IEARRs over ``window`` samples (T = window·dt); NaN until full.
+
+        ``form="exact"`` adds the window integral of the nonlinear term and uses M[0];
+        it needs ``y`` (and ``u``).
+        """
+        t = np.asarray(t, dtype=float)
+        dt = _step(t)
+        e = np.atleast_2d(np.asarray(e, dtype=float).T).T
+        T = window * dt
+        out = np.zeros((len(t), len(self.rows)))
+        forms = self._window if form == "linear" else self._exact_window
+        for i, per_output in enumerate(forms):
+            for j, (boundary, weight) in enumerate(per_output):
+                out[:, i] += window_integral(e[:, j], _on_grid(weight, T, window, dt), dt)
+                out[:, i] += float(boundary.subs(WINDOW, T)) * e[:, j]
+            out[:window, i] = np.nan
+        if form == "exact":
+            if y is None:
+                raise ValueError("the exact IEARR needs y")
+            signals = self._signals(y, u, e)
+            for i, (kernel, compiled) in enumerate(self._nonlinear):
+                difference = _evaluate(compiled, t, signals, dt)[:, 0]
+                out[:, i] += window_integral(difference, _on_grid(kernel, T, window, dt), dt)
+        return out
+
+
+def _on_grid(weight: sympy.Expr, T: float, window: int, dt: float) -> np.ndarray:
+    """A window weight (in sigma and T) at sigma = 0, dt, ..., window·dt."""
+    function = sympy.lambdify(SIGMA, weight.subs(WINDOW, T), "numpy")
+    sigma = np.arange(window + 1) * dt
+    return np.broadcast_to(np.asarray(function(sigma), dtype=float), sigma.shape).copy()
+
+
+def _step(t: np.ndarray) -> float:
+    if t.ndim != 1 or len(t) < 2:
+        raise ValueError("t must be a 1-D array of at least two samples")
+    steps = np.diff(t)
+    dt = float(steps.mean())
+    if not np.allclose(steps, dt, rtol=1e-6, atol=0):
+        raise ValueError("samples must be equally spaced in t")
+    return dt
+
+
+def numeric_residuals(diagnosis: Diagnosis,
+                      values: Mapping[str, float] | None = None) -> NumericResiduals:
+    """Numeric callables for a diagnosis, with parameter values (model defaults overridden).
+
+    Raises
+    ------
+    ValueError
+        For an unknown parameter name in ``values``.
+    """
+    model = diagnosis.arrs.model
+    numbers = dict(model.parameter_values)
+    for name, value in (values or {}).items():
+        if name not in {p.name for p in model.parameters}:
+            raise ValueError(f"unknown parameter {name!r}")
+        numbers[model.symbols[name]] = float(value)
+
+    def number(expression: sympy.Expr) -> float:
+        return float(expression.xreplace({s: sympy.Float(v) for s, v in numbers.items()}))
+
+    outputs = tuple(y.func.__name__ for y in diagnosis.arrs.outputs)
+    inputs = tuple(u.func.__name__ for u in diagnosis.arrs.inputs)
+    arr = _compile([a.expression for a in diagnosis.arrs.arrs], numbers)
+    exact = linear = None
+    absolute: list = []
+    window: list = []
+    exact_window: list = []
+    nonlinear: list = []
+    if diagnosis.earr is not None and diagnosis.iearr is not None:
+        exact = _compile(diagnosis.earr.exact, numbers)
+        linear = _compile(diagnosis.earr.linear, numbers)
+        integral = diagnosis.iearr
+        absolute = [tuple((x.output, number(x.coefficient), x.integrations, x.t_power)
+                          for x in terms) for terms in integral.absolute]
+        parameter_values = {s: sympy.Float(v) for s, v in numbers.items()}
+        window = [tuple((b.xreplace(parameter_values), w.xreplace(parameter_values))
+                        for b, w in zip(f.boundary, f.weights, strict=True))
+                  for f in integral.window]
+        exact_window = [tuple((b.xreplace(parameter_values), w.xreplace(parameter_values))
+                              for b, w in zip(f.boundary, f.weights, strict=True))
+                        for f in integral.exact_window]
+        nonlinear = [(kernel, _compile([difference], numbers)) for kernel, difference in zip(
+            integral.kernels, diagnosis.earr.psi_difference, strict=True)]
+    return NumericResiduals(outputs, inputs, tuple(a.detector for a in diagnosis.arrs.arrs),
+                            diagnosis.form.rows, arr, exact, linear, tuple(absolute),
+                            tuple(window), tuple(exact_window), tuple(nonlinear))
+
+
+__all__ = ["NumericResiduals", "backward_weights", "causal_derivative", "cumulative_integral",
+           "evaluation_function", "numeric_residuals", "threshold", "window_integral"]
