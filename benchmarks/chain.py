@@ -4,7 +4,9 @@ Each N runs in a fresh interpreter (``bgc compile`` on the YAML of
 ``bgc generate chain N``), so peak memory is that process's own. Printed per N:
 wall time of the whole process (interpreter start and imports included), CPU
 time, bgc's own compile time (the sum of its stages, from ``timings.json``), the
-time per stage, peak resident memory, and the compile time per cell.
+time per stage (``arrs`` is the ARR stage: causality inversion, residual forms, FSM),
+peak resident memory, and the compile time per cell. ``--velocity-sensors`` puts a flow
+detector on every 1-junction, so that there is one ARR per cell.
 
 Run: ``.venv/bin/python benchmarks/chain.py [--n 10 50 100 200 500 1000]``
 (``make bench``). Timings are on demand only; tests never assert on them.
@@ -72,15 +74,16 @@ def main() -> None:
           f"{_cpu()}, {os.cpu_count()} cores")
     print()
     print("| N | states | wall s (process) | CPU s | compile s | load | causality | equations "
-          "| plant | peak RSS MB | compile ms/cell |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| plant | arrs | peak RSS MB | compile ms/cell |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for cells in args.n:
             f = measure(cells, Path(tmp), extra)
             s = f["stages"]
             print(f"| {cells} | {2 * cells} | {f['wall']:.2f} | {f['cpu']:.2f} | "
                   f"{f['compile']:.2f} | {s['load']:.2f} | {s['causality']:.3f} | "
-                  f"{s['equations']:.2f} | {s['plant']:.2f} | {f['maxrss_kb'] / 1024:.0f} | "
+                  f"{s['equations']:.2f} | {s['plant']:.2f} | {s.get('arrs', 0.0):.2f} | "
+                  f"{f['maxrss_kb'] / 1024:.0f} | "
                   f"{1000 * f['compile'] / cells:.2f} |", flush=True)
 
 

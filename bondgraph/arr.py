@@ -408,7 +408,8 @@ def derive_arrs(model: Model) -> ARRSet:
         if owner_of[k] and owner_of[k] not in active and owner_of[k] not in no_arr:
             no_arr[owner_of[k]] = "its relation keeps an unknown"
     for d, expression in list(active.items()):
-        if sympy.expand(expression) == 0:
+        active[d] = _tidy(expression)
+        if active[d] == 0:
             no_arr[d] = "its relation is identically zero (no redundancy)"
             del active[d]
 
@@ -417,7 +418,7 @@ def derive_arrs(model: Model) -> ARRSet:
     for name in detectors:
         if name not in active:
             continue
-        expression = _normalise(_tidy(active[name]), signal(name),
+        expression = _normalise(active[name], signal(name),
                                 model.parameter_values)
         arrs.append(ARR(
             detector=name,
@@ -449,7 +450,10 @@ def _replace(expression: sympy.Expr, values: Mapping[sympy.Expr, sympy.Expr]) ->
     present = {f: values[f] for f in expression.atoms(sympy.Function) if f in values}
     if not present:
         return expression
-    return expression.subs(present).doit(integrals=False)
+    replaced = expression.xreplace(present)
+    stale = {d: d.doit(integrals=False) for d in replaced.atoms(sympy.Derivative)
+             if not isinstance(d.expr, sympy.core.function.AppliedUndef)}
+    return replaced.xreplace(stale) if stale else replaced
 
 
 def _tidy(expression: sympy.Expr) -> sympy.Expr:

@@ -12,6 +12,7 @@ inherit this structure: it is the signature of the ARRs only.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -49,6 +50,6 @@ def fault_signature(arrs: ARRSet) -> FaultSignature:
     matrix = tuple(tuple(int(c in a.elements) for c in columns) for a in arrs.arrs)
     signatures = {c: tuple(row[j] for row in matrix) for j, c in enumerate(columns)}
     detectable = {c: any(signature) for c, signature in signatures.items()}
-    isolable = {c: detectable[c] and sum(s == signatures[c] for s in signatures.values()) == 1
-                for c in columns}
+    counts = Counter(signatures.values())
+    isolable = {c: detectable[c] and counts[signatures[c]] == 1 for c in columns}
     return FaultSignature(rows, columns, matrix, detectable, isolable)
