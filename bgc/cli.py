@@ -119,6 +119,9 @@ def _compile(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(_summary(compiled))
         print(f"wrote {', '.join(sorted(files))} to {outdir}")
+    if compiled.diagnosis_error:
+        print(f"bgc: no solution: {compiled.diagnosis_error}", file=sys.stderr)
+        return EXIT_NO_SOLUTION
     return EXIT_OK
 
 

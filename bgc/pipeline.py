@@ -18,6 +18,7 @@ from pathlib import Path
 from bgc.bondgraph.causality import assign_causality
 from bgc.bondgraph.diagnosis import Diagnosis, diagnose
 from bgc.bondgraph.equations import state_equations
+from bgc.bondgraph.errors import NoSolutionError
 from bgc.bondgraph.loader import load_model
 from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
@@ -35,6 +36,8 @@ class Compiled:
     plant: Plant
     diagnosis: Diagnosis | None = None
     timings: Mapping[str, float] = field(default_factory=dict)
+    #: Why the fault-diagnosis stage has no solution (everything else is still derived).
+    diagnosis_error: str | None = None
 
     @property
     def equations(self):
@@ -43,7 +46,7 @@ class Compiled:
     @property
     def warnings(self) -> tuple[str, ...]:
         diagnosis = self.diagnosis.warnings if self.diagnosis else (
-            "no detectors: no ARRs",)
+            self.diagnosis_error or "no detectors: no ARRs",)
         return (*self.model.warnings, *self.plant.equations.warnings,
                 *(f"ARRs: {w}" for w in diagnosis))
 
@@ -88,7 +91,10 @@ def compile_model(path: str | Path, progress: Progress | None = None,
     causality = _timed(stages, "causality", progress, start, assign_causality, model)
     equations = _timed(stages, "equations", progress, start, state_equations, model, causality)
     plant = _timed(stages, "plant", progress, start, plant_form, equations)
-    diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma)
+    try:
+        diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma)
+    except NoSolutionError as exc:
+        return Compiled(model, plant, None, stages, f"ARRs: {exc}")
     return Compiled(model, plant, diagnosis, stages)
 
 

@@ -237,8 +237,7 @@ def _with_fault(model: Model, element_id: str) -> tuple[Model, dict]:
     return dataclasses.replace(model, elements=elements), biases
 
 
-@pytest.mark.parametrize("name", ["single_link_manipulator", "series_rlc", "dc_motor_gearbox",
-                                  "resistive_ladder"])
+@pytest.mark.parametrize("name", ZOO)
 def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
     model = load(name)
     arrs = derive_arrs(model)
@@ -337,3 +336,19 @@ def test_arr_that_is_not_of_form_8_is_reported():
     assert "x" in diagnosis.form.not_of_form
     assert "Derivative(x(t), t)**3" in diagnosis.form.not_of_form["x"]
     assert any("not of the form (8)" in w for w in diagnosis.warnings)
+
+
+def test_nonlinear_loop_of_the_inverted_causality_is_a_clear_error():
+    from bgc.bondgraph.errors import NoSolutionError
+
+    from .test_errors import NONLINEAR_LOOP
+
+    text = NONLINEAR_LOOP.replace(
+        "  cap: {type: C, capacitance: C}",
+        "  cap: {type: C, capacitance: C}\n  vc: {type: De, measures: effort}")
+    text = text.replace("c -> cap]", "c -> cap, c -> vc]")
+    with pytest.raises(NoSolutionError) as info:
+        derive_arrs(load_model_text(text))
+    message = str(info.value)
+    assert "nonlinear" in message and all(e in message for e in ("r1", "r2", "r3"))
+    assert "e[" not in message  # bond variables in words
