@@ -143,7 +143,7 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
     def matrices(terms, width, count):
         out = []
         for k in range(count + 1):
-            matrix = sympy.zeros(len(rows), width)
+            matrix = sympy.SparseMatrix(len(rows), width, {})
             for i, row in enumerate(terms):
                 for (order_k, j), value in row.items():
                     if order_k == k:

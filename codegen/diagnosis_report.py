@@ -17,6 +17,9 @@ from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.residuals import SIGMA, WINDOW, WindowForm
 from bgc.codegen.text import expression_text, latex_name, numeric
 
+#: Above this many ARRs the report lists matrix sizes instead of printing matrices.
+DENSE_LIMIT = 12
+
 EARR_NOTE = ("The linear form (18) replaces Psi(y, u) - Psi(y_hat, u) by Upsilon e_y: it is a "
              "surrogate, not a bound, and can differ from the exact form (16) by up to "
              "2 Upsilon |e_y| with either sign.")
@@ -35,14 +38,12 @@ def parse_back_functions(text: str, symbols: Mapping[str, str],
     return sympy.sympify(text, locals=names)
 
 
-def _dense(matrix: sympy.Matrix, values: Mapping[sympy.Symbol, float]) -> dict[str, Any]:
-    return {
-        "shape": [matrix.rows, matrix.cols],
-        "expr": [[expression_text(matrix[i, j]) for j in range(matrix.cols)]
-                 for i in range(matrix.rows)],
-        "value": [[numeric(matrix[i, j], values) for j in range(matrix.cols)]
-                  for i in range(matrix.rows)],
-    }
+def _sparse(matrix: sympy.MatrixBase, values: Mapping[sympy.Symbol, float]) -> dict[str, Any]:
+    """Nonzero entries only, as the plant's matrices: shape, entries (row, col, expr, value)."""
+    entries = sorted(sympy.SparseMatrix(matrix).todok().items())
+    return {"shape": [matrix.rows, matrix.cols],
+            "entries": [{"row": i, "col": j, "expr": expression_text(e),
+                         "value": numeric(e, values)} for (i, j), e in entries if e != 0]}
 
 
 def _window(form: WindowForm, kernel: sympy.Expr) -> dict[str, Any]:
@@ -65,8 +66,8 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
         "outputs": [y.func.__name__ for y in form.outputs],
         "inputs": [u.func.__name__ for u in form.inputs],
         "row_orders": list(form.row_orders),
-        "M": [_dense(m, values) for m in form.M],
-        "N": [_dense(n, values) for n in form.N],
+        "M": [_sparse(m, values) for m in form.M],
+        "N": [_sparse(n, values) for n in form.N],
         "Psi": [expression_text(p) for p in form.Psi],
         "not_of_form": dict(form.not_of_form),
     }
@@ -86,7 +87,7 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
                                "value": list(weights.numeric)}
         m3n = diagnosis.m3n
         assert m3n is not None
-        residual["M3n"] = _dense(m3n, values)
+        residual["M3n"] = _sparse(m3n, values)
         errors = diagnosis.earr
         functions += [e.func.__name__ for e in errors.errors]
         document["earr"] = {
@@ -117,28 +118,31 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
         }
     fsm = diagnosis.fsm
     document["fsm"] = {"rows": list(fsm.rows), "columns": list(fsm.columns),
-                       "matrix": [list(r) for r in fsm.matrix],
+                       "ones": [[j for j, v in enumerate(r) if v] for r in fsm.matrix],
                        "Db": dict(fsm.detectable), "Ib": dict(fsm.isolable), "note": FSM_NOTE}
     return document
 
 
 def diagnosis_markdown(diagnosis: Diagnosis | None) -> list[str]:
-    """The report's fault-diagnosis sections, as lines."""
-    def latex(expression: sympy.Expr) -> str:
-        names = {s: latex_name(s.name) for s in expression.free_symbols
-                 if isinstance(s, sympy.Symbol)}
-        return sympy.latex(expression, symbol_names=names)
-
+    """The report's fault-diagnosis sections, as lines (LaTeX for small models)."""
     if diagnosis is None:
         return ["## Analytical redundancy relations", "", "No detectors: no ARRs.", ""]
     arrs, form = diagnosis.arrs, diagnosis.form
+    small = len(arrs.arrs) <= DENSE_LIMIT
+
+    def show(expression: sympy.Expr, suffix: str = "") -> list[str]:
+        if small:
+            names = {s: latex_name(s.name) for s in expression.free_symbols
+                     if isinstance(s, sympy.Symbol)}
+            return ["$$", sympy.latex(expression, symbol_names=names) + suffix, "$$", ""]
+        return [f"`{expression_text(expression)}{suffix}`", ""]
+
     lines = ["## Analytical redundancy relations", "",
              "By causality inversion: each detector is dualised into a source of its "
              "measurement, storage takes derivative causality where it can, and the balance of "
              "the detector's junction is the ARR.", ""]
     for a in arrs.arrs:
-        lines += [f"ARR of `{a.detector}` ({a.kind}):", "", "$$", latex(a.expression) + " = 0",
-                  "$$", ""]
+        lines += [f"ARR of `{a.detector}` ({a.kind}):", "", *show(a.expression, " = 0")]
     for detector, reason in arrs.no_arr.items():
         lines.append(f"- `{detector}` gives no ARR: {reason}")
     for offset in arrs.offsets:
@@ -146,43 +150,56 @@ def diagnosis_markdown(diagnosis: Diagnosis | None) -> list[str]:
         lines.append(f"- `{offset.state}` (of `{offset.element}`) = `{offset.combination}` + "
                      f"`{offset.parameter}` ({how})")
     lines += ["", "## Residual form (8)", ""]
-    for k, m in enumerate(form.M):
-        lines += ["$$", f"M_{{{k}}} = {latex(m)}", "$$", ""]
-    for k, n in enumerate(form.N):
-        lines += ["$$", f"N_{{{k}}} = {latex(n)}", "$$", ""]
-    lines += ["$$", f"\\Psi = {latex(sympy.Matrix(form.Psi))}", "$$", ""]
+    for label, matrices in (("M", form.M), ("N", form.N)):
+        for k, m in enumerate(matrices):
+            lines += ([f"{label}[{k}]:", "", *show(m)] if small else
+                      [f"- {label}[{k}]: {m.rows} x {m.cols}, {len(m.todok())} nonzero "
+                       "entries (listed in the JSON)"])
+    lines += ["Psi:", "", *show(sympy.Matrix(form.Psi))] if small else [
+        "", f"- Psi: {sum(p != 0 for p in form.Psi)} nonzero rows (in the JSON)", ""]
     for detector, problem in form.not_of_form.items():
         lines.append(f"- the ARR of `{detector}` is not of form (8): {problem}")
     if diagnosis.upsilon is not None and diagnosis.earr is not None and diagnosis.m3n is not None:
         weights = diagnosis.upsilon
         lines += [f"Upsilon ({weights.mode}): "
                   + ", ".join(f"`{y.func.__name__}`: {v}" for y, v in zip(
-                      form.outputs, weights.values, strict=True)), "",
-                  "$$", f"M_{{3n}} = {latex(diagnosis.m3n)}", "$$", "",
-                  "## EARRs", "", EARR_NOTE, ""]
-        for exact, linear in zip(diagnosis.earr.exact, diagnosis.earr.linear, strict=True):
-            lines += ["Exact (16):", "", "$$", latex(exact), "$$", "", "Linear (18):", "", "$$",
-                      latex(linear), "$$", ""]
+                      form.outputs, weights.values, strict=True) if v != 0 or small), ""]
+        if small:
+            lines += ["M3n = M[0] + Upsilon:", "", *show(diagnosis.m3n)]
+        lines += ["## EARRs", "", EARR_NOTE, ""]
+        for row, exact, linear in zip(form.rows, diagnosis.earr.exact, diagnosis.earr.linear,
+                                      strict=True):
+            lines += [f"`{row}`, exact (16):", "", *show(exact), "linear (18):", "",
+                      *show(linear)]
         assert diagnosis.iearr is not None
         lines += ["## IEARRs", ""]
-        for expr, window, kernel in zip(diagnosis.iearr.absolute_expressions,
-                                        diagnosis.iearr.window, diagnosis.iearr.kernels,
-                                        strict=True):
-            lines += ["Absolute time (the paper's (47)):", "", "$$", latex(expr), "$$", "",
-                      f"Sliding window of length T, kernel ${latex(kernel)}$, "
-                      f"$\\sigma = s - t + T$:", ""]
+        for row, expr, window, kernel in zip(form.rows, diagnosis.iearr.absolute_expressions,
+                                             diagnosis.iearr.window, diagnosis.iearr.kernels,
+                                             strict=True):
+            lines += [f"`{row}`, absolute time (the paper's (47)):", "", *show(expr),
+                      f"sliding window of length T, kernel `{expression_text(kernel)}` in "
+                      "sigma = s - t + T:", ""]
             for j, (b, w) in enumerate(zip(window.boundary, window.weights, strict=True)):
                 if b != 0 or w != 0:
                     lines.append(f"- `{form.outputs[j].func.__name__}`: boundary `{b}`, "
                                  f"weight `{w}`")
             lines.append("")
     fsm = diagnosis.fsm
-    lines += ["## Fault signature matrix (ARR-FSM)", "", FSM_NOTE, "",
-              "| ARR | " + " | ".join(fsm.columns) + " |",
-              "|---|" + "---|" * len(fsm.columns)]
-    for row, values in zip(fsm.rows, fsm.matrix, strict=True):
-        lines.append(f"| {row} | " + " | ".join(str(v) for v in values) + " |")
-    lines.append("| Db | " + " | ".join(str(int(fsm.detectable[c])) for c in fsm.columns) + " |")
-    lines.append("| Ib | " + " | ".join(str(int(fsm.isolable[c])) for c in fsm.columns) + " |")
+    lines += ["## Fault signature matrix (ARR-FSM)", "", FSM_NOTE, ""]
+    if small and len(fsm.columns) <= 4 * DENSE_LIMIT:
+        lines += ["| ARR | " + " | ".join(fsm.columns) + " |",
+                  "|---|" + "---|" * len(fsm.columns)]
+        for row, values in zip(fsm.rows, fsm.matrix, strict=True):
+            lines.append(f"| {row} | " + " | ".join(str(v) for v in values) + " |")
+        lines.append("| Db | " + " | ".join(str(int(fsm.detectable[c])) for c in fsm.columns)
+                     + " |")
+        lines.append("| Ib | " + " | ".join(str(int(fsm.isolable[c])) for c in fsm.columns)
+                     + " |")
+    else:
+        for row, values in zip(fsm.rows, fsm.matrix, strict=True):
+            lines.append(f"- `{row}`: " + ", ".join(c for c, v in zip(fsm.columns, values,
+                                                                      strict=True) if v))
+        lines.append(f"- detectable: {sum(fsm.detectable.values())} of {len(fsm.columns)}; "
+                     f"isolable: {sum(fsm.isolable.values())}")
     lines.append("")
     return lines
