@@ -4,11 +4,16 @@ docs/json-format.md marks what these tests read with HTML comments:
 
 - ``<!-- keys: PATH -->`` before a table whose first column is `` `key` ``: the keys found
   at PATH in the compiled documents (``.`` the document, ``a.b`` a key, ``[]`` every item of a
-  list, ``*`` every value of an object, ``timings`` the file timings.json);
+  list, ``[k]`` its item k, ``*`` every value of an object, ``timings`` the file
+  timings.json);
 - ``<!-- example: MODEL PATH -->`` before a JSON block: the value at PATH in the document of
   ``models/MODEL.yaml`` (``@NAME``: of the YAML block marked ``<!-- model: NAME -->``); an
   object block is an excerpt, each of its keys equal to the document's;
 - ``<!-- model: NAME -->`` before a YAML block: a model compiled by these tests.
+
+The documents are those ``bgc compile`` writes, with the fault-diagnosis sections (``arrs``
+... ``fsm``). Every sparse matrix (``plant.A`` ..., ``residual_form.M[]`` ...) must have
+exactly the keys of the ``plant.A`` and ``plant.A.entries[]`` tables.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import pytest
 import sympy
 
 from bgc.cli import EXIT_INVALID, EXIT_NO_SOLUTION, EXIT_OK, _parser, main
+from bgc.codegen.diagnosis_report import parse_back_functions
 from bgc.codegen.json_report import compiled_document, parse_back
 from bgc.pipeline import compile_model
 
@@ -39,8 +45,9 @@ PATH_TOKEN = re.compile(r"\.?(?:([A-Za-z_]\w*)|\[(\d*)\]|(\*))")
 
 
 def _document(path: Path) -> dict[str, Any]:
-    """The compiled document as a reader of the JSON file sees it."""
-    return json.loads(json.dumps(compiled_document(compile_model(path).plant)))
+    """The compiled document as a reader of the JSON file sees it (as ``bgc compile`` writes it)."""
+    compiled = compile_model(path)
+    return json.loads(json.dumps(compiled_document(compiled.plant, compiled.diagnosis)))
 
 
 def _after(lines: list[str], start: int) -> int:
@@ -149,6 +156,8 @@ def test_key_tables_list_exactly_the_keys_in_the_output(json_doc: str, documents
     tables = {path: _table_keys(lines, line) for kind, path, line in _markers(json_doc)
               if kind == "keys"}
     assert {".", "plant"} <= set(tables), "the top-level and plant key tables are marked"
+    assert set(DIAGNOSIS_TABLES) <= set(tables), \
+        f"the fault-diagnosis key tables are marked: {sorted(set(DIAGNOSIS_TABLES) - set(tables))}"
     for path, keys in tables.items():
         assert len(keys) == len(set(keys)), f"{path}: a key is listed twice"
         if path == "timings":
@@ -162,16 +171,42 @@ def test_key_tables_list_exactly_the_keys_in_the_output(json_doc: str, documents
         assert actual - set(keys) == set(), f"{path}: keys bgc writes that the table lacks"
 
 
-def test_every_sparse_matrix_has_the_documented_keys(json_doc: str, manipulator):
+def _check_sparse(matrix: dict[str, Any], keys: set[str], entry_keys: set[str], where: str):
+    assert set(matrix) == keys, where
+    rows, columns = matrix["shape"]
+    assert all(set(entry) == entry_keys for entry in matrix["entries"]), where
+    positions = [(entry["row"], entry["col"]) for entry in matrix["entries"]]
+    assert positions == sorted(set(positions)), f"{where}: entries not sorted or repeated"
+    assert all(0 <= i < rows and 0 <= j < columns for i, j in positions), where
+
+
+def test_every_sparse_matrix_has_the_documented_keys(json_doc: str, documents):
     lines = json_doc.splitlines()
     (line,) = [n for kind, path, n in _markers(json_doc) if kind == "keys" and path == "plant.A"]
     (entry_line,) = [n for kind, path, n in _markers(json_doc)
                      if kind == "keys" and path == "plant.A.entries[]"]
     matrix_keys, entry_keys = set(_table_keys(lines, line)), set(_table_keys(lines, entry_line))
-    for name in ("A", "B", "C", "D", "G", "H"):
-        matrix = manipulator["plant"][name]
-        assert set(matrix) == matrix_keys, name
-        assert all(set(entry) == entry_keys for entry in matrix["entries"]), name
+    diagnosis = 0
+    for source, document in documents.items():
+        for name in ("A", "B", "C", "D", "G", "H"):
+            _check_sparse(document["plant"][name], matrix_keys, entry_keys, f"{source} {name}")
+        for path in ("residual_form.M[]", "residual_form.N[]", "residual_form.M3n"):
+            for matrix in _values_at(document, path):
+                _check_sparse(matrix, matrix_keys, entry_keys, f"{source} {path}")
+                diagnosis += 1
+    assert diagnosis, "no model has residual-form matrices"
+
+
+def test_fsm_ones_index_the_columns(documents):
+    for source, document in documents.items():
+        fsm = document["fsm"]
+        if fsm is None:
+            continue
+        assert len(fsm["ones"]) == len(fsm["rows"]), source
+        for ones in fsm["ones"]:
+            assert ones == sorted(set(ones)), source
+            assert all(0 <= j < len(fsm["columns"]) for j in ones), source
+        assert list(fsm["Db"]) == list(fsm["Ib"]) == fsm["columns"], source
 
 
 def test_examples_are_real_output(json_doc: str, documents):
@@ -202,10 +237,38 @@ def _expressions(document: dict[str, Any]) -> list[str]:
     plant = document["plant"]
     texts = [*document["signals"].values(), *document["state_equations"].values(),
              *document["output_equations"].values(), *document["dependent_storage"].values(),
-             *(o["combination"] for o in document["offsets"]),
+             *(o["combination"] for o in document["offsets"] if o["kind"] == "signal"),
              *plant["phi"].values(), *plant["phi_y"].values(), *plant["psi"]]
     for name in ("A", "B", "C", "D", "G", "H"):
         texts += [entry["expr"] for entry in plant[name]["entries"]]
+    return texts
+
+
+#: The key tables of the fault-diagnosis sections that json-format.md must have.
+DIAGNOSIS_TABLES = ("arrs[]", "residual_form", "residual_form.Upsilon",
+                    "earr", "iearr", "iearr.absolute[]", "iearr.absolute[].terms[]",
+                    "iearr.window[]", "iearr.exact[]", "fsm", "offsets[]")
+#: Names that ARR-section expressions may use besides the symbol table and the functions.
+WINDOW_NAMES = ("sigma", "T", "tau")
+
+
+def _arr_expressions(document: dict[str, Any]) -> list[str]:
+    """The expression strings of the fault-diagnosis sections (signals as functions of t)."""
+    texts = [*(a["expression"] for a in document["arrs"]),
+             *(o["combination"] for o in document["offsets"] if o["kind"] == "storage")]
+    form = document["residual_form"]
+    if form is not None:
+        matrices = [*form["M"], *form["N"], *([form["M3n"]] if "M3n" in form else [])]
+        texts += [entry["expr"] for m in matrices for entry in m["entries"]]
+        texts += form["Psi"] + (form["Upsilon"]["expr"] if "Upsilon" in form else [])
+    if document["earr"] is not None:
+        texts += document["earr"]["exact"] + document["earr"]["linear"]
+    if document["iearr"] is not None:
+        for absolute in document["iearr"]["absolute"]:
+            texts += [absolute["expression"], *(t["coefficient"] for t in absolute["terms"])]
+        for window in [*document["iearr"]["window"], *document["iearr"]["exact"]]:
+            texts += [window["kernel"], *window["boundary"], *window["weights"]]
+            texts += [window["nonlinear_integrand"]] if "nonlinear_integrand" in window else []
     return texts
 
 
@@ -220,11 +283,34 @@ def test_expressions_parse_back_with_the_symbol_table(documents):
                 text, locals={n: sympy.Symbol(n, real=True) for n in symbols})
 
 
+def test_arr_expressions_parse_back_with_symbols_and_functions(documents):
+    checked = 0
+    for source, document in documents.items():
+        symbols, functions = document["symbols"], document["functions"]
+        assert len(functions) == len(set(functions)), source
+        names = set(symbols) | set(WINDOW_NAMES)
+        time = {sympy.Symbol("t"), sympy.Symbol("tau", real=True)}
+        # The recipe of json-format.md, without bgc.
+        plain: dict[str, Any] = {n: sympy.Symbol(n, real=True) for n in symbols}
+        plain.update({n: sympy.Function(n, real=True) for n in functions})
+        plain.update(t=sympy.Symbol("t"), sigma=sympy.Symbol("sigma", real=True),
+                     T=sympy.Symbol("T", positive=True), tau=sympy.Symbol("tau", real=True))
+        for text in _arr_expressions(document):
+            expression = parse_back_functions(text, symbols, functions)
+            assert {s.name for s in expression.free_symbols} <= names, f"{source}: {text}"
+            for call in expression.atoms(sympy.core.function.AppliedUndef):
+                assert call.func.__name__ in functions, f"{source}: {text}"
+                assert len(call.args) == 1 and call.args[0] in time, f"{source}: {text}"
+            assert expression == sympy.sympify(text, locals=plain), f"{source}: {text}"
+            checked += 1
+    assert checked
+
+
 def test_internal_variables_never_appear_in_expressions(documents):
     internal = re.compile(r"\b[ef]\[\d+\]|der\(|__law")
     for source, document in documents.items():
         bonds = [b[k] for b in document["causality"] for k in ("effort", "flow") if k in b]
-        for text in [*_expressions(document), *bonds]:
+        for text in [*_expressions(document), *_arr_expressions(document), *bonds]:
             assert not internal.search(text), f"{source}: {text}"
 
 
