@@ -17,6 +17,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import sympy
 
 from .arr import ARRSet, signal
@@ -60,17 +61,19 @@ class ResidualForm:
 
 @dataclass(frozen=True)
 class Upsilon:
-    """The Lipschitz weights of Psi in y, one per output (diagonal of Upsilon).
+    """The Lipschitz weights of Psi in y, as a matrix over (ARR row, output).
 
-    ``mode``: ``"per-output"`` (the 2-norm bound of each column of dPsi/dy, from
-    interval bounds), ``"uniform"`` (the 2-norm bound of the whole Jacobian on every
-    output, (19)'s Upsilon·I), or ``"gamma"`` (a given value, such as the observer's
-    gamma, on every output Psi depends on: the paper's (64)).
+    ``mode``: ``"per-output"`` (default): entry (i, j) bounds |dPsi_i/dy_j| over all y
+    and u (interval bounds), so row i's surrogate ``sum_j Upsilon[i, j] e_j`` uses each
+    output's own bound; ``"uniform"``: (19)'s Upsilon·I, one bound (the 2-norm of the
+    whole Jacobian bound) on the row's own output, for every row; ``"gamma"``: a given
+    value (such as the observer's gamma) in place of every nonzero per-output entry: the
+    paper's (64).
     """
 
     mode: str
-    values: tuple[sympy.Expr, ...]
-    numeric: tuple[float, ...]
+    matrix: sympy.MatrixBase
+    numeric: tuple[tuple[float, ...], ...]
     gamma: float | None = None
 
 
@@ -178,15 +181,19 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
     Raises
     ------
     ValueError
-        For an unknown mode or a missing gamma.
+        For an unknown mode, or a gamma that is missing or not a positive finite number.
     NotLipschitzError
         If Psi is not globally Lipschitz in y.
     """
     if mode not in UPSILON_MODES:
         raise ValueError(f"upsilon mode must be one of {', '.join(UPSILON_MODES)}, found {mode!r}")
+    if mode == "gamma" and (gamma is None or not math.isfinite(gamma) or gamma <= 0):
+        raise ValueError(f"upsilon mode 'gamma' needs a positive finite gamma, found {gamma}")
     numbers = {s: sympy.Float(v) for s, v in values.items()}
-    columns: list[list[sympy.Expr]] = [[] for _ in form.outputs]
-    for psi in form.Psi:
+    rows, width = len(form.rows), len(form.outputs)
+    bounds = sympy.SparseMatrix(rows, width, {})
+    magnitudes = [[0.0] * width for _ in range(rows)]
+    for i, psi in enumerate(form.Psi):
         expression, ys = _as_symbols(psi, form.outputs)
         expression, _ = _as_symbols(expression, form.inputs)
         for j, y in enumerate(ys):
@@ -200,46 +207,31 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
             if not math.isfinite(sup):
                 raise NotLipschitzError(f"Psi is not globally Lipschitz in {y}: d/d{y} of "
                                         f"{psi} is unbounded")
-            sign = float(coefficient.xreplace(numbers)) if coefficient.free_symbols else \
-                float(coefficient)
-            magnitude = coefficient if sign >= 0 else -coefficient
-            columns[j].append(magnitude * sympy.nsimplify(sup, rational=False))
-    per_output = [sympy.sqrt(sympy.Add(*(c**2 for c in col))) if len(col) > 1
-                  else (col[0] if col else sympy.Integer(0)) for col in columns]
-    per_numeric = [float(v.xreplace(numbers)) for v in per_output]
+            sign = float(coefficient.xreplace(numbers))
+            bounds[i, j] = (coefficient if sign >= 0 else -coefficient) * sympy.nsimplify(
+                sup, rational=False)
+            magnitudes[i][j] = float(bounds[i, j].xreplace(numbers))
     if mode == "per-output":
-        chosen, numeric = per_output, per_numeric
+        matrix = bounds
     elif mode == "uniform":
-        import numpy as np
-
-        matrix = np.zeros((max(len(form.Psi), 1), len(form.outputs)))
-        for i, psi in enumerate(form.Psi):
-            expression, ys = _as_symbols(psi, form.outputs)
-            expression, _ = _as_symbols(expression, form.inputs)
-            for j, y in enumerate(ys):
-                entry = sympy.diff(expression, y).xreplace(numbers)
-                matrix[i, j] = 0.0 if entry == 0 else bound(entry, {}).magnitude
-        total = float(np.linalg.norm(matrix, 2)) if matrix.size else 0.0
-        chosen, numeric = [sympy.Float(total)] * len(form.outputs), [total] * len(form.outputs)
+        total = float(np.linalg.norm(np.array(magnitudes), 2)) if rows and width else 0.0
+        matrix = sympy.SparseMatrix(rows, width, {})
+        own = [y.func.__name__ for y in form.outputs]
+        for i, row in enumerate(form.rows):
+            matrix[i, own.index(row)] = sympy.Float(total) if total else 0
     else:
-        if gamma is None:
-            raise ValueError("upsilon mode 'gamma' needs a value for gamma")
-        chosen = [sympy.Float(gamma) if p else sympy.Integer(0) for p in per_numeric]
-        numeric = [gamma if p else 0.0 for p in per_numeric]
-    return Upsilon(mode, tuple(chosen), tuple(numeric), gamma)
+        assert gamma is not None
+        matrix = sympy.SparseMatrix(rows, width, {
+            (i, j): sympy.Float(gamma) for i in range(rows) for j in range(width)
+            if magnitudes[i][j]})
+    numeric = tuple(tuple(float(matrix[i, j].xreplace(numbers)) for j in range(width))
+                    for i in range(rows))
+    return Upsilon(mode, matrix, numeric, gamma)
 
 
-def m3n(form: ResidualForm, weights: Upsilon) -> sympy.Matrix:
-    """M3n = M3 + Upsilon (19): M[0] plus the weights on the diagonal of each output's column.
-
-    Rows are ARRs; the weight of output j goes to the row of the ARR of detector j.
-    """
-    matrix = form.M[0].copy()
-    names = [y.func.__name__ for y in form.outputs]
-    for i, row in enumerate(form.rows):
-        j = names.index(row)
-        matrix[i, j] += weights.values[j]
-    return matrix
+def m3n(form: ResidualForm, weights: Upsilon) -> sympy.MatrixBase:
+    """M3n = M3 + Upsilon (19), with Upsilon over (ARR row, output)."""
+    return form.M[0] + weights.matrix
 
 
 def error_signals(form: ResidualForm) -> tuple[sympy.Expr, ...]:

@@ -83,8 +83,7 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
     weights = diagnosis.upsilon
     if weights is not None and diagnosis.earr is not None and diagnosis.iearr is not None:
         residual["Upsilon"] = {"mode": weights.mode, "gamma": weights.gamma,
-                               "expr": [expression_text(v) for v in weights.values],
-                               "value": list(weights.numeric)}
+                               **_sparse(weights.matrix, values)}
         m3n = diagnosis.m3n
         assert m3n is not None
         residual["M3n"] = _sparse(m3n, values)
@@ -161,9 +160,10 @@ def diagnosis_markdown(diagnosis: Diagnosis | None) -> list[str]:
         lines.append(f"- the ARR of `{detector}` is not of form (8): {problem}")
     if diagnosis.upsilon is not None and diagnosis.earr is not None and diagnosis.m3n is not None:
         weights = diagnosis.upsilon
-        lines += [f"Upsilon ({weights.mode}): "
-                  + ", ".join(f"`{y.func.__name__}`: {v}" for y, v in zip(
-                      form.outputs, weights.values, strict=True) if v != 0 or small), ""]
+        entries = sorted(sympy.SparseMatrix(weights.matrix).todok().items())
+        lines += [f"Upsilon ({weights.mode}), nonzero entries (ARR, output): "
+                  + (", ".join(f"(`{form.rows[i]}`, `{form.outputs[j].func.__name__}`): `{v}`"
+                               for (i, j), v in entries) or "none"), ""]
         if small:
             lines += ["M3n = M[0] + Upsilon:", "", *show(diagnosis.m3n)]
         lines += ["## EARRs", "", EARR_NOTE, ""]

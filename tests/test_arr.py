@@ -82,8 +82,21 @@ def test_manipulator_residual_form_and_m3n(manipulator_diagnosis):
     values = manipulator_diagnosis.arrs.model.parameter_values
     gamma = upsilon(form, values, "gamma", 3.6529)  # the paper's (64), sign corrected
     assert m3n(form, gamma)[1, 1] == K + sympy.Float(3.6529)
-    uniform = upsilon(form, values, "uniform")
-    assert [round(v, 12) for v in uniform.numeric] == [0.3087, 0.3087]
+    uniform = upsilon(form, values, "uniform")  # (19): one bound on each row's own output
+    assert [[round(v, 12) for v in row] for row in uniform.numeric] == [[0.3087, 0], [0, 0.3087]]
+    with pytest.raises(ValueError, match="positive finite gamma"):
+        upsilon(form, values, "gamma", float("nan"))
+
+
+def test_upsilon_goes_to_the_row_that_depends_on_the_output():
+    # Gravity moved onto the motor junction: sin(y2) enters ARR y1, so Upsilon[y1, y2] does.
+    text = (MODELS / "single_link_manipulator.yaml").read_text().replace(
+        "  - gravity -> link", "  - gravity -> motor")
+    diagnosis = diagnose(load_model_text(text))
+    n = names(diagnosis.arrs.model)
+    assert diagnosis.form.Psi[1] == 0 and diagnosis.form.Psi[0] != 0
+    weights = diagnosis.upsilon.matrix
+    assert same(weights[0, 1], n["m"] * n["g"] * n["h"]) and weights[1, 1] == 0
 
 
 def test_lemma_3_from_the_generic_procedure():

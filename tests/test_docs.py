@@ -258,9 +258,10 @@ def _arr_expressions(document: dict[str, Any]) -> list[str]:
              *(o["combination"] for o in document["offsets"] if o["kind"] == "storage")]
     form = document["residual_form"]
     if form is not None:
-        matrices = [*form["M"], *form["N"], *([form["M3n"]] if "M3n" in form else [])]
+        matrices = [*form["M"], *form["N"], *([form["M3n"], form["Upsilon"]]
+                                              if "M3n" in form else [])]
         texts += [entry["expr"] for m in matrices for entry in m["entries"]]
-        texts += form["Psi"] + (form["Upsilon"]["expr"] if "Upsilon" in form else [])
+        texts += form["Psi"]
     if document["earr"] is not None:
         texts += document["earr"]["exact"] + document["earr"]["linear"]
     if document["iearr"] is not None:
