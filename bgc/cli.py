@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -105,6 +106,8 @@ def _compile(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     if (args.upsilon == "gamma") != (args.gamma is not None):
         raise BgcError("--gamma G goes with --upsilon gamma, and --upsilon gamma needs --gamma")
+    if args.gamma is not None and not (math.isfinite(args.gamma) and args.gamma > 0):
+        raise BgcError(f"--gamma must be a positive finite number, found {args.gamma}")
     compiled = compile_model(args.model, progress=_Progress(args.quiet), upsilon=args.upsilon,
                              gamma=args.gamma)
     files = render(compiled)

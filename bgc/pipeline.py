@@ -46,7 +46,8 @@ class Compiled:
     @property
     def warnings(self) -> tuple[str, ...]:
         diagnosis = self.diagnosis.warnings if self.diagnosis else (
-            self.diagnosis_error or "no detectors: no ARRs",)
+            f"no solution: {self.diagnosis_error}" if self.diagnosis_error
+            else "no detectors: no ARRs",)
         return (*self.model.warnings, *self.plant.equations.warnings,
                 *(f"ARRs: {w}" for w in diagnosis))
 
@@ -94,7 +95,8 @@ def compile_model(path: str | Path, progress: Progress | None = None,
     try:
         diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma)
     except NoSolutionError as exc:
-        return Compiled(model, plant, None, stages, f"ARRs: {exc}")
+        stages["arrs"] = time.perf_counter() - start - sum(stages.values())
+        return Compiled(model, plant, None, stages, str(exc))
     return Compiled(model, plant, diagnosis, stages)
 
 
@@ -102,7 +104,8 @@ def render(compiled: Compiled) -> dict[str, str]:
     """The output files of a compiled model: file name -> text (deterministic)."""
     name = compiled.model.name
     return {
-        f"{name}.json": compiled_json(compiled.plant, compiled.diagnosis),
+        f"{name}.json": compiled_json(compiled.plant, compiled.diagnosis,
+                                      compiled.diagnosis_error),
         f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis),
     }
 

@@ -220,6 +220,7 @@ class _Inversion:
     graph: nx.DiGraph
     owners: Mapping[sympy.Symbol, str]
     loops: tuple
+    switched: tuple[str, ...]
 
 
 def _invert(model: Model) -> _Inversion:
@@ -265,7 +266,7 @@ def _invert(model: Model) -> _Inversion:
             graph.add_edges_from((s, target) for s in expression.free_symbols
                                  if s in assignments)
         return _Inversion(dual, causality, kept, relations, resolution.values, graph, owners,
-                          resolution.loops)
+                          resolution.loops, tuple(integral))
     raise AssertionError("causality inversion did not settle")  # each pass adds a fall-back
 
 
@@ -295,12 +296,18 @@ def derive_arrs(model: Model) -> ARRSet:
     inversion = _invert(model)
     dual, causality, kept = inversion.dual, inversion.causality, inversion.kept
     values = inversion.values
+    notes = [f"detector '{d}' cannot be dualised (its junction's variable is already imposed): "
+             "it gives a static ARR, measured value minus prediction" for d in detectors
+             if d in kept]
+    notes += [f"{model.by_id[e].type.name} '{e}' takes integral causality: in derivative "
+              "causality its derivative would be part of an algebraic loop"
+              for e in inversion.switched]
     supports = _supports(inversion.graph, inversion.owners)
 
     def support_of(variable: sympy.Symbol) -> set[str]:
         return set(supports.get(variable, frozenset()))
 
-    warnings: list[str] = list(causality.warnings)
+    warnings: list[str] = [*causality.warnings, *notes]
     for loop in inversion.loops:
         warnings.append(f"algebraic loop through {', '.join(loop.elements)} solved symbolically")
 
@@ -399,9 +406,11 @@ def derive_arrs(model: Model) -> ARRSet:
             if owner_of[k] and owner_of[solver] and owner_of[solver] != owner_of[k]:
                 combined[owner_of[k]].append(owner_of[solver])
         if consumer:
-            no_arr[consumer] = (f"its relation was used to eliminate the unknown "
-                                f"{atom.func.__name__}"
-                                + (f" from {', '.join(t for t in takers if t)}" if takers else ""))
+            no_arr[consumer] = (
+                f"its relation was used to eliminate the unknown {atom.func.__name__} from "
+                f"{', '.join(t for t in takers if t)}" if any(takers) else
+                f"its relation depends on the unknown {atom.func.__name__}, which no other "
+                "relation contains")
     active = {owner_of[k]: e for k, e in pool.items() if owner_of[k]
               and not _unknowns(e, unknown_names)}
     for k in pool:
@@ -434,8 +443,8 @@ def derive_arrs(model: Model) -> ARRSet:
     for offset in offsets:
         if not offset.exact:
             warnings.append(f"the state {offset.state} of '{offset.element}' is an integral of "
-                            "measured signals: the ARRs that use it depend on its unknown "
-                            "initial condition")
+                            "measured or known signals: the ARRs that use it depend on its "
+                            "unknown initial condition")
     return ARRSet(
         model=model, dual=dual, causality=causality,
         outputs=tuple(signal(d) for d in detectors),

@@ -51,8 +51,12 @@ PRINTED_FUNCTIONS = frozenset({
     "conjugate", "floor", "ceiling", "Function", "Symbol", "Float", "Integer", "Rational",
 })
 
+#: Variables of the residual forms in bgc's output (window length, local time, integration).
+FORM_VARIABLES = frozenset({"T_window", "sigma_window", "tau_integration"})
+
 #: Names a model may not give to its own parameters, inputs or signals.
-RESERVED_NAMES = frozenset(FUNCTIONS) | frozenset(CONSTANTS) | {"t"} | PRINTED_FUNCTIONS
+RESERVED_NAMES = (frozenset(FUNCTIONS) | frozenset(CONSTANTS) | {"t"} | PRINTED_FUNCTIONS
+                  | FORM_VARIABLES)
 
 MAX_LENGTH = 10_000
 MAX_DEPTH = 200

@@ -471,6 +471,20 @@ class _Validator:
                                  f"{taken[e.id]}")
                 taken[e.id] = f"detector '{e.id}'"
         for e in elements:
+            if e.family is Family.DETECTOR:
+                error = f"e_{e.id}"
+                if error in taken:
+                    self.out.add(_line(node, e.id), f"elements.{e.id}",
+                                 f"the name of its output error '{error}' clashes with "
+                                 f"{taken[error]}")
+                taken[error] = f"the output error of '{e.id}'"
+            if e.family is Family.SOURCE and e.attrs.get("known") is False:
+                if e.id in taken:
+                    self.out.add(_line(node, e.id), f"elements.{e.id}",
+                                 f"an unknown source names its unknown signal: '{e.id}' clashes "
+                                 f"with {taken[e.id]}")
+                taken[e.id] = f"the unknown source '{e.id}'"
+        for e in elements:
             if e.family is Family.STORAGE:
                 state = f"{e.type.state_prefix}_{e.id}"
                 if state in taken:

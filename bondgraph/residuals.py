@@ -25,10 +25,10 @@ from .intervals import bound
 from .model import TIME
 
 #: The local time of a window, 0 at its start, and the window length.
-SIGMA = sympy.Symbol("sigma", real=True)
-WINDOW = sympy.Symbol("T", positive=True)
+SIGMA = sympy.Symbol("sigma_window", real=True)
+WINDOW = sympy.Symbol("T_window", positive=True)
 #: The integration variable of integral forms.
-TAU = sympy.Symbol("tau", real=True)
+TAU = sympy.Symbol("tau_integration", real=True)
 
 UPSILON_MODES = ("per-output", "uniform", "gamma")
 

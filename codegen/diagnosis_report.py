@@ -14,7 +14,7 @@ from typing import Any
 import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
-from bgc.bondgraph.residuals import SIGMA, WINDOW, WindowForm
+from bgc.bondgraph.residuals import SIGMA, TAU, WINDOW, WindowForm
 from bgc.codegen.text import expression_text, latex_name, numeric
 
 #: Above this many ARRs the report lists matrix sizes instead of printing matrices.
@@ -33,8 +33,8 @@ def parse_back_functions(text: str, symbols: Mapping[str, str],
     """Parse an ARR-section expression: ``functions`` are functions of t, the rest symbols."""
     names: dict[str, Any] = {name: sympy.Symbol(name, real=True) for name in symbols}
     names.update({name: sympy.Function(name, real=True) for name in functions})
-    names.update({"t": sympy.Symbol("t"), "sigma": SIGMA, "T": WINDOW,
-                  "tau": sympy.Symbol("tau", real=True)})
+    names.update({"t": sympy.Symbol("t"), SIGMA.name: SIGMA, WINDOW.name: WINDOW,
+                  TAU.name: TAU})
     return sympy.sympify(text, locals=names)
 
 

@@ -74,8 +74,12 @@ def _bond_variable(variable: sympy.Symbol) -> str:
     return f"{kind} of bond {variable.name[2:-1]}" if variable.name[1:2] == "[" else kind
 
 
-def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None) -> dict[str, Any]:
-    """The JSON document as plain data (with the diagnosis sections when given)."""
+def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
+                      diagnosis_error: str | None = None) -> dict[str, Any]:
+    """The JSON document as plain data (with the diagnosis sections when given).
+
+    ``diagnosis_error`` says why there is no diagnosis when the model has detectors.
+    """
     equations = plant.equations
     model = equations.model
     causality = equations.causality
@@ -103,7 +107,11 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None) -> dict[
             entry["causality"] = causality.storage[element.id]
         elif element.family is Family.RESISTOR:
             entry["causality"] = causality.resistors[element.id]
-        elif element.family is Family.DETECTOR:
+        if element.family is Family.SOURCE:
+            entry["known"] = bool(element.attrs.get("known", True))
+        if "faultable" in element.type.fields:
+            entry["faultable"] = bool(element.attrs.get("faultable", True))
+        if element.family is Family.DETECTOR:
             (bond,) = model.bonds_of[element.id]
             entry.update(measures=element.attrs["measures"], junction=bond.other(element.id))
             if element.attrs.get("signal"):
@@ -171,14 +179,26 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None) -> dict[
         "symbols": _symbols(plant),
         **diagnosis_document(diagnosis, values),
         "warnings": list((*model.warnings, *equations.warnings,
-                          *(f"ARRs: {w}" for w in (diagnosis.warnings if diagnosis
-                                                   else ("no detectors: no ARRs",))))),
+                          *(f"ARRs: {w}" for w in _diagnosis_warnings(
+                              plant, diagnosis, diagnosis_error)))),
     }
 
 
-def compiled_json(plant: Plant, diagnosis: Diagnosis | None = None) -> str:
+def _diagnosis_warnings(plant: Plant, diagnosis: Diagnosis | None,
+                        error: str | None) -> tuple[str, ...]:
+    if diagnosis is not None:
+        return diagnosis.warnings
+    if error is not None:
+        return (f"no solution: {error}",)
+    if plant.equations.model.detectors:
+        return ("not derived",)
+    return ("no detectors: no ARRs",)
+
+
+def compiled_json(plant: Plant, diagnosis: Diagnosis | None = None,
+                  diagnosis_error: str | None = None) -> str:
     """The JSON output as text (byte-identical for the same model)."""
-    document = compiled_document(plant, diagnosis)
+    document = compiled_document(plant, diagnosis, diagnosis_error)
     return json.dumps(document, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
 
 

@@ -280,3 +280,15 @@ def test_zero_modulus_and_non_finite_constants():
 def test_non_ascii_names_are_refused():
     p = one(GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, Rä: 1.0}"))
     assert p.where == "parameters.Rä"
+
+
+def test_names_bgc_generates_for_diagnosis_must_not_clash():
+    text = GOOD.replace("  c:   {type: C, capacitance: C}",
+                        "  c:   {type: C, capacitance: C}\n  i: {type: Df, measures: flow}")
+    p = one(text.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, e_i: 1.0}") + "  - j -> i\n")
+    assert p.where == "elements.i" and "output error 'e_i' clashes" in p.message
+    p = one(GOOD.replace("effort: V}", "effort: V, known: false}")
+            .replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, src: 3.0}"))
+    assert p.where == "elements.src" and "unknown source" in p.message
+    found = problems(GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, T_window: 1.0}"))
+    assert [p.where for p in found] == ["parameters.T_window"]
