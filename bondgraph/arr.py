@@ -16,6 +16,7 @@ Signals are functions of time: detector ``y1`` measures ``y1(t)``, input ``u`` i
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -30,8 +31,13 @@ from .model import TIME, Bond, Element, Model
 from .resolve import DerivativeLoopError, resolve
 
 
+@functools.lru_cache(maxsize=65536)
 def signal(name: str) -> sympy.Expr:
-    """The function of time ``name(t)`` standing for a measured or known signal."""
+    """The function of time ``name(t)`` standing for a measured or known signal.
+
+    Memoised only because building a sympy function class is slow; the value is
+    immutable and depends on ``name`` alone.
+    """
     return sympy.Function(name, real=True)(TIME)
 
 
@@ -424,6 +430,7 @@ def derive_arrs(model: Model) -> ARRSet:
 
     arrs = []
     arr_support = {owner_of[k]: support[k] for k in pool if owner_of[k]}
+    element_order = {e.id: i for i, e in enumerate(model.elements)}
     for name in detectors:
         if name not in active:
             continue
@@ -433,8 +440,9 @@ def derive_arrs(model: Model) -> ARRSet:
             detector=name,
             expression=expression,
             kind="static" if name in kept else "dynamic",
-            elements=tuple(e.id for e in model.elements if e.id in arr_support[name]
-                           and e.family is not Family.JUNCTION),
+            elements=tuple(sorted((e for e in arr_support[name]
+                                   if model.by_id[e].family is not Family.JUNCTION),
+                                  key=element_order.__getitem__)),
             integrals=expression.has(sympy.Integral),
             combined=tuple(dict.fromkeys(combined[name])),
         ))

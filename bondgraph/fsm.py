@@ -24,13 +24,19 @@ FAULTABLE = (Family.RESISTOR, Family.STORAGE, Family.TWO_PORT, Family.SOURCE, Fa
 
 @dataclass(frozen=True)
 class FaultSignature:
-    """The ARR-FSM: ``matrix[i][j]`` is 1 when ARR ``rows[i]`` depends on ``columns[j]``."""
+    """The ARR-FSM: ARR ``rows[i]`` depends on ``columns[j]`` for every j in ``ones[i]``."""
 
     rows: tuple[str, ...]
     columns: tuple[str, ...]
-    matrix: tuple[tuple[int, ...], ...]
+    ones: tuple[tuple[int, ...], ...]
     detectable: Mapping[str, bool]
     isolable: Mapping[str, bool]
+
+    @property
+    def matrix(self) -> tuple[tuple[int, ...], ...]:
+        """The dense 0/1 matrix (rows x columns); for small models and tests."""
+        return tuple(tuple(int(j in set(row)) for j in range(len(self.columns)))
+                     for row in self.ones)
 
 
 def fault_signature(arrs: ARRSet) -> FaultSignature:
@@ -47,9 +53,14 @@ def fault_signature(arrs: ARRSet) -> FaultSignature:
         if e.family in FAULTABLE and e.attrs.get("faultable", True)
         and not (e.family is Family.SOURCE and not e.attrs.get("known", True)))
     rows = tuple(a.detector for a in arrs.arrs)
-    matrix = tuple(tuple(int(c in a.elements) for c in columns) for a in arrs.arrs)
-    signatures = {c: tuple(row[j] for row in matrix) for j, c in enumerate(columns)}
-    detectable = {c: any(signature) for c, signature in signatures.items()}
+    index = {c: j for j, c in enumerate(columns)}
+    ones = tuple(tuple(sorted(index[e] for e in a.elements if e in index)) for a in arrs.arrs)
+    column_rows: dict[int, list[int]] = {j: [] for j in range(len(columns))}
+    for i, row in enumerate(ones):
+        for j in row:
+            column_rows[j].append(i)
+    signatures = {columns[j]: tuple(r) for j, r in column_rows.items()}
+    detectable = {c: bool(signature) for c, signature in signatures.items()}
     counts = Counter(signatures.values())
     isolable = {c: detectable[c] and counts[signatures[c]] == 1 for c in columns}
-    return FaultSignature(rows, columns, matrix, detectable, isolable)
+    return FaultSignature(rows, columns, ones, detectable, isolable)

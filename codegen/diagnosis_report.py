@@ -117,7 +117,7 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
         }
     fsm = diagnosis.fsm
     document["fsm"] = {"rows": list(fsm.rows), "columns": list(fsm.columns),
-                       "ones": [[j for j, v in enumerate(r) if v] for r in fsm.matrix],
+                       "ones": [list(r) for r in fsm.ones],
                        "Db": dict(fsm.detectable), "Ib": dict(fsm.isolable), "note": FSM_NOTE}
     return document
 
@@ -196,9 +196,8 @@ def diagnosis_markdown(diagnosis: Diagnosis | None) -> list[str]:
         lines.append("| Ib | " + " | ".join(str(int(fsm.isolable[c])) for c in fsm.columns)
                      + " |")
     else:
-        for row, values in zip(fsm.rows, fsm.matrix, strict=True):
-            lines.append(f"- `{row}`: " + ", ".join(c for c, v in zip(fsm.columns, values,
-                                                                      strict=True) if v))
+        for row, ones in zip(fsm.rows, fsm.ones, strict=True):
+            lines.append(f"- `{row}`: " + ", ".join(fsm.columns[j] for j in ones))
         lines.append(f"- detectable: {sum(fsm.detectable.values())} of {len(fsm.columns)}; "
                      f"isolable: {sum(fsm.isolable.values())}")
     lines.append("")
