@@ -1,4 +1,5 @@
-"""The reference documentation agrees with the code: docs/json-format.md and docs/cli.md.
+"""The reference documentation agrees with the code: docs/json-format.md, docs/cli.md and
+the reserved names of docs/model-format.md.
 
 docs/json-format.md marks what these tests read with HTML comments:
 
@@ -12,8 +13,11 @@ docs/json-format.md marks what these tests read with HTML comments:
 - ``<!-- model: NAME -->`` before a YAML block: a model compiled by these tests.
 
 The documents are those ``bgc compile`` writes, with the fault-diagnosis sections (``arrs``
-... ``fsm``). Every sparse matrix (``plant.A`` ..., ``residual_form.M[]`` ...) must have
-exactly the keys of the ``plant.A`` and ``plant.A.entries[]`` tables.
+... ``fsm``, and the reason when that stage has no solution). Every sparse matrix
+(``plant.A`` ..., ``residual_form.M[]`` ...) must have exactly the keys of the ``plant.A`` and
+``plant.A.entries[]`` tables. The residual-form variables (``FORM_VARIABLES``) are the only
+names besides ``symbols`` and ``functions`` in fault-diagnosis expressions, and every reserved
+name is in the list of docs/model-format.md.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from typing import Any
 import pytest
 import sympy
 
+from bgc.bondgraph.expr import FORM_VARIABLES, RESERVED_NAMES
 from bgc.cli import EXIT_INVALID, EXIT_NO_SOLUTION, EXIT_OK, _parser, main
 from bgc.codegen.diagnosis_report import parse_back_functions
 from bgc.codegen.json_report import compiled_document, parse_back
@@ -36,6 +41,7 @@ from .conftest import MODELS, ROOT
 
 JSON_DOC = ROOT / "docs" / "json-format.md"
 CLI_DOC = ROOT / "docs" / "cli.md"
+MODEL_DOC = ROOT / "docs" / "model-format.md"
 MANIPULATOR = MODELS / "single_link_manipulator.yaml"
 
 MARKER = re.compile(r"^<!--\s*(keys|example|model):\s*(.*?)\s*-->\s*$")
@@ -47,7 +53,8 @@ PATH_TOKEN = re.compile(r"\.?(?:([A-Za-z_]\w*)|\[(\d*)\]|(\*))")
 def _document(path: Path) -> dict[str, Any]:
     """The compiled document as a reader of the JSON file sees it (as ``bgc compile`` writes it)."""
     compiled = compile_model(path)
-    return json.loads(json.dumps(compiled_document(compiled.plant, compiled.diagnosis)))
+    document = compiled_document(compiled.plant, compiled.diagnosis, compiled.diagnosis_error)
+    return json.loads(json.dumps(document))
 
 
 def _after(lines: list[str], start: int) -> int:
@@ -248,8 +255,9 @@ def _expressions(document: dict[str, Any]) -> list[str]:
 DIAGNOSIS_TABLES = ("arrs[]", "residual_form", "residual_form.Upsilon",
                     "earr", "iearr", "iearr.absolute[]", "iearr.absolute[].terms[]",
                     "iearr.window[]", "iearr.exact[]", "fsm", "offsets[]")
-#: Names that ARR-section expressions may use besides the symbol table and the functions.
-WINDOW_NAMES = ("sigma", "T", "tau")
+#: Names that ARR-section expressions may use besides the symbol table and the functions:
+#: the window's local time and length, and the integration variable (reserved in models).
+WINDOW_NAMES = ("sigma_window", "T_window", "tau_integration")
 
 
 def _arr_expressions(document: dict[str, Any]) -> list[str]:
@@ -285,17 +293,21 @@ def test_expressions_parse_back_with_the_symbol_table(documents):
 
 
 def test_arr_expressions_parse_back_with_symbols_and_functions(documents):
+    assert set(WINDOW_NAMES) == FORM_VARIABLES
     checked = 0
     for source, document in documents.items():
         symbols, functions = document["symbols"], document["functions"]
         assert len(functions) == len(set(functions)), source
+        assert not (set(symbols) | set(functions)) & set(WINDOW_NAMES), source
         names = set(symbols) | set(WINDOW_NAMES)
-        time = {sympy.Symbol("t"), sympy.Symbol("tau", real=True)}
+        time = {sympy.Symbol("t"), sympy.Symbol("tau_integration", real=True)}
         # The recipe of json-format.md, without bgc.
         plain: dict[str, Any] = {n: sympy.Symbol(n, real=True) for n in symbols}
         plain.update({n: sympy.Function(n, real=True) for n in functions})
-        plain.update(t=sympy.Symbol("t"), sigma=sympy.Symbol("sigma", real=True),
-                     T=sympy.Symbol("T", positive=True), tau=sympy.Symbol("tau", real=True))
+        plain.update(t=sympy.Symbol("t"),
+                     sigma_window=sympy.Symbol("sigma_window", real=True),
+                     T_window=sympy.Symbol("T_window", positive=True),
+                     tau_integration=sympy.Symbol("tau_integration", real=True))
         for text in _arr_expressions(document):
             expression = parse_back_functions(text, symbols, functions)
             assert {s.name for s in expression.free_symbols} <= names, f"{source}: {text}"
@@ -368,3 +380,15 @@ def test_exit_statuses_are_documented():
     markdown = CLI_DOC.read_text(encoding="utf-8")
     rows = {int(m) for m in re.findall(r"^\| (\d+) \|", markdown, flags=re.M)}
     assert {EXIT_OK, EXIT_INVALID, EXIT_NO_SOLUTION} <= rows
+
+
+# --- docs/model-format.md -----------------------------------------------------------------
+
+
+def test_every_reserved_name_is_listed():
+    markdown = MODEL_DOC.read_text(encoding="utf-8")
+    (item,) = re.findall(r"^- \*\*Reserved names\*\*.*?(?=^- |^#|\Z)", markdown,
+                         flags=re.S | re.M)
+    listed = set(CODE_SPAN.findall(item))
+    assert RESERVED_NAMES - listed == set(), "reserved names the list lacks"
+    assert listed - RESERVED_NAMES == set(), "names listed as reserved that bgc accepts"
