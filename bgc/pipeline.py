@@ -106,7 +106,8 @@ def render(compiled: Compiled) -> dict[str, str]:
     return {
         f"{name}.json": compiled_json(compiled.plant, compiled.diagnosis,
                                       compiled.diagnosis_error),
-        f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis),
+        f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis,
+                                        compiled.diagnosis_error),
     }
 
 

@@ -302,7 +302,8 @@ class _Validator:
             where = f"elements.{key}"
             if not is_identifier(signal) or signal in RESERVED_NAMES:
                 self.out.add(_line(spec, "signal"), where,
-                             f"expected a signal name (an identifier), found {_describe(signal)}")
+                             f"expected a signal name (an identifier, not a keyword or a "
+                             f"reserved name), found {_describe(signal)}")
             elif signal in signals:
                 self.out.add(_line(spec, "signal"), where,
                              f"signal '{signal}' is already measured by '{signals[signal]}'")
@@ -471,6 +472,12 @@ class _Validator:
                                  f"{taken[e.id]}")
                 taken[e.id] = f"detector '{e.id}'"
         for e in elements:
+            names_a_signal = e.family is Family.DETECTOR or (
+                e.family is Family.SOURCE and e.attrs.get("known") is False)
+            if names_a_signal and e.id in RESERVED_NAMES:
+                self.out.add(_line(node, e.id), f"elements.{e.id}",
+                             f"'{e.id}' is a reserved name; a detector or unknown source names "
+                             "a signal of the ARRs, so its id may not be one")
             if e.family is Family.DETECTOR:
                 error = f"e_{e.id}"
                 if error in taken:

@@ -122,10 +122,11 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
     return document
 
 
-def diagnosis_markdown(diagnosis: Diagnosis | None) -> list[str]:
+def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) -> list[str]:
     """The report's fault-diagnosis sections, as lines (LaTeX for small models)."""
     if diagnosis is None:
-        return ["## Analytical redundancy relations", "", "No detectors: no ARRs.", ""]
+        why = f"No solution: {error}" if error else "No detectors: no ARRs."
+        return ["## Analytical redundancy relations", "", why, ""]
     arrs, form = diagnosis.arrs, diagnosis.form
     small = len(arrs.arrs) <= DENSE_LIMIT
 
@@ -140,6 +141,8 @@ def diagnosis_markdown(diagnosis: Diagnosis | None) -> list[str]:
              "By causality inversion: each detector is dualised into a source of its "
              "measurement, storage takes derivative causality where it can, and the balance of "
              "the detector's junction is the ARR.", ""]
+    lines += [f"- warning: {w}" for w in diagnosis.warnings]
+    lines += [""] if diagnosis.warnings else []
     for a in arrs.arrs:
         lines += [f"ARR of `{a.detector}` ({a.kind}):", "", *show(a.expression, " = 0")]
     for detector, reason in arrs.no_arr.items():

@@ -25,7 +25,8 @@ def _matrix_latex(matrix: SparseMatrix) -> str:
     return _latex(matrix.to_sympy())
 
 
-def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None) -> str:
+def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
+                      diagnosis_error: str | None = None) -> str:
     """The readable report of a compiled model (deterministic text)."""
     equations = plant.equations
     model = equations.model
@@ -123,5 +124,5 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None) -> str:
         entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
         lines.append(f"phi is not globally Lipschitz in x: unbounded Jacobian entries {entries}")
     lines.append("")
-    lines += diagnosis_markdown(diagnosis)
+    lines += diagnosis_markdown(diagnosis, diagnosis_error)
     return "\n".join(lines)

@@ -292,3 +292,10 @@ def test_names_bgc_generates_for_diagnosis_must_not_clash():
     assert p.where == "elements.src" and "unknown source" in p.message
     found = problems(GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, T_window: 1.0}"))
     assert [p.where for p in found] == ["parameters.T_window"]
+
+
+def test_detector_ids_may_not_be_reserved_names():
+    text = GOOD.replace("  c:   {type: C, capacitance: C}",
+                        "  c:   {type: C, capacitance: C}\n  Integral: {type: Df, measures: flow}")
+    found = problems(text + "  - j -> Integral\n")
+    assert any(p.where == "elements.Integral" and "reserved name" in p.message for p in found)
