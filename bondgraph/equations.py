@@ -20,7 +20,7 @@ from .causality import CausalAssignment
 from .elements import Assign, AssignRate, Family, NotInvertibleError, Port, Rate, Relation
 from .errors import ModelError, NoSolutionError, Problem
 from .model import TIME, Element, Model
-from .resolve import Loop, resolve
+from .resolve import Loop, resolve, solve_linear
 
 
 @dataclass(frozen=True)
@@ -448,9 +448,7 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
 
     raw_rates = {s: value_of(rate_of[s]) for s in state_syms}
     solved = _solve_state_derivatives(raw_rates, rates)
-    final_rates = {s: sympy.simplify(raw_rates[s].xreplace(solved))
-                   if raw_rates[s].free_symbols & set(solved) else raw_rates[s]
-                   for s in state_syms}
+    final_rates = {s: solved.get(rates[s], raw_rates[s]) for s in state_syms}
 
     def final(expression: sympy.Expr) -> sympy.Expr:
         expression = value_of(expression)
@@ -497,7 +495,10 @@ def _solve_state_derivatives(raw_rates: Mapping[sympy.Symbol, sympy.Expr],
     """Solve the linear equations that dependent storage makes between state derivatives."""
     by_rate = {r: s for s, r in rates.items()}
     involved: set[sympy.Symbol] = set()
+    # The rates that appear, and the rates of the states whose equations they appear in:
+    # all are solved together, so every coupled state's rate comes out of one elimination.
     frontier = {r for v in raw_rates.values() for r in v.free_symbols if r in by_rate}
+    frontier |= {rates[s] for s, v in raw_rates.items() if v.free_symbols & frontier}
     while frontier:
         involved |= frontier
         frontier = {r for rate in frontier for r in raw_rates[by_rate[rate]].free_symbols
@@ -506,10 +507,9 @@ def _solve_state_derivatives(raw_rates: Mapping[sympy.Symbol, sympy.Expr],
         return {}
     unknowns = sorted(involved, key=str)
     equations = [r - raw_rates[by_rate[r]] for r in unknowns]
-    matrix, rhs = sympy.linear_eq_to_matrix(equations, unknowns)
-    if sympy.simplify(matrix.det(method="berkowitz")) == 0:
+    solution = solve_linear(equations, unknowns)
+    if solution is None:
         raise NoSolutionError(
             "the state derivatives coupled by dependent storage are not determined "
             f"({', '.join(by_rate[r].name for r in unknowns)})")
-    solution = matrix.LUsolve(rhs)
-    return {r: sympy.simplify(v) for r, v in zip(unknowns, solution, strict=True)}
+    return solution

@@ -8,7 +8,7 @@ or algebraic loops) are solved together, symbolically, when they are linear.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import networkx as nx
@@ -17,8 +17,38 @@ from sympy.solvers.solveset import NonlinearError
 
 from .errors import NoSolutionError
 
-#: Loops with at most this many variables are simplified with ``sympy.simplify``.
-SIMPLIFY_LIMIT = 6
+
+def solve_linear(equations: Sequence[sympy.Expr], unknowns: Sequence[sympy.Symbol]
+                 ) -> dict[sympy.Symbol, sympy.Expr] | None:
+    """The unique solution of linear equations (each ``= 0``), or None if there is none.
+
+    Uses sympy's sparse Gauss-Jordan elimination over the field of rational functions of
+    the other symbols (``linsolve``), whose results are already reduced fractions: much
+    faster than LU with simplification on the coupled systems of bond graphs.
+
+    Raises
+    ------
+    NonlinearError
+        If an equation is not linear in the unknowns.
+    """
+    solutions = sympy.linsolve(list(equations), list(unknowns))
+    if not solutions:
+        return None
+    (solution,) = solutions
+    if any(x.has(*unknowns) for x in solution):
+        return None  # free unknowns: the equations do not determine them
+    return {u: tidy(x) for u, x in zip(unknowns, solution, strict=True)}
+
+
+def tidy(expression: sympy.Expr) -> sympy.Expr:
+    """A bounded-cost normal form: one fraction, common factors pulled out.
+
+    ``sympy.simplify`` can take minutes on the rational functions of a resistor loop
+    through gyrators; ``cancel`` is exact for rational functions (it treats other
+    functions as symbols) and its cost stays polynomial.
+    """
+    return sympy.factor_terms(sympy.cancel(expression))
+
 
 
 class DerivativeLoopError(NoSolutionError):
@@ -125,26 +155,56 @@ def _describe(variable: sympy.Symbol) -> str:
     return name
 
 
+def _tear(variables: tuple[sympy.Symbol, ...],
+          equations: Mapping[sympy.Symbol, sympy.Expr]) -> list[sympy.Symbol]:
+    """Tear variables: once they are known, the rest of the loop is acyclic (greedy choice)."""
+    inside = set(variables)
+    graph = nx.DiGraph()
+    graph.add_nodes_from(variables)
+    for v in variables:
+        graph.add_edges_from((w, v) for w in equations[v].free_symbols if w in inside)
+    torn = []
+    while not nx.is_directed_acyclic_graph(graph):
+        cyclic = [n for c in nx.strongly_connected_components(graph) if len(c) > 1 or
+                  graph.has_edge(next(iter(c)), next(iter(c))) for n in c]
+        pick = max(cyclic, key=lambda n: (graph.in_degree(n) * graph.out_degree(n), str(n)))
+        torn.append(pick)
+        graph.remove_edges_from(list(graph.in_edges(pick)))
+    return sorted(torn, key=str)
+
+
 def _solve_loop(
     variables: tuple[sympy.Symbol, ...],
     elements: tuple[str, ...],
     assignments: Mapping[sympy.Symbol, sympy.Expr],
     values: Mapping[sympy.Symbol, sympy.Expr],
 ) -> dict[sympy.Symbol, sympy.Expr]:
-    equations = [v - _substitute(assignments[v], values) for v in variables]
+    """Solve a loop by tearing: express it in a few tear variables, solve those, substitute."""
+    equations = {v: _substitute(assignments[v], values) for v in variables}
     names = ", ".join(elements)
     described = ", ".join(_describe(v) for v in variables)
+    torn = _tear(variables, equations)
+    inside = set(variables)
+    order = nx.DiGraph()
+    order.add_nodes_from(variables)
+    for v in variables:
+        if v not in torn:
+            order.add_edges_from((w, v) for w in equations[v].free_symbols if w in inside)
+    partial: dict[sympy.Symbol, sympy.Expr] = {t: t for t in torn}
+    for v in nx.lexicographical_topological_sort(order, key=str):
+        if v not in torn:
+            partial[v] = _substitute(equations[v], partial)
+    residuals = [t - _substitute(equations[t], partial) for t in torn]
     try:
-        matrix, rhs = sympy.linear_eq_to_matrix(equations, variables)
+        sympy.linear_eq_to_matrix(residuals, torn)  # raises if not linear in the tears
+        tear_values = solve_linear(residuals, torn)
     except NonlinearError:
         raise NoSolutionError(
             f"the algebraic loop through {names} is nonlinear in {described}; "
             "bgc solves only linear loops symbolically"
         ) from None
-    determinant = matrix.det(method="berkowitz")
-    if sympy.simplify(determinant) == 0:
+    if tear_values is None:
         raise NoSolutionError(f"the algebraic loop through {names} is singular: "
                               "its equations do not determine its variables")
-    solution = matrix.LUsolve(rhs)
-    tidy = sympy.simplify if len(variables) <= SIMPLIFY_LIMIT else sympy.cancel
-    return {v: tidy(s) for v, s in zip(variables, solution, strict=True)}
+    return {v: tear_values[v] if v in tear_values else tidy(_substitute(partial[v], tear_values))
+            for v in variables}

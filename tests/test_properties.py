@@ -13,6 +13,8 @@ Sf on 0-junctions, so that no two sources fight). Checked laws:
 
 from __future__ import annotations
 
+import random
+
 import sympy
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -68,7 +70,8 @@ def bond_graphs(draw) -> str:
         *(f"  - {b}" for b in bonds)]) + "\n"
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(bond_graphs())
 def test_every_power_bond_gets_one_stroke_and_every_rule_holds(text: str):
     model = load_model_text(text)
@@ -94,7 +97,8 @@ def _energy(element, state_expression):
     return state_expression**2 * law.linear_coefficient / 2  # q^2/(2C), p^2/(2I)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(bond_graphs())
 def test_energy_changes_by_source_power_minus_dissipation(text: str):
     model = load_model_text(text)
@@ -135,4 +139,21 @@ def test_energy_changes_by_source_power_minus_dissipation(text: str):
             else:
                 dissipated += power
     balance = d_dt(stored) - (supplied - dissipated)
-    assert sympy.simplify(balance) == 0, text
+    assert _vanishes(balance), text
+
+
+def _vanishes(expression: sympy.Expr) -> bool:
+    """Whether a rational function is identically zero: exact values at random rational points.
+
+    The derived equations of these linear graphs are rational functions of the states,
+    inputs and parameters; a nonzero one vanishes at three independent random rational
+    points with probability zero (Schwartz-Zippel), and the arithmetic is exact.
+    """
+    generator = random.Random(20261214)
+    symbols = sorted(expression.free_symbols, key=str)
+    for _ in range(3):
+        point = {s: sympy.Rational(generator.randint(1, 997), generator.randint(1, 89))
+                 for s in symbols}
+        if expression.xreplace(point) != 0:
+            return False
+    return True
