@@ -1,0 +1,257 @@
+"""Solve time of the H-infinity observer LMI: picos + Clarabel (bgc) against picos + CVXOPT.
+
+The LMI is the direct form of the observer synthesis: find ``P = P' > 0`` and ``Y``
+(``n x 2``) minimising ``mu2`` subject to ::
+
+    [[A'P + P A - C'Y' - Y C + I,  P D1     ],
+     [D1' P,                       -mu2 I_3 ]]  <  0
+
+(the gain is ``L = P^-1 Y``, and ``mu2`` bounds the squared gain from the disturbance
+``D1 w`` to the estimation error). The strict inequalities are posed as ``P >= 0`` and
+``<= 0``: the ``+ I`` term keeps the optimum away from the boundary.
+
+Random plant of order ``n``, seeded by ``numpy.random.default_rng([seed, n])``, drawn in this
+order: ``M`` with i.i.d. ``N(0, 1/n)`` entries and ``A = M - (max Re eig(M) + 1) I`` (stable,
+spectral abscissa -1); ``C`` (2 outputs) and ``D1`` (3 columns) with i.i.d. ``N(0, 1)``
+entries.
+
+For each ``n`` and backend the problem is built afresh ``--repeats`` times (the build time,
+the same picos code for both, is reported apart) and ``problem.solve`` is timed through
+:func:`bgc.synthesis.clarabel_picos.solve_safely`; the table gives the median wall time of
+that call (picos' reformulation, the import into the backend and the search) and, in
+parentheses, the median search time the backend reports. ``ratio`` is CVXOPT's wall time over
+Clarabel's. Each solution is checked with numpy: ``P > 0``, the LMI's largest eigenvalue
+``<= 1e-6 (1 + mu2)``, ``A - L C`` stable, and the two backends' ``mu2`` equal to 1e-5
+relative. One small warm-up solve per backend comes first, so that loading the libraries is
+not charged to the first ``n``.
+
+Run: ``.venv/bin/python benchmarks/lmi_solvers.py [--n 4 10 20 40] [--repeats 3]
+[--seed 2024]``. Timings are on demand only; tests never assert on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import picos
+import scipy
+
+from bgc.synthesis.clarabel_picos import ClarabelSolver, solve_safely
+
+BACKENDS: dict[str, Any] = {"Clarabel": ClarabelSolver, "CVXOPT": "cvxopt"}
+LMI_TOL = 1e-6
+MU2_REL_TOL = 1e-5
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The matrices of a random plant ``x' = A x + D1 w``, ``y = C x``."""
+
+    a: np.ndarray
+    c: np.ndarray
+    d1: np.ndarray
+
+
+@dataclass(frozen=True)
+class Run:
+    """Medians over the repeats of one backend at one ``n``, and the last solution's check."""
+
+    wall: float
+    search: float
+    build: float
+    mu2: float | None
+    verified: bool
+    status: str
+
+
+def random_plant(n: int, seed: int) -> Plant:
+    """Draw the seeded random plant of order ``n`` described in the module docstring.
+
+    Parameters
+    ----------
+    n : int
+        State dimension.
+    seed : int
+        Base seed; the generator is ``numpy.random.default_rng([seed, n])``.
+
+    Returns
+    -------
+    Plant
+        Stable ``A`` (spectral abscissa -1), ``C`` with 2 rows, ``D1`` with 3 columns.
+    """
+    rng = np.random.default_rng([seed, n])
+    m = rng.normal(scale=1.0 / np.sqrt(n), size=(n, n))
+    a = m - (np.linalg.eigvals(m).real.max() + 1.0) * np.eye(n)
+    return Plant(a=a, c=rng.normal(size=(2, n)), d1=rng.normal(size=(n, 3)))
+
+
+def observer_lmi(plant: Plant) -> tuple[picos.Problem, Any, Any, Any]:
+    """Pose the direct H-infinity observer LMI for ``plant``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The matrices ``A``, ``C``, ``D1``.
+
+    Returns
+    -------
+    tuple
+        The picos problem and its variables ``P``, ``Y`` and ``mu2``.
+    """
+    n, p = plant.a.shape[0], plant.c.shape[0]
+    w = plant.d1.shape[1]
+    pv = picos.SymmetricVariable("P", n)
+    y = picos.RealVariable("Y", (n, p))
+    mu2 = picos.RealVariable("mu2")
+    a, c, d1 = plant.a, plant.c, plant.d1
+    corner = a.T * pv + pv * a - c.T * y.T - y * c + np.eye(n)
+    lmi = picos.block([[corner, pv * d1], [d1.T * pv, -mu2 * np.eye(w)]])
+    problem = picos.Problem()
+    problem += pv >> 0
+    problem += lmi << 0
+    problem.minimize = mu2
+    return problem, pv, y, mu2
+
+
+def verify(plant: Plant, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
+    """Check a solution with numpy eigenvalues.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant the LMI was posed for.
+    p, y : numpy.ndarray
+        The solution's ``P`` and ``Y``.
+    mu2 : float
+        The solution's ``mu2``.
+
+    Returns
+    -------
+    bool
+        Whether ``P > 0``, the LMI holds to ``LMI_TOL (1 + mu2)`` and ``A - P^-1 Y C`` is
+        stable.
+    """
+    a, c, d1 = plant.a, plant.c, plant.d1
+    n, w = a.shape[0], d1.shape[1]
+    corner = a.T @ p + p @ a - c.T @ y.T - y @ c + np.eye(n)
+    block = np.block([[corner, p @ d1], [d1.T @ p, -mu2 * np.eye(w)]])
+    gain = np.linalg.solve(p, y)
+    return bool(
+        np.linalg.eigvalsh(p).min() > 0
+        and np.linalg.eigvalsh((block + block.T) / 2).max() <= LMI_TOL * (1 + abs(mu2))
+        and np.linalg.eigvals(a - gain @ c).real.max() < 0
+    )
+
+
+def measure(plant: Plant, backend: Any, repeats: int) -> Run:
+    """Build and solve the observer LMI ``repeats`` times with one backend.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+    backend : str or type
+        ``"cvxopt"`` or :class:`~bgc.synthesis.clarabel_picos.ClarabelSolver`.
+    repeats : int
+        Number of fresh builds and solves.
+
+    Returns
+    -------
+    Run
+        Median times, and the last solution's ``mu2``, check and picos status.
+    """
+    walls, searches, builds = [], [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        problem, p, y, mu2 = observer_lmi(plant)
+        builds.append(time.perf_counter() - start)
+        outcome = solve_safely(problem, backend)
+        walls.append(outcome.wall_time)
+        searches.append(outcome.search_time or float("nan"))
+    verified = outcome.optimal and verify(
+        plant, np.array(p.value), np.array(y.value), float(mu2.value)
+    )
+    return Run(
+        wall=statistics.median(walls),
+        search=statistics.median(searches),
+        build=statistics.median(builds),
+        mu2=float(mu2.value) if outcome.optimal else None,
+        verified=verified,
+        status=outcome.problem_status if outcome.error is None else repr(outcome.error),
+    )
+
+
+def mu2_text(run: Run) -> str:
+    """Format a run's ``mu2`` for the table (``-`` if there is no optimal solution)."""
+    return f"{run.mu2:13.6f}" if run.mu2 is not None else f"{'-':>13}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark and print the table.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 if every solution was verified and the backends agree, else 1.
+    """
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20, 40])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=2024)
+    args = parser.parse_args(argv)
+
+    import clarabel
+    import cvxopt
+
+    print(
+        f"python {platform.python_version()}, picos {picos.__version__}, "
+        f"clarabel {clarabel.__version__}, cvxopt {cvxopt.__version__}, numpy {np.__version__}, "
+        f"scipy {scipy.__version__}; {platform.machine()}; seed {args.seed}; "
+        f"median of {args.repeats}"
+    )
+    for backend in BACKENDS.values():  # warm-up: library loading is not charged to any n
+        measure(random_plant(3, args.seed), backend, 1)
+
+    header = (
+        f"{'n':>3} {'vars':>5} {'build s':>8} {'Clarabel s (search)':>20} "
+        f"{'CVXOPT s (search)':>20} {'ratio':>6} {'mu2 Clarabel':>13} {'mu2 CVXOPT':>13}  check"
+    )
+    print(header)
+    print("-" * len(header))
+    all_good = True
+    for n in args.n:
+        plant = random_plant(n, args.seed)
+        runs = {name: measure(plant, backend, args.repeats) for name, backend in BACKENDS.items()}
+        ours, ref = runs["Clarabel"], runs["CVXOPT"]
+        agree = (
+            ours.mu2 is not None
+            and ref.mu2 is not None
+            and abs(ours.mu2 - ref.mu2) <= MU2_REL_TOL * max(1.0, abs(ref.mu2))
+        )
+        good = ours.verified and ref.verified and agree
+        all_good &= good
+        check = "ok" if good else f"FAILED ({ours.status}, {ref.status})"
+        n_vars = n * (n + 1) // 2 + 2 * n + 1
+
+        print(
+            f"{n:>3} {n_vars:>5} {ours.build:8.3f} "
+            f"{ours.wall:9.3f} ({ours.search:7.3f}) {ref.wall:9.3f} ({ref.search:7.3f}) "
+            f"{ref.wall / ours.wall:6.2f} {mu2_text(ours)} {mu2_text(ref)}  {check}"
+        )
+    return 0 if all_good else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
