@@ -25,7 +25,13 @@ import sympy
 
 from .causality import DERIVATIVE, INTEGRAL, CausalAssignment, assign_causality
 from .elements import ELEMENT_TYPES, Assign, AssignRate, Family, Law, Rate
-from .equations import effort_symbol, element_relations, flow_symbol, state_symbol
+from .equations import (
+    common_variable,
+    effort_symbol,
+    element_relations,
+    flow_symbol,
+    state_symbol,
+)
 from .errors import ModelError, Problem
 from .model import TIME, Bond, Element, Model
 from .resolve import DerivativeLoopError, resolve
@@ -327,7 +333,7 @@ def derive_arrs(model: Model) -> ARRSet:
                 else flow_symbol(bond.index)
             relations[sensor.id] = values.get(variable, variable)
         else:
-            variable = _junction_variable(dual, causality, bond.other(sensor.id))
+            variable = common_variable(dual, causality, bond.other(sensor.id))
             measured = signal(sensor.id)
             if sensor.measures in ("displacement", "momentum"):
                 measured = sympy.Derivative(measured, TIME)
@@ -490,17 +496,6 @@ def _solvable(expression: sympy.Expr, atom: sympy.Expr, unknowns: set[str]) -> b
         return False
     slope = sympy.diff(expression, atom)
     return slope != 0 and not slope.has(atom) and not _unknowns(slope, unknowns)
-
-
-def _junction_variable(model: Model, causality: CausalAssignment, junction: str
-                       ) -> sympy.Symbol:
-    element = model.by_id[junction]
-    bonds = model.power_bonds_of(junction)
-    if element.type.name == "1":
-        strong = next(b for b in bonds if not causality.effort_in(b.index, junction))
-        return flow_symbol(strong.index)
-    strong = next(b for b in bonds if causality.effort_in(b.index, junction))
-    return effort_symbol(strong.index)
 
 
 __all__ = ["ARR", "ARRSet", "StorageOffset", "derive_arrs", "dualise", "signal", "state_symbol"]

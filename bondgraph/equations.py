@@ -170,7 +170,7 @@ def _law_text(law) -> str:
     return str(law.expression.xreplace({law.variable: sympy.Symbol(law.input)}))
 
 
-def _common_variable(model: Model, causality: CausalAssignment, junction: str) -> sympy.Symbol:
+def common_variable(model: Model, causality: CausalAssignment, junction: str) -> sympy.Symbol:
     """The common flow of a 1-junction or common effort of a 0-junction."""
     element = model.by_id[junction]
     bonds = model.power_bonds_of(junction)
@@ -397,7 +397,7 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
     junction_of = {}
     for detector in model.detectors:
         (bond,) = model.bonds_of[detector.id]
-        junction_of[detector.id] = _common_variable(model, causality, bond.other(detector.id))
+        junction_of[detector.id] = common_variable(model, causality, bond.other(detector.id))
     storage, rate_of = _storage_states(model, relations)
     signals_choice = _signal_states(model, relations, rate_of, junction_of)
     rate_of.update(signals_choice.rates)
