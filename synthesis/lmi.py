@@ -1,0 +1,209 @@
+"""The observer LMIs, written once and assembled for picos or for numpy.
+
+Each form is a function of the plant data and the decision values that returns a
+:class:`BlockMatrix`: named block rows with their sizes and the upper-triangle blocks. The same
+function builds the constraint from picos variables and, for the check of the result, the
+numeric matrix from the solver's values (:func:`assemble`), so the matrix that is checked is
+the matrix that was solved, term by term.
+
+Notation (paper section 3.2 and ERRATA 13-15): the plant is ``x' = A x + B u + phi + D1 d +
+Q1 f``, ``y = C x + D2 d + Q2 f``; ``n`` states, ``p`` outputs, ``k`` disturbances. Block rows
+are ``e`` (the error, n), ``g`` (Schur factor of gamma^2 I, n), ``p`` (Schur factor of P P,
+n), ``x`` (the slack of the projection lemma, n), ``w`` (psi's increment, structured form),
+``h`` (Schur factor of gamma^2 H^T H) and ``d`` (the disturbance, k). Blocks of size 0 are
+dropped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: The LMI forms (``observer.form``).
+FORMS = ("printed", "dilated", "direct", "structured")
+
+
+@dataclass(frozen=True)
+class PlantData:
+    """The numeric plant of the observer design.
+
+    ``G`` (n x r) and ``H`` (s x n) describe ``phi = G psi(H x, u)``; ``lipschitz`` bounds
+    phi in x (2-norm) and ``psi_lipschitz`` bounds psi in ``H x``.
+    """
+
+    A: np.ndarray
+    C: np.ndarray
+    D1: np.ndarray
+    D2: np.ndarray
+    Q1: np.ndarray
+    Q2: np.ndarray
+    G: np.ndarray
+    H: np.ndarray
+    lipschitz: float
+    psi_lipschitz: float
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def outputs(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def disturbances(self) -> int:
+        return self.D1.shape[1]
+
+
+@dataclass(frozen=True)
+class BlockMatrix:
+    """A symmetric block matrix: row names and sizes, and its upper-triangle blocks."""
+
+    rows: tuple[tuple[str, int], ...]
+    blocks: Mapping[tuple[str, str], Any]
+
+
+#: Matrix product for each backend: picos uses ``*`` (its ``@`` is the Kronecker product).
+Mul = Callable[[Any, Any], Any]
+
+
+def picos_mul(a: Any, b: Any) -> Any:
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        return a @ b
+    return a * b
+
+
+def numpy_mul(a: Any, b: Any) -> Any:
+    return a @ b
+
+
+def _block_matrix(rows: list[tuple[str, int]], blocks: dict[tuple[str, str], Any]
+                  ) -> BlockMatrix:
+    kept = tuple((name, size) for name, size in rows if size > 0)
+    names = {name for name, _ in kept}
+    return BlockMatrix(kept, {k: v for k, v in blocks.items()
+                              if k[0] in names and k[1] in names})
+
+
+def assemble(matrix: BlockMatrix, backend: str) -> Any:
+    """The full symmetric matrix, as a picos expression or a numpy array.
+
+    Parameters
+    ----------
+    matrix : BlockMatrix
+    backend : {"picos", "numpy"}
+    """
+    sizes = dict(matrix.rows)
+    names = [name for name, _ in matrix.rows]
+    rows = []
+    for i, a in enumerate(names):
+        row = []
+        for j, b in enumerate(names):
+            if (a, b) in matrix.blocks and i <= j:
+                row.append(matrix.blocks[a, b])
+            elif (b, a) in matrix.blocks and j < i:
+                row.append(matrix.blocks[b, a].T)
+            else:
+                row.append(np.zeros((sizes[a], sizes[b])))
+        rows.append(row)
+    if backend == "numpy":
+        full = np.block([[np.asarray(block, dtype=float) for block in row] for row in rows])
+        return (full + full.T) / 2
+    import picos
+
+    return picos.block(rows)
+
+
+@dataclass(frozen=True)
+class Values:
+    """Decision values of one form (picos variables or numbers); unused ones are None."""
+
+    P: Any
+    gamma: Any
+    eps: Any
+    X: Any = None
+    N: Any = None
+    Y: Any = None
+    tau: Any = None
+
+
+def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mul,
+        nonlinear: bool = True, tau_free: bool = False) -> BlockMatrix:
+    """The LMI of a form, which must be negative definite.
+
+    Parameters
+    ----------
+    form : str
+        One of :data:`FORMS`.
+    plant : PlantData
+    v : Values
+        ``P, gamma, eps`` and ``X, N`` (printed, dilated), ``Y`` (direct, structured),
+        ``tau`` (structured with the S-procedure multiplier).
+    beta, lam : float
+        Decay rate and the projection-lemma scalar lambda.
+    mul : callable
+        :func:`picos_mul` or :func:`numpy_mul`.
+    nonlinear : bool
+        False drops the Schur blocks that bound phi (a plant with phi = 0 and gamma fixed at 0).
+    tau_free : bool
+        Structured form: use ``tau`` as an S-procedure multiplier with gamma fixed (else tau = 1
+        and gamma^2 H^T H enters through a Schur block, linear in gamma).
+
+    Returns
+    -------
+    BlockMatrix
+    """
+    A, C, D1, D2 = plant.A, plant.C, plant.D1, plant.D2
+    n, k = plant.n, plant.disturbances
+    eye = np.eye(n)
+    P, gamma, eps = v.P, v.gamma, v.eps
+    blocks: dict[tuple[str, str], Any] = {}
+    rows = [("e", n), ("g", n if nonlinear else 0), ("p", n if nonlinear else 0)]
+    if form in ("printed", "dilated"):
+        X, N = v.X, v.N
+        rows.append(("x", n))
+        ax = mul(A.T, X) - mul(C.T, N.T)  # A_cl^T X
+        xd = mul(X.T, D1) - mul(N, D2)  # X^T D_cl
+        corner = mul(C.T, C) + 2 * beta * P
+        cross = P + lam * ax
+        ed = mul(C.T, D2)
+        if form == "dilated":  # ERRATA 14: V = [I, lambda I, 0]
+            corner = corner + ax + ax.T
+            cross = cross - X.T
+            ed = ed + xd
+        blocks["e", "e"] = corner
+        blocks["e", "x"] = cross
+        blocks["x", "x"] = -lam * (X + X.T)
+        blocks["x", "d"] = lam * xd
+        blocks["e", "d"] = ed
+    elif form in ("direct", "structured"):
+        Y = v.Y
+        corner = (mul(A.T, P) + mul(P, A) - mul(C.T, Y.T) - mul(Y, C) + 2 * beta * P
+                  + mul(C.T, C))
+        blocks["e", "d"] = mul(P, D1) - mul(Y, D2) + mul(C.T, D2)
+        if form == "structured":
+            rows = [("e", n), ("w", plant.G.shape[1] if nonlinear else 0)]
+            G, H = plant.G, plant.H
+            blocks["e", "w"] = mul(P, G)
+            if tau_free:
+                blocks["w", "w"] = -v.tau * np.eye(G.shape[1])
+                corner = corner + (v.tau * float(gamma) ** 2) * (H.T @ H)
+            else:
+                blocks["w", "w"] = -np.eye(G.shape[1])
+                rows.append(("h", H.shape[0] if nonlinear else 0))
+                blocks["e", "h"] = gamma * H.T
+                blocks["h", "h"] = -np.eye(H.shape[0])
+        blocks["e", "e"] = corner
+    else:
+        raise ValueError(f"unknown form {form!r}")
+    if form != "structured":
+        blocks["e", "g"] = gamma * eye
+        blocks["g", "g"] = -eye
+        blocks["e", "p"] = P
+        blocks["p", "p"] = -eye
+    rows.append(("d", k))
+    blocks["d", "d"] = mul(D2.T, D2) - eps * np.eye(k)
+    return _block_matrix(rows, blocks)

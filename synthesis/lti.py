@@ -1,0 +1,197 @@
+"""Checks on linear time-invariant systems, independent of any LMI solver.
+
+The observer synthesis does not trust its solver: the design it returns is checked here with
+plain numpy/scipy linear algebra. :func:`hinf_norm` computes the H-infinity norm of
+``G(s) = C (sI - A)^-1 B + D`` by Hamiltonian bisection (Boyd, Balakrishnan & Kabamba 1989),
+:func:`sigma_min_band` the H-minus index (the smallest singular value over a frequency band) by
+a frequency sweep refined around its minimum, and :func:`unobservable_modes` the PBH test of
+detectability.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+#: Relative accuracy of :func:`hinf_norm`.
+HINF_RTOL = 1e-9
+#: An eigenvalue of the Hamiltonian counts as imaginary when its real part is below this
+#: times (1 + its magnitude).
+IMAGINARY_TOL = 1e-8
+#: Points per decade of the frequency sweeps.
+SWEEP_DENSITY = 40
+
+
+def frequency_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                       omega: float) -> np.ndarray:
+    """``G(j omega) = C (j omega I - A)^-1 B + D``."""
+    n = a.shape[0]
+    return c @ np.linalg.solve(1j * omega * np.eye(n) - a, b.astype(complex)) + d
+
+
+def _sweep_grid(a: np.ndarray, upper: float | None = None) -> np.ndarray:
+    """Frequencies 0 and a log grid spanning the system's modes (and up to ``upper``)."""
+    magnitudes = np.abs(np.linalg.eigvals(a)) if a.size else np.array([1.0])
+    magnitudes = magnitudes[magnitudes > 0]
+    low = magnitudes.min() / 100 if magnitudes.size else 1e-3
+    high = magnitudes.max() * 100 if magnitudes.size else 1e3
+    if upper is not None:
+        high = upper
+        low = min(low, upper / 1e4)
+    decades = max(np.log10(high / low), 1.0)
+    return np.concatenate(([0.0], np.logspace(np.log10(low), np.log10(high),
+                                              int(decades * SWEEP_DENSITY) + 1)))
+
+
+def _sigma(a, b, c, d, omega: float, smallest: bool = False) -> float:
+    values = np.linalg.svd(frequency_response(a, b, c, d, omega), compute_uv=False)
+    return float(values[-1] if smallest else values[0])
+
+
+def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:
+    """The H-infinity norm of a stable system, by Hamiltonian bisection.
+
+    Parameters
+    ----------
+    a, b, c, d : numpy.ndarray
+        The realisation; ``a`` must be Hurwitz.
+
+    Returns
+    -------
+    float
+        ``sup_omega sigma_max(G(j omega))``, to relative accuracy :data:`HINF_RTOL`;
+        ``inf`` if ``a`` is not Hurwitz, 0 for a system with no input or output.
+
+    Notes
+    -----
+    For ``g > sigma_max(D)`` the norm is below ``g`` exactly when the Hamiltonian matrix
+    ``[[A + B R^-1 D^T C, B R^-1 B^T], [-C^T (I + D R^-1 D^T) C, -(A + B R^-1 D^T C)^T]]``,
+    ``R = g^2 I - D^T D``, has no eigenvalue on the imaginary axis. The lower end starts at the
+    largest singular value found by a frequency sweep, so the bisection only narrows it.
+
+    Examples
+    --------
+    >>> a, b, c, d = np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
+    >>> round(hinf_norm(a, b, c, d), 9)   # 1/(s+1) peaks at omega = 0
+    1.0
+    """
+    if b.shape[1] == 0 or c.shape[0] == 0:
+        return 0.0
+    if a.size and np.linalg.eigvals(a).real.max() >= 0:
+        return float("inf")
+    if a.size == 0:
+        return float(np.linalg.norm(d, 2))
+    lower = max(float(np.linalg.norm(d, 2)),
+                max(_sigma(a, b, c, d, w) for w in _sweep_grid(a)))
+    if lower == 0:
+        return 0.0
+    upper = 2 * lower
+    while _has_imaginary_eigenvalue(a, b, c, d, upper):
+        lower, upper = upper, 2 * upper
+    while upper - lower > HINF_RTOL * upper:
+        middle = (lower + upper) / 2
+        if _has_imaginary_eigenvalue(a, b, c, d, middle):
+            lower = middle
+        else:
+            upper = middle
+    return upper
+
+
+def _has_imaginary_eigenvalue(a, b, c, d, g: float) -> bool:
+    n = a.shape[0]
+    r = g * g * np.eye(d.shape[1]) - d.T @ d
+    r_inv = np.linalg.inv(r)
+    a_g = a + b @ r_inv @ d.T @ c
+    hamiltonian = np.block([
+        [a_g, b @ r_inv @ b.T],
+        [-c.T @ (np.eye(d.shape[0]) + d @ r_inv @ d.T) @ c, -a_g.T],
+    ])
+    eigenvalues = scipy.linalg.eigvals(hamiltonian)
+    assert eigenvalues.shape == (2 * n,)
+    return bool(np.any(np.abs(eigenvalues.real) < IMAGINARY_TOL * (1 + np.abs(eigenvalues))))
+
+
+def sigma_min_band(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                   band: float) -> tuple[float, float]:
+    """The H-minus index over ``[0, band]``: the least smallest singular value of G(j omega).
+
+    Parameters
+    ----------
+    a, b, c, d : numpy.ndarray
+        The realisation (``a`` Hurwitz).
+    band : float
+        Upper end of the frequency band in rad/s.
+
+    Returns
+    -------
+    (float, float)
+        The index and the frequency where it is attained (0 for an empty system).
+        The smallest singular value is the ``min(rows, columns)``-th one.
+
+    Examples
+    --------
+    >>> a, b, c, d = np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
+    >>> value, where = sigma_min_band(a, b, c, d, 1.0)   # |1/(j+1)| = 1/sqrt(2)
+    >>> round(value, 6), round(where, 6)
+    (0.707107, 1.0)
+    """
+    if b.shape[1] == 0 or c.shape[0] == 0:
+        return 0.0, 0.0
+    grid = _sweep_grid(a, band)
+    grid = grid[grid <= band]
+    values = np.array([_sigma(a, b, c, d, w, smallest=True) for w in grid])
+    k = int(values.argmin())
+    best, where = float(values[k]), float(grid[k])
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    if hi > lo:
+        found = scipy.optimize.minimize_scalar(
+            lambda w: _sigma(a, b, c, d, w, smallest=True), bounds=(lo, hi), method="bounded",
+            options={"xatol": 1e-10 * max(hi, 1.0)})
+        if found.fun < best:
+            best, where = float(found.fun), float(found.x)
+    return best, where
+
+
+@dataclass(frozen=True)
+class Mode:
+    """An eigenvalue of A whose eigenvector C does not see (PBH test)."""
+
+    eigenvalue: complex
+    #: The smallest singular value of ``[lambda I - A; C]`` divided by its largest.
+    margin: float
+
+
+def unobservable_modes(a: np.ndarray, c: np.ndarray, rtol: float = 1e-9) -> tuple[Mode, ...]:
+    """The modes of ``(A, C)`` that fail the PBH rank test.
+
+    Parameters
+    ----------
+    a, c : numpy.ndarray
+    rtol : float
+        ``[lambda I - A; C]`` counts as rank deficient when its smallest singular value is
+        below ``rtol`` times its largest.
+
+    Returns
+    -------
+    tuple of Mode
+        Sorted by real part, largest first; ``(A, C)`` is detectable when none has a
+        nonnegative real part.
+
+    Examples
+    --------
+    >>> a = np.diag([1.0, -2.0]); c = np.array([[0.0, 1.0]])
+    >>> [complex(m.eigenvalue) for m in unobservable_modes(a, c)]
+    [(1+0j)]
+    """
+    n = a.shape[0]
+    found = []
+    for eigenvalue in np.linalg.eigvals(a):
+        stacked = np.vstack([eigenvalue * np.eye(n) - a, c.astype(complex)])
+        values = np.linalg.svd(stacked, compute_uv=False)
+        margin = float(values[-1] / max(values[0], 1e-300))
+        if margin < rtol:
+            found.append(Mode(complex(eigenvalue), margin))
+    return tuple(sorted(found, key=lambda m: (-m.eigenvalue.real, m.eigenvalue.imag)))

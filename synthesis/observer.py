@@ -1,0 +1,301 @@
+"""Lipschitz H-infinity observer synthesis: pose the LMI, solve it, check the answer.
+
+:func:`design` takes the numeric plant (:class:`~bgc.synthesis.lmi.PlantData`) and the
+settings of the model's ``observer`` section and returns a :class:`Design`: the gain ``L``,
+the decision values under their paper names, the solver's statuses and the independent
+checks. A design is *certified* only when every check passes; otherwise ``status`` and
+``reason`` say why in words. Nothing here raises for a plant that has no solution: that is a
+result, reported with exit status 3 by the command line.
+
+Strict inequalities ``M < 0`` are posed as ``M <= -delta I`` and ``P > 0`` as
+``P >= delta I`` with ``delta = settings.strictness``; the check then asks the numeric
+matrix's largest eigenvalue to be negative, with no tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from . import lmi as forms
+from .lti import Mode, hinf_norm, sigma_min_band, unobservable_modes
+
+OBJECTIVES = ("min-mu", "paper")
+SOLVERS = ("clarabel", "cvxopt")
+
+#: Status words of a design.
+CERTIFIED = "certified"
+INFEASIBLE = "infeasible"
+NOT_COVERED = "not-covered"
+UNDETECTABLE = "undetectable"
+SOLVER_FAILED = "solver-failed"
+CHECK_FAILED = "check-failed"
+NOT_LIPSCHITZ = "not-lipschitz"
+
+#: Relative slack of the check ``||G_d||_inf <= mu``.
+NORM_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The ``observer`` section (see ``docs/model-format.md``)."""
+
+    form: str = "dilated"
+    objective: str = "min-mu"
+    beta: float = 1.0
+    lam: float = 0.2
+    #: min-mu fixes gamma at the Lipschitz bound times (1 + margin).
+    margin: float = 0.01
+    #: delta of the strict inequalities.
+    strictness: float = 1e-7
+    #: Bound on ||L||_2 (direct and structured forms).
+    gain_bound: float | None = None
+    solver: str = "clarabel"
+    #: Upper end (rad/s) of the band of the H-minus index; None: the observer's slowest mode.
+    band: float | None = None
+
+
+@dataclass(frozen=True)
+class Check:
+    """One independent check of a design."""
+
+    name: str
+    passed: bool
+    detail: str
+
+
+@dataclass(frozen=True)
+class Design:
+    """The result of :func:`design`; the arrays are None when there is no solution."""
+
+    settings: Settings
+    status: str
+    reason: str | None
+    L: np.ndarray | None = None
+    variables: dict[str, Any] = field(default_factory=dict)
+    gamma: float | None = None
+    mu: float | None = None
+    lipschitz: float | None = None
+    eigenvalues: np.ndarray | None = None
+    lmi_max_eigenvalue: float | None = None
+    hinf_disturbance: float | None = None
+    hinf_fault: float | None = None
+    hminus_fault: float | None = None
+    hminus_band: float | None = None
+    hminus_at: float | None = None
+    checks: tuple[Check, ...] = ()
+    unobservable: tuple[Mode, ...] = ()
+    solver: dict[str, Any] = field(default_factory=dict)
+    solve_seconds: float = 0.0
+
+    @property
+    def certified(self) -> bool:
+        return self.status == CERTIFIED
+
+
+def printed_reason(beta: float) -> str:
+    """Why (30) as printed has no solution, in words (ERRATA 13)."""
+    return (f"the printed LMI (30) cannot hold: its (1,1) block C^T C + 2*beta*P (beta = {beta:g})"
+            " is positive definite for every P > 0, and a negative definite matrix has negative"
+            " definite diagonal blocks (ERRATA 13; use form 'dilated', the repaired"
+            " projection-lemma form)")
+
+
+def design(plant: forms.PlantData, settings: Settings) -> Design:
+    """Synthesise and check the observer gain.
+
+    Parameters
+    ----------
+    plant : PlantData
+    settings : Settings
+
+    Returns
+    -------
+    Design
+        ``status`` is :data:`CERTIFIED` when the LMI was solved and every check passed.
+    """
+    s = settings
+    bound = plant.psi_lipschitz if s.form == "structured" else plant.lipschitz
+    undetectable = unobservable_modes(plant.A, plant.C)
+    slow = [m for m in undetectable if m.eigenvalue.real >= -s.beta]
+    if slow:
+        worst = slow[0].eigenvalue
+        kind = "not detectable" if worst.real >= 0 else f"decay rate beta = {s.beta:g} unreachable"
+        return Design(s, UNDETECTABLE, f"(A, C) is {kind}: the mode {_complex(worst)} is not "
+                      f"seen by the outputs (PBH test), so no gain L moves it",
+                      lipschitz=bound, unobservable=undetectable)
+    fixed_gamma = s.objective == "min-mu"
+    if fixed_gamma and not math.isfinite(bound):
+        return Design(s, NOT_LIPSCHITZ, "phi is not globally Lipschitz in x, so min-mu has no "
+                      "gamma to fix (declare bounded ranges or use objective 'paper')",
+                      lipschitz=bound, unobservable=undetectable)
+    gamma_value = bound * (1 + s.margin) if fixed_gamma else None
+    nonlinear = not (fixed_gamma and bound == 0) and plant.G.shape[1] > 0
+    problem, values = _pose(plant, s, gamma_value, nonlinear)
+    outcome = _solve(problem, s.solver)
+    solver = {"name": outcome.backend, "problem_status": outcome.problem_status,
+              "primal_status": outcome.primal_status, "dual_status": outcome.dual_status,
+              "wall_s": outcome.wall_time, "search_s": outcome.search_time}
+    common = dict(lipschitz=bound, unobservable=undetectable, solver=solver,
+                  solve_seconds=outcome.wall_time)
+    if not outcome.optimal:
+        status = SOLVER_FAILED if outcome.error is not None else INFEASIBLE
+        reason = _no_solution_reason(plant, s, outcome, gamma_value)
+        return Design(s, status, reason, **common)
+    numbers = _numbers(values)
+    return _checked(plant, s, numbers, nonlinear, common)
+
+
+def _complex(z: complex) -> str:
+    return f"{z.real:.6g}" if abs(z.imag) < 1e-12 else f"{z.real:.6g}{z.imag:+.6g}j"
+
+
+def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlinear: bool):
+    import picos
+
+    n, p, k = plant.n, plant.outputs, plant.disturbances
+    P = picos.SymmetricVariable("P", n)
+    gamma: Any = picos.RealVariable("gamma") if gamma_value is None else gamma_value
+    eps: Any = picos.RealVariable("eps") if k else 0.0
+    X = N = Y = tau = None
+    if s.form in ("printed", "dilated"):
+        X, N = picos.RealVariable("X", (n, n)), picos.RealVariable("N", (n, p))
+    else:
+        Y = picos.RealVariable("Y", (n, p))
+    tau_free = s.form == "structured" and gamma_value is not None and nonlinear
+    if tau_free:
+        tau = picos.RealVariable("tau")
+    values = forms.Values(P=P, gamma=gamma, eps=eps, X=X, N=N, Y=Y, tau=tau)
+    matrix = forms.lmi(s.form, plant, values, s.beta, s.lam, forms.picos_mul, nonlinear,
+                       tau_free)
+    size = sum(size for _, size in matrix.rows)
+    problem = picos.Problem()
+    delta = s.strictness
+    problem += P >> delta * np.eye(n)
+    problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
+    if gamma_value is None:
+        problem += gamma >= 0
+    if k:
+        problem += eps >= 0
+    if tau is not None:
+        problem += tau >= delta
+    if s.gain_bound is not None:
+        problem += P >> np.eye(n)
+        problem += picos.block([[s.gain_bound * np.eye(n), Y],
+                                [Y.T, s.gain_bound * np.eye(p)]]) >> 0
+    objective: Any = (eps if k else 0) - (gamma if gamma_value is None else 0)
+    if isinstance(objective, int | float):
+        problem.set_objective("find")
+    else:
+        problem.minimize = objective
+    return problem, values
+
+
+def _solve(problem: Any, solver: str):
+    from .clarabel_picos import ClarabelSolver, solve_safely
+
+    return solve_safely(problem, ClarabelSolver if solver == "clarabel" else solver)
+
+
+def _numbers(values: forms.Values) -> forms.Values:
+    def number(v: Any) -> Any:
+        if v is None or isinstance(v, float | int):
+            return v
+        value = v.value
+        return np.array(value, dtype=float).reshape(v.shape) if v.shape != (1, 1) \
+            else float(value)
+
+    return forms.Values(**{name: number(getattr(values, name))
+                           for name in ("P", "gamma", "eps", "X", "N", "Y", "tau")})
+
+
+def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,
+                        gamma_value: float | None) -> str:
+    if outcome.error is not None:
+        return (f"the solver {outcome.backend} failed ({type(outcome.error).__name__}: "
+                f"{outcome.error})")
+    said = (f"the solver {outcome.backend} reports the problem {outcome.problem_status} "
+            f"(primal {outcome.primal_status})")
+    if s.form == "printed":
+        return f"{printed_reason(s.beta)}; {said}"
+    if s.form == "dilated" and gamma_value is not None and gamma_value >= 1 / s.lam - s.beta:
+        return (f"{said}: gamma = {gamma_value:.6g} is at or above 1/lambda - beta = "
+                f"{1 / s.lam - s.beta:.6g}, more than the dilated form can certify (ERRATA 14);"
+                f" lower lambda or use the direct or structured form")
+    if gamma_value is not None:
+        which = "psi" if s.form == "structured" else "phi"
+        return (f"{said}: no gain gives decay rate beta = {s.beta:g} with gamma = "
+                f"{gamma_value:.6g} ({which}'s Lipschitz bound times 1 + {s.margin:g}) in the "
+                f"{s.form} form")
+    return f"{said} in the {s.form} form"
+
+
+def _gain(plant: forms.PlantData, s: Settings, v: forms.Values) -> np.ndarray:
+    if s.form in ("printed", "dilated"):
+        return np.linalg.solve(v.X.T, v.N)  # L = X^-T N
+    return np.linalg.solve(v.P, v.Y)  # L = P^-1 Y
+
+
+def _checked(plant: forms.PlantData, s: Settings, v: forms.Values, nonlinear: bool,
+             common: dict[str, Any]) -> Design:
+    gain = _gain(plant, s, v)
+    tau_free = v.tau is not None
+    matrix = forms.assemble(forms.lmi(s.form, plant, v, s.beta, s.lam, forms.numpy_mul,
+                                      nonlinear, tau_free), "numpy")
+    lmi_max = float(np.linalg.eigvalsh(matrix).max())
+    p_min = float(np.linalg.eigvalsh((v.P + v.P.T) / 2).min())
+    a_cl = plant.A - gain @ plant.C
+    eigenvalues = np.linalg.eigvals(a_cl)
+    eigenvalues = eigenvalues[np.lexsort((eigenvalues.imag, eigenvalues.real))]
+    abscissa = float(eigenvalues.real.max())
+    gamma = float(v.gamma)
+    mu = math.sqrt(max(float(v.eps), 0.0)) if plant.disturbances else None
+    stable = abscissa < 0
+    hinf_d = hinf_norm(a_cl, plant.D1 - gain @ plant.D2, plant.C, plant.D2) if stable else None
+    hinf_f = hinf_norm(a_cl, plant.Q1 - gain @ plant.Q2, plant.C, plant.Q2) if stable else None
+    band = s.band if s.band is not None else float(np.abs(eigenvalues).min())
+    hminus, at = sigma_min_band(a_cl, plant.Q1 - gain @ plant.Q2, plant.C, plant.Q2, band) \
+        if stable else (None, None)
+    bound = common["lipschitz"]
+    checks = [
+        Check("lmi", lmi_max < 0, f"largest eigenvalue of the LMI matrix at the solution: "
+                                  f"{lmi_max:.6g}"),
+        Check("P", p_min > 0, f"smallest eigenvalue of P: {p_min:.6g}"),
+        Check("decay", abscissa < -s.beta, f"largest real part of eig(A - L C): "
+                                           f"{abscissa:.6g} (needs < -beta = {-s.beta:g})"),
+    ]
+    if mu is not None and hinf_d is not None:
+        checks.append(Check("hinf", hinf_d <= mu * (1 + NORM_RTOL),
+                            f"H-infinity norm d -> e_y of the linear error system "
+                            f"{hinf_d:.6g} <= mu = {mu:.6g}"))
+    which = "psi" if s.form == "structured" else "phi"
+    checks.append(Check("covers", gamma >= bound,
+                        f"gamma = {gamma:.6g} >= Lipschitz bound of {which} {bound:.6g}"))
+    if s.gain_bound is not None:
+        norm = float(np.linalg.norm(gain, 2))
+        checks.append(Check("gain", norm <= s.gain_bound * (1 + NORM_RTOL),
+                            f"||L|| = {norm:.6g} <= {s.gain_bound:g}"))
+    failed = [c for c in checks if not c.passed]
+    if not failed:
+        status, reason = CERTIFIED, None
+    elif all(c.name == "covers" for c in failed):
+        status = NOT_COVERED
+        reason = (f"the design does not cover the plant: gamma = {gamma:.6g} is below the "
+                  f"Lipschitz bound {bound:.6g} of {which}")
+    else:
+        status = CHECK_FAILED
+        reason = "the solver's answer fails the check: " + "; ".join(c.detail for c in failed)
+    variables = {name: getattr(v, name) for name in ("P", "X", "N", "Y", "eps", "tau")
+                 if getattr(v, name) is not None and not (name == "eps" and mu is None)}
+    return Design(s, status, reason, L=gain, variables=variables, gamma=gamma, mu=mu,
+                  eigenvalues=eigenvalues, lmi_max_eigenvalue=lmi_max,
+                  hinf_disturbance=hinf_d, hinf_fault=hinf_f, hminus_fault=hminus,
+                  hminus_band=band, hminus_at=at, checks=tuple(checks), **common)
+
+
+def with_settings(settings: Settings, **changes: Any) -> Settings:
+    """A copy of ``settings`` with some fields changed (the CLI's overrides)."""
+    return replace(settings, **{k: v for k, v in changes.items() if v is not None})
