@@ -1,6 +1,7 @@
 """The ``bgc`` command line.
 
 ``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
+``bgc observer MODEL [--form F] [--objective O] [--beta B] [--lambda LAM] [--json]``,
 ``bgc generate chain N [--velocity-sensors]``. Exit status: 0 success,
 2 invalid input (nothing written), 3 a valid model whose problem has no solution.
 User errors are printed without a traceback; a bug in bgc keeps its traceback.
@@ -29,6 +30,31 @@ PROGRESS_AFTER = 1.0
 SUMMARY_LIMIT = 20
 
 
+def _observer_options(parser: argparse.ArgumentParser) -> None:
+    from bgc.bondgraph.sections import OBSERVER_CHOICES
+
+    parser.add_argument("--form", choices=OBSERVER_CHOICES["form"],
+                        help="LMI form (default: the model's observer.form, else dilated)")
+    parser.add_argument("--objective", choices=OBSERVER_CHOICES["objective"],
+                        help="min-mu (default) or paper (min eps - gamma)")
+    parser.add_argument("--beta", type=float, help="decay rate beta > 0")
+    parser.add_argument("--lambda", dest="lam", type=float, help="projection-lemma lambda > 0")
+    parser.add_argument("--solver", choices=OBSERVER_CHOICES["solver"],
+                        help="LMI solver (default clarabel)")
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, object]:
+    overrides: dict[str, object] = {}
+    for key, value in (("form", args.form), ("objective", args.objective),
+                       ("beta", args.beta), ("lambda", args.lam), ("solver", args.solver)):
+        if value is None:
+            continue
+        if key in ("beta", "lambda") and not (math.isfinite(value) and value > 0):
+            raise BgcError(f"--{key} must be a positive finite number, found {value}")
+        overrides[key] = value
+    return overrides
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bgc", description="Symbolic bond-graph compiler for model-based fault detection.")
@@ -47,6 +73,12 @@ def _parser() -> argparse.ArgumentParser:
                                "(64))")
     compile_.add_argument("--gamma", type=float,
                           help="the value for --upsilon gamma (e.g. the observer's gamma)")
+    observer = commands.add_parser(
+        "observer", help="synthesise and check the observer gain alone (writes nothing)")
+    observer.add_argument("model", type=Path)
+    _observer_options(observer)
+    observer.add_argument("--json", action="store_true",
+                          help="print the observer record of the JSON output")
     check = commands.add_parser("check", help="validate a model and report its problems")
     check.add_argument("model", type=Path)
     generate = commands.add_parser("generate", help="print a generated model (YAML)")
@@ -95,6 +127,13 @@ def _summary(compiled) -> str:
     if diagnosis is not None:
         for arr in diagnosis.arrs.arrs[:SUMMARY_LIMIT]:
             lines.append(f"  ARR {arr.detector}: {arr.expression}")
+    result = compiled.observer
+    if result is not None and result.design is not None:
+        found = result.design
+        lines.append(f"  observer ({found.settings.form}, {found.settings.objective}): "
+                     f"{found.status}" + (f", gamma = {found.gamma:.6g}, mu = {found.mu:.6g}"
+                                          if found.mu is not None and found.gamma is not None
+                                          else ""))
     for warning in compiled.warnings:
         lines.append(f"  warning: {warning}")
     return "\n".join(lines)
@@ -122,8 +161,28 @@ def _compile(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(_summary(compiled))
         print(f"wrote {', '.join(sorted(files))} to {outdir}")
-    if compiled.diagnosis_error:
-        print(f"bgc: no solution: {compiled.diagnosis_error}", file=sys.stderr)
+    for reason in compiled.no_solution:
+        print(f"bgc: no solution: {reason}", file=sys.stderr)
+    return EXIT_NO_SOLUTION if compiled.no_solution else EXIT_OK
+
+
+def _observer(args: argparse.Namespace) -> int:
+    from bgc.bondgraph.causality import assign_causality
+    from bgc.bondgraph.equations import state_equations
+    from bgc.bondgraph.plant import plant_form
+    from bgc.codegen.observer_report import observer_document, observer_markdown
+    from bgc.synthesis.stage import observer_stage
+
+    overrides = _overrides(args)
+    model = load_model(args.model)
+    plant = plant_form(state_equations(model, assign_causality(model)))
+    result = observer_stage(plant, overrides)
+    if args.json:
+        print(json.dumps(observer_document(result), indent=1, allow_nan=False))
+    else:
+        print("\n".join(observer_markdown(result)).rstrip())
+    if result.no_solution:
+        print(f"bgc: no solution: {result.no_solution}", file=sys.stderr)
         return EXIT_NO_SOLUTION
     return EXIT_OK
 
@@ -149,6 +208,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _compile(args)
         if args.command == "check":
             return _check(args)
+        if args.command == "observer":
+            return _observer(args)
         if args.command == "generate":
             if args.cells < 1:
                 print("bgc: error: the chain needs at least 1 cell", file=sys.stderr)

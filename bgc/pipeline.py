@@ -24,6 +24,7 @@ from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
+from bgc.synthesis.stage import ObserverResult, observer_stage
 
 Progress = Callable[[str, float], None]
 
@@ -38,6 +39,18 @@ class Compiled:
     timings: Mapping[str, float] = field(default_factory=dict)
     #: Why the fault-diagnosis stage has no solution (everything else is still derived).
     diagnosis_error: str | None = None
+    #: The observer stage, for a model with an ``observer`` section.
+    observer: ObserverResult | None = None
+
+    @property
+    def no_solution(self) -> tuple[str, ...]:
+        """Why some stage has no solution (exit status 3); empty when all have one."""
+        reasons = []
+        if self.diagnosis_error:
+            reasons.append(self.diagnosis_error)
+        if self.observer is not None and self.observer.no_solution:
+            reasons.append(self.observer.no_solution)
+        return tuple(reasons)
 
     @property
     def equations(self):
@@ -48,8 +61,10 @@ class Compiled:
         diagnosis = self.diagnosis.warnings if self.diagnosis else (
             f"no solution: {self.diagnosis_error}" if self.diagnosis_error
             else "no detectors: no ARRs",)
+        observer = self.observer.setup.warnings if self.observer and self.observer.setup \
+            else ()
         return (*self.model.warnings, *self.plant.equations.warnings,
-                *(f"ARRs: {w}" for w in diagnosis))
+                *(f"ARRs: {w}" for w in diagnosis), *(f"observer: {w}" for w in observer))
 
 
 def _timed(stages: dict[str, float], name: str, progress: Progress | None, start: float,
@@ -63,7 +78,8 @@ def _timed(stages: dict[str, float], name: str, progress: Progress | None, start
 
 
 def compile_model(path: str | Path, progress: Progress | None = None,
-                  upsilon: str = "per-output", gamma: float | None = None) -> Compiled:
+                  upsilon: str = "per-output", gamma: float | None = None,
+                  observer: Mapping[str, object] | None = None) -> Compiled:
     """Run every stage of the compiler on a model file.
 
     Parameters
@@ -74,6 +90,9 @@ def compile_model(path: str | Path, progress: Progress | None = None,
         Called as ``progress(stage, seconds_since_start)`` after each stage.
     upsilon, gamma
         How the residual forms bound Psi (see :func:`bgc.bondgraph.residuals.upsilon`).
+    observer : mapping, optional
+        Observer settings overriding the model's ``observer`` section; the observer stage
+        runs when the model has that section or when this is given.
 
     Returns
     -------
@@ -92,12 +111,18 @@ def compile_model(path: str | Path, progress: Progress | None = None,
     causality = _timed(stages, "causality", progress, start, assign_causality, model)
     equations = _timed(stages, "equations", progress, start, state_equations, model, causality)
     plant = _timed(stages, "plant", progress, start, plant_form, equations)
+    diagnosis_error = None
     try:
         diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma)
     except NoSolutionError as exc:
         stages["arrs"] = time.perf_counter() - start - sum(stages.values())
-        return Compiled(model, plant, None, stages, str(exc))
-    return Compiled(model, plant, diagnosis, stages)
+        diagnosis, diagnosis_error = None, str(exc)
+    result = None
+    if model.sections.observer is not None or observer is not None:
+        result = _timed(stages, "observer", progress, start, observer_stage, plant, observer)
+        if result.design is not None:
+            stages["observer_solve"] = result.design.solve_seconds
+    return Compiled(model, plant, diagnosis, stages, diagnosis_error, result)
 
 
 def render(compiled: Compiled) -> dict[str, str]:
@@ -105,9 +130,9 @@ def render(compiled: Compiled) -> dict[str, str]:
     name = compiled.model.name
     return {
         f"{name}.json": compiled_json(compiled.plant, compiled.diagnosis,
-                                      compiled.diagnosis_error),
+                                      compiled.diagnosis_error, compiled.observer),
         f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis,
-                                        compiled.diagnosis_error),
+                                        compiled.diagnosis_error, compiled.observer),
     }
 
 

@@ -21,6 +21,7 @@ from .elements import DETECTOR_JUNCTION, TYPE_NAMES, Family, Law, linear_law
 from .errors import ModelError, Problem, did_you_mean
 from .expr import RESERVED_NAMES, ExpressionError, is_identifier, parse_expression, parse_law
 from .model import TIME, Bond, Element, Model, Parameter
+from .sections import read_sections
 from .yamlio import LocatedMap, read_yaml
 from .yamlio import line_of as _line
 
@@ -29,8 +30,10 @@ MAX_FILE_BYTES = 20_000_000
 
 TOP_LEVEL_KEYS = ("bgc", "name", "description", "parameters", "inputs", "elements", "bonds")
 #: Sections that later stages of bgc will read; accepted and kept, not yet used.
-RESERVED_SECTIONS = ("observer", "faults", "disturbances", "initial", "detection", "scenarios")
-PARAMETER_KEYS = ("value", "unit", "description")
+#: The observer-design sections (read by :mod:`bgc.bondgraph.sections`).
+DESIGN_SECTIONS = ("faults", "disturbances", "initial", "observer")
+RESERVED_SECTIONS = ("detection", "scenarios")
+PARAMETER_KEYS = ("value", "unit", "description", "uncertainty")
 
 
 @dataclass
@@ -70,6 +73,30 @@ def _number(value: Any) -> float | None:
         return None
     number = float(value)
     return number if math.isfinite(number) else None
+
+
+def _uncertainty(node: Any, value: float, line: int | None, where: str,
+                 out: _Collector) -> tuple[float, float] | None:
+    """``uncertainty: 5%`` (relative, of the value) or ``[lo, hi]`` (containing the value)."""
+    if isinstance(node, str) and node.strip().endswith("%"):
+        percent = _number(_float_or_none(node.strip()[:-1]))
+        if percent is not None and percent >= 0:
+            half = abs(value) * percent / 100
+            return (value - half, value + half)
+    elif isinstance(node, list) and len(node) == 2:
+        lo, hi = _number(node[0]), _number(node[1])
+        if lo is not None and hi is not None and lo <= value <= hi:
+            return (lo, hi)
+    out.add(line, where, f"expected uncertainty as a percentage such as '5%' or as [lo, hi] "
+                         f"around the value {value:g}, found {_describe(node)}")
+    return None
+
+
+def _float_or_none(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
 
 
 def load_model(path: str | Path) -> Model:
@@ -143,8 +170,8 @@ class _Validator:
                                 f"found {_describe(doc)}")
             raise ModelError(out.problems)
         for key in doc:
-            if key not in TOP_LEVEL_KEYS and key not in RESERVED_SECTIONS:
-                known = (*TOP_LEVEL_KEYS, *RESERVED_SECTIONS)
+            if key not in (*TOP_LEVEL_KEYS, *DESIGN_SECTIONS, *RESERVED_SECTIONS):
+                known = (*TOP_LEVEL_KEYS, *DESIGN_SECTIONS, *RESERVED_SECTIONS)
                 out.add(_line(doc, key), str(key),
                         f"unknown section{did_you_mean(str(key), known)}; "
                         f"expected one of {', '.join(known)}")
@@ -179,6 +206,8 @@ class _Validator:
         if not any(e.family is not Family.DETECTOR for e in elements) and element_nodes:
             out.add(_line(doc, "elements"), "elements", "no power elements: only detectors")
 
+        sections = read_sections(doc, by_id, {p.name for p in parameters}, set(symbols),
+                                 out.add)
         reserved = {k: _plain(doc[k]) for k in RESERVED_SECTIONS if k in doc}
         warnings = [f"section '{k}' is reserved for a later version of bgc and is not used yet"
                     for k in reserved]
@@ -202,7 +231,8 @@ class _Validator:
         return Model(
             file=self.file, name=name, description=description,
             parameters=tuple(parameters), inputs=tuple(inputs), elements=tuple(elements),
-            bonds=tuple(bonds), symbols=symbols, reserved=reserved, warnings=tuple(warnings),
+            bonds=tuple(bonds), symbols=symbols, reserved=reserved, sections=sections,
+            warnings=tuple(warnings),
         )
 
     # --- sections ---------------------------------------------------------------------
@@ -223,7 +253,7 @@ class _Validator:
                                           f"keyword or one of {', '.join(sorted(RESERVED_NAMES))}"
                                           f"), found {name!r}")
                 continue
-            unit = description = None
+            unit = description = uncertainty = None
             value: Any = spec
             if isinstance(spec, LocatedMap):
                 for key in spec:
@@ -236,6 +266,7 @@ class _Validator:
                     continue
                 value = spec["value"]
                 unit, description = spec.get("unit"), spec.get("description")
+                uncertainty = spec.get("uncertainty")
                 for key, text in (("unit", unit), ("description", description)):
                     if text is not None and not isinstance(text, str):
                         self.out.add(_line(spec, key), where,
@@ -246,10 +277,14 @@ class _Validator:
                 self.out.add(line, where, f"expected a finite number, found {_describe(value)}")
                 self.declared.append(str(name))
                 continue
+            interval = None
+            if uncertainty is not None:
+                interval = _uncertainty(uncertainty, number, _line(spec, "uncertainty"), where,
+                                        self.out)
             parameters.append(Parameter(str(name), number,
                                         str(unit) if isinstance(unit, str) else None,
                                         str(description) if isinstance(description, str) else None,
-                                        line))
+                                        line, interval))
         return parameters
 
     def inputs(self, doc: LocatedMap) -> list[str]:

@@ -10,6 +10,7 @@ import networkx as nx
 import sympy
 
 from .elements import ElementType, Family
+from .sections import Sections
 
 #: The symbol for time in every expression.
 TIME = sympy.Symbol("t")
@@ -24,6 +25,8 @@ class Parameter:
     unit: str | None = None
     description: str | None = None
     line: int | None = None
+    #: ``(lo, hi)`` from ``uncertainty:``, or None for an exactly known parameter.
+    uncertainty: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -100,7 +103,10 @@ class Model:
     symbols : mapping of str to sympy.Symbol
         Every name an expression may use: parameters, inputs, signals and ``t``.
     reserved : mapping of str to object
-        Sections reserved for later stages (``observer``, ``faults``, ...), as plain data.
+        Sections reserved for later stages (``detection``, ``scenarios``), as plain data.
+    sections : Sections
+        The observer-design sections (``faults``, ``disturbances``, ``initial``,
+        ``observer``), checked for structure.
     warnings : tuple of str
     """
 
@@ -113,6 +119,7 @@ class Model:
     bonds: tuple[Bond, ...]
     symbols: Mapping[str, sympy.Symbol]
     reserved: Mapping[str, object] = field(default_factory=dict)
+    sections: Sections = field(default_factory=Sections)
     warnings: tuple[str, ...] = ()
 
     @cached_property

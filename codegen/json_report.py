@@ -20,7 +20,9 @@ import bgc
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.elements import Family
 from bgc.bondgraph.plant import Plant, SparseMatrix
+from bgc.synthesis.stage import ObserverResult
 from bgc.codegen.diagnosis_report import diagnosis_document
+from bgc.codegen.observer_report import observer_document
 from bgc.codegen.text import expression_text, numeric
 
 FORMAT = "bgc-compiled/1"
@@ -75,10 +77,12 @@ def _bond_variable(variable: sympy.Symbol) -> str:
 
 
 def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
-                      diagnosis_error: str | None = None) -> dict[str, Any]:
+                      diagnosis_error: str | None = None,
+                      observer: ObserverResult | None = None) -> dict[str, Any]:
     """The JSON document as plain data (with the diagnosis sections when given).
 
-    ``diagnosis_error`` says why there is no diagnosis when the model has detectors.
+    ``diagnosis_error`` says why there is no diagnosis when the model has detectors;
+    ``observer`` adds the ``observer`` record.
     """
     equations = plant.equations
     model = equations.model
@@ -178,9 +182,13 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
         },
         "symbols": _symbols(plant),
         **diagnosis_document(diagnosis, values),
+        **({"observer": observer_document(observer)} if observer is not None else {}),
         "warnings": list((*model.warnings, *equations.warnings,
                           *(f"ARRs: {w}" for w in _diagnosis_warnings(
-                              plant, diagnosis, diagnosis_error)))),
+                              plant, diagnosis, diagnosis_error)),
+                          *(f"observer: {w}" for w in (
+                              observer.setup.warnings if observer and observer.setup
+                              else ())))),
     }
 
 
@@ -196,9 +204,10 @@ def _diagnosis_warnings(plant: Plant, diagnosis: Diagnosis | None,
 
 
 def compiled_json(plant: Plant, diagnosis: Diagnosis | None = None,
-                  diagnosis_error: str | None = None) -> str:
+                  diagnosis_error: str | None = None,
+                  observer: ObserverResult | None = None) -> str:
     """The JSON output as text (byte-identical for the same model)."""
-    document = compiled_document(plant, diagnosis, diagnosis_error)
+    document = compiled_document(plant, diagnosis, diagnosis_error, observer)
     return json.dumps(document, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
 
 

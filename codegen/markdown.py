@@ -6,7 +6,9 @@ import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.plant import Plant, SparseMatrix
+from bgc.synthesis.stage import ObserverResult
 from bgc.codegen.diagnosis_report import diagnosis_markdown
+from bgc.codegen.observer_report import observer_markdown
 from bgc.codegen.text import expression_text, latex_name
 
 #: Above this many states the report lists matrix entries instead of printing matrices.
@@ -26,7 +28,8 @@ def _matrix_latex(matrix: SparseMatrix) -> str:
 
 
 def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
-                      diagnosis_error: str | None = None) -> str:
+                      diagnosis_error: str | None = None,
+                      observer: ObserverResult | None = None) -> str:
     """The readable report of a compiled model (deterministic text)."""
     equations = plant.equations
     model = equations.model
@@ -125,4 +128,6 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
         lines.append(f"phi is not globally Lipschitz in x: unbounded Jacobian entries {entries}")
     lines.append("")
     lines += diagnosis_markdown(diagnosis, diagnosis_error)
+    if observer is not None:
+        lines += ["", *observer_markdown(observer)]
     return "\n".join(lines)

@@ -36,3 +36,14 @@ bonds:                           # "a -> b": positive power flows from a to b
   - gravity -> link
   - motor -> y1
   - link -> y2
+
+# Observer design (paper sec. 4): disturbance and fault matrices in the compiled state order
+# (p_I_m, q_C_s, p_I_l, theta_l) and the outputs (y1, y2), as printed in the paper.
+disturbances:
+  D1: [[-0.0004, 0.0001, -0.0001], [-0.3, 0.03, -0.06], [0.0019, 0.0002, -0.0004], [0.1, -0.02, 0.04]]
+  D2: [[-0.001, 0, 0.003], [0, -0.010, -0.002]]
+faults:
+  Q1: [[0.08, 1], [0, 0], [0, 0], [0, 0]]
+  Q2: [[0, 0.01], [0.001, 0]]
+initial: {x: [0, 0, 0, 0], x_hat: [0, 0, 0, 0]}
+observer: {form: dilated, objective: min-mu, beta: 1, lambda: 0.2}

@@ -22,8 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from bgc.bondgraph.sections import OBSERVER_CHOICES
+
 #: The LMI forms (``observer.form``).
-FORMS = ("printed", "dilated", "direct", "structured")
+FORMS = OBSERVER_CHOICES["form"]
 
 
 @dataclass(frozen=True)

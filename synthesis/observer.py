@@ -20,11 +20,13 @@ from typing import Any
 
 import numpy as np
 
+from bgc.bondgraph.sections import OBSERVER_CHOICES
+
 from . import lmi as forms
 from .lti import Mode, hinf_norm, sigma_min_band, unobservable_modes
 
-OBJECTIVES = ("min-mu", "paper")
-SOLVERS = ("clarabel", "cvxopt")
+OBJECTIVES = OBSERVER_CHOICES["objective"]
+SOLVERS = OBSERVER_CHOICES["solver"]
 
 #: Status words of a design.
 CERTIFIED = "certified"

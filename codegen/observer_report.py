@@ -1,0 +1,124 @@
+"""The ``observer`` record of the JSON output and the observer section of the report.
+
+See docs/json-format.md (section ``observer``). Matrices are dense lists of rows in the
+compiled state order; complex eigenvalues are ``[re, im]`` pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from bgc.synthesis.setup import Column
+from bgc.synthesis.stage import ObserverResult
+
+
+def _rows(matrix: np.ndarray | None) -> list[list[float]] | None:
+    if matrix is None:
+        return None
+    return [[float(v) for v in row] for row in np.asarray(matrix, dtype=float)]
+
+
+def _number(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def _column(column: Column, state_key: str, output_key: str) -> dict[str, Any]:
+    return {"name": column.name, "kind": column.kind, "target": column.target,
+            "signal": column.signal, state_key: list(column.state),
+            output_key: list(column.output)}
+
+
+def observer_document(result: ObserverResult) -> dict[str, Any]:
+    """The ``observer`` record as plain data."""
+    setup, found = result.setup, result.design
+    if setup is None or found is None:
+        return {"status": "refused", "certified": False, "reason": result.refused}
+    s = found.settings
+    data = setup.data
+    variables: dict[str, Any] = {}
+    for name, value in found.variables.items():
+        variables[name] = float(value) if np.ndim(value) == 0 else _rows(value)
+    eigenvalues = None if found.eigenvalues is None else [
+        [float(z.real), float(z.imag)] for z in found.eigenvalues]
+    return {
+        "status": found.status,
+        "certified": found.certified,
+        "reason": found.reason,
+        "form": s.form,
+        "objective": s.objective,
+        "beta": s.beta,
+        "lambda": s.lam,
+        "margin": s.margin,
+        "strictness": s.strictness,
+        "gain_bound": s.gain_bound,
+        "solver": {k: v for k, v in found.solver.items() if not k.endswith("_s")}
+        or {"name": s.solver},
+        "lipschitz": _number(found.lipschitz),
+        "gamma": found.gamma,
+        "mu": found.mu,
+        "L": _rows(found.L),
+        "variables": variables,
+        "eigenvalues": eigenvalues,
+        "lmi_max_eigenvalue": found.lmi_max_eigenvalue,
+        "norms": {"hinf_disturbance": _number(found.hinf_disturbance),
+                  "hinf_fault": _number(found.hinf_fault),
+                  "hminus_fault": _number(found.hminus_fault),
+                  "hminus_band": _number(found.hminus_band),
+                  "hminus_at": _number(found.hminus_at)},
+        "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail}
+                   for c in found.checks],
+        "unobservable_modes": [[float(m.eigenvalue.real), float(m.eigenvalue.imag)]
+                               for m in found.unobservable],
+        "faults": [_column(c, "Q1", "Q2") for c in setup.faults],
+        "disturbances": [_column(c, "D1", "D2") for c in setup.disturbances],
+        "matrices": {"A": _rows(data.A), "C": _rows(data.C), "D1": _rows(data.D1),
+                     "D2": _rows(data.D2), "Q1": _rows(data.Q1), "Q2": _rows(data.Q2),
+                     "G": _rows(data.G), "H": _rows(data.H)},
+        "psi_lipschitz": _number(data.psi_lipschitz),
+        "initial": {"x": list(setup.x0), "x_hat": list(setup.x_hat0)},
+        "warnings": list(setup.warnings),
+    }
+
+
+def _matrix_text(matrix: np.ndarray) -> list[str]:
+    return ["    " + "  ".join(f"{v: .6g}" for v in row) for row in matrix]
+
+
+def observer_markdown(result: ObserverResult) -> list[str]:
+    """The report's ``## Observer`` section, as lines."""
+    lines = ["## Observer", ""]
+    setup, found = result.setup, result.design
+    if setup is None or found is None:
+        return [*lines, f"Refused: {result.refused}", ""]
+    s = found.settings
+    lines += [f"- status: **{found.status}**" + (f" ({found.reason})" if found.reason else ""),
+              f"- form: {s.form}, objective: {s.objective}, beta = {s.beta:g}, "
+              f"lambda = {s.lam:g}, solver: {found.solver.get('name', s.solver)}",
+              f"- gamma = {found.gamma if found.gamma is not None else '-'}, "
+              f"mu = {found.mu if found.mu is not None else '-'}, Lipschitz bound "
+              f"{found.lipschitz:g}", ""]
+    if found.L is not None:
+        lines += ["Gain L (states x outputs):", "", "```", *_matrix_text(found.L), "```", ""]
+    if found.eigenvalues is not None:
+        text = ", ".join(f"{z.real:.6g}" + (f"{z.imag:+.6g}j" if abs(z.imag) > 0 else "")
+                         for z in found.eigenvalues)
+        lines += [f"Eigenvalues of A - L C: {text}", ""]
+    if found.checks:
+        lines += ["| check | passed | detail |", "|---|---|---|"]
+        lines += [f"| {c.name} | {'yes' if c.passed else 'NO'} | {c.detail} |"
+                  for c in found.checks]
+        lines.append("")
+    if found.hinf_fault is not None:
+        lines += [f"Fault sensitivity: H-infinity {found.hinf_fault:.6g}, H-minus "
+                  f"{found.hminus_fault:.6g} over [0, {found.hminus_band:.6g}] rad/s", ""]
+    for title, columns in (("Faults", setup.faults), ("Disturbances", setup.disturbances)):
+        if columns:
+            lines += [f"{title}:", ""]
+            lines += [f"- {c.name} ({c.kind}{' ' + c.target if c.target else ''}): {c.signal}; "
+                      f"states {list(c.state)}, outputs {list(c.output)}" for c in columns]
+            lines.append("")
+    lines += [f"- warning: {w}" for w in setup.warnings]
+    return lines
