@@ -193,6 +193,17 @@ def _check(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     equations = state_equations(model, assign_causality(model))
+    sections = model.sections
+    if any(x is not None for x in (sections.observer, sections.faults, sections.disturbances,
+                                   sections.initial)):
+        from bgc.bondgraph.errors import NoSolutionError
+        from bgc.bondgraph.plant import plant_form
+        from bgc.synthesis.setup import observer_setup
+
+        try:
+            observer_setup(plant_form(equations))
+        except NoSolutionError as exc:
+            print(f"  warning: observer refused: {exc}")
     print(f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds, "
           f"{len(equations.states)} states)")
     for warning in (*model.warnings, *equations.warnings):

@@ -9,7 +9,9 @@ result, reported with exit status 3 by the command line.
 
 Strict inequalities ``M < 0`` are posed as ``M <= -delta I`` and ``P > 0`` as
 ``P >= delta I`` with ``delta = settings.strictness``; the check then asks the numeric
-matrix's largest eigenvalue to be negative, with no tolerance.
+matrix's largest eigenvalue to be negative, with no tolerance. When the solver's answer misses
+only by round-off (the LMI or P check fails), the problem is solved again with delta times
+:data:`RETRY_FACTOR` (at most :data:`RETRIES` times); the delta used is reported.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ SOLVER_FAILED = "solver-failed"
 CHECK_FAILED = "check-failed"
 NOT_LIPSCHITZ = "not-lipschitz"
 
+#: When the solver's answer misses the strict LMI by round-off, solve again with the margin
+#: delta multiplied by RETRY_FACTOR, at most RETRIES times.
+RETRIES = 2
+RETRY_FACTOR = 100.0
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
 
@@ -136,26 +142,45 @@ def design(plant: forms.PlantData, settings: Settings) -> Design:
                       lipschitz=bound, unobservable=undetectable)
     gamma_value = bound * (1 + s.margin) if fixed_gamma else None
     nonlinear = not (fixed_gamma and bound == 0) and plant.G.shape[1] > 0
-    problem, values = _pose(plant, s, gamma_value, nonlinear)
-    outcome = _solve(problem, s.solver)
-    solver = {"name": outcome.backend, "problem_status": outcome.problem_status,
-              "primal_status": outcome.primal_status, "dual_status": outcome.dual_status,
-              "wall_s": outcome.wall_time, "search_s": outcome.search_time}
-    common = dict(lipschitz=bound, unobservable=undetectable, solver=solver,
-                  solve_seconds=outcome.wall_time)
-    if not outcome.optimal:
-        status = SOLVER_FAILED if outcome.error is not None else INFEASIBLE
-        reason = _no_solution_reason(plant, s, outcome, gamma_value)
-        return Design(s, status, reason, **common)
-    numbers = _numbers(values)
-    return _checked(plant, s, numbers, nonlinear, common)
+    seconds = 0.0
+    result = None
+    for attempt in range(RETRIES + 1):
+        strictness = s.strictness * RETRY_FACTOR ** attempt
+        problem, values = _pose(plant, s, gamma_value, nonlinear, strictness)
+        outcome = _solve(problem, s.solver)
+        seconds += outcome.wall_time
+        info = getattr(outcome.solution, "info", None) or {}
+        solver = {"name": outcome.backend, "problem_status": outcome.problem_status,
+                  "backend_status": info.get("clarabel_status"),
+                  "primal_status": outcome.primal_status, "dual_status": outcome.dual_status,
+                  "strictness_used": strictness, "attempts": attempt + 1,
+                  "wall_s": seconds, "search_s": outcome.search_time}
+        common = dict(lipschitz=bound, unobservable=undetectable, solver=solver,
+                      solve_seconds=seconds)
+        if not outcome.optimal:
+            infeasible = outcome.error is None and (
+                outcome.problem_status == "infeasible"
+                or solver["backend_status"] == "AlmostPrimalInfeasible")
+            status = INFEASIBLE if infeasible else SOLVER_FAILED
+            reason = _no_solution_reason(plant, s, outcome, gamma_value,
+                                         solver["backend_status"])
+            return result if result is not None and attempt else Design(s, status, reason,
+                                                                       **common)
+        result = _checked(plant, s, _numbers(values), nonlinear, common)
+        numerical = {"lmi", "P"}
+        if result.certified or not all(c.name in numerical for c in result.checks
+                                       if not c.passed):
+            return result
+    assert result is not None
+    return result
 
 
 def _complex(z: complex) -> str:
     return f"{z.real:.6g}" if abs(z.imag) < 1e-12 else f"{z.real:.6g}{z.imag:+.6g}j"
 
 
-def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlinear: bool):
+def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlinear: bool,
+          delta: float):
     import picos
 
     n, p, k = plant.n, plant.outputs, plant.disturbances
@@ -175,7 +200,6 @@ def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlin
                        tau_free)
     size = sum(size for _, size in matrix.rows)
     problem = picos.Problem()
-    delta = s.strictness
     problem += P >> delta * np.eye(n)
     problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
     if gamma_value is None:
@@ -215,12 +239,18 @@ def _numbers(values: forms.Values) -> forms.Values:
 
 
 def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,
-                        gamma_value: float | None) -> str:
+                        gamma_value: float | None, backend_status: str | None) -> str:
     if outcome.error is not None:
         return (f"the solver {outcome.backend} failed ({type(outcome.error).__name__}: "
                 f"{outcome.error})")
     said = (f"the solver {outcome.backend} reports the problem {outcome.problem_status} "
             f"(primal {outcome.primal_status})")
+    if backend_status == "AlmostPrimalInfeasible":
+        said = (f"the solver {outcome.backend} finds the problem infeasible to reduced "
+                f"accuracy ({backend_status})")
+    elif outcome.problem_status != "infeasible":
+        said += (" - numerical trouble, not a proof of infeasibility; try another solver, a"
+                 " gain bound or other beta/lambda")
     if s.form == "printed":
         return f"{printed_reason(s.beta)}; {said}"
     if s.form == "dilated" and gamma_value is not None and gamma_value >= 1 / s.lam - s.beta:

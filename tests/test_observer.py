@@ -1,0 +1,376 @@
+"""Observer synthesis: the paper's example with its errata, independent certificates, the
+flexible-joint benchmark, the model sections and the command line.
+
+References: the paper's data (section 4) and ERRATA 13-20; the Lyapunov inequality (38)
+evaluated directly from P and L (not through the LMI that bgc solved); a simulation of the
+nonlinear error dynamics; frequency sweeps for the H-infinity norm.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from bgc.bondgraph.errors import ModelError
+from bgc.bondgraph.loader import load_model_text
+from bgc.cli import main
+from bgc.synthesis.lmi import PlantData
+from bgc.synthesis.lti import frequency_response, hinf_norm, sigma_min_band, unobservable_modes
+from bgc.synthesis.observer import (CERTIFIED, INFEASIBLE, NOT_COVERED, UNDETECTABLE, Design,
+                                    Settings, design)
+from bgc.synthesis.setup import observer_setup
+from bgc.synthesis.stage import observer_stage
+
+from .conftest import MODELS, compile_text
+
+MGH = 0.21 * 9.8 * 0.15
+EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
+#: The example without its observer sections (everything from the comment on).
+BARE = EXAMPLE.split("# Observer design")[0]
+
+
+@pytest.fixture(scope="module")
+def paper() -> PlantData:
+    setup = observer_setup(compile_text(EXAMPLE))
+    return setup.data
+
+
+def condition_38(data: PlantData, found: Design, structured: bool = False) -> float:
+    """Largest eigenvalue of the quadratic-form matrix of (38) at the design's P and L.
+
+    ``e^T (A_cl^T P + P A_cl + 2 beta P + P P + gamma^2 I + C^T C) e + 2 e^T (P D_cl + C^T D2) d
+    + d^T (D2^T D2 - mu^2 I) d <= 0``; for the structured form phi's increment is ``G w`` with
+    ``|w| <= gamma |H e|``, and Young's inequality with weight tau gives
+    ``P G G^T P / tau + tau gamma^2 H^T H`` in place of ``P P + gamma^2 I``.
+    """
+    P, L, beta = found.variables["P"], found.L, found.settings.beta
+    gamma, mu = found.gamma, found.mu or 0.0
+    a_cl = data.A - L @ data.C
+    d_cl = data.D1 - L @ data.D2
+    n = data.n
+    tau = found.variables.get("tau", 1.0)
+    bound = (P @ data.G @ data.G.T @ P / tau + tau * gamma ** 2 * data.H.T @ data.H) \
+        if structured \
+        else (P @ P + gamma ** 2 * np.eye(n))
+    corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
+    cross = P @ d_cl + data.C.T @ data.D2
+    full = np.block([[corner, cross],
+                     [cross.T, data.D2.T @ data.D2 - mu ** 2 * np.eye(data.disturbances)]])
+    return float(np.linalg.eigvalsh((full + full.T) / 2).max())
+
+
+# --- the paper's example ------------------------------------------------------------------
+
+@pytest.mark.parametrize("solver", ["clarabel", "cvxopt"])
+def test_printed_form_is_infeasible_with_its_reason(paper, solver):
+    found = design(paper, Settings(form="printed", objective="paper", solver=solver))
+    assert found.status == INFEASIBLE and found.L is None
+    assert "C^T C + 2*beta*P" in found.reason and "positive definite" in found.reason
+    assert "ERRATA 13" in found.reason
+
+
+def test_dilated_paper_objective_gives_the_papers_gamma(paper):
+    found = design(paper, Settings(form="dilated", objective="paper", beta=1, lam=0.2))
+    assert found.certified, found.reason
+    assert abs(found.gamma - 3.6529) < 0.01  # paper: 3.6529 (ERRATA 14: about 3.65)
+    assert found.gamma < 1 / 0.2 - 1  # the dilated form's ceiling 1/lambda - beta
+    assert 0.4 < found.mu < 0.55  # ERRATA 20: mu 0.46-0.53, not the printed 0.2328
+    assert condition_38(paper, found) <= 1e-9
+
+
+def test_min_mu_fixes_gamma_and_attenuates_far_better(paper):
+    found = design(paper, Settings(form="dilated", objective="min-mu", margin=0.01))
+    assert found.certified, found.reason
+    assert found.gamma == pytest.approx(MGH * 1.01)
+    assert found.mu == pytest.approx(0.024, abs=0.002)  # ERRATA 20: 0.024 at gamma = mgh
+    assert found.hinf_disturbance <= found.mu
+    assert condition_38(paper, found) <= 1e-9
+
+
+def test_clarabel_and_cvxopt_agree_on_min_mu(paper):
+    ours = design(paper, Settings(form="direct", solver="clarabel"))
+    theirs = design(paper, Settings(form="direct", solver="cvxopt"))
+    assert ours.certified and theirs.certified
+    assert ours.mu == pytest.approx(theirs.mu, rel=1e-4)
+
+
+@pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
+def test_every_form_meets_condition_38_and_its_checks(paper, form):
+    found = design(paper, Settings(form=form))
+    assert found.certified, found.reason
+    assert {c.name for c in found.checks} >= {"lmi", "P", "decay", "hinf", "covers"}
+    assert condition_38(paper, found, structured=form == "structured") <= 1e-9
+    eigenvalues = np.linalg.eigvals(paper.A - found.L @ paper.C)
+    assert eigenvalues.real.max() < -found.settings.beta
+
+
+def test_nonlinear_error_decays_at_rate_beta(paper):
+    """Simulate plant and observer with the true sin nonlinearity: V(e) <= e^{-2 beta t} V(0)."""
+    found = design(paper, Settings(form="dilated", objective="paper"))
+    P, L, beta = found.variables["P"], found.L, found.settings.beta
+    A, C = paper.A, paper.C
+
+    def phi(x):
+        return np.array([0.0, 0.0, -MGH * math.sin(x[3]), 0.0])
+
+    def rates(t, z):
+        x, xh = z[:4], z[4:]
+        u = math.sin(t)
+        b = np.array([0.08 * u, 0, 0, 0])
+        return np.concatenate([A @ x + b + phi(x),
+                               A @ xh + b + phi(xh) + L @ (C @ x - C @ xh)])
+
+    z0 = np.array([0.3, 0.1, -0.2, 1.5, 0, 0, 0, 0])
+    times = np.linspace(0, 3, 61)
+    run = solve_ivp(rates, (0, 3), z0, method="Radau", t_eval=times, rtol=1e-10, atol=1e-12)
+    assert run.success
+    errors = run.y[:4] - run.y[4:]
+    v = np.einsum("it,ij,jt->t", errors, P, errors)
+    assert np.all(v <= np.exp(-2 * beta * times) * v[0] * (1 + 1e-6) + 1e-14)
+
+
+def test_not_covered_when_gamma_is_below_the_plant_bound(paper):
+    steep = PlantData(**{**paper.__dict__, "G": paper.G * 20, "lipschitz": MGH * 20})
+    found = design(steep, Settings(form="dilated", objective="paper"))
+    assert found.status == NOT_COVERED
+    assert "does not cover" in found.reason
+    fixed = design(steep, Settings(form="dilated", objective="min-mu"))
+    assert fixed.status == INFEASIBLE and "1/lambda - beta" in fixed.reason
+
+
+# --- LTI checks ---------------------------------------------------------------------------
+
+def _sweep_peak(a, b, c, d):
+    omegas = np.concatenate([[0], np.logspace(-3, 4, 20000)])
+    return max(np.linalg.svd(frequency_response(a, b, c, d, w), compute_uv=False)[0]
+               for w in omegas)
+
+
+def test_hinf_norm_matches_closed_forms_and_sweeps():
+    zeta, wn = 0.05, 3.0  # wn^2/(s^2 + 2 zeta wn s + wn^2) peaks at 1/(2 zeta sqrt(1-zeta^2))
+    a = np.array([[0, 1], [-wn ** 2, -2 * zeta * wn]])
+    b, c, d = np.array([[0], [wn ** 2]]), np.array([[1.0, 0]]), np.zeros((1, 1))
+    assert hinf_norm(a, b, c, d) == pytest.approx(1 / (2 * zeta * math.sqrt(1 - zeta ** 2)),
+                                                  rel=1e-7)
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        m = rng.normal(size=(4, 4))
+        a = m - (np.linalg.eigvals(m).real.max() + 0.5) * np.eye(4)
+        b, c, d = rng.normal(size=(4, 2)), rng.normal(size=(3, 4)), rng.normal(size=(3, 2))
+        exact = hinf_norm(a, b, c, d)
+        assert exact >= _sweep_peak(a, b, c, d) * (1 - 1e-9)
+        assert exact == pytest.approx(_sweep_peak(a, b, c, d), rel=1e-4)
+
+
+def test_hminus_is_the_least_singular_value_over_the_band():
+    a, b, c, d = np.array([[-2.0]]), np.array([[2.0]]), np.array([[1.0]]), np.zeros((1, 1))
+    value, where = sigma_min_band(a, b, c, d, 2.0)  # |2/(j w + 2)| falls to 1/sqrt(2) at w = 2
+    assert value == pytest.approx(1 / math.sqrt(2), rel=1e-8) and where == pytest.approx(2.0)
+
+
+def test_pbh_finds_unobservable_modes_and_design_refuses():
+    a = np.array([[0.5, 0], [0, -1.0]])
+    c = np.array([[0.0, 1.0]])
+    (mode,) = unobservable_modes(a, c)
+    assert mode.eigenvalue == pytest.approx(0.5)
+    data = PlantData(A=a, C=c, D1=np.eye(2), D2=np.zeros((1, 2)), Q1=np.zeros((2, 0)),
+                     Q2=np.zeros((1, 0)), G=np.zeros((2, 0)), H=np.zeros((0, 2)),
+                     lipschitz=0.0, psi_lipschitz=0.0)
+    found = design(data, Settings(form="direct"))
+    assert found.status == UNDETECTABLE and "not detectable" in found.reason
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
+def test_random_plants_are_certified(seed, form):
+    # the recipe of benchmarks/observer_synthesis.py: A with spectral abscissa -1
+    rng = np.random.default_rng([seed, 5])
+    n = 5
+    m = rng.normal(scale=1 / math.sqrt(n), size=(n, n))
+    a = m - (np.linalg.eigvals(m).real.max() + 1) * np.eye(n)
+    c = rng.normal(size=(2, n))
+    g = np.zeros((n, 1))
+    g[n - 1, 0] = 1.0
+    h = np.zeros((1, n))
+    h[0, 0] = 1.0
+    data = PlantData(A=a, C=c, D1=rng.normal(size=(n, 3)) * 0.1,
+                     D2=rng.normal(size=(2, 3)) * 0.01, Q1=rng.normal(size=(n, 1)),
+                     Q2=np.zeros((2, 1)), G=g * 0.2, H=h, lipschitz=0.2, psi_lipschitz=1.0)
+    found = design(data, Settings(form=form, beta=0.5, lam=0.1))
+    assert found.certified, found.reason
+    assert condition_38(data, found, structured=form == "structured") <= 1e-9
+    assert found.hinf_disturbance <= found.mu * (1 + 1e-6)
+
+
+# --- flexible-joint benchmark (Raghavan & Hedrick; Rajamani) --------------------------------
+
+FJ_A = np.array([[0, 1, 0, 0], [-48.6, -1.25, 48.6, 0], [0, 0, 0, 1], [19.5, 0, -19.5, 0]])
+
+
+def flexible_joint(scale: float = 1.0) -> PlantData:
+    g = np.zeros((4, 1))
+    g[3, 0] = -3.33 * scale
+    h = np.array([[0.0, 0.0, 1.0, 0.0]])
+    d1 = np.zeros((4, 2))
+    d1[1, 0] = d1[3, 1] = 0.1
+    return PlantData(A=FJ_A, C=np.eye(4)[:2], D1=d1, D2=np.zeros((2, 2)),
+                     Q1=np.eye(4)[:, [1]], Q2=np.zeros((2, 1)), G=g, H=h,
+                     lipschitz=3.33 * scale, psi_lipschitz=scale)
+
+
+def test_flexible_joint_structured_form_goes_far_beyond_full_state():
+    settings = dict(beta=0.1, lam=0.05)
+    plant = flexible_joint()
+    for form in ("dilated", "direct"):  # the full-state bound gamma = 3.33 is out of reach
+        assert design(plant, Settings(form=form, **settings)).status == INFEASIBLE
+    structured = design(plant, Settings(form="structured", **settings))
+    assert structured.certified
+    assert condition_38(plant, structured, structured=True) <= 1e-9
+    stronger = flexible_joint(scale=100.0)  # phi = -333 sin x3: still certified
+    assert design(stronger, Settings(form="structured", **settings)).certified
+    weaker = flexible_joint(scale=0.25)  # full-state forms need gamma below about 1
+    assert design(weaker, Settings(form="dilated", **settings)).certified
+
+
+# --- model sections -----------------------------------------------------------------------
+
+NAMED = BARE.replace("B: {value: 4.6e-3,", "B: {value: 4.6e-3, uncertainty: 10%,") + """
+faults:
+  - {name: f_act, at: amp}
+  - {name: f_B, parameter: B}
+  - {name: f_y1, at: y1}
+  - {name: f_g, at: gravity}
+disturbances:
+  D1: [[-0.0004, 0.0001, -0.0001], [-0.3, 0.03, -0.06], [0.0019, 0.0002, -0.0004], [0.1, -0.02, 0.04]]
+  D2: [[-0.001, 0, 0.003], [0, -0.010, -0.002]]
+observer: {form: direct, ranges: {p_I_m: [-0.1, 0.1]}}
+"""
+
+
+def test_named_faults_give_the_hand_derived_columns():
+    setup = observer_setup(compile_text(NAMED))
+    columns = {c.name: c for c in setup.faults}
+    # amp is a current source: x1' = ... + k_tau (u + f_act)
+    assert columns["f_act"].state == pytest.approx((0.08, 0, 0, 0))
+    # B -> B + dB: x1' changes by -dB p_I_m/Jm: column -1 in the p_I_m row, f = dB omega_m
+    assert columns["f_B"].state == pytest.approx((-1, 0, 0, 0))
+    assert columns["f_B"].signal == "f_B = dB * (p_I_m/Jm)"
+    assert columns["f_y1"].output == (1.0, 0.0) and columns["f_y1"].state == (0, 0, 0, 0)
+    # gravity's effort enters the link junction: x3' = ... + f_g
+    assert columns["f_g"].state == pytest.approx((0, 0, 1, 0))
+    (unc,) = [c for c in setup.disturbances if c.kind == "uncertainty"]
+    # |dB| <= 4.6e-4 times |dA x| = |x1|/Jm <= 0.1/Jm
+    assert unc.state == pytest.approx((4.6e-4 * 0.1 / 3.7e-3, 0, 0, 0))
+    assert setup.data.D1.shape == (4, 4)
+    assert observer_stage(compile_text(NAMED)).design.certified
+
+
+def test_section_problems_are_reported_with_lines_all_at_once():
+    text = BARE + """
+faults:
+  Q1: [[0.08, 1], [0, 0], [0, 0]]
+  Q2: [[0, 0.01], [0.001, 0], [0, 0]]
+disturbances: {D1: [[1], [2], [3], [4]], D2: [[0], [1]]}
+initial: {x: [0, 0]}
+observer: {form: direct, ranges: {omega: [0, 1]}}
+"""
+    with pytest.raises(ModelError) as caught:
+        observer_setup(compile_text(text))
+    messages = [str(p) for p in caught.value.problems]
+    assert any("faults.Q1: expected 4 rows, one per state" in m for m in messages)
+    assert any("faults.Q2: expected 2 rows, one per output" in m for m in messages)
+    assert any("initial.x: expected 4 values" in m for m in messages)
+    assert any("no state or input named omega" in m for m in messages)
+    assert all(m.startswith("test.yaml:") for m in messages)
+
+
+def test_structural_section_errors_come_with_the_model_load():
+    text = BARE + """
+faults:
+  - {name: f_x, at: R_m}
+  - {name: K, parameter: K}
+observer: {form: dilate, beta: -1}
+"""
+    with pytest.raises(ModelError) as caught:
+        load_model_text(text, "m.yaml")
+    text_ = str(caught.value)
+    assert "'at' must be a source or a detector" in text_
+    assert "'K' is already a name in the model" in text_
+    assert "did you mean 'dilated'" in text_ and "observer.beta" in text_
+
+
+NONLINEAR_OUTPUT = """
+bgc: 1
+name: cubic
+parameters: {R: 1.0}
+inputs: [u]
+elements:
+  src: {type: Sf, flow: u}
+  j: {type: "0"}
+  c: {type: C, law: "e = q**3 + q"}
+  r: {type: R, resistance: R}
+  y: {type: De, measures: effort}
+bonds: [src -> j, j -> c, j -> r, j -> y]
+observer: {}
+"""
+
+
+def test_nonlinear_output_is_refused(tmp_path: Path):
+    result = observer_stage(compile_text(NONLINEAR_OUTPUT))
+    assert result.design is None and "phi_y != 0" in result.refused
+    model = tmp_path / "cubic.yaml"
+    model.write_text(NONLINEAR_OUTPUT)
+    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 3
+    document = json.loads((tmp_path / "out" / "cubic.json").read_text())
+    assert document["observer"]["status"] == "refused"
+
+
+# --- command line and outputs ----------------------------------------------------------------
+
+def test_compile_writes_the_observer_record(tmp_path: Path):
+    assert main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o",
+                 str(tmp_path), "-q"]) == 0
+    record = json.loads((tmp_path / "single_link_manipulator.json").read_text())["observer"]
+    assert record["certified"] and record["form"] == "dilated"
+    L = np.array(record["L"])
+    A, C = np.array(record["matrices"]["A"]), np.array(record["matrices"]["C"])
+    assert np.linalg.eigvals(A - L @ C).real.max() < -record["beta"]
+    assert set(record["variables"]) == {"P", "X", "N", "eps"}
+    assert record["mu"] == pytest.approx(math.sqrt(record["variables"]["eps"]))
+    timings = json.loads((tmp_path / "timings.json").read_text())
+    assert "observer_solve" in timings["stages_s"]
+    assert "## Observer" in (tmp_path / "single_link_manipulator.md").read_text()
+
+
+def test_infeasible_observer_exits_3_and_still_writes(tmp_path: Path, capsys):
+    model = tmp_path / "m.yaml"
+    model.write_text(EXAMPLE.replace("form: dilated", "form: printed"))
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 3
+    assert "positive definite" in capsys.readouterr().err
+    record = json.loads((out / "single_link_manipulator.json").read_text())["observer"]
+    assert record["status"] == "infeasible" and record["L"] is None
+    assert json.loads((out / "single_link_manipulator.json").read_text())["arrs"]
+
+
+def test_observer_command_overrides_and_prints_json(capsys):
+    path = str(MODELS / "single_link_manipulator.yaml")
+    assert main(["observer", path, "--objective", "paper", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["objective"] == "paper" and abs(record["gamma"] - 3.6529) < 0.01
+    assert main(["observer", path, "--form", "printed"]) == 3
+    assert main(["observer", path, "--beta", "-2"]) == 2
+
+
+def test_observer_section_dimension_error_exits_2_and_writes_nothing(tmp_path: Path):
+    model = tmp_path / "m.yaml"
+    model.write_text(EXAMPLE.replace("[[0.08, 1], [0, 0], [0, 0], [0, 0]]", "[[0.08, 1]]"))
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 2
+    assert not out.exists()
+    assert main(["check", str(model)]) == 2
