@@ -53,7 +53,8 @@ PATH_TOKEN = re.compile(r"\.?(?:([A-Za-z_]\w*)|\[(\d*)\]|(\*))")
 def _document(path: Path) -> dict[str, Any]:
     """The compiled document as a reader of the JSON file sees it (as ``bgc compile`` writes it)."""
     compiled = compile_model(path)
-    document = compiled_document(compiled.plant, compiled.diagnosis, compiled.diagnosis_error)
+    document = compiled_document(compiled.plant, compiled.diagnosis, compiled.diagnosis_error,
+                                 compiled.observer)
     return json.loads(json.dumps(document))
 
 
@@ -367,7 +368,7 @@ def test_every_command_and_option_is_documented():
     code = _code_text(markdown)
     parser = _parser()
     commands = dict(_commands(parser))
-    assert set(commands) == {"compile", "check", "generate"}
+    assert set(commands) == {"compile", "check", "observer", "generate"}
     missing = [t for t in _arguments(parser) if not _in_code(t, code)]
     for name, subparser in commands.items():
         if not re.search(rf"^#+ `bgc {name}`", markdown, flags=re.M):

@@ -134,7 +134,8 @@ def test_every_property_has_a_description():
 
 def test_top_level_sections_match_loader():
     properties = set(SCHEMA["properties"])
-    assert properties == {*loader.TOP_LEVEL_KEYS, *loader.RESERVED_SECTIONS}
+    assert properties == {*loader.TOP_LEVEL_KEYS, *loader.DESIGN_SECTIONS,
+                          *loader.RESERVED_SECTIONS}
     assert SCHEMA["additionalProperties"] is False
     assert set(SCHEMA["required"]) == {"bgc", "name", "elements", "bonds"}
     assert SCHEMA["properties"]["bgc"]["const"] == loader.FORMAT_VERSION
