@@ -196,7 +196,7 @@ def _channels(doc: LocatedMap, section: str, elements: Mapping[str, Element],
         elif name in taken:
             add(_line(item, "name"), where, f"'{name}' is already a name in the model")
         else:
-            seen[name] = _line(item, "name")
+            seen[str(name)] = _line(item, "name")
         at, parameter = item.get("at"), item.get("parameter")
         if (at is None) == (parameter is None):
             add(item_line, where, "expected exactly one of 'at' (a source or detector) and "

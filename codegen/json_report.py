@@ -20,10 +20,10 @@ import bgc
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.elements import Family
 from bgc.bondgraph.plant import Plant, SparseMatrix
-from bgc.synthesis.stage import ObserverResult
 from bgc.codegen.diagnosis_report import diagnosis_document
 from bgc.codegen.observer_report import observer_document
 from bgc.codegen.text import expression_text, numeric
+from bgc.synthesis.stage import ObserverResult
 
 FORMAT = "bgc-compiled/1"
 

@@ -6,10 +6,10 @@ import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.plant import Plant, SparseMatrix
-from bgc.synthesis.stage import ObserverResult
 from bgc.codegen.diagnosis_report import diagnosis_markdown
 from bgc.codegen.observer_report import observer_markdown
 from bgc.codegen.text import expression_text, latex_name
+from bgc.synthesis.stage import ObserverResult
 
 #: Above this many states the report lists matrix entries instead of printing matrices.
 DENSE_LIMIT = 12

@@ -8,7 +8,8 @@ the matrix that was solved, term by term.
 
 Notation (paper section 3.2 and ERRATA 13-15): the plant is ``x' = A x + B u + phi + D1 d +
 Q1 f``, ``y = C x + D2 d + Q2 f``; ``n`` states, ``p`` outputs, ``k`` disturbances. Block rows
-are ``e`` (the error, n), ``g`` (Schur factor of gamma^2 I, n), ``p`` (Schur factor of P P,
+are ``e`` (the error, n), ``g`` (Schur factor of gamma^2 I, n; left out when gamma is a fixed
+number, which then enters ``e`` as gamma^2 I), ``p`` (Schur factor of P P,
 n), ``x`` (the slack of the projection lemma, n), ``w`` (psi's increment, structured form),
 ``h`` (Schur factor of gamma^2 H^T H) and ``d`` (the disturbance, k). Blocks of size 0 are
 dropped.
@@ -202,8 +203,13 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
     else:
         raise ValueError(f"unknown form {form!r}")
     if form != "structured":
-        blocks["e", "g"] = gamma * eye
-        blocks["g", "g"] = -eye
+        if isinstance(gamma, int | float):  # fixed gamma: gamma^2 I is a constant
+            blocks["e", "e"] = blocks["e", "e"] + float(gamma) ** 2 * eye if nonlinear \
+                else blocks["e", "e"]
+            rows[1] = ("g", 0)
+        else:
+            blocks["e", "g"] = gamma * eye
+            blocks["g", "g"] = -eye
         blocks["e", "p"] = P
         blocks["p", "p"] = -eye
     rows.append(("d", k))

@@ -164,6 +164,13 @@ def design(plant: forms.PlantData, settings: Settings) -> Design:
             status = INFEASIBLE if infeasible else SOLVER_FAILED
             reason = _no_solution_reason(plant, s, outcome, gamma_value,
                                          solver["backend_status"])
+            # An answer without an optimality claim is still a certificate if it passes
+            # every check (the checks do not depend on the solver's claims).
+            iterate = _iterate(values) if not infeasible and outcome.error is None else None
+            if iterate is not None:
+                checked = _checked(plant, s, iterate, nonlinear, common)
+                if checked.certified:
+                    return checked
             return result if result is not None and attempt else Design(s, status, reason,
                                                                        **common)
         result = _checked(plant, s, _numbers(values), nonlinear, common)
@@ -209,6 +216,7 @@ def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlin
     if tau is not None:
         problem += tau >= delta
     if s.gain_bound is not None:
+        assert Y is not None, "a gain bound needs the direct or structured form"
         problem += P >> np.eye(n)
         problem += picos.block([[s.gain_bound * np.eye(n), Y],
                                 [Y.T, s.gain_bound * np.eye(p)]]) >> 0
@@ -220,10 +228,21 @@ def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlin
     return problem, values
 
 
+#: Clarabel settings for the observer LMIs: chordal decomposition without the compact
+#: reformulation, with the complete dual (measured 20-25 % faster on these block LMIs than
+#: Clarabel's defaults; see docs/performance.md), and one thread, so that the same model gives
+#: the same digits (the second thread gained nothing measurable).
+CLARABEL_SETTINGS: dict[str, Any] = {"chordal_decomposition_compact": False,
+                                     "chordal_decomposition_complete_dual": True,
+                                     "max_threads": 1}
+
+
 def _solve(problem: Any, solver: str):
     from .clarabel_picos import ClarabelSolver, solve_safely
 
-    return solve_safely(problem, ClarabelSolver if solver == "clarabel" else solver)
+    backend = ClarabelSolver.with_settings(**CLARABEL_SETTINGS) if solver == "clarabel" \
+        else solver
+    return solve_safely(problem, backend)
 
 
 def _numbers(values: forms.Values) -> forms.Values:
@@ -236,6 +255,19 @@ def _numbers(values: forms.Values) -> forms.Values:
 
     return forms.Values(**{name: number(getattr(values, name))
                            for name in ("P", "gamma", "eps", "X", "N", "Y", "tau")})
+
+
+def _iterate(values: forms.Values) -> forms.Values | None:
+    """The solver's last iterate, when it left one in every variable."""
+    try:
+        numbers = _numbers(values)
+    except (TypeError, ValueError, AttributeError):
+        return None
+    arrays = [getattr(numbers, k) for k in ("P", "X", "N", "Y") if getattr(numbers, k)
+              is not None]
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        return None
+    return numbers
 
 
 def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,

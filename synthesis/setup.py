@@ -50,7 +50,7 @@ from bgc.bondgraph.elements import Family
 from bgc.bondgraph.equations import state_equations
 from bgc.bondgraph.errors import ModelError, NoSolutionError, Problem
 from bgc.bondgraph.intervals import lipschitz_bound
-from bgc.bondgraph.model import TIME, Model
+from bgc.bondgraph.model import TIME
 from bgc.bondgraph.plant import Plant, SparseMatrix
 from bgc.bondgraph.sections import CHANNEL_MATRICES, Channels, Entry, ObserverSpec
 
@@ -163,10 +163,15 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
                     f" found {len(vector)}")
         x0 = sections.initial.x or x0
         x_hat0 = sections.initial.x_hat or x_hat0
+    given = {**spec.values, **(overrides or {})}
+    if given.get("gain_bound") is not None and given.get("form", "dilated") not in (
+            "direct", "structured"):
+        add(spec.lines.get("gain_bound"), "observer.gain_bound",
+            f"a gain bound applies to the direct and structured forms, not to "
+            f"'{given.get('form', 'dilated')}'")
     if problems:
         raise ModelError(sorted(problems, key=lambda q: (q.line or 0, q.where)))
-    settings = Settings(**{SETTING_FIELDS[k]: v for k, v in
-                           {**spec.values, **(overrides or {})}.items()})
+    settings = Settings(**{SETTING_FIELDS[k]: v for k, v in given.items()})
     nonlinearity = plant.nonlinearity
     G = _numeric(nonlinearity.G, values, "G")
     H = np.zeros((len(nonlinearity.reads), n))
@@ -211,7 +216,9 @@ def _channel_columns(plant: Plant, channels: Channels | None, add) -> tuple[Colu
                 ok = False
         if not ok:
             return ()
-        width = (state_m or output_m).shape[1]  # type: ignore[union-attr]
+        given = state_m or output_m
+        assert given is not None
+        width = given.shape[1]
         state_rows = np.array(state_m.rows) if state_m else np.zeros((n, width))
         output_rows = np.array(output_m.rows) if output_m else np.zeros((p, width))
         return tuple(Column(f"{section[0]}{j + 1}", "matrix", None,
@@ -260,7 +267,9 @@ def _source_columns(plant: Plant, entries: list[Entry], add) -> dict[str, Column
     columns = {}
     for entry in entries:
         f = symbols[entry.name]
-        state, output, varying = [], [], []
+        state: list[float] = []
+        output: list[float] = []
+        varying: list[str] = []
         for where, expressions, out in (("x'", [equations.rates[s] for s in
                                                 equations.state_symbols], state),
                                         ("y", list(equations.outputs.values()), output)):
@@ -361,7 +370,8 @@ def _uncertainty_columns(plant: Plant, spec: ObserverSpec, add
             columns.append(Column(
                 f"unc_{parameter.name}_{k + 1}", "uncertainty", parameter.name,
                 f"(d{parameter.name}/{radius:.6g}) * ({_combination(v * sign, names)}) / "
-                f"{sup:.6g}, |.| <= 1", tuple(map(float, sign * column[:n])), tuple(map(float, sign * column[n:]))))
+                f"{sup:.6g}, |.| <= 1", tuple(map(float, sign * column[:n])),
+                tuple(map(float, sign * column[n:]))))
     if missing:
         line = spec.line or model.sections.lines.get("observer")
         add(spec.lines.get("ranges", line), "observer.ranges",

@@ -21,8 +21,14 @@ from bgc.bondgraph.loader import load_model_text
 from bgc.cli import main
 from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.lti import frequency_response, hinf_norm, sigma_min_band, unobservable_modes
-from bgc.synthesis.observer import (CERTIFIED, INFEASIBLE, NOT_COVERED, UNDETECTABLE, Design,
-                                    Settings, design)
+from bgc.synthesis.observer import (
+    INFEASIBLE,
+    NOT_COVERED,
+    UNDETECTABLE,
+    Design,
+    Settings,
+    design,
+)
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
@@ -132,6 +138,22 @@ def test_nonlinear_error_decays_at_rate_beta(paper):
     errors = run.y[:4] - run.y[4:]
     v = np.einsum("it,ij,jt->t", errors, P, errors)
     assert np.all(v <= np.exp(-2 * beta * times) * v[0] * (1 + 1e-6) + 1e-14)
+
+
+def test_gain_bound_tames_the_direct_form(paper):
+    free = design(paper, Settings(form="direct", objective="paper"))
+    assert free.certified and np.linalg.norm(free.L, 2) > 1e6  # ERRATA 15: very high gains
+    bounded = design(paper, Settings(form="direct", gain_bound=5e3))
+    assert bounded.certified, bounded.reason
+    assert np.linalg.norm(bounded.L, 2) <= 5e3 * (1 + 1e-6)
+    assert "gain" in {c.name for c in bounded.checks}
+    assert condition_38(paper, bounded) <= 1e-9
+
+
+def test_gain_bound_is_refused_for_the_dilated_form():
+    text = EXAMPLE.replace("observer: {form: dilated,", "observer: {gain_bound: 10, form: dilated,")
+    with pytest.raises(ModelError, match="gain bound applies to the direct and structured"):
+        observer_setup(compile_text(text))
 
 
 def test_not_covered_when_gamma_is_below_the_plant_bound(paper):
@@ -246,7 +268,8 @@ faults:
   - {name: f_y1, at: y1}
   - {name: f_g, at: gravity}
 disturbances:
-  D1: [[-0.0004, 0.0001, -0.0001], [-0.3, 0.03, -0.06], [0.0019, 0.0002, -0.0004], [0.1, -0.02, 0.04]]
+  D1: [[-0.0004, 0.0001, -0.0001], [-0.3, 0.03, -0.06],
+       [0.0019, 0.0002, -0.0004], [0.1, -0.02, 0.04]]
   D2: [[-0.001, 0, 0.003], [0, -0.010, -0.002]]
 observer: {form: direct, ranges: {p_I_m: [-0.1, 0.1]}}
 """
