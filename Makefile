@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 MODEL  ?= models/single_link_manipulator.yaml
 
-.PHONY: run test lint bench bench-peers clean
+.PHONY: run test lint bench bench-peers bench-observer clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/chain.py
+
+bench-observer: $(STAMP)
+	$(BIN)/python benchmarks/lmi_solvers.py
+	$(BIN)/python benchmarks/observer_synthesis.py
 
 bench-peers: $(STAMP)
 	$(BIN)/python benchmarks/peers.py --n 5 20 50

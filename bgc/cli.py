@@ -196,14 +196,10 @@ def _check(args: argparse.Namespace) -> int:
     sections = model.sections
     if any(x is not None for x in (sections.observer, sections.faults, sections.disturbances,
                                    sections.initial)):
-        from bgc.bondgraph.errors import NoSolutionError
         from bgc.bondgraph.plant import plant_form
-        from bgc.synthesis.setup import observer_setup
+        from bgc.synthesis.stage import check_sections
 
-        try:
-            observer_setup(plant_form(equations))
-        except NoSolutionError as exc:
-            print(f"  warning: observer refused: {exc}")
+        check_sections(plant_form(equations))
     print(f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds, "
           f"{len(equations.states)} states)")
     for warning in (*model.warnings, *equations.warnings):

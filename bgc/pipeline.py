@@ -24,7 +24,7 @@ from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
-from bgc.synthesis.stage import ObserverResult, observer_stage
+from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage
 
 Progress = Callable[[str, float], None]
 
@@ -118,10 +118,13 @@ def compile_model(path: str | Path, progress: Progress | None = None,
         stages["arrs"] = time.perf_counter() - start - sum(stages.values())
         diagnosis, diagnosis_error = None, str(exc)
     result = None
-    if model.sections.observer is not None or observer is not None:
+    sections = model.sections
+    if sections.observer is not None or observer is not None:
         result = _timed(stages, "observer", progress, start, observer_stage, plant, observer)
         if result.design is not None:
             stages["observer_solve"] = result.design.solve_seconds
+    elif any(x is not None for x in (sections.faults, sections.disturbances, sections.initial)):
+        _timed(stages, "observer", progress, start, check_sections, plant)
     return Compiled(model, plant, diagnosis, stages, diagnosis_error, result)
 
 

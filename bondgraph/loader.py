@@ -211,6 +211,9 @@ class _Validator:
         reserved = {k: _plain(doc[k]) for k in RESERVED_SECTIONS if k in doc}
         warnings = [f"section '{k}' is reserved for a later version of bgc and is not used yet"
                     for k in reserved]
+        if "observer" not in doc:
+            warnings += [f"section '{k}' is checked but not used without an 'observer' section"
+                         for k in ("faults", "disturbances", "initial") if k in doc]
         used = set()
         for element in elements:
             for value in element.attrs.values():

@@ -59,3 +59,17 @@ def observer_stage(plant: Plant, overrides: Mapping[str, object] | None = None
     except NoSolutionError as exc:
         return ObserverResult(None, None, f"observer refused: {exc}")
     return ObserverResult(setup, design(setup.data, setup.settings))
+
+
+def check_sections(plant: Plant) -> None:
+    """Check the design sections of a model that has no ``observer`` section.
+
+    Raises
+    ------
+    ModelError
+        When ``faults``, ``disturbances`` or ``initial`` do not fit the plant.
+    """
+    try:
+        observer_setup(plant)
+    except NoSolutionError:
+        pass  # without an observer section nothing is designed, so nothing is refused

@@ -248,6 +248,8 @@ def flexible_joint(scale: float = 1.0) -> PlantData:
 def test_flexible_joint_structured_form_goes_far_beyond_full_state():
     settings = dict(beta=0.1, lam=0.05)
     plant = flexible_joint()
+    printed = design(plant, Settings(form="printed", **settings))
+    assert printed.status == INFEASIBLE and "ERRATA 13" in printed.reason
     for form in ("dilated", "direct"):  # the full-state bound gamma = 3.33 is out of reach
         assert design(plant, Settings(form=form, **settings)).status == INFEASIBLE
     structured = design(plant, Settings(form="structured", **settings))
@@ -397,3 +399,15 @@ def test_observer_section_dimension_error_exits_2_and_writes_nothing(tmp_path: P
     assert main(["compile", str(model), "-o", str(out), "-q"]) == 2
     assert not out.exists()
     assert main(["check", str(model)]) == 2
+
+
+def test_sections_without_observer_are_checked_but_not_used(tmp_path: Path):
+    text = BARE + "faults:\n  Q1: [[1], [0], [0]]\n"
+    model = tmp_path / "m.yaml"
+    model.write_text(text)
+    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 2
+    model.write_text(BARE + "faults:\n  Q1: [[1], [0], [0], [0]]\n")
+    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
+    document = json.loads((tmp_path / "out" / "single_link_manipulator.json").read_text())
+    assert "observer" not in document
+    assert any("not used without an 'observer' section" in w for w in document["warnings"])
