@@ -73,6 +73,9 @@ def _parser() -> argparse.ArgumentParser:
                                "(64))")
     compile_.add_argument("--gamma", type=float,
                           help="the value for --upsilon gamma (e.g. the observer's gamma)")
+    compile_.add_argument("--target", choices=["python", "none"], default="python",
+                          help="generated residual code: python (<name>_residuals.py, numpy "
+                               "only; the default) or none")
     observer = commands.add_parser(
         "observer", help="synthesise and check the observer gain alone (writes nothing)")
     observer.add_argument("model", type=Path)
@@ -149,7 +152,7 @@ def _compile(args: argparse.Namespace) -> int:
         raise BgcError(f"--gamma must be a positive finite number, found {args.gamma}")
     compiled = compile_model(args.model, progress=_Progress(args.quiet), upsilon=args.upsilon,
                              gamma=args.gamma)
-    files = render(compiled)
+    files = render(compiled, args.target)
     outdir = args.outdir or Path("build") / compiled.model.name
     timings = {"stages_s": {k: round(v, 6) for k, v in compiled.timings.items()},
                "total_s": round(time.perf_counter() - started, 6)}

@@ -24,6 +24,7 @@ from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
+from bgc.codegen.python_module import python_module, residual_kernels
 from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage
 
 Progress = Callable[[str, float], None]
@@ -128,15 +129,42 @@ def compile_model(path: str | Path, progress: Progress | None = None,
     return Compiled(model, plant, diagnosis, stages, diagnosis_error, result)
 
 
-def render(compiled: Compiled) -> dict[str, str]:
-    """The output files of a compiled model: file name -> text (deterministic)."""
+#: The generated-code targets of ``bgc compile --target``.
+TARGETS = ("python", "none")
+
+
+def render(compiled: Compiled, target: str = "python") -> dict[str, str]:
+    """The output files of a compiled model: file name -> text (deterministic).
+
+    ``target`` selects the generated residual code: ``python`` adds
+    ``<name>_residuals.py`` (numpy only), ``none`` writes only the JSON and the report.
+    """
     name = compiled.model.name
-    return {
+    files = {
         f"{name}.json": compiled_json(compiled.plant, compiled.diagnosis,
                                       compiled.diagnosis_error, compiled.observer),
         f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis,
                                         compiled.diagnosis_error, compiled.observer),
     }
+    if target == "python":
+        files[f"{name}_residuals.py"] = generated_python(compiled)
+    return files
+
+
+def generated_python(compiled: Compiled) -> str:
+    """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
+    gain = gain_parameters = None
+    result = compiled.observer
+    if result is not None and result.design is not None and result.design.certified:
+        assert result.design.L is not None
+        gain = result.design.L.tolist()
+        plant = compiled.plant
+        used = set().union(*(e.free_symbols for e in (*plant.A.entries.values(),
+                                                       *plant.C.entries.values())), set())
+        gain_parameters = {p.name: p.value for p in compiled.model.parameters
+                           if compiled.model.symbols[p.name] in used}
+    return python_module(residual_kernels(compiled.plant, compiled.diagnosis), gain,
+                         gain_parameters)
 
 
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:

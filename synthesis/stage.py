@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -69,7 +70,6 @@ def check_sections(plant: Plant) -> None:
     ModelError
         When ``faults``, ``disturbances`` or ``initial`` do not fit the plant.
     """
-    try:
+    # without an observer section nothing is designed, so nothing is refused
+    with contextlib.suppress(NoSolutionError):
         observer_setup(plant)
-    except NoSolutionError:
-        pass  # without an observer section nothing is designed, so nothing is refused

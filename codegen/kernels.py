@@ -1,0 +1,86 @@
+"""The symbolic IR of generated code: kernels, apart from the printers.
+
+A :class:`Kernel` is a vectorised function of named sample slots (one array per slot) and
+parameters, returning a tuple of expressions. :func:`kernel` runs ``sympy.cse`` over all its
+expressions together and sorts the common subexpressions into those that read only
+parameters (computed once, outside the sample loop) and those that read samples. Printers
+(:mod:`bgc.codegen.python_module`, later C) only print; they make no algebraic decisions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import sympy
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """``outputs = f(slots; parameters)`` after common-subexpression elimination.
+
+    Attributes
+    ----------
+    name : str
+        The function's name in generated code.
+    slots : tuple of sympy.Symbol
+        Per-sample inputs, in argument order.
+    parameters : tuple of sympy.Symbol
+        The parameters the kernel reads, sorted by name.
+    hoisted : tuple of (Symbol, Expr)
+        Subexpressions of parameters only, in dependency order.
+    shared : tuple of (Symbol, Expr)
+        Subexpressions that read slots, in dependency order.
+    outputs : tuple of Expr
+        The results, in terms of slots, parameters and the two kinds of subexpressions.
+    """
+
+    name: str
+    slots: tuple[sympy.Symbol, ...]
+    parameters: tuple[sympy.Symbol, ...]
+    hoisted: tuple[tuple[sympy.Symbol, sympy.Expr], ...]
+    shared: tuple[tuple[sympy.Symbol, sympy.Expr], ...]
+    outputs: tuple[sympy.Expr, ...]
+
+
+def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.Symbol],
+           parameters: Sequence[sympy.Symbol]) -> Kernel:
+    """Build a kernel; every free symbol of ``expressions`` must be a slot or a parameter.
+
+    Examples
+    --------
+    >>> x, k = sympy.symbols("x k")
+    >>> K = kernel("f", [sympy.sin(x) * k**2, sympy.cos(x) * k**2], [x], [k])
+    >>> K.hoisted, len(K.outputs)
+    (((_p0, k**2),), 2)
+    """
+    slot_set, parameter_set = set(slots), set(parameters)
+    free = set().union(*(sympy.sympify(e).free_symbols for e in expressions), set())
+    unknown = free - slot_set - parameter_set
+    if unknown:
+        raise ValueError(f"kernel {name}: symbols that are neither slots nor parameters: "
+                         f"{sorted(map(str, unknown))}")
+    temporaries = sympy.numbered_symbols("_t")
+    replacements, reduced = sympy.cse(list(expressions), symbols=temporaries, order="canonical")
+    parameter_only: set[sympy.Symbol] = set()
+    hoisted, shared = [], []
+    renamed_p = sympy.numbered_symbols("_p")
+    renamed_s = sympy.numbered_symbols("_s")
+    rename: dict[sympy.Symbol, sympy.Symbol] = {}
+    for symbol, value in replacements:
+        value = value.xreplace(rename)
+        if value.free_symbols <= parameter_set | parameter_only:
+            new = next(renamed_p)
+            parameter_only.add(new)
+            hoisted.append((new, value))
+        else:
+            new = next(renamed_s)
+            shared.append((new, value))
+        rename[symbol] = new
+    used = {s for s in parameters if s in free}
+    return Kernel(
+        name=name, slots=tuple(slots),
+        parameters=tuple(sorted(used, key=lambda s: s.name)),
+        hoisted=tuple(hoisted), shared=tuple(shared),
+        outputs=tuple(e.xreplace(rename) for e in reduced),
+    )

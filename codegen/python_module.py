@@ -1,0 +1,409 @@
+"""The generated ``<name>_residuals.py``: a standalone numpy module of the compiled model.
+
+:func:`residual_kernels` turns the plant and the diagnosis into :class:`Kernel` values (the
+IR); :func:`python_module` prints them with sympy's NumPy printer, beside the numeric helpers
+of :mod:`bgc.codegen.runtime` (copied verbatim) and small fixed wrappers that check shapes
+and estimate derivatives. The module needs numpy only. The same model gives the same bytes.
+
+The generated functions are documented in ``docs/generated-code.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import sympy
+from sympy.printing.numpy import NumPyPrinter
+
+import bgc
+from bgc.bondgraph.diagnosis import Diagnosis
+from bgc.bondgraph.model import TIME
+from bgc.bondgraph.plant import Plant
+from bgc.bondgraph.residuals import SIGMA, WINDOW
+
+from .kernels import Kernel, kernel
+
+RUNTIME = Path(__file__).with_name("runtime.py")
+
+
+@dataclass(frozen=True)
+class SlotTable:
+    """What each kernel slot holds: ``(signal, derivative order)`` or an integral's index."""
+
+    kernel: Kernel
+    #: per slot: ("signal", name, order) | ("integral", k, 0) | ("time", "t", 0)
+    sources: tuple[tuple[str, str, int], ...]
+    #: integrands (kernels over their own signal slots), integrated by cumulative trapezoid
+    integrands: tuple[SlotTable, ...] = ()
+
+
+def _signal_atoms(expression: sympy.Expr) -> dict[tuple[str, int], sympy.Expr]:
+    atoms: dict[tuple[str, int], sympy.Expr] = {}
+    for d in expression.atoms(sympy.Derivative):
+        atoms[d.expr.func.__name__, int(d.derivative_count)] = d
+    for f in expression.atoms(sympy.Function):
+        if not isinstance(f, sympy.Derivative) and f.args == (TIME,):
+            atoms.setdefault((f.func.__name__, 0), f)
+    return atoms
+
+
+def _table(name: str, expressions: Sequence[sympy.Expr],
+           parameters: Sequence[sympy.Symbol]) -> SlotTable:
+    """A kernel over signal slots (and integrals of signal expressions) of ``expressions``."""
+    integrals = sorted({i for e in expressions for i in e.atoms(sympy.Integral)},
+                       key=sympy.default_sort_key)
+    integral_slots = {i: sympy.Symbol(f"i{k}", real=True) for k, i in enumerate(integrals)}
+    body = [e.xreplace(integral_slots) for e in expressions]
+    atoms: dict[tuple[str, int], sympy.Expr] = {}
+    for e in body:
+        atoms.update(_signal_atoms(e))
+    keys = sorted(atoms)
+    symbols = [sympy.Symbol(f"x{k}", real=True) for k in range(len(keys))]
+    body = [e.xreplace({atoms[key]: s for key, s in zip(keys, symbols, strict=True)})
+            for e in body]
+    slots = list(symbols)
+    sources: list[tuple[str, str, int]] = [("signal", n, k) for n, k in keys]
+    if any(TIME in e.free_symbols for e in body):
+        slots.append(TIME)
+        sources.append(("time", "t", 0))
+    slots += list(integral_slots.values())
+    sources += [("integral", str(k), 0) for k in range(len(integrals))]
+    integrands = tuple(_table(f"{name}_integrand{k}", [i.function], parameters)
+                       for k, i in enumerate(integrals))
+    return SlotTable(kernel(name, body, slots, parameters), tuple(sources), integrands)
+
+
+def _plant_kernel(name: str, expressions: Sequence[sympy.Expr], plant: Plant) -> Kernel:
+    slots = [*plant.states, *plant.inputs]
+    if any(TIME in sympy.sympify(e).free_symbols for e in expressions):
+        slots.append(TIME)
+    parameters = [plant.equations.model.symbols[p.name]
+                  for p in plant.equations.model.parameters]
+    return kernel(name, expressions, slots, parameters)
+
+
+@dataclass(frozen=True)
+class ResidualKernels:
+    """The IR of a residual module."""
+
+    plant: Plant
+    diagnosis: Diagnosis | None
+    state_derivative: Kernel
+    outputs: Kernel
+    arrs: SlotTable | None
+    earr_exact: SlotTable | None
+    earr_linear: SlotTable | None
+    window_weights: Kernel | None  # rows x outputs weights in (sigma, T), flattened
+    window_boundary: Kernel | None  # the boundary coefficients in T, flattened
+
+
+def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKernels:
+    """Build the kernels of a compiled model."""
+    equations = plant.equations
+    model = equations.model
+    parameters = [model.symbols[p.name] for p in model.parameters]
+    derivative = _plant_kernel("state_derivative", [equations.rates[s] for s in plant.states],
+                               plant)
+    outputs = _plant_kernel("outputs", [equations.outputs[y] for y in plant.outputs], plant)
+    arrs = exact = linear = weights = boundary = None
+    if diagnosis is not None and diagnosis.arrs.arrs:
+        arrs = _table("arrs", [a.expression for a in diagnosis.arrs.arrs], parameters)
+    if diagnosis is not None and diagnosis.earr is not None:
+        exact = _table("earr_exact", diagnosis.earr.exact, parameters)
+        linear = _table("earr_linear", diagnosis.earr.linear, parameters)
+    if diagnosis is not None and diagnosis.iearr is not None:
+        forms = diagnosis.iearr.window
+        weights = kernel("window_weights", [w for f in forms for w in f.weights],
+                         [SIGMA, WINDOW], parameters)
+        boundary = kernel("window_boundary", [b for f in forms for b in f.boundary],
+                          [WINDOW], parameters)
+    return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
+                           weights, boundary)
+
+
+class _Printer(NumPyPrinter):
+    """NumPy printer with numbers written as exact Python literals."""
+
+    def _print_Rational(self, expr: sympy.Rational) -> str:
+        return f"({expr.p}/{expr.q})"
+
+
+def _names(k: Kernel) -> dict[sympy.Symbol, sympy.Symbol]:
+    rename = {s: sympy.Symbol(f"s{j}") for j, s in enumerate(k.slots)}
+    rename.update({p: sympy.Symbol(f"p_{p.name}") for p in k.parameters})
+    return rename
+
+
+def _kernel_source(k: Kernel) -> list[str]:
+    printer = _Printer({"fully_qualified_modules": True, "allow_unknown_functions": False})
+    rename = _names(k)
+    lines = [f"def _{k.name}(S, P):",
+             f'    """Kernel {k.name}: S has one column per slot, P maps parameter names."""',
+             "    n = S.shape[0]"]
+    lines += [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
+    for symbol, value in k.hoisted:
+        lines.append(f"    {symbol} = {printer.doprint(value.xreplace(rename))}")
+    lines += [f"    {rename[s]} = S[:, {j}]" for j, s in enumerate(k.slots)]
+    for symbol, value in k.shared:
+        lines.append(f"    {symbol} = {printer.doprint(value.xreplace(rename))}")
+    lines.append(f"    out = numpy.empty((n, {len(k.outputs)}))")
+    for j, value in enumerate(k.outputs):
+        lines.append(f"    out[:, {j}] = {printer.doprint(value.xreplace(rename))}")
+    lines.append("    return out")
+    return lines
+
+
+def _table_source(table: SlotTable) -> list[str]:
+    lines: list[str] = []
+    for integrand in table.integrands:
+        lines += [*_table_source(integrand), ""]
+    lines += _kernel_source(table.kernel)
+    pairs = "".join(f"(_{i.kernel.name}, _{i.kernel.name.upper()}_SLOTS), "
+                    for i in table.integrands)
+    name = table.kernel.name.upper()
+    lines += ["", f"_{name}_SLOTS = {table.sources!r}", f"_{name}_INTEGRANDS = ({pairs})"]
+    return lines
+
+
+def model_digest(plant: Plant) -> str:
+    """SHA-256 of the model's equations and parameters: what the generated code computes."""
+    equations = plant.equations
+    content = json.dumps({
+        "rates": [str(equations.rates[s]) for s in plant.states],
+        "outputs": [str(equations.outputs[y]) for y in plant.outputs],
+        "parameters": {p.name: p.value for p in equations.model.parameters},
+    }, sort_keys=True)
+    return hashlib.sha256(content.encode("utf-8")).hexdigest()
+
+
+def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = None,
+                  gain_parameters: Mapping[str, float] | None = None) -> str:
+    """The text of ``<name>_residuals.py``."""
+    plant = ir.plant
+    model = plant.equations.model
+    diagnosis = ir.diagnosis
+    runtime = RUNTIME.read_text(encoding="utf-8")
+    runtime = runtime[runtime.index("from collections.abc"):]  # drop its docstring and future
+    parameters = {p.name: p.value for p in model.parameters}
+    arr_rows = tuple(a.detector for a in diagnosis.arrs.arrs) if diagnosis else ()
+    rows = tuple(diagnosis.form.rows) if diagnosis and diagnosis.earr is not None else ()
+    outputs = tuple(plant.outputs)
+    inputs = tuple(u.name for u in plant.inputs)
+    signal_inputs = tuple(u.func.__name__ for u in diagnosis.arrs.inputs) if diagnosis \
+        else tuple(model.inputs)
+    lines = [
+        f'"""Residuals of the model {model.name!r}, generated by bgc {bgc.__version__}.',
+        "",
+        "Do not edit: regenerate with `bgc compile`. Needs numpy only. See docs/generated-code.md",
+        "of bgc for the functions, their arguments and units.",
+        "",
+        f"States (columns of x): {', '.join(s.name for s in plant.states)}.",
+        f"Inputs (columns of u): {', '.join(inputs) or 'none'}.",
+        f"Outputs (columns of y and e): {', '.join(outputs) or 'none'}.",
+        f"ARR rows: {', '.join(arr_rows) or 'none'}; EARR/IEARR rows: {', '.join(rows) or 'none'}.",
+        '"""',
+        "",
+        "import numpy",
+        "",
+        f"MODEL = {model.name!r}",
+        f"DIGEST = {model_digest(plant)!r}",
+        f"STATES = {tuple(s.name for s in plant.states)!r}",
+        f"INPUTS = {inputs!r}",
+        f"OUTPUTS = {outputs!r}",
+        f"ARR_ROWS = {arr_rows!r}",
+        f"ROWS = {rows!r}",
+        f"SIGNAL_INPUTS = {signal_inputs!r}",
+        f"PARAMETERS = {parameters!r}",
+        f"OBSERVER_GAIN = {tuple(tuple(float(v) for v in r) for r in gain) if gain else None!r}",
+        f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
+        "",
+        "# --- numeric helpers (bgc.codegen.runtime, verbatim) ---",
+        "",
+        runtime.rstrip(),
+        "",
+        "",
+        "# --- kernels (generated from the symbolic IR) ---",
+        "",
+    ]
+    for plant_kernel in (ir.state_derivative, ir.outputs):
+        lines += [*_kernel_source(plant_kernel), "", ""]
+    for table in (ir.arrs, ir.earr_exact, ir.earr_linear):
+        if table is not None:
+            lines += [*_table_source(table), "", ""]
+    for window_kernel in (ir.window_weights, ir.window_boundary):
+        if window_kernel is not None:
+            lines += [*_kernel_source(window_kernel), "", ""]
+    lines.append(WRAPPERS)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# The fixed part of every module: argument checks and the public functions. It reads the
+# names defined above; a kernel that the model lacks is absent and its function says so.
+WRAPPERS = '''# --- public functions ---
+
+import warnings as _warnings
+
+
+def _params(params):
+    values = dict(PARAMETERS)
+    for name, value in (params or {}).items():
+        if name not in PARAMETERS:
+            raise ValueError(f"unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")
+        value = float(value)
+        if not numpy.isfinite(value):
+            raise ValueError(f"parameter {name!r} must be finite, found {value}")
+        if GAIN_PARAMETERS and name in GAIN_PARAMETERS and value != GAIN_PARAMETERS[name]:
+            _warnings.warn(f"parameter {name!r} differs from the value the observer gain was "
+                           f"synthesised for ({GAIN_PARAMETERS[name]})", stacklevel=3)
+        values[name] = value
+    return values
+
+
+def _columns(a, width, what, names, n=None):
+    a = numpy.asarray(a, dtype=float)
+    if a.ndim == 1 and width == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"{what} needs shape (n, {width}) with columns {', '.join(names)}, "
+                         f"found {a.shape}")
+    if n is not None and a.shape[0] != n:
+        raise ValueError(f"{what} needs {n} rows like the other arguments, found {a.shape[0]}")
+    if a.shape[0] == 0:
+        raise ValueError(f"{what} has no samples")
+    if not numpy.all(numpy.isfinite(a)):
+        raise ValueError(f"{what} contains NaN or infinity")
+    return a
+
+
+def _plant_slots(x, u, t):
+    x = _columns(x, len(STATES), "x", STATES)
+    n = x.shape[0]
+    if INPUTS:
+        if u is None:
+            raise ValueError(f"u needs columns {', '.join(INPUTS)}")
+        u = _columns(u, len(INPUTS), "u", INPUTS, n)
+    else:
+        u = numpy.zeros((n, 0))
+    columns = [x, u]
+    if t is not None:
+        columns.append(_columns(t, 1, "t", ("t",), n))
+    return numpy.hstack(columns)
+
+
+def state_derivative(x, u=None, params=None, t=None):
+    """dx/dt at n samples: x (n, len(STATES)), u (n, len(INPUTS)) -> (n, len(STATES))."""
+    return _state_derivative(_plant_slots(x, u, t), _params(params))
+
+
+def outputs(x, u=None, params=None, t=None):
+    """y at n samples: x (n, len(STATES)), u (n, len(INPUTS)) -> (n, len(OUTPUTS))."""
+    return _outputs(_plant_slots(x, u, t), _params(params))
+
+
+def _signals(y, u, e=None):
+    y = _columns(y, len(OUTPUTS), "y", OUTPUTS)
+    signals = {name: y[:, j] for j, name in enumerate(OUTPUTS)}
+    names = SIGNAL_INPUTS
+    if names:
+        if u is None:
+            raise ValueError(f"u needs columns {', '.join(names)}")
+        u = _columns(u, len(names), "u", names, len(y))
+        signals.update({name: u[:, j] for j, name in enumerate(names)})
+    if e is not None:
+        e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(y))
+        signals.update({f"e_{name}": e[:, j] for j, name in enumerate(OUTPUTS)})
+    return signals
+
+
+def _evaluate(kernel, slots, integrands, t, signals, dt, params):
+    cache = {}
+
+    def value(source):
+        kind, name, order = source
+        if kind == "time":
+            return t
+        if kind == "integral":
+            integrand, inner = integrands[int(name)]
+            return cumulative_integral(_evaluate(integrand, inner, (), t, signals, dt,
+                                                 params)[:, 0], dt)
+        if (name, order) not in cache:
+            if name not in signals:
+                raise ValueError(f"signal {name!r} is needed but was not given")
+            cache[name, order] = causal_derivative(signals[name], dt, order)
+        return cache[name, order]
+
+    columns = [value(s) for s in slots]
+    S = numpy.column_stack(columns) if columns else numpy.zeros((len(t), 0))
+    return kernel(S, params)
+
+
+def _time(t):
+    t = numpy.asarray(t, dtype=float)
+    if t.ndim != 1 or not numpy.all(numpy.isfinite(t)):
+        raise ValueError("t must be a 1-D array of finite sample times")
+    return t, sample_step(t)
+
+
+def arrs(t, y, u=None, params=None):
+    """ARR residuals (n, len(ARR_ROWS)) from sampled outputs y (n, len(OUTPUTS)) and inputs
+    u (n, len(SIGNAL_INPUTS)); the first samples are NaN until the derivative estimator has seen
+    enough of them."""
+    if "_arrs" not in globals():
+        raise ValueError(f"model {MODEL!r} has no ARRs")
+    t, dt = _time(t)
+    return _evaluate(_arrs, _ARRS_SLOTS, _ARRS_INTEGRANDS, t, _signals(y, u), dt,
+                     _params(params))
+
+
+def earrs(t, e, y, u=None, form="linear", params=None):
+    """EARR residuals (n, len(ROWS)) from the output estimation error e = y - y_hat
+    (n, len(OUTPUTS)), y and u: form "linear" (18) or "exact" (16)."""
+    name = {"linear": "_earr_linear", "exact": "_earr_exact"}.get(form)
+    if name is None:
+        raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
+    if name not in globals():
+        raise ValueError(f"model {MODEL!r} has no {form} EARRs")
+    t, dt = _time(t)
+    slots = globals()[name.upper() + "_SLOTS"]
+    integrands = globals()[name.upper() + "_INTEGRANDS"]
+    return _evaluate(globals()[name], slots, integrands, t, _signals(y, u, e), dt,
+                     _params(params))
+
+
+def iearrs_window(t, e, window, params=None):
+    """Sliding-window IEARRs (linear form) over `window` samples (T = window * dt), from e
+    (n, len(OUTPUTS)) -> (n, len(ROWS)); NaN until the window is full."""
+    if "_window_weights" not in globals():
+        raise ValueError(f"model {MODEL!r} has no IEARRs")
+    t, dt = _time(t)
+    e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
+    window = int(window)
+    if window < 1:
+        raise ValueError(f"window must be at least 1 sample, found {window}")
+    P = _params(params)
+    T = window * dt
+    sigma = numpy.arange(window + 1) * dt
+    weights = _window_weights(numpy.column_stack([sigma, numpy.full_like(sigma, T)]), P)
+    boundary = _window_boundary(numpy.array([[T]]), P)[0]
+    out = numpy.zeros((len(t), len(ROWS)))
+    for i in range(len(ROWS)):
+        for j in range(len(OUTPUTS)):
+            k = i * len(OUTPUTS) + j
+            out[:, i] += window_integral(e[:, j], weights[:, k], dt) + boundary[k] * e[:, j]
+        out[:window, i] = numpy.nan
+    return out
+
+
+def alarms(J, thresholds):
+    """Alarm flags: J_L (n, k) above the thresholds (k,); NaN samples raise no alarm."""
+    J = numpy.asarray(J, dtype=float)
+    thresholds = numpy.asarray(thresholds, dtype=float)
+    if J.ndim != 2 or thresholds.shape != (J.shape[1],):
+        raise ValueError(f"thresholds need shape ({J.shape[-1]},), found {thresholds.shape}")
+    with numpy.errstate(invalid="ignore"):
+        return numpy.nan_to_num(J, nan=-numpy.inf) > thresholds
+'''

@@ -1,0 +1,205 @@
+"""The generated numpy module ``<name>_residuals.py``.
+
+References: the symbolic expressions evaluated by ``evalf(30)`` at random samples (compared
+relative to the sum of the magnitudes of their terms), the in-process lambdified path on a
+simulated run, and a separate interpreter where sympy and bgc cannot be imported.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+import sympy
+
+from bgc.cli import main
+from bgc.codegen.lambdified import numeric_residuals
+from bgc.codegen.python_module import _signal_atoms
+from bgc.pipeline import Compiled, compile_model, generated_python
+
+from .conftest import MODELS
+
+ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
+
+
+def load(path: Path, name: str = "generated") -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory) -> dict[str, tuple[Compiled, ModuleType]]:
+    folder = tmp_path_factory.mktemp("generated")
+    result = {}
+    for name in ZOO:
+        compiled = compile_model(MODELS / f"{name}.yaml")
+        path = folder / f"{name}_residuals.py"
+        path.write_text(generated_python(compiled), encoding="utf-8")
+        result[name] = (compiled, load(path, f"{name}_residuals"))
+    return result
+
+
+def _magnitude(expression: sympy.Expr, values: dict) -> float:
+    """Sum of the magnitudes of the terms of an expanded expression at a point."""
+    terms = sympy.Add.make_args(sympy.expand(expression))
+    return float(sum(abs(t.xreplace(values).evalf(30)) for t in terms))
+
+
+def _close(generated_value: float, expression: sympy.Expr, values: dict) -> None:
+    reference = expression.xreplace(values).evalf(30)
+    scale = max(_magnitude(expression, values), 1e-300)
+    assert abs(generated_value - float(reference)) <= 1e-12 * scale, (expression, values)
+
+
+@pytest.mark.parametrize("name", ZOO)
+def test_plant_functions_match_evalf(generated, name):
+    compiled, module = generated[name]
+    plant = compiled.plant
+    equations = plant.equations
+    rng = np.random.default_rng(11)
+    x = rng.uniform(-2, 2, size=(4, len(plant.states)))
+    u = rng.uniform(-2, 2, size=(4, len(plant.inputs)))
+    rates = module.state_derivative(x, u if plant.inputs else None)
+    outs = module.outputs(x, u if plant.inputs else None)
+    parameters = {s: sympy.Float(v, 30) for s, v in equations.model.parameter_values.items()}
+    for k in range(len(x)):
+        point = {**parameters,
+                 **{s: sympy.Float(v, 30) for s, v in zip(plant.states, x[k], strict=True)},
+                 **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)}}
+        for i, state in enumerate(plant.states):
+            _close(rates[k, i], equations.rates[state], point)
+        for i, output in enumerate(plant.outputs):
+            _close(outs[k, i], equations.outputs[output], point)
+
+
+@pytest.mark.parametrize("name", ZOO)
+def test_arr_and_earr_kernels_match_evalf(generated, name):
+    compiled, module = generated[name]
+    diagnosis = compiled.diagnosis
+    if diagnosis is None or not diagnosis.arrs.arrs:
+        pytest.skip("no ARRs")
+    parameters = {s: sympy.Float(v, 30) for s, v in
+                  compiled.model.parameter_values.items()}
+    rng = np.random.default_rng(5)
+    kernels = [("_arrs", [a.expression for a in diagnosis.arrs.arrs])]
+    if diagnosis.earr is not None:
+        kernels += [("_earr_exact", diagnosis.earr.exact), ("_earr_linear", diagnosis.earr.linear)]
+    for kernel_name, expressions in kernels:
+        slots = getattr(module, kernel_name.upper() + "_SLOTS")
+        if any(kind != "signal" for kind, _, _ in slots):
+            continue  # integrals and time are checked through the batch functions
+        S = rng.uniform(-1.5, 1.5, size=(3, len(slots)))
+        values = getattr(module, kernel_name)(S, module.PARAMETERS)
+        for k in range(len(S)):
+            point = dict(parameters)
+            for expression in expressions:
+                for (signal, order), atom in _signal_atoms(expression).items():
+                    point[atom] = sympy.Float(S[k, slots.index(("signal", signal, order))], 30)
+            for i, expression in enumerate(expressions):
+                _close(values[k, i], expression, point)
+
+
+def test_batch_functions_agree_with_the_in_process_path(generated):
+    compiled, module = generated["single_link_manipulator"]
+    reference = numeric_residuals(compiled.diagnosis)
+    t = np.arange(0, 2, 1e-3)
+    rng = np.random.default_rng(3)
+    y = np.column_stack([np.sin(3 * t), np.cos(2 * t) * 0.5])
+    u = np.sin(t)[:, None]
+    e = rng.normal(scale=1e-3, size=(len(t), 2))
+    np.testing.assert_allclose(module.arrs(t, y, u), reference.arrs(t, y, u), rtol=1e-12,
+                               atol=1e-12)
+    for form in ("linear", "exact"):
+        np.testing.assert_allclose(module.earrs(t, e, y, u, form=form),
+                                   reference.earrs(t, e, y, u, form=form), rtol=1e-12,
+                                   atol=1e-12)
+    np.testing.assert_allclose(module.iearrs_window(t, e, 200),
+                               reference.iearrs_window(t, e, 200), rtol=1e-10, atol=1e-15)
+
+
+def test_arrs_vanish_on_a_healthy_simulation(generated):
+    """An independent simulation (solve_ivp of the symbolic plant) sampled at 1 kHz."""
+    from bgc.bondgraph.model import TIME
+
+    from .simulation import simulate
+
+    compiled, module = generated["single_link_manipulator"]
+    inputs = {"u": sympy.sin(3 * TIME)}
+    run = simulate(compiled.plant, inputs, t_end=2.0, samples=2001)
+    y = np.column_stack([
+        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
+            run.times, run.states), dtype=float) * np.ones_like(run.times)
+        for name in compiled.plant.outputs])
+    u = np.sin(3 * run.times)[:, None]
+    r = module.arrs(run.times, y, u)
+    scale = np.abs(module.arrs(run.times, y, 2 * u)[10:]).max()  # a 100 % actuator fault
+    assert np.nanmax(np.abs(r[10:])) < 1e-4 * scale
+
+
+def test_parameters_are_overridable_and_checked(generated):
+    module = generated["single_link_manipulator"][1]
+    x = np.array([[0.1, 0.2, 0.3, 0.4]])
+    base = module.state_derivative(x, [[1.0]])
+    with pytest.warns(UserWarning, match="observer gain"):
+        stiffer = module.state_derivative(x, [[1.0]], params={"K": 0.36})
+    assert stiffer[0, 0] - base[0, 0] == pytest.approx(-0.18 * 0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        module.state_derivative(x, [[1.0]], params={"m": 0.3})  # L does not depend on m
+    with pytest.raises(ValueError, match="unknown parameter 'KK'"):
+        module.state_derivative(x, [[1.0]], params={"KK": 1})
+
+
+@pytest.mark.parametrize("bad", [np.zeros((3, 3)), np.zeros((0, 4)),
+                                 np.array([[0.0, np.nan, 0, 0]])])
+def test_bad_arguments_raise_clear_errors(generated, bad):
+    module = generated["single_link_manipulator"][1]
+    with pytest.raises(ValueError):
+        module.state_derivative(bad, np.zeros((len(bad), 1)))
+
+
+def test_module_stands_alone(tmp_path: Path):
+    assert main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o",
+                 str(tmp_path), "-q"]) == 0
+    script = f"""
+import importlib.abc, sys
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("sympy", "bgc"):
+            raise ImportError(f"{{name}} is blocked")
+sys.meta_path.insert(0, Block())
+import importlib.util
+spec = importlib.util.spec_from_file_location(
+    "m", {str(tmp_path / "single_link_manipulator_residuals.py")!r})
+m = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(m)
+import numpy as np
+t = np.arange(0, 0.1, 1e-3)
+r = m.arrs(t, np.column_stack([t, t**2]), np.ones((len(t), 1)))
+assert "sympy" not in sys.modules and "bgc" not in sys.modules
+print(r.shape)
+"""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            cwd=tmp_path, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "(100, 2)"
+
+
+def test_generated_module_is_byte_identical(tmp_path: Path):
+    for out in ("a", "b"):
+        assert main(["compile", str(MODELS / "dc_motor_gearbox.yaml"), "-o",
+                     str(tmp_path / out), "-q"]) == 0
+    first = (tmp_path / "a" / "dc_motor_gearbox_residuals.py").read_bytes()
+    assert first == (tmp_path / "b" / "dc_motor_gearbox_residuals.py").read_bytes()
+    assert main(["compile", str(MODELS / "dc_motor_gearbox.yaml"), "-o",
+                 str(tmp_path / "c"), "-q", "--target", "none"]) == 0
+    assert not (tmp_path / "c" / "dc_motor_gearbox_residuals.py").exists()
