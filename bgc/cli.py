@@ -73,9 +73,10 @@ def _parser() -> argparse.ArgumentParser:
                                "(64))")
     compile_.add_argument("--gamma", type=float,
                           help="the value for --upsilon gamma (e.g. the observer's gamma)")
-    compile_.add_argument("--target", choices=["python", "none"], default="python",
+    compile_.add_argument("--target", choices=["all", "python", "c", "none"], default="all",
                           help="generated residual code: python (<name>_residuals.py, numpy "
-                               "only; the default) or none")
+                               "only), c (<name>_residuals.h and .c, C99), all (the default) "
+                               "or none")
     observer = commands.add_parser(
         "observer", help="synthesise and check the observer gain alone (writes nothing)")
     observer.add_argument("model", type=Path)

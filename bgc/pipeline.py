@@ -23,6 +23,7 @@ from bgc.bondgraph.loader import load_model
 from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
 from bgc.codegen.json_report import compiled_json
+from bgc.codegen.c_module import c_files
 from bgc.codegen.markdown import compiled_markdown
 from bgc.codegen.python_module import python_module, residual_kernels
 from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage
@@ -130,14 +131,15 @@ def compile_model(path: str | Path, progress: Progress | None = None,
 
 
 #: The generated-code targets of ``bgc compile --target``.
-TARGETS = ("python", "none")
+TARGETS = ("all", "python", "c", "none")
 
 
-def render(compiled: Compiled, target: str = "python") -> dict[str, str]:
+def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     """The output files of a compiled model: file name -> text (deterministic).
 
     ``target`` selects the generated residual code: ``python`` adds
-    ``<name>_residuals.py`` (numpy only), ``none`` writes only the JSON and the report.
+    ``<name>_residuals.py`` (numpy only), ``c`` adds ``<name>_residuals.h`` and ``.c``
+    (C99), ``all`` both, ``none`` writes only the JSON and the report.
     """
     name = compiled.model.name
     files = {
@@ -146,8 +148,10 @@ def render(compiled: Compiled, target: str = "python") -> dict[str, str]:
         f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis,
                                         compiled.diagnosis_error, compiled.observer),
     }
-    if target == "python":
+    if target in ("python", "all"):
         files[f"{name}_residuals.py"] = generated_python(compiled)
+    if target in ("c", "all"):
+        files.update(c_files(residual_kernels(compiled.plant, compiled.diagnosis)))
     return files
 
 

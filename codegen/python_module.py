@@ -112,10 +112,11 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
     arrs = exact = linear = weights = boundary = None
     if diagnosis is not None and diagnosis.arrs.arrs:
         arrs = _table("arrs", [a.expression for a in diagnosis.arrs.arrs], parameters)
-    if diagnosis is not None and diagnosis.earr is not None:
+    has_rows = diagnosis is not None and bool(diagnosis.form.rows)
+    if diagnosis is not None and diagnosis.earr is not None and has_rows:
         exact = _table("earr_exact", diagnosis.earr.exact, parameters)
         linear = _table("earr_linear", diagnosis.earr.linear, parameters)
-    if diagnosis is not None and diagnosis.iearr is not None:
+    if diagnosis is not None and diagnosis.iearr is not None and has_rows:
         forms = diagnosis.iearr.window
         weights = kernel("window_weights", [w for f in forms for w in f.weights],
                          [SIGMA, WINDOW], parameters)

@@ -94,15 +94,21 @@ def evaluation_function(r: np.ndarray, dt: float, samples: int, t0: int = 0) -> 
     """J_L (52) per residual column: sqrt(sum over the last L_w samples of r² · dt).
 
     NaN before the settling sample ``t0`` and until a full window has been seen since t0;
-    NaN residual samples count as missing (the whole window is NaN).
+    NaN residual samples count as missing: every window that holds one is NaN (later windows
+    are not affected).
     """
     r = np.atleast_2d(np.asarray(r, dtype=float).T).T
     squared = r**2 * dt
     out = np.full_like(squared, np.nan)
     start = t0 + samples - 1
     if len(r) > start:
-        csum = np.cumsum(np.vstack([np.zeros((1, r.shape[1])), squared[t0:]]), axis=0)
-        out[start:] = np.sqrt(csum[samples:] - csum[:-samples])
+        missing = np.isnan(squared[t0:])
+        zero = np.zeros((1, r.shape[1]))
+        csum = np.cumsum(np.vstack([zero, np.where(missing, 0.0, squared[t0:])]), axis=0)
+        count = np.cumsum(np.vstack([zero, missing]), axis=0)
+        values = np.sqrt(csum[samples:] - csum[:-samples])
+        values[count[samples:] - count[:-samples] > 0] = np.nan
+        out[start:] = values
     return out
 
 

@@ -91,7 +91,7 @@ def test_arr_and_earr_kernels_match_evalf(generated, name):
                   compiled.model.parameter_values.items()}
     rng = np.random.default_rng(5)
     kernels = [("_arrs", [a.expression for a in diagnosis.arrs.arrs])]
-    if diagnosis.earr is not None:
+    if diagnosis.earr is not None and diagnosis.form.rows:
         kernels += [("_earr_exact", diagnosis.earr.exact), ("_earr_linear", diagnosis.earr.linear)]
     for kernel_name, expressions in kernels:
         slots = getattr(module, kernel_name.upper() + "_SLOTS")

@@ -1,0 +1,223 @@
+"""Compile and bind the generated C residuals: :func:`load_c`.
+
+``load_c(outdir)`` finds ``<name>_residuals.c`` in ``outdir``, compiles it with the system C
+compiler (``$CC``, else ``cc``) into a shared library cached under ``outdir/.bgc-cache/`` by
+the content digest of the source, rejects a cached library whose embedded digest differs, and
+binds the functions through ctypes, with numpy arrays in and out. It raises
+:class:`CompileError` with the compiler's message when the source does not compile.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+STATUS = {0: "ok", 1: "invalid argument", 2: "NaN or infinity in an input",
+          3: "the model has no such residual", 4: "work memory too small"}
+
+
+class CompileError(RuntimeError):
+    """The generated C did not compile (the message holds the compiler's output)."""
+
+
+class CResidualError(ValueError):
+    """A generated C function returned an error status."""
+
+
+def _compiler() -> str:
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not compiler:
+        raise CompileError("no C compiler found (set CC)")
+    return compiler
+
+
+def _library(source: Path, cache: Path) -> Path:
+    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    target = cache / f"{source.stem}_{digest}.so"
+    if target.exists():
+        return target
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache) as scratch:
+        built = Path(scratch) / target.name
+        result = subprocess.run([_compiler(), *CFLAGS, "-o", str(built), str(source), "-lm"],
+                                capture_output=True, text=True)
+        if result.returncode != 0:
+            raise CompileError(f"cannot compile {source}:\n{result.stderr}")
+        os.replace(built, target)
+    return target
+
+
+def _array(a, width: int, what: str, n: int | None = None) -> np.ndarray:
+    a = np.ascontiguousarray(np.asarray(a, dtype=float))
+    if a.ndim == 1 and width == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.shape[1] != width or (n is not None and a.shape[0] != n):
+        raise ValueError(f"{what} needs shape ({n if n is not None else 'n'}, {width}), "
+                         f"found {a.shape}")
+    return a
+
+
+class CResiduals:
+    """The generated C functions of one model, called with numpy arrays."""
+
+    def __init__(self, library: ctypes.CDLL, name: str, header: str):
+        self._lib = library
+        self.name = name
+        for function in ("digest", "param_names"):
+            getattr(library, f"{name}_{function}").restype = ctypes.c_char_p
+            getattr(library, f"{name}_{function}").argtypes = []
+        self.digest = getattr(library, f"{name}_digest")().decode()
+        names = getattr(library, f"{name}_param_names")().decode()
+        self.parameter_names = tuple(names.split(",")) if names else ()
+        fields = [(f"p_{p}", ctypes.c_double) for p in self.parameter_names] or \
+            [("unused", ctypes.c_double)]
+        self._params_type = type(f"{name}_params", (ctypes.Structure,), {"_fields_": fields})
+        macros = dict(re.findall(rf"#define {name.upper()}_(\w+) (\d+)", header))
+        self.n_states = int(macros["N_STATES"])
+        self.n_inputs = int(macros["N_INPUTS"])
+        self.n_outputs = int(macros["N_OUTPUTS"])
+        self.n_signal_inputs = int(macros["N_SIGNAL_INPUTS"])
+        self.n_arrs = int(macros["N_ARRS"])
+        self.n_rows = int(macros["N_ROWS"])
+        getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
+        getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
+        for function in ("state_derivative", "outputs", "arrs", "earrs", "iearrs_window",
+                         "evaluation_function"):
+            getattr(library, f"{name}_{function}").restype = ctypes.c_int
+
+    def params(self, overrides: Mapping[str, float] | None = None):
+        """The params struct: the model's values, with ``overrides``."""
+        params = self._params_type()
+        getattr(self._lib, f"{self.name}_params_default")(ctypes.byref(params))
+        for key, value in (overrides or {}).items():
+            if key not in self.parameter_names:
+                raise ValueError(f"unknown parameter {key!r}")
+            setattr(params, f"p_{key}", float(value))
+        return params
+
+    def _call(self, function: str, *args) -> None:
+        status = getattr(self._lib, f"{self.name}_{function}")(*args)
+        if status != 0:
+            raise CResidualError(f"{self.name}_{function}: {STATUS.get(status, status)}")
+
+    @staticmethod
+    def _p(a: np.ndarray):
+        return a.ctypes.data_as(_DOUBLE_P)
+
+    def _plant(self, function: str, width: int, x, u, params) -> np.ndarray:
+        x = _array(x, self.n_states, "x")
+        n = len(x)
+        u = _array(np.zeros((n, 0)) if u is None else u, self.n_inputs, "u", n)
+        out = np.empty((n, width))
+        self._call(function, ctypes.byref(self.params(params)), ctypes.c_size_t(n),
+                   self._p(x), ctypes.c_ssize_t(x.shape[1]), self._p(u) if u.size else None,
+                   ctypes.c_ssize_t(max(u.shape[1], 0)), self._p(out),
+                   ctypes.c_ssize_t(width))
+        return out
+
+    def state_derivative(self, x, u=None, params=None) -> np.ndarray:
+        return self._plant("state_derivative", self.n_states, x, u, params)
+
+    def outputs(self, x, u=None, params=None) -> np.ndarray:
+        return self._plant("outputs", self.n_outputs, x, u, params)
+
+    def _signals(self, t, y, u):
+        t = np.asarray(t, dtype=float)
+        if t.ndim != 1 or len(t) < 2:
+            raise ValueError("t must be a 1-D array of at least two samples")
+        y = _array(y, self.n_outputs, "y", len(t))
+        u = _array(np.zeros((len(t), 0)) if u is None else u, self.n_signal_inputs, "u",
+                   len(t))
+        return t, float(t[1] - t[0]), y, u
+
+    def arrs(self, t, y, u=None, params=None) -> np.ndarray:
+        t, dt, y, u = self._signals(t, y, u)
+        out = np.empty((len(t), self.n_arrs))
+        self._call("arrs", ctypes.byref(self.params(params)), ctypes.c_size_t(len(t)),
+                   ctypes.c_double(t[0]), ctypes.c_double(dt), self._p(y),
+                   ctypes.c_ssize_t(y.shape[1]), self._p(u) if u.size else None,
+                   ctypes.c_ssize_t(u.shape[1]), self._p(out), ctypes.c_ssize_t(self.n_arrs))
+        return out
+
+    def earrs(self, t, e, y, u=None, form="linear", params=None) -> np.ndarray:
+        t, dt, y, u = self._signals(t, y, u)
+        e = _array(e, self.n_outputs, "e", len(t))
+        if form not in ("linear", "exact"):
+            raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
+        out = np.empty((len(t), self.n_rows))
+        self._call("earrs", ctypes.byref(self.params(params)), ctypes.c_size_t(len(t)),
+                   ctypes.c_double(t[0]), ctypes.c_double(dt),
+                   ctypes.c_int(1 if form == "exact" else 0), self._p(e),
+                   ctypes.c_ssize_t(e.shape[1]), self._p(y), ctypes.c_ssize_t(y.shape[1]),
+                   self._p(u) if u.size else None, ctypes.c_ssize_t(u.shape[1]),
+                   self._p(out), ctypes.c_ssize_t(self.n_rows))
+        return out
+
+    def iearrs_window(self, t, e, window: int, params=None) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        e = _array(e, self.n_outputs, "e", len(t))
+        size = getattr(self._lib, f"{self.name}_iearrs_window_work_size")(
+            ctypes.c_size_t(window))
+        work = np.empty(max(size, 1))
+        out = np.empty((len(t), self.n_rows))
+        self._call("iearrs_window", ctypes.byref(self.params(params)),
+                   ctypes.c_size_t(len(t)), ctypes.c_double(float(t[1] - t[0])),
+                   ctypes.c_size_t(window), self._p(e), ctypes.c_ssize_t(e.shape[1]),
+                   self._p(out), ctypes.c_ssize_t(self.n_rows), self._p(work),
+                   ctypes.c_size_t(size))
+        return out
+
+    def evaluation_function(self, r, dt: float, samples: int, t0: int = 0) -> np.ndarray:
+        r = np.ascontiguousarray(np.atleast_2d(np.asarray(r, dtype=float).T).T)
+        out = np.empty_like(r)
+        self._call("evaluation_function", ctypes.c_size_t(r.shape[0]),
+                   ctypes.c_size_t(r.shape[1]), ctypes.c_double(dt), ctypes.c_size_t(samples),
+                   ctypes.c_size_t(t0), self._p(r), ctypes.c_ssize_t(r.shape[1]),
+                   self._p(out), ctypes.c_ssize_t(r.shape[1]))
+        return out
+
+
+def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
+    """Compile (when needed) and bind the generated C residuals in ``outdir``.
+
+    Parameters
+    ----------
+    outdir : str or Path
+        The folder ``bgc compile`` wrote.
+    name : str, optional
+        The model's name, when the folder holds more than one model.
+
+    Raises
+    ------
+    FileNotFoundError
+        No generated C in the folder.
+    CompileError
+        The compiler failed, or a cached library does not match the source's digest.
+    """
+    outdir = Path(outdir)
+    sources = sorted(outdir.glob("*_residuals.c")) if name is None else \
+        [outdir / f"{name}_residuals.c"]
+    if len(sources) != 1 or not sources[0].exists():
+        raise FileNotFoundError(f"expected one generated <name>_residuals.c in {outdir}, "
+                                f"found {[s.name for s in sources]}")
+    source = sources[0]
+    model = source.stem[: -len("_residuals")]
+    header = source.with_suffix(".h").read_text(encoding="utf-8")
+    library = ctypes.CDLL(str(_library(source, outdir / ".bgc-cache")))
+    bound = CResiduals(library, model, header)
+    expected = re.search(rf'#define {model.upper()}_DIGEST "(\w+)"', header)
+    if expected is None or bound.digest != expected.group(1):
+        raise CompileError(f"the cached library for {source} is stale (digest "
+                           f"{bound.digest} != the header's); delete {outdir / '.bgc-cache'}")
+    return bound
