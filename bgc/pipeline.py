@@ -22,8 +22,8 @@ from bgc.bondgraph.errors import NoSolutionError
 from bgc.bondgraph.loader import load_model
 from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
-from bgc.codegen.json_report import compiled_json
 from bgc.codegen.c_module import c_files
+from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
 from bgc.codegen.python_module import python_module, residual_kernels
 from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage

@@ -31,6 +31,7 @@ def test_compile_writes_json_report_and_timings(tmp_path: Path):
     assert "4 states (p_I_m, q_C_s, p_I_l, theta_l)" in result.stdout
     names = sorted(p.name for p in out.iterdir())
     assert names == ["single_link_manipulator.json", "single_link_manipulator.md",
+                     "single_link_manipulator_residuals.c", "single_link_manipulator_residuals.h",
                      "single_link_manipulator_residuals.py", "timings.json"]
     document = json.loads((out / "single_link_manipulator.json").read_text())
     assert document["format"] == "bgc-compiled/1"

@@ -1,0 +1,202 @@
+"""The generated C99 residuals: strict compilation, sanitizers, agreement with evalf(30) and with
+the generated Python, status codes, and the ctypes loader's cache."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy
+
+from bgc.cli import main
+from bgc.codegen.load_c import CompileError, CResidualError, load_c
+
+from .conftest import MODELS
+
+ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-pedantic"]
+CC = shutil.which("cc") or shutil.which("gcc")
+pytestmark = pytest.mark.skipif(CC is None, reason="no C compiler")
+
+
+@pytest.fixture(scope="module")
+def outdirs(tmp_path_factory) -> dict[str, Path]:
+    result = {}
+    for name in ZOO:
+        out = tmp_path_factory.mktemp(name)
+        assert main(["compile", str(MODELS / f"{name}.yaml"), "-o", str(out), "-q"]) == 0
+        result[name] = out
+    return result
+
+
+def _python(out: Path, name: str):
+    spec = importlib.util.spec_from_file_location(f"{name}_py", out / f"{name}_residuals.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("name", ZOO)
+def test_generated_c_compiles_strictly(outdirs, name, tmp_path):
+    out = outdirs[name]
+    result = subprocess.run([CC, *STRICT, "-c", str(out / f"{name}_residuals.c"), "-o",
+                             str(tmp_path / "x.o")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+@pytest.mark.parametrize("name", ZOO)
+def test_c_matches_evalf_and_the_generated_python(outdirs, name):
+    from bgc.pipeline import compile_model
+
+    out = outdirs[name]
+    c, py = load_c(out), _python(out, name)
+    compiled = compile_model(MODELS / f"{name}.yaml")
+    plant = compiled.plant
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-2, 2, size=(5, len(plant.states)))
+    u = rng.uniform(-2, 2, size=(5, len(plant.inputs)))
+    rates = c.state_derivative(x, u if plant.inputs else None)
+    parameters = {s: sympy.Float(v, 30) for s, v in compiled.model.parameter_values.items()}
+    for k in range(len(x)):
+        point = {**parameters,
+                 **{s: sympy.Float(v, 30) for s, v in zip(plant.states, x[k], strict=True)},
+                 **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)}}
+        for i, state in enumerate(plant.states):
+            expression = plant.equations.rates[state]
+            reference = float(expression.xreplace(point).evalf(30))
+            scale = float(sum(abs(t.xreplace(point).evalf(30))
+                              for t in sympy.Add.make_args(sympy.expand(expression))))
+            assert abs(rates[k, i] - reference) <= 1e-12 * max(scale, 1e-300)
+    np.testing.assert_allclose(c.outputs(x, u if plant.inputs else None),
+                               py.outputs(x, u if plant.inputs else None), rtol=1e-13,
+                               atol=1e-300)
+    if not py.ARR_ROWS:
+        return
+    t = np.arange(0, 0.5, 1e-3)
+    y = np.column_stack([np.sin((j + 2) * t) for j in range(len(py.OUTPUTS))])
+    us = np.column_stack([np.cos((j + 1) * t) for j in range(len(py.SIGNAL_INPUTS))]) \
+        if py.SIGNAL_INPUTS else None
+    np.testing.assert_allclose(c.arrs(t, y, us), py.arrs(t, y, us), rtol=1e-12, atol=1e-12)
+    if py.ROWS:
+        e = rng.normal(scale=1e-3, size=y.shape)
+        for form in ("linear", "exact"):
+            np.testing.assert_allclose(c.earrs(t, e, y, us, form), py.earrs(t, e, y, us, form),
+                                       rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(c.iearrs_window(t, e, 50), py.iearrs_window(t, e, 50),
+                                   rtol=1e-10, atol=1e-18)
+
+
+def test_bad_arguments_give_status_codes(outdirs):
+    c = load_c(outdirs["single_link_manipulator"])
+    t = np.arange(0, 0.1, 1e-3)
+    y = np.zeros((len(t), 2))
+    y[5, 1] = np.nan
+    with pytest.raises(CResidualError, match="NaN"):
+        c.arrs(t, y, np.zeros((len(t), 1)))
+    with pytest.raises(ValueError):
+        c.arrs(t, np.zeros((len(t), 3)), np.zeros((len(t), 1)))
+    with pytest.raises(CResidualError, match="invalid"):
+        c.arrs(t[::-1].copy(), np.zeros((len(t), 2)), np.zeros((len(t), 1)))  # dt < 0
+    with pytest.raises(ValueError, match="unknown parameter"):
+        c.state_derivative(np.zeros((1, 4)), np.zeros((1, 1)), params={"KK": 1.0})
+
+
+DRIVER = r"""
+#include <math.h>
+#include <stdio.h>
+#include "{name}_residuals.h"
+#define N 64
+#define CHECK(c) do {{ if (!(c)) {{ printf("FAILED %s\n", #c); return 1; }} }} while (0)
+int main(void)
+{{
+    {name}_params p;
+    static double x[N][{ns}], u[N][{nu}], dx[N][{ns}], y[N][{ny}], e[N][{ny}], us[N][{nsu}];
+    static double r[N][{nr}], a[N][{na}], J[N][{nr}], work[{nr} * {ny} * 9 + 1];
+    size_t k, j;
+    {name}_params_default(&p);
+    for (k = 0; k < N; ++k) {{
+        for (j = 0; j < {ns}; ++j) x[k][j] = sin(0.1 * (double)(k + j));
+        for (j = 0; j < {nu}; ++j) u[k][j] = cos(0.1 * (double)(k + j));
+        for (j = 0; j < {ny}; ++j) {{ y[k][j] = sin(0.01 * (double)k * (double)(j + 1));
+                                      e[k][j] = 1e-3 * cos((double)(k * (j + 1))); }}
+        for (j = 0; j < {nsu}; ++j) us[k][j] = cos(0.02 * (double)k);
+    }}
+    CHECK({name}_state_derivative(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu},
+                                  &dx[0][0], {ns}) == {M}OK);
+    CHECK({name}_outputs(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu}, &y[0][0],
+                         {ny}) == {M}OK);
+    CHECK({name}_state_derivative(NULL, N, &x[0][0], {ns}, &u[0][0], {nu}, &dx[0][0], {ns})
+          == {M}EINVAL);
+    CHECK({name}_state_derivative(&p, 0, &x[0][0], {ns}, &u[0][0], {nu}, &dx[0][0], {ns})
+          == {M}EINVAL);
+    x[3][0] = NAN;
+    CHECK({name}_state_derivative(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu},
+                                  &dx[0][0], {ns}) == {M}ENAN);
+    if ({na_real} > 0) {{
+        CHECK({name}_arrs(&p, N, 0.0, 1e-3, &y[0][0], {ny}, {nsu} ? &us[0][0] : NULL, {nsu},
+                          &a[0][0], {na}) == {M}OK);
+        CHECK({name}_arrs(&p, N, 0.0, -1.0, &y[0][0], {ny}, &us[0][0], {nsu}, &a[0][0], {na})
+              == {M}EINVAL);
+    }}
+    if ({nr_real} > 0) {{
+        CHECK({name}_earrs(&p, N, 0.0, 1e-3, 0, &e[0][0], {ny}, &y[0][0], {ny},
+                           {nsu} ? &us[0][0] : NULL, {nsu}, &r[0][0], {nr}) == {M}OK);
+        CHECK({name}_earrs(&p, N, 0.0, 1e-3, 1, &e[0][0], {ny}, &y[0][0], {ny},
+                           {nsu} ? &us[0][0] : NULL, {nsu}, &r[0][0], {nr}) == {M}OK);
+        CHECK({name}_earrs(&p, N, 0.0, 1e-3, 7, &e[0][0], {ny}, &y[0][0], {ny},
+                           &us[0][0], {nsu}, &r[0][0], {nr}) == {M}EINVAL);
+        CHECK({name}_iearrs_window_work_size(8) <= sizeof work / sizeof work[0]);
+        CHECK({name}_iearrs_window(&p, N, 1e-3, 8, &e[0][0], {ny}, &r[0][0], {nr}, work,
+                                   {name}_iearrs_window_work_size(8)) == {M}OK);
+        CHECK({name}_iearrs_window(&p, N, 1e-3, 8, &e[0][0], {ny}, &r[0][0], {nr}, work, 1)
+              == {M}EWORK);
+        CHECK({name}_evaluation_function(N, {nr}, 1e-3, 10, 8, &r[0][0], {nr}, &J[0][0],
+                                         {nr}) == {M}OK);
+    }}
+    printf("ok %s\n", {name}_digest());
+    return 0;
+}}
+"""
+
+
+@pytest.mark.parametrize("name", ["single_link_manipulator", "series_rlc", "resistive_ladder",
+                                  "chain_5"])
+def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
+    py = _python(outdirs[name], name)
+    dims = dict(ns=len(py.STATES), nu=max(len(py.INPUTS), 1), ny=len(py.OUTPUTS),
+                nsu=max(len(py.SIGNAL_INPUTS), 1), na=max(len(py.ARR_ROWS), 1),
+                nr=max(len(py.ROWS), 1), nr_real=len(py.ROWS), na_real=len(py.ARR_ROWS))
+    text = DRIVER.format(name=name, M=name.upper() + "_", **dims)
+    driver = tmp_path / "driver.c"
+    driver.write_text(text)
+    binary = tmp_path / "driver"
+    build = subprocess.run([CC, "-std=c99", "-g", "-fsanitize=address,undefined",
+                            "-fno-sanitize-recover=all", "-I", str(outdirs[name]), str(driver),
+                            str(outdirs[name] / f"{name}_residuals.c"), "-lm", "-o",
+                            str(binary)], capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(binary)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert run.stdout.startswith("ok ")
+
+
+def test_loader_caches_by_digest_and_rejects_stale_binaries(tmp_path):
+    assert main(["compile", str(MODELS / "series_rlc.yaml"), "-o", str(tmp_path), "-q"]) == 0
+    load_c(tmp_path)
+    cached = sorted((tmp_path / ".bgc-cache").glob("*.so"))
+    assert len(cached) == 1
+    load_c(tmp_path)  # reused
+    assert sorted((tmp_path / ".bgc-cache").glob("*.so")) == cached
+    header = tmp_path / "series_rlc_residuals.h"
+    header.write_text(header.read_text().replace('DIGEST "', 'DIGEST "0'))
+    with pytest.raises(CompileError, match="stale"):
+        load_c(tmp_path)
+    source = tmp_path / "series_rlc_residuals.c"
+    source.write_text(source.read_text() + "\nint broken(void) { return }\n")
+    with pytest.raises(CompileError, match="cannot compile"):
+        load_c(tmp_path)
