@@ -99,6 +99,11 @@ class ResidualKernels:
     earr_linear: SlotTable | None
     window_weights: Kernel | None  # rows x outputs weights in (sigma, T), flattened
     window_boundary: Kernel | None  # the boundary coefficients in T, flattened
+    linear_part: Kernel | None = None  # A (n x n), C (p x n), D (p x m), row-major, flattened
+    #: coefficients c[i, j, m] of the window weights as polynomials in sigma (slot T), and
+    #: their degree: weight_ij(sigma) = sum_m c[i, j, m] sigma^m
+    window_poly: Kernel | None = None
+    window_degree: int = 0
 
 
 def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKernels:
@@ -122,8 +127,17 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
                          [SIGMA, WINDOW], parameters)
         boundary = kernel("window_boundary", [b for f in forms for b in f.boundary],
                           [WINDOW], parameters)
+    dense = [m.to_sympy() for m in (plant.A, plant.C, plant.D)]
+    linear_part = kernel("linear_part", [e for m in dense for e in m], [], parameters)
+    poly = None
+    degree = 0
+    if weights is not None and diagnosis is not None and diagnosis.iearr is not None:
+        polys = [sympy.Poly(w, SIGMA) for f in diagnosis.iearr.window for w in f.weights]
+        degree = max((q.degree() for q in polys), default=0)
+        coefficients = [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)]
+        poly = kernel("window_poly", coefficients, [WINDOW], parameters)
     return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
-                           weights, boundary)
+                           weights, boundary, linear_part, poly, degree)
 
 
 class _Printer(NumPyPrinter):
@@ -221,6 +235,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"PARAMETERS = {parameters!r}",
         f"OBSERVER_GAIN = {tuple(tuple(float(v) for v in r) for r in gain) if gain else None!r}",
         f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
+        f"WINDOW_DEGREE = {ir.window_degree}",
         "",
         "# --- numeric helpers (bgc.codegen.runtime, verbatim) ---",
         "",
@@ -235,7 +250,8 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
     for table in (ir.arrs, ir.earr_exact, ir.earr_linear):
         if table is not None:
             lines += [*_table_source(table), "", ""]
-    for window_kernel in (ir.window_weights, ir.window_boundary):
+    for window_kernel in (ir.window_weights, ir.window_boundary, ir.linear_part,
+                          ir.window_poly):
         if window_kernel is not None:
             lines += [*_kernel_source(window_kernel), "", ""]
     lines.append(WRAPPERS)
@@ -397,6 +413,170 @@ def iearrs_window(t, e, window, params=None):
             out[:, i] += window_integral(e[:, j], weights[:, k], dt) + boundary[k] * e[:, j]
         out[:window, i] = numpy.nan
     return out
+
+
+def linear_part(params=None):
+    """A (n, n), C (p, n), D (p, m) of the plant at the parameters."""
+    values = _linear_part(numpy.zeros((1, 0)), _params(params))[0]
+    n, p, m = len(STATES), len(OUTPUTS), len(INPUTS)
+    return (values[:n * n].reshape(n, n), values[n * n:n * n + p * n].reshape(p, n),
+            values[n * n + p * n:].reshape(p, m))
+
+
+class Detector:
+    """A streaming fault detector: feed one sample (y, u) at a time with `step`.
+
+    The observer x_hat' = A x_hat + B u + phi(x_hat, u) + L (y - C x_hat - D u) advances over
+    each sample period by the exact discretisation of its linear part A - L C, with u, y and
+    phi held over the period (Phi = exp((A - L C) dt), Gamma = its integral): stable for any
+    dt when A - L C is (the constructor checks the spectral radius of Phi). Each step returns
+    the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
+    as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
+    the sliding-window IEARRs over `window` samples (constant work per sample: running
+    moments, re-synchronised from the stored window every `window` samples) and the alarms
+    J_L > thresholds.
+    """
+
+    def __init__(self, dt, gain=None, params=None, x_hat0=None, samples=1000, t0=0,
+                 window=None, thresholds=None, form="linear"):
+        if "_earr_linear" not in globals():
+            raise ValueError(f"model {MODEL!r} has no EARRs")
+        if form not in ("linear", "exact"):
+            raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
+        dt = float(dt)
+        if not (dt > 0 and numpy.isfinite(dt)):
+            raise ValueError(f"dt must be positive and finite, found {dt}")
+        self.params = _params(params)
+        n, p = len(STATES), len(OUTPUTS)
+        gain = OBSERVER_GAIN if gain is None else gain
+        if gain is None:
+            raise ValueError("no observer gain: give gain= or compile with an observer section")
+        self.L = numpy.asarray(gain, dtype=float).reshape(n, p)
+        self.A, self.C, self.D = linear_part(params)
+        self.Phi, self.Gamma = discretise(self.A - self.L @ self.C, dt)
+        radius = float(numpy.abs(numpy.linalg.eigvals(self.Phi)).max()) if n else 0.0
+        if radius >= 1:
+            raise ValueError(f"the observer is not stable at dt = {dt}: spectral radius of "
+                             f"exp((A - L C) dt) is {radius}")
+        self.dt, self.samples, self.t0, self.form = dt, int(samples), int(t0), form
+        self.x_hat = numpy.zeros(n) if x_hat0 is None else numpy.asarray(x_hat0, float).copy()
+        name = "_earr_" + form
+        self._kernel = globals()[name]
+        self._slots = globals()[name.upper() + "_SLOTS"]
+        self._depth = max([o for _, _, o in self._slots] + [0]) + 2
+        self._history = {}
+        self.k = 0
+        self._squares = numpy.zeros((max(self.samples, 1), len(ROWS)))
+        self._sum = numpy.zeros(len(ROWS))
+        self.thresholds = None if thresholds is None else numpy.asarray(thresholds, float)
+        self.window = None if window is None else int(window)
+        if self.window is not None:
+            if self.window < 1 or "_window_poly" not in globals():
+                raise ValueError("window needs at least 1 sample and a model with IEARRs")
+            T = numpy.array([[self.window * dt]])
+            degree = WINDOW_DEGREE
+            c = _window_poly(T, self.params)[0].reshape(len(ROWS), p, degree + 1)
+            self._c = c * (dt ** numpy.arange(degree + 1))  # in powers of q = sigma / dt
+            self._bound = _window_boundary(T, self.params)[0].reshape(len(ROWS), p)
+            self._ring = numpy.zeros((self.window + 1, p))
+            self._moments = numpy.zeros((degree + 1, p))
+            self._binomial = numpy.array([[_binomial(m, i) * (-1.0) ** (m - i)
+                                           for i in range(degree + 1)]
+                                          for m in range(degree + 1)])
+
+    def _push(self, name, value):
+        buffer = self._history.get(name)
+        if buffer is None:
+            buffer = self._history[name] = numpy.full(self._depth, numpy.nan)
+        buffer[1:] = buffer[:-1]
+        buffer[0] = value
+
+    def _slot(self, name, order):
+        buffer = self._history[name]
+        if order == 0:
+            return buffer[0]
+        weights = backward_weights(order)
+        if self.k + 1 < len(weights):
+            return numpy.nan
+        return float(weights @ buffer[:len(weights)]) / self.dt**order
+
+    def step(self, y, u=None):
+        """Take one sample: y (len(OUTPUTS),), u (len(INPUTS),) -> a dict with e, r, J,
+        alarm and (with a window) iearr."""
+        n, p = len(STATES), len(OUTPUTS)
+        y = numpy.asarray(y, dtype=float).reshape(p)
+        u = numpy.zeros(0) if u is None else numpy.asarray(u, dtype=float).reshape(-1)
+        if u.shape != (len(INPUTS),):
+            raise ValueError(f"u needs {len(INPUTS)} values ({', '.join(INPUTS)})")
+        if not (numpy.all(numpy.isfinite(y)) and numpy.all(numpy.isfinite(u))):
+            raise ValueError("y and u must be finite")
+        e = y - self.C @ self.x_hat - self.D @ u
+        for j, name in enumerate(OUTPUTS):
+            self._push(name, y[j])
+            self._push("e_" + name, e[j])
+        for j, name in enumerate(SIGNAL_INPUTS):
+            self._push(name, u[j])
+        S = numpy.array([[self._slot(name, order) for _, name, order in self._slots]])
+        r = self._kernel(S.reshape(1, -1), self.params)[0]
+        J = self._evaluation(r)
+        result = {"e": e, "r": r, "J": J}
+        if self.window is not None:
+            result["iearr"] = self._iearr(e)
+        if self.thresholds is not None:
+            result["alarm"] = numpy.nan_to_num(J, nan=-numpy.inf) > self.thresholds
+        rest = state_derivative(self.x_hat[None, :], u[None, :] if INPUTS else None,
+                                self.params)[0] - self.A @ self.x_hat
+        self.x_hat = self.Phi @ self.x_hat + self.Gamma @ (rest + self.L @ (y - self.D @ u))
+        self.k += 1
+        return result
+
+    def _evaluation(self, r):
+        k = self.k
+        if k < self.t0:
+            return numpy.full(len(ROWS), numpy.nan)
+        slot = (k - self.t0) % self.samples
+        square = r * r * self.dt
+        self._sum += numpy.where(numpy.isnan(square), 0.0, square) - numpy.where(
+            numpy.isnan(self._squares[slot]), 0.0, self._squares[slot])
+        self._squares[slot] = square
+        if slot == self.samples - 1:  # re-synchronise: no drift from round-off
+            self._sum = numpy.where(numpy.isnan(self._squares), 0.0, self._squares).sum(axis=0)
+        if k - self.t0 + 1 < self.samples:
+            return numpy.full(len(ROWS), numpy.nan)
+        J = numpy.sqrt(numpy.maximum(self._sum, 0.0))
+        J[numpy.isnan(self._squares).any(axis=0)] = numpy.nan
+        return J
+
+    def _iearr(self, e):
+        W, k = self.window, self.k
+        degree = self._moments.shape[0] - 1
+        oldest = self._ring[k % (W + 1)].copy()  # e[k - W - 1] once the ring is full
+        self._ring[k % (W + 1)] = e
+        if k < W:
+            return numpy.full(len(ROWS), numpy.nan)
+        powers = numpy.arange(W + 1)[:, None] ** numpy.arange(degree + 1)[None, :]
+        if k == W or (k - W) % W == 0:
+            ordered = numpy.roll(self._ring, -((k + 1) % (W + 1)), axis=0)  # q = 0 .. W
+            self._moments = powers.T @ ordered
+        else:
+            # S_m(k) from S_i(k - 1): shift q by one, drop e[k - W - 1], add e[k]
+            top = (W + 1.0) ** numpy.arange(degree + 1)
+            shifted = self._moments - numpy.outer(numpy.arange(degree + 1) == 0, oldest) \
+                + numpy.outer(top, e)
+            self._moments = self._binomial @ shifted
+        first = self._ring[(k + 1) % (W + 1)]  # e[k - W]
+        ends = 0.5 * (numpy.outer(numpy.arange(degree + 1) == 0, first)
+                      + numpy.outer(float(W) ** numpy.arange(degree + 1), e))
+        trapezoid = self._moments - ends  # sum_q tau_q q^m e[k - W + q]
+        out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt
+        return out + self._bound @ e
+
+
+def _binomial(m, i):
+    result = 1
+    for j in range(i):
+        result = result * (m - j) // (j + 1)
+    return result
 
 
 def alarms(J, thresholds):

@@ -103,13 +103,33 @@ def evaluation_function(r: np.ndarray, dt: float, samples: int, t0: int = 0) -> 
     start = t0 + samples - 1
     if len(r) > start:
         missing = np.isnan(squared[t0:])
-        zero = np.zeros((1, r.shape[1]))
-        csum = np.cumsum(np.vstack([zero, np.where(missing, 0.0, squared[t0:])]), axis=0)
-        count = np.cumsum(np.vstack([zero, missing]), axis=0)
-        values = np.sqrt(csum[samples:] - csum[:-samples])
-        values[count[samples:] - count[:-samples] > 0] = np.nan
+        values = np.sqrt(_window_sums(np.where(missing, 0.0, squared[t0:]), samples))
+        values[_window_sums(missing.astype(float), samples) > 0] = np.nan
         out[start:] = values
     return out
+
+
+def _window_sums(x: np.ndarray, width: int) -> np.ndarray:
+    """Sums of ``width`` consecutive rows of nonnegative ``x`` (one per window end).
+
+    Each window is a suffix of one block of ``width`` rows plus a prefix of the next, both
+    summed within their block, so the error stays that of a sum of ``width`` terms however
+    long the run (a running total minus a lagged one would lose digits after a large
+    transient).
+    """
+    n, k = x.shape
+    blocks = -(-n // width)
+    padded = np.zeros((blocks * width, k))
+    padded[:n] = x
+    shaped = padded.reshape(blocks, width, k)
+    prefix = np.cumsum(shaped, axis=1).reshape(-1, k)
+    suffix = np.cumsum(shaped[:, ::-1], axis=1)[:, ::-1].reshape(-1, k)
+    ends = np.arange(width - 1, n)
+    sums = prefix[ends].copy()
+    inner = ends % width != width - 1
+    starts = ends[inner] - width + 1
+    sums[inner] += suffix[starts]
+    return sums
 
 
 def threshold(fault_free: Sequence[np.ndarray], margin: float = 1.0) -> np.ndarray:
@@ -130,3 +150,47 @@ def sample_step(t: np.ndarray) -> float:
     if not np.allclose(steps, dt, rtol=1e-6, atol=0):
         raise ValueError("samples must be equally spaced in t")
     return dt
+
+
+def expm(a: np.ndarray) -> np.ndarray:
+    """The matrix exponential by scaling and squaring with a degree-13 Pade approximant.
+
+    Higham's 2005 algorithm with its fixed choice for the largest scaling (numpy only; the
+    tests compare it with scipy.linalg.expm).
+    """
+    a = np.asarray(a, dtype=float)
+    n = a.shape[0]
+    if n == 0:
+        return np.zeros((0, 0))
+    b = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+         129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+         40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+    norm = float(np.abs(a).sum(axis=0).max())
+    squarings = max(0, int(np.ceil(np.log2(norm / 5.371920351148152)))) if norm > 0 else 0
+    a = a / 2.0**squarings
+    eye = np.eye(n)
+    a2 = a @ a
+    a4 = a2 @ a2
+    a6 = a4 @ a2
+    u = a @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2)
+             + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye)
+    v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 \
+        + b[0] * eye
+    result = np.linalg.solve(v - u, v + u)
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``Phi = exp(M dt)`` and ``Gamma = integral_0^dt exp(M s) ds`` (zero-order hold).
+
+    Exact for x' = M x + w with w constant over the step: x(t + dt) = Phi x(t) + Gamma w.
+    Computed from the exponential of the block matrix [[M, I], [0, 0]] dt.
+    """
+    n = m.shape[0]
+    block = np.zeros((2 * n, 2 * n))
+    block[:n, :n] = m * dt
+    block[:n, n:] = np.eye(n) * dt
+    e = expm(block)
+    return e[:n, :n], e[:n, n:]

@@ -203,3 +203,92 @@ def test_generated_module_is_byte_identical(tmp_path: Path):
     assert main(["compile", str(MODELS / "dc_motor_gearbox.yaml"), "-o",
                  str(tmp_path / "c"), "-q", "--target", "none"]) == 0
     assert not (tmp_path / "c" / "dc_motor_gearbox_residuals.py").exists()
+
+
+def _healthy_run(compiled, t_end=3.0, dt=1e-3, fault=0.0):
+    """An independent simulation (solve_ivp of the symbolic plant) sampled at 1/dt, with an
+    optional additive actuator fault on u from t_end/2."""
+    from bgc.bondgraph.model import TIME
+
+    from .simulation import simulate
+
+    command = sympy.sin(2 * TIME) + fault * sympy.Heaviside(TIME - t_end / 2, 1)
+    run = simulate(compiled.plant, {"u": command}, t_end=t_end,
+                   samples=int(round(t_end / dt)) + 1)
+    y = np.column_stack([
+        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
+            run.times, run.states), dtype=float) * np.ones_like(run.times)
+        for name in compiled.plant.outputs])
+    return run.times, y, np.sin(2 * run.times)[:, None]  # the detector sees the command
+
+
+def test_streaming_detector_matches_the_batch_functions(generated):
+    compiled, module = generated["single_link_manipulator"]
+    t, y, u = _healthy_run(compiled)
+    dt = t[1] - t[0]
+    detector = module.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=200, t0=10, window=100)
+    steps = [detector.step(y[k], u[k]) for k in range(len(t))]
+    e = np.array([s["e"] for s in steps])
+    assert np.abs(e[-200:]).max() < 1e-2 * np.abs(e[0]).max()  # the observer converges
+    for form in ("linear", "exact"):
+        stream = module.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=200, t0=10,
+                                 window=100, form=form)
+        steps = [stream.step(y[k], u[k]) for k in range(len(t))]
+        r = np.array([s["r"] for s in steps])
+        batch = module.earrs(t, e, y, u, form=form)
+        np.testing.assert_allclose(r, batch, rtol=1e-9, atol=1e-12)
+        J = np.array([s["J"] for s in steps])
+        np.testing.assert_allclose(J, module.evaluation_function(batch, dt, 200, 10),
+                                   rtol=1e-9, atol=1e-15)
+        iearr = np.array([s["iearr"] for s in steps])
+        np.testing.assert_allclose(iearr, module.iearrs_window(t, e, 100), rtol=1e-9,
+                                   atol=1e-15)
+
+
+def test_streaming_alarms_on_an_actuator_fault(generated):
+    compiled, module = generated["single_link_manipulator"]
+    t, y, u = _healthy_run(compiled)
+    dt = t[1] - t[0]
+    healthy = module.Detector(dt, samples=200, t0=300)
+    J = np.array([healthy.step(y[k], u[k])["J"] for k in range(len(t))])
+    thresholds = module.threshold([J], margin=1.5)
+    _, y_fault, _ = _healthy_run(compiled, fault=0.5)
+    faulty = module.Detector(dt, samples=200, t0=300, thresholds=thresholds)
+    flags = np.array([faulty.step(y_fault[k], u[k])["alarm"] for k in range(len(t))])
+    half = len(t) // 2
+    assert not flags[:half].any() and flags[half:].any()
+
+
+def test_streaming_observer_is_stable_where_rk4_is_not(generated):
+    compiled, module = generated["single_link_manipulator"]
+    A, C, _ = module.linear_part()
+    gain = np.zeros((4, 2))
+    gain[3, 1] = 1e4  # A - L C gets an eigenvalue near -1e4 (like the paper's printed L)
+    M = A - gain @ C
+    dt = 1e-3
+    rk4 = np.eye(4)
+    for power, factorial in ((1, 1), (2, 2), (3, 6), (4, 24)):
+        rk4 = rk4 + np.linalg.matrix_power(M * dt, power) / factorial
+    assert np.abs(np.linalg.eigvals(rk4)).max() > 1  # explicit RK4 diverges at this dt
+    detector = module.Detector(dt, gain=gain, x_hat0=[0, 0, 0, 1.0])
+    t, y, u = _healthy_run(compiled, t_end=1.0)
+    e = np.array([detector.step(y[k], u[k])["e"] for k in range(len(t))])
+    assert np.all(np.isfinite(e)) and np.abs(e[-1]).max() < 1.0
+    unstable = np.zeros((4, 2))
+    unstable[0, 0] = -1e3
+    with pytest.raises(ValueError, match="not stable"):
+        module.Detector(dt, gain=unstable)
+
+
+def test_runtime_expm_matches_scipy():
+    import scipy.linalg
+
+    from bgc.codegen.runtime import discretise, expm
+
+    rng = np.random.default_rng(4)
+    for scale in (1e-3, 1.0, 20.0):
+        a = rng.normal(size=(5, 5)) * scale
+        np.testing.assert_allclose(expm(a), scipy.linalg.expm(a), rtol=1e-12, atol=1e-14)
+    m = rng.normal(size=(3, 3))
+    phi, gamma = discretise(m, 0.1)
+    np.testing.assert_allclose(gamma, np.linalg.solve(m, phi - np.eye(3)), rtol=1e-10)
