@@ -214,7 +214,7 @@ def _healthy_run(compiled, t_end=3.0, dt=1e-3, fault=0.0):
 
     command = sympy.sin(2 * TIME) + fault * sympy.Heaviside(TIME - t_end / 2, 1)
     run = simulate(compiled.plant, {"u": command}, t_end=t_end,
-                   samples=int(round(t_end / dt)) + 1)
+                   samples=round(t_end / dt) + 1)
     y = np.column_stack([
         np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
             run.times, run.states), dtype=float) * np.ones_like(run.times)
