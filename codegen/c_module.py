@@ -132,6 +132,7 @@ class CModule:
         lines += [f"}} {m}params;", ""]
         for prototype, doc in self._prototypes():
             lines += [f"/* {doc} */", f"{prototype};", ""]
+        lines += self._detector_header()
         lines += [f"#endif /* {guard} */", ""]
         return "\n".join(lines)
 
@@ -216,6 +217,7 @@ class CModule:
                                          len(self.rows))
         lines += self._window_function()
         lines += self._evaluation_function()
+        lines += self._detector_source()
         return "\n".join(lines).rstrip() + "\n"
 
     def _checks(self, arrays: Sequence[tuple[str, int]], outputs: Sequence[tuple[str, int]]
@@ -451,6 +453,333 @@ class CModule:
             "}",
             "",
         ]
+
+    # --- streaming detector ---------------------------------------------------------------
+
+    def _depth(self) -> int:
+        table = self.ir.earr_linear
+        orders = [o for t in (self.ir.earr_linear, self.ir.earr_exact) if t is not None
+                  for _, _, o in t.sources]
+        return (max(orders) if orders else 0) + 2 if table is not None else 1
+
+    def _detector_header(self) -> list[str]:
+        m, M = self.prefix, self.macro
+        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
+        ms, nr = len(self.signal_inputs), len(self.rows)
+        one = lambda k: max(k, 1)  # noqa: E731 - C arrays may not have size 0
+        return [
+            f"/* Streaming detector: depth of the derivative estimator ({M}DEPTH samples). */",
+            f"#define {M}DEPTH {self._depth()}",
+            "",
+            f"typedef struct {m}detector {{",
+            f"    {m}params params;",
+            "    double dt;",
+            f"    double Phi[{one(n * n)}], Gamma[{one(n * n)}], L[{one(n * p)}];",
+            f"    double A[{one(n * n)}], C[{one(p * n)}], D[{one(p * mi)}];",
+            f"    double x_hat[{one(n)}];",
+            f"    double e[{M}DEPTH][{one(p)}], y[{M}DEPTH][{one(p)}], u[{M}DEPTH][{one(ms)}];",
+            f"    double sum[{one(nr)}];",
+            "    double *squares; /* caller-owned: samples x N_ROWS doubles */",
+            "    size_t k, samples, t0;",
+            "    int exact;",
+            f"}} {m}detector;",
+            "",
+            f"/* Doubles of work memory for {m}detector_init (the matrix exponential); it can be "
+            "reused after init. */",
+            f"size_t {m}detector_init_work_size(void);",
+            "",
+            f"/* sizeof({m}detector), for callers that allocate it opaquely. */",
+            f"size_t {m}detector_size(void);",
+            "",
+            "/* Doubles the detector keeps (J_L window of `samples` rows), for det->squares. */",
+            f"size_t {m}detector_work_size(size_t samples);",
+            "",
+            "/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL "
+            "for zeros), J_L over `samples` samples from sample t0, exact = 0/1 for the linear/"
+            "exact EARR. Phi = exp((A - L C) dt) and Gamma = its integral are computed here "
+            "(Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) "
+            "has spectral radius >= 1 (estimated by powers), ENOTAVAIL without EARRs. */",
+            f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
+            "const double *L, const double *x_hat0, size_t samples, size_t t0, int exact, "
+            "double *keep, size_t keep_size, double *init_work, size_t init_work_size);",
+            "",
+            "/* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are "
+            "the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS), J (N_ROWS, NaN until the "
+            "window is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold). "
+            "*/",
+            f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
+            "double *e, double *r, double *J, const double *thresholds, int *alarm);",
+            "",
+        ]
+
+    def _detector_source(self) -> list[str]:
+        m, M = self.prefix, self.macro
+        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
+        ms, nr = len(self.signal_inputs), len(self.rows)
+        dense = [mat.to_sympy() for mat in (self.ir.plant.A, self.ir.plant.C, self.ir.plant.D)]
+        rename = {sym: sympy.Symbol(f"params->p_{sym.name}") for sym in
+                  self.ir.plant.equations.model.symbols.values()}
+        fills = []
+        for label, matrix in zip(("A", "C", "D"), dense, strict=True):
+            for (i, j), value in sorted(matrix.todok().items()):
+                fills.append(f"    det->{label}[{i * matrix.cols + j}] = "
+                             f"{_print(sympy.sympify(value).xreplace(rename))};")
+        w = 2 * n
+        lines = [
+            f"size_t {m}detector_init_work_size(void) {{ return (size_t){9 * w * w}; }}",
+            "",
+            f"size_t {m}detector_size(void) {{ return sizeof({m}detector); }}",
+            "",
+            f"size_t {m}detector_work_size(size_t samples) {{ return samples * {max(nr, 1)}; }}",
+            "",
+            "/* C = A B for n x n row-major matrices. */",
+            f"static void {m}matmul(size_t n, const double *a, const double *b, double *c)",
+            "{",
+            "    size_t i, j, q;",
+            "    for (i = 0; i < n; ++i)",
+            "        for (j = 0; j < n; ++j) {",
+            "            double s = 0.0;",
+            "            for (q = 0; q < n; ++q) s += a[i * n + q] * b[q * n + j];",
+            "            c[i * n + j] = s;",
+            "        }",
+            "}",
+            "",
+            "/* Solve A X = B in place (A n x n destroyed, B n x n becomes X); 0 if singular. */",
+            f"static int {m}solve(size_t n, double *a, double *b, size_t *perm_unused)",
+            "{",
+            "    size_t i, j, q, best;",
+            "    (void)perm_unused;",
+            "    for (q = 0; q < n; ++q) {",
+            "        best = q;",
+            "        for (i = q + 1; i < n; ++i)",
+            "            if (fabs(a[i * n + q]) > fabs(a[best * n + q])) best = i;",
+            "        if (a[best * n + q] == 0.0) return 0;",
+            "        if (best != q)",
+            "            for (j = 0; j < n; ++j) {",
+            "                double t = a[q * n + j]; a[q * n + j] = a[best * n + j]; "
+            "a[best * n + j] = t;",
+            "                t = b[q * n + j]; b[q * n + j] = b[best * n + j]; "
+            "b[best * n + j] = t;",
+            "            }",
+            "        for (i = q + 1; i < n; ++i) {",
+            "            const double f = a[i * n + q] / a[q * n + q];",
+            "            for (j = q; j < n; ++j) a[i * n + j] -= f * a[q * n + j];",
+            "            for (j = 0; j < n; ++j) b[i * n + j] -= f * b[q * n + j];",
+            "        }",
+            "    }",
+            "    for (q = n; q-- > 0;) {",
+            "        for (j = 0; j < n; ++j) {",
+            "            double s = b[q * n + j];",
+            "            for (i = q + 1; i < n; ++i) s -= a[q * n + i] * b[i * n + j];",
+            "            b[q * n + j] = s / a[q * n + q];",
+            "        }",
+            "    }",
+            "    return 1;",
+            "}",
+            "",
+            "/* exp(a) for n x n row-major a (destroyed), by Pade 13 with scaling and squaring "
+            "(Higham 2005, as bgc.codegen.runtime.expm); work holds 7 n x n matrices. */",
+            f"static int {m}expm(size_t n, double *a, double *out, double *work)",
+            "{",
+            "    static const double b[14] = {64764752532480000.0, 32382376266240000.0, "
+            "7771770303897600.0, 1187353796428800.0, 129060195264000.0, 10559470521600.0, "
+            "670442572800.0, 33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, "
+            "182.0, 1.0};",
+            "    double *a2 = work, *a4 = work + n * n, *a6 = work + 2 * n * n, "
+            "*u = work + 3 * n * n;",
+            "    double *v = work + 4 * n * n, *t1 = work + 5 * n * n, *t2 = work + 6 * n * n;",
+            "    double norm = 0.0, scale;",
+            "    size_t i, j;",
+            "    int squarings = 0;",
+            "    for (j = 0; j < n; ++j) {",
+            "        double col = 0.0;",
+            "        for (i = 0; i < n; ++i) col += fabs(a[i * n + j]);",
+            "        if (col > norm) norm = col;",
+            "    }",
+            "    if (!isfinite(norm)) return 0;",
+            "    if (norm > 5.371920351148152) squarings = (int)ceil(log2(norm / "
+            "5.371920351148152));",
+            "    scale = ldexp(1.0, -squarings);",
+            "    for (i = 0; i < n * n; ++i) a[i] *= scale;",
+            f"    {m}matmul(n, a, a, a2);",
+            f"    {m}matmul(n, a2, a2, a4);",
+            f"    {m}matmul(n, a4, a2, a6);",
+            "    for (i = 0; i < n * n; ++i) t1[i] = b[13] * a6[i] + b[11] * a4[i] + b[9] * a2[i];",
+            f"    {m}matmul(n, a6, t1, t2);",
+            "    for (i = 0; i < n * n; ++i) t2[i] += b[7] * a6[i] + b[5] * a4[i] + b[3] * a2[i] "
+            "+ (i % (n + 1) == 0 ? b[1] : 0.0);",
+            f"    {m}matmul(n, a, t2, u);",
+            "    for (i = 0; i < n * n; ++i) t1[i] = b[12] * a6[i] + b[10] * a4[i] + b[8] * a2[i];",
+            f"    {m}matmul(n, a6, t1, v);",
+            "    for (i = 0; i < n * n; ++i) v[i] += b[6] * a6[i] + b[4] * a4[i] + b[2] * a2[i] + "
+            "(i % (n + 1) == 0 ? b[0] : 0.0);",
+            "    for (i = 0; i < n * n; ++i) { t1[i] = v[i] - u[i]; out[i] = v[i] + u[i]; }",
+            f"    if (!{m}solve(n, t1, out, NULL)) return 0;",
+            "    while (squarings-- > 0) {",
+            f"        {m}matmul(n, out, out, t1);",
+            "        for (i = 0; i < n * n; ++i) out[i] = t1[i];",
+            "    }",
+            "    return 1;",
+            "}",
+            "",
+            f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
+            "const double *L, const double *x_hat0, size_t samples, size_t t0, int exact, "
+            "double *keep, size_t keep_size, double *init_work, size_t init_work_size)",
+            "{",
+            f"    const size_t n = {n}, w = {w};",
+            "    size_t i, j, q;",
+            f"    if (det == NULL || params == NULL || L == NULL || !(dt > 0.0) || samples == 0)"
+            f" return {M}EINVAL;",
+            f"    if ({nr} == 0) return {M}ENOTAVAIL;",
+            f"    if (exact != 0 && exact != 1) return {M}EINVAL;",
+            f"    if (keep == NULL || keep_size < {m}detector_work_size(samples)) return {M}EWORK;",
+            f"    if (init_work == NULL || init_work_size < {m}detector_init_work_size()) "
+            f"return {M}EWORK;",
+            "    det->params = *params;",
+            "    det->dt = dt; det->samples = samples; det->t0 = t0; det->exact = exact;",
+            "    det->k = 0; det->squares = keep;",
+            "    for (i = 0; i < samples * " + str(max(nr, 1)) + "; ++i) keep[i] = 0.0;",
+            f"    for (i = 0; i < {max(nr, 1)}; ++i) det->sum[i] = 0.0;",
+            f"    for (i = 0; i < {max(n * n, 1)}; ++i) det->A[i] = 0.0;",
+            f"    for (i = 0; i < {max(p * n, 1)}; ++i) det->C[i] = 0.0;",
+            f"    for (i = 0; i < {max(p * mi, 1)}; ++i) det->D[i] = 0.0;",
+            *fills,
+            f"    for (i = 0; i < {n * p}; ++i) det->L[i] = L[i];",
+            "    for (i = 0; i < n; ++i) det->x_hat[i] = x_hat0 ? x_hat0[i] : 0.0;",
+            "    {",
+            "        double *scratch = init_work, *block = init_work + 7 * w * w;",
+            "        double *result = init_work + 8 * w * w;",
+            "        for (i = 0; i < w * w; ++i) block[i] = 0.0;",
+            "        for (i = 0; i < n; ++i) {",
+            "            for (j = 0; j < n; ++j) {",
+            "                double s = det->A[i * n + j];",
+            f"                for (q = 0; q < {p}; ++q) s -= det->L[i * {p} + q] * "
+            "det->C[q * n + j];",
+            "                block[i * w + j] = s * dt;",
+            "            }",
+            "            block[i * w + n + i] = dt;",
+            "        }",
+            f"        if (!{m}expm(w, block, result, scratch)) return {M}EINVAL;",
+            "        for (i = 0; i < n; ++i)",
+            "            for (j = 0; j < n; ++j) {",
+            "                det->Phi[i * n + j] = result[i * w + j];",
+            "                det->Gamma[i * n + j] = result[i * w + n + j];",
+            "            }",
+            "    }",
+            "    {   /* spectral radius < 1: ||Phi^(2^12)|| must shrink (power test) */",
+            "        double *pw = init_work, *tmp = init_work + n * n;",
+            "        double norm = 0.0;",
+            "        for (i = 0; i < n * n; ++i) pw[i] = det->Phi[i];",
+            "        for (q = 0; q < 12; ++q) {",
+            f"            {m}matmul(n, pw, pw, tmp);",
+            "            for (i = 0; i < n * n; ++i) pw[i] = tmp[i];",
+            "        }",
+            "        for (i = 0; i < n * n; ++i) norm = fmax(norm, fabs(pw[i]));",
+            f"        if (!(norm < 1.0)) return {M}EINVAL;",
+            "    }",
+            f"    return {M}OK;",
+            "}",
+            "",
+        ]
+        if nr == 0:
+            return [*lines,
+                    f"int {m}detector_step({m}detector *det, const double *y, const double *u,"
+                    " double *e, double *r, double *J, const double *thresholds, int *alarm)",
+                    "{",
+                    "    (void)det; (void)y; (void)u; (void)e; (void)r; (void)J; "
+                    "(void)thresholds; (void)alarm;",
+                    f"    return {M}ENOTAVAIL;", "}", ""]
+        lines += [
+            f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
+            "double *e, double *r, double *J, const double *thresholds, int *alarm)",
+            "{",
+            f"    const size_t n = {n}, depth = {M}DEPTH;",
+            "    size_t i, j, rows;",
+            f"    double f[{max(n, 1)}], rest[{max(n, 1)}], out[{M}DEPTH][{max(nr, 1)}];",
+            "    int status;",
+            f"    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
+            f"return {M}EINVAL;",
+            f"    if ({mi} > 0 && u == NULL) return {M}EINVAL;",
+            f"    for (j = 0; j < {p}; ++j) if (!isfinite(y[j])) return {M}ENAN;",
+            f"    for (j = 0; j < {mi}; ++j) if (!isfinite(u[j])) return {M}ENAN;",
+            f"    for (j = 0; j < {p}; ++j) {{",
+            "        double s = y[j];",
+            "        for (i = 0; i < n; ++i) s -= det->C[j * n + i] * det->x_hat[i];",
+            f"        for (i = 0; i < {mi}; ++i) s -= det->D[j * {max(mi, 1)} + i] * u[i];",
+            "        e[j] = s;",
+            "    }",
+            "    /* history, oldest first: shift by one row and append this sample */",
+            "    for (i = 0; i + 1 < depth; ++i) {",
+            f"        for (j = 0; j < {p}; ++j) {{ det->e[i][j] = det->e[i + 1][j]; "
+            "det->y[i][j] = det->y[i + 1][j]; }",
+            f"        for (j = 0; j < {ms}; ++j) det->u[i][j] = det->u[i + 1][j];",
+            "    }",
+            f"    for (j = 0; j < {p}; ++j) {{ det->e[depth - 1][j] = e[j]; "
+            "det->y[depth - 1][j] = y[j]; }",
+            f"    for (j = 0; j < {ms}; ++j) det->u[depth - 1][j] = u[j];",
+            "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
+            f"    status = {m}earrs(&det->params, rows, 0.0, det->dt, det->exact, "
+            f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
+            f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &out[0][0], "
+            f"{max(nr, 1)});",
+            f"    if (status != {M}OK) return status;",
+            f"    for (j = 0; j < {nr}; ++j) r[j] = out[rows - 1][j];",
+            "    /* J_L: running sum over the last `samples` squares, re-synchronised each "
+            "window */",
+            "    if (det->k >= det->t0) {",
+            "        const size_t slot = (det->k - det->t0) % det->samples;",
+            f"        double *sq = det->squares + slot * {max(nr, 1)};",
+            f"        for (j = 0; j < {nr}; ++j) {{",
+            "            const double v = r[j] * r[j] * det->dt;",
+            "            det->sum[j] += (isnan(v) ? 0.0 : v) - (isnan(sq[j]) ? 0.0 : sq[j]);",
+            "            sq[j] = v;",
+            "        }",
+            "        if (slot == det->samples - 1) {",
+            f"            for (j = 0; j < {nr}; ++j) {{",
+            "                double s = 0.0;",
+            f"                for (i = 0; i < det->samples; ++i) {{ const double v = "
+            f"det->squares[i * {max(nr, 1)} + j]; s += isnan(v) ? 0.0 : v; }}",
+            "                det->sum[j] = s;",
+            "            }",
+            "        }",
+            "    }",
+            f"    for (j = 0; j < {nr}; ++j) {{",
+            "        int full = det->k >= det->t0 && det->k - det->t0 + 1 >= det->samples;",
+            "        if (full)",
+            f"            for (i = 0; i < det->samples; ++i) if (isnan(det->squares[i * "
+            f"{max(nr, 1)} + j])) full = 0;",
+            "        J[j] = full ? sqrt(fmax(det->sum[j], 0.0)) : NAN;",
+            "        if (thresholds != NULL && alarm != NULL) alarm[j] = J[j] > thresholds[j];",
+            "    }",
+            "    /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */",
+            f"    status = {m}state_derivative(&det->params, 1, det->x_hat, {max(n, 1)}, u, "
+            f"{max(mi, 1)}, f, {max(n, 1)});",
+            f"    if (status != {M}OK) return status;",
+            "    for (i = 0; i < n; ++i) {",
+            "        double s = f[i];",
+            "        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * det->x_hat[j];",
+            f"        for (j = 0; j < {p}; ++j) {{",
+            "            double yd = y[j];",
+            "            size_t q;",
+            f"            for (q = 0; q < {mi}; ++q) yd -= det->D[j * {max(mi, 1)} + q] * u[q];",
+            f"            s += det->L[i * {max(p, 1)} + j] * yd;",
+            "        }",
+            "        rest[i] = s;",
+            "    }",
+            "    for (i = 0; i < n; ++i) {",
+            "        double s = 0.0;",
+            "        for (j = 0; j < n; ++j) s += det->Phi[i * n + j] * det->x_hat[j] + "
+            "det->Gamma[i * n + j] * rest[j];",
+            "        f[i] = s;",
+            "    }",
+            "    for (i = 0; i < n; ++i) det->x_hat[i] = f[i];",
+            "    det->k += 1;",
+            f"    return {M}OK;",
+            "}",
+            "",
+        ]
+        # loops over an empty dimension (no inputs) would be "always false" comparisons
+        return [line for line in lines if "< 0; ++" not in line]
 
 
 def c_files(ir: ResidualKernels) -> dict[str, str]:

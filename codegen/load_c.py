@@ -178,6 +178,10 @@ class CResiduals:
                    ctypes.c_size_t(size))
         return out
 
+    def detector(self, dt: float, gain, **options) -> CDetector:
+        """A streaming detector (the C struct, held by Python)."""
+        return CDetector(self, dt, gain, **options)
+
     def evaluation_function(self, r, dt: float, samples: int, t0: int = 0) -> np.ndarray:
         r = np.ascontiguousarray(np.atleast_2d(np.asarray(r, dtype=float).T).T)
         out = np.empty_like(r)
@@ -186,6 +190,52 @@ class CResiduals:
                    ctypes.c_size_t(t0), self._p(r), ctypes.c_ssize_t(r.shape[1]),
                    self._p(out), ctypes.c_ssize_t(r.shape[1]))
         return out
+
+
+class CDetector:
+    """The generated C streaming detector, one sample at a time (see ``docs/generated-code.md``)."""
+
+    def __init__(self, residuals: CResiduals, dt: float, gain, x_hat0=None, samples: int = 1000,
+                 t0: int = 0, form: str = "linear", params=None):
+        lib, name = residuals._lib, residuals.name
+        self._r = residuals
+        for function in ("detector_size", "detector_work_size", "detector_init_work_size"):
+            getattr(lib, f"{name}_{function}").restype = ctypes.c_size_t
+        getattr(lib, f"{name}_detector_work_size").argtypes = [ctypes.c_size_t]
+        for function in ("detector_init", "detector_step"):
+            getattr(lib, f"{name}_{function}").restype = ctypes.c_int
+        self._state = (ctypes.c_char * getattr(lib, f"{name}_detector_size")())()
+        self._keep = np.zeros(getattr(lib, f"{name}_detector_work_size")(samples))
+        work = np.zeros(getattr(lib, f"{name}_detector_init_work_size")())
+        gain = np.ascontiguousarray(np.asarray(gain, dtype=float).reshape(
+            residuals.n_states, residuals.n_outputs))
+        start = None if x_hat0 is None else np.ascontiguousarray(np.asarray(x_hat0, float))
+        residuals._call("detector_init", self._state, ctypes.byref(residuals.params(params)),
+                        ctypes.c_double(dt), residuals._p(gain),
+                        None if start is None else residuals._p(start),
+                        ctypes.c_size_t(samples), ctypes.c_size_t(t0),
+                        ctypes.c_int(1 if form == "exact" else 0), residuals._p(self._keep),
+                        ctypes.c_size_t(len(self._keep)), residuals._p(work),
+                        ctypes.c_size_t(len(work)))
+        rows = max(residuals.n_rows, 1)
+        self._e = np.zeros(max(residuals.n_outputs, 1))
+        self._rbuf, self._J = np.zeros(rows), np.zeros(rows)
+        self._alarm = (ctypes.c_int * rows)()
+
+    def step(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
+        r = self._r
+        y = np.ascontiguousarray(np.asarray(y, dtype=float).reshape(r.n_outputs))
+        u = np.ascontiguousarray(np.zeros(0) if u is None else np.asarray(u, dtype=float))
+        limits = None if thresholds is None else np.ascontiguousarray(
+            np.asarray(thresholds, dtype=float))
+        r._call("detector_step", self._state, r._p(y), r._p(u) if u.size else None,
+                r._p(self._e), r._p(self._rbuf), r._p(self._J),
+                None if limits is None else r._p(limits), self._alarm)
+        result = {"e": self._e[:r.n_outputs].copy(), "r": self._rbuf[:r.n_rows].copy(),
+                  "J": self._J[:r.n_rows].copy()}
+        if limits is not None:
+            result["alarm"] = np.array(self._alarm[:r.n_rows], dtype=bool)
+        return result
 
 
 def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:

@@ -158,6 +158,29 @@ int main(void)
         CHECK({name}_evaluation_function(N, {nr}, 1e-3, 10, 8, &r[0][0], {nr}, &J[0][0],
                                          {nr}) == {M}OK);
     }}
+    if ({nr_real} > 0) {{
+        static {name}_detector det;
+        static double keep[10 * {nr}], init_work[9 * 4 * {ns} * {ns}];
+        static const double gain[] = {{ {gain} }};
+        double ee[{ny}], rr[{nr}], JJ[{nr}], limits[{nr}];
+        int alarm[{nr}], status;
+        for (j = 0; j < {nr}; ++j) limits[j] = 1.0;
+        CHECK({name}_detector_init_work_size() <= sizeof init_work / sizeof init_work[0]);
+        CHECK({name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 0, keep, 1, init_work,
+                                   {name}_detector_init_work_size()) == {M}EWORK);
+        status = {name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 0, keep,
+                                      {name}_detector_work_size(10), init_work,
+                                      {name}_detector_init_work_size());
+        CHECK(status == {M}OK || status == {M}EINVAL);
+        if (status == {M}OK) {{
+            for (k = 0; k < N; ++k)
+                CHECK({name}_detector_step(&det, y[k], {nu_real} ? u[k] : NULL, ee, rr, JJ,
+                                           limits, alarm) == {M}OK);
+            y[0][0] = NAN;
+            CHECK({name}_detector_step(&det, y[0], {nu_real} ? u[0] : NULL, ee, rr, JJ, NULL,
+                                       NULL) == {M}ENAN);
+        }}
+    }}
     printf("ok %s\n", {name}_digest());
     return 0;
 }}
@@ -170,7 +193,10 @@ def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
     py = _python(outdirs[name], name)
     dims = dict(ns=len(py.STATES), nu=max(len(py.INPUTS), 1), ny=len(py.OUTPUTS),
                 nsu=max(len(py.SIGNAL_INPUTS), 1), na=max(len(py.ARR_ROWS), 1),
-                nr=max(len(py.ROWS), 1), nr_real=len(py.ROWS), na_real=len(py.ARR_ROWS))
+                nr=max(len(py.ROWS), 1), nr_real=len(py.ROWS), na_real=len(py.ARR_ROWS),
+                nu_real=len(py.INPUTS),
+                gain=", ".join(repr(float(v)) for row in (py.OBSERVER_GAIN or ()) for v in row)
+                or ", ".join(["0.0"] * (len(py.STATES) * len(py.OUTPUTS))))
     text = DRIVER.format(name=name, M=name.upper() + "_", **dims)
     driver = tmp_path / "driver.c"
     driver.write_text(text)
@@ -200,3 +226,31 @@ def test_loader_caches_by_digest_and_rejects_stale_binaries(tmp_path):
     source.write_text(source.read_text() + "\nint broken(void) { return }\n")
     with pytest.raises(CompileError, match="cannot compile"):
         load_c(tmp_path)
+
+
+def test_c_detector_matches_the_python_detector(outdirs):
+    out = outdirs["single_link_manipulator"]
+    c, py = load_c(out), _python(out, "single_link_manipulator")
+    dt = 1e-3
+    t = np.arange(0, 1, dt)
+    y = np.column_stack([np.sin(t), np.cos(t)])
+    u = np.sin(2 * t)[:, None]
+    for form in ("linear", "exact"):
+        ours = py.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form)
+        theirs = c.detector(dt, py.OBSERVER_GAIN, x_hat0=[0.01, 0, 0, 0.1], samples=100,
+                            t0=10, form=form)
+        a = [ours.step(y[k], u[k]) for k in range(len(t))]
+        b = [theirs.step(y[k], u[k], thresholds=[1e-3, 1e-3]) for k in range(len(t))]
+        for key in ("e", "r", "J"):
+            # e differs by round-off (C loops vs numpy products); the second-derivative
+            # estimate divides it by dt^2, so r and J are compared to their own scale
+            reference = np.array([s[key] for s in a])
+            np.testing.assert_allclose(np.array([s[key] for s in b]), reference, rtol=0,
+                                       atol=1e-9 * np.nanmax(np.abs(reference)))
+        alarms = np.array([s["alarm"] for s in b])
+        J = np.array([s["J"] for s in b])
+        assert np.array_equal(alarms, np.nan_to_num(J, nan=-np.inf) > 1e-3) and alarms.any()
+    unstable = np.zeros((4, 2))
+    unstable[0, 0] = -1e3
+    with pytest.raises(CResidualError, match="invalid"):
+        c.detector(dt, unstable)
