@@ -2,6 +2,7 @@
 
 ``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
 ``bgc observer MODEL [--form F] [--objective O] [--beta B] [--lambda LAM] [--json]``,
+``bgc calibrate MODEL DATA [-o FILE] [--margin M] [--samples L] [--t0 K]``,
 ``bgc generate chain N [--velocity-sensors]``. Exit status: 0 success,
 2 invalid input (nothing written), 3 a valid model whose problem has no solution.
 User errors are printed without a traceback; a bug in bgc keeps its traceback.
@@ -83,6 +84,18 @@ def _parser() -> argparse.ArgumentParser:
     _observer_options(observer)
     observer.add_argument("--json", action="store_true",
                           help="print the observer record of the JSON output")
+    calibrate = commands.add_parser(
+        "calibrate", help="thresholds from fault-free recorded data (CSV or .npz of t, u, y)")
+    calibrate.add_argument("model", type=Path)
+    calibrate.add_argument("data", type=Path, help="CSV with columns t, inputs, outputs, or "
+                                                   ".npz with arrays t, y, u")
+    calibrate.add_argument("-o", "--output", type=Path,
+                           help="calibration file (default build/<name>/<name>_calibration.json)")
+    calibrate.add_argument("--margin", type=float, help="threshold = margin x sup J_L "
+                                                        "(default detection.margin, else 1)")
+    calibrate.add_argument("--samples", type=int, help="J_L window L_w in samples "
+                                                       "(default detection.L_w, else 1000)")
+    calibrate.add_argument("--t0", type=int, help="settling sample (default detection.t0)")
     check = commands.add_parser("check", help="validate a model and report its problems")
     check.add_argument("model", type=Path)
     generate = commands.add_parser("generate", help="print a generated model (YAML)")
@@ -191,6 +204,32 @@ def _observer(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from bgc.calibrate import calibrate, calibration_text
+    from bgc.pipeline import compile_model, write_outputs
+
+    if args.margin is not None and not (math.isfinite(args.margin) and args.margin > 0):
+        raise BgcError(f"--margin must be a positive finite number, found {args.margin}")
+    if args.samples is not None and args.samples < 1:
+        raise BgcError(f"--samples must be at least 1, found {args.samples}")
+    if args.t0 is not None and args.t0 < 0:
+        raise BgcError(f"--t0 must be 0 or more, found {args.t0}")
+    compiled = compile_model(args.model)
+    record = calibrate(compiled, args.data, args.margin, args.samples, args.t0)
+    output = args.output or Path("build") / compiled.model.name / \
+        f"{compiled.model.name}_calibration.json"
+    try:
+        write_outputs({output.name: calibration_text(record)}, output.parent)
+    except OSError as exc:
+        raise BgcError(f"cannot write {output}: {exc.strerror or exc}") from None
+    for kind, rows in record["thresholds"].items():
+        print(f"{kind}: " + ", ".join(f"{row} {value:.6g}" for row, value in rows.items()))
+    for note in record["notes"]:
+        print(f"  note: {note}")
+    print(f"wrote {output}")
+    return EXIT_OK
+
+
 def _check(args: argparse.Namespace) -> int:
     from bgc.bondgraph.causality import assign_causality
     from bgc.bondgraph.equations import state_equations
@@ -221,6 +260,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _check(args)
         if args.command == "observer":
             return _observer(args)
+        if args.command == "calibrate":
+            return _calibrate(args)
         if args.command == "generate":
             if args.cells < 1:
                 print("bgc: error: the chain needs at least 1 cell", file=sys.stderr)

@@ -31,8 +31,8 @@ MAX_FILE_BYTES = 20_000_000
 TOP_LEVEL_KEYS = ("bgc", "name", "description", "parameters", "inputs", "elements", "bonds")
 #: Sections that later stages of bgc will read; accepted and kept, not yet used.
 #: The observer-design sections (read by :mod:`bgc.bondgraph.sections`).
-DESIGN_SECTIONS = ("faults", "disturbances", "initial", "observer")
-RESERVED_SECTIONS = ("detection", "scenarios")
+DESIGN_SECTIONS = ("faults", "disturbances", "initial", "observer", "detection")
+RESERVED_SECTIONS = ("scenarios",)
 PARAMETER_KEYS = ("value", "unit", "description", "uncertainty")
 
 

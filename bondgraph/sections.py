@@ -1,5 +1,5 @@
-"""The observer-design sections of a model: ``faults``, ``disturbances``, ``initial``,
-``observer``.
+"""The observer-design and detection sections of a model: ``faults``, ``disturbances``,
+``initial``, ``observer``, ``detection``.
 
 :func:`read_sections` checks their structure while the model loads (every problem with its
 line, reported with the rest of the model's problems) and returns frozen specs. What depends
@@ -98,12 +98,31 @@ class ObserverSpec:
     line: int | None
 
 
+#: Residual kinds of ``detection.thresholds``.
+THRESHOLD_KINDS = ("arrs", "earrs", "iearrs")
+DETECTION_KEYS = ("dt", "t0", "L_w", "T", "margin", "thresholds")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """The ``detection`` section: sampling, windows, margin and thresholds by kind and row."""
+
+    dt: float | None = None
+    t0: int = 0
+    L_w: int | None = None
+    T: float | None = None
+    margin: float = 1.0
+    thresholds: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    line: int | None = None
+
+
 @dataclass(frozen=True)
 class Sections:
     faults: Channels | None = None
     disturbances: Channels | None = None
     initial: Initial | None = None
     observer: ObserverSpec | None = None
+    detection: Detection | None = None
     #: Where each section starts.
     lines: Mapping[str, int | None] = field(default_factory=dict)
 
@@ -299,6 +318,71 @@ def _ranges(node: Any, line: int | None, add: Add) -> dict[str, tuple[float, flo
     return ranges
 
 
+def _detection(doc: LocatedMap, detectors: set[str], add: Add) -> Detection | None:
+    node, line = doc["detection"], _line(doc, "detection")
+    if not isinstance(node, LocatedMap):
+        add(line, "detection", f"expected a mapping ({', '.join(DETECTION_KEYS)}), found "
+                               f"{_describe(node)}")
+        return None
+    values: dict[str, Any] = {}
+    thresholds: dict[str, dict[str, float]] = {}
+    for key, value in node.items():
+        where, key_line = f"detection.{key}", _line(node, key)
+        if key not in DETECTION_KEYS:
+            add(key_line, where, f"unknown key{did_you_mean(str(key), DETECTION_KEYS)}; "
+                                 f"expected one of {', '.join(DETECTION_KEYS)}")
+        elif key in ("t0", "L_w"):
+            minimum = 0 if key == "t0" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                add(key_line, where, f"expected a whole number of samples >= {minimum}, found "
+                                     f"{_describe(value)}")
+            else:
+                values[key] = int(value)
+        elif key == "thresholds":
+            thresholds = _thresholds(value, key_line, detectors, add)
+        else:
+            number = _finite(value)
+            if number is None or number <= 0:
+                add(key_line, where, f"expected a positive finite number, found "
+                                     f"{_describe(value)}")
+            else:
+                values[key] = number
+    return Detection(thresholds=thresholds, line=line, **values)
+
+
+def _thresholds(node: Any, line: int | None, detectors: set[str], add: Add
+                ) -> dict[str, dict[str, float]]:
+    if not isinstance(node, LocatedMap):
+        add(line, "detection.thresholds", f"expected a mapping kind: {{detector: threshold}} "
+                                          f"with kinds {', '.join(THRESHOLD_KINDS)}, found "
+                                          f"{_describe(node)}")
+        return {}
+    result: dict[str, dict[str, float]] = {}
+    for kind, rows in node.items():
+        where = f"detection.thresholds.{kind}"
+        if kind not in THRESHOLD_KINDS:
+            add(_line(node, kind), where, f"unknown residual kind"
+                f"{did_you_mean(str(kind), THRESHOLD_KINDS)}; expected "
+                f"{', '.join(THRESHOLD_KINDS)}")
+            continue
+        if not isinstance(rows, LocatedMap):
+            add(_line(node, kind), where, f"expected detector: threshold, found "
+                                          f"{_describe(rows)}")
+            continue
+        result[str(kind)] = {}
+        for row, value in rows.items():
+            number = _finite(value)
+            if row not in detectors:
+                add(_line(rows, row), f"{where}.{row}", f"no detector named {row!r}"
+                    f"{did_you_mean(str(row), detectors)}")
+            elif number is None or number <= 0:
+                add(_line(rows, row), f"{where}.{row}", f"expected a positive finite number, "
+                                                        f"found {_describe(value)}")
+            else:
+                result[str(kind)][str(row)] = number
+    return result
+
+
 def read_sections(doc: LocatedMap, elements: Mapping[str, Element], parameters: set[str],
                   taken: set[str], add: Add) -> Sections:
     """Check and read the observer-design sections of a model document.
@@ -330,6 +414,10 @@ def read_sections(doc: LocatedMap, elements: Mapping[str, Element], parameters: 
         initial = _initial(doc, add)
     if "observer" in doc:
         observer = _observer(doc, add)
-    return Sections(faults, disturbances, initial, observer,
+    detection = None
+    if "detection" in doc:
+        detectors = {k for k, e in elements.items() if e.family is Family.DETECTOR}
+        detection = _detection(doc, detectors, add)
+    return Sections(faults, disturbances, initial, observer, detection,
                     {k: _line(doc, k) for k in ("faults", "disturbances", "initial",
-                                                "observer")})
+                                                "observer", "detection")})

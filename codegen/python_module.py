@@ -195,6 +195,20 @@ def model_digest(plant: Plant) -> str:
     return hashlib.sha256(content.encode("utf-8")).hexdigest()
 
 
+def _detection_defaults(plant: Plant) -> dict[str, object]:
+    sections = plant.equations.model.sections
+    detection = sections.detection
+    initial = sections.initial
+    values: dict[str, object] = {"dt": None, "t0": 0, "L_w": None, "T": None, "margin": 1.0,
+                                 "thresholds": {}}
+    if detection is not None:
+        values.update(dt=detection.dt, t0=detection.t0, L_w=detection.L_w, T=detection.T,
+                      margin=detection.margin,
+                      thresholds={k: dict(v) for k, v in sorted(detection.thresholds.items())})
+    values["x_hat0"] = list(initial.x_hat) if initial is not None and initial.x_hat else None
+    return values
+
+
 def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = None,
                   gain_parameters: Mapping[str, float] | None = None) -> str:
     """The text of ``<name>_residuals.py``."""
@@ -236,6 +250,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"OBSERVER_GAIN = {tuple(tuple(float(v) for v in r) for r in gain) if gain else None!r}",
         f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
         f"WINDOW_DEGREE = {ir.window_degree}",
+        f"DETECTION = {_detection_defaults(plant)!r}",
         "",
         "# --- numeric helpers (bgc.codegen.runtime, verbatim) ---",
         "",
@@ -437,12 +452,30 @@ class Detector:
     J_L > thresholds.
     """
 
-    def __init__(self, dt, gain=None, params=None, x_hat0=None, samples=1000, t0=0,
-                 window=None, thresholds=None, form="linear"):
+    def __init__(self, dt=None, gain=None, params=None, x_hat0=None, samples=None, t0=None,
+                 window=None, thresholds=None, form="linear", calibration=None):
         if "_earr_linear" not in globals():
             raise ValueError(f"model {MODEL!r} has no EARRs")
         if form not in ("linear", "exact"):
             raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
+        # defaults: the arguments, then a calibration file, then the model's detection section
+        settings = dict(DETECTION)
+        if calibration is not None:
+            settings.update({k: v for k, v in load_calibration(calibration).items()
+                             if k in ("dt", "t0", "L_w", "T", "thresholds")})
+        dt = settings["dt"] if dt is None else dt
+        if dt is None:
+            raise ValueError("dt is needed (argument, calibration or detection.dt)")
+        samples = settings["L_w"] or 1000 if samples is None else samples
+        t0 = settings["t0"] if t0 is None else t0
+        if window is None and settings["T"]:
+            window = int(round(settings["T"] / float(dt)))
+        if x_hat0 is None:
+            x_hat0 = settings.get("x_hat0")
+        if thresholds is None:
+            by_row = settings["thresholds"].get("earrs", {})
+            if by_row:
+                thresholds = [by_row.get(row, numpy.inf) for row in ROWS]
         dt = float(dt)
         if not (dt > 0 and numpy.isfinite(dt)):
             raise ValueError(f"dt must be positive and finite, found {dt}")
@@ -570,6 +603,20 @@ class Detector:
         trapezoid = self._moments - ends  # sum_q tau_q q^m e[k - W + q]
         out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt
         return out + self._bound @ e
+
+
+def load_calibration(path):
+    """Read a calibration file written by `bgc calibrate` for this model (same DIGEST)."""
+    import json
+
+    with open(path, encoding="utf-8") as handle:
+        calibration = json.load(handle)
+    if calibration.get("format") != "bgc-calibration/1":
+        raise ValueError(f"{path}: not a bgc calibration file")
+    if calibration.get("digest") != DIGEST:
+        raise ValueError(f"{path}: calibrated for another model or version (digest "
+                         f"{calibration.get('digest')}, this module {DIGEST})")
+    return calibration
 
 
 def _binomial(m, i):

@@ -292,3 +292,51 @@ def test_runtime_expm_matches_scipy():
     m = rng.normal(size=(3, 3))
     phi, gamma = discretise(m, 0.1)
     np.testing.assert_allclose(gamma, np.linalg.solve(m, phi - np.eye(3)), rtol=1e-10)
+
+
+def _write_csv(path: Path, t, y, u, names=("t", "u", "y1", "y2")) -> None:
+    with path.open("w", encoding="utf-8") as handle:
+        handle.write(",".join(names) + "\n")
+        for k in range(len(t)):
+            handle.write(f"{float(t[k])!r},{float(u[k, 0])!r},{float(y[k, 0])!r},"
+                         f"{float(y[k, 1])!r}\n")
+
+
+def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, capsys):
+    import json
+
+    compiled, module = generated["single_link_manipulator"]
+    t, y, u = _healthy_run(compiled)
+    data = tmp_path / "healthy.csv"
+    _write_csv(data, t, y, u)
+    output = tmp_path / "calibration.json"
+    assert main(["calibrate", str(MODELS / "single_link_manipulator.yaml"), str(data), "-o",
+                 str(output), "--samples", "200", "--t0", "300", "--margin", "1.5"]) == 0
+    record = json.loads(output.read_text())
+    assert record["digest"] == module.DIGEST and record["margin"] == 1.5
+    # the ARR thresholds, recomputed by the in-process (lambdified) route
+    reference = numeric_residuals(compiled.diagnosis).arrs(t, y, u)
+    dt = t[1] - t[0]
+    sup = np.nanmax(module.evaluation_function(reference, dt, 200, 300), axis=0)
+    assert [record["thresholds"]["arrs"][r] for r in module.ARR_ROWS] == \
+        pytest.approx(list(1.5 * sup), rel=1e-9)
+    detector = module.Detector(calibration=output, dt=dt)
+    assert list(detector.thresholds) == [record["thresholds"]["earrs"][r] for r in module.ROWS]
+    flags = [detector.step(y[k], u[k])["alarm"] for k in range(len(t))]
+    assert not np.any(flags)  # the same fault-free data stay below margin x sup
+    record["digest"] = "0" * 64
+    stale = tmp_path / "stale.json"
+    stale.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="another model"):
+        module.Detector(calibration=stale, dt=dt)
+
+
+def test_calibrate_reports_bad_data(generated, tmp_path, capsys):
+    compiled, _ = generated["single_link_manipulator"]
+    t, y, u = _healthy_run(compiled, t_end=0.5)
+    data = tmp_path / "bad.csv"
+    _write_csv(data, t, y, u, names=("t", "u", "y1", "y3"))
+    assert main(["calibrate", str(MODELS / "single_link_manipulator.yaml"), str(data), "-o",
+                 str(tmp_path / "c.json")]) == 2
+    assert "missing column(s) y2" in capsys.readouterr().err
+    assert not (tmp_path / "c.json").exists()

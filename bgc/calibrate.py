@@ -1,0 +1,143 @@
+"""``bgc calibrate MODEL DATA``: thresholds from fault-free recorded data.
+
+The data are equally spaced samples of the time ``t``, the model's inputs and its outputs
+(the detectors), in a CSV file with a header row naming the columns (``t``, each input, each
+detector id, in any order; other columns are ignored) or a ``.npz`` file with arrays ``t``
+(n,), ``y`` (n, outputs) and ``u`` (n, inputs; absent for a model without inputs). The
+residuals are computed by the generated numpy module of the model (the code the detector
+runs): the ARRs, and with a certified observer the EARRs of the streaming detector and the
+sliding-window IEARRs of its output error. Each threshold is ``margin`` times the largest
+J_L (window ``L_w`` samples, from sample ``t0``) over the data. The calibration file records
+the model's digest: the generated detector refuses a file calibrated for another model.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bgc.bondgraph.errors import BgcError
+from bgc.pipeline import Compiled, generated_python
+
+FORMAT = "bgc-calibration/1"
+
+
+def read_data(path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, y, u)`` from a CSV or ``.npz`` file, checked (raises BgcError)."""
+    try:
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as archive:
+                missing = [k for k in ("t", "y", *(["u"] if inputs else [])) if k not in archive]
+                if missing:
+                    raise BgcError(f"{path}: missing array(s) {', '.join(missing)} (expected t, "
+                                   f"y{', u' if inputs else ''})")
+                t = np.asarray(archive["t"], dtype=float)
+                y = np.asarray(archive["y"], dtype=float)
+                u = np.asarray(archive["u"], dtype=float) if inputs else np.zeros((len(t), 0))
+        else:
+            with path.open(newline="", encoding="utf-8") as handle:
+                rows = list(csv.reader(handle))
+            if not rows:
+                raise BgcError(f"{path}: empty file")
+            header = [h.strip() for h in rows[0]]
+            missing = [c for c in ("t", *inputs, *outputs) if c not in header]
+            if missing:
+                raise BgcError(f"{path}: missing column(s) {', '.join(missing)}; the header "
+                               f"has {', '.join(header)}")
+            try:
+                table = np.array([[float(v) for v in row] for row in rows[1:] if row],
+                                 dtype=float)
+            except ValueError as exc:
+                raise BgcError(f"{path}: not a number: {exc}") from None
+            if table.ndim != 2 or table.shape[1] != len(header):
+                raise BgcError(f"{path}: every row needs {len(header)} values")
+            column = {name: table[:, header.index(name)] for name in ("t", *inputs, *outputs)}
+            t = column["t"]
+            y = np.column_stack([column[o] for o in outputs])
+            u = np.column_stack([column[i] for i in inputs]) if inputs else \
+                np.zeros((len(t), 0))
+    except OSError as exc:
+        raise BgcError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise BgcError(f"{path}: {exc}") from None
+    if t.ndim != 1 or len(t) < 3:
+        raise BgcError(f"{path}: t needs at least 3 samples")
+    if y.shape != (len(t), len(outputs)) or u.shape != (len(t), len(inputs)):
+        raise BgcError(f"{path}: y needs shape ({len(t)}, {len(outputs)}) and u "
+                       f"({len(t)}, {len(inputs)}), found {y.shape} and {u.shape}")
+    for name, values in (("t", t), ("y", y), ("u", u)):
+        if not np.all(np.isfinite(values)):
+            raise BgcError(f"{path}: {name} contains NaN or infinity")
+    steps = np.diff(t)
+    if not (steps.min() > 0 and np.allclose(steps, steps.mean(), rtol=1e-6, atol=0)):
+        raise BgcError(f"{path}: t must increase with a constant step")
+    return t, y, u
+
+
+def _module(compiled: Compiled):
+    text = generated_python(compiled)
+    with tempfile.TemporaryDirectory() as scratch:
+        path = Path(scratch) / f"{compiled.model.name}_residuals.py"
+        path.write_text(text, encoding="utf-8")
+        spec = importlib.util.spec_from_file_location(f"{compiled.model.name}_calibrate", path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    return module
+
+
+def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
+              samples: int | None = None, t0: int | None = None) -> dict[str, Any]:
+    """The calibration record (see docs/generated-code.md#calibration)."""
+    module = _module(compiled)
+    detection = module.DETECTION
+    margin = detection["margin"] if margin is None else margin
+    t, y, u = read_data(data, module.SIGNAL_INPUTS, module.OUTPUTS)
+    dt = float(np.mean(np.diff(t)))
+    samples = samples or detection["L_w"] or 1000
+    t0 = detection["t0"] if t0 is None else t0
+    if t0 + samples > len(t):
+        raise BgcError(f"{data}: {len(t)} samples are fewer than t0 + L_w = {t0 + samples}")
+    sup: dict[str, dict[str, float]] = {}
+
+    def record(kind: str, rows: tuple[str, ...], residuals: np.ndarray) -> None:
+        J = module.evaluation_function(residuals, dt, samples, t0)
+        if np.all(np.isnan(J)):
+            return
+        largest = np.nanmax(J, axis=0)
+        sup[kind] = {row: float(v) for row, v in zip(rows, largest, strict=True)
+                     if math.isfinite(v)}
+
+    if module.ARR_ROWS:
+        record("arrs", module.ARR_ROWS, module.arrs(t, y, u if module.SIGNAL_INPUTS else None))
+    notes = []
+    if module.ROWS and module.OBSERVER_GAIN is not None:
+        window = round(detection["T"] / dt) if detection["T"] else None
+        detector = module.Detector(dt, samples=samples, t0=t0, window=window)
+        inputs = u if module.INPUTS else None
+        steps = [detector.step(y[k], None if inputs is None else inputs[k])
+                 for k in range(len(t))]
+        record("earrs", module.ROWS, np.array([s["r"] for s in steps]))
+        if window is not None:
+            record("iearrs", module.ROWS, np.array([s["iearr"] for s in steps]))
+        else:
+            notes.append("no detection.T: no IEARR thresholds")
+    elif module.ROWS:
+        notes.append("no certified observer gain: no EARR or IEARR thresholds")
+    thresholds = {kind: {row: margin * v for row, v in rows.items()} for kind, rows in sup.items()}
+    return {"format": FORMAT, "model": compiled.model.name, "digest": module.DIGEST,
+            "data": data.name, "samples_in_data": len(t), "dt": dt, "t0": t0, "L_w": samples,
+            "T": detection["T"], "margin": margin, "sup": sup, "thresholds": thresholds,
+            "notes": notes}
+
+
+def calibration_text(record: dict[str, Any]) -> str:
+    return json.dumps(record, indent=1, allow_nan=False) + "\n"
