@@ -1,0 +1,47 @@
+"""Golden files of the generated code for the example, with bgc's version masked.
+
+These catch unintended changes of the generated text (its correctness is tested elsewhere:
+against evalf(30), the in-process path, simulations and the C compiler). After an intended
+change, regenerate them with ``BGC_UPDATE_GOLDEN=1 .venv/bin/python -m pytest
+tests/test_golden.py`` and review the diff.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+import bgc
+from bgc.pipeline import compile_model, render
+
+from .conftest import MODELS
+
+GOLDEN = Path(__file__).with_name("golden")
+NAME = "single_link_manipulator"
+FILES = [f"{NAME}_residuals.py", f"{NAME}_residuals.h", f"{NAME}_residuals.c"]
+
+
+def _masked(text: str) -> str:
+    """bgc's version, and the observer gain (solver output, checked by tests/test_observer.py),
+    are masked."""
+    text = re.sub(re.escape(f"bgc {bgc.__version__}"), "bgc <version>", text)
+    return re.sub(r"^OBSERVER_GAIN = .*$", "OBSERVER_GAIN = <masked>", text, flags=re.M)
+
+
+@pytest.fixture(scope="module")
+def files() -> dict[str, str]:
+    return render(compile_model(MODELS / f"{NAME}.yaml"), "all")
+
+
+@pytest.mark.parametrize("file", FILES)
+def test_generated_code_matches_the_golden_file(files, file):
+    text = _masked(files[file])
+    golden = GOLDEN / file
+    if os.environ.get("BGC_UPDATE_GOLDEN"):
+        golden.write_text(text, encoding="utf-8")
+    assert golden.exists(), f"missing {golden}; run with BGC_UPDATE_GOLDEN=1"
+    assert text == golden.read_text(encoding="utf-8"), \
+        f"{file} differs from {golden}; if intended, regenerate (see the module docstring)"
