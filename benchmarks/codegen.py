@@ -6,7 +6,8 @@ samples (default 1e6) of smooth signals at dt = 1e-3:
 - generated C (``<name>_earrs``, linear and exact forms, and ``<name>_arrs``), built with
   ``cc -O2`` (the flags of ``bgc.codegen.load_c``) and with ``-O3 -march=native``, timed inside
   a small C driver with ``clock_gettime`` (best of ``--repeats``);
-- one streaming step (``<name>_detector_step``: observer update, EARRs, J_L, alarms) in C,
+- one streaming step (``<name>_detector_step``: observer update, EARRs, J_L over 1000
+  samples, the sliding IEARR over 100 samples, alarms) in C,
   averaged over the same number of samples;
 - the generated numpy module's ``earrs`` (linear and exact) and its kernels alone;
 - ``sympy.lambdify`` of the same EARR expressions (numpy, with and without ``cse=True``)
@@ -82,19 +83,20 @@ int main(int argc, char **argv)
     }
     {
         static single_link_manipulator_detector det;
-        double *keep = malloc(single_link_manipulator_detector_work_size(1000) * sizeof *keep);
+        double *keep = malloc(single_link_manipulator_detector_work_size(1000, 100)
+                              * sizeof *keep);
         double *work = malloc(single_link_manipulator_detector_init_work_size() * sizeof *work);
-        double ee[2], rr[2], JJ[2], limits[2] = {1.0, 1.0};
+        double ee[2], rr[2], JJ[2], II[2], limits[2] = {1.0, 1.0};
         int alarm[2];
         const double gain[] = { GAIN };
         double start;
-        if (single_link_manipulator_detector_init(&det, &p, dt, gain, NULL, 1000, 0, 0, keep,
-                single_link_manipulator_detector_work_size(1000), work,
+        if (single_link_manipulator_detector_init(&det, &p, dt, gain, NULL, 1000, 0, 100, 0,
+                keep, single_link_manipulator_detector_work_size(1000, 100), work,
                 single_link_manipulator_detector_init_work_size()) != 0) return 2;
         start = now();
         for (k = 0; k < n; ++k)
-            single_link_manipulator_detector_step(&det, &y[2 * k], &u[k], ee, rr, JJ, limits,
-                                                  alarm);
+            single_link_manipulator_detector_step(&det, &y[2 * k], &u[k], ee, rr, JJ, II,
+                                                  limits, alarm);
         best[3] = (now() - start) / (double)n;
         check += rr[0];
     }

@@ -483,6 +483,12 @@ class CModule:
             f"    double sum[{one(nr)}];",
             f"    size_t nans[{one(nr)}]; /* NaN squares in the J_L window */",
             "    double *squares; /* caller-owned: samples x N_ROWS doubles */",
+            f"    double wc[{one(nr * p * (self.ir.window_degree + 1))}], wb[{one(nr * p)}]; "
+            "/* IEARR weights (powers of q), boundary */",
+            f"    double moments[{one((self.ir.window_degree + 1) * p)}], "
+            f"binom[{(self.ir.window_degree + 1) ** 2}];",
+            "    double *ring; /* caller-owned: (window + 1) x N_OUTPUTS doubles */",
+            "    size_t window;",
             "    size_t k, samples, t0;",
             "    int exact;",
             f"}} {m}detector;",
@@ -494,25 +500,139 @@ class CModule:
             f"/* sizeof({m}detector), for callers that allocate it opaquely. */",
             f"size_t {m}detector_size(void);",
             "",
-            "/* Doubles the detector keeps (J_L window of `samples` rows), for det->squares. */",
-            f"size_t {m}detector_work_size(size_t samples);",
+            "/* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR "
+            "window of `window` + 1 samples (0: no IEARR). */",
+            f"size_t {m}detector_work_size(size_t samples, size_t window);",
             "",
             "/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL "
-            "for zeros), J_L over `samples` samples from sample t0, exact = 0/1 for the linear/"
-            "exact EARR. Phi = exp((A - L C) dt) and Gamma = its integral are computed here "
+            "for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` "
+            "samples (0 for none), exact = 0/1 for the linear/exact EARR. Phi = "
+            "exp((A - L C) dt) and Gamma = its integral are computed here "
             "(Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) "
             "has spectral radius >= 1 (estimated by powers), ENOTAVAIL without EARRs. */",
             f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
-            "const double *L, const double *x_hat0, size_t samples, size_t t0, int exact, "
-            "double *keep, size_t keep_size, double *init_work, size_t init_work_size);",
+            "const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, "
+            "int exact, double *keep, size_t keep_size, double *init_work, "
+            "size_t init_work_size);",
             "",
             "/* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are "
             "the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS), J (N_ROWS, NaN until the "
-            "window is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold). "
-            "*/",
+            "window is full), iearr (N_ROWS, when not NULL and a window was given; NaN until "
+            "it is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold). */",
             f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
-            "double *e, double *r, double *J, const double *thresholds, int *alarm);",
+            "double *e, double *r, double *J, double *iearr, const double *thresholds, "
+            "int *alarm);",
             "",
+        ]
+
+    def _window_init(self) -> list[str]:
+        """Fill wc (weights in powers of q), wb (boundary) and the binomial table."""
+        ir = self.ir
+        if ir.window_poly is None or ir.window_boundary is None:
+            return ["    (void)window;"]
+        p, nr, d = len(self.outputs), len(self.rows), ir.window_degree
+        poly, boundary = ir.window_poly, ir.window_boundary
+        rename_p = _locals(poly, ["T"])
+        rename_b = _locals(boundary, ["T"])
+        lines = ["    if (window > 0) {", "        const double T = (double)window * dt;",
+                 "        double scale = 1.0;"]
+        lines += _parameters([poly, boundary], "        ")
+        lines += _hoisted(poly, rename_p, "        ") + _hoisted(boundary, rename_b, "        ")
+        lines += _body(poly, rename_p, "        ", [f"det->wc[{j}]" for j in
+                                                     range(nr * p * (d + 1))])
+        lines += _body(boundary, rename_b, "        ", [f"det->wb[{j}]" for j in range(nr * p)])
+        lines += [f"        for (q = 0; q <= {d}; ++q) {{",
+                  f"            for (i = 0; i < {nr * p}; ++i) det->wc[i * {d + 1} + q] *= "
+                  "scale;",
+                  "            scale *= dt;",
+                  "        }",
+                  f"        for (i = 0; i <= {d}; ++i)",
+                  f"            for (j = 0; j <= {d}; ++j) {{",
+                  "                double c = 0.0;",
+                  "                if (j <= i) {",
+                  "                    size_t t;",
+                  "                    c = 1.0;",
+                  "                    for (t = 0; t < j; ++t) c = c * (double)(i - t) / "
+                  "(double)(t + 1);",
+                  "                    if ((i - j) % 2 == 1) c = -c;",
+                  "                }",
+                  f"                det->binom[i * {d + 1} + j] = c;",
+                  "            }",
+                  f"        for (i = 0; i < {(d + 1) * p}; ++i) det->moments[i] = 0.0;",
+                  "        for (i = 0; i < (window + 1) * " + str(p) + "; ++i) det->ring[i] = "
+                  "0.0;",
+                  "    }"]
+        return lines
+
+    def _window_step(self) -> list[str]:
+        """The sliding IEARR by running moments (as the Python Detector._iearr)."""
+        ir = self.ir
+        p, nr, d = len(self.outputs), len(self.rows), ir.window_degree
+        if ir.window_poly is None:
+            return ["    if (iearr != NULL)", f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;"]
+        return [
+            "    if (iearr != NULL && det->window == 0)",
+            f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
+            "    if (det->window > 0) {",
+            "        const size_t W = det->window, k = det->k;",
+            f"        double oldest[{p}], shifted[{(d + 1) * p}], trap[{(d + 1) * p}];",
+            "        double *slot = det->ring + (k % (W + 1)) * " + str(p) + ";",
+            "        const double *first;",
+            "        size_t q, mm, t;",
+            f"        for (j = 0; j < {p}; ++j) {{ oldest[j] = slot[j]; slot[j] = e[j]; }}",
+            "        if (k >= W) {",
+            "            if (k == W || (k - W) % W == 0) {",
+            f"                for (i = 0; i < {(d + 1) * p}; ++i) det->moments[i] = 0.0;",
+            "                for (q = 0; q <= W; ++q) {",
+            "                    const double *row = det->ring + ((k + 1 + q) % (W + 1)) * "
+            + str(p) + ";",
+            "                    double power = 1.0;",
+            f"                    for (mm = 0; mm <= {d}; ++mm) {{",
+            f"                        for (j = 0; j < {p}; ++j) det->moments[mm * {p} + j] += "
+            "power * row[j];",
+            "                        power *= (double)q;",
+            "                    }",
+            "                }",
+            "            } else {",
+            "                double top = 1.0;",
+            f"                for (mm = 0; mm <= {d}; ++mm) {{",
+            f"                    for (j = 0; j < {p}; ++j)",
+            f"                        shifted[mm * {p} + j] = det->moments[mm * {p} + j] - "
+            "(mm == 0 ? oldest[j] : 0.0) + top * e[j];",
+            "                    top *= (double)(W + 1);",
+            "                }",
+            f"                for (mm = 0; mm <= {d}; ++mm)",
+            f"                    for (j = 0; j < {p}; ++j) {{",
+            "                        double acc = 0.0;",
+            f"                        for (t = 0; t <= {d}; ++t) acc += det->binom[mm * {d + 1}"
+            f" + t] * shifted[t * {p} + j];",
+            f"                        det->moments[mm * {p} + j] = acc;",
+            "                    }",
+            "            }",
+            "            first = det->ring + ((k + 1) % (W + 1)) * " + str(p) + ";",
+            "            {",
+            "                double power = 1.0;",
+            f"                for (mm = 0; mm <= {d}; ++mm) {{",
+            f"                    for (j = 0; j < {p}; ++j)",
+            f"                        trap[mm * {p} + j] = det->moments[mm * {p} + j] - 0.5 * "
+            "((mm == 0 ? first[j] : 0.0) + power * e[j]);",
+            "                    power *= (double)W;",
+            "                }",
+            "            }",
+            "            if (iearr != NULL)",
+            f"                for (i = 0; i < {nr}; ++i) {{",
+            "                    double acc = 0.0, bound = 0.0;",
+            f"                    for (j = 0; j < {p}; ++j) {{",
+            f"                        for (mm = 0; mm <= {d}; ++mm) acc += det->wc[(i * {p} + j)"
+            f" * {d + 1} + mm] * trap[mm * {p} + j];",
+            f"                        bound += det->wb[i * {p} + j] * e[j];",
+            "                    }",
+            "                    iearr[i] = acc * det->dt + bound;",
+            "                }",
+            "        } else if (iearr != NULL) {",
+            f"            for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
+            "        }",
+            "    }",
         ]
 
     def _detector_source(self) -> list[str]:
@@ -533,7 +653,10 @@ class CModule:
             "",
             f"size_t {m}detector_size(void) {{ return sizeof({m}detector); }}",
             "",
-            f"size_t {m}detector_work_size(size_t samples) {{ return samples * {max(nr, 1)}; }}",
+            f"size_t {m}detector_work_size(size_t samples, size_t window)",
+            "{",
+            f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * {max(p, 1)} : 0);",
+            "}",
             "",
             "/* C = A B for n x n row-major matrices. */",
             f"static void {m}matmul(size_t n, const double *a, const double *b, double *c)",
@@ -626,8 +749,9 @@ class CModule:
             "}",
             "",
             f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
-            "const double *L, const double *x_hat0, size_t samples, size_t t0, int exact, "
-            "double *keep, size_t keep_size, double *init_work, size_t init_work_size)",
+            "const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, "
+            "int exact, double *keep, size_t keep_size, double *init_work, "
+            "size_t init_work_size)",
             "{",
             f"    const size_t n = {n}, w = {w};",
             "    size_t i, j, q;",
@@ -635,12 +759,17 @@ class CModule:
             f" return {M}EINVAL;",
             f"    if ({nr} == 0) return {M}ENOTAVAIL;",
             f"    if (exact != 0 && exact != 1) return {M}EINVAL;",
-            f"    if (keep == NULL || keep_size < {m}detector_work_size(samples)) return {M}EWORK;",
+            f"    if (keep == NULL || keep_size < {m}detector_work_size(samples, window)) "
+            f"return {M}EWORK;",
+            *([f"    if (window > 0) return {M}ENOTAVAIL;"]
+              if self.ir.window_poly is None else []),
             f"    if (init_work == NULL || init_work_size < {m}detector_init_work_size()) "
             f"return {M}EWORK;",
             "    det->params = *params;",
             "    det->dt = dt; det->samples = samples; det->t0 = t0; det->exact = exact;",
-            "    det->k = 0; det->squares = keep;",
+            "    det->k = 0; det->squares = keep; det->window = window;",
+            f"    det->ring = window > 0 ? keep + samples * {max(nr, 1)} : NULL;",
+            *self._window_init(),
             "    for (i = 0; i < samples * " + str(max(nr, 1)) + "; ++i) keep[i] = 0.0;",
             f"    for (i = 0; i < {max(nr, 1)}; ++i) {{ det->sum[i] = 0.0; det->nans[i] = 0; }}",
             f"    for (i = 0; i < {max(n * n, 1)}; ++i) det->A[i] = 0.0;",
@@ -687,14 +816,16 @@ class CModule:
         if nr == 0:
             return [*lines,
                     f"int {m}detector_step({m}detector *det, const double *y, const double *u,"
-                    " double *e, double *r, double *J, const double *thresholds, int *alarm)",
+                    " double *e, double *r, double *J, double *iearr, const double *thresholds,"
+                    " int *alarm)",
                     "{",
-                    "    (void)det; (void)y; (void)u; (void)e; (void)r; (void)J; "
+                    "    (void)det; (void)y; (void)u; (void)e; (void)r; (void)J; (void)iearr; "
                     "(void)thresholds; (void)alarm;",
                     f"    return {M}ENOTAVAIL;", "}", ""]
         lines += [
             f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
-            "double *e, double *r, double *J, const double *thresholds, int *alarm)",
+            "double *e, double *r, double *J, double *iearr, const double *thresholds, "
+            "int *alarm)",
             "{",
             f"    const size_t n = {n}, depth = {M}DEPTH;",
             "    size_t i, j, rows;",
@@ -754,6 +885,7 @@ class CModule:
             "        J[j] = full ? sqrt(fmax(det->sum[j], 0.0)) : NAN;",
             "        if (thresholds != NULL && alarm != NULL) alarm[j] = J[j] > thresholds[j];",
             "    }",
+            *self._window_step(),
             "    /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */",
             f"    status = {m}state_derivative(&det->params, 1, det->x_hat, {max(n, 1)}, u, "
             f"{max(mi, 1)}, f, {max(n, 1)});",

@@ -196,16 +196,17 @@ class CDetector:
     """The generated C streaming detector, one sample at a time (see ``docs/generated-code.md``)."""
 
     def __init__(self, residuals: CResiduals, dt: float, gain, x_hat0=None, samples: int = 1000,
-                 t0: int = 0, form: str = "linear", params=None):
+                 t0: int = 0, form: str = "linear", params=None, window: int = 0):
         lib, name = residuals._lib, residuals.name
         self._r = residuals
         for function in ("detector_size", "detector_work_size", "detector_init_work_size"):
             getattr(lib, f"{name}_{function}").restype = ctypes.c_size_t
-        getattr(lib, f"{name}_detector_work_size").argtypes = [ctypes.c_size_t]
+        getattr(lib, f"{name}_detector_work_size").argtypes = [ctypes.c_size_t, ctypes.c_size_t]
         for function in ("detector_init", "detector_step"):
             getattr(lib, f"{name}_{function}").restype = ctypes.c_int
         self._state = (ctypes.c_char * getattr(lib, f"{name}_detector_size")())()
-        self._keep = np.zeros(getattr(lib, f"{name}_detector_work_size")(samples))
+        self._keep = np.zeros(getattr(lib, f"{name}_detector_work_size")(samples, window))
+        self.window = window
         work = np.zeros(getattr(lib, f"{name}_detector_init_work_size")())
         gain = np.ascontiguousarray(np.asarray(gain, dtype=float).reshape(
             residuals.n_states, residuals.n_outputs))
@@ -213,13 +214,13 @@ class CDetector:
         residuals._call("detector_init", self._state, ctypes.byref(residuals.params(params)),
                         ctypes.c_double(dt), residuals._p(gain),
                         None if start is None else residuals._p(start),
-                        ctypes.c_size_t(samples), ctypes.c_size_t(t0),
+                        ctypes.c_size_t(samples), ctypes.c_size_t(t0), ctypes.c_size_t(window),
                         ctypes.c_int(1 if form == "exact" else 0), residuals._p(self._keep),
                         ctypes.c_size_t(len(self._keep)), residuals._p(work),
                         ctypes.c_size_t(len(work)))
         rows = max(residuals.n_rows, 1)
         self._e = np.zeros(max(residuals.n_outputs, 1))
-        self._rbuf, self._J = np.zeros(rows), np.zeros(rows)
+        self._rbuf, self._J, self._iearr = np.zeros(rows), np.zeros(rows), np.zeros(rows)
         self._alarm = (ctypes.c_int * rows)()
 
     def step(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
@@ -229,10 +230,12 @@ class CDetector:
         limits = None if thresholds is None else np.ascontiguousarray(
             np.asarray(thresholds, dtype=float))
         r._call("detector_step", self._state, r._p(y), r._p(u) if u.size else None,
-                r._p(self._e), r._p(self._rbuf), r._p(self._J),
+                r._p(self._e), r._p(self._rbuf), r._p(self._J), r._p(self._iearr),
                 None if limits is None else r._p(limits), self._alarm)
         result = {"e": self._e[:r.n_outputs].copy(), "r": self._rbuf[:r.n_rows].copy(),
                   "J": self._J[:r.n_rows].copy()}
+        if self.window:
+            result["iearr"] = self._iearr[:r.n_rows].copy()
         if limits is not None:
             result["alarm"] = np.array(self._alarm[:r.n_rows], dtype=bool)
         return result

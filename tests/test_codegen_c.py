@@ -160,25 +160,26 @@ int main(void)
     }}
     if ({nr_real} > 0) {{
         static {name}_detector det;
-        static double keep[10 * {nr}], init_work[9 * 4 * {ns} * {ns}];
+        static double keep[10 * {nr} + 9 * {ny}], init_work[9 * 4 * {ns} * {ns}];
         static const double gain[] = {{ {gain} }};
-        double ee[{ny}], rr[{nr}], JJ[{nr}], limits[{nr}];
+        double ee[{ny}], rr[{nr}], JJ[{nr}], II[{nr}], limits[{nr}];
         int alarm[{nr}], status;
         for (j = 0; j < {nr}; ++j) limits[j] = 1.0;
         CHECK({name}_detector_init_work_size() <= sizeof init_work / sizeof init_work[0]);
-        CHECK({name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 0, keep, 1, init_work,
+        CHECK({name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 8, 0, keep, 1, init_work,
                                    {name}_detector_init_work_size()) == {M}EWORK);
-        status = {name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 0, keep,
-                                      {name}_detector_work_size(10), init_work,
+        CHECK({name}_detector_work_size(10, 8) <= sizeof keep / sizeof keep[0]);
+        status = {name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 8, 0, keep,
+                                      {name}_detector_work_size(10, 8), init_work,
                                       {name}_detector_init_work_size());
         CHECK(status == {M}OK || status == {M}EINVAL);
         if (status == {M}OK) {{
             for (k = 0; k < N; ++k)
                 CHECK({name}_detector_step(&det, y[k], {nu_real} ? u[k] : NULL, ee, rr, JJ,
-                                           limits, alarm) == {M}OK);
+                                           II, limits, alarm) == {M}OK);
             y[0][0] = NAN;
             CHECK({name}_detector_step(&det, y[0], {nu_real} ? u[0] : NULL, ee, rr, JJ, NULL,
-                                       NULL) == {M}ENAN);
+                                       NULL, NULL) == {M}ENAN);
         }}
     }}
     printf("ok %s\n", {name}_digest());
@@ -236,12 +237,13 @@ def test_c_detector_matches_the_python_detector(outdirs):
     y = np.column_stack([np.sin(t), np.cos(t)])
     u = np.sin(2 * t)[:, None]
     for form in ("linear", "exact"):
-        ours = py.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form)
+        ours = py.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form,
+                           window=50)
         theirs = c.detector(dt, py.OBSERVER_GAIN, x_hat0=[0.01, 0, 0, 0.1], samples=100,
-                            t0=10, form=form)
+                            t0=10, form=form, window=50)
         a = [ours.step(y[k], u[k]) for k in range(len(t))]
         b = [theirs.step(y[k], u[k], thresholds=[1e-3, 1e-3]) for k in range(len(t))]
-        for key in ("e", "r", "J"):
+        for key in ("e", "r", "J", "iearr"):
             # e differs by round-off (C loops vs numpy products); the second-derivative
             # estimate divides it by dt^2, so r and J are compared to their own scale
             reference = np.array([s[key] for s in a])

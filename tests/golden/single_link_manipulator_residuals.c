@@ -296,7 +296,10 @@ size_t single_link_manipulator_detector_init_work_size(void) { return (size_t)57
 
 size_t single_link_manipulator_detector_size(void) { return sizeof(single_link_manipulator_detector); }
 
-size_t single_link_manipulator_detector_work_size(size_t samples) { return samples * 2; }
+size_t single_link_manipulator_detector_work_size(size_t samples, size_t window)
+{
+    return samples * 2 + (window > 0 ? (window + 1) * 2 : 0);
+}
 
 /* C = A B for n x n row-major matrices. */
 static void single_link_manipulator_matmul(size_t n, const double *a, const double *b, double *c)
@@ -378,18 +381,72 @@ static int single_link_manipulator_expm(size_t n, double *a, double *out, double
     return 1;
 }
 
-int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size)
+int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size)
 {
     const size_t n = 4, w = 8;
     size_t i, j, q;
     if (det == NULL || params == NULL || L == NULL || !(dt > 0.0) || samples == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (2 == 0) return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
     if (exact != 0 && exact != 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
-    if (keep == NULL || keep_size < single_link_manipulator_detector_work_size(samples)) return SINGLE_LINK_MANIPULATOR_EWORK;
+    if (keep == NULL || keep_size < single_link_manipulator_detector_work_size(samples, window)) return SINGLE_LINK_MANIPULATOR_EWORK;
     if (init_work == NULL || init_work_size < single_link_manipulator_detector_init_work_size()) return SINGLE_LINK_MANIPULATOR_EWORK;
     det->params = *params;
     det->dt = dt; det->samples = samples; det->t0 = t0; det->exact = exact;
-    det->k = 0; det->squares = keep;
+    det->k = 0; det->squares = keep; det->window = window;
+    det->ring = window > 0 ? keep + samples * 2 : NULL;
+    if (window > 0) {
+        const double T = (double)window * dt;
+        double scale = 1.0;
+        const double p_B = params->p_B;
+        const double p_Jl = params->p_Jl;
+        const double p_Jm = params->p_Jm;
+        const double p_K = params->p_K;
+        const double p_g = params->p_g;
+        const double p_h = params->p_h;
+        const double p_m = params->p_m;
+        const double c_window_poly_p0 = p_g*p_h*p_m;
+        const double c_window_poly_s0 = 2*T;
+        const double c_window_poly_s1 = T*p_K;
+        const double c_window_poly_s2 = -c_window_poly_s1;
+        det->wc[0] = c_window_poly_s0*p_Jm;
+        det->wc[1] = -c_window_poly_s0*p_B - 6*p_Jm;
+        det->wc[2] = c_window_poly_s1 + 3*p_B;
+        det->wc[3] = -p_K;
+        det->wc[4] = 0;
+        det->wc[5] = 0;
+        det->wc[6] = c_window_poly_s2;
+        det->wc[7] = p_K;
+        det->wc[8] = 0;
+        det->wc[9] = 0;
+        det->wc[10] = c_window_poly_s2;
+        det->wc[11] = p_K;
+        det->wc[12] = c_window_poly_s0*p_Jl;
+        det->wc[13] = -6*p_Jl;
+        det->wc[14] = T*c_window_poly_p0 + c_window_poly_s1;
+        det->wc[15] = -c_window_poly_p0 - p_K;
+        const double c_window_boundary_s0 = T*T;
+        det->wb[0] = c_window_boundary_s0*p_Jm;
+        det->wb[1] = 0;
+        det->wb[2] = 0;
+        det->wb[3] = c_window_boundary_s0*p_Jl;
+        for (q = 0; q <= 3; ++q) {
+            for (i = 0; i < 4; ++i) det->wc[i * 4 + q] *= scale;
+            scale *= dt;
+        }
+        for (i = 0; i <= 3; ++i)
+            for (j = 0; j <= 3; ++j) {
+                double c = 0.0;
+                if (j <= i) {
+                    size_t t;
+                    c = 1.0;
+                    for (t = 0; t < j; ++t) c = c * (double)(i - t) / (double)(t + 1);
+                    if ((i - j) % 2 == 1) c = -c;
+                }
+                det->binom[i * 4 + j] = c;
+            }
+        for (i = 0; i < 8; ++i) det->moments[i] = 0.0;
+        for (i = 0; i < (window + 1) * 2; ++i) det->ring[i] = 0.0;
+    }
     for (i = 0; i < samples * 2; ++i) keep[i] = 0.0;
     for (i = 0; i < 2; ++i) { det->sum[i] = 0.0; det->nans[i] = 0; }
     for (i = 0; i < 16; ++i) det->A[i] = 0.0;
@@ -439,7 +496,7 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
     return SINGLE_LINK_MANIPULATOR_OK;
 }
 
-int single_link_manipulator_detector_step(single_link_manipulator_detector *det, const double *y, const double *u, double *e, double *r, double *J, const double *thresholds, int *alarm)
+int single_link_manipulator_detector_step(single_link_manipulator_detector *det, const double *y, const double *u, double *e, double *r, double *J, double *iearr, const double *thresholds, int *alarm)
 {
     const size_t n = 4, depth = SINGLE_LINK_MANIPULATOR_DEPTH;
     size_t i, j, rows;
@@ -489,6 +546,62 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         const int full = det->k >= det->t0 && det->k - det->t0 + 1 >= det->samples && det->nans[j] == 0;
         J[j] = full ? sqrt(fmax(det->sum[j], 0.0)) : NAN;
         if (thresholds != NULL && alarm != NULL) alarm[j] = J[j] > thresholds[j];
+    }
+    if (iearr != NULL && det->window == 0)
+        for (j = 0; j < 2; ++j) iearr[j] = NAN;
+    if (det->window > 0) {
+        const size_t W = det->window, k = det->k;
+        double oldest[2], shifted[8], trap[8];
+        double *slot = det->ring + (k % (W + 1)) * 2;
+        const double *first;
+        size_t q, mm, t;
+        for (j = 0; j < 2; ++j) { oldest[j] = slot[j]; slot[j] = e[j]; }
+        if (k >= W) {
+            if (k == W || (k - W) % W == 0) {
+                for (i = 0; i < 8; ++i) det->moments[i] = 0.0;
+                for (q = 0; q <= W; ++q) {
+                    const double *row = det->ring + ((k + 1 + q) % (W + 1)) * 2;
+                    double power = 1.0;
+                    for (mm = 0; mm <= 3; ++mm) {
+                        for (j = 0; j < 2; ++j) det->moments[mm * 2 + j] += power * row[j];
+                        power *= (double)q;
+                    }
+                }
+            } else {
+                double top = 1.0;
+                for (mm = 0; mm <= 3; ++mm) {
+                    for (j = 0; j < 2; ++j)
+                        shifted[mm * 2 + j] = det->moments[mm * 2 + j] - (mm == 0 ? oldest[j] : 0.0) + top * e[j];
+                    top *= (double)(W + 1);
+                }
+                for (mm = 0; mm <= 3; ++mm)
+                    for (j = 0; j < 2; ++j) {
+                        double acc = 0.0;
+                        for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 2 + j];
+                        det->moments[mm * 2 + j] = acc;
+                    }
+            }
+            first = det->ring + ((k + 1) % (W + 1)) * 2;
+            {
+                double power = 1.0;
+                for (mm = 0; mm <= 3; ++mm) {
+                    for (j = 0; j < 2; ++j)
+                        trap[mm * 2 + j] = det->moments[mm * 2 + j] - 0.5 * ((mm == 0 ? first[j] : 0.0) + power * e[j]);
+                    power *= (double)W;
+                }
+            }
+            if (iearr != NULL)
+                for (i = 0; i < 2; ++i) {
+                    double acc = 0.0, bound = 0.0;
+                    for (j = 0; j < 2; ++j) {
+                        for (mm = 0; mm <= 3; ++mm) acc += det->wc[(i * 2 + j) * 4 + mm] * trap[mm * 2 + j];
+                        bound += det->wb[i * 2 + j] * e[j];
+                    }
+                    iearr[i] = acc * det->dt + bound;
+                }
+        } else if (iearr != NULL) {
+            for (j = 0; j < 2; ++j) iearr[j] = NAN;
+        }
     }
     /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */
     status = single_link_manipulator_state_derivative(&det->params, 1, det->x_hat, 4, u, 1, f, 4);
