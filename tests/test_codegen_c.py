@@ -256,3 +256,60 @@ def test_c_detector_matches_the_python_detector(outdirs):
     unstable[0, 0] = -1e3
     with pytest.raises(CResidualError, match="invalid"):
         c.detector(dt, unstable)
+
+
+@pytest.mark.parametrize("name", ZOO)
+def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
+    """On quadratic signals the backward differences are exact, so the generated ARRs and
+    EARRs (Python and C) must equal the symbolic expressions with exact derivatives, evaluated
+    by evalf(30), to 1e-12 of the sum of the terms' magnitudes."""
+    from bgc.codegen.python_module import _signal_atoms
+    from bgc.pipeline import compile_model
+
+    out = outdirs[name]
+    c, py = load_c(out), _python(out, name)
+    diagnosis = compile_model(MODELS / f"{name}.yaml").diagnosis
+    if diagnosis is None or not py.ARR_ROWS:
+        pytest.skip("no ARRs")
+    rng = np.random.default_rng(8)
+    dt, samples = 0.25, 12
+    t = np.arange(samples) * dt
+    coefficients = {s: rng.uniform(-1, 1, size=3) for s in
+                    (*py.OUTPUTS, *py.SIGNAL_INPUTS, *(f"e_{o}" for o in py.OUTPUTS))}
+
+    def signal(s):
+        a, b, q = coefficients[s]
+        return a + b * t + q * t**2
+
+    y = np.column_stack([signal(o) for o in py.OUTPUTS])
+    u = np.column_stack([signal(i) for i in py.SIGNAL_INPUTS]) if py.SIGNAL_INPUTS else None
+    e = np.column_stack([signal(f"e_{o}") for o in py.OUTPUTS])
+    T = sympy.Float(t[-1], 30)
+    exact = {}
+    for s, (a, b, q) in coefficients.items():
+        a, b, q = (sympy.Float(v, 30) for v in (a, b, q))
+        exact[s] = (a + b * T + q * T**2, b + 2 * q * T, 2 * q)
+    parameters = {k: sympy.Float(v, 30) for k, v in
+                  compile_model(MODELS / f"{name}.yaml").model.parameter_values.items()}
+    cases = [("arrs", [a.expression for a in diagnosis.arrs.arrs], c.arrs(t, y, u),
+              py.arrs(t, y, u))]
+    if py.ROWS:
+        for form in ("linear", "exact"):
+            cases.append((form, list(getattr(diagnosis.earr, form)),
+                          c.earrs(t, e, y, u, form), py.earrs(t, e, y, u, form)))
+    checked: list[str] = []
+    for label, expressions, from_c, from_python in cases:
+        if any(ex.atoms(sympy.Integral) for ex in expressions):
+            continue  # integrals are trapezoids, not exact on quadratics
+        for i, expression in enumerate(expressions):
+            checked.append(label)
+            point = {**parameters, sympy.Symbol("t"): T}
+            for (signal_name, order), atom in _signal_atoms(expression).items():
+                point[atom] = exact[signal_name][order] if order <= 2 else sympy.Integer(0)
+            reference = float(expression.xreplace(point).evalf(30))
+            scale = float(sum(abs(term.xreplace(point).evalf(30))
+                              for term in sympy.Add.make_args(sympy.expand(expression))))
+            for value in (from_c[-1, i], from_python[-1, i]):
+                assert abs(value - reference) <= 1e-12 * max(scale, 1e-300), (label, i)
+    with_integrals = sum(1 for _, ex, _, _ in cases if any(x.atoms(sympy.Integral) for x in ex))
+    assert len(set(checked)) == len(cases) - with_integrals
