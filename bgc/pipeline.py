@@ -25,7 +25,7 @@ from bgc.bondgraph.plant import Plant, plant_form
 from bgc.codegen.c_module import c_files
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
-from bgc.codegen.python_module import python_module, residual_kernels
+from bgc.codegen.python_module import ResidualKernels, python_module, residual_kernels
 from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage
 
 Progress = Callable[[str, float], None]
@@ -148,14 +148,16 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
         f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis,
                                         compiled.diagnosis_error, compiled.observer),
     }
-    if target in ("python", "all"):
-        files[f"{name}_residuals.py"] = generated_python(compiled)
-    if target in ("c", "all"):
-        files.update(c_files(residual_kernels(compiled.plant, compiled.diagnosis)))
+    if target in ("python", "c", "all"):
+        ir = residual_kernels(compiled.plant, compiled.diagnosis)
+        if target in ("python", "all"):
+            files[f"{name}_residuals.py"] = generated_python(compiled, ir)
+        if target in ("c", "all"):
+            files.update(c_files(ir))
     return files
 
 
-def generated_python(compiled: Compiled) -> str:
+def generated_python(compiled: Compiled, ir: ResidualKernels | None = None) -> str:
     """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
     gain = gain_parameters = None
     result = compiled.observer
@@ -167,8 +169,8 @@ def generated_python(compiled: Compiled) -> str:
                                                        *plant.C.entries.values())), set())
         gain_parameters = {p.name: p.value for p in compiled.model.parameters
                            if compiled.model.symbols[p.name] in used}
-    return python_module(residual_kernels(compiled.plant, compiled.diagnosis), gain,
-                         gain_parameters)
+    ir = ir or residual_kernels(compiled.plant, compiled.diagnosis)
+    return python_module(ir, gain, gain_parameters)
 
 
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:

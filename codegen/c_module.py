@@ -639,14 +639,13 @@ class CModule:
         m, M = self.prefix, self.macro
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         ms, nr = len(self.signal_inputs), len(self.rows)
-        dense = [mat.to_sympy() for mat in (self.ir.plant.A, self.ir.plant.C, self.ir.plant.D)]
         rename = {sym: sympy.Symbol(f"params->p_{sym.name}") for sym in
                   self.ir.plant.equations.model.symbols.values()}
+        columns = {"A": n, "C": n, "D": mi}
         fills = []
-        for label, matrix in zip(("A", "C", "D"), dense, strict=True):
-            for (i, j), value in sorted(matrix.todok().items()):
-                fills.append(f"    det->{label}[{i * matrix.cols + j}] = "
-                             f"{_print(sympy.sympify(value).xreplace(rename))};")
+        for label, i, j in self.ir.linear_index:
+            value = sympy.sympify(getattr(self.ir.plant, label).entries[i, j]).xreplace(rename)
+            fills.append(f"    det->{label}[{i * columns[label] + j}] = {_print(value)};")
         w = 2 * n
         lines = [
             f"size_t {m}detector_init_work_size(void) {{ return (size_t){9 * w * w}; }}",

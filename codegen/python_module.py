@@ -99,7 +99,8 @@ class ResidualKernels:
     earr_linear: SlotTable | None
     window_weights: Kernel | None  # rows x outputs weights in (sigma, T), flattened
     window_boundary: Kernel | None  # the boundary coefficients in T, flattened
-    linear_part: Kernel | None = None  # A (n x n), C (p x n), D (p x m), row-major, flattened
+    linear_part: Kernel | None = None  # the nonzero entries of A, C, D (see linear_index)
+    linear_index: tuple[tuple[str, int, int], ...] = ()
     #: coefficients c[i, j, m] of the window weights as polynomials in sigma (slot T), and
     #: their degree: weight_ij(sigma) = sum_m c[i, j, m] sigma^m
     window_poly: Kernel | None = None
@@ -127,8 +128,11 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
                          [SIGMA, WINDOW], parameters)
         boundary = kernel("window_boundary", [b for f in forms for b in f.boundary],
                           [WINDOW], parameters)
-    dense = [m.to_sympy() for m in (plant.A, plant.C, plant.D)]
-    linear_part = kernel("linear_part", [e for m in dense for e in m], [], parameters)
+    index = tuple((label, i, j) for label, matrix in (("A", plant.A), ("C", plant.C),
+                                                       ("D", plant.D))
+                  for (i, j) in sorted(matrix.entries))
+    linear_part = kernel("linear_part", [getattr(plant, label).entries[i, j]
+                                         for label, i, j in index], [], parameters)
     poly = None
     degree = 0
     if weights is not None and diagnosis is not None and diagnosis.iearr is not None:
@@ -137,7 +141,7 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
         coefficients = [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)]
         poly = kernel("window_poly", coefficients, [WINDOW], parameters)
     return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
-                           weights, boundary, linear_part, poly, degree)
+                           weights, boundary, linear_part, index, poly, degree)
 
 
 class _Printer(NumPyPrinter):
@@ -251,6 +255,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
         f"WINDOW_DEGREE = {ir.window_degree}",
         f"DETECTION = {_detection_defaults(plant)!r}",
+        f"_LINEAR_INDEX = {ir.linear_index!r}",
         "",
         "# --- numeric helpers (bgc.codegen.runtime, verbatim) ---",
         "",
@@ -434,8 +439,10 @@ def linear_part(params=None):
     """A (n, n), C (p, n), D (p, m) of the plant at the parameters."""
     values = _linear_part(numpy.zeros((1, 0)), _params(params))[0]
     n, p, m = len(STATES), len(OUTPUTS), len(INPUTS)
-    return (values[:n * n].reshape(n, n), values[n * n:n * n + p * n].reshape(p, n),
-            values[n * n + p * n:].reshape(p, m))
+    matrices = {"A": numpy.zeros((n, n)), "C": numpy.zeros((p, n)), "D": numpy.zeros((p, m))}
+    for (label, i, j), value in zip(_LINEAR_INDEX, values):
+        matrices[label][i, j] = value
+    return matrices["A"], matrices["C"], matrices["D"]
 
 
 class Detector:

@@ -24,6 +24,7 @@ OBSERVER_GAIN = <masked>
 GAIN_PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046}
 WINDOW_DEGREE = 3
 DETECTION = {'dt': None, 't0': 0, 'L_w': None, 'T': None, 'margin': 1.0, 'thresholds': {}, 'x_hat0': [0.0, 0.0, 0.0, 0.0]}
+_LINEAR_INDEX = (('A', 0, 0), ('A', 0, 1), ('A', 1, 0), ('A', 1, 2), ('A', 2, 1), ('A', 3, 2), ('C', 0, 1), ('C', 0, 3), ('C', 1, 3))
 
 # --- numeric helpers (bgc.codegen.runtime, verbatim) ---
 
@@ -387,33 +388,16 @@ def _linear_part(S, P):
     p_K = P['K']
     _p0 = p_Jm**(-1.0)
     _p1 = p_Jl**(-1.0)
-    out = numpy.empty((n, 26))
+    out = numpy.empty((n, 9))
     out[:, 0] = -_p0*p_B
     out[:, 1] = -p_K
-    out[:, 2] = 0
-    out[:, 3] = 0
-    out[:, 4] = _p0
-    out[:, 5] = 0
-    out[:, 6] = -_p1
-    out[:, 7] = 0
-    out[:, 8] = 0
-    out[:, 9] = p_K
-    out[:, 10] = 0
-    out[:, 11] = 0
-    out[:, 12] = 0
-    out[:, 13] = 0
-    out[:, 14] = _p1
-    out[:, 15] = 0
-    out[:, 16] = 0
-    out[:, 17] = 1
-    out[:, 18] = 0
-    out[:, 19] = 1
-    out[:, 20] = 0
-    out[:, 21] = 0
-    out[:, 22] = 0
-    out[:, 23] = 1
-    out[:, 24] = 0
-    out[:, 25] = 0
+    out[:, 2] = _p0
+    out[:, 3] = -_p1
+    out[:, 4] = p_K
+    out[:, 5] = _p1
+    out[:, 6] = 1
+    out[:, 7] = 1
+    out[:, 8] = 1
     return out
 
 
@@ -611,8 +595,10 @@ def linear_part(params=None):
     """A (n, n), C (p, n), D (p, m) of the plant at the parameters."""
     values = _linear_part(numpy.zeros((1, 0)), _params(params))[0]
     n, p, m = len(STATES), len(OUTPUTS), len(INPUTS)
-    return (values[:n * n].reshape(n, n), values[n * n:n * n + p * n].reshape(p, n),
-            values[n * n + p * n:].reshape(p, m))
+    matrices = {"A": numpy.zeros((n, n)), "C": numpy.zeros((p, n)), "D": numpy.zeros((p, m))}
+    for (label, i, j), value in zip(_LINEAR_INDEX, values):
+        matrices[label][i, j] = value
+    return matrices["A"], matrices["C"], matrices["D"]
 
 
 class Detector:
