@@ -170,6 +170,10 @@ class CModule:
              f"size_t work_size)",
              "Sliding-window IEARRs (linear form, N_ROWS per row) over window samples "
              "(T = window*dt); rows before the window is full are NaN."),
+            (f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
+             f"{array.format('e')}, {out.format('r')})",
+             "The paper's IEARRs (47), linear form, in time from the first sample: each term "
+             "a coefficient times a repeated cumulative trapezoid integral of t^m e_j."),
             (f"int {m}evaluation_function(size_t n, size_t k, double dt, size_t samples, "
              f"size_t t0, {array.format('r')}, {out.format('J')})",
              "J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples "
@@ -218,6 +222,7 @@ class CModule:
         lines += self._residual_function("earrs", [ir.earr_linear, ir.earr_exact], "e",
                                          len(self.rows))
         lines += self._window_function()
+        lines += self._absolute_function()
         lines += self._evaluation_function()
         lines += self._detector_source()
         return "\n".join(lines).rstrip() + "\n"
@@ -243,7 +248,13 @@ class CModule:
         slot_names = [f"x[row_x + {j}]" for j in range(ns)] + \
             [f"u[row_u + {j}]" for j in range(ni)]
         if len(k.slots) > ns + ni:
-            raise ValueError("time-varying plant equations are not generated in C yet")
+            return [f"int {m}{name}(const {m}params *params, size_t n, const double *x, "
+                    f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *{target}, "
+                    f"ptrdiff_t {target}_stride)", "{",
+                    "    /* the equations read time: not generated in C yet */",
+                    f"    (void)params; (void)n; (void)x; (void)x_stride; (void)u; (void)u_stride; "
+                    f"(void){target}; (void){target}_stride;",
+                    f"    return {M}ENOTAVAIL;", "}", ""]
         rename = _locals(k, slot_names)
         lines = [f"int {m}{name}(const {m}params *params, size_t n, const double *x, "
                  f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *{target}, "
@@ -424,6 +435,49 @@ class CModule:
                   "        }",
                   "    }",
                   f"    return {M}OK;", "}", ""]
+        return lines
+
+    def _absolute_function(self) -> list[str]:
+        m, M = self.prefix, self.macro
+        ir = self.ir
+        ny, nr = len(self.outputs), len(self.rows)
+        head = (f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
+                "const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride)")
+        if ir.absolute is None or not ir.absolute_terms:
+            return [head, "{", "    (void)params; (void)n; (void)dt; (void)e; (void)e_stride; "
+                    "(void)r; (void)r_stride;", f"    return {M}ENOTAVAIL;", "}", ""]
+        terms = ir.absolute_terms
+        levels = max(p for _, _, p, _ in terms) + 1
+        coefficients = ir.absolute
+        rename = _locals(coefficients, [])
+        lines = [head, "{", "    size_t k, i;",
+                 f"    double coefficient[{len(terms)}], value[{len(terms)}][{levels}], "
+                 f"last[{len(terms)}][{levels}];"]
+        lines += self._checks([("e", ny)], [("r", nr)])
+        lines.append(f"    if (!(dt > 0.0)) return {M}EINVAL;")
+        lines.append(f"    for (i = 0; i < {len(terms) * levels}; ++i) "
+                     "{ (&value[0][0])[i] = 0.0; (&last[0][0])[i] = 0.0; }")
+        lines += _parameters([coefficients], "    ")
+        lines += _hoisted(coefficients, rename, "    ")
+        lines += _body(coefficients, rename, "    ", [f"coefficient[{j}]"
+                                                     for j in range(len(terms))])
+        lines += ["    for (k = 0; k < n; ++k) {",
+                  "        const double t = (double)k * dt;",
+                  "        double *out = r + (ptrdiff_t)k * r_stride;",
+                  f"        for (i = 0; i < {nr}; ++i) out[i] = 0.0;"]
+        for index, (row, output, integrations, power) in enumerate(terms):
+            base = "*".join(["t"] * power) or "1.0"
+            lines.append(f"        value[{index}][0] = ({base}) * e[(ptrdiff_t)k * e_stride + "
+                         f"{output}];")
+            for level in range(1, integrations + 1):
+                lines.append(f"        value[{index}][{level}] = k == 0 ? 0.0 : "
+                             f"last[{index}][{level}] + (value[{index}][{level - 1}] + "
+                             f"last[{index}][{level - 1}]) * (dt / 2);")
+            lines.append(f"        for (i = 0; i <= {integrations}; ++i) "
+                         f"last[{index}][i] = value[{index}][i];")
+            lines.append(f"        out[{row}] += coefficient[{index}] * "
+                         f"value[{index}][{integrations}];")
+        lines += ["    }", f"    return {M}OK;", "}", ""]
         return lines
 
     def _evaluation_function(self) -> list[str]:

@@ -93,7 +93,7 @@ class CResiduals:
         getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
         getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
         for function in ("state_derivative", "outputs", "arrs", "earrs", "iearrs_window",
-                         "evaluation_function"):
+                         "iearrs_absolute", "evaluation_function"):
             getattr(library, f"{name}_{function}").restype = ctypes.c_int
 
     def params(self, overrides: Mapping[str, float] | None = None):
@@ -181,6 +181,15 @@ class CResiduals:
     def detector(self, dt: float, gain, **options) -> CDetector:
         """A streaming detector (the C struct, held by Python)."""
         return CDetector(self, dt, gain, **options)
+
+    def iearrs_absolute(self, t, e, params=None) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        e = _array(e, self.n_outputs, "e", len(t))
+        out = np.empty((len(t), self.n_rows))
+        self._call("iearrs_absolute", ctypes.byref(self.params(params)),
+                   ctypes.c_size_t(len(t)), ctypes.c_double(float(t[1] - t[0])), self._p(e),
+                   ctypes.c_ssize_t(e.shape[1]), self._p(out), ctypes.c_ssize_t(self.n_rows))
+        return out
 
     def evaluation_function(self, r, dt: float, samples: int, t0: int = 0) -> np.ndarray:
         r = np.ascontiguousarray(np.atleast_2d(np.asarray(r, dtype=float).T).T)

@@ -105,6 +105,9 @@ class ResidualKernels:
     #: their degree: weight_ij(sigma) = sum_m c[i, j, m] sigma^m
     window_poly: Kernel | None = None
     window_degree: int = 0
+    #: the paper's absolute-time IEARR (47): coefficient kernel and (row, output, p, m) terms
+    absolute: Kernel | None = None
+    absolute_terms: tuple[tuple[int, int, int, int], ...] = ()
 
 
 def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKernels:
@@ -140,8 +143,16 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
         degree = max((q.degree() for q in polys), default=0)
         coefficients = [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)]
         poly = kernel("window_poly", coefficients, [WINDOW], parameters)
+    absolute = None
+    terms: tuple[tuple[int, int, int, int], ...] = ()
+    if diagnosis is not None and diagnosis.iearr is not None and has_rows:
+        flat = [(row, term) for row, row_terms in enumerate(diagnosis.iearr.absolute)
+                for term in row_terms]
+        terms = tuple((row, t.output, t.integrations, t.t_power) for row, t in flat)
+        absolute = kernel("absolute_coefficients", [t.coefficient for _, t in flat], [],
+                          parameters)
     return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
-                           weights, boundary, linear_part, index, poly, degree)
+                           weights, boundary, linear_part, index, poly, degree, absolute, terms)
 
 
 class _Printer(NumPyPrinter):
@@ -256,6 +267,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"WINDOW_DEGREE = {ir.window_degree}",
         f"DETECTION = {_detection_defaults(plant)!r}",
         f"_LINEAR_INDEX = {ir.linear_index!r}",
+        f"_ABSOLUTE_TERMS = {ir.absolute_terms!r}",
         "",
         "# --- numeric helpers (bgc.codegen.runtime, verbatim) ---",
         "",
@@ -271,7 +283,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         if table is not None:
             lines += [*_table_source(table), "", ""]
     for window_kernel in (ir.window_weights, ir.window_boundary, ir.linear_part,
-                          ir.window_poly):
+                          ir.window_poly, ir.absolute):
         if window_kernel is not None:
             lines += [*_kernel_source(window_kernel), "", ""]
     lines.append(WRAPPERS)
@@ -631,6 +643,25 @@ def _binomial(m, i):
     for j in range(i):
         result = result * (m - j) // (j + 1)
     return result
+
+
+def iearrs_absolute(t, e, params=None):
+    """The paper's IEARRs (47) in time from the first sample (linear form): e (n,
+    len(OUTPUTS)) -> (n, len(ROWS)); each term is a coefficient times a repeated cumulative
+    trapezoid integral of (t - t[0])^m e_j."""
+    if "_absolute_coefficients" not in globals():
+        raise ValueError(f"model {MODEL!r} has no IEARRs")
+    t, dt = _time(t)
+    e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
+    coefficients = _absolute_coefficients(numpy.zeros((1, 0)), _params(params))[0]
+    local = t - t[0]
+    out = numpy.zeros((len(t), len(ROWS)))
+    for (row, output, integrations, power), coefficient in zip(_ABSOLUTE_TERMS, coefficients):
+        values = local**power * e[:, output]
+        for _ in range(integrations):
+            values = cumulative_integral(values, dt)
+        out[:, row] += coefficient * values
+    return out
 
 
 def alarms(J, thresholds):

@@ -89,6 +89,8 @@ def test_c_matches_evalf_and_the_generated_python(outdirs, name):
                                        rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(c.iearrs_window(t, e, 50), py.iearrs_window(t, e, 50),
                                    rtol=1e-10, atol=1e-18)
+        np.testing.assert_allclose(c.iearrs_absolute(t, e), py.iearrs_absolute(t, e),
+                                   rtol=1e-10, atol=1e-18)
 
 
 def test_bad_arguments_give_status_codes(outdirs):
@@ -157,6 +159,7 @@ int main(void)
               == {M}EWORK);
         CHECK({name}_evaluation_function(N, {nr}, 1e-3, 10, 8, &r[0][0], {nr}, &J[0][0],
                                          {nr}) == {M}OK);
+        CHECK({name}_iearrs_absolute(&p, N, 1e-3, &e[0][0], {ny}, &r[0][0], {nr}) == {M}OK);
     }}
     if ({nr_real} > 0) {{
         static {name}_detector det;

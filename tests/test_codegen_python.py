@@ -124,6 +124,8 @@ def test_batch_functions_agree_with_the_in_process_path(generated):
                                    atol=1e-12)
     np.testing.assert_allclose(module.iearrs_window(t, e, 200),
                                reference.iearrs_window(t, e, 200), rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(module.iearrs_absolute(t, e), reference.iearrs_absolute(t, e),
+                               rtol=1e-12, atol=1e-18)
 
 
 def test_arrs_vanish_on_a_healthy_simulation(generated):

@@ -269,6 +269,97 @@ int single_link_manipulator_iearrs_window(const single_link_manipulator_params *
     return SINGLE_LINK_MANIPULATOR_OK;
 }
 
+int single_link_manipulator_iearrs_absolute(const single_link_manipulator_params *params, size_t n, double dt, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride)
+{
+    size_t k, i;
+    double coefficient[12], value[12][3], last[12][3];
+    if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (e == NULL || e_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (!single_link_manipulator_finite_rows(n, 2, e, e_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
+    if (!(dt > 0.0)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    for (i = 0; i < 36; ++i) { (&value[0][0])[i] = 0.0; (&last[0][0])[i] = 0.0; }
+    const double p_B = params->p_B;
+    const double p_Jl = params->p_Jl;
+    const double p_Jm = params->p_Jm;
+    const double p_K = params->p_K;
+    const double p_g = params->p_g;
+    const double p_h = params->p_h;
+    const double p_m = params->p_m;
+    const double c_absolute_coefficients_p0 = -p_K;
+    coefficient[0] = 2*p_Jm;
+    coefficient[1] = -2*p_B;
+    coefficient[2] = p_K;
+    coefficient[3] = -4*p_Jm;
+    coefficient[4] = p_B;
+    coefficient[5] = p_Jm;
+    coefficient[6] = c_absolute_coefficients_p0;
+    coefficient[7] = c_absolute_coefficients_p0;
+    coefficient[8] = 2*p_Jl;
+    coefficient[9] = p_K + p_g*p_h*p_m;
+    coefficient[10] = -4*p_Jl;
+    coefficient[11] = p_Jl;
+    for (k = 0; k < n; ++k) {
+        const double t = (double)k * dt;
+        double *out = r + (ptrdiff_t)k * r_stride;
+        for (i = 0; i < 2; ++i) out[i] = 0.0;
+        value[0][0] = (1.0) * e[(ptrdiff_t)k * e_stride + 0];
+        value[0][1] = k == 0 ? 0.0 : last[0][1] + (value[0][0] + last[0][0]) * (dt / 2);
+        value[0][2] = k == 0 ? 0.0 : last[0][2] + (value[0][1] + last[0][1]) * (dt / 2);
+        for (i = 0; i <= 2; ++i) last[0][i] = value[0][i];
+        out[0] += coefficient[0] * value[0][2];
+        value[1][0] = (t) * e[(ptrdiff_t)k * e_stride + 0];
+        value[1][1] = k == 0 ? 0.0 : last[1][1] + (value[1][0] + last[1][0]) * (dt / 2);
+        value[1][2] = k == 0 ? 0.0 : last[1][2] + (value[1][1] + last[1][1]) * (dt / 2);
+        for (i = 0; i <= 2; ++i) last[1][i] = value[1][i];
+        out[0] += coefficient[1] * value[1][2];
+        value[2][0] = (t*t) * e[(ptrdiff_t)k * e_stride + 0];
+        value[2][1] = k == 0 ? 0.0 : last[2][1] + (value[2][0] + last[2][0]) * (dt / 2);
+        value[2][2] = k == 0 ? 0.0 : last[2][2] + (value[2][1] + last[2][1]) * (dt / 2);
+        for (i = 0; i <= 2; ++i) last[2][i] = value[2][i];
+        out[0] += coefficient[2] * value[2][2];
+        value[3][0] = (t) * e[(ptrdiff_t)k * e_stride + 0];
+        value[3][1] = k == 0 ? 0.0 : last[3][1] + (value[3][0] + last[3][0]) * (dt / 2);
+        for (i = 0; i <= 1; ++i) last[3][i] = value[3][i];
+        out[0] += coefficient[3] * value[3][1];
+        value[4][0] = (t*t) * e[(ptrdiff_t)k * e_stride + 0];
+        value[4][1] = k == 0 ? 0.0 : last[4][1] + (value[4][0] + last[4][0]) * (dt / 2);
+        for (i = 0; i <= 1; ++i) last[4][i] = value[4][i];
+        out[0] += coefficient[4] * value[4][1];
+        value[5][0] = (t*t) * e[(ptrdiff_t)k * e_stride + 0];
+        for (i = 0; i <= 0; ++i) last[5][i] = value[5][i];
+        out[0] += coefficient[5] * value[5][0];
+        value[6][0] = (t*t) * e[(ptrdiff_t)k * e_stride + 1];
+        value[6][1] = k == 0 ? 0.0 : last[6][1] + (value[6][0] + last[6][0]) * (dt / 2);
+        value[6][2] = k == 0 ? 0.0 : last[6][2] + (value[6][1] + last[6][1]) * (dt / 2);
+        for (i = 0; i <= 2; ++i) last[6][i] = value[6][i];
+        out[0] += coefficient[6] * value[6][2];
+        value[7][0] = (t*t) * e[(ptrdiff_t)k * e_stride + 0];
+        value[7][1] = k == 0 ? 0.0 : last[7][1] + (value[7][0] + last[7][0]) * (dt / 2);
+        value[7][2] = k == 0 ? 0.0 : last[7][2] + (value[7][1] + last[7][1]) * (dt / 2);
+        for (i = 0; i <= 2; ++i) last[7][i] = value[7][i];
+        out[1] += coefficient[7] * value[7][2];
+        value[8][0] = (1.0) * e[(ptrdiff_t)k * e_stride + 1];
+        value[8][1] = k == 0 ? 0.0 : last[8][1] + (value[8][0] + last[8][0]) * (dt / 2);
+        value[8][2] = k == 0 ? 0.0 : last[8][2] + (value[8][1] + last[8][1]) * (dt / 2);
+        for (i = 0; i <= 2; ++i) last[8][i] = value[8][i];
+        out[1] += coefficient[8] * value[8][2];
+        value[9][0] = (t*t) * e[(ptrdiff_t)k * e_stride + 1];
+        value[9][1] = k == 0 ? 0.0 : last[9][1] + (value[9][0] + last[9][0]) * (dt / 2);
+        value[9][2] = k == 0 ? 0.0 : last[9][2] + (value[9][1] + last[9][1]) * (dt / 2);
+        for (i = 0; i <= 2; ++i) last[9][i] = value[9][i];
+        out[1] += coefficient[9] * value[9][2];
+        value[10][0] = (t) * e[(ptrdiff_t)k * e_stride + 1];
+        value[10][1] = k == 0 ? 0.0 : last[10][1] + (value[10][0] + last[10][0]) * (dt / 2);
+        for (i = 0; i <= 1; ++i) last[10][i] = value[10][i];
+        out[1] += coefficient[10] * value[10][1];
+        value[11][0] = (t*t) * e[(ptrdiff_t)k * e_stride + 1];
+        for (i = 0; i <= 0; ++i) last[11][i] = value[11][i];
+        out[1] += coefficient[11] * value[11][0];
+    }
+    return SINGLE_LINK_MANIPULATOR_OK;
+}
+
 int single_link_manipulator_evaluation_function(size_t n, size_t k, double dt, size_t samples, size_t t0, const double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride)
 {
     size_t i, c, q;

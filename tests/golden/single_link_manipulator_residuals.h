@@ -65,6 +65,9 @@ size_t single_link_manipulator_iearrs_window_work_size(size_t window);
 /* Sliding-window IEARRs (linear form, N_ROWS per row) over window samples (T = window*dt); rows before the window is full are NaN. */
 int single_link_manipulator_iearrs_window(const single_link_manipulator_params *params, size_t n, double dt, size_t window, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size);
 
+/* The paper's IEARRs (47), linear form, in time from the first sample: each term a coefficient times a repeated cumulative trapezoid integral of t^m e_j. */
+int single_link_manipulator_iearrs_absolute(const single_link_manipulator_params *params, size_t n, double dt, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride);
+
 /* J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples rows), from row t0; NaN before a full window (or where r is NaN). */
 int single_link_manipulator_evaluation_function(size_t n, size_t k, double dt, size_t samples, size_t t0, const double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride);
 

@@ -25,6 +25,7 @@ GAIN_PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046}
 WINDOW_DEGREE = 3
 DETECTION = {'dt': None, 't0': 0, 'L_w': None, 'T': None, 'margin': 1.0, 'thresholds': {}, 'x_hat0': [0.0, 0.0, 0.0, 0.0]}
 _LINEAR_INDEX = (('A', 0, 0), ('A', 0, 1), ('A', 1, 0), ('A', 1, 2), ('A', 2, 1), ('A', 3, 2), ('C', 0, 1), ('C', 0, 3), ('C', 1, 3))
+_ABSOLUTE_TERMS = ((0, 0, 2, 0), (0, 0, 2, 1), (0, 0, 2, 2), (0, 0, 1, 1), (0, 0, 1, 2), (0, 0, 0, 2), (0, 1, 2, 2), (1, 0, 2, 2), (1, 1, 2, 0), (1, 1, 2, 2), (1, 1, 1, 1), (1, 1, 0, 2))
 
 # --- numeric helpers (bgc.codegen.runtime, verbatim) ---
 
@@ -436,6 +437,33 @@ def _window_poly(S, P):
     return out
 
 
+def _absolute_coefficients(S, P):
+    """Kernel absolute_coefficients: S has one column per slot, P maps parameter names."""
+    n = S.shape[0]
+    p_B = P['B']
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    p_K = P['K']
+    p_g = P['g']
+    p_h = P['h']
+    p_m = P['m']
+    _p0 = -p_K
+    out = numpy.empty((n, 12))
+    out[:, 0] = 2*p_Jm
+    out[:, 1] = -2*p_B
+    out[:, 2] = p_K
+    out[:, 3] = -4*p_Jm
+    out[:, 4] = p_B
+    out[:, 5] = p_Jm
+    out[:, 6] = _p0
+    out[:, 7] = _p0
+    out[:, 8] = 2*p_Jl
+    out[:, 9] = p_K + p_g*p_h*p_m
+    out[:, 10] = -4*p_Jl
+    out[:, 11] = p_Jl
+    return out
+
+
 # --- public functions ---
 
 import warnings as _warnings
@@ -786,6 +814,25 @@ def _binomial(m, i):
     for j in range(i):
         result = result * (m - j) // (j + 1)
     return result
+
+
+def iearrs_absolute(t, e, params=None):
+    """The paper's IEARRs (47) in time from the first sample (linear form): e (n,
+    len(OUTPUTS)) -> (n, len(ROWS)); each term is a coefficient times a repeated cumulative
+    trapezoid integral of (t - t[0])^m e_j."""
+    if "_absolute_coefficients" not in globals():
+        raise ValueError(f"model {MODEL!r} has no IEARRs")
+    t, dt = _time(t)
+    e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
+    coefficients = _absolute_coefficients(numpy.zeros((1, 0)), _params(params))[0]
+    local = t - t[0]
+    out = numpy.zeros((len(t), len(ROWS)))
+    for (row, output, integrations, power), coefficient in zip(_ABSOLUTE_TERMS, coefficients):
+        values = local**power * e[:, output]
+        for _ in range(integrations):
+            values = cumulative_integral(values, dt)
+        out[:, row] += coefficient * values
+    return out
 
 
 def alarms(J, thresholds):
