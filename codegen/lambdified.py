@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import sympy
+from sympy.core.function import UndefinedFunction
 
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.model import TIME
@@ -36,9 +37,11 @@ from bgc.codegen.runtime import (
 def _atoms(expression: sympy.Expr) -> dict[tuple[str, int], sympy.Expr]:
     atoms: dict[tuple[str, int], sympy.Expr] = {}
     for d in expression.atoms(sympy.Derivative):
-        atoms[d.expr.func.__name__, int(d.derivative_count)] = d
+        if isinstance(d.expr.func, UndefinedFunction):
+            atoms[d.expr.func.__name__, int(d.derivative_count)] = d
     for f in expression.atoms(sympy.Function):
-        if not isinstance(f, sympy.Derivative) and f.args == (TIME,):
+        # measured and known signals are undefined functions y1(t); sin(t) is not a signal
+        if isinstance(f.func, UndefinedFunction) and f.args == (TIME,):
             atoms.setdefault((f.func.__name__, 0), f)
     return atoms
 

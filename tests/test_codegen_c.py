@@ -316,3 +316,41 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
                 assert abs(value - reference) <= 1e-12 * max(scale, 1e-300), (label, i)
     with_integrals = sum(1 for _, ex, _, _ in cases if any(x.atoms(sympy.Integral) for x in ex))
     assert len(set(checked)) == len(cases) - with_integrals
+
+
+TIME_VARYING = """
+bgc: 1
+name: tv
+parameters: {R: 1.0, C: 2.0}
+elements:
+  src: {type: Se, effort: sin(t)}
+  j: {type: "1"}
+  r: {type: R, resistance: R}
+  c: {type: C, capacitance: C}
+  y: {type: Df, measures: flow}
+bonds: [src -> j, j -> r, j -> c, j -> y]
+"""
+
+
+def test_time_varying_sources_are_generated(tmp_path):
+    """A source with sin(t) is a known function of time, not a measured signal."""
+    from bgc.codegen.lambdified import numeric_residuals
+    from bgc.pipeline import compile_model
+
+    model = tmp_path / "tv.yaml"
+    model.write_text(TIME_VARYING)
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    result = subprocess.run([CC, *STRICT, "-c", str(out / "tv_residuals.c"), "-o",
+                             str(tmp_path / "tv.o")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    py = _python(out, "tv")
+    t = np.arange(0, 1, 1e-2)
+    y = np.sin(t)[:, None]
+    reference = numeric_residuals(compile_model(model).diagnosis).arrs(t, y)
+    np.testing.assert_allclose(py.arrs(t, y), reference, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(load_c(out).arrs(t, y), reference, rtol=1e-12, atol=1e-15)
+    rates = py.state_derivative(np.zeros((2, 1)), t=np.array([0.0, 1.0]))
+    assert rates[:, 0] == pytest.approx([0.0, np.sin(1.0)])
+    with pytest.raises(CResidualError, match="no such residual"):
+        load_c(out).state_derivative(np.zeros((2, 1)))
