@@ -111,6 +111,12 @@ class ResidualKernels:
     #: the paper's absolute-time IEARR (47): coefficient kernel and (row, output, p, m) terms
     absolute: Kernel | None = None
     absolute_terms: tuple[tuple[int, int, int, int], ...] = ()
+    #: the exact window IEARR: weights and boundary of sum_k M[k] e^(k), the kernels K(sigma)
+    #: of the nonlinear term and its integrand Psi(y) - Psi(y - e) (a signal table)
+    exact_weights: Kernel | None = None
+    exact_boundary: Kernel | None = None
+    nonlinear_kernels: Kernel | None = None
+    psi_difference: SlotTable | None = None
 
 
 def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKernels:
@@ -154,8 +160,22 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
         terms = tuple((row, t.output, t.integrations, t.t_power) for row, t in flat)
         absolute = kernel("absolute_coefficients", [t.coefficient for _, t in flat], [],
                           parameters)
+    exact_weights = exact_boundary = nonlinear = difference = None
+    if diagnosis is not None and diagnosis.iearr is not None and diagnosis.earr is not None \
+            and has_rows:
+        integral = diagnosis.iearr
+        exact_weights = kernel("exact_window_weights", [w for f in integral.exact_window
+                                                        for w in f.weights], [SIGMA, WINDOW],
+                               parameters)
+        exact_boundary = kernel("exact_window_boundary", [b for f in integral.exact_window
+                                                          for b in f.boundary], [WINDOW],
+                                parameters)
+        nonlinear = kernel("nonlinear_kernels", list(integral.kernels), [SIGMA, WINDOW],
+                           parameters)
+        difference = _table("psi_difference", list(diagnosis.earr.psi_difference), parameters)
     return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
-                           weights, boundary, linear_part, index, poly, degree, absolute, terms)
+                           weights, boundary, linear_part, index, poly, degree, absolute, terms,
+                           exact_weights, exact_boundary, nonlinear, difference)
 
 
 class _Printer(NumPyPrinter):
@@ -286,9 +306,12 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         if table is not None:
             lines += [*_table_source(table), "", ""]
     for window_kernel in (ir.window_weights, ir.window_boundary, ir.linear_part,
-                          ir.window_poly, ir.absolute):
+                          ir.window_poly, ir.absolute, ir.exact_weights, ir.exact_boundary,
+                          ir.nonlinear_kernels):
         if window_kernel is not None:
             lines += [*_kernel_source(window_kernel), "", ""]
+    if ir.psi_difference is not None:
+        lines += [*_table_source(ir.psi_difference), "", ""]
     lines.append(WRAPPERS)
     return "\n".join(lines).rstrip() + "\n"
 
@@ -426,11 +449,15 @@ def earrs(t, e, y, u=None, form="linear", params=None):
                      _params(params))
 
 
-def iearrs_window(t, e, window, params=None):
-    """Sliding-window IEARRs (linear form) over `window` samples (T = window * dt), from e
-    (n, len(OUTPUTS)) -> (n, len(ROWS)); NaN until the window is full."""
+def iearrs_window(t, e, window, params=None, y=None, u=None, form="linear"):
+    """Sliding-window IEARRs over `window` samples (T = window * dt), from e
+    (n, len(OUTPUTS)) -> (n, len(ROWS)); NaN until the window is full. form "linear" uses
+    M3n (the linear EARR); "exact" uses M[0] and adds the window integral of the nonlinear
+    term Psi(y) - Psi(y - e), so it needs y (and u)."""
     if "_window_weights" not in globals():
         raise ValueError(f"model {MODEL!r} has no IEARRs")
+    if form not in ("linear", "exact"):
+        raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
     t, dt = _time(t)
     e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
     window = int(window)
@@ -439,14 +466,25 @@ def iearrs_window(t, e, window, params=None):
     P = _params(params)
     T = window * dt
     sigma = numpy.arange(window + 1) * dt
-    weights = _window_weights(numpy.column_stack([sigma, numpy.full_like(sigma, T)]), P)
-    boundary = _window_boundary(numpy.array([[T]]), P)[0]
+    grid = numpy.column_stack([sigma, numpy.full_like(sigma, T)])
+    weight_kernel, boundary_kernel = (_window_weights, _window_boundary) if form == "linear" \
+        else (_exact_window_weights, _exact_window_boundary)
+    weights = weight_kernel(grid, P)
+    boundary = boundary_kernel(numpy.array([[T]]), P)[0]
     out = numpy.zeros((len(t), len(ROWS)))
     for i in range(len(ROWS)):
         for j in range(len(OUTPUTS)):
             k = i * len(OUTPUTS) + j
             out[:, i] += window_integral(e[:, j], weights[:, k], dt) + boundary[k] * e[:, j]
-        out[:window, i] = numpy.nan
+    if form == "exact":
+        if y is None:
+            raise ValueError("the exact IEARR needs y")
+        difference = _evaluate(_psi_difference, _PSI_DIFFERENCE_SLOTS,
+                               _PSI_DIFFERENCE_INTEGRANDS, t, _signals(y, u, e), dt, P)
+        kernels = _nonlinear_kernels(grid, P)
+        for i in range(len(ROWS)):
+            out[:, i] += window_integral(difference[:, i], kernels[:, i], dt)
+    out[:window] = numpy.nan
     return out
 
 

@@ -126,6 +126,9 @@ def test_batch_functions_agree_with_the_in_process_path(generated):
                                reference.iearrs_window(t, e, 200), rtol=1e-10, atol=1e-15)
     np.testing.assert_allclose(module.iearrs_absolute(t, e), reference.iearrs_absolute(t, e),
                                rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(module.iearrs_window(t, e, 200, y=y, u=u, form="exact"),
+                               reference.iearrs_window(t, e, 200, y=y, u=u, form="exact"),
+                               rtol=1e-10, atol=1e-15)
 
 
 def test_arrs_vanish_on_a_healthy_simulation(generated):

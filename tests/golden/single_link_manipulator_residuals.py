@@ -464,6 +464,75 @@ def _absolute_coefficients(S, P):
     return out
 
 
+def _exact_window_weights(S, P):
+    """Kernel exact_window_weights: S has one column per slot, P maps parameter names."""
+    n = S.shape[0]
+    p_B = P['B']
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    p_K = P['K']
+    s0 = S[:, 0]
+    s1 = S[:, 1]
+    _s0 = 6*s0
+    _s1 = p_K*s0**3
+    _s2 = 2*s1
+    _s3 = s0**2
+    _s4 = _s3*p_K*s1
+    _s5 = -_s1 + _s4
+    _s6 = -_s5
+    out = numpy.empty((n, 4))
+    out[:, 0] = -_s0*p_Jm - _s1 - _s2*p_B*s0 + 3*_s3*p_B + _s4 + 2*p_Jm*s1
+    out[:, 1] = _s6
+    out[:, 2] = _s6
+    out[:, 3] = -_s0*p_Jl + _s2*p_Jl + _s5
+    return out
+
+
+def _exact_window_boundary(S, P):
+    """Kernel exact_window_boundary: S has one column per slot, P maps parameter names."""
+    n = S.shape[0]
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    s0 = S[:, 0]
+    _s0 = s0**2
+    out = numpy.empty((n, 4))
+    out[:, 0] = _s0*p_Jm
+    out[:, 1] = 0
+    out[:, 2] = 0
+    out[:, 3] = _s0*p_Jl
+    return out
+
+
+def _nonlinear_kernels(S, P):
+    """Kernel nonlinear_kernels: S has one column per slot, P maps parameter names."""
+    n = S.shape[0]
+    s0 = S[:, 0]
+    s1 = S[:, 1]
+    _s0 = s0**2*(-s0 + s1)
+    out = numpy.empty((n, 2))
+    out[:, 0] = _s0
+    out[:, 1] = _s0
+    return out
+
+
+def _psi_difference(S, P):
+    """Kernel psi_difference: S has one column per slot, P maps parameter names."""
+    n = S.shape[0]
+    p_g = P['g']
+    p_h = P['h']
+    p_m = P['m']
+    _p0 = p_g*p_h*p_m
+    s0 = S[:, 0]
+    s1 = S[:, 1]
+    out = numpy.empty((n, 2))
+    out[:, 0] = 0
+    out[:, 1] = _p0*numpy.sin(s1) + _p0*numpy.sin(s0 - s1)
+    return out
+
+_PSI_DIFFERENCE_SLOTS = (('signal', 'e_y2', 0), ('signal', 'y2', 0))
+_PSI_DIFFERENCE_INTEGRANDS = ()
+
+
 # --- public functions ---
 
 import warnings as _warnings
@@ -595,11 +664,15 @@ def earrs(t, e, y, u=None, form="linear", params=None):
                      _params(params))
 
 
-def iearrs_window(t, e, window, params=None):
-    """Sliding-window IEARRs (linear form) over `window` samples (T = window * dt), from e
-    (n, len(OUTPUTS)) -> (n, len(ROWS)); NaN until the window is full."""
+def iearrs_window(t, e, window, params=None, y=None, u=None, form="linear"):
+    """Sliding-window IEARRs over `window` samples (T = window * dt), from e
+    (n, len(OUTPUTS)) -> (n, len(ROWS)); NaN until the window is full. form "linear" uses
+    M3n (the linear EARR); "exact" uses M[0] and adds the window integral of the nonlinear
+    term Psi(y) - Psi(y - e), so it needs y (and u)."""
     if "_window_weights" not in globals():
         raise ValueError(f"model {MODEL!r} has no IEARRs")
+    if form not in ("linear", "exact"):
+        raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
     t, dt = _time(t)
     e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
     window = int(window)
@@ -608,14 +681,24 @@ def iearrs_window(t, e, window, params=None):
     P = _params(params)
     T = window * dt
     sigma = numpy.arange(window + 1) * dt
-    weights = _window_weights(numpy.column_stack([sigma, numpy.full_like(sigma, T)]), P)
-    boundary = _window_boundary(numpy.array([[T]]), P)[0]
+    grid = numpy.column_stack([sigma, numpy.full_like(sigma, T)])
+    weight_kernel, boundary_kernel = (_window_weights, _window_boundary) if form == "linear"         else (_exact_window_weights, _exact_window_boundary)
+    weights = weight_kernel(grid, P)
+    boundary = boundary_kernel(numpy.array([[T]]), P)[0]
     out = numpy.zeros((len(t), len(ROWS)))
     for i in range(len(ROWS)):
         for j in range(len(OUTPUTS)):
             k = i * len(OUTPUTS) + j
             out[:, i] += window_integral(e[:, j], weights[:, k], dt) + boundary[k] * e[:, j]
-        out[:window, i] = numpy.nan
+    if form == "exact":
+        if y is None:
+            raise ValueError("the exact IEARR needs y")
+        difference = _evaluate(_psi_difference, _PSI_DIFFERENCE_SLOTS,
+                               _PSI_DIFFERENCE_INTEGRANDS, t, _signals(y, u, e), dt, P)
+        kernels = _nonlinear_kernels(grid, P)
+        for i in range(len(ROWS)):
+            out[:, i] += window_integral(difference[:, i], kernels[:, i], dt)
+    out[:window] = numpy.nan
     return out
 
 
