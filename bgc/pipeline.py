@@ -153,24 +153,32 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
         if target in ("python", "all"):
             files[f"{name}_residuals.py"] = generated_python(compiled, ir)
         if target in ("c", "all"):
-            files.update(c_files(ir))
+            files.update(c_files(ir, gain_parameters(compiled)))
     return files
+
+
+def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
+    """The parameters (with values) that A and C, hence a certified gain, depend on."""
+    result = compiled.observer
+    if result is None or result.design is None or not result.design.certified:
+        return None
+    plant = compiled.plant
+    used = set().union(*(e.free_symbols for e in (*plant.A.entries.values(),
+                                                   *plant.C.entries.values())), set())
+    return {p.name: p.value for p in compiled.model.parameters
+            if compiled.model.symbols[p.name] in used}
 
 
 def generated_python(compiled: Compiled, ir: ResidualKernels | None = None) -> str:
     """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
-    gain = gain_parameters = None
-    result = compiled.observer
-    if result is not None and result.design is not None and result.design.certified:
-        assert result.design.L is not None
-        gain = result.design.L.tolist()
-        plant = compiled.plant
-        used = set().union(*(e.free_symbols for e in (*plant.A.entries.values(),
-                                                       *plant.C.entries.values())), set())
-        gain_parameters = {p.name: p.value for p in compiled.model.parameters
-                           if compiled.model.symbols[p.name] in used}
+    parameters = gain_parameters(compiled)
+    gain = None
+    if parameters is not None:
+        assert compiled.observer is not None and compiled.observer.design is not None
+        assert compiled.observer.design.L is not None
+        gain = compiled.observer.design.L.tolist()
     ir = ir or residual_kernels(compiled.plant, compiled.diagnosis)
-    return python_module(ir, gain, gain_parameters)
+    return python_module(ir, gain, parameters)
 
 
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:

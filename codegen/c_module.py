@@ -10,7 +10,7 @@ every function. The same model gives the same bytes.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import sympy
 from sympy.codegen.rewriting import create_expand_pow_optimization
@@ -19,7 +19,7 @@ from sympy.printing.c import C99CodePrinter
 import bgc
 
 from .kernels import Kernel
-from .python_module import ResidualKernels, SlotTable, model_digest
+from .python_module import ResidualKernels, SlotTable, gain_digest, model_digest
 from .runtime import backward_weights
 
 _EXPAND_POW = create_expand_pow_optimization(4)
@@ -68,8 +68,9 @@ def _body(k: Kernel, rename, indent: str, targets: Sequence[str]) -> list[str]:
 class CModule:
     """Prints the header and the source of one model."""
 
-    def __init__(self, ir: ResidualKernels):
+    def __init__(self, ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None):
         self.ir = ir
+        self.gain_parameters = dict(gain_parameters or {})
         plant = ir.plant
         model = plant.equations.model
         self.name = model.name
@@ -108,6 +109,11 @@ class CModule:
             f"#define {M}N_ARRS {len(self.arr_rows)}",
             f"#define {M}N_ROWS {len(self.rows)}",
             f"#define {M}N_PARAMS {len(self.parameters)}",
+            "/* The parameters (and their values) the model's observer gain was synthesised "
+            "for, and their digest; change them and the gain no longer fits. */",
+            f'#define {M}GAIN_PARAMETERS "'
+            + ",".join(f"{k}={_double(v)}" for k, v in self.gain_parameters.items()) + '"',
+            f'#define {M}GAIN_DIGEST "{gain_digest(self.gain_parameters) or ""}"',
             "",
             "/* Status codes. */",
             f"#define {M}OK 0",
@@ -970,8 +976,9 @@ class CModule:
         return [line for line in lines if "< 0; ++" not in line]
 
 
-def c_files(ir: ResidualKernels) -> dict[str, str]:
+def c_files(ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None
+            ) -> dict[str, str]:
     """``{<name>_residuals.h: ..., <name>_residuals.c: ...}``."""
-    module = CModule(ir)
+    module = CModule(ir, gain_parameters)
     return {f"{module.name}_residuals.h": module.header(),
             f"{module.name}_residuals.c": module.source()}

@@ -222,6 +222,14 @@ def _table_source(table: SlotTable) -> list[str]:
     return lines
 
 
+def gain_digest(gain_parameters: Mapping[str, float] | None) -> str | None:
+    """SHA-256 of the parameter values the observer gain was synthesised for."""
+    if not gain_parameters:
+        return None
+    text = json.dumps(dict(sorted(gain_parameters.items())), sort_keys=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 def model_digest(plant: Plant) -> str:
     """SHA-256 of the model's equations and parameters: what the generated code computes."""
     equations = plant.equations
@@ -287,6 +295,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"PARAMETERS = {parameters!r}",
         f"OBSERVER_GAIN = {tuple(tuple(float(v) for v in r) for r in gain) if gain else None!r}",
         f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
+        f"GAIN_DIGEST = {gain_digest(gain_parameters)!r}",
         f"WINDOW_DEGREE = {ir.window_degree}",
         f"DETECTION = {_detection_defaults(plant)!r}",
         f"_LINEAR_INDEX = {ir.linear_index!r}",

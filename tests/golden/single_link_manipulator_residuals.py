@@ -22,6 +22,7 @@ SIGNAL_INPUTS = ('u',)
 PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046, 'k_tau': 0.08, 'm': 0.21, 'h': 0.15, 'g': 9.8}
 OBSERVER_GAIN = <masked>
 GAIN_PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046}
+GAIN_DIGEST = '5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310'
 WINDOW_DEGREE = 3
 DETECTION = {'dt': None, 't0': 0, 'L_w': None, 'T': None, 'margin': 1.0, 'thresholds': {}, 'x_hat0': [0.0, 0.0, 0.0, 0.0]}
 _LINEAR_INDEX = (('A', 0, 0), ('A', 0, 1), ('A', 1, 0), ('A', 1, 2), ('A', 2, 1), ('A', 3, 2), ('C', 0, 1), ('C', 0, 3), ('C', 1, 3))
