@@ -106,6 +106,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from bgc.bondgraph.generators import chain_model_text
+
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 PEERS_DIR = HERE / ".peers"
@@ -119,6 +121,7 @@ import sys
 import time
 
 PARAMS = {"m": 1.0, "b": 0.5, "k_s": 2.0, "c": 0.5}
+
 
 
 def _numeric(expr, values):
@@ -480,43 +483,6 @@ def last_line(text: str) -> str:
     return line.replace("|", "/")[:60]
 
 
-def chain_yaml(n: int) -> str:
-    """Return the bgc model of the chain of ``n`` cells.
-
-    Parameters
-    ----------
-    n : int
-        Number of cells.
-
-    Returns
-    -------
-    str
-        The model in bgc's YAML format.
-    """
-    elements = ["  src: {type: Se, effort: F}", '  j1: {type: "1"}']
-    bonds = ["  - src -> j1"]
-    for k in range(1, n + 1):
-        elements += [
-            f"  I_{k}: {{type: I, inertance: m}}",
-            f"  R_{k}: {{type: R, resistance: b}}",
-            f'  c{k}: {{type: "0"}}',
-            f"  C_{k}: {{type: C, capacitance: 1/k_s}}",
-        ]
-        bonds += [f"  - j{k} -> {x}" for x in (f"I_{k}", f"R_{k}", f"c{k}")]
-        bonds.append(f"  - c{k} -> C_{k}")
-        if k < n:
-            elements.append(f'  j{k + 1}: {{type: "1"}}')
-            bonds.append(f"  - c{k} -> j{k + 1}")
-    header = [
-        "bgc: 1",
-        f"name: chain_{n}",
-        "parameters: {m: 1.0, b: 0.5, k_s: 2.0}",
-        "inputs: [F]",
-        "elements:",
-    ]
-    return "\n".join([*header, *elements, "bonds:", *bonds]) + "\n"
-
-
 def time_bgc(n: int, timeout: float, workdir: Path) -> Cell:
     """Compile the chain of ``n`` cells with bgc and time it.
 
@@ -537,7 +503,7 @@ def time_bgc(n: int, timeout: float, workdir: Path) -> Cell:
     if not BGC.exists():
         return Cell(note=f"error: {BGC} missing")
     model = workdir / f"chain_{n}.yaml"
-    model.write_text(chain_yaml(n))
+    model.write_text(chain_model_text(n))
     outdir = workdir / f"out_{n}"
     shutil.rmtree(outdir, ignore_errors=True)
     outcome = run_timed([str(BGC), "compile", str(model), "-o", str(outdir), "-q"], timeout)

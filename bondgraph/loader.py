@@ -492,50 +492,45 @@ class _Validator:
 
     def check_generated_names(self, node: Any, elements: list[Element],
                               symbols: Mapping[str, sympy.Symbol]) -> None:
+        """Names bgc generates (signals, outputs, output errors, states) must not clash."""
         taken: dict[str, str] = {name: "a model name" for name in symbols}
+
+        def claim(e: Element, name: str, owner: str, clash: str) -> None:
+            """Take ``name`` for ``owner``; ``clash`` says what clashes with ``{other}``."""
+            if name in taken:
+                self.out.add(_line(node, e.id), f"elements.{e.id}",
+                             clash.format(other=taken[name]))
+            taken[name] = owner
+
         for e in elements:
             if e.family is Family.DETECTOR and "signal" not in e.attrs and \
                     e.attrs.get("measures") in ("displacement", "momentum"):
                 unnamed = f"{e.id}_signal"
-                if unnamed in taken:
-                    self.out.add(_line(node, e.id), f"elements.{e.id}",
-                                 f"its unnamed signal '{unnamed}' clashes with {taken[unnamed]}; "
-                                 f"give the detector a 'signal' name")
-                taken[unnamed] = f"the signal of '{e.id}'"
+                claim(e, unnamed, f"the signal of '{e.id}'",
+                      f"its unnamed signal '{unnamed}' clashes with {{other}}; give the detector "
+                      f"a 'signal' name")
         for e in elements:
             if e.family is Family.DETECTOR:
-                if e.id in taken:
-                    self.out.add(_line(node, e.id), f"elements.{e.id}",
-                                 f"detector id '{e.id}' names an output and clashes with "
-                                 f"{taken[e.id]}")
-                taken[e.id] = f"detector '{e.id}'"
+                claim(e, e.id, f"detector '{e.id}'",
+                      f"detector id '{e.id}' names an output and clashes with {{other}}")
         for e in elements:
-            names_a_signal = e.family is Family.DETECTOR or (
-                e.family is Family.SOURCE and e.attrs.get("known") is False)
-            if names_a_signal and e.id in RESERVED_NAMES:
+            unknown_source = e.family is Family.SOURCE and e.attrs.get("known") is False
+            if (e.family is Family.DETECTOR or unknown_source) and e.id in RESERVED_NAMES:
                 self.out.add(_line(node, e.id), f"elements.{e.id}",
                              f"'{e.id}' is a reserved name; a detector or unknown source names "
                              "a signal of the ARRs, so its id may not be one")
             if e.family is Family.DETECTOR:
-                error = f"e_{e.id}"
-                if error in taken:
-                    self.out.add(_line(node, e.id), f"elements.{e.id}",
-                                 f"the name of its output error '{error}' clashes with "
-                                 f"{taken[error]}")
-                taken[error] = f"the output error of '{e.id}'"
-            if e.family is Family.SOURCE and e.attrs.get("known") is False:
-                if e.id in taken:
-                    self.out.add(_line(node, e.id), f"elements.{e.id}",
-                                 f"an unknown source names its unknown signal: '{e.id}' clashes "
-                                 f"with {taken[e.id]}")
-                taken[e.id] = f"the unknown source '{e.id}'"
+                claim(e, f"e_{e.id}", f"the output error of '{e.id}'",
+                      f"the name of its output error 'e_{e.id}' clashes with {{other}}")
+            if unknown_source:
+                claim(e, e.id, f"the unknown source '{e.id}'",
+                      f"an unknown source names its unknown signal: '{e.id}' clashes with "
+                      f"{{other}}")
         for e in elements:
             if e.family is Family.STORAGE:
                 state = f"{e.type.state_prefix}_{e.id}"
-                if state in taken:
-                    self.out.add(_line(node, e.id), f"elements.{e.id}",
-                                 f"its state '{state}' clashes with {taken[state]}")
-                taken[state] = f"the state of '{e.id}'"
+                claim(e, state, f"the state of '{e.id}'",
+                      f"its state '{state}' clashes with {{other}}")
 
     def check_ports(self, node: Any, elements: list[Element], bonds: list[Bond],
                     by_id: Mapping[str, Element]) -> None:
