@@ -118,7 +118,8 @@ class CModule:
             "/* Status codes. */",
             f"#define {M}OK 0",
             f"#define {M}EINVAL 1 /* a null pointer, n = 0, a stride too small, dt <= 0 */",
-            f"#define {M}ENAN 2   /* NaN or infinity in an input */",
+            f"#define {M}ENAN 2   /* NaN or infinity in an input (the outputs are then "
+            "unspecified) */",
             f"#define {M}ENOTAVAIL 3 /* the model has no such residual */",
             f"#define {M}EWORK 4  /* work memory too small (see the size query) */",
             "",
@@ -149,6 +150,7 @@ class CModule:
         return [
             (f"void {m}params_default({m}params *params)", "Fill params with the model's values."),
             (f"const char *{m}digest(void)", "The model's content digest (= DIGEST)."),
+            (f"int {m}helpers_linked(void)", "Always 1 (keeps the internal helpers referenced)."),
             (f"const char *{m}param_names(void)",
              "The parameter names, comma-separated, in struct order."),
             (f"int {m}state_derivative(const {m}params *params, size_t n, "
@@ -196,6 +198,8 @@ class CModule:
             f'#include "{self.name}_residuals.h"',
             "",
             "#include <math.h>",
+            "#include <stdint.h>",
+            "#include <string.h>",
             "",
             f"void {m}params_default({m}params *params)",
             "{",
@@ -210,13 +214,38 @@ class CModule:
             f"static int {m}finite_rows(size_t n, size_t width, const double *a, "
             "ptrdiff_t stride)",
             "{",
-            "    /* x * 0 is 0 for finite x and NaN for NaN or infinity: one branch-free pass */",
+            "    /* NaN and infinity have all exponent bits set: an integer OR over the bits is",
+            "       branch-free and vectorises (a floating-point sum would be one long chain) */",
             "    size_t k, j;",
-            "    double acc = 0.0;",
+            "    uint64_t bad = 0;",
+            "    if (stride == (ptrdiff_t)width) { /* contiguous rows: one flat loop */",
+            "        for (k = 0; k < n * width; ++k) {",
+            "            uint64_t bits;",
+            "            memcpy(&bits, &a[k], sizeof bits);",
+            "            bad |= (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);",
+            "        }",
+            "        return bad == 0;",
+            "    }",
             "    for (k = 0; k < n; ++k)",
-            "        for (j = 0; j < width; ++j)",
-            "            acc += a[(ptrdiff_t)k * stride + (ptrdiff_t)j] * 0.0;",
-            "    return acc == 0.0;",
+            "        for (j = 0; j < width; ++j) {",
+            "            uint64_t bits;",
+            "            memcpy(&bits, &a[(ptrdiff_t)k * stride + (ptrdiff_t)j], sizeof bits);",
+            "            bad |= (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);",
+            "        }",
+            "    return bad == 0;",
+            "}",
+            "",
+            f"static uint64_t {m}nonfinite(double v)",
+            "{",
+            "    uint64_t bits;",
+            "    memcpy(&bits, &v, sizeof bits);",
+            "    return (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);",
+            "}",
+            "",
+            "/* Marks the helpers used for models whose functions do not all need them. */",
+            f"int {m}helpers_linked(void)",
+            "{",
+            f"    return {m}finite_rows(0, 0, NULL, 0) && !{m}nonfinite(0.0);",
             "}",
             "",
         ]
@@ -233,8 +262,9 @@ class CModule:
         lines += self._detector_source()
         return "\n".join(lines).rstrip() + "\n"
 
-    def _checks(self, arrays: Sequence[tuple[str, int]], outputs: Sequence[tuple[str, int]]
-                ) -> list[str]:
+    def _checks(self, arrays: Sequence[tuple[str, int]], outputs: Sequence[tuple[str, int]],
+                finite: bool = True) -> list[str]:
+        """Argument checks; ``finite=False`` leaves the NaN check to the sample loop."""
         M = self.macro
         lines = ["    if (params == NULL || n == 0) return " + f"{M}EINVAL;"]
         for name, width in (*arrays, *outputs):
@@ -242,7 +272,7 @@ class CModule:
                 lines.append(f"    (void){name}; (void){name}_stride;")
                 continue
             lines.append(f"    if ({name} == NULL || {name}_stride < {width}) return {M}EINVAL;")
-        for name, width in arrays:
+        for name, width in arrays if finite else ():
             if width:
                 lines.append(f"    if (!{self.prefix}finite_rows(n, {width}, {name}, "
                              f"{name}_stride)) return {M}ENAN;")
@@ -326,7 +356,8 @@ class CModule:
                       "ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)")
         lines = [signature, "{"]
         if any(t is not None for t in tables):
-            lines.append("    size_t k;")
+            lines += ["    size_t k;",
+                      "    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */"]
         else:
             lines += ["    (void)params; (void)n; (void)t_start; (void)dt; (void)y; "
                       "(void)y_stride;", "    (void)u; (void)u_stride; (void)r; (void)r_stride;"]
@@ -334,10 +365,11 @@ class CModule:
                 lines.append("    (void)exact; (void)e; (void)e_stride;")
             lines += [f"    return {M}ENOTAVAIL;", "}", ""]
             return lines
-        lines += self._checks(arrays, [("r", width)])
+        lines += self._checks(arrays, [("r", width)], finite=False)
         lines.append("    if (!(dt > 0.0) || !isfinite(t_start)) return " + f"{M}EINVAL;")
         if name == "earrs":
             lines.append(f"    if (exact != 0 && exact != 1) return {M}EINVAL;")
+        self._loop_arrays = [(a, w) for a, w in arrays if w]
         blocks = []
         for index, table in enumerate(tables):
             assert table is not None
@@ -350,7 +382,7 @@ class CModule:
             lines.append("    } else {")
             lines += ["    " + line for line in blocks[1][1]]
             lines.append("    }")
-        lines += [f"    return {M}OK;", "}", ""]
+        lines += [f"    return bad ? {M}ENAN : {M}OK;", "}", ""]
         return lines
 
     def _table_loop(self, table: SlotTable, width: int) -> list[str]:
@@ -381,6 +413,9 @@ class CModule:
                       "            }"]
         lines += ["            " + line for line in slot_lines]
         lines += [f"            (void){name};" for name in slot_names]
+        for array, columns in self._loop_arrays:  # one pass: check this row of every input
+            lines += [f"            bad |= {self.prefix}nonfinite({array}[(ptrdiff_t)k * "
+                      f"{array}_stride + {j}]);" for j in range(columns)]
         lines.append("            double *out = r + (ptrdiff_t)k * r_stride;")
         lines += _body(k, rename, "            ", [f"out[{j}]" for j in range(width)])
         lines += ["        }", "    }"]

@@ -195,15 +195,19 @@ def _kernel_source(k: Kernel) -> list[str]:
     printer = _Printer({"fully_qualified_modules": True, "allow_unknown_functions": False})
     rename = _names(k)
     lines = [f"def _{k.name}(S, P):",
-             f'    """Kernel {k.name}: S has one column per slot, P maps parameter names."""',
-             "    n = S.shape[0]"]
+             f'    """Kernel {k.name}: S is an (n, slots) array or a list of slot columns; P maps',
+             '    parameter names."""',
+             "    if isinstance(S, numpy.ndarray):",
+             "        n, S = S.shape[0], S.T",
+             "    else:",
+             "        n = len(S[0]) if len(S) else 1"]
     lines += [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
     for symbol, value in k.hoisted:
         lines.append(f"    {symbol} = {printer.doprint(value.xreplace(rename))}")
-    lines += [f"    {rename[s]} = S[:, {j}]" for j, s in enumerate(k.slots)]
+    lines += [f"    {rename[s]} = S[{j}]" for j, s in enumerate(k.slots)]
     for symbol, value in k.shared:
         lines.append(f"    {symbol} = {printer.doprint(value.xreplace(rename))}")
-    lines.append(f"    out = numpy.empty((n, {len(k.outputs)}))")
+    lines.append(f"    out = numpy.empty((n, {len(k.outputs)}), order='F')  # contiguous columns")
     for j, value in enumerate(k.outputs):
         lines.append(f"    out[:, {j}] = {printer.doprint(value.xreplace(rename))}")
     lines.append("    return out")
@@ -421,8 +425,7 @@ def _evaluate(kernel, slots, integrands, t, signals, dt, params):
         return cache[name, order]
 
     columns = [value(s) for s in slots]
-    S = numpy.column_stack(columns) if columns else numpy.zeros((len(t), 0))
-    return kernel(S, params)
+    return kernel(columns if columns else numpy.zeros((len(t), 0)), params)
 
 
 def _time(t):

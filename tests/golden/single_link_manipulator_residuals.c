@@ -2,6 +2,8 @@
 #include "single_link_manipulator_residuals.h"
 
 #include <math.h>
+#include <stdint.h>
+#include <string.h>
 
 void single_link_manipulator_params_default(single_link_manipulator_params *params)
 {
@@ -21,13 +23,38 @@ const char *single_link_manipulator_param_names(void) { return "Jm,Jl,K,B,k_tau,
 
 static int single_link_manipulator_finite_rows(size_t n, size_t width, const double *a, ptrdiff_t stride)
 {
-    /* x * 0 is 0 for finite x and NaN for NaN or infinity: one branch-free pass */
+    /* NaN and infinity have all exponent bits set: an integer OR over the bits is
+       branch-free and vectorises (a floating-point sum would be one long chain) */
     size_t k, j;
-    double acc = 0.0;
+    uint64_t bad = 0;
+    if (stride == (ptrdiff_t)width) { /* contiguous rows: one flat loop */
+        for (k = 0; k < n * width; ++k) {
+            uint64_t bits;
+            memcpy(&bits, &a[k], sizeof bits);
+            bad |= (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);
+        }
+        return bad == 0;
+    }
     for (k = 0; k < n; ++k)
-        for (j = 0; j < width; ++j)
-            acc += a[(ptrdiff_t)k * stride + (ptrdiff_t)j] * 0.0;
-    return acc == 0.0;
+        for (j = 0; j < width; ++j) {
+            uint64_t bits;
+            memcpy(&bits, &a[(ptrdiff_t)k * stride + (ptrdiff_t)j], sizeof bits);
+            bad |= (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);
+        }
+    return bad == 0;
+}
+
+static uint64_t single_link_manipulator_nonfinite(double v)
+{
+    uint64_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    return (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);
+}
+
+/* Marks the helpers used for models whose functions do not all need them. */
+int single_link_manipulator_helpers_linked(void)
+{
+    return single_link_manipulator_finite_rows(0, 0, NULL, 0) && !single_link_manipulator_nonfinite(0.0);
 }
 
 int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *dx, ptrdiff_t dx_stride)
@@ -88,12 +115,11 @@ int single_link_manipulator_outputs(const single_link_manipulator_params *params
 int single_link_manipulator_arrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
 {
     size_t k;
+    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
     if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
-    if (!single_link_manipulator_finite_rows(n, 2, y, y_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
-    if (!single_link_manipulator_finite_rows(n, 1, u, u_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
     if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
     {
         const double p_B = params->p_B;
@@ -117,6 +143,9 @@ int single_link_manipulator_arrs(const single_link_manipulator_params *params, s
             (void)varrs_3;
             (void)varrs_4;
             (void)varrs_5;
+            bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 0]);
+            bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 1]);
+            bad |= single_link_manipulator_nonfinite(u[(ptrdiff_t)k * u_stride + 0]);
             double *out = r + (ptrdiff_t)k * r_stride;
             const double c_arrs_s0 = p_K*varrs_1;
             const double c_arrs_s1 = p_K*varrs_4;
@@ -124,20 +153,18 @@ int single_link_manipulator_arrs(const single_link_manipulator_params *params, s
             out[1] = -c_arrs_s0 + c_arrs_s1 + p_Jl*varrs_5 + p_g*p_h*p_m*sin(varrs_4);
         }
     }
-    return SINGLE_LINK_MANIPULATOR_OK;
+    return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
 }
 
 int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
 {
     size_t k;
+    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
     if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (e == NULL || e_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
-    if (!single_link_manipulator_finite_rows(n, 2, e, e_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
-    if (!single_link_manipulator_finite_rows(n, 2, y, y_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
-    if (!single_link_manipulator_finite_rows(n, 1, u, u_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
     if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (exact != 0 && exact != 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (exact == 0) {
@@ -160,6 +187,11 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
                 (void)vearr_linear_2;
                 (void)vearr_linear_3;
                 (void)vearr_linear_4;
+                bad |= single_link_manipulator_nonfinite(e[(ptrdiff_t)k * e_stride + 0]);
+                bad |= single_link_manipulator_nonfinite(e[(ptrdiff_t)k * e_stride + 1]);
+                bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 0]);
+                bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 1]);
+                bad |= single_link_manipulator_nonfinite(u[(ptrdiff_t)k * u_stride + 0]);
                 double *out = r + (ptrdiff_t)k * r_stride;
                 const double c_earr_linear_s0 = p_K*vearr_linear_0;
                 out[0] = c_earr_linear_s0 + p_B*vearr_linear_1 + p_Jm*vearr_linear_2 - p_K*vearr_linear_3;
@@ -189,6 +221,11 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
                 (void)vearr_exact_3;
                 (void)vearr_exact_4;
                 (void)vearr_exact_5;
+                bad |= single_link_manipulator_nonfinite(e[(ptrdiff_t)k * e_stride + 0]);
+                bad |= single_link_manipulator_nonfinite(e[(ptrdiff_t)k * e_stride + 1]);
+                bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 0]);
+                bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 1]);
+                bad |= single_link_manipulator_nonfinite(u[(ptrdiff_t)k * u_stride + 0]);
                 double *out = r + (ptrdiff_t)k * r_stride;
                 const double c_earr_exact_s0 = p_K*vearr_exact_0;
                 const double c_earr_exact_s1 = p_K*vearr_exact_3;
@@ -197,7 +234,7 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
             }
         }
     }
-    return SINGLE_LINK_MANIPULATOR_OK;
+    return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
 }
 
 size_t single_link_manipulator_iearrs_window_work_size(size_t window)

@@ -19,7 +19,7 @@
 /* Status codes. */
 #define SINGLE_LINK_MANIPULATOR_OK 0
 #define SINGLE_LINK_MANIPULATOR_EINVAL 1 /* a null pointer, n = 0, a stride too small, dt <= 0 */
-#define SINGLE_LINK_MANIPULATOR_ENAN 2   /* NaN or infinity in an input */
+#define SINGLE_LINK_MANIPULATOR_ENAN 2   /* NaN or infinity in an input (the outputs are then unspecified) */
 #define SINGLE_LINK_MANIPULATOR_ENOTAVAIL 3 /* the model has no such residual */
 #define SINGLE_LINK_MANIPULATOR_EWORK 4  /* work memory too small (see the size query) */
 
@@ -46,6 +46,9 @@ void single_link_manipulator_params_default(single_link_manipulator_params *para
 
 /* The model's content digest (= DIGEST). */
 const char *single_link_manipulator_digest(void);
+
+/* Always 1 (keeps the internal helpers referenced). */
+int single_link_manipulator_helpers_linked(void);
 
 /* The parameter names, comma-separated, in struct order. */
 const char *single_link_manipulator_param_names(void);

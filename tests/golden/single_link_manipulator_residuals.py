@@ -215,8 +215,12 @@ def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
 # --- kernels (generated from the symbolic IR) ---
 
 def _state_derivative(S, P):
-    """Kernel state_derivative: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel state_derivative: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
@@ -225,15 +229,15 @@ def _state_derivative(S, P):
     p_h = P['h']
     p_k_tau = P['k_tau']
     p_m = P['m']
-    s0 = S[:, 0]
-    s1 = S[:, 1]
-    s2 = S[:, 2]
-    s3 = S[:, 3]
-    s4 = S[:, 4]
+    s0 = S[0]
+    s1 = S[1]
+    s2 = S[2]
+    s3 = S[3]
+    s4 = S[4]
     _s0 = p_K*s1
     _s1 = s0/p_Jm
     _s2 = s2/p_Jl
-    out = numpy.empty((n, 4))
+    out = numpy.empty((n, 4), order='F')  # contiguous columns
     out[:, 0] = -_s0 - _s1*p_B + p_k_tau*s4
     out[:, 1] = _s1 - _s2
     out[:, 2] = _s0 - p_g*p_h*p_m*numpy.sin(s3)
@@ -242,22 +246,30 @@ def _state_derivative(S, P):
 
 
 def _outputs(S, P):
-    """Kernel outputs: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
-    s0 = S[:, 0]
-    s1 = S[:, 1]
-    s2 = S[:, 2]
-    s3 = S[:, 3]
-    s4 = S[:, 4]
-    out = numpy.empty((n, 2))
+    """Kernel outputs: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
+    s0 = S[0]
+    s1 = S[1]
+    s2 = S[2]
+    s3 = S[3]
+    s4 = S[4]
+    out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = s1 + s3
     out[:, 1] = s3
     return out
 
 
 def _arrs(S, P):
-    """Kernel arrs: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel arrs: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
@@ -266,15 +278,15 @@ def _arrs(S, P):
     p_h = P['h']
     p_k_tau = P['k_tau']
     p_m = P['m']
-    s0 = S[:, 0]
-    s1 = S[:, 1]
-    s2 = S[:, 2]
-    s3 = S[:, 3]
-    s4 = S[:, 4]
-    s5 = S[:, 5]
+    s0 = S[0]
+    s1 = S[1]
+    s2 = S[2]
+    s3 = S[3]
+    s4 = S[4]
+    s5 = S[5]
     _s0 = p_K*s1
     _s1 = p_K*s4
-    out = numpy.empty((n, 2))
+    out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = _s0 - _s1 + p_B*s2 + p_Jm*s3 - p_k_tau*s0
     out[:, 1] = -_s0 + _s1 + p_Jl*s5 + p_g*p_h*p_m*numpy.sin(s4)
     return out
@@ -284,8 +296,12 @@ _ARRS_INTEGRANDS = ()
 
 
 def _earr_exact(S, P):
-    """Kernel earr_exact: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel earr_exact: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
@@ -294,15 +310,15 @@ def _earr_exact(S, P):
     p_h = P['h']
     p_m = P['m']
     _p0 = p_g*p_h*p_m
-    s0 = S[:, 0]
-    s1 = S[:, 1]
-    s2 = S[:, 2]
-    s3 = S[:, 3]
-    s4 = S[:, 4]
-    s5 = S[:, 5]
+    s0 = S[0]
+    s1 = S[1]
+    s2 = S[2]
+    s3 = S[3]
+    s4 = S[4]
+    s5 = S[5]
     _s0 = p_K*s0
     _s1 = p_K*s3
-    out = numpy.empty((n, 2))
+    out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = _s0 - _s1 + p_B*s1 + p_Jm*s2
     out[:, 1] = _p0*numpy.sin(s5) + _p0*numpy.sin(s3 - s5) - _s0 + _s1 + p_Jl*s4
     return out
@@ -312,8 +328,12 @@ _EARR_EXACT_INTEGRANDS = ()
 
 
 def _earr_linear(S, P):
-    """Kernel earr_linear: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel earr_linear: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
@@ -321,13 +341,13 @@ def _earr_linear(S, P):
     p_g = P['g']
     p_h = P['h']
     p_m = P['m']
-    s0 = S[:, 0]
-    s1 = S[:, 1]
-    s2 = S[:, 2]
-    s3 = S[:, 3]
-    s4 = S[:, 4]
+    s0 = S[0]
+    s1 = S[1]
+    s2 = S[2]
+    s3 = S[3]
+    s4 = S[4]
     _s0 = p_K*s0
-    out = numpy.empty((n, 2))
+    out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = _s0 + p_B*s1 + p_Jm*s2 - p_K*s3
     out[:, 1] = -_s0 + p_Jl*s4 + s3*(p_K + p_g*p_h*p_m)
     return out
@@ -337,8 +357,12 @@ _EARR_LINEAR_INTEGRANDS = ()
 
 
 def _window_weights(S, P):
-    """Kernel window_weights: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel window_weights: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
@@ -347,8 +371,8 @@ def _window_weights(S, P):
     p_h = P['h']
     p_m = P['m']
     _p0 = p_g*p_h*p_m
-    s0 = S[:, 0]
-    s1 = S[:, 1]
+    s0 = S[0]
+    s1 = S[1]
     _s0 = 6*s0
     _s1 = s0**3
     _s2 = _s1*p_K
@@ -358,7 +382,7 @@ def _window_weights(S, P):
     _s6 = _s5*p_K
     _s7 = -_s2 + _s6
     _s8 = -_s7
-    out = numpy.empty((n, 4))
+    out = numpy.empty((n, 4), order='F')  # contiguous columns
     out[:, 0] = -_s0*p_Jm - _s2 - _s3*p_B*s0 + 3*_s4*p_B + _s6 + 2*p_Jm*s1
     out[:, 1] = _s8
     out[:, 2] = _s8
@@ -367,13 +391,17 @@ def _window_weights(S, P):
 
 
 def _window_boundary(S, P):
-    """Kernel window_boundary: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel window_boundary: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_Jl = P['Jl']
     p_Jm = P['Jm']
-    s0 = S[:, 0]
+    s0 = S[0]
     _s0 = s0**2
-    out = numpy.empty((n, 4))
+    out = numpy.empty((n, 4), order='F')  # contiguous columns
     out[:, 0] = _s0*p_Jm
     out[:, 1] = 0
     out[:, 2] = 0
@@ -382,15 +410,19 @@ def _window_boundary(S, P):
 
 
 def _linear_part(S, P):
-    """Kernel linear_part: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel linear_part: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
     p_K = P['K']
     _p0 = p_Jm**(-1.0)
     _p1 = p_Jl**(-1.0)
-    out = numpy.empty((n, 9))
+    out = numpy.empty((n, 9), order='F')  # contiguous columns
     out[:, 0] = -_p0*p_B
     out[:, 1] = -p_K
     out[:, 2] = _p0
@@ -404,8 +436,12 @@ def _linear_part(S, P):
 
 
 def _window_poly(S, P):
-    """Kernel window_poly: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel window_poly: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
@@ -414,11 +450,11 @@ def _window_poly(S, P):
     p_h = P['h']
     p_m = P['m']
     _p0 = p_g*p_h*p_m
-    s0 = S[:, 0]
+    s0 = S[0]
     _s0 = 2*s0
     _s1 = p_K*s0
     _s2 = -_s1
-    out = numpy.empty((n, 16))
+    out = numpy.empty((n, 16), order='F')  # contiguous columns
     out[:, 0] = _s0*p_Jm
     out[:, 1] = -_s0*p_B - 6*p_Jm
     out[:, 2] = _s1 + 3*p_B
@@ -439,8 +475,12 @@ def _window_poly(S, P):
 
 
 def _absolute_coefficients(S, P):
-    """Kernel absolute_coefficients: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel absolute_coefficients: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
@@ -449,7 +489,7 @@ def _absolute_coefficients(S, P):
     p_h = P['h']
     p_m = P['m']
     _p0 = -p_K
-    out = numpy.empty((n, 12))
+    out = numpy.empty((n, 12), order='F')  # contiguous columns
     out[:, 0] = 2*p_Jm
     out[:, 1] = -2*p_B
     out[:, 2] = p_K
@@ -466,14 +506,18 @@ def _absolute_coefficients(S, P):
 
 
 def _exact_window_weights(S, P):
-    """Kernel exact_window_weights: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel exact_window_weights: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_B = P['B']
     p_Jl = P['Jl']
     p_Jm = P['Jm']
     p_K = P['K']
-    s0 = S[:, 0]
-    s1 = S[:, 1]
+    s0 = S[0]
+    s1 = S[1]
     _s0 = 6*s0
     _s1 = p_K*s0**3
     _s2 = 2*s1
@@ -481,7 +525,7 @@ def _exact_window_weights(S, P):
     _s4 = _s3*p_K*s1
     _s5 = -_s1 + _s4
     _s6 = -_s5
-    out = numpy.empty((n, 4))
+    out = numpy.empty((n, 4), order='F')  # contiguous columns
     out[:, 0] = -_s0*p_Jm - _s1 - _s2*p_B*s0 + 3*_s3*p_B + _s4 + 2*p_Jm*s1
     out[:, 1] = _s6
     out[:, 2] = _s6
@@ -490,13 +534,17 @@ def _exact_window_weights(S, P):
 
 
 def _exact_window_boundary(S, P):
-    """Kernel exact_window_boundary: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel exact_window_boundary: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_Jl = P['Jl']
     p_Jm = P['Jm']
-    s0 = S[:, 0]
+    s0 = S[0]
     _s0 = s0**2
-    out = numpy.empty((n, 4))
+    out = numpy.empty((n, 4), order='F')  # contiguous columns
     out[:, 0] = _s0*p_Jm
     out[:, 1] = 0
     out[:, 2] = 0
@@ -505,27 +553,35 @@ def _exact_window_boundary(S, P):
 
 
 def _nonlinear_kernels(S, P):
-    """Kernel nonlinear_kernels: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
-    s0 = S[:, 0]
-    s1 = S[:, 1]
+    """Kernel nonlinear_kernels: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
+    s0 = S[0]
+    s1 = S[1]
     _s0 = s0**2*(-s0 + s1)
-    out = numpy.empty((n, 2))
+    out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = _s0
     out[:, 1] = _s0
     return out
 
 
 def _psi_difference(S, P):
-    """Kernel psi_difference: S has one column per slot, P maps parameter names."""
-    n = S.shape[0]
+    """Kernel psi_difference: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
     p_g = P['g']
     p_h = P['h']
     p_m = P['m']
     _p0 = p_g*p_h*p_m
-    s0 = S[:, 0]
-    s1 = S[:, 1]
-    out = numpy.empty((n, 2))
+    s0 = S[0]
+    s1 = S[1]
+    out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = 0
     out[:, 1] = _p0*numpy.sin(s1) + _p0*numpy.sin(s0 - s1)
     return out
@@ -628,8 +684,7 @@ def _evaluate(kernel, slots, integrands, t, signals, dt, params):
         return cache[name, order]
 
     columns = [value(s) for s in slots]
-    S = numpy.column_stack(columns) if columns else numpy.zeros((len(t), 0))
-    return kernel(S, params)
+    return kernel(columns if columns else numpy.zeros((len(t), 0)), params)
 
 
 def _time(t):
