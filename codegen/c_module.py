@@ -109,6 +109,7 @@ class CModule:
             f"#define {M}N_ARRS {len(self.arr_rows)}",
             f"#define {M}N_ROWS {len(self.rows)}",
             f"#define {M}N_PARAMS {len(self.parameters)}",
+            f"#define {M}READS_TIME {int(self._reads_time())}",
             "/* The parameters (and their values) the model's observer gain was synthesised "
             "for, and their digest; change them and the gain no longer fits. */",
             f'#define {M}GAIN_PARAMETERS "'
@@ -154,12 +155,17 @@ class CModule:
             (f"const char *{m}param_names(void)",
              "The parameter names, comma-separated, in struct order."),
             (f"int {m}state_derivative(const {m}params *params, size_t n, "
-             f"{array.format('x')}, {array.format('u')}, {out.format('dx')})",
+             f"{array.format('x')}, {array.format('u')}, const double *t, {out.format('dx')})",
              "dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u "
-             "(N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values)."),
+             "(N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t "
+             "(n sample times) is read only when the equations depend on time "
+             f"({self.macro}READS_TIME), else it may be NULL."),
             (f"int {m}outputs(const {m}params *params, size_t n, {array.format('x')}, "
-             f"{array.format('u')}, {out.format('y')})",
+             f"{array.format('u')}, const double *t, {out.format('y')})",
              "y at n samples (N_OUTPUTS values per row)."),
+            (f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
+             "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
+             "Threshold decisions: alarm = J > thresholds (k values), NaN J raises none."),
             (f"int {m}arrs(const {m}params *params, size_t n, double t_start, double dt, "
              f"{array.format('y')}, {array.format('u')}, {out.format('r')})",
              "ARR residuals (N_ARRS per row) from n equally spaced samples of y "
@@ -187,6 +193,10 @@ class CModule:
              "J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples "
              "rows), from row t0; NaN before a full window (or where r is NaN)."),
         ]
+
+    def _reads_time(self) -> bool:
+        ns, ni = len(self.states), len(self.inputs)
+        return any(len(k.slots) > ns + ni for k in (self.ir.state_derivative, self.ir.outputs))
 
     # --- source -------------------------------------------------------------------------
 
@@ -259,6 +269,21 @@ class CModule:
         lines += self._window_function()
         lines += self._absolute_function()
         lines += self._evaluation_function()
+        lines += [f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
+                  "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
+                  "{",
+                  "    size_t i, c;",
+                  "    if (n == 0 || k == 0 || J == NULL || thresholds == NULL || alarm == NULL)",
+                  f"        return {M}EINVAL;",
+                  "    if (J_stride < (ptrdiff_t)k || alarm_stride < (ptrdiff_t)k) "
+                  f"return {M}EINVAL;",
+                  "    for (i = 0; i < n; ++i)",
+                  "        for (c = 0; c < k; ++c)",
+                  "            alarm[(ptrdiff_t)i * alarm_stride + (ptrdiff_t)c] = "
+                  "J[(ptrdiff_t)i * J_stride + (ptrdiff_t)c] > thresholds[c];",
+                  f"    return {M}OK;",
+                  "}",
+                  ""]
         lines += self._detector_source()
         return "\n".join(lines).rstrip() + "\n"
 
@@ -281,21 +306,19 @@ class CModule:
     def _plant_function(self, name: str, k: Kernel, target: str, width: int) -> list[str]:
         m, M = self.prefix, self.macro
         ns, ni = len(self.states), len(self.inputs)
+        timed = len(k.slots) > ns + ni
         slot_names = [f"x[row_x + {j}]" for j in range(ns)] + \
-            [f"u[row_u + {j}]" for j in range(ni)]
-        if len(k.slots) > ns + ni:
-            return [f"int {m}{name}(const {m}params *params, size_t n, const double *x, "
-                    f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *{target}, "
-                    f"ptrdiff_t {target}_stride)", "{",
-                    "    /* the equations read time: not generated in C yet */",
-                    f"    (void)params; (void)n; (void)x; (void)x_stride; (void)u; (void)u_stride; "
-                    f"(void){target}; (void){target}_stride;",
-                    f"    return {M}ENOTAVAIL;", "}", ""]
+            [f"u[row_u + {j}]" for j in range(ni)] + (["t[k]"] if timed else [])
         rename = _locals(k, slot_names)
         lines = [f"int {m}{name}(const {m}params *params, size_t n, const double *x, "
-                 f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *{target}, "
-                 f"ptrdiff_t {target}_stride)", "{", "    size_t k;"]
+                 f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, "
+                 f"double *{target}, ptrdiff_t {target}_stride)", "{", "    size_t k;"]
         lines += self._checks([("x", ns), ("u", ni)], [(target, width)])
+        if timed:
+            lines += [f"    if (t == NULL) return {M}EINVAL; /* the equations read time */",
+                      f"    if (!{m}finite_rows(n, 1, t, 1)) return {M}ENAN;"]
+        else:
+            lines.append("    (void)t;")
         lines += _parameters([k], "    ")
         lines += _hoisted(k, rename, "    ")
         lines += ["    for (k = 0; k < n; ++k) {",
@@ -981,8 +1004,11 @@ class CModule:
             "    }",
             *self._window_step(),
             "    /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */",
-            f"    status = {m}state_derivative(&det->params, 1, det->x_hat, {max(n, 1)}, u, "
-            f"{max(mi, 1)}, f, {max(n, 1)});",
+            "    {",
+            "        const double now = (double)det->k * det->dt;",
+            f"        status = {m}state_derivative(&det->params, 1, det->x_hat, {max(n, 1)}, u, "
+            f"{max(mi, 1)}, &now, f, {max(n, 1)});",
+            "    }",
             f"    if (status != {M}OK) return status;",
             "    for (i = 0; i < n; ++i) {",
             "        double s = f[i];",

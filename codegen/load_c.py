@@ -93,7 +93,7 @@ class CResiduals:
         getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
         getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
         for function in ("state_derivative", "outputs", "arrs", "earrs", "iearrs_window",
-                         "iearrs_absolute", "evaluation_function"):
+                         "iearrs_absolute", "evaluation_function", "alarms"):
             getattr(library, f"{name}_{function}").restype = ctypes.c_int
 
     def params(self, overrides: Mapping[str, float] | None = None):
@@ -115,22 +115,37 @@ class CResiduals:
     def _p(a: np.ndarray):
         return a.ctypes.data_as(_DOUBLE_P)
 
-    def _plant(self, function: str, width: int, x, u, params) -> np.ndarray:
+    def _plant(self, function: str, width: int, x, u, params, t=None) -> np.ndarray:
         x = _array(x, self.n_states, "x")
         n = len(x)
         u = _array(np.zeros((n, 0)) if u is None else u, self.n_inputs, "u", n)
+        times = None if t is None else np.ascontiguousarray(np.asarray(t, dtype=float))
+        if times is not None and times.shape != (n,):
+            raise ValueError(f"t needs shape ({n},), found {times.shape}")
         out = np.empty((n, width))
         self._call(function, ctypes.byref(self.params(params)), ctypes.c_size_t(n),
                    self._p(x), ctypes.c_ssize_t(x.shape[1]), self._p(u) if u.size else None,
-                   ctypes.c_ssize_t(max(u.shape[1], 0)), self._p(out),
+                   ctypes.c_ssize_t(max(u.shape[1], 0)),
+                   None if times is None else self._p(times), self._p(out),
                    ctypes.c_ssize_t(width))
         return out
 
-    def state_derivative(self, x, u=None, params=None) -> np.ndarray:
-        return self._plant("state_derivative", self.n_states, x, u, params)
+    def state_derivative(self, x, u=None, params=None, t=None) -> np.ndarray:
+        return self._plant("state_derivative", self.n_states, x, u, params, t)
 
-    def outputs(self, x, u=None, params=None) -> np.ndarray:
-        return self._plant("outputs", self.n_outputs, x, u, params)
+    def outputs(self, x, u=None, params=None, t=None) -> np.ndarray:
+        return self._plant("outputs", self.n_outputs, x, u, params, t)
+
+    def alarms(self, J, thresholds) -> np.ndarray:
+        J = np.ascontiguousarray(np.atleast_2d(np.asarray(J, dtype=float)))
+        limits = np.ascontiguousarray(np.asarray(thresholds, dtype=float))
+        if limits.shape != (J.shape[1],):
+            raise ValueError(f"thresholds need shape ({J.shape[1]},), found {limits.shape}")
+        out = (ctypes.c_int * J.size)()
+        self._call("alarms", ctypes.c_size_t(J.shape[0]), ctypes.c_size_t(J.shape[1]),
+                   self._p(J), ctypes.c_ssize_t(J.shape[1]), self._p(limits), out,
+                   ctypes.c_ssize_t(J.shape[1]))
+        return np.array(out[:], dtype=bool).reshape(J.shape)
 
     def _signals(self, t, y, u):
         t = np.asarray(t, dtype=float)

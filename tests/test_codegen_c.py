@@ -128,16 +128,16 @@ int main(void)
                                       e[k][j] = 1e-3 * cos((double)(k * (j + 1))); }}
         for (j = 0; j < {nsu}; ++j) us[k][j] = cos(0.02 * (double)k);
     }}
-    CHECK({name}_state_derivative(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu},
+    CHECK({name}_state_derivative(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu}, NULL,
                                   &dx[0][0], {ns}) == {M}OK);
-    CHECK({name}_outputs(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu}, &y[0][0],
+    CHECK({name}_outputs(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu}, NULL, &y[0][0],
                          {ny}) == {M}OK);
-    CHECK({name}_state_derivative(NULL, N, &x[0][0], {ns}, &u[0][0], {nu}, &dx[0][0], {ns})
-          == {M}EINVAL);
-    CHECK({name}_state_derivative(&p, 0, &x[0][0], {ns}, &u[0][0], {nu}, &dx[0][0], {ns})
-          == {M}EINVAL);
+    CHECK({name}_state_derivative(NULL, N, &x[0][0], {ns}, &u[0][0], {nu}, NULL, &dx[0][0],
+                                  {ns}) == {M}EINVAL);
+    CHECK({name}_state_derivative(&p, 0, &x[0][0], {ns}, &u[0][0], {nu}, NULL, &dx[0][0],
+                                  {ns}) == {M}EINVAL);
     x[3][0] = NAN;
-    CHECK({name}_state_derivative(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu},
+    CHECK({name}_state_derivative(&p, N, &x[0][0], {ns}, {nu} ? &u[0][0] : NULL, {nu}, NULL,
                                   &dx[0][0], {ns}) == {M}ENAN);
     if ({na_real} > 0) {{
         CHECK({name}_arrs(&p, N, 0.0, 1e-3, &y[0][0], {ny}, {nsu} ? &us[0][0] : NULL, {nsu},
@@ -160,6 +160,13 @@ int main(void)
         CHECK({name}_evaluation_function(N, {nr}, 1e-3, 10, 8, &r[0][0], {nr}, &J[0][0],
                                          {nr}) == {M}OK);
         CHECK({name}_iearrs_absolute(&p, N, 1e-3, &e[0][0], {ny}, &r[0][0], {nr}) == {M}OK);
+        {{
+            static int flags[N][{nr}];
+            double limits2[{nr}];
+            for (j = 0; j < {nr}; ++j) limits2[j] = 0.5;
+            CHECK({name}_alarms(N, {nr}, &J[0][0], {nr}, limits2, &flags[0][0], {nr}) == {M}OK);
+            CHECK({name}_alarms(N, {nr}, &J[0][0], {nr}, NULL, &flags[0][0], {nr}) == {M}EINVAL);
+        }}
     }}
     if ({nr_real} > 0) {{
         static {name}_detector det;
@@ -352,5 +359,10 @@ def test_time_varying_sources_are_generated(tmp_path):
     np.testing.assert_allclose(load_c(out).arrs(t, y), reference, rtol=1e-12, atol=1e-15)
     rates = py.state_derivative(np.zeros((2, 1)), t=np.array([0.0, 1.0]))
     assert rates[:, 0] == pytest.approx([0.0, np.sin(1.0)])
-    with pytest.raises(CResidualError, match="no such residual"):
-        load_c(out).state_derivative(np.zeros((2, 1)))
+    c = load_c(out)
+    np.testing.assert_allclose(c.state_derivative(np.zeros((2, 1)), t=[0.0, 1.0]), rates,
+                               rtol=1e-15)
+    with pytest.raises(CResidualError, match="invalid"):
+        c.state_derivative(np.zeros((2, 1)))  # the equations read t
+    J = np.array([[0.1, np.nan], [2.0, 3.0]])
+    assert c.alarms(J, [1.0, 1.0]).tolist() == [[False, False], [True, True]]

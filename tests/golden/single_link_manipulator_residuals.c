@@ -57,7 +57,7 @@ int single_link_manipulator_helpers_linked(void)
     return single_link_manipulator_finite_rows(0, 0, NULL, 0) && !single_link_manipulator_nonfinite(0.0);
 }
 
-int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *dx, ptrdiff_t dx_stride)
+int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *dx, ptrdiff_t dx_stride)
 {
     size_t k;
     if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
@@ -66,6 +66,7 @@ int single_link_manipulator_state_derivative(const single_link_manipulator_param
     if (dx == NULL || dx_stride < 4) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (!single_link_manipulator_finite_rows(n, 4, x, x_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
     if (!single_link_manipulator_finite_rows(n, 1, u, u_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
+    (void)t;
     const double p_B = params->p_B;
     const double p_Jl = params->p_Jl;
     const double p_Jm = params->p_Jm;
@@ -91,7 +92,7 @@ int single_link_manipulator_state_derivative(const single_link_manipulator_param
     return SINGLE_LINK_MANIPULATOR_OK;
 }
 
-int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *y, ptrdiff_t y_stride)
+int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *y, ptrdiff_t y_stride)
 {
     size_t k;
     if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
@@ -100,6 +101,7 @@ int single_link_manipulator_outputs(const single_link_manipulator_params *params
     if (y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (!single_link_manipulator_finite_rows(n, 4, x, x_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
     if (!single_link_manipulator_finite_rows(n, 1, u, u_stride)) return SINGLE_LINK_MANIPULATOR_ENAN;
+    (void)t;
     for (k = 0; k < n; ++k) {
         const ptrdiff_t row_x = (ptrdiff_t)k * x_stride;
         (void)row_x;
@@ -420,6 +422,18 @@ int single_link_manipulator_evaluation_function(size_t n, size_t k, double dt, s
     return SINGLE_LINK_MANIPULATOR_OK;
 }
 
+int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride)
+{
+    size_t i, c;
+    if (n == 0 || k == 0 || J == NULL || thresholds == NULL || alarm == NULL)
+        return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (J_stride < (ptrdiff_t)k || alarm_stride < (ptrdiff_t)k) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    for (i = 0; i < n; ++i)
+        for (c = 0; c < k; ++c)
+            alarm[(ptrdiff_t)i * alarm_stride + (ptrdiff_t)c] = J[(ptrdiff_t)i * J_stride + (ptrdiff_t)c] > thresholds[c];
+    return SINGLE_LINK_MANIPULATOR_OK;
+}
+
 size_t single_link_manipulator_detector_init_work_size(void) { return (size_t)576; }
 
 size_t single_link_manipulator_detector_size(void) { return sizeof(single_link_manipulator_detector); }
@@ -732,7 +746,10 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         }
     }
     /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */
-    status = single_link_manipulator_state_derivative(&det->params, 1, det->x_hat, 4, u, 1, f, 4);
+    {
+        const double now = (double)det->k * det->dt;
+        status = single_link_manipulator_state_derivative(&det->params, 1, det->x_hat, 4, u, 1, &now, f, 4);
+    }
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
     for (i = 0; i < n; ++i) {
         double s = f[i];

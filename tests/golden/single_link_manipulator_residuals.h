@@ -12,6 +12,7 @@
 #define SINGLE_LINK_MANIPULATOR_N_ARRS 2
 #define SINGLE_LINK_MANIPULATOR_N_ROWS 2
 #define SINGLE_LINK_MANIPULATOR_N_PARAMS 8
+#define SINGLE_LINK_MANIPULATOR_READS_TIME 0
 /* The parameters (and their values) the model's observer gain was synthesised for, and their digest; change them and the gain no longer fits. */
 #define SINGLE_LINK_MANIPULATOR_GAIN_PARAMETERS "Jm=0.0037,Jl=0.0093,K=0.18,B=0.0046"
 #define SINGLE_LINK_MANIPULATOR_GAIN_DIGEST "5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310"
@@ -53,11 +54,14 @@ int single_link_manipulator_helpers_linked(void);
 /* The parameter names, comma-separated, in struct order. */
 const char *single_link_manipulator_param_names(void);
 
-/* dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u (N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values). */
-int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *dx, ptrdiff_t dx_stride);
+/* dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u (N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t (n sample times) is read only when the equations depend on time (SINGLE_LINK_MANIPULATOR_READS_TIME), else it may be NULL. */
+int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *dx, ptrdiff_t dx_stride);
 
 /* y at n samples (N_OUTPUTS values per row). */
-int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, double *y, ptrdiff_t y_stride);
+int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *y, ptrdiff_t y_stride);
+
+/* Threshold decisions: alarm = J > thresholds (k values), NaN J raises none. */
+int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride);
 
 /* ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: backward differences on order + 2 samples; rows without enough past samples are NaN. */
 int single_link_manipulator_arrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
