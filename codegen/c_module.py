@@ -184,6 +184,13 @@ class CModule:
              f"size_t work_size)",
              "Sliding-window IEARRs (linear form, N_ROWS per row) over window samples "
              "(T = window*dt); rows before the window is full are NaN."),
+            (f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)",
+             "Doubles of work memory for iearrs_window_exact."),
+            (f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
+             f"double dt, size_t window, {array.format('e')}, {array.format('y')}, "
+             f"{array.format('u')}, {out.format('r')}, double *work, size_t work_size)",
+             "Sliding-window IEARRs, exact form: the window form of sum_k M[k] e^(k) plus "
+             "the window integral of the nonlinear term Psi(y) - Psi(y - e)."),
             (f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
              f"{array.format('e')}, {out.format('r')})",
              "The paper's IEARRs (47), linear form, in time from the first sample: each term "
@@ -267,6 +274,10 @@ class CModule:
         lines += self._residual_function("earrs", [ir.earr_linear, ir.earr_exact], "e",
                                          len(self.rows))
         lines += self._window_function()
+        if ir.psi_difference is not None:
+            lines += self._residual_function("psi_difference", [ir.psi_difference], "e",
+                                             len(self.rows))
+        lines += self._exact_window_function()
         lines += self._absolute_function()
         lines += self._evaluation_function()
         lines += [f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
@@ -370,10 +381,13 @@ class CModule:
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)
         arrays = [("y", ny), ("u", nu)]
-        signature = (f"int {m}{name}(const {m}params *params, size_t n, double t_start, "
-                     f"double dt, ")
+        internal = name == "psi_difference"  # a helper of iearrs_window_exact
+        signature = (f"{'static int' if internal else 'int'} {m}{name}(const {m}params *params, "
+                     f"size_t n, double t_start, double dt, ")
         if name == "earrs":
-            signature += "int exact, const double *e, ptrdiff_t e_stride, "
+            signature += "int exact, "
+        if name in ("earrs", "psi_difference"):
+            signature += "const double *e, ptrdiff_t e_stride, "
             arrays = [("e", ny), *arrays]
         signature += ("const double *y, ptrdiff_t y_stride, const double *u, "
                       "ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)")
@@ -385,7 +399,9 @@ class CModule:
             lines += ["    (void)params; (void)n; (void)t_start; (void)dt; (void)y; "
                       "(void)y_stride;", "    (void)u; (void)u_stride; (void)r; (void)r_stride;"]
             if name == "earrs":
-                lines.append("    (void)exact; (void)e; (void)e_stride;")
+                lines.append("    (void)exact;")
+            if name in ("earrs", "psi_difference"):
+                lines.append("    (void)e; (void)e_stride;")
             lines += [f"    return {M}ENOTAVAIL;", "}", ""]
             return lines
         lines += self._checks(arrays, [("r", width)], finite=False)
@@ -496,6 +512,81 @@ class CModule:
                   "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
                   "            }",
                   "            out[i] = total;",
+                  "        }",
+                  "    }",
+                  f"    return {M}OK;", "}", ""]
+        return lines
+
+    def _exact_window_function(self) -> list[str]:
+        m, M = self.prefix, self.macro
+        ir = self.ir
+        ny, nr = len(self.outputs), len(self.rows)
+        size = [f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)", "{",
+                f"    return (size_t){nr * ny + nr} * (window + 1) + n * {max(nr, 1)};", "}", ""]
+        head = (f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
+                "double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, "
+                "ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, "
+                "ptrdiff_t r_stride, double *work, size_t work_size)")
+        if ir.exact_weights is None or ir.exact_boundary is None or ir.nonlinear_kernels is None \
+                or ir.psi_difference is None:
+            return [*size, head, "{", "    (void)params; (void)n; (void)t_start; (void)dt; "
+                    "(void)window; (void)e; (void)e_stride; (void)y; (void)y_stride;",
+                    "    (void)u; (void)u_stride; (void)r; (void)r_stride; (void)work; "
+                    "(void)work_size;", f"    return {M}ENOTAVAIL;", "}", ""]
+        weights, boundary, kernels = ir.exact_weights, ir.exact_boundary, ir.nonlinear_kernels
+        rename_b = _locals(boundary, ["T"])
+        rename_w = _locals(weights, ["sigma", "T"])
+        rename_k = _locals(kernels, ["sigma", "T"])
+        lines = [*size, head, "{",
+                 "    size_t k, i, j, q;",
+                 f"    double bound[{nr * ny}];",
+                 "    double *grid = work, *kgrid, *difference;",
+                 "    int status;",
+                 "    if (params == NULL || n == 0 || !(dt > 0.0) || window == 0)",
+                 f"        return {M}EINVAL;",
+                 f"    if (work == NULL || work_size < {m}iearrs_window_exact_work_size(window, n))"
+                 f" return {M}EWORK;",
+                 f"    kgrid = work + (size_t){nr * ny} * (window + 1);",
+                 f"    difference = kgrid + (size_t){nr} * (window + 1);",
+                 f"    status = {m}psi_difference(params, n, t_start, dt, e, e_stride, y, "
+                 f"y_stride, u, u_stride, difference, {max(nr, 1)});",
+                 f"    if (status != {M}OK) return status;",
+                 f"    if (r == NULL || r_stride < {nr}) return {M}EINVAL;",
+                 "    {", "        const double T = (double)window * dt;"]
+        lines += _parameters([boundary, weights, kernels], "        ")
+        lines += _hoisted(boundary, rename_b, "        ")
+        lines += _body(boundary, rename_b, "        ", [f"bound[{j}]" for j in range(nr * ny)])
+        lines += _hoisted(weights, rename_w, "        ") + _hoisted(kernels, rename_k, "        ")
+        lines += ["        for (q = 0; q <= window; ++q) {",
+                  "            const double sigma = (double)q * dt;",
+                  "            (void)sigma;"]
+        lines += _body(weights, rename_w, "            ",
+                       [f"grid[(size_t){j} * (window + 1) + q]" for j in range(nr * ny)])
+        lines += _body(kernels, rename_k, "            ",
+                       [f"kgrid[(size_t){j} * (window + 1) + q]" for j in range(nr)])
+        lines += ["        }", "    }",
+                  "    for (k = 0; k < n; ++k) {",
+                  "        double *out = r + (ptrdiff_t)k * r_stride;",
+                  f"        for (i = 0; i < {nr}; ++i) {{",
+                  "            double total = 0.0, s = 0.0;",
+                  "            if (k < window) { out[i] = NAN; continue; }",
+                  f"            for (j = 0; j < {ny}; ++j) {{",
+                  f"                const double *w = grid + (i * {ny} + j) * (window + 1);",
+                  "                double acc = 0.0;",
+                  "                for (q = 0; q <= window; ++q) {",
+                  "                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
+                  "                    acc += c * w[q] * e[((ptrdiff_t)(k - window + q)) * "
+                  "e_stride + (ptrdiff_t)j];",
+                  "                }",
+                  f"                total += acc * dt + bound[i * {ny} + j] * "
+                  "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
+                  "            }",
+                  "            for (q = 0; q <= window; ++q) {",
+                  "                const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
+                  f"                s += c * kgrid[i * (window + 1) + q] * difference[(k - window "
+                  f"+ q) * {max(nr, 1)} + i];",
+                  "            }",
+                  "            out[i] = total + s * dt;",
                   "        }",
                   "    }",
                   f"    return {M}OK;", "}", ""]

@@ -93,7 +93,8 @@ class CResiduals:
         getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
         getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
         for function in ("state_derivative", "outputs", "arrs", "earrs", "iearrs_window",
-                         "iearrs_absolute", "evaluation_function", "alarms"):
+                         "iearrs_window_exact", "iearrs_absolute", "evaluation_function",
+                         "alarms"):
             getattr(library, f"{name}_{function}").restype = ctypes.c_int
 
     def params(self, overrides: Mapping[str, float] | None = None):
@@ -196,6 +197,23 @@ class CResiduals:
     def detector(self, dt: float, gain, **options) -> CDetector:
         """A streaming detector (the C struct, held by Python)."""
         return CDetector(self, dt, gain, **options)
+
+    def iearrs_window_exact(self, t, e, window: int, y, u=None, params=None) -> np.ndarray:
+        t, dt, y, u = self._signals(t, y, u)
+        e = _array(e, self.n_outputs, "e", len(t))
+        size_of = getattr(self._lib, f"{self.name}_iearrs_window_exact_work_size")
+        size_of.restype = ctypes.c_size_t
+        size_of.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+        size = size_of(window, len(t))
+        work = np.empty(max(size, 1))
+        out = np.empty((len(t), self.n_rows))
+        self._call("iearrs_window_exact", ctypes.byref(self.params(params)),
+                   ctypes.c_size_t(len(t)), ctypes.c_double(t[0]), ctypes.c_double(dt),
+                   ctypes.c_size_t(window), self._p(e), ctypes.c_ssize_t(e.shape[1]),
+                   self._p(y), ctypes.c_ssize_t(y.shape[1]), self._p(u) if u.size else None,
+                   ctypes.c_ssize_t(u.shape[1]), self._p(out), ctypes.c_ssize_t(self.n_rows),
+                   self._p(work), ctypes.c_size_t(size))
+        return out
 
     def iearrs_absolute(self, t, e, params=None) -> np.ndarray:
         t = np.asarray(t, dtype=float)

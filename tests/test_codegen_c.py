@@ -91,6 +91,9 @@ def test_c_matches_evalf_and_the_generated_python(outdirs, name):
                                    rtol=1e-10, atol=1e-18)
         np.testing.assert_allclose(c.iearrs_absolute(t, e), py.iearrs_absolute(t, e),
                                    rtol=1e-10, atol=1e-18)
+        np.testing.assert_allclose(c.iearrs_window_exact(t, e, 50, y, us),
+                                   py.iearrs_window(t, e, 50, y=y, u=us, form="exact"),
+                                   rtol=1e-10, atol=1e-18)
 
 
 def test_bad_arguments_give_status_codes(outdirs):
@@ -161,6 +164,17 @@ int main(void)
                                          {nr}) == {M}OK);
         CHECK({name}_iearrs_absolute(&p, N, 1e-3, &e[0][0], {ny}, &r[0][0], {nr}) == {M}OK);
         {{
+            static double xwork[({nr} * {ny} + {nr}) * 9 + N * {nr}];
+            CHECK({name}_iearrs_window_exact_work_size(8, N) <= sizeof xwork / sizeof xwork[0]);
+            CHECK({name}_iearrs_window_exact(&p, N, 0.0, 1e-3, 8, &e[0][0], {ny}, &y[0][0], {ny},
+                                             {nsu_real} ? &us[0][0] : NULL, {nsu}, &r[0][0], {nr},
+                                             xwork, {name}_iearrs_window_exact_work_size(8, N))
+                  == {M}OK);
+            CHECK({name}_iearrs_window_exact(&p, N, 0.0, 1e-3, 8, &e[0][0], {ny}, &y[0][0], {ny},
+                                             {nsu_real} ? &us[0][0] : NULL, {nsu}, &r[0][0], {nr},
+                                             xwork, 1) == {M}EWORK);
+        }}
+        {{
             static int flags[N][{nr}];
             double limits2[{nr}];
             for (j = 0; j < {nr}; ++j) limits2[j] = 0.5;
@@ -205,7 +219,7 @@ def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
     dims = dict(ns=len(py.STATES), nu=max(len(py.INPUTS), 1), ny=len(py.OUTPUTS),
                 nsu=max(len(py.SIGNAL_INPUTS), 1), na=max(len(py.ARR_ROWS), 1),
                 nr=max(len(py.ROWS), 1), nr_real=len(py.ROWS), na_real=len(py.ARR_ROWS),
-                nu_real=len(py.INPUTS),
+                nu_real=len(py.INPUTS), nsu_real=len(py.SIGNAL_INPUTS),
                 gain=", ".join(repr(float(v)) for row in (py.OBSERVER_GAIN or ()) for v in row)
                 or ", ".join(["0.0"] * (len(py.STATES) * len(py.OUTPUTS))))
     text = DRIVER.format(name=name, M=name.upper() + "_", **dims)

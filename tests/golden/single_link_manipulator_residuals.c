@@ -308,6 +308,112 @@ int single_link_manipulator_iearrs_window(const single_link_manipulator_params *
     return SINGLE_LINK_MANIPULATOR_OK;
 }
 
+static int single_link_manipulator_psi_difference(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+{
+    size_t k;
+    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
+    if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (e == NULL || e_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    {
+        const double p_g = params->p_g;
+        const double p_h = params->p_h;
+        const double p_m = params->p_m;
+        const double c_psi_difference_p0 = p_g*p_h*p_m;
+        for (k = 0; k < n; ++k) {
+            const double vpsi_difference_0 = e[(ptrdiff_t)k * e_stride + 1];
+            const double vpsi_difference_1 = y[(ptrdiff_t)k * y_stride + 1];
+            (void)vpsi_difference_0;
+            (void)vpsi_difference_1;
+            bad |= single_link_manipulator_nonfinite(e[(ptrdiff_t)k * e_stride + 0]);
+            bad |= single_link_manipulator_nonfinite(e[(ptrdiff_t)k * e_stride + 1]);
+            bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 0]);
+            bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 1]);
+            bad |= single_link_manipulator_nonfinite(u[(ptrdiff_t)k * u_stride + 0]);
+            double *out = r + (ptrdiff_t)k * r_stride;
+            out[0] = 0;
+            out[1] = c_psi_difference_p0*sin(vpsi_difference_1) + c_psi_difference_p0*sin(vpsi_difference_0 - vpsi_difference_1);
+        }
+    }
+    return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
+}
+
+size_t single_link_manipulator_iearrs_window_exact_work_size(size_t window, size_t n)
+{
+    return (size_t)6 * (window + 1) + n * 2;
+}
+
+int single_link_manipulator_iearrs_window_exact(const single_link_manipulator_params *params, size_t n, double t_start, double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size)
+{
+    size_t k, i, j, q;
+    double bound[4];
+    double *grid = work, *kgrid, *difference;
+    int status;
+    if (params == NULL || n == 0 || !(dt > 0.0) || window == 0)
+        return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (work == NULL || work_size < single_link_manipulator_iearrs_window_exact_work_size(window, n)) return SINGLE_LINK_MANIPULATOR_EWORK;
+    kgrid = work + (size_t)4 * (window + 1);
+    difference = kgrid + (size_t)2 * (window + 1);
+    status = single_link_manipulator_psi_difference(params, n, t_start, dt, e, e_stride, y, y_stride, u, u_stride, difference, 2);
+    if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
+    if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    {
+        const double T = (double)window * dt;
+        const double p_B = params->p_B;
+        const double p_Jl = params->p_Jl;
+        const double p_Jm = params->p_Jm;
+        const double p_K = params->p_K;
+        const double c_exact_window_boundary_s0 = T*T;
+        bound[0] = c_exact_window_boundary_s0*p_Jm;
+        bound[1] = 0;
+        bound[2] = 0;
+        bound[3] = c_exact_window_boundary_s0*p_Jl;
+        for (q = 0; q <= window; ++q) {
+            const double sigma = (double)q * dt;
+            (void)sigma;
+            const double c_exact_window_weights_s0 = 6*sigma;
+            const double c_exact_window_weights_s1 = p_K*(sigma*sigma*sigma);
+            const double c_exact_window_weights_s2 = 2*T;
+            const double c_exact_window_weights_s3 = sigma*sigma;
+            const double c_exact_window_weights_s4 = T*c_exact_window_weights_s3*p_K;
+            const double c_exact_window_weights_s5 = -c_exact_window_weights_s1 + c_exact_window_weights_s4;
+            const double c_exact_window_weights_s6 = -c_exact_window_weights_s5;
+            grid[(size_t)0 * (window + 1) + q] = 2*T*p_Jm - c_exact_window_weights_s0*p_Jm - c_exact_window_weights_s1 - c_exact_window_weights_s2*p_B*sigma + 3*c_exact_window_weights_s3*p_B + c_exact_window_weights_s4;
+            grid[(size_t)1 * (window + 1) + q] = c_exact_window_weights_s6;
+            grid[(size_t)2 * (window + 1) + q] = c_exact_window_weights_s6;
+            grid[(size_t)3 * (window + 1) + q] = -c_exact_window_weights_s0*p_Jl + c_exact_window_weights_s2*p_Jl + c_exact_window_weights_s5;
+            const double c_nonlinear_kernels_s0 = (T - sigma)*(sigma*sigma);
+            kgrid[(size_t)0 * (window + 1) + q] = c_nonlinear_kernels_s0;
+            kgrid[(size_t)1 * (window + 1) + q] = c_nonlinear_kernels_s0;
+        }
+    }
+    for (k = 0; k < n; ++k) {
+        double *out = r + (ptrdiff_t)k * r_stride;
+        for (i = 0; i < 2; ++i) {
+            double total = 0.0, s = 0.0;
+            if (k < window) { out[i] = NAN; continue; }
+            for (j = 0; j < 2; ++j) {
+                const double *w = grid + (i * 2 + j) * (window + 1);
+                double acc = 0.0;
+                for (q = 0; q <= window; ++q) {
+                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;
+                    acc += c * w[q] * e[((ptrdiff_t)(k - window + q)) * e_stride + (ptrdiff_t)j];
+                }
+                total += acc * dt + bound[i * 2 + j] * e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];
+            }
+            for (q = 0; q <= window; ++q) {
+                const double c = (q == 0 || q == window) ? 0.5 : 1.0;
+                s += c * kgrid[i * (window + 1) + q] * difference[(k - window + q) * 2 + i];
+            }
+            out[i] = total + s * dt;
+        }
+    }
+    return SINGLE_LINK_MANIPULATOR_OK;
+}
+
 int single_link_manipulator_iearrs_absolute(const single_link_manipulator_params *params, size_t n, double dt, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride)
 {
     size_t k, i;

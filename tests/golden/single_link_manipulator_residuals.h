@@ -75,6 +75,12 @@ size_t single_link_manipulator_iearrs_window_work_size(size_t window);
 /* Sliding-window IEARRs (linear form, N_ROWS per row) over window samples (T = window*dt); rows before the window is full are NaN. */
 int single_link_manipulator_iearrs_window(const single_link_manipulator_params *params, size_t n, double dt, size_t window, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size);
 
+/* Doubles of work memory for iearrs_window_exact. */
+size_t single_link_manipulator_iearrs_window_exact_work_size(size_t window, size_t n);
+
+/* Sliding-window IEARRs, exact form: the window form of sum_k M[k] e^(k) plus the window integral of the nonlinear term Psi(y) - Psi(y - e). */
+int single_link_manipulator_iearrs_window_exact(const single_link_manipulator_params *params, size_t n, double t_start, double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size);
+
 /* The paper's IEARRs (47), linear form, in time from the first sample: each term a coefficient times a repeated cumulative trapezoid integral of t^m e_j. */
 int single_link_manipulator_iearrs_absolute(const single_link_manipulator_params *params, size_t n, double dt, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride);
 
