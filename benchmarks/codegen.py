@@ -4,7 +4,7 @@ Compiles the example with bgc into a temporary folder and measures, over ``--sam
 samples (default 1e6) of smooth signals at dt = 1e-3:
 
 - generated C (``<name>_earrs``, linear and exact forms, and ``<name>_arrs``), built with
-  ``cc -O2`` (the flags of ``bgc.codegen.load_c``) and with ``-O3 -march=native``, timed inside
+  ``cc -O2`` (the flags of ``bgc.codegen.c_loader``) and with ``-O3 -march=native``, timed inside
   a small C driver with ``clock_gettime`` (best of ``--repeats``);
 - one streaming step (``<name>_detector_step``: observer update, EARRs, J_L over 1000
   samples, the sliding IEARR over 100 samples, alarms) in C,

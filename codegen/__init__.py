@@ -1,1 +1,39 @@
-"""x"""
+"""Code generation: the JSON and Markdown reports, the in-process residuals and the generated
+residual modules.
+
+:func:`load_c` compiles and binds a folder's generated C (see :mod:`bgc.codegen.c_loader`);
+:func:`load_python` imports a folder's generated numpy module by path.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+from .c_loader import CompileError, CResidualError, load_c
+
+
+def load_python(outdir: str | Path, name: str | None = None) -> ModuleType:
+    """Import the generated ``<name>_residuals.py`` of ``outdir`` by path (``importlib``; no
+    ``sys.path`` editing, no change of directory).
+
+    Raises
+    ------
+    FileNotFoundError
+        When the folder holds no (or more than one, without ``name``) generated module.
+    """
+    outdir = Path(outdir)
+    paths = sorted(outdir.glob("*_residuals.py")) if name is None else \
+        [outdir / f"{name}_residuals.py"]
+    if len(paths) != 1 or not paths[0].exists():
+        raise FileNotFoundError(f"expected one generated <name>_residuals.py in {outdir}, "
+                                f"found {[p.name for p in paths]}")
+    spec = importlib.util.spec_from_file_location(paths[0].stem, paths[0])
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+__all__ = ["CResidualError", "CompileError", "load_c", "load_python"]

@@ -13,7 +13,7 @@ import pytest
 import sympy
 
 from bgc.cli import main
-from bgc.codegen.load_c import CompileError, CResidualError, load_c
+from bgc.codegen import CompileError, CResidualError, load_c
 
 from .conftest import MODELS
 
@@ -206,6 +206,8 @@ int main(void)
                                        NULL, NULL) == {M}ENAN);
         }}
     }}
+    CHECK({name}_helpers_linked() == 1);
+    CHECK({name}_param_names() != NULL && {name}_detector_size() == sizeof({name}_detector));
     printf("ok %s\n", {name}_digest());
     return 0;
 }}

@@ -345,3 +345,14 @@ def test_calibrate_reports_bad_data(generated, tmp_path, capsys):
                  str(tmp_path / "c.json")]) == 2
     assert "missing column(s) y2" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
+
+
+def test_load_python_imports_by_path(tmp_path):
+    from bgc.codegen import load_python
+
+    assert main(["compile", str(MODELS / "series_rlc.yaml"), "-o", str(tmp_path), "-q",
+                 "--target", "python"]) == 0
+    module = load_python(tmp_path)
+    assert module.MODEL == "series_rlc" and str(tmp_path) not in sys.path
+    with pytest.raises(FileNotFoundError):
+        load_python(tmp_path / "nothing")
