@@ -176,11 +176,11 @@ def main(argv: list[str] | None = None) -> int:
                                  for _, name, order in slots])
             rows.append((f"numpy module: {form} kernel only", _best(
                 lambda kernel=kernel, S=S: kernel(S, module.PARAMETERS), args.repeats)))
-            from bgc.codegen.python_module import _signal_atoms
+            from bgc.codegen.kernels import signal_atoms
 
             atoms = {}
             for expression in expressions:
-                atoms.update(_signal_atoms(expression))
+                atoms.update(signal_atoms(expression))
             keys = [(name, order) for _, name, order in slots]
             symbols = [sympy.Symbol(f"s{j}") for j in range(len(keys))]
             values = {sympy.Symbol(k, real=True): v for k, v in module.PARAMETERS.items()}

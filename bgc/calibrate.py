@@ -14,7 +14,6 @@ the model's digest: the generated detector refuses a file calibrated for another
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 import tempfile
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from bgc.bondgraph.errors import BgcError
+from bgc.codegen import load_python
 from bgc.pipeline import Compiled, generated_python
 
 FORMAT = "bgc-calibration/1"
@@ -83,15 +83,11 @@ def read_data(path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
 
 
 def _module(compiled: Compiled):
-    text = generated_python(compiled)
+    """The model's generated numpy module (the code the detector runs), imported by path."""
     with tempfile.TemporaryDirectory() as scratch:
-        path = Path(scratch) / f"{compiled.model.name}_residuals.py"
-        path.write_text(text, encoding="utf-8")
-        spec = importlib.util.spec_from_file_location(f"{compiled.model.name}_calibrate", path)
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    return module
+        (Path(scratch) / f"{compiled.model.name}_residuals.py").write_text(
+            generated_python(compiled), encoding="utf-8")
+        return load_python(scratch, compiled.model.name)
 
 
 def calibrate(compiled: Compiled, data: Path, margin: float | None = None,

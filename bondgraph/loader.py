@@ -9,7 +9,6 @@ with file, line, element and what was expected and found.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +22,8 @@ from .expr import RESERVED_NAMES, ExpressionError, is_identifier, parse_expressi
 from .model import TIME, Bond, Element, Model, Parameter
 from .sections import read_sections
 from .yamlio import LocatedMap, read_yaml
+from .yamlio import describe as _describe
+from .yamlio import finite_number as _number
 from .yamlio import line_of as _line
 
 FORMAT_VERSION = 1
@@ -56,23 +57,6 @@ def _plain(node: Any) -> Any:
     if isinstance(node, str):
         return str(node)
     return node
-
-
-def _describe(value: Any) -> str:
-    if isinstance(value, Mapping):
-        return "a mapping"
-    if isinstance(value, list):
-        return "a list"
-    if value is None:
-        return "nothing"
-    return f"{type(value).__name__} {value!r}" if not isinstance(value, str) else repr(value)
-
-
-def _number(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return None
-    number = float(value)
-    return number if math.isfinite(number) else None
 
 
 def _uncertainty(node: Any, value: float, line: int | None, where: str,

@@ -16,7 +16,6 @@ disturbances, in the compiled state order) or a list of named entries::
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -25,6 +24,8 @@ from .elements import Family
 from .errors import did_you_mean
 from .expr import RESERVED_NAMES, is_identifier
 from .yamlio import LocatedMap
+from .yamlio import describe as _describe
+from .yamlio import finite_number as _finite
 from .yamlio import line_of as _line
 
 #: Matrix names of each channel section: (state rows, output rows).
@@ -125,22 +126,6 @@ class Sections:
     detection: Detection | None = None
     #: Where each section starts.
     lines: Mapping[str, int | None] = field(default_factory=dict)
-
-
-def _describe(value: Any) -> str:
-    if isinstance(value, Mapping):
-        return "a mapping"
-    if isinstance(value, list):
-        return "a list"
-    if value is None:
-        return "nothing"
-    return repr(value) if isinstance(value, str) else f"{type(value).__name__} {value!r}"
-
-
-def _finite(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return None
-    return float(value) if math.isfinite(value) else None
 
 
 def read_matrix(node: Any, line: int | None, where: str, add: Add) -> Matrix | None:

@@ -9,6 +9,7 @@ schema's scalars are built (null, bool, int, float, str): any other tag, such as
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from ruamel.yaml import YAML
@@ -96,6 +97,26 @@ class _Builder:
             return items
         assert isinstance(node, ScalarNode)
         return self.yaml.constructor.construct_object(node, deep=True)
+
+
+def describe(value: Any) -> str:
+    """What a YAML value is, for messages: ``a mapping``, ``a list``, ``nothing``, ``'text'``,
+    ``int 3``."""
+    if isinstance(value, dict):
+        return "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    if value is None:
+        return "nothing"
+    return repr(value) if isinstance(value, str) else f"{type(value).__name__} {value!r}"
+
+
+def finite_number(value: Any) -> float | None:
+    """A YAML int or float as a finite float, else None (bools are not numbers)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    number = float(value)
+    return number if math.isfinite(number) else None
 
 
 def read_yaml(text: str, file: str) -> Any:

@@ -25,12 +25,8 @@ from .runtime import backward_weights
 _EXPAND_POW = create_expand_pow_optimization(4)
 
 
-class _Printer(C99CodePrinter):
-    pass
-
-
 def _print(expression: sympy.Expr) -> str:
-    return _Printer().doprint(_EXPAND_POW(expression))
+    return C99CodePrinter().doprint(_EXPAND_POW(expression))
 
 
 def _double(value: float) -> str:
@@ -270,12 +266,12 @@ class CModule:
         lines += self._plant_function("state_derivative", ir.state_derivative, "dx",
                                       len(self.states))
         lines += self._plant_function("outputs", ir.outputs, "y", len(self.outputs))
-        lines += self._residual_function("arrs", [ir.arrs], "y", len(self.arr_rows))
-        lines += self._residual_function("earrs", [ir.earr_linear, ir.earr_exact], "e",
+        lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows))
+        lines += self._residual_function("earrs", [ir.earr_linear, ir.earr_exact],
                                          len(self.rows))
         lines += self._window_function()
         if ir.psi_difference is not None:
-            lines += self._residual_function("psi_difference", [ir.psi_difference], "e",
+            lines += self._residual_function("psi_difference", [ir.psi_difference],
                                              len(self.rows))
         lines += self._exact_window_function()
         lines += self._absolute_function()
@@ -376,7 +372,7 @@ class CModule:
                              f"({power}) : NAN;")
         return lines, names
 
-    def _residual_function(self, name: str, tables: Sequence[SlotTable | None], first: str,
+    def _residual_function(self, name: str, tables: Sequence[SlotTable | None],
                            width: int) -> list[str]:
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)

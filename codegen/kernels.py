@@ -13,6 +13,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import sympy
+from sympy.core.function import UndefinedFunction
+
+from bgc.bondgraph.model import TIME
 
 
 @dataclass(frozen=True)
@@ -84,3 +87,26 @@ def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.S
         hoisted=tuple(hoisted), shared=tuple(shared),
         outputs=tuple(e.xreplace(rename) for e in reduced),
     )
+
+
+def signal_atoms(expression: sympy.Expr) -> dict[tuple[str, int], sympy.Expr]:
+    """The sampled signals an ARR-style expression reads: ``(name, derivative order) -> atom``.
+
+    Measured and known signals are undefined functions of time, ``y1(t)``, and their
+    derivatives; a known function such as ``sin(t)`` is not a signal.
+
+    Examples
+    --------
+    >>> t = TIME
+    >>> y = sympy.Function("y")(t)
+    >>> sorted(signal_atoms(y.diff(t, 2) + sympy.sin(t) * y))
+    [('y', 0), ('y', 2)]
+    """
+    atoms: dict[tuple[str, int], sympy.Expr] = {}
+    for d in expression.atoms(sympy.Derivative):
+        if isinstance(d.expr.func, UndefinedFunction):
+            atoms[d.expr.func.__name__, int(d.derivative_count)] = d
+    for f in expression.atoms(sympy.Function):
+        if isinstance(f.func, UndefinedFunction) and f.args == (TIME,):
+            atoms.setdefault((f.func.__name__, 0), f)
+    return atoms

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import sympy
-from sympy.core.function import UndefinedFunction
 
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.model import TIME
 from bgc.bondgraph.residuals import SIGMA, WINDOW
+from bgc.codegen.kernels import signal_atoms
 from bgc.codegen.runtime import (
     backward_weights,
     causal_derivative,
@@ -32,18 +32,6 @@ from bgc.codegen.runtime import (
     threshold,
     window_integral,
 )
-
-
-def _atoms(expression: sympy.Expr) -> dict[tuple[str, int], sympy.Expr]:
-    atoms: dict[tuple[str, int], sympy.Expr] = {}
-    for d in expression.atoms(sympy.Derivative):
-        if isinstance(d.expr.func, UndefinedFunction):
-            atoms[d.expr.func.__name__, int(d.derivative_count)] = d
-    for f in expression.atoms(sympy.Function):
-        # measured and known signals are undefined functions y1(t); sin(t) is not a signal
-        if isinstance(f.func, UndefinedFunction) and f.args == (TIME,):
-            atoms.setdefault((f.func.__name__, 0), f)
-    return atoms
 
 
 @dataclass(frozen=True)
@@ -64,7 +52,7 @@ def _compile(expressions: Sequence[sympy.Expr], values: Mapping[sympy.Symbol, fl
     expressions = [e.xreplace(placeholders).xreplace(numbers) for e in expressions]
     atoms: dict[tuple[str, int], sympy.Expr] = {}
     for e in expressions:
-        atoms.update(_atoms(e))
+        atoms.update(signal_atoms(e))
     slots = tuple(sorted(atoms))
     symbols = [sympy.Symbol(f"_{name}_{k}") for name, k in slots]
     mapping = {atoms[s]: sym for s, sym in zip(slots, symbols, strict=True)}
@@ -74,7 +62,7 @@ def _compile(expressions: Sequence[sympy.Expr], values: Mapping[sympy.Symbol, fl
     integrand_slots = []
     for integral in integrals:
         inner = integral.function.xreplace(numbers)
-        inner_atoms = _atoms(inner)
+        inner_atoms = signal_atoms(inner)
         keys = tuple(sorted(inner_atoms))
         inner_symbols = [sympy.Symbol(f"_{n}_{k}") for n, k in keys]
         integrands.append(sympy.lambdify([TIME, *inner_symbols], inner.xreplace(

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import sympy
-from sympy.core.function import UndefinedFunction
 from sympy.printing.numpy import NumPyPrinter
 
 import bgc
@@ -26,7 +25,7 @@ from bgc.bondgraph.model import TIME
 from bgc.bondgraph.plant import Plant
 from bgc.bondgraph.residuals import SIGMA, WINDOW
 
-from .kernels import Kernel, kernel
+from .kernels import Kernel, kernel, signal_atoms
 
 RUNTIME = Path(__file__).with_name("runtime.py")
 
@@ -42,18 +41,6 @@ class SlotTable:
     integrands: tuple[SlotTable, ...] = ()
 
 
-def _signal_atoms(expression: sympy.Expr) -> dict[tuple[str, int], sympy.Expr]:
-    atoms: dict[tuple[str, int], sympy.Expr] = {}
-    for d in expression.atoms(sympy.Derivative):
-        if isinstance(d.expr.func, UndefinedFunction):
-            atoms[d.expr.func.__name__, int(d.derivative_count)] = d
-    for f in expression.atoms(sympy.Function):
-        # measured and known signals are undefined functions y1(t); sin(t) is not a signal
-        if isinstance(f.func, UndefinedFunction) and f.args == (TIME,):
-            atoms.setdefault((f.func.__name__, 0), f)
-    return atoms
-
-
 def _table(name: str, expressions: Sequence[sympy.Expr],
            parameters: Sequence[sympy.Symbol]) -> SlotTable:
     """A kernel over signal slots (and integrals of signal expressions) of ``expressions``."""
@@ -63,7 +50,7 @@ def _table(name: str, expressions: Sequence[sympy.Expr],
     body = [e.xreplace(integral_slots) for e in expressions]
     atoms: dict[tuple[str, int], sympy.Expr] = {}
     for e in body:
-        atoms.update(_signal_atoms(e))
+        atoms.update(signal_atoms(e))
     keys = sorted(atoms)
     symbols = [sympy.Symbol(f"x{k}", real=True) for k in range(len(keys))]
     body = [e.xreplace({atoms[key]: s for key, s in zip(keys, symbols, strict=True)})
@@ -574,10 +561,12 @@ class Detector:
         self._kernel = globals()[name]
         self._slots = globals()[name.upper() + "_SLOTS"]
         self._depth = max([o for _, _, o in self._slots] + [0]) + 2
+        self._weights = {o: backward_weights(o) for _, _, o in self._slots if o > 0}
         self._history = {}
         self.k = 0
         self._squares = numpy.zeros((max(self.samples, 1), len(ROWS)))
         self._sum = numpy.zeros(len(ROWS))
+        self._nans = numpy.zeros(len(ROWS), dtype=int)
         self.thresholds = None if thresholds is None else numpy.asarray(thresholds, float)
         self.window = None if window is None else int(window)
         if self.window is not None:
@@ -593,6 +582,11 @@ class Detector:
             self._binomial = numpy.array([[_binomial(m, i) * (-1.0) ** (m - i)
                                            for i in range(degree + 1)]
                                           for m in range(degree + 1)])
+            exponents = numpy.arange(degree + 1)
+            self._powers = numpy.arange(self.window + 1)[:, None] ** exponents[None, :]
+            self._top = (self.window + 1.0) ** exponents
+            self._last = float(self.window) ** exponents
+            self._first_only = exponents == 0
 
     def _push(self, name, value):
         buffer = self._history.get(name)
@@ -605,7 +599,7 @@ class Detector:
         buffer = self._history[name]
         if order == 0:
             return buffer[0]
-        weights = backward_weights(order)
+        weights = self._weights[order]
         if self.k + 1 < len(weights):
             return numpy.nan
         return float(weights @ buffer[:len(weights)]) / self.dt**order
@@ -646,37 +640,35 @@ class Detector:
             return numpy.full(len(ROWS), numpy.nan)
         slot = (k - self.t0) % self.samples
         square = r * r * self.dt
-        self._sum += numpy.where(numpy.isnan(square), 0.0, square) - numpy.where(
-            numpy.isnan(self._squares[slot]), 0.0, self._squares[slot])
+        new_nan, old_nan = numpy.isnan(square), numpy.isnan(self._squares[slot])
+        self._sum += numpy.where(new_nan, 0.0, square) - numpy.where(
+            old_nan, 0.0, self._squares[slot])
+        self._nans += new_nan.astype(int) - old_nan.astype(int)  # NaN squares in the window
         self._squares[slot] = square
         if slot == self.samples - 1:  # re-synchronise: no drift from round-off
             self._sum = numpy.where(numpy.isnan(self._squares), 0.0, self._squares).sum(axis=0)
         if k - self.t0 + 1 < self.samples:
             return numpy.full(len(ROWS), numpy.nan)
         J = numpy.sqrt(numpy.maximum(self._sum, 0.0))
-        J[numpy.isnan(self._squares).any(axis=0)] = numpy.nan
+        J[self._nans > 0] = numpy.nan
         return J
 
     def _iearr(self, e):
         W, k = self.window, self.k
-        degree = self._moments.shape[0] - 1
         oldest = self._ring[k % (W + 1)].copy()  # e[k - W - 1] once the ring is full
         self._ring[k % (W + 1)] = e
         if k < W:
             return numpy.full(len(ROWS), numpy.nan)
-        powers = numpy.arange(W + 1)[:, None] ** numpy.arange(degree + 1)[None, :]
         if k == W or (k - W) % W == 0:
             ordered = numpy.roll(self._ring, -((k + 1) % (W + 1)), axis=0)  # q = 0 .. W
-            self._moments = powers.T @ ordered
+            self._moments = self._powers.T @ ordered
         else:
             # S_m(k) from S_i(k - 1): shift q by one, drop e[k - W - 1], add e[k]
-            top = (W + 1.0) ** numpy.arange(degree + 1)
-            shifted = self._moments - numpy.outer(numpy.arange(degree + 1) == 0, oldest) \
-                + numpy.outer(top, e)
+            shifted = self._moments - numpy.outer(self._first_only, oldest) \
+                + numpy.outer(self._top, e)
             self._moments = self._binomial @ shifted
         first = self._ring[(k + 1) % (W + 1)]  # e[k - W]
-        ends = 0.5 * (numpy.outer(numpy.arange(degree + 1) == 0, first)
-                      + numpy.outer(float(W) ** numpy.arange(degree + 1), e))
+        ends = 0.5 * (numpy.outer(self._first_only, first) + numpy.outer(self._last, e))
         trapezoid = self._moments - ends  # sum_q tau_q q^m e[k - W + q]
         out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt
         return out + self._bound @ e

@@ -17,7 +17,7 @@ only by round-off (the LMI or P check fails), the problem is solved again with d
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -358,8 +358,3 @@ def _checked(plant: forms.PlantData, s: Settings, v: forms.Values, nonlinear: bo
                   eigenvalues=eigenvalues, lmi_max_eigenvalue=lmi_max,
                   hinf_disturbance=hinf_d, hinf_fault=hinf_f, hminus_fault=hminus,
                   hminus_band=band, hminus_at=at, checks=tuple(checks), **common)
-
-
-def with_settings(settings: Settings, **changes: Any) -> Settings:
-    """A copy of ``settings`` with some fields changed (the CLI's overrides)."""
-    return replace(settings, **{k: v for k, v in changes.items() if v is not None})

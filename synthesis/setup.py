@@ -38,7 +38,6 @@ treated as a disturbance (ERRATA 19), not as extra Lipschitz coverage.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
@@ -387,8 +386,3 @@ def _combination(vector: np.ndarray, names: Sequence[str]) -> str:
              if abs(value) > 1e-12]
     text = " ".join(terms)
     return text[1:] if text.startswith("+") else text
-
-
-def finite_or_none(value: float) -> float | None:
-    """JSON has no infinity: an unbounded Lipschitz constant is written as null."""
-    return value if math.isfinite(value) else None

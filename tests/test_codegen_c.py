@@ -3,7 +3,6 @@ the generated Python, status codes, and the ctypes loader's cache."""
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
 import subprocess
 from pathlib import Path
@@ -13,7 +12,7 @@ import pytest
 import sympy
 
 from bgc.cli import main
-from bgc.codegen import CompileError, CResidualError, load_c
+from bgc.codegen import CompileError, CResidualError, load_c, load_python
 
 from .conftest import MODELS
 
@@ -33,14 +32,6 @@ def outdirs(tmp_path_factory) -> dict[str, Path]:
     return result
 
 
-def _python(out: Path, name: str):
-    spec = importlib.util.spec_from_file_location(f"{name}_py", out / f"{name}_residuals.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.parametrize("name", ZOO)
 def test_generated_c_compiles_strictly(outdirs, name, tmp_path):
     out = outdirs[name]
@@ -50,11 +41,11 @@ def test_generated_c_compiles_strictly(outdirs, name, tmp_path):
 
 
 @pytest.mark.parametrize("name", ZOO)
-def test_c_matches_evalf_and_the_generated_python(outdirs, name):
+def test_c_matches_evalf_and_the_generatedload_python(outdirs, name):
     from bgc.pipeline import compile_model
 
     out = outdirs[name]
-    c, py = load_c(out), _python(out, name)
+    c, py = load_c(out), load_python(out, name)
     compiled = compile_model(MODELS / f"{name}.yaml")
     plant = compiled.plant
     rng = np.random.default_rng(2)
@@ -217,7 +208,7 @@ int main(void)
 @pytest.mark.parametrize("name", ["single_link_manipulator", "series_rlc", "resistive_ladder",
                                   "chain_5"])
 def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
-    py = _python(outdirs[name], name)
+    py = load_python(outdirs[name], name)
     dims = dict(ns=len(py.STATES), nu=max(len(py.INPUTS), 1), ny=len(py.OUTPUTS),
                 nsu=max(len(py.SIGNAL_INPUTS), 1), na=max(len(py.ARR_ROWS), 1),
                 nr=max(len(py.ROWS), 1), nr_real=len(py.ROWS), na_real=len(py.ARR_ROWS),
@@ -257,7 +248,7 @@ def test_loader_caches_by_digest_and_rejects_stale_binaries(tmp_path):
 
 def test_c_detector_matches_the_python_detector(outdirs):
     out = outdirs["single_link_manipulator"]
-    c, py = load_c(out), _python(out, "single_link_manipulator")
+    c, py = load_c(out), load_python(out, "single_link_manipulator")
     dt = 1e-3
     t = np.arange(0, 1, dt)
     y = np.column_stack([np.sin(t), np.cos(t)])
@@ -289,11 +280,11 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
     """On quadratic signals the backward differences are exact, so the generated ARRs and
     EARRs (Python and C) must equal the symbolic expressions with exact derivatives, evaluated
     by evalf(30), to 1e-12 of the sum of the terms' magnitudes."""
-    from bgc.codegen.python_module import _signal_atoms
+    from bgc.codegen.kernels import signal_atoms
     from bgc.pipeline import compile_model
 
     out = outdirs[name]
-    c, py = load_c(out), _python(out, name)
+    c, py = load_c(out), load_python(out, name)
     diagnosis = compile_model(MODELS / f"{name}.yaml").diagnosis
     if diagnosis is None or not py.ARR_ROWS:
         pytest.skip("no ARRs")
@@ -330,7 +321,7 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
         for i, expression in enumerate(expressions):
             checked.append(label)
             point = {**parameters, sympy.Symbol("t"): T}
-            for (signal_name, order), atom in _signal_atoms(expression).items():
+            for (signal_name, order), atom in signal_atoms(expression).items():
                 point[atom] = exact[signal_name][order] if order <= 2 else sympy.Integer(0)
             reference = float(expression.xreplace(point).evalf(30))
             scale = float(sum(abs(term.xreplace(point).evalf(30))
@@ -367,7 +358,7 @@ def test_time_varying_sources_are_generated(tmp_path):
     result = subprocess.run([CC, *STRICT, "-c", str(out / "tv_residuals.c"), "-o",
                              str(tmp_path / "tv.o")], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    py = _python(out, "tv")
+    py = load_python(out, "tv")
     t = np.arange(0, 1, 1e-2)
     y = np.sin(t)[:, None]
     reference = numeric_residuals(compile_model(model).diagnosis).arrs(t, y)

@@ -7,7 +7,6 @@ simulated run, and a separate interpreter where sympy and bgc cannot be imported
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 import warnings
@@ -19,21 +18,14 @@ import pytest
 import sympy
 
 from bgc.cli import main
+from bgc.codegen import load_python
+from bgc.codegen.kernels import signal_atoms
 from bgc.codegen.lambdified import numeric_residuals
-from bgc.codegen.python_module import _signal_atoms
 from bgc.pipeline import Compiled, compile_model, generated_python
 
 from .conftest import MODELS
 
 ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
-
-
-def load(path: Path, name: str = "generated") -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +36,7 @@ def generated(tmp_path_factory) -> dict[str, tuple[Compiled, ModuleType]]:
         compiled = compile_model(MODELS / f"{name}.yaml")
         path = folder / f"{name}_residuals.py"
         path.write_text(generated_python(compiled), encoding="utf-8")
-        result[name] = (compiled, load(path, f"{name}_residuals"))
+        result[name] = (compiled, load_python(folder, name))
     return result
 
 
@@ -102,7 +94,7 @@ def test_arr_and_earr_kernels_match_evalf(generated, name):
         for k in range(len(S)):
             point = dict(parameters)
             for expression in expressions:
-                for (signal, order), atom in _signal_atoms(expression).items():
+                for (signal, order), atom in signal_atoms(expression).items():
                     point[atom] = sympy.Float(S[k, slots.index(("signal", signal, order))], 30)
             for i, expression in enumerate(expressions):
                 _close(values[k, i], expression, point)
@@ -133,20 +125,10 @@ def test_batch_functions_agree_with_the_in_process_path(generated):
 
 def test_arrs_vanish_on_a_healthy_simulation(generated):
     """An independent simulation (solve_ivp of the symbolic plant) sampled at 1 kHz."""
-    from bgc.bondgraph.model import TIME
-
-    from .simulation import simulate
-
     compiled, module = generated["single_link_manipulator"]
-    inputs = {"u": sympy.sin(3 * TIME)}
-    run = simulate(compiled.plant, inputs, t_end=2.0, samples=2001)
-    y = np.column_stack([
-        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
-            run.times, run.states), dtype=float) * np.ones_like(run.times)
-        for name in compiled.plant.outputs])
-    u = np.sin(3 * run.times)[:, None]
-    r = module.arrs(run.times, y, u)
-    scale = np.abs(module.arrs(run.times, y, 2 * u)[10:]).max()  # a 100 % actuator fault
+    t, y, u = _healthy_run(compiled, t_end=2.0)
+    r = module.arrs(t, y, u)
+    scale = np.abs(module.arrs(t, y, 2 * u)[10:]).max()  # a 100 % actuator fault
     assert np.nanmax(np.abs(r[10:])) < 1e-4 * scale
 
 
@@ -348,8 +330,6 @@ def test_calibrate_reports_bad_data(generated, tmp_path, capsys):
 
 
 def test_load_python_imports_by_path(tmp_path):
-    from bgc.codegen import load_python
-
     assert main(["compile", str(MODELS / "series_rlc.yaml"), "-o", str(tmp_path), "-q",
                  "--target", "python"]) == 0
     module = load_python(tmp_path)
