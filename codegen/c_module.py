@@ -26,7 +26,10 @@ _EXPAND_POW = create_expand_pow_optimization(4)
 
 
 def _print(expression: sympy.Expr) -> str:
-    return C99CodePrinter().doprint(_EXPAND_POW(expression))
+    expression = sympy.sympify(expression)
+    if any(p.exp.is_Integer for p in expression.atoms(sympy.Pow)):
+        expression = _EXPAND_POW(expression)  # it rewrites only integer powers
+    return C99CodePrinter().doprint(expression)
 
 
 def _double(value: float) -> str:
