@@ -19,17 +19,20 @@ from sympy.printing.c import C99CodePrinter
 import bgc
 
 from .kernels import Kernel
-from .python_module import ResidualKernels, SlotTable, gain_digest, model_digest
+from .python_module import ResidualKernels, SlotTable, gain_digest
 from .runtime import backward_weights
 
 _EXPAND_POW = create_expand_pow_optimization(4)
+#: One printer for every expression: building one reads the math macros each time (a third of
+#: the printing time); ``doprint`` resets the little state it keeps.
+_PRINTER = C99CodePrinter()
 
 
 def _print(expression: sympy.Expr) -> str:
     expression = sympy.sympify(expression)
     if any(p.exp.is_Integer for p in expression.atoms(sympy.Pow)):
         expression = _EXPAND_POW(expression)  # it rewrites only integer powers
-    return C99CodePrinter().doprint(expression)
+    return _PRINTER.doprint(expression)
 
 
 def _double(value: float) -> str:
@@ -85,7 +88,7 @@ class CModule:
             else list(model.inputs)
         self.arr_rows = [a.detector for a in diagnosis.arrs.arrs] if diagnosis else []
         self.rows = list(diagnosis.form.rows) if diagnosis and diagnosis.earr else []
-        self.digest = model_digest(plant)
+        self.digest = ir.digest
 
     # --- header -------------------------------------------------------------------------
 

@@ -104,6 +104,8 @@ class ResidualKernels:
     exact_boundary: Kernel | None = None
     nonlinear_kernels: Kernel | None = None
     psi_difference: SlotTable | None = None
+    #: :func:`model_digest` of the plant (computed once: it prints every equation)
+    digest: str = ""
 
 
 def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKernels:
@@ -162,7 +164,8 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
         difference = _table("psi_difference", list(diagnosis.earr.psi_difference), parameters)
     return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
                            weights, boundary, linear_part, index, poly, degree, absolute, terms,
-                           exact_weights, exact_boundary, nonlinear, difference)
+                           exact_weights, exact_boundary, nonlinear, difference,
+                           model_digest(plant))
 
 
 class _Printer(NumPyPrinter):
@@ -280,7 +283,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         "import numpy",
         "",
         f"MODEL = {model.name!r}",
-        f"DIGEST = {model_digest(plant)!r}",
+        f"DIGEST = {ir.digest!r}",
         f"STATES = {tuple(s.name for s in plant.states)!r}",
         f"INPUTS = {inputs!r}",
         f"OUTPUTS = {outputs!r}",

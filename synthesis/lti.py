@@ -13,8 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 #: Relative accuracy of :func:`hinf_norm`.
 HINF_RTOL = 1e-9
@@ -109,6 +107,8 @@ def _has_imaginary_eigenvalue(a, b, c, d, g: float) -> bool:
         [a_g, b @ r_inv @ b.T],
         [-c.T @ (np.eye(d.shape[0]) + d @ r_inv @ d.T) @ c, -a_g.T],
     ])
+    import scipy.linalg  # here, not at the top: bgc compile without an observer skips it
+
     eigenvalues = scipy.linalg.eigvals(hamiltonian)
     assert eigenvalues.shape == (2 * n,)
     return bool(np.any(np.abs(eigenvalues.real) < IMAGINARY_TOL * (1 + np.abs(eigenvalues))))
@@ -147,6 +147,8 @@ def sigma_min_band(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
     best, where = float(values[k]), float(grid[k])
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
     if hi > lo:
+        import scipy.optimize
+
         found = scipy.optimize.minimize_scalar(
             lambda w: _sigma(a, b, c, d, w, smallest=True), bounds=(lo, hi), method="bounded",
             options={"xatol": 1e-10 * max(hi, 1.0)})
