@@ -224,14 +224,34 @@ def gain_digest(gain_parameters: Mapping[str, float] | None) -> str | None:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+def _structure(expression: sympy.Basic, out: list[str]) -> None:
+    """Append a prefix text of an expression tree (operator names, symbol names, numbers).
+
+    The arguments of sympy's expressions are stored in its canonical order, so the text is
+    the same in every run; walking the tree is much cheaper than printing it.
+    """
+    if isinstance(expression, sympy.Symbol):
+        out.append(f"S:{expression.name}")
+    elif expression.is_Atom:
+        out.append(f"{type(expression).__name__}:{expression}")
+    else:
+        out.append(f"{type(expression).__name__}(")
+        for argument in expression.args:
+            _structure(argument, out)
+        out.append(")")
+
+
 def model_digest(plant: Plant) -> str:
     """SHA-256 of the model's equations and parameters: what the generated code computes."""
     equations = plant.equations
-    content = json.dumps({
-        "rates": [str(equations.rates[s]) for s in plant.states],
-        "outputs": [str(equations.outputs[y]) for y in plant.outputs],
-        "parameters": {p.name: p.value for p in equations.model.parameters},
-    }, sort_keys=True)
+    text: list[str] = []
+    for expression in (*(equations.rates[s] for s in plant.states),
+                       *(equations.outputs[y] for y in plant.outputs)):
+        _structure(sympy.sympify(expression), text)
+        text.append(";")
+    parameters = json.dumps({p.name: p.value for p in equations.model.parameters},
+                            sort_keys=True)
+    content = f"{len(plant.states)} {len(plant.outputs)} {' '.join(text)} {parameters}"
     return hashlib.sha256(content.encode("utf-8")).hexdigest()
 
 

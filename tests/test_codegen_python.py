@@ -336,3 +336,18 @@ def test_load_python_imports_by_path(tmp_path):
     assert module.MODEL == "series_rlc" and str(tmp_path) not in sys.path
     with pytest.raises(FileNotFoundError):
         load_python(tmp_path / "nothing")
+
+
+def test_model_digest_follows_the_equations_and_the_parameters(tmp_path):
+    from bgc.codegen.python_module import model_digest
+
+    source = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
+    reference = model_digest(compile_model(MODELS / "single_link_manipulator.yaml").plant)
+    for name, text in (("same", source), ("stiffer", source.replace("K: {value: 0.18",
+                                                                    "K: {value: 0.36"))):
+        (tmp_path / f"{name}.yaml").write_text(text, encoding="utf-8")
+    assert "K: {value: 0.18" in source
+    assert model_digest(compile_model(tmp_path / "same.yaml").plant) == reference
+    assert model_digest(compile_model(tmp_path / "stiffer.yaml").plant) != reference
+    voltage = compile_model(MODELS / "single_link_manipulator_voltage.yaml").plant
+    assert model_digest(voltage) != reference  # other equations

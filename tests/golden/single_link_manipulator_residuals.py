@@ -15,7 +15,7 @@ ARR rows: y1, y2; EARR/IEARR rows: y1, y2.
 import numpy
 
 MODEL = 'single_link_manipulator'
-DIGEST = 'e4f928d8bbf2496bd0bedfab0b4f94d00cbd7bc09d8f45ffb99dcbc77c7bfaf3'
+DIGEST = '315d30010893362461d1c2248f6d7b0634d1b32e19b37c1c223a95a9db11a38b'
 STATES = ('p_I_m', 'q_C_s', 'p_I_l', 'theta_l')
 INPUTS = ('u',)
 OUTPUTS = ('y1', 'y2')
