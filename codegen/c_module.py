@@ -1,7 +1,7 @@
 """The generated ``<name>_residuals.h`` and ``<name>_residuals.c`` (C99).
 
-The same kernels as the Python module (:mod:`bgc.codegen.python_module`), printed with
-sympy's C99 printer after power expansion (integer powers up to 4 become products); the
+The same kernels as the Python module (:mod:`bgc.codegen.python_module`), printed by
+:mod:`bgc.codegen.printing` (integer powers up to 4 become products); the
 parameter-only subexpressions are computed once before the sample loop. Calling convention:
 batch over ``n`` samples, each array with a row stride in elements, a params struct, no
 malloc, no globals, every exported symbol prefixed with the model name, a status code from
@@ -13,26 +13,21 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import sympy
-from sympy.codegen.rewriting import create_expand_pow_optimization
 from sympy.printing.c import C99CodePrinter
 
 import bgc
 
 from .kernels import Kernel
+from .printing import ExpressionPrinter
 from .python_module import ResidualKernels, SlotTable, gain_digest
 from .runtime import backward_weights
 
-_EXPAND_POW = create_expand_pow_optimization(4)
-#: One printer for every expression: building one reads the math macros each time (a third of
-#: the printing time); ``doprint`` resets the little state it keeps.
-_PRINTER = C99CodePrinter()
+#: The expression printer (sympy's C99 printer only for what it does not print itself).
+_PRINT = ExpressionPrinter("c", C99CodePrinter().doprint)
 
 
-def _print(expression: sympy.Expr) -> str:
-    expression = sympy.sympify(expression)
-    if any(p.exp.is_Integer for p in expression.atoms(sympy.Pow)):
-        expression = _EXPAND_POW(expression)  # it rewrites only integer powers
-    return _PRINTER.doprint(expression)
+def _print(expression: sympy.Expr, names: Mapping[sympy.Symbol, str] | None = None) -> str:
+    return _PRINT(expression, names or {})
 
 
 def _double(value: float) -> str:
@@ -40,11 +35,12 @@ def _double(value: float) -> str:
     return text if any(c in text for c in ".en") else text + ".0"
 
 
-def _locals(k: Kernel, slot_names: Sequence[str]) -> dict[sympy.Symbol, sympy.Symbol]:
-    rename = {s: sympy.Symbol(name) for s, name in zip(k.slots, slot_names, strict=True)}
-    rename.update({p: sympy.Symbol(f"p_{p.name}") for p in k.parameters})
+def _locals(k: Kernel, slot_names: Sequence[str]) -> dict[sympy.Symbol, str]:
+    """The C name of every symbol a kernel's expressions read."""
+    rename = dict(zip(k.slots, slot_names, strict=True))
+    rename.update({p: f"p_{p.name}" for p in k.parameters})
     for symbol, _ in (*k.hoisted, *k.shared):
-        rename[symbol] = sympy.Symbol(f"c_{k.name}{symbol.name}")
+        rename[symbol] = f"c_{k.name}{symbol.name}"
     return rename
 
 
@@ -55,14 +51,14 @@ def _parameters(kernels: Sequence[Kernel], indent: str) -> list[str]:
 
 
 def _hoisted(k: Kernel, rename, indent: str) -> list[str]:
-    return [f"{indent}const double {rename[s]} = {_print(v.xreplace(rename))};"
+    return [f"{indent}const double {rename[s]} = {_print(v, rename)};"
             for s, v in k.hoisted]
 
 
 def _body(k: Kernel, rename, indent: str, targets: Sequence[str]) -> list[str]:
-    lines = [f"{indent}const double {rename[s]} = {_print(v.xreplace(rename))};"
+    lines = [f"{indent}const double {rename[s]} = {_print(v, rename)};"
              for s, v in k.shared]
-    lines += [f"{indent}{target} = {_print(v.xreplace(rename))};"
+    lines += [f"{indent}{target} = {_print(v, rename)};"
               for target, v in zip(targets, k.outputs, strict=True)]
     return lines
 
@@ -850,13 +846,13 @@ class CModule:
         m, M = self.prefix, self.macro
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         ms, nr = len(self.signal_inputs), len(self.rows)
-        rename = {sym: sympy.Symbol(f"params->p_{sym.name}") for sym in
+        rename = {sym: f"params->p_{sym.name}" for sym in
                   self.ir.plant.equations.model.symbols.values()}
         columns = {"A": n, "C": n, "D": mi}
         fills = []
         for label, i, j in self.ir.linear_index:
-            value = sympy.sympify(getattr(self.ir.plant, label).entries[i, j]).xreplace(rename)
-            fills.append(f"    det->{label}[{i * columns[label] + j}] = {_print(value)};")
+            value = getattr(self.ir.plant, label).entries[i, j]
+            fills.append(f"    det->{label}[{i * columns[label] + j}] = {_print(value, rename)};")
         w = 2 * n
         lines = [
             f"size_t {m}detector_init_work_size(void) {{ return (size_t){9 * w * w}; }}",

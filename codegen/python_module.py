@@ -1,7 +1,7 @@
 """The generated ``<name>_residuals.py``: a standalone numpy module of the compiled model.
 
 :func:`residual_kernels` turns the plant and the diagnosis into :class:`Kernel` values (the
-IR); :func:`python_module` prints them with sympy's NumPy printer, beside the numeric helpers
+IR); :func:`python_module` prints them (:mod:`bgc.codegen.printing`), beside the numeric helpers
 of :mod:`bgc.codegen.runtime` (copied verbatim) and small fixed wrappers that check shapes
 and estimate derivatives. The module needs numpy only. The same model gives the same bytes.
 
@@ -26,6 +26,7 @@ from bgc.bondgraph.plant import Plant
 from bgc.bondgraph.residuals import SIGMA, WINDOW
 
 from .kernels import Kernel, kernel, signal_atoms
+from .printing import ExpressionPrinter
 
 RUNTIME = Path(__file__).with_name("runtime.py")
 
@@ -175,14 +176,18 @@ class _Printer(NumPyPrinter):
         return f"({expr.p}/{expr.q})"
 
 
-def _names(k: Kernel) -> dict[sympy.Symbol, sympy.Symbol]:
-    rename = {s: sympy.Symbol(f"s{j}") for j, s in enumerate(k.slots)}
-    rename.update({p: sympy.Symbol(f"p_{p.name}") for p in k.parameters})
+def _names(k: Kernel) -> dict[sympy.Symbol, str]:
+    rename = {s: f"s{j}" for j, s in enumerate(k.slots)}
+    rename.update({p: f"p_{p.name}" for p in k.parameters})
     return rename
 
 
+#: The expression printer (the NumPy printer above only for what it does not print itself).
+_PRINT = ExpressionPrinter("python", _Printer({"fully_qualified_modules": True,
+                                               "allow_unknown_functions": False}).doprint)
+
+
 def _kernel_source(k: Kernel) -> list[str]:
-    printer = _Printer({"fully_qualified_modules": True, "allow_unknown_functions": False})
     rename = _names(k)
     lines = [f"def _{k.name}(S, P):",
              f'    """Kernel {k.name}: S is an (n, slots) array or a list of slot columns; P maps',
@@ -193,13 +198,13 @@ def _kernel_source(k: Kernel) -> list[str]:
              "        n = len(S[0]) if len(S) else 1"]
     lines += [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
     for symbol, value in k.hoisted:
-        lines.append(f"    {symbol} = {printer.doprint(value.xreplace(rename))}")
+        lines.append(f"    {symbol} = {_PRINT(value, rename)}")
     lines += [f"    {rename[s]} = S[{j}]" for j, s in enumerate(k.slots)]
     for symbol, value in k.shared:
-        lines.append(f"    {symbol} = {printer.doprint(value.xreplace(rename))}")
+        lines.append(f"    {symbol} = {_PRINT(value, rename)}")
     lines.append(f"    out = numpy.empty((n, {len(k.outputs)}), order='F')  # contiguous columns")
     for j, value in enumerate(k.outputs):
-        lines.append(f"    out[:, {j}] = {printer.doprint(value.xreplace(rename))}")
+        lines.append(f"    out[:, {j}] = {_PRINT(value, rename)}")
     lines.append("    return out")
     return lines
 

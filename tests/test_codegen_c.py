@@ -337,7 +337,7 @@ bgc: 1
 name: tv
 parameters: {R: 1.0, C: 2.0}
 elements:
-  src: {type: Se, effort: sin(t)}
+  src: {type: Se, effort: "max(0.5 * sin(pi * t), sin(t))"}
   j: {type: "1"}
   r: {type: R, resistance: R}
   c: {type: C, capacitance: C}
@@ -347,7 +347,8 @@ bonds: [src -> j, j -> r, j -> c, j -> y]
 
 
 def test_time_varying_sources_are_generated(tmp_path):
-    """A source with sin(t) is a known function of time, not a measured signal."""
+    """A source of time is a known function, not a measured signal (with pi and max, which
+    C99 and the numpy-only module must spell themselves)."""
     from bgc.codegen.lambdified import numeric_residuals
     from bgc.pipeline import compile_model
 
@@ -364,10 +365,10 @@ def test_time_varying_sources_are_generated(tmp_path):
     reference = numeric_residuals(compile_model(model).diagnosis).arrs(t, y)
     np.testing.assert_allclose(py.arrs(t, y), reference, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(load_c(out).arrs(t, y), reference, rtol=1e-12, atol=1e-15)
-    rates = py.state_derivative(np.zeros((2, 1)), t=np.array([0.0, 1.0]))
-    assert rates[:, 0] == pytest.approx([0.0, np.sin(1.0)])
+    rates = py.state_derivative(np.zeros((3, 1)), t=np.array([0.0, 1.0, 0.5]))
+    assert rates[:, 0] == pytest.approx([0.0, np.sin(1.0), 0.5], abs=1e-15)
     c = load_c(out)
-    np.testing.assert_allclose(c.state_derivative(np.zeros((2, 1)), t=[0.0, 1.0]), rates,
+    np.testing.assert_allclose(c.state_derivative(np.zeros((3, 1)), t=[0.0, 1.0, 0.5]), rates,
                                rtol=1e-15)
     with pytest.raises(CResidualError, match="invalid"):
         c.state_derivative(np.zeros((2, 1)))  # the equations read t

@@ -82,9 +82,9 @@ int single_link_manipulator_state_derivative(const single_link_manipulator_param
         (void)row_u;
         double *out = dx + (ptrdiff_t)k * dx_stride;
         const double c_state_derivative_s0 = p_K*x[row_x + 1];
-        const double c_state_derivative_s1 = x[row_x + 0]*1.0/p_Jm;
-        const double c_state_derivative_s2 = x[row_x + 2]*1.0/p_Jl;
-        out[0] = -c_state_derivative_s0 - c_state_derivative_s1*p_B + p_k_tau*u[row_u + 0];
+        const double c_state_derivative_s1 = x[row_x + 0]/p_Jm;
+        const double c_state_derivative_s2 = x[row_x + 2]/p_Jl;
+        out[0] = -c_state_derivative_s0 + p_k_tau*u[row_u + 0] - c_state_derivative_s1*p_B;
         out[1] = c_state_derivative_s1 - c_state_derivative_s2;
         out[2] = c_state_derivative_s0 - p_g*p_h*p_m*sin(x[row_x + 3]);
         out[3] = c_state_derivative_s2;
@@ -152,7 +152,7 @@ int single_link_manipulator_arrs(const single_link_manipulator_params *params, s
             const double c_arrs_s0 = p_K*varrs_1;
             const double c_arrs_s1 = p_K*varrs_4;
             out[0] = c_arrs_s0 - c_arrs_s1 + p_B*varrs_2 + p_Jm*varrs_3 - p_k_tau*varrs_0;
-            out[1] = -c_arrs_s0 + c_arrs_s1 + p_Jl*varrs_5 + p_g*p_h*p_m*sin(varrs_4);
+            out[1] = c_arrs_s1 - c_arrs_s0 + p_Jl*varrs_5 + p_g*p_h*p_m*sin(varrs_4);
         }
     }
     return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
@@ -232,7 +232,7 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
                 const double c_earr_exact_s0 = p_K*vearr_exact_0;
                 const double c_earr_exact_s1 = p_K*vearr_exact_3;
                 out[0] = c_earr_exact_s0 - c_earr_exact_s1 + p_B*vearr_exact_1 + p_Jm*vearr_exact_2;
-                out[1] = c_earr_exact_p0*sin(vearr_exact_5) + c_earr_exact_p0*sin(vearr_exact_3 - vearr_exact_5) - c_earr_exact_s0 + c_earr_exact_s1 + p_Jl*vearr_exact_4;
+                out[1] = c_earr_exact_s1 - c_earr_exact_s0 + c_earr_exact_p0*sin(vearr_exact_5) + c_earr_exact_p0*sin(vearr_exact_3 - vearr_exact_5) + p_Jl*vearr_exact_4;
             }
         }
     }
@@ -278,14 +278,14 @@ int single_link_manipulator_iearrs_window(const single_link_manipulator_params *
             const double c_window_weights_s2 = c_window_weights_s1*p_K;
             const double c_window_weights_s3 = 2*T;
             const double c_window_weights_s4 = sigma*sigma;
-            const double c_window_weights_s5 = T*c_window_weights_s4;
+            const double c_window_weights_s5 = c_window_weights_s4*T;
             const double c_window_weights_s6 = c_window_weights_s5*p_K;
-            const double c_window_weights_s7 = -c_window_weights_s2 + c_window_weights_s6;
+            const double c_window_weights_s7 = c_window_weights_s6 - c_window_weights_s2;
             const double c_window_weights_s8 = -c_window_weights_s7;
-            w[(size_t)0 * (window + 1)] = 2*T*p_Jm - c_window_weights_s0*p_Jm - c_window_weights_s2 - c_window_weights_s3*p_B*sigma + 3*c_window_weights_s4*p_B + c_window_weights_s6;
+            w[(size_t)0 * (window + 1)] = c_window_weights_s6 - c_window_weights_s2 - c_window_weights_s0*p_Jm + 2*p_Jm*T + 3*c_window_weights_s4*p_B - c_window_weights_s3*p_B*sigma;
             w[(size_t)1 * (window + 1)] = c_window_weights_s8;
             w[(size_t)2 * (window + 1)] = c_window_weights_s8;
-            w[(size_t)3 * (window + 1)] = -c_window_weights_p0*c_window_weights_s1 + c_window_weights_p0*c_window_weights_s5 - c_window_weights_s0*p_Jl + c_window_weights_s3*p_Jl + c_window_weights_s7;
+            w[(size_t)3 * (window + 1)] = c_window_weights_s7 + c_window_weights_p0*c_window_weights_s5 + c_window_weights_s3*p_Jl - c_window_weights_p0*c_window_weights_s1 - c_window_weights_s0*p_Jl;
         }
     }
     for (k = 0; k < n; ++k) {
@@ -375,17 +375,17 @@ int single_link_manipulator_iearrs_window_exact(const single_link_manipulator_pa
             const double sigma = (double)q * dt;
             (void)sigma;
             const double c_exact_window_weights_s0 = 6*sigma;
-            const double c_exact_window_weights_s1 = p_K*(sigma*sigma*sigma);
+            const double c_exact_window_weights_s1 = p_K*sigma*sigma*sigma;
             const double c_exact_window_weights_s2 = 2*T;
             const double c_exact_window_weights_s3 = sigma*sigma;
-            const double c_exact_window_weights_s4 = T*c_exact_window_weights_s3*p_K;
-            const double c_exact_window_weights_s5 = -c_exact_window_weights_s1 + c_exact_window_weights_s4;
+            const double c_exact_window_weights_s4 = c_exact_window_weights_s3*p_K*T;
+            const double c_exact_window_weights_s5 = c_exact_window_weights_s4 - c_exact_window_weights_s1;
             const double c_exact_window_weights_s6 = -c_exact_window_weights_s5;
-            grid[(size_t)0 * (window + 1) + q] = 2*T*p_Jm - c_exact_window_weights_s0*p_Jm - c_exact_window_weights_s1 - c_exact_window_weights_s2*p_B*sigma + 3*c_exact_window_weights_s3*p_B + c_exact_window_weights_s4;
+            grid[(size_t)0 * (window + 1) + q] = c_exact_window_weights_s4 - c_exact_window_weights_s1 - c_exact_window_weights_s0*p_Jm + 2*p_Jm*T + 3*c_exact_window_weights_s3*p_B - c_exact_window_weights_s2*p_B*sigma;
             grid[(size_t)1 * (window + 1) + q] = c_exact_window_weights_s6;
             grid[(size_t)2 * (window + 1) + q] = c_exact_window_weights_s6;
-            grid[(size_t)3 * (window + 1) + q] = -c_exact_window_weights_s0*p_Jl + c_exact_window_weights_s2*p_Jl + c_exact_window_weights_s5;
-            const double c_nonlinear_kernels_s0 = (T - sigma)*(sigma*sigma);
+            grid[(size_t)3 * (window + 1) + q] = c_exact_window_weights_s5 + c_exact_window_weights_s2*p_Jl - c_exact_window_weights_s0*p_Jl;
+            const double c_nonlinear_kernels_s0 = sigma*sigma*(T - sigma);
             kgrid[(size_t)0 * (window + 1) + q] = c_nonlinear_kernels_s0;
             kgrid[(size_t)1 * (window + 1) + q] = c_nonlinear_kernels_s0;
         }
@@ -654,10 +654,10 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
         const double p_m = params->p_m;
         const double c_window_poly_p0 = p_g*p_h*p_m;
         const double c_window_poly_s0 = 2*T;
-        const double c_window_poly_s1 = T*p_K;
+        const double c_window_poly_s1 = p_K*T;
         const double c_window_poly_s2 = -c_window_poly_s1;
         det->wc[0] = c_window_poly_s0*p_Jm;
-        det->wc[1] = -c_window_poly_s0*p_B - 6*p_Jm;
+        det->wc[1] = -6*p_Jm - c_window_poly_s0*p_B;
         det->wc[2] = c_window_poly_s1 + 3*p_B;
         det->wc[3] = -p_K;
         det->wc[4] = 0;
@@ -670,7 +670,7 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
         det->wc[11] = p_K;
         det->wc[12] = c_window_poly_s0*p_Jl;
         det->wc[13] = -6*p_Jl;
-        det->wc[14] = T*c_window_poly_p0 + c_window_poly_s1;
+        det->wc[14] = c_window_poly_s1 + c_window_poly_p0*T;
         det->wc[15] = -c_window_poly_p0 - p_K;
         const double c_window_boundary_s0 = T*T;
         det->wb[0] = c_window_boundary_s0*p_Jm;
@@ -700,7 +700,7 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
     for (i = 0; i < 16; ++i) det->A[i] = 0.0;
     for (i = 0; i < 8; ++i) det->C[i] = 0.0;
     for (i = 0; i < 2; ++i) det->D[i] = 0.0;
-    det->A[0] = -params->p_B*1.0/params->p_Jm;
+    det->A[0] = -params->p_B/params->p_Jm;
     det->A[1] = -params->p_K;
     det->A[4] = 1.0/params->p_Jm;
     det->A[6] = -1.0/params->p_Jl;

@@ -242,7 +242,7 @@ def _state_derivative(S, P):
     _s1 = s0/p_Jm
     _s2 = s2/p_Jl
     out = numpy.empty((n, 4), order='F')  # contiguous columns
-    out[:, 0] = -_s0 - _s1*p_B + p_k_tau*s4
+    out[:, 0] = -_s0 + p_k_tau*s4 - _s1*p_B
     out[:, 1] = _s1 - _s2
     out[:, 2] = _s0 - p_g*p_h*p_m*numpy.sin(s3)
     out[:, 3] = _s2
@@ -292,7 +292,7 @@ def _arrs(S, P):
     _s1 = p_K*s4
     out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = _s0 - _s1 + p_B*s2 + p_Jm*s3 - p_k_tau*s0
-    out[:, 1] = -_s0 + _s1 + p_Jl*s5 + p_g*p_h*p_m*numpy.sin(s4)
+    out[:, 1] = _s1 - _s0 + p_Jl*s5 + p_g*p_h*p_m*numpy.sin(s4)
     return out
 
 _ARRS_SLOTS = (('signal', 'u', 0), ('signal', 'y1', 0), ('signal', 'y1', 1), ('signal', 'y1', 2), ('signal', 'y2', 0), ('signal', 'y2', 2))
@@ -324,7 +324,7 @@ def _earr_exact(S, P):
     _s1 = p_K*s3
     out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = _s0 - _s1 + p_B*s1 + p_Jm*s2
-    out[:, 1] = _p0*numpy.sin(s5) + _p0*numpy.sin(s3 - s5) - _s0 + _s1 + p_Jl*s4
+    out[:, 1] = _s1 - _s0 + _p0*numpy.sin(s5) + _p0*numpy.sin(s3 - s5) + p_Jl*s4
     return out
 
 _EARR_EXACT_SLOTS = (('signal', 'e_y1', 0), ('signal', 'e_y1', 1), ('signal', 'e_y1', 2), ('signal', 'e_y2', 0), ('signal', 'e_y2', 2), ('signal', 'y2', 0))
@@ -384,13 +384,13 @@ def _window_weights(S, P):
     _s4 = s0**2
     _s5 = _s4*s1
     _s6 = _s5*p_K
-    _s7 = -_s2 + _s6
+    _s7 = _s6 - _s2
     _s8 = -_s7
     out = numpy.empty((n, 4), order='F')  # contiguous columns
-    out[:, 0] = -_s0*p_Jm - _s2 - _s3*p_B*s0 + 3*_s4*p_B + _s6 + 2*p_Jm*s1
+    out[:, 0] = _s6 - _s2 - _s0*p_Jm + 2*p_Jm*s1 + 3*_s4*p_B - _s3*p_B*s0
     out[:, 1] = _s8
     out[:, 2] = _s8
-    out[:, 3] = -_p0*_s1 + _p0*_s5 - _s0*p_Jl + _s3*p_Jl + _s7
+    out[:, 3] = _s7 + _p0*_s5 + _s3*p_Jl - _p0*_s1 - _s0*p_Jl
     return out
 
 
@@ -424,8 +424,8 @@ def _linear_part(S, P):
     p_Jl = P['Jl']
     p_Jm = P['Jm']
     p_K = P['K']
-    _p0 = p_Jm**(-1.0)
-    _p1 = p_Jl**(-1.0)
+    _p0 = 1/p_Jm
+    _p1 = 1/p_Jl
     out = numpy.empty((n, 9), order='F')  # contiguous columns
     out[:, 0] = -_p0*p_B
     out[:, 1] = -p_K
@@ -460,7 +460,7 @@ def _window_poly(S, P):
     _s2 = -_s1
     out = numpy.empty((n, 16), order='F')  # contiguous columns
     out[:, 0] = _s0*p_Jm
-    out[:, 1] = -_s0*p_B - 6*p_Jm
+    out[:, 1] = -6*p_Jm - _s0*p_B
     out[:, 2] = _s1 + 3*p_B
     out[:, 3] = -p_K
     out[:, 4] = 0
@@ -473,7 +473,7 @@ def _window_poly(S, P):
     out[:, 11] = p_K
     out[:, 12] = _s0*p_Jl
     out[:, 13] = -6*p_Jl
-    out[:, 14] = _p0*s0 + _s1
+    out[:, 14] = _s1 + _p0*s0
     out[:, 15] = -_p0 - p_K
     return out
 
@@ -527,13 +527,13 @@ def _exact_window_weights(S, P):
     _s2 = 2*s1
     _s3 = s0**2
     _s4 = _s3*p_K*s1
-    _s5 = -_s1 + _s4
+    _s5 = _s4 - _s1
     _s6 = -_s5
     out = numpy.empty((n, 4), order='F')  # contiguous columns
-    out[:, 0] = -_s0*p_Jm - _s1 - _s2*p_B*s0 + 3*_s3*p_B + _s4 + 2*p_Jm*s1
+    out[:, 0] = _s4 - _s1 - _s0*p_Jm + 2*p_Jm*s1 + 3*_s3*p_B - _s2*p_B*s0
     out[:, 1] = _s6
     out[:, 2] = _s6
-    out[:, 3] = -_s0*p_Jl + _s2*p_Jl + _s5
+    out[:, 3] = _s5 + _s2*p_Jl - _s0*p_Jl
     return out
 
 
@@ -565,7 +565,7 @@ def _nonlinear_kernels(S, P):
         n = len(S[0]) if len(S) else 1
     s0 = S[0]
     s1 = S[1]
-    _s0 = s0**2*(-s0 + s1)
+    _s0 = s0**2*(s1 - s0)
     out = numpy.empty((n, 2), order='F')  # contiguous columns
     out[:, 0] = _s0
     out[:, 1] = _s0
