@@ -34,7 +34,8 @@ CORNERS = [
     -1 / (x * y), x / (y / z), sympy.Mul(-1, x + y, evaluate=False), sympy.Rational(-5, 7),
     sympy.Piecewise((x, x > 1), (y, True)), sympy.sign(x - y) * z, sympy.log(x * y + z),
     sympy.cos(x)**-1, y**sympy.Rational(-3, 2), sympy.tanh(x - z) / (1 + x**2),
-    sympy.Max(x, y), sympy.Min(x, y, z - 1), sympy.Max(x, -y) * 2, x - (y - z), x * (y - z)**2 - (x + y) / (z - x),
+    sympy.Max(x, y), sympy.Min(x, y, z - 1), sympy.Max(x, -y) * 2, x - (y - z),
+    x * (y - z)**2 - (x + y) / (z - x),
 ]
 
 
