@@ -97,9 +97,9 @@ class ExpressionPrinter:
             return f"{self.functions[type(e).__name__]}({arguments})", _ATOM
         if type(e).__name__ in self.extrema:
             callee = self.extrema[type(e).__name__]
-            arguments = [self._print(a, names)[0] for a in e.args]
-            text = arguments[-1]
-            for argument in reversed(arguments[:-1]):
+            printed = [self._print(a, names)[0] for a in e.args]
+            text = printed[-1]
+            for argument in reversed(printed[:-1]):
                 text = f"{callee}({argument}, {text})"
             return text, _ATOM
         renamed = e.xreplace({s: sympy.Symbol(names[s]) for s in e.free_symbols
