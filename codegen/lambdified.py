@@ -88,6 +88,14 @@ def _evaluate(compiled: _Compiled, t: np.ndarray, signals: Mapping[str, np.ndarr
     return np.column_stack([np.broadcast_to(np.asarray(r, dtype=float), t.shape) for r in rows])
 
 
+#: A window weight or boundary coefficient, compiled once: f(sigma, T) -> values.
+_Weight = Callable[..., np.ndarray]
+
+
+def _weight(expression: sympy.Expr) -> _Weight:
+    return sympy.lambdify((SIGMA, WINDOW), expression, "numpy")
+
+
 @dataclass(frozen=True)
 class NumericResiduals:
     """numpy callables over sampled signals; see the module docstring for conventions.
@@ -104,9 +112,9 @@ class NumericResiduals:
     _earr_exact: _Compiled | None
     _earr_linear: _Compiled | None
     _absolute: tuple[tuple[tuple[int, float, int, int], ...], ...]
-    _window: tuple[tuple[tuple[sympy.Expr, sympy.Expr], ...], ...]
-    _exact_window: tuple[tuple[tuple[sympy.Expr, sympy.Expr], ...], ...]
-    _nonlinear: tuple[tuple[sympy.Expr, _Compiled], ...]
+    _window: tuple[tuple[tuple[_Weight, _Weight], ...], ...]  # (boundary, weight) per output
+    _exact_window: tuple[tuple[tuple[_Weight, _Weight], ...], ...]
+    _nonlinear: tuple[tuple[_Weight, _Compiled], ...]
 
     def _signals(self, y: np.ndarray, u: np.ndarray | None,
                  e: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -175,7 +183,7 @@ class NumericResiduals:
         for i, per_output in enumerate(forms):
             for j, (boundary, weight) in enumerate(per_output):
                 out[:, i] += window_integral(e[:, j], _on_grid(weight, T, window, dt), dt)
-                out[:, i] += float(boundary.subs(WINDOW, T)) * e[:, j]
+                out[:, i] += float(boundary(0.0, T)) * e[:, j]
             out[:window, i] = np.nan
         if form == "exact":
             if y is None:
@@ -187,11 +195,10 @@ class NumericResiduals:
         return out
 
 
-def _on_grid(weight: sympy.Expr, T: float, window: int, dt: float) -> np.ndarray:
+def _on_grid(weight: _Weight, T: float, window: int, dt: float) -> np.ndarray:
     """A window weight (in sigma and T) at sigma = 0, dt, ..., window·dt."""
-    function = sympy.lambdify(SIGMA, weight.subs(WINDOW, T), "numpy")
     sigma = np.arange(window + 1) * dt
-    return np.broadcast_to(np.asarray(function(sigma), dtype=float), sigma.shape).copy()
+    return np.broadcast_to(np.asarray(weight(sigma, T), dtype=float), sigma.shape).copy()
 
 
 def _step(t: np.ndarray) -> float:
@@ -232,14 +239,17 @@ def numeric_residuals(diagnosis: Diagnosis,
         absolute = [tuple((x.output, number(x.coefficient), x.integrations, x.t_power)
                           for x in terms) for terms in integral.absolute]
         parameter_values = {s: sympy.Float(v) for s, v in numbers.items()}
-        window = [tuple((b.xreplace(parameter_values), w.xreplace(parameter_values))
+        window = [tuple((_weight(b.xreplace(parameter_values)),
+                         _weight(w.xreplace(parameter_values)))
                         for b, w in zip(f.boundary, f.weights, strict=True))
                   for f in integral.window]
-        exact_window = [tuple((b.xreplace(parameter_values), w.xreplace(parameter_values))
+        exact_window = [tuple((_weight(b.xreplace(parameter_values)),
+                               _weight(w.xreplace(parameter_values)))
                               for b, w in zip(f.boundary, f.weights, strict=True))
                         for f in integral.exact_window]
-        nonlinear = [(kernel, _compile([difference], numbers)) for kernel, difference in zip(
-            integral.kernels, diagnosis.earr.psi_difference, strict=True)]
+        nonlinear = [(_weight(kernel.xreplace(parameter_values)), _compile([difference], numbers))
+                     for kernel, difference in zip(integral.kernels,
+                                                   diagnosis.earr.psi_difference, strict=True)]
     return NumericResiduals(outputs, inputs, tuple(a.detector for a in diagnosis.arrs.arrs),
                             diagnosis.form.rows, arr, exact, linear, tuple(absolute),
                             tuple(window), tuple(exact_window), tuple(nonlinear))
