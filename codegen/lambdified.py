@@ -77,7 +77,10 @@ def _evaluate(compiled: _Compiled, t: np.ndarray, signals: Mapping[str, np.ndarr
 
     def slot(key: tuple[str, int]) -> np.ndarray:
         if key not in cache:
-            cache[key] = causal_derivative(signals[key[0]], dt, key[1])
+            samples = (key[0], 0)
+            if samples not in cache:  # one contiguous copy of the column per signal
+                cache[samples] = causal_derivative(np.ascontiguousarray(signals[key[0]]), dt, 0)
+            cache[key] = causal_derivative(cache[samples], dt, key[1])
         return cache[key]
 
     integral_values = []

@@ -441,7 +441,9 @@ def _evaluate(kernel, slots, integrands, t, signals, dt, params):
         if (name, order) not in cache:
             if name not in signals:
                 raise ValueError(f"signal {name!r} is needed but was not given")
-            cache[name, order] = causal_derivative(signals[name], dt, order)
+            if (name, 0) not in cache:  # one contiguous copy of the column per signal
+                cache[name, 0] = causal_derivative(numpy.ascontiguousarray(signals[name]), dt, 0)
+            cache[name, order] = causal_derivative(cache[name, 0], dt, order)
         return cache[name, order]
 
     columns = [value(s) for s in slots]

@@ -54,16 +54,28 @@ def backward_weights(order: int) -> np.ndarray:
 def causal_derivative(x: np.ndarray, dt: float, order: int) -> np.ndarray:
     """The ``order``-th derivative of samples ``x`` (axis 0), from past samples only."""
     x = np.asarray(x, dtype=float)
-    if order == 0:
-        return x.copy()
+    if order == 0:  # the samples themselves, read-only (no copy)
+        view = x.view()
+        view.flags.writeable = False
+        return view
     weights = backward_weights(order)
-    out = np.full_like(x, np.nan)
     span = len(weights)
-    if len(x) >= span:
-        acc = np.zeros_like(x[span - 1:])
-        for i, w in enumerate(weights):
-            acc += w * x[span - 1 - i: len(x) - i]
-        out[span - 1:] = acc / dt**order
+    out = np.empty_like(x)
+    if len(x) < span:
+        out[:] = np.nan
+        return out
+    out[:span - 1] = np.nan
+    x = np.ascontiguousarray(x)  # a column of an (n, k) array: one copy, then fast slices
+    n = len(x)
+    # summed in place in the order of the weights (the round-off of a sum from zero), with one
+    # buffer for the terms instead of a temporary per weight
+    acc = out[span - 1:]
+    np.multiply(x[span - 1:], weights[0], out=acc)
+    term = np.empty_like(acc)
+    for i in range(1, span):
+        np.multiply(x[span - 1 - i: n - i], weights[i], out=term)
+        acc += term
+    acc /= dt**order
     return out
 
 
@@ -147,7 +159,8 @@ def sample_step(t: np.ndarray) -> float:
         raise ValueError("t must be a 1-D array of at least two samples")
     steps = np.diff(t)
     dt = float(steps.mean())
-    if not np.allclose(steps, dt, rtol=1e-6, atol=0):
+    tolerance = 1e-6 * abs(dt)  # every step within 1e-6 of the mean (two reductions, no copy)
+    if not (float(steps.max()) - dt <= tolerance and dt - float(steps.min()) <= tolerance):
         raise ValueError("samples must be equally spaced in t")
     return dt
 
