@@ -658,7 +658,8 @@ def solve_safely(problem: Any, solver: str | type[Solver], **options: Any) -> So
     try:
         solution = problem.solve(**settings)
         wall_time = time.perf_counter() - start
-        value = float(solution.value) if solution.primalStatus == SS_OPTIMAL else None
+        value = float(solution.value) if solution.primalStatus == SS_OPTIMAL \
+            and solution.value is not None else None  # a feasibility problem has no value
     except Exception as error:
         return SolveOutcome(
             backend=backend,

@@ -169,24 +169,24 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
         X, N = v.X, v.N
         rows.append(("x", n))
         ax = mul(A.T, X) - mul(C.T, N.T)  # A_cl^T X
-        xd = mul(X.T, D1) - mul(N, D2)  # X^T D_cl
         corner = mul(C.T, C) + 2 * beta * P
         cross = P + lam * ax
-        ed = mul(C.T, D2)
         if form == "dilated":  # ERRATA 14: V = [I, lambda I, 0]
             corner = corner + ax + ax.T
             cross = cross - X.T
-            ed = ed + xd
+        if k:  # the disturbance blocks (a plant without disturbances has no d rows)
+            xd = mul(X.T, D1) - mul(N, D2)  # X^T D_cl
+            blocks["x", "d"] = lam * xd
+            blocks["e", "d"] = mul(C.T, D2) + xd if form == "dilated" else mul(C.T, D2)
         blocks["e", "e"] = corner
         blocks["e", "x"] = cross
         blocks["x", "x"] = -lam * (X + X.T)
-        blocks["x", "d"] = lam * xd
-        blocks["e", "d"] = ed
     elif form in ("direct", "structured"):
         Y = v.Y
         corner = (mul(A.T, P) + mul(P, A) - mul(C.T, Y.T) - mul(Y, C) + 2 * beta * P
                   + mul(C.T, C))
-        blocks["e", "d"] = mul(P, D1) - mul(Y, D2) + mul(C.T, D2)
+        if k:
+            blocks["e", "d"] = mul(P, D1) - mul(Y, D2) + mul(C.T, D2)
         if form == "structured":
             rows = [("e", n), ("w", plant.G.shape[1] if nonlinear else 0)]
             G, H = plant.G, plant.H
@@ -213,5 +213,6 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
         blocks["e", "p"] = P
         blocks["p", "p"] = -eye
     rows.append(("d", k))
-    blocks["d", "d"] = mul(D2.T, D2) - eps * np.eye(k)
+    if k:
+        blocks["d", "d"] = mul(D2.T, D2) - eps * np.eye(k)
     return _block_matrix(rows, blocks)

@@ -245,15 +245,19 @@ def _solve(problem: Any, solver: str):
     return solve_safely(problem, backend)
 
 
+#: The scalar decision variables; the others are matrices, 1 x 1 ones included.
+_SCALARS = ("gamma", "eps", "tau")
+
+
 def _numbers(values: forms.Values) -> forms.Values:
-    def number(v: Any) -> Any:
+    def number(name: str, v: Any) -> Any:
         if v is None or isinstance(v, float | int):
             return v
         value = v.value
-        return np.array(value, dtype=float).reshape(v.shape) if v.shape != (1, 1) \
-            else float(value)
+        return float(value) if name in _SCALARS \
+            else np.array(value, dtype=float).reshape(v.shape)
 
-    return forms.Values(**{name: number(getattr(values, name))
+    return forms.Values(**{name: number(name, getattr(values, name))
                            for name in ("P", "gamma", "eps", "X", "N", "Y", "tau")})
 
 

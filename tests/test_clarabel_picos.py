@@ -487,6 +487,19 @@ def test_lyapunov_feasibility_problem_without_objective() -> None:
     assert np.linalg.eigvalsh(a.T @ pv + pv @ a).max() < 0
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_feasibility_problem_through_solve_safely_has_no_value(backend: Any) -> None:
+    a = stable_matrix(np.random.default_rng(12), 3)
+    p = picos.SymmetricVariable("P", 3)
+    problem = picos.Problem()
+    problem += p >> 1e-3 * np.eye(3)
+    problem += a.T * p + p * a << -1e-3 * np.eye(3)
+    outcome = solve_safely(problem, backend)
+    assert outcome.error is None and outcome.optimal and outcome.value is None
+    pv = np.array(p.value)
+    assert np.linalg.eigvalsh(a.T @ pv + pv @ a).max() < 0
+
+
 def test_complex_lmi_through_picos_real_conversion() -> None:
     """min Re <H, Z> s.t. Z >= 0 Hermitian, tr Z = 1: the smallest eigenvalue of H."""
     rng = np.random.default_rng(5)

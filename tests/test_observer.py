@@ -229,6 +229,54 @@ def test_random_plants_are_certified(seed, form):
     assert found.hinf_disturbance <= found.mu * (1 + 1e-6)
 
 
+@pytest.mark.parametrize("solver", ["clarabel", "cvxopt"])
+@pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
+def test_plants_without_disturbances_are_designed(form, solver):
+    # no D1, D2 columns: the LMI has no d rows and min-mu is a feasibility problem
+    rng = np.random.default_rng([7, 4])
+    n = 4
+    m = rng.normal(scale=1 / math.sqrt(n), size=(n, n))
+    a = m - (np.linalg.eigvals(m).real.max() + 1) * np.eye(n)
+    g = np.zeros((n, 1))
+    g[n - 1, 0] = 0.2
+    h = np.zeros((1, n))
+    h[0, 0] = 1.0
+    data = PlantData(A=a, C=rng.normal(size=(2, n)), D1=np.zeros((n, 0)), D2=np.zeros((2, 0)),
+                     Q1=rng.normal(size=(n, 1)), Q2=np.zeros((2, 1)), G=g, H=h,
+                     lipschitz=0.2, psi_lipschitz=1.0)
+    found = design(data, Settings(form=form, beta=0.5, lam=0.1, solver=solver))
+    assert found.certified, found.reason
+    assert found.mu is None
+    assert condition_38(data, found, structured=form == "structured") < 0
+    assert np.linalg.eigvals(a - found.L @ data.C).real.max() < -0.5
+
+
+NO_DISTURBANCES = """
+bgc: 1
+name: rl
+parameters: {R: 2.0, L: 0.5, b: 0.4}
+elements:
+  src: {type: Se, effort: "sin(t)"}
+  j: {type: "1"}
+  r: {type: R, law: "e = R*f + b*tanh(f)"}
+  i: {type: I, inertance: L}
+  y: {type: Df, measures: flow}
+bonds: [src -> j, j -> r, j -> i, j -> y]
+observer: {form: direct, beta: 0.1}
+"""
+
+
+def test_model_without_disturbances_compiles_a_certified_observer(tmp_path: Path):
+    model = tmp_path / "rl.yaml"
+    model.write_text(NO_DISTURBANCES, encoding="utf-8")
+    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
+    record = json.loads((tmp_path / "out" / "rl.json").read_text())["observer"]
+    assert record["status"] == "certified" and record["mu"] is None
+    # one state p_i: A = -R/L, phi = -(b/L) tanh(p/L), C = 1/L; A - L C below -beta
+    (gain,) = record["L"][0]
+    assert -2.0 / 0.5 - gain / 0.5 < -0.1
+
+
 # --- flexible-joint benchmark (Raghavan & Hedrick; Rajamani) --------------------------------
 
 FJ_A = np.array([[0, 1, 0, 0], [-48.6, -1.25, 48.6, 0], [0, 0, 0, 1], [19.5, 0, -19.5, 0]])
