@@ -70,6 +70,9 @@ def read_data(path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
         raise BgcError(f"{path}: {exc}") from None
     if t.ndim != 1 or len(t) < 3:
         raise BgcError(f"{path}: t needs at least 3 samples")
+    # one output or one input may come as a plain column, as the generated functions take it
+    y = y[:, None] if y.ndim == 1 and len(outputs) == 1 else y
+    u = u[:, None] if u.ndim == 1 and len(inputs) == 1 else u
     if y.shape != (len(t), len(outputs)) or u.shape != (len(t), len(inputs)):
         raise BgcError(f"{path}: y needs shape ({len(t)}, {len(outputs)}) and u "
                        f"({len(t)}, {len(inputs)}), found {y.shape} and {u.shape}")

@@ -153,8 +153,17 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
         if target in ("python", "all"):
             files[f"{name}_residuals.py"] = generated_python(compiled, ir)
         if target in ("c", "all"):
-            files.update(c_files(ir, gain_parameters(compiled)))
+            files.update(c_files(ir, gain_parameters(compiled), certified_gain(compiled)))
     return files
+
+
+def certified_gain(compiled: Compiled) -> list[list[float]] | None:
+    """The rows of the observer gain L when the design is certified, else None."""
+    if gain_parameters(compiled) is None:
+        return None
+    assert compiled.observer is not None and compiled.observer.design is not None
+    assert compiled.observer.design.L is not None
+    return compiled.observer.design.L.tolist()
 
 
 def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
@@ -171,14 +180,8 @@ def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
 
 def generated_python(compiled: Compiled, ir: ResidualKernels | None = None) -> str:
     """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
-    parameters = gain_parameters(compiled)
-    gain = None
-    if parameters is not None:
-        assert compiled.observer is not None and compiled.observer.design is not None
-        assert compiled.observer.design.L is not None
-        gain = compiled.observer.design.L.tolist()
     ir = ir or residual_kernels(compiled.plant, compiled.diagnosis)
-    return python_module(ir, gain, parameters)
+    return python_module(ir, certified_gain(compiled), gain_parameters(compiled))
 
 
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:

@@ -90,6 +90,13 @@ class CResiduals:
         self.n_signal_inputs = int(macros["N_SIGNAL_INPUTS"])
         self.n_arrs = int(macros["N_ARRS"])
         self.n_rows = int(macros["N_ROWS"])
+        gain = getattr(library, f"{name}_observer_gain")
+        gain.restype, gain.argtypes = ctypes.POINTER(ctypes.c_double), []
+        pointer = gain()
+        #: the certified observer gain compiled into the library, (states, outputs), or None
+        self.observer_gain = None if not pointer else np.ctypeslib.as_array(
+            pointer, shape=(self.n_states * self.n_outputs,)).reshape(
+            self.n_states, self.n_outputs).copy()
         getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
         getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
         for function in ("state_derivative", "outputs", "arrs", "earrs", "iearrs_window",
@@ -194,8 +201,13 @@ class CResiduals:
                    ctypes.c_size_t(size))
         return out
 
-    def detector(self, dt: float, gain, **options) -> CDetector:
-        """A streaming detector (the C struct, held by Python)."""
+    def detector(self, dt: float, gain=None, **options) -> CDetector:
+        """A streaming detector (the C struct, held by Python); ``gain`` defaults to the
+        certified gain compiled into the library (:attr:`observer_gain`)."""
+        if gain is None:
+            gain = self.observer_gain
+        if gain is None:
+            raise ValueError(f"model {self.name!r} has no certified observer gain: pass gain=")
         return CDetector(self, dt, gain, **options)
 
     def iearrs_window_exact(self, t, e, window: int, y, u=None, params=None) -> np.ndarray:

@@ -66,9 +66,11 @@ def _body(k: Kernel, rename, indent: str, targets: Sequence[str]) -> list[str]:
 class CModule:
     """Prints the header and the source of one model."""
 
-    def __init__(self, ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None):
+    def __init__(self, ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None,
+                 gain: Sequence[Sequence[float]] | None = None):
         self.ir = ir
         self.gain_parameters = dict(gain_parameters or {})
+        self.gain = None if gain is None else [float(v) for row in gain for v in row]
         plant = ir.plant
         model = plant.equations.model
         self.name = model.name
@@ -113,6 +115,7 @@ class CModule:
             f'#define {M}GAIN_PARAMETERS "'
             + ",".join(f"{k}={_double(v)}" for k, v in self.gain_parameters.items()) + '"',
             f'#define {M}GAIN_DIGEST "{gain_digest(self.gain_parameters) or ""}"',
+            f"#define {M}HAS_OBSERVER_GAIN {int(self.gain is not None)}",
             "",
             "/* Status codes. */",
             f"#define {M}OK 0",
@@ -149,6 +152,10 @@ class CModule:
         return [
             (f"void {m}params_default({m}params *params)", "Fill params with the model's values."),
             (f"const char *{m}digest(void)", "The model's content digest (= DIGEST)."),
+            (f"const double *{m}observer_gain(void)",
+             "The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS "
+             "values, row-major; for detector_init), or NULL without one "
+             f"({self.macro}HAS_OBSERVER_GAIN 0)."),
             (f"int {m}helpers_linked(void)", "Always 1 (keeps the internal helpers referenced)."),
             (f"const char *{m}param_names(void)",
              "The parameter names, comma-separated, in struct order."),
@@ -199,6 +206,14 @@ class CModule:
              "rows), from row t0; NaN before a full window (or where r is NaN)."),
         ]
 
+    def _gain_source(self) -> list[str]:
+        m = self.prefix
+        if self.gain is None:
+            return [f"const double *{m}observer_gain(void) {{ return NULL; }}", ""]
+        values = ", ".join(_double(v) for v in self.gain)
+        return [f"static const double {m}gain_values[{len(self.gain)}] = {{ {values} }};",
+                f"const double *{m}observer_gain(void) {{ return {m}gain_values; }}", ""]
+
     def _reads_time(self) -> bool:
         ns, ni = len(self.states), len(self.inputs)
         return any(len(k.slots) > ns + ni for k in (self.ir.state_derivative, self.ir.outputs))
@@ -224,6 +239,7 @@ class CModule:
             "",
             f"const char *{m}digest(void) {{ return {M}DIGEST; }}",
             "",
+            *self._gain_source(),
             f'const char *{m}param_names(void) {{ return "{",".join(self.parameters)}"; }}',
             "",
             f"static int {m}finite_rows(size_t n, size_t width, const double *a, "
@@ -1126,9 +1142,10 @@ class CModule:
         return [line for line in lines if "< 0; ++" not in line]
 
 
-def c_files(ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None
-            ) -> dict[str, str]:
-    """``{<name>_residuals.h: ..., <name>_residuals.c: ...}``."""
-    module = CModule(ir, gain_parameters)
+def c_files(ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None,
+            gain: Sequence[Sequence[float]] | None = None) -> dict[str, str]:
+    """``{<name>_residuals.h: ..., <name>_residuals.c: ...}``; ``gain`` is the certified
+    observer gain (rows of L), or None."""
+    module = CModule(ir, gain_parameters, gain)
     return {f"{module.name}_residuals.h": module.header(),
             f"{module.name}_residuals.c": module.source()}

@@ -197,6 +197,7 @@ int main(void)
                                        NULL, NULL) == {M}ENAN);
         }}
     }}
+    CHECK(({name}_observer_gain() != NULL) == {M}HAS_OBSERVER_GAIN);
     CHECK({name}_helpers_linked() == 1);
     CHECK({name}_param_names() != NULL && {name}_detector_size() == sizeof({name}_detector));
     printf("ok %s\n", {name}_digest());
@@ -256,8 +257,9 @@ def test_c_detector_matches_the_python_detector(outdirs):
     for form in ("linear", "exact"):
         ours = py.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form,
                            window=50)
-        theirs = c.detector(dt, py.OBSERVER_GAIN, x_hat0=[0.01, 0, 0, 0.1], samples=100,
-                            t0=10, form=form, window=50)
+        # the library's own gain (the certified L of the JSON, bit for bit)
+        theirs = c.detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form,
+                            window=50)
         a = [ours.step(y[k], u[k]) for k in range(len(t))]
         b = [theirs.step(y[k], u[k], thresholds=[1e-3, 1e-3]) for k in range(len(t))]
         for key in ("e", "r", "J", "iearr"):
@@ -273,6 +275,21 @@ def test_c_detector_matches_the_python_detector(outdirs):
     unstable[0, 0] = -1e3
     with pytest.raises(CResidualError, match="invalid"):
         c.detector(dt, unstable)
+
+
+def test_c_library_carries_the_certified_gain(outdirs):
+    import json
+
+    out = outdirs["single_link_manipulator"]
+    record = json.loads((out / "single_link_manipulator.json").read_text())["observer"]
+    assert record["status"] == "certified"
+    c = load_c(out)
+    assert c.observer_gain is not None
+    assert c.observer_gain.tolist() == record["L"]  # the JSON's numbers, bit for bit
+    plain = load_c(outdirs["series_rlc"])  # no observer section
+    assert plain.observer_gain is None
+    with pytest.raises(ValueError, match="no certified observer gain"):
+        plain.detector(1e-3)
 
 
 @pytest.mark.parametrize("name", ZOO)

@@ -318,6 +318,28 @@ def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, cap
         module.Detector(calibration=stale, dt=dt)
 
 
+def test_calibrate_reads_npz_like_csv(generated, tmp_path):
+    import json
+
+    compiled, _ = generated["single_link_manipulator"]
+    t, y, u = _healthy_run(compiled, t_end=1.0)
+    _write_csv(tmp_path / "healthy.csv", t, y, u)
+    np.savez(tmp_path / "healthy.npz", t=t, y=y, u=u[:, 0])  # one input as a plain column
+    model = str(MODELS / "single_link_manipulator.yaml")
+    for name in ("healthy.csv", "healthy.npz"):
+        assert main(["calibrate", model, str(tmp_path / name), "-o",
+                     str(tmp_path / f"{name}.json"), "--samples", "100", "--t0", "50"]) == 0
+    from_csv = json.loads((tmp_path / "healthy.csv.json").read_text())["thresholds"]
+    from_npz = json.loads((tmp_path / "healthy.npz.json").read_text())["thresholds"]
+    assert from_npz.keys() == from_csv.keys()
+    for kind in from_csv:
+        assert from_npz[kind] == pytest.approx(from_csv[kind], rel=1e-12)
+    np.savez(tmp_path / "short.npz", t=t, y=y[:, 0], u=u)  # two outputs need two columns
+    assert main(["calibrate", model, str(tmp_path / "short.npz"), "-o",
+                 str(tmp_path / "short.json")]) == 2
+    assert not (tmp_path / "short.json").exists()
+
+
 def test_calibrate_reports_bad_data(generated, tmp_path, capsys):
     compiled, _ = generated["single_link_manipulator"]
     t, y, u = _healthy_run(compiled, t_end=0.5)

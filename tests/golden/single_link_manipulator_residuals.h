@@ -16,6 +16,7 @@
 /* The parameters (and their values) the model's observer gain was synthesised for, and their digest; change them and the gain no longer fits. */
 #define SINGLE_LINK_MANIPULATOR_GAIN_PARAMETERS "Jm=0.0037,Jl=0.0093,K=0.18,B=0.0046"
 #define SINGLE_LINK_MANIPULATOR_GAIN_DIGEST "5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310"
+#define SINGLE_LINK_MANIPULATOR_HAS_OBSERVER_GAIN 1
 
 /* Status codes. */
 #define SINGLE_LINK_MANIPULATOR_OK 0
@@ -47,6 +48,9 @@ void single_link_manipulator_params_default(single_link_manipulator_params *para
 
 /* The model's content digest (= DIGEST). */
 const char *single_link_manipulator_digest(void);
+
+/* The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS values, row-major; for detector_init), or NULL without one (SINGLE_LINK_MANIPULATOR_HAS_OBSERVER_GAIN 0). */
+const double *single_link_manipulator_observer_gain(void);
 
 /* Always 1 (keeps the internal helpers referenced). */
 int single_link_manipulator_helpers_linked(void);
