@@ -185,7 +185,7 @@ CausalRule = Fixed | Storage | Free | ExactlyOne
 class FieldSpec:
     """A field an element may have in the model file."""
 
-    kind: str  # "expr", "law", "choice", "name", "bool"
+    kind: str  # "expr", "law", "choice", "name", "bool", "text"
     required: bool = False
     choices: tuple[str, ...] = ()
     description: str = ""
@@ -326,6 +326,9 @@ _EXPR = FieldSpec("expr", required=True)
 _FAULTABLE = FieldSpec("bool", description="false: not a column of the fault signature matrix")
 #: Whether a source's value is known (default true); unknown sources are eliminated from ARRs.
 _KNOWN = FieldSpec("bool", description="false: an unknown input or disturbance")
+#: The unit of a storage element's state (q or p) or of a detector's measured signal: text,
+#: copied into the compiled output and the generated code, not checked.
+_UNIT = FieldSpec("text", description="the unit of the state or of the measured signal")
 
 ELEMENT_TYPES: Mapping[str, ElementType] = {
     t.name: t
@@ -342,13 +345,15 @@ ELEMENT_TYPES: Mapping[str, ElementType] = {
         ),
         ElementType(
             "C", Family.STORAGE,
-            {"capacitance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE},
+            {"capacitance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE,
+             "unit": _UNIT},
             PortCount((1, 1), (0, 0)), Storage(integral_effort_in=False), _storage_equations,
             "capacitor: e = q/C or e = g(q)", state_prefix="q", law_form={"e": "q"},
         ),
         ElementType(
             "I", Family.STORAGE,
-            {"inertance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE},
+            {"inertance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE,
+             "unit": _UNIT},
             PortCount((1, 1), (0, 0)), Storage(integral_effort_in=True), _storage_equations,
             "inertia: f = p/I or f = g(p)", state_prefix="p", law_form={"f": "p"},
         ),
@@ -379,13 +384,13 @@ ELEMENT_TYPES: Mapping[str, ElementType] = {
         ElementType(
             "De", Family.DETECTOR,
             {"measures": FieldSpec("choice", True, ("effort", "momentum")),
-             "signal": FieldSpec("name"), "faultable": _FAULTABLE},
+             "signal": FieldSpec("name"), "faultable": _FAULTABLE, "unit": _UNIT},
             PortCount((1, 1), (0, 0)), None, None, "effort detector, on a 0-junction",
         ),
         ElementType(
             "Df", Family.DETECTOR,
             {"measures": FieldSpec("choice", True, ("flow", "displacement")),
-             "signal": FieldSpec("name"), "faultable": _FAULTABLE},
+             "signal": FieldSpec("name"), "faultable": _FAULTABLE, "unit": _UNIT},
             PortCount((1, 1), (0, 0)), None, None, "flow detector, on a 1-junction",
         ),
     )

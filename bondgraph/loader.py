@@ -35,6 +35,7 @@ TOP_LEVEL_KEYS = ("bgc", "name", "description", "parameters", "inputs", "element
 DESIGN_SECTIONS = ("faults", "disturbances", "initial", "observer", "detection")
 RESERVED_SECTIONS = ("scenarios",)
 PARAMETER_KEYS = ("value", "unit", "description", "uncertainty")
+INPUT_KEYS = ("name", "unit", "description")
 
 
 @dataclass
@@ -146,6 +147,8 @@ class _Validator:
     declared: list[str] = field(default_factory=list)
     #: Elements with a bond to an element of unknown type (their ports are not checked).
     incomplete: set[str] = field(default_factory=set)
+    #: Units of the inputs declared in the long form.
+    input_units: dict[str, str] = field(default_factory=dict)
 
     def run(self, doc: Any) -> Model:
         out = self.out
@@ -219,7 +222,7 @@ class _Validator:
             file=self.file, name=name, description=description,
             parameters=tuple(parameters), inputs=tuple(inputs), elements=tuple(elements),
             bonds=tuple(bonds), symbols=symbols, reserved=reserved, sections=sections,
-            warnings=tuple(warnings),
+            warnings=tuple(warnings), input_units=dict(self.input_units),
         )
 
     # --- sections ---------------------------------------------------------------------
@@ -283,10 +286,26 @@ class _Validator:
                          f"expected a list of input names, found {_describe(node)}")
             return []
         names = []
-        for i, name in enumerate(node):
+        for i, entry in enumerate(node):
+            name = entry
+            if isinstance(entry, LocatedMap):  # long form {name, unit, description}
+                for key in entry:
+                    if key not in INPUT_KEYS:
+                        self.out.add(_line(entry, key), f"inputs[{i}]",
+                                     f"unknown key '{key}'{did_you_mean(str(key), INPUT_KEYS)};"
+                                     f" expected {', '.join(INPUT_KEYS)}")
+                name = entry.get("name")
+                for key in ("unit", "description"):
+                    text = entry.get(key)
+                    if text is not None and not isinstance(text, str):
+                        self.out.add(_line(entry, key), f"inputs[{i}]",
+                                     f"expected {key} as text, found {_describe(text)}")
+                if is_identifier(name) and isinstance(entry.get("unit"), str) and entry["unit"]:
+                    self.input_units[str(name)] = str(entry["unit"])
             if not is_identifier(name) or name in RESERVED_NAMES:
                 self.out.add(_line(node, i), f"inputs[{i}]",
-                             f"expected an input name (an identifier), found {_describe(name)}")
+                             f"expected an input name (an identifier), or {{name, unit, "
+                             f"description}}, found {_describe(name)}")
             else:
                 names.append(str(name))
         return names
@@ -397,6 +416,12 @@ class _Validator:
                     attrs[field_name] = value
             elif fspec.kind == "name":
                 attrs[field_name] = str(value)  # checked in signals()
+            elif fspec.kind == "text":
+                if value is not None and not isinstance(value, str):
+                    self.out.add(fline, where,
+                                 f"{field_name}: expected text, found {_describe(value)}")
+                elif value:
+                    attrs[field_name] = str(value)
         if etype.law_form:
             law = self.law(etype, spec, attrs, symbols, where, line)
             if law is None:

@@ -55,6 +55,12 @@ class Element:
         return value if isinstance(value, str) else None
 
     @property
+    def unit(self) -> str | None:
+        """The declared unit of a storage element's state or a detector's signal."""
+        value = self.attrs.get("unit")
+        return value if isinstance(value, str) else None
+
+    @property
     def measures(self) -> str | None:
         """What a detector measures: effort, flow, momentum or displacement."""
         value = self.attrs.get("measures")
@@ -108,6 +114,8 @@ class Model:
         The observer-design sections (``faults``, ``disturbances``, ``initial``,
         ``observer``), checked for structure.
     warnings : tuple of str
+    input_units : mapping of str to str
+        The declared units of inputs.
     """
 
     file: str
@@ -121,6 +129,8 @@ class Model:
     reserved: Mapping[str, object] = field(default_factory=dict)
     sections: Sections = field(default_factory=Sections)
     warnings: tuple[str, ...] = ()
+    #: Units of the inputs that declare one (``inputs: [{name, unit}]``).
+    input_units: Mapping[str, str] = field(default_factory=dict)
 
     @cached_property
     def by_id(self) -> Mapping[str, Element]:

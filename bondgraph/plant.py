@@ -67,6 +67,23 @@ class Plant:
     lipschitz: LipschitzBound
 
 
+def slot_units(plant: Plant) -> dict[str, dict[str, str]]:
+    """The declared units of the plant's states, inputs and outputs, by name.
+
+    A storage state has its element's ``unit``, a signal state and an output the unit of
+    their detector, an input the unit of its long form; names without one are left out.
+    """
+    model = plant.equations.model
+
+    def unit(element: str) -> str | None:
+        found = model.by_id.get(element)
+        return found.unit if found is not None else None
+
+    states = {s.name: u for s in plant.equations.states if (u := unit(s.element))}
+    outputs = {y: u for y in plant.outputs if (u := unit(y))}
+    return {"states": states, "inputs": dict(model.input_units), "outputs": outputs}
+
+
 def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
                  inputs: Mapping[sympy.Symbol, int]) -> tuple[
                      dict[int, sympy.Expr], dict[int, sympy.Expr], sympy.Expr]:

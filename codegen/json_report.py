@@ -19,7 +19,7 @@ import sympy
 import bgc
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.elements import Family
-from bgc.bondgraph.plant import Plant, SparseMatrix
+from bgc.bondgraph.plant import Plant, SparseMatrix, slot_units
 from bgc.codegen.diagnosis_report import diagnosis_document
 from bgc.codegen.observer_report import observer_document
 from bgc.codegen.text import expression_text, numeric
@@ -131,6 +131,7 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
         "description": model.description,
         "parameters": {p.name: p.value for p in model.parameters},
         "units": {p.name: p.unit for p in model.parameters if p.unit},
+        "slot_units": slot_units(plant),
         "inputs": list(model.inputs),
         "input_derivatives": [{"name": d.symbol.name, "input": d.input, "order": d.order}
                               for d in equations.input_derivatives],

@@ -22,11 +22,12 @@ from sympy.printing.numpy import NumPyPrinter
 import bgc
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.model import TIME
-from bgc.bondgraph.plant import Plant
+from bgc.bondgraph.plant import Plant, slot_units
 from bgc.bondgraph.residuals import SIGMA, WINDOW
 
 from .kernels import Kernel, kernel, signal_atoms
 from .printing import ExpressionPrinter
+from .text import with_units
 
 RUNTIME = Path(__file__).with_name("runtime.py")
 
@@ -284,6 +285,8 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
     runtime = runtime[runtime.index("from collections.abc"):]  # drop its docstring and future
     parameters = {p.name: p.value for p in model.parameters}
     units = {p.name: p.unit for p in model.parameters if p.unit}
+    slots = slot_units(plant)
+    names = tuple(s.name for s in plant.states)
     arr_rows = tuple(a.detector for a in diagnosis.arrs.arrs) if diagnosis else ()
     rows = tuple(diagnosis.form.rows) if diagnosis and diagnosis.earr is not None else ()
     outputs = tuple(plant.outputs)
@@ -295,13 +298,13 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         "",
         "Do not edit: regenerate with `bgc compile`. Needs numpy only. See docs/generated-code.md",
         "of bgc for the functions and their arguments. Every array has one row per sample and",
-        "the columns named below; values are in the model's units (UNITS has those the model",
-        "declares for its parameters; states are momenta and displacements of the storage",
-        "elements, in the units the parameters imply).",
+        "the columns named below, with the units the model declares in brackets (UNITS has the",
+        "parameters', SLOT_UNITS those of states, inputs and outputs; values are in the model's",
+        "units).",
         "",
-        f"States (columns of x): {', '.join(s.name for s in plant.states)}.",
-        f"Inputs (columns of u): {', '.join(inputs) or 'none'}.",
-        f"Outputs (columns of y and e): {', '.join(outputs) or 'none'}.",
+        f"States (columns of x): {with_units(names, slots['states'], 'python')}.",
+        f"Inputs (columns of u): {with_units(inputs, slots['inputs'], 'python')}.",
+        f"Outputs (columns of y and e): {with_units(outputs, slots['outputs'], 'python')}.",
         f"ARR rows: {', '.join(arr_rows) or 'none'}; EARR/IEARR rows: {', '.join(rows) or 'none'}.",
         '"""',
         "",
@@ -317,6 +320,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"SIGNAL_INPUTS = {signal_inputs!r}",
         f"PARAMETERS = {parameters!r}",
         f"UNITS = {units!r}",
+        f"SLOT_UNITS = {slots!r}",
         f"OBSERVER_GAIN = {tuple(tuple(float(v) for v in r) for r in gain) if gain else None!r}",
         f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
         f"GAIN_DIGEST = {gain_digest(gain_parameters)!r}",

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+import unicodedata
+from collections.abc import Mapping, Sequence
 
 import sympy
 
@@ -15,6 +16,33 @@ def expression_text(expression: sympy.Expr) -> str:
     which is deterministic and much faster than sorting them for display.
     """
     return sympy.sstr(expression, order="none")
+
+
+def with_units(names: Sequence[str], units: Mapping[str, str], language: str) -> str:
+    """``a [V], b``: the names, each with its declared unit; ``none`` for no names.
+
+    The units are the model's free text, so they are made safe for where the list goes:
+    ``language`` ``"python"`` (a docstring) or ``"c"`` (a comment); see :func:`inert`.
+    """
+    return ", ".join(f"{n} [{inert(units[n], language)}]" if n in units else n
+                     for n in names) or "none"
+
+
+def inert(text: str, language: str) -> str:
+    """Free text that cannot end or change the docstring or comment it is written into.
+
+    Control characters (line breaks among them) become spaces; in Python backslashes and
+    double quotes are escaped; in C, ``*/`` and ``/*`` are split (``* /``, ``/ *``).
+    """
+    text = "".join(" " if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") else c
+                   for c in text)
+    if language == "python":
+        return text.replace("\\", "\\\\").replace('"', '\\"')
+    if language == "c":
+        while "*/" in text or "/*" in text:
+            text = text.replace("*/", "* /").replace("/*", "/ *")
+        return text
+    raise ValueError(f"unknown language {language!r}")
 
 
 def numeric(expression: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> float | None:

@@ -10,20 +10,20 @@ parameters:                      # name: number, or {value, unit, description}
   m: 0.21
   h: 0.15
   g: 9.8
-inputs: [u]
+inputs: [{name: u, unit: A, description: motor current command}]
 elements:                        # id: {type, ...}; ids are unique identifiers
   amp:     {type: Sf, flow: u}                 # current-mode amplifier
   motor_gy: {type: GY, modulus: k_tau}
   motor:   {type: "1"}
-  I_m:     {type: I, inertance: Jm}
+  I_m:     {type: I, inertance: Jm, unit: N*m*s}  # unit: of the state, p
   R_m:     {type: R, resistance: B}
   shaft:   {type: "0"}
-  C_s:     {type: C, capacitance: 1/K}
+  C_s:     {type: C, capacitance: 1/K, unit: rad}
   link:    {type: "1"}
-  I_l:     {type: I, inertance: Jl}
+  I_l:     {type: I, inertance: Jl, unit: N*m*s}
   gravity: {type: Se, effort: -m*g*h*sin(theta_l)}
-  y1:      {type: Df, measures: displacement, signal: theta_m}
-  y2:      {type: Df, measures: displacement, signal: theta_l}
+  y1:      {type: Df, measures: displacement, signal: theta_m, unit: rad}
+  y2:      {type: Df, measures: displacement, signal: theta_l, unit: rad}
 bonds:                           # "a -> b": positive power flows from a to b
   - amp -> motor_gy
   - motor_gy -> motor

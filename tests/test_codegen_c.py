@@ -3,6 +3,8 @@ the generated Python, status codes, and the ctypes loader's cache."""
 
 from __future__ import annotations
 
+import json
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -391,3 +393,40 @@ def test_time_varying_sources_are_generated(tmp_path):
         c.state_derivative(np.zeros((2, 1)))  # the equations read t
     J = np.array([[0.1, np.nan], [2.0, 3.0]])
     assert c.alarms(J, [1.0, 1.0]).tolist() == [[False, False], [True, True]]
+
+
+HOSTILE_UNITS = r'''
+bgc: 1
+name: hu
+parameters: {R: 1.0, C: 2.0}
+inputs: [{name: V, unit: "V */ int evil; /* \"\"\" \\ \u2028 end"}]
+elements:
+  src: {type: Se, effort: V}
+  j: {type: "1"}
+  r: {type: R, resistance: R}
+  c: {type: C, capacitance: C, unit: "C\"\"\"; import os; \"\"\""}
+  y: {type: Df, measures: flow, unit: "A\n#define EVIL 1"}
+bonds: [src -> j, j -> r, j -> c, j -> y]
+'''
+
+
+def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
+    """Units are the model's free text: they appear in the docstring and the header, and
+    neither quotes nor comment ends nor line breaks in them can escape."""
+    model = tmp_path / "hu.yaml"
+    model.write_text(HOSTILE_UNITS, encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    result = subprocess.run([CC, *STRICT, "-c", str(out / "hu_residuals.c"), "-o",
+                             str(tmp_path / "hu.o")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    header = (out / "hu_residuals.h").read_text(encoding="utf-8")
+    assert "EVIL" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)  # only in comments
+    assert "int evil" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)
+    py = load_python(out, "hu")
+    assert py.SLOT_UNITS == {"states": {"q_c": 'C"""; import os; """'},
+                             "inputs": {"V": 'V */ int evil; /* """ \\ \u2028 end'},
+                             "outputs": {"y": "A\n#define EVIL 1"}}
+    assert "q_c [C" in py.__doc__ and "import os" in py.__doc__  # text, not code
+    record = json.loads((out / "hu.json").read_text(encoding="utf-8"))
+    assert record["slot_units"] == py.SLOT_UNITS

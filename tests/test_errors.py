@@ -299,3 +299,20 @@ def test_detector_ids_may_not_be_reserved_names():
                         "  c:   {type: C, capacitance: C}\n  Integral: {type: Df, measures: flow}")
     found = problems(text + "  - j -> Integral\n")
     assert any(p.where == "elements.Integral" and "reserved name" in p.message for p in found)
+
+
+def test_units_of_states_detectors_and_inputs():
+    model = load_model_text(GOOD.replace("inputs: [V]", "inputs: [{name: V, unit: V}]")
+                            .replace("capacitance: C}", "capacitance: C, unit: C}"), "m.yaml")
+    assert model.inputs == ("V",) and model.input_units == {"V": "V"}
+    assert model.by_id["c"].unit == "C" and model.by_id["r"].unit is None
+    found = problems(GOOD.replace("inputs: [V]", "inputs: [{nam: V, unit: [1]}]")
+                     .replace("capacitance: C}", "capacitance: C, unit: 5}")
+                     .replace("resistance: R}", "resistance: R, unit: ohm}"))
+    messages = {(p.line, p.where, p.message) for p in found}
+    assert (4, "inputs[0]", "unknown key 'nam' (did you mean 'name'?); expected name, unit, "
+            "description") in messages
+    assert (4, "inputs[0]", "expected unit as text, found a list") in messages
+    assert any(w == "inputs[0]" and "expected an input name" in m for _, w, m in messages)
+    assert (9, "elements.c", "unit: expected text, found int 5") in messages
+    assert any(w == "elements.r" and "unknown field 'unit' for R" in m for _, w, m in messages)

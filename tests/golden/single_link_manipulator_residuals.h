@@ -25,10 +25,11 @@
 #define SINGLE_LINK_MANIPULATOR_ENOTAVAIL 3 /* the model has no such residual */
 #define SINGLE_LINK_MANIPULATOR_EWORK 4  /* work memory too small (see the size query) */
 
-/* x columns (states): p_I_m, q_C_s, p_I_l, theta_l */
-/* u columns (plant inputs): u */
-/* y and e columns (outputs): y1, y2 */
-/* u columns of the residual functions: u */
+/* Columns, with the units the model declares in brackets. */
+/* x columns (states): p_I_m [N*m*s], q_C_s [rad], p_I_l [N*m*s], theta_l [rad] */
+/* u columns (plant inputs): u [A] */
+/* y and e columns (outputs): y1 [rad], y2 [rad] */
+/* u columns of the residual functions: u [A] */
 /* ARR rows: y1, y2; EARR/IEARR rows: y1, y2 */
 
 /* Parameters, in model order; the defaults are the model's values. */

@@ -2,13 +2,13 @@
 
 Do not edit: regenerate with `bgc compile`. Needs numpy only. See docs/generated-code.md
 of bgc for the functions and their arguments. Every array has one row per sample and
-the columns named below; values are in the model's units (UNITS has those the model
-declares for its parameters; states are momenta and displacements of the storage
-elements, in the units the parameters imply).
+the columns named below, with the units the model declares in brackets (UNITS has the
+parameters', SLOT_UNITS those of states, inputs and outputs; values are in the model's
+units).
 
-States (columns of x): p_I_m, q_C_s, p_I_l, theta_l.
-Inputs (columns of u): u.
-Outputs (columns of y and e): y1, y2.
+States (columns of x): p_I_m [N*m*s], q_C_s [rad], p_I_l [N*m*s], theta_l [rad].
+Inputs (columns of u): u [A].
+Outputs (columns of y and e): y1 [rad], y2 [rad].
 ARR rows: y1, y2; EARR/IEARR rows: y1, y2.
 """
 
@@ -24,6 +24,7 @@ ROWS = ('y1', 'y2')
 SIGNAL_INPUTS = ('u',)
 PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046, 'k_tau': 0.08, 'm': 0.21, 'h': 0.15, 'g': 9.8}
 UNITS = {'Jm': 'kg*m^2', 'Jl': 'kg*m^2', 'K': 'N*m/rad', 'B': 'N*m*s/rad', 'k_tau': 'N*m/A'}
+SLOT_UNITS = {'states': {'p_I_m': 'N*m*s', 'q_C_s': 'rad', 'p_I_l': 'N*m*s', 'theta_l': 'rad'}, 'inputs': {'u': 'A'}, 'outputs': {'y1': 'rad', 'y2': 'rad'}}
 OBSERVER_GAIN = <masked>
 GAIN_PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046}
 GAIN_DIGEST = '5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310'
