@@ -32,6 +32,11 @@ def _print(expression: sympy.Expr, names: Mapping[sympy.Symbol, str] | None = No
     return _PRINT(expression, names or {})
 
 
+def clean(value: str) -> str:
+    """C: the value, or 0.0 where it is NaN (a missing sample summed as zero)."""
+    return f"(isnan({value}) ? 0.0 : {value})"
+
+
 def _double(value: float) -> str:
     text = repr(float(value))
     return text if any(c in text for c in ".en") else text + ".0"
@@ -687,9 +692,21 @@ class CModule:
 
     def _depth(self) -> int:
         table = self.ir.earr_linear
-        orders = [o for t in (self.ir.earr_linear, self.ir.earr_exact) if t is not None
-                  for _, _, o in t.sources]
+        tables = (self.ir.earr_linear, self.ir.earr_exact,
+                  self.ir.psi_difference if self.ir.exact_poly is not None else None)
+        orders = [o for t in tables if t is not None for _, _, o in t.sources]
         return (max(orders) if orders else 0) + 2 if table is not None else 1
+
+    def _window_columns(self) -> int:
+        """Columns of the streaming IEARR window: e, then (exact form) one nonlinear term
+        per row."""
+        p, nr = len(self.outputs), len(self.rows)
+        return p + nr if self.ir.exact_poly is not None else p
+
+    def _window_order(self) -> int:
+        """The degree in sigma that the streaming IEARR carries (both forms)."""
+        ir = self.ir
+        return max(ir.window_degree, ir.exact_degree if ir.exact_poly is not None else 0)
 
     def _detector_header(self) -> list[str]:
         m, M = self.prefix, self.macro
@@ -710,11 +727,14 @@ class CModule:
             f"    double sum[{one(nr)}];",
             f"    size_t nans[{one(nr)}]; /* NaN squares in the J_L window */",
             "    double *squares; /* caller-owned: samples x N_ROWS doubles */",
-            f"    double wc[{one(nr * p * (self.ir.window_degree + 1))}], wb[{one(nr * p)}]; "
-            "/* IEARR weights (powers of q), boundary */",
-            f"    double moments[{one((self.ir.window_degree + 1) * p)}], "
-            f"binom[{(self.ir.window_degree + 1) ** 2}];",
-            "    double *ring; /* caller-owned: (window + 1) x N_OUTPUTS doubles */",
+            f"    double wc[{one(nr * self._window_columns() * (self._window_order() + 1))}], "
+            f"wb[{one(nr * p)}]; /* IEARR weights (powers of q) over the window columns, "
+            "boundary */",
+            f"    double moments[{one((self._window_order() + 1) * self._window_columns())}], "
+            f"binom[{(self._window_order() + 1) ** 2}];",
+            f"    size_t ring_nans[{one(self._window_columns())}]; /* NaN samples per column */",
+            "    double *ring; /* caller-owned: (window + 1) rows of the window columns: e, "
+            "then (exact form) Psi(y) - Psi(y - e) per row */",
             "    size_t window;",
             "    size_t k, samples, t0;",
             "    int exact;",
@@ -733,7 +753,9 @@ class CModule:
             "",
             "/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL "
             "for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` "
-            "samples (0 for none), exact = 0/1 for the linear/exact EARR. Phi = "
+            "samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact "
+            "IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's "
+            "cannot be streamed). Phi = "
             "exp((A - L C) dt) and Gamma = its integral are computed here "
             "(Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) "
             "has spectral radius >= 1 (estimated by powers), ENOTAVAIL without EARRs. */",
@@ -753,28 +775,47 @@ class CModule:
         ]
 
     def _window_init(self) -> list[str]:
-        """Fill wc (weights in powers of q), wb (boundary) and the binomial table."""
+        """Fill wc (weights in powers of q over the window columns), wb (boundary) and the
+        binomial table, for the linear or (det->exact) the exact form."""
         ir = self.ir
         if ir.window_poly is None or ir.window_boundary is None:
             return ["    (void)window;"]
-        p, nr, d = len(self.outputs), len(self.rows), ir.window_degree
-        poly, boundary = ir.window_poly, ir.window_boundary
-        rename_p = _locals(poly, ["T"])
-        rename_b = _locals(boundary, ["T"])
+        p, nr, D = len(self.outputs), len(self.rows), self._window_order()
+        width = self._window_columns()
+        forms = [(ir.window_poly, ir.window_boundary, p, ir.window_degree)]
+        if ir.exact_poly is not None and ir.exact_boundary is not None:
+            forms.append((ir.exact_poly, ir.exact_boundary, width, ir.exact_degree))
         lines = ["    if (window > 0) {", "        const double T = (double)window * dt;",
-                 "        double scale = 1.0;"]
-        lines += _parameters([poly, boundary], "        ")
-        lines += _hoisted(poly, rename_p, "        ") + _hoisted(boundary, rename_b, "        ")
-        lines += _body(poly, rename_p, "        ", [f"det->wc[{j}]" for j in
-                                                     range(nr * p * (d + 1))])
-        lines += _body(boundary, rename_b, "        ", [f"det->wb[{j}]" for j in range(nr * p)])
-        lines += [f"        for (q = 0; q <= {d}; ++q) {{",
-                  f"            for (i = 0; i < {nr * p}; ++i) det->wc[i * {d + 1} + q] *= "
+                 "        double scale = 1.0;",
+                 f"        for (i = 0; i < {nr * width * (D + 1)}; ++i) det->wc[i] = 0.0;"]
+        for index, (poly, boundary, columns, degree) in enumerate(forms):
+            rename_p = _locals(poly, ["T"])
+            rename_b = _locals(boundary, ["T"])
+            if len(forms) == 1:
+                lines.append("        {")
+            else:
+                lines.append("        if (!det->exact) {" if index == 0 else "        } else {")
+            lines.append(f"            double c[{nr * columns * (degree + 1)}];")
+            lines += _parameters([poly, boundary], "            ")
+            lines += _hoisted(poly, rename_p, "            ")
+            lines += _hoisted(boundary, rename_b, "            ")
+            lines += _body(poly, rename_p, "            ",
+                           [f"c[{j}]" for j in range(nr * columns * (degree + 1))])
+            lines += _body(boundary, rename_b, "            ",
+                           [f"det->wb[{j}]" for j in range(nr * p)])
+            lines += [f"            for (i = 0; i < {nr}; ++i)",
+                      f"                for (j = 0; j < {columns}; ++j)",
+                      f"                    for (q = 0; q <= {degree}; ++q)",
+                      f"                        det->wc[(i * {width} + j) * {D + 1} + q] = "
+                      f"c[(i * {columns} + j) * {degree + 1} + q];"]
+        lines.append("        }")
+        lines += [f"        for (q = 0; q <= {D}; ++q) {{",
+                  f"            for (i = 0; i < {nr * width}; ++i) det->wc[i * {D + 1} + q] *= "
                   "scale;",
                   "            scale *= dt;",
                   "        }",
-                  f"        for (i = 0; i <= {d}; ++i)",
-                  f"            for (j = 0; j <= {d}; ++j) {{",
+                  f"        for (i = 0; i <= {D}; ++i)",
+                  f"            for (j = 0; j <= {D}; ++j) {{",
                   "                double c = 0.0;",
                   "                if (j <= i) {",
                   "                    size_t t;",
@@ -783,78 +824,108 @@ class CModule:
                   "(double)(t + 1);",
                   "                    if ((i - j) % 2 == 1) c = -c;",
                   "                }",
-                  f"                det->binom[i * {d + 1} + j] = c;",
+                  f"                det->binom[i * {D + 1} + j] = c;",
                   "            }",
-                  f"        for (i = 0; i < {(d + 1) * p}; ++i) det->moments[i] = 0.0;",
-                  "        for (i = 0; i < (window + 1) * " + str(p) + "; ++i) det->ring[i] = "
+                  f"        for (i = 0; i < {(D + 1) * width}; ++i) det->moments[i] = 0.0;",
+                  f"        for (i = 0; i < {width}; ++i) det->ring_nans[i] = 0;",
+                  "        for (i = 0; i < (window + 1) * " + str(width) + "; ++i) det->ring[i] = "
                   "0.0;",
                   "    }"]
         return lines
 
     def _window_step(self) -> list[str]:
-        """The sliding IEARR by running moments (as the Python Detector._iearr)."""
+        """The sliding IEARR by running moments (as the Python Detector._iearr): the window
+        columns z are e and, in the exact form, Psi(y) - Psi(y - e) per row; NaN samples are
+        counted per column and summed as zeros."""
+        m, M = self.prefix, self.macro
         ir = self.ir
-        p, nr, d = len(self.outputs), len(self.rows), ir.window_degree
+        p, nr, D = len(self.outputs), len(self.rows), self._window_order()
+        width = self._window_columns()
         if ir.window_poly is None:
             return ["    if (iearr != NULL)", f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;"]
+        nonlinear = []
+        if width > p:
+            ms = len(self.signal_inputs)
+            nonlinear = [
+                "        if (det->exact) { /* the nonlinear terms of this sample */",
+                f"            double psi[{M}DEPTH][{max(nr, 1)}];",
+                f"            status = {m}psi_difference(&det->params, rows, 0.0, det->dt, "
+                f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
+                f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &psi[0][0], "
+                f"{max(nr, 1)});",
+                f"            if (status != {M}OK) return status;",
+                f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",
+                "        }"]
         return [
             "    if (iearr != NULL && det->window == 0)",
             f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
             "    if (det->window > 0) {",
             "        const size_t W = det->window, k = det->k;",
-            f"        double oldest[{p}], shifted[{(d + 1) * p}], trap[{(d + 1) * p}];",
-            "        double *slot = det->ring + (k % (W + 1)) * " + str(p) + ";",
+            f"        double z[{width}], oldest[{width}], shifted[{(D + 1) * width}], "
+            f"trap[{(D + 1) * width}];",
+            "        double *slot = det->ring + (k % (W + 1)) * " + str(width) + ";",
             "        const double *first;",
             "        size_t q, mm, t;",
-            f"        for (j = 0; j < {p}; ++j) {{ oldest[j] = slot[j]; slot[j] = e[j]; }}",
+            f"        for (j = 0; j < {width}; ++j) z[j] = j < {p} ? e[j] : 0.0;",
+            *nonlinear,
+            f"        for (j = 0; j < {width}; ++j) {{",
+            "            det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);",
+            "            det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);",
+            f"            oldest[j] = {clean('slot[j]')}; slot[j] = z[j]; z[j] = {clean('z[j]')};",
+            "        }",
             "        if (k >= W) {",
             "            if (k == W || (k - W) % W == 0) {",
-            f"                for (i = 0; i < {(d + 1) * p}; ++i) det->moments[i] = 0.0;",
+            f"                for (i = 0; i < {(D + 1) * width}; ++i) det->moments[i] = 0.0;",
             "                for (q = 0; q <= W; ++q) {",
             "                    const double *row = det->ring + ((k + 1 + q) % (W + 1)) * "
-            + str(p) + ";",
+            + str(width) + ";",
             "                    double power = 1.0;",
-            f"                    for (mm = 0; mm <= {d}; ++mm) {{",
-            f"                        for (j = 0; j < {p}; ++j) det->moments[mm * {p} + j] += "
-            "power * row[j];",
+            f"                    for (mm = 0; mm <= {D}; ++mm) {{",
+            f"                        for (j = 0; j < {width}; ++j) det->moments[mm * {width} + j]"
+            f" += power * {clean('row[j]')};",
             "                        power *= (double)q;",
             "                    }",
             "                }",
             "            } else {",
             "                double top = 1.0;",
-            f"                for (mm = 0; mm <= {d}; ++mm) {{",
-            f"                    for (j = 0; j < {p}; ++j)",
-            f"                        shifted[mm * {p} + j] = det->moments[mm * {p} + j] - "
-            "(mm == 0 ? oldest[j] : 0.0) + top * e[j];",
+            f"                for (mm = 0; mm <= {D}; ++mm) {{",
+            f"                    for (j = 0; j < {width}; ++j)",
+            f"                        shifted[mm * {width} + j] = det->moments[mm * {width} + j] - "
+            "(mm == 0 ? oldest[j] : 0.0) + top * z[j];",
             "                    top *= (double)(W + 1);",
             "                }",
-            f"                for (mm = 0; mm <= {d}; ++mm)",
-            f"                    for (j = 0; j < {p}; ++j) {{",
+            f"                for (mm = 0; mm <= {D}; ++mm)",
+            f"                    for (j = 0; j < {width}; ++j) {{",
             "                        double acc = 0.0;",
-            f"                        for (t = 0; t <= {d}; ++t) acc += det->binom[mm * {d + 1}"
-            f" + t] * shifted[t * {p} + j];",
-            f"                        det->moments[mm * {p} + j] = acc;",
+            f"                        for (t = 0; t <= {D}; ++t) acc += det->binom[mm * {D + 1}"
+            f" + t] * shifted[t * {width} + j];",
+            f"                        det->moments[mm * {width} + j] = acc;",
             "                    }",
             "            }",
-            "            first = det->ring + ((k + 1) % (W + 1)) * " + str(p) + ";",
+            "            first = det->ring + ((k + 1) % (W + 1)) * " + str(width) + ";",
             "            {",
             "                double power = 1.0;",
-            f"                for (mm = 0; mm <= {d}; ++mm) {{",
-            f"                    for (j = 0; j < {p}; ++j)",
-            f"                        trap[mm * {p} + j] = det->moments[mm * {p} + j] - 0.5 * "
-            "((mm == 0 ? first[j] : 0.0) + power * e[j]);",
+            f"                for (mm = 0; mm <= {D}; ++mm) {{",
+            f"                    for (j = 0; j < {width}; ++j)",
+            f"                        trap[mm * {width} + j] = det->moments[mm * {width} + j] - "
+            f"0.5 * ((mm == 0 ? {clean('first[j]')} : 0.0) + power * z[j]);",
             "                    power *= (double)W;",
             "                }",
             "            }",
             "            if (iearr != NULL)",
             f"                for (i = 0; i < {nr}; ++i) {{",
             "                    double acc = 0.0, bound = 0.0;",
-            f"                    for (j = 0; j < {p}; ++j) {{",
-            f"                        for (mm = 0; mm <= {d}; ++mm) acc += det->wc[(i * {p} + j)"
-            f" * {d + 1} + mm] * trap[mm * {p} + j];",
-            f"                        bound += det->wb[i * {p} + j] * e[j];",
+            "                    int missing = 0;",
+            f"                    for (j = 0; j < {width}; ++j) {{",
+            f"                        for (mm = 0; mm <= {D}; ++mm)",
+            f"                            acc += det->wc[(i * {width} + j) * {D + 1} + mm] * "
+            f"trap[mm * {width} + j];",
+            f"                        if (j < {p} || j == {p} + i)",
+            "                            missing |= det->ring_nans[j] > 0;",
             "                    }",
-            "                    iearr[i] = acc * det->dt + bound;",
+            f"                    for (j = 0; j < {p}; ++j)",
+            f"                        bound += det->wb[i * {p} + j] * e[j];",
+            "                    iearr[i] = missing ? NAN : acc * det->dt + bound;",
             "                }",
             "        } else if (iearr != NULL) {",
             f"            for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
@@ -881,7 +952,8 @@ class CModule:
             "",
             f"size_t {m}detector_work_size(size_t samples, size_t window)",
             "{",
-            f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * {max(p, 1)} : 0);",
+            f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * "
+            f"{max(self._window_columns(), 1)} : 0);",
             "}",
             "",
             "/* C = A B for n x n row-major matrices. */",
@@ -989,6 +1061,8 @@ class CModule:
             f"return {M}EWORK;",
             *([f"    if (window > 0) return {M}ENOTAVAIL;"]
               if self.ir.window_poly is None else []),
+            *([f"    if (window > 0 && exact) return {M}ENOTAVAIL; /* not streamable */"]
+              if self.ir.window_poly is not None and self.ir.exact_poly is None else []),
             f"    if (init_work == NULL || init_work_size < {m}detector_init_work_size()) "
             f"return {M}EWORK;",
             "    det->params = *params;",

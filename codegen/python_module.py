@@ -108,6 +108,12 @@ class ResidualKernels:
     psi_difference: SlotTable | None = None
     #: :func:`model_digest` of the plant (computed once: it prints every equation)
     digest: str = ""
+    #: the exact window IEARR as polynomials in sigma, for the streaming detectors: the
+    #: coefficients c[i, j, m] over the columns z = (e, Psi(y) - Psi(y - e)) (outputs, then
+    #: one per row), and their degree; None when a weight or kernel is not a polynomial in
+    #: sigma or the nonlinear term holds an integral
+    exact_poly: Kernel | None = None
+    exact_degree: int = 0
 
 
 def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKernels:
@@ -164,10 +170,38 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
         nonlinear = kernel("nonlinear_kernels", list(integral.kernels), [SIGMA, WINDOW],
                            parameters)
         difference = _table("psi_difference", list(diagnosis.earr.psi_difference), parameters)
+    exact_poly, exact_degree = None, 0
+    if exact_weights is not None and difference is not None and not difference.integrands \
+            and diagnosis is not None and diagnosis.iearr is not None:
+        exact_poly, exact_degree = _exact_poly(diagnosis, len(plant.outputs), parameters)
     return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
                            weights, boundary, linear_part, index, poly, degree, absolute, terms,
                            exact_weights, exact_boundary, nonlinear, difference,
-                           model_digest(plant))
+                           model_digest(plant), exact_poly, exact_degree)
+
+
+def _exact_poly(diagnosis: Diagnosis, outputs: int, parameters: Sequence[sympy.Symbol]
+                ) -> tuple[Kernel | None, int]:
+    """The exact window weights and kernels as polynomials in sigma (see ResidualKernels)."""
+    integral = diagnosis.iearr
+    assert integral is not None
+    rows = len(integral.exact_window)
+    table: list[list[sympy.Expr]] = []  # per (row, column): the weight of z_column
+    for i, f in enumerate(integral.exact_window):
+        table.append([*f.weights, *(integral.kernels[i] if q == i else sympy.S.Zero
+                                    for q in range(rows))])
+    try:
+        polys = [[sympy.Poly(w, SIGMA) for w in row] for row in table]
+    except sympy.PolynomialError:
+        return None, 0
+    if any(c.has(SIGMA) for row in polys for q in row for c in q.all_coeffs()):
+        return None, 0
+    degree = max((q.degree() for row in polys for q in row), default=0)
+    degree = max(degree, 0)
+    coefficients = [q.coeff_monomial(SIGMA**m) for row in polys for q in row
+                    for m in range(degree + 1)]
+    assert len(coefficients) == rows * (outputs + rows) * (degree + 1)
+    return kernel("exact_window_poly", coefficients, [WINDOW], parameters), degree
 
 
 class _Printer(NumPyPrinter):
@@ -325,6 +359,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
         f"GAIN_DIGEST = {gain_digest(gain_parameters)!r}",
         f"WINDOW_DEGREE = {ir.window_degree}",
+        f"EXACT_WINDOW_DEGREE = {ir.exact_degree}",
         f"DETECTION = {_detection_defaults(plant)!r}",
         f"_LINEAR_INDEX = {ir.linear_index!r}",
         f"_ABSOLUTE_TERMS = {ir.absolute_terms!r}",
@@ -344,7 +379,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
             lines += [*_table_source(table), "", ""]
     for window_kernel in (ir.window_weights, ir.window_boundary, ir.linear_part,
                           ir.window_poly, ir.absolute, ir.exact_weights, ir.exact_boundary,
-                          ir.nonlinear_kernels):
+                          ir.nonlinear_kernels, ir.exact_poly):
         if window_kernel is not None:
             lines += [*_kernel_source(window_kernel), "", ""]
     if ir.psi_difference is not None:
@@ -545,7 +580,8 @@ class Detector:
     dt when A - L C is (the constructor checks the spectral radius of Phi). Each step returns
     the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
     as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
-    the sliding-window IEARRs over `window` samples (constant work per sample: running
+    the sliding-window IEARRs over `window` samples in the detector's form (the exact form
+    adds the window integral of Psi(y) - Psi(y - e); constant work per sample: running
     moments, re-synchronised from the stored window every `window` samples) and the alarms
     J_L > thresholds.
     """
@@ -594,8 +630,11 @@ class Detector:
         name = "_earr_" + form
         self._kernel = globals()[name]
         self._slots = globals()[name.upper() + "_SLOTS"]
-        self._depth = max([o for _, _, o in self._slots] + [0]) + 2
-        self._weights = {o: backward_weights(o) for _, _, o in self._slots if o > 0}
+        streams_psi = form == "exact" and window is not None
+        slots = self._slots + (_PSI_DIFFERENCE_SLOTS if streams_psi and
+                               "_exact_window_poly" in globals() else ())
+        self._depth = max([o for _, _, o in slots] + [0]) + 2
+        self._weights = {o: backward_weights(o) for _, _, o in slots if o > 0}
         self._history = {}
         self.k = 0
         self._squares = numpy.zeros((max(self.samples, 1), len(ROWS)))
@@ -607,12 +646,25 @@ class Detector:
             if self.window < 1 or "_window_poly" not in globals():
                 raise ValueError("window needs at least 1 sample and a model with IEARRs")
             T = numpy.array([[self.window * dt]])
-            degree = WINDOW_DEGREE
-            c = _window_poly(T, self.params)[0].reshape(len(ROWS), p, degree + 1)
+            if form == "exact":  # columns z = (e, Psi(y) - Psi(y - e) per row)
+                if "_exact_window_poly" not in globals():
+                    raise ValueError(f"model {MODEL!r}: the exact sliding IEARR cannot be "
+                                     "streamed (a weight is not a polynomial in sigma or the "
+                                     "nonlinear term holds an integral); use form='linear'")
+                degree, width = EXACT_WINDOW_DEGREE, p + len(ROWS)
+                c = _exact_window_poly(T, self.params)[0].reshape(len(ROWS), width, degree + 1)
+                self._bound = _exact_window_boundary(T, self.params)[0].reshape(len(ROWS), p)
+            else:  # columns z = e
+                degree, width = WINDOW_DEGREE, p
+                c = _window_poly(T, self.params)[0].reshape(len(ROWS), p, degree + 1)
+                self._bound = _window_boundary(T, self.params)[0].reshape(len(ROWS), p)
             self._c = c * (dt ** numpy.arange(degree + 1))  # in powers of q = sigma / dt
-            self._bound = _window_boundary(T, self.params)[0].reshape(len(ROWS), p)
-            self._ring = numpy.zeros((self.window + 1, p))
-            self._moments = numpy.zeros((degree + 1, p))
+            # row i reads every output's error and its own nonlinear term
+            self._reads = numpy.hstack([numpy.ones((len(ROWS), p), dtype=bool),
+                                        numpy.eye(len(ROWS), dtype=bool)])[:, :width]
+            self._ring = numpy.zeros((self.window + 1, width))
+            self._ring_nans = numpy.zeros(width, dtype=int)  # NaN samples per column
+            self._moments = numpy.zeros((degree + 1, width))
             self._binomial = numpy.array([[_binomial(m, i) * (-1.0) ** (m - i)
                                            for i in range(degree + 1)]
                                           for m in range(degree + 1)])
@@ -659,7 +711,12 @@ class Detector:
         J = self._evaluation(r)
         result = {"e": e, "r": r, "J": J}
         if self.window is not None:
-            result["iearr"] = self._iearr(e)
+            z = e
+            if self.form == "exact":
+                D = numpy.array([[self._slot(name, order)
+                                  for _, name, order in _PSI_DIFFERENCE_SLOTS]])
+                z = numpy.concatenate([e, _psi_difference(D.reshape(1, -1), self.params)[0]])
+            result["iearr"] = self._iearr(z, e)
         if self.thresholds is not None:
             result["alarm"] = numpy.nan_to_num(J, nan=-numpy.inf) > self.thresholds
         rest = state_derivative(self.x_hat[None, :], u[None, :] if INPUTS else None,
@@ -687,25 +744,31 @@ class Detector:
         J[self._nans > 0] = numpy.nan
         return J
 
-    def _iearr(self, e):
+    def _iearr(self, z, e):
+        """The sliding IEARR from the window's columns z (e, then the nonlinear terms of
+        the exact form): running moments S_m = sum_q q^m z[k - W + q], NaN samples counted
+        (a row is NaN while its window holds one) and summed as zeros."""
         W, k = self.window, self.k
-        oldest = self._ring[k % (W + 1)].copy()  # e[k - W - 1] once the ring is full
-        self._ring[k % (W + 1)] = e
+        oldest = self._ring[k % (W + 1)].copy()  # z[k - W - 1] once the ring is full
+        self._ring[k % (W + 1)] = z
+        self._ring_nans += numpy.isnan(z).astype(int) - numpy.isnan(oldest).astype(int)
+        z, oldest = numpy.nan_to_num(z, nan=0.0), numpy.nan_to_num(oldest, nan=0.0)
         if k < W:
             return numpy.full(len(ROWS), numpy.nan)
         if k == W or (k - W) % W == 0:
             ordered = numpy.roll(self._ring, -((k + 1) % (W + 1)), axis=0)  # q = 0 .. W
-            self._moments = self._powers.T @ ordered
+            self._moments = self._powers.T @ numpy.nan_to_num(ordered, nan=0.0)
         else:
-            # S_m(k) from S_i(k - 1): shift q by one, drop e[k - W - 1], add e[k]
+            # S_m(k) from S_i(k - 1): shift q by one, drop z[k - W - 1], add z[k]
             shifted = self._moments - numpy.outer(self._first_only, oldest) \
-                + numpy.outer(self._top, e)
+                + numpy.outer(self._top, z)
             self._moments = self._binomial @ shifted
-        first = self._ring[(k + 1) % (W + 1)]  # e[k - W]
-        ends = 0.5 * (numpy.outer(self._first_only, first) + numpy.outer(self._last, e))
-        trapezoid = self._moments - ends  # sum_q tau_q q^m e[k - W + q]
-        out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt
-        return out + self._bound @ e
+        first = numpy.nan_to_num(self._ring[(k + 1) % (W + 1)], nan=0.0)  # z[k - W]
+        ends = 0.5 * (numpy.outer(self._first_only, first) + numpy.outer(self._last, z))
+        trapezoid = self._moments - ends  # sum_q tau_q q^m z[k - W + q]
+        out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt + self._bound @ e
+        out[(self._reads & (self._ring_nans > 0)[None, :]).any(axis=1)] = numpy.nan
+        return out
 
 
 def load_calibration(path):

@@ -177,7 +177,7 @@ int main(void)
     }}
     if ({nr_real} > 0) {{
         static {name}_detector det;
-        static double keep[10 * {nr} + 9 * {ny}], init_work[9 * 4 * {ns} * {ns}];
+        static double keep[10 * {nr} + 9 * ({ny} + {nr})], init_work[9 * 4 * {ns} * {ns}];
         static const double gain[] = {{ {gain} }};
         double ee[{ny}], rr[{nr}], JJ[{nr}], II[{nr}], limits[{nr}];
         int alarm[{nr}], status;
@@ -192,6 +192,14 @@ int main(void)
         CHECK(status == {M}OK || status == {M}EINVAL);
         if (status == {M}OK) {{
             for (k = 0; k < N; ++k)
+                CHECK({name}_detector_step(&det, y[k], {nu_real} ? u[k] : NULL, ee, rr, JJ,
+                                           II, limits, alarm) == {M}OK);
+            /* the exact form (EARR and IEARR), where the model has it */
+            status = {name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 8, 1, keep,
+                                          {name}_detector_work_size(10, 8), init_work,
+                                          {name}_detector_init_work_size());
+            CHECK(status == {M}OK || status == {M}ENOTAVAIL);
+            for (k = 0; status == {M}OK && k < N; ++k)
                 CHECK({name}_detector_step(&det, y[k], {nu_real} ? u[k] : NULL, ee, rr, JJ,
                                            II, limits, alarm) == {M}OK);
             y[0][0] = NAN;

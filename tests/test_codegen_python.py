@@ -228,8 +228,13 @@ def test_streaming_detector_matches_the_batch_functions(generated):
         np.testing.assert_allclose(J, module.evaluation_function(batch, dt, 200, 10),
                                    rtol=1e-9, atol=1e-15)
         iearr = np.array([s["iearr"] for s in steps])
-        np.testing.assert_allclose(iearr, module.iearrs_window(t, e, 100), rtol=1e-9,
-                                   atol=1e-15)
+        # the detector's IEARR is in its form: the exact one adds the nonlinear term
+        reference = module.iearrs_window(t, e, 100, y=y, u=u, form=form)
+        np.testing.assert_allclose(iearr, reference, rtol=1e-9,
+                                   atol=1e-12 * np.nanmax(np.abs(reference)))
+    linear = module.iearrs_window(t, e, 100)
+    exact = module.iearrs_window(t, e, 100, y=y, u=u, form="exact")
+    assert np.nanmax(np.abs(exact - linear)) > 1e-6 * np.nanmax(np.abs(linear))  # they differ
 
 
 def test_streaming_alarms_on_an_actuator_fault(generated):

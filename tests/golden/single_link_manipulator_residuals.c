@@ -549,7 +549,7 @@ size_t single_link_manipulator_detector_size(void) { return sizeof(single_link_m
 
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window)
 {
-    return samples * 2 + (window > 0 ? (window + 1) * 2 : 0);
+    return samples * 2 + (window > 0 ? (window + 1) * 4 : 0);
 }
 
 /* C = A B for n x n row-major matrices. */
@@ -648,40 +648,99 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
     if (window > 0) {
         const double T = (double)window * dt;
         double scale = 1.0;
-        const double p_B = params->p_B;
-        const double p_Jl = params->p_Jl;
-        const double p_Jm = params->p_Jm;
-        const double p_K = params->p_K;
-        const double p_g = params->p_g;
-        const double p_h = params->p_h;
-        const double p_m = params->p_m;
-        const double c_window_poly_p0 = p_g*p_h*p_m;
-        const double c_window_poly_s0 = 2*T;
-        const double c_window_poly_s1 = p_K*T;
-        const double c_window_poly_s2 = -c_window_poly_s1;
-        det->wc[0] = c_window_poly_s0*p_Jm;
-        det->wc[1] = -6*p_Jm - c_window_poly_s0*p_B;
-        det->wc[2] = c_window_poly_s1 + 3*p_B;
-        det->wc[3] = -p_K;
-        det->wc[4] = 0;
-        det->wc[5] = 0;
-        det->wc[6] = c_window_poly_s2;
-        det->wc[7] = p_K;
-        det->wc[8] = 0;
-        det->wc[9] = 0;
-        det->wc[10] = c_window_poly_s2;
-        det->wc[11] = p_K;
-        det->wc[12] = c_window_poly_s0*p_Jl;
-        det->wc[13] = -6*p_Jl;
-        det->wc[14] = c_window_poly_s1 + c_window_poly_p0*T;
-        det->wc[15] = -c_window_poly_p0 - p_K;
-        const double c_window_boundary_s0 = T*T;
-        det->wb[0] = c_window_boundary_s0*p_Jm;
-        det->wb[1] = 0;
-        det->wb[2] = 0;
-        det->wb[3] = c_window_boundary_s0*p_Jl;
+        for (i = 0; i < 32; ++i) det->wc[i] = 0.0;
+        if (!det->exact) {
+            double c[16];
+            const double p_B = params->p_B;
+            const double p_Jl = params->p_Jl;
+            const double p_Jm = params->p_Jm;
+            const double p_K = params->p_K;
+            const double p_g = params->p_g;
+            const double p_h = params->p_h;
+            const double p_m = params->p_m;
+            const double c_window_poly_p0 = p_g*p_h*p_m;
+            const double c_window_poly_s0 = 2*T;
+            const double c_window_poly_s1 = p_K*T;
+            const double c_window_poly_s2 = -c_window_poly_s1;
+            c[0] = c_window_poly_s0*p_Jm;
+            c[1] = -6*p_Jm - c_window_poly_s0*p_B;
+            c[2] = c_window_poly_s1 + 3*p_B;
+            c[3] = -p_K;
+            c[4] = 0;
+            c[5] = 0;
+            c[6] = c_window_poly_s2;
+            c[7] = p_K;
+            c[8] = 0;
+            c[9] = 0;
+            c[10] = c_window_poly_s2;
+            c[11] = p_K;
+            c[12] = c_window_poly_s0*p_Jl;
+            c[13] = -6*p_Jl;
+            c[14] = c_window_poly_s1 + c_window_poly_p0*T;
+            c[15] = -c_window_poly_p0 - p_K;
+            const double c_window_boundary_s0 = T*T;
+            det->wb[0] = c_window_boundary_s0*p_Jm;
+            det->wb[1] = 0;
+            det->wb[2] = 0;
+            det->wb[3] = c_window_boundary_s0*p_Jl;
+            for (i = 0; i < 2; ++i)
+                for (j = 0; j < 2; ++j)
+                    for (q = 0; q <= 3; ++q)
+                        det->wc[(i * 4 + j) * 4 + q] = c[(i * 2 + j) * 4 + q];
+        } else {
+            double c[32];
+            const double p_B = params->p_B;
+            const double p_Jl = params->p_Jl;
+            const double p_Jm = params->p_Jm;
+            const double p_K = params->p_K;
+            const double c_exact_window_poly_p0 = -p_K;
+            const double c_exact_window_poly_s0 = 2*T;
+            const double c_exact_window_poly_s1 = p_K*T;
+            const double c_exact_window_poly_s2 = -c_exact_window_poly_s1;
+            c[0] = c_exact_window_poly_s0*p_Jm;
+            c[1] = -6*p_Jm - c_exact_window_poly_s0*p_B;
+            c[2] = c_exact_window_poly_s1 + 3*p_B;
+            c[3] = c_exact_window_poly_p0;
+            c[4] = 0;
+            c[5] = 0;
+            c[6] = c_exact_window_poly_s2;
+            c[7] = p_K;
+            c[8] = 0;
+            c[9] = 0;
+            c[10] = T;
+            c[11] = -1;
+            c[12] = 0;
+            c[13] = 0;
+            c[14] = 0;
+            c[15] = 0;
+            c[16] = 0;
+            c[17] = 0;
+            c[18] = c_exact_window_poly_s2;
+            c[19] = p_K;
+            c[20] = c_exact_window_poly_s0*p_Jl;
+            c[21] = -6*p_Jl;
+            c[22] = c_exact_window_poly_s1;
+            c[23] = c_exact_window_poly_p0;
+            c[24] = 0;
+            c[25] = 0;
+            c[26] = 0;
+            c[27] = 0;
+            c[28] = 0;
+            c[29] = 0;
+            c[30] = T;
+            c[31] = -1;
+            const double c_exact_window_boundary_s0 = T*T;
+            det->wb[0] = c_exact_window_boundary_s0*p_Jm;
+            det->wb[1] = 0;
+            det->wb[2] = 0;
+            det->wb[3] = c_exact_window_boundary_s0*p_Jl;
+            for (i = 0; i < 2; ++i)
+                for (j = 0; j < 4; ++j)
+                    for (q = 0; q <= 3; ++q)
+                        det->wc[(i * 4 + j) * 4 + q] = c[(i * 4 + j) * 4 + q];
+        }
         for (q = 0; q <= 3; ++q) {
-            for (i = 0; i < 4; ++i) det->wc[i * 4 + q] *= scale;
+            for (i = 0; i < 8; ++i) det->wc[i * 4 + q] *= scale;
             scale *= dt;
         }
         for (i = 0; i <= 3; ++i)
@@ -695,8 +754,9 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
                 }
                 det->binom[i * 4 + j] = c;
             }
-        for (i = 0; i < 8; ++i) det->moments[i] = 0.0;
-        for (i = 0; i < (window + 1) * 2; ++i) det->ring[i] = 0.0;
+        for (i = 0; i < 16; ++i) det->moments[i] = 0.0;
+        for (i = 0; i < 4; ++i) det->ring_nans[i] = 0;
+        for (i = 0; i < (window + 1) * 4; ++i) det->ring[i] = 0.0;
     }
     for (i = 0; i < samples * 2; ++i) keep[i] = 0.0;
     for (i = 0; i < 2; ++i) { det->sum[i] = 0.0; det->nans[i] = 0; }
@@ -802,53 +862,69 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         for (j = 0; j < 2; ++j) iearr[j] = NAN;
     if (det->window > 0) {
         const size_t W = det->window, k = det->k;
-        double oldest[2], shifted[8], trap[8];
-        double *slot = det->ring + (k % (W + 1)) * 2;
+        double z[4], oldest[4], shifted[16], trap[16];
+        double *slot = det->ring + (k % (W + 1)) * 4;
         const double *first;
         size_t q, mm, t;
-        for (j = 0; j < 2; ++j) { oldest[j] = slot[j]; slot[j] = e[j]; }
+        for (j = 0; j < 4; ++j) z[j] = j < 2 ? e[j] : 0.0;
+        if (det->exact) { /* the nonlinear terms of this sample */
+            double psi[SINGLE_LINK_MANIPULATOR_DEPTH][2];
+            status = single_link_manipulator_psi_difference(&det->params, rows, 0.0, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &psi[0][0], 2);
+            if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
+            for (j = 0; j < 2; ++j) z[2 + j] = psi[rows - 1][j];
+        }
+        for (j = 0; j < 4; ++j) {
+            det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);
+            det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);
+            oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j]; z[j] = (isnan(z[j]) ? 0.0 : z[j]);
+        }
         if (k >= W) {
             if (k == W || (k - W) % W == 0) {
-                for (i = 0; i < 8; ++i) det->moments[i] = 0.0;
+                for (i = 0; i < 16; ++i) det->moments[i] = 0.0;
                 for (q = 0; q <= W; ++q) {
-                    const double *row = det->ring + ((k + 1 + q) % (W + 1)) * 2;
+                    const double *row = det->ring + ((k + 1 + q) % (W + 1)) * 4;
                     double power = 1.0;
                     for (mm = 0; mm <= 3; ++mm) {
-                        for (j = 0; j < 2; ++j) det->moments[mm * 2 + j] += power * row[j];
+                        for (j = 0; j < 4; ++j) det->moments[mm * 4 + j] += power * (isnan(row[j]) ? 0.0 : row[j]);
                         power *= (double)q;
                     }
                 }
             } else {
                 double top = 1.0;
                 for (mm = 0; mm <= 3; ++mm) {
-                    for (j = 0; j < 2; ++j)
-                        shifted[mm * 2 + j] = det->moments[mm * 2 + j] - (mm == 0 ? oldest[j] : 0.0) + top * e[j];
+                    for (j = 0; j < 4; ++j)
+                        shifted[mm * 4 + j] = det->moments[mm * 4 + j] - (mm == 0 ? oldest[j] : 0.0) + top * z[j];
                     top *= (double)(W + 1);
                 }
                 for (mm = 0; mm <= 3; ++mm)
-                    for (j = 0; j < 2; ++j) {
+                    for (j = 0; j < 4; ++j) {
                         double acc = 0.0;
-                        for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 2 + j];
-                        det->moments[mm * 2 + j] = acc;
+                        for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 4 + j];
+                        det->moments[mm * 4 + j] = acc;
                     }
             }
-            first = det->ring + ((k + 1) % (W + 1)) * 2;
+            first = det->ring + ((k + 1) % (W + 1)) * 4;
             {
                 double power = 1.0;
                 for (mm = 0; mm <= 3; ++mm) {
-                    for (j = 0; j < 2; ++j)
-                        trap[mm * 2 + j] = det->moments[mm * 2 + j] - 0.5 * ((mm == 0 ? first[j] : 0.0) + power * e[j]);
+                    for (j = 0; j < 4; ++j)
+                        trap[mm * 4 + j] = det->moments[mm * 4 + j] - 0.5 * ((mm == 0 ? (isnan(first[j]) ? 0.0 : first[j]) : 0.0) + power * z[j]);
                     power *= (double)W;
                 }
             }
             if (iearr != NULL)
                 for (i = 0; i < 2; ++i) {
                     double acc = 0.0, bound = 0.0;
-                    for (j = 0; j < 2; ++j) {
-                        for (mm = 0; mm <= 3; ++mm) acc += det->wc[(i * 2 + j) * 4 + mm] * trap[mm * 2 + j];
-                        bound += det->wb[i * 2 + j] * e[j];
+                    int missing = 0;
+                    for (j = 0; j < 4; ++j) {
+                        for (mm = 0; mm <= 3; ++mm)
+                            acc += det->wc[(i * 4 + j) * 4 + mm] * trap[mm * 4 + j];
+                        if (j < 2 || j == 2 + i)
+                            missing |= det->ring_nans[j] > 0;
                     }
-                    iearr[i] = acc * det->dt + bound;
+                    for (j = 0; j < 2; ++j)
+                        bound += det->wb[i * 2 + j] * e[j];
+                    iearr[i] = missing ? NAN : acc * det->dt + bound;
                 }
         } else if (iearr != NULL) {
             for (j = 0; j < 2; ++j) iearr[j] = NAN;

@@ -105,9 +105,10 @@ typedef struct single_link_manipulator_detector {
     double sum[2];
     size_t nans[2]; /* NaN squares in the J_L window */
     double *squares; /* caller-owned: samples x N_ROWS doubles */
-    double wc[16], wb[4]; /* IEARR weights (powers of q), boundary */
-    double moments[8], binom[16];
-    double *ring; /* caller-owned: (window + 1) x N_OUTPUTS doubles */
+    double wc[32], wb[4]; /* IEARR weights (powers of q) over the window columns, boundary */
+    double moments[16], binom[16];
+    size_t ring_nans[4]; /* NaN samples per column */
+    double *ring; /* caller-owned: (window + 1) rows of the window columns: e, then (exact form) Psi(y) - Psi(y - e) per row */
     size_t window;
     size_t k, samples, t0;
     int exact;
@@ -122,7 +123,7 @@ size_t single_link_manipulator_detector_size(void);
 /* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR window of `window` + 1 samples (0: no IEARR). */
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window);
 
-/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR. Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) has spectral radius >= 1 (estimated by powers), ENOTAVAIL without EARRs. */
+/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) has spectral radius >= 1 (estimated by powers), ENOTAVAIL without EARRs. */
 int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size);
 
 /* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS), J (N_ROWS, NaN until the window is full), iearr (N_ROWS, when not NULL and a window was given; NaN until it is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold). */

@@ -29,6 +29,7 @@ OBSERVER_GAIN = <masked>
 GAIN_PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046}
 GAIN_DIGEST = '5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310'
 WINDOW_DEGREE = 3
+EXACT_WINDOW_DEGREE = 3
 DETECTION = {'dt': None, 't0': 0, 'L_w': None, 'T': None, 'margin': 1.0, 'thresholds': {}, 'x_hat0': [0.0, 0.0, 0.0, 0.0]}
 _LINEAR_INDEX = (('A', 0, 0), ('A', 0, 1), ('A', 1, 0), ('A', 1, 2), ('A', 2, 1), ('A', 3, 2), ('C', 0, 1), ('C', 0, 3), ('C', 1, 3))
 _ABSOLUTE_TERMS = ((0, 0, 2, 0), (0, 0, 2, 1), (0, 0, 2, 2), (0, 0, 1, 1), (0, 0, 1, 2), (0, 0, 0, 2), (0, 1, 2, 2), (1, 0, 2, 2), (1, 1, 2, 0), (1, 1, 2, 2), (1, 1, 1, 1), (1, 1, 0, 2))
@@ -586,6 +587,58 @@ def _nonlinear_kernels(S, P):
     return out
 
 
+def _exact_window_poly(S, P):
+    """Kernel exact_window_poly: S is an (n, slots) array or a list of slot columns; P maps
+    parameter names."""
+    if isinstance(S, numpy.ndarray):
+        n, S = S.shape[0], S.T
+    else:
+        n = len(S[0]) if len(S) else 1
+    p_B = P['B']
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    p_K = P['K']
+    _p0 = -p_K
+    s0 = S[0]
+    _s0 = 2*s0
+    _s1 = p_K*s0
+    _s2 = -_s1
+    out = numpy.empty((n, 32), order='F')  # contiguous columns
+    out[:, 0] = _s0*p_Jm
+    out[:, 1] = -6*p_Jm - _s0*p_B
+    out[:, 2] = _s1 + 3*p_B
+    out[:, 3] = _p0
+    out[:, 4] = 0
+    out[:, 5] = 0
+    out[:, 6] = _s2
+    out[:, 7] = p_K
+    out[:, 8] = 0
+    out[:, 9] = 0
+    out[:, 10] = s0
+    out[:, 11] = -1
+    out[:, 12] = 0
+    out[:, 13] = 0
+    out[:, 14] = 0
+    out[:, 15] = 0
+    out[:, 16] = 0
+    out[:, 17] = 0
+    out[:, 18] = _s2
+    out[:, 19] = p_K
+    out[:, 20] = _s0*p_Jl
+    out[:, 21] = -6*p_Jl
+    out[:, 22] = _s1
+    out[:, 23] = _p0
+    out[:, 24] = 0
+    out[:, 25] = 0
+    out[:, 26] = 0
+    out[:, 27] = 0
+    out[:, 28] = 0
+    out[:, 29] = 0
+    out[:, 30] = s0
+    out[:, 31] = -1
+    return out
+
+
 def _psi_difference(S, P):
     """Kernel psi_difference: S is an (n, slots) array or a list of slot columns; P maps
     parameter names."""
@@ -797,7 +850,8 @@ class Detector:
     dt when A - L C is (the constructor checks the spectral radius of Phi). Each step returns
     the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
     as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
-    the sliding-window IEARRs over `window` samples (constant work per sample: running
+    the sliding-window IEARRs over `window` samples in the detector's form (the exact form
+    adds the window integral of Psi(y) - Psi(y - e); constant work per sample: running
     moments, re-synchronised from the stored window every `window` samples) and the alarms
     J_L > thresholds.
     """
@@ -846,8 +900,11 @@ class Detector:
         name = "_earr_" + form
         self._kernel = globals()[name]
         self._slots = globals()[name.upper() + "_SLOTS"]
-        self._depth = max([o for _, _, o in self._slots] + [0]) + 2
-        self._weights = {o: backward_weights(o) for _, _, o in self._slots if o > 0}
+        streams_psi = form == "exact" and window is not None
+        slots = self._slots + (_PSI_DIFFERENCE_SLOTS if streams_psi and
+                               "_exact_window_poly" in globals() else ())
+        self._depth = max([o for _, _, o in slots] + [0]) + 2
+        self._weights = {o: backward_weights(o) for _, _, o in slots if o > 0}
         self._history = {}
         self.k = 0
         self._squares = numpy.zeros((max(self.samples, 1), len(ROWS)))
@@ -859,12 +916,25 @@ class Detector:
             if self.window < 1 or "_window_poly" not in globals():
                 raise ValueError("window needs at least 1 sample and a model with IEARRs")
             T = numpy.array([[self.window * dt]])
-            degree = WINDOW_DEGREE
-            c = _window_poly(T, self.params)[0].reshape(len(ROWS), p, degree + 1)
+            if form == "exact":  # columns z = (e, Psi(y) - Psi(y - e) per row)
+                if "_exact_window_poly" not in globals():
+                    raise ValueError(f"model {MODEL!r}: the exact sliding IEARR cannot be "
+                                     "streamed (a weight is not a polynomial in sigma or the "
+                                     "nonlinear term holds an integral); use form='linear'")
+                degree, width = EXACT_WINDOW_DEGREE, p + len(ROWS)
+                c = _exact_window_poly(T, self.params)[0].reshape(len(ROWS), width, degree + 1)
+                self._bound = _exact_window_boundary(T, self.params)[0].reshape(len(ROWS), p)
+            else:  # columns z = e
+                degree, width = WINDOW_DEGREE, p
+                c = _window_poly(T, self.params)[0].reshape(len(ROWS), p, degree + 1)
+                self._bound = _window_boundary(T, self.params)[0].reshape(len(ROWS), p)
             self._c = c * (dt ** numpy.arange(degree + 1))  # in powers of q = sigma / dt
-            self._bound = _window_boundary(T, self.params)[0].reshape(len(ROWS), p)
-            self._ring = numpy.zeros((self.window + 1, p))
-            self._moments = numpy.zeros((degree + 1, p))
+            # row i reads every output's error and its own nonlinear term
+            self._reads = numpy.hstack([numpy.ones((len(ROWS), p), dtype=bool),
+                                        numpy.eye(len(ROWS), dtype=bool)])[:, :width]
+            self._ring = numpy.zeros((self.window + 1, width))
+            self._ring_nans = numpy.zeros(width, dtype=int)  # NaN samples per column
+            self._moments = numpy.zeros((degree + 1, width))
             self._binomial = numpy.array([[_binomial(m, i) * (-1.0) ** (m - i)
                                            for i in range(degree + 1)]
                                           for m in range(degree + 1)])
@@ -911,7 +981,12 @@ class Detector:
         J = self._evaluation(r)
         result = {"e": e, "r": r, "J": J}
         if self.window is not None:
-            result["iearr"] = self._iearr(e)
+            z = e
+            if self.form == "exact":
+                D = numpy.array([[self._slot(name, order)
+                                  for _, name, order in _PSI_DIFFERENCE_SLOTS]])
+                z = numpy.concatenate([e, _psi_difference(D.reshape(1, -1), self.params)[0]])
+            result["iearr"] = self._iearr(z, e)
         if self.thresholds is not None:
             result["alarm"] = numpy.nan_to_num(J, nan=-numpy.inf) > self.thresholds
         rest = state_derivative(self.x_hat[None, :], u[None, :] if INPUTS else None,
@@ -939,24 +1014,30 @@ class Detector:
         J[self._nans > 0] = numpy.nan
         return J
 
-    def _iearr(self, e):
+    def _iearr(self, z, e):
+        """The sliding IEARR from the window's columns z (e, then the nonlinear terms of
+        the exact form): running moments S_m = sum_q q^m z[k - W + q], NaN samples counted
+        (a row is NaN while its window holds one) and summed as zeros."""
         W, k = self.window, self.k
-        oldest = self._ring[k % (W + 1)].copy()  # e[k - W - 1] once the ring is full
-        self._ring[k % (W + 1)] = e
+        oldest = self._ring[k % (W + 1)].copy()  # z[k - W - 1] once the ring is full
+        self._ring[k % (W + 1)] = z
+        self._ring_nans += numpy.isnan(z).astype(int) - numpy.isnan(oldest).astype(int)
+        z, oldest = numpy.nan_to_num(z, nan=0.0), numpy.nan_to_num(oldest, nan=0.0)
         if k < W:
             return numpy.full(len(ROWS), numpy.nan)
         if k == W or (k - W) % W == 0:
             ordered = numpy.roll(self._ring, -((k + 1) % (W + 1)), axis=0)  # q = 0 .. W
-            self._moments = self._powers.T @ ordered
+            self._moments = self._powers.T @ numpy.nan_to_num(ordered, nan=0.0)
         else:
-            # S_m(k) from S_i(k - 1): shift q by one, drop e[k - W - 1], add e[k]
-            shifted = self._moments - numpy.outer(self._first_only, oldest)                 + numpy.outer(self._top, e)
+            # S_m(k) from S_i(k - 1): shift q by one, drop z[k - W - 1], add z[k]
+            shifted = self._moments - numpy.outer(self._first_only, oldest)                 + numpy.outer(self._top, z)
             self._moments = self._binomial @ shifted
-        first = self._ring[(k + 1) % (W + 1)]  # e[k - W]
-        ends = 0.5 * (numpy.outer(self._first_only, first) + numpy.outer(self._last, e))
-        trapezoid = self._moments - ends  # sum_q tau_q q^m e[k - W + q]
-        out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt
-        return out + self._bound @ e
+        first = numpy.nan_to_num(self._ring[(k + 1) % (W + 1)], nan=0.0)  # z[k - W]
+        ends = 0.5 * (numpy.outer(self._first_only, first) + numpy.outer(self._last, z))
+        trapezoid = self._moments - ends  # sum_q tau_q q^m z[k - W + q]
+        out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt + self._bound @ e
+        out[(self._reads & (self._ring_nans > 0)[None, :]).any(axis=1)] = numpy.nan
+        return out
 
 
 def load_calibration(path):
