@@ -836,17 +836,27 @@ class CModule:
     def _window_step(self) -> list[str]:
         """The sliding IEARR by running moments (as the Python Detector._iearr): the window
         columns z are e and, in the exact form, Psi(y) - Psi(y - e) per row; NaN samples are
-        counted per column and summed as zeros."""
+        counted per column and summed as zeros. Each form gets its own loops, with constant
+        bounds the compiler can unroll."""
         m, M = self.prefix, self.macro
         ir = self.ir
-        p, nr, D = len(self.outputs), len(self.rows), self._window_order()
+        p, nr = len(self.outputs), len(self.rows)
         width = self._window_columns()
         if ir.window_poly is None:
             return ["    if (iearr != NULL)", f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;"]
-        nonlinear = []
+        lines = [
+            "    if (iearr != NULL && det->window == 0)",
+            f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
+            "    if (det->window > 0) {",
+            "        const size_t W = det->window, k = det->k;",
+            f"        double z[{width}];",
+            "        double *slot = det->ring + (k % (W + 1)) * " + str(width) + ";",
+            "        const double *first = det->ring + ((k + 1) % (W + 1)) * " + str(width) + ";",
+            f"        for (j = 0; j < {width}; ++j) z[j] = j < {p} ? e[j] : 0.0;",
+        ]
         if width > p:
             ms = len(self.signal_inputs)
-            nonlinear = [
+            lines += [
                 "        if (det->exact) { /* the nonlinear terms of this sample */",
                 f"            double psi[{M}DEPTH][{max(nr, 1)}];",
                 f"            status = {m}psi_difference(&det->params, rows, 0.0, det->dt, "
@@ -855,83 +865,88 @@ class CModule:
                 f"{max(nr, 1)});",
                 f"            if (status != {M}OK) return status;",
                 f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",
-                "        }"]
-        return [
-            "    if (iearr != NULL && det->window == 0)",
-            f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
-            "    if (det->window > 0) {",
-            "        const size_t W = det->window, k = det->k;",
-            f"        double z[{width}], oldest[{width}], shifted[{(D + 1) * width}], "
-            f"trap[{(D + 1) * width}];",
-            "        double *slot = det->ring + (k % (W + 1)) * " + str(width) + ";",
-            "        const double *first;",
-            "        size_t q, mm, t;",
-            f"        for (j = 0; j < {width}; ++j) z[j] = j < {p} ? e[j] : 0.0;",
-            *nonlinear,
-            f"        for (j = 0; j < {width}; ++j) {{",
-            "            det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);",
-            "            det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);",
-            f"            oldest[j] = {clean('slot[j]')}; slot[j] = z[j]; z[j] = {clean('z[j]')};",
+                "        }",
+                "        if (det->exact) {",
+                *self._moments_block(width, ir.exact_degree, "            "),
+                "        } else {",
+                *self._moments_block(p, ir.window_degree, "            "),
+                "        }",
+            ]
+        else:
+            lines += self._moments_block(p, ir.window_degree, "        ")
+        lines += ["    }"]
+        return lines
+
+    def _moments_block(self, cols: int, degree: int, indent: str) -> list[str]:
+        """One form's moment update and IEARR over the first ``cols`` window columns, with
+        moments up to ``degree`` (the storage is laid out for the widest form)."""
+        p, nr = len(self.outputs), len(self.rows)
+        width, D = self._window_columns(), self._window_order()
+        d = degree
+        body = [
+            f"double oldest[{cols}], shifted[{(d + 1) * cols}], trap[{(d + 1) * cols}];",
+            "size_t q, mm, t;",
+            f"for (j = 0; j < {cols}; ++j) {{",
+            "    det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);",
+            "    det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);",
+            f"    oldest[j] = {clean('slot[j]')}; slot[j] = z[j]; z[j] = {clean('z[j]')};",
+            "}",
+            "if (k >= W) {",
+            "    if (k == W || (k - W) % W == 0) {",
+            f"        for (i = 0; i < {(d + 1) * cols}; ++i) shifted[i] = 0.0;",
+            "        for (q = 0; q <= W; ++q) {",
+            f"            const double *row = det->ring + ((k + 1 + q) % (W + 1)) * {width};",
+            "            double power = 1.0;",
+            f"            for (mm = 0; mm <= {d}; ++mm) {{",
+            f"                for (j = 0; j < {cols}; ++j) shifted[mm * {cols} + j] += "
+            f"power * {clean('row[j]')};",
+            "                power *= (double)q;",
+            "            }",
             "        }",
-            "        if (k >= W) {",
-            "            if (k == W || (k - W) % W == 0) {",
-            f"                for (i = 0; i < {(D + 1) * width}; ++i) det->moments[i] = 0.0;",
-            "                for (q = 0; q <= W; ++q) {",
-            "                    const double *row = det->ring + ((k + 1 + q) % (W + 1)) * "
-            + str(width) + ";",
-            "                    double power = 1.0;",
-            f"                    for (mm = 0; mm <= {D}; ++mm) {{",
-            f"                        for (j = 0; j < {width}; ++j) det->moments[mm * {width} + j]"
-            f" += power * {clean('row[j]')};",
-            "                        power *= (double)q;",
-            "                    }",
-            "                }",
-            "            } else {",
-            "                double top = 1.0;",
-            f"                for (mm = 0; mm <= {D}; ++mm) {{",
-            f"                    for (j = 0; j < {width}; ++j)",
-            f"                        shifted[mm * {width} + j] = det->moments[mm * {width} + j] - "
+            f"        for (i = 0; i < {(d + 1) * cols}; ++i) det->moments[i] = shifted[i];",
+            "    } else {",
+            "        double top = 1.0;",
+            f"        for (mm = 0; mm <= {d}; ++mm) {{",
+            f"            for (j = 0; j < {cols}; ++j)",
+            f"                shifted[mm * {cols} + j] = det->moments[mm * {cols} + j] - "
             "(mm == 0 ? oldest[j] : 0.0) + top * z[j];",
-            "                    top *= (double)(W + 1);",
-            "                }",
-            f"                for (mm = 0; mm <= {D}; ++mm)",
-            f"                    for (j = 0; j < {width}; ++j) {{",
-            "                        double acc = 0.0;",
-            f"                        for (t = 0; t <= {D}; ++t) acc += det->binom[mm * {D + 1}"
-            f" + t] * shifted[t * {width} + j];",
-            f"                        det->moments[mm * {width} + j] = acc;",
-            "                    }",
+            "            top *= (double)(W + 1);",
+            "        }",
+            f"        for (mm = 0; mm <= {d}; ++mm)",
+            f"            for (j = 0; j < {cols}; ++j) {{",
+            "                double acc = 0.0;",
+            f"                for (t = 0; t <= {d}; ++t) acc += det->binom[mm * {D + 1} + t] "
+            f"* shifted[t * {cols} + j];",
+            f"                det->moments[mm * {cols} + j] = acc;",
             "            }",
-            "            first = det->ring + ((k + 1) % (W + 1)) * " + str(width) + ";",
-            "            {",
-            "                double power = 1.0;",
-            f"                for (mm = 0; mm <= {D}; ++mm) {{",
-            f"                    for (j = 0; j < {width}; ++j)",
-            f"                        trap[mm * {width} + j] = det->moments[mm * {width} + j] - "
-            f"0.5 * ((mm == 0 ? {clean('first[j]')} : 0.0) + power * z[j]);",
-            "                    power *= (double)W;",
-            "                }",
-            "            }",
-            "            if (iearr != NULL)",
-            f"                for (i = 0; i < {nr}; ++i) {{",
-            "                    double acc = 0.0, bound = 0.0;",
-            "                    int missing = 0;",
-            f"                    for (j = 0; j < {width}; ++j) {{",
-            f"                        for (mm = 0; mm <= {D}; ++mm)",
-            f"                            acc += det->wc[(i * {width} + j) * {D + 1} + mm] * "
-            f"trap[mm * {width} + j];",
-            f"                        if (j < {p} || j == {p} + i)",
-            "                            missing |= det->ring_nans[j] > 0;",
-            "                    }",
-            f"                    for (j = 0; j < {p}; ++j)",
-            f"                        bound += det->wb[i * {p} + j] * e[j];",
-            "                    iearr[i] = missing ? NAN : acc * det->dt + bound;",
-            "                }",
-            "        } else if (iearr != NULL) {",
-            f"            for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
+            "    }",
+            "    {",
+            "        double power = 1.0;",
+            f"        for (mm = 0; mm <= {d}; ++mm) {{",
+            f"            for (j = 0; j < {cols}; ++j)",
+            f"                trap[mm * {cols} + j] = det->moments[mm * {cols} + j] - 0.5 * "
+            f"((mm == 0 ? {clean('first[j]')} : 0.0) + power * z[j]);",
+            "            power *= (double)W;",
             "        }",
             "    }",
+            "    if (iearr != NULL)",
+            f"        for (i = 0; i < {nr}; ++i) {{",
+            "            double acc = 0.0, bound = 0.0;",
+            "            int missing = 0;",
+            f"            for (j = 0; j < {cols}; ++j) {{",
+            f"                for (mm = 0; mm <= {d}; ++mm)",
+            f"                    acc += det->wc[(i * {width} + j) * {D + 1} + mm] * "
+            f"trap[mm * {cols} + j];",
+            f"                if (j < {p} || j == {p} + i) missing |= det->ring_nans[j] > 0;",
+            "            }",
+            f"            for (j = 0; j < {p}; ++j) bound += det->wb[i * {p} + j] * e[j];",
+            "            iearr[i] = missing ? NAN : acc * det->dt + bound;",
+            "        }",
+            "} else if (iearr != NULL) {",
+            f"    for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
+            "}",
         ]
+        return [indent + "{", *(indent + "    " + line for line in body), indent + "}"]
 
     def _detector_source(self) -> list[str]:
         m, M = self.prefix, self.macro

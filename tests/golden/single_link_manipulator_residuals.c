@@ -862,10 +862,9 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         for (j = 0; j < 2; ++j) iearr[j] = NAN;
     if (det->window > 0) {
         const size_t W = det->window, k = det->k;
-        double z[4], oldest[4], shifted[16], trap[16];
+        double z[4];
         double *slot = det->ring + (k % (W + 1)) * 4;
-        const double *first;
-        size_t q, mm, t;
+        const double *first = det->ring + ((k + 1) % (W + 1)) * 4;
         for (j = 0; j < 4; ++j) z[j] = j < 2 ? e[j] : 0.0;
         if (det->exact) { /* the nonlinear terms of this sample */
             double psi[SINGLE_LINK_MANIPULATOR_DEPTH][2];
@@ -873,61 +872,124 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
             if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
             for (j = 0; j < 2; ++j) z[2 + j] = psi[rows - 1][j];
         }
-        for (j = 0; j < 4; ++j) {
-            det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);
-            det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);
-            oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j]; z[j] = (isnan(z[j]) ? 0.0 : z[j]);
-        }
-        if (k >= W) {
-            if (k == W || (k - W) % W == 0) {
-                for (i = 0; i < 16; ++i) det->moments[i] = 0.0;
-                for (q = 0; q <= W; ++q) {
-                    const double *row = det->ring + ((k + 1 + q) % (W + 1)) * 4;
-                    double power = 1.0;
-                    for (mm = 0; mm <= 3; ++mm) {
-                        for (j = 0; j < 4; ++j) det->moments[mm * 4 + j] += power * (isnan(row[j]) ? 0.0 : row[j]);
-                        power *= (double)q;
-                    }
-                }
-            } else {
-                double top = 1.0;
-                for (mm = 0; mm <= 3; ++mm) {
-                    for (j = 0; j < 4; ++j)
-                        shifted[mm * 4 + j] = det->moments[mm * 4 + j] - (mm == 0 ? oldest[j] : 0.0) + top * z[j];
-                    top *= (double)(W + 1);
-                }
-                for (mm = 0; mm <= 3; ++mm)
-                    for (j = 0; j < 4; ++j) {
-                        double acc = 0.0;
-                        for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 4 + j];
-                        det->moments[mm * 4 + j] = acc;
-                    }
-            }
-            first = det->ring + ((k + 1) % (W + 1)) * 4;
+        if (det->exact) {
             {
-                double power = 1.0;
-                for (mm = 0; mm <= 3; ++mm) {
-                    for (j = 0; j < 4; ++j)
-                        trap[mm * 4 + j] = det->moments[mm * 4 + j] - 0.5 * ((mm == 0 ? (isnan(first[j]) ? 0.0 : first[j]) : 0.0) + power * z[j]);
-                    power *= (double)W;
+                double oldest[4], shifted[16], trap[16];
+                size_t q, mm, t;
+                for (j = 0; j < 4; ++j) {
+                    det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);
+                    det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);
+                    oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j]; z[j] = (isnan(z[j]) ? 0.0 : z[j]);
+                }
+                if (k >= W) {
+                    if (k == W || (k - W) % W == 0) {
+                        for (i = 0; i < 16; ++i) shifted[i] = 0.0;
+                        for (q = 0; q <= W; ++q) {
+                            const double *row = det->ring + ((k + 1 + q) % (W + 1)) * 4;
+                            double power = 1.0;
+                            for (mm = 0; mm <= 3; ++mm) {
+                                for (j = 0; j < 4; ++j) shifted[mm * 4 + j] += power * (isnan(row[j]) ? 0.0 : row[j]);
+                                power *= (double)q;
+                            }
+                        }
+                        for (i = 0; i < 16; ++i) det->moments[i] = shifted[i];
+                    } else {
+                        double top = 1.0;
+                        for (mm = 0; mm <= 3; ++mm) {
+                            for (j = 0; j < 4; ++j)
+                                shifted[mm * 4 + j] = det->moments[mm * 4 + j] - (mm == 0 ? oldest[j] : 0.0) + top * z[j];
+                            top *= (double)(W + 1);
+                        }
+                        for (mm = 0; mm <= 3; ++mm)
+                            for (j = 0; j < 4; ++j) {
+                                double acc = 0.0;
+                                for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 4 + j];
+                                det->moments[mm * 4 + j] = acc;
+                            }
+                    }
+                    {
+                        double power = 1.0;
+                        for (mm = 0; mm <= 3; ++mm) {
+                            for (j = 0; j < 4; ++j)
+                                trap[mm * 4 + j] = det->moments[mm * 4 + j] - 0.5 * ((mm == 0 ? (isnan(first[j]) ? 0.0 : first[j]) : 0.0) + power * z[j]);
+                            power *= (double)W;
+                        }
+                    }
+                    if (iearr != NULL)
+                        for (i = 0; i < 2; ++i) {
+                            double acc = 0.0, bound = 0.0;
+                            int missing = 0;
+                            for (j = 0; j < 4; ++j) {
+                                for (mm = 0; mm <= 3; ++mm)
+                                    acc += det->wc[(i * 4 + j) * 4 + mm] * trap[mm * 4 + j];
+                                if (j < 2 || j == 2 + i) missing |= det->ring_nans[j] > 0;
+                            }
+                            for (j = 0; j < 2; ++j) bound += det->wb[i * 2 + j] * e[j];
+                            iearr[i] = missing ? NAN : acc * det->dt + bound;
+                        }
+                } else if (iearr != NULL) {
+                    for (j = 0; j < 2; ++j) iearr[j] = NAN;
                 }
             }
-            if (iearr != NULL)
-                for (i = 0; i < 2; ++i) {
-                    double acc = 0.0, bound = 0.0;
-                    int missing = 0;
-                    for (j = 0; j < 4; ++j) {
-                        for (mm = 0; mm <= 3; ++mm)
-                            acc += det->wc[(i * 4 + j) * 4 + mm] * trap[mm * 4 + j];
-                        if (j < 2 || j == 2 + i)
-                            missing |= det->ring_nans[j] > 0;
-                    }
-                    for (j = 0; j < 2; ++j)
-                        bound += det->wb[i * 2 + j] * e[j];
-                    iearr[i] = missing ? NAN : acc * det->dt + bound;
+        } else {
+            {
+                double oldest[2], shifted[8], trap[8];
+                size_t q, mm, t;
+                for (j = 0; j < 2; ++j) {
+                    det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);
+                    det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);
+                    oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j]; z[j] = (isnan(z[j]) ? 0.0 : z[j]);
                 }
-        } else if (iearr != NULL) {
-            for (j = 0; j < 2; ++j) iearr[j] = NAN;
+                if (k >= W) {
+                    if (k == W || (k - W) % W == 0) {
+                        for (i = 0; i < 8; ++i) shifted[i] = 0.0;
+                        for (q = 0; q <= W; ++q) {
+                            const double *row = det->ring + ((k + 1 + q) % (W + 1)) * 4;
+                            double power = 1.0;
+                            for (mm = 0; mm <= 3; ++mm) {
+                                for (j = 0; j < 2; ++j) shifted[mm * 2 + j] += power * (isnan(row[j]) ? 0.0 : row[j]);
+                                power *= (double)q;
+                            }
+                        }
+                        for (i = 0; i < 8; ++i) det->moments[i] = shifted[i];
+                    } else {
+                        double top = 1.0;
+                        for (mm = 0; mm <= 3; ++mm) {
+                            for (j = 0; j < 2; ++j)
+                                shifted[mm * 2 + j] = det->moments[mm * 2 + j] - (mm == 0 ? oldest[j] : 0.0) + top * z[j];
+                            top *= (double)(W + 1);
+                        }
+                        for (mm = 0; mm <= 3; ++mm)
+                            for (j = 0; j < 2; ++j) {
+                                double acc = 0.0;
+                                for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 2 + j];
+                                det->moments[mm * 2 + j] = acc;
+                            }
+                    }
+                    {
+                        double power = 1.0;
+                        for (mm = 0; mm <= 3; ++mm) {
+                            for (j = 0; j < 2; ++j)
+                                trap[mm * 2 + j] = det->moments[mm * 2 + j] - 0.5 * ((mm == 0 ? (isnan(first[j]) ? 0.0 : first[j]) : 0.0) + power * z[j]);
+                            power *= (double)W;
+                        }
+                    }
+                    if (iearr != NULL)
+                        for (i = 0; i < 2; ++i) {
+                            double acc = 0.0, bound = 0.0;
+                            int missing = 0;
+                            for (j = 0; j < 2; ++j) {
+                                for (mm = 0; mm <= 3; ++mm)
+                                    acc += det->wc[(i * 4 + j) * 4 + mm] * trap[mm * 2 + j];
+                                if (j < 2 || j == 2 + i) missing |= det->ring_nans[j] > 0;
+                            }
+                            for (j = 0; j < 2; ++j) bound += det->wb[i * 2 + j] * e[j];
+                            iearr[i] = missing ? NAN : acc * det->dt + bound;
+                        }
+                } else if (iearr != NULL) {
+                    for (j = 0; j < 2; ++j) iearr[j] = NAN;
+                }
+            }
         }
     }
     /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */
