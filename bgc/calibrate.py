@@ -94,8 +94,10 @@ def _module(compiled: Compiled):
 
 
 def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
-              samples: int | None = None, t0: int | None = None) -> dict[str, Any]:
-    """The calibration record (see docs/generated-code.md#calibration)."""
+              samples: int | None = None, t0: int | None = None, form: str = "linear"
+              ) -> dict[str, Any]:
+    """The calibration record (see docs/generated-code.md#calibration); ``form`` is the EARR
+    and IEARR form of the detector the thresholds are for."""
     module = _module(compiled)
     detection = module.DETECTION
     margin = detection["margin"] if margin is None else margin
@@ -120,7 +122,10 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
     notes = []
     if module.ROWS and module.OBSERVER_GAIN is not None:
         window = round(detection["T"] / dt) if detection["T"] else None
-        detector = module.Detector(dt, samples=samples, t0=t0, window=window)
+        try:
+            detector = module.Detector(dt, samples=samples, t0=t0, window=window, form=form)
+        except ValueError as exc:
+            raise BgcError(f"{compiled.model.name}: {exc}") from None
         inputs = u if module.INPUTS else None
         steps = [detector.step(y[k], None if inputs is None else inputs[k])
                  for k in range(len(t))]
@@ -134,7 +139,8 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
     thresholds = {kind: {row: margin * v for row, v in rows.items()} for kind, rows in sup.items()}
     return {"format": FORMAT, "model": compiled.model.name, "digest": module.DIGEST,
             "data": data.name, "samples_in_data": len(t), "dt": dt, "t0": t0, "L_w": samples,
-            "T": detection["T"], "margin": margin, "sup": sup, "thresholds": thresholds,
+            "T": detection["T"], "form": form, "margin": margin, "sup": sup,
+            "thresholds": thresholds,
             "notes": notes}
 
 

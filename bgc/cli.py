@@ -2,7 +2,7 @@
 
 ``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
 ``bgc observer MODEL [--form F] [--objective O] [--beta B] [--lambda LAM] [--json]``,
-``bgc calibrate MODEL DATA [-o FILE] [--margin M] [--samples L] [--t0 K]``,
+``bgc calibrate MODEL DATA [-o FILE] [--margin M] [--samples L] [--t0 K] [--form F]``,
 ``bgc generate chain N [--velocity-sensors]``. Exit status: 0 success,
 2 invalid input (nothing written), 3 a valid model whose problem has no solution.
 User errors are printed without a traceback; a bug in bgc keeps its traceback.
@@ -96,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--samples", type=int, help="J_L window L_w in samples "
                                                        "(default detection.L_w, else 1000)")
     calibrate.add_argument("--t0", type=int, help="settling sample (default detection.t0)")
+    calibrate.add_argument("--form", choices=("linear", "exact"), default="linear",
+                           help="the EARR and IEARR form the detector will run (default linear)")
     check = commands.add_parser("check", help="validate a model and report its problems")
     check.add_argument("model", type=Path)
     generate = commands.add_parser("generate", help="print a generated model (YAML)")
@@ -215,7 +217,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     if args.t0 is not None and args.t0 < 0:
         raise BgcError(f"--t0 must be 0 or more, found {args.t0}")
     compiled = compile_model(args.model)
-    record = calibrate(compiled, args.data, args.margin, args.samples, args.t0)
+    record = calibrate(compiled, args.data, args.margin, args.samples, args.t0, args.form)
     output = args.output or Path("build") / compiled.model.name / \
         f"{compiled.model.name}_calibration.json"
     try:

@@ -323,6 +323,35 @@ def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, cap
         module.Detector(calibration=stale, dt=dt)
 
 
+def test_calibrate_for_the_exact_form(generated, tmp_path):
+    import json
+
+    compiled, module = generated["single_link_manipulator"]
+    t, y, u = _healthy_run(compiled, t_end=1.0)
+    _write_csv(tmp_path / "healthy.csv", t, y, u)
+    model = tmp_path / "windowed.yaml"  # the example with an IEARR window of 50 samples
+    model.write_text((MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
+                     + "\ndetection: {T: 0.05}\n", encoding="utf-8")
+    output = tmp_path / "exact.json"
+    assert main(["calibrate", str(model), str(tmp_path / "healthy.csv"), "-o", str(output),
+                 "--samples", "100", "--t0", "50", "--form", "exact"]) == 0
+    record = json.loads(output.read_text())
+    assert record["form"] == "exact"
+    dt = t[1] - t[0]
+    reference = module.Detector(dt, samples=100, t0=50, window=round(0.05 / dt), form="exact")
+    steps = [reference.step(y[k], u[k]) for k in range(len(t))]
+    for kind, key in (("earrs", "r"), ("iearrs", "iearr")):
+        values = np.array([s[key] for s in steps])
+        sup = np.nanmax(module.evaluation_function(values, dt, 100, 50), axis=0)
+        assert [record["thresholds"][kind][row] for row in module.ROWS] == \
+            pytest.approx(list(record["margin"] * sup), rel=1e-12)
+    # the calibration's digest is the model's (the detection section is not in the digest)
+    detector = module.Detector(calibration=output)  # takes the form from the file
+    assert detector.form == "exact" and detector.window == 50
+    with pytest.raises(ValueError, match="exact form, not the linear form"):
+        module.Detector(calibration=output, form="linear")
+
+
 def test_calibrate_reads_npz_like_csv(generated, tmp_path):
     import json
 

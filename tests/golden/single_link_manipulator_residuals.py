@@ -857,16 +857,21 @@ class Detector:
     """
 
     def __init__(self, dt=None, gain=None, params=None, x_hat0=None, samples=None, t0=None,
-                 window=None, thresholds=None, form="linear", calibration=None):
+                 window=None, thresholds=None, form=None, calibration=None):
         if "_earr_linear" not in globals():
             raise ValueError(f"model {MODEL!r} has no EARRs")
-        if form not in ("linear", "exact"):
+        if form not in (None, "linear", "exact"):
             raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
         # defaults: the arguments, then a calibration file, then the model's detection section
-        settings = dict(DETECTION)
+        settings = dict(DETECTION, form="linear")
         if calibration is not None:
-            settings.update({k: v for k, v in load_calibration(calibration).items()
-                             if k in ("dt", "t0", "L_w", "T", "thresholds")})
+            record = load_calibration(calibration)
+            settings.update({k: v for k, v in record.items()
+                             if k in ("dt", "t0", "L_w", "T", "thresholds", "form")})
+            if form is not None and form != settings["form"] and thresholds is None:
+                raise ValueError(f"{calibration}: thresholds for the {settings['form']} form, "
+                                 f"not the {form} form (calibrate with --form {form})")
+        form = settings["form"] if form is None else form
         dt = settings["dt"] if dt is None else dt
         if dt is None:
             raise ValueError("dt is needed (argument, calibration or detection.dt)")
