@@ -438,3 +438,33 @@ def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
     assert "q_c [C" in py.__doc__ and "import os" in py.__doc__  # text, not code
     record = json.loads((out / "hu.json").read_text(encoding="utf-8"))
     assert record["slot_units"] == py.SLOT_UNITS
+
+
+def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
+    """Without the polynomial form of the exact weights (exact_poly), the exact sliding IEARR
+    is refused by both detectors; the linear one and the exact EARR still stream."""
+    import dataclasses
+
+    from bgc.codegen.c_module import c_files
+    from bgc.codegen.python_module import python_module, residual_kernels
+    from bgc.pipeline import certified_gain, compile_model, gain_parameters
+
+    compiled = compile_model(MODELS / "single_link_manipulator.yaml")
+    ir = dataclasses.replace(residual_kernels(compiled.plant, compiled.diagnosis),
+                             exact_poly=None, exact_degree=0)
+    out = tmp_path / "out"
+    out.mkdir()
+    gain = certified_gain(compiled)
+    name = "single_link_manipulator"
+    (out / f"{name}_residuals.py").write_text(python_module(ir, gain, gain_parameters(compiled)))
+    for file, text in c_files(ir, gain_parameters(compiled), gain).items():
+        (out / file).write_text(text)
+    py, c = load_python(out, name), load_c(out)
+    with pytest.raises(ValueError, match="cannot be streamed"):
+        py.Detector(1e-3, window=20, form="exact")
+    with pytest.raises(CResidualError, match="no such residual"):  # ENOTAVAIL
+        c.detector(1e-3, window=20, form="exact")
+    for form, window in (("linear", 20), ("exact", None)):
+        kwargs = {"window": window} if window else {}
+        py.Detector(1e-3, form=form, **kwargs).step([0.0, 0.0], [0.0])
+        c.detector(1e-3, form=form, **kwargs).step([0.0, 0.0], [0.0])
