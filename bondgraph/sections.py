@@ -40,7 +40,7 @@ OBSERVER_CHOICES = {
     "solver": ("clarabel", "cvxopt"),
 }
 OBSERVER_KEYS = ("form", "objective", "beta", "lambda", "margin", "strictness", "gain_bound",
-                 "solver", "band", "ranges")
+                 "solver", "band", "ranges", "max_lmi_rows")
 
 if TYPE_CHECKING:
     from .model import Element
@@ -276,6 +276,11 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
                 values[key] = str(value)
         elif key == "ranges":
             ranges = _ranges(value, key_line, add)
+        elif key == "max_lmi_rows":
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                add(key_line, where, f"expected a positive integer, found {_describe(value)}")
+            else:
+                values[key] = int(value)
         else:
             number = _finite(value)
             positive = key != "margin"

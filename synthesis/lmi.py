@@ -133,6 +133,19 @@ class Values:
     tau: Any = None
 
 
+def lmi_rows(form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True,
+             tau_free: bool = False) -> int:
+    """The number of rows of :func:`lmi`'s matrix, without building it (same arguments)."""
+    n, k = plant.n, plant.disturbances
+    if form == "structured":
+        r, s = plant.G.shape[1], plant.H.shape[0]
+        return n + (r + (0 if tau_free else s) if nonlinear else 0) + k
+    if form not in FORMS:
+        raise ValueError(f"unknown form {form!r}")
+    schur = (n if not fixed_gamma else 0) + n if nonlinear else 0  # g and p rows
+    return n + schur + (n if form in ("printed", "dilated") else 0) + k
+
+
 def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mul,
         nonlinear: bool = True, tau_free: bool = False) -> BlockMatrix:
     """The LMI of a form, which must be negative definite.

@@ -38,6 +38,7 @@ UNDETECTABLE = "undetectable"
 SOLVER_FAILED = "solver-failed"
 CHECK_FAILED = "check-failed"
 NOT_LIPSCHITZ = "not-lipschitz"
+TOO_LARGE = "too-large"
 
 #: When the solver's answer misses the strict LMI by round-off, solve again with the margin
 #: delta multiplied by RETRY_FACTOR, at most RETRIES times.
@@ -64,6 +65,9 @@ class Settings:
     solver: str = "clarabel"
     #: Upper end (rad/s) of the band of the H-minus index; None: the observer's slowest mode.
     band: float | None = None
+    #: the largest LMI (rows) posed to Clarabel: its interior-point step factors a dense block
+    #: of (m(m+1)/2)^2 doubles (1.3 GB at m = 160, minutes per iteration)
+    max_lmi_rows: int = 160
 
 
 @dataclass(frozen=True)
@@ -142,6 +146,16 @@ def design(plant: forms.PlantData, settings: Settings) -> Design:
                       lipschitz=bound, unobservable=undetectable)
     gamma_value = bound * (1 + s.margin) if fixed_gamma else None
     nonlinear = not (fixed_gamma and bound == 0) and plant.G.shape[1] > 0
+    rows = forms.lmi_rows(s.form, plant, fixed_gamma, nonlinear,
+                          s.form == "structured" and fixed_gamma and nonlinear)
+    if s.solver == "clarabel" and rows > s.max_lmi_rows:
+        triangle = rows * (rows + 1) // 2
+        return Design(s, TOO_LARGE, f"the {s.form} LMI has {rows} rows, more than "
+                      f"observer.max_lmi_rows = {s.max_lmi_rows}: Clarabel's interior-point "
+                      f"step would factor a dense block of {triangle}^2 doubles (about "
+                      f"{8 * triangle ** 2 / 1e9:.3g} GB, {triangle ** 3 / 3e12:.3g} TFLOP per "
+                      f"iteration); use the structured form, a smaller model, or raise "
+                      f"max_lmi_rows", lipschitz=bound, unobservable=undetectable)
     seconds = 0.0
     result = None
     for attempt in range(RETRIES + 1):

@@ -59,7 +59,7 @@ from .observer import Settings
 #: Keys of the observer section -> Settings fields.
 SETTING_FIELDS = {"form": "form", "objective": "objective", "beta": "beta", "lambda": "lam",
                   "margin": "margin", "strictness": "strictness", "gain_bound": "gain_bound",
-                  "solver": "solver", "band": "band"}
+                  "solver": "solver", "band": "band", "max_lmi_rows": "max_lmi_rows"}
 
 
 @dataclass(frozen=True)

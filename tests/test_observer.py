@@ -367,7 +367,7 @@ def test_structural_section_errors_come_with_the_model_load():
 faults:
   - {name: f_x, at: R_m}
   - {name: K, parameter: K}
-observer: {form: dilate, beta: -1}
+observer: {form: dilate, beta: -1, max_lmi_rows: 2.5}
 """
     with pytest.raises(ModelError) as caught:
         load_model_text(text, "m.yaml")
@@ -375,6 +375,7 @@ observer: {form: dilate, beta: -1}
     assert "'at' must be a source or a detector" in text_
     assert "'K' is already a name in the model" in text_
     assert "did you mean 'dilated'" in text_ and "observer.beta" in text_
+    assert "observer.max_lmi_rows: expected a positive integer, found" in text_
 
 
 NONLINEAR_OUTPUT = """
@@ -459,3 +460,46 @@ def test_sections_without_observer_are_checked_but_not_used(tmp_path: Path):
     document = json.loads((tmp_path / "out" / "single_link_manipulator.json").read_text())
     assert "observer" not in document
     assert any("not used without an 'observer' section" in w for w in document["warnings"])
+
+
+@pytest.mark.parametrize("form", ["printed", "dilated", "direct", "structured"])
+def test_lmi_rows_counts_the_posed_matrix(form):
+    from bgc.synthesis import lmi as forms
+
+    rng = np.random.default_rng(3)
+    for k in (0, 3):
+        n = 5
+        g = np.zeros((n, 2))
+        g[0, 0] = g[1, 1] = 1.0
+        data = PlantData(A=-np.eye(n), C=rng.normal(size=(2, n)), D1=rng.normal(size=(n, k)),
+                         D2=rng.normal(size=(2, k)), Q1=np.zeros((n, 0)), Q2=np.zeros((2, 0)),
+                         G=g, H=np.eye(n)[:3], lipschitz=1.0, psi_lipschitz=1.0)
+        zeros = np.zeros((n, n))
+        for fixed in (True, False):
+            for nonlinear in (True, False):
+                tau_free = form == "structured" and fixed and nonlinear
+                values = forms.Values(P=zeros, gamma=1.0 if fixed else np.array(1.0),
+                                      eps=np.array(0.5), X=zeros, N=np.zeros((n, 2)),
+                                      Y=np.zeros((n, 2)), tau=np.array(1.0))
+                matrix = forms.lmi(form, data, values, 0.5, 0.2, forms.numpy_mul, nonlinear,
+                                   tau_free)
+                built = forms.assemble(matrix, "numpy").shape[0]
+                assert forms.lmi_rows(form, data, fixed, nonlinear, tau_free) == built
+
+
+def test_too_large_lmi_is_refused_before_solving():
+    rng = np.random.default_rng([1, 60])
+    n = 60
+    g = np.zeros((n, 1))
+    g[n - 1, 0] = 0.1
+    data = PlantData(A=-np.eye(n) + 0.1 * rng.normal(size=(n, n)) / math.sqrt(n),
+                     C=rng.normal(size=(2, n)), D1=rng.normal(size=(n, 3)),
+                     D2=np.zeros((2, 3)), Q1=np.zeros((n, 0)), Q2=np.zeros((2, 0)), G=g,
+                     H=np.eye(n)[:1], lipschitz=0.1, psi_lipschitz=1.0)
+    found = design(data, Settings(form="dilated", beta=0.1))  # 3 n + 3 = 183 rows
+    assert found.status == "too-large" and not found.certified
+    assert "183 rows" in found.reason and "max_lmi_rows = 160" in found.reason
+    assert found.solver == {}  # nothing was posed
+    from bgc.synthesis.lmi import lmi_rows
+
+    assert lmi_rows("structured", data, True, True, True) == n + 1 + 3  # within the limit
