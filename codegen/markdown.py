@@ -5,10 +5,10 @@ from __future__ import annotations
 import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
-from bgc.bondgraph.plant import Plant, SparseMatrix
+from bgc.bondgraph.plant import Plant, SparseMatrix, slot_units
 from bgc.codegen.diagnosis_report import diagnosis_markdown
 from bgc.codegen.observer_report import observer_markdown
-from bgc.codegen.text import expression_text, latex_name
+from bgc.codegen.text import expression_text, inert, latex_name, with_units
 from bgc.synthesis.stage import ObserverResult
 
 #: Above this many states the report lists matrix entries instead of printing matrices.
@@ -37,10 +37,11 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
     lines = [f"# {model.name}", ""]
     if model.description:
         lines += [model.description, ""]
+    units = slot_units(plant)
     lines += [
         f"- states: {len(plant.states)} ({', '.join(s.name for s in plant.states) or 'none'})",
-        f"- inputs: {', '.join(u.name for u in plant.inputs) or 'none'}",
-        f"- outputs: {', '.join(plant.outputs) or 'none'}",
+        f"- inputs: {with_units([u.name for u in plant.inputs], units['inputs'], 'markdown')}",
+        f"- outputs: {with_units(plant.outputs, units['outputs'], 'markdown')}",
         f"- algebraic loops solved: {len(equations.loops)}",
         "",
     ]
@@ -61,8 +62,10 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
     if storage:
         lines += ["", "| element | causality |", "|---|---|"]
         lines += [f"| {k} | {v} |" for k, v in storage.items()]
-    lines += ["", "## States", "", "| state | what it is |", "|---|---|"]
-    lines += [f"| `{s.name}` | {s.physical} |" for s in equations.states]
+    lines += ["", "## States", "", "| state | what it is | unit |", "|---|---|---|"]
+    lines += [f"| `{s.name}` | {s.physical} | "
+              f"{inert(units['states'][s.name], 'markdown') if s.name in units['states'] else ''} |"
+              for s in equations.states]
     lines += ["", "## State equations", ""]
     as_latex = len(plant.states) <= LATEX_LIMIT
     if not as_latex:

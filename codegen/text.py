@@ -22,7 +22,8 @@ def with_units(names: Sequence[str], units: Mapping[str, str], language: str) ->
     """``a [V], b``: the names, each with its declared unit; ``none`` for no names.
 
     The units are the model's free text, so they are made safe for where the list goes:
-    ``language`` ``"python"`` (a docstring) or ``"c"`` (a comment); see :func:`inert`.
+    ``language`` ``"python"`` (a docstring), ``"c"`` (a comment) or ``"markdown"``; see
+    :func:`inert`.
     """
     return ", ".join(f"{n} [{inert(units[n], language)}]" if n in units else n
                      for n in names) or "none"
@@ -32,7 +33,9 @@ def inert(text: str, language: str) -> str:
     """Free text that cannot end or change the docstring or comment it is written into.
 
     Control characters (line breaks among them) become spaces; in Python backslashes and
-    double quotes are escaped; in C, ``*/`` and ``/*`` are split (``* /``, ``/ *``).
+    double quotes are escaped; in C, ``*/`` and ``/*`` are split (``* /``, ``/ *``); in
+    Markdown, backslashes and the characters of tables, code, emphasis, links and HTML
+    (``| ` * _ [ ] < >``) are escaped.
     """
     text = "".join(" " if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") else c
                    for c in text)
@@ -41,6 +44,10 @@ def inert(text: str, language: str) -> str:
     if language == "c":
         while "*/" in text or "/*" in text:
             text = text.replace("*/", "* /").replace("/*", "/ *")
+        return text
+    if language == "markdown":  # a table cell or a list item
+        for special in ("\\", "|", "`", "*", "_", "[", "]", "<", ">"):
+            text = text.replace(special, "\\" + special)
         return text
     raise ValueError(f"unknown language {language!r}")
 

@@ -412,7 +412,7 @@ elements:
   src: {type: Se, effort: V}
   j: {type: "1"}
   r: {type: R, resistance: R}
-  c: {type: C, capacitance: C, unit: "C\"\"\"; import os; \"\"\""}
+  c: {type: C, capacitance: C, unit: "C|*\"\"\"; import os; \"\"\""}
   y: {type: Df, measures: flow, unit: "A\n#define EVIL 1"}
 bonds: [src -> j, j -> r, j -> c, j -> y]
 '''
@@ -432,10 +432,14 @@ def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
     assert "EVIL" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)  # only in comments
     assert "int evil" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)
     py = load_python(out, "hu")
-    assert py.SLOT_UNITS == {"states": {"q_c": 'C"""; import os; """'},
+    assert py.SLOT_UNITS == {"states": {"q_c": 'C|*"""; import os; """'},
                              "inputs": {"V": 'V */ int evil; /* """ \\ \u2028 end'},
                              "outputs": {"y": "A\n#define EVIL 1"}}
     assert "q_c [C" in py.__doc__ and "import os" in py.__doc__  # text, not code
+    report = (out / "hu.md").read_text(encoding="utf-8")
+    (row,) = [line for line in report.splitlines() if line.startswith("| `q_c` |")]
+    assert len(re.findall(r"(?<!\\)\|", row)) == 4  # three cells: the unit's | is escaped
+    assert "C\\|\\*" in row
     record = json.loads((out / "hu.json").read_text(encoding="utf-8"))
     assert record["slot_units"] == py.SLOT_UNITS
 
