@@ -43,6 +43,8 @@ class ResidualForm:
 
     ``order`` is the highest derivative of y in any row; ``row_orders`` per row.
     ``not_of_form`` maps detectors whose ARR is not of form (8) to the term that is not.
+    ``known`` holds, per row, the terms that are known functions of time alone (a source
+    such as ``sin(t)``): (8) plus ``k(t)``; like ``N u``, they cancel in the EARRs.
     """
 
     rows: tuple[str, ...]
@@ -53,6 +55,7 @@ class ResidualForm:
     Psi: tuple[sympy.Expr, ...]
     row_orders: tuple[int, ...]
     not_of_form: Mapping[str, str]
+    known: tuple[sympy.Expr, ...] = ()
 
     @property
     def order(self) -> int:
@@ -106,11 +109,13 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
     m_terms: list[dict[tuple[int, int], sympy.Expr]] = []
     n_terms: list[dict[tuple[int, int], sympy.Expr]] = []
     psi: list[sympy.Expr] = []
+    known: list[sympy.Expr] = []
     not_of_form: dict[str, str] = {}
     for arr in arrs.arrs:
         m_row: dict[tuple[int, int], sympy.Expr] = {}
         n_row: dict[tuple[int, int], sympy.Expr] = {}
         rest = []
+        of_time = []
         problem = None
         for term in sympy.Add.make_args(arr.expression):
             factors = sympy.Mul.make_args(term)
@@ -130,8 +135,8 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
                            else f"the term {term} keeps an integral")
                 break
             if term.has(TIME) and not any(term.has(s) for s in signals):
-                problem = f"the term {term} depends on t explicitly"
-                break
+                of_time.append(term)  # a known function of time: cancels in the EARR
+                continue
             rest.append(term)
         if problem is not None:
             not_of_form[arr.detector] = problem
@@ -140,6 +145,7 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
         m_terms.append(m_row)
         n_terms.append(n_row)
         psi.append(sympy.Add(*rest))
+        known.append(sympy.Add(*of_time))
     order = max((k for row in m_terms for k, _ in row), default=0)
     input_order = max((k for row in n_terms for k, _ in row), default=0)
 
@@ -161,7 +167,9 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
         Psi=tuple(psi),
         row_orders=tuple(max((k for k, _ in row), default=0) for row in m_terms),
         not_of_form=not_of_form,
+        known=tuple(known),
     )
+
 
 
 def _as_symbols(expression: sympy.Expr, functions: Sequence[sympy.Expr]

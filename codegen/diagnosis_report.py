@@ -69,6 +69,7 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
         "M": [_sparse(m, values) for m in form.M],
         "N": [_sparse(n, values) for n in form.N],
         "Psi": [expression_text(p) for p in form.Psi],
+        "known": [expression_text(k) for k in form.known],
         "not_of_form": dict(form.not_of_form),
     }
     document: dict[str, Any] = {
@@ -159,6 +160,10 @@ def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) ->
                        "entries (listed in the JSON)"])
     lines += ["Psi:", "", *show(sympy.Matrix(form.Psi))] if small else [
         "", f"- Psi: {sum(p != 0 for p in form.Psi)} nonzero rows (in the JSON)", ""]
+    if any(k != 0 for k in form.known):
+        lines += (["Known functions of time k(t) (they cancel in the EARRs):", "",
+                   *show(sympy.Matrix(form.known))] if small else
+                  [f"- k(t): {sum(k != 0 for k in form.known)} nonzero rows (in the JSON)", ""])
     for detector, problem in form.not_of_form.items():
         lines.append(f"- the ARR of `{detector}` is not of form (8): {problem}")
     if diagnosis.upsilon is not None and diagnosis.earr is not None and diagnosis.m3n is not None:

@@ -724,8 +724,9 @@ class Detector:
             result["iearr"] = self._iearr(z, e)
         if self.thresholds is not None:
             result["alarm"] = numpy.nan_to_num(J, nan=-numpy.inf) > self.thresholds
+        now = numpy.array([self.k * self.dt])  # time from the first sample, as in C
         rest = state_derivative(self.x_hat[None, :], u[None, :] if INPUTS else None,
-                                self.params)[0] - self.A @ self.x_hat
+                                self.params, t=now)[0] - self.A @ self.x_hat
         self.x_hat = self.Phi @ self.x_hat + self.Gamma @ (rest + self.L @ (y - self.D @ u))
         self.k += 1
         return result

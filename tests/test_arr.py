@@ -365,3 +365,35 @@ def test_nonlinear_loop_of_the_inverted_causality_is_a_clear_error():
     message = str(info.value)
     assert "nonlinear" in message and all(e in message for e in ("r1", "r2", "r3"))
     assert "e[" not in message  # bond variables in words
+
+
+def test_known_functions_of_time_are_the_known_part_of_the_residual_form():
+    """A source sin(t) gives the term -sin(t) in the ARR (by hand: L y' + R y + b tanh(y) =
+    sin(t)); it is a known function of time, so the row is of form (8) plus k(t), and the
+    EARR does not contain it (it cancels like N u)."""
+    text = textwrap.dedent("""\
+    bgc: 1
+    name: driven
+    parameters: {R: 1.0, L: 0.5, b: 0.3}
+    elements:
+      src: {type: Se, effort: "sin(t)"}
+      j: {type: "1"}
+      r: {type: R, law: "e = R*f + b*tanh(f)"}
+      i: {type: I, inertance: L}
+      y: {type: Df, measures: flow}
+    bonds: [src -> j, j -> r, j -> i, j -> y]
+    """)
+    model = load_model_text(text)
+    diagnosis = diagnose(model)
+    form = diagnosis.form
+    R, L, b = (model.symbols[k] for k in ("R", "L", "b"))
+    t, y = sympy.Symbol("t"), signal("y")
+    assert form.rows == ("y",) and dict(form.not_of_form) == {}
+    assert sympy.simplify(form.known[0] + sympy.sin(t)) == 0
+    assert sympy.simplify(form.Psi[0] - b * sympy.tanh(y)) == 0
+    recomposed = (form.M[0][0, 0] * y + form.M[1][0, 0] * sympy.Derivative(y, t) + form.Psi[0]
+                  + form.known[0])
+    assert sympy.simplify(recomposed - diagnosis.arrs.arrs[0].expression) == 0
+    assert sympy.simplify(recomposed - (L * sympy.Derivative(y, t) + R * y + b * sympy.tanh(y)
+                                        - sympy.sin(t))) == 0
+    assert not any(e.has(sympy.sin) for e in diagnosis.earr.exact)  # k(t) cancelled

@@ -472,3 +472,55 @@ def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
         kwargs = {"window": window} if window else {}
         py.Detector(1e-3, form=form, **kwargs).step([0.0, 0.0], [0.0])
         c.detector(1e-3, form=form, **kwargs).step([0.0, 0.0], [0.0])
+
+
+DRIVEN = """
+bgc: 1
+name: driven
+parameters: {R: 1.0, L: 0.5, b: 0.3}
+elements:
+  src: {type: Se, effort: "sin(t)"}
+  j: {type: "1"}
+  r: {type: R, law: "e = R*f + b*tanh(f)"}
+  i: {type: I, inertance: L}
+  y: {type: Df, measures: flow}
+bonds: [src -> j, j -> r, j -> i, j -> y]
+observer: {form: direct, beta: 0.1}
+"""
+
+
+def test_detectors_of_a_time_driven_plant(tmp_path):
+    """A source sin(t) is known: the EARRs exist, the detectors advance the observer with t =
+    k dt from the first sample (C and Python alike), and on an independent simulation of the
+    plant the residuals stay small until a sensor fault."""
+    from scipy.integrate import solve_ivp
+
+    model = tmp_path / "driven.yaml"
+    model.write_text(DRIVEN, encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    py, c = load_python(out, "driven"), load_c(out)
+    assert py.ROWS == ("y",)
+    R, L, b = 1.0, 0.5, 0.3
+    dt = 1e-3
+    t = np.arange(0.0, 3.0, dt)
+    run = solve_ivp(lambda s, x: [np.sin(s) - R * x[0] / L - b * np.tanh(x[0] / L)],
+                    (0.0, t[-1]), [0.2], t_eval=t, rtol=1e-11, atol=1e-13)
+    y = (run.y[0] / L)[:, None]
+    y[t >= 2.0] += 0.05  # a sensor bias from t = 2 s
+    for form in ("linear", "exact"):
+        ours = py.Detector(dt, samples=100, window=50, form=form)
+        theirs = c.detector(dt, samples=100, window=50, form=form)
+        a = [ours.step(y[k]) for k in range(len(t))]
+        b_ = [theirs.step(y[k]) for k in range(len(t))]
+        for key in ("e", "r", "J", "iearr"):
+            mine = np.array([s[key] for s in a])
+            np.testing.assert_allclose(np.array([s[key] for s in b_]), mine, rtol=0,
+                                       atol=1e-9 * np.nanmax(np.abs(mine)))
+        r = np.array([s["r"] for s in a])[:, 0]
+        e = np.array([s["e"] for s in a])
+        np.testing.assert_allclose(r, py.earrs(t, e, y, form=form)[:, 0], rtol=1e-9,
+                                   atol=1e-12)
+        healthy = np.abs(r[(t > 1.0) & (t < 1.99)]).max()
+        faulty = np.abs(r[(t >= 2.0) & (t < 2.1)]).max()
+        assert healthy < 2e-3 and faulty > 10 * healthy
