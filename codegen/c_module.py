@@ -859,7 +859,7 @@ class CModule:
             lines += [
                 "        if (det->exact) { /* the nonlinear terms of this sample */",
                 f"            double psi[{M}DEPTH][{max(nr, 1)}];",
-                f"            status = {m}psi_difference(&det->params, rows, 0.0, det->dt, "
+                f"            status = {m}psi_difference(&det->params, rows, t_first, det->dt, "
                 f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
                 f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &psi[0][0], "
                 f"{max(nr, 1)});",
@@ -1144,6 +1144,7 @@ class CModule:
             "{",
             f"    const size_t n = {n}, depth = {M}DEPTH;",
             "    size_t i, j, rows;",
+            "    double t_first;",
             f"    double f[{max(n, 1)}], rest[{max(n, 1)}], out[{M}DEPTH][{max(nr, 1)}];",
             "    int status;",
             f"    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
@@ -1167,7 +1168,8 @@ class CModule:
             "det->y[depth - 1][j] = y[j]; }",
             f"    for (j = 0; j < {ms}; ++j) det->u[depth - 1][j] = u[j];",
             "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
-            f"    status = {m}earrs(&det->params, rows, 0.0, det->dt, det->exact, "
+            "    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */",
+            f"    status = {m}earrs(&det->params, rows, t_first, det->dt, det->exact, "
             f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
             f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &out[0][0], "
             f"{max(nr, 1)});",

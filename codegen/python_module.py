@@ -686,7 +686,9 @@ class Detector:
         buffer[1:] = buffer[:-1]
         buffer[0] = value
 
-    def _slot(self, name, order):
+    def _slot(self, name, order, kind="signal"):
+        if kind == "time":  # t = k dt from the first sample, as the observer's
+            return self.k * self.dt
         buffer = self._history[name]
         if order == 0:
             return buffer[0]
@@ -711,15 +713,15 @@ class Detector:
             self._push("e_" + name, e[j])
         for j, name in enumerate(SIGNAL_INPUTS):
             self._push(name, u[j])
-        S = numpy.array([[self._slot(name, order) for _, name, order in self._slots]])
+        S = numpy.array([[self._slot(name, order, kind) for kind, name, order in self._slots]])
         r = self._kernel(S.reshape(1, -1), self.params)[0]
         J = self._evaluation(r)
         result = {"e": e, "r": r, "J": J}
         if self.window is not None:
             z = e
             if self.form == "exact":
-                D = numpy.array([[self._slot(name, order)
-                                  for _, name, order in _PSI_DIFFERENCE_SLOTS]])
+                D = numpy.array([[self._slot(name, order, kind)
+                                  for kind, name, order in _PSI_DIFFERENCE_SLOTS]])
                 z = numpy.concatenate([e, _psi_difference(D.reshape(1, -1), self.params)[0]])
             result["iearr"] = self._iearr(z, e)
         if self.thresholds is not None:

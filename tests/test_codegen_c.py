@@ -524,3 +524,39 @@ def test_detectors_of_a_time_driven_plant(tmp_path):
         healthy = np.abs(r[(t > 1.0) & (t < 1.99)]).max()
         faulty = np.abs(r[(t >= 2.0) & (t < 2.1)]).max()
         assert healthy < 2e-3 and faulty > 10 * healthy
+
+
+TIME_COEFFICIENT = """
+bgc: 1
+name: tvr
+parameters: {R: 1.0, L: 0.5}
+inputs: [u]
+elements:
+  src: {type: Se, effort: u}
+  j: {type: "1"}
+  r: {type: R, law: "e = R*f*(1 + 0.1*sin(t))"}
+  i: {type: I, inertance: L}
+  y: {type: Df, measures: flow}
+bonds: [src -> j, j -> r, j -> i, j -> y]
+observer: {form: direct, beta: 0.1}
+"""
+
+
+def test_detectors_evaluate_time_in_the_exact_earr(tmp_path):
+    """A resistance varying with t puts t into Psi, hence into the exact EARR: the detectors
+    evaluate it at the sample's time (t = k dt), so the streamed EARRs equal the batch ones."""
+    model = tmp_path / "tvr.yaml"
+    model.write_text(TIME_COEFFICIENT, encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    py, c = load_python(out, "tvr"), load_c(out)
+    assert any(kind == "time" for kind, _, _ in py._EARR_EXACT_SLOTS)
+    dt = 1e-3
+    t = np.arange(400) * dt
+    y, u = 0.3 * np.sin(2 * t)[:, None], np.cos(t)[:, None]
+    for detector in (py.Detector(dt, form="exact"), c.detector(dt, form="exact")):
+        steps = [detector.step(y[k], u[k]) for k in range(len(t))]
+        e = np.array([s["e"] for s in steps])
+        r = np.array([s["r"] for s in steps])
+        np.testing.assert_allclose(r, py.earrs(t, e, y, u, form="exact"), rtol=1e-9,
+                                   atol=1e-12)

@@ -811,6 +811,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
 {
     const size_t n = 4, depth = SINGLE_LINK_MANIPULATOR_DEPTH;
     size_t i, j, rows;
+    double t_first;
     double f[4], rest[4], out[SINGLE_LINK_MANIPULATOR_DEPTH][2];
     int status;
     if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) return SINGLE_LINK_MANIPULATOR_EINVAL;
@@ -831,7 +832,8 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     for (j = 0; j < 2; ++j) { det->e[depth - 1][j] = e[j]; det->y[depth - 1][j] = y[j]; }
     for (j = 0; j < 1; ++j) det->u[depth - 1][j] = u[j];
     rows = det->k + 1 < depth ? det->k + 1 : depth;
-    status = single_link_manipulator_earrs(&det->params, rows, 0.0, det->dt, det->exact, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &out[0][0], 2);
+    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */
+    status = single_link_manipulator_earrs(&det->params, rows, t_first, det->dt, det->exact, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &out[0][0], 2);
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
     for (j = 0; j < 2; ++j) r[j] = out[rows - 1][j];
     /* J_L: running sum over the last `samples` squares, re-synchronised each window */
@@ -868,7 +870,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         for (j = 0; j < 4; ++j) z[j] = j < 2 ? e[j] : 0.0;
         if (det->exact) { /* the nonlinear terms of this sample */
             double psi[SINGLE_LINK_MANIPULATOR_DEPTH][2];
-            status = single_link_manipulator_psi_difference(&det->params, rows, 0.0, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &psi[0][0], 2);
+            status = single_link_manipulator_psi_difference(&det->params, rows, t_first, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &psi[0][0], 2);
             if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
             for (j = 0; j < 2; ++j) z[2 + j] = psi[rows - 1][j];
         }
