@@ -35,6 +35,7 @@ CORNERS = [
     sympy.Piecewise((x, x > 1), (y, True)), sympy.sign(x - y) * z, sympy.log(x * y + z),
     sympy.cos(x)**-1, y**sympy.Rational(-3, 2), sympy.tanh(x - z) / (1 + x**2),
     sympy.Max(x, y), sympy.Min(x, y, z - 1), sympy.Max(x, -y) * 2, x - (y - z),
+    sympy.Integer(10)**20 * x, x - sympy.Integer(2)**40, sympy.Integer(3)**50 / y,
     x * (y - z)**2 - (x + y) / (z - x),
 ]
 
