@@ -108,9 +108,9 @@ class ExpressionPrinter:
 
     def _number(self, e: sympy.Basic) -> tuple[str, int]:
         if e.is_Integer:
-            value = int(e)
+            integer = int(e)
             # C: an int literal past 32 bits would change type (or overflow): write a double
-            text = repr(float(value)) if self.c and abs(value) >= 2**31 else str(value)
+            text = repr(float(integer)) if self.c and abs(integer) >= 2**31 else str(integer)
         elif e.is_Rational:
             text = f"({e.p}.0/{e.q}.0)" if self.c else f"({e.p}/{e.q})"
             return text, _ATOM
