@@ -202,7 +202,8 @@ def parse_expression(text: object, names: Mapping[str, sympy.Symbol]) -> sympy.E
     if isinstance(text, int | float):
         if isinstance(text, float) and not math.isfinite(text):
             raise ExpressionError(f"expected a finite number, found {text!r}")
-        return sympy.Integer(text) if isinstance(text, int) else sympy.Float(repr(text))
+        return _doubles_only(sympy.Integer(text) if isinstance(text, int)
+                             else sympy.Float(repr(text)))
     if not isinstance(text, str):
         raise ExpressionError(f"expected an expression, found {type(text).__name__}")
     if len(text) > MAX_LENGTH:
@@ -216,9 +217,23 @@ def parse_expression(text: object, names: Mapping[str, sympy.Symbol]) -> sympy.E
     except (RecursionError, MemoryError, ValueError):
         raise ExpressionError("expression is too deeply nested") from None
     try:
-        return _Translator(names)(tree)
+        return _doubles_only(_Translator(names)(tree))
     except RecursionError:
         raise ExpressionError("expression is too deeply nested") from None
+
+
+def _doubles_only(expression: sympy.Expr) -> sympy.Expr:
+    """The expression, if every number in it (after sympy's folding) is a finite double."""
+    for number in expression.atoms(sympy.Number):
+        try:
+            finite = math.isfinite(float(number))
+        except (OverflowError, TypeError):
+            finite = False
+        if not finite:
+            digits = len(str(abs(number.p))) if number.is_Rational else None
+            found = f"a number of {digits} digits" if digits else f"{number}"
+            raise ExpressionError(f"expected numbers that a double holds, found {found}")
+    return expression
 
 
 def parse_law(

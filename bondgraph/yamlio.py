@@ -108,14 +108,20 @@ def describe(value: Any) -> str:
         return "a list"
     if value is None:
         return "nothing"
-    return repr(value) if isinstance(value, str) else f"{type(value).__name__} {value!r}"
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**60:
+        return f"an int of {len(str(abs(value)))} digits"
+    text = repr(value) if isinstance(value, str) else f"{type(value).__name__} {value!r}"
+    return text if len(text) <= 200 else f"{text[:120]}... ({len(text)} characters)"
 
 
 def finite_number(value: Any) -> float | None:
     """A YAML int or float as a finite float, else None (bools are not numbers)."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         return None
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer past the largest double
+        return None
     return number if math.isfinite(number) else None
 
 

@@ -316,3 +316,17 @@ def test_units_of_states_detectors_and_inputs():
     assert any(w == "inputs[0]" and "expected an input name" in m for _, w, m in messages)
     assert (9, "elements.c", "unit: expected text, found int 5") in messages
     assert any(w == "elements.r" and "unknown field 'unit' for R" in m for _, w, m in messages)
+
+
+def test_numbers_a_double_cannot_hold_are_errors():
+    big = "1" + "0" * 400
+    found = problems(GOOD.replace("R: 1.0", f"R: {big}")
+                     .replace("resistance: R}", f'resistance: "{big} * R"}}')
+                     .replace("capacitance: C}", 'capacitance: "10**300 * 10**300 * C"}'))
+    messages = {(p.where, p.message) for p in found}
+    assert ("parameters.R", "expected a finite number, found an int of 401 digits") in messages
+    assert ("elements.r", "resistance: expected numbers that a double holds, found a number "
+            "of 401 digits") in messages
+    assert ("elements.c", "capacitance: expected numbers that a double holds, found a number "
+            "of 601 digits") in messages
+    load_model_text(GOOD.replace("capacitance: C}", 'capacitance: "2**1000 * C"}'), "m.yaml")
