@@ -223,17 +223,40 @@ def parse_expression(text: object, names: Mapping[str, sympy.Symbol]) -> sympy.E
 
 
 def _doubles_only(expression: sympy.Expr) -> sympy.Expr:
-    """The expression, if every number in it (after sympy's folding) is a finite double."""
-    for number in expression.atoms(sympy.Number):
-        try:
-            finite = math.isfinite(float(number))
-        except (OverflowError, TypeError):
-            finite = False
-        if not finite:
-            digits = len(str(abs(number.p))) if number.is_Rational else None
-            found = f"a number of {digits} digits" if digits else f"{number}"
+    """The expression, if every constant part of it (after sympy's folding) is a real number
+    that a double holds: no division by zero, no log of 0 or of a negative number, no
+    ``exp(1000)``."""
+    for constant in _constant_parts(expression):
+        if constant.has(sympy.zoo, sympy.oo, sympy.nan):
+            raise ExpressionError("expected a finite expression, found an infinite or undefined "
+                                  "value (a division by zero or log(0))")
+        if constant.is_Rational:  # exact: an integer may be too long to evaluate
+            try:
+                value = complex(float(constant))
+            except OverflowError:
+                value = complex(math.inf)
+        else:
+            try:
+                value = complex(constant.evalf(30))
+            except (TypeError, ValueError, OverflowError):
+                raise ExpressionError(f"expected a real number, found {constant}") from None
+        if not (math.isfinite(value.real) and math.isfinite(value.imag)):
+            digits = len(str(abs(constant.p))) if constant.is_Rational else None
+            found = f"a number of {digits} digits" if digits else f"{constant}"
             raise ExpressionError(f"expected numbers that a double holds, found {found}")
+        if abs(value.imag) > 1e-12 * max(1.0, abs(value.real)):
+            raise ExpressionError(f"expected a real expression, found {constant}, which is "
+                                  "complex (the root or log of a negative number?)")
     return expression
+
+
+def _constant_parts(expression: sympy.Basic):
+    """The largest subexpressions that hold no symbol (each evaluated once)."""
+    if not expression.free_symbols:
+        yield expression
+        return
+    for argument in expression.args:
+        yield from _constant_parts(argument)
 
 
 def parse_law(

@@ -6,6 +6,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import sympy
 
 from bgc.bondgraph.causality import assign_causality
 from bgc.bondgraph.equations import state_equations
@@ -330,3 +331,22 @@ def test_numbers_a_double_cannot_hold_are_errors():
     assert ("elements.c", "capacitance: expected numbers that a double holds, found a number "
             "of 601 digits") in messages
     load_model_text(GOOD.replace("capacitance: C}", 'capacitance: "2**1000 * C"}'), "m.yaml")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("log(0)*V", "infinite or undefined value"),
+    ("V/(0**2)", "division by zero"),
+    ("sqrt(-1)*V", "found I, which is complex"),
+    ("(-8)**(1/3)*V", "complex"),
+    ("asin(2)*V", "found asin(2), which is complex"),
+    ("exp(1000)*V", "expected numbers that a double holds, found exp(1000)"),
+])
+def test_constant_parts_must_be_real_finite_doubles(text, message):
+    p = one(GOOD.replace("effort: V}", f'effort: "{text}"}}'))
+    assert p.where == "elements.src" and message in p.message
+
+
+def test_constant_parts_that_are_fine():
+    model = load_model_text(GOOD.replace("effort: V}", 'effort: "V*pi/2 + sqrt(2) + exp(-700)"}'),
+                            "m.yaml")
+    assert model.by_id["src"].attrs["effort"].has(sympy.pi)
