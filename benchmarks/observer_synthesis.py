@@ -17,13 +17,16 @@ other defaults.
 CVXOPT runs only up to ``--cvxopt-max-n`` (default 40), to keep larger runs short.
 
 Run: ``.venv/bin/python benchmarks/observer_synthesis.py [--n 4 10 20 40]
-[--forms dilated direct structured] [--repeats 1] [--seed 2024] [--cvxopt-max-n 40]``.
+[--forms dilated direct structured] [--repeats 1] [--seed 2024] [--cvxopt-max-n 40]
+[--clarabel KEY=JSON ...]`` (``--clarabel`` changes bgc's Clarabel settings for the run, e.g.
+``iterative_refinement_enable=false``, ``direct_solve_method='"qdldl"'``).
 Timings are on demand only; tests never assert on them.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import statistics
 import sys
@@ -76,7 +79,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--cvxopt-max-n", type=int, default=40)
+    parser.add_argument("--clarabel", nargs="*", default=[], metavar="KEY=JSON",
+                        help="extra Clarabel settings for the bgc path, e.g. "
+                             "iterative_refinement_enable=false max_threads=2")
     args = parser.parse_args(argv)
+    from bgc.synthesis import observer
+
+    for item in args.clarabel:
+        key, _, value = item.partition("=")
+        observer.CLARABEL_SETTINGS[key] = json.loads(value)
 
     import clarabel
     import cvxopt

@@ -150,20 +150,21 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     }
     if target in ("python", "c", "all"):
         ir = residual_kernels(compiled.plant, compiled.diagnosis)
+        gain, parameters = certified_gain(compiled), gain_parameters(compiled)
         if target in ("python", "all"):
-            files[f"{name}_residuals.py"] = generated_python(compiled, ir)
+            files[f"{name}_residuals.py"] = python_module(ir, gain, parameters)
         if target in ("c", "all"):
-            files.update(c_files(ir, gain_parameters(compiled), certified_gain(compiled)))
+            files.update(c_files(ir, parameters, gain))
     return files
 
 
 def certified_gain(compiled: Compiled) -> list[list[float]] | None:
     """The rows of the observer gain L when the design is certified, else None."""
-    if gain_parameters(compiled) is None:
+    result = compiled.observer
+    if result is None or result.design is None or not result.design.certified:
         return None
-    assert compiled.observer is not None and compiled.observer.design is not None
-    assert compiled.observer.design.L is not None
-    return compiled.observer.design.L.tolist()
+    assert result.design.L is not None
+    return result.design.L.tolist()
 
 
 def gain_parameters(compiled: Compiled) -> dict[str, float] | None:

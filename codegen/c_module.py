@@ -32,7 +32,7 @@ def _print(expression: sympy.Expr, names: Mapping[sympy.Symbol, str] | None = No
     return _PRINT(expression, names or {})
 
 
-def clean(value: str) -> str:
+def _nan_as_zero(value: str) -> str:
     """C: the value, or 0.0 where it is NaN (a missing sample summed as zero)."""
     return f"(isnan({value}) ? 0.0 : {value})"
 
@@ -889,7 +889,8 @@ class CModule:
             f"for (j = 0; j < {cols}; ++j) {{",
             "    det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);",
             "    det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);",
-            f"    oldest[j] = {clean('slot[j]')}; slot[j] = z[j]; z[j] = {clean('z[j]')};",
+            f"    oldest[j] = {_nan_as_zero('slot[j]')}; slot[j] = z[j];",
+            f"    z[j] = {_nan_as_zero('z[j]')};",
             "}",
             "if (k >= W) {",
             "    if (k == W || (k - W) % W == 0) {",
@@ -899,7 +900,7 @@ class CModule:
             "            double power = 1.0;",
             f"            for (mm = 0; mm <= {d}; ++mm) {{",
             f"                for (j = 0; j < {cols}; ++j) shifted[mm * {cols} + j] += "
-            f"power * {clean('row[j]')};",
+            f"power * {_nan_as_zero('row[j]')};",
             "                power *= (double)q;",
             "            }",
             "        }",
@@ -925,7 +926,7 @@ class CModule:
             f"        for (mm = 0; mm <= {d}; ++mm) {{",
             f"            for (j = 0; j < {cols}; ++j)",
             f"                trap[mm * {cols} + j] = det->moments[mm * {cols} + j] - 0.5 * "
-            f"((mm == 0 ? {clean('first[j]')} : 0.0) + power * z[j]);",
+            f"((mm == 0 ? {_nan_as_zero('first[j]')} : 0.0) + power * z[j]);",
             "            power *= (double)W;",
             "        }",
             "    }",

@@ -145,9 +145,8 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
     poly = None
     degree = 0
     if weights is not None and diagnosis is not None and diagnosis.iearr is not None:
-        polys = [sympy.Poly(w, SIGMA) for f in diagnosis.iearr.window for w in f.weights]
-        degree = max((q.degree() for q in polys), default=0)
-        coefficients = [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)]
+        coefficients, degree = _sigma_coefficients(
+            [w for f in diagnosis.iearr.window for w in f.weights])
         poly = kernel("window_poly", coefficients, [WINDOW], parameters)
     absolute = None
     terms: tuple[tuple[int, int, int, int], ...] = ()
@@ -180,26 +179,27 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
                            model_digest(plant), exact_poly, exact_degree)
 
 
+def _sigma_coefficients(weights: Sequence[sympy.Expr]) -> tuple[list[sympy.Expr], int]:
+    """The coefficients of polynomials in sigma, weight by weight in powers 0 .. degree, and
+    their common degree; raises sympy.PolynomialError if a weight is not a polynomial."""
+    polys = [sympy.Poly(w, SIGMA) for w in weights]
+    degree = max((q.degree() for q in polys if not q.is_zero), default=0)
+    return [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)], degree
+
+
 def _exact_poly(diagnosis: Diagnosis, outputs: int, parameters: Sequence[sympy.Symbol]
                 ) -> tuple[Kernel | None, int]:
     """The exact window weights and kernels as polynomials in sigma (see ResidualKernels)."""
     integral = diagnosis.iearr
     assert integral is not None
     rows = len(integral.exact_window)
-    table: list[list[sympy.Expr]] = []  # per (row, column): the weight of z_column
-    for i, f in enumerate(integral.exact_window):
-        table.append([*f.weights, *(integral.kernels[i] if q == i else sympy.S.Zero
-                                    for q in range(rows))])
+    weights = [w for i, f in enumerate(integral.exact_window)  # per (row, column of z)
+               for w in (*f.weights, *(integral.kernels[i] if q == i else sympy.S.Zero
+                                       for q in range(rows)))]
     try:
-        polys = [[sympy.Poly(w, SIGMA) for w in row] for row in table]
+        coefficients, degree = _sigma_coefficients(weights)
     except sympy.PolynomialError:
         return None, 0
-    if any(c.has(SIGMA) for row in polys for q in row for c in q.all_coeffs()):
-        return None, 0
-    degree = max((q.degree() for row in polys for q in row), default=0)
-    degree = max(degree, 0)
-    coefficients = [q.coeff_monomial(SIGMA**m) for row in polys for q in row
-                    for m in range(degree + 1)]
     assert len(coefficients) == rows * (outputs + rows) * (degree + 1)
     return kernel("exact_window_poly", coefficients, [WINDOW], parameters), degree
 

@@ -133,17 +133,29 @@ class Values:
     tau: Any = None
 
 
-def lmi_rows(form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True,
-             tau_free: bool = False) -> int:
-    """The number of rows of :func:`lmi`'s matrix, without building it (same arguments)."""
+def block_rows(form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True,
+               tau_free: bool = False) -> list[tuple[str, int]]:
+    """The block rows of :func:`lmi`'s matrix and their sizes, in order (same arguments;
+    ``fixed_gamma`` when gamma is a number). Blocks of size 0 are later dropped."""
     n, k = plant.n, plant.disturbances
     if form == "structured":
-        r, s = plant.G.shape[1], plant.H.shape[0]
-        return n + (r + (0 if tau_free else s) if nonlinear else 0) + k
+        rows = [("e", n), ("w", plant.G.shape[1] if nonlinear else 0)]
+        if not tau_free:
+            rows.append(("h", plant.H.shape[0] if nonlinear else 0))
+        return [*rows, ("d", k)]
     if form not in FORMS:
         raise ValueError(f"unknown form {form!r}")
-    schur = (n if not fixed_gamma else 0) + n if nonlinear else 0  # g and p rows
-    return n + schur + (n if form in ("printed", "dilated") else 0) + k
+    rows = [("e", n), ("g", n if nonlinear and not fixed_gamma else 0),
+            ("p", n if nonlinear else 0)]
+    if form in ("printed", "dilated"):
+        rows.append(("x", n))
+    return [*rows, ("d", k)]
+
+
+def lmi_rows(form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True,
+             tau_free: bool = False) -> int:
+    """The number of rows of :func:`lmi`'s matrix, without building it."""
+    return sum(size for _, size in block_rows(form, plant, fixed_gamma, nonlinear, tau_free))
 
 
 def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mul,
@@ -177,10 +189,10 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
     eye = np.eye(n)
     P, gamma, eps = v.P, v.gamma, v.eps
     blocks: dict[tuple[str, str], Any] = {}
-    rows = [("e", n), ("g", n if nonlinear else 0), ("p", n if nonlinear else 0)]
+    fixed = isinstance(gamma, int | float)  # gamma^2 I is then a constant
+    rows = block_rows(form, plant, fixed, nonlinear, tau_free)
     if form in ("printed", "dilated"):
         X, N = v.X, v.N
-        rows.append(("x", n))
         ax = mul(A.T, X) - mul(C.T, N.T)  # A_cl^T X
         corner = mul(C.T, C) + 2 * beta * P
         cross = P + lam * ax
@@ -194,14 +206,13 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
         blocks["e", "e"] = corner
         blocks["e", "x"] = cross
         blocks["x", "x"] = -lam * (X + X.T)
-    elif form in ("direct", "structured"):
+    else:  # direct, structured (block_rows refused any other form)
         Y = v.Y
         corner = (mul(A.T, P) + mul(P, A) - mul(C.T, Y.T) - mul(Y, C) + 2 * beta * P
                   + mul(C.T, C))
         if k:
             blocks["e", "d"] = mul(P, D1) - mul(Y, D2) + mul(C.T, D2)
         if form == "structured":
-            rows = [("e", n), ("w", plant.G.shape[1] if nonlinear else 0)]
             G, H = plant.G, plant.H
             blocks["e", "w"] = mul(P, G)
             if tau_free:
@@ -209,23 +220,18 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
                 corner = corner + (v.tau * float(gamma) ** 2) * (H.T @ H)
             else:
                 blocks["w", "w"] = -np.eye(G.shape[1])
-                rows.append(("h", H.shape[0] if nonlinear else 0))
                 blocks["e", "h"] = gamma * H.T
                 blocks["h", "h"] = -np.eye(H.shape[0])
         blocks["e", "e"] = corner
-    else:
-        raise ValueError(f"unknown form {form!r}")
     if form != "structured":
-        if isinstance(gamma, int | float):  # fixed gamma: gamma^2 I is a constant
+        if fixed:
             blocks["e", "e"] = blocks["e", "e"] + float(gamma) ** 2 * eye if nonlinear \
                 else blocks["e", "e"]
-            rows[1] = ("g", 0)
         else:
             blocks["e", "g"] = gamma * eye
             blocks["g", "g"] = -eye
         blocks["e", "p"] = P
         blocks["p", "p"] = -eye
-    rows.append(("d", k))
     if k:
         blocks["d", "d"] = mul(D2.T, D2) - eps * np.eye(k)
     return _block_matrix(rows, blocks)

@@ -66,7 +66,8 @@ class Settings:
     #: Upper end (rad/s) of the band of the H-minus index; None: the observer's slowest mode.
     band: float | None = None
     #: the largest LMI (rows) posed to Clarabel: its interior-point step factors a dense block
-    #: of (m(m+1)/2)^2 doubles (1.3 GB at m = 160, minutes per iteration)
+    #: of (m(m+1)/2)^2 doubles (1.3 GB at m = 160 by that formula; the dilated form at n = 40,
+    #: 123 rows, took 102 s in benchmarks/observer_synthesis.py)
     max_lmi_rows: int = 160
 
 

@@ -44,3 +44,22 @@ def symbols_of(equations: Equations) -> dict[str, sympy.Symbol]:
 @pytest.fixture(scope="session")
 def manipulator() -> Plant:
     return compile_zoo("single_link_manipulator")
+
+
+def driven_rl(name: str = "driven", R: float = 1.0, L: float = 0.5, b: float = 0.3,
+              sections: str = "") -> str:
+    """YAML of a series R-L circuit driven by the known source sin(t): resistor law
+    e = R f + b tanh(f), inductance L, a current sensor y; by hand its ARR is
+    L y' + R y + b tanh(y) - sin(t). ``sections`` is appended (observer, detection)."""
+    return f"""
+bgc: 1
+name: {name}
+parameters: {{R: {R}, L: {L}, b: {b}}}
+elements:
+  src: {{type: Se, effort: "sin(t)"}}
+  j: {{type: "1"}}
+  r: {{type: R, law: "e = R*f + b*tanh(f)"}}
+  i: {{type: I, inertance: L}}
+  y: {{type: Df, measures: flow}}
+bonds: [src -> j, j -> r, j -> i, j -> y]
+{sections}"""

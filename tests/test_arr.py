@@ -36,7 +36,7 @@ from bgc.bondgraph.residuals import (
     window_kernel,
 )
 
-from .conftest import MODELS, same
+from .conftest import MODELS, driven_rl, same
 from .simulation import residual, simulate
 
 t = TIME
@@ -371,18 +371,7 @@ def test_known_functions_of_time_are_the_known_part_of_the_residual_form():
     """A source sin(t) gives the term -sin(t) in the ARR (by hand: L y' + R y + b tanh(y) =
     sin(t)); it is a known function of time, so the row is of form (8) plus k(t), and the
     EARR does not contain it (it cancels like N u)."""
-    text = textwrap.dedent("""\
-    bgc: 1
-    name: driven
-    parameters: {R: 1.0, L: 0.5, b: 0.3}
-    elements:
-      src: {type: Se, effort: "sin(t)"}
-      j: {type: "1"}
-      r: {type: R, law: "e = R*f + b*tanh(f)"}
-      i: {type: I, inertance: L}
-      y: {type: Df, measures: flow}
-    bonds: [src -> j, j -> r, j -> i, j -> y]
-    """)
+    text = driven_rl()
     model = load_model_text(text)
     diagnosis = diagnose(model)
     form = diagnosis.form

@@ -16,7 +16,7 @@ import sympy
 from bgc.cli import main
 from bgc.codegen import CompileError, CResidualError, load_c, load_python
 
-from .conftest import MODELS
+from .conftest import MODELS, driven_rl
 
 ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-pedantic"]
@@ -474,19 +474,16 @@ def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
         c.detector(1e-3, form=form, **kwargs).step([0.0, 0.0], [0.0])
 
 
-DRIVEN = """
-bgc: 1
-name: driven
-parameters: {R: 1.0, L: 0.5, b: 0.3}
-elements:
-  src: {type: Se, effort: "sin(t)"}
-  j: {type: "1"}
-  r: {type: R, law: "e = R*f + b*tanh(f)"}
-  i: {type: I, inertance: L}
-  y: {type: Df, measures: flow}
-bonds: [src -> j, j -> r, j -> i, j -> y]
-observer: {form: direct, beta: 0.1}
-"""
+def _compiled(tmp_path: Path, text: str, name: str):
+    """``bgc compile`` a model given as text; its generated Python module and C library."""
+    model = tmp_path / f"{name}.yaml"
+    model.write_text(text, encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    return load_python(out, name), load_c(out)
+
+
+DRIVEN = driven_rl(sections="observer: {form: direct, beta: 0.1}\n")
 
 
 def test_detectors_of_a_time_driven_plant(tmp_path):
@@ -495,11 +492,7 @@ def test_detectors_of_a_time_driven_plant(tmp_path):
     plant the residuals stay small until a sensor fault."""
     from scipy.integrate import solve_ivp
 
-    model = tmp_path / "driven.yaml"
-    model.write_text(DRIVEN, encoding="utf-8")
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    py, c = load_python(out, "driven"), load_c(out)
+    py, c = _compiled(tmp_path, DRIVEN, "driven")
     assert py.ROWS == ("y",)
     R, L, b = 1.0, 0.5, 0.3
     dt = 1e-3
@@ -545,11 +538,7 @@ observer: {form: direct, beta: 0.1}
 def test_detectors_evaluate_time_in_the_exact_earr(tmp_path):
     """A resistance varying with t puts t into Psi, hence into the exact EARR: the detectors
     evaluate it at the sample's time (t = k dt), so the streamed EARRs equal the batch ones."""
-    model = tmp_path / "tvr.yaml"
-    model.write_text(TIME_COEFFICIENT, encoding="utf-8")
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    py, c = load_python(out, "tvr"), load_c(out)
+    py, c = _compiled(tmp_path, TIME_COEFFICIENT, "tvr")
     assert any(kind == "time" for kind, _, _ in py._EARR_EXACT_SLOTS)
     dt = 1e-3
     t = np.arange(400) * dt

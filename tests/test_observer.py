@@ -32,7 +32,7 @@ from bgc.synthesis.observer import (
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
-from .conftest import MODELS, compile_text
+from .conftest import MODELS, compile_text, driven_rl
 
 MGH = 0.21 * 9.8 * 0.15
 EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
@@ -251,19 +251,8 @@ def test_plants_without_disturbances_are_designed(form, solver):
     assert np.linalg.eigvals(a - found.L @ data.C).real.max() < -0.5
 
 
-NO_DISTURBANCES = """
-bgc: 1
-name: rl
-parameters: {R: 2.0, L: 0.5, b: 0.4}
-elements:
-  src: {type: Se, effort: "sin(t)"}
-  j: {type: "1"}
-  r: {type: R, law: "e = R*f + b*tanh(f)"}
-  i: {type: I, inertance: L}
-  y: {type: Df, measures: flow}
-bonds: [src -> j, j -> r, j -> i, j -> y]
-observer: {form: direct, beta: 0.1}
-"""
+NO_DISTURBANCES = driven_rl("rl", R=2.0, L=0.5, b=0.4,
+                            sections="observer: {form: direct, beta: 0.1}\n")
 
 
 def test_model_without_disturbances_compiles_a_certified_observer(tmp_path: Path):

@@ -881,7 +881,8 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
                 for (j = 0; j < 4; ++j) {
                     det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);
                     det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);
-                    oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j]; z[j] = (isnan(z[j]) ? 0.0 : z[j]);
+                    oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j];
+                    z[j] = (isnan(z[j]) ? 0.0 : z[j]);
                 }
                 if (k >= W) {
                     if (k == W || (k - W) % W == 0) {
@@ -940,7 +941,8 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
                 for (j = 0; j < 2; ++j) {
                     det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);
                     det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);
-                    oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j]; z[j] = (isnan(z[j]) ? 0.0 : z[j]);
+                    oldest[j] = (isnan(slot[j]) ? 0.0 : slot[j]); slot[j] = z[j];
+                    z[j] = (isnan(z[j]) ? 0.0 : z[j]);
                 }
                 if (k >= W) {
                     if (k == W || (k - W) % W == 0) {

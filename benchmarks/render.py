@@ -1,0 +1,77 @@
+"""Where ``bgc compile`` spends its time after the stages: rendering the outputs.
+
+For the chain of N cells (``bgc generate chain N``, optionally with a velocity sensor on
+every 1-junction), compiles the model in-process and times, best of ``--repeats``: the
+model digest, the generated-code IR (``sympy.cse`` per function), the Python module text,
+the C header and source, the JSON and the Markdown report.
+
+Run: ``.venv/bin/python benchmarks/render.py [--n 200 1000] [--velocity-sensors]
+[--repeats 3]``. Timings are on demand only; tests never assert on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from bgc.bondgraph.generators import chain_model_text
+from bgc.codegen.c_module import c_files
+from bgc.codegen.json_report import compiled_json
+from bgc.codegen.markdown import compiled_markdown
+from bgc.codegen.python_module import model_digest, python_module, residual_kernels
+from bgc.pipeline import certified_gain, compile_model, gain_parameters
+
+
+def best(function: Callable[[], Any], repeats: int) -> float:
+    """The shortest of ``repeats`` wall times of ``function()``, in seconds."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def timings(cells: int, velocity_sensors: bool, repeats: int) -> list[float]:
+    """Seconds of each rendering step for the chain of ``cells`` cells (see the docstring)."""
+    with tempfile.TemporaryDirectory() as scratch:
+        model = Path(scratch) / f"chain_{cells}.yaml"
+        model.write_text(chain_model_text(cells, velocity_sensors), encoding="utf-8")
+        compiled = compile_model(model)
+    plant, diagnosis = compiled.plant, compiled.diagnosis
+    ir = residual_kernels(plant, diagnosis)
+    gain, parameters = certified_gain(compiled), gain_parameters(compiled)
+    steps: list[Callable[[], Any]] = [
+        lambda: model_digest(plant),
+        lambda: residual_kernels(plant, diagnosis),
+        lambda: python_module(ir, gain, parameters),
+        lambda: c_files(ir, parameters, gain),
+        lambda: compiled_json(plant, diagnosis, compiled.diagnosis_error, compiled.observer),
+        lambda: compiled_markdown(plant, diagnosis, compiled.diagnosis_error, compiled.observer),
+    ]
+    return [best(step, repeats) for step in steps]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[200, 1000])
+    parser.add_argument("--velocity-sensors", action="store_true")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    print(f"python {platform.python_version()}, {platform.machine()}; best of {args.repeats}")
+    print("| N | digest | IR (cse) | Python module | C files | JSON | Markdown |")
+    print("|---|---|---|---|---|---|---|")
+    for cells in args.n:
+        row = timings(cells, args.velocity_sensors, args.repeats)
+        print(f"| {cells} | " + " | ".join(f"{v:.3f}" for v in row) + " |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
