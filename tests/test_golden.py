@@ -25,10 +25,16 @@ FILES = [f"{NAME}_residuals.py", f"{NAME}_residuals.h", f"{NAME}_residuals.c"]
 
 
 def _masked(text: str) -> str:
-    """bgc's version, and the observer gain (solver output, checked by tests/test_observer.py),
-    are masked."""
+    """bgc's version and the observer gain are masked, in Python and in C.
+
+    The gain L is not unique at the optimum of the LMI, so its digits differ between
+    machines beyond any solver tolerance; tests/test_observer.py checks what is unique
+    (gamma, mu) and the certificate, never L's digits.
+    """
     text = re.sub(re.escape(f"bgc {bgc.__version__}"), "bgc <version>", text)
-    return re.sub(r"^OBSERVER_GAIN = .*$", "OBSERVER_GAIN = <masked>", text, flags=re.M)
+    text = re.sub(r"^OBSERVER_GAIN = .*$", "OBSERVER_GAIN = <masked>", text, flags=re.M)
+    return re.sub(r"^(static const double \w+_gain_values\[\d+\]) = \{[^}]*\};$",
+                  r"\1 = { <masked> };", text, flags=re.M)
 
 
 @pytest.fixture(scope="module")

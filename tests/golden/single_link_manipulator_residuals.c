@@ -19,7 +19,7 @@ void single_link_manipulator_params_default(single_link_manipulator_params *para
 
 const char *single_link_manipulator_digest(void) { return SINGLE_LINK_MANIPULATOR_DIGEST; }
 
-static const double single_link_manipulator_gain_values[8] = { 1.967290946853632, 2.6823548464298717, 165.78565712170905, 1.192179273422725, -0.578714116137294, 1.9617499337069977, -4.912141194618004, 37.55598265324792 };
+static const double single_link_manipulator_gain_values[8] = { <masked> };
 const double *single_link_manipulator_observer_gain(void) { return single_link_manipulator_gain_values; }
 
 const char *single_link_manipulator_param_names(void) { return "Jm,Jl,K,B,k_tau,m,h,g"; }
