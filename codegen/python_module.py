@@ -644,10 +644,10 @@ def _suffix_sums(blocks, axis):
     return numpy.concatenate([suffix, numpy.zeros(shape)], axis=axis)
 
 
-def _dots(a, b):
-    """sum_f a[f] b[f] over the first axis, added in order from zero (as sum(map(mul, a, b))
-    adds floats in CPython 3.11; later versions compensate the round-off of sum())."""
-    acc = 0.0
+def _dots(a, b, acc=0.0):
+    """acc + sum_f a[f] b[f] over the first axis, added in order (as sum(map(mul, a, b))
+    adds floats from zero in CPython 3.11; later versions compensate the round-off of
+    sum(), which then differs from this in the last digits)."""
     for f in range(len(b)):
         acc = acc + a[f] * b[f]
     return acc
@@ -675,9 +675,12 @@ class Detector:
     the sliding-window IEARRs over `window` samples in the detector's form (the exact form
     adds the window integral of Psi(y) - Psi(y - e)) and the alarms J_L > thresholds. J_L and
     the IEARR cost constant work per sample: each window is the end of one block of samples
-    plus the start of the next, both summed within their block (the batch
-    `evaluation_function`'s scheme), so nothing drifts however long the run.
+    plus the start of the next, both summed within their block (the scheme of the batch
+    `evaluation_function`), so nothing drifts however long the run. Per sample the detector
+    computes with Python floats (numpy's per-call overhead dominates on a few values).
     """
+
+    _chunk = 1 << 15  # samples `run` takes at a time (bounded memory; each continues the state)
 
     def __init__(self, dt=None, gain=None, params=None, x_hat0=None, samples=None, t0=None,
                  window=None, thresholds=None, form=None, calibration=None):
@@ -726,12 +729,13 @@ class Detector:
         self.dt, self.samples, self.t0, self.form = dt, int(samples), int(t0), form
         self.k = 0  # samples taken
         self.x_hat = numpy.zeros(n) if x_hat0 is None else x_hat0
-        # the observer in floats: x_hat <- M x_hat + Gamma f(x_hat, u, t) + Gamma L (y - D u)
-        # with M = Phi - Gamma A (the update above, Phi x_hat + Gamma (f - A x_hat + L (y - D u)))
-        self._advance = numpy.hstack([self.Phi - self.Gamma @ self.A, self.Gamma]).tolist()
-        self._gain = (self.Gamma @ self.L).tolist()
+        # the observer in floats, one row per state over (x_hat, f(x_hat, u, t), y - D u):
+        # x_hat <- (Phi - Gamma A) x_hat + Gamma f + Gamma L (y - D u), which is the update
+        # Phi x_hat + Gamma (f - A x_hat + L (y - D u)) above
+        self._advance = numpy.hstack([self.Phi - self.Gamma @ self.A, self.Gamma,
+                                      self.Gamma @ self.L]).tolist()
         self._outputs = self.C.tolist()
-        self._feedthrough = self.D.tolist()
+        self._feedthrough = self.D.tolist() if self.D.any() else None  # None: D u = 0
         self._f = _state_derivative_point(self.params)
         name = "_earr_" + form
         self._kernel = globals()[name]
@@ -742,11 +746,11 @@ class Detector:
         self._psi_slots = ()
         if self.window is not None:
             self._window_setup(form, dt, p)
-        if any(kind == "integral" for kind, _, _ in self._slots + self._psi_slots):
+        slots = self._slots + self._psi_slots
+        if any(kind == "integral" for kind, _, _ in slots):
             raise ValueError(f"model {MODEL!r}: the detector cannot stream an EARR that holds "
                              "an integral")
         # the derivative estimator: the last `depth` samples of each signal, newest first
-        slots = self._slots + self._psi_slots
         self._depth = max([o for _, _, o in slots] + [0]) + 2
         sources = {**{name: (0, j) for j, name in enumerate(OUTPUTS)},
                    **{"e_" + name: (1, j) for j, name in enumerate(OUTPUTS)},
@@ -757,6 +761,7 @@ class Detector:
             raise ValueError(f"signal {unknown[0]!r} is needed but was not given")
         self._history = {name: _deque(maxlen=self._depth) for name in used}
         self._sources = [(name, self._history[name]) + sources[name] for name in used]
+        self._clock = _deque([0.0], maxlen=1)  # the time slot: t = k dt, as the observer's
         self._plans = [self._plan(self._slots), self._plan(self._psi_slots)]
         # J_L: blocks of `samples` squares from sample t0 (values and NaN flags per row)
         rows = len(ROWS)
@@ -764,6 +769,7 @@ class Detector:
         self._j_prefix = [0.0] * (2 * rows)
         self._j_suffix = [(0.0,) * (2 * rows)] * (self.samples + 1)  # of the previous block
         self._j_previous = None  # the previous block's rows (an array), None before one
+        self._j_clean = [0.0] * rows  # the flags of a row without NaN
 
     def _window_setup(self, form, dt, p):
         """The sliding IEARR's tables: the weights w(q) = sum_m c[i, j, m] q^m (q = sigma / dt)
@@ -806,28 +812,34 @@ class Detector:
         # (i, column), index f = i * width + column
         Hp = numpy.einsum("rcm,jmi->jric", c, prefix).reshape(W + 1, rows, -1)
         Hs = numpy.einsum("rcm,jmi->jric", c, suffix).reshape(W + 1, rows, -1)
-        self._Hp_rows, self._Hs_rows = Hp.tolist(), Hs.tolist()
         self._Hp = numpy.ascontiguousarray(Hp.transpose(2, 1, 0))  # (f, row, j)
         self._Hs = numpy.ascontiguousarray(Hs.transpose(2, 1, 0))
+        # the trapezoid's ends: -w(0) z[k - W] / 2 and -w(W) z[k] / 2
+        self._first = -0.5 * c[:, :, 0]
+        self._last = 0.0
+        for m in range(degree + 1):
+            self._last = self._last + c[:, :, m] * float(W) ** m
+        self._last = -0.5 * self._last
+        # per sample: the weights of (prefix moments, suffix moments, z[k - W], z[k]) by row
+        self._weights = numpy.concatenate(
+            [Hp, Hs, numpy.broadcast_to(self._first, (W + 1, rows, width)),
+             numpy.broadcast_to(self._last, (W + 1, rows, width))], axis=2).tolist()
         # l^i for the prefix moments and (W - l)^i for the suffix ones, per (f, l)
         self._powers = numpy.repeat(local[None, :] ** powers[:, None], width, axis=0)
         self._reversed = numpy.repeat(ahead[None, :] ** powers[:, None], width, axis=0)
         self._power_rows = self._powers.T.tolist()
-        self._w0 = numpy.ascontiguousarray(c[:, :, 0])  # w(0) and w(W): the trapezoid's ends
-        self._wW = numpy.zeros((rows, width))
-        for m in range(degree + 1):
-            self._wW = self._wW + c[:, :, m] * float(W) ** m
         self._bound = bound
-        self._w0_rows, self._wW_rows = self._w0.tolist(), self._wW.tolist()
         self._bound_rows = bound.tolist()
         # row i reads every output's error and its own nonlinear term
         self._reads = [tuple(range(p)) + ((p + i,) if width > p else ()) for i in range(rows)]
-        self._width, self._degree1, self._moments = width, degree + 1, width * (degree + 1)
+        self._width, self._degree1 = width, degree + 1
         self._z_block = [None] * (W + 1)  # raw columns z of this block
-        self._z_previous = None  # of the previous block
-        self._z_prefix = [0.0] * self._moments
-        self._z_suffix = [(0.0,) * self._moments] * (W + 2)
+        self._z_flags = [False] * (W + 1)  # whether each holds a NaN
+        self._z_previous = self._z_previous_flags = None  # of the previous block
+        self._z_prefix = [0.0] * (width * (degree + 1))
+        self._z_suffix = [[0.0] * (width * (degree + 1))] * (W + 2)
         self._z_nans = [0] * width  # NaN samples per column in the last W + 1
+        self._z_holds = False  # any of them
 
     @property
     def x_hat(self):
@@ -839,51 +851,53 @@ class Detector:
         self._x = numpy.asarray(value, dtype=float).reshape(len(STATES)).tolist()
 
     def _plan(self, slots):
-        """Per slot: (history or None for time, weights or None for the sample itself, the
-        samples the estimate needs, dt^order)."""
+        """Per slot: (history, weights or None for the sample itself, the samples the
+        estimate needs, dt^order)."""
         plan = []
         for kind, name, order in slots:
             if kind == "time":
-                plan.append((None, None, 1, 1.0))
+                plan.append((self._clock, None, 1, 1.0))
             else:
                 weights = tuple(backward_weights(order).tolist()) if order > 0 else None
                 plan.append((self._history[name], weights, order + 2, self.dt ** order))
         return plan
 
     def _values(self, plan):
-        k, values = self.k, []
-        for history, weights, span, scale in plan:
-            if history is None:  # t = k dt from the first sample, as the observer's
-                values.append(k * self.dt)
-            elif weights is None:
-                values.append(history[0])
-            elif k + 1 < span:
-                values.append(_NAN)
-            else:  # the batch estimator's sum, in the order of the weights
-                values.append(sum(map(_mul, history, weights)) / scale)
-        return values
+        """The slot values of this sample (the batch estimator's sums, in the order of the
+        weights)."""
+        if self.k + 1 >= self._depth:  # every estimate has its samples
+            return [history[0] if weights is None else sum(map(_mul, history, weights)) / scale
+                    for history, weights, _, scale in plan]
+        k = self.k
+        return [history[0] if weights is None else
+                _NAN if k + 1 < span else sum(map(_mul, history, weights)) / scale
+                for history, weights, span, scale in plan]
 
     def step(self, y, u=None):
         """Take one sample: y (len(OUTPUTS),), u (len(INPUTS),) -> a dict with e, r, J,
         alarm and (with a window) iearr."""
-        p = len(OUTPUTS)
-        y = numpy.asarray(y, dtype=float).reshape(p).tolist()
+        y = numpy.asarray(y, dtype=float).reshape(len(OUTPUTS)).tolist()
         u = [] if u is None else numpy.asarray(u, dtype=float).reshape(-1).tolist()
         if len(u) != len(INPUTS):
             raise ValueError(f"u needs {len(INPUTS)} values ({', '.join(INPUTS)})")
         if not all(map(_math.isfinite, y + u)):
             raise ValueError("y and u must be finite")
-        x = self._x
-        e = [(v - sum(map(_mul, row, x))) - sum(map(_mul, drow, u))
-             for v, row, drow in zip(y, self._outputs, self._feedthrough)]
+        x, t = self._x, self.k * self.dt
+        if self._feedthrough is None:
+            e = [v - sum(map(_mul, row, x)) for v, row in zip(y, self._outputs)]
+            yd = y
+        else:
+            du = [sum(map(_mul, row, u)) for row in self._feedthrough]
+            e = [(v - sum(map(_mul, row, x))) - d for v, row, d in zip(y, self._outputs, du)]
+            yd = [v - d for v, d in zip(y, du)]
         signals = (y, e, u)
         for _, history, source, j in self._sources:
             history.appendleft(signals[source][j])
+        self._clock.append(t)
         r = _point_or_array(self._point, self._kernel, self._values(self._plans[0]),
                             self.params)
         J = self._evaluation(r)
-        result = {"e": numpy.array(e), "r": numpy.array(r, dtype=float),
-                  "J": numpy.array(J)}
+        result = {"e": numpy.array(e), "r": numpy.array(r, dtype=float), "J": numpy.array(J)}
         if self.window is not None:
             z = e
             if self.form == "exact":
@@ -891,17 +905,12 @@ class Detector:
                                              self._values(self._plans[1]), self.params))
             result["iearr"] = numpy.array(self._iearr(z, e))
         if self.thresholds is not None:
-            result["alarm"] = numpy.array(J) > self.thresholds
-        self._x = self._observe(x, u, y, self.k * self.dt)
+            result["alarm"] = result["J"] > self.thresholds
+        state = (*x, *_point_or_array(self._f, _state_derivative, (*x, *u, t), self.params),
+                 *yd)
+        self._x = [sum(map(_mul, row, state)) for row in self._advance]
         self.k += 1
         return result
-
-    def _observe(self, x, u, y, t):
-        """x_hat of the next sample from this one's."""
-        yd = [v - sum(map(_mul, drow, u)) for v, drow in zip(y, self._feedthrough)]
-        state = (*x, *_point_or_array(self._f, _state_derivative, (*x, *u, t), self.params))
-        return [sum(map(_mul, row, state)) + sum(map(_mul, grow, yd))
-                for row, grow in zip(self._advance, self._gain)]
 
     def _evaluation(self, r):
         """J_L of this sample: this block's sum so far plus the previous block's from the
@@ -911,17 +920,23 @@ class Detector:
             return [_NAN] * rows
         j = (k - self.t0) % L
         squares = [v * v * self.dt for v in r]
-        values = [0.0 if s != s else s for s in squares] + [float(s != s) for s in squares]
+        total = sum(squares)
+        if total == total:  # no NaN
+            values = squares + self._j_clean
+        else:
+            values = [0.0 if s != s else s for s in squares] + [float(s != s) for s in squares]
         self._j_prefix = values if j == 0 else list(map(_add, self._j_prefix, values))
         self._j_block.append(values)
         J = [_NAN] * rows
         if k - self.t0 + 1 >= L:
             whole = list(map(_add, self._j_prefix, self._j_suffix[j + 1]))
-            J = [_math.sqrt(whole[i]) if whole[rows + i] == 0 else _NAN for i in range(rows)]
+            if any(whole[rows:]):
+                J = [_math.sqrt(s) if m == 0 else _NAN for s, m in zip(whole, whole[rows:])]
+            else:
+                J = list(map(_math.sqrt, whole[:rows]))
         if j == L - 1:  # the block is complete: its suffix sums serve the next block
             self._j_previous = numpy.array(self._j_block)
-            self._j_suffix = [tuple(v) for v in
-                              _suffix_sums(self._j_previous[None], 1)[0].tolist()]
+            self._j_suffix = _suffix_sums(self._j_previous[None], 1)[0].tolist()
             self._j_block = []
         return J
 
@@ -932,30 +947,35 @@ class Detector:
         row is NaN while its window holds one) and summed as zeros."""
         W, k, rows = self.window, self.k, len(ROWS)
         j = k % (W + 1)
-        nans = self._z_nans
-        leaving = self._z_previous[j] if self._z_previous is not None else ()
-        for column, v in enumerate(z):
-            nans[column] += v != v
-        for column, v in enumerate(leaving):
-            nans[column] -= v != v
-        self._z_block[j] = z
-        z0 = [0.0 if v != v else v for v in z]
+        total = sum(z)
+        nan = total != total and any(v != v for v in z)
+        leaving = self._z_previous is not None and self._z_previous_flags[j]
+        if nan or leaving:
+            nans = self._z_nans
+            for column, v in enumerate(z):
+                nans[column] += v != v
+            for column, v in enumerate(self._z_previous[j] if leaving else ()):
+                nans[column] -= v != v
+            self._z_holds = any(nans)
+        self._z_block[j], self._z_flags[j] = z, nan
+        z0 = [0.0 if v != v else v for v in z] if nan else z
         terms = list(map(_mul, self._power_rows[j], z0 * self._degree1))
         self._z_prefix = terms if j == 0 else list(map(_add, self._z_prefix, terms))
         out = [_NAN] * rows
         if k >= W:
             first = self._z_block[0] if j == W else self._z_previous[j + 1]  # z[k - W]
-            first = [0.0 if v != v else v for v in first]
-            suffix, Hp, Hs = self._z_suffix[j + 1], self._Hp_rows[j], self._Hs_rows[j]
+            if self._z_holds:
+                first = [0.0 if v != v else v for v in first]
+            vector = self._z_prefix + self._z_suffix[j + 1] + first + z0
+            weights = self._weights[j]
             for i in range(rows):
-                if any(nans[column] for column in self._reads[i]):
+                if self._z_holds and any(self._z_nans[c] for c in self._reads[i]):
                     continue
-                inside = sum(map(_mul, Hp[i], self._z_prefix)) + sum(map(_mul, Hs[i], suffix))
-                ends = 0.5 * (sum(map(_mul, self._w0_rows[i], first))
-                              + sum(map(_mul, self._wW_rows[i], z0)))
-                out[i] = (inside - ends) * self.dt + sum(map(_mul, self._bound_rows[i], e))
+                out[i] = (sum(map(_mul, weights[i], vector)) * self.dt
+                          + sum(map(_mul, self._bound_rows[i], e)))
         if j == W:  # the block is complete: its suffix moments serve the next block
             self._z_previous, self._z_block = self._z_block, [None] * (W + 1)
+            self._z_previous_flags, self._z_flags = self._z_flags, [False] * (W + 1)
             block = numpy.nan_to_num(numpy.array(self._z_previous, dtype=float), nan=0.0)
             self._z_suffix = self._suffix_moments(block.T[:, None, :])[:, 0].T.tolist()
         return out
@@ -979,23 +999,26 @@ class Detector:
             u = _columns(u, len(INPUTS), "u", INPUTS, len(y))
         else:
             u = numpy.zeros((len(y), 0))
-        chunk = 1 << 15  # bounded memory for long records; each chunk continues the state
+        chunk = self._chunk
         parts = [self._run(y[s:s + chunk], u[s:s + chunk]) for s in range(0, len(y), chunk)]
         return {key: numpy.concatenate([part[key] for part in parts]) for key in parts[0]}
 
     def _run(self, y, u):
         n, K = len(y), self.k
         t = (K + numpy.arange(n)) * self.dt
-        # the observer, sample by sample (x_hat before each sample kept), with the terms
-        # that do not depend on x_hat computed over the block first
-        yd = numpy.column_stack([y[:, j] - _dots(drow, u.T)
-                                 for j, drow in enumerate(self._feedthrough)])
-        gains = numpy.array([_dots(grow, yd.T) for grow in self._gain])
-        states, x = self._trajectory(u.tolist(), gains.T.reshape(n, -1).tolist(), t.tolist())
-        states = numpy.array(states).reshape(n, len(STATES))
-        e = numpy.column_stack([(y[:, j] - _dots(row, states.T)) - _dots(drow, u.T)
-                                for j, (row, drow) in enumerate(zip(self._outputs,
-                                                                    self._feedthrough))])
+        # what does not depend on x_hat first, over the block; then the observer, sample by
+        # sample, keeping x_hat before each sample
+        du, yd = None, y
+        if self._feedthrough is not None:
+            du = [_dots(row, u.T) for row in self._feedthrough]
+            yd = numpy.column_stack([y[:, j] - d for j, d in enumerate(du)])
+        states, x = self._trajectory(list(zip(*u.T.tolist(), t.tolist())),
+                                     list(zip(*yd.T.tolist())))
+        states = numpy.array(states).reshape(n, len(STATES)).T
+        e = numpy.column_stack([y[:, j] - _dots(row, states)
+                                for j, row in enumerate(self._outputs)])
+        if self._feedthrough is not None:
+            e = e - numpy.column_stack(du)
         # each signal with the samples before the block that the estimator needs
         signals = {}
         for name, history, source, j in self._sources:
@@ -1018,20 +1041,23 @@ class Detector:
         self.k += n
         return result
 
-    def _trajectory(self, inputs, gains, times):
-        """x_hat before each sample of a block, and after the block."""
+    def _trajectory(self, inputs, outputs):
+        """x_hat before each sample of a block (flat) and after it, from (u, t) and y - D u
+        per sample (tuples of floats: no containers for the garbage collector to track)."""
         x, f, advance, states = self._x, self._f, self._advance, []
+        keep = states.extend
         try:
-            for uk, gk, tk in zip(inputs, gains, times):
-                state = (*x, *f(*x, *uk, tk))
-                states.append(x)
-                x = [sum(map(_mul, row, state)) + g for row, g in zip(advance, gk)]
+            for uk, yk in zip(inputs, outputs):
+                state = (*x, *f(*x, *uk), *yk)
+                keep(x)
+                x = [sum(map(_mul, row, state)) for row in advance]
         except (ZeroDivisionError, OverflowError):  # from that sample on, with numpy's rules
-            for uk, gk, tk in zip(*(a[len(states):] for a in (inputs, gains, times))):
-                state = (*x, *_point_or_array(f, _state_derivative, (*x, *uk, tk),
-                                              self.params))
-                states.append(x)
-                x = [sum(map(_mul, row, state)) + g for row, g in zip(advance, gk)]
+            done = len(states) // max(len(x), 1)
+            for uk, yk in zip(inputs[done:], outputs[done:]):
+                state = (*x, *_point_or_array(f, _state_derivative, (*x, *uk), self.params),
+                         *yk)
+                keep(x)
+                x = [sum(map(_mul, row, state)) for row in advance]
         return states, x
 
     def _block_columns(self, slots, signals, t, n):
@@ -1056,9 +1082,9 @@ class Detector:
         values = numpy.hstack([numpy.where(missing, 0.0, squares), missing.astype(float)])
         past = [] if self._j_previous is None else [self._j_previous]
         past.append(numpy.array(self._j_block, dtype=float).reshape(-1, 2 * rows))
-        rows_ = numpy.concatenate(past + [values])  # from the start of a block
-        before = len(rows_) - len(values)
-        blocks = _blocks(rows_, L)
+        stored = numpy.concatenate(past + [values])  # from the start of a block
+        before = len(stored) - len(values)
+        blocks = _blocks(stored, L)
         prefix, suffix = numpy.cumsum(blocks, axis=1), _suffix_sums(blocks, 1)
         previous = numpy.concatenate([numpy.zeros_like(suffix[:1]), suffix[:-1]])
         b, j = numpy.divmod(before + numpy.arange(len(values)), L)
@@ -1067,13 +1093,13 @@ class Detector:
         with numpy.errstate(invalid="ignore"):
             J[first:] = numpy.where(full & (whole[:, rows:] == 0),
                                     numpy.sqrt(whole[:, :rows]), numpy.nan)
-        complete, rest = divmod(len(rows_), L)
-        self._j_block = rows_[complete * L:].tolist()
+        complete, rest = divmod(len(stored), L)
+        self._j_block = stored[complete * L:].tolist()
         if rest:
             self._j_prefix = prefix[complete, rest - 1].tolist()
         if complete:
-            self._j_previous = rows_[(complete - 1) * L:complete * L]
-            self._j_suffix = [tuple(v) for v in suffix[complete - 1].tolist()]
+            self._j_previous = stored[(complete - 1) * L:complete * L]
+            self._j_suffix = suffix[complete - 1].tolist()
         return J
 
     def _iearr_block(self, z, e):
@@ -1098,20 +1124,25 @@ class Detector:
                                   numpy.cumsum(numpy.isnan(raw), axis=0)])
         holds = nans[before + W + 1:before + W + 1 + n] - nans[span] > 0  # in the window
         out = numpy.full((n, rows), numpy.nan)
-        for i in range(rows):
-            inside = _dots(self._Hp[:, i], prefix) + _dots(self._Hs[:, i], behind)
-            ends = 0.5 * (_dots(self._w0[i], first) + _dots(self._wW[i], last))
-            value = (inside.reshape(-1)[span] - ends) * self.dt + _dots(self._bound[i], e.T)
+        for i in range(rows):  # the sums of `_iearr`, in its order
+            inside = _dots(self._Hs[:, i], behind, _dots(self._Hp[:, i], prefix))
+            inside = _dots(self._last[i], last, _dots(self._first[i], first,
+                                                      inside.reshape(-1)[span]))
+            value = inside * self.dt + _dots(self._bound[i], e.T)
             valid = (K + numpy.arange(n) >= W) & ~holds[:, list(self._reads[i])].any(axis=1)
             out[valid, i] = value[valid]
         complete, rest = divmod(len(raw), B)
+        flags = numpy.isnan(raw).any(axis=1).tolist()
         self._z_block = raw[complete * B:].tolist() + [None] * (B - rest)
+        self._z_flags = flags[complete * B:] + [False] * (B - rest)
         if rest:
             self._z_prefix = prefix[:, complete, rest - 1].tolist()
         if complete:
             self._z_previous = raw[(complete - 1) * B:complete * B].tolist()
+            self._z_previous_flags = flags[(complete - 1) * B:complete * B]
             self._z_suffix = suffix[:, complete - 1].T.tolist()
         self._z_nans = numpy.isnan(raw[-B:]).sum(axis=0).tolist()
+        self._z_holds = any(self._z_nans)
         return out
 
 

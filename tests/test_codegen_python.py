@@ -7,6 +7,7 @@ simulated run, and a separate interpreter where sympy and bgc cannot be imported
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 import warnings
@@ -235,6 +236,193 @@ def test_streaming_detector_matches_the_batch_functions(generated):
     linear = module.iearrs_window(t, e, 100)
     exact = module.iearrs_window(t, e, 100, y=y, u=u, form="exact")
     assert np.nanmax(np.abs(exact - linear)) > 1e-6 * np.nanmax(np.abs(linear))  # they differ
+
+
+def _motor_run(compiled, t_end=1.2, dt=1e-4, fault=0.5):
+    """The flexible-shaft motor driven by a random voltage (six sines of seeded random
+    amplitude, frequency and phase), simulated by solve_ivp; from t_end/2 the armature gets
+    `fault` volts more than the command the detector sees."""
+    from bgc.bondgraph.model import TIME
+
+    from .simulation import simulate
+
+    rng = np.random.default_rng(3)
+    command = sum(float(rng.uniform(1, 4)) * sympy.sin(float(rng.uniform(2, 80)) * TIME
+                                                        + float(rng.uniform(0, 6.3)))
+                  for _ in range(6))
+    run = simulate(compiled.plant, {"V": command + fault * sympy.Heaviside(TIME - t_end / 2, 1)},
+                   t_end=t_end, samples=round(t_end / dt) + 1)
+    y = np.column_stack([
+        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
+            run.times, run.states), dtype=float) * np.ones_like(run.times)
+        for name in compiled.plant.outputs])
+    u = np.asarray(sympy.lambdify(TIME, command, "numpy")(run.times), dtype=float)[:, None]
+    return run.times, y, u
+
+
+@pytest.fixture(scope="module")
+def motor_run(generated):
+    return _motor_run(generated["dc_motor_flexible_shaft"][0])
+
+
+def test_motor_detector_matches_the_batch_functions(generated, motor_run):
+    """The 4-state motor of the zoo (its certified gain, dt = 1e-4) on a long random run with
+    an actuator fault: e equals a plain numpy recursion of the documented observer update,
+    and r, J, the sliding IEARR and the alarms equal the batch functions applied to the
+    detector's e, in both forms; alarms come only after the fault."""
+    _, module = generated["dc_motor_flexible_shaft"]
+    t, y, u = motor_run
+    dt, n, half = t[1] - t[0], len(t), len(t) // 2
+    A, C, D = module.linear_part()
+    L = np.asarray(module.OBSERVER_GAIN)
+    Phi, Gamma = module.discretise(A - L @ C, dt)
+    x, e_reference = np.zeros(4), np.empty((n, 2))
+    for k in range(n):
+        e_reference[k] = y[k] - C @ x - D @ u[k]
+        rest = module.state_derivative(x[None], u[k][None], t=[[k * dt]])[0] - A @ x
+        x = Phi @ x + Gamma @ (rest + L @ (y[k] - D @ u[k]))
+    for form, t0 in (("linear", 50), ("exact", 0)):  # t0 = 0: NaN EARRs start J_L's window
+        window, samples = 200, 1000
+        probe = module.Detector(dt, t0=t0, window=window, form=form)
+        e = np.array([probe.step(y[k], u[k])["e"] for k in range(n)])
+        np.testing.assert_allclose(e, e_reference, rtol=0, atol=1e-12 * np.abs(e).max())
+        r = module.earrs(t, e, y, u, form=form)
+        J = module.evaluation_function(r, dt, samples, t0)
+        thresholds = 2 * np.nanmax(J[:half], axis=0)
+        detector = module.Detector(dt, t0=t0, window=window, form=form,
+                                   thresholds=thresholds)
+        steps = [detector.step(y[k], u[k]) for k in range(n)]
+        np.testing.assert_array_equal(np.array([s["e"] for s in steps]), e)
+        for key, reference in (("r", r), ("J", J), ("iearr", module.iearrs_window(
+                t, e, window, y=y, u=u, form=form))):
+            mine = np.array([s[key] for s in steps])
+            np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
+            np.testing.assert_allclose(mine, reference, rtol=1e-9,
+                                       atol=1e-12 * np.nanmax(np.abs(reference)))
+        flags = np.array([s["alarm"] for s in steps])
+        np.testing.assert_array_equal(flags, module.alarms(J, thresholds))
+        assert not flags[:half].any() and flags[half + samples:].all(axis=0).any()
+
+
+@pytest.mark.parametrize(("name", "form"), [("dc_motor_flexible_shaft", "linear"),
+                                            ("dc_motor_flexible_shaft", "exact"),
+                                            ("single_link_manipulator", "exact")])
+def test_block_runs_continue_the_detector_state(generated, motor_run, name, form):
+    """run over recorded blocks, mixed with single steps and cut into chunks, gives the
+    numbers of stepping through every sample (to round-off: bit for bit where Python's sum()
+    adds floats in order, as CPython 3.11 does), and leaves the detector where stepping
+    would: a last step after the blocks agrees too."""
+    compiled, module = generated[name]
+    if name == "single_link_manipulator":
+        t, y, u = _healthy_run(compiled, t_end=3.0, fault=0.5)
+        options = {"samples": 300, "t0": 20, "window": 120, "x_hat0": [0.01, 0, 0, 0.1]}
+    else:
+        t, y, u = (a[:8001] for a in motor_run)
+        # t0 = 0: the first EARRs (no derivative estimate yet) are NaN inside J_L's window
+        options = {"samples": 700, "t0": 0 if form == "linear" else 30, "window": 150}
+    dt, n = t[1] - t[0], len(t)
+    options.update(form=form, thresholds=[1e-3, 1e-3])
+    stepped = module.Detector(dt, **options)
+    steps = [stepped.step(y[k], u[k]) for k in range(n)]
+    blocks = module.Detector(dt, **options)
+    blocks._chunk = 997  # chunks end inside the J_L and IEARR blocks
+    cuts = [0, 5, 131, 2000, 2011, n - 1]
+    parts = []
+    for start, stop in itertools.pairwise(cuts):
+        if stop - start <= 12:  # a few single steps between the blocks
+            parts += [{key: v[None] for key, v in blocks.step(y[k], u[k]).items()}
+                      for k in range(start, stop)]
+        else:
+            parts.append(blocks.run(y[start:stop], u[start:stop]))
+    parts.append({key: v[None] for key, v in blocks.step(y[n - 1], u[n - 1]).items()})
+    assert blocks.k == stepped.k == n
+    np.testing.assert_allclose(blocks.x_hat, stepped.x_hat, rtol=1e-13, atol=0)
+    for key in ("e", "r", "J", "iearr", "alarm"):
+        mine = np.concatenate([part[key] for part in parts])
+        reference = np.array([s[key] for s in steps])
+        assert mine.shape == reference.shape
+        if key == "alarm":
+            np.testing.assert_array_equal(mine, reference)
+            continue
+        np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
+        np.testing.assert_allclose(mine, reference, rtol=1e-12,
+                                   atol=1e-12 * np.nanmax(np.abs(reference)))
+    assert np.array([s["alarm"] for s in steps]).any()  # the check saw both kinds of flags
+
+
+def test_sliding_iearr_counts_nan_samples_in_its_window(generated, motor_run):
+    """The window's NaN bookkeeping (reachable through a nonlinear term that reads a
+    derivative; no zoo model has one), driven directly with NaN samples in e: sample by
+    sample and by blocks a row is NaN exactly while its window holds a NaN, and elsewhere
+    equals the batch IEARR of e with the NaN samples set to zero (windows without them)."""
+    _, module = generated["dc_motor_flexible_shaft"]
+    t, y, u = (a[:3000] for a in motor_run)
+    W, n = 100, len(t)
+    e = module.Detector(t[1] - t[0]).run(y, u)["e"]
+    holes = [(40, 0), (700, 1), (705, 0), (1500, 1), (1800, 1), (2600, 0)]
+    for k, column in holes:
+        e[k, column] = np.nan
+    filled = np.nan_to_num(e, nan=0.0)
+    reference = module.iearrs_window(t, filled, W)
+    held = np.array([any(k - W <= h <= k for h, _ in holes) for k in range(n)])
+    reference[held] = np.nan
+    stepped = module.Detector(t[1] - t[0], window=W)
+    mine = []
+    for k in range(n):
+        stepped.k = k
+        mine.append(stepped._iearr(e[k].tolist(), filled[k].tolist()))
+    mixed = module.Detector(t[1] - t[0], window=W)  # blocks, then single samples, ...
+    parts = []
+    for start, stop, block in ((0, 41, True), (41, 60, False), (60, 702, True),
+                               (702, 905, False), (905, 1900, True), (1900, n, False)):
+        for k in range(start, stop) if not block else [start]:
+            mixed.k = k
+            parts.append(mixed._iearr_block(e[start:stop], filled[start:stop]) if block
+                         else [mixed._iearr(e[k].tolist(), filled[k].tolist())])
+    for values in (np.array(mine), np.concatenate(parts)):
+        np.testing.assert_array_equal(np.isnan(values), np.isnan(reference))
+        np.testing.assert_allclose(values, reference, rtol=1e-9,
+                                   atol=1e-12 * np.nanmax(np.abs(reference)))
+
+
+def test_point_kernels_keep_numpys_rules(generated):
+    """The one-sample kernels of the detector compute with floats, where a division by zero
+    raises and a fractional power of a negative number is complex: the detector then gets
+    what the array kernel gives (inf, NaN), as the batch functions do."""
+    from bgc.codegen.kernels import kernel
+    from bgc.codegen.python_module import _complex_prone, _kernel_source, _point_source
+
+    _, module = generated["dc_motor_flexible_shaft"]
+    x, a = sympy.symbols("x a", real=True)
+    plain = kernel("plain", [a / x, a * sympy.sqrt(x), x**2 / a], [x], [a])
+    prone = kernel("prone", [x**sympy.Rational(1, 3) + a, a / x], [x], [a])
+    assert not _complex_prone(plain) and _complex_prone(prone)
+    namespace: dict = {"numpy": np}
+    for k in (plain, prone):
+        exec("\n".join([*_kernel_source(k), "", *_point_source(k)]), namespace)
+    P = {"a": 2.0}
+    with np.errstate(all="ignore"):
+        for name in ("plain", "prone"):
+            point, array = namespace[f"_{name}_point"](P), namespace[f"_{name}"]
+            for value in (-8.0, 0.0, 0.5):
+                mine = module._point_or_array(point, array, [value], P)
+                assert not any(isinstance(v, complex) for v in mine)
+                np.testing.assert_array_equal(np.array(mine, dtype=float),
+                                              array(np.array([[value]]), P)[0])
+    with pytest.raises(ZeroDivisionError):  # what the fallback is for
+        namespace["_plain_point"](P)(0.0)
+
+
+def test_detector_run_checks_its_arguments(generated):
+    _, module = generated["dc_motor_flexible_shaft"]
+    detector = module.Detector(1e-4)
+    with pytest.raises(ValueError, match="u needs columns V"):
+        detector.run(np.zeros((10, 2)))
+    with pytest.raises(ValueError, match=r"y needs shape \(n, 2\)"):
+        detector.run(np.zeros((10, 3)), np.zeros((10, 1)))
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        detector.run(np.full((10, 2), np.nan), np.zeros((10, 1)))
+    assert detector.k == 0  # nothing was taken
 
 
 def test_streaming_alarms_on_an_actuator_fault(generated):
