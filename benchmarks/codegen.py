@@ -13,15 +13,29 @@ samples (default 1e6) of smooth signals at dt = 1e-3:
 - ``sympy.lambdify`` of the same EARR expressions (numpy, with and without ``cse=True``)
   evaluated on the same precomputed slot arrays as the generated kernels.
 
-Run: ``.venv/bin/python benchmarks/codegen.py [--samples 1000000] [--repeats 5]``.
-Timings are on demand only; tests never assert on them.
+Then the streaming detector of the zoo's 4-state motor (``models/dc_motor_flexible_shaft.yaml``,
+its certified gain, dt = 1e-4, J_L over ``L_w`` = 1000 samples, the sliding IEARR over 100
+samples, alarms), linear and exact forms, in a second table:
+
+- the generated Python ``Detector.step``: the median over ``--steps`` steps (default 20000)
+  of the wall time of one step, timed after the first 1000 (J_L's window is full from then);
+- the block call ``Detector.run`` over ``--block`` samples (default 1e5), best of
+  ``--repeats``, in samples per second of wall time (and of the process's CPU time, which
+  another process on the machine slows less);
+- ``<name>_detector_step`` in C (``cc -O2``, the flags of ``load_c``), timed in a C driver
+  over ``--samples`` steps, best of ``--repeats``.
+
+Run: ``.venv/bin/python benchmarks/codegen.py [--samples 1000000] [--repeats 5]
+[--steps 20000] [--block 100000]``. Timings are on demand only; tests never assert on them.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -34,6 +48,9 @@ import sympy
 ROOT = Path(__file__).resolve().parent.parent
 MODEL = ROOT / "models" / "single_link_manipulator.yaml"
 NAME = "single_link_manipulator"
+MOTOR = ROOT / "models" / "dc_motor_flexible_shaft.yaml"
+MOTOR_NAME = "dc_motor_flexible_shaft"
+MOTOR_DT, MOTOR_WINDOW = 1e-4, 100
 
 DRIVER = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -106,11 +123,138 @@ int main(int argc, char **argv)
 """
 
 
-def _compile_example(folder: Path) -> None:
+#: The C detector of one model (NAME, sizes, dt and gain filled in): best time per step.
+DETECTOR_DRIVER = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "@NAME@_residuals.h"
+
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+int main(int argc, char **argv)
+{
+    const size_t n = (size_t)atol(argv[1]);
+    const int exact = atoi(argv[2]), repeats = atoi(argv[3]);
+    const size_t window = (size_t)atol(argv[4]), samples = 1000;
+    const double dt = @DT@;
+    static @NAME@_detector det;
+    @NAME@_params p;
+    double *y = malloc(n * @NY@ * sizeof *y), *u = malloc(n * @NU@ * sizeof *u);
+    double *keep = malloc(@NAME@_detector_work_size(samples, window) * sizeof *keep);
+    double *work = malloc(@NAME@_detector_init_work_size() * sizeof *work);
+    double e[@NY@], r[@NR@], J[@NR@], iearr[@NR@], limits[@NR@], best = 1e30, check = 0.0;
+    int alarm[@NR@], rep;
+    const double gain[] = { @GAIN@ };
+    size_t k, j;
+    (void)argc;
+    @NAME@_params_default(&p);
+    for (k = 0; k < n; ++k) {
+        const double t = (double)k * dt;
+        for (j = 0; j < @NY@; ++j) y[@NY@ * k + j] = sin((30.0 - 10.0 * (double)j) * t + (double)j);
+        for (j = 0; j < @NU@; ++j) u[@NU@ * k + j] = sin(31.4 * t + (double)j);
+    }
+    for (j = 0; j < @NR@; ++j) limits[j] = 1.0;
+    for (rep = 0; rep < repeats; ++rep) {
+        double start, seconds;
+        if (@NAME@_detector_init(&det, &p, dt, gain, NULL, samples, 0, window, exact, keep,
+                @NAME@_detector_work_size(samples, window), work,
+                @NAME@_detector_init_work_size()) != 0) return 2;
+        start = now();
+        for (k = 0; k < n; ++k)
+            @NAME@_detector_step(&det, &y[@NY@ * k], &u[@NU@ * k], e, r, J, iearr, limits, alarm);
+        seconds = now() - start;
+        if (seconds < best) best = seconds;
+        check += r[0] + J[@NR@ - 1] + iearr[0];
+    }
+    printf("%.9g %g\n", best / (double)n, check);
+    return 0;
+}
+"""
+
+
+def _compile_example(folder: Path, model: Path = MODEL) -> None:
     from bgc.cli import main
 
-    if main(["compile", str(MODEL), "-o", str(folder), "-q"]) != 0:
+    if main(["compile", str(model), "-o", str(folder), "-q"]) != 0:
         raise SystemExit("bgc compile failed")
+
+
+def _load(folder: Path, name: str):
+    spec = importlib.util.spec_from_file_location(name, folder / f"{name}_residuals.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _motor_signals(n: int, outputs: int, inputs: int) -> tuple[np.ndarray, np.ndarray]:
+    """The C driver's signals: y_j = sin((30 - 10 j) t + j), u_j = sin(31.4 t + j)."""
+    t = np.arange(n) * MOTOR_DT
+    y = np.column_stack([np.sin((30.0 - 10.0 * j) * t + j) for j in range(outputs)])
+    u = np.column_stack([np.sin(31.4 * t + j) for j in range(inputs)])
+    return y, u
+
+
+def _python_detector(module, form: str, steps: int, block: int, repeats: int
+                     ) -> tuple[float, float, float]:
+    """Median seconds of one step, and samples per second of wall and CPU time of run."""
+    y, u = _motor_signals(max(steps, block), len(module.OUTPUTS), len(module.INPUTS))
+    options = {"window": MOTOR_WINDOW, "thresholds": [1.0] * len(module.ROWS), "form": form}
+    detector = module.Detector(MOTOR_DT, **options)
+    times = []
+    for k in range(steps):
+        start = time.perf_counter()
+        detector.step(y[k], u[k])
+        times.append(time.perf_counter() - start)
+    step = statistics.median(times[1000:])
+    wall = cpu = float("inf")
+    for _ in range(repeats):
+        detector = module.Detector(MOTOR_DT, **options)
+        start, start_cpu = time.perf_counter(), time.process_time()
+        detector.run(y[:block], u[:block])
+        wall = min(wall, time.perf_counter() - start)
+        cpu = min(cpu, time.process_time() - start_cpu)
+    return step, block / wall, block / cpu
+
+
+def _c_detector(folder: Path, module, exact: bool, samples: int, repeats: int) -> float:
+    """Seconds of one ``<name>_detector_step`` (cc -O2), best of ``repeats``."""
+    gain = ", ".join(repr(float(v)) for row in module.OBSERVER_GAIN for v in row)
+    text = DETECTOR_DRIVER
+    for key, value in (("NAME", MOTOR_NAME), ("GAIN", gain), ("NY", len(module.OUTPUTS)),
+                       ("NU", len(module.INPUTS)), ("NR", len(module.ROWS)),
+                       ("DT", repr(MOTOR_DT))):
+        text = text.replace(f"@{key}@", str(value))
+    driver = folder / "detector_driver.c"
+    driver.write_text(text)
+    binary = folder / "detector_driver"
+    subprocess.run(["cc", "-std=c99", "-O2", "-I", str(folder), str(driver),
+                    str(folder / f"{MOTOR_NAME}_residuals.c"), "-lm", "-o", str(binary)],
+                   check=True)
+    output = subprocess.run([str(binary), str(samples), str(int(exact)), str(repeats),
+                             str(MOTOR_WINDOW)], capture_output=True, text=True,
+                            check=True).stdout.split()
+    return float(output[0])
+
+
+def _detector_rows(samples: int, repeats: int, steps: int, block: int) -> list[tuple]:
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(scratch)
+        _compile_example(folder, MOTOR)
+        module = _load(folder, MOTOR_NAME)
+        rows = []
+        for form in ("linear", "exact"):
+            step, wall, cpu = _python_detector(module, form, steps, block, repeats)
+            c_step = _c_detector(folder, module, form == "exact", samples, repeats)
+            rows.append((form, step, wall, cpu, c_step))
+        return rows
 
 
 def _c_times(folder: Path, samples: int, repeats: int, flags: list[str], gain: str
@@ -138,16 +282,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1_000_000)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=20_000,
+                        help="Python Detector.step calls timed (the median is reported)")
+    parser.add_argument("--block", type=int, default=100_000,
+                        help="samples of one Python Detector.run call")
     args = parser.parse_args(argv)
+    if args.steps <= 1000:
+        parser.error("--steps must exceed 1000 (the steps before J_L's window is full)")
     n = args.samples
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"python {platform.python_version()}, numpy {np.__version__}, sympy "
-          f"{sympy.__version__}; {platform.machine()}; {n} samples, best of {args.repeats}")
+          f"{sympy.__version__}; {platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{load}; {n} samples, best of {args.repeats}")
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         _compile_example(folder)
-        spec = importlib.util.spec_from_file_location("m", folder / f"{NAME}_residuals.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+        module = _load(folder, NAME)
         gain = ", ".join(repr(float(v)) for row in module.OBSERVER_GAIN for v in row)
         rows = []
         for label, flags in (("-O2", ["-O2"]), ("-O3 -march=native", ["-O3", "-march=native"])):
@@ -198,6 +348,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'what':<{width}}  {'seconds':>10}  {'samples/s':>12}  {'ns/sample':>10}")
     for label, seconds in rows:
         print(f"{label:<{width}}  {seconds:10.4g}  {n / seconds:12.4g}  {1e9 * seconds / n:10.4g}")
+    detector = _detector_rows(n, args.repeats, args.steps, args.block)
+    print()
+    print(f"streaming detector of {MOTOR_NAME} (dt = {MOTOR_DT}, J_L over 1000 samples, "
+          f"IEARR over {MOTOR_WINDOW} samples, alarms)")
+    print(f"{'form':<8}  {'Python step us/step':>19}  {'Python block samples/s':>22}  "
+          f"{'(CPU time)':>10}  {'C step ns':>9}")
+    for form, step, wall, cpu, c_step in detector:
+        print(f"{form:<8}  {1e6 * step:19.3g}  {wall:22.3g}  {cpu:10.3g}  {1e9 * c_step:9.3g}")
     return 0
 
 

@@ -758,7 +758,8 @@ class CModule:
             "cannot be streamed). Phi = "
             "exp((A - L C) dt) and Gamma = its integral are computed here "
             "(Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) "
-            "has spectral radius >= 1 (estimated by powers), ENOTAVAIL without EARRs. */",
+            "has spectral radius >= 1 (no power Phi^(2^q), q <= 62, of infinity norm below 1), "
+            "ENOTAVAIL without EARRs. */",
             f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
             "const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, "
             "int exact, double *keep, size_t keep_size, double *init_work, "
@@ -1114,16 +1115,24 @@ class CModule:
             "                det->Gamma[i * n + j] = result[i * w + n + j];",
             "            }",
             "    }",
-            "    {   /* spectral radius < 1: ||Phi^(2^12)|| must shrink (power test) */",
+            "    {   /* spectral radius < 1 iff some power Phi^N has an induced norm below 1 "
+            "(rho^N <= ||Phi^N||): the infinity norm of Phi^(2^q), q = 0 .. 62 */",
             "        double *pw = init_work, *tmp = init_work + n * n;",
-            "        double norm = 0.0;",
+            "        int stable = 0;",
             "        for (i = 0; i < n * n; ++i) pw[i] = det->Phi[i];",
-            "        for (q = 0; q < 12; ++q) {",
+            "        for (q = 0; q <= 62; ++q) {",
+            "            double norm = 0.0;",
+            "            for (i = 0; i < n; ++i) {",
+            "                double row = 0.0;",
+            "                for (j = 0; j < n; ++j) row += fabs(pw[i * n + j]);",
+            "                if (isnan(row) || row > norm) norm = row; /* a NaN stays */",
+            "            }",
+            "            if (!isfinite(norm)) break;",
+            "            if (norm < 1.0) { stable = 1; break; }",
             f"            {m}matmul(n, pw, pw, tmp);",
             "            for (i = 0; i < n * n; ++i) pw[i] = tmp[i];",
             "        }",
-            "        for (i = 0; i < n * n; ++i) norm = fmax(norm, fabs(pw[i]));",
-            f"        if (!(norm < 1.0)) return {M}EINVAL;",
+            f"        if (!stable) return {M}EINVAL;",
             "    }",
             f"    return {M}OK;",
             "}",

@@ -282,8 +282,9 @@ def _point_source(k: Kernel) -> list[str]:
                      f"{', '.join(f'numpy.float64({n})' for n in names)},")
     for symbol, value in k.shared:
         lines.append(f"        {symbol} = {_PRINT(value, rename)}")
-    values = "".join(f"{_PRINT(v, rename)}, " for v in k.outputs)
-    lines += [f"        return ({values.rstrip()})", "", "    return point"]
+    values = ", ".join(_PRINT(v, rename) for v in k.outputs)
+    lines += [f"        return ({values}{',' if len(k.outputs) == 1 else ''})", "",
+              "    return point"]
     return lines
 
 
@@ -653,6 +654,13 @@ def _dots(a, b, acc=0.0):
     return acc
 
 
+def _floats(values, shape):
+    """A sample as a list of floats (a 1-D float array of the expected shape directly)."""
+    if values.__class__ is numpy.ndarray and values.shape == shape and values.dtype == float:
+        return values.tolist()
+    return numpy.asarray(values, dtype=float).reshape(-1).tolist()
+
+
 def _point_or_array(point, kernel, values, params):
     """A kernel at one sample: floats first; a division by zero or an overflow of the floats
     is evaluated again by the array kernel, with numpy's rules (inf, NaN and a warning)."""
@@ -737,6 +745,7 @@ class Detector:
         self._outputs = self.C.tolist()
         self._feedthrough = self.D.tolist() if self.D.any() else None  # None: D u = 0
         self._f = _state_derivative_point(self.params)
+        self._y_shape, self._u_shape = (p,), (len(INPUTS),)
         name = "_earr_" + form
         self._kernel = globals()[name]
         self._point = globals()[name + "_point"](self.params)
@@ -814,22 +823,22 @@ class Detector:
         Hs = numpy.einsum("rcm,jmi->jric", c, suffix).reshape(W + 1, rows, -1)
         self._Hp = numpy.ascontiguousarray(Hp.transpose(2, 1, 0))  # (f, row, j)
         self._Hs = numpy.ascontiguousarray(Hs.transpose(2, 1, 0))
-        # the trapezoid's ends: -w(0) z[k - W] / 2 and -w(W) z[k] / 2
-        self._first = -0.5 * c[:, :, 0]
-        self._last = 0.0
+        # the trapezoid's ends: -w(0) z[k - W] / 2 and -w(W) z[k] / 2, per row over
+        # (z[k - W], z[k]); with dt and the boundary terms in e (the first p columns of z[k])
+        last = 0.0
         for m in range(degree + 1):
-            self._last = self._last + c[:, :, m] * float(W) ** m
-        self._last = -0.5 * self._last
-        # per sample: the weights of (prefix moments, suffix moments, z[k - W], z[k]) by row
-        self._weights = numpy.concatenate(
-            [Hp, Hs, numpy.broadcast_to(self._first, (W + 1, rows, width)),
-             numpy.broadcast_to(self._last, (W + 1, rows, width))], axis=2).tolist()
+            last = last + c[:, :, m] * float(W) ** m
+        ends = numpy.hstack([-0.5 * c[:, :, 0], -0.5 * last])
+        self._ends = dt * ends
+        self._ends[:, width:width + p] += bound
+        # per position j and row: the weights of (prefix moments, z[k - W], z[k])
+        self._coefficients = numpy.concatenate(
+            [dt * Hp, numpy.broadcast_to(self._ends, (W + 1, rows, 2 * width))],
+            axis=2).tolist()
         # l^i for the prefix moments and (W - l)^i for the suffix ones, per (f, l)
         self._powers = numpy.repeat(local[None, :] ** powers[:, None], width, axis=0)
         self._reversed = numpy.repeat(ahead[None, :] ** powers[:, None], width, axis=0)
         self._power_rows = self._powers.T.tolist()
-        self._bound = bound
-        self._bound_rows = bound.tolist()
         # row i reads every output's error and its own nonlinear term
         self._reads = [tuple(range(p)) + ((p + i,) if width > p else ()) for i in range(rows)]
         self._width, self._degree1 = width, degree + 1
@@ -837,7 +846,8 @@ class Detector:
         self._z_flags = [False] * (W + 1)  # whether each holds a NaN
         self._z_previous = self._z_previous_flags = None  # of the previous block
         self._z_prefix = [0.0] * (width * (degree + 1))
-        self._z_suffix = [[0.0] * (width * (degree + 1))] * (W + 2)
+        self._z_behind = [[0.0] * rows] * (W + 1)  # the previous block's part, by position
+        self._dt_Hp, self._dt_Hs = dt * self._Hp, dt * self._Hs
         self._z_nans = [0] * width  # NaN samples per column in the last W + 1
         self._z_holds = False  # any of them
 
@@ -876,8 +886,10 @@ class Detector:
     def step(self, y, u=None):
         """Take one sample: y (len(OUTPUTS),), u (len(INPUTS),) -> a dict with e, r, J,
         alarm and (with a window) iearr."""
-        y = numpy.asarray(y, dtype=float).reshape(len(OUTPUTS)).tolist()
-        u = [] if u is None else numpy.asarray(u, dtype=float).reshape(-1).tolist()
+        y = _floats(y, self._y_shape)
+        u = [] if u is None else _floats(u, self._u_shape)
+        if len(y) != len(OUTPUTS):
+            raise ValueError(f"y needs {len(OUTPUTS)} values ({', '.join(OUTPUTS)})")
         if len(u) != len(INPUTS):
             raise ValueError(f"u needs {len(INPUTS)} values ({', '.join(INPUTS)})")
         if not all(map(_math.isfinite, y + u)):
@@ -894,8 +906,11 @@ class Detector:
         for _, history, source, j in self._sources:
             history.appendleft(signals[source][j])
         self._clock.append(t)
-        r = _point_or_array(self._point, self._kernel, self._values(self._plans[0]),
-                            self.params)
+        values = self._values(self._plans[0])
+        try:
+            r = self._point(*values)
+        except (ZeroDivisionError, OverflowError):
+            r = _point_or_array(self._point, self._kernel, values, self.params)
         J = self._evaluation(r)
         result = {"e": numpy.array(e), "r": numpy.array(r, dtype=float), "J": numpy.array(J)}
         if self.window is not None:
@@ -903,11 +918,14 @@ class Detector:
             if self.form == "exact":
                 z = e + list(_point_or_array(self._psi_point, _psi_difference,
                                              self._values(self._plans[1]), self.params))
-            result["iearr"] = numpy.array(self._iearr(z, e))
+            result["iearr"] = numpy.array(self._iearr(z))
         if self.thresholds is not None:
             result["alarm"] = result["J"] > self.thresholds
-        state = (*x, *_point_or_array(self._f, _state_derivative, (*x, *u, t), self.params),
-                 *yd)
+        try:
+            f = self._f(*x, *u, t)
+        except (ZeroDivisionError, OverflowError):
+            f = _point_or_array(self._f, _state_derivative, (*x, *u, t), self.params)
+        state = (*x, *f, *yd)
         self._x = [sum(map(_mul, row, state)) for row in self._advance]
         self.k += 1
         return result
@@ -940,7 +958,7 @@ class Detector:
             self._j_block = []
         return J
 
-    def _iearr(self, z, e):
+    def _iearr(self, z):
         """The sliding IEARR from the window's columns z (e, then the nonlinear terms of the
         exact form): moments sum_l l^i z[l] of this block so far and sum_l (W - l)^i z[l] of
         the previous block from the window's start, weighted; NaN samples are counted (a
@@ -959,25 +977,24 @@ class Detector:
             self._z_holds = any(nans)
         self._z_block[j], self._z_flags[j] = z, nan
         z0 = [0.0 if v != v else v for v in z] if nan else z
-        terms = list(map(_mul, self._power_rows[j], z0 * self._degree1))
-        self._z_prefix = terms if j == 0 else list(map(_add, self._z_prefix, terms))
+        terms = map(_mul, self._power_rows[j], z0 * self._degree1)
+        self._z_prefix = list(terms) if j == 0 else list(map(_add, self._z_prefix, terms))
         out = [_NAN] * rows
         if k >= W:
             first = self._z_block[0] if j == W else self._z_previous[j + 1]  # z[k - W]
             if self._z_holds:
                 first = [0.0 if v != v else v for v in first]
-            vector = self._z_prefix + self._z_suffix[j + 1] + first + z0
-            weights = self._weights[j]
-            for i in range(rows):
+            vector = self._z_prefix + first + z0
+            for i, (weights, behind) in enumerate(zip(self._coefficients[j],
+                                                      self._z_behind[j])):
                 if self._z_holds and any(self._z_nans[c] for c in self._reads[i]):
                     continue
-                out[i] = (sum(map(_mul, weights[i], vector)) * self.dt
-                          + sum(map(_mul, self._bound_rows[i], e)))
+                out[i] = sum(map(_mul, weights, vector)) + behind
         if j == W:  # the block is complete: its suffix moments serve the next block
             self._z_previous, self._z_block = self._z_block, [None] * (W + 1)
             self._z_previous_flags, self._z_flags = self._z_flags, [False] * (W + 1)
             block = numpy.nan_to_num(numpy.array(self._z_previous, dtype=float), nan=0.0)
-            self._z_suffix = self._suffix_moments(block.T[:, None, :])[:, 0].T.tolist()
+            self._z_behind = self._behind(self._suffix_moments(block.T[:, None, :])[:, 0])
         return out
 
     def _suffix_moments(self, blocks):
@@ -985,6 +1002,12 @@ class Detector:
         of the window columns (NaN as zero) -> (f, block, s)."""
         repeated = numpy.tile(blocks, (self._degree1, 1, 1))
         return _suffix_sums(repeated * self._reversed[:, None, :], 2)
+
+    def _behind(self, suffix):
+        """The previous block's part of each row's window integral at each position j of
+        this block, from its suffix moments (f, s): dt sum_f Hs[f, row, j] suffix[f, j + 1]."""
+        return [list(v) for v in zip(*(_dots(self._dt_Hs[:, i], suffix[:, 1:]).tolist()
+                                       for i in range(len(ROWS))))]
 
     def run(self, y, u=None):
         """Take a block of recorded samples: y (n, len(OUTPUTS)), u (n, len(INPUTS)) -> a dict
@@ -1031,7 +1054,7 @@ class Detector:
             if self.form == "exact":
                 z = numpy.hstack([e, _psi_difference(
                     self._block_columns(self._psi_slots, signals, t, n), self.params)])
-            result["iearr"] = self._iearr_block(z, e)
+            result["iearr"] = self._iearr_block(z)
         if self.thresholds is not None:
             result["alarm"] = result["J"] > self.thresholds
         # the state after the block
@@ -1102,7 +1125,7 @@ class Detector:
             self._j_suffix = suffix[complete - 1].tolist()
         return J
 
-    def _iearr_block(self, z, e):
+    def _iearr_block(self, z):
         """The sliding IEARR of a block (as `_iearr` sample by sample), and the state after."""
         n, K, W, rows = len(z), self.k, self.window, len(ROWS)
         B, width = W + 1, self._width
@@ -1123,12 +1146,12 @@ class Detector:
         nans = numpy.concatenate([numpy.zeros((W + 1, width)),
                                   numpy.cumsum(numpy.isnan(raw), axis=0)])
         holds = nans[before + W + 1:before + W + 1 + n] - nans[span] > 0  # in the window
+        ends = numpy.vstack([first, last])
         out = numpy.full((n, rows), numpy.nan)
         for i in range(rows):  # the sums of `_iearr`, in its order
-            inside = _dots(self._Hs[:, i], behind, _dots(self._Hp[:, i], prefix))
-            inside = _dots(self._last[i], last, _dots(self._first[i], first,
-                                                      inside.reshape(-1)[span]))
-            value = inside * self.dt + _dots(self._bound[i], e.T)
+            inside = _dots(self._dt_Hp[:, i], prefix).reshape(-1)[span]
+            value = _dots(self._ends[i], ends, inside) + _dots(self._dt_Hs[:, i],
+                                                                behind).reshape(-1)[span]
             valid = (K + numpy.arange(n) >= W) & ~holds[:, list(self._reads[i])].any(axis=1)
             out[valid, i] = value[valid]
         complete, rest = divmod(len(raw), B)
@@ -1140,7 +1163,7 @@ class Detector:
         if complete:
             self._z_previous = raw[(complete - 1) * B:complete * B].tolist()
             self._z_previous_flags = flags[(complete - 1) * B:complete * B]
-            self._z_suffix = suffix[:, complete - 1].T.tolist()
+            self._z_behind = self._behind(suffix[:, complete - 1])
         self._z_nans = numpy.isnan(raw[-B:]).sum(axis=0).tolist()
         self._z_holds = any(self._z_nans)
         return out

@@ -287,6 +287,28 @@ def test_c_detector_matches_the_python_detector(outdirs):
         c.detector(dt, unstable)
 
 
+def test_c_detector_accepts_a_slow_stable_observer(outdirs):
+    """The zoo's motor at its detection dt = 1e-4: the observer is stable (spectral radius
+    of Phi 0.99984, by numpy's eigenvalues) but not normal, so Phi^4096 still has entries
+    above 1; the C detector must accept it like the Python one and step the same numbers."""
+    out = outdirs["dc_motor_flexible_shaft"]
+    c, py = load_c(out), load_python(out, "dc_motor_flexible_shaft")
+    dt = py.DETECTION["dt"]
+    ours = py.Detector(dt, t0=5, window=100)
+    assert np.abs(np.linalg.eigvals(ours.Phi)).max() < 1
+    assert np.abs(np.linalg.matrix_power(ours.Phi, 4096)).max() > 1
+    theirs = c.detector(dt, t0=5, window=100)
+    t = np.arange(3000) * dt
+    y = np.column_stack([np.sin(30 * t), np.cos(20 * t)])
+    u = np.sin(31.4 * t)[:, None]
+    a = [ours.step(y[k], u[k]) for k in range(len(t))]
+    b = [theirs.step(y[k], u[k]) for k in range(len(t))]
+    for key in ("e", "r", "J", "iearr"):
+        reference = np.array([s[key] for s in a])
+        np.testing.assert_allclose(np.array([s[key] for s in b]), reference, rtol=0,
+                                   atol=1e-9 * np.nanmax(np.abs(reference)))
+
+
 def test_c_library_carries_the_certified_gain(outdirs):
     import json
 

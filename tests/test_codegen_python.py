@@ -370,15 +370,15 @@ def test_sliding_iearr_counts_nan_samples_in_its_window(generated, motor_run):
     mine = []
     for k in range(n):
         stepped.k = k
-        mine.append(stepped._iearr(e[k].tolist(), filled[k].tolist()))
+        mine.append(stepped._iearr(e[k].tolist()))
     mixed = module.Detector(t[1] - t[0], window=W)  # blocks, then single samples, ...
     parts = []
     for start, stop, block in ((0, 41, True), (41, 60, False), (60, 702, True),
                                (702, 905, False), (905, 1900, True), (1900, n, False)):
         for k in range(start, stop) if not block else [start]:
             mixed.k = k
-            parts.append(mixed._iearr_block(e[start:stop], filled[start:stop]) if block
-                         else [mixed._iearr(e[k].tolist(), filled[k].tolist())])
+            parts.append(mixed._iearr_block(e[start:stop]) if block
+                         else [mixed._iearr(e[k].tolist())])
     for values in (np.array(mine), np.concatenate(parts)):
         np.testing.assert_array_equal(np.isnan(values), np.isnan(reference))
         np.testing.assert_allclose(values, reference, rtol=1e-9,

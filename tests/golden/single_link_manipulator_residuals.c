@@ -793,16 +793,23 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
                 det->Gamma[i * n + j] = result[i * w + n + j];
             }
     }
-    {   /* spectral radius < 1: ||Phi^(2^12)|| must shrink (power test) */
+    {   /* spectral radius < 1 iff some power Phi^N has an induced norm below 1 (rho^N <= ||Phi^N||): the infinity norm of Phi^(2^q), q = 0 .. 62 */
         double *pw = init_work, *tmp = init_work + n * n;
-        double norm = 0.0;
+        int stable = 0;
         for (i = 0; i < n * n; ++i) pw[i] = det->Phi[i];
-        for (q = 0; q < 12; ++q) {
+        for (q = 0; q <= 62; ++q) {
+            double norm = 0.0;
+            for (i = 0; i < n; ++i) {
+                double row = 0.0;
+                for (j = 0; j < n; ++j) row += fabs(pw[i * n + j]);
+                if (isnan(row) || row > norm) norm = row; /* a NaN stays */
+            }
+            if (!isfinite(norm)) break;
+            if (norm < 1.0) { stable = 1; break; }
             single_link_manipulator_matmul(n, pw, pw, tmp);
             for (i = 0; i < n * n; ++i) pw[i] = tmp[i];
         }
-        for (i = 0; i < n * n; ++i) norm = fmax(norm, fabs(pw[i]));
-        if (!(norm < 1.0)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+        if (!stable) return SINGLE_LINK_MANIPULATOR_EINVAL;
     }
     return SINGLE_LINK_MANIPULATOR_OK;
 }

@@ -661,9 +661,87 @@ _PSI_DIFFERENCE_SLOTS = (('signal', 'e_y2', 0), ('signal', 'y2', 0))
 _PSI_DIFFERENCE_INTEGRANDS = ()
 
 
+# --- the Detector's kernels at one sample (floats) ---
+
+def _earr_exact_point(P):
+    """Kernel earr_exact at one sample: a function of the slot values (floats) with
+    the parameters P bound, returning a tuple."""
+    p_B = P['B']
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    p_K = P['K']
+    p_g = P['g']
+    p_h = P['h']
+    p_m = P['m']
+    _p0 = p_g*p_h*p_m
+
+    def point(s0, s1, s2, s3, s4, s5, *unused):
+        _s0 = p_K*s0
+        _s1 = p_K*s3
+        return (_s0 - _s1 + p_B*s1 + p_Jm*s2, _s1 - _s0 + _p0*numpy.sin(s5) + _p0*numpy.sin(s3 - s5) + p_Jl*s4)
+
+    return point
+
+
+def _earr_linear_point(P):
+    """Kernel earr_linear at one sample: a function of the slot values (floats) with
+    the parameters P bound, returning a tuple."""
+    p_B = P['B']
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    p_K = P['K']
+    p_g = P['g']
+    p_h = P['h']
+    p_m = P['m']
+
+    def point(s0, s1, s2, s3, s4, *unused):
+        _s0 = p_K*s0
+        return (_s0 + p_B*s1 + p_Jm*s2 - p_K*s3, -_s0 + p_Jl*s4 + s3*(p_K + p_g*p_h*p_m))
+
+    return point
+
+
+def _psi_difference_point(P):
+    """Kernel psi_difference at one sample: a function of the slot values (floats) with
+    the parameters P bound, returning a tuple."""
+    p_g = P['g']
+    p_h = P['h']
+    p_m = P['m']
+    _p0 = p_g*p_h*p_m
+
+    def point(s0, s1, *unused):
+        return (0, _p0*numpy.sin(s1) + _p0*numpy.sin(s0 - s1))
+
+    return point
+
+
+def _state_derivative_point(P):
+    """Kernel state_derivative at one sample: a function of the slot values (floats) with
+    the parameters P bound, returning a tuple."""
+    p_B = P['B']
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    p_K = P['K']
+    p_g = P['g']
+    p_h = P['h']
+    p_k_tau = P['k_tau']
+    p_m = P['m']
+
+    def point(s0, s1, s2, s3, s4, *unused):
+        _s0 = p_K*s1
+        _s1 = s0/p_Jm
+        _s2 = s2/p_Jl
+        return (-_s0 + p_k_tau*s4 - _s1*p_B, _s1 - _s2, _s0 - p_g*p_h*p_m*numpy.sin(s3), _s2)
+
+    return point
+
+
 # --- public functions ---
 
+import math as _math
 import warnings as _warnings
+from collections import deque as _deque
+from operator import add as _add, mul as _mul
 
 
 def _params(params):
@@ -841,8 +919,55 @@ def linear_part(params=None):
     return matrices["A"], matrices["C"], matrices["D"]
 
 
+_NAN = float("nan")
+
+
+def _blocks(x, width):
+    """x (n, ...) cut into blocks of `width` rows, the last one padded with zeros:
+    (blocks, width, ...)."""
+    blocks = -(-len(x) // width)
+    padded = numpy.zeros((blocks * width,) + x.shape[1:])
+    padded[:len(x)] = x
+    return padded.reshape((blocks, width) + x.shape[1:])
+
+
+def _suffix_sums(blocks, axis):
+    """Sums within each block from position s to the block's end along `axis`, added from
+    the end, for s = 0 .. width - 1, and a last position of zeros (s = width)."""
+    suffix = numpy.flip(numpy.cumsum(numpy.flip(blocks, axis), axis=axis), axis)
+    shape = list(suffix.shape)
+    shape[axis] = 1
+    return numpy.concatenate([suffix, numpy.zeros(shape)], axis=axis)
+
+
+def _dots(a, b, acc=0.0):
+    """acc + sum_f a[f] b[f] over the first axis, added in order (as sum(map(mul, a, b))
+    adds floats from zero in CPython 3.11; later versions compensate the round-off of
+    sum(), which then differs from this in the last digits)."""
+    for f in range(len(b)):
+        acc = acc + a[f] * b[f]
+    return acc
+
+
+def _floats(values, shape):
+    """A sample as a list of floats (a 1-D float array of the expected shape directly)."""
+    if values.__class__ is numpy.ndarray and values.shape == shape and values.dtype == float:
+        return values.tolist()
+    return numpy.asarray(values, dtype=float).reshape(-1).tolist()
+
+
+def _point_or_array(point, kernel, values, params):
+    """A kernel at one sample: floats first; a division by zero or an overflow of the floats
+    is evaluated again by the array kernel, with numpy's rules (inf, NaN and a warning)."""
+    try:
+        return point(*values)
+    except (ZeroDivisionError, OverflowError):
+        return tuple(kernel(numpy.array([values], dtype=float).reshape(1, -1), params)[0])
+
+
 class Detector:
-    """A streaming fault detector: feed one sample (y, u) at a time with `step`.
+    """A streaming fault detector: feed one sample (y, u) at a time with `step`, or a block of
+    recorded samples with `run` (the same numbers; the two may be mixed).
 
     The observer x_hat' = A x_hat + B u + phi(x_hat, u) + L (y - C x_hat - D u) advances over
     each sample period by the exact discretisation of its linear part A - L C, with u, y and
@@ -851,10 +976,14 @@ class Detector:
     the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
     as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
     the sliding-window IEARRs over `window` samples in the detector's form (the exact form
-    adds the window integral of Psi(y) - Psi(y - e); constant work per sample: running
-    moments, re-synchronised from the stored window every `window` samples) and the alarms
-    J_L > thresholds.
+    adds the window integral of Psi(y) - Psi(y - e)) and the alarms J_L > thresholds. J_L and
+    the IEARR cost constant work per sample: each window is the end of one block of samples
+    plus the start of the next, both summed within their block (the scheme of the batch
+    `evaluation_function`), so nothing drifts however long the run. Per sample the detector
+    computes with Python floats (numpy's per-call overhead dominates on a few values).
     """
+
+    _chunk = 1 << 15  # samples `run` takes at a time (bounded memory; each continues the state)
 
     def __init__(self, dt=None, gain=None, params=None, x_hat0=None, samples=None, t0=None,
                  window=None, thresholds=None, form=None, calibration=None):
@@ -901,150 +1030,437 @@ class Detector:
             raise ValueError(f"the observer is not stable at dt = {dt}: spectral radius of "
                              f"exp((A - L C) dt) is {radius}")
         self.dt, self.samples, self.t0, self.form = dt, int(samples), int(t0), form
-        self.x_hat = numpy.zeros(n) if x_hat0 is None else numpy.asarray(x_hat0, float).copy()
+        self.k = 0  # samples taken
+        self.x_hat = numpy.zeros(n) if x_hat0 is None else x_hat0
+        # the observer in floats, one row per state over (x_hat, f(x_hat, u, t), y - D u):
+        # x_hat <- (Phi - Gamma A) x_hat + Gamma f + Gamma L (y - D u), which is the update
+        # Phi x_hat + Gamma (f - A x_hat + L (y - D u)) above
+        self._advance = numpy.hstack([self.Phi - self.Gamma @ self.A, self.Gamma,
+                                      self.Gamma @ self.L]).tolist()
+        self._outputs = self.C.tolist()
+        self._feedthrough = self.D.tolist() if self.D.any() else None  # None: D u = 0
+        self._f = _state_derivative_point(self.params)
+        self._y_shape, self._u_shape = (p,), (len(INPUTS),)
         name = "_earr_" + form
         self._kernel = globals()[name]
+        self._point = globals()[name + "_point"](self.params)
         self._slots = globals()[name.upper() + "_SLOTS"]
-        streams_psi = form == "exact" and window is not None
-        slots = self._slots + (_PSI_DIFFERENCE_SLOTS if streams_psi and
-                               "_exact_window_poly" in globals() else ())
-        self._depth = max([o for _, _, o in slots] + [0]) + 2
-        self._weights = {o: backward_weights(o) for _, _, o in slots if o > 0}
-        self._history = {}
-        self.k = 0
-        self._squares = numpy.zeros((max(self.samples, 1), len(ROWS)))
-        self._sum = numpy.zeros(len(ROWS))
-        self._nans = numpy.zeros(len(ROWS), dtype=int)
         self.thresholds = None if thresholds is None else numpy.asarray(thresholds, float)
         self.window = None if window is None else int(window)
+        self._psi_slots = ()
         if self.window is not None:
-            if self.window < 1 or "_window_poly" not in globals():
-                raise ValueError("window needs at least 1 sample and a model with IEARRs")
-            T = numpy.array([[self.window * dt]])
-            if form == "exact":  # columns z = (e, Psi(y) - Psi(y - e) per row)
-                if "_exact_window_poly" not in globals():
-                    raise ValueError(f"model {MODEL!r}: the exact sliding IEARR cannot be "
-                                     "streamed (a weight is not a polynomial in sigma or the "
-                                     "nonlinear term holds an integral); use form='linear'")
-                degree, width = EXACT_WINDOW_DEGREE, p + len(ROWS)
-                c = _exact_window_poly(T, self.params)[0].reshape(len(ROWS), width, degree + 1)
-                self._bound = _exact_window_boundary(T, self.params)[0].reshape(len(ROWS), p)
-            else:  # columns z = e
-                degree, width = WINDOW_DEGREE, p
-                c = _window_poly(T, self.params)[0].reshape(len(ROWS), p, degree + 1)
-                self._bound = _window_boundary(T, self.params)[0].reshape(len(ROWS), p)
-            self._c = c * (dt ** numpy.arange(degree + 1))  # in powers of q = sigma / dt
-            # row i reads every output's error and its own nonlinear term
-            self._reads = numpy.hstack([numpy.ones((len(ROWS), p), dtype=bool),
-                                        numpy.eye(len(ROWS), dtype=bool)])[:, :width]
-            self._ring = numpy.zeros((self.window + 1, width))
-            self._ring_nans = numpy.zeros(width, dtype=int)  # NaN samples per column
-            self._moments = numpy.zeros((degree + 1, width))
-            self._binomial = numpy.array([[_binomial(m, i) * (-1.0) ** (m - i)
-                                           for i in range(degree + 1)]
-                                          for m in range(degree + 1)])
-            exponents = numpy.arange(degree + 1)
-            self._powers = numpy.arange(self.window + 1)[:, None] ** exponents[None, :]
-            self._top = (self.window + 1.0) ** exponents
-            self._last = float(self.window) ** exponents
-            self._first_only = exponents == 0
+            self._window_setup(form, dt, p)
+        slots = self._slots + self._psi_slots
+        if any(kind == "integral" for kind, _, _ in slots):
+            raise ValueError(f"model {MODEL!r}: the detector cannot stream an EARR that holds "
+                             "an integral")
+        # the derivative estimator: the last `depth` samples of each signal, newest first
+        self._depth = max([o for _, _, o in slots] + [0]) + 2
+        sources = {**{name: (0, j) for j, name in enumerate(OUTPUTS)},
+                   **{"e_" + name: (1, j) for j, name in enumerate(OUTPUTS)},
+                   **{name: (2, j) for j, name in enumerate(SIGNAL_INPUTS)}}
+        used = sorted({name for kind, name, _ in slots if kind == "signal"})
+        unknown = [name for name in used if name not in sources]
+        if unknown:
+            raise ValueError(f"signal {unknown[0]!r} is needed but was not given")
+        self._history = {name: _deque(maxlen=self._depth) for name in used}
+        self._sources = [(name, self._history[name]) + sources[name] for name in used]
+        self._clock = _deque([0.0], maxlen=1)  # the time slot: t = k dt, as the observer's
+        self._plans = [self._plan(self._slots), self._plan(self._psi_slots)]
+        # J_L: blocks of `samples` squares from sample t0 (values and NaN flags per row)
+        rows = len(ROWS)
+        self._j_block = []  # this block's rows: squares (NaN as 0), then NaN flags (0 or 1)
+        self._j_prefix = [0.0] * (2 * rows)
+        self._j_suffix = [(0.0,) * (2 * rows)] * (self.samples + 1)  # of the previous block
+        self._j_previous = None  # the previous block's rows (an array), None before one
+        self._j_clean = [0.0] * rows  # the flags of a row without NaN
 
-    def _push(self, name, value):
-        buffer = self._history.get(name)
-        if buffer is None:
-            buffer = self._history[name] = numpy.full(self._depth, numpy.nan)
-        buffer[1:] = buffer[:-1]
-        buffer[0] = value
+    def _window_setup(self, form, dt, p):
+        """The sliding IEARR's tables: the weights w(q) = sum_m c[i, j, m] q^m (q = sigma / dt)
+        of each window column, rewritten for the two parts of a window that starts in one
+        block of W + 1 samples and ends in the next."""
+        rows = len(ROWS)
+        if self.window < 1 or "_window_poly" not in globals():
+            raise ValueError("window needs at least 1 sample and a model with IEARRs")
+        T = numpy.array([[self.window * dt]])
+        if form == "exact":  # columns z = (e, Psi(y) - Psi(y - e) per row)
+            if "_exact_window_poly" not in globals():
+                raise ValueError(f"model {MODEL!r}: the exact sliding IEARR cannot be "
+                                 "streamed (a weight is not a polynomial in sigma or the "
+                                 "nonlinear term holds an integral); use form='linear'")
+            degree, width = EXACT_WINDOW_DEGREE, p + rows
+            c = _exact_window_poly(T, self.params)[0].reshape(rows, width, degree + 1)
+            bound = _exact_window_boundary(T, self.params)[0].reshape(rows, p)
+            self._psi_slots = _PSI_DIFFERENCE_SLOTS
+            self._psi_point = _psi_difference_point(self.params)
+        else:  # columns z = e
+            degree, width = WINDOW_DEGREE, p
+            c = _window_poly(T, self.params)[0].reshape(rows, p, degree + 1)
+            bound = _window_boundary(T, self.params)[0].reshape(rows, p)
+        W = self.window
+        powers = numpy.arange(degree + 1)
+        c = c * (dt ** powers)  # in powers of q
+        local = numpy.arange(W + 1, dtype=float)
+        # the window ending at local index j of a block: local 0 .. j of this block, at
+        # q = l + W - j, and l = j + 1 .. W of the previous one, at q = (W - j - 1) - (W - l)
+        ahead, behind = W - local, W - local - 1
+        binomial = [[float(_binomial(m, i)) for i in range(degree + 1)]
+                    for m in range(degree + 1)]
+        prefix = numpy.zeros((W + 1, degree + 1, degree + 1))
+        suffix = numpy.zeros((W + 1, degree + 1, degree + 1))
+        for m in range(degree + 1):
+            for i in range(m + 1):
+                prefix[:, m, i] = binomial[m][i] * ahead ** (m - i)
+                suffix[:W, m, i] = binomial[m][i] * behind[:W] ** (m - i) * (-1.0) ** i
+        # w(q) = sum_i H[j, row, i, column] l^i over each part; moments are flattened as
+        # (i, column), index f = i * width + column
+        Hp = numpy.einsum("rcm,jmi->jric", c, prefix).reshape(W + 1, rows, -1)
+        Hs = numpy.einsum("rcm,jmi->jric", c, suffix).reshape(W + 1, rows, -1)
+        self._Hp = numpy.ascontiguousarray(Hp.transpose(2, 1, 0))  # (f, row, j)
+        self._Hs = numpy.ascontiguousarray(Hs.transpose(2, 1, 0))
+        # the trapezoid's ends: -w(0) z[k - W] / 2 and -w(W) z[k] / 2, per row over
+        # (z[k - W], z[k]); with dt and the boundary terms in e (the first p columns of z[k])
+        last = 0.0
+        for m in range(degree + 1):
+            last = last + c[:, :, m] * float(W) ** m
+        ends = numpy.hstack([-0.5 * c[:, :, 0], -0.5 * last])
+        self._ends = dt * ends
+        self._ends[:, width:width + p] += bound
+        # per position j and row: the weights of (prefix moments, z[k - W], z[k])
+        self._coefficients = numpy.concatenate(
+            [dt * Hp, numpy.broadcast_to(self._ends, (W + 1, rows, 2 * width))],
+            axis=2).tolist()
+        # l^i for the prefix moments and (W - l)^i for the suffix ones, per (f, l)
+        self._powers = numpy.repeat(local[None, :] ** powers[:, None], width, axis=0)
+        self._reversed = numpy.repeat(ahead[None, :] ** powers[:, None], width, axis=0)
+        self._power_rows = self._powers.T.tolist()
+        # row i reads every output's error and its own nonlinear term
+        self._reads = [tuple(range(p)) + ((p + i,) if width > p else ()) for i in range(rows)]
+        self._width, self._degree1 = width, degree + 1
+        self._z_block = [None] * (W + 1)  # raw columns z of this block
+        self._z_flags = [False] * (W + 1)  # whether each holds a NaN
+        self._z_previous = self._z_previous_flags = None  # of the previous block
+        self._z_prefix = [0.0] * (width * (degree + 1))
+        self._z_behind = [[0.0] * rows] * (W + 1)  # the previous block's part, by position
+        self._dt_Hp, self._dt_Hs = dt * self._Hp, dt * self._Hs
+        self._z_nans = [0] * width  # NaN samples per column in the last W + 1
+        self._z_holds = False  # any of them
 
-    def _slot(self, name, order, kind="signal"):
-        if kind == "time":  # t = k dt from the first sample, as the observer's
-            return self.k * self.dt
-        buffer = self._history[name]
-        if order == 0:
-            return buffer[0]
-        weights = self._weights[order]
-        if self.k + 1 < len(weights):
-            return numpy.nan
-        return float(weights @ buffer[:len(weights)]) / self.dt**order
+    @property
+    def x_hat(self):
+        """The observer's state estimate for the next sample."""
+        return numpy.array(self._x)
+
+    @x_hat.setter
+    def x_hat(self, value):
+        self._x = numpy.asarray(value, dtype=float).reshape(len(STATES)).tolist()
+
+    def _plan(self, slots):
+        """Per slot: (history, weights or None for the sample itself, the samples the
+        estimate needs, dt^order)."""
+        plan = []
+        for kind, name, order in slots:
+            if kind == "time":
+                plan.append((self._clock, None, 1, 1.0))
+            else:
+                weights = tuple(backward_weights(order).tolist()) if order > 0 else None
+                plan.append((self._history[name], weights, order + 2, self.dt ** order))
+        return plan
+
+    def _values(self, plan):
+        """The slot values of this sample (the batch estimator's sums, in the order of the
+        weights)."""
+        if self.k + 1 >= self._depth:  # every estimate has its samples
+            return [history[0] if weights is None else sum(map(_mul, history, weights)) / scale
+                    for history, weights, _, scale in plan]
+        k = self.k
+        return [history[0] if weights is None else
+                _NAN if k + 1 < span else sum(map(_mul, history, weights)) / scale
+                for history, weights, span, scale in plan]
 
     def step(self, y, u=None):
         """Take one sample: y (len(OUTPUTS),), u (len(INPUTS),) -> a dict with e, r, J,
         alarm and (with a window) iearr."""
-        n, p = len(STATES), len(OUTPUTS)
-        y = numpy.asarray(y, dtype=float).reshape(p)
-        u = numpy.zeros(0) if u is None else numpy.asarray(u, dtype=float).reshape(-1)
-        if u.shape != (len(INPUTS),):
+        y = _floats(y, self._y_shape)
+        u = [] if u is None else _floats(u, self._u_shape)
+        if len(y) != len(OUTPUTS):
+            raise ValueError(f"y needs {len(OUTPUTS)} values ({', '.join(OUTPUTS)})")
+        if len(u) != len(INPUTS):
             raise ValueError(f"u needs {len(INPUTS)} values ({', '.join(INPUTS)})")
-        if not (numpy.all(numpy.isfinite(y)) and numpy.all(numpy.isfinite(u))):
+        if not all(map(_math.isfinite, y + u)):
             raise ValueError("y and u must be finite")
-        e = y - self.C @ self.x_hat - self.D @ u
-        for j, name in enumerate(OUTPUTS):
-            self._push(name, y[j])
-            self._push("e_" + name, e[j])
-        for j, name in enumerate(SIGNAL_INPUTS):
-            self._push(name, u[j])
-        S = numpy.array([[self._slot(name, order, kind) for kind, name, order in self._slots]])
-        r = self._kernel(S.reshape(1, -1), self.params)[0]
+        x, t = self._x, self.k * self.dt
+        if self._feedthrough is None:
+            e = [v - sum(map(_mul, row, x)) for v, row in zip(y, self._outputs)]
+            yd = y
+        else:
+            du = [sum(map(_mul, row, u)) for row in self._feedthrough]
+            e = [(v - sum(map(_mul, row, x))) - d for v, row, d in zip(y, self._outputs, du)]
+            yd = [v - d for v, d in zip(y, du)]
+        signals = (y, e, u)
+        for _, history, source, j in self._sources:
+            history.appendleft(signals[source][j])
+        self._clock.append(t)
+        values = self._values(self._plans[0])
+        try:
+            r = self._point(*values)
+        except (ZeroDivisionError, OverflowError):
+            r = _point_or_array(self._point, self._kernel, values, self.params)
         J = self._evaluation(r)
-        result = {"e": e, "r": r, "J": J}
+        result = {"e": numpy.array(e), "r": numpy.array(r, dtype=float), "J": numpy.array(J)}
         if self.window is not None:
             z = e
             if self.form == "exact":
-                D = numpy.array([[self._slot(name, order, kind)
-                                  for kind, name, order in _PSI_DIFFERENCE_SLOTS]])
-                z = numpy.concatenate([e, _psi_difference(D.reshape(1, -1), self.params)[0]])
-            result["iearr"] = self._iearr(z, e)
+                z = e + list(_point_or_array(self._psi_point, _psi_difference,
+                                             self._values(self._plans[1]), self.params))
+            result["iearr"] = numpy.array(self._iearr(z))
         if self.thresholds is not None:
-            result["alarm"] = numpy.nan_to_num(J, nan=-numpy.inf) > self.thresholds
-        now = numpy.array([self.k * self.dt])  # time from the first sample, as in C
-        rest = state_derivative(self.x_hat[None, :], u[None, :] if INPUTS else None,
-                                self.params, t=now)[0] - self.A @ self.x_hat
-        self.x_hat = self.Phi @ self.x_hat + self.Gamma @ (rest + self.L @ (y - self.D @ u))
+            result["alarm"] = result["J"] > self.thresholds
+        try:
+            f = self._f(*x, *u, t)
+        except (ZeroDivisionError, OverflowError):
+            f = _point_or_array(self._f, _state_derivative, (*x, *u, t), self.params)
+        state = (*x, *f, *yd)
+        self._x = [sum(map(_mul, row, state)) for row in self._advance]
         self.k += 1
         return result
 
     def _evaluation(self, r):
-        k = self.k
+        """J_L of this sample: this block's sum so far plus the previous block's from the
+        window's start."""
+        k, L, rows = self.k, self.samples, len(ROWS)
         if k < self.t0:
-            return numpy.full(len(ROWS), numpy.nan)
-        slot = (k - self.t0) % self.samples
-        square = r * r * self.dt
-        new_nan, old_nan = numpy.isnan(square), numpy.isnan(self._squares[slot])
-        self._sum += numpy.where(new_nan, 0.0, square) - numpy.where(
-            old_nan, 0.0, self._squares[slot])
-        self._nans += new_nan.astype(int) - old_nan.astype(int)  # NaN squares in the window
-        self._squares[slot] = square
-        if slot == self.samples - 1:  # re-synchronise: no drift from round-off
-            self._sum = numpy.where(numpy.isnan(self._squares), 0.0, self._squares).sum(axis=0)
-        if k - self.t0 + 1 < self.samples:
-            return numpy.full(len(ROWS), numpy.nan)
-        J = numpy.sqrt(numpy.maximum(self._sum, 0.0))
-        J[self._nans > 0] = numpy.nan
+            return [_NAN] * rows
+        j = (k - self.t0) % L
+        squares = [v * v * self.dt for v in r]
+        total = sum(squares)
+        if total == total:  # no NaN
+            values = squares + self._j_clean
+        else:
+            values = [0.0 if s != s else s for s in squares] + [float(s != s) for s in squares]
+        self._j_prefix = values if j == 0 else list(map(_add, self._j_prefix, values))
+        self._j_block.append(values)
+        J = [_NAN] * rows
+        if k - self.t0 + 1 >= L:
+            whole = list(map(_add, self._j_prefix, self._j_suffix[j + 1]))
+            if any(whole[rows:]):
+                J = [_math.sqrt(s) if m == 0 else _NAN for s, m in zip(whole, whole[rows:])]
+            else:
+                J = list(map(_math.sqrt, whole[:rows]))
+        if j == L - 1:  # the block is complete: its suffix sums serve the next block
+            self._j_previous = numpy.array(self._j_block)
+            self._j_suffix = _suffix_sums(self._j_previous[None], 1)[0].tolist()
+            self._j_block = []
         return J
 
-    def _iearr(self, z, e):
-        """The sliding IEARR from the window's columns z (e, then the nonlinear terms of
-        the exact form): running moments S_m = sum_q q^m z[k - W + q], NaN samples counted
-        (a row is NaN while its window holds one) and summed as zeros."""
-        W, k = self.window, self.k
-        oldest = self._ring[k % (W + 1)].copy()  # z[k - W - 1] once the ring is full
-        self._ring[k % (W + 1)] = z
-        self._ring_nans += numpy.isnan(z).astype(int) - numpy.isnan(oldest).astype(int)
-        z, oldest = numpy.nan_to_num(z, nan=0.0), numpy.nan_to_num(oldest, nan=0.0)
-        if k < W:
-            return numpy.full(len(ROWS), numpy.nan)
-        if k == W or (k - W) % W == 0:
-            ordered = numpy.roll(self._ring, -((k + 1) % (W + 1)), axis=0)  # q = 0 .. W
-            self._moments = self._powers.T @ numpy.nan_to_num(ordered, nan=0.0)
+    def _iearr(self, z):
+        """The sliding IEARR from the window's columns z (e, then the nonlinear terms of the
+        exact form): moments sum_l l^i z[l] of this block so far and sum_l (W - l)^i z[l] of
+        the previous block from the window's start, weighted; NaN samples are counted (a
+        row is NaN while its window holds one) and summed as zeros."""
+        W, k, rows = self.window, self.k, len(ROWS)
+        j = k % (W + 1)
+        total = sum(z)
+        nan = total != total and any(v != v for v in z)
+        leaving = self._z_previous is not None and self._z_previous_flags[j]
+        if nan or leaving:
+            nans = self._z_nans
+            for column, v in enumerate(z):
+                nans[column] += v != v
+            for column, v in enumerate(self._z_previous[j] if leaving else ()):
+                nans[column] -= v != v
+            self._z_holds = any(nans)
+        self._z_block[j], self._z_flags[j] = z, nan
+        z0 = [0.0 if v != v else v for v in z] if nan else z
+        terms = map(_mul, self._power_rows[j], z0 * self._degree1)
+        self._z_prefix = list(terms) if j == 0 else list(map(_add, self._z_prefix, terms))
+        out = [_NAN] * rows
+        if k >= W:
+            first = self._z_block[0] if j == W else self._z_previous[j + 1]  # z[k - W]
+            if self._z_holds:
+                first = [0.0 if v != v else v for v in first]
+            vector = self._z_prefix + first + z0
+            for i, (weights, behind) in enumerate(zip(self._coefficients[j],
+                                                      self._z_behind[j])):
+                if self._z_holds and any(self._z_nans[c] for c in self._reads[i]):
+                    continue
+                out[i] = sum(map(_mul, weights, vector)) + behind
+        if j == W:  # the block is complete: its suffix moments serve the next block
+            self._z_previous, self._z_block = self._z_block, [None] * (W + 1)
+            self._z_previous_flags, self._z_flags = self._z_flags, [False] * (W + 1)
+            block = numpy.nan_to_num(numpy.array(self._z_previous, dtype=float), nan=0.0)
+            self._z_behind = self._behind(self._suffix_moments(block.T[:, None, :])[:, 0])
+        return out
+
+    def _suffix_moments(self, blocks):
+        """sum over l >= s of (W - l)^i z[l], s = 0 .. W + 1, for blocks (column, block, l)
+        of the window columns (NaN as zero) -> (f, block, s)."""
+        repeated = numpy.tile(blocks, (self._degree1, 1, 1))
+        return _suffix_sums(repeated * self._reversed[:, None, :], 2)
+
+    def _behind(self, suffix):
+        """The previous block's part of each row's window integral at each position j of
+        this block, from its suffix moments (f, s): dt sum_f Hs[f, row, j] suffix[f, j + 1]."""
+        return [list(v) for v in zip(*(_dots(self._dt_Hs[:, i], suffix[:, 1:]).tolist()
+                                       for i in range(len(ROWS))))]
+
+    def run(self, y, u=None):
+        """Take a block of recorded samples: y (n, len(OUTPUTS)), u (n, len(INPUTS)) -> a dict
+        of arrays with one row per sample: e, r, J, alarm and (with a window) iearr, the
+        numbers `step` gives sample by sample. Only the observer runs sample by sample; the
+        rest is vectorised over the block. The detector continues from its state and keeps
+        it: run(block1) then run(block2) is stepping through both."""
+        y = _columns(y, len(OUTPUTS), "y", OUTPUTS)
+        if INPUTS:
+            if u is None:
+                raise ValueError(f"u needs columns {', '.join(INPUTS)}")
+            u = _columns(u, len(INPUTS), "u", INPUTS, len(y))
         else:
-            # S_m(k) from S_i(k - 1): shift q by one, drop z[k - W - 1], add z[k]
-            shifted = self._moments - numpy.outer(self._first_only, oldest)                 + numpy.outer(self._top, z)
-            self._moments = self._binomial @ shifted
-        first = numpy.nan_to_num(self._ring[(k + 1) % (W + 1)], nan=0.0)  # z[k - W]
-        ends = 0.5 * (numpy.outer(self._first_only, first) + numpy.outer(self._last, z))
-        trapezoid = self._moments - ends  # sum_q tau_q q^m z[k - W + q]
-        out = numpy.einsum("ijm,mj->i", self._c, trapezoid) * self.dt + self._bound @ e
-        out[(self._reads & (self._ring_nans > 0)[None, :]).any(axis=1)] = numpy.nan
+            u = numpy.zeros((len(y), 0))
+        chunk = self._chunk
+        parts = [self._run(y[s:s + chunk], u[s:s + chunk]) for s in range(0, len(y), chunk)]
+        return {key: numpy.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+    def _run(self, y, u):
+        n, K = len(y), self.k
+        t = (K + numpy.arange(n)) * self.dt
+        # what does not depend on x_hat first, over the block; then the observer, sample by
+        # sample, keeping x_hat before each sample
+        du, yd = None, y
+        if self._feedthrough is not None:
+            du = [_dots(row, u.T) for row in self._feedthrough]
+            yd = numpy.column_stack([y[:, j] - d for j, d in enumerate(du)])
+        states, x = self._trajectory(list(zip(*u.T.tolist(), t.tolist())),
+                                     list(zip(*yd.T.tolist())))
+        states = numpy.array(states).reshape(n, len(STATES)).T
+        e = numpy.column_stack([y[:, j] - _dots(row, states)
+                                for j, row in enumerate(self._outputs)])
+        if self._feedthrough is not None:
+            e = e - numpy.column_stack(du)
+        # each signal with the samples before the block that the estimator needs
+        signals = {}
+        for name, history, source, j in self._sources:
+            past = list(history)[::-1]
+            signals[name] = (len(past), numpy.concatenate([past, (y, e, u)[source][:, j]]))
+        r = self._kernel(self._block_columns(self._slots, signals, t, n), self.params)
+        result = {"e": e, "r": r, "J": self._evaluation_block(r)}
+        if self.window is not None:
+            z = e
+            if self.form == "exact":
+                z = numpy.hstack([e, _psi_difference(
+                    self._block_columns(self._psi_slots, signals, t, n), self.params)])
+            result["iearr"] = self._iearr_block(z)
+        if self.thresholds is not None:
+            result["alarm"] = result["J"] > self.thresholds
+        # the state after the block
+        self._x = x
+        for name, history, _, _ in self._sources:
+            history.extendleft(signals[name][1][-self._depth:].tolist())
+        self.k += n
+        return result
+
+    def _trajectory(self, inputs, outputs):
+        """x_hat before each sample of a block (flat) and after it, from (u, t) and y - D u
+        per sample (tuples of floats: no containers for the garbage collector to track)."""
+        x, f, advance, states = self._x, self._f, self._advance, []
+        keep = states.extend
+        try:
+            for uk, yk in zip(inputs, outputs):
+                state = (*x, *f(*x, *uk), *yk)
+                keep(x)
+                x = [sum(map(_mul, row, state)) for row in advance]
+        except (ZeroDivisionError, OverflowError):  # from that sample on, with numpy's rules
+            done = len(states) // max(len(x), 1)
+            for uk, yk in zip(inputs[done:], outputs[done:]):
+                state = (*x, *_point_or_array(f, _state_derivative, (*x, *uk), self.params),
+                         *yk)
+                keep(x)
+                x = [sum(map(_mul, row, state)) for row in advance]
+        return states, x
+
+    def _block_columns(self, slots, signals, t, n):
+        columns = []
+        for kind, name, order in slots:
+            if kind == "time":
+                columns.append(t)
+            else:
+                before, values = signals[name]
+                columns.append(causal_derivative(values, self.dt, order)[before:])
+        return columns if columns else numpy.zeros((n, 0))
+
+    def _evaluation_block(self, r):
+        """J_L of a block (as `_evaluation` sample by sample), and the state after it."""
+        n, K, L, rows = len(r), self.k, self.samples, len(ROWS)
+        J = numpy.full((n, rows), numpy.nan)
+        first = max(self.t0 - K, 0)  # the block's first row from t0 on
+        if first >= n:
+            return J
+        squares = r[first:] * r[first:] * self.dt
+        missing = numpy.isnan(squares)
+        values = numpy.hstack([numpy.where(missing, 0.0, squares), missing.astype(float)])
+        past = [] if self._j_previous is None else [self._j_previous]
+        past.append(numpy.array(self._j_block, dtype=float).reshape(-1, 2 * rows))
+        stored = numpy.concatenate(past + [values])  # from the start of a block
+        before = len(stored) - len(values)
+        blocks = _blocks(stored, L)
+        prefix, suffix = numpy.cumsum(blocks, axis=1), _suffix_sums(blocks, 1)
+        previous = numpy.concatenate([numpy.zeros_like(suffix[:1]), suffix[:-1]])
+        b, j = numpy.divmod(before + numpy.arange(len(values)), L)
+        whole = prefix[b, j] + previous[b, j + 1]
+        full = (K + first + numpy.arange(len(values)) - self.t0 + 1 >= L)[:, None]
+        with numpy.errstate(invalid="ignore"):
+            J[first:] = numpy.where(full & (whole[:, rows:] == 0),
+                                    numpy.sqrt(whole[:, :rows]), numpy.nan)
+        complete, rest = divmod(len(stored), L)
+        self._j_block = stored[complete * L:].tolist()
+        if rest:
+            self._j_prefix = prefix[complete, rest - 1].tolist()
+        if complete:
+            self._j_previous = stored[(complete - 1) * L:complete * L]
+            self._j_suffix = suffix[complete - 1].tolist()
+        return J
+
+    def _iearr_block(self, z):
+        """The sliding IEARR of a block (as `_iearr` sample by sample), and the state after."""
+        n, K, W, rows = len(z), self.k, self.window, len(ROWS)
+        B, width = W + 1, self._width
+        past = [] if self._z_previous is None else list(self._z_previous)
+        past += self._z_block[:K % B]
+        raw = numpy.concatenate([numpy.array(past, dtype=float).reshape(-1, width), z])
+        before = len(past)  # raw starts at the start of a block
+        zeros = numpy.nan_to_num(raw, nan=0.0)
+        blocks = numpy.ascontiguousarray(_blocks(zeros, B).transpose(2, 0, 1))  # (col, b, l)
+        prefix = numpy.cumsum(numpy.tile(blocks, (self._degree1, 1, 1))
+                              * self._powers[:, None, :], axis=2)  # (f, b, l)
+        suffix = self._suffix_moments(blocks)  # (f, b, s)
+        behind = numpy.zeros_like(prefix)  # at l: the previous block's from s = l + 1
+        behind[:, 1:] = suffix[:, :-1, 1:]
+        span = slice(before, before + n)
+        first = numpy.concatenate([numpy.zeros((W, width)), zeros])[span].T  # z[k - W]
+        last = zeros[span].T
+        nans = numpy.concatenate([numpy.zeros((W + 1, width)),
+                                  numpy.cumsum(numpy.isnan(raw), axis=0)])
+        holds = nans[before + W + 1:before + W + 1 + n] - nans[span] > 0  # in the window
+        ends = numpy.vstack([first, last])
+        out = numpy.full((n, rows), numpy.nan)
+        for i in range(rows):  # the sums of `_iearr`, in its order
+            inside = _dots(self._dt_Hp[:, i], prefix).reshape(-1)[span]
+            value = _dots(self._ends[i], ends, inside) + _dots(self._dt_Hs[:, i],
+                                                                behind).reshape(-1)[span]
+            valid = (K + numpy.arange(n) >= W) & ~holds[:, list(self._reads[i])].any(axis=1)
+            out[valid, i] = value[valid]
+        complete, rest = divmod(len(raw), B)
+        flags = numpy.isnan(raw).any(axis=1).tolist()
+        self._z_block = raw[complete * B:].tolist() + [None] * (B - rest)
+        self._z_flags = flags[complete * B:] + [False] * (B - rest)
+        if rest:
+            self._z_prefix = prefix[:, complete, rest - 1].tolist()
+        if complete:
+            self._z_previous = raw[(complete - 1) * B:complete * B].tolist()
+            self._z_previous_flags = flags[(complete - 1) * B:complete * B]
+            self._z_behind = self._behind(suffix[:, complete - 1])
+        self._z_nans = numpy.isnan(raw[-B:]).sum(axis=0).tolist()
+        self._z_holds = any(self._z_nans)
         return out
 
 
