@@ -625,6 +625,7 @@ def linear_part(params=None):
 
 
 _NAN = float("nan")
+_FLOAT = numpy.dtype(float)
 
 
 def _blocks(x, width):
@@ -656,7 +657,7 @@ def _dots(a, b, acc=0.0):
 
 def _floats(values, shape):
     """A sample as a list of floats (a 1-D float array of the expected shape directly)."""
-    if values.__class__ is numpy.ndarray and values.shape == shape and values.dtype == float:
+    if values.__class__ is numpy.ndarray and values.shape == shape and values.dtype is _FLOAT:
         return values.tolist()
     return numpy.asarray(values, dtype=float).reshape(-1).tolist()
 
@@ -752,7 +753,7 @@ class Detector:
         self._slots = globals()[name.upper() + "_SLOTS"]
         self.thresholds = None if thresholds is None else numpy.asarray(thresholds, float)
         self.window = None if window is None else int(window)
-        self._psi_slots = ()
+        self._psi_slots, self._psi_point = (), None
         if self.window is not None:
             self._window_setup(form, dt, p)
         slots = self._slots + self._psi_slots
@@ -798,6 +799,10 @@ class Detector:
             bound = _exact_window_boundary(T, self.params)[0].reshape(rows, p)
             self._psi_slots = _PSI_DIFFERENCE_SLOTS
             self._psi_point = _psi_difference_point(self.params)
+            constant = () if self._psi_slots else _point_or_array(
+                self._psi_point, _psi_difference, (), self.params)
+            if constant and all(v == 0 for v in constant):  # a linear plant: Psi = 0
+                width, c, self._psi_point = p, c[:, :p], None  # columns of zeros dropped
         else:  # columns z = e
             degree, width = WINDOW_DEGREE, p
             c = _window_poly(T, self.params)[0].reshape(rows, p, degree + 1)
@@ -915,7 +920,7 @@ class Detector:
         result = {"e": numpy.array(e), "r": numpy.array(r, dtype=float), "J": numpy.array(J)}
         if self.window is not None:
             z = e
-            if self.form == "exact":
+            if self._psi_point is not None:
                 z = e + list(_point_or_array(self._psi_point, _psi_difference,
                                              self._values(self._plans[1]), self.params))
             result["iearr"] = numpy.array(self._iearr(z))
@@ -1051,7 +1056,7 @@ class Detector:
         result = {"e": e, "r": r, "J": self._evaluation_block(r)}
         if self.window is not None:
             z = e
-            if self.form == "exact":
+            if self._psi_point is not None:
                 z = numpy.hstack([e, _psi_difference(
                     self._block_columns(self._psi_slots, signals, t, n), self.params)])
             result["iearr"] = self._iearr_block(z)
