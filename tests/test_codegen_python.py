@@ -422,7 +422,26 @@ def test_detector_run_checks_its_arguments(generated):
         detector.run(np.zeros((10, 3)), np.zeros((10, 1)))
     with pytest.raises(ValueError, match="NaN or infinity"):
         detector.run(np.full((10, 2), np.nan), np.zeros((10, 1)))
+    with pytest.raises(ValueError, match=r"y needs 2 values \(i_a, w_L\)"):
+        detector.step([0.0, 0.0, 0.0], [0.0])
+    with pytest.raises(ValueError, match=r"u needs 1 values \(V\)"):
+        detector.step([0.0, 0.0], [0.0, 1.0])
+    with pytest.raises(ValueError, match="must be finite"):
+        detector.step([0.0, np.inf], [0.0])
     assert detector.k == 0  # nothing was taken
+
+
+def test_detector_refuses_slots_it_cannot_stream(generated, monkeypatch):
+    """An EARR slot the detector has no samples for (an integral of a signal from the first
+    sample, a signal it is not given) is refused when it is built, with what it is."""
+    _, module = generated["dc_motor_flexible_shaft"]
+    slots = module._EARR_LINEAR_SLOTS
+    monkeypatch.setattr(module, "_EARR_LINEAR_SLOTS", (*slots, ("integral", "0", 0)))
+    with pytest.raises(ValueError, match="cannot stream an EARR that holds an integral"):
+        module.Detector(1e-4)
+    monkeypatch.setattr(module, "_EARR_LINEAR_SLOTS", (*slots, ("signal", "torque", 1)))
+    with pytest.raises(ValueError, match="signal 'torque' is needed but was not given"):
+        module.Detector(1e-4)
 
 
 def test_streaming_alarms_on_an_actuator_fault(generated):
