@@ -35,6 +35,7 @@ from .equations import (
 from .errors import ModelError, Problem
 from .model import TIME, Bond, Element, Model
 from .resolve import DerivativeLoopError, resolve
+from .sensitivity import UNDECIDED, fault_signal, faults_in, sensitivities, without_faults
 
 
 @functools.lru_cache(maxsize=65536)
@@ -61,12 +62,20 @@ class ARR:
         ``"dynamic"`` (the balance of a dualised detector's junction) or ``"static"``
         (a detector that could not be dualised: measured value minus its prediction).
     elements : tuple of str
-        Elements whose relations the ARR is built from (its structural support).
+        The elements the ARR is sensitive to (in file order): those whose fault signal
+        :func:`~bgc.bondgraph.sensitivity.fault_signal` it depends on, or may depend on
+        (``undecided``). Junctions have no fault and never appear.
     integrals : bool
         Whether the ARR keeps an integral of measured signals (an unknown initial
         condition).
     combined : tuple of str
         Detectors whose relations were combined into this one to eliminate unknowns.
+    with_faults : sympy.Expr or None
+        The same relation with every element's additive fault signal in it
+        (``expression`` is this with the faults at zero).
+    undecided : tuple of str
+        Elements of ``elements`` for which sensitivity could be neither proven nor
+        disproven (see :func:`~bgc.bondgraph.sensitivity.sensitivity`).
     """
 
     detector: str
@@ -75,6 +84,8 @@ class ARR:
     elements: tuple[str, ...]
     integrals: bool = False
     combined: tuple[str, ...] = ()
+    with_faults: sympy.Expr | None = None
+    undecided: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -160,6 +171,58 @@ def dualise(model: Model, keep: frozenset[str] = frozenset()) -> Model:
                                warnings=())
 
 
+def _with_faults(dual: Model) -> Model:
+    """The dual model with the fault signals of sources, dualised detectors and two-ports.
+
+    A source's value (a dualised detector's reading) gains ``fault[e](t)``; a TF's or GY's
+    modulus becomes ``modulus + fault[e](t)``. Resistors and storage get theirs on their
+    causal output, in :func:`_invert` (where causality is known).
+    """
+    elements = []
+    for element in dual.elements:
+        attrs = dict(element.attrs)
+        fault = fault_signal(element.id)
+        if element.family is Family.SOURCE:
+            field = "effort" if element.type.name == "Se" else "flow"
+            value = attrs[field]
+            if element.written_type.startswith("dual ") and isinstance(value, sympy.Derivative):
+                attrs[field] = value + sympy.Derivative(fault, TIME)  # y' read as (y + f)'
+            else:
+                attrs[field] = value + fault
+        elif element.family is Family.TWO_PORT:
+            attrs["modulus"] = attrs["modulus"] + fault
+        else:
+            elements.append(element)
+            continue
+        elements.append(dataclasses.replace(element, attrs=attrs))
+    return dataclasses.replace(dual, elements=tuple(elements))
+
+
+def _integrate_with_faults(expression: sympy.Expr) -> tuple[sympy.Expr, sympy.Expr, bool]:
+    """(antiderivative of the healthy part, of the fault part, whether the healthy one is
+    exact): faults never make an integration constant unknown."""
+    healthy = without_faults(expression)
+    antiderivative, exact = _integrate(healthy)
+    faulty = sympy.expand(expression - healthy)
+    if faulty == 0:
+        return antiderivative, sympy.Integer(0), exact
+    # A term that is a constant times a fault (or its derivative) is integrated on its own,
+    # so that each fault's integral is a plain factor of the ARR (see
+    # bgc.bondgraph.sensitivity); the rest stays under one integral, which vanishes
+    # exactly when the faults are set to zero.
+    parts, rest = [], []
+    for term in sympy.Add.make_args(faulty):
+        constant, varying = term.as_independent(TIME, as_Add=False)
+        is_fault = varying.expr if isinstance(varying, sympy.Derivative) else varying
+        if faults_in(is_fault) and isinstance(is_fault, sympy.core.function.AppliedUndef):
+            parts.append(constant * _integrate(varying)[0])
+        else:
+            rest.append(term)
+    if rest:
+        parts.append(sympy.Integral(sympy.Add(*rest), TIME))
+    return antiderivative, sympy.Add(*parts), exact
+
+
 def _integrate(expression: sympy.Expr) -> tuple[sympy.Expr, bool]:
     """An antiderivative in t: exact for derivatives of signals, an Integral otherwise."""
     exact, rest = [], []
@@ -235,12 +298,14 @@ class _Inversion:
     switched: tuple[str, ...]
 
 
-def _invert(model: Model) -> _Inversion:
+def _invert(model: Model, faults: bool = True) -> _Inversion:
     """Dualise, assign derivative causality and resolve, with two fall-backs.
 
-    A detector that cannot be dualised (its junction's variable is already imposed)
-    stays a detector and gives a static relation. Storage whose derivative causality
-    puts a derivative inside an algebraic loop is given integral causality instead.
+    With ``faults``, every element's fault signal is in the relations (see
+    :func:`derive_arrs`). A detector that cannot be dualised (its junction's variable is
+    already imposed) stays a detector and gives a static relation. Storage whose
+    derivative causality puts a derivative inside an algebraic loop is given integral
+    causality instead.
     """
     detectors = [d.id for d in model.detectors]
     kept: frozenset[str] = frozenset()
@@ -252,17 +317,27 @@ def _invert(model: Model) -> _Inversion:
         if causality.skipped:
             kept |= frozenset(causality.skipped)
             continue
-        relations = tuple(element_relations(dual, causality))
+        relations = tuple(element_relations(_with_faults(dual) if faults else dual,
+                                            causality))
         states = {r.state: signal(r.state.name) for r in relations if isinstance(r, Rate)}
         assignments: dict[sympy.Symbol, sympy.Expr] = {}
         owners: dict[sympy.Symbol, str] = {}
         special = {}
+        one_ports = {e.id for e in dual.elements
+                     if faults and e.family in (Family.STORAGE, Family.RESISTOR)}
         for relation in relations:
-            if isinstance(relation, Assign | AssignRate):
-                assignments[relation.target] = relation.expression.xreplace(states)
+            if isinstance(relation, Assign):
+                expression = relation.expression.xreplace(states)
+                if relation.element in one_ports:  # the fault on the causal output
+                    expression = expression + fault_signal(relation.element)
+                assignments[relation.target] = expression
                 owners[relation.target] = relation.element
             if isinstance(relation, AssignRate):
-                special[relation.target] = lambda value: sympy.diff(value, TIME)
+                assignments[relation.target] = relation.expression.xreplace(states)
+                owners[relation.target] = relation.element
+                fault = fault_signal(relation.element) if faults else sympy.Integer(0)
+                special[relation.target] = (lambda value, fault=fault:
+                                            sympy.diff(value, TIME) + fault)
         try:
             resolution = resolve(assignments, owners, special)
         except DerivativeLoopError as exc:
@@ -282,12 +357,22 @@ def _invert(model: Model) -> _Inversion:
     raise AssertionError("causality inversion did not settle")  # each pass adds a fall-back
 
 
-def derive_arrs(model: Model) -> ARRSet:
+def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
     """Derive the ARRs of a model by causality inversion.
+
+    Every element's additive fault signal (:func:`~bgc.bondgraph.sensitivity.fault_signal`)
+    is carried through the derivation: on a resistor's or storage element's causal output,
+    a source's value, a detector's reading, a TF's or GY's modulus. Each ARR is the result
+    with the faults at zero; ``ARR.with_faults`` keeps them, and ``ARR.elements`` are the
+    elements it is sensitive to (the rows of the fault signature matrix).
 
     Parameters
     ----------
     model : Model
+    faults : bool
+        Carry the fault signals (default). Without them the ARRs are the same, but the
+        sensitivities are not known: every element of an ARR's structural support is listed
+        as undecided.
 
     Returns
     -------
@@ -305,7 +390,8 @@ def derive_arrs(model: Model) -> ARRSet:
         raise ModelError([Problem(model.file, None, "elements",
                                   "the model has no detectors (De or Df): there is nothing to "
                                   "derive ARRs from")])
-    inversion = _invert(model)
+    inversion = _invert(model, faults)
+    no_fault = sympy.Integer(0)
     dual, causality, kept = inversion.dual, inversion.causality, inversion.kept
     values = inversion.values
     notes = [f"detector '{d}' cannot be dualised (its junction's variable is already imposed): "
@@ -334,9 +420,11 @@ def derive_arrs(model: Model) -> ARRSet:
             relations[sensor.id] = values.get(variable, variable)
         else:
             variable = common_variable(dual, causality, bond.other(sensor.id))
-            measured = signal(sensor.id)
+            fault = fault_signal(sensor.id) if faults else no_fault
+            measured = signal(sensor.id) + fault  # the reading, faulty
             if sensor.measures in ("displacement", "momentum"):
-                measured = sympy.Derivative(measured, TIME)
+                measured = sympy.Derivative(signal(sensor.id), TIME) + (
+                    sympy.Derivative(fault, TIME) if faults else no_fault)
             relations[sensor.id] = measured - values.get(variable, variable)
         support[sensor.id] = support_of(variable) | {sensor.id}
 
@@ -359,14 +447,14 @@ def derive_arrs(model: Model) -> ARRSet:
             rate = _replace(state_rates[state], known_states)
             if _unknowns(rate, state_names - {s.func.__name__ for s in known_states}):
                 continue
-            antiderivative, exact = _integrate(rate)
+            antiderivative, fault_part, exact = _integrate_with_faults(rate)
             name = state.func.__name__
             declared = parameters.get(f"{name}_offset")
             offsets.append(StorageOffset(rates[state][0], name, antiderivative,
                                          f"{name}_offset", declared.value if declared else 0.0,
                                          exact))
-            known_states[state] = antiderivative + (model.symbols[declared.name] if declared
-                                                    else 0)
+            known_states[state] = antiderivative + fault_part + (
+                model.symbols[declared.name] if declared else 0)
             changed = True
     for name, expression in relations.items():
         for state in _unknowns(expression, state_names):
@@ -403,7 +491,7 @@ def derive_arrs(model: Model) -> ARRSet:
                                            f"{atom.func.__name__}, which bgc cannot eliminate")
                 del pool[k]
             continue
-        solution = sympy.solve(pool[solver], atom)[0]
+        solution = _solve_linear(pool[solver], atom)
         consumer = owner_of[solver]
         del pool[solver]
         takers = []
@@ -428,8 +516,10 @@ def derive_arrs(model: Model) -> ARRSet:
     for k in pool:
         if owner_of[k] and owner_of[k] not in active and owner_of[k] not in no_arr:
             no_arr[owner_of[k]] = "its relation keeps an unknown"
+    faulty: dict[str, sympy.Expr] = {}
     for d, expression in list(active.items()):
-        active[d] = _tidy(expression)
+        faulty[d] = _tidy(expression)
+        active[d] = _healthy(faulty[d])
         if active[d] == 0:
             no_arr[d] = "its relation is identically zero (no redundancy)"
             del active[d]
@@ -442,15 +532,21 @@ def derive_arrs(model: Model) -> ARRSet:
             continue
         expression = _normalise(active[name], signal(name),
                                 model.parameter_values)
+        with_faults = faulty[name] if expression == active[name] else -faulty[name]
+        candidates = sorted((e for e in arr_support[name]
+                             if model.by_id[e].family is not Family.JUNCTION),
+                            key=element_order.__getitem__)
+        sensitive = sensitivities(with_faults, candidates) if faults else dict.fromkeys(
+            candidates, UNDECIDED)
         arrs.append(ARR(
             detector=name,
             expression=expression,
             kind="static" if name in kept else "dynamic",
-            elements=tuple(sorted((e for e in arr_support[name]
-                                   if model.by_id[e].family is not Family.JUNCTION),
-                                  key=element_order.__getitem__)),
+            elements=tuple(e for e in candidates if sensitive[e] is not False),
             integrals=expression.has(sympy.Integral),
             combined=tuple(dict.fromkeys(combined[name])),
+            with_faults=with_faults if faults else None,
+            undecided=tuple(e for e in candidates if sensitive[e] is UNDECIDED),
         ))
     for name, reason in sorted(no_arr.items(), key=lambda kv: order[kv[0]]):
         warnings.append(f"detector '{name}' gives no ARR: {reason}")
@@ -488,6 +584,47 @@ def _tidy(expression: sympy.Expr) -> sympy.Expr:
     expanded = sympy.expand(expression.xreplace(placeholders))
     return expanded.xreplace({d: sympy.Integral(sympy.expand(i.function), *i.limits)
                               for i, d in placeholders.items()})
+
+
+def _healthy(expanded: sympy.Expr) -> sympy.Expr:
+    """The relation of :func:`_tidy` form with its faults at zero, in the same form.
+
+    Terms free of faults stay as they are and terms with a fault as a plain factor vanish;
+    only the others (a fault inside a function or a denominator) are re-expanded.
+    """
+    kept, general = [], []
+    for term in sympy.Add.make_args(expanded):
+        if not faults_in(term):
+            kept.append(term)
+        elif not any(faults_in(f) for f in sympy.Mul.make_args(term)
+                     if not _is_fault_factor(f)):
+            continue  # a plain fault factor: zero without faults
+        else:
+            general.append(term)
+    healthy = sympy.Add(*kept)
+    if general:
+        healthy += _tidy(without_faults(sympy.Add(*general)))
+    return healthy
+
+
+def _is_fault_factor(factor: sympy.Expr) -> bool:
+    """A fault signal, a derivative of one or an integral in t of one (zero with it)."""
+    inner = factor
+    while isinstance(inner, sympy.Derivative | sympy.Integral):
+        inner = inner.args[0]
+    return bool(faults_in(inner)) and isinstance(inner, sympy.core.function.AppliedUndef)
+
+
+def _solve_linear(expression: sympy.Expr, atom: sympy.Expr) -> sympy.Expr:
+    """The root in ``atom`` of an expression that :func:`_solvable` found linear in it.
+
+    Written out rather than left to ``sympy.solve``, which simplifies the result and, with
+    the fault signals in the relations, costs seconds per unknown.
+    """
+    placeholder = sympy.Dummy("unknown")
+    linear = expression.xreplace({atom: placeholder})
+    slope = sympy.diff(linear, placeholder)
+    return sympy.cancel(-linear.xreplace({placeholder: 0}) / slope)
 
 
 def _solvable(expression: sympy.Expr, atom: sympy.Expr, unknowns: set[str]) -> bool:

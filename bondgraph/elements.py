@@ -75,11 +75,15 @@ class Law:
     def _is_real_inverse(self, candidate: sympy.Expr, y: sympy.Symbol) -> bool:
         """Whether ``candidate(y)`` is real and solves the law at some sample points.
 
-        Other symbols (parameters) take a positive sample value.
+        Other symbols (parameters) and signals (inputs as functions of time in the ARR
+        stage) take a positive sample value.
         """
-        others = {s: sympy.Float(1.3) for s in (candidate.free_symbols
-                                                 | self.expression.free_symbols)
-                  if s not in (y, self.variable)}
+        both = candidate + self.expression
+        others: dict[sympy.Basic, sympy.Expr] = {
+            s: sympy.Float(1.3) for s in both.free_symbols if s not in (y, self.variable)}
+        others.update({f: sympy.Float(1.3) for f in both.atoms(sympy.Derivative)})
+        others.update({f: sympy.Float(1.3) for f in both.atoms(sympy.Function)
+                       if isinstance(f, sympy.core.function.AppliedUndef)})
         for value in (-2.3, -0.7, 0.4, 1.9, 5.1):
             try:
                 x = complex(candidate.xreplace({**others, y: sympy.Float(value)}).evalf())

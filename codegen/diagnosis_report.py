@@ -23,9 +23,10 @@ DENSE_LIMIT = 12
 EARR_NOTE = ("The linear form (18) replaces Psi(y, u) - Psi(y_hat, u) by Upsilon e_y: it is a "
              "surrogate, not a bound, and can differ from the exact form (16) by up to "
              "2 Upsilon |e_y| with either sign.")
-FSM_NOTE = ("This is the structural signature of the ARRs (ARR-FSM). Through the observer "
-            "every fault reaches the output error e_y, so the EARRs and IEARRs do not inherit "
-            "this structure.")
+FSM_NOTE = ("This is the fault signature of the ARRs (ARR-FSM): an entry is 1 when the ARR is "
+            "sensitive to the element's own additive fault. Through the observer every fault "
+            "reaches the output error e_y, so the EARRs and IEARRs do not inherit this "
+            "structure.")
 
 
 def parse_back_functions(text: str, symbols: Mapping[str, str],
@@ -119,8 +120,14 @@ def diagnosis_document(diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol
     fsm = diagnosis.fsm
     document["fsm"] = {"rows": list(fsm.rows), "columns": list(fsm.columns),
                        "ones": [list(r) for r in fsm.ones],
+                       "undecided": [list(r) for r in fsm.undecided],
                        "Db": dict(fsm.detectable), "Ib": dict(fsm.isolable), "note": FSM_NOTE}
     return document
+
+
+def _entry(value: int | bool | None) -> str:
+    """An FSM, Db or Ib cell: 1, 0, or ? when undecided."""
+    return "?" if value is None else str(int(value))
 
 
 def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) -> list[str]:
@@ -198,15 +205,21 @@ def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) ->
         lines += ["| ARR | " + " | ".join(fsm.columns) + " |",
                   "|---|" + "---|" * len(fsm.columns)]
         for row, values in zip(fsm.rows, fsm.matrix, strict=True):
-            lines.append(f"| {row} | " + " | ".join(str(v) for v in values) + " |")
-        lines.append("| Db | " + " | ".join(str(int(fsm.detectable[c])) for c in fsm.columns)
+            lines.append(f"| {row} | " + " | ".join(_entry(v) for v in values) + " |")
+        lines.append("| Db | " + " | ".join(_entry(fsm.detectable[c]) for c in fsm.columns)
                      + " |")
-        lines.append("| Ib | " + " | ".join(str(int(fsm.isolable[c])) for c in fsm.columns)
+        lines.append("| Ib | " + " | ".join(_entry(fsm.isolable[c]) for c in fsm.columns)
                      + " |")
+        if any(fsm.undecided):
+            lines += ["", "`?`: undecided (sensitivity could be neither proven nor disproven)."]
     else:
-        for row, ones in zip(fsm.rows, fsm.ones, strict=True):
-            lines.append(f"- `{row}`: " + ", ".join(fsm.columns[j] for j in ones))
-        lines.append(f"- detectable: {sum(fsm.detectable.values())} of {len(fsm.columns)}; "
-                     f"isolable: {sum(fsm.isolable.values())}")
+        for row, ones, maybe in zip(fsm.rows, fsm.ones, fsm.undecided, strict=True):
+            lines.append(f"- `{row}`: " + ", ".join(fsm.columns[j] for j in ones)
+                         + (f" (undecided: {', '.join(fsm.columns[j] for j in maybe)})"
+                            if maybe else ""))
+        lines.append(f"- detectable: {sum(v is True for v in fsm.detectable.values())} of "
+                     f"{len(fsm.columns)}; isolable: "
+                     f"{sum(v is True for v in fsm.isolable.values())}"
+                     + ("; some undecided" if any(fsm.undecided) else ""))
     lines.append("")
     return lines

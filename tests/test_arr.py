@@ -196,11 +196,13 @@ def test_window_kernel_for_n_2_is_the_issue_kernel():
 
 # --- simulation of every zoo model ---------------------------------------------------------
 
+#: The exciting input of each zoo model's simulations (by input name): smooth, several
+#: frequencies, so that every mode and every fault direction is excited.
 INPUTS = {"u": sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t),
           "V": 2 * sympy.sin(1.3 * t) + 1, "F": sympy.cos(2.1 * t)}
 
 ZOO = ["single_link_manipulator", "single_link_manipulator_voltage", "series_rlc",
-       "dc_motor_gearbox", "resistive_ladder", "chain_5"]
+       "dc_motor_gearbox", "resistive_ladder", "chain_5", "dc_motor_flexible_shaft"]
 HORIZON = {"resistive_ladder": 0.05, "series_rlc": 0.3}
 
 
@@ -252,19 +254,44 @@ def _with_fault(model: Model, element_id: str) -> tuple[Model, dict]:
 
 @pytest.mark.parametrize("name", ZOO)
 def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
+    # A fault of each column (laws and moduli x 1.25, sources and sensors offset) makes
+    # the ARRs marked 1 exceed ten times their healthy maximum and leaves the others
+    # under twice it.
     model = load(name)
     arrs = derive_arrs(model)
     fsm = fault_signature(arrs)
+    healthy = {d: np.max(np.abs(value)) + 1e-15
+               for d, (value, _) in _evaluate(model, arrs).items()}
     for j, element in enumerate(fsm.columns):
         faulty, biases = _with_fault(model, element)
         results = _evaluate(model, arrs, faulty, biases)
         for i, detector in enumerate(fsm.rows):
-            value, scale = results[detector]
-            relative = np.max(np.abs(value) / (scale + 1e-300))
+            peak = np.max(np.abs(results[detector][0]))
             if fsm.matrix[i][j]:
-                assert relative > 1e-6, (name, element, detector, relative)
+                assert peak > 10 * healthy[detector], (name, element, detector, peak)
             else:
-                assert np.all(np.abs(value) <= 1e-9 * scale + 1e-12), (name, element, detector)
+                assert peak < 2 * healthy[detector], (name, element, detector, peak,
+                                                      healthy[detector])
+
+
+def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs():
+    # The issue's reproduction: b_m x 20 leaves ARR w_L at its healthy floor (and moves
+    # ARR i_a), K_s x 0.6 leaves ARR i_a at its floor (and moves ARR w_L).
+    model = load("dc_motor_flexible_shaft")
+    arrs = derive_arrs(model)
+    healthy = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in _evaluate(model, arrs).items()}
+    for element, factor, quiet, loud in (("bm", 20, "w_L", "i_a"), ("Ks", 0.6, "i_a", "w_L")):
+        changed = dataclasses.replace(model.by_id[element], attrs={
+            **model.by_id[element].attrs,
+            "law": dataclasses.replace(
+                model.by_id[element].attrs["law"],
+                expression=factor * model.by_id[element].attrs["law"].expression,
+                linear_coefficient=None)})
+        faulty = dataclasses.replace(model, elements=tuple(
+            changed if e.id == element else e for e in model.elements))
+        peaks = {d: np.max(np.abs(v)) for d, (v, _) in _evaluate(model, arrs, faulty).items()}
+        assert peaks[quiet] < 2 * healthy[quiet], (element, peaks, healthy)
+        assert peaks[loud] > 10 * healthy[loud], (element, peaks, healthy)
 
 
 def test_manipulator_fsm(manipulator_diagnosis):

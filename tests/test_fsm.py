@@ -1,0 +1,314 @@
+"""The fault signature matrix is the ARRs' real sensitivity to each element's fault.
+
+References: hand derivations (the DC motor with a flexible shaft, two dampers sharing a
+parameter), and on random bond graphs an independent construction of the rule: each element's
+fault is written into the model file as a known input ``d`` (a law ``e = R*f + d``, a source
+``u + d``, a modulus ``n + d``; a sensor fault substitutes ``y + d`` for ``y`` in the ARR), the
+ARRs of that model are derived, and the entry must be 1 exactly when they depend on ``d``
+(decided here by sympy and by floating-point evaluation at random points, not by
+:mod:`bgc.bondgraph.sensitivity`). The zoo's simulation test is in tests/test_arr.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+
+import numpy as np
+import pytest
+import sympy
+
+from bgc.bondgraph.arr import derive_arrs, signal
+from bgc.bondgraph.errors import BgcError
+from bgc.bondgraph.fsm import fault_signature
+from bgc.bondgraph.loader import load_model, load_model_text
+from bgc.bondgraph.model import TIME
+from bgc.bondgraph.sensitivity import UNDECIDED, fault_signal, sensitivity
+
+from .conftest import MODELS
+
+t = TIME
+
+
+def _table(fsm) -> dict[str, dict[str, int | None]]:
+    return {row: dict(zip(fsm.columns, values, strict=True))
+            for row, values in zip(fsm.rows, fsm.matrix, strict=True)}
+
+
+def test_dc_motor_with_a_flexible_shaft_by_hand():
+    # i_a row: the rotor and load torque balance with the speed from the armature loop,
+    #   J_m w_m' + b_m w_m + J_L w_L' + b_L w_L = km i_a,  w_m = (V - R_a i_a - L_a i_a')/km:
+    #   no shaft stiffness K_s.
+    # w_L row: the shaft twist rate w_m - w_L = (J_L w_L'' + b_L w_L')/K_s: no J_m, no b_m.
+    arrs = derive_arrs(load_model(MODELS / "dc_motor_flexible_shaft.yaml"))
+    table = _table(fault_signature(arrs))
+    everything = {"supply", "Ra", "La", "i_a", "emf", "JL", "bL", "w_L"}
+    assert {c for c, v in table["i_a"].items() if v} == everything | {"Jm", "bm"}
+    assert {c for c, v in table["w_L"].items() if v} == everything | {"Ks"}
+    fsm = fault_signature(arrs)
+    assert fsm.isolable["Ks"] and fsm.isolable["Jm"] is False  # Jm and bm share (1, 0)
+    assert not any(fsm.undecided)
+
+
+TWO_DAMPERS = """
+bgc: 1
+name: two_dampers
+parameters: {m1: 1.0, m2: 2.0, b: 0.3, k: 4.0}
+inputs: [F]
+elements:
+  push: {type: Se, effort: F}
+  j1: {type: "1"}
+  mass1: {type: I, inertance: m1}
+  damper1: {type: R, resistance: b}
+  n: {type: "0"}
+  spring: {type: C, capacitance: 1/k}
+  j2: {type: "1"}
+  mass2: {type: I, inertance: m2}
+  damper2: {type: R, resistance: b}
+  v1: {type: Df, measures: flow}
+  x2: {type: Df, measures: displacement}
+bonds: [push -> j1, j1 -> mass1, j1 -> damper1, j1 -> n, n -> spring, n -> j2, j2 -> mass2,
+        j2 -> damper2, j1 -> v1, j2 -> x2]
+"""
+
+
+def test_two_elements_sharing_a_parameter_stay_two_columns():
+    # By hand: ARR v1 = m1 v1' + b v1 + k (x1 - x2) - F with x1 = integral of v1, the
+    # v1 balance holds damper1 and not damper2; ARR x2 = m2 x2'' + b x2' - k (x1 - x2)
+    # holds damper2 and not damper1, although both dampers are the parameter b.
+    table = _table(fault_signature(derive_arrs(load_model_text(TWO_DAMPERS))))
+    assert table["v1"]["damper1"] == 1 and table["v1"]["damper2"] == 0
+    assert table["x2"]["damper2"] == 1 and table["x2"]["damper1"] == 0
+
+
+def test_undecided_is_reported_not_guessed():
+    x = signal("y")
+    f = fault_signal("r")
+    # sqrt(y^2 + 2y + 1) - |y + 1| is zero for every real y, and simplify cannot show it:
+    # every random point gives 0, so there is neither a proof of 1 nor of 0.
+    hidden_zero = sympy.sqrt(x**2 + 2 * x + 1) - sympy.Abs(x + 1)
+    assert sympy.simplify(hidden_zero) != 0
+    assert sensitivity(hidden_zero * f, "r") is UNDECIDED
+    assert sensitivity(hidden_zero * f + x * f, "r") is True
+    assert sensitivity(hidden_zero + x, "r") is False  # no fault at all
+    # Through an integral: the integral's coefficient and the integrand must both be nonzero.
+    assert sensitivity(3 * sympy.Integral(x * f, t), "r") is True
+    assert sensitivity(sympy.Integral(x * f, t) - sympy.Integral(x * f, t), "r") is False
+    # A fault entering squared still counts (d/df of f'^2 is 2 f', not identically zero).
+    assert sensitivity(f.diff(t) ** 2, "r") is True
+
+
+def test_undecided_entries_make_db_and_ib_undecided():
+    arrs = derive_arrs(load_model_text(TWO_DAMPERS))
+    rows = list(arrs.arrs)
+    # Make damper2's entry in row x2 undecided (as if sensitivity could not be decided).
+    rows[1] = dataclasses.replace(rows[1], undecided=("damper2",))
+    fsm = fault_signature(dataclasses.replace(arrs, arrs=tuple(rows)))
+    column = fsm.columns.index("damper2")
+    assert fsm.matrix[1][column] is None and column in fsm.undecided[1]
+    assert fsm.detectable["damper2"] is None
+    assert fsm.isolable["damper2"] is None
+    assert fsm.detectable["damper1"] is True
+
+
+# --- random bond graphs against the independently built rule --------------------------------
+
+
+@dataclasses.dataclass
+class _Spec:
+    """A random bond graph as data, printable as a model file with or without one fault."""
+
+    elements: dict[str, dict]
+    bonds: list[str]
+    parameters: dict[str, float]
+    inputs: list[str]
+
+    def text(self, fault: str | None = None) -> str:
+        elements = {k: dict(v) for k, v in self.elements.items()}
+        inputs = list(self.inputs)
+        if fault is not None and elements[fault]["type"] not in ("Df", "De"):
+            inputs.append(f"d_{fault}")
+            spec = elements[fault]
+            d = f"d_{fault}"
+            kind = spec["type"]
+            if kind == "R":
+                spec["law"] = f"e = {spec.pop('resistance')}*f + {d}"
+            elif kind == "C":
+                spec["law"] = f"e = q/{spec.pop('capacitance')} + {d}"
+            elif kind == "I":
+                spec["law"] = f"f = p/{spec.pop('inertance')} + {d}"
+            elif kind in ("TF", "GY"):
+                spec["modulus"] = f"{spec['modulus']} + {d}"
+            elif kind == "Se":
+                spec["effort"] = f"{spec['effort']} + {d}"
+            elif kind == "Sf":
+                spec["flow"] = f"{spec['flow']} + {d}"
+        lines = ["bgc: 1", "name: random", "parameters:"]
+        lines += [f"  {k}: {v}" for k, v in self.parameters.items()]
+        lines.append(f"inputs: [{', '.join(inputs)}]")
+        lines.append("elements:")
+        for name, spec in elements.items():
+            fields = ", ".join(f"{k}: \"{v}\"" if k in ("type", "law") or " " in str(v)
+                               else f"{k}: {v}" for k, v in spec.items())
+            lines.append(f"  {name}: {{{fields}}}")
+        lines.append("bonds:")
+        lines += [f"  - {b}" for b in self.bonds]
+        return "\n".join(lines) + "\n"
+
+
+def _random_spec(rng: random.Random) -> _Spec:
+    """A tree of 2-4 junctions (some joined through a TF or GY) with one-ports, one or two
+    sources and two or three detectors."""
+    elements: dict[str, dict] = {}
+    bonds: list[str] = []
+    parameters: dict[str, float] = {}
+    inputs: list[str] = []
+
+    def parameter(prefix: str) -> str:
+        name = f"{prefix}{len(parameters)}"
+        parameters[name] = round(rng.uniform(0.5, 3.0), 3)
+        return name
+
+    junctions = [f"j{k}" for k in range(rng.randint(2, 4))]
+    for j in junctions:
+        elements[j] = {"type": rng.choice(["0", "1"])}
+    for k, j in enumerate(junctions[1:], start=1):
+        parent = junctions[rng.randrange(k)]
+        link = rng.random()
+        if link < 0.25:
+            name = f"tf{k}"
+            elements[name] = {"type": "TF", "modulus": parameter("n")}
+            bonds += [f"{parent} -> {name}", f"{name} -> {j}"]
+        elif link < 0.4:
+            name = f"gy{k}"
+            elements[name] = {"type": "GY", "modulus": parameter("r")}
+            bonds += [f"{parent} -> {name}", f"{name} -> {j}"]
+        else:
+            bonds.append(f"{parent} -> {j}")
+    for count, j in enumerate(junctions):
+        for _ in range(rng.randint(1, 2)):
+            kind = rng.choice(["R", "C", "I"])
+            name = f"{kind.lower()}{len(elements)}"
+            field = {"R": "resistance", "C": "capacitance", "I": "inertance"}[kind]
+            elements[name] = {"type": kind, field: parameter(kind.lower() + "p")}
+            bonds.append(f"{j} -> {name}")
+        if count == 0 or rng.random() < 0.2:
+            kind = rng.choice(["Se", "Sf"])
+            u = f"u{len(inputs)}"
+            inputs.append(u)
+            name = f"s{len(elements)}"
+            elements[name] = {"type": kind, ("effort" if kind == "Se" else "flow"): u}
+            bonds.append(f"{name} -> {j}")
+    detectors = rng.sample(junctions, k=min(len(junctions), rng.randint(2, 3)))
+    for j in detectors:
+        kind = "Df" if elements[j]["type"] == "1" else "De"
+        measures = "flow" if kind == "Df" else "effort"
+        name = f"y_{j}"
+        elements[name] = {"type": kind, "measures": measures}
+        bonds.append(f"{j} -> {name}")
+    return _Spec(elements, bonds, parameters, inputs)
+
+
+def _value(expression: sympy.Expr, rng: random.Random) -> complex:
+    """The expression at a random point: every signal, derivative, integral and symbol a
+    float in [0.5, 2]."""
+    atoms = sorted(expression.atoms(sympy.Integral) | expression.atoms(sympy.Derivative),
+                   key=sympy.default_sort_key)
+    number = sympy.sympify(expression.xreplace(
+        {a: sympy.Float(rng.uniform(0.5, 2.0)) for a in atoms}))
+    functions = sorted(number.atoms(sympy.Function), key=sympy.default_sort_key)
+    number = sympy.sympify(number.xreplace(
+        {f: sympy.Float(rng.uniform(0.5, 2.0)) for f in functions}))
+    number = number.xreplace({s: sympy.Float(rng.uniform(0.5, 2.0))
+                              for s in sorted(number.free_symbols, key=str)})
+    return complex(sympy.N(number))
+
+
+def _depends(expression: sympy.Expr, d: sympy.Expr, rng: random.Random) -> bool:
+    """Whether ``expression`` depends on the signal ``d``: a partial derivative with respect
+    to d or a derivative of it (inside integrals too) that is nonzero at a random point in
+    floating point, or that sympy cannot reduce to zero."""
+    bare = expression.replace(lambda e: isinstance(e, sympy.Integral),
+                              lambda e: sympy.Symbol("integral") * e.function)
+    atoms = [d, *(a for a in bare.atoms(sympy.Derivative) if a.expr == d)]
+    stand_ins = {a: sympy.Symbol(f"A{k}") for k, a in enumerate(atoms)}
+    plain = bare.xreplace(stand_ins)  # the outer atom matches first: d' before d
+    for atom in atoms:
+        partial = sympy.diff(plain, stand_ins[atom])
+        if partial == 0:
+            continue
+        if abs(_value(partial, rng)) > 1e-9 or sympy.simplify(partial) != 0:
+            return True
+    return False
+
+
+def _sensor_faulty(expression: sympy.Expr, detector: str, d: sympy.Expr) -> sympy.Expr:
+    y = signal(detector)
+    return expression.xreplace({y: y + d}).doit(integrals=False)
+
+
+def test_fsm_is_the_sensitivity_rule_on_random_graphs():
+    rng = random.Random(20261217)
+    checked = graphs = zeros = 0
+    for _ in range(200):
+        spec = _random_spec(rng)
+        try:
+            model = load_model_text(spec.text())
+            arrs = derive_arrs(model)
+        except BgcError:
+            continue
+        if not arrs.arrs:
+            continue
+        graphs += 1
+        fsm = fault_signature(arrs)
+        table = _table(fsm)
+        nominal = {a.detector: a.expression for a in arrs.arrs}
+        sensors = [c for c in fsm.columns if spec.elements[c]["type"] in ("Df", "De")]
+        others = [c for c in fsm.columns if c not in sensors]
+        for column in sensors + rng.sample(others, k=min(3, len(others))):
+            d = signal(f"d_{column}")
+            if column in sensors:
+                faulty = {r: _sensor_faulty(e, column, d) for r, e in nominal.items()}
+            else:
+                # The reference derivation carries no fault signals of bgc's own.
+                reference = derive_arrs(load_model_text(spec.text(column)), faults=False)
+                faulty = {a.detector: a.expression for a in reference.arrs}
+                assert set(faulty) == set(nominal)
+                for row, expression in faulty.items():  # the same ARRs at d = 0
+                    healthy = expression.xreplace({d: 0}).doit(integrals=False)
+                    for sign in (1, -1):
+                        state = rng.getstate()
+                        a = _value(healthy, rng)
+                        rng.setstate(state)
+                        if abs(a - sign * _value(nominal[row], rng)) <= 1e-9 * (1 + abs(a)):
+                            break
+                    else:
+                        raise AssertionError((spec.text(column), row, expression))
+            for row, expression in faulty.items():
+                expected = _depends(expression, d, rng)
+                assert table[row][column] == int(expected), (spec.text(), row, column,
+                                                             expression)
+                zeros += not expected
+                checked += 1
+        if graphs >= 30:
+            break
+    assert graphs == 30 and checked > 200 and zeros > 30, (graphs, checked, zeros)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fsm_does_not_depend_on_the_order_of_the_file(seed):
+    rng = random.Random(seed)
+    text = (MODELS / "dc_motor_flexible_shaft.yaml").read_text()
+    model = load_model(MODELS / "dc_motor_flexible_shaft.yaml")
+    reference = _table(fault_signature(derive_arrs(model)))
+    lines = text.splitlines()
+    start, end = lines.index("elements:") + 1, lines.index("bonds:")
+    elements = lines[start:end]
+    rng.shuffle(elements)
+    bonds_end = next(i for i in range(end + 1, len(lines)) if not lines[i].startswith("  - "))
+    bonds = lines[end + 1:bonds_end]
+    rng.shuffle(bonds)
+    shuffled = "\n".join(lines[:start] + elements + ["bonds:"] + bonds + lines[bonds_end:])
+    got = _table(fault_signature(derive_arrs(load_model_text(shuffled))))
+    assert got == reference
+    assert np.all([got[r][c] == reference[r][c] for r in reference for c in reference[r]])
