@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -113,6 +114,15 @@ class ARRSet:
     no_arr: Mapping[str, str]
     offsets: tuple[StorageOffset, ...]
     warnings: tuple[str, ...]
+
+
+def _template() -> ARRSet:
+    """An ARRSet to fill with :func:`dataclasses.replace` (for scoring candidates)."""
+    return ARRSet(model=None, dual=None, causality=None, outputs=(), inputs=(),  # type: ignore[arg-type]
+                  arrs=(), no_arr={}, offsets=(), warnings=())
+
+
+_EMPTY = _template()
 
 
 def _substitution(model: Model) -> dict[sympy.Symbol, sympy.Expr]:
@@ -223,6 +233,29 @@ def _integrate_with_faults(expression: sympy.Expr) -> tuple[sympy.Expr, sympy.Ex
     return antiderivative, sympy.Add(*parts), exact
 
 
+def _proportional(rate: sympy.Expr, prediction: sympy.Expr) -> sympy.Expr | None:
+    """A constant c such that ``rate - c * prediction`` has an exact antiderivative in t
+    (both taken without faults), or None."""
+    inexact_rate = _inexact(without_faults(rate))
+    inexact_prediction = _inexact(without_faults(prediction))
+    if inexact_prediction == 0 or inexact_rate == 0:
+        return None
+    factor = sympy.cancel(inexact_rate / inexact_prediction)
+    if factor == 0 or factor.has(TIME) or sympy.expand(
+            inexact_rate - factor * inexact_prediction) != 0:
+        return None
+    return factor
+
+
+def _inexact(expression: sympy.Expr) -> sympy.Expr:
+    """The terms of ``expression`` that :func:`_integrate` cannot integrate exactly."""
+    antiderivative, exact = _integrate(expression)
+    if exact:
+        return sympy.Integer(0)
+    return sympy.Add(*(i.function for i in sympy.Add.make_args(antiderivative)
+                       if isinstance(i, sympy.Integral)))
+
+
 def _integrate(expression: sympy.Expr) -> tuple[sympy.Expr, bool]:
     """An antiderivative in t: exact for derivatives of signals, an Integral otherwise."""
     exact, rest = [], []
@@ -298,17 +331,18 @@ class _Inversion:
     switched: tuple[str, ...]
 
 
-def _invert(model: Model, faults: bool = True) -> _Inversion:
+def _invert(model: Model, faults: bool = True,
+            keep: frozenset[str] = frozenset()) -> _Inversion:
     """Dualise, assign derivative causality and resolve, with two fall-backs.
 
     With ``faults``, every element's fault signal is in the relations (see
     :func:`derive_arrs`). A detector that cannot be dualised (its junction's variable is
     already imposed) stays a detector and gives a static relation. Storage whose
     derivative causality puts a derivative inside an algebraic loop is given integral
-    causality instead.
+    causality instead. The detectors in ``keep`` are not dualised.
     """
     detectors = [d.id for d in model.detectors]
-    kept: frozenset[str] = frozenset()
+    kept: frozenset[str] = keep
     integral: dict[str, str] = {}
     for _ in range(len(model.elements) + len(detectors) + 1):
         dual = dualise(model, kept)
@@ -385,27 +419,88 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
     NoSolutionError
         If an algebraic loop cannot be eliminated symbolically (its elements are named).
     """
-    detectors = [d.id for d in model.detectors]
-    if not detectors:
+    if not model.detectors:
         raise ModelError([Problem(model.file, None, "elements",
                                   "the model has no detectors (De or Df): there is nothing to "
                                   "derive ARRs from")])
-    inversion = _invert(model, faults)
+    best: tuple[tuple, ARRSet] | None = None
+    for keep in _dualisations(model):  # in order of preference: the first of equals wins
+        candidate = _derive(model, faults, keep)
+        score = _score(candidate)
+        if best is None or score < best[0]:
+            best = (score, candidate)
+    assert best is not None
+    return best[1]
+
+
+#: At most this many choices of which detectors to dualise are derived and compared.
+MAX_CANDIDATES = 16
+
+
+def _dualisations(model: Model) -> list[frozenset[str]]:
+    """The detectors to keep (not dualise) in each candidate derivation.
+
+    Detectors on the same junction compete: only one of them can impose the junction's
+    variable. Each candidate dualises one of each such group and keeps the others; a
+    detector of flow or effort comes before one of displacement or momentum (whose dual
+    source is a derivative), then by id. The list is canonical: it depends on the names in
+    the model, not on the order of its lines. Beyond :data:`MAX_CANDIDATES`, groups keep
+    their first choice.
+    """
+    groups: dict[str, list[str]] = {}
+    for detector in model.detectors:
+        (bond,) = model.bonds_of[detector.id]
+        groups.setdefault(bond.other(detector.id), []).append(detector.id)
+    ranked = [sorted(members, key=lambda d: (model.by_id[d].measures in
+                                             ("displacement", "momentum"), d))
+              for _, members in sorted(groups.items()) if len(members) > 1]
+    choices: list[tuple[str, ...]] = [()]
+    for members in ranked:
+        widened = [(*c, m) for c in choices for m in members]
+        choices = widened if len(widened) <= MAX_CANDIDATES else [
+            (*c, members[0]) for c in choices]
+    competing = {d for members in ranked for d in members}
+    return [frozenset(competing - set(chosen)) for chosen in choices]
+
+
+def _score(arrs: ARRSet) -> tuple:
+    """How good a candidate set of ARRs is (smaller is better): the most detectors with an
+    ARR, then the most of form (8), then the fewest unknown integration constants, then the
+    lowest derivative orders."""
+    from .residuals import residual_form  # residuals builds on this module
+
+    form = residual_form(arrs)
+    orders = [_order(a.expression) for a in arrs.arrs]
+    return (len(arrs.no_arr), len(form.not_of_form),
+            sum(a.expression.has(sympy.Integral) for a in arrs.arrs),
+            max(orders, default=0), sum(orders))
+
+
+def _order(expression: sympy.Expr) -> int:
+    """The highest time derivative of any signal in an ARR."""
+    return max((int(d.derivative_count) for d in expression.atoms(sympy.Derivative)),
+               default=0)
+
+
+def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
+    """The ARRs of one choice of detectors not to dualise (see :func:`derive_arrs`)."""
+    detectors = [d.id for d in model.detectors]
+    inversion = _invert(model, faults, keep)
     no_fault = sympy.Integer(0)
     dual, causality, kept = inversion.dual, inversion.causality, inversion.kept
     values = inversion.values
     notes = [f"detector '{d}' cannot be dualised (its junction's variable is already imposed): "
              "it gives a static ARR, measured value minus prediction" for d in detectors
              if d in kept]
-    notes += [f"{model.by_id[e].type.name} '{e}' takes integral causality: in derivative "
-              "causality its derivative would be part of an algebraic loop"
-              for e in inversion.switched]
+    switched = {e: f"{model.by_id[e].type.name} '{e}' takes integral causality: in "
+                   "derivative causality its derivative would be part of an algebraic loop"
+                for e in inversion.switched}
     supports = _supports(inversion.graph, inversion.owners)
 
     def support_of(variable: sympy.Symbol) -> set[str]:
         return set(supports.get(variable, frozenset()))
 
-    warnings: list[str] = [*causality.warnings, *notes]
+    warnings: list[str] = [w for w in causality.warnings if not _FORCED.match(w)] + notes
     for loop in inversion.loops:
         warnings.append(f"algebraic loop through {', '.join(loop.elements)} solved symbolically")
 
@@ -429,7 +524,9 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
         support[sensor.id] = support_of(variable) | {sensor.id}
 
     # Storage left in integral causality: a state whose rate is known is its integral
-    # (exact when the rate is a derivative of measured signals); the others stay unknown.
+    # (exact when the rate is a derivative of measured signals, or a constant times the
+    # predicted rate of a measured displacement or momentum, whose integral is that
+    # measurement); the others stay unknown.
     rates = {signal(r.state.name): (r.element, r.variable) for r in inversion.relations
              if isinstance(r, Rate)}
     state_names = {state.func.__name__ for state in rates}
@@ -440,6 +537,12 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
                    rates.items()}
     state_support = {state: support_of(variable) | {element}
                      for state, (element, variable) in rates.items()}
+    # Kept displacement and momentum detectors: reading y, static relation y' = prediction.
+    measured_integrals = {
+        sensor.id: values.get(v, v) for sensor in model.detectors
+        if sensor.id in kept and sensor.measures in ("displacement", "momentum")
+        for v in [common_variable(dual, causality, dual.bonds_of[sensor.id][0].other(
+            sensor.id))]}
     changed = True
     while changed:
         changed = False
@@ -448,6 +551,23 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
             if _unknowns(rate, state_names - {s.func.__name__ for s in known_states}):
                 continue
             antiderivative, fault_part, exact = _integrate_with_faults(rate)
+            if not exact:
+                for sensor, prediction in sorted(measured_integrals.items()):
+                    if _unknowns(prediction, state_names - {s.func.__name__
+                                                            for s in known_states}):
+                        continue
+                    factor = _proportional(rate, prediction)
+                    if factor is None:
+                        continue
+                    rest, rest_faults, exact = _integrate_with_faults(
+                        rate - factor * prediction)
+                    if not exact:
+                        continue
+                    reading = signal(sensor) + (fault_signal(sensor) if faults else no_fault)
+                    antiderivative = factor * signal(sensor) + rest
+                    fault_part = factor * (reading - signal(sensor)) + rest_faults
+                    state_support[state] |= support[sensor]
+                    break
             name = state.func.__name__
             declared = parameters.get(f"{name}_offset")
             offsets.append(StorageOffset(rates[state][0], name, antiderivative,
@@ -475,44 +595,26 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
             owner_of[key] = ""
             support[key] = set(state_support[state])
     order = {d: i for i, d in enumerate(detectors)}
-    combined: dict[str, list[str]] = {d: [] for d in detectors}
-    no_arr: dict[str, str] = {}
     unknown_names = (state_names - {s.func.__name__ for s in known_states}) | unknown_sources
-    for atom in sorted({a for e in pool.values() for a in _unknowns(e, unknown_names)},
-                       key=sympy.default_sort_key):
-        holders = [k for k, e in pool.items() if e.has(atom)]
-        if not holders:
-            continue
-        solver = next((k for k in holders if _solvable(pool[k], atom, unknown_names)), None)
-        if solver is None:
-            for k in holders:
-                if owner_of[k]:
-                    no_arr[owner_of[k]] = (f"its relation depends on the unknown "
-                                           f"{atom.func.__name__}, which bgc cannot eliminate")
-                del pool[k]
-            continue
-        solution = _solve_linear(pool[solver], atom)
-        consumer = owner_of[solver]
-        del pool[solver]
-        takers = []
-        for k in holders:
-            if k == solver:
-                continue
-            pool[k] = _replace(pool[k], {atom: solution})
-            support[k] |= support[solver]
-            if not owner_of[k] and consumer:
-                owner_of[k], consumer = consumer, ""  # the state's equation becomes its ARR
-            takers.append(owner_of[k] or k)
-            if owner_of[k] and owner_of[solver] and owner_of[solver] != owner_of[k]:
-                combined[owner_of[k]].append(owner_of[solver])
-        if consumer:
-            no_arr[consumer] = (
-                f"its relation was used to eliminate the unknown {atom.func.__name__} from "
-                f"{', '.join(t for t in takers if t)}" if any(takers) else
-                f"its relation depends on the unknown {atom.func.__name__}, which no other "
-                "relation contains")
-    active = {owner_of[k]: e for k, e in pool.items() if owner_of[k]
-              and not _unknowns(e, unknown_names)}
+    atoms = sorted({a for e in pool.values() for a in _unknowns(e, unknown_names)},
+                   key=sympy.default_sort_key)
+    start = _Elimination(pool, owner_of, {k: frozenset(v) for k, v in support.items()},
+                         {d: () for d in detectors}, {})
+
+    def score(elimination: _Elimination) -> tuple:
+        active = elimination.active(unknown_names)
+        trial = [ARR(d, _tidy(without_faults(e)), "dynamic", ()) for d, e in active.items()]
+        return _score(dataclasses.replace(
+            _EMPTY, model=model, dual=dual, causality=causality,
+            outputs=tuple(signal(d) for d in detectors),
+            inputs=tuple(signal(u) for u in model.inputs), arrs=tuple(trial),
+            no_arr={d: "" for d in detectors if d not in active}))
+
+    eliminated = _best_elimination(start, atoms, unknown_names, score)
+    pool, owner_of, combined, no_arr = (eliminated.pool, eliminated.owner_of,
+                                        eliminated.combined, dict(eliminated.no_arr))
+    support = {k: set(v) for k, v in eliminated.support.items()}
+    active = eliminated.active(unknown_names)
     for k in pool:
         if owner_of[k] and owner_of[k] not in active and owner_of[k] not in no_arr:
             no_arr[owner_of[k]] = "its relation keeps an unknown"
@@ -548,10 +650,15 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
             with_faults=with_faults if faults else None,
             undecided=tuple(e for e in candidates if sensitive[e] is UNDECIDED),
         ))
+    # Storage in a causality other than the preferred one matters only to the ARRs that use it.
+    used = {e for a in arrs for e in a.elements}
+    forced = {m.group(1): w for w in causality.warnings if (m := _FORCED.match(w))}
+    warnings[:0] = [w for e, w in (*forced.items(), *switched.items()) if e in used]
     for name, reason in sorted(no_arr.items(), key=lambda kv: order[kv[0]]):
         warnings.append(f"detector '{name}' gives no ARR: {reason}")
+    with_integrals = {e for a in arrs if a.integrals for e in a.elements}
     for offset in offsets:
-        if not offset.exact:
+        if not offset.exact and offset.element in with_integrals:
             warnings.append(f"the state {offset.state} of '{offset.element}' is an integral of "
                             "measured or known signals: the ARRs that use it depend on its "
                             "unknown initial condition")
@@ -562,6 +669,108 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
         arrs=tuple(arrs), no_arr=dict(sorted(no_arr.items(), key=lambda kv: order[kv[0]])),
         offsets=tuple(offsets), warnings=tuple(warnings),
     )
+
+
+@dataclass(frozen=True)
+class _Elimination:
+    """The relations while unknowns are eliminated (one step returns a new value).
+
+    ``pool`` maps a relation's key (a detector, or ``state x`` for the equation of an
+    unknown state) to its expression; ``owner_of`` the key to the detector whose ARR it is
+    (empty for a state equation not yet taken by one); ``support`` the key to the elements
+    its relations come from; ``combined`` each detector to those whose relations were
+    substituted into it; ``no_arr`` the detectors that gave their relation away, and why.
+    """
+
+    pool: Mapping[str, sympy.Expr]
+    owner_of: Mapping[str, str]
+    support: Mapping[str, frozenset[str]]
+    combined: Mapping[str, tuple[str, ...]]
+    no_arr: Mapping[str, str]
+
+    def active(self, unknown_names: set[str]) -> dict[str, sympy.Expr]:
+        """Detector -> its relation, for the relations left without unknowns."""
+        return {self.owner_of[k]: e for k, e in self.pool.items() if self.owner_of[k]
+                and not _unknowns(e, unknown_names)}
+
+    def solvers(self, atom: sympy.Expr, unknown_names: set[str]) -> list[str]:
+        """The relations that can be solved for ``atom``, in canonical order."""
+        return [k for k in sorted(self.pool) if self.pool[k].has(atom)
+                and _solvable(self.pool[k], atom, unknown_names)]
+
+    def eliminate(self, atom: sympy.Expr, solver: str | None) -> _Elimination:
+        """Solve ``solver`` for ``atom`` and substitute into every other relation holding
+        it; with no solver, drop the relations that hold it."""
+        pool, owner_of, support = dict(self.pool), dict(self.owner_of), dict(self.support)
+        combined, no_arr = dict(self.combined), dict(self.no_arr)
+        holders = sorted(k for k, e in pool.items() if e.has(atom))
+        if solver is None:
+            for k in holders:
+                if owner_of[k]:
+                    no_arr[owner_of[k]] = (f"its relation depends on the unknown "
+                                           f"{atom.func.__name__}, which bgc cannot eliminate")
+                del pool[k]
+            return _Elimination(pool, owner_of, support, combined, no_arr)
+        solution = _solve_linear(pool[solver], atom)
+        consumer = owner_of[solver]
+        del pool[solver]
+        takers = []
+        for k in holders:
+            if k == solver:
+                continue
+            pool[k] = _replace(pool[k], {atom: solution})
+            support[k] = support[k] | support[solver]
+            if not owner_of[k] and consumer:
+                owner_of[k], consumer = consumer, ""  # the state's equation becomes its ARR
+            takers.append(owner_of[k] or k)
+            if owner_of[k] and owner_of[solver] and owner_of[solver] != owner_of[k]:
+                combined[owner_of[k]] = (*combined[owner_of[k]], owner_of[solver])
+        if consumer:
+            no_arr[consumer] = (
+                f"its relation was used to eliminate the unknown {atom.func.__name__} from "
+                f"{', '.join(t for t in takers if t)}" if any(takers) else
+                f"its relation depends on the unknown {atom.func.__name__}, which no other "
+                "relation contains")
+        return _Elimination(pool, owner_of, support, combined, no_arr)
+
+
+#: At most this many orders of elimination are compared.
+MAX_ELIMINATIONS = 24
+
+
+def _best_elimination(start: _Elimination, atoms: list[sympy.Expr], unknown_names: set[str],
+                      score) -> _Elimination:
+    """Eliminate ``atoms`` in turn, trying each relation that can be solved for each (up to
+    :data:`MAX_ELIMINATIONS` complete sequences), and keep the best by ``score``; among
+    equals, the first in canonical order."""
+    best: tuple[tuple, _Elimination] | None = None
+    leaves = 0
+
+    def search(state: _Elimination, index: int) -> None:
+        nonlocal best, leaves
+        if index == len(atoms):
+            leaves += 1
+            value = score(state)
+            if best is None or value < best[0]:
+                best = (value, state)
+            return
+        atom = atoms[index]
+        if not any(e.has(atom) for e in state.pool.values()):
+            search(state, index + 1)
+            return
+        solvers = state.solvers(atom, unknown_names) or [None]
+        for k, solver in enumerate(solvers):
+            if k and leaves >= MAX_ELIMINATIONS:
+                break
+            search(state.eliminate(atom, solver), index + 1)
+
+    search(start, 0)
+    assert best is not None
+    return best[1]
+
+
+#: A causality warning about one storage element: ``C 'spring' is forced into ...``.
+_FORCED = re.compile(r"^\w+ '([^']+)' is forced into ")
 
 
 def _replace(expression: sympy.Expr, values: Mapping[sympy.Expr, sympy.Expr]) -> sympy.Expr:

@@ -199,11 +199,13 @@ def test_window_kernel_for_n_2_is_the_issue_kernel():
 #: The exciting input of each zoo model's simulations (by input name): smooth, several
 #: frequencies, so that every mode and every fault direction is excited.
 INPUTS = {"u": sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t),
-          "V": 2 * sympy.sin(1.3 * t) + 1, "F": sympy.cos(2.1 * t)}
+          "V": 2 * sympy.sin(1.3 * t) + 1, "F": sympy.cos(2.1 * t),
+          "Q": 1e-4 * (1 + 0.5 * sympy.sin(7 * t))}
 
 ZOO = ["single_link_manipulator", "single_link_manipulator_voltage", "series_rlc",
-       "dc_motor_gearbox", "resistive_ladder", "chain_5", "dc_motor_flexible_shaft"]
-HORIZON = {"resistive_ladder": 0.05, "series_rlc": 0.3}
+       "dc_motor_gearbox", "resistive_ladder", "chain_5", "dc_motor_flexible_shaft",
+       "hydraulic_cylinder"]
+HORIZON = {"resistive_ladder": 0.05, "series_rlc": 0.3, "hydraulic_cylinder": 0.25}
 
 
 def _plant(model: Model):
@@ -229,8 +231,10 @@ def test_arrs_vanish_on_simulated_healthy_runs(name):
         assert np.all(np.abs(value) <= 1e-9 * scale + 1e-12), (name, detector, value)
 
 
-def _with_fault(model: Model, element_id: str) -> tuple[Model, dict]:
-    """The model with one element changed: laws and moduli by 25 %, sources offset."""
+def _with_fault(model: Model, element_id: str, sizes: dict | None = None
+                ) -> tuple[Model, dict]:
+    """The model with one element changed: laws and moduli by 25 %, sources by 25 % plus a
+    20 % oscillation, sensors offset by 5-10 % of their healthy peak (``sizes``)."""
     element = model.by_id[element_id]
     attrs = dict(element.attrs)
     biases = {}
@@ -244,9 +248,10 @@ def _with_fault(model: Model, element_id: str) -> tuple[Model, dict]:
         attrs["modulus"] = 1.25 * attrs["modulus"]
     elif element.family is Family.SOURCE:
         field = "effort" if element.type.name == "Se" else "flow"
-        attrs[field] = attrs[field] + 0.3 + 0.2 * sympy.sin(2 * t)
+        attrs[field] = attrs[field] * (1.25 + 0.2 * sympy.sin(2 * t))
     else:
-        biases[element_id] = 0.05 + 0.05 * sympy.sin(3 * t)
+        biases[element_id] = (sizes or {}).get(element_id, 1.0) * (
+            0.05 + 0.05 * sympy.sin(3 * t))
     changed = dataclasses.replace(element, attrs=attrs)
     elements = tuple(changed if e.id == element_id else e for e in model.elements)
     return dataclasses.replace(model, elements=elements), biases
@@ -262,8 +267,14 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
     fsm = fault_signature(arrs)
     healthy = {d: np.max(np.abs(value)) + 1e-15
                for d, (value, _) in _evaluate(model, arrs).items()}
+    trajectory = simulate(_plant(model), {u: INPUTS[u] for u in model.inputs},
+                          HORIZON.get(model.name, 2.0))
+    sizes = {y: float(np.max(np.abs(sympy.lambdify(
+        (TIME, trajectory.symbols), h[0].xreplace({k: sympy.Float(v) for k, v in
+                                                   model.parameter_values.items()}),
+        "numpy")(trajectory.times, trajectory.states)))) for y, h in trajectory.outputs.items()}
     for j, element in enumerate(fsm.columns):
-        faulty, biases = _with_fault(model, element)
+        faulty, biases = _with_fault(model, element, sizes)
         results = _evaluate(model, arrs, faulty, biases)
         for i, detector in enumerate(fsm.rows):
             peak = np.max(np.abs(results[detector][0]))
