@@ -552,7 +552,7 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
                 continue
             antiderivative, fault_part, exact = _integrate_with_faults(rate)
             if not exact:
-                for sensor, prediction in sorted(measured_integrals.items()):
+                for reader, prediction in sorted(measured_integrals.items()):
                     if _unknowns(prediction, state_names - {s.func.__name__
                                                             for s in known_states}):
                         continue
@@ -563,10 +563,10 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
                         rate - factor * prediction)
                     if not exact:
                         continue
-                    reading = signal(sensor) + (fault_signal(sensor) if faults else no_fault)
-                    antiderivative = factor * signal(sensor) + rest
-                    fault_part = factor * (reading - signal(sensor)) + rest_faults
-                    state_support[state] |= support[sensor]
+                    reading = signal(reader) + (fault_signal(reader) if faults else no_fault)
+                    antiderivative = factor * signal(reader) + rest
+                    fault_part = factor * (reading - signal(reader)) + rest_faults
+                    state_support[state] |= support[reader]
                     break
             name = state.func.__name__
             declared = parameters.get(f"{name}_offset")
@@ -611,8 +611,9 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
             no_arr={d: "" for d in detectors if d not in active}))
 
     eliminated = _best_elimination(start, atoms, unknown_names, score)
-    pool, owner_of, combined, no_arr = (eliminated.pool, eliminated.owner_of,
-                                        eliminated.combined, dict(eliminated.no_arr))
+    pool, owner_of = dict(eliminated.pool), dict(eliminated.owner_of)
+    combined = eliminated.combined
+    no_arr = dict(eliminated.no_arr)
     support = {k: set(v) for k, v in eliminated.support.items()}
     active = eliminated.active(unknown_names)
     for k in pool:
@@ -758,7 +759,7 @@ def _best_elimination(start: _Elimination, atoms: list[sympy.Expr], unknown_name
         if not any(e.has(atom) for e in state.pool.values()):
             search(state, index + 1)
             return
-        solvers = state.solvers(atom, unknown_names) or [None]
+        solvers: list[str | None] = [*state.solvers(atom, unknown_names)] or [None]
         for k, solver in enumerate(solvers):
             if k and leaves >= MAX_ELIMINATIONS:
                 break
