@@ -72,16 +72,48 @@ class NoSolutionError(BgcError, ArithmeticError):
 
 
 def did_you_mean(name: str, candidates: Iterable[str]) -> str:
-    """Return ``" (did you mean 'x'?)"`` for the closest candidate, or ``""``.
+    """Return ``" (did you mean 'x'?)"`` for the closest candidates, or ``""``.
+
+    A candidate is close when difflib's similarity ratio is at least 0.6 or when it is one
+    edit away (a letter replaced, added, removed, or two neighbours swapped): the ratio alone
+    misses one-letter slips in short names, such as ``Jn`` for ``Jm`` (ratio 0.5). The
+    closest candidates by ratio are named, all of them when several are equally close (up
+    to three, sorted).
 
     Examples
     --------
-    >>> did_you_mean("Jn", ["Jm", "Jl", "K"])
+    >>> did_you_mean("Jn", ["Jm", "K"])
     " (did you mean 'Jm'?)"
+    >>> did_you_mean("Jn", ["Jm", "Jl", "K"])
+    " (did you mean 'Jl' or 'Jm'?)"
+    >>> did_you_mean("capacitanse", ["capacitance", "law"])
+    " (did you mean 'capacitance'?)"
     >>> did_you_mean("zzz", ["Jm"])
     ''
     """
     import difflib
 
-    close = difflib.get_close_matches(name, sorted(set(candidates)), n=1, cutoff=0.6)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+    scored = []
+    for candidate in sorted(set(candidates)):
+        ratio = difflib.SequenceMatcher(None, name, candidate).ratio()
+        if ratio >= 0.6 or (len(name) > 1 and _one_edit_apart(name, candidate)):
+            scored.append((ratio, candidate))
+    if not scored:
+        return ""
+    best = max(ratio for ratio, _ in scored)
+    closest = [candidate for ratio, candidate in scored if ratio == best][:3]
+    return " (did you mean " + " or ".join(f"'{c}'" for c in closest) + "?)"
+
+
+def _one_edit_apart(a: str, b: str) -> bool:
+    """Whether ``b`` is ``a`` with one letter replaced, added or removed, or two neighbouring
+    letters swapped (and ``a != b``)."""
+    if a == b or abs(len(a) - len(b)) > 1:
+        return False
+    if len(a) == len(b):
+        differ = [i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y]
+        return len(differ) == 1 or (len(differ) == 2 and differ[1] == differ[0] + 1
+                                    and a[differ[0]] == b[differ[1]]
+                                    and a[differ[1]] == b[differ[0]])
+    short, long = (a, b) if len(a) < len(b) else (b, a)
+    return any(long[:i] + long[i + 1:] == short for i in range(len(long)))

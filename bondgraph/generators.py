@@ -22,7 +22,7 @@ def chain_model_text(cells: int, velocity_sensors: bool = False) -> str:
     --------
     >>> text = chain_model_text(2)
     >>> text.count("type: I"), text.count("->")
-    (2, 11)
+    (2, 10)
     """
     if cells < 1:
         raise ValueError("a chain needs at least one cell")

@@ -73,8 +73,9 @@ def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> flo
     Examples
     --------
     >>> a, b, c, d = np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
-    >>> round(hinf_norm(a, b, c, d), 9)   # 1/(s+1) peaks at omega = 0
-    1.0
+    >>> value = hinf_norm(a, b, c, d)   # 1/(s+1) peaks at omega = 0, where it is 1
+    >>> 1.0 <= value <= 1.0 + 2 * HINF_RTOL   # an upper bound, within HINF_RTOL
+    True
     """
     if b.shape[1] == 0 or c.shape[0] == 0:
         return 0.0

@@ -96,6 +96,16 @@ def test_unknown_name_with_did_you_mean():
     assert "unknown name 'Vv'" in p.message and "did you mean 'V'" in p.message
 
 
+def test_one_letter_slip_in_a_short_name_is_suggested():
+    # difflib's ratio for 'Jn' and 'Jm' is 0.5, below its cutoff: one edit away is close too
+    text = GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, Jm: 3.0}")
+    p = one(text.replace("resistance: R}", "resistance: R*Jn}"))
+    assert "unknown name 'Jn' (did you mean 'Jm'?)" in p.message
+    text = GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, Jm: 3.0, Jl: 4.0}")
+    p = one(text.replace("resistance: R}", "resistance: R*Jn}"))
+    assert "unknown name 'Jn' (did you mean 'Jl' or 'Jm'?)" in p.message  # equally close
+
+
 def test_duplicate_id():
     p = one(GOOD.replace("  c:   {type: C, capacitance: C}",
                          "  c:   {type: C, capacitance: C}\n  r:   {type: R, resistance: 2}"))
