@@ -514,9 +514,13 @@ def test_detectors_of_a_time_driven_plant(tmp_path):
         e = np.array([s["e"] for s in a])
         np.testing.assert_allclose(r, py.earrs(t, e, y, form=form)[:, 0], rtol=1e-9,
                                    atol=1e-12)
+        # the healthy residual's size depends on L's digits (the gain of this one-state
+        # plant comes from a feasibility problem: 4.23 from Clarabel, 3.06 from CVXOPT), so
+        # it is compared with the fault's, not with a fixed number; over gains from 0.05 to
+        # 1000 the ratio was at least 6800
         healthy = np.abs(r[(t > 1.0) & (t < 1.99)]).max()
         faulty = np.abs(r[(t >= 2.0) & (t < 2.1)]).max()
-        assert healthy < 2e-3 and faulty > 10 * healthy
+        assert faulty > 100 * healthy
 
 
 TIME_COEFFICIENT = """

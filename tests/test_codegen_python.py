@@ -216,7 +216,7 @@ def test_streaming_detector_matches_the_batch_functions(generated):
     detector = module.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=200, t0=10, window=100)
     steps = [detector.step(y[k], u[k]) for k in range(len(t))]
     e = np.array([s["e"] for s in steps])
-    assert np.abs(e[-200:]).max() < 1e-2 * np.abs(e[0]).max()  # the observer converges
+    _assert_certified_decay(compiled, module, t, y, u)
     for form in ("linear", "exact"):
         stream = module.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=200, t0=10,
                                  window=100, form=form)
@@ -235,6 +235,29 @@ def test_streaming_detector_matches_the_batch_functions(generated):
     linear = module.iearrs_window(t, e, 100)
     exact = module.iearrs_window(t, e, 100, y=y, u=u, form="exact")
     assert np.nanmax(np.abs(exact - linear)) > 1e-6 * np.nanmax(np.abs(linear))  # they differ
+
+
+def _assert_certified_decay(compiled, module, t, y, u):
+    """The streaming observer forgets its initial estimate as fast as the design certifies.
+
+    Two detectors read the same samples from different initial estimates; their difference
+    d obeys the error dynamics without disturbances, so the certificate V = d^T P d of the
+    design promises V(t) <= exp(-2 beta t) V(0). This holds for any certified gain, whatever
+    its digits (what is left of e itself at the end of a run, the discretisation's floor,
+    depends on L's digits and is not compared with a fixed number).
+    """
+    found = compiled.observer.design
+    P, beta = found.variables["P"], found.settings.beta
+    dt = t[1] - t[0]
+    a = module.Detector(dt, x_hat0=[0.01, 0, 0, 0.1])
+    b = module.Detector(dt)
+    ratios = []
+    for k in range(len(t)):
+        d = a.x_hat - b.x_hat
+        ratios.append(float(d @ P @ d) * np.exp(2 * beta * t[k]))
+        a.step(y[k], u[k])
+        b.step(y[k], u[k])
+    assert ratios[0] > 0 and max(ratios) <= ratios[0] * (1 + 1e-6)
 
 
 def test_streaming_alarms_on_an_actuator_fault(generated):

@@ -141,11 +141,15 @@ def test_nonlinear_error_decays_at_rate_beta(paper):
 
 
 def test_gain_bound_tames_the_direct_form(paper):
+    # ERRATA 15: very high gains. How high is not unique (L is not unique at the optimum:
+    # ||L|| measured 4e8 to 7e8 for strictness 1e-8 to 1e-5), so the test asks only that the
+    # free gain is far above the bound that tames it.
+    bound = 5e3
     free = design(paper, Settings(form="direct", objective="paper"))
-    assert free.certified and np.linalg.norm(free.L, 2) > 1e6  # ERRATA 15: very high gains
-    bounded = design(paper, Settings(form="direct", gain_bound=5e3))
+    assert free.certified and np.linalg.norm(free.L, 2) > 100 * bound
+    bounded = design(paper, Settings(form="direct", gain_bound=bound))
     assert bounded.certified, bounded.reason
-    assert np.linalg.norm(bounded.L, 2) <= 5e3 * (1 + 1e-6)
+    assert np.linalg.norm(bounded.L, 2) <= bound * (1 + 1e-6)
     assert "gain" in {c.name for c in bounded.checks}
     assert condition_38(paper, bounded) <= 1e-9
 
