@@ -101,6 +101,9 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
     module = _module(compiled)
     detection = module.DETECTION
     margin = detection["margin"] if margin is None else margin
+    if not module.OUTPUTS:
+        raise BgcError(f"{compiled.model.name}: the model has no detectors, so no residuals: "
+                       f"nothing to calibrate")
     t, y, u = read_data(data, module.SIGNAL_INPUTS, module.OUTPUTS)
     dt = float(np.mean(np.diff(t)))
     samples = samples or detection["L_w"] or 1000
@@ -108,18 +111,27 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
     if t0 + samples > len(t):
         raise BgcError(f"{data}: {len(t)} samples are fewer than t0 + L_w = {t0 + samples}")
     sup: dict[str, dict[str, float]] = {}
+    notes = []
 
     def record(kind: str, rows: tuple[str, ...], residuals: np.ndarray) -> None:
         J = module.evaluation_function(residuals, dt, samples, t0)
-        if np.all(np.isnan(J)):
-            return
-        largest = np.nanmax(J, axis=0)
-        sup[kind] = {row: float(v) for row, v in zip(rows, largest, strict=True)
-                     if math.isfinite(v)}
+        largest = np.where(np.isfinite(J), J, -np.inf).max(axis=0)
+        kept = {row: float(v) for row, v in zip(rows, largest, strict=True)
+                if math.isfinite(v)}
+        lost = [row for row in rows if row not in kept]
+        if lost:
+            notes.append(f"{kind}: no threshold for {', '.join(lost)}: J_L is not finite at "
+                         f"any sample (a residual NaN or infinite throughout its window of "
+                         f"{samples} samples from sample {t0})")
+        if kept:
+            sup[kind] = kept
 
     if module.ARR_ROWS:
         record("arrs", module.ARR_ROWS, module.arrs(t, y, u if module.SIGNAL_INPUTS else None))
-    notes = []
+    else:
+        notes.append(f"no ARRs ({_no_arrs_reason(compiled)}): no thresholds")
+    if not module.ROWS and module.ARR_ROWS:
+        notes.append(f"no EARRs ({_no_earrs_reason(compiled)}): no EARR or IEARR thresholds")
     if module.ROWS and module.OBSERVER_GAIN is not None:
         window = round(detection["T"] / dt) if detection["T"] else None
         try:
@@ -142,6 +154,20 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
             "T": detection["T"], "form": form, "margin": margin, "sup": sup,
             "thresholds": thresholds,
             "notes": notes}
+
+
+def _no_arrs_reason(compiled: Compiled) -> str:
+    if compiled.diagnosis_error:
+        return f"the fault-diagnosis stage has no solution: {compiled.diagnosis_error}"
+    return "no detector gives an ARR"
+
+
+def _no_earrs_reason(compiled: Compiled) -> str:
+    diagnosis = compiled.diagnosis
+    assert diagnosis is not None
+    if not diagnosis.form.rows:
+        return "no ARR is of the residual form (8)"
+    return "the nonlinear part Psi of the ARRs is not globally Lipschitz"
 
 
 def calibration_text(record: dict[str, Any]) -> str:

@@ -430,3 +430,41 @@ def test_model_digest_follows_the_equations_and_the_parameters(tmp_path):
     assert model_digest(compile_model(tmp_path / "stiffer.yaml").plant) != reference
     voltage = compile_model(MODELS / "single_link_manipulator_voltage.yaml").plant
     assert model_digest(voltage) != reference  # other equations
+
+
+def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
+    """A model with ARRs and no EARRs (chain_5: every ARR keeps an integral, so none is of the
+    form (8)) gets ARR thresholds only, and its notes say why there are no others."""
+    import json
+
+    from bgc.bondgraph.model import TIME
+
+    from .simulation import simulate
+
+    compiled = compile_model(MODELS / "chain_5.yaml")
+    assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
+    run = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
+    y = np.column_stack([
+        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
+            run.times, run.states), dtype=float) * np.ones_like(run.times)
+        for name in compiled.plant.outputs])
+    names = ["t", "F", *compiled.plant.outputs]
+    table = np.column_stack([run.times, np.sin(run.times), y])
+    data = tmp_path / "healthy.csv"
+    data.write_text(",".join(names) + "\n" + "\n".join(",".join(repr(float(v)) for v in row)
+                                                        for row in table) + "\n")
+    output = tmp_path / "c.json"
+    assert main(["calibrate", str(MODELS / "chain_5.yaml"), str(data), "-o", str(output),
+                 "--samples", "100"]) == 0
+    record = json.loads(output.read_text())
+    assert set(record["thresholds"]) == {"arrs"}
+    assert record["notes"] == ["no EARRs (no ARR is of the residual form (8)): no EARR or "
+                               "IEARR thresholds"]
+    bare = tmp_path / "bare.yaml"  # no detectors: nothing to calibrate, a clear error
+    bare.write_text("bgc: 1\nname: bare\nparameters: {R: 1.0}\ninputs: [V]\nelements:\n"
+                    "  s: {type: Se, effort: V}\n  r: {type: R, resistance: R}\n"
+                    "bonds: [s -> r]\n")
+    (tmp_path / "v.csv").write_text("t,V\n0,0\n0.1,1\n0.2,2\n0.3,3\n")
+    assert main(["calibrate", str(bare), str(tmp_path / "v.csv"), "-o",
+                 str(tmp_path / "b.json"), "--samples", "2"]) == 2
+    assert "no detectors" in capsys.readouterr().err and not (tmp_path / "b.json").exists()
