@@ -25,7 +25,8 @@ class Problem:
     line : int or None
         1-based line in the file, when known.
     where : str
-        What the problem is about: an element id, ``"parameters.K"``, ``"bonds[3]"``.
+        What the problem is about: ``"elements.R1"``, ``"parameters.K"``, ``"bond 4"``
+        (bonds are numbered from 1 in file order).
     message : str
         What was expected and what was found.
     """

@@ -557,27 +557,38 @@ class _Validator:
                 continue
             power_in = [b for b in into[e.id] if b.power]
             power_out = [b for b in out_of[e.id] if b.power]
-            for count, (low, high), direction in (
-                (len(power_in), e.type.ports.into, "into"),
-                (len(power_out), e.type.ports.out_of, "out of"),
-            ):
-                if count < low or (high is not None and count > high):
-                    expected = f"exactly {low}" if low == high else (
-                        f"at least {low}" if high is None else f"{low} to {high}")
-                    self.out.add(line, where,
-                                 f"a {e.type.name} takes {expected} power bond(s) {direction} "
-                                 f"it ({_DIRECTIONS[e.family]}), found {count}"
-                                 + _bond_list(power_in if direction == "into" else power_out))
             if e.family is Family.JUNCTION and len(power_in) + len(power_out) == 0:
                 self.out.add(line, where, "junction has no power bonds")
+                continue
+            fits_in, fits_out = (_fits(len(power_in), e.type.ports.into),
+                                 _fits(len(power_out), e.type.ports.out_of))
+            if fits_in and fits_out:
+                continue
+            reversed_fits = _fits(len(power_out), e.type.ports.into) and \
+                _fits(len(power_in), e.type.ports.out_of)
+            if reversed_fits and len(power_in) + len(power_out) == 1:
+                # a one-port written the wrong way round: one line, on the bond's line
+                (bond,) = power_in + power_out
+                self.out.add(bond.line or line, where,
+                             f"bond {bond.index} '{bond}' is the wrong way round: "
+                             f"{_DIRECTIONS[e.family]}; write '{bond.head} -> {bond.tail}'")
+                continue
+            self.out.add(line, where,
+                         f"a {e.type.name} takes {_count(e.type.ports.into)} power bond(s) "
+                         f"into it and {_count(e.type.ports.out_of)} out of it "
+                         f"({_DIRECTIONS[e.family]}), found {len(power_in)} into it"
+                         f"{_bond_list(power_in)} and {len(power_out)} out of it"
+                         f"{_bond_list(power_out)}")
 
     def check_detector(self, e: Element, into: list[Bond], out_of: list[Bond],
                        by_id: Mapping[str, Element], where: str, line: int | None) -> None:
         junction_type = DETECTOR_JUNCTION[e.type.name]
         if out_of:
-            self.out.add(out_of[0].line, where,
-                         f"a detector only receives a bond (junction -> {e.id}), "
-                         f"found '{out_of[0]}'")
+            bond = out_of[0]
+            self.out.add(bond.line, where,
+                         f"bond {bond.index} '{bond}' is the wrong way round: a detector only "
+                         f"receives a bond (junction -> {e.id}); write "
+                         f"'{bond.head} -> {bond.tail}'")
         if len(into) + len(out_of) != 1:
             self.out.add(line, where, f"a detector needs exactly one bond, found "
                                       f"{len(into) + len(out_of)}" + _bond_list(into + out_of))
@@ -592,15 +603,27 @@ class _Validator:
 
 _DIRECTIONS = {
     Family.SOURCE: "a source's bond points away from it: 'source -> junction'",
-    Family.STORAGE: "storage is bonded 'junction -> element'",
-    Family.RESISTOR: "a resistor is bonded 'junction -> element'",
+    Family.STORAGE: "a storage element's bond points into it: 'junction -> element'",
+    Family.RESISTOR: "a resistor's bond points into it: 'junction -> element'",
     Family.TWO_PORT: "port 1 is the bond into it, port 2 the bond out of it",
     Family.JUNCTION: "",
 }
 
 
+def _fits(count: int, allowed: tuple[int, int | None]) -> bool:
+    low, high = allowed
+    return count >= low and (high is None or count <= high)
+
+
+def _count(allowed: tuple[int, int | None]) -> str:
+    low, high = allowed
+    return f"exactly {low}" if low == high else (
+        f"at least {low}" if high is None else f"{low} to {high}")
+
+
 def _bond_list(bonds: list[Bond]) -> str:
-    return f" ({', '.join(repr(str(b)) for b in bonds)})" if bonds else ""
+    """`` (bond 3 'a -> b', bond 5 'a -> c')``: bonds by their 1-based number and text."""
+    return f" ({', '.join(f'bond {b.index} {str(b)!r}' for b in bonds)})" if bonds else ""
 
 
 def iter_expressions(model: Model) -> Iterator[tuple[Element, str, sympy.Expr]]:

@@ -393,3 +393,21 @@ def test_every_reserved_name_is_listed():
     listed = set(CODE_SPAN.findall(item))
     assert RESERVED_NAMES - listed == set(), "reserved names the list lacks"
     assert listed - RESERVED_NAMES == set(), "names listed as reserved that bgc accepts"
+
+
+def test_the_error_example_is_real_output(tmp_path: Path, capsys):
+    """The example of 'Errors and warnings' prints what the page says, bond numbers included
+    (from 1, as bgc numbers bonds everywhere), and no page locates a bond as ``bonds[k]``."""
+    markdown = MODEL_DOC.read_text(encoding="utf-8")
+    lines = markdown.splitlines()
+    (start,) = [i for i, line in enumerate(lines) if "this `bad.yaml`" in line]
+    model = tmp_path / "bad.yaml"
+    model.write_text(_fenced_block(lines, start + 1, "yaml") + "\n", encoding="utf-8")
+    shown = markdown.split("this `bad.yaml`", 1)[1].split("\n    bgc: ", 1)[1]
+    shown_lines = ["bgc: " + shown.splitlines()[0]] + [
+        line[4:] for line in shown.splitlines()[1:] if line.startswith("      ")]
+    assert main(["check", str(model)]) == EXIT_INVALID
+    printed = capsys.readouterr().err.replace(str(model), "bad.yaml").splitlines()
+    assert printed == shown_lines
+    for page in sorted((ROOT / "docs").glob("*.md")):
+        assert not re.search(r"bonds\[\d*\]", page.read_text(encoding="utf-8")), page.name

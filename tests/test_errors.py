@@ -60,11 +60,38 @@ def test_bond_to_unknown_element():
     assert "unknown element 'cap'" in p.message
 
 
-def test_wrong_direction_of_a_bond():
-    found = problems(GOOD.replace("  - j -> r", "  - r -> j"))
-    assert {p.where for p in found} == {"elements.r"}
-    assert any("into it" in p.message and "found 0" in p.message for p in found)
-    assert any("out of it" in p.message and "'r -> j'" in p.message for p in found)
+WRONG_WAY = GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, L: 3.0}").replace(
+    "  c:   {type: C, capacitance: C}\n",
+    "  c:   {type: C, capacitance: C}\n  i:   {type: I, inertance: L}\n"
+    "  y:   {type: Df, measures: flow}\n") + "  - j -> i\n  - j -> y\n"
+
+
+@pytest.mark.parametrize(("bond", "number", "element", "says"), [
+    ("src -> j", 1, "src", "a source's bond points away from it"),
+    ("j -> r", 2, "r", "a resistor's bond points into it"),
+    ("j -> c", 3, "c", "a storage element's bond points into it"),
+    ("j -> i", 4, "i", "a storage element's bond points into it"),
+    ("j -> y", 5, "y", "a detector only receives a bond"),
+])
+def test_a_bond_the_wrong_way_round_is_one_line(bond, number, element, says):
+    tail, head = bond.split(" -> ")
+    text = WRONG_WAY.replace(f"  - {bond}\n", f"  - {head} -> {tail}\n")
+    p = one(text)
+    assert p.where == f"elements.{element}" and p.line == 12 + number  # the bond's line
+    assert p.message == (f"bond {number} '{head} -> {tail}' is the wrong way round: {says}"
+                         + p.message.split(says, 1)[1])
+    assert p.message.endswith(f"; write '{tail} -> {head}'")
+
+
+def test_bond_problems_name_the_bond_from_1_and_its_line():
+    """Bonds are numbered from 1 in file order, in messages as in the JSON's causality."""
+    text = WRONG_WAY.replace("  - j -> c\n", "  - j -> c\n  - j -> cap\n  - j - r\n")
+    found = {p.where: p for p in problems(text)}
+    assert found["bond 4"].line == 16 and "unknown element 'cap'" in found["bond 4"].message
+    assert found["bond 5"].line == 17 and "expected 'tail -> head'" in found["bond 5"].message
+    p = one(WRONG_WAY.replace("  - j -> r\n", "  - j -> r\n  - j -> r\n"))
+    assert p.where == "elements.r" and "found 2 into it (bond 2 'j -> r', bond 3 'j -> r')" \
+        in p.message
 
 
 def test_two_port_needs_one_bond_in_and_one_out():
@@ -87,7 +114,8 @@ def test_detector_bonded_the_wrong_way():
     text = GOOD.replace("  c:   {type: C, capacitance: C}",
                         "  c:   {type: C, capacitance: C}\n  i: {type: Df, measures: flow}")
     found = problems(text + "  - i -> j\n")
-    assert any(p.where == "elements.i" and "only receives a bond" in p.message for p in found)
+    assert any(p.where == "elements.i" and "only receives a bond" in p.message
+               and "bond 4 'i -> j' is the wrong way round" in p.message for p in found)
 
 
 def test_unknown_name_with_did_you_mean():
