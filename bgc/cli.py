@@ -153,6 +153,8 @@ def _summary(compiled) -> str:
                      f"{found.status}" + (f", gamma = {found.gamma:.6g}, mu = {found.mu:.6g}"
                                           if found.mu is not None and found.gamma is not None
                                           else ""))
+    if result is not None and result.setup is not None:
+        lines += [f"  note: observer: {note}" for note in result.setup.notes]
     for warning in compiled.warnings:
         lines.append(f"  warning: {warning}")
     return "\n".join(lines)

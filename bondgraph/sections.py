@@ -40,7 +40,9 @@ OBSERVER_CHOICES = {
     "solver": ("clarabel", "cvxopt"),
 }
 OBSERVER_KEYS = ("form", "objective", "beta", "lambda", "margin", "strictness", "gain_bound",
-                 "solver", "band", "ranges", "max_lmi_rows")
+                 "solver", "band", "ranges", "max_lmi_rows", "operating_point")
+#: Keys of ``observer.operating_point``.
+OPERATING_POINT_KEYS = ("x", "u")
 
 if TYPE_CHECKING:
     from .model import Element
@@ -89,6 +91,18 @@ class Initial:
 
 
 @dataclass(frozen=True)
+class OperatingPoint:
+    """``observer.operating_point``: where a fault direction that depends on the state and
+    the inputs is evaluated (``x`` one value per state, ``u`` one per plant input; either may
+    be left out)."""
+
+    x: tuple[float, ...] | None
+    u: tuple[float, ...] | None
+    lines: Mapping[str, int | None]
+    line: int | None
+
+
+@dataclass(frozen=True)
 class ObserverSpec:
     """The ``observer`` section as written; ``values`` holds the keys given."""
 
@@ -97,6 +111,7 @@ class ObserverSpec:
     ranges: Mapping[str, tuple[float, float]]
     lines: Mapping[str, int | None]
     line: int | None
+    operating_point: OperatingPoint | None = None
 
 
 #: Residual kinds of ``detection.thresholds``.
@@ -263,6 +278,7 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
         return None
     values: dict[str, Any] = {}
     ranges: dict[str, tuple[float, float]] = {}
+    point = None
     for key, value in node.items():
         where, key_line = f"observer.{key}", _line(node, key)
         if key not in OBSERVER_KEYS:
@@ -276,6 +292,8 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
                 values[key] = str(value)
         elif key == "ranges":
             ranges = _ranges(value, key_line, add)
+        elif key == "operating_point":
+            point = _operating_point(value, key_line, add)
         elif key == "max_lmi_rows":
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 add(key_line, where, f"expected a positive integer, found {_describe(value)}")
@@ -289,7 +307,34 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
                                      f"finite number, found {_describe(value)}")
             else:
                 values[key] = number
-    return ObserverSpec(values, ranges, {k: _line(node, k) for k in node}, line)
+    return ObserverSpec(values, ranges, {k: _line(node, k) for k in node}, line, point)
+
+
+def _operating_point(node: Any, line: int | None, add: Add) -> OperatingPoint | None:
+    where = "observer.operating_point"
+    if not isinstance(node, LocatedMap) or not node:
+        add(line, where, f"expected {{x: [...], u: [...]}} (one value per state, one per "
+                         f"input; either may be left out), found {_describe(node)}")
+        return None
+    vectors: dict[str, tuple[float, ...] | None] = {"x": None, "u": None}
+    ok = True
+    for key, value in node.items():
+        if key not in OPERATING_POINT_KEYS:
+            add(_line(node, key), f"{where}.{key}", f"unknown key"
+                f"{did_you_mean(str(key), OPERATING_POINT_KEYS)}; expected x, u")
+            ok = False
+            continue
+        numbers = [_finite(v) for v in value] if isinstance(value, list) else None
+        if numbers is None or any(n is None for n in numbers):
+            add(_line(node, key), f"{where}.{key}", f"expected a list of finite numbers, "
+                                                    f"found {_describe(value)}")
+            ok = False
+            continue
+        vectors[str(key)] = tuple(float(n) for n in numbers if n is not None)
+    if not ok:
+        return None
+    return OperatingPoint(vectors["x"], vectors["u"],
+                          {k: _line(node, k) for k in OPERATING_POINT_KEYS}, line)
 
 
 def _ranges(node: Any, line: int | None, add: Add) -> dict[str, tuple[float, float]]:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from bgc.codegen.text import expression_text
 from bgc.synthesis.setup import Column
 from bgc.synthesis.stage import ObserverResult
 
@@ -26,9 +27,16 @@ def _number(value: float | None) -> float | None:
 
 
 def _column(column: Column, state_key: str, output_key: str) -> dict[str, Any]:
+    n = len(column.state)
+    direction = None if not column.direction else {
+        "states": [expression_text(e) for e in column.direction[:n]],
+        "outputs": [expression_text(e) for e in column.direction[n:]]}
+    evaluated = None if column.evaluated_at is None else {
+        "x": list(column.evaluated_at[0]), "u": list(column.evaluated_at[1])}
     return {"name": column.name, "kind": column.kind, "target": column.target,
             "signal": column.signal, state_key: list(column.state),
-            output_key: list(column.output)}
+            output_key: list(column.output), "direction": direction,
+            "evaluated_at": evaluated}
 
 
 def observer_document(result: ObserverResult) -> dict[str, Any]:
@@ -79,12 +87,26 @@ def observer_document(result: ObserverResult) -> dict[str, Any]:
                      "G": _rows(data.G), "H": _rows(data.H)},
         "psi_lipschitz": _number(data.psi_lipschitz),
         "initial": {"x": list(setup.x0), "x_hat": list(setup.x_hat0)},
+        "operating_point": None if setup.operating_point is None else {
+            "x": list(setup.operating_point.x), "u": list(setup.operating_point.u),
+            "from": setup.operating_point.source},
+        "notes": list(setup.notes),
         "warnings": list(setup.warnings),
     }
 
 
 def _matrix_text(matrix: np.ndarray) -> list[str]:
     return ["    " + "  ".join(f"{v: .6g}" for v in row) for row in matrix]
+
+
+def _evaluated_text(column: Column, rows: list[str]) -> str:
+    """`` (G_f(x, u): d/dt p_La: -p_Jm/J_m; ...; evaluated at the operating point)`` for a
+    direction that depends on the state (its nonzero rows, named)."""
+    if column.evaluated_at is None:
+        return ""
+    named = "; ".join(f"{row}: {expression_text(e)}" for row, e in zip(rows, column.direction,
+                                                                      strict=True) if e != 0)
+    return f" (G_f(x, u): {named}; evaluated at the operating point)"
 
 
 def observer_markdown(result: ObserverResult) -> list[str]:
@@ -114,11 +136,14 @@ def observer_markdown(result: ObserverResult) -> list[str]:
     if found.hinf_fault is not None:
         lines += [f"Fault sensitivity: H-infinity {found.hinf_fault:.6g}, H-minus "
                   f"{found.hminus_fault:.6g} over [0, {found.hminus_band:.6g}] rad/s", ""]
+    rows = list(setup.row_names)
     for title, columns in (("Faults", setup.faults), ("Disturbances", setup.disturbances)):
         if columns:
             lines += [f"{title}:", ""]
             lines += [f"- {c.name} ({c.kind}{' ' + c.target if c.target else ''}): {c.signal}; "
-                      f"states {list(c.state)}, outputs {list(c.output)}" for c in columns]
+                      f"states {list(c.state)}, outputs {list(c.output)}"
+                      + _evaluated_text(c, rows) for c in columns]
             lines.append("")
+    lines += [f"- note: {note}" for note in setup.notes]
     lines += [f"- warning: {w}" for w in setup.warnings]
     return lines

@@ -18,10 +18,18 @@ Named entries
     ``f`` is added to that output: a unit column of ``Q2``.
 ``parameter: <p>``
     A component fault: ``p`` becomes ``p + dp``. To first order the equations change by
-    ``dp * d(x', y)/dp``, which must be one direction times one signal,
-    ``d(x', y)/dp = q * s(x, u)``: the column is ``q`` and the fault signal is
+    ``dp * d(x', y)/dp``. When that is one constant direction times one signal,
+    ``d(x', y)/dp = q * s(x, u)``, the column is ``q`` and the fault signal is
     ``f = dp * s`` (for the viscous friction ``B`` of the example, ``s = p_I_m/Jm``, the motor
-    speed, and ``q = -1`` in the ``p_I_m`` row).
+    speed, and ``q = -1`` in the ``p_I_m`` row). Otherwise the fault enters as
+    ``G_f(x, u) f`` with ``G_f = d(x', y)/dp`` and ``f = dp`` (a motor constant on a gyrator
+    acts on two states, each through another one); the fault-sensitivity figures of the
+    design need a constant column, so ``G_f`` is evaluated at the operating point
+    (``observer.operating_point``, by default the initial state with ``u = 0``), and a note
+    says so. A disturbance needs a constant direction (its bound ``mu`` is for a constant
+    ``D1``), so such an entry is an error for ``disturbances`` (declare the parameter's
+    ``uncertainty`` instead). The same holds for ``at: <source>`` when the source's value
+    enters the equations through the state.
 
 Parameter uncertainty
 ---------------------
@@ -74,6 +82,22 @@ class Column:
     signal: str
     state: tuple[float, ...]
     output: tuple[float, ...]
+    #: The column G_f(x, u) as written in the equations: one expression per state row, then
+    #: one per output row; empty for a matrix or uncertainty column (its numbers are all).
+    direction: tuple[sympy.Expr, ...] = ()
+    #: Where a direction that depends on the state or the inputs was evaluated to give
+    #: ``state`` and ``output``: ``(x, u)``; None for a constant direction.
+    evaluated_at: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Where state-dependent fault directions are evaluated, and where the point came from."""
+
+    x: tuple[float, ...]
+    u: tuple[float, ...]
+    #: "observer.operating_point", "initial.x" or "zeros" (for x; u is 0 unless declared).
+    source: str
 
 
 @dataclass(frozen=True)
@@ -87,16 +111,26 @@ class ObserverSetup:
     x0: tuple[float, ...]
     x_hat0: tuple[float, ...]
     warnings: tuple[str, ...]
+    operating_point: OperatingPoint | None = None
+    #: What the reader should know about how the channels were built (not warnings): a
+    #: direction evaluated at the operating point.
+    notes: tuple[str, ...] = ()
+    #: What each row of a column is: ``d/dt <state>`` for the state rows, then the outputs.
+    row_names: tuple[str, ...] = ()
 
 
-def _numeric(matrix: SparseMatrix, values: Mapping[sympy.Symbol, float], what: str
-             ) -> np.ndarray:
+def _numeric(matrix: SparseMatrix, values: Mapping[sympy.Symbol, float], what: str,
+             plant: Plant) -> np.ndarray:
+    rows = [f"d/dt {s}" for s in plant.states] if what in ("A", "G") else list(plant.outputs)
+    columns = {"A": plant.states, "C": plant.states, "G": None}[what]
     out = np.zeros(matrix.shape)
     for (i, j), entry in matrix.entries.items():
         number = sympy.sympify(sympy.sympify(entry).xreplace(values))
         if not number.is_number:
-            raise NoSolutionError(f"{what}[{i}, {j}] = {entry} is not a number once the "
-                                  f"parameters have their values")
+            column = f" of {columns[j]}" if columns is not None else ""
+            raise NoSolutionError(f"{what}[{i}, {j}] (the coefficient{column} in {rows[i]}) = "
+                                  f"{entry} is not a number once the parameters have their "
+                                  f"values")
         out[i, j] = float(number)
     return out
 
@@ -140,19 +174,11 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
             + "; ".join(nonlinear_outputs) + " (phi_y != 0): measure a state-linear "
             "quantity or move the nonlinearity into the state equations")
     values = model.parameter_values
-    A = _numeric(plant.A, values, "A")
-    C = _numeric(plant.C, values, "C")
+    A = _numeric(plant.A, values, "A", plant)
+    C = _numeric(plant.C, values, "C", plant)
     n, p = A.shape[0], C.shape[0]
-    faults = _channel_columns(plant, sections.faults, add)
-    disturbances = _channel_columns(plant, sections.disturbances, add)
-    uncertain, warnings = _uncertainty_columns(plant, spec, add)
-    names = [*map(str, plant.states), *map(str, plant.inputs)]
-    unknown = sorted(set(spec.ranges) - set(names))
-    if unknown:
-        add(spec.lines.get("ranges"), "observer.ranges",
-            f"no state or input named {', '.join(unknown)}; expected some of {', '.join(names)}")
-    disturbances = (*disturbances, *uncertain)
     x0 = x_hat0 = (0.0,) * n
+    sized = True
     if sections.initial is not None:
         for key in ("x", "x_hat"):
             vector = getattr(sections.initial, key)
@@ -160,8 +186,22 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
                 add(sections.initial.lines.get(key), f"initial.{key}",
                     f"expected {n} values, one per state ({', '.join(map(str, plant.states))}),"
                     f" found {len(vector)}")
+                sized = False
         x0 = sections.initial.x or x0
         x_hat0 = sections.initial.x_hat or x_hat0
+    point = _operating_point(plant, spec, x0 if sized else (0.0,) * n, add)
+    notes: list[str] = []
+    warnings: list[str] = []
+    faults = _channel_columns(plant, sections.faults, add, point, notes, warnings)
+    disturbances = _channel_columns(plant, sections.disturbances, add, point, notes, warnings)
+    uncertain, uncertainty_warnings = _uncertainty_columns(plant, spec, add)
+    warnings += uncertainty_warnings
+    names = [*map(str, plant.states), *map(str, plant.inputs)]
+    unknown = sorted(set(spec.ranges) - set(names))
+    if unknown:
+        add(spec.lines.get("ranges"), "observer.ranges",
+            f"no state or input named {', '.join(unknown)}; expected some of {', '.join(names)}")
+    disturbances = (*disturbances, *uncertain)
     given = {**spec.values, **(overrides or {})}
     if given.get("gain_bound") is not None and given.get("form", "dilated") not in (
             "direct", "structured"):
@@ -172,7 +212,7 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
         raise ModelError(sorted(problems, key=lambda q: (q.line or 0, q.where)))
     settings = Settings(**{SETTING_FIELDS[k]: v for k, v in given.items()})
     nonlinearity = plant.nonlinearity
-    G = _numeric(nonlinearity.G, values, "G")
+    G = _numeric(nonlinearity.G, values, "G", plant)
     H = np.zeros((len(nonlinearity.reads), n))
     for row, state in enumerate(nonlinearity.reads):
         H[row, state] = 1.0
@@ -186,7 +226,32 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
         G=G, H=H, lipschitz=plant.lipschitz.bound,
         psi_lipschitz=psi_bound if nonlinearity.psi else 0.0,
     )
-    return ObserverSetup(data, settings, faults, disturbances, x0, x_hat0, tuple(warnings))
+    return ObserverSetup(data, settings, faults, disturbances, x0, x_hat0, tuple(warnings),
+                         point, tuple(notes), tuple(_row_names(plant)))
+
+
+def _operating_point(plant: Plant, spec: ObserverSpec, x0: tuple[float, ...], add
+                     ) -> OperatingPoint:
+    """``observer.operating_point``, its sizes checked; x defaults to the initial state and
+    u to zeros."""
+    n, m = len(plant.states), len(plant.inputs)
+    declared = spec.operating_point
+    x, u = x0, (0.0,) * m
+    source = "initial.x" if plant.equations.model.sections.initial is not None and \
+        plant.equations.model.sections.initial.x is not None else "zeros"
+    if declared is not None:
+        for key, vector, size, names, what in (
+                ("x", declared.x, n, plant.states, "state"),
+                ("u", declared.u, m, plant.inputs, "plant input")):
+            if vector is not None and len(vector) != size:
+                listing = f" ({', '.join(map(str, names))})" if size else ""
+                add(declared.lines.get(key) or declared.line, f"observer.operating_point.{key}",
+                    f"expected {size} values, one per {what}{listing}, found {len(vector)}")
+        if declared.x is not None and len(declared.x) == n:
+            x, source = declared.x, "observer.operating_point"
+        if declared.u is not None and len(declared.u) == m:
+            u = declared.u
+    return OperatingPoint(tuple(x), tuple(u), source)
 
 
 def _stack(columns: Sequence[tuple[float, ...]], rows: int) -> np.ndarray:
@@ -195,7 +260,8 @@ def _stack(columns: Sequence[tuple[float, ...]], rows: int) -> np.ndarray:
     return np.array(columns, dtype=float).T.reshape(rows, len(columns))
 
 
-def _channel_columns(plant: Plant, channels: Channels | None, add) -> tuple[Column, ...]:
+def _channel_columns(plant: Plant, channels: Channels | None, add, point: OperatingPoint,
+                     notes: list[str], warnings: list[str]) -> tuple[Column, ...]:
     if channels is None:
         return ()
     n, p = len(plant.states), len(plant.outputs)
@@ -220,30 +286,112 @@ def _channel_columns(plant: Plant, channels: Channels | None, add) -> tuple[Colu
         width = given.shape[1]
         state_rows = np.array(state_m.rows) if state_m else np.zeros((n, width))
         output_rows = np.array(output_m.rows) if output_m else np.zeros((p, width))
-        return tuple(Column(f"{section[0]}{j + 1}", "matrix", None,
-                            f"{section[:-1]} {j + 1}", tuple(map(float, state_rows[:, j])),
-                            tuple(map(float, output_rows[:, j]))) for j in range(width))
+        return tuple(_constant_column(f"{section[0]}{j + 1}", "matrix", None,
+                                      f"{section[:-1]} {j + 1}", state_rows[:, j],
+                                      output_rows[:, j]) for j in range(width))
     at_sources = [e for e in channels.entries
                   if e.at is not None and plant.equations.model.by_id[e.at].family
                   is Family.SOURCE]
-    source_columns = _source_columns(plant, at_sources, add) if at_sources else {}
+    source_columns = _source_columns(plant, at_sources, section, add, point, notes,
+                                     warnings) if at_sources else {}
     columns = []
     for entry in channels.entries:
         if entry.name in source_columns:
             columns.append(source_columns[entry.name])
         elif entry.at is not None and entry.at in plant.outputs:
-            output = [0.0] * p
-            output[plant.outputs.index(entry.at)] = 1.0
+            unit = tuple(sympy.Integer(int(name == entry.at)) for name in plant.outputs)
             columns.append(Column(entry.name, "at", entry.at, f"{entry.name} added to output "
-                                  f"{entry.at}", (0.0,) * n, tuple(output)))
+                                  f"{entry.at}", (0.0,) * n, tuple(map(float, unit)),
+                                  (sympy.Integer(0),) * n + unit))
         elif entry.parameter is not None:
-            column = _parameter_column(plant, entry, section, add)
+            column = _parameter_column(plant, entry, section, add, point, notes, warnings)
             if column is not None:
                 columns.append(column)
     return tuple(columns)
 
 
-def _source_columns(plant: Plant, entries: list[Entry], add) -> dict[str, Column]:
+def _constant_column(name: str, kind: str, target: str | None, signal: str, state, output
+                     ) -> Column:
+    """A column given by its numbers (a matrix column, an uncertainty direction), which are
+    also its direction: ``direction`` is left empty."""
+    return Column(name, kind, target, signal, tuple(map(float, state)),
+                  tuple(map(float, output)))
+
+
+def _row_names(plant: Plant) -> list[str]:
+    """What each row of a column is, in words: ``d/dt p_La`` for a state, the output's name."""
+    return [*(f"d/dt {s}" for s in plant.states), *plant.outputs]
+
+
+def _point_text(plant: Plant, point: OperatingPoint) -> str:
+    def listing(names, values) -> str:
+        return ", ".join(f"{name} = {value:g}" for name, value in zip(names, values,
+                                                                      strict=True))
+
+    where = {"observer.operating_point": "observer.operating_point",
+             "initial.x": "the initial state initial.x",
+             "zeros": "the zero state (no initial.x)"}[point.source]
+    inputs = f"u: {listing(plant.inputs, point.u)}" if plant.inputs else "no inputs"
+    return f"x: {listing(plant.states, point.x)} ({where}); {inputs}"
+
+
+def _directed_column(plant: Plant, entry: Entry, section: str, kind: str, signal: str,
+                     direction: Sequence[sympy.Expr], describe: str, add,
+                     point: OperatingPoint, notes: list[str], warnings: list[str]
+                     ) -> Column | None:
+    """The column of ``direction`` (one expression per state, then per output) at the
+    parameters' values; a direction that depends on the state, the inputs or t is evaluated
+    at the operating point (faults only: a disturbance needs a constant direction)."""
+    model = plant.equations.model
+    n = len(plant.states)
+    target = entry.at if kind == "at" else entry.parameter
+    variables = {*plant.states, *plant.inputs, TIME}
+    names = _row_names(plant)
+    varying = [f"{names[i]}: {d}" for i, d in enumerate(direction)
+               if d.free_symbols & variables]
+    if varying and section != "faults":
+        add(entry.line, entry.name, f"{describe} acts along a direction that depends on the "
+            f"state or the inputs ({'; '.join(varying)}); a disturbance needs a constant "
+            f"direction (the bound mu holds for a constant D1, D2)"
+            + (f": declare the uncertainty of '{target}' instead" if kind == "parameter"
+               else ""))
+        return None
+    at = {**model.parameter_values,
+          **dict(zip(plant.states, point.x, strict=True)),
+          **dict(zip(plant.inputs, point.u, strict=True)), TIME: 0}
+    numbers: list[float] = []
+    bad = []
+    for i, d in enumerate(direction):
+        value = sympy.sympify(d.xreplace(at if varying else model.parameter_values))
+        number = complex(value) if value.is_number else None
+        if number is None or number.imag != 0 or not np.isfinite(number.real):
+            bad.append(f"{names[i]}: {d} = {value}")
+            numbers.append(0.0)
+        else:
+            numbers.append(float(number.real))
+    if bad:
+        add(entry.line, entry.name, f"{describe}: its direction is not a finite number "
+            + (f"at the operating point ({_point_text(plant, point)})" if varying else
+               "once the parameters have their values") + f": {'; '.join(bad)}")
+        return None
+    evaluated = None
+    if varying:
+        evaluated = (point.x, point.u)
+        time = " and t = 0" if any(TIME in d.free_symbols for d in direction) else ""
+        notes.append(f"fault {entry.name}: direction G_f(x, u) evaluated at the operating "
+                     f"point, {_point_text(plant, point)}{time}, for the fault sensitivity "
+                     f"(it depends on the state or the inputs: {'; '.join(varying)})")
+        if not any(numbers):
+            warnings.append(f"fault {entry.name}: its direction is zero at the operating point "
+                            f"({_point_text(plant, point)}), so the fault-sensitivity figures "
+                            f"do not see it; declare observer.operating_point")
+    return Column(entry.name, kind, target, signal, tuple(numbers[:n]), tuple(numbers[n:]),
+                  tuple(direction), evaluated)
+
+
+def _source_columns(plant: Plant, entries: list[Entry], section: str, add,
+                    point: OperatingPoint, notes: list[str], warnings: list[str]
+                    ) -> dict[str, Column]:
     """Compile the graph again with ``value + f`` on each source and differentiate in f."""
     model = plant.equations.model
     symbols = {e.name: sympy.Symbol(e.name, real=True) for e in entries}
@@ -261,64 +409,46 @@ def _source_columns(plant: Plant, entries: list[Entry], add) -> dict[str, Column
                         inputs=(*model.inputs, *symbols),
                         symbols={**model.symbols, **symbols})
     equations = state_equations(perturbed, assign_causality(perturbed))
-    values = {**model.parameter_values, **{s: 0 for s in symbols.values()}}
-    variables = {*plant.states, *plant.inputs, TIME, *symbols.values()}
+    expressions = [*(equations.rates[s] for s in equations.state_symbols),
+                   *equations.outputs.values()]
+    zero = {s: 0 for s in symbols.values()}
     columns = {}
     for entry in entries:
-        f = symbols[entry.name]
-        state: list[float] = []
-        output: list[float] = []
-        varying: list[str] = []
-        for where, expressions, out in (("x'", [equations.rates[s] for s in
-                                                equations.state_symbols], state),
-                                        ("y", list(equations.outputs.values()), output)):
-            for i, expression in enumerate(expressions):
-                derivative = sympy.diff(expression, f)
-                if derivative.free_symbols & variables:
-                    varying.append(f"{where}[{i}]: {derivative}")
-                out.append(float(derivative.xreplace(values)) if not
-                           derivative.free_symbols & variables else 0.0)
-        if varying:
-            add(entry.line, entry.name, f"an additive fault on '{entry.at}' enters the "
-                f"equations nonlinearly ({'; '.join(varying)}); it has no constant column")
-            continue
-        columns[entry.name] = Column(entry.name, "at", entry.at,
-                                   f"{entry.name} added to the value of {entry.at}",
-                                   tuple(state), tuple(output))
+        direction = [sympy.diff(e, symbols[entry.name]).xreplace(zero) for e in expressions]
+        column = _directed_column(plant, entry, section, "at", f"{entry.name} added to the "
+                                  f"value of {entry.at}", direction,
+                                  f"an additive fault on '{entry.at}'", add, point, notes,
+                                  warnings)
+        if column is not None:
+            columns[entry.name] = column
     return columns
 
 
-def _parameter_column(plant: Plant, entry: Entry, section: str, add) -> Column | None:
+def _parameter_column(plant: Plant, entry: Entry, section: str, add, point: OperatingPoint,
+                      notes: list[str], warnings: list[str]) -> Column | None:
     model = plant.equations.model
     parameter = model.symbols[str(entry.parameter)]
     expressions = [*(plant.equations.rates[s] for s in plant.states),
                    *plant.equations.outputs.values()]
     derivatives = [sympy.diff(e, parameter) for e in expressions]
-    nonzero = [(i, d) for i, d in enumerate(derivatives) if d != 0]
+    nonzero = [d for d in derivatives if d != 0]
     if not nonzero:
         add(entry.line, entry.name, f"parameter '{entry.parameter}' does not enter the state "
                                     f"or output equations")
         return None
-    _, signal = nonzero[0][1].as_coeff_Mul()
+    # one constant direction times one signal: d(x', y)/dp = q * s(x, u), f = dp * s
+    _, signal = nonzero[0].as_coeff_Mul()
     variables = {*plant.states, *plant.inputs, TIME}
-    values = model.parameter_values
-    direction = []
-    bad = []
-    for i, d in enumerate(derivatives):
-        ratio = sympy.cancel(d / signal)
-        if ratio.free_symbols & variables:
-            bad.append(f"{i}: {d}")
-        number = sympy.sympify(ratio.xreplace(values))
-        direction.append(float(number) if number.is_number else 0.0)
-    if bad:
-        add(entry.line, entry.name, f"parameter '{entry.parameter}' acts along a direction "
-            f"that depends on the state (d/d{entry.parameter} of the equations: "
-            f"{'; '.join(bad)}), not one column times one signal")
-        return None
-    n = len(plant.states)
-    return Column(entry.name, "parameter", entry.parameter,
-                  f"{entry.name} = d{entry.parameter} * ({signal})",
-                  tuple(direction[:n]), tuple(direction[n:]))
+    ratios = [sympy.cancel(d / signal) for d in derivatives]
+    describe = f"parameter '{entry.parameter}'"
+    if not any(r.free_symbols & variables for r in ratios):
+        return _directed_column(plant, entry, section, "parameter",
+                                f"{entry.name} = d{entry.parameter} * ({signal})", ratios,
+                                describe, add, point, notes, warnings)
+    # G_f(x, u) = d(x', y)/dp, f = dp
+    return _directed_column(plant, entry, section, "parameter",
+                            f"{entry.name} = d{entry.parameter}", derivatives, describe, add,
+                            point, notes, warnings)
 
 
 def _uncertainty_columns(plant: Plant, spec: ObserverSpec, add
@@ -366,11 +496,10 @@ def _uncertainty_columns(plant: Plant, spec: ObserverSpec, add
             sup = abs(v @ centre) + np.abs(v) @ half
             column = radius * sigma * sup * u_[:, k]
             sign = 1.0 if column[np.argmax(np.abs(column))] >= 0 else -1.0
-            columns.append(Column(
+            columns.append(_constant_column(
                 f"unc_{parameter.name}_{k + 1}", "uncertainty", parameter.name,
                 f"(d{parameter.name}/{radius:.6g}) * ({_combination(v * sign, names)}) / "
-                f"{sup:.6g}, |.| <= 1", tuple(map(float, sign * column[:n])),
-                tuple(map(float, sign * column[n:]))))
+                f"{sup:.6g}, |.| <= 1", sign * column[:n], sign * column[n:]))
     if missing:
         line = spec.line or model.sections.lines.get("observer")
         add(spec.lines.get("ranges", line), "observer.ranges",

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import sympy
 from scipy.integrate import solve_ivp
 
 from bgc.bondgraph.errors import ModelError
@@ -496,3 +497,160 @@ def test_too_large_lmi_is_refused_before_solving():
     from bgc.synthesis.lmi import lmi_rows
 
     assert lmi_rows("structured", data, True, True, True) == n + 1 + 3  # within the limit
+
+
+# --- a fault whose direction depends on the state: the motor constant of a gyrator ----------
+
+MOTOR = (MODELS / "dc_motor_flexible_shaft.yaml").read_text(encoding="utf-8")
+assert MOTOR.count("\nobserver: {") == 1
+#: p_La, p_Jm, q_Ks, p_JL and the voltage V of the operating point
+POINT = (0.05, 1e-3, 2e-3, -4e-4), (12.0,)
+
+
+def _motor(fault: str = "faults: [{name: f_km, parameter: km}]",
+           point: str = "operating_point: {x: [0.05, 1.0e-3, 2.0e-3, -4.0e-4], u: [12]}, "
+           ) -> str:
+    return MOTOR.replace("\nobserver: {", f"\n{fault}\nobserver: {{{point}")
+
+
+def _sweep(a, b, c, d, omegas):
+    """|G(j w)| of a one-column transfer at each frequency (numpy, not bgc's lti)."""
+    n = a.shape[0]
+    return np.array([np.linalg.norm(c @ np.linalg.solve(1j * w * np.eye(n) - a, b) + d)
+                     for w in omegas])
+
+
+def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
+    from scipy.optimize import minimize_scalar
+
+    setup = observer_setup(compile_text(_motor()))
+    (column,) = setup.faults
+    plant_states = ("p_La", "p_Jm", "q_Ks", "p_JL")
+    assert tuple(map(str, compile_text(MOTOR).states)) == plant_states
+    # by hand: the gyrator km couples d(p_La)/dt = ... - km*p_Jm/J_m and
+    # d(p_Jm)/dt = ... + km*p_La/L_a, so d/dkm is (-p_Jm/J_m, p_La/L_a, 0, 0), outputs 0
+    (p_la, p_jm, _, _), _ = POINT
+    J_m, L_a = 1.0e-4, 0.05
+    assert column.state == pytest.approx((-p_jm / J_m, p_la / L_a, 0.0, 0.0), rel=1e-12)
+    assert column.output == (0.0, 0.0)
+    assert column.signal == "f_km = dkm" and column.evaluated_at == POINT
+    assert [str(e) for e in column.direction] == ["-p_Jm/J_m", "p_La/L_a", "0", "0", "0", "0"]
+    (note,) = setup.notes
+    assert note.startswith("fault f_km: direction G_f(x, u) evaluated at the operating point, "
+                           "x: p_La = 0.05, p_Jm = 0.001, q_Ks = 0.002, p_JL = -0.0004 "
+                           "(observer.operating_point); u: V = 12")
+    assert "d/dt p_La: -p_Jm/J_m; d/dt p_Jm: p_La/L_a" in note
+    # the fault-sensitivity figures are those of that constant column, computed here with
+    # numpy from A, C, L and the column alone
+    found = design(setup.data, setup.settings)
+    assert found.certified, found.reason
+    a = setup.data.A - found.L @ setup.data.C
+    q = np.array(column.state)[:, None] - found.L @ np.array(column.output)[:, None]
+    c, d = setup.data.C, np.array(column.output)[:, None]
+    # a grid with the poles' frequencies in it (where a resonance peaks), then refined
+    omegas = np.unique(np.concatenate([[0.0], np.logspace(-3, 6, 4000),
+                                       np.abs(np.linalg.eigvals(a).imag)]))
+    gains = _sweep(a, q, c, d, omegas)
+    k = int(np.argmax(gains))
+    lo, hi = omegas[max(k - 1, 0)], omegas[min(k + 1, len(omegas) - 1)]
+    peak = -minimize_scalar(lambda w: -_sweep(a, q, c, d, [w])[0], bounds=(lo, hi),
+                            method="bounded", options={"xatol": 1e-10}).fun
+    assert found.hinf_fault == pytest.approx(max(peak, gains.max()), rel=1e-6)
+    band = np.linspace(0.0, found.hminus_band, 4001)  # one column: H-minus is min |G|
+    assert found.hminus_fault == pytest.approx(_sweep(a, q, c, d, band).min(), rel=1e-4)
+    # and the whole model compiles, with the column and the note in its outputs
+    model = tmp_path / "motor.yaml"
+    model.write_text(_motor(), encoding="utf-8")
+    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
+    record = json.loads((tmp_path / "out" / "dc_motor_flexible_shaft.json").read_text())
+    (fault,) = record["observer"]["faults"]
+    assert fault["direction"] == {"states": ["-p_Jm/J_m", "p_La/L_a", "0", "0"],
+                                  "outputs": ["0", "0"]}
+    assert fault["evaluated_at"] == {"x": list(POINT[0]), "u": list(POINT[1])}
+    from bgc.codegen.json_report import parse_back
+
+    names = {n: sympy.Symbol(n, real=True) for n in ("p_Jm", "J_m", "p_La", "L_a")}
+    assert [parse_back(e, record["symbols"]) for e in fault["direction"]["states"][:2]] == \
+        [-names["p_Jm"] / names["J_m"], names["p_La"] / names["L_a"]]
+    assert fault["Q1"] == list(column.state)
+    assert record["observer"]["notes"] == [note]
+    assert record["observer"]["operating_point"] == {"x": list(POINT[0]), "u": [12.0],
+                                                      "from": "observer.operating_point"}
+    assert f"- note: {note}" in (tmp_path / "out" / "dc_motor_flexible_shaft.md").read_text()
+
+
+def test_the_operating_point_defaults_to_the_initial_state():
+    setup = observer_setup(compile_text(_motor(point="")))  # initial: x all 0, u = 0
+    (column,) = setup.faults
+    assert column.state == (0.0, 0.0, 0.0, 0.0) and column.evaluated_at == ((0.0,) * 4, (0.0,))
+    assert "(the initial state initial.x); u: V = 0" in setup.notes[0]
+    (warning,) = setup.warnings
+    assert "direction is zero at the operating point" in warning
+    text = _motor(point="").replace("initial: {x: [0, 0, 0, 0]",
+                                    "initial: {x: [0.05, 1.0e-3, 0, 0]")
+    (column,) = observer_setup(compile_text(text)).faults
+    assert column.state == pytest.approx((-10.0, 1.0, 0.0, 0.0))
+
+
+def test_operating_point_problems_are_model_errors_with_lines():
+    text = _motor(point="operating_point: {x: [1, 2], u: [1, 2, 3]}, ")
+    line = 1 + text.splitlines().index(next(s for s in text.splitlines()
+                                            if s.startswith("observer: {operating_point")))
+    with pytest.raises(ModelError) as caught:
+        observer_setup(compile_text(text))
+    messages = sorted(str(p) for p in caught.value.problems)
+    assert messages == [
+        f"test.yaml:{line}: observer.operating_point.u: expected 1 values, one per plant input "
+        f"(V), found 3",
+        f"test.yaml:{line}: observer.operating_point.x: expected 4 values, one per state "
+        f"(p_La, p_Jm, q_Ks, p_JL), found 2"]
+    for bad, says in (("operating_point: {}, ", "expected {x: [...], u: [...]}"),
+                      ("operating_point: , ", "expected {x: [...], u: [...]}"),
+                      ("operating_point: {x: [0, a, 0, 0]}, ", "expected a list of finite"),
+                      ("operating_point: {uu: [1]}, ", "unknown key (did you mean 'u'?)")):
+        with pytest.raises(ModelError) as caught:
+            load_model_text(_motor(point=bad), "m.yaml")
+        (problem,) = caught.value.problems
+        assert problem.line == line and problem.where.startswith("observer.operating_point")
+        assert says in problem.message, problem.message
+
+
+def test_a_disturbance_needs_a_constant_direction():
+    text = _motor(fault="disturbances: [{name: d_km, parameter: km}]", point="")
+    with pytest.raises(ModelError) as caught:
+        observer_setup(compile_text(text))
+    (problem,) = caught.value.problems
+    assert "d_km: parameter 'km' acts along a direction that depends on the state" in str(problem)
+    # the equations are named by their state, never by an index alone
+    assert "(d/dt p_La: -p_Jm/J_m; d/dt p_Jm: p_La/L_a)" in problem.message
+    assert "declare the uncertainty of 'km' instead" in problem.message
+
+
+MODULATED = """
+bgc: 1
+name: modulated
+parameters: {m: 1.0, b: 0.5, n: 0.1}
+inputs: [u]
+elements:
+  src: {type: Se, effort: u}
+  tf: {type: TF, modulus: "1 + n*x"}
+  j: {type: "1"}
+  mass: {type: I, inertance: m}
+  damp: {type: R, resistance: b}
+  y: {type: Df, measures: displacement, signal: x}
+bonds: [src -> tf, tf -> j, j -> mass, j -> damp, j -> y]
+"""
+
+
+def test_a_source_fault_through_a_modulated_transformer():
+    # e2 = e1/(1 + n x): the fault on u enters d(p_mass)/dt as f/(1 + n x)
+    faults = MODULATED + ("faults: [{name: f_u, at: src}]\n"
+                          "observer: {operating_point: {x: [0, 2]}}\n")
+    setup = observer_setup(compile_text(faults))
+    assert [str(s) for s in compile_text(MODULATED).states] == ["p_mass", "x"]
+    (column,) = setup.faults
+    assert column.state == pytest.approx((1 / (1 + 0.1 * 2), 0.0))
+    assert "d/dt p_mass: 1/(n*x + 1)" in setup.notes[0]
+    disturbed = MODULATED + "disturbances: [{name: d_u, at: src}]\n"
+    with pytest.raises(ModelError, match=r"d/dt p_mass: 1/\(n\*x \+ 1\)"):
+        observer_setup(compile_text(disturbed))

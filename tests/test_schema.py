@@ -143,6 +143,23 @@ def test_top_level_sections_match_loader():
     assert set(parameter["properties"]) == set(loader.PARAMETER_KEYS)
 
 
+def test_design_section_keys_match_the_code():
+    from bgc.bondgraph import sections
+
+    observer = SCHEMA["properties"]["observer"]
+    assert set(observer["properties"]) == set(sections.OBSERVER_KEYS)
+    point = observer["properties"]["operating_point"]
+    assert set(point["properties"]) == set(sections.OPERATING_POINT_KEYS)
+    assert point["additionalProperties"] is False
+    base = _rc()
+    for value, valid in (({"x": [0.0], "u": [1.0]}, True), ({"u": [1.0]}, True), ({}, False),
+                         ({"x": ["a"]}, False), ({"w": [1.0]}, False)):
+        document = {**base, "observer": {"operating_point": value}}
+        assert (_errors(document) == []) is valid, value
+        text = RC + f"observer: {{operating_point: {json.dumps(value)}}}\n"
+        assert _loads(text) is valid, value
+
+
 def test_reserved_words_match_code():
     assert set(SCHEMA["$defs"]["identifier"]["not"]["enum"]) == set(keyword.kwlist)
     assert set(SCHEMA["$defs"]["symbolName"]["not"]["enum"]) == set(expr.RESERVED_NAMES)
