@@ -411,3 +411,10 @@ def test_the_error_example_is_real_output(tmp_path: Path, capsys):
     assert printed == shown_lines
     for page in sorted((ROOT / "docs").glob("*.md")):
         assert not re.search(r"bonds\[\d*\]", page.read_text(encoding="utf-8")), page.name
+
+
+def test_the_docs_speak_of_the_project_not_of_issues():
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        found = re.findall(r"\bissues? \d+|\bissue's\b", page.read_text(encoding="utf-8"),
+                           flags=re.I)
+        assert not found, (page.name, found)
