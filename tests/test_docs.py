@@ -418,3 +418,25 @@ def test_the_docs_speak_of_the_project_not_of_issues():
         found = re.findall(r"\bissues? \d+|\bissue's\b", page.read_text(encoding="utf-8"),
                            flags=re.I)
         assert not found, (page.name, found)
+
+
+def test_bond_expressions_parse_back_and_input_derivatives_are_listed(documents):
+    """Every name in a bond's effort or flow is in ``symbols``; the input derivatives are the
+    plant inputs after the model's when the equations use them, and listed either way."""
+    checked = 0
+    for source, document in documents.items():
+        symbols = document["symbols"]
+        names = {sympy.Symbol(n, real=True) for n in symbols}
+        for bond in document["causality"]:
+            for key in ("effort", "flow"):
+                if key in bond:
+                    assert parse_back(bond[key], symbols).free_symbols <= names, (source, bond)
+                    checked += 1
+        derivatives = [d["name"] for d in document["input_derivatives"]]
+        assert all(symbols[d] == "input_derivative" for d in derivatives), source
+        assert document["plant"]["inputs"][:len(document["inputs"])] == document["inputs"]
+        assert set(document["plant"]["inputs"][len(document["inputs"]):]) <= set(derivatives)
+    voltage = documents["single_link_manipulator_voltage"]
+    assert [d["name"] for d in voltage["input_derivatives"]] == ["dV_dt"]
+    assert voltage["plant"]["inputs"] == ["V"] and "dV_dt" in voltage["causality"][0]["flow"]
+    assert checked
