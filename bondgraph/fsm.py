@@ -56,9 +56,12 @@ def fault_signature(arrs: ARRSet) -> FaultSignature:
     For the single-link manipulator, R_m (motor friction) enters only ARR1 and gravity
     only ARR2; C_s (the shaft spring) enters both.
 
+    >>> from pathlib import Path
+    >>> import bgc
     >>> from bgc.bondgraph.loader import load_model
     >>> from bgc.bondgraph.arr import derive_arrs
-    >>> fsm = fault_signature(derive_arrs(load_model("models/single_link_manipulator.yaml")))
+    >>> zoo = Path(bgc.__file__).resolve().parents[1] / "models"
+    >>> fsm = fault_signature(derive_arrs(load_model(zoo / "single_link_manipulator.yaml")))
     >>> {c: tuple(r[j] for r in fsm.matrix) for j, c in enumerate(fsm.columns)
     ...  if c in ("R_m", "gravity", "C_s")}
     {'R_m': (1, 0), 'C_s': (1, 1), 'gravity': (0, 1)}
