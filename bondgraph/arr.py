@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -437,22 +438,45 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
 MAX_CANDIDATES = 16
 
 
-def _dualisations(model: Model) -> list[frozenset[str]]:
-    """The detectors to keep (not dualise) in each candidate derivation.
+#: Up to this many detectors, every set of detectors that can be dualised together is found.
+EXHAUSTIVE_DETECTORS = 8
 
-    Detectors on the same junction compete: only one of them can impose the junction's
-    variable. Each candidate dualises one of each such group and keeps the others; a
-    detector of flow or effort comes before one of displacement or momentum (whose dual
-    source is a derivative), then by id. The list is canonical: it depends on the names in
-    the model, not on the order of its lines. Beyond :data:`MAX_CANDIDATES`, groups keep
-    their first choice.
+
+def _dualisations(model: Model) -> list[frozenset[str]]:
+    """The detectors to keep (not dualise) in each candidate derivation, best first.
+
+    Detectors compete when imposing one's measurement fixes the variable another would
+    impose: on the same junction, or through the junction structure (a GY between a
+    0- and a 1-junction). With at most :data:`EXHAUSTIVE_DETECTORS` detectors every
+    inclusion-minimal set to keep is found (by causality, on every subset); with more,
+    detectors on the same junction are the groups, one of each dualised. Candidates are
+    ranked by the fewest kept, then the fewest dualised displacement or momentum detectors
+    (whose dual source is a derivative), then by ids: canonical, independent of the order
+    of the file's lines; at most :data:`MAX_CANDIDATES` are returned.
     """
+    ids = sorted(d.id for d in model.detectors)
+
+    def integrating(dualised: set[str]) -> int:
+        return sum(model.by_id[d].measures in ("displacement", "momentum") for d in dualised)
+
+    if len(ids) <= EXHAUSTIVE_DETECTORS:
+        found: list[frozenset[str]] = []
+        for size in range(len(ids) + 1):
+            for keep in itertools.combinations(ids, size):
+                kept = frozenset(keep)
+                if any(f <= kept for f in found):
+                    continue
+                causality = assign_causality(dualise(model, kept), storage=DERIVATIVE,
+                                             optional=frozenset(ids) - kept)
+                if not causality.skipped:
+                    found.append(kept)
+        found.sort(key=lambda k: (len(k), integrating(set(ids) - k), sorted(k)))
+        return found[:MAX_CANDIDATES]
     groups: dict[str, list[str]] = {}
     for detector in model.detectors:
         (bond,) = model.bonds_of[detector.id]
         groups.setdefault(bond.other(detector.id), []).append(detector.id)
-    ranked = [sorted(members, key=lambda d: (model.by_id[d].measures in
-                                             ("displacement", "momentum"), d))
+    ranked = [sorted(members, key=lambda d: (integrating({d}), d))
               for _, members in sorted(groups.items()) if len(members) > 1]
     choices: list[tuple[str, ...]] = [()]
     for members in ranked:
