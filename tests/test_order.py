@@ -151,3 +151,39 @@ def test_shuffled_random_graphs_get_the_same_arrs_and_signature():
         if compared == 15:
             break
     assert compared == 15
+
+
+UNUSED_STORAGE = """
+bgc: 1
+name: unused_storage
+parameters: {m1: 1.0, b1: 0.3, m2: 2.0, k2: 4.0}
+inputs: [F]
+elements:
+  push: {type: Se, effort: F}
+  j1: {type: "1"}
+  mass1: {type: I, inertance: m1}
+  damper1: {type: R, resistance: b1}
+  v1: {type: Df, measures: flow}
+  wind: {type: Se, effort: 0, known: false}
+  j2: {type: "1"}
+  mass2: {type: I, inertance: m2}
+  spring2: {type: C, capacitance: 1/k2}
+  v2: {type: Df, measures: flow}
+bonds: [push -> j1, j1 -> mass1, j1 -> damper1, j1 -> v1, wind -> j2, j2 -> mass2,
+        j2 -> spring2, j2 -> v2]
+"""
+
+
+def test_no_warning_about_storage_that_no_arr_uses():
+    # v2's balance m2 v2' + k2 * Integral(v2) = wind is the only relation with the unknown
+    # wind, so v2 has no ARR; the spring it holds (in integral causality, with an unknown
+    # initial condition) is used by no ARR and is not warned about. By hand, ARR v1 is
+    # m1 v1' + b1 v1 - F.
+    arrs = derive_arrs(load_model_text(UNUSED_STORAGE))
+    n = arrs.model.symbols
+    (arr,) = arrs.arrs
+    v1 = signal("v1")
+    assert sympy.expand(arr.expression - (n["m1"] * v1.diff(t) + n["b1"] * v1
+                                          - signal("F"))) == 0
+    assert "v2" in arrs.no_arr
+    assert not any("spring2" in w for w in arrs.warnings), arrs.warnings
