@@ -424,8 +424,11 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
         raise ModelError([Problem(model.file, None, "elements",
                                   "the model has no detectors (De or Df): there is nothing to "
                                   "derive ARRs from")])
+    candidates = _dualisations(model)
+    if len(candidates) == 1:
+        return _derive(model, faults, candidates[0])
     best: tuple[tuple, ARRSet] | None = None
-    for keep in _dualisations(model):  # in order of preference: the first of equals wins
+    for keep in candidates:  # in order of preference: the first of equals wins
         candidate = _derive(model, faults, keep)
         score = _score(candidate)
         if best is None or score < best[0]:
@@ -768,16 +771,11 @@ def _best_elimination(start: _Elimination, atoms: list[sympy.Expr], unknown_name
     """Eliminate ``atoms`` in turn, trying each relation that can be solved for each (up to
     :data:`MAX_ELIMINATIONS` complete sequences), and keep the best by ``score``; among
     equals, the first in canonical order."""
-    best: tuple[tuple, _Elimination] | None = None
-    leaves = 0
+    found: list[_Elimination] = []
 
     def search(state: _Elimination, index: int) -> None:
-        nonlocal best, leaves
         if index == len(atoms):
-            leaves += 1
-            value = score(state)
-            if best is None or value < best[0]:
-                best = (value, state)
+            found.append(state)
             return
         atom = atoms[index]
         if not any(e.has(atom) for e in state.pool.values()):
@@ -785,13 +783,15 @@ def _best_elimination(start: _Elimination, atoms: list[sympy.Expr], unknown_name
             return
         solvers: list[str | None] = [*state.solvers(atom, unknown_names)] or [None]
         for k, solver in enumerate(solvers):
-            if k and leaves >= MAX_ELIMINATIONS:
+            if k and len(found) >= MAX_ELIMINATIONS:
                 break
             search(state.eliminate(atom, solver), index + 1)
 
     search(start, 0)
-    assert best is not None
-    return best[1]
+    if len(found) == 1:
+        return found[0]
+    scores = [score(state) for state in found]
+    return found[scores.index(min(scores))]  # the first of equals
 
 
 #: A causality warning about one storage element: ``C 'spring' is forced into ...``.

@@ -31,20 +31,25 @@ UNDECIDED = None
 #: Random points tried before an expression that is zero at all of them is called undecided.
 POINTS = 4
 
-_PREFIX = "fault["
+#: One function of (element marker, t) for every fault: a new sympy function class per
+#: element would cost a fraction of a millisecond each.
+_FAULT = sympy.Function("fault[]", real=True)  # not an identifier: no model name clashes
 
 
 @functools.lru_cache(maxsize=65536)
 def fault_signal(element: str) -> sympy.Expr:
-    """The additive fault ``fault[<element>](t)`` (not a valid model name, so no clash)."""
-    return sympy.Function(f"{_PREFIX}{element}]", real=True)(TIME)
+    """The additive fault ``fault[]([<element>], t)`` of an element.
+
+    The marker ``[<element>]`` is a symbol that no model name can be (names are
+    identifiers), so the fault never clashes with a parameter or a signal.
+    """
+    return _FAULT(sympy.Symbol(f"[{element}]", real=True), TIME)
 
 
 def fault_element(function: sympy.Expr) -> str | None:
-    """The element of a fault signal ``fault[e](t)``, or None for any other function."""
-    name = getattr(getattr(function, "func", None), "__name__", "")
-    if isinstance(name, str) and name.startswith(_PREFIX) and name.endswith("]"):
-        return name[len(_PREFIX):-1]
+    """The element of a fault signal, or None for any other expression."""
+    if getattr(function, "func", None) is _FAULT:
+        return function.args[0].name[1:-1]
     return None
 
 
