@@ -200,12 +200,14 @@ def test_window_kernel_for_n_2_is_the_issue_kernel():
 #: frequencies, so that every mode and every fault direction is excited.
 INPUTS = {"u": sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t),
           "V": 2 * sympy.sin(1.3 * t) + 1, "F": sympy.cos(2.1 * t),
-          "Q": 1e-4 * (1 + 0.5 * sympy.sin(7 * t))}
+          "Q": 1e-4 * (1 + 0.5 * sympy.sin(7 * t)),
+          "Q1": 1e-4 * (1 + 0.5 * sympy.sin(0.05 * t)), "Q2": 5e-5 * (1 + sympy.cos(0.03 * t))}
 
 ZOO = ["single_link_manipulator", "single_link_manipulator_voltage", "series_rlc",
        "dc_motor_gearbox", "resistive_ladder", "chain_5", "dc_motor_flexible_shaft",
-       "hydraulic_cylinder"]
-HORIZON = {"resistive_ladder": 0.05, "series_rlc": 0.3, "hydraulic_cylinder": 0.25}
+       "hydraulic_cylinder", "three_tank"]
+HORIZON = {"resistive_ladder": 0.05, "series_rlc": 0.3, "hydraulic_cylinder": 0.25,
+           "three_tank": 100.0}
 
 
 def _plant(model: Model):

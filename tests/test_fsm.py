@@ -50,6 +50,26 @@ def test_dc_motor_with_a_flexible_shaft_by_hand():
     assert not any(fsm.undecided)
 
 
+def test_three_tank_by_hand():
+    # Volume balances in the levels: A1 h1' = Q1 - (h1 - h3)/R13,
+    # A3 h3' = (h1 - h3)/R13 - (h3 - h2)/R32, A2 h2' = Q2 + (h3 - h2)/R32 - h2/R20.
+    arrs = derive_arrs(load_model(MODELS / "three_tank.yaml"))
+    n = arrs.model.symbols
+    h1, h2, h3, Q1, Q2 = (signal(s) for s in ("h1", "h2", "h3", "Q1", "Q2"))
+    expected = {
+        "h1": n["A1"] * h1.diff(t) - Q1 + (h1 - h3) / n["R13"],
+        "h3": n["A3"] * h3.diff(t) - (h1 - h3) / n["R13"] + (h3 - h2) / n["R32"],
+        "h2": n["A2"] * h2.diff(t) - Q2 - (h3 - h2) / n["R32"] + h2 / n["R20"],
+    }
+    for a in arrs.arrs:
+        assert sympy.expand(a.expression - expected[a.detector]) == 0, a.detector
+    table = _table(fault_signature(arrs))
+    ones = {row: {c for c, v in values.items() if v} for row, values in table.items()}
+    assert ones == {"h1": {"pump1", "C1", "R13v", "h1", "h3"},
+                    "h3": {"C3", "R13v", "R32v", "h1", "h3", "h2"},
+                    "h2": {"pump2", "C2", "R32v", "R20v", "h3", "h2"}}
+
+
 TWO_DAMPERS = """
 bgc: 1
 name: two_dampers

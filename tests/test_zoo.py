@@ -112,3 +112,41 @@ def test_chain_of_five_cells():
     check_rates(plant, dict(sorted(expected.items(), key=lambda kv: (
         int(kv[0].rsplit("_", 1)[1]), kv[0][0] == "q"))))
     check_outputs(plant, {f"v{k}": f"p_I_{k}/m" for k in range(1, 6)})
+
+
+def test_dc_motor_with_a_flexible_shaft():
+    # Armature: L_a di/dt = V - R_a i - km w_m.  Rotor: J_m dw_m/dt = km i - b_m w_m - tau,
+    # shaft torque tau = K_s * twist, d twist/dt = w_m - w_L.  Load: J_L dw_L/dt = tau - b_L w_L.
+    plant = compile_zoo("dc_motor_flexible_shaft")
+    check_rates(plant, {
+        "p_La": "V - R_a*p_La/L_a - km*p_Jm/J_m",
+        "p_Jm": "km*p_La/L_a - b_m*p_Jm/J_m - K_s*q_Ks",
+        "q_Ks": "p_Jm/J_m - p_JL/J_L",
+        "p_JL": "K_s*q_Ks - b_L*p_JL/J_L",
+    })
+    check_outputs(plant, {"i_a": "p_La/L_a", "w_L": "p_JL/J_L"})
+
+
+def test_hydraulic_cylinder():
+    # Chamber (volume state V_f = C_h p): dV_f/dt = Q - A v - p/R_l.  Piston (momentum
+    # m v): d(m v)/dt = A p - b v - F_c tanh(v/v_s) - k x, dx/dt = v.
+    plant = compile_zoo("hydraulic_cylinder")
+    check_rates(plant, {
+        "q_fluid": "Q - A*p_mass/m - q_fluid/(C_h*R_l)",
+        "p_mass": "A*q_fluid/C_h - b*p_mass/m - F_c*tanh(p_mass/(m*v_s)) - k*q_spring",
+        "q_spring": "p_mass/m",
+    })
+    check_outputs(plant, {"p": "q_fluid/C_h", "v": "p_mass/m", "xpos": "q_spring"})
+
+
+def test_three_tank():
+    # Levels h_i = V_i/A_i; laminar valves: q13 = (h1 - h3)/R13, q32 = (h3 - h2)/R32,
+    # q20 = h2/R20.  dV1/dt = Q1 - q13, dV3/dt = q13 - q32, dV2/dt = Q2 + q32 - q20.
+    plant = compile_zoo("three_tank")
+    h1, h2, h3 = "q_C1/A1", "q_C2/A2", "q_C3/A3"
+    check_rates(plant, {
+        "q_C1": f"Q1 - ({h1} - {h3})/R13",
+        "q_C3": f"({h1} - {h3})/R13 - ({h3} - {h2})/R32",
+        "q_C2": f"Q2 + ({h3} - {h2})/R32 - {h2}/R20",
+    })
+    check_outputs(plant, {"h1": h1, "h3": h3, "h2": h2})
