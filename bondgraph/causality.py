@@ -239,8 +239,12 @@ def _problem(model: Model, storage: str, optional: frozenset[str],
     bonds = tuple(sorted(power, key=lambda b: (b.tail, b.head, b.index)))
     position = {b.index: k for k, b in enumerate(bonds)}
     elements = sorted(model.elements, key=rank)
-    constraints, sources, optionals, stores, resistors = [], [], [], [], []
-    preferred = {}
+    constraints: list[_Constraint] = []
+    sources: list[_OnePort] = []
+    optionals: list[_OnePort] = []
+    stores: list[_OnePort] = []
+    resistors: list[_OnePort] = []
+    preferred: dict[str, str] = {}
     ends: list[list[tuple[int, bool]]] = [[] for _ in bonds]
     for element in elements:
         rule = element.type.causality
@@ -248,8 +252,8 @@ def _problem(model: Model, storage: str, optional: frozenset[str],
         if isinstance(rule, ExactlyOne):
             literals = tuple((position[b.index], _value(b, element.id, rule.literal(k)))
                              for k, b in enumerate(ports))
-            for bond, true in literals:
-                ends[bond].append((len(constraints), true))
+            for at, true in literals:
+                ends[at].append((len(constraints), true))
             constraints.append(_Constraint(element, literals))
             continue
         if rule is None:
@@ -522,13 +526,13 @@ def _core_matching(core: list[Hashable], mandatory: set[Hashable],
             graph.add_node(leaf)
             if low is None:
                 needed.append(leaf)
-            weights.append((v, leaf, high - (low if low is not None else 0), None))
+            weights.append((v, leaf, high - (low or 0), None))
     bonus = 1 + 2 * sum(abs(w) for _, _, w, _ in weights)
     marks = set(needed) | mandatory
-    index = {}
-    for u, v, w, k in weights:
-        graph.add_edge(u, v, weight=w + bonus * ((u in marks) + (v in marks)))
-        index[frozenset((u, v))] = k
+    index: dict[frozenset, int | None] = {}
+    for a, b, w, key in weights:
+        graph.add_edge(a, b, weight=w + bonus * ((a in marks) + (b in marks)))
+        index[frozenset((a, b))] = key
     mates = nx.max_weight_matching(graph)
     covered = {x for pair in mates for x in pair}
     if any(v not in covered for v in needed):
@@ -611,13 +615,27 @@ def _oracle(state: _State, bonds: Iterable[int], weight: Weight) -> dict[int, bo
     return values
 
 
-def _lexicographic(items: Sequence[tuple[int, bool]], counted: bool) -> Weight:
-    """Weights that rank items (bond, wanted value) by count if ``counted``, then in order."""
-    n = len(items)
+def _ranked(tiers: Sequence[Sequence[tuple[int, bool]]], counted: bool = True) -> Weight:
+    """Weights for items (bond, wanted value) in tiers, maximised in this order.
+
+    With ``counted``: the count of wanted values of each tier in turn, then the items
+    in order (the first tier's first); without, the items in order only. The weights
+    are integers in binary places, so the order is exact.
+    """
+    items = [item for tier in tiers for item in tier]
+    place = len(items)  # the lexicographic part takes the low `place` bits
+    units = []
+    for tier in reversed(tiers):
+        units.append(1 << place if counted else 0)
+        place += (len(tier) + 1).bit_length()
+    units.reverse()
     table: dict[int, list[int]] = {}
-    for i, (bond, wanted) in enumerate(items):
-        pair = table.setdefault(bond, [0, 0])
-        pair[wanted] += (1 << n if counted else 0) + (1 << (n - 1 - i))
+    i = 0
+    for unit, tier in zip(units, tiers, strict=True):
+        for bond, wanted in tier:
+            pair = table.setdefault(bond, [0, 0])
+            pair[wanted] += unit + (1 << (len(items) - 1 - i))
+            i += 1
     return lambda b: tuple(table.get(b, (0, 0)))  # type: ignore[return-value]
 
 
@@ -634,7 +652,7 @@ def _complete(state: _State, bonds: Sequence[int]) -> bool:
     free = state.free_bonds(bonds)
     if not free:
         return True
-    values = _oracle(state, free, _lexicographic([(b, True) for b in free], counted=False))
+    values = _oracle(state, free, _ranked([[(b, True) for b in free]], counted=False))
     if values is None:
         return False
     _impose_all(state, values, free)
@@ -702,20 +720,10 @@ def _fast_path(problem: _Problem, hard: _State) -> _Solution | None:
 
 
 def _slow_path(problem: _Problem, hard: _State) -> _Solution | None:
-    """Optional sources by one matching, then each component of the free bonds."""
+    """Each component of the bonds the sources leave free, searched on its own."""
     state = hard.copy()
-    everything = range(len(problem.bonds))
-    if problem.optional:
-        items = [(s.bond, s.wanted) for s in problem.optional]
-        values = _oracle(state, everything, _lexicographic(items, counted=True))
-        if values is None:
-            return None
-        for source in problem.optional:
-            value = state.value[source.bond]
-            if (values[source.bond] if value is None else value) == source.wanted:
-                _impose_all(state, {source.bond: source.wanted}, [source.bond])
     arbitrary: list[_OnePort] = []
-    for component in _components(state, everything):
+    for component in _components(state, range(len(problem.bonds))):
         try:
             found = _exact(problem, state, component)
         except _TooLarge:
@@ -729,16 +737,19 @@ def _slow_path(problem: _Problem, hard: _State) -> _Solution | None:
 def _exact(problem: _Problem, state: _State, component: list[int]) -> list[_OnePort] | None:
     """The best assignment of one component by exhaustive search; imposes it.
 
-    Storage assignments are enumerated (preferred first, pruned by the best count);
-    for each, sets of resistors by increasing size whose causality fixes every other
-    resistor by propagation. Returns the arbitrary resistors, or None when the
-    component has no assignment. Raises :class:`_TooLarge` past the bounds.
+    Optional sources and storage are enumerated (wanted value first, pruned by the
+    best counts so far); for each, sets of resistors by increasing size whose
+    causality fixes every other resistor by propagation. Returns the arbitrary
+    resistors, or None when the component has no assignment. Raises
+    :class:`_TooLarge` past the bounds.
     """
     inside = set(component)
+    optional = [s for s in problem.optional if s.bond in inside]
     stores = [s for s in problem.storage if s.bond in inside]
     resistors = [r for r in problem.resistors if r.bond in inside]
-    if len(stores) + len(resistors) > EXACT_LEAVES:
+    if len(optional) + len(stores) + len(resistors) > EXACT_LEAVES:
         raise _TooLarge
+    choices = [(0, s) for s in optional] + [(1, s) for s in stores]
     start, top = state.steps, state.mark()
     best: list = []  # [key, values of the component, arbitrary resistors]
 
@@ -747,48 +758,51 @@ def _exact(problem: _Problem, state: _State, component: list[int]) -> list[_OneP
             state.undo(top)
             raise _TooLarge
 
-    def candidates(nonpreferred: int) -> None:
+    def misses(ports: Sequence[_OnePort]) -> tuple[bool, ...]:
+        return tuple(state.value[p.bond] != p.wanted for p in ports)
+
+    def candidates(missed: tuple[int, int]) -> None:
         free = [r for r in resistors if state.value[r.bond] is None]
-        limit = best[0][1] if best and best[0][0] == nonpreferred else len(free)
+        limit = best[0][2] if best and best[0][:2] == missed else len(free)
         for size in range(limit + 1):
             found = False
             for chosen in combinations(free, size):
                 for values in product(*[(r.wanted, not r.wanted) for r in chosen]):
                     mark = state.mark()
-                    if all(state.impose(r.bond, v) is None for r, v in zip(chosen, values)) \
-                            and all(state.value[r.bond] is not None for r in resistors) \
-                            and _complete(state, component):
-                        against_law = tuple(state.value[r.bond] != r.wanted for r in resistors)
-                        against_storage = tuple(state.value[s.bond] != s.wanted for s in stores)
-                        key = (nonpreferred, size, sum(against_law), against_law,
-                               against_storage)
-                        if not best or key < best[0]:
+                    pairs = zip(chosen, values, strict=True)
+                    if all(state.impose(r.bond, v) is None for r, v in pairs) \
+                            and all(state.value[r.bond] is not None for r in resistors):
+                        against_law = misses(resistors)
+                        key = (*missed, size, sum(against_law), misses(optional), against_law,
+                               misses(stores))
+                        # A key that does not improve is at the last size tried: no need to
+                        # know whether the junction structure left can be completed.
+                        if (not best or key < best[0]) and _complete(state, component):
                             best[:] = [key, {b: state.value[b] for b in component}, chosen]
-                        found = True
+                            found = True
                     state.undo(mark)
                     spend()
             if found:
                 return
 
-    def storage_search(i: int, nonpreferred: int) -> None:
-        if best and nonpreferred > best[0][0]:
+    def search(i: int, missed: tuple[int, int]) -> None:
+        if best and missed > best[0][:2]:
             return
-        if i == len(stores):
-            candidates(nonpreferred)
+        if i == len(choices):
+            candidates(missed)
             return
-        element = stores[i]
-        current = state.value[element.bond]
-        if current is not None:
-            storage_search(i + 1, nonpreferred + (current != element.wanted))
-            return
-        for value in (element.wanted, not element.wanted):
+        tier, port = choices[i]
+        current = state.value[port.bond]
+        for value in (port.wanted, not port.wanted) if current is None else (current,):
             mark = state.mark()
-            if state.impose(element.bond, value) is None:
-                storage_search(i + 1, nonpreferred + (value != element.wanted))
+            if state.impose(port.bond, value) is None:
+                worse = value != port.wanted
+                search(i + 1, (missed[0] + worse, missed[1]) if tier == 0
+                       else (missed[0], missed[1] + worse))
             state.undo(mark)
             spend()
 
-    storage_search(0, 0)
+    search(0, (0, 0))
     if not best:
         return None
     _impose_all(state, best[1], component)
@@ -796,14 +810,18 @@ def _exact(problem: _Problem, state: _State, component: list[int]) -> list[_OneP
 
 
 def _large(problem: _Problem, state: _State, component: list[int]) -> list[_OnePort] | None:
-    """A component too large for the exact search: optimal storage, then the resistors."""
+    """A component too large for the exact search: optimal sources and storage, then resistors.
+
+    One matching chooses the optional sources and the storage (the most optional
+    sources, then the most storage, then the earliest of each in canonical order).
+    """
     inside = set(component)
-    stores = [(s.bond, s.wanted) for s in problem.storage
-              if s.bond in inside and state.value[s.bond] is None]
-    values = _oracle(state, component, _lexicographic(stores, counted=True))
+    tiers = [[(p.bond, p.wanted) for p in ports if p.bond in inside]
+             for ports in (problem.optional, problem.storage)]
+    values = _oracle(state, component, _ranked(tiers))
     if values is None:
         return None
-    _impose_all(state, values, [b for b, _ in stores])
+    _impose_all(state, values, [b for tier in tiers for b, _ in tier])
     arbitrary: list[_OnePort] = []
     for part in _components(state, component):
         try:
@@ -878,9 +896,9 @@ def _replay(problem: _Problem, solution: _Solution) -> CausalAssignment:
     storage, resistors, warnings = {}, {}, []
     by_element = {p.element.id: p for p in (*problem.storage, *problem.resistors)}
     for element in model.elements:
-        port = by_element.get(element.id)
-        if port is None:
+        if element.id not in by_element:
             continue
+        port = by_element[element.id]
         effort_in = effort_to[problem.bonds[port.bond].index] == element.id
         rule = element.type.causality
         if isinstance(rule, Storage):
@@ -927,10 +945,14 @@ def _infeasible(problem: _Problem, sources: Sequence[_OnePort], active: Sequence
     return _oracle(state, range(len(problem.bonds)), lambda b: (0, 0)) is None
 
 
+def _listed(items: Sequence[str]) -> str:
+    """a, b and c."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
 def _named(elements: Iterable[Element]) -> str:
     """'a', 'b' and 'c'."""
-    names = [f"'{e.id}'" for e in elements]
-    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+    return _listed([f"'{e.id}'" for e in elements])
 
 
 def _kind(element: Element) -> str:
@@ -998,44 +1020,70 @@ def _minimal_constraints(problem: _Problem, sources: list[_OnePort], active: lis
 
 
 def _explain(problem: _Problem, sources: list[_OnePort], active: list[bool]
-             ) -> tuple[Problem, list[int]]:
-    """One problem for a minimal conflicting set, and the constraints it involves."""
+             ) -> tuple[Problem, int | None]:
+    """One problem for a minimal conflicting set of sources (or, if empty, of constraints).
+
+    Returns the problem and, when the set has no sources, the constraint to set aside
+    before looking for the next conflict.
+    """
     model = problem.model
+    if not sources:
+        involved = _minimal_constraints(problem, [], active)
+        active = [k in involved for k in range(len(active))]
     state, conflict, source = _hard(problem, sources, active, track=True)
     if conflict is not None:
         message, line = _describe(problem, state, conflict)
-        where = source.element if source else problem.constraints[conflict.constraint].element  # type: ignore[index]
-        involved = [conflict.constraint] if conflict.constraint is not None else []
-        return Problem(model.file, line or where.line, f"elements.{where.id}", message), involved
-    involved = _minimal_constraints(problem, sources, active)
-    structure = ", ".join(_kind(problem.constraints[k].element) for k in involved)
-    if sources:
-        where = sources[-1].element
-        message = (f"causal conflict between {_named(s.element for s in sources)}: they cannot "
-                   f"be imposed together; no causality of {structure} is compatible with them")
-    else:
+        if sources:
+            unnamed = [s.element for s in sources if f"'{s.element.id}'" not in message]
+            if unnamed:
+                message += f" (given {_named(unnamed)})"
+        else:
+            unnamed_parts = [_kind(problem.constraints[k].element) for k in involved
+                             if f"'{problem.constraints[k].element.id}'" not in message]
+            if unnamed_parts:
+                message += f" (through {_listed(unnamed_parts)})"
+        where = source.element if source else \
+            problem.constraints[conflict.constraint].element  # type: ignore[index]
+        return (Problem(model.file, line or where.line, f"elements.{where.id}", message),
+                None if sources else involved[-1])
+    if not sources:
+        structure = _listed([_kind(problem.constraints[k].element) for k in involved])
         where = problem.constraints[involved[0]].element
         message = (f"causal conflict in {structure}: no causality gives each junction exactly "
                    "one bond that sets its common effort or flow and each two-port a causality "
                    "it allows")
-    return Problem(model.file, where.line, f"elements.{where.id}", message), involved
+        return Problem(model.file, where.line, f"elements.{where.id}", message), involved[-1]
+    involved = _minimal_constraints(problem, sources, active)
+    structure = _listed([_kind(problem.constraints[k].element) for k in involved])
+    if len(sources) == 1:
+        where = sources[0].element
+        message = (f"causal conflict: '{where.id}' cannot be imposed: no causality of "
+                   f"{structure} is compatible with it")
+    else:
+        where = sources[-1].element
+        message = (f"causal conflict between {_named(s.element for s in sources)}: they cannot "
+                   f"be imposed together; no causality of {structure} is compatible with them")
+    return Problem(model.file, where.line, f"elements.{where.id}", message), None
 
 
 def _diagnose(problem: _Problem) -> list[Problem]:
-    """Every conflict: minimal conflicting sets, setting aside one source of each in turn."""
+    """Every conflict: minimal conflicting sets, setting aside one member of each in turn.
+
+    The member set aside is the last source of the set, or when the junction structure
+    conflicts on its own, the last junction or two-port of a minimal set of them.
+    """
     pool = list(problem.sources)
     active = [True] * len(problem.constraints)
     problems: list[Problem] = []
     while _infeasible(problem, pool, active):
         sources = _minimal_sources(problem, pool, active)
-        found, involved = _explain(problem, sources, active)
+        found, aside = _explain(problem, sources, active)
         problems.append(found)
         if sources:
             pool.remove(sources[-1])
         else:
-            assert involved, "a conflict without sources needs constraints"
-            for k in involved:
-                active[k] = False
+            assert aside is not None, "a conflict without sources needs constraints"
+            active[aside] = False
     assert problems, "the search found no assignment but the diagnosis found no conflict"
     return problems
 
