@@ -537,13 +537,14 @@ def _core_matching(core: list[Hashable], mandatory: set[Hashable],
     covered = {x for pair in mates for x in pair}
     if any(v not in covered for v in needed):
         return None
-    chosen, mode = [], {v: False for v in core}
-    for u, v in mates:
-        k = index[frozenset((u, v))]
-        if k is None:
-            mode[u if u in mode else v] = True
+    chosen: list[int] = []
+    mode = {v: False for v in core}
+    for a, b in mates:
+        key = index[frozenset((a, b))]
+        if key is None:
+            mode[a if a in mode else b] = True
         else:
-            chosen.append(k)
+            chosen.append(key)
     return chosen, mode
 
 
