@@ -648,11 +648,32 @@ def _impose_all(state: _State, values: Mapping[int, bool], order: Iterable[int])
             assert conflict is None, "a consistent assignment met a contradiction"
 
 
+def _greedily_completed(state: _State, bonds: Iterable[int]) -> bool:
+    """Set each free bond in turn, effort to its head unless that contradicts at once.
+
+    True when this completes ``bonds``: then the result is the first completion in
+    the order of the bonds (every head-first choice is witnessed by the result, every
+    other was forced). False proves nothing; the state must then be undone.
+    """
+    for bond in bonds:
+        if state.value[bond] is None:
+            mark = state.mark()
+            if state.impose(bond, True) is not None:
+                state.undo(mark)
+                if state.impose(bond, False) is not None:
+                    return False
+    return True
+
+
 def _complete(state: _State, bonds: Sequence[int]) -> bool:
     """Set the free ``bonds`` (junction-structure loops): effort to the head, earliest first."""
     free = state.free_bonds(bonds)
     if not free:
         return True
+    mark = state.mark()
+    if _greedily_completed(state, free):
+        return True
+    state.undo(mark)
     values = _oracle(state, free, _ranked([[(b, True) for b in free]], counted=False))
     if values is None:
         return False
@@ -943,6 +964,10 @@ def _infeasible(problem: _Problem, sources: Sequence[_OnePort], active: Sequence
     state, conflict, _ = _hard(problem, sources, active)
     if conflict:
         return True
+    mark = state.mark()
+    if _greedily_completed(state, range(len(state.value))):
+        return False
+    state.undo(mark)
     return _oracle(state, range(len(problem.bonds)), lambda b: (0, 0)) is None
 
 

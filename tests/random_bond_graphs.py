@@ -208,8 +208,9 @@ class Brute:
         for element in self.model.elements:
             literals = self.literals(element)
             if literals is not None:
-                hits = sum((self.receives(element.id, k) == want).astype(int)
-                           for k, want in literals)
+                hits = np.zeros(len(self.head), dtype=np.int8)
+                for k, want in literals:
+                    hits += self.receives(element.id, k) == want
                 ok &= hits == 1
             elif element.type.name in ("Se", "Sf") and element.id not in self.optional:
                 ok &= self.source_mask(element)
