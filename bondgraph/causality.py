@@ -23,17 +23,18 @@ Ranking
 Of all complete assignments, the one returned is the best in this order:
 
 1. every source that is not ``optional`` imposed (otherwise a :class:`CausalityError`);
-2. the most ``optional`` sources imposed; among maximum sets, the first in the
-   order below (sources whose value is a time derivative last, then by id);
+2. the most ``optional`` sources imposed;
 3. the most storage in its preferred causality (``storage``, or ``prefer``);
 4. the fewest resistors in arbitrary causality (defined below);
 5. the most resistors in the causality their law is written in;
-6. ties: the earliest resistors, then the earliest storage, in the order below, in
-   their preferred causality; bonds still free (loops of the junction structure)
+6. ties, in canonical order: the earliest optional sources imposed, then the
+   earliest resistors in the causality of their law, then the earliest storage in
+   its preferred causality; bonds still free (loops of the junction structure)
    with the effort to their head, the earliest bond first.
 
-"The order below" is by distance in bonds from the nearest source, then by element
-id; bonds are ordered by (tail, head). Nothing depends on the order of the file:
+The canonical order of elements is by distance in bonds from the nearest source,
+then by id (optional sources: those whose value is a time derivative last, then by
+id); bonds are ordered by (tail, head). Nothing depends on the order of the file:
 a shuffled file gives the same strokes and the same storage and resistor
 causality. (A modeller's SCAP also works outwards from the sources: the distance
 is what keeps the motor inertia, not the load behind a rigid gear, as the state.)
@@ -49,28 +50,28 @@ the algebraic loops; ``arbitrary_resistors`` names them.
 Algorithm
 ---------
 Sources are imposed and propagated first; a contradiction there is a conflict.
-The fast path is a SCAP in the order above: every optional source, then each free
-storage in its preferred causality, with propagation. It is kept only when it
-proves itself optimal: no contradiction at all, every storage either fixed by the
-sources alone or in its preferred causality, and every resistor fixed by
-propagation (then the storage and resistor causality is the only optimal one).
+The fast path is a SCAP in canonical order: every optional source, then each free
+storage element in its preferred causality, with propagation. It is kept only when
+it proves itself optimal: no contradiction at all, every storage element either
+fixed by the sources alone or in its preferred causality, and every resistor fixed
+by propagation (then the storage and resistor causality is the only optimal one).
 The chains of the benchmarks take it, at a cost linear in their size.
 
-Otherwise one maximum-weight matching chooses the optional sources (weights that
-encode the count, then the order, exactly, in binary) and the rest is split into
-the components of the bonds still free. A component with at most
-:data:`EXACT_LEAVES` free storage and resistors is searched exactly: every storage
-assignment (pruned by the best count so far), and for each the smallest sets of
-resistors, by increasing size, whose causality fixes all others by propagation
-(the search is bounded by :data:`EXACT_STEPS` propagation steps). A larger
-component (or one past the bound) takes the optimal storage of one weighted
-matching (storage count, then order), then handles the free resistors by
-component in the same exact way, or, when still too large, by a greedy: the
-resistor and causality that fix the most other resistors, among those that keep
-an assignment possible. The number of arbitrary resistors is then not
-guaranteed to be the least; everything else still is (and an assignment is
-always found when one exists). Free bonds of the junction structure are set by
-one more weighted matching.
+Otherwise the bonds the sources leave free are split into components, each solved
+on its own. A component with at most :data:`EXACT_LEAVES` optional sources,
+storage elements and resistors is searched exactly: every choice of its optional
+sources and storage (wanted value first, pruned by the best counts so far), and
+for each, the sets of resistors by increasing size whose causality fixes all the
+others by propagation (the search is bounded by :data:`EXACT_STEPS` propagation
+steps). A larger component (or one past the bound) takes its optional sources and
+storage from one maximum-weight matching (integer weights in binary places encode
+ranks 2 and 3 and the canonical order exactly), then its resistors, per component
+of what is left, by the same exact search, or when still too large by a greedy:
+the resistor and causality that fix the most other resistors, among those that
+keep an assignment possible. Only there is the number of arbitrary resistors not
+guaranteed to be the least; an assignment is always found when one exists. Bonds
+left free in loops of the junction structure are set head first in order,
+undoing a value that contradicts at once; if that gets stuck, by one more matching.
 
 The matching: trees hanging off the cyclic core of the graph are folded by
 dynamic programming (linear), and the core, if any, is solved by networkx's
@@ -84,8 +85,9 @@ When no assignment exists, a minimal set of sources that cannot be imposed
 together is found by deletion (dropping the latest first), and reported with the
 junction or two-port where propagation shows the contradiction; when propagation
 does not show it, a minimal set of junctions and two-ports is named instead. The
-last source of the set is then set aside and the search repeated, so every
-source in conflict is named.
+last source of the set is then set aside and the search repeated, so every source
+in conflict is named. A junction structure that conflicts without sources is named
+by a minimal set of its junctions and two-ports, the last of which is set aside.
 """
 
 from __future__ import annotations
@@ -105,7 +107,7 @@ from .model import Bond, Element, Model
 INTEGRAL, DERIVATIVE = "integral", "derivative"
 RESISTANCE, CONDUCTANCE = "resistance", "conductance"
 
-#: A component with more free storage and resistors than this is not searched exactly.
+#: A component with more optional sources, storage and resistors is not searched exactly.
 EXACT_LEAVES = 14
 #: Propagation steps the exact search of one component may take before the greedy is used.
 EXACT_STEPS = 200_000
