@@ -21,7 +21,7 @@ import networkx as nx
 import pytest
 
 from bgc.bondgraph import causality as causality_module
-from bgc.bondgraph.arr import dualise
+from bgc.bondgraph.arr import derive_arrs, dualise
 from bgc.bondgraph.causality import DERIVATIVE, INTEGRAL, CausalAssignment, assign_causality
 from bgc.bondgraph.errors import CausalityError
 from bgc.bondgraph.generators import chain_model_text
@@ -313,6 +313,19 @@ def test_conflicts_that_propagation_does_not_show_name_the_structure():
     assert c.effort_to[5] == "a"
 
 
+def test_storage_that_only_a_global_conflict_forces_says_so():
+    # An inertia on a 1-junction w bonded to the odd loop's 0-junction a: in integral
+    # causality it would set w's flow, w could not set a's effort, and the odd loop would be
+    # left alone. No source forces it and propagation does not show it.
+    model = load_model_text(ODD_LOOP % ('  w: {type: "1"}\n  iw: {type: I, inertance: 1}',
+                                        ", a -> w, w -> iw"))
+    c = assign_causality(model)
+    assert c.storage == {"iw": DERIVATIVE}
+    assert c.warnings == ("I 'iw' is forced into derivative causality (integral causality "
+                          "leads to a causal conflict): it is dependent storage and is "
+                          "eliminated (not a state)",)
+
+
 # --- order of the file --------------------------------------------------------------------
 
 
@@ -488,6 +501,10 @@ def test_optional_sources_that_need_a_derivative_are_skipped_first():
     detectors = frozenset(d.id for d in model.detectors)
     c = assign_causality(dualise(model), storage=DERIVATIVE, optional=detectors)
     assert c.skipped == ("angle",)
+    # The ARR stage keeps it as a detector and assigns again: a static ARR for it.
+    arrs = derive_arrs(model)
+    assert {a.detector: a.kind for a in arrs.arrs} == {"current": "dynamic", "speed": "dynamic",
+                                                      "angle": "static"}
 
 
 def test_storage_forced_by_a_source_names_it():
