@@ -18,6 +18,7 @@ size with its own unit propagation.
 
 from __future__ import annotations
 
+import functools
 import random
 from dataclasses import dataclass
 from itertools import combinations
@@ -202,6 +203,7 @@ class Brute:
         (k, _), = self.ports[element.id]
         return self.receives(element.id, k) == (element.type.name == "Sf")
 
+    @functools.cache  # noqa: B019 (one Brute per model and test case)
     def valid(self) -> np.ndarray:
         """Assignments that satisfy every junction, two-port and mandatory source."""
         ok = np.ones(len(self.head), dtype=bool)
@@ -216,6 +218,7 @@ class Brute:
                 ok &= self.source_mask(element)
         return ok
 
+    @functools.cache  # noqa: B019
     def preferred_storage(self, storage: str) -> np.ndarray:
         count = np.zeros(len(self.head), dtype=int)
         for element in self.model.elements:
@@ -225,6 +228,7 @@ class Brute:
                 count += integral if storage == "integral" else ~integral
         return count
 
+    @functools.cache  # noqa: B019
     def imposed_optional(self) -> np.ndarray:
         count = np.zeros(len(self.head), dtype=int)
         for element in self.model.elements:
