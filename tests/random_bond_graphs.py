@@ -203,7 +203,7 @@ class Brute:
         (k, _), = self.ports[element.id]
         return self.receives(element.id, k) == (element.type.name == "Sf")
 
-    @functools.cache  # noqa: B019 (one Brute per model and test case)
+    @functools.cache  # noqa: B019 (a Brute lives for one test case: memory is not kept)
     def valid(self) -> np.ndarray:
         """Assignments that satisfy every junction, two-port and mandatory source."""
         ok = np.ones(len(self.head), dtype=bool)
