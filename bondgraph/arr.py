@@ -810,13 +810,18 @@ def _replace(expression: sympy.Expr, values: Mapping[sympy.Expr, sympy.Expr]) ->
 
 
 def _tidy(expression: sympy.Expr) -> sympy.Expr:
-    """Expand, keeping each integral whole (its integrand expanded on its own)."""
-    integrals = sorted(expression.atoms(sympy.Integral), key=sympy.default_sort_key)
+    """Expand, keeping each integral whole (its integrand expanded on its own).
+
+    The placeholders need no order: the result is rebuilt from the integrals themselves,
+    and sympy orders the terms of a sum canonically.
+    """
+    integrals = expression.atoms(sympy.Integral)
     if not integrals:
         return sympy.expand(expression)
-    placeholders = {i: sympy.Dummy(f"integral{k}") for k, i in enumerate(integrals)}
+    placeholders = {i: sympy.Dummy("integral") for i in integrals}
     expanded = sympy.expand(expression.xreplace(placeholders))
-    return expanded.xreplace({d: sympy.Integral(sympy.expand(i.function), *i.limits)
+    return expanded.xreplace({d: i if isinstance(i.function, sympy.core.function.AppliedUndef)
+                              else sympy.Integral(sympy.expand(i.function), *i.limits)
                               for i, d in placeholders.items()})
 
 
