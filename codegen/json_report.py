@@ -111,6 +111,7 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
             entry["causality"] = causality.storage[element.id]
         elif element.family is Family.RESISTOR:
             entry["causality"] = causality.resistors[element.id]
+            entry["arbitrary"] = element.id in causality.arbitrary_resistors
         if element.family is Family.SOURCE:
             entry["known"] = bool(element.attrs.get("known", True))
         if "faultable" in element.type.fields:
