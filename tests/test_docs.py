@@ -393,3 +393,50 @@ def test_every_reserved_name_is_listed():
     listed = set(CODE_SPAN.findall(item))
     assert RESERVED_NAMES - listed == set(), "reserved names the list lacks"
     assert listed - RESERVED_NAMES == set(), "names listed as reserved that bgc accepts"
+
+
+def test_the_error_example_is_real_output(tmp_path: Path, capsys):
+    """The example of 'Errors and warnings' prints what the page says, bond numbers included
+    (from 1, as bgc numbers bonds everywhere), and no page locates a bond as ``bonds[k]``."""
+    markdown = MODEL_DOC.read_text(encoding="utf-8")
+    lines = markdown.splitlines()
+    (start,) = [i for i, line in enumerate(lines) if "this `bad.yaml`" in line]
+    model = tmp_path / "bad.yaml"
+    model.write_text(_fenced_block(lines, start + 1, "yaml") + "\n", encoding="utf-8")
+    shown = markdown.split("this `bad.yaml`", 1)[1].split("\n    bgc: ", 1)[1]
+    shown_lines = ["bgc: " + shown.splitlines()[0]] + [
+        line[4:] for line in shown.splitlines()[1:] if line.startswith("      ")]
+    assert main(["check", str(model)]) == EXIT_INVALID
+    printed = capsys.readouterr().err.replace(str(model), "bad.yaml").splitlines()
+    assert printed == shown_lines
+    for page in sorted((ROOT / "docs").glob("*.md")):
+        assert not re.search(r"bonds\[\d*\]", page.read_text(encoding="utf-8")), page.name
+
+
+def test_the_docs_speak_of_the_project_not_of_issues():
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        found = re.findall(r"\bissues? \d+|\bissue's\b", page.read_text(encoding="utf-8"),
+                           flags=re.I)
+        assert not found, (page.name, found)
+
+
+def test_bond_expressions_parse_back_and_input_derivatives_are_listed(documents):
+    """Every name in a bond's effort or flow is in ``symbols``; the input derivatives are the
+    plant inputs after the model's when the equations use them, and listed either way."""
+    checked = 0
+    for source, document in documents.items():
+        symbols = document["symbols"]
+        names = {sympy.Symbol(n, real=True) for n in symbols}
+        for bond in document["causality"]:
+            for key in ("effort", "flow"):
+                if key in bond:
+                    assert parse_back(bond[key], symbols).free_symbols <= names, (source, bond)
+                    checked += 1
+        derivatives = [d["name"] for d in document["input_derivatives"]]
+        assert all(symbols[d] == "input_derivative" for d in derivatives), source
+        assert document["plant"]["inputs"][:len(document["inputs"])] == document["inputs"]
+        assert set(document["plant"]["inputs"][len(document["inputs"]):]) <= set(derivatives)
+    voltage = documents["single_link_manipulator_voltage"]
+    assert [d["name"] for d in voltage["input_derivatives"]] == ["dV_dt"]
+    assert voltage["plant"]["inputs"] == ["V"] and "dV_dt" in voltage["causality"][0]["flow"]
+    assert checked
