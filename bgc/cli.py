@@ -3,7 +3,7 @@
 ``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
 ``bgc observer MODEL [--form F] [--objective O] [--beta B] [--lambda LAM] [--json]``,
 ``bgc calibrate MODEL DATA [-o FILE] [--margin M] [--samples L] [--t0 K] [--form F]``,
-``bgc generate chain N [--velocity-sensors]``. Exit status: 0 success,
+``bgc generate chain N [--velocity-sensors] [--cell-parameters]``. Exit status: 0 success,
 2 invalid input (nothing written), 3 a valid model whose problem has no solution.
 User errors are printed without a traceback; a bug in bgc keeps its traceback.
 """
@@ -105,6 +105,9 @@ def _parser() -> argparse.ArgumentParser:
     generate.add_argument("cells", type=int, help="number of cells")
     generate.add_argument("--velocity-sensors", action="store_true",
                           help="a flow detector on every 1-junction")
+    generate.add_argument("--cell-parameters", action="store_true",
+                          help="parameters m_<k>, b_<k>, k_s_<k> for every cell (3N parameters) "
+                               "instead of m, b, k_s shared by all cells")
     return parser
 
 
@@ -268,7 +271,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.cells < 1:
                 print("bgc: error: the chain needs at least 1 cell", file=sys.stderr)
                 return EXIT_INVALID
-            sys.stdout.write(chain_model_text(args.cells, args.velocity_sensors))
+            sys.stdout.write(chain_model_text(args.cells, args.velocity_sensors,
+                                              args.cell_parameters))
             return EXIT_OK
     except ModelError as exc:
         count = len(exc.problems)

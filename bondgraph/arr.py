@@ -210,7 +210,7 @@ def _normalise(expression: sympy.Expr, own: sympy.Expr, values: Mapping[sympy.Sy
     if not expression.has(atom):
         return expression
     coefficient = sympy.diff(expression, atom)
-    numbers = {s: sympy.Float(v) for s, v in values.items()}
+    numbers = {s: sympy.Float(values[s]) for s in coefficient.free_symbols if s in values}
     try:
         sample = coefficient.xreplace(numbers).subs(
             {f: 0.1 for f in coefficient.atoms(sympy.Function)}).evalf()

@@ -9,7 +9,8 @@ parameters (computed once, outside the sample loop) and those that read samples.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 
 import sympy
@@ -47,8 +48,13 @@ class Kernel:
 
 
 def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.Symbol],
-           parameters: Sequence[sympy.Symbol]) -> Kernel:
+           parameters: Collection[sympy.Symbol]) -> Kernel:
     """Build a kernel; every free symbol of ``expressions`` must be a slot or a parameter.
+
+    ``parameters`` is only asked whether it holds a symbol: a set (or frozenset) is used as
+    it is, so that a caller building many kernels of one model pays for its parameters once;
+    any other collection is made into a set. The cost is then that of ``sympy.cse`` over
+    ``expressions``, whatever the number of parameters of the model.
 
     Examples
     --------
@@ -57,9 +63,10 @@ def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.S
     >>> K.hoisted, len(K.outputs)
     (((_p0, k**2),), 2)
     """
-    slot_set, parameter_set = set(slots), set(parameters)
+    parameter_set = parameters if isinstance(parameters, AbstractSet) else frozenset(parameters)
+    slot_set = set(slots)
     free = set().union(*(sympy.sympify(e).free_symbols for e in expressions), set())
-    unknown = free - slot_set - parameter_set
+    unknown = {s for s in free if s not in slot_set and s not in parameter_set}
     if unknown:
         raise ValueError(f"kernel {name}: symbols that are neither slots nor parameters: "
                          f"{sorted(map(str, unknown))}")
@@ -72,7 +79,7 @@ def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.S
     rename: dict[sympy.Symbol, sympy.Symbol] = {}
     for symbol, value in replacements:
         value = value.xreplace(rename)
-        if value.free_symbols <= parameter_set | parameter_only:
+        if all(s in parameter_set or s in parameter_only for s in value.free_symbols):
             new = next(renamed_p)
             parameter_only.add(new)
             hoisted.append((new, value))
@@ -80,7 +87,7 @@ def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.S
             new = next(renamed_s)
             shared.append((new, value))
         rename[symbol] = new
-    used = {s for s in parameters if s in free}
+    used = {s for s in free if s in parameter_set}
     return Kernel(
         name=name, slots=tuple(slots),
         parameters=tuple(sorted(used, key=lambda s: s.name)),

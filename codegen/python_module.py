@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,7 +44,7 @@ class SlotTable:
 
 
 def _table(name: str, expressions: Sequence[sympy.Expr],
-           parameters: Sequence[sympy.Symbol]) -> SlotTable:
+           parameters: Collection[sympy.Symbol]) -> SlotTable:
     """A kernel over signal slots (and integrals of signal expressions) of ``expressions``."""
     integrals = sorted({i for e in expressions for i in e.atoms(sympy.Integral)},
                        key=sympy.default_sort_key)
@@ -55,8 +55,8 @@ def _table(name: str, expressions: Sequence[sympy.Expr],
         atoms.update(signal_atoms(e))
     keys = sorted(atoms)
     symbols = [sympy.Symbol(f"x{k}", real=True) for k in range(len(keys))]
-    body = [e.xreplace({atoms[key]: s for key, s in zip(keys, symbols, strict=True)})
-            for e in body]
+    renaming = {atoms[key]: s for key, s in zip(keys, symbols, strict=True)}
+    body = [e.xreplace(renaming) for e in body]
     slots = list(symbols)
     sources: list[tuple[str, str, int]] = [("signal", n, k) for n, k in keys]
     if any(TIME in e.free_symbols for e in body):
@@ -69,12 +69,11 @@ def _table(name: str, expressions: Sequence[sympy.Expr],
     return SlotTable(kernel(name, body, slots, parameters), tuple(sources), integrands)
 
 
-def _plant_kernel(name: str, expressions: Sequence[sympy.Expr], plant: Plant) -> Kernel:
+def _plant_kernel(name: str, expressions: Sequence[sympy.Expr], plant: Plant,
+                  parameters: Collection[sympy.Symbol]) -> Kernel:
     slots = [*plant.states, *plant.inputs]
     if any(TIME in sympy.sympify(e).free_symbols for e in expressions):
         slots.append(TIME)
-    parameters = [plant.equations.model.symbols[p.name]
-                  for p in plant.equations.model.parameters]
     return kernel(name, expressions, slots, parameters)
 
 
@@ -120,10 +119,12 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
     """Build the kernels of a compiled model."""
     equations = plant.equations
     model = equations.model
-    parameters = [model.symbols[p.name] for p in model.parameters]
+    # one set for every kernel: each kernel then costs what its own expressions cost
+    parameters = frozenset(model.symbols[p.name] for p in model.parameters)
     derivative = _plant_kernel("state_derivative", [equations.rates[s] for s in plant.states],
-                               plant)
-    outputs = _plant_kernel("outputs", [equations.outputs[y] for y in plant.outputs], plant)
+                               plant, parameters)
+    outputs = _plant_kernel("outputs", [equations.outputs[y] for y in plant.outputs], plant,
+                            parameters)
     arrs = exact = linear = weights = boundary = None
     if diagnosis is not None and diagnosis.arrs.arrs:
         arrs = _table("arrs", [a.expression for a in diagnosis.arrs.arrs], parameters)
@@ -187,7 +188,7 @@ def _sigma_coefficients(weights: Sequence[sympy.Expr]) -> tuple[list[sympy.Expr]
     return [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)], degree
 
 
-def _exact_poly(diagnosis: Diagnosis, outputs: int, parameters: Sequence[sympy.Symbol]
+def _exact_poly(diagnosis: Diagnosis, outputs: int, parameters: Collection[sympy.Symbol]
                 ) -> tuple[Kernel | None, int]:
     """The exact window weights and kernels as polynomials in sigma (see ResidualKernels)."""
     integral = diagnosis.iearr

@@ -53,10 +53,22 @@ def inert(text: str, language: str) -> str:
 
 
 def numeric(expression: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> float | None:
-    """The value of a parameter-only expression, or None if it is not a finite number."""
+    """The value of a parameter-only expression, or None if it is not a finite number.
+
+    Only the expression's own symbols are looked up in ``values``, so the cost grows with the
+    size of the expression, not with the number of parameters of the model.
+
+    Examples
+    --------
+    >>> a, b, c = sympy.symbols("a b c")
+    >>> numeric(a / b, {a: 1.0, b: 4.0, c: 0.0}), numeric(a / c, {a: 1.0, c: 0.0})
+    (0.25, None)
+    >>> numeric(a + c, {a: 1.0}) is None
+    True
+    """
     try:
-        value = float(expression.xreplace({s: sympy.Float(v) for s, v in values.items()
-                                           if s in expression.free_symbols}))
+        value = float(expression.xreplace({s: sympy.Float(values[s])
+                                           for s in expression.free_symbols if s in values}))
     except (TypeError, ValueError):
         return None
     return value if math.isfinite(value) else None
