@@ -6,10 +6,19 @@ wall time of the whole process (interpreter start and imports included), CPU
 time, bgc's own compile time (the sum of its stages, from ``timings.json``), the
 time per stage (``arrs`` is the ARR stage: causality inversion, residual forms, FSM),
 peak resident memory, and the compile time per cell. ``--velocity-sensors`` puts a flow
-detector on every 1-junction, so that there is one ARR per cell.
+detector on every 1-junction, so that there is one ARR per cell. ``--cell-parameters``
+gives every cell parameters of its own (``m_<k>``, ``b_<k>``, ``k_s_<k>``: 3N parameters, with
+the values of the shared ``m``, ``b``, ``k_s``) instead of the three shared by all cells.
 
-Run: ``.venv/bin/python benchmarks/chain.py [--n 10 50 100 200 500 1000]``
-(``make bench``). Timings are on demand only; tests never assert on them.
+``--compare`` prints instead one table with both chains for each N, compiled one after the
+other in the same run (the shared chain first, then the per-cell one, ``--repeats`` times,
+best of each): wall time of the whole process, bgc's own time (its stages plus rendering
+the outputs, ``total_s`` of ``timings.json``), the ratio per-cell / shared of each, and bgc's
+own time per cell of both.
+
+Run: ``.venv/bin/python benchmarks/chain.py [--n 10 50 100 200 500 1000] [--velocity-sensors]
+[--cell-parameters | --compare [--repeats 3]]`` (``make bench``). Timings are on demand only;
+tests never assert on them.
 """
 
 from __future__ import annotations
@@ -49,8 +58,18 @@ def measure(cells: int, workdir: Path, extra: list[str]) -> dict:
     figures = json.loads(done.stdout.strip().splitlines()[-1])
     timings = json.loads((outdir / "timings.json").read_text())
     figures.update(wall=wall, stages=timings["stages_s"],
-                   compile=sum(timings["stages_s"].values()))
+                   compile=sum(timings["stages_s"].values()), total=timings["total_s"])
     return figures
+
+
+def compare(cells: int, workdir: Path, extra: list[str], repeats: int) -> dict:
+    """Best of ``repeats`` of the shared and the per-cell chain, one after the other."""
+    runs: dict[str, list[dict]] = {"shared": [], "cell": []}
+    for _ in range(repeats):
+        runs["shared"].append(measure(cells, workdir, extra))
+        runs["cell"].append(measure(cells, workdir, [*extra, "--cell-parameters"]))
+    return {kind: {key: min(f[key] for f in figures) for key in ("wall", "total", "compile")}
+            for kind, figures in runs.items()}
 
 
 def _cpu() -> str:
@@ -68,11 +87,34 @@ def main() -> None:
     parser.add_argument("--n", type=int, nargs="+", default=[10, 50, 100, 200, 500, 1000])
     parser.add_argument("--velocity-sensors", action="store_true",
                         help="a flow detector on every 1-junction")
+    kind = parser.add_mutually_exclusive_group()
+    kind.add_argument("--cell-parameters", action="store_true",
+                      help="parameters of its own for every cell (3N parameters)")
+    kind.add_argument("--compare", action="store_true",
+                      help="the shared and the per-cell chain side by side, in the same run")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="with --compare: best of this many runs of each chain")
     args = parser.parse_args()
     extra = ["--velocity-sensors"] if args.velocity_sensors else []
     print(f"bgc chain benchmark: Python {platform.python_version()}, {platform.machine()}, "
           f"{_cpu()}, {os.cpu_count()} cores")
     print()
+    if args.compare:
+        print("| N | parameters shared / per-cell | wall s shared | wall s per-cell | ratio "
+              "| bgc s shared | bgc s per-cell | ratio | bgc ms/cell shared | bgc ms/cell per-cell |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        with tempfile.TemporaryDirectory() as tmp:
+            for cells in args.n:
+                f = compare(cells, Path(tmp), extra, args.repeats)
+                shared, cell = f["shared"], f["cell"]
+                print(f"| {cells} | 3 / {3 * cells} | {shared['wall']:.2f} | {cell['wall']:.2f} "
+                      f"| {cell['wall'] / shared['wall']:.2f} | {shared['total']:.2f} "
+                      f"| {cell['total']:.2f} | {cell['total'] / shared['total']:.2f} "
+                      f"| {1000 * shared['total'] / cells:.2f} "
+                      f"| {1000 * cell['total'] / cells:.2f} |", flush=True)
+        return
+    if args.cell_parameters:
+        extra.append("--cell-parameters")
     print("| N | states | wall s (process) | CPU s | compile s | load | causality | equations "
           "| plant | arrs | peak RSS MB | compile ms/cell |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")

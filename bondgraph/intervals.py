@@ -240,7 +240,6 @@ def lipschitz_bound(functions: list[sympy.Expr], variables: list[sympy.Symbol],
     0.3087
     """
     ranges = dict(ranges or {})
-    numeric = {s: sympy.Float(v) for s, v in values.items()}
     position = {v: j for j, v in enumerate(variables)}
     entries = []
     unbounded = []
@@ -248,8 +247,10 @@ def lipschitz_bound(functions: list[sympy.Expr], variables: list[sympy.Symbol],
         f = sympy.sympify(f)
         if f == 0:
             continue
-        f = f.xreplace(numeric)
-        for v in sorted(f.free_symbols & set(position), key=lambda s: position[s]):
+        # each function looks up its own symbols: the cost does not grow with the number of
+        # parameters or of variables
+        f = f.xreplace({s: sympy.Float(values[s]) for s in f.free_symbols if s in values})
+        for v in sorted((s for s in f.free_symbols if s in position), key=position.__getitem__):
             entry = sympy.diff(f, v)
             if entry == 0:
                 continue
@@ -262,10 +263,10 @@ def lipschitz_bound(functions: list[sympy.Expr], variables: list[sympy.Symbol],
     elif not entries:
         total = 0.0
     else:
-        rows = sorted({i for i, _, _ in entries})
-        cols = sorted({j for _, j, _ in entries})
+        rows = {i: r for r, i in enumerate(sorted({i for i, _, _ in entries}))}
+        cols = {j: c for c, j in enumerate(sorted({j for _, j, _ in entries}))}
         matrix = np.zeros((len(rows), len(cols)))
         for i, j, m in entries:
-            matrix[rows.index(i), cols.index(j)] = m
+            matrix[rows[i], cols[j]] = m
         total = float(np.linalg.norm(matrix, 2))
     return LipschitzBound(total, tuple(entries), tuple(unbounded))

@@ -10,6 +10,7 @@ linearisation. The nonlinear part is described as ``phi = G · psi(H x, u)``
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 
 import sympy
@@ -85,9 +86,13 @@ def slot_units(plant: Plant) -> dict[str, dict[str, str]]:
 
 
 def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
-                 inputs: Mapping[sympy.Symbol, int]) -> tuple[
+                 inputs: Mapping[sympy.Symbol, int],
+                 variables: AbstractSet[sympy.Symbol] | None = None) -> tuple[
                      dict[int, sympy.Expr], dict[int, sympy.Expr], sympy.Expr]:
     """Split an expression into linear state terms, linear input terms and the rest.
+
+    ``variables``, the states, the inputs and ``t`` as one set, may be given by a caller
+    that splits many expressions, so that the set is built once rather than per expression.
 
     Returns
     -------
@@ -102,7 +107,8 @@ def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
     >>> split_linear(-k * x + 2 * u - sympy.sin(x), {x: 0}, {u: 0})
     ({0: -k}, {0: 2}, -sin(x))
     """
-    variables = {*states, *inputs, TIME}
+    if variables is None:
+        variables = {*states, *inputs, TIME}
     state_terms: dict[int, sympy.Expr] = {}
     input_terms: dict[int, sympy.Expr] = {}
     rest = []
@@ -120,7 +126,7 @@ def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
             {k: v for k, v in input_terms.items() if v != 0}, sympy.Add(*rest))
 
 
-def _terms(expression: sympy.Expr, variables: set[sympy.Symbol]) -> list[sympy.Expr]:
+def _terms(expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]) -> list[sympy.Expr]:
     """The additive terms of an expression, expanding only terms that need it.
 
     A term is expanded when its variable-dependent part is not a single variable
@@ -139,7 +145,8 @@ def _terms(expression: sympy.Expr, variables: set[sympy.Symbol]) -> list[sympy.E
     return terms
 
 
-def _separate(term: sympy.Expr, variables: set[sympy.Symbol]) -> tuple[sympy.Expr, sympy.Expr]:
+def _separate(term: sympy.Expr, variables: AbstractSet[sympy.Symbol]
+              ) -> tuple[sympy.Expr, sympy.Expr]:
     """(coefficient free of ``variables``, the rest) of a product."""
     if not (term.free_symbols & variables):
         return term, sympy.Integer(1)
@@ -188,21 +195,25 @@ def plant_form(equations: Equations) -> Plant:
     Plant
     """
     states = {s: i for i, s in enumerate(equations.state_symbols)}
-    inputs = {u: i for i, u in enumerate(equations.input_symbols)}
+    input_symbols = equations.input_symbols  # walks every equation: once
+    inputs = {u: i for i, u in enumerate(input_symbols)}
     outputs = tuple(equations.outputs)
     a_entries: dict[tuple[int, int], sympy.Expr] = {}
     b_entries: dict[tuple[int, int], sympy.Expr] = {}
     c_entries: dict[tuple[int, int], sympy.Expr] = {}
     d_entries: dict[tuple[int, int], sympy.Expr] = {}
+    variables = {*states, *inputs, TIME}
     phi = []
     for i, state in enumerate(equations.state_symbols):
-        linear_x, linear_u, rest = split_linear(equations.rates[state], states, inputs)
+        linear_x, linear_u, rest = split_linear(equations.rates[state], states, inputs,
+                                                variables)
         a_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
         b_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
         phi.append(rest)
     phi_y = []
     for i, name in enumerate(outputs):
-        linear_x, linear_u, rest = split_linear(equations.outputs[name], states, inputs)
+        linear_x, linear_u, rest = split_linear(equations.outputs[name], states, inputs,
+                                                variables)
         c_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
         d_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
         phi_y.append(rest)
@@ -212,7 +223,7 @@ def plant_form(equations: Equations) -> Plant:
     return Plant(
         equations=equations,
         states=equations.state_symbols,
-        inputs=equations.input_symbols,
+        inputs=input_symbols,
         outputs=outputs,
         A=SparseMatrix((n, n), a_entries),
         B=SparseMatrix((n, m), b_entries),

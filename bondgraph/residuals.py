@@ -209,8 +209,8 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
             if entry == 0:
                 continue
             factors = sympy.Mul.make_args(entry)
-            coefficient = sympy.Mul(*(f for f in factors if not f.free_symbols - set(values)))
-            rest = sympy.Mul(*(f for f in factors if f.free_symbols - set(values)))
+            coefficient = sympy.Mul(*(f for f in factors if _parameters_only(f, values)))
+            rest = sympy.Mul(*(f for f in factors if not _parameters_only(f, values)))
             sup = bound(rest.xreplace(numbers), {}).magnitude
             if not math.isfinite(sup):
                 raise NotLipschitzError(f"Psi is not globally Lipschitz in {y}: d/d{y} of "
@@ -232,9 +232,26 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
         matrix = sympy.SparseMatrix(rows, width, {
             (i, j): sympy.Float(gamma) for i in range(rows) for j in range(width)
             if magnitudes[i][j]})
-    numeric = tuple(tuple(float(matrix[i, j].xreplace(numbers)) for j in range(width))
-                    for i in range(rows))
+    dense = [[0.0] * width for _ in range(rows)]  # only the nonzero entries are evaluated
+    for (i, j), value in sympy.SparseMatrix(matrix).todok().items():
+        dense[i][j] = float(value.xreplace(numbers))
+    numeric = tuple(tuple(row) for row in dense)
     return Upsilon(mode, matrix, numeric, gamma)
+
+
+def _parameters_only(factor: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> bool:
+    """Whether every symbol of ``factor`` has a value (a parameter-only factor).
+
+    Looks up the factor's own symbols, so the cost does not grow with the number of
+    parameters.
+
+    Examples
+    --------
+    >>> a, x = sympy.symbols("a x")
+    >>> _parameters_only(2 * a, {a: 1.0}), _parameters_only(a * x, {a: 1.0})
+    (True, False)
+    """
+    return all(s in values for s in factor.free_symbols)
 
 
 def m3n(form: ResidualForm, weights: Upsilon) -> sympy.MatrixBase:

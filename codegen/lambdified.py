@@ -42,10 +42,14 @@ class _Compiled:
     integral_slots: tuple[tuple[tuple[str, int], ...], ...]
 
 
-def _compile(expressions: Sequence[sympy.Expr], values: Mapping[sympy.Symbol, float]
+def _compile(expressions: Sequence[sympy.Expr], numbers: Mapping[sympy.Symbol, sympy.Float]
              ) -> _Compiled:
-    """Lambdify expressions in signals f(t) and their derivatives (and integrals of them)."""
-    numbers = {s: sympy.Float(v) for s, v in values.items()}
+    """Lambdify expressions in signals f(t) and their derivatives (and integrals of them).
+
+    ``numbers`` maps the parameters to their values as sympy numbers; it is built once by the
+    caller, so that each call costs what its expressions cost, whatever the number of
+    parameters.
+    """
     integrals = sorted({i for e in expressions for i in e.atoms(sympy.Integral)},
                        key=sympy.default_sort_key)
     placeholders = {i: sympy.Symbol(f"_integral{k}") for k, i in enumerate(integrals)}
@@ -218,14 +222,16 @@ def numeric_residuals(diagnosis: Diagnosis,
         For an unknown parameter name in ``values``.
     """
     model = diagnosis.arrs.model
-    numbers = dict(model.parameter_values)
+    values_of = dict(model.parameter_values)
+    names = {p.name for p in model.parameters}
     for name, value in (values or {}).items():
-        if name not in {p.name for p in model.parameters}:
+        if name not in names:
             raise ValueError(f"unknown parameter {name!r}")
-        numbers[model.symbols[name]] = float(value)
+        values_of[model.symbols[name]] = float(value)
+    numbers = {s: sympy.Float(v) for s, v in values_of.items()}  # once for every expression
 
     def number(expression: sympy.Expr) -> float:
-        return float(expression.xreplace({s: sympy.Float(v) for s, v in numbers.items()}))
+        return float(expression.xreplace(numbers))
 
     outputs = tuple(y.func.__name__ for y in diagnosis.arrs.outputs)
     inputs = tuple(u.func.__name__ for u in diagnosis.arrs.inputs)
@@ -241,16 +247,13 @@ def numeric_residuals(diagnosis: Diagnosis,
         integral = diagnosis.iearr
         absolute = [tuple((x.output, number(x.coefficient), x.integrations, x.t_power)
                           for x in terms) for terms in integral.absolute]
-        parameter_values = {s: sympy.Float(v) for s, v in numbers.items()}
-        window = [tuple((_weight(b.xreplace(parameter_values)),
-                         _weight(w.xreplace(parameter_values)))
+        window = [tuple((_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
                         for b, w in zip(f.boundary, f.weights, strict=True))
                   for f in integral.window]
-        exact_window = [tuple((_weight(b.xreplace(parameter_values)),
-                               _weight(w.xreplace(parameter_values)))
+        exact_window = [tuple((_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
                               for b, w in zip(f.boundary, f.weights, strict=True))
                         for f in integral.exact_window]
-        nonlinear = [(_weight(kernel.xreplace(parameter_values)), _compile([difference], numbers))
+        nonlinear = [(_weight(kernel.xreplace(numbers)), _compile([difference], numbers))
                      for kernel, difference in zip(integral.kernels,
                                                    diagnosis.earr.psi_difference, strict=True)]
     return NumericResiduals(outputs, inputs, tuple(a.detector for a in diagnosis.arrs.arrs),

@@ -333,6 +333,15 @@ def _uncertainty_columns(plant: Plant, spec: ObserverSpec, add
     columns: list[Column] = []
     warnings = []
     missing: set[str] = set()
+    # the entries of [A B; C D] by the symbols they read, and the symbols of phi: each
+    # parameter then visits only its own entries
+    reading: dict[sympy.Symbol, list[tuple[int, int, sympy.Expr]]] = {}
+    for matrix, row0, col0 in ((plant.A, 0, 0), (plant.B, 0, n), (plant.C, n, 0),
+                               (plant.D, n, n)):
+        for (i, j), entry in matrix.entries.items():
+            for symbol in sympy.sympify(entry).free_symbols:
+                reading.setdefault(symbol, []).append((row0 + i, col0 + j, entry))
+    in_phi = set().union(*(sympy.sympify(f).free_symbols for f in plant.phi), set())
     for parameter in uncertain:
         symbol = model.symbols[parameter.name]
         assert parameter.uncertainty is not None
@@ -341,13 +350,11 @@ def _uncertainty_columns(plant: Plant, spec: ObserverSpec, add
         if radius == 0:
             continue
         jacobian = np.zeros((n + len(plant.outputs), n + m))
-        for matrix, row0, col0 in ((plant.A, 0, 0), (plant.B, 0, n), (plant.C, n, 0),
-                                   (plant.D, n, n)):
-            for (i, j), entry in matrix.entries.items():
-                derivative = sympy.sympify(sympy.diff(entry, symbol).xreplace(values))
-                if derivative != 0:
-                    jacobian[row0 + i, col0 + j] = float(derivative)
-        if any(symbol in f.free_symbols for f in plant.phi):
+        for row, col, entry in reading.get(symbol, ()):
+            derivative = sympy.sympify(sympy.diff(entry, symbol).xreplace(values))
+            if derivative != 0:
+                jacobian[row, col] = float(derivative)
+        if symbol in in_phi:
             warnings.append(f"the uncertainty of '{parameter.name}' inside phi is not covered "
                             f"(the observer evaluates phi at the nominal value)")
         u_, s_, vt = np.linalg.svd(jacobian)

@@ -154,3 +154,24 @@ def test_generate_chain_is_a_valid_model(tmp_path: Path):
     model.write_text(result.stdout)
     assert main(["check", str(model)]) == 0
     assert run("generate", "chain", "0").returncode == 2
+
+
+def test_generate_chain_with_cell_parameters(tmp_path: Path):
+    result = run("generate", "chain", "3", "--cell-parameters", "--velocity-sensors")
+    assert result.returncode == 0, result.stderr
+    model = tmp_path / "chain.yaml"
+    model.write_text(result.stdout)
+    assert main(["compile", str(model), "-o", str(tmp_path / "cells"), "-q"]) == 0
+    shared = tmp_path / "shared.yaml"
+    shared.write_text(run("generate", "chain", "3", "--velocity-sensors").stdout)
+    assert main(["compile", str(shared), "-o", str(tmp_path / "shared"), "-q"]) == 0
+    cells = json.loads((tmp_path / "cells" / "chain_3.json").read_text())
+    same_values = json.loads((tmp_path / "shared" / "chain_3.json").read_text())
+    assert cells["parameters"] == {f"{name}_{k}": value for k in (1, 2, 3)
+                                   for name, value in (("m", 1.0), ("b", 0.5), ("k_s", 2.0))}
+    # Each cell's parameters have the shared values: the same numbers, other expressions.
+    for matrix in ("A", "B", "C", "D"):
+        entries = cells["plant"][matrix]["entries"]
+        assert [(e["row"], e["col"], e["value"]) for e in entries] == [
+            (e["row"], e["col"], e["value"]) for e in same_values["plant"][matrix]["entries"]]
+    assert cells["plant"]["A"]["entries"][0]["expr"] == "-b_1/m_1"
