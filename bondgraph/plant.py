@@ -112,22 +112,26 @@ def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
     state_terms: dict[int, sympy.Expr] = {}
     input_terms: dict[int, sympy.Expr] = {}
     rest = []
-    for term in _terms(expression, variables):
-        coefficient, factor = _separate(term, variables)
+    for term, coefficient, factor in _terms(expression, variables):
+        # a first coefficient is taken as it is (0 + c would build c anew, at a cost)
         if factor in states:
             index = states[factor]
-            state_terms[index] = state_terms.get(index, sympy.Integer(0)) + coefficient
+            state_terms[index] = (state_terms[index] + coefficient if index in state_terms
+                                  else coefficient)
         elif factor in inputs:
             index = inputs[factor]
-            input_terms[index] = input_terms.get(index, sympy.Integer(0)) + coefficient
+            input_terms[index] = (input_terms[index] + coefficient if index in input_terms
+                                  else coefficient)
         else:
             rest.append(term)
     return ({k: v for k, v in state_terms.items() if v != 0},
             {k: v for k, v in input_terms.items() if v != 0}, sympy.Add(*rest))
 
 
-def _terms(expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]) -> list[sympy.Expr]:
-    """The additive terms of an expression, expanding only terms that need it.
+def _terms(expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]
+           ) -> list[tuple[sympy.Expr, sympy.Expr, sympy.Expr]]:
+    """The additive terms of an expression, expanding only terms that need it, each as
+    ``(term, coefficient, rest)`` of :func:`_separate` (computed once per term).
 
     A term is expanded when its variable-dependent part is not a single variable
     (so ``k*(x + u)`` gives ``k*x`` and ``k*u``); terms already of the form
@@ -136,12 +140,12 @@ def _terms(expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]) -> list
     """
     terms = []
     for term in sympy.Add.make_args(expression):
-        _, factor = _separate(term, variables)
+        coefficient, factor = _separate(term, variables)
         if factor == 1 or factor in variables or not factor.has(sympy.Add):
-            terms.append(term)
+            terms.append((term, coefficient, factor))
         else:
             expanded = sympy.expand(term, power_base=False, power_exp=False, log=False)
-            terms.extend(sympy.Add.make_args(expanded))
+            terms.extend((t, *_separate(t, variables)) for t in sympy.Add.make_args(expanded))
     return terms
 
 
