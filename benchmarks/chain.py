@@ -101,7 +101,8 @@ def main() -> None:
     print()
     if args.compare:
         print("| N | parameters shared / per-cell | wall s shared | wall s per-cell | ratio "
-              "| bgc s shared | bgc s per-cell | ratio | bgc ms/cell shared | bgc ms/cell per-cell |")
+              "| bgc s shared | bgc s per-cell | ratio | bgc ms/cell shared "
+              "| bgc ms/cell per-cell |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         with tempfile.TemporaryDirectory() as tmp:
             for cells in args.n:

@@ -1,9 +1,10 @@
 """Where ``bgc compile`` spends its time after the stages: rendering the outputs.
 
 For the chain of N cells (``bgc generate chain N``, optionally with a velocity sensor on
-every 1-junction and with parameters of its own for every cell), compiles the model in-process and times, best of ``--repeats``: the
-model digest, the generated-code IR (``sympy.cse`` per function), the Python module text,
-the C header and source, the JSON and the Markdown report.
+every 1-junction and with parameters of its own for every cell), compiles the model
+in-process and times, best of ``--repeats``: the model digest, the generated-code IR
+(``sympy.cse`` per function), the Python module text, the C header and source, the JSON and
+the Markdown report.
 
 Run: ``.venv/bin/python benchmarks/render.py [--n 200 1000] [--velocity-sensors]
 [--cell-parameters] [--repeats 3]``. Timings are on demand only; tests never assert on them.
@@ -43,7 +44,8 @@ def timings(cells: int, velocity_sensors: bool, repeats: int,
     """Seconds of each rendering step for the chain of ``cells`` cells (see the docstring)."""
     with tempfile.TemporaryDirectory() as scratch:
         model = Path(scratch) / f"chain_{cells}.yaml"
-        model.write_text(chain_model_text(cells, velocity_sensors, cell_parameters), encoding="utf-8")
+        model.write_text(chain_model_text(cells, velocity_sensors, cell_parameters),
+                         encoding="utf-8")
         compiled = compile_model(model)
     plant, diagnosis = compiled.plant, compiled.diagnosis
     ir = residual_kernels(plant, diagnosis)
@@ -63,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[200, 1000])
     parser.add_argument("--velocity-sensors", action="store_true")
-    parser.add_argument("--cell-parameters", action="store_true")
+    parser.add_argument("--cell-parameters", action="store_true",
+                        help="parameters of its own for every cell (3N parameters)")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
     print(f"python {platform.python_version()}, {platform.machine()}; best of {args.repeats}")
