@@ -161,8 +161,32 @@ def _separate(term: sympy.Expr, variables: AbstractSet[sympy.Symbol]
         dependent: list[sympy.Expr] = []
         for factor in term.args:
             (dependent if factor.free_symbols & variables else free).append(factor)
-        return sympy.Mul(*free), sympy.Mul(*dependent)
+        return _part_of(term, free), _part_of(term, dependent)
     return sympy.Integer(1), term
+
+
+def _part_of(product: sympy.Mul, factors: list[sympy.Expr]) -> sympy.Expr:
+    """``sympy.Mul(*factors)`` for some of ``product``'s own factors, in their order.
+
+    The factors of a canonical product, less some of them, are still a canonical product, so
+    it is assembled from them as they are, without sympy's flatten: that is what a new
+    product costs (one per entry of the matrices, all different when every element has its
+    own parameter). The one product that flatten would change, a number times a sum (which
+    it distributes), is left to ``sympy.Mul``, as are the trivial ones.
+
+    Examples
+    --------
+    >>> a, b, x = sympy.symbols("a b x")
+    >>> term = -3 * a * x / b
+    >>> _part_of(term, [f for f in term.args if f != x])
+    -3*a/b
+    >>> term = 2 * (a + b) * x
+    >>> _part_of(term, [f for f in term.args if f != x])
+    2*a + 2*b
+    """
+    if len(factors) < 2 or not product.is_commutative or any(f.is_Add for f in factors):
+        return sympy.Mul(*factors)
+    return product._new_rawargs(*factors)
 
 
 def _describe_nonlinearity(phi: Sequence[sympy.Expr], states: Mapping[sympy.Symbol, int],

@@ -10,11 +10,14 @@ time) fails them, whatever the machine's speed.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator, Mapping
 from collections.abc import Set as AbstractSet
 
 import pytest
 import sympy
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from bgc.bondgraph.arr import _normalise, signal
 from bgc.bondgraph.diagnosis import diagnose
@@ -22,6 +25,7 @@ from bgc.bondgraph.generators import chain_model_text
 from bgc.bondgraph.intervals import lipschitz_bound
 from bgc.bondgraph.loader import load_model_text
 from bgc.bondgraph.model import TIME
+from bgc.bondgraph.plant import _part_of
 from bgc.codegen.kernels import kernel
 from bgc.codegen.text import numeric
 from bgc.synthesis.setup import observer_setup
@@ -186,3 +190,43 @@ def test_each_uncertain_parameter_visits_only_the_matrix_entries_that_read_it(mo
     assert len(calls) == reads < 3 * cells * entries
     uncertainty = [c for c in setup.disturbances if c.kind == "uncertainty"]
     assert uncertainty  # the columns are still there
+
+
+_x, _y, _a, _b = sympy.symbols("x y a b", real=True)
+_c = sympy.Symbol("c", positive=True)
+FACTORS = [sympy.Integer(-1), sympy.Integer(2), sympy.Integer(-3), sympy.Rational(1, 2),
+           sympy.Rational(-2, 3), sympy.Float(1.0), sympy.Float(0.5), sympy.sqrt(2),
+           sympy.sqrt(3), sympy.Integer(2)**_a, _x, _y, _a, _b, _c, 1 / _a, _b**2, _x**-2,
+           sympy.sqrt(_c), _c**sympy.Rational(1, 3), sympy.sin(_x), sympy.exp(_a),
+           sympy.exp(_x), _a + _b, _x + _y, 1 / (_a + _b), sympy.pi, sympy.E]
+
+
+def _check_part_of(term: sympy.Expr, mask: int) -> None:
+    part = [f for i, f in enumerate(term.args) if mask >> i & 1]
+    expected = sympy.Mul(*part)
+    got = _part_of(term, part)
+    assert got == expected and sympy.srepr(got) == sympy.srepr(expected), (term, part)
+
+
+def test_part_of_a_product_is_sympys_own_product_for_every_triple_of_factors():
+    # The plant's split builds coefficients from a term's own factors without sympy's
+    # flatten; the reference is sympy.Mul of the same factors, for every product of three
+    # factors of the pool and every subset of its factors (a number times a sum among them,
+    # which sympy distributes).
+    checked = 0
+    for factors in itertools.combinations_with_replacement(FACTORS, 3):
+        term = sympy.Mul(*factors)
+        if not term.is_Mul:
+            continue
+        for mask in range(2 ** len(term.args)):
+            _check_part_of(term, mask)
+            checked += 1
+    assert checked > 10_000
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.sampled_from(FACTORS), min_size=4, max_size=7), st.integers(0, 2**7 - 1))
+def test_part_of_a_product_is_sympys_own_product_of_the_factors(factors, mask):
+    term = sympy.Mul(*factors)
+    assume(term.is_Mul)
+    _check_part_of(term, mask % 2 ** len(term.args))
