@@ -10,6 +10,7 @@ linearisation. The nonlinear part is described as ``phi = G · psi(H x, u)``
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 
 import sympy
@@ -85,9 +86,13 @@ def slot_units(plant: Plant) -> dict[str, dict[str, str]]:
 
 
 def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
-                 inputs: Mapping[sympy.Symbol, int]) -> tuple[
+                 inputs: Mapping[sympy.Symbol, int],
+                 variables: AbstractSet[sympy.Symbol] | None = None) -> tuple[
                      dict[int, sympy.Expr], dict[int, sympy.Expr], sympy.Expr]:
     """Split an expression into linear state terms, linear input terms and the rest.
+
+    ``variables``, the states, the inputs and ``t`` as one set, may be given by a caller
+    that splits many expressions, so that the set is built once rather than per expression.
 
     Returns
     -------
@@ -102,26 +107,31 @@ def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
     >>> split_linear(-k * x + 2 * u - sympy.sin(x), {x: 0}, {u: 0})
     ({0: -k}, {0: 2}, -sin(x))
     """
-    variables = {*states, *inputs, TIME}
+    if variables is None:
+        variables = {*states, *inputs, TIME}
     state_terms: dict[int, sympy.Expr] = {}
     input_terms: dict[int, sympy.Expr] = {}
     rest = []
-    for term in _terms(expression, variables):
-        coefficient, factor = _separate(term, variables)
+    for term, coefficient, factor in _terms(expression, variables):
+        # a first coefficient is taken as it is (0 + c would build c anew, at a cost)
         if factor in states:
             index = states[factor]
-            state_terms[index] = state_terms.get(index, sympy.Integer(0)) + coefficient
+            state_terms[index] = (state_terms[index] + coefficient if index in state_terms
+                                  else coefficient)
         elif factor in inputs:
             index = inputs[factor]
-            input_terms[index] = input_terms.get(index, sympy.Integer(0)) + coefficient
+            input_terms[index] = (input_terms[index] + coefficient if index in input_terms
+                                  else coefficient)
         else:
             rest.append(term)
     return ({k: v for k, v in state_terms.items() if v != 0},
             {k: v for k, v in input_terms.items() if v != 0}, sympy.Add(*rest))
 
 
-def _terms(expression: sympy.Expr, variables: set[sympy.Symbol]) -> list[sympy.Expr]:
-    """The additive terms of an expression, expanding only terms that need it.
+def _terms(expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]
+           ) -> list[tuple[sympy.Expr, sympy.Expr, sympy.Expr]]:
+    """The additive terms of an expression, expanding only terms that need it, each as
+    ``(term, coefficient, rest)`` of :func:`_separate` (computed once per term).
 
     A term is expanded when its variable-dependent part is not a single variable
     (so ``k*(x + u)`` gives ``k*x`` and ``k*u``); terms already of the form
@@ -130,16 +140,17 @@ def _terms(expression: sympy.Expr, variables: set[sympy.Symbol]) -> list[sympy.E
     """
     terms = []
     for term in sympy.Add.make_args(expression):
-        _, factor = _separate(term, variables)
+        coefficient, factor = _separate(term, variables)
         if factor == 1 or factor in variables or not factor.has(sympy.Add):
-            terms.append(term)
+            terms.append((term, coefficient, factor))
         else:
             expanded = sympy.expand(term, power_base=False, power_exp=False, log=False)
-            terms.extend(sympy.Add.make_args(expanded))
+            terms.extend((t, *_separate(t, variables)) for t in sympy.Add.make_args(expanded))
     return terms
 
 
-def _separate(term: sympy.Expr, variables: set[sympy.Symbol]) -> tuple[sympy.Expr, sympy.Expr]:
+def _separate(term: sympy.Expr, variables: AbstractSet[sympy.Symbol]
+              ) -> tuple[sympy.Expr, sympy.Expr]:
     """(coefficient free of ``variables``, the rest) of a product."""
     if not (term.free_symbols & variables):
         return term, sympy.Integer(1)
@@ -150,8 +161,32 @@ def _separate(term: sympy.Expr, variables: set[sympy.Symbol]) -> tuple[sympy.Exp
         dependent: list[sympy.Expr] = []
         for factor in term.args:
             (dependent if factor.free_symbols & variables else free).append(factor)
-        return sympy.Mul(*free), sympy.Mul(*dependent)
+        return _part_of(term, free), _part_of(term, dependent)
     return sympy.Integer(1), term
+
+
+def _part_of(product: sympy.Mul, factors: list[sympy.Expr]) -> sympy.Expr:
+    """``sympy.Mul(*factors)`` for some of ``product``'s own factors, in their order.
+
+    The factors of a canonical product, less some of them, are still a canonical product, so
+    it is assembled from them as they are, without sympy's flatten: that is what a new
+    product costs (one per entry of the matrices, all different when every element has its
+    own parameter). The one product that flatten would change, a number times a sum (which
+    it distributes), is left to ``sympy.Mul``, as are the trivial ones.
+
+    Examples
+    --------
+    >>> a, b, x = sympy.symbols("a b x")
+    >>> term = -3 * a * x / b
+    >>> _part_of(term, [f for f in term.args if f != x])
+    -3*a/b
+    >>> term = 2 * (a + b) * x
+    >>> _part_of(term, [f for f in term.args if f != x])
+    2*a + 2*b
+    """
+    if len(factors) < 2 or not product.is_commutative or any(f.is_Add for f in factors):
+        return sympy.Mul(*factors)
+    return product._new_rawargs(*factors)
 
 
 def _describe_nonlinearity(phi: Sequence[sympy.Expr], states: Mapping[sympy.Symbol, int],
@@ -188,21 +223,25 @@ def plant_form(equations: Equations) -> Plant:
     Plant
     """
     states = {s: i for i, s in enumerate(equations.state_symbols)}
-    inputs = {u: i for i, u in enumerate(equations.input_symbols)}
+    input_symbols = equations.input_symbols  # walks every equation: once
+    inputs = {u: i for i, u in enumerate(input_symbols)}
     outputs = tuple(equations.outputs)
     a_entries: dict[tuple[int, int], sympy.Expr] = {}
     b_entries: dict[tuple[int, int], sympy.Expr] = {}
     c_entries: dict[tuple[int, int], sympy.Expr] = {}
     d_entries: dict[tuple[int, int], sympy.Expr] = {}
+    variables = {*states, *inputs, TIME}
     phi = []
     for i, state in enumerate(equations.state_symbols):
-        linear_x, linear_u, rest = split_linear(equations.rates[state], states, inputs)
+        linear_x, linear_u, rest = split_linear(equations.rates[state], states, inputs,
+                                                variables)
         a_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
         b_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
         phi.append(rest)
     phi_y = []
     for i, name in enumerate(outputs):
-        linear_x, linear_u, rest = split_linear(equations.outputs[name], states, inputs)
+        linear_x, linear_u, rest = split_linear(equations.outputs[name], states, inputs,
+                                                variables)
         c_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
         d_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
         phi_y.append(rest)
@@ -212,7 +251,7 @@ def plant_form(equations: Equations) -> Plant:
     return Plant(
         equations=equations,
         states=equations.state_symbols,
-        inputs=equations.input_symbols,
+        inputs=input_symbols,
         outputs=outputs,
         A=SparseMatrix((n, n), a_entries),
         B=SparseMatrix((n, m), b_entries),
