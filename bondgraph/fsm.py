@@ -17,6 +17,7 @@ inherit this structure: it is the signature of the ARRs only.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -77,37 +78,41 @@ def fault_signature(arrs: ARRSet) -> FaultSignature:
                               if e in index and e not in a.undecided)) for a in arrs.arrs)
     undecided = tuple(tuple(sorted(index[e] for e in a.undecided if e in index))
                       for a in arrs.arrs)
-    signature: dict[str, tuple[int | None, ...]] = {
-        c: tuple(1 if j in row else None if j in maybe else 0
-                 for row, maybe in zip(ones, undecided, strict=True))
-        for c, j in index.items()}
-    detectable = {c: _detectable(s) for c, s in signature.items()}
-    isolable = {c: _isolable(c, signature, detectable[c]) for c in columns}
-    return FaultSignature(rows, columns, ones, detectable, isolable, undecided)
+    ones_of: dict[str, set[int]] = {c: set() for c in columns}
+    maybe_of: dict[str, set[int]] = {c: set() for c in columns}
+    for i, (row, maybe) in enumerate(zip(ones, undecided, strict=True)):
+        for j in row:
+            ones_of[columns[j]].add(i)
+        for j in maybe:
+            maybe_of[columns[j]].add(i)
+    detectable = {c: True if ones_of[c] else None if maybe_of[c] else False for c in columns}
+    return FaultSignature(rows, columns, ones, detectable,
+                          _isolability(columns, ones_of, maybe_of, detectable), undecided)
 
 
-def _detectable(column: tuple[int | None, ...]) -> bool | None:
-    if 1 in column:
-        return True
-    return None if None in column else False
+def _isolability(columns: tuple[str, ...], ones_of: Mapping[str, set[int]],
+                 maybe_of: Mapping[str, set[int]], detectable: Mapping[str, bool | None]
+                 ) -> dict[str, bool | None]:
+    """Ib: True when a column has a 1 and differs from every other column in an entry decided
+    in both; False when it is undetectable or equal to a fully decided column everywhere
+    (read sparsely: columns without undecided entries are compared by hashing, only the
+    few with undecided entries pairwise)."""
+    decided = Counter(frozenset(ones_of[c]) for c in columns if not maybe_of[c])
+    uncertain = [c for c in columns if maybe_of[c]]
 
+    def alike(a: str, b: str) -> bool:
+        """Equal wherever both are decided."""
+        mask = maybe_of[a] | maybe_of[b]
+        return ones_of[a] - mask == ones_of[b] - mask
 
-def _isolable(name: str, signature: Mapping[str, tuple[int | None, ...]],
-              detectable: bool | None) -> bool | None:
-    """True when the column has a 1 and differs from every other column in a decided
-    entry; False when it is undetectable or equal to another column in every entry."""
-    if detectable is False:
-        return False
-    own = signature[name]
-    answer: bool | None = detectable
-    for other, column in signature.items():
-        if other == name:
+    isolable: dict[str, bool | None] = {}
+    for c in columns:
+        if detectable[c] is False:
+            isolable[c] = False
             continue
-        if any(a is not None and b is not None and a != b
-               for a, b in zip(own, column, strict=True)):
-            continue  # told apart by a decided entry
-        if None in own or None in column:
-            answer = None
-        else:
-            return False
-    return answer
+        if not maybe_of[c] and decided[frozenset(ones_of[c])] > 1:
+            isolable[c] = False
+            continue
+        others = uncertain if not maybe_of[c] else [d for d in columns if d != c]
+        isolable[c] = None if any(alike(c, d) for d in others if d != c) else detectable[c]
+    return isolable
