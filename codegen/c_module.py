@@ -401,21 +401,36 @@ class CModule:
 
     def _residual_function(self, name: str, tables: Sequence[SlotTable | None],
                            width: int) -> list[str]:
+        """The batch function ``name``; for the EARRs (and the helper ``psi_difference``) over
+        the rows from ``first`` on (a static ``earrs_from`` behind the public ``earrs``): the
+        streaming detector evaluates only the newest row of its history, whose derivative
+        estimates read the rows before it (a fixed stencil), as the batch function would."""
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)
         arrays = [("y", ny), ("u", nu)]
         internal = name == "psi_difference"  # a helper of iearrs_window_exact
+        available = any(t is not None for t in tables)
+        wrapper: list[str] = []
+        if name == "earrs" and available:
+            wrapper = [f"int {m}earrs(const {m}params *params, size_t n, double t_start, "
+                       "double dt, int exact, const double *e, ptrdiff_t e_stride, "
+                       "const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, "
+                       "double *r, ptrdiff_t r_stride)", "{",
+                       f"    return {m}earrs_from(params, n, 0, t_start, dt, exact, e, e_stride, "
+                       "y, y_stride, u, u_stride, r, r_stride);", "}", ""]
+            internal, name = True, "earrs_from"
+        ranged = name in ("earrs_from", "psi_difference")
         signature = (f"{'static int' if internal else 'int'} {m}{name}(const {m}params *params, "
-                     f"size_t n, double t_start, double dt, ")
-        if name == "earrs":
+                     f"size_t n, {'size_t first, ' if ranged else ''}double t_start, double dt, ")
+        if name in ("earrs", "earrs_from"):
             signature += "int exact, "
-        if name in ("earrs", "psi_difference"):
+        if name in ("earrs", "earrs_from", "psi_difference"):
             signature += "const double *e, ptrdiff_t e_stride, "
             arrays = [("e", ny), *arrays]
         signature += ("const double *y, ptrdiff_t y_stride, const double *u, "
                       "ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)")
         lines = [signature, "{"]
-        if any(t is not None for t in tables):
+        if available:
             lines += ["    size_t k;",
                       "    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */"]
         else:
@@ -429,13 +444,15 @@ class CModule:
             return lines
         lines += self._checks(arrays, [("r", width)], finite=False)
         lines.append("    if (!(dt > 0.0) || !isfinite(t_start)) return " + f"{M}EINVAL;")
-        if name == "earrs":
+        if ranged:
+            lines.append(f"    if (first >= n) return {M}EINVAL;")
+        if name == "earrs_from":
             lines.append(f"    if (exact != 0 && exact != 1) return {M}EINVAL;")
         self._loop_arrays = [(a, w) for a, w in arrays if w]
         blocks = []
         for index, table in enumerate(tables):
             assert table is not None
-            blocks.append((index, self._table_loop(table, width)))
+            blocks.append((index, self._table_loop(table, width, ranged)))
         if len(blocks) == 1:
             lines += blocks[0][1]
         else:
@@ -445,9 +462,11 @@ class CModule:
             lines += ["    " + line for line in blocks[1][1]]
             lines.append("    }")
         lines += [f"    return bad ? {M}ENAN : {M}OK;", "}", ""]
-        return lines
+        return lines + wrapper
 
-    def _table_loop(self, table: SlotTable, width: int) -> list[str]:
+    def _table_loop(self, table: SlotTable, width: int, ranged: bool = False) -> list[str]:
+        """The sample loop of one kernel; ``ranged``: rows from ``first`` on, row k written
+        at r + (k - first) * r_stride (a kernel with integrals still runs them from row 0)."""
         k = table.kernel
         lines = ["    {"]
         lines += _parameters([k, *(i.kernel for i in table.integrands)], "        ")
@@ -459,7 +478,8 @@ class CModule:
         slot_lines, slot_names = self._slot_code(table, integral_names)
         rename = _locals(k, slot_names)
         lines += _hoisted(k, rename, "        ")
-        lines.append("        for (k = 0; k < n; ++k) {")
+        start = "first" if ranged and not table.integrands else "0"
+        lines.append(f"        for (k = {start}; k < n; ++k) {{")
         for i, integrand in enumerate(table.integrands):
             inner_lines, inner_names = self._slot_code(integrand, [])
             rename_i = _locals(integrand.kernel, inner_names)
@@ -478,7 +498,10 @@ class CModule:
         for array, columns in self._loop_arrays:  # one pass: check this row of every input
             lines += [f"            bad |= {self.prefix}nonfinite({array}[(ptrdiff_t)k * "
                       f"{array}_stride + {j}]);" for j in range(columns)]
-        lines.append("            double *out = r + (ptrdiff_t)k * r_stride;")
+        if ranged and table.integrands:
+            lines.append("            if (k < first) continue;")
+        row = "(ptrdiff_t)(k - first)" if ranged else "(ptrdiff_t)k"
+        lines.append(f"            double *out = r + {row} * r_stride;")
         lines += _body(k, rename, "            ", [f"out[{j}]" for j in range(width)])
         lines += ["        }", "    }"]
         return lines
@@ -571,7 +594,7 @@ class CModule:
                  f" return {M}EWORK;",
                  f"    kgrid = work + (size_t){nr * ny} * (window + 1);",
                  f"    difference = kgrid + (size_t){nr} * (window + 1);",
-                 f"    status = {m}psi_difference(params, n, t_start, dt, e, e_stride, y, "
+                 f"    status = {m}psi_difference(params, n, 0, t_start, dt, e, e_stride, y, "
                  f"y_stride, u, u_stride, difference, {max(nr, 1)});",
                  f"    if (status != {M}OK) return status;",
                  f"    if (r == NULL || r_stride < {nr}) return {M}EINVAL;",
@@ -697,11 +720,18 @@ class CModule:
         orders = [o for t in tables if t is not None for _, _, o in t.sources]
         return (max(orders) if orders else 0) + 2 if table is not None else 1
 
+    def _psi_is_zero(self) -> bool:
+        """Whether the nonlinear term Psi(y) - Psi(y - e) is identically zero (a linear
+        plant): the exact window then needs no columns for it."""
+        table = self.ir.psi_difference
+        return table is not None and not table.integrands and \
+            all(output == 0 for output in table.kernel.outputs)
+
     def _window_columns(self) -> int:
         """Columns of the streaming IEARR window: e, then (exact form) one nonlinear term
-        per row."""
+        per row, unless that term is identically zero."""
         p, nr = len(self.outputs), len(self.rows)
-        return p + nr if self.ir.exact_poly is not None else p
+        return p + nr if self.ir.exact_poly is not None and not self._psi_is_zero() else p
 
     def _window_order(self) -> int:
         """The degree in sigma that the streaming IEARR carries (both forms)."""
@@ -785,7 +815,7 @@ class CModule:
         width = self._window_columns()
         forms = [(ir.window_poly, ir.window_boundary, p, ir.window_degree)]
         if ir.exact_poly is not None and ir.exact_boundary is not None:
-            forms.append((ir.exact_poly, ir.exact_boundary, width, ir.exact_degree))
+            forms.append((ir.exact_poly, ir.exact_boundary, p + nr, ir.exact_degree))
         lines = ["    if (window > 0) {", "        const double T = (double)window * dt;",
                  "        double scale = 1.0;",
                  f"        for (i = 0; i < {nr * width * (D + 1)}; ++i) det->wc[i] = 0.0;"]
@@ -804,8 +834,8 @@ class CModule:
                            [f"c[{j}]" for j in range(nr * columns * (degree + 1))])
             lines += _body(boundary, rename_b, "            ",
                            [f"det->wb[{j}]" for j in range(nr * p)])
-            lines += [f"            for (i = 0; i < {nr}; ++i)",
-                      f"                for (j = 0; j < {columns}; ++j)",
+            lines += [f"            for (i = 0; i < {nr}; ++i)",  # a zero term's columns left out
+                      f"                for (j = 0; j < {min(columns, width)}; ++j)",
                       f"                    for (q = 0; q <= {degree}; ++q)",
                       f"                        det->wc[(i * {width} + j) * {D + 1} + q] = "
                       f"c[(i * {columns} + j) * {degree + 1} + q];"]
@@ -859,13 +889,11 @@ class CModule:
             ms = len(self.signal_inputs)
             lines += [
                 "        if (det->exact) { /* the nonlinear terms of this sample */",
-                f"            double psi[{M}DEPTH][{max(nr, 1)}];",
-                f"            status = {m}psi_difference(&det->params, rows, t_first, det->dt, "
-                f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
-                f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &psi[0][0], "
-                f"{max(nr, 1)});",
+                f"            status = {m}psi_difference(&det->params, rows, rows - 1, t_first, "
+                f"det->dt, &det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], "
+                f"{max(p, 1)}, {'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, "
+                f"&z[{p}], {max(nr, 1)});",
                 f"            if (status != {M}OK) return status;",
-                f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",
                 "        }",
                 "        if (det->exact) {",
                 *self._moments_block(width, ir.exact_degree, "            "),
@@ -873,8 +901,14 @@ class CModule:
                 *self._moments_block(p, ir.window_degree, "            "),
                 "        }",
             ]
-        else:
-            lines += self._moments_block(p, ir.window_degree, "        ")
+        elif ir.exact_poly is not None and ir.exact_degree != ir.window_degree:
+            lines += ["        if (det->exact) {",
+                      *self._moments_block(p, ir.exact_degree, "            "),
+                      "        } else {",
+                      *self._moments_block(p, ir.window_degree, "            "),
+                      "        }"]
+        else:  # one form, or two of the same shape (a zero nonlinear term)
+            lines += self._moments_block(p, self._window_order(), "        ")
         lines += ["    }"]
         return lines
 
@@ -1155,7 +1189,7 @@ class CModule:
             f"    const size_t n = {n}, depth = {M}DEPTH;",
             "    size_t i, j, rows;",
             "    double t_first;",
-            f"    double f[{max(n, 1)}], rest[{max(n, 1)}], out[{M}DEPTH][{max(nr, 1)}];",
+            f"    double f[{max(n, 1)}], rest[{max(n, 1)}];",
             "    int status;",
             f"    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
             f"return {M}EINVAL;",
@@ -1179,12 +1213,12 @@ class CModule:
             f"    for (j = 0; j < {ms}; ++j) det->u[depth - 1][j] = u[j];",
             "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
             "    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */",
-            f"    status = {m}earrs(&det->params, rows, t_first, det->dt, det->exact, "
-            f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
-            f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &out[0][0], "
+            "    /* the newest row only: its derivative estimates read the rows before it */",
+            f"    status = {m}earrs_from(&det->params, rows, rows - 1, t_first, det->dt, "
+            f"det->exact, &det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], "
+            f"{max(p, 1)}, {'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, r, "
             f"{max(nr, 1)});",
             f"    if (status != {M}OK) return status;",
-            f"    for (j = 0; j < {nr}; ++j) r[j] = out[rows - 1][j];",
             "    /* J_L: running sum over the last `samples` squares, re-synchronised each "
             "window */",
             "    if (det->k >= det->t0) {",
