@@ -951,7 +951,7 @@ class CModule:
             f"        for (mm = 0; mm <= {d}; ++mm)",
             f"            for (j = 0; j < {cols}; ++j) {{",
             "                double acc = 0.0;",
-            f"                for (t = 0; t <= {d}; ++t) acc += det->binom[mm * {D + 1} + t] "
+            f"                for (t = 0; t <= mm; ++t) acc += det->binom[mm * {D + 1} + t] "
             f"* shifted[t * {cols} + j];",
             f"                det->moments[mm * {cols} + j] = acc;",
             "            }",

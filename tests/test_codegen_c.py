@@ -309,6 +309,58 @@ def test_c_detector_accepts_a_slow_stable_observer(outdirs):
                                    atol=1e-9 * np.nanmax(np.abs(reference)))
 
 
+@pytest.mark.parametrize("name", ["dc_motor_flexible_shaft", "single_link_manipulator"])
+def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(outdirs, name):
+    """A long simulated run (solve_ivp) with an actuator fault from its middle: in both forms
+    the C streaming step gives the EARRs, J_L and the sliding IEARR that the C batch functions
+    give on the detector's own e (earrs over the whole record; evaluation_function;
+    iearrs_window, or iearrs_window_exact with the nonlinear term), to 1e-9 relative, NaN
+    where they are NaN; its alarms are the batch alarms, and come after the fault and not in
+    the healthy half once the observer has settled. The
+    step evaluates only the newest row of its short history (the stencil of the derivative
+    estimates), and on the motor, whose nonlinear term is zero, its exact window has no
+    columns for that term: the batch functions compute neither shortcut."""
+    from bgc.pipeline import compile_model
+
+    from .test_codegen_python import _healthy_run, _motor_run
+
+    compiled = compile_model(MODELS / f"{name}.yaml")
+    if name == "dc_motor_flexible_shaft":
+        t, y, u = _motor_run(compiled)  # 12001 samples at dt = 1e-4
+        samples, window, start = 1000, 100, {}
+    else:
+        t, y, u = _healthy_run(compiled, t_end=6.0, fault=0.5)  # 6001 samples at dt = 1e-3
+        samples, window, start = 300, 120, {"x_hat0": [0.01, 0, 0, 0.1]}
+    c = load_c(outdirs[name])
+    dt, n, half = t[1] - t[0], len(t), len(t) // 2
+    settled = n // 4  # the thresholds: twice the healthy J_L after the observer's transient
+    checked = []
+    for form, t0 in (("linear", 50), ("exact", 0)):  # t0 = 0: NaN EARRs start J_L's window
+        probe = c.detector(dt, samples=samples, t0=t0, window=window, form=form, **start)
+        e = np.array([probe.step(y[k], u[k])["e"] for k in range(n)])
+        r = c.earrs(t, e, y, u, form=form)
+        J = c.evaluation_function(r, dt, samples, t0)
+        iearr = c.iearrs_window(t, e, window) if form == "linear" else \
+            c.iearrs_window_exact(t, e, window, y, u)
+        thresholds = 2 * np.nanmax(J[settled:half], axis=0)
+        detector = c.detector(dt, samples=samples, t0=t0, window=window, form=form, **start)
+        steps = [detector.step(y[k], u[k], thresholds=thresholds) for k in range(n)]
+        np.testing.assert_array_equal(np.array([s["e"] for s in steps]), e)
+        for key, reference in (("r", r), ("J", J), ("iearr", iearr)):
+            mine = np.array([s[key] for s in steps])
+            np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
+            np.testing.assert_allclose(mine, reference, rtol=1e-9,
+                                       atol=1e-12 * np.nanmax(np.abs(reference)))
+        flags = np.array([s["alarm"] for s in steps])
+        np.testing.assert_array_equal(flags, c.alarms(J, thresholds))
+        assert not flags[settled:half].any() and flags[half:].any()
+        assert np.isnan(r[:3]).all() and not np.isnan(r[3:]).any()  # the estimator's start
+        checked.append(iearr)
+    if name == "single_link_manipulator":  # the exact window's nonlinear term is not zero
+        linear, exact = checked
+        assert np.nanmax(np.abs(exact - linear)) > 1e-6 * np.nanmax(np.abs(linear))
+
+
 def test_c_library_carries_the_certified_gain(outdirs):
     import json
 

@@ -161,7 +161,7 @@ int single_link_manipulator_arrs(const single_link_manipulator_params *params, s
     return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
 }
 
-int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+static int single_link_manipulator_earrs_from(const single_link_manipulator_params *params, size_t n, size_t first, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
 {
     size_t k;
     uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
@@ -171,6 +171,7 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
     if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (first >= n) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (exact != 0 && exact != 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (exact == 0) {
         {
@@ -181,7 +182,7 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
             const double p_g = params->p_g;
             const double p_h = params->p_h;
             const double p_m = params->p_m;
-            for (k = 0; k < n; ++k) {
+            for (k = first; k < n; ++k) {
                 const double vearr_linear_0 = e[(ptrdiff_t)k * e_stride + 0];
                 const double vearr_linear_1 = k >= 2 ? (1.5 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -2.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 0.5 * e[((ptrdiff_t)k - 2) * e_stride + 0]) / (dt) : NAN;
                 const double vearr_linear_2 = k >= 3 ? (2.0 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -5.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 4.0 * e[((ptrdiff_t)k - 2) * e_stride + 0] + -1.0 * e[((ptrdiff_t)k - 3) * e_stride + 0]) / (dt*dt) : NAN;
@@ -197,7 +198,7 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
                 bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 0]);
                 bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 1]);
                 bad |= single_link_manipulator_nonfinite(u[(ptrdiff_t)k * u_stride + 0]);
-                double *out = r + (ptrdiff_t)k * r_stride;
+                double *out = r + (ptrdiff_t)(k - first) * r_stride;
                 const double c_earr_linear_s0 = p_K*vearr_linear_0;
                 out[0] = c_earr_linear_s0 + p_B*vearr_linear_1 + p_Jm*vearr_linear_2 - p_K*vearr_linear_3;
                 out[1] = -c_earr_linear_s0 + p_Jl*vearr_linear_4 + vearr_linear_3*(p_K + p_g*p_h*p_m);
@@ -213,7 +214,7 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
             const double p_h = params->p_h;
             const double p_m = params->p_m;
             const double c_earr_exact_p0 = p_g*p_h*p_m;
-            for (k = 0; k < n; ++k) {
+            for (k = first; k < n; ++k) {
                 const double vearr_exact_0 = e[(ptrdiff_t)k * e_stride + 0];
                 const double vearr_exact_1 = k >= 2 ? (1.5 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -2.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 0.5 * e[((ptrdiff_t)k - 2) * e_stride + 0]) / (dt) : NAN;
                 const double vearr_exact_2 = k >= 3 ? (2.0 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -5.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 4.0 * e[((ptrdiff_t)k - 2) * e_stride + 0] + -1.0 * e[((ptrdiff_t)k - 3) * e_stride + 0]) / (dt*dt) : NAN;
@@ -231,7 +232,7 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
                 bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 0]);
                 bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 1]);
                 bad |= single_link_manipulator_nonfinite(u[(ptrdiff_t)k * u_stride + 0]);
-                double *out = r + (ptrdiff_t)k * r_stride;
+                double *out = r + (ptrdiff_t)(k - first) * r_stride;
                 const double c_earr_exact_s0 = p_K*vearr_exact_0;
                 const double c_earr_exact_s1 = p_K*vearr_exact_3;
                 out[0] = c_earr_exact_s0 - c_earr_exact_s1 + p_B*vearr_exact_1 + p_Jm*vearr_exact_2;
@@ -240,6 +241,11 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
         }
     }
     return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
+}
+
+int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+{
+    return single_link_manipulator_earrs_from(params, n, 0, t_start, dt, exact, e, e_stride, y, y_stride, u, u_stride, r, r_stride);
 }
 
 size_t single_link_manipulator_iearrs_window_work_size(size_t window)
@@ -311,7 +317,7 @@ int single_link_manipulator_iearrs_window(const single_link_manipulator_params *
     return SINGLE_LINK_MANIPULATOR_OK;
 }
 
-static int single_link_manipulator_psi_difference(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+static int single_link_manipulator_psi_difference(const single_link_manipulator_params *params, size_t n, size_t first, double t_start, double dt, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
 {
     size_t k;
     uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
@@ -321,12 +327,13 @@ static int single_link_manipulator_psi_difference(const single_link_manipulator_
     if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (first >= n) return SINGLE_LINK_MANIPULATOR_EINVAL;
     {
         const double p_g = params->p_g;
         const double p_h = params->p_h;
         const double p_m = params->p_m;
         const double c_psi_difference_p0 = p_g*p_h*p_m;
-        for (k = 0; k < n; ++k) {
+        for (k = first; k < n; ++k) {
             const double vpsi_difference_0 = e[(ptrdiff_t)k * e_stride + 1];
             const double vpsi_difference_1 = y[(ptrdiff_t)k * y_stride + 1];
             (void)vpsi_difference_0;
@@ -336,7 +343,7 @@ static int single_link_manipulator_psi_difference(const single_link_manipulator_
             bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 0]);
             bad |= single_link_manipulator_nonfinite(y[(ptrdiff_t)k * y_stride + 1]);
             bad |= single_link_manipulator_nonfinite(u[(ptrdiff_t)k * u_stride + 0]);
-            double *out = r + (ptrdiff_t)k * r_stride;
+            double *out = r + (ptrdiff_t)(k - first) * r_stride;
             out[0] = 0;
             out[1] = c_psi_difference_p0*sin(vpsi_difference_1) + c_psi_difference_p0*sin(vpsi_difference_0 - vpsi_difference_1);
         }
@@ -360,7 +367,7 @@ int single_link_manipulator_iearrs_window_exact(const single_link_manipulator_pa
     if (work == NULL || work_size < single_link_manipulator_iearrs_window_exact_work_size(window, n)) return SINGLE_LINK_MANIPULATOR_EWORK;
     kgrid = work + (size_t)4 * (window + 1);
     difference = kgrid + (size_t)2 * (window + 1);
-    status = single_link_manipulator_psi_difference(params, n, t_start, dt, e, e_stride, y, y_stride, u, u_stride, difference, 2);
+    status = single_link_manipulator_psi_difference(params, n, 0, t_start, dt, e, e_stride, y, y_stride, u, u_stride, difference, 2);
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
     if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
     {
@@ -819,7 +826,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     const size_t n = 4, depth = SINGLE_LINK_MANIPULATOR_DEPTH;
     size_t i, j, rows;
     double t_first;
-    double f[4], rest[4], out[SINGLE_LINK_MANIPULATOR_DEPTH][2];
+    double f[4], rest[4];
     int status;
     if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (1 > 0 && u == NULL) return SINGLE_LINK_MANIPULATOR_EINVAL;
@@ -840,9 +847,9 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     for (j = 0; j < 1; ++j) det->u[depth - 1][j] = u[j];
     rows = det->k + 1 < depth ? det->k + 1 : depth;
     t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */
-    status = single_link_manipulator_earrs(&det->params, rows, t_first, det->dt, det->exact, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &out[0][0], 2);
+    /* the newest row only: its derivative estimates read the rows before it */
+    status = single_link_manipulator_earrs_from(&det->params, rows, rows - 1, t_first, det->dt, det->exact, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, r, 2);
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
-    for (j = 0; j < 2; ++j) r[j] = out[rows - 1][j];
     /* J_L: running sum over the last `samples` squares, re-synchronised each window */
     if (det->k >= det->t0) {
         const size_t slot = (det->k - det->t0) % det->samples;
@@ -876,10 +883,8 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         const double *first = det->ring + ((k + 1) % (W + 1)) * 4;
         for (j = 0; j < 4; ++j) z[j] = j < 2 ? e[j] : 0.0;
         if (det->exact) { /* the nonlinear terms of this sample */
-            double psi[SINGLE_LINK_MANIPULATOR_DEPTH][2];
-            status = single_link_manipulator_psi_difference(&det->params, rows, t_first, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &psi[0][0], 2);
+            status = single_link_manipulator_psi_difference(&det->params, rows, rows - 1, t_first, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &z[2], 2);
             if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
-            for (j = 0; j < 2; ++j) z[2 + j] = psi[rows - 1][j];
         }
         if (det->exact) {
             {
@@ -913,7 +918,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
                         for (mm = 0; mm <= 3; ++mm)
                             for (j = 0; j < 4; ++j) {
                                 double acc = 0.0;
-                                for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 4 + j];
+                                for (t = 0; t <= mm; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 4 + j];
                                 det->moments[mm * 4 + j] = acc;
                             }
                     }
@@ -973,7 +978,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
                         for (mm = 0; mm <= 3; ++mm)
                             for (j = 0; j < 2; ++j) {
                                 double acc = 0.0;
-                                for (t = 0; t <= 3; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 2 + j];
+                                for (t = 0; t <= mm; ++t) acc += det->binom[mm * 4 + t] * shifted[t * 2 + j];
                                 det->moments[mm * 2 + j] = acc;
                             }
                     }
