@@ -9,6 +9,14 @@ known inputs, their derivatives and parameters, and reads one ARR per
 dualised detector from the balance of its junction: the effort (flow) the
 detector would have to supply, which is zero in a healthy system.
 
+Which detectors are dualised, when they compete for a junction's variable, and which
+relation eliminates each unknown, are chosen by comparing the candidates' ARRs (the most
+ARRs, of form (8), without unknown integration constants, of the lowest order); the choice
+depends on the model's names, not on the order of its lines. Every element's additive fault
+signal is carried through the derivation, so each ARR is also known as a function of the
+faults, and the fault signature matrix is its real sensitivity
+(:mod:`bgc.bondgraph.sensitivity`).
+
 Signals are functions of time: detector ``y1`` measures ``y1(t)``, input ``u`` is
 ``u(t)``; a named signal of the model (``theta_l``) is the output of its detector.
 """
