@@ -332,3 +332,47 @@ def test_fsm_does_not_depend_on_the_order_of_the_file(seed):
     got = _table(fault_signature(derive_arrs(load_model_text(shuffled))))
     assert got == reference
     assert np.all([got[r][c] == reference[r][c] for r in reference for c in reference[r]])
+
+
+def _with_input_fault(model, element_id: str):
+    """The model with the known input ``d_<id>`` added to what the element computes, at the
+    level of the model (not of bgc's fault signals): a law's output, a source's value, a
+    two-port's modulus."""
+    name = f"d_{element_id}"
+    d = sympy.Symbol(name, real=True)
+    element = model.by_id[element_id]
+    attrs = dict(element.attrs)
+    if "law" in attrs:
+        law = attrs["law"]
+        attrs["law"] = dataclasses.replace(law, expression=law.expression + d,
+                                           linear_coefficient=None)
+    elif element.type.name in ("TF", "GY"):
+        attrs["modulus"] = attrs["modulus"] + d
+    else:
+        field = "effort" if element.type.name == "Se" else "flow"
+        attrs[field] = attrs[field] + d
+    changed = dataclasses.replace(element, attrs=attrs)
+    return dataclasses.replace(
+        model, inputs=(*model.inputs, name), symbols={**model.symbols, name: d},
+        elements=tuple(changed if e.id == element_id else e for e in model.elements))
+
+
+ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
+
+
+@pytest.mark.parametrize("name", ZOO)
+def test_zoo_fsm_is_the_sensitivity_rule(name):
+    model = load_model(MODELS / f"{name}.yaml")
+    arrs = derive_arrs(model)
+    table = _table(fault_signature(arrs))
+    nominal = {a.detector: a.expression for a in arrs.arrs}
+    rng = random.Random(name)
+    for column in fault_signature(arrs).columns:
+        d = signal(f"d_{column}")
+        if model.by_id[column].type.name in ("Df", "De"):
+            faulty = {r: _sensor_faulty(e, column, d) for r, e in nominal.items()}
+        else:
+            reference = derive_arrs(_with_input_fault(model, column), faults=False)
+            faulty = {a.detector: a.expression for a in reference.arrs}
+        for row, expression in faulty.items():
+            assert table[row][column] == int(_depends(expression, d, rng)), (name, row, column)
