@@ -15,6 +15,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from bgc.bondgraph.causality import assign_causality
 from bgc.bondgraph.diagnosis import Diagnosis, diagnose
 from bgc.bondgraph.equations import state_equations
@@ -151,10 +153,11 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     if target in ("python", "c", "all"):
         ir = residual_kernels(compiled.plant, compiled.diagnosis)
         gain, parameters = certified_gain(compiled), gain_parameters(compiled)
+        lyapunov = certified_lyapunov(compiled)
         if target in ("python", "all"):
-            files[f"{name}_residuals.py"] = python_module(ir, gain, parameters)
+            files[f"{name}_residuals.py"] = python_module(ir, gain, parameters, lyapunov)
         if target in ("c", "all"):
-            files.update(c_files(ir, parameters, gain))
+            files.update(c_files(ir, parameters, gain, lyapunov))
     return files
 
 
@@ -165,6 +168,18 @@ def certified_gain(compiled: Compiled) -> list[list[float]] | None:
         return None
     assert result.design.L is not None
     return result.design.L.tolist()
+
+
+def certified_lyapunov(compiled: Compiled) -> tuple[list[list[float]], float] | None:
+    """The certified observer's Lyapunov matrix P (rows) and its decay rate beta, or None:
+    the generated detectors test a gain at their sample step against them."""
+    result = compiled.observer
+    if result is None or result.design is None or not result.design.certified:
+        return None
+    P = result.design.variables.get("P")
+    if P is None:
+        return None
+    return np.asarray(P, dtype=float).tolist(), float(result.design.settings.beta)
 
 
 def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
@@ -182,7 +197,8 @@ def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
 def generated_python(compiled: Compiled, ir: ResidualKernels | None = None) -> str:
     """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
     ir = ir or residual_kernels(compiled.plant, compiled.diagnosis)
-    return python_module(ir, certified_gain(compiled), gain_parameters(compiled))
+    return python_module(ir, certified_gain(compiled), gain_parameters(compiled),
+                         certified_lyapunov(compiled))
 
 
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:

@@ -24,7 +24,10 @@ import numpy as np
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 STATUS = {0: "ok", 1: "invalid argument", 2: "NaN or infinity in an input",
-          3: "the model has no such residual", 4: "work memory too small"}
+          3: "the model has no such residual", 4: "work memory too small",
+          5: "the observer is not stable at this dt: exp((A - L C) dt) meets neither the "
+             "certified decay Phi' P Phi < exp(-2 beta dt) P nor the power test (a gain or "
+             "parameters other than those the observer was certified for?)"}
 
 
 class CompileError(RuntimeError):

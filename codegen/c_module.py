@@ -20,7 +20,7 @@ from bgc.bondgraph.plant import slot_units
 
 from .kernels import Kernel
 from .printing import ExpressionPrinter
-from .python_module import ResidualKernels, SlotTable, gain_digest
+from .python_module import Lyapunov, ResidualKernels, SlotTable, gain_digest
 from .runtime import backward_weights
 from .text import with_units
 
@@ -74,10 +74,13 @@ class CModule:
     """Prints the header and the source of one model."""
 
     def __init__(self, ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None,
-                 gain: Sequence[Sequence[float]] | None = None):
+                 gain: Sequence[Sequence[float]] | None = None,
+                 lyapunov: Lyapunov | None = None):
         self.ir = ir
         self.gain_parameters = dict(gain_parameters or {})
         self.gain = None if gain is None else [float(v) for row in gain for v in row]
+        self.lyapunov = None if lyapunov is None else \
+            ([float(v) for row in lyapunov[0] for v in row], float(lyapunov[1]))
         plant = ir.plant
         model = plant.equations.model
         self.name = model.name
@@ -132,6 +135,8 @@ class CModule:
             "unspecified) */",
             f"#define {M}ENOTAVAIL 3 /* the model has no such residual */",
             f"#define {M}EWORK 4  /* work memory too small (see the size query) */",
+            f"#define {M}EUNSTABLE 5 /* detector_init: the sampled observer is not shown "
+            "stable at this dt */",
             "",
             "/* Columns, with the units the model declares in brackets. */",
             f"/* x columns (states): {with_units(self.states, units['states'], 'c')} */",
@@ -220,8 +225,17 @@ class CModule:
         if self.gain is None:
             return [f"const double *{m}observer_gain(void) {{ return NULL; }}", ""]
         values = ", ".join(_double(v) for v in self.gain)
-        return [f"static const double {m}gain_values[{len(self.gain)}] = {{ {values} }};",
-                f"const double *{m}observer_gain(void) {{ return {m}gain_values; }}", ""]
+        lines = [f"static const double {m}gain_values[{len(self.gain)}] = {{ {values} }};",
+                 f"const double *{m}observer_gain(void) {{ return {m}gain_values; }}", ""]
+        if self.lyapunov is not None:
+            entries, beta = self.lyapunov
+            lines += ["/* The certified observer's Lyapunov matrix P (row-major) and decay "
+                      "rate beta: detector_init accepts a gain at dt when Phi' P Phi < "
+                      "exp(-2 beta dt) P. */",
+                      f"static const double {m}lyapunov_values[{len(entries)}] = "
+                      f"{{ {', '.join(_double(v) for v in entries)} }};",
+                      f"static const double {m}lyapunov_beta = {_double(beta)};", ""]
+        return lines
 
     def _reads_time(self) -> bool:
         ns, ni = len(self.states), len(self.inputs)
@@ -787,8 +801,9 @@ class CModule:
             "IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's "
             "cannot be streamed). Phi = "
             "exp((A - L C) dt) and Gamma = its integral are computed here "
-            "(Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) "
-            "has spectral radius >= 1 (no power Phi^(2^q), q <= 62, of infinity norm below 1), "
+            "(Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified "
+            "decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified "
+            "gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, "
             "ENOTAVAIL without EARRs. */",
             f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
             "const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, "
@@ -802,6 +817,108 @@ class CModule:
             f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
             "double *e, double *r, double *J, double *iearr, const double *thresholds, "
             "int *alarm);",
+            "",
+        ]
+
+    def _stability_test(self) -> list[str]:
+        """``detector_init``'s acceptance of the sampled observer, the test of the Python
+        Detector (``stability_problem`` of the runtime): the certified decay ``Phi' P Phi <
+        exp(-2 beta dt) P`` (:meth:`_stability_helpers`) when the module has the certificate,
+        else (or when that fails) the power test."""
+        m, M, p = self.prefix, self.macro, len(self.outputs)
+        lines = ["    {", "        int stable = 0;"]
+        if self.lyapunov is not None:
+            lines += [
+                "        double *a_cl = init_work, *scratch = init_work + n * n;",
+                "        for (i = 0; i < n; ++i)",
+                "            for (j = 0; j < n; ++j) {",
+                "                double s = det->A[i * n + j];",
+                f"                for (q = 0; q < {p}; ++q) s -= det->L[i * {p} + q] * "
+                "det->C[q * n + j];",
+                "                a_cl[i * n + j] = s;",
+                "            }",
+                f"        stable = {m}decay_certified(n, a_cl, det->Gamma, {m}lyapunov_values, "
+                f"{m}lyapunov_beta, dt, scratch);",
+            ]
+        lines += [f"        if (!stable) stable = {m}power_stable(n, det->Phi, init_work);",
+                  f"        if (!stable) return {M}EUNSTABLE;", "    }"]
+        return lines
+
+    def _stability_helpers(self) -> list[str]:
+        """The two tests of :meth:`_stability_test`, the runtime's ``decay_certified``
+        (with its ``cholesky_positive``) and ``power_stable`` in C, loop for loop."""
+        m = self.prefix
+        lines = [
+            "/* 1 if the spectral radius of phi (n x n) is below 1, shown by a power phi^(2^q), "
+            "q <= 62, of infinity norm below 1 (rho^N <= ||phi^N||); work: 2 n^2 doubles. */",
+            f"static int {m}power_stable(size_t n, const double *phi, double *work)",
+            "{",
+            "    double *pw = work, *tmp = work + n * n;",
+            "    size_t i, j, q;",
+            "    for (i = 0; i < n * n; ++i) pw[i] = phi[i];",
+            "    for (q = 0; q <= 62; ++q) {",
+            "        double norm = 0.0;",
+            "        for (i = 0; i < n; ++i) {",
+            "            double row = 0.0;",
+            "            for (j = 0; j < n; ++j) row += fabs(pw[i * n + j]);",
+            "            if (isnan(row) || row > norm) norm = row; /* a NaN stays */",
+            "        }",
+            "        if (!isfinite(norm)) return 0;",
+            "        if (norm < 1.0) return 1;",
+            f"        {m}matmul(n, pw, pw, tmp);",
+            "        for (i = 0; i < n * n; ++i) pw[i] = tmp[i];",
+            "    }",
+            "    return 0;",
+            "}",
+            "",
+        ]
+        if self.lyapunov is None:
+            return lines
+        return [
+            *lines,
+            "/* 1 if Phi' P Phi < exp(-2 beta dt) P for Phi = exp(a_cl dt), given gamma = the "
+            "integral of exp(a_cl s) over the step: with E = Phi - I = a_cl gamma, the matrix "
+            "D = expm1(-2 beta dt) P - (E' P + P E + E' P E), scaled by its diagonal, has a "
+            "Cholesky factor (no pivot <= 0). work: 3 n^2 + n doubles. */",
+            f"static int {m}decay_certified(size_t n, const double *a_cl, const double *gamma, "
+            "const double *P, double beta, double dt, double *work)",
+            "{",
+            "    double *e = work, *pe = work + n * n, *d = work + 2 * n * n, "
+            "*scale = work + 3 * n * n;",
+            "    const double shrink = expm1(-2.0 * beta * dt);",
+            "    size_t i, j, q;",
+            f"    {m}matmul(n, a_cl, gamma, e);",
+            f"    {m}matmul(n, P, e, pe);",
+            "    for (i = 0; i < n; ++i)",
+            "        for (j = 0; j < n; ++j) {",
+            "            double s = 0.0;",
+            "            for (q = 0; q < n; ++q) s += e[q * n + i] * pe[q * n + j];",
+            "            d[i * n + j] = shrink * P[i * n + j] - (pe[i * n + j] + pe[j * n + i] "
+            "+ s);",
+            "        }",
+            "    for (i = 0; i < n; ++i) {",
+            "        if (!(d[i * n + i] > 0.0) || !isfinite(d[i * n + i])) return 0;",
+            "        scale[i] = 1.0 / sqrt(d[i * n + i]);",
+            "    }",
+            "    for (i = 0; i < n; ++i)",
+            "        for (j = 0; j <= i; ++j) {",
+            "            double s = 0.5 * (d[i * n + j] + d[j * n + i]) * scale[i] * scale[j];",
+            "            if (!isfinite(s)) return 0;",
+            "            d[i * n + j] = s;",
+            "        }",
+            "    for (j = 0; j < n; ++j) { /* lower Cholesky factor, in place */",
+            "        double pivot = d[j * n + j];",
+            "        for (q = 0; q < j; ++q) pivot -= d[j * n + q] * d[j * n + q];",
+            "        if (!(pivot > 0.0)) return 0;",
+            "        d[j * n + j] = sqrt(pivot);",
+            "        for (i = j + 1; i < n; ++i) {",
+            "            double s = d[i * n + j];",
+            "            for (q = 0; q < j; ++q) s -= d[i * n + q] * d[j * n + q];",
+            "            d[i * n + j] = s / d[j * n + j];",
+            "        }",
+            "    }",
+            "    return 1;",
+            "}",
             "",
         ]
 
@@ -1019,6 +1136,7 @@ class CModule:
             "        }",
             "}",
             "",
+            *self._stability_helpers(),
             "/* Solve A X = B in place (A n x n destroyed, B n x n becomes X); 0 if singular. */",
             f"static int {m}solve(size_t n, double *a, double *b, size_t *perm_unused)",
             "{",
@@ -1149,25 +1267,7 @@ class CModule:
             "                det->Gamma[i * n + j] = result[i * w + n + j];",
             "            }",
             "    }",
-            "    {   /* spectral radius < 1 iff some power Phi^N has an induced norm below 1 "
-            "(rho^N <= ||Phi^N||): the infinity norm of Phi^(2^q), q = 0 .. 62 */",
-            "        double *pw = init_work, *tmp = init_work + n * n;",
-            "        int stable = 0;",
-            "        for (i = 0; i < n * n; ++i) pw[i] = det->Phi[i];",
-            "        for (q = 0; q <= 62; ++q) {",
-            "            double norm = 0.0;",
-            "            for (i = 0; i < n; ++i) {",
-            "                double row = 0.0;",
-            "                for (j = 0; j < n; ++j) row += fabs(pw[i * n + j]);",
-            "                if (isnan(row) || row > norm) norm = row; /* a NaN stays */",
-            "            }",
-            "            if (!isfinite(norm)) break;",
-            "            if (norm < 1.0) { stable = 1; break; }",
-            f"            {m}matmul(n, pw, pw, tmp);",
-            "            for (i = 0; i < n * n; ++i) pw[i] = tmp[i];",
-            "        }",
-            f"        if (!stable) return {M}EINVAL;",
-            "    }",
+            *self._stability_test(),
             f"    return {M}OK;",
             "}",
             "",
@@ -1282,9 +1382,10 @@ class CModule:
 
 
 def c_files(ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None,
-            gain: Sequence[Sequence[float]] | None = None) -> dict[str, str]:
+            gain: Sequence[Sequence[float]] | None = None,
+            lyapunov: Lyapunov | None = None) -> dict[str, str]:
     """``{<name>_residuals.h: ..., <name>_residuals.c: ...}``; ``gain`` is the certified
-    observer gain (rows of L), or None."""
-    module = CModule(ir, gain_parameters, gain)
+    observer gain (rows of L) and ``lyapunov`` its certificate (P, beta), or None."""
+    module = CModule(ir, gain_parameters, gain, lyapunov)
     return {f"{module.name}_residuals.h": module.header(),
             f"{module.name}_residuals.c": module.source()}

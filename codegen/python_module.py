@@ -301,6 +301,10 @@ def _table_source(table: SlotTable) -> list[str]:
     return lines
 
 
+def _rows(matrix: Sequence[Sequence[float]]) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(v) for v in row) for row in matrix)
+
+
 def gain_digest(gain_parameters: Mapping[str, float] | None) -> str | None:
     """SHA-256 of the parameter values the observer gain was synthesised for."""
     if not gain_parameters:
@@ -354,9 +358,16 @@ def _detection_defaults(plant: Plant) -> dict[str, object]:
     return values
 
 
+#: The certified observer's Lyapunov matrix P (rows) and decay rate beta: the generated
+#: detectors accept a gain at a sample step dt when ``Phi' P Phi < exp(-2 beta dt) P``.
+Lyapunov = tuple[Sequence[Sequence[float]], float]
+
+
 def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = None,
-                  gain_parameters: Mapping[str, float] | None = None) -> str:
-    """The text of ``<name>_residuals.py``."""
+                  gain_parameters: Mapping[str, float] | None = None,
+                  lyapunov: Lyapunov | None = None) -> str:
+    """The text of ``<name>_residuals.py``; ``gain`` the certified observer gain (rows of L)
+    and ``lyapunov`` its certificate (P, beta), or None."""
     plant = ir.plant
     model = plant.equations.model
     diagnosis = ir.diagnosis
@@ -400,7 +411,9 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"PARAMETERS = {parameters!r}",
         f"UNITS = {units!r}",
         f"SLOT_UNITS = {slots!r}",
-        f"OBSERVER_GAIN = {tuple(tuple(float(v) for v in r) for r in gain) if gain else None!r}",
+        f"OBSERVER_GAIN = {_rows(gain) if gain else None!r}",
+        f"OBSERVER_P = {_rows(lyapunov[0]) if lyapunov else None!r}",
+        f"OBSERVER_BETA = {float(lyapunov[1]) if lyapunov else None!r}",
         f"GAIN_PARAMETERS = {dict(gain_parameters) if gain_parameters else None!r}",
         f"GAIN_DIGEST = {gain_digest(gain_parameters)!r}",
         f"WINDOW_DEGREE = {ir.window_degree}",
@@ -679,7 +692,7 @@ class Detector:
     The observer x_hat' = A x_hat + B u + phi(x_hat, u) + L (y - C x_hat - D u) advances over
     each sample period by the exact discretisation of its linear part A - L C, with u, y and
     phi held over the period (Phi = exp((A - L C) dt), Gamma = its integral): stable for any
-    dt when A - L C is (the constructor checks the spectral radius of Phi). Each step returns
+    dt when A - L C is (the constructor checks it: see `stability_problem`). Each step returns
     the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
     as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
     the sliding-window IEARRs over `window` samples in the detector's form (the exact form
@@ -731,11 +744,11 @@ class Detector:
             raise ValueError("no observer gain: give gain= or compile with an observer section")
         self.L = numpy.asarray(gain, dtype=float).reshape(n, p)
         self.A, self.C, self.D = linear_part(params)
-        self.Phi, self.Gamma = discretise(self.A - self.L @ self.C, dt)
-        radius = float(numpy.abs(numpy.linalg.eigvals(self.Phi)).max()) if n else 0.0
-        if radius >= 1:
-            raise ValueError(f"the observer is not stable at dt = {dt}: spectral radius of "
-                             f"exp((A - L C) dt) is {radius}")
+        lyapunov = None if OBSERVER_P is None else numpy.array(OBSERVER_P, dtype=float)
+        self.Phi, self.Gamma, unstable = stability_problem(self.A - self.L @ self.C, dt,
+                                                           lyapunov, OBSERVER_BETA)
+        if unstable is not None:
+            raise ValueError(unstable)
         self.dt, self.samples, self.t0, self.form = dt, int(samples), int(t0), form
         self.k = 0  # samples taken
         self.x_hat = numpy.zeros(n) if x_hat0 is None else x_hat0

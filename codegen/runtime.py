@@ -207,3 +207,84 @@ def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     block[:n, n:] = np.eye(n) * dt
     e = expm(block)
     return e[:n, :n], e[:n, n:]
+
+
+#: Largest q of the power test: Phi^(2^q) for q = 0 .. POWER_STEPS.
+POWER_STEPS = 62
+
+
+def decay_certified(a_cl: np.ndarray, gamma: np.ndarray, p: np.ndarray, beta: float,
+                    dt: float) -> bool:
+    """Whether ``Phi' P Phi < exp(-2 beta dt) P`` for ``Phi = exp(a_cl dt)``, by a Cholesky
+    factorisation (no eigensolver), given ``gamma`` = the integral of exp(a_cl s) over the step.
+
+    With ``E = Phi - I = a_cl gamma`` the difference is ``expm1(-2 beta dt) P - (E' P + P E +
+    E' P E)``, free of the cancellation of two nearly equal matrices at small dt; it is
+    factored after a symmetric diagonal scaling by its diagonal (a congruence: definiteness is
+    unchanged). True proves the sampled error decays at rate beta in the norm of P.
+    """
+    n = a_cl.shape[0]
+    e = a_cl @ gamma
+    pe = p @ e
+    d = np.expm1(-2.0 * beta * dt) * p - (pe + pe.T + e.T @ pe)
+    d = (d + d.T) / 2
+    diagonal = np.diag(d).copy()
+    if n == 0:
+        return True
+    if not np.all(np.isfinite(d)) or not np.all(diagonal > 0):
+        return False
+    scale = 1.0 / np.sqrt(diagonal)
+    return cholesky_positive(d * np.outer(scale, scale))
+
+
+def cholesky_positive(m: np.ndarray) -> bool:
+    """Whether the symmetric matrix ``m`` is positive definite: a Cholesky factorisation that
+    meets no pivot <= 0 (written out, the same loop as the C runtime's)."""
+    n = m.shape[0]
+    lower = np.zeros((n, n))
+    for j in range(n):
+        pivot = m[j, j] - float(lower[j, :j] @ lower[j, :j])
+        if not pivot > 0:  # NaN included
+            return False
+        lower[j, j] = np.sqrt(pivot)
+        for i in range(j + 1, n):
+            lower[i, j] = (m[i, j] - float(lower[i, :j] @ lower[j, :j])) / lower[j, j]
+    return True
+
+
+def power_stable(phi: np.ndarray) -> bool:
+    """Whether the spectral radius of ``phi`` is below 1, shown by a power ``phi^(2^q)``
+    (q <= :data:`POWER_STEPS`) of infinity norm below 1 (rho^N <= ||phi^N||): a proof when True;
+    False also when the powers overflow before their norm falls below 1."""
+    power = np.array(phi, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is a False
+        for _ in range(POWER_STEPS + 1):
+            norm = float(np.abs(power).sum(axis=1).max()) if power.size else 0.0
+            if not np.isfinite(norm):
+                return False
+            if norm < 1.0:
+                return True
+            power = power @ power
+    return False
+
+
+def stability_problem(a_cl: np.ndarray, dt: float, p: np.ndarray | None = None,
+                      beta: float | None = None) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """``Phi, Gamma`` of :func:`discretise` for ``a_cl = A - L C`` and why the sampled observer
+    cannot be accepted (None when it can): accepted when the certified decay holds at this dt
+    (:func:`decay_certified`, when ``p`` and ``beta`` are given), else when :func:`power_stable`
+    proves the spectral radius below 1. The generated C ``detector_init`` makes the same two
+    tests in the same order."""
+    phi, gamma = discretise(a_cl, dt)
+    if p is not None and beta is not None and decay_certified(a_cl, gamma, p, beta, dt):
+        return phi, gamma, None
+    if power_stable(phi):
+        return phi, gamma, None
+    said = (f"the observer is not stable at dt = {dt:g}: no power exp((A - L C) dt)^(2^q), "
+            f"q <= {POWER_STEPS}, has infinity norm below 1 (spectral radius >= 1, or too "
+            f"close to 1 to show)")
+    if p is not None and beta is not None:
+        said += (f", and exp(-2 beta dt) P - Phi' P Phi is not positive definite for the "
+                 f"certified P and beta = {beta:g} (a gain or parameters other than those the "
+                 f"observer was certified for?)")
+    return phi, gamma, said

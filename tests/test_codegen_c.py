@@ -283,7 +283,7 @@ def test_c_detector_matches_the_python_detector(outdirs):
         assert np.array_equal(alarms, np.nan_to_num(J, nan=-np.inf) > 1e-3) and alarms.any()
     unstable = np.zeros((4, 2))
     unstable[0, 0] = -1e3
-    with pytest.raises(CResidualError, match="invalid"):
+    with pytest.raises(CResidualError, match="not stable"):
         c.detector(dt, unstable)
 
 
@@ -627,3 +627,50 @@ def test_detectors_evaluate_time_in_the_exact_earr(tmp_path):
         r = np.array([s["r"] for s in steps])
         np.testing.assert_allclose(r, py.earrs(t, e, y, u, form="exact"), rtol=1e-9,
                                    atol=1e-12)
+
+
+def test_c_and_python_detectors_accept_the_same_gains(outdirs):
+    """Every zoo model with a certified gain: at its detection dt the certified decay holds
+    (Phi' P Phi < exp(-2 beta dt) P, checked here by the generalised eigenvalues, which the
+    generated code does not use) and both detectors accept the gain; on the motor, random
+    gains around the stability boundary are accepted or refused alike by both, and exactly
+    when numpy's spectral radius of Phi is below 1 (none of them is within 1e-6 of it)."""
+    import scipy.linalg
+
+    for name, out in outdirs.items():
+        py = load_python(out, name)
+        if py.OBSERVER_GAIN is None or not py.ROWS:
+            continue
+        dt = py.DETECTION["dt"] or 1e-3
+        detector = py.Detector(dt)
+        P = np.array(py.OBSERVER_P)
+        rho = scipy.linalg.eigh(detector.Phi.T @ P @ detector.Phi, P, eigvals_only=True).max()
+        assert rho < np.exp(-2 * py.OBSERVER_BETA * dt), name
+        load_c(out).detector(dt, py.OBSERVER_GAIN)
+    out = outdirs["dc_motor_flexible_shaft"]
+    py, c = load_python(out, "dc_motor_flexible_shaft"), load_c(out)
+    dt = py.DETECTION["dt"]
+    A, C, _ = py.linear_part(None)
+    rng = np.random.default_rng(11)
+    verdicts = []
+    for k in range(40):
+        gain = np.array(py.OBSERVER_GAIN) * rng.uniform(-1.5, 1.5, (4, 2)) if k % 2 \
+            else rng.normal(size=(4, 2)) * 10.0 ** rng.uniform(-2, 3)
+        radius = np.abs(np.linalg.eigvals(scipy.linalg.expm((A - gain @ C) * dt))).max()
+        if abs(radius - 1) < 1e-6:
+            continue
+        try:
+            py.Detector(dt, gain=gain)
+            python_ok = True
+        except ValueError as exc:
+            assert "not stable at dt" in str(exc)
+            python_ok = False
+        try:
+            c.detector(dt, gain)
+            c_ok = True
+        except CResidualError as exc:
+            assert "not stable at this dt" in str(exc)
+            c_ok = False
+        assert python_ok == c_ok == (radius < 1), (k, radius)
+        verdicts.append(python_ok)
+    assert any(verdicts) and not all(verdicts)

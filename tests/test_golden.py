@@ -25,15 +25,15 @@ FILES = [f"{NAME}_residuals.py", f"{NAME}_residuals.h", f"{NAME}_residuals.c"]
 
 
 def _masked(text: str) -> str:
-    """bgc's version and the observer gain are masked, in Python and in C.
+    """bgc's version, the observer gain and its Lyapunov matrix P are masked, in Python and C.
 
     The gain L is not unique at the optimum of the LMI, so its digits differ between
     machines beyond any solver tolerance; tests/test_observer.py checks what is unique
     (gamma, mu) and the certificate, never L's digits.
     """
     text = re.sub(re.escape(f"bgc {bgc.__version__}"), "bgc <version>", text)
-    text = re.sub(r"^OBSERVER_GAIN = .*$", "OBSERVER_GAIN = <masked>", text, flags=re.M)
-    return re.sub(r"^(static const double \w+_gain_values\[\d+\]) = \{[^}]*\};$",
+    text = re.sub(r"^(OBSERVER_GAIN|OBSERVER_P) = .*$", r"\1 = <masked>", text, flags=re.M)
+    return re.sub(r"^(static const double \w+_(gain|lyapunov)_values\[\d+\]) = \{[^}]*\};$",
                   r"\1 = { <masked> };", text, flags=re.M)
 
 

@@ -22,6 +22,10 @@ const char *single_link_manipulator_digest(void) { return SINGLE_LINK_MANIPULATO
 static const double single_link_manipulator_gain_values[8] = { <masked> };
 const double *single_link_manipulator_observer_gain(void) { return single_link_manipulator_gain_values; }
 
+/* The certified observer's Lyapunov matrix P (row-major) and decay rate beta: detector_init accepts a gain at dt when Phi' P Phi < exp(-2 beta dt) P. */
+static const double single_link_manipulator_lyapunov_values[16] = { <masked> };
+static const double single_link_manipulator_lyapunov_beta = 1.0;
+
 const char *single_link_manipulator_param_names(void) { return "Jm,Jl,K,B,k_tau,m,h,g"; }
 
 static int single_link_manipulator_finite_rows(size_t n, size_t width, const double *a, ptrdiff_t stride)
@@ -571,6 +575,65 @@ static void single_link_manipulator_matmul(size_t n, const double *a, const doub
         }
 }
 
+/* 1 if the spectral radius of phi (n x n) is below 1, shown by a power phi^(2^q), q <= 62, of infinity norm below 1 (rho^N <= ||phi^N||); work: 2 n^2 doubles. */
+static int single_link_manipulator_power_stable(size_t n, const double *phi, double *work)
+{
+    double *pw = work, *tmp = work + n * n;
+    size_t i, j, q;
+    for (i = 0; i < n * n; ++i) pw[i] = phi[i];
+    for (q = 0; q <= 62; ++q) {
+        double norm = 0.0;
+        for (i = 0; i < n; ++i) {
+            double row = 0.0;
+            for (j = 0; j < n; ++j) row += fabs(pw[i * n + j]);
+            if (isnan(row) || row > norm) norm = row; /* a NaN stays */
+        }
+        if (!isfinite(norm)) return 0;
+        if (norm < 1.0) return 1;
+        single_link_manipulator_matmul(n, pw, pw, tmp);
+        for (i = 0; i < n * n; ++i) pw[i] = tmp[i];
+    }
+    return 0;
+}
+
+/* 1 if Phi' P Phi < exp(-2 beta dt) P for Phi = exp(a_cl dt), given gamma = the integral of exp(a_cl s) over the step: with E = Phi - I = a_cl gamma, the matrix D = expm1(-2 beta dt) P - (E' P + P E + E' P E), scaled by its diagonal, has a Cholesky factor (no pivot <= 0). work: 3 n^2 + n doubles. */
+static int single_link_manipulator_decay_certified(size_t n, const double *a_cl, const double *gamma, const double *P, double beta, double dt, double *work)
+{
+    double *e = work, *pe = work + n * n, *d = work + 2 * n * n, *scale = work + 3 * n * n;
+    const double shrink = expm1(-2.0 * beta * dt);
+    size_t i, j, q;
+    single_link_manipulator_matmul(n, a_cl, gamma, e);
+    single_link_manipulator_matmul(n, P, e, pe);
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j) {
+            double s = 0.0;
+            for (q = 0; q < n; ++q) s += e[q * n + i] * pe[q * n + j];
+            d[i * n + j] = shrink * P[i * n + j] - (pe[i * n + j] + pe[j * n + i] + s);
+        }
+    for (i = 0; i < n; ++i) {
+        if (!(d[i * n + i] > 0.0) || !isfinite(d[i * n + i])) return 0;
+        scale[i] = 1.0 / sqrt(d[i * n + i]);
+    }
+    for (i = 0; i < n; ++i)
+        for (j = 0; j <= i; ++j) {
+            double s = 0.5 * (d[i * n + j] + d[j * n + i]) * scale[i] * scale[j];
+            if (!isfinite(s)) return 0;
+            d[i * n + j] = s;
+        }
+    for (j = 0; j < n; ++j) { /* lower Cholesky factor, in place */
+        double pivot = d[j * n + j];
+        for (q = 0; q < j; ++q) pivot -= d[j * n + q] * d[j * n + q];
+        if (!(pivot > 0.0)) return 0;
+        d[j * n + j] = sqrt(pivot);
+        for (i = j + 1; i < n; ++i) {
+            double s = d[i * n + j];
+            for (q = 0; q < j; ++q) s -= d[i * n + q] * d[j * n + q];
+            d[i * n + j] = s / d[j * n + j];
+        }
+    }
+    return 1;
+}
+
 /* Solve A X = B in place (A n x n destroyed, B n x n becomes X); 0 if singular. */
 static int single_link_manipulator_solve(size_t n, double *a, double *b, size_t *perm_unused)
 {
@@ -800,23 +863,18 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
                 det->Gamma[i * n + j] = result[i * w + n + j];
             }
     }
-    {   /* spectral radius < 1 iff some power Phi^N has an induced norm below 1 (rho^N <= ||Phi^N||): the infinity norm of Phi^(2^q), q = 0 .. 62 */
-        double *pw = init_work, *tmp = init_work + n * n;
+    {
         int stable = 0;
-        for (i = 0; i < n * n; ++i) pw[i] = det->Phi[i];
-        for (q = 0; q <= 62; ++q) {
-            double norm = 0.0;
-            for (i = 0; i < n; ++i) {
-                double row = 0.0;
-                for (j = 0; j < n; ++j) row += fabs(pw[i * n + j]);
-                if (isnan(row) || row > norm) norm = row; /* a NaN stays */
+        double *a_cl = init_work, *scratch = init_work + n * n;
+        for (i = 0; i < n; ++i)
+            for (j = 0; j < n; ++j) {
+                double s = det->A[i * n + j];
+                for (q = 0; q < 2; ++q) s -= det->L[i * 2 + q] * det->C[q * n + j];
+                a_cl[i * n + j] = s;
             }
-            if (!isfinite(norm)) break;
-            if (norm < 1.0) { stable = 1; break; }
-            single_link_manipulator_matmul(n, pw, pw, tmp);
-            for (i = 0; i < n * n; ++i) pw[i] = tmp[i];
-        }
-        if (!stable) return SINGLE_LINK_MANIPULATOR_EINVAL;
+        stable = single_link_manipulator_decay_certified(n, a_cl, det->Gamma, single_link_manipulator_lyapunov_values, single_link_manipulator_lyapunov_beta, dt, scratch);
+        if (!stable) stable = single_link_manipulator_power_stable(n, det->Phi, init_work);
+        if (!stable) return SINGLE_LINK_MANIPULATOR_EUNSTABLE;
     }
     return SINGLE_LINK_MANIPULATOR_OK;
 }

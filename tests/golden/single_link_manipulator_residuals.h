@@ -24,6 +24,7 @@
 #define SINGLE_LINK_MANIPULATOR_ENAN 2   /* NaN or infinity in an input (the outputs are then unspecified) */
 #define SINGLE_LINK_MANIPULATOR_ENOTAVAIL 3 /* the model has no such residual */
 #define SINGLE_LINK_MANIPULATOR_EWORK 4  /* work memory too small (see the size query) */
+#define SINGLE_LINK_MANIPULATOR_EUNSTABLE 5 /* detector_init: the sampled observer is not shown stable at this dt */
 
 /* Columns, with the units the model declares in brackets. */
 /* x columns (states): p_I_m [N*m*s], q_C_s [rad], p_I_l [N*m*s], theta_l [rad] */
@@ -123,7 +124,7 @@ size_t single_link_manipulator_detector_size(void);
 /* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR window of `window` + 1 samples (0: no IEARR). */
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window);
 
-/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EINVAL if exp((A - L C) dt) has spectral radius >= 1 (no power Phi^(2^q), q <= 62, of infinity norm below 1), ENOTAVAIL without EARRs. */
+/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, ENOTAVAIL without EARRs. */
 int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size);
 
 /* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS), J (N_ROWS, NaN until the window is full), iearr (N_ROWS, when not NULL and a window was given; NaN until it is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold). */

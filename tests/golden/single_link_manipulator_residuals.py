@@ -26,6 +26,8 @@ PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046, 'k_tau': 0.08,
 UNITS = {'Jm': 'kg*m^2', 'Jl': 'kg*m^2', 'K': 'N*m/rad', 'B': 'N*m*s/rad', 'k_tau': 'N*m/A'}
 SLOT_UNITS = {'states': {'p_I_m': 'N*m*s', 'q_C_s': 'rad', 'p_I_l': 'N*m*s', 'theta_l': 'rad'}, 'inputs': {'u': 'A'}, 'outputs': {'y1': 'rad', 'y2': 'rad'}}
 OBSERVER_GAIN = <masked>
+OBSERVER_P = <masked>
+OBSERVER_BETA = 1.0
 GAIN_PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046}
 GAIN_DIGEST = '5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310'
 WINDOW_DEGREE = 3
@@ -229,6 +231,87 @@ def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     block[:n, n:] = np.eye(n) * dt
     e = expm(block)
     return e[:n, :n], e[:n, n:]
+
+
+#: Largest q of the power test: Phi^(2^q) for q = 0 .. POWER_STEPS.
+POWER_STEPS = 62
+
+
+def decay_certified(a_cl: np.ndarray, gamma: np.ndarray, p: np.ndarray, beta: float,
+                    dt: float) -> bool:
+    """Whether ``Phi' P Phi < exp(-2 beta dt) P`` for ``Phi = exp(a_cl dt)``, by a Cholesky
+    factorisation (no eigensolver), given ``gamma`` = the integral of exp(a_cl s) over the step.
+
+    With ``E = Phi - I = a_cl gamma`` the difference is ``expm1(-2 beta dt) P - (E' P + P E +
+    E' P E)``, free of the cancellation of two nearly equal matrices at small dt; it is
+    factored after a symmetric diagonal scaling by its diagonal (a congruence: definiteness is
+    unchanged). True proves the sampled error decays at rate beta in the norm of P.
+    """
+    n = a_cl.shape[0]
+    e = a_cl @ gamma
+    pe = p @ e
+    d = np.expm1(-2.0 * beta * dt) * p - (pe + pe.T + e.T @ pe)
+    d = (d + d.T) / 2
+    diagonal = np.diag(d).copy()
+    if n == 0:
+        return True
+    if not np.all(np.isfinite(d)) or not np.all(diagonal > 0):
+        return False
+    scale = 1.0 / np.sqrt(diagonal)
+    return cholesky_positive(d * np.outer(scale, scale))
+
+
+def cholesky_positive(m: np.ndarray) -> bool:
+    """Whether the symmetric matrix ``m`` is positive definite: a Cholesky factorisation that
+    meets no pivot <= 0 (written out, the same loop as the C runtime's)."""
+    n = m.shape[0]
+    lower = np.zeros((n, n))
+    for j in range(n):
+        pivot = m[j, j] - float(lower[j, :j] @ lower[j, :j])
+        if not pivot > 0:  # NaN included
+            return False
+        lower[j, j] = np.sqrt(pivot)
+        for i in range(j + 1, n):
+            lower[i, j] = (m[i, j] - float(lower[i, :j] @ lower[j, :j])) / lower[j, j]
+    return True
+
+
+def power_stable(phi: np.ndarray) -> bool:
+    """Whether the spectral radius of ``phi`` is below 1, shown by a power ``phi^(2^q)``
+    (q <= :data:`POWER_STEPS`) of infinity norm below 1 (rho^N <= ||phi^N||): a proof when True;
+    False also when the powers overflow before their norm falls below 1."""
+    power = np.array(phi, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is a False
+        for _ in range(POWER_STEPS + 1):
+            norm = float(np.abs(power).sum(axis=1).max()) if power.size else 0.0
+            if not np.isfinite(norm):
+                return False
+            if norm < 1.0:
+                return True
+            power = power @ power
+    return False
+
+
+def stability_problem(a_cl: np.ndarray, dt: float, p: np.ndarray | None = None,
+                      beta: float | None = None) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """``Phi, Gamma`` of :func:`discretise` for ``a_cl = A - L C`` and why the sampled observer
+    cannot be accepted (None when it can): accepted when the certified decay holds at this dt
+    (:func:`decay_certified`, when ``p`` and ``beta`` are given), else when :func:`power_stable`
+    proves the spectral radius below 1. The generated C ``detector_init`` makes the same two
+    tests in the same order."""
+    phi, gamma = discretise(a_cl, dt)
+    if p is not None and beta is not None and decay_certified(a_cl, gamma, p, beta, dt):
+        return phi, gamma, None
+    if power_stable(phi):
+        return phi, gamma, None
+    said = (f"the observer is not stable at dt = {dt:g}: no power exp((A - L C) dt)^(2^q), "
+            f"q <= {POWER_STEPS}, has infinity norm below 1 (spectral radius >= 1, or too "
+            f"close to 1 to show)")
+    if p is not None and beta is not None:
+        said += (f", and exp(-2 beta dt) P - Phi' P Phi is not positive definite for the "
+                 f"certified P and beta = {beta:g} (a gain or parameters other than those the "
+                 f"observer was certified for?)")
+    return phi, gamma, said
 
 
 # --- kernels (generated from the symbolic IR) ---
@@ -973,7 +1056,7 @@ class Detector:
     The observer x_hat' = A x_hat + B u + phi(x_hat, u) + L (y - C x_hat - D u) advances over
     each sample period by the exact discretisation of its linear part A - L C, with u, y and
     phi held over the period (Phi = exp((A - L C) dt), Gamma = its integral): stable for any
-    dt when A - L C is (the constructor checks the spectral radius of Phi). Each step returns
+    dt when A - L C is (the constructor checks it: see `stability_problem`). Each step returns
     the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
     as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
     the sliding-window IEARRs over `window` samples in the detector's form (the exact form
@@ -1025,11 +1108,11 @@ class Detector:
             raise ValueError("no observer gain: give gain= or compile with an observer section")
         self.L = numpy.asarray(gain, dtype=float).reshape(n, p)
         self.A, self.C, self.D = linear_part(params)
-        self.Phi, self.Gamma = discretise(self.A - self.L @ self.C, dt)
-        radius = float(numpy.abs(numpy.linalg.eigvals(self.Phi)).max()) if n else 0.0
-        if radius >= 1:
-            raise ValueError(f"the observer is not stable at dt = {dt}: spectral radius of "
-                             f"exp((A - L C) dt) is {radius}")
+        lyapunov = None if OBSERVER_P is None else numpy.array(OBSERVER_P, dtype=float)
+        self.Phi, self.Gamma, unstable = stability_problem(self.A - self.L @ self.C, dt,
+                                                           lyapunov, OBSERVER_BETA)
+        if unstable is not None:
+            raise ValueError(unstable)
         self.dt, self.samples, self.t0, self.form = dt, int(samples), int(t0), form
         self.k = 0  # samples taken
         self.x_hat = numpy.zeros(n) if x_hat0 is None else x_hat0
