@@ -111,6 +111,15 @@ def _sign(x: Interval) -> Interval:
                     1.0 if x.hi > 0 else (0.0 if x.hi == 0 else -1.0))
 
 
+def _dirac(x: Interval) -> Interval:
+    """DiracDelta (from differentiating sign or abs): 0 away from 0, unbounded at 0."""
+    return Interval(0.0, 0.0) if not x.contains(0.0) else EVERYTHING
+
+
+def _heaviside(x: Interval) -> Interval:
+    return Interval(0.0 if x.lo <= 0 else 1.0, 1.0 if x.hi >= 0 else 0.0)
+
+
 def _reciprocal(x: Interval) -> Interval:
     if x.contains(0.0):
         return EVERYTHING
@@ -133,7 +142,12 @@ _FUNCTIONS: Mapping[type, Callable[[Interval], Interval]] = {
     sympy.log: _log,
     sympy.Abs: _abs,
     sympy.sign: _sign,
+    sympy.DiracDelta: _dirac,
+    sympy.Heaviside: _heaviside,
 }
+
+#: A hook of :func:`bound`: an enclosure of a subexpression, or None to go on into it.
+Enclosure = Callable[[sympy.Expr], "Interval | None"]
 
 
 def _power(base: Interval, exponent: sympy.Expr) -> Interval:
@@ -152,6 +166,8 @@ def _power(base: Interval, exponent: sympy.Expr) -> Interval:
             base = Interval(0.0, max(base.hi, 0.0))
         e = float(exponent)
         return Interval(base.lo**e, INF if base.hi == INF else base.hi**e)
+    if exponent.is_Rational and exponent < 0:  # 1/sqrt(x): the reciprocal of the power
+        return _reciprocal(_power(base, -exponent))
     return EVERYTHING
 
 
@@ -162,10 +178,14 @@ def _pow(v: float, n: int) -> float:
         return INF if v > 0 or n % 2 == 0 else -INF
 
 
-def bound(expression: sympy.Expr, ranges: Mapping[sympy.Symbol, Interval]) -> Interval:
+def bound(expression: sympy.Expr, ranges: Mapping[sympy.Symbol, Interval],
+          enclose: Enclosure | None = None) -> Interval:
     """Enclose the range of ``expression`` over the given symbol ranges.
 
     Symbols not in ``ranges`` are unbounded. Unknown functions give an unbounded result.
+    ``enclose``, when given, is asked first at every subexpression (an operating region's
+    exact range of an affine form, :meth:`bgc.bondgraph.region.Region.enclosure`); None
+    from it means: enclose the subexpression from its arguments.
 
     Examples
     --------
@@ -175,6 +195,10 @@ def bound(expression: sympy.Expr, ranges: Mapping[sympy.Symbol, Interval]) -> In
     >>> bound(3 * x**2, {}).bounded
     False
     """
+    if enclose is not None:
+        found = enclose(expression)
+        if found is not None:
+            return found
     if expression.is_Number:
         value = float(expression)
         return Interval(value, value)
@@ -186,21 +210,21 @@ def bound(expression: sympy.Expr, ranges: Mapping[sympy.Symbol, Interval]) -> In
     if expression.is_Add:
         total = Interval(0.0, 0.0)
         for arg in expression.args:
-            total = total + bound(arg, ranges)
+            total = total + bound(arg, ranges, enclose)
         return total
     if expression.is_Mul:
         product = Interval(1.0, 1.0)
         for arg in expression.args:
-            product = product * bound(arg, ranges)
+            product = product * bound(arg, ranges, enclose)
         return product
     if expression.is_Pow:
         base, exponent = expression.args
         if exponent.is_Number:
-            return _power(bound(base, ranges), exponent)
+            return _power(bound(base, ranges, enclose), exponent)
         return EVERYTHING
     function = _FUNCTIONS.get(type(expression))
     if function is not None and len(expression.args) == 1:
-        return function(bound(expression.args[0], ranges))
+        return function(bound(expression.args[0], ranges, enclose))
     return EVERYTHING
 
 
@@ -210,12 +234,14 @@ class LipschitzBound:
 
     ``entries`` holds the nonzero Jacobian entry bounds as (row, variable index,
     sup |entry|). ``bound`` is ``inf`` when some entry is unbounded; ``unbounded``
-    then names those entries as (row, variable name).
+    then names those entries as (row, variable name). ``local``: the bound holds over the
+    operating region only (see :mod:`bgc.bondgraph.region`), not over all states.
     """
 
     bound: float
     entries: tuple[tuple[int, int, float], ...]
     unbounded: tuple[tuple[int, str], ...]
+    local: bool = False
 
     @property
     def globally_lipschitz(self) -> bool:
@@ -224,14 +250,16 @@ class LipschitzBound:
 
 def lipschitz_bound(functions: list[sympy.Expr], variables: list[sympy.Symbol],
                     values: Mapping[sympy.Symbol, float],
-                    ranges: Mapping[sympy.Symbol, Interval] | None = None) -> LipschitzBound:
+                    ranges: Mapping[sympy.Symbol, Interval] | None = None,
+                    enclose: Enclosure | None = None) -> LipschitzBound:
     """2-norm Lipschitz bound of ``functions`` in ``variables`` from Jacobian intervals.
 
     Every Jacobian entry is enclosed by :func:`bound` with the parameters at their
     values and every other symbol over its range (unbounded by default); the
     spectral norm of the matrix of entry magnitudes bounds the Jacobian's 2-norm.
     Only the entries of variables that a function reads are formed, so the cost
-    follows the nonlinear terms, not the size of the system.
+    follows the nonlinear terms, not the size of the system. ``enclose`` is passed to
+    :func:`bound` (an operating region: the bound then holds over that region only).
 
     Examples
     --------
@@ -254,7 +282,7 @@ def lipschitz_bound(functions: list[sympy.Expr], variables: list[sympy.Symbol],
             entry = sympy.diff(f, v)
             if entry == 0:
                 continue
-            magnitude = bound(entry, ranges).magnitude
+            magnitude = bound(entry, ranges, enclose).magnitude
             if not math.isfinite(magnitude):
                 unbounded.append((i, v.name))
             entries.append((i, position[v], magnitude))
@@ -269,4 +297,4 @@ def lipschitz_bound(functions: list[sympy.Expr], variables: list[sympy.Symbol],
         for i, j, m in entries:
             matrix[rows[i], cols[j]] = m
         total = float(np.linalg.norm(matrix, 2))
-    return LipschitzBound(total, tuple(entries), tuple(unbounded))
+    return LipschitzBound(total, tuple(entries), tuple(unbounded), enclose is not None)

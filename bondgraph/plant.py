@@ -17,6 +17,7 @@ import sympy
 
 from .equations import Equations
 from .intervals import LipschitzBound, lipschitz_bound
+from .region import Region, operating_region
 from .model import TIME
 
 
@@ -66,6 +67,10 @@ class Plant:
     phi_y: tuple[sympy.Expr, ...]
     nonlinearity: Nonlinearity
     lipschitz: LipschitzBound
+    #: The operating region (``observer.ranges`` and ``observer.region``) over which
+    #: ``lipschitz`` holds; None: no region declared (or a region with problems, which the
+    #: observer stage reports), the bound is global.
+    region: Region | None = None
 
 
 def slot_units(plant: Plant) -> dict[str, dict[str, str]]:
@@ -246,8 +251,11 @@ def plant_form(equations: Equations) -> Plant:
         d_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
         phi_y.append(rest)
     n, m, p = len(states), len(inputs), len(outputs)
-    lipschitz = lipschitz_bound(phi, list(equations.state_symbols),
-                                equations.model.parameter_values)
+    model = equations.model
+    region, _ = operating_region(equations.state_symbols, input_symbols, equations.outputs,
+                                 model.sections.observer, model.parameter_values, model.file)
+    lipschitz = lipschitz_bound(phi, list(equations.state_symbols), model.parameter_values,
+                                enclose=region.enclosure() if region is not None else None)
     return Plant(
         equations=equations,
         states=equations.state_symbols,
@@ -261,4 +269,5 @@ def plant_form(equations: Equations) -> Plant:
         phi_y=tuple(phi_y),
         nonlinearity=_describe_nonlinearity(phi, states, inputs),
         lipschitz=lipschitz,
+        region=region,
     )

@@ -40,7 +40,9 @@ OBSERVER_CHOICES = {
     "solver": ("clarabel", "cvxopt"),
 }
 OBSERVER_KEYS = ("form", "objective", "beta", "lambda", "margin", "strictness", "gain_bound",
-                 "solver", "band", "ranges", "max_lmi_rows", "operating_point")
+                 "solver", "band", "ranges", "region", "max_lmi_rows", "operating_point")
+#: The comparisons an ``observer.region`` constraint may use.
+REGION_SENSES = (">=", "<=")
 #: Keys of ``observer.operating_point``.
 OPERATING_POINT_KEYS = ("x", "u")
 
@@ -103,6 +105,19 @@ class OperatingPoint:
 
 
 @dataclass(frozen=True)
+class Inequality:
+    """One constraint of ``observer.region``, ``left >= right`` or ``left <= right``, as text;
+    its names are resolved against the plant (:mod:`bgc.bondgraph.region`)."""
+
+    text: str
+    left: str
+    sense: str
+    right: str
+    index: int
+    line: int | None
+
+
+@dataclass(frozen=True)
 class ObserverSpec:
     """The ``observer`` section as written; ``values`` holds the keys given."""
 
@@ -112,6 +127,8 @@ class ObserverSpec:
     lines: Mapping[str, int | None]
     line: int | None
     operating_point: OperatingPoint | None = None
+    #: ``observer.region``: linear inequalities in the states (and outputs), as written.
+    region: tuple[Inequality, ...] = ()
 
 
 #: Residual kinds of ``detection.thresholds``.
@@ -279,6 +296,7 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
     values: dict[str, Any] = {}
     ranges: dict[str, tuple[float, float]] = {}
     point = None
+    region: tuple[Inequality, ...] = ()
     for key, value in node.items():
         where, key_line = f"observer.{key}", _line(node, key)
         if key not in OBSERVER_KEYS:
@@ -292,6 +310,8 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
                 values[key] = str(value)
         elif key == "ranges":
             ranges = _ranges(value, key_line, add)
+        elif key == "region":
+            region = _region(value, key_line, add)
         elif key == "operating_point":
             point = _operating_point(value, key_line, add)
         elif key == "max_lmi_rows":
@@ -307,7 +327,37 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
                                      f"finite number, found {_describe(value)}")
             else:
                 values[key] = number
-    return ObserverSpec(values, ranges, {k: _line(node, k) for k in node}, line, point)
+    return ObserverSpec(values, ranges, {k: _line(node, k) for k in node}, line, point, region)
+
+
+def _region(node: Any, line: int | None, add: Add) -> tuple[Inequality, ...]:
+    """``observer.region``: a list of ``"<expression> >= <expression>"`` (or ``<=``); the
+    expressions are parsed once the plant's names are known."""
+    if not isinstance(node, list):
+        add(line, "observer.region", f"expected a list of constraints such as "
+                                     f"\"h1 - h3 >= 0.01\", found {_describe(node)}")
+        return ()
+    found = []
+    for index, item in enumerate(node):
+        item_line = _line(node, index) or line
+        where = f"observer.region[{index}]"
+        if not isinstance(item, str):
+            add(item_line, where, f"expected a constraint \"<expression> >= <expression>\" "
+                                  f"(or <=) as text, found {_describe(item)}")
+            continue
+        senses = [s for s in REGION_SENSES if s in item]
+        if len(senses) != 1 or item.count(senses[0]) != 1 or "==" in item or \
+                item.replace(senses[0], "").count("<") + item.replace(senses[0], "").count(">"):
+            add(item_line, where, f"expected exactly one '>=' or '<=' between two expressions, "
+                                  f"found {item!r}")
+            continue
+        left, right = (part.strip() for part in item.split(senses[0]))
+        if not left or not right:
+            add(item_line, where, f"expected an expression on each side of "
+                                  f"'{senses[0]}', found {item!r}")
+            continue
+        found.append(Inequality(item, left, senses[0], right, index, item_line))
+    return tuple(found)
 
 
 def _operating_point(node: Any, line: int | None, add: Add) -> OperatingPoint | None:

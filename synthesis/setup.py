@@ -59,6 +59,7 @@ from bgc.bondgraph.errors import ModelError, NoSolutionError, Problem
 from bgc.bondgraph.intervals import lipschitz_bound
 from bgc.bondgraph.model import TIME
 from bgc.bondgraph.plant import Plant, SparseMatrix
+from bgc.bondgraph.region import operating_region
 from bgc.bondgraph.sections import CHANNEL_MATRICES, Channels, Entry, ObserverSpec
 
 from .lmi import PlantData
@@ -201,6 +202,9 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
     if unknown:
         add(spec.lines.get("ranges"), "observer.ranges",
             f"no state or input named {', '.join(unknown)}; expected some of {', '.join(names)}")
+    _, region_problems = operating_region(plant.states, plant.inputs, plant.equations.outputs,
+                                          sections.observer, values, model.file)
+    problems += region_problems
     disturbances = (*disturbances, *uncertain)
     given = {**spec.values, **(overrides or {})}
     if given.get("gain_bound") is not None and given.get("form", "dilated") not in (
@@ -216,8 +220,11 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
     H = np.zeros((len(nonlinearity.reads), n))
     for row, state in enumerate(nonlinearity.reads):
         H[row, state] = 1.0
+    region = plant.region
     psi_bound = lipschitz_bound(list(nonlinearity.psi),
-                                [plant.states[i] for i in nonlinearity.reads], values).bound
+                                [plant.states[i] for i in nonlinearity.reads], values,
+                                enclose=region.enclosure() if region is not None else None
+                                ).bound
     data = PlantData(
         A=A, C=C,
         D1=_stack([c.state for c in disturbances], n), D2=_stack([c.output for c in
