@@ -115,7 +115,8 @@ def compile_model(path: str | Path, progress: Progress | None = None,
     plant = _timed(stages, "plant", progress, start, plant_form, equations)
     diagnosis_error = None
     try:
-        diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma)
+        diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma,
+                           plant.region, plant.equations.outputs)
     except NoSolutionError as exc:
         stages["arrs"] = time.perf_counter() - start - sum(stages.values())
         diagnosis, diagnosis_error = None, str(exc)

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+
+import sympy
 
 from .arr import ARRSet, derive_arrs
 from .fsm import FaultSignature, fault_signature
 from .model import Model
+from .region import Region
 from .residuals import (
     EARR,
     IEARR,
@@ -39,7 +43,8 @@ class Diagnosis:
 
 
 def diagnose(model: Model, upsilon_mode: str = "per-output",
-             gamma: float | None = None) -> Diagnosis | None:
+             gamma: float | None = None, region: Region | None = None,
+             outputs: Mapping[str, sympy.Expr] | None = None) -> Diagnosis | None:
     """Derive the diagnosis of a model, or None (with nothing to report) if it has no detectors.
 
     Parameters
@@ -49,6 +54,12 @@ def diagnose(model: Model, upsilon_mode: str = "per-output",
         How Upsilon is chosen (see :class:`~bgc.bondgraph.residuals.Upsilon`).
     gamma : float, optional
         The value for mode ``"gamma"``.
+    region : Region, optional
+        The operating region (the plant's, :attr:`bgc.bondgraph.plant.Plant.region`):
+        Upsilon then bounds Psi's Jacobian over the outputs and inputs of the region only.
+    outputs : mapping of str to sympy.Expr, optional
+        The outputs as expressions of the states and inputs (the plant's), needed with
+        ``region``.
 
     Raises
     ------
@@ -65,10 +76,22 @@ def diagnose(model: Model, upsilon_mode: str = "per-output",
     for detector, problem in form.not_of_form.items():
         warnings.append(f"the ARR of '{detector}' is not of the form (8): {problem}")
     try:
-        weights = upsilon(form, model.parameter_values, upsilon_mode, gamma)
+        weights = upsilon(form, model.parameter_values, upsilon_mode, gamma,
+                          _enclosure(region, outputs or {}, model))
     except NotLipschitzError as exc:
         warnings.append(f"no linear EARR or IEARR: {exc}")
         return Diagnosis(arrs, form, fault_signature(arrs), None, None, None, tuple(warnings))
     errors = earr(form, weights)
     return Diagnosis(arrs, form, fault_signature(arrs), weights, errors,
                      iearr(form, weights, errors), tuple(warnings))
+
+
+def _enclosure(region: Region | None, outputs: Mapping[str, sympy.Expr], model: Model):
+    """The region's enclosure over the residual forms' symbols: each output as the affine
+    expression of the states it is (parameters at their values)."""
+    if region is None:
+        return None
+    numbers = {p: sympy.Float(v) for p, v in model.parameter_values.items()}
+    forms = {sympy.Symbol(name, real=True): sympy.expand(sympy.sympify(e).xreplace(numbers))
+             for name, e in outputs.items()}
+    return region.enclosure(forms)

@@ -88,7 +88,7 @@ class Region:
         G += [np.array(a) for a in self.normals]
         h += list(self.offsets)
         names += list(self.texts)
-        return (np.array(G, dtype=float).reshape(len(h), n), np.array(h, dtype=float),
+        return (np.array(G, dtype=float).reshape(len(h), n) + 0.0, np.array(h, dtype=float),
                 tuple(names))
 
     def contains(self, x: Sequence[float], tolerance: float = CONTAINMENT_TOLERANCE) -> bool:

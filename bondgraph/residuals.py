@@ -21,7 +21,7 @@ import numpy as np
 import sympy
 
 from .arr import ARRSet, signal
-from .intervals import bound
+from .intervals import Enclosure, bound
 from .model import TIME
 
 #: The local time of a window, 0 at its start, and the window length.
@@ -179,12 +179,15 @@ def _as_symbols(expression: sympy.Expr, functions: Sequence[sympy.Expr]
 
 
 def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str = "per-output",
-            gamma: float | None = None) -> Upsilon:
+            gamma: float | None = None, enclose: Enclosure | None = None) -> Upsilon:
     """The Lipschitz weights of Psi in y (see :class:`Upsilon`).
 
     Each Jacobian entry dPsi_i/dy_j is split into a parameter-only factor c and the
     rest g; the entry is bounded by |c|·sup|g| (interval bound over all y and u, the
     parameters at their values), which keeps the weights symbolic in the parameters.
+    With ``enclose`` (an operating region's, over the outputs and inputs as symbols named
+    like them) the sup is over the region's outputs and inputs only: the weights then hold
+    while y and y - e stay in the image of the region.
 
     Raises
     ------
@@ -211,9 +214,10 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
             factors = sympy.Mul.make_args(entry)
             coefficient = sympy.Mul(*(f for f in factors if _parameters_only(f, values)))
             rest = sympy.Mul(*(f for f in factors if not _parameters_only(f, values)))
-            sup = bound(rest.xreplace(numbers), {}).magnitude
+            sup = bound(rest.xreplace(numbers), {}, enclose).magnitude
             if not math.isfinite(sup):
-                raise NotLipschitzError(f"Psi is not globally Lipschitz in {y}: d/d{y} of "
+                scope = "over the operating region" if enclose is not None else "globally"
+                raise NotLipschitzError(f"Psi is not {scope} Lipschitz in {y}: d/d{y} of "
                                         f"{psi} is unbounded")
             sign = float(coefficient.xreplace(numbers))
             bounds[i, j] = (coefficient if sign >= 0 else -coefficient) * sympy.nsimplify(

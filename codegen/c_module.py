@@ -738,6 +738,9 @@ class CModule:
             "    size_t window;",
             "    size_t k, samples, t0;",
             "    int exact;",
+            "    size_t outside; /* samples whose estimate (or measured outputs) left the "
+            "operating region */",
+            "    int last_outside; /* whether the last sample did */",
             f"}} {m}detector;",
             "",
             f"/* Doubles of work memory for {m}detector_init (the matrix exponential); it can be "
@@ -774,6 +777,164 @@ class CModule:
             "int *alarm);",
             "",
         ]
+
+    def _region(self) -> dict | None:
+        from .python_module import _region_constant
+
+        return _region_constant(self.ir.plant)
+
+    def _region_step(self) -> list[str]:
+        """px: the estimate, projected into the operating region when it left it; the flag
+        and count of samples outside (estimate or measured outputs)."""
+        m, M = self.prefix, self.macro
+        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
+        region = self._region()
+        lines = [f"    double px[{max(n, 1)}];", "    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];"]
+        if region is None:
+            return lines
+        lines += [
+            "    {",
+            "        int outside = 0;",
+            "        double scale = 0.0, yscale = 0.0, yd[" + str(max(p, 1)) + "];",
+            "        size_t q;",
+            "        for (i = 0; i < n; ++i) scale = fmax(scale, fabs(det->x_hat[i]));",
+            f"        for (j = 0; j < {p}; ++j) {{",
+            "            yd[j] = y[j];",
+            f"            for (q = 0; q < {mi}; ++q) yd[j] -= det->D[j * {max(mi, 1)} + q] * u[q];",
+            "            yscale = fmax(yscale, fabs(yd[j]));",
+            "        }",
+            f"        for (q = 0; q < {M}REGION_ROWS; ++q) {{",
+            f"            double s = -{m}region_h[q];",
+            f"            for (i = 0; i < n; ++i) s += {m}region_G[q * n + i] * det->x_hat[i];",
+            f"            if (s < -{m}region_tol[q] * (1.0 + scale)) outside = 1;",
+            "        }",
+            "        if (outside) {",
+            f"            if ({m}project(det->x_hat, px) != 0) return {M}EINVAL;",
+            "        }",
+            f"        for (q = 0; q < {M}MEASURED_ROWS; ++q) {{",
+            f"            double s = -{m}region_h[{m}measured_row[q]];",
+            f"            for (j = 0; j < {p}; ++j) s += {m}measured_w[q * {max(p, 1)} + j] * yd[j];",
+            f"            if (s < -{m}region_tol[{m}measured_row[q]] * (1.0 + yscale)) outside = 1;",
+            "        }",
+            "        det->last_outside = outside;",
+            "        det->outside += (size_t)outside;",
+            "    }",
+        ]
+        return [line for line in lines if "< 0; ++" not in line]
+
+    def _region_source(self) -> list[str]:
+        """The region's rows and the exact Euclidean projection onto it (Goldfarb-Idnani's
+        dual active-set method with the identity Hessian: finite, no allocation)."""
+        region = self._region()
+        if region is None or not self.rows:  # without EARRs there is no detector step
+            return []
+        m, M = self.prefix, self.macro
+        n, p = len(self.states), len(self.outputs)
+        G, h = region["G"], region["h"]
+        rows = len(h)
+        tol = [1e-9 * (abs(b) + sum(map(abs, g)) + 1e-300) for g, b in zip(G, h, strict=True)]
+        measured = region["measured"]
+        flat = lambda values: ", ".join(repr(float(v)) for v in values)  # noqa: E731
+        limit = 4 * (rows + 1) ** 2 + 8
+        lines = [
+            "/* The operating region: rows G x >= h (the declared box, then the constraints: "
+            + "; ".join(region["rows"]).replace("*/", "* /") + "). */",
+            f"#define {M}REGION_ROWS {rows}",
+            f"static const double {m}region_G[{rows * n}] = {{ {flat(v for g in G for v in g)} }};",
+            f"static const double {m}region_h[{rows}] = {{ {flat(h)} }};",
+            f"static const double {m}region_tol[{rows}] = {{ {flat(tol)} }};",
+            "/* Rows the outputs decide: w . (y - D u) >= h of that row. */",
+            f"#define {M}MEASURED_ROWS {len(measured)}",
+            f"static const size_t {m}measured_row[{max(len(measured), 1)}] = "
+            f"{{ {', '.join(str(k) for k, _ in measured) or '0'} }};",
+            f"static const double {m}measured_w[{max(len(measured) * p, 1)}] = "
+            f"{{ {flat(v for _, w in measured for v in w) or '0.0'} }};",
+            "",
+            "/* x = the Euclidean projection of z onto the region (Goldfarb-Idnani, identity "
+            "Hessian): 0, or 1 if it did not end (an empty region). */",
+            f"static int {m}project(const double *z, double *x)",
+            "{",
+            f"    size_t active[{n}], na = 0, i, a, b, q, steps = 0;",
+            f"    double mult[{n}], gram[{n * n}], r[{n}], dir[{n}];",
+            f"    for (i = 0; i < {n}; ++i) x[i] = z[i];",
+            f"    while (steps < {limit}) {{",
+            f"        size_t p = {rows};",
+            "        double worst = 0.0, scale = 0.0, added = 0.0;",
+            f"        for (i = 0; i < {n}; ++i) scale = fmax(scale, fabs(x[i]));",
+            f"        for (q = 0; q < {rows}; ++q) {{",
+            f"            double s = -{m}region_h[q], norm = 0.0;",
+            f"            for (i = 0; i < {n}; ++i) {{ s += {m}region_G[q * {n} + i] * x[i]; "
+            f"norm += fabs({m}region_G[q * {n} + i]); }}",
+            f"            if (s < -1e-12 * (fabs({m}region_h[q]) + norm * scale + 1.0)) {{",
+            f"                if (p == {rows} || s / norm < worst) {{ worst = s / norm; p = q; }}",
+            "            }",
+            "        }",
+            f"        if (p == {rows}) return 0;",
+            "        for (;;) {",
+            f"            const double *g = &{m}region_G[p * {n}];",
+            "            double partial = INFINITY, full = INFINITY, step, len = 0.0, gg = 0.0, "
+            "gx = 0.0;",
+            "            size_t drop = na;",
+            f"            if (++steps > {limit}) return 1;",
+            "            /* r = (N N')^-1 N g by Cholesky, N the active rows; dir = g - N' r */",
+            "            for (a = 0; a < na; ++a) {",
+            f"                const double *ga = &{m}region_G[active[a] * {n}];",
+            "                r[a] = 0.0;",
+            f"                for (i = 0; i < {n}; ++i) r[a] += ga[i] * g[i];",
+            "                for (b = 0; b <= a; ++b) {",
+            f"                    const double *gb = &{m}region_G[active[b] * {n}];",
+            "                    double s = 0.0;",
+            f"                    for (i = 0; i < {n}; ++i) s += ga[i] * gb[i];",
+            "                    for (q = 0; q < b; ++q) s -= gram[a * " + str(n) + " + q] * gram[b * "
+            + str(n) + " + q];",
+            "                    if (b == a) {",
+            "                        if (!(s > 0.0)) return 1;",
+            f"                        gram[a * {n} + a] = sqrt(s);",
+            f"                    }} else gram[a * {n} + b] = s / gram[b * {n} + b];",
+            "                }",
+            "            }",
+            "            for (a = 0; a < na; ++a) {",
+            f"                for (q = 0; q < a; ++q) r[a] -= gram[a * {n} + q] * r[q];",
+            f"                r[a] /= gram[a * {n} + a];",
+            "            }",
+            "            for (a = na; a-- > 0;) {",
+            f"                for (q = a + 1; q < na; ++q) r[a] -= gram[q * {n} + a] * r[q];",
+            f"                r[a] /= gram[a * {n} + a];",
+            "            }",
+            f"            for (i = 0; i < {n}; ++i) {{",
+            "                dir[i] = g[i];",
+            f"                for (a = 0; a < na; ++a) dir[i] -= {m}region_G[active[a] * {n} + i] "
+            "* r[a];",
+            "                len += dir[i] * dir[i];",
+            "                gg += g[i] * g[i];",
+            "                gx += g[i] * x[i];",
+            "            }",
+            "            for (a = 0; a < na; ++a) {",
+            "                if (r[a] > 0.0 && mult[a] / r[a] < partial) { partial = mult[a] / r[a];"
+            " drop = a; }",
+            "            }",
+            f"            if (len > 1e-14 * gg) full = -(gx - {m}region_h[p]) / len;",
+            "            if (!isfinite(partial) && !isfinite(full)) return 1;",
+            "            step = fmin(partial, full);",
+            f"            if (isfinite(full)) for (i = 0; i < {n}; ++i) x[i] += step * dir[i];",
+            "            for (a = 0; a < na; ++a) mult[a] -= step * r[a];",
+            "            added += step;",
+            "            if (full <= partial) {",
+            "                active[na] = p;",
+            "                mult[na] = added;",
+            "                ++na;",
+            "                break;",
+            "            }",
+            "            for (a = drop; a + 1 < na; ++a) { active[a] = active[a + 1]; "
+            "mult[a] = mult[a + 1]; }",
+            "            --na;",
+            "        }",
+            "    }",
+            "    return 1;",
+            "}",
+            "",
+        ]
+        return lines
 
     def _window_init(self) -> list[str]:
         """Fill wc (weights in powers of q over the window columns), wb (boundary) and the
@@ -963,6 +1124,7 @@ class CModule:
             fills.append(f"    det->{label}[{i * columns[label] + j}] = {_print(value, rename)};")
         w = 2 * n
         lines = [
+            *self._region_source(),
             f"size_t {m}detector_init_work_size(void) {{ return (size_t){9 * w * w}; }}",
             "",
             f"size_t {m}detector_size(void) {{ return sizeof({m}detector); }}",
@@ -1095,6 +1257,8 @@ class CModule:
             *fills,
             f"    for (i = 0; i < {n * p}; ++i) det->L[i] = L[i];",
             "    for (i = 0; i < n; ++i) det->x_hat[i] = x_hat0 ? x_hat0[i] : 0.0;",
+            "    det->outside = 0;",
+            "    det->last_outside = 0;",
             "    {",
             "        double *scratch = init_work, *block = init_work + 7 * w * w;",
             "        double *result = init_work + 8 * w * w;",
@@ -1213,16 +1377,18 @@ class CModule:
             "        if (thresholds != NULL && alarm != NULL) alarm[j] = J[j] > thresholds[j];",
             "    }",
             *self._window_step(),
-            "    /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */",
+            *self._region_step(),
+            "    /* observer: x_hat <- Phi x_hat + Gamma (f(P x_hat, u) - A P x_hat + L (y - D u)),"
+            " P the projection into the operating region (the identity without one) */",
             "    {",
             "        const double now = (double)det->k * det->dt;",
-            f"        status = {m}state_derivative(&det->params, 1, det->x_hat, {max(n, 1)}, u, "
+            f"        status = {m}state_derivative(&det->params, 1, px, {max(n, 1)}, u, "
             f"{max(mi, 1)}, &now, f, {max(n, 1)});",
             "    }",
             f"    if (status != {M}OK) return status;",
             "    for (i = 0; i < n; ++i) {",
             "        double s = f[i];",
-            "        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * det->x_hat[j];",
+            "        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * px[j];",
             f"        for (j = 0; j < {p}; ++j) {{",
             "            double yd = y[j];",
             "            size_t q;",

@@ -16,6 +16,7 @@ from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import sympy
 from sympy.printing.numpy import NumPyPrinter
 
@@ -354,6 +355,22 @@ def _detection_defaults(plant: Plant) -> dict[str, object]:
     return values
 
 
+def _region_constant(plant: Plant) -> dict[str, object] | None:
+    """The operating region of the generated detector: rows G x >= h of the states (the
+    declared box, then the constraints, with their texts) and the rows the outputs decide
+    (row, w: w . (y - D u) >= h); None without a region on the states."""
+    region = plant.region
+    if region is None or not region.restricts_states:
+        return None
+    G, h, texts = region.rows()
+    C = np.zeros((len(plant.outputs), len(plant.states)))
+    for (i, j), v in plant.C.entries.items():
+        C[i, j] = float(sympy.sympify(v).xreplace(plant.equations.model.parameter_values))
+    return {"G": [list(map(float, row)) for row in G], "h": list(map(float, h)),
+            "rows": list(texts),
+            "measured": [[k, list(w)] for k, w in region.measured_rows(C)]}
+
+
 def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = None,
                   gain_parameters: Mapping[str, float] | None = None) -> str:
     """The text of ``<name>_residuals.py``."""
@@ -406,6 +423,7 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
         f"WINDOW_DEGREE = {ir.window_degree}",
         f"EXACT_WINDOW_DEGREE = {ir.exact_degree}",
         f"DETECTION = {_detection_defaults(plant)!r}",
+        f"REGION = {_region_constant(plant)!r}",
         f"_LINEAR_INDEX = {ir.linear_index!r}",
         f"_ABSOLUTE_TERMS = {ir.absolute_terms!r}",
         "",
@@ -672,6 +690,32 @@ def _point_or_array(point, kernel, values, params):
         return tuple(kernel(numpy.array([values], dtype=float).reshape(1, -1), params)[0])
 
 
+def _region_rows():
+    """REGION's rows as tuples of floats, with the containment tolerance of each."""
+    if REGION is None:
+        return None
+    rows = [(tuple(g), b, 1e-9 * (abs(b) + sum(map(abs, g)) + 1e-300))
+            for g, b in zip(REGION["G"], REGION["h"])]
+    measured = [(tuple(w), rows[k][1], rows[k][2]) for k, w in REGION["measured"]]
+    return rows, measured, numpy.array(REGION["G"]), numpy.array(REGION["h"])
+
+
+def _in_region(x, yd, rows):
+    """Whether the estimate x lies in the region (the projection then leaves it) and whether
+    the measured outputs y - D u satisfy the rows they decide."""
+    state_rows, measured, _, _ = rows
+    scale = max(map(abs, x), default=0.0)
+    inside = all(sum(map(_mul, g, x)) - b >= -t * (1.0 + scale) for g, b, t in state_rows)
+    seen = all(sum(map(_mul, w, yd)) - b >= -t * (1.0 + max(map(abs, yd), default=0.0))
+               for w, b, t in measured)
+    return inside, seen
+
+
+def _projected(x, rows):
+    """x projected onto the region (the Euclidean projection: a clamp for a box)."""
+    return project_polyhedron(x, rows[2], rows[3]).tolist()
+
+
 class Detector:
     """A streaming fault detector: feed one sample (y, u) at a time with `step`, or a block of
     recorded samples with `run` (the same numbers; the two may be mixed).
@@ -744,6 +788,7 @@ class Detector:
         # Phi x_hat + Gamma (f - A x_hat + L (y - D u)) above
         self._advance = numpy.hstack([self.Phi - self.Gamma @ self.A, self.Gamma,
                                       self.Gamma @ self.L]).tolist()
+        self._region_setup()
         self._outputs = self.C.tolist()
         self._feedthrough = self.D.tolist() if self.D.any() else None  # None: D u = 0
         self._f = _state_derivative_point(self.params)
@@ -781,6 +826,17 @@ class Detector:
         self._j_suffix = [(0.0,) * (2 * rows)] * (self.samples + 1)  # of the previous block
         self._j_previous = None  # the previous block's rows (an array), None before one
         self._j_clean = [0.0] * rows  # the flags of a row without NaN
+
+    def _region_setup(self):
+        """With an operating region (REGION), phi is evaluated at the estimate projected
+        into it: x_hat <- Phi x_hat + Gamma (f(P x_hat) - A P x_hat + L (y - D u)), over
+        (x_hat, f(P x_hat, u, t), P x_hat, y - D u); `outside` counts the samples whose
+        estimate, or the measured outputs, left the region."""
+        self._region = _region_rows()
+        self.outside = 0
+        if self._region is not None:
+            self._advance = numpy.hstack([self.Phi, self.Gamma, -self.Gamma @ self.A,
+                                          self.Gamma @ self.L]).tolist()
 
     def _window_setup(self, form, dt, p):
         """The sliding IEARR's tables: the weights w(q) = sum_m c[i, j, m] q^m (q = sigma / dt)
@@ -927,11 +983,17 @@ class Detector:
             result["iearr"] = numpy.array(self._iearr(z))
         if self.thresholds is not None:
             result["alarm"] = result["J"] > self.thresholds
+        px = x
+        if self._region is not None:  # phi at the estimate projected into the region
+            inside, seen = _in_region(x, yd, self._region)
+            result["outside"] = not (inside and seen)
+            self.outside += result["outside"]
+            px = x if inside else _projected(x, self._region)
         try:
-            f = self._f(*x, *u, t)
+            f = self._f(*px, *u, t)
         except (ZeroDivisionError, OverflowError):
-            f = _point_or_array(self._f, _state_derivative, (*x, *u, t), self.params)
-        state = (*x, *f, *yd)
+            f = _point_or_array(self._f, _state_derivative, (*px, *u, t), self.params)
+        state = (*x, *f, *yd) if self._region is None else (*x, *f, *px, *yd)
         self._x = [sum(map(_mul, row, state)) for row in self._advance]
         self.k += 1
         return result
@@ -1063,6 +1125,8 @@ class Detector:
             result["iearr"] = self._iearr_block(z)
         if self.thresholds is not None:
             result["alarm"] = result["J"] > self.thresholds
+        if self._region is not None:
+            result["outside"] = numpy.array(self._flags, dtype=bool)
         # the state after the block
         self._x = x
         for name, history, _, _ in self._sources:
@@ -1073,6 +1137,8 @@ class Detector:
     def _trajectory(self, inputs, outputs):
         """x_hat before each sample of a block (flat) and after it, from (u, t) and y - D u
         per sample (tuples of floats: no containers for the garbage collector to track)."""
+        if self._region is not None:
+            return self._region_trajectory(inputs, outputs)
         x, f, advance, states = self._x, self._f, self._advance, []
         keep = states.extend
         try:
@@ -1087,6 +1153,25 @@ class Detector:
                          *yk)
                 keep(x)
                 x = [sum(map(_mul, row, state)) for row in advance]
+        return states, x
+
+    def _region_trajectory(self, inputs, outputs):
+        """`_trajectory` with phi at the projected estimate; the flags of the samples that
+        left the region go to self._flags."""
+        x, advance, states, flags = self._x, self._advance, [], []
+        for uk, yk in zip(inputs, outputs):
+            inside, seen = _in_region(x, yk, self._region)
+            flags.append(not (inside and seen))
+            px = x if inside else _projected(x, self._region)
+            try:
+                f = self._f(*px, *uk)
+            except (ZeroDivisionError, OverflowError):
+                f = _point_or_array(self._f, _state_derivative, (*px, *uk), self.params)
+            states.extend(x)
+            state = (*x, *f, *px, *yk)
+            x = [sum(map(_mul, row, state)) for row in advance]
+        self._flags = flags
+        self.outside += sum(flags)
         return states, x
 
     def _block_columns(self, slots, signals, t, n):

@@ -207,3 +207,65 @@ def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     block[:n, n:] = np.eye(n) * dt
     e = expm(block)
     return e[:n, :n], e[:n, n:]
+
+
+def project_polyhedron(z: Sequence[float], G: np.ndarray, h: np.ndarray,
+                       tolerance: float = 1e-12) -> np.ndarray:
+    """The Euclidean projection of ``z`` onto the polyhedron ``{x : G x >= h}``.
+
+    Goldfarb and Idnani's dual active-set method for min ||x - z||^2 / 2 (Hessian I): start
+    at z, add the most violated row, step along the direction that keeps the active rows
+    satisfied, drop an active row when its multiplier reaches zero. The active rows stay
+    linearly independent and the dual objective grows at every added row, so no active set
+    repeats and the method ends after finitely many steps, at the exact projection (up to
+    round-off). Raises ValueError for an empty polyhedron.
+
+    Examples
+    --------
+    >>> project_polyhedron([0.0, 1.0], np.array([[1.0, -1.0]]), np.array([0.0]))
+    array([0.5, 0.5])
+    """
+    x = np.array(z, dtype=float)
+    G = np.asarray(G, dtype=float)
+    h = np.asarray(h, dtype=float)
+    rows = len(h)
+    active: list[int] = []
+    multipliers: list[float] = []
+    norms = np.abs(G).sum(axis=1)
+    for _ in range(4 * (rows + 1) ** 2 + 8):  # a guard; the method ends long before
+        slack = G @ x - h
+        scale = tolerance * (np.abs(h) + norms * float(np.abs(x).max(initial=0.0)) + 1.0)
+        violated = slack + scale < 0
+        if not violated.any():
+            return x
+        p = int(np.argmin(np.where(violated, slack / (norms + 1e-300), np.inf)))
+        added = 0.0
+        while True:
+            normal = G[p]
+            if active:
+                N = G[active]
+                r = np.linalg.solve(N @ N.T, N @ normal)
+                direction = normal - N.T @ r
+            else:
+                r = np.zeros(0)
+                direction = normal
+            partial, drop = np.inf, -1
+            for i, ri in enumerate(r):
+                if ri > 0 and multipliers[i] / ri < partial:
+                    partial, drop = multipliers[i] / ri, i
+            length = float(direction @ direction)
+            full = -(float(normal @ x) - h[p]) / length \
+                if length > 1e-14 * float(normal @ normal) else np.inf
+            if not np.isfinite(partial) and not np.isfinite(full):
+                raise ValueError("the region is empty")
+            step = min(partial, full)
+            if np.isfinite(full):
+                x = x + step * direction
+            multipliers = [u - step * ri for u, ri in zip(multipliers, r)]
+            added += step
+            if full <= partial:
+                active.append(p)
+                multipliers.append(added)
+                break
+            del active[drop], multipliers[drop]
+    raise ValueError("the projection did not converge")
