@@ -144,7 +144,8 @@ def _summary(compiled) -> str:
         lines.append("  (all equations are in the JSON and Markdown outputs)")
     lipschitz = plant.lipschitz
     lines.append("  Lipschitz bound of phi: " + (f"{lipschitz.bound:.6g}"
-                 if lipschitz.globally_lipschitz else "not globally Lipschitz"))
+                 if lipschitz.globally_lipschitz else "not globally Lipschitz")
+                 + (" (over the operating region)" if lipschitz.local else ""))
     diagnosis = compiled.diagnosis
     if diagnosis is not None:
         for arr in diagnosis.arrs.arrs[:SUMMARY_LIMIT]:

@@ -258,6 +258,9 @@ class CDetector:
         getattr(lib, f"{name}_detector_work_size").argtypes = [ctypes.c_size_t, ctypes.c_size_t]
         for function in ("detector_init", "detector_step"):
             getattr(lib, f"{name}_{function}").restype = ctypes.c_int
+        self._outside = getattr(lib, f"{name}_detector_outside", None)
+        if self._outside is not None:
+            self._outside.restype = ctypes.c_size_t
         self._state = (ctypes.c_char * getattr(lib, f"{name}_detector_size")())()
         self._keep = np.zeros(getattr(lib, f"{name}_detector_work_size")(samples, window))
         self.window = window
@@ -283,6 +286,7 @@ class CDetector:
         u = np.ascontiguousarray(np.zeros(0) if u is None else np.asarray(u, dtype=float))
         limits = None if thresholds is None else np.ascontiguousarray(
             np.asarray(thresholds, dtype=float))
+        before = self.outside
         r._call("detector_step", self._state, r._p(y), r._p(u) if u.size else None,
                 r._p(self._e), r._p(self._rbuf), r._p(self._J), r._p(self._iearr),
                 None if limits is None else r._p(limits), self._alarm)
@@ -292,7 +296,13 @@ class CDetector:
             result["iearr"] = self._iearr[:r.n_rows].copy()
         if limits is not None:
             result["alarm"] = np.array(self._alarm[:r.n_rows], dtype=bool)
+        result["outside"] = self.outside > before
         return result
+
+    @property
+    def outside(self) -> int:
+        """Samples so far whose estimate or measured outputs left the operating region."""
+        return 0 if self._outside is None else int(self._outside(self._state))
 
 
 def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:

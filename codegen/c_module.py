@@ -750,6 +750,10 @@ class CModule:
             f"/* sizeof({m}detector), for callers that allocate it opaquely. */",
             f"size_t {m}detector_size(void);",
             "",
+            "/* Samples so far whose estimate, or measured outputs, left the operating region "
+            "(always 0 without a region); the last sample's flag is det->last_outside. */",
+            f"size_t {m}detector_outside(const {m}detector *det);",
+            "",
             "/* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR "
             "window of `window` + 1 samples (0: no IEARR). */",
             f"size_t {m}detector_work_size(size_t samples, size_t window);",
@@ -1128,6 +1132,9 @@ class CModule:
             f"size_t {m}detector_init_work_size(void) {{ return (size_t){9 * w * w}; }}",
             "",
             f"size_t {m}detector_size(void) {{ return sizeof({m}detector); }}",
+            "",
+            f"size_t {m}detector_outside(const {m}detector *det) "
+            "{ return det == NULL ? 0 : det->outside; }",
             "",
             f"size_t {m}detector_work_size(size_t samples, size_t window)",
             "{",

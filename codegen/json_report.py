@@ -180,6 +180,8 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
                                      "value": v if math.isfinite(v) else None}
                                     for i, j, v in lipschitz.entries],
                 "unbounded": [{"row": i, "state": s} for i, s in lipschitz.unbounded],
+                "local": lipschitz.local,
+                "region": plant.region.describe() if plant.region is not None else None,
             },
         },
         "symbols": _symbols(plant),

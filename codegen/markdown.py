@@ -123,9 +123,17 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
         lines += [f"- `{name}`: `{f}`" for name, f in nonzero_y]
         lines.append("")
     lipschitz = plant.lipschitz
+    scope = ""
+    if plant.region is not None:
+        scope = " over the operating region " + ", ".join(
+            f"`{c}`" for c in plant.region.describe())
     if lipschitz.globally_lipschitz:
         lines.append(f"Lipschitz bound of phi in x (2-norm, from interval bounds on its "
-                     f"Jacobian): {lipschitz.bound:.6g}")
+                     f"Jacobian){scope}: {lipschitz.bound:.6g}"
+                     + (" (local: it holds in the region only)" if lipschitz.local else ""))
+    elif lipschitz.local:
+        entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
+        lines.append(f"phi is not Lipschitz in x{scope}: unbounded Jacobian entries {entries}")
     else:
         entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
         lines.append(f"phi is not globally Lipschitz in x: unbounded Jacobian entries {entries}")

@@ -65,6 +65,7 @@ def observer_document(result: ObserverResult) -> dict[str, Any]:
         "solver": {k: v for k, v in found.solver.items() if not k.endswith("_s")}
         or {"name": s.solver},
         "lipschitz": _number(found.lipschitz),
+        "region": {"local": bool(setup.region), "constraints": list(setup.region)},
         "gamma": found.gamma,
         "mu": found.mu,
         "L": _rows(found.L),
@@ -122,6 +123,11 @@ def observer_markdown(result: ObserverResult) -> list[str]:
               f"- gamma = {found.gamma if found.gamma is not None else '-'}, "
               f"mu = {found.mu if found.mu is not None else '-'}, Lipschitz bound "
               f"{found.lipschitz:g}", ""]
+    if setup.region:
+        lines += ["The Lipschitz bounds, hence the guarantee, are **local to the operating "
+                  "region** " + ", ".join(f"`{c}`" for c in setup.region) + ": the detector "
+                  "projects x_hat into it before evaluating phi and flags the samples whose "
+                  "estimate or measured outputs leave it.", ""]
     if found.L is not None:
         lines += ["Gain L (states x outputs):", "", "```", *_matrix_text(found.L), "```", ""]
     if found.eigenvalues is not None:

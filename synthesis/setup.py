@@ -118,6 +118,9 @@ class ObserverSetup:
     notes: tuple[str, ...] = ()
     #: What each row of a column is: ``d/dt <state>`` for the state rows, then the outputs.
     row_names: tuple[str, ...] = ()
+    #: The operating region over which the Lipschitz bounds (hence the guarantee) hold, in
+    #: words (:meth:`bgc.bondgraph.region.Region.describe`); empty: they hold globally.
+    region: tuple[str, ...] = ()
 
 
 def _numeric(matrix: SparseMatrix, values: Mapping[sympy.Symbol, float], what: str,
@@ -234,7 +237,8 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
         psi_lipschitz=psi_bound if nonlinearity.psi else 0.0,
     )
     return ObserverSetup(data, settings, faults, disturbances, x0, x_hat0, tuple(warnings),
-                         point, tuple(notes), tuple(_row_names(plant)))
+                         point, tuple(notes), tuple(_row_names(plant)),
+                         tuple(region.describe()) if region is not None else ())
 
 
 def _operating_point(plant: Plant, spec: ObserverSpec, x0: tuple[float, ...], add
