@@ -17,8 +17,8 @@ import sympy
 
 from .equations import Equations
 from .intervals import LipschitzBound, lipschitz_bound
-from .region import Region, operating_region
 from .model import TIME
+from .region import Region, operating_region
 
 
 @dataclass(frozen=True)

@@ -94,9 +94,9 @@ class Region:
     def contains(self, x: Sequence[float], tolerance: float = CONTAINMENT_TOLERANCE) -> bool:
         """Whether ``x`` satisfies every row up to ``tolerance`` times the row's scale."""
         G, h, _ = self.rows()
-        x = np.asarray(x, dtype=float)
-        slack = G @ x - h
-        scale = np.abs(h) + np.abs(G) @ np.abs(x) + 1e-300
+        point = np.asarray(x, dtype=float)
+        slack = G @ point - h
+        scale = np.abs(h) + np.abs(G) @ np.abs(point) + 1e-300
         return bool(np.all(slack >= -tolerance * scale))
 
     def linear_range(self, coefficients: Sequence[float],

@@ -296,7 +296,7 @@ class CDetector:
             result["iearr"] = self._iearr[:r.n_rows].copy()
         if limits is not None:
             result["alarm"] = np.array(self._alarm[:r.n_rows], dtype=bool)
-        result["outside"] = self.outside > before
+        result["outside"] = np.array(self.outside > before)
         return result
 
     @property

@@ -793,7 +793,8 @@ class CModule:
         m, M = self.prefix, self.macro
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         region = self._region()
-        lines = [f"    double px[{max(n, 1)}];", "    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];"]
+        lines = [f"    double px[{max(n, 1)}];",
+                 "    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];"]
         if region is None:
             return lines
         lines += [
@@ -817,8 +818,10 @@ class CModule:
             "        }",
             f"        for (q = 0; q < {M}MEASURED_ROWS; ++q) {{",
             f"            double s = -{m}region_h[{m}measured_row[q]];",
-            f"            for (j = 0; j < {p}; ++j) s += {m}measured_w[q * {max(p, 1)} + j] * yd[j];",
-            f"            if (s < -{m}region_tol[{m}measured_row[q]] * (1.0 + yscale)) outside = 1;",
+            f"            for (j = 0; j < {p}; ++j) "
+            f"s += {m}measured_w[q * {max(p, 1)} + j] * yd[j];",
+            f"            if (s < -{m}region_tol[{m}measured_row[q]] * (1.0 + yscale)) "
+            "outside = 1;",
             "        }",
             "        det->last_outside = outside;",
             "        det->outside += (size_t)outside;",
@@ -889,8 +892,8 @@ class CModule:
             f"                    const double *gb = &{m}region_G[active[b] * {n}];",
             "                    double s = 0.0;",
             f"                    for (i = 0; i < {n}; ++i) s += ga[i] * gb[i];",
-            "                    for (q = 0; q < b; ++q) s -= gram[a * " + str(n) + " + q] * gram[b * "
-            + str(n) + " + q];",
+            f"                    for (q = 0; q < b; ++q) s -= gram[a * {n} + q] * "
+            f"gram[b * {n} + q];",
             "                    if (b == a) {",
             "                        if (!(s > 0.0)) return 1;",
             f"                        gram[a * {n} + a] = sqrt(s);",
@@ -914,8 +917,8 @@ class CModule:
             "                gx += g[i] * x[i];",
             "            }",
             "            for (a = 0; a < na; ++a) {",
-            "                if (r[a] > 0.0 && mult[a] / r[a] < partial) { partial = mult[a] / r[a];"
-            " drop = a; }",
+            "                if (r[a] > 0.0 && mult[a] / r[a] < partial) "
+            "{ partial = mult[a] / r[a]; drop = a; }",
             "            }",
             f"            if (len > 1e-14 * gg) full = -(gx - {m}region_h[p]) / len;",
             "            if (!isfinite(partial) && !isfinite(full)) return 1;",

@@ -261,7 +261,7 @@ def project_polyhedron(z: Sequence[float], G: np.ndarray, h: np.ndarray,
             step = min(partial, full)
             if np.isfinite(full):
                 x = x + step * direction
-            multipliers = [u - step * ri for u, ri in zip(multipliers, r)]
+            multipliers = [u - step * ri for u, ri in zip(multipliers, r, strict=False)]
             added += step
             if full <= partial:
                 active.append(p)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import itertools
 import math
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -240,7 +239,7 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
     e = xh - x
     V = np.einsum("ki,ij,kj->k", e, P, e)
     # V(t) <= exp(-2 beta t) V(0) up to the integrator's accuracy
-    assert np.all(V <= np.exp(-2 * beta * t) * V[0] * (1 + 1e-6) + 1e-24)
+    assert np.all(np.exp(-2 * beta * t) * V[0] * (1 + 1e-6) + 1e-24 >= V)
     assert np.linalg.norm(e[-1]) < 1e-4 * np.linalg.norm(e[0])
 
     # the generated detector, sampled at dt: same decay down to its sampling floor (phi and
