@@ -547,6 +547,8 @@ size_t single_link_manipulator_detector_init_work_size(void) { return (size_t)57
 
 size_t single_link_manipulator_detector_size(void) { return sizeof(single_link_manipulator_detector); }
 
+size_t single_link_manipulator_detector_outside(const single_link_manipulator_detector *det) { return det == NULL ? 0 : det->outside; }
+
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window)
 {
     return samples * 2 + (window > 0 ? (window + 1) * 4 : 0);
@@ -774,6 +776,8 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
     det->C[7] = 1;
     for (i = 0; i < 8; ++i) det->L[i] = L[i];
     for (i = 0; i < n; ++i) det->x_hat[i] = x_hat0 ? x_hat0[i] : 0.0;
+    det->outside = 0;
+    det->last_outside = 0;
     {
         double *scratch = init_work, *block = init_work + 7 * w * w;
         double *result = init_work + 8 * w * w;
@@ -1003,15 +1007,17 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
             }
         }
     }
-    /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */
+    double px[4];
+    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];
+    /* observer: x_hat <- Phi x_hat + Gamma (f(P x_hat, u) - A P x_hat + L (y - D u)), P the projection into the operating region (the identity without one) */
     {
         const double now = (double)det->k * det->dt;
-        status = single_link_manipulator_state_derivative(&det->params, 1, det->x_hat, 4, u, 1, &now, f, 4);
+        status = single_link_manipulator_state_derivative(&det->params, 1, px, 4, u, 1, &now, f, 4);
     }
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
     for (i = 0; i < n; ++i) {
         double s = f[i];
-        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * det->x_hat[j];
+        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * px[j];
         for (j = 0; j < 2; ++j) {
             double yd = y[j];
             size_t q;

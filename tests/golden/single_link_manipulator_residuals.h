@@ -112,6 +112,8 @@ typedef struct single_link_manipulator_detector {
     size_t window;
     size_t k, samples, t0;
     int exact;
+    size_t outside; /* samples whose estimate (or measured outputs) left the operating region */
+    int last_outside; /* whether the last sample did */
 } single_link_manipulator_detector;
 
 /* Doubles of work memory for single_link_manipulator_detector_init (the matrix exponential); it can be reused after init. */
@@ -119,6 +121,9 @@ size_t single_link_manipulator_detector_init_work_size(void);
 
 /* sizeof(single_link_manipulator_detector), for callers that allocate it opaquely. */
 size_t single_link_manipulator_detector_size(void);
+
+/* Samples so far whose estimate, or measured outputs, left the operating region (always 0 without a region); the last sample's flag is det->last_outside. */
+size_t single_link_manipulator_detector_outside(const single_link_manipulator_detector *det);
 
 /* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR window of `window` + 1 samples (0: no IEARR). */
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window);

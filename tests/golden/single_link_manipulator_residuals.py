@@ -31,6 +31,7 @@ GAIN_DIGEST = '5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310'
 WINDOW_DEGREE = 3
 EXACT_WINDOW_DEGREE = 3
 DETECTION = {'dt': None, 't0': 0, 'L_w': None, 'T': None, 'margin': 1.0, 'thresholds': {}, 'x_hat0': [0.0, 0.0, 0.0, 0.0]}
+REGION = None
 _LINEAR_INDEX = (('A', 0, 0), ('A', 0, 1), ('A', 1, 0), ('A', 1, 2), ('A', 2, 1), ('A', 3, 2), ('C', 0, 1), ('C', 0, 3), ('C', 1, 3))
 _ABSOLUTE_TERMS = ((0, 0, 2, 0), (0, 0, 2, 1), (0, 0, 2, 2), (0, 0, 1, 1), (0, 0, 1, 2), (0, 0, 0, 2), (0, 1, 2, 2), (1, 0, 2, 2), (1, 1, 2, 0), (1, 1, 2, 2), (1, 1, 1, 1), (1, 1, 0, 2))
 
@@ -229,6 +230,68 @@ def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     block[:n, n:] = np.eye(n) * dt
     e = expm(block)
     return e[:n, :n], e[:n, n:]
+
+
+def project_polyhedron(z: Sequence[float], G: np.ndarray, h: np.ndarray,
+                       tolerance: float = 1e-12) -> np.ndarray:
+    """The Euclidean projection of ``z`` onto the polyhedron ``{x : G x >= h}``.
+
+    Goldfarb and Idnani's dual active-set method for min ||x - z||^2 / 2 (Hessian I): start
+    at z, add the most violated row, step along the direction that keeps the active rows
+    satisfied, drop an active row when its multiplier reaches zero. The active rows stay
+    linearly independent and the dual objective grows at every added row, so no active set
+    repeats and the method ends after finitely many steps, at the exact projection (up to
+    round-off). Raises ValueError for an empty polyhedron.
+
+    Examples
+    --------
+    >>> project_polyhedron([0.0, 1.0], np.array([[1.0, -1.0]]), np.array([0.0]))
+    array([0.5, 0.5])
+    """
+    x = np.array(z, dtype=float)
+    G = np.asarray(G, dtype=float)
+    h = np.asarray(h, dtype=float)
+    rows = len(h)
+    active: list[int] = []
+    multipliers: list[float] = []
+    norms = np.abs(G).sum(axis=1)
+    for _ in range(4 * (rows + 1) ** 2 + 8):  # a guard; the method ends long before
+        slack = G @ x - h
+        scale = tolerance * (np.abs(h) + norms * float(np.abs(x).max(initial=0.0)) + 1.0)
+        violated = slack + scale < 0
+        if not violated.any():
+            return x
+        p = int(np.argmin(np.where(violated, slack / (norms + 1e-300), np.inf)))
+        added = 0.0
+        while True:
+            normal = G[p]
+            if active:
+                N = G[active]
+                r = np.linalg.solve(N @ N.T, N @ normal)
+                direction = normal - N.T @ r
+            else:
+                r = np.zeros(0)
+                direction = normal
+            partial, drop = np.inf, -1
+            for i, ri in enumerate(r):
+                if ri > 0 and multipliers[i] / ri < partial:
+                    partial, drop = multipliers[i] / ri, i
+            length = float(direction @ direction)
+            full = -(float(normal @ x) - h[p]) / length \
+                if length > 1e-14 * float(normal @ normal) else np.inf
+            if not np.isfinite(partial) and not np.isfinite(full):
+                raise ValueError("the region is empty")
+            step = min(partial, full)
+            if np.isfinite(full):
+                x = x + step * direction
+            multipliers = [u - step * ri for u, ri in zip(multipliers, r, strict=False)]
+            added += step
+            if full <= partial:
+                active.append(p)
+                multipliers.append(added)
+                break
+            del active[drop], multipliers[drop]
+    raise ValueError("the projection did not converge")
 
 
 # --- kernels (generated from the symbolic IR) ---
@@ -966,6 +1029,32 @@ def _point_or_array(point, kernel, values, params):
         return tuple(kernel(numpy.array([values], dtype=float).reshape(1, -1), params)[0])
 
 
+def _region_rows():
+    """REGION's rows as tuples of floats, with the containment tolerance of each."""
+    if REGION is None:
+        return None
+    rows = [(tuple(g), b, 1e-9 * (abs(b) + sum(map(abs, g)) + 1e-300))
+            for g, b in zip(REGION["G"], REGION["h"])]
+    measured = [(tuple(w), rows[k][1], rows[k][2]) for k, w in REGION["measured"]]
+    return rows, measured, numpy.array(REGION["G"]), numpy.array(REGION["h"])
+
+
+def _in_region(x, yd, rows):
+    """Whether the estimate x lies in the region (the projection then leaves it) and whether
+    the measured outputs y - D u satisfy the rows they decide."""
+    state_rows, measured, _, _ = rows
+    scale = max(map(abs, x), default=0.0)
+    inside = all(sum(map(_mul, g, x)) - b >= -t * (1.0 + scale) for g, b, t in state_rows)
+    seen = all(sum(map(_mul, w, yd)) - b >= -t * (1.0 + max(map(abs, yd), default=0.0))
+               for w, b, t in measured)
+    return inside, seen
+
+
+def _projected(x, rows):
+    """x projected onto the region (the Euclidean projection: a clamp for a box)."""
+    return project_polyhedron(x, rows[2], rows[3]).tolist()
+
+
 class Detector:
     """A streaming fault detector: feed one sample (y, u) at a time with `step`, or a block of
     recorded samples with `run` (the same numbers; the two may be mixed).
@@ -1038,6 +1127,7 @@ class Detector:
         # Phi x_hat + Gamma (f - A x_hat + L (y - D u)) above
         self._advance = numpy.hstack([self.Phi - self.Gamma @ self.A, self.Gamma,
                                       self.Gamma @ self.L]).tolist()
+        self._region_setup()
         self._outputs = self.C.tolist()
         self._feedthrough = self.D.tolist() if self.D.any() else None  # None: D u = 0
         self._f = _state_derivative_point(self.params)
@@ -1075,6 +1165,17 @@ class Detector:
         self._j_suffix = [(0.0,) * (2 * rows)] * (self.samples + 1)  # of the previous block
         self._j_previous = None  # the previous block's rows (an array), None before one
         self._j_clean = [0.0] * rows  # the flags of a row without NaN
+
+    def _region_setup(self):
+        """With an operating region (REGION), phi is evaluated at the estimate projected
+        into it: x_hat <- Phi x_hat + Gamma (f(P x_hat) - A P x_hat + L (y - D u)), over
+        (x_hat, f(P x_hat, u, t), P x_hat, y - D u); `outside` counts the samples whose
+        estimate, or the measured outputs, left the region."""
+        self._region = _region_rows()
+        self.outside = 0
+        if self._region is not None:
+            self._advance = numpy.hstack([self.Phi, self.Gamma, -self.Gamma @ self.A,
+                                          self.Gamma @ self.L]).tolist()
 
     def _window_setup(self, form, dt, p):
         """The sliding IEARR's tables: the weights w(q) = sum_m c[i, j, m] q^m (q = sigma / dt)
@@ -1221,11 +1322,17 @@ class Detector:
             result["iearr"] = numpy.array(self._iearr(z))
         if self.thresholds is not None:
             result["alarm"] = result["J"] > self.thresholds
+        px = x
+        if self._region is not None:  # phi at the estimate projected into the region
+            inside, seen = _in_region(x, yd, self._region)
+            result["outside"] = not (inside and seen)
+            self.outside += result["outside"]
+            px = x if inside else _projected(x, self._region)
         try:
-            f = self._f(*x, *u, t)
+            f = self._f(*px, *u, t)
         except (ZeroDivisionError, OverflowError):
-            f = _point_or_array(self._f, _state_derivative, (*x, *u, t), self.params)
-        state = (*x, *f, *yd)
+            f = _point_or_array(self._f, _state_derivative, (*px, *u, t), self.params)
+        state = (*x, *f, *yd) if self._region is None else (*x, *f, *px, *yd)
         self._x = [sum(map(_mul, row, state)) for row in self._advance]
         self.k += 1
         return result
@@ -1357,6 +1464,8 @@ class Detector:
             result["iearr"] = self._iearr_block(z)
         if self.thresholds is not None:
             result["alarm"] = result["J"] > self.thresholds
+        if self._region is not None:
+            result["outside"] = numpy.array(self._flags, dtype=bool)
         # the state after the block
         self._x = x
         for name, history, _, _ in self._sources:
@@ -1367,6 +1476,8 @@ class Detector:
     def _trajectory(self, inputs, outputs):
         """x_hat before each sample of a block (flat) and after it, from (u, t) and y - D u
         per sample (tuples of floats: no containers for the garbage collector to track)."""
+        if self._region is not None:
+            return self._region_trajectory(inputs, outputs)
         x, f, advance, states = self._x, self._f, self._advance, []
         keep = states.extend
         try:
@@ -1381,6 +1492,25 @@ class Detector:
                          *yk)
                 keep(x)
                 x = [sum(map(_mul, row, state)) for row in advance]
+        return states, x
+
+    def _region_trajectory(self, inputs, outputs):
+        """`_trajectory` with phi at the projected estimate; the flags of the samples that
+        left the region go to self._flags."""
+        x, advance, states, flags = self._x, self._advance, [], []
+        for uk, yk in zip(inputs, outputs):
+            inside, seen = _in_region(x, yk, self._region)
+            flags.append(not (inside and seen))
+            px = x if inside else _projected(x, self._region)
+            try:
+                f = self._f(*px, *uk)
+            except (ZeroDivisionError, OverflowError):
+                f = _point_or_array(self._f, _state_derivative, (*px, *uk), self.params)
+            states.extend(x)
+            state = (*x, *f, *px, *yk)
+            x = [sum(map(_mul, row, state)) for row in advance]
+        self._flags = flags
+        self.outside += sum(flags)
         return states, x
 
     def _block_columns(self, slots, signals, t, n):
