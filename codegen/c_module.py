@@ -415,36 +415,21 @@ class CModule:
 
     def _residual_function(self, name: str, tables: Sequence[SlotTable | None],
                            width: int) -> list[str]:
-        """The batch function ``name``; for the EARRs (and the helper ``psi_difference``) over
-        the rows from ``first`` on (a static ``earrs_from`` behind the public ``earrs``): the
-        streaming detector evaluates only the newest row of its history, whose derivative
-        estimates read the rows before it (a fixed stencil), as the batch function would."""
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)
         arrays = [("y", ny), ("u", nu)]
         internal = name == "psi_difference"  # a helper of iearrs_window_exact
-        available = any(t is not None for t in tables)
-        wrapper: list[str] = []
-        if name == "earrs" and available:
-            wrapper = [f"int {m}earrs(const {m}params *params, size_t n, double t_start, "
-                       "double dt, int exact, const double *e, ptrdiff_t e_stride, "
-                       "const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, "
-                       "double *r, ptrdiff_t r_stride)", "{",
-                       f"    return {m}earrs_from(params, n, 0, t_start, dt, exact, e, e_stride, "
-                       "y, y_stride, u, u_stride, r, r_stride);", "}", ""]
-            internal, name = True, "earrs_from"
-        ranged = name in ("earrs_from", "psi_difference")
         signature = (f"{'static int' if internal else 'int'} {m}{name}(const {m}params *params, "
-                     f"size_t n, {'size_t first, ' if ranged else ''}double t_start, double dt, ")
-        if name in ("earrs", "earrs_from"):
+                     f"size_t n, double t_start, double dt, ")
+        if name == "earrs":
             signature += "int exact, "
-        if name in ("earrs", "earrs_from", "psi_difference"):
+        if name in ("earrs", "psi_difference"):
             signature += "const double *e, ptrdiff_t e_stride, "
             arrays = [("e", ny), *arrays]
         signature += ("const double *y, ptrdiff_t y_stride, const double *u, "
                       "ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)")
         lines = [signature, "{"]
-        if available:
+        if any(t is not None for t in tables):
             lines += ["    size_t k;",
                       "    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */"]
         else:
@@ -458,15 +443,13 @@ class CModule:
             return lines
         lines += self._checks(arrays, [("r", width)], finite=False)
         lines.append("    if (!(dt > 0.0) || !isfinite(t_start)) return " + f"{M}EINVAL;")
-        if ranged:
-            lines.append(f"    if (first >= n) return {M}EINVAL;")
-        if name == "earrs_from":
+        if name == "earrs":
             lines.append(f"    if (exact != 0 && exact != 1) return {M}EINVAL;")
         self._loop_arrays = [(a, w) for a, w in arrays if w]
         blocks = []
         for index, table in enumerate(tables):
             assert table is not None
-            blocks.append((index, self._table_loop(table, width, ranged)))
+            blocks.append((index, self._table_loop(table, width)))
         if len(blocks) == 1:
             lines += blocks[0][1]
         else:
@@ -476,11 +459,9 @@ class CModule:
             lines += ["    " + line for line in blocks[1][1]]
             lines.append("    }")
         lines += [f"    return bad ? {M}ENAN : {M}OK;", "}", ""]
-        return lines + wrapper
+        return lines
 
-    def _table_loop(self, table: SlotTable, width: int, ranged: bool = False) -> list[str]:
-        """The sample loop of one kernel; ``ranged``: rows from ``first`` on, row k written
-        at r + (k - first) * r_stride (a kernel with integrals still runs them from row 0)."""
+    def _table_loop(self, table: SlotTable, width: int) -> list[str]:
         k = table.kernel
         lines = ["    {"]
         lines += _parameters([k, *(i.kernel for i in table.integrands)], "        ")
@@ -492,8 +473,7 @@ class CModule:
         slot_lines, slot_names = self._slot_code(table, integral_names)
         rename = _locals(k, slot_names)
         lines += _hoisted(k, rename, "        ")
-        start = "first" if ranged and not table.integrands else "0"
-        lines.append(f"        for (k = {start}; k < n; ++k) {{")
+        lines.append("        for (k = 0; k < n; ++k) {")
         for i, integrand in enumerate(table.integrands):
             inner_lines, inner_names = self._slot_code(integrand, [])
             rename_i = _locals(integrand.kernel, inner_names)
@@ -512,10 +492,7 @@ class CModule:
         for array, columns in self._loop_arrays:  # one pass: check this row of every input
             lines += [f"            bad |= {self.prefix}nonfinite({array}[(ptrdiff_t)k * "
                       f"{array}_stride + {j}]);" for j in range(columns)]
-        if ranged and table.integrands:
-            lines.append("            if (k < first) continue;")
-        row = "(ptrdiff_t)(k - first)" if ranged else "(ptrdiff_t)k"
-        lines.append(f"            double *out = r + {row} * r_stride;")
+        lines.append("            double *out = r + (ptrdiff_t)k * r_stride;")
         lines += _body(k, rename, "            ", [f"out[{j}]" for j in range(width)])
         lines += ["        }", "    }"]
         return lines
@@ -608,7 +585,7 @@ class CModule:
                  f" return {M}EWORK;",
                  f"    kgrid = work + (size_t){nr * ny} * (window + 1);",
                  f"    difference = kgrid + (size_t){nr} * (window + 1);",
-                 f"    status = {m}psi_difference(params, n, 0, t_start, dt, e, e_stride, y, "
+                 f"    status = {m}psi_difference(params, n, t_start, dt, e, e_stride, y, "
                  f"y_stride, u, u_stride, difference, {max(nr, 1)});",
                  f"    if (status != {M}OK) return status;",
                  f"    if (r == NULL || r_stride < {nr}) return {M}EINVAL;",
@@ -734,18 +711,11 @@ class CModule:
         orders = [o for t in tables if t is not None for _, _, o in t.sources]
         return (max(orders) if orders else 0) + 2 if table is not None else 1
 
-    def _psi_is_zero(self) -> bool:
-        """Whether the nonlinear term Psi(y) - Psi(y - e) is identically zero (a linear
-        plant): the exact window then needs no columns for it."""
-        table = self.ir.psi_difference
-        return table is not None and not table.integrands and \
-            all(output == 0 for output in table.kernel.outputs)
-
     def _window_columns(self) -> int:
         """Columns of the streaming IEARR window: e, then (exact form) one nonlinear term
-        per row, unless that term is identically zero."""
+        per row."""
         p, nr = len(self.outputs), len(self.rows)
-        return p + nr if self.ir.exact_poly is not None and not self._psi_is_zero() else p
+        return p + nr if self.ir.exact_poly is not None else p
 
     def _window_order(self) -> int:
         """The degree in sigma that the streaming IEARR carries (both forms)."""
@@ -782,6 +752,9 @@ class CModule:
             "    size_t window;",
             "    size_t k, samples, t0;",
             "    int exact;",
+            "    size_t outside; /* samples whose estimate (or measured outputs) left the "
+            "operating region */",
+            "    int last_outside; /* whether the last sample did */",
             f"}} {m}detector;",
             "",
             f"/* Doubles of work memory for {m}detector_init (the matrix exponential); it can be "
@@ -790,6 +763,10 @@ class CModule:
             "",
             f"/* sizeof({m}detector), for callers that allocate it opaquely. */",
             f"size_t {m}detector_size(void);",
+            "",
+            "/* Samples so far whose estimate, or measured outputs, left the operating region "
+            "(always 0 without a region); the last sample's flag is det->last_outside. */",
+            f"size_t {m}detector_outside(const {m}detector *det);",
             "",
             "/* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR "
             "window of `window` + 1 samples (0: no IEARR). */",
@@ -819,6 +796,167 @@ class CModule:
             "int *alarm);",
             "",
         ]
+
+    def _region(self) -> dict | None:
+        from .python_module import _region_constant
+
+        return _region_constant(self.ir.plant)
+
+    def _region_step(self) -> list[str]:
+        """px: the estimate, projected into the operating region when it left it; the flag
+        and count of samples outside (estimate or measured outputs)."""
+        m, M = self.prefix, self.macro
+        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
+        region = self._region()
+        lines = [f"    double px[{max(n, 1)}];",
+                 "    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];"]
+        if region is None:
+            return lines
+        lines += [
+            "    {",
+            "        int outside = 0;",
+            "        double scale = 0.0, yscale = 0.0, yd[" + str(max(p, 1)) + "];",
+            "        size_t q;",
+            "        for (i = 0; i < n; ++i) scale = fmax(scale, fabs(det->x_hat[i]));",
+            f"        for (j = 0; j < {p}; ++j) {{",
+            "            yd[j] = y[j];",
+            f"            for (q = 0; q < {mi}; ++q) yd[j] -= det->D[j * {max(mi, 1)} + q] * u[q];",
+            "            yscale = fmax(yscale, fabs(yd[j]));",
+            "        }",
+            f"        for (q = 0; q < {M}REGION_ROWS; ++q) {{",
+            f"            double s = -{m}region_h[q];",
+            f"            for (i = 0; i < n; ++i) s += {m}region_G[q * n + i] * det->x_hat[i];",
+            f"            if (s < -{m}region_tol[q] * (1.0 + scale)) outside = 1;",
+            "        }",
+            "        if (outside) {",
+            f"            if ({m}project(det->x_hat, px) != 0) return {M}EINVAL;",
+            "        }",
+            f"        for (q = 0; q < {M}MEASURED_ROWS; ++q) {{",
+            f"            double s = -{m}region_h[{m}measured_row[q]];",
+            f"            for (j = 0; j < {p}; ++j) "
+            f"s += {m}measured_w[q * {max(p, 1)} + j] * yd[j];",
+            f"            if (s < -{m}region_tol[{m}measured_row[q]] * (1.0 + yscale)) "
+            "outside = 1;",
+            "        }",
+            "        det->last_outside = outside;",
+            "        det->outside += (size_t)outside;",
+            "    }",
+        ]
+        return [line for line in lines if "< 0; ++" not in line]
+
+    def _region_source(self) -> list[str]:
+        """The region's rows and the exact Euclidean projection onto it (Goldfarb-Idnani's
+        dual active-set method with the identity Hessian: finite, no allocation)."""
+        region = self._region()
+        if region is None or not self.rows:  # without EARRs there is no detector step
+            return []
+        m, M = self.prefix, self.macro
+        n, p = len(self.states), len(self.outputs)
+        G, h = region["G"], region["h"]
+        rows = len(h)
+        tol = [1e-9 * (abs(b) + sum(map(abs, g)) + 1e-300) for g, b in zip(G, h, strict=True)]
+        measured = region["measured"]
+        flat = lambda values: ", ".join(repr(float(v)) for v in values)  # noqa: E731
+        limit = 4 * (rows + 1) ** 2 + 8
+        lines = [
+            "/* The operating region: rows G x >= h (the declared box, then the constraints: "
+            + "; ".join(region["rows"]).replace("*/", "* /") + "). */",
+            f"#define {M}REGION_ROWS {rows}",
+            f"static const double {m}region_G[{rows * n}] = {{ {flat(v for g in G for v in g)} }};",
+            f"static const double {m}region_h[{rows}] = {{ {flat(h)} }};",
+            f"static const double {m}region_tol[{rows}] = {{ {flat(tol)} }};",
+            "/* Rows the outputs decide: w . (y - D u) >= h of that row. */",
+            f"#define {M}MEASURED_ROWS {len(measured)}",
+            f"static const size_t {m}measured_row[{max(len(measured), 1)}] = "
+            f"{{ {', '.join(str(k) for k, _ in measured) or '0'} }};",
+            f"static const double {m}measured_w[{max(len(measured) * p, 1)}] = "
+            f"{{ {flat(v for _, w in measured for v in w) or '0.0'} }};",
+            "",
+            "/* x = the Euclidean projection of z onto the region (Goldfarb-Idnani, identity "
+            "Hessian): 0, or 1 if it did not end (an empty region). */",
+            f"static int {m}project(const double *z, double *x)",
+            "{",
+            f"    size_t active[{n}], na = 0, i, a, b, q, steps = 0;",
+            f"    double mult[{n}], gram[{n * n}], r[{n}], dir[{n}];",
+            f"    for (i = 0; i < {n}; ++i) x[i] = z[i];",
+            f"    while (steps < {limit}) {{",
+            f"        size_t p = {rows};",
+            "        double worst = 0.0, scale = 0.0, added = 0.0;",
+            f"        for (i = 0; i < {n}; ++i) scale = fmax(scale, fabs(x[i]));",
+            f"        for (q = 0; q < {rows}; ++q) {{",
+            f"            double s = -{m}region_h[q], norm = 0.0;",
+            f"            for (i = 0; i < {n}; ++i) {{ s += {m}region_G[q * {n} + i] * x[i]; "
+            f"norm += fabs({m}region_G[q * {n} + i]); }}",
+            f"            if (s < -1e-12 * (fabs({m}region_h[q]) + norm * scale + 1.0)) {{",
+            f"                if (p == {rows} || s / norm < worst) {{ worst = s / norm; p = q; }}",
+            "            }",
+            "        }",
+            f"        if (p == {rows}) return 0;",
+            "        for (;;) {",
+            f"            const double *g = &{m}region_G[p * {n}];",
+            "            double partial = INFINITY, full = INFINITY, step, len = 0.0, gg = 0.0, "
+            "gx = 0.0;",
+            "            size_t drop = na;",
+            f"            if (++steps > {limit}) return 1;",
+            "            /* r = (N N')^-1 N g by Cholesky, N the active rows; dir = g - N' r */",
+            "            for (a = 0; a < na; ++a) {",
+            f"                const double *ga = &{m}region_G[active[a] * {n}];",
+            "                r[a] = 0.0;",
+            f"                for (i = 0; i < {n}; ++i) r[a] += ga[i] * g[i];",
+            "                for (b = 0; b <= a; ++b) {",
+            f"                    const double *gb = &{m}region_G[active[b] * {n}];",
+            "                    double s = 0.0;",
+            f"                    for (i = 0; i < {n}; ++i) s += ga[i] * gb[i];",
+            f"                    for (q = 0; q < b; ++q) s -= gram[a * {n} + q] * "
+            f"gram[b * {n} + q];",
+            "                    if (b == a) {",
+            "                        if (!(s > 0.0)) return 1;",
+            f"                        gram[a * {n} + a] = sqrt(s);",
+            f"                    }} else gram[a * {n} + b] = s / gram[b * {n} + b];",
+            "                }",
+            "            }",
+            "            for (a = 0; a < na; ++a) {",
+            f"                for (q = 0; q < a; ++q) r[a] -= gram[a * {n} + q] * r[q];",
+            f"                r[a] /= gram[a * {n} + a];",
+            "            }",
+            "            for (a = na; a-- > 0;) {",
+            f"                for (q = a + 1; q < na; ++q) r[a] -= gram[q * {n} + a] * r[q];",
+            f"                r[a] /= gram[a * {n} + a];",
+            "            }",
+            f"            for (i = 0; i < {n}; ++i) {{",
+            "                dir[i] = g[i];",
+            f"                for (a = 0; a < na; ++a) dir[i] -= {m}region_G[active[a] * {n} + i] "
+            "* r[a];",
+            "                len += dir[i] * dir[i];",
+            "                gg += g[i] * g[i];",
+            "                gx += g[i] * x[i];",
+            "            }",
+            "            for (a = 0; a < na; ++a) {",
+            "                if (r[a] > 0.0 && mult[a] / r[a] < partial) "
+            "{ partial = mult[a] / r[a]; drop = a; }",
+            "            }",
+            f"            if (len > 1e-14 * gg) full = -(gx - {m}region_h[p]) / len;",
+            "            if (!isfinite(partial) && !isfinite(full)) return 1;",
+            "            step = fmin(partial, full);",
+            f"            if (isfinite(full)) for (i = 0; i < {n}; ++i) x[i] += step * dir[i];",
+            "            for (a = 0; a < na; ++a) mult[a] -= step * r[a];",
+            "            added += step;",
+            "            if (full <= partial) {",
+            "                active[na] = p;",
+            "                mult[na] = added;",
+            "                ++na;",
+            "                break;",
+            "            }",
+            "            for (a = drop; a + 1 < na; ++a) { active[a] = active[a + 1]; "
+            "mult[a] = mult[a + 1]; }",
+            "            --na;",
+            "        }",
+            "    }",
+            "    return 1;",
+            "}",
+            "",
+        ]
+        return lines
 
     def _stability_test(self) -> list[str]:
         """``detector_init``'s acceptance of the sampled observer, the test of the Python
@@ -932,7 +1070,7 @@ class CModule:
         width = self._window_columns()
         forms = [(ir.window_poly, ir.window_boundary, p, ir.window_degree)]
         if ir.exact_poly is not None and ir.exact_boundary is not None:
-            forms.append((ir.exact_poly, ir.exact_boundary, p + nr, ir.exact_degree))
+            forms.append((ir.exact_poly, ir.exact_boundary, width, ir.exact_degree))
         lines = ["    if (window > 0) {", "        const double T = (double)window * dt;",
                  "        double scale = 1.0;",
                  f"        for (i = 0; i < {nr * width * (D + 1)}; ++i) det->wc[i] = 0.0;"]
@@ -951,8 +1089,8 @@ class CModule:
                            [f"c[{j}]" for j in range(nr * columns * (degree + 1))])
             lines += _body(boundary, rename_b, "            ",
                            [f"det->wb[{j}]" for j in range(nr * p)])
-            lines += [f"            for (i = 0; i < {nr}; ++i)",  # a zero term's columns left out
-                      f"                for (j = 0; j < {min(columns, width)}; ++j)",
+            lines += [f"            for (i = 0; i < {nr}; ++i)",
+                      f"                for (j = 0; j < {columns}; ++j)",
                       f"                    for (q = 0; q <= {degree}; ++q)",
                       f"                        det->wc[(i * {width} + j) * {D + 1} + q] = "
                       f"c[(i * {columns} + j) * {degree + 1} + q];"]
@@ -1006,11 +1144,13 @@ class CModule:
             ms = len(self.signal_inputs)
             lines += [
                 "        if (det->exact) { /* the nonlinear terms of this sample */",
-                f"            status = {m}psi_difference(&det->params, rows, rows - 1, t_first, "
-                f"det->dt, &det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], "
-                f"{max(p, 1)}, {'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, "
-                f"&z[{p}], {max(nr, 1)});",
+                f"            double psi[{M}DEPTH][{max(nr, 1)}];",
+                f"            status = {m}psi_difference(&det->params, rows, t_first, det->dt, "
+                f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
+                f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &psi[0][0], "
+                f"{max(nr, 1)});",
                 f"            if (status != {M}OK) return status;",
+                f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",
                 "        }",
                 "        if (det->exact) {",
                 *self._moments_block(width, ir.exact_degree, "            "),
@@ -1018,14 +1158,8 @@ class CModule:
                 *self._moments_block(p, ir.window_degree, "            "),
                 "        }",
             ]
-        elif ir.exact_poly is not None and ir.exact_degree != ir.window_degree:
-            lines += ["        if (det->exact) {",
-                      *self._moments_block(p, ir.exact_degree, "            "),
-                      "        } else {",
-                      *self._moments_block(p, ir.window_degree, "            "),
-                      "        }"]
-        else:  # one form, or two of the same shape (a zero nonlinear term)
-            lines += self._moments_block(p, self._window_order(), "        ")
+        else:
+            lines += self._moments_block(p, ir.window_degree, "        ")
         lines += ["    }"]
         return lines
 
@@ -1068,7 +1202,7 @@ class CModule:
             f"        for (mm = 0; mm <= {d}; ++mm)",
             f"            for (j = 0; j < {cols}; ++j) {{",
             "                double acc = 0.0;",
-            f"                for (t = 0; t <= mm; ++t) acc += det->binom[mm * {D + 1} + t] "
+            f"                for (t = 0; t <= {d}; ++t) acc += det->binom[mm * {D + 1} + t] "
             f"* shifted[t * {cols} + j];",
             f"                det->moments[mm * {cols} + j] = acc;",
             "            }",
@@ -1114,9 +1248,13 @@ class CModule:
             fills.append(f"    det->{label}[{i * columns[label] + j}] = {_print(value, rename)};")
         w = 2 * n
         lines = [
+            *self._region_source(),
             f"size_t {m}detector_init_work_size(void) {{ return (size_t){9 * w * w}; }}",
             "",
             f"size_t {m}detector_size(void) {{ return sizeof({m}detector); }}",
+            "",
+            f"size_t {m}detector_outside(const {m}detector *det) "
+            "{ return det == NULL ? 0 : det->outside; }",
             "",
             f"size_t {m}detector_work_size(size_t samples, size_t window)",
             "{",
@@ -1247,6 +1385,8 @@ class CModule:
             *fills,
             f"    for (i = 0; i < {n * p}; ++i) det->L[i] = L[i];",
             "    for (i = 0; i < n; ++i) det->x_hat[i] = x_hat0 ? x_hat0[i] : 0.0;",
+            "    det->outside = 0;",
+            "    det->last_outside = 0;",
             "    {",
             "        double *scratch = init_work, *block = init_work + 7 * w * w;",
             "        double *result = init_work + 8 * w * w;",
@@ -1289,7 +1429,7 @@ class CModule:
             f"    const size_t n = {n}, depth = {M}DEPTH;",
             "    size_t i, j, rows;",
             "    double t_first;",
-            f"    double f[{max(n, 1)}], rest[{max(n, 1)}];",
+            f"    double f[{max(n, 1)}], rest[{max(n, 1)}], out[{M}DEPTH][{max(nr, 1)}];",
             "    int status;",
             f"    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
             f"return {M}EINVAL;",
@@ -1313,12 +1453,12 @@ class CModule:
             f"    for (j = 0; j < {ms}; ++j) det->u[depth - 1][j] = u[j];",
             "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
             "    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */",
-            "    /* the newest row only: its derivative estimates read the rows before it */",
-            f"    status = {m}earrs_from(&det->params, rows, rows - 1, t_first, det->dt, "
-            f"det->exact, &det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], "
-            f"{max(p, 1)}, {'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, r, "
+            f"    status = {m}earrs(&det->params, rows, t_first, det->dt, det->exact, "
+            f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
+            f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &out[0][0], "
             f"{max(nr, 1)});",
             f"    if (status != {M}OK) return status;",
+            f"    for (j = 0; j < {nr}; ++j) r[j] = out[rows - 1][j];",
             "    /* J_L: running sum over the last `samples` squares, re-synchronised each "
             "window */",
             "    if (det->k >= det->t0) {",
@@ -1347,16 +1487,18 @@ class CModule:
             "        if (thresholds != NULL && alarm != NULL) alarm[j] = J[j] > thresholds[j];",
             "    }",
             *self._window_step(),
-            "    /* observer: x_hat <- Phi x_hat + Gamma (f(x_hat, u) - A x_hat + L (y - D u)) */",
+            *self._region_step(),
+            "    /* observer: x_hat <- Phi x_hat + Gamma (f(P x_hat, u) - A P x_hat + L (y - D u)),"
+            " P the projection into the operating region (the identity without one) */",
             "    {",
             "        const double now = (double)det->k * det->dt;",
-            f"        status = {m}state_derivative(&det->params, 1, det->x_hat, {max(n, 1)}, u, "
+            f"        status = {m}state_derivative(&det->params, 1, px, {max(n, 1)}, u, "
             f"{max(mi, 1)}, &now, f, {max(n, 1)});",
             "    }",
             f"    if (status != {M}OK) return status;",
             "    for (i = 0; i < n; ++i) {",
             "        double s = f[i];",
-            "        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * det->x_hat[j];",
+            "        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * px[j];",
             f"        for (j = 0; j < {p}; ++j) {{",
             "            double yd = y[j];",
             "            size_t q;",
