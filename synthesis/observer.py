@@ -26,6 +26,7 @@ from bgc.bondgraph.sections import OBSERVER_CHOICES
 
 from . import lmi as forms
 from .lti import Mode, hinf_norm, sigma_min_band, unobservable_modes
+from .threads import one_blas_thread
 
 OBJECTIVES = OBSERVER_CHOICES["objective"]
 SOLVERS = OBSERVER_CHOICES["solver"]
@@ -117,6 +118,7 @@ def printed_reason(beta: float) -> str:
             " projection-lemma form)")
 
 
+@one_blas_thread
 def design(plant: forms.PlantData, settings: Settings) -> Design:
     """Synthesise and check the observer gain.
 
