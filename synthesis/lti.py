@@ -2,7 +2,8 @@
 
 The observer synthesis does not trust its solver: the design it returns is checked here with
 plain numpy/scipy linear algebra. :func:`hinf_norm` computes the H-infinity norm of
-``G(s) = C (sI - A)^-1 B + D`` by Hamiltonian bisection (Boyd, Balakrishnan & Kabamba 1989),
+``G(s) = C (sI - A)^-1 B + D`` from the imaginary-axis eigenvalues of a Hamiltonian matrix
+(the quadratically convergent iteration of Boyd & Balakrishnan and Bruinsma & Steinbuch),
 :func:`sigma_min_band` the H-minus index (the smallest singular value over a frequency band) by
 a frequency sweep refined around its minimum, and :func:`unobservable_modes` the PBH test of
 detectability.
@@ -50,7 +51,7 @@ def _sigma(a, b, c, d, omega: float, smallest: bool = False) -> float:
 
 
 def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:
-    """The H-infinity norm of a stable system, by Hamiltonian bisection.
+    """The H-infinity norm of a stable system, by the Bruinsma-Steinbuch iteration.
 
     Parameters
     ----------
@@ -67,8 +68,20 @@ def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> flo
     -----
     For ``g > sigma_max(D)`` the norm is below ``g`` exactly when the Hamiltonian matrix
     ``[[A + B R^-1 D^T C, B R^-1 B^T], [-C^T (I + D R^-1 D^T) C, -(A + B R^-1 D^T C)^T]]``,
-    ``R = g^2 I - D^T D``, has no eigenvalue on the imaginary axis. The lower end starts at the
-    largest singular value found by a frequency sweep, so the bisection only narrows it.
+    ``R = g^2 I - D^T D``, has no eigenvalue on the imaginary axis (Boyd, Balakrishnan &
+    Kabamba 1989). The iteration (Boyd & Balakrishnan 1990, Bruinsma & Steinbuch 1990) keeps a
+    lower bound ``g_lb``, a singular value attained at a frequency, and tests
+    ``g = (1 + 2 HINF_RTOL) g_lb``: the imaginary eigenvalues ``j w_i`` of that Hamiltonian
+    are the frequencies where some singular value crosses ``g``, so the largest singular value
+    at the midpoints of consecutive ``w_i`` is a better lower bound; without imaginary
+    eigenvalues ``g`` is an upper bound and is returned. The iteration converges
+    quadratically (1-6 Hamiltonian eigenproblems, against 30 or more for a bisection to the
+    same accuracy). It starts from the frequency response at 0, at the magnitudes of A's
+    poles and at infinity. Near a narrow peak the eigenvalues that the test counts as
+    imaginary (real part below :data:`IMAGINARY_TOL` relative) may not be: when the midpoints
+    bring no progress, a bisection from the lower bound finds the least ``g`` the test calls
+    free of imaginary eigenvalues, which over-estimates the norm (by about 5e-8 relative for a
+    damping ratio of 1e-4) rather than under-estimating it.
 
     Examples
     --------
@@ -79,28 +92,79 @@ def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> flo
     """
     if b.shape[1] == 0 or c.shape[0] == 0:
         return 0.0
-    if a.size and np.linalg.eigvals(a).real.max() >= 0:
-        return float("inf")
     if a.size == 0:
         return float(np.linalg.norm(d, 2))
+    poles = np.linalg.eigvals(a)
+    if poles.real.max() >= 0:
+        return float("inf")
     lower = max(float(np.linalg.norm(d, 2)),
-                max(_sigma(a, b, c, d, w) for w in _sweep_grid(a)))
+                max(_sigma(a, b, c, d, w) for w in _pole_frequencies(poles)))
     if lower == 0:
         return 0.0
-    upper = 2 * lower
-    while _has_imaginary_eigenvalue(a, b, c, d, upper):
-        lower, upper = upper, 2 * upper
+    for _ in range(HINF_ITERATIONS):
+        g = (1 + 2 * HINF_RTOL) * lower
+        omegas = _imaginary_eigenvalues(a, b, c, d, g)
+        if omegas.size == 0:
+            return g
+        middles = np.unique(np.abs((omegas[:-1] + omegas[1:]) / 2)) if omegas.size > 1 \
+            else np.abs(omegas)
+        best = max(_sigma(a, b, c, d, w) for w in middles)
+        if best <= lower:  # no progress: round-off in the eigenvalues near a narrow peak
+            break
+        lower = best
+    return _bisection(a, b, c, d, lower, 1e-6)
+
+
+#: Most Hamiltonian eigenproblems of the iteration of :func:`hinf_norm` before the bisection
+#: takes over (quadratic convergence needs far fewer).
+HINF_ITERATIONS = 30
+
+
+def _pole_frequencies(poles: np.ndarray) -> np.ndarray:
+    """0 and the magnitudes of the poles: where a resonance peak may sit."""
+    return np.unique(np.concatenate(([0.0], np.abs(poles))))
+
+
+def _bisection(a, b, c, d, lower: float, step: float = 1.0) -> float:
+    """Hamiltonian bisection from a lower bound, the first upper bound tried at
+    ``(1 + step) lower`` (the step grows tenfold until it is one)."""
+    upper = (1 + step) * lower
+    while _imaginary_eigenvalues(a, b, c, d, upper).size:
+        step *= 10
+        lower, upper = upper, (1 + step) * upper
     while upper - lower > HINF_RTOL * upper:
         middle = (lower + upper) / 2
-        if _has_imaginary_eigenvalue(a, b, c, d, middle):
+        if _imaginary_eigenvalues(a, b, c, d, middle).size:
             lower = middle
         else:
             upper = middle
     return upper
 
 
-def _has_imaginary_eigenvalue(a, b, c, d, g: float) -> bool:
-    n = a.shape[0]
+def hinf_norm_bisection(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:
+    """The H-infinity norm by plain Hamiltonian bisection from a frequency sweep.
+
+    The slower, simpler reference for :func:`hinf_norm` (same arguments and result).
+
+    Examples
+    --------
+    >>> a, b, c, d = np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
+    >>> 1.0 <= hinf_norm_bisection(a, b, c, d) <= 1.0 + 2 * HINF_RTOL
+    True
+    """
+    if b.shape[1] == 0 or c.shape[0] == 0:
+        return 0.0
+    if a.size and np.linalg.eigvals(a).real.max() >= 0:
+        return float("inf")
+    if a.size == 0:
+        return float(np.linalg.norm(d, 2))
+    lower = max(float(np.linalg.norm(d, 2)),
+                max(_sigma(a, b, c, d, w) for w in _sweep_grid(a)))
+    return 0.0 if lower == 0 else _bisection(a, b, c, d, lower, 1.0)
+
+
+def _imaginary_eigenvalues(a, b, c, d, g: float) -> np.ndarray:
+    """The imaginary parts, sorted, of the Hamiltonian's eigenvalues on the imaginary axis."""
     r = g * g * np.eye(d.shape[1]) - d.T @ d
     r_inv = np.linalg.inv(r)
     a_g = a + b @ r_inv @ d.T @ c
@@ -110,9 +174,9 @@ def _has_imaginary_eigenvalue(a, b, c, d, g: float) -> bool:
     ])
     import scipy.linalg  # here, not at the top: bgc compile without an observer skips it
 
-    eigenvalues = scipy.linalg.eigvals(hamiltonian)
-    assert eigenvalues.shape == (2 * n,)
-    return bool(np.any(np.abs(eigenvalues.real) < IMAGINARY_TOL * (1 + np.abs(eigenvalues))))
+    eigenvalues = scipy.linalg.eigvals(hamiltonian, overwrite_a=True, check_finite=False)
+    on_axis = np.abs(eigenvalues.real) < IMAGINARY_TOL * (1 + np.abs(eigenvalues))
+    return np.sort(eigenvalues.imag[on_axis])
 
 
 def sigma_min_band(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
