@@ -24,6 +24,7 @@ import numpy as np
 
 from bgc.bondgraph.sections import OBSERVER_CHOICES
 
+from . import farkas
 from . import lmi as forms
 from .lti import Mode, hinf_norm, sigma_min_band, unobservable_modes
 
@@ -169,25 +170,29 @@ def design(plant: forms.PlantData, settings: Settings) -> Design:
                   "backend_status": info.get("clarabel_status"),
                   "primal_status": outcome.primal_status, "dual_status": outcome.dual_status,
                   "strictness_used": strictness, "attempts": attempt + 1,
-                  "wall_s": seconds, "search_s": outcome.search_time}
+                  "certificate": None, "wall_s": seconds, "search_s": outcome.search_time}
         common = dict(lipschitz=bound, unobservable=undetectable, solver=solver,
                       solve_seconds=seconds)
         if not outcome.optimal:
-            infeasible = outcome.error is None and (
+            claimed = outcome.error is None and (
                 outcome.problem_status == "infeasible"
                 or solver["backend_status"] == "AlmostPrimalInfeasible")
-            status = INFEASIBLE if infeasible else SOLVER_FAILED
-            reason = _no_solution_reason(plant, s, outcome, gamma_value,
-                                         solver["backend_status"])
             # An answer without an optimality claim is still a certificate if it passes
             # every check (the checks do not depend on the solver's claims).
-            iterate = _iterate(values) if not infeasible and outcome.error is None else None
+            iterate = _iterate(values) if not claimed and outcome.error is None else None
             if iterate is not None:
                 checked = _checked(plant, s, iterate, nonlinear, common)
                 if checked.certified:
                     return checked
-            return result if result is not None and attempt else Design(s, status, reason,
-                                                                       **common)
+            # infeasible only with a Farkas certificate that passes bgc's own check
+            proof = _infeasibility_proof(plant, s, gamma_value, nonlinear, problem, outcome)
+            solver["certificate"] = proof.record()
+            reason = _no_solution_reason(plant, s, outcome, gamma_value,
+                                         solver["backend_status"], proof)
+            if proof.verified:
+                return Design(s, INFEASIBLE, reason, **common)
+            return result if result is not None and attempt else Design(s, SOLVER_FAILED,
+                                                                       reason, **common)
         result = _checked(plant, s, _numbers(values), nonlinear, common)
         numerical = {"lmi", "P"}
         if result.certified or not all(c.name in numerical for c in result.checks
@@ -289,19 +294,54 @@ def _iterate(values: forms.Values) -> forms.Values | None:
     return numbers
 
 
+def _infeasibility_proof(plant: forms.PlantData, s: Settings, gamma_value: float | None,
+                         nonlinear: bool, problem: Any, outcome: Any) -> farkas.Certificate:
+    """A verified Farkas certificate of the strict LMI (without delta), or why there is none.
+
+    The candidates are the solver's duals (a Farkas certificate when it reports the problem
+    infeasible) and then the auxiliary problem of :func:`bgc.synthesis.farkas.auxiliary`;
+    :func:`bgc.synthesis.farkas.verify` decides, whatever the solver said.
+    """
+    tau_free = s.form == "structured" and gamma_value is not None and nonlinear
+    system = farkas.lmi_system(plant, s.form, s.beta, s.lam, gamma_value, nonlinear, tau_free,
+                               s.gain_bound)
+    candidates = []
+    duals = _duals(problem) if outcome.error is None else None
+    if duals is not None:
+        candidates.append((f"{outcome.backend}'s duals", duals))
+    return farkas.certify(system, candidates)
+
+
+def _duals(problem: Any) -> list[np.ndarray] | None:
+    """The dual values of the constraints in the order :func:`_pose` added them."""
+    try:
+        duals = [c.dual for c in problem.constraints.values()]
+        if any(d is None for d in duals):
+            return None
+        return [np.atleast_2d(np.array(d, dtype=float)) for d in duals]
+    except (TypeError, ValueError, AttributeError):
+        return None
+
+
 def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,
-                        gamma_value: float | None, backend_status: str | None) -> str:
+                        gamma_value: float | None, backend_status: str | None,
+                        proof: farkas.Certificate) -> str:
     if outcome.error is not None:
-        return (f"the solver {outcome.backend} failed ({type(outcome.error).__name__}: "
+        said = (f"the solver {outcome.backend} failed ({type(outcome.error).__name__}: "
                 f"{outcome.error})")
-    said = (f"the solver {outcome.backend} reports the problem {outcome.problem_status} "
-            f"(primal {outcome.primal_status})")
-    if backend_status == "AlmostPrimalInfeasible":
+    elif backend_status == "AlmostPrimalInfeasible":
         said = (f"the solver {outcome.backend} finds the problem infeasible to reduced "
                 f"accuracy ({backend_status})")
-    elif outcome.problem_status != "infeasible":
-        said += (" - numerical trouble, not a proof of infeasibility; try another solver, a"
-                 " gain bound or other beta/lambda")
+    else:
+        said = (f"the solver {outcome.backend} reports the problem {outcome.problem_status} "
+                f"(primal {outcome.primal_status})")
+    if proof.verified:
+        said += (f"; proven infeasible by a Farkas certificate ({proof.source}) that bgc checked"
+                 f" itself (margin {proof.margin:.3g}, radius {proof.radius:.3g})")
+    else:
+        said += (f"; no certificate of infeasibility passes bgc's check ({proof.detail}), so "
+                 f"this is no proof: numerical trouble or bad scaling is as likely; try another "
+                 f"solver, rescaled units, a gain bound or other beta/lambda")
     if s.form == "printed":
         return f"{printed_reason(s.beta)}; {said}"
     if s.form == "dilated" and gamma_value is not None and gamma_value >= 1 / s.lam - s.beta:
@@ -310,7 +350,8 @@ def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,
                 f" lower lambda or use the direct or structured form")
     if gamma_value is not None:
         which = "psi" if s.form == "structured" else "phi"
-        return (f"{said}: no gain gives decay rate beta = {s.beta:g} with gamma = "
+        claim = "no gain gives" if proof.verified else "posed with"
+        return (f"{said}: {claim} decay rate beta = {s.beta:g} with gamma = "
                 f"{gamma_value:.6g} ({which}'s Lipschitz bound times 1 + {s.margin:g}) in the "
                 f"{s.form} form")
     return f"{said} in the {s.form} form"

@@ -1,0 +1,636 @@
+"""Certificates of infeasibility of the observer LMIs, checked without trusting the solver.
+
+A status ``infeasible`` must be a proof, not a solver's opinion. This module states the system
+that was solved as a list of affine matrix inequalities (:class:`AffineSystem`), takes candidate
+multipliers from the solver's duals or from an auxiliary problem (:func:`auxiliary`), and checks
+them with numpy alone (:func:`verify`).
+
+The system and the theorem
+--------------------------
+The observer problem is a system of affine matrix inequalities in the decision variables
+``x`` (the entries of ``P``, ``X``, ``N``, ``Y`` and the free scalars)::
+
+    F_j(x) = F_j0 + sum_i x_i F_ji  >= 0,   j = 1 .. q,
+
+with symmetric ``F_j0, F_ji``: ``P`` itself (strictly positive), ``-M(x)`` for the LMI
+``M(x) < 0`` (strict), ``gamma``, ``eps`` (nonnegative), ``tau`` (strictly positive) and, with
+a gain bound, ``P - I`` and ``[[k I, Y], [Y^T, k I]]``. The margin ``delta`` that the solve adds
+to the strict inequalities is *not* part of ``F_j0``: the certificate is for the strict system,
+whatever delta (an absolute margin depends on the units).
+
+**Theorem of alternatives** for LMIs (the strict case is worked out in Boyd & Vandenberghe,
+*Convex Optimization*, section 5.9.4; the proof is one line each way):
+
+(a) If there are ``Z_j >= 0`` (positive semidefinite) with ``sum_j <Z_j, F_ji> = 0`` for
+    every variable ``i`` and ``c = sum_j <Z_j, F_j0> < 0``, then no ``x`` has every
+    ``F_j(x) >= 0``, so none has every ``F_j(x) > 0``: for such an ``x``,
+    ``0 <= sum_j <Z_j, F_j(x)> = c < 0``. No condition on the system is needed.
+(b) Conversely, the strict system ``F_j(x) > 0`` has no solution if and only if there are
+    ``Z_j >= 0``, not all zero, with the same equalities and ``c <= 0`` (separate the affine
+    set ``{F(x)}`` from the open cone of positive definite block-diagonal matrices; there is
+    no constraint qualification and no duality gap for a strict system).
+
+Only (a) with ``c < 0`` survives round-off: a certificate with ``c = 0`` (a strict system whose
+closure is feasible, e.g. the dilated form exactly at its gamma ceiling on some plants) is lost
+in the last bit, and such a system is reported ``solver-failed``, never ``infeasible``. A
+verified certificate proves the closed system ``F_j(x) >= 0`` infeasible, hence the strict
+LMI infeasible for every margin ``delta >= 0``.
+
+The check
+---------
+:func:`verify` never uses the solver's claims. It
+
+1. projects the candidate onto the subspace ``{Z : sum_j <Z_j, F_ji> = 0 for all i}`` (least
+   squares, the coefficient columns normalised);
+2. writes each block as ``Z_j = V_j V_j^T`` from its leading eigenvectors (positive
+   semidefinite by construction, whatever the round-off in ``V_j``) and moves ``V`` onto the
+   equalities by Gauss-Newton steps (:func:`verify`);
+3. computes the residuals ``r_i = sum_j <Z_j, F_ji>`` and ``c = sum_j <Z_j, F_j0>`` and adds
+   to them the a-priori bound of their floating-point error (``(n + nnz + 4) u`` times the
+   norms, ``u`` the unit round-off);
+4. accepts when ``c < 0`` and the *radius* ``R`` below is at least :data:`RADIUS_MIN`.
+
+A semidefinite ``Z`` never meets the equalities exactly in floating point, and a nonzero
+residual cannot be paid for by a margin on ``c`` alone (clipping negative eigenvalues after
+the projection breaks the equalities again): the feasible set is unbounded, and ``r^T x`` is
+not.
+What the residual allows is exact: for every solution ``x`` of the closed system,
+``0 <= <Z, F(x)> = c + sum_i r_i x_i``, so every solution has
+``sum_i ||x_i F_i||_F >= R ||F_0||_F`` with::
+
+    margin   eta = -c / (tr Z ||F_0||_F),
+    residual rho = max_i |r_i| / (tr Z ||F_i||_F),
+    radius   R   = eta / rho.
+
+All three are invariant under a rescaling of the variables, of the multipliers and of the whole
+system. With ``R >= 1e10``, a solution would have to be made of terms ten orders of magnitude
+above the constant part of the LMI: far beyond what any solver resolves in double precision.
+Equivalently, ``Z`` is an exact certificate (a) for the system whose coefficient matrices
+``F_ji`` are changed by at most ``rho tr Z / ||Z||_F`` relative (Frobenius norm): a backward
+error at the level of the round-off that formed them.
+
+A congruence ``F_j -> T_j^T F_j T_j`` with an invertible change of variables (the balancing of
+the plant) maps certificates as ``Z_j -> T_j Z_j T_j^T`` (:func:`congruent`):
+``<T Z T^T, F> = <Z, T^T F T>``, so the equalities and ``c`` are unchanged.
+
+Examples
+--------
+``x > 0`` and ``-1 - x > 0`` have no common solution; ``Z = (1, 1)`` proves it:
+
+>>> system = AffineSystem(("x",), (
+...     Block("x > 0", np.zeros((1, 1)), sp.csr_matrix([[1.0]]), True),
+...     Block("-1 - x > 0", -np.ones((1, 1)), sp.csr_matrix([[-1.0]]), True)))
+>>> proof = verify(system, [np.ones((1, 1)), np.ones((1, 1))], "by hand")
+>>> proof.verified, round(proof.margin, 9)
+(True, 0.5)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import lmi as forms
+
+#: The least radius R of a verified certificate (see the module docstring).
+RADIUS_MIN = 1e10
+#: Unit round-off of IEEE double precision.
+UNIT_ROUNDOFF = 2.0 ** -53
+#: The scale of the unit vectors at which the affine map is evaluated: a power of two, so
+#: that M(t e_i) - M(0) divided by t is the coefficient to the last bit, however large the
+#: constant term (see :func:`lmi_system`).
+PROBE = 2.0 ** 300
+_SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class Block:
+    """One inequality ``F(x) = constant + sum_i x_i F_i >= 0`` (``> 0`` when ``strict``).
+
+    ``coefficients`` holds ``svec(F_i)`` as its columns (:func:`svec`: the scaled upper
+    triangle, column-major, off-diagonal entries times sqrt(2), so that the dot product of two
+    vectors is the trace product of the matrices).
+    """
+
+    name: str
+    constant: np.ndarray
+    coefficients: sp.csr_matrix
+    strict: bool
+
+    @property
+    def size(self) -> int:
+        return self.constant.shape[0]
+
+
+@dataclass(frozen=True)
+class AffineSystem:
+    """Affine matrix inequalities over the variables named in ``variables``."""
+
+    variables: tuple[str, ...]
+    blocks: tuple[Block, ...]
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """The outcome of :func:`verify`: the checked multipliers and the measures of the check.
+
+    ``value`` is the upper bound of ``c = sum_j <Z_j, F_j0>`` for ``tr Z = 1``; ``margin``,
+    ``residual`` and ``radius`` as in the module docstring; ``dropped`` the part of the
+    candidate's trace (eigenvalues, negative ones included) left out of the face.
+    """
+
+    verified: bool
+    source: str
+    value: float
+    margin: float
+    residual: float
+    radius: float
+    dropped: float
+    multipliers: tuple[np.ndarray, ...]
+    detail: str
+
+    def record(self) -> dict[str, Any]:
+        """The JSON form (``observer.solver.certificate``)."""
+        return {"verified": self.verified, "source": self.source,
+                "margin": _finite(self.margin), "residual": _finite(self.residual),
+                "radius": _finite(self.radius)}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def svec(matrix: np.ndarray) -> np.ndarray:
+    """The scaled upper triangle of a symmetric matrix, column-major (Clarabel's layout);
+    of each matrix of a stack ``(..., n, n)``.
+
+    >>> svec(np.array([[1.0, 2.0], [2.0, 3.0]])).round(4).tolist()
+    [1.0, 2.8284, 3.0]
+    """
+    n = matrix.shape[-1]
+    cols, rows = np.tril_indices(n)  # (j, i) with i <= j, ordered by j then i
+    values = matrix[..., rows, cols].astype(float)
+    return np.where(rows == cols, values, values * _SQRT2)
+
+
+def smat(vector: np.ndarray, n: int) -> np.ndarray:
+    """Invert :func:`svec` (on the last axis).
+
+    >>> smat(svec(np.array([[1.0, 2.0], [2.0, 3.0]])), 2).tolist()
+    [[1.0, 2.0], [2.0, 3.0]]
+    """
+    cols, rows = np.tril_indices(n)
+    values = np.where(rows == cols, vector, vector / _SQRT2)
+    matrix = np.zeros((*np.shape(vector)[:-1], n, n))
+    matrix[..., rows, cols] = values
+    matrix[..., cols, rows] = values
+    return matrix
+
+
+def affine_system(names: Sequence[str], strict: Sequence[bool], evaluate: Callable[
+        [np.ndarray], Sequence[np.ndarray]], variables: Sequence[str]) -> AffineSystem:
+    """Extract the coefficients of an affine map of symmetric matrices by evaluating it.
+
+    ``evaluate(x)`` returns the matrices ``F_j(x)``. The coefficient of ``x_i`` is
+    ``(F(t e_i) - F(0)) / t`` with ``t`` = :data:`PROBE`: for an affine map evaluated in
+    floating point, ``F(t e_i) = F_0 + t F_i`` rounds to ``t F_i`` wherever ``F_i`` is not 0
+    (and to ``F_0`` exactly where it is), so the difference divided by the power of two ``t``
+    is ``F_i`` to the last bit, however large ``F_0`` is.
+
+    Parameters
+    ----------
+    names, strict : sequence
+        Name and strictness of each block.
+    evaluate : callable
+        The affine map, from a vector of ``len(variables)`` numbers.
+    variables : sequence of str
+        The names of the coordinates.
+
+    Returns
+    -------
+    AffineSystem
+
+    Examples
+    --------
+    >>> s = affine_system(["P"], [True], lambda x: [np.array([[1 + x[0], x[1]],
+    ...                                                   [x[1], 1e20]])], ["a", "b"])
+    >>> s.blocks[0].constant.tolist(), s.blocks[0].coefficients.toarray().round(4).tolist()
+    ([[1.0, 0.0], [0.0, 1e+20]], [[1.0, 0.0], [0.0, 1.4142], [0.0, 0.0]])
+    """
+    m = len(variables)
+    constants = [_symmetric(f) for f in evaluate(np.zeros(m))]
+    base = [svec(f) for f in constants]
+    columns: list[list[np.ndarray]] = [[] for _ in constants]
+    for i in range(m):
+        probe = np.zeros(m)
+        probe[i] = PROBE
+        for j, f in enumerate(evaluate(probe)):
+            columns[j].append((svec(_symmetric(f)) - base[j]) / PROBE)
+    blocks = tuple(
+        Block(name, constant, sp.csr_matrix(np.array(cols).T if cols
+                                            else np.zeros((len(b), 0))), bool(s))
+        for name, s, constant, b, cols in zip(names, strict, constants, base, columns,
+                                               strict=True))
+    return AffineSystem(tuple(variables), blocks)
+
+
+def _symmetric(f: Any) -> np.ndarray:
+    f = np.atleast_2d(np.asarray(f, dtype=float))
+    return (f + f.T) / 2
+
+
+def lmi_system(plant: forms.PlantData, form: str, beta: float, lam: float,
+               gamma_value: float | None, nonlinear: bool, tau_free: bool,
+               gain_bound: float | None = None) -> AffineSystem:
+    """The observer problem as :func:`~bgc.synthesis.observer.design` poses it, without delta.
+
+    The blocks come in the order of the constraints of the solve: ``P``, ``lmi`` (``-M``),
+    then ``gamma`` (when free), ``eps`` (with disturbances), ``tau`` (structured form with the
+    S-procedure multiplier) and, with a gain bound, ``P - I`` and ``gain``. ``M`` is built by
+    :func:`bgc.synthesis.lmi.lmi` with the numpy backend: the matrix that was solved.
+
+    Parameters
+    ----------
+    plant : PlantData
+    form : str
+    beta, lam : float
+    gamma_value : float or None
+        gamma when fixed (objective ``min-mu``); None makes it a variable.
+    nonlinear, tau_free : bool
+        As for :func:`bgc.synthesis.lmi.lmi`.
+    gain_bound : float or None
+
+    Returns
+    -------
+    AffineSystem
+    """
+    n, p, k = plant.n, plant.outputs, plant.disturbances
+    layout: list[tuple[str, tuple[int, ...]]] = [("P", (n, n))]
+    if gamma_value is None:
+        layout.append(("gamma", ()))
+    if k:
+        layout.append(("eps", ()))
+    if form in ("printed", "dilated"):
+        layout += [("X", (n, n)), ("N", (n, p))]
+    else:
+        layout.append(("Y", (n, p)))
+    if tau_free:
+        layout.append(("tau", ()))
+    names: list[str] = []
+    for name, shape in layout:
+        if name == "P":
+            names += [f"P[{i},{j}]" for j in range(n) for i in range(j + 1)]
+        elif shape:
+            names += [f"{name}[{i},{j}]" for i in range(shape[0]) for j in range(shape[1])]
+        else:
+            names.append(name)
+    cols, rows = np.tril_indices(n)
+
+    def unpack(x: np.ndarray) -> dict[str, Any]:
+        values: dict[str, Any] = {}
+        at = 0
+        for name, shape in layout:
+            if name == "P":
+                count = n * (n + 1) // 2
+                P = np.zeros((n, n))
+                P[rows, cols] = x[at:at + count]
+                P[cols, rows] = x[at:at + count]
+                values[name] = P
+            else:
+                count = math.prod(shape)
+                # a 0-d array, not a float, so that lmi() treats gamma as a variable
+                values[name] = x[at:at + count].reshape(shape)
+            at += count
+        return values
+
+    block_names = ["P", "lmi"]
+    strict = [True, True]
+    if gamma_value is None:
+        block_names.append("gamma")
+        strict.append(False)
+    if k:
+        block_names.append("eps")
+        strict.append(False)
+    if tau_free:
+        block_names.append("tau")
+        strict.append(True)
+    if gain_bound is not None:
+        block_names += ["P - I", "gain"]
+        strict += [False, False]
+
+    def evaluate(x: np.ndarray) -> list[np.ndarray]:
+        v = unpack(x)
+        values = forms.Values(P=v["P"], gamma=gamma_value if gamma_value is not None
+                              else v["gamma"], eps=v.get("eps", 0.0), X=v.get("X"),
+                              N=v.get("N"), Y=v.get("Y"), tau=v.get("tau"))
+        matrix = forms.assemble(forms.lmi(form, plant, values, beta, lam, forms.numpy_mul,
+                                          nonlinear, tau_free), "numpy")
+        out = [v["P"], -matrix]
+        for name in ("gamma", "eps", "tau"):
+            if name in block_names:
+                out.append(np.reshape(v[name], (1, 1)))
+        if gain_bound is not None:
+            Y = v["Y"]
+            out.append(v["P"] - np.eye(n))
+            out.append(np.block([[gain_bound * np.eye(n), Y], [Y.T, gain_bound * np.eye(p)]]))
+        return out
+
+    return affine_system(block_names, strict, evaluate, names)
+
+
+def congruent(multipliers: Sequence[np.ndarray], transforms: Sequence[np.ndarray]
+              ) -> tuple[np.ndarray, ...]:
+    """Map a certificate of the system ``T_j^T F_j T_j`` to one of ``F_j``: ``T_j Z_j T_j^T``.
+
+    >>> congruent([np.eye(1)], [np.array([[2.0]])])[0].tolist()
+    [[4.0]]
+    """
+    return tuple(t @ z @ t.T for z, t in zip(multipliers, transforms, strict=True))
+
+
+def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str
+           ) -> Certificate:
+    """Check candidate multipliers ``Z_j`` as a certificate of infeasibility of ``system``.
+
+    The candidate is projected onto the equalities (least squares); then, for each threshold
+    of :data:`FACES`, its eigenvectors with eigenvalues above the threshold (relative to the
+    largest) give factors ``V_j``, which Gauss-Newton steps move onto the equalities
+    ``sum_j <V_j V_j^T, F_ji> = 0``. The first result that passes is returned, else the one
+    of the largest radius. A certificate from an interior-point solver lies on a face of the
+    semidefinite cone (some eigenvalues tend to 0); the solver's residual (about 1e-8) makes
+    them slightly negative, and clipping them breaks the equalities by as much: the factored
+    form keeps ``Z`` semidefinite while the equalities are restored to round-off.
+
+    Parameters
+    ----------
+    system : AffineSystem
+    multipliers : sequence of numpy.ndarray
+        One square matrix per block, in the system's order (any scale; the sign is checked).
+    source : str
+        Where the candidate came from, for the record.
+
+    Returns
+    -------
+    Certificate
+        ``verified`` when the projected candidate proves the system infeasible (module
+        docstring); the measures either way.
+    """
+    blocks = system.blocks
+    sizes = [b.size for b in blocks]
+    if len(multipliers) != len(blocks) or any(
+            np.shape(z) != (s, s) for z, s in zip(multipliers, sizes, strict=True)):
+        return _rejected(source, "the candidate does not have the shape of the system")
+    z = np.concatenate([svec(_symmetric(m)) for m in multipliers])
+    if not np.all(np.isfinite(z)) or not np.any(z):
+        return _rejected(source, "the candidate is zero or not finite")
+    K = sp.vstack([b.coefficients for b in blocks], format="csc")
+    norms = np.sqrt(np.asarray(K.multiply(K).sum(axis=0)).ravel())
+    used = norms > 0
+    normalised = (K[:, used] @ sp.diags(1 / norms[used])).tocsc()
+    project = _projector(normalised)
+    z = project(project(z / np.linalg.norm(z)))
+    matrices = _split(z, sizes)
+    best: Certificate | None = None
+    for threshold in FACES:
+        factors, dropped = _face(matrices, threshold, normalised, sizes)
+        found = _measured(system, K, norms, factors, dropped, source)
+        if found.verified:
+            return found
+        if best is None or not found.radius <= best.radius:
+            best = found
+    assert best is not None
+    return best
+
+
+#: Relative thresholds of the eigenvalues that span the face of a candidate (see
+#: :func:`verify`); 0 keeps every positive eigenvalue.
+FACES = (0.0, 1e-12, 1e-10, 1e-8, 1e-6)
+
+
+def _split(z: np.ndarray, sizes: Sequence[int]) -> list[np.ndarray]:
+    out, at = [], 0
+    for n in sizes:
+        count = n * (n + 1) // 2
+        out.append(smat(z[at:at + count], n))
+        at += count
+    return out
+
+
+def _face(matrices: Sequence[np.ndarray], threshold: float, K: sp.csc_matrix,
+          sizes: Sequence[int]) -> tuple[list[np.ndarray], float]:
+    """Factors ``V_j`` (``Z_j = V_j V_j^T``) that meet the equalities, near the candidate.
+
+    The eigenvectors whose eigenvalues exceed ``threshold`` times the largest one, scaled by
+    the square roots of the eigenvalues, start a Gauss-Newton iteration on
+    ``sum_j <V_j V_j^T, F_ji> = 0`` (the rank of each block kept, so the result is
+    semidefinite by construction). Returns the factors and the part of the candidate's trace
+    left out by the threshold.
+    """
+    eigen = [np.linalg.eigh(m) for m in matrices]
+    top = max((float(w.max()) for w, _ in eigen if w.size), default=0.0)
+    if not top > 0:
+        return [np.zeros((n, 0)) for n in sizes], math.inf
+    factors, dropped, kept = [], 0.0, 0.0
+    for w, q in eigen:
+        keep = w > threshold * top
+        factors.append(q[:, keep] * np.sqrt(w[keep]))
+        dropped += float(np.abs(w[~keep]).sum())
+        kept += float(w[keep].sum())
+    return _gauss_newton(factors, K, sizes), dropped / kept
+
+
+def _gauss_newton(factors: list[np.ndarray], K: sp.csc_matrix, sizes: Sequence[int],
+                  rounds: int = 30) -> list[np.ndarray]:
+    """Minimum-norm Gauss-Newton steps on ``K^T svec(V V^T) = 0``, while they help."""
+    best = factors
+    best_norm = math.inf
+    for _ in range(rounds):
+        z = np.concatenate([svec(v @ v.T) for v in factors])
+        g = K.T @ z
+        norm = float(np.linalg.norm(g))
+        if not norm < 0.5 * best_norm:
+            break
+        best, best_norm = factors, norm
+        if norm <= 16 * UNIT_ROUNDOFF * float(np.linalg.norm(z)):
+            break
+        D = sp.block_diag([_svec_derivative(v) for v in factors], format="csc")
+        J = (K.T @ D).toarray()
+        step = np.linalg.lstsq(J, -g, rcond=None)[0]
+        out, at = [], 0
+        for v in factors:
+            out.append(v + step[at:at + v.size].reshape(v.shape))
+            at += v.size
+        factors = out
+    return best
+
+
+def _svec_derivative(V: np.ndarray) -> sp.csr_matrix:
+    """The Jacobian of ``svec(V V^T)`` with respect to ``V`` (row-major ``vec``)."""
+    n, r = V.shape
+    cols, rows = np.tril_indices(n)
+    count = len(rows)
+    scale = np.where(rows == cols, 1.0, _SQRT2)
+    k = np.arange(r)
+    entry = np.repeat(np.arange(count), r)
+    first = (rows[:, None] * r + k).ravel()
+    second = (cols[:, None] * r + k).ravel()
+    a = (scale[:, None] * V[cols]).ravel()  # d/dV[rows, k] of V[rows,k] V[cols,k]
+    b = (scale[:, None] * V[rows]).ravel()
+    return sp.csr_matrix((np.concatenate([a, b]), (np.concatenate([entry, entry]),
+                                                     np.concatenate([first, second]))),
+                         shape=(count, n * r))
+
+
+def _measured(system: AffineSystem, K: sp.csc_matrix, norms: np.ndarray,
+              factors: Sequence[np.ndarray], dropped: float, source: str) -> Certificate:
+    """The measures of the exactly semidefinite ``Z_j = V_j V_j^T`` (module docstring)."""
+    blocks = system.blocks
+    kept = tuple(v @ v.T for v in factors)
+    trace = sum(float(np.sum(v * v)) for v in factors)
+    if not trace > 0:
+        return _rejected(source, "the projected candidate has no positive semidefinite part")
+    zk = np.concatenate([svec(m) for m in kept])
+    f0 = np.concatenate([svec(b.constant) for b in blocks])
+    biggest = max(b.size for b in blocks)
+    nnz = np.diff(K.indptr)
+    used = norms > 0
+    residual = np.abs(K.T @ zk) + 2 * (biggest + nnz + 4) * UNIT_ROUNDOFF * norms * trace
+    norm0 = float(np.linalg.norm(f0))
+    c = float(f0 @ zk) + 2 * (biggest + np.count_nonzero(f0) + 4) * UNIT_ROUNDOFF * norm0 \
+        * trace
+    value = c / trace
+    margin = -value / norm0 if norm0 > 0 else (math.inf if value < 0 else -math.inf)
+    rho = float(np.max(residual[used] / (norms[used] * trace))) if used.any() else 0.0
+    radius = margin / rho if rho > 0 and margin > 0 else (math.inf if margin > 0 else 0.0)
+    verified = bool(margin > 0 and radius >= RADIUS_MIN)
+    if verified:
+        detail = (f"a Farkas certificate ({source}) verified independently of the solver: "
+                  f"margin {margin:.3g}, residual {rho:.3g}, every solution would need terms "
+                  f"{radius:.3g} times the constant part")
+    elif not margin > 0:
+        detail = (f"the candidate ({source}) is no certificate: sum_j <Z_j, F_j0> = "
+                  f"{value:.3g} tr Z is not negative")
+    else:
+        detail = (f"the candidate ({source}) is too inexact: residual {rho:.3g} against "
+                  f"margin {margin:.3g} (radius {radius:.3g} < {RADIUS_MIN:g})")
+    return Certificate(verified, source, value, float(margin), rho, float(radius),
+                       float(dropped), tuple(m / trace for m in kept), detail)
+
+
+def _rejected(source: str, why: str) -> Certificate:
+    return Certificate(False, source, math.nan, math.nan, math.nan, 0.0, math.nan, (),
+                       f"the candidate ({source}) is no certificate: {why}")
+
+
+def _projector(K: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:
+    """The orthogonal projection onto ``{z : K^T z = 0}`` (least squares, rank-revealing)."""
+    gram = (K.T @ K).toarray()
+    if gram.size == 0:
+        return lambda z: z
+    w, q = np.linalg.eigh(gram)
+    keep = w > max(float(w.max()), 0.0) * gram.shape[0] * np.finfo(float).eps
+    q, w = q[:, keep], w[keep]
+
+    def project(z: np.ndarray) -> np.ndarray:
+        return z - K @ (q @ ((q.T @ (K.T @ z)) / w))
+
+    return project
+
+
+def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, ...] | None:
+    """Candidate multipliers from the alternative system, solved by Clarabel.
+
+    ``minimise sum_j <Z_j, F_j0>`` over ``Z_j >= 0``, ``sum_j <Z_j, F_ji> = 0`` for all i,
+    ``sum_j tr Z_j = 1``: the dual of maximising the common margin ``t`` of
+    ``F_j(x) >= t I``. A negative optimum is a candidate certificate; whatever Clarabel
+    returns is checked by :func:`verify`.
+
+    Parameters
+    ----------
+    system : AffineSystem
+    max_threads : int
+        Clarabel's threads (1: the same digits every run).
+
+    Returns
+    -------
+    tuple of numpy.ndarray or None
+        One multiplier per block; None when Clarabel finds no point.
+    """
+    import clarabel
+
+    blocks = system.blocks
+    sizes = [b.size for b in blocks]
+    K = sp.vstack([b.coefficients for b in blocks], format="csc")
+    norms = np.sqrt(np.asarray(K.multiply(K).sum(axis=0)).ravel())
+    used = norms > 0
+    K = K[:, used] @ sp.diags(1 / norms[used])
+    f0 = np.concatenate([svec(b.constant) for b in blocks])
+    scale = float(np.linalg.norm(f0)) or 1.0
+    trace = np.concatenate([svec(np.eye(s)) for s in sizes])
+    total = len(f0)
+    A = sp.vstack([K.T, sp.csr_matrix(trace), -sp.identity(total)], format="csc")
+    b = np.concatenate([np.zeros(K.shape[1]), [1.0], np.zeros(total)])
+    cones: list[Any] = [clarabel.ZeroConeT(K.shape[1] + 1)]
+    cones += [clarabel.NonnegativeConeT(1) if s == 1 else clarabel.PSDTriangleConeT(s)
+              for s in sizes]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.max_threads = max_threads
+    try:
+        result = clarabel.DefaultSolver(sp.csc_matrix((total, total)), f0 / scale, A, b,
+                                        cones, settings).solve()
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException:  # a Rust panic surfaces as BaseException
+        return None
+    if str(result.status) not in ("Solved", "AlmostSolved"):
+        return None
+    x = np.asarray(result.x)
+    out, at = [], 0
+    for s in sizes:
+        count = s * (s + 1) // 2
+        out.append(smat(x[at:at + count], s))
+        at += count
+    return tuple(out)
+
+
+def certify(system: AffineSystem, candidates: Sequence[tuple[str, Sequence[np.ndarray]]],
+            use_auxiliary: bool = True) -> Certificate:
+    """The first candidate that :func:`verify` accepts, trying the auxiliary problem last.
+
+    Parameters
+    ----------
+    system : AffineSystem
+    candidates : sequence of (source, multipliers)
+        E.g. the solver's duals, ``("solver duals", [Z_P, Z_lmi, ...])``.
+    use_auxiliary : bool
+        Pose :func:`auxiliary` when no candidate verifies.
+
+    Returns
+    -------
+    Certificate
+        The first verified one; else the rejected one of the largest radius, its ``detail``
+        saying why each candidate was rejected.
+    """
+    tried: list[Certificate] = []
+    for source, multipliers in candidates:
+        tried.append(verify(system, multipliers, source))
+        if tried[-1].verified:
+            return tried[-1]
+    if use_auxiliary:
+        found = auxiliary(system)
+        if found is None:
+            tried.append(_rejected("auxiliary problem", "Clarabel found no multipliers"))
+        else:
+            tried.append(verify(system, found, "auxiliary problem"))
+            if tried[-1].verified:
+                return tried[-1]
+    if not tried:
+        return _rejected("none", "no candidate")
+    best = max(tried, key=lambda c: c.radius)
+    return replace(best, detail="; ".join(c.detail for c in tried))
