@@ -101,10 +101,9 @@ from . import lmi as forms
 RADIUS_MIN = 1e10
 #: Unit round-off of IEEE double precision.
 UNIT_ROUNDOFF = 2.0 ** -53
-#: The scale of the unit vectors at which the affine map is evaluated: a power of two, so
-#: that M(t e_i) - M(0) divided by t is the coefficient to the last bit, however large the
-#: constant term (see :func:`lmi_system`).
-PROBE = 2.0 ** 300
+#: The scale of the unit vectors at which the affine map is evaluated: 2**PROBE_BITS times the
+#: largest constant entry, a power of two (see :func:`affine_system`).
+PROBE_BITS = 100
 _SQRT2 = math.sqrt(2.0)
 
 
@@ -197,10 +196,13 @@ def affine_system(names: Sequence[str], strict: Sequence[bool], evaluate: Callab
     """Extract the coefficients of an affine map of symmetric matrices by evaluating it.
 
     ``evaluate(x)`` returns the matrices ``F_j(x)``. The coefficient of ``x_i`` is
-    ``(F(t e_i) - F(0)) / t`` with ``t`` = :data:`PROBE`: for an affine map evaluated in
-    floating point, ``F(t e_i) = F_0 + t F_i`` rounds to ``t F_i`` wherever ``F_i`` is not 0
-    (and to ``F_0`` exactly where it is), so the difference divided by the power of two ``t``
-    is ``F_i`` to the last bit, however large ``F_0`` is.
+    ``(F(t e_i) - F(0)) / t`` with ``t`` a power of two, 2**:data:`PROBE_BITS` times the
+    largest constant entry: for an affine map evaluated in floating point, ``F(t e_i) = F_0 +
+    t F_i`` rounds to ``t F_i`` (relative error ``u (1 + |F_0| / (t |F_i|))`` per entry, ``u``
+    the unit round-off) wherever ``F_i`` is not 0, and to ``F_0`` exactly where it is, so the
+    difference divided by ``t`` is ``F_i`` to the last bit however large ``F_0`` is
+    (``M(e_i) - M(0)`` would lose ``|F_0| / |F_i|`` in relative accuracy). ``t`` is halved
+    (by 2**64) while an evaluation overflows.
 
     Parameters
     ----------
@@ -225,12 +227,20 @@ def affine_system(names: Sequence[str], strict: Sequence[bool], evaluate: Callab
     m = len(variables)
     constants = [_symmetric(f) for f in evaluate(np.zeros(m))]
     base = [svec(f) for f in constants]
+    largest = max((float(np.abs(f).max()) for f in constants if f.size), default=0.0)
+    bits = min(PROBE_BITS + (math.frexp(largest)[1] if largest > 0 else 0), 1000)
     columns: list[list[np.ndarray]] = [[] for _ in constants]
     for i in range(m):
-        probe = np.zeros(m)
-        probe[i] = PROBE
-        for j, f in enumerate(evaluate(probe)):
-            columns[j].append((svec(_symmetric(f)) - base[j]) / PROBE)
+        for scale in range(bits, -1000, -64):  # a smaller t while an evaluation overflows
+            t = math.ldexp(1.0, scale)
+            probe = np.zeros(m)
+            probe[i] = t
+            with np.errstate(over="ignore", invalid="ignore"):
+                values = [svec(_symmetric(f)) for f in evaluate(probe)]
+            if all(np.all(np.isfinite(v)) for v in values):
+                break
+        for j, v in enumerate(values):
+            columns[j].append((v - base[j]) / t)
     blocks = tuple(
         Block(name, constant, sp.csr_matrix(np.array(cols).T if cols
                                             else np.zeros((len(b), 0))), bool(s))
@@ -542,6 +552,13 @@ def _projector(K: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:
     return project
 
 
+#: Clarabel settings of the auxiliary problem, tried in turn while Clarabel stops for
+#: numerical trouble (its equilibration occasionally stalls on these problems, e.g.
+#: ``InsufficientProgress`` after 4 iterations on a congruent printed form).
+AUXILIARY_SETTINGS: tuple[dict[str, Any], ...] = (
+    {}, {"equilibrate_enable": False}, {"static_regularization_constant": 1e-7})
+
+
 def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, ...] | None:
     """Candidate multipliers from the alternative system, solved by Clarabel.
 
@@ -578,17 +595,24 @@ def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, .
     cones: list[Any] = [clarabel.ZeroConeT(K.shape[1] + 1)]
     cones += [clarabel.NonnegativeConeT(1) if s == 1 else clarabel.PSDTriangleConeT(s)
               for s in sizes]
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    settings.max_threads = max_threads
-    try:
-        result = clarabel.DefaultSolver(sp.csc_matrix((total, total)), f0 / scale, A, b,
-                                        cones, settings).solve()
-    except (KeyboardInterrupt, SystemExit):
-        raise
-    except BaseException:  # a Rust panic surfaces as BaseException
-        return None
-    if str(result.status) not in ("Solved", "AlmostSolved"):
+    for variant in AUXILIARY_SETTINGS:
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.max_threads = max_threads
+        for key, value in variant.items():
+            setattr(settings, key, value)
+        try:
+            result = clarabel.DefaultSolver(sp.csc_matrix((total, total)), f0 / scale, A, b,
+                                            cones, settings).solve()
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except BaseException:  # a Rust panic surfaces as BaseException
+            continue
+        if str(result.status) in ("Solved", "AlmostSolved"):
+            break
+        if str(result.status) in ("PrimalInfeasible", "DualInfeasible"):
+            return None  # a verdict, not numerical trouble: no multipliers
+    else:
         return None
     x = np.asarray(result.x)
     out, at = [], 0

@@ -334,7 +334,8 @@ def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,
                 f"accuracy ({backend_status})")
     else:
         said = (f"the solver {outcome.backend} reports the problem {outcome.problem_status} "
-                f"(primal {outcome.primal_status})")
+                f"(primal {outcome.primal_status}"
+                + (f", {backend_status})" if backend_status else ")"))
     if proof.verified:
         said += (f"; proven infeasible by a Farkas certificate ({proof.source}) that bgc checked"
                  f" itself (margin {proof.margin:.3g}, radius {proof.radius:.3g})")
