@@ -406,7 +406,14 @@ def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str
     z = project(project(z / np.linalg.norm(z)))
     matrices = _split(z, sizes)
     best: Certificate | None = None
+    spectra = [np.linalg.eigvalsh(m) for m in matrices]
+    top = max((float(w.max()) for w in spectra if w.size), default=0.0)
+    tried: set[tuple[int, ...]] = set()
     for threshold in FACES:
+        ranks = tuple(int(np.sum(w > threshold * top)) for w in spectra)
+        if ranks in tried:  # the same face as a threshold already tried
+            continue
+        tried.add(ranks)
         factors, dropped = _face(matrices, threshold, normalised, sizes)
         found = _measured(system, K, norms, factors, dropped, source)
         if found.verified:
@@ -455,28 +462,35 @@ def _face(matrices: Sequence[np.ndarray], threshold: float, K: sp.csc_matrix,
 
 
 def _gauss_newton(factors: list[np.ndarray], K: sp.csc_matrix, sizes: Sequence[int],
-                  rounds: int = 30) -> list[np.ndarray]:
-    """Minimum-norm Gauss-Newton steps on ``K^T svec(V V^T) = 0``, while they help."""
-    best = factors
-    best_norm = math.inf
+                  rounds: int = 40) -> list[np.ndarray]:
+    """Minimum-norm Gauss-Newton steps on ``K^T svec(V V^T) = 0``, halved until the residual
+    falls, while it falls by a tenth at least."""
+
+    def residual(vs: list[np.ndarray]) -> float:
+        return float(np.linalg.norm(K.T @ np.concatenate([svec(v @ v.T) for v in vs])))
+
+    norm = residual(factors)
     for _ in range(rounds):
         z = np.concatenate([svec(v @ v.T) for v in factors])
-        g = K.T @ z
-        norm = float(np.linalg.norm(g))
-        if not norm < 0.5 * best_norm:
-            break
-        best, best_norm = factors, norm
         if norm <= 16 * UNIT_ROUNDOFF * float(np.linalg.norm(z)):
             break
         D = sp.block_diag([_svec_derivative(v) for v in factors], format="csc")
         J = (K.T @ D).toarray()
-        step = np.linalg.lstsq(J, -g, rcond=None)[0]
-        out, at = [], 0
-        for v in factors:
-            out.append(v + step[at:at + v.size].reshape(v.shape))
-            at += v.size
-        factors = out
-    return best
+        step = np.linalg.lstsq(J, -(K.T @ z), rcond=None)[0]
+        for length in (1.0, 0.5, 0.25, 0.125):
+            trial, at = [], 0
+            for v in factors:
+                trial.append(v + length * step[at:at + v.size].reshape(v.shape))
+                at += v.size
+            trial_norm = residual(trial)
+            if trial_norm < norm:
+                break
+        if not trial_norm < 0.9 * norm:
+            if trial_norm < norm:
+                factors, norm = trial, trial_norm
+            break
+        factors, norm = trial, trial_norm
+    return factors
 
 
 def _svec_derivative(V: np.ndarray) -> sp.csr_matrix:

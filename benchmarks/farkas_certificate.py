@@ -1,0 +1,87 @@
+"""Cost of proving infeasibility: the certificate check of ``synthesis/farkas.py``.
+
+For the seeded random plants of ``benchmarks/observer_synthesis.py`` (order ``n``), the
+``printed`` form (always infeasible) and the ``dilated`` form with gamma fixed above its
+ceiling ``1/lambda - beta`` (infeasible, ERRATA 14), the table gives the seconds of: the solve
+(picos + Clarabel, which reports PrimalInfeasible), the extraction of the affine coefficients
+(:func:`~bgc.synthesis.farkas.lmi_system`), the check of Clarabel's duals
+(:func:`~bgc.synthesis.farkas.verify`), the auxiliary problem
+(:func:`~bgc.synthesis.farkas.auxiliary`) and its check, with the margin and radius of each
+certificate. Median of ``--repeats`` runs.
+
+Run: ``.venv/bin/python benchmarks/farkas_certificate.py [--n 4 10 20] [--repeats 3]
+[--seed 2024]``. Timings are on demand only; tests never assert on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+from dataclasses import replace
+
+from observer_synthesis import BETA, random_plant  # the script's folder is on sys.path
+
+from bgc.synthesis import farkas
+from bgc.synthesis import observer as ob
+
+LAMBDA = 0.2
+
+
+def _timed(function, *args):
+    start = time.perf_counter()
+    value = function(*args)
+    return value, time.perf_counter() - start
+
+
+def run(n: int, seed: int, form: str) -> dict[str, object]:
+    plant = random_plant(n, seed)
+    if form == "dilated":  # gamma above the ceiling 1/lambda - beta
+        plant = replace(plant, G=plant.G * 60, lipschitz=plant.lipschitz * 60)
+    s = ob.Settings(form=form, beta=BETA, lam=LAMBDA)
+    gamma = plant.lipschitz * (1 + s.margin)
+    problem, _ = ob._pose(plant, s, gamma, True, s.strictness)
+    outcome, solve = _timed(ob._solve, problem, s.solver)
+    system, extract = _timed(farkas.lmi_system, plant, form, s.beta, s.lam, gamma, True, False)
+    duals = ob._duals(problem)
+    checked, check = _timed(farkas.verify, system, duals, "duals") if duals else (None, 0.0)
+    found, aux = _timed(farkas.auxiliary, system)
+    mine, aux_check = _timed(farkas.verify, system, found, "aux") if found else (None, 0.0)
+    return {"solve": solve, "extract": extract, "check": check, "aux": aux,
+            "aux_check": aux_check,
+            "status": outcome.solution.info.get("clarabel_status") if outcome.solution else "-",
+            "duals": checked, "mine": mine, "vars": len(system.variables),
+            "rows": system.blocks[1].size}
+
+
+def _cert(c) -> str:
+    if c is None:
+        return "-"
+    return f"{'yes' if c.verified else 'no'} {c.margin:.2g}/{c.radius:.1e}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=2024)
+    args = parser.parse_args()
+    print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}")
+    print("| form | n | vars | LMI rows | Clarabel | solve s | extract s | check duals s | "
+          "duals verified margin/radius | auxiliary s | check s | auxiliary verified |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for form in ("printed", "dilated"):
+        for n in args.n:
+            runs = [run(n, args.seed, form) for _ in range(args.repeats)]
+            med = {k: statistics.median(r[k] for r in runs)
+                   for k in ("solve", "extract", "check", "aux", "aux_check")}
+            r = runs[-1]
+            print(f"| {form} | {n} | {r['vars']} | {r['rows']} | {r['status']} | "
+                  f"{med['solve']:.3f} | {med['extract']:.3f} | {med['check']:.3f} | "
+                  f"{_cert(r['duals'])} | {med['aux']:.3f} | {med['aux_check']:.3f} | "
+                  f"{_cert(r['mine'])} |")
+
+
+if __name__ == "__main__":
+    main()
