@@ -63,8 +63,7 @@ class Compiled:
         diagnosis = self.diagnosis.warnings if self.diagnosis else (
             f"no solution: {self.diagnosis_error}" if self.diagnosis_error
             else "no detectors: no ARRs",)
-        observer = self.observer.setup.warnings if self.observer and self.observer.setup \
-            else ()
+        observer = self.observer.warnings if self.observer else ()
         return (*self.model.warnings, *self.plant.equations.warnings,
                 *(f"ARRs: {w}" for w in diagnosis), *(f"observer: {w}" for w in observer))
 
@@ -125,6 +124,8 @@ def compile_model(path: str | Path, progress: Progress | None = None,
         result = _timed(stages, "observer", progress, start, observer_stage, plant, observer)
         if result.design is not None:
             stages["observer_solve"] = result.design.solve_seconds
+            if result.design.least_norm:
+                stages["observer_least_norm"] = result.design.least_norm_seconds
     elif any(x is not None for x in (sections.faults, sections.disturbances, sections.initial)):
         _timed(stages, "observer", progress, start, check_sections, plant)
     return Compiled(model, plant, diagnosis, stages, diagnosis_error, result)

@@ -40,7 +40,7 @@ OBSERVER_CHOICES = {
     "solver": ("clarabel", "cvxopt"),
 }
 OBSERVER_KEYS = ("form", "objective", "beta", "lambda", "margin", "strictness", "gain_bound",
-                 "solver", "band", "ranges", "max_lmi_rows", "operating_point")
+                 "solver", "band", "ranges", "max_lmi_rows", "operating_point", "least_norm")
 #: Keys of ``observer.operating_point``.
 OPERATING_POINT_KEYS = ("x", "u")
 
@@ -294,6 +294,11 @@ def _observer(doc: LocatedMap, add: Add) -> ObserverSpec | None:
             ranges = _ranges(value, key_line, add)
         elif key == "operating_point":
             point = _operating_point(value, key_line, add)
+        elif key == "least_norm":
+            if not isinstance(value, bool):
+                add(key_line, where, f"expected true or false, found {_describe(value)}")
+            else:
+                values[key] = value
         elif key == "max_lmi_rows":
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 add(key_line, where, f"expected a positive integer, found {_describe(value)}")

@@ -189,8 +189,7 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
                           *(f"ARRs: {w}" for w in _diagnosis_warnings(
                               plant, diagnosis, diagnosis_error)),
                           *(f"observer: {w}" for w in (
-                              observer.setup.warnings if observer and observer.setup
-                              else ())))),
+                              observer.warnings if observer else ())))),
     }
 
 

@@ -13,6 +13,36 @@ number, which then enters ``e`` as gamma^2 I), ``p`` (Schur factor of P P,
 n), ``x`` (the slack of the projection lemma, n), ``w`` (psi's increment, structured form),
 ``h`` (Schur factor of gamma^2 H^T H) and ``d`` (the disturbance, k). Blocks of size 0 are
 dropped.
+
+Balanced coordinates (:mod:`bgc.synthesis.scaling`)
+---------------------------------------------------
+The LMIs are posed on a plant in balanced coordinates ``x = Tx xs``, ``y = Ty ys``, ``d = Td
+ds`` (positive diagonal, powers of two): ``As = Tx^-1 A Tx``, ``Cs = Ty^-1 C Tx``, ``D1s =
+Tx^-1 D1 Td``, ``D2s = Ty^-1 D2 Td``, ``Gs = Tx^-1 G``, ``Hs = H Tx``. The matrix posed there
+is ``T^T M T`` for the user's matrix ``M`` and a block-diagonal ``T``, so it is negative
+definite exactly when ``M`` is (Sylvester's law of inertia), with the same gamma, eps and tau.
+The decision variables map as ``Ps = Tx P Tx``, ``Xs = Tx X Tx``, ``Ns = Tx N Ty``, ``Ys = Tx Y
+Ty`` and the gain as ``Ls = Tx^-1 L Ty``: then ``Ys = Ps Ls`` and ``Ns = Xs^T Ls`` as in the
+user's units. Block by block, with ``T`` = ``Tx`` on the rows ``e`` and ``x``, ``Td`` on ``d``
+and the identity on ``g``, ``p``, ``w``, ``h``:
+
+- every term that is linear in a decision variable keeps its form: ``Tx (A^T P) Tx = As^T
+  Ps``, ``Tx (Y C) Tx = Ys Cs``, ``Tx (C^T N^T) Tx = Cs^T Ns^T``, ``Tx (P D1) Td = Ps D1s``,
+  ``Tx (Y D2) Td = Ys D2s``, ``Tx (X^T D1 - N D2) Td = Xs^T D1s - Ns D2s``, ``Tx P G = Ps
+  Gs``, ``-lambda (X + X^T) -> -lambda (Xs + Xs^T)``, ``P + lambda A_cl^T X - X^T -> Ps +
+  lambda As_cl^T Xs - Xs^T``, ``2 beta P -> 2 beta Ps``;
+- the constants carry the user's norms as weights: ``C^T C -> Cs^T Ty^2 Cs``, ``C^T D2 ->
+  Cs^T Ty^2 D2s``, ``D2^T D2 - eps I -> D2s^T Ty^2 D2s - eps Td^2`` (the d-block's ``mu^2 I``
+  becomes ``mu^2 Td^2``);
+- the Lipschitz bound holds in the user's 2-norm, ``|phi(x) - phi(x_hat)| <= gamma |x -
+  x_hat|``, so Lemma 2's ``gamma^2 I + P P`` becomes ``gamma^2 Tx^2 + Ps Tx^-2 Ps``: the
+  block ``e, g`` is ``gamma Tx`` (``g, g`` stays ``-I``), a fixed gamma adds ``gamma^2 Tx^2``
+  to ``e, e``, and the block ``e, p`` is ``Ps Tx^-1`` (``p, p`` stays ``-I``);
+- structured: ``|psi(Hx) - psi(H x_hat)| <= gamma |H e| = gamma |Hs es|``, so ``e, h`` is
+  ``gamma Hs^T`` and ``tau gamma^2 H^T H -> tau gamma^2 Hs^T Hs``; ``w`` is not rescaled
+  (``w, w`` is ``-I`` or ``-tau I``).
+
+The identity scalings (``PlantData`` without scales) give the user's LMI itself.
 """
 
 from __future__ import annotations
@@ -47,6 +77,19 @@ class PlantData:
     H: np.ndarray
     lipschitz: float
     psi_lipschitz: float
+    #: The diagonals of ``Tx``, ``Ty``, ``Td`` when the plant is in balanced coordinates
+    #: (:func:`bgc.synthesis.scaling.balance`); None: the user's units (identity).
+    state_scale: np.ndarray | None = None
+    output_scale: np.ndarray | None = None
+    disturbance_scale: np.ndarray | None = None
+
+    def scales(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The diagonals of ``Tx, Ty, Td`` (ones in the user's units)."""
+        def ones(v: np.ndarray | None, size: int) -> np.ndarray:
+            return np.ones(size) if v is None else np.asarray(v, dtype=float)
+
+        return (ones(self.state_scale, self.n), ones(self.output_scale, self.outputs),
+                ones(self.disturbance_scale, self.disturbances))
 
     @property
     def n(self) -> int:
@@ -186,7 +229,10 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
     """
     A, C, D1, D2 = plant.A, plant.C, plant.D1, plant.D2
     n, k = plant.n, plant.disturbances
-    eye = np.eye(n)
+    tx, ty, td = plant.scales()
+    wy = np.diag(ty * ty)  # Ty^T Ty: the user's output norm
+    ctc = C.T @ wy @ C  # C^T C in the user's units, Cs^T Ty^T Ty Cs here
+    ctd = C.T @ wy @ D2
     P, gamma, eps = v.P, v.gamma, v.eps
     blocks: dict[tuple[str, str], Any] = {}
     fixed = isinstance(gamma, int | float)  # gamma^2 I is then a constant
@@ -194,7 +240,7 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
     if form in ("printed", "dilated"):
         X, N = v.X, v.N
         ax = mul(A.T, X) - mul(C.T, N.T)  # A_cl^T X
-        corner = mul(C.T, C) + 2 * beta * P
+        corner = ctc + 2 * beta * P
         cross = P + lam * ax
         if form == "dilated":  # ERRATA 14: V = [I, lambda I, 0]
             corner = corner + ax + ax.T
@@ -202,17 +248,16 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
         if k:  # the disturbance blocks (a plant without disturbances has no d rows)
             xd = mul(X.T, D1) - mul(N, D2)  # X^T D_cl
             blocks["x", "d"] = lam * xd
-            blocks["e", "d"] = mul(C.T, D2) + xd if form == "dilated" else mul(C.T, D2)
+            blocks["e", "d"] = ctd + xd if form == "dilated" else ctd
         blocks["e", "e"] = corner
         blocks["e", "x"] = cross
         blocks["x", "x"] = -lam * (X + X.T)
     else:  # direct, structured (block_rows refused any other form)
         Y = v.Y
-        corner = (mul(A.T, P) + mul(P, A) - mul(C.T, Y.T) - mul(Y, C) + 2 * beta * P
-                  + mul(C.T, C))
+        corner = (mul(A.T, P) + mul(P, A) - mul(C.T, Y.T) - mul(Y, C) + 2 * beta * P + ctc)
         if k:
-            blocks["e", "d"] = mul(P, D1) - mul(Y, D2) + mul(C.T, D2)
-        if form == "structured":
+            blocks["e", "d"] = mul(P, D1) - mul(Y, D2) + ctd
+        if form == "structured" and nonlinear:
             G, H = plant.G, plant.H
             blocks["e", "w"] = mul(P, G)
             if tau_free:
@@ -223,15 +268,15 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
                 blocks["e", "h"] = gamma * H.T
                 blocks["h", "h"] = -np.eye(H.shape[0])
         blocks["e", "e"] = corner
-    if form != "structured":
-        if fixed:
-            blocks["e", "e"] = blocks["e", "e"] + float(gamma) ** 2 * eye if nonlinear \
-                else blocks["e", "e"]
+    if form != "structured" and nonlinear:
+        if fixed:  # gamma^2 I in the user's units: gamma^2 Tx^T Tx
+            blocks["e", "e"] = blocks["e", "e"] + float(gamma) ** 2 * np.diag(tx * tx)
         else:
-            blocks["e", "g"] = gamma * eye
-            blocks["g", "g"] = -eye
-        blocks["e", "p"] = P
-        blocks["p", "p"] = -eye
+            blocks["e", "g"] = gamma * np.diag(tx)
+            blocks["g", "g"] = -np.eye(n)
+        # P P in the user's units: Ps Tx^-1 Tx^-1 Ps, as the Schur factor [Ps Tx^-1; -I]
+        blocks["e", "p"] = mul(P, np.diag(1 / tx))
+        blocks["p", "p"] = -np.eye(n)
     if k:
-        blocks["d", "d"] = mul(D2.T, D2) - eps * np.eye(k)
+        blocks["d", "d"] = D2.T @ wy @ D2 - eps * np.diag(td * td)
     return _block_matrix(rows, blocks)

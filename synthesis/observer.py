@@ -17,7 +17,8 @@ only by round-off (the LMI or P check fails), the problem is solved again with d
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from bgc.bondgraph.sections import OBSERVER_CHOICES
 
 from . import lmi as forms
 from .lti import Mode, hinf_norm, sigma_min_band, unobservable_modes
+from .scaling import Scaling, balance
 
 OBJECTIVES = OBSERVER_CHOICES["objective"]
 SOLVERS = OBSERVER_CHOICES["solver"]
@@ -46,6 +48,11 @@ RETRIES = 2
 RETRY_FACTOR = 100.0
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
+#: A sampled detector is warned about when max|eig(A - L C)| * dt exceeds this: the fastest
+#: observer mode then moves by more than 1 - exp(-0.5) = 39 % within one sample, and the
+#: zero-order hold of phi(x_hat) and y over the step is no longer a small perturbation of the
+#: continuous error system the LMI certifies (docs/observer.md).
+SAMPLED_LIMIT = 0.5
 
 
 @dataclass(frozen=True)
@@ -69,6 +76,9 @@ class Settings:
     #: of (m(m+1)/2)^2 doubles (1.3 GB at m = 160 by that formula; the dilated form at n = 40,
     #: 123 rows, took 102 s in benchmarks/observer_synthesis.py)
     max_lmi_rows: int = 160
+    #: For the P found, replace the gain by the one of least norm (in the balanced
+    #: coordinates) that still satisfies the LMI, when it certifies.
+    least_norm: bool = True
 
 
 @dataclass(frozen=True)
@@ -103,6 +113,15 @@ class Design:
     unobservable: tuple[Mode, ...] = ()
     solver: dict[str, Any] = field(default_factory=dict)
     solve_seconds: float = 0.0
+    #: The balanced coordinates the LMI was posed in.
+    scaling: Scaling | None = None
+    #: The least-norm step: ``applied``, the norms before and after (``||L||_2`` in the
+    #: user's units, ``||Ls||_2`` in the balanced coordinates), why it was not applied.
+    least_norm: dict[str, Any] = field(default_factory=dict)
+    least_norm_seconds: float = 0.0
+    #: ``{"dt": ..., "max_abs_eig_dt": ...}`` for a model with ``detection.dt``.
+    sampling: dict[str, float] | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def certified(self) -> bool:
@@ -117,13 +136,17 @@ def printed_reason(beta: float) -> str:
             " projection-lemma form)")
 
 
-def design(plant: forms.PlantData, settings: Settings) -> Design:
+def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) -> Design:
     """Synthesise and check the observer gain.
 
     Parameters
     ----------
     plant : PlantData
+        The plant in the user's units.
     settings : Settings
+    dt : float, optional
+        The detection sample time (``detection.dt``): the design reports
+        ``max|eig(A - L C)| * dt`` and warns when it exceeds :data:`SAMPLED_LIMIT`.
 
     Returns
     -------
@@ -132,19 +155,20 @@ def design(plant: forms.PlantData, settings: Settings) -> Design:
     """
     s = settings
     bound = plant.psi_lipschitz if s.form == "structured" else plant.lipschitz
-    undetectable = unobservable_modes(plant.A, plant.C)
+    scaled, scaling = balance(plant)
+    undetectable = unobservable_modes(scaled.A, scaled.C)
     slow = [m for m in undetectable if m.eigenvalue.real >= -s.beta]
     if slow:
         worst = slow[0].eigenvalue
         kind = "not detectable" if worst.real >= 0 else f"decay rate beta = {s.beta:g} unreachable"
         return Design(s, UNDETECTABLE, f"(A, C) is {kind}: the mode {_complex(worst)} is not "
                       f"seen by the outputs (PBH test), so no gain L moves it",
-                      lipschitz=bound, unobservable=undetectable)
+                      lipschitz=bound, unobservable=undetectable, scaling=scaling)
     fixed_gamma = s.objective == "min-mu"
     if fixed_gamma and not math.isfinite(bound):
         return Design(s, NOT_LIPSCHITZ, "phi is not globally Lipschitz in x, so min-mu has no "
                       "gamma to fix (declare bounded ranges or use objective 'paper')",
-                      lipschitz=bound, unobservable=undetectable)
+                      lipschitz=bound, unobservable=undetectable, scaling=scaling)
     gamma_value = bound * (1 + s.margin) if fixed_gamma else None
     nonlinear = not (fixed_gamma and bound == 0) and plant.G.shape[1] > 0
     rows = forms.lmi_rows(s.form, plant, fixed_gamma, nonlinear,
@@ -156,12 +180,36 @@ def design(plant: forms.PlantData, settings: Settings) -> Design:
                       f"step would factor a dense block of {triangle}^2 doubles (about "
                       f"{8 * triangle ** 2 / 1e9:.3g} GB, {triangle ** 3 / 3e12:.3g} TFLOP per "
                       f"iteration); use the structured form, a smaller model, or raise "
-                      f"max_lmi_rows", lipschitz=bound, unobservable=undetectable)
+                      f"max_lmi_rows", lipschitz=bound, unobservable=undetectable,
+                      scaling=scaling)
+    context = _Context(plant, scaled, scaling, s, nonlinear)
+    result, solution = _solve_and_check(context, gamma_value, undetectable, bound)
+    if result.certified and s.least_norm and solution is not None:
+        result = _least_norm(context, result, *solution)
+    return _sampled(result, dt)
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every step of a design reads: the plant in both coordinates, the settings."""
+
+    plant: forms.PlantData
+    scaled: forms.PlantData
+    scaling: Scaling
+    settings: Settings
+    nonlinear: bool
+
+
+def _solve_and_check(c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...],
+                     bound: float) -> tuple[Design, tuple[forms.Values, float] | None]:
+    """Pose, solve and check, with the strictness retries; the design and, when it is
+    certified, its values in balanced coordinates and the delta used."""
+    s = c.settings
     seconds = 0.0
     result = None
     for attempt in range(RETRIES + 1):
         strictness = s.strictness * RETRY_FACTOR ** attempt
-        problem, values = _pose(plant, s, gamma_value, nonlinear, strictness)
+        problem, values = _pose(c.scaled, s, gamma_value, c.nonlinear, strictness)
         outcome = _solve(problem, s.solver)
         seconds += outcome.wall_time
         info = getattr(outcome.solution, "info", None) or {}
@@ -171,38 +219,54 @@ def design(plant: forms.PlantData, settings: Settings) -> Design:
                   "strictness_used": strictness, "attempts": attempt + 1,
                   "wall_s": seconds, "search_s": outcome.search_time}
         common = dict(lipschitz=bound, unobservable=undetectable, solver=solver,
-                      solve_seconds=seconds)
+                      solve_seconds=seconds, scaling=c.scaling)
         if not outcome.optimal:
             infeasible = outcome.error is None and (
                 outcome.problem_status == "infeasible"
                 or solver["backend_status"] == "AlmostPrimalInfeasible")
             status = INFEASIBLE if infeasible else SOLVER_FAILED
-            reason = _no_solution_reason(plant, s, outcome, gamma_value,
+            reason = _no_solution_reason(c.plant, s, outcome, gamma_value,
                                          solver["backend_status"])
             # An answer without an optimality claim is still a certificate if it passes
             # every check (the checks do not depend on the solver's claims).
             iterate = _iterate(values) if not infeasible and outcome.error is None else None
             if iterate is not None:
-                checked = _checked(plant, s, iterate, nonlinear, common)
+                checked = _checked(c, iterate, common)
                 if checked.certified:
-                    return checked
-            return result if result is not None and attempt else Design(s, status, reason,
-                                                                       **common)
-        result = _checked(plant, s, _numbers(values), nonlinear, common)
+                    return checked, (iterate, strictness)
+            if result is not None and attempt:
+                return result, None
+            return Design(s, status, reason, **common), None
+        numbers = _numbers(values)
+        result = _checked(c, numbers, common)
         numerical = {"lmi", "P"}
-        if result.certified or not all(c.name in numerical for c in result.checks
-                                       if not c.passed):
-            return result
+        if result.certified:
+            return result, (numbers, strictness)
+        if not all(check.name in numerical for check in result.checks if not check.passed):
+            return result, None
     assert result is not None
-    return result
+    return result, None
 
 
 def _complex(z: complex) -> str:
     return f"{z.real:.6g}" if abs(z.imag) < 1e-12 else f"{z.real:.6g}{z.imag:+.6g}j"
 
 
+def _gain_bound(problem: Any, plant: forms.PlantData, P: Any, Y: Any, bound: float) -> None:
+    """``P >= I`` and ``||Y|| <= bound`` in the user's units, so ``||L|| <= bound``: in
+    balanced coordinates ``Ps >= Tx^2`` and ``[[bound Tx^2, Ys], [Ys^T, bound Ty^2]] >= 0``
+    (the congruence by ``diag(Tx, Ty)``)."""
+    import picos
+
+    tx, ty, _ = plant.scales()
+    if not isinstance(P, np.ndarray):  # a fixed P (the least-norm step) already satisfies it
+        problem += P >> np.diag(tx * tx)
+    problem += picos.block([[bound * np.diag(tx * tx), Y], [Y.T, bound * np.diag(ty * ty)]]) >> 0
+
+
 def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlinear: bool,
           delta: float):
+    """The LMI problem on ``plant`` (in balanced coordinates) and its variables."""
     import picos
 
     n, p, k = plant.n, plant.outputs, plant.disturbances
@@ -232,9 +296,7 @@ def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlin
         problem += tau >= delta
     if s.gain_bound is not None:
         assert Y is not None, "a gain bound needs the direct or structured form"
-        problem += P >> np.eye(n)
-        problem += picos.block([[s.gain_bound * np.eye(n), Y],
-                                [Y.T, s.gain_bound * np.eye(p)]]) >> 0
+        _gain_bound(problem, plant, P, Y, s.gain_bound)
     objective: Any = (eps if k else 0) - (gamma if gamma_value is None else 0)
     if isinstance(objective, int | float):
         problem.set_objective("find")
@@ -267,6 +329,8 @@ _SCALARS = ("gamma", "eps", "tau")
 def _numbers(values: forms.Values) -> forms.Values:
     def number(name: str, v: Any) -> Any:
         if v is None or isinstance(v, float | int):
+            return v
+        if isinstance(v, np.ndarray):
             return v
         value = v.value
         return float(value) if name in _SCALARS \
@@ -316,37 +380,88 @@ def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,
     return f"{said} in the {s.form} form"
 
 
-def _gain(plant: forms.PlantData, s: Settings, v: forms.Values) -> np.ndarray:
+def _gain(s: Settings, v: forms.Values) -> np.ndarray:
+    """The gain in the coordinates of ``v``; raises LinAlgError for a singular X or P."""
     if s.form in ("printed", "dilated"):
         return np.linalg.solve(v.X.T, v.N)  # L = X^-T N
     return np.linalg.solve(v.P, v.Y)  # L = P^-1 Y
 
 
-def _checked(plant: forms.PlantData, s: Settings, v: forms.Values, nonlinear: bool,
-             common: dict[str, Any]) -> Design:
-    gain = _gain(plant, s, v)
+def _user_variables(c: _Context, v: forms.Values, mu: float | None) -> dict[str, Any]:
+    """The decision values in the user's units: ``P = Tx^-1 Ps Tx^-1``, ``X`` alike,
+    ``N = Tx^-1 Ns Ty^-1``, ``Y`` alike; the scalars as they are."""
+    to_user = {"P": c.scaling.states_to_user, "X": c.scaling.states_to_user,
+               "N": c.scaling.state_output_to_user, "Y": c.scaling.state_output_to_user}
+    variables = {}
+    for name in ("P", "X", "N", "Y", "eps", "tau"):
+        value = getattr(v, name)
+        if value is None or (name == "eps" and mu is None):
+            continue
+        variables[name] = to_user[name](np.asarray(value, dtype=float)) if name in to_user \
+            else value
+    return variables
+
+
+def _checked(c: _Context, v: forms.Values, common: dict[str, Any]) -> Design:
+    """Check the values ``v`` (balanced coordinates) of a solution.
+
+    The gain is mapped to the user's units, ``L = Tx Ls Ty^-1``, and everything is computed
+    from the user's ``L`` and plant. The eigenvalue computations run on the balanced
+    realisation: the LMI matrix is ``T^T M T`` for the user's matrix ``M`` and P is ``Tx P
+    Tx`` (congruences: Sylvester's law keeps the signs of the eigenvalues), ``A - L C`` is
+    taken as ``Tx^-1 (A - L C) Tx`` (a similarity: the same eigenvalues) and the transfer
+    functions from d and f to e_y are the user's, realised with the state ``Tx^-1 e``.
+    The scalings are powers of two, so these transformations are exact.
+    """
+    s, plant, scaled, scaling = c.settings, c.plant, c.scaled, c.scaling
+    which_gain = "X" if s.form in ("printed", "dilated") else "P"
+    try:
+        balanced_gain = _gain(s, v)
+    except np.linalg.LinAlgError as exc:
+        return Design(s, SOLVER_FAILED, f"the gain cannot be recovered from the solver's "
+                      f"answer: {which_gain} is singular (numpy: {exc}); no certificate",
+                      **common)
+    if not np.all(np.isfinite(balanced_gain)):
+        return Design(s, SOLVER_FAILED, f"the gain recovered from the solver's answer is not "
+                      f"finite ({which_gain} is numerically singular); no certificate",
+                      **common)
+    gain = scaling.gain_to_user(balanced_gain)
+    try:
+        return _checks(c, v, gain, common)
+    except np.linalg.LinAlgError as exc:  # an eigensolver that does not converge
+        return Design(s, SOLVER_FAILED, f"a check of the solver's answer failed in linear "
+                      f"algebra (numpy: {exc}); no certificate", L=gain, **common)
+
+
+def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, Any]) -> Design:
+    s, plant, scaled = c.settings, c.plant, c.scaled
+    tx = c.scaling.tx
     tau_free = v.tau is not None
-    matrix = forms.assemble(forms.lmi(s.form, plant, v, s.beta, s.lam, forms.numpy_mul,
-                                      nonlinear, tau_free), "numpy")
+    matrix = forms.assemble(forms.lmi(s.form, scaled, v, s.beta, s.lam, forms.numpy_mul,
+                                      c.nonlinear, tau_free), "numpy")
     lmi_max = float(np.linalg.eigvalsh(matrix).max())
     p_min = float(np.linalg.eigvalsh((v.P + v.P.T) / 2).min())
-    a_cl = plant.A - gain @ plant.C
+    a_cl = (plant.A - gain @ plant.C) / tx[:, None] * tx[None, :]
+    c_s = plant.C * tx[None, :]
+    b_d = (plant.D1 - gain @ plant.D2) / tx[:, None]
+    b_f = (plant.Q1 - gain @ plant.Q2) / tx[:, None]
     eigenvalues = np.linalg.eigvals(a_cl)
     eigenvalues = eigenvalues[np.lexsort((eigenvalues.imag, eigenvalues.real))]
     abscissa = float(eigenvalues.real.max())
     gamma = float(v.gamma)
     mu = math.sqrt(max(float(v.eps), 0.0)) if plant.disturbances else None
     stable = abscissa < 0
-    hinf_d = hinf_norm(a_cl, plant.D1 - gain @ plant.D2, plant.C, plant.D2) if stable else None
-    hinf_f = hinf_norm(a_cl, plant.Q1 - gain @ plant.Q2, plant.C, plant.Q2) if stable else None
+    hinf_d = hinf_norm(a_cl, b_d, c_s, plant.D2) if stable else None
+    hinf_f = hinf_norm(a_cl, b_f, c_s, plant.Q2) if stable else None
     band = s.band if s.band is not None else float(np.abs(eigenvalues).min())
-    hminus, at = sigma_min_band(a_cl, plant.Q1 - gain @ plant.Q2, plant.C, plant.Q2, band) \
-        if stable else (None, None)
+    hminus, at = sigma_min_band(a_cl, b_f, c_s, plant.Q2, band) if stable else (None, None)
     bound = common["lipschitz"]
     checks = [
-        Check("lmi", lmi_max < 0, f"largest eigenvalue of the LMI matrix at the solution: "
+        Check("lmi", lmi_max < 0, f"largest eigenvalue of the LMI matrix at the solution, in "
+                                  f"balanced coordinates (congruent to the user's): "
                                   f"{lmi_max:.6g}"),
-        Check("P", p_min > 0, f"smallest eigenvalue of P: {p_min:.6g}"),
+        Check("P", p_min > 0, f"smallest eigenvalue of P in balanced coordinates (Tx P Tx): "
+                              f"{p_min:.6g}"),
         Check("decay", abscissa < -s.beta, f"largest real part of eig(A - L C): "
                                            f"{abscissa:.6g} (needs < -beta = {-s.beta:g})"),
     ]
@@ -361,19 +476,105 @@ def _checked(plant: forms.PlantData, s: Settings, v: forms.Values, nonlinear: bo
         norm = float(np.linalg.norm(gain, 2))
         checks.append(Check("gain", norm <= s.gain_bound * (1 + NORM_RTOL),
                             f"||L|| = {norm:.6g} <= {s.gain_bound:g}"))
-    failed = [c for c in checks if not c.passed]
+    failed = [check for check in checks if not check.passed]
     if not failed:
         status, reason = CERTIFIED, None
-    elif all(c.name == "covers" for c in failed):
+    elif all(check.name == "covers" for check in failed):
         status = NOT_COVERED
         reason = (f"the design does not cover the plant: gamma = {gamma:.6g} is below the "
                   f"Lipschitz bound {bound:.6g} of {which}")
     else:
         status = CHECK_FAILED
-        reason = "the solver's answer fails the check: " + "; ".join(c.detail for c in failed)
-    variables = {name: getattr(v, name) for name in ("P", "X", "N", "Y", "eps", "tau")
-                 if getattr(v, name) is not None and not (name == "eps" and mu is None)}
-    return Design(s, status, reason, L=gain, variables=variables, gamma=gamma, mu=mu,
-                  eigenvalues=eigenvalues, lmi_max_eigenvalue=lmi_max,
+        reason = "the solver's answer fails the check: " + "; ".join(check.detail
+                                                                       for check in failed)
+    return Design(s, status, reason, L=gain, variables=_user_variables(c, v, mu), gamma=gamma,
+                  mu=mu, eigenvalues=eigenvalues, lmi_max_eigenvalue=lmi_max,
                   hinf_disturbance=hinf_d, hinf_fault=hinf_f, hminus_fault=hminus,
                   hminus_band=band, hminus_at=at, checks=tuple(checks), **common)
+
+
+def _norm(matrix: np.ndarray) -> float:
+    return float(np.linalg.norm(matrix, 2)) if matrix.size else 0.0
+
+
+def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> Design:
+    """For the P found, the gain of least norm that still satisfies the same LMI.
+
+    A second, small problem in balanced coordinates: P, gamma and eps fixed at the values
+    found (and X for the printed and dilated forms, where ``N = Xs^T Ls``; the direct and
+    structured forms have ``Ys = Ps Ls``), the gain ``Ls`` free (and tau, the structured
+    form's multiplier), minimise ``t`` with ``||Ls||_2 <= t`` and the LMI ``<= -delta I`` with
+    the delta of the solve. The norm is the one of the balanced coordinates, where the
+    states are of comparable size; in the user's units the largest entries would dominate
+    (a chamber volume in m^3 beside a displacement in m). The gain replaces the found one
+    only if its design passes every check; both norms are recorded.
+    """
+    import picos
+
+    s, scaled = c.settings, c.scaled
+    assert found.L is not None
+    n, p = scaled.n, scaled.outputs
+    before = {"norm_solved": _norm(found.L),
+              "balanced_norm_solved": _norm(c.scaling.gain_to_balanced(found.L))}
+    began = time.perf_counter()
+    ls = picos.RealVariable("Ls", (n, p))
+    t = picos.RealVariable("t")
+    P = np.asarray(v.P, dtype=float)
+    tau = picos.RealVariable("tau") if v.tau is not None else None
+    if s.form in ("printed", "dilated"):
+        X = np.asarray(v.X, dtype=float)
+        values = forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X,
+                              N=forms.picos_mul(X.T, ls))
+    else:
+        values = forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps),
+                              Y=forms.picos_mul(P, ls), tau=tau)
+    matrix = forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear,
+                       tau is not None)
+    size = sum(rows for _, rows in matrix.rows)
+    problem = picos.Problem()
+    problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
+    problem += picos.block([[t * np.eye(n), ls], [ls.T, t * np.eye(p)]]) >> 0
+    if tau is not None:
+        problem += tau >= delta
+    if s.gain_bound is not None:
+        _gain_bound(problem, scaled, P, values.Y, s.gain_bound)
+    problem.minimize = t
+    outcome = _solve(problem, s.solver)
+    record: dict[str, Any] = {"applied": False, **before, "norm": before["norm_solved"],
+                              "balanced_norm": before["balanced_norm_solved"],
+                              "solver_status": outcome.problem_status, "reason": None}
+    candidate = None
+    if outcome.optimal or _iterate(values) is not None:
+        try:
+            candidate = _checked(c, _numbers(values), dict(
+                lipschitz=found.lipschitz, unobservable=found.unobservable,
+                solver=found.solver, solve_seconds=found.solve_seconds, scaling=c.scaling))
+        except (TypeError, ValueError, AttributeError):
+            candidate = None
+    seconds = time.perf_counter() - began
+    if candidate is not None and candidate.certified and candidate.L is not None:
+        record.update(applied=True, norm=_norm(candidate.L),
+                      balanced_norm=_norm(c.scaling.gain_to_balanced(candidate.L)))
+        return replace(candidate, least_norm=record, least_norm_seconds=seconds)
+    record["reason"] = ("the least-norm problem was not solved (" + str(outcome.problem_status)
+                        + ")") if candidate is None else \
+        f"the least-norm gain does not certify ({candidate.status}: {candidate.reason})"
+    return replace(found, least_norm=record, least_norm_seconds=seconds)
+
+
+def _sampled(found: Design, dt: float | None) -> Design:
+    """Report max|eig(A - L C)| * dt for the detection sample time, warning when it is
+    above :data:`SAMPLED_LIMIT`."""
+    if dt is None or found.eigenvalues is None or not found.eigenvalues.size:
+        return found
+    fastest = float(np.abs(found.eigenvalues).max())
+    product = fastest * dt
+    warnings = found.warnings
+    if product > SAMPLED_LIMIT:
+        warnings = (*warnings, f"max|eig(A - L C)| * dt = {product:.3g} (the fastest observer "
+                    f"mode, {fastest:.3g} rad/s, at detection.dt = {dt:g}) is above "
+                    f"{SAMPLED_LIMIT:g}: the continuous certificate says little about the "
+                    f"sampled detector; lower dt, bound the gain (gain_bound, direct or "
+                    f"structured form) or lower beta")
+    return replace(found, sampling={"dt": float(dt), "max_abs_eig_dt": product},
+                   warnings=warnings)

@@ -67,7 +67,8 @@ from .observer import Settings
 #: Keys of the observer section -> Settings fields.
 SETTING_FIELDS = {"form": "form", "objective": "objective", "beta": "beta", "lambda": "lam",
                   "margin": "margin", "strictness": "strictness", "gain_bound": "gain_bound",
-                  "solver": "solver", "band": "band", "max_lmi_rows": "max_lmi_rows"}
+                  "solver": "solver", "band": "band", "max_lmi_rows": "max_lmi_rows",
+                  "least_norm": "least_norm"}
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,8 @@ class ObserverSetup:
     notes: tuple[str, ...] = ()
     #: What each row of a column is: ``d/dt <state>`` for the state rows, then the outputs.
     row_names: tuple[str, ...] = ()
+    #: The detection sample time (``detection.dt``), when the model declares one.
+    dt: float | None = None
 
 
 def _numeric(matrix: SparseMatrix, values: Mapping[sympy.Symbol, float], what: str,
@@ -226,8 +229,9 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
         G=G, H=H, lipschitz=plant.lipschitz.bound,
         psi_lipschitz=psi_bound if nonlinearity.psi else 0.0,
     )
+    dt = sections.detection.dt if sections.detection is not None else None
     return ObserverSetup(data, settings, faults, disturbances, x0, x_hat0, tuple(warnings),
-                         point, tuple(notes), tuple(_row_names(plant)))
+                         point, tuple(notes), tuple(_row_names(plant)), dt)
 
 
 def _operating_point(plant: Plant, spec: ObserverSpec, x0: tuple[float, ...], add

@@ -27,6 +27,12 @@ class ObserverResult:
     refused: str | None = None
 
     @property
+    def warnings(self) -> tuple[str, ...]:
+        """The setup's warnings, then the design's (a gain too fast for the sampling)."""
+        return (*(self.setup.warnings if self.setup else ()),
+                *(self.design.warnings if self.design else ()))
+
+    @property
     def no_solution(self) -> str | None:
         """Why there is no certified design (None when there is one)."""
         if self.refused is not None:
@@ -59,7 +65,7 @@ def observer_stage(plant: Plant, overrides: Mapping[str, object] | None = None
         setup = observer_setup(plant, overrides)
     except NoSolutionError as exc:
         return ObserverResult(None, None, f"observer refused: {exc}")
-    return ObserverResult(setup, design(setup.data, setup.settings))
+    return ObserverResult(setup, design(setup.data, setup.settings, setup.dt))
 
 
 def check_sections(plant: Plant) -> None:
