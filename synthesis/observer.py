@@ -498,25 +498,105 @@ def _norm(matrix: np.ndarray) -> float:
 
 
 def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> Design:
-    """For the P found, the gain of least norm that still satisfies the same LMI.
+    """A gain of small norm for the same LMI, gamma, and a mu no larger than found.
 
-    A second, small problem in balanced coordinates: P, gamma and eps fixed at the values
-    found (and X for the printed and dilated forms, where ``N = Xs^T Ls``; the direct and
-    structured forms have ``Ys = Ps Ls``), the gain ``Ls`` free (and tau, the structured
-    form's multiplier), minimise ``t`` with ``||Ls||_2 <= t`` and the LMI ``<= -delta I`` with
-    the delta of the solve. The norm is the one of the balanced coordinates, where the
-    states are of comparable size; in the user's units the largest entries would dominate
-    (a chamber volume in m^3 beside a displacement in m). The gain replaces the found one
-    only if its design passes every check; both norms are recorded.
+    Two small convex problems in balanced coordinates (where the states are of comparable
+    size, so the norm means the speed of the observer rather than the size of the entries in
+    the largest unit), each checked like any answer; the certified gain of least balanced
+    norm ``||Ls||_2`` among the found one and theirs is used:
+
+    1. *normalised*: P free with ``Ps >= I`` (``Xs + Xs^T >= 2 I`` for the printed and
+       dilated forms), gamma fixed, ``eps <= `` the eps found, minimise ``k`` with ``||Ys||
+       <= k`` (``||Ns|| <= k``), which bounds ``||Ls|| = ||Ps^-1 Ys|| <= k``. The LMI has
+       constant terms (``Cs^T Ty^2 Cs``) that a small P must beat with a large gain; this step
+       lets P grow instead.
+    2. *fixed P*: P (and X), gamma and eps fixed at the best values so far, the gain ``Ls``
+       free (``Ys = Ps Ls``, ``Ns = Xs^T Ls``; tau free), minimise ``t`` with ``||Ls|| <= t``.
+
+    Both keep the LMI ``<= -delta I`` with the delta of the solve (the fixed-P step with at
+    most half the margin the found matrix reaches, so that the found gain is inside).
     """
+    began = time.perf_counter()
+    assert found.L is not None
+    common = dict(lipschitz=found.lipschitz, unobservable=found.unobservable,
+                  solver=found.solver, solve_seconds=found.solve_seconds, scaling=c.scaling)
+    best, best_values = found, v
+    steps: dict[str, str] = {}
+    for name, step in (("normalised", _normalised_step), ("fixed_p", _fixed_p_step)):
+        try:
+            candidate, values, said = step(c, best, best_values, delta, common)
+        except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
+            candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
+        if candidate is not None and candidate.L is not None and candidate.certified:
+            if _norm(c.scaling.gain_to_balanced(candidate.L)) < \
+                    _norm(c.scaling.gain_to_balanced(best.L)):  # type: ignore[arg-type]
+                best, best_values = candidate, values
+                said = "applied"
+            else:
+                said = "certified, not smaller"
+        elif candidate is not None:
+            said = f"does not certify ({candidate.status}: {candidate.reason})"
+        steps[name] = said
+    assert best.L is not None
+    record = {"applied": best is not found, "norm_solved": _norm(found.L),
+              "balanced_norm_solved": _norm(c.scaling.gain_to_balanced(found.L)),
+              "norm": _norm(best.L), "balanced_norm": _norm(c.scaling.gain_to_balanced(best.L)),
+              "steps": steps}
+    return replace(best, least_norm=record, least_norm_seconds=time.perf_counter() - began)
+
+
+def _norm_block(picos: Any, t: Any, gain: Any, n: int, p: int) -> Any:
+    """``[[t I, G], [G^T, t I]] >= 0``, i.e. ``||G||_2 <= t``."""
+    return picos.block([[t * np.eye(n), gain], [gain.T, t * np.eye(p)]]) >> 0
+
+
+def _normalised_step(c: _Context, found: Design, v: forms.Values, delta: float,
+                     common: dict[str, Any]):
     import picos
 
     s, scaled = c.settings, c.scaled
-    assert found.L is not None
+    n, p, k = scaled.n, scaled.outputs, scaled.disturbances
+    P = picos.SymmetricVariable("P", n)
+    eps: Any = picos.RealVariable("eps") if k else 0.0
+    tau = picos.RealVariable("tau") if v.tau is not None else None
+    bound = picos.RealVariable("k")
+    problem = picos.Problem()
+    if s.form in ("printed", "dilated"):
+        X, N = picos.RealVariable("X", (n, n)), picos.RealVariable("N", (n, p))
+        values = forms.Values(P=P, gamma=float(v.gamma), eps=eps, X=X, N=N)
+        problem += X + X.T >> 2 * np.eye(n)  # sigma_min(X) >= 1: ||X^-T N|| <= ||N||
+        problem += _norm_block(picos, bound, N, n, p)
+    else:
+        Y = picos.RealVariable("Y", (n, p))
+        values = forms.Values(P=P, gamma=float(v.gamma), eps=eps, Y=Y, tau=tau)
+        problem += P >> np.eye(n)  # ||P^-1 Y|| <= ||Y||
+        problem += _norm_block(picos, bound, Y, n, p)
+        if s.gain_bound is not None:
+            _gain_bound(problem, scaled, P, Y, s.gain_bound)
+    matrix = forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear,
+                       tau is not None)
+    size = sum(rows for _, rows in matrix.rows)
+    problem += P >> delta * np.eye(n)
+    problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
+    if k:
+        problem += eps >= 0
+        problem += eps <= float(v.eps)
+    if tau is not None:
+        problem += tau >= delta
+    problem.minimize = bound
+    outcome = _solve(problem, s.solver)
+    if not outcome.optimal:
+        return None, None, f"not solved ({outcome.problem_status})"
+    numbers = _numbers(values)
+    return _checked(c, numbers, common), numbers, "solved"
+
+
+def _fixed_p_step(c: _Context, found: Design, v: forms.Values, delta: float,
+                  common: dict[str, Any]):
+    import picos
+
+    s, scaled = c.settings, c.scaled
     n, p = scaled.n, scaled.outputs
-    before = {"norm_solved": _norm(found.L),
-              "balanced_norm_solved": _norm(c.scaling.gain_to_balanced(found.L))}
-    began = time.perf_counter()
     ls = picos.RealVariable("Ls", (n, p))
     t = picos.RealVariable("t")
     P = np.asarray(v.P, dtype=float)
@@ -531,35 +611,23 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     matrix = forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear,
                        tau is not None)
     size = sum(rows for _, rows in matrix.rows)
+    # the found gain is strictly feasible at the margin its matrix reaches (the solver may
+    # have stopped short of delta, relative to the matrix's scale): never ask for more
+    assert found.lmi_max_eigenvalue is not None
+    margin = min(delta, -found.lmi_max_eigenvalue / 2)
     problem = picos.Problem()
-    problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
-    problem += picos.block([[t * np.eye(n), ls], [ls.T, t * np.eye(p)]]) >> 0
+    problem += forms.assemble(matrix, "picos") << -margin * np.eye(size)
+    problem += _norm_block(picos, t, ls, n, p)
     if tau is not None:
-        problem += tau >= delta
+        problem += tau >= min(delta, float(v.tau))
     if s.gain_bound is not None:
         _gain_bound(problem, scaled, P, values.Y, s.gain_bound)
     problem.minimize = t
     outcome = _solve(problem, s.solver)
-    record: dict[str, Any] = {"applied": False, **before, "norm": before["norm_solved"],
-                              "balanced_norm": before["balanced_norm_solved"],
-                              "solver_status": outcome.problem_status, "reason": None}
-    candidate = None
-    if outcome.optimal or _iterate(values) is not None:
-        try:
-            candidate = _checked(c, _numbers(values), dict(
-                lipschitz=found.lipschitz, unobservable=found.unobservable,
-                solver=found.solver, solve_seconds=found.solve_seconds, scaling=c.scaling))
-        except (TypeError, ValueError, AttributeError):
-            candidate = None
-    seconds = time.perf_counter() - began
-    if candidate is not None and candidate.certified and candidate.L is not None:
-        record.update(applied=True, norm=_norm(candidate.L),
-                      balanced_norm=_norm(c.scaling.gain_to_balanced(candidate.L)))
-        return replace(candidate, least_norm=record, least_norm_seconds=seconds)
-    record["reason"] = ("the least-norm problem was not solved (" + str(outcome.problem_status)
-                        + ")") if candidate is None else \
-        f"the least-norm gain does not certify ({candidate.status}: {candidate.reason})"
-    return replace(found, least_norm=record, least_norm_seconds=seconds)
+    if not outcome.optimal:
+        return None, None, f"not solved ({outcome.problem_status})"
+    numbers = _numbers(values)
+    return _checked(c, numbers, common), numbers, "solved"
 
 
 def _sampled(found: Design, dt: float | None) -> Design:
