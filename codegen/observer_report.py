@@ -90,9 +90,25 @@ def observer_document(result: ObserverResult) -> dict[str, Any]:
         "operating_point": None if setup.operating_point is None else {
             "x": list(setup.operating_point.x), "u": list(setup.operating_point.u),
             "from": setup.operating_point.source},
+        "scaling": None if found.scaling is None else {
+            "states": list(found.scaling.states), "outputs": list(found.scaling.outputs),
+            "disturbances": list(found.scaling.disturbances)},
+        "least_norm": _least_norm(found.least_norm),
+        "sampling": None if found.sampling is None else dict(found.sampling),
         "notes": list(setup.notes),
-        "warnings": list(setup.warnings),
+        "warnings": list(result.warnings),
     }
+
+
+def _least_norm(record: dict[str, Any]) -> dict[str, Any] | None:
+    """The least-norm step's record (the timing is in timings.json, not here)."""
+    if not record:
+        return None
+    return {"applied": bool(record["applied"]),
+            "norm_solved": float(record["norm_solved"]), "norm": float(record["norm"]),
+            "balanced_norm_solved": float(record["balanced_norm_solved"]),
+            "balanced_norm": float(record["balanced_norm"]),
+            "steps": dict(record["steps"])}
 
 
 def _matrix_text(matrix: np.ndarray) -> list[str]:
@@ -128,6 +144,19 @@ def observer_markdown(result: ObserverResult) -> list[str]:
         text = ", ".join(f"{z.real:.6g}" + (f"{z.imag:+.6g}j" if abs(z.imag) > 0 else "")
                          for z in found.eigenvalues)
         lines += [f"Eigenvalues of A - L C: {text}", ""]
+    if found.least_norm:
+        r = found.least_norm
+        lines += [f"Least-norm gain: {'applied' if r['applied'] else 'not applied'}; ||L||_2 "
+                  f"{r['norm_solved']:.6g} -> {r['norm']:.6g} (balanced coordinates "
+                  f"{r['balanced_norm_solved']:.6g} -> {r['balanced_norm']:.6g}); steps: "
+                  + ", ".join(f"{k} {v}" for k, v in r["steps"].items()), ""]
+    if found.sampling is not None:
+        lines += [f"Sampling: max|eig(A - L C)| * dt = {found.sampling['max_abs_eig_dt']:.3g} at "
+                  f"dt = {found.sampling['dt']:g}", ""]
+    if found.scaling is not None and not found.scaling.identity:
+        lines += [f"Balanced coordinates (powers of two): states {list(found.scaling.states)}, "
+                  f"outputs {list(found.scaling.outputs)}, disturbances "
+                  f"{list(found.scaling.disturbances)}", ""]
     if found.checks:
         lines += ["| check | passed | detail |", "|---|---|---|"]
         lines += [f"| {c.name} | {'yes' if c.passed else 'NO'} | {c.detail} |"
@@ -145,5 +174,5 @@ def observer_markdown(result: ObserverResult) -> list[str]:
                       + _evaluated_text(c, rows) for c in columns]
             lines.append("")
     lines += [f"- note: {note}" for note in setup.notes]
-    lines += [f"- warning: {w}" for w in setup.warnings]
+    lines += [f"- warning: {w}" for w in result.warnings]
     return lines

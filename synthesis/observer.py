@@ -413,7 +413,7 @@ def _checked(c: _Context, v: forms.Values, common: dict[str, Any]) -> Design:
     functions from d and f to e_y are the user's, realised with the state ``Tx^-1 e``.
     The scalings are powers of two, so these transformations are exact.
     """
-    s, plant, scaled, scaling = c.settings, c.plant, c.scaled, c.scaling
+    s, scaling = c.settings, c.scaling
     which_gain = "X" if s.form in ("printed", "dilated") else "P"
     try:
         balanced_gain = _gain(s, v)

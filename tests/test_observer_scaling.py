@@ -1,0 +1,366 @@
+"""The observer in any units: balanced coordinates, honest statuses, the least-norm gain and
+the sampled-detector figure.
+
+References: hand-written user-unit LMIs evaluated from the returned P and L (not through
+bgc's block functions), a simulation of the error system, the exact congruence of a change of
+the user's units (a linear plant rescaled by a known diagonal factor gives the same LMI, so
+the same mu and verdict), and PBH on hand-built matrices.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from bgc.cli import main
+from bgc.synthesis import observer as obs
+from bgc.synthesis.lmi import PlantData
+from bgc.synthesis.observer import CERTIFIED, SOLVER_FAILED, UNDETECTABLE, Design, design
+from bgc.synthesis.scaling import balance
+from bgc.synthesis.setup import observer_setup
+from bgc.synthesis.stage import observer_stage
+
+from .conftest import MODELS, compile_text
+
+# --- models -------------------------------------------------------------------------------
+
+#: The one-state RC circuit in SI units (charge in C, pressure in V), a disturbance on the
+#: voltage measurement; ``{cv}``, ``{rl}`` are the parameters.
+RC = """bgc: 1
+name: rc
+parameters:
+  Cv: {{value: {cv}}}
+  Rl: {{value: {rl}}}
+inputs: [Q]
+elements:
+  src: {{type: Sf, flow: Q}}
+  j: {{type: "0"}}
+  c: {{type: C, capacitance: Cv}}
+  r: {{type: R, resistance: Rl}}
+  P: {{type: De, measures: effort}}
+bonds: [src -> j, j -> c, j -> r, j -> P]
+{extra}observer: {{{observer}}}
+"""
+
+#: A two-state plant: a chamber of compliance 7e-14 and leakage 1e11 driving a piston
+#: through a transformer of modulus 1e-3 (both states measured).
+TWO_STATE = """bgc: 1
+name: two_state
+parameters:
+  Ch: {value: 7.0e-14}
+  Rl: {value: 1.0e11}
+  a: {value: 1.0e-3}
+  m: {value: 2.0}
+  b: {value: 50.0}
+inputs: [Q]
+elements:
+  pump: {type: Sf, flow: Q}
+  chamber: {type: "0"}
+  fluid: {type: C, capacitance: Ch}
+  leak: {type: R, resistance: Rl}
+  p: {type: De, measures: effort}
+  piston: {type: TF, modulus: a}
+  rod: {type: "1"}
+  mass: {type: I, inertance: m}
+  friction: {type: R, resistance: b}
+  v: {type: Df, measures: flow}
+bonds: [pump -> chamber, chamber -> fluid, chamber -> leak, chamber -> p, chamber -> piston,
+        piston -> rod, rod -> mass, rod -> friction, rod -> v]
+observer: {}
+"""
+
+#: The zoo's hydraulic cylinder in SI units (C = diag(1.49e13, 0.2, 1), every state
+#: measured), with an observer and a detection sample time.
+HYDRAULIC = (MODELS / "hydraulic_cylinder.yaml").read_text(encoding="utf-8") + """
+observer: {form: structured}
+detection: {dt: 1.0e-4}
+"""
+
+
+def rc(cv: float = 1e-6, rl: float = 1000.0, observer: str = "",
+       disturbance: bool = False) -> str:
+    extra = "disturbances: [{name: d_v, at: P}]\n" if disturbance else ""
+    return RC.format(cv=cv, rl=rl, extra=extra, observer=observer)
+
+
+# --- independent references ---------------------------------------------------------------
+
+def user_lmi_38(data: PlantData, found: Design, structured: bool = False) -> np.ndarray:
+    """The quadratic-form matrix of (38) in the user's units, from the design's P and L
+    (hand-written: the Lyapunov derivative, Lemma 2, e_y^T e_y and mu^2 d^T d)."""
+    P, L, beta = found.variables["P"], found.L, found.settings.beta
+    gamma, mu = found.gamma, found.mu or 0.0
+    a_cl = data.A - L @ data.C
+    d_cl = data.D1 - L @ data.D2
+    tau = found.variables.get("tau", 1.0)
+    if data.G.shape[1] == 0 or gamma == 0:
+        bound = np.zeros_like(P)
+    elif structured:
+        bound = P @ data.G @ data.G.T @ P / tau + tau * gamma ** 2 * data.H.T @ data.H
+    else:
+        bound = P @ P + gamma ** 2 * np.eye(data.n)
+    corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
+    cross = P @ d_cl + data.C.T @ data.D2
+    full = np.block([[corner, cross],
+                     [cross.T, data.D2.T @ data.D2 - mu ** 2 * np.eye(data.disturbances)]])
+    return (full + full.T) / 2
+
+
+def negative_definite_by_equilibration(matrix: np.ndarray) -> bool:
+    """Negative definiteness of a badly scaled symmetric matrix: equilibrate it with its own
+    diagonal (a congruence, ``D^-1/2 M D^-1/2``) and factor ``-M`` by Cholesky."""
+    diagonal = np.abs(np.diag(matrix))
+    if np.any(diagonal == 0):
+        return False
+    scale = 1 / np.sqrt(diagonal)
+    try:
+        np.linalg.cholesky(-(matrix * scale[:, None] * scale[None, :]))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def error_decays(data: PlantData, found: Design) -> bool:
+    """Simulate e' = (A - L C) e from the unit vectors and compare with exp(-beta t) in the
+    Lyapunov norm of the certified P: V(t) <= exp(-2 beta t) V(0)."""
+    a_cl, P, beta = data.A - found.L @ data.C, found.variables["P"], found.settings.beta
+    horizon = 3.0 / max(beta, 1e-9)
+    for e0 in np.eye(data.n):
+        run = solve_ivp(lambda t, e: a_cl @ e, (0, horizon), e0, method="Radau",
+                        rtol=1e-9, atol=1e-14 * np.abs(e0).max(), t_eval=[horizon])
+        e = run.y[:, -1]
+        v0, v = e0 @ P @ e0, e @ P @ e
+        if v > np.exp(-2 * beta * horizon) * v0 * (1 + 1e-6) + 1e-300:
+            return False
+    return True
+
+
+# --- the RC circuit -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
+def test_rc_circuit_in_si_units_certifies_every_form(form):
+    """Was: dilated `infeasible` (a scaling failure reported as a proof), structured a
+    TypeError on the empty G of a linear plant."""
+    setup = observer_setup(compile_text(rc(observer=f"form: {form}")))
+    found = design(setup.data, setup.settings)
+    assert found.status == CERTIFIED, found.reason
+    assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+    assert error_decays(setup.data, found)
+
+
+@pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
+def test_rc_circuit_in_other_units_gives_the_same_mu_and_verdict(form):
+    """Charge in microcoulombs, current in microamperes: Cv = 1e-6 F -> 1 uC/V, Rl = 1e3 V/A
+    -> 1e-3 V/uA; the voltage and its disturbance keep their units. The state is multiplied
+    by 1e6 and the user's LMI is congruent to the SI one, so mu is the same."""
+    results = []
+    for cv, rl in ((1e-6, 1e3), (1.0, 1e-3)):
+        setup = observer_setup(compile_text(rc(cv, rl, f"form: {form}", disturbance=True)))
+        found = design(setup.data, setup.settings)
+        assert found.status == CERTIFIED, found.reason
+        assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+        results.append(found)
+    si, micro = results
+    assert si.mu == pytest.approx(micro.mu, rel=1e-4, abs=1e-6)
+    assert si.gamma == micro.gamma
+
+
+# --- SI-versus-rescaled pairs over the zoo ------------------------------------------------
+
+def rescaled(data: PlantData, factors: np.ndarray) -> PlantData:
+    """The plant with its states in other units, ``x_new = S x``: what changing the units of
+    the parameters does to the linear part (``A -> S A S^-1``, ``C -> C S^-1``, ``D1 -> S
+    D1``, ``G -> S G``); ``H`` reads the rescaled states, so psi's bound in ``H x`` is divided
+    by the factor of the state it reads."""
+    s = np.asarray(factors, dtype=float)
+    reads = [int(np.flatnonzero(row)[0]) for row in data.H]
+    psi = data.psi_lipschitz / s[reads[0]] if reads else data.psi_lipschitz
+    return replace(data, A=s[:, None] * data.A / s[None, :], C=data.C / s[None, :],
+                   D1=s[:, None] * data.D1, Q1=s[:, None] * data.Q1, G=s[:, None] * data.G,
+                   H=data.H, psi_lipschitz=psi, lipschitz=data.lipschitz)
+
+
+def _zoo_with_observers() -> list[str]:
+    return sorted(p.stem for p in MODELS.glob("*.yaml") if "\nobserver:" in p.read_text())
+
+
+def _factors(n: int, reads: list[int]) -> np.ndarray:
+    """Deterministic, wide, not powers of two; the states psi reads share one factor (so that
+    psi's bound in the new 2-norm is the old one divided by it)."""
+    exponents = np.array([(-1) ** i * (3 + 2 * i) for i in range(n)], dtype=float)
+    factors = 10.0 ** exponents * (1 + 0.37 * np.arange(n))
+    if reads:
+        factors[reads] = factors[reads[0]]
+    return factors
+
+
+@pytest.mark.parametrize("name", _zoo_with_observers())
+def test_zoo_models_rescaled_give_the_same_mu_and_verdict(name):
+    """A model's states in other units. The user's LMI is then an exact congruence of the
+    original for every linear plant, and for the structured form with min-mu (its S-procedure
+    multiplier absorbs the rescaling of psi's argument): compare mu and the verdict, never L.
+    The full-state forms of a nonlinear plant are not compared: their Lipschitz condition in
+    the 2-norm of the states and Lemma 2's identity weight depend on the units (docs)."""
+    setup = observer_setup(compile_text((MODELS / f"{name}.yaml").read_text()))
+    data = setup.data
+    if not data.disturbances:  # a disturbance on the measurements, so that mu has a value
+        data = replace(data, D1=np.zeros((data.n, 1)), D2=np.ones((data.outputs, 1)))
+    reads = [int(np.flatnonzero(row)[0]) for row in data.H]
+    assert len(set(reads)) <= 1, "the comparison needs psi to read one state"
+    other = rescaled(data, _factors(data.n, reads))
+    linear = data.G.shape[1] == 0
+    forms = ("dilated", "direct", "structured") if linear else ("structured",)
+    for form in forms:
+        settings = replace(setup.settings, form=form, objective="min-mu")
+        first, second = design(data, settings), design(other, settings)
+        assert first.status == second.status, (form, first.reason, second.reason)
+        if first.certified:
+            assert first.mu == pytest.approx(second.mu, rel=1e-3)
+            assert negative_definite_by_equilibration(
+                user_lmi_38(other, second, structured=form == "structured"))
+
+
+def test_rescaling_a_linear_zoo_plant_changes_nothing_but_units():
+    """The RLC of the zoo with a disturbance on its measurement, states rescaled by 1e-9 and
+    1e7: the same verdict and mu in every form (the zoo's linear models have no observer
+    section, so one is built here)."""
+    text = (MODELS / "series_rlc.yaml").read_text()
+    setup = observer_setup(compile_text(text + "\nobserver: {}\n"))
+    data = replace(setup.data, D2=np.ones((setup.data.outputs, 1)),
+                   D1=np.zeros((setup.data.n, 1)))
+    factors = np.array([1e-9 * 3.0 ** i if i % 2 == 0 else 1e7 for i in range(data.n)])
+    for form in ("dilated", "direct", "structured"):
+        settings = replace(setup.settings, form=form)
+        first, second = design(data, settings), design(rescaled(data, factors), settings)
+        assert first.status == second.status == CERTIFIED, (first.reason, second.reason)
+        assert first.mu == pytest.approx(second.mu, rel=1e-3)
+
+
+# --- the two-state plant with 7e-14 and 1e11 ------------------------------------------------
+
+@pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
+def test_two_state_plant_gives_an_honest_status_never_a_traceback(form, tmp_path: Path,
+                                                                 capsys):
+    """Was: numpy.linalg.LinAlgError (singular X) for dilated and structured, exit 1."""
+    model = tmp_path / "two.yaml"
+    model.write_text(TWO_STATE.replace("observer: {}", f"observer: {{form: {form}}}"))
+    setup = observer_setup(compile_text(model.read_text()))
+    found = design(setup.data, setup.settings)
+    if form in ("direct", "structured"):
+        assert found.status == CERTIFIED, found.reason
+        assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+        assert error_decays(setup.data, found)
+    else:  # Clarabel: numerical trouble, said as such (cvxopt certifies it)
+        assert found.status in (CERTIFIED, SOLVER_FAILED), found.reason
+    out = tmp_path / "out"
+    code = main(["compile", str(model), "-o", str(out), "-q"])
+    assert code == (0 if found.certified else 3)
+    record = json.loads((out / "two_state.json").read_text())["observer"]
+    assert record["status"] == found.status
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_dilated_two_state_plant_certifies_with_cvxopt():
+    setup = observer_setup(compile_text(TWO_STATE))
+    found = design(setup.data, replace(setup.settings, solver="cvxopt"))
+    assert found.status == CERTIFIED, found.reason
+    assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+
+
+def test_a_singular_gain_recovery_is_solver_failed_not_a_traceback():
+    """The gain L = X^-T N from an X that is singular: a status with a reason."""
+    setup = observer_setup(compile_text(TWO_STATE))
+    scaled, scaling = balance(setup.data)
+    context = obs._Context(setup.data, scaled, scaling, setup.settings, False)
+    n, p = scaled.n, scaled.outputs
+    values = obs.forms.Values(P=np.eye(n), gamma=0.0, eps=0.0, X=np.zeros((n, n)),
+                              N=np.ones((n, p)))
+    found = obs._checked(context, values, dict(lipschitz=0.0, scaling=scaling))
+    assert found.status == SOLVER_FAILED and "singular" in (found.reason or "")
+
+
+# --- the hydraulic plant, every state measured --------------------------------------------
+
+def test_pbh_has_a_scale():
+    """A mode seen only through an output of gain 1e13 is seen: was `undetectable`."""
+    a = np.array([[-0.1, 0.0], [0.0, -50.0]])
+    c = np.array([[1.4e13, 0.0], [0.0, 1.0]])
+    from bgc.synthesis.lti import unobservable_modes
+
+    data = PlantData(A=a, C=c, D1=np.zeros((2, 0)), D2=np.zeros((2, 0)), Q1=np.zeros((2, 0)),
+                     Q2=np.zeros((2, 0)), G=np.zeros((2, 0)), H=np.zeros((0, 2)),
+                     lipschitz=0.0, psi_lipschitz=0.0)
+    assert unobservable_modes(a, c)  # without a scale: the slow mode is "invisible"
+    scaled, _ = balance(data)
+    assert not unobservable_modes(scaled.A, scaled.C)
+    assert design(data, obs.Settings(beta=0.05)).status == CERTIFIED
+    # and a truly unseen mode is still found
+    blind = replace(data, C=np.array([[0.0, 1.0]]), D2=np.zeros((1, 0)), Q2=np.zeros((1, 0)))
+    assert design(blind, obs.Settings(beta=0.05)).status == UNDETECTABLE
+
+
+def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
+    result = observer_stage(compile_text(HYDRAULIC))
+    found, data = result.design, result.setup.data
+    assert found is not None and found.status == CERTIFIED, found.reason
+    assert negative_definite_by_equilibration(user_lmi_38(data, found, structured=True))
+    assert error_decays(data, found)
+    fastest = float(np.abs(np.linalg.eigvals(data.A - found.L @ data.C)).max())
+    assert found.sampling["dt"] == 1e-4
+    assert found.sampling["max_abs_eig_dt"] == pytest.approx(fastest * 1e-4, rel=1e-6)
+    assert (fastest * 1e-4 > obs.SAMPLED_LIMIT) == any("max|eig(A - L C)| * dt" in w
+                                                        for w in result.warnings)
+
+
+def test_sampling_warning_reaches_the_compile_warnings(tmp_path: Path):
+    model = tmp_path / "rc.yaml"
+    model.write_text(rc(observer="form: direct, least_norm: false")
+                     + "detection: {dt: 0.01}\n")
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    document = json.loads((out / "rc.json").read_text())
+    record = document["observer"]
+    fastest = max(abs(complex(*z)) for z in record["eigenvalues"])
+    assert record["sampling"]["max_abs_eig_dt"] == pytest.approx(fastest * 0.01)
+    warned = any("max|eig(A - L C)| * dt" in w for w in document["warnings"])
+    assert warned == (fastest * 0.01 > 0.5)  # the RC's own mode is -1000 rad/s: 10 > 0.5
+    assert warned
+
+
+# --- the least-norm gain ------------------------------------------------------------------
+
+def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
+    """The RC is stable on its own: a least-norm gain is (near) zero; the record has both
+    norms and the step is switched off by least_norm: false."""
+    on = observer_setup(compile_text(rc(observer="form: direct")))
+    off = observer_setup(compile_text(rc(observer="form: direct, least_norm: false")))
+    assert on.settings.least_norm and not off.settings.least_norm
+    with_step, without = design(on.data, on.settings), design(off.data, off.settings)
+    assert with_step.certified and without.certified
+    assert not without.least_norm
+    record = with_step.least_norm
+    assert record["norm"] <= record["norm_solved"]
+    assert record["norm"] == pytest.approx(float(np.linalg.norm(with_step.L, 2)))
+    assert record["norm_solved"] == pytest.approx(float(np.linalg.norm(without.L, 2)),
+                                                  rel=1e-3)
+    assert negative_definite_by_equilibration(user_lmi_38(on.data, with_step))
+    model = tmp_path / "rc.yaml"
+    model.write_text(rc(observer="form: direct"))
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    least = json.loads((out / "rc.json").read_text())["observer"]["least_norm"]
+    assert set(least) == {"applied", "norm_solved", "norm", "balanced_norm_solved",
+                          "balanced_norm", "steps"}
+    assert "observer_least_norm" in json.loads((out / "timings.json").read_text())["stages_s"]
+
+
+def test_least_norm_must_be_a_boolean():
+    from bgc.bondgraph.errors import ModelError
+
+    with pytest.raises(ModelError, match=r"least_norm.*true or false"):
+        compile_text(rc(observer="least_norm: 3"))
