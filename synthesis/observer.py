@@ -7,9 +7,17 @@ checks. A design is *certified* only when every check passes; otherwise ``status
 ``reason`` say why in words. Nothing here raises for a plant that has no solution: that is a
 result, reported with exit status 3 by the command line.
 
+The LMI is posed and solved on the plant in balanced coordinates
+(:func:`bgc.synthesis.scaling.balance`: an exact power-of-two congruence of the same LMI, so
+gamma, mu and the verdict are the user's), the gain is mapped back, ``L = Tx Ls Ty^-1``, and
+the checks run from the user's ``L`` (:func:`_checked` says how). A certified design is then,
+by default, given the gain of least norm for the same LMI (:func:`_least_norm`), and for a
+model with ``detection.dt`` the figure ``max|eig(A - L C)| * dt`` (:func:`_sampled`).
+
 Strict inequalities ``M < 0`` are posed as ``M <= -delta I`` and ``P > 0`` as
 ``P >= delta I`` with ``delta = settings.strictness``; the check then asks the numeric
-matrix's largest eigenvalue to be negative, with no tolerance. When the solver's answer misses
+matrix's largest eigenvalue to be negative, with no tolerance (delta applies in the balanced
+coordinates). When the solver's answer misses
 only by round-off (the LMI or P check fails), the problem is solved again with delta times
 :data:`RETRY_FACTOR` (at most :data:`RETRIES` times); the delta used is reported.
 """

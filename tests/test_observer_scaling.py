@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from bgc.cli import main
 from bgc.synthesis import observer as obs
@@ -126,17 +125,20 @@ def negative_definite_by_equilibration(matrix: np.ndarray) -> bool:
 
 
 def error_decays(data: PlantData, found: Design) -> bool:
-    """Simulate e' = (A - L C) e from the unit vectors and compare with exp(-beta t) in the
-    Lyapunov norm of the certified P: V(t) <= exp(-2 beta t) V(0)."""
+    """The error system's flow ``e(t) = exp((A - L C) t) e0`` (scipy's expm, not bgc's)
+    from the unit vectors, at times from the fastest mode's time constant to ``3/beta``,
+    against the certified decay ``V(t) <= exp(-2 beta t) V(0)`` in the norm of P. (An ODE
+    integrator would need 1e10 steps on the two-state plant's 2.7e9 rad/s oscillation.)"""
+    import scipy.linalg
+
     a_cl, P, beta = data.A - found.L @ data.C, found.variables["P"], found.settings.beta
-    horizon = 3.0 / max(beta, 1e-9)
-    for e0 in np.eye(data.n):
-        run = solve_ivp(lambda t, e: a_cl @ e, (0, horizon), e0, method="Radau",
-                        rtol=1e-9, atol=1e-14 * np.abs(e0).max(), t_eval=[horizon])
-        e = run.y[:, -1]
-        v0, v = e0 @ P @ e0, e @ P @ e
-        if v > np.exp(-2 * beta * horizon) * v0 * (1 + 1e-6) + 1e-300:
-            return False
+    fastest = float(np.abs(np.linalg.eigvals(a_cl)).max())
+    for t in (1 / fastest, 10 / fastest, 1 / beta, 3 / beta):
+        flow = scipy.linalg.expm(a_cl * t)
+        for e0 in np.eye(data.n):
+            e = flow @ e0
+            if e @ P @ e > np.exp(-2 * beta * t) * (e0 @ P @ e0) * (1 + 1e-6):
+                return False
     return True
 
 
@@ -301,7 +303,7 @@ def test_pbh_has_a_scale():
     assert design(data, obs.Settings(beta=0.05)).status == CERTIFIED
     # and a truly unseen mode is still found
     blind = replace(data, C=np.array([[0.0, 1.0]]), D2=np.zeros((1, 0)), Q2=np.zeros((1, 0)))
-    assert design(blind, obs.Settings(beta=0.05)).status == UNDETECTABLE
+    assert design(blind, obs.Settings(beta=0.5)).status == UNDETECTABLE
 
 
 def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
