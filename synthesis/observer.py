@@ -522,15 +522,24 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
        free (``Ys = Ps Ls``, ``Ns = Xs^T Ls``; tau free), minimise ``t`` with ``||Ls|| <= t``.
 
     Both keep the LMI ``<= -delta I`` with the delta of the solve (the fixed-P step with at
-    most half the margin the found matrix reaches, so that the found gain is inside).
+    most half the margin the found matrix reaches, so that the found gain is inside). The
+    normalised step runs for feasibility problems (no disturbances) and the ``paper``
+    objective; at min-mu's optimum with disturbances P is pinned by eps, and the step, as
+    large as the solve, gained nothing measurable (benchmarks/observer_least_norm.py).
     """
     began = time.perf_counter()
+    s = c.settings
     assert found.L is not None
     common = dict(lipschitz=found.lipschitz, unobservable=found.unobservable,
                   solver=found.solver, solve_seconds=found.solve_seconds, scaling=c.scaling)
     best, best_values = found, v
     steps: dict[str, str] = {}
-    for name, step in (("normalised", _normalised_step), ("fixed_p", _fixed_p_step)):
+    # with disturbances, min-mu's optimum pins P (eps may not grow), so the normalised step
+    # has next to no freedom and costs as much as the solve: only the fixed-P step runs
+    chain = (("normalised", _normalised_step), ("fixed_p", _fixed_p_step)) \
+        if not c.plant.disturbances or s.objective != "min-mu" \
+        else (("fixed_p", _fixed_p_step),)
+    for name, step in chain:
         try:
             candidate, values, said = step(c, best, best_values, delta, common)
         except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
