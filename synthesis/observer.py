@@ -603,7 +603,7 @@ def _normalised_step(c: _Context, found: Design, v: forms.Values, delta: float,
     problem.minimize = bound
     outcome = _solve(problem, s.solver)
     if not outcome.optimal:
-        return None, None, f"not solved ({outcome.problem_status})"
+        return None, None, f"not solved (solver status {outcome.problem_status}, not checked)"
     numbers = _numbers(values)
     return _checked(c, numbers, common), numbers, "solved"
 
@@ -642,7 +642,7 @@ def _fixed_p_step(c: _Context, found: Design, v: forms.Values, delta: float,
     problem.minimize = t
     outcome = _solve(problem, s.solver)
     if not outcome.optimal:
-        return None, None, f"not solved ({outcome.problem_status})"
+        return None, None, f"not solved (solver status {outcome.problem_status}, not checked)"
     numbers = _numbers(values)
     return _checked(c, numbers, common), numbers, "solved"
 
