@@ -344,10 +344,12 @@ def lmi_system(plant: forms.PlantData, form: str, beta: float, lam: float,
         for name in ("gamma", "eps", "tau"):
             if name in block_names:
                 out.append(np.reshape(v[name], (1, 1)))
-        if gain_bound is not None:
+        if gain_bound is not None:  # in balanced coordinates: P >= Tx^2, ||Ty^-1 Y' Tx^-1||
             Y = v["Y"]
-            out.append(v["P"] - np.eye(n))
-            out.append(np.block([[gain_bound * np.eye(n), Y], [Y.T, gain_bound * np.eye(p)]]))
+            tx, ty, _ = plant.scales()
+            out.append(v["P"] - np.diag(tx ** 2))
+            out.append(np.block([[gain_bound * np.diag(tx ** 2), Y],
+                                 [Y.T, gain_bound * np.diag(ty ** 2)]]))
         return out
 
     return affine_system(block_names, strict, evaluate, names)

@@ -68,7 +68,8 @@ from .observer import Settings
 #: Keys of the observer section -> Settings fields.
 SETTING_FIELDS = {"form": "form", "objective": "objective", "beta": "beta", "lambda": "lam",
                   "margin": "margin", "strictness": "strictness", "gain_bound": "gain_bound",
-                  "solver": "solver", "band": "band", "max_lmi_rows": "max_lmi_rows"}
+                  "solver": "solver", "band": "band", "max_lmi_rows": "max_lmi_rows",
+                  "least_norm": "least_norm"}
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,8 @@ class ObserverSetup:
     #: The operating region over which the Lipschitz bounds (hence the guarantee) hold, in
     #: words (:meth:`bgc.bondgraph.region.Region.describe`); empty: they hold globally.
     region: tuple[str, ...] = ()
+    #: The detection sample time (``detection.dt``), when the model declares one.
+    dt: float | None = None
 
 
 def _numeric(matrix: SparseMatrix, values: Mapping[sympy.Symbol, float], what: str,
@@ -236,9 +239,10 @@ def observer_setup(plant: Plant, overrides: Mapping[str, object] | None = None
         G=G, H=H, lipschitz=plant.lipschitz.bound,
         psi_lipschitz=psi_bound if nonlinearity.psi else 0.0,
     )
+    dt = sections.detection.dt if sections.detection is not None else None
     return ObserverSetup(data, settings, faults, disturbances, x0, x_hat0, tuple(warnings),
                          point, tuple(notes), tuple(_row_names(plant)),
-                         tuple(region.describe()) if region is not None else ())
+                         tuple(region.describe()) if region is not None else (), dt)
 
 
 def _operating_point(plant: Plant, spec: ObserverSpec, x0: tuple[float, ...], add
