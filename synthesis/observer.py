@@ -245,7 +245,7 @@ def _solve_and_check(c: _Context, gamma_value: float | None, undetectable: tuple
             # infeasible only with a Farkas certificate that passes bgc's own check (of the
             # balanced system that was solved: an exact congruence of the user's)
             proof = _infeasibility_proof(c.scaled, s, gamma_value, c.nonlinear, problem,
-                                         outcome)
+                                         outcome, c.plant)
             solver["certificate"] = proof.record()
             reason = _no_solution_reason(c.plant, s, outcome, gamma_value,
                                          solver["backend_status"], proof)
@@ -371,11 +371,17 @@ def _iterate(values: forms.Values) -> forms.Values | None:
 
 
 def _infeasibility_proof(plant: forms.PlantData, s: Settings, gamma_value: float | None,
-                         nonlinear: bool, problem: Any, outcome: Any) -> farkas.Certificate:
+                         nonlinear: bool, problem: Any, outcome: Any,
+                         user: forms.PlantData | None = None) -> farkas.Certificate:
     """A verified Farkas certificate of the strict LMI (without delta), or why there is none.
 
-    The candidates are the solver's duals (a Farkas certificate when it reports the problem
-    infeasible) and then the auxiliary problem of :func:`bgc.synthesis.farkas.auxiliary`;
+    ``plant`` is the plant the problem was posed on (balanced), ``user`` the same in the
+    user's units. The candidates are the solver's duals (a Farkas certificate when it reports
+    the problem infeasible) and then the auxiliary problem of
+    :func:`bgc.synthesis.farkas.auxiliary`, on the balanced system (an exact congruence of the
+    user's: a certificate of one proves the other); when neither verifies there, the auxiliary
+    problem of the user's system (the check's radius is not invariant under a congruence, and
+    some certificates verify only in one of the two coordinates).
     :func:`bgc.synthesis.farkas.verify` decides, whatever the solver said.
     """
     tau_free = s.form == "structured" and gamma_value is not None and nonlinear
@@ -385,7 +391,12 @@ def _infeasibility_proof(plant: forms.PlantData, s: Settings, gamma_value: float
     duals = _duals(problem) if outcome.error is None else None
     if duals is not None:
         candidates.append((f"{outcome.backend}'s duals", duals))
-    return farkas.certify(system, candidates)
+    proof = farkas.certify(system, candidates)
+    if proof.verified or user is None or user is plant:
+        return proof
+    again = farkas.certify(farkas.lmi_system(user, s.form, s.beta, s.lam, gamma_value,
+                                             nonlinear, tau_free, s.gain_bound), [])
+    return again if again.verified else proof
 
 
 def _duals(problem: Any) -> list[np.ndarray] | None:

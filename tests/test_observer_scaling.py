@@ -212,8 +212,8 @@ def test_zoo_models_rescaled_give_the_same_mu_and_verdict(name):
     data = setup.data
     if not data.disturbances:  # a disturbance on the measurements, so that mu has a value
         data = replace(data, D1=np.zeros((data.n, 1)), D2=np.ones((data.outputs, 1)))
-    reads = [int(np.flatnonzero(row)[0]) for row in data.H]
-    assert len(set(reads)) <= 1, "the comparison needs psi to read one state"
+    # the states psi reads share one factor (so that psi's bound scales by it exactly)
+    reads = sorted({int(j) for row in data.H for j in np.flatnonzero(row)})
     other = rescaled(data, _factors(data.n, reads))
     linear = data.G.shape[1] == 0
     forms = ("dilated", "direct", "structured") if linear else ("structured",)
@@ -366,3 +366,44 @@ def test_least_norm_must_be_a_boolean():
 
     with pytest.raises(ModelError, match=r"least_norm.*true or false"):
         compile_text(rc(observer="least_norm: 3"))
+
+
+@pytest.mark.xfail(strict=True, reason="open: the least-norm step does not lower this plant's "
+                   "gain (4e11 in balanced coordinates, an observer mode of -3.4e11 rad/s), and "
+                   "exp((A - L C) dt) of that size differs between the two runtimes' Pade "
+                   "schemes by 6e-7 of e")
+def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
+    """The SI plant whose gain is large (outputs from 1 to 1.5e13 in size): the C and Python
+    detectors, each computing Phi and Gamma itself, give the same output errors and EARRs to
+    1e-9 of their size over a run that excites every state (the agreement was 6e-8 at gains
+    of 1e12 before the plant was balanced)."""
+    import shutil
+
+    from bgc.codegen.c_loader import load_c
+    from bgc.codegen import load_python
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    model = tmp_path / "hydraulic.yaml"
+    model.write_text(HYDRAULIC)
+    out = tmp_path / "out"
+    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    name = "hydraulic_cylinder"
+    py, c = load_python(out, name), load_c(out)
+    assert py.OBSERVER_GAIN is not None
+    dt = 1e-4
+    ours, theirs = py.Detector(dt), c.detector(dt)
+    t = np.arange(4000) * dt
+    rng = np.random.default_rng(5)
+    # outputs of the plant's own size (p in Pa, v in m/s, xpos in m) and the pump flow
+    y = np.column_stack([2e6 * np.sin(7 * t), 0.05 * np.cos(11 * t), 0.01 * np.sin(3 * t)])
+    y += rng.normal(size=y.shape) * np.array([1e3, 1e-4, 1e-5])
+    u = (1e-4 * np.sin(5 * t))[:, None]
+    a = [ours.step(y[k], u[k]) for k in range(len(t))]
+    b = [theirs.step(y[k], u[k]) for k in range(len(t))]
+    for key in ("e", "r"):
+        reference = np.array([s[key] for s in a])
+        got = np.array([s[key] for s in b])
+        scale = np.nanmax(np.abs(reference), axis=0)
+        assert np.all(np.isnan(got) == np.isnan(reference))
+        np.testing.assert_array_less(np.nanmax(np.abs(got - reference), axis=0), 1e-9 * scale)
