@@ -379,8 +379,8 @@ def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
     of 1e12 before the plant was balanced)."""
     import shutil
 
-    from bgc.codegen.c_loader import load_c
     from bgc.codegen import load_python
+    from bgc.codegen.c_loader import load_c
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
