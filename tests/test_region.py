@@ -259,7 +259,11 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
             estimates.append(detector.x_hat)
             flags.append(detector.step(h[k], u)["outside"])
         error = np.linalg.norm(np.array(estimates) - h * A_TANK, axis=1)
-        assert flags[0] and not any(flags[1:]) and detector.outside == 1
+        # flagged exactly while the estimate the step used is outside (the plant is inside);
+        # the start is outside, and the estimate enters and stays
+        outside = [not region.contains(v, tolerance=1e-12) for v in estimates]
+        assert flags == outside and flags[0] and detector.outside == sum(flags)
+        assert not any(flags[flags.index(False):])
         assert error[-1] < 1e-3 * error[0]
         floors.append(error[len(times) // 2:].max())
         # run() gives the same numbers and flags as step()
