@@ -56,6 +56,9 @@ TOO_LARGE = "too-large"
 #: delta multiplied by RETRY_FACTOR, at most RETRIES times.
 RETRIES = 2
 RETRY_FACTOR = 100.0
+#: The eliminated route poses its LMIs with the margin ELIM_FACTOR * delta, so that the
+#: recovered gain can make the full LMI < -(ELIM_FACTOR - 1) delta I (exact arithmetic).
+ELIM_FACTOR = 2.0
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
 #: A sampled detector is warned about when max|eig(A - L C)| * dt exceeds this: the fastest
@@ -194,6 +197,12 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
                       f"max_lmi_rows", lipschitz=bound, unobservable=undetectable,
                       scaling=scaling)
     context = _Context(plant, scaled, scaling, s, nonlinear)
+    fast = _eliminated_route(context, gamma_value, undetectable, bound)
+    if fast is not None:  # the gain eliminated (synthesis/eliminated.py), certified
+        result, values, delta = fast
+        if s.least_norm:
+            result = _least_norm(context, result, values, delta)
+        return _sampled(result, dt)
     result, solution = _solve_and_check(context, gamma_value, undetectable, bound)
     if result.certified and s.least_norm and solution is not None:
         result = _least_norm(context, result, *solution)
@@ -224,7 +233,8 @@ def _solve_and_check(c: _Context, gamma_value: float | None, undetectable: tuple
         outcome = _solve(problem, s.solver)
         seconds += outcome.wall_time
         info = getattr(outcome.solution, "info", None) or {}
-        solver = {"name": outcome.backend, "problem_status": outcome.problem_status,
+        solver = {"name": outcome.backend, "route": "full",
+                  "problem_status": outcome.problem_status,
                   "backend_status": info.get("clarabel_status"),
                   "primal_status": outcome.primal_status, "dual_status": outcome.dual_status,
                   "strictness_used": strictness, "attempts": attempt + 1,
@@ -263,6 +273,73 @@ def _solve_and_check(c: _Context, gamma_value: float | None, undetectable: tuple
             return result, None
     assert result is not None
     return result, None
+
+
+# --- the route with the gain eliminated (projection lemma) ---------------------------------
+
+def _eliminated_route(c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...],
+                      bound: float) -> tuple[Design, forms.Values, float] | None:
+    """A certified design from the eliminated LMI (:mod:`bgc.synthesis.eliminated`), its
+    values in balanced coordinates and the delta used; None when there is none.
+
+    The eliminated LMIs are posed on the balanced plant ``c.scaled`` with the weights that
+    :func:`bgc.synthesis.lmi.lmi` writes there (``W_x = Tx^2``, ``W_y = Ty^2``, ``W_d =
+    Td^2``; psi's blocks unweighted, ``Hs = H Tx`` already carries the scale), so they are
+    the projection lemma's conditions for the very LMI the full route poses (its ``p`` row
+    differs by the congruence ``diag(Tx)``, which changes no sign). The gain recovered in
+    closed form goes through :func:`_checked`, the full route's checks in the user's units,
+    with the same strictness retries. Anything but a certified design (a form or setting the
+    elimination does not cover, an infeasible or undecided solve, a failed check) returns
+    None: the full LMI is then posed and decides, with its verified Farkas certificates, so
+    an ``infeasible`` verdict never rests on this route.
+    """
+    from . import eliminated
+
+    s = c.settings
+    if not eliminated.ENABLED or s.form not in eliminated.FORMS or s.gain_bound is not None:
+        return None
+    tx, ty, td = c.scaled.scales()
+    weights = eliminated.Weights(x=np.diag(tx * tx), y=np.diag(ty * ty), d=np.diag(td * td))
+    structure = eliminated.structure(s.form, c.scaled, s.beta, s.lam, gamma_value,
+                                     c.nonlinear, weights)
+    if gamma_value is None and "gamma" not in structure.scalars:
+        return None  # gamma enters nowhere: the full problem reports it unbounded
+    problem = eliminated.eliminate(structure, c.scaled.n)
+    if problem.coefficient_bytes() > eliminated.MAX_COEFFICIENT_BYTES:
+        return None
+    seconds = 0.0
+    for attempt in range(RETRIES + 1):
+        strictness = s.strictness * RETRY_FACTOR ** attempt
+        bounds = {"eps": 0.0, "gamma": 0.0, "tau": strictness}
+        # the margin 2 delta on the bases leaves room for a gain with the full LMI
+        # < -delta I (eliminated.recover_gain, in exact arithmetic): the full route's margin
+        found = eliminated.solve(problem, {"eps": 1.0, "gamma": -1.0},
+                                 ELIM_FACTOR * strictness, bounds)
+        seconds += found.seconds
+        if found.status != "optimal" or found.P is None:
+            return None
+        start = time.perf_counter()
+        try:
+            K, _ = eliminated.recover_gain(structure, found.P, found.scalars,
+                                           (ELIM_FACTOR - 1) * strictness)
+        except np.linalg.LinAlgError:
+            return None
+        gain_seconds = time.perf_counter() - start
+        solver: dict[str, Any] = {
+            "name": "cvxopt", "route": "eliminated", "problem_status": "feasible",
+            "backend_status": found.status, "primal_status": "optimal",
+            "dual_status": "optimal", "strictness_used": strictness, "attempts": attempt + 1,
+            "certificate": None, "variables": problem.variables, "wall_s": seconds,
+            "search_s": 0.0, "gain_s": gain_seconds}
+        common: dict[str, Any] = dict(lipschitz=bound, unobservable=undetectable,
+                                      solver=solver, solve_seconds=seconds, scaling=c.scaling)
+        values = eliminated.values_of(structure, found.P, found.scalars, K, gamma_value)
+        result = _checked(c, values, common)
+        if result.certified:
+            return result, values, strictness
+        if not all(check.name in ("lmi", "P") for check in result.checks if not check.passed):
+            return None
+    return None
 
 
 def _complex(z: complex) -> str:

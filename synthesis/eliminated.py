@@ -1,0 +1,496 @@
+"""The observer LMIs with the gain variables eliminated (the projection lemma).
+
+Every form of :mod:`bgc.synthesis.lmi` but ``printed`` is an LMI
+``Psi(P, s) + Gamma K Lambda + (Gamma K Lambda)^T < 0`` in which the gain variables ``K``
+enter only through the fixed matrices ``Gamma`` (full column rank) and ``Lambda``, and ``Psi``
+is affine in ``P`` and the scalars ``s`` (``eps``; ``gamma`` when it is free; ``tau``):
+
+- direct and structured: ``K = Y``, ``Gamma = -S_e^T``, ``Lambda = C S_e + D2 S_d``;
+- dilated: ``K = [X^T, N]``, ``Gamma = S_e^T + lambda S_x^T``,
+  ``Lambda = [A S_e - S_x + D1 S_d; -C S_e - D2 S_d]`` (ERRATA 14's ``V = [I, lambda I, 0]``),
+
+where ``S_r`` selects the block row ``r``. By the projection lemma (Gahinet & Apkarian 1994)
+such a ``K`` exists exactly when ``W_G^T Psi W_G < 0`` and ``W_L^T Psi W_L < 0`` for
+orthonormal bases ``W_G`` of ker(Gamma^T) and ``W_L`` of ker(Lambda): two smaller LMIs in
+``P`` and the scalars alone (211 variables instead of 651 for the dilated form at n = 20).
+With the margin ``delta`` of :mod:`bgc.synthesis.observer`, the full LMI ``<= -delta I``
+implies both eliminated ones ``<= -delta I`` (the bases are orthonormal), so the eliminated
+problem's optimum is at least as good (its infeasibility would prove the full problem's,
+but :mod:`bgc.synthesis.observer` leaves every infeasibility verdict to the full LMI and its
+verified Farkas certificates, :mod:`bgc.synthesis.farkas`). The
+dilated form's condition on ker(Lambda) is the direct form's (``x = A e + D1 d`` on it):
+the dilated form is the direct one plus the condition on ker(Gamma^T).
+
+The gain then follows in closed form (Skelton, Iwasaki & Grigoriadis 1998, theorem 2.3.12):
+for ``rho`` with ``Phi = (rho Gamma Gamma^T - Psi)^-1 > 0``,
+``K = -rho Gamma^T Phi Lambda^T (Lambda Phi Lambda^T)^-1``; :func:`recover_gain` tries a few
+``rho`` and keeps the one with the most negative full LMI. The result is then checked by the
+observer's own independent checks, as any solver's answer.
+
+The observer poses these LMIs on the plant in balanced coordinates
+(:mod:`bgc.synthesis.scaling`) with the weights ``W_x = Tx^2``, ``W_y = Ty^2``, ``W_d = Td^2``
+that :func:`bgc.synthesis.lmi.lmi` writes there.
+
+The identity blocks of the Lipschitz, output and disturbance terms may be replaced by
+symmetric positive definite weights (:class:`Weights`): ``gamma^2 W_x`` and ``-W_x`` for
+phi, ``C^T W_y C`` and ``D2^T W_y D2`` for the outputs, ``eps W_d`` for the disturbance,
+``-W_w`` and ``H^T W_h H`` for psi's increment and argument (structured form). The identity
+weights give the LMIs of :mod:`bgc.synthesis.lmi`; other weights are what an exact congruence
+(a change of units of the plant) turns those identities into.
+
+The eliminated LMIs are dense; they are solved by CVXOPT's SDP solver called directly with
+dense coefficient matrices (:func:`solve`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import lmi as forms
+
+#: The forms the elimination covers (``printed`` has no solution, ERRATA 13).
+FORMS = ("dilated", "direct", "structured")
+#: Relative tolerance of the rank decisions (the null spaces of Gamma^T and Lambda): a
+#: singular value below this times the largest counts as zero.
+RANK_RTOL = 1e-10
+#: The elimination is skipped when CVXOPT's dense coefficient matrices would take more bytes.
+MAX_COEFFICIENT_BYTES = 1.5e9
+#: False poses only the full problem (for benchmarks and comparisons).
+ENABLED = True
+#: CVXOPT's tolerances for the eliminated problem (the tolerances picos passes it on the
+#: full problem by default).
+CVXOPT_OPTIONS: dict[str, Any] = {"abstol": 1e-8, "reltol": 1e-8, "feastol": 1e-8,
+                                  "maxiters": 100, "show_progress": False}
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Weights in place of the identity blocks (None: the identity).
+
+    ``x`` (n x n): phi's increment and the state error, ``gamma^2 W_x`` and ``-W_x``;
+    ``y`` (p x p): the outputs; ``d`` (k x k): the disturbance, ``eps W_d``; ``w`` (r x r) and
+    ``h`` (s x s): psi's increment and argument in the structured form.
+    """
+
+    x: np.ndarray | None = None
+    y: np.ndarray | None = None
+    d: np.ndarray | None = None
+    w: np.ndarray | None = None
+    h: np.ndarray | None = None
+
+    def get(self, name: str, size: int) -> np.ndarray:
+        value = getattr(self, name)
+        return np.eye(size) if value is None else np.asarray(value, dtype=float)
+
+
+@dataclass(frozen=True)
+class Structure:
+    """``Psi(P, s) = F0 + sum_i s_i F_i + S_e^T P R + R^T P S_e``, Gamma and Lambda.
+
+    ``rows`` are the block rows (name, size) of the full LMI, ``scalars`` the names of the
+    scalar variables in order, ``coefficients`` their matrices ``F_i``.
+    """
+
+    form: str
+    rows: tuple[tuple[str, int], ...]
+    constant: np.ndarray
+    R: np.ndarray
+    scalars: tuple[str, ...]
+    coefficients: tuple[np.ndarray, ...]
+    Gamma: np.ndarray
+    Lambda: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return self.constant.shape[0]
+
+    def select(self, name: str) -> np.ndarray:
+        """``S_name``: the rows of block ``name`` of the identity (an empty matrix if absent)."""
+        start = 0
+        for row, size in self.rows:
+            if row == name:
+                return np.eye(self.size)[start:start + size]
+            start += size
+        return np.zeros((0, self.size))
+
+    def psi(self, P: np.ndarray, scalars: dict[str, float]) -> np.ndarray:
+        """The numeric ``Psi`` at ``P`` and the scalars."""
+        value = self.constant.copy()
+        for name, coefficient in zip(self.scalars, self.coefficients, strict=True):
+            value += scalars[name] * coefficient
+        e = self.select("e")
+        value += e.T @ P @ self.R + self.R.T @ P @ e
+        return (value + value.T) / 2
+
+
+def structure(form: str, plant: forms.PlantData, beta: float, lam: float,
+              gamma_value: float | None, nonlinear: bool = True,
+              weights: Weights | None = None) -> Structure:
+    """The affine parts of a form's LMI, for the elimination.
+
+    Parameters
+    ----------
+    form : {"dilated", "direct", "structured"}
+    plant : PlantData
+    beta, lam : float
+        Decay rate and lambda (dilated form).
+    gamma_value : float or None
+        The fixed gamma (objective ``min-mu``) or None (gamma is a variable).
+    nonlinear : bool
+        False drops the Lipschitz blocks (phi = 0 with gamma fixed at 0).
+    weights : Weights, optional
+
+    Returns
+    -------
+    Structure
+
+    Examples
+    --------
+    >>> plant = forms.PlantData(A=-np.eye(2), C=np.array([[1.0, 0.0]]), D1=np.zeros((2, 1)),
+    ...     D2=np.zeros((1, 1)), Q1=np.zeros((2, 0)), Q2=np.zeros((1, 0)), G=np.zeros((2, 0)),
+    ...     H=np.zeros((0, 2)), lipschitz=0.0, psi_lipschitz=0.0)
+    >>> s = structure("direct", plant, 0.5, 0.2, 0.0, nonlinear=False)
+    >>> s.rows, s.scalars, s.Gamma.shape, s.Lambda.shape
+    ((('e', 2), ('d', 1)), ('eps',), (3, 2), (1, 3))
+    """
+    if form not in FORMS:
+        raise ValueError(f"the elimination covers the forms {FORMS}, not {form!r}")
+    weights = weights or Weights()
+    A, C, D1, D2 = plant.A, plant.C, plant.D1, plant.D2
+    n, p, k = plant.n, plant.outputs, plant.disturbances
+    tau_free = form == "structured" and gamma_value is not None and nonlinear
+    rows = tuple(forms._block_matrix(forms.block_rows(form, plant, gamma_value is not None,
+                                                      nonlinear, tau_free), {}).rows)
+    offsets, start = {}, 0
+    for name, size in rows:
+        offsets[name] = (start, start + size)
+        start += size
+    size = start
+
+    def place(matrix: np.ndarray, a: str, b: str, value: np.ndarray) -> None:
+        if a in offsets and b in offsets:
+            (i0, i1), (j0, j1) = offsets[a], offsets[b]
+            matrix[i0:i1, j0:j1] += value
+            if a != b:
+                matrix[j0:j1, i0:i1] += value.T
+
+    def select(name: str, rows: int = 0) -> np.ndarray:
+        if name not in offsets:  # an absent block: zero rows (of the size terms expect)
+            return np.zeros((rows, size))
+        i0, i1 = offsets[name]
+        return np.eye(size)[i0:i1]
+
+    Wy, Wd = weights.get("y", p), weights.get("d", k)
+    constant = np.zeros((size, size))
+    place(constant, "e", "e", C.T @ Wy @ C)
+    place(constant, "e", "d", C.T @ Wy @ D2)
+    place(constant, "d", "d", D2.T @ Wy @ D2)
+    scalars: list[str] = []
+    coefficients: list[np.ndarray] = []
+
+    def scalar(name: str, blocks: list[tuple[str, str, np.ndarray]]) -> None:
+        matrix = np.zeros((size, size))
+        for a, b, value in blocks:
+            place(matrix, a, b, value)
+        scalars.append(name)
+        coefficients.append(matrix)
+
+    if k:
+        scalar("eps", [("d", "d", -Wd)])
+    se, sd = select("e", n), select("d", k)
+    if form == "structured":
+        G, H = plant.G, plant.H
+        Ww, Wh = weights.get("w", G.shape[1]), weights.get("h", H.shape[0])
+        R = (A + beta * np.eye(n)) @ se + D1 @ sd + G @ select("w", G.shape[1])
+        if tau_free:
+            assert gamma_value is not None
+            scalar("tau", [("e", "e", float(gamma_value) ** 2 * H.T @ Wh @ H),
+                           ("w", "w", -Ww)])
+        elif "w" in offsets:
+            place(constant, "w", "w", -Ww)
+            place(constant, "h", "h", -np.eye(H.shape[0]))
+            scalar("gamma", [("e", "h", H.T @ _cholesky_upper(Wh).T)])
+    else:
+        Wx = weights.get("x", n)
+        if "p" in offsets:
+            place(constant, "p", "p", -Wx)
+        if gamma_value is not None and nonlinear:
+            place(constant, "e", "e", float(gamma_value) ** 2 * Wx)
+        elif "g" in offsets:
+            place(constant, "g", "g", -np.eye(n))
+            scalar("gamma", [("e", "g", _cholesky_upper(Wx).T)])
+        if form == "direct":
+            R = (A + beta * np.eye(n)) @ se + D1 @ sd + select("p", n)
+        else:
+            R = beta * se + select("x", n) + select("p", n)
+    if form == "dilated":
+        sx = select("x")
+        Gamma = (se + lam * sx).T
+        Lambda = np.vstack([A @ se - sx + D1 @ sd, -C @ se - D2 @ sd])
+    else:
+        Gamma = -se.T
+        Lambda = C @ se + D2 @ sd
+    return Structure(form, rows, constant, R, tuple(scalars), tuple(coefficients), Gamma,
+                     Lambda)
+
+
+def _cholesky_upper(w: np.ndarray) -> np.ndarray:
+    """``T`` with ``T^T T = w``."""
+    return np.linalg.cholesky((w + w.T) / 2).T
+
+
+def null_space(matrix: np.ndarray, rtol: float = RANK_RTOL) -> tuple[np.ndarray, bool]:
+    """An orthonormal basis of ker(matrix), and whether the rank decision dropped a
+    singular value that is not zero to round-off.
+
+    The rank counts the singular values above ``rtol`` times the largest (a nearly dependent
+    C is treated as dependent). A kernel that is larger than the exact one makes the
+    eliminated LMI stronger: its solutions stay valid, its infeasibility proves nothing.
+
+    Examples
+    --------
+    >>> basis, truncated = null_space(np.array([[1.0, 1.0], [1.0, 1.0 + 1e-13]]))
+    >>> basis.shape, truncated
+    ((2, 1), True)
+    """
+    if matrix.shape[0] == 0:
+        return np.eye(matrix.shape[1]), False
+    _, values, vt = np.linalg.svd(matrix)
+    top = values[0] if values.size else 0.0
+    rank = int(np.sum(values > rtol * top)) if top > 0 else 0
+    dropped = values[rank:]
+    truncated = bool(dropped.size and dropped.max() > 100 * np.finfo(float).eps * top)
+    return vt[rank:].T, truncated
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The eliminated LMIs ``F0_j + sum_i z_i F_ij <= -delta I`` in ``z = (svec P, s)``.
+
+    ``blocks`` holds, for each LMI (ker Gamma^T, ker Lambda, then ``P > 0``), the basis
+    ``W`` it is projected on (None for ``P``).
+    """
+
+    structure: Structure
+    bases: tuple[np.ndarray, ...]
+    truncated: bool
+    n: int
+
+    @property
+    def variables(self) -> int:
+        return self.n * (self.n + 1) // 2 + len(self.structure.scalars)
+
+    def sizes(self) -> tuple[int, ...]:
+        return (*(w.shape[1] for w in self.bases), self.n)
+
+    def coefficient_bytes(self) -> float:
+        return 8.0 * self.variables * sum(m * m for m in self.sizes())
+
+
+def eliminate(s: Structure, n: int) -> Problem:
+    """The projection lemma's two LMIs (bases of ker Gamma^T and ker Lambda)."""
+    basis_gamma, cut_gamma = null_space(s.Gamma.T)
+    basis_lambda, cut_lambda = null_space(s.Lambda)
+    bases = tuple(w for w in (basis_gamma, basis_lambda) if w.shape[1])
+    return Problem(s, bases, cut_gamma or cut_lambda, n)
+
+
+def _svec_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n)
+
+
+def coefficient_matrices(problem: Problem) -> list[tuple[np.ndarray, np.ndarray]]:
+    """For each LMI: the constant ``F0`` (m x m) and the coefficients (m*m x variables),
+    column ``i`` the column-major ``F_i`` of variable ``z_i``."""
+    s, n = problem.structure, problem.n
+    iu, ju = _svec_pairs(n)
+    e = s.select("e")
+    out = []
+    for w in problem.bases:
+        m = w.shape[1]
+        left, right = e @ w, s.R @ w  # n x m: W^T (S_e^T P R) W = left^T P right
+        # F_ij = left_i^T right_j + left_j^T right_i (+ transpose); i = j counted once
+        pair = (np.einsum("ta,tb->tab", left[iu], right[ju])
+                + np.einsum("ta,tb->tab", left[ju], right[iu]))
+        pair[iu == ju] /= 2
+        pair += pair.transpose(0, 2, 1).copy()
+        columns = [pair.reshape(len(iu), m * m).T]
+        for coefficient in s.coefficients:
+            columns.append((w.T @ coefficient @ w).reshape(m * m, 1, order="F"))
+        out.append((w.T @ s.constant @ w, np.hstack(columns)))
+    # P >= delta I, that is -P <= -delta I
+    basis = np.zeros((n, n, len(iu)))
+    basis[iu, ju, np.arange(len(iu))] = -1.0
+    basis[ju, iu, np.arange(len(iu))] = -1.0
+    out.append((np.zeros((n, n)), np.hstack([basis.reshape(n * n, len(iu)),
+                                             np.zeros((n * n, len(s.scalars)))])))
+    return out
+
+
+@dataclass(frozen=True)
+class Solution:
+    """The outcome of :func:`solve`."""
+
+    status: str  # CVXOPT's: "optimal", "primal infeasible", "dual infeasible", "unknown"
+    P: np.ndarray | None
+    scalars: dict[str, float]
+    #: the dual matrices of the LMIs and of the scalar bounds (a Farkas vector when the
+    #: problem is infeasible)
+    duals: tuple[np.ndarray, ...] = ()
+    linear_duals: np.ndarray | None = None
+    seconds: float = 0.0
+    iterations: int = 0
+    error: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def solve(problem: Problem, objective: dict[str, float], delta: float,
+          bounds: dict[str, float]) -> Solution:
+    """Solve the eliminated problem with CVXOPT's ``solvers.sdp`` (dense coefficients).
+
+    Parameters
+    ----------
+    problem : Problem
+    objective : dict
+        The cost of each scalar (e.g. ``{"eps": 1.0}``; ``{"gamma": -1.0}`` maximises gamma).
+    delta : float
+        The margin of the strict inequalities.
+    bounds : dict
+        Lower bounds of scalars (``eps >= 0``, ``tau >= delta``, ...).
+    """
+    import cvxopt
+    import cvxopt.solvers
+
+    s, n = problem.structure, problem.n
+    blocks = coefficient_matrices(problem)
+    variables = problem.variables
+    first = n * (n + 1) // 2
+    c = np.zeros(variables)
+    for name, cost in objective.items():
+        if name in s.scalars:
+            c[first + s.scalars.index(name)] = cost
+    gs = [cvxopt.matrix(g) for _, g in blocks]
+    hs = [cvxopt.matrix(-f0 - delta * np.eye(f0.shape[0])) for f0, _ in blocks]
+    rows = [(s.scalars.index(name), value) for name, value in bounds.items()
+            if name in s.scalars]
+    kwargs: dict[str, Any] = {}
+    if rows:
+        gl = np.zeros((len(rows), variables))
+        hl = np.zeros(len(rows))
+        for r, (index, value) in enumerate(rows):
+            gl[r, first + index] = -1.0
+            hl[r] = -value
+        kwargs = {"Gl": cvxopt.matrix(gl), "hl": cvxopt.matrix(hl)}
+    options = dict(CVXOPT_OPTIONS)
+    start = time.perf_counter()
+    result = None
+    # as picos does: the Cholesky KKT solver first, LDL when it fails or ends undecided
+    for kkt in KKT_SOLVERS:
+        try:
+            result = cvxopt.solvers.sdp(cvxopt.matrix(c), Gs=gs, hs=hs, options=options,
+                                        kktsolver=kkt, **kwargs)
+        except (ValueError, ArithmeticError) as error:
+            failure = f"{type(error).__name__}: {error}"
+            result = None
+            continue
+        if result["status"] != "unknown":
+            break
+    seconds = time.perf_counter() - start
+    if result is None:
+        return Solution("error", None, {}, seconds=seconds, error=failure)
+    status = result["status"]
+    duals = tuple(np.array(z) for z in result["zs"]) if result.get("zs") is not None else ()
+    linear = np.array(result["zl"]).ravel() if rows and result.get("zl") is not None \
+        else np.zeros(0)
+    iterations = int(result.get("iterations", 0))
+    if result["x"] is None:
+        return Solution(status, None, {}, duals, linear, seconds, iterations)
+    z = np.array(result["x"]).ravel()
+    P = np.zeros((n, n))
+    iu, ju = _svec_pairs(n)
+    P[iu, ju] = z[:first]
+    P[ju, iu] = z[:first]
+    scalars = {name: float(z[first + i]) for i, name in enumerate(s.scalars)}
+    return Solution(status, P, scalars, duals, linear, seconds, iterations)
+
+
+#: CVXOPT's KKT solvers tried in turn (as picos does).
+KKT_SOLVERS = ("chol", "ldl")
+#: The multiples of the least admissible rho tried by :func:`recover_gain`.
+RHO_FACTORS = (1.5, 4.0, 16.0, 100.0)
+
+
+def recover_gain(s: Structure, P: np.ndarray, scalars: dict[str, float], shift: float = 0.0
+                 ) -> tuple[np.ndarray, float]:
+    """The gain variables ``K`` for the found ``P`` and scalars, in closed form.
+
+    Returns ``K`` and the largest eigenvalue of the full LMI at it (negative when it holds).
+    ``K = -rho Gamma^T Phi Lambda^T (Lambda Phi Lambda^T)^-1`` with
+    ``Phi = (rho Gamma Gamma^T - Psi)^-1``; ``Lambda`` is first reduced to its row space
+    (the rank decision of :func:`null_space`), the gain then mapped back by least norm.
+    With ``shift = delta`` the lemma is applied to ``Psi + delta I``: when the eliminated
+    LMIs hold with the margin ``2 delta`` (so ``W^T (Psi + delta I) W <= -delta I`` on both
+    orthonormal bases), the gain makes the full LMI ``< -delta I``.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        When ``Psi`` fails the condition on ker(Gamma^T) (no rho gives Phi > 0).
+    """
+    target = s.psi(P, scalars)
+    psi = target + shift * np.eye(s.size)
+    Gamma = s.Gamma
+    u, values, vt = np.linalg.svd(s.Lambda, full_matrices=False)
+    rank = int(np.sum(values > RANK_RTOL * values[0])) if values.size and values[0] > 0 else 0
+    lam_r = vt[:rank]  # Lambda = u_r diag(values_r) lam_r
+    # least rho: rho Gamma Gamma^T - Psi > 0, i.e. (Gamma has orthogonal columns here)
+    # the Schur complement of Psi's part on ker Gamma^T
+    basis, _ = null_space(Gamma.T)
+    q, _ = np.linalg.qr(Gamma)
+    inner = basis.T @ psi @ basis
+    cross = q.T @ psi @ basis
+    schur = q.T @ psi @ q - cross @ np.linalg.solve(inner, cross.T) if basis.shape[1] \
+        else q.T @ psi @ q
+    gram_min = float(np.linalg.eigvalsh(Gamma.T @ Gamma).min())
+    rho0 = max(float(np.linalg.eigvalsh((schur + schur.T) / 2).max()), 0.0) / gram_min
+    rho0 = max(rho0, 1e-12 * max(1.0, float(np.abs(psi).max())))
+    best: tuple[float, np.ndarray] | None = None
+    for factor in RHO_FACTORS:
+        rho = factor * rho0
+        phi = np.linalg.inv(rho * Gamma @ Gamma.T - psi)
+        phi = (phi + phi.T) / 2
+        middle = lam_r @ phi @ lam_r.T
+        k_r = -rho * Gamma.T @ phi @ lam_r.T @ np.linalg.inv(middle)
+        K = (k_r / values[:rank]) @ u[:, :rank].T
+        term = Gamma @ K @ s.Lambda
+        worst = float(np.linalg.eigvalsh(target + term + term.T).max())
+        if best is None or worst < best[0]:
+            best = (worst, K)
+    assert best is not None
+    return best[1], best[0]
+
+
+def values_of(s: Structure, P: np.ndarray, scalars: dict[str, float], K: np.ndarray,
+              gamma_value: float | None) -> forms.Values:
+    """The decision values of the full form (:class:`~bgc.synthesis.lmi.Values`)."""
+    n = P.shape[0]
+    gamma = gamma_value if gamma_value is not None else scalars["gamma"]
+    eps = scalars.get("eps", 0.0)
+    if s.form == "dilated":
+        return forms.Values(P=P, gamma=gamma, eps=eps, X=K[:, :n].T.copy(),
+                            N=K[:, n:].copy())
+    return forms.Values(P=P, gamma=gamma, eps=eps, Y=K, tau=scalars.get("tau"))
+
+
+def lmi_rows(problem: Problem) -> int:
+    """The largest eliminated LMI's size."""
+    return max(problem.sizes())
+
+
+def mu_of(scalars: dict[str, float]) -> float | None:
+    return math.sqrt(max(scalars["eps"], 0.0)) if "eps" in scalars else None

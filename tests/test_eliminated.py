@@ -1,0 +1,257 @@
+"""The observer LMIs with the gain eliminated (projection lemma) against the full LMIs.
+
+The references are the full LMIs of :mod:`bgc.synthesis.lmi` solved by picos (the route the
+elimination replaces), the observer's independent checks on the recovered gain, and the
+algebra of the lemma itself (the gain terms vanish on the bases, the dilated form's
+condition on ker(Lambda) is the direct form's)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bgc.synthesis import eliminated
+from bgc.synthesis import lmi as forms
+from bgc.synthesis.observer import CERTIFIED, INFEASIBLE, Settings, design
+from bgc.synthesis.scaling import balance
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from observer_synthesis import BETA, random_plant
+
+
+def _full(plant, settings):
+    eliminated.ENABLED = False
+    try:
+        return design(plant, settings)
+    finally:
+        eliminated.ENABLED = True
+
+
+def _values(form, plant, rng, gamma):
+    n, p = plant.n, plant.outputs
+    m = rng.normal(size=(n, n))
+    P = m @ m.T + np.eye(n)
+    if form == "dilated":
+        return forms.Values(P=P, gamma=gamma, eps=0.7, X=rng.normal(size=(n, n)),
+                            N=rng.normal(size=(n, p)))
+    tau = 0.9 if form == "structured" else None
+    return forms.Values(P=P, gamma=gamma, eps=0.7, Y=rng.normal(size=(n, p)), tau=tau)
+
+
+@pytest.mark.parametrize("form", eliminated.FORMS)
+@pytest.mark.parametrize("gamma", [0.3, None])
+def test_structure_is_the_full_lmi_with_the_gain_split_off(form, gamma):
+    # Psi + Gamma K Lambda + (Gamma K Lambda)^T is lmi.py's matrix, term by term
+    plant = random_plant(5, 11)
+    rng = np.random.default_rng(3)
+    s = eliminated.structure(form, plant, 0.3, 0.2, gamma)
+    v = _values(form, plant, rng, gamma if gamma is not None else np.array(0.45))  # 0-d: free
+    scalars = {"eps": v.eps, "gamma": float(v.gamma), "tau": v.tau}
+    K = np.hstack([v.X.T, v.N]) if form == "dilated" else v.Y
+    term = s.Gamma @ K @ s.Lambda
+    ours = s.psi(v.P, scalars) + term + term.T
+    tau_free = form == "structured" and gamma is not None
+    full = forms.assemble(forms.lmi(form, plant, v, 0.3, 0.2, forms.numpy_mul, True, tau_free),
+                          "numpy")
+    assert np.allclose(ours, full, atol=1e-12 * np.abs(full).max())
+    # and the gain terms vanish on both bases
+    problem = eliminated.eliminate(s, plant.n)
+    for w in problem.bases:
+        assert np.abs(w.T @ (term + term.T) @ w).max() <= 1e-10 * np.abs(term).max()
+
+
+def _balanced_weights(scaled):
+    tx, ty, td = scaled.scales()
+    return eliminated.Weights(x=np.diag(tx * tx), y=np.diag(ty * ty), d=np.diag(td * td))
+
+
+@pytest.mark.parametrize("form", eliminated.FORMS)
+@pytest.mark.parametrize("gamma", [0.3, None])
+def test_weights_give_the_balanced_lmi_the_full_route_poses(form, gamma):
+    # on the balanced plant, with W_x = Tx^2, W_y = Ty^2, W_d = Td^2, the eliminated
+    # structure is lmi.py's balanced matrix up to the congruence diag(Tx^-1) on the p row
+    # (lmi.py writes e,p = Ps Tx^-1 and p,p = -I, the structure e,p = Ps and p,p = -Tx^2)
+    plant = random_plant(5, 11)
+    units = np.diag([1e3, 1.0, 1e-2, 40.0, 1.0])  # states in other units: non-trivial scales
+    inv = np.linalg.inv(units)
+    plant = forms.PlantData(**{**plant.__dict__, "A": inv @ plant.A @ units,
+                               "C": plant.C @ units * np.array([[1e2], [1e-1]]),
+                               "D2": plant.D2 * np.array([[1e2], [1e-1]]),
+                               "D1": inv @ plant.D1, "Q1": inv @ plant.Q1,
+                               "Q2": plant.Q2 * np.array([[1e2], [1e-1]]),
+                               "G": inv @ plant.G, "H": plant.H @ units})
+    scaled, _ = balance(plant)
+    tx, ty, _ = scaled.scales()
+    assert len(set(tx)) > 1 and len(set(ty)) > 1  # the balancing did rescale
+    rng = np.random.default_rng(4)
+    s = eliminated.structure(form, scaled, 0.3, 0.2, gamma, True, _balanced_weights(scaled))
+    v = _values(form, scaled, rng, gamma if gamma is not None else np.array(0.45))
+    scalars = {"eps": v.eps, "gamma": float(v.gamma), "tau": v.tau}
+    K = np.hstack([v.X.T, v.N]) if form == "dilated" else v.Y
+    term = s.Gamma @ K @ s.Lambda
+    ours = s.psi(v.P, scalars) + term + term.T
+    d = np.eye(s.size)
+    if "p" in dict(s.rows):
+        rows = s.select("p").argmax(axis=1)
+        d[rows, rows] = 1 / tx
+    tau_free = form == "structured" and gamma is not None
+    full = forms.assemble(forms.lmi(form, scaled, v, 0.3, 0.2, forms.numpy_mul, True,
+                                    tau_free), "numpy")
+    assert np.allclose(d @ ours @ d, full, atol=1e-12 * np.abs(full).max())
+
+
+@pytest.mark.parametrize("balanced", [False, True])
+def test_dilated_condition_on_ker_lambda_is_the_direct_forms(balanced):
+    # on ker(Lambda) of the dilated form x = A e + D1 d and C e + D2 d = 0: mapping the
+    # direct form's kernel basis (rows e, p, d) there gives the direct form's matrix; in
+    # balanced coordinates with the observer's weights too
+    plant = random_plant(6, 5)
+    weights = None
+    if balanced:
+        plant, _ = balance(plant)
+        assert len(set(plant.scales()[0])) > 1  # the states rescaled
+        weights = _balanced_weights(plant)
+    rng = np.random.default_rng(8)
+    dilated = eliminated.structure("dilated", plant, 0.3, 0.2, 0.2, weights=weights)
+    direct = eliminated.structure("direct", plant, 0.3, 0.2, 0.2, weights=weights)
+    w_dir, _ = eliminated.null_space(direct.Lambda)
+    e, p, d = (direct.select(r) @ w_dir for r in ("e", "p", "d"))
+    w_map = (dilated.select("e").T @ e + dilated.select("p").T @ p
+             + dilated.select("x").T @ (plant.A @ e + plant.D1 @ d) + dilated.select("d").T @ d)
+    assert np.abs(dilated.Lambda @ w_map).max() <= 1e-12 * np.abs(dilated.Lambda).max()
+    m = rng.normal(size=(6, 6))
+    P = m @ m.T
+    a = w_map.T @ dilated.psi(P, {"eps": 0.4}) @ w_map
+    b = w_dir.T @ direct.psi(P, {"eps": 0.4}) @ w_dir
+    assert np.allclose(a, b, atol=1e-12 * np.abs(b).max())
+    # and ker(Lambda) has the direct kernel's dimension: w_map spans it
+    w_dil, _ = eliminated.null_space(dilated.Lambda)
+    assert w_dil.shape[1] == w_dir.shape[1] == np.linalg.matrix_rank(w_map)
+
+
+def _same_mu(fast, full):
+    """mu^2 = eps of the eliminated route at most the full route's, and within solver
+    accuracy of it. With the same margin delta the eliminated LMIs are a relaxation of the
+    full one (the full LMI <= -delta I implies them <= -delta I on orthonormal bases), so
+    their optimum is no higher, to a few delta (of the larger margin used, after a retry;
+    the eliminated route poses 2 delta). Below by at most 1 %: Clarabel's "Solved" on the
+    balanced full LMI stops above its optimum (direct form, n = 8, seed 2024: mu^2 0.02788
+    against 0.02770, where the eliminated design's full LMI matrix is below -delta and
+    every check passes, so 0.02770 is feasible for the full problem)."""
+    strictness = max(fast.solver["strictness_used"], full.solver["strictness_used"])
+    slack = 20 * strictness + 1e-7 * full.mu ** 2
+    return (fast.mu ** 2 <= full.mu ** 2 + slack
+            and full.mu ** 2 - fast.mu ** 2 <= 1e-2 * full.mu ** 2 + slack)
+
+
+@pytest.mark.parametrize("n", [4, 8])
+@pytest.mark.parametrize("form", eliminated.FORMS)
+def test_same_mu_and_verdict_as_the_full_problem(form, n):
+    plant = random_plant(n, 2024)
+    settings = Settings(form=form, beta=BETA, lam=0.2)
+    fast = design(plant, settings)
+    full = _full(plant, settings)
+    assert fast.solver["route"] == "eliminated"
+    assert full.solver["route"] == "full"
+    assert fast.status == full.status == CERTIFIED, (fast.reason, full.reason)
+    assert all(c.passed for c in fast.checks)
+    assert _same_mu(fast, full), (fast.mu, full.mu)
+
+
+@pytest.mark.parametrize("form", ["dilated", "direct"])
+def test_paper_objective_is_eliminated_too(form):
+    plant = random_plant(5, 3)
+    settings = Settings(form=form, objective="paper", beta=BETA, lam=0.2)
+    fast, full = design(plant, settings), _full(plant, settings)
+    assert fast.solver["route"] == "eliminated" and fast.certified, fast.reason
+    assert full.certified
+    # the objective eps - gamma (gamma alone is flat at this optimum: 1e-4 apart)
+    assert fast.mu ** 2 - fast.gamma == pytest.approx(full.mu ** 2 - full.gamma, abs=1e-6)
+
+
+def test_infeasibility_is_left_to_the_full_route_and_its_certificate():
+    # gamma above 1/lambda - beta: the dilated form cannot hold (ERRATA 14); the eliminated
+    # route gives no verdict, the full LMI's verified Farkas certificate does
+    plant = random_plant(3, 2024)
+    plant = forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
+    settings = Settings(form="dilated", beta=BETA, lam=0.2)
+    scaled, _ = balance(plant)
+    s = eliminated.structure("dilated", scaled, BETA, 0.2, 6.0 * 1.01, True,
+                             _balanced_weights(scaled))
+    alone = eliminated.solve(eliminated.eliminate(s, plant.n), {"eps": 1.0}, 1e-7,
+                             {"eps": 0.0})
+    assert alone.status == "primal infeasible"  # the eliminated problem alone: no gain
+    found = design(plant, settings)
+    assert found.status == INFEASIBLE and found.solver["route"] == "full"
+    assert found.solver["certificate"]["verified"]
+    assert "Farkas certificate" in found.reason
+
+
+def test_badly_scaled_units_same_mu_as_the_full_route():
+    # states and outputs in units 1e-2 .. 10 apart: the route runs on the balanced plant
+    plant = random_plant(6, 7)
+    # (phi = G psi(H x) enters the last state and reads the first: those keep their units, so
+    # the Lipschitz bounds stay 0.1 and 1)
+    # (balance() then picks Tx from 2^0 to 2^8 and Ty 2^3, 2^-3)
+    units = np.diag([1.0, 10.0, 0.1, 4.0, 0.25, 1.0])
+    inv = np.linalg.inv(units)
+    out = np.array([[10.0], [0.1]])
+    plant = forms.PlantData(**{**plant.__dict__, "A": inv @ plant.A @ units,
+                               "C": plant.C @ units * out, "D2": plant.D2 * out,
+                               "D1": inv @ plant.D1, "Q1": inv @ plant.Q1,
+                               "Q2": plant.Q2 * out, "G": inv @ plant.G,
+                               "H": plant.H @ units})
+    for form in ("direct", "structured"):
+        settings = Settings(form=form, beta=BETA, lam=0.2)
+        fast, full = design(plant, settings), _full(plant, settings)
+        assert fast.solver["route"] == "eliminated", fast.reason
+        assert fast.certified and full.certified, (fast.reason, full.reason)
+        assert _same_mu(fast, full), (fast.mu, full.mu)
+        assert fast.least_norm["steps"]  # the least-norm step ran on this route too
+
+
+def test_nearly_dependent_outputs_still_certify():
+    # the second output is the first plus 1e-13 of noise: a rank decision
+    plant = random_plant(6, 4)
+    c = plant.C.copy()
+    c[1] = c[0] + 1e-11 * np.random.default_rng(1).normal(size=c.shape[1])
+    d2 = plant.D2.copy()
+    d2[1] = d2[0]
+    plant = forms.PlantData(**{**plant.__dict__, "C": c, "D2": d2})
+    scaled, _ = balance(plant)
+    for form in ("direct", "dilated"):
+        s = eliminated.structure(form, scaled, BETA, 0.2, 0.1 * 1.01, True,
+                                 _balanced_weights(scaled))
+        assert eliminated.eliminate(s, plant.n).truncated  # the rank decision on the balanced C
+        found = design(plant, Settings(form=form, beta=BETA, lam=0.2))
+        full = _full(plant, Settings(form=form, beta=BETA, lam=0.2))
+        assert found.status == full.status
+        if found.certified:
+            assert all(c.passed for c in found.checks)
+            assert _same_mu(found, full), (found.mu, full.mu)
+
+
+def test_weights_are_a_congruence_of_the_identity_case():
+    # states in other units, x = T x_s: the LMI posed on (A_s, C_s, D1_s) with W_x = T^T T
+    # and gamma fixed has the same mu (the margin delta aside)
+    plant = random_plant(5, 9)
+    T = np.diag([1.0, 10.0, 0.1, 3.0, 0.5])
+    Ti = np.linalg.inv(T)
+    scaled = forms.PlantData(A=Ti @ plant.A @ T, C=plant.C @ T, D1=Ti @ plant.D1, D2=plant.D2,
+                             Q1=Ti @ plant.Q1, Q2=plant.Q2, G=Ti @ plant.G, H=plant.H @ T,
+                             lipschitz=plant.lipschitz, psi_lipschitz=plant.psi_lipschitz)
+    gamma = 0.1 * 1.01
+    mus = []
+    for data, weights in ((plant, None), (scaled, eliminated.Weights(x=T.T @ T))):
+        s = eliminated.structure("direct", data, BETA, 0.2, gamma, weights=weights)
+        problem = eliminated.eliminate(s, data.n)
+        found = eliminated.solve(problem, {"eps": 1.0}, 1e-9, {"eps": 0.0})
+        assert found.status == "optimal"
+        mus.append(math.sqrt(found.scalars["eps"]))
+        _, worst = eliminated.recover_gain(s, found.P, found.scalars)
+        assert worst < 0
+    assert mus[0] == pytest.approx(mus[1], rel=1e-5)
