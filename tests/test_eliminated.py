@@ -255,3 +255,12 @@ def test_weights_are_a_congruence_of_the_identity_case():
         _, worst = eliminated.recover_gain(s, found.P, found.scalars)
         assert worst < 0
     assert mus[0] == pytest.approx(mus[1], rel=1e-5)
+
+
+@pytest.mark.parametrize("settings", [Settings(form="direct", beta=BETA, gain_bound=1e3),
+                                      Settings(form="printed", beta=BETA)])
+def test_settings_the_elimination_does_not_cover_go_to_the_full_route(settings):
+    # a gain bound (an LMI in Y besides the main one) and the printed form (no solution,
+    # ERRATA 13) are not eliminated: the full LMI answers
+    found = design(random_plant(4, 2024), settings)
+    assert found.solver["route"] == "full" and "variables" not in found.solver
