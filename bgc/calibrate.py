@@ -167,7 +167,8 @@ def _no_earrs_reason(compiled: Compiled) -> str:
     assert diagnosis is not None
     if not diagnosis.form.rows:
         return "no ARR is of the residual form (8)"
-    return "the nonlinear part Psi of the ARRs is not globally Lipschitz"
+    return ("the nonlinear part Psi of the ARRs is not Lipschitz (over the operating region, "
+            "or globally when none is declared: see observer.ranges and observer.region)")
 
 
 def calibration_text(record: dict[str, Any]) -> str:

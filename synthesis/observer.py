@@ -180,8 +180,10 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
                       lipschitz=bound, unobservable=undetectable, scaling=scaling)
     fixed_gamma = s.objective == "min-mu"
     if fixed_gamma and not math.isfinite(bound):
-        return Design(s, NOT_LIPSCHITZ, "phi is not globally Lipschitz in x, so min-mu has no "
-                      "gamma to fix (declare bounded ranges or use objective 'paper')",
+        return Design(s, NOT_LIPSCHITZ, "phi is not Lipschitz in x (over the operating region, "
+                      "or globally when none is declared), so min-mu has no gamma to fix "
+                      "(declare an operating region with observer.ranges and observer.region, "
+                      "or use objective 'paper')",
                       lipschitz=bound, unobservable=undetectable, scaling=scaling)
     gamma_value = bound * (1 + s.margin) if fixed_gamma else None
     nonlinear = not (fixed_gamma and bound == 0) and plant.G.shape[1] > 0

@@ -114,6 +114,18 @@ def test_one_tank_bound_is_the_hand_derived_one():
     assert not compile_text(ONE_TANK).lipschitz.globally_lipschitz
 
 
+def test_without_a_region_the_observer_says_how_to_declare_one():
+    """The square-root law without a region: min-mu has no gamma, and the reason names the
+    sections that would give one (with the region the same plant certifies)."""
+    from bgc.synthesis.stage import observer_stage
+
+    result = observer_stage(compile_text(ONE_TANK + "observer: {}\n"))
+    assert result.design is not None and result.design.status == "not-lipschitz"
+    assert "observer.ranges and observer.region" in result.design.reason
+    local = observer_stage(compile_text(ONE_TANK + 'observer: {region: ["h >= 0.04"]}\n'))
+    assert local.design is not None and local.design.certified, local.design.reason
+
+
 def test_linear_ranges_are_rigorous_against_vertex_enumeration():
     rng = np.random.default_rng(7)
     for _ in range(40):
