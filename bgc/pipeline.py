@@ -28,6 +28,7 @@ from bgc.codegen.c_module import c_files
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
 from bgc.codegen.python_module import ResidualKernels, python_module, residual_kernels
+from bgc.synthesis.observer import Design
 from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage
 
 Progress = Callable[[str, float], None]
@@ -163,31 +164,36 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     return files
 
 
-def certified_gain(compiled: Compiled) -> list[list[float]] | None:
-    """The rows of the observer gain L when the design is certified, else None."""
+def _certified(compiled: Compiled) -> Design | None:
+    """The observer design when it is certified, else None."""
     result = compiled.observer
     if result is None or result.design is None or not result.design.certified:
         return None
-    assert result.design.L is not None
-    return result.design.L.tolist()
+    return result.design
+
+
+def certified_gain(compiled: Compiled) -> list[list[float]] | None:
+    """The rows of the observer gain L when the design is certified, else None."""
+    design = _certified(compiled)
+    if design is None:
+        return None
+    assert design.L is not None
+    return design.L.tolist()
 
 
 def certified_lyapunov(compiled: Compiled) -> tuple[list[list[float]], float] | None:
     """The certified observer's Lyapunov matrix P (rows) and its decay rate beta, or None:
     the generated detectors test a gain at their sample step against them."""
-    result = compiled.observer
-    if result is None or result.design is None or not result.design.certified:
+    design = _certified(compiled)
+    P = None if design is None else design.variables.get("P")
+    if design is None or P is None:
         return None
-    P = result.design.variables.get("P")
-    if P is None:
-        return None
-    return np.asarray(P, dtype=float).tolist(), float(result.design.settings.beta)
+    return np.asarray(P, dtype=float).tolist(), float(design.settings.beta)
 
 
 def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
     """The parameters (with values) that A and C, hence a certified gain, depend on."""
-    result = compiled.observer
-    if result is None or result.design is None or not result.design.certified:
+    if _certified(compiled) is None:
         return None
     plant = compiled.plant
     used = set().union(*(e.free_symbols for e in (*plant.A.entries.values(),

@@ -44,7 +44,6 @@ dense coefficient matrices (:func:`solve`).
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -492,5 +491,3 @@ def lmi_rows(problem: Problem) -> int:
     return max(problem.sizes())
 
 
-def mu_of(scalars: dict[str, float]) -> float | None:
-    return math.sqrt(max(scalars["eps"], 0.0)) if "eps" in scalars else None

@@ -737,11 +737,7 @@ def _normalised_step(c: _Context, found: Design, v: forms.Values, delta: float,
     if tau is not None:
         problem += tau >= delta
     problem.minimize = bound
-    outcome = _solve(problem, s.solver)
-    if not outcome.optimal:
-        return None, None, f"not solved (solver status {outcome.problem_status}, not checked)"
-    numbers = _numbers(values)
-    return _checked(c, numbers, common), numbers, "solved"
+    return _solved_step(c, problem, values, common)
 
 
 def _fixed_p_step(c: _Context, found: Design, v: forms.Values, delta: float,
@@ -776,7 +772,12 @@ def _fixed_p_step(c: _Context, found: Design, v: forms.Values, delta: float,
     if s.gain_bound is not None:
         _gain_bound(problem, scaled, P, values.Y, s.gain_bound)
     problem.minimize = t
-    outcome = _solve(problem, s.solver)
+    return _solved_step(c, problem, values, common)
+
+
+def _solved_step(c: _Context, problem: Any, values: forms.Values, common: dict[str, Any]):
+    """Solve one least-norm problem: its checked design, its values and what happened."""
+    outcome = _solve(problem, c.settings.solver)
     if not outcome.optimal:
         return None, None, f"not solved (solver status {outcome.problem_status}, not checked)"
     numbers = _numbers(values)
