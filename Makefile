@@ -25,6 +25,7 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check bgc bondgraph codegen synthesis tests benchmarks
+	$(BIN)/ruff format --check bgc bondgraph codegen synthesis tests benchmarks
 	$(BIN)/mypy
 
 bench: $(STAMP)

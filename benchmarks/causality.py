@@ -42,8 +42,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def main_causality(workdir: Path) -> ModuleType | None:
     """The causality module of the ``main`` branch, loaded from a temporary file."""
-    shown = subprocess.run(["git", "show", "main:bondgraph/causality.py"], cwd=ROOT,
-                           capture_output=True, text=True)
+    shown = subprocess.run(
+        ["git", "show", "main:bondgraph/causality.py"], cwd=ROOT, capture_output=True, text=True
+    )
     if shown.returncode != 0:
         return None
     path = workdir / "main_causality.py"
@@ -60,9 +61,10 @@ def twins_text(cells: int) -> str:
     """The chain with a second inertia ``K_<k>`` on every mass junction ``j<k>``."""
     text = chain_model_text(cells)
     for k in range(1, cells + 1):
-        text = text.replace(f"  I_{k}: {{type: I, inertance: m}}\n",
-                            f"  I_{k}: {{type: I, inertance: m}}\n"
-                            f"  K_{k}: {{type: I, inertance: m}}\n")
+        text = text.replace(
+            f"  I_{k}: {{type: I, inertance: m}}\n",
+            f"  I_{k}: {{type: I, inertance: m}}\n  K_{k}: {{type: I, inertance: m}}\n",
+        )
     return text + "".join(f"  - j{k} -> K_{k}\n" for k in range(1, cells + 1))
 
 
@@ -73,15 +75,18 @@ def cases(cells: int) -> list[tuple[str, str, Model, frozenset[str]]]:
     dual = dualise(sensors)
     detectors = frozenset(d.id for d in sensors.detectors)
     twins = load_model_text(twins_text(cells))
-    return [(kind, storage, model, optional)
-            for kind, model, optional in (("chain", chain, frozenset()),
-                                          ("sensors", dual, detectors),
-                                          ("twins", twins, frozenset()))
-            for storage in (INTEGRAL, DERIVATIVE)]
+    return [
+        (kind, storage, model, optional)
+        for kind, model, optional in (
+            ("chain", chain, frozenset()),
+            ("sensors", dual, detectors),
+            ("twins", twins, frozenset()),
+        )
+        for storage in (INTEGRAL, DERIVATIVE)
+    ]
 
 
-def best_time(function, model: Model, storage: str, optional: frozenset[str],
-              repeat: int) -> float:
+def best_time(function, model: Model, storage: str, optional: frozenset[str], repeat: int) -> float:
     times = []
     for _ in range(repeat):
         start = time.perf_counter()
@@ -105,11 +110,13 @@ def main() -> None:
                 if old is None:
                     previous = "| - | - | -"
                 else:
-                    was = best_time(old.assign_causality, model, storage, optional,
-                                    args.repeat)
+                    was = best_time(old.assign_causality, model, storage, optional, args.repeat)
                     previous = f"| {was:.4f} | {1e6 * was / cells:.1f} | {new / was:.2f}"
-                print(f"| {kind} | {storage} | {cells} | {new:.4f} | {1e6 * new / cells:.1f} "
-                      f"{previous} |", flush=True)
+                print(
+                    f"| {kind} | {storage} | {cells} | {new:.4f} | {1e6 * new / cells:.1f} "
+                    f"{previous} |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

@@ -47,18 +47,30 @@ print(json.dumps({"status": status, "wall_in_process": time.perf_counter() - sta
 def measure(cells: int, workdir: Path, extra: list[str]) -> dict:
     """Compile the chain of ``cells`` cells in a fresh interpreter; return the figures."""
     model = workdir / f"chain_{cells}.yaml"
-    text = subprocess.run([sys.executable, "-m", "bgc.cli", "generate", "chain", str(cells),
-                           *extra], check=True, capture_output=True, text=True).stdout
+    text = subprocess.run(
+        [sys.executable, "-m", "bgc.cli", "generate", "chain", str(cells), *extra],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     model.write_text(text)
     outdir = workdir / f"out_{cells}"
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", CHILD, str(model), str(outdir)],
-                          check=True, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-c", CHILD, str(model), str(outdir)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     wall = time.perf_counter() - start
     figures = json.loads(done.stdout.strip().splitlines()[-1])
     timings = json.loads((outdir / "timings.json").read_text())
-    figures.update(wall=wall, stages=timings["stages_s"],
-                   compile=sum(timings["stages_s"].values()), total=timings["total_s"])
+    figures.update(
+        wall=wall,
+        stages=timings["stages_s"],
+        compile=sum(timings["stages_s"].values()),
+        total=timings["total_s"],
+    )
     return figures
 
 
@@ -68,8 +80,10 @@ def compare(cells: int, workdir: Path, extra: list[str], repeats: int) -> dict:
     for _ in range(repeats):
         runs["shared"].append(measure(cells, workdir, extra))
         runs["cell"].append(measure(cells, workdir, [*extra, "--cell-parameters"]))
-    return {kind: {key: min(f[key] for f in figures) for key in ("wall", "total", "compile")}
-            for kind, figures in runs.items()}
+    return {
+        kind: {key: min(f[key] for f in figures) for key in ("wall", "total", "compile")}
+        for kind, figures in runs.items()
+    }
 
 
 def _cpu() -> str:
@@ -85,49 +99,72 @@ def _cpu() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[10, 50, 100, 200, 500, 1000])
-    parser.add_argument("--velocity-sensors", action="store_true",
-                        help="a flow detector on every 1-junction")
+    parser.add_argument(
+        "--velocity-sensors", action="store_true", help="a flow detector on every 1-junction"
+    )
     kind = parser.add_mutually_exclusive_group()
-    kind.add_argument("--cell-parameters", action="store_true",
-                      help="parameters of its own for every cell (3N parameters)")
-    kind.add_argument("--compare", action="store_true",
-                      help="the shared and the per-cell chain side by side, in the same run")
-    parser.add_argument("--repeats", type=int, default=1,
-                        help="with --compare: best of this many runs of each chain")
+    kind.add_argument(
+        "--cell-parameters",
+        action="store_true",
+        help="parameters of its own for every cell (3N parameters)",
+    )
+    kind.add_argument(
+        "--compare",
+        action="store_true",
+        help="the shared and the per-cell chain side by side, in the same run",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="with --compare: best of this many runs of each chain",
+    )
     args = parser.parse_args()
     extra = ["--velocity-sensors"] if args.velocity_sensors else []
-    print(f"bgc chain benchmark: Python {platform.python_version()}, {platform.machine()}, "
-          f"{_cpu()}, {os.cpu_count()} cores")
+    print(
+        f"bgc chain benchmark: Python {platform.python_version()}, {platform.machine()}, "
+        f"{_cpu()}, {os.cpu_count()} cores"
+    )
     print()
     if args.compare:
-        print("| N | parameters shared / per-cell | wall s shared | wall s per-cell | ratio "
-              "| bgc s shared | bgc s per-cell | ratio | bgc ms/cell shared "
-              "| bgc ms/cell per-cell |")
+        print(
+            "| N | parameters shared / per-cell | wall s shared | wall s per-cell | ratio "
+            "| bgc s shared | bgc s per-cell | ratio | bgc ms/cell shared "
+            "| bgc ms/cell per-cell |"
+        )
         print("|---|---|---|---|---|---|---|---|---|---|")
         with tempfile.TemporaryDirectory() as tmp:
             for cells in args.n:
                 f = compare(cells, Path(tmp), extra, args.repeats)
                 shared, cell = f["shared"], f["cell"]
-                print(f"| {cells} | 3 / {3 * cells} | {shared['wall']:.2f} | {cell['wall']:.2f} "
-                      f"| {cell['wall'] / shared['wall']:.2f} | {shared['total']:.2f} "
-                      f"| {cell['total']:.2f} | {cell['total'] / shared['total']:.2f} "
-                      f"| {1000 * shared['total'] / cells:.2f} "
-                      f"| {1000 * cell['total'] / cells:.2f} |", flush=True)
+                print(
+                    f"| {cells} | 3 / {3 * cells} | {shared['wall']:.2f} | {cell['wall']:.2f} "
+                    f"| {cell['wall'] / shared['wall']:.2f} | {shared['total']:.2f} "
+                    f"| {cell['total']:.2f} | {cell['total'] / shared['total']:.2f} "
+                    f"| {1000 * shared['total'] / cells:.2f} "
+                    f"| {1000 * cell['total'] / cells:.2f} |",
+                    flush=True,
+                )
         return
     if args.cell_parameters:
         extra.append("--cell-parameters")
-    print("| N | states | wall s (process) | CPU s | compile s | load | causality | equations "
-          "| plant | arrs | peak RSS MB | compile ms/cell |")
+    print(
+        "| N | states | wall s (process) | CPU s | compile s | load | causality | equations "
+        "| plant | arrs | peak RSS MB | compile ms/cell |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for cells in args.n:
             f = measure(cells, Path(tmp), extra)
             s = f["stages"]
-            print(f"| {cells} | {2 * cells} | {f['wall']:.2f} | {f['cpu']:.2f} | "
-                  f"{f['compile']:.2f} | {s['load']:.2f} | {s['causality']:.3f} | "
-                  f"{s['equations']:.2f} | {s['plant']:.2f} | {s.get('arrs', 0.0):.2f} | "
-                  f"{f['maxrss_kb'] / 1024:.0f} | "
-                  f"{1000 * f['compile'] / cells:.2f} |", flush=True)
+            print(
+                f"| {cells} | {2 * cells} | {f['wall']:.2f} | {f['cpu']:.2f} | "
+                f"{f['compile']:.2f} | {s['load']:.2f} | {s['causality']:.3f} | "
+                f"{s['equations']:.2f} | {s['plant']:.2f} | {s.get('arrs', 0.0):.2f} | "
+                f"{f['maxrss_kb'] / 1024:.0f} | "
+                f"{1000 * f['compile'] / cells:.2f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

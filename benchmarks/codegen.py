@@ -202,8 +202,9 @@ def _motor_signals(n: int, outputs: int, inputs: int) -> tuple[np.ndarray, np.nd
     return y, u
 
 
-def _python_detector(module, form: str, steps: int, block: int, repeats: int
-                     ) -> tuple[float, float, float]:
+def _python_detector(
+    module, form: str, steps: int, block: int, repeats: int
+) -> tuple[float, float, float]:
     """Median seconds of one step, and samples per second of wall and CPU time of run."""
     y, u = _motor_signals(max(steps, block), len(module.OUTPUTS), len(module.INPUTS))
     options = {"window": MOTOR_WINDOW, "thresholds": [1.0] * len(module.ROWS), "form": form}
@@ -228,19 +229,39 @@ def _c_detector(folder: Path, module, exact: bool, samples: int, repeats: int) -
     """Seconds of one ``<name>_detector_step`` (cc -O2), best of ``repeats``."""
     gain = ", ".join(repr(float(v)) for row in module.OBSERVER_GAIN for v in row)
     text = DETECTOR_DRIVER
-    for key, value in (("NAME", MOTOR_NAME), ("GAIN", gain), ("NY", len(module.OUTPUTS)),
-                       ("NU", len(module.INPUTS)), ("NR", len(module.ROWS)),
-                       ("DT", repr(MOTOR_DT))):
+    for key, value in (
+        ("NAME", MOTOR_NAME),
+        ("GAIN", gain),
+        ("NY", len(module.OUTPUTS)),
+        ("NU", len(module.INPUTS)),
+        ("NR", len(module.ROWS)),
+        ("DT", repr(MOTOR_DT)),
+    ):
         text = text.replace(f"@{key}@", str(value))
     driver = folder / "detector_driver.c"
     driver.write_text(text)
     binary = folder / "detector_driver"
-    subprocess.run(["cc", "-std=c99", "-O2", "-I", str(folder), str(driver),
-                    str(folder / f"{MOTOR_NAME}_residuals.c"), "-lm", "-o", str(binary)],
-                   check=True)
-    output = subprocess.run([str(binary), str(samples), str(int(exact)), str(repeats),
-                             str(MOTOR_WINDOW)], capture_output=True, text=True,
-                            check=True).stdout.split()
+    subprocess.run(
+        [
+            "cc",
+            "-std=c99",
+            "-O2",
+            "-I",
+            str(folder),
+            str(driver),
+            str(folder / f"{MOTOR_NAME}_residuals.c"),
+            "-lm",
+            "-o",
+            str(binary),
+        ],
+        check=True,
+    )
+    output = subprocess.run(
+        [str(binary), str(samples), str(int(exact)), str(repeats), str(MOTOR_WINDOW)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
     return float(output[0])
 
 
@@ -257,15 +278,28 @@ def _detector_rows(samples: int, repeats: int, steps: int, block: int) -> list[t
         return rows
 
 
-def _c_times(folder: Path, samples: int, repeats: int, flags: list[str], gain: str
-             ) -> list[float]:
+def _c_times(folder: Path, samples: int, repeats: int, flags: list[str], gain: str) -> list[float]:
     driver = folder / "driver.c"
     driver.write_text(DRIVER.replace("GAIN", gain))
     binary = folder / ("driver" + "".join(f.strip("-=") for f in flags))
-    subprocess.run(["cc", "-std=c99", *flags, "-I", str(folder), str(driver),
-                    str(folder / f"{NAME}_residuals.c"), "-lm", "-o", str(binary)], check=True)
-    output = subprocess.run([str(binary), str(samples), str(repeats)], capture_output=True,
-                            text=True, check=True).stdout.split()
+    subprocess.run(
+        [
+            "cc",
+            "-std=c99",
+            *flags,
+            "-I",
+            str(folder),
+            str(driver),
+            str(folder / f"{NAME}_residuals.c"),
+            "-lm",
+            "-o",
+            str(binary),
+        ],
+        check=True,
+    )
+    output = subprocess.run(
+        [str(binary), str(samples), str(repeats)], capture_output=True, text=True, check=True
+    ).stdout.split()
     return [float(v) for v in output[:4]]
 
 
@@ -282,18 +316,25 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1_000_000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=20_000,
-                        help="Python Detector.step calls timed (the median is reported)")
-    parser.add_argument("--block", type=int, default=100_000,
-                        help="samples of one Python Detector.run call")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=20_000,
+        help="Python Detector.step calls timed (the median is reported)",
+    )
+    parser.add_argument(
+        "--block", type=int, default=100_000, help="samples of one Python Detector.run call"
+    )
     args = parser.parse_args(argv)
     if args.steps <= 1000:
         parser.error("--steps must exceed 1000 (the steps before J_L's window is full)")
     n = args.samples
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(f"python {platform.python_version()}, numpy {np.__version__}, sympy "
-          f"{sympy.__version__}; {platform.machine()}, {os.cpu_count()} cores, load average "
-          f"{load}; {n} samples, best of {args.repeats}")
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, sympy "
+        f"{sympy.__version__}; {platform.machine()}, {os.cpu_count()} cores, load average "
+        f"{load}; {n} samples, best of {args.repeats}"
+    )
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         _compile_example(folder)
@@ -302,30 +343,42 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for label, flags in (("-O2", ["-O2"]), ("-O3 -march=native", ["-O3", "-march=native"])):
             linear, exact, arrs, step = _c_times(folder, n, args.repeats, flags, gain)
-            rows += [(f"C {label}: linear EARRs", linear), (f"C {label}: exact EARRs", exact),
-                     (f"C {label}: ARRs", arrs)]
+            rows += [
+                (f"C {label}: linear EARRs", linear),
+                (f"C {label}: exact EARRs", exact),
+                (f"C {label}: ARRs", arrs),
+            ]
             rows.append((f"C {label}: one streaming step", step * n))
         t = np.arange(n) * 1e-3
         y = np.column_stack([np.sin(t), np.cos(0.7 * t)])
         u = np.sin(2 * t)[:, None]
         e = 1e-3 * np.column_stack([np.sin(5 * t), np.cos(3 * t)])
         for form in ("linear", "exact"):
-            rows.append((f"numpy module: {form} EARRs (with derivatives)",
-                         _best(lambda form=form: module.earrs(t, e, y, u, form=form),
-                               args.repeats)))
+            rows.append(
+                (
+                    f"numpy module: {form} EARRs (with derivatives)",
+                    _best(lambda form=form: module.earrs(t, e, y, u, form=form), args.repeats),
+                )
+            )
         from bgc.pipeline import compile_model
 
         compiled = compile_model(MODEL)
-        for form, expressions in (("linear", compiled.diagnosis.earr.linear),
-                                  ("exact", compiled.diagnosis.earr.exact)):
+        for form, expressions in (
+            ("linear", compiled.diagnosis.earr.linear),
+            ("exact", compiled.diagnosis.earr.exact),
+        ):
             kernel = getattr(module, f"_earr_{form}")
             slots = getattr(module, f"_EARR_{form.upper()}_SLOTS")
-            signals = {"y1": y[:, 0], "y2": y[:, 1], "u": u[:, 0], "e_y1": e[:, 0],
-                       "e_y2": e[:, 1]}
-            S = np.column_stack([module.causal_derivative(signals[name], 1e-3, order)
-                                 for _, name, order in slots])
-            rows.append((f"numpy module: {form} kernel only", _best(
-                lambda kernel=kernel, S=S: kernel(S, module.PARAMETERS), args.repeats)))
+            signals = {"y1": y[:, 0], "y2": y[:, 1], "u": u[:, 0], "e_y1": e[:, 0], "e_y2": e[:, 1]}
+            S = np.column_stack(
+                [module.causal_derivative(signals[name], 1e-3, order) for _, name, order in slots]
+            )
+            rows.append(
+                (
+                    f"numpy module: {form} kernel only",
+                    _best(lambda kernel=kernel, S=S: kernel(S, module.PARAMETERS), args.repeats),
+                )
+            )
             from bgc.codegen.kernels import signal_atoms
 
             atoms = {}
@@ -334,26 +387,36 @@ def main(argv: list[str] | None = None) -> int:
             keys = [(name, order) for _, name, order in slots]
             symbols = [sympy.Symbol(f"s{j}") for j in range(len(keys))]
             values = {sympy.Symbol(k, real=True): v for k, v in module.PARAMETERS.items()}
-            body = [e_.xreplace({atoms[k]: s for k, s in zip(keys, symbols, strict=True)})
-                    .xreplace({s: sympy.Float(v) for s, v in
-                               compiled.model.parameter_values.items()})
-                    for e_ in expressions]
+            body = [
+                e_.xreplace({atoms[k]: s for k, s in zip(keys, symbols, strict=True)}).xreplace(
+                    {s: sympy.Float(v) for s, v in compiled.model.parameter_values.items()}
+                )
+                for e_ in expressions
+            ]
             del values
             for cse in (False, True):
                 function = sympy.lambdify(symbols, body, "numpy", cse=cse)
                 columns = [S[:, j] for j in range(S.shape[1])]
-                rows.append((f"sympy.lambdify{' (cse)' if cse else ''}: {form} kernel",
-                             _best(lambda f=function, c=columns: f(*c), args.repeats)))
+                rows.append(
+                    (
+                        f"sympy.lambdify{' (cse)' if cse else ''}: {form} kernel",
+                        _best(lambda f=function, c=columns: f(*c), args.repeats),
+                    )
+                )
     width = max(len(label) for label, _ in rows)
     print(f"{'what':<{width}}  {'seconds':>10}  {'samples/s':>12}  {'ns/sample':>10}")
     for label, seconds in rows:
         print(f"{label:<{width}}  {seconds:10.4g}  {n / seconds:12.4g}  {1e9 * seconds / n:10.4g}")
     detector = _detector_rows(n, args.repeats, args.steps, args.block)
     print()
-    print(f"streaming detector of {MOTOR_NAME} (dt = {MOTOR_DT}, J_L over 1000 samples, "
-          f"IEARR over {MOTOR_WINDOW} samples, alarms)")
-    print(f"{'form':<8}  {'Python step us/step':>19}  {'Python block samples/s':>22}  "
-          f"{'(CPU time)':>10}  {'C step ns':>9}")
+    print(
+        f"streaming detector of {MOTOR_NAME} (dt = {MOTOR_DT}, J_L over 1000 samples, "
+        f"IEARR over {MOTOR_WINDOW} samples, alarms)"
+    )
+    print(
+        f"{'form':<8}  {'Python step us/step':>19}  {'Python block samples/s':>22}  "
+        f"{'(CPU time)':>10}  {'C step ns':>9}"
+    )
     for form, step, wall, cpu, c_step in detector:
         print(f"{form:<8}  {1e6 * step:19.3g}  {wall:22.3g}  {cpu:10.3g}  {1e9 * c_step:9.3g}")
     return 0

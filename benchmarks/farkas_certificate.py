@@ -48,11 +48,18 @@ def run(n: int, seed: int, form: str) -> dict[str, object]:
     checked, check = _timed(farkas.verify, system, duals, "duals") if duals else (None, 0.0)
     found, aux = _timed(farkas.auxiliary, system)
     mine, aux_check = _timed(farkas.verify, system, found, "aux") if found else (None, 0.0)
-    return {"solve": solve, "extract": extract, "check": check, "aux": aux,
-            "aux_check": aux_check,
-            "status": outcome.solution.info.get("clarabel_status") if outcome.solution else "-",
-            "duals": checked, "mine": mine, "vars": len(system.variables),
-            "rows": system.blocks[1].size}
+    return {
+        "solve": solve,
+        "extract": extract,
+        "check": check,
+        "aux": aux,
+        "aux_check": aux_check,
+        "status": outcome.solution.info.get("clarabel_status") if outcome.solution else "-",
+        "duals": checked,
+        "mine": mine,
+        "vars": len(system.variables),
+        "rows": system.blocks[1].size,
+    }
 
 
 def _cert(c) -> str:
@@ -68,19 +75,25 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2024)
     args = parser.parse_args()
     print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}")
-    print("| form | n | vars | LMI rows | Clarabel | solve s | extract s | check duals s | "
-          "duals verified margin/radius | auxiliary s | check s | auxiliary verified |")
+    print(
+        "| form | n | vars | LMI rows | Clarabel | solve s | extract s | check duals s | "
+        "duals verified margin/radius | auxiliary s | check s | auxiliary verified |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for form in ("printed", "dilated"):
         for n in args.n:
             runs = [run(n, args.seed, form) for _ in range(args.repeats)]
-            med = {k: statistics.median(r[k] for r in runs)
-                   for k in ("solve", "extract", "check", "aux", "aux_check")}
+            med = {
+                k: statistics.median(r[k] for r in runs)
+                for k in ("solve", "extract", "check", "aux", "aux_check")
+            }
             r = runs[-1]
-            print(f"| {form} | {n} | {r['vars']} | {r['rows']} | {r['status']} | "
-                  f"{med['solve']:.3f} | {med['extract']:.3f} | {med['check']:.3f} | "
-                  f"{_cert(r['duals'])} | {med['aux']:.3f} | {med['aux_check']:.3f} | "
-                  f"{_cert(r['mine'])} |")
+            print(
+                f"| {form} | {n} | {r['vars']} | {r['rows']} | {r['status']} | "
+                f"{med['solve']:.3f} | {med['extract']:.3f} | {med['check']:.3f} | "
+                f"{_cert(r['duals'])} | {med['aux']:.3f} | {med['aux_check']:.3f} | "
+                f"{_cert(r['mine'])} |"
+            )
 
 
 if __name__ == "__main__":

@@ -30,8 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=2024)
     args = parser.parse_args(argv)
     print(f"python {sys.version.split()[0]}, {platform.machine()}, seed {args.seed}")
-    print("| n | form | status | off: total s | on: total s | solve s | least-norm s | "
-          "norm solved | norm used | applied |")
+    print(
+        "| n | form | status | off: total s | on: total s | solve s | least-norm s | "
+        "norm solved | norm used | applied |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     base = Settings(objective="min-mu", beta=0.1, lam=0.2)
     for n in args.n:
@@ -43,10 +45,15 @@ def main(argv: list[str] | None = None) -> int:
             on = design(plant, replace(base, form=form))
             end = time.perf_counter()
             record = on.least_norm
-            norms = (f"{record['norm_solved']:.4g} | {record['norm']:.4g} | "
-                     f"{record['applied']}") if record else "- | - | -"
-            print(f"| {n} | {form} | {on.status} | {middle - began:.3f} | {end - middle:.3f} | "
-                  f"{on.solve_seconds:.3f} | {on.least_norm_seconds:.3f} | {norms} |")
+            norms = (
+                (f"{record['norm_solved']:.4g} | {record['norm']:.4g} | {record['applied']}")
+                if record
+                else "- | - | -"
+            )
+            print(
+                f"| {n} | {form} | {on.status} | {middle - began:.3f} | {end - middle:.3f} | "
+                f"{on.solve_seconds:.3f} | {on.least_norm_seconds:.3f} | {norms} |"
+            )
             assert off.status == on.status
     return 0
 

@@ -59,8 +59,18 @@ def random_plant(n: int, seed: int) -> PlantData:
     g[n - 1, 0] = LIPSCHITZ
     h = np.zeros((1, n))
     h[0, 0] = 1.0
-    return PlantData(A=a, C=c, D1=d1, D2=d2, Q1=q1, Q2=np.zeros((2, 1)),
-                     G=g, H=h, lipschitz=LIPSCHITZ, psi_lipschitz=1.0)
+    return PlantData(
+        A=a,
+        C=c,
+        D1=d1,
+        D2=d2,
+        Q1=q1,
+        Q2=np.zeros((2, 1)),
+        G=g,
+        H=h,
+        lipschitz=LIPSCHITZ,
+        psi_lipschitz=1.0,
+    )
 
 
 def timed(plant: PlantData, settings: Settings, repeats: int) -> tuple[float, float, Design]:
@@ -99,9 +109,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--cvxopt-max-n", type=int, default=40)
     parser.add_argument("--clarabel-max-n", type=int, default=40)
-    parser.add_argument("--clarabel", nargs="*", default=[], metavar="KEY=JSON",
-                        help="extra Clarabel settings for the full problem, e.g. "
-                             "iterative_refinement_enable=false max_threads=2")
+    parser.add_argument(
+        "--clarabel",
+        nargs="*",
+        default=[],
+        metavar="KEY=JSON",
+        help="extra Clarabel settings for the full problem, e.g. "
+        "iterative_refinement_enable=false max_threads=2",
+    )
     args = parser.parse_args(argv)
     from bgc.synthesis import observer
 
@@ -113,16 +128,20 @@ def main(argv: list[str] | None = None) -> int:
     import cvxopt
     import picos
 
-    print(f"python {platform.python_version()}, picos {picos.__version__}, clarabel "
-          f"{clarabel.__version__}, cvxopt {cvxopt.__version__}, numpy {np.__version__}; "
-          f"{platform.machine()}; seed {args.seed}; median of {args.repeats}; load average "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(
+        f"python {platform.python_version()}, picos {picos.__version__}, clarabel "
+        f"{clarabel.__version__}, cvxopt {cvxopt.__version__}, numpy {np.__version__}; "
+        f"{platform.machine()}; seed {args.seed}; median of {args.repeats}; load average "
+        f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}"
+    )
     for solver in ("clarabel", "cvxopt"):  # warm-up: imports, first solves
         design(random_plant(3, args.seed), Settings(beta=BETA, solver=solver))
         _full(random_plant(3, args.seed), Settings(beta=BETA, solver=solver), 1)
-    header = (f"{'form':>10} {'n':>3} | {'eliminated s':>12} {'status':>10} {'mu':>10} "
-              f"{'||L||':>9} | {'picos+CVXOPT s':>14} {'status':>10} {'mu':>10} {'||L||':>9} "
-              f"{'ratio':>6} | {'picos+Clarabel s':>16} {'ratio':>6}")
+    header = (
+        f"{'form':>10} {'n':>3} | {'eliminated s':>12} {'status':>10} {'mu':>10} "
+        f"{'||L||':>9} | {'picos+CVXOPT s':>14} {'status':>10} {'mu':>10} {'||L||':>9} "
+        f"{'ratio':>6} | {'picos+Clarabel s':>16} {'ratio':>6}"
+    )
     print(header)
     print("-" * len(header))
     good = True
@@ -132,16 +151,21 @@ def main(argv: list[str] | None = None) -> int:
             settings = Settings(form=form, beta=BETA, lam=0.2)
             ours_total, _, ours = timed(plant, settings, args.repeats)
             route = ours.solver.get("route", "-")
-            line = (f"{form:>10} {n:>3} | {ours_total:12.3f} {ours.status:>10} "
-                    f"{_mu(ours):>10} {_norm(ours)} |")
+            line = (
+                f"{form:>10} {n:>3} | {ours_total:12.3f} {ours.status:>10} "
+                f"{_mu(ours):>10} {_norm(ours)} |"
+            )
             if n <= args.cvxopt_max_n:
-                ref_total, _, ref = _full(plant, Settings(form=form, beta=BETA, lam=0.2,
-                                                          solver="cvxopt"), args.repeats)
-                line += (f" {ref_total:14.3f} {ref.status:>10} {_mu(ref):>10} {_norm(ref)} "
-                         f"{ref_total / ours_total:6.1f} |")
+                ref_total, _, ref = _full(
+                    plant, Settings(form=form, beta=BETA, lam=0.2, solver="cvxopt"), args.repeats
+                )
+                line += (
+                    f" {ref_total:14.3f} {ref.status:>10} {_mu(ref):>10} {_norm(ref)} "
+                    f"{ref_total / ours_total:6.1f} |"
+                )
                 good &= ref.status == ours.status
                 if ref.mu is not None and ours.mu is not None:
-                    good &= abs(ours.mu ** 2 - ref.mu ** 2) <= 1e-5 * max(1.0, ref.mu ** 2)
+                    good &= abs(ours.mu**2 - ref.mu**2) <= 1e-5 * max(1.0, ref.mu**2)
             else:
                 line += f" {'skipped':>14} {'-':>10} {'-':>10} {'-':>9} {'-':>6} |"
             if n <= args.clarabel_max_n:

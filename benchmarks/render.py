@@ -39,13 +39,15 @@ def best(function: Callable[[], Any], repeats: int) -> float:
     return min(times)
 
 
-def timings(cells: int, velocity_sensors: bool, repeats: int,
-            cell_parameters: bool = False) -> list[float]:
+def timings(
+    cells: int, velocity_sensors: bool, repeats: int, cell_parameters: bool = False
+) -> list[float]:
     """Seconds of each rendering step for the chain of ``cells`` cells (see the docstring)."""
     with tempfile.TemporaryDirectory() as scratch:
         model = Path(scratch) / f"chain_{cells}.yaml"
-        model.write_text(chain_model_text(cells, velocity_sensors, cell_parameters),
-                         encoding="utf-8")
+        model.write_text(
+            chain_model_text(cells, velocity_sensors, cell_parameters), encoding="utf-8"
+        )
         compiled = compile_model(model)
     plant, diagnosis = compiled.plant, compiled.diagnosis
     ir = residual_kernels(plant, diagnosis)
@@ -65,8 +67,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[200, 1000])
     parser.add_argument("--velocity-sensors", action="store_true")
-    parser.add_argument("--cell-parameters", action="store_true",
-                        help="parameters of its own for every cell (3N parameters)")
+    parser.add_argument(
+        "--cell-parameters",
+        action="store_true",
+        help="parameters of its own for every cell (3N parameters)",
+    )
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
     print(f"python {platform.python_version()}, {platform.machine()}; best of {args.repeats}")

@@ -29,16 +29,19 @@ from bgc.pipeline import Compiled, generated_python
 FORMAT = "bgc-calibration/1"
 
 
-def read_data(path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_data(
+    path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, y, u)`` from a CSV or ``.npz`` file, checked (raises BgcError)."""
     try:
         if path.suffix == ".npz":
             with np.load(path, allow_pickle=False) as archive:
                 missing = [k for k in ("t", "y", *(["u"] if inputs else [])) if k not in archive]
                 if missing:
-                    raise BgcError(f"{path}: missing array(s) {', '.join(missing)} (expected t, "
-                                   f"y{', u' if inputs else ''})")
+                    raise BgcError(
+                        f"{path}: missing array(s) {', '.join(missing)} (expected t, "
+                        f"y{', u' if inputs else ''})"
+                    )
                 t = np.asarray(archive["t"], dtype=float)
                 y = np.asarray(archive["y"], dtype=float)
                 u = np.asarray(archive["u"], dtype=float) if inputs else np.zeros((len(t), 0))
@@ -50,11 +53,12 @@ def read_data(path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
             header = [h.strip() for h in rows[0]]
             missing = [c for c in ("t", *inputs, *outputs) if c not in header]
             if missing:
-                raise BgcError(f"{path}: missing column(s) {', '.join(missing)}; the header "
-                               f"has {', '.join(header)}")
+                raise BgcError(
+                    f"{path}: missing column(s) {', '.join(missing)}; the header "
+                    f"has {', '.join(header)}"
+                )
             try:
-                table = np.array([[float(v) for v in row] for row in rows[1:] if row],
-                                 dtype=float)
+                table = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
             except ValueError as exc:
                 raise BgcError(f"{path}: not a number: {exc}") from None
             if table.ndim != 2 or table.shape[1] != len(header):
@@ -62,8 +66,7 @@ def read_data(path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
             column = {name: table[:, header.index(name)] for name in ("t", *inputs, *outputs)}
             t = column["t"]
             y = np.column_stack([column[o] for o in outputs])
-            u = np.column_stack([column[i] for i in inputs]) if inputs else \
-                np.zeros((len(t), 0))
+            u = np.column_stack([column[i] for i in inputs]) if inputs else np.zeros((len(t), 0))
     except OSError as exc:
         raise BgcError(f"cannot read {path}: {exc.strerror or exc}") from None
     except ValueError as exc:
@@ -74,8 +77,10 @@ def read_data(path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...]
     y = y[:, None] if y.ndim == 1 and len(outputs) == 1 else y
     u = u[:, None] if u.ndim == 1 and len(inputs) == 1 else u
     if y.shape != (len(t), len(outputs)) or u.shape != (len(t), len(inputs)):
-        raise BgcError(f"{path}: y needs shape ({len(t)}, {len(outputs)}) and u "
-                       f"({len(t)}, {len(inputs)}), found {y.shape} and {u.shape}")
+        raise BgcError(
+            f"{path}: y needs shape ({len(t)}, {len(outputs)}) and u "
+            f"({len(t)}, {len(inputs)}), found {y.shape} and {u.shape}"
+        )
     for name, values in (("t", t), ("y", y), ("u", u)):
         if not np.all(np.isfinite(values)):
             raise BgcError(f"{path}: {name} contains NaN or infinity")
@@ -89,21 +94,29 @@ def _module(compiled: Compiled):
     """The model's generated numpy module (the code the detector runs), imported by path."""
     with tempfile.TemporaryDirectory() as scratch:
         (Path(scratch) / f"{compiled.model.name}_residuals.py").write_text(
-            generated_python(compiled), encoding="utf-8")
+            generated_python(compiled), encoding="utf-8"
+        )
         return load_python(scratch, compiled.model.name)
 
 
-def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
-              samples: int | None = None, t0: int | None = None, form: str = "linear"
-              ) -> dict[str, Any]:
+def calibrate(
+    compiled: Compiled,
+    data: Path,
+    margin: float | None = None,
+    samples: int | None = None,
+    t0: int | None = None,
+    form: str = "linear",
+) -> dict[str, Any]:
     """The calibration record (see docs/generated-code.md#calibration); ``form`` is the EARR
     and IEARR form of the detector the thresholds are for."""
     module = _module(compiled)
     detection = module.DETECTION
     margin = detection["margin"] if margin is None else margin
     if not module.OUTPUTS:
-        raise BgcError(f"{compiled.model.name}: the model has no detectors, so no residuals: "
-                       f"nothing to calibrate")
+        raise BgcError(
+            f"{compiled.model.name}: the model has no detectors, so no residuals: "
+            f"nothing to calibrate"
+        )
     t, y, u = read_data(data, module.SIGNAL_INPUTS, module.OUTPUTS)
     dt = float(np.mean(np.diff(t)))
     samples = samples or detection["L_w"] or 1000
@@ -116,13 +129,14 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
     def record(kind: str, rows: tuple[str, ...], residuals: np.ndarray) -> None:
         J = module.evaluation_function(residuals, dt, samples, t0)
         largest = np.where(np.isfinite(J), J, -np.inf).max(axis=0)
-        kept = {row: float(v) for row, v in zip(rows, largest, strict=True)
-                if math.isfinite(v)}
+        kept = {row: float(v) for row, v in zip(rows, largest, strict=True) if math.isfinite(v)}
         lost = [row for row in rows if row not in kept]
         if lost:
-            notes.append(f"{kind}: no threshold for {', '.join(lost)}: J_L is not finite at "
-                         f"any sample (a residual NaN or infinite throughout its window of "
-                         f"{samples} samples from sample {t0})")
+            notes.append(
+                f"{kind}: no threshold for {', '.join(lost)}: J_L is not finite at "
+                f"any sample (a residual NaN or infinite throughout its window of "
+                f"{samples} samples from sample {t0})"
+            )
         if kept:
             sup[kind] = kept
 
@@ -139,8 +153,7 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
         except ValueError as exc:
             raise BgcError(f"{compiled.model.name}: {exc}") from None
         inputs = u if module.INPUTS else None
-        steps = [detector.step(y[k], None if inputs is None else inputs[k])
-                 for k in range(len(t))]
+        steps = [detector.step(y[k], None if inputs is None else inputs[k]) for k in range(len(t))]
         record("earrs", module.ROWS, np.array([s["r"] for s in steps]))
         if window is not None:
             record("iearrs", module.ROWS, np.array([s["iearr"] for s in steps]))
@@ -149,11 +162,22 @@ def calibrate(compiled: Compiled, data: Path, margin: float | None = None,
     elif module.ROWS:
         notes.append("no certified observer gain: no EARR or IEARR thresholds")
     thresholds = {kind: {row: margin * v for row, v in rows.items()} for kind, rows in sup.items()}
-    return {"format": FORMAT, "model": compiled.model.name, "digest": module.DIGEST,
-            "data": data.name, "samples_in_data": len(t), "dt": dt, "t0": t0, "L_w": samples,
-            "T": detection["T"], "form": form, "margin": margin, "sup": sup,
-            "thresholds": thresholds,
-            "notes": notes}
+    return {
+        "format": FORMAT,
+        "model": compiled.model.name,
+        "digest": module.DIGEST,
+        "data": data.name,
+        "samples_in_data": len(t),
+        "dt": dt,
+        "t0": t0,
+        "L_w": samples,
+        "T": detection["T"],
+        "form": form,
+        "margin": margin,
+        "sup": sup,
+        "thresholds": thresholds,
+        "notes": notes,
+    }
 
 
 def _no_arrs_reason(compiled: Compiled) -> str:
@@ -167,8 +191,10 @@ def _no_earrs_reason(compiled: Compiled) -> str:
     assert diagnosis is not None
     if not diagnosis.form.rows:
         return "no ARR is of the residual form (8)"
-    return ("the nonlinear part Psi of the ARRs is not Lipschitz (over the operating region, "
-            "or globally when none is declared: see observer.ranges and observer.region)")
+    return (
+        "the nonlinear part Psi of the ARRs is not Lipschitz (over the operating region, "
+        "or globally when none is declared: see observer.ranges and observer.region)"
+    )
 
 
 def calibration_text(record: dict[str, Any]) -> str:

@@ -34,20 +34,32 @@ SUMMARY_LIMIT = 20
 def _observer_options(parser: argparse.ArgumentParser) -> None:
     from bgc.bondgraph.sections import OBSERVER_CHOICES
 
-    parser.add_argument("--form", choices=OBSERVER_CHOICES["form"],
-                        help="LMI form (default: the model's observer.form, else dilated)")
-    parser.add_argument("--objective", choices=OBSERVER_CHOICES["objective"],
-                        help="min-mu (default) or paper (min eps - gamma)")
+    parser.add_argument(
+        "--form",
+        choices=OBSERVER_CHOICES["form"],
+        help="LMI form (default: the model's observer.form, else dilated)",
+    )
+    parser.add_argument(
+        "--objective",
+        choices=OBSERVER_CHOICES["objective"],
+        help="min-mu (default) or paper (min eps - gamma)",
+    )
     parser.add_argument("--beta", type=float, help="decay rate beta > 0")
     parser.add_argument("--lambda", dest="lam", type=float, help="projection-lemma lambda > 0")
-    parser.add_argument("--solver", choices=OBSERVER_CHOICES["solver"],
-                        help="LMI solver (default clarabel)")
+    parser.add_argument(
+        "--solver", choices=OBSERVER_CHOICES["solver"], help="LMI solver (default clarabel)"
+    )
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, object]:
     overrides: dict[str, object] = {}
-    for key, value in (("form", args.form), ("objective", args.objective),
-                       ("beta", args.beta), ("lambda", args.lam), ("solver", args.solver)):
+    for key, value in (
+        ("form", args.form),
+        ("objective", args.objective),
+        ("beta", args.beta),
+        ("lambda", args.lam),
+        ("solver", args.solver),
+    ):
         if value is None:
             continue
         if key in ("beta", "lambda") and not (math.isfinite(value) and value > 0):
@@ -58,56 +70,83 @@ def _overrides(args: argparse.Namespace) -> dict[str, object]:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="bgc", description="Symbolic bond-graph compiler for model-based fault detection.")
+        prog="bgc", description="Symbolic bond-graph compiler for model-based fault detection."
+    )
     parser.add_argument("--version", action="version", version=f"bgc {bgc.__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
     compile_ = commands.add_parser("compile", help="compile a model: equations, report")
     compile_.add_argument("model", type=Path, help="the model file (YAML, format bgc: 1)")
-    compile_.add_argument("-o", "--outdir", type=Path,
-                          help="output folder (default build/<name>/)")
-    compile_.add_argument("-q", "--quiet", action="store_true",
-                          help="no progress and no summary")
-    compile_.add_argument("--upsilon", choices=["per-output", "uniform", "gamma"],
-                          default="per-output",
-                          help="how M3n bounds Psi: each output's Lipschitz bound (default), "
-                               "one bound on every output (19), or a given gamma (the paper's "
-                               "(64))")
-    compile_.add_argument("--gamma", type=float,
-                          help="the value for --upsilon gamma (e.g. the observer's gamma)")
-    compile_.add_argument("--target", choices=["all", "python", "c", "none"], default="all",
-                          help="generated residual code: python (<name>_residuals.py, numpy "
-                               "only), c (<name>_residuals.h and .c, C99), all (the default) "
-                               "or none")
+    compile_.add_argument("-o", "--outdir", type=Path, help="output folder (default build/<name>/)")
+    compile_.add_argument("-q", "--quiet", action="store_true", help="no progress and no summary")
+    compile_.add_argument(
+        "--upsilon",
+        choices=["per-output", "uniform", "gamma"],
+        default="per-output",
+        help="how M3n bounds Psi: each output's Lipschitz bound (default), "
+        "one bound on every output (19), or a given gamma (the paper's "
+        "(64))",
+    )
+    compile_.add_argument(
+        "--gamma", type=float, help="the value for --upsilon gamma (e.g. the observer's gamma)"
+    )
+    compile_.add_argument(
+        "--target",
+        choices=["all", "python", "c", "none"],
+        default="all",
+        help="generated residual code: python (<name>_residuals.py, numpy "
+        "only), c (<name>_residuals.h and .c, C99), all (the default) "
+        "or none",
+    )
     observer = commands.add_parser(
-        "observer", help="synthesise and check the observer gain alone (writes nothing)")
+        "observer", help="synthesise and check the observer gain alone (writes nothing)"
+    )
     observer.add_argument("model", type=Path)
     _observer_options(observer)
-    observer.add_argument("--json", action="store_true",
-                          help="print the observer record of the JSON output")
+    observer.add_argument(
+        "--json", action="store_true", help="print the observer record of the JSON output"
+    )
     calibrate = commands.add_parser(
-        "calibrate", help="thresholds from fault-free recorded data (CSV or .npz of t, u, y)")
+        "calibrate", help="thresholds from fault-free recorded data (CSV or .npz of t, u, y)"
+    )
     calibrate.add_argument("model", type=Path)
-    calibrate.add_argument("data", type=Path, help="CSV with columns t, inputs, outputs, or "
-                                                   ".npz with arrays t, y, u")
-    calibrate.add_argument("-o", "--output", type=Path,
-                           help="calibration file (default build/<name>/<name>_calibration.json)")
-    calibrate.add_argument("--margin", type=float, help="threshold = margin x sup J_L "
-                                                        "(default detection.margin, else 1)")
-    calibrate.add_argument("--samples", type=int, help="J_L window L_w in samples "
-                                                       "(default detection.L_w, else 1000)")
+    calibrate.add_argument(
+        "data", type=Path, help="CSV with columns t, inputs, outputs, or .npz with arrays t, y, u"
+    )
+    calibrate.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        help="calibration file (default build/<name>/<name>_calibration.json)",
+    )
+    calibrate.add_argument(
+        "--margin",
+        type=float,
+        help="threshold = margin x sup J_L (default detection.margin, else 1)",
+    )
+    calibrate.add_argument(
+        "--samples", type=int, help="J_L window L_w in samples (default detection.L_w, else 1000)"
+    )
     calibrate.add_argument("--t0", type=int, help="settling sample (default detection.t0)")
-    calibrate.add_argument("--form", choices=("linear", "exact"), default="linear",
-                           help="the EARR and IEARR form the detector will run (default linear)")
+    calibrate.add_argument(
+        "--form",
+        choices=("linear", "exact"),
+        default="linear",
+        help="the EARR and IEARR form the detector will run (default linear)",
+    )
     check = commands.add_parser("check", help="validate a model and report its problems")
     check.add_argument("model", type=Path)
     generate = commands.add_parser("generate", help="print a generated model (YAML)")
     generate.add_argument("family", choices=["chain"], help="chain: N mass-spring-damper cells")
     generate.add_argument("cells", type=int, help="number of cells")
-    generate.add_argument("--velocity-sensors", action="store_true",
-                          help="a flow detector on every 1-junction")
-    generate.add_argument("--cell-parameters", action="store_true",
-                          help="parameters m_<k>, b_<k>, k_s_<k> for every cell (3N parameters) "
-                               "instead of m, b, k_s shared by all cells")
+    generate.add_argument(
+        "--velocity-sensors", action="store_true", help="a flow detector on every 1-junction"
+    )
+    generate.add_argument(
+        "--cell-parameters",
+        action="store_true",
+        help="parameters m_<k>, b_<k>, k_s_<k> for every cell (3N parameters) "
+        "instead of m, b, k_s shared by all cells",
+    )
     return parser
 
 
@@ -131,11 +170,12 @@ def _summary(compiled) -> str:
     plant = compiled.plant
     equations = plant.equations
     shown = plant.states[:SUMMARY_LIMIT]
-    more = f", ... {len(plant.states) - len(shown)} more" if len(shown) < len(plant.states) \
-        else ""
-    lines = [f"{compiled.model.name}: {len(plant.states)} states "
-             f"({', '.join(s.name for s in shown)}{more}), {len(plant.outputs)} outputs, "
-             f"{len(plant.inputs)} inputs"]
+    more = f", ... {len(plant.states) - len(shown)} more" if len(shown) < len(plant.states) else ""
+    lines = [
+        f"{compiled.model.name}: {len(plant.states)} states "
+        f"({', '.join(s.name for s in shown)}{more}), {len(plant.outputs)} outputs, "
+        f"{len(plant.inputs)} inputs"
+    ]
     for state in shown:
         lines.append(f"  d/dt {state} = {equations.rates[state]}")
     for name, expression in list(equations.outputs.items())[:SUMMARY_LIMIT]:
@@ -143,9 +183,11 @@ def _summary(compiled) -> str:
     if more or len(equations.outputs) > SUMMARY_LIMIT:
         lines.append("  (all equations are in the JSON and Markdown outputs)")
     lipschitz = plant.lipschitz
-    lines.append("  Lipschitz bound of phi: " + (f"{lipschitz.bound:.6g}"
-                 if lipschitz.globally_lipschitz else "not globally Lipschitz")
-                 + (" (over the operating region)" if lipschitz.local else ""))
+    lines.append(
+        "  Lipschitz bound of phi: "
+        + (f"{lipschitz.bound:.6g}" if lipschitz.globally_lipschitz else "not globally Lipschitz")
+        + (" (over the operating region)" if lipschitz.local else "")
+    )
     diagnosis = compiled.diagnosis
     if diagnosis is not None:
         for arr in diagnosis.arrs.arrs[:SUMMARY_LIMIT]:
@@ -153,10 +195,15 @@ def _summary(compiled) -> str:
     result = compiled.observer
     if result is not None and result.design is not None:
         found = result.design
-        lines.append(f"  observer ({found.settings.form}, {found.settings.objective}): "
-                     f"{found.status}" + (f", gamma = {found.gamma:.6g}, mu = {found.mu:.6g}"
-                                          if found.mu is not None and found.gamma is not None
-                                          else ""))
+        lines.append(
+            f"  observer ({found.settings.form}, {found.settings.objective}): "
+            f"{found.status}"
+            + (
+                f", gamma = {found.gamma:.6g}, mu = {found.mu:.6g}"
+                if found.mu is not None and found.gamma is not None
+                else ""
+            )
+        )
     if result is not None and result.setup is not None:
         lines += [f"  note: observer: {note}" for note in result.setup.notes]
     for warning in compiled.warnings:
@@ -172,12 +219,15 @@ def _compile(args: argparse.Namespace) -> int:
         raise BgcError("--gamma G goes with --upsilon gamma, and --upsilon gamma needs --gamma")
     if args.gamma is not None and not (math.isfinite(args.gamma) and args.gamma > 0):
         raise BgcError(f"--gamma must be a positive finite number, found {args.gamma}")
-    compiled = compile_model(args.model, progress=_Progress(args.quiet), upsilon=args.upsilon,
-                             gamma=args.gamma)
+    compiled = compile_model(
+        args.model, progress=_Progress(args.quiet), upsilon=args.upsilon, gamma=args.gamma
+    )
     files = render(compiled, args.target)
     outdir = args.outdir or Path("build") / compiled.model.name
-    timings = {"stages_s": {k: round(v, 6) for k, v in compiled.timings.items()},
-               "total_s": round(time.perf_counter() - started, 6)}
+    timings = {
+        "stages_s": {k: round(v, 6) for k, v in compiled.timings.items()},
+        "total_s": round(time.perf_counter() - started, 6),
+    }
     files["timings.json"] = json.dumps(timings, indent=1) + "\n"
     try:
         write_outputs(files, outdir)
@@ -224,8 +274,10 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise BgcError(f"--t0 must be 0 or more, found {args.t0}")
     compiled = compile_model(args.model)
     record = calibrate(compiled, args.data, args.margin, args.samples, args.t0, args.form)
-    output = args.output or Path("build") / compiled.model.name / \
-        f"{compiled.model.name}_calibration.json"
+    output = (
+        args.output
+        or Path("build") / compiled.model.name / f"{compiled.model.name}_calibration.json"
+    )
     try:
         write_outputs({output.name: calibration_text(record)}, output.parent)
     except OSError as exc:
@@ -245,14 +297,18 @@ def _check(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     equations = state_equations(model, assign_causality(model))
     sections = model.sections
-    if any(x is not None for x in (sections.observer, sections.faults, sections.disturbances,
-                                   sections.initial)):
+    if any(
+        x is not None
+        for x in (sections.observer, sections.faults, sections.disturbances, sections.initial)
+    ):
         from bgc.bondgraph.plant import plant_form
         from bgc.synthesis.stage import check_sections
 
         check_sections(plant_form(equations))
-    print(f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds, "
-          f"{len(equations.states)} states)")
+    print(
+        f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds, "
+        f"{len(equations.states)} states)"
+    )
     for warning in (*model.warnings, *equations.warnings):
         print(f"  warning: {warning}")
     return EXIT_OK
@@ -274,8 +330,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.cells < 1:
                 print("bgc: error: the chain needs at least 1 cell", file=sys.stderr)
                 return EXIT_INVALID
-            sys.stdout.write(chain_model_text(args.cells, args.velocity_sensors,
-                                              args.cell_parameters))
+            sys.stdout.write(
+                chain_model_text(args.cells, args.velocity_sensors, args.cell_parameters)
+            )
             return EXIT_OK
     except ModelError as exc:
         count = len(exc.problems)

@@ -63,16 +63,27 @@ class Compiled:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        diagnosis = self.diagnosis.warnings if self.diagnosis else (
-            f"no solution: {self.diagnosis_error}" if self.diagnosis_error
-            else "no detectors: no ARRs",)
+        diagnosis = (
+            self.diagnosis.warnings
+            if self.diagnosis
+            else (
+                f"no solution: {self.diagnosis_error}"
+                if self.diagnosis_error
+                else "no detectors: no ARRs",
+            )
+        )
         observer = self.observer.warnings if self.observer else ()
-        return (*self.model.warnings, *self.plant.equations.warnings,
-                *(f"ARRs: {w}" for w in diagnosis), *(f"observer: {w}" for w in observer))
+        return (
+            *self.model.warnings,
+            *self.plant.equations.warnings,
+            *(f"ARRs: {w}" for w in diagnosis),
+            *(f"observer: {w}" for w in observer),
+        )
 
 
-def _timed(stages: dict[str, float], name: str, progress: Progress | None, start: float,
-           function, *args):
+def _timed(
+    stages: dict[str, float], name: str, progress: Progress | None, start: float, function, *args
+):
     began = time.perf_counter()
     result = function(*args)
     stages[name] = time.perf_counter() - began
@@ -81,9 +92,13 @@ def _timed(stages: dict[str, float], name: str, progress: Progress | None, start
     return result
 
 
-def compile_model(path: str | Path, progress: Progress | None = None,
-                  upsilon: str = "per-output", gamma: float | None = None,
-                  observer: Mapping[str, object] | None = None) -> Compiled:
+def compile_model(
+    path: str | Path,
+    progress: Progress | None = None,
+    upsilon: str = "per-output",
+    gamma: float | None = None,
+    observer: Mapping[str, object] | None = None,
+) -> Compiled:
     """Run every stage of the compiler on a model file.
 
     Parameters
@@ -117,8 +132,18 @@ def compile_model(path: str | Path, progress: Progress | None = None,
     plant = _timed(stages, "plant", progress, start, plant_form, equations)
     diagnosis_error = None
     try:
-        diagnosis = _timed(stages, "arrs", progress, start, diagnose, model, upsilon, gamma,
-                           plant.region, plant.equations.outputs)
+        diagnosis = _timed(
+            stages,
+            "arrs",
+            progress,
+            start,
+            diagnose,
+            model,
+            upsilon,
+            gamma,
+            plant.region,
+            plant.equations.outputs,
+        )
     except NoSolutionError as exc:
         stages["arrs"] = time.perf_counter() - start - sum(stages.values())
         diagnosis, diagnosis_error = None, str(exc)
@@ -148,10 +173,12 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     """
     name = compiled.model.name
     files = {
-        f"{name}.json": compiled_json(compiled.plant, compiled.diagnosis,
-                                      compiled.diagnosis_error, compiled.observer),
-        f"{name}.md": compiled_markdown(compiled.plant, compiled.diagnosis,
-                                        compiled.diagnosis_error, compiled.observer),
+        f"{name}.json": compiled_json(
+            compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer
+        ),
+        f"{name}.md": compiled_markdown(
+            compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer
+        ),
     }
     if target in ("python", "c", "all"):
         ir = residual_kernels(compiled.plant, compiled.diagnosis)
@@ -196,17 +223,20 @@ def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
     if _certified(compiled) is None:
         return None
     plant = compiled.plant
-    used = set().union(*(e.free_symbols for e in (*plant.A.entries.values(),
-                                                   *plant.C.entries.values())), set())
-    return {p.name: p.value for p in compiled.model.parameters
-            if compiled.model.symbols[p.name] in used}
+    used = set().union(
+        *(e.free_symbols for e in (*plant.A.entries.values(), *plant.C.entries.values())), set()
+    )
+    return {
+        p.name: p.value for p in compiled.model.parameters if compiled.model.symbols[p.name] in used
+    }
 
 
 def generated_python(compiled: Compiled, ir: ResidualKernels | None = None) -> str:
     """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
     ir = ir or residual_kernels(compiled.plant, compiled.diagnosis)
-    return python_module(ir, certified_gain(compiled), gain_parameters(compiled),
-                         certified_lyapunov(compiled))
+    return python_module(
+        ir, certified_gain(compiled), gain_parameters(compiled), certified_lyapunov(compiled)
+    )
 
 
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:

@@ -127,8 +127,17 @@ class ARRSet:
 
 def _template() -> ARRSet:
     """An ARRSet to fill with :func:`dataclasses.replace` (for scoring candidates)."""
-    return ARRSet(model=None, dual=None, causality=None, outputs=(), inputs=(),  # type: ignore[arg-type]
-                  arrs=(), no_arr={}, offsets=(), warnings=())
+    return ARRSet(
+        model=None,
+        dual=None,
+        causality=None,
+        outputs=(),
+        inputs=(),  # type: ignore[arg-type]
+        arrs=(),
+        no_arr={},
+        offsets=(),
+        warnings=(),
+    )
 
 
 _EMPTY = _template()
@@ -143,8 +152,9 @@ def _substitution(model: Model) -> dict[sympy.Symbol, sympy.Expr]:
     return mapping
 
 
-def _map_attrs(attrs: Mapping[str, object], mapping: Mapping[sympy.Symbol, sympy.Expr]
-               ) -> dict[str, object]:
+def _map_attrs(
+    attrs: Mapping[str, object], mapping: Mapping[sympy.Symbol, sympy.Expr]
+) -> dict[str, object]:
     mapped: dict[str, object] = {}
     for key, value in attrs.items():
         if isinstance(value, Law):
@@ -171,8 +181,15 @@ def dualise(model: Model, keep: frozenset[str] = frozenset()) -> Model:
             if element.measures in ("displacement", "momentum"):
                 measured = sympy.Derivative(measured, TIME)
             kind, field = ("Sf", "flow") if element.type.name == "Df" else ("Se", "effort")
-            elements.append(Element(element.id, ELEMENT_TYPES[kind], f"dual {element.type.name}",
-                                    {field: measured, "known": True}, element.line))
+            elements.append(
+                Element(
+                    element.id,
+                    ELEMENT_TYPES[kind],
+                    f"dual {element.type.name}",
+                    {field: measured, "known": True},
+                    element.line,
+                )
+            )
             continue
         attrs = _map_attrs(element.attrs, mapping)
         if element.family is Family.SOURCE and not attrs.get("known", True):
@@ -181,13 +198,13 @@ def dualise(model: Model, keep: frozenset[str] = frozenset()) -> Model:
         elements.append(dataclasses.replace(element, attrs=attrs))
     bonds = []
     for bond in model.bonds:
-        detector = next((e for e in (bond.head, bond.tail)
-                         if model.by_id[e].family is Family.DETECTOR), None)
+        detector = next(
+            (e for e in (bond.head, bond.tail) if model.by_id[e].family is Family.DETECTOR), None
+        )
         if detector is not None and detector not in keep:
             bond = Bond(bond.index, detector, bond.other(detector), True, bond.line)
         bonds.append(bond)
-    return dataclasses.replace(model, elements=tuple(elements), bonds=tuple(bonds),
-                               warnings=())
+    return dataclasses.replace(model, elements=tuple(elements), bonds=tuple(bonds), warnings=())
 
 
 def _with_faults(dual: Model) -> Model:
@@ -250,8 +267,11 @@ def _proportional(rate: sympy.Expr, prediction: sympy.Expr) -> sympy.Expr | None
     if inexact_prediction == 0 or inexact_rate == 0:
         return None
     factor = sympy.cancel(inexact_rate / inexact_prediction)
-    if factor == 0 or factor.has(TIME) or sympy.expand(
-            inexact_rate - factor * inexact_prediction) != 0:
+    if (
+        factor == 0
+        or factor.has(TIME)
+        or sympy.expand(inexact_rate - factor * inexact_prediction) != 0
+    ):
         return None
     return factor
 
@@ -261,8 +281,9 @@ def _inexact(expression: sympy.Expr) -> sympy.Expr:
     antiderivative, exact = _integrate(expression)
     if exact:
         return sympy.Integer(0)
-    return sympy.Add(*(i.function for i in sympy.Add.make_args(antiderivative)
-                       if isinstance(i, sympy.Integral)))
+    return sympy.Add(
+        *(i.function for i in sympy.Add.make_args(antiderivative) if isinstance(i, sympy.Integral))
+    )
 
 
 def _integrate(expression: sympy.Expr) -> tuple[sympy.Expr, bool]:
@@ -291,8 +312,9 @@ def _unknowns(expression: sympy.Expr, names: set[str]) -> set[sympy.Expr]:
     return {f for f in expression.atoms(sympy.Function) if f.func.__name__ in names}
 
 
-def _supports(graph: nx.DiGraph, owners: Mapping[sympy.Symbol, str]
-              ) -> dict[sympy.Symbol, frozenset[str]]:
+def _supports(
+    graph: nx.DiGraph, owners: Mapping[sympy.Symbol, str]
+) -> dict[sympy.Symbol, frozenset[str]]:
     """For every variable, the elements whose relations it is computed from."""
     supports: dict[sympy.Symbol, frozenset[str]] = {}
     condensed = nx.condensation(graph)
@@ -306,8 +328,9 @@ def _supports(graph: nx.DiGraph, owners: Mapping[sympy.Symbol, str]
     return supports
 
 
-def _normalise(expression: sympy.Expr, own: sympy.Expr, values: Mapping[sympy.Symbol, float]
-               ) -> sympy.Expr:
+def _normalise(
+    expression: sympy.Expr, own: sympy.Expr, values: Mapping[sympy.Symbol, float]
+) -> sympy.Expr:
     """Make the highest derivative of the own output have a positive coefficient."""
     candidates = [d for d in expression.atoms(sympy.Derivative) if d.expr == own]
     order = max((d.derivative_count for d in candidates), default=0)
@@ -317,8 +340,11 @@ def _normalise(expression: sympy.Expr, own: sympy.Expr, values: Mapping[sympy.Sy
     coefficient = sympy.diff(expression, atom)
     numbers = {s: sympy.Float(values[s]) for s in coefficient.free_symbols if s in values}
     try:
-        sample = coefficient.xreplace(numbers).subs(
-            {f: 0.1 for f in coefficient.atoms(sympy.Function)}).evalf()
+        sample = (
+            coefficient.xreplace(numbers)
+            .subs({f: 0.1 for f in coefficient.atoms(sympy.Function)})
+            .evalf()
+        )
         negative = bool(sample.is_number and sample < 0)
     except TypeError:
         negative = False
@@ -340,8 +366,7 @@ class _Inversion:
     switched: tuple[str, ...]
 
 
-def _invert(model: Model, faults: bool = True,
-            keep: frozenset[str] = frozenset()) -> _Inversion:
+def _invert(model: Model, faults: bool = True, keep: frozenset[str] = frozenset()) -> _Inversion:
     """Dualise, assign derivative causality and resolve, with two fall-backs.
 
     With ``faults``, every element's fault signal is in the relations (see
@@ -355,19 +380,23 @@ def _invert(model: Model, faults: bool = True,
     integral: dict[str, str] = {}
     for _ in range(len(model.elements) + len(detectors) + 1):
         dual = dualise(model, kept)
-        causality = assign_causality(dual, storage=DERIVATIVE, prefer=integral,
-                                     optional=frozenset(d for d in detectors if d not in kept))
+        causality = assign_causality(
+            dual,
+            storage=DERIVATIVE,
+            prefer=integral,
+            optional=frozenset(d for d in detectors if d not in kept),
+        )
         if causality.skipped:
             kept |= frozenset(causality.skipped)
             continue
-        relations = tuple(element_relations(_with_faults(dual) if faults else dual,
-                                            causality))
+        relations = tuple(element_relations(_with_faults(dual) if faults else dual, causality))
         states = {r.state: signal(r.state.name) for r in relations if isinstance(r, Rate)}
         assignments: dict[sympy.Symbol, sympy.Expr] = {}
         owners: dict[sympy.Symbol, str] = {}
         special = {}
-        one_ports = {e.id for e in dual.elements
-                     if faults and e.family in (Family.STORAGE, Family.RESISTOR)}
+        one_ports = {
+            e.id for e in dual.elements if faults and e.family in (Family.STORAGE, Family.RESISTOR)
+        }
         for relation in relations:
             if isinstance(relation, Assign):
                 expression = relation.expression.xreplace(states)
@@ -379,13 +408,17 @@ def _invert(model: Model, faults: bool = True,
                 assignments[relation.target] = relation.expression.xreplace(states)
                 owners[relation.target] = relation.element
                 fault = fault_signal(relation.element) if faults else sympy.Integer(0)
-                special[relation.target] = (lambda value, fault=fault:
-                                            sympy.diff(value, TIME) + fault)
+                special[relation.target] = lambda value, fault=fault: (
+                    sympy.diff(value, TIME) + fault
+                )
         try:
             resolution = resolve(assignments, owners, special)
         except DerivativeLoopError as exc:
-            culprits = [e for e in exc.elements
-                        if causality.storage.get(e) == DERIVATIVE and e not in integral]
+            culprits = [
+                e
+                for e in exc.elements
+                if causality.storage.get(e) == DERIVATIVE and e not in integral
+            ]
             if not culprits:
                 raise
             integral.update({e: INTEGRAL for e in culprits})
@@ -393,10 +426,18 @@ def _invert(model: Model, faults: bool = True,
         graph = nx.DiGraph()
         for target, expression in assignments.items():
             graph.add_node(target)
-            graph.add_edges_from((s, target) for s in expression.free_symbols
-                                 if s in assignments)
-        return _Inversion(dual, causality, kept, relations, resolution.values, graph, owners,
-                          resolution.loops, tuple(integral))
+            graph.add_edges_from((s, target) for s in expression.free_symbols if s in assignments)
+        return _Inversion(
+            dual,
+            causality,
+            kept,
+            relations,
+            resolution.values,
+            graph,
+            owners,
+            resolution.loops,
+            tuple(integral),
+        )
     raise AssertionError("causality inversion did not settle")  # each pass adds a fall-back
 
 
@@ -429,9 +470,16 @@ def derive_arrs(model: Model, faults: bool = True) -> ARRSet:
         If an algebraic loop cannot be eliminated symbolically (its elements are named).
     """
     if not model.detectors:
-        raise ModelError([Problem(model.file, None, "elements",
-                                  "the model has no detectors (De or Df): there is nothing to "
-                                  "derive ARRs from")])
+        raise ModelError(
+            [
+                Problem(
+                    model.file,
+                    None,
+                    "elements",
+                    "the model has no detectors (De or Df): there is nothing to derive ARRs from",
+                )
+            ]
+        )
     candidates = _dualisations(model)
     if len(candidates) == 1:
         return _derive(model, faults, candidates[0])
@@ -477,8 +525,9 @@ def _dualisations(model: Model) -> list[frozenset[str]]:
                 kept = frozenset(keep)
                 if any(f <= kept for f in found):
                     continue
-                causality = assign_causality(dualise(model, kept), storage=DERIVATIVE,
-                                             optional=frozenset(ids) - kept)
+                causality = assign_causality(
+                    dualise(model, kept), storage=DERIVATIVE, optional=frozenset(ids) - kept
+                )
                 if not causality.skipped:
                     found.append(kept)
         found.sort(key=lambda k: (len(k), integrating(set(ids) - k), sorted(k)))
@@ -487,13 +536,15 @@ def _dualisations(model: Model) -> list[frozenset[str]]:
     for detector in model.detectors:
         (bond,) = model.bonds_of[detector.id]
         groups.setdefault(bond.other(detector.id), []).append(detector.id)
-    ranked = [sorted(members, key=lambda d: (integrating({d}), d))
-              for _, members in sorted(groups.items()) if len(members) > 1]
+    ranked = [
+        sorted(members, key=lambda d: (integrating({d}), d))
+        for _, members in sorted(groups.items())
+        if len(members) > 1
+    ]
     choices: list[tuple[str, ...]] = [()]
     for members in ranked:
         widened = [(*c, m) for c in choices for m in members]
-        choices = widened if len(widened) <= MAX_CANDIDATES else [
-            (*c, members[0]) for c in choices]
+        choices = widened if len(widened) <= MAX_CANDIDATES else [(*c, members[0]) for c in choices]
     competing = {d for members in ranked for d in members}
     return [frozenset(competing - set(chosen)) for chosen in choices]
 
@@ -506,15 +557,18 @@ def _score(arrs: ARRSet) -> tuple:
 
     form = residual_form(arrs)
     orders = [_order(a.expression) for a in arrs.arrs]
-    return (len(arrs.no_arr), len(form.not_of_form),
-            sum(a.expression.has(sympy.Integral) for a in arrs.arrs),
-            max(orders, default=0), sum(orders))
+    return (
+        len(arrs.no_arr),
+        len(form.not_of_form),
+        sum(a.expression.has(sympy.Integral) for a in arrs.arrs),
+        max(orders, default=0),
+        sum(orders),
+    )
 
 
 def _order(expression: sympy.Expr) -> int:
     """The highest time derivative of any signal in an ARR."""
-    return max((int(d.derivative_count) for d in expression.atoms(sympy.Derivative)),
-               default=0)
+    return max((int(d.derivative_count) for d in expression.atoms(sympy.Derivative)), default=0)
 
 
 def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
@@ -524,12 +578,17 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
     no_fault = sympy.Integer(0)
     dual, causality, kept = inversion.dual, inversion.causality, inversion.kept
     values = inversion.values
-    notes = [f"detector '{d}' cannot be dualised (its junction's variable is already imposed): "
-             "it gives a static ARR, measured value minus prediction" for d in detectors
-             if d in kept]
-    switched = {e: f"{model.by_id[e].type.name} '{e}' takes integral causality: in "
-                   "derivative causality its derivative would be part of an algebraic loop"
-                for e in inversion.switched}
+    notes = [
+        f"detector '{d}' cannot be dualised (its junction's variable is already imposed): "
+        "it gives a static ARR, measured value minus prediction"
+        for d in detectors
+        if d in kept
+    ]
+    switched = {
+        e: f"{model.by_id[e].type.name} '{e}' takes integral causality: in "
+        "derivative causality its derivative would be part of an algebraic loop"
+        for e in inversion.switched
+    }
     supports = _supports(inversion.graph, inversion.owners)
 
     def support_of(variable: sympy.Symbol) -> set[str]:
@@ -545,8 +604,9 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
     for sensor in model.detectors:
         (bond,) = dual.bonds_of[sensor.id]
         if sensor.id not in kept:
-            variable = effort_symbol(bond.index) if sensor.type.name == "Df" \
-                else flow_symbol(bond.index)
+            variable = (
+                effort_symbol(bond.index) if sensor.type.name == "Df" else flow_symbol(bond.index)
+            )
             relations[sensor.id] = values.get(variable, variable)
         else:
             variable = common_variable(dual, causality, bond.other(sensor.id))
@@ -554,7 +614,8 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
             measured = signal(sensor.id) + fault  # the reading, faulty
             if sensor.measures in ("displacement", "momentum"):
                 measured = sympy.Derivative(signal(sensor.id), TIME) + (
-                    sympy.Derivative(fault, TIME) if faults else no_fault)
+                    sympy.Derivative(fault, TIME) if faults else no_fault
+                )
             relations[sensor.id] = measured - values.get(variable, variable)
         support[sensor.id] = support_of(variable) | {sensor.id}
 
@@ -562,22 +623,26 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
     # (exact when the rate is a derivative of measured signals, or a constant times the
     # predicted rate of a measured displacement or momentum, whose integral is that
     # measurement); the others stay unknown.
-    rates = {signal(r.state.name): (r.element, r.variable) for r in inversion.relations
-             if isinstance(r, Rate)}
+    rates = {
+        signal(r.state.name): (r.element, r.variable)
+        for r in inversion.relations
+        if isinstance(r, Rate)
+    }
     state_names = {state.func.__name__ for state in rates}
     parameters = {p.name: p for p in model.parameters}
     offsets: list[StorageOffset] = []
     known_states: dict[sympy.Expr, sympy.Expr] = {}
-    state_rates = {state: values.get(variable, variable) for state, (_, variable) in
-                   rates.items()}
-    state_support = {state: support_of(variable) | {element}
-                     for state, (element, variable) in rates.items()}
+    state_rates = {state: values.get(variable, variable) for state, (_, variable) in rates.items()}
+    state_support = {
+        state: support_of(variable) | {element} for state, (element, variable) in rates.items()
+    }
     # Kept displacement and momentum detectors: reading y, static relation y' = prediction.
     measured_integrals = {
-        sensor.id: values.get(v, v) for sensor in model.detectors
+        sensor.id: values.get(v, v)
+        for sensor in model.detectors
         if sensor.id in kept and sensor.measures in ("displacement", "momentum")
-        for v in [common_variable(dual, causality, dual.bonds_of[sensor.id][0].other(
-            sensor.id))]}
+        for v in [common_variable(dual, causality, dual.bonds_of[sensor.id][0].other(sensor.id))]
+    }
     changed = True
     while changed:
         changed = False
@@ -588,14 +653,12 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
             antiderivative, fault_part, exact = _integrate_with_faults(rate)
             if not exact:
                 for reader, prediction in sorted(measured_integrals.items()):
-                    if _unknowns(prediction, state_names - {s.func.__name__
-                                                            for s in known_states}):
+                    if _unknowns(prediction, state_names - {s.func.__name__ for s in known_states}):
                         continue
                     factor = _proportional(rate, prediction)
                     if factor is None:
                         continue
-                    rest, rest_faults, exact = _integrate_with_faults(
-                        rate - factor * prediction)
+                    rest, rest_faults, exact = _integrate_with_faults(rate - factor * prediction)
                     if not exact:
                         continue
                     reading = signal(reader) + (fault_signal(reader) if faults else no_fault)
@@ -605,11 +668,19 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
                     break
             name = state.func.__name__
             declared = parameters.get(f"{name}_offset")
-            offsets.append(StorageOffset(rates[state][0], name, antiderivative,
-                                         f"{name}_offset", declared.value if declared else 0.0,
-                                         exact))
-            known_states[state] = antiderivative + fault_part + (
-                model.symbols[declared.name] if declared else 0)
+            offsets.append(
+                StorageOffset(
+                    rates[state][0],
+                    name,
+                    antiderivative,
+                    f"{name}_offset",
+                    declared.value if declared else 0.0,
+                    exact,
+                )
+            )
+            known_states[state] = (
+                antiderivative + fault_part + (model.symbols[declared.name] if declared else 0)
+            )
             changed = True
     for name, expression in relations.items():
         for state in _unknowns(expression, state_names):
@@ -618,32 +689,45 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
 
     # Unknowns (sources declared unknown, states that are not integrals of measured
     # signals) are eliminated by solving a relation for them and substituting.
-    unknown_sources = {e.id for e in model.elements
-                       if e.family is Family.SOURCE and not e.attrs.get("known", True)}
+    unknown_sources = {
+        e.id for e in model.elements if e.family is Family.SOURCE and not e.attrs.get("known", True)
+    }
     pool: dict[str, sympy.Expr] = dict(relations)
     owner_of: dict[str, str] = {d: d for d in detectors}
     for state in state_rates:
         if state not in known_states:
             key = f"state {state.func.__name__}"
-            pool[key] = sympy.Derivative(state, TIME) - _replace(state_rates[state],
-                                                                 known_states)
+            pool[key] = sympy.Derivative(state, TIME) - _replace(state_rates[state], known_states)
             owner_of[key] = ""
             support[key] = set(state_support[state])
     order = {d: i for i, d in enumerate(detectors)}
     unknown_names = (state_names - {s.func.__name__ for s in known_states}) | unknown_sources
-    atoms = sorted({a for e in pool.values() for a in _unknowns(e, unknown_names)},
-                   key=sympy.default_sort_key)
-    start = _Elimination(pool, owner_of, {k: frozenset(v) for k, v in support.items()},
-                         {d: () for d in detectors}, {})
+    atoms = sorted(
+        {a for e in pool.values() for a in _unknowns(e, unknown_names)}, key=sympy.default_sort_key
+    )
+    start = _Elimination(
+        pool,
+        owner_of,
+        {k: frozenset(v) for k, v in support.items()},
+        {d: () for d in detectors},
+        {},
+    )
 
     def score(elimination: _Elimination) -> tuple:
         active = elimination.active(unknown_names)
         trial = [ARR(d, _tidy(without_faults(e)), "dynamic", ()) for d, e in active.items()]
-        return _score(dataclasses.replace(
-            _EMPTY, model=model, dual=dual, causality=causality,
-            outputs=tuple(signal(d) for d in detectors),
-            inputs=tuple(signal(u) for u in model.inputs), arrs=tuple(trial),
-            no_arr={d: "" for d in detectors if d not in active}))
+        return _score(
+            dataclasses.replace(
+                _EMPTY,
+                model=model,
+                dual=dual,
+                causality=causality,
+                outputs=tuple(signal(d) for d in detectors),
+                inputs=tuple(signal(u) for u in model.inputs),
+                arrs=tuple(trial),
+                no_arr={d: "" for d in detectors if d not in active},
+            )
+        )
 
     eliminated = _best_elimination(start, atoms, unknown_names, score)
     pool, owner_of = dict(eliminated.pool), dict(eliminated.owner_of)
@@ -668,24 +752,29 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
     for name in detectors:
         if name not in active:
             continue
-        expression = _normalise(active[name], signal(name),
-                                model.parameter_values)
+        expression = _normalise(active[name], signal(name), model.parameter_values)
         with_faults = faulty[name] if expression == active[name] else -faulty[name]
-        candidates = sorted((e for e in arr_support[name]
-                             if model.by_id[e].family is not Family.JUNCTION),
-                            key=element_order.__getitem__)
-        sensitive = sensitivities(with_faults, candidates) if faults else dict.fromkeys(
-            candidates, UNDECIDED)
-        arrs.append(ARR(
-            detector=name,
-            expression=expression,
-            kind="static" if name in kept else "dynamic",
-            elements=tuple(e for e in candidates if sensitive[e] is not False),
-            integrals=expression.has(sympy.Integral),
-            combined=tuple(dict.fromkeys(combined[name])),
-            with_faults=with_faults if faults else None,
-            undecided=tuple(e for e in candidates if sensitive[e] is UNDECIDED),
-        ))
+        candidates = sorted(
+            (e for e in arr_support[name] if model.by_id[e].family is not Family.JUNCTION),
+            key=element_order.__getitem__,
+        )
+        sensitive = (
+            sensitivities(with_faults, candidates)
+            if faults
+            else dict.fromkeys(candidates, UNDECIDED)
+        )
+        arrs.append(
+            ARR(
+                detector=name,
+                expression=expression,
+                kind="static" if name in kept else "dynamic",
+                elements=tuple(e for e in candidates if sensitive[e] is not False),
+                integrals=expression.has(sympy.Integral),
+                combined=tuple(dict.fromkeys(combined[name])),
+                with_faults=with_faults if faults else None,
+                undecided=tuple(e for e in candidates if sensitive[e] is UNDECIDED),
+            )
+        )
     # Storage in a causality other than the preferred one matters only to the ARRs that use it.
     used = {e for a in arrs for e in a.elements}
     forced = {m.group(1): w for w in causality.warnings if (m := _FORCED.match(w))}
@@ -695,15 +784,21 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
     with_integrals = {e for a in arrs if a.integrals for e in a.elements}
     for offset in offsets:
         if not offset.exact and offset.element in with_integrals:
-            warnings.append(f"the state {offset.state} of '{offset.element}' is an integral of "
-                            "measured or known signals: the ARRs that use it depend on its "
-                            "unknown initial condition")
+            warnings.append(
+                f"the state {offset.state} of '{offset.element}' is an integral of "
+                "measured or known signals: the ARRs that use it depend on its "
+                "unknown initial condition"
+            )
     return ARRSet(
-        model=model, dual=dual, causality=causality,
+        model=model,
+        dual=dual,
+        causality=causality,
         outputs=tuple(signal(d) for d in detectors),
         inputs=tuple(signal(u) for u in model.inputs),
-        arrs=tuple(arrs), no_arr=dict(sorted(no_arr.items(), key=lambda kv: order[kv[0]])),
-        offsets=tuple(offsets), warnings=tuple(warnings),
+        arrs=tuple(arrs),
+        no_arr=dict(sorted(no_arr.items(), key=lambda kv: order[kv[0]])),
+        offsets=tuple(offsets),
+        warnings=tuple(warnings),
     )
 
 
@@ -726,13 +821,19 @@ class _Elimination:
 
     def active(self, unknown_names: set[str]) -> dict[str, sympy.Expr]:
         """Detector -> its relation, for the relations left without unknowns."""
-        return {self.owner_of[k]: e for k, e in self.pool.items() if self.owner_of[k]
-                and not _unknowns(e, unknown_names)}
+        return {
+            self.owner_of[k]: e
+            for k, e in self.pool.items()
+            if self.owner_of[k] and not _unknowns(e, unknown_names)
+        }
 
     def solvers(self, atom: sympy.Expr, unknown_names: set[str]) -> list[str]:
         """The relations that can be solved for ``atom``, in canonical order."""
-        return [k for k in sorted(self.pool) if self.pool[k].has(atom)
-                and _solvable(self.pool[k], atom, unknown_names)]
+        return [
+            k
+            for k in sorted(self.pool)
+            if self.pool[k].has(atom) and _solvable(self.pool[k], atom, unknown_names)
+        ]
 
     def eliminate(self, atom: sympy.Expr, solver: str | None) -> _Elimination:
         """Solve ``solver`` for ``atom`` and substitute into every other relation holding
@@ -743,8 +844,10 @@ class _Elimination:
         if solver is None:
             for k in holders:
                 if owner_of[k]:
-                    no_arr[owner_of[k]] = (f"its relation depends on the unknown "
-                                           f"{atom.func.__name__}, which bgc cannot eliminate")
+                    no_arr[owner_of[k]] = (
+                        f"its relation depends on the unknown "
+                        f"{atom.func.__name__}, which bgc cannot eliminate"
+                    )
                 del pool[k]
             return _Elimination(pool, owner_of, support, combined, no_arr)
         solution = _solve_linear(pool[solver], atom)
@@ -764,9 +867,11 @@ class _Elimination:
         if consumer:
             no_arr[consumer] = (
                 f"its relation was used to eliminate the unknown {atom.func.__name__} from "
-                f"{', '.join(t for t in takers if t)}" if any(takers) else
-                f"its relation depends on the unknown {atom.func.__name__}, which no other "
-                "relation contains")
+                f"{', '.join(t for t in takers if t)}"
+                if any(takers)
+                else f"its relation depends on the unknown {atom.func.__name__}, which no other "
+                "relation contains"
+            )
         return _Elimination(pool, owner_of, support, combined, no_arr)
 
 
@@ -774,8 +879,9 @@ class _Elimination:
 MAX_ELIMINATIONS = 24
 
 
-def _best_elimination(start: _Elimination, atoms: list[sympy.Expr], unknown_names: set[str],
-                      score) -> _Elimination:
+def _best_elimination(
+    start: _Elimination, atoms: list[sympy.Expr], unknown_names: set[str], score
+) -> _Elimination:
     """Eliminate ``atoms`` in turn, trying each relation that can be solved for each (up to
     :data:`MAX_ELIMINATIONS` complete sequences), and keep the best by ``score``; among
     equals, the first in canonical order."""
@@ -812,8 +918,11 @@ def _replace(expression: sympy.Expr, values: Mapping[sympy.Expr, sympy.Expr]) ->
     if not present:
         return expression
     replaced = expression.xreplace(present)
-    stale = {d: d.doit(integrals=False) for d in replaced.atoms(sympy.Derivative)
-             if not isinstance(d.expr, sympy.core.function.AppliedUndef)}
+    stale = {
+        d: d.doit(integrals=False)
+        for d in replaced.atoms(sympy.Derivative)
+        if not isinstance(d.expr, sympy.core.function.AppliedUndef)
+    }
     return replaced.xreplace(stale) if stale else replaced
 
 
@@ -828,9 +937,14 @@ def _tidy(expression: sympy.Expr) -> sympy.Expr:
         return sympy.expand(expression)
     placeholders = {i: sympy.Dummy("integral") for i in integrals}
     expanded = sympy.expand(expression.xreplace(placeholders))
-    return expanded.xreplace({d: i if isinstance(i.function, sympy.core.function.AppliedUndef)
-                              else sympy.Integral(sympy.expand(i.function), *i.limits)
-                              for i, d in placeholders.items()})
+    return expanded.xreplace(
+        {
+            d: i
+            if isinstance(i.function, sympy.core.function.AppliedUndef)
+            else sympy.Integral(sympy.expand(i.function), *i.limits)
+            for i, d in placeholders.items()
+        }
+    )
 
 
 def _healthy(expanded: sympy.Expr) -> sympy.Expr:
@@ -843,8 +957,7 @@ def _healthy(expanded: sympy.Expr) -> sympy.Expr:
     for term in sympy.Add.make_args(expanded):
         if not faults_in(term):
             kept.append(term)
-        elif not any(faults_in(f) for f in sympy.Mul.make_args(term)
-                     if not _is_fault_factor(f)):
+        elif not any(faults_in(f) for f in sympy.Mul.make_args(term) if not _is_fault_factor(f)):
             continue  # a plain fault factor: zero without faults
         else:
             general.append(term)

@@ -224,12 +224,16 @@ def _law_prefers_effort_in(element: Element) -> bool:
 
 def _is_derivative_source(element: Element) -> bool:
     """Whether a source's value is (or contains) a time derivative."""
-    return any(isinstance(v, sympy.Basic) and v.has(sympy.Derivative)
-               for k, v in element.attrs.items() if k in ("effort", "flow"))
+    return any(
+        isinstance(v, sympy.Basic) and v.has(sympy.Derivative)
+        for k, v in element.attrs.items()
+        if k in ("effort", "flow")
+    )
 
 
-def _problem(model: Model, storage: str, optional: frozenset[str],
-             prefer: Mapping[str, str]) -> _Problem:
+def _problem(
+    model: Model, storage: str, optional: frozenset[str], prefer: Mapping[str, str]
+) -> _Problem:
     """The constraints of ``model`` in canonical order (see the module docstring)."""
     far = len(model.elements) + 1
     distance = _distances(model)
@@ -252,8 +256,10 @@ def _problem(model: Model, storage: str, optional: frozenset[str],
         rule = element.type.causality
         ports = model.power_bonds_of(element.id)
         if isinstance(rule, ExactlyOne):
-            literals = tuple((position[b.index], _value(b, element.id, rule.literal(k)))
-                             for k, b in enumerate(ports))
+            literals = tuple(
+                (position[b.index], _value(b, element.id, rule.literal(k)))
+                for k, b in enumerate(ports)
+            )
             for at, true in literals:
                 ends[at].append((len(constraints), true))
             constraints.append(_Constraint(element, literals))
@@ -262,23 +268,36 @@ def _problem(model: Model, storage: str, optional: frozenset[str],
             continue
         (bond,) = ports
         if isinstance(rule, Fixed):
-            port = _OnePort(element, position[bond.index],
-                            _value(bond, element.id, rule.effort_in))
+            port = _OnePort(element, position[bond.index], _value(bond, element.id, rule.effort_in))
             (optionals if element.id in optional else sources).append(port)
         elif isinstance(rule, Storage):
             mode = prefer.get(element.id, storage)
             preferred[element.id] = mode
             effort_in = rule.integral_effort_in == (mode == INTEGRAL)
-            stores.append(_OnePort(element, position[bond.index],
-                                   _value(bond, element.id, effort_in)))
+            stores.append(
+                _OnePort(element, position[bond.index], _value(bond, element.id, effort_in))
+            )
         elif isinstance(rule, Free):
-            resistors.append(_OnePort(element, position[bond.index],
-                                      _value(bond, element.id, _law_prefers_effort_in(element))))
+            resistors.append(
+                _OnePort(
+                    element,
+                    position[bond.index],
+                    _value(bond, element.id, _law_prefers_effort_in(element)),
+                )
+            )
     optionals.sort(key=lambda p: (_is_derivative_source(p.element), p.element.id))
     sources.sort(key=lambda p: p.element.id)
-    return _Problem(model, bonds, tuple(constraints), tuple(tuple(e) for e in ends),
-                    tuple(sources), tuple(optionals), tuple(stores), tuple(resistors),
-                    preferred)
+    return _Problem(
+        model,
+        bonds,
+        tuple(constraints),
+        tuple(tuple(e) for e in ends),
+        tuple(sources),
+        tuple(optionals),
+        tuple(stores),
+        tuple(resistors),
+        preferred,
+    )
 
 
 # --- propagation --------------------------------------------------------------------------
@@ -301,13 +320,17 @@ class _State:
     minimal conflicting sets); ``origin`` is recorded when ``track`` is set.
     """
 
-    def __init__(self, problem: _Problem, active: Sequence[bool] | None = None,
-                 track: bool = False):
+    def __init__(
+        self, problem: _Problem, active: Sequence[bool] | None = None, track: bool = False
+    ):
         self.problem = problem
         constraints = problem.constraints
         self.active = list(active) if active is not None else [True] * len(constraints)
-        self.ends = problem.ends if active is None else tuple(
-            tuple(end for end in ends if self.active[end[0]]) for ends in problem.ends)
+        self.ends = (
+            problem.ends
+            if active is None
+            else tuple(tuple(end for end in ends if self.active[end[0]]) for ends in problem.ends)
+        )
         self.value: list[bool | None] = [None] * len(problem.bonds)
         self.true = [0] * len(constraints)
         self.unknown = [len(c.literals) for c in constraints]
@@ -389,8 +412,12 @@ class _State:
         return [b for b in bonds if self.value[b] is None]
 
 
-def _hard(problem: _Problem, sources: Sequence[_OnePort], active: Sequence[bool] | None = None,
-          track: bool = False) -> tuple[_State, _Conflict | None, _OnePort | None]:
+def _hard(
+    problem: _Problem,
+    sources: Sequence[_OnePort],
+    active: Sequence[bool] | None = None,
+    track: bool = False,
+) -> tuple[_State, _Conflict | None, _OnePort | None]:
     """The state with ``sources`` imposed and every constraint propagated.
 
     Returns the state, the first contradiction and the source being imposed then.
@@ -410,8 +437,11 @@ def _hard(problem: _Problem, sources: Sequence[_OnePort], active: Sequence[bool]
 # --- maximum-weight matching -----------------------------------------------------------
 
 
-def _best_matching(vertices: Sequence[Hashable], mandatory: set[Hashable],
-                   edges: Sequence[tuple[Hashable, Hashable, int]]) -> list[int] | None:
+def _best_matching(
+    vertices: Sequence[Hashable],
+    mandatory: set[Hashable],
+    edges: Sequence[tuple[Hashable, Hashable, int]],
+) -> list[int] | None:
     """A maximum-weight matching that covers every mandatory vertex, or None.
 
     The graph must be simple. Trees hanging off the 2-core are folded by dynamic
@@ -499,12 +529,15 @@ def _best_matching(vertices: Sequence[Hashable], mandatory: set[Hashable],
     return sorted(chosen)
 
 
-def _core_matching(core: list[Hashable], mandatory: set[Hashable],
-                   edges: Sequence[tuple[Hashable, Hashable, int]],
-                   adjacency: Mapping[Hashable, list[tuple[Hashable, int]]],
-                   removed: set[Hashable], f0: Mapping[Hashable, int | None],
-                   f1: Mapping[Hashable, int | None]
-                   ) -> tuple[list[int], dict[Hashable, bool]] | None:
+def _core_matching(
+    core: list[Hashable],
+    mandatory: set[Hashable],
+    edges: Sequence[tuple[Hashable, Hashable, int]],
+    adjacency: Mapping[Hashable, list[tuple[Hashable, int]]],
+    removed: set[Hashable],
+    f0: Mapping[Hashable, int | None],
+    f1: Mapping[Hashable, int | None],
+) -> tuple[list[int], dict[Hashable, bool]] | None:
     """The 2-core's matching by networkx; each folded tree is a pendant edge to a new vertex.
 
     Returns the matched core edges and, for each core vertex, whether it is matched
@@ -584,7 +617,7 @@ def _oracle(state: _State, bonds: Iterable[int], weight: Weight) -> dict[int, bo
         if not ends:
             default[b] = weights[1] >= weights[0]
         elif len(ends) == 1:
-            (c, true), = ends
+            ((c, true),) = ends
             vertices.append(("leaf", b))
             edge(("c", c), ("leaf", b), weights[true] - weights[not true], b, true)
             default[b] = not true
@@ -794,11 +827,18 @@ def _exact(problem: _Problem, state: _State, component: list[int]) -> list[_OneP
                 for values in product(*[(r.wanted, not r.wanted) for r in chosen]):
                     mark = state.mark()
                     pairs = zip(chosen, values, strict=True)
-                    if all(state.impose(r.bond, v) is None for r, v in pairs) \
-                            and all(state.value[r.bond] is not None for r in resistors):
+                    if all(state.impose(r.bond, v) is None for r, v in pairs) and all(
+                        state.value[r.bond] is not None for r in resistors
+                    ):
                         against_law = misses(resistors)
-                        key = (*missed, size, sum(against_law), misses(optional), against_law,
-                               misses(stores))
+                        key = (
+                            *missed,
+                            size,
+                            sum(against_law),
+                            misses(optional),
+                            against_law,
+                            misses(stores),
+                        )
                         # A key that does not improve is at the last size tried: no need to
                         # know whether the junction structure left can be completed.
                         if (not best or key < best[0]) and _complete(state, component):
@@ -821,8 +861,10 @@ def _exact(problem: _Problem, state: _State, component: list[int]) -> list[_OneP
             mark = state.mark()
             if state.impose(port.bond, value) is None:
                 worse = value != port.wanted
-                search(i + 1, (missed[0] + worse, missed[1]) if tier == 0
-                       else (missed[0], missed[1] + worse))
+                search(
+                    i + 1,
+                    (missed[0] + worse, missed[1]) if tier == 0 else (missed[0], missed[1] + worse),
+                )
             state.undo(mark)
             spend()
 
@@ -840,8 +882,10 @@ def _large(problem: _Problem, state: _State, component: list[int]) -> list[_OneP
     sources, then the most storage, then the earliest of each in canonical order).
     """
     inside = set(component)
-    tiers = [[(p.bond, p.wanted) for p in ports if p.bond in inside]
-             for ports in (problem.optional, problem.storage)]
+    tiers = [
+        [(p.bond, p.wanted) for p in ports if p.bond in inside]
+        for ports in (problem.optional, problem.storage)
+    ]
     values = _oracle(state, component, _ranked(tiers))
     if values is None:
         return None
@@ -858,8 +902,7 @@ def _large(problem: _Problem, state: _State, component: list[int]) -> list[_OneP
     return arbitrary
 
 
-def _greedy_resistors(problem: _Problem, state: _State, part: list[int]
-                      ) -> list[_OnePort] | None:
+def _greedy_resistors(problem: _Problem, state: _State, part: list[int]) -> list[_OnePort] | None:
     """Resistors one at a time: the choice that fixes the most others and keeps a solution."""
     inside = set(part)
     resistors = [r for r in problem.resistors if r.bond in inside]
@@ -870,7 +913,8 @@ def _greedy_resistors(problem: _Problem, state: _State, part: list[int]
             break
         trials = []
         for order, (resistor, value) in enumerate(
-                (r, v) for r in free for v in (r.wanted, not r.wanted)):
+            (r, v) for r in free for v in (r.wanted, not r.wanted)
+        ):
             mark = state.mark()
             if state.impose(resistor.bond, value) is None:
                 fixed = sum(state.value[r.bond] is not None for r in free)
@@ -900,8 +944,7 @@ def _replay(problem: _Problem, solution: _Solution) -> CausalAssignment:
     preferred = [s for s in problem.storage if values[s.bond] == s.wanted]
     other = [s for s in problem.storage if values[s.bond] != s.wanted]
     decided: list[str] = []
-    for port in (*imposed, *preferred, *other, *solution.arbitrary_resistors,
-                 *problem.resistors):
+    for port in (*imposed, *preferred, *other, *solution.arbitrary_resistors, *problem.resistors):
         if state.value[port.bond] is None:
             if port.element.family is Family.RESISTOR:
                 decided.append(port.element.id)
@@ -914,8 +957,9 @@ def _replay(problem: _Problem, solution: _Solution) -> CausalAssignment:
             conflict = state.impose(b, values[b], bond.head)
             assert conflict is None, "the replay of a solution met a contradiction"
     assert state.value == list(values)
-    effort_to = {bond.index: bond.head if values[b] else bond.tail
-                 for b, bond in enumerate(problem.bonds)}
+    effort_to = {
+        bond.index: bond.head if values[b] else bond.tail for b, bond in enumerate(problem.bonds)
+    }
     origin = {bond.index: state.origin[b] for b, bond in enumerate(problem.bonds)}
     storage, resistors, warnings = {}, {}, []
     by_element = {p.element.id: p for p in (*problem.storage, *problem.resistors)}
@@ -931,19 +975,28 @@ def _replay(problem: _Problem, solution: _Solution) -> CausalAssignment:
             wanted = problem.preferred[element.id]
             if mode != wanted:
                 cause = origin[problem.bonds[port.bond].index]
-                cause_text = (f"by '{cause}'" if cause != element.id
-                              else f"({wanted} causality leads to a causal conflict)")
+                cause_text = (
+                    f"by '{cause}'"
+                    if cause != element.id
+                    else f"({wanted} causality leads to a causal conflict)"
+                )
                 warnings.append(
                     f"{element.type.name} '{element.id}' is forced into {mode} causality "
                     f"{cause_text}"
-                    + (": it is dependent storage and is eliminated (not a state)"
-                       if mode == DERIVATIVE else ""))
+                    + (
+                        ": it is dependent storage and is eliminated (not a state)"
+                        if mode == DERIVATIVE
+                        else ""
+                    )
+                )
         else:
             resistors[element.id] = CONDUCTANCE if effort_in else RESISTANCE
     arbitrary.sort()
     if arbitrary:
-        warnings.append("the junction structure has causal loops; causality was chosen "
-                        f"freely on bond(s) {', '.join(map(str, arbitrary))}")
+        warnings.append(
+            "the junction structure has causal loops; causality was chosen "
+            f"freely on bond(s) {', '.join(map(str, arbitrary))}"
+        )
     skipped = {s.element.id for s in problem.optional if values[s.bond] != s.wanted}
     return CausalAssignment(
         effort_to=dict(sorted(effort_to.items())),
@@ -960,8 +1013,7 @@ def _replay(problem: _Problem, solution: _Solution) -> CausalAssignment:
 # --- conflicts ----------------------------------------------------------------------------
 
 
-def _infeasible(problem: _Problem, sources: Sequence[_OnePort], active: Sequence[bool]
-                ) -> bool:
+def _infeasible(problem: _Problem, sources: Sequence[_OnePort], active: Sequence[bool]) -> bool:
     """Whether no assignment imposes ``sources`` with the ``active`` constraints."""
     state, conflict, _ = _hard(problem, sources, active)
     if conflict:
@@ -994,18 +1046,21 @@ def _describe(problem: _Problem, state: _State, conflict: _Conflict) -> tuple[st
     if conflict.bond is not None:
         bond = problem.bonds[conflict.bond]
         first, second = state.origin[conflict.bond], conflict.origin
-        junctions = [by_id[e] for e in (bond.head, bond.tail)
-                     if by_id[e].family is Family.JUNCTION]
+        junctions = [by_id[e] for e in (bond.head, bond.tail) if by_id[e].family is Family.JUNCTION]
         if junctions:
             junction = junctions[0]
             what = "effort" if junction.type.name == "0" else "flow"
-            return (f"causal conflict between '{first}' and '{second}' at "
-                    f"{junction.type.name}-junction '{junction.id}' (bond {bond.index} "
-                    f"'{bond}'): both determine its {what}"), bond.line
+            return (
+                f"causal conflict between '{first}' and '{second}' at "
+                f"{junction.type.name}-junction '{junction.id}' (bond {bond.index} "
+                f"'{bond}'): both determine its {what}"
+            ), bond.line
         current = bond.head if state.value[conflict.bond] else bond.tail
-        return (f"causal conflict between '{first}' and '{second}' on bond {bond.index} "
-                f"'{bond}': '{first}' needs '{current}' to receive the effort, '{second}' "
-                f"needs '{bond.other(current)}' to"), bond.line
+        return (
+            f"causal conflict between '{first}' and '{second}' on bond {bond.index} "
+            f"'{bond}': '{first}' needs '{current}' to receive the effort, '{second}' "
+            f"needs '{bond.other(current)}' to"
+        ), bond.line
     constraint = problem.constraints[conflict.constraint]  # type: ignore[index]
     element = constraint.element
     true = [b for b, t in constraint.literals if state.value[b] == t]
@@ -1016,16 +1071,23 @@ def _describe(problem: _Problem, state: _State, conflict: _Conflict) -> tuple[st
     if kind in ("0", "1"):
         what = "effort" if kind == "0" else "flow"
         if true:
-            return (f"causal conflict at {kind}-junction '{element.id}': its {what} is "
-                    f"imposed both by {names}"), element.line
-        return (f"causal conflict at {kind}-junction '{element.id}': nothing can impose its "
-                f"{what}; every bond's causality is set by {names}"), element.line
-    return (f"causal conflict at {kind} '{element.id}': the causality of its two ports set by "
-            f"{names} is not allowed for a {kind}"), element.line
+            return (
+                f"causal conflict at {kind}-junction '{element.id}': its {what} is "
+                f"imposed both by {names}"
+            ), element.line
+        return (
+            f"causal conflict at {kind}-junction '{element.id}': nothing can impose its "
+            f"{what}; every bond's causality is set by {names}"
+        ), element.line
+    return (
+        f"causal conflict at {kind} '{element.id}': the causality of its two ports set by "
+        f"{names} is not allowed for a {kind}"
+    ), element.line
 
 
-def _minimal_sources(problem: _Problem, pool: list[_OnePort], active: Sequence[bool]
-                     ) -> list[_OnePort]:
+def _minimal_sources(
+    problem: _Problem, pool: list[_OnePort], active: Sequence[bool]
+) -> list[_OnePort]:
     """A minimal subset of ``pool`` that cannot be imposed (deletion, latest first)."""
     kept = list(pool)
     for source in reversed(pool):
@@ -1035,8 +1097,9 @@ def _minimal_sources(problem: _Problem, pool: list[_OnePort], active: Sequence[b
     return kept
 
 
-def _minimal_constraints(problem: _Problem, sources: list[_OnePort], active: list[bool]
-                         ) -> list[int]:
+def _minimal_constraints(
+    problem: _Problem, sources: list[_OnePort], active: list[bool]
+) -> list[int]:
     """A minimal set of active constraints that, with ``sources``, has no assignment."""
     trial = list(active)
     for k in reversed(range(len(trial))):
@@ -1047,8 +1110,9 @@ def _minimal_constraints(problem: _Problem, sources: list[_OnePort], active: lis
     return [k for k, on in enumerate(trial) if on]
 
 
-def _explain(problem: _Problem, sources: list[_OnePort], active: list[bool]
-             ) -> tuple[Problem, int | None]:
+def _explain(
+    problem: _Problem, sources: list[_OnePort], active: list[bool]
+) -> tuple[Problem, int | None]:
     """One problem for a minimal conflicting set of sources (or, if empty, of constraints).
 
     Returns the problem and, when the set has no sources, the constraint to set aside
@@ -1066,31 +1130,41 @@ def _explain(problem: _Problem, sources: list[_OnePort], active: list[bool]
             if unnamed:
                 message += f" (given {_named(unnamed)})"
         else:
-            unnamed_parts = [_kind(problem.constraints[k].element) for k in involved
-                             if f"'{problem.constraints[k].element.id}'" not in message]
+            unnamed_parts = [
+                _kind(problem.constraints[k].element)
+                for k in involved
+                if f"'{problem.constraints[k].element.id}'" not in message
+            ]
             if unnamed_parts:
                 message += f" (through {_listed(unnamed_parts)})"
-        where = source.element if source else \
-            problem.constraints[conflict.constraint].element  # type: ignore[index]
-        return (Problem(model.file, line or where.line, f"elements.{where.id}", message),
-                None if sources else involved[-1])
+        where = source.element if source else problem.constraints[conflict.constraint].element  # type: ignore[index]
+        return (
+            Problem(model.file, line or where.line, f"elements.{where.id}", message),
+            None if sources else involved[-1],
+        )
     if not sources:
         structure = _listed([_kind(problem.constraints[k].element) for k in involved])
         where = problem.constraints[involved[0]].element
-        message = (f"causal conflict in {structure}: no causality gives each junction exactly "
-                   "one bond that sets its common effort or flow and each two-port a causality "
-                   "it allows")
+        message = (
+            f"causal conflict in {structure}: no causality gives each junction exactly "
+            "one bond that sets its common effort or flow and each two-port a causality "
+            "it allows"
+        )
         return Problem(model.file, where.line, f"elements.{where.id}", message), involved[-1]
     involved = _minimal_constraints(problem, sources, active)
     structure = _listed([_kind(problem.constraints[k].element) for k in involved])
     if len(sources) == 1:
         where = sources[0].element
-        message = (f"causal conflict: '{where.id}' cannot be imposed: no causality of "
-                   f"{structure} is compatible with it")
+        message = (
+            f"causal conflict: '{where.id}' cannot be imposed: no causality of "
+            f"{structure} is compatible with it"
+        )
     else:
         where = sources[-1].element
-        message = (f"causal conflict between {_named(s.element for s in sources)}: they cannot "
-                   f"be imposed together; no causality of {structure} is compatible with them")
+        message = (
+            f"causal conflict between {_named(s.element for s in sources)}: they cannot "
+            f"be imposed together; no causality of {structure} is compatible with them"
+        )
     return Problem(model.file, where.line, f"elements.{where.id}", message), None
 
 
@@ -1116,9 +1190,12 @@ def _diagnose(problem: _Problem) -> list[Problem]:
     return problems
 
 
-def assign_causality(model: Model, storage: str = INTEGRAL,
-                     optional: frozenset[str] = frozenset(),
-                     prefer: Mapping[str, str] | None = None) -> CausalAssignment:
+def assign_causality(
+    model: Model,
+    storage: str = INTEGRAL,
+    optional: frozenset[str] = frozenset(),
+    prefer: Mapping[str, str] | None = None,
+) -> CausalAssignment:
     """Assign causality to every power bond of ``model``: complete and optimal.
 
     The ranking, the definition of arbitrary resistors, the algorithm and its cost

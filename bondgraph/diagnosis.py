@@ -42,9 +42,13 @@ class Diagnosis:
         return None if self.upsilon is None else m3n(self.form, self.upsilon)
 
 
-def diagnose(model: Model, upsilon_mode: str = "per-output",
-             gamma: float | None = None, region: Region | None = None,
-             outputs: Mapping[str, sympy.Expr] | None = None) -> Diagnosis | None:
+def diagnose(
+    model: Model,
+    upsilon_mode: str = "per-output",
+    gamma: float | None = None,
+    region: Region | None = None,
+    outputs: Mapping[str, sympy.Expr] | None = None,
+) -> Diagnosis | None:
     """Derive the diagnosis of a model, or None (with nothing to report) if it has no detectors.
 
     Parameters
@@ -76,14 +80,26 @@ def diagnose(model: Model, upsilon_mode: str = "per-output",
     for detector, problem in form.not_of_form.items():
         warnings.append(f"the ARR of '{detector}' is not of the form (8): {problem}")
     try:
-        weights = upsilon(form, model.parameter_values, upsilon_mode, gamma,
-                          _enclosure(region, outputs or {}, model))
+        weights = upsilon(
+            form,
+            model.parameter_values,
+            upsilon_mode,
+            gamma,
+            _enclosure(region, outputs or {}, model),
+        )
     except NotLipschitzError as exc:
         warnings.append(f"no linear EARR or IEARR: {exc}")
         return Diagnosis(arrs, form, fault_signature(arrs), None, None, None, tuple(warnings))
     errors = earr(form, weights)
-    return Diagnosis(arrs, form, fault_signature(arrs), weights, errors,
-                     iearr(form, weights, errors), tuple(warnings))
+    return Diagnosis(
+        arrs,
+        form,
+        fault_signature(arrs),
+        weights,
+        errors,
+        iearr(form, weights, errors),
+        tuple(warnings),
+    )
 
 
 def _enclosure(region: Region | None, outputs: Mapping[str, sympy.Expr], model: Model):
@@ -92,6 +108,8 @@ def _enclosure(region: Region | None, outputs: Mapping[str, sympy.Expr], model: 
     if region is None:
         return None
     numbers = {p: sympy.Float(v) for p, v in model.parameter_values.items()}
-    forms = {sympy.Symbol(name, real=True): sympy.expand(sympy.sympify(e).xreplace(numbers))
-             for name, e in outputs.items()}
+    forms = {
+        sympy.Symbol(name, real=True): sympy.expand(sympy.sympify(e).xreplace(numbers))
+        for name, e in outputs.items()
+    }
     return region.enclosure(forms)

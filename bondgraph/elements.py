@@ -61,8 +61,9 @@ class Law:
         """The law solved for its input, or ``None`` when there is no unique inverse."""
         y = sympy.Symbol(f"__law_{self.output}", real=True)
         if self.linear_coefficient is not None:
-            return Law(self.input, self.output, y / self.linear_coefficient, y,
-                       1 / self.linear_coefficient)
+            return Law(
+                self.input, self.output, y / self.linear_coefficient, y, 1 / self.linear_coefficient
+            )
         try:
             solutions = sympy.solve(sympy.Eq(self.expression, y), self.variable, dict=False)
         except (NotImplementedError, ValueError, TypeError):
@@ -80,10 +81,16 @@ class Law:
         """
         both = candidate + self.expression
         others: dict[sympy.Basic, sympy.Expr] = {
-            s: sympy.Float(1.3) for s in both.free_symbols if s not in (y, self.variable)}
+            s: sympy.Float(1.3) for s in both.free_symbols if s not in (y, self.variable)
+        }
         others.update({f: sympy.Float(1.3) for f in both.atoms(sympy.Derivative)})
-        others.update({f: sympy.Float(1.3) for f in both.atoms(sympy.Function)
-                       if isinstance(f, sympy.core.function.AppliedUndef)})
+        others.update(
+            {
+                f: sympy.Float(1.3)
+                for f in both.atoms(sympy.Function)
+                if isinstance(f, sympy.core.function.AppliedUndef)
+            }
+        )
         for value in (-2.3, -0.7, 0.4, 1.9, 5.1):
             try:
                 x = complex(candidate.xreplace({**others, y: sympy.Float(value)}).evalf())
@@ -203,8 +210,9 @@ class PortCount:
     out_of: tuple[int, int | None]
 
 
-EquationBuilder = Callable[[str, Mapping[str, object], Sequence[Port], sympy.Symbol | None],
-                           list[Relation]]
+EquationBuilder = Callable[
+    [str, Mapping[str, object], Sequence[Port], sympy.Symbol | None], list[Relation]
+]
 
 
 @dataclass(frozen=True)
@@ -250,8 +258,10 @@ def _storage_equations(element, attrs, ports, state):
     is_capacitor = law.input == "q"
     rate_variable = port.flow if is_capacitor else port.effort
     if port.effort_in != is_capacitor:  # integral causality
-        return [Assign(variables[law.output], law.apply(state), element),
-                Rate(state, rate_variable, element)]
+        return [
+            Assign(variables[law.output], law.apply(state), element),
+            Rate(state, rate_variable, element),
+        ]
     inverse = law.inverse()
     if inverse is None:
         raise NotInvertibleError(element, law)
@@ -285,10 +295,11 @@ def _tf_equations(element, attrs, ports, state):
     one, two = ports
     n = attrs["modulus"]
     if two.effort_in:
-        return [Assign(one.effort, n * two.effort, element),
-                Assign(two.flow, n * one.flow, element)]
-    return [Assign(two.effort, one.effort / n, element),
-            Assign(one.flow, two.flow / n, element)]
+        return [
+            Assign(one.effort, n * two.effort, element),
+            Assign(two.flow, n * one.flow, element),
+        ]
+    return [Assign(two.effort, one.effort / n, element), Assign(one.flow, two.flow / n, element)]
 
 
 def _gy_equations(element, attrs, ports, state):
@@ -296,10 +307,11 @@ def _gy_equations(element, attrs, ports, state):
     one, two = ports
     r = attrs["modulus"]
     if not one.effort_in:
-        return [Assign(one.effort, r * two.flow, element),
-                Assign(two.effort, r * one.flow, element)]
-    return [Assign(two.flow, one.effort / r, element),
-            Assign(one.flow, two.effort / r, element)]
+        return [
+            Assign(one.effort, r * two.flow, element),
+            Assign(two.effort, r * one.flow, element),
+        ]
+    return [Assign(two.flow, one.effort / r, element), Assign(one.flow, two.effort / r, element)]
 
 
 def _junction_equations(common: str) -> EquationBuilder:
@@ -316,8 +328,9 @@ def _junction_equations(common: str) -> EquationBuilder:
         def balanced_of(p: Port) -> sympy.Symbol:
             return p.flow if common == "effort" else p.effort
 
-        relations: list[Relation] = [Assign(common_of(p), common_of(strong), element)
-                                     for p in others]
+        relations: list[Relation] = [
+            Assign(common_of(p), common_of(strong), element) for p in others
+        ]
         total = sympy.Add(*(p.sign * balanced_of(p) for p in others))
         relations.append(Assign(balanced_of(strong), -strong.sign * total, element))
         return relations
@@ -338,64 +351,132 @@ ELEMENT_TYPES: Mapping[str, ElementType] = {
     t.name: t
     for t in (
         ElementType(
-            "Se", Family.SOURCE, {"effort": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
-            PortCount((0, 0), (1, 1)), Fixed(effort_in=False), _source_equations("effort"),
-            "effort source", aliases=("MSe",),
+            "Se",
+            Family.SOURCE,
+            {"effort": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
+            PortCount((0, 0), (1, 1)),
+            Fixed(effort_in=False),
+            _source_equations("effort"),
+            "effort source",
+            aliases=("MSe",),
         ),
         ElementType(
-            "Sf", Family.SOURCE, {"flow": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
-            PortCount((0, 0), (1, 1)), Fixed(effort_in=True), _source_equations("flow"),
-            "flow source", aliases=("MSf",),
+            "Sf",
+            Family.SOURCE,
+            {"flow": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
+            PortCount((0, 0), (1, 1)),
+            Fixed(effort_in=True),
+            _source_equations("flow"),
+            "flow source",
+            aliases=("MSf",),
         ),
         ElementType(
-            "C", Family.STORAGE,
-            {"capacitance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE,
-             "unit": _UNIT},
-            PortCount((1, 1), (0, 0)), Storage(integral_effort_in=False), _storage_equations,
-            "capacitor: e = q/C or e = g(q)", state_prefix="q", law_form={"e": "q"},
+            "C",
+            Family.STORAGE,
+            {
+                "capacitance": FieldSpec("expr"),
+                "law": FieldSpec("law"),
+                "faultable": _FAULTABLE,
+                "unit": _UNIT,
+            },
+            PortCount((1, 1), (0, 0)),
+            Storage(integral_effort_in=False),
+            _storage_equations,
+            "capacitor: e = q/C or e = g(q)",
+            state_prefix="q",
+            law_form={"e": "q"},
         ),
         ElementType(
-            "I", Family.STORAGE,
-            {"inertance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE,
-             "unit": _UNIT},
-            PortCount((1, 1), (0, 0)), Storage(integral_effort_in=True), _storage_equations,
-            "inertia: f = p/I or f = g(p)", state_prefix="p", law_form={"f": "p"},
+            "I",
+            Family.STORAGE,
+            {
+                "inertance": FieldSpec("expr"),
+                "law": FieldSpec("law"),
+                "faultable": _FAULTABLE,
+                "unit": _UNIT,
+            },
+            PortCount((1, 1), (0, 0)),
+            Storage(integral_effort_in=True),
+            _storage_equations,
+            "inertia: f = p/I or f = g(p)",
+            state_prefix="p",
+            law_form={"f": "p"},
         ),
         ElementType(
-            "R", Family.RESISTOR,
+            "R",
+            Family.RESISTOR,
             {"resistance": FieldSpec("expr"), "law": FieldSpec("law"), "faultable": _FAULTABLE},
-            PortCount((1, 1), (0, 0)), Free(), _resistor_equations,
-            "resistor: e = R·f, e = g(f) or f = g(e)", law_form={"e": "f", "f": "e"},
+            PortCount((1, 1), (0, 0)),
+            Free(),
+            _resistor_equations,
+            "resistor: e = R·f, e = g(f) or f = g(e)",
+            law_form={"e": "f", "f": "e"},
         ),
         ElementType(
-            "TF", Family.TWO_PORT, {"modulus": _EXPR, "faultable": _FAULTABLE},
-            PortCount((1, 1), (1, 1)), ExactlyOne((True, True)), _tf_equations,
-            "transformer: e1 = n·e2, f2 = n·f1", aliases=("MTF",),
+            "TF",
+            Family.TWO_PORT,
+            {"modulus": _EXPR, "faultable": _FAULTABLE},
+            PortCount((1, 1), (1, 1)),
+            ExactlyOne((True, True)),
+            _tf_equations,
+            "transformer: e1 = n·e2, f2 = n·f1",
+            aliases=("MTF",),
         ),
         ElementType(
-            "GY", Family.TWO_PORT, {"modulus": _EXPR, "faultable": _FAULTABLE},
-            PortCount((1, 1), (1, 1)), ExactlyOne((True, False)), _gy_equations,
-            "gyrator: e1 = r·f2, e2 = r·f1", aliases=("MGY",),
+            "GY",
+            Family.TWO_PORT,
+            {"modulus": _EXPR, "faultable": _FAULTABLE},
+            PortCount((1, 1), (1, 1)),
+            ExactlyOne((True, False)),
+            _gy_equations,
+            "gyrator: e1 = r·f2, e2 = r·f1",
+            aliases=("MGY",),
         ),
         ElementType(
-            "0", Family.JUNCTION, {}, PortCount((0, None), (0, None)), ExactlyOne(True),
-            _junction_equations("effort"), "0-junction: common effort, flows balance",
+            "0",
+            Family.JUNCTION,
+            {},
+            PortCount((0, None), (0, None)),
+            ExactlyOne(True),
+            _junction_equations("effort"),
+            "0-junction: common effort, flows balance",
         ),
         ElementType(
-            "1", Family.JUNCTION, {}, PortCount((0, None), (0, None)), ExactlyOne(False),
-            _junction_equations("flow"), "1-junction: common flow, efforts balance",
+            "1",
+            Family.JUNCTION,
+            {},
+            PortCount((0, None), (0, None)),
+            ExactlyOne(False),
+            _junction_equations("flow"),
+            "1-junction: common flow, efforts balance",
         ),
         ElementType(
-            "De", Family.DETECTOR,
-            {"measures": FieldSpec("choice", True, ("effort", "momentum")),
-             "signal": FieldSpec("name"), "faultable": _FAULTABLE, "unit": _UNIT},
-            PortCount((1, 1), (0, 0)), None, None, "effort detector, on a 0-junction",
+            "De",
+            Family.DETECTOR,
+            {
+                "measures": FieldSpec("choice", True, ("effort", "momentum")),
+                "signal": FieldSpec("name"),
+                "faultable": _FAULTABLE,
+                "unit": _UNIT,
+            },
+            PortCount((1, 1), (0, 0)),
+            None,
+            None,
+            "effort detector, on a 0-junction",
         ),
         ElementType(
-            "Df", Family.DETECTOR,
-            {"measures": FieldSpec("choice", True, ("flow", "displacement")),
-             "signal": FieldSpec("name"), "faultable": _FAULTABLE, "unit": _UNIT},
-            PortCount((1, 1), (0, 0)), None, None, "flow detector, on a 1-junction",
+            "Df",
+            Family.DETECTOR,
+            {
+                "measures": FieldSpec("choice", True, ("flow", "displacement")),
+                "signal": FieldSpec("name"),
+                "faultable": _FAULTABLE,
+                "unit": _UNIT,
+            },
+            PortCount((1, 1), (0, 0)),
+            None,
+            None,
+            "flow detector, on a 1-junction",
         ),
     )
 }

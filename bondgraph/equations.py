@@ -100,10 +100,13 @@ class Equations:
     def input_symbols(self) -> tuple[sympy.Symbol, ...]:
         """The plant's inputs: the model's, then the input derivatives that the state or
         output equations use."""
-        used = set().union(*(e.free_symbols for e in (*self.rates.values(),
-                                                       *self.outputs.values())))
-        return (*(self.model.symbols[u] for u in self.model.inputs),
-                *(d.symbol for d in self.input_derivatives if d.symbol in used))
+        used = set().union(
+            *(e.free_symbols for e in (*self.rates.values(), *self.outputs.values()))
+        )
+        return (
+            *(self.model.symbols[u] for u in self.model.inputs),
+            *(d.symbol for d in self.input_derivatives if d.symbol in used),
+        )
 
 
 def effort_symbol(bond: int) -> sympy.Symbol:
@@ -128,14 +131,20 @@ def state_symbol(element: Element) -> sympy.Symbol:
 
 def _ports(model: Model, causality: CausalAssignment, element: Element) -> list[Port]:
     return [
-        Port(b.index, effort_symbol(b.index), flow_symbol(b.index),
-             causality.effort_in(b.index, element.id), 1 if b.head == element.id else -1)
+        Port(
+            b.index,
+            effort_symbol(b.index),
+            flow_symbol(b.index),
+            causality.effort_in(b.index, element.id),
+            1 if b.head == element.id else -1,
+        )
         for b in model.power_bonds_of(element.id)
     ]
 
 
-def element_relations(model: Model, causality: CausalAssignment,
-                      families: set[Family] | None = None) -> list[Relation]:
+def element_relations(
+    model: Model, causality: CausalAssignment, families: set[Family] | None = None
+) -> list[Relation]:
     """Every element's constitutive relations, oriented by causality (file order).
 
     Raises
@@ -151,16 +160,25 @@ def element_relations(model: Model, causality: CausalAssignment,
             continue
         state = state_symbol(element) if element.family is Family.STORAGE else None
         try:
-            relations += element.type.equations(element.id, element.attrs,
-                                                _ports(model, causality, element), state)
+            relations += element.type.equations(
+                element.id, element.attrs, _ports(model, causality, element), state
+            )
         except NotInvertibleError as exc:
             law = exc.law
-            problems.append(Problem(
-                model.file, element.line, f"elements.{element.id}",
-                f"its causality needs {law.input} from {law.output}, but the law "
-                f"{law.output} = {_law_text(law)} has no unique real inverse"
-                + ("; write it as the inverse law" if element.family is Family.RESISTOR
-                   else "; give a law with a unique inverse or change the causality")))
+            problems.append(
+                Problem(
+                    model.file,
+                    element.line,
+                    f"elements.{element.id}",
+                    f"its causality needs {law.input} from {law.output}, but the law "
+                    f"{law.output} = {_law_text(law)} has no unique real inverse"
+                    + (
+                        "; write it as the inverse law"
+                        if element.family is Family.RESISTOR
+                        else "; give a law with a unique inverse or change the causality"
+                    ),
+                )
+            )
     if problems:
         raise ModelError(problems)
     return relations
@@ -196,9 +214,11 @@ def _linear_terms(expression: sympy.Expr) -> dict[sympy.Symbol, sympy.Expr]:
     return terms
 
 
-def _combination(target: dict[sympy.Symbol, sympy.Expr],
-                 candidates: list[tuple[sympy.Symbol, dict[sympy.Symbol, sympy.Expr]]],
-                 constants: set[sympy.Symbol]) -> sympy.Expr | None:
+def _combination(
+    target: dict[sympy.Symbol, sympy.Expr],
+    candidates: list[tuple[sympy.Symbol, dict[sympy.Symbol, sympy.Expr]]],
+    constants: set[sympy.Symbol],
+) -> sympy.Expr | None:
     """Constant coefficients c with sum(c_i * candidate_i) == target, as sum(c_i * state_i)."""
     if not target:
         return None
@@ -219,8 +239,9 @@ def _combination(target: dict[sympy.Symbol, sympy.Expr],
     unknowns = sympy.symbols(f"c0:{len(chosen)}")
     equations = []
     for symbol in sorted(support, key=str):
-        lhs = sympy.Add(*(c * form.get(symbol, 0) for c, (_, form) in zip(unknowns, chosen,
-                                                                           strict=True)))
+        lhs = sympy.Add(
+            *(c * form.get(symbol, 0) for c, (_, form) in zip(unknowns, chosen, strict=True))
+        )
         equations.append(lhs - target.get(symbol, 0))
     solutions = sympy.linsolve(equations, unknowns)
     if not solutions:
@@ -254,17 +275,28 @@ class _InputRates:
         else:
             return None
         if name in self.model.symbols:
-            raise ModelError([Problem(self.model.file, None, "names",
-                                      f"bgc needs the name '{name}' for a derivative of input "
-                                      f"'{source}', but the model already uses it")])
+            raise ModelError(
+                [
+                    Problem(
+                        self.model.file,
+                        None,
+                        "names",
+                        f"bgc needs the name '{name}' for a derivative of input "
+                        f"'{source}', but the model already uses it",
+                    )
+                ]
+            )
         rate = sympy.Symbol(name, real=True)
         self.rate_of[symbol] = rate
         self.derivatives[rate] = InputDerivative(rate, source, order)
         return rate
 
 
-def _total_derivative(expression: sympy.Expr, state_rates: Mapping[sympy.Symbol, sympy.Symbol],
-                      input_rates: _InputRates) -> sympy.Expr:
+def _total_derivative(
+    expression: sympy.Expr,
+    state_rates: Mapping[sympy.Symbol, sympy.Symbol],
+    input_rates: _InputRates,
+) -> sympy.Expr:
     """d/dt of an expression of states, inputs (and their derivatives) and t."""
     total = sympy.diff(expression, TIME)
     for symbol in sorted(expression.free_symbols, key=str):
@@ -274,8 +306,9 @@ def _total_derivative(expression: sympy.Expr, state_rates: Mapping[sympy.Symbol,
     return total
 
 
-def _storage_states(model: Model, relations: list[Relation]) -> tuple[
-        list[StateInfo], dict[sympy.Symbol, sympy.Symbol]]:
+def _storage_states(
+    model: Model, relations: list[Relation]
+) -> tuple[list[StateInfo], dict[sympy.Symbol, sympy.Symbol]]:
     """States of storage in integral causality (file order) and the variable of each rate."""
     order = {e.id: i for i, e in enumerate(model.elements)}
     states: list[StateInfo] = []
@@ -284,10 +317,15 @@ def _storage_states(model: Model, relations: list[Relation]) -> tuple[
         if isinstance(relation, Rate):
             element = model.by_id[relation.element]
             kind = element.type.state_prefix
-            states.append(StateInfo(
-                relation.state.name, kind, element.id,
-                f"{'momentum' if kind == 'p' else 'displacement'} of {element.type.name} "
-                f"'{element.id}'"))
+            states.append(
+                StateInfo(
+                    relation.state.name,
+                    kind,
+                    element.id,
+                    f"{'momentum' if kind == 'p' else 'displacement'} of {element.type.name} "
+                    f"'{element.id}'",
+                )
+            )
             rate_of[relation.state] = relation.variable
     states.sort(key=lambda s: order[s.element])
     return states, rate_of
@@ -305,9 +343,12 @@ def _signal_name(detector: Element) -> str:
     return detector.signal or f"{detector.id}_signal"
 
 
-def _signal_states(model: Model, relations: list[Relation],
-                   storage_rates: Mapping[sympy.Symbol, sympy.Symbol],
-                   junction_of: Mapping[str, sympy.Symbol]) -> _SignalChoice:
+def _signal_states(
+    model: Model,
+    relations: list[Relation],
+    storage_rates: Mapping[sympy.Symbol, sympy.Symbol],
+    junction_of: Mapping[str, sympy.Symbol],
+) -> _SignalChoice:
     """Which displacement/momentum signals are states, and which are state combinations.
 
     Signals read by expressions are decided first, then signals only measured, each
@@ -322,23 +363,28 @@ def _signal_states(model: Model, relations: list[Relation],
             expression = getattr(value, "expression", value)
             if isinstance(expression, sympy.Basic):
                 used |= {s.name for s in expression.free_symbols}
-    integrating = sorted((d for d in model.detectors if d.measures in ("displacement",
-                                                                         "momentum")),
-                         key=lambda d: (d.signal not in used, order[d.id]))
+    integrating = sorted(
+        (d for d in model.detectors if d.measures in ("displacement", "momentum")),
+        key=lambda d: (d.signal not in used, order[d.id]),
+    )
     if not integrating:
         return _SignalChoice((), {}, {}, ())
-    structure = [r for r in relations if isinstance(r, Assign)
-                 and model.by_id[r.element].family in (Family.JUNCTION, Family.TWO_PORT)]
-    structure_values = resolve({r.target: r.expression for r in structure},
-                               {r.target: r.element for r in structure}).values
+    structure = [
+        r
+        for r in relations
+        if isinstance(r, Assign)
+        and model.by_id[r.element].family in (Family.JUNCTION, Family.TWO_PORT)
+    ]
+    structure_values = resolve(
+        {r.target: r.expression for r in structure}, {r.target: r.element for r in structure}
+    ).values
 
     def structural_form(variable: sympy.Symbol) -> dict[sympy.Symbol, sympy.Expr]:
         return _linear_terms(structure_values.get(variable, variable))
 
     constants = {model.symbols[p.name] for p in model.parameters}
     parameters = {p.name: p for p in model.parameters}
-    candidates = [(state, structural_form(variable)) for state, variable in
-                  storage_rates.items()]
+    candidates = [(state, structural_form(variable)) for state, variable in storage_rates.items()]
     states: list[StateInfo] = []
     rates: dict[sympy.Symbol, sympy.Symbol] = {}
     combinations: dict[str, sympy.Expr] = {}
@@ -350,13 +396,23 @@ def _signal_states(model: Model, relations: list[Relation],
         combination = _combination(form, candidates, constants)
         if combination is not None:
             declared = parameters.get(f"{name}_offset")
-            offsets.append(Offset(name, detector.id, combination, f"{name}_offset",
-                                  declared.value if declared else 0.0))
+            offsets.append(
+                Offset(
+                    name,
+                    detector.id,
+                    combination,
+                    f"{name}_offset",
+                    declared.value if declared else 0.0,
+                )
+            )
             combinations[name] = combination + (model.symbols[declared.name] if declared else 0)
             continue
         symbol = sympy.Symbol(name, real=True)
-        states.append(StateInfo(name, "signal", detector.id,
-                                f"{detector.measures} measured by '{detector.id}'"))
+        states.append(
+            StateInfo(
+                name, "signal", detector.id, f"{detector.measures} measured by '{detector.id}'"
+            )
+        )
         rates[symbol] = derivative
         candidates.append((symbol, form))
     return _SignalChoice(tuple(states), rates, combinations, tuple(offsets))
@@ -366,9 +422,11 @@ def _loop_warning(model: Model, loop: Loop) -> str:
     kinds: dict[bool, list[str]] = {True: [], False: []}
     for owner in loop.elements:
         kinds[model.by_id[owner].family is Family.RESISTOR].append(owner)
-    return (f"algebraic loop through {', '.join(kinds[True]) or 'the junction structure'}"
-            + (f" (junctions/two-ports {', '.join(kinds[False])})" if kinds[False] else "")
-            + " solved symbolically")
+    return (
+        f"algebraic loop through {', '.join(kinds[True]) or 'the junction structure'}"
+        + (f" (junctions/two-ports {', '.join(kinds[False])})" if kinds[False] else "")
+        + " solved symbolically"
+    )
 
 
 def state_equations(model: Model, causality: CausalAssignment) -> Equations:
@@ -424,7 +482,8 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
                     raise NoSolutionError(
                         f"'{element}' is in derivative causality and its state depends on "
                         "another eliminated derivative; bgc does not eliminate second-order "
-                        "dependencies")
+                        "dependencies"
+                    )
                 dependent_values[element] = value
                 return _total_derivative(value, rates, input_rates)
 
@@ -469,29 +528,49 @@ def state_equations(model: Model, causality: CausalAssignment) -> Equations:
         used_in = [s.name for s in state_syms if d.symbol in final_rates[s].free_symbols]
         used_in += [k for k, v in outputs.items() if d.symbol in v.free_symbols]
         if used_in:
-            warnings.append(f"derivative {d.symbol} of input '{d.input}' appears in the "
-                            f"equations of {', '.join(used_in)} (from dependent storage)")
+            warnings.append(
+                f"derivative {d.symbol} of input '{d.input}' appears in the "
+                f"equations of {', '.join(used_in)} (from dependent storage)"
+            )
     efforts = {b.index: final(effort_symbol(b.index)) for b in power}
     flows = {b.index: final(flow_symbol(b.index)) for b in power}
-    dependent = {element: final(value) for element, value in sorted(
-        dependent_values.items(), key=lambda kv: order[kv[0]])}
-    needed = set().union(*(v.free_symbols for v in (*final_rates.values(), *outputs.values(),
-                                                      *efforts.values(), *flows.values(),
-                                                      *dependent.values())))
+    dependent = {
+        element: final(value)
+        for element, value in sorted(dependent_values.items(), key=lambda kv: order[kv[0]])
+    }
+    needed = set().union(
+        *(
+            v.free_symbols
+            for v in (
+                *final_rates.values(),
+                *outputs.values(),
+                *efforts.values(),
+                *flows.values(),
+                *dependent.values(),
+            )
+        )
+    )
     return Equations(
-        model=model, causality=causality, states=states, state_symbols=state_syms,
-        rates=final_rates, outputs=outputs,
+        model=model,
+        causality=causality,
+        states=states,
+        state_symbols=state_syms,
+        rates=final_rates,
+        outputs=outputs,
         signals={d.signal: outputs[d.id] for d in model.detectors if d.signal is not None},
-        efforts=efforts, flows=flows, dependent=dependent,
+        efforts=efforts,
+        flows=flows,
+        dependent=dependent,
         offsets=signals_choice.offsets,
         input_derivatives=tuple(d for d in derivatives if d.symbol in needed),
-        loops=resolution.loops, warnings=(*causality.warnings, *warnings),
+        loops=resolution.loops,
+        warnings=(*causality.warnings, *warnings),
     )
 
 
-def _solve_state_derivatives(raw_rates: Mapping[sympy.Symbol, sympy.Expr],
-                             rates: Mapping[sympy.Symbol, sympy.Symbol]
-                             ) -> dict[sympy.Symbol, sympy.Expr]:
+def _solve_state_derivatives(
+    raw_rates: Mapping[sympy.Symbol, sympy.Expr], rates: Mapping[sympy.Symbol, sympy.Symbol]
+) -> dict[sympy.Symbol, sympy.Expr]:
     """Solve the linear equations that dependent storage makes between state derivatives."""
     by_rate = {r: s for s, r in rates.items()}
     involved: set[sympy.Symbol] = set()
@@ -501,8 +580,9 @@ def _solve_state_derivatives(raw_rates: Mapping[sympy.Symbol, sympy.Expr],
     frontier |= {rates[s] for s, v in raw_rates.items() if v.free_symbols & frontier}
     while frontier:
         involved |= frontier
-        frontier = {r for rate in frontier for r in raw_rates[by_rate[rate]].free_symbols
-                    if r in by_rate} - involved
+        frontier = {
+            r for rate in frontier for r in raw_rates[by_rate[rate]].free_symbols if r in by_rate
+        } - involved
     if not involved:
         return {}
     unknowns = sorted(involved, key=str)
@@ -511,5 +591,6 @@ def _solve_state_derivatives(raw_rates: Mapping[sympy.Symbol, sympy.Expr],
     if solution is None:
         raise NoSolutionError(
             "the state derivatives coupled by dependent storage are not determined "
-            f"({', '.join(by_rate[r].name for r in unknowns)})")
+            f"({', '.join(by_rate[r].name for r in unknowns)})"
+        )
     return solution

@@ -45,18 +45,44 @@ CONSTANTS: Mapping[str, sympy.Expr] = {"pi": sympy.pi}
 
 #: Function names that sympy's printer can write into bgc's output; a model name equal to
 #: one would not parse back.
-PRINTED_FUNCTIONS = frozenset({
-    "Abs", "Min", "Max", "Heaviside", "DiracDelta", "Derivative", "Integral", "Piecewise",
-    "asinh", "acosh", "atanh", "sec", "csc", "cot", "LambertW", "re", "im", "arg",
-    "conjugate", "floor", "ceiling", "Function", "Symbol", "Float", "Integer", "Rational",
-})
+PRINTED_FUNCTIONS = frozenset(
+    {
+        "Abs",
+        "Min",
+        "Max",
+        "Heaviside",
+        "DiracDelta",
+        "Derivative",
+        "Integral",
+        "Piecewise",
+        "asinh",
+        "acosh",
+        "atanh",
+        "sec",
+        "csc",
+        "cot",
+        "LambertW",
+        "re",
+        "im",
+        "arg",
+        "conjugate",
+        "floor",
+        "ceiling",
+        "Function",
+        "Symbol",
+        "Float",
+        "Integer",
+        "Rational",
+    }
+)
 
 #: Variables of the residual forms in bgc's output (window length, local time, integration).
 FORM_VARIABLES = frozenset({"T_window", "sigma_window", "tau_integration"})
 
 #: Names a model may not give to its own parameters, inputs or signals.
-RESERVED_NAMES = (frozenset(FUNCTIONS) | frozenset(CONSTANTS) | {"t"} | PRINTED_FUNCTIONS
-                  | FORM_VARIABLES)
+RESERVED_NAMES = (
+    frozenset(FUNCTIONS) | frozenset(CONSTANTS) | {"t"} | PRINTED_FUNCTIONS | FORM_VARIABLES
+)
 
 MAX_LENGTH = 10_000
 MAX_DEPTH = 200
@@ -83,8 +109,12 @@ def is_identifier(name: object) -> bool:
     >>> is_identifier("theta_l"), is_identifier("lambda"), is_identifier("2x")
     (True, False, False)
     """
-    return (isinstance(name, str) and name.isascii() and name.isidentifier()
-            and not keyword.iskeyword(name))
+    return (
+        isinstance(name, str)
+        and name.isascii()
+        and name.isidentifier()
+        and not keyword.iskeyword(name)
+    )
 
 
 @dataclass(frozen=True)
@@ -115,25 +145,32 @@ class _Translator:
             operand = self(node.operand, depth + 1)
             return -operand if isinstance(node.op, ast.USub) else operand
         if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitXor):
-            raise ExpressionError("'^' is not a power here (Python reads it as xor, with a "
-                                  "lower precedence than +); write x**2")
+            raise ExpressionError(
+                "'^' is not a power here (Python reads it as xor, with a "
+                "lower precedence than +); write x**2"
+            )
         if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
             left, right = self(node.left, depth + 1), self(node.right, depth + 1)
-            if isinstance(node.op, ast.Pow) and right.is_number and \
-                    abs(float(right)) > MAX_EXPONENT:
+            if (
+                isinstance(node.op, ast.Pow)
+                and right.is_number
+                and abs(float(right)) > MAX_EXPONENT
+            ):
                 raise ExpressionError(f"exponent {right} is larger than {MAX_EXPONENT}")
             if isinstance(node.op, ast.Div) and right == 0:
                 raise ExpressionError("division by zero")
             return _BINARY[type(node.op)](left, right)
         if isinstance(node, ast.Call):
             return self._call(node, depth)
-        raise ExpressionError(f"expected numbers, names, + - * / ** and function calls, "
-                              f"found {_describe(node)}")
+        raise ExpressionError(
+            f"expected numbers, names, + - * / ** and function calls, found {_describe(node)}"
+        )
 
     def _call(self, node: ast.Call, depth: int) -> sympy.Expr:
         if not isinstance(node.func, ast.Name):
-            raise ExpressionError(f"expected a call of a known function, found a call of "
-                                  f"{_describe(node.func)}")
+            raise ExpressionError(
+                f"expected a call of a known function, found a call of {_describe(node.func)}"
+            )
         if node.func.id not in FUNCTIONS:
             name = node.func.id
             raise ExpressionError(
@@ -202,8 +239,9 @@ def parse_expression(text: object, names: Mapping[str, sympy.Symbol]) -> sympy.E
     if isinstance(text, int | float):
         if isinstance(text, float) and not math.isfinite(text):
             raise ExpressionError(f"expected a finite number, found {text!r}")
-        return _doubles_only(sympy.Integer(text) if isinstance(text, int)
-                             else sympy.Float(repr(text)))
+        return _doubles_only(
+            sympy.Integer(text) if isinstance(text, int) else sympy.Float(repr(text))
+        )
     if not isinstance(text, str):
         raise ExpressionError(f"expected an expression, found {type(text).__name__}")
     if len(text) > MAX_LENGTH:
@@ -228,8 +266,10 @@ def _doubles_only(expression: sympy.Expr) -> sympy.Expr:
     ``exp(1000)``."""
     for constant in _constant_parts(expression):
         if constant.has(sympy.zoo, sympy.oo, sympy.nan):
-            raise ExpressionError("expected a finite expression, found an infinite or undefined "
-                                  "value (a division by zero or log(0))")
+            raise ExpressionError(
+                "expected a finite expression, found an infinite or undefined "
+                "value (a division by zero or log(0))"
+            )
         if constant.is_Rational:  # exact: an integer may be too long to evaluate
             try:
                 value = complex(float(constant))
@@ -245,8 +285,10 @@ def _doubles_only(expression: sympy.Expr) -> sympy.Expr:
             found = f"a number of {digits} digits" if digits else f"{constant}"
             raise ExpressionError(f"expected numbers that a double holds, found {found}")
         if abs(value.imag) > 1e-12 * max(1.0, abs(value.real)):
-            raise ExpressionError(f"expected a real expression, found {constant}, which is "
-                                  "complex (the root or log of a negative number?)")
+            raise ExpressionError(
+                f"expected a real expression, found {constant}, which is "
+                "complex (the root or log of a negative number?)"
+            )
     return expression
 
 

@@ -44,9 +44,13 @@ class FaultSignature:
         """The dense matrix (rows x columns) of 1, 0 and None (undecided); for small models
         and tests."""
         undecided = self.undecided or tuple(() for _ in self.rows)
-        return tuple(tuple(1 if j in set(row) else None if j in set(maybe) else 0
-                           for j in range(len(self.columns)))
-                     for row, maybe in zip(self.ones, undecided, strict=True))
+        return tuple(
+            tuple(
+                1 if j in set(row) else None if j in set(maybe) else 0
+                for j in range(len(self.columns))
+            )
+            for row, maybe in zip(self.ones, undecided, strict=True)
+        )
 
 
 def fault_signature(arrs: ARRSet) -> FaultSignature:
@@ -69,15 +73,19 @@ def fault_signature(arrs: ARRSet) -> FaultSignature:
     """
     model = arrs.model
     columns = tuple(
-        e.id for e in model.elements
-        if e.family in FAULTABLE and e.attrs.get("faultable", True)
-        and not (e.family is Family.SOURCE and not e.attrs.get("known", True)))
+        e.id
+        for e in model.elements
+        if e.family in FAULTABLE
+        and e.attrs.get("faultable", True)
+        and not (e.family is Family.SOURCE and not e.attrs.get("known", True))
+    )
     rows = tuple(a.detector for a in arrs.arrs)
     index = {c: j for j, c in enumerate(columns)}
-    ones = tuple(tuple(sorted(index[e] for e in a.elements
-                              if e in index and e not in a.undecided)) for a in arrs.arrs)
-    undecided = tuple(tuple(sorted(index[e] for e in a.undecided if e in index))
-                      for a in arrs.arrs)
+    ones = tuple(
+        tuple(sorted(index[e] for e in a.elements if e in index and e not in a.undecided))
+        for a in arrs.arrs
+    )
+    undecided = tuple(tuple(sorted(index[e] for e in a.undecided if e in index)) for a in arrs.arrs)
     ones_of: dict[str, set[int]] = {c: set() for c in columns}
     maybe_of: dict[str, set[int]] = {c: set() for c in columns}
     for i, (row, maybe) in enumerate(zip(ones, undecided, strict=True)):
@@ -86,13 +94,22 @@ def fault_signature(arrs: ARRSet) -> FaultSignature:
         for j in maybe:
             maybe_of[columns[j]].add(i)
     detectable = {c: True if ones_of[c] else None if maybe_of[c] else False for c in columns}
-    return FaultSignature(rows, columns, ones, detectable,
-                          _isolability(columns, ones_of, maybe_of, detectable), undecided)
+    return FaultSignature(
+        rows,
+        columns,
+        ones,
+        detectable,
+        _isolability(columns, ones_of, maybe_of, detectable),
+        undecided,
+    )
 
 
-def _isolability(columns: tuple[str, ...], ones_of: Mapping[str, set[int]],
-                 maybe_of: Mapping[str, set[int]], detectable: Mapping[str, bool | None]
-                 ) -> dict[str, bool | None]:
+def _isolability(
+    columns: tuple[str, ...],
+    ones_of: Mapping[str, set[int]],
+    maybe_of: Mapping[str, set[int]],
+    detectable: Mapping[str, bool | None],
+) -> dict[str, bool | None]:
     """Ib: True when a column has a 1 and differs from every other column in an entry decided
     in both; False when it is undetectable or equal to a fully decided column everywhere
     (read sparsely: columns without undecided entries are compared by hashing, only the

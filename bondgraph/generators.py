@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 
-def chain_model_text(cells: int, velocity_sensors: bool = False,
-                     cell_parameters: bool = False) -> str:
+def chain_model_text(
+    cells: int, velocity_sensors: bool = False, cell_parameters: bool = False
+) -> str:
     """YAML text of a chain of ``cells`` identical cells.
 
     ``Se:F -> 1{I, R} -> 0{C} -> 1{I, R} -> 0{C} -> ...``: cell k is a mass
@@ -60,10 +61,10 @@ def chain_model_text(cells: int, velocity_sensors: bool = False,
     for k in range(1, cells + 1):
         m, b, k_s = (f"m_{k}", f"b_{k}", f"k_s_{k}") if cell_parameters else ("m", "b", "k_s")
         lines += [
-            f"  j{k}: {{type: \"1\"}}",
+            f'  j{k}: {{type: "1"}}',
             f"  I_{k}: {{type: I, inertance: {m}}}",
             f"  R_{k}: {{type: R, resistance: {b}}}",
-            f"  c{k}: {{type: \"0\"}}",
+            f'  c{k}: {{type: "0"}}',
             f"  C_{k}: {{type: C, capacitance: 1/{k_s}}}",
         ]
         bonds += [f"j{k} -> I_{k}", f"j{k} -> R_{k}", f"j{k} -> c{k}", f"c{k} -> C_{k}"]

@@ -107,8 +107,10 @@ def _abs(x: Interval) -> Interval:
 
 
 def _sign(x: Interval) -> Interval:
-    return Interval(-1.0 if x.lo < 0 else (0.0 if x.lo == 0 else 1.0),
-                    1.0 if x.hi > 0 else (0.0 if x.hi == 0 else -1.0))
+    return Interval(
+        -1.0 if x.lo < 0 else (0.0 if x.lo == 0 else 1.0),
+        1.0 if x.hi > 0 else (0.0 if x.hi == 0 else -1.0),
+    )
 
 
 def _dirac(x: Interval) -> Interval:
@@ -178,8 +180,11 @@ def _pow(v: float, n: int) -> float:
         return INF if v > 0 or n % 2 == 0 else -INF
 
 
-def bound(expression: sympy.Expr, ranges: Mapping[sympy.Symbol, Interval],
-          enclose: Enclosure | None = None) -> Interval:
+def bound(
+    expression: sympy.Expr,
+    ranges: Mapping[sympy.Symbol, Interval],
+    enclose: Enclosure | None = None,
+) -> Interval:
     """Enclose the range of ``expression`` over the given symbol ranges.
 
     Symbols not in ``ranges`` are unbounded. Unknown functions give an unbounded result.
@@ -248,10 +253,13 @@ class LipschitzBound:
         return math.isfinite(self.bound)
 
 
-def lipschitz_bound(functions: list[sympy.Expr], variables: list[sympy.Symbol],
-                    values: Mapping[sympy.Symbol, float],
-                    ranges: Mapping[sympy.Symbol, Interval] | None = None,
-                    enclose: Enclosure | None = None) -> LipschitzBound:
+def lipschitz_bound(
+    functions: list[sympy.Expr],
+    variables: list[sympy.Symbol],
+    values: Mapping[sympy.Symbol, float],
+    ranges: Mapping[sympy.Symbol, Interval] | None = None,
+    enclose: Enclosure | None = None,
+) -> LipschitzBound:
     """2-norm Lipschitz bound of ``functions`` in ``variables`` from Jacobian intervals.
 
     Every Jacobian entry is enclosed by :func:`bound` with the parameters at their

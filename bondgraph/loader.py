@@ -60,8 +60,9 @@ def _plain(node: Any) -> Any:
     return node
 
 
-def _uncertainty(node: Any, value: float, line: int | None, where: str,
-                 out: _Collector) -> tuple[float, float] | None:
+def _uncertainty(
+    node: Any, value: float, line: int | None, where: str, out: _Collector
+) -> tuple[float, float] | None:
     """``uncertainty: 5%`` (relative, of the value) or ``[lo, hi]`` (containing the value)."""
     if isinstance(node, str) and node.strip().endswith("%"):
         percent = _number(_float_or_none(node.strip()[:-1]))
@@ -72,8 +73,12 @@ def _uncertainty(node: Any, value: float, line: int | None, where: str,
         lo, hi = _number(node[0]), _number(node[1])
         if lo is not None and hi is not None and lo <= value <= hi:
             return (lo, hi)
-    out.add(line, where, f"expected uncertainty as a percentage such as '5%' or as [lo, hi] "
-                         f"around the value {value:g}, found {_describe(node)}")
+    out.add(
+        line,
+        where,
+        f"expected uncertainty as a percentage such as '5%' or as [lo, hi] "
+        f"around the value {value:g}, found {_describe(node)}",
+    )
     return None
 
 
@@ -106,8 +111,9 @@ def load_model(path: str | Path) -> Model:
     except OSError as exc:
         raise ModelError([Problem(file, None, "file", f"cannot read: {exc.strerror}")]) from None
     if len(raw) > MAX_FILE_BYTES:
-        raise ModelError([Problem(file, None, "file",
-                                  f"larger than {MAX_FILE_BYTES} bytes ({len(raw)})")])
+        raise ModelError(
+            [Problem(file, None, "file", f"larger than {MAX_FILE_BYTES} bytes ({len(raw)})")]
+        )
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -153,29 +159,44 @@ class _Validator:
     def run(self, doc: Any) -> Model:
         out = self.out
         if not isinstance(doc, LocatedMap):
-            out.add(1, "model", f"expected a mapping with keys {', '.join(TOP_LEVEL_KEYS)}, "
-                                f"found {_describe(doc)}")
+            out.add(
+                1,
+                "model",
+                f"expected a mapping with keys {', '.join(TOP_LEVEL_KEYS)}, found {_describe(doc)}",
+            )
             raise ModelError(out.problems)
         for key in doc:
             if key not in (*TOP_LEVEL_KEYS, *DESIGN_SECTIONS, *RESERVED_SECTIONS):
                 known = (*TOP_LEVEL_KEYS, *DESIGN_SECTIONS, *RESERVED_SECTIONS)
-                out.add(_line(doc, key), str(key),
-                        f"unknown section{did_you_mean(str(key), known)}; "
-                        f"expected one of {', '.join(known)}")
+                out.add(
+                    _line(doc, key),
+                    str(key),
+                    f"unknown section{did_you_mean(str(key), known)}; "
+                    f"expected one of {', '.join(known)}",
+                )
         version = doc.get("bgc")
         if version is None:
             out.add(1, "bgc", f"missing format version: expected 'bgc: {FORMAT_VERSION}'")
         elif isinstance(version, bool) or version != FORMAT_VERSION:
-            out.add(_line(doc, "bgc"), "bgc",
-                    f"expected format version {FORMAT_VERSION}, found {_describe(version)}")
+            out.add(
+                _line(doc, "bgc"),
+                "bgc",
+                f"expected format version {FORMAT_VERSION}, found {_describe(version)}",
+            )
         name = doc.get("name")
         if not is_identifier(name):
-            out.add(_line(doc, "name") or 1, "name",
-                    f"expected the model name as an identifier, found {_describe(name)}")
+            out.add(
+                _line(doc, "name") or 1,
+                "name",
+                f"expected the model name as an identifier, found {_describe(name)}",
+            )
         description = doc.get("description", "")
         if not isinstance(description, str):
-            out.add(_line(doc, "description"), "description",
-                    f"expected text, found {_describe(description)}")
+            out.add(
+                _line(doc, "description"),
+                "description",
+                f"expected text, found {_describe(description)}",
+            )
             description = ""
 
         parameters = self.parameters(doc)
@@ -184,8 +205,13 @@ class _Validator:
         element_nodes = self.element_nodes(doc, elements_node)
         signals = self.signals(elements_node, element_nodes)
         symbols = self.symbols(doc, parameters, inputs, signals)
-        elements = [e for e in (self.element(doc["elements"], k, v, symbols)
-                                for k, v in element_nodes.items()) if e is not None]
+        elements = [
+            e
+            for e in (
+                self.element(doc["elements"], k, v, symbols) for k, v in element_nodes.items()
+            )
+            if e is not None
+        ]
         by_id = {e.id: e for e in elements}
         bonds = self.bonds(doc, element_nodes, by_id)
         self.check_generated_names(elements_node, elements, symbols)
@@ -193,14 +219,18 @@ class _Validator:
         if not any(e.family is not Family.DETECTOR for e in elements) and element_nodes:
             out.add(_line(doc, "elements"), "elements", "no power elements: only detectors")
 
-        sections = read_sections(doc, by_id, {p.name for p in parameters}, set(symbols),
-                                 out.add)
+        sections = read_sections(doc, by_id, {p.name for p in parameters}, set(symbols), out.add)
         reserved = {k: _plain(doc[k]) for k in RESERVED_SECTIONS if k in doc}
-        warnings = [f"section '{k}' is reserved for a later version of bgc and is not used yet"
-                    for k in reserved]
+        warnings = [
+            f"section '{k}' is reserved for a later version of bgc and is not used yet"
+            for k in reserved
+        ]
         if "observer" not in doc:
-            warnings += [f"section '{k}' is checked but not used without an 'observer' section"
-                         for k in ("faults", "disturbances", "initial") if k in doc]
+            warnings += [
+                f"section '{k}' is checked but not used without an 'observer' section"
+                for k in ("faults", "disturbances", "initial")
+                if k in doc
+            ]
         used = set()
         for element in elements:
             for value in element.attrs.values():
@@ -219,10 +249,18 @@ class _Validator:
             raise ModelError(sorted(out.problems, key=lambda p: (p.line or 0, p.where)))
         assert isinstance(name, str)
         return Model(
-            file=self.file, name=name, description=description,
-            parameters=tuple(parameters), inputs=tuple(inputs), elements=tuple(elements),
-            bonds=tuple(bonds), symbols=symbols, reserved=reserved, sections=sections,
-            warnings=tuple(warnings), input_units=dict(self.input_units),
+            file=self.file,
+            name=name,
+            description=description,
+            parameters=tuple(parameters),
+            inputs=tuple(inputs),
+            elements=tuple(elements),
+            bonds=tuple(bonds),
+            symbols=symbols,
+            reserved=reserved,
+            sections=sections,
+            warnings=tuple(warnings),
+            input_units=dict(self.input_units),
         )
 
     # --- sections ---------------------------------------------------------------------
@@ -232,25 +270,35 @@ class _Validator:
         if node is None:
             return []
         if not isinstance(node, LocatedMap):
-            self.out.add(_line(doc, "parameters"), "parameters",
-                         f"expected a mapping name: value, found {_describe(node)}")
+            self.out.add(
+                _line(doc, "parameters"),
+                "parameters",
+                f"expected a mapping name: value, found {_describe(node)}",
+            )
             return []
         parameters = []
         for name, spec in node.items():
             where, line = f"parameters.{name}", _line(node, name)
             if not is_identifier(name) or name in RESERVED_NAMES:
-                self.out.add(line, where, f"expected a parameter name (an identifier, not a "
-                                          f"keyword or one of {', '.join(sorted(RESERVED_NAMES))}"
-                                          f"), found {name!r}")
+                self.out.add(
+                    line,
+                    where,
+                    f"expected a parameter name (an identifier, not a "
+                    f"keyword or one of {', '.join(sorted(RESERVED_NAMES))}"
+                    f"), found {name!r}",
+                )
                 continue
             unit = description = uncertainty = None
             value: Any = spec
             if isinstance(spec, LocatedMap):
                 for key in spec:
                     if key not in PARAMETER_KEYS:
-                        self.out.add(_line(spec, key), where,
-                                     f"unknown key '{key}'{did_you_mean(str(key), PARAMETER_KEYS)};"
-                                     f" expected {', '.join(PARAMETER_KEYS)}")
+                        self.out.add(
+                            _line(spec, key),
+                            where,
+                            f"unknown key '{key}'{did_you_mean(str(key), PARAMETER_KEYS)};"
+                            f" expected {', '.join(PARAMETER_KEYS)}",
+                        )
                 if "value" not in spec:
                     self.out.add(line, where, "missing 'value'")
                     continue
@@ -259,8 +307,11 @@ class _Validator:
                 uncertainty = spec.get("uncertainty")
                 for key, text in (("unit", unit), ("description", description)):
                     if text is not None and not isinstance(text, str):
-                        self.out.add(_line(spec, key), where,
-                                     f"expected {key} as text, found {_describe(text)}")
+                        self.out.add(
+                            _line(spec, key),
+                            where,
+                            f"expected {key} as text, found {_describe(text)}",
+                        )
                 line = _line(spec, "value") or line
             number = _number(value)
             if number is None:
@@ -269,12 +320,19 @@ class _Validator:
                 continue
             interval = None
             if uncertainty is not None:
-                interval = _uncertainty(uncertainty, number, _line(spec, "uncertainty"), where,
-                                        self.out)
-            parameters.append(Parameter(str(name), number,
-                                        str(unit) if isinstance(unit, str) else None,
-                                        str(description) if isinstance(description, str) else None,
-                                        line, interval))
+                interval = _uncertainty(
+                    uncertainty, number, _line(spec, "uncertainty"), where, self.out
+                )
+            parameters.append(
+                Parameter(
+                    str(name),
+                    number,
+                    str(unit) if isinstance(unit, str) else None,
+                    str(description) if isinstance(description, str) else None,
+                    line,
+                    interval,
+                )
+            )
         return parameters
 
     def inputs(self, doc: LocatedMap) -> list[str]:
@@ -282,8 +340,11 @@ class _Validator:
         if node is None:
             return []
         if not isinstance(node, list):
-            self.out.add(_line(doc, "inputs"), "inputs",
-                         f"expected a list of input names, found {_describe(node)}")
+            self.out.add(
+                _line(doc, "inputs"),
+                "inputs",
+                f"expected a list of input names, found {_describe(node)}",
+            )
             return []
         names = []
         for i, entry in enumerate(node):
@@ -291,21 +352,30 @@ class _Validator:
             if isinstance(entry, LocatedMap):  # long form {name, unit, description}
                 for key in entry:
                     if key not in INPUT_KEYS:
-                        self.out.add(_line(entry, key), f"inputs[{i}]",
-                                     f"unknown key '{key}'{did_you_mean(str(key), INPUT_KEYS)};"
-                                     f" expected {', '.join(INPUT_KEYS)}")
+                        self.out.add(
+                            _line(entry, key),
+                            f"inputs[{i}]",
+                            f"unknown key '{key}'{did_you_mean(str(key), INPUT_KEYS)};"
+                            f" expected {', '.join(INPUT_KEYS)}",
+                        )
                 name = entry.get("name")
                 for key in ("unit", "description"):
                     text = entry.get(key)
                     if text is not None and not isinstance(text, str):
-                        self.out.add(_line(entry, key), f"inputs[{i}]",
-                                     f"expected {key} as text, found {_describe(text)}")
+                        self.out.add(
+                            _line(entry, key),
+                            f"inputs[{i}]",
+                            f"expected {key} as text, found {_describe(text)}",
+                        )
                 if is_identifier(name) and isinstance(entry.get("unit"), str) and entry["unit"]:
                     self.input_units[str(name)] = str(entry["unit"])
             if not is_identifier(name) or name in RESERVED_NAMES:
-                self.out.add(_line(node, i), f"inputs[{i}]",
-                             f"expected an input name (an identifier), or {{name, unit, "
-                             f"description}}, found {_describe(name)}")
+                self.out.add(
+                    _line(node, i),
+                    f"inputs[{i}]",
+                    f"expected an input name (an identifier), or {{name, unit, "
+                    f"description}}, found {_describe(name)}",
+                )
             else:
                 names.append(str(name))
         return names
@@ -315,19 +385,22 @@ class _Validator:
             self.out.add(1, "elements", "missing section 'elements'")
             return {}
         if not isinstance(node, LocatedMap):
-            self.out.add(_line(doc, "elements"), "elements",
-                         f"expected a mapping id: {{type, ...}}, found {_describe(node)}")
+            self.out.add(
+                _line(doc, "elements"),
+                "elements",
+                f"expected a mapping id: {{type, ...}}, found {_describe(node)}",
+            )
             return {}
         nodes = {}
         for key, spec in node.items():
             where, line = f"elements.{key}", _line(node, key)
             if not is_identifier(key):
-                self.out.add(line, where,
-                             f"expected an element id (an identifier), found {key!r}")
+                self.out.add(line, where, f"expected an element id (an identifier), found {key!r}")
                 continue
             if not isinstance(spec, LocatedMap):
-                self.out.add(line, where,
-                             f"expected a mapping {{type: ..., ...}}, found {_describe(spec)}")
+                self.out.add(
+                    line, where, f"expected a mapping {{type: ..., ...}}, found {_describe(spec)}"
+                )
                 continue
             nodes[str(key)] = spec
         return nodes
@@ -342,53 +415,82 @@ class _Validator:
             signal = spec["signal"]
             where = f"elements.{key}"
             if not is_identifier(signal) or signal in RESERVED_NAMES:
-                self.out.add(_line(spec, "signal"), where,
-                             f"expected a signal name (an identifier, not a keyword or a "
-                             f"reserved name), found {_describe(signal)}")
+                self.out.add(
+                    _line(spec, "signal"),
+                    where,
+                    f"expected a signal name (an identifier, not a keyword or a "
+                    f"reserved name), found {_describe(signal)}",
+                )
             elif signal in signals:
-                self.out.add(_line(spec, "signal"), where,
-                             f"signal '{signal}' is already measured by '{signals[signal]}'")
+                self.out.add(
+                    _line(spec, "signal"),
+                    where,
+                    f"signal '{signal}' is already measured by '{signals[signal]}'",
+                )
             else:
                 signals[str(signal)] = key
         return signals
 
-    def symbols(self, doc: LocatedMap, parameters: list[Parameter], inputs: list[str],
-                signals: Mapping[str, str]) -> dict[str, sympy.Symbol]:
+    def symbols(
+        self,
+        doc: LocatedMap,
+        parameters: list[Parameter],
+        inputs: list[str],
+        signals: Mapping[str, str],
+    ) -> dict[str, sympy.Symbol]:
         owners: dict[str, str] = {}
-        kinds = (("parameter", [p.name for p in parameters]), ("input", inputs),
-                 ("signal", list(signals)))
+        kinds = (
+            ("parameter", [p.name for p in parameters]),
+            ("input", inputs),
+            ("signal", list(signals)),
+        )
         for kind, names in kinds:
             for name in names:
                 if name in owners:
-                    section = {"parameter": "parameters", "input": "inputs",
-                               "signal": "elements"}[kind]
-                    self.out.add(_line(doc, section), f"{section}.{name}",
-                                 f"name '{name}' is both a {owners[name]} and a {kind}")
+                    section = {"parameter": "parameters", "input": "inputs", "signal": "elements"}[
+                        kind
+                    ]
+                    self.out.add(
+                        _line(doc, section),
+                        f"{section}.{name}",
+                        f"name '{name}' is both a {owners[name]} and a {kind}",
+                    )
                 else:
                     owners[name] = kind
         symbols = {name: sympy.Symbol(name, real=True) for name in (*owners, *self.declared)}
         symbols["t"] = TIME
         return symbols
 
-    def element(self, elements_node: LocatedMap, key: str, spec: LocatedMap,
-                symbols: Mapping[str, sympy.Symbol]) -> Element | None:
+    def element(
+        self,
+        elements_node: LocatedMap,
+        key: str,
+        spec: LocatedMap,
+        symbols: Mapping[str, sympy.Symbol],
+    ) -> Element | None:
         where, line = f"elements.{key}", _line(elements_node, key)
         written = spec.get("type")
         if isinstance(written, int) and not isinstance(written, bool) and written in (0, 1):
             written = str(written)
         if not isinstance(written, str) or written not in TYPE_NAMES:
-            self.out.add(_line(spec, "type") or line, where,
-                         f"unknown element type {_describe(written)}"
-                         f"{did_you_mean(str(written), TYPE_NAMES)}; "
-                         f"expected one of {', '.join(TYPE_NAMES)}")
+            self.out.add(
+                _line(spec, "type") or line,
+                where,
+                f"unknown element type {_describe(written)}"
+                f"{did_you_mean(str(written), TYPE_NAMES)}; "
+                f"expected one of {', '.join(TYPE_NAMES)}",
+            )
             return None
         etype = TYPE_NAMES[written]
         for field_name in spec:
             if field_name != "type" and field_name not in etype.fields:
                 allowed = ", ".join(etype.fields) or "no other fields"
-                self.out.add(_line(spec, field_name), where,
-                             f"unknown field '{field_name}' for {etype.name}"
-                             f"{did_you_mean(str(field_name), etype.fields)}; allowed: {allowed}")
+                self.out.add(
+                    _line(spec, field_name),
+                    where,
+                    f"unknown field '{field_name}' for {etype.name}"
+                    f"{did_you_mean(str(field_name), etype.fields)}; allowed: {allowed}",
+                )
         attrs: dict[str, object] = {}
         for field_name, fspec in etype.fields.items():
             if field_name not in spec:
@@ -404,22 +506,29 @@ class _Validator:
             elif fspec.kind == "choice":
                 if value not in fspec.choices:
                     choices = ", ".join(fspec.choices)
-                    self.out.add(fline, where, f"{field_name}: expected one of {choices}, "
-                                               f"found {_describe(value)}")
+                    self.out.add(
+                        fline,
+                        where,
+                        f"{field_name}: expected one of {choices}, found {_describe(value)}",
+                    )
                 else:
                     attrs[field_name] = str(value)
             elif fspec.kind == "bool":
                 if not isinstance(value, bool):
-                    self.out.add(fline, where,
-                                 f"{field_name}: expected true or false, found {_describe(value)}")
+                    self.out.add(
+                        fline,
+                        where,
+                        f"{field_name}: expected true or false, found {_describe(value)}",
+                    )
                 else:
                     attrs[field_name] = value
             elif fspec.kind == "name":
                 attrs[field_name] = str(value)  # checked in signals()
             elif fspec.kind == "text":
                 if value is not None and not isinstance(value, str):
-                    self.out.add(fline, where,
-                                 f"{field_name}: expected text, found {_describe(value)}")
+                    self.out.add(
+                        fline, where, f"{field_name}: expected text, found {_describe(value)}"
+                    )
                 elif value:
                     attrs[field_name] = str(value)
         if etype.law_form:
@@ -427,8 +536,10 @@ class _Validator:
             if law is None:
                 return Element(key, etype, written, attrs, line)
             coefficient_field = next(k for k in etype.fields if k != "law")
-            attrs = {"law": law, **{k: v for k, v in attrs.items()
-                                    if k not in ("law", coefficient_field)}}
+            attrs = {
+                "law": law,
+                **{k: v for k, v in attrs.items() if k not in ("law", coefficient_field)},
+            }
         if etype.family is Family.SOURCE:
             attrs.setdefault("known", True)
         modulus = attrs.get("modulus")
@@ -436,25 +547,40 @@ class _Validator:
             self.out.add(_line(spec, "modulus"), where, "modulus must not be zero")
         return Element(key, etype, written, attrs, line)
 
-    def law(self, etype: Any, spec: LocatedMap, attrs: dict[str, object],
-            symbols: Mapping[str, sympy.Symbol], where: str, line: int | None) -> Law | None:
+    def law(
+        self,
+        etype: Any,
+        spec: LocatedMap,
+        attrs: dict[str, object],
+        symbols: Mapping[str, sympy.Symbol],
+        where: str,
+        line: int | None,
+    ) -> Law | None:
         coefficient_field = next(k for k in etype.fields if k != "law")
         given = [k for k in (coefficient_field, "law") if k in spec]
         if len(given) != 1:
-            self.out.add(line, where, f"{etype.name} needs exactly one of '{coefficient_field}' "
-                                      f"or 'law', found {len(given)}")
+            self.out.add(
+                line,
+                where,
+                f"{etype.name} needs exactly one of '{coefficient_field}' "
+                f"or 'law', found {len(given)}",
+            )
             return None
         if coefficient_field in spec:
             coefficient = attrs.get(coefficient_field)
             if not isinstance(coefficient, sympy.Expr):
                 return None
             if TIME in coefficient.free_symbols:
-                self.out.add(_line(spec, coefficient_field), where,
-                             f"{coefficient_field} may not depend on t; use 'law'")
+                self.out.add(
+                    _line(spec, coefficient_field),
+                    where,
+                    f"{coefficient_field} may not depend on t; use 'law'",
+                )
                 return None
             if coefficient.is_zero:
-                self.out.add(_line(spec, coefficient_field), where,
-                             f"{coefficient_field} must not be zero")
+                self.out.add(
+                    _line(spec, coefficient_field), where, f"{coefficient_field} must not be zero"
+                )
                 return None
             return linear_law(etype, coefficient)
         try:
@@ -464,15 +590,19 @@ class _Validator:
             return None
         return Law(output, inp, expression, variable)
 
-    def bonds(self, doc: LocatedMap, nodes: Mapping[str, LocatedMap],
-              by_id: Mapping[str, Element]) -> list[Bond]:
+    def bonds(
+        self, doc: LocatedMap, nodes: Mapping[str, LocatedMap], by_id: Mapping[str, Element]
+    ) -> list[Bond]:
         node = doc.get("bonds")
         if node is None:
             self.out.add(1, "bonds", "missing section 'bonds'")
             return []
         if not isinstance(node, list):
-            self.out.add(_line(doc, "bonds"), "bonds",
-                         f"expected a list of 'a -> b' bonds, found {_describe(node)}")
+            self.out.add(
+                _line(doc, "bonds"),
+                "bonds",
+                f"expected a list of 'a -> b' bonds, found {_describe(node)}",
+            )
             return []
         bonds = []
         for i, text in enumerate(node):
@@ -484,8 +614,11 @@ class _Validator:
             tail, head = (p.strip() for p in parts)
             missing = [e for e in (tail, head) if e not in nodes]
             for e in missing:
-                self.out.add(line, where, f"bond '{text}' refers to unknown element '{e}'"
-                                          f"{did_you_mean(e, nodes)}")
+                self.out.add(
+                    line,
+                    where,
+                    f"bond '{text}' refers to unknown element '{e}'{did_you_mean(e, nodes)}",
+                )
             if missing:
                 continue
             if tail == head:
@@ -494,55 +627,82 @@ class _Validator:
             if tail not in by_id or head not in by_id:
                 self.incomplete |= {tail, head}
                 continue  # an element of unknown type, already reported
-            power = not (by_id[head].family is Family.DETECTOR
-                         or by_id[tail].family is Family.DETECTOR)
+            power = not (
+                by_id[head].family is Family.DETECTOR or by_id[tail].family is Family.DETECTOR
+            )
             bonds.append(Bond(i + 1, tail, head, power, line))
         return bonds
 
-    def check_generated_names(self, node: Any, elements: list[Element],
-                              symbols: Mapping[str, sympy.Symbol]) -> None:
+    def check_generated_names(
+        self, node: Any, elements: list[Element], symbols: Mapping[str, sympy.Symbol]
+    ) -> None:
         """Names bgc generates (signals, outputs, output errors, states) must not clash."""
         taken: dict[str, str] = {name: "a model name" for name in symbols}
 
         def claim(e: Element, name: str, owner: str, clash: str) -> None:
             """Take ``name`` for ``owner``; ``clash`` says what clashes with ``{other}``."""
             if name in taken:
-                self.out.add(_line(node, e.id), f"elements.{e.id}",
-                             clash.format(other=taken[name]))
+                self.out.add(_line(node, e.id), f"elements.{e.id}", clash.format(other=taken[name]))
             taken[name] = owner
 
         for e in elements:
-            if e.family is Family.DETECTOR and "signal" not in e.attrs and \
-                    e.attrs.get("measures") in ("displacement", "momentum"):
+            if (
+                e.family is Family.DETECTOR
+                and "signal" not in e.attrs
+                and e.attrs.get("measures") in ("displacement", "momentum")
+            ):
                 unnamed = f"{e.id}_signal"
-                claim(e, unnamed, f"the signal of '{e.id}'",
-                      f"its unnamed signal '{unnamed}' clashes with {{other}}; give the detector "
-                      f"a 'signal' name")
+                claim(
+                    e,
+                    unnamed,
+                    f"the signal of '{e.id}'",
+                    f"its unnamed signal '{unnamed}' clashes with {{other}}; give the detector "
+                    f"a 'signal' name",
+                )
         for e in elements:
             if e.family is Family.DETECTOR:
-                claim(e, e.id, f"detector '{e.id}'",
-                      f"detector id '{e.id}' names an output and clashes with {{other}}")
+                claim(
+                    e,
+                    e.id,
+                    f"detector '{e.id}'",
+                    f"detector id '{e.id}' names an output and clashes with {{other}}",
+                )
         for e in elements:
             unknown_source = e.family is Family.SOURCE and e.attrs.get("known") is False
             if (e.family is Family.DETECTOR or unknown_source) and e.id in RESERVED_NAMES:
-                self.out.add(_line(node, e.id), f"elements.{e.id}",
-                             f"'{e.id}' is a reserved name; a detector or unknown source names "
-                             "a signal of the ARRs, so its id may not be one")
+                self.out.add(
+                    _line(node, e.id),
+                    f"elements.{e.id}",
+                    f"'{e.id}' is a reserved name; a detector or unknown source names "
+                    "a signal of the ARRs, so its id may not be one",
+                )
             if e.family is Family.DETECTOR:
-                claim(e, f"e_{e.id}", f"the output error of '{e.id}'",
-                      f"the name of its output error 'e_{e.id}' clashes with {{other}}")
+                claim(
+                    e,
+                    f"e_{e.id}",
+                    f"the output error of '{e.id}'",
+                    f"the name of its output error 'e_{e.id}' clashes with {{other}}",
+                )
             if unknown_source:
-                claim(e, e.id, f"the unknown source '{e.id}'",
-                      f"an unknown source names its unknown signal: '{e.id}' clashes with "
-                      f"{{other}}")
+                claim(
+                    e,
+                    e.id,
+                    f"the unknown source '{e.id}'",
+                    f"an unknown source names its unknown signal: '{e.id}' clashes with {{other}}",
+                )
         for e in elements:
             if e.family is Family.STORAGE:
                 state = f"{e.type.state_prefix}_{e.id}"
-                claim(e, state, f"the state of '{e.id}'",
-                      f"its state '{state}' clashes with {{other}}")
+                claim(
+                    e,
+                    state,
+                    f"the state of '{e.id}'",
+                    f"its state '{state}' clashes with {{other}}",
+                )
 
-    def check_ports(self, node: Any, elements: list[Element], bonds: list[Bond],
-                    by_id: Mapping[str, Element]) -> None:
+    def check_ports(
+        self, node: Any, elements: list[Element], bonds: list[Bond], by_id: Mapping[str, Element]
+    ) -> None:
         into: dict[str, list[Bond]] = {e.id: [] for e in elements}
         out_of: dict[str, list[Bond]] = {e.id: [] for e in elements}
         for b in bonds:
@@ -560,45 +720,71 @@ class _Validator:
             if e.family is Family.JUNCTION and len(power_in) + len(power_out) == 0:
                 self.out.add(line, where, "junction has no power bonds")
                 continue
-            fits_in, fits_out = (_fits(len(power_in), e.type.ports.into),
-                                 _fits(len(power_out), e.type.ports.out_of))
+            fits_in, fits_out = (
+                _fits(len(power_in), e.type.ports.into),
+                _fits(len(power_out), e.type.ports.out_of),
+            )
             if fits_in and fits_out:
                 continue
-            reversed_fits = _fits(len(power_out), e.type.ports.into) and \
-                _fits(len(power_in), e.type.ports.out_of)
+            reversed_fits = _fits(len(power_out), e.type.ports.into) and _fits(
+                len(power_in), e.type.ports.out_of
+            )
             if reversed_fits and len(power_in) + len(power_out) == 1:
                 # a one-port written the wrong way round: one line, on the bond's line
                 (bond,) = power_in + power_out
-                self.out.add(bond.line or line, where,
-                             f"bond {bond.index} '{bond}' is the wrong way round: "
-                             f"{_DIRECTIONS[e.family]}; write '{bond.head} -> {bond.tail}'")
+                self.out.add(
+                    bond.line or line,
+                    where,
+                    f"bond {bond.index} '{bond}' is the wrong way round: "
+                    f"{_DIRECTIONS[e.family]}; write '{bond.head} -> {bond.tail}'",
+                )
                 continue
-            self.out.add(line, where,
-                         f"a {e.type.name} takes {_count(e.type.ports.into)} power bond(s) "
-                         f"into it and {_count(e.type.ports.out_of)} out of it "
-                         f"({_DIRECTIONS[e.family]}), found {len(power_in)} into it"
-                         f"{_bond_list(power_in)} and {len(power_out)} out of it"
-                         f"{_bond_list(power_out)}")
+            self.out.add(
+                line,
+                where,
+                f"a {e.type.name} takes {_count(e.type.ports.into)} power bond(s) "
+                f"into it and {_count(e.type.ports.out_of)} out of it "
+                f"({_DIRECTIONS[e.family]}), found {len(power_in)} into it"
+                f"{_bond_list(power_in)} and {len(power_out)} out of it"
+                f"{_bond_list(power_out)}",
+            )
 
-    def check_detector(self, e: Element, into: list[Bond], out_of: list[Bond],
-                       by_id: Mapping[str, Element], where: str, line: int | None) -> None:
+    def check_detector(
+        self,
+        e: Element,
+        into: list[Bond],
+        out_of: list[Bond],
+        by_id: Mapping[str, Element],
+        where: str,
+        line: int | None,
+    ) -> None:
         junction_type = DETECTOR_JUNCTION[e.type.name]
         if out_of:
             bond = out_of[0]
-            self.out.add(bond.line, where,
-                         f"bond {bond.index} '{bond}' is the wrong way round: a detector only "
-                         f"receives a bond (junction -> {e.id}); write "
-                         f"'{bond.head} -> {bond.tail}'")
+            self.out.add(
+                bond.line,
+                where,
+                f"bond {bond.index} '{bond}' is the wrong way round: a detector only "
+                f"receives a bond (junction -> {e.id}); write "
+                f"'{bond.head} -> {bond.tail}'",
+            )
         if len(into) + len(out_of) != 1:
-            self.out.add(line, where, f"a detector needs exactly one bond, found "
-                                      f"{len(into) + len(out_of)}" + _bond_list(into + out_of))
+            self.out.add(
+                line,
+                where,
+                f"a detector needs exactly one bond, found "
+                f"{len(into) + len(out_of)}" + _bond_list(into + out_of),
+            )
             return
         if into:
             source = by_id[into[0].tail]
             if source.family is not Family.JUNCTION or source.type.name != junction_type:
-                self.out.add(into[0].line, where,
-                             f"{e.type.name} must be bonded from a {junction_type}-junction, "
-                             f"found {source.type.name} '{source.id}'")
+                self.out.add(
+                    into[0].line,
+                    where,
+                    f"{e.type.name} must be bonded from a {junction_type}-junction, "
+                    f"found {source.type.name} '{source.id}'",
+                )
 
 
 _DIRECTIONS = {
@@ -617,8 +803,11 @@ def _fits(count: int, allowed: tuple[int, int | None]) -> bool:
 
 def _count(allowed: tuple[int, int | None]) -> str:
     low, high = allowed
-    return f"exactly {low}" if low == high else (
-        f"at least {low}" if high is None else f"{low} to {high}")
+    return (
+        f"exactly {low}"
+        if low == high
+        else (f"at least {low}" if high is None else f"{low} to {high}")
+    )
 
 
 def _bond_list(bonds: list[Bond]) -> str:

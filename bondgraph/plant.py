@@ -90,10 +90,12 @@ def slot_units(plant: Plant) -> dict[str, dict[str, str]]:
     return {"states": states, "inputs": dict(model.input_units), "outputs": outputs}
 
 
-def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
-                 inputs: Mapping[sympy.Symbol, int],
-                 variables: AbstractSet[sympy.Symbol] | None = None) -> tuple[
-                     dict[int, sympy.Expr], dict[int, sympy.Expr], sympy.Expr]:
+def split_linear(
+    expression: sympy.Expr,
+    states: Mapping[sympy.Symbol, int],
+    inputs: Mapping[sympy.Symbol, int],
+    variables: AbstractSet[sympy.Symbol] | None = None,
+) -> tuple[dict[int, sympy.Expr], dict[int, sympy.Expr], sympy.Expr]:
     """Split an expression into linear state terms, linear input terms and the rest.
 
     ``variables``, the states, the inputs and ``t`` as one set, may be given by a caller
@@ -121,20 +123,26 @@ def split_linear(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
         # a first coefficient is taken as it is (0 + c would build c anew, at a cost)
         if factor in states:
             index = states[factor]
-            state_terms[index] = (state_terms[index] + coefficient if index in state_terms
-                                  else coefficient)
+            state_terms[index] = (
+                state_terms[index] + coefficient if index in state_terms else coefficient
+            )
         elif factor in inputs:
             index = inputs[factor]
-            input_terms[index] = (input_terms[index] + coefficient if index in input_terms
-                                  else coefficient)
+            input_terms[index] = (
+                input_terms[index] + coefficient if index in input_terms else coefficient
+            )
         else:
             rest.append(term)
-    return ({k: v for k, v in state_terms.items() if v != 0},
-            {k: v for k, v in input_terms.items() if v != 0}, sympy.Add(*rest))
+    return (
+        {k: v for k, v in state_terms.items() if v != 0},
+        {k: v for k, v in input_terms.items() if v != 0},
+        sympy.Add(*rest),
+    )
 
 
-def _terms(expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]
-           ) -> list[tuple[sympy.Expr, sympy.Expr, sympy.Expr]]:
+def _terms(
+    expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]
+) -> list[tuple[sympy.Expr, sympy.Expr, sympy.Expr]]:
     """The additive terms of an expression, expanding only terms that need it, each as
     ``(term, coefficient, rest)`` of :func:`_separate` (computed once per term).
 
@@ -154,8 +162,9 @@ def _terms(expression: sympy.Expr, variables: AbstractSet[sympy.Symbol]
     return terms
 
 
-def _separate(term: sympy.Expr, variables: AbstractSet[sympy.Symbol]
-              ) -> tuple[sympy.Expr, sympy.Expr]:
+def _separate(
+    term: sympy.Expr, variables: AbstractSet[sympy.Symbol]
+) -> tuple[sympy.Expr, sympy.Expr]:
     """(coefficient free of ``variables``, the rest) of a product."""
     if not (term.free_symbols & variables):
         return term, sympy.Integer(1)
@@ -194,8 +203,11 @@ def _part_of(product: sympy.Mul, factors: list[sympy.Expr]) -> sympy.Expr:
     return product._new_rawargs(*factors)
 
 
-def _describe_nonlinearity(phi: Sequence[sympy.Expr], states: Mapping[sympy.Symbol, int],
-                           inputs: Mapping[sympy.Symbol, int]) -> Nonlinearity:
+def _describe_nonlinearity(
+    phi: Sequence[sympy.Expr],
+    states: Mapping[sympy.Symbol, int],
+    inputs: Mapping[sympy.Symbol, int],
+) -> Nonlinearity:
     variables = {*states, *inputs, TIME}
     columns: dict[sympy.Expr, dict[int, sympy.Expr]] = {}
     for i, f in enumerate(phi):
@@ -238,24 +250,32 @@ def plant_form(equations: Equations) -> Plant:
     variables = {*states, *inputs, TIME}
     phi = []
     for i, state in enumerate(equations.state_symbols):
-        linear_x, linear_u, rest = split_linear(equations.rates[state], states, inputs,
-                                                variables)
+        linear_x, linear_u, rest = split_linear(equations.rates[state], states, inputs, variables)
         a_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
         b_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
         phi.append(rest)
     phi_y = []
     for i, name in enumerate(outputs):
-        linear_x, linear_u, rest = split_linear(equations.outputs[name], states, inputs,
-                                                variables)
+        linear_x, linear_u, rest = split_linear(equations.outputs[name], states, inputs, variables)
         c_entries.update({(i, j): v for j, v in sorted(linear_x.items())})
         d_entries.update({(i, j): v for j, v in sorted(linear_u.items())})
         phi_y.append(rest)
     n, m, p = len(states), len(inputs), len(outputs)
     model = equations.model
-    region, _ = operating_region(equations.state_symbols, input_symbols, equations.outputs,
-                                 model.sections.observer, model.parameter_values, model.file)
-    lipschitz = lipschitz_bound(phi, list(equations.state_symbols), model.parameter_values,
-                                enclose=region.enclosure() if region is not None else None)
+    region, _ = operating_region(
+        equations.state_symbols,
+        input_symbols,
+        equations.outputs,
+        model.sections.observer,
+        model.parameter_values,
+        model.file,
+    )
+    lipschitz = lipschitz_bound(
+        phi,
+        list(equations.state_symbols),
+        model.parameter_values,
+        enclose=region.enclosure() if region is not None else None,
+    )
     return Plant(
         equations=equations,
         states=equations.state_symbols,

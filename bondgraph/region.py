@@ -88,8 +88,11 @@ class Region:
         G += [np.array(a) for a in self.normals]
         h += list(self.offsets)
         names += list(self.texts)
-        return (np.array(G, dtype=float).reshape(len(h), n) + 0.0, np.array(h, dtype=float),
-                tuple(names))
+        return (
+            np.array(G, dtype=float).reshape(len(h), n) + 0.0,
+            np.array(h, dtype=float),
+            tuple(names),
+        )
 
     def contains(self, x: Sequence[float], tolerance: float = CONTAINMENT_TOLERANCE) -> bool:
         """Whether ``x`` satisfies every row up to ``tolerance`` times the row's scale."""
@@ -99,8 +102,9 @@ class Region:
         scale = np.abs(h) + np.abs(G) @ np.abs(point) + 1e-300
         return bool(np.all(slack >= -tolerance * scale))
 
-    def linear_range(self, coefficients: Sequence[float],
-                     input_coefficients: Sequence[float] = ()) -> Interval:
+    def linear_range(
+        self, coefficients: Sequence[float], input_coefficients: Sequence[float] = ()
+    ) -> Interval:
         """A rigorous enclosure of ``c . x + d . u`` over the region.
 
         A linear programme (HiGHS) gives the multipliers ``y >= 0`` of the constraints;
@@ -111,8 +115,11 @@ class Region:
         region does not bound the form.
         """
         c = np.asarray(coefficients, dtype=float)
-        d = np.asarray(input_coefficients, dtype=float) if len(input_coefficients) else \
-            np.zeros(len(self.inputs))
+        d = (
+            np.asarray(input_coefficients, dtype=float)
+            if len(input_coefficients)
+            else np.zeros(len(self.inputs))
+        )
         return Interval(-float(self._side(-c, -d)), float(self._side(c, d)))
 
     def _side(self, c: np.ndarray, d: np.ndarray) -> float:
@@ -136,8 +143,10 @@ class Region:
         upper = np.array(self.upper, dtype=float)
         normals = np.array(self.normals, dtype=float).reshape(len(self.offsets), n)
         offsets = np.array(self.offsets, dtype=float)
-        bounds = [(None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
-                  for a, b in zip(lower, upper, strict=True)]
+        bounds = [
+            (None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
+            for a, b in zip(lower, upper, strict=True)
+        ]
         if not len(offsets):
             return _box_max(c, lower, upper)
         result = linprog(-c, A_ub=-normals, b_ub=-offsets, bounds=bounds, method="highs")
@@ -167,8 +176,9 @@ class Region:
             return max(bound, value + 1e-7 * (1.0 + abs(value)))
         return bound
 
-    def enclosure(self, forms: Mapping[sympy.Symbol, sympy.Expr] | None = None
-                  ) -> Callable[[sympy.Expr], Interval | None]:
+    def enclosure(
+        self, forms: Mapping[sympy.Symbol, sympy.Expr] | None = None
+    ) -> Callable[[sympy.Expr], Interval | None]:
         """The hook of :func:`~bgc.bondgraph.intervals.bound` for this region.
 
         ``forms`` maps other symbols (the outputs of the residual forms) to affine
@@ -203,16 +213,20 @@ class Region:
     def describe(self) -> list[str]:
         """The region in words: the box, then the declared constraints."""
         lines = []
-        for name, lo, hi in zip((*self.states, *self.inputs),
-                                (*self.lower, *self.input_lower),
-                                (*self.upper, *self.input_upper), strict=True):
+        for name, lo, hi in zip(
+            (*self.states, *self.inputs),
+            (*self.lower, *self.input_lower),
+            (*self.upper, *self.input_upper),
+            strict=True,
+        ):
             if math.isfinite(lo) or math.isfinite(hi):
                 lines.append(f"{lo:g} <= {name} <= {hi:g}")
         lines += list(self.texts)
         return lines
 
-    def measured_rows(self, C: np.ndarray, tolerance: float = 1e-10
-                      ) -> tuple[tuple[int, tuple[float, ...]], ...]:
+    def measured_rows(
+        self, C: np.ndarray, tolerance: float = 1e-10
+    ) -> tuple[tuple[int, tuple[float, ...]], ...]:
         """Rows of :meth:`rows` that the outputs decide: ``g = w' C`` exactly (to round-off),
         as (row, w); ``w . (y - D u) >= h`` then checks the measured state."""
         G, _, _ = self.rows()
@@ -236,10 +250,12 @@ def _box_max(c: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     return total
 
 
-def _affine(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
-            inputs: Mapping[sympy.Symbol, int],
-            forms: Mapping[sympy.Symbol, tuple | None] | None = None
-            ) -> tuple[list[float], list[float], float] | None:
+def _affine(
+    expression: sympy.Expr,
+    states: Mapping[sympy.Symbol, int],
+    inputs: Mapping[sympy.Symbol, int],
+    forms: Mapping[sympy.Symbol, tuple | None] | None = None,
+) -> tuple[list[float], list[float], float] | None:
     """``(c, d, constant)`` with ``expression = c . x + d . u + constant``, or None when it
     is not affine in the states and inputs with numeric coefficients."""
     n, m = len(states), len(inputs)
@@ -278,10 +294,14 @@ def _affine(expression: sympy.Expr, states: Mapping[sympy.Symbol, int],
     return None
 
 
-def operating_region(plant_states: Sequence[sympy.Symbol], plant_inputs: Sequence[sympy.Symbol],
-                     outputs: Mapping[str, sympy.Expr], spec: ObserverSpec | None,
-                     values: Mapping[sympy.Symbol, float], file: str
-                     ) -> tuple[Region | None, list[Problem]]:
+def operating_region(
+    plant_states: Sequence[sympy.Symbol],
+    plant_inputs: Sequence[sympy.Symbol],
+    outputs: Mapping[str, sympy.Expr],
+    spec: ObserverSpec | None,
+    values: Mapping[sympy.Symbol, float],
+    file: str,
+) -> tuple[Region | None, list[Problem]]:
     """The region declared by ``observer.ranges`` and ``observer.region``, or its problems.
 
     Parameters
@@ -322,8 +342,9 @@ def operating_region(plant_states: Sequence[sympy.Symbol], plant_inputs: Sequenc
     names.update({str(u): u for u in plant_inputs})
     names.update({str(s): s for s in plant_states})
     numbers = {p: sympy.Float(v) for p, v in values.items()}
-    expansion = {placeholders[name]: sympy.sympify(e).xreplace(numbers)
-                 for name, e in outputs.items()}
+    expansion = {
+        placeholders[name]: sympy.sympify(e).xreplace(numbers) for name, e in outputs.items()
+    }
     normals, offsets, texts = [], [], []
     for inequality in spec.region:
         where = f"observer.region[{inequality.index}]"
@@ -335,22 +356,28 @@ def operating_region(plant_states: Sequence[sympy.Symbol], plant_inputs: Sequenc
             left = parse_expression(inequality.left, names)
             right = parse_expression(inequality.right, names)
         except ExpressionError as exc:
-            add(f"{exc} (known names: the states {', '.join(states)}, the outputs "
-                f"{', '.join(outputs)} and the parameters)")
+            add(
+                f"{exc} (known names: the states {', '.join(states)}, the outputs "
+                f"{', '.join(outputs)} and the parameters)"
+            )
             continue
         difference = (left - right) if inequality.sense == ">=" else (right - left)
         difference = sympy.expand(difference.xreplace(numbers).xreplace(expansion))
         used_inputs = sorted(str(u) for u in difference.free_symbols if u in input_index)
         if used_inputs:
-            add(f"the region constrains the states only, but {inequality.text!r} reads the "
+            add(
+                f"the region constrains the states only, but {inequality.text!r} reads the "
                 f"input{'s' if len(used_inputs) > 1 else ''} {', '.join(used_inputs)} "
                 f"(directly or through an output with feedthrough); give inputs a box in "
-                f"observer.ranges")
+                f"observer.ranges"
+            )
             continue
         found = _affine(difference, state_index, {})
         if found is None:
-            add(f"expected a constraint linear in the states, found {inequality.text!r} "
-                f"(= {difference} >= 0); bgc projects onto and bounds over a polyhedron only")
+            add(
+                f"expected a constraint linear in the states, found {inequality.text!r} "
+                f"(= {difference} >= 0); bgc projects onto and bounds over a polyhedron only"
+            )
             continue
         c, _, constant = found
         if not any(c):
@@ -364,14 +391,27 @@ def operating_region(plant_states: Sequence[sympy.Symbol], plant_inputs: Sequenc
         texts.append(inequality.text)
     if problems:
         return None, problems
-    region = Region(tuple(states), tuple(inputs), tuple(lower), tuple(upper),
-                    tuple(input_lower), tuple(input_upper), tuple(normals), tuple(offsets),
-                    tuple(texts))
+    region = Region(
+        tuple(states),
+        tuple(inputs),
+        tuple(lower),
+        tuple(upper),
+        tuple(input_lower),
+        tuple(input_upper),
+        tuple(normals),
+        tuple(offsets),
+        tuple(texts),
+    )
     if normals and not _feasible(region):
         line = spec.lines.get("region") or spec.line
-        problems.append(Problem(file, line, "observer.region",
-                                "the region is empty: no state satisfies "
-                                + " and ".join(region.describe())))
+        problems.append(
+            Problem(
+                file,
+                line,
+                "observer.region",
+                "the region is empty: no state satisfies " + " and ".join(region.describe()),
+            )
+        )
         return None, problems
     return region, problems
 
@@ -381,8 +421,11 @@ def _feasible(region: Region) -> bool:
 
     n = len(region.states)
     normals = np.array(region.normals, dtype=float).reshape(len(region.offsets), n)
-    bounds = [(None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
-              for a, b in zip(region.lower, region.upper, strict=True)]
-    result = linprog(np.zeros(n), A_ub=-normals, b_ub=-np.array(region.offsets),
-                     bounds=bounds, method="highs")
+    bounds = [
+        (None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
+        for a, b in zip(region.lower, region.upper, strict=True)
+    ]
+    result = linprog(
+        np.zeros(n), A_ub=-normals, b_ub=-np.array(region.offsets), bounds=bounds, method="highs"
+    )
     return bool(result.status == 0)

@@ -80,8 +80,9 @@ class Upsilon:
     gamma: float | None = None
 
 
-def _derivative_atom(term_factor: sympy.Expr, functions: Mapping[sympy.Expr, int]
-                     ) -> tuple[int, int] | None:
+def _derivative_atom(
+    term_factor: sympy.Expr, functions: Mapping[sympy.Expr, int]
+) -> tuple[int, int] | None:
     """(function index, derivative order) if the factor is f(t) or a derivative of it."""
     if term_factor in functions:
         return functions[term_factor], 0
@@ -130,9 +131,11 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
                 n_row[atom[1], atom[0]] = n_row.get((atom[1], atom[0]), 0) + coefficient
                 continue
             if term.has(sympy.Derivative) or term.has(sympy.Integral):
-                problem = (f"the term {term} is not linear with constant coefficients in a "
-                           "derivative" if term.has(sympy.Derivative)
-                           else f"the term {term} keeps an integral")
+                problem = (
+                    f"the term {term} is not linear with constant coefficients in a derivative"
+                    if term.has(sympy.Derivative)
+                    else f"the term {term} keeps an integral"
+                )
                 break
             if term.has(TIME) and not any(term.has(s) for s in signals):
                 of_time.append(term)  # a known function of time: cancels in the EARR
@@ -161,7 +164,9 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
         return tuple(out)
 
     return ResidualForm(
-        rows=tuple(rows), outputs=arrs.outputs, inputs=arrs.inputs,
+        rows=tuple(rows),
+        outputs=arrs.outputs,
+        inputs=arrs.inputs,
         M=matrices(m_terms, len(outputs), order),
         N=matrices(n_terms, len(inputs), input_order),
         Psi=tuple(psi),
@@ -171,15 +176,20 @@ def residual_form(arrs: ARRSet) -> ResidualForm:
     )
 
 
-
-def _as_symbols(expression: sympy.Expr, functions: Sequence[sympy.Expr]
-                ) -> tuple[sympy.Expr, list[sympy.Symbol]]:
+def _as_symbols(
+    expression: sympy.Expr, functions: Sequence[sympy.Expr]
+) -> tuple[sympy.Expr, list[sympy.Symbol]]:
     symbols = [sympy.Symbol(f.func.__name__, real=True) for f in functions]
     return expression.xreplace(dict(zip(functions, symbols, strict=True))), symbols
 
 
-def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str = "per-output",
-            gamma: float | None = None, enclose: Enclosure | None = None) -> Upsilon:
+def upsilon(
+    form: ResidualForm,
+    values: Mapping[sympy.Symbol, float],
+    mode: str = "per-output",
+    gamma: float | None = None,
+    enclose: Enclosure | None = None,
+) -> Upsilon:
     """The Lipschitz weights of Psi in y (see :class:`Upsilon`).
 
     Each Jacobian entry dPsi_i/dy_j is split into a parameter-only factor c and the
@@ -217,11 +227,13 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
             sup = bound(rest.xreplace(numbers), {}, enclose).magnitude
             if not math.isfinite(sup):
                 scope = "over the operating region" if enclose is not None else "globally"
-                raise NotLipschitzError(f"Psi is not {scope} Lipschitz in {y}: d/d{y} of "
-                                        f"{psi} is unbounded")
+                raise NotLipschitzError(
+                    f"Psi is not {scope} Lipschitz in {y}: d/d{y} of {psi} is unbounded"
+                )
             sign = float(coefficient.xreplace(numbers))
             bounds[i, j] = (coefficient if sign >= 0 else -coefficient) * sympy.nsimplify(
-                sup, rational=False)
+                sup, rational=False
+            )
             magnitudes[i][j] = float(bounds[i, j].xreplace(numbers))
     if mode == "per-output":
         matrix = bounds
@@ -233,9 +245,16 @@ def upsilon(form: ResidualForm, values: Mapping[sympy.Symbol, float], mode: str 
             matrix[i, own.index(row)] = sympy.Float(total) if total else 0
     else:
         assert gamma is not None
-        matrix = sympy.SparseMatrix(rows, width, {
-            (i, j): sympy.Float(gamma) for i in range(rows) for j in range(width)
-            if magnitudes[i][j]})
+        matrix = sympy.SparseMatrix(
+            rows,
+            width,
+            {
+                (i, j): sympy.Float(gamma)
+                for i in range(rows)
+                for j in range(width)
+                if magnitudes[i][j]
+            },
+        )
     dense = [[0.0] * width for _ in range(rows)]  # only the nonzero entries are evaluated
     for (i, j), value in sympy.SparseMatrix(matrix).todok().items():
         dense[i][j] = float(value.xreplace(numbers))
@@ -302,8 +321,12 @@ def earr(form: ResidualForm, weights: Upsilon) -> EARR:
     dynamic = _linear_rows(form.M, errors)
     linear_matrices = (m3n(form, weights), *form.M[1:])
     linear = _linear_rows(linear_matrices, errors)
-    return EARR(errors, tuple(d + p for d, p in zip(dynamic, differences, strict=True)),
-                tuple(linear), differences)
+    return EARR(
+        errors,
+        tuple(d + p for d, p in zip(dynamic, differences, strict=True)),
+        tuple(linear),
+        differences,
+    )
 
 
 @dataclass(frozen=True)
@@ -336,10 +359,12 @@ def integral_terms(matrices: Sequence[sympy.Matrix], row: int, n: int) -> list[I
         for j in range(width):
             if matrix[row, j] == 0:
                 continue
-            conditions = sum(s**(k - 1 - i) * initial.setdefault((j, i), sympy.Symbol(
-                f"ic_{j}_{i}")) for i in range(k))
+            conditions = sum(
+                s ** (k - 1 - i) * initial.setdefault((j, i), sympy.Symbol(f"ic_{j}_{i}"))
+                for i in range(k)
+            )
             laplace += matrix[row, j] * (s**k * transforms[j] - conditions)
-    transformed = sympy.expand(sympy.diff(laplace, s, n) * s**(-n))
+    transformed = sympy.expand(sympy.diff(laplace, s, n) * s ** (-n))
     if any(transformed.has(c) for c in initial.values()):
         raise AssertionError("initial conditions did not vanish")  # cannot happen for k <= n
     collected: dict[tuple[int, int, int], sympy.Expr] = {}
@@ -352,9 +377,12 @@ def integral_terms(matrices: Sequence[sympy.Matrix], row: int, n: int) -> list[I
         atom = derivatives[0] if derivatives else transforms[j]
         coefficient, power = (term / atom).as_coeff_exponent(s)
         key = (j, -int(power), int(m))
-        collected[key] = collected.get(key, sympy.Integer(0)) + coefficient * (-1)**m
-    terms = [IntegralTerm(j, sympy.simplify(c), p, m) for (j, p, m), c in collected.items()
-             if sympy.simplify(c) != 0]
+        collected[key] = collected.get(key, sympy.Integer(0)) + coefficient * (-1) ** m
+    terms = [
+        IntegralTerm(j, sympy.simplify(c), p, m)
+        for (j, p, m), c in collected.items()
+        if sympy.simplify(c) != 0
+    ]
     terms.sort(key=lambda t: (t.output, -t.integrations, t.t_power))
     return terms
 
@@ -363,8 +391,10 @@ def repeated_integral(integrand: sympy.Expr, p: int) -> sympy.Expr:
     """I^p[f](t) = ∫_0^t (t - tau)^(p-1)/(p-1)! f(tau) dtau (Cauchy), f given in t."""
     if p == 0:
         return integrand
-    return sympy.Integral((TIME - TAU)**(p - 1) / sympy.factorial(p - 1)
-                          * integrand.xreplace({TIME: TAU}), (TAU, 0, TIME))
+    return sympy.Integral(
+        (TIME - TAU) ** (p - 1) / sympy.factorial(p - 1) * integrand.xreplace({TIME: TAU}),
+        (TAU, 0, TIME),
+    )
 
 
 def window_kernel(n: int) -> sympy.Expr:
@@ -374,7 +404,7 @@ def window_kernel(n: int) -> sympy.Expr:
     """
     if n == 0:
         return sympy.Integer(1)
-    return (-1)**n * (WINDOW - SIGMA)**(n - 1) * SIGMA**n / sympy.factorial(n - 1)
+    return (-1) ** n * (WINDOW - SIGMA) ** (n - 1) * SIGMA**n / sympy.factorial(n - 1)
 
 
 @dataclass(frozen=True)
@@ -405,14 +435,14 @@ def window_form(matrices: Sequence[sympy.Matrix], row: int, n: int) -> WindowFor
             for i in range(k):
                 at_end = sympy.diff(kernel, SIGMA, i).subs(SIGMA, WINDOW)
                 at_start = sympy.diff(kernel, SIGMA, i).subs(SIGMA, 0)
-                if sympy.simplify(at_start) != 0 or (k - 1 - i > 0
-                                                    and sympy.simplify(at_end) != 0):
+                if sympy.simplify(at_start) != 0 or (k - 1 - i > 0 and sympy.simplify(at_end) != 0):
                     raise AssertionError("a boundary term would need a derivative of e")
                 if k - 1 - i == 0:
-                    boundary[j] += c * (-1)**i * at_end
-            weights[j] += c * (-1)**k * sympy.diff(kernel, SIGMA, k)
-    return WindowForm(n, tuple(sympy.expand(b) for b in boundary),
-                      tuple(sympy.expand(w) for w in weights))
+                    boundary[j] += c * (-1) ** i * at_end
+            weights[j] += c * (-1) ** k * sympy.diff(kernel, SIGMA, k)
+    return WindowForm(
+        n, tuple(sympy.expand(b) for b in boundary), tuple(sympy.expand(w) for w in weights)
+    )
 
 
 @dataclass(frozen=True)
@@ -441,13 +471,26 @@ def iearr(form: ResidualForm, weights: Upsilon, earrs: EARR) -> IEARR:
     for i, n in enumerate(form.row_orders):
         terms = integral_terms(linear_matrices, i, n)
         absolute.append(tuple(terms))
-        expressions.append(sympy.Add(*(
-            t.coefficient * repeated_integral(TIME**t.t_power * earrs.errors[t.output],
-                                              t.integrations) for t in terms)))
+        expressions.append(
+            sympy.Add(
+                *(
+                    t.coefficient
+                    * repeated_integral(TIME**t.t_power * earrs.errors[t.output], t.integrations)
+                    for t in terms
+                )
+            )
+        )
         windows.append(window_form(linear_matrices, i, n))
         kernel = window_kernel(n)
         kernels.append(kernel)
         exact_windows.append(window_form(form.M, i, n))
         exact.append(kernel * earrs.psi_difference[i])
-    return IEARR(tuple(form.row_orders), tuple(absolute), tuple(expressions), tuple(windows),
-                 tuple(kernels), tuple(exact_windows), tuple(exact))
+    return IEARR(
+        tuple(form.row_orders),
+        tuple(absolute),
+        tuple(expressions),
+        tuple(windows),
+        tuple(kernels),
+        tuple(exact_windows),
+        tuple(exact),
+    )

@@ -18,8 +18,9 @@ from sympy.solvers.solveset import NonlinearError
 from .errors import NoSolutionError
 
 
-def solve_linear(equations: Sequence[sympy.Expr], unknowns: Sequence[sympy.Symbol]
-                 ) -> dict[sympy.Symbol, sympy.Expr] | None:
+def solve_linear(
+    equations: Sequence[sympy.Expr], unknowns: Sequence[sympy.Symbol]
+) -> dict[sympy.Symbol, sympy.Expr] | None:
     """The unique solution of linear equations (each ``= 0``), or None if there is none.
 
     Uses sympy's sparse Gauss-Jordan elimination over the field of rational functions of
@@ -48,7 +49,6 @@ def tidy(expression: sympy.Expr) -> sympy.Expr:
     functions as symbols) and its cost stays polynomial.
     """
     return sympy.factor_terms(sympy.cancel(expression))
-
 
 
 class DerivativeLoopError(NoSolutionError):
@@ -123,7 +123,8 @@ def resolve(
                 graph.add_edge(symbol, target)
     condensed = nx.condensation(graph)
     order = nx.lexicographical_topological_sort(
-        condensed, key=lambda n: min(str(v) for v in condensed.nodes[n]["members"]))
+        condensed, key=lambda n: min(str(v) for v in condensed.nodes[n]["members"])
+    )
     values: dict[sympy.Symbol, sympy.Expr] = {}
     loops: list[Loop] = []
     for component in order:
@@ -141,7 +142,9 @@ def resolve(
         if any(v in special for v in variables):
             raise DerivativeLoopError(
                 f"a derivative is part of an algebraic loop through {', '.join(elements)}; "
-                "bgc cannot eliminate it", elements)
+                "bgc cannot eliminate it",
+                elements,
+            )
         values.update(_solve_loop(variables, elements, assignments, values))
         loops.append(Loop(variables, elements))
     return Resolution(values, tuple(loops))
@@ -155,8 +158,9 @@ def _describe(variable: sympy.Symbol) -> str:
     return name
 
 
-def _tear(variables: tuple[sympy.Symbol, ...],
-          equations: Mapping[sympy.Symbol, sympy.Expr]) -> list[sympy.Symbol]:
+def _tear(
+    variables: tuple[sympy.Symbol, ...], equations: Mapping[sympy.Symbol, sympy.Expr]
+) -> list[sympy.Symbol]:
     """Tear variables: once they are known, the rest of the loop is acyclic (greedy choice)."""
     inside = set(variables)
     graph = nx.DiGraph()
@@ -165,8 +169,12 @@ def _tear(variables: tuple[sympy.Symbol, ...],
         graph.add_edges_from((w, v) for w in equations[v].free_symbols if w in inside)
     torn = []
     while not nx.is_directed_acyclic_graph(graph):
-        cyclic = [n for c in nx.strongly_connected_components(graph) if len(c) > 1 or
-                  graph.has_edge(next(iter(c)), next(iter(c))) for n in c]
+        cyclic = [
+            n
+            for c in nx.strongly_connected_components(graph)
+            if len(c) > 1 or graph.has_edge(next(iter(c)), next(iter(c)))
+            for n in c
+        ]
         pick = max(cyclic, key=lambda n: (graph.in_degree(n) * graph.out_degree(n), str(n)))
         torn.append(pick)
         graph.remove_edges_from(list(graph.in_edges(pick)))
@@ -204,7 +212,11 @@ def _solve_loop(
             "bgc solves only linear loops symbolically"
         ) from None
     if tear_values is None:
-        raise NoSolutionError(f"the algebraic loop through {names} is singular: "
-                              "its equations do not determine its variables")
-    return {v: tear_values[v] if v in tear_values else tidy(_substitute(partial[v], tear_values))
-            for v in variables}
+        raise NoSolutionError(
+            f"the algebraic loop through {names} is singular: "
+            "its equations do not determine its variables"
+        )
+    return {
+        v: tear_values[v] if v in tear_values else tidy(_substitute(partial[v], tear_values))
+        for v in variables
+    }

@@ -66,8 +66,11 @@ def faults_in(expression: sympy.Expr) -> set[str]:
 def without_faults(expression: sympy.Expr) -> sympy.Expr:
     """``expression`` with every fault signal set to zero (derivatives and integrals of
     zero removed)."""
-    zeros = {f: sympy.Integer(0) for f in expression.atoms(sympy.Function)
-             if fault_element(f) is not None}
+    zeros = {
+        f: sympy.Integer(0)
+        for f in expression.atoms(sympy.Function)
+        if fault_element(f) is not None
+    }
     if not zeros:
         return expression
     return _zero_out(expression, zeros)
@@ -120,8 +123,7 @@ def sensitivity(expression: sympy.Expr, element: str) -> bool | None:
     return sensitivities(expression, (element,))[element]
 
 
-def sensitivities(expression: sympy.Expr, elements: Iterable[str]
-                  ) -> dict[str, bool | None]:
+def sensitivities(expression: sympy.Expr, elements: Iterable[str]) -> dict[str, bool | None]:
     """:func:`sensitivity` for several elements, reading the expression once.
 
     Terms in which one fault atom (the signal or a derivative of it) is a plain factor are
@@ -136,24 +138,32 @@ def sensitivities(expression: sympy.Expr, elements: Iterable[str]
         rest = [f for f in factors if _carrier_element(f) is None]
         if len(carriers) == 1 and not any(faults_in(r) for r in rest):
             (carrier,) = carriers
-            linear.setdefault(_carrier_element(carrier) or "", {}).setdefault(
-                carrier, []).append(sympy.Mul(*rest))
+            linear.setdefault(_carrier_element(carrier) or "", {}).setdefault(carrier, []).append(
+                sympy.Mul(*rest)
+            )
             continue
         for owner in faults_in(term):
             general.setdefault(owner, []).append(term)
     answers: dict[str, bool | None] = {}
     for element in elements:
         own = fault_signal(element)
-        coefficients = [sympy.Add(*c) for _, c in sorted(linear.get(element, {}).items(),
-                                                         key=lambda kv: sympy.default_sort_key(
-                                                             kv[0]))]
+        coefficients = [
+            sympy.Add(*c)
+            for _, c in sorted(
+                linear.get(element, {}).items(), key=lambda kv: sympy.default_sort_key(kv[0])
+            )
+        ]
         if general.get(element):
             rest = sympy.Add(*general[element])
-            others = {f: sympy.Integer(0) for f in rest.atoms(sympy.Function)
-                      if fault_element(f) not in (None, element)}
+            others = {
+                f: sympy.Integer(0)
+                for f in rest.atoms(sympy.Function)
+                if fault_element(f) not in (None, element)
+            }
             rest = _zero_out(rest, others) if others else rest
-            linear_part = sympy.Add(*(c * a for a, cs in linear.get(element, {}).items()
-                                      for c in cs))
+            linear_part = sympy.Add(
+                *(c * a for a, cs in linear.get(element, {}).items() for c in cs)
+            )
             coefficients = list(_coefficients(linear_part + rest, own))
         found = [_nonzero(c) for c in coefficients]
         if any(a is True for a in found):
@@ -185,8 +195,10 @@ def _coefficients(expression: sympy.Expr, own: sympy.Expr) -> Iterable[sympy.Exp
     coefficients.
     """
     integrals = [i for i in expression.atoms(sympy.Integral) if i.has(own)]
-    placeholders = {i: sympy.Dummy(f"integral{k}") for k, i in enumerate(
-        sorted(integrals, key=sympy.default_sort_key))}
+    placeholders = {
+        i: sympy.Dummy(f"integral{k}")
+        for k, i in enumerate(sorted(integrals, key=sympy.default_sort_key))
+    }
     back = {p: i for i, p in placeholders.items()}
     outer = expression.xreplace(placeholders)
     # A derivative of the fault inside an integral is handled with the integral.
@@ -238,9 +250,10 @@ def _variables(expression: sympy.Expr) -> list[sympy.Basic]:
     bare = expression.xreplace(placeholders)
     derivatives = sorted(bare.atoms(sympy.Derivative), key=sympy.default_sort_key)
     bare = bare.xreplace({d: sympy.Dummy() for d in derivatives})
-    functions = sorted((f for f in bare.atoms(sympy.Function)
-                        if isinstance(f, sympy.core.function.AppliedUndef)),
-                       key=sympy.default_sort_key)
+    functions = sorted(
+        (f for f in bare.atoms(sympy.Function) if isinstance(f, sympy.core.function.AppliedUndef)),
+        key=sympy.default_sort_key,
+    )
     symbols = sorted(expression.free_symbols - {TIME}, key=sympy.default_sort_key)
     return [*integrals, *derivatives, *functions, *symbols, TIME]
 
@@ -271,5 +284,12 @@ def _seed(expression: sympy.Expr) -> int:
     return int.from_bytes(hashlib.sha256(sympy.srepr(expression).encode()).digest()[:8], "big")
 
 
-__all__ = ["UNDECIDED", "fault_element", "fault_signal", "faults_in", "sensitivities",
-           "sensitivity", "without_faults"]
+__all__ = [
+    "UNDECIDED",
+    "fault_element",
+    "fault_signal",
+    "faults_in",
+    "sensitivities",
+    "sensitivity",
+    "without_faults",
+]

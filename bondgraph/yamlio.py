@@ -21,8 +21,9 @@ from .errors import ModelError, Problem
 #: Upper bound on the number of nodes built (aliases can multiply a small file).
 MAX_NODES = 2_000_000
 
-_ALLOWED_TAGS = {f"tag:yaml.org,2002:{t}"
-                 for t in ("null", "bool", "int", "float", "str", "map", "seq")}
+_ALLOWED_TAGS = {
+    f"tag:yaml.org,2002:{t}" for t in ("null", "bool", "int", "float", "str", "map", "seq")
+}
 
 
 class LocatedMap(dict):
@@ -45,8 +46,11 @@ def line_of(container: Any, key: Any = None) -> int | None:
         return getattr(container, "line", None)
     if isinstance(container, LocatedMap):
         return container.key_lines.get(key)
-    if isinstance(container, LocatedList) and isinstance(key, int) and \
-            0 <= key < len(container.item_lines):
+    if (
+        isinstance(container, LocatedList)
+        and isinstance(key, int)
+        and 0 <= key < len(container.item_lines)
+    ):
         return container.item_lines[key]
     return None
 
@@ -61,12 +65,26 @@ class _Builder:
     def build(self, node: Node, path: str = "") -> Any:
         self.count += 1
         if self.count > MAX_NODES:
-            raise ModelError([Problem(self.file, None, "yaml",
-                                      f"more than {MAX_NODES} YAML nodes (alias expansion?)")])
+            raise ModelError(
+                [
+                    Problem(
+                        self.file,
+                        None,
+                        "yaml",
+                        f"more than {MAX_NODES} YAML nodes (alias expansion?)",
+                    )
+                ]
+            )
         line = node.start_mark.line + 1
         if node.tag not in _ALLOWED_TAGS:
-            self.problems.append(Problem(self.file, line, path or "yaml",
-                                         f"tag '{node.tag}' is not allowed in a model file"))
+            self.problems.append(
+                Problem(
+                    self.file,
+                    line,
+                    path or "yaml",
+                    f"tag '{node.tag}' is not allowed in a model file",
+                )
+            )
             return None
         if isinstance(node, MappingNode):
             result = LocatedMap()
@@ -75,15 +93,23 @@ class _Builder:
                 key = self.build(key_node, path)
                 key_line = key_node.start_mark.line + 1
                 if not isinstance(key, str | int | float | bool):
-                    self.problems.append(Problem(self.file, key_line, "yaml",
-                                                 "expected a plain key, found a complex key"))
+                    self.problems.append(
+                        Problem(
+                            self.file, key_line, "yaml", "expected a plain key, found a complex key"
+                        )
+                    )
                     continue
                 key = str(key)
                 where = f"{path}.{key}" if path else key
                 if key in result:
-                    self.problems.append(Problem(
-                        self.file, key_line, where,
-                        f"duplicate key '{key}' (first on line {result.key_lines[key]})"))
+                    self.problems.append(
+                        Problem(
+                            self.file,
+                            key_line,
+                            where,
+                            f"duplicate key '{key}' (first on line {result.key_lines[key]})",
+                        )
+                    )
                     continue
                 result[key] = self.build(value_node, where)
                 result.key_lines[key] = key_line

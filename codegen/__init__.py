@@ -24,11 +24,14 @@ def load_python(outdir: str | Path, name: str | None = None) -> ModuleType:
         When the folder holds no (or more than one, without ``name``) generated module.
     """
     outdir = Path(outdir)
-    paths = sorted(outdir.glob("*_residuals.py")) if name is None else \
-        [outdir / f"{name}_residuals.py"]
+    paths = (
+        sorted(outdir.glob("*_residuals.py")) if name is None else [outdir / f"{name}_residuals.py"]
+    )
     if len(paths) != 1 or not paths[0].exists():
-        raise FileNotFoundError(f"expected one generated <name>_residuals.py in {outdir}, "
-                                f"found {[p.name for p in paths]}")
+        raise FileNotFoundError(
+            f"expected one generated <name>_residuals.py in {outdir}, "
+            f"found {[p.name for p in paths]}"
+        )
     spec = importlib.util.spec_from_file_location(paths[0].stem, paths[0])
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)

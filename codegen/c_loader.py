@@ -23,11 +23,16 @@ import numpy as np
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
-STATUS = {0: "ok", 1: "invalid argument", 2: "NaN or infinity in an input",
-          3: "the model has no such residual", 4: "work memory too small",
-          5: "the observer is not stable at this dt: exp((A - L C) dt) meets neither the "
-             "certified decay Phi' P Phi < exp(-2 beta dt) P nor the power test (a gain or "
-             "parameters other than those the observer was certified for?)"}
+STATUS = {
+    0: "ok",
+    1: "invalid argument",
+    2: "NaN or infinity in an input",
+    3: "the model has no such residual",
+    4: "work memory too small",
+    5: "the observer is not stable at this dt: exp((A - L C) dt) meets neither the "
+    "certified decay Phi' P Phi < exp(-2 beta dt) P nor the power test (a gain or "
+    "parameters other than those the observer was certified for?)",
+}
 
 
 class CompileError(RuntimeError):
@@ -53,8 +58,11 @@ def _library(source: Path, cache: Path) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cache) as scratch:
         built = Path(scratch) / target.name
-        result = subprocess.run([_compiler(), *CFLAGS, "-o", str(built), str(source), "-lm"],
-                                capture_output=True, text=True)
+        result = subprocess.run(
+            [_compiler(), *CFLAGS, "-o", str(built), str(source), "-lm"],
+            capture_output=True,
+            text=True,
+        )
         if result.returncode != 0:
             raise CompileError(f"cannot compile {source}:\n{result.stderr}")
         os.replace(built, target)
@@ -66,8 +74,9 @@ def _array(a, width: int, what: str, n: int | None = None) -> np.ndarray:
     if a.ndim == 1 and width == 1:
         a = a[:, None]
     if a.ndim != 2 or a.shape[1] != width or (n is not None and a.shape[0] != n):
-        raise ValueError(f"{what} needs shape ({n if n is not None else 'n'}, {width}), "
-                         f"found {a.shape}")
+        raise ValueError(
+            f"{what} needs shape ({n if n is not None else 'n'}, {width}), found {a.shape}"
+        )
     return a
 
 
@@ -83,8 +92,9 @@ class CResiduals:
         self.digest = getattr(library, f"{name}_digest")().decode()
         names = getattr(library, f"{name}_param_names")().decode()
         self.parameter_names = tuple(names.split(",")) if names else ()
-        fields = [(f"p_{p}", ctypes.c_double) for p in self.parameter_names] or \
-            [("unused", ctypes.c_double)]
+        fields = [(f"p_{p}", ctypes.c_double) for p in self.parameter_names] or [
+            ("unused", ctypes.c_double)
+        ]
         self._params_type = type(f"{name}_params", (ctypes.Structure,), {"_fields_": fields})
         macros = dict(re.findall(rf"#define {name.upper()}_(\w+) (\d+)", header))
         self.n_states = int(macros["N_STATES"])
@@ -97,14 +107,26 @@ class CResiduals:
         gain.restype, gain.argtypes = ctypes.POINTER(ctypes.c_double), []
         pointer = gain()
         #: the certified observer gain compiled into the library, (states, outputs), or None
-        self.observer_gain = None if not pointer else np.ctypeslib.as_array(
-            pointer, shape=(self.n_states * self.n_outputs,)).reshape(
-            self.n_states, self.n_outputs).copy()
+        self.observer_gain = (
+            None
+            if not pointer
+            else np.ctypeslib.as_array(pointer, shape=(self.n_states * self.n_outputs,))
+            .reshape(self.n_states, self.n_outputs)
+            .copy()
+        )
         getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
         getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
-        for function in ("state_derivative", "outputs", "arrs", "earrs", "iearrs_window",
-                         "iearrs_window_exact", "iearrs_absolute", "evaluation_function",
-                         "alarms"):
+        for function in (
+            "state_derivative",
+            "outputs",
+            "arrs",
+            "earrs",
+            "iearrs_window",
+            "iearrs_window_exact",
+            "iearrs_absolute",
+            "evaluation_function",
+            "alarms",
+        ):
             getattr(library, f"{name}_{function}").restype = ctypes.c_int
 
     def params(self, overrides: Mapping[str, float] | None = None):
@@ -134,11 +156,18 @@ class CResiduals:
         if times is not None and times.shape != (n,):
             raise ValueError(f"t needs shape ({n},), found {times.shape}")
         out = np.empty((n, width))
-        self._call(function, ctypes.byref(self.params(params)), ctypes.c_size_t(n),
-                   self._p(x), ctypes.c_ssize_t(x.shape[1]), self._p(u) if u.size else None,
-                   ctypes.c_ssize_t(max(u.shape[1], 0)),
-                   None if times is None else self._p(times), self._p(out),
-                   ctypes.c_ssize_t(width))
+        self._call(
+            function,
+            ctypes.byref(self.params(params)),
+            ctypes.c_size_t(n),
+            self._p(x),
+            ctypes.c_ssize_t(x.shape[1]),
+            self._p(u) if u.size else None,
+            ctypes.c_ssize_t(max(u.shape[1], 0)),
+            None if times is None else self._p(times),
+            self._p(out),
+            ctypes.c_ssize_t(width),
+        )
         return out
 
     def state_derivative(self, x, u=None, params=None, t=None) -> np.ndarray:
@@ -153,9 +182,16 @@ class CResiduals:
         if limits.shape != (J.shape[1],):
             raise ValueError(f"thresholds need shape ({J.shape[1]},), found {limits.shape}")
         out = (ctypes.c_int * J.size)()
-        self._call("alarms", ctypes.c_size_t(J.shape[0]), ctypes.c_size_t(J.shape[1]),
-                   self._p(J), ctypes.c_ssize_t(J.shape[1]), self._p(limits), out,
-                   ctypes.c_ssize_t(J.shape[1]))
+        self._call(
+            "alarms",
+            ctypes.c_size_t(J.shape[0]),
+            ctypes.c_size_t(J.shape[1]),
+            self._p(J),
+            ctypes.c_ssize_t(J.shape[1]),
+            self._p(limits),
+            out,
+            ctypes.c_ssize_t(J.shape[1]),
+        )
         return np.array(out[:], dtype=bool).reshape(J.shape)
 
     def _signals(self, t, y, u):
@@ -163,17 +199,25 @@ class CResiduals:
         if t.ndim != 1 or len(t) < 2:
             raise ValueError("t must be a 1-D array of at least two samples")
         y = _array(y, self.n_outputs, "y", len(t))
-        u = _array(np.zeros((len(t), 0)) if u is None else u, self.n_signal_inputs, "u",
-                   len(t))
+        u = _array(np.zeros((len(t), 0)) if u is None else u, self.n_signal_inputs, "u", len(t))
         return t, float(t[1] - t[0]), y, u
 
     def arrs(self, t, y, u=None, params=None) -> np.ndarray:
         t, dt, y, u = self._signals(t, y, u)
         out = np.empty((len(t), self.n_arrs))
-        self._call("arrs", ctypes.byref(self.params(params)), ctypes.c_size_t(len(t)),
-                   ctypes.c_double(t[0]), ctypes.c_double(dt), self._p(y),
-                   ctypes.c_ssize_t(y.shape[1]), self._p(u) if u.size else None,
-                   ctypes.c_ssize_t(u.shape[1]), self._p(out), ctypes.c_ssize_t(self.n_arrs))
+        self._call(
+            "arrs",
+            ctypes.byref(self.params(params)),
+            ctypes.c_size_t(len(t)),
+            ctypes.c_double(t[0]),
+            ctypes.c_double(dt),
+            self._p(y),
+            ctypes.c_ssize_t(y.shape[1]),
+            self._p(u) if u.size else None,
+            ctypes.c_ssize_t(u.shape[1]),
+            self._p(out),
+            ctypes.c_ssize_t(self.n_arrs),
+        )
         return out
 
     def earrs(self, t, e, y, u=None, form="linear", params=None) -> np.ndarray:
@@ -182,26 +226,43 @@ class CResiduals:
         if form not in ("linear", "exact"):
             raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
         out = np.empty((len(t), self.n_rows))
-        self._call("earrs", ctypes.byref(self.params(params)), ctypes.c_size_t(len(t)),
-                   ctypes.c_double(t[0]), ctypes.c_double(dt),
-                   ctypes.c_int(1 if form == "exact" else 0), self._p(e),
-                   ctypes.c_ssize_t(e.shape[1]), self._p(y), ctypes.c_ssize_t(y.shape[1]),
-                   self._p(u) if u.size else None, ctypes.c_ssize_t(u.shape[1]),
-                   self._p(out), ctypes.c_ssize_t(self.n_rows))
+        self._call(
+            "earrs",
+            ctypes.byref(self.params(params)),
+            ctypes.c_size_t(len(t)),
+            ctypes.c_double(t[0]),
+            ctypes.c_double(dt),
+            ctypes.c_int(1 if form == "exact" else 0),
+            self._p(e),
+            ctypes.c_ssize_t(e.shape[1]),
+            self._p(y),
+            ctypes.c_ssize_t(y.shape[1]),
+            self._p(u) if u.size else None,
+            ctypes.c_ssize_t(u.shape[1]),
+            self._p(out),
+            ctypes.c_ssize_t(self.n_rows),
+        )
         return out
 
     def iearrs_window(self, t, e, window: int, params=None) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         e = _array(e, self.n_outputs, "e", len(t))
-        size = getattr(self._lib, f"{self.name}_iearrs_window_work_size")(
-            ctypes.c_size_t(window))
+        size = getattr(self._lib, f"{self.name}_iearrs_window_work_size")(ctypes.c_size_t(window))
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
-        self._call("iearrs_window", ctypes.byref(self.params(params)),
-                   ctypes.c_size_t(len(t)), ctypes.c_double(float(t[1] - t[0])),
-                   ctypes.c_size_t(window), self._p(e), ctypes.c_ssize_t(e.shape[1]),
-                   self._p(out), ctypes.c_ssize_t(self.n_rows), self._p(work),
-                   ctypes.c_size_t(size))
+        self._call(
+            "iearrs_window",
+            ctypes.byref(self.params(params)),
+            ctypes.c_size_t(len(t)),
+            ctypes.c_double(float(t[1] - t[0])),
+            ctypes.c_size_t(window),
+            self._p(e),
+            ctypes.c_ssize_t(e.shape[1]),
+            self._p(out),
+            ctypes.c_ssize_t(self.n_rows),
+            self._p(work),
+            ctypes.c_size_t(size),
+        )
         return out
 
     def detector(self, dt: float, gain=None, **options) -> CDetector:
@@ -222,38 +283,75 @@ class CResiduals:
         size = size_of(window, len(t))
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
-        self._call("iearrs_window_exact", ctypes.byref(self.params(params)),
-                   ctypes.c_size_t(len(t)), ctypes.c_double(t[0]), ctypes.c_double(dt),
-                   ctypes.c_size_t(window), self._p(e), ctypes.c_ssize_t(e.shape[1]),
-                   self._p(y), ctypes.c_ssize_t(y.shape[1]), self._p(u) if u.size else None,
-                   ctypes.c_ssize_t(u.shape[1]), self._p(out), ctypes.c_ssize_t(self.n_rows),
-                   self._p(work), ctypes.c_size_t(size))
+        self._call(
+            "iearrs_window_exact",
+            ctypes.byref(self.params(params)),
+            ctypes.c_size_t(len(t)),
+            ctypes.c_double(t[0]),
+            ctypes.c_double(dt),
+            ctypes.c_size_t(window),
+            self._p(e),
+            ctypes.c_ssize_t(e.shape[1]),
+            self._p(y),
+            ctypes.c_ssize_t(y.shape[1]),
+            self._p(u) if u.size else None,
+            ctypes.c_ssize_t(u.shape[1]),
+            self._p(out),
+            ctypes.c_ssize_t(self.n_rows),
+            self._p(work),
+            ctypes.c_size_t(size),
+        )
         return out
 
     def iearrs_absolute(self, t, e, params=None) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         e = _array(e, self.n_outputs, "e", len(t))
         out = np.empty((len(t), self.n_rows))
-        self._call("iearrs_absolute", ctypes.byref(self.params(params)),
-                   ctypes.c_size_t(len(t)), ctypes.c_double(float(t[1] - t[0])), self._p(e),
-                   ctypes.c_ssize_t(e.shape[1]), self._p(out), ctypes.c_ssize_t(self.n_rows))
+        self._call(
+            "iearrs_absolute",
+            ctypes.byref(self.params(params)),
+            ctypes.c_size_t(len(t)),
+            ctypes.c_double(float(t[1] - t[0])),
+            self._p(e),
+            ctypes.c_ssize_t(e.shape[1]),
+            self._p(out),
+            ctypes.c_ssize_t(self.n_rows),
+        )
         return out
 
     def evaluation_function(self, r, dt: float, samples: int, t0: int = 0) -> np.ndarray:
         r = np.ascontiguousarray(np.atleast_2d(np.asarray(r, dtype=float).T).T)
         out = np.empty_like(r)
-        self._call("evaluation_function", ctypes.c_size_t(r.shape[0]),
-                   ctypes.c_size_t(r.shape[1]), ctypes.c_double(dt), ctypes.c_size_t(samples),
-                   ctypes.c_size_t(t0), self._p(r), ctypes.c_ssize_t(r.shape[1]),
-                   self._p(out), ctypes.c_ssize_t(r.shape[1]))
+        self._call(
+            "evaluation_function",
+            ctypes.c_size_t(r.shape[0]),
+            ctypes.c_size_t(r.shape[1]),
+            ctypes.c_double(dt),
+            ctypes.c_size_t(samples),
+            ctypes.c_size_t(t0),
+            self._p(r),
+            ctypes.c_ssize_t(r.shape[1]),
+            self._p(out),
+            ctypes.c_ssize_t(r.shape[1]),
+        )
         return out
 
 
 class CDetector:
     """The generated C streaming detector, one sample at a time (see ``docs/generated-code.md``)."""
 
-    def __init__(self, residuals: CResiduals, dt: float, gain, x_hat0=None, samples: int = 1000,
-                 t0: int = 0, form: str = "linear", params=None, window: int = 0):
+    def __init__(
+        self,
+        residuals: CResiduals,
+        dt: float,
+        gain,
+        x_hat0=None,
+        samples: int = 1000,
+        t0: int = 0,
+        form: str = "linear",
+        params=None,
+        window: int = 0,
+    ):
         lib, name = residuals._lib, residuals.name
         self._r = residuals
         for function in ("detector_size", "detector_work_size", "detector_init_work_size"):
@@ -268,16 +366,26 @@ class CDetector:
         self._keep = np.zeros(getattr(lib, f"{name}_detector_work_size")(samples, window))
         self.window = window
         work = np.zeros(getattr(lib, f"{name}_detector_init_work_size")())
-        gain = np.ascontiguousarray(np.asarray(gain, dtype=float).reshape(
-            residuals.n_states, residuals.n_outputs))
+        gain = np.ascontiguousarray(
+            np.asarray(gain, dtype=float).reshape(residuals.n_states, residuals.n_outputs)
+        )
         start = None if x_hat0 is None else np.ascontiguousarray(np.asarray(x_hat0, float))
-        residuals._call("detector_init", self._state, ctypes.byref(residuals.params(params)),
-                        ctypes.c_double(dt), residuals._p(gain),
-                        None if start is None else residuals._p(start),
-                        ctypes.c_size_t(samples), ctypes.c_size_t(t0), ctypes.c_size_t(window),
-                        ctypes.c_int(1 if form == "exact" else 0), residuals._p(self._keep),
-                        ctypes.c_size_t(len(self._keep)), residuals._p(work),
-                        ctypes.c_size_t(len(work)))
+        residuals._call(
+            "detector_init",
+            self._state,
+            ctypes.byref(residuals.params(params)),
+            ctypes.c_double(dt),
+            residuals._p(gain),
+            None if start is None else residuals._p(start),
+            ctypes.c_size_t(samples),
+            ctypes.c_size_t(t0),
+            ctypes.c_size_t(window),
+            ctypes.c_int(1 if form == "exact" else 0),
+            residuals._p(self._keep),
+            ctypes.c_size_t(len(self._keep)),
+            residuals._p(work),
+            ctypes.c_size_t(len(work)),
+        )
         rows = max(residuals.n_rows, 1)
         self._e = np.zeros(max(residuals.n_outputs, 1))
         self._rbuf, self._J, self._iearr = np.zeros(rows), np.zeros(rows), np.zeros(rows)
@@ -287,18 +395,33 @@ class CDetector:
         r = self._r
         y = np.ascontiguousarray(np.asarray(y, dtype=float).reshape(r.n_outputs))
         u = np.ascontiguousarray(np.zeros(0) if u is None else np.asarray(u, dtype=float))
-        limits = None if thresholds is None else np.ascontiguousarray(
-            np.asarray(thresholds, dtype=float))
+        limits = (
+            None
+            if thresholds is None
+            else np.ascontiguousarray(np.asarray(thresholds, dtype=float))
+        )
         before = self.outside
-        r._call("detector_step", self._state, r._p(y), r._p(u) if u.size else None,
-                r._p(self._e), r._p(self._rbuf), r._p(self._J), r._p(self._iearr),
-                None if limits is None else r._p(limits), self._alarm)
-        result = {"e": self._e[:r.n_outputs].copy(), "r": self._rbuf[:r.n_rows].copy(),
-                  "J": self._J[:r.n_rows].copy()}
+        r._call(
+            "detector_step",
+            self._state,
+            r._p(y),
+            r._p(u) if u.size else None,
+            r._p(self._e),
+            r._p(self._rbuf),
+            r._p(self._J),
+            r._p(self._iearr),
+            None if limits is None else r._p(limits),
+            self._alarm,
+        )
+        result = {
+            "e": self._e[: r.n_outputs].copy(),
+            "r": self._rbuf[: r.n_rows].copy(),
+            "J": self._J[: r.n_rows].copy(),
+        }
         if self.window:
-            result["iearr"] = self._iearr[:r.n_rows].copy()
+            result["iearr"] = self._iearr[: r.n_rows].copy()
         if limits is not None:
-            result["alarm"] = np.array(self._alarm[:r.n_rows], dtype=bool)
+            result["alarm"] = np.array(self._alarm[: r.n_rows], dtype=bool)
         result["outside"] = np.array(self.outside > before)
         return result
 
@@ -326,11 +449,14 @@ def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
         The compiler failed, or a cached library does not match the source's digest.
     """
     outdir = Path(outdir)
-    sources = sorted(outdir.glob("*_residuals.c")) if name is None else \
-        [outdir / f"{name}_residuals.c"]
+    sources = (
+        sorted(outdir.glob("*_residuals.c")) if name is None else [outdir / f"{name}_residuals.c"]
+    )
     if len(sources) != 1 or not sources[0].exists():
-        raise FileNotFoundError(f"expected one generated <name>_residuals.c in {outdir}, "
-                                f"found {[s.name for s in sources]}")
+        raise FileNotFoundError(
+            f"expected one generated <name>_residuals.c in {outdir}, "
+            f"found {[s.name for s in sources]}"
+        )
     source = sources[0]
     model = source.stem[: -len("_residuals")]
     header = source.with_suffix(".h").read_text(encoding="utf-8")
@@ -338,6 +464,8 @@ def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
     bound = CResiduals(library, model, header)
     expected = re.search(rf'#define {model.upper()}_DIGEST "(\w+)"', header)
     if expected is None or bound.digest != expected.group(1):
-        raise CompileError(f"the cached library for {source} is stale (digest "
-                           f"{bound.digest} != the header's); delete {outdir / '.bgc-cache'}")
+        raise CompileError(
+            f"the cached library for {source} is stale (digest "
+            f"{bound.digest} != the header's); delete {outdir / '.bgc-cache'}"
+        )
     return bound

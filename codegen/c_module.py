@@ -58,29 +58,36 @@ def _parameters(kernels: Sequence[Kernel], indent: str) -> list[str]:
 
 
 def _hoisted(k: Kernel, rename, indent: str) -> list[str]:
-    return [f"{indent}const double {rename[s]} = {_print(v, rename)};"
-            for s, v in k.hoisted]
+    return [f"{indent}const double {rename[s]} = {_print(v, rename)};" for s, v in k.hoisted]
 
 
 def _body(k: Kernel, rename, indent: str, targets: Sequence[str]) -> list[str]:
-    lines = [f"{indent}const double {rename[s]} = {_print(v, rename)};"
-             for s, v in k.shared]
-    lines += [f"{indent}{target} = {_print(v, rename)};"
-              for target, v in zip(targets, k.outputs, strict=True)]
+    lines = [f"{indent}const double {rename[s]} = {_print(v, rename)};" for s, v in k.shared]
+    lines += [
+        f"{indent}{target} = {_print(v, rename)};"
+        for target, v in zip(targets, k.outputs, strict=True)
+    ]
     return lines
 
 
 class CModule:
     """Prints the header and the source of one model."""
 
-    def __init__(self, ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None,
-                 gain: Sequence[Sequence[float]] | None = None,
-                 lyapunov: Lyapunov | None = None):
+    def __init__(
+        self,
+        ir: ResidualKernels,
+        gain_parameters: Mapping[str, float] | None = None,
+        gain: Sequence[Sequence[float]] | None = None,
+        lyapunov: Lyapunov | None = None,
+    ):
         self.ir = ir
         self.gain_parameters = dict(gain_parameters or {})
         self.gain = None if gain is None else [float(v) for row in gain for v in row]
-        self.lyapunov = None if lyapunov is None else \
-            ([float(v) for row in lyapunov[0] for v in row], float(lyapunov[1]))
+        self.lyapunov = (
+            None
+            if lyapunov is None
+            else ([float(v) for row in lyapunov[0] for v in row], float(lyapunov[1]))
+        )
         plant = ir.plant
         model = plant.equations.model
         self.name = model.name
@@ -92,8 +99,9 @@ class CModule:
         self.inputs = [u.name for u in plant.inputs]
         self.outputs = list(plant.outputs)
         diagnosis = ir.diagnosis
-        self.signal_inputs = [u.func.__name__ for u in diagnosis.arrs.inputs] if diagnosis \
-            else list(model.inputs)
+        self.signal_inputs = (
+            [u.func.__name__ for u in diagnosis.arrs.inputs] if diagnosis else list(model.inputs)
+        )
         self.arr_rows = [a.detector for a in diagnosis.arrs.arrs] if diagnosis else []
         self.rows = list(diagnosis.form.rows) if diagnosis and diagnosis.earr else []
         self.digest = ir.digest
@@ -124,7 +132,8 @@ class CModule:
             "/* The parameters (and their values) the model's observer gain was synthesised "
             "for, and their digest; change them and the gain no longer fits. */",
             f'#define {M}GAIN_PARAMETERS "'
-            + ",".join(f"{k}={_double(v)}" for k, v in self.gain_parameters.items()) + '"',
+            + ",".join(f"{k}={_double(v)}" for k, v in self.gain_parameters.items())
+            + '"',
             f'#define {M}GAIN_DIGEST "{gain_digest(self.gain_parameters) or ""}"',
             f"#define {M}HAS_OBSERVER_GAIN {int(self.gain is not None)}",
             "",
@@ -144,14 +153,19 @@ class CModule:
             f"/* y and e columns (outputs): {with_units(self.outputs, units['outputs'], 'c')} */",
             "/* u columns of the residual functions: "
             f"{with_units(self.signal_inputs, units['inputs'], 'c')} */",
-            "/* ARR rows: " + (", ".join(self.arr_rows) or "none") + "; EARR/IEARR rows: "
-            + (", ".join(self.rows) or "none") + " */",
+            "/* ARR rows: "
+            + (", ".join(self.arr_rows) or "none")
+            + "; EARR/IEARR rows: "
+            + (", ".join(self.rows) or "none")
+            + " */",
             "",
             "/* Parameters, in model order; the defaults are the model's values. */",
             f"typedef struct {m}params {{",
         ]
-        lines += [f"    double p_{name}; /* default {_double(self.values[name])} */"
-                  for name in self.parameters] or ["    double unused;"]
+        lines += [
+            f"    double p_{name}; /* default {_double(self.values[name])} */"
+            for name in self.parameters
+        ] or ["    double unused;"]
         lines += [f"}} {m}params;", ""]
         for prototype, doc in self._prototypes():
             lines += [f"/* {doc} */", f"{prototype};", ""]
@@ -166,58 +180,84 @@ class CModule:
         return [
             (f"void {m}params_default({m}params *params)", "Fill params with the model's values."),
             (f"const char *{m}digest(void)", "The model's content digest (= DIGEST)."),
-            (f"const double *{m}observer_gain(void)",
-             "The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS "
-             "values, row-major; for detector_init), or NULL without one "
-             f"({self.macro}HAS_OBSERVER_GAIN 0)."),
+            (
+                f"const double *{m}observer_gain(void)",
+                "The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS "
+                "values, row-major; for detector_init), or NULL without one "
+                f"({self.macro}HAS_OBSERVER_GAIN 0).",
+            ),
             (f"int {m}helpers_linked(void)", "Always 1 (keeps the internal helpers referenced)."),
-            (f"const char *{m}param_names(void)",
-             "The parameter names, comma-separated, in struct order."),
-            (f"int {m}state_derivative(const {m}params *params, size_t n, "
-             f"{array.format('x')}, {array.format('u')}, const double *t, {out.format('dx')})",
-             "dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u "
-             "(N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t "
-             "(n sample times) is read only when the equations depend on time "
-             f"({self.macro}READS_TIME), else it may be NULL."),
-            (f"int {m}outputs(const {m}params *params, size_t n, {array.format('x')}, "
-             f"{array.format('u')}, const double *t, {out.format('y')})",
-             "y at n samples (N_OUTPUTS values per row)."),
-            (f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
-             "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
-             "Threshold decisions: alarm = J > thresholds (k values), NaN J raises none."),
-            (f"int {m}arrs(const {m}params *params, size_t n, double t_start, double dt, "
-             f"{array.format('y')}, {array.format('u')}, {out.format('r')})",
-             "ARR residuals (N_ARRS per row) from n equally spaced samples of y "
-             "(N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. "
-             "Derivatives: backward differences on order + 2 samples; rows without enough "
-             "past samples are NaN."),
-            (f"int {m}earrs(const {m}params *params, size_t n, double t_start, double dt, "
-             f"int exact, {array.format('e')}, {array.format('y')}, {array.format('u')}, "
-             f"{out.format('r')})",
-             "EARR residuals (N_ROWS per row) from e = y - y_hat (N_OUTPUTS), y and u: "
-             "exact = 0 for the linear form (18), 1 for the exact form (16)."),
-            (f"size_t {m}iearrs_window_work_size(size_t window)",
-             "Doubles of work memory that iearrs_window needs for a window of that length."),
-            (f"int {m}iearrs_window(const {m}params *params, size_t n, double dt, "
-             f"size_t window, {array.format('e')}, {out.format('r')}, double *work, "
-             f"size_t work_size)",
-             "Sliding-window IEARRs (linear form, N_ROWS per row) over window samples "
-             "(T = window*dt); rows before the window is full are NaN."),
-            (f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)",
-             "Doubles of work memory for iearrs_window_exact."),
-            (f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
-             f"double dt, size_t window, {array.format('e')}, {array.format('y')}, "
-             f"{array.format('u')}, {out.format('r')}, double *work, size_t work_size)",
-             "Sliding-window IEARRs, exact form: the window form of sum_k M[k] e^(k) plus "
-             "the window integral of the nonlinear term Psi(y) - Psi(y - e)."),
-            (f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
-             f"{array.format('e')}, {out.format('r')})",
-             "The paper's IEARRs (47), linear form, in time from the first sample: each term "
-             "a coefficient times a repeated cumulative trapezoid integral of t^m e_j."),
-            (f"int {m}evaluation_function(size_t n, size_t k, double dt, size_t samples, "
-             f"size_t t0, {array.format('r')}, {out.format('J')})",
-             "J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples "
-             "rows), from row t0; NaN before a full window (or where r is NaN)."),
+            (
+                f"const char *{m}param_names(void)",
+                "The parameter names, comma-separated, in struct order.",
+            ),
+            (
+                f"int {m}state_derivative(const {m}params *params, size_t n, "
+                f"{array.format('x')}, {array.format('u')}, const double *t, {out.format('dx')})",
+                "dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u "
+                "(N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t "
+                "(n sample times) is read only when the equations depend on time "
+                f"({self.macro}READS_TIME), else it may be NULL.",
+            ),
+            (
+                f"int {m}outputs(const {m}params *params, size_t n, {array.format('x')}, "
+                f"{array.format('u')}, const double *t, {out.format('y')})",
+                "y at n samples (N_OUTPUTS values per row).",
+            ),
+            (
+                f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
+                "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
+                "Threshold decisions: alarm = J > thresholds (k values), NaN J raises none.",
+            ),
+            (
+                f"int {m}arrs(const {m}params *params, size_t n, double t_start, double dt, "
+                f"{array.format('y')}, {array.format('u')}, {out.format('r')})",
+                "ARR residuals (N_ARRS per row) from n equally spaced samples of y "
+                "(N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. "
+                "Derivatives: backward differences on order + 2 samples; rows without enough "
+                "past samples are NaN.",
+            ),
+            (
+                f"int {m}earrs(const {m}params *params, size_t n, double t_start, double dt, "
+                f"int exact, {array.format('e')}, {array.format('y')}, {array.format('u')}, "
+                f"{out.format('r')})",
+                "EARR residuals (N_ROWS per row) from e = y - y_hat (N_OUTPUTS), y and u: "
+                "exact = 0 for the linear form (18), 1 for the exact form (16).",
+            ),
+            (
+                f"size_t {m}iearrs_window_work_size(size_t window)",
+                "Doubles of work memory that iearrs_window needs for a window of that length.",
+            ),
+            (
+                f"int {m}iearrs_window(const {m}params *params, size_t n, double dt, "
+                f"size_t window, {array.format('e')}, {out.format('r')}, double *work, "
+                f"size_t work_size)",
+                "Sliding-window IEARRs (linear form, N_ROWS per row) over window samples "
+                "(T = window*dt); rows before the window is full are NaN.",
+            ),
+            (
+                f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)",
+                "Doubles of work memory for iearrs_window_exact.",
+            ),
+            (
+                f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
+                f"double dt, size_t window, {array.format('e')}, {array.format('y')}, "
+                f"{array.format('u')}, {out.format('r')}, double *work, size_t work_size)",
+                "Sliding-window IEARRs, exact form: the window form of sum_k M[k] e^(k) plus "
+                "the window integral of the nonlinear term Psi(y) - Psi(y - e).",
+            ),
+            (
+                f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
+                f"{array.format('e')}, {out.format('r')})",
+                "The paper's IEARRs (47), linear form, in time from the first sample: each term "
+                "a coefficient times a repeated cumulative trapezoid integral of t^m e_j.",
+            ),
+            (
+                f"int {m}evaluation_function(size_t n, size_t k, double dt, size_t samples, "
+                f"size_t t0, {array.format('r')}, {out.format('J')})",
+                "J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples "
+                "rows), from row t0; NaN before a full window (or where r is NaN).",
+            ),
         ]
 
     def _gain_source(self) -> list[str]:
@@ -225,16 +265,22 @@ class CModule:
         if self.gain is None:
             return [f"const double *{m}observer_gain(void) {{ return NULL; }}", ""]
         values = ", ".join(_double(v) for v in self.gain)
-        lines = [f"static const double {m}gain_values[{len(self.gain)}] = {{ {values} }};",
-                 f"const double *{m}observer_gain(void) {{ return {m}gain_values; }}", ""]
+        lines = [
+            f"static const double {m}gain_values[{len(self.gain)}] = {{ {values} }};",
+            f"const double *{m}observer_gain(void) {{ return {m}gain_values; }}",
+            "",
+        ]
         if self.lyapunov is not None:
             entries, beta = self.lyapunov
-            lines += ["/* The certified observer's Lyapunov matrix P (row-major) and decay "
-                      "rate beta: detector_init accepts a gain at dt when Phi' P Phi < "
-                      "exp(-2 beta dt) P. */",
-                      f"static const double {m}lyapunov_values[{len(entries)}] = "
-                      f"{{ {', '.join(_double(v) for v in entries)} }};",
-                      f"static const double {m}lyapunov_beta = {_double(beta)};", ""]
+            lines += [
+                "/* The certified observer's Lyapunov matrix P (row-major) and decay "
+                "rate beta: detector_init accepts a gain at dt when Phi' P Phi < "
+                "exp(-2 beta dt) P. */",
+                f"static const double {m}lyapunov_values[{len(entries)}] = "
+                f"{{ {', '.join(_double(v) for v in entries)} }};",
+                f"static const double {m}lyapunov_beta = {_double(beta)};",
+                "",
+            ]
         return lines
 
     def _reads_time(self) -> bool:
@@ -256,8 +302,13 @@ class CModule:
             "",
             f"void {m}params_default({m}params *params)",
             "{",
-            *([f"    params->p_{name} = {_double(self.values[name])};"
-               for name in self.parameters] or ["    params->unused = 0.0;"]),
+            *(
+                [
+                    f"    params->p_{name} = {_double(self.values[name])};"
+                    for name in self.parameters
+                ]
+                or ["    params->unused = 0.0;"]
+            ),
             "}",
             "",
             f"const char *{m}digest(void) {{ return {M}DIGEST; }}",
@@ -265,8 +316,7 @@ class CModule:
             *self._gain_source(),
             f'const char *{m}param_names(void) {{ return "{",".join(self.parameters)}"; }}',
             "",
-            f"static int {m}finite_rows(size_t n, size_t width, const double *a, "
-            "ptrdiff_t stride)",
+            f"static int {m}finite_rows(size_t n, size_t width, const double *a, ptrdiff_t stride)",
             "{",
             "    /* NaN and infinity have all exponent bits set: an integer OR over the bits is",
             "       branch-free and vectorises (a floating-point sum would be one long chain) */",
@@ -304,39 +354,43 @@ class CModule:
             "",
         ]
         ir = self.ir
-        lines += self._plant_function("state_derivative", ir.state_derivative, "dx",
-                                      len(self.states))
+        lines += self._plant_function(
+            "state_derivative", ir.state_derivative, "dx", len(self.states)
+        )
         lines += self._plant_function("outputs", ir.outputs, "y", len(self.outputs))
         lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows))
-        lines += self._residual_function("earrs", [ir.earr_linear, ir.earr_exact],
-                                         len(self.rows))
+        lines += self._residual_function("earrs", [ir.earr_linear, ir.earr_exact], len(self.rows))
         lines += self._window_function()
         if ir.psi_difference is not None:
-            lines += self._residual_function("psi_difference", [ir.psi_difference],
-                                             len(self.rows))
+            lines += self._residual_function("psi_difference", [ir.psi_difference], len(self.rows))
         lines += self._exact_window_function()
         lines += self._absolute_function()
         lines += self._evaluation_function()
-        lines += [f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
-                  "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
-                  "{",
-                  "    size_t i, c;",
-                  "    if (n == 0 || k == 0 || J == NULL || thresholds == NULL || alarm == NULL)",
-                  f"        return {M}EINVAL;",
-                  "    if (J_stride < (ptrdiff_t)k || alarm_stride < (ptrdiff_t)k) "
-                  f"return {M}EINVAL;",
-                  "    for (i = 0; i < n; ++i)",
-                  "        for (c = 0; c < k; ++c)",
-                  "            alarm[(ptrdiff_t)i * alarm_stride + (ptrdiff_t)c] = "
-                  "J[(ptrdiff_t)i * J_stride + (ptrdiff_t)c] > thresholds[c];",
-                  f"    return {M}OK;",
-                  "}",
-                  ""]
+        lines += [
+            f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
+            "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
+            "{",
+            "    size_t i, c;",
+            "    if (n == 0 || k == 0 || J == NULL || thresholds == NULL || alarm == NULL)",
+            f"        return {M}EINVAL;",
+            f"    if (J_stride < (ptrdiff_t)k || alarm_stride < (ptrdiff_t)k) return {M}EINVAL;",
+            "    for (i = 0; i < n; ++i)",
+            "        for (c = 0; c < k; ++c)",
+            "            alarm[(ptrdiff_t)i * alarm_stride + (ptrdiff_t)c] = "
+            "J[(ptrdiff_t)i * J_stride + (ptrdiff_t)c] > thresholds[c];",
+            f"    return {M}OK;",
+            "}",
+            "",
+        ]
         lines += self._detector_source()
         return "\n".join(lines).rstrip() + "\n"
 
-    def _checks(self, arrays: Sequence[tuple[str, int]], outputs: Sequence[tuple[str, int]],
-                finite: bool = True) -> list[str]:
+    def _checks(
+        self,
+        arrays: Sequence[tuple[str, int]],
+        outputs: Sequence[tuple[str, int]],
+        finite: bool = True,
+    ) -> list[str]:
         """Argument checks; ``finite=False`` leaves the NaN check to the sample loop."""
         M = self.macro
         lines = ["    if (params == NULL || n == 0) return " + f"{M}EINVAL;"]
@@ -347,34 +401,50 @@ class CModule:
             lines.append(f"    if ({name} == NULL || {name}_stride < {width}) return {M}EINVAL;")
         for name, width in arrays if finite else ():
             if width:
-                lines.append(f"    if (!{self.prefix}finite_rows(n, {width}, {name}, "
-                             f"{name}_stride)) return {M}ENAN;")
+                lines.append(
+                    f"    if (!{self.prefix}finite_rows(n, {width}, {name}, "
+                    f"{name}_stride)) return {M}ENAN;"
+                )
         return lines
 
     def _plant_function(self, name: str, k: Kernel, target: str, width: int) -> list[str]:
         m, M = self.prefix, self.macro
         ns, ni = len(self.states), len(self.inputs)
         timed = len(k.slots) > ns + ni
-        slot_names = [f"x[row_x + {j}]" for j in range(ns)] + \
-            [f"u[row_u + {j}]" for j in range(ni)] + (["t[k]"] if timed else [])
+        slot_names = (
+            [f"x[row_x + {j}]" for j in range(ns)]
+            + [f"u[row_u + {j}]" for j in range(ni)]
+            + (["t[k]"] if timed else [])
+        )
         rename = _locals(k, slot_names)
-        lines = [f"int {m}{name}(const {m}params *params, size_t n, const double *x, "
-                 f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, "
-                 f"double *{target}, ptrdiff_t {target}_stride)", "{", "    size_t k;"]
+        lines = [
+            f"int {m}{name}(const {m}params *params, size_t n, const double *x, "
+            f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, "
+            f"double *{target}, ptrdiff_t {target}_stride)",
+            "{",
+            "    size_t k;",
+        ]
         lines += self._checks([("x", ns), ("u", ni)], [(target, width)])
         if timed:
-            lines += [f"    if (t == NULL) return {M}EINVAL; /* the equations read time */",
-                      f"    if (!{m}finite_rows(n, 1, t, 1)) return {M}ENAN;"]
+            lines += [
+                f"    if (t == NULL) return {M}EINVAL; /* the equations read time */",
+                f"    if (!{m}finite_rows(n, 1, t, 1)) return {M}ENAN;",
+            ]
         else:
             lines.append("    (void)t;")
         lines += _parameters([k], "    ")
         lines += _hoisted(k, rename, "    ")
-        lines += ["    for (k = 0; k < n; ++k) {",
-                  "        const ptrdiff_t row_x = (ptrdiff_t)k * x_stride;",
-                  "        (void)row_x;",
-                  *(["        const ptrdiff_t row_u = (ptrdiff_t)k * u_stride;",
-                     "        (void)row_u;"] if ni else []),
-                  f"        double *out = {target} + (ptrdiff_t)k * {target}_stride;"]
+        lines += [
+            "    for (k = 0; k < n; ++k) {",
+            "        const ptrdiff_t row_x = (ptrdiff_t)k * x_stride;",
+            "        (void)row_x;",
+            *(
+                ["        const ptrdiff_t row_u = (ptrdiff_t)k * u_stride;", "        (void)row_u;"]
+                if ni
+                else []
+            ),
+            f"        double *out = {target} + (ptrdiff_t)k * {target}_stride;",
+        ]
         lines += _body(k, rename, "        ", [f"out[{j}]" for j in range(width)])
         lines += ["    }", f"    return {M}OK;", "}", ""]
         return lines
@@ -386,8 +456,9 @@ class CModule:
             return "y", self.outputs.index(name)
         return "u", self.signal_inputs.index(name)
 
-    def _slot_code(self, table: SlotTable, integral_names: Sequence[str]) -> tuple[
-            list[str], list[str]]:
+    def _slot_code(
+        self, table: SlotTable, integral_names: Sequence[str]
+    ) -> tuple[list[str], list[str]]:
         """Declarations of the slot values of one sample, and the slot names."""
         lines, names = [], []
         for j, (kind, name, order) in enumerate(table.sources):
@@ -401,40 +472,53 @@ class CModule:
                 array, column = self._signal(name)
                 stride = f"{array}_stride"
                 if order == 0:
-                    lines.append(f"const double {slot} = {array}[(ptrdiff_t)k * {stride} + "
-                                 f"{column}];")
+                    lines.append(
+                        f"const double {slot} = {array}[(ptrdiff_t)k * {stride} + {column}];"
+                    )
                     continue
                 weights = backward_weights(order)
                 terms = " + ".join(
                     f"{_double(w)} * {array}[((ptrdiff_t)k - {i}) * {stride} + {column}]"
-                    for i, w in enumerate(weights) if w != 0)
+                    for i, w in enumerate(weights)
+                    if w != 0
+                )
                 power = "*".join(["dt"] * order)
-                lines.append(f"const double {slot} = k >= {len(weights) - 1} ? ({terms}) / "
-                             f"({power}) : NAN;")
+                lines.append(
+                    f"const double {slot} = k >= {len(weights) - 1} ? ({terms}) / ({power}) : NAN;"
+                )
         return lines, names
 
-    def _residual_function(self, name: str, tables: Sequence[SlotTable | None],
-                           width: int) -> list[str]:
+    def _residual_function(
+        self, name: str, tables: Sequence[SlotTable | None], width: int
+    ) -> list[str]:
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)
         arrays = [("y", ny), ("u", nu)]
         internal = name == "psi_difference"  # a helper of iearrs_window_exact
-        signature = (f"{'static int' if internal else 'int'} {m}{name}(const {m}params *params, "
-                     f"size_t n, double t_start, double dt, ")
+        signature = (
+            f"{'static int' if internal else 'int'} {m}{name}(const {m}params *params, "
+            f"size_t n, double t_start, double dt, "
+        )
         if name == "earrs":
             signature += "int exact, "
         if name in ("earrs", "psi_difference"):
             signature += "const double *e, ptrdiff_t e_stride, "
             arrays = [("e", ny), *arrays]
-        signature += ("const double *y, ptrdiff_t y_stride, const double *u, "
-                      "ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)")
+        signature += (
+            "const double *y, ptrdiff_t y_stride, const double *u, "
+            "ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)"
+        )
         lines = [signature, "{"]
         if any(t is not None for t in tables):
-            lines += ["    size_t k;",
-                      "    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */"]
+            lines += [
+                "    size_t k;",
+                "    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */",
+            ]
         else:
-            lines += ["    (void)params; (void)n; (void)t_start; (void)dt; (void)y; "
-                      "(void)y_stride;", "    (void)u; (void)u_stride; (void)r; (void)r_stride;"]
+            lines += [
+                "    (void)params; (void)n; (void)t_start; (void)dt; (void)y; (void)y_stride;",
+                "    (void)u; (void)u_stride; (void)r; (void)r_stride;",
+            ]
             if name == "earrs":
                 lines.append("    (void)exact;")
             if name in ("earrs", "psi_difference"):
@@ -483,15 +567,20 @@ class CModule:
             lines += [f"                (void){name};" for name in inner_names]
             lines.append(f"                double {value};")
             lines += _body(integrand.kernel, rename_i, "                ", [value])
-            lines += [f"                if (k > 0) {integral_names[i]} += "
-                      f"({value} + last_{k.name}_{i}) * (dt / 2);",
-                      f"                last_{k.name}_{i} = {value};",
-                      "            }"]
+            lines += [
+                f"                if (k > 0) {integral_names[i]} += "
+                f"({value} + last_{k.name}_{i}) * (dt / 2);",
+                f"                last_{k.name}_{i} = {value};",
+                "            }",
+            ]
         lines += ["            " + line for line in slot_lines]
         lines += [f"            (void){name};" for name in slot_names]
         for array, columns in self._loop_arrays:  # one pass: check this row of every input
-            lines += [f"            bad |= {self.prefix}nonfinite({array}[(ptrdiff_t)k * "
-                      f"{array}_stride + {j}]);" for j in range(columns)]
+            lines += [
+                f"            bad |= {self.prefix}nonfinite({array}[(ptrdiff_t)k * "
+                f"{array}_stride + {j}]);"
+                for j in range(columns)
+            ]
         lines.append("            double *out = r + (ptrdiff_t)k * r_stride;")
         lines += _body(k, rename, "            ", [f"out[{j}]" for j in range(width)])
         lines += ["        }", "    }"]
@@ -501,174 +590,259 @@ class CModule:
         m, M = self.prefix, self.macro
         ir = self.ir
         ny, nr = len(self.outputs), len(self.rows)
-        size = [f"size_t {m}iearrs_window_work_size(size_t window)", "{",
-                f"    return (size_t){nr * ny} * (window + 1);", "}", ""]
-        lines = [*size,
-                 f"int {m}iearrs_window(const {m}params *params, size_t n, double dt, "
-                 f"size_t window, const double *e, ptrdiff_t e_stride, double *r, "
-                 f"ptrdiff_t r_stride, double *work, size_t work_size)", "{"]
+        size = [
+            f"size_t {m}iearrs_window_work_size(size_t window)",
+            "{",
+            f"    return (size_t){nr * ny} * (window + 1);",
+            "}",
+            "",
+        ]
+        lines = [
+            *size,
+            f"int {m}iearrs_window(const {m}params *params, size_t n, double dt, "
+            f"size_t window, const double *e, ptrdiff_t e_stride, double *r, "
+            f"ptrdiff_t r_stride, double *work, size_t work_size)",
+            "{",
+        ]
         if ir.window_weights is None or ir.window_boundary is None:
-            lines += ["    (void)params; (void)n; (void)dt; (void)window; (void)e; "
-                      "(void)e_stride;", "    (void)r; (void)r_stride; (void)work; "
-                      "(void)work_size;", f"    return {M}ENOTAVAIL;", "}", ""]
+            lines += [
+                "    (void)params; (void)n; (void)dt; (void)window; (void)e; (void)e_stride;",
+                "    (void)r; (void)r_stride; (void)work; (void)work_size;",
+                f"    return {M}ENOTAVAIL;",
+                "}",
+                "",
+            ]
             return lines
         weights, boundary = ir.window_weights, ir.window_boundary
         lines += ["    size_t k, i, j, q;", "    double bound[" + str(nr * ny) + "];"]
         lines += self._checks([("e", ny)], [("r", nr)])
-        lines += [f"    if (!(dt > 0.0) || window == 0) return {M}EINVAL;",
-                  f"    if (work == NULL || work_size < {m}iearrs_window_work_size(window)) "
-                  f"return {M}EWORK;",
-                  "    {", "        const double T = (double)window * dt;"]
+        lines += [
+            f"    if (!(dt > 0.0) || window == 0) return {M}EINVAL;",
+            f"    if (work == NULL || work_size < {m}iearrs_window_work_size(window)) "
+            f"return {M}EWORK;",
+            "    {",
+            "        const double T = (double)window * dt;",
+        ]
         rename_b = _locals(boundary, ["T"])
         lines += _parameters([boundary, weights], "        ")
         lines += _hoisted(boundary, rename_b, "        ")
         lines += _body(boundary, rename_b, "        ", [f"bound[{j}]" for j in range(nr * ny)])
         rename_w = _locals(weights, ["sigma", "T"])
         lines += _hoisted(weights, rename_w, "        ")
-        lines += ["        for (q = 0; q <= window; ++q) {",
-                  "            const double sigma = (double)q * dt;",
-                  "            double *w = work + q;",
-                  "            (void)sigma;"]
+        lines += [
+            "        for (q = 0; q <= window; ++q) {",
+            "            const double sigma = (double)q * dt;",
+            "            double *w = work + q;",
+            "            (void)sigma;",
+        ]
         targets = [f"w[(size_t){j} * (window + 1)]" for j in range(nr * ny)]
         lines += _body(weights, rename_w, "            ", targets)
-        lines += ["        }", "    }",
-                  "    for (k = 0; k < n; ++k) {",
-                  "        double *out = r + (ptrdiff_t)k * r_stride;",
-                  f"        for (i = 0; i < {nr}; ++i) {{",
-                  "            double total = 0.0;",
-                  "            if (k < window) { out[i] = NAN; continue; }",
-                  f"            for (j = 0; j < {ny}; ++j) {{",
-                  f"                const double *w = work + (i * {ny} + j) * (window + 1);",
-                  "                double s = 0.0;",
-                  "                for (q = 0; q <= window; ++q) {",
-                  "                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
-                  "                    s += c * w[q] * e[((ptrdiff_t)(k - window + q)) * "
-                  "e_stride + (ptrdiff_t)j];",
-                  "                }",
-                  f"                total += s * dt + bound[i * {ny} + j] * "
-                  "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
-                  "            }",
-                  "            out[i] = total;",
-                  "        }",
-                  "    }",
-                  f"    return {M}OK;", "}", ""]
+        lines += [
+            "        }",
+            "    }",
+            "    for (k = 0; k < n; ++k) {",
+            "        double *out = r + (ptrdiff_t)k * r_stride;",
+            f"        for (i = 0; i < {nr}; ++i) {{",
+            "            double total = 0.0;",
+            "            if (k < window) { out[i] = NAN; continue; }",
+            f"            for (j = 0; j < {ny}; ++j) {{",
+            f"                const double *w = work + (i * {ny} + j) * (window + 1);",
+            "                double s = 0.0;",
+            "                for (q = 0; q <= window; ++q) {",
+            "                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
+            "                    s += c * w[q] * e[((ptrdiff_t)(k - window + q)) * "
+            "e_stride + (ptrdiff_t)j];",
+            "                }",
+            f"                total += s * dt + bound[i * {ny} + j] * "
+            "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
+            "            }",
+            "            out[i] = total;",
+            "        }",
+            "    }",
+            f"    return {M}OK;",
+            "}",
+            "",
+        ]
         return lines
 
     def _exact_window_function(self) -> list[str]:
         m, M = self.prefix, self.macro
         ir = self.ir
         ny, nr = len(self.outputs), len(self.rows)
-        size = [f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)", "{",
-                f"    return (size_t){nr * ny + nr} * (window + 1) + n * {max(nr, 1)};", "}", ""]
-        head = (f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
-                "double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, "
-                "ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, "
-                "ptrdiff_t r_stride, double *work, size_t work_size)")
-        if ir.exact_weights is None or ir.exact_boundary is None or ir.nonlinear_kernels is None \
-                or ir.psi_difference is None:
-            return [*size, head, "{", "    (void)params; (void)n; (void)t_start; (void)dt; "
-                    "(void)window; (void)e; (void)e_stride; (void)y; (void)y_stride;",
-                    "    (void)u; (void)u_stride; (void)r; (void)r_stride; (void)work; "
-                    "(void)work_size;", f"    return {M}ENOTAVAIL;", "}", ""]
+        size = [
+            f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)",
+            "{",
+            f"    return (size_t){nr * ny + nr} * (window + 1) + n * {max(nr, 1)};",
+            "}",
+            "",
+        ]
+        head = (
+            f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
+            "double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, "
+            "ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, "
+            "ptrdiff_t r_stride, double *work, size_t work_size)"
+        )
+        if (
+            ir.exact_weights is None
+            or ir.exact_boundary is None
+            or ir.nonlinear_kernels is None
+            or ir.psi_difference is None
+        ):
+            return [
+                *size,
+                head,
+                "{",
+                "    (void)params; (void)n; (void)t_start; (void)dt; "
+                "(void)window; (void)e; (void)e_stride; (void)y; (void)y_stride;",
+                "    (void)u; (void)u_stride; (void)r; (void)r_stride; (void)work; "
+                "(void)work_size;",
+                f"    return {M}ENOTAVAIL;",
+                "}",
+                "",
+            ]
         weights, boundary, kernels = ir.exact_weights, ir.exact_boundary, ir.nonlinear_kernels
         rename_b = _locals(boundary, ["T"])
         rename_w = _locals(weights, ["sigma", "T"])
         rename_k = _locals(kernels, ["sigma", "T"])
-        lines = [*size, head, "{",
-                 "    size_t k, i, j, q;",
-                 f"    double bound[{nr * ny}];",
-                 "    double *grid = work, *kgrid, *difference;",
-                 "    int status;",
-                 "    if (params == NULL || n == 0 || !(dt > 0.0) || window == 0)",
-                 f"        return {M}EINVAL;",
-                 f"    if (work == NULL || work_size < {m}iearrs_window_exact_work_size(window, n))"
-                 f" return {M}EWORK;",
-                 f"    kgrid = work + (size_t){nr * ny} * (window + 1);",
-                 f"    difference = kgrid + (size_t){nr} * (window + 1);",
-                 f"    status = {m}psi_difference(params, n, t_start, dt, e, e_stride, y, "
-                 f"y_stride, u, u_stride, difference, {max(nr, 1)});",
-                 f"    if (status != {M}OK) return status;",
-                 f"    if (r == NULL || r_stride < {nr}) return {M}EINVAL;",
-                 "    {", "        const double T = (double)window * dt;"]
+        lines = [
+            *size,
+            head,
+            "{",
+            "    size_t k, i, j, q;",
+            f"    double bound[{nr * ny}];",
+            "    double *grid = work, *kgrid, *difference;",
+            "    int status;",
+            "    if (params == NULL || n == 0 || !(dt > 0.0) || window == 0)",
+            f"        return {M}EINVAL;",
+            f"    if (work == NULL || work_size < {m}iearrs_window_exact_work_size(window, n))"
+            f" return {M}EWORK;",
+            f"    kgrid = work + (size_t){nr * ny} * (window + 1);",
+            f"    difference = kgrid + (size_t){nr} * (window + 1);",
+            f"    status = {m}psi_difference(params, n, t_start, dt, e, e_stride, y, "
+            f"y_stride, u, u_stride, difference, {max(nr, 1)});",
+            f"    if (status != {M}OK) return status;",
+            f"    if (r == NULL || r_stride < {nr}) return {M}EINVAL;",
+            "    {",
+            "        const double T = (double)window * dt;",
+        ]
         lines += _parameters([boundary, weights, kernels], "        ")
         lines += _hoisted(boundary, rename_b, "        ")
         lines += _body(boundary, rename_b, "        ", [f"bound[{j}]" for j in range(nr * ny)])
         lines += _hoisted(weights, rename_w, "        ") + _hoisted(kernels, rename_k, "        ")
-        lines += ["        for (q = 0; q <= window; ++q) {",
-                  "            const double sigma = (double)q * dt;",
-                  "            (void)sigma;"]
-        lines += _body(weights, rename_w, "            ",
-                       [f"grid[(size_t){j} * (window + 1) + q]" for j in range(nr * ny)])
-        lines += _body(kernels, rename_k, "            ",
-                       [f"kgrid[(size_t){j} * (window + 1) + q]" for j in range(nr)])
-        lines += ["        }", "    }",
-                  "    for (k = 0; k < n; ++k) {",
-                  "        double *out = r + (ptrdiff_t)k * r_stride;",
-                  f"        for (i = 0; i < {nr}; ++i) {{",
-                  "            double total = 0.0, s = 0.0;",
-                  "            if (k < window) { out[i] = NAN; continue; }",
-                  f"            for (j = 0; j < {ny}; ++j) {{",
-                  f"                const double *w = grid + (i * {ny} + j) * (window + 1);",
-                  "                double acc = 0.0;",
-                  "                for (q = 0; q <= window; ++q) {",
-                  "                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
-                  "                    acc += c * w[q] * e[((ptrdiff_t)(k - window + q)) * "
-                  "e_stride + (ptrdiff_t)j];",
-                  "                }",
-                  f"                total += acc * dt + bound[i * {ny} + j] * "
-                  "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
-                  "            }",
-                  "            for (q = 0; q <= window; ++q) {",
-                  "                const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
-                  f"                s += c * kgrid[i * (window + 1) + q] * difference[(k - window "
-                  f"+ q) * {max(nr, 1)} + i];",
-                  "            }",
-                  "            out[i] = total + s * dt;",
-                  "        }",
-                  "    }",
-                  f"    return {M}OK;", "}", ""]
+        lines += [
+            "        for (q = 0; q <= window; ++q) {",
+            "            const double sigma = (double)q * dt;",
+            "            (void)sigma;",
+        ]
+        lines += _body(
+            weights,
+            rename_w,
+            "            ",
+            [f"grid[(size_t){j} * (window + 1) + q]" for j in range(nr * ny)],
+        )
+        lines += _body(
+            kernels,
+            rename_k,
+            "            ",
+            [f"kgrid[(size_t){j} * (window + 1) + q]" for j in range(nr)],
+        )
+        lines += [
+            "        }",
+            "    }",
+            "    for (k = 0; k < n; ++k) {",
+            "        double *out = r + (ptrdiff_t)k * r_stride;",
+            f"        for (i = 0; i < {nr}; ++i) {{",
+            "            double total = 0.0, s = 0.0;",
+            "            if (k < window) { out[i] = NAN; continue; }",
+            f"            for (j = 0; j < {ny}; ++j) {{",
+            f"                const double *w = grid + (i * {ny} + j) * (window + 1);",
+            "                double acc = 0.0;",
+            "                for (q = 0; q <= window; ++q) {",
+            "                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
+            "                    acc += c * w[q] * e[((ptrdiff_t)(k - window + q)) * "
+            "e_stride + (ptrdiff_t)j];",
+            "                }",
+            f"                total += acc * dt + bound[i * {ny} + j] * "
+            "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
+            "            }",
+            "            for (q = 0; q <= window; ++q) {",
+            "                const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
+            f"                s += c * kgrid[i * (window + 1) + q] * difference[(k - window "
+            f"+ q) * {max(nr, 1)} + i];",
+            "            }",
+            "            out[i] = total + s * dt;",
+            "        }",
+            "    }",
+            f"    return {M}OK;",
+            "}",
+            "",
+        ]
         return lines
 
     def _absolute_function(self) -> list[str]:
         m, M = self.prefix, self.macro
         ir = self.ir
         ny, nr = len(self.outputs), len(self.rows)
-        head = (f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
-                "const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride)")
+        head = (
+            f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
+            "const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride)"
+        )
         if ir.absolute is None or not ir.absolute_terms:
-            return [head, "{", "    (void)params; (void)n; (void)dt; (void)e; (void)e_stride; "
-                    "(void)r; (void)r_stride;", f"    return {M}ENOTAVAIL;", "}", ""]
+            return [
+                head,
+                "{",
+                "    (void)params; (void)n; (void)dt; (void)e; (void)e_stride; "
+                "(void)r; (void)r_stride;",
+                f"    return {M}ENOTAVAIL;",
+                "}",
+                "",
+            ]
         terms = ir.absolute_terms
         levels = max(p for _, _, p, _ in terms) + 1
         coefficients = ir.absolute
         rename = _locals(coefficients, [])
-        lines = [head, "{", "    size_t k, i;",
-                 f"    double coefficient[{len(terms)}], value[{len(terms)}][{levels}], "
-                 f"last[{len(terms)}][{levels}];"]
+        lines = [
+            head,
+            "{",
+            "    size_t k, i;",
+            f"    double coefficient[{len(terms)}], value[{len(terms)}][{levels}], "
+            f"last[{len(terms)}][{levels}];",
+        ]
         lines += self._checks([("e", ny)], [("r", nr)])
         lines.append(f"    if (!(dt > 0.0)) return {M}EINVAL;")
-        lines.append(f"    for (i = 0; i < {len(terms) * levels}; ++i) "
-                     "{ (&value[0][0])[i] = 0.0; (&last[0][0])[i] = 0.0; }")
+        lines.append(
+            f"    for (i = 0; i < {len(terms) * levels}; ++i) "
+            "{ (&value[0][0])[i] = 0.0; (&last[0][0])[i] = 0.0; }"
+        )
         lines += _parameters([coefficients], "    ")
         lines += _hoisted(coefficients, rename, "    ")
-        lines += _body(coefficients, rename, "    ", [f"coefficient[{j}]"
-                                                     for j in range(len(terms))])
-        lines += ["    for (k = 0; k < n; ++k) {",
-                  "        const double t = (double)k * dt;",
-                  "        double *out = r + (ptrdiff_t)k * r_stride;",
-                  f"        for (i = 0; i < {nr}; ++i) out[i] = 0.0;"]
+        lines += _body(
+            coefficients, rename, "    ", [f"coefficient[{j}]" for j in range(len(terms))]
+        )
+        lines += [
+            "    for (k = 0; k < n; ++k) {",
+            "        const double t = (double)k * dt;",
+            "        double *out = r + (ptrdiff_t)k * r_stride;",
+            f"        for (i = 0; i < {nr}; ++i) out[i] = 0.0;",
+        ]
         for index, (row, output, integrations, power) in enumerate(terms):
             base = "*".join(["t"] * power) or "1.0"
-            lines.append(f"        value[{index}][0] = ({base}) * e[(ptrdiff_t)k * e_stride + "
-                         f"{output}];")
+            lines.append(
+                f"        value[{index}][0] = ({base}) * e[(ptrdiff_t)k * e_stride + {output}];"
+            )
             for level in range(1, integrations + 1):
-                lines.append(f"        value[{index}][{level}] = k == 0 ? 0.0 : "
-                             f"last[{index}][{level}] + (value[{index}][{level - 1}] + "
-                             f"last[{index}][{level - 1}]) * (dt / 2);")
-            lines.append(f"        for (i = 0; i <= {integrations}; ++i) "
-                         f"last[{index}][i] = value[{index}][i];")
-            lines.append(f"        out[{row}] += coefficient[{index}] * "
-                         f"value[{index}][{integrations}];")
+                lines.append(
+                    f"        value[{index}][{level}] = k == 0 ? 0.0 : "
+                    f"last[{index}][{level}] + (value[{index}][{level - 1}] + "
+                    f"last[{index}][{level - 1}]) * (dt / 2);"
+                )
+            lines.append(
+                f"        for (i = 0; i <= {integrations}; ++i) "
+                f"last[{index}][i] = value[{index}][i];"
+            )
+            lines.append(
+                f"        out[{row}] += coefficient[{index}] * value[{index}][{integrations}];"
+            )
         lines += ["    }", f"    return {M}OK;", "}", ""]
         return lines
 
@@ -706,8 +880,11 @@ class CModule:
 
     def _depth(self) -> int:
         table = self.ir.earr_linear
-        tables = (self.ir.earr_linear, self.ir.earr_exact,
-                  self.ir.psi_difference if self.ir.exact_poly is not None else None)
+        tables = (
+            self.ir.earr_linear,
+            self.ir.earr_exact,
+            self.ir.psi_difference if self.ir.exact_poly is not None else None,
+        )
         orders = [o for t in tables if t is not None for _, _, o in t.sources]
         return (max(orders) if orders else 0) + 2 if table is not None else 1
 
@@ -808,8 +985,10 @@ class CModule:
         m, M = self.prefix, self.macro
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         region = self._region()
-        lines = [f"    double px[{max(n, 1)}];",
-                 "    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];"]
+        lines = [
+            f"    double px[{max(n, 1)}];",
+            "    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];",
+        ]
         if region is None:
             return lines
         lines += [
@@ -860,7 +1039,8 @@ class CModule:
         limit = 4 * (rows + 1) ** 2 + 8
         lines = [
             "/* The operating region: rows G x >= h (the declared box, then the constraints: "
-            + "; ".join(region["rows"]).replace("*/", "* /") + "). */",
+            + "; ".join(region["rows"]).replace("*/", "* /")
+            + "). */",
             f"#define {M}REGION_ROWS {rows}",
             f"static const double {m}region_G[{rows * n}] = {{ {flat(v for g in G for v in g)} }};",
             f"static const double {m}region_h[{rows}] = {{ {flat(h)} }};",
@@ -978,8 +1158,11 @@ class CModule:
                 f"        stable = {m}decay_certified(n, a_cl, det->Gamma, {m}lyapunov_values, "
                 f"{m}lyapunov_beta, dt, scratch);",
             ]
-        lines += [f"        if (!stable) stable = {m}power_stable(n, det->Phi, init_work);",
-                  f"        if (!stable) return {M}EUNSTABLE;", "    }"]
+        lines += [
+            f"        if (!stable) stable = {m}power_stable(n, det->Phi, init_work);",
+            f"        if (!stable) return {M}EUNSTABLE;",
+            "    }",
+        ]
         return lines
 
     def _stability_helpers(self) -> list[str]:
@@ -1071,9 +1254,12 @@ class CModule:
         forms = [(ir.window_poly, ir.window_boundary, p, ir.window_degree)]
         if ir.exact_poly is not None and ir.exact_boundary is not None:
             forms.append((ir.exact_poly, ir.exact_boundary, width, ir.exact_degree))
-        lines = ["    if (window > 0) {", "        const double T = (double)window * dt;",
-                 "        double scale = 1.0;",
-                 f"        for (i = 0; i < {nr * width * (D + 1)}; ++i) det->wc[i] = 0.0;"]
+        lines = [
+            "    if (window > 0) {",
+            "        const double T = (double)window * dt;",
+            "        double scale = 1.0;",
+            f"        for (i = 0; i < {nr * width * (D + 1)}; ++i) det->wc[i] = 0.0;",
+        ]
         for index, (poly, boundary, columns, degree) in enumerate(forms):
             rename_p = _locals(poly, ["T"])
             rename_b = _locals(boundary, ["T"])
@@ -1085,38 +1271,45 @@ class CModule:
             lines += _parameters([poly, boundary], "            ")
             lines += _hoisted(poly, rename_p, "            ")
             lines += _hoisted(boundary, rename_b, "            ")
-            lines += _body(poly, rename_p, "            ",
-                           [f"c[{j}]" for j in range(nr * columns * (degree + 1))])
-            lines += _body(boundary, rename_b, "            ",
-                           [f"det->wb[{j}]" for j in range(nr * p)])
-            lines += [f"            for (i = 0; i < {nr}; ++i)",
-                      f"                for (j = 0; j < {columns}; ++j)",
-                      f"                    for (q = 0; q <= {degree}; ++q)",
-                      f"                        det->wc[(i * {width} + j) * {D + 1} + q] = "
-                      f"c[(i * {columns} + j) * {degree + 1} + q];"]
+            lines += _body(
+                poly,
+                rename_p,
+                "            ",
+                [f"c[{j}]" for j in range(nr * columns * (degree + 1))],
+            )
+            lines += _body(
+                boundary, rename_b, "            ", [f"det->wb[{j}]" for j in range(nr * p)]
+            )
+            lines += [
+                f"            for (i = 0; i < {nr}; ++i)",
+                f"                for (j = 0; j < {columns}; ++j)",
+                f"                    for (q = 0; q <= {degree}; ++q)",
+                f"                        det->wc[(i * {width} + j) * {D + 1} + q] = "
+                f"c[(i * {columns} + j) * {degree + 1} + q];",
+            ]
         lines.append("        }")
-        lines += [f"        for (q = 0; q <= {D}; ++q) {{",
-                  f"            for (i = 0; i < {nr * width}; ++i) det->wc[i * {D + 1} + q] *= "
-                  "scale;",
-                  "            scale *= dt;",
-                  "        }",
-                  f"        for (i = 0; i <= {D}; ++i)",
-                  f"            for (j = 0; j <= {D}; ++j) {{",
-                  "                double c = 0.0;",
-                  "                if (j <= i) {",
-                  "                    size_t t;",
-                  "                    c = 1.0;",
-                  "                    for (t = 0; t < j; ++t) c = c * (double)(i - t) / "
-                  "(double)(t + 1);",
-                  "                    if ((i - j) % 2 == 1) c = -c;",
-                  "                }",
-                  f"                det->binom[i * {D + 1} + j] = c;",
-                  "            }",
-                  f"        for (i = 0; i < {(D + 1) * width}; ++i) det->moments[i] = 0.0;",
-                  f"        for (i = 0; i < {width}; ++i) det->ring_nans[i] = 0;",
-                  "        for (i = 0; i < (window + 1) * " + str(width) + "; ++i) det->ring[i] = "
-                  "0.0;",
-                  "    }"]
+        lines += [
+            f"        for (q = 0; q <= {D}; ++q) {{",
+            f"            for (i = 0; i < {nr * width}; ++i) det->wc[i * {D + 1} + q] *= scale;",
+            "            scale *= dt;",
+            "        }",
+            f"        for (i = 0; i <= {D}; ++i)",
+            f"            for (j = 0; j <= {D}; ++j) {{",
+            "                double c = 0.0;",
+            "                if (j <= i) {",
+            "                    size_t t;",
+            "                    c = 1.0;",
+            "                    for (t = 0; t < j; ++t) c = c * (double)(i - t) / "
+            "(double)(t + 1);",
+            "                    if ((i - j) % 2 == 1) c = -c;",
+            "                }",
+            f"                det->binom[i * {D + 1} + j] = c;",
+            "            }",
+            f"        for (i = 0; i < {(D + 1) * width}; ++i) det->moments[i] = 0.0;",
+            f"        for (i = 0; i < {width}; ++i) det->ring_nans[i] = 0;",
+            "        for (i = 0; i < (window + 1) * " + str(width) + "; ++i) det->ring[i] = 0.0;",
+            "    }",
+        ]
         return lines
 
     def _window_step(self) -> list[str]:
@@ -1239,8 +1432,9 @@ class CModule:
         m, M = self.prefix, self.macro
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         ms, nr = len(self.signal_inputs), len(self.rows)
-        rename = {sym: f"params->p_{sym.name}" for sym in
-                  self.ir.plant.equations.model.symbols.values()}
+        rename = {
+            sym: f"params->p_{sym.name}" for sym in self.ir.plant.equations.model.symbols.values()
+        }
         columns = {"A": n, "C": n, "D": mi}
         fills = []
         for label, i, j in self.ir.linear_index:
@@ -1366,10 +1560,12 @@ class CModule:
             f"    if (exact != 0 && exact != 1) return {M}EINVAL;",
             f"    if (keep == NULL || keep_size < {m}detector_work_size(samples, window)) "
             f"return {M}EWORK;",
-            *([f"    if (window > 0) return {M}ENOTAVAIL;"]
-              if self.ir.window_poly is None else []),
-            *([f"    if (window > 0 && exact) return {M}ENOTAVAIL; /* not streamable */"]
-              if self.ir.window_poly is not None and self.ir.exact_poly is None else []),
+            *([f"    if (window > 0) return {M}ENOTAVAIL;"] if self.ir.window_poly is None else []),
+            *(
+                [f"    if (window > 0 && exact) return {M}ENOTAVAIL; /* not streamable */"]
+                if self.ir.window_poly is not None and self.ir.exact_poly is None
+                else []
+            ),
             f"    if (init_work == NULL || init_work_size < {m}detector_init_work_size()) "
             f"return {M}EWORK;",
             "    det->params = *params;",
@@ -1413,14 +1609,18 @@ class CModule:
             "",
         ]
         if nr == 0:
-            return [*lines,
-                    f"int {m}detector_step({m}detector *det, const double *y, const double *u,"
-                    " double *e, double *r, double *J, double *iearr, const double *thresholds,"
-                    " int *alarm)",
-                    "{",
-                    "    (void)det; (void)y; (void)u; (void)e; (void)r; (void)J; (void)iearr; "
-                    "(void)thresholds; (void)alarm;",
-                    f"    return {M}ENOTAVAIL;", "}", ""]
+            return [
+                *lines,
+                f"int {m}detector_step({m}detector *det, const double *y, const double *u,"
+                " double *e, double *r, double *J, double *iearr, const double *thresholds,"
+                " int *alarm)",
+                "{",
+                "    (void)det; (void)y; (void)u; (void)e; (void)r; (void)J; (void)iearr; "
+                "(void)thresholds; (void)alarm;",
+                f"    return {M}ENOTAVAIL;",
+                "}",
+                "",
+            ]
         lines += [
             f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
             "double *e, double *r, double *J, double *iearr, const double *thresholds, "
@@ -1523,11 +1723,16 @@ class CModule:
         return [line for line in lines if "< 0; ++" not in line]
 
 
-def c_files(ir: ResidualKernels, gain_parameters: Mapping[str, float] | None = None,
-            gain: Sequence[Sequence[float]] | None = None,
-            lyapunov: Lyapunov | None = None) -> dict[str, str]:
+def c_files(
+    ir: ResidualKernels,
+    gain_parameters: Mapping[str, float] | None = None,
+    gain: Sequence[Sequence[float]] | None = None,
+    lyapunov: Lyapunov | None = None,
+) -> dict[str, str]:
     """``{<name>_residuals.h: ..., <name>_residuals.c: ...}``; ``gain`` is the certified
     observer gain (rows of L) and ``lyapunov`` its certificate (P, beta), or None."""
     module = CModule(ir, gain_parameters, gain, lyapunov)
-    return {f"{module.name}_residuals.h": module.header(),
-            f"{module.name}_residuals.c": module.source()}
+    return {
+        f"{module.name}_residuals.h": module.header(),
+        f"{module.name}_residuals.c": module.source(),
+    }

@@ -76,9 +76,12 @@ def _bond_variable(variable: sympy.Symbol) -> str:
     return f"{kind} of bond {variable.name[2:-1]}" if variable.name[1:2] == "[" else kind
 
 
-def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
-                      diagnosis_error: str | None = None,
-                      observer: ObserverResult | None = None) -> dict[str, Any]:
+def compiled_document(
+    plant: Plant,
+    diagnosis: Diagnosis | None = None,
+    diagnosis_error: str | None = None,
+    observer: ObserverResult | None = None,
+) -> dict[str, Any]:
     """The JSON document as plain data (with the diagnosis sections when given).
 
     ``diagnosis_error`` says why there is no diagnosis when the model has detectors;
@@ -92,18 +95,23 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
     bonds = []
     for bond in model.bonds:
         if not bond.power:
-            bonds.append({"bond": bond.index, "from": bond.tail, "to": bond.head,
-                          "kind": "signal"})
+            bonds.append({"bond": bond.index, "from": bond.tail, "to": bond.head, "kind": "signal"})
             continue
         effort_to = causality.effort_to[bond.index]
-        bonds.append({
-            "bond": bond.index, "from": bond.tail, "to": bond.head, "kind": "power",
-            "effort_to": effort_to, "flow_to": bond.other(effort_to),
-            "stroke": "head" if effort_to == bond.head else "tail",
-            "set_by": causality.origin[bond.index],
-            "effort": text(equations.efforts[bond.index]),
-            "flow": text(equations.flows[bond.index]),
-        })
+        bonds.append(
+            {
+                "bond": bond.index,
+                "from": bond.tail,
+                "to": bond.head,
+                "kind": "power",
+                "effort_to": effort_to,
+                "flow_to": bond.other(effort_to),
+                "stroke": "head" if effort_to == bond.head else "tail",
+                "set_by": causality.origin[bond.index],
+                "effort": text(equations.efforts[bond.index]),
+                "flow": text(equations.flows[bond.index]),
+            }
+        )
     elements = {}
     for element in model.elements:
         entry: dict[str, Any] = {"type": element.type.name}
@@ -134,27 +142,52 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
         "units": {p.name: p.unit for p in model.parameters if p.unit},
         "slot_units": slot_units(plant),
         "inputs": list(model.inputs),
-        "input_derivatives": [{"name": d.symbol.name, "input": d.input, "order": d.order}
-                              for d in equations.input_derivatives],
+        "input_derivatives": [
+            {"name": d.symbol.name, "input": d.input, "order": d.order}
+            for d in equations.input_derivatives
+        ],
         "outputs": list(plant.outputs),
         "signals": {name: text(e) for name, e in equations.signals.items()},
         "states": state_names,
-        "state_info": [{"name": s.name, "kind": s.kind, "element": s.element,
-                        "description": s.physical} for s in equations.states],
+        "state_info": [
+            {"name": s.name, "kind": s.kind, "element": s.element, "description": s.physical}
+            for s in equations.states
+        ],
         "state_equations": {s.name: text(equations.rates[s]) for s in plant.states},
         "output_equations": {y: text(e) for y, e in equations.outputs.items()},
         "elements": elements,
         "causality": bonds,
         "dependent_storage": {element: text(e) for element, e in equations.dependent.items()},
-        "offsets": [{"kind": "signal", "signal": o.signal, "detector": o.detector,
-                     "combination": text(o.combination), "parameter": o.parameter,
-                     "value": o.value} for o in equations.offsets]
-        + [{"kind": "storage", "element": o.element, "state": o.state,
-            "combination": text(o.combination), "parameter": o.parameter, "value": o.value,
-            "exact": o.exact} for o in (diagnosis.arrs.offsets if diagnosis else ())],
-        "algebraic_loops": [{"elements": list(loop.elements),
-                             "variables": [_bond_variable(v) for v in loop.variables]}
-                            for loop in equations.loops],
+        "offsets": [
+            {
+                "kind": "signal",
+                "signal": o.signal,
+                "detector": o.detector,
+                "combination": text(o.combination),
+                "parameter": o.parameter,
+                "value": o.value,
+            }
+            for o in equations.offsets
+        ]
+        + [
+            {
+                "kind": "storage",
+                "element": o.element,
+                "state": o.state,
+                "combination": text(o.combination),
+                "parameter": o.parameter,
+                "value": o.value,
+                "exact": o.exact,
+            }
+            for o in (diagnosis.arrs.offsets if diagnosis else ())
+        ],
+        "algebraic_loops": [
+            {
+                "elements": list(loop.elements),
+                "variables": [_bond_variable(v) for v in loop.variables],
+            }
+            for loop in equations.loops
+        ],
         "plant": {
             "states": state_names,
             "inputs": [u.name for u in plant.inputs],
@@ -167,18 +200,23 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
             "phi_y": {plant.outputs[i]: text(f) for i, f in enumerate(plant.phi_y) if f != 0},
             "psi": [text(p) for p in nonlinearity.psi],
             "G": _matrix(nonlinearity.G, values),
-            "H": {"shape": [len(nonlinearity.reads), len(state_names)],
-                  "entries": [{"row": k, "col": j, "expr": "1", "value": 1.0}
-                              for k, j in enumerate(nonlinearity.reads)]},
+            "H": {
+                "shape": [len(nonlinearity.reads), len(state_names)],
+                "entries": [
+                    {"row": k, "col": j, "expr": "1", "value": 1.0}
+                    for k, j in enumerate(nonlinearity.reads)
+                ],
+            },
             "psi_inputs": [plant.inputs[j].name for j in nonlinearity.reads_inputs],
             "lipschitz": {
                 "norm": "2",
                 "variables": "states",
                 "bound": lipschitz.bound if lipschitz.globally_lipschitz else None,
                 "globally_lipschitz": lipschitz.globally_lipschitz,
-                "jacobian_bounds": [{"row": i, "col": j,
-                                     "value": v if math.isfinite(v) else None}
-                                    for i, j, v in lipschitz.entries],
+                "jacobian_bounds": [
+                    {"row": i, "col": j, "value": v if math.isfinite(v) else None}
+                    for i, j, v in lipschitz.entries
+                ],
                 "unbounded": [{"row": i, "state": s} for i, s in lipschitz.unbounded],
                 "local": lipschitz.local,
                 "region": plant.region.describe() if plant.region is not None else None,
@@ -187,16 +225,20 @@ def compiled_document(plant: Plant, diagnosis: Diagnosis | None = None,
         "symbols": _symbols(plant),
         **diagnosis_document(diagnosis, values),
         **({"observer": observer_document(observer)} if observer is not None else {}),
-        "warnings": list((*model.warnings, *equations.warnings,
-                          *(f"ARRs: {w}" for w in _diagnosis_warnings(
-                              plant, diagnosis, diagnosis_error)),
-                          *(f"observer: {w}" for w in (
-                              observer.warnings if observer else ())))),
+        "warnings": list(
+            (
+                *model.warnings,
+                *equations.warnings,
+                *(f"ARRs: {w}" for w in _diagnosis_warnings(plant, diagnosis, diagnosis_error)),
+                *(f"observer: {w}" for w in (observer.warnings if observer else ())),
+            )
+        ),
     }
 
 
-def _diagnosis_warnings(plant: Plant, diagnosis: Diagnosis | None,
-                        error: str | None) -> tuple[str, ...]:
+def _diagnosis_warnings(
+    plant: Plant, diagnosis: Diagnosis | None, error: str | None
+) -> tuple[str, ...]:
     if diagnosis is not None:
         return diagnosis.warnings
     if error is not None:
@@ -206,9 +248,12 @@ def _diagnosis_warnings(plant: Plant, diagnosis: Diagnosis | None,
     return ("no detectors: no ARRs",)
 
 
-def compiled_json(plant: Plant, diagnosis: Diagnosis | None = None,
-                  diagnosis_error: str | None = None,
-                  observer: ObserverResult | None = None) -> str:
+def compiled_json(
+    plant: Plant,
+    diagnosis: Diagnosis | None = None,
+    diagnosis_error: str | None = None,
+    observer: ObserverResult | None = None,
+) -> str:
     """The JSON output as text (byte-identical for the same model)."""
     document = compiled_document(plant, diagnosis, diagnosis_error, observer)
     return json.dumps(document, indent=1, ensure_ascii=False, allow_nan=False) + "\n"

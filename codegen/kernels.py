@@ -47,8 +47,12 @@ class Kernel:
     outputs: tuple[sympy.Expr, ...]
 
 
-def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.Symbol],
-           parameters: Collection[sympy.Symbol]) -> Kernel:
+def kernel(
+    name: str,
+    expressions: Sequence[sympy.Expr],
+    slots: Sequence[sympy.Symbol],
+    parameters: Collection[sympy.Symbol],
+) -> Kernel:
     """Build a kernel; every free symbol of ``expressions`` must be a slot or a parameter.
 
     ``parameters`` is only asked whether it holds a symbol: a set (or frozenset) is used as
@@ -68,8 +72,10 @@ def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.S
     free = set().union(*(sympy.sympify(e).free_symbols for e in expressions), set())
     unknown = {s for s in free if s not in slot_set and s not in parameter_set}
     if unknown:
-        raise ValueError(f"kernel {name}: symbols that are neither slots nor parameters: "
-                         f"{sorted(map(str, unknown))}")
+        raise ValueError(
+            f"kernel {name}: symbols that are neither slots nor parameters: "
+            f"{sorted(map(str, unknown))}"
+        )
     temporaries = sympy.numbered_symbols("_t")
     replacements, reduced = sympy.cse(list(expressions), symbols=temporaries, order="canonical")
     parameter_only: set[sympy.Symbol] = set()
@@ -89,9 +95,11 @@ def kernel(name: str, expressions: Sequence[sympy.Expr], slots: Sequence[sympy.S
         rename[symbol] = new
     used = {s for s in free if s in parameter_set}
     return Kernel(
-        name=name, slots=tuple(slots),
+        name=name,
+        slots=tuple(slots),
         parameters=tuple(sorted(used, key=lambda s: s.name)),
-        hoisted=tuple(hoisted), shared=tuple(shared),
+        hoisted=tuple(hoisted),
+        shared=tuple(shared),
         outputs=tuple(e.xreplace(rename) for e in reduced),
     )
 

@@ -42,16 +42,18 @@ class _Compiled:
     integral_slots: tuple[tuple[tuple[str, int], ...], ...]
 
 
-def _compile(expressions: Sequence[sympy.Expr], numbers: Mapping[sympy.Symbol, sympy.Float]
-             ) -> _Compiled:
+def _compile(
+    expressions: Sequence[sympy.Expr], numbers: Mapping[sympy.Symbol, sympy.Float]
+) -> _Compiled:
     """Lambdify expressions in signals f(t) and their derivatives (and integrals of them).
 
     ``numbers`` maps the parameters to their values as sympy numbers; it is built once by the
     caller, so that each call costs what its expressions cost, whatever the number of
     parameters.
     """
-    integrals = sorted({i for e in expressions for i in e.atoms(sympy.Integral)},
-                       key=sympy.default_sort_key)
+    integrals = sorted(
+        {i for e in expressions for i in e.atoms(sympy.Integral)}, key=sympy.default_sort_key
+    )
     placeholders = {i: sympy.Symbol(f"_integral{k}") for k, i in enumerate(integrals)}
     expressions = [e.xreplace(placeholders).xreplace(numbers) for e in expressions]
     atoms: dict[tuple[str, int], sympy.Expr] = {}
@@ -69,14 +71,22 @@ def _compile(expressions: Sequence[sympy.Expr], numbers: Mapping[sympy.Symbol, s
         inner_atoms = signal_atoms(inner)
         keys = tuple(sorted(inner_atoms))
         inner_symbols = [sympy.Symbol(f"_{n}_{k}") for n, k in keys]
-        integrands.append(sympy.lambdify([TIME, *inner_symbols], inner.xreplace(
-            {inner_atoms[k]: s for k, s in zip(keys, inner_symbols, strict=True)}), "numpy"))
+        integrands.append(
+            sympy.lambdify(
+                [TIME, *inner_symbols],
+                inner.xreplace(
+                    {inner_atoms[k]: s for k, s in zip(keys, inner_symbols, strict=True)}
+                ),
+                "numpy",
+            )
+        )
         integrand_slots.append(keys)
     return _Compiled(function, slots, tuple(integrands), tuple(integrand_slots))
 
 
-def _evaluate(compiled: _Compiled, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float
-              ) -> np.ndarray:
+def _evaluate(
+    compiled: _Compiled, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float
+) -> np.ndarray:
     cache: dict[tuple[str, int], np.ndarray] = {}
 
     def slot(key: tuple[str, int]) -> np.ndarray:
@@ -123,12 +133,15 @@ class NumericResiduals:
     _exact_window: tuple[tuple[tuple[_Weight, _Weight], ...], ...]
     _nonlinear: tuple[tuple[_Weight, _Compiled], ...]
 
-    def _signals(self, y: np.ndarray, u: np.ndarray | None,
-                 e: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def _signals(
+        self, y: np.ndarray, u: np.ndarray | None, e: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
         y = np.atleast_2d(np.asarray(y, dtype=float).T).T
         if y.shape[1] != len(self.outputs):
-            raise ValueError(f"y needs {len(self.outputs)} columns ({', '.join(self.outputs)}), "
-                             f"found {y.shape[1]}")
+            raise ValueError(
+                f"y needs {len(self.outputs)} columns ({', '.join(self.outputs)}), "
+                f"found {y.shape[1]}"
+            )
         signals = {name: y[:, j] for j, name in enumerate(self.outputs)}
         if self.inputs:
             if u is None:
@@ -149,8 +162,14 @@ class NumericResiduals:
         t = np.asarray(t, dtype=float)
         return _evaluate(self._arr, t, self._signals(y, u), _step(t))
 
-    def earrs(self, t: np.ndarray, e: np.ndarray, y: np.ndarray, u: np.ndarray | None = None,
-              form: str = "linear") -> np.ndarray:
+    def earrs(
+        self,
+        t: np.ndarray,
+        e: np.ndarray,
+        y: np.ndarray,
+        u: np.ndarray | None = None,
+        form: str = "linear",
+    ) -> np.ndarray:
         """EARR residuals (n, n_rows): ``form`` "linear" (18) or "exact" (16)."""
         compiled = self._earr_linear if form == "linear" else self._earr_exact
         if compiled is None or form not in ("linear", "exact"):
@@ -173,9 +192,15 @@ class NumericResiduals:
                 out[:, i] += coefficient * values
         return out
 
-    def iearrs_window(self, t: np.ndarray, e: np.ndarray, window: int,
-                      y: np.ndarray | None = None, u: np.ndarray | None = None,
-                      form: str = "linear") -> np.ndarray:
+    def iearrs_window(
+        self,
+        t: np.ndarray,
+        e: np.ndarray,
+        window: int,
+        y: np.ndarray | None = None,
+        u: np.ndarray | None = None,
+        form: str = "linear",
+    ) -> np.ndarray:
         """Sliding-window IEARRs over ``window`` samples (T = window·dt); NaN until full.
 
         ``form="exact"`` adds the window integral of the nonlinear term and uses M[0];
@@ -212,8 +237,9 @@ def _step(t: np.ndarray) -> float:
     return sample_step(t)
 
 
-def numeric_residuals(diagnosis: Diagnosis,
-                      values: Mapping[str, float] | None = None) -> NumericResiduals:
+def numeric_residuals(
+    diagnosis: Diagnosis, values: Mapping[str, float] | None = None
+) -> NumericResiduals:
     """Numeric callables for a diagnosis, with parameter values (model defaults overridden).
 
     Raises
@@ -245,21 +271,52 @@ def numeric_residuals(diagnosis: Diagnosis,
         exact = _compile(diagnosis.earr.exact, numbers)
         linear = _compile(diagnosis.earr.linear, numbers)
         integral = diagnosis.iearr
-        absolute = [tuple((x.output, number(x.coefficient), x.integrations, x.t_power)
-                          for x in terms) for terms in integral.absolute]
-        window = [tuple((_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
-                        for b, w in zip(f.boundary, f.weights, strict=True))
-                  for f in integral.window]
-        exact_window = [tuple((_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
-                              for b, w in zip(f.boundary, f.weights, strict=True))
-                        for f in integral.exact_window]
-        nonlinear = [(_weight(kernel.xreplace(numbers)), _compile([difference], numbers))
-                     for kernel, difference in zip(integral.kernels,
-                                                   diagnosis.earr.psi_difference, strict=True)]
-    return NumericResiduals(outputs, inputs, tuple(a.detector for a in diagnosis.arrs.arrs),
-                            diagnosis.form.rows, arr, exact, linear, tuple(absolute),
-                            tuple(window), tuple(exact_window), tuple(nonlinear))
+        absolute = [
+            tuple((x.output, number(x.coefficient), x.integrations, x.t_power) for x in terms)
+            for terms in integral.absolute
+        ]
+        window = [
+            tuple(
+                (_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
+                for b, w in zip(f.boundary, f.weights, strict=True)
+            )
+            for f in integral.window
+        ]
+        exact_window = [
+            tuple(
+                (_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
+                for b, w in zip(f.boundary, f.weights, strict=True)
+            )
+            for f in integral.exact_window
+        ]
+        nonlinear = [
+            (_weight(kernel.xreplace(numbers)), _compile([difference], numbers))
+            for kernel, difference in zip(
+                integral.kernels, diagnosis.earr.psi_difference, strict=True
+            )
+        ]
+    return NumericResiduals(
+        outputs,
+        inputs,
+        tuple(a.detector for a in diagnosis.arrs.arrs),
+        diagnosis.form.rows,
+        arr,
+        exact,
+        linear,
+        tuple(absolute),
+        tuple(window),
+        tuple(exact_window),
+        tuple(nonlinear),
+    )
 
 
-__all__ = ["NumericResiduals", "backward_weights", "causal_derivative", "cumulative_integral",
-           "evaluation_function", "numeric_residuals", "threshold", "window_integral"]
+__all__ = [
+    "NumericResiduals",
+    "backward_weights",
+    "causal_derivative",
+    "cumulative_integral",
+    "evaluation_function",
+    "numeric_residuals",
+    "threshold",
+    "window_integral",
+]

@@ -18,8 +18,7 @@ LATEX_LIMIT = 60
 
 
 def _latex(expression: sympy.Expr) -> str:
-    names = {s: latex_name(s.name) for s in expression.free_symbols
-             if isinstance(s, sympy.Symbol)}
+    names = {s: latex_name(s.name) for s in expression.free_symbols if isinstance(s, sympy.Symbol)}
     return sympy.latex(expression, symbol_names=names)
 
 
@@ -27,9 +26,12 @@ def _matrix_latex(matrix: SparseMatrix) -> str:
     return _latex(matrix.to_sympy())
 
 
-def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
-                      diagnosis_error: str | None = None,
-                      observer: ObserverResult | None = None) -> str:
+def compiled_markdown(
+    plant: Plant,
+    diagnosis: Diagnosis | None = None,
+    diagnosis_error: str | None = None,
+    observer: ObserverResult | None = None,
+) -> str:
     """The readable report of a compiled model (deterministic text)."""
     equations = plant.equations
     model = equations.model
@@ -48,24 +50,32 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
     warnings = (*model.warnings, *equations.warnings)
     lines += ["## Warnings", ""]
     lines += [f"- {w}" for w in warnings] if warnings else ["None."]
-    lines += ["", "## Causality", "",
-              "| bond | from | to | effort received by | causal stroke at | set by |",
-              "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## Causality",
+        "",
+        "| bond | from | to | effort received by | causal stroke at | set by |",
+        "|---|---|---|---|---|---|",
+    ]
     for bond in model.bonds:
         if not bond.power:
             lines.append(f"| {bond.index} | {bond.tail} | {bond.head} | (signal bond) | - | - |")
             continue
         to = causality.effort_to[bond.index]
-        lines.append(f"| {bond.index} | {bond.tail} | {bond.head} | {to} | "
-                     f"{'head' if to == bond.head else 'tail'} | {causality.origin[bond.index]} |")
+        lines.append(
+            f"| {bond.index} | {bond.tail} | {bond.head} | {to} | "
+            f"{'head' if to == bond.head else 'tail'} | {causality.origin[bond.index]} |"
+        )
     storage = {**causality.storage, **causality.resistors}
     if storage:
         lines += ["", "| element | causality |", "|---|---|"]
         lines += [f"| {k} | {v} |" for k, v in storage.items()]
     lines += ["", "## States", "", "| state | what it is | unit |", "|---|---|---|"]
-    lines += [f"| `{s.name}` | {s.physical} | "
-              f"{inert(units['states'][s.name], 'markdown') if s.name in units['states'] else ''} |"
-              for s in equations.states]
+    lines += [
+        f"| `{s.name}` | {s.physical} | "
+        f"{inert(units['states'][s.name], 'markdown') if s.name in units['states'] else ''} |"
+        for s in equations.states
+    ]
     lines += ["", "## State equations", ""]
     as_latex = len(plant.states) <= LATEX_LIMIT
     if not as_latex:
@@ -73,8 +83,12 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
         lines += [f"d/dt {s} = {expression_text(equations.rates[s])}" for s in plant.states]
         lines += ["```", ""]
     for state in plant.states if as_latex else ():
-        lines += ["$$", f"\\dot{{{latex_name(state.name)}}} = {_latex(equations.rates[state])}",
-                  "$$", ""]
+        lines += [
+            "$$",
+            f"\\dot{{{latex_name(state.name)}}} = {_latex(equations.rates[state])}",
+            "$$",
+            "",
+        ]
     lines += ["## Outputs", ""]
     for name, expression in equations.outputs.items():
         if as_latex:
@@ -89,32 +103,39 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
     if equations.offsets:
         lines += ["## Offsets", ""]
         for o in equations.offsets:
-            lines.append(f"- `{o.signal}` = `{o.combination}` + `{o.parameter}` "
-                         f"(integration constant, value {o.value}; declare a parameter "
-                         f"`{o.parameter}` to set it)")
+            lines.append(
+                f"- `{o.signal}` = `{o.combination}` + `{o.parameter}` "
+                f"(integration constant, value {o.value}; declare a parameter "
+                f"`{o.parameter}` to set it)"
+            )
         lines.append("")
     if equations.dependent:
         lines += ["## Dependent storage (eliminated)", ""]
         lines += [f"- `{k}`: state = `{v}`" for k, v in equations.dependent.items()]
         lines.append("")
-    lines += ["## Plant", "",
-              "x' = A x + B u + phi(x, u), y = C x + D u + phi_y(x, u)", ""]
+    lines += ["## Plant", "", "x' = A x + B u + phi(x, u), y = C x + D u + phi_y(x, u)", ""]
     if len(plant.states) <= DENSE_LIMIT:
         for label, matrix in (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D)):
             lines += ["$$", f"{label} = {_matrix_latex(matrix)}", "$$", ""]
     else:
         for label, matrix in (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D)):
-            lines.append(f"- {label}: {matrix.shape[0]} x {matrix.shape[1]}, "
-                         f"{len(matrix.entries)} nonzero entries (listed in the JSON)")
+            lines.append(
+                f"- {label}: {matrix.shape[0]} x {matrix.shape[1]}, "
+                f"{len(matrix.entries)} nonzero entries (listed in the JSON)"
+            )
         lines.append("")
     nonzero = [(plant.states[i].name, f) for i, f in enumerate(plant.phi) if f != 0]
     if nonzero:
         lines += ["Nonlinear terms phi:", ""]
         lines += [f"- `{name}`: `{f}`" for name, f in nonzero]
         psi = plant.nonlinearity.psi
-        lines += ["", f"phi = G psi(H x, u) with psi = ({', '.join(f'`{p}`' for p in psi)}), "
-                      f"reading states "
-                      f"{', '.join(plant.states[j].name for j in plant.nonlinearity.reads)}.", ""]
+        lines += [
+            "",
+            f"phi = G psi(H x, u) with psi = ({', '.join(f'`{p}`' for p in psi)}), "
+            f"reading states "
+            f"{', '.join(plant.states[j].name for j in plant.nonlinearity.reads)}.",
+            "",
+        ]
     else:
         lines += ["phi = 0: the state equations are linear.", ""]
     nonzero_y = [(plant.outputs[i], f) for i, f in enumerate(plant.phi_y) if f != 0]
@@ -125,12 +146,13 @@ def compiled_markdown(plant: Plant, diagnosis: Diagnosis | None = None,
     lipschitz = plant.lipschitz
     scope = ""
     if plant.region is not None:
-        scope = " over the operating region " + ", ".join(
-            f"`{c}`" for c in plant.region.describe())
+        scope = " over the operating region " + ", ".join(f"`{c}`" for c in plant.region.describe())
     if lipschitz.globally_lipschitz:
-        lines.append(f"Lipschitz bound of phi in x (2-norm, from interval bounds on its "
-                     f"Jacobian){scope}: {lipschitz.bound:.6g}"
-                     + (" (local: it holds in the region only)" if lipschitz.local else ""))
+        lines.append(
+            f"Lipschitz bound of phi in x (2-norm, from interval bounds on its "
+            f"Jacobian){scope}: {lipschitz.bound:.6g}"
+            + (" (local: it holds in the region only)" if lipschitz.local else "")
+        )
     elif lipschitz.local:
         entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
         lines.append(f"phi is not Lipschitz in x{scope}: unbounded Jacobian entries {entries}")

@@ -27,13 +27,34 @@ EXPAND_POWERS = 4
 
 #: The elementary functions printed by name; the name each language uses is read from
 #: sympy's own printer for that language (so both routes agree on it).
-_FUNCTIONS = ("Abs", "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh",
-              "asinh", "acosh", "atanh", "exp", "log", "floor", "ceiling", "sign")
+_FUNCTIONS = (
+    "Abs",
+    "sin",
+    "cos",
+    "tan",
+    "asin",
+    "acos",
+    "atan",
+    "atan2",
+    "sinh",
+    "cosh",
+    "tanh",
+    "asinh",
+    "acosh",
+    "atanh",
+    "exp",
+    "log",
+    "floor",
+    "ceiling",
+    "sign",
+)
 
 #: Min and Max, printed as nested two-argument calls (sympy's NumPy printer writes them with
 #: ``functools``, which the generated module does not import).
-_EXTREMA = {"c": {"Min": "fmin", "Max": "fmax"},
-            "python": {"Min": "numpy.minimum", "Max": "numpy.maximum"}}
+_EXTREMA = {
+    "c": {"Min": "fmin", "Max": "fmax"},
+    "python": {"Min": "numpy.minimum", "Max": "numpy.maximum"},
+}
 
 _ATOM, _POWER, _PRODUCT, _SUM = 4, 3, 2, 1  # binding strength of the printed text
 
@@ -49,8 +70,8 @@ def _function_names(fallback: Callable[[sympy.Basic], str]) -> dict[str, str]:
             continue
         text = fallback(call)
         arguments = "(a, b)" if name == "atan2" else "(a)"
-        if text.endswith(arguments) and "(" not in text[:-len(arguments)]:
-            names[name] = text[:-len(arguments)]
+        if text.endswith(arguments) and "(" not in text[: -len(arguments)]:
+            names[name] = text[: -len(arguments)]
     return names
 
 
@@ -102,8 +123,7 @@ class ExpressionPrinter:
             for argument in reversed(printed[:-1]):
                 text = f"{callee}({argument}, {text})"
             return text, _ATOM
-        renamed = e.xreplace({s: sympy.Symbol(names[s]) for s in e.free_symbols
-                              if s in names})
+        renamed = e.xreplace({s: sympy.Symbol(names[s]) for s in e.free_symbols if s in names})
         return f"({self.fallback(renamed)})", _ATOM
 
     def _number(self, e: sympy.Basic) -> tuple[str, int]:
@@ -168,12 +188,19 @@ class ExpressionPrinter:
         if len(denominator) == 1 and denominator[0][1] >= _POWER:
             bottom = denominator[0][0]
         else:
-            bottom = "(" + "*".join(t if s >= _PRODUCT and not t.startswith("-") else f"({t})"
-                                    for t, s in denominator) + ")"
+            bottom = (
+                "("
+                + "*".join(
+                    t if s >= _PRODUCT and not t.startswith("-") else f"({t})"
+                    for t, s in denominator
+                )
+                + ")"
+            )
         return f"{sign}{top}/{bottom}"
 
-    def _power(self, base: sympy.Basic, exponent: sympy.Basic,
-               names: Mapping[sympy.Symbol, str]) -> tuple[str, int]:
+    def _power(
+        self, base: sympy.Basic, exponent: sympy.Basic, names: Mapping[sympy.Symbol, str]
+    ) -> tuple[str, int]:
         if exponent.is_Rational and exponent.is_negative:
             text, strength = self._power(base, -exponent, names)
             divisor = text if strength >= _POWER else f"({text})"

@@ -44,11 +44,13 @@ class SlotTable:
     integrands: tuple[SlotTable, ...] = ()
 
 
-def _table(name: str, expressions: Sequence[sympy.Expr],
-           parameters: Collection[sympy.Symbol]) -> SlotTable:
+def _table(
+    name: str, expressions: Sequence[sympy.Expr], parameters: Collection[sympy.Symbol]
+) -> SlotTable:
     """A kernel over signal slots (and integrals of signal expressions) of ``expressions``."""
-    integrals = sorted({i for e in expressions for i in e.atoms(sympy.Integral)},
-                       key=sympy.default_sort_key)
+    integrals = sorted(
+        {i for e in expressions for i in e.atoms(sympy.Integral)}, key=sympy.default_sort_key
+    )
     integral_slots = {i: sympy.Symbol(f"i{k}", real=True) for k, i in enumerate(integrals)}
     body = [e.xreplace(integral_slots) for e in expressions]
     atoms: dict[tuple[str, int], sympy.Expr] = {}
@@ -65,13 +67,15 @@ def _table(name: str, expressions: Sequence[sympy.Expr],
         sources.append(("time", "t", 0))
     slots += list(integral_slots.values())
     sources += [("integral", str(k), 0) for k in range(len(integrals))]
-    integrands = tuple(_table(f"{name}_integrand{k}", [i.function], parameters)
-                       for k, i in enumerate(integrals))
+    integrands = tuple(
+        _table(f"{name}_integrand{k}", [i.function], parameters) for k, i in enumerate(integrals)
+    )
     return SlotTable(kernel(name, body, slots, parameters), tuple(sources), integrands)
 
 
-def _plant_kernel(name: str, expressions: Sequence[sympy.Expr], plant: Plant,
-                  parameters: Collection[sympy.Symbol]) -> Kernel:
+def _plant_kernel(
+    name: str, expressions: Sequence[sympy.Expr], plant: Plant, parameters: Collection[sympy.Symbol]
+) -> Kernel:
     slots = [*plant.states, *plant.inputs]
     if any(TIME in sympy.sympify(e).free_symbols for e in expressions):
         slots.append(TIME)
@@ -122,10 +126,12 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
     model = equations.model
     # one set for every kernel: each kernel then costs what its own expressions cost
     parameters = frozenset(model.symbols[p.name] for p in model.parameters)
-    derivative = _plant_kernel("state_derivative", [equations.rates[s] for s in plant.states],
-                               plant, parameters)
-    outputs = _plant_kernel("outputs", [equations.outputs[y] for y in plant.outputs], plant,
-                            parameters)
+    derivative = _plant_kernel(
+        "state_derivative", [equations.rates[s] for s in plant.states], plant, parameters
+    )
+    outputs = _plant_kernel(
+        "outputs", [equations.outputs[y] for y in plant.outputs], plant, parameters
+    )
     arrs = exact = linear = weights = boundary = None
     if diagnosis is not None and diagnosis.arrs.arrs:
         arrs = _table("arrs", [a.expression for a in diagnosis.arrs.arrs], parameters)
@@ -135,50 +141,95 @@ def residual_kernels(plant: Plant, diagnosis: Diagnosis | None) -> ResidualKerne
         linear = _table("earr_linear", diagnosis.earr.linear, parameters)
     if diagnosis is not None and diagnosis.iearr is not None and has_rows:
         forms = diagnosis.iearr.window
-        weights = kernel("window_weights", [w for f in forms for w in f.weights],
-                         [SIGMA, WINDOW], parameters)
-        boundary = kernel("window_boundary", [b for f in forms for b in f.boundary],
-                          [WINDOW], parameters)
-    index = tuple((label, i, j) for label, matrix in (("A", plant.A), ("C", plant.C),
-                                                       ("D", plant.D))
-                  for (i, j) in sorted(matrix.entries))
-    linear_part = kernel("linear_part", [getattr(plant, label).entries[i, j]
-                                         for label, i, j in index], [], parameters)
+        weights = kernel(
+            "window_weights", [w for f in forms for w in f.weights], [SIGMA, WINDOW], parameters
+        )
+        boundary = kernel(
+            "window_boundary", [b for f in forms for b in f.boundary], [WINDOW], parameters
+        )
+    index = tuple(
+        (label, i, j)
+        for label, matrix in (("A", plant.A), ("C", plant.C), ("D", plant.D))
+        for (i, j) in sorted(matrix.entries)
+    )
+    linear_part = kernel(
+        "linear_part",
+        [getattr(plant, label).entries[i, j] for label, i, j in index],
+        [],
+        parameters,
+    )
     poly = None
     degree = 0
     if weights is not None and diagnosis is not None and diagnosis.iearr is not None:
         coefficients, degree = _sigma_coefficients(
-            [w for f in diagnosis.iearr.window for w in f.weights])
+            [w for f in diagnosis.iearr.window for w in f.weights]
+        )
         poly = kernel("window_poly", coefficients, [WINDOW], parameters)
     absolute = None
     terms: tuple[tuple[int, int, int, int], ...] = ()
     if diagnosis is not None and diagnosis.iearr is not None and has_rows:
-        flat = [(row, term) for row, row_terms in enumerate(diagnosis.iearr.absolute)
-                for term in row_terms]
+        flat = [
+            (row, term)
+            for row, row_terms in enumerate(diagnosis.iearr.absolute)
+            for term in row_terms
+        ]
         terms = tuple((row, t.output, t.integrations, t.t_power) for row, t in flat)
-        absolute = kernel("absolute_coefficients", [t.coefficient for _, t in flat], [],
-                          parameters)
+        absolute = kernel("absolute_coefficients", [t.coefficient for _, t in flat], [], parameters)
     exact_weights = exact_boundary = nonlinear = difference = None
-    if diagnosis is not None and diagnosis.iearr is not None and diagnosis.earr is not None \
-            and has_rows:
+    if (
+        diagnosis is not None
+        and diagnosis.iearr is not None
+        and diagnosis.earr is not None
+        and has_rows
+    ):
         integral = diagnosis.iearr
-        exact_weights = kernel("exact_window_weights", [w for f in integral.exact_window
-                                                        for w in f.weights], [SIGMA, WINDOW],
-                               parameters)
-        exact_boundary = kernel("exact_window_boundary", [b for f in integral.exact_window
-                                                          for b in f.boundary], [WINDOW],
-                                parameters)
-        nonlinear = kernel("nonlinear_kernels", list(integral.kernels), [SIGMA, WINDOW],
-                           parameters)
+        exact_weights = kernel(
+            "exact_window_weights",
+            [w for f in integral.exact_window for w in f.weights],
+            [SIGMA, WINDOW],
+            parameters,
+        )
+        exact_boundary = kernel(
+            "exact_window_boundary",
+            [b for f in integral.exact_window for b in f.boundary],
+            [WINDOW],
+            parameters,
+        )
+        nonlinear = kernel("nonlinear_kernels", list(integral.kernels), [SIGMA, WINDOW], parameters)
         difference = _table("psi_difference", list(diagnosis.earr.psi_difference), parameters)
     exact_poly, exact_degree = None, 0
-    if exact_weights is not None and difference is not None and not difference.integrands \
-            and diagnosis is not None and diagnosis.iearr is not None:
+    if (
+        exact_weights is not None
+        and difference is not None
+        and not difference.integrands
+        and diagnosis is not None
+        and diagnosis.iearr is not None
+    ):
         exact_poly, exact_degree = _exact_poly(diagnosis, len(plant.outputs), parameters)
-    return ResidualKernels(plant, diagnosis, derivative, outputs, arrs, exact, linear,
-                           weights, boundary, linear_part, index, poly, degree, absolute, terms,
-                           exact_weights, exact_boundary, nonlinear, difference,
-                           model_digest(plant), exact_poly, exact_degree)
+    return ResidualKernels(
+        plant,
+        diagnosis,
+        derivative,
+        outputs,
+        arrs,
+        exact,
+        linear,
+        weights,
+        boundary,
+        linear_part,
+        index,
+        poly,
+        degree,
+        absolute,
+        terms,
+        exact_weights,
+        exact_boundary,
+        nonlinear,
+        difference,
+        model_digest(plant),
+        exact_poly,
+        exact_degree,
+    )
 
 
 def _sigma_coefficients(weights: Sequence[sympy.Expr]) -> tuple[list[sympy.Expr], int]:
@@ -189,15 +240,21 @@ def _sigma_coefficients(weights: Sequence[sympy.Expr]) -> tuple[list[sympy.Expr]
     return [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)], degree
 
 
-def _exact_poly(diagnosis: Diagnosis, outputs: int, parameters: Collection[sympy.Symbol]
-                ) -> tuple[Kernel | None, int]:
+def _exact_poly(
+    diagnosis: Diagnosis, outputs: int, parameters: Collection[sympy.Symbol]
+) -> tuple[Kernel | None, int]:
     """The exact window weights and kernels as polynomials in sigma (see ResidualKernels)."""
     integral = diagnosis.iearr
     assert integral is not None
     rows = len(integral.exact_window)
-    weights = [w for i, f in enumerate(integral.exact_window)  # per (row, column of z)
-               for w in (*f.weights, *(integral.kernels[i] if q == i else sympy.S.Zero
-                                       for q in range(rows)))]
+    weights = [
+        w
+        for i, f in enumerate(integral.exact_window)  # per (row, column of z)
+        for w in (
+            *f.weights,
+            *(integral.kernels[i] if q == i else sympy.S.Zero for q in range(rows)),
+        )
+    ]
     try:
         coefficients, degree = _sigma_coefficients(weights)
     except sympy.PolynomialError:
@@ -220,19 +277,22 @@ def _names(k: Kernel) -> dict[sympy.Symbol, str]:
 
 
 #: The expression printer (the NumPy printer above only for what it does not print itself).
-_PRINT = ExpressionPrinter("python", _Printer({"fully_qualified_modules": True,
-                                               "allow_unknown_functions": False}).doprint)
+_PRINT = ExpressionPrinter(
+    "python", _Printer({"fully_qualified_modules": True, "allow_unknown_functions": False}).doprint
+)
 
 
 def _kernel_source(k: Kernel) -> list[str]:
     rename = _names(k)
-    lines = [f"def _{k.name}(S, P):",
-             f'    """Kernel {k.name}: S is an (n, slots) array or a list of slot columns; P maps',
-             '    parameter names."""',
-             "    if isinstance(S, numpy.ndarray):",
-             "        n, S = S.shape[0], S.T",
-             "    else:",
-             "        n = len(S[0]) if len(S) else 1"]
+    lines = [
+        f"def _{k.name}(S, P):",
+        f'    """Kernel {k.name}: S is an (n, slots) array or a list of slot columns; P maps',
+        '    parameter names."""',
+        "    if isinstance(S, numpy.ndarray):",
+        "        n, S = S.shape[0], S.T",
+        "    else:",
+        "        n = len(S[0]) if len(S) else 1",
+    ]
     lines += [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
     for symbol, value in k.hoisted:
         lines.append(f"    {symbol} = {_PRINT(value, rename)}")
@@ -252,9 +312,13 @@ def _complex_prone(k: Kernel) -> bool:
     numpy gives NaN."""
     parameter_only = {s for s, _ in k.hoisted} | set(k.parameters)
     expressions = [v for _, v in k.shared] + list(k.outputs)
-    return any(not p.exp.is_Integer and abs(p.exp) != sympy.Rational(1, 2)
-               and not p.free_symbols <= parameter_only
-               for e in expressions for p in sympy.sympify(e).atoms(sympy.Pow))
+    return any(
+        not p.exp.is_Integer
+        and abs(p.exp) != sympy.Rational(1, 2)
+        and not p.free_symbols <= parameter_only
+        for e in expressions
+        for p in sympy.sympify(e).atoms(sympy.Pow)
+    )
 
 
 def _point_source(k: Kernel) -> list[str]:
@@ -270,9 +334,11 @@ def _point_source(k: Kernel) -> list[str]:
     """
     rename = _names(k)
     arguments = ", ".join([*(rename[s] for s in k.slots), "*unused"])
-    lines = [f"def _{k.name}_point(P):",
-             f'    """Kernel {k.name} at one sample: a function of the slot values (floats) with',
-             '    the parameters P bound, returning a tuple."""']
+    lines = [
+        f"def _{k.name}_point(P):",
+        f'    """Kernel {k.name} at one sample: a function of the slot values (floats) with',
+        '    the parameters P bound, returning a tuple."""',
+    ]
     lines += [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
     for symbol, value in k.hoisted:
         lines.append(f"    {symbol} = {_PRINT(value, rename)}")
@@ -280,13 +346,17 @@ def _point_source(k: Kernel) -> list[str]:
     lines.append(f"    def point({arguments}):")
     if _complex_prone(k) and k.slots:
         names = [rename[s] for s in k.slots]
-        lines.append(f"        {', '.join(names)}, = "
-                     f"{', '.join(f'numpy.float64({n})' for n in names)},")
+        lines.append(
+            f"        {', '.join(names)}, = {', '.join(f'numpy.float64({n})' for n in names)},"
+        )
     for symbol, value in k.shared:
         lines.append(f"        {symbol} = {_PRINT(value, rename)}")
     values = ", ".join(_PRINT(v, rename) for v in k.outputs)
-    lines += [f"        return ({values}{',' if len(k.outputs) == 1 else ''})", "",
-              "    return point"]
+    lines += [
+        f"        return ({values}{',' if len(k.outputs) == 1 else ''})",
+        "",
+        "    return point",
+    ]
     return lines
 
 
@@ -295,8 +365,9 @@ def _table_source(table: SlotTable) -> list[str]:
     for integrand in table.integrands:
         lines += [*_table_source(integrand), ""]
     lines += _kernel_source(table.kernel)
-    pairs = "".join(f"(_{i.kernel.name}, _{i.kernel.name.upper()}_SLOTS), "
-                    for i in table.integrands)
+    pairs = "".join(
+        f"(_{i.kernel.name}, _{i.kernel.name.upper()}_SLOTS), " for i in table.integrands
+    )
     name = table.kernel.name.upper()
     lines += ["", f"_{name}_SLOTS = {table.sources!r}", f"_{name}_INTEGRANDS = ({pairs})"]
     return lines
@@ -335,12 +406,13 @@ def model_digest(plant: Plant) -> str:
     """SHA-256 of the model's equations and parameters: what the generated code computes."""
     equations = plant.equations
     text: list[str] = []
-    for expression in (*(equations.rates[s] for s in plant.states),
-                       *(equations.outputs[y] for y in plant.outputs)):
+    for expression in (
+        *(equations.rates[s] for s in plant.states),
+        *(equations.outputs[y] for y in plant.outputs),
+    ):
         _structure(sympy.sympify(expression), text)
         text.append(";")
-    parameters = json.dumps({p.name: p.value for p in equations.model.parameters},
-                            sort_keys=True)
+    parameters = json.dumps({p.name: p.value for p in equations.model.parameters}, sort_keys=True)
     content = f"{len(plant.states)} {len(plant.outputs)} {' '.join(text)} {parameters}"
     return hashlib.sha256(content.encode("utf-8")).hexdigest()
 
@@ -349,12 +421,23 @@ def _detection_defaults(plant: Plant) -> dict[str, object]:
     sections = plant.equations.model.sections
     detection = sections.detection
     initial = sections.initial
-    values: dict[str, object] = {"dt": None, "t0": 0, "L_w": None, "T": None, "margin": 1.0,
-                                 "thresholds": {}}
+    values: dict[str, object] = {
+        "dt": None,
+        "t0": 0,
+        "L_w": None,
+        "T": None,
+        "margin": 1.0,
+        "thresholds": {},
+    }
     if detection is not None:
-        values.update(dt=detection.dt, t0=detection.t0, L_w=detection.L_w, T=detection.T,
-                      margin=detection.margin,
-                      thresholds={k: dict(v) for k, v in sorted(detection.thresholds.items())})
+        values.update(
+            dt=detection.dt,
+            t0=detection.t0,
+            L_w=detection.L_w,
+            T=detection.T,
+            margin=detection.margin,
+            thresholds={k: dict(v) for k, v in sorted(detection.thresholds.items())},
+        )
     values["x_hat0"] = list(initial.x_hat) if initial is not None and initial.x_hat else None
     return values
 
@@ -370,9 +453,12 @@ def _region_constant(plant: Plant) -> dict[str, object] | None:
     C = np.zeros((len(plant.outputs), len(plant.states)))
     for (i, j), v in plant.C.entries.items():
         C[i, j] = float(sympy.sympify(v).xreplace(plant.equations.model.parameter_values))
-    return {"G": [list(map(float, row)) for row in G], "h": list(map(float, h)),
-            "rows": list(texts),
-            "measured": [[k, list(w)] for k, w in region.measured_rows(C)]}
+    return {
+        "G": [list(map(float, row)) for row in G],
+        "h": list(map(float, h)),
+        "rows": list(texts),
+        "measured": [[k, list(w)] for k, w in region.measured_rows(C)],
+    }
 
 
 #: The certified observer's Lyapunov matrix P (rows) and decay rate beta: the generated
@@ -380,16 +466,19 @@ def _region_constant(plant: Plant) -> dict[str, object] | None:
 Lyapunov = tuple[Sequence[Sequence[float]], float]
 
 
-def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = None,
-                  gain_parameters: Mapping[str, float] | None = None,
-                  lyapunov: Lyapunov | None = None) -> str:
+def python_module(
+    ir: ResidualKernels,
+    gain: Sequence[Sequence[float]] | None = None,
+    gain_parameters: Mapping[str, float] | None = None,
+    lyapunov: Lyapunov | None = None,
+) -> str:
     """The text of ``<name>_residuals.py``; ``gain`` the certified observer gain (rows of L)
     and ``lyapunov`` its certificate (P, beta), or None."""
     plant = ir.plant
     model = plant.equations.model
     diagnosis = ir.diagnosis
     runtime = RUNTIME.read_text(encoding="utf-8")
-    runtime = runtime[runtime.index("from collections.abc"):]  # drop its docstring and future
+    runtime = runtime[runtime.index("from collections.abc") :]  # drop its docstring and future
     parameters = {p.name: p.value for p in model.parameters}
     units = {p.name: p.unit for p in model.parameters if p.unit}
     slots = slot_units(plant)
@@ -398,8 +487,9 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
     rows = tuple(diagnosis.form.rows) if diagnosis and diagnosis.earr is not None else ()
     outputs = tuple(plant.outputs)
     inputs = tuple(u.name for u in plant.inputs)
-    signal_inputs = tuple(u.func.__name__ for u in diagnosis.arrs.inputs) if diagnosis \
-        else tuple(model.inputs)
+    signal_inputs = (
+        tuple(u.func.__name__ for u in diagnosis.arrs.inputs) if diagnosis else tuple(model.inputs)
+    )
     lines = [
         f'"""Residuals of the model {model.name!r}, generated by bgc {bgc.__version__}.',
         "",
@@ -453,9 +543,17 @@ def python_module(ir: ResidualKernels, gain: Sequence[Sequence[float]] | None = 
     for table in (ir.arrs, ir.earr_exact, ir.earr_linear):
         if table is not None:
             lines += [*_table_source(table), "", ""]
-    for window_kernel in (ir.window_weights, ir.window_boundary, ir.linear_part,
-                          ir.window_poly, ir.absolute, ir.exact_weights, ir.exact_boundary,
-                          ir.nonlinear_kernels, ir.exact_poly):
+    for window_kernel in (
+        ir.window_weights,
+        ir.window_boundary,
+        ir.linear_part,
+        ir.window_poly,
+        ir.absolute,
+        ir.exact_weights,
+        ir.exact_boundary,
+        ir.nonlinear_kernels,
+        ir.exact_poly,
+    ):
         if window_kernel is not None:
             lines += [*_kernel_source(window_kernel), "", ""]
     if ir.psi_difference is not None:

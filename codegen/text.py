@@ -25,8 +25,10 @@ def with_units(names: Sequence[str], units: Mapping[str, str], language: str) ->
     ``language`` ``"python"`` (a docstring), ``"c"`` (a comment) or ``"markdown"``; see
     :func:`inert`.
     """
-    return ", ".join(f"{n} [{inert(units[n], language)}]" if n in units else n
-                     for n in names) or "none"
+    return (
+        ", ".join(f"{n} [{inert(units[n], language)}]" if n in units else n for n in names)
+        or "none"
+    )
 
 
 def inert(text: str, language: str) -> str:
@@ -37,8 +39,7 @@ def inert(text: str, language: str) -> str:
     Markdown, backslashes and the characters of tables, code, emphasis, links and HTML
     (``| ` * _ [ ] < >``) are escaped.
     """
-    text = "".join(" " if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") else c
-                   for c in text)
+    text = "".join(" " if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp") else c for c in text)
     if language == "python":
         return text.replace("\\", "\\\\").replace('"', '\\"')
     if language == "c":
@@ -67,8 +68,11 @@ def numeric(expression: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> flo
     True
     """
     try:
-        value = float(expression.xreplace({s: sympy.Float(values[s])
-                                           for s in expression.free_symbols if s in values}))
+        value = float(
+            expression.xreplace(
+                {s: sympy.Float(values[s]) for s in expression.free_symbols if s in values}
+            )
+        )
     except (TypeError, ValueError):
         return None
     return value if math.isfinite(value) else None
@@ -83,10 +87,42 @@ def latex_name(name: str) -> str:
     ('p_{I\\\\_m}', '\\\\theta_{l}', 'Jm')
     """
     head, _, tail = name.partition("_")
-    greek = {"alpha", "beta", "gamma", "delta", "epsilon", "zeta", "eta", "theta", "iota",
-             "kappa", "lambda", "mu", "nu", "xi", "pi", "rho", "sigma", "tau", "upsilon",
-             "phi", "chi", "psi", "omega", "Gamma", "Delta", "Theta", "Lambda", "Xi", "Pi",
-             "Sigma", "Upsilon", "Phi", "Psi", "Omega"}
+    greek = {
+        "alpha",
+        "beta",
+        "gamma",
+        "delta",
+        "epsilon",
+        "zeta",
+        "eta",
+        "theta",
+        "iota",
+        "kappa",
+        "lambda",
+        "mu",
+        "nu",
+        "xi",
+        "pi",
+        "rho",
+        "sigma",
+        "tau",
+        "upsilon",
+        "phi",
+        "chi",
+        "psi",
+        "omega",
+        "Gamma",
+        "Delta",
+        "Theta",
+        "Lambda",
+        "Xi",
+        "Pi",
+        "Sigma",
+        "Upsilon",
+        "Phi",
+        "Psi",
+        "Omega",
+    }
 
     def word(w: str) -> str:
         return f"\\{w}" if w in greek else w.replace("_", "\\_")

@@ -432,9 +432,7 @@ class ClarabelSolver(Solver):
         self.int["q"] = sign * linear.toarray().ravel()
         self.int["offset"] = float(constant[0])
         self.int["A"] = (
-            sp.vstack(self._blocks, format="csc")
-            if self._blocks
-            else sp.csc_matrix((0, offset))
+            sp.vstack(self._blocks, format="csc") if self._blocks else sp.csc_matrix((0, offset))
         )
         self.int["b"] = np.concatenate(self._rhs) if self._rhs else np.zeros(0)
         self._blocks.clear()  # now held, stacked, by self.int
@@ -658,8 +656,11 @@ def solve_safely(problem: Any, solver: str | type[Solver], **options: Any) -> So
     try:
         solution = problem.solve(**settings)
         wall_time = time.perf_counter() - start
-        value = float(solution.value) if solution.primalStatus == SS_OPTIMAL \
-            and solution.value is not None else None  # a feasibility problem has no value
+        value = (
+            float(solution.value)
+            if solution.primalStatus == SS_OPTIMAL and solution.value is not None
+            else None
+        )  # a feasibility problem has no value
     except Exception as error:
         return SolveOutcome(
             backend=backend,

@@ -63,8 +63,13 @@ MAX_COEFFICIENT_BYTES = 1.5e9
 ENABLED = True
 #: CVXOPT's tolerances for the eliminated problem (the tolerances picos passes it on the
 #: full problem by default).
-CVXOPT_OPTIONS: dict[str, Any] = {"abstol": 1e-8, "reltol": 1e-8, "feastol": 1e-8,
-                                  "maxiters": 100, "show_progress": False}
+CVXOPT_OPTIONS: dict[str, Any] = {
+    "abstol": 1e-8,
+    "reltol": 1e-8,
+    "feastol": 1e-8,
+    "maxiters": 100,
+    "show_progress": False,
+}
 
 
 @dataclass(frozen=True)
@@ -113,7 +118,7 @@ class Structure:
         start = 0
         for row, size in self.rows:
             if row == name:
-                return np.eye(self.size)[start:start + size]
+                return np.eye(self.size)[start : start + size]
             start += size
         return np.zeros((0, self.size))
 
@@ -127,9 +132,15 @@ class Structure:
         return (value + value.T) / 2
 
 
-def structure(form: str, plant: forms.PlantData, beta: float, lam: float,
-              gamma_value: float | None, nonlinear: bool = True,
-              weights: Weights | None = None) -> Structure:
+def structure(
+    form: str,
+    plant: forms.PlantData,
+    beta: float,
+    lam: float,
+    gamma_value: float | None,
+    nonlinear: bool = True,
+    weights: Weights | None = None,
+) -> Structure:
     """The affine parts of a form's LMI, for the elimination.
 
     Parameters
@@ -163,8 +174,11 @@ def structure(form: str, plant: forms.PlantData, beta: float, lam: float,
     A, C, D1, D2 = plant.A, plant.C, plant.D1, plant.D2
     n, p, k = plant.n, plant.outputs, plant.disturbances
     tau_free = form == "structured" and gamma_value is not None and nonlinear
-    rows = tuple(forms._block_matrix(forms.block_rows(form, plant, gamma_value is not None,
-                                                      nonlinear, tau_free), {}).rows)
+    rows = tuple(
+        forms._block_matrix(
+            forms.block_rows(form, plant, gamma_value is not None, nonlinear, tau_free), {}
+        ).rows
+    )
     offsets, start = {}, 0
     for name, size in rows:
         offsets[name] = (start, start + size)
@@ -208,8 +222,7 @@ def structure(form: str, plant: forms.PlantData, beta: float, lam: float,
         R = (A + beta * np.eye(n)) @ se + D1 @ sd + G @ select("w", G.shape[1])
         if tau_free:
             assert gamma_value is not None
-            scalar("tau", [("e", "e", float(gamma_value) ** 2 * H.T @ Wh @ H),
-                           ("w", "w", -Ww)])
+            scalar("tau", [("e", "e", float(gamma_value) ** 2 * H.T @ Wh @ H), ("w", "w", -Ww)])
         elif "w" in offsets:
             place(constant, "w", "w", -Ww)
             place(constant, "h", "h", -np.eye(H.shape[0]))
@@ -234,8 +247,7 @@ def structure(form: str, plant: forms.PlantData, beta: float, lam: float,
     else:
         Gamma = -se.T
         Lambda = C @ se + D2 @ sd
-    return Structure(form, rows, constant, R, tuple(scalars), tuple(coefficients), Gamma,
-                     Lambda)
+    return Structure(form, rows, constant, R, tuple(scalars), tuple(coefficients), Gamma, Lambda)
 
 
 def _cholesky_upper(w: np.ndarray) -> np.ndarray:
@@ -314,8 +326,9 @@ def coefficient_matrices(problem: Problem) -> list[tuple[np.ndarray, np.ndarray]
         m = w.shape[1]
         left, right = e @ w, s.R @ w  # n x m: W^T (S_e^T P R) W = left^T P right
         # F_ij = left_i^T right_j + left_j^T right_i (+ transpose); i = j counted once
-        pair = (np.einsum("ta,tb->tab", left[iu], right[ju])
-                + np.einsum("ta,tb->tab", left[ju], right[iu]))
+        pair = np.einsum("ta,tb->tab", left[iu], right[ju]) + np.einsum(
+            "ta,tb->tab", left[ju], right[iu]
+        )
         pair[iu == ju] /= 2
         pair += pair.transpose(0, 2, 1).copy()
         columns = [pair.reshape(len(iu), m * m).T]
@@ -326,8 +339,12 @@ def coefficient_matrices(problem: Problem) -> list[tuple[np.ndarray, np.ndarray]
     basis = np.zeros((n, n, len(iu)))
     basis[iu, ju, np.arange(len(iu))] = -1.0
     basis[ju, iu, np.arange(len(iu))] = -1.0
-    out.append((np.zeros((n, n)), np.hstack([basis.reshape(n * n, len(iu)),
-                                             np.zeros((n * n, len(s.scalars)))])))
+    out.append(
+        (
+            np.zeros((n, n)),
+            np.hstack([basis.reshape(n * n, len(iu)), np.zeros((n * n, len(s.scalars)))]),
+        )
+    )
     return out
 
 
@@ -348,8 +365,9 @@ class Solution:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def solve(problem: Problem, objective: dict[str, float], delta: float,
-          bounds: dict[str, float]) -> Solution:
+def solve(
+    problem: Problem, objective: dict[str, float], delta: float, bounds: dict[str, float]
+) -> Solution:
     """Solve the eliminated problem with CVXOPT's ``solvers.sdp`` (dense coefficients).
 
     Parameters
@@ -375,8 +393,7 @@ def solve(problem: Problem, objective: dict[str, float], delta: float,
             c[first + s.scalars.index(name)] = cost
     gs = [cvxopt.matrix(g) for _, g in blocks]
     hs = [cvxopt.matrix(-f0 - delta * np.eye(f0.shape[0])) for f0, _ in blocks]
-    rows = [(s.scalars.index(name), value) for name, value in bounds.items()
-            if name in s.scalars]
+    rows = [(s.scalars.index(name), value) for name, value in bounds.items() if name in s.scalars]
     kwargs: dict[str, Any] = {}
     if rows:
         gl = np.zeros((len(rows), variables))
@@ -391,8 +408,9 @@ def solve(problem: Problem, objective: dict[str, float], delta: float,
     # as picos does: the Cholesky KKT solver first, LDL when it fails or ends undecided
     for kkt in KKT_SOLVERS:
         try:
-            result = cvxopt.solvers.sdp(cvxopt.matrix(c), Gs=gs, hs=hs, options=options,
-                                        kktsolver=kkt, **kwargs)
+            result = cvxopt.solvers.sdp(
+                cvxopt.matrix(c), Gs=gs, hs=hs, options=options, kktsolver=kkt, **kwargs
+            )
         except (ValueError, ArithmeticError) as error:
             failure = f"{type(error).__name__}: {error}"
             result = None
@@ -404,8 +422,9 @@ def solve(problem: Problem, objective: dict[str, float], delta: float,
         return Solution("error", None, {}, seconds=seconds, error=failure)
     status = result["status"]
     duals = tuple(np.array(z) for z in result["zs"]) if result.get("zs") is not None else ()
-    linear = np.array(result["zl"]).ravel() if rows and result.get("zl") is not None \
-        else np.zeros(0)
+    linear = (
+        np.array(result["zl"]).ravel() if rows and result.get("zl") is not None else np.zeros(0)
+    )
     iterations = int(result.get("iterations", 0))
     if result["x"] is None:
         return Solution(status, None, {}, duals, linear, seconds, iterations)
@@ -424,8 +443,9 @@ KKT_SOLVERS = ("chol", "ldl")
 RHO_FACTORS = (1.5, 4.0, 16.0, 100.0)
 
 
-def recover_gain(s: Structure, P: np.ndarray, scalars: dict[str, float], shift: float = 0.0
-                 ) -> tuple[np.ndarray, float]:
+def recover_gain(
+    s: Structure, P: np.ndarray, scalars: dict[str, float], shift: float = 0.0
+) -> tuple[np.ndarray, float]:
     """The gain variables ``K`` for the found ``P`` and scalars, in closed form.
 
     Returns ``K`` and the largest eigenvalue of the full LMI at it (negative when it holds).
@@ -453,8 +473,9 @@ def recover_gain(s: Structure, P: np.ndarray, scalars: dict[str, float], shift: 
     q, _ = np.linalg.qr(Gamma)
     inner = basis.T @ psi @ basis
     cross = q.T @ psi @ basis
-    schur = q.T @ psi @ q - cross @ np.linalg.solve(inner, cross.T) if basis.shape[1] \
-        else q.T @ psi @ q
+    schur = (
+        q.T @ psi @ q - cross @ np.linalg.solve(inner, cross.T) if basis.shape[1] else q.T @ psi @ q
+    )
     gram_min = float(np.linalg.eigvalsh(Gamma.T @ Gamma).min())
     rho0 = max(float(np.linalg.eigvalsh((schur + schur.T) / 2).max()), 0.0) / gram_min
     rho0 = max(rho0, 1e-12 * max(1.0, float(np.abs(psi).max())))
@@ -474,20 +495,18 @@ def recover_gain(s: Structure, P: np.ndarray, scalars: dict[str, float], shift: 
     return best[1], best[0]
 
 
-def values_of(s: Structure, P: np.ndarray, scalars: dict[str, float], K: np.ndarray,
-              gamma_value: float | None) -> forms.Values:
+def values_of(
+    s: Structure, P: np.ndarray, scalars: dict[str, float], K: np.ndarray, gamma_value: float | None
+) -> forms.Values:
     """The decision values of the full form (:class:`~bgc.synthesis.lmi.Values`)."""
     n = P.shape[0]
     gamma = gamma_value if gamma_value is not None else scalars["gamma"]
     eps = scalars.get("eps", 0.0)
     if s.form == "dilated":
-        return forms.Values(P=P, gamma=gamma, eps=eps, X=K[:, :n].T.copy(),
-                            N=K[:, n:].copy())
+        return forms.Values(P=P, gamma=gamma, eps=eps, X=K[:, :n].T.copy(), N=K[:, n:].copy())
     return forms.Values(P=P, gamma=gamma, eps=eps, Y=K, tau=scalars.get("tau"))
 
 
 def lmi_rows(problem: Problem) -> int:
     """The largest eliminated LMI's size."""
     return max(problem.sizes())
-
-

@@ -100,7 +100,7 @@ from . import lmi as forms
 #: The least radius R of a verified certificate (see the module docstring).
 RADIUS_MIN = 1e10
 #: Unit round-off of IEEE double precision.
-UNIT_ROUNDOFF = 2.0 ** -53
+UNIT_ROUNDOFF = 2.0**-53
 #: The scale of the unit vectors at which the affine map is evaluated: 2**PROBE_BITS times the
 #: largest constant entry, a power of two (see :func:`affine_system`).
 PROBE_BITS = 100
@@ -155,9 +155,13 @@ class Certificate:
 
     def record(self) -> dict[str, Any]:
         """The JSON form (``observer.solver.certificate``)."""
-        return {"verified": self.verified, "source": self.source,
-                "margin": _finite(self.margin), "residual": _finite(self.residual),
-                "radius": _finite(self.radius)}
+        return {
+            "verified": self.verified,
+            "source": self.source,
+            "margin": _finite(self.margin),
+            "residual": _finite(self.residual),
+            "radius": _finite(self.radius),
+        }
 
 
 def _finite(x: float) -> float | None:
@@ -191,8 +195,12 @@ def smat(vector: np.ndarray, n: int) -> np.ndarray:
     return matrix
 
 
-def affine_system(names: Sequence[str], strict: Sequence[bool], evaluate: Callable[
-        [np.ndarray], Sequence[np.ndarray]], variables: Sequence[str]) -> AffineSystem:
+def affine_system(
+    names: Sequence[str],
+    strict: Sequence[bool],
+    evaluate: Callable[[np.ndarray], Sequence[np.ndarray]],
+    variables: Sequence[str],
+) -> AffineSystem:
     """Extract the coefficients of an affine map of symmetric matrices by evaluating it.
 
     ``evaluate(x)`` returns the matrices ``F_j(x)``. The coefficient of ``x_i`` is
@@ -242,10 +250,14 @@ def affine_system(names: Sequence[str], strict: Sequence[bool], evaluate: Callab
         for j, v in enumerate(values):
             columns[j].append((v - base[j]) / t)
     blocks = tuple(
-        Block(name, constant, sp.csr_matrix(np.array(cols).T if cols
-                                            else np.zeros((len(b), 0))), bool(s))
-        for name, s, constant, b, cols in zip(names, strict, constants, base, columns,
-                                               strict=True))
+        Block(
+            name,
+            constant,
+            sp.csr_matrix(np.array(cols).T if cols else np.zeros((len(b), 0))),
+            bool(s),
+        )
+        for name, s, constant, b, cols in zip(names, strict, constants, base, columns, strict=True)
+    )
     return AffineSystem(tuple(variables), blocks)
 
 
@@ -254,9 +266,16 @@ def _symmetric(f: Any) -> np.ndarray:
     return (f + f.T) / 2
 
 
-def lmi_system(plant: forms.PlantData, form: str, beta: float, lam: float,
-               gamma_value: float | None, nonlinear: bool, tau_free: bool,
-               gain_bound: float | None = None) -> AffineSystem:
+def lmi_system(
+    plant: forms.PlantData,
+    form: str,
+    beta: float,
+    lam: float,
+    gamma_value: float | None,
+    nonlinear: bool,
+    tau_free: bool,
+    gain_bound: float | None = None,
+) -> AffineSystem:
     """The observer problem as :func:`~bgc.synthesis.observer.design` poses it, without delta.
 
     The blocks come in the order of the constraints of the solve: ``P``, ``lmi`` (``-M``),
@@ -308,13 +327,13 @@ def lmi_system(plant: forms.PlantData, form: str, beta: float, lam: float,
             if name == "P":
                 count = n * (n + 1) // 2
                 P = np.zeros((n, n))
-                P[rows, cols] = x[at:at + count]
-                P[cols, rows] = x[at:at + count]
+                P[rows, cols] = x[at : at + count]
+                P[cols, rows] = x[at : at + count]
                 values[name] = P
             else:
                 count = math.prod(shape)
                 # a 0-d array, not a float, so that lmi() treats gamma as a variable
-                values[name] = x[at:at + count].reshape(shape)
+                values[name] = x[at : at + count].reshape(shape)
             at += count
         return values
 
@@ -335,11 +354,18 @@ def lmi_system(plant: forms.PlantData, form: str, beta: float, lam: float,
 
     def evaluate(x: np.ndarray) -> list[np.ndarray]:
         v = unpack(x)
-        values = forms.Values(P=v["P"], gamma=gamma_value if gamma_value is not None
-                              else v["gamma"], eps=v.get("eps", 0.0), X=v.get("X"),
-                              N=v.get("N"), Y=v.get("Y"), tau=v.get("tau"))
-        matrix = forms.assemble(forms.lmi(form, plant, values, beta, lam, forms.numpy_mul,
-                                          nonlinear, tau_free), "numpy")
+        values = forms.Values(
+            P=v["P"],
+            gamma=gamma_value if gamma_value is not None else v["gamma"],
+            eps=v.get("eps", 0.0),
+            X=v.get("X"),
+            N=v.get("N"),
+            Y=v.get("Y"),
+            tau=v.get("tau"),
+        )
+        matrix = forms.assemble(
+            forms.lmi(form, plant, values, beta, lam, forms.numpy_mul, nonlinear, tau_free), "numpy"
+        )
         out = [v["P"], -matrix]
         for name in ("gamma", "eps", "tau"):
             if name in block_names:
@@ -347,16 +373,18 @@ def lmi_system(plant: forms.PlantData, form: str, beta: float, lam: float,
         if gain_bound is not None:  # in balanced coordinates: P >= Tx^2, ||Ty^-1 Y' Tx^-1||
             Y = v["Y"]
             tx, ty, _ = plant.scales()
-            out.append(v["P"] - np.diag(tx ** 2))
-            out.append(np.block([[gain_bound * np.diag(tx ** 2), Y],
-                                 [Y.T, gain_bound * np.diag(ty ** 2)]]))
+            out.append(v["P"] - np.diag(tx**2))
+            out.append(
+                np.block([[gain_bound * np.diag(tx**2), Y], [Y.T, gain_bound * np.diag(ty**2)]])
+            )
         return out
 
     return affine_system(block_names, strict, evaluate, names)
 
 
-def congruent(multipliers: Sequence[np.ndarray], transforms: Sequence[np.ndarray]
-              ) -> tuple[np.ndarray, ...]:
+def congruent(
+    multipliers: Sequence[np.ndarray], transforms: Sequence[np.ndarray]
+) -> tuple[np.ndarray, ...]:
     """Map a certificate of the system ``T_j^T F_j T_j`` to one of ``F_j``: ``T_j Z_j T_j^T``.
 
     >>> congruent([np.eye(1)], [np.array([[2.0]])])[0].tolist()
@@ -365,8 +393,7 @@ def congruent(multipliers: Sequence[np.ndarray], transforms: Sequence[np.ndarray
     return tuple(t @ z @ t.T for z, t in zip(multipliers, transforms, strict=True))
 
 
-def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str
-           ) -> Certificate:
+def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str) -> Certificate:
     """Check candidate multipliers ``Z_j`` as a certificate of infeasibility of ``system``.
 
     The candidate is projected onto the equalities (least squares); then, for each threshold
@@ -395,7 +422,8 @@ def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str
     blocks = system.blocks
     sizes = [b.size for b in blocks]
     if len(multipliers) != len(blocks) or any(
-            np.shape(z) != (s, s) for z, s in zip(multipliers, sizes, strict=True)):
+        np.shape(z) != (s, s) for z, s in zip(multipliers, sizes, strict=True)
+    ):
         return _rejected(source, "the candidate does not have the shape of the system")
     z = np.concatenate([svec(_symmetric(m)) for m in multipliers])
     if not np.all(np.isfinite(z)) or not np.any(z):
@@ -435,13 +463,14 @@ def _split(z: np.ndarray, sizes: Sequence[int]) -> list[np.ndarray]:
     out, at = [], 0
     for n in sizes:
         count = n * (n + 1) // 2
-        out.append(smat(z[at:at + count], n))
+        out.append(smat(z[at : at + count], n))
         at += count
     return out
 
 
-def _face(matrices: Sequence[np.ndarray], threshold: float, K: sp.csc_matrix,
-          sizes: Sequence[int]) -> tuple[list[np.ndarray], float]:
+def _face(
+    matrices: Sequence[np.ndarray], threshold: float, K: sp.csc_matrix, sizes: Sequence[int]
+) -> tuple[list[np.ndarray], float]:
     """Factors ``V_j`` (``Z_j = V_j V_j^T``) that meet the equalities, near the candidate.
 
     The eigenvectors whose eigenvalues exceed ``threshold`` times the largest one, scaled by
@@ -463,8 +492,9 @@ def _face(matrices: Sequence[np.ndarray], threshold: float, K: sp.csc_matrix,
     return _gauss_newton(factors, K, sizes), dropped / kept
 
 
-def _gauss_newton(factors: list[np.ndarray], K: sp.csc_matrix, sizes: Sequence[int],
-                  rounds: int = 40) -> list[np.ndarray]:
+def _gauss_newton(
+    factors: list[np.ndarray], K: sp.csc_matrix, sizes: Sequence[int], rounds: int = 40
+) -> list[np.ndarray]:
     """Minimum-norm Gauss-Newton steps on ``K^T svec(V V^T) = 0``, halved until the residual
     falls, while it falls by a tenth at least."""
 
@@ -482,7 +512,7 @@ def _gauss_newton(factors: list[np.ndarray], K: sp.csc_matrix, sizes: Sequence[i
         for length in (1.0, 0.5, 0.25, 0.125):
             trial, at = [], 0
             for v in factors:
-                trial.append(v + length * step[at:at + v.size].reshape(v.shape))
+                trial.append(v + length * step[at : at + v.size].reshape(v.shape))
                 at += v.size
             trial_norm = residual(trial)
             if trial_norm < norm:
@@ -507,13 +537,20 @@ def _svec_derivative(V: np.ndarray) -> sp.csr_matrix:
     second = (cols[:, None] * r + k).ravel()
     a = (scale[:, None] * V[cols]).ravel()  # d/dV[rows, k] of V[rows,k] V[cols,k]
     b = (scale[:, None] * V[rows]).ravel()
-    return sp.csr_matrix((np.concatenate([a, b]), (np.concatenate([entry, entry]),
-                                                     np.concatenate([first, second]))),
-                         shape=(count, n * r))
+    return sp.csr_matrix(
+        (np.concatenate([a, b]), (np.concatenate([entry, entry]), np.concatenate([first, second]))),
+        shape=(count, n * r),
+    )
 
 
-def _measured(system: AffineSystem, K: sp.csc_matrix, norms: np.ndarray,
-              factors: Sequence[np.ndarray], dropped: float, source: str) -> Certificate:
+def _measured(
+    system: AffineSystem,
+    K: sp.csc_matrix,
+    norms: np.ndarray,
+    factors: Sequence[np.ndarray],
+    dropped: float,
+    source: str,
+) -> Certificate:
     """The measures of the exactly semidefinite ``Z_j = V_j V_j^T`` (module docstring)."""
     blocks = system.blocks
     kept = tuple(v @ v.T for v in factors)
@@ -527,30 +564,53 @@ def _measured(system: AffineSystem, K: sp.csc_matrix, norms: np.ndarray,
     used = norms > 0
     residual = np.abs(K.T @ zk) + 2 * (biggest + nnz + 4) * UNIT_ROUNDOFF * norms * trace
     norm0 = float(np.linalg.norm(f0))
-    c = float(f0 @ zk) + 2 * (biggest + np.count_nonzero(f0) + 4) * UNIT_ROUNDOFF * norm0 \
-        * trace
+    c = float(f0 @ zk) + 2 * (biggest + np.count_nonzero(f0) + 4) * UNIT_ROUNDOFF * norm0 * trace
     value = c / trace
     margin = -value / norm0 if norm0 > 0 else (math.inf if value < 0 else -math.inf)
     rho = float(np.max(residual[used] / (norms[used] * trace))) if used.any() else 0.0
     radius = margin / rho if rho > 0 and margin > 0 else (math.inf if margin > 0 else 0.0)
     verified = bool(margin > 0 and radius >= RADIUS_MIN)
     if verified:
-        detail = (f"a Farkas certificate ({source}) verified independently of the solver: "
-                  f"margin {margin:.3g}, residual {rho:.3g}, every solution would need terms "
-                  f"{radius:.3g} times the constant part")
+        detail = (
+            f"a Farkas certificate ({source}) verified independently of the solver: "
+            f"margin {margin:.3g}, residual {rho:.3g}, every solution would need terms "
+            f"{radius:.3g} times the constant part"
+        )
     elif not margin > 0:
-        detail = (f"the candidate ({source}) is no certificate: sum_j <Z_j, F_j0> = "
-                  f"{value:.3g} tr Z is not negative")
+        detail = (
+            f"the candidate ({source}) is no certificate: sum_j <Z_j, F_j0> = "
+            f"{value:.3g} tr Z is not negative"
+        )
     else:
-        detail = (f"the candidate ({source}) is too inexact: residual {rho:.3g} against "
-                  f"margin {margin:.3g} (radius {radius:.3g} < {RADIUS_MIN:g})")
-    return Certificate(verified, source, value, float(margin), rho, float(radius),
-                       float(dropped), tuple(m / trace for m in kept), detail)
+        detail = (
+            f"the candidate ({source}) is too inexact: residual {rho:.3g} against "
+            f"margin {margin:.3g} (radius {radius:.3g} < {RADIUS_MIN:g})"
+        )
+    return Certificate(
+        verified,
+        source,
+        value,
+        float(margin),
+        rho,
+        float(radius),
+        float(dropped),
+        tuple(m / trace for m in kept),
+        detail,
+    )
 
 
 def _rejected(source: str, why: str) -> Certificate:
-    return Certificate(False, source, math.nan, math.nan, math.nan, 0.0, math.nan, (),
-                       f"the candidate ({source}) is no certificate: {why}")
+    return Certificate(
+        False,
+        source,
+        math.nan,
+        math.nan,
+        math.nan,
+        0.0,
+        math.nan,
+        (),
+        f"the candidate ({source}) is no certificate: {why}",
+    )
 
 
 def _projector(K: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:
@@ -572,7 +632,10 @@ def _projector(K: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:
 #: numerical trouble (its equilibration occasionally stalls on these problems, e.g.
 #: ``InsufficientProgress`` after 4 iterations on a congruent printed form).
 AUXILIARY_SETTINGS: tuple[dict[str, Any], ...] = (
-    {}, {"equilibrate_enable": False}, {"static_regularization_constant": 1e-7})
+    {},
+    {"equilibrate_enable": False},
+    {"static_regularization_constant": 1e-7},
+)
 
 
 def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, ...] | None:
@@ -609,8 +672,9 @@ def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, .
     A = sp.vstack([K.T, sp.csr_matrix(trace), -sp.identity(total)], format="csc")
     b = np.concatenate([np.zeros(K.shape[1]), [1.0], np.zeros(total)])
     cones: list[Any] = [clarabel.ZeroConeT(K.shape[1] + 1)]
-    cones += [clarabel.NonnegativeConeT(1) if s == 1 else clarabel.PSDTriangleConeT(s)
-              for s in sizes]
+    cones += [
+        clarabel.NonnegativeConeT(1) if s == 1 else clarabel.PSDTriangleConeT(s) for s in sizes
+    ]
     for variant in AUXILIARY_SETTINGS:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
@@ -618,8 +682,9 @@ def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, .
         for key, value in variant.items():
             setattr(settings, key, value)
         try:
-            result = clarabel.DefaultSolver(sp.csc_matrix((total, total)), f0 / scale, A, b,
-                                            cones, settings).solve()
+            result = clarabel.DefaultSolver(
+                sp.csc_matrix((total, total)), f0 / scale, A, b, cones, settings
+            ).solve()
         except (KeyboardInterrupt, SystemExit):
             raise
         except BaseException:  # a Rust panic surfaces as BaseException
@@ -634,13 +699,16 @@ def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, .
     out, at = [], 0
     for s in sizes:
         count = s * (s + 1) // 2
-        out.append(smat(x[at:at + count], s))
+        out.append(smat(x[at : at + count], s))
         at += count
     return tuple(out)
 
 
-def certify(system: AffineSystem, candidates: Sequence[tuple[str, Sequence[np.ndarray]]],
-            use_auxiliary: bool = True) -> Certificate:
+def certify(
+    system: AffineSystem,
+    candidates: Sequence[tuple[str, Sequence[np.ndarray]]],
+    use_auxiliary: bool = True,
+) -> Certificate:
     """The first candidate that :func:`verify` accepts, trying the auxiliary problem last.
 
     Parameters

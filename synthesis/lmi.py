@@ -85,11 +85,15 @@ class PlantData:
 
     def scales(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The diagonals of ``Tx, Ty, Td`` (ones in the user's units)."""
+
         def ones(v: np.ndarray | None, size: int) -> np.ndarray:
             return np.ones(size) if v is None else np.asarray(v, dtype=float)
 
-        return (ones(self.state_scale, self.n), ones(self.output_scale, self.outputs),
-                ones(self.disturbance_scale, self.disturbances))
+        return (
+            ones(self.state_scale, self.n),
+            ones(self.output_scale, self.outputs),
+            ones(self.disturbance_scale, self.disturbances),
+        )
 
     @property
     def n(self) -> int:
@@ -126,12 +130,10 @@ def numpy_mul(a: Any, b: Any) -> Any:
     return a @ b
 
 
-def _block_matrix(rows: list[tuple[str, int]], blocks: dict[tuple[str, str], Any]
-                  ) -> BlockMatrix:
+def _block_matrix(rows: list[tuple[str, int]], blocks: dict[tuple[str, str], Any]) -> BlockMatrix:
     kept = tuple((name, size) for name, size in rows if size > 0)
     names = {name for name, _ in kept}
-    return BlockMatrix(kept, {k: v for k, v in blocks.items()
-                              if k[0] in names and k[1] in names})
+    return BlockMatrix(kept, {k: v for k, v in blocks.items() if k[0] in names and k[1] in names})
 
 
 def assemble(matrix: BlockMatrix, backend: str) -> Any:
@@ -176,8 +178,9 @@ class Values:
     tau: Any = None
 
 
-def block_rows(form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True,
-               tau_free: bool = False) -> list[tuple[str, int]]:
+def block_rows(
+    form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True, tau_free: bool = False
+) -> list[tuple[str, int]]:
     """The block rows of :func:`lmi`'s matrix and their sizes, in order (same arguments;
     ``fixed_gamma`` when gamma is a number). Blocks of size 0 are later dropped."""
     n, k = plant.n, plant.disturbances
@@ -188,21 +191,33 @@ def block_rows(form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool =
         return [*rows, ("d", k)]
     if form not in FORMS:
         raise ValueError(f"unknown form {form!r}")
-    rows = [("e", n), ("g", n if nonlinear and not fixed_gamma else 0),
-            ("p", n if nonlinear else 0)]
+    rows = [
+        ("e", n),
+        ("g", n if nonlinear and not fixed_gamma else 0),
+        ("p", n if nonlinear else 0),
+    ]
     if form in ("printed", "dilated"):
         rows.append(("x", n))
     return [*rows, ("d", k)]
 
 
-def lmi_rows(form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True,
-             tau_free: bool = False) -> int:
+def lmi_rows(
+    form: str, plant: PlantData, fixed_gamma: bool, nonlinear: bool = True, tau_free: bool = False
+) -> int:
     """The number of rows of :func:`lmi`'s matrix, without building it."""
     return sum(size for _, size in block_rows(form, plant, fixed_gamma, nonlinear, tau_free))
 
 
-def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mul,
-        nonlinear: bool = True, tau_free: bool = False) -> BlockMatrix:
+def lmi(
+    form: str,
+    plant: PlantData,
+    v: Values,
+    beta: float,
+    lam: float,
+    mul: Mul,
+    nonlinear: bool = True,
+    tau_free: bool = False,
+) -> BlockMatrix:
     """The LMI of a form, which must be negative definite.
 
     Parameters
@@ -254,7 +269,7 @@ def lmi(form: str, plant: PlantData, v: Values, beta: float, lam: float, mul: Mu
         blocks["x", "x"] = -lam * (X + X.T)
     else:  # direct, structured (block_rows refused any other form)
         Y = v.Y
-        corner = (mul(A.T, P) + mul(P, A) - mul(C.T, Y.T) - mul(Y, C) + 2 * beta * P + ctc)
+        corner = mul(A.T, P) + mul(P, A) - mul(C.T, Y.T) - mul(Y, C) + 2 * beta * P + ctc
         if k:
             blocks["e", "d"] = mul(P, D1) - mul(Y, D2) + ctd
         if form == "structured" and nonlinear:

@@ -24,8 +24,9 @@ IMAGINARY_TOL = 1e-8
 SWEEP_DENSITY = 40
 
 
-def frequency_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
-                       omega: float) -> np.ndarray:
+def frequency_response(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, omega: float
+) -> np.ndarray:
     """``G(j omega) = C (j omega I - A)^-1 B + D``."""
     n = a.shape[0]
     return c @ np.linalg.solve(1j * omega * np.eye(n) - a, b.astype(complex)) + d
@@ -41,8 +42,9 @@ def _sweep_grid(a: np.ndarray, upper: float | None = None) -> np.ndarray:
         high = upper
         low = min(low, upper / 1e4)
     decades = max(np.log10(high / low), 1.0)
-    return np.concatenate(([0.0], np.logspace(np.log10(low), np.log10(high),
-                                              int(decades * SWEEP_DENSITY) + 1)))
+    return np.concatenate(
+        ([0.0], np.logspace(np.log10(low), np.log10(high), int(decades * SWEEP_DENSITY) + 1))
+    )
 
 
 def _sigma(a, b, c, d, omega: float, smallest: bool = False) -> float:
@@ -97,8 +99,9 @@ def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> flo
     poles = np.linalg.eigvals(a)
     if poles.real.max() >= 0:
         return float("inf")
-    lower = max(float(np.linalg.norm(d, 2)),
-                max(_sigma(a, b, c, d, w) for w in _pole_frequencies(poles)))
+    lower = max(
+        float(np.linalg.norm(d, 2)), max(_sigma(a, b, c, d, w) for w in _pole_frequencies(poles))
+    )
     if lower == 0:
         return 0.0
     for _ in range(HINF_ITERATIONS):
@@ -106,8 +109,9 @@ def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> flo
         omegas = _imaginary_eigenvalues(a, b, c, d, g)
         if omegas.size == 0:
             return g
-        middles = np.unique(np.abs((omegas[:-1] + omegas[1:]) / 2)) if omegas.size > 1 \
-            else np.abs(omegas)
+        middles = (
+            np.unique(np.abs((omegas[:-1] + omegas[1:]) / 2)) if omegas.size > 1 else np.abs(omegas)
+        )
         best = max(_sigma(a, b, c, d, w) for w in middles)
         if best <= lower:  # no progress: round-off in the eigenvalues near a narrow peak
             break
@@ -158,8 +162,7 @@ def hinf_norm_bisection(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarr
         return float("inf")
     if a.size == 0:
         return float(np.linalg.norm(d, 2))
-    lower = max(float(np.linalg.norm(d, 2)),
-                max(_sigma(a, b, c, d, w) for w in _sweep_grid(a)))
+    lower = max(float(np.linalg.norm(d, 2)), max(_sigma(a, b, c, d, w) for w in _sweep_grid(a)))
     return 0.0 if lower == 0 else _bisection(a, b, c, d, lower, 1.0)
 
 
@@ -168,10 +171,12 @@ def _imaginary_eigenvalues(a, b, c, d, g: float) -> np.ndarray:
     r = g * g * np.eye(d.shape[1]) - d.T @ d
     r_inv = np.linalg.inv(r)
     a_g = a + b @ r_inv @ d.T @ c
-    hamiltonian = np.block([
-        [a_g, b @ r_inv @ b.T],
-        [-c.T @ (np.eye(d.shape[0]) + d @ r_inv @ d.T) @ c, -a_g.T],
-    ])
+    hamiltonian = np.block(
+        [
+            [a_g, b @ r_inv @ b.T],
+            [-c.T @ (np.eye(d.shape[0]) + d @ r_inv @ d.T) @ c, -a_g.T],
+        ]
+    )
     import scipy.linalg  # here, not at the top: bgc compile without an observer skips it
 
     eigenvalues = scipy.linalg.eigvals(hamiltonian, overwrite_a=True, check_finite=False)
@@ -179,8 +184,9 @@ def _imaginary_eigenvalues(a, b, c, d, g: float) -> np.ndarray:
     return np.sort(eigenvalues.imag[on_axis])
 
 
-def sigma_min_band(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
-                   band: float) -> tuple[float, float]:
+def sigma_min_band(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, band: float
+) -> tuple[float, float]:
     """The H-minus index over ``[0, band]``: the least smallest singular value of G(j omega).
 
     Parameters
@@ -215,8 +221,11 @@ def sigma_min_band(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
         import scipy.optimize
 
         found = scipy.optimize.minimize_scalar(
-            lambda w: _sigma(a, b, c, d, w, smallest=True), bounds=(lo, hi), method="bounded",
-            options={"xatol": 1e-10 * max(hi, 1.0)})
+            lambda w: _sigma(a, b, c, d, w, smallest=True),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-10 * max(hi, 1.0)},
+        )
         if found.fun < best:
             best, where = float(found.fun), float(found.x)
     return best, where

@@ -143,10 +143,12 @@ class Design:
 
 def printed_reason(beta: float) -> str:
     """Why (30) as printed has no solution, in words (ERRATA 13)."""
-    return (f"the printed LMI (30) cannot hold: its (1,1) block C^T C + 2*beta*P (beta = {beta:g})"
-            " is positive definite for every P > 0, and a negative definite matrix has negative"
-            " definite diagonal blocks (ERRATA 13; use form 'dilated', the repaired"
-            " projection-lemma form)")
+    return (
+        f"the printed LMI (30) cannot hold: its (1,1) block C^T C + 2*beta*P (beta = {beta:g})"
+        " is positive definite for every P > 0, and a negative definite matrix has negative"
+        " definite diagonal blocks (ERRATA 13; use form 'dilated', the repaired"
+        " projection-lemma form)"
+    )
 
 
 @one_blas_thread
@@ -175,29 +177,48 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
     if slow:
         worst = slow[0].eigenvalue
         kind = "not detectable" if worst.real >= 0 else f"decay rate beta = {s.beta:g} unreachable"
-        return Design(s, UNDETECTABLE, f"(A, C) is {kind}: the mode {_complex(worst)} is not "
-                      f"seen by the outputs (PBH test), so no gain L moves it",
-                      lipschitz=bound, unobservable=undetectable, scaling=scaling)
+        return Design(
+            s,
+            UNDETECTABLE,
+            f"(A, C) is {kind}: the mode {_complex(worst)} is not "
+            f"seen by the outputs (PBH test), so no gain L moves it",
+            lipschitz=bound,
+            unobservable=undetectable,
+            scaling=scaling,
+        )
     fixed_gamma = s.objective == "min-mu"
     if fixed_gamma and not math.isfinite(bound):
-        return Design(s, NOT_LIPSCHITZ, "phi is not Lipschitz in x (over the operating region, "
-                      "or globally when none is declared), so min-mu has no gamma to fix "
-                      "(declare an operating region with observer.ranges and observer.region, "
-                      "or use objective 'paper')",
-                      lipschitz=bound, unobservable=undetectable, scaling=scaling)
+        return Design(
+            s,
+            NOT_LIPSCHITZ,
+            "phi is not Lipschitz in x (over the operating region, "
+            "or globally when none is declared), so min-mu has no gamma to fix "
+            "(declare an operating region with observer.ranges and observer.region, "
+            "or use objective 'paper')",
+            lipschitz=bound,
+            unobservable=undetectable,
+            scaling=scaling,
+        )
     gamma_value = bound * (1 + s.margin) if fixed_gamma else None
     nonlinear = not (fixed_gamma and bound == 0) and plant.G.shape[1] > 0
-    rows = forms.lmi_rows(s.form, plant, fixed_gamma, nonlinear,
-                          s.form == "structured" and fixed_gamma and nonlinear)
+    rows = forms.lmi_rows(
+        s.form, plant, fixed_gamma, nonlinear, s.form == "structured" and fixed_gamma and nonlinear
+    )
     if s.solver == "clarabel" and rows > s.max_lmi_rows:
         triangle = rows * (rows + 1) // 2
-        return Design(s, TOO_LARGE, f"the {s.form} LMI has {rows} rows, more than "
-                      f"observer.max_lmi_rows = {s.max_lmi_rows}: Clarabel's interior-point "
-                      f"step would factor a dense block of {triangle}^2 doubles (about "
-                      f"{8 * triangle ** 2 / 1e9:.3g} GB, {triangle ** 3 / 3e12:.3g} TFLOP per "
-                      f"iteration); use the structured form, a smaller model, or raise "
-                      f"max_lmi_rows", lipschitz=bound, unobservable=undetectable,
-                      scaling=scaling)
+        return Design(
+            s,
+            TOO_LARGE,
+            f"the {s.form} LMI has {rows} rows, more than "
+            f"observer.max_lmi_rows = {s.max_lmi_rows}: Clarabel's interior-point "
+            f"step would factor a dense block of {triangle}^2 doubles (about "
+            f"{8 * triangle**2 / 1e9:.3g} GB, {triangle**3 / 3e12:.3g} TFLOP per "
+            f"iteration); use the structured form, a smaller model, or raise "
+            f"max_lmi_rows",
+            lipschitz=bound,
+            unobservable=undetectable,
+            scaling=scaling,
+        )
     context = _Context(plant, scaled, scaling, s, nonlinear)
     fast = _eliminated_route(context, gamma_value, undetectable, bound)
     if fast is not None:  # the gain eliminated (synthesis/eliminated.py), certified
@@ -222,31 +243,45 @@ class _Context:
     nonlinear: bool
 
 
-def _solve_and_check(c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...],
-                     bound: float) -> tuple[Design, tuple[forms.Values, float] | None]:
+def _solve_and_check(
+    c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...], bound: float
+) -> tuple[Design, tuple[forms.Values, float] | None]:
     """Pose, solve and check, with the strictness retries; the design and, when it is
     certified, its values in balanced coordinates and the delta used."""
     s = c.settings
     seconds = 0.0
     result = None
     for attempt in range(RETRIES + 1):
-        strictness = s.strictness * RETRY_FACTOR ** attempt
+        strictness = s.strictness * RETRY_FACTOR**attempt
         problem, values = _pose(c.scaled, s, gamma_value, c.nonlinear, strictness)
         outcome = _solve(problem, s.solver)
         seconds += outcome.wall_time
         info = getattr(outcome.solution, "info", None) or {}
-        solver = {"name": outcome.backend, "route": "full",
-                  "problem_status": outcome.problem_status,
-                  "backend_status": info.get("clarabel_status"),
-                  "primal_status": outcome.primal_status, "dual_status": outcome.dual_status,
-                  "strictness_used": strictness, "attempts": attempt + 1,
-                  "certificate": None, "wall_s": seconds, "search_s": outcome.search_time}
-        common = dict(lipschitz=bound, unobservable=undetectable, solver=solver,
-                      solve_seconds=seconds, scaling=c.scaling)
+        solver = {
+            "name": outcome.backend,
+            "route": "full",
+            "problem_status": outcome.problem_status,
+            "backend_status": info.get("clarabel_status"),
+            "primal_status": outcome.primal_status,
+            "dual_status": outcome.dual_status,
+            "strictness_used": strictness,
+            "attempts": attempt + 1,
+            "certificate": None,
+            "wall_s": seconds,
+            "search_s": outcome.search_time,
+        }
+        common = dict(
+            lipschitz=bound,
+            unobservable=undetectable,
+            solver=solver,
+            solve_seconds=seconds,
+            scaling=c.scaling,
+        )
         if not outcome.optimal:
             claimed = outcome.error is None and (
                 outcome.problem_status == "infeasible"
-                or solver["backend_status"] == "AlmostPrimalInfeasible")
+                or solver["backend_status"] == "AlmostPrimalInfeasible"
+            )
             # An answer without an optimality claim is still a certificate if it passes
             # every check (the checks do not depend on the solver's claims).
             iterate = _iterate(values) if not claimed and outcome.error is None else None
@@ -256,11 +291,13 @@ def _solve_and_check(c: _Context, gamma_value: float | None, undetectable: tuple
                     return checked, (iterate, strictness)
             # infeasible only with a Farkas certificate that passes bgc's own check (of the
             # balanced system that was solved: an exact congruence of the user's)
-            proof = _infeasibility_proof(c.scaled, s, gamma_value, c.nonlinear, problem,
-                                         outcome, c.plant)
+            proof = _infeasibility_proof(
+                c.scaled, s, gamma_value, c.nonlinear, problem, outcome, c.plant
+            )
             solver["certificate"] = proof.record()
-            reason = _no_solution_reason(c.plant, s, outcome, gamma_value,
-                                         solver["backend_status"], proof)
+            reason = _no_solution_reason(
+                c.plant, s, outcome, gamma_value, solver["backend_status"], proof
+            )
             if proof.verified:
                 return Design(s, INFEASIBLE, reason, **common), None
             if result is not None and attempt:
@@ -279,8 +316,10 @@ def _solve_and_check(c: _Context, gamma_value: float | None, undetectable: tuple
 
 # --- the route with the gain eliminated (projection lemma) ---------------------------------
 
-def _eliminated_route(c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...],
-                      bound: float) -> tuple[Design, forms.Values, float] | None:
+
+def _eliminated_route(
+    c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...], bound: float
+) -> tuple[Design, forms.Values, float] | None:
     """A certified design from the eliminated LMI (:mod:`bgc.synthesis.eliminated`), its
     values in balanced coordinates and the delta used; None when there is none.
 
@@ -302,8 +341,9 @@ def _eliminated_route(c: _Context, gamma_value: float | None, undetectable: tupl
         return None
     tx, ty, td = c.scaled.scales()
     weights = eliminated.Weights(x=np.diag(tx * tx), y=np.diag(ty * ty), d=np.diag(td * td))
-    structure = eliminated.structure(s.form, c.scaled, s.beta, s.lam, gamma_value,
-                                     c.nonlinear, weights)
+    structure = eliminated.structure(
+        s.form, c.scaled, s.beta, s.lam, gamma_value, c.nonlinear, weights
+    )
     if gamma_value is None and "gamma" not in structure.scalars:
         return None  # gamma enters nowhere: the full problem reports it unbounded
     problem = eliminated.eliminate(structure, c.scaled.n)
@@ -311,30 +351,46 @@ def _eliminated_route(c: _Context, gamma_value: float | None, undetectable: tupl
         return None
     seconds = 0.0
     for attempt in range(RETRIES + 1):
-        strictness = s.strictness * RETRY_FACTOR ** attempt
+        strictness = s.strictness * RETRY_FACTOR**attempt
         bounds = {"eps": 0.0, "gamma": 0.0, "tau": strictness}
         # the margin 2 delta on the bases leaves room for a gain with the full LMI
         # < -delta I (eliminated.recover_gain, in exact arithmetic): the full route's margin
-        found = eliminated.solve(problem, {"eps": 1.0, "gamma": -1.0},
-                                 ELIM_FACTOR * strictness, bounds)
+        found = eliminated.solve(
+            problem, {"eps": 1.0, "gamma": -1.0}, ELIM_FACTOR * strictness, bounds
+        )
         seconds += found.seconds
         if found.status != "optimal" or found.P is None:
             return None
         start = time.perf_counter()
         try:
-            K, _ = eliminated.recover_gain(structure, found.P, found.scalars,
-                                           (ELIM_FACTOR - 1) * strictness)
+            K, _ = eliminated.recover_gain(
+                structure, found.P, found.scalars, (ELIM_FACTOR - 1) * strictness
+            )
         except np.linalg.LinAlgError:
             return None
         gain_seconds = time.perf_counter() - start
         solver: dict[str, Any] = {
-            "name": "cvxopt", "route": "eliminated", "problem_status": "feasible",
-            "backend_status": found.status, "primal_status": "optimal",
-            "dual_status": "optimal", "strictness_used": strictness, "attempts": attempt + 1,
-            "certificate": None, "variables": problem.variables, "wall_s": seconds,
-            "search_s": 0.0, "gain_s": gain_seconds}
-        common: dict[str, Any] = dict(lipschitz=bound, unobservable=undetectable,
-                                      solver=solver, solve_seconds=seconds, scaling=c.scaling)
+            "name": "cvxopt",
+            "route": "eliminated",
+            "problem_status": "feasible",
+            "backend_status": found.status,
+            "primal_status": "optimal",
+            "dual_status": "optimal",
+            "strictness_used": strictness,
+            "attempts": attempt + 1,
+            "certificate": None,
+            "variables": problem.variables,
+            "wall_s": seconds,
+            "search_s": 0.0,
+            "gain_s": gain_seconds,
+        }
+        common: dict[str, Any] = dict(
+            lipschitz=bound,
+            unobservable=undetectable,
+            solver=solver,
+            solve_seconds=seconds,
+            scaling=c.scaling,
+        )
         values = eliminated.values_of(structure, found.P, found.scalars, K, gamma_value)
         result = _checked(c, values, common)
         if result.certified:
@@ -360,8 +416,9 @@ def _gain_bound(problem: Any, plant: forms.PlantData, P: Any, Y: Any, bound: flo
     problem += picos.block([[bound * np.diag(tx * tx), Y], [Y.T, bound * np.diag(ty * ty)]]) >> 0
 
 
-def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlinear: bool,
-          delta: float):
+def _pose(
+    plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlinear: bool, delta: float
+):
     """The LMI problem on ``plant`` (in balanced coordinates) and its variables."""
     import picos
 
@@ -378,8 +435,7 @@ def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlin
     if tau_free:
         tau = picos.RealVariable("tau")
     values = forms.Values(P=P, gamma=gamma, eps=eps, X=X, N=N, Y=Y, tau=tau)
-    matrix = forms.lmi(s.form, plant, values, s.beta, s.lam, forms.picos_mul, nonlinear,
-                       tau_free)
+    matrix = forms.lmi(s.form, plant, values, s.beta, s.lam, forms.picos_mul, nonlinear, tau_free)
     size = sum(size for _, size in matrix.rows)
     problem = picos.Problem()
     problem += P >> delta * np.eye(n)
@@ -405,16 +461,17 @@ def _pose(plant: forms.PlantData, s: Settings, gamma_value: float | None, nonlin
 #: reformulation, with the complete dual (measured 20-25 % faster on these block LMIs than
 #: Clarabel's defaults; see docs/performance.md), and one thread, so that the same model gives
 #: the same digits (the second thread gained nothing measurable).
-CLARABEL_SETTINGS: dict[str, Any] = {"chordal_decomposition_compact": False,
-                                     "chordal_decomposition_complete_dual": True,
-                                     "max_threads": 1}
+CLARABEL_SETTINGS: dict[str, Any] = {
+    "chordal_decomposition_compact": False,
+    "chordal_decomposition_complete_dual": True,
+    "max_threads": 1,
+}
 
 
 def _solve(problem: Any, solver: str):
     from .clarabel_picos import ClarabelSolver, solve_safely
 
-    backend = ClarabelSolver.with_settings(**CLARABEL_SETTINGS) if solver == "clarabel" \
-        else solver
+    backend = ClarabelSolver.with_settings(**CLARABEL_SETTINGS) if solver == "clarabel" else solver
     return solve_safely(problem, backend)
 
 
@@ -429,11 +486,14 @@ def _numbers(values: forms.Values) -> forms.Values:
         if isinstance(v, np.ndarray):
             return v
         value = v.value
-        return float(value) if name in _SCALARS \
-            else np.array(value, dtype=float).reshape(v.shape)
+        return float(value) if name in _SCALARS else np.array(value, dtype=float).reshape(v.shape)
 
-    return forms.Values(**{name: number(name, getattr(values, name))
-                           for name in ("P", "gamma", "eps", "X", "N", "Y", "tau")})
+    return forms.Values(
+        **{
+            name: number(name, getattr(values, name))
+            for name in ("P", "gamma", "eps", "X", "N", "Y", "tau")
+        }
+    )
 
 
 def _iterate(values: forms.Values) -> forms.Values | None:
@@ -442,16 +502,21 @@ def _iterate(values: forms.Values) -> forms.Values | None:
         numbers = _numbers(values)
     except (TypeError, ValueError, AttributeError):
         return None
-    arrays = [getattr(numbers, k) for k in ("P", "X", "N", "Y") if getattr(numbers, k)
-              is not None]
+    arrays = [getattr(numbers, k) for k in ("P", "X", "N", "Y") if getattr(numbers, k) is not None]
     if not all(np.all(np.isfinite(a)) for a in arrays):
         return None
     return numbers
 
 
-def _infeasibility_proof(plant: forms.PlantData, s: Settings, gamma_value: float | None,
-                         nonlinear: bool, problem: Any, outcome: Any,
-                         user: forms.PlantData | None = None) -> farkas.Certificate:
+def _infeasibility_proof(
+    plant: forms.PlantData,
+    s: Settings,
+    gamma_value: float | None,
+    nonlinear: bool,
+    problem: Any,
+    outcome: Any,
+    user: forms.PlantData | None = None,
+) -> farkas.Certificate:
     """A verified Farkas certificate of the strict LMI (without delta), or why there is none.
 
     ``plant`` is the plant the problem was posed on (balanced), ``user`` the same in the
@@ -464,8 +529,9 @@ def _infeasibility_proof(plant: forms.PlantData, s: Settings, gamma_value: float
     :func:`bgc.synthesis.farkas.verify` decides, whatever the solver said.
     """
     tau_free = s.form == "structured" and gamma_value is not None and nonlinear
-    system = farkas.lmi_system(plant, s.form, s.beta, s.lam, gamma_value, nonlinear, tau_free,
-                               s.gain_bound)
+    system = farkas.lmi_system(
+        plant, s.form, s.beta, s.lam, gamma_value, nonlinear, tau_free, s.gain_bound
+    )
     candidates = []
     duals = _duals(problem) if outcome.error is None else None
     if duals is not None:
@@ -473,8 +539,12 @@ def _infeasibility_proof(plant: forms.PlantData, s: Settings, gamma_value: float
     proof = farkas.certify(system, candidates)
     if proof.verified or user is None or user is plant:
         return proof
-    again = farkas.certify(farkas.lmi_system(user, s.form, s.beta, s.lam, gamma_value,
-                                             nonlinear, tau_free, s.gain_bound), [])
+    again = farkas.certify(
+        farkas.lmi_system(
+            user, s.form, s.beta, s.lam, gamma_value, nonlinear, tau_free, s.gain_bound
+        ),
+        [],
+    )
     return again if again.verified else proof
 
 
@@ -489,38 +559,55 @@ def _duals(problem: Any) -> list[np.ndarray] | None:
         return None
 
 
-def _no_solution_reason(plant: forms.PlantData, s: Settings, outcome: Any,
-                        gamma_value: float | None, backend_status: str | None,
-                        proof: farkas.Certificate) -> str:
+def _no_solution_reason(
+    plant: forms.PlantData,
+    s: Settings,
+    outcome: Any,
+    gamma_value: float | None,
+    backend_status: str | None,
+    proof: farkas.Certificate,
+) -> str:
     if outcome.error is not None:
-        said = (f"the solver {outcome.backend} failed ({type(outcome.error).__name__}: "
-                f"{outcome.error})")
+        said = (
+            f"the solver {outcome.backend} failed ({type(outcome.error).__name__}: {outcome.error})"
+        )
     elif backend_status == "AlmostPrimalInfeasible":
-        said = (f"the solver {outcome.backend} finds the problem infeasible to reduced "
-                f"accuracy ({backend_status})")
+        said = (
+            f"the solver {outcome.backend} finds the problem infeasible to reduced "
+            f"accuracy ({backend_status})"
+        )
     else:
-        said = (f"the solver {outcome.backend} reports the problem {outcome.problem_status} "
-                f"(primal {outcome.primal_status}"
-                + (f", {backend_status})" if backend_status else ")"))
+        said = (
+            f"the solver {outcome.backend} reports the problem {outcome.problem_status} "
+            f"(primal {outcome.primal_status}" + (f", {backend_status})" if backend_status else ")")
+        )
     if proof.verified:
-        said += (f"; proven infeasible by a Farkas certificate ({proof.source}) that bgc checked"
-                 f" itself (margin {proof.margin:.3g}, radius {proof.radius:.3g})")
+        said += (
+            f"; proven infeasible by a Farkas certificate ({proof.source}) that bgc checked"
+            f" itself (margin {proof.margin:.3g}, radius {proof.radius:.3g})"
+        )
     else:
-        said += (f"; no certificate of infeasibility passes bgc's check ({proof.detail}), so "
-                 f"this is no proof: numerical trouble or bad scaling is as likely; try another "
-                 f"solver, rescaled units, a gain bound or other beta/lambda")
+        said += (
+            f"; no certificate of infeasibility passes bgc's check ({proof.detail}), so "
+            f"this is no proof: numerical trouble or bad scaling is as likely; try another "
+            f"solver, rescaled units, a gain bound or other beta/lambda"
+        )
     if s.form == "printed":
         return f"{printed_reason(s.beta)}; {said}"
     if s.form == "dilated" and gamma_value is not None and gamma_value >= 1 / s.lam - s.beta:
-        return (f"{said}: gamma = {gamma_value:.6g} is at or above 1/lambda - beta = "
-                f"{1 / s.lam - s.beta:.6g}, more than the dilated form can certify (ERRATA 14);"
-                f" lower lambda or use the direct or structured form")
+        return (
+            f"{said}: gamma = {gamma_value:.6g} is at or above 1/lambda - beta = "
+            f"{1 / s.lam - s.beta:.6g}, more than the dilated form can certify (ERRATA 14);"
+            f" lower lambda or use the direct or structured form"
+        )
     if gamma_value is not None:
         which = "psi" if s.form == "structured" else "phi"
         claim = "no gain gives" if proof.verified else "posed with"
-        return (f"{said}: {claim} decay rate beta = {s.beta:g} with gamma = "
-                f"{gamma_value:.6g} ({which}'s Lipschitz bound times 1 + {s.margin:g}) in the "
-                f"{s.form} form")
+        return (
+            f"{said}: {claim} decay rate beta = {s.beta:g} with gamma = "
+            f"{gamma_value:.6g} ({which}'s Lipschitz bound times 1 + {s.margin:g}) in the "
+            f"{s.form} form"
+        )
     return f"{said} in the {s.form} form"
 
 
@@ -534,15 +621,20 @@ def _gain(s: Settings, v: forms.Values) -> np.ndarray:
 def _user_variables(c: _Context, v: forms.Values, mu: float | None) -> dict[str, Any]:
     """The decision values in the user's units: ``P = Tx^-1 Ps Tx^-1``, ``X`` alike,
     ``N = Tx^-1 Ns Ty^-1``, ``Y`` alike; the scalars as they are."""
-    to_user = {"P": c.scaling.states_to_user, "X": c.scaling.states_to_user,
-               "N": c.scaling.state_output_to_user, "Y": c.scaling.state_output_to_user}
+    to_user = {
+        "P": c.scaling.states_to_user,
+        "X": c.scaling.states_to_user,
+        "N": c.scaling.state_output_to_user,
+        "Y": c.scaling.state_output_to_user,
+    }
     variables = {}
     for name in ("P", "X", "N", "Y", "eps", "tau"):
         value = getattr(v, name)
         if value is None or (name == "eps" and mu is None):
             continue
-        variables[name] = to_user[name](np.asarray(value, dtype=float)) if name in to_user \
-            else value
+        variables[name] = (
+            to_user[name](np.asarray(value, dtype=float)) if name in to_user else value
+        )
     return variables
 
 
@@ -562,27 +654,42 @@ def _checked(c: _Context, v: forms.Values, common: dict[str, Any]) -> Design:
     try:
         balanced_gain = _gain(s, v)
     except np.linalg.LinAlgError as exc:
-        return Design(s, SOLVER_FAILED, f"the gain cannot be recovered from the solver's "
-                      f"answer: {which_gain} is singular (numpy: {exc}); no certificate",
-                      **common)
+        return Design(
+            s,
+            SOLVER_FAILED,
+            f"the gain cannot be recovered from the solver's "
+            f"answer: {which_gain} is singular (numpy: {exc}); no certificate",
+            **common,
+        )
     if not np.all(np.isfinite(balanced_gain)):
-        return Design(s, SOLVER_FAILED, f"the gain recovered from the solver's answer is not "
-                      f"finite ({which_gain} is numerically singular); no certificate",
-                      **common)
+        return Design(
+            s,
+            SOLVER_FAILED,
+            f"the gain recovered from the solver's answer is not "
+            f"finite ({which_gain} is numerically singular); no certificate",
+            **common,
+        )
     gain = scaling.gain_to_user(balanced_gain)
     try:
         return _checks(c, v, gain, common)
     except np.linalg.LinAlgError as exc:  # an eigensolver that does not converge
-        return Design(s, SOLVER_FAILED, f"a check of the solver's answer failed in linear "
-                      f"algebra (numpy: {exc}); no certificate", L=gain, **common)
+        return Design(
+            s,
+            SOLVER_FAILED,
+            f"a check of the solver's answer failed in linear "
+            f"algebra (numpy: {exc}); no certificate",
+            L=gain,
+            **common,
+        )
 
 
 def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, Any]) -> Design:
     s, plant, scaled = c.settings, c.plant, c.scaled
     tx = c.scaling.tx
     tau_free = v.tau is not None
-    matrix = forms.assemble(forms.lmi(s.form, scaled, v, s.beta, s.lam, forms.numpy_mul,
-                                      c.nonlinear, tau_free), "numpy")
+    matrix = forms.assemble(
+        forms.lmi(s.form, scaled, v, s.beta, s.lam, forms.numpy_mul, c.nonlinear, tau_free), "numpy"
+    )
     lmi_max = float(np.linalg.eigvalsh(matrix).max())
     p_min = float(np.linalg.eigvalsh((v.P + v.P.T) / 2).min())
     a_cl = (plant.A - gain @ plant.C) / tx[:, None] * tx[None, :]
@@ -601,40 +708,82 @@ def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, An
     hminus, at = sigma_min_band(a_cl, b_f, c_s, plant.Q2, band) if stable else (None, None)
     bound = common["lipschitz"]
     checks = [
-        Check("lmi", lmi_max < 0, f"largest eigenvalue of the LMI matrix at the solution, in "
-                                  f"balanced coordinates (congruent to the user's): "
-                                  f"{lmi_max:.6g}"),
-        Check("P", p_min > 0, f"smallest eigenvalue of P in balanced coordinates (Tx P Tx): "
-                              f"{p_min:.6g}"),
-        Check("decay", abscissa < -s.beta, f"largest real part of eig(A - L C): "
-                                           f"{abscissa:.6g} (needs < -beta = {-s.beta:g})"),
+        Check(
+            "lmi",
+            lmi_max < 0,
+            f"largest eigenvalue of the LMI matrix at the solution, in "
+            f"balanced coordinates (congruent to the user's): "
+            f"{lmi_max:.6g}",
+        ),
+        Check(
+            "P",
+            p_min > 0,
+            f"smallest eigenvalue of P in balanced coordinates (Tx P Tx): {p_min:.6g}",
+        ),
+        Check(
+            "decay",
+            abscissa < -s.beta,
+            f"largest real part of eig(A - L C): {abscissa:.6g} (needs < -beta = {-s.beta:g})",
+        ),
     ]
     if mu is not None and hinf_d is not None:
-        checks.append(Check("hinf", hinf_d <= mu * (1 + NORM_RTOL),
-                            f"H-infinity norm d -> e_y of the linear error system "
-                            f"{hinf_d:.6g} <= mu = {mu:.6g}"))
+        checks.append(
+            Check(
+                "hinf",
+                hinf_d <= mu * (1 + NORM_RTOL),
+                f"H-infinity norm d -> e_y of the linear error system "
+                f"{hinf_d:.6g} <= mu = {mu:.6g}",
+            )
+        )
     which = "psi" if s.form == "structured" else "phi"
-    checks.append(Check("covers", gamma >= bound,
-                        f"gamma = {gamma:.6g} >= Lipschitz bound of {which} {bound:.6g}"))
+    checks.append(
+        Check(
+            "covers",
+            gamma >= bound,
+            f"gamma = {gamma:.6g} >= Lipschitz bound of {which} {bound:.6g}",
+        )
+    )
     if s.gain_bound is not None:
         norm = float(np.linalg.norm(gain, 2))
-        checks.append(Check("gain", norm <= s.gain_bound * (1 + NORM_RTOL),
-                            f"||L|| = {norm:.6g} <= {s.gain_bound:g}"))
+        checks.append(
+            Check(
+                "gain",
+                norm <= s.gain_bound * (1 + NORM_RTOL),
+                f"||L|| = {norm:.6g} <= {s.gain_bound:g}",
+            )
+        )
     failed = [check for check in checks if not check.passed]
     if not failed:
         status, reason = CERTIFIED, None
     elif all(check.name == "covers" for check in failed):
         status = NOT_COVERED
-        reason = (f"the design does not cover the plant: gamma = {gamma:.6g} is below the "
-                  f"Lipschitz bound {bound:.6g} of {which}")
+        reason = (
+            f"the design does not cover the plant: gamma = {gamma:.6g} is below the "
+            f"Lipschitz bound {bound:.6g} of {which}"
+        )
     else:
         status = CHECK_FAILED
-        reason = "the solver's answer fails the check: " + "; ".join(check.detail
-                                                                       for check in failed)
-    return Design(s, status, reason, L=gain, variables=_user_variables(c, v, mu), gamma=gamma,
-                  mu=mu, eigenvalues=eigenvalues, lmi_max_eigenvalue=lmi_max,
-                  hinf_disturbance=hinf_d, hinf_fault=hinf_f, hminus_fault=hminus,
-                  hminus_band=band, hminus_at=at, checks=tuple(checks), **common)
+        reason = "the solver's answer fails the check: " + "; ".join(
+            check.detail for check in failed
+        )
+    return Design(
+        s,
+        status,
+        reason,
+        L=gain,
+        variables=_user_variables(c, v, mu),
+        gamma=gamma,
+        mu=mu,
+        eigenvalues=eigenvalues,
+        lmi_max_eigenvalue=lmi_max,
+        hinf_disturbance=hinf_d,
+        hinf_fault=hinf_f,
+        hminus_fault=hminus,
+        hminus_band=band,
+        hminus_at=at,
+        checks=tuple(checks),
+        **common,
+    )
 
 
 def _norm(matrix: np.ndarray) -> float:
@@ -666,23 +815,31 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     began = time.perf_counter()
     s = c.settings
     assert found.L is not None
-    common = dict(lipschitz=found.lipschitz, unobservable=found.unobservable,
-                  solver=found.solver, solve_seconds=found.solve_seconds, scaling=c.scaling)
+    common = dict(
+        lipschitz=found.lipschitz,
+        unobservable=found.unobservable,
+        solver=found.solver,
+        solve_seconds=found.solve_seconds,
+        scaling=c.scaling,
+    )
     best, best_values = found, v
     steps: dict[str, str] = {}
     # with disturbances, min-mu's optimum pins P (eps may not grow), so the normalised step
     # has next to no freedom and costs as much as the solve: only the fixed-P step runs
-    chain = (("normalised", _normalised_step), ("fixed_p", _fixed_p_step)) \
-        if not c.plant.disturbances or s.objective != "min-mu" \
+    chain = (
+        (("normalised", _normalised_step), ("fixed_p", _fixed_p_step))
+        if not c.plant.disturbances or s.objective != "min-mu"
         else (("fixed_p", _fixed_p_step),)
+    )
     for name, step in chain:
         try:
             candidate, values, said = step(c, best, best_values, delta, common)
         except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
             candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
         if candidate is not None and candidate.L is not None and candidate.certified:
-            if _norm(c.scaling.gain_to_balanced(candidate.L)) < \
-                    _norm(c.scaling.gain_to_balanced(best.L)):  # type: ignore[arg-type]
+            if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
+                c.scaling.gain_to_balanced(best.L)
+            ):  # type: ignore[arg-type]
                 best, best_values = candidate, values
                 said = "applied"
             else:
@@ -691,10 +848,14 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
             said = f"does not certify ({candidate.status}: {candidate.reason})"
         steps[name] = said
     assert best.L is not None
-    record = {"applied": best is not found, "norm_solved": _norm(found.L),
-              "balanced_norm_solved": _norm(c.scaling.gain_to_balanced(found.L)),
-              "norm": _norm(best.L), "balanced_norm": _norm(c.scaling.gain_to_balanced(best.L)),
-              "steps": steps}
+    record = {
+        "applied": best is not found,
+        "norm_solved": _norm(found.L),
+        "balanced_norm_solved": _norm(c.scaling.gain_to_balanced(found.L)),
+        "norm": _norm(best.L),
+        "balanced_norm": _norm(c.scaling.gain_to_balanced(best.L)),
+        "steps": steps,
+    }
     return replace(best, least_norm=record, least_norm_seconds=time.perf_counter() - began)
 
 
@@ -703,8 +864,9 @@ def _norm_block(picos: Any, t: Any, gain: Any, n: int, p: int) -> Any:
     return picos.block([[t * np.eye(n), gain], [gain.T, t * np.eye(p)]]) >> 0
 
 
-def _normalised_step(c: _Context, found: Design, v: forms.Values, delta: float,
-                     common: dict[str, Any]):
+def _normalised_step(
+    c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
+):
     import picos
 
     s, scaled = c.settings, c.scaled
@@ -726,8 +888,9 @@ def _normalised_step(c: _Context, found: Design, v: forms.Values, delta: float,
         problem += _norm_block(picos, bound, Y, n, p)
         if s.gain_bound is not None:
             _gain_bound(problem, scaled, P, Y, s.gain_bound)
-    matrix = forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear,
-                       tau is not None)
+    matrix = forms.lmi(
+        s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau is not None
+    )
     size = sum(rows for _, rows in matrix.rows)
     problem += P >> delta * np.eye(n)
     problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
@@ -740,8 +903,9 @@ def _normalised_step(c: _Context, found: Design, v: forms.Values, delta: float,
     return _solved_step(c, problem, values, common)
 
 
-def _fixed_p_step(c: _Context, found: Design, v: forms.Values, delta: float,
-                  common: dict[str, Any]):
+def _fixed_p_step(
+    c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
+):
     import picos
 
     s, scaled = c.settings, c.scaled
@@ -752,13 +916,16 @@ def _fixed_p_step(c: _Context, found: Design, v: forms.Values, delta: float,
     tau = picos.RealVariable("tau") if v.tau is not None else None
     if s.form in ("printed", "dilated"):
         X = np.asarray(v.X, dtype=float)
-        values = forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X,
-                              N=forms.picos_mul(X.T, ls))
+        values = forms.Values(
+            P=P, gamma=float(v.gamma), eps=float(v.eps), X=X, N=forms.picos_mul(X.T, ls)
+        )
     else:
-        values = forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps),
-                              Y=forms.picos_mul(P, ls), tau=tau)
-    matrix = forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear,
-                       tau is not None)
+        values = forms.Values(
+            P=P, gamma=float(v.gamma), eps=float(v.eps), Y=forms.picos_mul(P, ls), tau=tau
+        )
+    matrix = forms.lmi(
+        s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau is not None
+    )
     size = sum(rows for _, rows in matrix.rows)
     # the found gain is strictly feasible at the margin its matrix reaches (the solver may
     # have stopped short of delta, relative to the matrix's scale): never ask for more
@@ -793,10 +960,12 @@ def _sampled(found: Design, dt: float | None) -> Design:
     product = fastest * dt
     warnings = found.warnings
     if product > SAMPLED_LIMIT:
-        warnings = (*warnings, f"max|eig(A - L C)| * dt = {product:.3g} (the fastest observer "
-                    f"mode, {fastest:.3g} rad/s, at detection.dt = {dt:g}) is above "
-                    f"{SAMPLED_LIMIT:g}: the continuous certificate says little about the "
-                    f"sampled detector; lower dt, bound the gain (gain_bound, direct or "
-                    f"structured form) or lower beta")
-    return replace(found, sampling={"dt": float(dt), "max_abs_eig_dt": product},
-                   warnings=warnings)
+        warnings = (
+            *warnings,
+            f"max|eig(A - L C)| * dt = {product:.3g} (the fastest observer "
+            f"mode, {fastest:.3g} rad/s, at detection.dt = {dt:g}) is above "
+            f"{SAMPLED_LIMIT:g}: the continuous certificate says little about the "
+            f"sampled detector; lower dt, bound the gain (gain_bound, direct or "
+            f"structured form) or lower beta",
+        )
+    return replace(found, sampling={"dt": float(dt), "max_abs_eig_dt": product}, warnings=warnings)

@@ -129,12 +129,12 @@ def _exponents(plant: PlantData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         rhs.append(0.0)
     if p:
         row = np.zeros(unknowns)
-        row[b:b + p] = GAUGE / p
+        row[b : b + p] = GAUGE / p
         rows.append(row)
         rhs.append(0.0)
     solution = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
     exponents = np.rint(solution).astype(int)
-    return exponents[:n], exponents[n:n + p], exponents[n + p:]
+    return exponents[:n], exponents[n : n + p], exponents[n + p :]
 
 
 def balance(plant: PlantData) -> tuple[PlantData, Scaling]:
@@ -168,8 +168,7 @@ def balance(plant: PlantData) -> tuple[PlantData, Scaling]:
     0.95367431640625
     """
     a, b, c = _exponents(plant)
-    scaling = Scaling(tuple(int(v) for v in a), tuple(int(v) for v in b),
-                      tuple(int(v) for v in c))
+    scaling = Scaling(tuple(int(v) for v in a), tuple(int(v) for v in b), tuple(int(v) for v in c))
     tx, ty, td = scaling.tx, scaling.ty, scaling.td
     scaled = replace(
         plant,
@@ -181,6 +180,8 @@ def balance(plant: PlantData) -> tuple[PlantData, Scaling]:
         Q2=plant.Q2 / ty[:, None],
         G=plant.G / tx[:, None],
         H=plant.H * tx[None, :],
-        state_scale=tx, output_scale=ty, disturbance_scale=td,
+        state_scale=tx,
+        output_scale=ty,
+        disturbance_scale=td,
     )
     return scaled, scaling

@@ -29,8 +29,10 @@ class ObserverResult:
     @property
     def warnings(self) -> tuple[str, ...]:
         """The setup's warnings, then the design's (a gain too fast for the sampling)."""
-        return (*(self.setup.warnings if self.setup else ()),
-                *(self.design.warnings if self.design else ()))
+        return (
+            *(self.setup.warnings if self.setup else ()),
+            *(self.design.warnings if self.design else ()),
+        )
 
     @property
     def no_solution(self) -> str | None:
@@ -38,12 +40,14 @@ class ObserverResult:
         if self.refused is not None:
             return self.refused
         assert self.design is not None
-        return None if self.design.certified else f"observer {self.design.status}: " \
-            f"{self.design.reason}"
+        return (
+            None
+            if self.design.certified
+            else f"observer {self.design.status}: {self.design.reason}"
+        )
 
 
-def observer_stage(plant: Plant, overrides: Mapping[str, object] | None = None
-                   ) -> ObserverResult:
+def observer_stage(plant: Plant, overrides: Mapping[str, object] | None = None) -> ObserverResult:
     """Bind the observer sections to the plant and synthesise the gain.
 
     Parameters

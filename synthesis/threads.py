@@ -27,6 +27,7 @@ def _get_controller() -> Any:
         import cvxopt  # noqa: F401  (a dependency of bgc; its own OpenBLAS)
         import scipy.linalg  # noqa: F401  (load scipy's BLAS before looking)
         from threadpoolctl import ThreadpoolController
+
         _controller = ThreadpoolController()
     return _controller
 

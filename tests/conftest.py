@@ -46,8 +46,9 @@ def manipulator() -> Plant:
     return compile_zoo("single_link_manipulator")
 
 
-def driven_rl(name: str = "driven", R: float = 1.0, L: float = 0.5, b: float = 0.3,
-              sections: str = "") -> str:
+def driven_rl(
+    name: str = "driven", R: float = 1.0, L: float = 0.5, b: float = 0.3, sections: str = ""
+) -> str:
     """YAML of a series R-L circuit driven by the known source sin(t): resistor law
     e = R f + b tanh(f), inductance L, a current sensor y; by hand its ARR is
     L y' + R y + b tanh(y) - sin(t). ``sections`` is appended (observer, detection)."""

@@ -39,8 +39,14 @@ def _element(name: str, kind: str, law_output: str = "e") -> Element:
         attrs = {"effort" if kind == "Se" else "flow": _U}
     elif kind in ("C", "I", "R"):
         output = {"C": "e", "I": "f"}.get(kind, law_output)
-        attrs = {"law": Law(output, {"e": "f", "f": "e"}[output] if kind == "R"
-                            else {"C": "q", "I": "p"}[kind], _X, _X)}
+        attrs = {
+            "law": Law(
+                output,
+                {"e": "f", "f": "e"}[output] if kind == "R" else {"C": "q", "I": "p"}[kind],
+                _X,
+                _X,
+            )
+        }
     elif kind in ("TF", "GY"):
         attrs = {"modulus": sympy.Integer(2)}
     elif kind in ("De", "Df"):
@@ -103,8 +109,10 @@ def _attempt(rng: random.Random) -> Model | None:
             one_port = new(kind, law_output)
             pairs.append((one_port, target) if source else (target, one_port))
     if rng.random() < 0.08:  # a source straight on a one-port
-        source, load = new(rng.choice(["Se", "Sf"])), new(rng.choice(["C", "I", "R"]),
-                                                           rng.choice("ef"))
+        source, load = (
+            new(rng.choice(["Se", "Sf"])),
+            new(rng.choice(["C", "I", "R"]), rng.choice("ef")),
+        )
         pairs.append((source, load))
     if rng.random() < 0.2:  # a detector: a signal bond, no causality
         junction = rng.choice(junctions)
@@ -133,14 +141,14 @@ def model_yaml(model: Model) -> str:
             lines.append(f"  {e.id}: {{type: I, inertance: 2}}")
         elif kind == "R":
             law = "e = 2*f" if e.attrs["law"].output == "e" else "f = e/2"
-            lines.append(f"  {e.id}: {{type: R, law: \"{law}\"}}")
+            lines.append(f'  {e.id}: {{type: R, law: "{law}"}}')
         elif kind in ("TF", "GY"):
             lines.append(f"  {e.id}: {{type: {kind}, modulus: 2}}")
         elif kind in ("De", "Df"):
             measures = "effort" if kind == "De" else "flow"
             lines.append(f"  {e.id}: {{type: {kind}, measures: {measures}}}")
         else:
-            lines.append(f"  {e.id}: {{type: \"{kind}\"}}")
+            lines.append(f'  {e.id}: {{type: "{kind}"}}')
     lines.append("bonds:")
     lines += [f"  - {b.tail} -> {b.head}" for b in model.bonds]
     return "\n".join(lines) + "\n"
@@ -194,13 +202,13 @@ class Brute:
         if kind == "1":
             return [(k, False) for k, _ in ports]
         if kind in ("TF", "GY"):
-            (k_in, _), = [(k, b) for k, b in ports if b.head == element.id]
-            (k_out, _), = [(k, b) for k, b in ports if b.tail == element.id]
+            ((k_in, _),) = [(k, b) for k, b in ports if b.head == element.id]
+            ((k_out, _),) = [(k, b) for k, b in ports if b.tail == element.id]
             return [(k_in, True), (k_out, kind == "TF")]
         return None
 
     def source_mask(self, element: Element) -> np.ndarray:
-        (k, _), = self.ports[element.id]
+        ((k, _),) = self.ports[element.id]
         return self.receives(element.id, k) == (element.type.name == "Sf")
 
     @functools.cache  # noqa: B019 (a Brute lives for one test case: memory is not kept)
@@ -223,7 +231,7 @@ class Brute:
         count = np.zeros(len(self.head), dtype=int)
         for element in self.model.elements:
             if element.type.name in ("C", "I"):
-                (k, _), = self.ports[element.id]
+                ((k, _),) = self.ports[element.id]
                 integral = self.receives(element.id, k) == (element.type.name == "I")
                 count += integral if storage == "integral" else ~integral
         return count
@@ -244,14 +252,17 @@ class Brute:
         resistors = []
         for element in self.model.elements:
             kind = element.type.name
-            if kind in ("C", "I") or (kind in ("Se", "Sf") and (
-                    element.id not in self.optional or self.source_mask(element)[row])):
-                (k, _), = self.ports[element.id]
+            if kind in ("C", "I") or (
+                kind in ("Se", "Sf")
+                and (element.id not in self.optional or self.source_mask(element)[row])
+            ):
+                ((k, _),) = self.ports[element.id]
                 facts[k] = value[k]
             elif kind == "R":
                 resistors.append(self.ports[element.id][0][0])
-        constraints = [(e.id, lits) for e in self.model.elements
-                       if (lits := self.literals(e)) is not None]
+        constraints = [
+            (e.id, lits) for e in self.model.elements if (lits := self.literals(e)) is not None
+        ]
         for size in range(len(resistors) + 1 if limit is None else limit + 1):
             for chosen in combinations(resistors, size):
                 known = dict(facts)
@@ -292,8 +303,9 @@ class Brute:
                     changed = True
 
 
-def reference(model: Model, storage: str, optional: frozenset[str] = frozenset(),
-              brute: Brute | None = None) -> Reference:
+def reference(
+    model: Model, storage: str, optional: frozenset[str] = frozenset(), brute: Brute | None = None
+) -> Reference:
     """The exhaustive answer for ``model`` with the given storage preference."""
     brute = brute or Brute(model, optional)
     ok = brute.valid()

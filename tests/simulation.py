@@ -38,9 +38,15 @@ def _input_values(plant: Plant, inputs: Mapping[str, sympy.Expr]) -> dict:
     return values
 
 
-def simulate(plant: Plant, inputs: Mapping[str, sympy.Expr], t_end: float,
-             order: int = 3, integrals: Sequence[sympy.Expr] = (),
-             biases: Mapping[str, sympy.Expr] | None = None, samples: int = 41) -> Trajectory:
+def simulate(
+    plant: Plant,
+    inputs: Mapping[str, sympy.Expr],
+    t_end: float,
+    order: int = 3,
+    integrals: Sequence[sympy.Expr] = (),
+    biases: Mapping[str, sympy.Expr] | None = None,
+    samples: int = 41,
+) -> Trajectory:
     """Integrate the plant from a zero state; prepare outputs and derivatives up to ``order``.
 
     ``integrals`` are Integral atoms of ARRs (in output and input functions of t): each
@@ -58,17 +64,25 @@ def simulate(plant: Plant, inputs: Mapping[str, sympy.Expr], t_end: float,
         chain = [h]
         for _ in range(order):
             last = chain[-1]
-            chain.append(sympy.diff(last, TIME) + sum(sympy.diff(last, x) * r
-                                                      for x, r in zip(xs, rates, strict=True)))
+            chain.append(
+                sympy.diff(last, TIME)
+                + sum(sympy.diff(last, x) * r for x, r in zip(xs, rates, strict=True))
+            )
         outputs[name] = chain
     extra = {atom: sympy.Symbol(f"z{k}") for k, atom in enumerate(integrals)}
     extra_rates = [_to_state_space(atom.function, outputs, inputs, numbers) for atom in integrals]
     all_symbols = (*xs, *extra.values())
     rhs = sympy.lambdify((TIME, all_symbols), [*rates, *extra_rates], "numpy")
     times = np.linspace(0.0, t_end, samples)
-    solution = solve_ivp(lambda t, y: np.asarray(rhs(t, y), dtype=float), (0.0, t_end),
-                         np.zeros(len(all_symbols)), method="DOP853", rtol=1e-12, atol=1e-13,
-                         t_eval=times)
+    solution = solve_ivp(
+        lambda t, y: np.asarray(rhs(t, y), dtype=float),
+        (0.0, t_end),
+        np.zeros(len(all_symbols)),
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-13,
+        t_eval=times,
+    )
     assert solution.success, solution.message
     return Trajectory(times, solution.y, all_symbols, outputs, extra, dict(inputs))
 
@@ -93,8 +107,9 @@ def _to_state_space(expression: sympy.Expr, outputs, inputs, numbers) -> sympy.E
     return expression.xreplace(mapping).xreplace(numbers)
 
 
-def residual(expression: sympy.Expr, trajectory: Trajectory, numbers: Mapping
-             ) -> tuple[np.ndarray, np.ndarray]:
+def residual(
+    expression: sympy.Expr, trajectory: Trajectory, numbers: Mapping
+) -> tuple[np.ndarray, np.ndarray]:
     """(value, sum of the magnitudes of its terms) of an ARR along the trajectory."""
     expression = expression.xreplace(dict(trajectory.integrals))
     terms = sympy.Add.make_args(expression)
@@ -102,8 +117,14 @@ def residual(expression: sympy.Expr, trajectory: Trajectory, numbers: Mapping
     for term in terms:
         state_space = _to_state_space(term, trajectory.outputs, trajectory.inputs, numbers)
         function = sympy.lambdify((TIME, trajectory.symbols), state_space, "numpy")
-        values.append(np.array([float(function(t, trajectory.states[:, k]))
-                                for k, t in enumerate(trajectory.times)]))
+        values.append(
+            np.array(
+                [
+                    float(function(t, trajectory.states[:, k]))
+                    for k, t in enumerate(trajectory.times)
+                ]
+            )
+        )
     stacked = np.vstack(values)
     return stacked.sum(axis=0), np.abs(stacked).sum(axis=0)
 

@@ -90,8 +90,11 @@ def test_manipulator_residual_form_and_m3n(manipulator_diagnosis):
 
 def test_upsilon_goes_to_the_row_that_depends_on_the_output():
     # Gravity moved onto the motor junction: sin(y2) enters ARR y1, so Upsilon[y1, y2] does.
-    text = (MODELS / "single_link_manipulator.yaml").read_text().replace(
-        "  - gravity -> link", "  - gravity -> motor")
+    text = (
+        (MODELS / "single_link_manipulator.yaml")
+        .read_text()
+        .replace("  - gravity -> link", "  - gravity -> motor")
+    )
     diagnosis = diagnose(load_model_text(text))
     n = names(diagnosis.arrs.model)
     assert diagnosis.form.Psi[1] == 0 and diagnosis.form.Psi[0] != 0
@@ -102,11 +105,16 @@ def test_upsilon_goes_to_the_row_that_depends_on_the_output():
 def test_lemma_3_from_the_generic_procedure():
     # (47): ∬(2 M1 e - 2 M2 t e + M3 t² e) + ∫(-4 M1 t e + M2 t² e) + M1 t² e.
     M1, M2, M3 = sympy.symbols("M1 M2 M3")
-    terms = integral_terms([sympy.Matrix([[M3]]), sympy.Matrix([[M2]]), sympy.Matrix([[M1]])],
-                           0, 2)
+    terms = integral_terms([sympy.Matrix([[M3]]), sympy.Matrix([[M2]]), sympy.Matrix([[M1]])], 0, 2)
     got = {(term.integrations, term.t_power): term.coefficient for term in terms}
-    assert got == {(2, 0): 2 * M1, (2, 1): -2 * M2, (2, 2): M3, (1, 1): -4 * M1,
-                   (1, 2): M2, (0, 2): M1}
+    assert got == {
+        (2, 0): 2 * M1,
+        (2, 1): -2 * M2,
+        (2, 2): M3,
+        (1, 1): -4 * M1,
+        (1, 2): M2,
+        (0, 2): M1,
+    }
 
 
 def test_third_order_integral_form_by_hand():
@@ -116,11 +124,22 @@ def test_third_order_integral_form_by_hand():
     #   sE: -∬t³e + 3∭t²e;                E: -∭t³e.
     a, b, c, d = sympy.symbols("a b c d")
     matrices = [sympy.Matrix([[x]]) for x in (d, c, b, a)]
-    got = {(term.integrations, term.t_power): term.coefficient
-           for term in integral_terms(matrices, 0, 3)}
-    expected = {(0, 3): -a, (1, 2): 9 * a, (2, 1): -18 * a, (3, 0): 6 * a,
-                (1, 3): -b, (2, 2): 6 * b, (3, 1): -6 * b,
-                (2, 3): -c, (3, 2): 3 * c, (3, 3): -d}
+    got = {
+        (term.integrations, term.t_power): term.coefficient
+        for term in integral_terms(matrices, 0, 3)
+    }
+    expected = {
+        (0, 3): -a,
+        (1, 2): 9 * a,
+        (2, 1): -18 * a,
+        (3, 0): 6 * a,
+        (1, 3): -b,
+        (2, 2): 6 * b,
+        (3, 1): -6 * b,
+        (2, 3): -c,
+        (3, 2): 3 * c,
+        (3, 3): -d,
+    }
     assert set(got) == set(expected)
     assert all(same(got[key], expected[key]) for key in expected)
 
@@ -132,8 +151,15 @@ def test_manipulator_iearr_is_65_to_67_with_k_plus_mgh(manipulator_diagnosis):
     row1 = {(x.output, x.integrations, x.t_power): x.coefficient for x in absolute[0]}
     row2 = {(x.output, x.integrations, x.t_power): x.coefficient for x in absolute[1]}
     # (66): ∬(2Jm e1 - 2B t e1 + K t² e1 - K t² e2) + ∫(-4 Jm t e1 + B t² e1) + Jm t² e1
-    assert row1 == {(0, 2, 0): 2 * Jm, (0, 2, 1): -2 * B, (0, 2, 2): K, (1, 2, 2): -K,
-                    (0, 1, 1): -4 * Jm, (0, 1, 2): B, (0, 0, 2): Jm}
+    assert row1 == {
+        (0, 2, 0): 2 * Jm,
+        (0, 2, 1): -2 * B,
+        (0, 2, 2): K,
+        (1, 2, 2): -K,
+        (0, 1, 1): -4 * Jm,
+        (0, 1, 2): B,
+        (0, 0, 2): Jm,
+    }
     # (67) with K + m g h for K - gamma: ∬(2Jl e2 - K t² e1 + (K + mgh) t² e2)
     #   + ∫(-4 Jl t e2) + Jl t² e2
     assert set(row2) == {(1, 2, 0), (0, 2, 2), (1, 2, 2), (1, 1, 1), (1, 0, 2)}
@@ -147,7 +173,7 @@ def _check_absolute_identity(matrices, n):
     tau = sympy.Symbol("tau")
     e = sympy.exp(-t / 3) * (1 + t) + t**2
     earr = sum(matrices[k][0, 0] * sympy.diff(e, t, k) for k in range(len(matrices)))
-    kernel = (-1)**n * (t - tau)**(n - 1) / sympy.factorial(n - 1) * tau**n
+    kernel = (-1) ** n * (t - tau) ** (n - 1) / sympy.factorial(n - 1) * tau**n
     reference = sympy.integrate(kernel * earr.subs(t, tau), (tau, 0, t))
     total = 0
     for term in integral_terms(matrices, 0, n):
@@ -169,15 +195,18 @@ def test_window_iearr_equals_the_kernel_integral_of_the_earr(manipulator_diagnos
     # boundary·e(t) + ∫ weight·e ds. Both computed exactly with sympy.
     s = sympy.Symbol("s")
     form = manipulator_diagnosis.form
-    values = {k: sympy.Rational(str(v)) for k, v in
-              manipulator_diagnosis.arrs.model.parameter_values.items()}
+    values = {
+        k: sympy.Rational(str(v))
+        for k, v in manipulator_diagnosis.arrs.model.parameter_values.items()
+    }
     matrices = [m.xreplace(values) for m in (manipulator_diagnosis.m3n, *form.M[1:])]
     errors = [sympy.sin(2 * s) + s / 3, sympy.exp(-s) * s**2]
     T_value, t_value = sympy.Rational(7, 10), sympy.Rational(13, 10)
     for row in range(2):
         kernel = window_kernel(2).subs({SIGMA: s - t_value + T_value, WINDOW: T_value})
-        earr = sum(matrices[k][row, j] * sympy.diff(errors[j], s, k)
-                   for k in range(3) for j in range(2))
+        earr = sum(
+            matrices[k][row, j] * sympy.diff(errors[j], s, k) for k in range(3) for j in range(2)
+        )
         reference = sympy.integrate(kernel * earr, (s, t_value - T_value, t_value))
         window = window_form(matrices, row, 2)
         by_parts = 0
@@ -191,23 +220,39 @@ def test_window_iearr_equals_the_kernel_integral_of_the_earr(manipulator_diagnos
 def test_window_kernel_for_n_2_is_the_issue_kernel():
     s = sympy.Symbol("s")
     kernel = window_kernel(2).subs(SIGMA, s - t + WINDOW)
-    assert same(kernel, (t - s) * (s - t + WINDOW)**2)
+    assert same(kernel, (t - s) * (s - t + WINDOW) ** 2)
 
 
 # --- simulation of every zoo model ---------------------------------------------------------
 
 #: The exciting input of each zoo model's simulations (by input name): smooth, several
 #: frequencies, so that every mode and every fault direction is excited.
-INPUTS = {"u": sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t),
-          "V": 2 * sympy.sin(1.3 * t) + 1, "F": sympy.cos(2.1 * t),
-          "Q": 1e-4 * (1 + 0.5 * sympy.sin(7 * t)),
-          "Q1": 1e-4 * (1 + 0.5 * sympy.sin(0.05 * t)), "Q2": 5e-5 * (1 + sympy.cos(0.03 * t))}
+INPUTS = {
+    "u": sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t),
+    "V": 2 * sympy.sin(1.3 * t) + 1,
+    "F": sympy.cos(2.1 * t),
+    "Q": 1e-4 * (1 + 0.5 * sympy.sin(7 * t)),
+    "Q1": 1e-4 * (1 + 0.5 * sympy.sin(0.05 * t)),
+    "Q2": 5e-5 * (1 + sympy.cos(0.03 * t)),
+}
 
-ZOO = ["single_link_manipulator", "single_link_manipulator_voltage", "series_rlc",
-       "dc_motor_gearbox", "resistive_ladder", "chain_5", "dc_motor_flexible_shaft",
-       "hydraulic_cylinder", "three_tank"]
-HORIZON = {"resistive_ladder": 0.05, "series_rlc": 0.3, "hydraulic_cylinder": 0.25,
-           "three_tank": 100.0}
+ZOO = [
+    "single_link_manipulator",
+    "single_link_manipulator_voltage",
+    "series_rlc",
+    "dc_motor_gearbox",
+    "resistive_ladder",
+    "chain_5",
+    "dc_motor_flexible_shaft",
+    "hydraulic_cylinder",
+    "three_tank",
+]
+HORIZON = {
+    "resistive_ladder": 0.05,
+    "series_rlc": 0.3,
+    "hydraulic_cylinder": 0.25,
+    "three_tank": 100.0,
+}
 
 
 def _plant(model: Model):
@@ -216,10 +261,17 @@ def _plant(model: Model):
 
 def _evaluate(model: Model, arrs, faulty_model: Model | None = None, biases=None):
     plant = _plant(faulty_model or model)
-    integrals = sorted({i for a in arrs.arrs for i in a.expression.atoms(sympy.Integral)},
-                       key=sympy.default_sort_key)
-    trajectory = simulate(plant, {u: INPUTS[u] for u in model.inputs},
-                          HORIZON.get(model.name, 2.0), integrals=integrals, biases=biases)
+    integrals = sorted(
+        {i for a in arrs.arrs for i in a.expression.atoms(sympy.Integral)},
+        key=sympy.default_sort_key,
+    )
+    trajectory = simulate(
+        plant,
+        {u: INPUTS[u] for u in model.inputs},
+        HORIZON.get(model.name, 2.0),
+        integrals=integrals,
+        biases=biases,
+    )
     numbers = {k: sympy.Float(v) for k, v in model.parameter_values.items()}
     return {a.detector: residual(a.expression, trajectory, numbers) for a in arrs.arrs}
 
@@ -233,8 +285,7 @@ def test_arrs_vanish_on_simulated_healthy_runs(name):
         assert np.all(np.abs(value) <= 1e-9 * scale + 1e-12), (name, detector, value)
 
 
-def _with_fault(model: Model, element_id: str, sizes: dict | None = None
-                ) -> tuple[Model, dict]:
+def _with_fault(model: Model, element_id: str, sizes: dict | None = None) -> tuple[Model, dict]:
     """The model with one element changed: laws and moduli by 25 %, sources by 25 % plus a
     20 % oscillation, sensors offset by 5-10 % of their healthy peak (``sizes``)."""
     element = model.by_id[element_id]
@@ -243,17 +294,19 @@ def _with_fault(model: Model, element_id: str, sizes: dict | None = None
     if element.family in (Family.STORAGE, Family.RESISTOR):
         law = attrs["law"]
         attrs["law"] = dataclasses.replace(
-            law, expression=1.25 * law.expression,
-            linear_coefficient=None if law.linear_coefficient is None
-            else 1.25 * law.linear_coefficient)
+            law,
+            expression=1.25 * law.expression,
+            linear_coefficient=None
+            if law.linear_coefficient is None
+            else 1.25 * law.linear_coefficient,
+        )
     elif element.family is Family.TWO_PORT:
         attrs["modulus"] = 1.25 * attrs["modulus"]
     elif element.family is Family.SOURCE:
         field = "effort" if element.type.name == "Se" else "flow"
         attrs[field] = attrs[field] * (1.25 + 0.2 * sympy.sin(2 * t))
     else:
-        biases[element_id] = (sizes or {}).get(element_id, 1.0) * (
-            0.05 + 0.05 * sympy.sin(3 * t))
+        biases[element_id] = (sizes or {}).get(element_id, 1.0) * (0.05 + 0.05 * sympy.sin(3 * t))
     changed = dataclasses.replace(element, attrs=attrs)
     elements = tuple(changed if e.id == element_id else e for e in model.elements)
     return dataclasses.replace(model, elements=elements), biases
@@ -267,14 +320,26 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
     model = load(name)
     arrs = derive_arrs(model)
     fsm = fault_signature(arrs)
-    healthy = {d: np.max(np.abs(value)) + 1e-15
-               for d, (value, _) in _evaluate(model, arrs).items()}
-    trajectory = simulate(_plant(model), {u: INPUTS[u] for u in model.inputs},
-                          HORIZON.get(model.name, 2.0))
-    sizes = {y: float(np.max(np.abs(sympy.lambdify(
-        (TIME, trajectory.symbols), h[0].xreplace({k: sympy.Float(v) for k, v in
-                                                   model.parameter_values.items()}),
-        "numpy")(trajectory.times, trajectory.states)))) for y, h in trajectory.outputs.items()}
+    healthy = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in _evaluate(model, arrs).items()}
+    trajectory = simulate(
+        _plant(model), {u: INPUTS[u] for u in model.inputs}, HORIZON.get(model.name, 2.0)
+    )
+    sizes = {
+        y: float(
+            np.max(
+                np.abs(
+                    sympy.lambdify(
+                        (TIME, trajectory.symbols),
+                        h[0].xreplace(
+                            {k: sympy.Float(v) for k, v in model.parameter_values.items()}
+                        ),
+                        "numpy",
+                    )(trajectory.times, trajectory.states)
+                )
+            )
+        )
+        for y, h in trajectory.outputs.items()
+    }
     for j, element in enumerate(fsm.columns):
         faulty, biases = _with_fault(model, element, sizes)
         results = _evaluate(model, arrs, faulty, biases)
@@ -283,8 +348,13 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
             if fsm.matrix[i][j]:
                 assert peak > 10 * healthy[detector], (name, element, detector, peak)
             else:
-                assert peak < 2 * healthy[detector], (name, element, detector, peak,
-                                                      healthy[detector])
+                assert peak < 2 * healthy[detector], (
+                    name,
+                    element,
+                    detector,
+                    peak,
+                    healthy[detector],
+                )
 
 
 def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs():
@@ -294,14 +364,20 @@ def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs():
     arrs = derive_arrs(model)
     healthy = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in _evaluate(model, arrs).items()}
     for element, factor, quiet, loud in (("bm", 20, "w_L", "i_a"), ("Ks", 0.6, "i_a", "w_L")):
-        changed = dataclasses.replace(model.by_id[element], attrs={
-            **model.by_id[element].attrs,
-            "law": dataclasses.replace(
-                model.by_id[element].attrs["law"],
-                expression=factor * model.by_id[element].attrs["law"].expression,
-                linear_coefficient=None)})
-        faulty = dataclasses.replace(model, elements=tuple(
-            changed if e.id == element else e for e in model.elements))
+        changed = dataclasses.replace(
+            model.by_id[element],
+            attrs={
+                **model.by_id[element].attrs,
+                "law": dataclasses.replace(
+                    model.by_id[element].attrs["law"],
+                    expression=factor * model.by_id[element].attrs["law"].expression,
+                    linear_coefficient=None,
+                ),
+            },
+        )
+        faulty = dataclasses.replace(
+            model, elements=tuple(changed if e.id == element else e for e in model.elements)
+        )
         peaks = {d: np.max(np.abs(v)) for d, (v, _) in _evaluate(model, arrs, faulty).items()}
         assert peaks[quiet] < 2 * healthy[quiet], (element, peaks, healthy)
         assert peaks[loud] > 10 * healthy[loud], (element, peaks, healthy)
@@ -311,9 +387,17 @@ def test_manipulator_fsm(manipulator_diagnosis):
     fsm = manipulator_diagnosis.fsm
     table = {c: tuple(row[j] for row in fsm.matrix) for j, c in enumerate(fsm.columns)}
     assert fsm.rows == ("y1", "y2")
-    assert table == {"amp": (1, 0), "motor_gy": (1, 0), "I_m": (1, 0), "R_m": (1, 0),
-                     "C_s": (1, 1), "I_l": (0, 1), "gravity": (0, 1), "y1": (1, 1),
-                     "y2": (1, 1)}
+    assert table == {
+        "amp": (1, 0),
+        "motor_gy": (1, 0),
+        "I_m": (1, 0),
+        "R_m": (1, 0),
+        "C_s": (1, 1),
+        "I_l": (0, 1),
+        "gravity": (0, 1),
+        "y1": (1, 1),
+        "y2": (1, 1),
+    }
     assert all(fsm.detectable.values())
     assert fsm.isolable == {c: False for c in fsm.columns}  # two ARRs, three signatures
 
@@ -398,7 +482,8 @@ def test_nonlinear_loop_of_the_inverted_causality_is_a_clear_error():
 
     text = NONLINEAR_LOOP.replace(
         "  cap: {type: C, capacitance: C}",
-        "  cap: {type: C, capacitance: C}\n  vc: {type: De, measures: effort}")
+        "  cap: {type: C, capacitance: C}\n  vc: {type: De, measures: effort}",
+    )
     text = text.replace("c -> cap]", "c -> cap, c -> vc]")
     with pytest.raises(NoSolutionError) as info:
         derive_arrs(load_model_text(text))
@@ -420,9 +505,14 @@ def test_known_functions_of_time_are_the_known_part_of_the_residual_form():
     assert form.rows == ("y",) and dict(form.not_of_form) == {}
     assert sympy.simplify(form.known[0] + sympy.sin(t)) == 0
     assert sympy.simplify(form.Psi[0] - b * sympy.tanh(y)) == 0
-    recomposed = (form.M[0][0, 0] * y + form.M[1][0, 0] * sympy.Derivative(y, t) + form.Psi[0]
-                  + form.known[0])
+    recomposed = (
+        form.M[0][0, 0] * y + form.M[1][0, 0] * sympy.Derivative(y, t) + form.Psi[0] + form.known[0]
+    )
     assert sympy.simplify(recomposed - diagnosis.arrs.arrs[0].expression) == 0
-    assert sympy.simplify(recomposed - (L * sympy.Derivative(y, t) + R * y + b * sympy.tanh(y)
-                                        - sympy.sin(t))) == 0
+    assert (
+        sympy.simplify(
+            recomposed - (L * sympy.Derivative(y, t) + R * y + b * sympy.tanh(y) - sympy.sin(t))
+        )
+        == 0
+    )
     assert not any(e.has(sympy.sin) for e in diagnosis.earr.exact)  # k(t) cancelled

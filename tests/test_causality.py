@@ -58,8 +58,9 @@ def _gy_in_loop(model: Model) -> bool:
     return False
 
 
-def _check_against_reference(model: Model, storage: str, optional: frozenset[str] = frozenset()
-                             ) -> tuple[bool, int]:
+def _check_against_reference(
+    model: Model, storage: str, optional: frozenset[str] = frozenset()
+) -> tuple[bool, int]:
     """Compare one case; returns (found, arbitrary resistors)."""
     brute = Brute(model, optional)
     expected = reference(model, storage, optional, brute)
@@ -75,8 +76,7 @@ def _check_against_reference(model: Model, storage: str, optional: frozenset[str
     assert len(got.arbitrary_resistors) == expected.arbitrary, (storage, text)
     # arb of this assignment is at least the least over all of them: equal if within it.
     assert brute.arbitrary(row, limit=expected.arbitrary) == expected.arbitrary, (storage, text)
-    assert set(got.skipped) == {s for s in optional if not brute.source_mask(
-        model.by_id[s])[row]}
+    assert set(got.skipped) == {s for s in optional if not brute.source_mask(model.by_id[s])[row]}
     return True, expected.arbitrary
 
 
@@ -304,8 +304,7 @@ def test_conflicts_that_propagation_does_not_show_name_the_structure():
         assign_causality(load_model_text(ODD_LOOP % extra, "m.yaml"))
     (problem,) = info.value.problems
     assert problem.where == "elements.sf" and problem.line == 10
-    assert problem.message.startswith("causal conflict: 'sf' cannot be imposed: no causality "
-                                      "of ")
+    assert problem.message.startswith("causal conflict: 'sf' cannot be imposed: no causality of ")
     for part in ("1-junction 'w'", "0-junction 'a'", "GY 'gy'"):
         assert part in problem.message
     # Without the source, w sets a's effort and the rest of the loop is an even path.
@@ -317,13 +316,16 @@ def test_storage_that_only_a_global_conflict_forces_says_so():
     # An inertia on a 1-junction w bonded to the odd loop's 0-junction a: in integral
     # causality it would set w's flow, w could not set a's effort, and the odd loop would be
     # left alone. No source forces it and propagation does not show it.
-    model = load_model_text(ODD_LOOP % ('  w: {type: "1"}\n  iw: {type: I, inertance: 1}',
-                                        ", a -> w, w -> iw"))
+    model = load_model_text(
+        ODD_LOOP % ('  w: {type: "1"}\n  iw: {type: I, inertance: 1}', ", a -> w, w -> iw")
+    )
     c = assign_causality(model)
     assert c.storage == {"iw": DERIVATIVE}
-    assert c.warnings == ("I 'iw' is forced into derivative causality (integral causality "
-                          "leads to a causal conflict): it is dependent storage and is "
-                          "eliminated (not a state)",)
+    assert c.warnings == (
+        "I 'iw' is forced into derivative causality (integral causality "
+        "leads to a causal conflict): it is dependent storage and is "
+        "eliminated (not a state)",
+    )
 
 
 # --- order of the file --------------------------------------------------------------------
@@ -357,8 +359,9 @@ def _same_result(model: Model, other: Model, **options) -> None:
     assert dict(first.resistors) == dict(second.resistors)
     assert set(first.arbitrary_resistors) == set(second.arbitrary_resistors)
     assert set(first.skipped) == set(second.skipped)
-    assert set(first.warnings) - {w for w in first.warnings if "causal loops" in w} == \
-        set(second.warnings) - {w for w in second.warnings if "causal loops" in w}
+    assert set(first.warnings) - {w for w in first.warnings if "causal loops" in w} == set(
+        second.warnings
+    ) - {w for w in second.warnings if "causal loops" in w}
 
 
 def _solve_or_problems(model: Model, **options) -> CausalAssignment | str:
@@ -479,8 +482,7 @@ def test_two_capacitors_with_two_single_bond_junctions_compile():
 
 
 def test_one_single_bond_junction_gives_the_same_equations():
-    plant = compile_text(TWO_CAPACITORS.replace(", j -> k2", "").replace(
-        "  k2: {type: \"1\"}\n", ""))
+    plant = compile_text(TWO_CAPACITORS.replace(", j -> k2", "").replace('  k2: {type: "1"}\n', ""))
     names = symbols_of(plant.equations)
     current = names["C1"] * names["C2"] * names["du_dt"] / (names["C1"] + names["C2"])
     assert same(plant.equations.outputs["amp"], current)
@@ -503,8 +505,11 @@ def test_optional_sources_that_need_a_derivative_are_skipped_first():
     assert c.skipped == ("angle",)
     # The ARR stage keeps it as a detector and assigns again: a static ARR for it.
     arrs = derive_arrs(model)
-    assert {a.detector: a.kind for a in arrs.arrs} == {"current": "dynamic", "speed": "dynamic",
-                                                      "angle": "static"}
+    assert {a.detector: a.kind for a in arrs.arrs} == {
+        "current": "dynamic",
+        "speed": "dynamic",
+        "angle": "static",
+    }
 
 
 def test_storage_forced_by_a_source_names_it():
@@ -521,6 +526,8 @@ def test_storage_forced_by_a_source_names_it():
     bonds: [supply -> n, n -> cap, n -> r]
     """)
     c = assign_causality(load_model_text(text))
-    assert c.warnings == ("C 'cap' is forced into derivative causality by 'supply': it is "
-                          "dependent storage and is eliminated (not a state)",)
+    assert c.warnings == (
+        "C 'cap' is forced into derivative causality by 'supply': it is "
+        "dependent storage and is eliminated (not a state)",
+    )
     assert c.origin == {1: "supply", 2: "supply", 3: "supply"}

@@ -74,7 +74,8 @@ def test_generated_chain_with_cell_parameters_has_one_parameter_set_per_cell():
     text = chain_model_text(4, cell_parameters=True)
     model = load_model_text(text, "chain.yaml")
     assert [p.name for p in model.parameters] == [
-        f"{name}_{k}" for k in range(1, 5) for name in ("m", "b", "k_s")]
+        f"{name}_{k}" for k in range(1, 5) for name in ("m", "b", "k_s")
+    ]
     assert [p.value for p in model.parameters] == [1.0, 0.5, 2.0] * 4
     assert not model.warnings  # every parameter is used
     shared = chain_model_text(4)
@@ -93,14 +94,12 @@ def test_chain_with_cell_parameters_is_newton_and_hooke_per_cell():
     for k in range(1, cells + 1):
         force = "F" if k == 1 else f"k_s_{k - 1}*q_C_{k - 1}"
         expected[f"p_I_{k}"] = f"{force} - k_s_{k}*q_C_{k} - b_{k}*p_I_{k}/m_{k}"
-        expected[f"q_C_{k}"] = f"p_I_{k}/m_{k}" + (
-            f" - p_I_{k + 1}/m_{k + 1}" if k < cells else "")
+        expected[f"q_C_{k}"] = f"p_I_{k}/m_{k}" + (f" - p_I_{k + 1}/m_{k + 1}" if k < cells else "")
     assert sorted(s.name for s in equations.states) == sorted(expected)
     for state, reference in expected.items():
         assert same(equations.rates[names[state]], sympy.sympify(reference, locals=names)), state
     for k in range(1, cells + 1):
-        assert same(equations.outputs[f"v{k}"],
-                    sympy.sympify(f"p_I_{k}/m_{k}", locals=names)), k
+        assert same(equations.outputs[f"v{k}"], sympy.sympify(f"p_I_{k}/m_{k}", locals=names)), k
     # A holds 3N distinct parameter expressions; each value is the shared chain's
     assert plant.A.entries[0, 0] == -names["b_1"] / names["m_1"]
 
@@ -109,8 +108,9 @@ def test_arrs_of_the_chain_with_cell_parameters_are_each_cells_balance():
     # Mass k in terms of its measured velocity v_k: m_k v_k' + b_k v_k plus the spring
     # forces k_s ∫(v_k - v_(k+1)) on either side, minus F for the first.
     cells = 3
-    model = load_model_text(chain_model_text(cells, velocity_sensors=True,
-                                             cell_parameters=True), "chain.yaml")
+    model = load_model_text(
+        chain_model_text(cells, velocity_sensors=True, cell_parameters=True), "chain.yaml"
+    )
     diagnosis = diagnose(model)
     s = {p.name: model.symbols[p.name] for p in model.parameters}
     v = {k: signal(f"v{k}") for k in range(1, cells + 1)}
@@ -174,20 +174,21 @@ def test_each_uncertain_parameter_visits_only_the_matrix_entries_that_read_it(mo
     text = chain_model_text(cells, velocity_sensors=True, cell_parameters=True)
     for k in range(1, cells + 1):
         for name, value in (("m", "1.0"), ("b", "0.5"), ("k_s", "2.0")):
-            text = text.replace(f"  {name}_{k}: {value}\n",
-                                f"  {name}_{k}: {{value: {value}, uncertainty: 10%}}\n")
-    states = [f"p_I_{k}" for k in range(1, cells + 1)] + [f"q_C_{k}"
-                                                          for k in range(1, cells + 1)]
+            text = text.replace(
+                f"  {name}_{k}: {value}\n", f"  {name}_{k}: {{value: {value}, uncertainty: 10%}}\n"
+            )
+    states = [f"p_I_{k}" for k in range(1, cells + 1)] + [f"q_C_{k}" for k in range(1, cells + 1)]
     ranges = ", ".join(f"{name}: [-1, 1]" for name in (*states, "F"))
     plant = compile_text(text + f"observer: {{form: direct, ranges: {{{ranges}}}}}\n")
-    reads = sum(len(sympy.sympify(e).free_symbols)
-                for matrix in (plant.A, plant.B, plant.C, plant.D)
-                for e in matrix.entries.values())
+    reads = sum(
+        len(sympy.sympify(e).free_symbols)
+        for matrix in (plant.A, plant.B, plant.C, plant.D)
+        for e in matrix.entries.values()
+    )
     entries = sum(len(matrix.entries) for matrix in (plant.A, plant.B, plant.C, plant.D))
     calls = []
     diff = sympy.diff
-    monkeypatch.setattr(sympy, "diff", lambda *args, **kw: calls.append(args) or diff(*args,
-                                                                                     **kw))
+    monkeypatch.setattr(sympy, "diff", lambda *args, **kw: calls.append(args) or diff(*args, **kw))
     setup = observer_setup(plant)
     assert len(calls) == reads < 3 * cells * entries
     uncertainty = [c for c in setup.disturbances if c.kind == "uncertainty"]
@@ -196,11 +197,36 @@ def test_each_uncertain_parameter_visits_only_the_matrix_entries_that_read_it(mo
 
 _x, _y, _a, _b = sympy.symbols("x y a b", real=True)
 _c = sympy.Symbol("c", positive=True)
-FACTORS = [sympy.Integer(-1), sympy.Integer(2), sympy.Integer(-3), sympy.Rational(1, 2),
-           sympy.Rational(-2, 3), sympy.Float(1.0), sympy.Float(0.5), sympy.sqrt(2),
-           sympy.sqrt(3), sympy.Integer(2)**_a, _x, _y, _a, _b, _c, 1 / _a, _b**2, _x**-2,
-           sympy.sqrt(_c), _c**sympy.Rational(1, 3), sympy.sin(_x), sympy.exp(_a),
-           sympy.exp(_x), _a + _b, _x + _y, 1 / (_a + _b), sympy.pi, sympy.E]
+FACTORS = [
+    sympy.Integer(-1),
+    sympy.Integer(2),
+    sympy.Integer(-3),
+    sympy.Rational(1, 2),
+    sympy.Rational(-2, 3),
+    sympy.Float(1.0),
+    sympy.Float(0.5),
+    sympy.sqrt(2),
+    sympy.sqrt(3),
+    sympy.Integer(2) ** _a,
+    _x,
+    _y,
+    _a,
+    _b,
+    _c,
+    1 / _a,
+    _b**2,
+    _x**-2,
+    sympy.sqrt(_c),
+    _c ** sympy.Rational(1, 3),
+    sympy.sin(_x),
+    sympy.exp(_a),
+    sympy.exp(_x),
+    _a + _b,
+    _x + _y,
+    1 / (_a + _b),
+    sympy.pi,
+    sympy.E,
+]
 
 
 def _check_part_of(term: sympy.Expr, mask: int) -> None:
@@ -234,9 +260,17 @@ def test_part_of_a_product_is_sympys_own_product_of_the_factors(factors, mask):
     _check_part_of(term, mask % 2 ** len(term.args))
 
 
-@pytest.mark.parametrize("module", ["bondgraph.generators", "codegen.text", "codegen.kernels",
-                                    "bondgraph.plant", "bondgraph.residuals",
-                                    "bondgraph.intervals"])
+@pytest.mark.parametrize(
+    "module",
+    [
+        "bondgraph.generators",
+        "codegen.text",
+        "codegen.kernels",
+        "bondgraph.plant",
+        "bondgraph.residuals",
+        "bondgraph.intervals",
+    ],
+)
 def test_the_examples_in_these_modules_docstrings_hold(module: str):
     # the suite does not run doctests; these modules' examples document the functions this
     # file tests (the chain generator's among them)

@@ -277,9 +277,7 @@ def test_svec_operator_matches_clarabel_layout_and_trace_product() -> None:
     m, k = random_symmetric(rng, n), random_symmetric(rng, n)
     t = svec_operator(n)
     tm = t @ m.ravel(order="F")
-    expected = [
-        m[i, j] if i == j else np.sqrt(2) * m[i, j] for j in range(n) for i in range(j + 1)
-    ]
+    expected = [m[i, j] if i == j else np.sqrt(2) * m[i, j] for j in range(n) for i in range(j + 1)]
     assert np.allclose(tm, expected)
     assert np.isclose(tm @ (t @ k.ravel(order="F")), np.trace(m @ k))
     assert np.allclose(smat(tm, n), m)

@@ -17,11 +17,17 @@ from .conftest import MODELS, same
 from .test_errors import GOOD, NONLINEAR_LOOP
 
 
-def run(*args: str, cwd: Path | None = None, env: dict[str, str] | None = None
-        ) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bgc.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300,
-                          env=None if env is None else {**os.environ, **env})
+def run(
+    *args: str, cwd: Path | None = None, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "bgc.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+        env=None if env is None else {**os.environ, **env},
+    )
 
 
 def test_compile_writes_json_report_and_timings(tmp_path: Path):
@@ -30,9 +36,14 @@ def test_compile_writes_json_report_and_timings(tmp_path: Path):
     assert result.returncode == 0, result.stderr
     assert "4 states (p_I_m, q_C_s, p_I_l, theta_l)" in result.stdout
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["single_link_manipulator.json", "single_link_manipulator.md",
-                     "single_link_manipulator_residuals.c", "single_link_manipulator_residuals.h",
-                     "single_link_manipulator_residuals.py", "timings.json"]
+    assert names == [
+        "single_link_manipulator.json",
+        "single_link_manipulator.md",
+        "single_link_manipulator_residuals.c",
+        "single_link_manipulator_residuals.h",
+        "single_link_manipulator_residuals.py",
+        "timings.json",
+    ]
     document = json.loads((out / "single_link_manipulator.json").read_text())
     assert document["format"] == "bgc-compiled/1"
     assert document["states"] == ["p_I_m", "q_C_s", "p_I_l", "theta_l"]
@@ -55,8 +66,9 @@ def test_output_is_byte_identical_across_runs(tmp_path: Path):
         for out in (first, second):
             assert main(["compile", str(MODELS / f"{name}.yaml"), "-o", str(out), "-q"]) == 0
         for suffix in (".json", ".md"):
-            assert (first / f"{name}{suffix}").read_bytes() == \
-                (second / f"{name}{suffix}").read_bytes()
+            assert (first / f"{name}{suffix}").read_bytes() == (
+                second / f"{name}{suffix}"
+            ).read_bytes()
 
 
 def test_output_is_byte_identical_across_processes(tmp_path: Path):
@@ -64,9 +76,20 @@ def test_output_is_byte_identical_across_processes(tmp_path: Path):
     texts = []
     for seed in ("1", "2"):
         out = tmp_path / seed
-        subprocess.run([sys.executable, "-m", "bgc.cli", "compile",
-                        str(MODELS / "dc_motor_gearbox.yaml"), "-o", str(out), "-q"],
-                       check=True, env={"PYTHONHASHSEED": seed, "PATH": "/usr/bin:/bin"})
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "bgc.cli",
+                "compile",
+                str(MODELS / "dc_motor_gearbox.yaml"),
+                "-o",
+                str(out),
+                "-q",
+            ],
+            check=True,
+            env={"PYTHONHASHSEED": seed, "PATH": "/usr/bin:/bin"},
+        )
         texts.append((out / "dc_motor_gearbox.json").read_bytes())
     assert texts[0] == texts[1]
 
@@ -121,8 +144,10 @@ def test_progress_on_stderr_for_a_slow_compile(tmp_path: Path):
 
 
 def test_json_expressions_parse_back_with_the_symbol_table(tmp_path: Path):
-    assert main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o",
-                 str(tmp_path), "-q"]) == 0
+    assert (
+        main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o", str(tmp_path), "-q"])
+        == 0
+    )
     document = json.loads((tmp_path / "single_link_manipulator.json").read_text())
     symbols = document["symbols"]
     assert symbols["K"] == "parameter" and symbols["theta_l"] == "state"
@@ -131,7 +156,8 @@ def test_json_expressions_parse_back_with_the_symbol_table(tmp_path: Path):
     assert same(rate, K * q - m * g * h * sympy.sin(theta))
     for entry in document["plant"]["A"]["entries"]:
         value = parse_back(entry["expr"], symbols).subs(
-            {sympy.Symbol(k, real=True): v for k, v in document["parameters"].items()})
+            {sympy.Symbol(k, real=True): v for k, v in document["parameters"].items()}
+        )
         assert abs(float(value) - entry["value"]) <= 1e-12 * max(1.0, abs(entry["value"]))
 
 
@@ -167,11 +193,15 @@ def test_generate_chain_with_cell_parameters(tmp_path: Path):
     assert main(["compile", str(shared), "-o", str(tmp_path / "shared"), "-q"]) == 0
     cells = json.loads((tmp_path / "cells" / "chain_3.json").read_text())
     same_values = json.loads((tmp_path / "shared" / "chain_3.json").read_text())
-    assert cells["parameters"] == {f"{name}_{k}": value for k in (1, 2, 3)
-                                   for name, value in (("m", 1.0), ("b", 0.5), ("k_s", 2.0))}
+    assert cells["parameters"] == {
+        f"{name}_{k}": value
+        for k in (1, 2, 3)
+        for name, value in (("m", 1.0), ("b", 0.5), ("k_s", 2.0))
+    }
     # Each cell's parameters have the shared values: the same numbers, other expressions.
     for matrix in ("A", "B", "C", "D"):
         entries = cells["plant"][matrix]["entries"]
         assert [(e["row"], e["col"], e["value"]) for e in entries] == [
-            (e["row"], e["col"], e["value"]) for e in same_values["plant"][matrix]["entries"]]
+            (e["row"], e["col"], e["value"]) for e in same_values["plant"][matrix]["entries"]
+        ]
     assert cells["plant"]["A"]["entries"][0]["expr"] == "-b_1/m_1"

@@ -37,8 +37,11 @@ def outdirs(tmp_path_factory) -> dict[str, Path]:
 @pytest.mark.parametrize("name", ZOO)
 def test_generated_c_compiles_strictly(outdirs, name, tmp_path):
     out = outdirs[name]
-    result = subprocess.run([CC, *STRICT, "-c", str(out / f"{name}_residuals.c"), "-o",
-                             str(tmp_path / "x.o")], capture_output=True, text=True)
+    result = subprocess.run(
+        [CC, *STRICT, "-c", str(out / f"{name}_residuals.c"), "-o", str(tmp_path / "x.o")],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
 
 
@@ -56,37 +59,55 @@ def test_c_matches_evalf_and_the_generatedload_python(outdirs, name):
     rates = c.state_derivative(x, u if plant.inputs else None)
     parameters = {s: sympy.Float(v, 30) for s, v in compiled.model.parameter_values.items()}
     for k in range(len(x)):
-        point = {**parameters,
-                 **{s: sympy.Float(v, 30) for s, v in zip(plant.states, x[k], strict=True)},
-                 **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)}}
+        point = {
+            **parameters,
+            **{s: sympy.Float(v, 30) for s, v in zip(plant.states, x[k], strict=True)},
+            **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)},
+        }
         for i, state in enumerate(plant.states):
             expression = plant.equations.rates[state]
             reference = float(expression.xreplace(point).evalf(30))
-            scale = float(sum(abs(t.xreplace(point).evalf(30))
-                              for t in sympy.Add.make_args(sympy.expand(expression))))
+            scale = float(
+                sum(
+                    abs(t.xreplace(point).evalf(30))
+                    for t in sympy.Add.make_args(sympy.expand(expression))
+                )
+            )
             assert abs(rates[k, i] - reference) <= 1e-12 * max(scale, 1e-300)
-    np.testing.assert_allclose(c.outputs(x, u if plant.inputs else None),
-                               py.outputs(x, u if plant.inputs else None), rtol=1e-13,
-                               atol=1e-300)
+    np.testing.assert_allclose(
+        c.outputs(x, u if plant.inputs else None),
+        py.outputs(x, u if plant.inputs else None),
+        rtol=1e-13,
+        atol=1e-300,
+    )
     if not py.ARR_ROWS:
         return
     t = np.arange(0, 0.5, 1e-3)
     y = np.column_stack([np.sin((j + 2) * t) for j in range(len(py.OUTPUTS))])
-    us = np.column_stack([np.cos((j + 1) * t) for j in range(len(py.SIGNAL_INPUTS))]) \
-        if py.SIGNAL_INPUTS else None
+    us = (
+        np.column_stack([np.cos((j + 1) * t) for j in range(len(py.SIGNAL_INPUTS))])
+        if py.SIGNAL_INPUTS
+        else None
+    )
     np.testing.assert_allclose(c.arrs(t, y, us), py.arrs(t, y, us), rtol=1e-12, atol=1e-12)
     if py.ROWS:
         e = rng.normal(scale=1e-3, size=y.shape)
         for form in ("linear", "exact"):
-            np.testing.assert_allclose(c.earrs(t, e, y, us, form), py.earrs(t, e, y, us, form),
-                                       rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(c.iearrs_window(t, e, 50), py.iearrs_window(t, e, 50),
-                                   rtol=1e-10, atol=1e-18)
-        np.testing.assert_allclose(c.iearrs_absolute(t, e), py.iearrs_absolute(t, e),
-                                   rtol=1e-10, atol=1e-18)
-        np.testing.assert_allclose(c.iearrs_window_exact(t, e, 50, y, us),
-                                   py.iearrs_window(t, e, 50, y=y, u=us, form="exact"),
-                                   rtol=1e-10, atol=1e-18)
+            np.testing.assert_allclose(
+                c.earrs(t, e, y, us, form), py.earrs(t, e, y, us, form), rtol=1e-12, atol=1e-12
+            )
+        np.testing.assert_allclose(
+            c.iearrs_window(t, e, 50), py.iearrs_window(t, e, 50), rtol=1e-10, atol=1e-18
+        )
+        np.testing.assert_allclose(
+            c.iearrs_absolute(t, e), py.iearrs_absolute(t, e), rtol=1e-10, atol=1e-18
+        )
+        np.testing.assert_allclose(
+            c.iearrs_window_exact(t, e, 50, y, us),
+            py.iearrs_window(t, e, 50, y=y, u=us, form="exact"),
+            rtol=1e-10,
+            atol=1e-18,
+        )
 
 
 def test_bad_arguments_give_status_codes(outdirs):
@@ -216,24 +237,47 @@ int main(void)
 """
 
 
-@pytest.mark.parametrize("name", ["single_link_manipulator", "series_rlc", "resistive_ladder",
-                                  "chain_5"])
+@pytest.mark.parametrize(
+    "name", ["single_link_manipulator", "series_rlc", "resistive_ladder", "chain_5"]
+)
 def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
     py = load_python(outdirs[name], name)
-    dims = dict(ns=len(py.STATES), nu=max(len(py.INPUTS), 1), ny=len(py.OUTPUTS),
-                nsu=max(len(py.SIGNAL_INPUTS), 1), na=max(len(py.ARR_ROWS), 1),
-                nr=max(len(py.ROWS), 1), nr_real=len(py.ROWS), na_real=len(py.ARR_ROWS),
-                nu_real=len(py.INPUTS), nsu_real=len(py.SIGNAL_INPUTS),
-                gain=", ".join(repr(float(v)) for row in (py.OBSERVER_GAIN or ()) for v in row)
-                or ", ".join(["0.0"] * (len(py.STATES) * len(py.OUTPUTS))))
+    dims = dict(
+        ns=len(py.STATES),
+        nu=max(len(py.INPUTS), 1),
+        ny=len(py.OUTPUTS),
+        nsu=max(len(py.SIGNAL_INPUTS), 1),
+        na=max(len(py.ARR_ROWS), 1),
+        nr=max(len(py.ROWS), 1),
+        nr_real=len(py.ROWS),
+        na_real=len(py.ARR_ROWS),
+        nu_real=len(py.INPUTS),
+        nsu_real=len(py.SIGNAL_INPUTS),
+        gain=", ".join(repr(float(v)) for row in (py.OBSERVER_GAIN or ()) for v in row)
+        or ", ".join(["0.0"] * (len(py.STATES) * len(py.OUTPUTS))),
+    )
     text = DRIVER.format(name=name, M=name.upper() + "_", **dims)
     driver = tmp_path / "driver.c"
     driver.write_text(text)
     binary = tmp_path / "driver"
-    build = subprocess.run([CC, "-std=c99", "-g", "-fsanitize=address,undefined",
-                            "-fno-sanitize-recover=all", "-I", str(outdirs[name]), str(driver),
-                            str(outdirs[name] / f"{name}_residuals.c"), "-lm", "-o",
-                            str(binary)], capture_output=True, text=True)
+    build = subprocess.run(
+        [
+            CC,
+            "-std=c99",
+            "-g",
+            "-fsanitize=address,undefined",
+            "-fno-sanitize-recover=all",
+            "-I",
+            str(outdirs[name]),
+            str(driver),
+            str(outdirs[name] / f"{name}_residuals.c"),
+            "-lm",
+            "-o",
+            str(binary),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert build.returncode == 0, build.stderr
     run = subprocess.run([str(binary)], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stdout + run.stderr
@@ -265,19 +309,21 @@ def test_c_detector_matches_the_python_detector(outdirs):
     y = np.column_stack([np.sin(t), np.cos(t)])
     u = np.sin(2 * t)[:, None]
     for form in ("linear", "exact"):
-        ours = py.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form,
-                           window=50)
+        ours = py.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form, window=50)
         # the library's own gain (the certified L of the JSON, bit for bit)
-        theirs = c.detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form,
-                            window=50)
+        theirs = c.detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form, window=50)
         a = [ours.step(y[k], u[k]) for k in range(len(t))]
         b = [theirs.step(y[k], u[k], thresholds=[1e-3, 1e-3]) for k in range(len(t))]
         for key in ("e", "r", "J", "iearr"):
             # e differs by round-off (C loops vs numpy products); the second-derivative
             # estimate divides it by dt^2, so r and J are compared to their own scale
             reference = np.array([s[key] for s in a])
-            np.testing.assert_allclose(np.array([s[key] for s in b]), reference, rtol=0,
-                                       atol=1e-9 * np.nanmax(np.abs(reference)))
+            np.testing.assert_allclose(
+                np.array([s[key] for s in b]),
+                reference,
+                rtol=0,
+                atol=1e-9 * np.nanmax(np.abs(reference)),
+            )
         alarms = np.array([s["alarm"] for s in b])
         J = np.array([s["J"] for s in b])
         assert np.array_equal(alarms, np.nan_to_num(J, nan=-np.inf) > 1e-3) and alarms.any()
@@ -305,8 +351,12 @@ def test_c_detector_accepts_a_slow_stable_observer(outdirs):
     b = [theirs.step(y[k], u[k]) for k in range(len(t))]
     for key in ("e", "r", "J", "iearr"):
         reference = np.array([s[key] for s in a])
-        np.testing.assert_allclose(np.array([s[key] for s in b]), reference, rtol=0,
-                                   atol=1e-9 * np.nanmax(np.abs(reference)))
+        np.testing.assert_allclose(
+            np.array([s[key] for s in b]),
+            reference,
+            rtol=0,
+            atol=1e-9 * np.nanmax(np.abs(reference)),
+        )
 
 
 @pytest.mark.parametrize("name", ["dc_motor_flexible_shaft", "single_link_manipulator"])
@@ -340,8 +390,11 @@ def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(outdirs, name)
         e = np.array([probe.step(y[k], u[k])["e"] for k in range(n)])
         r = c.earrs(t, e, y, u, form=form)
         J = c.evaluation_function(r, dt, samples, t0)
-        iearr = c.iearrs_window(t, e, window) if form == "linear" else \
-            c.iearrs_window_exact(t, e, window, y, u)
+        iearr = (
+            c.iearrs_window(t, e, window)
+            if form == "linear"
+            else c.iearrs_window_exact(t, e, window, y, u)
+        )
         thresholds = 2 * np.nanmax(J[settled:half], axis=0)
         detector = c.detector(dt, samples=samples, t0=t0, window=window, form=form, **start)
         steps = [detector.step(y[k], u[k], thresholds=thresholds) for k in range(n)]
@@ -349,8 +402,9 @@ def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(outdirs, name)
         for key, reference in (("r", r), ("J", J), ("iearr", iearr)):
             mine = np.array([s[key] for s in steps])
             np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
-            np.testing.assert_allclose(mine, reference, rtol=1e-9,
-                                       atol=1e-12 * np.nanmax(np.abs(reference)))
+            np.testing.assert_allclose(
+                mine, reference, rtol=1e-9, atol=1e-12 * np.nanmax(np.abs(reference))
+            )
         flags = np.array([s["alarm"] for s in steps])
         np.testing.assert_array_equal(flags, c.alarms(J, thresholds))
         assert not flags[settled:half].any() and flags[half:].any()
@@ -392,8 +446,10 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
     rng = np.random.default_rng(8)
     dt, samples = 0.25, 12
     t = np.arange(samples) * dt
-    coefficients = {s: rng.uniform(-1, 1, size=3) for s in
-                    (*py.OUTPUTS, *py.SIGNAL_INPUTS, *(f"e_{o}" for o in py.OUTPUTS))}
+    coefficients = {
+        s: rng.uniform(-1, 1, size=3)
+        for s in (*py.OUTPUTS, *py.SIGNAL_INPUTS, *(f"e_{o}" for o in py.OUTPUTS))
+    }
 
     def signal(s):
         a, b, q = coefficients[s]
@@ -407,14 +463,23 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
     for s, (a, b, q) in coefficients.items():
         a, b, q = (sympy.Float(v, 30) for v in (a, b, q))
         exact[s] = (a + b * T + q * T**2, b + 2 * q * T, 2 * q)
-    parameters = {k: sympy.Float(v, 30) for k, v in
-                  compile_model(MODELS / f"{name}.yaml").model.parameter_values.items()}
-    cases = [("arrs", [a.expression for a in diagnosis.arrs.arrs], c.arrs(t, y, u),
-              py.arrs(t, y, u))]
+    parameters = {
+        k: sympy.Float(v, 30)
+        for k, v in compile_model(MODELS / f"{name}.yaml").model.parameter_values.items()
+    }
+    cases = [
+        ("arrs", [a.expression for a in diagnosis.arrs.arrs], c.arrs(t, y, u), py.arrs(t, y, u))
+    ]
     if py.ROWS:
         for form in ("linear", "exact"):
-            cases.append((form, list(getattr(diagnosis.earr, form)),
-                          c.earrs(t, e, y, u, form), py.earrs(t, e, y, u, form)))
+            cases.append(
+                (
+                    form,
+                    list(getattr(diagnosis.earr, form)),
+                    c.earrs(t, e, y, u, form),
+                    py.earrs(t, e, y, u, form),
+                )
+            )
     checked: list[str] = []
     for label, expressions, from_c, from_python in cases:
         if any(ex.atoms(sympy.Integral) for ex in expressions):
@@ -425,8 +490,12 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
             for (signal_name, order), atom in signal_atoms(expression).items():
                 point[atom] = exact[signal_name][order] if order <= 2 else sympy.Integer(0)
             reference = float(expression.xreplace(point).evalf(30))
-            scale = float(sum(abs(term.xreplace(point).evalf(30))
-                              for term in sympy.Add.make_args(sympy.expand(expression))))
+            scale = float(
+                sum(
+                    abs(term.xreplace(point).evalf(30))
+                    for term in sympy.Add.make_args(sympy.expand(expression))
+                )
+            )
             for value in (from_c[-1, i], from_python[-1, i]):
                 assert abs(value - reference) <= 1e-12 * max(scale, 1e-300), (label, i)
     with_integrals = sum(1 for _, ex, _, _ in cases if any(x.atoms(sympy.Integral) for x in ex))
@@ -457,8 +526,11 @@ def test_time_varying_sources_are_generated(tmp_path):
     model.write_text(TIME_VARYING)
     out = tmp_path / "out"
     assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    result = subprocess.run([CC, *STRICT, "-c", str(out / "tv_residuals.c"), "-o",
-                             str(tmp_path / "tv.o")], capture_output=True, text=True)
+    result = subprocess.run(
+        [CC, *STRICT, "-c", str(out / "tv_residuals.c"), "-o", str(tmp_path / "tv.o")],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     py = load_python(out, "tv")
     t = np.arange(0, 1, 1e-2)
@@ -469,15 +541,16 @@ def test_time_varying_sources_are_generated(tmp_path):
     rates = py.state_derivative(np.zeros((3, 1)), t=np.array([0.0, 1.0, 0.5]))
     assert rates[:, 0] == pytest.approx([0.0, np.sin(1.0), 0.5], abs=1e-15)
     c = load_c(out)
-    np.testing.assert_allclose(c.state_derivative(np.zeros((3, 1)), t=[0.0, 1.0, 0.5]), rates,
-                               rtol=1e-15)
+    np.testing.assert_allclose(
+        c.state_derivative(np.zeros((3, 1)), t=[0.0, 1.0, 0.5]), rates, rtol=1e-15
+    )
     with pytest.raises(CResidualError, match="invalid"):
         c.state_derivative(np.zeros((2, 1)))  # the equations read t
     J = np.array([[0.1, np.nan], [2.0, 3.0]])
     assert c.alarms(J, [1.0, 1.0]).tolist() == [[False, False], [True, True]]
 
 
-HOSTILE_UNITS = r'''
+HOSTILE_UNITS = r"""
 bgc: 1
 name: hu
 parameters: {R: 1.0, C: 2.0}
@@ -489,7 +562,7 @@ elements:
   c: {type: C, capacitance: C, unit: "C|*\"\"\"; import os; \"\"\""}
   y: {type: Df, measures: flow, unit: "A\n#define EVIL 1"}
 bonds: [src -> j, j -> r, j -> c, j -> y]
-'''
+"""
 
 
 def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
@@ -499,16 +572,21 @@ def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
     model.write_text(HOSTILE_UNITS, encoding="utf-8")
     out = tmp_path / "out"
     assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    result = subprocess.run([CC, *STRICT, "-c", str(out / "hu_residuals.c"), "-o",
-                             str(tmp_path / "hu.o")], capture_output=True, text=True)
+    result = subprocess.run(
+        [CC, *STRICT, "-c", str(out / "hu_residuals.c"), "-o", str(tmp_path / "hu.o")],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     header = (out / "hu_residuals.h").read_text(encoding="utf-8")
     assert "EVIL" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)  # only in comments
     assert "int evil" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)
     py = load_python(out, "hu")
-    assert py.SLOT_UNITS == {"states": {"q_c": 'C|*"""; import os; """'},
-                             "inputs": {"V": 'V */ int evil; /* """ \\ \u2028 end'},
-                             "outputs": {"y": "A\n#define EVIL 1"}}
+    assert py.SLOT_UNITS == {
+        "states": {"q_c": 'C|*"""; import os; """'},
+        "inputs": {"V": 'V */ int evil; /* """ \\ \u2028 end'},
+        "outputs": {"y": "A\n#define EVIL 1"},
+    }
     assert "q_c [C" in py.__doc__ and "import os" in py.__doc__  # text, not code
     report = (out / "hu.md").read_text(encoding="utf-8")
     (row,) = [line for line in report.splitlines() if line.startswith("| `q_c` |")]
@@ -528,8 +606,9 @@ def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
     from bgc.pipeline import certified_gain, compile_model, gain_parameters
 
     compiled = compile_model(MODELS / "single_link_manipulator.yaml")
-    ir = dataclasses.replace(residual_kernels(compiled.plant, compiled.diagnosis),
-                             exact_poly=None, exact_degree=0)
+    ir = dataclasses.replace(
+        residual_kernels(compiled.plant, compiled.diagnosis), exact_poly=None, exact_degree=0
+    )
     out = tmp_path / "out"
     out.mkdir()
     gain = certified_gain(compiled)
@@ -571,8 +650,14 @@ def test_detectors_of_a_time_driven_plant(tmp_path):
     R, L, b = 1.0, 0.5, 0.3
     dt = 1e-3
     t = np.arange(0.0, 3.0, dt)
-    run = solve_ivp(lambda s, x: [np.sin(s) - R * x[0] / L - b * np.tanh(x[0] / L)],
-                    (0.0, t[-1]), [0.2], t_eval=t, rtol=1e-11, atol=1e-13)
+    run = solve_ivp(
+        lambda s, x: [np.sin(s) - R * x[0] / L - b * np.tanh(x[0] / L)],
+        (0.0, t[-1]),
+        [0.2],
+        t_eval=t,
+        rtol=1e-11,
+        atol=1e-13,
+    )
     y = (run.y[0] / L)[:, None]
     y[t >= 2.0] += 0.05  # a sensor bias from t = 2 s
     for form in ("linear", "exact"):
@@ -582,12 +667,12 @@ def test_detectors_of_a_time_driven_plant(tmp_path):
         b_ = [theirs.step(y[k]) for k in range(len(t))]
         for key in ("e", "r", "J", "iearr"):
             mine = np.array([s[key] for s in a])
-            np.testing.assert_allclose(np.array([s[key] for s in b_]), mine, rtol=0,
-                                       atol=1e-9 * np.nanmax(np.abs(mine)))
+            np.testing.assert_allclose(
+                np.array([s[key] for s in b_]), mine, rtol=0, atol=1e-9 * np.nanmax(np.abs(mine))
+            )
         r = np.array([s["r"] for s in a])[:, 0]
         e = np.array([s["e"] for s in a])
-        np.testing.assert_allclose(r, py.earrs(t, e, y, form=form)[:, 0], rtol=1e-9,
-                                   atol=1e-12)
+        np.testing.assert_allclose(r, py.earrs(t, e, y, form=form)[:, 0], rtol=1e-9, atol=1e-12)
         # the healthy residual's size depends on L's digits (the gain of this one-state
         # plant comes from a feasibility problem: 4.23 from Clarabel, 3.06 from CVXOPT), so
         # it is compared with the fault's, not with a fixed number; over gains from 0.05 to
@@ -625,8 +710,7 @@ def test_detectors_evaluate_time_in_the_exact_earr(tmp_path):
         steps = [detector.step(y[k], u[k]) for k in range(len(t))]
         e = np.array([s["e"] for s in steps])
         r = np.array([s["r"] for s in steps])
-        np.testing.assert_allclose(r, py.earrs(t, e, y, u, form="exact"), rtol=1e-9,
-                                   atol=1e-12)
+        np.testing.assert_allclose(r, py.earrs(t, e, y, u, form="exact"), rtol=1e-9, atol=1e-12)
 
 
 def test_c_and_python_detectors_accept_the_same_gains(outdirs):
@@ -654,8 +738,11 @@ def test_c_and_python_detectors_accept_the_same_gains(outdirs):
     rng = np.random.default_rng(11)
     verdicts = []
     for k in range(40):
-        gain = np.array(py.OBSERVER_GAIN) * rng.uniform(-1.5, 1.5, (4, 2)) if k % 2 \
+        gain = (
+            np.array(py.OBSERVER_GAIN) * rng.uniform(-1.5, 1.5, (4, 2))
+            if k % 2
             else rng.normal(size=(4, 2)) * 10.0 ** rng.uniform(-2, 3)
+        )
         radius = np.abs(np.linalg.eigvals(scipy.linalg.expm((A - gain @ C) * dt))).max()
         if abs(radius - 1) < 1e-6:
             continue

@@ -65,9 +65,11 @@ def test_plant_functions_match_evalf(generated, name):
     outs = module.outputs(x, u if plant.inputs else None)
     parameters = {s: sympy.Float(v, 30) for s, v in equations.model.parameter_values.items()}
     for k in range(len(x)):
-        point = {**parameters,
-                 **{s: sympy.Float(v, 30) for s, v in zip(plant.states, x[k], strict=True)},
-                 **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)}}
+        point = {
+            **parameters,
+            **{s: sympy.Float(v, 30) for s, v in zip(plant.states, x[k], strict=True)},
+            **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)},
+        }
         for i, state in enumerate(plant.states):
             _close(rates[k, i], equations.rates[state], point)
         for i, output in enumerate(plant.outputs):
@@ -80,8 +82,7 @@ def test_arr_and_earr_kernels_match_evalf(generated, name):
     diagnosis = compiled.diagnosis
     if diagnosis is None or not diagnosis.arrs.arrs:
         pytest.skip("no ARRs")
-    parameters = {s: sympy.Float(v, 30) for s, v in
-                  compiled.model.parameter_values.items()}
+    parameters = {s: sympy.Float(v, 30) for s, v in compiled.model.parameter_values.items()}
     rng = np.random.default_rng(5)
     kernels = [("_arrs", [a.expression for a in diagnosis.arrs.arrs])]
     if diagnosis.earr is not None and diagnosis.form.rows:
@@ -109,19 +110,28 @@ def test_batch_functions_agree_with_the_in_process_path(generated):
     y = np.column_stack([np.sin(3 * t), np.cos(2 * t) * 0.5])
     u = np.sin(t)[:, None]
     e = rng.normal(scale=1e-3, size=(len(t), 2))
-    np.testing.assert_allclose(module.arrs(t, y, u), reference.arrs(t, y, u), rtol=1e-12,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        module.arrs(t, y, u), reference.arrs(t, y, u), rtol=1e-12, atol=1e-12
+    )
     for form in ("linear", "exact"):
-        np.testing.assert_allclose(module.earrs(t, e, y, u, form=form),
-                                   reference.earrs(t, e, y, u, form=form), rtol=1e-12,
-                                   atol=1e-12)
-    np.testing.assert_allclose(module.iearrs_window(t, e, 200),
-                               reference.iearrs_window(t, e, 200), rtol=1e-10, atol=1e-15)
-    np.testing.assert_allclose(module.iearrs_absolute(t, e), reference.iearrs_absolute(t, e),
-                               rtol=1e-12, atol=1e-18)
-    np.testing.assert_allclose(module.iearrs_window(t, e, 200, y=y, u=u, form="exact"),
-                               reference.iearrs_window(t, e, 200, y=y, u=u, form="exact"),
-                               rtol=1e-10, atol=1e-15)
+        np.testing.assert_allclose(
+            module.earrs(t, e, y, u, form=form),
+            reference.earrs(t, e, y, u, form=form),
+            rtol=1e-12,
+            atol=1e-12,
+        )
+    np.testing.assert_allclose(
+        module.iearrs_window(t, e, 200), reference.iearrs_window(t, e, 200), rtol=1e-10, atol=1e-15
+    )
+    np.testing.assert_allclose(
+        module.iearrs_absolute(t, e), reference.iearrs_absolute(t, e), rtol=1e-12, atol=1e-18
+    )
+    np.testing.assert_allclose(
+        module.iearrs_window(t, e, 200, y=y, u=u, form="exact"),
+        reference.iearrs_window(t, e, 200, y=y, u=u, form="exact"),
+        rtol=1e-10,
+        atol=1e-15,
+    )
 
 
 def test_arrs_vanish_on_a_healthy_simulation(generated):
@@ -147,8 +157,9 @@ def test_parameters_are_overridable_and_checked(generated):
         module.state_derivative(x, [[1.0]], params={"KK": 1})
 
 
-@pytest.mark.parametrize("bad", [np.zeros((3, 3)), np.zeros((0, 4)),
-                                 np.array([[0.0, np.nan, 0, 0]])])
+@pytest.mark.parametrize(
+    "bad", [np.zeros((3, 3)), np.zeros((0, 4)), np.array([[0.0, np.nan, 0, 0]])]
+)
 def test_bad_arguments_raise_clear_errors(generated, bad):
     module = generated["single_link_manipulator"][1]
     with pytest.raises(ValueError):
@@ -156,8 +167,10 @@ def test_bad_arguments_raise_clear_errors(generated, bad):
 
 
 def test_module_stands_alone(tmp_path: Path):
-    assert main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o",
-                 str(tmp_path), "-q"]) == 0
+    assert (
+        main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o", str(tmp_path), "-q"])
+        == 0
+    )
     script = f"""
 import importlib.abc, sys
 class Block(importlib.abc.MetaPathFinder):
@@ -176,20 +189,37 @@ r = m.arrs(t, np.column_stack([t, t**2]), np.ones((len(t), 1)))
 assert "sympy" not in sys.modules and "bgc" not in sys.modules
 print(r.shape)
 """
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                            cwd=tmp_path, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "(100, 2)"
 
 
 def test_generated_module_is_byte_identical(tmp_path: Path):
     for out in ("a", "b"):
-        assert main(["compile", str(MODELS / "dc_motor_gearbox.yaml"), "-o",
-                     str(tmp_path / out), "-q"]) == 0
+        assert (
+            main(
+                ["compile", str(MODELS / "dc_motor_gearbox.yaml"), "-o", str(tmp_path / out), "-q"]
+            )
+            == 0
+        )
     first = (tmp_path / "a" / "dc_motor_gearbox_residuals.py").read_bytes()
     assert first == (tmp_path / "b" / "dc_motor_gearbox_residuals.py").read_bytes()
-    assert main(["compile", str(MODELS / "dc_motor_gearbox.yaml"), "-o",
-                 str(tmp_path / "c"), "-q", "--target", "none"]) == 0
+    assert (
+        main(
+            [
+                "compile",
+                str(MODELS / "dc_motor_gearbox.yaml"),
+                "-o",
+                str(tmp_path / "c"),
+                "-q",
+                "--target",
+                "none",
+            ]
+        )
+        == 0
+    )
     assert not (tmp_path / "c" / "dc_motor_gearbox_residuals.py").exists()
 
 
@@ -201,12 +231,19 @@ def _healthy_run(compiled, t_end=3.0, dt=1e-3, fault=0.0):
     from .simulation import simulate
 
     command = sympy.sin(2 * TIME) + fault * sympy.Heaviside(TIME - t_end / 2, 1)
-    run = simulate(compiled.plant, {"u": command}, t_end=t_end,
-                   samples=round(t_end / dt) + 1)
-    y = np.column_stack([
-        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
-            run.times, run.states), dtype=float) * np.ones_like(run.times)
-        for name in compiled.plant.outputs])
+    run = simulate(compiled.plant, {"u": command}, t_end=t_end, samples=round(t_end / dt) + 1)
+    y = np.column_stack(
+        [
+            np.asarray(
+                sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
+                    run.times, run.states
+                ),
+                dtype=float,
+            )
+            * np.ones_like(run.times)
+            for name in compiled.plant.outputs
+        ]
+    )
     return run.times, y, np.sin(2 * run.times)[:, None]  # the detector sees the command
 
 
@@ -219,20 +256,23 @@ def test_streaming_detector_matches_the_batch_functions(generated):
     e = np.array([s["e"] for s in steps])
     _assert_certified_decay(compiled, module, t, y, u)
     for form in ("linear", "exact"):
-        stream = module.Detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=200, t0=10,
-                                 window=100, form=form)
+        stream = module.Detector(
+            dt, x_hat0=[0.01, 0, 0, 0.1], samples=200, t0=10, window=100, form=form
+        )
         steps = [stream.step(y[k], u[k]) for k in range(len(t))]
         r = np.array([s["r"] for s in steps])
         batch = module.earrs(t, e, y, u, form=form)
         np.testing.assert_allclose(r, batch, rtol=1e-9, atol=1e-12)
         J = np.array([s["J"] for s in steps])
-        np.testing.assert_allclose(J, module.evaluation_function(batch, dt, 200, 10),
-                                   rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(
+            J, module.evaluation_function(batch, dt, 200, 10), rtol=1e-9, atol=1e-15
+        )
         iearr = np.array([s["iearr"] for s in steps])
         # the detector's IEARR is in its form: the exact one adds the nonlinear term
         reference = module.iearrs_window(t, e, 100, y=y, u=u, form=form)
-        np.testing.assert_allclose(iearr, reference, rtol=1e-9,
-                                   atol=1e-12 * np.nanmax(np.abs(reference)))
+        np.testing.assert_allclose(
+            iearr, reference, rtol=1e-9, atol=1e-12 * np.nanmax(np.abs(reference))
+        )
     linear = module.iearrs_window(t, e, 100)
     exact = module.iearrs_window(t, e, 100, y=y, u=u, form="exact")
     assert np.nanmax(np.abs(exact - linear)) > 1e-6 * np.nanmax(np.abs(linear))  # they differ
@@ -247,15 +287,29 @@ def _motor_run(compiled, t_end=1.2, dt=1e-4, fault=0.5):
     from .simulation import simulate
 
     rng = np.random.default_rng(3)
-    command = sum(float(rng.uniform(1, 4)) * sympy.sin(float(rng.uniform(2, 80)) * TIME
-                                                        + float(rng.uniform(0, 6.3)))
-                  for _ in range(6))
-    run = simulate(compiled.plant, {"V": command + fault * sympy.Heaviside(TIME - t_end / 2, 1)},
-                   t_end=t_end, samples=round(t_end / dt) + 1)
-    y = np.column_stack([
-        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
-            run.times, run.states), dtype=float) * np.ones_like(run.times)
-        for name in compiled.plant.outputs])
+    command = sum(
+        float(rng.uniform(1, 4))
+        * sympy.sin(float(rng.uniform(2, 80)) * TIME + float(rng.uniform(0, 6.3)))
+        for _ in range(6)
+    )
+    run = simulate(
+        compiled.plant,
+        {"V": command + fault * sympy.Heaviside(TIME - t_end / 2, 1)},
+        t_end=t_end,
+        samples=round(t_end / dt) + 1,
+    )
+    y = np.column_stack(
+        [
+            np.asarray(
+                sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
+                    run.times, run.states
+                ),
+                dtype=float,
+            )
+            * np.ones_like(run.times)
+            for name in compiled.plant.outputs
+        ]
+    )
     u = np.asarray(sympy.lambdify(TIME, command, "numpy")(run.times), dtype=float)[:, None]
     return run.times, y, u
 
@@ -289,24 +343,32 @@ def test_motor_detector_matches_the_batch_functions(generated, motor_run):
         r = module.earrs(t, e, y, u, form=form)
         J = module.evaluation_function(r, dt, samples, t0)
         thresholds = 2 * np.nanmax(J[:half], axis=0)
-        detector = module.Detector(dt, t0=t0, window=window, form=form,
-                                   thresholds=thresholds)
+        detector = module.Detector(dt, t0=t0, window=window, form=form, thresholds=thresholds)
         steps = [detector.step(y[k], u[k]) for k in range(n)]
         np.testing.assert_array_equal(np.array([s["e"] for s in steps]), e)
-        for key, reference in (("r", r), ("J", J), ("iearr", module.iearrs_window(
-                t, e, window, y=y, u=u, form=form))):
+        for key, reference in (
+            ("r", r),
+            ("J", J),
+            ("iearr", module.iearrs_window(t, e, window, y=y, u=u, form=form)),
+        ):
             mine = np.array([s[key] for s in steps])
             np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
-            np.testing.assert_allclose(mine, reference, rtol=1e-9,
-                                       atol=1e-12 * np.nanmax(np.abs(reference)))
+            np.testing.assert_allclose(
+                mine, reference, rtol=1e-9, atol=1e-12 * np.nanmax(np.abs(reference))
+            )
         flags = np.array([s["alarm"] for s in steps])
         np.testing.assert_array_equal(flags, module.alarms(J, thresholds))
-        assert not flags[:half].any() and flags[half + samples:].all(axis=0).any()
+        assert not flags[:half].any() and flags[half + samples :].all(axis=0).any()
 
 
-@pytest.mark.parametrize(("name", "form"), [("dc_motor_flexible_shaft", "linear"),
-                                            ("dc_motor_flexible_shaft", "exact"),
-                                            ("single_link_manipulator", "exact")])
+@pytest.mark.parametrize(
+    ("name", "form"),
+    [
+        ("dc_motor_flexible_shaft", "linear"),
+        ("dc_motor_flexible_shaft", "exact"),
+        ("single_link_manipulator", "exact"),
+    ],
+)
 def test_block_runs_continue_the_detector_state(generated, motor_run, name, form):
     """run over recorded blocks, mixed with single steps and cut into chunks, gives the
     numbers of stepping through every sample (to round-off: bit for bit where Python's sum()
@@ -330,8 +392,10 @@ def test_block_runs_continue_the_detector_state(generated, motor_run, name, form
     parts = []
     for start, stop in itertools.pairwise(cuts):
         if stop - start <= 12:  # a few single steps between the blocks
-            parts += [{key: v[None] for key, v in blocks.step(y[k], u[k]).items()}
-                      for k in range(start, stop)]
+            parts += [
+                {key: v[None] for key, v in blocks.step(y[k], u[k]).items()}
+                for k in range(start, stop)
+            ]
         else:
             parts.append(blocks.run(y[start:stop], u[start:stop]))
     parts.append({key: v[None] for key, v in blocks.step(y[n - 1], u[n - 1]).items()})
@@ -345,8 +409,9 @@ def test_block_runs_continue_the_detector_state(generated, motor_run, name, form
             np.testing.assert_array_equal(mine, reference)
             continue
         np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
-        np.testing.assert_allclose(mine, reference, rtol=1e-12,
-                                   atol=1e-12 * np.nanmax(np.abs(reference)))
+        np.testing.assert_allclose(
+            mine, reference, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(reference))
+        )
     assert np.array([s["alarm"] for s in steps]).any()  # the check saw both kinds of flags
 
 
@@ -373,16 +438,24 @@ def test_sliding_iearr_counts_nan_samples_in_its_window(generated, motor_run):
         mine.append(stepped._iearr(e[k].tolist()))
     mixed = module.Detector(t[1] - t[0], window=W)  # blocks, then single samples, ...
     parts = []
-    for start, stop, block in ((0, 41, True), (41, 60, False), (60, 702, True),
-                               (702, 905, False), (905, 1900, True), (1900, n, False)):
+    for start, stop, block in (
+        (0, 41, True),
+        (41, 60, False),
+        (60, 702, True),
+        (702, 905, False),
+        (905, 1900, True),
+        (1900, n, False),
+    ):
         for k in range(start, stop) if not block else [start]:
             mixed.k = k
-            parts.append(mixed._iearr_block(e[start:stop]) if block
-                         else [mixed._iearr(e[k].tolist())])
+            parts.append(
+                mixed._iearr_block(e[start:stop]) if block else [mixed._iearr(e[k].tolist())]
+            )
     for values in (np.array(mine), np.concatenate(parts)):
         np.testing.assert_array_equal(np.isnan(values), np.isnan(reference))
-        np.testing.assert_allclose(values, reference, rtol=1e-9,
-                                   atol=1e-12 * np.nanmax(np.abs(reference)))
+        np.testing.assert_allclose(
+            values, reference, rtol=1e-9, atol=1e-12 * np.nanmax(np.abs(reference))
+        )
 
 
 def test_point_kernels_keep_numpys_rules(generated):
@@ -395,7 +468,7 @@ def test_point_kernels_keep_numpys_rules(generated):
     _, module = generated["dc_motor_flexible_shaft"]
     x, a = sympy.symbols("x a", real=True)
     plain = kernel("plain", [a / x, a * sympy.sqrt(x), x**2 / a], [x], [a])
-    prone = kernel("prone", [x**sympy.Rational(1, 3) + a, a / x], [x], [a])
+    prone = kernel("prone", [x ** sympy.Rational(1, 3) + a, a / x], [x], [a])
     assert not _complex_prone(plain) and _complex_prone(prone)
     namespace: dict = {"numpy": np}
     for k in (plain, prone):
@@ -407,8 +480,9 @@ def test_point_kernels_keep_numpys_rules(generated):
             for value in (-8.0, 0.0, 0.5):
                 mine = module._point_or_array(point, array, [value], P)
                 assert not any(isinstance(v, complex) for v in mine)
-                np.testing.assert_array_equal(np.array(mine, dtype=float),
-                                              array(np.array([[value]]), P)[0])
+                np.testing.assert_array_equal(
+                    np.array(mine, dtype=float), array(np.array([[value]]), P)[0]
+                )
     with pytest.raises(ZeroDivisionError):  # what the fallback is for
         namespace["_plain_point"](P)(0.0)
 
@@ -520,8 +594,9 @@ def _write_csv(path: Path, t, y, u, names=("t", "u", "y1", "y2")) -> None:
     with path.open("w", encoding="utf-8") as handle:
         handle.write(",".join(names) + "\n")
         for k in range(len(t)):
-            handle.write(f"{float(t[k])!r},{float(u[k, 0])!r},{float(y[k, 0])!r},"
-                         f"{float(y[k, 1])!r}\n")
+            handle.write(
+                f"{float(t[k])!r},{float(u[k, 0])!r},{float(y[k, 0])!r},{float(y[k, 1])!r}\n"
+            )
 
 
 def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, capsys):
@@ -532,16 +607,33 @@ def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, cap
     data = tmp_path / "healthy.csv"
     _write_csv(data, t, y, u)
     output = tmp_path / "calibration.json"
-    assert main(["calibrate", str(MODELS / "single_link_manipulator.yaml"), str(data), "-o",
-                 str(output), "--samples", "200", "--t0", "300", "--margin", "1.5"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                str(MODELS / "single_link_manipulator.yaml"),
+                str(data),
+                "-o",
+                str(output),
+                "--samples",
+                "200",
+                "--t0",
+                "300",
+                "--margin",
+                "1.5",
+            ]
+        )
+        == 0
+    )
     record = json.loads(output.read_text())
     assert record["digest"] == module.DIGEST and record["margin"] == 1.5
     # the ARR thresholds, recomputed by the in-process (lambdified) route
     reference = numeric_residuals(compiled.diagnosis).arrs(t, y, u)
     dt = t[1] - t[0]
     sup = np.nanmax(module.evaluation_function(reference, dt, 200, 300), axis=0)
-    assert [record["thresholds"]["arrs"][r] for r in module.ARR_ROWS] == \
-        pytest.approx(list(1.5 * sup), rel=1e-9)
+    assert [record["thresholds"]["arrs"][r] for r in module.ARR_ROWS] == pytest.approx(
+        list(1.5 * sup), rel=1e-9
+    )
     detector = module.Detector(calibration=output, dt=dt)
     assert list(detector.thresholds) == [record["thresholds"]["earrs"][r] for r in module.ROWS]
     flags = [detector.step(y[k], u[k])["alarm"] for k in range(len(t))]
@@ -560,11 +652,30 @@ def test_calibrate_for_the_exact_form(generated, tmp_path):
     t, y, u = _healthy_run(compiled, t_end=1.0)
     _write_csv(tmp_path / "healthy.csv", t, y, u)
     model = tmp_path / "windowed.yaml"  # the example with an IEARR window of 50 samples
-    model.write_text((MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
-                     + "\ndetection: {T: 0.05}\n", encoding="utf-8")
+    model.write_text(
+        (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
+        + "\ndetection: {T: 0.05}\n",
+        encoding="utf-8",
+    )
     output = tmp_path / "exact.json"
-    assert main(["calibrate", str(model), str(tmp_path / "healthy.csv"), "-o", str(output),
-                 "--samples", "100", "--t0", "50", "--form", "exact"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                str(model),
+                str(tmp_path / "healthy.csv"),
+                "-o",
+                str(output),
+                "--samples",
+                "100",
+                "--t0",
+                "50",
+                "--form",
+                "exact",
+            ]
+        )
+        == 0
+    )
     record = json.loads(output.read_text())
     assert record["form"] == "exact"
     dt = t[1] - t[0]
@@ -573,8 +684,9 @@ def test_calibrate_for_the_exact_form(generated, tmp_path):
     for kind, key in (("earrs", "r"), ("iearrs", "iearr")):
         values = np.array([s[key] for s in steps])
         sup = np.nanmax(module.evaluation_function(values, dt, 100, 50), axis=0)
-        assert [record["thresholds"][kind][row] for row in module.ROWS] == \
-            pytest.approx(list(record["margin"] * sup), rel=1e-12)
+        assert [record["thresholds"][kind][row] for row in module.ROWS] == pytest.approx(
+            list(record["margin"] * sup), rel=1e-12
+        )
     # the calibration's digest is the model's (the detection section is not in the digest)
     detector = module.Detector(calibration=output)  # takes the form from the file
     assert detector.form == "exact" and detector.window == 50
@@ -591,16 +703,32 @@ def test_calibrate_reads_npz_like_csv(generated, tmp_path):
     np.savez(tmp_path / "healthy.npz", t=t, y=y, u=u[:, 0])  # one input as a plain column
     model = str(MODELS / "single_link_manipulator.yaml")
     for name in ("healthy.csv", "healthy.npz"):
-        assert main(["calibrate", model, str(tmp_path / name), "-o",
-                     str(tmp_path / f"{name}.json"), "--samples", "100", "--t0", "50"]) == 0
+        assert (
+            main(
+                [
+                    "calibrate",
+                    model,
+                    str(tmp_path / name),
+                    "-o",
+                    str(tmp_path / f"{name}.json"),
+                    "--samples",
+                    "100",
+                    "--t0",
+                    "50",
+                ]
+            )
+            == 0
+        )
     from_csv = json.loads((tmp_path / "healthy.csv.json").read_text())["thresholds"]
     from_npz = json.loads((tmp_path / "healthy.npz.json").read_text())["thresholds"]
     assert from_npz.keys() == from_csv.keys()
     for kind in from_csv:
         assert from_npz[kind] == pytest.approx(from_csv[kind], rel=1e-12)
     np.savez(tmp_path / "short.npz", t=t, y=y[:, 0], u=u)  # two outputs need two columns
-    assert main(["calibrate", model, str(tmp_path / "short.npz"), "-o",
-                 str(tmp_path / "short.json")]) == 2
+    assert (
+        main(["calibrate", model, str(tmp_path / "short.npz"), "-o", str(tmp_path / "short.json")])
+        == 2
+    )
     assert not (tmp_path / "short.json").exists()
 
 
@@ -609,15 +737,37 @@ def test_calibrate_reports_bad_data(generated, tmp_path, capsys):
     t, y, u = _healthy_run(compiled, t_end=0.5)
     data = tmp_path / "bad.csv"
     _write_csv(data, t, y, u, names=("t", "u", "y1", "y3"))
-    assert main(["calibrate", str(MODELS / "single_link_manipulator.yaml"), str(data), "-o",
-                 str(tmp_path / "c.json")]) == 2
+    assert (
+        main(
+            [
+                "calibrate",
+                str(MODELS / "single_link_manipulator.yaml"),
+                str(data),
+                "-o",
+                str(tmp_path / "c.json"),
+            ]
+        )
+        == 2
+    )
     assert "missing column(s) y2" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
 
 
 def test_load_python_imports_by_path(tmp_path):
-    assert main(["compile", str(MODELS / "series_rlc.yaml"), "-o", str(tmp_path), "-q",
-                 "--target", "python"]) == 0
+    assert (
+        main(
+            [
+                "compile",
+                str(MODELS / "series_rlc.yaml"),
+                "-o",
+                str(tmp_path),
+                "-q",
+                "--target",
+                "python",
+            ]
+        )
+        == 0
+    )
     module = load_python(tmp_path)
     assert module.MODEL == "series_rlc" and str(tmp_path) not in sys.path
     with pytest.raises(FileNotFoundError):
@@ -629,8 +779,10 @@ def test_model_digest_follows_the_equations_and_the_parameters(tmp_path):
 
     source = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
     reference = model_digest(compile_model(MODELS / "single_link_manipulator.yaml").plant)
-    for name, text in (("same", source), ("stiffer", source.replace("K: {value: 0.18",
-                                                                    "K: {value: 0.36"))):
+    for name, text in (
+        ("same", source),
+        ("stiffer", source.replace("K: {value: 0.18", "K: {value: 0.36")),
+    ):
         (tmp_path / f"{name}.yaml").write_text(text, encoding="utf-8")
     assert "K: {value: 0.18" in source
     assert model_digest(compile_model(tmp_path / "same.yaml").plant) == reference
@@ -651,27 +803,66 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
     compiled = compile_model(MODELS / "chain_5.yaml")
     assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
     run = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
-    y = np.column_stack([
-        np.asarray(sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
-            run.times, run.states), dtype=float) * np.ones_like(run.times)
-        for name in compiled.plant.outputs])
+    y = np.column_stack(
+        [
+            np.asarray(
+                sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
+                    run.times, run.states
+                ),
+                dtype=float,
+            )
+            * np.ones_like(run.times)
+            for name in compiled.plant.outputs
+        ]
+    )
     names = ["t", "F", *compiled.plant.outputs]
     table = np.column_stack([run.times, np.sin(run.times), y])
     data = tmp_path / "healthy.csv"
-    data.write_text(",".join(names) + "\n" + "\n".join(",".join(repr(float(v)) for v in row)
-                                                        for row in table) + "\n")
+    data.write_text(
+        ",".join(names)
+        + "\n"
+        + "\n".join(",".join(repr(float(v)) for v in row) for row in table)
+        + "\n"
+    )
     output = tmp_path / "c.json"
-    assert main(["calibrate", str(MODELS / "chain_5.yaml"), str(data), "-o", str(output),
-                 "--samples", "100"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                str(MODELS / "chain_5.yaml"),
+                str(data),
+                "-o",
+                str(output),
+                "--samples",
+                "100",
+            ]
+        )
+        == 0
+    )
     record = json.loads(output.read_text())
     assert set(record["thresholds"]) == {"arrs"}
-    assert record["notes"] == ["no EARRs (no ARR is of the residual form (8)): no EARR or "
-                               "IEARR thresholds"]
+    assert record["notes"] == [
+        "no EARRs (no ARR is of the residual form (8)): no EARR or IEARR thresholds"
+    ]
     bare = tmp_path / "bare.yaml"  # no detectors: nothing to calibrate, a clear error
-    bare.write_text("bgc: 1\nname: bare\nparameters: {R: 1.0}\ninputs: [V]\nelements:\n"
-                    "  s: {type: Se, effort: V}\n  r: {type: R, resistance: R}\n"
-                    "bonds: [s -> r]\n")
+    bare.write_text(
+        "bgc: 1\nname: bare\nparameters: {R: 1.0}\ninputs: [V]\nelements:\n"
+        "  s: {type: Se, effort: V}\n  r: {type: R, resistance: R}\n"
+        "bonds: [s -> r]\n"
+    )
     (tmp_path / "v.csv").write_text("t,V\n0,0\n0.1,1\n0.2,2\n0.3,3\n")
-    assert main(["calibrate", str(bare), str(tmp_path / "v.csv"), "-o",
-                 str(tmp_path / "b.json"), "--samples", "2"]) == 2
+    assert (
+        main(
+            [
+                "calibrate",
+                str(bare),
+                str(tmp_path / "v.csv"),
+                "-o",
+                str(tmp_path / "b.json"),
+                "--samples",
+                "2",
+            ]
+        )
+        == 2
+    )
     assert "no detectors" in capsys.readouterr().err and not (tmp_path / "b.json").exists()

@@ -154,12 +154,36 @@ def test_c_runtime_makes_the_python_runtimes_decisions(tmp_path):
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
-    assert main(["compile", "models/dc_motor_flexible_shaft.yaml", "-o", str(tmp_path), "-q",
-                 "--target", "c"]) == 0
+    assert (
+        main(
+            [
+                "compile",
+                "models/dc_motor_flexible_shaft.yaml",
+                "-o",
+                str(tmp_path),
+                "-q",
+                "--target",
+                "c",
+            ]
+        )
+        == 0
+    )
     (tmp_path / "harness.c").write_text(HARNESS)
     exe = tmp_path / "harness"
-    subprocess.run([cc, "-std=c99", "-O2", "-I", str(tmp_path), str(tmp_path / "harness.c"),
-                    "-o", str(exe), "-lm"], check=True)
+    subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-O2",
+            "-I",
+            str(tmp_path),
+            str(tmp_path / "harness.c"),
+            "-o",
+            str(exe),
+            "-lm",
+        ],
+        check=True,
+    )
     rng = np.random.default_rng(7)
     cases, expected = [], []
     for _ in range(60):
@@ -170,13 +194,29 @@ def test_c_runtime_makes_the_python_runtimes_decisions(tmp_path):
         best = -np.log(_rho(a, p, dt)) / (2 * dt)
         radius = float(np.abs(np.linalg.eigvals(phi)).max())
         for beta, scale in ((0.9 * best, 0.999 / radius), (1.1 * best, 1.001 / radius)):
-            cases.append(f"{n} " + " ".join(repr(float(v)) for v in
-                                            [beta, dt, *a.ravel(), *gamma.ravel(), *p.ravel(),
-                                             *(scale * phi).ravel()]))
-            expected.append((int(runtime.decay_certified(a, gamma, p, beta, dt)),
-                             int(runtime.power_stable(scale * phi))))
-    out = subprocess.run([str(exe)], input="\n".join(cases),
-                         capture_output=True, text=True, check=True).stdout.split("\n")
+            cases.append(
+                f"{n} "
+                + " ".join(
+                    repr(float(v))
+                    for v in [
+                        beta,
+                        dt,
+                        *a.ravel(),
+                        *gamma.ravel(),
+                        *p.ravel(),
+                        *(scale * phi).ravel(),
+                    ]
+                )
+            )
+            expected.append(
+                (
+                    int(runtime.decay_certified(a, gamma, p, beta, dt)),
+                    int(runtime.power_stable(scale * phi)),
+                )
+            )
+    out = subprocess.run(
+        [str(exe)], input="\n".join(cases), capture_output=True, text=True, check=True
+    ).stdout.split("\n")
     got = [tuple(int(v) for v in line.split()) for line in out if line]
     assert got == expected
     assert {d for d, _ in expected} == {0, 1} and {s for _, s in expected} == {0, 1}

@@ -53,8 +53,9 @@ PATH_TOKEN = re.compile(r"\.?(?:([A-Za-z_]\w*)|\[(\d*)\]|(\*))")
 def _document(path: Path) -> dict[str, Any]:
     """The compiled document as a reader of the JSON file sees it (as ``bgc compile`` writes it)."""
     compiled = compile_model(path)
-    document = compiled_document(compiled.plant, compiled.diagnosis, compiled.diagnosis_error,
-                                 compiled.observer)
+    document = compiled_document(
+        compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer
+    )
     return json.loads(json.dumps(document))
 
 
@@ -68,10 +69,11 @@ def _after(lines: list[str], start: int) -> int:
 def _fenced_block(lines: list[str], start: int, language: str) -> str:
     i = _after(lines, start)
     opening = FENCE.match(lines[i]) if i < len(lines) else None
-    assert opening and opening.group(1) == language, \
+    assert opening and opening.group(1) == language, (
         f"line {i + 1}: expected a ```{language} block after the marker"
+    )
     end = next(j for j in range(i + 1, len(lines)) if lines[j].strip() == "```")
-    return "\n".join(lines[i + 1:end])
+    return "\n".join(lines[i + 1 : end])
 
 
 def _table_keys(lines: list[str], start: int) -> list[str]:
@@ -92,8 +94,9 @@ def _table_keys(lines: list[str], start: int) -> list[str]:
 
 def _markers(text: str) -> list[tuple[str, str, int]]:
     lines = text.splitlines()
-    return [(m.group(1), m.group(2), i + 1) for i, line in enumerate(lines)
-            if (m := MARKER.match(line))]
+    return [
+        (m.group(1), m.group(2), i + 1) for i, line in enumerate(lines) if (m := MARKER.match(line))
+    ]
 
 
 def _values_at(value: Any, path: str) -> list[Any]:
@@ -112,7 +115,7 @@ def _values_at(value: Any, path: str) -> list[Any]:
             if key is not None and isinstance(v, dict) and key in v:
                 found.append(v[key])
             elif index is not None and isinstance(v, list):
-                found += v if index == "" else v[int(index):int(index) + 1]
+                found += v if index == "" else v[int(index) : int(index) + 1]
             elif star is not None and isinstance(v, dict):
                 found += list(v.values())
         values = found
@@ -161,11 +164,13 @@ def test_every_top_level_and_plant_key_is_documented(json_doc: str, manipulator)
 
 def test_key_tables_list_exactly_the_keys_in_the_output(json_doc: str, documents, timings):
     lines = json_doc.splitlines()
-    tables = {path: _table_keys(lines, line) for kind, path, line in _markers(json_doc)
-              if kind == "keys"}
+    tables = {
+        path: _table_keys(lines, line) for kind, path, line in _markers(json_doc) if kind == "keys"
+    }
     assert {".", "plant"} <= set(tables), "the top-level and plant key tables are marked"
-    assert set(DIAGNOSIS_TABLES) <= set(tables), \
+    assert set(DIAGNOSIS_TABLES) <= set(tables), (
         f"the fault-diagnosis key tables are marked: {sorted(set(DIAGNOSIS_TABLES) - set(tables))}"
+    )
     for path, keys in tables.items():
         assert len(keys) == len(set(keys)), f"{path}: a key is listed twice"
         if path == "timings":
@@ -191,8 +196,9 @@ def _check_sparse(matrix: dict[str, Any], keys: set[str], entry_keys: set[str], 
 def test_every_sparse_matrix_has_the_documented_keys(json_doc: str, documents):
     lines = json_doc.splitlines()
     (line,) = [n for kind, path, n in _markers(json_doc) if kind == "keys" and path == "plant.A"]
-    (entry_line,) = [n for kind, path, n in _markers(json_doc)
-                     if kind == "keys" and path == "plant.A.entries[]"]
+    (entry_line,) = [
+        n for kind, path, n in _markers(json_doc) if kind == "keys" and path == "plant.A.entries[]"
+    ]
     matrix_keys, entry_keys = set(_table_keys(lines, line)), set(_table_keys(lines, entry_line))
     diagnosis = 0
     for source, document in documents.items():
@@ -243,19 +249,35 @@ def test_timings_keys_are_documented(json_doc: str, timings):
 def _expressions(document: dict[str, Any]) -> list[str]:
     """The expression strings that must parse back with the document's symbols alone."""
     plant = document["plant"]
-    texts = [*document["signals"].values(), *document["state_equations"].values(),
-             *document["output_equations"].values(), *document["dependent_storage"].values(),
-             *(o["combination"] for o in document["offsets"] if o["kind"] == "signal"),
-             *plant["phi"].values(), *plant["phi_y"].values(), *plant["psi"]]
+    texts = [
+        *document["signals"].values(),
+        *document["state_equations"].values(),
+        *document["output_equations"].values(),
+        *document["dependent_storage"].values(),
+        *(o["combination"] for o in document["offsets"] if o["kind"] == "signal"),
+        *plant["phi"].values(),
+        *plant["phi_y"].values(),
+        *plant["psi"],
+    ]
     for name in ("A", "B", "C", "D", "G", "H"):
         texts += [entry["expr"] for entry in plant[name]["entries"]]
     return texts
 
 
 #: The key tables of the fault-diagnosis sections that json-format.md must have.
-DIAGNOSIS_TABLES = ("arrs[]", "residual_form", "residual_form.Upsilon",
-                    "earr", "iearr", "iearr.absolute[]", "iearr.absolute[].terms[]",
-                    "iearr.window[]", "iearr.exact[]", "fsm", "offsets[]")
+DIAGNOSIS_TABLES = (
+    "arrs[]",
+    "residual_form",
+    "residual_form.Upsilon",
+    "earr",
+    "iearr",
+    "iearr.absolute[]",
+    "iearr.absolute[].terms[]",
+    "iearr.window[]",
+    "iearr.exact[]",
+    "fsm",
+    "offsets[]",
+)
 #: Names that ARR-section expressions may use besides the symbol table and the functions:
 #: the window's local time and length, and the integration variable (reserved in models).
 WINDOW_NAMES = ("sigma_window", "T_window", "tau_integration")
@@ -263,12 +285,17 @@ WINDOW_NAMES = ("sigma_window", "T_window", "tau_integration")
 
 def _arr_expressions(document: dict[str, Any]) -> list[str]:
     """The expression strings of the fault-diagnosis sections (signals as functions of t)."""
-    texts = [*(a["expression"] for a in document["arrs"]),
-             *(o["combination"] for o in document["offsets"] if o["kind"] == "storage")]
+    texts = [
+        *(a["expression"] for a in document["arrs"]),
+        *(o["combination"] for o in document["offsets"] if o["kind"] == "storage"),
+    ]
     form = document["residual_form"]
     if form is not None:
-        matrices = [*form["M"], *form["N"], *([form["M3n"], form["Upsilon"]]
-                                              if "M3n" in form else [])]
+        matrices = [
+            *form["M"],
+            *form["N"],
+            *([form["M3n"], form["Upsilon"]] if "M3n" in form else []),
+        ]
         texts += [entry["expr"] for m in matrices for entry in m["entries"]]
         texts += form["Psi"]
     if document["earr"] is not None:
@@ -290,7 +317,8 @@ def test_expressions_parse_back_with_the_symbol_table(documents):
             expression = parse_back(text, symbols)
             assert expression.free_symbols <= names, f"{source}: {text}"
             assert expression == sympy.sympify(
-                text, locals={n: sympy.Symbol(n, real=True) for n in symbols})
+                text, locals={n: sympy.Symbol(n, real=True) for n in symbols}
+            )
 
 
 def test_arr_expressions_parse_back_with_symbols_and_functions(documents):
@@ -305,10 +333,12 @@ def test_arr_expressions_parse_back_with_symbols_and_functions(documents):
         # The recipe of json-format.md, without bgc.
         plain: dict[str, Any] = {n: sympy.Symbol(n, real=True) for n in symbols}
         plain.update({n: sympy.Function(n, real=True) for n in functions})
-        plain.update(t=sympy.Symbol("t"),
-                     sigma_window=sympy.Symbol("sigma_window", real=True),
-                     T_window=sympy.Symbol("T_window", positive=True),
-                     tau_integration=sympy.Symbol("tau_integration", real=True))
+        plain.update(
+            t=sympy.Symbol("t"),
+            sigma_window=sympy.Symbol("sigma_window", real=True),
+            T_window=sympy.Symbol("T_window", positive=True),
+            tau_integration=sympy.Symbol("tau_integration", real=True),
+        )
         for text in _arr_expressions(document):
             expression = parse_back_functions(text, symbols, functions)
             assert {s.name for s in expression.free_symbols} <= names, f"{source}: {text}"
@@ -388,8 +418,7 @@ def test_exit_statuses_are_documented():
 
 def test_every_reserved_name_is_listed():
     markdown = MODEL_DOC.read_text(encoding="utf-8")
-    (item,) = re.findall(r"^- \*\*Reserved names\*\*.*?(?=^- |^#|\Z)", markdown,
-                         flags=re.S | re.M)
+    (item,) = re.findall(r"^- \*\*Reserved names\*\*.*?(?=^- |^#|\Z)", markdown, flags=re.S | re.M)
     listed = set(CODE_SPAN.findall(item))
     assert RESERVED_NAMES - listed == set(), "reserved names the list lacks"
     assert listed - RESERVED_NAMES == set(), "names listed as reserved that bgc accepts"
@@ -405,7 +434,8 @@ def test_the_error_example_is_real_output(tmp_path: Path, capsys):
     model.write_text(_fenced_block(lines, start + 1, "yaml") + "\n", encoding="utf-8")
     shown = markdown.split("this `bad.yaml`", 1)[1].split("\n    bgc: ", 1)[1]
     shown_lines = ["bgc: " + shown.splitlines()[0]] + [
-        line[4:] for line in shown.splitlines()[1:] if line.startswith("      ")]
+        line[4:] for line in shown.splitlines()[1:] if line.startswith("      ")
+    ]
     assert main(["check", str(model)]) == EXIT_INVALID
     printed = capsys.readouterr().err.replace(str(model), "bad.yaml").splitlines()
     assert printed == shown_lines
@@ -415,8 +445,9 @@ def test_the_error_example_is_real_output(tmp_path: Path, capsys):
 
 def test_the_docs_speak_of_the_project_not_of_issues():
     for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
-        found = re.findall(r"\bissues? \d+|\bissue's\b", page.read_text(encoding="utf-8"),
-                           flags=re.I)
+        found = re.findall(
+            r"\bissues? \d+|\bissue's\b", page.read_text(encoding="utf-8"), flags=re.I
+        )
         assert not found, (page.name, found)
 
 
@@ -434,8 +465,8 @@ def test_bond_expressions_parse_back_and_input_derivatives_are_listed(documents)
                     checked += 1
         derivatives = [d["name"] for d in document["input_derivatives"]]
         assert all(symbols[d] == "input_derivative" for d in derivatives), source
-        assert document["plant"]["inputs"][:len(document["inputs"])] == document["inputs"]
-        assert set(document["plant"]["inputs"][len(document["inputs"]):]) <= set(derivatives)
+        assert document["plant"]["inputs"][: len(document["inputs"])] == document["inputs"]
+        assert set(document["plant"]["inputs"][len(document["inputs"]) :]) <= set(derivatives)
     voltage = documents["single_link_manipulator_voltage"]
     assert [d["name"] for d in voltage["input_derivatives"]] == ["dV_dt"]
     assert voltage["plant"]["inputs"] == ["V"] and "dV_dt" in voltage["causality"][0]["flow"]

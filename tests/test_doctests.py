@@ -38,10 +38,14 @@ MODULES = _modules()
 
 def test_every_package_is_walked():
     assert {"bgc", "bgc.bondgraph", "bgc.codegen", "bgc.synthesis"} <= set(MODULES)
-    assert {"bgc.cli", "bgc.bondgraph.loader", "bgc.codegen.c_module",
-            "bgc.synthesis.lti"} <= set(MODULES)
-    examples = sum(len(test.examples) for name in MODULES
-                   for test in doctest.DocTestFinder().find(importlib.import_module(name), name))
+    assert {"bgc.cli", "bgc.bondgraph.loader", "bgc.codegen.c_module", "bgc.synthesis.lti"} <= set(
+        MODULES
+    )
+    examples = sum(
+        len(test.examples)
+        for name in MODULES
+        for test in doctest.DocTestFinder().find(importlib.import_module(name), name)
+    )
     assert examples >= 40  # a module's examples are not silently lost
 
 

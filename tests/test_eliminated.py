@@ -36,8 +36,9 @@ def _values(form, plant, rng, gamma):
     m = rng.normal(size=(n, n))
     P = m @ m.T + np.eye(n)
     if form == "dilated":
-        return forms.Values(P=P, gamma=gamma, eps=0.7, X=rng.normal(size=(n, n)),
-                            N=rng.normal(size=(n, p)))
+        return forms.Values(
+            P=P, gamma=gamma, eps=0.7, X=rng.normal(size=(n, n)), N=rng.normal(size=(n, p))
+        )
     tau = 0.9 if form == "structured" else None
     return forms.Values(P=P, gamma=gamma, eps=0.7, Y=rng.normal(size=(n, p)), tau=tau)
 
@@ -55,8 +56,9 @@ def test_structure_is_the_full_lmi_with_the_gain_split_off(form, gamma):
     term = s.Gamma @ K @ s.Lambda
     ours = s.psi(v.P, scalars) + term + term.T
     tau_free = form == "structured" and gamma is not None
-    full = forms.assemble(forms.lmi(form, plant, v, 0.3, 0.2, forms.numpy_mul, True, tau_free),
-                          "numpy")
+    full = forms.assemble(
+        forms.lmi(form, plant, v, 0.3, 0.2, forms.numpy_mul, True, tau_free), "numpy"
+    )
     assert np.allclose(ours, full, atol=1e-12 * np.abs(full).max())
     # and the gain terms vanish on both bases
     problem = eliminated.eliminate(s, plant.n)
@@ -78,12 +80,19 @@ def test_weights_give_the_balanced_lmi_the_full_route_poses(form, gamma):
     plant = random_plant(5, 11)
     units = np.diag([1e3, 1.0, 1e-2, 40.0, 1.0])  # states in other units: non-trivial scales
     inv = np.linalg.inv(units)
-    plant = forms.PlantData(**{**plant.__dict__, "A": inv @ plant.A @ units,
-                               "C": plant.C @ units * np.array([[1e2], [1e-1]]),
-                               "D2": plant.D2 * np.array([[1e2], [1e-1]]),
-                               "D1": inv @ plant.D1, "Q1": inv @ plant.Q1,
-                               "Q2": plant.Q2 * np.array([[1e2], [1e-1]]),
-                               "G": inv @ plant.G, "H": plant.H @ units})
+    plant = forms.PlantData(
+        **{
+            **plant.__dict__,
+            "A": inv @ plant.A @ units,
+            "C": plant.C @ units * np.array([[1e2], [1e-1]]),
+            "D2": plant.D2 * np.array([[1e2], [1e-1]]),
+            "D1": inv @ plant.D1,
+            "Q1": inv @ plant.Q1,
+            "Q2": plant.Q2 * np.array([[1e2], [1e-1]]),
+            "G": inv @ plant.G,
+            "H": plant.H @ units,
+        }
+    )
     scaled, _ = balance(plant)
     tx, ty, _ = scaled.scales()
     assert len(set(tx)) > 1 and len(set(ty)) > 1  # the balancing did rescale
@@ -99,8 +108,9 @@ def test_weights_give_the_balanced_lmi_the_full_route_poses(form, gamma):
         rows = s.select("p").argmax(axis=1)
         d[rows, rows] = 1 / tx
     tau_free = form == "structured" and gamma is not None
-    full = forms.assemble(forms.lmi(form, scaled, v, 0.3, 0.2, forms.numpy_mul, True,
-                                    tau_free), "numpy")
+    full = forms.assemble(
+        forms.lmi(form, scaled, v, 0.3, 0.2, forms.numpy_mul, True, tau_free), "numpy"
+    )
     assert np.allclose(d @ ours @ d, full, atol=1e-12 * np.abs(full).max())
 
 
@@ -120,8 +130,12 @@ def test_dilated_condition_on_ker_lambda_is_the_direct_forms(balanced):
     direct = eliminated.structure("direct", plant, 0.3, 0.2, 0.2, weights=weights)
     w_dir, _ = eliminated.null_space(direct.Lambda)
     e, p, d = (direct.select(r) @ w_dir for r in ("e", "p", "d"))
-    w_map = (dilated.select("e").T @ e + dilated.select("p").T @ p
-             + dilated.select("x").T @ (plant.A @ e + plant.D1 @ d) + dilated.select("d").T @ d)
+    w_map = (
+        dilated.select("e").T @ e
+        + dilated.select("p").T @ p
+        + dilated.select("x").T @ (plant.A @ e + plant.D1 @ d)
+        + dilated.select("d").T @ d
+    )
     assert np.abs(dilated.Lambda @ w_map).max() <= 1e-12 * np.abs(dilated.Lambda).max()
     m = rng.normal(size=(6, 6))
     P = m @ m.T
@@ -143,9 +157,8 @@ def _same_mu(fast, full):
     against 0.02770, where the eliminated design's full LMI matrix is below -delta and
     every check passes, so 0.02770 is feasible for the full problem)."""
     strictness = max(fast.solver["strictness_used"], full.solver["strictness_used"])
-    slack = 20 * strictness + 1e-7 * full.mu ** 2
-    return (fast.mu ** 2 <= full.mu ** 2 + slack
-            and full.mu ** 2 - fast.mu ** 2 <= 1e-2 * full.mu ** 2 + slack)
+    slack = 20 * strictness + 1e-7 * full.mu**2
+    return fast.mu**2 <= full.mu**2 + slack and full.mu**2 - fast.mu**2 <= 1e-2 * full.mu**2 + slack
 
 
 @pytest.mark.parametrize("n", [4, 8])
@@ -170,7 +183,7 @@ def test_paper_objective_is_eliminated_too(form):
     assert fast.solver["route"] == "eliminated" and fast.certified, fast.reason
     assert full.certified
     # the objective eps - gamma (gamma alone is flat at this optimum: 1e-4 apart)
-    assert fast.mu ** 2 - fast.gamma == pytest.approx(full.mu ** 2 - full.gamma, abs=1e-6)
+    assert fast.mu**2 - fast.gamma == pytest.approx(full.mu**2 - full.gamma, abs=1e-6)
 
 
 def test_infeasibility_is_left_to_the_full_route_and_its_certificate():
@@ -180,10 +193,10 @@ def test_infeasibility_is_left_to_the_full_route_and_its_certificate():
     plant = forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
     settings = Settings(form="dilated", beta=BETA, lam=0.2)
     scaled, _ = balance(plant)
-    s = eliminated.structure("dilated", scaled, BETA, 0.2, 6.0 * 1.01, True,
-                             _balanced_weights(scaled))
-    alone = eliminated.solve(eliminated.eliminate(s, plant.n), {"eps": 1.0}, 1e-7,
-                             {"eps": 0.0})
+    s = eliminated.structure(
+        "dilated", scaled, BETA, 0.2, 6.0 * 1.01, True, _balanced_weights(scaled)
+    )
+    alone = eliminated.solve(eliminated.eliminate(s, plant.n), {"eps": 1.0}, 1e-7, {"eps": 0.0})
     assert alone.status == "primal infeasible"  # the eliminated problem alone: no gain
     found = design(plant, settings)
     assert found.status == INFEASIBLE and found.solver["route"] == "full"
@@ -200,11 +213,19 @@ def test_badly_scaled_units_same_mu_as_the_full_route():
     units = np.diag([1.0, 10.0, 0.1, 4.0, 0.25, 1.0])
     inv = np.linalg.inv(units)
     out = np.array([[10.0], [0.1]])
-    plant = forms.PlantData(**{**plant.__dict__, "A": inv @ plant.A @ units,
-                               "C": plant.C @ units * out, "D2": plant.D2 * out,
-                               "D1": inv @ plant.D1, "Q1": inv @ plant.Q1,
-                               "Q2": plant.Q2 * out, "G": inv @ plant.G,
-                               "H": plant.H @ units})
+    plant = forms.PlantData(
+        **{
+            **plant.__dict__,
+            "A": inv @ plant.A @ units,
+            "C": plant.C @ units * out,
+            "D2": plant.D2 * out,
+            "D1": inv @ plant.D1,
+            "Q1": inv @ plant.Q1,
+            "Q2": plant.Q2 * out,
+            "G": inv @ plant.G,
+            "H": plant.H @ units,
+        }
+    )
     for form in ("direct", "structured"):
         settings = Settings(form=form, beta=BETA, lam=0.2)
         fast, full = design(plant, settings), _full(plant, settings)
@@ -224,8 +245,9 @@ def test_nearly_dependent_outputs_still_certify():
     plant = forms.PlantData(**{**plant.__dict__, "C": c, "D2": d2})
     scaled, _ = balance(plant)
     for form in ("direct", "dilated"):
-        s = eliminated.structure(form, scaled, BETA, 0.2, 0.1 * 1.01, True,
-                                 _balanced_weights(scaled))
+        s = eliminated.structure(
+            form, scaled, BETA, 0.2, 0.1 * 1.01, True, _balanced_weights(scaled)
+        )
         assert eliminated.eliminate(s, plant.n).truncated  # the rank decision on the balanced C
         found = design(plant, Settings(form=form, beta=BETA, lam=0.2))
         full = _full(plant, Settings(form=form, beta=BETA, lam=0.2))
@@ -241,9 +263,18 @@ def test_weights_are_a_congruence_of_the_identity_case():
     plant = random_plant(5, 9)
     T = np.diag([1.0, 10.0, 0.1, 3.0, 0.5])
     Ti = np.linalg.inv(T)
-    scaled = forms.PlantData(A=Ti @ plant.A @ T, C=plant.C @ T, D1=Ti @ plant.D1, D2=plant.D2,
-                             Q1=Ti @ plant.Q1, Q2=plant.Q2, G=Ti @ plant.G, H=plant.H @ T,
-                             lipschitz=plant.lipschitz, psi_lipschitz=plant.psi_lipschitz)
+    scaled = forms.PlantData(
+        A=Ti @ plant.A @ T,
+        C=plant.C @ T,
+        D1=Ti @ plant.D1,
+        D2=plant.D2,
+        Q1=Ti @ plant.Q1,
+        Q2=plant.Q2,
+        G=Ti @ plant.G,
+        H=plant.H @ T,
+        lipschitz=plant.lipschitz,
+        psi_lipschitz=plant.psi_lipschitz,
+    )
     gamma = 0.1 * 1.01
     mus = []
     for data, weights in ((plant, None), (scaled, eliminated.Weights(x=T.T @ T))):
@@ -257,8 +288,10 @@ def test_weights_are_a_congruence_of_the_identity_case():
     assert mus[0] == pytest.approx(mus[1], rel=1e-5)
 
 
-@pytest.mark.parametrize("settings", [Settings(form="direct", beta=BETA, gain_bound=1e3),
-                                      Settings(form="printed", beta=BETA)])
+@pytest.mark.parametrize(
+    "settings",
+    [Settings(form="direct", beta=BETA, gain_bound=1e3), Settings(form="printed", beta=BETA)],
+)
 def test_settings_the_elimination_does_not_cover_go_to_the_full_route(settings):
     # a gain bound (an LMI in Y besides the main one) and the printed form (no solution,
     # ERRATA 13) are not eliminated: the full LMI answers

@@ -45,8 +45,7 @@ def test_dependent_storage_makes_an_input_derivative_appear():
     assert same(plant.D.entries[(0, 1)], Jm / k**2)
     assert any("dV_dt" in w and "ammeter" in w for w in eqs.warnings)
     # With one 1-junction between supply and gyrator, the supply alone fixes the motor speed.
-    assert any("'I_m' is forced into derivative causality by 'supply'" in w
-               for w in eqs.warnings)
+    assert any("'I_m' is forced into derivative causality by 'supply'" in w for w in eqs.warnings)
 
 
 MOMENTUM = """\

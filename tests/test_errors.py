@@ -60,26 +60,35 @@ def test_bond_to_unknown_element():
     assert "unknown element 'cap'" in p.message
 
 
-WRONG_WAY = GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, L: 3.0}").replace(
-    "  c:   {type: C, capacitance: C}\n",
-    "  c:   {type: C, capacitance: C}\n  i:   {type: I, inertance: L}\n"
-    "  y:   {type: Df, measures: flow}\n") + "  - j -> i\n  - j -> y\n"
+WRONG_WAY = (
+    GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, L: 3.0}").replace(
+        "  c:   {type: C, capacitance: C}\n",
+        "  c:   {type: C, capacitance: C}\n  i:   {type: I, inertance: L}\n"
+        "  y:   {type: Df, measures: flow}\n",
+    )
+    + "  - j -> i\n  - j -> y\n"
+)
 
 
-@pytest.mark.parametrize(("bond", "number", "element", "says"), [
-    ("src -> j", 1, "src", "a source's bond points away from it"),
-    ("j -> r", 2, "r", "a resistor's bond points into it"),
-    ("j -> c", 3, "c", "a storage element's bond points into it"),
-    ("j -> i", 4, "i", "a storage element's bond points into it"),
-    ("j -> y", 5, "y", "a detector only receives a bond"),
-])
+@pytest.mark.parametrize(
+    ("bond", "number", "element", "says"),
+    [
+        ("src -> j", 1, "src", "a source's bond points away from it"),
+        ("j -> r", 2, "r", "a resistor's bond points into it"),
+        ("j -> c", 3, "c", "a storage element's bond points into it"),
+        ("j -> i", 4, "i", "a storage element's bond points into it"),
+        ("j -> y", 5, "y", "a detector only receives a bond"),
+    ],
+)
 def test_a_bond_the_wrong_way_round_is_one_line(bond, number, element, says):
     tail, head = bond.split(" -> ")
     text = WRONG_WAY.replace(f"  - {bond}\n", f"  - {head} -> {tail}\n")
     p = one(text)
     assert p.where == f"elements.{element}" and p.line == 12 + number  # the bond's line
-    assert p.message == (f"bond {number} '{head} -> {tail}' is the wrong way round: {says}"
-                         + p.message.split(says, 1)[1])
+    assert p.message == (
+        f"bond {number} '{head} -> {tail}' is the wrong way round: {says}"
+        + p.message.split(says, 1)[1]
+    )
     assert p.message.endswith(f"; write '{tail} -> {head}'")
 
 
@@ -90,32 +99,41 @@ def test_bond_problems_name_the_bond_from_1_and_its_line():
     assert found["bond 4"].line == 16 and "unknown element 'cap'" in found["bond 4"].message
     assert found["bond 5"].line == 17 and "expected 'tail -> head'" in found["bond 5"].message
     p = one(WRONG_WAY.replace("  - j -> r\n", "  - j -> r\n  - j -> r\n"))
-    assert p.where == "elements.r" and "found 2 into it (bond 2 'j -> r', bond 3 'j -> r')" \
-        in p.message
+    assert (
+        p.where == "elements.r"
+        and "found 2 into it (bond 2 'j -> r', bond 3 'j -> r')" in p.message
+    )
 
 
 def test_two_port_needs_one_bond_in_and_one_out():
-    text = GOOD.replace("  j:   {type: \"1\"}",
-                        "  j:   {type: \"1\"}\n  tf: {type: TF, modulus: 2}")
+    text = GOOD.replace('  j:   {type: "1"}', '  j:   {type: "1"}\n  tf: {type: TF, modulus: 2}')
     text = text.replace("  - j -> c\n", "  - j -> tf\n  - c -> tf\n")
     found = problems(text)
     assert any(p.where == "elements.tf" and "out of it" in p.message for p in found)
 
 
 def test_detector_on_the_wrong_junction():
-    text = GOOD.replace("  c:   {type: C, capacitance: C}",
-                        "  c:   {type: C, capacitance: C}\n  v: {type: De, measures: effort}")
+    text = GOOD.replace(
+        "  c:   {type: C, capacitance: C}",
+        "  c:   {type: C, capacitance: C}\n  v: {type: De, measures: effort}",
+    )
     p = one(text + "  - j -> v\n")
     assert p.where == "elements.v" and p.line == 15  # the line of the bond
     assert "De must be bonded from a 0-junction, found 1 'j'" in p.message
 
 
 def test_detector_bonded_the_wrong_way():
-    text = GOOD.replace("  c:   {type: C, capacitance: C}",
-                        "  c:   {type: C, capacitance: C}\n  i: {type: Df, measures: flow}")
+    text = GOOD.replace(
+        "  c:   {type: C, capacitance: C}",
+        "  c:   {type: C, capacitance: C}\n  i: {type: Df, measures: flow}",
+    )
     found = problems(text + "  - i -> j\n")
-    assert any(p.where == "elements.i" and "only receives a bond" in p.message
-               and "bond 4 'i -> j' is the wrong way round" in p.message for p in found)
+    assert any(
+        p.where == "elements.i"
+        and "only receives a bond" in p.message
+        and "bond 4 'i -> j' is the wrong way round" in p.message
+        for p in found
+    )
 
 
 def test_unknown_name_with_did_you_mean():
@@ -135,8 +153,12 @@ def test_one_letter_slip_in_a_short_name_is_suggested():
 
 
 def test_duplicate_id():
-    p = one(GOOD.replace("  c:   {type: C, capacitance: C}",
-                         "  c:   {type: C, capacitance: C}\n  r:   {type: R, resistance: 2}"))
+    p = one(
+        GOOD.replace(
+            "  c:   {type: C, capacitance: C}",
+            "  c:   {type: C, capacitance: C}\n  r:   {type: R, resistance: 2}",
+        )
+    )
     assert p.line == 10 and p.where == "elements.r"
     assert "duplicate key 'r' (first on line 8)" in p.message
 
@@ -174,8 +196,15 @@ def test_expression_cannot_execute_code(tmp_path: Path):
     assert p.where == "elements.src" and "expected a call of a known function" in p.message
     p = one(GOOD.replace("effort: V}", "effort: \"__import__('os')\"}"))
     assert "unknown function '__import__'" in p.message
-    for hostile in ("().__class__.__bases__", "[x for x in V]", "lambda: 0", "V if V else 1",
-                    "'text'", "V.real", "V[0]"):
+    for hostile in (
+        "().__class__.__bases__",
+        "[x for x in V]",
+        "lambda: 0",
+        "V if V else 1",
+        "'text'",
+        "V.real",
+        "V[0]",
+    ):
         p = one(GOOD.replace("effort: V}", f'effort: "{hostile}"}}'))
         assert p.where == "elements.src", hostile
     assert not marker.exists()
@@ -227,15 +256,18 @@ def test_missing_sections_and_wrong_format_version():
 
 
 def test_field_errors_per_type():
-    found = problems(GOOD.replace("capacitance: C}", "capacitance: C, law: \"e = q/C\"}")
-                     .replace("type: Se, effort: V}", "type: Se}"))
+    found = problems(
+        GOOD.replace("capacitance: C}", 'capacitance: C, law: "e = q/C"}').replace(
+            "type: Se, effort: V}", "type: Se}"
+        )
+    )
     messages = {p.where: p.message for p in found}
     assert "exactly one of 'capacitance' or 'law'" in messages["elements.c"]
     assert "Se needs 'effort'" in messages["elements.src"]
 
 
 def test_law_of_the_wrong_form():
-    p = one(GOOD.replace("resistance: R}", "law: \"q = f\"}"))
+    p = one(GOOD.replace("resistance: R}", 'law: "q = f"}'))
     assert 'expected a law of the form "e = g(f)" or "f = g(e)"' in p.message
 
 
@@ -296,19 +328,23 @@ def test_law_that_cannot_be_inverted():
 
 
 def test_caret_is_refused_with_a_hint():
-    p = one(GOOD.replace("resistance: R}", "resistance: \"R^2 + 1\"}"))
+    p = one(GOOD.replace("resistance: R}", 'resistance: "R^2 + 1"}'))
     assert "write x**2" in p.message
 
 
 def test_law_variable_clashing_with_a_model_name():
-    p = one(GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, q: 1.0}")
-            .replace("capacitance: C}", "law: \"e = q/C\"}"))
+    p = one(
+        GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, q: 1.0}").replace(
+            "capacitance: C}", 'law: "e = q/C"}'
+        )
+    )
     assert p.where == "elements.c" and "clash with model names ['q']" in p.message
 
 
 def test_zero_modulus_and_non_finite_constants():
-    text = GOOD.replace("  j:   {type: \"1\"}",
-                        "  j:   {type: \"1\"}\n  tf: {type: TF, modulus: 0}\n  k: {type: \"1\"}")
+    text = GOOD.replace(
+        '  j:   {type: "1"}', '  j:   {type: "1"}\n  tf: {type: TF, modulus: 0}\n  k: {type: "1"}'
+    )
     text = text.replace("  - j -> c\n", "  - j -> tf\n  - tf -> k\n  - k -> c\n")
     p = one(text)
     assert p.where == "elements.tf" and "modulus must not be zero" in p.message
@@ -322,35 +358,51 @@ def test_non_ascii_names_are_refused():
 
 
 def test_names_bgc_generates_for_diagnosis_must_not_clash():
-    text = GOOD.replace("  c:   {type: C, capacitance: C}",
-                        "  c:   {type: C, capacitance: C}\n  i: {type: Df, measures: flow}")
+    text = GOOD.replace(
+        "  c:   {type: C, capacitance: C}",
+        "  c:   {type: C, capacitance: C}\n  i: {type: Df, measures: flow}",
+    )
     p = one(text.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, e_i: 1.0}") + "  - j -> i\n")
     assert p.where == "elements.i" and "output error 'e_i' clashes" in p.message
-    p = one(GOOD.replace("effort: V}", "effort: V, known: false}")
-            .replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, src: 3.0}"))
+    p = one(
+        GOOD.replace("effort: V}", "effort: V, known: false}").replace(
+            "{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, src: 3.0}"
+        )
+    )
     assert p.where == "elements.src" and "unknown source" in p.message
     found = problems(GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, T_window: 1.0}"))
     assert [p.where for p in found] == ["parameters.T_window"]
 
 
 def test_detector_ids_may_not_be_reserved_names():
-    text = GOOD.replace("  c:   {type: C, capacitance: C}",
-                        "  c:   {type: C, capacitance: C}\n  Integral: {type: Df, measures: flow}")
+    text = GOOD.replace(
+        "  c:   {type: C, capacitance: C}",
+        "  c:   {type: C, capacitance: C}\n  Integral: {type: Df, measures: flow}",
+    )
     found = problems(text + "  - j -> Integral\n")
     assert any(p.where == "elements.Integral" and "reserved name" in p.message for p in found)
 
 
 def test_units_of_states_detectors_and_inputs():
-    model = load_model_text(GOOD.replace("inputs: [V]", "inputs: [{name: V, unit: V}]")
-                            .replace("capacitance: C}", "capacitance: C, unit: C}"), "m.yaml")
+    model = load_model_text(
+        GOOD.replace("inputs: [V]", "inputs: [{name: V, unit: V}]").replace(
+            "capacitance: C}", "capacitance: C, unit: C}"
+        ),
+        "m.yaml",
+    )
     assert model.inputs == ("V",) and model.input_units == {"V": "V"}
     assert model.by_id["c"].unit == "C" and model.by_id["r"].unit is None
-    found = problems(GOOD.replace("inputs: [V]", "inputs: [{nam: V, unit: [1]}]")
-                     .replace("capacitance: C}", "capacitance: C, unit: 5}")
-                     .replace("resistance: R}", "resistance: R, unit: ohm}"))
+    found = problems(
+        GOOD.replace("inputs: [V]", "inputs: [{nam: V, unit: [1]}]")
+        .replace("capacitance: C}", "capacitance: C, unit: 5}")
+        .replace("resistance: R}", "resistance: R, unit: ohm}")
+    )
     messages = {(p.line, p.where, p.message) for p in found}
-    assert (4, "inputs[0]", "unknown key 'nam' (did you mean 'name'?); expected name, unit, "
-            "description") in messages
+    assert (
+        4,
+        "inputs[0]",
+        "unknown key 'nam' (did you mean 'name'?); expected name, unit, description",
+    ) in messages
     assert (4, "inputs[0]", "expected unit as text, found a list") in messages
     assert any(w == "inputs[0]" and "expected an input name" in m for _, w, m in messages)
     assert (9, "elements.c", "unit: expected text, found int 5") in messages
@@ -359,32 +411,42 @@ def test_units_of_states_detectors_and_inputs():
 
 def test_numbers_a_double_cannot_hold_are_errors():
     big = "1" + "0" * 400
-    found = problems(GOOD.replace("R: 1.0", f"R: {big}")
-                     .replace("resistance: R}", f'resistance: "{big} * R"}}')
-                     .replace("capacitance: C}", 'capacitance: "10**300 * 10**300 * C"}'))
+    found = problems(
+        GOOD.replace("R: 1.0", f"R: {big}")
+        .replace("resistance: R}", f'resistance: "{big} * R"}}')
+        .replace("capacitance: C}", 'capacitance: "10**300 * 10**300 * C"}')
+    )
     messages = {(p.where, p.message) for p in found}
     assert ("parameters.R", "expected a finite number, found an int of 401 digits") in messages
-    assert ("elements.r", "resistance: expected numbers that a double holds, found a number "
-            "of 401 digits") in messages
-    assert ("elements.c", "capacitance: expected numbers that a double holds, found a number "
-            "of 601 digits") in messages
+    assert (
+        "elements.r",
+        "resistance: expected numbers that a double holds, found a number of 401 digits",
+    ) in messages
+    assert (
+        "elements.c",
+        "capacitance: expected numbers that a double holds, found a number of 601 digits",
+    ) in messages
     load_model_text(GOOD.replace("capacitance: C}", 'capacitance: "2**1000 * C"}'), "m.yaml")
 
 
-@pytest.mark.parametrize("text, message", [
-    ("log(0)*V", "infinite or undefined value"),
-    ("V/(0**2)", "division by zero"),
-    ("sqrt(-1)*V", "found I, which is complex"),
-    ("(-8)**(1/3)*V", "complex"),
-    ("asin(2)*V", "found asin(2), which is complex"),
-    ("exp(1000)*V", "expected numbers that a double holds, found exp(1000)"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("log(0)*V", "infinite or undefined value"),
+        ("V/(0**2)", "division by zero"),
+        ("sqrt(-1)*V", "found I, which is complex"),
+        ("(-8)**(1/3)*V", "complex"),
+        ("asin(2)*V", "found asin(2), which is complex"),
+        ("exp(1000)*V", "expected numbers that a double holds, found exp(1000)"),
+    ],
+)
 def test_constant_parts_must_be_real_finite_doubles(text, message):
     p = one(GOOD.replace("effort: V}", f'effort: "{text}"}}'))
     assert p.where == "elements.src" and message in p.message
 
 
 def test_constant_parts_that_are_fine():
-    model = load_model_text(GOOD.replace("effort: V}", 'effort: "V*pi/2 + sqrt(2) + exp(-700)"}'),
-                            "m.yaml")
+    model = load_model_text(
+        GOOD.replace("effort: V}", 'effort: "V*pi/2 + sqrt(2) + exp(-700)"}'), "m.yaml"
+    )
     assert model.by_id["src"].attrs["effort"].has(sympy.pi)

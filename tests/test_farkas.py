@@ -38,9 +38,13 @@ def paper() -> PlantData:
 
 def _toy(constants, coefficients, strict=True) -> farkas.AffineSystem:
     """Scalar inequalities ``c_j + a_j x > 0`` in one variable x."""
-    return farkas.AffineSystem(("x",), tuple(
-        farkas.Block(f"b{j}", np.array([[c]]), sp.csr_matrix([[a]]), strict)
-        for j, (c, a) in enumerate(zip(constants, coefficients, strict=True))))
+    return farkas.AffineSystem(
+        ("x",),
+        tuple(
+            farkas.Block(f"b{j}", np.array([[c]]), sp.csr_matrix([[a]]), strict)
+            for j, (c, a) in enumerate(zip(constants, coefficients, strict=True))
+        ),
+    )
 
 
 def _ones(count: int) -> list[np.ndarray]:
@@ -48,6 +52,7 @@ def _ones(count: int) -> list[np.ndarray]:
 
 
 # --- the theorem on toy systems -------------------------------------------------------------
+
 
 def test_a_certificate_proves_and_a_wrong_one_does_not():
     system = _toy([0.0, -1.0], [1.0, -1.0])  # x > 0 and x < -1
@@ -57,8 +62,10 @@ def test_a_certificate_proves_and_a_wrong_one_does_not():
     for z in ([1.0, 1.0], [1.0, 0.0], [0.0, 1.0], [3.0, 1.0]):
         candidate = [np.array([[v]]) for v in z]
         assert not farkas.verify(feasible, candidate, "any").verified
-    assert farkas.auxiliary(feasible) is None or not farkas.verify(
-        feasible, farkas.auxiliary(feasible), "aux").verified
+    assert (
+        farkas.auxiliary(feasible) is None
+        or not farkas.verify(feasible, farkas.auxiliary(feasible), "aux").verified
+    )
 
 
 def test_a_certificate_that_needs_the_margin_is_not_a_proof():
@@ -92,11 +99,12 @@ def test_coefficients_are_extracted_exactly_beside_huge_constants(paper):
     P = np.zeros((n, n))
     P[rows, cols] = P[cols, rows] = x[:at]
     gamma, eps = x[at], x[at + 1]
-    X = x[at + 2:at + 2 + n * n].reshape(n, n)
-    N = x[at + 2 + n * n:].reshape(n, p)
+    X = x[at + 2 : at + 2 + n * n].reshape(n, n)
+    N = x[at + 2 + n * n :].reshape(n, p)
     values = forms.Values(P=P, gamma=np.asarray(gamma), eps=eps, X=X, N=N)
-    direct = -forms.assemble(forms.lmi("dilated", paper, values, 1.0, 0.2, forms.numpy_mul),
-                             "numpy")
+    direct = -forms.assemble(
+        forms.lmi("dilated", paper, values, 1.0, 0.2, forms.numpy_mul), "numpy"
+    )
     block = system.blocks[1]
     ours = block.constant + farkas.smat(block.coefficients @ x, block.size)
     assert np.allclose(ours, direct, rtol=0, atol=1e-12 * np.abs(direct).max())
@@ -106,8 +114,8 @@ def test_coefficients_are_extracted_exactly_beside_huge_constants(paper):
 
 # --- the printed form: the (1,1) block argument -----------------------------------------------
 
-def printed_certificate(plant: PlantData, beta: float, fixed_gamma: bool
-                        ) -> list[np.ndarray]:
+
+def printed_certificate(plant: PlantData, beta: float, fixed_gamma: bool) -> list[np.ndarray]:
     """By hand: W = I on the (1,1) block of -M, 0 elsewhere, and Z_P = 2 beta W. Then the
     P terms cancel (the (1,1) block holds 2 beta P; P appears elsewhere only off the
     diagonal blocks, where W is 0), X and N do not appear in block (1,1), and
@@ -134,7 +142,7 @@ def test_printed_form_hand_certificate_verifies(paper, objective):
     assert found.verified, found.detail
     # its margin by hand: -c / (tr Z ||F_0||_F)
     n = paper.n
-    c = -np.sum(paper.C ** 2) - (n * gamma ** 2 if fixed else 0.0)
+    c = -np.sum(paper.C**2) - (n * gamma**2 if fixed else 0.0)
     f0 = np.concatenate([farkas.svec(b.constant) for b in system.blocks])
     assert found.margin == pytest.approx(-c / ((n + 2 * n) * np.linalg.norm(f0)), rel=1e-9)
     assert found.residual < 1e-13
@@ -160,6 +168,7 @@ def test_printed_form_of_the_flexible_joint_is_proven_infeasible():
 
 # --- the dilated form above its ceiling 1/lambda - beta ---------------------------------------
 
+
 def dilated_certificate(plant: PlantData, beta: float, lam: float) -> list[np.ndarray]:
     """By hand, for gamma fixed: Z = E W E^T on the rows (e, p, x) with E (u, v) = (u, v,
     -u/lambda) and W = [[I, cI], [cI, c^2 I]], c = 1/lambda - beta; Z_P = 0.
@@ -171,10 +180,14 @@ def dilated_certificate(plant: PlantData, beta: float, lam: float) -> list[np.nd
     """
     n, k = plant.n, plant.disturbances
     c = 1 / lam - beta
-    E = np.vstack([np.hstack([np.eye(n), np.zeros((n, n))]),
-                   np.hstack([np.zeros((n, n)), np.eye(n)]),
-                   np.hstack([-np.eye(n) / lam, np.zeros((n, n))]),
-                   np.zeros((k, 2 * n))])
+    E = np.vstack(
+        [
+            np.hstack([np.eye(n), np.zeros((n, n))]),
+            np.hstack([np.zeros((n, n)), np.eye(n)]),
+            np.hstack([-np.eye(n) / lam, np.zeros((n, n))]),
+            np.zeros((k, 2 * n)),
+        ]
+    )
     W = np.kron(np.array([[1.0, c], [c, c * c]]), np.eye(n))
     out = [np.zeros((n, n)), E @ W @ E.T]
     if k:
@@ -194,6 +207,7 @@ def test_dilated_form_above_its_ceiling_hand_certificate_verifies(paper):
 
 
 # --- no false proofs --------------------------------------------------------------------------
+
 
 def rc_plant(cv: float = 1e-6) -> tuple[PlantData, Settings]:
     """``Sf:Q -> 0{C: Cv, R: Rl = 1000, De: P}`` with ``observer: {}``, in SI units."""
@@ -222,10 +236,16 @@ def test_badly_scaled_rc_circuit_is_feasible_and_never_proven_infeasible():
     -2 lambda. Clarabel reports this problem PrimalInfeasible; that must not become a proof."""
     plant, s = rc_plant()
     a, c, lam, beta = plant.A[0, 0], plant.C[0, 0], s.lam, s.beta
-    point = forms.Values(P=np.array([[lam * c * c + 1]]), gamma=0.0, eps=0.0,
-                         X=np.array([[1.0]]), N=np.array([[(c * c + a) / c]]))
-    matrix = forms.assemble(forms.lmi("dilated", plant, point, beta, lam, forms.numpy_mul,
-                                      nonlinear=False), "numpy")
+    point = forms.Values(
+        P=np.array([[lam * c * c + 1]]),
+        gamma=0.0,
+        eps=0.0,
+        X=np.array([[1.0]]),
+        N=np.array([[(c * c + a) / c]]),
+    )
+    matrix = forms.assemble(
+        forms.lmi("dilated", plant, point, beta, lam, forms.numpy_mul, nonlinear=False), "numpy"
+    )
     assert np.linalg.eigvalsh(matrix).max() < 0  # feasible
     problem, _ = ob._pose(plant, s, 0.0, False, s.strictness)
     outcome = ob._solve(problem, s.solver)
@@ -245,9 +265,13 @@ def test_badly_scaled_rc_circuit_is_feasible_and_never_proven_infeasible():
 def _restricted(system: farkas.AffineSystem, prefix: str) -> farkas.AffineSystem:
     """The system with the variables named ``prefix[...]`` fixed at 0."""
     keep = [i for i, name in enumerate(system.variables) if not name.startswith(prefix + "[")]
-    return farkas.AffineSystem(tuple(system.variables[i] for i in keep), tuple(
-        farkas.Block(b.name, b.constant, b.coefficients[:, keep], b.strict)
-        for b in system.blocks))
+    return farkas.AffineSystem(
+        tuple(system.variables[i] for i in keep),
+        tuple(
+            farkas.Block(b.name, b.constant, b.coefficients[:, keep], b.strict)
+            for b in system.blocks
+        ),
+    )
 
 
 @st.composite
@@ -255,7 +279,7 @@ def plants(draw):
     n = draw(st.integers(1, 3))
     p = draw(st.integers(1, n))
     k = draw(st.integers(0, 2))
-    seed = draw(st.integers(0, 2 ** 31))
+    seed = draw(st.integers(0, 2**31))
     rng = np.random.default_rng(seed)
     scale = 10.0 ** draw(st.integers(-3, 3))
     A = rng.normal(size=(n, n)) + 2.0 * np.eye(n)  # unstable: no gain is no answer
@@ -268,15 +292,23 @@ def plants(draw):
     S = np.diag(scale ** np.arange(n))
     Si = np.linalg.inv(S)
     lipschitz = 0.05
-    return PlantData(A=S @ A @ Si, C=C @ Si, D1=S @ D1, D2=D2, Q1=np.zeros((n, 0)),
-                     Q2=np.zeros((p, 0)), G=S @ G, H=H @ Si,
-                     lipschitz=lipschitz * float(np.linalg.norm(S @ G, 2)
-                                             * np.linalg.norm(H @ Si, 2)),
-                     psi_lipschitz=lipschitz)
+    return PlantData(
+        A=S @ A @ Si,
+        C=C @ Si,
+        D1=S @ D1,
+        D2=D2,
+        Q1=np.zeros((n, 0)),
+        Q2=np.zeros((p, 0)),
+        G=S @ G,
+        H=H @ Si,
+        lipschitz=lipschitz * float(np.linalg.norm(S @ G, 2) * np.linalg.norm(H @ Si, 2)),
+        psi_lipschitz=lipschitz,
+    )
 
 
-@settings(max_examples=25, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(plant=plants(), form=st.sampled_from(["direct", "dilated", "structured"]))
 def test_no_false_proofs_on_feasible_random_plants(plant, form):
     """A plant whose design is certified (the LMI's largest eigenvalue at the solution is
@@ -310,18 +342,26 @@ def test_no_false_proofs_on_feasible_random_plants(plant, form):
 
 # --- scaled problems --------------------------------------------------------------------------
 
-def _congruent_system(system: farkas.AffineSystem, transforms, weights
-                      ) -> farkas.AffineSystem:
+
+def _congruent_system(system: farkas.AffineSystem, transforms, weights) -> farkas.AffineSystem:
     """``T_j^T F_j(W x) T_j``: each block congruent, each variable rescaled."""
+
     def svec_map(T, n):
         columns = np.eye(n * (n + 1) // 2)
         return np.stack([farkas.svec(T.T @ farkas.smat(e, n) @ T) for e in columns], axis=1)
 
-    return farkas.AffineSystem(system.variables, tuple(
-        farkas.Block(b.name, T.T @ b.constant @ T,
-                     sp.csr_matrix(svec_map(T, b.size) @ b.coefficients.toarray()
-                                   @ np.diag(weights)), b.strict)
-        for b, T in zip(system.blocks, transforms, strict=True)))
+    return farkas.AffineSystem(
+        system.variables,
+        tuple(
+            farkas.Block(
+                b.name,
+                T.T @ b.constant @ T,
+                sp.csr_matrix(svec_map(T, b.size) @ b.coefficients.toarray() @ np.diag(weights)),
+                b.strict,
+            )
+            for b, T in zip(system.blocks, transforms, strict=True)
+        ),
+    )
 
 
 def test_a_certificate_of_a_congruent_system_maps_back(paper):
@@ -335,14 +375,16 @@ def test_a_certificate_of_a_congruent_system_maps_back(paper):
     value = sum(float(np.sum(z * b.constant)) for z, b in zip(hand, system.blocks, strict=True))
     weights = 10.0 ** rng.integers(-3, 4, size=len(system.variables))
     for spread in (0, 20):
-        transforms = [np.diag(2.0 ** rng.integers(-spread, spread + 1, size=b.size))
-                      @ (np.eye(b.size) + 0.1 * np.triu(rng.normal(size=(b.size, b.size)), 1))
-                      for b in system.blocks]
+        transforms = [
+            np.diag(2.0 ** rng.integers(-spread, spread + 1, size=b.size))
+            @ (np.eye(b.size) + 0.1 * np.triu(rng.normal(size=(b.size, b.size)), 1))
+            for b in system.blocks
+        ]
         scaled = _congruent_system(system, transforms, weights)
         carried = farkas.congruent(hand, [np.linalg.inv(T) for T in transforms])
-        assert sum(float(np.sum(z * b.constant)) for z, b in zip(carried, scaled.blocks,
-                                                                  strict=True)) \
-            == pytest.approx(value, rel=1e-9)
+        assert sum(
+            float(np.sum(z * b.constant)) for z, b in zip(carried, scaled.blocks, strict=True)
+        ) == pytest.approx(value, rel=1e-9)
         z = np.concatenate([farkas.svec(m) for m in carried])
         K = sp.vstack([b.coefficients for b in scaled.blocks]).toarray()
         assert np.abs(K.T @ z).max() <= 1e-12 * (np.abs(K).T @ np.abs(z)).max()
@@ -355,6 +397,7 @@ def test_a_certificate_of_a_congruent_system_maps_back(paper):
 
 
 # --- the record -------------------------------------------------------------------------------
+
 
 def test_the_json_record_says_a_certificate_was_verified(tmp_path: Path):
     model = tmp_path / "m.yaml"

@@ -31,8 +31,10 @@ t = TIME
 
 
 def _table(fsm) -> dict[str, dict[str, int | None]]:
-    return {row: dict(zip(fsm.columns, values, strict=True))
-            for row, values in zip(fsm.rows, fsm.matrix, strict=True)}
+    return {
+        row: dict(zip(fsm.columns, values, strict=True))
+        for row, values in zip(fsm.rows, fsm.matrix, strict=True)
+    }
 
 
 def test_dc_motor_with_a_flexible_shaft_by_hand():
@@ -65,9 +67,11 @@ def test_three_tank_by_hand():
         assert sympy.expand(a.expression - expected[a.detector]) == 0, a.detector
     table = _table(fault_signature(arrs))
     ones = {row: {c for c, v in values.items() if v} for row, values in table.items()}
-    assert ones == {"h1": {"pump1", "C1", "R13v", "h1", "h3"},
-                    "h3": {"C3", "R13v", "R32v", "h1", "h3", "h2"},
-                    "h2": {"pump2", "C2", "R32v", "R20v", "h3", "h2"}}
+    assert ones == {
+        "h1": {"pump1", "C1", "R13v", "h1", "h3"},
+        "h3": {"C3", "R13v", "R32v", "h1", "h3", "h2"},
+        "h2": {"pump2", "C2", "R32v", "R20v", "h3", "h2"},
+    }
 
 
 TWO_DAMPERS = """
@@ -168,8 +172,10 @@ class _Spec:
         lines.append(f"inputs: [{', '.join(inputs)}]")
         lines.append("elements:")
         for name, spec in elements.items():
-            fields = ", ".join(f"{k}: \"{v}\"" if k in ("type", "law") or " " in str(v)
-                               else f"{k}: {v}" for k, v in spec.items())
+            fields = ", ".join(
+                f'{k}: "{v}"' if k in ("type", "law") or " " in str(v) else f"{k}: {v}"
+                for k, v in spec.items()
+            )
             lines.append(f"  {name}: {{{fields}}}")
         lines.append("bonds:")
         lines += [f"  - {b}" for b in self.bonds]
@@ -232,15 +238,20 @@ def _random_spec(rng: random.Random) -> _Spec:
 def _value(expression: sympy.Expr, rng: random.Random) -> complex:
     """The expression at a random point: every signal, derivative, integral and symbol a
     float in [0.5, 2]."""
-    atoms = sorted(expression.atoms(sympy.Integral) | expression.atoms(sympy.Derivative),
-                   key=sympy.default_sort_key)
-    number = sympy.sympify(expression.xreplace(
-        {a: sympy.Float(rng.uniform(0.5, 2.0)) for a in atoms}))
+    atoms = sorted(
+        expression.atoms(sympy.Integral) | expression.atoms(sympy.Derivative),
+        key=sympy.default_sort_key,
+    )
+    number = sympy.sympify(
+        expression.xreplace({a: sympy.Float(rng.uniform(0.5, 2.0)) for a in atoms})
+    )
     functions = sorted(number.atoms(sympy.Function), key=sympy.default_sort_key)
-    number = sympy.sympify(number.xreplace(
-        {f: sympy.Float(rng.uniform(0.5, 2.0)) for f in functions}))
-    number = number.xreplace({s: sympy.Float(rng.uniform(0.5, 2.0))
-                              for s in sorted(number.free_symbols, key=str)})
+    number = sympy.sympify(
+        number.xreplace({f: sympy.Float(rng.uniform(0.5, 2.0)) for f in functions})
+    )
+    number = number.xreplace(
+        {s: sympy.Float(rng.uniform(0.5, 2.0)) for s in sorted(number.free_symbols, key=str)}
+    )
     return complex(sympy.N(number))
 
 
@@ -248,8 +259,9 @@ def _depends(expression: sympy.Expr, d: sympy.Expr, rng: random.Random) -> bool:
     """Whether ``expression`` depends on the signal ``d``: a partial derivative with respect
     to d or a derivative of it (inside integrals too) that is nonzero at a random point in
     floating point, or that sympy cannot reduce to zero."""
-    bare = expression.replace(lambda e: isinstance(e, sympy.Integral),
-                              lambda e: sympy.Symbol("integral") * e.function)
+    bare = expression.replace(
+        lambda e: isinstance(e, sympy.Integral), lambda e: sympy.Symbol("integral") * e.function
+    )
     atoms = [d, *(a for a in bare.atoms(sympy.Derivative) if a.expr == d)]
     stand_ins = {a: sympy.Symbol(f"A{k}") for k, a in enumerate(atoms)}
     plain = bare.xreplace(stand_ins)  # the outer atom matches first: d' before d
@@ -306,8 +318,7 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
                         raise AssertionError((spec.text(column), row, expression))
             for row, expression in faulty.items():
                 expected = _depends(expression, d, rng)
-                assert table[row][column] == int(expected), (spec.text(), row, column,
-                                                             expression)
+                assert table[row][column] == int(expected), (spec.text(), row, column, expression)
                 zeros += not expected
                 checked += 1
         if graphs >= 30:
@@ -326,7 +337,7 @@ def test_fsm_does_not_depend_on_the_order_of_the_file(seed):
     elements = lines[start:end]
     rng.shuffle(elements)
     bonds_end = next(i for i in range(end + 1, len(lines)) if not lines[i].startswith("  - "))
-    bonds = lines[end + 1:bonds_end]
+    bonds = lines[end + 1 : bonds_end]
     rng.shuffle(bonds)
     shuffled = "\n".join(lines[:start] + elements + ["bonds:"] + bonds + lines[bonds_end:])
     got = _table(fault_signature(derive_arrs(load_model_text(shuffled))))
@@ -344,8 +355,9 @@ def _with_input_fault(model, element_id: str):
     attrs = dict(element.attrs)
     if "law" in attrs:
         law = attrs["law"]
-        attrs["law"] = dataclasses.replace(law, expression=law.expression + d,
-                                           linear_coefficient=None)
+        attrs["law"] = dataclasses.replace(
+            law, expression=law.expression + d, linear_coefficient=None
+        )
     elif element.type.name in ("TF", "GY"):
         attrs["modulus"] = attrs["modulus"] + d
     else:
@@ -353,8 +365,11 @@ def _with_input_fault(model, element_id: str):
         attrs[field] = attrs[field] + d
     changed = dataclasses.replace(element, attrs=attrs)
     return dataclasses.replace(
-        model, inputs=(*model.inputs, name), symbols={**model.symbols, name: d},
-        elements=tuple(changed if e.id == element_id else e for e in model.elements))
+        model,
+        inputs=(*model.inputs, name),
+        symbols={**model.symbols, name: d},
+        elements=tuple(changed if e.id == element_id else e for e in model.elements),
+    )
 
 
 ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))

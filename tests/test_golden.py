@@ -33,8 +33,12 @@ def _masked(text: str) -> str:
     """
     text = re.sub(re.escape(f"bgc {bgc.__version__}"), "bgc <version>", text)
     text = re.sub(r"^(OBSERVER_GAIN|OBSERVER_P) = .*$", r"\1 = <masked>", text, flags=re.M)
-    return re.sub(r"^(static const double \w+_(gain|lyapunov)_values\[\d+\]) = \{[^}]*\};$",
-                  r"\1 = { <masked> };", text, flags=re.M)
+    return re.sub(
+        r"^(static const double \w+_(gain|lyapunov)_values\[\d+\]) = \{[^}]*\};$",
+        r"\1 = { <masked> };",
+        text,
+        flags=re.M,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -49,5 +53,6 @@ def test_generated_code_matches_the_golden_file(files, file):
     if os.environ.get("BGC_UPDATE_GOLDEN"):
         golden.write_text(text, encoding="utf-8")
     assert golden.exists(), f"missing {golden}; run with BGC_UPDATE_GOLDEN=1"
-    assert text == golden.read_text(encoding="utf-8"), \
+    assert text == golden.read_text(encoding="utf-8"), (
         f"{file} differs from {golden}; if intended, regenerate (see the module docstring)"
+    )

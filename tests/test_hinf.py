@@ -18,8 +18,12 @@ def _sweep_peak(a, b, c, d, points: int = 4000) -> float:
     import scipy.optimize
 
     magnitudes = np.abs(np.linalg.eigvals(a))
-    grid = np.concatenate([[0.0], np.logspace(np.log10(magnitudes.min() / 1e3),
-                                              np.log10(magnitudes.max() * 1e3), points)])
+    grid = np.concatenate(
+        [
+            [0.0],
+            np.logspace(np.log10(magnitudes.min() / 1e3), np.log10(magnitudes.max() * 1e3), points),
+        ]
+    )
 
     def sigma(w: float) -> float:
         return float(np.linalg.svd(frequency_response(a, b, c, d, w), compute_uv=False)[0])
@@ -28,9 +32,12 @@ def _sweep_peak(a, b, c, d, points: int = 4000) -> float:
     best = float(values.max())
     for k in np.argsort(values)[-5:]:
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-        found = scipy.optimize.minimize_scalar(lambda w: -sigma(w), bounds=(lo, hi),
-                                               method="bounded",
-                                               options={"xatol": 1e-12 * max(hi, 1.0)})
+        found = scipy.optimize.minimize_scalar(
+            lambda w: -sigma(w),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-12 * max(hi, 1.0)},
+        )
         best = max(best, -float(found.fun))
     return best
 
@@ -77,7 +84,7 @@ def test_lightly_damped_peak_is_found_between_sweep_points():
     zeta = 1e-4
     a = np.array([[0.0, 1.0], [-1.0, -2 * zeta]])
     b, c, d = np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]), np.zeros((1, 1))
-    exact = 1 / (2 * zeta * np.sqrt(1 - zeta ** 2))
+    exact = 1 / (2 * zeta * np.sqrt(1 - zeta**2))
     assert hinf_norm(a, b, c, d) == pytest.approx(exact, rel=1e-7)
     assert hinf_norm(a, b, c, d) >= exact * (1 - 1e-12)
 
@@ -88,5 +95,6 @@ def test_unstable_and_empty_systems():
     assert hinf_norm(a, one, one, one) == float("inf")
     assert hinf_norm(-a, np.zeros((1, 0)), one, np.zeros((1, 0))) == 0.0
     assert hinf_norm(-a, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1))) == 0.0
-    assert hinf_norm(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)),
-                     np.array([[3.0, 4.0]])) == pytest.approx(5.0)
+    assert hinf_norm(
+        np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), np.array([[3.0, 4.0]])
+    ) == pytest.approx(5.0)

@@ -36,11 +36,14 @@ def test_backward_difference_is_exact_for_polynomials_of_degree_order_plus_1(ord
     times = np.arange(12) * dt
     for degree in range(order + 2):
         x = times**degree
-        exact = np.zeros_like(times) if degree < order else (
-            np.prod(range(degree - order + 1, degree + 1)) * times**(degree - order))
+        exact = (
+            np.zeros_like(times)
+            if degree < order
+            else (np.prod(range(degree - order + 1, degree + 1)) * times ** (degree - order))
+        )
         estimate = causal_derivative(x, dt, order)
-        np.testing.assert_allclose(estimate[order + 1:], exact[order + 1:], atol=1e-8)
-        assert np.all(np.isnan(estimate[:order + 1]))
+        np.testing.assert_allclose(estimate[order + 1 :], exact[order + 1 :], atol=1e-8)
+        assert np.all(np.isnan(estimate[: order + 1]))
     assert backward_weights(1).tolist() == [1.5, -2.0, 0.5]
 
 
@@ -58,10 +61,13 @@ def _sampled_run(samples: int):
     u = sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t)
     run = simulate(plant, {"u": u}, 2.0, order=0, samples=samples)
     numbers = {s: sympy.Float(v) for s, v in plant.equations.model.parameter_values.items()}
-    outputs = [sympy.lambdify((t, run.symbols), run.outputs[name][0].xreplace(numbers), "numpy")
-               for name in ("y1", "y2")]
-    y = np.column_stack([[float(f(time, run.states[:, k])) for k, time in enumerate(run.times)]
-                         for f in outputs])
+    outputs = [
+        sympy.lambdify((t, run.symbols), run.outputs[name][0].xreplace(numbers), "numpy")
+        for name in ("y1", "y2")
+    ]
+    y = np.column_stack(
+        [[float(f(time, run.states[:, k])) for k, time in enumerate(run.times)] for f in outputs]
+    )
     uu = sympy.lambdify(t, u, "numpy")(run.times)
     return run.times, y, uu
 
@@ -93,11 +99,14 @@ def test_window_iearr_equals_the_weighted_integral_of_the_earr_numerically(manip
     taps = kernel(np.arange(window + 1) * dt) * dt
     taps[[0, -1]] *= 0.5
     for i, linear in enumerate(diagnosis.earr.linear):
-        analytic = linear.xreplace(values).subs(
-            {err: x for err, x in zip(errors, e_exprs, strict=True)}).doit()
+        analytic = (
+            linear.xreplace(values)
+            .subs({err: x for err, x in zip(errors, e_exprs, strict=True)})
+            .doit()
+        )
         earr = sympy.lambdify(t, analytic, "numpy")(times)
         for k in (window, 700, len(times) - 1):
-            reference = float(np.dot(taps, earr[k - window:k + 1]))
+            reference = float(np.dot(taps, earr[k - window : k + 1]))
             assert abs(iearr[k, i] - reference) <= 1e-5 * max(1.0, abs(reference))
         assert np.all(np.isnan(iearr[:window, i]))
 
@@ -128,10 +137,13 @@ def test_exact_earr_numeric(manipulator):
     e = np.column_stack([sympy.lambdify(t, x, "numpy")(times) for x in e_exprs])
     r = residuals.earrs(times, e, y, np.zeros((len(times), 1)), form="exact")
     values = {s: sympy.Float(v) for s, v in diagnosis.arrs.model.parameter_values.items()}
-    subs = {**dict(zip(diagnosis.earr.errors, e_exprs, strict=True)),
-            **dict(zip(diagnosis.arrs.outputs, y_exprs, strict=True))}
-    exact = sympy.lambdify(t, diagnosis.earr.exact[1].xreplace(values).subs(subs).doit(),
-                           "numpy")(times)
+    subs = {
+        **dict(zip(diagnosis.earr.errors, e_exprs, strict=True)),
+        **dict(zip(diagnosis.arrs.outputs, y_exprs, strict=True)),
+    }
+    exact = sympy.lambdify(t, diagnosis.earr.exact[1].xreplace(values).subs(subs).doit(), "numpy")(
+        times
+    )
     np.testing.assert_allclose(r[10:, 1], exact[10:], rtol=1e-4, atol=1e-6)
 
 
@@ -143,8 +155,9 @@ def test_evaluation_function_and_threshold():
     assert np.all(np.isnan(J[:69]))
     np.testing.assert_allclose(J[69:, 0], np.sqrt(window * 4.0 * dt))
     np.testing.assert_allclose(J[69:, 1], np.sqrt(window * 1.0 * dt))
-    np.testing.assert_allclose(threshold([J, 0.5 * J], margin=1.2),
-                               1.2 * np.sqrt(window * dt * np.array([4.0, 1.0])))
+    np.testing.assert_allclose(
+        threshold([J, 0.5 * J], margin=1.2), 1.2 * np.sqrt(window * dt * np.array([4.0, 1.0]))
+    )
 
 
 def test_bad_arguments(manipulator):

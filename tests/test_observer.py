@@ -61,17 +61,21 @@ def condition_38(data: PlantData, found: Design, structured: bool = False) -> fl
     d_cl = data.D1 - L @ data.D2
     n = data.n
     tau = found.variables.get("tau", 1.0)
-    bound = (P @ data.G @ data.G.T @ P / tau + tau * gamma ** 2 * data.H.T @ data.H) \
-        if structured \
-        else (P @ P + gamma ** 2 * np.eye(n))
+    bound = (
+        (P @ data.G @ data.G.T @ P / tau + tau * gamma**2 * data.H.T @ data.H)
+        if structured
+        else (P @ P + gamma**2 * np.eye(n))
+    )
     corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
     cross = P @ d_cl + data.C.T @ data.D2
-    full = np.block([[corner, cross],
-                     [cross.T, data.D2.T @ data.D2 - mu ** 2 * np.eye(data.disturbances)]])
+    full = np.block(
+        [[corner, cross], [cross.T, data.D2.T @ data.D2 - mu**2 * np.eye(data.disturbances)]]
+    )
     return float(np.linalg.eigvalsh((full + full.T) / 2).max())
 
 
 # --- the paper's example ------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("solver", ["clarabel", "cvxopt"])
 def test_printed_form_is_infeasible_with_its_reason(paper, solver):
@@ -129,8 +133,7 @@ def test_nonlinear_error_decays_at_rate_beta(paper):
         x, xh = z[:4], z[4:]
         u = math.sin(t)
         b = np.array([0.08 * u, 0, 0, 0])
-        return np.concatenate([A @ x + b + phi(x),
-                               A @ xh + b + phi(xh) + L @ (C @ x - C @ xh)])
+        return np.concatenate([A @ x + b + phi(x), A @ xh + b + phi(xh) + L @ (C @ x - C @ xh)])
 
     z0 = np.array([0.3, 0.1, -0.2, 1.5, 0, 0, 0, 0])
     times = np.linspace(0, 3, 61)
@@ -172,18 +175,19 @@ def test_not_covered_when_gamma_is_below_the_plant_bound(paper):
 
 # --- LTI checks ---------------------------------------------------------------------------
 
+
 def _sweep_peak(a, b, c, d):
     omegas = np.concatenate([[0], np.logspace(-3, 4, 20000)])
-    return max(np.linalg.svd(frequency_response(a, b, c, d, w), compute_uv=False)[0]
-               for w in omegas)
+    return max(
+        np.linalg.svd(frequency_response(a, b, c, d, w), compute_uv=False)[0] for w in omegas
+    )
 
 
 def test_hinf_norm_matches_closed_forms_and_sweeps():
     zeta, wn = 0.05, 3.0  # wn^2/(s^2 + 2 zeta wn s + wn^2) peaks at 1/(2 zeta sqrt(1-zeta^2))
-    a = np.array([[0, 1], [-wn ** 2, -2 * zeta * wn]])
-    b, c, d = np.array([[0], [wn ** 2]]), np.array([[1.0, 0]]), np.zeros((1, 1))
-    assert hinf_norm(a, b, c, d) == pytest.approx(1 / (2 * zeta * math.sqrt(1 - zeta ** 2)),
-                                                  rel=1e-7)
+    a = np.array([[0, 1], [-(wn**2), -2 * zeta * wn]])
+    b, c, d = np.array([[0], [wn**2]]), np.array([[1.0, 0]]), np.zeros((1, 1))
+    assert hinf_norm(a, b, c, d) == pytest.approx(1 / (2 * zeta * math.sqrt(1 - zeta**2)), rel=1e-7)
     rng = np.random.default_rng(7)
     for _ in range(5):
         m = rng.normal(size=(4, 4))
@@ -205,9 +209,18 @@ def test_pbh_finds_unobservable_modes_and_design_refuses():
     c = np.array([[0.0, 1.0]])
     (mode,) = unobservable_modes(a, c)
     assert mode.eigenvalue == pytest.approx(0.5)
-    data = PlantData(A=a, C=c, D1=np.eye(2), D2=np.zeros((1, 2)), Q1=np.zeros((2, 0)),
-                     Q2=np.zeros((1, 0)), G=np.zeros((2, 0)), H=np.zeros((0, 2)),
-                     lipschitz=0.0, psi_lipschitz=0.0)
+    data = PlantData(
+        A=a,
+        C=c,
+        D1=np.eye(2),
+        D2=np.zeros((1, 2)),
+        Q1=np.zeros((2, 0)),
+        Q2=np.zeros((1, 0)),
+        G=np.zeros((2, 0)),
+        H=np.zeros((0, 2)),
+        lipschitz=0.0,
+        psi_lipschitz=0.0,
+    )
     found = design(data, Settings(form="direct"))
     assert found.status == UNDETECTABLE and "not detectable" in found.reason
 
@@ -225,9 +238,18 @@ def test_random_plants_are_certified(seed, form):
     g[n - 1, 0] = 1.0
     h = np.zeros((1, n))
     h[0, 0] = 1.0
-    data = PlantData(A=a, C=c, D1=rng.normal(size=(n, 3)) * 0.1,
-                     D2=rng.normal(size=(2, 3)) * 0.01, Q1=rng.normal(size=(n, 1)),
-                     Q2=np.zeros((2, 1)), G=g * 0.2, H=h, lipschitz=0.2, psi_lipschitz=1.0)
+    data = PlantData(
+        A=a,
+        C=c,
+        D1=rng.normal(size=(n, 3)) * 0.1,
+        D2=rng.normal(size=(2, 3)) * 0.01,
+        Q1=rng.normal(size=(n, 1)),
+        Q2=np.zeros((2, 1)),
+        G=g * 0.2,
+        H=h,
+        lipschitz=0.2,
+        psi_lipschitz=1.0,
+    )
     found = design(data, Settings(form=form, beta=0.5, lam=0.1))
     assert found.certified, found.reason
     assert condition_38(data, found, structured=form == "structured") <= 1e-9
@@ -246,9 +268,18 @@ def test_plants_without_disturbances_are_designed(form, solver):
     g[n - 1, 0] = 0.2
     h = np.zeros((1, n))
     h[0, 0] = 1.0
-    data = PlantData(A=a, C=rng.normal(size=(2, n)), D1=np.zeros((n, 0)), D2=np.zeros((2, 0)),
-                     Q1=rng.normal(size=(n, 1)), Q2=np.zeros((2, 1)), G=g, H=h,
-                     lipschitz=0.2, psi_lipschitz=1.0)
+    data = PlantData(
+        A=a,
+        C=rng.normal(size=(2, n)),
+        D1=np.zeros((n, 0)),
+        D2=np.zeros((2, 0)),
+        Q1=rng.normal(size=(n, 1)),
+        Q2=np.zeros((2, 1)),
+        G=g,
+        H=h,
+        lipschitz=0.2,
+        psi_lipschitz=1.0,
+    )
     found = design(data, Settings(form=form, beta=0.5, lam=0.1, solver=solver))
     assert found.certified, found.reason
     assert found.mu is None
@@ -256,8 +287,9 @@ def test_plants_without_disturbances_are_designed(form, solver):
     assert np.linalg.eigvals(a - found.L @ data.C).real.max() < -0.5
 
 
-NO_DISTURBANCES = driven_rl("rl", R=2.0, L=0.5, b=0.4,
-                            sections="observer: {form: direct, beta: 0.1}\n")
+NO_DISTURBANCES = driven_rl(
+    "rl", R=2.0, L=0.5, b=0.4, sections="observer: {form: direct, beta: 0.1}\n"
+)
 
 
 def test_model_without_disturbances_compiles_a_certified_observer(tmp_path: Path):
@@ -282,9 +314,18 @@ def flexible_joint(scale: float = 1.0) -> PlantData:
     h = np.array([[0.0, 0.0, 1.0, 0.0]])
     d1 = np.zeros((4, 2))
     d1[1, 0] = d1[3, 1] = 0.1
-    return PlantData(A=FJ_A, C=np.eye(4)[:2], D1=d1, D2=np.zeros((2, 2)),
-                     Q1=np.eye(4)[:, [1]], Q2=np.zeros((2, 1)), G=g, H=h,
-                     lipschitz=3.33 * scale, psi_lipschitz=scale)
+    return PlantData(
+        A=FJ_A,
+        C=np.eye(4)[:2],
+        D1=d1,
+        D2=np.zeros((2, 2)),
+        Q1=np.eye(4)[:, [1]],
+        Q2=np.zeros((2, 1)),
+        G=g,
+        H=h,
+        lipschitz=3.33 * scale,
+        psi_lipschitz=scale,
+    )
 
 
 def test_flexible_joint_structured_form_goes_far_beyond_full_state():
@@ -305,7 +346,9 @@ def test_flexible_joint_structured_form_goes_far_beyond_full_state():
 
 # --- model sections -----------------------------------------------------------------------
 
-NAMED = BARE.replace("B: {value: 4.6e-3,", "B: {value: 4.6e-3, uncertainty: 10%,") + """
+NAMED = (
+    BARE.replace("B: {value: 4.6e-3,", "B: {value: 4.6e-3, uncertainty: 10%,")
+    + """
 faults:
   - {name: f_act, at: amp}
   - {name: f_B, parameter: B}
@@ -317,6 +360,7 @@ disturbances:
   D2: [[-0.001, 0, 0.003], [0, -0.010, -0.002]]
 observer: {form: direct, ranges: {p_I_m: [-0.1, 0.1]}}
 """
+)
 
 
 def test_named_faults_give_the_hand_derived_columns():
@@ -338,7 +382,9 @@ def test_named_faults_give_the_hand_derived_columns():
 
 
 def test_section_problems_are_reported_with_lines_all_at_once():
-    text = BARE + """
+    text = (
+        BARE
+        + """
 faults:
   Q1: [[0.08, 1], [0, 0], [0, 0]]
   Q2: [[0, 0.01], [0.001, 0], [0, 0]]
@@ -346,6 +392,7 @@ disturbances: {D1: [[1], [2], [3], [4]], D2: [[0], [1]]}
 initial: {x: [0, 0]}
 observer: {form: direct, ranges: {omega: [0, 1]}}
 """
+    )
     with pytest.raises(ModelError) as caught:
         observer_setup(compile_text(text))
     messages = [str(p) for p in caught.value.problems]
@@ -357,12 +404,15 @@ observer: {form: direct, ranges: {omega: [0, 1]}}
 
 
 def test_structural_section_errors_come_with_the_model_load():
-    text = BARE + """
+    text = (
+        BARE
+        + """
 faults:
   - {name: f_x, at: R_m}
   - {name: K, parameter: K}
 observer: {form: dilate, beta: -1, max_lmi_rows: 2.5}
 """
+    )
     with pytest.raises(ModelError) as caught:
         load_model_text(text, "m.yaml")
     text_ = str(caught.value)
@@ -400,9 +450,12 @@ def test_nonlinear_output_is_refused(tmp_path: Path):
 
 # --- command line and outputs ----------------------------------------------------------------
 
+
 def test_compile_writes_the_observer_record(tmp_path: Path):
-    assert main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o",
-                 str(tmp_path), "-q"]) == 0
+    assert (
+        main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o", str(tmp_path), "-q"])
+        == 0
+    )
     record = json.loads((tmp_path / "single_link_manipulator.json").read_text())["observer"]
     assert record["certified"] and record["form"] == "dilated"
     L = np.array(record["L"])
@@ -465,18 +518,34 @@ def test_lmi_rows_counts_the_posed_matrix(form):
         n = 5
         g = np.zeros((n, 2))
         g[0, 0] = g[1, 1] = 1.0
-        data = PlantData(A=-np.eye(n), C=rng.normal(size=(2, n)), D1=rng.normal(size=(n, k)),
-                         D2=rng.normal(size=(2, k)), Q1=np.zeros((n, 0)), Q2=np.zeros((2, 0)),
-                         G=g, H=np.eye(n)[:3], lipschitz=1.0, psi_lipschitz=1.0)
+        data = PlantData(
+            A=-np.eye(n),
+            C=rng.normal(size=(2, n)),
+            D1=rng.normal(size=(n, k)),
+            D2=rng.normal(size=(2, k)),
+            Q1=np.zeros((n, 0)),
+            Q2=np.zeros((2, 0)),
+            G=g,
+            H=np.eye(n)[:3],
+            lipschitz=1.0,
+            psi_lipschitz=1.0,
+        )
         zeros = np.zeros((n, n))
         for fixed in (True, False):
             for nonlinear in (True, False):
                 tau_free = form == "structured" and fixed and nonlinear
-                values = forms.Values(P=zeros, gamma=1.0 if fixed else np.array(1.0),
-                                      eps=np.array(0.5), X=zeros, N=np.zeros((n, 2)),
-                                      Y=np.zeros((n, 2)), tau=np.array(1.0))
-                matrix = forms.lmi(form, data, values, 0.5, 0.2, forms.numpy_mul, nonlinear,
-                                   tau_free)
+                values = forms.Values(
+                    P=zeros,
+                    gamma=1.0 if fixed else np.array(1.0),
+                    eps=np.array(0.5),
+                    X=zeros,
+                    N=np.zeros((n, 2)),
+                    Y=np.zeros((n, 2)),
+                    tau=np.array(1.0),
+                )
+                matrix = forms.lmi(
+                    form, data, values, 0.5, 0.2, forms.numpy_mul, nonlinear, tau_free
+                )
                 built = forms.assemble(matrix, "numpy").shape[0]
                 assert forms.lmi_rows(form, data, fixed, nonlinear, tau_free) == built
 
@@ -486,10 +555,18 @@ def test_too_large_lmi_is_refused_before_solving():
     n = 60
     g = np.zeros((n, 1))
     g[n - 1, 0] = 0.1
-    data = PlantData(A=-np.eye(n) + 0.1 * rng.normal(size=(n, n)) / math.sqrt(n),
-                     C=rng.normal(size=(2, n)), D1=rng.normal(size=(n, 3)),
-                     D2=np.zeros((2, 3)), Q1=np.zeros((n, 0)), Q2=np.zeros((2, 0)), G=g,
-                     H=np.eye(n)[:1], lipschitz=0.1, psi_lipschitz=1.0)
+    data = PlantData(
+        A=-np.eye(n) + 0.1 * rng.normal(size=(n, n)) / math.sqrt(n),
+        C=rng.normal(size=(2, n)),
+        D1=rng.normal(size=(n, 3)),
+        D2=np.zeros((2, 3)),
+        Q1=np.zeros((n, 0)),
+        Q2=np.zeros((2, 0)),
+        G=g,
+        H=np.eye(n)[:1],
+        lipschitz=0.1,
+        psi_lipschitz=1.0,
+    )
     found = design(data, Settings(form="dilated", beta=0.1))  # 3 n + 3 = 183 rows
     assert found.status == "too-large" and not found.certified
     assert "183 rows" in found.reason and "max_lmi_rows = 160" in found.reason
@@ -507,17 +584,19 @@ assert MOTOR.count("\nobserver: {") == 1
 POINT = (0.05, 1e-3, 2e-3, -4e-4), (12.0,)
 
 
-def _motor(fault: str = "faults: [{name: f_km, parameter: km}]",
-           point: str = "operating_point: {x: [0.05, 1.0e-3, 2.0e-3, -4.0e-4], u: [12]}, "
-           ) -> str:
+def _motor(
+    fault: str = "faults: [{name: f_km, parameter: km}]",
+    point: str = "operating_point: {x: [0.05, 1.0e-3, 2.0e-3, -4.0e-4], u: [12]}, ",
+) -> str:
     return MOTOR.replace("\nobserver: {", f"\n{fault}\nobserver: {{{point}")
 
 
 def _sweep(a, b, c, d, omegas):
     """|G(j w)| of a one-column transfer at each frequency (numpy, not bgc's lti)."""
     n = a.shape[0]
-    return np.array([np.linalg.norm(c @ np.linalg.solve(1j * w * np.eye(n) - a, b) + d)
-                     for w in omegas])
+    return np.array(
+        [np.linalg.norm(c @ np.linalg.solve(1j * w * np.eye(n) - a, b) + d) for w in omegas]
+    )
 
 
 def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
@@ -536,9 +615,11 @@ def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
     assert column.signal == "f_km = dkm" and column.evaluated_at == POINT
     assert [str(e) for e in column.direction] == ["-p_Jm/J_m", "p_La/L_a", "0", "0", "0", "0"]
     (note,) = setup.notes
-    assert note.startswith("fault f_km: direction G_f(x, u) evaluated at the operating point, "
-                           "x: p_La = 0.05, p_Jm = 0.001, q_Ks = 0.002, p_JL = -0.0004 "
-                           "(observer.operating_point); u: V = 12")
+    assert note.startswith(
+        "fault f_km: direction G_f(x, u) evaluated at the operating point, "
+        "x: p_La = 0.05, p_Jm = 0.001, q_Ks = 0.002, p_JL = -0.0004 "
+        "(observer.operating_point); u: V = 12"
+    )
     assert "d/dt p_La: -p_Jm/J_m; d/dt p_Jm: p_La/L_a" in note
     # the fault-sensitivity figures are those of that constant column, computed here with
     # numpy from A, C, L and the column alone
@@ -548,13 +629,18 @@ def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
     q = np.array(column.state)[:, None] - found.L @ np.array(column.output)[:, None]
     c, d = setup.data.C, np.array(column.output)[:, None]
     # a grid with the poles' frequencies in it (where a resonance peaks), then refined
-    omegas = np.unique(np.concatenate([[0.0], np.logspace(-3, 6, 4000),
-                                       np.abs(np.linalg.eigvals(a).imag)]))
+    omegas = np.unique(
+        np.concatenate([[0.0], np.logspace(-3, 6, 4000), np.abs(np.linalg.eigvals(a).imag)])
+    )
     gains = _sweep(a, q, c, d, omegas)
     k = int(np.argmax(gains))
     lo, hi = omegas[max(k - 1, 0)], omegas[min(k + 1, len(omegas) - 1)]
-    peak = -minimize_scalar(lambda w: -_sweep(a, q, c, d, [w])[0], bounds=(lo, hi),
-                            method="bounded", options={"xatol": 1e-10}).fun
+    peak = -minimize_scalar(
+        lambda w: -_sweep(a, q, c, d, [w])[0],
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-10},
+    ).fun
     assert found.hinf_fault == pytest.approx(max(peak, gains.max()), rel=1e-6)
     band = np.linspace(0.0, found.hminus_band, 4001)  # one column: H-minus is min |G|
     assert found.hminus_fault == pytest.approx(_sweep(a, q, c, d, band).min(), rel=1e-4)
@@ -564,18 +650,25 @@ def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
     assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
     record = json.loads((tmp_path / "out" / "dc_motor_flexible_shaft.json").read_text())
     (fault,) = record["observer"]["faults"]
-    assert fault["direction"] == {"states": ["-p_Jm/J_m", "p_La/L_a", "0", "0"],
-                                  "outputs": ["0", "0"]}
+    assert fault["direction"] == {
+        "states": ["-p_Jm/J_m", "p_La/L_a", "0", "0"],
+        "outputs": ["0", "0"],
+    }
     assert fault["evaluated_at"] == {"x": list(POINT[0]), "u": list(POINT[1])}
     from bgc.codegen.json_report import parse_back
 
     names = {n: sympy.Symbol(n, real=True) for n in ("p_Jm", "J_m", "p_La", "L_a")}
-    assert [parse_back(e, record["symbols"]) for e in fault["direction"]["states"][:2]] == \
-        [-names["p_Jm"] / names["J_m"], names["p_La"] / names["L_a"]]
+    assert [parse_back(e, record["symbols"]) for e in fault["direction"]["states"][:2]] == [
+        -names["p_Jm"] / names["J_m"],
+        names["p_La"] / names["L_a"],
+    ]
     assert fault["Q1"] == list(column.state)
     assert record["observer"]["notes"] == [note]
-    assert record["observer"]["operating_point"] == {"x": list(POINT[0]), "u": [12.0],
-                                                      "from": "observer.operating_point"}
+    assert record["observer"]["operating_point"] == {
+        "x": list(POINT[0]),
+        "u": [12.0],
+        "from": "observer.operating_point",
+    }
     assert f"- note: {note}" in (tmp_path / "out" / "dc_motor_flexible_shaft.md").read_text()
 
 
@@ -586,16 +679,18 @@ def test_the_operating_point_defaults_to_the_initial_state():
     assert "(the initial state initial.x); u: V = 0" in setup.notes[0]
     (warning,) = setup.warnings
     assert "direction is zero at the operating point" in warning
-    text = _motor(point="").replace("initial: {x: [0, 0, 0, 0]",
-                                    "initial: {x: [0.05, 1.0e-3, 0, 0]")
+    text = _motor(point="").replace(
+        "initial: {x: [0, 0, 0, 0]", "initial: {x: [0.05, 1.0e-3, 0, 0]"
+    )
     (column,) = observer_setup(compile_text(text)).faults
     assert column.state == pytest.approx((-10.0, 1.0, 0.0, 0.0))
 
 
 def test_operating_point_problems_are_model_errors_with_lines():
     text = _motor(point="operating_point: {x: [1, 2], u: [1, 2, 3]}, ")
-    line = 1 + text.splitlines().index(next(s for s in text.splitlines()
-                                            if s.startswith("observer: {operating_point")))
+    line = 1 + text.splitlines().index(
+        next(s for s in text.splitlines() if s.startswith("observer: {operating_point"))
+    )
     with pytest.raises(ModelError) as caught:
         observer_setup(compile_text(text))
     messages = sorted(str(p) for p in caught.value.problems)
@@ -603,11 +698,14 @@ def test_operating_point_problems_are_model_errors_with_lines():
         f"test.yaml:{line}: observer.operating_point.u: expected 1 values, one per plant input "
         f"(V), found 3",
         f"test.yaml:{line}: observer.operating_point.x: expected 4 values, one per state "
-        f"(p_La, p_Jm, q_Ks, p_JL), found 2"]
-    for bad, says in (("operating_point: {}, ", "expected {x: [...], u: [...]}"),
-                      ("operating_point: , ", "expected {x: [...], u: [...]}"),
-                      ("operating_point: {x: [0, a, 0, 0]}, ", "expected a list of finite"),
-                      ("operating_point: {uu: [1]}, ", "unknown key (did you mean 'u'?)")):
+        f"(p_La, p_Jm, q_Ks, p_JL), found 2",
+    ]
+    for bad, says in (
+        ("operating_point: {}, ", "expected {x: [...], u: [...]}"),
+        ("operating_point: , ", "expected {x: [...], u: [...]}"),
+        ("operating_point: {x: [0, a, 0, 0]}, ", "expected a list of finite"),
+        ("operating_point: {uu: [1]}, ", "unknown key (did you mean 'u'?)"),
+    ):
         with pytest.raises(ModelError) as caught:
             load_model_text(_motor(point=bad), "m.yaml")
         (problem,) = caught.value.problems
@@ -644,8 +742,9 @@ bonds: [src -> tf, tf -> j, j -> mass, j -> damp, j -> y]
 
 def test_a_source_fault_through_a_modulated_transformer():
     # e2 = e1/(1 + n x): the fault on u enters d(p_mass)/dt as f/(1 + n x)
-    faults = MODULATED + ("faults: [{name: f_u, at: src}]\n"
-                          "observer: {operating_point: {x: [0, 2]}}\n")
+    faults = MODULATED + (
+        "faults: [{name: f_u, at: src}]\nobserver: {operating_point: {x: [0, 2]}}\n"
+    )
     setup = observer_setup(compile_text(faults))
     assert [str(s) for s in compile_text(MODULATED).states] == ["p_mass", "x"]
     (column,) = setup.faults

@@ -75,19 +75,22 @@ observer: {}
 
 #: The zoo's hydraulic cylinder in SI units (C = diag(1.49e13, 0.2, 1), every state
 #: measured), with an observer and a detection sample time.
-HYDRAULIC = (MODELS / "hydraulic_cylinder.yaml").read_text(encoding="utf-8") + """
+HYDRAULIC = (
+    (MODELS / "hydraulic_cylinder.yaml").read_text(encoding="utf-8")
+    + """
 observer: {form: structured}
 detection: {dt: 1.0e-4}
 """
+)
 
 
-def rc(cv: float = 1e-6, rl: float = 1000.0, observer: str = "",
-       disturbance: bool = False) -> str:
+def rc(cv: float = 1e-6, rl: float = 1000.0, observer: str = "", disturbance: bool = False) -> str:
     extra = "disturbances: [{name: d_v, at: P}]\n" if disturbance else ""
     return RC.format(cv=cv, rl=rl, extra=extra, observer=observer)
 
 
 # --- independent references ---------------------------------------------------------------
+
 
 def user_lmi_38(data: PlantData, found: Design, structured: bool = False) -> np.ndarray:
     """The quadratic-form matrix of (38) in the user's units, from the design's P and L
@@ -100,13 +103,14 @@ def user_lmi_38(data: PlantData, found: Design, structured: bool = False) -> np.
     if data.G.shape[1] == 0 or gamma == 0:
         bound = np.zeros_like(P)
     elif structured:
-        bound = P @ data.G @ data.G.T @ P / tau + tau * gamma ** 2 * data.H.T @ data.H
+        bound = P @ data.G @ data.G.T @ P / tau + tau * gamma**2 * data.H.T @ data.H
     else:
-        bound = P @ P + gamma ** 2 * np.eye(data.n)
+        bound = P @ P + gamma**2 * np.eye(data.n)
     corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
     cross = P @ d_cl + data.C.T @ data.D2
-    full = np.block([[corner, cross],
-                     [cross.T, data.D2.T @ data.D2 - mu ** 2 * np.eye(data.disturbances)]])
+    full = np.block(
+        [[corner, cross], [cross.T, data.D2.T @ data.D2 - mu**2 * np.eye(data.disturbances)]]
+    )
     return (full + full.T) / 2
 
 
@@ -144,6 +148,7 @@ def error_decays(data: PlantData, found: Design) -> bool:
 
 # --- the RC circuit -----------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
 def test_rc_circuit_in_si_units_certifies_every_form(form):
     """Was: dilated `infeasible` (a scaling failure reported as a proof), structured a
@@ -174,6 +179,7 @@ def test_rc_circuit_in_other_units_gives_the_same_mu_and_verdict(form):
 
 # --- SI-versus-rescaled pairs over the zoo ------------------------------------------------
 
+
 def rescaled(data: PlantData, factors: np.ndarray) -> PlantData:
     """The plant with its states in other units, ``x_new = S x``: what changing the units of
     the parameters does to the linear part (``A -> S A S^-1``, ``C -> C S^-1``, ``D1 -> S
@@ -182,9 +188,17 @@ def rescaled(data: PlantData, factors: np.ndarray) -> PlantData:
     s = np.asarray(factors, dtype=float)
     reads = [int(np.flatnonzero(row)[0]) for row in data.H]
     psi = data.psi_lipschitz / s[reads[0]] if reads else data.psi_lipschitz
-    return replace(data, A=s[:, None] * data.A / s[None, :], C=data.C / s[None, :],
-                   D1=s[:, None] * data.D1, Q1=s[:, None] * data.Q1, G=s[:, None] * data.G,
-                   H=data.H, psi_lipschitz=psi, lipschitz=data.lipschitz)
+    return replace(
+        data,
+        A=s[:, None] * data.A / s[None, :],
+        C=data.C / s[None, :],
+        D1=s[:, None] * data.D1,
+        Q1=s[:, None] * data.Q1,
+        G=s[:, None] * data.G,
+        H=data.H,
+        psi_lipschitz=psi,
+        lipschitz=data.lipschitz,
+    )
 
 
 def _zoo_with_observers() -> list[str]:
@@ -195,7 +209,7 @@ def _factors(n: int, reads: list[int]) -> np.ndarray:
     """Deterministic, wide, not powers of two; the states psi reads share one factor (so that
     psi's bound in the new 2-norm is the old one divided by it)."""
     exponents = np.array([(-1) ** i * (3 + 2 * i) for i in range(n)], dtype=float)
-    factors = 10.0 ** exponents * (1 + 0.37 * np.arange(n))
+    factors = 10.0**exponents * (1 + 0.37 * np.arange(n))
     if reads:
         factors[reads] = factors[reads[0]]
     return factors
@@ -224,7 +238,8 @@ def test_zoo_models_rescaled_give_the_same_mu_and_verdict(name):
         if first.certified:
             assert first.mu == pytest.approx(second.mu, rel=1e-3)
             assert negative_definite_by_equilibration(
-                user_lmi_38(other, second, structured=form == "structured"))
+                user_lmi_38(other, second, structured=form == "structured")
+            )
 
 
 def test_rescaling_a_linear_zoo_plant_changes_nothing_but_units():
@@ -233,9 +248,8 @@ def test_rescaling_a_linear_zoo_plant_changes_nothing_but_units():
     section, so one is built here)."""
     text = (MODELS / "series_rlc.yaml").read_text()
     setup = observer_setup(compile_text(text + "\nobserver: {}\n"))
-    data = replace(setup.data, D2=np.ones((setup.data.outputs, 1)),
-                   D1=np.zeros((setup.data.n, 1)))
-    factors = np.array([1e-9 * 3.0 ** i if i % 2 == 0 else 1e7 for i in range(data.n)])
+    data = replace(setup.data, D2=np.ones((setup.data.outputs, 1)), D1=np.zeros((setup.data.n, 1)))
+    factors = np.array([1e-9 * 3.0**i if i % 2 == 0 else 1e7 for i in range(data.n)])
     for form in ("dilated", "direct", "structured"):
         settings = replace(setup.settings, form=form)
         first, second = design(data, settings), design(rescaled(data, factors), settings)
@@ -245,9 +259,9 @@ def test_rescaling_a_linear_zoo_plant_changes_nothing_but_units():
 
 # --- the two-state plant with 7e-14 and 1e11 ------------------------------------------------
 
+
 @pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
-def test_two_state_plant_gives_an_honest_status_never_a_traceback(form, tmp_path: Path,
-                                                                 capsys):
+def test_two_state_plant_gives_an_honest_status_never_a_traceback(form, tmp_path: Path, capsys):
     """Was: numpy.linalg.LinAlgError (singular X) for dilated and structured, exit 1."""
     model = tmp_path / "two.yaml"
     model.write_text(TWO_STATE.replace("observer: {}", f"observer: {{form: {form}}}"))
@@ -280,13 +294,15 @@ def test_a_singular_gain_recovery_is_solver_failed_not_a_traceback():
     scaled, scaling = balance(setup.data)
     context = obs._Context(setup.data, scaled, scaling, setup.settings, False)
     n, p = scaled.n, scaled.outputs
-    values = obs.forms.Values(P=np.eye(n), gamma=0.0, eps=0.0, X=np.zeros((n, n)),
-                              N=np.ones((n, p)))
+    values = obs.forms.Values(
+        P=np.eye(n), gamma=0.0, eps=0.0, X=np.zeros((n, n)), N=np.ones((n, p))
+    )
     found = obs._checked(context, values, dict(lipschitz=0.0, scaling=scaling))
     assert found.status == SOLVER_FAILED and "singular" in (found.reason or "")
 
 
 # --- the hydraulic plant, every state measured --------------------------------------------
+
 
 def test_pbh_has_a_scale():
     """A mode seen only through an output of gain 1e13 is seen: was `undetectable`."""
@@ -294,9 +310,18 @@ def test_pbh_has_a_scale():
     c = np.array([[1.4e13, 0.0], [0.0, 1.0]])
     from bgc.synthesis.lti import unobservable_modes
 
-    data = PlantData(A=a, C=c, D1=np.zeros((2, 0)), D2=np.zeros((2, 0)), Q1=np.zeros((2, 0)),
-                     Q2=np.zeros((2, 0)), G=np.zeros((2, 0)), H=np.zeros((0, 2)),
-                     lipschitz=0.0, psi_lipschitz=0.0)
+    data = PlantData(
+        A=a,
+        C=c,
+        D1=np.zeros((2, 0)),
+        D2=np.zeros((2, 0)),
+        Q1=np.zeros((2, 0)),
+        Q2=np.zeros((2, 0)),
+        G=np.zeros((2, 0)),
+        H=np.zeros((0, 2)),
+        lipschitz=0.0,
+        psi_lipschitz=0.0,
+    )
     assert unobservable_modes(a, c)  # without a scale: the slow mode is "invisible"
     scaled, _ = balance(data)
     assert not unobservable_modes(scaled.A, scaled.C)
@@ -315,14 +340,14 @@ def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
     fastest = float(np.abs(np.linalg.eigvals(data.A - found.L @ data.C)).max())
     assert found.sampling["dt"] == 1e-4
     assert found.sampling["max_abs_eig_dt"] == pytest.approx(fastest * 1e-4, rel=1e-6)
-    assert (fastest * 1e-4 > obs.SAMPLED_LIMIT) == any("max|eig(A - L C)| * dt" in w
-                                                        for w in result.warnings)
+    assert (fastest * 1e-4 > obs.SAMPLED_LIMIT) == any(
+        "max|eig(A - L C)| * dt" in w for w in result.warnings
+    )
 
 
 def test_sampling_warning_reaches_the_compile_warnings(tmp_path: Path):
     model = tmp_path / "rc.yaml"
-    model.write_text(rc(observer="form: direct, least_norm: false")
-                     + "detection: {dt: 0.01}\n")
+    model.write_text(rc(observer="form: direct, least_norm: false") + "detection: {dt: 0.01}\n")
     out = tmp_path / "out"
     assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
     document = json.loads((out / "rc.json").read_text())
@@ -336,6 +361,7 @@ def test_sampling_warning_reaches_the_compile_warnings(tmp_path: Path):
 
 # --- the least-norm gain ------------------------------------------------------------------
 
+
 def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
     """The RC is stable on its own: a least-norm gain is (near) zero; the record has both
     norms and the step is switched off by least_norm: false."""
@@ -348,16 +374,21 @@ def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
     record = with_step.least_norm
     assert record["norm"] <= record["norm_solved"]
     assert record["norm"] == pytest.approx(float(np.linalg.norm(with_step.L, 2)))
-    assert record["norm_solved"] == pytest.approx(float(np.linalg.norm(without.L, 2)),
-                                                  rel=1e-3)
+    assert record["norm_solved"] == pytest.approx(float(np.linalg.norm(without.L, 2)), rel=1e-3)
     assert negative_definite_by_equilibration(user_lmi_38(on.data, with_step))
     model = tmp_path / "rc.yaml"
     model.write_text(rc(observer="form: direct"))
     out = tmp_path / "out"
     assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
     least = json.loads((out / "rc.json").read_text())["observer"]["least_norm"]
-    assert set(least) == {"applied", "norm_solved", "norm", "balanced_norm_solved",
-                          "balanced_norm", "steps"}
+    assert set(least) == {
+        "applied",
+        "norm_solved",
+        "norm",
+        "balanced_norm_solved",
+        "balanced_norm",
+        "steps",
+    }
     assert "observer_least_norm" in json.loads((out / "timings.json").read_text())["stages_s"]
 
 
@@ -368,10 +399,13 @@ def test_least_norm_must_be_a_boolean():
         compile_text(rc(observer="least_norm: 3"))
 
 
-@pytest.mark.xfail(strict=True, reason="open: the least-norm step does not lower this plant's "
-                   "gain (4e11 in balanced coordinates, an observer mode of -3.4e11 rad/s), and "
-                   "exp((A - L C) dt) of that size differs between the two runtimes' Pade "
-                   "schemes by 6e-7 of e")
+@pytest.mark.xfail(
+    strict=True,
+    reason="open: the least-norm step does not lower this plant's "
+    "gain (4e11 in balanced coordinates, an observer mode of -3.4e11 rad/s), and "
+    "exp((A - L C) dt) of that size differs between the two runtimes' Pade "
+    "schemes by 6e-7 of e",
+)
 def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
     """The SI plant whose gain is large (outputs from 1 to 1.5e13 in size): the C and Python
     detectors, each computing Phi and Gamma itself, give the same output errors and EARRs to

@@ -34,13 +34,15 @@ def shuffled(text: str, rng: random.Random) -> str:
     start = next(i for i, line in enumerate(lines) if line.startswith("elements:")) + 1
     end = next(i for i, line in enumerate(lines) if line.startswith("bonds:"))
     elements = lines[start:end]
-    comments = [line for line in elements if not line.startswith("  ") or
-                line.lstrip().startswith("#")]
+    comments = [
+        line for line in elements if not line.startswith("  ") or line.lstrip().startswith("#")
+    ]
     elements = [line for line in elements if line not in comments]
     rng.shuffle(elements)
-    stop = next((i for i in range(end + 1, len(lines)) if not lines[i].startswith("  ")),
-                len(lines))
-    bonds = [line for line in lines[end + 1:stop] if line.lstrip().startswith("- ")]
+    stop = next(
+        (i for i in range(end + 1, len(lines)) if not lines[i].startswith("  ")), len(lines)
+    )
+    bonds = [line for line in lines[end + 1 : stop] if line.lstrip().startswith("- ")]
     rng.shuffle(bonds)
     return "\n".join(lines[:start] + elements + [lines[end]] + bonds + lines[stop:]) + "\n"
 
@@ -51,13 +53,17 @@ def _arrs(text: str) -> dict[str, sympy.Expr]:
 
 def _fsm(text: str) -> dict[tuple[str, str], int | None]:
     fsm = fault_signature(derive_arrs(load_model_text(text)))
-    return {(r, c): v for r, row in zip(fsm.rows, fsm.matrix, strict=True)
-            for c, v in zip(fsm.columns, row, strict=True)}
+    return {
+        (r, c): v
+        for r, row in zip(fsm.rows, fsm.matrix, strict=True)
+        for c, v in zip(fsm.columns, row, strict=True)
+    }
 
 
 def _cylinder_by_hand(names) -> dict[str, sympy.Expr]:
-    C_h, R_l, A, m, b, F_c, v_s, k = (names[n] for n in
-                                      ("C_h", "R_l", "A", "m", "b", "F_c", "v_s", "k"))
+    C_h, R_l, A, m, b, F_c, v_s, k = (
+        names[n] for n in ("C_h", "R_l", "A", "m", "b", "F_c", "v_s", "k")
+    )
     p, v, x, Q = signal("p"), signal("v"), signal("xpos"), signal("Q")
     return {
         # chamber: Q = C_h p' + p/R_l + A v
@@ -117,8 +123,9 @@ def test_voltage_manipulator_uses_the_measured_motor_angle():
     n = arrs.model.symbols
     y1, y2 = signal("y1"), signal("y2")
     by_row = {a.detector: a.expression for a in arrs.arrs}
-    reference = n["Jl"] * y2.diff(t, 2) + n["K"] * (y2 - y1) + \
-        n["m"] * n["g"] * n["h"] * sympy.sin(y2)
+    reference = (
+        n["Jl"] * y2.diff(t, 2) + n["K"] * (y2 - y1) + n["m"] * n["g"] * n["h"] * sympy.sin(y2)
+    )
     assert sympy.expand(by_row["y2"] - reference) == 0
     assert not any(a.integrals for a in arrs.arrs)
 
@@ -183,7 +190,6 @@ def test_no_warning_about_storage_that_no_arr_uses():
     n = arrs.model.symbols
     (arr,) = arrs.arrs
     v1 = signal("v1")
-    assert sympy.expand(arr.expression - (n["m1"] * v1.diff(t) + n["b1"] * v1
-                                          - signal("F"))) == 0
+    assert sympy.expand(arr.expression - (n["m1"] * v1.diff(t) + n["b1"] * v1 - signal("F"))) == 0
     assert "v2" in arrs.no_arr
     assert not any("spring2" in w for w in arrs.warnings), arrs.warnings

@@ -18,12 +18,14 @@ from bgc.codegen.json_report import compiled_document
 from .conftest import compile_text, same
 from .test_errors import GOOD
 
-PAPER_A = np.array([  # with ERRATA 1 (A[1, 2]) and 2 (A[2, 3]) applied
-    [-1.2432, -0.1800, 0, 0],
-    [270.2703, 0, -107.5269, 0],
-    [0, 0.1800, 0, 0],
-    [0, 0, 107.5269, 0],
-])
+PAPER_A = np.array(
+    [  # with ERRATA 1 (A[1, 2]) and 2 (A[2, 3]) applied
+        [-1.2432, -0.1800, 0, 0],
+        [270.2703, 0, -107.5269, 0],
+        [0, 0.1800, 0, 0],
+        [0, 0, 107.5269, 0],
+    ]
+)
 
 
 def dense(matrix, values) -> np.ndarray:
@@ -42,8 +44,10 @@ def test_manipulator_matrices_match_the_corrected_paper(manipulator):
     assert all(f == 0 for f in manipulator.phi_y)
     theta = sympy.Symbol("theta_l", real=True)
     m, g, h = (manipulator.equations.model.symbols[k] for k in "mgh")
-    assert [same(f, e) for f, e in zip(manipulator.phi, [0, 0, -m * g * h * sympy.sin(theta), 0],
-                                        strict=True)] == [True] * 4
+    assert [
+        same(f, e)
+        for f, e in zip(manipulator.phi, [0, 0, -m * g * h * sympy.sin(theta), 0], strict=True)
+    ] == [True] * 4
 
 
 def test_manipulator_a_is_marginally_stable(manipulator):
@@ -58,7 +62,7 @@ def test_manipulator_nonlinearity_and_lipschitz_bound(manipulator):
     nonlinearity = manipulator.nonlinearity
     theta = sympy.Symbol("theta_l", real=True)
     assert nonlinearity.psi == (sympy.sin(theta),)
-    ((row, col), coefficient), = nonlinearity.G.entries.items()
+    (((row, col), coefficient),) = nonlinearity.G.entries.items()
     assert (row, col) == (2, 0)
     values = manipulator.equations.model.parameter_values
     assert math.isclose(float(coefficient.subs(values)), -0.21 * 9.8 * 0.15)
@@ -88,8 +92,7 @@ def test_cubic_spring_is_split_and_not_globally_lipschitz():
     plant = compile_text(DUFFING)
     eqs = plant.equations
     names = {s.name: s for s in eqs.state_symbols} | dict(eqs.model.symbols)
-    p, q, F, b, m, k1, k3 = (names[k] for k in ("p_mass", "q_spring", "F", "b", "m", "k1",
-                                                  "k3"))
+    p, q, F, b, m, k1, k3 = (names[k] for k in ("p_mass", "q_spring", "F", "b", "m", "k1", "k3"))
     assert same(eqs.rates[p], F - b * p / m - k1 * q - k3 * q**3)
     assert same(eqs.rates[q], p / m)
     assert eqs.outputs["x"] == q  # displacement of the spring = the mass position
@@ -105,8 +108,9 @@ def test_cubic_spring_is_split_and_not_globally_lipschitz():
 def test_input_times_nonlinearity_is_not_lipschitz_uniformly_in_u():
     text = GOOD.replace("effort: V}", "effort: V*sin(vc)}").replace(
         "  c:   {type: C, capacitance: C}",
-        "  c:   {type: C, capacitance: C}\n  n: {type: \"0\"}\n  c2: {type: C, capacitance: C}\n"
-        "  vm: {type: De, measures: effort, signal: vc}")
+        '  c:   {type: C, capacitance: C}\n  n: {type: "0"}\n  c2: {type: C, capacitance: C}\n'
+        "  vm: {type: De, measures: effort, signal: vc}",
+    )
     text = text.replace("  - j -> c\n", "  - j -> c\n  - j -> n\n  - n -> c2\n  - n -> vm\n")
     plant = compile_text(text)
     assert not plant.lipschitz.globally_lipschitz

@@ -26,25 +26,66 @@ x, y, z = sympy.symbols("x y z")
 POINT = {x: sympy.Rational(7, 10), y: sympy.Rational(13, 10), z: sympy.Rational(23, 10)}
 
 CORNERS = [
-    x + y, x - 2 * y, -x * y / z, x**2 / (y * z**3), 1 / x, 1 / (x + y), -(x + y)**3,
-    sympy.sqrt(x), 1 / sympy.sqrt(x + y), x**sympy.Rational(1, 3), sympy.sin(x)**2,
-    sympy.Rational(1, 3) * x - sympy.Float(0.5) * y, sympy.Abs(x - y), sympy.pi * x, x**y,
-    2**x, x**-y, x**6, x**-6, sympy.exp(-x / y), sympy.atan2(x, y), sympy.Integer(-3),
-    sympy.Float(1e300) * x, sympy.Float(1.5) * x**-2, -x**2, (-x)**3, (x - y)**-2,
-    -1 / (x * y), x / (y / z), sympy.Mul(-1, x + y, evaluate=False), sympy.Rational(-5, 7),
-    sympy.Piecewise((x, x > 1), (y, True)), sympy.sign(x - y) * z, sympy.log(x * y + z),
-    sympy.cos(x)**-1, y**sympy.Rational(-3, 2), sympy.tanh(x - z) / (1 + x**2),
-    sympy.Max(x, y), sympy.Min(x, y, z - 1), sympy.Max(x, -y) * 2, x - (y - z),
-    sympy.Integer(10)**20 * x, x - sympy.Integer(2)**40, sympy.Integer(3)**50 / y,
-    x * (y - z)**2 - (x + y) / (z - x),
+    x + y,
+    x - 2 * y,
+    -x * y / z,
+    x**2 / (y * z**3),
+    1 / x,
+    1 / (x + y),
+    -((x + y) ** 3),
+    sympy.sqrt(x),
+    1 / sympy.sqrt(x + y),
+    x ** sympy.Rational(1, 3),
+    sympy.sin(x) ** 2,
+    sympy.Rational(1, 3) * x - sympy.Float(0.5) * y,
+    sympy.Abs(x - y),
+    sympy.pi * x,
+    x**y,
+    2**x,
+    x**-y,
+    x**6,
+    x**-6,
+    sympy.exp(-x / y),
+    sympy.atan2(x, y),
+    sympy.Integer(-3),
+    sympy.Float(1e300) * x,
+    sympy.Float(1.5) * x**-2,
+    -(x**2),
+    (-x) ** 3,
+    (x - y) ** -2,
+    -1 / (x * y),
+    x / (y / z),
+    sympy.Mul(-1, x + y, evaluate=False),
+    sympy.Rational(-5, 7),
+    sympy.Piecewise((x, x > 1), (y, True)),
+    sympy.sign(x - y) * z,
+    sympy.log(x * y + z),
+    sympy.cos(x) ** -1,
+    y ** sympy.Rational(-3, 2),
+    sympy.tanh(x - z) / (1 + x**2),
+    sympy.Max(x, y),
+    sympy.Min(x, y, z - 1),
+    sympy.Max(x, -y) * 2,
+    x - (y - z),
+    sympy.Integer(10) ** 20 * x,
+    x - sympy.Integer(2) ** 40,
+    sympy.Integer(3) ** 50 / y,
+    x * (y - z) ** 2 - (x + y) / (z - x),
 ]
 
 
 def _random_expression(rng: random.Random, depth: int) -> sympy.Expr:
     if depth == 0 or rng.random() < 0.2:
-        return rng.choice([x, y, z, sympy.Integer(rng.randint(-4, 4)) or sympy.Integer(1),
-                           sympy.Rational(rng.randint(-9, 9) or 1, rng.randint(2, 7)),
-                           sympy.Float(rng.uniform(-3, 3))])
+        return rng.choice(
+            [
+                x,
+                y,
+                z,
+                sympy.Integer(rng.randint(-4, 4)) or sympy.Integer(1),
+                sympy.Rational(rng.randint(-9, 9) or 1, rng.randint(2, 7)),
+                sympy.Float(rng.uniform(-3, 3)),
+            ]
+        )
     a, b = _random_expression(rng, depth - 1), _random_expression(rng, depth - 1)
     kind = rng.randrange(8)
     if kind == 0:
@@ -61,7 +102,7 @@ def _random_expression(rng: random.Random, depth: int) -> sympy.Expr:
         return sympy.sqrt(a**2 + 1)
     if kind == 6:
         return rng.choice([sympy.sin, sympy.cos, sympy.atan, sympy.tanh])(a)
-    return sympy.exp(-a**2) * b
+    return sympy.exp(-(a**2)) * b
 
 
 RANDOM = [_random_expression(random.Random(seed), 4) for seed in range(60)]
@@ -94,8 +135,24 @@ def test_c_text_evaluates_to_the_expression(tmp_path):
     source = tmp_path / "printed.c"
     source.write_text("\n".join(lines) + "\n", encoding="utf-8")
     library = tmp_path / "printed.so"
-    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-shared",
-                    "-fPIC", "-O0", str(source), "-o", str(library), "-lm"], check=True)
+    subprocess.run(
+        [
+            "cc",
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-pedantic",
+            "-shared",
+            "-fPIC",
+            "-O0",
+            str(source),
+            "-o",
+            str(library),
+            "-lm",
+        ],
+        check=True,
+    )
     lib = ctypes.CDLL(str(library))
 
     class Point(ctypes.Structure):
@@ -111,7 +168,7 @@ def test_c_text_evaluates_to_the_expression(tmp_path):
 
 
 def test_text_is_the_same_in_every_run_and_names_are_substituted():
-    e = x * (y - z)**2 - (x + y) / (z - x)
+    e = x * (y - z) ** 2 - (x + y) / (z - x)
     assert C(e, {x: "p->x"}) == C(e, {x: "p->x"})
     assert "p->x" in C(e, {x: "p->x"}) and "x" not in C(e, {x: "q"}).replace("q", "")
     assert ExpressionPrinter("c", C99CodePrinter().doprint).functions["Abs"] == "fabs"

@@ -30,7 +30,7 @@ from bgc.bondgraph.loader import load_model_text
 def bond_graphs(draw) -> str:
     junctions = draw(st.integers(1, 5))
     kinds = [draw(st.sampled_from("01")) for _ in range(junctions)]
-    elements = [f"  j{k}: {{type: \"{kind}\"}}" for k, kind in enumerate(kinds)]
+    elements = [f'  j{k}: {{type: "{kind}"}}' for k, kind in enumerate(kinds)]
     bonds: list[str] = []
     parameters: list[str] = []
     inputs: list[str] = []
@@ -64,14 +64,26 @@ def bond_graphs(draw) -> str:
             field = "effort" if source == "Se" else "flow"
             elements.append(f"  s{k}: {{type: {source}, {field}: u{k}}}")
             bonds.append(f"s{k} -> j{k}")
-    return "\n".join([
-        "bgc: 1", "name: random", f"parameters: {{{', '.join(parameters)}}}",
-        f"inputs: [{', '.join(inputs)}]", "elements:", *elements, "bonds:",
-        *(f"  - {b}" for b in bonds)]) + "\n"
+    return (
+        "\n".join(
+            [
+                "bgc: 1",
+                "name: random",
+                f"parameters: {{{', '.join(parameters)}}}",
+                f"inputs: [{', '.join(inputs)}]",
+                "elements:",
+                *elements,
+                "bonds:",
+                *(f"  - {b}" for b in bonds),
+            ]
+        )
+        + "\n"
+    )
 
 
-@settings(max_examples=150, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(bond_graphs())
 def test_every_power_bond_gets_one_stroke_and_every_rule_holds(text: str):
     model = load_model_text(text)
@@ -97,8 +109,9 @@ def _energy(element, state_expression):
     return state_expression**2 * law.linear_coefficient / 2  # q^2/(2C), p^2/(2I)
 
 
-@settings(max_examples=150, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(bond_graphs())
 def test_energy_changes_by_source_power_minus_dissipation(text: str):
     model = load_model_text(text)
@@ -152,8 +165,9 @@ def _vanishes(expression: sympy.Expr) -> bool:
     generator = random.Random(20261214)
     symbols = sorted(expression.free_symbols, key=str)
     for _ in range(3):
-        point = {s: sympy.Rational(generator.randint(1, 997), generator.randint(1, 89))
-                 for s in symbols}
+        point = {
+            s: sympy.Rational(generator.randint(1, 997), generator.randint(1, 89)) for s in symbols
+        }
         if expression.xreplace(point) != 0:
             return False
     return True

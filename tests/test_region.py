@@ -75,7 +75,9 @@ def test_region_problems_are_reported_at_once_with_lines(tmp_path):
     assert "exactly one '>=' or '<='" in by_line[14] and "as text" in by_line[15]
     assert "an expression on each side" in by_line[16]
     # names and linearity once the plant's states are known: every problem at once
-    text = ONE_TANK + """observer:
+    text = (
+        ONE_TANK
+        + """observer:
   ranges: {q_C1: [0.0, 1.0]}
   region:
     - "h >= 0.01"
@@ -84,6 +86,7 @@ def test_region_problems_are_reported_at_once_with_lines(tmp_path):
     - "h + nope >= 0"
     - "A >= 0"
 """
+    )
     with pytest.raises(ModelError) as caught:
         observer_stage(compile_text(text))
     by_line = {p.line: p.message for p in caught.value.problems}
@@ -133,8 +136,17 @@ def test_linear_ranges_are_rigorous_against_vertex_enumeration():
         normals = rng.normal(size=(k, n))
         centre = rng.uniform(-0.5, 0.5, size=n)
         offsets = normals @ centre - rng.uniform(0.05, 0.5, size=k)
-        region = Region(("a", "b", "c"), (), (-1.0,) * n, (1.0,) * n, (), (),
-                        tuple(map(tuple, normals)), tuple(offsets), ("",) * k)
+        region = Region(
+            ("a", "b", "c"),
+            (),
+            (-1.0,) * n,
+            (1.0,) * n,
+            (),
+            (),
+            tuple(map(tuple, normals)),
+            tuple(offsets),
+            ("",) * k,
+        )
         G, h, _ = region.rows()
         vertices = []
         for rows in itertools.combinations(range(len(h)), n):
@@ -164,8 +176,9 @@ def test_three_tank_lipschitz_bounds_hold_at_sampled_points():
     worst = 0.0
     for x in points:
         step = 1e-9
-        J = np.column_stack([(tank_phi(x + step * e) - tank_phi(x - step * e)) / (2 * step)
-                             for e in np.eye(3)])
+        J = np.column_stack(
+            [(tank_phi(x + step * e) - tank_phi(x - step * e)) / (2 * step) for e in np.eye(3)]
+        )
         worst = max(worst, float(np.linalg.norm(J, 2)))
     bound = plant.lipschitz.bound
     assert bound >= worst
@@ -174,8 +187,10 @@ def test_three_tank_lipschitz_bounds_hold_at_sampled_points():
     k13 = AZ13 * SN * math.sqrt(2 * G) / (2 * math.sqrt(0.01))
     k20 = AZ20 * SN * math.sqrt(2 * G) / (2 * math.sqrt(0.01))
     ups = np.array(compiled.diagnosis.upsilon.numeric)
-    rows, outputs = list(compiled.diagnosis.form.rows), [y.func.__name__ for y in
-                                                         compiled.diagnosis.form.outputs]
+    rows, outputs = (
+        list(compiled.diagnosis.form.rows),
+        [y.func.__name__ for y in compiled.diagnosis.form.outputs],
+    )
     assert math.isclose(ups[rows.index("h1"), outputs.index("h1")], k13, rel_tol=1e-9)
     assert math.isclose(ups[rows.index("h2"), outputs.index("h2")], k13 + k20, rel_tol=1e-9)
     assert compiled.observer.design.certified
@@ -193,19 +208,25 @@ def test_projection_matches_scipy(seed):
         h = G @ inside - rng.uniform(0, 1, size=k)
         z = 3 * rng.normal(size=n)
         x = project_polyhedron(z, G, h)
-        reference = minimize(lambda v, z=z: 0.5 * ((v - z) ** 2).sum(), inside,
-                             jac=lambda v, z=z: v - z, method="SLSQP",
-                             constraints=[{"type": "ineq", "fun": lambda v, G=G, h=h: G @ v - h,
-                                           "jac": lambda v, G=G: G}],
-                             options={"ftol": 1e-15, "maxiter": 1000})
+        reference = minimize(
+            lambda v, z=z: 0.5 * ((v - z) ** 2).sum(),
+            inside,
+            jac=lambda v, z=z: v - z,
+            method="SLSQP",
+            constraints=[
+                {"type": "ineq", "fun": lambda v, G=G, h=h: G @ v - h, "jac": lambda v, G=G: G}
+            ],
+            options={"ftol": 1e-15, "maxiter": 1000},
+        )
         assert np.all(G @ x - h >= -1e-10)
         worst = max(worst, float(np.abs(reference.x - x).max()))
     assert worst < 1e-7
     # a box: the projection is the clamp
     z = rng.normal(size=4) * 3
     box = np.vstack([np.eye(4), -np.eye(4)])
-    np.testing.assert_allclose(project_polyhedron(z, box, np.r_[-np.ones(4), -np.ones(4)]),
-                               np.clip(z, -1, 1), atol=1e-15)
+    np.testing.assert_allclose(
+        project_polyhedron(z, box, np.r_[-np.ones(4), -np.ones(4)]), np.clip(z, -1, 1), atol=1e-15
+    )
 
 
 def _tank_rhs(_, h, q1, q2):
@@ -244,8 +265,9 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
     x0 = np.array([0.3, 0.2, 0.1]) * A_TANK
     xh0 = np.array([0.1, 0.3, 0.5]) * A_TANK  # outside the region (h1 < h3)
     t = np.linspace(0, 10, 201)
-    sol = solve_ivp(joint, (0, 10), np.r_[x0, xh0], t_eval=t, rtol=1e-10, atol=1e-14,
-                    method="LSODA")
+    sol = solve_ivp(
+        joint, (0, 10), np.r_[x0, xh0], t_eval=t, rtol=1e-10, atol=1e-14, method="LSODA"
+    )
     x, xh = sol.y[:3].T, sol.y[3:].T
     assert all(region.contains(v, tolerance=1e-12) for v in x)
     e = xh - x
@@ -262,8 +284,15 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
     floors = []
     for dt in (0.02, 0.005):
         times = np.arange(0, 10, dt)
-        h = solve_ivp(_tank_rhs, (0, times[-1]), x0 / A_TANK, t_eval=times, args=(q1, q2),
-                      rtol=1e-11, atol=1e-14).y.T
+        h = solve_ivp(
+            _tank_rhs,
+            (0, times[-1]),
+            x0 / A_TANK,
+            t_eval=times,
+            args=(q1, q2),
+            rtol=1e-11,
+            atol=1e-14,
+        ).y.T
         detector = module.Detector(dt=dt, x_hat0=xh0, samples=50)
         u = np.array([q1, q2])
         estimates, flags = [], []
@@ -275,9 +304,9 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
         # the start is outside, and the estimate enters and stays
         outside = [not region.contains(v, tolerance=1e-12) for v in estimates]
         assert flags == outside and flags[0] and detector.outside == sum(flags)
-        assert not any(flags[flags.index(False):])
+        assert not any(flags[flags.index(False) :])
         assert error[-1] < 1e-3 * error[0]
-        floors.append(error[len(times) // 2:].max())
+        floors.append(error[len(times) // 2 :].max())
         # run() gives the same numbers and flags as step()
         again = module.Detector(dt=dt, x_hat0=xh0, samples=50)
         block = again.run(h, np.tile(u, (len(times), 1)))
@@ -297,8 +326,9 @@ def test_measured_outputs_outside_the_region_are_flagged(tmp_path):
     assert detector.outside == 1
 
 
-@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                    reason="no C compiler")
+@pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
+)
 def test_c_detector_projects_and_flags_like_python(tmp_path):
     from bgc.codegen.c_loader import load_c
 
@@ -308,19 +338,29 @@ def test_c_detector_projects_and_flags_like_python(tmp_path):
     q1, q2 = _inputs()
     dt = 0.01
     times = np.arange(0, 3, dt)
-    h = solve_ivp(_tank_rhs, (0, times[-1]), [0.3, 0.2, 0.1], t_eval=times, args=(q1, q2),
-                  rtol=1e-11, atol=1e-14).y.T
+    h = solve_ivp(
+        _tank_rhs,
+        (0, times[-1]),
+        [0.3, 0.2, 0.1],
+        t_eval=times,
+        args=(q1, q2),
+        rtol=1e-11,
+        atol=1e-14,
+    ).y.T
     h[100] = [0.3, 0.35, 0.1]  # a measured sample outside the region
     start = np.array([0.1, 0.3, 0.5]) * A_TANK
-    ours, theirs = py.Detector(dt=dt, x_hat0=start, samples=20), c.detector(dt, x_hat0=start,
-                                                                             samples=20)
+    ours, theirs = (
+        py.Detector(dt=dt, x_hat0=start, samples=20),
+        c.detector(dt, x_hat0=start, samples=20),
+    )
     a = [ours.step(h[k], [q1, q2]) for k in range(len(times))]
     b = [theirs.step(h[k], [q1, q2]) for k in range(len(times))]
     assert [s["outside"] for s in a] == [s["outside"] for s in b]
     assert theirs.outside == ours.outside >= 2  # the outlier, and the estimate it drives out
     reference = np.array([s["e"] for s in a])
-    np.testing.assert_allclose(np.array([s["e"] for s in b]), reference, rtol=0,
-                               atol=1e-9 * np.abs(reference).max())
+    np.testing.assert_allclose(
+        np.array([s["e"] for s in b]), reference, rtol=0, atol=1e-9 * np.abs(reference).max()
+    )
 
 
 def test_json_and_report_say_the_guarantee_is_local(tmp_path):
@@ -334,5 +374,3 @@ def test_json_and_report_say_the_guarantee_is_local(tmp_path):
     assert document["observer"]["region"]["local"]
     report = (out / "three_tank_torricelli.md").read_text()
     assert "local to the operating region" in report
-
-

@@ -134,8 +134,11 @@ def test_every_property_has_a_description():
 
 def test_top_level_sections_match_loader():
     properties = set(SCHEMA["properties"])
-    assert properties == {*loader.TOP_LEVEL_KEYS, *loader.DESIGN_SECTIONS,
-                          *loader.RESERVED_SECTIONS}
+    assert properties == {
+        *loader.TOP_LEVEL_KEYS,
+        *loader.DESIGN_SECTIONS,
+        *loader.RESERVED_SECTIONS,
+    }
     assert SCHEMA["additionalProperties"] is False
     assert set(SCHEMA["required"]) == {"bgc", "name", "elements", "bonds"}
     assert SCHEMA["properties"]["bgc"]["const"] == loader.FORMAT_VERSION
@@ -152,8 +155,13 @@ def test_design_section_keys_match_the_code():
     assert set(point["properties"]) == set(sections.OPERATING_POINT_KEYS)
     assert point["additionalProperties"] is False
     base = _rc()
-    for value, valid in (({"x": [0.0], "u": [1.0]}, True), ({"u": [1.0]}, True), ({}, False),
-                         ({"x": ["a"]}, False), ({"w": [1.0]}, False)):
+    for value, valid in (
+        ({"x": [0.0], "u": [1.0]}, True),
+        ({"u": [1.0]}, True),
+        ({}, False),
+        ({"x": ["a"]}, False),
+        ({"w": [1.0]}, False),
+    ):
         document = {**base, "observer": {"operating_point": value}}
         assert (_errors(document) == []) is valid, value
         text = RC + f"observer: {{operating_point: {json.dumps(value)}}}\n"

@@ -31,28 +31,36 @@ def check_outputs(plant, expected: dict[str, str]) -> None:
 def test_single_link_manipulator_is_the_paper_68_to_71(manipulator):
     # Paper (68)-(71) with x1 = p_I_m = Jm*omega_m, x2 = q_C_s = theta_m - theta_l,
     # x3 = p_I_l = Jl*omega_l, x4 = theta_l; ERRATA 1 and 2 (A(2,3) = -1/Jl, A(3,4) = 0).
-    check_rates(manipulator, {
-        "p_I_m": "-B/Jm*p_I_m - K*q_C_s + k_tau*u",
-        "q_C_s": "p_I_m/Jm - p_I_l/Jl",
-        "p_I_l": "K*q_C_s - m*g*h*sin(theta_l)",
-        "theta_l": "p_I_l/Jl",
-    })
+    check_rates(
+        manipulator,
+        {
+            "p_I_m": "-B/Jm*p_I_m - K*q_C_s + k_tau*u",
+            "q_C_s": "p_I_m/Jm - p_I_l/Jl",
+            "p_I_l": "K*q_C_s - m*g*h*sin(theta_l)",
+            "theta_l": "p_I_l/Jl",
+        },
+    )
     check_outputs(manipulator, {"y1": "q_C_s + theta_l", "y2": "theta_l"})
     eqs = manipulator.equations
     assert [str(o.signal) for o in eqs.offsets] == ["theta_m"]
     assert eqs.offsets[0].value == 0.0
-    assert same(eqs.signals["theta_m"], sympy.Symbol("q_C_s", real=True)
-                + sympy.Symbol("theta_l", real=True))
+    assert same(
+        eqs.signals["theta_m"],
+        sympy.Symbol("q_C_s", real=True) + sympy.Symbol("theta_l", real=True),
+    )
 
 
 def test_manipulator_as_printed_has_three_states_and_dependent_motor_inertia():
     # ERRATA 7: Se:V -> GY:k_tau imposes omega_m = V/k_tau; I:Jm is dependent.
     plant = compile_zoo("single_link_manipulator_voltage")
-    check_rates(plant, {
-        "q_C_s": "V/k_tau - p_I_l/Jl",
-        "p_I_l": "K*q_C_s - m*g*h*sin(theta_l)",
-        "theta_l": "p_I_l/Jl",
-    })
+    check_rates(
+        plant,
+        {
+            "q_C_s": "V/k_tau - p_I_l/Jl",
+            "p_I_l": "K*q_C_s - m*g*h*sin(theta_l)",
+            "theta_l": "p_I_l/Jl",
+        },
+    )
     check_outputs(plant, {"y1": "q_C_s + theta_l", "y2": "theta_l"})
     eqs = plant.equations
     assert eqs.causality.storage["I_m"] == "derivative"
@@ -73,11 +81,14 @@ def test_dc_motor_with_rigid_gearbox():
     # load adds n^2 J_L to the rotor inertia and n^2 b_L to its friction:
     # (J_m + n^2 J_L) dw/dt = k_m i - (b_m + n^2 b_L) w, with p_Jm = J_m w.
     plant = compile_zoo("dc_motor_gearbox")
-    check_rates(plant, {
-        "p_La": "V - R_a*p_La/L_a - k_m*p_Jm/J_m",
-        "p_Jm": "J_m*(k_m*p_La/L_a - (b_m + n**2*b_L)*p_Jm/J_m)/(J_m + n**2*J_L)",
-        "theta_L": "n*p_Jm/J_m",
-    })
+    check_rates(
+        plant,
+        {
+            "p_La": "V - R_a*p_La/L_a - k_m*p_Jm/J_m",
+            "p_Jm": "J_m*(k_m*p_La/L_a - (b_m + n**2*b_L)*p_Jm/J_m)/(J_m + n**2*J_L)",
+            "theta_L": "n*p_Jm/J_m",
+        },
+    )
     check_outputs(plant, {"current": "p_La/L_a", "speed": "n*p_Jm/J_m", "angle": "theta_L"})
     eqs = plant.equations
     assert eqs.causality.storage == {"La": "integral", "Jm": "integral", "JL": "derivative"}
@@ -109,8 +120,12 @@ def test_chain_of_five_cells():
         force = "F" if k == 1 else f"k_s*q_C_{k - 1}"
         expected[f"p_I_{k}"] = f"{force} - k_s*q_C_{k} - b*p_I_{k}/m"
         expected[f"q_C_{k}"] = f"p_I_{k}/m" + (f" - p_I_{k + 1}/m" if k < 5 else "")
-    check_rates(plant, dict(sorted(expected.items(), key=lambda kv: (
-        int(kv[0].rsplit("_", 1)[1]), kv[0][0] == "q"))))
+    check_rates(
+        plant,
+        dict(
+            sorted(expected.items(), key=lambda kv: (int(kv[0].rsplit("_", 1)[1]), kv[0][0] == "q"))
+        ),
+    )
     check_outputs(plant, {f"v{k}": f"p_I_{k}/m" for k in range(1, 6)})
 
 
@@ -118,12 +133,15 @@ def test_dc_motor_with_a_flexible_shaft():
     # Armature: L_a di/dt = V - R_a i - km w_m.  Rotor: J_m dw_m/dt = km i - b_m w_m - tau,
     # shaft torque tau = K_s * twist, d twist/dt = w_m - w_L.  Load: J_L dw_L/dt = tau - b_L w_L.
     plant = compile_zoo("dc_motor_flexible_shaft")
-    check_rates(plant, {
-        "p_La": "V - R_a*p_La/L_a - km*p_Jm/J_m",
-        "p_Jm": "km*p_La/L_a - b_m*p_Jm/J_m - K_s*q_Ks",
-        "q_Ks": "p_Jm/J_m - p_JL/J_L",
-        "p_JL": "K_s*q_Ks - b_L*p_JL/J_L",
-    })
+    check_rates(
+        plant,
+        {
+            "p_La": "V - R_a*p_La/L_a - km*p_Jm/J_m",
+            "p_Jm": "km*p_La/L_a - b_m*p_Jm/J_m - K_s*q_Ks",
+            "q_Ks": "p_Jm/J_m - p_JL/J_L",
+            "p_JL": "K_s*q_Ks - b_L*p_JL/J_L",
+        },
+    )
     check_outputs(plant, {"i_a": "p_La/L_a", "w_L": "p_JL/J_L"})
 
 
@@ -131,11 +149,14 @@ def test_hydraulic_cylinder():
     # Chamber (volume state V_f = C_h p): dV_f/dt = Q - A v - p/R_l.  Piston (momentum
     # m v): d(m v)/dt = A p - b v - F_c tanh(v/v_s) - k x, dx/dt = v.
     plant = compile_zoo("hydraulic_cylinder")
-    check_rates(plant, {
-        "q_fluid": "Q - A*p_mass/m - q_fluid/(C_h*R_l)",
-        "p_mass": "A*q_fluid/C_h - b*p_mass/m - F_c*tanh(p_mass/(m*v_s)) - k*q_spring",
-        "q_spring": "p_mass/m",
-    })
+    check_rates(
+        plant,
+        {
+            "q_fluid": "Q - A*p_mass/m - q_fluid/(C_h*R_l)",
+            "p_mass": "A*q_fluid/C_h - b*p_mass/m - F_c*tanh(p_mass/(m*v_s)) - k*q_spring",
+            "q_spring": "p_mass/m",
+        },
+    )
     check_outputs(plant, {"p": "q_fluid/C_h", "v": "p_mass/m", "xpos": "q_spring"})
 
 
@@ -144,9 +165,12 @@ def test_three_tank():
     # q20 = h2/R20.  dV1/dt = Q1 - q13, dV3/dt = q13 - q32, dV2/dt = Q2 + q32 - q20.
     plant = compile_zoo("three_tank")
     h1, h2, h3 = "q_C1/A1", "q_C2/A2", "q_C3/A3"
-    check_rates(plant, {
-        "q_C1": f"Q1 - ({h1} - {h3})/R13",
-        "q_C3": f"({h1} - {h3})/R13 - ({h3} - {h2})/R32",
-        "q_C2": f"Q2 + ({h3} - {h2})/R32 - {h2}/R20",
-    })
+    check_rates(
+        plant,
+        {
+            "q_C1": f"Q1 - ({h1} - {h3})/R13",
+            "q_C3": f"({h1} - {h3})/R13 - ({h3} - {h2})/R32",
+            "q_C2": f"Q2 + ({h3} - {h2})/R32 - {h2}/R20",
+        },
+    )
     check_outputs(plant, {"h1": h1, "h3": h3, "h2": h2})

@@ -89,16 +89,16 @@ def causal_derivative(x: np.ndarray, dt: float, order: int) -> np.ndarray:
     if len(x) < span:
         out[:] = np.nan
         return out
-    out[:span - 1] = np.nan
+    out[: span - 1] = np.nan
     x = np.ascontiguousarray(x)  # a column of an (n, k) array: one copy, then fast slices
     n = len(x)
     # summed in place in the order of the weights (the round-off of a sum from zero), with one
     # buffer for the terms instead of a temporary per weight
-    acc = out[span - 1:]
-    np.multiply(x[span - 1:], weights[0], out=acc)
+    acc = out[span - 1 :]
+    np.multiply(x[span - 1 :], weights[0], out=acc)
     term = np.empty_like(acc)
     for i in range(1, span):
-        np.multiply(x[span - 1 - i: n - i], weights[i], out=term)
+        np.multiply(x[span - 1 - i : n - i], weights[i], out=term)
         acc += term
     acc /= dt**order
     return out
@@ -200,9 +200,22 @@ def expm(a: np.ndarray) -> np.ndarray:
     n = a.shape[0]
     if n == 0:
         return np.zeros((0, 0))
-    b = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
-         129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
-         40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+    b = (
+        64764752532480000.0,
+        32382376266240000.0,
+        7771770303897600.0,
+        1187353796428800.0,
+        129060195264000.0,
+        10559470521600.0,
+        670442572800.0,
+        33522128640.0,
+        1323241920.0,
+        40840800.0,
+        960960.0,
+        16380.0,
+        182.0,
+        1.0,
+    )
     norm = float(np.abs(a).sum(axis=0).max())
     squarings = max(0, int(np.ceil(np.log2(norm / 5.371920351148152)))) if norm > 0 else 0
     a = a / 2.0**squarings
@@ -210,10 +223,10 @@ def expm(a: np.ndarray) -> np.ndarray:
     a2 = a @ a
     a4 = a2 @ a2
     a6 = a4 @ a2
-    u = a @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2)
-             + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye)
-    v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 \
-        + b[0] * eye
+    u = a @ (
+        a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2) + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye
+    )
+    v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 + b[0] * eye
     result = np.linalg.solve(v - u, v + u)
     for _ in range(squarings):
         result = result @ result
@@ -238,8 +251,9 @@ def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
 POWER_STEPS = 62
 
 
-def decay_certified(a_cl: np.ndarray, gamma: np.ndarray, p: np.ndarray, beta: float,
-                    dt: float) -> bool:
+def decay_certified(
+    a_cl: np.ndarray, gamma: np.ndarray, p: np.ndarray, beta: float, dt: float
+) -> bool:
     """Whether ``Phi' P Phi < exp(-2 beta dt) P`` for ``Phi = exp(a_cl dt)``, by a Cholesky
     factorisation (no eigensolver), given ``gamma`` = the integral of exp(a_cl s) over the step.
 
@@ -293,8 +307,9 @@ def power_stable(phi: np.ndarray) -> bool:
     return False
 
 
-def stability_problem(a_cl: np.ndarray, dt: float, p: np.ndarray | None = None,
-                      beta: float | None = None) -> tuple[np.ndarray, np.ndarray, str | None]:
+def stability_problem(
+    a_cl: np.ndarray, dt: float, p: np.ndarray | None = None, beta: float | None = None
+) -> tuple[np.ndarray, np.ndarray, str | None]:
     """``Phi, Gamma`` of :func:`discretise` for ``a_cl = A - L C`` and why the sampled observer
     cannot be accepted (None when it can): accepted when the certified decay holds at this dt
     (:func:`decay_certified`, when ``p`` and ``beta`` are given), else when :func:`power_stable`
@@ -305,18 +320,23 @@ def stability_problem(a_cl: np.ndarray, dt: float, p: np.ndarray | None = None,
         return phi, gamma, None
     if power_stable(phi):
         return phi, gamma, None
-    said = (f"the observer is not stable at dt = {dt:g}: no power exp((A - L C) dt)^(2^q), "
-            f"q <= {POWER_STEPS}, has infinity norm below 1 (spectral radius >= 1, or too "
-            f"close to 1 to show)")
+    said = (
+        f"the observer is not stable at dt = {dt:g}: no power exp((A - L C) dt)^(2^q), "
+        f"q <= {POWER_STEPS}, has infinity norm below 1 (spectral radius >= 1, or too "
+        f"close to 1 to show)"
+    )
     if p is not None and beta is not None:
-        said += (f", and exp(-2 beta dt) P - Phi' P Phi is not positive definite for the "
-                 f"certified P and beta = {beta:g} (a gain or parameters other than those the "
-                 f"observer was certified for?)")
+        said += (
+            f", and exp(-2 beta dt) P - Phi' P Phi is not positive definite for the "
+            f"certified P and beta = {beta:g} (a gain or parameters other than those the "
+            f"observer was certified for?)"
+        )
     return phi, gamma, said
 
 
-def project_polyhedron(z: Sequence[float], G: np.ndarray, h: np.ndarray,
-                       tolerance: float = 1e-12) -> np.ndarray:
+def project_polyhedron(
+    z: Sequence[float], G: np.ndarray, h: np.ndarray, tolerance: float = 1e-12
+) -> np.ndarray:
     """The Euclidean projection of ``z`` onto the polyhedron ``{x : G x >= h}``.
 
     Goldfarb and Idnani's dual active-set method for min ||x - z||^2 / 2 (Hessian I): start
@@ -360,8 +380,11 @@ def project_polyhedron(z: Sequence[float], G: np.ndarray, h: np.ndarray,
                 if ri > 0 and multipliers[i] / ri < partial:
                     partial, drop = multipliers[i] / ri, i
             length = float(direction @ direction)
-            full = -(float(normal @ x) - h[p]) / length \
-                if length > 1e-14 * float(normal @ normal) else np.inf
+            full = (
+                -(float(normal @ x) - h[p]) / length
+                if length > 1e-14 * float(normal @ normal)
+                else np.inf
+            )
             if not np.isfinite(partial) and not np.isfinite(full):
                 raise ValueError("the region is empty")
             step = min(partial, full)
