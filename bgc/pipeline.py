@@ -25,9 +25,10 @@ from bgc.bondgraph.loader import load_model
 from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
 from bgc.codegen.c_module import c_files
+from bgc.codegen.ir import CertifiedGain, ResidualKernels, residual_kernels
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
-from bgc.codegen.python_module import ResidualKernels, python_module, residual_kernels
+from bgc.codegen.python_module import python_module
 from bgc.synthesis.observer import Design
 from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage
 
@@ -181,13 +182,11 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
         ),
     }
     if target in ("python", "c", "all"):
-        ir = residual_kernels(compiled.plant, compiled.diagnosis)
-        gain, parameters = certified_gain(compiled), gain_parameters(compiled)
-        lyapunov = certified_lyapunov(compiled)
+        ir = residual_kernels(compiled.plant, compiled.diagnosis, certified(compiled))
         if target in ("python", "all"):
-            files[f"{name}_residuals.py"] = python_module(ir, gain, parameters, lyapunov)
+            files[f"{name}_residuals.py"] = python_module(ir)
         if target in ("c", "all"):
-            files.update(c_files(ir, parameters, gain, lyapunov))
+            files.update(c_files(ir))
     return files
 
 
@@ -231,12 +230,24 @@ def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
     }
 
 
+def certified(compiled: Compiled) -> CertifiedGain | None:
+    """The certified observer gain with its parameters and certificate, or None."""
+    gain, parameters = certified_gain(compiled), gain_parameters(compiled)
+    if gain is None or parameters is None:
+        return None
+    lyapunov = certified_lyapunov(compiled)
+    return CertifiedGain(
+        L=tuple(map(tuple, gain)),
+        parameters=parameters,
+        P=None if lyapunov is None else tuple(map(tuple, lyapunov[0])),
+        beta=None if lyapunov is None else lyapunov[1],
+    )
+
+
 def generated_python(compiled: Compiled, ir: ResidualKernels | None = None) -> str:
     """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
-    ir = ir or residual_kernels(compiled.plant, compiled.diagnosis)
-    return python_module(
-        ir, certified_gain(compiled), gain_parameters(compiled), certified_lyapunov(compiled)
-    )
+    ir = ir or residual_kernels(compiled.plant, compiled.diagnosis, certified(compiled))
+    return python_module(ir)
 
 
 def write_outputs(files: Mapping[str, str], outdir: Path) -> None:

@@ -5,10 +5,13 @@ numpy callables for ARRs, EARRs (exact and linear) and IEARRs (absolute time and
 sliding window). Signals are sampled at a constant step ``dt``; arrays have one
 row per sample.
 
-Derivatives, integrals and J_L come from :mod:`bgc.codegen.runtime` (the same code is copied
-into the generated residual modules): one causal estimator everywhere, the backward finite
-difference on the last ``order + 2`` samples (error O(dt²)), applied to y and u for ARRs and
-to e_y for EARRs; cumulative trapezoids; trapezoid-weighted sliding windows.
+The ARR, EARR and Psi-difference expressions are the slot tables of the code-generation IR
+(:func:`bgc.codegen.ir.diagnosis_tables`), lambdified at the parameter values and evaluated
+by the runtime's table evaluator. Derivatives, integrals and J_L come from
+:mod:`bgc.codegen.runtime` (the same code is copied into the generated residual modules): one
+causal estimator everywhere, the backward finite difference on the last ``order + 2`` samples
+(error O(dt²)), applied to y and u for ARRs and to e_y for EARRs; cumulative trapezoids;
+trapezoid-weighted sliding windows.
 """
 
 from __future__ import annotations
@@ -20,9 +23,10 @@ import numpy as np
 import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
-from bgc.bondgraph.model import TIME
 from bgc.bondgraph.residuals import SIGMA, WINDOW
-from bgc.codegen.kernels import signal_atoms
+from bgc.codegen import runtime
+from bgc.codegen.ir import SlotTable, diagnosis_tables
+from bgc.codegen.kernels import Kernel
 from bgc.codegen.runtime import (
     backward_weights,
     causal_derivative,
@@ -36,73 +40,39 @@ from bgc.codegen.runtime import (
 
 @dataclass(frozen=True)
 class _Compiled:
+    """A slot table of the IR made numeric: the kernel, its slots and its integrands, in the
+    form the runtime's ``_evaluate`` takes."""
+
     function: Callable[..., np.ndarray]
-    slots: tuple[tuple[str, int], ...]  # (signal name, derivative order) per argument
-    integrals: tuple[Callable[..., np.ndarray], ...]
-    integral_slots: tuple[tuple[tuple[str, int], ...], ...]
+    slots: tuple[tuple[str, str, int], ...]
+    integrands: tuple[tuple[Callable[..., np.ndarray], tuple[tuple[str, str, int], ...]], ...]
+
+    def __call__(self, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float) -> np.ndarray:
+        return runtime._evaluate(self.function, self.slots, self.integrands, t, signals, dt, {})
 
 
-def _compile(
-    expressions: Sequence[sympy.Expr], numbers: Mapping[sympy.Symbol, sympy.Float]
-) -> _Compiled:
-    """Lambdify expressions in signals f(t) and their derivatives (and integrals of them).
-
-    ``numbers`` maps the parameters to their values as sympy numbers; it is built once by the
-    caller, so that each call costs what its expressions cost, whatever the number of
-    parameters.
-    """
-    integrals = sorted(
-        {i for e in expressions for i in e.atoms(sympy.Integral)}, key=sympy.default_sort_key
-    )
-    placeholders = {i: sympy.Symbol(f"_integral{k}") for k, i in enumerate(integrals)}
-    expressions = [e.xreplace(placeholders).xreplace(numbers) for e in expressions]
-    atoms: dict[tuple[str, int], sympy.Expr] = {}
-    for e in expressions:
-        atoms.update(signal_atoms(e))
-    slots = tuple(sorted(atoms))
-    symbols = [sympy.Symbol(f"_{name}_{k}") for name, k in slots]
-    mapping = {atoms[s]: sym for s, sym in zip(slots, symbols, strict=True)}
-    body = [e.xreplace(mapping) for e in expressions]
-    function = sympy.lambdify([TIME, *symbols, *placeholders.values()], body, "numpy")
-    integrands = []
-    integrand_slots = []
-    for integral in integrals:
-        inner = integral.function.xreplace(numbers)
-        inner_atoms = signal_atoms(inner)
-        keys = tuple(sorted(inner_atoms))
-        inner_symbols = [sympy.Symbol(f"_{n}_{k}") for n, k in keys]
-        integrands.append(
-            sympy.lambdify(
-                [TIME, *inner_symbols],
-                inner.xreplace(
-                    {inner_atoms[k]: s for k, s in zip(keys, inner_symbols, strict=True)}
-                ),
-                "numpy",
-            )
-        )
-        integrand_slots.append(keys)
-    return _Compiled(function, slots, tuple(integrands), tuple(integrand_slots))
+def _expressions(k: Kernel) -> list[sympy.Expr]:
+    """The outputs of a kernel with its common subexpressions substituted back."""
+    values: dict[sympy.Symbol, sympy.Expr] = {}
+    for symbol, value in (*k.hoisted, *k.shared):  # in dependency order
+        values[symbol] = value.xreplace(values)
+    return [e.xreplace(values) for e in k.outputs]
 
 
-def _evaluate(
-    compiled: _Compiled, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float
-) -> np.ndarray:
-    cache: dict[tuple[str, int], np.ndarray] = {}
+def _compile(table: SlotTable, numbers: Mapping[sympy.Symbol, sympy.Float]) -> _Compiled:
+    """Lambdify a slot table at parameter values ``numbers`` (sympy numbers, built once by
+    the caller, so that each call costs what its expressions cost)."""
+    k = table.kernel
+    body = [e.xreplace(numbers) for e in _expressions(k)]
+    lambdified = sympy.lambdify(k.slots, body, "numpy")
 
-    def slot(key: tuple[str, int]) -> np.ndarray:
-        if key not in cache:
-            samples = (key[0], 0)
-            if samples not in cache:  # one contiguous copy of the column per signal
-                cache[samples] = causal_derivative(np.ascontiguousarray(signals[key[0]]), dt, 0)
-            cache[key] = causal_derivative(cache[samples], dt, key[1])
-        return cache[key]
+    def function(columns: Sequence[np.ndarray] | np.ndarray, _: object) -> np.ndarray:
+        n = columns.shape[0] if isinstance(columns, np.ndarray) else len(columns[0])
+        rows = lambdified(*(columns if not isinstance(columns, np.ndarray) else ()))
+        return np.column_stack([np.broadcast_to(np.asarray(r, dtype=float), (n,)) for r in rows])
 
-    integral_values = []
-    for integrand, keys in zip(compiled.integrals, compiled.integral_slots, strict=True):
-        values = np.broadcast_to(integrand(t, *(slot(k) for k in keys)), t.shape)
-        integral_values.append(cumulative_integral(values, dt))
-    rows = compiled.function(t, *(slot(k) for k in compiled.slots), *integral_values)
-    return np.column_stack([np.broadcast_to(np.asarray(r, dtype=float), t.shape) for r in rows])
+    integrands = tuple((_compile(i, numbers).function, i.sources) for i in table.integrands)
+    return _Compiled(function, table.sources, integrands)
 
 
 #: A window weight or boundary coefficient, compiled once: f(sigma, T) -> values.
@@ -125,13 +95,14 @@ class NumericResiduals:
     inputs: tuple[str, ...]
     arr_rows: tuple[str, ...]
     rows: tuple[str, ...]
-    _arr: _Compiled
+    _arr: _Compiled | None
     _earr_exact: _Compiled | None
     _earr_linear: _Compiled | None
     _absolute: tuple[tuple[tuple[int, float, int, int], ...], ...]
     _window: tuple[tuple[tuple[_Weight, _Weight], ...], ...]  # (boundary, weight) per output
     _exact_window: tuple[tuple[tuple[_Weight, _Weight], ...], ...]
-    _nonlinear: tuple[tuple[_Weight, _Compiled], ...]
+    _nonlinear: tuple[_Weight, ...]  # the kernel of each row's nonlinear term
+    _psi_difference: _Compiled | None  # Psi(y) - Psi(y - e), one column per row
 
     def _signals(
         self, y: np.ndarray, u: np.ndarray | None, e: np.ndarray | None = None
@@ -159,8 +130,10 @@ class NumericResiduals:
 
     def arrs(self, t: np.ndarray, y: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
         """ARR residuals (n, n_arrs) from sampled outputs and inputs."""
+        if self._arr is None:
+            raise ValueError("no ARRs for this model")
         t = np.asarray(t, dtype=float)
-        return _evaluate(self._arr, t, self._signals(y, u), _step(t))
+        return self._arr(t, self._signals(y, u), _step(t))
 
     def earrs(
         self,
@@ -175,7 +148,7 @@ class NumericResiduals:
         if compiled is None or form not in ("linear", "exact"):
             raise ValueError(f"no {form!r} EARR for this model")
         t = np.asarray(t, dtype=float)
-        return _evaluate(compiled, t, self._signals(y, u, e), _step(t))
+        return compiled(t, self._signals(y, u, e), _step(t))
 
     def iearrs_absolute(self, t: np.ndarray, e: np.ndarray) -> np.ndarray:
         """The paper's IEARRs (47), in time from the first sample (linear form)."""
@@ -220,10 +193,12 @@ class NumericResiduals:
         if form == "exact":
             if y is None:
                 raise ValueError("the exact IEARR needs y")
-            signals = self._signals(y, u, e)
-            for i, (kernel, compiled) in enumerate(self._nonlinear):
-                difference = _evaluate(compiled, t, signals, dt)[:, 0]
-                out[:, i] += window_integral(difference, _on_grid(kernel, T, window, dt), dt)
+            if self._psi_difference is None:
+                raise ValueError("no exact IEARR for this model")
+            difference = self._psi_difference(t, self._signals(y, u, e), dt)
+            for i, kernel in enumerate(self._nonlinear):
+                grid = _on_grid(kernel, T, window, dt)
+                out[:, i] += window_integral(difference[:, i], grid, dt)
         return out
 
 
@@ -261,15 +236,19 @@ def numeric_residuals(
 
     outputs = tuple(y.func.__name__ for y in diagnosis.arrs.outputs)
     inputs = tuple(u.func.__name__ for u in diagnosis.arrs.inputs)
-    arr = _compile([a.expression for a in diagnosis.arrs.arrs], numbers)
-    exact = linear = None
+    tables = diagnosis_tables(diagnosis)  # the IR's tables, as the generated code has them
+    arr = None if tables.arrs is None else _compile(tables.arrs, numbers)
+    exact = linear = difference = None
+    if tables.earrs is not None:
+        exact = _compile(tables.earrs.exact, numbers)
+        linear = _compile(tables.earrs.linear, numbers)
+    if tables.psi_difference is not None:
+        difference = _compile(tables.psi_difference, numbers)
     absolute: list = []
     window: list = []
     exact_window: list = []
     nonlinear: list = []
     if diagnosis.earr is not None and diagnosis.iearr is not None:
-        exact = _compile(diagnosis.earr.exact, numbers)
-        linear = _compile(diagnosis.earr.linear, numbers)
         integral = diagnosis.iearr
         absolute = [
             tuple((x.output, number(x.coefficient), x.integrations, x.t_power) for x in terms)
@@ -289,12 +268,7 @@ def numeric_residuals(
             )
             for f in integral.exact_window
         ]
-        nonlinear = [
-            (_weight(kernel.xreplace(numbers)), _compile([difference], numbers))
-            for kernel, difference in zip(
-                integral.kernels, diagnosis.earr.psi_difference, strict=True
-            )
-        ]
+        nonlinear = [_weight(kernel.xreplace(numbers)) for kernel in integral.kernels]
     return NumericResiduals(
         outputs,
         inputs,
@@ -307,6 +281,7 @@ def numeric_residuals(
         tuple(window),
         tuple(exact_window),
         tuple(nonlinear),
+        difference,
     )
 
 

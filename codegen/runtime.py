@@ -1,9 +1,14 @@
-"""Numeric helpers over sampled signals, numpy only.
+"""The runtime of every generated ``<name>_residuals.py``: numeric helpers, argument checks,
+the public functions and the streaming :class:`Detector`, numpy only.
 
-This file is used by bgc's in-process residuals (:mod:`bgc.codegen.lambdified`) and copied
-verbatim into every generated ``<name>_residuals.py``, so that both evaluate derivatives,
-integrals and the evaluation function J_L the same way. It must import nothing but numpy and
-the standard library.
+This file is copied verbatim into every generated module (after the model's constants,
+before its kernels), and bgc's in-process residuals (:mod:`bgc.codegen.lambdified`) use its
+helpers, so that both evaluate derivatives, integrals and the evaluation function J_L the
+same way. It imports nothing but numpy and the standard library. Nothing here depends on the
+model: the model's part of a generated module defines the names of :mod:`._model` (its
+constants, ``FEATURES``, the kernels and their slot tables), which the functions read when
+called. Imported as ``bgc.codegen.runtime``, the helpers work; the functions that read the
+model's names need a generated module.
 
 Derivatives of sampled signals use one causal estimator (:func:`causal_derivative`): the
 backward finite difference on the last ``order + 2`` samples, exact for polynomials of degree
@@ -12,14 +17,69 @@ Integrals are cumulative trapezoids from the first sample; sliding-window integr
 trapezoid-weighted convolutions.
 """
 
-from __future__ import annotations
-
+import math as _math
+import warnings as _warnings
+from collections import deque as _deque
 from collections.abc import Sequence
+from operator import add as _add
+from operator import mul as _mul
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+import numpy
+
+if TYPE_CHECKING:  # the model's part of a generated module defines these
+    from ._model import (
+        _ABSOLUTE_TERMS,
+        _ARRS_INTEGRANDS,
+        _ARRS_SLOTS,
+        _EARR_EXACT_INTEGRANDS,
+        _EARR_EXACT_SLOTS,
+        _EARR_LINEAR_INTEGRANDS,
+        _EARR_LINEAR_SLOTS,
+        _LINEAR_INDEX,
+        _PSI_DIFFERENCE_INTEGRANDS,
+        _PSI_DIFFERENCE_SLOTS,
+        DETECTION,
+        DIGEST,
+        EXACT_WINDOW_DEGREE,
+        FEATURES,
+        GAIN_PARAMETERS,
+        INPUTS,
+        MODEL,
+        OBSERVER_BETA,
+        OBSERVER_GAIN,
+        OBSERVER_P,
+        OUTPUTS,
+        PARAMETERS,
+        REGION,
+        ROWS,
+        SIGNAL_INPUTS,
+        STATES,
+        WINDOW_DEGREE,
+        Slots,
+        _absolute_coefficients,
+        _arrs,
+        _earr_exact,
+        _earr_exact_point,
+        _earr_linear,
+        _earr_linear_point,
+        _exact_window_boundary,
+        _exact_window_poly,
+        _exact_window_weights,
+        _linear_part,
+        _nonlinear_kernels,
+        _outputs,
+        _psi_difference,
+        _psi_difference_point,
+        _state_derivative,
+        _state_derivative_point,
+        _window_boundary,
+        _window_poly,
+        _window_weights,
+    )
 
 
-def backward_weights(order: int) -> np.ndarray:
+def backward_weights(order: int) -> numpy.ndarray:
     """Weights w_i (i = 0 for the newest sample) with x^(order)(t_k) ≈ sum_i w_i x_{k-i} / dt^order.
 
     Fornberg's recurrence on the nodes 0, -1, ..., -(order + 1).
@@ -29,9 +89,9 @@ def backward_weights(order: int) -> np.ndarray:
     >>> backward_weights(1)
     array([ 1.5, -2. ,  0.5])
     """
-    nodes = -np.arange(order + 2, dtype=float)
+    nodes = -numpy.arange(order + 2, dtype=float)
     n = len(nodes)
-    c = np.zeros((n, order + 1))
+    c = numpy.zeros((n, order + 1))
     c[0, 0] = 1.0
     c1, c4 = 1.0, nodes[0]
     for i in range(1, n):
@@ -51,77 +111,77 @@ def backward_weights(order: int) -> np.ndarray:
     return c[:, order]
 
 
-def causal_derivative(x: np.ndarray, dt: float, order: int) -> np.ndarray:
+def causal_derivative(x: numpy.ndarray, dt: float, order: int) -> numpy.ndarray:
     """The ``order``-th derivative of samples ``x`` (axis 0), from past samples only."""
-    x = np.asarray(x, dtype=float)
+    x = numpy.asarray(x, dtype=float)
     if order == 0:  # the samples themselves, read-only (no copy)
         view = x.view()
         view.flags.writeable = False
         return view
     weights = backward_weights(order)
     span = len(weights)
-    out = np.empty_like(x)
+    out = numpy.empty_like(x)
     if len(x) < span:
-        out[:] = np.nan
+        out[:] = numpy.nan
         return out
-    out[: span - 1] = np.nan
-    x = np.ascontiguousarray(x)  # a column of an (n, k) array: one copy, then fast slices
+    out[: span - 1] = numpy.nan
+    x = numpy.ascontiguousarray(x)  # a column of an (n, k) array: one copy, then fast slices
     n = len(x)
     # summed in place in the order of the weights (the round-off of a sum from zero), with one
     # buffer for the terms instead of a temporary per weight
     acc = out[span - 1 :]
-    np.multiply(x[span - 1 :], weights[0], out=acc)
-    term = np.empty_like(acc)
+    numpy.multiply(x[span - 1 :], weights[0], out=acc)
+    term = numpy.empty_like(acc)
     for i in range(1, span):
-        np.multiply(x[span - 1 - i : n - i], weights[i], out=term)
+        numpy.multiply(x[span - 1 - i : n - i], weights[i], out=term)
         acc += term
     acc /= dt**order
     return out
 
 
-def cumulative_integral(x: np.ndarray, dt: float) -> np.ndarray:
+def cumulative_integral(x: numpy.ndarray, dt: float) -> numpy.ndarray:
     """∫ from the first sample, by trapezoids (axis 0)."""
-    x = np.asarray(x, dtype=float)
-    out = np.zeros_like(x)
-    out[1:] = np.cumsum((x[1:] + x[:-1]) * (dt / 2), axis=0)
+    x = numpy.asarray(x, dtype=float)
+    out = numpy.zeros_like(x)
+    out[1:] = numpy.cumsum((x[1:] + x[:-1]) * (dt / 2), axis=0)
     return out
 
 
-def window_integral(x: np.ndarray, weight: np.ndarray, dt: float) -> np.ndarray:
+def window_integral(x: numpy.ndarray, weight: numpy.ndarray, dt: float) -> numpy.ndarray:
     """∫_{t-T}^t w(s - t + T) x(s) ds, trapezoids; ``weight`` holds w at sigma = 0, dt, .., T.
 
     The window spans ``len(weight) - 1`` steps; the first ones are NaN until it is full.
     """
     window = len(weight) - 1
-    taps = np.asarray(weight, dtype=float) * dt
+    taps = numpy.asarray(weight, dtype=float) * dt
     taps[0] *= 0.5
     taps[-1] *= 0.5
-    out = np.full(len(x), np.nan)
+    out = numpy.full(len(x), numpy.nan)
     if len(x) > window:
-        out[window:] = np.convolve(x, taps[::-1], mode="valid")
+        out[window:] = numpy.convolve(x, taps[::-1], mode="valid")
     return out
 
 
-def evaluation_function(r: np.ndarray, dt: float, samples: int, t0: int = 0) -> np.ndarray:
+def evaluation_function(r: numpy.ndarray, dt: float, samples: int, t0: int = 0) -> numpy.ndarray:
     """J_L (52) per residual column: sqrt(sum over the last L_w samples of r² · dt).
 
     NaN before the settling sample ``t0`` and until a full window has been seen since t0;
     NaN residual samples count as missing: every window that holds one is NaN (later windows
     are not affected).
     """
-    r = np.atleast_2d(np.asarray(r, dtype=float).T).T
+    r = numpy.atleast_2d(numpy.asarray(r, dtype=float).T).T
     squared = r**2 * dt
-    out = np.full_like(squared, np.nan)
+    out = numpy.full_like(squared, numpy.nan)
     start = t0 + samples - 1
     if len(r) > start:
-        missing = np.isnan(squared[t0:])
-        values = np.sqrt(_window_sums(np.where(missing, 0.0, squared[t0:]), samples))
-        values[_window_sums(missing.astype(float), samples) > 0] = np.nan
+        missing = numpy.isnan(squared[t0:])
+        values = numpy.sqrt(_window_sums(numpy.where(missing, 0.0, squared[t0:]), samples))
+        values[_window_sums(missing.astype(float), samples) > 0] = numpy.nan
         out[start:] = values
     return out
 
 
-def _window_sums(x: np.ndarray, width: int) -> np.ndarray:
+def _window_sums(x: numpy.ndarray, width: int) -> numpy.ndarray:
     """Sums of ``width`` consecutive rows of nonnegative ``x`` (one per window end).
 
     Each window is a suffix of one block of ``width`` rows plus a prefix of the next, both
@@ -131,12 +191,12 @@ def _window_sums(x: np.ndarray, width: int) -> np.ndarray:
     """
     n, k = x.shape
     blocks = -(-n // width)
-    padded = np.zeros((blocks * width, k))
+    padded = numpy.zeros((blocks * width, k))
     padded[:n] = x
     shaped = padded.reshape(blocks, width, k)
-    prefix = np.cumsum(shaped, axis=1).reshape(-1, k)
-    suffix = np.cumsum(shaped[:, ::-1], axis=1)[:, ::-1].reshape(-1, k)
-    ends = np.arange(width - 1, n)
+    prefix = numpy.cumsum(shaped, axis=1).reshape(-1, k)
+    suffix = numpy.cumsum(shaped[:, ::-1], axis=1)[:, ::-1].reshape(-1, k)
+    ends = numpy.arange(width - 1, n)
     sums = prefix[ends].copy()
     inner = ends % width != width - 1
     starts = ends[inner] - width + 1
@@ -144,20 +204,20 @@ def _window_sums(x: np.ndarray, width: int) -> np.ndarray:
     return sums
 
 
-def threshold(fault_free: Sequence[np.ndarray], margin: float = 1.0) -> np.ndarray:
+def threshold(fault_free: Sequence[numpy.ndarray], margin: float = 1.0) -> numpy.ndarray:
     """Threshold per residual: margin × sup of J_L over fault-free runs (ERRATA 10).
 
     ``fault_free`` is a list of J_L arrays (n_samples, n_residuals); NaNs are ignored.
     """
-    stacked = np.vstack([np.atleast_2d(j) for j in fault_free])
-    return margin * np.nanmax(stacked, axis=0)
+    stacked = numpy.vstack([numpy.atleast_2d(j) for j in fault_free])
+    return margin * numpy.nanmax(stacked, axis=0)
 
 
-def sample_step(t: np.ndarray) -> float:
+def sample_step(t: numpy.ndarray) -> float:
     """The constant sample step of ``t`` (1-D, at least two samples, equally spaced)."""
     if t.ndim != 1 or len(t) < 2:
         raise ValueError("t must be a 1-D array of at least two samples")
-    steps = np.diff(t)
+    steps = numpy.diff(t)
     dt = float(steps.mean())
     tolerance = 1e-6 * abs(dt)  # every step within 1e-6 of the mean (two reductions, no copy)
     if not (float(steps.max()) - dt <= tolerance and dt - float(steps.min()) <= tolerance):
@@ -165,16 +225,16 @@ def sample_step(t: np.ndarray) -> float:
     return dt
 
 
-def expm(a: np.ndarray) -> np.ndarray:
+def expm(a: numpy.ndarray) -> numpy.ndarray:
     """The matrix exponential by scaling and squaring with a degree-13 Pade approximant.
 
     Higham's 2005 algorithm with its fixed choice for the largest scaling (numpy only; the
     tests compare it with scipy.linalg.expm).
     """
-    a = np.asarray(a, dtype=float)
+    a = numpy.asarray(a, dtype=float)
     n = a.shape[0]
     if n == 0:
-        return np.zeros((0, 0))
+        return numpy.zeros((0, 0))
     b = (
         64764752532480000.0,
         32382376266240000.0,
@@ -191,10 +251,10 @@ def expm(a: np.ndarray) -> np.ndarray:
         182.0,
         1.0,
     )
-    norm = float(np.abs(a).sum(axis=0).max())
-    squarings = max(0, int(np.ceil(np.log2(norm / 5.371920351148152)))) if norm > 0 else 0
+    norm = float(numpy.abs(a).sum(axis=0).max())
+    squarings = max(0, int(numpy.ceil(numpy.log2(norm / 5.371920351148152)))) if norm > 0 else 0
     a = a / 2.0**squarings
-    eye = np.eye(n)
+    eye = numpy.eye(n)
     a2 = a @ a
     a4 = a2 @ a2
     a6 = a4 @ a2
@@ -202,22 +262,22 @@ def expm(a: np.ndarray) -> np.ndarray:
         a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2) + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye
     )
     v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 + b[0] * eye
-    result = np.linalg.solve(v - u, v + u)
+    result = numpy.linalg.solve(v - u, v + u)
     for _ in range(squarings):
         result = result @ result
     return result
 
 
-def discretise(m: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def discretise(m: numpy.ndarray, dt: float) -> tuple[numpy.ndarray, numpy.ndarray]:
     """``Phi = exp(M dt)`` and ``Gamma = integral_0^dt exp(M s) ds`` (zero-order hold).
 
     Exact for x' = M x + w with w constant over the step: x(t + dt) = Phi x(t) + Gamma w.
     Computed from the exponential of the block matrix [[M, I], [0, 0]] dt.
     """
     n = m.shape[0]
-    block = np.zeros((2 * n, 2 * n))
+    block = numpy.zeros((2 * n, 2 * n))
     block[:n, :n] = m * dt
-    block[:n, n:] = np.eye(n) * dt
+    block[:n, n:] = numpy.eye(n) * dt
     e = expm(block)
     return e[:n, :n], e[:n, n:]
 
@@ -227,7 +287,7 @@ POWER_STEPS = 62
 
 
 def decay_certified(
-    a_cl: np.ndarray, gamma: np.ndarray, p: np.ndarray, beta: float, dt: float
+    a_cl: numpy.ndarray, gamma: numpy.ndarray, p: numpy.ndarray, beta: float, dt: float
 ) -> bool:
     """Whether ``Phi' P Phi < exp(-2 beta dt) P`` for ``Phi = exp(a_cl dt)``, by a Cholesky
     factorisation (no eigensolver), given ``gamma`` = the integral of exp(a_cl s) over the step.
@@ -240,41 +300,41 @@ def decay_certified(
     n = a_cl.shape[0]
     e = a_cl @ gamma
     pe = p @ e
-    d = np.expm1(-2.0 * beta * dt) * p - (pe + pe.T + e.T @ pe)
+    d = numpy.expm1(-2.0 * beta * dt) * p - (pe + pe.T + e.T @ pe)
     d = (d + d.T) / 2
-    diagonal = np.diag(d).copy()
+    diagonal = numpy.diag(d).copy()
     if n == 0:
         return True
-    if not np.all(np.isfinite(d)) or not np.all(diagonal > 0):
+    if not numpy.all(numpy.isfinite(d)) or not numpy.all(diagonal > 0):
         return False
-    scale = 1.0 / np.sqrt(diagonal)
-    return cholesky_positive(d * np.outer(scale, scale))
+    scale = 1.0 / numpy.sqrt(diagonal)
+    return cholesky_positive(d * numpy.outer(scale, scale))
 
 
-def cholesky_positive(m: np.ndarray) -> bool:
+def cholesky_positive(m: numpy.ndarray) -> bool:
     """Whether the symmetric matrix ``m`` is positive definite: a Cholesky factorisation that
     meets no pivot <= 0 (written out, the same loop as the C runtime's)."""
     n = m.shape[0]
-    lower = np.zeros((n, n))
+    lower = numpy.zeros((n, n))
     for j in range(n):
         pivot = m[j, j] - float(lower[j, :j] @ lower[j, :j])
         if not pivot > 0:  # NaN included
             return False
-        lower[j, j] = np.sqrt(pivot)
+        lower[j, j] = numpy.sqrt(pivot)
         for i in range(j + 1, n):
             lower[i, j] = (m[i, j] - float(lower[i, :j] @ lower[j, :j])) / lower[j, j]
     return True
 
 
-def power_stable(phi: np.ndarray) -> bool:
+def power_stable(phi: numpy.ndarray) -> bool:
     """Whether the spectral radius of ``phi`` is below 1, shown by a power ``phi^(2^q)``
     (q <= :data:`POWER_STEPS`) of infinity norm below 1 (rho^N <= ||phi^N||): a proof when True;
     False also when the powers overflow before their norm falls below 1."""
-    power = np.array(phi, dtype=float)
-    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is a False
+    power = numpy.array(phi, dtype=float)
+    with numpy.errstate(over="ignore", invalid="ignore"):  # an overflow is a False
         for _ in range(POWER_STEPS + 1):
-            norm = float(np.abs(power).sum(axis=1).max()) if power.size else 0.0
-            if not np.isfinite(norm):
+            norm = float(numpy.abs(power).sum(axis=1).max()) if power.size else 0.0
+            if not numpy.isfinite(norm):
                 return False
             if norm < 1.0:
                 return True
@@ -283,8 +343,8 @@ def power_stable(phi: np.ndarray) -> bool:
 
 
 def stability_problem(
-    a_cl: np.ndarray, dt: float, p: np.ndarray | None = None, beta: float | None = None
-) -> tuple[np.ndarray, np.ndarray, str | None]:
+    a_cl: numpy.ndarray, dt: float, p: numpy.ndarray | None = None, beta: float | None = None
+) -> tuple[numpy.ndarray, numpy.ndarray, str | None]:
     """``Phi, Gamma`` of :func:`discretise` for ``a_cl = A - L C`` and why the sampled observer
     cannot be accepted (None when it can): accepted when the certified decay holds at this dt
     (:func:`decay_certified`, when ``p`` and ``beta`` are given), else when :func:`power_stable`
@@ -310,8 +370,8 @@ def stability_problem(
 
 
 def project_polyhedron(
-    z: Sequence[float], G: np.ndarray, h: np.ndarray, tolerance: float = 1e-12
-) -> np.ndarray:
+    z: Sequence[float], G: numpy.ndarray, h: numpy.ndarray, tolerance: float = 1e-12
+) -> numpy.ndarray:
     """The Euclidean projection of ``z`` onto the polyhedron ``{x : G x >= h}``.
 
     Goldfarb and Idnani's dual active-set method for min ||x - z||^2 / 2 (Hessian I): start
@@ -323,34 +383,34 @@ def project_polyhedron(
 
     Examples
     --------
-    >>> project_polyhedron([0.0, 1.0], np.array([[1.0, -1.0]]), np.array([0.0]))
+    >>> project_polyhedron([0.0, 1.0], numpy.array([[1.0, -1.0]]), numpy.array([0.0]))
     array([0.5, 0.5])
     """
-    x = np.array(z, dtype=float)
-    G = np.asarray(G, dtype=float)
-    h = np.asarray(h, dtype=float)
+    x = numpy.array(z, dtype=float)
+    G = numpy.asarray(G, dtype=float)
+    h = numpy.asarray(h, dtype=float)
     rows = len(h)
     active: list[int] = []
     multipliers: list[float] = []
-    norms = np.abs(G).sum(axis=1)
+    norms = numpy.abs(G).sum(axis=1)
     for _ in range(4 * (rows + 1) ** 2 + 8):  # a guard; the method ends long before
         slack = G @ x - h
-        scale = tolerance * (np.abs(h) + norms * float(np.abs(x).max(initial=0.0)) + 1.0)
+        scale = tolerance * (numpy.abs(h) + norms * float(numpy.abs(x).max(initial=0.0)) + 1.0)
         violated = slack + scale < 0
         if not violated.any():
             return x
-        p = int(np.argmin(np.where(violated, slack / (norms + 1e-300), np.inf)))
+        p = int(numpy.argmin(numpy.where(violated, slack / (norms + 1e-300), numpy.inf)))
         added = 0.0
         while True:
             normal = G[p]
             if active:
                 N = G[active]
-                r = np.linalg.solve(N @ N.T, N @ normal)
+                r = numpy.linalg.solve(N @ N.T, N @ normal)
                 direction = normal - N.T @ r
             else:
-                r = np.zeros(0)
+                r = numpy.zeros(0)
                 direction = normal
-            partial, drop = np.inf, -1
+            partial, drop = numpy.inf, -1
             for i, ri in enumerate(r):
                 if ri > 0 and multipliers[i] / ri < partial:
                     partial, drop = multipliers[i] / ri, i
@@ -358,12 +418,12 @@ def project_polyhedron(
             full = (
                 -(float(normal @ x) - h[p]) / length
                 if length > 1e-14 * float(normal @ normal)
-                else np.inf
+                else numpy.inf
             )
-            if not np.isfinite(partial) and not np.isfinite(full):
+            if not numpy.isfinite(partial) and not numpy.isfinite(full):
                 raise ValueError("the region is empty")
             step = min(partial, full)
-            if np.isfinite(full):
+            if numpy.isfinite(full):
                 x = x + step * direction
             multipliers = [u - step * ri for u, ri in zip(multipliers, r, strict=False)]
             added += step
@@ -373,3 +433,947 @@ def project_polyhedron(
                 break
             del active[drop], multipliers[drop]
     raise ValueError("the projection did not converge")
+
+
+def _params(params):
+    values = dict(PARAMETERS)
+    for name, value in (params or {}).items():
+        if name not in PARAMETERS:
+            raise ValueError(f"unknown parameter {name!r}; known: {', '.join(PARAMETERS)}")
+        value = float(value)
+        if not numpy.isfinite(value):
+            raise ValueError(f"parameter {name!r} must be finite, found {value}")
+        if GAIN_PARAMETERS and name in GAIN_PARAMETERS and value != GAIN_PARAMETERS[name]:
+            _warnings.warn(
+                f"parameter {name!r} differs from the value the observer gain was "
+                f"synthesised for ({GAIN_PARAMETERS[name]})",
+                stacklevel=3,
+            )
+        values[name] = value
+    return values
+
+
+def _columns(a, width, what, names, n=None):
+    a = numpy.asarray(a, dtype=float)
+    if a.ndim == 1 and width == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(
+            f"{what} needs shape (n, {width}) with columns {', '.join(names)}, found {a.shape}"
+        )
+    if n is not None and a.shape[0] != n:
+        raise ValueError(f"{what} needs {n} rows like the other arguments, found {a.shape[0]}")
+    if a.shape[0] == 0:
+        raise ValueError(f"{what} has no samples")
+    if not numpy.all(numpy.isfinite(a)):
+        raise ValueError(f"{what} contains NaN or infinity")
+    return a
+
+
+def _plant_slots(x, u, t):
+    x = _columns(x, len(STATES), "x", STATES)
+    n = x.shape[0]
+    if INPUTS:
+        if u is None:
+            raise ValueError(f"u needs columns {', '.join(INPUTS)}")
+        u = _columns(u, len(INPUTS), "u", INPUTS, n)
+    else:
+        u = numpy.zeros((n, 0))
+    columns = [x, u]
+    if t is not None:
+        columns.append(_columns(t, 1, "t", ("t",), n))
+    return numpy.hstack(columns)
+
+
+def state_derivative(x, u=None, params=None, t=None):
+    """dx/dt at n samples: x (n, len(STATES)), u (n, len(INPUTS)) -> (n, len(STATES))."""
+    return _state_derivative(_plant_slots(x, u, t), _params(params))
+
+
+def outputs(x, u=None, params=None, t=None):
+    """y at n samples: x (n, len(STATES)), u (n, len(INPUTS)) -> (n, len(OUTPUTS))."""
+    return _outputs(_plant_slots(x, u, t), _params(params))
+
+
+def _signals(y, u, e=None):
+    y = _columns(y, len(OUTPUTS), "y", OUTPUTS)
+    signals = {name: y[:, j] for j, name in enumerate(OUTPUTS)}
+    names = SIGNAL_INPUTS
+    if names:
+        if u is None:
+            raise ValueError(f"u needs columns {', '.join(names)}")
+        u = _columns(u, len(names), "u", names, len(y))
+        signals.update({name: u[:, j] for j, name in enumerate(names)})
+    if e is not None:
+        e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(y))
+        signals.update({f"e_{name}": e[:, j] for j, name in enumerate(OUTPUTS)})
+    return signals
+
+
+def _evaluate(kernel, slots, integrands, t, signals, dt, params):
+    cache = {}
+
+    def value(source):
+        kind, name, order = source
+        if kind == "time":
+            return t
+        if kind == "integral":
+            integrand, inner = integrands[int(name)]
+            return cumulative_integral(
+                _evaluate(integrand, inner, (), t, signals, dt, params)[:, 0], dt
+            )
+        if (name, order) not in cache:
+            if name not in signals:
+                raise ValueError(f"signal {name!r} is needed but was not given")
+            if (name, 0) not in cache:  # one contiguous copy of the column per signal
+                cache[name, 0] = causal_derivative(numpy.ascontiguousarray(signals[name]), dt, 0)
+            cache[name, order] = causal_derivative(cache[name, 0], dt, order)
+        return cache[name, order]
+
+    columns = [value(s) for s in slots]
+    return kernel(columns if columns else numpy.zeros((len(t), 0)), params)
+
+
+def _time(t):
+    t = numpy.asarray(t, dtype=float)
+    if t.ndim != 1 or not numpy.all(numpy.isfinite(t)):
+        raise ValueError("t must be a 1-D array of finite sample times")
+    return t, sample_step(t)
+
+
+def arrs(t, y, u=None, params=None):
+    """ARR residuals (n, len(ARR_ROWS)) from sampled outputs y (n, len(OUTPUTS)) and inputs
+    u (n, len(SIGNAL_INPUTS)); the first samples are NaN until the derivative estimator has seen
+    enough of them."""
+    if "arrs" not in FEATURES:
+        raise ValueError(f"model {MODEL!r} has no ARRs")
+    t, dt = _time(t)
+    return _evaluate(_arrs, _ARRS_SLOTS, _ARRS_INTEGRANDS, t, _signals(y, u), dt, _params(params))
+
+
+def earrs(t, e, y, u=None, form="linear", params=None):
+    """EARR residuals (n, len(ROWS)) from the output estimation error e = y - y_hat
+    (n, len(OUTPUTS)), y and u: form "linear" (18) or "exact" (16)."""
+    if form not in ("linear", "exact"):
+        raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
+    if "earrs" not in FEATURES:
+        raise ValueError(f"model {MODEL!r} has no {form} EARRs")
+    t, dt = _time(t)
+    kernel, slots, integrands = _earr_table(form)
+    return _evaluate(kernel, slots, integrands, t, _signals(y, u, e), dt, _params(params))
+
+
+def _earr_table(form):
+    """The EARR kernel of a form ("linear" or "exact"), its slots and its integrands."""
+    if form == "linear":
+        return _earr_linear, _EARR_LINEAR_SLOTS, _EARR_LINEAR_INTEGRANDS
+    return _earr_exact, _EARR_EXACT_SLOTS, _EARR_EXACT_INTEGRANDS
+
+
+def iearrs_window(t, e, window, params=None, y=None, u=None, form="linear"):
+    """Sliding-window IEARRs over `window` samples (T = window * dt), from e
+    (n, len(OUTPUTS)) -> (n, len(ROWS)); NaN until the window is full. form "linear" uses
+    M3n (the linear EARR); "exact" uses M[0] and adds the window integral of the nonlinear
+    term Psi(y) - Psi(y - e), so it needs y (and u)."""
+    if "iearrs_window" not in FEATURES:
+        raise ValueError(f"model {MODEL!r} has no IEARRs")
+    if form not in ("linear", "exact"):
+        raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
+    t, dt = _time(t)
+    e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
+    window = int(window)
+    if window < 1:
+        raise ValueError(f"window must be at least 1 sample, found {window}")
+    P = _params(params)
+    T = window * dt
+    sigma = numpy.arange(window + 1) * dt
+    grid = numpy.column_stack([sigma, numpy.full_like(sigma, T)])
+    if form == "linear":
+        weight_kernel, boundary_kernel = _window_weights, _window_boundary
+    else:
+        if "iearrs_window_exact" not in FEATURES:
+            raise ValueError(f"model {MODEL!r} has no exact IEARRs")
+        weight_kernel, boundary_kernel = _exact_window_weights, _exact_window_boundary
+    weights = weight_kernel(grid, P)
+    boundary = boundary_kernel(numpy.array([[T]]), P)[0]
+    out = numpy.zeros((len(t), len(ROWS)))
+    for i in range(len(ROWS)):
+        for j in range(len(OUTPUTS)):
+            k = i * len(OUTPUTS) + j
+            out[:, i] += window_integral(e[:, j], weights[:, k], dt) + boundary[k] * e[:, j]
+    if form == "exact":
+        if y is None:
+            raise ValueError("the exact IEARR needs y")
+        difference = _evaluate(
+            _psi_difference,
+            _PSI_DIFFERENCE_SLOTS,
+            _PSI_DIFFERENCE_INTEGRANDS,
+            t,
+            _signals(y, u, e),
+            dt,
+            P,
+        )
+        kernels = _nonlinear_kernels(grid, P)
+        for i in range(len(ROWS)):
+            out[:, i] += window_integral(difference[:, i], kernels[:, i], dt)
+    out[:window] = numpy.nan
+    return out
+
+
+def linear_part(params=None):
+    """A (n, n), C (p, n), D (p, m) of the plant at the parameters."""
+    values = _linear_part(numpy.zeros((1, 0)), _params(params))[0]
+    n, p, m = len(STATES), len(OUTPUTS), len(INPUTS)
+    matrices = {"A": numpy.zeros((n, n)), "C": numpy.zeros((p, n)), "D": numpy.zeros((p, m))}
+    for (label, i, j), value in zip(_LINEAR_INDEX, values, strict=False):
+        matrices[label][i, j] = value
+    return matrices["A"], matrices["C"], matrices["D"]
+
+
+_NAN = float("nan")
+_FLOAT = numpy.dtype(float)
+
+
+def _blocks(x, width):
+    """x (n, ...) cut into blocks of `width` rows, the last one padded with zeros:
+    (blocks, width, ...)."""
+    blocks = -(-len(x) // width)
+    padded = numpy.zeros((blocks * width, *x.shape[1:]))
+    padded[: len(x)] = x
+    return padded.reshape((blocks, width, *x.shape[1:]))
+
+
+def _suffix_sums(blocks, axis):
+    """Sums within each block from position s to the block's end along `axis`, added from
+    the end, for s = 0 .. width - 1, and a last position of zeros (s = width)."""
+    suffix = numpy.flip(numpy.cumsum(numpy.flip(blocks, axis), axis=axis), axis)
+    shape = list(suffix.shape)
+    shape[axis] = 1
+    return numpy.concatenate([suffix, numpy.zeros(shape)], axis=axis)
+
+
+def _dots(a, b, acc=0.0):
+    """acc + sum_f a[f] b[f] over the first axis, added in order (as sum(map(mul, a, b))
+    adds floats from zero in CPython 3.11; later versions compensate the round-off of
+    sum(), which then differs from this in the last digits)."""
+    for f in range(len(b)):
+        acc = acc + a[f] * b[f]
+    return acc
+
+
+def _floats(values, shape):
+    """A sample as a list of floats (a 1-D float array of the expected shape directly)."""
+    if values.__class__ is numpy.ndarray and values.shape == shape and values.dtype is _FLOAT:
+        return values.tolist()
+    return numpy.asarray(values, dtype=float).reshape(-1).tolist()
+
+
+def _point_or_array(point, kernel, values, params):
+    """A kernel at one sample: floats first; a division by zero or an overflow of the floats
+    is evaluated again by the array kernel, with numpy's rules (inf, NaN and a warning)."""
+    try:
+        return point(*values)
+    except (ZeroDivisionError, OverflowError):
+        return tuple(kernel(numpy.array([values], dtype=float).reshape(1, -1), params)[0])
+
+
+def _region_rows():
+    """REGION's rows as tuples of floats, with the containment tolerance of each."""
+    if REGION is None:
+        return None
+    rows = [
+        (tuple(g), b, 1e-9 * (abs(b) + sum(map(abs, g)) + 1e-300))
+        for g, b in zip(REGION["G"], REGION["h"], strict=False)
+    ]
+    measured = [(tuple(w), rows[k][1], rows[k][2]) for k, w in REGION["measured"]]
+    return rows, measured, numpy.array(REGION["G"]), numpy.array(REGION["h"])
+
+
+def _in_region(x, yd, rows):
+    """Whether the estimate x lies in the region (the projection then leaves it) and whether
+    the measured outputs y - D u satisfy the rows they decide."""
+    state_rows, measured, _, _ = rows
+    scale = max(map(abs, x), default=0.0)
+    inside = all(sum(map(_mul, g, x)) - b >= -t * (1.0 + scale) for g, b, t in state_rows)
+    seen = all(
+        sum(map(_mul, w, yd)) - b >= -t * (1.0 + max(map(abs, yd), default=0.0))
+        for w, b, t in measured
+    )
+    return inside, seen
+
+
+def _projected(x, rows):
+    """x projected onto the region (the Euclidean projection: a clamp for a box)."""
+    return project_polyhedron(x, rows[2], rows[3]).tolist()
+
+
+class Detector:
+    """A streaming fault detector: feed one sample (y, u) at a time with `step`, or a block of
+    recorded samples with `run` (the same numbers; the two may be mixed).
+
+    The observer x_hat' = A x_hat + B u + phi(x_hat, u) + L (y - C x_hat - D u) advances over
+    each sample period by the exact discretisation of its linear part A - L C, with u, y and
+    phi held over the period (Phi = exp((A - L C) dt), Gamma = its integral): stable for any
+    dt when A - L C is (the constructor checks it: see `stability_problem`). Each step returns
+    the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
+    as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
+    the sliding-window IEARRs over `window` samples in the detector's form (the exact form
+    adds the window integral of Psi(y) - Psi(y - e)) and the alarms J_L > thresholds. J_L and
+    the IEARR cost constant work per sample: each window is the end of one block of samples
+    plus the start of the next, both summed within their block (the scheme of the batch
+    `evaluation_function`), so nothing drifts however long the run. Per sample the detector
+    computes with Python floats (numpy's per-call overhead dominates on a few values).
+    """
+
+    _chunk = 1 << 15  # samples `run` takes at a time (bounded memory; each continues the state)
+
+    def __init__(
+        self,
+        dt=None,
+        gain=None,
+        params=None,
+        x_hat0=None,
+        samples=None,
+        t0=None,
+        window=None,
+        thresholds=None,
+        form=None,
+        calibration=None,
+    ):
+        if "detector" not in FEATURES:
+            raise ValueError(f"model {MODEL!r} has no EARRs")
+        if form not in (None, "linear", "exact"):
+            raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
+        # defaults: the arguments, then a calibration file, then the model's detection section
+        settings: dict[str, Any] = dict(DETECTION, form="linear")
+        if calibration is not None:
+            record = load_calibration(calibration)
+            settings.update(
+                {
+                    k: v
+                    for k, v in record.items()
+                    if k in ("dt", "t0", "L_w", "T", "thresholds", "form")
+                }
+            )
+            if form is not None and form != settings["form"] and thresholds is None:
+                raise ValueError(
+                    f"{calibration}: thresholds for the {settings['form']} form, "
+                    f"not the {form} form (calibrate with --form {form})"
+                )
+        form = settings["form"] if form is None else form
+        dt = settings["dt"] if dt is None else dt
+        if dt is None:
+            raise ValueError("dt is needed (argument, calibration or detection.dt)")
+        samples = settings["L_w"] or 1000 if samples is None else samples
+        t0 = settings["t0"] if t0 is None else t0
+        if window is None and settings["T"]:
+            window = round(settings["T"] / float(dt))
+        if x_hat0 is None:
+            x_hat0 = settings.get("x_hat0")
+        if thresholds is None:
+            by_row = settings["thresholds"].get("earrs", {})
+            if by_row:
+                thresholds = [by_row.get(row, numpy.inf) for row in ROWS]
+        dt = float(dt)
+        if not (dt > 0 and numpy.isfinite(dt)):
+            raise ValueError(f"dt must be positive and finite, found {dt}")
+        self.params = _params(params)
+        n, p = len(STATES), len(OUTPUTS)
+        gain = OBSERVER_GAIN if gain is None else gain
+        if gain is None:
+            raise ValueError("no observer gain: give gain= or compile with an observer section")
+        self.L = numpy.asarray(gain, dtype=float).reshape(n, p)
+        self.A, self.C, self.D = linear_part(params)
+        lyapunov = None if OBSERVER_P is None else numpy.array(OBSERVER_P, dtype=float)
+        self.Phi, self.Gamma, unstable = stability_problem(
+            self.A - self.L @ self.C, dt, lyapunov, OBSERVER_BETA
+        )
+        if unstable is not None:
+            raise ValueError(unstable)
+        self.dt, self.samples, self.t0, self.form = dt, int(samples), int(t0), form
+        self.k = 0  # samples taken
+        self.x_hat = numpy.zeros(n) if x_hat0 is None else x_hat0
+        # the observer in floats, one row per state over (x_hat, f(x_hat, u, t), y - D u):
+        # x_hat <- (Phi - Gamma A) x_hat + Gamma f + Gamma L (y - D u), which is the update
+        # Phi x_hat + Gamma (f - A x_hat + L (y - D u)) above
+        self._advance = numpy.hstack(
+            [self.Phi - self.Gamma @ self.A, self.Gamma, self.Gamma @ self.L]
+        ).tolist()
+        self._region_setup()
+        self._outputs = self.C.tolist()
+        self._feedthrough = self.D.tolist() if self.D.any() else None  # None: D u = 0
+        self._f = _state_derivative_point(self.params)
+        self._y_shape, self._u_shape = (p,), (len(INPUTS),)
+        self._kernel, self._slots, _ = _earr_table(form)
+        point = _earr_linear_point if form == "linear" else _earr_exact_point
+        self._point = point(self.params)
+        self.thresholds = None if thresholds is None else numpy.asarray(thresholds, float)
+        self.window: Any = None if window is None else int(window)
+        self._psi_slots: Slots = ()
+        self._psi_point: Any = None
+        if self.window is not None:
+            self._window_setup(form, dt, p)
+        slots = self._slots + self._psi_slots
+        if any(kind == "integral" for kind, _, _ in slots):
+            raise ValueError(
+                f"model {MODEL!r}: the detector cannot stream an EARR that holds an integral"
+            )
+        # the derivative estimator: the last `depth` samples of each signal, newest first
+        self._depth = max([o for _, _, o in slots] + [0]) + 2
+        sources = {
+            **{name: (0, j) for j, name in enumerate(OUTPUTS)},
+            **{"e_" + name: (1, j) for j, name in enumerate(OUTPUTS)},
+            **{name: (2, j) for j, name in enumerate(SIGNAL_INPUTS)},
+        }
+        used = sorted({name for kind, name, _ in slots if kind == "signal"})
+        unknown = [name for name in used if name not in sources]
+        if unknown:
+            raise ValueError(f"signal {unknown[0]!r} is needed but was not given")
+        self._history: dict[str, _deque[float]] = {
+            name: _deque(maxlen=self._depth) for name in used
+        }
+        self._sources = [(name, self._history[name]) + sources[name] for name in used]
+        self._clock = _deque([0.0], maxlen=1)  # the time slot: t = k dt, as the observer's
+        self._plans = [self._plan(self._slots), self._plan(self._psi_slots)]
+        # J_L: blocks of `samples` squares from sample t0 (values and NaN flags per row)
+        rows = len(ROWS)
+        self._j_block = []  # this block's rows: squares (NaN as 0), then NaN flags (0 or 1)
+        self._j_prefix = [0.0] * (2 * rows)
+        self._j_suffix = [(0.0,) * (2 * rows)] * (self.samples + 1)  # of the previous block
+        self._j_previous: Any = None  # the previous block's rows (an array), None before one
+        self._j_clean = [0.0] * rows  # the flags of a row without NaN
+
+    def _region_setup(self):
+        """With an operating region (REGION), phi is evaluated at the estimate projected
+        into it: x_hat <- Phi x_hat + Gamma (f(P x_hat) - A P x_hat + L (y - D u)), over
+        (x_hat, f(P x_hat, u, t), P x_hat, y - D u); `outside` counts the samples whose
+        estimate, or the measured outputs, left the region."""
+        self._region = _region_rows()
+        self.outside = 0
+        if self._region is not None:
+            self._advance = numpy.hstack(
+                [self.Phi, self.Gamma, -self.Gamma @ self.A, self.Gamma @ self.L]
+            ).tolist()
+
+    def _window_setup(self, form, dt, p):
+        """The sliding IEARR's tables: the weights w(q) = sum_m c[i, j, m] q^m (q = sigma / dt)
+        of each window column, rewritten for the two parts of a window that starts in one
+        block of W + 1 samples and ends in the next."""
+        rows = len(ROWS)
+        if self.window < 1 or "iearrs_window" not in FEATURES:
+            raise ValueError("window needs at least 1 sample and a model with IEARRs")
+        T = numpy.array([[self.window * dt]])
+        if form == "exact":  # columns z = (e, Psi(y) - Psi(y - e) per row)
+            if "detector_window_exact" not in FEATURES:
+                raise ValueError(
+                    f"model {MODEL!r}: the exact sliding IEARR cannot be "
+                    "streamed (a weight is not a polynomial in sigma or the "
+                    "nonlinear term holds an integral); use form='linear'"
+                )
+            degree, width = EXACT_WINDOW_DEGREE, p + rows
+            c = _exact_window_poly(T, self.params)[0].reshape(rows, width, degree + 1)
+            bound = _exact_window_boundary(T, self.params)[0].reshape(rows, p)
+            self._psi_slots = _PSI_DIFFERENCE_SLOTS
+            self._psi_point = _psi_difference_point(self.params)
+            constant = (
+                ()
+                if self._psi_slots
+                else _point_or_array(self._psi_point, _psi_difference, (), self.params)
+            )
+            if constant and all(v == 0 for v in constant):  # a linear plant: Psi = 0
+                width, c, self._psi_point = p, c[:, :p], None  # columns of zeros dropped
+        else:  # columns z = e
+            degree, width = WINDOW_DEGREE, p
+            c = _window_poly(T, self.params)[0].reshape(rows, p, degree + 1)
+            bound = _window_boundary(T, self.params)[0].reshape(rows, p)
+        W = self.window
+        powers = numpy.arange(degree + 1)
+        c = c * (dt**powers)  # in powers of q
+        local = numpy.arange(W + 1, dtype=float)
+        # the window ending at local index j of a block: local 0 .. j of this block, at
+        # q = l + W - j, and l = j + 1 .. W of the previous one, at q = (W - j - 1) - (W - l)
+        ahead, behind = W - local, W - local - 1
+        binomial = [[float(_binomial(m, i)) for i in range(degree + 1)] for m in range(degree + 1)]
+        prefix = numpy.zeros((W + 1, degree + 1, degree + 1))
+        suffix = numpy.zeros((W + 1, degree + 1, degree + 1))
+        for m in range(degree + 1):
+            for i in range(m + 1):
+                prefix[:, m, i] = binomial[m][i] * ahead ** (m - i)
+                suffix[:W, m, i] = binomial[m][i] * behind[:W] ** (m - i) * (-1.0) ** i
+        # w(q) = sum_i H[j, row, i, column] l^i over each part; moments are flattened as
+        # (i, column), index f = i * width + column
+        Hp = numpy.einsum("rcm,jmi->jric", c, prefix).reshape(W + 1, rows, -1)
+        Hs = numpy.einsum("rcm,jmi->jric", c, suffix).reshape(W + 1, rows, -1)
+        self._Hp = numpy.ascontiguousarray(Hp.transpose(2, 1, 0))  # (f, row, j)
+        self._Hs = numpy.ascontiguousarray(Hs.transpose(2, 1, 0))
+        # the trapezoid's ends: -w(0) z[k - W] / 2 and -w(W) z[k] / 2, per row over
+        # (z[k - W], z[k]); with dt and the boundary terms in e (the first p columns of z[k])
+        last = 0.0
+        for m in range(degree + 1):
+            last = last + c[:, :, m] * float(W) ** m
+        ends = numpy.hstack([-0.5 * c[:, :, 0], -0.5 * last])
+        self._ends = dt * ends
+        self._ends[:, width : width + p] += bound
+        # per position j and row: the weights of (prefix moments, z[k - W], z[k])
+        self._coefficients = numpy.concatenate(
+            [dt * Hp, numpy.broadcast_to(self._ends, (W + 1, rows, 2 * width))], axis=2
+        ).tolist()
+        # l^i for the prefix moments and (W - l)^i for the suffix ones, per (f, l)
+        self._powers = numpy.repeat(local[None, :] ** powers[:, None], width, axis=0)
+        self._reversed = numpy.repeat(ahead[None, :] ** powers[:, None], width, axis=0)
+        self._power_rows = self._powers.T.tolist()
+        # row i reads every output's error and its own nonlinear term
+        self._reads = [tuple(range(p)) + ((p + i,) if width > p else ()) for i in range(rows)]
+        self._width, self._degree1 = width, degree + 1
+        self._z_block: list[Any] = [None] * (W + 1)  # raw columns z of this block
+        self._z_flags = [False] * (W + 1)  # whether each holds a NaN
+        self._z_previous: Any = None  # of the previous block
+        self._z_previous_flags: Any = None
+        self._z_prefix = [0.0] * (width * (degree + 1))
+        self._z_behind = [[0.0] * rows] * (W + 1)  # the previous block's part, by position
+        self._dt_Hp, self._dt_Hs = dt * self._Hp, dt * self._Hs
+        self._z_nans = [0] * width  # NaN samples per column in the last W + 1
+        self._z_holds = False  # any of them
+
+    @property
+    def x_hat(self):
+        """The observer's state estimate for the next sample."""
+        return numpy.array(self._x)
+
+    @x_hat.setter
+    def x_hat(self, value):
+        self._x = numpy.asarray(value, dtype=float).reshape(len(STATES)).tolist()
+
+    def _plan(self, slots):
+        """Per slot: (history, weights or None for the sample itself, the samples the
+        estimate needs, dt^order)."""
+        plan: list[tuple[Any, ...]] = []
+        for kind, name, order in slots:
+            if kind == "time":
+                plan.append((self._clock, None, 1, 1.0))
+            else:
+                weights = tuple(backward_weights(order).tolist()) if order > 0 else None
+                plan.append((self._history[name], weights, order + 2, self.dt**order))
+        return plan
+
+    def _values(self, plan):
+        """The slot values of this sample (the batch estimator's sums, in the order of the
+        weights)."""
+        if self.k + 1 >= self._depth:  # every estimate has its samples
+            return [
+                history[0] if weights is None else sum(map(_mul, history, weights)) / scale
+                for history, weights, _, scale in plan
+            ]
+        k = self.k
+        return [
+            history[0]
+            if weights is None
+            else _NAN
+            if k + 1 < span
+            else sum(map(_mul, history, weights)) / scale
+            for history, weights, span, scale in plan
+        ]
+
+    def step(self, y, u=None):
+        """Take one sample: y (len(OUTPUTS),), u (len(INPUTS),) -> a dict with e, r, J,
+        alarm and (with a window) iearr."""
+        y = _floats(y, self._y_shape)
+        u = [] if u is None else _floats(u, self._u_shape)
+        if len(y) != len(OUTPUTS):
+            raise ValueError(f"y needs {len(OUTPUTS)} values ({', '.join(OUTPUTS)})")
+        if len(u) != len(INPUTS):
+            raise ValueError(f"u needs {len(INPUTS)} values ({', '.join(INPUTS)})")
+        if not all(map(_math.isfinite, y + u)):
+            raise ValueError("y and u must be finite")
+        x, t = self._x, self.k * self.dt
+        if self._feedthrough is None:
+            e = [v - sum(map(_mul, row, x)) for v, row in zip(y, self._outputs, strict=False)]
+            yd = y
+        else:
+            du = [sum(map(_mul, row, u)) for row in self._feedthrough]
+            e = [
+                (v - sum(map(_mul, row, x))) - d
+                for v, row, d in zip(y, self._outputs, du, strict=False)
+            ]
+            yd = [v - d for v, d in zip(y, du, strict=False)]
+        signals = (y, e, u)
+        for _, history, source, j in self._sources:
+            history.appendleft(signals[source][j])
+        self._clock.append(t)
+        values = self._values(self._plans[0])
+        try:
+            r = self._point(*values)
+        except (ZeroDivisionError, OverflowError):
+            r = _point_or_array(self._point, self._kernel, values, self.params)
+        J = self._evaluation(r)
+        result: dict[str, Any] = {
+            "e": numpy.array(e),
+            "r": numpy.array(r, dtype=float),
+            "J": numpy.array(J),
+        }
+        if self.window is not None:
+            z = e
+            if self._psi_point is not None:
+                z = e + list(
+                    _point_or_array(
+                        self._psi_point, _psi_difference, self._values(self._plans[1]), self.params
+                    )
+                )
+            result["iearr"] = numpy.array(self._iearr(z))
+        if self.thresholds is not None:
+            result["alarm"] = result["J"] > self.thresholds
+        px = x
+        if self._region is not None:  # phi at the estimate projected into the region
+            inside, seen = _in_region(x, yd, self._region)
+            result["outside"] = not (inside and seen)
+            self.outside += result["outside"]
+            px = x if inside else _projected(x, self._region)
+        try:
+            f = self._f(*px, *u, t)
+        except (ZeroDivisionError, OverflowError):
+            f = _point_or_array(self._f, _state_derivative, (*px, *u, t), self.params)
+        state = (*x, *f, *yd) if self._region is None else (*x, *f, *px, *yd)
+        self._x = [sum(map(_mul, row, state)) for row in self._advance]
+        self.k += 1
+        return result
+
+    def _evaluation(self, r):
+        """J_L of this sample: this block's sum so far plus the previous block's from the
+        window's start."""
+        k, L, rows = self.k, self.samples, len(ROWS)
+        if k < self.t0:
+            return [_NAN] * rows
+        j = (k - self.t0) % L
+        squares = [v * v * self.dt for v in r]
+        total = sum(squares)
+        if total == total:  # no NaN
+            values = squares + self._j_clean
+        else:
+            values = [0.0 if s != s else s for s in squares] + [float(s != s) for s in squares]
+        self._j_prefix = values if j == 0 else list(map(_add, self._j_prefix, values))
+        self._j_block.append(values)
+        J = [_NAN] * rows
+        if k - self.t0 + 1 >= L:
+            whole = list(map(_add, self._j_prefix, self._j_suffix[j + 1]))
+            if any(whole[rows:]):
+                J = [
+                    _math.sqrt(s) if m == 0 else _NAN
+                    for s, m in zip(whole, whole[rows:], strict=False)
+                ]
+            else:
+                J = list(map(_math.sqrt, whole[:rows]))
+        if j == L - 1:  # the block is complete: its suffix sums serve the next block
+            self._j_previous = numpy.array(self._j_block)
+            self._j_suffix = _suffix_sums(self._j_previous[None], 1)[0].tolist()
+            self._j_block = []
+        return J
+
+    def _iearr(self, z):
+        """The sliding IEARR from the window's columns z (e, then the nonlinear terms of the
+        exact form): moments sum_l l^i z[l] of this block so far and sum_l (W - l)^i z[l] of
+        the previous block from the window's start, weighted; NaN samples are counted (a
+        row is NaN while its window holds one) and summed as zeros."""
+        W, k, rows = self.window, self.k, len(ROWS)
+        j = k % (W + 1)
+        total = sum(z)
+        nan = total != total and any(v != v for v in z)
+        leaving = self._z_previous is not None and self._z_previous_flags[j]
+        if nan or leaving:
+            nans = self._z_nans
+            for column, v in enumerate(z):
+                nans[column] += v != v
+            for column, v in enumerate(self._z_previous[j] if leaving else ()):
+                nans[column] -= v != v
+            self._z_holds = any(nans)
+        self._z_block[j], self._z_flags[j] = z, nan
+        z0 = [0.0 if v != v else v for v in z] if nan else z
+        terms = map(_mul, self._power_rows[j], z0 * self._degree1)
+        self._z_prefix = list(terms) if j == 0 else list(map(_add, self._z_prefix, terms))
+        out = [_NAN] * rows
+        if k >= W:
+            first = self._z_block[0] if j == W else self._z_previous[j + 1]  # z[k - W]
+            if self._z_holds:
+                first = [0.0 if v != v else v for v in first]
+            vector = self._z_prefix + first + z0
+            for i, (weights, behind) in enumerate(
+                zip(self._coefficients[j], self._z_behind[j], strict=False)
+            ):
+                if self._z_holds and any(self._z_nans[c] for c in self._reads[i]):
+                    continue
+                out[i] = sum(map(_mul, weights, vector)) + behind
+        if j == W:  # the block is complete: its suffix moments serve the next block
+            self._z_previous, self._z_block = self._z_block, [None] * (W + 1)
+            self._z_previous_flags, self._z_flags = self._z_flags, [False] * (W + 1)
+            block = numpy.nan_to_num(numpy.array(self._z_previous, dtype=float), nan=0.0)
+            self._z_behind = self._behind(self._suffix_moments(block.T[:, None, :])[:, 0])
+        return out
+
+    def _suffix_moments(self, blocks):
+        """sum over l >= s of (W - l)^i z[l], s = 0 .. W + 1, for blocks (column, block, l)
+        of the window columns (NaN as zero) -> (f, block, s)."""
+        repeated = numpy.tile(blocks, (self._degree1, 1, 1))
+        return _suffix_sums(repeated * self._reversed[:, None, :], 2)
+
+    def _behind(self, suffix):
+        """The previous block's part of each row's window integral at each position j of
+        this block, from its suffix moments (f, s): dt sum_f Hs[f, row, j] suffix[f, j + 1]."""
+        return [
+            list(v)
+            for v in zip(
+                *(_dots(self._dt_Hs[:, i], suffix[:, 1:]).tolist() for i in range(len(ROWS))),
+                strict=False,
+            )
+        ]
+
+    def run(self, y, u=None):
+        """Take a block of recorded samples: y (n, len(OUTPUTS)), u (n, len(INPUTS)) -> a dict
+        of arrays with one row per sample: e, r, J, alarm and (with a window) iearr, the
+        numbers `step` gives sample by sample. Only the observer runs sample by sample; the
+        rest is vectorised over the block. The detector continues from its state and keeps
+        it: run(block1) then run(block2) is stepping through both."""
+        y = _columns(y, len(OUTPUTS), "y", OUTPUTS)
+        if INPUTS:
+            if u is None:
+                raise ValueError(f"u needs columns {', '.join(INPUTS)}")
+            u = _columns(u, len(INPUTS), "u", INPUTS, len(y))
+        else:
+            u = numpy.zeros((len(y), 0))
+        chunk = self._chunk
+        parts = [self._run(y[s : s + chunk], u[s : s + chunk]) for s in range(0, len(y), chunk)]
+        return {key: numpy.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+    def _run(self, y, u):
+        n, K = len(y), self.k
+        t = (K + numpy.arange(n)) * self.dt
+        # what does not depend on x_hat first, over the block; then the observer, sample by
+        # sample, keeping x_hat before each sample
+        du: Any = None
+        yd = y
+        if self._feedthrough is not None:
+            du = [_dots(row, u.T) for row in self._feedthrough]
+            yd = numpy.column_stack([y[:, j] - d for j, d in enumerate(du)])
+        states, x = self._trajectory(
+            list(zip(*u.T.tolist(), t.tolist(), strict=False)),
+            list(zip(*yd.T.tolist(), strict=False)),
+        )
+        states = numpy.array(states).reshape(n, len(STATES)).T
+        e = numpy.column_stack(
+            [y[:, j] - _dots(row, states) for j, row in enumerate(self._outputs)]
+        )
+        if self._feedthrough is not None:
+            e = e - numpy.column_stack(du)
+        # each signal with the samples before the block that the estimator needs
+        signals = {}
+        for name, history, source, j in self._sources:
+            past = list(history)[::-1]
+            signals[name] = (len(past), numpy.concatenate([past, (y, e, u)[source][:, j]]))
+        r = self._kernel(self._block_columns(self._slots, signals, t, n), self.params)
+        result: dict[str, Any] = {"e": e, "r": r, "J": self._evaluation_block(r)}
+        if self.window is not None:
+            z = e
+            if self._psi_point is not None:
+                z = numpy.hstack(
+                    [
+                        e,
+                        _psi_difference(
+                            self._block_columns(self._psi_slots, signals, t, n), self.params
+                        ),
+                    ]
+                )
+            result["iearr"] = self._iearr_block(z)
+        if self.thresholds is not None:
+            result["alarm"] = result["J"] > self.thresholds
+        if self._region is not None:
+            result["outside"] = numpy.array(self._flags, dtype=bool)
+        # the state after the block
+        self._x = x
+        for name, history, _, _ in self._sources:
+            history.extendleft(signals[name][1][-self._depth :].tolist())
+        self.k += n
+        return result
+
+    def _trajectory(self, inputs, outputs):
+        """x_hat before each sample of a block (flat) and after it, from (u, t) and y - D u
+        per sample (tuples of floats: no containers for the garbage collector to track)."""
+        if self._region is not None:
+            return self._region_trajectory(inputs, outputs)
+        x, f, advance = self._x, self._f, self._advance
+        states: list[float] = []
+        keep = states.extend
+        try:
+            for uk, yk in zip(inputs, outputs, strict=False):
+                state = (*x, *f(*x, *uk), *yk)
+                keep(x)
+                x = [sum(map(_mul, row, state)) for row in advance]
+        except (ZeroDivisionError, OverflowError):  # from that sample on, with numpy's rules
+            done = len(states) // max(len(x), 1)
+            for uk, yk in zip(inputs[done:], outputs[done:], strict=False):
+                state = (*x, *_point_or_array(f, _state_derivative, (*x, *uk), self.params), *yk)
+                keep(x)
+                x = [sum(map(_mul, row, state)) for row in advance]
+        return states, x
+
+    def _region_trajectory(self, inputs, outputs):
+        """`_trajectory` with phi at the projected estimate; the flags of the samples that
+        left the region go to self._flags."""
+        x, advance = self._x, self._advance
+        states: list[float] = []
+        flags: list[bool] = []
+        for uk, yk in zip(inputs, outputs, strict=False):
+            inside, seen = _in_region(x, yk, self._region)
+            flags.append(not (inside and seen))
+            px = x if inside else _projected(x, self._region)
+            try:
+                f = self._f(*px, *uk)
+            except (ZeroDivisionError, OverflowError):
+                f = _point_or_array(self._f, _state_derivative, (*px, *uk), self.params)
+            states.extend(x)
+            state = (*x, *f, *px, *yk)
+            x = [sum(map(_mul, row, state)) for row in advance]
+        self._flags = flags
+        self.outside += sum(flags)
+        return states, x
+
+    def _block_columns(self, slots, signals, t, n):
+        columns = []
+        for kind, name, order in slots:
+            if kind == "time":
+                columns.append(t)
+            else:
+                before, values = signals[name]
+                columns.append(causal_derivative(values, self.dt, order)[before:])
+        return columns if columns else numpy.zeros((n, 0))
+
+    def _evaluation_block(self, r):
+        """J_L of a block (as `_evaluation` sample by sample), and the state after it."""
+        n, K, L, rows = len(r), self.k, self.samples, len(ROWS)
+        J = numpy.full((n, rows), numpy.nan)
+        first = max(self.t0 - K, 0)  # the block's first row from t0 on
+        if first >= n:
+            return J
+        squares = r[first:] * r[first:] * self.dt
+        missing = numpy.isnan(squares)
+        values = numpy.hstack([numpy.where(missing, 0.0, squares), missing.astype(float)])
+        past = [] if self._j_previous is None else [self._j_previous]
+        past.append(numpy.array(self._j_block, dtype=float).reshape(-1, 2 * rows))
+        stored = numpy.concatenate([*past, values])  # from the start of a block
+        before = len(stored) - len(values)
+        blocks = _blocks(stored, L)
+        prefix, suffix = numpy.cumsum(blocks, axis=1), _suffix_sums(blocks, 1)
+        previous = numpy.concatenate([numpy.zeros_like(suffix[:1]), suffix[:-1]])
+        b, j = numpy.divmod(before + numpy.arange(len(values)), L)
+        whole = prefix[b, j] + previous[b, j + 1]
+        full = (K + first + numpy.arange(len(values)) - self.t0 + 1 >= L)[:, None]
+        with numpy.errstate(invalid="ignore"):
+            J[first:] = numpy.where(
+                full & (whole[:, rows:] == 0), numpy.sqrt(whole[:, :rows]), numpy.nan
+            )
+        complete, rest = divmod(len(stored), L)
+        self._j_block = stored[complete * L :].tolist()
+        if rest:
+            self._j_prefix = prefix[complete, rest - 1].tolist()
+        if complete:
+            self._j_previous = stored[(complete - 1) * L : complete * L]
+            self._j_suffix = suffix[complete - 1].tolist()
+        return J
+
+    def _iearr_block(self, z):
+        """The sliding IEARR of a block (as `_iearr` sample by sample), and the state after."""
+        n, K, W, rows = len(z), self.k, self.window, len(ROWS)
+        B, width = W + 1, self._width
+        past = [] if self._z_previous is None else list(self._z_previous)
+        past += self._z_block[: K % B]
+        raw = numpy.concatenate([numpy.array(past, dtype=float).reshape(-1, width), z])
+        before = len(past)  # raw starts at the start of a block
+        zeros = numpy.nan_to_num(raw, nan=0.0)
+        blocks = numpy.ascontiguousarray(_blocks(zeros, B).transpose(2, 0, 1))  # (col, b, l)
+        prefix = numpy.cumsum(
+            numpy.tile(blocks, (self._degree1, 1, 1)) * self._powers[:, None, :], axis=2
+        )  # (f, b, l)
+        suffix = self._suffix_moments(blocks)  # (f, b, s)
+        behind = numpy.zeros_like(prefix)  # at l: the previous block's from s = l + 1
+        behind[:, 1:] = suffix[:, :-1, 1:]
+        span = slice(before, before + n)
+        first = numpy.concatenate([numpy.zeros((W, width)), zeros])[span].T  # z[k - W]
+        last = zeros[span].T
+        nans = numpy.concatenate(
+            [numpy.zeros((W + 1, width)), numpy.cumsum(numpy.isnan(raw), axis=0)]
+        )
+        holds = nans[before + W + 1 : before + W + 1 + n] - nans[span] > 0  # in the window
+        ends = numpy.vstack([first, last])
+        out = numpy.full((n, rows), numpy.nan)
+        for i in range(rows):  # the sums of `_iearr`, in its order
+            inside = _dots(self._dt_Hp[:, i], prefix).reshape(-1)[span]
+            value = (
+                _dots(self._ends[i], ends, inside)
+                + _dots(self._dt_Hs[:, i], behind).reshape(-1)[span]
+            )
+            valid = (K + numpy.arange(n) >= W) & ~holds[:, list(self._reads[i])].any(axis=1)
+            out[valid, i] = value[valid]
+        complete, rest = divmod(len(raw), B)
+        flags = numpy.isnan(raw).any(axis=1).tolist()
+        self._z_block = raw[complete * B :].tolist() + [None] * (B - rest)
+        self._z_flags = flags[complete * B :] + [False] * (B - rest)
+        if rest:
+            self._z_prefix = prefix[:, complete, rest - 1].tolist()
+        if complete:
+            self._z_previous = raw[(complete - 1) * B : complete * B].tolist()
+            self._z_previous_flags = flags[(complete - 1) * B : complete * B]
+            self._z_behind = self._behind(suffix[:, complete - 1])
+        self._z_nans = numpy.isnan(raw[-B:]).sum(axis=0).tolist()
+        self._z_holds = any(self._z_nans)
+        return out
+
+
+def load_calibration(path):
+    """Read a calibration file written by `bgc calibrate` for this model (same DIGEST)."""
+    import json
+
+    with open(path, encoding="utf-8") as handle:
+        calibration = json.load(handle)
+    if calibration.get("format") != "bgc-calibration/1":
+        raise ValueError(f"{path}: not a bgc calibration file")
+    if calibration.get("digest") != DIGEST:
+        raise ValueError(
+            f"{path}: calibrated for another model or version (digest "
+            f"{calibration.get('digest')}, this module {DIGEST})"
+        )
+    return calibration
+
+
+def _binomial(m, i):
+    result = 1
+    for j in range(i):
+        result = result * (m - j) // (j + 1)
+    return result
+
+
+def iearrs_absolute(t, e, params=None):
+    """The paper's IEARRs (47) in time from the first sample (linear form): e (n,
+    len(OUTPUTS)) -> (n, len(ROWS)); each term is a coefficient times a repeated cumulative
+    trapezoid integral of (t - t[0])^m e_j."""
+    if "iearrs_absolute" not in FEATURES:
+        raise ValueError(f"model {MODEL!r} has no IEARRs")
+    t, dt = _time(t)
+    e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
+    coefficients = _absolute_coefficients(numpy.zeros((1, 0)), _params(params))[0]
+    local = t - t[0]
+    out = numpy.zeros((len(t), len(ROWS)))
+    for (row, output, integrations, power), coefficient in zip(
+        _ABSOLUTE_TERMS, coefficients, strict=False
+    ):
+        values = local**power * e[:, output]
+        for _ in range(integrations):
+            values = cumulative_integral(values, dt)
+        out[:, row] += coefficient * values
+    return out
+
+
+def alarms(J, thresholds):
+    """Alarm flags: J_L (n, k) above the thresholds (k,); NaN samples raise no alarm."""
+    J = numpy.asarray(J, dtype=float)
+    thresholds = numpy.asarray(thresholds, dtype=float)
+    if J.ndim != 2 or thresholds.shape != (J.shape[1],):
+        raise ValueError(f"thresholds need shape ({J.shape[-1]},), found {thresholds.shape}")
+    with numpy.errstate(invalid="ignore"):
+        return numpy.nan_to_num(J, nan=-numpy.inf) > thresholds
