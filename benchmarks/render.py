@@ -23,10 +23,11 @@ from typing import Any
 
 from bgc.bondgraph.generators import chain_model_text
 from bgc.codegen.c_module import c_files
+from bgc.codegen.ir import model_digest, residual_kernels
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
-from bgc.codegen.python_module import model_digest, python_module, residual_kernels
-from bgc.pipeline import certified_gain, compile_model, gain_parameters
+from bgc.codegen.python_module import python_module
+from bgc.pipeline import certified, compile_model
 
 
 def best(function: Callable[[], Any], repeats: int) -> float:
@@ -50,13 +51,13 @@ def timings(
         )
         compiled = compile_model(model)
     plant, diagnosis = compiled.plant, compiled.diagnosis
-    ir = residual_kernels(plant, diagnosis)
-    gain, parameters = certified_gain(compiled), gain_parameters(compiled)
+    gain = certified(compiled)
+    ir = residual_kernels(plant, diagnosis, gain)
     steps: list[Callable[[], Any]] = [
         lambda: model_digest(plant),
-        lambda: residual_kernels(plant, diagnosis),
-        lambda: python_module(ir, gain, parameters),
-        lambda: c_files(ir, parameters, gain),
+        lambda: residual_kernels(plant, diagnosis, gain),
+        lambda: python_module(ir),
+        lambda: c_files(ir),
         lambda: compiled_json(plant, diagnosis, compiled.diagnosis_error, compiled.observer),
         lambda: compiled_markdown(plant, diagnosis, compiled.diagnosis_error, compiled.observer),
     ]

@@ -3,8 +3,10 @@
 A :class:`Kernel` is a vectorised function of named sample slots (one array per slot) and
 parameters, returning a tuple of expressions. :func:`kernel` runs ``sympy.cse`` over all its
 expressions together and sorts the common subexpressions into those that read only
-parameters (computed once, outside the sample loop) and those that read samples. Printers
-(:mod:`bgc.codegen.python_module`, later C) only print; they make no algebraic decisions.
+parameters (computed once, outside the sample loop) and those that read samples. The IR of
+a whole module (:mod:`bgc.codegen.ir`) is made of kernels; the printers
+(:mod:`bgc.codegen.python_module`, :mod:`bgc.codegen.c_module`) only print them and make no
+algebraic decisions.
 """
 
 from __future__ import annotations

@@ -190,7 +190,7 @@ class NumericResiduals:
                 out[:, i] += window_integral(e[:, j], _on_grid(weight, T, window, dt), dt)
                 out[:, i] += float(boundary(0.0, T)) * e[:, j]
             out[:window, i] = np.nan
-        if form == "exact":
+        if form == "exact" and self._nonlinear:
             if y is None:
                 raise ValueError("the exact IEARR needs y")
             if self._psi_difference is None:

@@ -597,24 +597,26 @@ def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
 
 
 def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
-    """Without the polynomial form of the exact weights (exact_poly), the exact sliding IEARR
+    """Without the polynomial form of the exact weights (ExactWindowIearr.poly), the exact IEARR
     is refused by both detectors; the linear one and the exact EARR still stream."""
     import dataclasses
 
     from bgc.codegen.c_module import c_files
-    from bgc.codegen.python_module import python_module, residual_kernels
-    from bgc.pipeline import certified_gain, compile_model, gain_parameters
+    from bgc.codegen.ir import residual_kernels
+    from bgc.codegen.python_module import python_module
+    from bgc.pipeline import certified, compile_model
 
     compiled = compile_model(MODELS / "single_link_manipulator.yaml")
+    ir = residual_kernels(compiled.plant, compiled.diagnosis, certified(compiled))
+    assert ir.exact_window is not None
     ir = dataclasses.replace(
-        residual_kernels(compiled.plant, compiled.diagnosis), exact_poly=None, exact_degree=0
+        ir, exact_window=dataclasses.replace(ir.exact_window, poly=None, degree=0)
     )
     out = tmp_path / "out"
     out.mkdir()
-    gain = certified_gain(compiled)
     name = "single_link_manipulator"
-    (out / f"{name}_residuals.py").write_text(python_module(ir, gain, gain_parameters(compiled)))
-    for file, text in c_files(ir, gain_parameters(compiled), gain).items():
+    (out / f"{name}_residuals.py").write_text(python_module(ir))
+    for file, text in c_files(ir).items():
         (out / file).write_text(text)
     py, c = load_python(out, name), load_c(out)
     with pytest.raises(ValueError, match="cannot be streamed"):

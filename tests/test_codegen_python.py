@@ -775,7 +775,7 @@ def test_load_python_imports_by_path(tmp_path):
 
 
 def test_model_digest_follows_the_equations_and_the_parameters(tmp_path):
-    from bgc.codegen.python_module import model_digest
+    from bgc.codegen.ir import model_digest
 
     source = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
     reference = model_digest(compile_model(MODELS / "single_link_manipulator.yaml").plant)
@@ -866,3 +866,80 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
         == 2
     )
     assert "no detectors" in capsys.readouterr().err and not (tmp_path / "b.json").exists()
+
+
+def test_the_runtime_is_pasted_verbatim_and_the_module_says_what_it_offers(generated):
+    """Every module holds the runtime file as it is, and FEATURES names the functions that
+    work: chain_5 has ARRs only (its model keeps an integral in every ARR, so it has no
+    EARR rows), the single-link manipulator has every residual form."""
+    from bgc.codegen import runtime
+    from bgc.codegen.python_module import RUNTIME
+
+    text = RUNTIME.read_text(encoding="utf-8")
+    assert Path(runtime.__file__).resolve() == RUNTIME.resolve()
+    for name in ZOO:
+        module = generated[name][1]
+        assert text.rstrip() in Path(module.__file__).read_text(encoding="utf-8")
+    chain = generated["chain_5"][1]
+    assert chain.FEATURES == ("arrs",)
+    t = np.arange(50) * 1e-3
+    e = np.zeros((50, len(chain.OUTPUTS)))
+    for call, said in (
+        (lambda: chain.earrs(t, e, e, np.zeros((50, len(chain.SIGNAL_INPUTS)))), "no linear"),
+        (lambda: chain.iearrs_window(t, e, 5), "has no IEARRs"),
+        (lambda: chain.iearrs_absolute(t, e), "has no IEARRs"),
+        (lambda: chain.Detector(1e-3), "has no EARRs"),
+    ):
+        with pytest.raises(ValueError, match=said):
+            call()
+    assert generated["single_link_manipulator"][1].FEATURES == (
+        "arrs",
+        "earrs",
+        "detector",
+        "iearrs_window",
+        "iearrs_window_exact",
+        "detector_window_exact",
+        "iearrs_absolute",
+    )
+
+
+def test_the_runtime_helpers_work_on_their_own():
+    """The runtime imported as a module of bgc: the helpers that read no model's names,
+    against direct computations."""
+    import math
+
+    from bgc.codegen import runtime
+
+    assert [runtime._binomial(6, i) for i in range(7)] == [math.comb(6, i) for i in range(7)]
+    J = np.array([[0.5, np.nan], [2.0, 3.0]])
+    assert runtime.alarms(J, [1.0, 1.0]).tolist() == [[False, False], [True, True]]
+    with pytest.raises(ValueError, match=r"thresholds need shape \(2,\)"):
+        runtime.alarms(J, [1.0])
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((7, 2))
+    blocks = runtime._blocks(x, 3)
+    assert blocks.shape == (3, 3, 2) and np.array_equal(blocks.reshape(-1, 2)[:7], x)
+    suffix = runtime._suffix_sums(blocks, 1)
+    for b in range(3):
+        for s in range(4):
+            assert np.allclose(suffix[b, s], blocks[b, s:].sum(axis=0))
+    with pytest.raises(ValueError, match=r"needs shape \(n, 2\) with columns a, b"):
+        runtime._columns(np.zeros((4, 3)), 2, "y", ("a", "b"))
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        runtime._columns(np.array([[np.inf, 0.0]]), 2, "y", ("a", "b"))
+
+
+def test_the_digest_follows_the_runtime(tmp_path, monkeypatch):
+    """DIGEST covers the runtime's text: the same files give the same digest, an edited
+    runtime another."""
+    from bgc.codegen import ir
+
+    plant = compile_model(MODELS / "series_rlc.yaml").plant
+    before = ir.module_info(plant, None).digest
+    copy = tmp_path / "runtime.py"
+    copy.write_text(ir.RUNTIMES[0].read_text(encoding="utf-8"), encoding="utf-8")
+    monkeypatch.setattr(ir, "RUNTIMES", (copy,))
+    assert ir.module_info(plant, None).digest == before
+    copy.write_text(copy.read_text(encoding="utf-8") + "# edited\n", encoding="utf-8")
+    assert ir.module_info(plant, None).digest != before
+    assert ir.module_info(plant, None).digest != ir.model_digest(plant)

@@ -1,5 +1,10 @@
 """Golden files of the generated code for the example, with bgc's version masked.
 
+The Python runtime (``codegen/runtime.py``) is pasted verbatim into every module; it is a
+source file of its own, so the golden module holds a marker in its place (the test checks
+that the runtime is there, unchanged), and the digest, which covers the runtime's text, is
+masked.
+
 These catch unintended changes of the generated text (its correctness is tested elsewhere:
 against evalf(30), the in-process path, simulations and the C compiler). After an intended
 change, regenerate them with ``BGC_UPDATE_GOLDEN=1 .venv/bin/python -m pytest
@@ -15,6 +20,7 @@ from pathlib import Path
 import pytest
 
 import bgc
+from bgc.codegen.python_module import RUNTIME
 from bgc.pipeline import compile_model, render
 
 from .conftest import MODELS
@@ -22,6 +28,7 @@ from .conftest import MODELS
 GOLDEN = Path(__file__).with_name("golden")
 NAME = "single_link_manipulator"
 FILES = [f"{NAME}_residuals.py", f"{NAME}_residuals.h", f"{NAME}_residuals.c"]
+PYTHON_RUNTIME = RUNTIME.read_text(encoding="utf-8").rstrip()
 
 
 def _masked(text: str) -> str:
@@ -32,6 +39,9 @@ def _masked(text: str) -> str:
     (gamma, mu) and the certificate, never L's digits.
     """
     text = re.sub(re.escape(f"bgc {bgc.__version__}"), "bgc <version>", text)
+    text = text.replace(PYTHON_RUNTIME, "# <codegen/runtime.py, verbatim>")
+    text = re.sub(r"^DIGEST = .*$", "DIGEST = <masked>", text, flags=re.M)
+    text = re.sub(r'^(#define \w+_)(?<!GAIN_)DIGEST ".*"$', r"\1DIGEST <masked>", text, flags=re.M)
     text = re.sub(r"^(OBSERVER_GAIN|OBSERVER_P) = .*$", r"\1 = <masked>", text, flags=re.M)
     return re.sub(
         r"^(static const double \w+_(gain|lyapunov)_values\[\d+\]) = \{[^}]*\};$",
@@ -48,6 +58,7 @@ def files() -> dict[str, str]:
 
 @pytest.mark.parametrize("file", FILES)
 def test_generated_code_matches_the_golden_file(files, file):
+    assert file.endswith((".h", ".c")) or PYTHON_RUNTIME in files[file]
     text = _masked(files[file])
     golden = GOLDEN / file
     if os.environ.get("BGC_UPDATE_GOLDEN"):
