@@ -24,7 +24,7 @@ import sympy
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.model import TIME
 from bgc.bondgraph.plant import Plant, slot_units
-from bgc.bondgraph.residuals import SIGMA, WINDOW
+from bgc.bondgraph.residuals import IEARR, SIGMA, WINDOW
 
 from .kernels import Kernel, kernel, signal_atoms
 
@@ -189,38 +189,6 @@ def _table(
     return SlotTable(kernel(name, body, slots, parameters), tuple(sources), integrands)
 
 
-@dataclass(frozen=True)
-class DiagnosisTables:
-    """The signal tables of a diagnosis (each None when the diagnosis lacks it)."""
-
-    arrs: SlotTable | None
-    earrs: EarrTables | None
-    psi_difference: SlotTable | None
-
-
-def diagnosis_tables(
-    diagnosis: Diagnosis | None, parameters: Collection[sympy.Symbol] | None = None
-) -> DiagnosisTables:
-    """The ARR, EARR and Psi-difference tables of a diagnosis, shared by the printers and
-    the in-process route; ``parameters`` defaults to the symbols of the model's parameters."""
-    if diagnosis is None:
-        return DiagnosisTables(None, None, None)
-    if parameters is None:
-        model = diagnosis.arrs.model
-        parameters = frozenset(model.symbols[p.name] for p in model.parameters)
-    arrs = earrs = difference = None
-    if diagnosis.arrs.arrs:
-        arrs = _table("arrs", [a.expression for a in diagnosis.arrs.arrs], parameters)
-    if diagnosis.earr is not None and diagnosis.form.rows:
-        earrs = EarrTables(
-            exact=_table("earr_exact", diagnosis.earr.exact, parameters),
-            linear=_table("earr_linear", diagnosis.earr.linear, parameters),
-        )
-        if diagnosis.iearr is not None:
-            difference = _table("psi_difference", list(diagnosis.earr.psi_difference), parameters)
-    return DiagnosisTables(arrs, earrs, difference)
-
-
 def _plant_kernel(
     name: str, expressions: Sequence[sympy.Expr], plant: Plant, parameters: Collection[sympy.Symbol]
 ) -> Kernel:
@@ -251,17 +219,39 @@ def _plant_kernels(plant: Plant, parameters: Collection[sympy.Symbol]) -> PlantK
     )
 
 
-def residual_kernels(
-    plant: Plant, diagnosis: Diagnosis | None, gain: CertifiedGain | None = None
-) -> ResidualKernels:
-    """Build the IR of a compiled model, with the certified observer ``gain`` if any."""
-    model = plant.equations.model
-    # one set for every kernel: each kernel then costs what its own expressions cost
-    parameters = frozenset(model.symbols[p.name] for p in model.parameters)
-    tables = diagnosis_tables(diagnosis, parameters)
-    window = exact_window = absolute = None
-    integral = diagnosis.iearr if diagnosis is not None else None
-    if diagnosis is not None and integral is not None and diagnosis.form.rows:
+@dataclass(frozen=True)
+class DiagnosisKernels:
+    """The groups of the IR that come from the diagnosis (each None when it lacks them)."""
+
+    arrs: SlotTable | None = None
+    earrs: EarrTables | None = None
+    window: WindowIearr | None = None
+    exact_window: ExactWindowIearr | None = None
+    absolute: AbsoluteIearr | None = None
+
+
+def diagnosis_kernels(
+    diagnosis: Diagnosis | None, parameters: Collection[sympy.Symbol] | None = None
+) -> DiagnosisKernels:
+    """The ARR table, the EARR tables and the IEARR kernels of a diagnosis, shared by the
+    printers and the in-process route; ``parameters`` defaults to the symbols of the model's
+    parameters (a set: one for every kernel, so that each costs what its expressions cost)."""
+    if diagnosis is None:
+        return DiagnosisKernels()
+    if parameters is None:
+        model = diagnosis.arrs.model
+        parameters = frozenset(model.symbols[p.name] for p in model.parameters)
+    arrs = earrs = window = exact_window = absolute = None
+    if diagnosis.arrs.arrs:
+        arrs = _table("arrs", [a.expression for a in diagnosis.arrs.arrs], parameters)
+    rows = bool(diagnosis.form.rows)
+    if diagnosis.earr is not None and rows:
+        earrs = EarrTables(
+            exact=_table("earr_exact", diagnosis.earr.exact, parameters),
+            linear=_table("earr_linear", diagnosis.earr.linear, parameters),
+        )
+    integral = diagnosis.iearr
+    if integral is not None and rows:
         weights = [w for f in integral.window for w in f.weights]
         coefficients, degree = _sigma_coefficients(weights)
         window = WindowIearr(
@@ -282,39 +272,50 @@ def residual_kernels(
             ),
             terms=tuple((row, t.output, t.integrations, t.t_power) for row, t in flat),
         )
-        difference = tables.psi_difference
-        if difference is not None:
-            poly, degree = None, 0
-            if not difference.integrands:
-                poly, degree = _exact_poly(diagnosis, len(plant.outputs), parameters)
-            exact_window = ExactWindowIearr(
-                weights=kernel(
-                    "exact_window_weights",
-                    [w for f in integral.exact_window for w in f.weights],
-                    [SIGMA, WINDOW],
-                    parameters,
-                ),
-                boundary=kernel(
-                    "exact_window_boundary",
-                    [b for f in integral.exact_window for b in f.boundary],
-                    [WINDOW],
-                    parameters,
-                ),
-                kernels=kernel(
-                    "nonlinear_kernels", list(integral.kernels), [SIGMA, WINDOW], parameters
-                ),
-                psi_difference=difference,
-                poly=poly,
-                degree=degree,
-            )
+    if integral is not None and diagnosis.earr is not None and rows:
+        difference = _table("psi_difference", list(diagnosis.earr.psi_difference), parameters)
+        poly, degree = None, 0
+        if not difference.integrands:
+            poly, degree = _exact_poly(integral, parameters)
+        exact_window = ExactWindowIearr(
+            weights=kernel(
+                "exact_window_weights",
+                [w for f in integral.exact_window for w in f.weights],
+                [SIGMA, WINDOW],
+                parameters,
+            ),
+            boundary=kernel(
+                "exact_window_boundary",
+                [b for f in integral.exact_window for b in f.boundary],
+                [WINDOW],
+                parameters,
+            ),
+            kernels=kernel(
+                "nonlinear_kernels", list(integral.kernels), [SIGMA, WINDOW], parameters
+            ),
+            psi_difference=difference,
+            poly=poly,
+            degree=degree,
+        )
+    return DiagnosisKernels(arrs, earrs, window, exact_window, absolute)
+
+
+def residual_kernels(
+    plant: Plant, diagnosis: Diagnosis | None, gain: CertifiedGain | None = None
+) -> ResidualKernels:
+    """Build the IR of a compiled model, with the certified observer ``gain`` if any."""
+    model = plant.equations.model
+    # one set for every kernel: each kernel then costs what its own expressions cost
+    parameters = frozenset(model.symbols[p.name] for p in model.parameters)
+    groups = diagnosis_kernels(diagnosis, parameters)
     return ResidualKernels(
         info=module_info(plant, diagnosis),
         plant=_plant_kernels(plant, parameters),
-        arrs=tables.arrs,
-        earrs=tables.earrs,
-        window=window,
-        exact_window=exact_window,
-        absolute=absolute,
+        arrs=groups.arrs,
+        earrs=groups.earrs,
+        window=groups.window,
+        exact_window=groups.exact_window,
+        absolute=groups.absolute,
         gain=gain,
     )
 
@@ -351,13 +352,10 @@ def _sigma_coefficients(weights: Sequence[sympy.Expr]) -> tuple[list[sympy.Expr]
     return [q.coeff_monomial(SIGMA**m) for q in polys for m in range(degree + 1)], degree
 
 
-def _exact_poly(
-    diagnosis: Diagnosis, outputs: int, parameters: Collection[sympy.Symbol]
-) -> tuple[Kernel | None, int]:
+def _exact_poly(integral: IEARR, parameters: Collection[sympy.Symbol]) -> tuple[Kernel | None, int]:
     """The exact window weights and kernels as polynomials in sigma (see ExactWindowIearr)."""
-    integral = diagnosis.iearr
-    assert integral is not None
     rows = len(integral.exact_window)
+    outputs = len(integral.exact_window[0].weights) if rows else 0
     weights = [
         w
         for i, f in enumerate(integral.exact_window)  # per (row, column of z)

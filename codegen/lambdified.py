@@ -5,9 +5,10 @@ numpy callables for ARRs, EARRs (exact and linear) and IEARRs (absolute time and
 sliding window). Signals are sampled at a constant step ``dt``; arrays have one
 row per sample.
 
-The ARR, EARR and Psi-difference expressions are the slot tables of the code-generation IR
-(:func:`bgc.codegen.ir.diagnosis_tables`), lambdified at the parameter values and evaluated
-by the runtime's table evaluator. Derivatives, integrals and J_L come from
+The expressions are those of the code-generation IR (:func:`bgc.codegen.ir.diagnosis_kernels`:
+the slot tables of the ARRs, EARRs and Psi differences, the IEARRs' kernels), lambdified at
+the parameter values and evaluated by the runtime's functions (the table evaluator, the
+window and absolute IEARR sums). Derivatives, integrals and J_L come from
 :mod:`bgc.codegen.runtime` (the same code is copied into the generated residual modules): one
 causal estimator everywhere, the backward finite difference on the last ``order + 2`` samples
 (error O(dt²)), applied to y and u for ARRs and to e_y for EARRs; cumulative trapezoids;
@@ -23,9 +24,8 @@ import numpy as np
 import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
-from bgc.bondgraph.residuals import SIGMA, WINDOW
 from bgc.codegen import runtime
-from bgc.codegen.ir import SlotTable, diagnosis_tables
+from bgc.codegen.ir import SlotTable, diagnosis_kernels
 from bgc.codegen.kernels import Kernel
 from bgc.codegen.runtime import (
     backward_weights,
@@ -37,18 +37,8 @@ from bgc.codegen.runtime import (
     window_integral,
 )
 
-
-@dataclass(frozen=True)
-class _Compiled:
-    """A slot table of the IR made numeric: the kernel, its slots and its integrands, in the
-    form the runtime's ``_evaluate`` takes."""
-
-    function: Callable[..., np.ndarray]
-    slots: tuple[tuple[str, str, int], ...]
-    integrands: tuple[tuple[Callable[..., np.ndarray], tuple[tuple[str, str, int], ...]], ...]
-
-    def __call__(self, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float) -> np.ndarray:
-        return runtime._evaluate(self.function, self.slots, self.integrands, t, signals, dt, {})
+#: A kernel of the IR made numeric: f(slots, params) -> (n, outputs), as the runtime takes it.
+_Function = Callable[[Sequence[np.ndarray] | np.ndarray, object], np.ndarray]
 
 
 def _expressions(k: Kernel) -> list[sympy.Expr]:
@@ -59,28 +49,36 @@ def _expressions(k: Kernel) -> list[sympy.Expr]:
     return [e.xreplace(values) for e in k.outputs]
 
 
-def _compile(table: SlotTable, numbers: Mapping[sympy.Symbol, sympy.Float]) -> _Compiled:
-    """Lambdify a slot table at parameter values ``numbers`` (sympy numbers, built once by
-    the caller, so that each call costs what its expressions cost)."""
-    k = table.kernel
-    body = [e.xreplace(numbers) for e in _expressions(k)]
-    lambdified = sympy.lambdify(k.slots, body, "numpy")
+def _function(k: Kernel, numbers: Mapping[sympy.Symbol, sympy.Float]) -> _Function:
+    """Lambdify a kernel at parameter values ``numbers`` (sympy numbers, built once by the
+    caller, so that each call costs what its expressions cost); the slots are given as an
+    (n, slots) array or a list of columns, as to the generated kernels."""
+    lambdified = sympy.lambdify(k.slots, [e.xreplace(numbers) for e in _expressions(k)], "numpy")
 
-    def function(columns: Sequence[np.ndarray] | np.ndarray, _: object) -> np.ndarray:
-        n = columns.shape[0] if isinstance(columns, np.ndarray) else len(columns[0])
-        rows = lambdified(*(columns if not isinstance(columns, np.ndarray) else ()))
+    def function(slots: Sequence[np.ndarray] | np.ndarray, _: object) -> np.ndarray:
+        columns = list(slots.T) if isinstance(slots, np.ndarray) else list(slots)
+        n = slots.shape[0] if isinstance(slots, np.ndarray) else len(columns[0])
+        rows = lambdified(*columns)
         return np.column_stack([np.broadcast_to(np.asarray(r, dtype=float), (n,)) for r in rows])
 
+    return function
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    """A slot table of the IR made numeric."""
+
+    function: _Function
+    slots: tuple[tuple[str, str, int], ...]
+    integrands: tuple[tuple[_Function, tuple[tuple[str, str, int], ...]], ...]
+
+    def __call__(self, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float) -> np.ndarray:
+        return runtime._evaluate(self.function, self.slots, self.integrands, t, signals, dt, {})
+
+
+def _compile(table: SlotTable, numbers: Mapping[sympy.Symbol, sympy.Float]) -> _Compiled:
     integrands = tuple((_compile(i, numbers).function, i.sources) for i in table.integrands)
-    return _Compiled(function, table.sources, integrands)
-
-
-#: A window weight or boundary coefficient, compiled once: f(sigma, T) -> values.
-_Weight = Callable[..., np.ndarray]
-
-
-def _weight(expression: sympy.Expr) -> _Weight:
-    return sympy.lambdify((SIGMA, WINDOW), expression, "numpy")
+    return _Compiled(_function(table.kernel, numbers), table.sources, integrands)
 
 
 @dataclass(frozen=True)
@@ -88,7 +86,8 @@ class NumericResiduals:
     """numpy callables over sampled signals; see the module docstring for conventions.
 
     ``outputs``, ``inputs`` name the columns of ``y`` and ``u``; rows of every result
-    follow ``arr_rows`` (ARRs) or ``rows`` (residual forms), by detector.
+    follow ``arr_rows`` (ARRs) or ``rows`` (residual forms), by detector. A residual the
+    diagnosis lacks is None, and its method raises ValueError.
     """
 
     outputs: tuple[str, ...]
@@ -98,11 +97,10 @@ class NumericResiduals:
     _arr: _Compiled | None
     _earr_exact: _Compiled | None
     _earr_linear: _Compiled | None
-    _absolute: tuple[tuple[tuple[int, float, int, int], ...], ...]
-    _window: tuple[tuple[tuple[_Weight, _Weight], ...], ...]  # (boundary, weight) per output
-    _exact_window: tuple[tuple[tuple[_Weight, _Weight], ...], ...]
-    _nonlinear: tuple[_Weight, ...]  # the kernel of each row's nonlinear term
-    _psi_difference: _Compiled | None  # Psi(y) - Psi(y - e), one column per row
+    _window: tuple[_Function, _Function] | None  # weights in (sigma, T), boundary in T
+    #: weights, boundary, the kernels of the nonlinear terms, their integrands Psi(y) - Psi(y - e)
+    _exact_window: tuple[_Function, _Function, _Function, _Compiled] | None
+    _absolute: tuple[tuple[tuple[int, int, int, int], ...], np.ndarray] | None  # terms, values
 
     def _signals(
         self, y: np.ndarray, u: np.ndarray | None, e: np.ndarray | None = None
@@ -152,18 +150,12 @@ class NumericResiduals:
 
     def iearrs_absolute(self, t: np.ndarray, e: np.ndarray) -> np.ndarray:
         """The paper's IEARRs (47), in time from the first sample (linear form)."""
+        if self._absolute is None:
+            raise ValueError("no IEARRs for this model")
         t = np.asarray(t, dtype=float)
-        dt = _step(t)
         e = np.atleast_2d(np.asarray(e, dtype=float).T).T
-        local = t - t[0]
-        out = np.zeros((len(t), len(self._absolute)))
-        for i, terms in enumerate(self._absolute):
-            for output, coefficient, integrations, power in terms:
-                values = local**power * e[:, output]
-                for _ in range(integrations):
-                    values = cumulative_integral(values, dt)
-                out[:, i] += coefficient * values
-        return out
+        terms, coefficients = self._absolute
+        return runtime._absolute_iearr(t, _step(t), e, terms, coefficients, len(self.rows))
 
     def iearrs_window(
         self,
@@ -182,30 +174,18 @@ class NumericResiduals:
         t = np.asarray(t, dtype=float)
         dt = _step(t)
         e = np.atleast_2d(np.asarray(e, dtype=float).T).T
-        T = window * dt
-        out = np.zeros((len(t), len(self.rows)))
-        forms = self._window if form == "linear" else self._exact_window
-        for i, per_output in enumerate(forms):
-            for j, (boundary, weight) in enumerate(per_output):
-                out[:, i] += window_integral(e[:, j], _on_grid(weight, T, window, dt), dt)
-                out[:, i] += float(boundary(0.0, T)) * e[:, j]
-            out[:window, i] = np.nan
-        if form == "exact" and self._nonlinear:
-            if y is None:
-                raise ValueError("the exact IEARR needs y")
-            if self._psi_difference is None:
-                raise ValueError("no exact IEARR for this model")
-            difference = self._psi_difference(t, self._signals(y, u, e), dt)
-            for i, kernel in enumerate(self._nonlinear):
-                grid = _on_grid(kernel, T, window, dt)
-                out[:, i] += window_integral(difference[:, i], grid, dt)
-        return out
-
-
-def _on_grid(weight: _Weight, T: float, window: int, dt: float) -> np.ndarray:
-    """A window weight (in sigma and T) at sigma = 0, dt, ..., window·dt."""
-    sigma = np.arange(window + 1) * dt
-    return np.broadcast_to(np.asarray(weight(sigma, T), dtype=float), sigma.shape).copy()
+        rows = len(self.rows)
+        if form == "linear":
+            if self._window is None:
+                raise ValueError("no IEARRs for this model")
+            return runtime._window_iearr(e, window, dt, *self._window, {}, rows)
+        if self._exact_window is None:
+            raise ValueError("no exact IEARR for this model")
+        if y is None:
+            raise ValueError("the exact IEARR needs y")
+        weights, boundary, kernels, difference = self._exact_window
+        terms = difference(t, self._signals(y, u, e), dt)
+        return runtime._window_iearr(e, window, dt, weights, boundary, {}, rows, (kernels, terms))
 
 
 def _step(t: np.ndarray) -> float:
@@ -230,58 +210,39 @@ def numeric_residuals(
             raise ValueError(f"unknown parameter {name!r}")
         values_of[model.symbols[name]] = float(value)
     numbers = {s: sympy.Float(v) for s, v in values_of.items()}  # once for every expression
-
-    def number(expression: sympy.Expr) -> float:
-        return float(expression.xreplace(numbers))
-
-    outputs = tuple(y.func.__name__ for y in diagnosis.arrs.outputs)
-    inputs = tuple(u.func.__name__ for u in diagnosis.arrs.inputs)
-    tables = diagnosis_tables(diagnosis)  # the IR's tables, as the generated code has them
-    arr = None if tables.arrs is None else _compile(tables.arrs, numbers)
-    exact = linear = difference = None
-    if tables.earrs is not None:
-        exact = _compile(tables.earrs.exact, numbers)
-        linear = _compile(tables.earrs.linear, numbers)
-    if tables.psi_difference is not None:
-        difference = _compile(tables.psi_difference, numbers)
-    absolute: list = []
-    window: list = []
-    exact_window: list = []
-    nonlinear: list = []
-    if diagnosis.earr is not None and diagnosis.iearr is not None:
-        integral = diagnosis.iearr
-        absolute = [
-            tuple((x.output, number(x.coefficient), x.integrations, x.t_power) for x in terms)
-            for terms in integral.absolute
-        ]
-        window = [
-            tuple(
-                (_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
-                for b, w in zip(f.boundary, f.weights, strict=True)
-            )
-            for f in integral.window
-        ]
-        exact_window = [
-            tuple(
-                (_weight(b.xreplace(numbers)), _weight(w.xreplace(numbers)))
-                for b, w in zip(f.boundary, f.weights, strict=True)
-            )
-            for f in integral.exact_window
-        ]
-        nonlinear = [_weight(kernel.xreplace(numbers)) for kernel in integral.kernels]
+    ir = diagnosis_kernels(diagnosis)  # the IR's kernels and tables, as generated code has them
+    earrs, window, exact, absolute = ir.earrs, ir.window, ir.exact_window, ir.absolute
     return NumericResiduals(
-        outputs,
-        inputs,
-        tuple(a.detector for a in diagnosis.arrs.arrs),
-        diagnosis.form.rows,
-        arr,
-        exact,
-        linear,
-        tuple(absolute),
-        tuple(window),
-        tuple(exact_window),
-        tuple(nonlinear),
-        difference,
+        outputs=tuple(y.func.__name__ for y in diagnosis.arrs.outputs),
+        inputs=tuple(u.func.__name__ for u in diagnosis.arrs.inputs),
+        arr_rows=tuple(a.detector for a in diagnosis.arrs.arrs),
+        rows=diagnosis.form.rows,
+        _arr=None if ir.arrs is None else _compile(ir.arrs, numbers),
+        _earr_exact=None if earrs is None else _compile(earrs.exact, numbers),
+        _earr_linear=None if earrs is None else _compile(earrs.linear, numbers),
+        _window=(
+            None
+            if window is None
+            else (_function(window.weights, numbers), _function(window.boundary, numbers))
+        ),
+        _exact_window=(
+            None
+            if exact is None
+            else (
+                _function(exact.weights, numbers),
+                _function(exact.boundary, numbers),
+                _function(exact.kernels, numbers),
+                _compile(exact.psi_difference, numbers),
+            )
+        ),
+        _absolute=(
+            None
+            if absolute is None
+            else (
+                absolute.terms,
+                _function(absolute.coefficients, numbers)(np.zeros((1, 0)), {})[0],
+            )
+        ),
     )
 
 

@@ -585,37 +585,42 @@ def iearrs_window(t, e, window, params=None, y=None, u=None, form="linear"):
     if window < 1:
         raise ValueError(f"window must be at least 1 sample, found {window}")
     P = _params(params)
+    if form == "linear":
+        return _window_iearr(e, window, dt, _window_weights, _window_boundary, P, len(ROWS))
+    if "iearrs_window_exact" not in FEATURES:
+        raise ValueError(f"model {MODEL!r} has no exact IEARRs")
+    if y is None:
+        raise ValueError("the exact IEARR needs y")
+    signals = _signals(y, u, e)
+    difference = _evaluate(
+        _psi_difference, _PSI_DIFFERENCE_SLOTS, _PSI_DIFFERENCE_INTEGRANDS, t, signals, dt, P
+    )
+    kernels = (_nonlinear_kernels, difference)
+    return _window_iearr(
+        e, window, dt, _exact_window_weights, _exact_window_boundary, P, len(ROWS), kernels
+    )
+
+
+def _window_iearr(e, window, dt, weight_kernel, boundary_kernel, params, rows, nonlinear=None):
+    """The sliding-window IEARR over `window` samples from its kernels: the weights in
+    (sigma, T) and the boundary coefficients in T (rows x outputs, flattened) applied to e
+    (n, outputs), plus, with `nonlinear` = (kernels in (sigma, T), terms (n, rows)), the
+    window integral of each row's nonlinear term; NaN until the window is full."""
     T = window * dt
     sigma = numpy.arange(window + 1) * dt
     grid = numpy.column_stack([sigma, numpy.full_like(sigma, T)])
-    if form == "linear":
-        weight_kernel, boundary_kernel = _window_weights, _window_boundary
-    else:
-        if "iearrs_window_exact" not in FEATURES:
-            raise ValueError(f"model {MODEL!r} has no exact IEARRs")
-        weight_kernel, boundary_kernel = _exact_window_weights, _exact_window_boundary
-    weights = weight_kernel(grid, P)
-    boundary = boundary_kernel(numpy.array([[T]]), P)[0]
-    out = numpy.zeros((len(t), len(ROWS)))
-    for i in range(len(ROWS)):
-        for j in range(len(OUTPUTS)):
-            k = i * len(OUTPUTS) + j
+    weights = weight_kernel(grid, params)
+    boundary = boundary_kernel(numpy.array([[T]]), params)[0]
+    outputs = e.shape[1]
+    out = numpy.zeros((len(e), rows))
+    for i in range(rows):
+        for j in range(outputs):
+            k = i * outputs + j
             out[:, i] += window_integral(e[:, j], weights[:, k], dt) + boundary[k] * e[:, j]
-    if form == "exact":
-        if y is None:
-            raise ValueError("the exact IEARR needs y")
-        difference = _evaluate(
-            _psi_difference,
-            _PSI_DIFFERENCE_SLOTS,
-            _PSI_DIFFERENCE_INTEGRANDS,
-            t,
-            _signals(y, u, e),
-            dt,
-            P,
-        )
-        kernels = _nonlinear_kernels(grid, P)
-        for i in range(len(ROWS)):
-            out[:, i] += window_integral(difference[:, i], kernels[:, i], dt)
+    if nonlinear is not None:
+        kernels = nonlinear[0](grid, params)
+        for i in range(rows):
+            out[:, i] += window_integral(nonlinear[1][:, i], kernels[:, i], dt)
     out[:window] = numpy.nan
     return out
 
@@ -1357,11 +1362,16 @@ def iearrs_absolute(t, e, params=None):
     t, dt = _time(t)
     e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(t))
     coefficients = _absolute_coefficients(numpy.zeros((1, 0)), _params(params))[0]
+    return _absolute_iearr(t, dt, e, _ABSOLUTE_TERMS, coefficients, len(ROWS))
+
+
+def _absolute_iearr(t, dt, e, terms, coefficients, rows):
+    """The absolute-time IEARR from its terms (row, output j, integrations p, power m) and
+    their coefficients: per term, the coefficient times the p-fold cumulative trapezoid
+    integral of (t - t[0])^m e_j, summed into its row -> (n, rows)."""
     local = t - t[0]
-    out = numpy.zeros((len(t), len(ROWS)))
-    for (row, output, integrations, power), coefficient in zip(
-        _ABSOLUTE_TERMS, coefficients, strict=False
-    ):
+    out = numpy.zeros((len(t), rows))
+    for (row, output, integrations, power), coefficient in zip(terms, coefficients, strict=True):
         values = local**power * e[:, output]
         for _ in range(integrations):
             values = cumulative_integral(values, dt)
