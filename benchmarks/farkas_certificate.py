@@ -1,6 +1,6 @@
 """Cost of proving infeasibility: the certificate check of ``synthesis/farkas.py``.
 
-For the seeded random plants of ``benchmarks/observer_synthesis.py`` (order ``n``), the
+For the seeded random plants of ``benchmarks/observer_plants.py`` (order ``n``), the
 ``printed`` form (always infeasible) and the ``dilated`` form with gamma fixed above its
 ceiling ``1/lambda - beta`` (infeasible, ERRATA 14), the table gives the seconds of: the solve
 (picos + Clarabel, which reports PrimalInfeasible), the extraction of the affine coefficients
@@ -21,12 +21,10 @@ import statistics
 import time
 from dataclasses import replace
 
-from observer_synthesis import BETA, random_plant  # the script's folder is on sys.path
+from observer_plants import BETA, LAMBDA, random_plant
 
 from bgc.synthesis import farkas
 from bgc.synthesis import observer as ob
-
-LAMBDA = 0.2
 
 
 def _timed(function, *args):

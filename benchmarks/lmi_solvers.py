@@ -10,10 +10,9 @@ The LMI is the direct form of the observer synthesis: find ``P = P' > 0`` and ``
 ``D1 w`` to the estimation error). The strict inequalities are posed as ``P >= 0`` and
 ``<= 0``: the ``+ I`` term keeps the optimum away from the boundary.
 
-Random plant of order ``n``, seeded by ``numpy.random.default_rng([seed, n])``, drawn in this
-order: ``M`` with i.i.d. ``N(0, 1/n)`` entries and ``A = M - (max Re eig(M) + 1) I`` (stable,
-spectral abscissa -1); ``C`` (2 outputs) and ``D1`` (3 columns) with i.i.d. ``N(0, 1)``
-entries.
+The plant of order ``n`` is ``A``, ``C`` and ``D1`` of the seeded random plant of
+``benchmarks/observer_plants.py`` (``A`` stable with spectral abscissa -1, 2 outputs, 3
+disturbance columns).
 
 For each ``n`` and backend the problem is built afresh ``--repeats`` times (the build time,
 the same picos code for both, is reported apart) and ``problem.solve`` is timed through
@@ -42,21 +41,14 @@ from typing import Any
 import numpy as np
 import picos
 import scipy
+from observer_plants import random_plant
 
 from bgc.synthesis.clarabel_picos import ClarabelSolver, solve_safely
+from bgc.synthesis.lmi import PlantData
 
 BACKENDS: dict[str, Any] = {"Clarabel": ClarabelSolver, "CVXOPT": "cvxopt"}
 LMI_TOL = 1e-6
 MU2_REL_TOL = 1e-5
-
-
-@dataclass(frozen=True)
-class Plant:
-    """The matrices of a random plant ``x' = A x + D1 w``, ``y = C x``."""
-
-    a: np.ndarray
-    c: np.ndarray
-    d1: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -71,33 +63,12 @@ class Run:
     status: str
 
 
-def random_plant(n: int, seed: int) -> Plant:
-    """Draw the seeded random plant of order ``n`` described in the module docstring.
-
-    Parameters
-    ----------
-    n : int
-        State dimension.
-    seed : int
-        Base seed; the generator is ``numpy.random.default_rng([seed, n])``.
-
-    Returns
-    -------
-    Plant
-        Stable ``A`` (spectral abscissa -1), ``C`` with 2 rows, ``D1`` with 3 columns.
-    """
-    rng = np.random.default_rng([seed, n])
-    m = rng.normal(scale=1.0 / np.sqrt(n), size=(n, n))
-    a = m - (np.linalg.eigvals(m).real.max() + 1.0) * np.eye(n)
-    return Plant(a=a, c=rng.normal(size=(2, n)), d1=rng.normal(size=(n, 3)))
-
-
-def observer_lmi(plant: Plant) -> tuple[picos.Problem, Any, Any, Any]:
+def observer_lmi(plant: PlantData) -> tuple[picos.Problem, Any, Any, Any]:
     """Pose the direct H-infinity observer LMI for ``plant``.
 
     Parameters
     ----------
-    plant : Plant
+    plant : PlantData
         The matrices ``A``, ``C``, ``D1``.
 
     Returns
@@ -105,12 +76,12 @@ def observer_lmi(plant: Plant) -> tuple[picos.Problem, Any, Any, Any]:
     tuple
         The picos problem and its variables ``P``, ``Y`` and ``mu2``.
     """
-    n, p = plant.a.shape[0], plant.c.shape[0]
-    w = plant.d1.shape[1]
+    n, p = plant.A.shape[0], plant.C.shape[0]
+    w = plant.D1.shape[1]
     pv = picos.SymmetricVariable("P", n)
     y = picos.RealVariable("Y", (n, p))
     mu2 = picos.RealVariable("mu2")
-    a, c, d1 = plant.a, plant.c, plant.d1
+    a, c, d1 = plant.A, plant.C, plant.D1
     corner = a.T * pv + pv * a - c.T * y.T - y * c + np.eye(n)
     lmi = picos.block([[corner, pv * d1], [d1.T * pv, -mu2 * np.eye(w)]])
     problem = picos.Problem()
@@ -120,12 +91,12 @@ def observer_lmi(plant: Plant) -> tuple[picos.Problem, Any, Any, Any]:
     return problem, pv, y, mu2
 
 
-def verify(plant: Plant, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
+def verify(plant: PlantData, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
     """Check a solution with numpy eigenvalues.
 
     Parameters
     ----------
-    plant : Plant
+    plant : PlantData
         The plant the LMI was posed for.
     p, y : numpy.ndarray
         The solution's ``P`` and ``Y``.
@@ -138,7 +109,7 @@ def verify(plant: Plant, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
         Whether ``P > 0``, the LMI holds to ``LMI_TOL (1 + mu2)`` and ``A - P^-1 Y C`` is
         stable.
     """
-    a, c, d1 = plant.a, plant.c, plant.d1
+    a, c, d1 = plant.A, plant.C, plant.D1
     n, w = a.shape[0], d1.shape[1]
     corner = a.T @ p + p @ a - c.T @ y.T - y @ c + np.eye(n)
     block = np.block([[corner, p @ d1], [d1.T @ p, -mu2 * np.eye(w)]])
@@ -150,12 +121,12 @@ def verify(plant: Plant, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
     )
 
 
-def measure(plant: Plant, backend: Any, repeats: int) -> Run:
+def measure(plant: PlantData, backend: Any, repeats: int) -> Run:
     """Build and solve the observer LMI ``repeats`` times with one backend.
 
     Parameters
     ----------
-    plant : Plant
+    plant : PlantData
         The plant.
     backend : str or type
         ``"cvxopt"`` or :class:`~bgc.synthesis.clarabel_picos.ClarabelSolver`.

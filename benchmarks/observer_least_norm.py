@@ -1,7 +1,7 @@
 """The least-norm gain step: its time beside the solve's, and the norms it gives.
 
-On the seeded random plants of ``benchmarks/observer_synthesis.py`` (same recipe and
-settings), :func:`bgc.synthesis.observer.design` runs with ``least_norm`` off and on; the table
+On the seeded random plants of ``benchmarks/observer_plants.py`` (its settings),
+:func:`bgc.synthesis.observer.design` runs with ``least_norm`` off and on; the table
 gives the whole call's wall time for each, the solve's time and the least-norm step's (both
 from the design's record), ``||L||_2`` of the solver's gain and of the reported one, and
 whether the step's gain was used.
@@ -18,7 +18,7 @@ import sys
 import time
 from dataclasses import replace
 
-from observer_synthesis import random_plant  # type: ignore[import-not-found]
+from observer_plants import BETA, LAMBDA, random_plant
 
 from bgc.synthesis.observer import Settings, design
 
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
         "norm solved | norm used | applied |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
-    base = Settings(objective="min-mu", beta=0.1, lam=0.2)
+    base = Settings(objective="min-mu", beta=BETA, lam=LAMBDA)
     for n in args.n:
         plant = random_plant(n, args.seed)
         for form in args.forms:

@@ -8,14 +8,9 @@ by CVXOPT or by bgc's Clarabel interface (``eliminated.ENABLED = False``). The t
 median wall time of each, the status, ``mu`` and ``||L||_2``, and the ratios of the full
 routes' times to the eliminated one's.
 
-Random plant of order ``n`` (the recipe of the issue), drawn from
-``numpy.random.default_rng([seed, n])`` in this order: ``M`` with i.i.d. ``N(0, 1/n)``
-entries and ``A = M - (max Re eig(M) + 1) I`` (stable, spectral abscissa -1); ``C`` (2
-outputs) and ``D1`` (3 columns) with i.i.d. ``N(0, 1)`` entries; ``D2`` with i.i.d.
-``N(0, 0.01^2)`` entries; one fault column ``Q1`` with ``N(0, 1)`` entries, ``Q2 = 0``; phi
-enters the last state and reads the first (``G = 0.1 e_n``, ``H = e_1^T``: Lipschitz bound
-0.1 in x, 1 for psi). Settings: objective ``min-mu``, ``beta = 0.1``, ``lambda = 0.2``, the
-other defaults.
+The plants and settings are those of ``benchmarks/observer_plants.py`` (seeded random plants
+with a stable ``A``, two outputs, three disturbances, one fault and a Lipschitz nonlinearity;
+``min-mu``, ``beta = 0.1``, ``lambda = 0.2``).
 
 The full routes run only up to ``--cvxopt-max-n`` and ``--clarabel-max-n`` (default 40).
 
@@ -38,39 +33,10 @@ import sys
 import time
 
 import numpy as np
+from observer_plants import BETA, LAMBDA, random_plant
 
 from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import Design, Settings, design
-
-LIPSCHITZ = 0.1
-BETA = 0.1
-
-
-def random_plant(n: int, seed: int) -> PlantData:
-    """The seeded random plant of order ``n`` described in the module docstring."""
-    rng = np.random.default_rng([seed, n])
-    m = rng.normal(scale=1.0 / np.sqrt(n), size=(n, n))
-    a = m - (np.linalg.eigvals(m).real.max() + 1.0) * np.eye(n)
-    c = rng.normal(size=(2, n))
-    d1 = rng.normal(size=(n, 3))
-    d2 = rng.normal(scale=0.01, size=(2, 3))
-    q1 = rng.normal(size=(n, 1))
-    g = np.zeros((n, 1))
-    g[n - 1, 0] = LIPSCHITZ
-    h = np.zeros((1, n))
-    h[0, 0] = 1.0
-    return PlantData(
-        A=a,
-        C=c,
-        D1=d1,
-        D2=d2,
-        Q1=q1,
-        Q2=np.zeros((2, 1)),
-        G=g,
-        H=h,
-        lipschitz=LIPSCHITZ,
-        psi_lipschitz=1.0,
-    )
 
 
 def timed(plant: PlantData, settings: Settings, repeats: int) -> tuple[float, float, Design]:
@@ -148,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     for form in args.forms:
         for n in args.n:
             plant = random_plant(n, args.seed)
-            settings = Settings(form=form, beta=BETA, lam=0.2)
+            settings = Settings(form=form, beta=BETA, lam=LAMBDA)
             ours_total, _, ours = timed(plant, settings, args.repeats)
             route = ours.solver.get("route", "-")
             line = (
@@ -157,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             if n <= args.cvxopt_max_n:
                 ref_total, _, ref = _full(
-                    plant, Settings(form=form, beta=BETA, lam=0.2, solver="cvxopt"), args.repeats
+                    plant, Settings(form=form, beta=BETA, lam=LAMBDA, solver="cvxopt"), args.repeats
                 )
                 line += (
                     f" {ref_total:14.3f} {ref.status:>10} {_mu(ref):>10} {_norm(ref)} "
