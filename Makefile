@@ -7,7 +7,10 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 MODEL  ?= models/single_link_manipulator.yaml
 
-.PHONY: run test lint bench bench-peers bench-observer clean
+.PHONY: run test lint bench bench-peers bench-observer bench-doc clean
+
+# chain sizes of bench-peers, e.g. `make bench-peers PEERS_N="5 10"` for a short check
+PEERS_N ?= 5 20 50
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -35,8 +38,13 @@ bench-observer: $(STAMP)
 	$(BIN)/python benchmarks/lmi_solvers.py
 	$(BIN)/python benchmarks/observer_synthesis.py
 
+# Each peer gets its own venv under benchmarks/.peers/ (pip only); the record goes to build/bench/.
 bench-peers: $(STAMP)
-	$(BIN)/python benchmarks/peers.py --n 5 20 50
+	$(BIN)/python benchmarks/peers.py --n $(PEERS_N)
+
+# The tables of docs/performance.md from the records in benchmarks/results/.
+bench-doc: $(STAMP)
+	$(BIN)/python benchmarks/record.py
 
 clean:
 	rm -rf build $(VENV) *.egg-info .pytest_cache .mypy_cache .ruff_cache .hypothesis

@@ -20,6 +20,7 @@ import platform
 import statistics
 import time
 from dataclasses import replace
+from typing import Any
 
 from observer_plants import BETA, LAMBDA, random_plant
 
@@ -33,7 +34,7 @@ def _timed(function, *args):
     return value, time.perf_counter() - start
 
 
-def run(n: int, seed: int, form: str) -> dict[str, object]:
+def run(n: int, seed: int, form: str) -> dict[str, Any]:
     plant = random_plant(n, seed)
     if form == "dilated":  # gamma above the ceiling 1/lambda - beta
         plant = replace(plant, G=plant.G * 60, lipschitz=plant.lipschitz * 60)

@@ -25,7 +25,7 @@ samples, alarms), linear and exact forms, in a second table:
 - ``<name>_detector_step`` in C (``cc -O2``, the flags of ``load_c``), timed in a C driver
   over ``--samples`` steps, best of ``--repeats``.
 
-Run: ``.venv/bin/python benchmarks/codegen.py [--samples 1000000] [--repeats 5]
+Run: ``.venv/bin/python benchmarks/generated_code.py [--samples 1000000] [--repeats 5]
 [--steps 20000] [--block 100000]``. Timings are on demand only; tests never assert on them.
 """
 
@@ -41,6 +41,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import sympy
@@ -187,8 +188,10 @@ def _compile_example(folder: Path, model: Path = MODEL) -> None:
         raise SystemExit("bgc compile failed")
 
 
-def _load(folder: Path, name: str):
+def _load(folder: Path, name: str) -> ModuleType:
     spec = importlib.util.spec_from_file_location(name, folder / f"{name}_residuals.py")
+    if spec is None or spec.loader is None:
+        raise SystemExit(f"cannot load {folder / f'{name}_residuals.py'}")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -363,9 +366,12 @@ def main(argv: list[str] | None = None) -> int:
         from bgc.pipeline import compile_model
 
         compiled = compile_model(MODEL)
+        diagnosis = compiled.diagnosis
+        if diagnosis is None:
+            raise SystemExit(f"{MODEL}: no diagnosis to time")
         for form, expressions in (
-            ("linear", compiled.diagnosis.earr.linear),
-            ("exact", compiled.diagnosis.earr.exact),
+            ("linear", diagnosis.earr.linear),
+            ("exact", diagnosis.earr.exact),
         ):
             kernel = getattr(module, f"_earr_{form}")
             slots = getattr(module, f"_EARR_{form.upper()}_SLOTS")

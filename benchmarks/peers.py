@@ -22,7 +22,8 @@ bgc runs with the project's interpreter (``.venv/bin/python``). Each peer gets i
 virtual environment under ``benchmarks/.peers/<peer>/`` (git-ignored), made on first use with
 pip (the only network the set-up needs) and reused afterwards; delete the folder to rebuild
 it. pyBondGraph needs Python >= 3.13: the interpreter is ``--interpreter pybondgraph=PATH``,
-else ``python3.13`` on ``PATH``, in ``/usr/bin`` or under ``~/.pyenv/versions``. No package of
+else the first ``python3.13`` that starts, under ``~/.pyenv/versions``, on ``PATH`` or in
+``/usr/bin``. No package of
 PyPI installs a CPython without downloading it from elsewhere (``uv python install`` and
 ``pbs-installer`` fetch python-build-standalone from GitHub), so on a machine without one the
 peer is skipped and the table says why.
@@ -195,6 +196,23 @@ def last_line(text: str) -> str:
     return (lines[-1] if lines else "no output").replace("|", "/")[:80]
 
 
+def _runs_as(candidate: str, minimum: tuple[int, int]) -> bool:
+    """Whether ``candidate`` is an executable that starts and is at least version ``minimum``."""
+    if not (Path(candidate).is_file() and os.access(candidate, os.X_OK)):
+        return False
+    try:
+        done = subprocess.run(
+            [candidate, "-I", "-c", "import sys; print(*sys.version_info[:2])"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    words = done.stdout.split()
+    return done.returncode == 0 and len(words) == 2 and tuple(map(int, words)) >= minimum
+
+
 def find_python(minimum: tuple[int, int], given: Path | None = None) -> Path | None:
     """Find an interpreter of at least version ``minimum``.
 
@@ -208,19 +226,25 @@ def find_python(minimum: tuple[int, int], given: Path | None = None) -> Path | N
     Returns
     -------
     Path or None
-        ``given``, else the running interpreter if new enough, else ``pythonX.Y`` on
-        ``PATH``, in ``/usr/bin`` or under ``~/.pyenv/versions``; ``None`` if there is none.
+        ``given``, else the running interpreter if new enough, else the first of
+        ``~/.pyenv/versions/X.Y*/bin/pythonX.Y``, ``pythonX.Y`` on ``PATH`` (pyenv's shims
+        left out: they answer only where pyenv selects that version) and
+        ``/usr/bin/pythonX.Y`` that starts and reports a version new enough; ``None`` if
+        there is none.
     """
     if given is not None:
         return given
     if sys.version_info[:2] >= minimum:
         return Path(sys.executable)
     exe = f"python{minimum[0]}.{minimum[1]}"
-    candidates = [shutil.which(exe), f"/usr/bin/{exe}"]
     pyenv = Path.home() / ".pyenv" / "versions"
-    candidates += [str(p) for p in sorted(pyenv.glob(f"{minimum[0]}.{minimum[1]}*/bin/{exe}"))]
+    candidates = [str(p) for p in sorted(pyenv.glob(f"{minimum[0]}.{minimum[1]}*/bin/{exe}"))]
+    on_path = shutil.which(exe)
+    if on_path and "/shims/" not in on_path:
+        candidates.append(on_path)
+    candidates.append(f"/usr/bin/{exe}")
     for candidate in candidates:
-        if candidate and Path(candidate).is_file() and os.access(candidate, os.X_OK):
+        if _runs_as(candidate, minimum):
             return Path(candidate)
     return None
 
@@ -239,7 +263,7 @@ def _versions(python: Path, distribution: str) -> dict[str, str] | str:
     return dict(json.loads(done.stdout))
 
 
-def prepare(peer: Peer, given: Path | None = None) -> PeerEnv:
+def prepare(peer: Peer, venvs: Path = PEERS_DIR, given: Path | None = None) -> PeerEnv:
     """Make (or reuse) the tool's interpreter and environment.
 
     The tool's distribution is installed when its version cannot be read in the venv (every
@@ -250,6 +274,8 @@ def prepare(peer: Peer, given: Path | None = None) -> PeerEnv:
     ----------
     peer : Peer
         The tool.
+    venvs : Path, optional
+        The folder of the peers' venvs (default ``benchmarks/.peers``).
     given : Path, optional
         A base interpreter named on the command line.
 
@@ -263,15 +289,15 @@ def prepare(peer: Peer, given: Path | None = None) -> PeerEnv:
         if isinstance(found, str):
             return PeerEnv(None, skip=found, reason=found)
         return PeerEnv(Path(sys.executable), versions=found)
-    venv = PEERS_DIR / peer.name
+    venv = venvs / peer.name
     python = venv / "bin" / "python"
     needed = ".".join(map(str, peer.python_min))
     if not python.exists():
         base = find_python(peer.python_min, given)
         if base is None:
             reason = (
-                f"needs Python >= {needed}; none found (python{needed} on PATH, in /usr/bin or "
-                "under ~/.pyenv/versions), and no PyPI package installs one offline; "
+                f"needs Python >= {needed}; none found (python{needed} under ~/.pyenv/versions, "
+                "on PATH or in /usr/bin), and no PyPI package installs one offline; "
                 f"name one with --interpreter {peer.name}=PATH"
             )
             return PeerEnv(None, skip=f"skipped: no Python {needed}", reason=reason)
@@ -400,7 +426,7 @@ def notes(tools: list[Peer], envs: dict[str, PeerEnv], timeout: float) -> list[s
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """Parse the command line (``n``, ``timeout``, ``peers``, ``interpreter``, ``json``)."""
+    """Parse the command line (see the module docstring and ``--help``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[5, 20, 50], help="chain sizes")
     parser.add_argument("--timeout", type=float, default=200.0, help="seconds per run")
@@ -413,6 +439,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=[],
         metavar="PEER=PATH",
         help="base interpreter for a peer's venv, e.g. pybondgraph=/opt/py313/bin/python3.13",
+    )
+    parser.add_argument(
+        "--venvs", type=Path, default=PEERS_DIR, help="folder of the peers' venvs (made if absent)"
     )
     parser.add_argument(
         "--json", type=Path, default=REPO / "build" / "bench" / "peers.json", help="record"
@@ -446,11 +475,11 @@ def main(argv: list[str] | None = None) -> int:
     sizes = sorted(set(args.n))
     tools = [BGC, *(PEERS[name] for name in args.peers)]
     stamp = machine_stamp()
-    PEERS_DIR.mkdir(parents=True, exist_ok=True)
+    args.venvs.mkdir(parents=True, exist_ok=True)
     cells: dict[tuple[str, int], Cell] = {}
     envs: dict[str, PeerEnv] = {}
     for tool in tools:
-        envs[tool.name] = env = prepare(tool, given.get(tool.name))
+        envs[tool.name] = env = prepare(tool, args.venvs, given.get(tool.name))
         timed_out_at: int | None = None
         for n in sizes:
             if env.python is None:

@@ -267,13 +267,19 @@ def caption(record: Mapping[str, Any]) -> str:
 
 
 def render_block(record: Mapping[str, Any], table_id: str) -> str:
-    """The generated text of one ``<!-- bench: FILE TABLE -->`` block."""
+    """The generated text of one ``<!-- bench: FILE TABLE -->`` block.
+
+    The table, the caption of :func:`caption` and the record's notes as a list.
+    """
     tables = {table["id"]: table for table in record.get("tables", [])}
     if table_id not in tables:
         raise KeyError(f"{record.get('benchmark')}: no table {table_id!r} (has {sorted(tables)})")
     table = tables[table_id]
-    lines = markdown_table(table["columns"], table["rows"])
-    return "\n".join([*lines, "", caption(record)]) + "\n"
+    lines = [*markdown_table(table["columns"], table["rows"]), "", caption(record)]
+    notes = record.get("notes") or []
+    if notes:
+        lines += ["", *(f"- {note}" for note in notes)]
+    return "\n".join(lines) + "\n"
 
 
 def load_record(path: Path) -> dict[str, Any]:

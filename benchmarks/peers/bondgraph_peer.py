@@ -6,12 +6,20 @@ Run by ``child.py`` in the peer's own environment.
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
-from bondgraph.core import Bond, BondGraph
-from bondgraph.elements import Element_C, Element_I, Element_R, Source_effort
-from bondgraph.junctions import JunctionEqualEffort, JunctionEqualFlow
 from sympy import Symbol
+
+# The PyPI package has the name of the repository's bondgraph/ folder: it is imported by name,
+# so that a type checker run in the repository does not read the folder for it.
+core = importlib.import_module("bondgraph.core")
+elements = importlib.import_module("bondgraph.elements")
+junctions = importlib.import_module("bondgraph.junctions")
+Bond, BondGraph = core.Bond, core.BondGraph
+Element_C, Element_I, Element_R = elements.Element_C, elements.Element_I, elements.Element_R
+Source_effort = elements.Source_effort
+JunctionEqualEffort, JunctionEqualFlow = junctions.JunctionEqualEffort, junctions.JunctionEqualFlow
 
 
 def derive(n: int) -> Any:
