@@ -31,6 +31,8 @@ import time
 from pathlib import Path
 from types import ModuleType
 
+from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
+
 from bgc.bondgraph.arr import dualise
 from bgc.bondgraph.causality import DERIVATIVE, INTEGRAL, assign_causality
 from bgc.bondgraph.generators import chain_model_text
@@ -99,24 +101,35 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[100, 200, 500, 1000, 2000])
     parser.add_argument("--repeat", type=int, default=3)
+    add_json_option(parser, "causality")
     args = parser.parse_args()
+    stamp = machine_stamp()
+    columns = ["case", "storage", "N", "new s", "new µs/cell", "old s", "old µs/cell", "new/old"]
+    rows: list[list[Cell]] = []
     with tempfile.TemporaryDirectory() as workdir:
         old = main_causality(Path(workdir))
-        print("| case | storage | N | new s | new µs/cell | old s | old µs/cell | new/old |")
-        print("|---|---|---|---|---|---|---|---|")
+        print_head(columns)
         for cells in args.n:
             for kind, storage, model, optional in cases(cells):
                 new = best_time(assign_causality, model, storage, optional, args.repeat)
-                if old is None:
-                    previous = "| - | - | -"
-                else:
+                previous: list[Cell] = [None, None, None]
+                if old is not None:
                     was = best_time(old.assign_causality, model, storage, optional, args.repeat)
-                    previous = f"| {was:.4f} | {1e6 * was / cells:.1f} | {new / was:.2f}"
-                print(
-                    f"| {kind} | {storage} | {cells} | {new:.4f} | {1e6 * new / cells:.1f} "
-                    f"{previous} |",
-                    flush=True,
-                )
+                    previous = [round(was, 4), round(1e6 * was / cells, 1), round(new / was, 2)]
+                row: list[Cell] = [
+                    kind,
+                    storage,
+                    cells,
+                    round(new, 4),
+                    round(1e6 * new / cells, 1),
+                    *previous,
+                ]
+                print_row(row)
+                rows.append(row)
+    command = "benchmarks/causality.py " + " ".join(sys.argv[1:])
+    table = {"id": "assign", "columns": columns, "rows": rows}
+    write_record(args.json, "causality", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
 
 
 if __name__ == "__main__":

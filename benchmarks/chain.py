@@ -18,20 +18,20 @@ own time per cell of both.
 
 Run: ``.venv/bin/python benchmarks/chain.py [--n 10 50 100 200 500 1000] [--velocity-sensors]
 [--cell-parameters | --compare [--repeats 3]]`` (``make bench``). Timings are on demand only;
-tests never assert on them.
+tests never assert on them. The run writes its record (``--json``, see ``record.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
 
 CHILD = r"""
 import json, resource, sys, time
@@ -86,16 +86,6 @@ def compare(cells: int, workdir: Path, extra: list[str], repeats: int) -> dict:
     }
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown cpu"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[10, 50, 100, 200, 500, 1000])
@@ -119,52 +109,92 @@ def main() -> None:
         default=1,
         help="with --compare: best of this many runs of each chain",
     )
+    add_json_option(parser, "chain")
     args = parser.parse_args()
     extra = ["--velocity-sensors"] if args.velocity_sensors else []
-    print(
-        f"bgc chain benchmark: Python {platform.python_version()}, {platform.machine()}, "
-        f"{_cpu()}, {os.cpu_count()} cores"
-    )
-    print()
+    stamp = machine_stamp()
+    rows: list[list[Cell]] = []
     if args.compare:
-        print(
-            "| N | parameters shared / per-cell | wall s shared | wall s per-cell | ratio "
-            "| bgc s shared | bgc s per-cell | ratio | bgc ms/cell shared "
-            "| bgc ms/cell per-cell |"
-        )
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        columns = [
+            "N",
+            "parameters shared / per-cell",
+            "wall s shared",
+            "wall s per-cell",
+            "ratio",
+            "bgc s shared",
+            "bgc s per-cell",
+            "ratio",
+            "bgc ms/cell shared",
+            "bgc ms/cell per-cell",
+        ]
+        print_head(columns)
         with tempfile.TemporaryDirectory() as tmp:
             for cells in args.n:
                 f = compare(cells, Path(tmp), extra, args.repeats)
                 shared, cell = f["shared"], f["cell"]
-                print(
-                    f"| {cells} | 3 / {3 * cells} | {shared['wall']:.2f} | {cell['wall']:.2f} "
-                    f"| {cell['wall'] / shared['wall']:.2f} | {shared['total']:.2f} "
-                    f"| {cell['total']:.2f} | {cell['total'] / shared['total']:.2f} "
-                    f"| {1000 * shared['total'] / cells:.2f} "
-                    f"| {1000 * cell['total'] / cells:.2f} |",
-                    flush=True,
-                )
-        return
-    if args.cell_parameters:
-        extra.append("--cell-parameters")
-    print(
-        "| N | states | wall s (process) | CPU s | compile s | load | causality | equations "
-        "| plant | arrs | peak RSS MB | compile ms/cell |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    with tempfile.TemporaryDirectory() as tmp:
-        for cells in args.n:
-            f = measure(cells, Path(tmp), extra)
-            s = f["stages"]
-            print(
-                f"| {cells} | {2 * cells} | {f['wall']:.2f} | {f['cpu']:.2f} | "
-                f"{f['compile']:.2f} | {s['load']:.2f} | {s['causality']:.3f} | "
-                f"{s['equations']:.2f} | {s['plant']:.2f} | {s.get('arrs', 0.0):.2f} | "
-                f"{f['maxrss_kb'] / 1024:.0f} | "
-                f"{1000 * f['compile'] / cells:.2f} |",
-                flush=True,
-            )
+                row: list[Cell] = [
+                    cells,
+                    f"3 / {3 * cells}",
+                    *(
+                        round(v, 2)
+                        for v in (
+                            shared["wall"],
+                            cell["wall"],
+                            cell["wall"] / shared["wall"],
+                            shared["total"],
+                            cell["total"],
+                            cell["total"] / shared["total"],
+                            1000 * shared["total"] / cells,
+                            1000 * cell["total"] / cells,
+                        )
+                    ),
+                ]
+                print_row(row)
+                rows.append(row)
+        table_id = "compare"
+    else:
+        if args.cell_parameters:
+            extra.append("--cell-parameters")
+        columns = [
+            "N",
+            "states",
+            "wall s (process)",
+            "CPU s",
+            "compile s",
+            "load",
+            "causality",
+            "equations",
+            "plant",
+            "arrs",
+            "peak RSS MB",
+            "compile ms/cell",
+        ]
+        print_head(columns)
+        with tempfile.TemporaryDirectory() as tmp:
+            for cells in args.n:
+                f = measure(cells, Path(tmp), extra)
+                s = f["stages"]
+                row = [
+                    cells,
+                    2 * cells,
+                    round(f["wall"], 2),
+                    round(f["cpu"], 2),
+                    round(f["compile"], 2),
+                    round(s["load"], 2),
+                    round(s["causality"], 3),
+                    round(s["equations"], 2),
+                    round(s["plant"], 2),
+                    round(s.get("arrs", 0.0), 2),
+                    round(f["maxrss_kb"] / 1024),
+                    round(1000 * f["compile"] / cells, 2),
+                ]
+                print_row(row)
+                rows.append(row)
+        table_id = "stages"
+    command = "benchmarks/chain.py " + " ".join(sys.argv[1:])
+    table = {"id": table_id, "columns": columns, "rows": rows}
+    write_record(args.json, "chain", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
 
 
 if __name__ == "__main__":

@@ -16,13 +16,14 @@ Run: ``.venv/bin/python benchmarks/farkas_certificate.py [--n 4 10 20] [--repeat
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
+import sys
 import time
 from dataclasses import replace
 from typing import Any
 
 from observer_plants import BETA, LAMBDA, random_plant
+from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
 
 from bgc.synthesis import farkas
 from bgc.synthesis import observer as ob
@@ -61,9 +62,9 @@ def run(n: int, seed: int, form: str) -> dict[str, Any]:
     }
 
 
-def _cert(c) -> str:
+def _cert(c: Any) -> str | None:
     if c is None:
-        return "-"
+        return None
     return f"{'yes' if c.verified else 'no'} {c.margin:.2g}/{c.radius:.1e}"
 
 
@@ -72,27 +73,53 @@ def main() -> None:
     parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=2024)
+    add_json_option(parser, "farkas_certificate")
     args = parser.parse_args()
-    print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}")
-    print(
-        "| form | n | vars | LMI rows | Clarabel | solve s | extract s | check duals s | "
-        "duals verified margin/radius | auxiliary s | check s | auxiliary verified |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    stamp = machine_stamp()
+    columns = [
+        "form",
+        "n",
+        "vars",
+        "LMI rows",
+        "Clarabel",
+        "solve s",
+        "extract s",
+        "check duals s",
+        "duals verified margin/radius",
+        "auxiliary s",
+        "check s",
+        "auxiliary verified",
+    ]
+    print_head(columns)
+    rows: list[list[Cell]] = []
     for form in ("printed", "dilated"):
         for n in args.n:
             runs = [run(n, args.seed, form) for _ in range(args.repeats)]
             med = {
-                k: statistics.median(r[k] for r in runs)
+                k: round(statistics.median(r[k] for r in runs), 3)
                 for k in ("solve", "extract", "check", "aux", "aux_check")
             }
             r = runs[-1]
-            print(
-                f"| {form} | {n} | {r['vars']} | {r['rows']} | {r['status']} | "
-                f"{med['solve']:.3f} | {med['extract']:.3f} | {med['check']:.3f} | "
-                f"{_cert(r['duals'])} | {med['aux']:.3f} | {med['aux_check']:.3f} | "
-                f"{_cert(r['mine'])} |"
-            )
+            row: list[Cell] = [
+                form,
+                n,
+                r["vars"],
+                r["rows"],
+                r["status"],
+                med["solve"],
+                med["extract"],
+                med["check"],
+                _cert(r["duals"]),
+                med["aux"],
+                med["aux_check"],
+                _cert(r["mine"]),
+            ]
+            print_row(row)
+            rows.append(row)
+    command = "benchmarks/farkas_certificate.py " + " ".join(sys.argv[1:])
+    table = {"id": "certificates", "columns": columns, "rows": rows}
+    write_record(args.json, "farkas_certificate", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
 
 
 if __name__ == "__main__":

@@ -189,6 +189,41 @@ def write_record(
     return record
 
 
+def add_json_option(parser: argparse.ArgumentParser, benchmark: str) -> None:
+    """Add ``--json PATH`` (default ``build/bench/<benchmark>.json``) to a benchmark's parser.
+
+    A run writes its record there; to make it the one the documentation shows, copy it to
+    ``benchmarks/results/`` and run this module.
+    """
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=REPO / "build" / "bench" / f"{benchmark}.json",
+        help="where to write the record (JSON with the machine stamp)",
+    )
+
+
+def print_row(row: Sequence[Cell]) -> None:
+    """Print one markdown table row as a benchmark produces it (flushed, for long runs)."""
+    print("| " + " | ".join(format_cell(cell) for cell in row) + " |", flush=True)
+
+
+def print_head(columns: Sequence[str]) -> None:
+    """Print a markdown table's header and rule."""
+    print("\n".join(markdown_table(columns, [])), flush=True)
+
+
+def significant(value: float, digits: int = 3) -> float:
+    """``value`` rounded to ``digits`` significant digits, as a record keeps a measurement.
+
+    Examples
+    --------
+    >>> significant(0.0123456), significant(123456.0), significant(2.0 / 3.0, 4)
+    (0.0123, 123000.0, 0.6667)
+    """
+    return float(f"{value:.{digits}g}")
+
+
 def format_cell(value: Cell) -> str:
     """Print one cell: ``-`` for null, integers as they are, floats to 6 significant digits.
 
