@@ -33,8 +33,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -45,6 +43,15 @@ from types import ModuleType
 
 import numpy as np
 import sympy
+from record import (
+    Cell,
+    add_json_option,
+    machine_stamp,
+    print_head,
+    print_row,
+    significant,
+    write_record,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 MODEL = ROOT / "models" / "single_link_manipulator.yaml"
@@ -315,7 +322,16 @@ def _best(function, repeats: int) -> float:
     return best
 
 
+def _cc_version() -> str:
+    try:
+        done = subprocess.run(["cc", "--version"], capture_output=True, text=True)
+    except OSError:
+        return "none"
+    return done.stdout.splitlines()[0] if done.returncode == 0 and done.stdout else "unknown"
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Print the two tables (throughput, streaming detector) and write the record."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1_000_000)
     parser.add_argument("--repeats", type=int, default=5)
@@ -328,16 +344,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--block", type=int, default=100_000, help="samples of one Python Detector.run call"
     )
+    add_json_option(parser, "generated_code")
     args = parser.parse_args(argv)
     if args.steps <= 1000:
         parser.error("--steps must exceed 1000 (the steps before J_L's window is full)")
     n = args.samples
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(
-        f"python {platform.python_version()}, numpy {np.__version__}, sympy "
-        f"{sympy.__version__}; {platform.machine()}, {os.cpu_count()} cores, load average "
-        f"{load}; {n} samples, best of {args.repeats}"
-    )
+    stamp = machine_stamp({"sympy": sympy.__version__, "cc": _cc_version()})
+    print(f"{n} samples, best of {args.repeats}")
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         _compile_example(folder)
@@ -409,22 +422,49 @@ def main(argv: list[str] | None = None) -> int:
                         _best(lambda f=function, c=columns: f(*c), args.repeats),
                     )
                 )
-    width = max(len(label) for label, _ in rows)
-    print(f"{'what':<{width}}  {'seconds':>10}  {'samples/s':>12}  {'ns/sample':>10}")
+    throughput_columns = ["what", "seconds", "samples/s", "ns/sample"]
+    print_head(throughput_columns)
+    throughput: list[list[Cell]] = []
     for label, seconds in rows:
-        print(f"{label:<{width}}  {seconds:10.4g}  {n / seconds:12.4g}  {1e9 * seconds / n:10.4g}")
+        row: list[Cell] = [
+            label,
+            significant(seconds, 4),
+            significant(n / seconds, 3),
+            significant(1e9 * seconds / n, 3),
+        ]
+        print_row(row)
+        throughput.append(row)
     detector = _detector_rows(n, args.repeats, args.steps, args.block)
-    print()
     print(
-        f"streaming detector of {MOTOR_NAME} (dt = {MOTOR_DT}, J_L over 1000 samples, "
+        f"\nstreaming detector of {MOTOR_NAME} (dt = {MOTOR_DT}, J_L over 1000 samples, "
         f"IEARR over {MOTOR_WINDOW} samples, alarms)"
     )
-    print(
-        f"{'form':<8}  {'Python step us/step':>19}  {'Python block samples/s':>22}  "
-        f"{'(CPU time)':>10}  {'C step ns':>9}"
-    )
+    detector_columns = [
+        "form",
+        "Python step us/step",
+        "Python block samples/s (wall)",
+        "(CPU time)",
+        "C step ns",
+    ]
+    print_head(detector_columns)
+    detector_rows: list[list[Cell]] = []
     for form, step, wall, cpu, c_step in detector:
-        print(f"{form:<8}  {1e6 * step:19.3g}  {wall:22.3g}  {cpu:10.3g}  {1e9 * c_step:9.3g}")
+        row = [
+            form,
+            significant(1e6 * step),
+            significant(wall),
+            significant(cpu),
+            significant(1e9 * c_step),
+        ]
+        print_row(row)
+        detector_rows.append(row)
+    command = "benchmarks/generated_code.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    tables: list[dict[str, object]] = [
+        {"id": "throughput", "columns": throughput_columns, "rows": throughput},
+        {"id": "detector", "columns": detector_columns, "rows": detector_rows},
+    ]
+    write_record(args.json, "generated_code", command.strip(), tables, stamp)
+    print(f"record: {args.json}")
     return 0
 
 

@@ -17,9 +17,9 @@ disturbance columns).
 For each ``n`` and backend the problem is built afresh ``--repeats`` times (the build time,
 the same picos code for both, is reported apart) and ``problem.solve`` is timed through
 :func:`bgc.synthesis.clarabel_picos.solve_safely`; the table gives the median wall time of
-that call (picos' reformulation, the import into the backend and the search) and, in
-parentheses, the median search time the backend reports. ``ratio`` is CVXOPT's wall time over
-Clarabel's. Each solution is checked with numpy: ``P > 0``, the LMI's largest eigenvalue
+that call (picos' reformulation, the import into the backend and the search) and, in a
+column of its own, the median search time the backend reports. ``ratio`` is CVXOPT's wall
+time over Clarabel's. Each solution is checked with numpy: ``P > 0``, the LMI's largest eigenvalue
 ``<= 1e-6 (1 + mu2)``, ``A - L C`` stable, and the two backends' ``mu2`` equal to 1e-5
 relative. One small warm-up solve per backend comes first, so that loading the libraries is
 not charged to the first ``n``.
@@ -31,7 +31,6 @@ Run: ``.venv/bin/python benchmarks/lmi_solvers.py [--n 4 10 20 40] [--repeats 3]
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import sys
 import time
@@ -42,6 +41,15 @@ import numpy as np
 import picos
 import scipy
 from observer_plants import random_plant
+from record import (
+    Cell,
+    add_json_option,
+    machine_stamp,
+    print_head,
+    print_row,
+    significant,
+    write_record,
+)
 
 from bgc.synthesis.clarabel_picos import ClarabelSolver, solve_safely
 from bgc.synthesis.lmi import PlantData
@@ -159,11 +167,6 @@ def measure(plant: PlantData, backend: Any, repeats: int) -> Run:
     )
 
 
-def mu2_text(run: Run) -> str:
-    """Format a run's ``mu2`` for the table (``-`` if there is no optimal solution)."""
-    return f"{run.mu2:13.6f}" if run.mu2 is not None else f"{'-':>13}"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the table.
 
@@ -181,26 +184,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20, 40])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=2024)
+    add_json_option(parser, "lmi_solvers")
     args = parser.parse_args(argv)
 
     import clarabel
     import cvxopt
 
-    print(
-        f"python {platform.python_version()}, picos {picos.__version__}, "
-        f"clarabel {clarabel.__version__}, cvxopt {cvxopt.__version__}, numpy {np.__version__}, "
-        f"scipy {scipy.__version__}; {platform.machine()}; seed {args.seed}; "
-        f"median of {args.repeats}"
+    stamp = machine_stamp(
+        {
+            "picos": picos.__version__,
+            "clarabel": clarabel.__version__,
+            "cvxopt": cvxopt.__version__,
+            "scipy": scipy.__version__,
+        }
     )
     for backend in BACKENDS.values():  # warm-up: library loading is not charged to any n
         measure(random_plant(3, args.seed), backend, 1)
-
-    header = (
-        f"{'n':>3} {'vars':>5} {'build s':>8} {'Clarabel s (search)':>20} "
-        f"{'CVXOPT s (search)':>20} {'ratio':>6} {'mu2 Clarabel':>13} {'mu2 CVXOPT':>13}  check"
-    )
-    print(header)
-    print("-" * len(header))
+    columns = [
+        "n",
+        "vars",
+        "build s",
+        "Clarabel s",
+        "Clarabel search s",
+        "CVXOPT s",
+        "CVXOPT search s",
+        "ratio",
+        "mu2 Clarabel",
+        "mu2 CVXOPT",
+        "check",
+    ]
+    print_head(columns)
+    rows: list[list[Cell]] = []
     all_good = True
     for n in args.n:
         plant = random_plant(n, args.seed)
@@ -213,14 +227,25 @@ def main(argv: list[str] | None = None) -> int:
         )
         good = ours.verified and ref.verified and agree
         all_good &= good
-        check = "ok" if good else f"FAILED ({ours.status}, {ref.status})"
-        n_vars = n * (n + 1) // 2 + 2 * n + 1
-
-        print(
-            f"{n:>3} {n_vars:>5} {ours.build:8.3f} "
-            f"{ours.wall:9.3f} ({ours.search:7.3f}) {ref.wall:9.3f} ({ref.search:7.3f}) "
-            f"{ref.wall / ours.wall:6.2f} {mu2_text(ours)} {mu2_text(ref)}  {check}"
-        )
+        row: list[Cell] = [
+            n,
+            n * (n + 1) // 2 + 2 * n + 1,
+            round(ours.build, 3),
+            round(ours.wall, 3),
+            round(ours.search, 3),
+            round(ref.wall, 3),
+            round(ref.search, 3),
+            round(ref.wall / ours.wall, 2),
+            None if ours.mu2 is None else significant(ours.mu2, 7),
+            None if ref.mu2 is None else significant(ref.mu2, 7),
+            "ok" if good else f"FAILED ({ours.status}, {ref.status})",
+        ]
+        print_row(row)
+        rows.append(row)
+    command = "benchmarks/lmi_solvers.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    table = {"id": "solve", "columns": columns, "rows": rows}
+    write_record(args.json, "lmi_solvers", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
     return 0 if all_good else 1
 
 

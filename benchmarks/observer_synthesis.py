@@ -26,14 +26,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
 
 import numpy as np
 from observer_plants import BETA, LAMBDA, random_plant
+from record import (
+    Cell,
+    add_json_option,
+    machine_stamp,
+    print_head,
+    print_row,
+    significant,
+    write_record,
+)
 
 from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import Design, Settings, design
@@ -62,10 +69,6 @@ def _full(plant: PlantData, settings: Settings, repeats: int):
         eliminated.ENABLED = True
 
 
-def _norm(found: Design) -> str:
-    return f"{np.linalg.norm(found.L, 2):9.3g}" if found.L is not None else f"{'-':>9}"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Print the table; 0 if the routes agree on the verdict and on mu."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -83,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         help="extra Clarabel settings for the full problem, e.g. "
         "iterative_refinement_enable=false max_threads=2",
     )
+    add_json_option(parser, "observer_synthesis")
     args = parser.parse_args(argv)
     from bgc.synthesis import observer
 
@@ -94,58 +98,77 @@ def main(argv: list[str] | None = None) -> int:
     import cvxopt
     import picos
 
-    print(
-        f"python {platform.python_version()}, picos {picos.__version__}, clarabel "
-        f"{clarabel.__version__}, cvxopt {cvxopt.__version__}, numpy {np.__version__}; "
-        f"{platform.machine()}; seed {args.seed}; median of {args.repeats}; load average "
-        f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}"
+    stamp = machine_stamp(
+        {"picos": picos.__version__, "clarabel": clarabel.__version__, "cvxopt": cvxopt.__version__}
     )
     for solver in ("clarabel", "cvxopt"):  # warm-up: imports, first solves
         design(random_plant(3, args.seed), Settings(beta=BETA, solver=solver))
         _full(random_plant(3, args.seed), Settings(beta=BETA, solver=solver), 1)
-    header = (
-        f"{'form':>10} {'n':>3} | {'eliminated s':>12} {'status':>10} {'mu':>10} "
-        f"{'||L||':>9} | {'picos+CVXOPT s':>14} {'status':>10} {'mu':>10} {'||L||':>9} "
-        f"{'ratio':>6} | {'picos+Clarabel s':>16} {'ratio':>6}"
-    )
-    print(header)
-    print("-" * len(header))
+    columns = [
+        "form",
+        "n",
+        "eliminated s",
+        "status",
+        "mu",
+        "‖L‖",
+        "picos + CVXOPT s (full)",
+        "status",
+        "mu",
+        "‖L‖",
+        "ratio",
+        "picos + Clarabel s (full)",
+        "ratio",
+        "route",
+    ]
+    print_head(columns)
+    rows: list[list[Cell]] = []
     good = True
     for form in args.forms:
         for n in args.n:
             plant = random_plant(n, args.seed)
             settings = Settings(form=form, beta=BETA, lam=LAMBDA)
             ours_total, _, ours = timed(plant, settings, args.repeats)
-            route = ours.solver.get("route", "-")
-            line = (
-                f"{form:>10} {n:>3} | {ours_total:12.3f} {ours.status:>10} "
-                f"{_mu(ours):>10} {_norm(ours)} |"
-            )
+            row: list[Cell] = [form, n, round(ours_total, 3), ours.status, _mu(ours), _norm(ours)]
             if n <= args.cvxopt_max_n:
                 ref_total, _, ref = _full(
                     plant, Settings(form=form, beta=BETA, lam=LAMBDA, solver="cvxopt"), args.repeats
                 )
-                line += (
-                    f" {ref_total:14.3f} {ref.status:>10} {_mu(ref):>10} {_norm(ref)} "
-                    f"{ref_total / ours_total:6.1f} |"
-                )
+                row += [
+                    round(ref_total, 3),
+                    ref.status,
+                    _mu(ref),
+                    _norm(ref),
+                    round(ref_total / ours_total, 1),
+                ]
                 good &= ref.status == ours.status
                 if ref.mu is not None and ours.mu is not None:
                     good &= abs(ours.mu**2 - ref.mu**2) <= 1e-5 * max(1.0, ref.mu**2)
             else:
-                line += f" {'skipped':>14} {'-':>10} {'-':>10} {'-':>9} {'-':>6} |"
+                row += ["skipped", None, None, None, None]
             if n <= args.clarabel_max_n:
                 cl_total, _, cl = _full(plant, settings, args.repeats)
-                line += f" {cl_total:16.3f} {cl_total / ours_total:6.1f}"
+                row += [round(cl_total, 3), round(cl_total / ours_total, 1)]
                 good &= cl.status == ours.status
             else:
-                line += f" {'skipped':>16} {'-':>6}"
-            print(line + f"  ({route})", flush=True)
+                row += ["skipped", None]
+            row.append(str(ours.solver.get("route", "-")))
+            print_row(row)
+            rows.append(row)
+    command = "benchmarks/observer_synthesis.py " + " ".join(
+        argv if argv is not None else sys.argv[1:]
+    )
+    table = {"id": "routes", "columns": columns, "rows": rows}
+    write_record(args.json, "observer_synthesis", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
     return 0 if good else 1
 
 
-def _mu(found: Design) -> str:
-    return f"{found.mu:10.6g}" if found.mu is not None else f"{'-':>10}"
+def _mu(found: Design) -> float | None:
+    return significant(found.mu, 6) if found.mu is not None else None
+
+
+def _norm(found: Design) -> float | None:
+    return significant(float(np.linalg.norm(found.L, 2))) if found.L is not None else None
 
 
 if __name__ == "__main__":

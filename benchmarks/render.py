@@ -13,13 +13,14 @@ Run: ``.venv/bin/python benchmarks/render.py [--n 200 1000] [--velocity-sensors]
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
 
 from bgc.bondgraph.generators import chain_model_text
 from bgc.codegen.c_module import c_files
@@ -64,6 +65,7 @@ def timings(
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Print the table of the rendering steps and write the record."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[200, 1000])
     parser.add_argument("--velocity-sensors", action="store_true")
@@ -73,13 +75,21 @@ def main(argv: list[str] | None = None) -> int:
         help="parameters of its own for every cell (3N parameters)",
     )
     parser.add_argument("--repeats", type=int, default=3)
+    add_json_option(parser, "render")
     args = parser.parse_args(argv)
-    print(f"python {platform.python_version()}, {platform.machine()}; best of {args.repeats}")
-    print("| N | digest | IR (cse) | Python module | C files | JSON | Markdown |")
-    print("|---|---|---|---|---|---|---|")
+    stamp = machine_stamp()
+    columns = ["N", "digest", "IR (cse)", "Python module", "C files", "JSON", "Markdown"]
+    print_head(columns)
+    rows: list[list[Cell]] = []
     for cells in args.n:
-        row = timings(cells, args.velocity_sensors, args.repeats, args.cell_parameters)
-        print(f"| {cells} | " + " | ".join(f"{v:.3f}" for v in row) + " |", flush=True)
+        seconds = timings(cells, args.velocity_sensors, args.repeats, args.cell_parameters)
+        row: list[Cell] = [cells, *(round(v, 3) for v in seconds)]
+        print_row(row)
+        rows.append(row)
+    command = "benchmarks/render.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    table = {"id": "steps", "columns": columns, "rows": rows}
+    write_record(args.json, "render", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
     return 0
 
 
