@@ -294,7 +294,10 @@ def caption(record: Mapping[str, Any]) -> str:
     if load:
         parts.append(f"; load average {load}" + (f" (end: {load_end})" if load_end else ""))
     if m.get("commit"):
-        parts.append(f"; commit {str(m['commit'])[:12]}")
+        commit = str(m["commit"])
+        parts.append(
+            f"; commit {commit[:12]}" + (" with changes" if commit.endswith("+dirty") else "")
+        )
     if m.get("source"):
         parts.append(f"; {m['source']}")
     text = " ".join(parts[:2]) + "".join(parts[2:])
@@ -304,7 +307,8 @@ def caption(record: Mapping[str, Any]) -> str:
 def render_block(record: Mapping[str, Any], table_id: str) -> str:
     """The generated text of one ``<!-- bench: FILE TABLE -->`` block.
 
-    The table, the caption of :func:`caption` and the record's notes as a list.
+    The table, the caption of :func:`caption` and, under the record's first table, its notes
+    as a list.
     """
     tables = {table["id"]: table for table in record.get("tables", [])}
     if table_id not in tables:
@@ -312,7 +316,7 @@ def render_block(record: Mapping[str, Any], table_id: str) -> str:
     table = tables[table_id]
     lines = [*markdown_table(table["columns"], table["rows"]), "", caption(record)]
     notes = record.get("notes") or []
-    if notes:
+    if notes and table_id == record["tables"][0]["id"]:
         lines += ["", *(f"- {note}" for note in notes)]
     return "\n".join(lines) + "\n"
 
