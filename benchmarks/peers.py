@@ -23,10 +23,10 @@ virtual environment under ``benchmarks/.peers/<peer>/`` (git-ignored), made on f
 pip (the only network the set-up needs) and reused afterwards; delete the folder to rebuild
 it. pyBondGraph needs Python >= 3.13: the interpreter is ``--interpreter pybondgraph=PATH``,
 else the first ``python3.13`` that starts, under ``~/.pyenv/versions``, on ``PATH`` or in
-``/usr/bin``. No package of
-PyPI installs a CPython without downloading it from elsewhere (``uv python install`` and
-``pbs-installer`` fetch python-build-standalone from GitHub), so on a machine without one the
-peer is skipped and the table says why.
+``/usr/bin``. pip cannot provide one: no package on PyPI was found that installs a CPython from
+the registry alone (``uv python install`` and ``pbs-installer`` download python-build-standalone
+from GitHub, which a machine reaching only package registries cannot), so on a machine
+without one the peer is skipped and the table says why.
 
 The run prints the tables and writes them with a machine stamp as JSON (``--json``, default
 ``build/bench/peers.json``; ``benchmarks/record.py`` explains the record and how
@@ -297,7 +297,7 @@ def prepare(peer: Peer, venvs: Path = PEERS_DIR, given: Path | None = None) -> P
         if base is None:
             reason = (
                 f"needs Python >= {needed}; none found (python{needed} under ~/.pyenv/versions, "
-                "on PATH or in /usr/bin), and no PyPI package installs one offline; "
+                "on PATH or in /usr/bin), and pip cannot install one; "
                 f"name one with --interpreter {peer.name}=PATH"
             )
             return PeerEnv(None, skip=f"skipped: no Python {needed}", reason=reason)
