@@ -10,17 +10,16 @@ The LMI is the direct form of the observer synthesis: find ``P = P' > 0`` and ``
 ``D1 w`` to the estimation error). The strict inequalities are posed as ``P >= 0`` and
 ``<= 0``: the ``+ I`` term keeps the optimum away from the boundary.
 
-Random plant of order ``n``, seeded by ``numpy.random.default_rng([seed, n])``, drawn in this
-order: ``M`` with i.i.d. ``N(0, 1/n)`` entries and ``A = M - (max Re eig(M) + 1) I`` (stable,
-spectral abscissa -1); ``C`` (2 outputs) and ``D1`` (3 columns) with i.i.d. ``N(0, 1)``
-entries.
+The plant of order ``n`` is ``A``, ``C`` and ``D1`` of the seeded random plant of
+``benchmarks/observer_plants.py`` (``A`` stable with spectral abscissa -1, 2 outputs, 3
+disturbance columns).
 
 For each ``n`` and backend the problem is built afresh ``--repeats`` times (the build time,
 the same picos code for both, is reported apart) and ``problem.solve`` is timed through
 :func:`bgc.synthesis.clarabel_picos.solve_safely`; the table gives the median wall time of
-that call (picos' reformulation, the import into the backend and the search) and, in
-parentheses, the median search time the backend reports. ``ratio`` is CVXOPT's wall time over
-Clarabel's. Each solution is checked with numpy: ``P > 0``, the LMI's largest eigenvalue
+that call (picos' reformulation, the import into the backend and the search) and, in a
+column of its own, the median search time the backend reports. ``ratio`` is CVXOPT's wall
+time over Clarabel's. Each solution is checked with numpy: ``P > 0``, the LMI's largest eigenvalue
 ``<= 1e-6 (1 + mu2)``, ``A - L C`` stable, and the two backends' ``mu2`` equal to 1e-5
 relative. One small warm-up solve per backend comes first, so that loading the libraries is
 not charged to the first ``n``.
@@ -32,7 +31,6 @@ Run: ``.venv/bin/python benchmarks/lmi_solvers.py [--n 4 10 20 40] [--repeats 3]
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import sys
 import time
@@ -42,21 +40,23 @@ from typing import Any
 import numpy as np
 import picos
 import scipy
+from observer_plants import random_plant
+from record import (
+    Cell,
+    add_json_option,
+    machine_stamp,
+    print_head,
+    print_row,
+    significant,
+    write_record,
+)
 
 from bgc.synthesis.clarabel_picos import ClarabelSolver, solve_safely
+from bgc.synthesis.lmi import PlantData
 
 BACKENDS: dict[str, Any] = {"Clarabel": ClarabelSolver, "CVXOPT": "cvxopt"}
 LMI_TOL = 1e-6
 MU2_REL_TOL = 1e-5
-
-
-@dataclass(frozen=True)
-class Plant:
-    """The matrices of a random plant ``x' = A x + D1 w``, ``y = C x``."""
-
-    a: np.ndarray
-    c: np.ndarray
-    d1: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -71,33 +71,12 @@ class Run:
     status: str
 
 
-def random_plant(n: int, seed: int) -> Plant:
-    """Draw the seeded random plant of order ``n`` described in the module docstring.
-
-    Parameters
-    ----------
-    n : int
-        State dimension.
-    seed : int
-        Base seed; the generator is ``numpy.random.default_rng([seed, n])``.
-
-    Returns
-    -------
-    Plant
-        Stable ``A`` (spectral abscissa -1), ``C`` with 2 rows, ``D1`` with 3 columns.
-    """
-    rng = np.random.default_rng([seed, n])
-    m = rng.normal(scale=1.0 / np.sqrt(n), size=(n, n))
-    a = m - (np.linalg.eigvals(m).real.max() + 1.0) * np.eye(n)
-    return Plant(a=a, c=rng.normal(size=(2, n)), d1=rng.normal(size=(n, 3)))
-
-
-def observer_lmi(plant: Plant) -> tuple[picos.Problem, Any, Any, Any]:
+def observer_lmi(plant: PlantData) -> tuple[picos.Problem, Any, Any, Any]:
     """Pose the direct H-infinity observer LMI for ``plant``.
 
     Parameters
     ----------
-    plant : Plant
+    plant : PlantData
         The matrices ``A``, ``C``, ``D1``.
 
     Returns
@@ -105,12 +84,12 @@ def observer_lmi(plant: Plant) -> tuple[picos.Problem, Any, Any, Any]:
     tuple
         The picos problem and its variables ``P``, ``Y`` and ``mu2``.
     """
-    n, p = plant.a.shape[0], plant.c.shape[0]
-    w = plant.d1.shape[1]
+    n, p = plant.A.shape[0], plant.C.shape[0]
+    w = plant.D1.shape[1]
     pv = picos.SymmetricVariable("P", n)
     y = picos.RealVariable("Y", (n, p))
     mu2 = picos.RealVariable("mu2")
-    a, c, d1 = plant.a, plant.c, plant.d1
+    a, c, d1 = plant.A, plant.C, plant.D1
     corner = a.T * pv + pv * a - c.T * y.T - y * c + np.eye(n)
     lmi = picos.block([[corner, pv * d1], [d1.T * pv, -mu2 * np.eye(w)]])
     problem = picos.Problem()
@@ -120,12 +99,12 @@ def observer_lmi(plant: Plant) -> tuple[picos.Problem, Any, Any, Any]:
     return problem, pv, y, mu2
 
 
-def verify(plant: Plant, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
+def verify(plant: PlantData, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
     """Check a solution with numpy eigenvalues.
 
     Parameters
     ----------
-    plant : Plant
+    plant : PlantData
         The plant the LMI was posed for.
     p, y : numpy.ndarray
         The solution's ``P`` and ``Y``.
@@ -138,7 +117,7 @@ def verify(plant: Plant, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
         Whether ``P > 0``, the LMI holds to ``LMI_TOL (1 + mu2)`` and ``A - P^-1 Y C`` is
         stable.
     """
-    a, c, d1 = plant.a, plant.c, plant.d1
+    a, c, d1 = plant.A, plant.C, plant.D1
     n, w = a.shape[0], d1.shape[1]
     corner = a.T @ p + p @ a - c.T @ y.T - y @ c + np.eye(n)
     block = np.block([[corner, p @ d1], [d1.T @ p, -mu2 * np.eye(w)]])
@@ -150,12 +129,12 @@ def verify(plant: Plant, p: np.ndarray, y: np.ndarray, mu2: float) -> bool:
     )
 
 
-def measure(plant: Plant, backend: Any, repeats: int) -> Run:
+def measure(plant: PlantData, backend: Any, repeats: int) -> Run:
     """Build and solve the observer LMI ``repeats`` times with one backend.
 
     Parameters
     ----------
-    plant : Plant
+    plant : PlantData
         The plant.
     backend : str or type
         ``"cvxopt"`` or :class:`~bgc.synthesis.clarabel_picos.ClarabelSolver`.
@@ -188,11 +167,6 @@ def measure(plant: Plant, backend: Any, repeats: int) -> Run:
     )
 
 
-def mu2_text(run: Run) -> str:
-    """Format a run's ``mu2`` for the table (``-`` if there is no optimal solution)."""
-    return f"{run.mu2:13.6f}" if run.mu2 is not None else f"{'-':>13}"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the table.
 
@@ -210,26 +184,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20, 40])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=2024)
+    add_json_option(parser, "lmi_solvers")
     args = parser.parse_args(argv)
 
     import clarabel
     import cvxopt
 
-    print(
-        f"python {platform.python_version()}, picos {picos.__version__}, "
-        f"clarabel {clarabel.__version__}, cvxopt {cvxopt.__version__}, numpy {np.__version__}, "
-        f"scipy {scipy.__version__}; {platform.machine()}; seed {args.seed}; "
-        f"median of {args.repeats}"
+    stamp = machine_stamp(
+        {
+            "picos": picos.__version__,
+            "clarabel": clarabel.__version__,
+            "cvxopt": cvxopt.__version__,
+            "scipy": scipy.__version__,
+        }
     )
     for backend in BACKENDS.values():  # warm-up: library loading is not charged to any n
         measure(random_plant(3, args.seed), backend, 1)
-
-    header = (
-        f"{'n':>3} {'vars':>5} {'build s':>8} {'Clarabel s (search)':>20} "
-        f"{'CVXOPT s (search)':>20} {'ratio':>6} {'mu2 Clarabel':>13} {'mu2 CVXOPT':>13}  check"
-    )
-    print(header)
-    print("-" * len(header))
+    columns = [
+        "n",
+        "vars",
+        "build s",
+        "Clarabel s",
+        "Clarabel search s",
+        "CVXOPT s",
+        "CVXOPT search s",
+        "ratio",
+        "mu2 Clarabel",
+        "mu2 CVXOPT",
+        "check",
+    ]
+    print_head(columns)
+    rows: list[list[Cell]] = []
     all_good = True
     for n in args.n:
         plant = random_plant(n, args.seed)
@@ -242,14 +227,25 @@ def main(argv: list[str] | None = None) -> int:
         )
         good = ours.verified and ref.verified and agree
         all_good &= good
-        check = "ok" if good else f"FAILED ({ours.status}, {ref.status})"
-        n_vars = n * (n + 1) // 2 + 2 * n + 1
-
-        print(
-            f"{n:>3} {n_vars:>5} {ours.build:8.3f} "
-            f"{ours.wall:9.3f} ({ours.search:7.3f}) {ref.wall:9.3f} ({ref.search:7.3f}) "
-            f"{ref.wall / ours.wall:6.2f} {mu2_text(ours)} {mu2_text(ref)}  {check}"
-        )
+        row: list[Cell] = [
+            n,
+            n * (n + 1) // 2 + 2 * n + 1,
+            round(ours.build, 3),
+            round(ours.wall, 3),
+            round(ours.search, 3),
+            round(ref.wall, 3),
+            round(ref.search, 3),
+            round(ref.wall / ours.wall, 2),
+            None if ours.mu2 is None else significant(ours.mu2, 7),
+            None if ref.mu2 is None else significant(ref.mu2, 7),
+            "ok" if good else f"FAILED ({ours.status}, {ref.status})",
+        ]
+        print_row(row)
+        rows.append(row)
+    command = "benchmarks/lmi_solvers.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    table = {"id": "solve", "columns": columns, "rows": rows}
+    write_record(args.json, "lmi_solvers", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
     return 0 if all_good else 1
 
 

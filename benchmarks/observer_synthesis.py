@@ -8,14 +8,9 @@ by CVXOPT or by bgc's Clarabel interface (``eliminated.ENABLED = False``). The t
 median wall time of each, the status, ``mu`` and ``||L||_2``, and the ratios of the full
 routes' times to the eliminated one's.
 
-Random plant of order ``n`` (the recipe of the issue), drawn from
-``numpy.random.default_rng([seed, n])`` in this order: ``M`` with i.i.d. ``N(0, 1/n)``
-entries and ``A = M - (max Re eig(M) + 1) I`` (stable, spectral abscissa -1); ``C`` (2
-outputs) and ``D1`` (3 columns) with i.i.d. ``N(0, 1)`` entries; ``D2`` with i.i.d.
-``N(0, 0.01^2)`` entries; one fault column ``Q1`` with ``N(0, 1)`` entries, ``Q2 = 0``; phi
-enters the last state and reads the first (``G = 0.1 e_n``, ``H = e_1^T``: Lipschitz bound
-0.1 in x, 1 for psi). Settings: objective ``min-mu``, ``beta = 0.1``, ``lambda = 0.2``, the
-other defaults.
+The plants and settings are those of ``benchmarks/observer_plants.py`` (seeded random plants
+with a stable ``A``, two outputs, three disturbances, one fault and a Lipschitz nonlinearity;
+``min-mu``, ``beta = 0.1``, ``lambda = 0.2``).
 
 The full routes run only up to ``--cvxopt-max-n`` and ``--clarabel-max-n`` (default 40).
 
@@ -31,46 +26,24 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
 
 import numpy as np
+from observer_plants import BETA, LAMBDA, random_plant
+from record import (
+    Cell,
+    add_json_option,
+    machine_stamp,
+    print_head,
+    print_row,
+    significant,
+    write_record,
+)
 
 from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import Design, Settings, design
-
-LIPSCHITZ = 0.1
-BETA = 0.1
-
-
-def random_plant(n: int, seed: int) -> PlantData:
-    """The seeded random plant of order ``n`` described in the module docstring."""
-    rng = np.random.default_rng([seed, n])
-    m = rng.normal(scale=1.0 / np.sqrt(n), size=(n, n))
-    a = m - (np.linalg.eigvals(m).real.max() + 1.0) * np.eye(n)
-    c = rng.normal(size=(2, n))
-    d1 = rng.normal(size=(n, 3))
-    d2 = rng.normal(scale=0.01, size=(2, 3))
-    q1 = rng.normal(size=(n, 1))
-    g = np.zeros((n, 1))
-    g[n - 1, 0] = LIPSCHITZ
-    h = np.zeros((1, n))
-    h[0, 0] = 1.0
-    return PlantData(
-        A=a,
-        C=c,
-        D1=d1,
-        D2=d2,
-        Q1=q1,
-        Q2=np.zeros((2, 1)),
-        G=g,
-        H=h,
-        lipschitz=LIPSCHITZ,
-        psi_lipschitz=1.0,
-    )
 
 
 def timed(plant: PlantData, settings: Settings, repeats: int) -> tuple[float, float, Design]:
@@ -96,10 +69,6 @@ def _full(plant: PlantData, settings: Settings, repeats: int):
         eliminated.ENABLED = True
 
 
-def _norm(found: Design) -> str:
-    return f"{np.linalg.norm(found.L, 2):9.3g}" if found.L is not None else f"{'-':>9}"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Print the table; 0 if the routes agree on the verdict and on mu."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -117,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         help="extra Clarabel settings for the full problem, e.g. "
         "iterative_refinement_enable=false max_threads=2",
     )
+    add_json_option(parser, "observer_synthesis")
     args = parser.parse_args(argv)
     from bgc.synthesis import observer
 
@@ -128,58 +98,77 @@ def main(argv: list[str] | None = None) -> int:
     import cvxopt
     import picos
 
-    print(
-        f"python {platform.python_version()}, picos {picos.__version__}, clarabel "
-        f"{clarabel.__version__}, cvxopt {cvxopt.__version__}, numpy {np.__version__}; "
-        f"{platform.machine()}; seed {args.seed}; median of {args.repeats}; load average "
-        f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}"
+    stamp = machine_stamp(
+        {"picos": picos.__version__, "clarabel": clarabel.__version__, "cvxopt": cvxopt.__version__}
     )
     for solver in ("clarabel", "cvxopt"):  # warm-up: imports, first solves
         design(random_plant(3, args.seed), Settings(beta=BETA, solver=solver))
         _full(random_plant(3, args.seed), Settings(beta=BETA, solver=solver), 1)
-    header = (
-        f"{'form':>10} {'n':>3} | {'eliminated s':>12} {'status':>10} {'mu':>10} "
-        f"{'||L||':>9} | {'picos+CVXOPT s':>14} {'status':>10} {'mu':>10} {'||L||':>9} "
-        f"{'ratio':>6} | {'picos+Clarabel s':>16} {'ratio':>6}"
-    )
-    print(header)
-    print("-" * len(header))
+    columns = [
+        "form",
+        "n",
+        "eliminated s",
+        "status",
+        "mu",
+        "‖L‖",
+        "picos + CVXOPT s (full)",
+        "status",
+        "mu",
+        "‖L‖",
+        "ratio",
+        "picos + Clarabel s (full)",
+        "ratio",
+        "route",
+    ]
+    print_head(columns)
+    rows: list[list[Cell]] = []
     good = True
     for form in args.forms:
         for n in args.n:
             plant = random_plant(n, args.seed)
-            settings = Settings(form=form, beta=BETA, lam=0.2)
+            settings = Settings(form=form, beta=BETA, lam=LAMBDA)
             ours_total, _, ours = timed(plant, settings, args.repeats)
-            route = ours.solver.get("route", "-")
-            line = (
-                f"{form:>10} {n:>3} | {ours_total:12.3f} {ours.status:>10} "
-                f"{_mu(ours):>10} {_norm(ours)} |"
-            )
+            row: list[Cell] = [form, n, round(ours_total, 3), ours.status, _mu(ours), _norm(ours)]
             if n <= args.cvxopt_max_n:
                 ref_total, _, ref = _full(
-                    plant, Settings(form=form, beta=BETA, lam=0.2, solver="cvxopt"), args.repeats
+                    plant, Settings(form=form, beta=BETA, lam=LAMBDA, solver="cvxopt"), args.repeats
                 )
-                line += (
-                    f" {ref_total:14.3f} {ref.status:>10} {_mu(ref):>10} {_norm(ref)} "
-                    f"{ref_total / ours_total:6.1f} |"
-                )
+                row += [
+                    round(ref_total, 3),
+                    ref.status,
+                    _mu(ref),
+                    _norm(ref),
+                    round(ref_total / ours_total, 1),
+                ]
                 good &= ref.status == ours.status
                 if ref.mu is not None and ours.mu is not None:
                     good &= abs(ours.mu**2 - ref.mu**2) <= 1e-5 * max(1.0, ref.mu**2)
             else:
-                line += f" {'skipped':>14} {'-':>10} {'-':>10} {'-':>9} {'-':>6} |"
+                row += ["skipped", None, None, None, None]
             if n <= args.clarabel_max_n:
                 cl_total, _, cl = _full(plant, settings, args.repeats)
-                line += f" {cl_total:16.3f} {cl_total / ours_total:6.1f}"
+                row += [round(cl_total, 3), round(cl_total / ours_total, 1)]
                 good &= cl.status == ours.status
             else:
-                line += f" {'skipped':>16} {'-':>6}"
-            print(line + f"  ({route})", flush=True)
+                row += ["skipped", None]
+            row.append(str(ours.solver.get("route", "-")))
+            print_row(row)
+            rows.append(row)
+    command = "benchmarks/observer_synthesis.py " + " ".join(
+        argv if argv is not None else sys.argv[1:]
+    )
+    table = {"id": "routes", "columns": columns, "rows": rows}
+    write_record(args.json, "observer_synthesis", command.strip(), [table], stamp)
+    print(f"record: {args.json}")
     return 0 if good else 1
 
 
-def _mu(found: Design) -> str:
-    return f"{found.mu:10.6g}" if found.mu is not None else f"{'-':>10}"
+def _mu(found: Design) -> float | None:
+    return significant(found.mu, 6) if found.mu is not None else None
+
+
+def _norm(found: Design) -> float | None:
+    return significant(float(np.linalg.norm(found.L, 2))) if found.L is not None else None
 
 
 if __name__ == "__main__":
