@@ -22,7 +22,6 @@ from pathlib import Path
 import bgc
 from bgc.bondgraph.errors import BgcError, ModelError, NoSolutionError
 from bgc.bondgraph.generators import chain_model_text
-from bgc.bondgraph.loader import load_model
 
 EXIT_OK, EXIT_INVALID, EXIT_NO_SOLUTION = 0, 2, 3
 #: Seconds after which a compile shows its stages on stderr (env BGC_PROGRESS_AFTER).
@@ -212,15 +211,19 @@ def _summary(compiled) -> str:
 
 
 def _compile(args: argparse.Namespace) -> int:
-    from bgc.pipeline import compile_model, render, write_outputs
+    from bgc.pipeline import COMPILE, render, run, write_outputs
 
     started = time.perf_counter()
     if (args.upsilon == "gamma") != (args.gamma is not None):
         raise BgcError("--gamma G goes with --upsilon gamma, and --upsilon gamma needs --gamma")
     if args.gamma is not None and not (math.isfinite(args.gamma) and args.gamma > 0):
         raise BgcError(f"--gamma must be a positive finite number, found {args.gamma}")
-    compiled = compile_model(
-        args.model, progress=_Progress(args.quiet), upsilon=args.upsilon, gamma=args.gamma
+    compiled = run(
+        args.model,
+        (*COMPILE, "ir") if args.target != "none" else COMPILE,
+        progress=_Progress(args.quiet),
+        upsilon=args.upsilon,
+        gamma=args.gamma,
     )
     files = render(compiled, args.target)
     outdir = args.outdir or Path("build") / compiled.model.name
@@ -242,16 +245,11 @@ def _compile(args: argparse.Namespace) -> int:
 
 
 def _observer(args: argparse.Namespace) -> int:
-    from bgc.bondgraph.causality import assign_causality
-    from bgc.bondgraph.equations import state_equations
-    from bgc.bondgraph.plant import plant_form
     from bgc.codegen.observer_report import observer_document, observer_markdown
-    from bgc.synthesis.stage import observer_stage
+    from bgc.pipeline import run
 
-    overrides = _overrides(args)
-    model = load_model(args.model)
-    plant = plant_form(state_equations(model, assign_causality(model)))
-    result = observer_stage(plant, overrides)
+    result = run(args.model, "observer", observer=_overrides(args)).observer
+    assert result is not None  # with overrides given, the observer is always designed
     if args.json:
         print(json.dumps(observer_document(result), indent=1, allow_nan=False))
     else:
@@ -264,7 +262,7 @@ def _observer(args: argparse.Namespace) -> int:
 
 def _calibrate(args: argparse.Namespace) -> int:
     from bgc.calibrate import calibrate, calibration_text
-    from bgc.pipeline import compile_model, write_outputs
+    from bgc.pipeline import COMPILE, run, write_outputs
 
     if args.margin is not None and not (math.isfinite(args.margin) and args.margin > 0):
         raise BgcError(f"--margin must be a positive finite number, found {args.margin}")
@@ -272,7 +270,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise BgcError(f"--samples must be at least 1, found {args.samples}")
     if args.t0 is not None and args.t0 < 0:
         raise BgcError(f"--t0 must be 0 or more, found {args.t0}")
-    compiled = compile_model(args.model)
+    compiled = run(args.model, (*COMPILE, "ir"))
     record = calibrate(compiled, args.data, args.margin, args.samples, args.t0, args.form)
     output = (
         args.output
@@ -291,20 +289,12 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from bgc.bondgraph.causality import assign_causality
-    from bgc.bondgraph.equations import state_equations
+    from bgc.pipeline import has_design_sections, run
 
-    model = load_model(args.model)
-    equations = state_equations(model, assign_causality(model))
-    sections = model.sections
-    if any(
-        x is not None
-        for x in (sections.observer, sections.faults, sections.disturbances, sections.initial)
-    ):
-        from bgc.bondgraph.plant import plant_form
-        from bgc.synthesis.stage import check_sections
-
-        check_sections(plant_form(equations))
+    compiled = run(args.model, "equations")
+    model, equations = compiled.model, compiled.equations
+    if has_design_sections(model):  # bind and check them, without solving the LMI
+        run(compiled, "observer", design=False)
     print(
         f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds, "
         f"{len(equations.states)} states)"

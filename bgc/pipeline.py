@@ -1,8 +1,36 @@
-"""The compiler as a chain of stages: load -> causality -> equations -> plant -> emit.
+"""The compiler as a chain of stages: load -> causality -> equations -> plant -> arrs ->
+observer -> ir, then render and write.
 
-Each stage is a pure function of the previous stage's frozen value.
-:func:`compile_model` runs the chain and records how long each stage took;
-:func:`write_outputs` renders the result and writes it atomically.
+Each stage is a pure function of the frozen values of the stages it needs (:data:`CHAIN`
+names them). :func:`run` runs the chain up to a stage, timing each stage, and returns a
+frozen :class:`Compiled` holding every value so far; given a :class:`Compiled` instead of a
+path it goes on from there, running only the stages that are still missing. Every command
+of the command line, the calibration and the tests run the chain through :func:`run` or
+:func:`run_text`; :func:`render` turns a run into file texts and :func:`write_outputs`
+writes them atomically.
+
+Examples
+--------
+>>> from bgc.pipeline import run_text
+>>> text = '''
+... bgc: 1
+... name: rc
+... parameters: {R: 2.0, C: 0.5}
+... elements:
+...   src: {type: Sf, flow: "sin(t)"}
+...   j: {type: "0"}
+...   r: {type: R, resistance: R}
+...   c: {type: C, capacitance: C}
+...   y: {type: De, measures: effort}
+... bonds: [src -> j, j -> r, j -> c, j -> y]
+... '''
+>>> compiled = run_text(text, "rc.yaml", until="plant")
+>>> list(compiled.timings)
+['load', 'causality', 'equations', 'plant']
+>>> compiled.plant.states
+(q_c,)
+>>> list(run(compiled, until="arrs").timings)  # goes on: only the missing stage runs
+['load', 'causality', 'equations', 'plant', 'arrs']
 """
 
 from __future__ import annotations
@@ -11,17 +39,18 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from bgc.bondgraph.causality import assign_causality
+from bgc.bondgraph.causality import CausalAssignment, assign_causality
 from bgc.bondgraph.diagnosis import Diagnosis, diagnose
-from bgc.bondgraph.equations import state_equations
+from bgc.bondgraph.equations import Equations, state_equations
 from bgc.bondgraph.errors import NoSolutionError
-from bgc.bondgraph.loader import load_model
+from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
 from bgc.codegen.c_module import c_files
@@ -35,17 +64,92 @@ Progress = Callable[[str, float], None]
 
 
 @dataclass(frozen=True)
-class Compiled:
-    """Everything ``bgc compile`` derives from one model."""
+class Options:
+    """What the stages are asked to do, beyond the model itself.
 
-    model: Model
-    plant: Plant
-    diagnosis: Diagnosis | None = None
+    Parameters
+    ----------
+    upsilon, gamma
+        How the residual forms bound Psi (see :func:`bgc.bondgraph.residuals.upsilon`).
+    observer : mapping, optional
+        Observer settings overriding the model's ``observer`` section; the observer is
+        designed when the model has that section or when this is given.
+    design : bool
+        False to bind and check the design sections without solving the LMI (what
+        ``bgc check`` does).
+    """
+
+    upsilon: str = "per-output"
+    gamma: float | None = None
+    observer: Mapping[str, object] | None = None
+    design: bool = True
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """The values of the stages run so far on one model, and how long each stage took.
+
+    ``source`` is the model file (or the file name given with the text), ``options`` what
+    the stages are asked to do; ``values`` maps each stage that has run to its value. The
+    properties read them and say which stage is missing when one has not run.
+    """
+
+    source: Path
+    text: str | None = None
+    options: Options = Options()
+    values: Mapping[str, Any] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
-    #: Why the fault-diagnosis stage has no solution (everything else is still derived).
-    diagnosis_error: str | None = None
-    #: The observer stage, for a model with an ``observer`` section.
-    observer: ObserverResult | None = None
+
+    @classmethod
+    def of_model(cls, model: Model) -> Compiled:
+        """A run whose ``load`` stage has given ``model`` (a model built or changed in
+        code), for :func:`run` to go on from."""
+        return cls(Path(model.file), values={"load": model})
+
+    def has(self, stage: str) -> bool:
+        """Whether ``stage`` has run."""
+        return stage in self.values
+
+    def _value(self, stage: str) -> Any:
+        if stage not in self.values:
+            raise LookupError(f"the stage {stage!r} has not run: run(..., until={stage!r})")
+        return self.values[stage]
+
+    @property
+    def model(self) -> Model:
+        return self._value("load")
+
+    @property
+    def causality(self) -> CausalAssignment:
+        return self._value("causality")
+
+    @property
+    def equations(self) -> Equations:
+        return self._value("equations")
+
+    @property
+    def plant(self) -> Plant:
+        return self._value("plant")
+
+    @property
+    def diagnosis(self) -> Diagnosis | None:
+        """The fault diagnosis; None without detectors or when it has no solution."""
+        return self._value("arrs")[0]
+
+    @property
+    def diagnosis_error(self) -> str | None:
+        """Why the fault-diagnosis stage has no solution (everything else is still derived)."""
+        return self._value("arrs")[1]
+
+    @property
+    def observer(self) -> ObserverResult | None:
+        """The observer stage, for a model with an ``observer`` section (else None)."""
+        return self._value("observer")
+
+    @property
+    def kernels(self) -> ResidualKernels:
+        """The code-generation IR of the generated residual modules."""
+        return self._value("ir")
 
     @property
     def no_solution(self) -> tuple[str, ...]:
@@ -56,10 +160,6 @@ class Compiled:
         if self.observer is not None and self.observer.no_solution:
             reasons.append(self.observer.no_solution)
         return tuple(reasons)
-
-    @property
-    def equations(self):
-        return self.plant.equations
 
     @property
     def warnings(self) -> tuple[str, ...]:
@@ -81,15 +181,180 @@ class Compiled:
         )
 
 
-def _timed(
-    stages: dict[str, float], name: str, progress: Progress | None, start: float, function, *args
-):
-    began = time.perf_counter()
-    result = function(*args)
-    stages[name] = time.perf_counter() - began
-    if progress is not None:
-        progress(name, time.perf_counter() - start)
-    return result
+@dataclass(frozen=True)
+class Stage:
+    """One stage of the chain: its name, the stages whose values it reads, and the pure
+    function from those values (and the run's options) to its own value.
+
+    ``details`` gives the timings of parts of the stage that the value records (the LMI
+    solve of the observer), entered after the stage's own.
+    """
+
+    name: str
+    needs: tuple[str, ...]
+    apply: Callable[[Compiled], Any]
+    details: Callable[[Any], Mapping[str, float]] = lambda value: {}
+
+
+def _load(compiled: Compiled) -> Model:
+    if compiled.text is not None:
+        return load_model_text(compiled.text, str(compiled.source))
+    return load_model(compiled.source)
+
+
+def _arrs(compiled: Compiled) -> tuple[Diagnosis | None, str | None]:
+    plant, options = compiled.plant, compiled.options
+    try:
+        diagnosis = diagnose(
+            compiled.model,
+            options.upsilon,
+            options.gamma,
+            plant.region,
+            plant.equations.outputs,
+        )
+    except NoSolutionError as exc:
+        return None, str(exc)
+    return diagnosis, None
+
+
+def has_design_sections(model: Model) -> bool:
+    """Whether the model has a section the observer design reads (``faults``,
+    ``disturbances``, ``initial`` or ``observer``)."""
+    sections = model.sections
+    return any(
+        x is not None
+        for x in (sections.faults, sections.disturbances, sections.initial, sections.observer)
+    )
+
+
+def _observer(compiled: Compiled) -> ObserverResult | None:
+    plant, options = compiled.plant, compiled.options
+    if options.design and (
+        compiled.model.sections.observer is not None or options.observer is not None
+    ):
+        return observer_stage(plant, options.observer)
+    if has_design_sections(compiled.model):
+        check_sections(plant)
+    return None
+
+
+def _observer_details(result: ObserverResult | None) -> dict[str, float]:
+    if result is None or result.design is None:
+        return {}
+    details = {"observer_solve": result.design.solve_seconds}
+    if result.design.least_norm:
+        details["observer_least_norm"] = result.design.least_norm_seconds
+    return details
+
+
+def _ir(compiled: Compiled) -> ResidualKernels:
+    return residual_kernels(compiled.plant, compiled.diagnosis)
+
+
+#: The stages in the order they run; a stage needs only stages before it.
+CHAIN: tuple[Stage, ...] = (
+    Stage("load", (), _load),
+    Stage("causality", ("load",), lambda c: assign_causality(c.model)),
+    Stage("equations", ("load", "causality"), lambda c: state_equations(c.model, c.causality)),
+    Stage("plant", ("equations",), lambda c: plant_form(c.equations)),
+    Stage("arrs", ("load", "plant"), _arrs),
+    Stage("observer", ("plant",), _observer, _observer_details),
+    # the observer gives the certified gain that the generated code carries
+    Stage("ir", ("plant", "arrs", "observer"), _ir),
+)
+STAGES: Mapping[str, Stage] = {stage.name: stage for stage in CHAIN}
+#: What ``bgc compile`` derives before rendering (and ``"ir"`` for generated code).
+COMPILE = ("arrs", "observer")
+
+
+def _wanted(until: Iterable[str]) -> set[str]:
+    wanted: set[str] = set()
+    pending = list(until)
+    while pending:
+        name = pending.pop()
+        if name not in STAGES:
+            raise ValueError(f"unknown stage {name!r}; the stages are {', '.join(STAGES)}")
+        if name not in wanted:
+            wanted.add(name)
+            pending.extend(STAGES[name].needs)
+    return wanted
+
+
+def run(
+    source: str | Path | Compiled,
+    until: str | Iterable[str] = COMPILE,
+    *,
+    progress: Progress | None = None,
+    **options: Any,
+) -> Compiled:
+    """Run the chain on a model file up to the stage(s) ``until`` and what they need.
+
+    Parameters
+    ----------
+    source : str, Path or Compiled
+        The model file, or a run to go on from (its stages are not run again, and its
+        options hold unless given here).
+    until : str or iterable of str
+        The stage(s) wanted (see :data:`CHAIN`); the stages they need run first, in the
+        order of the chain, and no others. The default is what ``bgc compile`` derives.
+    progress : callable, optional
+        Called as ``progress(stage, seconds_since_start)`` after each stage.
+    **options
+        The fields of :class:`Options`: ``upsilon``, ``gamma``, ``observer``, ``design``.
+
+    Returns
+    -------
+    Compiled
+        The values of every stage run so far; ``timings`` has their seconds, in order.
+
+    Raises
+    ------
+    ModelError
+        If the model is invalid (every problem listed), or the design sections do not fit
+        the plant.
+    NoSolutionError
+        If the model is valid but its equations cannot be derived. (When only the fault
+        diagnosis or the observer has no solution, the run completes and says so in
+        :attr:`Compiled.no_solution`.)
+    ValueError
+        For an unknown stage in ``until``.
+
+    Examples
+    --------
+    >>> run("models/series_rlc.yaml", until="nope")
+    Traceback (most recent call last):
+    ...
+    ValueError: unknown stage 'nope'; the stages are load, causality, equations, plant, ...
+    """
+    compiled = source if isinstance(source, Compiled) else Compiled(Path(source))
+    if options:
+        compiled = replace(compiled, options=replace(compiled.options, **options))
+    wanted = _wanted((until,) if isinstance(until, str) else until)
+    start = time.perf_counter()
+    for stage in CHAIN:
+        if stage.name not in wanted or compiled.has(stage.name):
+            continue
+        began = time.perf_counter()
+        value = stage.apply(compiled)
+        timings = {
+            **compiled.timings,
+            stage.name: time.perf_counter() - began,
+            **stage.details(value),
+        }
+        compiled = replace(compiled, values={**compiled.values, stage.name: value}, timings=timings)
+        if progress is not None:
+            progress(stage.name, time.perf_counter() - start)
+    return compiled
+
+
+def run_text(
+    text: str,
+    filename: str = "<string>",
+    until: str | Iterable[str] = COMPILE,
+    **options: Any,
+) -> Compiled:
+    """:func:`run` on a model given as YAML text; ``filename`` names it in messages."""
+    return run(Compiled(Path(filename), text), until, **options)
 
 
 def compile_model(
@@ -99,65 +364,9 @@ def compile_model(
     gamma: float | None = None,
     observer: Mapping[str, object] | None = None,
 ) -> Compiled:
-    """Run every stage of the compiler on a model file.
-
-    Parameters
-    ----------
-    path : str or Path
-        The model file.
-    progress : callable, optional
-        Called as ``progress(stage, seconds_since_start)`` after each stage.
-    upsilon, gamma
-        How the residual forms bound Psi (see :func:`bgc.bondgraph.residuals.upsilon`).
-    observer : mapping, optional
-        Observer settings overriding the model's ``observer`` section; the observer stage
-        runs when the model has that section or when this is given.
-
-    Returns
-    -------
-    Compiled
-
-    Raises
-    ------
-    ModelError
-        If the model is invalid (every problem listed).
-    NoSolutionError
-        If the model is valid but its equations cannot be derived.
-    """
-    start = time.perf_counter()
-    stages: dict[str, float] = {}
-    model = _timed(stages, "load", progress, start, load_model, path)
-    causality = _timed(stages, "causality", progress, start, assign_causality, model)
-    equations = _timed(stages, "equations", progress, start, state_equations, model, causality)
-    plant = _timed(stages, "plant", progress, start, plant_form, equations)
-    diagnosis_error = None
-    try:
-        diagnosis = _timed(
-            stages,
-            "arrs",
-            progress,
-            start,
-            diagnose,
-            model,
-            upsilon,
-            gamma,
-            plant.region,
-            plant.equations.outputs,
-        )
-    except NoSolutionError as exc:
-        stages["arrs"] = time.perf_counter() - start - sum(stages.values())
-        diagnosis, diagnosis_error = None, str(exc)
-    result = None
-    sections = model.sections
-    if sections.observer is not None or observer is not None:
-        result = _timed(stages, "observer", progress, start, observer_stage, plant, observer)
-        if result.design is not None:
-            stages["observer_solve"] = result.design.solve_seconds
-            if result.design.least_norm:
-                stages["observer_least_norm"] = result.design.least_norm_seconds
-    elif any(x is not None for x in (sections.faults, sections.disturbances, sections.initial)):
-        _timed(stages, "observer", progress, start, check_sections, plant)
-    return Compiled(model, plant, diagnosis, stages, diagnosis_error, result)
+    """Run every stage of ``bgc compile --target none`` on a model file:
+    ``run(path, until=COMPILE, ...)`` (see :func:`run`)."""
+    return run(path, COMPILE, progress=progress, upsilon=upsilon, gamma=gamma, observer=observer)
 
 
 #: The generated-code targets of ``bgc compile --target``.
@@ -181,7 +390,7 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
         ),
     }
     if target in ("python", "c", "all"):
-        ir = residual_kernels(compiled.plant, compiled.diagnosis)
+        ir = run(compiled, "ir").kernels
         gain, parameters = certified_gain(compiled), gain_parameters(compiled)
         lyapunov = certified_lyapunov(compiled)
         if target in ("python", "all"):
@@ -231,9 +440,10 @@ def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
     }
 
 
-def generated_python(compiled: Compiled, ir: ResidualKernels | None = None) -> str:
-    """The text of ``<name>_residuals.py``, with the observer gain when one is certified."""
-    ir = ir or residual_kernels(compiled.plant, compiled.diagnosis)
+def generated_python(compiled: Compiled) -> str:
+    """The text of ``<name>_residuals.py``, with the observer gain when one is certified
+    (the chain runs on to the ``ir`` stage when it has not run)."""
+    ir = run(compiled, "ir").kernels
     return python_module(
         ir, certified_gain(compiled), gain_parameters(compiled), certified_lyapunov(compiled)
     )

@@ -11,12 +11,12 @@ junction structure makes them a constant combination of other states.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import sympy
 
-from .causality import CausalAssignment
+from .causality import CausalAssignment, assign_causality
 from .elements import Assign, AssignRate, Family, NotInvertibleError, Port, Rate, Relation
 from .errors import ModelError, NoSolutionError, Problem
 from .model import TIME, Element, Model
@@ -594,3 +594,75 @@ def _solve_state_derivatives(
             f"({', '.join(by_rate[r].name for r in unknowns)})"
         )
     return solution
+
+
+def source_fault_equations(model: Model, faults: Sequence[tuple[str, str]]) -> Equations:
+    """The state and output equations of ``model`` with fault signals added to sources.
+
+    Each ``(signal, source)`` adds the new input ``signal`` to the value of the source
+    element ``source`` (to its effort or its flow, whichever it imposes); causality is
+    assigned again and the equations derived again, so the signals enter as the bond graph
+    carries them. Differentiating in a signal at 0 gives its fault direction.
+
+    Parameters
+    ----------
+    model : Model
+    faults : sequence of (str, str)
+        The signals' names (new, real) and the ids of the sources they are added to.
+
+    Returns
+    -------
+    Equations
+        Of the model with the signals as inputs (``equations.model.symbols[signal]``).
+
+    Raises
+    ------
+    ValueError
+        If a ``source`` is not a source element of the model.
+    ModelError
+        As :func:`state_equations`.
+    NoSolutionError
+        As :func:`state_equations`.
+
+    Examples
+    --------
+    >>> from bgc.bondgraph.loader import load_model_text
+    >>> model = load_model_text('''
+    ... bgc: 1
+    ... name: r
+    ... parameters: {R: 2.0}
+    ... elements:
+    ...   src: {type: Sf, flow: "sin(t)"}
+    ...   r: {type: R, resistance: R}
+    ...   y: {type: De, measures: effort}
+    ...   j: {type: "0"}
+    ... bonds: [src -> j, j -> r, j -> y]
+    ... ''')
+    >>> source_fault_equations(model, [("f", "src")]).outputs["y"]
+    R*(f + sin(t))
+    """
+    symbols = {name: sympy.Symbol(name, real=True) for name, _ in faults}
+    sources = {e.id for e in model.elements if "effort" in e.attrs or "flow" in e.attrs}
+    for _, source in faults:
+        if source not in sources:
+            raise ValueError(
+                f"expected a source element (Se, Sf, MSe, MSf), found {source!r}; "
+                f"the sources are {', '.join(sorted(sources))}"
+            )
+    elements = []
+    for element in model.elements:
+        hit = [name for name, source in faults if source == element.id]
+        if hit:
+            key = "effort" if "effort" in element.attrs else "flow"
+            value = element.attrs[key]
+            assert isinstance(value, sympy.Expr)
+            attrs = {**element.attrs, key: value + sympy.Add(*(symbols[n] for n in hit))}
+            element = replace(element, attrs=attrs)
+        elements.append(element)
+    perturbed = replace(
+        model,
+        elements=tuple(elements),
+        inputs=(*model.inputs, *symbols),
+        symbols={**model.symbols, **symbols},
+    )
+    return state_equations(perturbed, assign_causality(perturbed))

@@ -1,11 +1,22 @@
-"""Exceptions raised by bgc, and the problem records that model errors carry.
+"""Every exception bgc raises for its user, and the problem records that model errors carry.
 
-Every user-facing failure is a :class:`BgcError`. Problems in the model file are
-collected into :class:`Problem` records and raised together as one
-:class:`ModelError`; a model that is well formed but whose problem has no
-solution (an algebraic loop that cannot be solved, later an infeasible LMI)
-raises :class:`NoSolutionError`. A bug in bgc is any other exception and keeps
-its traceback.
+Every user-facing failure is a :class:`BgcError`, and each class also inherits the built-in
+that fits it, so ``except ValueError`` keeps working::
+
+    BgcError
+    ├── ModelError (ValueError): the model file is invalid; every problem listed
+    │   └── CausalityError: the bond graph admits no causal assignment
+    ├── ExpressionError (ValueError): an expression or a law is not valid
+    ├── NoSolutionError (ArithmeticError): well formed, but the problem has no solution
+    │   └── NotLipschitzError (also ValueError): Psi is not globally Lipschitz, no Upsilon
+    ├── CompileError (RuntimeError): the generated C did not compile
+    └── CResidualError (ValueError): a generated C function returned an error status
+
+Problems in the model file are collected into :class:`Problem` records and raised together as
+one :class:`ModelError`; a model that is well formed but whose problem has no solution (an
+algebraic loop that cannot be solved) raises :class:`NoSolutionError`. The command line turns
+a :class:`NoSolutionError` into exit status 3 and every other :class:`BgcError` into exit
+status 2, without a traceback; a bug in bgc is any other exception and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -70,6 +81,22 @@ class NoSolutionError(BgcError, ArithmeticError):
     Examples: an algebraic loop that cannot be solved symbolically, dependent
     storage whose constitutive law cannot be inverted.
     """
+
+
+class NotLipschitzError(NoSolutionError, ValueError):
+    """Psi is not globally Lipschitz in y: no Upsilon exists."""
+
+
+class ExpressionError(BgcError, ValueError):
+    """An expression is not valid; the message says what was expected and found."""
+
+
+class CompileError(BgcError, RuntimeError):
+    """The generated C did not compile (the message holds the compiler's output)."""
+
+
+class CResidualError(BgcError, ValueError):
+    """A generated C function returned an error status."""
 
 
 def did_you_mean(name: str, candidates: Iterable[str]) -> str:

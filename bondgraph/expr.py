@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import sympy
 
-from .errors import did_you_mean
+from .errors import ExpressionError, did_you_mean
 
 #: Functions an expression may call: name -> (sympy function, number of arguments).
 FUNCTIONS: Mapping[str, tuple[Callable[..., sympy.Expr], int]] = {
@@ -95,10 +95,6 @@ _BINARY = {
     ast.Div: lambda a, b: a / b,
     ast.Pow: lambda a, b: a**b,
 }
-
-
-class ExpressionError(ValueError):
-    """An expression is not valid; the message says what was expected and found."""
 
 
 def is_identifier(name: object) -> bool:
@@ -232,7 +228,7 @@ def parse_expression(text: object, names: Mapping[str, sympy.Symbol]) -> sympy.E
     >>> parse_expression("__import__('os')", {"K": K})
     Traceback (most recent call last):
     ...
-    bgc.bondgraph.expr.ExpressionError: unknown function '__import__'; known: ...
+    bgc.bondgraph.errors.ExpressionError: unknown function '__import__'; known: ...
     """
     if isinstance(text, bool):
         raise ExpressionError(f"expected an expression, found the boolean {text}")

@@ -21,6 +21,7 @@ import numpy as np
 import sympy
 
 from .arr import ARRSet, signal
+from .errors import NotLipschitzError
 from .intervals import Enclosure, bound
 from .model import TIME
 
@@ -31,10 +32,6 @@ WINDOW = sympy.Symbol("T_window", positive=True)
 TAU = sympy.Symbol("tau_integration", real=True)
 
 UPSILON_MODES = ("per-output", "uniform", "gamma")
-
-
-class NotLipschitzError(ValueError):
-    """Psi is not globally Lipschitz in y: no Upsilon exists."""
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bgc.bondgraph.errors import CompileError, CResidualError
+
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 STATUS = {
@@ -33,14 +35,6 @@ STATUS = {
     "certified decay Phi' P Phi < exp(-2 beta dt) P nor the power test (a gain or "
     "parameters other than those the observer was certified for?)",
 }
-
-
-class CompileError(RuntimeError):
-    """The generated C did not compile (the message holds the compiler's output)."""
-
-
-class CResidualError(ValueError):
-    """A generated C function returned an error status."""
 
 
 def _compiler() -> str:

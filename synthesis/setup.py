@@ -47,14 +47,13 @@ treated as a disturbance (ERRATA 19), not as extra Lipschitz coverage.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import sympy
 
-from bgc.bondgraph.causality import assign_causality
 from bgc.bondgraph.elements import Family
-from bgc.bondgraph.equations import state_equations
+from bgc.bondgraph.equations import source_fault_equations
 from bgc.bondgraph.errors import ModelError, NoSolutionError, Problem
 from bgc.bondgraph.intervals import lipschitz_bound
 from bgc.bondgraph.model import TIME
@@ -538,26 +537,11 @@ def _source_columns(
     notes: list[str],
     warnings: list[str],
 ) -> dict[str, Column]:
-    """Compile the graph again with ``value + f`` on each source and differentiate in f."""
-    model = plant.equations.model
-    symbols = {e.name: sympy.Symbol(e.name, real=True) for e in entries}
-    elements = []
-    for element in model.elements:
-        hit = [e for e in entries if e.at == element.id]
-        if hit:
-            key = "effort" if "effort" in element.attrs else "flow"
-            value = element.attrs[key]
-            assert isinstance(value, sympy.Expr)
-            attrs = {**element.attrs, key: value + sympy.Add(*(symbols[e.name] for e in hit))}
-            element = replace(element, attrs=attrs)
-        elements.append(element)
-    perturbed = replace(
-        model,
-        elements=tuple(elements),
-        inputs=(*model.inputs, *symbols),
-        symbols={**model.symbols, **symbols},
+    """Derive the equations again with ``value + f`` on each source and differentiate in f."""
+    equations = source_fault_equations(
+        plant.equations.model, [(e.name, e.at) for e in entries if e.at is not None]
     )
-    equations = state_equations(perturbed, assign_causality(perturbed))
+    symbols = {e.name: equations.model.symbols[e.name] for e in entries}
     expressions = [
         *(equations.rates[s] for s in equations.state_symbols),
         *equations.outputs.values(),

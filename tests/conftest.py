@@ -7,25 +7,28 @@ from pathlib import Path
 import pytest
 import sympy
 
-from bgc.bondgraph.causality import assign_causality
-from bgc.bondgraph.equations import Equations, state_equations
-from bgc.bondgraph.loader import load_model, load_model_text
-from bgc.bondgraph.plant import Plant, plant_form
+from bgc.bondgraph.equations import Equations
+from bgc.bondgraph.model import Model
+from bgc.bondgraph.plant import Plant
+from bgc.pipeline import Compiled, run, run_text
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
 
 
 def compile_text(text: str) -> Plant:
-    """Load, assign causality, derive and split a model given as YAML text."""
-    model = load_model_text(text, "test.yaml")
-    return plant_form(state_equations(model, assign_causality(model)))
+    """The plant of a model given as YAML text: the chain up to the ``plant`` stage."""
+    return run_text(text, "test.yaml", until="plant").plant
 
 
 def compile_zoo(name: str) -> Plant:
     """The same for ``models/<name>.yaml``."""
-    model = load_model(MODELS / f"{name}.yaml")
-    return plant_form(state_equations(model, assign_causality(model)))
+    return run(MODELS / f"{name}.yaml", until="plant").plant
+
+
+def plant_of(model: Model) -> Plant:
+    """The same for a model built or changed in code."""
+    return run(Compiled.of_model(model), until="plant").plant
 
 
 def same(a: sympy.Expr, b: sympy.Expr) -> bool:

@@ -17,15 +17,12 @@ import pytest
 import sympy
 
 from bgc.bondgraph.arr import derive_arrs, signal
-from bgc.bondgraph.causality import assign_causality
 from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.elements import Family
-from bgc.bondgraph.equations import state_equations
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.fsm import fault_signature
 from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import TIME, Model
-from bgc.bondgraph.plant import plant_form
 from bgc.bondgraph.residuals import (
     SIGMA,
     WINDOW,
@@ -36,7 +33,7 @@ from bgc.bondgraph.residuals import (
     window_kernel,
 )
 
-from .conftest import MODELS, driven_rl, same
+from .conftest import MODELS, driven_rl, plant_of, same
 from .simulation import residual, simulate
 
 t = TIME
@@ -255,12 +252,8 @@ HORIZON = {
 }
 
 
-def _plant(model: Model):
-    return plant_form(state_equations(model, assign_causality(model)))
-
-
 def _evaluate(model: Model, arrs, faulty_model: Model | None = None, biases=None):
-    plant = _plant(faulty_model or model)
+    plant = plant_of(faulty_model or model)
     integrals = sorted(
         {i for a in arrs.arrs for i in a.expression.atoms(sympy.Integral)},
         key=sympy.default_sort_key,
@@ -322,7 +315,7 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
     fsm = fault_signature(arrs)
     healthy = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in _evaluate(model, arrs).items()}
     trajectory = simulate(
-        _plant(model), {u: INPUTS[u] for u in model.inputs}, HORIZON.get(model.name, 2.0)
+        plant_of(model), {u: INPUTS[u] for u in model.inputs}, HORIZON.get(model.name, 2.0)
     )
     sizes = {
         y: float(
