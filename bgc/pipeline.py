@@ -187,13 +187,15 @@ class Stage:
     function from those values (and the run's options) to its own value.
 
     ``details`` gives the timings of parts of the stage that the value records (the LMI
-    solve of the observer), entered after the stage's own.
+    solve of the observer), entered after the stage's own. A stage that ``applies`` to
+    nothing in the model has the value None, and no time.
     """
 
     name: str
     needs: tuple[str, ...]
     apply: Callable[[Compiled], Any]
     details: Callable[[Any], Mapping[str, float]] = lambda value: {}
+    applies: Callable[[Compiled], bool] = lambda compiled: True
 
 
 def _load(compiled: Compiled) -> Model:
@@ -227,14 +229,18 @@ def has_design_sections(model: Model) -> bool:
     )
 
 
-def _observer(compiled: Compiled) -> ObserverResult | None:
-    plant, options = compiled.plant, compiled.options
-    if options.design and (
+def _designs(compiled: Compiled) -> bool:
+    """Whether the observer stage designs an observer (else it only checks the sections)."""
+    options = compiled.options
+    return options.design and (
         compiled.model.sections.observer is not None or options.observer is not None
-    ):
-        return observer_stage(plant, options.observer)
-    if has_design_sections(compiled.model):
-        check_sections(plant)
+    )
+
+
+def _observer(compiled: Compiled) -> ObserverResult | None:
+    if _designs(compiled):
+        return observer_stage(compiled.plant, compiled.options.observer)
+    check_sections(compiled.plant)
     return None
 
 
@@ -258,7 +264,13 @@ CHAIN: tuple[Stage, ...] = (
     Stage("equations", ("load", "causality"), lambda c: state_equations(c.model, c.causality)),
     Stage("plant", ("equations",), lambda c: plant_form(c.equations)),
     Stage("arrs", ("load", "plant"), _arrs),
-    Stage("observer", ("plant",), _observer, _observer_details),
+    Stage(
+        "observer",
+        ("plant",),
+        _observer,
+        _observer_details,
+        lambda c: _designs(c) or has_design_sections(c.model),
+    ),
     # the observer gives the certified gain that the generated code carries
     Stage("ir", ("plant", "arrs", "observer"), _ir),
 )
@@ -333,6 +345,9 @@ def run(
     start = time.perf_counter()
     for stage in CHAIN:
         if stage.name not in wanted or compiled.has(stage.name):
+            continue
+        if not stage.applies(compiled):
+            compiled = replace(compiled, values={**compiled.values, stage.name: None})
             continue
         began = time.perf_counter()
         value = stage.apply(compiled)

@@ -136,7 +136,11 @@ def test_progress_on_stderr_for_a_slow_compile(tmp_path: Path):
     loud = run("compile", str(model), "-o", str(tmp_path / "a"), env=slow)
     assert loud.returncode == 0
     stages = [line.split()[1] for line in loud.stderr.splitlines()]
-    assert stages == ["load", "causality", "equations", "plant", "arrs"]
+    assert stages == ["load", "causality", "equations", "plant", "arrs", "ir"]
+    timings = json.loads((tmp_path / "a" / "timings.json").read_text())
+    assert list(timings["stages_s"]) == stages
+    bare = run("compile", str(model), "-o", str(tmp_path / "d"), "--target", "none", env=slow)
+    assert [line.split()[1] for line in bare.stderr.splitlines()] == stages[:-1]
     fast = run("compile", str(model), "-o", str(tmp_path / "c"), env={"BGC_PROGRESS_AFTER": "60"})
     assert fast.returncode == 0 and fast.stderr == ""
     quiet = run("compile", str(model), "-o", str(tmp_path / "b"), "-q", env=slow)
