@@ -13,7 +13,7 @@ import sympy
 import bgc.bondgraph.yamlio as yamlio
 import bgc.cli as cli
 from bgc.bondgraph import errors
-from bgc.bondgraph.arr import signal
+from bgc.bondgraph.arr import derive_arrs, signal
 from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.equations import source_fault_equations
 from bgc.bondgraph.errors import (
@@ -33,6 +33,7 @@ from bgc.bondgraph.residuals import upsilon
 from bgc.bondgraph.resolve import resolve, solve_linear
 from bgc.codegen import load_c
 from bgc.pipeline import CHAIN, Compiled, render, run, run_text
+from bgc.synthesis.stage import check_sections
 
 from .conftest import MODELS, driven_rl, same
 
@@ -333,3 +334,36 @@ def test_read_yaml_raises_model_error_for_each_documented_case(monkeypatch):
 def test_load_c_raises_file_not_found_error_for_a_folder_without_c(tmp_path: Path):
     with pytest.raises(FileNotFoundError, match=r"residuals\.c"):
         load_c(tmp_path)
+
+
+def test_derive_arrs_raises_model_error_for_a_law_the_inverted_causality_cannot_invert():
+    # the detector imposes the junction's effort, so r must give f from e: by hand e = f**2
+    # has two real roots, and the state equations (r gives e from f) do not need it inverted
+    text = """
+bgc: 1
+name: sq
+elements:
+  src: {type: Sf, flow: "sin(t)"}
+  j: {type: "0"}
+  r: {type: R, law: "e = f**2"}
+  y: {type: De, measures: effort}
+bonds: [src -> j, j -> r, j -> y]
+"""
+    model = load_model_text(text, "m.yaml")
+    assert run(Compiled.of_model(model), until="equations").equations.outputs
+    with pytest.raises(ModelError) as info:
+        derive_arrs(model)
+    (problem,) = info.value.problems
+    assert (problem.line, problem.where) == (7, "elements.r")
+    assert problem.message.startswith("its causality needs f from e, but the law e = f**2")
+
+
+def test_check_sections_raises_model_error_when_the_sections_do_not_fit(tmp_path: Path):
+    # one state (the inductor's momentum): a fault column of two rows does not fit it
+    text = driven_rl(sections="faults: {Q1: [[1.0], [0.0]]}\n")
+    compiled = run_text(text, "rl.yaml", until="plant")
+    with pytest.raises(ModelError, match=r"rl\.yaml:.*faults"):
+        check_sections(compiled.plant)
+    model = tmp_path / "rl.yaml"
+    model.write_text(text)
+    assert cli.main(["check", str(model)]) == 2
