@@ -362,7 +362,10 @@ def test_check_sections_raises_model_error_when_the_sections_do_not_fit(tmp_path
     # one state (the inductor's momentum): a fault column of two rows does not fit it
     text = driven_rl(sections="faults: {Q1: [[1.0], [0.0]]}\n")
     compiled = run_text(text, "rl.yaml", until="plant")
-    with pytest.raises(ModelError, match=r"rl\.yaml:.*faults"):
+    with pytest.raises(
+        ModelError,
+        match=re.escape("rl.yaml:12: faults.Q1: expected 1 rows, one per state (p_i), found 2"),
+    ):
         check_sections(compiled.plant)
     model = tmp_path / "rl.yaml"
     model.write_text(text)
