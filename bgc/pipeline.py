@@ -42,7 +42,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,12 +53,11 @@ from bgc.bondgraph.errors import NoSolutionError
 from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant, plant_form
-from bgc.codegen.c_module import c_files
-from bgc.codegen.json_report import compiled_json
-from bgc.codegen.markdown import compiled_markdown
-from bgc.codegen.python_module import ResidualKernels, python_module, residual_kernels
-from bgc.synthesis.observer import Design
-from bgc.synthesis.stage import ObserverResult, check_sections, observer_stage
+
+if TYPE_CHECKING:  # the observer and code generation are imported when their stage runs
+    from bgc.codegen.python_module import ResidualKernels
+    from bgc.synthesis.observer import Design
+    from bgc.synthesis.stage import ObserverResult
 
 Progress = Callable[[str, float], None]
 
@@ -238,6 +237,8 @@ def _designs(compiled: Compiled) -> bool:
 
 
 def _observer(compiled: Compiled) -> ObserverResult | None:
+    from bgc.synthesis.stage import check_sections, observer_stage
+
     if _designs(compiled):
         return observer_stage(compiled.plant, compiled.options.observer)
     check_sections(compiled.plant)
@@ -254,6 +255,8 @@ def _observer_details(result: ObserverResult | None) -> dict[str, float]:
 
 
 def _ir(compiled: Compiled) -> ResidualKernels:
+    from bgc.codegen.python_module import residual_kernels
+
     return residual_kernels(compiled.plant, compiled.diagnosis)
 
 
@@ -395,6 +398,11 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     ``<name>_residuals.py`` (numpy only), ``c`` adds ``<name>_residuals.h`` and ``.c``
     (C99), ``all`` both, ``none`` writes only the JSON and the report.
     """
+    from bgc.codegen.c_module import c_files
+    from bgc.codegen.json_report import compiled_json
+    from bgc.codegen.markdown import compiled_markdown
+    from bgc.codegen.python_module import python_module
+
     name = compiled.model.name
     files = {
         f"{name}.json": compiled_json(
@@ -458,6 +466,8 @@ def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
 def generated_python(compiled: Compiled) -> str:
     """The text of ``<name>_residuals.py``, with the observer gain when one is certified
     (the chain runs on to the ``ir`` stage when it has not run)."""
+    from bgc.codegen.python_module import python_module
+
     ir = run(compiled, "ir").kernels
     return python_module(
         ir, certified_gain(compiled), gain_parameters(compiled), certified_lyapunov(compiled)
