@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -126,11 +127,17 @@ def test_a_stage_with_nothing_to_do_takes_no_time():
     ]
 
 
-def test_rendering_runs_the_ir_stage_once():
+def test_render_goes_on_to_the_ir_stage_when_it_has_not_run():
     compiled = run(MODELS / "series_rlc.yaml", until="ir")
     assert "ir" in compiled.timings
-    # the IR of the chain is the one the files are printed from; without it render runs it
-    assert render(compiled, "python") == render(run(MODELS / "series_rlc.yaml"), "python")
+    name = "series_rlc_residuals.py"
+    printed = render(compiled, "python")[name]
+    # the files are printed from the ir stage's value: another IR gives another module
+    other = run(MODELS / "single_link_manipulator.yaml", until="ir").kernels
+    swapped = dataclasses.replace(compiled, values={**compiled.values, "ir": other})
+    assert render(swapped, "python")[name] != printed
+    # without the stage, render runs it (and the output is the same, deterministic)
+    assert render(run(MODELS / "series_rlc.yaml"), "python")[name] == printed
 
 
 def test_of_model_starts_after_loading():
