@@ -32,7 +32,7 @@ SUMMARY_LIMIT = 20
 
 
 def _observer_options(parser: argparse.ArgumentParser) -> None:
-    from bgc.bondgraph.sections import OBSERVER_CHOICES
+    from bgc.synthesis.vocabulary import OBSERVER_CHOICES
 
     parser.add_argument(
         "--form",

@@ -5,12 +5,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import networkx as nx
 import sympy
 
 from .elements import ElementType, Family
-from .sections import Sections
 
 #: The symbol for time in every expression.
 TIME = sympy.Symbol("t")
@@ -87,6 +87,112 @@ class Bond:
 
     def __str__(self) -> str:
         return f"{self.tail} -> {self.head}"
+
+
+# --- the observer-design and detection sections, as checked when the model loads ---
+
+
+@dataclass(frozen=True)
+class Matrix:
+    """A numeric matrix written in the model, with its line."""
+
+    rows: tuple[tuple[float, ...], ...]
+    line: int | None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (len(self.rows), len(self.rows[0]) if self.rows else 0)
+
+
+@dataclass(frozen=True)
+class Entry:
+    """A named fault or disturbance: ``at`` an element, or on a ``parameter``."""
+
+    name: str
+    at: str | None
+    parameter: str | None
+    line: int | None
+    description: str | None = None
+
+
+@dataclass(frozen=True)
+class Channels:
+    """A ``faults`` or ``disturbances`` section."""
+
+    section: str
+    matrices: Mapping[str, Matrix]
+    entries: tuple[Entry, ...]
+    line: int | None
+
+
+@dataclass(frozen=True)
+class Initial:
+    x: tuple[float, ...] | None
+    x_hat: tuple[float, ...] | None
+    lines: Mapping[str, int | None]
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """``observer.operating_point``: where a fault direction that depends on the state and
+    the inputs is evaluated (``x`` one value per state, ``u`` one per plant input; either may
+    be left out)."""
+
+    x: tuple[float, ...] | None
+    u: tuple[float, ...] | None
+    lines: Mapping[str, int | None]
+    line: int | None
+
+
+@dataclass(frozen=True)
+class Inequality:
+    """One constraint of ``observer.region``, ``left >= right`` or ``left <= right``, as text;
+    its names are resolved against the plant (:mod:`bgc.bondgraph.region`)."""
+
+    text: str
+    left: str
+    sense: str
+    right: str
+    index: int
+    line: int | None
+
+
+@dataclass(frozen=True)
+class ObserverSpec:
+    """The ``observer`` section as written; ``values`` holds the keys given."""
+
+    values: Mapping[str, Any]
+    #: name -> (lo, hi) for states and inputs, used by parameter uncertainty.
+    ranges: Mapping[str, tuple[float, float]]
+    lines: Mapping[str, int | None]
+    line: int | None
+    operating_point: OperatingPoint | None = None
+    #: ``observer.region``: linear inequalities in the states (and outputs), as written.
+    region: tuple[Inequality, ...] = ()
+
+
+@dataclass(frozen=True)
+class Detection:
+    """The ``detection`` section: sampling, windows, margin and thresholds by kind and row."""
+
+    dt: float | None = None
+    t0: int = 0
+    L_w: int | None = None
+    T: float | None = None
+    margin: float = 1.0
+    thresholds: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    line: int | None = None
+
+
+@dataclass(frozen=True)
+class Sections:
+    faults: Channels | None = None
+    disturbances: Channels | None = None
+    initial: Initial | None = None
+    observer: ObserverSpec | None = None
+    detection: Detection | None = None
+    #: Where each section starts.
+    lines: Mapping[str, int | None] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)

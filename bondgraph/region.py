@@ -32,7 +32,7 @@ import sympy
 from .errors import Problem
 from .expr import ExpressionError, parse_expression
 from .intervals import INF, Interval
-from .sections import ObserverSpec
+from .model import ObserverSpec
 
 #: Containment tolerance of a sample, relative to the row's scale.
 CONTAINMENT_TOLERANCE = 1e-9

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from bgc.bondgraph.sections import OBSERVER_CHOICES
+from bgc.synthesis.vocabulary import OBSERVER_CHOICES
 
 #: The LMI forms (``observer.form``).
 FORMS = OBSERVER_CHOICES["form"]

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from bgc.bondgraph.sections import OBSERVER_CHOICES
+from bgc.synthesis.vocabulary import OBSERVER_CHOICES
 
 from . import farkas
 from . import lmi as forms
