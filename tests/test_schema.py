@@ -10,17 +10,19 @@ from __future__ import annotations
 import importlib.resources
 import json
 import keyword
+import re
 from pathlib import Path
 from typing import Any
 
 import jsonschema
 import pytest
 
-from bgc.bondgraph import expr, loader
+from bgc.bondgraph import expr, loader, sections, spec
 from bgc.bondgraph.elements import TYPE_NAMES
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.generators import chain_model_text
 from bgc.bondgraph.yamlio import read_yaml
+from bgc.synthesis import vocabulary
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMA_FILE = ROOT / "bondgraph" / "schema" / "model.schema.json"
@@ -132,27 +134,52 @@ def test_every_property_has_a_description():
     assert not missing
 
 
-def test_top_level_sections_match_loader():
-    properties = set(SCHEMA["properties"])
-    assert properties == {
-        *loader.TOP_LEVEL_KEYS,
-        *loader.DESIGN_SECTIONS,
-        *loader.RESERVED_SECTIONS,
-    }
+def test_schema_is_derived_from_the_spec():
+    """The packaged file is what ``python -m bgc.bondgraph.sections`` writes."""
+    text = json.dumps(sections.derive_schema(SCHEMA), indent=2) + "\n"
+    assert _packaged_schema_text() == text, "run python -m bgc.bondgraph.sections"
+
+
+def test_top_level_sections_match_the_spec():
+    assert list(SCHEMA["properties"]) == list(spec.DOCUMENT.names)
     assert SCHEMA["additionalProperties"] is False
     assert set(SCHEMA["required"]) == {"bgc", "name", "elements", "bonds"}
-    assert SCHEMA["properties"]["bgc"]["const"] == loader.FORMAT_VERSION
+    assert SCHEMA["properties"]["bgc"]["const"] == spec.FORMAT_VERSION
+    assert spec.RESERVED_SECTIONS == ("scenarios",)
     parameter = SCHEMA["$defs"]["parameter"]
-    assert set(parameter["properties"]) == set(loader.PARAMETER_KEYS)
+    assert set(parameter["properties"]) == {"value", "unit", "description", "uncertainty"}
+
+
+KINDS = {
+    "positive": (spec.POSITIVE, [1e-9, 3, 2.5], [0, -1, True, "1", None]),
+    "nonnegative": (spec.NONNEGATIVE, [0, 0.0, 7], [-1e-9, False, "x", [1]]),
+    "count": (spec.COUNT, [1, 160], [0, 1.5, True, "2"]),
+    "samples >= 0": (spec.samples(0), [0, 80], [-1, 2.5, False]),
+    "flag": (spec.FLAG, [True, False], [0, 1, "true", None]),
+    "vector": (spec.VECTOR, [[], [1, 2.5]], [[1, "a"], 3, [True], None]),
+    "choice": (spec.choice("min-mu", "paper"), ["paper"], ["Paper", 3, None]),
+}
+
+
+@pytest.mark.parametrize("name", list(KINDS))
+def test_a_kind_checks_what_its_schema_says(name: str):
+    """A kind's check and its JSON Schema agree, at and around the bounds."""
+    kind, good, bad = KINDS[name]
+    validator = jsonschema.Draft202012Validator(dict(kind.schema or {}))
+    for value, valid in [*((v, True) for v in good), *((v, False) for v in bad)]:
+        problems, add = spec.collecting()
+        kind.check(value, 1, "x", "k", add)
+        assert (not problems) is valid is validator.is_valid(value), value
+    problems, add = spec.collecting()
+    kind.check(float("nan"), 7, "observer.beta", "beta", add)
+    assert problems == [(7, "observer.beta", f"expected {kind.expected}, found float nan")]
 
 
 def test_design_section_keys_match_the_code():
-    from bgc.bondgraph import sections
-
     observer = SCHEMA["properties"]["observer"]
-    assert set(observer["properties"]) == set(sections.OBSERVER_KEYS)
+    assert list(observer["properties"]) == list(vocabulary.OBSERVER.names)
     point = observer["properties"]["operating_point"]
-    assert set(point["properties"]) == set(sections.OPERATING_POINT_KEYS)
+    assert set(point["properties"]) == {"x", "u"}
     assert point["additionalProperties"] is False
     base = _rc()
     for value, valid in (
@@ -391,7 +418,7 @@ def test_empty_sections_and_reserved_sections():
     document["elements"]["src"]["effort"] = 1
     document["elements"]["r"]["resistance"] = 2
     document["elements"]["c"]["capacitance"] = 3
-    for section in loader.RESERVED_SECTIONS:
+    for section in spec.RESERVED_SECTIONS:
         document[section] = {"anything": [1, 2, 3]}
     assert _errors(document) == []
     assert _loads(json.dumps(document))
@@ -445,3 +472,38 @@ def test_documented_example_is_the_zoo_file_and_valid():
     for text in documented:
         assert _errors(read_yaml(text, "model-format.md")) == []
         assert _loads(text)
+
+
+def _documented_key_tables() -> list[dict[str, dict[str, str]]]:
+    """Every table of docs/model-format.md whose first column is "Key": key -> its row."""
+    text = (ROOT / "docs" / "model-format.md").read_text(encoding="utf-8")
+    tables = []
+    for block in text.split("\n\n"):
+        rows = [line for line in block.splitlines() if line.startswith("|")]
+        if not rows or not rows[0].startswith("| Key |"):
+            continue
+        header = [cell.strip() for cell in rows[0].strip("|").split("|")]
+        table = {}
+        for row in rows[2:]:
+            cells = dict(zip(header, (c.strip() for c in row.strip("|").split("|")), strict=False))
+            for key in re.findall(r"`([^`]+)`", cells["Key"]):
+                table[key] = cells
+        tables.append(table)
+    return tables
+
+
+@pytest.mark.parametrize(
+    ("first", "table"),
+    [("bgc", spec.DOCUMENT), ("form", vocabulary.OBSERVER), ("dt", spec.DETECTION)],
+    ids=["top level", "observer", "detection"],
+)
+def test_documented_key_tables_match_the_spec(first: str, table: spec.Table):
+    """The docs list every key in the spec's order, with its default and whether required."""
+    (documented,) = [t for t in _documented_key_tables() if next(iter(t)) == first]
+    assert list(documented) == list(table.names)
+    for key in table.keys:
+        row = documented[key.name]
+        if "Required" in row:
+            assert row["Required"] == ("yes" if key.required else "no"), key.name
+        if "Default" in row:
+            assert row["Default"].replace("`", "") == key.default, key.name
