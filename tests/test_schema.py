@@ -443,11 +443,11 @@ def test_schema_fields_match_element_type(name: str):
     target = _type_branches()[name]
     assert target["additionalProperties"] is False
     assert set(target["properties"]) == {*etype.fields, "type"}
-    required = {k for k, spec in etype.fields.items() if spec.required}
+    required = {k for k, field in etype.fields.items() if field.required}
     assert set(target.get("required", [])) == {"type", *required}
-    for field_name, spec in etype.fields.items():
-        if spec.kind == "choice":
-            assert set(target["properties"][field_name]["enum"]) == set(spec.choices)
+    for field_name, field in etype.fields.items():
+        if field.kind == "choice":
+            assert set(target["properties"][field_name]["enum"]) == set(field.choices)
     if etype.law_form:
         coefficient = next(k for k in etype.fields if k != "law")
         alternatives = [set(alt["required"]) for alt in target["oneOf"]]
