@@ -89,13 +89,13 @@ class Kind:
 
 @dataclass(frozen=True)
 class Key:
-    """One key of a mapping: its kind, a line of documentation and its documented default."""
+    """One key of a mapping: its kind, its description (empty: the schema file's own) and its
+    default as the documentation states it."""
 
     name: str
     kind: Kind
-    doc: str
+    doc: str = ""
     default: str = "none"
-    required: bool = False
 
 
 @dataclass(frozen=True)
@@ -110,6 +110,7 @@ class Table:
     keys: tuple[Key, ...]
     unknown: str = "unknown key{hint}; expected one of {keys}"
     at_key: bool = True
+    required: tuple[str, ...] = ()
     by_name: Mapping[str, Key] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -124,14 +125,12 @@ class Table:
         no schema keeps its subschema from ``old``."""
         properties = {}
         for key in self.keys:
-            value = key.kind.schema
-            if value is None:
-                value = {
-                    k: v for k, v in (old or {}).get(key.name, {}).items() if k != "description"
-                }
-            properties[key.name] = {"description": key.doc, **value}
-        required = [k.name for k in self.keys if k.required]
-        return {"properties": properties, **({"required": required} if required else {})}
+            kept = dict((old or {}).get(key.name, {}))
+            doc = {"description": key.doc or kept.pop("description", None)}
+            kept.pop("description", None)
+            properties[key.name] = {**doc, **(kept if key.kind.schema is None else key.kind.schema)}
+        required = {"required": list(self.required)} if self.required else {}
+        return {"properties": properties, **required}
 
 
 def read_table(
@@ -403,93 +402,18 @@ FORMAT_VERSION = 1
 
 #: The top-level sections; the first seven describe the bond graph, the observer design and
 #: detection sections follow (read by :mod:`bgc.bondgraph.sections`), ``scenarios`` is
-#: reserved (kept, not checked, warned about).
+#: reserved (kept, not checked, warned about). Each section is described in its own subschema
+#: of the schema file.
 DOCUMENT = Table(
-    (
-        Key(
-            "bgc",
-            Kind("", {"const": FORMAT_VERSION}),
-            "Format version of the model file. Must be 1.",
-            required=True,
-        ),
-        Key(
-            "name",
-            CHECKED_THERE,
-            "Name of the model, an identifier. Used for the output folder (build/<name>/) and "
-            "the compiled files.",
-            required=True,
-        ),
-        Key(
-            "description",
-            Kind("", {"type": "string"}),
-            "Free text describing the model; copied into the compiled output.",
-        ),
-        Key(
-            "parameters",
-            CHECKED_THERE,
-            "Named numeric parameters: name -> number, or name -> {value, unit, description}. "
-            "Expressions refer to them by name. An empty section (null) is the same as none.",
-        ),
-        Key(
-            "inputs",
-            CHECKED_THERE,
-            "Names of the model's inputs (known external signals, functions of time), in "
-            "order, each a name or {name, unit, description}. Expressions refer to them by "
-            "name. An empty section (null) is the same as none.",
-        ),
-        Key(
-            "elements",
-            CHECKED_THERE,
-            "The bond-graph elements: id -> {type, fields of that type}. Ids are identifiers "
-            "and unique within the model.",
-            required=True,
-        ),
-        Key(
-            "bonds",
-            CHECKED_THERE,
-            'The bonds, each written "tail -> head" with two element ids. Positive power '
-            "flows from tail to head. A bond to a detector is a signal bond and carries no "
-            "power.",
-            required=True,
-        ),
-        Key(
-            "faults",
-            CHECKED_THERE,
-            "The faults: matrices Q1 (state rows) and/or Q2 (output rows) with one column per "
-            "fault, or a list of named entries.",
-        ),
-        Key(
-            "disturbances",
-            CHECKED_THERE,
-            "The disturbances: matrices D1 (state rows) and/or D2 (output rows) with one "
-            "column per disturbance, or a list of named entries.",
-        ),
-        Key(
-            "initial",
-            CHECKED_THERE,
-            "Initial state of the plant (x) and of the observer (x_hat), one value per state; "
-            "default zeros.",
-        ),
-        Key(
-            "observer",
-            CHECKED_THERE,
-            "Observer synthesis settings; the section's presence makes bgc compile synthesise "
-            "the gain L.",
-        ),
-        Key(
-            "detection",
-            CHECKED_THERE,
-            "Detection settings: sample time, settling sample, windows, threshold margin, "
-            "thresholds by residual kind and detector.",
-        ),
-        Key(
-            "scenarios",
-            Kind("", {}),
-            "Reserved for a later version of bgc: accepted with any value, kept, and not used "
-            "yet (bgc warns).",
-        ),
+    tuple(
+        Key(name, Kind("", {"const": FORMAT_VERSION}) if name == "bgc" else CHECKED_THERE, "")
+        for name in (
+            *("bgc", "name", "description", "parameters", "inputs", "elements", "bonds"),
+            *("faults", "disturbances", "initial", "observer", "detection", "scenarios"),
+        )
     ),
     unknown="unknown section{hint}; expected one of {keys}",
+    required=("bgc", "name", "elements", "bonds"),
 )
 #: The sections of the bond graph itself, the design sections and the reserved ones.
 MODEL_SECTIONS = DOCUMENT.names[:7]
@@ -498,70 +422,47 @@ RESERVED_SECTIONS = DOCUMENT.names[12:]
 
 PARAMETER = Table(
     (
-        Key("value", CHECKED_THERE, "The parameter's numeric value (finite).", required=True),
-        Key(
-            "unit",
-            NAMED_TEXT,
-            "Unit, as free text (e.g. N*m/rad); informative only, not checked. An empty value "
-            "is the same as none.",
-        ),
-        Key(
-            "description",
-            NAMED_TEXT,
-            "What the parameter is, as free text. An empty value is the same as none.",
-        ),
+        Key("value", CHECKED_THERE, "The parameter's numeric value (finite)."),
+        Key("unit", NAMED_TEXT, "Unit, as free text (e.g. N*m/rad); not checked. Null is none."),
+        Key("description", NAMED_TEXT, "What the parameter is, as free text. Null is none."),
         Key(
             "uncertainty",
             CHECKED_THERE,
-            "Parameter uncertainty: a percentage of the value such as '5%', or [lo, hi] "
-            "containing the value. Used by the observer as a norm-bounded disturbance channel.",
+            "A percentage of the value such as '5%', or [lo, hi] containing the value; the "
+            "observer treats it as a norm-bounded disturbance channel.",
         ),
     ),
     unknown="unknown key '{key}'{hint}; expected {keys}",
     at_key=False,
+    required=("value",),
 )
 INPUT = Table(
     (
-        Key("name", CHECKED_THERE, "The input's name.", required=True),
-        Key(
-            "unit",
-            NAMED_TEXT,
-            "Text: copied into the compiled output and the generated code, not checked.",
-        ),
+        Key("name", CHECKED_THERE, "The input's name."),
+        Key("unit", NAMED_TEXT, "Text: copied into the compiled output and code, not checked."),
         Key("description", NAMED_TEXT, "Text."),
     ),
-    unknown=PARAMETER.unknown,
+    PARAMETER.unknown,
     at_key=False,
+    required=("name",),
 )
 #: A named fault or disturbance.
 ENTRY = Table(
     (
-        Key(
-            "name",
-            CHECKED_THERE,
-            "The fault's or disturbance's name, unique in the model.",
-            required=True,
-        ),
-        Key(
-            "at",
-            CHECKED_THERE,
-            "A source (additive on its value) or a detector (additive on its output).",
-        ),
-        Key(
-            "parameter",
-            CHECKED_THERE,
-            "A parameter: a component fault dp times where the parameter acts.",
-        ),
+        Key("name", CHECKED_THERE, "The fault's or disturbance's name, unique in the model."),
+        Key("at", CHECKED_THERE, "A source (additive on its value) or a detector (on its output)."),
+        Key("parameter", CHECKED_THERE, "A parameter: a component fault dp where it acts."),
         Key("description", TEXT, "Free text."),
     ),
-    unknown=PARAMETER.unknown,
+    PARAMETER.unknown,
     at_key=False,
+    required=("name",),
 )
 #: The matrices of each channel section: (state rows, output rows).
 MATRICES = {
     section: Table(
         tuple(Key(name, MATRIX, f"Matrix {name}.") for name in names),
-        unknown="unknown key{hint}; expected {keys_or} (or a list of named entries)",
+        "unknown key{hint}; expected {keys_or} (or a list of named entries)",
     )
     for section, names in (("faults", ("Q1", "Q2")), ("disturbances", ("D1", "D2")))
 }
@@ -570,19 +471,16 @@ INITIAL = Table(
         Key("x", VECTOR, "The plant's initial state, one value per state in the compiled order."),
         Key("x_hat", VECTOR, "The observer's initial estimate."),
     ),
-    unknown="unknown key{hint}; expected {keys}",
+    "unknown key{hint}; expected {keys}",
 )
 #: Residual kinds of ``detection.thresholds``, each a mapping detector -> threshold.
 THRESHOLDS = Table(
     tuple(
-        Key(
-            kind,
-            Kind("", {"type": "object", "additionalProperties": POSITIVE.schema}),
-            f"Thresholds of the {kind} by detector.",
-        )
+        Key(kind, Kind("", {"type": "object", "additionalProperties": POSITIVE.schema}), doc)
         for kind in ("arrs", "earrs", "iearrs")
+        for doc in (f"Thresholds of the {kind} by detector.",)
     ),
-    unknown="unknown residual kind{hint}; expected {keys}",
+    "unknown residual kind{hint}; expected {keys}",
 )
 DETECTION = Table(
     (
@@ -590,12 +488,7 @@ DETECTION = Table(
         Key("t0", samples(0), "Settling sample: J_L starts here.", "0"),
         Key("L_w", samples(1), "J_L window in samples."),
         Key("T", POSITIVE, "Sliding IEARR window in seconds."),
-        Key(
-            "margin",
-            POSITIVE,
-            "Thresholds are margin times the sup of J_L over fault-free data.",
-            "1",
-        ),
+        Key("margin", POSITIVE, "Thresholds: margin x sup of J_L over fault-free data.", "1"),
         Key(
             "thresholds",
             Kind("", {"type": "object", "additionalProperties": False, **THRESHOLDS.schema()}),

@@ -33,38 +33,27 @@ OBSERVER = Table(
         Key(
             "form",
             choice(*FORMS),
-            "LMI form: printed (30) as printed, dilated (ERRATA 14, default), direct (38) with "
-            "Y = P L, structured (phi = G psi(H x)).",
+            "LMI form: printed (30) as printed, dilated (ERRATA 14), direct (38) with Y = P L, "
+            "structured (phi = G psi(H x)).",
             "dilated",
         ),
         Key(
             "objective",
             choice(*OBJECTIVES),
-            "min-mu (default): gamma fixed at the Lipschitz bound times 1 + margin, minimise "
-            "mu; paper: minimise eps - gamma.",
+            "min-mu: gamma fixed at the Lipschitz bound times 1 + margin, minimise mu; paper: "
+            "minimise eps - gamma.",
             "min-mu",
         ),
-        Key("beta", POSITIVE, "Decay rate of the estimation error (default 1).", "1"),
-        Key("lambda", POSITIVE, "The projection-lemma scalar lambda (default 0.2).", "0.2"),
-        Key(
-            "margin",
-            NONNEGATIVE,
-            "min-mu: gamma = Lipschitz bound times (1 + margin) (default 0.01).",
-            "0.01",
-        ),
-        Key(
-            "strictness",
-            POSITIVE,
-            "delta of the strict inequalities M <= -delta I, P >= delta I (default 1e-7).",
-            "1e-7",
-        ),
+        Key("beta", POSITIVE, "Decay rate of the estimation error.", "1"),
+        Key("lambda", POSITIVE, "The projection-lemma scalar lambda.", "0.2"),
+        Key("margin", NONNEGATIVE, "min-mu: gamma = Lipschitz bound times (1 + margin).", "0.01"),
+        Key("strictness", POSITIVE, "delta of M <= -delta I, P >= delta I.", "1e-7"),
         Key("gain_bound", POSITIVE, "Bound on ||L||_2 (direct and structured forms)."),
-        Key("solver", choice(*SOLVERS), "LMI solver: clarabel (default) or cvxopt.", "clarabel"),
+        Key("solver", choice(*SOLVERS), "LMI solver.", "clarabel"),
         Key(
             "band",
             POSITIVE,
-            "Upper end (rad/s) of the band of the H-minus fault index (default: the "
-            "observer's slowest mode).",
+            "Upper end (rad/s) of the band of the H-minus fault index.",
             "slowest observer mode",
         ),
         Key(
@@ -79,30 +68,20 @@ OBSERVER = Table(
             "Constraints '<expression> >= <expression>' (or <=) linear in the states: the rest "
             "of the operating region.",
         ),
-        Key(
-            "max_lmi_rows",
-            COUNT,
-            "The largest LMI (in rows) bgc poses to Clarabel; a larger design is refused with "
-            "status too-large (default 160).",
-            "160",
-        ),
+        Key("max_lmi_rows", COUNT, "The largest LMI (in rows) posed to Clarabel.", "160"),
         Key(
             "operating_point",
             POINT,
-            "Where a fault direction that depends on the state or the inputs (G_f(x, u) of a "
-            "parameter fault such as a gyrator's modulus) is evaluated for the "
-            "fault-sensitivity figures; default: the initial state initial.x (else zeros) and "
-            "u = 0.",
+            "Where fault directions that depend on the state or the inputs are evaluated.",
             "initial.x (else zeros), u = 0",
         ),
         Key(
             "least_norm",
             FLAG,
-            "After a certified solve, replace the gain by one of least norm (balanced "
-            "coordinates) for the same LMI, gamma and a mu no larger, when it passes every "
-            "check (default true).",
+            "After a certified solve, replace the gain by one of least norm when it passes "
+            "every check.",
             "true",
         ),
     ),
-    unknown="unknown setting{hint}; expected one of {keys}",
+    "unknown setting{hint}; expected one of {keys}",
 )
