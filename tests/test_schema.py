@@ -504,6 +504,6 @@ def test_documented_key_tables_match_the_spec(first: str, table: spec.Table):
     for key in table.keys:
         row = documented[key.name]
         if "Required" in row:
-            assert row["Required"] == ("yes" if key.required else "no"), key.name
+            assert row["Required"] == ("yes" if key.name in table.required else "no"), key.name
         if "Default" in row:
             assert row["Default"].replace("`", "") == key.default, key.name
