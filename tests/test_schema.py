@@ -223,153 +223,57 @@ def test_generated_chain_validates(sensors: bool):
 # --- (c) invalid documents are rejected ------------------------------------------------
 
 
-def _unknown_section(d):
-    d["foo"] = 1
-
-
-def _resistance_and_law(d):
-    d["elements"]["r"] = {"type": "R", "resistance": "R", "law": "e = R*f"}
-
-
-def _df_measures_effort(d):
-    d["elements"]["i"] = {"type": "Df", "measures": "effort"}
-
-
-def _parameter_extra_key(d):
-    d["parameters"]["C"] = {"value": 2.0, "units": "F"}
-
-
-def _bond_without_arrow(d):
-    d["bonds"][0] = "src j"
-
-
-def _missing_bonds(d):
-    del d["bonds"]
-
-
-def _wrong_version(d):
-    d["bgc"] = 2
-
-
-def _boolean_version(d):
-    d["bgc"] = True
-
-
-def _name_not_identifier(d):
-    d["name"] = "rc circuit"
-
-
-def _name_keyword(d):
-    d["name"] = "lambda"
-
-
-def _parameter_not_number(d):
-    d["parameters"]["R"] = "one"
-
-
-def _parameter_without_value(d):
-    d["parameters"]["C"] = {"unit": "F"}
-
-
-def _parameter_reserved_name(d):
-    d["parameters"]["pi"] = 3.0
-
-
-def _input_reserved_name(d):
-    d["inputs"] = ["t"]
-
-
-def _duplicate_input(d):
-    d["inputs"] = ["V", "V"]
-
-
-def _unknown_type(d):
-    d["elements"]["r"] = {"type": "Q", "resistance": "R"}
-
-
-def _field_of_other_type(d):
-    d["elements"]["src"] = {"type": "Se", "flow": "V"}
-
-
-def _junction_with_field(d):
-    d["elements"]["j"] = {"type": "1", "modulus": 2}
-
-
-def _r_without_coefficient(d):
-    d["elements"]["r"] = {"type": "R"}
-
-
-def _tf_without_modulus(d):
-    d["elements"]["tf"] = {"type": "TF"}
-
-
-def _missing_type(d):
-    d["elements"]["r"] = {"resistance": "R"}
-
-
-def _boolean_expression(d):
-    d["elements"]["src"] = {"type": "Se", "effort": True}
-
-
-def _empty_expression(d):
-    d["elements"]["src"] = {"type": "Se", "effort": "  "}
-
-
-def _c_law_wrong_form(d):
-    d["elements"]["c"] = {"type": "C", "law": "f = q/C"}
-
-
-def _law_not_string(d):
-    d["elements"]["r"] = {"type": "R", "law": 3}
-
-
-def _known_not_boolean(d):
-    d["elements"]["src"] = {"type": "Se", "effort": "V", "known": "no"}
-
-
-def _signal_not_identifier(d):
-    d["elements"]["i"] = {"type": "Df", "measures": "flow", "signal": "2x"}
-
-
-def _element_id_not_identifier(d):
-    d["elements"]["my-resistor"] = {"type": "R", "resistance": "R"}
-
-
-def _two_arrows(d):
-    d["bonds"][0] = "src -> j -> r"
-
-
-INVALID = {
-    "unknown top-level key": _unknown_section,
-    "R with resistance and law": _resistance_and_law,
-    "Df measures effort": _df_measures_effort,
-    "parameter with extra key": _parameter_extra_key,
-    "bond without arrow": _bond_without_arrow,
-    "missing bonds": _missing_bonds,
-    "wrong version": _wrong_version,
-    "boolean version": _boolean_version,
-    "name not an identifier": _name_not_identifier,
-    "name is a keyword": _name_keyword,
-    "parameter not a number": _parameter_not_number,
-    "parameter without value": _parameter_without_value,
-    "parameter with reserved name": _parameter_reserved_name,
-    "input with reserved name": _input_reserved_name,
-    "duplicate input": _duplicate_input,
-    "unknown element type": _unknown_type,
-    "field of another type": _field_of_other_type,
-    "junction with a field": _junction_with_field,
-    "R without resistance or law": _r_without_coefficient,
-    "TF without modulus": _tf_without_modulus,
-    "element without type": _missing_type,
-    "boolean expression": _boolean_expression,
-    "blank expression": _empty_expression,
-    "C law of the wrong form": _c_law_wrong_form,
-    "law not a string": _law_not_string,
-    "known not a boolean": _known_not_boolean,
-    "signal not an identifier": _signal_not_identifier,
-    "element id not an identifier": _element_id_not_identifier,
-    "bond with two arrows": _two_arrows,
+DELETE = object()
+#: What is wrong -> (the path of the change in the base document, the new value or DELETE).
+INVALID: dict[str, tuple[tuple[str | int, ...], Any]] = {
+    "unknown top-level key": (("foo",), 1),
+    "R with resistance and law": (
+        ("elements", "r"),
+        {"type": "R", "resistance": "R", "law": "e = R*f"},
+    ),
+    "Df measures effort": (("elements", "i"), {"type": "Df", "measures": "effort"}),
+    "parameter with extra key": (("parameters", "C"), {"value": 2.0, "units": "F"}),
+    "bond without arrow": (("bonds", 0), "src j"),
+    "missing bonds": (("bonds",), DELETE),
+    "wrong version": (("bgc",), 2),
+    "boolean version": (("bgc",), True),
+    "name not an identifier": (("name",), "rc circuit"),
+    "name is a keyword": (("name",), "lambda"),
+    "parameter not a number": (("parameters", "R"), "one"),
+    "parameter without value": (("parameters", "C"), {"unit": "F"}),
+    "parameter with reserved name": (("parameters", "pi"), 3.0),
+    "input with reserved name": (("inputs",), ["t"]),
+    "duplicate input": (("inputs",), ["V", "V"]),
+    "unknown element type": (("elements", "r"), {"type": "Q", "resistance": "R"}),
+    "field of another type": (("elements", "src"), {"type": "Se", "flow": "V"}),
+    "junction with a field": (("elements", "j"), {"type": "1", "modulus": 2}),
+    "R without resistance or law": (("elements", "r"), {"type": "R"}),
+    "TF without modulus": (("elements", "tf"), {"type": "TF"}),
+    "element without type": (("elements", "r"), {"resistance": "R"}),
+    "boolean expression": (("elements", "src"), {"type": "Se", "effort": True}),
+    "blank expression": (("elements", "src"), {"type": "Se", "effort": "  "}),
+    "C law of the wrong form": (("elements", "c"), {"type": "C", "law": "f = q/C"}),
+    "law not a string": (("elements", "r"), {"type": "R", "law": 3}),
+    "known not a boolean": (("elements", "src"), {"type": "Se", "effort": "V", "known": "no"}),
+    "signal not an identifier": (
+        ("elements", "i"),
+        {"type": "Df", "measures": "flow", "signal": "2x"},
+    ),
+    "element id not an identifier": (("elements", "my-resistor"), {"type": "R", "resistance": "R"}),
+    "bond with two arrows": (("bonds", 0), "src -> j -> r"),
 }
+
+
+def _changed(path: tuple[str | int, ...], value: Any) -> dict[str, Any]:
+    document = _rc()
+    target: Any = document
+    for part in path[:-1]:
+        target = target[part]
+    if value is DELETE:
+        del target[path[-1]]
+    else:
+        target[path[-1]] = value
+    return document
 
 
 def test_base_document_is_valid():
@@ -377,18 +281,15 @@ def test_base_document_is_valid():
     assert _loads(RC)
 
 
-@pytest.mark.parametrize("change", INVALID.values(), ids=list(INVALID))
-def test_invalid_document_is_rejected(change):
-    document = _rc()
-    change(document)
-    assert _errors(document), "the schema accepted an invalid document"
+@pytest.mark.parametrize(("path", "value"), INVALID.values(), ids=list(INVALID))
+def test_invalid_document_is_rejected(path, value):
+    assert _errors(_changed(path, value)), "the schema accepted an invalid document"
 
 
-@pytest.mark.parametrize("change", INVALID.values(), ids=list(INVALID))
-def test_loader_rejects_it_too(change):
-    document = _rc()
-    change(document)
-    assert not _loads(json.dumps(document)), "the loader accepted what the schema rejects"
+@pytest.mark.parametrize(("path", "value"), INVALID.values(), ids=list(INVALID))
+def test_loader_rejects_it_too(path, value):
+    document = json.dumps(_changed(path, value))
+    assert not _loads(document), "the loader accepted what the schema rejects"
 
 
 VALID = {
