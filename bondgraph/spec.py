@@ -138,7 +138,8 @@ def read_table(
 ) -> dict[str, Any]:
     """Check every key of ``node`` against ``table``; return key -> value for the valid ones.
 
-    Unknown keys are reported first, then each value that is not of its key's kind.
+    Unknown keys are reported first, then each value that is not of its key's kind, in the
+    table's order.
 
     ``readers`` replace the kind's check of the keys they name (a value checked against more
     of the model than the value itself, such as thresholds by detector).
@@ -151,11 +152,16 @@ def read_table(
             unknown = table.unknown.format(key=key, hint=hint, keys=keys, keys_or=keys_or)
             add(line_of(node, key), _at(table, where, key), unknown)
     values = {}
-    for key, value in node.items():
-        spec = table.by_name.get(key)
-        if spec is None:
+    for spec in table.keys:
+        key = spec.name
+        if key not in node:
             continue
-        line, at, read = line_of(node, key), _at(table, where, key), readers.get(key)
+        value, line, at, read = (
+            node[key],
+            line_of(node, key),
+            _at(table, where, key),
+            readers.get(key),
+        )
         result = read(value, line, at, add) if read else spec.kind.check(value, line, at, key, add)
         if result is not INVALID:
             values[key] = result
