@@ -204,7 +204,15 @@ def build_model(doc: Any, file: str) -> Model:
 
 
 def read_document(doc: LocatedMap) -> tuple[tuple[str, str], tuple[Found, ...]]:
-    """The top level: unknown sections, the format version, the name and the description."""
+    """The top level: unknown sections, the format version, the name and the description.
+
+    Returns
+    -------
+    tuple of (str, str)
+        The name and the description.
+    tuple of (line, where, message)
+        Every problem found in it.
+    """
     found, add = collecting()
     read_table(doc, DOCUMENT, "", add)
     version = doc.get("bgc")
@@ -237,7 +245,13 @@ def read_document(doc: LocatedMap) -> tuple[tuple[str, str], tuple[Found, ...]]:
 def warnings(
     doc: LocatedMap, parameters: Parameters, inputs: Inputs, elements: Elements
 ) -> tuple[str, ...]:
-    """Reserved sections, design sections without an observer, unused parameters and inputs."""
+    """Reserved sections, design sections without an observer, unused parameters and inputs.
+
+    Returns
+    -------
+    tuple of str
+        The warnings, in that order.
+    """
     found = [
         f"section '{k}' is reserved for a later version of bgc and is not used yet"
         for k in RESERVED_SECTIONS
@@ -280,7 +294,14 @@ def _plain(node: Any) -> Any:
 
 
 def read_parameters(doc: LocatedMap) -> tuple[Parameters, tuple[Found, ...]]:
-    """The ``parameters`` section: a number, or ``{value, unit, description, uncertainty}``."""
+    """The ``parameters`` section: a number, or ``{value, unit, description, uncertainty}``.
+
+    Returns
+    -------
+    Parameters
+    tuple of (line, where, message)
+        Every problem found in it.
+    """
     node = doc.get("parameters", LocatedMap())
     if node is None:
         return Parameters(), ()
@@ -353,7 +374,14 @@ def _float_or_none(text: str) -> float | None:
 
 
 def read_inputs(doc: LocatedMap) -> tuple[Inputs, tuple[Found, ...]]:
-    """The ``inputs`` section: names, or ``{name, unit, description}``."""
+    """The ``inputs`` section: names, or ``{name, unit, description}``.
+
+    Returns
+    -------
+    Inputs
+    tuple of (line, where, message)
+        Every problem found in it.
+    """
     node = doc.get("inputs", [])
     if node is None:
         return Inputs(), ()
@@ -388,7 +416,14 @@ def read_elements(
     doc: LocatedMap, parameters: Parameters, inputs: Inputs
 ) -> tuple[Elements, tuple[Found, ...]]:
     """The ``elements`` section, with the symbols their expressions may use (parameters,
-    inputs, the signals detectors name, and ``t``)."""
+    inputs, the signals detectors name, and ``t``).
+
+    Returns
+    -------
+    Elements
+    tuple of (line, where, message)
+        Every problem found in it.
+    """
     found, add = collecting()
     node: Any = doc.get("elements")
     nodes = _element_nodes(doc, node, add)
@@ -612,7 +647,14 @@ def _law(
 
 
 def read_bonds(doc: LocatedMap, elements: Elements) -> tuple[Bonds, tuple[Found, ...]]:
-    """The ``bonds`` section: ``"tail -> head"`` between elements of the model."""
+    """The ``bonds`` section: ``"tail -> head"`` between elements of the model.
+
+    Returns
+    -------
+    Bonds
+    tuple of (line, where, message)
+        Every problem found in it.
+    """
     node = doc.get("bonds")
     if node is None:
         return Bonds((), frozenset()), ((1, "bonds", "missing section 'bonds'"),)
@@ -650,7 +692,13 @@ def read_bonds(doc: LocatedMap, elements: Elements) -> tuple[Bonds, tuple[Found,
 
 
 def check_generated_names(doc: LocatedMap, elements: Elements) -> tuple[Found, ...]:
-    """Names bgc generates (signals, outputs, output errors, states) must not clash."""
+    """Names bgc generates (signals, outputs, output errors, states) must not clash.
+
+    Returns
+    -------
+    tuple of (line, where, message)
+        Every problem found.
+    """
     found, add = collecting()
     node = doc.get("elements")
     taken: dict[str, str] = {name: "a model name" for name in elements.symbols}
@@ -719,7 +767,13 @@ def check_generated_names(doc: LocatedMap, elements: Elements) -> tuple[Found, .
 
 
 def check_ports(doc: LocatedMap, elements: Elements, bonds: Bonds) -> tuple[Found, ...]:
-    """Each element's power bonds: how many, and which way; a detector's one signal bond."""
+    """Each element's power bonds: how many, and which way; a detector's one signal bond.
+
+    Returns
+    -------
+    tuple of (line, where, message)
+        Every problem found.
+    """
     found, add = collecting()
     node, by_id = doc.get("elements"), elements.by_id
     into: dict[str, list[Bond]] = {e.id: [] for e in elements.elements}

@@ -127,6 +127,8 @@ class Channels:
 
 @dataclass(frozen=True)
 class Initial:
+    """The ``initial`` section: the plant's and the observer's initial states."""
+
     x: tuple[float, ...] | None
     x_hat: tuple[float, ...] | None
     lines: Mapping[str, int | None]
@@ -186,6 +188,8 @@ class Detection:
 
 @dataclass(frozen=True)
 class Sections:
+    """The observer-design and detection sections read (None: not in the model)."""
+
     faults: Channels | None = None
     disturbances: Channels | None = None
     initial: Initial | None = None
@@ -215,10 +219,10 @@ class Model:
     symbols : mapping of str to sympy.Symbol
         Every name an expression may use: parameters, inputs, signals and ``t``.
     reserved : mapping of str to object
-        Sections reserved for later stages (``detection``, ``scenarios``), as plain data.
+        Sections reserved for later versions (``scenarios``), as plain data.
     sections : Sections
-        The observer-design sections (``faults``, ``disturbances``, ``initial``,
-        ``observer``), checked for structure.
+        The observer-design and detection sections (``faults``, ``disturbances``,
+        ``initial``, ``observer``, ``detection``), checked for structure.
     warnings : tuple of str
     input_units : mapping of str to str
         The declared units of inputs.

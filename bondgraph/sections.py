@@ -32,6 +32,7 @@ from .errors import did_you_mean
 from .expr import RESERVED_NAMES, is_identifier
 from .model import Channels, Detection, Element, Entry, Initial, ObserverSpec, Sections
 from .spec import (
+    DESIGN_SECTIONS,
     DETECTION,
     DOCUMENT,
     ENTRY,
@@ -255,9 +256,7 @@ def read_sections(
         Every problem found in them.
     """
     found, add = collecting()
-    lines = {
-        k: line_of(doc, k) for k in ("faults", "disturbances", "initial", "observer", "detection")
-    }
+    lines = {k: line_of(doc, k) for k in DESIGN_SECTIONS}
     faults = disturbances = None
     if "faults" in doc:
         faults = _channels(

@@ -141,8 +141,23 @@ def read_table(
     Unknown keys are reported first, then each value that is not of its key's kind, in the
     table's order.
 
-    ``readers`` replace the kind's check of the keys they name (a value checked against more
-    of the model than the value itself, such as thresholds by detector).
+    Parameters
+    ----------
+    node : mapping
+        A located mapping of the model (:class:`~bgc.bondgraph.yamlio.LocatedMap`).
+    table : Table
+    where : str
+        What the mapping is, for the problems (``"observer"``, ``"parameters.K"``).
+    add : callable
+        ``add(line, where, message)`` records a problem.
+    **readers : callable
+        Replace the kind's check of the keys they name (a value checked against more of the
+        model than the value itself, such as thresholds by detector).
+
+    Returns
+    -------
+    dict
+        Key -> value read, for the keys that are in the table and valid.
     """
     names = table.names
     for key in node:
