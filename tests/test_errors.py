@@ -450,3 +450,26 @@ def test_constant_parts_that_are_fine():
         GOOD.replace("effort: V}", 'effort: "V*pi/2 + sqrt(2) + exp(-700)"}'), "m.yaml"
     )
     assert model.by_id["src"].attrs["effort"].has(sympy.pi)
+
+
+def test_each_part_is_a_pure_function_of_the_document():
+    """Checking a document twice finds the same problems and leaves the document as it was;
+    the bonds' problems come from the bonds part alone."""
+    from bgc.bondgraph import loader
+    from bgc.bondgraph.yamlio import read_yaml
+
+    text = GOOD.replace("- j -> c", "- j -> cc\n  - j -> j").replace("R: 1.0", "R: one")
+    document = read_yaml(text, "m.yaml")
+    before = repr(document)
+    first = {p.message for p in problems(text)}
+    parameters, _ = loader.read_parameters(document)
+    inputs, _ = loader.read_inputs(document)
+    elements, _ = loader.read_elements(document, parameters, inputs)
+    bonds, found = loader.read_bonds(document, elements)
+    assert [b.index for b in bonds.bonds] == [1, 2]
+    assert {message for _, _, message in found} == {
+        "bond 'j -> cc' refers to unknown element 'cc' (did you mean 'c'?)",
+        "bond 'j -> j' connects 'j' to itself",
+    }
+    assert {m for _, _, m in found} < first == {p.message for p in problems(text)}
+    assert repr(document) == before
