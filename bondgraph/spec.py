@@ -171,12 +171,8 @@ def read_table(
         key = spec.name
         if key not in node:
             continue
-        value, line, at, read = (
-            node[key],
-            line_of(node, key),
-            _at(table, where, key),
-            readers.get(key),
-        )
+        value, line, at = node[key], line_of(node, key), _at(table, where, key)
+        read = readers.get(key)
         result = read(value, line, at, add) if read else spec.kind.check(value, line, at, key, add)
         if result is not INVALID:
             values[key] = result
