@@ -7,6 +7,7 @@ type allows, the detector choices and the reserved names are compared with the c
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import json
 import keyword
@@ -408,3 +409,29 @@ def test_documented_key_tables_match_the_spec(first: str, table: spec.Table):
             assert row["Required"] == ("yes" if key.name in table.required else "no"), key.name
         if "Default" in row:
             assert row["Default"].replace("`", "") == key.default, key.name
+
+
+def test_documented_defaults_are_the_ones_applied():
+    """The spec's defaults (which the docs' tables show) are those the code applies."""
+    from bgc.bondgraph.model import Detection
+    from bgc.synthesis.observer import Settings
+    from bgc.synthesis.setup import SETTING_FIELDS
+
+    applied = {
+        **{f.name: f.default for f in dataclasses.fields(Settings)},
+        **{f"detection.{f.name}": f.default for f in dataclasses.fields(Detection)},
+    }
+    keys = [(SETTING_FIELDS.get(k.name), k) for k in vocabulary.OBSERVER.keys]
+    keys += [(f"detection.{k.name}", k) for k in spec.DETECTION.keys]
+    compared = 0
+    for name, key in keys:
+        if name not in applied or applied[name] is dataclasses.MISSING:
+            continue  # read elsewhere (ranges, region, operating point, thresholds)
+        value, compared = applied[name], compared + 1
+        if value is None:
+            assert key.default in ("none", "slowest observer mode"), key.name
+        elif isinstance(value, bool | str):
+            assert key.default == (str(value).lower() if isinstance(value, bool) else value)
+        else:
+            assert float(key.default) == value, key.name
+    assert compared == 16
