@@ -7,20 +7,23 @@ type allows, the detector choices and the reserved names are compared with the c
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import json
 import keyword
+import re
 from pathlib import Path
 from typing import Any
 
 import jsonschema
 import pytest
 
-from bgc.bondgraph import expr, loader
+from bgc.bondgraph import expr, loader, sections, spec
 from bgc.bondgraph.elements import TYPE_NAMES
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.generators import chain_model_text
 from bgc.bondgraph.yamlio import read_yaml
+from bgc.synthesis import vocabulary
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMA_FILE = ROOT / "bondgraph" / "schema" / "model.schema.json"
@@ -132,27 +135,52 @@ def test_every_property_has_a_description():
     assert not missing
 
 
-def test_top_level_sections_match_loader():
-    properties = set(SCHEMA["properties"])
-    assert properties == {
-        *loader.TOP_LEVEL_KEYS,
-        *loader.DESIGN_SECTIONS,
-        *loader.RESERVED_SECTIONS,
-    }
+def test_schema_is_derived_from_the_spec():
+    """The packaged file is what ``python -m bgc.bondgraph.sections`` writes."""
+    text = json.dumps(sections.derive_schema(SCHEMA), indent=2) + "\n"
+    assert _packaged_schema_text() == text, "run python -m bgc.bondgraph.sections"
+
+
+def test_top_level_sections_match_the_spec():
+    assert list(SCHEMA["properties"]) == list(spec.DOCUMENT.names)
     assert SCHEMA["additionalProperties"] is False
     assert set(SCHEMA["required"]) == {"bgc", "name", "elements", "bonds"}
-    assert SCHEMA["properties"]["bgc"]["const"] == loader.FORMAT_VERSION
+    assert SCHEMA["properties"]["bgc"]["const"] == spec.FORMAT_VERSION
+    assert spec.RESERVED_SECTIONS == ("scenarios",)
     parameter = SCHEMA["$defs"]["parameter"]
-    assert set(parameter["properties"]) == set(loader.PARAMETER_KEYS)
+    assert set(parameter["properties"]) == {"value", "unit", "description", "uncertainty"}
+
+
+KINDS = {
+    "positive": (spec.POSITIVE, [1e-9, 3, 2.5], [0, -1, True, "1", None]),
+    "nonnegative": (spec.NONNEGATIVE, [0, 0.0, 7], [-1e-9, False, "x", [1]]),
+    "count": (spec.COUNT, [1, 160], [0, 1.5, True, "2"]),
+    "samples >= 0": (spec.samples(0), [0, 80], [-1, 2.5, False]),
+    "flag": (spec.FLAG, [True, False], [0, 1, "true", None]),
+    "vector": (spec.VECTOR, [[], [1, 2.5]], [[1, "a"], 3, [True], None]),
+    "choice": (spec.choice("min-mu", "paper"), ["paper"], ["Paper", 3, None]),
+}
+
+
+@pytest.mark.parametrize("name", list(KINDS))
+def test_a_kind_checks_what_its_schema_says(name: str):
+    """A kind's check and its JSON Schema agree, at and around the bounds."""
+    kind, good, bad = KINDS[name]
+    validator = jsonschema.Draft202012Validator(dict(kind.schema or {}))
+    for value, valid in [*((v, True) for v in good), *((v, False) for v in bad)]:
+        problems, add = spec.collecting()
+        kind.check(value, 1, "x", "k", add)
+        assert (not problems) is valid is validator.is_valid(value), value
+    problems, add = spec.collecting()
+    kind.check(float("nan"), 7, "observer.beta", "beta", add)
+    assert problems == [(7, "observer.beta", f"expected {kind.expected}, found float nan")]
 
 
 def test_design_section_keys_match_the_code():
-    from bgc.bondgraph import sections
-
     observer = SCHEMA["properties"]["observer"]
-    assert set(observer["properties"]) == set(sections.OBSERVER_KEYS)
+    assert list(observer["properties"]) == list(vocabulary.OBSERVER.names)
     point = observer["properties"]["operating_point"]
-    assert set(point["properties"]) == set(sections.OPERATING_POINT_KEYS)
+    assert set(point["properties"]) == {"x", "u"}
     assert point["additionalProperties"] is False
     base = _rc()
     for value, valid in (
@@ -196,153 +224,57 @@ def test_generated_chain_validates(sensors: bool):
 # --- (c) invalid documents are rejected ------------------------------------------------
 
 
-def _unknown_section(d):
-    d["foo"] = 1
-
-
-def _resistance_and_law(d):
-    d["elements"]["r"] = {"type": "R", "resistance": "R", "law": "e = R*f"}
-
-
-def _df_measures_effort(d):
-    d["elements"]["i"] = {"type": "Df", "measures": "effort"}
-
-
-def _parameter_extra_key(d):
-    d["parameters"]["C"] = {"value": 2.0, "units": "F"}
-
-
-def _bond_without_arrow(d):
-    d["bonds"][0] = "src j"
-
-
-def _missing_bonds(d):
-    del d["bonds"]
-
-
-def _wrong_version(d):
-    d["bgc"] = 2
-
-
-def _boolean_version(d):
-    d["bgc"] = True
-
-
-def _name_not_identifier(d):
-    d["name"] = "rc circuit"
-
-
-def _name_keyword(d):
-    d["name"] = "lambda"
-
-
-def _parameter_not_number(d):
-    d["parameters"]["R"] = "one"
-
-
-def _parameter_without_value(d):
-    d["parameters"]["C"] = {"unit": "F"}
-
-
-def _parameter_reserved_name(d):
-    d["parameters"]["pi"] = 3.0
-
-
-def _input_reserved_name(d):
-    d["inputs"] = ["t"]
-
-
-def _duplicate_input(d):
-    d["inputs"] = ["V", "V"]
-
-
-def _unknown_type(d):
-    d["elements"]["r"] = {"type": "Q", "resistance": "R"}
-
-
-def _field_of_other_type(d):
-    d["elements"]["src"] = {"type": "Se", "flow": "V"}
-
-
-def _junction_with_field(d):
-    d["elements"]["j"] = {"type": "1", "modulus": 2}
-
-
-def _r_without_coefficient(d):
-    d["elements"]["r"] = {"type": "R"}
-
-
-def _tf_without_modulus(d):
-    d["elements"]["tf"] = {"type": "TF"}
-
-
-def _missing_type(d):
-    d["elements"]["r"] = {"resistance": "R"}
-
-
-def _boolean_expression(d):
-    d["elements"]["src"] = {"type": "Se", "effort": True}
-
-
-def _empty_expression(d):
-    d["elements"]["src"] = {"type": "Se", "effort": "  "}
-
-
-def _c_law_wrong_form(d):
-    d["elements"]["c"] = {"type": "C", "law": "f = q/C"}
-
-
-def _law_not_string(d):
-    d["elements"]["r"] = {"type": "R", "law": 3}
-
-
-def _known_not_boolean(d):
-    d["elements"]["src"] = {"type": "Se", "effort": "V", "known": "no"}
-
-
-def _signal_not_identifier(d):
-    d["elements"]["i"] = {"type": "Df", "measures": "flow", "signal": "2x"}
-
-
-def _element_id_not_identifier(d):
-    d["elements"]["my-resistor"] = {"type": "R", "resistance": "R"}
-
-
-def _two_arrows(d):
-    d["bonds"][0] = "src -> j -> r"
-
-
-INVALID = {
-    "unknown top-level key": _unknown_section,
-    "R with resistance and law": _resistance_and_law,
-    "Df measures effort": _df_measures_effort,
-    "parameter with extra key": _parameter_extra_key,
-    "bond without arrow": _bond_without_arrow,
-    "missing bonds": _missing_bonds,
-    "wrong version": _wrong_version,
-    "boolean version": _boolean_version,
-    "name not an identifier": _name_not_identifier,
-    "name is a keyword": _name_keyword,
-    "parameter not a number": _parameter_not_number,
-    "parameter without value": _parameter_without_value,
-    "parameter with reserved name": _parameter_reserved_name,
-    "input with reserved name": _input_reserved_name,
-    "duplicate input": _duplicate_input,
-    "unknown element type": _unknown_type,
-    "field of another type": _field_of_other_type,
-    "junction with a field": _junction_with_field,
-    "R without resistance or law": _r_without_coefficient,
-    "TF without modulus": _tf_without_modulus,
-    "element without type": _missing_type,
-    "boolean expression": _boolean_expression,
-    "blank expression": _empty_expression,
-    "C law of the wrong form": _c_law_wrong_form,
-    "law not a string": _law_not_string,
-    "known not a boolean": _known_not_boolean,
-    "signal not an identifier": _signal_not_identifier,
-    "element id not an identifier": _element_id_not_identifier,
-    "bond with two arrows": _two_arrows,
+DELETE = object()
+#: What is wrong -> (the path of the change in the base document, the new value or DELETE).
+INVALID: dict[str, tuple[tuple[str | int, ...], Any]] = {
+    "unknown top-level key": (("foo",), 1),
+    "R with resistance and law": (
+        ("elements", "r"),
+        {"type": "R", "resistance": "R", "law": "e = R*f"},
+    ),
+    "Df measures effort": (("elements", "i"), {"type": "Df", "measures": "effort"}),
+    "parameter with extra key": (("parameters", "C"), {"value": 2.0, "units": "F"}),
+    "bond without arrow": (("bonds", 0), "src j"),
+    "missing bonds": (("bonds",), DELETE),
+    "wrong version": (("bgc",), 2),
+    "boolean version": (("bgc",), True),
+    "name not an identifier": (("name",), "rc circuit"),
+    "name is a keyword": (("name",), "lambda"),
+    "parameter not a number": (("parameters", "R"), "one"),
+    "parameter without value": (("parameters", "C"), {"unit": "F"}),
+    "parameter with reserved name": (("parameters", "pi"), 3.0),
+    "input with reserved name": (("inputs",), ["t"]),
+    "duplicate input": (("inputs",), ["V", "V"]),
+    "unknown element type": (("elements", "r"), {"type": "Q", "resistance": "R"}),
+    "field of another type": (("elements", "src"), {"type": "Se", "flow": "V"}),
+    "junction with a field": (("elements", "j"), {"type": "1", "modulus": 2}),
+    "R without resistance or law": (("elements", "r"), {"type": "R"}),
+    "TF without modulus": (("elements", "tf"), {"type": "TF"}),
+    "element without type": (("elements", "r"), {"resistance": "R"}),
+    "boolean expression": (("elements", "src"), {"type": "Se", "effort": True}),
+    "blank expression": (("elements", "src"), {"type": "Se", "effort": "  "}),
+    "C law of the wrong form": (("elements", "c"), {"type": "C", "law": "f = q/C"}),
+    "law not a string": (("elements", "r"), {"type": "R", "law": 3}),
+    "known not a boolean": (("elements", "src"), {"type": "Se", "effort": "V", "known": "no"}),
+    "signal not an identifier": (
+        ("elements", "i"),
+        {"type": "Df", "measures": "flow", "signal": "2x"},
+    ),
+    "element id not an identifier": (("elements", "my-resistor"), {"type": "R", "resistance": "R"}),
+    "bond with two arrows": (("bonds", 0), "src -> j -> r"),
 }
+
+
+def _changed(path: tuple[str | int, ...], value: Any) -> dict[str, Any]:
+    document = _rc()
+    target: Any = document
+    for part in path[:-1]:
+        target = target[part]
+    if value is DELETE:
+        del target[path[-1]]
+    else:
+        target[path[-1]] = value
+    return document
 
 
 def test_base_document_is_valid():
@@ -350,18 +282,15 @@ def test_base_document_is_valid():
     assert _loads(RC)
 
 
-@pytest.mark.parametrize("change", INVALID.values(), ids=list(INVALID))
-def test_invalid_document_is_rejected(change):
-    document = _rc()
-    change(document)
-    assert _errors(document), "the schema accepted an invalid document"
+@pytest.mark.parametrize(("path", "value"), INVALID.values(), ids=list(INVALID))
+def test_invalid_document_is_rejected(path, value):
+    assert _errors(_changed(path, value)), "the schema accepted an invalid document"
 
 
-@pytest.mark.parametrize("change", INVALID.values(), ids=list(INVALID))
-def test_loader_rejects_it_too(change):
-    document = _rc()
-    change(document)
-    assert not _loads(json.dumps(document)), "the loader accepted what the schema rejects"
+@pytest.mark.parametrize(("path", "value"), INVALID.values(), ids=list(INVALID))
+def test_loader_rejects_it_too(path, value):
+    document = json.dumps(_changed(path, value))
+    assert not _loads(document), "the loader accepted what the schema rejects"
 
 
 VALID = {
@@ -391,7 +320,7 @@ def test_empty_sections_and_reserved_sections():
     document["elements"]["src"]["effort"] = 1
     document["elements"]["r"]["resistance"] = 2
     document["elements"]["c"]["capacitance"] = 3
-    for section in loader.RESERVED_SECTIONS:
+    for section in spec.RESERVED_SECTIONS:
         document[section] = {"anything": [1, 2, 3]}
     assert _errors(document) == []
     assert _loads(json.dumps(document))
@@ -416,11 +345,11 @@ def test_schema_fields_match_element_type(name: str):
     target = _type_branches()[name]
     assert target["additionalProperties"] is False
     assert set(target["properties"]) == {*etype.fields, "type"}
-    required = {k for k, spec in etype.fields.items() if spec.required}
+    required = {k for k, field in etype.fields.items() if field.required}
     assert set(target.get("required", [])) == {"type", *required}
-    for field_name, spec in etype.fields.items():
-        if spec.kind == "choice":
-            assert set(target["properties"][field_name]["enum"]) == set(spec.choices)
+    for field_name, field in etype.fields.items():
+        if field.kind == "choice":
+            assert set(target["properties"][field_name]["enum"]) == set(field.choices)
     if etype.law_form:
         coefficient = next(k for k in etype.fields if k != "law")
         alternatives = [set(alt["required"]) for alt in target["oneOf"]]
@@ -445,3 +374,64 @@ def test_documented_example_is_the_zoo_file_and_valid():
     for text in documented:
         assert _errors(read_yaml(text, "model-format.md")) == []
         assert _loads(text)
+
+
+def _documented_key_tables() -> list[dict[str, dict[str, str]]]:
+    """Every table of docs/model-format.md whose first column is "Key": key -> its row."""
+    text = (ROOT / "docs" / "model-format.md").read_text(encoding="utf-8")
+    tables = []
+    for block in text.split("\n\n"):
+        rows = [line for line in block.splitlines() if line.startswith("|")]
+        if not rows or not rows[0].startswith("| Key |"):
+            continue
+        header = [cell.strip() for cell in rows[0].strip("|").split("|")]
+        table = {}
+        for row in rows[2:]:
+            cells = dict(zip(header, (c.strip() for c in row.strip("|").split("|")), strict=False))
+            for key in re.findall(r"`([^`]+)`", cells["Key"]):
+                table[key] = cells
+        tables.append(table)
+    return tables
+
+
+@pytest.mark.parametrize(
+    ("first", "table"),
+    [("bgc", spec.DOCUMENT), ("form", vocabulary.OBSERVER), ("dt", spec.DETECTION)],
+    ids=["top level", "observer", "detection"],
+)
+def test_documented_key_tables_match_the_spec(first: str, table: spec.Table):
+    """The docs list every key in the spec's order, with its default and whether required."""
+    (documented,) = [t for t in _documented_key_tables() if next(iter(t)) == first]
+    assert list(documented) == list(table.names)
+    for key in table.keys:
+        row = documented[key.name]
+        if "Required" in row:
+            assert row["Required"] == ("yes" if key.name in table.required else "no"), key.name
+        if "Default" in row:
+            assert row["Default"].replace("`", "") == key.default, key.name
+
+
+def test_documented_defaults_are_the_ones_applied():
+    """The spec's defaults (which the docs' tables show) are those the code applies."""
+    from bgc.bondgraph.model import Detection
+    from bgc.synthesis.observer import Settings
+    from bgc.synthesis.setup import SETTING_FIELDS
+
+    applied = {
+        **{f.name: f.default for f in dataclasses.fields(Settings)},
+        **{f"detection.{f.name}": f.default for f in dataclasses.fields(Detection)},
+    }
+    keys = [(SETTING_FIELDS.get(k.name), k) for k in vocabulary.OBSERVER.keys]
+    keys += [(f"detection.{k.name}", k) for k in spec.DETECTION.keys]
+    compared = 0
+    for name, key in keys:
+        if name not in applied or applied[name] is dataclasses.MISSING:
+            continue  # read elsewhere (ranges, region, operating point, thresholds)
+        value, compared = applied[name], compared + 1
+        if value is None:
+            assert key.default in ("none", "slowest observer mode"), key.name
+        elif isinstance(value, bool | str):
+            assert key.default == (str(value).lower() if isinstance(value, bool) else value)
+        else:
+            assert float(key.default) == value, key.name
+    assert compared == 16
