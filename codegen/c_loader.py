@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .c_interface import DIMENSIONS, FUNCTIONS, RUNTIME_VERSION
+
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 STATUS = {
@@ -51,7 +53,8 @@ def _compiler() -> str:
 
 
 def _library(source: Path, cache: Path) -> Path:
-    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    key = source.read_bytes() + f"{CFLAGS} runtime {RUNTIME_VERSION}".encode()
+    digest = hashlib.sha256(key).hexdigest()[:16]
     target = cache / f"{source.stem}_{digest}.so"
     if target.exists():
         return target
@@ -83,29 +86,29 @@ def _array(a, width: int, what: str, n: int | None = None) -> np.ndarray:
 class CResiduals:
     """The generated C functions of one model, called with numpy arrays."""
 
-    def __init__(self, library: ctypes.CDLL, name: str, header: str):
+    def __init__(self, library: ctypes.CDLL, name: str):
         self._lib = library
         self.name = name
-        for function in ("digest", "param_names"):
-            getattr(library, f"{name}_{function}").restype = ctypes.c_char_p
-            getattr(library, f"{name}_{function}").argtypes = []
-        self.digest = getattr(library, f"{name}_digest")().decode()
-        names = getattr(library, f"{name}_param_names")().decode()
+        #: the bound functions of :data:`bgc.codegen.c_interface.FUNCTIONS`, by name
+        self.functions = {}
+        for function in FUNCTIONS:
+            bound = getattr(library, f"{name}_{function.name}")
+            bound.restype, bound.argtypes = function.ctypes()
+            self.functions[function.name] = bound
+        self.digest = self.functions["digest"]().decode()
+        names = self.functions["param_names"]().decode()
         self.parameter_names = tuple(names.split(",")) if names else ()
         fields = [(f"p_{p}", ctypes.c_double) for p in self.parameter_names] or [
             ("unused", ctypes.c_double)
         ]
         self._params_type = type(f"{name}_params", (ctypes.Structure,), {"_fields_": fields})
-        macros = dict(re.findall(rf"#define {name.upper()}_(\w+) (\d+)", header))
-        self.n_states = int(macros["N_STATES"])
-        self.n_inputs = int(macros["N_INPUTS"])
-        self.n_outputs = int(macros["N_OUTPUTS"])
-        self.n_signal_inputs = int(macros["N_SIGNAL_INPUTS"])
-        self.n_arrs = int(macros["N_ARRS"])
-        self.n_rows = int(macros["N_ROWS"])
-        gain = getattr(library, f"{name}_observer_gain")
-        gain.restype, gain.argtypes = ctypes.POINTER(ctypes.c_double), []
-        pointer = gain()
+        sizes = dict(
+            zip(DIMENSIONS, self.functions["dimensions"]()[: len(DIMENSIONS)], strict=True)
+        )
+        self.n_states, self.n_inputs = sizes["N_STATES"], sizes["N_INPUTS"]
+        self.n_outputs, self.n_signal_inputs = sizes["N_OUTPUTS"], sizes["N_SIGNAL_INPUTS"]
+        self.n_arrs, self.n_rows = sizes["N_ARRS"], sizes["N_ROWS"]
+        pointer = self.functions["observer_gain"]()
         #: the certified observer gain compiled into the library, (states, outputs), or None
         self.observer_gain = (
             None
@@ -114,25 +117,11 @@ class CResiduals:
             .reshape(self.n_states, self.n_outputs)
             .copy()
         )
-        getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
-        getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
-        for function in (
-            "state_derivative",
-            "outputs",
-            "arrs",
-            "earrs",
-            "iearrs_window",
-            "iearrs_window_exact",
-            "iearrs_absolute",
-            "evaluation_function",
-            "alarms",
-        ):
-            getattr(library, f"{name}_{function}").restype = ctypes.c_int
 
     def params(self, overrides: Mapping[str, float] | None = None):
         """The params struct: the model's values, with ``overrides``."""
         params = self._params_type()
-        getattr(self._lib, f"{self.name}_params_default")(ctypes.byref(params))
+        self.functions["params_default"](ctypes.byref(params))
         for key, value in (overrides or {}).items():
             if key not in self.parameter_names:
                 raise ValueError(f"unknown parameter {key!r}")
@@ -140,7 +129,7 @@ class CResiduals:
         return params
 
     def _call(self, function: str, *args) -> None:
-        status = getattr(self._lib, f"{self.name}_{function}")(*args)
+        status = self.functions[function](*args)
         if status != 0:
             raise CResidualError(f"{self.name}_{function}: {STATUS.get(status, status)}")
 
@@ -161,9 +150,9 @@ class CResiduals:
             ctypes.byref(self.params(params)),
             ctypes.c_size_t(n),
             self._p(x),
-            ctypes.c_ssize_t(x.shape[1]),
+            x.shape[1],
             self._p(u) if u.size else None,
-            ctypes.c_ssize_t(max(u.shape[1], 0)),
+            max(u.shape[1], 0),
             None if times is None else self._p(times),
             self._p(out),
             ctypes.c_ssize_t(width),
@@ -184,13 +173,13 @@ class CResiduals:
         out = (ctypes.c_int * J.size)()
         self._call(
             "alarms",
-            ctypes.c_size_t(J.shape[0]),
-            ctypes.c_size_t(J.shape[1]),
+            J.shape[0],
+            J.shape[1],
             self._p(J),
-            ctypes.c_ssize_t(J.shape[1]),
+            J.shape[1],
             self._p(limits),
             out,
-            ctypes.c_ssize_t(J.shape[1]),
+            J.shape[1],
         )
         return np.array(out[:], dtype=bool).reshape(J.shape)
 
@@ -208,15 +197,15 @@ class CResiduals:
         self._call(
             "arrs",
             ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(t[0]),
+            len(t),
+            t[0],
             ctypes.c_double(dt),
             self._p(y),
-            ctypes.c_ssize_t(y.shape[1]),
+            y.shape[1],
             self._p(u) if u.size else None,
-            ctypes.c_ssize_t(u.shape[1]),
+            u.shape[1],
             self._p(out),
-            ctypes.c_ssize_t(self.n_arrs),
+            self.n_arrs,
         )
         return out
 
@@ -229,37 +218,37 @@ class CResiduals:
         self._call(
             "earrs",
             ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(t[0]),
+            len(t),
+            t[0],
             ctypes.c_double(dt),
             ctypes.c_int(1 if form == "exact" else 0),
             self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
+            e.shape[1],
             self._p(y),
-            ctypes.c_ssize_t(y.shape[1]),
+            y.shape[1],
             self._p(u) if u.size else None,
-            ctypes.c_ssize_t(u.shape[1]),
+            u.shape[1],
             self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
+            self.n_rows,
         )
         return out
 
     def iearrs_window(self, t, e, window: int, params=None) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         e = _array(e, self.n_outputs, "e", len(t))
-        size = getattr(self._lib, f"{self.name}_iearrs_window_work_size")(ctypes.c_size_t(window))
+        size = self.functions["iearrs_window_work_size"](window)
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
         self._call(
             "iearrs_window",
             ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(float(t[1] - t[0])),
+            len(t),
+            float(t[1] - t[0]),
             ctypes.c_size_t(window),
             self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
+            e.shape[1],
             self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
+            self.n_rows,
             self._p(work),
             ctypes.c_size_t(size),
         )
@@ -277,27 +266,24 @@ class CResiduals:
     def iearrs_window_exact(self, t, e, window: int, y, u=None, params=None) -> np.ndarray:
         t, dt, y, u = self._signals(t, y, u)
         e = _array(e, self.n_outputs, "e", len(t))
-        size_of = getattr(self._lib, f"{self.name}_iearrs_window_exact_work_size")
-        size_of.restype = ctypes.c_size_t
-        size_of.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-        size = size_of(window, len(t))
+        size = self.functions["iearrs_window_exact_work_size"](window, len(t))
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
         self._call(
             "iearrs_window_exact",
             ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(t[0]),
+            len(t),
+            t[0],
             ctypes.c_double(dt),
             ctypes.c_size_t(window),
             self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
+            e.shape[1],
             self._p(y),
-            ctypes.c_ssize_t(y.shape[1]),
+            y.shape[1],
             self._p(u) if u.size else None,
-            ctypes.c_ssize_t(u.shape[1]),
+            u.shape[1],
             self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
+            self.n_rows,
             self._p(work),
             ctypes.c_size_t(size),
         )
@@ -310,12 +296,12 @@ class CResiduals:
         self._call(
             "iearrs_absolute",
             ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(float(t[1] - t[0])),
+            len(t),
+            float(t[1] - t[0]),
             self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
+            e.shape[1],
             self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
+            self.n_rows,
         )
         return out
 
@@ -324,15 +310,15 @@ class CResiduals:
         out = np.empty_like(r)
         self._call(
             "evaluation_function",
-            ctypes.c_size_t(r.shape[0]),
-            ctypes.c_size_t(r.shape[1]),
+            r.shape[0],
+            r.shape[1],
             ctypes.c_double(dt),
             ctypes.c_size_t(samples),
             ctypes.c_size_t(t0),
             self._p(r),
-            ctypes.c_ssize_t(r.shape[1]),
+            r.shape[1],
             self._p(out),
-            ctypes.c_ssize_t(r.shape[1]),
+            r.shape[1],
         )
         return out
 
@@ -352,20 +338,13 @@ class CDetector:
         params=None,
         window: int = 0,
     ):
-        lib, name = residuals._lib, residuals.name
+        functions = residuals.functions
         self._r = residuals
-        for function in ("detector_size", "detector_work_size", "detector_init_work_size"):
-            getattr(lib, f"{name}_{function}").restype = ctypes.c_size_t
-        getattr(lib, f"{name}_detector_work_size").argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-        for function in ("detector_init", "detector_step"):
-            getattr(lib, f"{name}_{function}").restype = ctypes.c_int
-        self._outside = getattr(lib, f"{name}_detector_outside", None)
-        if self._outside is not None:
-            self._outside.restype = ctypes.c_size_t
-        self._state = (ctypes.c_char * getattr(lib, f"{name}_detector_size")())()
-        self._keep = np.zeros(getattr(lib, f"{name}_detector_work_size")(samples, window))
+        self._outside = functions["detector_outside"]
+        self._state = (ctypes.c_char * functions["detector_size"]())()
+        self._keep = np.zeros(functions["detector_work_size"](samples, window))
         self.window = window
-        work = np.zeros(getattr(lib, f"{name}_detector_init_work_size")())
+        work = np.zeros(functions["detector_init_work_size"]())
         gain = np.ascontiguousarray(
             np.asarray(gain, dtype=float).reshape(residuals.n_states, residuals.n_outputs)
         )
@@ -382,9 +361,9 @@ class CDetector:
             ctypes.c_size_t(window),
             ctypes.c_int(1 if form == "exact" else 0),
             residuals._p(self._keep),
-            ctypes.c_size_t(len(self._keep)),
+            len(self._keep),
             residuals._p(work),
-            ctypes.c_size_t(len(work)),
+            len(work),
         )
         rows = max(residuals.n_rows, 1)
         self._e = np.zeros(max(residuals.n_outputs, 1))
@@ -428,7 +407,7 @@ class CDetector:
     @property
     def outside(self) -> int:
         """Samples so far whose estimate or measured outputs left the operating region."""
-        return 0 if self._outside is None else int(self._outside(self._state))
+        return int(self._outside(self._state))
 
 
 def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
@@ -461,7 +440,7 @@ def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
     model = source.stem[: -len("_residuals")]
     header = source.with_suffix(".h").read_text(encoding="utf-8")
     library = ctypes.CDLL(str(_library(source, outdir / ".bgc-cache")))
-    bound = CResiduals(library, model, header)
+    bound = CResiduals(library, model)
     expected = re.search(rf'#define {model.upper()}_DIGEST "(\w+)"', header)
     if expected is None or bound.digest != expected.group(1):
         raise CompileError(

@@ -2,10 +2,14 @@
 
 The same kernels as the Python module (:mod:`bgc.codegen.python_module`), printed by
 :mod:`bgc.codegen.printing` (integer powers up to 4 become products); the
-parameter-only subexpressions are computed once before the sample loop. Calling convention:
-batch over ``n`` samples, each array with a row stride in elements, a params struct, no
-malloc, no globals, every exported symbol prefixed with the model name, a status code from
-every function. The same model gives the same bytes.
+parameter-only subexpressions are computed once before the sample loop. The numerics that do
+not depend on the model are the C runtime (``c_runtime/bgc_runtime.h`` and ``.c``), pasted
+into the source; the generated code holds the model's kernels and constant tables and thin
+wrappers that call the runtime with constant sizes. The exported functions are those of
+:data:`bgc.codegen.c_interface.FUNCTIONS`, whose prototypes and definition signatures are
+printed from that table. Calling convention: batch over ``n`` samples, each array with a row
+stride in elements, a params struct, no malloc, no globals, every exported symbol prefixed
+with the model name, a status code from every function. The same model gives the same bytes.
 """
 
 from __future__ import annotations
@@ -18,28 +22,48 @@ from sympy.printing.c import C99CodePrinter
 import bgc
 from bgc.bondgraph.plant import slot_units
 
+from .c_interface import BY_NAME, DIMENSIONS, FUNCTIONS, RUNTIME_TEXT, RUNTIME_VERSION, CFunction
 from .kernels import Kernel
 from .printing import ExpressionPrinter
-from .python_module import Lyapunov, ResidualKernels, SlotTable, gain_digest
+from .python_module import Lyapunov, ResidualKernels, SlotTable, _region_constant, gain_digest
 from .runtime import backward_weights
 from .text import with_units
 
 #: The expression printer (sympy's C99 printer only for what it does not print itself).
 _PRINT = ExpressionPrinter("c", C99CodePrinter().doprint)
 
+#: The exact IEARR's nonlinear term Psi(y) - Psi(y - e) per row: an internal function with
+#: the parameters of ``earrs`` but ``exact``.
+_PSI_DIFFERENCE = CFunction(
+    "psi_difference",
+    "int",
+    tuple(p for p in BY_NAME["earrs"].parameters if p[1] != "exact"),
+    "Psi(y) - Psi(y - e) per row.",
+)
+
 
 def _print(expression: sympy.Expr, names: Mapping[sympy.Symbol, str] | None = None) -> str:
     return _PRINT(expression, names or {})
 
 
-def _nan_as_zero(value: str) -> str:
-    """C: the value, or 0.0 where it is NaN (a missing sample summed as zero)."""
-    return f"(isnan({value}) ? 0.0 : {value})"
-
-
 def _double(value: float) -> str:
     text = repr(float(value))
     return text if any(c in text for c in ".en") else text + ".0"
+
+
+def _doubles(values) -> str:
+    return ", ".join(_double(v) for v in values)
+
+
+def _unused(function: CFunction) -> str:
+    """``(void)parameter;`` for each parameter of a function that only returns a status."""
+    return "    " + " ".join(f"(void){name};" for _, name in function.parameters)
+
+
+def _call(function: CFunction, runtime: str | None = None) -> list[str]:
+    """The body of a wrapper that passes its arguments on to the runtime's function."""
+    arguments = ", ".join(name for _, name in function.parameters)
+    return [f"    return BGC_RT({runtime or function.name})({arguments});"]
 
 
 def _locals(k: Kernel, slot_names: Sequence[str]) -> dict[sympy.Symbol, str]:
@@ -105,6 +129,21 @@ class CModule:
         self.arr_rows = [a.detector for a in diagnosis.arrs.arrs] if diagnosis else []
         self.rows = list(diagnosis.form.rows) if diagnosis and diagnosis.earr else []
         self.digest = ir.digest
+        self.region = _region_constant(plant) if self.rows else None
+        self.dimensions = dict(
+            zip(
+                DIMENSIONS,
+                (
+                    *map(len, (self.states, self.inputs, self.outputs, self.signal_inputs)),
+                    *map(len, (self.arr_rows, self.rows, self.parameters)),
+                ),
+                strict=True,
+            )
+        )
+
+    def _define(self, name: str, body: Sequence[str]) -> list[str]:
+        """An exported function: its signature from the interface table, then its body."""
+        return [BY_NAME[name].signature(self.prefix), "{", *body, "}", ""]
 
     # --- header -------------------------------------------------------------------------
 
@@ -121,13 +160,7 @@ class CModule:
             "#include <stddef.h>",
             "",
             f'#define {M}DIGEST "{self.digest}"',
-            f"#define {M}N_STATES {len(self.states)}",
-            f"#define {M}N_INPUTS {len(self.inputs)}",
-            f"#define {M}N_OUTPUTS {len(self.outputs)}",
-            f"#define {M}N_SIGNAL_INPUTS {len(self.signal_inputs)}",
-            f"#define {M}N_ARRS {len(self.arr_rows)}",
-            f"#define {M}N_ROWS {len(self.rows)}",
-            f"#define {M}N_PARAMS {len(self.parameters)}",
+            *(f"#define {M}{key} {value}" for key, value in self.dimensions.items()),
             f"#define {M}READS_TIME {int(self._reads_time())}",
             "/* The parameters (and their values) the model's observer gain was synthesised "
             "for, and their digest; change them and the gain no longer fits. */",
@@ -166,128 +199,29 @@ class CModule:
             f"    double p_{name}; /* default {_double(self.values[name])} */"
             for name in self.parameters
         ] or ["    double unused;"]
-        lines += [f"}} {m}params;", ""]
-        for prototype, doc in self._prototypes():
-            lines += [f"/* {doc} */", f"{prototype};", ""]
-        lines += self._detector_header()
+        lines += [f"}} {m}params;", "", *self._detector_struct()]
+        for function in FUNCTIONS:
+            lines += [f"/* {function.doc} */", f"{function.signature(m)};", ""]
         lines += [f"#endif /* {guard} */", ""]
         return "\n".join(lines)
-
-    def _prototypes(self) -> list[tuple[str, str]]:
-        m = self.prefix
-        array = "const double *{0}, ptrdiff_t {0}_stride"
-        out = "double *{0}, ptrdiff_t {0}_stride"
-        return [
-            (f"void {m}params_default({m}params *params)", "Fill params with the model's values."),
-            (f"const char *{m}digest(void)", "The model's content digest (= DIGEST)."),
-            (
-                f"const double *{m}observer_gain(void)",
-                "The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS "
-                "values, row-major; for detector_init), or NULL without one "
-                f"({self.macro}HAS_OBSERVER_GAIN 0).",
-            ),
-            (f"int {m}helpers_linked(void)", "Always 1 (keeps the internal helpers referenced)."),
-            (
-                f"const char *{m}param_names(void)",
-                "The parameter names, comma-separated, in struct order.",
-            ),
-            (
-                f"int {m}state_derivative(const {m}params *params, size_t n, "
-                f"{array.format('x')}, {array.format('u')}, const double *t, {out.format('dx')})",
-                "dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u "
-                "(N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t "
-                "(n sample times) is read only when the equations depend on time "
-                f"({self.macro}READS_TIME), else it may be NULL.",
-            ),
-            (
-                f"int {m}outputs(const {m}params *params, size_t n, {array.format('x')}, "
-                f"{array.format('u')}, const double *t, {out.format('y')})",
-                "y at n samples (N_OUTPUTS values per row).",
-            ),
-            (
-                f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
-                "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
-                "Threshold decisions: alarm = J > thresholds (k values), NaN J raises none.",
-            ),
-            (
-                f"int {m}arrs(const {m}params *params, size_t n, double t_start, double dt, "
-                f"{array.format('y')}, {array.format('u')}, {out.format('r')})",
-                "ARR residuals (N_ARRS per row) from n equally spaced samples of y "
-                "(N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. "
-                "Derivatives: backward differences on order + 2 samples; rows without enough "
-                "past samples are NaN.",
-            ),
-            (
-                f"int {m}earrs(const {m}params *params, size_t n, double t_start, double dt, "
-                f"int exact, {array.format('e')}, {array.format('y')}, {array.format('u')}, "
-                f"{out.format('r')})",
-                "EARR residuals (N_ROWS per row) from e = y - y_hat (N_OUTPUTS), y and u: "
-                "exact = 0 for the linear form (18), 1 for the exact form (16).",
-            ),
-            (
-                f"size_t {m}iearrs_window_work_size(size_t window)",
-                "Doubles of work memory that iearrs_window needs for a window of that length.",
-            ),
-            (
-                f"int {m}iearrs_window(const {m}params *params, size_t n, double dt, "
-                f"size_t window, {array.format('e')}, {out.format('r')}, double *work, "
-                f"size_t work_size)",
-                "Sliding-window IEARRs (linear form, N_ROWS per row) over window samples "
-                "(T = window*dt); rows before the window is full are NaN.",
-            ),
-            (
-                f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)",
-                "Doubles of work memory for iearrs_window_exact.",
-            ),
-            (
-                f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
-                f"double dt, size_t window, {array.format('e')}, {array.format('y')}, "
-                f"{array.format('u')}, {out.format('r')}, double *work, size_t work_size)",
-                "Sliding-window IEARRs, exact form: the window form of sum_k M[k] e^(k) plus "
-                "the window integral of the nonlinear term Psi(y) - Psi(y - e).",
-            ),
-            (
-                f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
-                f"{array.format('e')}, {out.format('r')})",
-                "The paper's IEARRs (47), linear form, in time from the first sample: each term "
-                "a coefficient times a repeated cumulative trapezoid integral of t^m e_j.",
-            ),
-            (
-                f"int {m}evaluation_function(size_t n, size_t k, double dt, size_t samples, "
-                f"size_t t0, {array.format('r')}, {out.format('J')})",
-                "J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples "
-                "rows), from row t0; NaN before a full window (or where r is NaN).",
-            ),
-        ]
-
-    def _gain_source(self) -> list[str]:
-        m = self.prefix
-        if self.gain is None:
-            return [f"const double *{m}observer_gain(void) {{ return NULL; }}", ""]
-        values = ", ".join(_double(v) for v in self.gain)
-        lines = [
-            f"static const double {m}gain_values[{len(self.gain)}] = {{ {values} }};",
-            f"const double *{m}observer_gain(void) {{ return {m}gain_values; }}",
-            "",
-        ]
-        if self.lyapunov is not None:
-            entries, beta = self.lyapunov
-            lines += [
-                "/* The certified observer's Lyapunov matrix P (row-major) and decay "
-                "rate beta: detector_init accepts a gain at dt when Phi' P Phi < "
-                "exp(-2 beta dt) P. */",
-                f"static const double {m}lyapunov_values[{len(entries)}] = "
-                f"{{ {', '.join(_double(v) for v in entries)} }};",
-                f"static const double {m}lyapunov_beta = {_double(beta)};",
-                "",
-            ]
-        return lines
 
     def _reads_time(self) -> bool:
         ns, ni = len(self.states), len(self.inputs)
         return any(len(k.slots) > ns + ni for k in (self.ir.state_derivative, self.ir.outputs))
 
     # --- source -------------------------------------------------------------------------
+
+    def _features(self) -> list[str]:
+        """The runtime's parts this model uses (the others are not compiled)."""
+        ir = self.ir
+        used = {
+            "WINDOW_SUMS": ir.window_weights is not None or ir.exact_weights is not None,
+            "ABSOLUTE": ir.absolute is not None and bool(ir.absolute_terms),
+            "STREAM": bool(self.rows),
+            "REGION": self.region is not None,
+            "WINDOW_MOMENTS": bool(self.rows) and ir.window_poly is not None,
+        }
+        return [f"#define BGC_RT_WITH_{name}" for name, on in used.items() if on]
 
     def source(self) -> str:
         m, M = self.prefix, self.macro
@@ -296,62 +230,27 @@ class CModule:
             "Do not edit. */",
             f'#include "{self.name}_residuals.h"',
             "",
-            "#include <math.h>",
-            "#include <stdint.h>",
-            "#include <string.h>",
+            f"/* --- the bgc C runtime {RUNTIME_VERSION} (codegen/c_runtime), pasted --- */",
+            f"#define BGC_RT(name) {m}rt_##name",
+            *self._features(),
+            RUNTIME_TEXT.rstrip(),
             "",
-            f"void {m}params_default({m}params *params)",
-            "{",
-            *(
+            "/* --- the model --- */",
+            "",
+            *self._define(
+                "params_default",
                 [
                     f"    params->p_{name} = {_double(self.values[name])};"
                     for name in self.parameters
                 ]
-                or ["    params->unused = 0.0;"]
+                or ["    params->unused = 0.0;"],
             ),
-            "}",
-            "",
-            f"const char *{m}digest(void) {{ return {M}DIGEST; }}",
-            "",
+            *self._define("digest", [f"    return {M}DIGEST;"]),
+            *self._define("param_names", [f'    return "{",".join(self.parameters)}";']),
+            f"static const size_t {m}dimension_values[{len(DIMENSIONS)}] = "
+            f"{{ {', '.join(f'{M}{key}' for key in DIMENSIONS)} }};",
+            *self._define("dimensions", [f"    return {m}dimension_values;"]),
             *self._gain_source(),
-            f'const char *{m}param_names(void) {{ return "{",".join(self.parameters)}"; }}',
-            "",
-            f"static int {m}finite_rows(size_t n, size_t width, const double *a, ptrdiff_t stride)",
-            "{",
-            "    /* NaN and infinity have all exponent bits set: an integer OR over the bits is",
-            "       branch-free and vectorises (a floating-point sum would be one long chain) */",
-            "    size_t k, j;",
-            "    uint64_t bad = 0;",
-            "    if (stride == (ptrdiff_t)width) { /* contiguous rows: one flat loop */",
-            "        for (k = 0; k < n * width; ++k) {",
-            "            uint64_t bits;",
-            "            memcpy(&bits, &a[k], sizeof bits);",
-            "            bad |= (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);",
-            "        }",
-            "        return bad == 0;",
-            "    }",
-            "    for (k = 0; k < n; ++k)",
-            "        for (j = 0; j < width; ++j) {",
-            "            uint64_t bits;",
-            "            memcpy(&bits, &a[(ptrdiff_t)k * stride + (ptrdiff_t)j], sizeof bits);",
-            "            bad |= (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);",
-            "        }",
-            "    return bad == 0;",
-            "}",
-            "",
-            f"static uint64_t {m}nonfinite(double v)",
-            "{",
-            "    uint64_t bits;",
-            "    memcpy(&bits, &v, sizeof bits);",
-            "    return (uint64_t)((~bits & UINT64_C(0x7ff0000000000000)) == 0);",
-            "}",
-            "",
-            "/* Marks the helpers used for models whose functions do not all need them. */",
-            f"int {m}helpers_linked(void)",
-            "{",
-            f"    return {m}finite_rows(0, 0, NULL, 0) && !{m}nonfinite(0.0);",
-            "}",
-            "",
         ]
         ir = self.ir
         lines += self._plant_function(
@@ -365,25 +264,31 @@ class CModule:
             lines += self._residual_function("psi_difference", [ir.psi_difference], len(self.rows))
         lines += self._exact_window_function()
         lines += self._absolute_function()
-        lines += self._evaluation_function()
-        lines += [
-            f"int {m}alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, "
-            "const double *thresholds, int *alarm, ptrdiff_t alarm_stride)",
-            "{",
-            "    size_t i, c;",
-            "    if (n == 0 || k == 0 || J == NULL || thresholds == NULL || alarm == NULL)",
-            f"        return {M}EINVAL;",
-            f"    if (J_stride < (ptrdiff_t)k || alarm_stride < (ptrdiff_t)k) return {M}EINVAL;",
-            "    for (i = 0; i < n; ++i)",
-            "        for (c = 0; c < k; ++c)",
-            "            alarm[(ptrdiff_t)i * alarm_stride + (ptrdiff_t)c] = "
-            "J[(ptrdiff_t)i * J_stride + (ptrdiff_t)c] > thresholds[c];",
-            f"    return {M}OK;",
-            "}",
-            "",
-        ]
+        lines += self._define("evaluation_function", _call(BY_NAME["evaluation_function"]))
+        lines += self._define("alarms", _call(BY_NAME["alarms"]))
         lines += self._detector_source()
         return "\n".join(lines).rstrip() + "\n"
+
+    def _gain_source(self) -> list[str]:
+        m = self.prefix
+        if self.gain is None:
+            return self._define("observer_gain", ["    return NULL;"])
+        lines = [
+            f"static const double {m}gain_values[{len(self.gain)}] = {{ {_doubles(self.gain)} }};",
+            *self._define("observer_gain", [f"    return {m}gain_values;"]),
+        ]
+        if self.lyapunov is not None:
+            entries, beta = self.lyapunov
+            lines += [
+                "/* The certified observer's Lyapunov matrix P (row-major) and decay "
+                "rate beta: detector_init accepts a gain at dt when Phi' P Phi < "
+                "exp(-2 beta dt) P. */",
+                f"static const double {m}lyapunov_values[{len(entries)}] = "
+                f"{{ {_doubles(entries)} }};",
+                f"static const double {m}lyapunov_beta = {_double(beta)};",
+                "",
+            ]
+        return lines
 
     def _checks(
         self,
@@ -402,7 +307,7 @@ class CModule:
         for name, width in arrays if finite else ():
             if width:
                 lines.append(
-                    f"    if (!{self.prefix}finite_rows(n, {width}, {name}, "
+                    f"    if (!BGC_RT(finite_rows)(n, {width}, {name}, "
                     f"{name}_stride)) return {M}ENAN;"
                 )
         return lines
@@ -494,20 +399,10 @@ class CModule:
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)
         arrays = [("y", ny), ("u", nu)]
-        internal = name == "psi_difference"  # a helper of iearrs_window_exact
-        signature = (
-            f"{'static int' if internal else 'int'} {m}{name}(const {m}params *params, "
-            f"size_t n, double t_start, double dt, "
-        )
-        if name == "earrs":
-            signature += "int exact, "
         if name in ("earrs", "psi_difference"):
-            signature += "const double *e, ptrdiff_t e_stride, "
             arrays = [("e", ny), *arrays]
-        signature += (
-            "const double *y, ptrdiff_t y_stride, const double *u, "
-            "ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)"
-        )
+        function = _PSI_DIFFERENCE if name == "psi_difference" else BY_NAME[name]
+        signature = ("static " if function is _PSI_DIFFERENCE else "") + function.signature(m)
         lines = [signature, "{"]
         if any(t is not None for t in tables):
             lines += [
@@ -515,14 +410,7 @@ class CModule:
                 "    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */",
             ]
         else:
-            lines += [
-                "    (void)params; (void)n; (void)t_start; (void)dt; (void)y; (void)y_stride;",
-                "    (void)u; (void)u_stride; (void)r; (void)r_stride;",
-            ]
-            if name == "earrs":
-                lines.append("    (void)exact;")
-            if name in ("earrs", "psi_difference"):
-                lines.append("    (void)e; (void)e_stride;")
+            lines.append(_unused(function))
             lines += [f"    return {M}ENOTAVAIL;", "}", ""]
             return lines
         lines += self._checks(arrays, [("r", width)], finite=False)
@@ -577,7 +465,7 @@ class CModule:
         lines += [f"            (void){name};" for name in slot_names]
         for array, columns in self._loop_arrays:  # one pass: check this row of every input
             lines += [
-                f"            bad |= {self.prefix}nonfinite({array}[(ptrdiff_t)k * "
+                f"            bad |= BGC_RT(nonfinite)({array}[(ptrdiff_t)k * "
                 f"{array}_stride + {j}]);"
                 for j in range(columns)
             ]
@@ -586,129 +474,73 @@ class CModule:
         lines += ["        }", "    }"]
         return lines
 
+    def _window_weights(self, kernel: Kernel, target: str, rows: int) -> list[str]:
+        """The loop that tabulates a kernel of (sigma, T) over the window's q = 0 .. window,
+        row j of its outputs at ``target`` + j (window + 1)."""
+        rename = _locals(kernel, ["sigma", "T"])
+        return [
+            *_hoisted(kernel, rename, "        "),
+            "        for (q = 0; q <= window; ++q) {",
+            "            const double sigma = (double)q * dt;",
+            "            (void)sigma;",
+            *_body(
+                kernel,
+                rename,
+                "            ",
+                [f"{target}[(size_t){j} * (window + 1) + q]" for j in range(rows)],
+            ),
+            "        }",
+        ]
+
+    def _boundary(self, kernel: Kernel, target: str, indent: str) -> list[str]:
+        rename = _locals(kernel, ["T"])
+        return [
+            *_hoisted(kernel, rename, indent),
+            *_body(kernel, rename, indent, [f"{target}[{j}]" for j in range(len(kernel.outputs))]),
+        ]
+
     def _window_function(self) -> list[str]:
-        m, M = self.prefix, self.macro
-        ir = self.ir
+        M, ir = self.macro, self.ir
         ny, nr = len(self.outputs), len(self.rows)
-        size = [
-            f"size_t {m}iearrs_window_work_size(size_t window)",
-            "{",
-            f"    return (size_t){nr * ny} * (window + 1);",
-            "}",
-            "",
-        ]
-        lines = [
-            *size,
-            f"int {m}iearrs_window(const {m}params *params, size_t n, double dt, "
-            f"size_t window, const double *e, ptrdiff_t e_stride, double *r, "
-            f"ptrdiff_t r_stride, double *work, size_t work_size)",
-            "{",
-        ]
+        lines = self._define(
+            "iearrs_window_work_size", [f"    return (size_t){nr * ny} * (window + 1);"]
+        )
         if ir.window_weights is None or ir.window_boundary is None:
-            lines += [
-                "    (void)params; (void)n; (void)dt; (void)window; (void)e; (void)e_stride;",
-                "    (void)r; (void)r_stride; (void)work; (void)work_size;",
-                f"    return {M}ENOTAVAIL;",
-                "}",
-                "",
-            ]
-            return lines
+            body = [_unused(BY_NAME["iearrs_window"]), f"    return {M}ENOTAVAIL;"]
+            return lines + self._define("iearrs_window", body)
         weights, boundary = ir.window_weights, ir.window_boundary
-        lines += ["    size_t k, i, j, q;", "    double bound[" + str(nr * ny) + "];"]
-        lines += self._checks([("e", ny)], [("r", nr)])
-        lines += [
+        body = [
+            "    size_t q;",
+            f"    double bound[{nr * ny}];",
+            *self._checks([("e", ny)], [("r", nr)]),
             f"    if (!(dt > 0.0) || window == 0) return {M}EINVAL;",
-            f"    if (work == NULL || work_size < {m}iearrs_window_work_size(window)) "
+            f"    if (work == NULL || work_size < {self.prefix}iearrs_window_work_size(window)) "
             f"return {M}EWORK;",
             "    {",
             "        const double T = (double)window * dt;",
-        ]
-        rename_b = _locals(boundary, ["T"])
-        lines += _parameters([boundary, weights], "        ")
-        lines += _hoisted(boundary, rename_b, "        ")
-        lines += _body(boundary, rename_b, "        ", [f"bound[{j}]" for j in range(nr * ny)])
-        rename_w = _locals(weights, ["sigma", "T"])
-        lines += _hoisted(weights, rename_w, "        ")
-        lines += [
-            "        for (q = 0; q <= window; ++q) {",
-            "            const double sigma = (double)q * dt;",
-            "            double *w = work + q;",
-            "            (void)sigma;",
-        ]
-        targets = [f"w[(size_t){j} * (window + 1)]" for j in range(nr * ny)]
-        lines += _body(weights, rename_w, "            ", targets)
-        lines += [
-            "        }",
+            *_parameters([boundary, weights], "        "),
+            *self._boundary(boundary, "bound", "        "),
+            *self._window_weights(weights, "work", nr * ny),
             "    }",
-            "    for (k = 0; k < n; ++k) {",
-            "        double *out = r + (ptrdiff_t)k * r_stride;",
-            f"        for (i = 0; i < {nr}; ++i) {{",
-            "            double total = 0.0;",
-            "            if (k < window) { out[i] = NAN; continue; }",
-            f"            for (j = 0; j < {ny}; ++j) {{",
-            f"                const double *w = work + (i * {ny} + j) * (window + 1);",
-            "                double s = 0.0;",
-            "                for (q = 0; q <= window; ++q) {",
-            "                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
-            "                    s += c * w[q] * e[((ptrdiff_t)(k - window + q)) * "
-            "e_stride + (ptrdiff_t)j];",
-            "                }",
-            f"                total += s * dt + bound[i * {ny} + j] * "
-            "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
-            "            }",
-            "            out[i] = total;",
-            "        }",
-            "    }",
+            f"    BGC_RT(window_sums)(n, {nr}, {ny}, window, dt, work, bound, e, e_stride, NULL, "
+            "NULL, r, r_stride);",
             f"    return {M}OK;",
-            "}",
-            "",
         ]
-        return lines
+        return lines + self._define("iearrs_window", body)
 
     def _exact_window_function(self) -> list[str]:
-        m, M = self.prefix, self.macro
-        ir = self.ir
+        m, M, ir = self.prefix, self.macro, self.ir
         ny, nr = len(self.outputs), len(self.rows)
-        size = [
-            f"size_t {m}iearrs_window_exact_work_size(size_t window, size_t n)",
-            "{",
-            f"    return (size_t){nr * ny + nr} * (window + 1) + n * {max(nr, 1)};",
-            "}",
-            "",
-        ]
-        head = (
-            f"int {m}iearrs_window_exact(const {m}params *params, size_t n, double t_start, "
-            "double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, "
-            "ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, "
-            "ptrdiff_t r_stride, double *work, size_t work_size)"
+        lines = self._define(
+            "iearrs_window_exact_work_size",
+            [f"    return (size_t){nr * ny + nr} * (window + 1) + n * {max(nr, 1)};"],
         )
-        if (
-            ir.exact_weights is None
-            or ir.exact_boundary is None
-            or ir.nonlinear_kernels is None
-            or ir.psi_difference is None
-        ):
-            return [
-                *size,
-                head,
-                "{",
-                "    (void)params; (void)n; (void)t_start; (void)dt; "
-                "(void)window; (void)e; (void)e_stride; (void)y; (void)y_stride;",
-                "    (void)u; (void)u_stride; (void)r; (void)r_stride; (void)work; "
-                "(void)work_size;",
-                f"    return {M}ENOTAVAIL;",
-                "}",
-                "",
-            ]
         weights, boundary, kernels = ir.exact_weights, ir.exact_boundary, ir.nonlinear_kernels
-        rename_b = _locals(boundary, ["T"])
-        rename_w = _locals(weights, ["sigma", "T"])
-        rename_k = _locals(kernels, ["sigma", "T"])
-        lines = [
-            *size,
-            head,
-            "{",
-            "    size_t k, i, j, q;",
+        if weights is None or boundary is None or kernels is None or ir.psi_difference is None:
+            body = [_unused(BY_NAME["iearrs_window_exact"]), f"    return {M}ENOTAVAIL;"]
+            return lines + self._define("iearrs_window_exact", body)
+        body = [
+            "    size_t q;",
             f"    double bound[{nr * ny}];",
             "    double *grid = work, *kgrid, *difference;",
             "    int status;",
@@ -724,157 +556,49 @@ class CModule:
             f"    if (r == NULL || r_stride < {nr}) return {M}EINVAL;",
             "    {",
             "        const double T = (double)window * dt;",
-        ]
-        lines += _parameters([boundary, weights, kernels], "        ")
-        lines += _hoisted(boundary, rename_b, "        ")
-        lines += _body(boundary, rename_b, "        ", [f"bound[{j}]" for j in range(nr * ny)])
-        lines += _hoisted(weights, rename_w, "        ") + _hoisted(kernels, rename_k, "        ")
-        lines += [
-            "        for (q = 0; q <= window; ++q) {",
-            "            const double sigma = (double)q * dt;",
-            "            (void)sigma;",
-        ]
-        lines += _body(
-            weights,
-            rename_w,
-            "            ",
-            [f"grid[(size_t){j} * (window + 1) + q]" for j in range(nr * ny)],
-        )
-        lines += _body(
-            kernels,
-            rename_k,
-            "            ",
-            [f"kgrid[(size_t){j} * (window + 1) + q]" for j in range(nr)],
-        )
-        lines += [
-            "        }",
+            *_parameters([boundary, weights, kernels], "        "),
+            *self._boundary(boundary, "bound", "        "),
+            *self._window_weights(weights, "grid", nr * ny),
+            *self._window_weights(kernels, "kgrid", nr),
             "    }",
-            "    for (k = 0; k < n; ++k) {",
-            "        double *out = r + (ptrdiff_t)k * r_stride;",
-            f"        for (i = 0; i < {nr}; ++i) {{",
-            "            double total = 0.0, s = 0.0;",
-            "            if (k < window) { out[i] = NAN; continue; }",
-            f"            for (j = 0; j < {ny}; ++j) {{",
-            f"                const double *w = grid + (i * {ny} + j) * (window + 1);",
-            "                double acc = 0.0;",
-            "                for (q = 0; q <= window; ++q) {",
-            "                    const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
-            "                    acc += c * w[q] * e[((ptrdiff_t)(k - window + q)) * "
-            "e_stride + (ptrdiff_t)j];",
-            "                }",
-            f"                total += acc * dt + bound[i * {ny} + j] * "
-            "e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];",
-            "            }",
-            "            for (q = 0; q <= window; ++q) {",
-            "                const double c = (q == 0 || q == window) ? 0.5 : 1.0;",
-            f"                s += c * kgrid[i * (window + 1) + q] * difference[(k - window "
-            f"+ q) * {max(nr, 1)} + i];",
-            "            }",
-            "            out[i] = total + s * dt;",
-            "        }",
-            "    }",
+            f"    BGC_RT(window_sums)(n, {nr}, {ny}, window, dt, grid, bound, e, e_stride, kgrid, "
+            "difference, r, r_stride);",
             f"    return {M}OK;",
-            "}",
-            "",
         ]
-        return lines
+        return lines + self._define("iearrs_window_exact", body)
 
     def _absolute_function(self) -> list[str]:
-        m, M = self.prefix, self.macro
-        ir = self.ir
+        M, ir = self.macro, self.ir
         ny, nr = len(self.outputs), len(self.rows)
-        head = (
-            f"int {m}iearrs_absolute(const {m}params *params, size_t n, double dt, "
-            "const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride)"
-        )
         if ir.absolute is None or not ir.absolute_terms:
-            return [
-                head,
-                "{",
-                "    (void)params; (void)n; (void)dt; (void)e; (void)e_stride; "
-                "(void)r; (void)r_stride;",
-                f"    return {M}ENOTAVAIL;",
-                "}",
-                "",
-            ]
-        terms = ir.absolute_terms
-        levels = max(p for _, _, p, _ in terms) + 1
-        coefficients = ir.absolute
+            return self._define(
+                "iearrs_absolute",
+                [_unused(BY_NAME["iearrs_absolute"]), f"    return {M}ENOTAVAIL;"],
+            )
+        terms, coefficients = ir.absolute_terms, ir.absolute
+        levels, count = max(t[2] for t in terms) + 1, len(terms)
         rename = _locals(coefficients, [])
-        lines = [
-            head,
-            "{",
-            "    size_t k, i;",
-            f"    double coefficient[{len(terms)}], value[{len(terms)}][{levels}], "
-            f"last[{len(terms)}][{levels}];",
-        ]
-        lines += self._checks([("e", ny)], [("r", nr)])
-        lines.append(f"    if (!(dt > 0.0)) return {M}EINVAL;")
-        lines.append(
-            f"    for (i = 0; i < {len(terms) * levels}; ++i) "
-            "{ (&value[0][0])[i] = 0.0; (&last[0][0])[i] = 0.0; }"
-        )
-        lines += _parameters([coefficients], "    ")
-        lines += _hoisted(coefficients, rename, "    ")
-        lines += _body(
-            coefficients, rename, "    ", [f"coefficient[{j}]" for j in range(len(terms))]
-        )
-        lines += [
-            "    for (k = 0; k < n; ++k) {",
-            "        const double t = (double)k * dt;",
-            "        double *out = r + (ptrdiff_t)k * r_stride;",
-            f"        for (i = 0; i < {nr}; ++i) out[i] = 0.0;",
-        ]
-        for index, (row, output, integrations, power) in enumerate(terms):
-            base = "*".join(["t"] * power) or "1.0"
-            lines.append(
-                f"        value[{index}][0] = ({base}) * e[(ptrdiff_t)k * e_stride + {output}];"
-            )
-            for level in range(1, integrations + 1):
-                lines.append(
-                    f"        value[{index}][{level}] = k == 0 ? 0.0 : "
-                    f"last[{index}][{level}] + (value[{index}][{level - 1}] + "
-                    f"last[{index}][{level - 1}]) * (dt / 2);"
+        columns = zip(*terms, strict=True)
+        body = [
+            "    /* term a: out[row[a]] += coefficient[a] * (the integrations[a]-fold integral "
+            "of t^power[a] e[output[a]]) */",
+            *(
+                f"    static const size_t {label}[{count}] = {{ {', '.join(map(str, column))} }};"
+                for label, column in zip(
+                    ("row", "output", "integrations", "power"), columns, strict=True
                 )
-            lines.append(
-                f"        for (i = 0; i <= {integrations}; ++i) "
-                f"last[{index}][i] = value[{index}][i];"
-            )
-            lines.append(
-                f"        out[{row}] += coefficient[{index}] * value[{index}][{integrations}];"
-            )
-        lines += ["    }", f"    return {M}OK;", "}", ""]
-        return lines
-
-    def _evaluation_function(self) -> list[str]:
-        m, M = self.prefix, self.macro
-        return [
-            f"int {m}evaluation_function(size_t n, size_t k, double dt, size_t samples, "
-            "size_t t0, const double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride)",
-            "{",
-            "    size_t i, c, q;",
-            "    if (n == 0 || k == 0 || samples == 0 || r == NULL || J == NULL)",
-            f"        return {M}EINVAL;",
-            f"    if (r_stride < (ptrdiff_t)k || J_stride < (ptrdiff_t)k || !(dt > 0.0)) "
-            f"return {M}EINVAL;",
-            "    for (i = 0; i < n; ++i) {",
-            "        for (c = 0; c < k; ++c) {",
-            "            double s = 0.0;",
-            "            if (i < t0 + samples - 1) {",
-            "                J[(ptrdiff_t)i * J_stride + (ptrdiff_t)c] = NAN;",
-            "                continue;",
-            "            }",
-            "            for (q = i + 1 - samples; q <= i; ++q) {",
-            "                const double v = r[(ptrdiff_t)q * r_stride + (ptrdiff_t)c];",
-            "                s += v * v * dt;",
-            "            }",
-            "            J[(ptrdiff_t)i * J_stride + (ptrdiff_t)c] = sqrt(s);",
-            "        }",
-            "    }",
+            ),
+            f"    double coefficient[{count}], value[{count * levels}], last[{count * levels}];",
+            *self._checks([("e", ny)], [("r", nr)]),
+            f"    if (!(dt > 0.0)) return {M}EINVAL;",
+            *_parameters([coefficients], "    "),
+            *_hoisted(coefficients, rename, "    "),
+            *_body(coefficients, rename, "    ", [f"coefficient[{j}]" for j in range(count)]),
+            f"    BGC_RT(absolute_sums)(n, {nr}, {count}, {levels}, row, output, integrations, "
+            "power, coefficient, dt, e, e_stride, r, r_stride, value, last);",
             f"    return {M}OK;",
-            "}",
-            "",
         ]
+        return self._define("iearrs_absolute", body)
 
     # --- streaming detector ---------------------------------------------------------------
 
@@ -899,10 +623,11 @@ class CModule:
         ir = self.ir
         return max(ir.window_degree, ir.exact_degree if ir.exact_poly is not None else 0)
 
-    def _detector_header(self) -> list[str]:
+    def _detector_struct(self) -> list[str]:
         m, M = self.prefix, self.macro
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         ms, nr = len(self.signal_inputs), len(self.rows)
+        width, order = self._window_columns(), self._window_order()
         one = lambda k: max(k, 1)  # noqa: E731 - C arrays may not have size 0
         return [
             f"/* Streaming detector: depth of the derivative estimator ({M}DEPTH samples). */",
@@ -918,12 +643,10 @@ class CModule:
             f"    double sum[{one(nr)}];",
             f"    size_t nans[{one(nr)}]; /* NaN squares in the J_L window */",
             "    double *squares; /* caller-owned: samples x N_ROWS doubles */",
-            f"    double wc[{one(nr * self._window_columns() * (self._window_order() + 1))}], "
-            f"wb[{one(nr * p)}]; /* IEARR weights (powers of q) over the window columns, "
-            "boundary */",
-            f"    double moments[{one((self._window_order() + 1) * self._window_columns())}], "
-            f"binom[{(self._window_order() + 1) ** 2}];",
-            f"    size_t ring_nans[{one(self._window_columns())}]; /* NaN samples per column */",
+            f"    double wc[{one(nr * width * (order + 1))}], wb[{one(nr * p)}]; /* IEARR "
+            "weights (powers of q) over the window columns, boundary */",
+            f"    double moments[{one((order + 1) * width)}], binom[{(order + 1) ** 2}];",
+            f"    size_t ring_nans[{one(width)}]; /* NaN samples per column */",
             "    double *ring; /* caller-owned: (window + 1) rows of the window columns: e, "
             "then (exact form) Psi(y) - Psi(y - e) per row */",
             "    size_t window;",
@@ -934,318 +657,37 @@ class CModule:
             "    int last_outside; /* whether the last sample did */",
             f"}} {m}detector;",
             "",
-            f"/* Doubles of work memory for {m}detector_init (the matrix exponential); it can be "
-            "reused after init. */",
-            f"size_t {m}detector_init_work_size(void);",
-            "",
-            f"/* sizeof({m}detector), for callers that allocate it opaquely. */",
-            f"size_t {m}detector_size(void);",
-            "",
-            "/* Samples so far whose estimate, or measured outputs, left the operating region "
-            "(always 0 without a region); the last sample's flag is det->last_outside. */",
-            f"size_t {m}detector_outside(const {m}detector *det);",
-            "",
-            "/* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR "
-            "window of `window` + 1 samples (0: no IEARR). */",
-            f"size_t {m}detector_work_size(size_t samples, size_t window);",
-            "",
-            "/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL "
-            "for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` "
-            "samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact "
-            "IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's "
-            "cannot be streamed). Phi = "
-            "exp((A - L C) dt) and Gamma = its integral are computed here "
-            "(Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified "
-            "decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified "
-            "gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, "
-            "ENOTAVAIL without EARRs. */",
-            f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
-            "const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, "
-            "int exact, double *keep, size_t keep_size, double *init_work, "
-            "size_t init_work_size);",
-            "",
-            "/* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are "
-            "the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS), J (N_ROWS, NaN until the "
-            "window is full), iearr (N_ROWS, when not NULL and a window was given; NaN until "
-            "it is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold). */",
-            f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
-            "double *e, double *r, double *J, double *iearr, const double *thresholds, "
-            "int *alarm);",
-            "",
         ]
-
-    def _region(self) -> dict | None:
-        from .python_module import _region_constant
-
-        return _region_constant(self.ir.plant)
-
-    def _region_step(self) -> list[str]:
-        """px: the estimate, projected into the operating region when it left it; the flag
-        and count of samples outside (estimate or measured outputs)."""
-        m, M = self.prefix, self.macro
-        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
-        region = self._region()
-        lines = [
-            f"    double px[{max(n, 1)}];",
-            "    for (i = 0; i < n; ++i) px[i] = det->x_hat[i];",
-        ]
-        if region is None:
-            return lines
-        lines += [
-            "    {",
-            "        int outside = 0;",
-            "        double scale = 0.0, yscale = 0.0, yd[" + str(max(p, 1)) + "];",
-            "        size_t q;",
-            "        for (i = 0; i < n; ++i) scale = fmax(scale, fabs(det->x_hat[i]));",
-            f"        for (j = 0; j < {p}; ++j) {{",
-            "            yd[j] = y[j];",
-            f"            for (q = 0; q < {mi}; ++q) yd[j] -= det->D[j * {max(mi, 1)} + q] * u[q];",
-            "            yscale = fmax(yscale, fabs(yd[j]));",
-            "        }",
-            f"        for (q = 0; q < {M}REGION_ROWS; ++q) {{",
-            f"            double s = -{m}region_h[q];",
-            f"            for (i = 0; i < n; ++i) s += {m}region_G[q * n + i] * det->x_hat[i];",
-            f"            if (s < -{m}region_tol[q] * (1.0 + scale)) outside = 1;",
-            "        }",
-            "        if (outside) {",
-            f"            if ({m}project(det->x_hat, px) != 0) return {M}EINVAL;",
-            "        }",
-            f"        for (q = 0; q < {M}MEASURED_ROWS; ++q) {{",
-            f"            double s = -{m}region_h[{m}measured_row[q]];",
-            f"            for (j = 0; j < {p}; ++j) "
-            f"s += {m}measured_w[q * {max(p, 1)} + j] * yd[j];",
-            f"            if (s < -{m}region_tol[{m}measured_row[q]] * (1.0 + yscale)) "
-            "outside = 1;",
-            "        }",
-            "        det->last_outside = outside;",
-            "        det->outside += (size_t)outside;",
-            "    }",
-        ]
-        return [line for line in lines if "< 0; ++" not in line]
 
     def _region_source(self) -> list[str]:
-        """The region's rows and the exact Euclidean projection onto it (Goldfarb-Idnani's
-        dual active-set method with the identity Hessian: finite, no allocation)."""
-        region = self._region()
-        if region is None or not self.rows:  # without EARRs there is no detector step
+        """The region's rows G x >= h, their tolerances and the rows the outputs decide."""
+        if self.region is None:
             return []
-        m, M = self.prefix, self.macro
-        n, p = len(self.states), len(self.outputs)
-        G, h = region["G"], region["h"]
-        rows = len(h)
+        m, n, p = self.prefix, len(self.states), len(self.outputs)
+        G, h, measured = self.region["G"], self.region["h"], self.region["measured"]
         tol = [1e-9 * (abs(b) + sum(map(abs, g)) + 1e-300) for g, b in zip(G, h, strict=True)]
-        measured = region["measured"]
         flat = lambda values: ", ".join(repr(float(v)) for v in values)  # noqa: E731
-        limit = 4 * (rows + 1) ** 2 + 8
-        lines = [
+        return [
             "/* The operating region: rows G x >= h (the declared box, then the constraints: "
-            + "; ".join(region["rows"]).replace("*/", "* /")
-            + "). */",
-            f"#define {M}REGION_ROWS {rows}",
-            f"static const double {m}region_G[{rows * n}] = {{ {flat(v for g in G for v in g)} }};",
-            f"static const double {m}region_h[{rows}] = {{ {flat(h)} }};",
-            f"static const double {m}region_tol[{rows}] = {{ {flat(tol)} }};",
-            "/* Rows the outputs decide: w . (y - D u) >= h of that row. */",
-            f"#define {M}MEASURED_ROWS {len(measured)}",
+            + "; ".join(self.region["rows"]).replace("*/", "* /")
+            + "), and the rows the outputs decide: w . (y - D u) >= h of that row. */",
+            f"static const double {m}region_G[{len(h) * n}] = "
+            f"{{ {flat(v for g in G for v in g)} }};",
+            f"static const double {m}region_h[{len(h)}] = {{ {flat(h)} }};",
+            f"static const double {m}region_tol[{len(h)}] = {{ {flat(tol)} }};",
             f"static const size_t {m}measured_row[{max(len(measured), 1)}] = "
             f"{{ {', '.join(str(k) for k, _ in measured) or '0'} }};",
             f"static const double {m}measured_w[{max(len(measured) * p, 1)}] = "
             f"{{ {flat(v for _, w in measured for v in w) or '0.0'} }};",
-            "",
-            "/* x = the Euclidean projection of z onto the region (Goldfarb-Idnani, identity "
-            "Hessian): 0, or 1 if it did not end (an empty region). */",
-            f"static int {m}project(const double *z, double *x)",
-            "{",
-            f"    size_t active[{n}], na = 0, i, a, b, q, steps = 0;",
-            f"    double mult[{n}], gram[{n * n}], r[{n}], dir[{n}];",
-            f"    for (i = 0; i < {n}; ++i) x[i] = z[i];",
-            f"    while (steps < {limit}) {{",
-            f"        size_t p = {rows};",
-            "        double worst = 0.0, scale = 0.0, added = 0.0;",
-            f"        for (i = 0; i < {n}; ++i) scale = fmax(scale, fabs(x[i]));",
-            f"        for (q = 0; q < {rows}; ++q) {{",
-            f"            double s = -{m}region_h[q], norm = 0.0;",
-            f"            for (i = 0; i < {n}; ++i) {{ s += {m}region_G[q * {n} + i] * x[i]; "
-            f"norm += fabs({m}region_G[q * {n} + i]); }}",
-            f"            if (s < -1e-12 * (fabs({m}region_h[q]) + norm * scale + 1.0)) {{",
-            f"                if (p == {rows} || s / norm < worst) {{ worst = s / norm; p = q; }}",
-            "            }",
-            "        }",
-            f"        if (p == {rows}) return 0;",
-            "        for (;;) {",
-            f"            const double *g = &{m}region_G[p * {n}];",
-            "            double partial = INFINITY, full = INFINITY, step, len = 0.0, gg = 0.0, "
-            "gx = 0.0;",
-            "            size_t drop = na;",
-            f"            if (++steps > {limit}) return 1;",
-            "            /* r = (N N')^-1 N g by Cholesky, N the active rows; dir = g - N' r */",
-            "            for (a = 0; a < na; ++a) {",
-            f"                const double *ga = &{m}region_G[active[a] * {n}];",
-            "                r[a] = 0.0;",
-            f"                for (i = 0; i < {n}; ++i) r[a] += ga[i] * g[i];",
-            "                for (b = 0; b <= a; ++b) {",
-            f"                    const double *gb = &{m}region_G[active[b] * {n}];",
-            "                    double s = 0.0;",
-            f"                    for (i = 0; i < {n}; ++i) s += ga[i] * gb[i];",
-            f"                    for (q = 0; q < b; ++q) s -= gram[a * {n} + q] * "
-            f"gram[b * {n} + q];",
-            "                    if (b == a) {",
-            "                        if (!(s > 0.0)) return 1;",
-            f"                        gram[a * {n} + a] = sqrt(s);",
-            f"                    }} else gram[a * {n} + b] = s / gram[b * {n} + b];",
-            "                }",
-            "            }",
-            "            for (a = 0; a < na; ++a) {",
-            f"                for (q = 0; q < a; ++q) r[a] -= gram[a * {n} + q] * r[q];",
-            f"                r[a] /= gram[a * {n} + a];",
-            "            }",
-            "            for (a = na; a-- > 0;) {",
-            f"                for (q = a + 1; q < na; ++q) r[a] -= gram[q * {n} + a] * r[q];",
-            f"                r[a] /= gram[a * {n} + a];",
-            "            }",
-            f"            for (i = 0; i < {n}; ++i) {{",
-            "                dir[i] = g[i];",
-            f"                for (a = 0; a < na; ++a) dir[i] -= {m}region_G[active[a] * {n} + i] "
-            "* r[a];",
-            "                len += dir[i] * dir[i];",
-            "                gg += g[i] * g[i];",
-            "                gx += g[i] * x[i];",
-            "            }",
-            "            for (a = 0; a < na; ++a) {",
-            "                if (r[a] > 0.0 && mult[a] / r[a] < partial) "
-            "{ partial = mult[a] / r[a]; drop = a; }",
-            "            }",
-            f"            if (len > 1e-14 * gg) full = -(gx - {m}region_h[p]) / len;",
-            "            if (!isfinite(partial) && !isfinite(full)) return 1;",
-            "            step = fmin(partial, full);",
-            f"            if (isfinite(full)) for (i = 0; i < {n}; ++i) x[i] += step * dir[i];",
-            "            for (a = 0; a < na; ++a) mult[a] -= step * r[a];",
-            "            added += step;",
-            "            if (full <= partial) {",
-            "                active[na] = p;",
-            "                mult[na] = added;",
-            "                ++na;",
-            "                break;",
-            "            }",
-            "            for (a = drop; a + 1 < na; ++a) { active[a] = active[a + 1]; "
-            "mult[a] = mult[a + 1]; }",
-            "            --na;",
-            "        }",
-            "    }",
-            "    return 1;",
-            "}",
-            "",
-        ]
-        return lines
-
-    def _stability_test(self) -> list[str]:
-        """``detector_init``'s acceptance of the sampled observer, the test of the Python
-        Detector (``stability_problem`` of the runtime): the certified decay ``Phi' P Phi <
-        exp(-2 beta dt) P`` (:meth:`_stability_helpers`) when the module has the certificate,
-        else (or when that fails) the power test."""
-        m, M, p = self.prefix, self.macro, len(self.outputs)
-        lines = ["    {", "        int stable = 0;"]
-        if self.lyapunov is not None:
-            lines += [
-                "        double *a_cl = init_work, *scratch = init_work + n * n;",
-                "        for (i = 0; i < n; ++i)",
-                "            for (j = 0; j < n; ++j) {",
-                "                double s = det->A[i * n + j];",
-                f"                for (q = 0; q < {p}; ++q) s -= det->L[i * {p} + q] * "
-                "det->C[q * n + j];",
-                "                a_cl[i * n + j] = s;",
-                "            }",
-                f"        stable = {m}decay_certified(n, a_cl, det->Gamma, {m}lyapunov_values, "
-                f"{m}lyapunov_beta, dt, scratch);",
-            ]
-        lines += [
-            f"        if (!stable) stable = {m}power_stable(n, det->Phi, init_work);",
-            f"        if (!stable) return {M}EUNSTABLE;",
-            "    }",
-        ]
-        return lines
-
-    def _stability_helpers(self) -> list[str]:
-        """The two tests of :meth:`_stability_test`, the runtime's ``decay_certified``
-        (with its ``cholesky_positive``) and ``power_stable`` in C, loop for loop."""
-        m = self.prefix
-        lines = [
-            "/* 1 if the spectral radius of phi (n x n) is below 1, shown by a power phi^(2^q), "
-            "q <= 62, of infinity norm below 1 (rho^N <= ||phi^N||); work: 2 n^2 doubles. */",
-            f"static int {m}power_stable(size_t n, const double *phi, double *work)",
-            "{",
-            "    double *pw = work, *tmp = work + n * n;",
-            "    size_t i, j, q;",
-            "    for (i = 0; i < n * n; ++i) pw[i] = phi[i];",
-            "    for (q = 0; q <= 62; ++q) {",
-            "        double norm = 0.0;",
-            "        for (i = 0; i < n; ++i) {",
-            "            double row = 0.0;",
-            "            for (j = 0; j < n; ++j) row += fabs(pw[i * n + j]);",
-            "            if (isnan(row) || row > norm) norm = row; /* a NaN stays */",
-            "        }",
-            "        if (!isfinite(norm)) return 0;",
-            "        if (norm < 1.0) return 1;",
-            f"        {m}matmul(n, pw, pw, tmp);",
-            "        for (i = 0; i < n * n; ++i) pw[i] = tmp[i];",
-            "    }",
-            "    return 0;",
-            "}",
-            "",
-        ]
-        if self.lyapunov is None:
-            return lines
-        return [
-            *lines,
-            "/* 1 if Phi' P Phi < exp(-2 beta dt) P for Phi = exp(a_cl dt), given gamma = the "
-            "integral of exp(a_cl s) over the step: with E = Phi - I = a_cl gamma, the matrix "
-            "D = expm1(-2 beta dt) P - (E' P + P E + E' P E), scaled by its diagonal, has a "
-            "Cholesky factor (no pivot <= 0). work: 3 n^2 + n doubles. */",
-            f"static int {m}decay_certified(size_t n, const double *a_cl, const double *gamma, "
-            "const double *P, double beta, double dt, double *work)",
-            "{",
-            "    double *e = work, *pe = work + n * n, *d = work + 2 * n * n, "
-            "*scale = work + 3 * n * n;",
-            "    const double shrink = expm1(-2.0 * beta * dt);",
-            "    size_t i, j, q;",
-            f"    {m}matmul(n, a_cl, gamma, e);",
-            f"    {m}matmul(n, P, e, pe);",
-            "    for (i = 0; i < n; ++i)",
-            "        for (j = 0; j < n; ++j) {",
-            "            double s = 0.0;",
-            "            for (q = 0; q < n; ++q) s += e[q * n + i] * pe[q * n + j];",
-            "            d[i * n + j] = shrink * P[i * n + j] - (pe[i * n + j] + pe[j * n + i] "
-            "+ s);",
-            "        }",
-            "    for (i = 0; i < n; ++i) {",
-            "        if (!(d[i * n + i] > 0.0) || !isfinite(d[i * n + i])) return 0;",
-            "        scale[i] = 1.0 / sqrt(d[i * n + i]);",
-            "    }",
-            "    for (i = 0; i < n; ++i)",
-            "        for (j = 0; j <= i; ++j) {",
-            "            double s = 0.5 * (d[i * n + j] + d[j * n + i]) * scale[i] * scale[j];",
-            "            if (!isfinite(s)) return 0;",
-            "            d[i * n + j] = s;",
-            "        }",
-            "    for (j = 0; j < n; ++j) { /* lower Cholesky factor, in place */",
-            "        double pivot = d[j * n + j];",
-            "        for (q = 0; q < j; ++q) pivot -= d[j * n + q] * d[j * n + q];",
-            "        if (!(pivot > 0.0)) return 0;",
-            "        d[j * n + j] = sqrt(pivot);",
-            "        for (i = j + 1; i < n; ++i) {",
-            "            double s = d[i * n + j];",
-            "            for (q = 0; q < j; ++q) s -= d[i * n + q] * d[j * n + q];",
-            "            d[i * n + j] = s / d[j * n + j];",
-            "        }",
-            "    }",
-            "    return 1;",
-            "}",
+            f"static const BGC_RT(region) {m}region = {{ {len(h)}, {len(measured)}, "
+            f"{m}region_G, {m}region_h, {m}region_tol, {m}measured_w, {m}measured_row }};",
             "",
         ]
 
     def _window_init(self) -> list[str]:
-        """Fill wc (weights in powers of q over the window columns), wb (boundary) and the
-        binomial table, for the linear or (det->exact) the exact form."""
+        """Fill wc (weights in powers of q over the window columns) and wb (boundary) for
+        the linear or (det->exact) the exact form; the runtime scales them and tabulates
+        the binomials."""
         ir = self.ir
         if ir.window_poly is None or ir.window_boundary is None:
             return ["    (void)window;"]
@@ -1257,470 +699,218 @@ class CModule:
         lines = [
             "    if (window > 0) {",
             "        const double T = (double)window * dt;",
-            "        double scale = 1.0;",
             f"        for (i = 0; i < {nr * width * (D + 1)}; ++i) det->wc[i] = 0.0;",
         ]
         for index, (poly, boundary, columns, degree) in enumerate(forms):
             rename_p = _locals(poly, ["T"])
-            rename_b = _locals(boundary, ["T"])
             if len(forms) == 1:
                 lines.append("        {")
             else:
                 lines.append("        if (!det->exact) {" if index == 0 else "        } else {")
-            lines.append(f"            double c[{nr * columns * (degree + 1)}];")
-            lines += _parameters([poly, boundary], "            ")
-            lines += _hoisted(poly, rename_p, "            ")
-            lines += _hoisted(boundary, rename_b, "            ")
-            lines += _body(
-                poly,
-                rename_p,
-                "            ",
-                [f"c[{j}]" for j in range(nr * columns * (degree + 1))],
-            )
-            lines += _body(
-                boundary, rename_b, "            ", [f"det->wb[{j}]" for j in range(nr * p)]
-            )
             lines += [
+                f"            double c[{nr * columns * (degree + 1)}];",
+                *_parameters([poly, boundary], "            "),
+                *_hoisted(poly, rename_p, "            "),
+                *_body(
+                    poly,
+                    rename_p,
+                    "            ",
+                    [f"c[{j}]" for j in range(nr * columns * (degree + 1))],
+                ),
+                *self._boundary(boundary, "det->wb", "            "),
                 f"            for (i = 0; i < {nr}; ++i)",
                 f"                for (j = 0; j < {columns}; ++j)",
                 f"                    for (q = 0; q <= {degree}; ++q)",
                 f"                        det->wc[(i * {width} + j) * {D + 1} + q] = "
                 f"c[(i * {columns} + j) * {degree + 1} + q];",
             ]
-        lines.append("        }")
-        lines += [
-            f"        for (q = 0; q <= {D}; ++q) {{",
-            f"            for (i = 0; i < {nr * width}; ++i) det->wc[i * {D + 1} + q] *= scale;",
-            "            scale *= dt;",
+        return [
+            *lines,
             "        }",
-            f"        for (i = 0; i <= {D}; ++i)",
-            f"            for (j = 0; j <= {D}; ++j) {{",
-            "                double c = 0.0;",
-            "                if (j <= i) {",
-            "                    size_t t;",
-            "                    c = 1.0;",
-            "                    for (t = 0; t < j; ++t) c = c * (double)(i - t) / "
-            "(double)(t + 1);",
-            "                    if ((i - j) % 2 == 1) c = -c;",
-            "                }",
-            f"                det->binom[i * {D + 1} + j] = c;",
-            "            }",
-            f"        for (i = 0; i < {(D + 1) * width}; ++i) det->moments[i] = 0.0;",
-            f"        for (i = 0; i < {width}; ++i) det->ring_nans[i] = 0;",
-            "        for (i = 0; i < (window + 1) * " + str(width) + "; ++i) det->ring[i] = 0.0;",
+            f"        BGC_RT(window_init)({nr}, {width}, {D}, window, dt, det->wc, det->binom, "
+            "det->moments, det->ring_nans, det->ring);",
             "    }",
         ]
-        return lines
-
-    def _window_step(self) -> list[str]:
-        """The sliding IEARR by running moments (as the Python Detector._iearr): the window
-        columns z are e and, in the exact form, Psi(y) - Psi(y - e) per row; NaN samples are
-        counted per column and summed as zeros. Each form gets its own loops, with constant
-        bounds the compiler can unroll."""
-        m, M = self.prefix, self.macro
-        ir = self.ir
-        p, nr = len(self.outputs), len(self.rows)
-        width = self._window_columns()
-        if ir.window_poly is None:
-            return ["    if (iearr != NULL)", f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;"]
-        lines = [
-            "    if (iearr != NULL && det->window == 0)",
-            f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
-            "    if (det->window > 0) {",
-            "        const size_t W = det->window, k = det->k;",
-            f"        double z[{width}];",
-            "        double *slot = det->ring + (k % (W + 1)) * " + str(width) + ";",
-            "        const double *first = det->ring + ((k + 1) % (W + 1)) * " + str(width) + ";",
-            f"        for (j = 0; j < {width}; ++j) z[j] = j < {p} ? e[j] : 0.0;",
-        ]
-        if width > p:
-            ms = len(self.signal_inputs)
-            lines += [
-                "        if (det->exact) { /* the nonlinear terms of this sample */",
-                f"            double psi[{M}DEPTH][{max(nr, 1)}];",
-                f"            status = {m}psi_difference(&det->params, rows, t_first, det->dt, "
-                f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
-                f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &psi[0][0], "
-                f"{max(nr, 1)});",
-                f"            if (status != {M}OK) return status;",
-                f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",
-                "        }",
-                "        if (det->exact) {",
-                *self._moments_block(width, ir.exact_degree, "            "),
-                "        } else {",
-                *self._moments_block(p, ir.window_degree, "            "),
-                "        }",
-            ]
-        else:
-            lines += self._moments_block(p, ir.window_degree, "        ")
-        lines += ["    }"]
-        return lines
-
-    def _moments_block(self, cols: int, degree: int, indent: str) -> list[str]:
-        """One form's moment update and IEARR over the first ``cols`` window columns, with
-        moments up to ``degree`` (the storage is laid out for the widest form)."""
-        p, nr = len(self.outputs), len(self.rows)
-        width, D = self._window_columns(), self._window_order()
-        d = degree
-        body = [
-            f"double oldest[{cols}], shifted[{(d + 1) * cols}], trap[{(d + 1) * cols}];",
-            "size_t q, mm, t;",
-            f"for (j = 0; j < {cols}; ++j) {{",
-            "    det->ring_nans[j] += (size_t)(isnan(z[j]) != 0);",
-            "    det->ring_nans[j] -= (size_t)(isnan(slot[j]) != 0);",
-            f"    oldest[j] = {_nan_as_zero('slot[j]')}; slot[j] = z[j];",
-            f"    z[j] = {_nan_as_zero('z[j]')};",
-            "}",
-            "if (k >= W) {",
-            "    if (k == W || (k - W) % W == 0) {",
-            f"        for (i = 0; i < {(d + 1) * cols}; ++i) shifted[i] = 0.0;",
-            "        for (q = 0; q <= W; ++q) {",
-            f"            const double *row = det->ring + ((k + 1 + q) % (W + 1)) * {width};",
-            "            double power = 1.0;",
-            f"            for (mm = 0; mm <= {d}; ++mm) {{",
-            f"                for (j = 0; j < {cols}; ++j) shifted[mm * {cols} + j] += "
-            f"power * {_nan_as_zero('row[j]')};",
-            "                power *= (double)q;",
-            "            }",
-            "        }",
-            f"        for (i = 0; i < {(d + 1) * cols}; ++i) det->moments[i] = shifted[i];",
-            "    } else {",
-            "        double top = 1.0;",
-            f"        for (mm = 0; mm <= {d}; ++mm) {{",
-            f"            for (j = 0; j < {cols}; ++j)",
-            f"                shifted[mm * {cols} + j] = det->moments[mm * {cols} + j] - "
-            "(mm == 0 ? oldest[j] : 0.0) + top * z[j];",
-            "            top *= (double)(W + 1);",
-            "        }",
-            f"        for (mm = 0; mm <= {d}; ++mm)",
-            f"            for (j = 0; j < {cols}; ++j) {{",
-            "                double acc = 0.0;",
-            f"                for (t = 0; t <= {d}; ++t) acc += det->binom[mm * {D + 1} + t] "
-            f"* shifted[t * {cols} + j];",
-            f"                det->moments[mm * {cols} + j] = acc;",
-            "            }",
-            "    }",
-            "    {",
-            "        double power = 1.0;",
-            f"        for (mm = 0; mm <= {d}; ++mm) {{",
-            f"            for (j = 0; j < {cols}; ++j)",
-            f"                trap[mm * {cols} + j] = det->moments[mm * {cols} + j] - 0.5 * "
-            f"((mm == 0 ? {_nan_as_zero('first[j]')} : 0.0) + power * z[j]);",
-            "            power *= (double)W;",
-            "        }",
-            "    }",
-            "    if (iearr != NULL)",
-            f"        for (i = 0; i < {nr}; ++i) {{",
-            "            double acc = 0.0, bound = 0.0;",
-            "            int missing = 0;",
-            f"            for (j = 0; j < {cols}; ++j) {{",
-            f"                for (mm = 0; mm <= {d}; ++mm)",
-            f"                    acc += det->wc[(i * {width} + j) * {D + 1} + mm] * "
-            f"trap[mm * {cols} + j];",
-            f"                if (j < {p} || j == {p} + i) missing |= det->ring_nans[j] > 0;",
-            "            }",
-            f"            for (j = 0; j < {p}; ++j) bound += det->wb[i * {p} + j] * e[j];",
-            "            iearr[i] = missing ? NAN : acc * det->dt + bound;",
-            "        }",
-            "} else if (iearr != NULL) {",
-            f"    for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
-            "}",
-        ]
-        return [indent + "{", *(indent + "    " + line for line in body), indent + "}"]
 
     def _detector_source(self) -> list[str]:
-        m, M = self.prefix, self.macro
-        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
-        ms, nr = len(self.signal_inputs), len(self.rows)
-        rename = {
-            sym: f"params->p_{sym.name}" for sym in self.ir.plant.equations.model.symbols.values()
-        }
-        columns = {"A": n, "C": n, "D": mi}
-        fills = []
-        for label, i, j in self.ir.linear_index:
-            value = getattr(self.ir.plant, label).entries[i, j]
-            fills.append(f"    det->{label}[{i * columns[label] + j}] = {_print(value, rename)};")
-        w = 2 * n
+        m, M, n, nr = self.prefix, self.macro, len(self.states), len(self.rows)
+        width = max(self._window_columns(), 1)
         lines = [
             *self._region_source(),
-            f"size_t {m}detector_init_work_size(void) {{ return (size_t){9 * w * w}; }}",
-            "",
-            f"size_t {m}detector_size(void) {{ return sizeof({m}detector); }}",
-            "",
-            f"size_t {m}detector_outside(const {m}detector *det) "
-            "{ return det == NULL ? 0 : det->outside; }",
-            "",
-            f"size_t {m}detector_work_size(size_t samples, size_t window)",
-            "{",
-            f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * "
-            f"{max(self._window_columns(), 1)} : 0);",
-            "}",
-            "",
-            "/* C = A B for n x n row-major matrices. */",
-            f"static void {m}matmul(size_t n, const double *a, const double *b, double *c)",
-            "{",
+            *self._define("detector_init_work_size", [f"    return (size_t){36 * n * n};"]),
+            *self._define("detector_size", [f"    return sizeof({m}detector);"]),
+            *self._define("detector_outside", ["    return det == NULL ? 0 : det->outside;"]),
+            *self._define(
+                "detector_work_size",
+                [f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * {width} : 0);"],
+            ),
+        ]
+        invalid = (
+            "    if (det == NULL || params == NULL || L == NULL || !(dt > 0.0) || samples == 0)"
+            f" return {M}EINVAL;"
+        )
+        if nr == 0:  # no EARRs: no streaming detector
+            init = [_unused(BY_NAME["detector_init"]), invalid, f"    return {M}ENOTAVAIL;"]
+            step = [_unused(BY_NAME["detector_step"]), f"    return {M}ENOTAVAIL;"]
+            return [
+                *lines,
+                *self._define("detector_init", init),
+                *self._define("detector_step", step),
+            ]
+        return [
+            *lines,
+            *self._define("detector_init", self._init_body(invalid)),
+            *self._define("detector_step", self._step_body()),
+        ]
+
+    def _init_body(self, invalid: str) -> list[str]:
+        m, M, ir = self.prefix, self.macro, self.ir
+        n, p, mi, nr = len(self.states), len(self.outputs), len(self.inputs), len(self.rows)
+        rename = {sym: f"params->p_{sym.name}" for sym in ir.plant.equations.model.symbols.values()}
+        columns = {"A": n, "C": n, "D": mi}
+        certificate = (
+            f"{m}lyapunov_values, {m}lyapunov_beta" if self.lyapunov is not None else "NULL, 0.0"
+        )
+        refuse = []
+        if ir.window_poly is None:
+            refuse = [f"    if (window > 0) return {M}ENOTAVAIL;"]
+        elif ir.exact_poly is None:
+            refuse = [f"    if (window > 0 && exact) return {M}ENOTAVAIL; /* not streamable */"]
+        return [
             "    size_t i, j, q;",
-            "    for (i = 0; i < n; ++i)",
-            "        for (j = 0; j < n; ++j) {",
-            "            double s = 0.0;",
-            "            for (q = 0; q < n; ++q) s += a[i * n + q] * b[q * n + j];",
-            "            c[i * n + j] = s;",
-            "        }",
-            "}",
-            "",
-            *self._stability_helpers(),
-            "/* Solve A X = B in place (A n x n destroyed, B n x n becomes X); 0 if singular. */",
-            f"static int {m}solve(size_t n, double *a, double *b, size_t *perm_unused)",
-            "{",
-            "    size_t i, j, q, best;",
-            "    (void)perm_unused;",
-            "    for (q = 0; q < n; ++q) {",
-            "        best = q;",
-            "        for (i = q + 1; i < n; ++i)",
-            "            if (fabs(a[i * n + q]) > fabs(a[best * n + q])) best = i;",
-            "        if (a[best * n + q] == 0.0) return 0;",
-            "        if (best != q)",
-            "            for (j = 0; j < n; ++j) {",
-            "                double t = a[q * n + j]; a[q * n + j] = a[best * n + j]; "
-            "a[best * n + j] = t;",
-            "                t = b[q * n + j]; b[q * n + j] = b[best * n + j]; "
-            "b[best * n + j] = t;",
-            "            }",
-            "        for (i = q + 1; i < n; ++i) {",
-            "            const double f = a[i * n + q] / a[q * n + q];",
-            "            for (j = q; j < n; ++j) a[i * n + j] -= f * a[q * n + j];",
-            "            for (j = 0; j < n; ++j) b[i * n + j] -= f * b[q * n + j];",
-            "        }",
-            "    }",
-            "    for (q = n; q-- > 0;) {",
-            "        for (j = 0; j < n; ++j) {",
-            "            double s = b[q * n + j];",
-            "            for (i = q + 1; i < n; ++i) s -= a[q * n + i] * b[i * n + j];",
-            "            b[q * n + j] = s / a[q * n + q];",
-            "        }",
-            "    }",
-            "    return 1;",
-            "}",
-            "",
-            "/* exp(a) for n x n row-major a (destroyed), by Pade 13 with scaling and squaring "
-            "(Higham 2005, as bgc.codegen.runtime.expm); work holds 7 n x n matrices. */",
-            f"static int {m}expm(size_t n, double *a, double *out, double *work)",
-            "{",
-            "    static const double b[14] = {64764752532480000.0, 32382376266240000.0, "
-            "7771770303897600.0, 1187353796428800.0, 129060195264000.0, 10559470521600.0, "
-            "670442572800.0, 33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, "
-            "182.0, 1.0};",
-            "    double *a2 = work, *a4 = work + n * n, *a6 = work + 2 * n * n, "
-            "*u = work + 3 * n * n;",
-            "    double *v = work + 4 * n * n, *t1 = work + 5 * n * n, *t2 = work + 6 * n * n;",
-            "    double norm = 0.0, scale;",
-            "    size_t i, j;",
-            "    int squarings = 0;",
-            "    for (j = 0; j < n; ++j) {",
-            "        double col = 0.0;",
-            "        for (i = 0; i < n; ++i) col += fabs(a[i * n + j]);",
-            "        if (col > norm) norm = col;",
-            "    }",
-            "    if (!isfinite(norm)) return 0;",
-            "    if (norm > 5.371920351148152) squarings = (int)ceil(log2(norm / "
-            "5.371920351148152));",
-            "    scale = ldexp(1.0, -squarings);",
-            "    for (i = 0; i < n * n; ++i) a[i] *= scale;",
-            f"    {m}matmul(n, a, a, a2);",
-            f"    {m}matmul(n, a2, a2, a4);",
-            f"    {m}matmul(n, a4, a2, a6);",
-            "    for (i = 0; i < n * n; ++i) t1[i] = b[13] * a6[i] + b[11] * a4[i] + b[9] * a2[i];",
-            f"    {m}matmul(n, a6, t1, t2);",
-            "    for (i = 0; i < n * n; ++i) t2[i] += b[7] * a6[i] + b[5] * a4[i] + b[3] * a2[i] "
-            "+ (i % (n + 1) == 0 ? b[1] : 0.0);",
-            f"    {m}matmul(n, a, t2, u);",
-            "    for (i = 0; i < n * n; ++i) t1[i] = b[12] * a6[i] + b[10] * a4[i] + b[8] * a2[i];",
-            f"    {m}matmul(n, a6, t1, v);",
-            "    for (i = 0; i < n * n; ++i) v[i] += b[6] * a6[i] + b[4] * a4[i] + b[2] * a2[i] + "
-            "(i % (n + 1) == 0 ? b[0] : 0.0);",
-            "    for (i = 0; i < n * n; ++i) { t1[i] = v[i] - u[i]; out[i] = v[i] + u[i]; }",
-            f"    if (!{m}solve(n, t1, out, NULL)) return 0;",
-            "    while (squarings-- > 0) {",
-            f"        {m}matmul(n, out, out, t1);",
-            "        for (i = 0; i < n * n; ++i) out[i] = t1[i];",
-            "    }",
-            "    return 1;",
-            "}",
-            "",
-            f"int {m}detector_init({m}detector *det, const {m}params *params, double dt, "
-            "const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, "
-            "int exact, double *keep, size_t keep_size, double *init_work, "
-            "size_t init_work_size)",
-            "{",
-            f"    const size_t n = {n}, w = {w};",
-            "    size_t i, j, q;",
-            f"    if (det == NULL || params == NULL || L == NULL || !(dt > 0.0) || samples == 0)"
-            f" return {M}EINVAL;",
-            f"    if ({nr} == 0) return {M}ENOTAVAIL;",
+            invalid,
             f"    if (exact != 0 && exact != 1) return {M}EINVAL;",
             f"    if (keep == NULL || keep_size < {m}detector_work_size(samples, window)) "
             f"return {M}EWORK;",
-            *([f"    if (window > 0) return {M}ENOTAVAIL;"] if self.ir.window_poly is None else []),
-            *(
-                [f"    if (window > 0 && exact) return {M}ENOTAVAIL; /* not streamable */"]
-                if self.ir.window_poly is not None and self.ir.exact_poly is None
-                else []
-            ),
+            *refuse,
             f"    if (init_work == NULL || init_work_size < {m}detector_init_work_size()) "
             f"return {M}EWORK;",
             "    det->params = *params;",
             "    det->dt = dt; det->samples = samples; det->t0 = t0; det->exact = exact;",
             "    det->k = 0; det->squares = keep; det->window = window;",
-            f"    det->ring = window > 0 ? keep + samples * {max(nr, 1)} : NULL;",
+            f"    det->ring = window > 0 ? keep + samples * {nr} : NULL;",
             *self._window_init(),
-            "    for (i = 0; i < samples * " + str(max(nr, 1)) + "; ++i) keep[i] = 0.0;",
-            f"    for (i = 0; i < {max(nr, 1)}; ++i) {{ det->sum[i] = 0.0; det->nans[i] = 0; }}",
-            f"    for (i = 0; i < {max(n * n, 1)}; ++i) det->A[i] = 0.0;",
-            f"    for (i = 0; i < {max(p * n, 1)}; ++i) det->C[i] = 0.0;",
-            f"    for (i = 0; i < {max(p * mi, 1)}; ++i) det->D[i] = 0.0;",
-            *fills,
+            f"    for (i = 0; i < samples * {nr}; ++i) keep[i] = 0.0;",
+            f"    for (i = 0; i < {nr}; ++i) {{ det->sum[i] = 0.0; det->nans[i] = 0; }}",
+            "    memset(det->A, 0, sizeof det->A);",
+            "    memset(det->C, 0, sizeof det->C);",
+            "    memset(det->D, 0, sizeof det->D);",
+            *(
+                f"    det->{label}[{i * columns[label] + j}] = "
+                f"{_print(getattr(ir.plant, label).entries[i, j], rename)};"
+                for label, i, j in ir.linear_index
+            ),
             f"    for (i = 0; i < {n * p}; ++i) det->L[i] = L[i];",
-            "    for (i = 0; i < n; ++i) det->x_hat[i] = x_hat0 ? x_hat0[i] : 0.0;",
+            f"    for (i = 0; i < {n}; ++i) det->x_hat[i] = x_hat0 ? x_hat0[i] : 0.0;",
             "    det->outside = 0;",
             "    det->last_outside = 0;",
-            "    {",
-            "        double *scratch = init_work, *block = init_work + 7 * w * w;",
-            "        double *result = init_work + 8 * w * w;",
-            "        for (i = 0; i < w * w; ++i) block[i] = 0.0;",
-            "        for (i = 0; i < n; ++i) {",
-            "            for (j = 0; j < n; ++j) {",
-            "                double s = det->A[i * n + j];",
-            f"                for (q = 0; q < {p}; ++q) s -= det->L[i * {p} + q] * "
-            "det->C[q * n + j];",
-            "                block[i * w + j] = s * dt;",
-            "            }",
-            "            block[i * w + n + i] = dt;",
-            "        }",
-            f"        if (!{m}expm(w, block, result, scratch)) return {M}EINVAL;",
-            "        for (i = 0; i < n; ++i)",
-            "            for (j = 0; j < n; ++j) {",
-            "                det->Phi[i * n + j] = result[i * w + j];",
-            "                det->Gamma[i * n + j] = result[i * w + n + j];",
-            "            }",
-            "    }",
-            *self._stability_test(),
+            f"    if (!BGC_RT(discretise)({n}, {p}, det->A, det->C, det->L, dt, det->Phi, "
+            f"det->Gamma, init_work)) return {M}EINVAL;",
+            f"    if (!BGC_RT(sampled_stable)({n}, {p}, det->A, det->C, det->L, det->Phi, "
+            f"det->Gamma, {certificate}, dt, init_work)) return {M}EUNSTABLE;",
+            "    (void)j; (void)q;",
             f"    return {M}OK;",
-            "}",
-            "",
         ]
-        if nr == 0:
-            return [
-                *lines,
-                f"int {m}detector_step({m}detector *det, const double *y, const double *u,"
-                " double *e, double *r, double *J, double *iearr, const double *thresholds,"
-                " int *alarm)",
-                "{",
-                "    (void)det; (void)y; (void)u; (void)e; (void)r; (void)J; (void)iearr; "
-                "(void)thresholds; (void)alarm;",
-                f"    return {M}ENOTAVAIL;",
-                "}",
-                "",
-            ]
-        lines += [
-            f"int {m}detector_step({m}detector *det, const double *y, const double *u, "
-            "double *e, double *r, double *J, double *iearr, const double *thresholds, "
-            "int *alarm)",
-            "{",
-            f"    const size_t n = {n}, depth = {M}DEPTH;",
-            "    size_t i, j, rows;",
+
+    def _step_body(self) -> list[str]:
+        m, M, ir = self.prefix, self.macro, self.ir
+        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
+        ms, nr = len(self.signal_inputs), len(self.rows)
+        width, D = self._window_columns(), self._window_order()
+        history = (
+            f"&det->e[depth - rows][0], {p}, &det->y[depth - rows][0], {p}, "
+            f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}"
+        )
+        lines = [
+            f"    const size_t depth = {M}DEPTH;",
+            "    size_t j, rows;",
             "    double t_first;",
-            f"    double f[{max(n, 1)}], rest[{max(n, 1)}], out[{M}DEPTH][{max(nr, 1)}];",
+            f"    double f[{n}], rest[{n}], next[{n}], px[{n}], out[{M}DEPTH][{nr}];",
             "    int status;",
-            f"    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
+            "    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
             f"return {M}EINVAL;",
-            f"    if ({mi} > 0 && u == NULL) return {M}EINVAL;",
+            *([f"    if (u == NULL) return {M}EINVAL;"] if mi else []),
             f"    for (j = 0; j < {p}; ++j) if (!isfinite(y[j])) return {M}ENAN;",
-            f"    for (j = 0; j < {mi}; ++j) if (!isfinite(u[j])) return {M}ENAN;",
-            f"    for (j = 0; j < {p}; ++j) {{",
-            "        double s = y[j];",
-            "        for (i = 0; i < n; ++i) s -= det->C[j * n + i] * det->x_hat[i];",
-            f"        for (i = 0; i < {mi}; ++i) s -= det->D[j * {max(mi, 1)} + i] * u[i];",
-            "        e[j] = s;",
-            "    }",
-            "    /* history, oldest first: shift by one row and append this sample */",
-            "    for (i = 0; i + 1 < depth; ++i) {",
-            f"        for (j = 0; j < {p}; ++j) {{ det->e[i][j] = det->e[i + 1][j]; "
-            "det->y[i][j] = det->y[i + 1][j]; }",
-            f"        for (j = 0; j < {ms}; ++j) det->u[i][j] = det->u[i + 1][j];",
-            "    }",
-            f"    for (j = 0; j < {p}; ++j) {{ det->e[depth - 1][j] = e[j]; "
-            "det->y[depth - 1][j] = y[j]; }",
-            f"    for (j = 0; j < {ms}; ++j) det->u[depth - 1][j] = u[j];",
+            *(
+                [f"    for (j = 0; j < {mi}; ++j) if (!isfinite(u[j])) return {M}ENAN;"]
+                if mi
+                else []
+            ),
+            f"    BGC_RT(output_error)({n}, {p}, {mi}, det->C, det->D, det->x_hat, y, u, e);",
+            f"    BGC_RT(history_push)(depth, {p}, {ms}, &det->e[0][0], &det->y[0][0], "
+            "&det->u[0][0], e, y, u);",
             "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
             "    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */",
-            f"    status = {m}earrs(&det->params, rows, t_first, det->dt, det->exact, "
-            f"&det->e[depth - rows][0], {max(p, 1)}, &det->y[depth - rows][0], {max(p, 1)}, "
-            f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}, &out[0][0], "
-            f"{max(nr, 1)});",
+            f"    status = {m}earrs(&det->params, rows, t_first, det->dt, det->exact, {history}, "
+            f"&out[0][0], {nr});",
             f"    if (status != {M}OK) return status;",
             f"    for (j = 0; j < {nr}; ++j) r[j] = out[rows - 1][j];",
-            "    /* J_L: running sum over the last `samples` squares, re-synchronised each "
-            "window */",
-            "    if (det->k >= det->t0) {",
-            "        const size_t slot = (det->k - det->t0) % det->samples;",
-            f"        double *sq = det->squares + slot * {max(nr, 1)};",
-            f"        for (j = 0; j < {nr}; ++j) {{",
-            "            const double v = r[j] * r[j] * det->dt;",
-            "            det->sum[j] += (isnan(v) ? 0.0 : v) - (isnan(sq[j]) ? 0.0 : sq[j]);",
-            "            det->nans[j] += (size_t)(isnan(v) != 0);",
-            "            det->nans[j] -= (size_t)(isnan(sq[j]) != 0);",
-            "            sq[j] = v;",
-            "        }",
-            "        if (slot == det->samples - 1) {",
-            f"            for (j = 0; j < {nr}; ++j) {{",
-            "                double s = 0.0;",
-            f"                for (i = 0; i < det->samples; ++i) {{ const double v = "
-            f"det->squares[i * {max(nr, 1)} + j]; s += isnan(v) ? 0.0 : v; }}",
-            "                det->sum[j] = s;",
-            "            }",
-            "        }",
-            "    }",
-            f"    for (j = 0; j < {nr}; ++j) {{",
-            "        const int full = det->k >= det->t0 && det->k - det->t0 + 1 >= det->samples "
-            "&& det->nans[j] == 0;",
-            "        J[j] = full ? sqrt(fmax(det->sum[j], 0.0)) : NAN;",
-            "        if (thresholds != NULL && alarm != NULL) alarm[j] = J[j] > thresholds[j];",
-            "    }",
-            *self._window_step(),
-            *self._region_step(),
+            f"    BGC_RT(jl_step)({nr}, det->k, det->t0, det->samples, det->dt, r, det->squares, "
+            "det->sum, det->nans, J, thresholds, alarm);",
+        ]
+        if ir.window_poly is None:
+            lines += [
+                "    if (iearr != NULL)",
+                f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
+            ]
+        else:
+            moments = (
+                "det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, "
+                "det->binom, det->wc, det->wb, iearr, scratch);"
+            )
+            step = f"BGC_RT(window_step)({nr}, {p}, {width}, {D}, "
+            linear = f"{step}{p}, {ir.window_degree}, {moments}"
+            exact = f"{step}{width}, {ir.exact_degree}, {moments}"
+            lines += [
+                "    if (iearr != NULL && det->window == 0)",
+                f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
+                "    if (det->window > 0) {",
+                f"        double z[{width}], scratch[{(2 * D + 3) * width}];",
+                f"        for (j = 0; j < {width}; ++j) z[j] = j < {p} ? e[j] : 0.0;",
+            ]
+            if width > p:
+                lines += [
+                    "        if (det->exact) { /* the nonlinear terms of this sample */",
+                    f"            double psi[{M}DEPTH][{nr}];",
+                    f"            status = {m}psi_difference(&det->params, rows, t_first, det->dt, "
+                    f"{history}, &psi[0][0], {nr});",
+                    f"            if (status != {M}OK) return status;",
+                    f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",
+                    f"            {exact}",
+                    f"        }} else {linear}",
+                ]
+            else:
+                lines.append(f"        {linear}")
+            lines.append("    }")
+        if self.region is None:
+            lines.append(f"    for (j = 0; j < {n}; ++j) px[j] = det->x_hat[j];")
+        else:
+            lines += [
+                "    {",
+                "        int outside;",
+                f"        double yd[{p}], work[{n * n + 3 * n}];",
+                f"        size_t active[{n}];",
+                f"        if (BGC_RT(region_step)({n}, {p}, {mi}, &{m}region, det->D, det->x_hat, "
+                f"y, u, px, &outside, yd, active, work) != 0) return {M}EINVAL;",
+                "        det->last_outside = outside;",
+                "        det->outside += (size_t)outside;",
+                "    }",
+            ]
+        return [
+            *lines,
             "    /* observer: x_hat <- Phi x_hat + Gamma (f(P x_hat, u) - A P x_hat + L (y - D u)),"
             " P the projection into the operating region (the identity without one) */",
             "    {",
             "        const double now = (double)det->k * det->dt;",
-            f"        status = {m}state_derivative(&det->params, 1, px, {max(n, 1)}, u, "
-            f"{max(mi, 1)}, &now, f, {max(n, 1)});",
+            f"        status = {m}state_derivative(&det->params, 1, px, {n}, u, {max(mi, 1)}, "
+            f"&now, f, {n});",
             "    }",
             f"    if (status != {M}OK) return status;",
-            "    for (i = 0; i < n; ++i) {",
-            "        double s = f[i];",
-            "        for (j = 0; j < n; ++j) s -= det->A[i * n + j] * px[j];",
-            f"        for (j = 0; j < {p}; ++j) {{",
-            "            double yd = y[j];",
-            "            size_t q;",
-            f"            for (q = 0; q < {mi}; ++q) yd -= det->D[j * {max(mi, 1)} + q] * u[q];",
-            f"            s += det->L[i * {max(p, 1)} + j] * yd;",
-            "        }",
-            "        rest[i] = s;",
-            "    }",
-            "    for (i = 0; i < n; ++i) {",
-            "        double s = 0.0;",
-            "        for (j = 0; j < n; ++j) s += det->Phi[i * n + j] * det->x_hat[j] + "
-            "det->Gamma[i * n + j] * rest[j];",
-            "        f[i] = s;",
-            "    }",
-            "    for (i = 0; i < n; ++i) det->x_hat[i] = f[i];",
+            f"    BGC_RT(observer_update)({n}, {p}, {mi}, det->Phi, det->Gamma, det->A, det->D, "
+            "det->L, f, px, y, u, det->x_hat, rest, next);",
             "    det->k += 1;",
             f"    return {M}OK;",
-            "}",
-            "",
         ]
-        # loops over an empty dimension (no inputs) would be "always false" comparisons
-        return [line for line in lines if "< 0; ++" not in line]
 
 
 def c_files(
