@@ -333,7 +333,7 @@ class CModule:
         if timed:
             lines += [
                 f"    if (t == NULL) return {M}EINVAL; /* the equations read time */",
-                f"    if (!{m}finite_rows(n, 1, t, 1)) return {M}ENAN;",
+                f"    if (!BGC_RT(finite_rows)(n, 1, t, 1)) return {M}ENAN;",
             ]
         else:
             lines.append("    (void)t;")

@@ -229,7 +229,7 @@ int main(void)
         }}
     }}
     CHECK(({name}_observer_gain() != NULL) == {M}HAS_OBSERVER_GAIN);
-    CHECK({name}_helpers_linked() == 1);
+    CHECK({name}_dimensions()[0] == {M}N_STATES && {name}_dimensions()[5] == {M}N_ROWS);
     CHECK({name}_param_names() != NULL && {name}_detector_size() == sizeof({name}_detector));
     printf("ok %s\n", {name}_digest());
     return 0;
