@@ -761,3 +761,42 @@ def test_c_and_python_detectors_accept_the_same_gains(outdirs):
         assert python_ok == c_ok == (radius < 1), (k, radius)
         verdicts.append(python_ok)
     assert any(verdicts) and not all(verdicts)
+
+
+def test_the_docs_list_the_c_functions_of_the_interface_table():
+    """docs/generated-code.md lists exactly the functions of the interface table, in its
+    order, with the same parameters."""
+    from bgc.codegen.c_interface import FUNCTIONS
+
+    docs = (Path(__file__).parents[1] / "docs" / "generated-code.md").read_text(encoding="utf-8")
+    section = docs[docs.index("## The C code") : docs.index("## Not generated")]
+    rows = re.findall(r"^\| `<name>_(\w+)\(([^)]*)\)` \|", section, flags=re.M)
+    listed = [
+        (name, tuple(p.strip() for p in params.split(",") if p.strip())) for name, params in rows
+    ]
+    table = [(f.name, tuple(name for _, name in f.parameters)) for f in FUNCTIONS]
+    assert listed == table
+
+
+def test_two_models_link_into_one_program(outdirs, tmp_path):
+    """Every exported symbol is model-prefixed and the runtime is static: two generated
+    sources link together, and each model's functions answer for it."""
+    names = ["series_rlc", "single_link_manipulator"]
+    main_c = tmp_path / "main.c"
+    main_c.write_text(
+        '#include <stdio.h>\n#include "series_rlc_residuals.h"\n'
+        '#include "single_link_manipulator_residuals.h"\n'
+        'int main(void) { printf("%d %d\\n", (int)series_rlc_dimensions()[0], '
+        "(int)single_link_manipulator_dimensions()[0]); return 0; }\n"
+    )
+    binary = tmp_path / "both"
+    build = subprocess.run(
+        [CC, *STRICT, *(f"-I{outdirs[n]}" for n in names), str(main_c)]
+        + [str(outdirs[n] / f"{n}_residuals.c") for n in names]
+        + ["-lm", "-o", str(binary)],
+        capture_output=True,
+        text=True,
+    )
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(binary)], capture_output=True, text=True, check=True)
+    assert run.stdout.split() == ["2", "4"]

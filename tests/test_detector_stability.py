@@ -121,9 +121,10 @@ def test_power_stable_agrees_with_the_spectral_radius():
 
 HARNESS = r"""
 #include <stdio.h>
-#include "dc_motor_flexible_shaft_residuals.c"
+#define BGC_RT_WITH_STREAM
+#include "bgc_runtime.c"
 /* reads cases from stdin: n, beta, dt, then a_cl, gamma, P, phi (row-major); prints the two
-   decisions of the generated runtime per case */
+   decisions of the C runtime per case */
 int main(void)
 {
     size_t n, i;
@@ -133,8 +134,8 @@ int main(void)
         for (i = 0; i < n * n; ++i) if (scanf("%lf", &g[i]) != 1) return 1;
         for (i = 0; i < n * n; ++i) if (scanf("%lf", &p[i]) != 1) return 1;
         for (i = 0; i < n * n; ++i) if (scanf("%lf", &phi[i]) != 1) return 1;
-        printf("%d %d\n", dc_motor_flexible_shaft_decay_certified(n, a, g, p, beta, dt, work),
-               dc_motor_flexible_shaft_power_stable(n, phi, work));
+        printf("%d %d\n", bgc_rt_decay_certified(n, a, g, p, beta, dt, work),
+               bgc_rt_power_stable(n, phi, work));
     }
     return 0;
 }
@@ -142,32 +143,18 @@ int main(void)
 
 
 def test_c_runtime_makes_the_python_runtimes_decisions(tmp_path):
-    """The generated C's two tests (static functions of a module with a certified gain, called
-    from a harness that includes the .c) decide as the Python runtime on random cases around
-    both boundaries: the decay test at beta = 0.9 and 1.1 times the largest certified rate, the
-    power test at spectral radii 0.999 and 1.001."""
+    """The C runtime's two tests (the static functions every generated source pastes in,
+    called from a harness that includes the runtime) decide as the Python runtime on random
+    cases around both boundaries: the decay test at beta = 0.9 and 1.1 times the largest
+    certified rate, the power test at spectral radii 0.999 and 1.001."""
     import shutil
     import subprocess
 
-    from bgc.cli import main
+    from bgc.codegen.c_interface import RUNTIME_FILES
 
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
-    assert (
-        main(
-            [
-                "compile",
-                "models/dc_motor_flexible_shaft.yaml",
-                "-o",
-                str(tmp_path),
-                "-q",
-                "--target",
-                "c",
-            ]
-        )
-        == 0
-    )
     (tmp_path / "harness.c").write_text(HARNESS)
     exe = tmp_path / "harness"
     subprocess.run(
@@ -176,7 +163,7 @@ def test_c_runtime_makes_the_python_runtimes_decisions(tmp_path):
             "-std=c99",
             "-O2",
             "-I",
-            str(tmp_path),
+            str(RUNTIME_FILES[0].parent),
             str(tmp_path / "harness.c"),
             "-o",
             str(exe),

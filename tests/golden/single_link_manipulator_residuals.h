@@ -45,29 +45,50 @@ typedef struct single_link_manipulator_params {
     double p_g; /* default 9.8 */
 } single_link_manipulator_params;
 
+/* Streaming detector: depth of the derivative estimator (SINGLE_LINK_MANIPULATOR_DEPTH samples). */
+#define SINGLE_LINK_MANIPULATOR_DEPTH 4
+
+typedef struct single_link_manipulator_detector {
+    single_link_manipulator_params params;
+    double dt;
+    double Phi[16], Gamma[16], L[8];
+    double A[16], C[8], D[2];
+    double x_hat[4];
+    double e[SINGLE_LINK_MANIPULATOR_DEPTH][2], y[SINGLE_LINK_MANIPULATOR_DEPTH][2], u[SINGLE_LINK_MANIPULATOR_DEPTH][1];
+    double sum[2];
+    size_t nans[2]; /* NaN squares in the J_L window */
+    double *squares; /* caller-owned: samples x N_ROWS doubles */
+    double wc[32], wb[4]; /* IEARR weights (powers of q) over the window columns, boundary */
+    double moments[16], binom[16];
+    size_t ring_nans[4]; /* NaN samples per column */
+    double *ring; /* caller-owned: (window + 1) rows of the window columns: e, then (exact form) Psi(y) - Psi(y - e) per row */
+    size_t window;
+    size_t k, samples, t0;
+    int exact;
+    size_t outside; /* samples whose estimate (or measured outputs) left the operating region */
+    int last_outside; /* whether the last sample did */
+} single_link_manipulator_detector;
+
 /* Fill params with the model's values. */
 void single_link_manipulator_params_default(single_link_manipulator_params *params);
 
 /* The model's content digest (= DIGEST). */
 const char *single_link_manipulator_digest(void);
 
-/* The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS values, row-major; for detector_init), or NULL without one (SINGLE_LINK_MANIPULATOR_HAS_OBSERVER_GAIN 0). */
-const double *single_link_manipulator_observer_gain(void);
-
-/* Always 1 (keeps the internal helpers referenced). */
-int single_link_manipulator_helpers_linked(void);
-
 /* The parameter names, comma-separated, in struct order. */
 const char *single_link_manipulator_param_names(void);
 
-/* dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u (N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t (n sample times) is read only when the equations depend on time (SINGLE_LINK_MANIPULATOR_READS_TIME), else it may be NULL. */
+/* The dimensions N_STATES, N_INPUTS, N_OUTPUTS, N_SIGNAL_INPUTS, N_ARRS, N_ROWS, N_PARAMS, in this order. */
+const size_t *single_link_manipulator_dimensions(void);
+
+/* The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS values, row-major; for detector_init), or NULL without one (HAS_OBSERVER_GAIN 0). */
+const double *single_link_manipulator_observer_gain(void);
+
+/* dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u (N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t (n sample times) is read only when the equations depend on time (READS_TIME), else it may be NULL. */
 int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *dx, ptrdiff_t dx_stride);
 
 /* y at n samples (N_OUTPUTS values per row). */
 int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *y, ptrdiff_t y_stride);
-
-/* Threshold decisions: alarm = J > thresholds (k values), NaN J raises none. */
-int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride);
 
 /* ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: backward differences on order + 2 samples; rows without enough past samples are NaN. */
 int single_link_manipulator_arrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
@@ -93,41 +114,20 @@ int single_link_manipulator_iearrs_absolute(const single_link_manipulator_params
 /* J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples rows), from row t0; NaN before a full window (or where r is NaN). */
 int single_link_manipulator_evaluation_function(size_t n, size_t k, double dt, size_t samples, size_t t0, const double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride);
 
-/* Streaming detector: depth of the derivative estimator (SINGLE_LINK_MANIPULATOR_DEPTH samples). */
-#define SINGLE_LINK_MANIPULATOR_DEPTH 4
+/* Threshold decisions: alarm = J > thresholds (k values), NaN J raises none. */
+int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride);
 
-typedef struct single_link_manipulator_detector {
-    single_link_manipulator_params params;
-    double dt;
-    double Phi[16], Gamma[16], L[8];
-    double A[16], C[8], D[2];
-    double x_hat[4];
-    double e[SINGLE_LINK_MANIPULATOR_DEPTH][2], y[SINGLE_LINK_MANIPULATOR_DEPTH][2], u[SINGLE_LINK_MANIPULATOR_DEPTH][1];
-    double sum[2];
-    size_t nans[2]; /* NaN squares in the J_L window */
-    double *squares; /* caller-owned: samples x N_ROWS doubles */
-    double wc[32], wb[4]; /* IEARR weights (powers of q) over the window columns, boundary */
-    double moments[16], binom[16];
-    size_t ring_nans[4]; /* NaN samples per column */
-    double *ring; /* caller-owned: (window + 1) rows of the window columns: e, then (exact form) Psi(y) - Psi(y - e) per row */
-    size_t window;
-    size_t k, samples, t0;
-    int exact;
-    size_t outside; /* samples whose estimate (or measured outputs) left the operating region */
-    int last_outside; /* whether the last sample did */
-} single_link_manipulator_detector;
-
-/* Doubles of work memory for single_link_manipulator_detector_init (the matrix exponential); it can be reused after init. */
-size_t single_link_manipulator_detector_init_work_size(void);
-
-/* sizeof(single_link_manipulator_detector), for callers that allocate it opaquely. */
+/* sizeof(detector), for callers that allocate it opaquely. */
 size_t single_link_manipulator_detector_size(void);
 
-/* Samples so far whose estimate, or measured outputs, left the operating region (always 0 without a region); the last sample's flag is det->last_outside. */
-size_t single_link_manipulator_detector_outside(const single_link_manipulator_detector *det);
+/* Doubles of work memory for detector_init (the matrix exponential); it can be reused after init. */
+size_t single_link_manipulator_detector_init_work_size(void);
 
 /* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR window of `window` + 1 samples (0: no IEARR). */
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window);
+
+/* Samples so far whose estimate, or measured outputs, left the operating region (always 0 without a region); the last sample's flag is det->last_outside. */
+size_t single_link_manipulator_detector_outside(const single_link_manipulator_detector *det);
 
 /* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, ENOTAVAIL without EARRs. */
 int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size);
