@@ -15,6 +15,7 @@ with the model name, a status code from every function. The same model gives the
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import sympy
 from sympy.printing.c import C99CodePrinter
@@ -129,7 +130,7 @@ class CModule:
         self.arr_rows = [a.detector for a in diagnosis.arrs.arrs] if diagnosis else []
         self.rows = list(diagnosis.form.rows) if diagnosis and diagnosis.earr else []
         self.digest = ir.digest
-        self.region = _region_constant(plant) if self.rows else None
+        self.region: dict[str, Any] | None = _region_constant(plant) if self.rows else None
         self.dimensions = dict(
             zip(
                 DIMENSIONS,
