@@ -134,8 +134,13 @@ class CResiduals:
             raise CResidualError(f"{self.name}_{function}: {STATUS.get(status, status)}")
 
     @staticmethod
-    def _p(a: np.ndarray):
-        return a.ctypes.data_as(_DOUBLE_P)
+    def _p(a: np.ndarray | None):
+        """A pointer to the array's first double, or NULL for None or an empty array."""
+        return None if a is None or not a.size else a.ctypes.data_as(_DOUBLE_P)
+
+    def _rows(self, a: np.ndarray) -> tuple:
+        """A row-major array as the C functions take it: (pointer, row stride)."""
+        return self._p(a), a.shape[1]
 
     def _plant(self, function: str, width: int, x, u, params, t=None) -> np.ndarray:
         x = _array(x, self.n_states, "x")
@@ -145,18 +150,8 @@ class CResiduals:
         if times is not None and times.shape != (n,):
             raise ValueError(f"t needs shape ({n},), found {times.shape}")
         out = np.empty((n, width))
-        self._call(
-            function,
-            ctypes.byref(self.params(params)),
-            ctypes.c_size_t(n),
-            self._p(x),
-            x.shape[1],
-            self._p(u) if u.size else None,
-            max(u.shape[1], 0),
-            None if times is None else self._p(times),
-            self._p(out),
-            ctypes.c_ssize_t(width),
-        )
+        p = ctypes.byref(self.params(params))
+        self._call(function, p, n, *self._rows(x), *self._rows(u), self._p(times), *self._rows(out))
         return out
 
     def state_derivative(self, x, u=None, params=None, t=None) -> np.ndarray:
@@ -171,16 +166,7 @@ class CResiduals:
         if limits.shape != (J.shape[1],):
             raise ValueError(f"thresholds need shape ({J.shape[1]},), found {limits.shape}")
         out = (ctypes.c_int * J.size)()
-        self._call(
-            "alarms",
-            J.shape[0],
-            J.shape[1],
-            self._p(J),
-            J.shape[1],
-            self._p(limits),
-            out,
-            J.shape[1],
-        )
+        self._call("alarms", *J.shape, *self._rows(J), self._p(limits), out, J.shape[1])
         return np.array(out[:], dtype=bool).reshape(J.shape)
 
     def _signals(self, t, y, u):
@@ -194,19 +180,8 @@ class CResiduals:
     def arrs(self, t, y, u=None, params=None) -> np.ndarray:
         t, dt, y, u = self._signals(t, y, u)
         out = np.empty((len(t), self.n_arrs))
-        self._call(
-            "arrs",
-            ctypes.byref(self.params(params)),
-            len(t),
-            t[0],
-            ctypes.c_double(dt),
-            self._p(y),
-            y.shape[1],
-            self._p(u) if u.size else None,
-            u.shape[1],
-            self._p(out),
-            self.n_arrs,
-        )
+        p = ctypes.byref(self.params(params))
+        self._call("arrs", p, len(t), t[0], dt, *self._rows(y), *self._rows(u), *self._rows(out))
         return out
 
     def earrs(self, t, e, y, u=None, form="linear", params=None) -> np.ndarray:
@@ -215,22 +190,9 @@ class CResiduals:
         if form not in ("linear", "exact"):
             raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "earrs",
-            ctypes.byref(self.params(params)),
-            len(t),
-            t[0],
-            ctypes.c_double(dt),
-            ctypes.c_int(1 if form == "exact" else 0),
-            self._p(e),
-            e.shape[1],
-            self._p(y),
-            y.shape[1],
-            self._p(u) if u.size else None,
-            u.shape[1],
-            self._p(out),
-            self.n_rows,
-        )
+        arrays = (*self._rows(e), *self._rows(y), *self._rows(u), *self._rows(out))
+        p = ctypes.byref(self.params(params))
+        self._call("earrs", p, len(t), t[0], dt, int(form == "exact"), *arrays)
         return out
 
     def iearrs_window(self, t, e, window: int, params=None) -> np.ndarray:
@@ -239,19 +201,9 @@ class CResiduals:
         size = self.functions["iearrs_window_work_size"](window)
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "iearrs_window",
-            ctypes.byref(self.params(params)),
-            len(t),
-            float(t[1] - t[0]),
-            ctypes.c_size_t(window),
-            self._p(e),
-            e.shape[1],
-            self._p(out),
-            self.n_rows,
-            self._p(work),
-            ctypes.c_size_t(size),
-        )
+        p, dt = ctypes.byref(self.params(params)), float(t[1] - t[0])
+        arrays = (*self._rows(e), *self._rows(out), self._p(work), size)
+        self._call("iearrs_window", p, len(t), dt, window, *arrays)
         return out
 
     def detector(self, dt: float, gain=None, **options) -> CDetector:
@@ -269,56 +221,24 @@ class CResiduals:
         size = self.functions["iearrs_window_exact_work_size"](window, len(t))
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "iearrs_window_exact",
-            ctypes.byref(self.params(params)),
-            len(t),
-            t[0],
-            ctypes.c_double(dt),
-            ctypes.c_size_t(window),
-            self._p(e),
-            e.shape[1],
-            self._p(y),
-            y.shape[1],
-            self._p(u) if u.size else None,
-            u.shape[1],
-            self._p(out),
-            self.n_rows,
-            self._p(work),
-            ctypes.c_size_t(size),
-        )
+        arrays = (*self._rows(e), *self._rows(y), *self._rows(u), *self._rows(out))
+        p = ctypes.byref(self.params(params))
+        self._call("iearrs_window_exact", p, len(t), t[0], dt, window, *arrays, self._p(work), size)
         return out
 
     def iearrs_absolute(self, t, e, params=None) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         e = _array(e, self.n_outputs, "e", len(t))
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "iearrs_absolute",
-            ctypes.byref(self.params(params)),
-            len(t),
-            float(t[1] - t[0]),
-            self._p(e),
-            e.shape[1],
-            self._p(out),
-            self.n_rows,
-        )
+        p, dt = ctypes.byref(self.params(params)), float(t[1] - t[0])
+        self._call("iearrs_absolute", p, len(t), dt, *self._rows(e), *self._rows(out))
         return out
 
     def evaluation_function(self, r, dt: float, samples: int, t0: int = 0) -> np.ndarray:
         r = np.ascontiguousarray(np.atleast_2d(np.asarray(r, dtype=float).T).T)
         out = np.empty_like(r)
         self._call(
-            "evaluation_function",
-            r.shape[0],
-            r.shape[1],
-            ctypes.c_double(dt),
-            ctypes.c_size_t(samples),
-            ctypes.c_size_t(t0),
-            self._p(r),
-            r.shape[1],
-            self._p(out),
-            r.shape[1],
+            "evaluation_function", *r.shape, dt, samples, t0, *self._rows(r), *self._rows(out)
         )
         return out
 
@@ -349,21 +269,11 @@ class CDetector:
             np.asarray(gain, dtype=float).reshape(residuals.n_states, residuals.n_outputs)
         )
         start = None if x_hat0 is None else np.ascontiguousarray(np.asarray(x_hat0, float))
+        keep, exact = (residuals._p(self._keep), len(self._keep)), int(form == "exact")
+        arguments = (dt, residuals._p(gain), residuals._p(start), samples, t0, window, exact)
+        p = ctypes.byref(residuals.params(params))
         residuals._call(
-            "detector_init",
-            self._state,
-            ctypes.byref(residuals.params(params)),
-            ctypes.c_double(dt),
-            residuals._p(gain),
-            None if start is None else residuals._p(start),
-            ctypes.c_size_t(samples),
-            ctypes.c_size_t(t0),
-            ctypes.c_size_t(window),
-            ctypes.c_int(1 if form == "exact" else 0),
-            residuals._p(self._keep),
-            len(self._keep),
-            residuals._p(work),
-            len(work),
+            "detector_init", self._state, p, *arguments, *keep, residuals._p(work), len(work)
         )
         rows = max(residuals.n_rows, 1)
         self._e = np.zeros(max(residuals.n_outputs, 1))
@@ -380,18 +290,8 @@ class CDetector:
             else np.ascontiguousarray(np.asarray(thresholds, dtype=float))
         )
         before = self.outside
-        r._call(
-            "detector_step",
-            self._state,
-            r._p(y),
-            r._p(u) if u.size else None,
-            r._p(self._e),
-            r._p(self._rbuf),
-            r._p(self._J),
-            r._p(self._iearr),
-            None if limits is None else r._p(limits),
-            self._alarm,
-        )
+        buffers = map(r._p, (self._e, self._rbuf, self._J, self._iearr))
+        r._call("detector_step", self._state, r._p(y), r._p(u), *buffers, r._p(limits), self._alarm)
         result = {
             "e": self._e[: r.n_outputs].copy(),
             "r": self._rbuf[: r.n_rows].copy(),
