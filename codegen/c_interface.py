@@ -18,23 +18,29 @@ from dataclasses import dataclass
 from pathlib import Path
 
 #: The runtime's files, in the order they are pasted into ``<name>_residuals.c``.
-RUNTIME_FILES = tuple(
-    Path(__file__).with_name("c_runtime") / f for f in ("bgc_runtime.h", "bgc_runtime.c")
-)
+_RUNTIME = Path(__file__).with_name("c_runtime")
+RUNTIME_FILES = (_RUNTIME / "bgc_runtime.h", _RUNTIME / "bgc_runtime.c")
 #: The runtime's text and its version (the hash of its text).
 RUNTIME_TEXT = "".join(path.read_text(encoding="utf-8") for path in RUNTIME_FILES)
 RUNTIME_VERSION = hashlib.sha256(RUNTIME_TEXT.encode()).hexdigest()[:16]
 
 #: The dimensions ``<name>_dimensions()`` returns, in order (also ``<NAME>_<dimension>``).
-DIMENSIONS = (
-    "N_STATES",
-    "N_INPUTS",
-    "N_OUTPUTS",
-    "N_SIGNAL_INPUTS",
-    "N_ARRS",
-    "N_ROWS",
-    "N_PARAMS",
+_UNSTABLE = (
+    "the observer is not stable at this dt: exp((A - L C) dt) meets neither the certified decay "
+    "Phi' P Phi < exp(-2 beta dt) P nor the power test (a gain or parameters other than those "
+    "the observer was certified for?)"
 )
+#: The status codes, their value their position: (name, what, the loader's message if other).
+STATUS = (
+    ("OK", "", "ok"),
+    ("EINVAL", "a null pointer, n = 0, a stride too small, dt <= 0", "invalid argument"),
+    ("ENAN", "NaN or infinity in an input (the outputs are then unspecified)", ""),
+    ("ENOTAVAIL", "the model has no such residual", ""),
+    ("EWORK", "work memory too small (see the size query)", "work memory too small"),
+    ("EUNSTABLE", "detector_init: the sampled observer is not shown stable at this dt", _UNSTABLE),
+)
+_SIZES = ("STATES", "INPUTS", "OUTPUTS", "SIGNAL_INPUTS", "ARRS", "ROWS", "PARAMS")
+DIMENSIONS = tuple(f"N_{size}" for size in _SIZES)
 
 
 @dataclass(frozen=True)
@@ -57,10 +63,13 @@ class CFunction:
 
     def ctypes(self) -> tuple[object, list[object]]:
         """The ctypes ``restype`` and ``argtypes``."""
-        return _CTYPES[self.returns], [_CTYPES[kind] for kind, _ in self.parameters]
+        return _CTYPES[self.returns], [
+            _CTYPES.get(kind, ctypes.c_void_p) for kind, _ in self.parameters
+        ]
 
 
 _DOUBLES = ctypes.POINTER(ctypes.c_double)
+#: The ctypes of the C types (a pointer to a struct of the model: c_void_p).
 _CTYPES: dict[str, object] = {
     "int": ctypes.c_int,
     "size_t": ctypes.c_size_t,
@@ -72,10 +81,6 @@ _CTYPES: dict[str, object] = {
     "double *": _DOUBLES,
     "int *": ctypes.POINTER(ctypes.c_int),
     "const size_t *": ctypes.POINTER(ctypes.c_size_t),
-    "{m}params *": ctypes.c_void_p,
-    "const {m}params *": ctypes.c_void_p,
-    "{m}detector *": ctypes.c_void_p,
-    "const {m}detector *": ctypes.c_void_p,
 }
 
 

@@ -22,19 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from .c_interface import DIMENSIONS, FUNCTIONS, RUNTIME_VERSION
+from .c_interface import STATUS as C_STATUS
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
-STATUS = {
-    0: "ok",
-    1: "invalid argument",
-    2: "NaN or infinity in an input",
-    3: "the model has no such residual",
-    4: "work memory too small",
-    5: "the observer is not stable at this dt: exp((A - L C) dt) meets neither the "
-    "certified decay Phi' P Phi < exp(-2 beta dt) P nor the power test (a gain or "
-    "parameters other than those the observer was certified for?)",
-}
+#: The message of each status code.
+STATUS = {code: message or what for code, (_, what, message) in enumerate(C_STATUS)}
 
 
 class CompileError(RuntimeError):
@@ -284,11 +277,7 @@ class CDetector:
         r = self._r
         y = np.ascontiguousarray(np.asarray(y, dtype=float).reshape(r.n_outputs))
         u = np.ascontiguousarray(np.zeros(0) if u is None else np.asarray(u, dtype=float))
-        limits = (
-            None
-            if thresholds is None
-            else np.ascontiguousarray(np.asarray(thresholds, dtype=float))
-        )
+        limits = None if thresholds is None else np.ascontiguousarray(thresholds, dtype=float)
         before = self.outside
         buffers = map(r._p, (self._e, self._rbuf, self._J, self._iearr))
         r._call("detector_step", self._state, r._p(y), r._p(u), *buffers, r._p(limits), self._alarm)

@@ -23,7 +23,15 @@ from sympy.printing.c import C99CodePrinter
 import bgc
 from bgc.bondgraph.plant import slot_units
 
-from .c_interface import BY_NAME, DIMENSIONS, FUNCTIONS, RUNTIME_TEXT, RUNTIME_VERSION, CFunction
+from .c_interface import (
+    BY_NAME,
+    DIMENSIONS,
+    FUNCTIONS,
+    RUNTIME_TEXT,
+    RUNTIME_VERSION,
+    STATUS,
+    CFunction,
+)
 from .kernels import Kernel
 from .printing import ExpressionPrinter
 from .python_module import Lyapunov, ResidualKernels, SlotTable, _region_constant, gain_digest
@@ -131,16 +139,9 @@ class CModule:
         self.rows = list(diagnosis.form.rows) if diagnosis and diagnosis.earr else []
         self.digest = ir.digest
         self.region: dict[str, Any] | None = _region_constant(plant) if self.rows else None
-        self.dimensions = dict(
-            zip(
-                DIMENSIONS,
-                (
-                    *map(len, (self.states, self.inputs, self.outputs, self.signal_inputs)),
-                    *map(len, (self.arr_rows, self.rows, self.parameters)),
-                ),
-                strict=True,
-            )
-        )
+        sizes = (self.states, self.inputs, self.outputs, self.signal_inputs, self.arr_rows)
+        sizes += (self.rows, self.parameters)
+        self.dimensions = dict(zip(DIMENSIONS, map(len, sizes), strict=True))
 
     def _define(self, name: str, body: Sequence[str]) -> list[str]:
         """An exported function: its signature from the interface table, then its body."""
@@ -172,14 +173,10 @@ class CModule:
             f"#define {M}HAS_OBSERVER_GAIN {int(self.gain is not None)}",
             "",
             "/* Status codes. */",
-            f"#define {M}OK 0",
-            f"#define {M}EINVAL 1 /* a null pointer, n = 0, a stride too small, dt <= 0 */",
-            f"#define {M}ENAN 2   /* NaN or infinity in an input (the outputs are then "
-            "unspecified) */",
-            f"#define {M}ENOTAVAIL 3 /* the model has no such residual */",
-            f"#define {M}EWORK 4  /* work memory too small (see the size query) */",
-            f"#define {M}EUNSTABLE 5 /* detector_init: the sampled observer is not shown "
-            "stable at this dt */",
+            *(
+                f"#define {M}{name} {code}" + (f" /* {what} */" if what else "")
+                for code, (name, what, _) in enumerate(STATUS)
+            ),
             "",
             "/* Columns, with the units the model declares in brackets. */",
             f"/* x columns (states): {with_units(self.states, units['states'], 'c')} */",
@@ -419,18 +416,11 @@ class CModule:
         if name == "earrs":
             lines.append(f"    if (exact != 0 && exact != 1) return {M}EINVAL;")
         self._loop_arrays = [(a, w) for a, w in arrays if w]
-        blocks = []
-        for index, table in enumerate(tables):
-            assert table is not None
-            blocks.append((index, self._table_loop(table, width)))
-        if len(blocks) == 1:
-            lines += blocks[0][1]
-        else:
-            lines.append("    if (exact == 0) {")
-            lines += ["    " + line for line in blocks[0][1]]
-            lines.append("    } else {")
-            lines += ["    " + line for line in blocks[1][1]]
-            lines.append("    }")
+        loops = [self._table_loop(table, width) for table in tables if table is not None]
+        if len(loops) == 2:  # linear and exact form
+            linear, exact = (["    " + line for line in loop] for loop in loops)
+            loops = [["    if (exact == 0) {", *linear, "    } else {", *exact, "    }"]]
+        lines += loops[0]
         lines += [f"    return bad ? {M}ENAN : {M}OK;", "}", ""]
         return lines
 
@@ -826,7 +816,7 @@ class CModule:
             f"    const size_t depth = {M}DEPTH;",
             "    size_t j, rows;",
             "    double t_first;",
-            f"    double f[{n}], rest[{n}], next[{n}], px[{n}], out[{M}DEPTH][{nr}];",
+            f"    double f[{n}], rest[{n}], next[{n}], px[{n}], yd[{p}], out[{M}DEPTH][{nr}];",
             "    int status;",
             "    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
             f"return {M}EINVAL;",
@@ -883,16 +873,17 @@ class CModule:
             else:
                 lines.append(f"        {linear}")
             lines.append("    }")
+        lines.append(f"    BGC_RT(measured)({p}, {mi}, det->D, y, u, yd);")
         if self.region is None:
             lines.append(f"    for (j = 0; j < {n}; ++j) px[j] = det->x_hat[j];")
         else:
             lines += [
                 "    {",
                 "        int outside;",
-                f"        double yd[{p}], work[{n * n + 3 * n}];",
+                f"        double work[{n * n + 3 * n}];",
                 f"        size_t active[{n}];",
-                f"        if (BGC_RT(region_step)({n}, {p}, {mi}, &{m}region, det->D, det->x_hat, "
-                f"y, u, px, &outside, yd, active, work) != 0) return {M}EINVAL;",
+                f"        if (BGC_RT(region_step)({n}, {p}, &{m}region, det->x_hat, yd, px, "
+                f"&outside, active, work) != 0) return {M}EINVAL;",
                 "        det->last_outside = outside;",
                 "        det->outside += (size_t)outside;",
                 "    }",
@@ -907,8 +898,8 @@ class CModule:
             f"&now, f, {n});",
             "    }",
             f"    if (status != {M}OK) return status;",
-            f"    BGC_RT(observer_update)({n}, {p}, {mi}, det->Phi, det->Gamma, det->A, det->D, "
-            "det->L, f, px, y, u, det->x_hat, rest, next);",
+            f"    BGC_RT(observer_update)({n}, {p}, det->Phi, det->Gamma, det->A, det->L, f, px, "
+            "yd, det->x_hat, rest, next);",
             "    det->k += 1;",
             f"    return {M}OK;",
         ]

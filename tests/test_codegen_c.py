@@ -779,24 +779,13 @@ def test_the_docs_list_the_c_functions_of_the_interface_table():
 
 
 def test_two_models_link_into_one_program(outdirs, tmp_path):
-    """Every exported symbol is model-prefixed and the runtime is static: two generated
-    sources link together, and each model's functions answer for it."""
-    names = ["series_rlc", "single_link_manipulator"]
-    main_c = tmp_path / "main.c"
-    main_c.write_text(
-        '#include <stdio.h>\n#include "series_rlc_residuals.h"\n'
-        '#include "single_link_manipulator_residuals.h"\n'
-        'int main(void) { printf("%d %d\\n", (int)series_rlc_dimensions()[0], '
-        "(int)single_link_manipulator_dimensions()[0]); return 0; }\n"
+    """Exported symbols are model-prefixed and the runtime static: two sources link together."""
+    a, b = "series_rlc", "single_link_manipulator"
+    (tmp_path / "main.c").write_text(
+        f'#include <stdio.h>\n#include "{a}_residuals.h"\n#include "{b}_residuals.h"\n'
+        f'int main(void) {{ printf("%d %d", (int){a}_dimensions()[0], (int){b}_dimensions()[0]); }}'
     )
-    binary = tmp_path / "both"
-    build = subprocess.run(
-        [CC, *STRICT, *(f"-I{outdirs[n]}" for n in names), str(main_c)]
-        + [str(outdirs[n] / f"{n}_residuals.c") for n in names]
-        + ["-lm", "-o", str(binary)],
-        capture_output=True,
-        text=True,
-    )
-    assert build.returncode == 0, build.stderr
-    run = subprocess.run([str(binary)], capture_output=True, text=True, check=True)
-    assert run.stdout.split() == ["2", "4"]
+    sources = [str(outdirs[n] / f"{n}_residuals.c") for n in (a, b)]
+    flags = [*STRICT, f"-I{outdirs[a]}", f"-I{outdirs[b]}", "-o", str(tmp_path / "both")]
+    subprocess.run([CC, *flags, str(tmp_path / "main.c"), *sources, "-lm"], check=True)
+    assert subprocess.run([str(tmp_path / "both")], capture_output=True, text=True).stdout == "2 4"

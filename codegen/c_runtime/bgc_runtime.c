@@ -95,15 +95,11 @@ static void BGC_RT(window_sums)(size_t n, size_t nr, size_t ny, size_t window, d
                 }
                 total += acc * dt + bound[i * ny + j] * e[(ptrdiff_t)k * e_stride + (ptrdiff_t)j];
             }
-            if (kgrid == NULL) {
-                out[i] = total;
-                continue;
-            }
-            for (q = 0; q <= window; ++q) {
+            for (q = 0; kgrid != NULL && q <= window; ++q) {
                 const double c = (q == 0 || q == window) ? 0.5 : 1.0;
                 s += c * kgrid[i * (window + 1) + q] * difference[(k - window + q) * nr + i];
             }
-            out[i] = total + s * dt;
+            out[i] = kgrid == NULL ? total : total + s * dt;
         }
     }
 }
@@ -359,16 +355,13 @@ static void BGC_RT(history_push)(size_t depth, size_t p, size_t ms, double *e_ro
                                  double *y_rows, double *u_rows, const double *e,
                                  const double *y, const double *u)
 {
-    size_t i, j;
-    for (i = 0; i + 1 < depth; ++i) {
-        for (j = 0; j < p; ++j) {
-            e_rows[i * p + j] = e_rows[(i + 1) * p + j];
-            y_rows[i * p + j] = y_rows[(i + 1) * p + j];
-        }
-        for (j = 0; j < ms; ++j) u_rows[i * ms + j] = u_rows[(i + 1) * ms + j];
-    }
-    for (j = 0; j < p; ++j) { e_rows[(depth - 1) * p + j] = e[j]; y_rows[(depth - 1) * p + j] = y[j]; }
-    for (j = 0; j < ms; ++j) u_rows[(depth - 1) * ms + j] = u[j];
+    memmove(e_rows, e_rows + p, (depth - 1) * p * sizeof *e_rows);
+    memmove(y_rows, y_rows + p, (depth - 1) * p * sizeof *y_rows);
+    memcpy(e_rows + (depth - 1) * p, e, p * sizeof *e);
+    memcpy(y_rows + (depth - 1) * p, y, p * sizeof *y);
+    if (ms == 0) return;
+    memmove(u_rows, u_rows + ms, (depth - 1) * ms * sizeof *u_rows);
+    memcpy(u_rows + (depth - 1) * ms, u, ms * sizeof *u);
 }
 
 /* J_L at sample k: the running sum over the last `samples` squares r^2 dt (squares: samples
@@ -404,22 +397,28 @@ static void BGC_RT(jl_step)(size_t nr, size_t k, size_t t0, size_t samples, doub
     }
 }
 
-/* x_hat <- Phi x_hat + Gamma (f - A px + L (y - D u)) (L n x p, D p x mi); rest, next: n. */
-static void BGC_RT(observer_update)(size_t n, size_t p, size_t mi, const double *Phi,
-                                    const double *Gamma, const double *A, const double *D,
-                                    const double *L, const double *f, const double *px,
-                                    const double *y, const double *u, double *x_hat,
+/* yd = y - D u (D p x mi), the outputs the plant's state decides. */
+static void BGC_RT(measured)(size_t p, size_t mi, const double *D, const double *y,
+                             const double *u, double *yd)
+{
+    size_t j, q;
+    for (j = 0; j < p; ++j) {
+        yd[j] = y[j];
+        for (q = 0; q < mi; ++q) yd[j] -= D[j * mi + q] * u[q];
+    }
+}
+
+/* x_hat <- Phi x_hat + Gamma (f - A px + L yd) (L n x p); rest, next: n doubles. */
+static void BGC_RT(observer_update)(size_t n, size_t p, const double *Phi, const double *Gamma,
+                                    const double *A, const double *L, const double *f,
+                                    const double *px, const double *yd, double *x_hat,
                                     double *rest, double *next)
 {
-    size_t i, j, q;
+    size_t i, j;
     for (i = 0; i < n; ++i) {
         double s = f[i];
         for (j = 0; j < n; ++j) s -= A[i * n + j] * px[j];
-        for (j = 0; j < p; ++j) {
-            double yd = y[j];
-            for (q = 0; q < mi; ++q) yd -= D[j * mi + q] * u[q];
-            s += L[i * p + j] * yd;
-        }
+        for (j = 0; j < p; ++j) s += L[i * p + j] * yd[j];
         rest[i] = s;
     }
     for (i = 0; i < n; ++i) {
@@ -514,11 +513,10 @@ static int BGC_RT(project)(size_t n, const BGC_RT(region) *region, const double 
 }
 
 /* px = x_hat, projected into the region when it left it; *outside = whether the estimate or
-   the measured outputs (y - D u, D p x mi) left it; yd: p doubles, active and work as
-   project's; 1 if the projection did not end. */
-static int BGC_RT(region_step)(size_t n, size_t p, size_t mi, const BGC_RT(region) *region,
-                               const double *D, const double *x_hat, const double *y,
-                               const double *u, double *px, int *outside, double *yd,
+   the measured outputs yd (p values) left it; active and work as project's; 1 if the
+   projection did not end. */
+static int BGC_RT(region_step)(size_t n, size_t p, const BGC_RT(region) *region,
+                               const double *x_hat, const double *yd, double *px, int *outside,
                                size_t *active, double *work)
 {
     double scale = 0.0, yscale = 0.0;
@@ -526,11 +524,7 @@ static int BGC_RT(region_step)(size_t n, size_t p, size_t mi, const BGC_RT(regio
     *outside = 0;
     for (i = 0; i < n; ++i) px[i] = x_hat[i];
     for (i = 0; i < n; ++i) scale = fmax(scale, fabs(x_hat[i]));
-    for (j = 0; j < p; ++j) {
-        yd[j] = y[j];
-        for (q = 0; q < mi; ++q) yd[j] -= D[j * mi + q] * u[q];
-        yscale = fmax(yscale, fabs(yd[j]));
-    }
+    for (j = 0; j < p; ++j) yscale = fmax(yscale, fabs(yd[j]));
     for (q = 0; q < region->rows; ++q) {
         double s = -region->h[q];
         for (i = 0; i < n; ++i) s += region->G[q * n + i] * x_hat[i];
