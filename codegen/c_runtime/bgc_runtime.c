@@ -355,21 +355,26 @@ static void BGC_RT(history_push)(size_t depth, size_t p, size_t ms, double *e_ro
                                  double *y_rows, double *u_rows, const double *e,
                                  const double *y, const double *u)
 {
-    memmove(e_rows, e_rows + p, (depth - 1) * p * sizeof *e_rows);
-    memmove(y_rows, y_rows + p, (depth - 1) * p * sizeof *y_rows);
-    memcpy(e_rows + (depth - 1) * p, e, p * sizeof *e);
-    memcpy(y_rows + (depth - 1) * p, y, p * sizeof *y);
-    if (ms == 0) return;
-    memmove(u_rows, u_rows + ms, (depth - 1) * ms * sizeof *u_rows);
-    memcpy(u_rows + (depth - 1) * ms, u, ms * sizeof *u);
+    size_t i, j;
+    for (i = 0; i + 1 < depth; ++i) {
+        for (j = 0; j < p; ++j) {
+            e_rows[i * p + j] = e_rows[(i + 1) * p + j];
+            y_rows[i * p + j] = y_rows[(i + 1) * p + j];
+        }
+        for (j = 0; j < ms; ++j) u_rows[i * ms + j] = u_rows[(i + 1) * ms + j];
+    }
+    for (j = 0; j < p; ++j) e_rows[(depth - 1) * p + j] = e[j];
+    for (j = 0; j < p; ++j) y_rows[(depth - 1) * p + j] = y[j];
+    for (j = 0; j < ms; ++j) u_rows[(depth - 1) * ms + j] = u[j];
 }
 
 /* J_L at sample k: the running sum over the last `samples` squares r^2 dt (squares: samples
    rows of nr), re-synchronised each window; NaN before a full window or with a NaN square
    in it; alarm = J > thresholds when both are not NULL. */
 static void BGC_RT(jl_step)(size_t nr, size_t k, size_t t0, size_t samples, double dt,
-                            const double *r, double *squares, double *sum, size_t *nans,
-                            double *J, const double *thresholds, int *alarm)
+                            const double *r, double *restrict squares, double *restrict sum,
+                            size_t *restrict nans, double *J, const double *thresholds,
+                            int *alarm)
 {
     size_t i, j;
     if (k >= t0) {
@@ -577,12 +582,14 @@ static void BGC_RT(window_init)(size_t nr, size_t width, size_t D, size_t window
    to degree d (laid out for D) shifted by the binomial identity and recomputed from the ring
    once per window; NaN samples are counted per column and summed as zeros. iearr (nr values,
    when not NULL) = dt sum wc trap + wb e, NaN before the window is full or when it holds a
-   NaN sample. scratch: (2 d + 3) cols doubles. */
-static void BGC_RT(window_step)(size_t nr, size_t p, size_t width, size_t D, size_t cols,
-                                size_t d, size_t W, size_t k, double dt, double *z,
-                                const double *e, double *ring, size_t *ring_nans,
-                                double *moments, const double *binom, const double *wc,
-                                const double *wb, double *iearr, double *scratch)
+   NaN sample. scratch: (2 d + 3) cols doubles; the detector's arrays do not overlap. */
+BGC_RT_INLINE void BGC_RT(window_step)(size_t nr, size_t p, size_t width, size_t D, size_t cols,
+                                       size_t d, size_t W, size_t k, double dt,
+                                       double *restrict z, const double *e,
+                                       double *restrict ring, size_t *restrict ring_nans,
+                                       double *restrict moments, const double *restrict binom,
+                                       const double *restrict wc, const double *restrict wb,
+                                       double *iearr, double *restrict scratch)
 {
     double *oldest = scratch, *shifted = scratch + cols, *trap = scratch + (d + 2) * cols;
     double *slot = ring + (k % (W + 1)) * width;

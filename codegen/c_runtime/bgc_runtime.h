@@ -19,6 +19,14 @@
 #define BGC_RT(name) bgc_rt_##name
 #endif
 
+/* A per-sample function called from more than one place: inlined at each, so that its loop
+   bounds are the caller's constants (where the compiler has the attribute). */
+#if defined(__GNUC__)
+#define BGC_RT_INLINE static inline __attribute__((always_inline))
+#else
+#define BGC_RT_INLINE static inline
+#endif
+
 /* Status codes (the values of the generated <NAME>_OK, _EINVAL, _ENAN, _EWORK). */
 #define BGC_OK 0
 #define BGC_EINVAL 1

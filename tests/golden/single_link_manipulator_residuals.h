@@ -21,9 +21,9 @@
 /* Status codes. */
 #define SINGLE_LINK_MANIPULATOR_OK 0
 #define SINGLE_LINK_MANIPULATOR_EINVAL 1 /* a null pointer, n = 0, a stride too small, dt <= 0 */
-#define SINGLE_LINK_MANIPULATOR_ENAN 2   /* NaN or infinity in an input (the outputs are then unspecified) */
+#define SINGLE_LINK_MANIPULATOR_ENAN 2 /* NaN or infinity in an input (the outputs are then unspecified) */
 #define SINGLE_LINK_MANIPULATOR_ENOTAVAIL 3 /* the model has no such residual */
-#define SINGLE_LINK_MANIPULATOR_EWORK 4  /* work memory too small (see the size query) */
+#define SINGLE_LINK_MANIPULATOR_EWORK 4 /* work memory too small (see the size query) */
 #define SINGLE_LINK_MANIPULATOR_EUNSTABLE 5 /* detector_init: the sampled observer is not shown stable at this dt */
 
 /* Columns, with the units the model declares in brackets. */
