@@ -1,15 +1,13 @@
 """The generated ``<name>_residuals.h`` and ``<name>_residuals.c`` (C99).
 
 The same kernels as the Python module (:mod:`bgc.codegen.python_module`), printed by
-:mod:`bgc.codegen.printing` (integer powers up to 4 become products); the
-parameter-only subexpressions are computed once before the sample loop. The numerics that do
-not depend on the model are the C runtime (``c_runtime/bgc_runtime.h`` and ``.c``), pasted
-into the source; the generated code holds the model's kernels and constant tables and thin
-wrappers that call the runtime with constant sizes. The exported functions are those of
-:data:`bgc.codegen.c_interface.FUNCTIONS`, whose prototypes and definition signatures are
-printed from that table. Calling convention: batch over ``n`` samples, each array with a row
-stride in elements, a params struct, no malloc, no globals, every exported symbol prefixed
-with the model name, a status code from every function. The same model gives the same bytes.
+:mod:`bgc.codegen.printing` (integer powers up to 4 become products), parameter-only
+subexpressions computed once before the sample loop, and the C runtime (``c_runtime/``, what
+does not depend on the model) pasted in, called by thin wrappers with constant sizes. The
+exported functions are :data:`bgc.codegen.c_interface.FUNCTIONS`, their prototypes and
+definition signatures printed from it: batch over ``n`` samples, arrays with a row stride in
+elements, a params struct, no malloc, no globals, the model's name as prefix, a status code
+from every function. The same model gives the same bytes.
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ static int BGC_RT(finite_rows)(size_t n, size_t width, const double *a, ptrdiff_
     return bad == 0;
 }
 
-/* Threshold decisions: alarm = J > thresholds (n rows of k values), NaN J raises none. */
+/* alarm = J > thresholds (n rows of k values); a NaN J raises none. */
 static int BGC_RT(alarms)(size_t n, size_t k, const double *J, ptrdiff_t J_stride,
                           const double *thresholds, int *alarm, ptrdiff_t alarm_stride)
 {
@@ -43,8 +43,7 @@ static int BGC_RT(alarms)(size_t n, size_t k, const double *J, ptrdiff_t J_strid
     return BGC_OK;
 }
 
-/* J_L per column of r (n rows of k): sqrt(sum of r^2 dt over the last samples rows), from
-   row t0 on; NaN before a full window. */
+/* J_L per column of r (n rows of k) over the last samples rows, from row t0 on. */
 static int BGC_RT(evaluation_function)(size_t n, size_t k, double dt, size_t samples, size_t t0,
                                        const double *r, ptrdiff_t r_stride, double *J,
                                        ptrdiff_t J_stride)
@@ -355,17 +354,12 @@ static void BGC_RT(history_push)(size_t depth, size_t p, size_t ms, double *e_ro
                                  double *y_rows, double *u_rows, const double *e,
                                  const double *y, const double *u)
 {
-    size_t i, j;
-    for (i = 0; i + 1 < depth; ++i) {
-        for (j = 0; j < p; ++j) {
-            e_rows[i * p + j] = e_rows[(i + 1) * p + j];
-            y_rows[i * p + j] = y_rows[(i + 1) * p + j];
-        }
-        for (j = 0; j < ms; ++j) u_rows[i * ms + j] = u_rows[(i + 1) * ms + j];
-    }
-    for (j = 0; j < p; ++j) e_rows[(depth - 1) * p + j] = e[j];
-    for (j = 0; j < p; ++j) y_rows[(depth - 1) * p + j] = y[j];
-    for (j = 0; j < ms; ++j) u_rows[(depth - 1) * ms + j] = u[j];
+    const size_t last = depth - 1;
+    size_t i;
+    for (i = 0; i + p < depth * p; ++i) { e_rows[i] = e_rows[i + p]; y_rows[i] = y_rows[i + p]; }
+    for (i = 0; i + ms < depth * ms; ++i) u_rows[i] = u_rows[i + ms];
+    for (i = 0; i < p; ++i) { e_rows[last * p + i] = e[i]; y_rows[last * p + i] = y[i]; }
+    for (i = 0; i < ms; ++i) u_rows[last * ms + i] = u[i];
 }
 
 /* J_L at sample k: the running sum over the last `samples` squares r^2 dt (squares: samples
@@ -577,12 +571,11 @@ static void BGC_RT(window_init)(size_t nr, size_t width, size_t D, size_t window
 }
 
 /* One sample k of the sliding IEARR over W + 1 samples by running moments (as the Python
-   Detector._iearr): the window columns z (width values per ring row: e, then in the exact
-   form Psi(y) - Psi(y - e) per row; the first cols are used, z is overwritten), moments up
-   to degree d (laid out for D) shifted by the binomial identity and recomputed from the ring
-   once per window; NaN samples are counted per column and summed as zeros. iearr (nr values,
-   when not NULL) = dt sum wc trap + wb e, NaN before the window is full or when it holds a
-   NaN sample. scratch: (2 d + 3) cols doubles; the detector's arrays do not overlap. */
+   Detector._iearr): of the width window columns z (e, then in the exact form Psi(y) - Psi(y -
+   e) per row) the first cols, moments up to degree d (laid out for D), shifted by the binomial
+   identity and recomputed from the ring once per window; NaN samples counted and summed as
+   zeros. iearr (nr, if not NULL) = dt sum wc trap + wb e, NaN before the window is full or
+   with a NaN sample in it. z is overwritten; scratch: (2 d + 3) cols doubles. */
 BGC_RT_INLINE void BGC_RT(window_step)(size_t nr, size_t p, size_t width, size_t D, size_t cols,
                                        size_t d, size_t W, size_t k, double dt,
                                        double *restrict z, const double *e,

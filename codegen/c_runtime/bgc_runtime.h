@@ -1,12 +1,8 @@
-/* The bgc C runtime: the numerics of the generated residual modules that do not depend on
-   the model (checks, matrix helpers, the matrix exponential and the sampled observer, its
-   stability tests, the projection into the operating region, the streaming J_L, the window
-   moments of the sliding IEARR, the batch IEARR sums, J_L and alarms), written once with the
-   sizes as arguments. The generated <name>_residuals.c pastes this header and bgc_runtime.c
-   in after defining BGC_RT(name), a model-prefixed name, and the BGC_RT_WITH_* features it
-   uses. Every function is static (the sources of two models link together) and called with
-   constant sizes, so the compiler can inline it with constant loop bounds. C99, no malloc,
-   no globals. */
+/* The bgc C runtime: what the generated residual modules compute that does not depend on the
+   model, written once with the sizes as arguments. <name>_residuals.c pastes this header and
+   bgc_runtime.c in after defining BGC_RT(name), a model-prefixed name, and the BGC_RT_WITH_*
+   parts it uses. All functions are static (two models' sources link together) and called with
+   constant sizes, which the compiler inlines as constant loop bounds. C99, no malloc. */
 #ifndef BGC_RUNTIME_H
 #define BGC_RUNTIME_H
 
