@@ -2,8 +2,9 @@
 
 ``load_c(outdir)`` finds ``<name>_residuals.c`` in ``outdir``, compiles it with the system C
 compiler (``$CC``, else ``cc``) into a shared library cached under ``outdir/.bgc-cache/`` by
-the content digest of the source, rejects a cached library whose embedded digest differs, and
-binds the functions through ctypes, with numpy arrays in and out. It raises
+the digest of the source, the flags and the C runtime's version, rejects a cached library whose
+embedded digest differs, and binds the functions of :data:`bgc.codegen.c_interface.FUNCTIONS`
+through ctypes (their sizes from ``<name>_dimensions()``), with numpy arrays in and out. It raises
 :class:`CompileError` with the compiler's message when the source does not compile.
 """
 
