@@ -137,8 +137,8 @@ class CModule:
         self.rows = list(diagnosis.form.rows) if diagnosis and diagnosis.earr else []
         self.digest = ir.digest
         self.region: dict[str, Any] | None = _region_constant(plant) if self.rows else None
-        sizes = (self.states, self.inputs, self.outputs, self.signal_inputs, self.arr_rows)
-        sizes += (self.rows, self.parameters)
+        sizes = [self.states, self.inputs, self.outputs, self.signal_inputs, self.arr_rows]
+        sizes += [self.rows, self.parameters]
         self.dimensions = dict(zip(DIMENSIONS, map(len, sizes), strict=True))
 
     def _define(self, name: str, body: Sequence[str]) -> list[str]:
