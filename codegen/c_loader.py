@@ -2,8 +2,9 @@
 
 ``load_c(outdir)`` finds ``<name>_residuals.c`` in ``outdir``, compiles it with the system C
 compiler (``$CC``, else ``cc``) into a shared library cached under ``outdir/.bgc-cache/`` by
-the content digest of the source, rejects a cached library whose embedded digest differs, and
-binds the functions through ctypes, with numpy arrays in and out. It raises
+the digest of the source, the flags and the C runtime's version, rejects a cached library whose
+embedded digest differs, and binds the functions of :data:`bgc.codegen.c_interface.FUNCTIONS`
+through ctypes (their sizes from ``<name>_dimensions()``), with numpy arrays in and out. It raises
 :class:`CompileError` with the compiler's message when the source does not compile.
 """
 
@@ -23,18 +24,13 @@ import numpy as np
 
 from bgc.bondgraph.errors import CompileError, CResidualError
 
+from .c_interface import DIMENSIONS, FUNCTIONS, RUNTIME_VERSION
+from .c_interface import STATUS as C_STATUS
+
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
-STATUS = {
-    0: "ok",
-    1: "invalid argument",
-    2: "NaN or infinity in an input",
-    3: "the model has no such residual",
-    4: "work memory too small",
-    5: "the observer is not stable at this dt: exp((A - L C) dt) meets neither the "
-    "certified decay Phi' P Phi < exp(-2 beta dt) P nor the power test (a gain or "
-    "parameters other than those the observer was certified for?)",
-}
+#: The message of each status code.
+STATUS = {code: message or what for code, (_, what, message) in enumerate(C_STATUS)}
 
 
 def _compiler() -> str:
@@ -45,7 +41,8 @@ def _compiler() -> str:
 
 
 def _library(source: Path, cache: Path) -> Path:
-    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    key = source.read_bytes() + f"{CFLAGS} runtime {RUNTIME_VERSION}".encode()
+    digest = hashlib.sha256(key).hexdigest()[:16]
     target = cache / f"{source.stem}_{digest}.so"
     if target.exists():
         return target
@@ -77,29 +74,29 @@ def _array(a, width: int, what: str, n: int | None = None) -> np.ndarray:
 class CResiduals:
     """The generated C functions of one model, called with numpy arrays."""
 
-    def __init__(self, library: ctypes.CDLL, name: str, header: str):
+    def __init__(self, library: ctypes.CDLL, name: str):
         self._lib = library
         self.name = name
-        for function in ("digest", "param_names"):
-            getattr(library, f"{name}_{function}").restype = ctypes.c_char_p
-            getattr(library, f"{name}_{function}").argtypes = []
-        self.digest = getattr(library, f"{name}_digest")().decode()
-        names = getattr(library, f"{name}_param_names")().decode()
+        #: the bound functions of :data:`bgc.codegen.c_interface.FUNCTIONS`, by name
+        self.functions = {}
+        for function in FUNCTIONS:
+            bound = getattr(library, f"{name}_{function.name}")
+            bound.restype, bound.argtypes = function.ctypes()
+            self.functions[function.name] = bound
+        self.digest = self.functions["digest"]().decode()
+        names = self.functions["param_names"]().decode()
         self.parameter_names = tuple(names.split(",")) if names else ()
         fields = [(f"p_{p}", ctypes.c_double) for p in self.parameter_names] or [
             ("unused", ctypes.c_double)
         ]
         self._params_type = type(f"{name}_params", (ctypes.Structure,), {"_fields_": fields})
-        macros = dict(re.findall(rf"#define {name.upper()}_(\w+) (\d+)", header))
-        self.n_states = int(macros["N_STATES"])
-        self.n_inputs = int(macros["N_INPUTS"])
-        self.n_outputs = int(macros["N_OUTPUTS"])
-        self.n_signal_inputs = int(macros["N_SIGNAL_INPUTS"])
-        self.n_arrs = int(macros["N_ARRS"])
-        self.n_rows = int(macros["N_ROWS"])
-        gain = getattr(library, f"{name}_observer_gain")
-        gain.restype, gain.argtypes = ctypes.POINTER(ctypes.c_double), []
-        pointer = gain()
+        sizes = dict(
+            zip(DIMENSIONS, self.functions["dimensions"]()[: len(DIMENSIONS)], strict=True)
+        )
+        self.n_states, self.n_inputs = sizes["N_STATES"], sizes["N_INPUTS"]
+        self.n_outputs, self.n_signal_inputs = sizes["N_OUTPUTS"], sizes["N_SIGNAL_INPUTS"]
+        self.n_arrs, self.n_rows = sizes["N_ARRS"], sizes["N_ROWS"]
+        pointer = self.functions["observer_gain"]()
         #: the certified observer gain compiled into the library, (states, outputs), or None
         self.observer_gain = (
             None
@@ -108,25 +105,11 @@ class CResiduals:
             .reshape(self.n_states, self.n_outputs)
             .copy()
         )
-        getattr(library, f"{name}_iearrs_window_work_size").restype = ctypes.c_size_t
-        getattr(library, f"{name}_iearrs_window_work_size").argtypes = [ctypes.c_size_t]
-        for function in (
-            "state_derivative",
-            "outputs",
-            "arrs",
-            "earrs",
-            "iearrs_window",
-            "iearrs_window_exact",
-            "iearrs_absolute",
-            "evaluation_function",
-            "alarms",
-        ):
-            getattr(library, f"{name}_{function}").restype = ctypes.c_int
 
     def params(self, overrides: Mapping[str, float] | None = None):
         """The params struct: the model's values, with ``overrides``."""
         params = self._params_type()
-        getattr(self._lib, f"{self.name}_params_default")(ctypes.byref(params))
+        self.functions["params_default"](ctypes.byref(params))
         for key, value in (overrides or {}).items():
             if key not in self.parameter_names:
                 raise ValueError(f"unknown parameter {key!r}")
@@ -134,13 +117,18 @@ class CResiduals:
         return params
 
     def _call(self, function: str, *args) -> None:
-        status = getattr(self._lib, f"{self.name}_{function}")(*args)
+        status = self.functions[function](*args)
         if status != 0:
             raise CResidualError(f"{self.name}_{function}: {STATUS.get(status, status)}")
 
     @staticmethod
-    def _p(a: np.ndarray):
-        return a.ctypes.data_as(_DOUBLE_P)
+    def _p(a: np.ndarray | None):
+        """A pointer to the array's first double, or NULL for None or an empty array."""
+        return None if a is None or not a.size else a.ctypes.data_as(_DOUBLE_P)
+
+    def _rows(self, a: np.ndarray) -> tuple:
+        """A row-major array as the C functions take it: (pointer, row stride)."""
+        return self._p(a), a.shape[1]
 
     def _plant(self, function: str, width: int, x, u, params, t=None) -> np.ndarray:
         x = _array(x, self.n_states, "x")
@@ -150,18 +138,8 @@ class CResiduals:
         if times is not None and times.shape != (n,):
             raise ValueError(f"t needs shape ({n},), found {times.shape}")
         out = np.empty((n, width))
-        self._call(
-            function,
-            ctypes.byref(self.params(params)),
-            ctypes.c_size_t(n),
-            self._p(x),
-            ctypes.c_ssize_t(x.shape[1]),
-            self._p(u) if u.size else None,
-            ctypes.c_ssize_t(max(u.shape[1], 0)),
-            None if times is None else self._p(times),
-            self._p(out),
-            ctypes.c_ssize_t(width),
-        )
+        p = ctypes.byref(self.params(params))
+        self._call(function, p, n, *self._rows(x), *self._rows(u), self._p(times), *self._rows(out))
         return out
 
     def state_derivative(self, x, u=None, params=None, t=None) -> np.ndarray:
@@ -176,16 +154,7 @@ class CResiduals:
         if limits.shape != (J.shape[1],):
             raise ValueError(f"thresholds need shape ({J.shape[1]},), found {limits.shape}")
         out = (ctypes.c_int * J.size)()
-        self._call(
-            "alarms",
-            ctypes.c_size_t(J.shape[0]),
-            ctypes.c_size_t(J.shape[1]),
-            self._p(J),
-            ctypes.c_ssize_t(J.shape[1]),
-            self._p(limits),
-            out,
-            ctypes.c_ssize_t(J.shape[1]),
-        )
+        self._call("alarms", *J.shape, *self._rows(J), self._p(limits), out, J.shape[1])
         return np.array(out[:], dtype=bool).reshape(J.shape)
 
     def _signals(self, t, y, u):
@@ -199,19 +168,8 @@ class CResiduals:
     def arrs(self, t, y, u=None, params=None) -> np.ndarray:
         t, dt, y, u = self._signals(t, y, u)
         out = np.empty((len(t), self.n_arrs))
-        self._call(
-            "arrs",
-            ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(t[0]),
-            ctypes.c_double(dt),
-            self._p(y),
-            ctypes.c_ssize_t(y.shape[1]),
-            self._p(u) if u.size else None,
-            ctypes.c_ssize_t(u.shape[1]),
-            self._p(out),
-            ctypes.c_ssize_t(self.n_arrs),
-        )
+        p = ctypes.byref(self.params(params))
+        self._call("arrs", p, len(t), t[0], dt, *self._rows(y), *self._rows(u), *self._rows(out))
         return out
 
     def earrs(self, t, e, y, u=None, form="linear", params=None) -> np.ndarray:
@@ -220,43 +178,20 @@ class CResiduals:
         if form not in ("linear", "exact"):
             raise ValueError(f"form must be 'linear' or 'exact', found {form!r}")
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "earrs",
-            ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(t[0]),
-            ctypes.c_double(dt),
-            ctypes.c_int(1 if form == "exact" else 0),
-            self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
-            self._p(y),
-            ctypes.c_ssize_t(y.shape[1]),
-            self._p(u) if u.size else None,
-            ctypes.c_ssize_t(u.shape[1]),
-            self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
-        )
+        arrays = (*self._rows(e), *self._rows(y), *self._rows(u), *self._rows(out))
+        p = ctypes.byref(self.params(params))
+        self._call("earrs", p, len(t), t[0], dt, int(form == "exact"), *arrays)
         return out
 
     def iearrs_window(self, t, e, window: int, params=None) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         e = _array(e, self.n_outputs, "e", len(t))
-        size = getattr(self._lib, f"{self.name}_iearrs_window_work_size")(ctypes.c_size_t(window))
+        size = self.functions["iearrs_window_work_size"](window)
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "iearrs_window",
-            ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(float(t[1] - t[0])),
-            ctypes.c_size_t(window),
-            self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
-            self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
-            self._p(work),
-            ctypes.c_size_t(size),
-        )
+        p, dt = ctypes.byref(self.params(params)), float(t[1] - t[0])
+        arrays = (*self._rows(e), *self._rows(out), self._p(work), size)
+        self._call("iearrs_window", p, len(t), dt, window, *arrays)
         return out
 
     def detector(self, dt: float, gain=None, **options) -> CDetector:
@@ -271,62 +206,27 @@ class CResiduals:
     def iearrs_window_exact(self, t, e, window: int, y, u=None, params=None) -> np.ndarray:
         t, dt, y, u = self._signals(t, y, u)
         e = _array(e, self.n_outputs, "e", len(t))
-        size_of = getattr(self._lib, f"{self.name}_iearrs_window_exact_work_size")
-        size_of.restype = ctypes.c_size_t
-        size_of.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-        size = size_of(window, len(t))
+        size = self.functions["iearrs_window_exact_work_size"](window, len(t))
         work = np.empty(max(size, 1))
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "iearrs_window_exact",
-            ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(t[0]),
-            ctypes.c_double(dt),
-            ctypes.c_size_t(window),
-            self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
-            self._p(y),
-            ctypes.c_ssize_t(y.shape[1]),
-            self._p(u) if u.size else None,
-            ctypes.c_ssize_t(u.shape[1]),
-            self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
-            self._p(work),
-            ctypes.c_size_t(size),
-        )
+        arrays = (*self._rows(e), *self._rows(y), *self._rows(u), *self._rows(out))
+        p = ctypes.byref(self.params(params))
+        self._call("iearrs_window_exact", p, len(t), t[0], dt, window, *arrays, self._p(work), size)
         return out
 
     def iearrs_absolute(self, t, e, params=None) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         e = _array(e, self.n_outputs, "e", len(t))
         out = np.empty((len(t), self.n_rows))
-        self._call(
-            "iearrs_absolute",
-            ctypes.byref(self.params(params)),
-            ctypes.c_size_t(len(t)),
-            ctypes.c_double(float(t[1] - t[0])),
-            self._p(e),
-            ctypes.c_ssize_t(e.shape[1]),
-            self._p(out),
-            ctypes.c_ssize_t(self.n_rows),
-        )
+        p, dt = ctypes.byref(self.params(params)), float(t[1] - t[0])
+        self._call("iearrs_absolute", p, len(t), dt, *self._rows(e), *self._rows(out))
         return out
 
     def evaluation_function(self, r, dt: float, samples: int, t0: int = 0) -> np.ndarray:
         r = np.ascontiguousarray(np.atleast_2d(np.asarray(r, dtype=float).T).T)
         out = np.empty_like(r)
         self._call(
-            "evaluation_function",
-            ctypes.c_size_t(r.shape[0]),
-            ctypes.c_size_t(r.shape[1]),
-            ctypes.c_double(dt),
-            ctypes.c_size_t(samples),
-            ctypes.c_size_t(t0),
-            self._p(r),
-            ctypes.c_ssize_t(r.shape[1]),
-            self._p(out),
-            ctypes.c_ssize_t(r.shape[1]),
+            "evaluation_function", *r.shape, dt, samples, t0, *self._rows(r), *self._rows(out)
         )
         return out
 
@@ -346,39 +246,22 @@ class CDetector:
         params=None,
         window: int = 0,
     ):
-        lib, name = residuals._lib, residuals.name
+        functions = residuals.functions
         self._r = residuals
-        for function in ("detector_size", "detector_work_size", "detector_init_work_size"):
-            getattr(lib, f"{name}_{function}").restype = ctypes.c_size_t
-        getattr(lib, f"{name}_detector_work_size").argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-        for function in ("detector_init", "detector_step"):
-            getattr(lib, f"{name}_{function}").restype = ctypes.c_int
-        self._outside = getattr(lib, f"{name}_detector_outside", None)
-        if self._outside is not None:
-            self._outside.restype = ctypes.c_size_t
-        self._state = (ctypes.c_char * getattr(lib, f"{name}_detector_size")())()
-        self._keep = np.zeros(getattr(lib, f"{name}_detector_work_size")(samples, window))
+        self._outside = functions["detector_outside"]
+        self._state = (ctypes.c_char * functions["detector_size"]())()
+        self._keep = np.zeros(functions["detector_work_size"](samples, window))
         self.window = window
-        work = np.zeros(getattr(lib, f"{name}_detector_init_work_size")())
+        work = np.zeros(functions["detector_init_work_size"]())
         gain = np.ascontiguousarray(
             np.asarray(gain, dtype=float).reshape(residuals.n_states, residuals.n_outputs)
         )
         start = None if x_hat0 is None else np.ascontiguousarray(np.asarray(x_hat0, float))
+        keep, exact = (residuals._p(self._keep), len(self._keep)), int(form == "exact")
+        arguments = (dt, residuals._p(gain), residuals._p(start), samples, t0, window, exact)
+        p = ctypes.byref(residuals.params(params))
         residuals._call(
-            "detector_init",
-            self._state,
-            ctypes.byref(residuals.params(params)),
-            ctypes.c_double(dt),
-            residuals._p(gain),
-            None if start is None else residuals._p(start),
-            ctypes.c_size_t(samples),
-            ctypes.c_size_t(t0),
-            ctypes.c_size_t(window),
-            ctypes.c_int(1 if form == "exact" else 0),
-            residuals._p(self._keep),
-            ctypes.c_size_t(len(self._keep)),
-            residuals._p(work),
-            ctypes.c_size_t(len(work)),
+            "detector_init", self._state, p, *arguments, *keep, residuals._p(work), len(work)
         )
         rows = max(residuals.n_rows, 1)
         self._e = np.zeros(max(residuals.n_outputs, 1))
@@ -389,24 +272,10 @@ class CDetector:
         r = self._r
         y = np.ascontiguousarray(np.asarray(y, dtype=float).reshape(r.n_outputs))
         u = np.ascontiguousarray(np.zeros(0) if u is None else np.asarray(u, dtype=float))
-        limits = (
-            None
-            if thresholds is None
-            else np.ascontiguousarray(np.asarray(thresholds, dtype=float))
-        )
+        limits = None if thresholds is None else np.ascontiguousarray(thresholds, dtype=float)
         before = self.outside
-        r._call(
-            "detector_step",
-            self._state,
-            r._p(y),
-            r._p(u) if u.size else None,
-            r._p(self._e),
-            r._p(self._rbuf),
-            r._p(self._J),
-            r._p(self._iearr),
-            None if limits is None else r._p(limits),
-            self._alarm,
-        )
+        buffers = map(r._p, (self._e, self._rbuf, self._J, self._iearr))
+        r._call("detector_step", self._state, r._p(y), r._p(u), *buffers, r._p(limits), self._alarm)
         result = {
             "e": self._e[: r.n_outputs].copy(),
             "r": self._rbuf[: r.n_rows].copy(),
@@ -422,7 +291,7 @@ class CDetector:
     @property
     def outside(self) -> int:
         """Samples so far whose estimate or measured outputs left the operating region."""
-        return 0 if self._outside is None else int(self._outside(self._state))
+        return int(self._outside(self._state))
 
 
 def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
@@ -455,7 +324,7 @@ def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
     model = source.stem[: -len("_residuals")]
     header = source.with_suffix(".h").read_text(encoding="utf-8")
     library = ctypes.CDLL(str(_library(source, outdir / ".bgc-cache")))
-    bound = CResiduals(library, model, header)
+    bound = CResiduals(library, model)
     expected = re.search(rf'#define {model.upper()}_DIGEST "(\w+)"', header)
     if expected is None or bound.digest != expected.group(1):
         raise CompileError(

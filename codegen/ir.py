@@ -29,7 +29,11 @@ from bgc.bondgraph.residuals import IEARR, SIGMA, WINDOW
 from .kernels import Kernel, kernel, signal_atoms
 
 #: The runtime files pasted verbatim into generated modules; their text enters every digest.
-RUNTIMES = (Path(__file__).with_name("runtime.py"),)
+RUNTIMES = (
+    Path(__file__).with_name("runtime.py"),
+    Path(__file__).parent / "c_runtime" / "bgc_runtime.h",
+    Path(__file__).parent / "c_runtime" / "bgc_runtime.c",
+)
 
 #: The rows of a matrix of floats.
 Rows = tuple[tuple[float, ...], ...]

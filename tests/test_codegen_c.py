@@ -229,7 +229,7 @@ int main(void)
         }}
     }}
     CHECK(({name}_observer_gain() != NULL) == {M}HAS_OBSERVER_GAIN);
-    CHECK({name}_helpers_linked() == 1);
+    CHECK({name}_dimensions()[0] == {M}N_STATES && {name}_dimensions()[5] == {M}N_ROWS);
     CHECK({name}_param_names() != NULL && {name}_detector_size() == sizeof({name}_detector));
     printf("ok %s\n", {name}_digest());
     return 0;
@@ -763,3 +763,31 @@ def test_c_and_python_detectors_accept_the_same_gains(outdirs):
         assert python_ok == c_ok == (radius < 1), (k, radius)
         verdicts.append(python_ok)
     assert any(verdicts) and not all(verdicts)
+
+
+def test_the_docs_list_the_c_functions_of_the_interface_table():
+    """docs/generated-code.md lists exactly the functions of the interface table, in its
+    order, with the same parameters."""
+    from bgc.codegen.c_interface import FUNCTIONS
+
+    docs = (Path(__file__).parents[1] / "docs" / "generated-code.md").read_text(encoding="utf-8")
+    section = docs[docs.index("## The C code") : docs.index("## Not generated")]
+    rows = re.findall(r"^\| `<name>_(\w+)\(([^)]*)\)` \|", section, flags=re.M)
+    listed = [
+        (name, tuple(p.strip() for p in params.split(",") if p.strip())) for name, params in rows
+    ]
+    table = [(f.name, tuple(name for _, name in f.parameters)) for f in FUNCTIONS]
+    assert listed == table
+
+
+def test_two_models_link_into_one_program(outdirs, tmp_path):
+    """Exported symbols are model-prefixed and the runtime static: two sources link together."""
+    a, b = "series_rlc", "single_link_manipulator"
+    (tmp_path / "main.c").write_text(
+        f'#include <stdio.h>\n#include "{a}_residuals.h"\n#include "{b}_residuals.h"\n'
+        f'int main(void) {{ printf("%d %d", (int){a}_dimensions()[0], (int){b}_dimensions()[0]); }}'
+    )
+    sources = [str(outdirs[n] / f"{n}_residuals.c") for n in (a, b)]
+    flags = [*STRICT, f"-I{outdirs[a]}", f"-I{outdirs[b]}", "-o", str(tmp_path / "both")]
+    subprocess.run([CC, *flags, str(tmp_path / "main.c"), *sources, "-lm"], check=True)
+    assert subprocess.run([str(tmp_path / "both")], capture_output=True, text=True).stdout == "2 4"

@@ -21,9 +21,9 @@
 /* Status codes. */
 #define SINGLE_LINK_MANIPULATOR_OK 0
 #define SINGLE_LINK_MANIPULATOR_EINVAL 1 /* a null pointer, n = 0, a stride too small, dt <= 0 */
-#define SINGLE_LINK_MANIPULATOR_ENAN 2   /* NaN or infinity in an input (the outputs are then unspecified) */
+#define SINGLE_LINK_MANIPULATOR_ENAN 2 /* NaN or infinity in an input (the outputs are then unspecified) */
 #define SINGLE_LINK_MANIPULATOR_ENOTAVAIL 3 /* the model has no such residual */
-#define SINGLE_LINK_MANIPULATOR_EWORK 4  /* work memory too small (see the size query) */
+#define SINGLE_LINK_MANIPULATOR_EWORK 4 /* work memory too small (see the size query) */
 #define SINGLE_LINK_MANIPULATOR_EUNSTABLE 5 /* detector_init: the sampled observer is not shown stable at this dt */
 
 /* Columns, with the units the model declares in brackets. */
@@ -44,54 +44,6 @@ typedef struct single_link_manipulator_params {
     double p_h; /* default 0.15 */
     double p_g; /* default 9.8 */
 } single_link_manipulator_params;
-
-/* Fill params with the model's values. */
-void single_link_manipulator_params_default(single_link_manipulator_params *params);
-
-/* The model's content digest (= DIGEST). */
-const char *single_link_manipulator_digest(void);
-
-/* The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS values, row-major; for detector_init), or NULL without one (SINGLE_LINK_MANIPULATOR_HAS_OBSERVER_GAIN 0). */
-const double *single_link_manipulator_observer_gain(void);
-
-/* Always 1 (keeps the internal helpers referenced). */
-int single_link_manipulator_helpers_linked(void);
-
-/* The parameter names, comma-separated, in struct order. */
-const char *single_link_manipulator_param_names(void);
-
-/* dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u (N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t (n sample times) is read only when the equations depend on time (SINGLE_LINK_MANIPULATOR_READS_TIME), else it may be NULL. */
-int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *dx, ptrdiff_t dx_stride);
-
-/* y at n samples (N_OUTPUTS values per row). */
-int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *y, ptrdiff_t y_stride);
-
-/* Threshold decisions: alarm = J > thresholds (k values), NaN J raises none. */
-int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride);
-
-/* ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: backward differences on order + 2 samples; rows without enough past samples are NaN. */
-int single_link_manipulator_arrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
-
-/* EARR residuals (N_ROWS per row) from e = y - y_hat (N_OUTPUTS), y and u: exact = 0 for the linear form (18), 1 for the exact form (16). */
-int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
-
-/* Doubles of work memory that iearrs_window needs for a window of that length. */
-size_t single_link_manipulator_iearrs_window_work_size(size_t window);
-
-/* Sliding-window IEARRs (linear form, N_ROWS per row) over window samples (T = window*dt); rows before the window is full are NaN. */
-int single_link_manipulator_iearrs_window(const single_link_manipulator_params *params, size_t n, double dt, size_t window, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size);
-
-/* Doubles of work memory for iearrs_window_exact. */
-size_t single_link_manipulator_iearrs_window_exact_work_size(size_t window, size_t n);
-
-/* Sliding-window IEARRs, exact form: the window form of sum_k M[k] e^(k) plus the window integral of the nonlinear term Psi(y) - Psi(y - e). */
-int single_link_manipulator_iearrs_window_exact(const single_link_manipulator_params *params, size_t n, double t_start, double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size);
-
-/* The paper's IEARRs (47), linear form, in time from the first sample: each term a coefficient times a repeated cumulative trapezoid integral of t^m e_j. */
-int single_link_manipulator_iearrs_absolute(const single_link_manipulator_params *params, size_t n, double dt, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride);
-
-/* J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples rows), from row t0; NaN before a full window (or where r is NaN). */
-int single_link_manipulator_evaluation_function(size_t n, size_t k, double dt, size_t samples, size_t t0, const double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride);
 
 /* Streaming detector: depth of the derivative estimator (SINGLE_LINK_MANIPULATOR_DEPTH samples). */
 #define SINGLE_LINK_MANIPULATOR_DEPTH 4
@@ -117,17 +69,65 @@ typedef struct single_link_manipulator_detector {
     int last_outside; /* whether the last sample did */
 } single_link_manipulator_detector;
 
-/* Doubles of work memory for single_link_manipulator_detector_init (the matrix exponential); it can be reused after init. */
-size_t single_link_manipulator_detector_init_work_size(void);
+/* Fill params with the model's values. */
+void single_link_manipulator_params_default(single_link_manipulator_params *params);
 
-/* sizeof(single_link_manipulator_detector), for callers that allocate it opaquely. */
+/* The model's content digest (= DIGEST). */
+const char *single_link_manipulator_digest(void);
+
+/* The parameter names, comma-separated, in struct order. */
+const char *single_link_manipulator_param_names(void);
+
+/* The dimensions N_STATES, N_INPUTS, N_OUTPUTS, N_SIGNAL_INPUTS, N_ARRS, N_ROWS, N_PARAMS, in this order. */
+const size_t *single_link_manipulator_dimensions(void);
+
+/* The certified observer gain L the model was compiled with (N_STATES x N_OUTPUTS values, row-major; for detector_init), or NULL without one (HAS_OBSERVER_GAIN 0). */
+const double *single_link_manipulator_observer_gain(void);
+
+/* dx/dt at n samples. Row k of x is x + k*x_stride (N_STATES values), of u (N_INPUTS values; may be NULL when N_INPUTS is 0), of dx (N_STATES values); t (n sample times) is read only when the equations depend on time (READS_TIME), else it may be NULL. */
+int single_link_manipulator_state_derivative(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *dx, ptrdiff_t dx_stride);
+
+/* y at n samples (N_OUTPUTS values per row). */
+int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *y, ptrdiff_t y_stride);
+
+/* ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: backward differences on order + 2 samples; rows without enough past samples are NaN. */
+int single_link_manipulator_arrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
+
+/* EARR residuals (N_ROWS per row) from e = y - y_hat (N_OUTPUTS), y and u: exact = 0 for the linear form (18), 1 for the exact form (16). */
+int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
+
+/* Doubles of work memory that iearrs_window needs for a window of that length. */
+size_t single_link_manipulator_iearrs_window_work_size(size_t window);
+
+/* Sliding-window IEARRs (linear form, N_ROWS per row) over window samples (T = window*dt); rows before the window is full are NaN. */
+int single_link_manipulator_iearrs_window(const single_link_manipulator_params *params, size_t n, double dt, size_t window, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size);
+
+/* Doubles of work memory for iearrs_window_exact. */
+size_t single_link_manipulator_iearrs_window_exact_work_size(size_t window, size_t n);
+
+/* Sliding-window IEARRs, exact form: the window form of sum_k M[k] e^(k) plus the window integral of the nonlinear term Psi(y) - Psi(y - e). */
+int single_link_manipulator_iearrs_window_exact(const single_link_manipulator_params *params, size_t n, double t_start, double dt, size_t window, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *work, size_t work_size);
+
+/* The paper's IEARRs (47), linear form, in time from the first sample: each term a coefficient times a repeated cumulative trapezoid integral of t^m e_j. */
+int single_link_manipulator_iearrs_absolute(const single_link_manipulator_params *params, size_t n, double dt, const double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride);
+
+/* J_L per column of r (k columns): sqrt(sum of r^2*dt over the last samples rows), from row t0; NaN before a full window (or where r is NaN). */
+int single_link_manipulator_evaluation_function(size_t n, size_t k, double dt, size_t samples, size_t t0, const double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride);
+
+/* Threshold decisions: alarm = J > thresholds (k values), NaN J raises none. */
+int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride);
+
+/* sizeof(detector), for callers that allocate it opaquely. */
 size_t single_link_manipulator_detector_size(void);
 
-/* Samples so far whose estimate, or measured outputs, left the operating region (always 0 without a region); the last sample's flag is det->last_outside. */
-size_t single_link_manipulator_detector_outside(const single_link_manipulator_detector *det);
+/* Doubles of work memory for detector_init (the matrix exponential); it can be reused after init. */
+size_t single_link_manipulator_detector_init_work_size(void);
 
 /* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR window of `window` + 1 samples (0: no IEARR). */
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window);
+
+/* Samples so far whose estimate, or measured outputs, left the operating region (always 0 without a region); the last sample's flag is det->last_outside. */
+size_t single_link_manipulator_detector_outside(const single_link_manipulator_detector *det);
 
 /* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, ENOTAVAIL without EARRs. */
 int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size);
