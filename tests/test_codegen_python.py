@@ -930,16 +930,22 @@ def test_the_runtime_helpers_work_on_their_own():
 
 
 def test_the_digest_follows_the_runtime(tmp_path, monkeypatch):
-    """DIGEST covers the runtime's text: the same files give the same digest, an edited
-    runtime another."""
+    """DIGEST covers the runtimes' text (Python and C): the same files give the same digest,
+    an edit of any of them another."""
     from bgc.codegen import ir
 
     plant = compile_model(MODELS / "series_rlc.yaml").plant
     before = ir.module_info(plant, None).digest
-    copy = tmp_path / "runtime.py"
-    copy.write_text(ir.RUNTIMES[0].read_text(encoding="utf-8"), encoding="utf-8")
-    monkeypatch.setattr(ir, "RUNTIMES", (copy,))
+    copies = []
+    for path in ir.RUNTIMES:
+        copy = tmp_path / path.name
+        copy.write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
+        copies.append(copy)
+    monkeypatch.setattr(ir, "RUNTIMES", tuple(copies))
     assert ir.module_info(plant, None).digest == before
-    copy.write_text(copy.read_text(encoding="utf-8") + "# edited\n", encoding="utf-8")
-    assert ir.module_info(plant, None).digest != before
+    for copy in copies:  # the Python runtime, then each file of the C runtime
+        copy.write_text(copy.read_text(encoding="utf-8") + "\n", encoding="utf-8")
+        after = ir.module_info(plant, None).digest
+        assert after != before
+        before = after
     assert ir.module_info(plant, None).digest != ir.model_digest(plant)
