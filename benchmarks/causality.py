@@ -22,7 +22,6 @@ Run: ``.venv/bin/python benchmarks/causality.py [--n 100 200 500 1000 2000] [--r
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import subprocess
 import sys
@@ -31,7 +30,7 @@ import time
 from pathlib import Path
 from types import ModuleType
 
-from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
+from record import Cell, command_line, machine_stamp, save, table
 
 from bgc.bondgraph.arr import dualise
 from bgc.bondgraph.causality import DERIVATIVE, INTEGRAL, assign_causality
@@ -89,6 +88,7 @@ def cases(cells: int) -> list[tuple[str, str, Model, frozenset[str]]]:
 
 
 def best_time(function, model: Model, storage: str, optional: frozenset[str], repeat: int) -> float:
+    """The shortest of ``repeat`` wall times of ``function(model, storage, optional)``."""
     times = []
     for _ in range(repeat):
         start = time.perf_counter()
@@ -97,40 +97,29 @@ def best_time(function, model: Model, storage: str, optional: frozenset[str], re
     return min(times)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    """Print the table and write the record."""
+    parser = command_line("causality", __doc__)
     parser.add_argument("--n", type=int, nargs="+", default=[100, 200, 500, 1000, 2000])
     parser.add_argument("--repeat", type=int, default=3)
-    add_json_option(parser, "causality")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     stamp = machine_stamp()
     columns = ["case", "storage", "N", "new s", "new µs/cell", "old s", "old µs/cell", "new/old"]
-    rows: list[list[Cell]] = []
     with tempfile.TemporaryDirectory() as workdir:
         old = main_causality(Path(workdir))
-        print_head(columns)
-        for cells in args.n:
-            for kind, storage, model, optional in cases(cells):
-                new = best_time(assign_causality, model, storage, optional, args.repeat)
-                previous: list[Cell] = [None, None, None]
-                if old is not None:
-                    was = best_time(old.assign_causality, model, storage, optional, args.repeat)
-                    previous = [round(was, 4), round(1e6 * was / cells, 1), round(new / was, 2)]
-                row: list[Cell] = [
-                    kind,
-                    storage,
-                    cells,
-                    round(new, 4),
-                    round(1e6 * new / cells, 1),
-                    *previous,
-                ]
-                print_row(row)
-                rows.append(row)
-    command = "benchmarks/causality.py " + " ".join(sys.argv[1:])
-    table = {"id": "assign", "columns": columns, "rows": rows}
-    write_record(args.json, "causality", command.strip(), [table], stamp)
-    print(f"record: {args.json}")
+
+        def row(cells: int, kind: str, storage: str, model: Model, optional) -> list[Cell]:
+            new = best_time(assign_causality, model, storage, optional, args.repeat)
+            row: list[Cell] = [kind, storage, cells, round(new, 4), round(1e6 * new / cells, 1)]
+            if old is None:
+                return [*row, None, None, None]
+            was = best_time(old.assign_causality, model, storage, optional, args.repeat)
+            return [*row, round(was, 4), round(1e6 * was / cells, 1), round(new / was, 2)]
+
+        rows = (row(cells, *case) for cells in args.n for case in cases(cells))
+        save(args, argv, stamp, [table("assign", columns, rows)])
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

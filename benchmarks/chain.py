@@ -23,7 +23,6 @@ tests never assert on them. The run writes its record (``--json``, see ``record.
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -31,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
+from record import Cell, command_line, machine_stamp, save, table
 
 CHILD = r"""
 import json, resource, sys, time
@@ -74,20 +73,80 @@ def measure(cells: int, workdir: Path, extra: list[str]) -> dict:
     return figures
 
 
-def compare(cells: int, workdir: Path, extra: list[str], repeats: int) -> dict:
+def compare_row(cells: int, workdir: Path, extra: list[str], repeats: int) -> list[Cell]:
     """Best of ``repeats`` of the shared and the per-cell chain, one after the other."""
     runs: dict[str, list[dict]] = {"shared": [], "cell": []}
     for _ in range(repeats):
         runs["shared"].append(measure(cells, workdir, extra))
         runs["cell"].append(measure(cells, workdir, [*extra, "--cell-parameters"]))
-    return {
-        kind: {key: min(f[key] for f in figures) for key in ("wall", "total", "compile")}
-        for kind, figures in runs.items()
-    }
+    shared, cell = (
+        {key: min(f[key] for f in runs[kind]) for key in ("wall", "total")}
+        for kind in ("shared", "cell")
+    )
+    figures = (
+        shared["wall"],
+        cell["wall"],
+        cell["wall"] / shared["wall"],
+        shared["total"],
+        cell["total"],
+        cell["total"] / shared["total"],
+        1000 * shared["total"] / cells,
+        1000 * cell["total"] / cells,
+    )
+    return [cells, f"3 / {3 * cells}", *(round(v, 2) for v in figures)]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def stages_row(cells: int, workdir: Path, extra: list[str]) -> list[Cell]:
+    """The figures of one compile of the chain of ``cells`` cells, stage by stage."""
+    f = measure(cells, workdir, extra)
+    s = f["stages"]
+    return [
+        cells,
+        2 * cells,
+        round(f["wall"], 2),
+        round(f["cpu"], 2),
+        round(f["compile"], 2),
+        round(s["load"], 2),
+        round(s["causality"], 3),
+        round(s["equations"], 2),
+        round(s["plant"], 2),
+        round(s.get("arrs", 0.0), 2),
+        round(f["maxrss_kb"] / 1024),
+        round(1000 * f["compile"] / cells, 2),
+    ]
+
+
+COMPARE = [
+    "N",
+    "parameters shared / per-cell",
+    "wall s shared",
+    "wall s per-cell",
+    "ratio",
+    "bgc s shared",
+    "bgc s per-cell",
+    "ratio",
+    "bgc ms/cell shared",
+    "bgc ms/cell per-cell",
+]
+STAGES = [
+    "N",
+    "states",
+    "wall s (process)",
+    "CPU s",
+    "compile s",
+    "load",
+    "causality",
+    "equations",
+    "plant",
+    "arrs",
+    "peak RSS MB",
+    "compile ms/cell",
+]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the table and write the record."""
+    parser = command_line("chain", __doc__)
     parser.add_argument("--n", type=int, nargs="+", default=[10, 50, 100, 200, 500, 1000])
     parser.add_argument(
         "--velocity-sensors", action="store_true", help="a flow detector on every 1-junction"
@@ -109,93 +168,19 @@ def main() -> None:
         default=1,
         help="with --compare: best of this many runs of each chain",
     )
-    add_json_option(parser, "chain")
-    args = parser.parse_args()
-    extra = ["--velocity-sensors"] if args.velocity_sensors else []
+    args = parser.parse_args(argv)
+    extra = ["--velocity-sensors"] * args.velocity_sensors
+    extra += ["--cell-parameters"] * args.cell_parameters
     stamp = machine_stamp()
-    rows: list[list[Cell]] = []
-    if args.compare:
-        columns = [
-            "N",
-            "parameters shared / per-cell",
-            "wall s shared",
-            "wall s per-cell",
-            "ratio",
-            "bgc s shared",
-            "bgc s per-cell",
-            "ratio",
-            "bgc ms/cell shared",
-            "bgc ms/cell per-cell",
-        ]
-        print_head(columns)
-        with tempfile.TemporaryDirectory() as tmp:
-            for cells in args.n:
-                f = compare(cells, Path(tmp), extra, args.repeats)
-                shared, cell = f["shared"], f["cell"]
-                row: list[Cell] = [
-                    cells,
-                    f"3 / {3 * cells}",
-                    *(
-                        round(v, 2)
-                        for v in (
-                            shared["wall"],
-                            cell["wall"],
-                            cell["wall"] / shared["wall"],
-                            shared["total"],
-                            cell["total"],
-                            cell["total"] / shared["total"],
-                            1000 * shared["total"] / cells,
-                            1000 * cell["total"] / cells,
-                        )
-                    ),
-                ]
-                print_row(row)
-                rows.append(row)
-        table_id = "compare"
-    else:
-        if args.cell_parameters:
-            extra.append("--cell-parameters")
-        columns = [
-            "N",
-            "states",
-            "wall s (process)",
-            "CPU s",
-            "compile s",
-            "load",
-            "causality",
-            "equations",
-            "plant",
-            "arrs",
-            "peak RSS MB",
-            "compile ms/cell",
-        ]
-        print_head(columns)
-        with tempfile.TemporaryDirectory() as tmp:
-            for cells in args.n:
-                f = measure(cells, Path(tmp), extra)
-                s = f["stages"]
-                row = [
-                    cells,
-                    2 * cells,
-                    round(f["wall"], 2),
-                    round(f["cpu"], 2),
-                    round(f["compile"], 2),
-                    round(s["load"], 2),
-                    round(s["causality"], 3),
-                    round(s["equations"], 2),
-                    round(s["plant"], 2),
-                    round(s.get("arrs", 0.0), 2),
-                    round(f["maxrss_kb"] / 1024),
-                    round(1000 * f["compile"] / cells, 2),
-                ]
-                print_row(row)
-                rows.append(row)
-        table_id = "stages"
-    command = "benchmarks/chain.py " + " ".join(sys.argv[1:])
-    table = {"id": table_id, "columns": columns, "rows": rows}
-    write_record(args.json, "chain", command.strip(), [table], stamp)
-    print(f"record: {args.json}")
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.compare:
+            rows = (compare_row(n, Path(tmp), extra, args.repeats) for n in args.n)
+            made = table("compare", COMPARE, rows)
+        else:
+            made = table("stages", STAGES, (stages_row(n, Path(tmp), extra) for n in args.n))
+    save(args, argv, stamp, [made])
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -15,15 +15,14 @@ Run: ``.venv/bin/python benchmarks/farkas_certificate.py [--n 4 10 20] [--repeat
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import time
 from dataclasses import replace
 from typing import Any
 
-from observer_plants import BETA, LAMBDA, random_plant
-from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
+from observer_plants import BETA, LAMBDA, plant_options, random_plant
+from record import Cell, command_line, machine_stamp, save, table
 
 from bgc.synthesis import farkas
 from bgc.synthesis import observer as ob
@@ -68,13 +67,11 @@ def _cert(c: Any) -> str | None:
     return f"{'yes' if c.verified else 'no'} {c.margin:.2g}/{c.radius:.1e}"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20])
+def main(argv: list[str] | None = None) -> int:
+    """Print the table and write the record."""
+    parser = plant_options(command_line("farkas_certificate", __doc__), [4, 10, 20])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=2024)
-    add_json_option(parser, "farkas_certificate")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     stamp = machine_stamp()
     columns = [
         "form",
@@ -90,37 +87,33 @@ def main() -> None:
         "check s",
         "auxiliary verified",
     ]
-    print_head(columns)
-    rows: list[list[Cell]] = []
-    for form in ("printed", "dilated"):
-        for n in args.n:
-            runs = [run(n, args.seed, form) for _ in range(args.repeats)]
-            med = {
-                k: round(statistics.median(r[k] for r in runs), 3)
-                for k in ("solve", "extract", "check", "aux", "aux_check")
-            }
-            r = runs[-1]
-            row: list[Cell] = [
-                form,
-                n,
-                r["vars"],
-                r["rows"],
-                r["status"],
-                med["solve"],
-                med["extract"],
-                med["check"],
-                _cert(r["duals"]),
-                med["aux"],
-                med["aux_check"],
-                _cert(r["mine"]),
-            ]
-            print_row(row)
-            rows.append(row)
-    command = "benchmarks/farkas_certificate.py " + " ".join(sys.argv[1:])
-    table = {"id": "certificates", "columns": columns, "rows": rows}
-    write_record(args.json, "farkas_certificate", command.strip(), [table], stamp)
-    print(f"record: {args.json}")
+
+    def row(form: str, n: int) -> list[Cell]:
+        runs = [run(n, args.seed, form) for _ in range(args.repeats)]
+        med = {
+            k: round(statistics.median(r[k] for r in runs), 3)
+            for k in ("solve", "extract", "check", "aux", "aux_check")
+        }
+        r = runs[-1]
+        return [
+            form,
+            n,
+            r["vars"],
+            r["rows"],
+            r["status"],
+            med["solve"],
+            med["extract"],
+            med["check"],
+            _cert(r["duals"]),
+            med["aux"],
+            med["aux_check"],
+            _cert(r["mine"]),
+        ]
+
+    rows = (row(form, n) for form in ("printed", "dilated") for n in args.n)
+    save(args, argv, stamp, [table("certificates", columns, rows)])
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -30,7 +30,6 @@ Run: ``.venv/bin/python benchmarks/lmi_solvers.py [--n 4 10 20 40] [--repeats 3]
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import time
@@ -39,17 +38,8 @@ from typing import Any
 
 import numpy as np
 import picos
-import scipy
-from observer_plants import random_plant
-from record import (
-    Cell,
-    add_json_option,
-    machine_stamp,
-    print_head,
-    print_row,
-    significant,
-    write_record,
-)
+from observer_plants import plant_options, random_plant
+from record import Cell, command_line, machine_stamp, save, significant, table
 
 from bgc.synthesis.clarabel_picos import ClarabelSolver, solve_safely
 from bgc.synthesis.lmi import PlantData
@@ -180,24 +170,10 @@ def main(argv: list[str] | None = None) -> int:
     int
         0 if every solution was verified and the backends agree, else 1.
     """
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20, 40])
+    parser = plant_options(command_line("lmi_solvers", __doc__), [4, 10, 20, 40])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=2024)
-    add_json_option(parser, "lmi_solvers")
     args = parser.parse_args(argv)
-
-    import clarabel
-    import cvxopt
-
-    stamp = machine_stamp(
-        {
-            "picos": picos.__version__,
-            "clarabel": clarabel.__version__,
-            "cvxopt": cvxopt.__version__,
-            "scipy": scipy.__version__,
-        }
-    )
+    stamp = machine_stamp("picos", "clarabel", "cvxopt", "scipy")
     for backend in BACKENDS.values():  # warm-up: library loading is not charged to any n
         measure(random_plant(3, args.seed), backend, 1)
     columns = [
@@ -213,10 +189,9 @@ def main(argv: list[str] | None = None) -> int:
         "mu2 CVXOPT",
         "check",
     ]
-    print_head(columns)
-    rows: list[list[Cell]] = []
-    all_good = True
-    for n in args.n:
+    checks: list[bool] = []
+
+    def row(n: int) -> list[Cell]:
         plant = random_plant(n, args.seed)
         runs = {name: measure(plant, backend, args.repeats) for name, backend in BACKENDS.items()}
         ours, ref = runs["Clarabel"], runs["CVXOPT"]
@@ -225,9 +200,8 @@ def main(argv: list[str] | None = None) -> int:
             and ref.mu2 is not None
             and abs(ours.mu2 - ref.mu2) <= MU2_REL_TOL * max(1.0, abs(ref.mu2))
         )
-        good = ours.verified and ref.verified and agree
-        all_good &= good
-        row: list[Cell] = [
+        checks.append(ours.verified and ref.verified and agree)
+        return [
             n,
             n * (n + 1) // 2 + 2 * n + 1,
             round(ours.build, 3),
@@ -238,15 +212,11 @@ def main(argv: list[str] | None = None) -> int:
             round(ref.wall / ours.wall, 2),
             None if ours.mu2 is None else significant(ours.mu2, 7),
             None if ref.mu2 is None else significant(ref.mu2, 7),
-            "ok" if good else f"FAILED ({ours.status}, {ref.status})",
+            "ok" if checks[-1] else f"FAILED ({ours.status}, {ref.status})",
         ]
-        print_row(row)
-        rows.append(row)
-    command = "benchmarks/lmi_solvers.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = {"id": "solve", "columns": columns, "rows": rows}
-    write_record(args.json, "lmi_solvers", command.strip(), [table], stamp)
-    print(f"record: {args.json}")
-    return 0 if all_good else 1
+
+    save(args, argv, stamp, [table("solve", columns, map(row, args.n))])
+    return 0 if all(checks) else 1
 
 
 if __name__ == "__main__":

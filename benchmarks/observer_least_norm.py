@@ -12,33 +12,27 @@ direct structured] [--seed 2024]``. Timings are on demand only; tests never asse
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import replace
 
-from observer_plants import BETA, LAMBDA, random_plant
-from record import (
-    Cell,
-    add_json_option,
-    machine_stamp,
-    print_head,
-    print_row,
-    significant,
-    write_record,
-)
+from observer_plants import BETA, LAMBDA, plant_options, random_plant
+from record import Cell, command_line, machine_stamp, save, significant, table
 
 from bgc.synthesis.observer import Settings, design
 
 
+def _norms(step: dict) -> list[Cell]:
+    applied = "yes" if step["applied"] else "no"
+    return [significant(step["norm_solved"], 4), significant(step["norm"], 4), applied]
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, nargs="+", default=[4, 10, 20])
+    """Print the table and write the record."""
+    parser = plant_options(command_line("observer_least_norm", __doc__), [4, 10, 20])
     parser.add_argument("--forms", nargs="+", default=["dilated", "direct", "structured"])
-    parser.add_argument("--seed", type=int, default=2024)
-    add_json_option(parser, "observer_least_norm")
     args = parser.parse_args(argv)
-    stamp = machine_stamp(_versions())
+    stamp = machine_stamp("picos", "clarabel", "cvxopt")
     columns = [
         "n",
         "form",
@@ -51,58 +45,32 @@ def main(argv: list[str] | None = None) -> int:
         "‖L‖ used",
         "applied",
     ]
-    print_head(columns)
-    rows: list[list[Cell]] = []
     base = Settings(objective="min-mu", beta=BETA, lam=LAMBDA)
-    for n in args.n:
+
+    def row(n: int, form: str) -> list[Cell]:
         plant = random_plant(n, args.seed)
-        for form in args.forms:
-            began = time.perf_counter()
-            off = design(plant, replace(base, form=form, least_norm=False))
-            middle = time.perf_counter()
-            on = design(plant, replace(base, form=form))
-            end = time.perf_counter()
-            record = on.least_norm
-            norms: list[Cell] = (
-                [
-                    significant(record["norm_solved"], 4),
-                    significant(record["norm"], 4),
-                    "yes" if record["applied"] else "no",
-                ]
-                if record
-                else [None, None, None]
-            )
-            row: list[Cell] = [
-                n,
-                form,
-                on.status,
-                round(middle - began, 3),
-                round(end - middle, 3),
-                round(on.solve_seconds, 3),
-                round(on.least_norm_seconds, 3),
-                *norms,
-            ]
-            print_row(row)
-            rows.append(row)
-            assert off.status == on.status
-    command = "benchmarks/observer_least_norm.py " + " ".join(argv or sys.argv[1:])
-    table = {"id": "least-norm", "columns": columns, "rows": rows}
-    write_record(args.json, "observer_least_norm", command.strip(), [table], stamp)
-    print(f"record: {args.json}")
+        began = time.perf_counter()
+        off = design(plant, replace(base, form=form, least_norm=False))
+        middle = time.perf_counter()
+        on = design(plant, replace(base, form=form))
+        end = time.perf_counter()
+        assert off.status == on.status
+        step = on.least_norm
+        return [
+            n,
+            form,
+            on.status,
+            round(middle - began, 3),
+            round(end - middle, 3),
+            round(on.solve_seconds, 3),
+            round(on.least_norm_seconds, 3),
+            *(_norms(step) if step else [None, None, None]),
+        ]
+
+    rows = (row(n, form) for n in args.n for form in args.forms)
+    save(args, argv, stamp, [table("least-norm", columns, rows)])
     return 0
 
 
-def _versions() -> dict[str, str]:
-    import clarabel
-    import cvxopt
-    import picos
-
-    return {
-        "picos": picos.__version__,
-        "clarabel": clarabel.__version__,
-        "cvxopt": cvxopt.__version__,
-    }
-
-
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

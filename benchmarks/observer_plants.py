@@ -9,10 +9,13 @@ spectral abscissa -1); ``C`` (2 outputs) and ``D1`` (3 columns) with i.i.d. ``N(
 entries; ``D2`` with i.i.d. ``N(0, 0.01^2)`` entries; one fault column ``Q1`` with ``N(0, 1)``
 entries, ``Q2 = 0``; phi enters the last state and reads the first (``G = 0.1 e_n``,
 ``H = e_1^T``: Lipschitz bound 0.1 in x, 1 for psi). Settings: objective ``min-mu``,
-``beta = 0.1``, ``lambda = 0.2``, the other defaults.
+``beta = 0.1``, ``lambda = 0.2``, the other defaults. The scripts take the orders and the base
+seed from ``--n`` and ``--seed`` (:func:`plant_options`).
 """
 
 from __future__ import annotations
+
+import argparse
 
 import numpy as np
 
@@ -70,3 +73,10 @@ def random_plant(n: int, seed: int = SEED) -> PlantData:
         lipschitz=LIPSCHITZ,
         psi_lipschitz=1.0,
     )
+
+
+def plant_options(parser: argparse.ArgumentParser, sizes: list[int]) -> argparse.ArgumentParser:
+    """Add ``--n`` (orders of the plants, default ``sizes``) and ``--seed`` to ``parser``."""
+    parser.add_argument("--n", type=int, nargs="+", default=sizes, help="plant orders")
+    parser.add_argument("--seed", type=int, default=SEED, help="base seed of the plants")
+    return parser

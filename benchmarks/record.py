@@ -6,9 +6,12 @@ Every benchmark that keeps a record writes one JSON document (format ``bgc-bench
      "machine": {...}, "tables": [{"id": "cpu", "columns": [...], "rows": [[...], ...]}],
      "notes": ["...", ...]}
 
-``machine`` is the stamp of :func:`machine_stamp` (CPU model, cores, memory, OS, Python,
-numpy and its BLAS, load average before and after the run, date, git commit); a record
-transcribed from an older write-up has the fields that write-up gave and ``"source"``.
+laid out by :func:`dumps` (a line for each field, table row and note). A benchmark takes
+its options from a :func:`command_line` parser, prints each :func:`table` as it measures
+it and writes the record with :func:`save`. ``machine`` is the stamp of
+:func:`machine_stamp` (CPU model, cores, memory, OS, Python, numpy and its BLAS, load average
+before and after the run, date, git commit); a record transcribed from an older write-up has
+the fields that write-up gave and ``"source"``.
 A cell is a number, a string or ``null`` (printed ``-``).
 
 The committed records are ``benchmarks/results/*.json``. ``docs/performance.md`` holds, for
@@ -34,7 +37,8 @@ import platform
 import re
 import subprocess
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -61,31 +65,18 @@ def _cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def _memory_gib() -> float | None:
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal:"):
-                return round(int(line.split()[1]) / 2**20, 1)
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
 def _git_commit() -> str | None:
+    """HEAD's hash, with ``+dirty`` if a tracked file differs from it."""
     try:
-        head = subprocess.run(
-            ["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True
-        )
-        dirty = subprocess.run(
-            ["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+        done = subprocess.run(
+            ["git", "describe", "--always", "--abbrev=40", "--exclude=*", "--dirty=+dirty"],
+            cwd=REPO,
             capture_output=True,
             text=True,
         )
     except OSError:
         return None
-    if head.returncode != 0:
-        return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    return done.stdout.strip() if done.returncode == 0 else None
 
 
 def _blas() -> list[dict[str, Any]]:
@@ -101,13 +92,15 @@ def _blas() -> list[dict[str, Any]]:
     ]
 
 
-def machine_stamp(versions: Mapping[str, str] | None = None) -> dict[str, Any]:
+def machine_stamp(*packages: str, **versions: str) -> dict[str, Any]:
     """Describe the machine and the software a benchmark runs on, now.
 
     Parameters
     ----------
-    versions : mapping of str to str, optional
-        Further package versions to record (e.g. ``{"picos": "2.6.2"}``).
+    *packages : str
+        Distributions whose installed versions to record (e.g. ``"picos"``).
+    **versions : str
+        Further versions to record as given (e.g. ``cc="cc (Debian 12.2.0) 12.2.0"``).
 
     Returns
     -------
@@ -118,99 +111,126 @@ def machine_stamp(versions: Mapping[str, str] | None = None) -> dict[str, Any]:
 
     Examples
     --------
-    >>> stamp = machine_stamp({"sympy": "1.14.0"})
-    >>> sorted(stamp)[:4]
-    ['blas', 'commit', 'cores', 'cpu']
+    >>> stamp = machine_stamp("sympy")
+    >>> sorted(stamp)[:4], list(stamp["versions"])
+    (['blas', 'commit', 'cores', 'cpu'], ['sympy'])
     """
-    try:
-        import numpy
-
-        numpy_version: str | None = numpy.__version__
-    except ImportError:
-        numpy_version = None
     return {
         "date": datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat(),
         "cpu": _cpu_model(),
         "cores": os.cpu_count(),
-        "memory_gib": _memory_gib(),
+        "memory_gib": round(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**30, 1),
         "os": platform.platform(),
         "python": platform.python_version(),
-        "numpy": numpy_version,
+        "numpy": metadata.version("numpy"),
         "blas": _blas(),
         "load_average": [round(v, 2) for v in os.getloadavg()],
         "commit": _git_commit(),
-        "versions": dict(versions or {}),
+        "versions": {**{name: metadata.version(name) for name in packages}, **versions},
     }
 
 
-def write_record(
-    path: Path,
-    benchmark: str,
-    command: str,
-    tables: Sequence[Mapping[str, Any]],
-    machine: Mapping[str, Any],
-    notes: Sequence[str] = (),
-) -> dict[str, Any]:
-    """Write one benchmark's record as JSON and return it.
+def dumps(record: Mapping[str, Any]) -> str:
+    """``record`` as JSON with a line for each field, table row and note.
 
-    Parameters
-    ----------
-    path : Path
-        Where to write (folders are created).
-    benchmark : str
-        The benchmark's name (its script's stem).
-    command : str
-        The command that produced the numbers.
-    tables : sequence of mapping
-        Each with ``id``, ``columns`` (list of str) and ``rows`` (list of lists of cells).
-    machine : mapping
-        The stamp of :func:`machine_stamp`, taken at the start of the run; its load average
-        is completed by the load at the end (``load_average_end``).
-    notes : sequence of str
-        Facts about the run that a table cannot hold (versions of peers, skip reasons).
-
-    Returns
-    -------
-    dict
-        The record as written.
+    Examples
+    --------
+    >>> print(dumps({"benchmark": "x", "tables": [{"id": "t", "rows": [[1, None]]}]}), end="")
+    {"benchmark": "x",
+     "tables": [
+      {"id": "t", "rows": [
+       [1, null]]}]}
     """
-    stamp = dict(machine)
-    stamp["load_average_end"] = [round(v, 2) for v in os.getloadavg()]
-    record = {
-        "format": FORMAT,
-        "benchmark": benchmark,
-        "command": command,
-        "machine": stamp,
-        "tables": [dict(table) for table in tables],
-        "notes": list(notes),
-    }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
-    return record
+
+    def js(value: Any) -> str:
+        return json.dumps(value, ensure_ascii=False)
+
+    def table(t: Mapping[str, Any]) -> str:
+        head = js({k: v for k, v in t.items() if k != "rows"})[1:-1]
+        rows = ",\n   ".join(map(js, t["rows"]))
+        return "{" + head + (", " if head else "") + f'"rows": [\n   {rows}]}}'
+
+    fields = []
+    for key, value in record.items():
+        if key == "tables" or (key == "notes" and value):
+            items = map(table, value) if key == "tables" else map(js, value)
+            fields.append(f"{js(key)}: [\n  " + ",\n  ".join(items) + "]")
+        else:
+            fields.append(f"{js(key)}: {js(value)}")
+    return "{" + ",\n ".join(fields) + "}\n"
 
 
-def add_json_option(parser: argparse.ArgumentParser, benchmark: str) -> None:
-    """Add ``--json PATH`` (default ``build/bench/<benchmark>.json``) to a benchmark's parser.
+def command_line(benchmark: str, doc: str) -> argparse.ArgumentParser:
+    """The parser of a benchmark's options, described by ``doc``'s first line, with ``--json``.
 
-    A run writes its record there; to make it the one the documentation shows, copy it to
-    ``benchmarks/results/`` and run this module.
+    A run writes its record to ``--json`` (default ``build/bench/<benchmark>.json``); to make it
+    the one the documentation shows, copy it to ``benchmarks/results/`` and run this module.
     """
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument(
         "--json",
         type=Path,
         default=REPO / "build" / "bench" / f"{benchmark}.json",
         help="where to write the record (JSON with the machine stamp)",
     )
+    parser.set_defaults(benchmark=benchmark)
+    return parser
 
 
-def print_row(row: Sequence[Cell]) -> None:
-    """Print one markdown table row as a benchmark produces it (flushed, for long runs)."""
-    print("| " + " | ".join(format_cell(cell) for cell in row) + " |", flush=True)
+def save(
+    args: argparse.Namespace,
+    argv: Sequence[str] | None,
+    machine: Mapping[str, Any],
+    tables: Sequence[Mapping[str, Any]],
+    notes: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Write a run's record to ``args.json`` (see the module docstring) and return it.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The options parsed by a :func:`command_line` parser.
+    argv : sequence of str or None
+        The arguments of the run (``None``: ``sys.argv[1:]``), recorded in its command.
+    machine : mapping
+        The stamp of :func:`machine_stamp`, taken at the start of the run; the load at the
+        end is added (``load_average_end``).
+    tables : sequence of mapping
+        Each with ``id``, ``columns`` (list of str) and ``rows`` (list of lists of cells).
+    notes : sequence of str
+        Facts about the run that a table cannot hold (versions of peers, skip reasons).
+    """
+    command = " ".join(
+        [f"benchmarks/{args.benchmark}.py", *(sys.argv[1:] if argv is None else argv)]
+    )
+    record = {
+        "format": FORMAT,
+        "benchmark": args.benchmark,
+        "command": command,
+        "machine": {**machine, "load_average_end": [round(v, 2) for v in os.getloadavg()]},
+        "tables": list(tables),
+        "notes": list(notes),
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(dumps(record), encoding="utf-8")
+    print(f"record: {args.json}")
+    return record
 
 
-def print_head(columns: Sequence[str]) -> None:
-    """Print a markdown table's header and rule."""
+def table(name: str, columns: Sequence[str], rows: Iterable[Sequence[Cell]]) -> dict[str, Any]:
+    """Print a table as its rows are measured (each flushed, for long runs) and return it.
+
+    Returns
+    -------
+    dict
+        ``id`` (``name``), ``columns`` and ``rows``, as a record keeps a table.
+    """
     print("\n".join(markdown_table(columns, [])), flush=True)
+    kept = []
+    for row in rows:
+        print(markdown_table(columns, [row])[-1], flush=True)
+        kept.append(list(row))
+    return {"id": name, "columns": list(columns), "rows": kept}
 
 
 def significant(value: float, digits: int = 3) -> float:

@@ -12,7 +12,6 @@ Run: ``.venv/bin/python benchmarks/render.py [--n 200 1000] [--velocity-sensors]
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 import time
@@ -20,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from record import Cell, add_json_option, machine_stamp, print_head, print_row, write_record
+from record import command_line, machine_stamp, save, table
 
 from bgc.bondgraph.generators import chain_model_text
 from bgc.codegen.c_module import c_files
@@ -67,7 +66,7 @@ def timings(
 
 def main(argv: list[str] | None = None) -> int:
     """Print the table of the rendering steps and write the record."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = command_line("render", __doc__)
     parser.add_argument("--n", type=int, nargs="+", default=[200, 1000])
     parser.add_argument("--velocity-sensors", action="store_true")
     parser.add_argument(
@@ -76,21 +75,20 @@ def main(argv: list[str] | None = None) -> int:
         help="parameters of its own for every cell (3N parameters)",
     )
     parser.add_argument("--repeats", type=int, default=3)
-    add_json_option(parser, "render")
     args = parser.parse_args(argv)
     stamp = machine_stamp()
     columns = ["N", "digest", "IR (cse)", "Python module", "C files", "JSON", "Markdown"]
-    print_head(columns)
-    rows: list[list[Cell]] = []
-    for cells in args.n:
-        seconds = timings(cells, args.velocity_sensors, args.repeats, args.cell_parameters)
-        row: list[Cell] = [cells, *(round(v, 3) for v in seconds)]
-        print_row(row)
-        rows.append(row)
-    command = "benchmarks/render.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = {"id": "steps", "columns": columns, "rows": rows}
-    write_record(args.json, "render", command.strip(), [table], stamp)
-    print(f"record: {args.json}")
+    rows = (
+        [
+            n,
+            *(
+                round(v, 3)
+                for v in timings(n, args.velocity_sensors, args.repeats, args.cell_parameters)
+            ),
+        ]
+        for n in args.n
+    )
+    save(args, argv, stamp, [table("steps", columns, rows)])
     return 0
 
 
