@@ -38,6 +38,7 @@ import sys
 import tempfile
 import time
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
@@ -325,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as scratch:
         measured = _throughput(Path(scratch), n, args.repeats)
     columns = ["what", "seconds", "samples/s", "ns/sample"]
-    rows = (
+    rows: Iterator[list[Cell]] = (
         [label, significant(s, 4), significant(n / s, 3), significant(1e9 * s / n, 3)]
         for label, s in measured
     )

@@ -38,18 +38,16 @@ Run: ``.venv/bin/python benchmarks/peers.py [--n 5 20 50] [--timeout 200] [--pee
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from record import machine_stamp, markdown_table, write_record
+from record import command_line, machine_stamp, save, table
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -118,16 +116,6 @@ PEERS: dict[str, Peer] = {
 
 
 @dataclass(frozen=True)
-class Outcome:
-    """One timed child process: exit status (``None`` on timeout), output and wall seconds."""
-
-    returncode: int | None
-    stdout: str
-    stderr: str
-    wall: float
-
-
-@dataclass(frozen=True)
 class Cell:
     """One (tool, N) measurement, or why there is none.
 
@@ -156,22 +144,8 @@ class PeerEnv:
     versions: dict[str, str] = field(default_factory=dict)
 
 
-def run_timed(cmd: list[str], timeout: float) -> Outcome:
-    """Run ``cmd`` in its own session, killing the whole group after ``timeout`` seconds.
-
-    Parameters
-    ----------
-    cmd : list of str
-        Command and arguments.
-    timeout : float
-        Seconds before the process group is killed.
-
-    Returns
-    -------
-    Outcome
-        Exit status (``None`` on timeout), output and wall seconds.
-    """
-    start = time.perf_counter()
+def run_timed(cmd: list[str], timeout: float) -> subprocess.CompletedProcess[str] | None:
+    """Run ``cmd`` in its own session; ``None`` if the group was killed after ``timeout`` s."""
     proc = subprocess.Popen(
         cmd,
         cwd=ADAPTERS,
@@ -182,12 +156,11 @@ def run_timed(cmd: list[str], timeout: float) -> Outcome:
     )
     try:
         stdout, stderr = proc.communicate(timeout=timeout)
-        returncode: int | None = proc.returncode
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
-        stdout, stderr = proc.communicate()
-        returncode = None
-    return Outcome(returncode, stdout, stderr, time.perf_counter() - start)
+        proc.communicate()
+        return None
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
 
 
 def last_line(text: str) -> str:
@@ -344,7 +317,7 @@ def time_one(python: Path, peer: Peer, n: int, timeout: float) -> Cell:
     """
     adapter = ADAPTERS / peer.adapter
     outcome = run_timed([str(python), "-I", str(CHILD), str(adapter), str(n)], timeout)
-    if outcome.returncode is None:
+    if outcome is None:
         return Cell(note=f"timeout (>{timeout:g} s)")
     reports = [line for line in outcome.stdout.splitlines() if line.startswith(MARKER)]
     if outcome.returncode != 0 or not reports:
@@ -386,7 +359,7 @@ def tables(
     Returns
     -------
     list of dict
-        Tables ``cpu`` and ``derive`` (see :mod:`record`).
+        Tables ``cpu`` and ``derive`` (see :mod:`record`), printed.
     """
     bgc, peers = tools[0], tools[1:]
     cpu_columns = ["N", f"{bgc.name} CPU s"]
@@ -403,12 +376,8 @@ def tables(
         [n, *(_seconds(cells[t.name, n], cells[t.name, n].derive) for t in tools)] for n in sizes
     ]
     return [
-        {"id": "cpu", "columns": cpu_columns, "rows": cpu_rows},
-        {
-            "id": "derive",
-            "columns": ["N", *(f"{t.name} derive s" for t in tools)],
-            "rows": derive_rows,
-        },
+        table("cpu", cpu_columns, cpu_rows),
+        table("derive", ["N", *(f"{t.name} derive s" for t in tools)], derive_rows),
     ]
 
 
@@ -425,9 +394,20 @@ def notes(tools: list[Peer], envs: dict[str, PeerEnv], timeout: float) -> list[s
     return lines
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """Parse the command line (see the module docstring and ``--help``)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark, print the tables and write the record.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments.
+
+    Returns
+    -------
+    int
+        0 (failures are cells of the table), 2 for a bad ``--interpreter``.
+    """
+    parser = command_line("peers", __doc__)
     parser.add_argument("--n", type=int, nargs="+", default=[5, 20, 50], help="chain sizes")
     parser.add_argument("--timeout", type=float, default=200.0, help="seconds per run")
     parser.add_argument(
@@ -443,26 +423,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--venvs", type=Path, default=PEERS_DIR, help="folder of the peers' venvs (made if absent)"
     )
-    parser.add_argument(
-        "--json", type=Path, default=REPO / "build" / "bench" / "peers.json", help="record"
-    )
-    return parser.parse_args(argv)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run the benchmark, print the tables and write the record.
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        Command-line arguments.
-
-    Returns
-    -------
-    int
-        0 (failures are cells of the table), 2 for a bad ``--interpreter``.
-    """
-    args = parse_args(argv)
+    args = parser.parse_args(argv)
     given: dict[str, Path] = {}
     for item in args.interpreter:
         name, sep, path = item.partition("=")
@@ -493,12 +454,8 @@ def main(argv: list[str] | None = None) -> int:
                     timed_out_at = n
     made = tables(sizes, tools, cells)
     lines = notes(tools, envs, args.timeout)
-    command = "benchmarks/peers.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    write_record(args.json, "peers", command.strip(), made, stamp, lines)
-    for table in made:
-        print("\n".join(markdown_table(table["columns"], table["rows"])) + "\n")  # type: ignore[arg-type]
     print("\n".join(f"- {line}" for line in lines))
-    print(f"\nrecord: {args.json}")
+    save(args, argv, stamp, made, lines)
     return 0
 
 
