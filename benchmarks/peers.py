@@ -64,51 +64,47 @@ class Peer:
     Parameters
     ----------
     name : str
-        Name on the command line, in the table and as the venv's folder.
-    distribution : str
-        Distribution name whose version is recorded.
-    adapter : str
-        The adapter's file in ``benchmarks/peers/``.
+        Name on the command line, in the table and as the venv's folder; the adapter is
+        ``benchmarks/peers/<name, lower case>_peer.py``.
     parameters : str
         How the chain's parameters are given to this tool.
-    requirements : tuple of str
-        pip requirements of its venv (empty: bgc, which runs in the project's venv).
+    requirement : str
+        pip requirement of its venv, ``DISTRIBUTION==VERSION`` (empty: bgc, which runs in
+        the project's venv).
     python_min : tuple of int
         The oldest Python the tool installs on.
     """
 
     name: str
-    distribution: str
-    adapter: str
     parameters: str
-    requirements: tuple[str, ...] = ()
+    requirement: str = ""
     python_min: tuple[int, int] = (3, 11)
 
+    @property
+    def distribution(self) -> str:
+        """The distribution whose version is recorded."""
+        return self.requirement.partition("==")[0] or self.name
 
-BGC = Peer("bgc", "bgc", "bgc_peer.py", "m, b, k_s, capacitance 1/k_s, input F")
+    @property
+    def adapter(self) -> Path:
+        """The adapter's file."""
+        return ADAPTERS / f"{self.name.lower()}_peer.py"
+
+
+BGC = Peer("bgc", "m, b, k_s, capacitance 1/k_s, input F")
 PEERS: dict[str, Peer] = {
     peer.name: peer
     for peer in (
-        Peer(
-            "bondgraph",
-            "bondgraph",
-            "bondgraph_peer.py",
-            "symbolic m, b, F; compliance 1/k_s",
-            ("bondgraph==0.2.0",),
-        ),
+        Peer("bondgraph", "symbolic m, b, F; compliance 1/k_s", "bondgraph==0.2.0"),
         Peer(
             "BondGraphTools",
-            "BondGraphTools",
-            "bondgraphtools_peer.py",
             "symbolic m, b; compliance symbol c (= 1/k_s); F = control u_0",
-            ("BondGraphTools==0.4.6",),
+            "BondGraphTools==0.4.6",
         ),
         Peer(
             "pybondgraph",
-            "pyBondGraph",
-            "pybondgraph_peer.py",
             "symbolic m, b, F; compliance symbol c (= 1/k_s)",
-            ("pyBondGraph==0.4.1",),
+            "pyBondGraph==0.4.1",
             python_min=(3, 13),
         ),
     )
@@ -136,7 +132,8 @@ class Cell:
 
 @dataclass(frozen=True)
 class PeerEnv:
-    """A tool's interpreter, or why it cannot run, and the versions found in it."""
+    """A tool's interpreter, or why it cannot run (``skip``, at length ``reason`` if that
+    differs), and the versions found in it."""
 
     python: Path | None
     skip: str = ""
@@ -257,10 +254,10 @@ def prepare(peer: Peer, venvs: Path = PEERS_DIR, given: Path | None = None) -> P
     PeerEnv
         The interpreter and versions, or the reason the tool is skipped.
     """
-    if not peer.requirements:
+    if not peer.requirement:
         found = _versions(Path(sys.executable), peer.distribution)
         if isinstance(found, str):
-            return PeerEnv(None, skip=found, reason=found)
+            return PeerEnv(None, skip=found)
         return PeerEnv(Path(sys.executable), versions=found)
     venv = venvs / peer.name
     python = venv / "bin" / "python"
@@ -278,21 +275,21 @@ def prepare(peer: Peer, venvs: Path = PEERS_DIR, given: Path | None = None) -> P
         made = subprocess.run([str(base), "-m", "venv", str(venv)], capture_output=True, text=True)
         if made.returncode != 0:
             skip = f"error: venv: {last_line(made.stderr)}"
-            return PeerEnv(None, skip=skip, reason=skip)
+            return PeerEnv(None, skip=skip)
     found = _versions(python, peer.distribution)
     if isinstance(found, str):
-        print(f"[peers] pip install {' '.join(peer.requirements)} into {venv}", file=sys.stderr)
+        print(f"[peers] pip install {peer.requirement} into {venv}", file=sys.stderr)
         pip = subprocess.run(
-            [str(python), "-I", "-m", "pip", "install", "-q", *peer.requirements],
+            [str(python), "-I", "-m", "pip", "install", "-q", peer.requirement],
             capture_output=True,
             text=True,
         )
         if pip.returncode != 0:
             skip = f"error: pip install: {last_line(pip.stderr)}"
-            return PeerEnv(None, skip=skip, reason=skip)
+            return PeerEnv(None, skip=skip)
         found = _versions(python, peer.distribution)
         if isinstance(found, str):
-            return PeerEnv(None, skip=found, reason=found)
+            return PeerEnv(None, skip=found)
     return PeerEnv(python, versions=found)
 
 
@@ -315,8 +312,7 @@ def time_one(python: Path, peer: Peer, n: int, timeout: float) -> Cell:
     Cell
         The child's CPU seconds (whole process and derivation), or the failure.
     """
-    adapter = ADAPTERS / peer.adapter
-    outcome = run_timed([str(python), "-I", str(CHILD), str(adapter), str(n)], timeout)
+    outcome = run_timed([str(python), "-I", str(CHILD), str(peer.adapter), str(n)], timeout)
     if outcome is None:
         return Cell(note=f"timeout (>{timeout:g} s)")
     reports = [line for line in outcome.stdout.splitlines() if line.startswith(MARKER)]
@@ -387,7 +383,7 @@ def notes(tools: list[Peer], envs: dict[str, PeerEnv], timeout: float) -> list[s
     for tool in tools:
         env = envs[tool.name]
         if env.python is None:
-            lines.append(f"{tool.name}: {env.reason}")
+            lines.append(f"{tool.name}: {env.reason or env.skip}")
         else:
             versions = ", ".join(f"{name} {version}" for name, version in env.versions.items())
             lines.append(f"{tool.name}: {versions}; parameters: {tool.parameters}")
