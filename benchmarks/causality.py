@@ -26,11 +26,10 @@ import importlib.util
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from types import ModuleType
 
-from record import Cell, command_line, machine_stamp, save, table
+from record import Cell, best_of, command_line, machine_stamp, save, table
 
 from bgc.bondgraph.arr import dualise
 from bgc.bondgraph.causality import DERIVATIVE, INTEGRAL, assign_causality
@@ -87,16 +86,6 @@ def cases(cells: int) -> list[tuple[str, str, Model, frozenset[str]]]:
     ]
 
 
-def best_time(function, model: Model, storage: str, optional: frozenset[str], repeat: int) -> float:
-    """The shortest of ``repeat`` wall times of ``function(model, storage, optional)``."""
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        function(model, storage=storage, optional=optional)
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
 def main(argv: list[str] | None = None) -> int:
     """Print the table and write the record."""
     parser = command_line("causality", __doc__)
@@ -109,11 +98,16 @@ def main(argv: list[str] | None = None) -> int:
         old = main_causality(Path(workdir))
 
         def row(cells: int, kind: str, storage: str, model: Model, optional) -> list[Cell]:
-            new = best_time(assign_causality, model, storage, optional, args.repeat)
+            def timed(function) -> float:
+                return best_of(
+                    lambda: function(model, storage=storage, optional=optional), args.repeat
+                )
+
+            new = timed(assign_causality)
             row: list[Cell] = [kind, storage, cells, round(new, 4), round(1e6 * new / cells, 1)]
             if old is None:
                 return [*row, None, None, None]
-            was = best_time(old.assign_causality, model, storage, optional, args.repeat)
+            was = timed(old.assign_causality)
             return [*row, round(was, 4), round(1e6 * was / cells, 1), round(new / was, 2)]
 
         rows = (row(cells, *case) for cells in args.n for case in cases(cells))

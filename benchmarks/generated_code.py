@@ -39,12 +39,13 @@ import tempfile
 import time
 import zlib
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 import sympy
-from record import Cell, command_line, machine_stamp, save, significant, table
+from record import Cell, best_of, command_line, machine_stamp, save, significant, table
 
 from bgc.codegen.kernels import signal_atoms
 from bgc.pipeline import compile_model
@@ -209,16 +210,6 @@ def _c_detector(
     return seconds
 
 
-def _best(function, repeats: int) -> float:
-    """The shortest of ``repeats`` wall times of ``function()``, in seconds."""
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
 def _python_detector(
     module, form: str, steps: int, block: int, repeats: int
 ) -> tuple[float, float, float]:
@@ -261,7 +252,7 @@ def _throughput(folder: Path, n: int, repeats: int) -> list[tuple[str, float]]:
     u = np.sin(2 * t)[:, None]
     e = 1e-3 * np.column_stack([np.sin(5 * t), np.cos(3 * t)])
     for form in ("linear", "exact"):
-        earrs = _best(lambda form=form: module.earrs(t, e, y, u, form=form), repeats)
+        earrs = best_of(partial(module.earrs, t, e, y, u, form=form), repeats)
         rows.append((f"numpy module: {form} EARRs (with derivatives)", earrs))
     compiled = compile_model(MODEL)
     if compiled.diagnosis is None:
@@ -276,7 +267,7 @@ def _throughput(folder: Path, n: int, repeats: int) -> list[tuple[str, float]]:
         S = np.column_stack(
             [module.causal_derivative(signals[name], 1e-3, order) for _, name, order in slots]
         )
-        seconds = _best(lambda kernel=kernel, S=S: kernel(S, module.PARAMETERS), repeats)
+        seconds = best_of(partial(kernel, S, module.PARAMETERS), repeats)
         rows.append((f"numpy module: {form} kernel only", seconds))
         atoms = {}
         for expression in expressions:
@@ -290,7 +281,7 @@ def _throughput(folder: Path, n: int, repeats: int) -> list[tuple[str, float]]:
         columns = [S[:, j] for j in range(S.shape[1])]
         for cse in (False, True):
             function = sympy.lambdify(symbols, body, "numpy", cse=cse)
-            seconds = _best(lambda f=function, c=columns: f(*c), repeats)
+            seconds = best_of(partial(function, *columns), repeats)
             rows.append((f"sympy.lambdify{' (cse)' if cse else ''}: {form} kernel", seconds))
     return rows
 

@@ -8,11 +8,11 @@ Every benchmark that keeps a record writes one JSON document (format ``bgc-bench
 
 laid out by :func:`dumps` (a line for each field, table row and note). A benchmark takes
 its options from a :func:`command_line` parser, prints each :func:`table` as it measures
-it and writes the record with :func:`save`. ``machine`` is the stamp of
-:func:`machine_stamp` (CPU model, cores, memory, OS, Python, numpy and its BLAS, load average
-before and after the run, date, git commit); a record transcribed from an older write-up has
-the fields that write-up gave and ``"source"``.
-A cell is a number, a string or ``null`` (printed ``-``).
+it (timing with :func:`best_of`) and writes the record with :func:`save`. ``machine`` is
+the stamp of :func:`machine_stamp` (CPU model, cores, memory, OS, Python, numpy and its
+BLAS, load average before and after the run, date, git commit); a record transcribed from an
+older write-up has the fields that write-up gave and ``"source"``. A cell is a number, a
+string or ``null`` (printed ``-``).
 
 The committed records are ``benchmarks/results/*.json``. ``docs/performance.md`` holds, for
 each table it shows, a block ::
@@ -37,7 +37,8 @@ import platform
 import re
 import subprocess
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -231,6 +232,16 @@ def table(name: str, columns: Sequence[str], rows: Iterable[Sequence[Cell]]) -> 
         print(markdown_table(columns, [row])[-1], flush=True)
         kept.append(list(row))
     return {"id": name, "columns": list(columns), "rows": kept}
+
+
+def best_of(function: Callable[[], Any], repeats: int) -> float:
+    """The shortest of ``repeats`` wall times of ``function()``, in seconds."""
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        best = min(best, time.perf_counter() - start)
+    return best
 
 
 def significant(value: float, digits: int = 3) -> float:

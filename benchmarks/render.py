@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import sys
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from record import command_line, machine_stamp, save, table
+from record import best_of, command_line, machine_stamp, save, table
 
 from bgc.bondgraph.generators import chain_model_text
 from bgc.codegen.c_module import c_files
@@ -28,16 +27,6 @@ from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
 from bgc.codegen.python_module import python_module
 from bgc.pipeline import certified, compile_model
-
-
-def best(function: Callable[[], Any], repeats: int) -> float:
-    """The shortest of ``repeats`` wall times of ``function()``, in seconds."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def timings(
@@ -61,7 +50,7 @@ def timings(
         lambda: compiled_json(plant, diagnosis, compiled.diagnosis_error, compiled.observer),
         lambda: compiled_markdown(plant, diagnosis, compiled.diagnosis_error, compiled.observer),
     ]
-    return [best(step, repeats) for step in steps]
+    return [best_of(step, repeats) for step in steps]
 
 
 def main(argv: list[str] | None = None) -> int:
