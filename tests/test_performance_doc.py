@@ -56,6 +56,9 @@ def test_no_table_outside_the_generated_blocks() -> None:
 @pytest.mark.parametrize("path", sorted(RESULTS.glob("*.json")), ids=lambda p: p.name)
 def test_record_is_well_formed(path: Path) -> None:
     data = record.load_record(path)
+    # in the layout of the benchmarks' writer, which the JSON parser reads back unchanged
+    assert path.read_text(encoding="utf-8") == record.dumps(data)
+    assert json.loads(record.dumps(data)) == data
     assert {"benchmark", "command", "machine", "tables", "notes"} <= set(data)
     assert data["machine"].get("cpu") and data["machine"].get("cores")
     for table in data["tables"]:
