@@ -168,8 +168,6 @@ def last_line(text: str) -> str:
 
 def _runs_as(candidate: str, minimum: tuple[int, int]) -> bool:
     """Whether ``candidate`` is an executable that starts and is at least version ``minimum``."""
-    if not (Path(candidate).is_file() and os.access(candidate, os.X_OK)):
-        return False
     try:
         done = subprocess.run(
             [candidate, "-I", "-c", "import sys; print(*sys.version_info[:2])"],
@@ -183,27 +181,23 @@ def _runs_as(candidate: str, minimum: tuple[int, int]) -> bool:
     return done.returncode == 0 and len(words) == 2 and tuple(map(int, words)) >= minimum
 
 
-def find_python(minimum: tuple[int, int], given: Path | None = None) -> Path | None:
+def find_python(minimum: tuple[int, int]) -> Path | None:
     """Find an interpreter of at least version ``minimum``.
 
     Parameters
     ----------
     minimum : tuple of int
         ``(major, minor)``.
-    given : Path, optional
-        An interpreter named on the command line; taken as it is.
 
     Returns
     -------
     Path or None
-        ``given``, else the running interpreter if new enough, else the first of
+        The running interpreter if new enough, else the first of
         ``~/.pyenv/versions/X.Y*/bin/pythonX.Y``, ``pythonX.Y`` on ``PATH`` (pyenv's shims
         left out: they answer only where pyenv selects that version) and
         ``/usr/bin/pythonX.Y`` that starts and reports a version new enough; ``None`` if
         there is none.
     """
-    if given is not None:
-        return given
     if sys.version_info[:2] >= minimum:
         return Path(sys.executable)
     exe = f"python{minimum[0]}.{minimum[1]}"
@@ -263,7 +257,7 @@ def prepare(peer: Peer, venvs: Path = PEERS_DIR, given: Path | None = None) -> P
     python = venv / "bin" / "python"
     needed = ".".join(map(str, peer.python_min))
     if not python.exists():
-        base = find_python(peer.python_min, given)
+        base = given or find_python(peer.python_min)
         if base is None:
             reason = (
                 f"needs Python >= {needed}; none found (python{needed} under ~/.pyenv/versions, "
