@@ -200,6 +200,11 @@ def save(
         Each with ``id``, ``columns`` (list of str) and ``rows`` (list of lists of cells).
     notes : sequence of str
         Facts about the run that a table cannot hold (versions of peers, skip reasons).
+
+    Returns
+    -------
+    dict
+        The record as written.
     """
     command = " ".join(
         [f"benchmarks/{args.benchmark}.py", *(sys.argv[1:] if argv is None else argv)]
@@ -220,6 +225,15 @@ def save(
 
 def table(name: str, columns: Sequence[str], rows: Iterable[Sequence[Cell]]) -> dict[str, Any]:
     """Print a table as its rows are measured (each flushed, for long runs) and return it.
+
+    Parameters
+    ----------
+    name : str
+        The table's id in the record.
+    columns : sequence of str
+        Its header.
+    rows : iterable of sequences of cells
+        Its rows, each printed when it comes (a generator measures them one by one).
 
     Returns
     -------
