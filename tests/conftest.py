@@ -12,6 +12,10 @@ from bgc.bondgraph.equations import Equations, state_equations
 from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.plant import Plant, plant_form
 
+# The test profiles (default; ci when CI is set): hypothesis settings, the slow tests and the
+# number of random cases. See tests/profiles.py.
+pytest_plugins = ("tests.profiles",)
+
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
 

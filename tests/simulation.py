@@ -112,21 +112,28 @@ def residual(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(value, sum of the magnitudes of its terms) of an ARR along the trajectory."""
     expression = expression.xreplace(dict(trajectory.integrals))
-    terms = sympy.Add.make_args(expression)
-    values = []
-    for term in terms:
-        state_space = _to_state_space(term, trajectory.outputs, trajectory.inputs, numbers)
-        function = sympy.lambdify((TIME, trajectory.symbols), state_space, "numpy")
-        values.append(
-            np.array(
-                [
-                    float(function(t, trajectory.states[:, k]))
-                    for k, t in enumerate(trajectory.times)
-                ]
-            )
-        )
-    stacked = np.vstack(values)
+    terms = [
+        _to_state_space(term, trajectory.outputs, trajectory.inputs, numbers)
+        for term in sympy.Add.make_args(expression)
+    ]
+    # every term at every sample at once (a constant term comes back as a scalar)
+    function = sympy.lambdify((TIME, trajectory.symbols), terms, "numpy")
+    times = trajectory.times
+    stacked = np.vstack(
+        [
+            np.broadcast_to(np.asarray(value, dtype=float), times.shape)
+            for value in function(times, trajectory.states)
+        ]
+    )
     return stacked.sum(axis=0), np.abs(stacked).sum(axis=0)
 
 
-__all__ = ["Trajectory", "residual", "signal", "simulate"]
+def derivative_order(expressions: Sequence[sympy.Expr]) -> int:
+    """The highest order of a time derivative in the expressions (0 without any): the
+    ``order`` that :func:`simulate` needs for :func:`residual` to evaluate them."""
+    return max(
+        (d.derivative_count for e in expressions for d in e.atoms(sympy.Derivative)), default=0
+    )
+
+
+__all__ = ["Trajectory", "derivative_order", "residual", "signal", "simulate"]

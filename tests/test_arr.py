@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import sympy
 
-from bgc.bondgraph.arr import derive_arrs, signal
+from bgc.bondgraph.arr import ARRSet, derive_arrs, signal
 from bgc.bondgraph.causality import assign_causality
 from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.elements import Family
@@ -37,7 +37,7 @@ from bgc.bondgraph.residuals import (
 )
 
 from .conftest import MODELS, driven_rl, same
-from .simulation import residual, simulate
+from .simulation import Trajectory, derivative_order, residual, simulate
 
 t = TIME
 
@@ -260,6 +260,11 @@ def _plant(model: Model):
 
 
 def _evaluate(model: Model, arrs, faulty_model: Model | None = None, biases=None):
+    return _simulated(model, arrs, faulty_model, biases)[0]
+
+
+def _simulated(model: Model, arrs, faulty_model: Model | None = None, biases=None):
+    """The residual of every ARR along a simulation of the (faulty) plant, and the run."""
     plant = _plant(faulty_model or model)
     integrals = sorted(
         {i for a in arrs.arrs for i in a.expression.atoms(sympy.Integral)},
@@ -269,19 +274,45 @@ def _evaluate(model: Model, arrs, faulty_model: Model | None = None, biases=None
         plant,
         {u: INPUTS[u] for u in model.inputs},
         HORIZON.get(model.name, 2.0),
+        order=derivative_order([a.expression for a in arrs.arrs]),
         integrals=integrals,
         biases=biases,
     )
     numbers = {k: sympy.Float(v) for k, v in model.parameter_values.items()}
-    return {a.detector: residual(a.expression, trajectory, numbers) for a in arrs.arrs}
+    residuals = {a.detector: residual(a.expression, trajectory, numbers) for a in arrs.arrs}
+    return residuals, trajectory
+
+
+@dataclasses.dataclass(frozen=True)
+class _Healthy:
+    """A zoo model, its ARRs, and their residuals along a simulated healthy run."""
+
+    model: Model
+    arrs: ARRSet
+    residuals: dict
+    trajectory: Trajectory
+
+
+@pytest.fixture(scope="module")
+def healthy():
+    """The healthy run of a zoo model by name, simulated once for the tests of this module."""
+    runs: dict[str, _Healthy] = {}
+
+    def run(name: str) -> _Healthy:
+        if name not in runs:
+            model = load(name)
+            arrs = derive_arrs(model)
+            runs[name] = _Healthy(model, arrs, *_simulated(model, arrs))
+        return runs[name]
+
+    return run
 
 
 @pytest.mark.parametrize("name", ZOO)
-def test_arrs_vanish_on_simulated_healthy_runs(name):
-    model = load(name)
-    arrs = derive_arrs(model)
+def test_arrs_vanish_on_simulated_healthy_runs(name, healthy):
+    arrs = healthy(name).arrs
     assert arrs.arrs, name
-    for detector, (value, scale) in _evaluate(model, arrs).items():
+    for detector, (value, scale) in healthy(name).residuals.items():
         assert np.all(np.abs(value) <= 1e-9 * scale + 1e-12), (name, detector, value)
 
 
@@ -313,17 +344,14 @@ def _with_fault(model: Model, element_id: str, sizes: dict | None = None) -> tup
 
 
 @pytest.mark.parametrize("name", ZOO)
-def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
+def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name, healthy):
     # A fault of each column (laws and moduli x 1.25, sources and sensors offset) makes
     # the ARRs marked 1 exceed ten times their healthy maximum and leaves the others
     # under twice it.
-    model = load(name)
-    arrs = derive_arrs(model)
+    run = healthy(name)
+    model, arrs, trajectory = run.model, run.arrs, run.trajectory
     fsm = fault_signature(arrs)
-    healthy = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in _evaluate(model, arrs).items()}
-    trajectory = simulate(
-        _plant(model), {u: INPUTS[u] for u in model.inputs}, HORIZON.get(model.name, 2.0)
-    )
+    floor = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in run.residuals.items()}
     sizes = {
         y: float(
             np.max(
@@ -346,23 +374,17 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
         for i, detector in enumerate(fsm.rows):
             peak = np.max(np.abs(results[detector][0]))
             if fsm.matrix[i][j]:
-                assert peak > 10 * healthy[detector], (name, element, detector, peak)
+                assert peak > 10 * floor[detector], (name, element, detector, peak)
             else:
-                assert peak < 2 * healthy[detector], (
-                    name,
-                    element,
-                    detector,
-                    peak,
-                    healthy[detector],
-                )
+                assert peak < 2 * floor[detector], (name, element, detector, peak, floor[detector])
 
 
-def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs():
+def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs(healthy):
     # The issue's reproduction: b_m x 20 leaves ARR w_L at its healthy floor (and moves
     # ARR i_a), K_s x 0.6 leaves ARR i_a at its floor (and moves ARR w_L).
-    model = load("dc_motor_flexible_shaft")
-    arrs = derive_arrs(model)
-    healthy = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in _evaluate(model, arrs).items()}
+    run = healthy("dc_motor_flexible_shaft")
+    model, arrs = run.model, run.arrs
+    floor = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in run.residuals.items()}
     for element, factor, quiet, loud in (("bm", 20, "w_L", "i_a"), ("Ks", 0.6, "i_a", "w_L")):
         changed = dataclasses.replace(
             model.by_id[element],
@@ -379,8 +401,8 @@ def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs():
             model, elements=tuple(changed if e.id == element else e for e in model.elements)
         )
         peaks = {d: np.max(np.abs(v)) for d, (v, _) in _evaluate(model, arrs, faulty).items()}
-        assert peaks[quiet] < 2 * healthy[quiet], (element, peaks, healthy)
-        assert peaks[loud] > 10 * healthy[loud], (element, peaks, healthy)
+        assert peaks[quiet] < 2 * floor[quiet], (element, peaks, floor)
+        assert peaks[loud] > 10 * floor[loud], (element, peaks, floor)
 
 
 def test_manipulator_fsm(manipulator_diagnosis):

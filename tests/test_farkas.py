@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from bgc.cli import main
@@ -26,6 +26,7 @@ from bgc.synthesis.observer import INFEASIBLE, Settings, design
 from bgc.synthesis.setup import observer_setup
 
 from .conftest import MODELS, compile_text
+from .profiles import examples
 
 MGH = 0.21 * 9.8 * 0.15
 EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
@@ -306,9 +307,7 @@ def plants(draw):
     )
 
 
-@settings(
-    max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
-)
+@settings(max_examples=examples(12, 150))
 @given(plant=plants(), form=st.sampled_from(["direct", "dilated", "structured"]))
 def test_no_false_proofs_on_feasible_random_plants(plant, form):
     """A plant whose design is certified (the LMI's largest eigenvalue at the solution is

@@ -7,8 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bgc.synthesis.lti import HINF_RTOL, frequency_response, hinf_norm, hinf_norm_bisection
+from bgc.synthesis.lti import HINF_RTOL, hinf_norm, hinf_norm_bisection
 from bgc.synthesis.threads import one_blas_thread
+
+from .sweeps import sigma_max, singular_values
 
 
 def _sweep_peak(a, b, c, d, points: int = 4000) -> float:
@@ -25,15 +27,12 @@ def _sweep_peak(a, b, c, d, points: int = 4000) -> float:
         ]
     )
 
-    def sigma(w: float) -> float:
-        return float(np.linalg.svd(frequency_response(a, b, c, d, w), compute_uv=False)[0])
-
-    values = np.array([sigma(w) for w in grid])
+    values = singular_values(a, b, c, d, grid)[:, 0]
     best = float(values.max())
     for k in np.argsort(values)[-5:]:
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
         found = scipy.optimize.minimize_scalar(
-            lambda w: -sigma(w),
+            lambda w: -sigma_max(a, b, c, d, w),
             bounds=(lo, hi),
             method="bounded",
             options={"xatol": 1e-12 * max(hi, 1.0)},

@@ -21,7 +21,7 @@ from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.loader import load_model_text
 from bgc.cli import main
 from bgc.synthesis.lmi import PlantData
-from bgc.synthesis.lti import frequency_response, hinf_norm, sigma_min_band, unobservable_modes
+from bgc.synthesis.lti import hinf_norm, sigma_min_band, unobservable_modes
 from bgc.synthesis.observer import (
     INFEASIBLE,
     NOT_COVERED,
@@ -34,6 +34,7 @@ from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
 from .conftest import MODELS, compile_text, driven_rl
+from .sweeps import singular_values
 
 MGH = 0.21 * 9.8 * 0.15
 EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
@@ -178,9 +179,7 @@ def test_not_covered_when_gamma_is_below_the_plant_bound(paper):
 
 def _sweep_peak(a, b, c, d):
     omegas = np.concatenate([[0], np.logspace(-3, 4, 20000)])
-    return max(
-        np.linalg.svd(frequency_response(a, b, c, d, w), compute_uv=False)[0] for w in omegas
-    )
+    return float(singular_values(a, b, c, d, omegas)[:, 0].max())
 
 
 def test_hinf_norm_matches_closed_forms_and_sweeps():
@@ -194,8 +193,9 @@ def test_hinf_norm_matches_closed_forms_and_sweeps():
         a = m - (np.linalg.eigvals(m).real.max() + 0.5) * np.eye(4)
         b, c, d = rng.normal(size=(4, 2)), rng.normal(size=(3, 4)), rng.normal(size=(3, 2))
         exact = hinf_norm(a, b, c, d)
-        assert exact >= _sweep_peak(a, b, c, d) * (1 - 1e-9)
-        assert exact == pytest.approx(_sweep_peak(a, b, c, d), rel=1e-4)
+        peak = _sweep_peak(a, b, c, d)
+        assert exact >= peak * (1 - 1e-9)
+        assert exact == pytest.approx(peak, rel=1e-4)
 
 
 def test_hminus_is_the_least_singular_value_over_the_band():
@@ -593,10 +593,7 @@ def _motor(
 
 def _sweep(a, b, c, d, omegas):
     """|G(j w)| of a one-column transfer at each frequency (numpy, not bgc's lti)."""
-    n = a.shape[0]
-    return np.array(
-        [np.linalg.norm(c @ np.linalg.solve(1j * w * np.eye(n) - a, b) + d) for w in omegas]
-    )
+    return singular_values(a, b, c, d, np.asarray(omegas))[:, 0]
 
 
 def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):

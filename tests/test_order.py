@@ -13,7 +13,7 @@ import random
 import pytest
 import sympy
 
-from bgc.bondgraph.arr import derive_arrs, signal
+from bgc.bondgraph.arr import ARRSet, derive_arrs, signal
 from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.errors import BgcError
 from bgc.bondgraph.fsm import fault_signature
@@ -51,9 +51,14 @@ def _arrs(text: str) -> dict[str, sympy.Expr]:
     return {a.detector: a.expression for a in derive_arrs(load_model_text(text)).arrs}
 
 
-def _fsm(text: str) -> dict[tuple[str, str], int | None]:
-    fsm = fault_signature(derive_arrs(load_model_text(text)))
-    return {
+def _arrs_and_fsm(
+    text: str | ARRSet,
+) -> tuple[dict[str, sympy.Expr], dict[tuple[str, str], int | None]]:
+    """The ARRs by detector and the fault signature by (detector, element) of a model text
+    (or of its derived ARRs), from one derivation."""
+    arrs = derive_arrs(load_model_text(text)) if isinstance(text, str) else text
+    fsm = fault_signature(arrs)
+    return {a.detector: a.expression for a in arrs.arrs}, {
         (r, c): v
         for r, row in zip(fsm.rows, fsm.matrix, strict=True)
         for c, v in zip(fsm.columns, row, strict=True)
@@ -133,12 +138,13 @@ def test_voltage_manipulator_uses_the_measured_motor_angle():
 @pytest.mark.parametrize("name", ZOO)
 def test_shuffled_zoo_models_get_the_same_arrs_and_signature(name):
     text = (MODELS / f"{name}.yaml").read_text()
-    arrs, fsm = _arrs(text), _fsm(text)
+    arrs, fsm = _arrs_and_fsm(text)
     for seed in range(2):
         other = shuffled(text, random.Random(seed))
         assert other != text
-        assert _arrs(other) == arrs, (name, seed)
-        assert _fsm(other) == fsm, (name, seed)
+        other_arrs, other_fsm = _arrs_and_fsm(other)
+        assert other_arrs == arrs, (name, seed)
+        assert other_fsm == fsm, (name, seed)
 
 
 def test_shuffled_random_graphs_get_the_same_arrs_and_signature():
@@ -148,12 +154,14 @@ def test_shuffled_random_graphs_get_the_same_arrs_and_signature():
         spec = _random_spec(rng)
         text = spec.text()
         try:
-            arrs = _arrs(text)
+            derived = derive_arrs(load_model_text(text))
         except BgcError:
             continue
+        arrs, fsm = _arrs_and_fsm(derived)
         other = shuffled(text, rng)
-        assert _arrs(other) == arrs, text
-        assert _fsm(other) == _fsm(text), text
+        other_arrs, other_fsm = _arrs_and_fsm(other)
+        assert other_arrs == arrs, text
+        assert other_fsm == fsm, text
         compared += 1
         if compared == 15:
             break

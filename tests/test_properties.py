@@ -16,7 +16,7 @@ from __future__ import annotations
 import random
 
 import sympy
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from bgc.bondgraph.causality import assign_causality
@@ -24,6 +24,8 @@ from bgc.bondgraph.elements import ExactlyOne, Family, Fixed
 from bgc.bondgraph.equations import state_equations, state_symbol
 from bgc.bondgraph.errors import NoSolutionError
 from bgc.bondgraph.loader import load_model_text
+
+from .profiles import examples
 
 
 @st.composite
@@ -37,9 +39,11 @@ def bond_graphs(draw) -> str:
     counter = iter(range(10_000))
 
     def parameter() -> str:
-        name = f"p{next(counter)}"
-        parameters.append(f"{name}: {draw(st.sampled_from([0.5, 1.0, 2.0, 3.0]))}")
-        return name
+        # the laws checked here hold for every value of the (symbolic) parameters: their
+        # values are not drawn, so that every example is a different graph
+        k = next(counter)
+        parameters.append(f"p{k}: {(0.5, 1.0, 2.0, 3.0)[k % 4]}")
+        return f"p{k}"
 
     for k in range(1, junctions):
         parent = draw(st.integers(0, k - 1))
@@ -81,9 +85,7 @@ def bond_graphs(draw) -> str:
     )
 
 
-@settings(
-    max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
-)
+@settings(max_examples=examples(150, 1000))
 @given(bond_graphs())
 def test_every_power_bond_gets_one_stroke_and_every_rule_holds(text: str):
     model = load_model_text(text)
@@ -109,9 +111,7 @@ def _energy(element, state_expression):
     return state_expression**2 * law.linear_coefficient / 2  # q^2/(2C), p^2/(2I)
 
 
-@settings(
-    max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
-)
+@settings(max_examples=examples(60, 600))
 @given(bond_graphs())
 def test_energy_changes_by_source_power_minus_dissipation(text: str):
     model = load_model_text(text)
