@@ -190,9 +190,21 @@ def test_absolute_iearr_equals_the_weighted_integral_of_the_earr():
     _check_absolute_identity([sympy.Matrix([[x]]) for x in (1, 2, sympy.Rational(1, 2), 4)], 3)
 
 
+def _quad(integrand: sympy.Expr, s: sympy.Symbol, a: sympy.Expr, b: sympy.Expr) -> float:
+    """The integral of a smooth function of ``s`` over [a, b] by adaptive Gauss-Kronrod
+    quadrature (scipy), to about 1e-15 of the integrand's size."""
+    from scipy.integrate import quad
+
+    value, error = quad(
+        sympy.lambdify(s, integrand, "math"), float(a), float(b), epsabs=1e-15, epsrel=1e-14
+    )
+    assert error < 1e-13
+    return value
+
+
 def test_window_iearr_equals_the_kernel_integral_of_the_earr(manipulator_diagnosis):
     # ∫_{t-T}^t K(s - t + T) EARR(s) ds, EARR from concrete e1(s), e2(s); by parts gives
-    # boundary·e(t) + ∫ weight·e ds. Both computed exactly with sympy.
+    # boundary·e(t) + ∫ weight·e ds. The integrals by quadrature (the expressions exact).
     s = sympy.Symbol("s")
     form = manipulator_diagnosis.form
     values = {
@@ -207,14 +219,14 @@ def test_window_iearr_equals_the_kernel_integral_of_the_earr(manipulator_diagnos
         earr = sum(
             matrices[k][row, j] * sympy.diff(errors[j], s, k) for k in range(3) for j in range(2)
         )
-        reference = sympy.integrate(kernel * earr, (s, t_value - T_value, t_value))
+        reference = _quad(kernel * earr, s, t_value - T_value, t_value)
         window = window_form(matrices, row, 2)
-        by_parts = 0
+        by_parts = 0.0
         for j in range(2):
             weight = window.weights[j].subs({SIGMA: s - t_value + T_value, WINDOW: T_value})
-            by_parts += window.boundary[j].subs(WINDOW, T_value) * errors[j].subs(s, t_value)
-            by_parts += sympy.integrate(weight * errors[j], (s, t_value - T_value, t_value))
-        assert abs(float(by_parts - reference)) < 1e-12
+            by_parts += float(window.boundary[j].subs(WINDOW, T_value) * errors[j].subs(s, t_value))
+            by_parts += _quad(weight * errors[j], s, t_value - T_value, t_value)
+        assert abs(by_parts - reference) < 1e-12
 
 
 def test_window_kernel_for_n_2_is_the_issue_kernel():
@@ -343,7 +355,22 @@ def _with_fault(model: Model, element_id: str, sizes: dict | None = None) -> tup
     return dataclasses.replace(model, elements=elements), biases
 
 
-@pytest.mark.parametrize("name", ZOO)
+#: The zoo models whose fault runs take seconds each (one simulation per FSM column): their
+#: fault signatures are checked by the sensitivity rule in test_fsm in every profile, by
+#: simulation in the CI profile.
+SLOW_FAULT_RUNS = {
+    "hydraulic_cylinder",
+    "dc_motor_flexible_shaft",
+    "chain_5",
+    "resistive_ladder",
+    "dc_motor_gearbox",
+}
+
+
+@pytest.mark.parametrize(
+    "name",
+    [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_FAULT_RUNS else n for n in ZOO],
+)
 def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name, healthy):
     # A fault of each column (laws and moduli x 1.25, sources and sensors offset) makes
     # the ARRs marked 1 exceed ten times their healthy maximum and leaves the others

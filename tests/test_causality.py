@@ -30,6 +30,7 @@ from bgc.bondgraph.model import Bond, Model
 from bgc.cli import main
 
 from .conftest import MODELS, compile_text, same, symbols_of
+from .profiles import examples
 from .random_bond_graphs import Brute, model_yaml, random_model, reference
 
 
@@ -82,7 +83,7 @@ def _check_against_reference(
 
 def test_agrees_with_exhaustive_search_on_random_graphs():
     rng = random.Random(20261217)
-    graphs = [random_model(rng) for _ in range(2000)]
+    graphs = [random_model(rng) for _ in range(examples(1000, 10_000))]
     found = arbitrary = 0
     for model in graphs:
         for storage in (INTEGRAL, DERIVATIVE):

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import sympy
 
 from bgc.cli import main
@@ -71,6 +72,7 @@ def test_output_is_byte_identical_across_runs(tmp_path: Path):
             ).read_bytes()
 
 
+@pytest.mark.slow  # two fresh interpreters compile a model; in-process runs are checked above
 def test_output_is_byte_identical_across_processes(tmp_path: Path):
     # Separate interpreters have different hash seeds: output must not depend on them.
     texts = []
@@ -128,19 +130,24 @@ def test_unsolvable_model_exits_3(tmp_path: Path):
     assert not out.exists()
 
 
-def test_progress_on_stderr_for_a_slow_compile(tmp_path: Path):
-    # "Slow" is set to 0 s so that the test does not depend on the machine's speed.
+def test_progress_on_stderr_for_a_slow_compile(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+):
+    # "Slow" is set to 0 s so that the test does not depend on the machine's speed. In
+    # process: the other tests run the command itself.
     model = tmp_path / "chain.yaml"
-    model.write_text(run("generate", "chain", "3").stdout)
-    slow = {"BGC_PROGRESS_AFTER": "0"}
-    loud = run("compile", str(model), "-o", str(tmp_path / "a"), env=slow)
-    assert loud.returncode == 0
-    stages = [line.split()[1] for line in loud.stderr.splitlines()]
+    assert main(["generate", "chain", "3"]) == 0
+    model.write_text(capsys.readouterr().out)
+    monkeypatch.setenv("BGC_PROGRESS_AFTER", "0")
+    assert main(["compile", str(model), "-o", str(tmp_path / "a")]) == 0
+    stages = [line.split()[1] for line in capsys.readouterr().err.splitlines()]
     assert stages == ["load", "causality", "equations", "plant", "arrs"]
-    fast = run("compile", str(model), "-o", str(tmp_path / "c"), env={"BGC_PROGRESS_AFTER": "60"})
-    assert fast.returncode == 0 and fast.stderr == ""
-    quiet = run("compile", str(model), "-o", str(tmp_path / "b"), "-q", env=slow)
-    assert quiet.returncode == 0 and quiet.stderr == "" and quiet.stdout == ""
+    assert main(["compile", str(model), "-o", str(tmp_path / "b"), "-q"]) == 0
+    quiet = capsys.readouterr()
+    assert quiet.err == "" and quiet.out == ""
+    monkeypatch.setenv("BGC_PROGRESS_AFTER", "60")
+    assert main(["compile", str(model), "-o", str(tmp_path / "c")]) == 0
+    assert capsys.readouterr().err == ""
 
 
 def test_json_expressions_parse_back_with_the_symbol_table(tmp_path: Path):

@@ -26,6 +26,7 @@ from bgc.bondgraph.model import TIME
 from bgc.bondgraph.sensitivity import UNDECIDED, fault_signal, sensitivity
 
 from .conftest import MODELS
+from .profiles import examples
 
 t = TIME
 
@@ -281,8 +282,9 @@ def _sensor_faulty(expression: sympy.Expr, detector: str, d: sympy.Expr) -> symp
 
 def test_fsm_is_the_sensitivity_rule_on_random_graphs():
     rng = random.Random(20261217)
+    wanted = examples(15, 150)
     checked = graphs = zeros = 0
-    for _ in range(200):
+    for _ in range(20 * wanted):
         spec = _random_spec(rng)
         try:
             model = load_model_text(spec.text())
@@ -321,9 +323,10 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
                 assert table[row][column] == int(expected), (spec.text(), row, column, expression)
                 zeros += not expected
                 checked += 1
-        if graphs >= 30:
+        if graphs >= wanted:
             break
-    assert graphs == 30 and checked > 200 and zeros > 30, (graphs, checked, zeros)
+    # each graph gives several checked entries, zeros among them
+    assert graphs == wanted and checked > 6 * wanted and zeros > wanted, (graphs, checked, zeros)
 
 
 @pytest.mark.parametrize("seed", range(3))

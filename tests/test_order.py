@@ -21,6 +21,7 @@ from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import TIME
 
 from .conftest import MODELS
+from .profiles import examples
 from .test_fsm import _random_spec
 
 t = TIME
@@ -139,7 +140,7 @@ def test_voltage_manipulator_uses_the_measured_motor_angle():
 def test_shuffled_zoo_models_get_the_same_arrs_and_signature(name):
     text = (MODELS / f"{name}.yaml").read_text()
     arrs, fsm = _arrs_and_fsm(text)
-    for seed in range(2):
+    for seed in range(examples(2, 6)):
         other = shuffled(text, random.Random(seed))
         assert other != text
         other_arrs, other_fsm = _arrs_and_fsm(other)
