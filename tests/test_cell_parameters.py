@@ -33,6 +33,7 @@ from bgc.codegen.text import numeric
 from bgc.synthesis.setup import observer_setup
 
 from .conftest import compile_text, same, symbols_of
+from .profiles import examples
 
 
 class LookupOnly(Mapping):
@@ -252,7 +253,7 @@ def test_part_of_a_product_is_sympys_own_product_for_every_triple_of_factors():
     assert checked > 10_000
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300, 3000))
 @given(st.lists(st.sampled_from(FACTORS), min_size=4, max_size=7), st.integers(0, 2**7 - 1))
 def test_part_of_a_product_is_sympys_own_product_of_the_factors(factors, mask):
     term = sympy.Mul(*factors)
