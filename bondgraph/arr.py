@@ -128,11 +128,11 @@ class ARRSet:
 def _template() -> ARRSet:
     """An ARRSet to fill with :func:`dataclasses.replace` (for scoring candidates)."""
     return ARRSet(
-        model=None,
-        dual=None,
-        causality=None,
+        model=None,  # type: ignore[arg-type]
+        dual=None,  # type: ignore[arg-type]
+        causality=None,  # type: ignore[arg-type]
         outputs=(),
-        inputs=(),  # type: ignore[arg-type]
+        inputs=(),
         arrs=(),
         no_arr={},
         offsets=(),

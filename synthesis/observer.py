@@ -838,8 +838,8 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
             candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
         if candidate is not None and candidate.L is not None and candidate.certified:
             if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
-                c.scaling.gain_to_balanced(best.L)
-            ):  # type: ignore[arg-type]
+                c.scaling.gain_to_balanced(best.L)  # type: ignore[arg-type]
+            ):
                 best, best_values = candidate, values
                 said = "applied"
             else:
