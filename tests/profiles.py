@@ -7,9 +7,10 @@ The environment selects the profile: ``CI`` set to anything but empty, ``0``, ``
   laws are checked in both profiles, on more random cases in CI.
 - Tests marked ``slow`` run in the CI profile only; the default profile deselects them unless
   ``-m`` is given (``-m slow`` runs just those, ``-m "slow or not slow"`` everything).
-- Hypothesis runs derandomized in both (a failure reproduces on every run), without the
-  per-example deadline (a loaded machine is not a failure) and, in CI, prints the blob to
-  reproduce a failure.
+- Hypothesis runs derandomized in both (every run draws the same cases, so a failure
+  reproduces on every run), without an example database (a run depends on the code alone,
+  not on what earlier runs stored) and without the per-example deadline (a loaded machine is
+  not a failure); in CI it also prints the blob that reproduces a failure.
 
 This module is a pytest plugin (``tests/conftest.py`` loads it) and the home of
 :func:`examples`.
@@ -31,6 +32,7 @@ settings.register_profile(
     "bgc-default",
     deadline=None,
     derandomize=True,
+    database=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.register_profile("bgc-ci", settings.get_profile("bgc-default"), print_blob=True)
