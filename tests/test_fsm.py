@@ -236,9 +236,26 @@ def _random_spec(rng: random.Random) -> _Spec:
     return _Spec(elements, bonds, parameters, inputs)
 
 
+def _linear_integrals(expression: sympy.Expr) -> sympy.Expr:
+    """The expression with each integral split by linearity: constant factors out, one
+    integral per term of the integrand (so ``n*Integral(n*y, t)`` and ``n**2*Integral(y, t)``
+    are the same atoms)."""
+
+    def split(integral: sympy.Integral) -> sympy.Expr:
+        variables = [limit[0] for limit in integral.limits]
+        parts = [
+            term.as_independent(*variables, as_Add=False)
+            for term in sympy.Add.make_args(sympy.expand(integral.function))
+        ]
+        return sympy.Add(*(c * sympy.Integral(f, *integral.limits) for c, f in parts))
+
+    return expression.replace(lambda e: isinstance(e, sympy.Integral), split)
+
+
 def _value(expression: sympy.Expr, rng: random.Random) -> complex:
     """The expression at a random point: every signal, derivative, integral and symbol a
-    float in [0.5, 2]."""
+    float in [0.5, 2] (an integral is a linear functional: split by linearity first)."""
+    expression = _linear_integrals(expression)
     atoms = sorted(
         expression.atoms(sympy.Integral) | expression.atoms(sympy.Derivative),
         key=sympy.default_sort_key,
