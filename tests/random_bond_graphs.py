@@ -109,11 +109,11 @@ def _attempt(rng: random.Random) -> Model | None:
             one_port = new(kind, law_output)
             pairs.append((one_port, target) if source else (target, one_port))
     if rng.random() < 0.08:  # a source straight on a one-port
-        source, load = (
+        feed, load = (
             new(rng.choice(["Se", "Sf"])),
             new(rng.choice(["C", "I", "R"]), rng.choice("ef")),
         )
-        pairs.append((source, load))
+        pairs.append((feed, load))
     if rng.random() < 0.2:  # a detector: a signal bond, no causality
         junction = rng.choice(junctions)
         pairs.append((junction, new("De" if junction.startswith("j0") else "Df")))
@@ -278,7 +278,7 @@ class Brute:
         while changed:
             changed = False
             for element, literals in constraints:
-                states = []
+                states: list[bool | None] = []
                 for k, want in literals:
                     if k not in known:
                         states.append(None)

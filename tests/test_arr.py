@@ -172,10 +172,10 @@ def _check_absolute_identity(matrices, n):
     """IEARR(t) = ∫_0^t (-1)^n (t - τ)^(n-1)/(n-1)! τ^n EARR(τ) dτ, for a concrete e(t)."""
     tau = sympy.Symbol("tau")
     e = sympy.exp(-t / 3) * (1 + t) + t**2
-    earr = sum(matrices[k][0, 0] * sympy.diff(e, t, k) for k in range(len(matrices)))
+    earr = sympy.Add(*(matrices[k][0, 0] * sympy.diff(e, t, k) for k in range(len(matrices))))
     kernel = (-1) ** n * (t - tau) ** (n - 1) / sympy.factorial(n - 1) * tau**n
     reference = sympy.integrate(kernel * earr.subs(t, tau), (tau, 0, t))
-    total = 0
+    total: sympy.Expr = sympy.Integer(0)
     for term in integral_terms(matrices, 0, n):
         integrand = t**term.t_power * e
         for _ in range(term.integrations):

@@ -130,8 +130,10 @@ def test_large_regime_is_complete_and_keeps_the_most_storage(monkeypatch):
                 row = _row(brute, got)
                 assert brute.valid()[row]
                 assert brute.preferred_storage(storage)[row] == expected.storage
+                least = brute.arbitrary(row)
+                assert expected.arbitrary is not None and least is not None
                 assert len(got.arbitrary_resistors) >= expected.arbitrary
-                assert brute.arbitrary(row) <= len(got.arbitrary_resistors)
+                assert least <= len(got.arbitrary_resistors)
 
 
 def test_exhausted_search_budget_falls_back_without_losing_the_assignment(monkeypatch):

@@ -40,13 +40,13 @@ class LookupOnly(Mapping):
     """A parameter mapping that can be asked about a symbol but not walked."""
 
     def __init__(self, values: Mapping[sympy.Symbol, float]):
-        self.values = dict(values)
+        self.table = dict(values)
 
     def __getitem__(self, key):
-        return self.values[key]
+        return self.table[key]
 
     def __contains__(self, key) -> bool:
-        return key in self.values
+        return key in self.table
 
     def __iter__(self) -> Iterator:
         raise AssertionError("walked every parameter")
@@ -189,7 +189,12 @@ def test_each_uncertain_parameter_visits_only_the_matrix_entries_that_read_it(mo
     entries = sum(len(matrix.entries) for matrix in (plant.A, plant.B, plant.C, plant.D))
     calls = []
     diff = sympy.diff
-    monkeypatch.setattr(sympy, "diff", lambda *args, **kw: calls.append(args) or diff(*args, **kw))
+
+    def counted(*args, **kw):
+        calls.append(args)
+        return diff(*args, **kw)
+
+    monkeypatch.setattr(sympy, "diff", counted)
     setup = observer_setup(plant)
     assert len(calls) == reads < 3 * cells * entries
     uncertainty = [c for c in setup.disturbances if c.kind == "uncertainty"]

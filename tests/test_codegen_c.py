@@ -20,8 +20,8 @@ from .conftest import MODELS, driven_rl
 
 ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-pedantic"]
-CC = shutil.which("cc") or shutil.which("gcc")
-pytestmark = pytest.mark.skipif(CC is None, reason="no C compiler")
+CC = shutil.which("cc") or shutil.which("gcc") or ""
+pytestmark = pytest.mark.skipif(not CC, reason="no C compiler")
 
 
 @pytest.fixture(scope="module")

@@ -801,6 +801,7 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
     from .simulation import simulate
 
     compiled = compile_model(MODELS / "chain_5.yaml")
+    assert compiled.diagnosis is not None
     assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
     run = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
     y = np.column_stack(

@@ -381,7 +381,7 @@ def _commands(parser: argparse.ArgumentParser):
 
 def _arguments(parser: argparse.ArgumentParser) -> list[str]:
     """Every option string, positional argument and positional choice of a parser."""
-    tokens = []
+    tokens: list[str] = []
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             continue

@@ -143,7 +143,7 @@ def test_printed_form_hand_certificate_verifies(paper, objective):
     assert found.verified, found.detail
     # its margin by hand: -c / (tr Z ||F_0||_F)
     n = paper.n
-    c = -np.sum(paper.C**2) - (n * gamma**2 if fixed else 0.0)
+    c = -np.sum(paper.C**2) - (n * gamma**2 if gamma is not None else 0.0)
     f0 = np.concatenate([farkas.svec(b.constant) for b in system.blocks])
     assert found.margin == pytest.approx(-c / ((n + 2 * n) * np.linalg.norm(f0)), rel=1e-9)
     assert found.residual < 1e-13

@@ -38,7 +38,7 @@ def dense(matrix, values) -> np.ndarray:
 def test_manipulator_matrices_match_the_corrected_paper(manipulator):
     values = manipulator.equations.model.parameter_values
     np.testing.assert_allclose(dense(manipulator.A, values), PAPER_A, atol=5e-5, rtol=1e-4)
-    np.testing.assert_allclose(dense(manipulator.B, values), [[0.08], [0], [0], [0]])
+    np.testing.assert_allclose(dense(manipulator.B, values), [[0.08], [0.0], [0.0], [0.0]])
     np.testing.assert_allclose(dense(manipulator.C, values), [[0, 1, 0, 1], [0, 0, 0, 1]])
     assert manipulator.D.entries == {}
     assert all(f == 0 for f in manipulator.phi_y)

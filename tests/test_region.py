@@ -54,7 +54,7 @@ def tank_phi(x: np.ndarray) -> np.ndarray:
 def sample_region(region: Region, count: int, rng) -> np.ndarray:
     """Uniform points of the region, by rejection from its box."""
     lower, upper = np.array(region.lower), np.array(region.upper)
-    points = []
+    points: list[np.ndarray] = []
     while len(points) < count:
         x = rng.uniform(lower, upper)
         if region.contains(x, tolerance=0.0):
@@ -186,6 +186,7 @@ def test_three_tank_lipschitz_bounds_hold_at_sampled_points():
     # Upsilon: |d/dh1 of az13 Sn sqrt(2 g (h1 - h3))| <= az13 Sn sqrt(2 g) / (2 sqrt(0.01))
     k13 = AZ13 * SN * math.sqrt(2 * G) / (2 * math.sqrt(0.01))
     k20 = AZ20 * SN * math.sqrt(2 * G) / (2 * math.sqrt(0.01))
+    assert compiled.diagnosis is not None and compiled.observer is not None
     ups = np.array(compiled.diagnosis.upsilon.numeric)
     rows, outputs = (
         list(compiled.diagnosis.form.rows),
@@ -247,6 +248,7 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
     physics: the error decays at least like the certificate's exp(-beta t) and the plant
     stays in the region. Then the generated Python detector on sampled data."""
     compiled = compile_model(TANK)
+    assert compiled.observer is not None
     design = compiled.observer.design
     L, beta = design.L, design.settings.beta
     P = design.variables["P"]
