@@ -12,6 +12,10 @@ from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant
 from bgc.pipeline import Compiled, run, run_text
 
+# The test profiles (default; ci when CI is set): hypothesis settings, the slow tests and the
+# number of random cases. See tests/profiles.py.
+pytest_plugins = ("tests.profiles",)
+
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import sympy
 
-from bgc.bondgraph.arr import derive_arrs, signal
+from bgc.bondgraph.arr import ARRSet, derive_arrs, signal
 from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.elements import Family
 from bgc.bondgraph.errors import ModelError
@@ -34,7 +34,7 @@ from bgc.bondgraph.residuals import (
 )
 
 from .conftest import MODELS, driven_rl, plant_of, same
-from .simulation import residual, simulate
+from .simulation import Trajectory, derivative_order, residual, simulate
 
 t = TIME
 
@@ -169,10 +169,10 @@ def _check_absolute_identity(matrices, n):
     """IEARR(t) = ∫_0^t (-1)^n (t - τ)^(n-1)/(n-1)! τ^n EARR(τ) dτ, for a concrete e(t)."""
     tau = sympy.Symbol("tau")
     e = sympy.exp(-t / 3) * (1 + t) + t**2
-    earr = sum(matrices[k][0, 0] * sympy.diff(e, t, k) for k in range(len(matrices)))
+    earr = sympy.Add(*(matrices[k][0, 0] * sympy.diff(e, t, k) for k in range(len(matrices))))
     kernel = (-1) ** n * (t - tau) ** (n - 1) / sympy.factorial(n - 1) * tau**n
     reference = sympy.integrate(kernel * earr.subs(t, tau), (tau, 0, t))
-    total = 0
+    total: sympy.Expr = sympy.Integer(0)
     for term in integral_terms(matrices, 0, n):
         integrand = t**term.t_power * e
         for _ in range(term.integrations):
@@ -187,9 +187,21 @@ def test_absolute_iearr_equals_the_weighted_integral_of_the_earr():
     _check_absolute_identity([sympy.Matrix([[x]]) for x in (1, 2, sympy.Rational(1, 2), 4)], 3)
 
 
+def _quad(integrand: sympy.Expr, s: sympy.Symbol, a: sympy.Expr, b: sympy.Expr) -> float:
+    """The integral of a smooth function of ``s`` over [a, b] by adaptive Gauss-Kronrod
+    quadrature (scipy), to about 1e-15 of the integrand's size."""
+    from scipy.integrate import quad
+
+    value, error = quad(
+        sympy.lambdify(s, integrand, "math"), float(a), float(b), epsabs=1e-15, epsrel=1e-14
+    )
+    assert error < 1e-13
+    return value
+
+
 def test_window_iearr_equals_the_kernel_integral_of_the_earr(manipulator_diagnosis):
     # ∫_{t-T}^t K(s - t + T) EARR(s) ds, EARR from concrete e1(s), e2(s); by parts gives
-    # boundary·e(t) + ∫ weight·e ds. Both computed exactly with sympy.
+    # boundary·e(t) + ∫ weight·e ds. The integrals by quadrature (the expressions exact).
     s = sympy.Symbol("s")
     form = manipulator_diagnosis.form
     values = {
@@ -204,14 +216,14 @@ def test_window_iearr_equals_the_kernel_integral_of_the_earr(manipulator_diagnos
         earr = sum(
             matrices[k][row, j] * sympy.diff(errors[j], s, k) for k in range(3) for j in range(2)
         )
-        reference = sympy.integrate(kernel * earr, (s, t_value - T_value, t_value))
+        reference = _quad(kernel * earr, s, t_value - T_value, t_value)
         window = window_form(matrices, row, 2)
-        by_parts = 0
+        by_parts = 0.0
         for j in range(2):
             weight = window.weights[j].subs({SIGMA: s - t_value + T_value, WINDOW: T_value})
-            by_parts += window.boundary[j].subs(WINDOW, T_value) * errors[j].subs(s, t_value)
-            by_parts += sympy.integrate(weight * errors[j], (s, t_value - T_value, t_value))
-        assert abs(float(by_parts - reference)) < 1e-12
+            by_parts += float(window.boundary[j].subs(WINDOW, T_value) * errors[j].subs(s, t_value))
+            by_parts += _quad(weight * errors[j], s, t_value - T_value, t_value)
+        assert abs(by_parts - reference) < 1e-12
 
 
 def test_window_kernel_for_n_2_is_the_issue_kernel():
@@ -253,6 +265,11 @@ HORIZON = {
 
 
 def _evaluate(model: Model, arrs, faulty_model: Model | None = None, biases=None):
+    return _simulated(model, arrs, faulty_model, biases)[0]
+
+
+def _simulated(model: Model, arrs, faulty_model: Model | None = None, biases=None):
+    """The residual of every ARR along a simulation of the (faulty) plant, and the run."""
     plant = plant_of(faulty_model or model)
     integrals = sorted(
         {i for a in arrs.arrs for i in a.expression.atoms(sympy.Integral)},
@@ -262,19 +279,45 @@ def _evaluate(model: Model, arrs, faulty_model: Model | None = None, biases=None
         plant,
         {u: INPUTS[u] for u in model.inputs},
         HORIZON.get(model.name, 2.0),
+        order=derivative_order([a.expression for a in arrs.arrs]),
         integrals=integrals,
         biases=biases,
     )
     numbers = {k: sympy.Float(v) for k, v in model.parameter_values.items()}
-    return {a.detector: residual(a.expression, trajectory, numbers) for a in arrs.arrs}
+    residuals = {a.detector: residual(a.expression, trajectory, numbers) for a in arrs.arrs}
+    return residuals, trajectory
+
+
+@dataclasses.dataclass(frozen=True)
+class _Healthy:
+    """A zoo model, its ARRs, and their residuals along a simulated healthy run."""
+
+    model: Model
+    arrs: ARRSet
+    residuals: dict
+    trajectory: Trajectory
+
+
+@pytest.fixture(scope="module")
+def healthy():
+    """The healthy run of a zoo model by name, simulated once for the tests of this module."""
+    runs: dict[str, _Healthy] = {}
+
+    def run(name: str) -> _Healthy:
+        if name not in runs:
+            model = load(name)
+            arrs = derive_arrs(model)
+            runs[name] = _Healthy(model, arrs, *_simulated(model, arrs))
+        return runs[name]
+
+    return run
 
 
 @pytest.mark.parametrize("name", ZOO)
-def test_arrs_vanish_on_simulated_healthy_runs(name):
-    model = load(name)
-    arrs = derive_arrs(model)
+def test_arrs_vanish_on_simulated_healthy_runs(name, healthy):
+    arrs = healthy(name).arrs
     assert arrs.arrs, name
-    for detector, (value, scale) in _evaluate(model, arrs).items():
+    for detector, (value, scale) in healthy(name).residuals.items():
         assert np.all(np.abs(value) <= 1e-9 * scale + 1e-12), (name, detector, value)
 
 
@@ -305,18 +348,30 @@ def _with_fault(model: Model, element_id: str, sizes: dict | None = None) -> tup
     return dataclasses.replace(model, elements=elements), biases
 
 
-@pytest.mark.parametrize("name", ZOO)
-def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
+#: The zoo models whose fault runs take seconds each (one simulation per FSM column): their
+#: fault signatures are checked by the sensitivity rule in test_fsm in every profile, by
+#: simulation in the CI profile.
+SLOW_FAULT_RUNS = {
+    "hydraulic_cylinder",
+    "dc_motor_flexible_shaft",
+    "chain_5",
+    "resistive_ladder",
+    "dc_motor_gearbox",
+}
+
+
+@pytest.mark.parametrize(
+    "name",
+    [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_FAULT_RUNS else n for n in ZOO],
+)
+def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name, healthy):
     # A fault of each column (laws and moduli x 1.25, sources and sensors offset) makes
     # the ARRs marked 1 exceed ten times their healthy maximum and leaves the others
     # under twice it.
-    model = load(name)
-    arrs = derive_arrs(model)
+    run = healthy(name)
+    model, arrs, trajectory = run.model, run.arrs, run.trajectory
     fsm = fault_signature(arrs)
-    healthy = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in _evaluate(model, arrs).items()}
-    trajectory = simulate(
-        plant_of(model), {u: INPUTS[u] for u in model.inputs}, HORIZON.get(model.name, 2.0)
-    )
+    floor = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in run.residuals.items()}
     sizes = {
         y: float(
             np.max(
@@ -339,23 +394,17 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name):
         for i, detector in enumerate(fsm.rows):
             peak = np.max(np.abs(results[detector][0]))
             if fsm.matrix[i][j]:
-                assert peak > 10 * healthy[detector], (name, element, detector, peak)
+                assert peak > 10 * floor[detector], (name, element, detector, peak)
             else:
-                assert peak < 2 * healthy[detector], (
-                    name,
-                    element,
-                    detector,
-                    peak,
-                    healthy[detector],
-                )
+                assert peak < 2 * floor[detector], (name, element, detector, peak, floor[detector])
 
 
-def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs():
+def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs(healthy):
     # The issue's reproduction: b_m x 20 leaves ARR w_L at its healthy floor (and moves
     # ARR i_a), K_s x 0.6 leaves ARR i_a at its floor (and moves ARR w_L).
-    model = load("dc_motor_flexible_shaft")
-    arrs = derive_arrs(model)
-    healthy = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in _evaluate(model, arrs).items()}
+    run = healthy("dc_motor_flexible_shaft")
+    model, arrs = run.model, run.arrs
+    floor = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in run.residuals.items()}
     for element, factor, quiet, loud in (("bm", 20, "w_L", "i_a"), ("Ks", 0.6, "i_a", "w_L")):
         changed = dataclasses.replace(
             model.by_id[element],
@@ -372,8 +421,8 @@ def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs():
             model, elements=tuple(changed if e.id == element else e for e in model.elements)
         )
         peaks = {d: np.max(np.abs(v)) for d, (v, _) in _evaluate(model, arrs, faulty).items()}
-        assert peaks[quiet] < 2 * healthy[quiet], (element, peaks, healthy)
-        assert peaks[loud] > 10 * healthy[loud], (element, peaks, healthy)
+        assert peaks[quiet] < 2 * floor[quiet], (element, peaks, floor)
+        assert peaks[loud] > 10 * floor[loud], (element, peaks, floor)
 
 
 def test_manipulator_fsm(manipulator_diagnosis):

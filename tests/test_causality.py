@@ -30,6 +30,7 @@ from bgc.bondgraph.model import Bond, Model
 from bgc.cli import main
 
 from .conftest import MODELS, compile_text, same, symbols_of
+from .profiles import examples
 from .random_bond_graphs import Brute, model_yaml, random_model, reference
 
 
@@ -82,7 +83,7 @@ def _check_against_reference(
 
 def test_agrees_with_exhaustive_search_on_random_graphs():
     rng = random.Random(20261217)
-    graphs = [random_model(rng) for _ in range(2000)]
+    graphs = [random_model(rng) for _ in range(examples(1000, 10_000))]
     found = arbitrary = 0
     for model in graphs:
         for storage in (INTEGRAL, DERIVATIVE):
@@ -129,8 +130,10 @@ def test_large_regime_is_complete_and_keeps_the_most_storage(monkeypatch):
                 row = _row(brute, got)
                 assert brute.valid()[row]
                 assert brute.preferred_storage(storage)[row] == expected.storage
+                least = brute.arbitrary(row)
+                assert expected.arbitrary is not None and least is not None
                 assert len(got.arbitrary_resistors) >= expected.arbitrary
-                assert brute.arbitrary(row) <= len(got.arbitrary_resistors)
+                assert least <= len(got.arbitrary_resistors)
 
 
 def test_exhausted_search_budget_falls_back_without_losing_the_assignment(monkeypatch):

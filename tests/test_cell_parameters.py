@@ -33,19 +33,20 @@ from bgc.codegen.text import numeric
 from bgc.synthesis.setup import observer_setup
 
 from .conftest import compile_text, same, symbols_of
+from .profiles import examples
 
 
 class LookupOnly(Mapping):
     """A parameter mapping that can be asked about a symbol but not walked."""
 
     def __init__(self, values: Mapping[sympy.Symbol, float]):
-        self.values = dict(values)
+        self.table = dict(values)
 
     def __getitem__(self, key):
-        return self.values[key]
+        return self.table[key]
 
     def __contains__(self, key) -> bool:
-        return key in self.values
+        return key in self.table
 
     def __iter__(self) -> Iterator:
         raise AssertionError("walked every parameter")
@@ -188,7 +189,12 @@ def test_each_uncertain_parameter_visits_only_the_matrix_entries_that_read_it(mo
     entries = sum(len(matrix.entries) for matrix in (plant.A, plant.B, plant.C, plant.D))
     calls = []
     diff = sympy.diff
-    monkeypatch.setattr(sympy, "diff", lambda *args, **kw: calls.append(args) or diff(*args, **kw))
+
+    def counted(*args, **kw):
+        calls.append(args)
+        return diff(*args, **kw)
+
+    monkeypatch.setattr(sympy, "diff", counted)
     setup = observer_setup(plant)
     assert len(calls) == reads < 3 * cells * entries
     uncertainty = [c for c in setup.disturbances if c.kind == "uncertainty"]
@@ -252,7 +258,7 @@ def test_part_of_a_product_is_sympys_own_product_for_every_triple_of_factors():
     assert checked > 10_000
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300, 3000))
 @given(st.lists(st.sampled_from(FACTORS), min_size=4, max_size=7), st.integers(0, 2**7 - 1))
 def test_part_of_a_product_is_sympys_own_product_of_the_factors(factors, mask):
     term = sympy.Mul(*factors)

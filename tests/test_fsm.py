@@ -26,6 +26,7 @@ from bgc.bondgraph.model import TIME
 from bgc.bondgraph.sensitivity import UNDECIDED, fault_signal, sensitivity
 
 from .conftest import MODELS
+from .profiles import examples
 
 t = TIME
 
@@ -235,9 +236,26 @@ def _random_spec(rng: random.Random) -> _Spec:
     return _Spec(elements, bonds, parameters, inputs)
 
 
+def _linear_integrals(expression: sympy.Expr) -> sympy.Expr:
+    """The expression with each integral split by linearity: constant factors out, one
+    integral per term of the integrand (so ``n*Integral(n*y, t)`` and ``n**2*Integral(y, t)``
+    are the same atoms)."""
+
+    def split(integral: sympy.Integral) -> sympy.Expr:
+        variables = [limit[0] for limit in integral.limits]
+        parts = [
+            term.as_independent(*variables, as_Add=False)
+            for term in sympy.Add.make_args(sympy.expand(integral.function))
+        ]
+        return sympy.Add(*(c * sympy.Integral(f, *integral.limits) for c, f in parts))
+
+    return expression.replace(lambda e: isinstance(e, sympy.Integral), split)
+
+
 def _value(expression: sympy.Expr, rng: random.Random) -> complex:
     """The expression at a random point: every signal, derivative, integral and symbol a
-    float in [0.5, 2]."""
+    float in [0.5, 2] (an integral is a linear functional: split by linearity first)."""
+    expression = _linear_integrals(expression)
     atoms = sorted(
         expression.atoms(sympy.Integral) | expression.atoms(sympy.Derivative),
         key=sympy.default_sort_key,
@@ -281,8 +299,9 @@ def _sensor_faulty(expression: sympy.Expr, detector: str, d: sympy.Expr) -> symp
 
 def test_fsm_is_the_sensitivity_rule_on_random_graphs():
     rng = random.Random(20261217)
+    wanted = examples(15, 150)
     checked = graphs = zeros = 0
-    for _ in range(200):
+    for _ in range(20 * wanted):
         spec = _random_spec(rng)
         try:
             model = load_model_text(spec.text())
@@ -321,9 +340,10 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
                 assert table[row][column] == int(expected), (spec.text(), row, column, expression)
                 zeros += not expected
                 checked += 1
-        if graphs >= 30:
+        if graphs >= wanted:
             break
-    assert graphs == 30 and checked > 200 and zeros > 30, (graphs, checked, zeros)
+    # each graph gives several checked entries, zeros among them
+    assert graphs == wanted and checked > 6 * wanted and zeros > wanted, (graphs, checked, zeros)
 
 
 @pytest.mark.parametrize("seed", range(3))

@@ -95,6 +95,7 @@ def test_a_run_goes_on_from_where_it_stopped():
     assert list(later.timings) == ["load", "causality", "equations", "plant", "arrs"]
     assert later.timings["load"] == early.timings["load"]  # not run again
     assert early.has("equations") and not early.has("plant")  # the first run is unchanged
+    assert later.diagnosis is not None
     (arr,) = later.diagnosis.arrs.arrs
     y, t = signal("y"), TIME
     R, C = (later.model.symbols[n] for n in ("R", "C"))

@@ -151,7 +151,7 @@ def test_top_level_sections_match_the_spec():
     assert set(parameter["properties"]) == {"value", "unit", "description", "uncertainty"}
 
 
-KINDS = {
+KINDS: dict[str, tuple[spec.Kind, list[object], list[object]]] = {
     "positive": (spec.POSITIVE, [1e-9, 3, 2.5], [0, -1, True, "1", None]),
     "nonnegative": (spec.NONNEGATIVE, [0, 0.0, 7], [-1e-9, False, "x", [1]]),
     "count": (spec.COUNT, [1, 160], [0, 1.5, True, "2"]),
