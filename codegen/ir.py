@@ -150,20 +150,6 @@ class ModuleInfo:
     digest: str
 
 
-@dataclass(frozen=True)
-class ResidualKernels:
-    """The IR of a residual module; a group is None when the model lacks it."""
-
-    info: ModuleInfo
-    plant: PlantKernels
-    arrs: SlotTable | None = None
-    earrs: EarrTables | None = None
-    window: WindowIearr | None = None
-    exact_window: ExactWindowIearr | None = None
-    absolute: AbsoluteIearr | None = None
-    gain: CertifiedGain | None = None
-
-
 def _table(
     name: str, expressions: Sequence[sympy.Expr], parameters: Collection[sympy.Symbol]
 ) -> SlotTable:
@@ -234,6 +220,15 @@ class DiagnosisKernels:
     absolute: AbsoluteIearr | None = None
 
 
+@dataclass(frozen=True, kw_only=True)
+class ResidualKernels(DiagnosisKernels):
+    """The IR of a residual module; a group is None when the model lacks it."""
+
+    info: ModuleInfo
+    plant: PlantKernels
+    gain: CertifiedGain | None = None
+
+
 def diagnosis_kernels(
     diagnosis: Diagnosis | None, parameters: Collection[sympy.Symbol] | None = None
 ) -> DiagnosisKernels:
@@ -245,6 +240,10 @@ def diagnosis_kernels(
     if parameters is None:
         model = diagnosis.arrs.model
         parameters = frozenset(model.symbols[p.name] for p in model.parameters)
+
+    def k(name: str, expressions, slots) -> Kernel:
+        return kernel(name, list(expressions), slots, parameters)
+
     arrs = earrs = window = exact_window = absolute = None
     if diagnosis.arrs.arrs:
         arrs = _table("arrs", [a.expression for a in diagnosis.arrs.arrs], parameters)
@@ -259,21 +258,16 @@ def diagnosis_kernels(
         weights = [w for f in integral.window for w in f.weights]
         coefficients, degree = _sigma_coefficients(weights)
         window = WindowIearr(
-            weights=kernel("window_weights", weights, [SIGMA, WINDOW], parameters),
-            boundary=kernel(
-                "window_boundary",
-                [b for f in integral.window for b in f.boundary],
-                [WINDOW],
-                parameters,
+            weights=k("window_weights", weights, [SIGMA, WINDOW]),
+            boundary=k(
+                "window_boundary", (b for f in integral.window for b in f.boundary), [WINDOW]
             ),
-            poly=kernel("window_poly", coefficients, [WINDOW], parameters),
+            poly=k("window_poly", coefficients, [WINDOW]),
             degree=degree,
         )
         flat = [(row, term) for row, terms in enumerate(integral.absolute) for term in terms]
         absolute = AbsoluteIearr(
-            coefficients=kernel(
-                "absolute_coefficients", [t.coefficient for _, t in flat], [], parameters
-            ),
+            coefficients=k("absolute_coefficients", (t.coefficient for _, t in flat), []),
             terms=tuple((row, t.output, t.integrations, t.t_power) for row, t in flat),
         )
     if integral is not None and diagnosis.earr is not None and rows:
@@ -281,22 +275,13 @@ def diagnosis_kernels(
         poly, degree = None, 0
         if not difference.integrands:
             poly, degree = _exact_poly(integral, parameters)
+        exact = integral.exact_window
         exact_window = ExactWindowIearr(
-            weights=kernel(
-                "exact_window_weights",
-                [w for f in integral.exact_window for w in f.weights],
-                [SIGMA, WINDOW],
-                parameters,
+            weights=k(
+                "exact_window_weights", (w for f in exact for w in f.weights), [SIGMA, WINDOW]
             ),
-            boundary=kernel(
-                "exact_window_boundary",
-                [b for f in integral.exact_window for b in f.boundary],
-                [WINDOW],
-                parameters,
-            ),
-            kernels=kernel(
-                "nonlinear_kernels", list(integral.kernels), [SIGMA, WINDOW], parameters
-            ),
+            boundary=k("exact_window_boundary", (b for f in exact for b in f.boundary), [WINDOW]),
+            kernels=k("nonlinear_kernels", integral.kernels, [SIGMA, WINDOW]),
             psi_difference=difference,
             poly=poly,
             degree=degree,
@@ -311,16 +296,11 @@ def residual_kernels(
     model = plant.equations.model
     # one set for every kernel: each kernel then costs what its own expressions cost
     parameters = frozenset(model.symbols[p.name] for p in model.parameters)
-    groups = diagnosis_kernels(diagnosis, parameters)
     return ResidualKernels(
         info=module_info(plant, diagnosis),
         plant=_plant_kernels(plant, parameters),
-        arrs=groups.arrs,
-        earrs=groups.earrs,
-        window=groups.window,
-        exact_window=groups.exact_window,
-        absolute=groups.absolute,
         gain=gain,
+        **vars(diagnosis_kernels(diagnosis, parameters)),
     )
 
 
@@ -344,7 +324,7 @@ def module_info(plant: Plant, diagnosis: Diagnosis | None) -> ModuleInfo:
         slot_units=slot_units(plant),
         detection=_detection_defaults(plant),
         region=region_constant(plant),
-        digest=_content_digest(model_digest(plant), runtime_version()),
+        digest=hashlib.sha256(f"{model_digest(plant)} {runtime_version()}".encode()).hexdigest(),
     )
 
 
@@ -424,31 +404,16 @@ def runtime_version() -> str:
     return digest.hexdigest()
 
 
-def _content_digest(*parts: str) -> str:
-    return hashlib.sha256(" ".join(parts).encode("utf-8")).hexdigest()
-
-
 def _detection_defaults(plant: Plant) -> dict[str, object]:
-    sections = plant.equations.model.sections
-    detection = sections.detection
-    initial = sections.initial
-    values: dict[str, object] = {
-        "dt": None,
-        "t0": 0,
-        "L_w": None,
-        "T": None,
-        "margin": 1.0,
-        "thresholds": {},
-    }
+    detection, initial = (
+        plant.equations.model.sections.detection,
+        plant.equations.model.sections.initial,
+    )
+    values: dict[str, object] = {"dt": None, "t0": 0, "L_w": None, "T": None, "margin": 1.0}
+    values["thresholds"] = {}
     if detection is not None:
-        values.update(
-            dt=detection.dt,
-            t0=detection.t0,
-            L_w=detection.L_w,
-            T=detection.T,
-            margin=detection.margin,
-            thresholds={k: dict(v) for k, v in sorted(detection.thresholds.items())},
-        )
+        values.update({key: getattr(detection, key) for key in ("dt", "t0", "L_w", "T", "margin")})
+        values["thresholds"] = {k: dict(v) for k, v in sorted(detection.thresholds.items())}
     values["x_hat0"] = list(initial.x_hat) if initial is not None and initial.x_hat else None
     return values
 
