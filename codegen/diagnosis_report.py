@@ -15,7 +15,7 @@ import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.residuals import SIGMA, TAU, WINDOW, WindowForm
-from bgc.codegen.text import expression_text, latex_name, numeric
+from bgc.codegen.text import expression_text, latex, numeric
 
 #: Above this many ARRs the report lists matrix sizes instead of printing matrices.
 DENSE_LIMIT = 12
@@ -191,12 +191,7 @@ def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) ->
 
     def show(expression: sympy.Expr, suffix: str = "") -> list[str]:
         if small:
-            names = {
-                s: latex_name(s.name)
-                for s in expression.free_symbols
-                if isinstance(s, sympy.Symbol)
-            }
-            return ["$$", sympy.latex(expression, symbol_names=names) + suffix, "$$", ""]
+            return ["$$", latex(expression) + suffix, "$$", ""]
         return [f"`{expression_text(expression)}{suffix}`", ""]
 
     lines = [

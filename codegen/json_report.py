@@ -8,7 +8,6 @@ sparse: only nonzero entries, each with its expression and numeric value.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Mapping
@@ -257,8 +256,3 @@ def compiled_json(
     """The JSON output as text (byte-identical for the same model)."""
     document = compiled_document(plant, diagnosis, diagnosis_error, observer)
     return json.dumps(document, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
-
-
-def digest(text: str) -> str:
-    """SHA-256 of a text, for content digests."""
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()

@@ -131,7 +131,7 @@ class NumericResiduals:
         if self._arr is None:
             raise ValueError("no ARRs for this model")
         t = np.asarray(t, dtype=float)
-        return self._arr(t, self._signals(y, u), _step(t))
+        return self._arr(t, self._signals(y, u), sample_step(t))
 
     def earrs(
         self,
@@ -146,7 +146,7 @@ class NumericResiduals:
         if compiled is None or form not in ("linear", "exact"):
             raise ValueError(f"no {form!r} EARR for this model")
         t = np.asarray(t, dtype=float)
-        return compiled(t, self._signals(y, u, e), _step(t))
+        return compiled(t, self._signals(y, u, e), sample_step(t))
 
     def iearrs_absolute(self, t: np.ndarray, e: np.ndarray) -> np.ndarray:
         """The paper's IEARRs (47), in time from the first sample (linear form)."""
@@ -155,7 +155,7 @@ class NumericResiduals:
         t = np.asarray(t, dtype=float)
         e = np.atleast_2d(np.asarray(e, dtype=float).T).T
         terms, coefficients = self._absolute
-        return runtime._absolute_iearr(t, _step(t), e, terms, coefficients, len(self.rows))
+        return runtime._absolute_iearr(t, sample_step(t), e, terms, coefficients, len(self.rows))
 
     def iearrs_window(
         self,
@@ -172,7 +172,7 @@ class NumericResiduals:
         it needs ``y`` (and ``u``).
         """
         t = np.asarray(t, dtype=float)
-        dt = _step(t)
+        dt = sample_step(t)
         e = np.atleast_2d(np.asarray(e, dtype=float).T).T
         rows = len(self.rows)
         if form == "linear":
@@ -186,10 +186,6 @@ class NumericResiduals:
         weights, boundary, kernels, difference = self._exact_window
         terms = difference(t, self._signals(y, u, e), dt)
         return runtime._window_iearr(e, window, dt, weights, boundary, {}, rows, (kernels, terms))
-
-
-def _step(t: np.ndarray) -> float:
-    return sample_step(t)
 
 
 def numeric_residuals(
@@ -212,6 +208,10 @@ def numeric_residuals(
     numbers = {s: sympy.Float(v) for s, v in values_of.items()}  # once for every expression
     ir = diagnosis_kernels(diagnosis)  # the IR's kernels and tables, as generated code has them
     earrs, window, exact, absolute = ir.earrs, ir.window, ir.exact_window, ir.absolute
+
+    def numeric(*kernels: Kernel) -> tuple[_Function, ...]:
+        return tuple(_function(k, numbers) for k in kernels)
+
     return NumericResiduals(
         outputs=tuple(y.func.__name__ for y in diagnosis.arrs.outputs),
         inputs=tuple(u.func.__name__ for u in diagnosis.arrs.inputs),
@@ -220,28 +220,19 @@ def numeric_residuals(
         _arr=None if ir.arrs is None else _compile(ir.arrs, numbers),
         _earr_exact=None if earrs is None else _compile(earrs.exact, numbers),
         _earr_linear=None if earrs is None else _compile(earrs.linear, numbers),
-        _window=(
-            None
-            if window is None
-            else (_function(window.weights, numbers), _function(window.boundary, numbers))
-        ),
+        _window=None if window is None else numeric(window.weights, window.boundary),
         _exact_window=(
             None
             if exact is None
             else (
-                _function(exact.weights, numbers),
-                _function(exact.boundary, numbers),
-                _function(exact.kernels, numbers),
+                *numeric(exact.weights, exact.boundary, exact.kernels),
                 _compile(exact.psi_difference, numbers),
             )
         ),
         _absolute=(
             None
             if absolute is None
-            else (
-                absolute.terms,
-                _function(absolute.coefficients, numbers)(np.zeros((1, 0)), {})[0],
-            )
+            else (absolute.terms, numeric(absolute.coefficients)[0](np.zeros((1, 0)), {})[0])
         ),
     )
 

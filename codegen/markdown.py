@@ -2,28 +2,17 @@
 
 from __future__ import annotations
 
-import sympy
-
 from bgc.bondgraph.diagnosis import Diagnosis
-from bgc.bondgraph.plant import Plant, SparseMatrix, slot_units
+from bgc.bondgraph.plant import Plant, slot_units
 from bgc.codegen.diagnosis_report import diagnosis_markdown
 from bgc.codegen.observer_report import observer_markdown
-from bgc.codegen.text import expression_text, inert, latex_name, with_units
+from bgc.codegen.text import expression_text, inert, latex, latex_name, with_units
 from bgc.synthesis.stage import ObserverResult
 
 #: Above this many states the report lists matrix entries instead of printing matrices.
 DENSE_LIMIT = 12
 #: Above this many states the equations are listed as text instead of LaTeX.
 LATEX_LIMIT = 60
-
-
-def _latex(expression: sympy.Expr) -> str:
-    names = {s: latex_name(s.name) for s in expression.free_symbols if isinstance(s, sympy.Symbol)}
-    return sympy.latex(expression, symbol_names=names)
-
-
-def _matrix_latex(matrix: SparseMatrix) -> str:
-    return _latex(matrix.to_sympy())
 
 
 def compiled_markdown(
@@ -85,14 +74,14 @@ def compiled_markdown(
     for state in plant.states if as_latex else ():
         lines += [
             "$$",
-            f"\\dot{{{latex_name(state.name)}}} = {_latex(equations.rates[state])}",
+            f"\\dot{{{latex_name(state.name)}}} = {latex(equations.rates[state])}",
             "$$",
             "",
         ]
     lines += ["## Outputs", ""]
     for name, expression in equations.outputs.items():
         if as_latex:
-            lines += ["$$", f"{latex_name(name)} = {_latex(expression)}", "$$", ""]
+            lines += ["$$", f"{latex_name(name)} = {latex(expression)}", "$$", ""]
         else:
             lines.append(f"- `{name} = {expression_text(expression)}`")
     lines += [] if as_latex else [""]
@@ -114,11 +103,12 @@ def compiled_markdown(
         lines += [f"- `{k}`: state = `{v}`" for k, v in equations.dependent.items()]
         lines.append("")
     lines += ["## Plant", "", "x' = A x + B u + phi(x, u), y = C x + D u + phi_y(x, u)", ""]
+    matrices = (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D))
     if len(plant.states) <= DENSE_LIMIT:
-        for label, matrix in (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D)):
-            lines += ["$$", f"{label} = {_matrix_latex(matrix)}", "$$", ""]
+        for label, matrix in matrices:
+            lines += ["$$", f"{label} = {latex(matrix.to_sympy())}", "$$", ""]
     else:
-        for label, matrix in (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D)):
+        for label, matrix in matrices:
             lines.append(
                 f"- {label}: {matrix.shape[0]} x {matrix.shape[1]}, "
                 f"{len(matrix.entries)} nonzero entries (listed in the JSON)"
@@ -153,12 +143,10 @@ def compiled_markdown(
             f"Jacobian){scope}: {lipschitz.bound:.6g}"
             + (" (local: it holds in the region only)" if lipschitz.local else "")
         )
-    elif lipschitz.local:
-        entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
-        lines.append(f"phi is not Lipschitz in x{scope}: unbounded Jacobian entries {entries}")
     else:
         entries = ", ".join(f"d phi[{plant.states[i].name}]/d {s}" for i, s in lipschitz.unbounded)
-        lines.append(f"phi is not globally Lipschitz in x: unbounded Jacobian entries {entries}")
+        where = f" Lipschitz in x{scope}" if lipschitz.local else " globally Lipschitz in x"
+        lines.append(f"phi is not{where}: unbounded Jacobian entries {entries}")
     lines.append("")
     lines += diagnosis_markdown(diagnosis, diagnosis_error)
     if observer is not None:

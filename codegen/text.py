@@ -78,6 +78,14 @@ def numeric(expression: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> flo
     return value if math.isfinite(value) else None
 
 
+#: The names LaTeX writes as Greek letters.
+_GREEK_NAMES = (
+    "alpha beta gamma delta epsilon zeta eta theta iota kappa lambda mu nu xi pi rho sigma tau"
+    " upsilon phi chi psi omega Gamma Delta Theta Lambda Xi Pi Sigma Upsilon Phi Psi Omega"
+)
+_GREEK = frozenset(_GREEK_NAMES.split())
+
+
 def latex_name(name: str) -> str:
     """LaTeX for a bgc name: the first underscore starts the subscript.
 
@@ -87,47 +95,17 @@ def latex_name(name: str) -> str:
     ('p_{I\\\\_m}', '\\\\theta_{l}', 'Jm')
     """
     head, _, tail = name.partition("_")
-    greek = {
-        "alpha",
-        "beta",
-        "gamma",
-        "delta",
-        "epsilon",
-        "zeta",
-        "eta",
-        "theta",
-        "iota",
-        "kappa",
-        "lambda",
-        "mu",
-        "nu",
-        "xi",
-        "pi",
-        "rho",
-        "sigma",
-        "tau",
-        "upsilon",
-        "phi",
-        "chi",
-        "psi",
-        "omega",
-        "Gamma",
-        "Delta",
-        "Theta",
-        "Lambda",
-        "Xi",
-        "Pi",
-        "Sigma",
-        "Upsilon",
-        "Phi",
-        "Psi",
-        "Omega",
-    }
 
     def word(w: str) -> str:
-        return f"\\{w}" if w in greek else w.replace("_", "\\_")
+        return f"\\{w}" if w in _GREEK else w.replace("_", "\\_")
 
     if not tail:
         return word(head)
     subscript = "\\_".join(word(p) for p in tail.split("_"))
     return f"{word(head)}_{{{subscript}}}"
+
+
+def latex(expression: sympy.Expr) -> str:
+    """LaTeX for an expression, its symbols named by :func:`latex_name`."""
+    names = {s: latex_name(s.name) for s in expression.free_symbols if isinstance(s, sympy.Symbol)}
+    return sympy.latex(expression, symbol_names=names)
