@@ -209,8 +209,8 @@ def numeric_residuals(
     ir = diagnosis_kernels(diagnosis)  # the IR's kernels and tables, as generated code has them
     earrs, window, exact, absolute = ir.earrs, ir.window, ir.exact_window, ir.absolute
 
-    def numeric(*kernels: Kernel) -> tuple[_Function, ...]:
-        return tuple(_function(k, numbers) for k in kernels)
+    def f(k: Kernel) -> _Function:
+        return _function(k, numbers)
 
     return NumericResiduals(
         outputs=tuple(y.func.__name__ for y in diagnosis.arrs.outputs),
@@ -220,19 +220,21 @@ def numeric_residuals(
         _arr=None if ir.arrs is None else _compile(ir.arrs, numbers),
         _earr_exact=None if earrs is None else _compile(earrs.exact, numbers),
         _earr_linear=None if earrs is None else _compile(earrs.linear, numbers),
-        _window=None if window is None else numeric(window.weights, window.boundary),
+        _window=None if window is None else (f(window.weights), f(window.boundary)),
         _exact_window=(
             None
             if exact is None
             else (
-                *numeric(exact.weights, exact.boundary, exact.kernels),
+                f(exact.weights),
+                f(exact.boundary),
+                f(exact.kernels),
                 _compile(exact.psi_difference, numbers),
             )
         ),
         _absolute=(
             None
             if absolute is None
-            else (absolute.terms, numeric(absolute.coefficients)[0](np.zeros((1, 0)), {})[0])
+            else (absolute.terms, f(absolute.coefficients)(np.zeros((1, 0)), {})[0])
         ),
     )
 

@@ -53,6 +53,9 @@ def _column(column: Column, state_key: str, output_key: str) -> dict[str, Any]:
     }
 
 
+_NORMS = ("hinf_disturbance", "hinf_fault", "hminus_fault", "hminus_band", "hminus_at")
+
+
 def observer_document(result: ObserverResult) -> dict[str, Any]:
     """The ``observer`` record as plain data."""
     setup, found = result.setup, result.design
@@ -89,13 +92,7 @@ def observer_document(result: ObserverResult) -> dict[str, Any]:
         "variables": variables,
         "eigenvalues": eigenvalues,
         "lmi_max_eigenvalue": found.lmi_max_eigenvalue,
-        "norms": {
-            "hinf_disturbance": _number(found.hinf_disturbance),
-            "hinf_fault": _number(found.hinf_fault),
-            "hminus_fault": _number(found.hminus_fault),
-            "hminus_band": _number(found.hminus_band),
-            "hminus_at": _number(found.hminus_at),
-        },
+        "norms": {key: _number(getattr(found, key)) for key in _NORMS},
         "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in found.checks],
         "unobservable_modes": [
             [float(m.eigenvalue.real), float(m.eigenvalue.imag)] for m in found.unobservable
@@ -103,14 +100,7 @@ def observer_document(result: ObserverResult) -> dict[str, Any]:
         "faults": [_column(c, "Q1", "Q2") for c in setup.faults],
         "disturbances": [_column(c, "D1", "D2") for c in setup.disturbances],
         "matrices": {
-            "A": _rows(data.A),
-            "C": _rows(data.C),
-            "D1": _rows(data.D1),
-            "D2": _rows(data.D2),
-            "Q1": _rows(data.Q1),
-            "Q2": _rows(data.Q2),
-            "G": _rows(data.G),
-            "H": _rows(data.H),
+            key: _rows(getattr(data, key)) for key in ("A", "C", "D1", "D2", "Q1", "Q2", "G", "H")
         },
         "psi_lipschitz": _number(data.psi_lipschitz),
         "initial": {"x": list(setup.x0), "x_hat": list(setup.x_hat0)},
@@ -139,12 +129,10 @@ def _least_norm(record: dict[str, Any]) -> dict[str, Any] | None:
     """The least-norm step's record (the timing is in timings.json, not here)."""
     if not record:
         return None
+    norms = ("norm_solved", "norm", "balanced_norm_solved", "balanced_norm")
     return {
         "applied": bool(record["applied"]),
-        "norm_solved": float(record["norm_solved"]),
-        "norm": float(record["norm"]),
-        "balanced_norm_solved": float(record["balanced_norm_solved"]),
-        "balanced_norm": float(record["balanced_norm"]),
+        **{key: float(record[key]) for key in norms},
         "steps": dict(record["steps"]),
     }
 

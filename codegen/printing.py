@@ -27,27 +27,11 @@ EXPAND_POWERS = 4
 
 #: The elementary functions printed by name; the name each language uses is read from
 #: sympy's own printer for that language (so both routes agree on it).
-_FUNCTIONS = (
-    "Abs",
-    "sin",
-    "cos",
-    "tan",
-    "asin",
-    "acos",
-    "atan",
-    "atan2",
-    "sinh",
-    "cosh",
-    "tanh",
-    "asinh",
-    "acosh",
-    "atanh",
-    "exp",
-    "log",
-    "floor",
-    "ceiling",
-    "sign",
+_FUNCTION_NAMES = (
+    "Abs sin cos tan asin acos atan atan2 sinh cosh tanh asinh acosh atanh exp log floor ceiling"
+    " sign"
 )
+_FUNCTIONS = _FUNCTION_NAMES.split()
 
 #: Min and Max, printed as nested two-argument calls (sympy's NumPy printer writes them with
 #: ``functools``, which the generated module does not import).
@@ -57,6 +41,11 @@ _EXTREMA = {
 }
 
 _ATOM, _POWER, _PRODUCT, _SUM = 4, 3, 2, 1  # binding strength of the printed text
+
+
+def _wrap(text: str, strength: int, minimum: int) -> str:
+    """``text`` in parentheses unless it binds at least as ``minimum`` and has no sign."""
+    return text if strength >= minimum and not text.startswith("-") else f"({text})"
 
 
 def _function_names(fallback: Callable[[sympy.Basic], str]) -> dict[str, str]:
@@ -160,10 +149,6 @@ class ExpressionPrinter:
                 parts.append(text if sign == "+" else f"-{text}")
         return "".join(parts)
 
-    def _factor(self, e: sympy.Basic, names: Mapping[sympy.Symbol, str]) -> str:
-        text, strength = self._print(e, names)
-        return text if strength >= _PRODUCT and not text.startswith("-") else f"({text})"
-
     def _product(self, e: sympy.Basic, names: Mapping[sympy.Symbol, str], negate: bool) -> str:
         coefficient, rest = e.as_coeff_Mul()
         if negate:
@@ -174,7 +159,7 @@ class ExpressionPrinter:
             if factor.is_Pow and factor.exp.is_Rational and factor.exp.is_negative:
                 denominator.append(self._power(factor.base, -factor.exp, names))
             else:
-                numerator.append(self._factor(factor, names))
+                numerator.append(_wrap(*self._print(factor, names), _PRODUCT))
         sign = ""
         if coefficient == -1:
             sign = "-"
@@ -188,14 +173,7 @@ class ExpressionPrinter:
         if len(denominator) == 1 and denominator[0][1] >= _POWER:
             bottom = denominator[0][0]
         else:
-            bottom = (
-                "("
-                + "*".join(
-                    t if s >= _PRODUCT and not t.startswith("-") else f"({t})"
-                    for t, s in denominator
-                )
-                + ")"
-            )
+            bottom = "(" + "*".join(_wrap(t, s, _PRODUCT) for t, s in denominator) + ")"
         return f"{sign}{top}/{bottom}"
 
     def _power(
@@ -209,14 +187,10 @@ class ExpressionPrinter:
             return self._print(base, names)
         if exponent == sympy.Rational(1, 2):
             return f"{'sqrt' if self.c else 'numpy.sqrt'}({self._print(base, names)[0]})", _ATOM
-        b_text, b_strength = self._print(base, names)
-        if b_strength < _ATOM or b_text.startswith("-"):
-            b_text = f"({b_text})"
+        b_text = _wrap(*self._print(base, names), _ATOM)
         if self.c:
             if exponent.is_Integer and 2 <= int(exponent) <= EXPAND_POWERS:
                 return "*".join([b_text] * int(exponent)), _PRODUCT
             return f"pow({b_text}, {self._print(exponent, names)[0]})", _ATOM
-        e_text, e_strength = self._print(exponent, names)
-        if e_strength < _ATOM or e_text.startswith("-"):
-            e_text = f"({e_text})"
+        e_text = _wrap(*self._print(exponent, names), _ATOM)
         return f"{b_text}**{e_text}", _POWER
