@@ -53,8 +53,7 @@ def _print(expression: sympy.Expr, names: Mapping[sympy.Symbol, str] | None = No
 
 
 def _double(value: float) -> str:
-    text = repr(float(value))
-    return text if any(c in text for c in ".en") else text + ".0"
+    return repr(float(value))  # always with ".", "e", "inf" or "nan": a double literal
 
 
 def _doubles(values) -> str:
@@ -135,6 +134,12 @@ class CModule:
     def _define(self, name: str, body: Sequence[str]) -> list[str]:
         """An exported function: its signature from the interface table, then its body."""
         return [BY_NAME[name].signature(self.prefix), "{", *body, "}", ""]
+
+    def _unavailable(self, name: str, *checks: str) -> list[str]:
+        """An exported function the model lacks: ENOTAVAIL (after ``checks``)."""
+        return self._define(
+            name, [_unused(BY_NAME[name]), *checks, f"    return {self.macro}ENOTAVAIL;"]
+        )
 
     # --- header -------------------------------------------------------------------------
 
@@ -490,8 +495,7 @@ class CModule:
             "iearrs_window_work_size", [f"    return (size_t){nr * ny} * (window + 1);"]
         )
         if ir.window is None:
-            body = [_unused(BY_NAME["iearrs_window"]), f"    return {M}ENOTAVAIL;"]
-            return lines + self._define("iearrs_window", body)
+            return lines + self._unavailable("iearrs_window")
         weights, boundary = ir.window.weights, ir.window.boundary
         body = [
             "    size_t q;",
@@ -520,8 +524,7 @@ class CModule:
             [f"    return (size_t){nr * ny + nr} * (window + 1) + n * {max(nr, 1)};"],
         )
         if ir.exact_window is None:
-            body = [_unused(BY_NAME["iearrs_window_exact"]), f"    return {M}ENOTAVAIL;"]
-            return lines + self._define("iearrs_window_exact", body)
+            return lines + self._unavailable("iearrs_window_exact")
         exact = ir.exact_window
         weights, boundary, kernels = exact.weights, exact.boundary, exact.kernels
         body = [
@@ -556,10 +559,7 @@ class CModule:
         M, ir = self.macro, self.ir
         ny, nr = len(self.outputs), len(self.rows)
         if ir.absolute is None or not ir.absolute.terms:
-            return self._define(
-                "iearrs_absolute",
-                [_unused(BY_NAME["iearrs_absolute"]), f"    return {M}ENOTAVAIL;"],
-            )
+            return self._unavailable("iearrs_absolute")
         terms, coefficients = ir.absolute.terms, ir.absolute.coefficients
         levels, count = max(t[2] for t in terms) + 1, len(terms)
         rename = _locals(coefficients, [])
@@ -655,19 +655,18 @@ class CModule:
         m, n, p = self.prefix, len(self.states), len(self.outputs)
         G, h, measured = self.region["G"], self.region["h"], self.region["measured"]
         tol = [1e-9 * (abs(b) + sum(map(abs, g)) + 1e-300) for g, b in zip(G, h, strict=True)]
-        flat = lambda values: ", ".join(repr(float(v)) for v in values)  # noqa: E731
         return [
             "/* The operating region: rows G x >= h (the declared box, then the constraints: "
             + "; ".join(self.region["rows"]).replace("*/", "* /")
             + "), and the rows the outputs decide: w . (y - D u) >= h of that row. */",
             f"static const double {m}region_G[{len(h) * n}] = "
-            f"{{ {flat(v for g in G for v in g)} }};",
-            f"static const double {m}region_h[{len(h)}] = {{ {flat(h)} }};",
-            f"static const double {m}region_tol[{len(h)}] = {{ {flat(tol)} }};",
+            f"{{ {_doubles(v for g in G for v in g)} }};",
+            f"static const double {m}region_h[{len(h)}] = {{ {_doubles(h)} }};",
+            f"static const double {m}region_tol[{len(h)}] = {{ {_doubles(tol)} }};",
             f"static const size_t {m}measured_row[{max(len(measured), 1)}] = "
             f"{{ {', '.join(str(k) for k, _ in measured) or '0'} }};",
             f"static const double {m}measured_w[{max(len(measured) * p, 1)}] = "
-            f"{{ {flat(v for _, w in measured for v in w) or '0.0'} }};",
+            f"{{ {_doubles(v for _, w in measured for v in w) or '0.0'} }};",
             f"static const BGC_RT(region) {m}region = {{ {len(h)}, {len(measured)}, "
             f"{m}region_G, {m}region_h, {m}region_tol, {m}measured_w, {m}measured_row }};",
             "",
@@ -739,12 +738,10 @@ class CModule:
             f" return {M}EINVAL;"
         )
         if nr == 0:  # no EARRs: no streaming detector
-            init = [_unused(BY_NAME["detector_init"]), invalid, f"    return {M}ENOTAVAIL;"]
-            step = [_unused(BY_NAME["detector_step"]), f"    return {M}ENOTAVAIL;"]
             return [
                 *lines,
-                *self._define("detector_init", init),
-                *self._define("detector_step", step),
+                *self._unavailable("detector_init", invalid),
+                *self._unavailable("detector_step"),
             ]
         return [
             *lines,
