@@ -11,7 +11,7 @@ import importlib.util
 from pathlib import Path
 from types import ModuleType
 
-from .c_loader import CompileError, CResidualError, load_c
+from .c_loader import CompileError, CResidualError, generated_file, load_c
 
 
 def load_python(outdir: str | Path, name: str | None = None) -> ModuleType:
@@ -23,16 +23,8 @@ def load_python(outdir: str | Path, name: str | None = None) -> ModuleType:
     FileNotFoundError
         When the folder holds no (or more than one, without ``name``) generated module.
     """
-    outdir = Path(outdir)
-    paths = (
-        sorted(outdir.glob("*_residuals.py")) if name is None else [outdir / f"{name}_residuals.py"]
-    )
-    if len(paths) != 1 or not paths[0].exists():
-        raise FileNotFoundError(
-            f"expected one generated <name>_residuals.py in {outdir}, "
-            f"found {[p.name for p in paths]}"
-        )
-    spec = importlib.util.spec_from_file_location(paths[0].stem, paths[0])
+    path = generated_file(Path(outdir), name, ".py")
+    spec = importlib.util.spec_from_file_location(path.stem, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -33,11 +33,16 @@ _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 STATUS = {code: message or what for code, (_, what, message) in enumerate(C_STATUS)}
 
 
-def _compiler() -> str:
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if not compiler:
-        raise CompileError("no C compiler found (set CC)")
-    return compiler
+def generated_file(outdir: Path, name: str | None, suffix: str) -> Path:
+    """The one generated ``<name>_residuals<suffix>`` of ``outdir`` (FileNotFoundError else)."""
+    pattern = f"*_residuals{suffix}"
+    paths = sorted(outdir.glob(pattern)) if name is None else [outdir / f"{name}_residuals{suffix}"]
+    if len(paths) != 1 or not paths[0].exists():
+        raise FileNotFoundError(
+            f"expected one generated <name>_residuals{suffix} in {outdir}, "
+            f"found {[p.name for p in paths]}"
+        )
+    return paths[0]
 
 
 def _library(source: Path, cache: Path) -> Path:
@@ -49,8 +54,11 @@ def _library(source: Path, cache: Path) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cache) as scratch:
         built = Path(scratch) / target.name
+        compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+        if not compiler:
+            raise CompileError("no C compiler found (set CC)")
         result = subprocess.run(
-            [_compiler(), *CFLAGS, "-o", str(built), str(source), "-lm"],
+            [compiler, *CFLAGS, "-o", str(built), str(source), "-lm"],
             capture_output=True,
             text=True,
         )
@@ -312,15 +320,7 @@ def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
         The compiler failed, or a cached library does not match the source's digest.
     """
     outdir = Path(outdir)
-    sources = (
-        sorted(outdir.glob("*_residuals.c")) if name is None else [outdir / f"{name}_residuals.c"]
-    )
-    if len(sources) != 1 or not sources[0].exists():
-        raise FileNotFoundError(
-            f"expected one generated <name>_residuals.c in {outdir}, "
-            f"found {[s.name for s in sources]}"
-        )
-    source = sources[0]
+    source = generated_file(outdir, name, ".c")
     model = source.stem[: -len("_residuals")]
     header = source.with_suffix(".h").read_text(encoding="utf-8")
     library = ctypes.CDLL(str(_library(source, outdir / ".bgc-cache")))

@@ -318,13 +318,7 @@ class CModule:
             + (["t[k]"] if timed else [])
         )
         rename = _locals(k, slot_names)
-        lines = [
-            f"int {m}{name}(const {m}params *params, size_t n, const double *x, "
-            f"ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, "
-            f"double *{target}, ptrdiff_t {target}_stride)",
-            "{",
-            "    size_t k;",
-        ]
+        lines = [BY_NAME[name].signature(m), "{", "    size_t k;"]
         lines += self._checks([("x", ns), ("u", ni)], [(target, width)])
         if timed:
             lines += [

@@ -93,24 +93,18 @@ def compiled_document(
     text = expression_text
     bonds = []
     for bond in model.bonds:
-        if not bond.power:
-            bonds.append({"bond": bond.index, "from": bond.tail, "to": bond.head, "kind": "signal"})
-            continue
-        effort_to = causality.effort_to[bond.index]
-        bonds.append(
-            {
-                "bond": bond.index,
-                "from": bond.tail,
-                "to": bond.head,
-                "kind": "power",
-                "effort_to": effort_to,
-                "flow_to": bond.other(effort_to),
-                "stroke": "head" if effort_to == bond.head else "tail",
-                "set_by": causality.origin[bond.index],
-                "effort": text(equations.efforts[bond.index]),
-                "flow": text(equations.flows[bond.index]),
-            }
-        )
+        kind = "power" if bond.power else "signal"
+        bonds.append({"bond": bond.index, "from": bond.tail, "to": bond.head, "kind": kind})
+        if bond.power:
+            effort_to = causality.effort_to[bond.index]
+            bonds[-1].update(
+                effort_to=effort_to,
+                flow_to=bond.other(effort_to),
+                stroke="head" if effort_to == bond.head else "tail",
+                set_by=causality.origin[bond.index],
+                effort=text(equations.efforts[bond.index]),
+                flow=text(equations.flows[bond.index]),
+            )
     elements = {}
     for element in model.elements:
         entry: dict[str, Any] = {"type": element.type.name}

@@ -190,12 +190,9 @@ def _window_sums(x: numpy.ndarray, width: int) -> numpy.ndarray:
     transient).
     """
     n, k = x.shape
-    blocks = -(-n // width)
-    padded = numpy.zeros((blocks * width, k))
-    padded[:n] = x
-    shaped = padded.reshape(blocks, width, k)
-    prefix = numpy.cumsum(shaped, axis=1).reshape(-1, k)
-    suffix = numpy.cumsum(shaped[:, ::-1], axis=1)[:, ::-1].reshape(-1, k)
+    blocks = _blocks(x, width)
+    prefix = numpy.cumsum(blocks, axis=1).reshape(-1, k)
+    suffix = _suffix_sums(blocks, 1)[:, :width].reshape(-1, k)
     ends = numpy.arange(width - 1, n)
     sums = prefix[ends].copy()
     inner = ends % width != width - 1
@@ -470,16 +467,19 @@ def _columns(a, width, what, names, n=None):
     return a
 
 
+def _inputs(u, names, n):
+    """The input columns ``names`` of u (n rows), (n, 0) without inputs."""
+    if not names:
+        return numpy.zeros((n, 0))
+    if u is None:
+        raise ValueError(f"u needs columns {', '.join(names)}")
+    return _columns(u, len(names), "u", names, n)
+
+
 def _plant_slots(x, u, t):
     x = _columns(x, len(STATES), "x", STATES)
     n = x.shape[0]
-    if INPUTS:
-        if u is None:
-            raise ValueError(f"u needs columns {', '.join(INPUTS)}")
-        u = _columns(u, len(INPUTS), "u", INPUTS, n)
-    else:
-        u = numpy.zeros((n, 0))
-    columns = [x, u]
+    columns = [x, _inputs(u, INPUTS, n)]
     if t is not None:
         columns.append(_columns(t, 1, "t", ("t",), n))
     return numpy.hstack(columns)
@@ -498,12 +498,8 @@ def outputs(x, u=None, params=None, t=None):
 def _signals(y, u, e=None):
     y = _columns(y, len(OUTPUTS), "y", OUTPUTS)
     signals = {name: y[:, j] for j, name in enumerate(OUTPUTS)}
-    names = SIGNAL_INPUTS
-    if names:
-        if u is None:
-            raise ValueError(f"u needs columns {', '.join(names)}")
-        u = _columns(u, len(names), "u", names, len(y))
-        signals.update({name: u[:, j] for j, name in enumerate(names)})
+    u = _inputs(u, SIGNAL_INPUTS, len(y))
+    signals.update({name: u[:, j] for j, name in enumerate(SIGNAL_INPUTS)})
     if e is not None:
         e = _columns(e, len(OUTPUTS), "e", OUTPUTS, len(y))
         signals.update({f"e_{name}": e[:, j] for j, name in enumerate(OUTPUTS)})
@@ -898,7 +894,7 @@ class Detector:
         # the window ending at local index j of a block: local 0 .. j of this block, at
         # q = l + W - j, and l = j + 1 .. W of the previous one, at q = (W - j - 1) - (W - l)
         ahead, behind = W - local, W - local - 1
-        binomial = [[float(_binomial(m, i)) for i in range(degree + 1)] for m in range(degree + 1)]
+        binomial = [[float(_math.comb(m, i)) for i in range(degree + 1)] for m in range(degree + 1)]
         prefix = numpy.zeros((W + 1, degree + 1, degree + 1))
         suffix = numpy.zeros((W + 1, degree + 1, degree + 1))
         for m in range(degree + 1):
@@ -1137,12 +1133,7 @@ class Detector:
         rest is vectorised over the block. The detector continues from its state and keeps
         it: run(block1) then run(block2) is stepping through both."""
         y = _columns(y, len(OUTPUTS), "y", OUTPUTS)
-        if INPUTS:
-            if u is None:
-                raise ValueError(f"u needs columns {', '.join(INPUTS)}")
-            u = _columns(u, len(INPUTS), "u", INPUTS, len(y))
-        else:
-            u = numpy.zeros((len(y), 0))
+        u = _inputs(u, INPUTS, len(y))
         chunk = self._chunk
         parts = [self._run(y[s : s + chunk], u[s : s + chunk]) for s in range(0, len(y), chunk)]
         return {key: numpy.concatenate([part[key] for part in parts]) for key in parts[0]}
@@ -1344,13 +1335,6 @@ def load_calibration(path):
             f"{calibration.get('digest')}, this module {DIGEST})"
         )
     return calibration
-
-
-def _binomial(m, i):
-    result = 1
-    for j in range(i):
-        result = result * (m - j) // (j + 1)
-    return result
 
 
 def iearrs_absolute(t, e, params=None):

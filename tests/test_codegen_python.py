@@ -906,11 +906,8 @@ def test_the_runtime_is_pasted_verbatim_and_the_module_says_what_it_offers(gener
 def test_the_runtime_helpers_work_on_their_own():
     """The runtime imported as a module of bgc: the helpers that read no model's names,
     against direct computations."""
-    import math
-
     from bgc.codegen import runtime
 
-    assert [runtime._binomial(6, i) for i in range(7)] == [math.comb(6, i) for i in range(7)]
     J = np.array([[0.5, np.nan], [2.0, 3.0]])
     assert runtime.alarms(J, [1.0, 1.0]).tolist() == [[False, False], [True, True]]
     with pytest.raises(ValueError, match=r"thresholds need shape \(2,\)"):
