@@ -57,17 +57,18 @@ def _kernel_source(k: Kernel) -> list[str]:
         "    else:",
         "        n = len(S[0]) if len(S) else 1",
     ]
-    lines += [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
-    for symbol, value in k.hoisted:
-        lines.append(f"    {symbol} = {_PRINT(value, rename)}")
+    lines += _parameter_lines(k, rename)
     lines += [f"    {rename[s]} = S[{j}]" for j, s in enumerate(k.slots)]
-    for symbol, value in k.shared:
-        lines.append(f"    {symbol} = {_PRINT(value, rename)}")
+    lines += [f"    {symbol} = {_PRINT(value, rename)}" for symbol, value in k.shared]
     lines.append(f"    out = numpy.empty((n, {len(k.outputs)}), order='F')  # contiguous columns")
-    for j, value in enumerate(k.outputs):
-        lines.append(f"    out[:, {j}] = {_PRINT(value, rename)}")
-    lines.append("    return out")
-    return lines
+    lines += [f"    out[:, {j}] = {_PRINT(value, rename)}" for j, value in enumerate(k.outputs)]
+    return [*lines, "    return out"]
+
+
+def _parameter_lines(k: Kernel, rename: dict[sympy.Symbol, str]) -> list[str]:
+    """The parameters a kernel reads and its parameter-only subexpressions."""
+    lines = [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
+    return lines + [f"    {symbol} = {_PRINT(value, rename)}" for symbol, value in k.hoisted]
 
 
 def _complex_prone(k: Kernel) -> bool:
@@ -103,18 +104,13 @@ def _point_source(k: Kernel) -> list[str]:
         f'    """Kernel {k.name} at one sample: a function of the slot values (floats) with',
         '    the parameters P bound, returning a tuple."""',
     ]
-    lines += [f"    {rename[p]} = P[{p.name!r}]" for p in k.parameters]
-    for symbol, value in k.hoisted:
-        lines.append(f"    {symbol} = {_PRINT(value, rename)}")
-    lines.append("")
-    lines.append(f"    def point({arguments}):")
+    lines += [*_parameter_lines(k, rename), "", f"    def point({arguments}):"]
     if _complex_prone(k) and k.slots:
         names = [rename[s] for s in k.slots]
         lines.append(
             f"        {', '.join(names)}, = {', '.join(f'numpy.float64({n})' for n in names)},"
         )
-    for symbol, value in k.shared:
-        lines.append(f"        {symbol} = {_PRINT(value, rename)}")
+    lines += [f"        {symbol} = {_PRINT(value, rename)}" for symbol, value in k.shared]
     values = ", ".join(_PRINT(v, rename) for v in k.outputs)
     lines += [
         f"        return ({values}{',' if len(k.outputs) == 1 else ''})",
