@@ -482,6 +482,19 @@ class CModule:
             *_body(kernel, rename, indent, [f"{target}[{j}]" for j in range(len(kernel.outputs))]),
         ]
 
+    def _window_tables(
+        self, boundary: Kernel, grids: Sequence[tuple[Kernel, str, int]]
+    ) -> list[str]:
+        """The block that fills ``bound`` and each grid (kernel, target, rows) at T."""
+        return [
+            "    {",
+            "        const double T = (double)window * dt;",
+            *_parameters([boundary, *(kernel for kernel, _, _ in grids)], "        "),
+            *self._boundary(boundary, "bound", "        "),
+            *(line for grid in grids for line in self._window_weights(*grid)),
+            "    }",
+        ]
+
     def _window_function(self) -> list[str]:
         M, ir = self.macro, self.ir
         ny, nr = len(self.outputs), len(self.rows)
@@ -498,12 +511,7 @@ class CModule:
             f"    if (!(dt > 0.0) || window == 0) return {M}EINVAL;",
             f"    if (work == NULL || work_size < {self.prefix}iearrs_window_work_size(window)) "
             f"return {M}EWORK;",
-            "    {",
-            "        const double T = (double)window * dt;",
-            *_parameters([boundary, weights], "        "),
-            *self._boundary(boundary, "bound", "        "),
-            *self._window_weights(weights, "work", nr * ny),
-            "    }",
+            *self._window_tables(boundary, [(weights, "work", nr * ny)]),
             f"    BGC_RT(window_sums)(n, {nr}, {ny}, window, dt, work, bound, e, e_stride, NULL, "
             "NULL, r, r_stride);",
             f"    return {M}OK;",
@@ -536,13 +544,7 @@ class CModule:
             f"y_stride, u, u_stride, difference, {max(nr, 1)});",
             f"    if (status != {M}OK) return status;",
             f"    if (r == NULL || r_stride < {nr}) return {M}EINVAL;",
-            "    {",
-            "        const double T = (double)window * dt;",
-            *_parameters([boundary, weights, kernels], "        "),
-            *self._boundary(boundary, "bound", "        "),
-            *self._window_weights(weights, "grid", nr * ny),
-            *self._window_weights(kernels, "kgrid", nr),
-            "    }",
+            *self._window_tables(boundary, [(weights, "grid", nr * ny), (kernels, "kgrid", nr)]),
             f"    BGC_RT(window_sums)(n, {nr}, {ny}, window, dt, grid, bound, e, e_stride, kgrid, "
             "difference, r, r_stride);",
             f"    return {M}OK;",

@@ -68,15 +68,8 @@ def diagnosis_document(
 ) -> dict[str, Any]:
     """The JSON sections ``arrs`` ... ``fsm`` (empty ones when there is no detector)."""
     if diagnosis is None:
-        return {
-            "arrs": [],
-            "no_arr": {},
-            "functions": [],
-            "residual_form": None,
-            "earr": None,
-            "iearr": None,
-            "fsm": None,
-        }
+        empty = dict.fromkeys(("residual_form", "earr", "iearr", "fsm"))
+        return {"arrs": [], "no_arr": {}, "functions": [], **empty}
     arrs, form = diagnosis.arrs, diagnosis.form
     functions = [f.func.__name__ for f in (*arrs.outputs, *arrs.inputs)]
     functions += [e.id for e in arrs.model.elements if not e.attrs.get("known", True)]
