@@ -1196,17 +1196,14 @@ class Detector:
         x, f, advance = self._x, self._f, self._advance
         states: list[float] = []
         keep = states.extend
-        try:
-            for uk, yk in zip(inputs, outputs, strict=False):
-                state = (*x, *f(*x, *uk), *yk)
-                keep(x)
-                x = [sum(map(_mul, row, state)) for row in advance]
-        except (ZeroDivisionError, OverflowError):  # from that sample on, with numpy's rules
-            done = len(states) // max(len(x), 1)
-            for uk, yk in zip(inputs[done:], outputs[done:], strict=False):
-                state = (*x, *_point_or_array(f, _state_derivative, (*x, *uk), self.params), *yk)
-                keep(x)
-                x = [sum(map(_mul, row, state)) for row in advance]
+        for uk, yk in zip(inputs, outputs, strict=False):
+            try:
+                fx = f(*x, *uk)
+            except (ZeroDivisionError, OverflowError):  # this sample with numpy's rules
+                fx = _point_or_array(f, _state_derivative, (*x, *uk), self.params)
+            state = (*x, *fx, *yk)
+            keep(x)
+            x = [sum(map(_mul, row, state)) for row in advance]
         return states, x
 
     def _region_trajectory(self, inputs, outputs):
