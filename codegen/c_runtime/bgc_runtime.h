@@ -23,11 +23,9 @@
 #define BGC_RT_INLINE static inline
 #endif
 
-/* Status codes (the values of the generated <NAME>_OK, _EINVAL, _ENAN, _EWORK). */
+/* Status codes the runtime returns (the values of the generated <NAME>_OK and _EINVAL). */
 #define BGC_OK 0
 #define BGC_EINVAL 1
-#define BGC_ENAN 2
-#define BGC_EWORK 4
 
 /* The operating region: rows G x >= h (rows x n, row-major) with tolerances tol, and the
    rows the outputs decide: w . (y - D u) >= h[measured_row[q]] (w: measured x p). */
