@@ -104,11 +104,8 @@ def diagnosis_document(
     }
     weights = diagnosis.upsilon
     if weights is not None and diagnosis.earr is not None and diagnosis.iearr is not None:
-        residual["Upsilon"] = {
-            "mode": weights.mode,
-            "gamma": weights.gamma,
-            **_sparse(weights.matrix, values),
-        }
+        upsilon = {"mode": weights.mode, "gamma": weights.gamma}
+        residual["Upsilon"] = {**upsilon, **_sparse(weights.matrix, values)}
         m3n = diagnosis.m3n
         assert m3n is not None
         residual["M3n"] = _sparse(m3n, values)

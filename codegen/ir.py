@@ -405,10 +405,8 @@ def runtime_version() -> str:
 
 
 def _detection_defaults(plant: Plant) -> dict[str, object]:
-    detection, initial = (
-        plant.equations.model.sections.detection,
-        plant.equations.model.sections.initial,
-    )
+    sections = plant.equations.model.sections
+    detection, initial = sections.detection, sections.initial
     values: dict[str, object] = {"dt": None, "t0": 0, "L_w": None, "T": None, "margin": 1.0}
     values["thresholds"] = {}
     if detection is not None:
