@@ -85,23 +85,21 @@ def compiled_markdown(
         else:
             lines.append(f"- `{name} = {expression_text(expression)}`")
     lines += [] if as_latex else [""]
-    if equations.signals:
-        lines += ["## Signals", ""]
-        lines += [f"- `{name}` = `{e}`" for name, e in equations.signals.items()]
-        lines.append("")
-    if equations.offsets:
-        lines += ["## Offsets", ""]
-        for o in equations.offsets:
-            lines.append(
-                f"- `{o.signal}` = `{o.combination}` + `{o.parameter}` "
-                f"(integration constant, value {o.value}; declare a parameter "
-                f"`{o.parameter}` to set it)"
-            )
-        lines.append("")
-    if equations.dependent:
-        lines += ["## Dependent storage (eliminated)", ""]
-        lines += [f"- `{k}`: state = `{v}`" for k, v in equations.dependent.items()]
-        lines.append("")
+    offsets = [
+        f"- `{o.signal}` = `{o.combination}` + `{o.parameter}` (integration constant, value "
+        f"{o.value}; declare a parameter `{o.parameter}` to set it)"
+        for o in equations.offsets
+    ]
+    for title, items in (
+        ("Signals", [f"- `{name}` = `{e}`" for name, e in equations.signals.items()]),
+        ("Offsets", offsets),
+        (
+            "Dependent storage (eliminated)",
+            [f"- `{k}`: state = `{v}`" for k, v in equations.dependent.items()],
+        ),
+    ):
+        if items:
+            lines += [f"## {title}", "", *items, ""]
     lines += ["## Plant", "", "x' = A x + B u + phi(x, u), y = C x + D u + phi_y(x, u)", ""]
     matrices = (("A", plant.A), ("B", plant.B), ("C", plant.C), ("D", plant.D))
     if len(plant.states) <= DENSE_LIMIT:
