@@ -15,7 +15,7 @@ import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
 from bgc.bondgraph.residuals import SIGMA, TAU, WINDOW, WindowForm
-from bgc.codegen.text import expression_text, latex_name, numeric
+from bgc.codegen.text import expression_text, latex, numeric
 
 #: Above this many ARRs the report lists matrix sizes instead of printing matrices.
 DENSE_LIMIT = 12
@@ -68,15 +68,8 @@ def diagnosis_document(
 ) -> dict[str, Any]:
     """The JSON sections ``arrs`` ... ``fsm`` (empty ones when there is no detector)."""
     if diagnosis is None:
-        return {
-            "arrs": [],
-            "no_arr": {},
-            "functions": [],
-            "residual_form": None,
-            "earr": None,
-            "iearr": None,
-            "fsm": None,
-        }
+        empty = dict.fromkeys(("residual_form", "earr", "iearr", "fsm"))
+        return {"arrs": [], "no_arr": {}, "functions": [], **empty}
     arrs, form = diagnosis.arrs, diagnosis.form
     functions = [f.func.__name__ for f in (*arrs.outputs, *arrs.inputs)]
     functions += [e.id for e in arrs.model.elements if not e.attrs.get("known", True)]
@@ -111,11 +104,8 @@ def diagnosis_document(
     }
     weights = diagnosis.upsilon
     if weights is not None and diagnosis.earr is not None and diagnosis.iearr is not None:
-        residual["Upsilon"] = {
-            "mode": weights.mode,
-            "gamma": weights.gamma,
-            **_sparse(weights.matrix, values),
-        }
+        upsilon = {"mode": weights.mode, "gamma": weights.gamma}
+        residual["Upsilon"] = {**upsilon, **_sparse(weights.matrix, values)}
         m3n = diagnosis.m3n
         assert m3n is not None
         residual["M3n"] = _sparse(m3n, values)
@@ -191,12 +181,7 @@ def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) ->
 
     def show(expression: sympy.Expr, suffix: str = "") -> list[str]:
         if small:
-            names = {
-                s: latex_name(s.name)
-                for s in expression.free_symbols
-                if isinstance(s, sympy.Symbol)
-            }
-            return ["$$", sympy.latex(expression, symbol_names=names) + suffix, "$$", ""]
+            return ["$$", latex(expression) + suffix, "$$", ""]
         return [f"`{expression_text(expression)}{suffix}`", ""]
 
     lines = [

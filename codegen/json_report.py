@@ -8,7 +8,6 @@ sparse: only nonzero entries, each with its expression and numeric value.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Mapping
@@ -94,24 +93,18 @@ def compiled_document(
     text = expression_text
     bonds = []
     for bond in model.bonds:
-        if not bond.power:
-            bonds.append({"bond": bond.index, "from": bond.tail, "to": bond.head, "kind": "signal"})
-            continue
-        effort_to = causality.effort_to[bond.index]
-        bonds.append(
-            {
-                "bond": bond.index,
-                "from": bond.tail,
-                "to": bond.head,
-                "kind": "power",
-                "effort_to": effort_to,
-                "flow_to": bond.other(effort_to),
-                "stroke": "head" if effort_to == bond.head else "tail",
-                "set_by": causality.origin[bond.index],
-                "effort": text(equations.efforts[bond.index]),
-                "flow": text(equations.flows[bond.index]),
-            }
-        )
+        kind = "power" if bond.power else "signal"
+        bonds.append({"bond": bond.index, "from": bond.tail, "to": bond.head, "kind": kind})
+        if bond.power:
+            effort_to = causality.effort_to[bond.index]
+            bonds[-1].update(
+                effort_to=effort_to,
+                flow_to=bond.other(effort_to),
+                stroke="head" if effort_to == bond.head else "tail",
+                set_by=causality.origin[bond.index],
+                effort=text(equations.efforts[bond.index]),
+                flow=text(equations.flows[bond.index]),
+            )
     elements = {}
     for element in model.elements:
         entry: dict[str, Any] = {"type": element.type.name}
@@ -257,8 +250,3 @@ def compiled_json(
     """The JSON output as text (byte-identical for the same model)."""
     document = compiled_document(plant, diagnosis, diagnosis_error, observer)
     return json.dumps(document, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
-
-
-def digest(text: str) -> str:
-    """SHA-256 of a text, for content digests."""
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
