@@ -376,9 +376,9 @@ def main(argv: list[str] | None = None) -> int:
                     _best(lambda form=form: module.earrs(t, e, y, u, form=form), args.repeats),
                 )
             )
-        from bgc.pipeline import compile_model
+        from bgc.pipeline import run
 
-        compiled = compile_model(MODEL)
+        compiled = run(MODEL)
         diagnosis = compiled.diagnosis
         if diagnosis is None:
             raise SystemExit(f"{MODEL}: no diagnosis to time")

@@ -28,7 +28,7 @@ from bgc.codegen.ir import model_digest, residual_kernels
 from bgc.codegen.json_report import compiled_json
 from bgc.codegen.markdown import compiled_markdown
 from bgc.codegen.python_module import python_module
-from bgc.pipeline import certified, compile_model
+from bgc.pipeline import certified, run
 
 
 def best(function: Callable[[], Any], repeats: int) -> float:
@@ -50,7 +50,7 @@ def timings(
         model.write_text(
             chain_model_text(cells, velocity_sensors, cell_parameters), encoding="utf-8"
         )
-        compiled = compile_model(model)
+        compiled = run(model)
     plant, diagnosis = compiled.plant, compiled.diagnosis
     gain = certified(compiled)
     ir = residual_kernels(plant, diagnosis, gain)

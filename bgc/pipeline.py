@@ -56,7 +56,6 @@ from bgc.bondgraph.plant import Plant, plant_form
 
 if TYPE_CHECKING:  # the observer and code generation are imported when their stage runs
     from bgc.codegen.ir import CertifiedGain, ResidualKernels
-    from bgc.synthesis.observer import Design
     from bgc.synthesis.stage import ObserverResult
 
 Progress = Callable[[str, float], None]
@@ -206,25 +205,18 @@ def _load(compiled: Compiled) -> Model:
 def _arrs(compiled: Compiled) -> tuple[Diagnosis | None, str | None]:
     plant, options = compiled.plant, compiled.options
     try:
-        diagnosis = diagnose(
-            compiled.model,
-            options.upsilon,
-            options.gamma,
-            plant.region,
-            plant.equations.outputs,
-        )
+        args = (options.upsilon, options.gamma, plant.region, plant.equations.outputs)
+        return diagnose(compiled.model, *args), None
     except NoSolutionError as exc:
         return None, str(exc)
-    return diagnosis, None
 
 
 def has_design_sections(model: Model) -> bool:
     """Whether the model has a section the observer design reads (``faults``,
     ``disturbances``, ``initial`` or ``observer``)."""
-    sections = model.sections
     return any(
-        x is not None
-        for x in (sections.faults, sections.disturbances, sections.initial, sections.observer)
+        getattr(model.sections, k) is not None
+        for k in ("faults", "disturbances", "initial", "observer")
     )
 
 
@@ -375,22 +367,6 @@ def run_text(
     return run(Compiled(Path(filename), text), until, **options)
 
 
-def compile_model(
-    path: str | Path,
-    progress: Progress | None = None,
-    upsilon: str = "per-output",
-    gamma: float | None = None,
-    observer: Mapping[str, object] | None = None,
-) -> Compiled:
-    """Run every stage of ``bgc compile --target none`` on a model file:
-    ``run(path, until=COMPILE, ...)`` (see :func:`run`)."""
-    return run(path, COMPILE, progress=progress, upsilon=upsilon, gamma=gamma, observer=observer)
-
-
-#: The generated-code targets of ``bgc compile --target``.
-TARGETS = ("all", "python", "c", "none")
-
-
 def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     """The output files of a compiled model: file name -> text (deterministic).
 
@@ -404,14 +380,8 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     from bgc.codegen.python_module import python_module
 
     name = compiled.model.name
-    files = {
-        f"{name}.json": compiled_json(
-            compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer
-        ),
-        f"{name}.md": compiled_markdown(
-            compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer
-        ),
-    }
+    parts = (compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer)
+    files = {f"{name}.json": compiled_json(*parts), f"{name}.md": compiled_markdown(*parts)}
     if target in ("python", "c", "all"):
         ir = run(compiled, "ir").kernels
         if target in ("python", "all"):
@@ -421,59 +391,26 @@ def render(compiled: Compiled, target: str = "all") -> dict[str, str]:
     return files
 
 
-def _certified(compiled: Compiled) -> Design | None:
-    """The observer design when it is certified, else None."""
-    result = compiled.observer
-    if result is None or result.design is None or not result.design.certified:
-        return None
-    return result.design
+def certified(compiled: Compiled) -> CertifiedGain | None:
+    """The certified observer gain with the parameters (with values) that A and C, hence the
+    gain, depend on, and its Lyapunov certificate (P and the decay rate beta, which the
+    generated detectors test a gain at their sample step against); None when uncertified."""
+    from bgc.codegen.ir import CertifiedGain
 
-
-def certified_gain(compiled: Compiled) -> list[list[float]] | None:
-    """The rows of the observer gain L when the design is certified, else None."""
-    design = _certified(compiled)
-    if design is None:
+    design = compiled.observer.design if compiled.observer is not None else None
+    if design is None or not design.certified:
         return None
     assert design.L is not None
-    return design.L.tolist()
-
-
-def certified_lyapunov(compiled: Compiled) -> tuple[list[list[float]], float] | None:
-    """The certified observer's Lyapunov matrix P (rows) and its decay rate beta, or None:
-    the generated detectors test a gain at their sample step against them."""
-    design = _certified(compiled)
-    P = None if design is None else design.variables.get("P")
-    if design is None or P is None:
-        return None
-    return np.asarray(P, dtype=float).tolist(), float(design.settings.beta)
-
-
-def gain_parameters(compiled: Compiled) -> dict[str, float] | None:
-    """The parameters (with values) that A and C, hence a certified gain, depend on."""
-    if _certified(compiled) is None:
-        return None
-    plant = compiled.plant
+    plant, model = compiled.plant, compiled.model
     used = set().union(
         *(e.free_symbols for e in (*plant.A.entries.values(), *plant.C.entries.values())), set()
     )
-    return {
-        p.name: p.value for p in compiled.model.parameters if compiled.model.symbols[p.name] in used
-    }
-
-
-def certified(compiled: Compiled) -> CertifiedGain | None:
-    """The certified observer gain with its parameters and certificate, or None."""
-    from bgc.codegen.ir import CertifiedGain
-
-    gain, parameters = certified_gain(compiled), gain_parameters(compiled)
-    if gain is None or parameters is None:
-        return None
-    lyapunov = certified_lyapunov(compiled)
+    P = design.variables.get("P")
     return CertifiedGain(
-        L=tuple(map(tuple, gain)),
-        parameters=parameters,
-        P=None if lyapunov is None else tuple(map(tuple, lyapunov[0])),
-        beta=None if lyapunov is None else lyapunov[1],
+        L=tuple(map(tuple, design.L.tolist())),
+        parameters={p.name: p.value for p in model.parameters if model.symbols[p.name] in used},
+        P=None if P is None else tuple(map(tuple, np.asarray(P, dtype=float).tolist())),
+        beta=None if P is None else float(design.settings.beta),
     )
 
 

@@ -1,6 +1,6 @@
 """The observer stage of the compiler: setup (bind the sections) then design (solve, check).
 
-:func:`observer_stage` is what :func:`bgc.pipeline.compile_model` runs for a model with an
+:func:`observer_stage` is what :func:`bgc.pipeline.run` runs for a model with an
 ``observer`` section and what ``bgc observer`` runs alone.
 """
 

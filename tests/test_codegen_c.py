@@ -47,11 +47,11 @@ def test_generated_c_compiles_strictly(outdirs, name, tmp_path):
 
 @pytest.mark.parametrize("name", ZOO)
 def test_c_matches_evalf_and_the_generatedload_python(outdirs, name):
-    from bgc.pipeline import compile_model
+    from bgc.pipeline import run
 
     out = outdirs[name]
     c, py = load_c(out), load_python(out, name)
-    compiled = compile_model(MODELS / f"{name}.yaml")
+    compiled = run(MODELS / f"{name}.yaml")
     plant = compiled.plant
     rng = np.random.default_rng(2)
     x = rng.uniform(-2, 2, size=(5, len(plant.states)))
@@ -370,11 +370,11 @@ def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(outdirs, name)
     step evaluates only the newest row of its short history (the stencil of the derivative
     estimates), and on the motor, whose nonlinear term is zero, its exact window has no
     columns for that term: the batch functions compute neither shortcut."""
-    from bgc.pipeline import compile_model
+    from bgc.pipeline import run
 
     from .test_codegen_python import _healthy_run, _motor_run
 
-    compiled = compile_model(MODELS / f"{name}.yaml")
+    compiled = run(MODELS / f"{name}.yaml")
     if name == "dc_motor_flexible_shaft":
         t, y, u = _motor_run(compiled)  # 12001 samples at dt = 1e-4
         samples, window, start = 1000, 100, {}
@@ -436,11 +436,11 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
     EARRs (Python and C) must equal the symbolic expressions with exact derivatives, evaluated
     by evalf(30), to 1e-12 of the sum of the terms' magnitudes."""
     from bgc.codegen.kernels import signal_atoms
-    from bgc.pipeline import compile_model
+    from bgc.pipeline import run
 
     out = outdirs[name]
     c, py = load_c(out), load_python(out, name)
-    diagnosis = compile_model(MODELS / f"{name}.yaml").diagnosis
+    diagnosis = run(MODELS / f"{name}.yaml").diagnosis
     if diagnosis is None or not py.ARR_ROWS:
         pytest.skip("no ARRs")
     rng = np.random.default_rng(8)
@@ -465,7 +465,7 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
         exact[s] = (a + b * T + q * T**2, b + 2 * q * T, 2 * q)
     parameters = {
         k: sympy.Float(v, 30)
-        for k, v in compile_model(MODELS / f"{name}.yaml").model.parameter_values.items()
+        for k, v in run(MODELS / f"{name}.yaml").model.parameter_values.items()
     }
     cases = [
         ("arrs", [a.expression for a in diagnosis.arrs.arrs], c.arrs(t, y, u), py.arrs(t, y, u))
@@ -520,7 +520,7 @@ def test_time_varying_sources_are_generated(tmp_path):
     """A source of time is a known function, not a measured signal (with pi and max, which
     C99 and the numpy-only module must spell themselves)."""
     from bgc.codegen.lambdified import numeric_residuals
-    from bgc.pipeline import compile_model
+    from bgc.pipeline import run
 
     model = tmp_path / "tv.yaml"
     model.write_text(TIME_VARYING)
@@ -535,7 +535,7 @@ def test_time_varying_sources_are_generated(tmp_path):
     py = load_python(out, "tv")
     t = np.arange(0, 1, 1e-2)
     y = np.sin(t)[:, None]
-    reference = numeric_residuals(compile_model(model).diagnosis).arrs(t, y)
+    reference = numeric_residuals(run(model).diagnosis).arrs(t, y)
     np.testing.assert_allclose(py.arrs(t, y), reference, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(load_c(out).arrs(t, y), reference, rtol=1e-12, atol=1e-15)
     rates = py.state_derivative(np.zeros((3, 1)), t=np.array([0.0, 1.0, 0.5]))
@@ -604,9 +604,9 @@ def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
     from bgc.codegen.c_module import c_files
     from bgc.codegen.ir import residual_kernels
     from bgc.codegen.python_module import python_module
-    from bgc.pipeline import certified, compile_model
+    from bgc.pipeline import certified, run
 
-    compiled = compile_model(MODELS / "single_link_manipulator.yaml")
+    compiled = run(MODELS / "single_link_manipulator.yaml")
     ir = residual_kernels(compiled.plant, compiled.diagnosis, certified(compiled))
     assert ir.exact_window is not None
     ir = dataclasses.replace(

@@ -22,7 +22,7 @@ from bgc.cli import main
 from bgc.codegen import load_python
 from bgc.codegen.kernels import signal_atoms
 from bgc.codegen.lambdified import numeric_residuals
-from bgc.pipeline import Compiled, compile_model, generated_python
+from bgc.pipeline import Compiled, generated_python, run
 
 from .conftest import MODELS
 
@@ -34,7 +34,7 @@ def generated(tmp_path_factory) -> dict[str, tuple[Compiled, ModuleType]]:
     folder = tmp_path_factory.mktemp("generated")
     result = {}
     for name in ZOO:
-        compiled = compile_model(MODELS / f"{name}.yaml")
+        compiled = run(MODELS / f"{name}.yaml")
         path = folder / f"{name}_residuals.py"
         path.write_text(generated_python(compiled), encoding="utf-8")
         result[name] = (compiled, load_python(folder, name))
@@ -778,16 +778,16 @@ def test_model_digest_follows_the_equations_and_the_parameters(tmp_path):
     from bgc.codegen.ir import model_digest
 
     source = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
-    reference = model_digest(compile_model(MODELS / "single_link_manipulator.yaml").plant)
+    reference = model_digest(run(MODELS / "single_link_manipulator.yaml").plant)
     for name, text in (
         ("same", source),
         ("stiffer", source.replace("K: {value: 0.18", "K: {value: 0.36")),
     ):
         (tmp_path / f"{name}.yaml").write_text(text, encoding="utf-8")
     assert "K: {value: 0.18" in source
-    assert model_digest(compile_model(tmp_path / "same.yaml").plant) == reference
-    assert model_digest(compile_model(tmp_path / "stiffer.yaml").plant) != reference
-    voltage = compile_model(MODELS / "single_link_manipulator_voltage.yaml").plant
+    assert model_digest(run(tmp_path / "same.yaml").plant) == reference
+    assert model_digest(run(tmp_path / "stiffer.yaml").plant) != reference
+    voltage = run(MODELS / "single_link_manipulator_voltage.yaml").plant
     assert model_digest(voltage) != reference  # other equations
 
 
@@ -800,23 +800,23 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
 
     from .simulation import simulate
 
-    compiled = compile_model(MODELS / "chain_5.yaml")
+    compiled = run(MODELS / "chain_5.yaml")
     assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
-    run = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
+    sim = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
     y = np.column_stack(
         [
             np.asarray(
-                sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
-                    run.times, run.states
+                sympy.lambdify((TIME, sim.symbols), sim.outputs[name][0], "numpy")(
+                    sim.times, sim.states
                 ),
                 dtype=float,
             )
-            * np.ones_like(run.times)
+            * np.ones_like(sim.times)
             for name in compiled.plant.outputs
         ]
     )
     names = ["t", "F", *compiled.plant.outputs]
-    table = np.column_stack([run.times, np.sin(run.times), y])
+    table = np.column_stack([sim.times, np.sin(sim.times), y])
     data = tmp_path / "healthy.csv"
     data.write_text(
         ",".join(names)
@@ -934,7 +934,7 @@ def test_the_digest_follows_the_runtime(tmp_path, monkeypatch):
     an edit of any of them another."""
     from bgc.codegen import ir
 
-    plant = compile_model(MODELS / "series_rlc.yaml").plant
+    plant = run(MODELS / "series_rlc.yaml").plant
     before = ir.module_info(plant, None).digest
     copies = []
     for path in ir.RUNTIMES:

@@ -35,7 +35,7 @@ from bgc.bondgraph.expr import FORM_VARIABLES, RESERVED_NAMES
 from bgc.cli import EXIT_INVALID, EXIT_NO_SOLUTION, EXIT_OK, _parser, main
 from bgc.codegen.diagnosis_report import parse_back_functions
 from bgc.codegen.json_report import compiled_document, parse_back
-from bgc.pipeline import compile_model
+from bgc.pipeline import run
 
 from .conftest import MODELS, ROOT
 
@@ -52,7 +52,7 @@ PATH_TOKEN = re.compile(r"\.?(?:([A-Za-z_]\w*)|\[(\d*)\]|(\*))")
 
 def _document(path: Path) -> dict[str, Any]:
     """The compiled document as a reader of the JSON file sees it (as ``bgc compile`` writes it)."""
-    compiled = compile_model(path)
+    compiled = run(path)
     document = compiled_document(
         compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer
     )

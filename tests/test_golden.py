@@ -21,7 +21,7 @@ import pytest
 
 import bgc
 from bgc.codegen.python_module import RUNTIME
-from bgc.pipeline import compile_model, render
+from bgc.pipeline import render, run
 
 from .conftest import MODELS
 
@@ -53,7 +53,7 @@ def _masked(text: str) -> str:
 
 @pytest.fixture(scope="module")
 def files() -> dict[str, str]:
-    return render(compile_model(MODELS / f"{NAME}.yaml"), "all")
+    return render(run(MODELS / f"{NAME}.yaml"), "all")
 
 
 @pytest.mark.parametrize("file", FILES)

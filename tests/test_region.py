@@ -17,7 +17,7 @@ from bgc.bondgraph.region import Region
 from bgc.cli import main
 from bgc.codegen import load_python
 from bgc.codegen.runtime import project_polyhedron
-from bgc.pipeline import compile_model
+from bgc.pipeline import run
 
 from .conftest import MODELS, compile_text
 
@@ -167,7 +167,7 @@ def test_three_tank_lipschitz_bounds_hold_at_sampled_points():
     """The bound of phi (2-norm, in x) and Upsilon's entries are at least every sampled
     Jacobian norm, from central differences of the hand-written phi at random points of the
     region; the bound is within a factor 2 of the largest sampled value here."""
-    compiled = compile_model(TANK)
+    compiled = run(TANK)
     plant = compiled.plant
     region = plant.region
     rng = np.random.default_rng(3)
@@ -246,7 +246,7 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
     bgc's certified L and P the projection, against the plant integrated by scipy from the
     physics: the error decays at least like the certificate's exp(-beta t) and the plant
     stays in the region. Then the generated Python detector on sampled data."""
-    compiled = compile_model(TANK)
+    compiled = run(TANK)
     design = compiled.observer.design
     L, beta = design.L, design.settings.beta
     P = design.variables["P"]
