@@ -59,12 +59,15 @@ def _overrides(args: argparse.Namespace) -> dict[str, object]:
         ("lambda", args.lam),
         ("solver", args.solver),
     ):
-        if value is None:
-            continue
-        if key in ("beta", "lambda") and not (math.isfinite(value) and value > 0):
-            raise BgcError(f"--{key} must be a positive finite number, found {value}")
-        overrides[key] = value
+        if value is not None:
+            overrides[key] = _positive(key, value) if key in ("beta", "lambda") else value
     return overrides
+
+
+def _positive(flag: str, value: float) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise BgcError(f"--{flag} must be a positive finite number, found {value}")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -216,8 +219,8 @@ def _compile(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     if (args.upsilon == "gamma") != (args.gamma is not None):
         raise BgcError("--gamma G goes with --upsilon gamma, and --upsilon gamma needs --gamma")
-    if args.gamma is not None and not (math.isfinite(args.gamma) and args.gamma > 0):
-        raise BgcError(f"--gamma must be a positive finite number, found {args.gamma}")
+    if args.gamma is not None:
+        _positive("gamma", args.gamma)
     compiled = run(
         args.model,
         (*COMPILE, "ir") if args.target != "none" else COMPILE,
@@ -264,8 +267,8 @@ def _calibrate(args: argparse.Namespace) -> int:
     from bgc.calibrate import calibrate, calibration_text
     from bgc.pipeline import COMPILE, run, write_outputs
 
-    if args.margin is not None and not (math.isfinite(args.margin) and args.margin > 0):
-        raise BgcError(f"--margin must be a positive finite number, found {args.margin}")
+    if args.margin is not None:
+        _positive("margin", args.margin)
     if args.samples is not None and args.samples < 1:
         raise BgcError(f"--samples must be at least 1, found {args.samples}")
     if args.t0 is not None and args.t0 < 0:
@@ -304,26 +307,28 @@ def _check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _generate(args: argparse.Namespace) -> int:
+    if args.cells < 1:
+        print("bgc: error: the chain needs at least 1 cell", file=sys.stderr)
+        return EXIT_INVALID
+    sys.stdout.write(chain_model_text(args.cells, args.velocity_sensors, args.cell_parameters))
+    return EXIT_OK
+
+
+_COMMANDS = {
+    "compile": _compile,
+    "check": _check,
+    "observer": _observer,
+    "calibrate": _calibrate,
+    "generate": _generate,
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``bgc`` command line; returns the exit status."""
     args = _parser().parse_args(argv)
     try:
-        if args.command == "compile":
-            return _compile(args)
-        if args.command == "check":
-            return _check(args)
-        if args.command == "observer":
-            return _observer(args)
-        if args.command == "calibrate":
-            return _calibrate(args)
-        if args.command == "generate":
-            if args.cells < 1:
-                print("bgc: error: the chain needs at least 1 cell", file=sys.stderr)
-                return EXIT_INVALID
-            sys.stdout.write(
-                chain_model_text(args.cells, args.velocity_sensors, args.cell_parameters)
-            )
-            return EXIT_OK
+        return _COMMANDS[args.command](args)
     except ModelError as exc:
         count = len(exc.problems)
         print(f"bgc: {count} problem{'s' if count != 1 else ''} in the model:", file=sys.stderr)
@@ -336,7 +341,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BgcError as exc:
         print(f"bgc: error: {exc}", file=sys.stderr)
         return EXIT_INVALID
-    raise AssertionError(f"unhandled command {args.command}")
 
 
 if __name__ == "__main__":

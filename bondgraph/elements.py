@@ -350,57 +350,40 @@ _UNIT = FieldSpec("text", description="the unit of the state or of the measured 
 ELEMENT_TYPES: Mapping[str, ElementType] = {
     t.name: t
     for t in (
-        ElementType(
-            "Se",
-            Family.SOURCE,
-            {"effort": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
-            PortCount((0, 0), (1, 1)),
-            Fixed(effort_in=False),
-            _source_equations("effort"),
-            "effort source",
-            aliases=("MSe",),
+        *(
+            ElementType(
+                name,
+                Family.SOURCE,
+                {value: _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
+                PortCount((0, 0), (1, 1)),
+                Fixed(effort_in=value == "flow"),
+                _source_equations(value),
+                f"{value} source",
+                aliases=(f"M{name}",),
+            )
+            for name, value in (("Se", "effort"), ("Sf", "flow"))
         ),
-        ElementType(
-            "Sf",
-            Family.SOURCE,
-            {"flow": _EXPR, "known": _KNOWN, "faultable": _FAULTABLE},
-            PortCount((0, 0), (1, 1)),
-            Fixed(effort_in=True),
-            _source_equations("flow"),
-            "flow source",
-            aliases=("MSf",),
-        ),
-        ElementType(
-            "C",
-            Family.STORAGE,
-            {
-                "capacitance": FieldSpec("expr"),
-                "law": FieldSpec("law"),
-                "faultable": _FAULTABLE,
-                "unit": _UNIT,
-            },
-            PortCount((1, 1), (0, 0)),
-            Storage(integral_effort_in=False),
-            _storage_equations,
-            "capacitor: e = q/C or e = g(q)",
-            state_prefix="q",
-            law_form={"e": "q"},
-        ),
-        ElementType(
-            "I",
-            Family.STORAGE,
-            {
-                "inertance": FieldSpec("expr"),
-                "law": FieldSpec("law"),
-                "faultable": _FAULTABLE,
-                "unit": _UNIT,
-            },
-            PortCount((1, 1), (0, 0)),
-            Storage(integral_effort_in=True),
-            _storage_equations,
-            "inertia: f = p/I or f = g(p)",
-            state_prefix="p",
-            law_form={"f": "p"},
+        *(
+            ElementType(
+                name,
+                Family.STORAGE,
+                {
+                    coefficient: FieldSpec("expr"),
+                    "law": FieldSpec("law"),
+                    "faultable": _FAULTABLE,
+                    "unit": _UNIT,
+                },
+                PortCount((1, 1), (0, 0)),
+                Storage(integral_effort_in=name == "I"),
+                _storage_equations,
+                f"{description}: {output} = {state}/{name} or {output} = g({state})",
+                state_prefix=state,
+                law_form={output: state},
+            )
+            for name, coefficient, description, output, state in (
+                ("C", "capacitance", "capacitor", "e", "q"),
+                ("I", "inertance", "inertia", "f", "p"),
+            )
         ),
         ElementType(
             "R",
@@ -412,71 +395,53 @@ ELEMENT_TYPES: Mapping[str, ElementType] = {
             "resistor: e = R·f, e = g(f) or f = g(e)",
             law_form={"e": "f", "f": "e"},
         ),
-        ElementType(
-            "TF",
-            Family.TWO_PORT,
-            {"modulus": _EXPR, "faultable": _FAULTABLE},
-            PortCount((1, 1), (1, 1)),
-            ExactlyOne((True, True)),
-            _tf_equations,
-            "transformer: e1 = n·e2, f2 = n·f1",
-            aliases=("MTF",),
+        *(
+            ElementType(
+                name,
+                Family.TWO_PORT,
+                {"modulus": _EXPR, "faultable": _FAULTABLE},
+                PortCount((1, 1), (1, 1)),
+                ExactlyOne(polarity),
+                equations,
+                description,
+                aliases=(f"M{name}",),
+            )
+            for name, polarity, equations, description in (
+                ("TF", (True, True), _tf_equations, "transformer: e1 = n·e2, f2 = n·f1"),
+                ("GY", (True, False), _gy_equations, "gyrator: e1 = r·f2, e2 = r·f1"),
+            )
         ),
-        ElementType(
-            "GY",
-            Family.TWO_PORT,
-            {"modulus": _EXPR, "faultable": _FAULTABLE},
-            PortCount((1, 1), (1, 1)),
-            ExactlyOne((True, False)),
-            _gy_equations,
-            "gyrator: e1 = r·f2, e2 = r·f1",
-            aliases=("MGY",),
+        *(
+            ElementType(
+                name,
+                Family.JUNCTION,
+                {},
+                PortCount((0, None), (0, None)),
+                ExactlyOne(common == "effort"),
+                _junction_equations(common),
+                f"{name}-junction: common {common}, {balanced}s balance",
+            )
+            for name, common, balanced in (("0", "effort", "flow"), ("1", "flow", "effort"))
         ),
-        ElementType(
-            "0",
-            Family.JUNCTION,
-            {},
-            PortCount((0, None), (0, None)),
-            ExactlyOne(True),
-            _junction_equations("effort"),
-            "0-junction: common effort, flows balance",
-        ),
-        ElementType(
-            "1",
-            Family.JUNCTION,
-            {},
-            PortCount((0, None), (0, None)),
-            ExactlyOne(False),
-            _junction_equations("flow"),
-            "1-junction: common flow, efforts balance",
-        ),
-        ElementType(
-            "De",
-            Family.DETECTOR,
-            {
-                "measures": FieldSpec("choice", True, ("effort", "momentum")),
-                "signal": FieldSpec("name"),
-                "faultable": _FAULTABLE,
-                "unit": _UNIT,
-            },
-            PortCount((1, 1), (0, 0)),
-            None,
-            None,
-            "effort detector, on a 0-junction",
-        ),
-        ElementType(
-            "Df",
-            Family.DETECTOR,
-            {
-                "measures": FieldSpec("choice", True, ("flow", "displacement")),
-                "signal": FieldSpec("name"),
-                "faultable": _FAULTABLE,
-                "unit": _UNIT,
-            },
-            PortCount((1, 1), (0, 0)),
-            None,
-            None,
-            "flow detector, on a 1-junction",
+        *(
+            ElementType(
+                name,
+                Family.DETECTOR,
+                {
+                    "measures": FieldSpec("choice", True, measures),
+                    "signal": FieldSpec("name"),
+                    "faultable": _FAULTABLE,
+                    "unit": _UNIT,
+                },
+                PortCount((1, 1), (0, 0)),
+                None,
+                None,
+                f"{measures[0]} detector, on a {junction}-junction",
+            )
+            for name, measures, junction in (
+                ("De", ("effort", "momentum"), "0"),
+                ("Df", ("flow", "displacement"), "1"),
+            )
         ),
     )
 }
