@@ -142,9 +142,7 @@ def _ports(model: Model, causality: CausalAssignment, element: Element) -> list[
     ]
 
 
-def element_relations(
-    model: Model, causality: CausalAssignment, families: set[Family] | None = None
-) -> list[Relation]:
+def element_relations(model: Model, causality: CausalAssignment) -> list[Relation]:
     """Every element's constitutive relations, oriented by causality (file order).
 
     Raises
@@ -152,11 +150,10 @@ def element_relations(
     ModelError
         When a law would have to be inverted and has no unique real inverse.
     """
-    families = families or {f for f in Family if f is not Family.DETECTOR}
     relations: list[Relation] = []
     problems = []
     for element in model.elements:
-        if element.family not in families or element.type.equations is None:
+        if element.family is Family.DETECTOR or element.type.equations is None:
             continue
         state = state_symbol(element) if element.family is Family.STORAGE else None
         try:

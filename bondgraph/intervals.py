@@ -56,10 +56,9 @@ def _mul(a: float, b: float) -> float:
     return a * b
 
 
-def _monotone(f: Callable[[float], float], increasing: bool = True):
+def _monotone(f: Callable[[float], float]):
     def apply(x: Interval) -> Interval:
-        lo, hi = f(x.lo), f(x.hi)
-        return Interval(lo, hi) if increasing else Interval(hi, lo)
+        return Interval(f(x.lo), f(x.hi))
 
     return apply
 
@@ -257,13 +256,12 @@ def lipschitz_bound(
     functions: list[sympy.Expr],
     variables: list[sympy.Symbol],
     values: Mapping[sympy.Symbol, float],
-    ranges: Mapping[sympy.Symbol, Interval] | None = None,
     enclose: Enclosure | None = None,
 ) -> LipschitzBound:
     """2-norm Lipschitz bound of ``functions`` in ``variables`` from Jacobian intervals.
 
     Every Jacobian entry is enclosed by :func:`bound` with the parameters at their
-    values and every other symbol over its range (unbounded by default); the
+    values and every other symbol unbounded; the
     spectral norm of the matrix of entry magnitudes bounds the Jacobian's 2-norm.
     Only the entries of variables that a function reads are formed, so the cost
     follows the nonlinear terms, not the size of the system. ``enclose`` is passed to
@@ -275,7 +273,6 @@ def lipschitz_bound(
     >>> lipschitz_bound([0, -a * sympy.sin(x2)], [x1, x2], {a: 0.3087}).bound
     0.3087
     """
-    ranges = dict(ranges or {})
     position = {v: j for j, v in enumerate(variables)}
     entries = []
     unbounded = []
@@ -290,7 +287,7 @@ def lipschitz_bound(
             entry = sympy.diff(f, v)
             if entry == 0:
                 continue
-            magnitude = bound(entry, ranges, enclose).magnitude
+            magnitude = bound(entry, {}, enclose).magnitude
             if not math.isfinite(magnitude):
                 unbounded.append((i, v.name))
             entries.append((i, position[v], magnitude))

@@ -47,6 +47,7 @@ from .spec import (
     Add,
     Table,
     collecting,
+    is_mapping,
     keep,
     read_table,
 )
@@ -165,8 +166,7 @@ def _channels(
 
 
 def _initial(node: Any, line: int | None, add: Add) -> Initial | None:
-    if not isinstance(node, LocatedMap):
-        add(line, "initial", f"expected {{x: [...], x_hat: [...]}}, found {describe(node)}")
+    if not is_mapping(node, line, "initial", "{x: [...], x_hat: [...]}", add):
         return None
     vectors = read_table(node, INITIAL, "initial", add)
     lines = {k: line_of(node, k) for k in INITIAL.names}
@@ -176,12 +176,9 @@ def _initial(node: Any, line: int | None, add: Add) -> Initial | None:
 def _observer(node: Any, line: int | None, add: Add) -> ObserverSpec | None:
     if node is None:
         node = LocatedMap()
-    if not isinstance(node, LocatedMap):
-        add(
-            line,
-            "observer",
-            f"expected a mapping of settings ({', '.join(OBSERVER.names)}), found {describe(node)}",
-        )
+    if not is_mapping(
+        node, line, "observer", f"a mapping of settings ({', '.join(OBSERVER.names)})", add
+    ):
         return None
     values = read_table(node, OBSERVER, "observer", add)
     ranges, region = values.pop("ranges", {}), values.pop("region", ())
@@ -191,28 +188,19 @@ def _observer(node: Any, line: int | None, add: Add) -> ObserverSpec | None:
 
 
 def _detection(node: Any, line: int | None, detectors: set[str], add: Add) -> Detection | None:
-    if not isinstance(node, LocatedMap):
-        add(
-            line,
-            "detection",
-            f"expected a mapping ({', '.join(DETECTION.names)}), found {describe(node)}",
-        )
+    if not is_mapping(node, line, "detection", f"a mapping ({', '.join(DETECTION.names)})", add):
         return None
 
     def thresholds(node: Any, line: int | None, where: str, add: Add) -> Any:
-        if not isinstance(node, LocatedMap):
-            add(
-                line,
-                where,
-                f"expected a mapping kind: {{detector: threshold}} with kinds "
-                f"{', '.join(THRESHOLDS.names)}, found {describe(node)}",
-            )
+        kinds = ", ".join(THRESHOLDS.names)
+        if not is_mapping(
+            node, line, where, f"a mapping kind: {{detector: threshold}} with kinds {kinds}", add
+        ):
             return {}
         return read_table(node, THRESHOLDS, where, add, **dict.fromkeys(THRESHOLDS.names, rows))
 
     def rows(node: Any, line: int | None, where: str, add: Add) -> Any:
-        if not isinstance(node, LocatedMap):
-            add(line, where, f"expected detector: threshold, found {describe(node)}")
+        if not is_mapping(node, line, where, "detector: threshold", add):
             return {}
         result = {}
         for row, value in node.items():

@@ -189,6 +189,13 @@ def collecting() -> tuple[list[tuple[int | None, str, str]], Add]:
     return found, lambda line, where, message: found.append((line, where, message))
 
 
+def is_mapping(node: Any, line: int | None, where: str, expected: str, add: Add) -> bool:
+    """Whether ``node`` is a mapping; if not, records "expected ``expected``, found ..."."""
+    if not isinstance(node, LocatedMap):
+        add(line, where, f"expected {expected}, found {describe(node)}")
+    return isinstance(node, LocatedMap)
+
+
 #: A reader that keeps the value as written (checked by the caller).
 def keep(value: Any, line: int | None, where: str, add: Add) -> Any:
     return value
@@ -286,12 +293,7 @@ MATRIX = Kind("", {"$ref": "#/$defs/matrix"}, read=read_matrix)
 
 
 def _ranges(node: Any, line: int | None, where: str, add: Add) -> Any:
-    if not isinstance(node, LocatedMap):
-        add(
-            line,
-            where,
-            f"expected a mapping name: [lo, hi] of states and inputs, found {describe(node)}",
-        )
+    if not is_mapping(node, line, where, "a mapping name: [lo, hi] of states and inputs", add):
         return {}
     ranges = {}
     for name, value in node.items():

@@ -638,7 +638,7 @@ AUXILIARY_SETTINGS: tuple[dict[str, Any], ...] = (
 )
 
 
-def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, ...] | None:
+def auxiliary(system: AffineSystem) -> tuple[np.ndarray, ...] | None:
     """Candidate multipliers from the alternative system, solved by Clarabel.
 
     ``minimise sum_j <Z_j, F_j0>`` over ``Z_j >= 0``, ``sum_j <Z_j, F_ji> = 0`` for all i,
@@ -649,8 +649,6 @@ def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, .
     Parameters
     ----------
     system : AffineSystem
-    max_threads : int
-        Clarabel's threads (1: the same digits every run).
 
     Returns
     -------
@@ -678,7 +676,7 @@ def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, .
     for variant in AUXILIARY_SETTINGS:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
-        settings.max_threads = max_threads
+        settings.max_threads = 1  # the same digits every run
         for key, value in variant.items():
             setattr(settings, key, value)
         try:
@@ -707,7 +705,6 @@ def auxiliary(system: AffineSystem, max_threads: int = 1) -> tuple[np.ndarray, .
 def certify(
     system: AffineSystem,
     candidates: Sequence[tuple[str, Sequence[np.ndarray]]],
-    use_auxiliary: bool = True,
 ) -> Certificate:
     """The first candidate that :func:`verify` accepts, trying the auxiliary problem last.
 
@@ -716,8 +713,6 @@ def certify(
     system : AffineSystem
     candidates : sequence of (source, multipliers)
         E.g. the solver's duals, ``("solver duals", [Z_P, Z_lmi, ...])``.
-    use_auxiliary : bool
-        Pose :func:`auxiliary` when no candidate verifies.
 
     Returns
     -------
@@ -730,15 +725,12 @@ def certify(
         tried.append(verify(system, multipliers, source))
         if tried[-1].verified:
             return tried[-1]
-    if use_auxiliary:
-        found = auxiliary(system)
-        if found is None:
-            tried.append(_rejected("auxiliary problem", "Clarabel found no multipliers"))
-        else:
-            tried.append(verify(system, found, "auxiliary problem"))
-            if tried[-1].verified:
-                return tried[-1]
-    if not tried:
-        return _rejected("none", "no candidate")
+    found = auxiliary(system)
+    if found is None:
+        tried.append(_rejected("auxiliary problem", "Clarabel found no multipliers"))
+    else:
+        tried.append(verify(system, found, "auxiliary problem"))
+        if tried[-1].verified:
+            return tried[-1]
     best = max(tried, key=lambda c: c.radius)
     return replace(best, detail="; ".join(c.detail for c in tried))
