@@ -15,7 +15,7 @@ element and what was expected and found.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +28,16 @@ from .model import TIME, Bond, Element, Model, Parameter
 from .sections import read_sections
 from .spec import (
     DOCUMENT,
+    FLAG,
     FORMAT_VERSION,
     INPUT,
+    INVALID,
     MODEL_SECTIONS,
     PARAMETER,
     RESERVED_SECTIONS,
+    TEXT,
     Add,
+    choice,
     collecting,
     keep,
     read_table,
@@ -559,32 +563,14 @@ def _element(
                 attrs[field_name] = parse_expression(value, symbols)
             except ExpressionError as exc:
                 add(fline, where, f"{field_name}: {exc}")
-        elif fspec.kind == "choice":
-            if value not in fspec.choices:
-                choices = ", ".join(fspec.choices)
-                add(
-                    fline,
-                    where,
-                    f"{field_name}: expected one of {choices}, found {_describe(value)}",
-                )
-            else:
-                attrs[field_name] = str(value)
-        elif fspec.kind == "bool":
-            if not isinstance(value, bool):
-                add(
-                    fline,
-                    where,
-                    f"{field_name}: expected true or false, found {_describe(value)}",
-                )
-            else:
-                attrs[field_name] = value
         elif fspec.kind == "name":
             attrs[field_name] = str(value)  # checked in signals()
-        elif fspec.kind == "text":
-            if value is not None and not isinstance(value, str):
-                add(fline, where, f"{field_name}: expected text, found {_describe(value)}")
-            elif value:
-                attrs[field_name] = str(value)
+        elif fspec.kind != "law":  # the kinds of the format, without a "did you mean"
+            kind = {"bool": FLAG, "text": TEXT}.get(fspec.kind) or choice(*fspec.choices)
+            prefixed = _prefixed(add, f"{field_name}: ")
+            result = replace(kind, suggest=()).check(value, fline, where, field_name, prefixed)
+            if result is not INVALID and (result or fspec.kind == "bool"):
+                attrs[field_name] = str(result) if isinstance(result, str) else result
     if etype.law_form:
         law = _law(etype, spec, attrs, symbols, where, line, add)
         if law is None:
@@ -600,6 +586,10 @@ def _element(
     if isinstance(modulus, sympy.Expr) and modulus.is_zero:
         add(_line(spec, "modulus"), where, "modulus must not be zero")
     return Element(key, etype, written, attrs, line)
+
+
+def _prefixed(add: Add, prefix: str) -> Add:
+    return lambda line, where, message: add(line, where, prefix + message)
 
 
 def _law(
