@@ -31,23 +31,21 @@ SUMMARY_LIMIT = 20
 
 
 def _observer_options(parser: argparse.ArgumentParser) -> None:
-    from bgc.synthesis.vocabulary import OBSERVER_CHOICES
+    from bgc.synthesis.vocabulary import FORMS, OBJECTIVES, SOLVERS
 
     parser.add_argument(
         "--form",
-        choices=OBSERVER_CHOICES["form"],
+        choices=FORMS,
         help="LMI form (default: the model's observer.form, else dilated)",
     )
     parser.add_argument(
         "--objective",
-        choices=OBSERVER_CHOICES["objective"],
+        choices=OBJECTIVES,
         help="min-mu (default) or paper (min eps - gamma)",
     )
     parser.add_argument("--beta", type=float, help="decay rate beta > 0")
     parser.add_argument("--lambda", dest="lam", type=float, help="projection-lemma lambda > 0")
-    parser.add_argument(
-        "--solver", choices=OBSERVER_CHOICES["solver"], help="LMI solver (default clarabel)"
-    )
+    parser.add_argument("--solver", choices=SOLVERS, help="LMI solver (default clarabel)")
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, object]:

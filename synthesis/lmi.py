@@ -53,10 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from bgc.synthesis.vocabulary import OBSERVER_CHOICES
-
-#: The LMI forms (``observer.form``).
-FORMS = OBSERVER_CHOICES["form"]
+from bgc.synthesis.vocabulary import FORMS
 
 
 @dataclass(frozen=True)

@@ -31,16 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from bgc.synthesis.vocabulary import OBSERVER_CHOICES
-
 from . import farkas
 from . import lmi as forms
 from .lti import Mode, hinf_norm, sigma_min_band, unobservable_modes
 from .scaling import Scaling, balance
 from .threads import one_blas_thread
-
-OBJECTIVES = OBSERVER_CHOICES["objective"]
-SOLVERS = OBSERVER_CHOICES["solver"]
 
 #: Status words of a design.
 CERTIFIED = "certified"

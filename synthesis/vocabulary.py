@@ -26,7 +26,6 @@ from bgc.bondgraph.spec import (
 FORMS = ("printed", "dilated", "direct", "structured")
 OBJECTIVES = ("min-mu", "paper")
 SOLVERS = ("clarabel", "cvxopt")
-OBSERVER_CHOICES = {"form": FORMS, "objective": OBJECTIVES, "solver": SOLVERS}
 
 OBSERVER = Table(
     (
