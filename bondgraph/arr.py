@@ -125,22 +125,8 @@ class ARRSet:
     warnings: tuple[str, ...]
 
 
-def _template() -> ARRSet:
-    """An ARRSet to fill with :func:`dataclasses.replace` (for scoring candidates)."""
-    return ARRSet(
-        model=None,  # type: ignore[arg-type]
-        dual=None,  # type: ignore[arg-type]
-        causality=None,  # type: ignore[arg-type]
-        outputs=(),
-        inputs=(),
-        arrs=(),
-        no_arr={},
-        offsets=(),
-        warnings=(),
-    )
-
-
-_EMPTY = _template()
+#: An ARRSet to fill with :func:`dataclasses.replace`.
+_EMPTY = ARRSet(None, None, None, (), (), (), {}, (), ())  # type: ignore[arg-type]
 
 
 def _substitution(model: Model) -> dict[sympy.Symbol, sympy.Expr]:
@@ -713,21 +699,20 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
         {},
     )
 
+    base = dataclasses.replace(
+        _EMPTY,
+        model=model,
+        dual=dual,
+        causality=causality,
+        outputs=tuple(signal(d) for d in detectors),
+        inputs=tuple(signal(u) for u in model.inputs),
+    )
+
     def score(elimination: _Elimination) -> tuple:
         active = elimination.active(unknown_names)
         trial = [ARR(d, _tidy(without_faults(e)), "dynamic", ()) for d, e in active.items()]
-        return _score(
-            dataclasses.replace(
-                _EMPTY,
-                model=model,
-                dual=dual,
-                causality=causality,
-                outputs=tuple(signal(d) for d in detectors),
-                inputs=tuple(signal(u) for u in model.inputs),
-                arrs=tuple(trial),
-                no_arr={d: "" for d in detectors if d not in active},
-            )
-        )
+        no_arr = {d: "" for d in detectors if d not in active}
+        return _score(dataclasses.replace(base, arrs=tuple(trial), no_arr=no_arr))
 
     eliminated = _best_elimination(start, atoms, unknown_names, score)
     pool, owner_of = dict(eliminated.pool), dict(eliminated.owner_of)
@@ -789,12 +774,8 @@ def _derive(model: Model, faults: bool, keep: frozenset[str]) -> ARRSet:
                 "measured or known signals: the ARRs that use it depend on its "
                 "unknown initial condition"
             )
-    return ARRSet(
-        model=model,
-        dual=dual,
-        causality=causality,
-        outputs=tuple(signal(d) for d in detectors),
-        inputs=tuple(signal(u) for u in model.inputs),
+    return dataclasses.replace(
+        base,
         arrs=tuple(arrs),
         no_arr=dict(sorted(no_arr.items(), key=lambda kv: order[kv[0]])),
         offsets=tuple(offsets),

@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
-import networkx as nx
 import sympy
 
 from .elements import ElementType, Family
@@ -272,16 +271,3 @@ class Model:
     def detectors(self) -> tuple[Element, ...]:
         """Detectors in file order: the model's outputs."""
         return tuple(e for e in self.elements if e.family is Family.DETECTOR)
-
-    def graph(self) -> nx.MultiDiGraph:
-        """The bond graph as a networkx multigraph (a new copy each call).
-
-        Nodes are element ids with attribute ``element``; edges go ``tail -> head``
-        with key ``index`` and attribute ``bond``.
-        """
-        graph = nx.MultiDiGraph(name=self.name)
-        for element in self.elements:
-            graph.add_node(element.id, element=element)
-        for bond in self.bonds:
-            graph.add_edge(bond.tail, bond.head, key=bond.index, bond=bond)
-        return graph

@@ -355,10 +355,8 @@ class Solution:
     status: str  # CVXOPT's: "optimal", "primal infeasible", "dual infeasible", "unknown"
     P: np.ndarray | None
     scalars: dict[str, float]
-    #: the dual matrices of the LMIs and of the scalar bounds (a Farkas vector when the
-    #: problem is infeasible)
+    #: the dual matrices of the LMIs (a Farkas vector when the problem is infeasible)
     duals: tuple[np.ndarray, ...] = ()
-    linear_duals: np.ndarray | None = None
     seconds: float = 0.0
     iterations: int = 0
     error: str | None = None
@@ -422,19 +420,16 @@ def solve(
         return Solution("error", None, {}, seconds=seconds, error=failure)
     status = result["status"]
     duals = tuple(np.array(z) for z in result["zs"]) if result.get("zs") is not None else ()
-    linear = (
-        np.array(result["zl"]).ravel() if rows and result.get("zl") is not None else np.zeros(0)
-    )
     iterations = int(result.get("iterations", 0))
     if result["x"] is None:
-        return Solution(status, None, {}, duals, linear, seconds, iterations)
+        return Solution(status, None, {}, duals, seconds, iterations)
     z = np.array(result["x"]).ravel()
     P = np.zeros((n, n))
     iu, ju = _svec_pairs(n)
     P[iu, ju] = z[:first]
     P[ju, iu] = z[:first]
     scalars = {name: float(z[first + i]) for i, name in enumerate(s.scalars)}
-    return Solution(status, P, scalars, duals, linear, seconds, iterations)
+    return Solution(status, P, scalars, duals, seconds, iterations)
 
 
 #: CVXOPT's KKT solvers tried in turn (as picos does).
