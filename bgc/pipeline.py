@@ -152,12 +152,8 @@ class Compiled:
     @property
     def no_solution(self) -> tuple[str, ...]:
         """Why some stage has no solution (exit status 3); empty when all have one."""
-        reasons = []
-        if self.diagnosis_error:
-            reasons.append(self.diagnosis_error)
-        if self.observer is not None and self.observer.no_solution:
-            reasons.append(self.observer.no_solution)
-        return tuple(reasons)
+        observer = self.observer.no_solution if self.observer is not None else None
+        return tuple(reason for reason in (self.diagnosis_error, observer) if reason)
 
     @property
     def warnings(self) -> tuple[str, ...]:
