@@ -696,31 +696,27 @@ def check_generated_names(doc: LocatedMap, elements: Elements) -> tuple[Found, .
     def claim(e: Element, name: str, owner: str, clash: str) -> None:
         """Take ``name`` for ``owner``; ``clash`` says what clashes with ``{other}``."""
         if name in taken:
-            add(_line(node, e.id), f"elements.{e.id}", clash.format(other=taken[name]))
+            message = clash.format(name=name, other=taken[name])
+            add(_line(node, e.id), f"elements.{e.id}", message)
         taken[name] = owner
 
-    for e in elements.elements:
-        if (
-            e.family is Family.DETECTOR
-            and "signal" not in e.attrs
-            and e.attrs.get("measures") in ("displacement", "momentum")
-        ):
-            unnamed = f"{e.id}_signal"
+    detectors = [e for e in elements.elements if e.family is Family.DETECTOR]
+    for e in detectors:
+        if "signal" not in e.attrs and e.attrs.get("measures") in ("displacement", "momentum"):
             claim(
                 e,
-                unnamed,
+                f"{e.id}_signal",
                 f"the signal of '{e.id}'",
-                f"its unnamed signal '{unnamed}' clashes with {{other}}; give the detector "
-                f"a 'signal' name",
+                "its unnamed signal '{name}' clashes with {other}; give the detector a "
+                "'signal' name",
             )
-    for e in elements.elements:
-        if e.family is Family.DETECTOR:
-            claim(
-                e,
-                e.id,
-                f"detector '{e.id}'",
-                f"detector id '{e.id}' names an output and clashes with {{other}}",
-            )
+    for e in detectors:
+        claim(
+            e,
+            e.id,
+            f"detector '{e.id}'",
+            "detector id '{name}' names an output and clashes with {other}",
+        )
     for e in elements.elements:
         unknown_source = e.family is Family.SOURCE and e.attrs.get("known") is False
         if (e.family is Family.DETECTOR or unknown_source) and e.id in RESERVED_NAMES:
@@ -735,24 +731,19 @@ def check_generated_names(doc: LocatedMap, elements: Elements) -> tuple[Found, .
                 e,
                 f"e_{e.id}",
                 f"the output error of '{e.id}'",
-                f"the name of its output error 'e_{e.id}' clashes with {{other}}",
+                "the name of its output error '{name}' clashes with {other}",
             )
         if unknown_source:
             claim(
                 e,
                 e.id,
                 f"the unknown source '{e.id}'",
-                f"an unknown source names its unknown signal: '{e.id}' clashes with {{other}}",
+                "an unknown source names its unknown signal: '{name}' clashes with {other}",
             )
     for e in elements.elements:
         if e.family is Family.STORAGE:
             state = f"{e.type.state_prefix}_{e.id}"
-            claim(
-                e,
-                state,
-                f"the state of '{e.id}'",
-                f"its state '{state}' clashes with {{other}}",
-            )
+            claim(e, state, f"the state of '{e.id}'", "its state '{name}' clashes with {other}")
     return tuple(found)
 
 

@@ -260,8 +260,17 @@ def upsilon(
 
 
 def _parameters_only(factor: sympy.Expr, values: Mapping[sympy.Symbol, float]) -> bool:
-    """Whether every symbol of ``factor`` has a value (looks up the factor's own symbols, so
-    the cost does not grow with the number of parameters)."""
+    """Whether every symbol of ``factor`` has a value (a parameter-only factor).
+
+    Looks up the factor's own symbols, so the cost does not grow with the number of
+    parameters.
+
+    Examples
+    --------
+    >>> a, x = sympy.symbols("a x")
+    >>> _parameters_only(2 * a, {a: 1.0}), _parameters_only(a * x, {a: 1.0})
+    (True, False)
+    """
     return all(s in values for s in factor.free_symbols)
 
 
