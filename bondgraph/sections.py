@@ -245,28 +245,21 @@ def read_sections(
     """
     found, add = collecting()
     lines = {k: line_of(doc, k) for k in DESIGN_SECTIONS}
-    faults = disturbances = None
-    if "faults" in doc:
-        faults = _channels(
-            doc["faults"], lines["faults"], "faults", elements, parameters, taken, add
-        )
-    if "disturbances" in doc:
-        names = {e.name for e in faults.entries} if faults else set()
-        disturbances = _channels(
-            doc["disturbances"],
-            lines["disturbances"],
-            "disturbances",
-            elements,
-            parameters,
-            taken | names,
-            add,
-        )
+    channels: dict[str, Channels | None] = {"faults": None, "disturbances": None}
+    for section in channels:
+        if section in doc:
+            read = _channels(
+                doc[section], lines[section], section, elements, parameters, taken, add
+            )
+            taken = taken | {e.name for e in read.entries} if read else taken
+            channels[section] = read
     initial = _initial(doc["initial"], lines["initial"], add) if "initial" in doc else None
     observer = _observer(doc["observer"], lines["observer"], add) if "observer" in doc else None
     detectors = {k for k, e in elements.items() if e.family is Family.DETECTOR}
     detection = None
     if "detection" in doc:
         detection = _detection(doc["detection"], lines["detection"], detectors, add)
+    faults, disturbances = channels["faults"], channels["disturbances"]
     sections = Sections(faults, disturbances, initial, observer, detection, lines)
     return sections, tuple(found)
 
