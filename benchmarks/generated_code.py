@@ -48,7 +48,7 @@ import sympy
 from record import Cell, best_of, command_line, machine_stamp, save, significant, table
 
 from bgc.codegen.kernels import signal_atoms
-from bgc.pipeline import compile_model
+from bgc.pipeline import run
 
 ROOT = Path(__file__).resolve().parent.parent
 MODEL = ROOT / "models" / "single_link_manipulator.yaml"
@@ -184,9 +184,9 @@ def _run_c(folder: Path, name: str, text: str, flags: list[str], *args: object) 
     sources = [str(folder / f"{stem}.c"), str(folder / f"{name}_residuals.c")]
     cc = ["cc", "-std=c99", *flags, "-I", str(folder), *sources, "-lm", "-o", str(folder / stem)]
     subprocess.run(cc, check=True)
-    run = subprocess.run([str(folder / stem), *map(str, args)], capture_output=True, text=True)
-    run.check_returncode()
-    return [float(v) for v in run.stdout.split()[:-1]]
+    done = subprocess.run([str(folder / stem), *map(str, args)], capture_output=True, text=True)
+    done.check_returncode()
+    return [float(v) for v in done.stdout.split()[:-1]]
 
 
 def _c_detector(
@@ -254,7 +254,7 @@ def _throughput(folder: Path, n: int, repeats: int) -> list[tuple[str, float]]:
     for form in ("linear", "exact"):
         earrs = best_of(partial(module.earrs, t, e, y, u, form=form), repeats)
         rows.append((f"numpy module: {form} EARRs (with derivatives)", earrs))
-    compiled = compile_model(MODEL)
+    compiled = run(MODEL)
     if compiled.diagnosis is None:
         raise SystemExit(f"{MODEL}: no diagnosis to time")
     signals = {"y1": y[:, 0], "y2": y[:, 1], "u": u[:, 0], "e_y1": e[:, 0], "e_y2": e[:, 1]}

@@ -47,6 +47,7 @@ from .spec import (
     Add,
     Table,
     collecting,
+    is_mapping,
     keep,
     read_table,
 )
@@ -165,8 +166,7 @@ def _channels(
 
 
 def _initial(node: Any, line: int | None, add: Add) -> Initial | None:
-    if not isinstance(node, LocatedMap):
-        add(line, "initial", f"expected {{x: [...], x_hat: [...]}}, found {describe(node)}")
+    if not is_mapping(node, line, "initial", "{x: [...], x_hat: [...]}", add):
         return None
     vectors = read_table(node, INITIAL, "initial", add)
     lines = {k: line_of(node, k) for k in INITIAL.names}
@@ -176,12 +176,9 @@ def _initial(node: Any, line: int | None, add: Add) -> Initial | None:
 def _observer(node: Any, line: int | None, add: Add) -> ObserverSpec | None:
     if node is None:
         node = LocatedMap()
-    if not isinstance(node, LocatedMap):
-        add(
-            line,
-            "observer",
-            f"expected a mapping of settings ({', '.join(OBSERVER.names)}), found {describe(node)}",
-        )
+    if not is_mapping(
+        node, line, "observer", f"a mapping of settings ({', '.join(OBSERVER.names)})", add
+    ):
         return None
     values = read_table(node, OBSERVER, "observer", add)
     ranges, region = values.pop("ranges", {}), values.pop("region", ())
@@ -191,28 +188,19 @@ def _observer(node: Any, line: int | None, add: Add) -> ObserverSpec | None:
 
 
 def _detection(node: Any, line: int | None, detectors: set[str], add: Add) -> Detection | None:
-    if not isinstance(node, LocatedMap):
-        add(
-            line,
-            "detection",
-            f"expected a mapping ({', '.join(DETECTION.names)}), found {describe(node)}",
-        )
+    if not is_mapping(node, line, "detection", f"a mapping ({', '.join(DETECTION.names)})", add):
         return None
 
     def thresholds(node: Any, line: int | None, where: str, add: Add) -> Any:
-        if not isinstance(node, LocatedMap):
-            add(
-                line,
-                where,
-                f"expected a mapping kind: {{detector: threshold}} with kinds "
-                f"{', '.join(THRESHOLDS.names)}, found {describe(node)}",
-            )
+        kinds = ", ".join(THRESHOLDS.names)
+        if not is_mapping(
+            node, line, where, f"a mapping kind: {{detector: threshold}} with kinds {kinds}", add
+        ):
             return {}
         return read_table(node, THRESHOLDS, where, add, **dict.fromkeys(THRESHOLDS.names, rows))
 
     def rows(node: Any, line: int | None, where: str, add: Add) -> Any:
-        if not isinstance(node, LocatedMap):
-            add(line, where, f"expected detector: threshold, found {describe(node)}")
+        if not is_mapping(node, line, where, "detector: threshold", add):
             return {}
         result = {}
         for row, value in node.items():
@@ -257,28 +245,21 @@ def read_sections(
     """
     found, add = collecting()
     lines = {k: line_of(doc, k) for k in DESIGN_SECTIONS}
-    faults = disturbances = None
-    if "faults" in doc:
-        faults = _channels(
-            doc["faults"], lines["faults"], "faults", elements, parameters, taken, add
-        )
-    if "disturbances" in doc:
-        names = {e.name for e in faults.entries} if faults else set()
-        disturbances = _channels(
-            doc["disturbances"],
-            lines["disturbances"],
-            "disturbances",
-            elements,
-            parameters,
-            taken | names,
-            add,
-        )
+    channels: dict[str, Channels | None] = {"faults": None, "disturbances": None}
+    for section in channels:
+        if section in doc:
+            read = _channels(
+                doc[section], lines[section], section, elements, parameters, taken, add
+            )
+            taken = taken | {e.name for e in read.entries} if read else taken
+            channels[section] = read
     initial = _initial(doc["initial"], lines["initial"], add) if "initial" in doc else None
     observer = _observer(doc["observer"], lines["observer"], add) if "observer" in doc else None
     detectors = {k for k, e in elements.items() if e.family is Family.DETECTOR}
     detection = None
     if "detection" in doc:
         detection = _detection(doc["detection"], lines["detection"], detectors, add)
+    faults, disturbances = channels["faults"], channels["disturbances"]
     sections = Sections(faults, disturbances, initial, observer, detection, lines)
     return sections, tuple(found)
 
