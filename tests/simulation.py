@@ -29,6 +29,14 @@ class Trajectory:
     integrals: Mapping[sympy.Expr, sympy.Symbol]  # Integral atom -> its state symbol
     inputs: Mapping[str, sympy.Expr]
 
+    def sampled(self, names: Sequence[str]) -> np.ndarray:
+        """The outputs ``names`` at every sample, one column each."""
+        columns = sympy.lambdify((TIME, self.symbols), [self.outputs[n][0] for n in names], "numpy")
+        values = columns(self.times, self.states)
+        return np.column_stack(
+            [np.broadcast_to(np.asarray(v, float), self.times.shape) for v in values]
+        )
+
 
 def _input_values(plant: Plant, inputs: Mapping[str, sympy.Expr]) -> dict:
     eqs = plant.equations

@@ -232,18 +232,7 @@ def _healthy_run(compiled, t_end=3.0, dt=1e-3, fault=0.0):
 
     command = sympy.sin(2 * TIME) + fault * sympy.Heaviside(TIME - t_end / 2, 1)
     run = simulate(compiled.plant, {"u": command}, t_end=t_end, samples=round(t_end / dt) + 1)
-    y = np.column_stack(
-        [
-            np.asarray(
-                sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
-                    run.times, run.states
-                ),
-                dtype=float,
-            )
-            * np.ones_like(run.times)
-            for name in compiled.plant.outputs
-        ]
-    )
+    y = run.sampled(compiled.plant.outputs)
     return run.times, y, np.sin(2 * run.times)[:, None]  # the detector sees the command
 
 
@@ -298,18 +287,7 @@ def _motor_run(compiled, t_end=1.2, dt=1e-4, fault=0.5):
         t_end=t_end,
         samples=round(t_end / dt) + 1,
     )
-    y = np.column_stack(
-        [
-            np.asarray(
-                sympy.lambdify((TIME, run.symbols), run.outputs[name][0], "numpy")(
-                    run.times, run.states
-                ),
-                dtype=float,
-            )
-            * np.ones_like(run.times)
-            for name in compiled.plant.outputs
-        ]
-    )
+    y = run.sampled(compiled.plant.outputs)
     u = np.asarray(sympy.lambdify(TIME, command, "numpy")(run.times), dtype=float)[:, None]
     return run.times, y, u
 
@@ -804,18 +782,7 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
     assert compiled.diagnosis is not None
     assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
     sim = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
-    y = np.column_stack(
-        [
-            np.asarray(
-                sympy.lambdify((TIME, sim.symbols), sim.outputs[name][0], "numpy")(
-                    sim.times, sim.states
-                ),
-                dtype=float,
-            )
-            * np.ones_like(sim.times)
-            for name in compiled.plant.outputs
-        ]
-    )
+    y = sim.sampled(compiled.plant.outputs)
     names = ["t", "F", *compiled.plant.outputs]
     table = np.column_stack([sim.times, np.sin(sim.times), y])
     data = tmp_path / "healthy.csv"
