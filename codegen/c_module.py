@@ -29,7 +29,7 @@ from .c_interface import (
     STATUS,
     CFunction,
 )
-from .ir import ResidualKernels, SlotTable, gain_digest
+from .ir import ResidualKernels, SlotTable
 from .kernels import Kernel
 from .printing import ExpressionPrinter
 from .runtime import backward_weights
@@ -163,7 +163,7 @@ class CModule:
             f'#define {M}GAIN_PARAMETERS "'
             + ",".join(f"{k}={_double(v)}" for k, v in self.gain_parameters.items())
             + '"',
-            f'#define {M}GAIN_DIGEST "{gain_digest(self.gain_parameters) or ""}"',
+            f'#define {M}GAIN_DIGEST "{(self.ir.gain and self.ir.gain.digest) or ""}"',
             f"#define {M}HAS_OBSERVER_GAIN {int(self.gain is not None)}",
             "",
             "/* Status codes. */",
