@@ -5,14 +5,12 @@ types, doc). :mod:`bgc.codegen.c_module` prints the header's prototypes and the 
 definition signatures from it, :mod:`bgc.codegen.c_loader` builds the ctypes bindings from it,
 and a test checks the function table of ``docs/generated-code.md`` against it. ``{m}`` in a
 type stands for the model's prefix (``<name>_``). The model-independent numerics are the C
-runtime in ``c_runtime/`` (package data), pasted into every generated source; its version is
-:data:`RUNTIME_VERSION`.
+runtime in ``c_runtime/`` (package data), pasted into every generated source (:data:`RUNTIME_TEXT`).
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,9 +18,8 @@ from pathlib import Path
 #: The runtime's files, in the order they are pasted into ``<name>_residuals.c``.
 _RUNTIME = Path(__file__).with_name("c_runtime")
 RUNTIME_FILES = (_RUNTIME / "bgc_runtime.h", _RUNTIME / "bgc_runtime.c")
-#: The runtime's text and its version (the hash of its text).
+#: The runtime's text, as pasted.
 RUNTIME_TEXT = "".join(path.read_text(encoding="utf-8") for path in RUNTIME_FILES)
-RUNTIME_VERSION = hashlib.sha256(RUNTIME_TEXT.encode()).hexdigest()[:16]
 
 #: The dimensions ``<name>_dimensions()`` returns, in order (also ``<NAME>_<dimension>``).
 _UNSTABLE = (

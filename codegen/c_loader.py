@@ -24,7 +24,7 @@ import numpy as np
 
 from bgc.bondgraph.errors import CompileError, CResidualError
 
-from .c_interface import DIMENSIONS, FUNCTIONS, RUNTIME_VERSION
+from .c_interface import DIMENSIONS, FUNCTIONS
 from .c_interface import STATUS as C_STATUS
 
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
@@ -46,7 +46,8 @@ def generated_file(outdir: Path, name: str | None, suffix: str) -> Path:
 
 
 def _library(source: Path, cache: Path) -> Path:
-    key = source.read_bytes() + f"{CFLAGS} runtime {RUNTIME_VERSION}".encode()
+    # the source holds the pasted runtime, so a new runtime is a new key
+    key = source.read_bytes() + " ".join(CFLAGS).encode()
     digest = hashlib.sha256(key).hexdigest()[:16]
     target = cache / f"{source.stem}_{digest}.so"
     if target.exists():

@@ -25,11 +25,10 @@ from .c_interface import (
     DIMENSIONS,
     FUNCTIONS,
     RUNTIME_TEXT,
-    RUNTIME_VERSION,
     STATUS,
     CFunction,
 )
-from .ir import ResidualKernels, SlotTable
+from .ir import ResidualKernels, SlotTable, runtime_version
 from .kernels import Kernel
 from .printing import ExpressionPrinter
 from .runtime import backward_weights
@@ -224,7 +223,7 @@ class CModule:
             "Do not edit. */",
             f'#include "{self.name}_residuals.h"',
             "",
-            f"/* --- the bgc C runtime {RUNTIME_VERSION} (codegen/c_runtime), pasted --- */",
+            f"/* --- the bgc C runtime {runtime_version()[:16]} (codegen/c_runtime), pasted --- */",
             f"#define BGC_RT(name) {m}rt_##name",
             *self._features(),
             RUNTIME_TEXT.rstrip(),

@@ -1,9 +1,9 @@
 """Golden files of the generated code for the example, with bgc's version masked.
 
-The Python runtime (``codegen/runtime.py``) is pasted verbatim into every module; it is a
-source file of its own, so the golden module holds a marker in its place (the test checks
-that the runtime is there, unchanged), and the digest, which covers the runtime's text, is
-masked.
+The Python runtime (``codegen/runtime.py``) and the C runtime (``codegen/c_runtime/``) are
+pasted verbatim into every module; they are source files of their own, so the golden modules
+hold a marker in their place (the test checks that the runtime is there, unchanged), and the
+digest and the runtime's version, which cover the runtimes' text, are masked.
 
 These catch unintended changes of the generated text (its correctness is tested elsewhere:
 against evalf(30), the in-process path, simulations and the C compiler). After an intended
@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 import bgc
+from bgc.codegen.c_interface import RUNTIME_TEXT
 from bgc.codegen.python_module import RUNTIME
 from bgc.pipeline import render, run
 
@@ -29,6 +30,7 @@ GOLDEN = Path(__file__).with_name("golden")
 NAME = "single_link_manipulator"
 FILES = [f"{NAME}_residuals.py", f"{NAME}_residuals.h", f"{NAME}_residuals.c"]
 PYTHON_RUNTIME = RUNTIME.read_text(encoding="utf-8").rstrip()
+C_RUNTIME = RUNTIME_TEXT.rstrip()
 
 
 def _masked(text: str) -> str:
@@ -40,6 +42,8 @@ def _masked(text: str) -> str:
     """
     text = re.sub(re.escape(f"bgc {bgc.__version__}"), "bgc <version>", text)
     text = text.replace(PYTHON_RUNTIME, "# <codegen/runtime.py, verbatim>")
+    text = text.replace(C_RUNTIME, "/* <codegen/c_runtime, verbatim> */")
+    text = re.sub(r"the bgc C runtime [0-9a-f]{16} ", "the bgc C runtime <version> ", text)
     text = re.sub(r"^DIGEST = .*$", "DIGEST = <masked>", text, flags=re.M)
     text = re.sub(r'^(#define \w+_)(?<!GAIN_)DIGEST ".*"$', r"\1DIGEST <masked>", text, flags=re.M)
     text = re.sub(r"^(OBSERVER_GAIN|OBSERVER_P) = .*$", r"\1 = <masked>", text, flags=re.M)
@@ -58,7 +62,8 @@ def files() -> dict[str, str]:
 
 @pytest.mark.parametrize("file", FILES)
 def test_generated_code_matches_the_golden_file(files, file):
-    assert file.endswith((".h", ".c")) or PYTHON_RUNTIME in files[file]
+    runtime = {".py": PYTHON_RUNTIME, ".c": C_RUNTIME}.get(Path(file).suffix, "")
+    assert runtime in files[file]
     text = _masked(files[file])
     golden = GOLDEN / file
     if os.environ.get("BGC_UPDATE_GOLDEN"):
