@@ -27,8 +27,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check bgc bondgraph codegen synthesis tests benchmarks
-	$(BIN)/ruff format --check bgc bondgraph codegen synthesis tests benchmarks
+	$(BIN)/ruff check bgc bondgraph codegen synthesis simulation tests benchmarks
+	$(BIN)/ruff format --check bgc bondgraph codegen synthesis simulation tests benchmarks
 	$(BIN)/mypy
 
 bench: $(STAMP)

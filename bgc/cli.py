@@ -3,6 +3,7 @@
 ``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
 ``bgc observer MODEL [--form F] [--objective O] [--beta B] [--lambda LAM] [--json]``,
 ``bgc calibrate MODEL DATA [-o FILE] [--margin M] [--samples L] [--t0 K] [--form F]``,
+``bgc simulate MODEL [--scenario NAME ...] [-o OUTDIR] [--format npz|csv] [--no-plots]``,
 ``bgc generate chain N [--velocity-sensors] [--cell-parameters]``. Exit status: 0 success,
 2 invalid input (nothing written), 3 a valid model whose problem has no solution.
 User errors are printed without a traceback; a bug in bgc keeps its traceback.
@@ -133,6 +134,43 @@ def _parser() -> argparse.ArgumentParser:
         default="linear",
         help="the EARR and IEARR form the detector will run (default linear)",
     )
+    simulate = commands.add_parser(
+        "simulate",
+        help="run the model's scenarios: simulate the plant, run the detectors, evaluate",
+    )
+    simulate.add_argument("model", type=Path)
+    simulate.add_argument(
+        "--scenario",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a scenario to run (repeatable; default all; the fault-free scenarios its "
+        "thresholds come from run too)",
+    )
+    simulate.add_argument(
+        "-o", "--outdir", type=Path, help="output folder (default build/<name>/scenarios/)"
+    )
+    simulate.add_argument(
+        "--format", choices=("npz", "csv"), default="npz", help="time-series files (npz)"
+    )
+    simulate.add_argument("--no-plots", action="store_true", help="write no figures")
+    simulate.add_argument(
+        "--form",
+        choices=("linear", "exact"),
+        default="linear",
+        help="the detector's EARR and IEARR form (default linear)",
+    )
+    simulate.add_argument("--calibration", type=Path, help="thresholds from a bgc calibrate file")
+    simulate.add_argument(
+        "--rtol", type=float, default=1e-8, help="the integrator's relative tolerance (1e-8)"
+    )
+    simulate.add_argument(
+        "--atol",
+        type=float,
+        help="the integrator's absolute tolerance in the states' units (default: each "
+        "state's own, 1e-3 x rtol x its largest magnitude over a first pass)",
+    )
+    simulate.add_argument("-q", "--quiet", action="store_true", help="no progress, no summary")
     check = commands.add_parser("check", help="validate a model and report its problems")
     check.add_argument("model", type=Path)
     generate = commands.add_parser("generate", help="print a generated model (YAML)")
@@ -289,13 +327,121 @@ def _calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+class _Bar:
+    """A progress bar on stderr for runs longer than a second (a terminal only)."""
+
+    def __init__(self, quiet: bool):
+        self.show = not quiet and sys.stderr.isatty()
+        self.started = time.perf_counter()
+
+    def __call__(self, name: str, done: int, total: int) -> None:
+        if not self.show or time.perf_counter() - self.started < PROGRESS_AFTER:
+            return
+        width = 30
+        filled = width * done // max(total, 1)
+        text = f"\rbgc: [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {name}"
+        print(f"{text:<78}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from bgc.pipeline import COMPILE, run, write_outputs
+    from bgc.simulation.output import study_files
+    from bgc.simulation.study import study
+
+    for flag in ("rtol", "atol"):
+        if getattr(args, flag) is not None:
+            _positive(flag, getattr(args, flag))
+    compiled = run(args.model, (*COMPILE, "ir"))
+    calibration = None
+    if args.calibration is not None:
+        calibration = _read_calibration(args.calibration, compiled)
+    if not args.no_plots:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise BgcError(
+                "figures need matplotlib (pip install 'bgc[plots]'); or pass --no-plots"
+            ) from None
+    result = study(
+        compiled,
+        args.scenario,
+        form=args.form,
+        calibration=calibration,
+        rtol=args.rtol,
+        atol=args.atol,
+        progress=_Bar(args.quiet),
+    )
+    files = study_files(result, args.format, not args.no_plots)
+    outdir = args.outdir or Path("build") / compiled.model.name / "scenarios"
+    try:
+        write_outputs(files, outdir)
+    except OSError as exc:
+        raise BgcError(f"cannot write to {outdir}: {exc.strerror or exc}") from None
+    if not args.quiet:
+        for line in _scenario_lines(result):
+            print(line)
+        print(f"wrote {len(files)} files to {outdir} (report: scenarios.md)")
+    for reason in compiled.no_solution:
+        print(f"bgc: no solution: {reason}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _read_calibration(path: Path, compiled) -> dict:
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise BgcError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise BgcError(f"{path}: not JSON: {exc}") from None
+    if not isinstance(record, dict) or record.get("format") != "bgc-calibration/1":
+        raise BgcError(f"{path}: not a bgc calibration file (format bgc-calibration/1)")
+    if record.get("model") != compiled.model.name:
+        raise BgcError(
+            f"{path}: calibrated for the model {record.get('model')!r}, not {compiled.model.name!r}"
+        )
+    return record
+
+
+def _scenario_lines(result) -> list[str]:
+    lines = []
+    for r in result.results:
+        s = r.scenario
+        parts = []
+        for family, rows in r.evaluation.items():
+            for row, entry in rows.items():
+                if s.faults:
+                    delay = entry.get("delay")
+                    parts.append(
+                        f"{family} {row} "
+                        + ("missed" if delay is None else f"{delay * 1e3:.1f} ms")
+                    )
+                else:
+                    parts.append(f"{family} {row} {entry.get('false_alarms', '-')} false")
+        kind = "detection delay" if s.faults else "false alarms"
+        lines.append(f"{s.name}: {kind}: " + ", ".join(parts))
+    return lines
+
+
 def _check(args: argparse.Namespace) -> int:
     from bgc.pipeline import has_design_sections, run
 
     compiled = run(args.model, "equations")
     model, equations = compiled.model, compiled.equations
     if has_design_sections(model):  # bind and check them, without solving the LMI
-        run(compiled, "observer", design=False)
+        compiled = run(compiled, "observer", design=False)
+    if model.sections.scenarios:  # bind each scenario to the plant
+        from bgc.bondgraph.errors import Problem
+        from bgc.simulation.signals import bind
+
+        compiled = run(compiled, "plant")
+        problems: list[Problem] = []
+        for scenario in model.sections.scenarios:
+            try:
+                bind(scenario, compiled)
+            except ModelError as exc:
+                problems += exc.problems
+        if problems:
+            raise ModelError(problems)
     print(
         f"{args.model}: valid ({len(model.elements)} elements, {len(model.bonds)} bonds, "
         f"{len(equations.states)} states)"
@@ -318,6 +464,7 @@ _COMMANDS = {
     "check": _check,
     "observer": _observer,
     "calibrate": _calibrate,
+    "simulate": _simulate,
     "generate": _generate,
 }
 

@@ -418,8 +418,9 @@ def generated_python(compiled: Compiled) -> str:
     return python_module(run(compiled, "ir").kernels)
 
 
-def write_outputs(files: Mapping[str, str], outdir: Path) -> None:
-    """Write files into ``outdir`` through a temporary folder, then move them in place.
+def write_outputs(files: Mapping[str, str | bytes], outdir: Path) -> None:
+    """Write files (text, or bytes for binary files) into ``outdir`` through a temporary
+    folder, then move them in place.
 
     Nothing is written unless every file could be rendered. A new ``outdir``
     appears whole at once; in an existing one each file is replaced whole (other
@@ -430,8 +431,11 @@ def write_outputs(files: Mapping[str, str], outdir: Path) -> None:
         raise NotADirectoryError(20, "exists and is not a folder", str(outdir))
     staging = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
     try:
-        for name, text in files.items():
-            (staging / name).write_text(text, encoding="utf-8")
+        for name, content in files.items():
+            if isinstance(content, bytes):
+                (staging / name).write_bytes(content)
+            else:
+                (staging / name).write_text(content, encoding="utf-8")
         if not outdir.exists():
             staging.rename(outdir)  # the whole folder appears at once
             return

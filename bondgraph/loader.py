@@ -34,7 +34,6 @@ from .spec import (
     INVALID,
     MODEL_SECTIONS,
     PARAMETER,
-    RESERVED_SECTIONS,
     TEXT,
     Add,
     choice,
@@ -177,7 +176,9 @@ def build_model(doc: Any, file: str) -> Model:
     bonds, found_bonds = read_bonds(doc, elements)
     by_id = elements.by_id
     names = set(p.name for p in parameters.parameters)
-    sections, found_sections = read_sections(doc, by_id, names, set(elements.symbols))
+    sections, found_sections = read_sections(
+        doc, by_id, names, set(elements.symbols), inputs.names, Path(file).parent
+    )
     problems = (
         *found,
         *found_parameters,
@@ -200,7 +201,6 @@ def build_model(doc: Any, file: str) -> Model:
         elements=elements.elements,
         bonds=bonds.bonds,
         symbols=elements.symbols,
-        reserved={k: _plain(doc[k]) for k in RESERVED_SECTIONS if k in doc},
         sections=sections,
         warnings=warnings(doc, parameters, inputs, elements),
         input_units=dict(inputs.units or {}),
@@ -249,18 +249,14 @@ def read_document(doc: LocatedMap) -> tuple[tuple[str, str], tuple[Found, ...]]:
 def warnings(
     doc: LocatedMap, parameters: Parameters, inputs: Inputs, elements: Elements
 ) -> tuple[str, ...]:
-    """Reserved sections, design sections without an observer, unused parameters and inputs.
+    """Design sections without an observer, unused parameters and inputs.
 
     Returns
     -------
     tuple of str
         The warnings, in that order.
     """
-    found = [
-        f"section '{k}' is reserved for a later version of bgc and is not used yet"
-        for k in RESERVED_SECTIONS
-        if k in doc
-    ]
+    found: list[str] = []
     if "observer" not in doc:
         found += [
             f"section '{k}' is checked but not used without an 'observer' section"
@@ -281,17 +277,6 @@ def warnings(
         if u not in used:
             found.append(f"input '{u}' is not used by any element")
     return tuple(found)
-
-
-def _plain(node: Any) -> Any:
-    """ruamel containers -> plain dicts, lists and scalars."""
-    if isinstance(node, Mapping):
-        return {str(k): _plain(v) for k, v in node.items()}
-    if isinstance(node, list):
-        return [_plain(v) for v in node]
-    if isinstance(node, str):
-        return str(node)
-    return node
 
 
 # --- parameters and inputs ---------------------------------------------------------------

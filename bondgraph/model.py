@@ -5,9 +5,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import sympy
+
+if TYPE_CHECKING:
+    from .scenarios import Scenario
 
 from .elements import ElementType, Family
 
@@ -194,6 +197,8 @@ class Sections:
     initial: Initial | None = None
     observer: ObserverSpec | None = None
     detection: Detection | None = None
+    #: The ``scenarios`` section (:class:`bgc.bondgraph.scenarios.Scenario`), in file order.
+    scenarios: tuple[Scenario, ...] = ()
     #: Where each section starts.
     lines: Mapping[str, int | None] = field(default_factory=dict)
 
@@ -217,11 +222,10 @@ class Model:
         In file order.
     symbols : mapping of str to sympy.Symbol
         Every name an expression may use: parameters, inputs, signals and ``t``.
-    reserved : mapping of str to object
-        Sections reserved for later versions (``scenarios``), as plain data.
     sections : Sections
-        The observer-design and detection sections (``faults``, ``disturbances``,
-        ``initial``, ``observer``, ``detection``), checked for structure.
+        The observer-design, detection and scenario sections (``faults``,
+        ``disturbances``, ``initial``, ``observer``, ``detection``, ``scenarios``), checked
+        for structure.
     warnings : tuple of str
     input_units : mapping of str to str
         The declared units of inputs.
@@ -235,7 +239,6 @@ class Model:
     elements: tuple[Element, ...]
     bonds: tuple[Bond, ...]
     symbols: Mapping[str, sympy.Symbol]
-    reserved: Mapping[str, object] = field(default_factory=dict)
     sections: Sections = field(default_factory=Sections)
     warnings: tuple[str, ...] = ()
     #: Units of the inputs that declare one (``inputs: [{name, unit}]``).

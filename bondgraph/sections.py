@@ -1,5 +1,6 @@
-"""The observer-design and detection sections of a model: ``faults``, ``disturbances``,
-``initial``, ``observer``, ``detection``.
+"""The observer-design, detection and scenario sections of a model: ``faults``,
+``disturbances``, ``initial``, ``observer``, ``detection``, ``scenarios`` (the last read by
+:mod:`bgc.bondgraph.scenarios`).
 
 :func:`read_sections` checks them against their tables (:mod:`bgc.bondgraph.spec`; the
 ``observer`` keys are the synthesis' vocabulary, :mod:`bgc.synthesis.vocabulary`) and against
@@ -27,6 +28,7 @@ from typing import Any
 
 from bgc.synthesis.vocabulary import OBSERVER
 
+from . import scenarios as scenario_spec
 from .elements import Family
 from .errors import did_you_mean
 from .expr import RESERVED_NAMES, is_identifier
@@ -66,6 +68,10 @@ SCHEMA_TABLES: Mapping[str, Table] = {
     "properties/initial": INITIAL,
     "properties/observer": OBSERVER,
     "properties/detection": DETECTION,
+    "properties/scenarios/items": scenario_spec.SCENARIO,
+    "$defs/signalFile": scenario_spec.SIGNAL_FILE,
+    "$defs/faultEvent": scenario_spec.FAULT_EVENT,
+    "$defs/noise": scenario_spec.NOISE,
 }
 SCHEMA_FILE = Path(__file__).with_name("schema") / "model.schema.json"
 
@@ -222,6 +228,8 @@ def read_sections(
     elements: Mapping[str, Element],
     parameters: set[str],
     taken: set[str],
+    inputs: tuple[str, ...] = (),
+    base: Path = Path("."),
 ) -> tuple[Sections, tuple[tuple[int | None, str, str], ...]]:
     """Check and read the observer-design sections of a model document.
 
@@ -235,6 +243,10 @@ def read_sections(
         Parameter names.
     taken : set of str
         Every name already used by the model (entry names must differ).
+    inputs : tuple of str
+        The model's inputs (what scenarios drive).
+    base : Path
+        The folder of the model file (file signals of scenarios are relative to it).
 
     Returns
     -------
@@ -260,7 +272,22 @@ def read_sections(
     if "detection" in doc:
         detection = _detection(doc["detection"], lines["detection"], detectors, add)
     faults, disturbances = channels["faults"], channels["disturbances"]
-    sections = Sections(faults, disturbances, initial, observer, detection, lines)
+    scenarios: tuple[scenario_spec.Scenario, ...] = ()
+    if "scenarios" in doc:
+        scenarios = scenario_spec.read_scenarios(
+            doc["scenarios"],
+            lines["scenarios"],
+            inputs=inputs,
+            outputs=tuple(sorted(detectors, key=list(elements).index)),
+            parameters=parameters,
+            faults=faults,
+            disturbances=disturbances,
+            dt=detection.dt if detection is not None else None,
+            initial=initial,
+            base=base,
+            add=add,
+        )
+    sections = Sections(faults, disturbances, initial, observer, detection, scenarios, lines)
     return sections, tuple(found)
 
 

@@ -419,10 +419,9 @@ POINT = Kind(
 
 FORMAT_VERSION = 1
 
-#: The top-level sections; the first seven describe the bond graph, the observer design and
-#: detection sections follow (read by :mod:`bgc.bondgraph.sections`), ``scenarios`` is
-#: reserved (kept, not checked, warned about). Each section is described in its own subschema
-#: of the schema file.
+#: The top-level sections; the first seven describe the bond graph, the observer design,
+#: detection and scenario sections follow (read by :mod:`bgc.bondgraph.sections`). Each
+#: section is described in its own subschema of the schema file.
 DOCUMENT = Table(
     tuple(
         Key(name, Kind("", {"const": FORMAT_VERSION}) if name == "bgc" else CHECKED_THERE, "")
@@ -434,10 +433,9 @@ DOCUMENT = Table(
     unknown="unknown section{hint}; expected one of {keys}",
     required=("bgc", "name", "elements", "bonds"),
 )
-#: The sections of the bond graph itself, the design sections and the reserved ones.
+#: The sections of the bond graph itself, and the design, detection and scenario sections.
 MODEL_SECTIONS = DOCUMENT.names[:7]
-DESIGN_SECTIONS = DOCUMENT.names[7:12]
-RESERVED_SECTIONS = DOCUMENT.names[12:]
+DESIGN_SECTIONS = DOCUMENT.names[7:]
 
 PARAMETER = Table(
     (

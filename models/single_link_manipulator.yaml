@@ -47,3 +47,46 @@ faults:
   Q2: [[0, 0.01], [0.001, 0]]
 initial: {x: [0, 0, 0, 0], x_hat: [0, 0, 0, 0]}
 observer: {form: dilated, objective: min-mu, beta: 1, lambda: 0.2}
+
+# Detection (paper sec. 4): t0 = 80 samples, L_w = 1000 samples, dt = 1e-4 s. The sliding
+# IEARR window T and the threshold margin are ours (the paper gives neither; ERRATA 17).
+detection: {dt: 1.0e-4, t0: 80, L_w: 1000, T: 0.5, margin: 1.2}
+
+# The paper's five scenarios (sec. 4) with the disturbances (79). Ours, as the paper does not
+# state them (ERRATA 17): the input u, the run length, the initial state (zero), the pulse's
+# width, that f1 (Q1's column k_tau) is the actuator fault, and the friction fault's profile
+# (B ramps to three times its value), which acts on the parameter B in the nonlinear
+# equations; the noise seeds.
+scenarios:
+  - name: fault_free
+    description: fault free, with disturbances (Figs 6-7, Table 2)
+    duration: 10
+    inputs: {u: "2*sin(t)"}
+    disturbances: &d79 {d1: "5*sin(10*t)", d2: "2*sin(10*t)", d3: "sin(20*t)"}
+  - name: actuator_pulse
+    description: abrupt actuator fault, a unit pulse at t = 6 s (Figs 8-9)
+    duration: 10
+    inputs: {u: "2*sin(t)"}
+    disturbances: *d79
+    faults: [{fault: f1, profile: pulse, start: 6, width: 0.5, size: 1}]
+  - name: friction
+    description: gradual component fault, extra motor friction (Figs 10-12)
+    duration: 10
+    inputs: {u: "2*sin(t)"}
+    disturbances: *d79
+    faults: [{parameter: B, profile: ramp, start: 4, end: 8, size: 9.2e-3}]
+  - name: fault_free_noise
+    description: fault free, with disturbances and 2 % measurement noise (Fig 13)
+    duration: 10
+    inputs: {u: "2*sin(t)"}
+    disturbances: *d79
+    noise: {all: {relative: 2%}}
+    seed: 4
+  - name: actuator_pulse_noise
+    description: the actuator pulse with disturbances and 2 % measurement noise (Fig 14)
+    duration: 10
+    inputs: {u: "2*sin(t)"}
+    disturbances: *d79
+    faults: [{fault: f1, profile: pulse, start: 6, width: 0.5, size: 1}]
+    noise: {all: {relative: 2%}}
+    seed: 5

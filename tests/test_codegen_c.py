@@ -609,8 +609,11 @@ def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
     compiled = run(MODELS / "single_link_manipulator.yaml")
     ir = residual_kernels(compiled.plant, compiled.diagnosis, certified(compiled))
     assert ir.exact_window is not None
+    # without the example's default window (detection.T), so that "exact" without a
+    # window streams the EARR alone
+    info = dataclasses.replace(ir.info, detection={**ir.info.detection, "T": None})
     ir = dataclasses.replace(
-        ir, exact_window=dataclasses.replace(ir.exact_window, poly=None, degree=0)
+        ir, info=info, exact_window=dataclasses.replace(ir.exact_window, poly=None, degree=0)
     )
     out = tmp_path / "out"
     out.mkdir()

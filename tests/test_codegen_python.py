@@ -630,11 +630,8 @@ def test_calibrate_for_the_exact_form(generated, tmp_path):
     t, y, u = _healthy_run(compiled, t_end=1.0)
     _write_csv(tmp_path / "healthy.csv", t, y, u)
     model = tmp_path / "windowed.yaml"  # the example with an IEARR window of 50 samples
-    model.write_text(
-        (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
-        + "\ndetection: {T: 0.05}\n",
-        encoding="utf-8",
-    )
+    example = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
+    model.write_text(example.split("# Detection")[0] + "detection: {T: 0.05}\n", encoding="utf-8")
     output = tmp_path / "exact.json"
     assert (
         main(

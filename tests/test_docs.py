@@ -398,7 +398,7 @@ def test_every_command_and_option_is_documented():
     code = _code_text(markdown)
     parser = _parser()
     commands = dict(_commands(parser))
-    assert set(commands) == {"compile", "check", "observer", "calibrate", "generate"}
+    assert set(commands) == {"compile", "check", "observer", "calibrate", "simulate", "generate"}
     missing = [t for t in _arguments(parser) if not _in_code(t, code)]
     for name, subparser in commands.items():
         if not re.search(rf"^#+ `bgc {name}`", markdown, flags=re.M):
@@ -433,9 +433,9 @@ def test_the_error_example_is_real_output(tmp_path: Path, capsys):
     model = tmp_path / "bad.yaml"
     model.write_text(_fenced_block(lines, start + 1, "yaml") + "\n", encoding="utf-8")
     shown = markdown.split("this `bad.yaml`", 1)[1].split("\n    bgc: ", 1)[1]
-    shown_lines = ["bgc: " + shown.splitlines()[0]] + [
-        line[4:] for line in shown.splitlines()[1:] if line.startswith("      ")
-    ]
+    block = shown.splitlines()[1:]
+    block = block[: next((i for i, line in enumerate(block) if not line.strip()), len(block))]
+    shown_lines = ["bgc: " + shown.splitlines()[0]] + [line[4:] for line in block]
     assert main(["check", str(model)]) == EXIT_INVALID
     printed = capsys.readouterr().err.replace(str(model), "bad.yaml").splitlines()
     assert printed == shown_lines

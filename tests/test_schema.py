@@ -18,7 +18,7 @@ from typing import Any
 import jsonschema
 import pytest
 
-from bgc.bondgraph import expr, loader, sections, spec
+from bgc.bondgraph import expr, loader, scenarios, sections, spec
 from bgc.bondgraph.elements import TYPE_NAMES
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.generators import chain_model_text
@@ -146,7 +146,7 @@ def test_top_level_sections_match_the_spec():
     assert SCHEMA["additionalProperties"] is False
     assert set(SCHEMA["required"]) == {"bgc", "name", "elements", "bonds"}
     assert SCHEMA["properties"]["bgc"]["const"] == spec.FORMAT_VERSION
-    assert spec.RESERVED_SECTIONS == ("scenarios",)
+    assert spec.DESIGN_SECTIONS[-1] == "scenarios"
     parameter = SCHEMA["$defs"]["parameter"]
     assert set(parameter["properties"]) == {"value", "unit", "description", "uncertainty"}
 
@@ -313,15 +313,13 @@ def test_valid_variants_are_accepted_by_both(line: str):
     assert _loads(text)
 
 
-def test_empty_sections_and_reserved_sections():
+def test_empty_sections():
     document = _rc()
     document["parameters"] = None
     document["inputs"] = None
     document["elements"]["src"]["effort"] = 1
     document["elements"]["r"]["resistance"] = 2
     document["elements"]["c"]["capacitance"] = 3
-    for section in spec.RESERVED_SECTIONS:
-        document[section] = {"anything": [1, 2, 3]}
     assert _errors(document) == []
     assert _loads(json.dumps(document))
 
@@ -396,8 +394,15 @@ def _documented_key_tables() -> list[dict[str, dict[str, str]]]:
 
 @pytest.mark.parametrize(
     ("first", "table"),
-    [("bgc", spec.DOCUMENT), ("form", vocabulary.OBSERVER), ("dt", spec.DETECTION)],
-    ids=["top level", "observer", "detection"],
+    [
+        ("bgc", spec.DOCUMENT),
+        ("form", vocabulary.OBSERVER),
+        ("dt", spec.DETECTION),
+        ("name", scenarios.SCENARIO),
+        ("file", scenarios.SIGNAL_FILE),
+        ("fault", scenarios.FAULT_EVENT),
+    ],
+    ids=["top level", "observer", "detection", "scenario", "signal file", "fault event"],
 )
 def test_documented_key_tables_match_the_spec(first: str, table: spec.Table):
     """The docs list every key in the spec's order, with its default and whether required."""

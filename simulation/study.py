@@ -1,0 +1,219 @@
+"""A model's scenarios end to end: simulate, add noise, detect, set thresholds, evaluate.
+
+:func:`study` runs the chain for the scenarios asked for (and the fault-free scenarios their
+thresholds come from). Each threshold is ``detection.margin`` times the largest J_L of its
+residual over the reference runs: the fault-free scenarios with noise for a scenario with
+noise, those without for one without (all fault-free scenarios when there is none of the
+same kind), as the paper sets Table 2 from its fault-free run; or the thresholds of a
+calibration file (``bgc calibrate``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from bgc.bondgraph.errors import BgcError
+from bgc.bondgraph.scenarios import Scenario
+from bgc.codegen import load_python
+from bgc.pipeline import Compiled, generated_python
+
+from .detect import FAMILIES, Detected, Settings, evaluate, residuals, settings_of, sup
+from .plant import METHOD, RTOL, PlantRun, add_noise, simulate_plant
+from .signals import Bound, bind
+
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True, eq=False)
+class Result:
+    """One scenario's run: the plant, the measured outputs (with noise), the noise's
+    standard deviations, what the detectors gave and the evaluation against thresholds."""
+
+    scenario: Scenario
+    bound: Bound
+    plant: PlantRun
+    y: np.ndarray
+    noise_std: np.ndarray
+    detected: Detected
+    thresholds: Mapping[str, Mapping[str, float]]
+    threshold_source: str
+    evaluation: Mapping[str, Mapping[str, dict[str, Any]]]
+
+
+@dataclass(frozen=True, eq=False)
+class Study:
+    """The results of the scenarios run, in the model's order, and the module's facts."""
+
+    model: str
+    digest: str
+    settings: Mapping[str, Settings]
+    results: tuple[Result, ...]
+    requested: tuple[str, ...]
+    margin: float
+    integrator: Mapping[str, Any]
+    #: The model's inputs and outputs (the columns of ``u_signal`` and ``y``).
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+
+
+def generated_module(compiled: Compiled) -> ModuleType:
+    """The model's generated numpy module (what a user deploys), imported by path."""
+    with tempfile.TemporaryDirectory() as scratch:
+        path = Path(scratch) / f"{compiled.model.name}_residuals.py"
+        path.write_text(generated_python(compiled), encoding="utf-8")
+        return load_python(scratch, compiled.model.name)
+
+
+def _fault_end(scenario: Scenario) -> float | None:
+    """When a scenario's faults stop acting: the last pulse's end when every fault is a
+    pulse, else None (they last to the end of the run)."""
+    if scenario.faults and all(f.profile == "pulse" for f in scenario.faults):
+        return max(f.start + (f.width or 0.0) for f in scenario.faults)
+    return None
+
+
+def _references(scenario: Scenario, fault_free: Sequence[Scenario]) -> tuple[Scenario, ...]:
+    same = tuple(s for s in fault_free if bool(s.noise) == bool(scenario.noise))
+    return same or tuple(fault_free)
+
+
+def study(
+    compiled: Compiled,
+    names: Sequence[str] = (),
+    *,
+    form: str = "linear",
+    calibration: Mapping[str, Any] | None = None,
+    rtol: float = RTOL,
+    atol: float | None = None,
+    method: str = METHOD,
+    progress: Progress | None = None,
+) -> Study:
+    """Run the scenarios ``names`` (all the model's when empty).
+
+    Raises
+    ------
+    BgcError
+        An unknown scenario name, or a model without scenarios.
+    ModelError
+        A scenario that does not fit the plant.
+    NoSolutionError
+        The plant's integration failed.
+    """
+    scenarios = compiled.model.sections.scenarios
+    if not scenarios:
+        raise BgcError(f"{compiled.model.name}: the model has no scenarios section")
+    by_name = {s.name: s for s in scenarios}
+    unknown = [n for n in names if n not in by_name]
+    if unknown:
+        raise BgcError(
+            f"no scenario named {', '.join(unknown)}; the model has {', '.join(by_name)}"
+        )
+    requested = tuple(names) or tuple(by_name)
+    fault_free = [s for s in scenarios if s.fault_free]
+    needed = set(requested)
+    if calibration is None:
+        for name in requested:
+            needed |= {s.name for s in _references(by_name[name], fault_free)}
+    order = [s for s in scenarios if s.name in needed]
+    module = generated_module(compiled)
+    if calibration is not None and calibration.get("digest") != module.DIGEST:
+        raise BgcError(
+            f"the calibration file is for another model or version (digest "
+            f"{str(calibration.get('digest'))[:16]}, the model's {module.DIGEST[:16]})"
+        )
+    bound = {s.name: bind(s, compiled) for s in order}  # every binding problem first
+    runs: dict[str, tuple[PlantRun, np.ndarray, np.ndarray, Detected, Settings]] = {}
+    for index, scenario in enumerate(order):
+        if progress is not None:
+            progress(scenario.name, index, len(order))
+        b = bound[scenario.name]
+        plant = simulate_plant(module, b, rtol, atol, method)
+        std = _noise_std(module, b, plant, compiled, rtol, atol, method)
+        y = add_noise(plant.y, std, scenario.seed)
+        settings = settings_of(module, scenario.dt, form, tuple(b.x_hat0))
+        detected = residuals(module, plant.t, y, plant.u, plant.u_signal, settings)
+        runs[scenario.name] = (plant, y, std, detected, settings)
+    if progress is not None:
+        progress("", len(order), len(order))
+    margin = float(module.DETECTION["margin"])
+    results = []
+    for scenario in order:
+        plant, y, std, detected, settings = runs[scenario.name]
+        if calibration is not None:
+            thresholds = {k: dict(v) for k, v in calibration["thresholds"].items()}
+            source = "calibration file"
+        else:
+            references = _references(scenario, fault_free)
+            thresholds = _thresholds([runs[r.name][3] for r in references], margin)
+            source = f"{margin:g} x sup J_L over " + ", ".join(r.name for r in references)
+        evaluation = {
+            name: evaluate(
+                family, thresholds.get(name, {}), plant.t, scenario.onset, _fault_end(scenario)
+            )
+            for name, family in detected.families.items()
+        }
+        results.append(
+            Result(
+                scenario,
+                bound[scenario.name],
+                plant,
+                y,
+                std,
+                detected,
+                thresholds,
+                source,
+                evaluation,
+            )
+        )
+    return Study(
+        compiled.model.name,
+        str(module.DIGEST),
+        {name: run[4] for name, run in runs.items()},
+        tuple(results),
+        requested,
+        margin,
+        {"method": method, "rtol": rtol, "atol": "per state" if atol is None else atol},
+        tuple(module.SIGNAL_INPUTS),
+        tuple(module.OUTPUTS),
+    )
+
+
+def _thresholds(references: Sequence[Detected], margin: float) -> dict[str, dict[str, float]]:
+    """margin x the largest J_L of each residual over the reference runs."""
+    thresholds: dict[str, dict[str, float]] = {}
+    for family in FAMILIES:
+        present = [d.families[family] for d in references if family in d.families]
+        if not present:
+            continue
+        largest = np.nanmax(np.vstack([sup(f.J) for f in present]), axis=0)
+        thresholds[family] = {
+            row: margin * float(v)
+            for row, v in zip(present[0].rows, largest, strict=True)
+            if np.isfinite(v)
+        }
+    return thresholds
+
+
+def _noise_std(module, b: Bound, plant: PlantRun, compiled, rtol, atol, method) -> np.ndarray:
+    """Each output's noise standard deviation: absolute, or relative to the peak-to-peak
+    range of the output over the same scenario without faults (and without noise)."""
+    outputs = list(module.OUTPUTS)
+    std = np.zeros(len(outputs))
+    if not b.scenario.noise:
+        return std
+    clean = plant
+    if any(n.relative is not None for n in b.scenario.noise) and b.scenario.faults:
+        healthy = bind(replace(b.scenario, faults=()), compiled)
+        clean = simulate_plant(module, healthy, rtol, atol, method)
+    span = np.ptp(clean.y, axis=0)
+    for noise in b.scenario.noise:
+        j = outputs.index(noise.output)
+        std[j] = noise.std if noise.std is not None else (noise.relative or 0.0) * span[j]
+    return std
