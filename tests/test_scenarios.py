@@ -27,7 +27,6 @@ from bgc.simulation.study import generated_module, study
 
 from .conftest import MODELS
 
-
 R, C = 1.0e3, 1.0e-6  # ohm, farad: tau = 1 ms
 TAU = R * C
 
