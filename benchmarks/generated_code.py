@@ -127,8 +127,9 @@ int main(int argc, char **argv)
     double *y = malloc(n * @NY@ * sizeof *y), *u = malloc(n * @NU@ * sizeof *u);
     double *keep = malloc(@NAME@_detector_work_size(samples, window) * sizeof *keep);
     double *work = malloc(@NAME@_detector_init_work_size() * sizeof *work);
-    double e[@NY@], r[@NR@], J[@NR@], iearr[@NR@], limits[@NR@], best = 1e30, check = 0.0;
-    int alarm[@NR@], rep;
+    double e[@NY@], r[@NR@], J[@NR@], iearr[@NR@], Jw[@NR@], limits[@NR@], best = 1e30;
+    double check = 0.0;
+    int alarm[@NR@], walarm[@NR@], rep;
     const double gain[] = { @GAIN@ };
     size_t k, j;
     (void)argc;
@@ -146,7 +147,8 @@ int main(int argc, char **argv)
                 @NAME@_detector_init_work_size()) != 0) return 2;
         start = now();
         for (k = 0; k < n; ++k)
-            @NAME@_detector_step(&det, &y[@NY@ * k], &u[@NU@ * k], e, r, J, iearr, limits, alarm);
+            @NAME@_detector_step(&det, &y[@NY@ * k], &u[@NU@ * k], e, r, J, iearr, limits, alarm,
+                    Jw, limits, walarm);
         seconds = now() - start;
         if (seconds < best) best = seconds;
         check += r[0] + J[@NR@ - 1] + iearr[0];
@@ -217,7 +219,8 @@ def _python_detector(
     t = np.arange(max(steps, block)) * MOTOR_DT  # the C driver's signals
     y = np.column_stack([np.sin((30.0 - 10.0 * j) * t + j) for j in range(len(module.OUTPUTS))])
     u = np.column_stack([np.sin(31.4 * t + j) for j in range(len(module.INPUTS))])
-    options = {"window": WINDOW, "thresholds": [1.0] * len(module.ROWS), "form": form}
+    limits = [1.0] * len(module.ROWS)
+    options = {"window": WINDOW, "thresholds": {"earrs": limits, "iearrs": limits}, "form": form}
     detector = module.Detector(MOTOR_DT, **options)
     times = []
     for k in range(steps):

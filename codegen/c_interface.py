@@ -164,8 +164,8 @@ size_t detector_init_work_size(void)
   init.
 
 size_t detector_work_size(size_t samples, size_t window)
-  Doubles the detector keeps: the J_L window of `samples` rows and the IEARR window of `window`
-  + 1 samples (0: no IEARR).
+  Doubles the detector keeps: the J_L window of `samples` rows, and with a window (window > 0)
+  the IEARR window of `window` + 1 samples and the IEARRs' J_L window of `samples` rows.
 
 size_t detector_outside(const {m}detector *det)
   Samples so far whose estimate, or measured outputs, left the operating region (always 0
@@ -184,11 +184,14 @@ int detector_init({m}detector *det, const {m}params *params, double dt, const do
   ENOTAVAIL without EARRs.
 
 int detector_step({m}detector *det, const double *y, const double *u, double *e, double *r,
-    double *J, double *iearr, const double *thresholds, int *alarm)
+    double *J, double *iearr, const double *thresholds, int *alarm, double *J_iearr,
+    const double *iearr_thresholds, int *iearr_alarm)
   One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals'
-  u). Writes e (N_OUTPUTS), r (N_ROWS), J (N_ROWS, NaN until the window is full), iearr (N_ROWS,
-  when not NULL and a window was given; NaN until it is full) and, when thresholds is not NULL,
-  alarm (N_ROWS: J > threshold).
+  u). Writes e (N_OUTPUTS), r (N_ROWS: the EARRs), J (N_ROWS: their J_L, NaN until its window
+  is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold); when not NULL,
+  iearr (N_ROWS: the sliding IEARRs, NaN until their window is full or without a window) and
+  J_iearr (N_ROWS: their J_L over the same samples from t0), and when iearr_thresholds is not
+  NULL, iearr_alarm (N_ROWS: J_iearr > threshold; 0 where J_iearr is NaN).
 """
 _DECLARATOR = re.compile(r"(.*?[ *])(\w+)")
 

@@ -275,16 +275,36 @@ class CDetector:
         rows = max(residuals.n_rows, 1)
         self._e = np.zeros(max(residuals.n_outputs, 1))
         self._rbuf, self._J, self._iearr = np.zeros(rows), np.zeros(rows), np.zeros(rows)
-        self._alarm = (ctypes.c_int * rows)()
+        self._J_iearr = np.zeros(rows)
+        self._alarm, self._iearr_alarm = (ctypes.c_int * rows)(), (ctypes.c_int * rows)()
 
     def step(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
+        """One sample; ``thresholds``: the EARRs' (N_ROWS values), or a mapping kind
+        (``earrs``, ``iearrs``) -> N_ROWS values. The keys of the Python ``Detector.step``."""
         r = self._r
         y = np.ascontiguousarray(np.asarray(y, dtype=float).reshape(r.n_outputs))
         u = np.ascontiguousarray(np.zeros(0) if u is None else np.asarray(u, dtype=float))
-        limits = None if thresholds is None else np.ascontiguousarray(thresholds, dtype=float)
+        given = {} if thresholds is None else thresholds
+        if not isinstance(given, Mapping):
+            given = {"earrs": given}
+        limits, iearr_limits = (
+            None if given.get(kind) is None else np.ascontiguousarray(given[kind], dtype=float)
+            for kind in ("earrs", "iearrs")
+        )
         before = self.outside
         buffers = map(r._p, (self._e, self._rbuf, self._J, self._iearr))
-        r._call("detector_step", self._state, r._p(y), r._p(u), *buffers, r._p(limits), self._alarm)
+        r._call(
+            "detector_step",
+            self._state,
+            r._p(y),
+            r._p(u),
+            *buffers,
+            r._p(limits),
+            self._alarm,
+            r._p(self._J_iearr),
+            r._p(iearr_limits),
+            self._iearr_alarm,
+        )
         result = {
             "e": self._e[: r.n_outputs].copy(),
             "r": self._rbuf[: r.n_rows].copy(),
@@ -292,8 +312,16 @@ class CDetector:
         }
         if self.window:
             result["iearr"] = self._iearr[: r.n_rows].copy()
-        if limits is not None:
-            result["alarm"] = np.array(self._alarm[: r.n_rows], dtype=bool)
+            result["J_iearr"] = self._J_iearr[: r.n_rows].copy()
+        fired = np.zeros(2, dtype=bool)
+        for k, (key, flags, given_limits) in enumerate(
+            (("alarm", self._alarm, limits), ("alarm_iearr", self._iearr_alarm, iearr_limits))
+        ):
+            if given_limits is not None:
+                result[key] = np.array(flags[: r.n_rows], dtype=bool)
+                fired[k] = result[key].any()
+        if limits is not None or iearr_limits is not None:
+            result["fired"] = fired
         result["outside"] = np.array(self.outside > before)
         return result
 

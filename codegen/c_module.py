@@ -627,6 +627,9 @@ class CModule:
             f"    double sum[{one(nr)}];",
             f"    size_t nans[{one(nr)}]; /* NaN squares in the J_L window */",
             "    double *squares; /* caller-owned: samples x N_ROWS doubles */",
+            f"    double iearr_sum[{one(nr)}]; /* J_L of the IEARRs: the same over their squares */",
+            f"    size_t iearr_nans[{one(nr)}];",
+            "    double *iearr_squares; /* caller-owned: samples x N_ROWS doubles (with a window) */",
             f"    double wc[{one(nr * width * (order + 1))}], wb[{one(nr * p)}]; /* IEARR "
             "weights (powers of q) over the window columns, boundary */",
             f"    double moments[{one((order + 1) * width)}], binom[{(order + 1) ** 2}];",
@@ -635,6 +638,7 @@ class CModule:
             "then (exact form) Psi(y) - Psi(y - e) per row */",
             "    size_t window;",
             "    size_t k, samples, t0;",
+            "    size_t slot; /* (k - t0) % samples from sample t0 on: the J_L windows' row */",
             "    int exact;",
             "    size_t outside; /* samples whose estimate (or measured outputs) left the "
             "operating region */",
@@ -725,7 +729,10 @@ class CModule:
             *self._define("detector_outside", ["    return det == NULL ? 0 : det->outside;"]),
             *self._define(
                 "detector_work_size",
-                [f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * {width} : 0);"],
+                [
+                    f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * {width} + "
+                    f"samples * {max(nr, 1)} : 0);"
+                ],
             ),
         ]
         invalid = (
@@ -747,6 +754,7 @@ class CModule:
     def _init_body(self, invalid: str) -> list[str]:
         m, M, ir = self.prefix, self.macro, self.ir
         n, p, mi, nr = len(self.states), len(self.outputs), len(self.inputs), len(self.rows)
+        width = max(self._window_columns(), 1)
         plant = ir.plant
         rename = {
             sym: f"params->p_{sym.name}" for e in plant.linear_entries for sym in e.free_symbols
@@ -771,11 +779,17 @@ class CModule:
             f"return {M}EWORK;",
             "    det->params = *params;",
             "    det->dt = dt; det->samples = samples; det->t0 = t0; det->exact = exact;",
-            "    det->k = 0; det->squares = keep; det->window = window;",
+            "    det->k = 0; det->slot = 0; det->squares = keep; det->window = window;",
             f"    det->ring = window > 0 ? keep + samples * {nr} : NULL;",
+            f"    det->iearr_squares = window > 0 ? keep + samples * {nr} + (window + 1) * "
+            f"{width} : NULL;",
             *self._window_init(),
             f"    for (i = 0; i < samples * {nr}; ++i) keep[i] = 0.0;",
-            f"    for (i = 0; i < {nr}; ++i) {{ det->sum[i] = 0.0; det->nans[i] = 0; }}",
+            f"    for (i = 0; window > 0 && i < samples * {nr}; ++i) det->iearr_squares[i] = 0.0;",
+            f"    for (i = 0; i < {nr}; ++i) {{",
+            "        det->sum[i] = 0.0; det->nans[i] = 0;",
+            "        det->iearr_sum[i] = 0.0; det->iearr_nans[i] = 0;",
+            "    }",
             "    memset(det->A, 0, sizeof det->A);",
             "    memset(det->C, 0, sizeof det->C);",
             "    memset(det->D, 0, sizeof det->D);",
@@ -830,28 +844,32 @@ class CModule:
             f"&out[0][0], {nr});",
             f"    if (status != {M}OK) return status;",
             f"    for (j = 0; j < {nr}; ++j) r[j] = out[rows - 1][j];",
-            f"    BGC_RT(jl_step)({nr}, det->k, det->t0, det->samples, det->dt, r, det->squares, "
-            "det->sum, det->nans, J, thresholds, alarm);",
+            f"    BGC_RT(jl_step)({nr}, det->k, det->t0, det->samples, det->slot, det->dt, r, "
+            "det->squares, det->sum, det->nans, J, thresholds, alarm);",
         ]
         window, exact = ir.window, ir.exact_window
+        no_window = [
+            f"        for (j = 0; j < {nr}; ++j) {{",
+            "            if (iearr != NULL) iearr[j] = NAN;",
+            "            if (J_iearr != NULL) J_iearr[j] = NAN;",
+            "            if (iearr_thresholds != NULL && iearr_alarm != NULL) iearr_alarm[j] = 0;",
+            "        }",
+        ]
         if window is None:
-            lines += [
-                "    if (iearr != NULL)",
-                f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
-            ]
+            lines += ["    {", *no_window, "    }"]
         else:
             moments = (
                 "det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, "
-                "det->binom, det->wc, det->wb, iearr, scratch);"
+                "det->binom, det->wc, det->wb, ie, scratch);"
             )
             step = f"BGC_RT(window_step)({nr}, {p}, {width}, {D}, "
             linear = f"{step}{p}, {window.degree}, {moments}"
             exact_step = f"{step}{width}, {exact.degree if exact else 0}, {moments}"
             lines += [
-                "    if (iearr != NULL && det->window == 0)",
-                f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
-                "    if (det->window > 0) {",
-                f"        double z[{width}], scratch[{(2 * D + 3) * width}];",
+                "    if (det->window == 0) {",
+                *no_window,
+                "    } else {",
+                f"        double z[{width}], scratch[{(2 * D + 3) * width}], ie[{nr}], je[{nr}];",
                 f"        for (j = 0; j < {width}; ++j) z[j] = j < {p} ? e[j] : 0.0;",
             ]
             if width > p:
@@ -867,7 +885,17 @@ class CModule:
                 ]
             else:
                 lines.append(f"        {linear}")
-            lines.append("    }")
+            lines += [
+                "        /* J_L of the IEARRs and their alarms */",
+                f"        BGC_RT(jl_step)({nr}, det->k, det->t0, det->samples, det->slot, det->dt, "
+                "ie, det->iearr_squares, det->iearr_sum, det->iearr_nans, je, iearr_thresholds, "
+                "iearr_alarm);",
+                f"        for (j = 0; j < {nr}; ++j) {{",
+                "            if (iearr != NULL) iearr[j] = ie[j];",
+                "            if (J_iearr != NULL) J_iearr[j] = je[j];",
+                "        }",
+                "    }",
+            ]
         lines.append(f"    BGC_RT(measured)({p}, {mi}, det->D, y, u, yd);")
         if self.region is None:
             lines.append(f"    for (j = 0; j < {n}; ++j) px[j] = det->x_hat[j];")
@@ -895,6 +923,7 @@ class CModule:
             f"    if (status != {M}OK) return status;",
             f"    BGC_RT(observer_update)({n}, {p}, det->Phi, det->Gamma, det->A, det->L, f, px, "
             "yd, det->x_hat, rest, next);",
+            "    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : det->slot + 1;",
             "    det->k += 1;",
             f"    return {M}OK;",
         ]

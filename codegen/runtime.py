@@ -708,6 +708,127 @@ def _projected(x, rows):
     return project_polyhedron(x, rows[2], rows[3]).tolist()
 
 
+#: The residual families of the streaming detector's alarms, in the order of ``fired``.
+ALARM_FAMILIES = ("earrs", "iearrs")
+
+
+def _family_thresholds(given):
+    """The thresholds of each family of ALARM_FAMILIES (an array over ROWS, or None): from a
+    mapping kind -> (a mapping row -> threshold, or a sequence over ROWS), where the ARRs' kind
+    is ignored (the detector computes no ARRs) and a row without a value never alarms, or
+    from a sequence over ROWS, the EARRs' thresholds."""
+    found: dict[str, Any] = dict.fromkeys(ALARM_FAMILIES)
+    if given is None:
+        return found
+    if not hasattr(given, "items"):
+        given = {"earrs": given}
+    unknown = [kind for kind in given if kind not in (*ALARM_FAMILIES, "arrs")]
+    if unknown:
+        raise ValueError(
+            f"thresholds: unknown residual kind {unknown[0]!r}; expected "
+            f"{', '.join(ALARM_FAMILIES)} (or arrs, which the detector ignores)"
+        )
+    for kind in ALARM_FAMILIES:
+        values = given.get(kind)
+        if values is None or (hasattr(values, "items") and not values):
+            continue
+        if hasattr(values, "items"):
+            strangers = [row for row in values if row not in ROWS]
+            if strangers:
+                raise ValueError(
+                    f"thresholds.{kind}: unknown row {strangers[0]!r}; the rows are "
+                    f"{', '.join(ROWS)}"
+                )
+            values = [values.get(row, numpy.inf) for row in ROWS]
+        array = numpy.asarray(values, dtype=float).reshape(-1)
+        if array.shape != (len(ROWS),) or numpy.isnan(array).any():
+            raise ValueError(
+                f"thresholds.{kind}: expected {len(ROWS)} numbers (rows "
+                f"{', '.join(ROWS)}), found {values!r}"
+            )
+        found[kind] = array
+    return found
+
+
+class _EvaluationWindow:
+    """J_L (52) of one family's residuals (``rows`` of them) sample by sample or by blocks:
+    over the last ``samples`` samples from sample ``t0``, in blocks of ``samples`` squares
+    (values and NaN flags per row), each window the end of one block plus the start of the
+    next (the scheme of :func:`evaluation_function`)."""
+
+    def __init__(self, rows, samples, t0, dt):
+        self.rows, self.samples, self.t0, self.dt = rows, samples, t0, dt
+        self._block = []  # this block's rows: squares (NaN as 0), then NaN flags (0 or 1)
+        self._prefix = [0.0] * (2 * rows)
+        self._suffix = [(0.0,) * (2 * rows)] * (samples + 1)  # of the previous block
+        self._previous: Any = None  # the previous block's rows (an array), None before one
+        self._clean = [0.0] * rows  # the flags of a row without NaN
+
+    def step(self, k, r):
+        """J_L of this sample: this block's sum so far plus the previous block's from the
+        window's start."""
+        L, rows = self.samples, self.rows
+        if k < self.t0:
+            return [_NAN] * rows
+        j = (k - self.t0) % L
+        squares = [v * v * self.dt for v in r]
+        total = sum(squares)
+        if total == total:  # no NaN
+            values = squares + self._clean
+        else:
+            values = [0.0 if s != s else s for s in squares] + [float(s != s) for s in squares]
+        self._prefix = values if j == 0 else list(map(_add, self._prefix, values))
+        self._block.append(values)
+        J = [_NAN] * rows
+        if k - self.t0 + 1 >= L:
+            whole = list(map(_add, self._prefix, self._suffix[j + 1]))
+            if any(whole[rows:]):
+                J = [
+                    _math.sqrt(s) if m == 0 else _NAN
+                    for s, m in zip(whole, whole[rows:], strict=False)
+                ]
+            else:
+                J = list(map(_math.sqrt, whole[:rows]))
+        if j == L - 1:  # the block is complete: its suffix sums serve the next block
+            self._previous = numpy.array(self._block)
+            self._suffix = _suffix_sums(self._previous[None], 1)[0].tolist()
+            self._block = []
+        return J
+
+    def block(self, K, r):
+        """J_L of a block (as `step` sample by sample), and the state after it."""
+        n, L, rows = len(r), self.samples, self.rows
+        J = numpy.full((n, rows), numpy.nan)
+        first = max(self.t0 - K, 0)  # the block's first row from t0 on
+        if first >= n:
+            return J
+        squares = r[first:] * r[first:] * self.dt
+        missing = numpy.isnan(squares)
+        values = numpy.hstack([numpy.where(missing, 0.0, squares), missing.astype(float)])
+        past = [] if self._previous is None else [self._previous]
+        past.append(numpy.array(self._block, dtype=float).reshape(-1, 2 * rows))
+        stored = numpy.concatenate([*past, values])  # from the start of a block
+        before = len(stored) - len(values)
+        blocks = _blocks(stored, L)
+        prefix, suffix = numpy.cumsum(blocks, axis=1), _suffix_sums(blocks, 1)
+        previous = numpy.concatenate([numpy.zeros_like(suffix[:1]), suffix[:-1]])
+        b, j = numpy.divmod(before + numpy.arange(len(values)), L)
+        whole = prefix[b, j] + previous[b, j + 1]
+        full = (K + first + numpy.arange(len(values)) - self.t0 + 1 >= L)[:, None]
+        with numpy.errstate(invalid="ignore"):
+            J[first:] = numpy.where(
+                full & (whole[:, rows:] == 0), numpy.sqrt(whole[:, :rows]), numpy.nan
+            )
+        complete, rest = divmod(len(stored), L)
+        self._block = stored[complete * L :].tolist()
+        if rest:
+            self._prefix = prefix[complete, rest - 1].tolist()
+        if complete:
+            self._previous = stored[(complete - 1) * L : complete * L]
+            self._suffix = suffix[complete - 1].tolist()
+        return J
+
+
 class Detector:
     """A streaming fault detector: feed one sample (y, u) at a time with `step`, or a block of
     recorded samples with `run` (the same numbers; the two may be mixed).
@@ -771,10 +892,7 @@ class Detector:
             window = round(settings["T"] / float(dt))
         if x_hat0 is None:
             x_hat0 = settings.get("x_hat0")
-        if thresholds is None:
-            by_row = settings["thresholds"].get("earrs", {})
-            if by_row:
-                thresholds = [by_row.get(row, numpy.inf) for row in ROWS]
+        families = _family_thresholds(settings["thresholds"] if thresholds is None else thresholds)
         dt = float(dt)
         if not (dt > 0 and numpy.isfinite(dt)):
             raise ValueError(f"dt must be positive and finite, found {dt}")
@@ -808,8 +926,11 @@ class Detector:
         self._kernel, self._slots, _ = _earr_table(form)
         point = _earr_linear_point if form == "linear" else _earr_exact_point
         self._point = point(self.params)
-        self.thresholds = None if thresholds is None else numpy.asarray(thresholds, float)
+        #: the alarm thresholds of the EARRs' and the IEARRs' J_L (one per row), or None
+        self.thresholds, self.iearr_thresholds = families["earrs"], families["iearrs"]
         self.window: Any = None if window is None else int(window)
+        if self.iearr_thresholds is not None and self.window is None:
+            raise ValueError("IEARR thresholds need an IEARR window (window= or detection.T)")
         self._psi_slots: Slots = ()
         self._psi_point: Any = None
         if self.window is not None:
@@ -836,13 +957,11 @@ class Detector:
         self._sources = [(name, self._history[name]) + sources[name] for name in used]
         self._clock = _deque([0.0], maxlen=1)  # the time slot: t = k dt, as the observer's
         self._plans = [self._plan(self._slots), self._plan(self._psi_slots)]
-        # J_L: blocks of `samples` squares from sample t0 (values and NaN flags per row)
-        rows = len(ROWS)
-        self._j_block = []  # this block's rows: squares (NaN as 0), then NaN flags (0 or 1)
-        self._j_prefix = [0.0] * (2 * rows)
-        self._j_suffix = [(0.0,) * (2 * rows)] * (self.samples + 1)  # of the previous block
-        self._j_previous: Any = None  # the previous block's rows (an array), None before one
-        self._j_clean = [0.0] * rows  # the flags of a row without NaN
+        # J_L of each family's residuals, from sample t0 over `samples` samples
+        self._jl = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
+        self._jl_iearr = None
+        if self.window is not None:
+            self._jl_iearr = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
 
     def _region_setup(self):
         """With an operating region (REGION), phi is evaluated at the estimate projected
@@ -1006,7 +1125,7 @@ class Detector:
             r = self._point(*values)
         except (ZeroDivisionError, OverflowError):
             r = _point_or_array(self._point, self._kernel, values, self.params)
-        J = self._evaluation(r)
+        J = self._jl.step(self.k, r)
         result: dict[str, Any] = {
             "e": numpy.array(e),
             "r": numpy.array(r, dtype=float),
@@ -1020,9 +1139,11 @@ class Detector:
                         self._psi_point, _psi_difference, self._values(self._plans[1]), self.params
                     )
                 )
-            result["iearr"] = numpy.array(self._iearr(z))
-        if self.thresholds is not None:
-            result["alarm"] = result["J"] > self.thresholds
+            iearr = self._iearr(z)
+            result["iearr"] = numpy.array(iearr)
+            result["J_iearr"] = numpy.array(self._jl_iearr.step(self.k, iearr))
+        if self.thresholds is not None or self.iearr_thresholds is not None:
+            self._alarms(result)
         px = x
         if self._region is not None:  # phi at the estimate projected into the region
             inside, seen = _in_region(x, yd, self._region)
@@ -1038,36 +1159,20 @@ class Detector:
         self.k += 1
         return result
 
-    def _evaluation(self, r):
-        """J_L of this sample: this block's sum so far plus the previous block's from the
-        window's start."""
-        k, L, rows = self.k, self.samples, len(ROWS)
-        if k < self.t0:
-            return [_NAN] * rows
-        j = (k - self.t0) % L
-        squares = [v * v * self.dt for v in r]
-        total = sum(squares)
-        if total == total:  # no NaN
-            values = squares + self._j_clean
-        else:
-            values = [0.0 if s != s else s for s in squares] + [float(s != s) for s in squares]
-        self._j_prefix = values if j == 0 else list(map(_add, self._j_prefix, values))
-        self._j_block.append(values)
-        J = [_NAN] * rows
-        if k - self.t0 + 1 >= L:
-            whole = list(map(_add, self._j_prefix, self._j_suffix[j + 1]))
-            if any(whole[rows:]):
-                J = [
-                    _math.sqrt(s) if m == 0 else _NAN
-                    for s, m in zip(whole, whole[rows:], strict=False)
-                ]
+    def _alarms(self, result):
+        """The alarms of each family with thresholds (J_L above them; NaN raises none) and
+        which families fired, in the order of ALARM_FAMILIES (a sample, or rows of a block)."""
+        fired = []
+        for family, J, limits in (
+            ("alarm", "J", self.thresholds),
+            ("alarm_iearr", "J_iearr", self.iearr_thresholds),
+        ):
+            if limits is None:
+                fired.append(numpy.zeros(result["J"].shape[:-1], dtype=bool))
             else:
-                J = list(map(_math.sqrt, whole[:rows]))
-        if j == L - 1:  # the block is complete: its suffix sums serve the next block
-            self._j_previous = numpy.array(self._j_block)
-            self._j_suffix = _suffix_sums(self._j_previous[None], 1)[0].tolist()
-            self._j_block = []
-        return J
+                result[family] = result[J] > limits
+                fired.append(result[family].any(axis=-1))
+        result["fired"] = numpy.stack(fired, axis=-1)
 
     def _iearr(self, z):
         """The sliding IEARR from the window's columns z (e, then the nonlinear terms of the
@@ -1164,7 +1269,7 @@ class Detector:
             past = list(history)[::-1]
             signals[name] = (len(past), numpy.concatenate([past, (y, e, u)[source][:, j]]))
         r = self._kernel(self._block_columns(self._slots, signals, t, n), self.params)
-        result: dict[str, Any] = {"e": e, "r": r, "J": self._evaluation_block(r)}
+        result: dict[str, Any] = {"e": e, "r": r, "J": self._jl.block(self.k, r)}
         if self.window is not None:
             z = e
             if self._psi_point is not None:
@@ -1177,8 +1282,9 @@ class Detector:
                     ]
                 )
             result["iearr"] = self._iearr_block(z)
-        if self.thresholds is not None:
-            result["alarm"] = result["J"] > self.thresholds
+            result["J_iearr"] = self._jl_iearr.block(self.k, result["iearr"])
+        if self.thresholds is not None or self.iearr_thresholds is not None:
+            self._alarms(result)
         if self._region is not None:
             result["outside"] = numpy.array(self._flags, dtype=bool)
         # the state after the block
@@ -1236,39 +1342,6 @@ class Detector:
                 before, values = signals[name]
                 columns.append(causal_derivative(values, self.dt, order)[before:])
         return columns if columns else numpy.zeros((n, 0))
-
-    def _evaluation_block(self, r):
-        """J_L of a block (as `_evaluation` sample by sample), and the state after it."""
-        n, K, L, rows = len(r), self.k, self.samples, len(ROWS)
-        J = numpy.full((n, rows), numpy.nan)
-        first = max(self.t0 - K, 0)  # the block's first row from t0 on
-        if first >= n:
-            return J
-        squares = r[first:] * r[first:] * self.dt
-        missing = numpy.isnan(squares)
-        values = numpy.hstack([numpy.where(missing, 0.0, squares), missing.astype(float)])
-        past = [] if self._j_previous is None else [self._j_previous]
-        past.append(numpy.array(self._j_block, dtype=float).reshape(-1, 2 * rows))
-        stored = numpy.concatenate([*past, values])  # from the start of a block
-        before = len(stored) - len(values)
-        blocks = _blocks(stored, L)
-        prefix, suffix = numpy.cumsum(blocks, axis=1), _suffix_sums(blocks, 1)
-        previous = numpy.concatenate([numpy.zeros_like(suffix[:1]), suffix[:-1]])
-        b, j = numpy.divmod(before + numpy.arange(len(values)), L)
-        whole = prefix[b, j] + previous[b, j + 1]
-        full = (K + first + numpy.arange(len(values)) - self.t0 + 1 >= L)[:, None]
-        with numpy.errstate(invalid="ignore"):
-            J[first:] = numpy.where(
-                full & (whole[:, rows:] == 0), numpy.sqrt(whole[:, :rows]), numpy.nan
-            )
-        complete, rest = divmod(len(stored), L)
-        self._j_block = stored[complete * L :].tolist()
-        if rest:
-            self._j_prefix = prefix[complete, rest - 1].tolist()
-        if complete:
-            self._j_previous = stored[(complete - 1) * L : complete * L]
-            self._j_suffix = suffix[complete - 1].tolist()
-        return J
 
     def _iearr_block(self, z):
         """The sliding IEARR of a block (as `_iearr` sample by sample), and the state after."""

@@ -198,10 +198,10 @@ int main(void)
     }}
     if ({nr_real} > 0) {{
         static {name}_detector det;
-        static double keep[10 * {nr} + 9 * ({ny} + {nr})], init_work[9 * 4 * {ns} * {ns}];
+        static double keep[20 * {nr} + 9 * ({ny} + {nr})], init_work[9 * 4 * {ns} * {ns}];
         static const double gain[] = {{ {gain} }};
-        double ee[{ny}], rr[{nr}], JJ[{nr}], II[{nr}], limits[{nr}];
-        int alarm[{nr}], status;
+        double ee[{ny}], rr[{nr}], JJ[{nr}], II[{nr}], JI[{nr}], limits[{nr}];
+        int alarm[{nr}], ialarm[{nr}], status;
         for (j = 0; j < {nr}; ++j) limits[j] = 1.0;
         CHECK({name}_detector_init_work_size() <= sizeof init_work / sizeof init_work[0]);
         CHECK({name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 8, 0, keep, 1, init_work,
@@ -214,7 +214,8 @@ int main(void)
         if (status == {M}OK) {{
             for (k = 0; k < N; ++k)
                 CHECK({name}_detector_step(&det, y[k], {nu_real} ? u[k] : NULL, ee, rr, JJ,
-                                           II, limits, alarm) == {M}OK);
+                                           II, limits, alarm, JI, limits,
+                                           ialarm) == {M}OK);
             /* the exact form (EARR and IEARR), where the model has it */
             status = {name}_detector_init(&det, &p, 1e-3, gain, NULL, 10, 0, 8, 1, keep,
                                           {name}_detector_work_size(10, 8), init_work,
@@ -222,10 +223,11 @@ int main(void)
             CHECK(status == {M}OK || status == {M}ENOTAVAIL);
             for (k = 0; status == {M}OK && k < N; ++k)
                 CHECK({name}_detector_step(&det, y[k], {nu_real} ? u[k] : NULL, ee, rr, JJ,
-                                           II, limits, alarm) == {M}OK);
+                                           II, limits, alarm, JI, limits,
+                                           ialarm) == {M}OK);
             y[0][0] = NAN;
             CHECK({name}_detector_step(&det, y[0], {nu_real} ? u[0] : NULL, ee, rr, JJ, NULL,
-                                       NULL, NULL) == {M}ENAN);
+                                       NULL, NULL, NULL, NULL, NULL) == {M}ENAN);
         }}
     }}
     CHECK(({name}_observer_gain() != NULL) == {M}HAS_OBSERVER_GAIN);

@@ -364,15 +364,15 @@ static void BGC_RT(history_push)(size_t depth, size_t p, size_t ms, double *e_ro
 
 /* J_L at sample k: the running sum over the last `samples` squares r^2 dt (squares: samples
    rows of nr), re-synchronised each window; NaN before a full window or with a NaN square
-   in it; alarm = J > thresholds when both are not NULL. */
-static void BGC_RT(jl_step)(size_t nr, size_t k, size_t t0, size_t samples, double dt,
-                            const double *r, double *restrict squares, double *restrict sum,
-                            size_t *restrict nans, double *J, const double *thresholds,
-                            int *alarm)
+   in it; alarm = J > thresholds when both are not NULL. slot = (k - t0) % samples (kept by
+   the caller, one counter for every family). */
+BGC_RT_INLINE void BGC_RT(jl_step)(size_t nr, size_t k, size_t t0, size_t samples, size_t slot,
+                                   double dt, const double *r, double *restrict squares,
+                                   double *restrict sum, size_t *restrict nans, double *J,
+                                   const double *thresholds, int *alarm)
 {
     size_t i, j;
     if (k >= t0) {
-        const size_t slot = (k - t0) % samples;
         double *sq = squares + slot * nr;
         for (j = 0; j < nr; ++j) {
             const double v = r[j] * r[j] * dt;

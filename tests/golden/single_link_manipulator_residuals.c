@@ -437,7 +437,7 @@ size_t single_link_manipulator_detector_outside(const single_link_manipulator_de
 
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window)
 {
-    return samples * 2 + (window > 0 ? (window + 1) * 4 : 0);
+    return samples * 2 + (window > 0 ? (window + 1) * 4 + samples * 2 : 0);
 }
 
 int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size)
@@ -449,8 +449,9 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
     if (init_work == NULL || init_work_size < single_link_manipulator_detector_init_work_size()) return SINGLE_LINK_MANIPULATOR_EWORK;
     det->params = *params;
     det->dt = dt; det->samples = samples; det->t0 = t0; det->exact = exact;
-    det->k = 0; det->squares = keep; det->window = window;
+    det->k = 0; det->slot = 0; det->squares = keep; det->window = window;
     det->ring = window > 0 ? keep + samples * 2 : NULL;
+    det->iearr_squares = window > 0 ? keep + samples * 2 + (window + 1) * 4 : NULL;
     if (window > 0) {
         const double T = (double)window * dt;
         for (i = 0; i < 32; ++i) det->wc[i] = 0.0;
@@ -547,7 +548,11 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
         BGC_RT(window_init)(2, 4, 3, window, dt, det->wc, det->binom, det->moments, det->ring_nans, det->ring);
     }
     for (i = 0; i < samples * 2; ++i) keep[i] = 0.0;
-    for (i = 0; i < 2; ++i) { det->sum[i] = 0.0; det->nans[i] = 0; }
+    for (i = 0; window > 0 && i < samples * 2; ++i) det->iearr_squares[i] = 0.0;
+    for (i = 0; i < 2; ++i) {
+        det->sum[i] = 0.0; det->nans[i] = 0;
+        det->iearr_sum[i] = 0.0; det->iearr_nans[i] = 0;
+    }
     memset(det->A, 0, sizeof det->A);
     memset(det->C, 0, sizeof det->C);
     memset(det->D, 0, sizeof det->D);
@@ -570,7 +575,7 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
     return SINGLE_LINK_MANIPULATOR_OK;
 }
 
-int single_link_manipulator_detector_step(single_link_manipulator_detector *det, const double *y, const double *u, double *e, double *r, double *J, double *iearr, const double *thresholds, int *alarm)
+int single_link_manipulator_detector_step(single_link_manipulator_detector *det, const double *y, const double *u, double *e, double *r, double *J, double *iearr, const double *thresholds, int *alarm, double *J_iearr, const double *iearr_thresholds, int *iearr_alarm)
 {
     const size_t depth = SINGLE_LINK_MANIPULATOR_DEPTH;
     size_t j, rows;
@@ -588,19 +593,29 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     status = single_link_manipulator_earrs(&det->params, rows, t_first, det->dt, det->exact, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &out[0][0], 2);
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
     for (j = 0; j < 2; ++j) r[j] = out[rows - 1][j];
-    BGC_RT(jl_step)(2, det->k, det->t0, det->samples, det->dt, r, det->squares, det->sum, det->nans, J, thresholds, alarm);
-    if (iearr != NULL && det->window == 0)
-        for (j = 0; j < 2; ++j) iearr[j] = NAN;
-    if (det->window > 0) {
-        double z[4], scratch[36];
+    BGC_RT(jl_step)(2, det->k, det->t0, det->samples, det->slot, det->dt, r, det->squares, det->sum, det->nans, J, thresholds, alarm);
+    if (det->window == 0) {
+        for (j = 0; j < 2; ++j) {
+            if (iearr != NULL) iearr[j] = NAN;
+            if (J_iearr != NULL) J_iearr[j] = NAN;
+            if (iearr_thresholds != NULL && iearr_alarm != NULL) iearr_alarm[j] = 0;
+        }
+    } else {
+        double z[4], scratch[36], ie[2], je[2];
         for (j = 0; j < 4; ++j) z[j] = j < 2 ? e[j] : 0.0;
         if (det->exact) { /* the nonlinear terms of this sample */
             double psi[SINGLE_LINK_MANIPULATOR_DEPTH][2];
             status = single_link_manipulator_psi_difference(&det->params, rows, t_first, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &psi[0][0], 2);
             if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
             for (j = 0; j < 2; ++j) z[2 + j] = psi[rows - 1][j];
-            BGC_RT(window_step)(2, 2, 4, 3, 4, 3, det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, det->binom, det->wc, det->wb, iearr, scratch);
-        } else BGC_RT(window_step)(2, 2, 4, 3, 2, 3, det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, det->binom, det->wc, det->wb, iearr, scratch);
+            BGC_RT(window_step)(2, 2, 4, 3, 4, 3, det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, det->binom, det->wc, det->wb, ie, scratch);
+        } else BGC_RT(window_step)(2, 2, 4, 3, 2, 3, det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, det->binom, det->wc, det->wb, ie, scratch);
+        /* J_L of the IEARRs and their alarms */
+        BGC_RT(jl_step)(2, det->k, det->t0, det->samples, det->slot, det->dt, ie, det->iearr_squares, det->iearr_sum, det->iearr_nans, je, iearr_thresholds, iearr_alarm);
+        for (j = 0; j < 2; ++j) {
+            if (iearr != NULL) iearr[j] = ie[j];
+            if (J_iearr != NULL) J_iearr[j] = je[j];
+        }
     }
     BGC_RT(measured)(2, 1, det->D, y, u, yd);
     for (j = 0; j < 4; ++j) px[j] = det->x_hat[j];
@@ -611,6 +626,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     }
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
     BGC_RT(observer_update)(4, 2, det->Phi, det->Gamma, det->A, det->L, f, px, yd, det->x_hat, rest, next);
+    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : det->slot + 1;
     det->k += 1;
     return SINGLE_LINK_MANIPULATOR_OK;
 }

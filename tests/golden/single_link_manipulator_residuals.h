@@ -58,12 +58,16 @@ typedef struct single_link_manipulator_detector {
     double sum[2];
     size_t nans[2]; /* NaN squares in the J_L window */
     double *squares; /* caller-owned: samples x N_ROWS doubles */
+    double iearr_sum[2]; /* J_L of the IEARRs: the same over their squares */
+    size_t iearr_nans[2];
+    double *iearr_squares; /* caller-owned: samples x N_ROWS doubles (with a window) */
     double wc[32], wb[4]; /* IEARR weights (powers of q) over the window columns, boundary */
     double moments[16], binom[16];
     size_t ring_nans[4]; /* NaN samples per column */
     double *ring; /* caller-owned: (window + 1) rows of the window columns: e, then (exact form) Psi(y) - Psi(y - e) per row */
     size_t window;
     size_t k, samples, t0;
+    size_t slot; /* (k - t0) % samples from sample t0 on: the J_L windows' row */
     int exact;
     size_t outside; /* samples whose estimate (or measured outputs) left the operating region */
     int last_outside; /* whether the last sample did */
@@ -123,7 +127,7 @@ size_t single_link_manipulator_detector_size(void);
 /* Doubles of work memory for detector_init (the matrix exponential); it can be reused after init. */
 size_t single_link_manipulator_detector_init_work_size(void);
 
-/* Doubles the detector keeps: the J_L window of `samples` rows and the IEARR window of `window` + 1 samples (0: no IEARR). */
+/* Doubles the detector keeps: the J_L window of `samples` rows, and with a window (window > 0) the IEARR window of `window` + 1 samples and the IEARRs' J_L window of `samples` rows. */
 size_t single_link_manipulator_detector_work_size(size_t samples, size_t window);
 
 /* Samples so far whose estimate, or measured outputs, left the operating region (always 0 without a region); the last sample's flag is det->last_outside. */
@@ -132,7 +136,7 @@ size_t single_link_manipulator_detector_outside(const single_link_manipulator_de
 /* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, ENOTAVAIL without EARRs. */
 int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size);
 
-/* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS), J (N_ROWS, NaN until the window is full), iearr (N_ROWS, when not NULL and a window was given; NaN until it is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold). */
-int single_link_manipulator_detector_step(single_link_manipulator_detector *det, const double *y, const double *u, double *e, double *r, double *J, double *iearr, const double *thresholds, int *alarm);
+/* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS: the EARRs), J (N_ROWS: their J_L, NaN until its window is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold); when not NULL, iearr (N_ROWS: the sliding IEARRs, NaN until their window is full or without a window) and J_iearr (N_ROWS: their J_L over the same samples from t0), and when iearr_thresholds is not NULL, iearr_alarm (N_ROWS: J_iearr > threshold; 0 where J_iearr is NaN). */
+int single_link_manipulator_detector_step(single_link_manipulator_detector *det, const double *y, const double *u, double *e, double *r, double *J, double *iearr, const double *thresholds, int *alarm, double *J_iearr, const double *iearr_thresholds, int *iearr_alarm);
 
 #endif /* SINGLE_LINK_MANIPULATOR_RESIDUALS_H */
