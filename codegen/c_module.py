@@ -627,9 +627,9 @@ class CModule:
             f"    double sum[{one(nr)}];",
             f"    size_t nans[{one(nr)}]; /* NaN squares in the J_L window */",
             "    double *squares; /* caller-owned: samples x N_ROWS doubles */",
-            f"    double iearr_sum[{one(nr)}]; /* J_L of the IEARRs: the same over their squares */",
+            f"    double iearr_sum[{one(nr)}]; /* J_L of the IEARRs: the same over theirs */",
             f"    size_t iearr_nans[{one(nr)}];",
-            "    double *iearr_squares; /* caller-owned: samples x N_ROWS doubles (with a window) */",
+            "    double *iearr_squares; /* caller-owned: samples x N_ROWS (with a window) */",
             f"    double wc[{one(nr * width * (order + 1))}], wb[{one(nr * p)}]; /* IEARR "
             "weights (powers of q) over the window columns, boundary */",
             f"    double moments[{one((order + 1) * width)}], binom[{(order + 1) ** 2}];",
@@ -923,7 +923,8 @@ class CModule:
             f"    if (status != {M}OK) return status;",
             f"    BGC_RT(observer_update)({n}, {p}, det->Phi, det->Gamma, det->A, det->L, f, px, "
             "yd, det->x_hat, rest, next);",
-            "    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : det->slot + 1;",
+            "    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : "
+            "det->slot + 1;",
             "    det->k += 1;",
             f"    return {M}OK;",
         ]

@@ -58,9 +58,9 @@ typedef struct single_link_manipulator_detector {
     double sum[2];
     size_t nans[2]; /* NaN squares in the J_L window */
     double *squares; /* caller-owned: samples x N_ROWS doubles */
-    double iearr_sum[2]; /* J_L of the IEARRs: the same over their squares */
+    double iearr_sum[2]; /* J_L of the IEARRs: the same over theirs */
     size_t iearr_nans[2];
-    double *iearr_squares; /* caller-owned: samples x N_ROWS doubles (with a window) */
+    double *iearr_squares; /* caller-owned: samples x N_ROWS (with a window) */
     double wc[32], wb[4]; /* IEARR weights (powers of q) over the window columns, boundary */
     double moments[16], binom[16];
     size_t ring_nans[4]; /* NaN samples per column */
