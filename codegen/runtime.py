@@ -959,7 +959,7 @@ class Detector:
         self._plans = [self._plan(self._slots), self._plan(self._psi_slots)]
         # J_L of each family's residuals, from sample t0 over `samples` samples
         self._jl = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
-        self._jl_iearr = None
+        self._jl_iearr: Any = None
         if self.window is not None:
             self._jl_iearr = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
 
