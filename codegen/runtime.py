@@ -840,7 +840,8 @@ class Detector:
     the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
     as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
     the sliding-window IEARRs over `window` samples in the detector's form (the exact form
-    adds the window integral of Psi(y) - Psi(y - e)) and the alarms J_L > thresholds. J_L and
+    adds the window integral of Psi(y) - Psi(y - e)), J_L of the IEARRs, and each family's
+    alarms J_L > its thresholds (`thresholds`, `iearr_thresholds`) and which fired. J_L and
     the IEARR cost constant work per sample: each window is the end of one block of samples
     plus the start of the next, both summed within their block (the scheme of the batch
     `evaluation_function`), so nothing drifts however long the run. Per sample the detector
@@ -1096,7 +1097,8 @@ class Detector:
 
     def step(self, y, u=None):
         """Take one sample: y (len(OUTPUTS),), u (len(INPUTS),) -> a dict with e, r, J,
-        alarm and (with a window) iearr."""
+        (with a window) iearr and J_iearr, and (with thresholds) alarm, alarm_iearr and
+        fired (per family of ALARM_FAMILIES)."""
         y = _floats(y, self._y_shape)
         u = [] if u is None else _floats(u, self._u_shape)
         if len(y) != len(OUTPUTS):
@@ -1233,7 +1235,8 @@ class Detector:
 
     def run(self, y, u=None):
         """Take a block of recorded samples: y (n, len(OUTPUTS)), u (n, len(INPUTS)) -> a dict
-        of arrays with one row per sample: e, r, J, alarm and (with a window) iearr, the
+        of arrays with one row per sample: e, r, J, (with a window) iearr and J_iearr,
+        (with thresholds) alarm, alarm_iearr and fired, the
         numbers `step` gives sample by sample. Only the observer runs sample by sample; the
         rest is vectorised over the block. The detector continues from its state and keeps
         it: run(block1) then run(block2) is stepping through both."""
