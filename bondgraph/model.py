@@ -183,6 +183,10 @@ class Detection:
     margin: float = 1.0
     thresholds: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     line: int | None = None
+    #: The derivative estimator: ``{"method": "backward"}`` or ``{"method": "savitzky-golay",
+    #: "window": W, "degree": d}``, and the line of its degree (or of the mapping).
+    derivative: Mapping[str, Any] = field(default_factory=lambda: {"method": "backward"})
+    derivative_line: int | None = None
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from .errors import did_you_mean
 from .expr import RESERVED_NAMES, is_identifier
 from .model import Channels, Detection, Element, Entry, Initial, ObserverSpec, Sections
 from .spec import (
+    DERIVATIVE,
     DESIGN_SECTIONS,
     DETECTION,
     DOCUMENT,
@@ -213,8 +214,37 @@ def _detection(node: Any, line: int | None, detectors: set[str], add: Add) -> De
                 result[str(row)] = number
         return result
 
-    values = read_table(node, DETECTION, "detection", add, thresholds=thresholds)
-    return Detection(line=line, **values)
+    found: dict[str, Any] = {}
+
+    def derivative(node: Any, line: int | None, where: str, add: Add) -> Any:
+        if not is_mapping(node, line, where, f"a mapping ({', '.join(DERIVATIVE.names)})", add):
+            return INVALID
+        values = read_table(node, DERIVATIVE, where, add)
+        method = values.get("method", "backward")
+        fit = {k: values[k] for k in ("window", "degree") if k in values}
+        found["line"] = line_of(node, "degree") if "degree" in node else line
+        if method == "backward":
+            for key in fit:
+                add(line_of(node, key), f"{where}.{key}", "only for method savitzky-golay")
+            return {"method": method}
+        missing = [k for k in ("window", "degree") if k not in node]
+        if missing:
+            add(line, where, f"method savitzky-golay needs {' and '.join(missing)}")
+            return INVALID
+        if len(fit) == 2 and fit["window"] < fit["degree"] + 1:
+            add(
+                line_of(node, "window"),
+                f"{where}.window",
+                f"expected a window of at least degree + 1 = {fit['degree'] + 1} samples "
+                f"(a least-squares fit of degree {fit['degree']}), found {fit['window']}",
+            )
+            return INVALID
+        return {"method": method, **fit} if len(fit) == 2 else INVALID
+
+    values = read_table(
+        node, DETECTION, "detection", add, thresholds=thresholds, derivative=derivative
+    )
+    return Detection(line=line, derivative_line=found.get("line"), **values)
 
 
 def read_sections(

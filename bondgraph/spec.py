@@ -501,6 +501,27 @@ THRESHOLDS = Table(
     ),
     "unknown residual kind{hint}; expected {keys}",
 )
+#: The derivative estimator of ``detection.derivative``.
+DERIVATIVE = Table(
+    (
+        Key(
+            "method",
+            choice("backward", "savitzky-golay"),
+            "backward: the backward difference on order + 2 samples; savitzky-golay: the "
+            "derivative at the newest sample of the least-squares polynomial of degree "
+            "`degree` through the last `window` samples.",
+            "backward",
+        ),
+        Key("window", samples(2), "Savitzky-Golay: samples W of the fit, W >= degree + 1."),
+        Key(
+            "degree",
+            COUNT,
+            "Savitzky-Golay: degree d of the fitted polynomial, at least the highest "
+            "derivative order the residuals need.",
+        ),
+    ),
+    "unknown key{hint}; expected {keys}",
+)
 DETECTION = Table(
     (
         Key("dt", POSITIVE, "Sample time in seconds."),
@@ -512,6 +533,12 @@ DETECTION = Table(
             "thresholds",
             Kind("", {"type": "object", "additionalProperties": False, **THRESHOLDS.schema()}),
             "Thresholds by residual kind (arrs, earrs, iearrs) and detector.",
+        ),
+        Key(
+            "derivative",
+            Kind("", {"type": "object", "additionalProperties": False, **DERIVATIVE.schema()}),
+            "The estimator of every derivative of a sampled signal (method, window, degree).",
+            "backward",
         ),
     )
 )

@@ -31,7 +31,7 @@ from .c_interface import (
 from .ir import ResidualKernels, SlotTable, runtime_version
 from .kernels import Kernel
 from .printing import ExpressionPrinter
-from .runtime import backward_weights
+from .runtime import derivative_weights
 from .text import with_units
 
 #: The expression printer (sympy's C99 printer only for what it does not print itself).
@@ -157,6 +157,9 @@ class CModule:
             f'#define {M}DIGEST "{self.digest}"',
             *(f"#define {M}{key} {value}" for key, value in self.dimensions.items()),
             f"#define {M}READS_TIME {int(self._reads_time())}",
+            "/* The estimator of every derivative of a sampled signal (detection.derivative): "
+            "backward, or savitzky-golay with its window W and degree d. */",
+            f'#define {M}DERIVATIVE "{self._estimator_text()}"',
             "/* The parameters (and their values) the model's observer gain was synthesised "
             "for, and their digest; change them and the gain no longer fits. */",
             f'#define {M}GAIN_PARAMETERS "'
@@ -350,6 +353,20 @@ class CModule:
             return "y", self.outputs.index(name)
         return "u", self.signal_inputs.index(name)
 
+    def _estimator(self) -> Mapping[str, Any]:
+        """The derivative estimator of the model's detection section."""
+        return self.ir.info.detection.get("derivative") or {"method": "backward"}  # type: ignore[return-value]
+
+    def _estimator_text(self) -> str:
+        estimator = self._estimator()
+        if estimator["method"] == "backward":
+            return "backward"
+        return f"savitzky-golay W={estimator['window']} d={estimator['degree']}"
+
+    def _span(self, order: int) -> int:
+        """Samples the estimate of an ``order``-th derivative reads (1 for the sample)."""
+        return 1 if order == 0 else len(derivative_weights(order, dict(self._estimator())))
+
     def _slot_code(
         self, table: SlotTable, integral_names: Sequence[str]
     ) -> tuple[list[str], list[str]]:
@@ -370,7 +387,7 @@ class CModule:
                         f"const double {slot} = {array}[(ptrdiff_t)k * {stride} + {column}];"
                     )
                     continue
-                weights = backward_weights(order)
+                weights = derivative_weights(order, dict(self._estimator()))
                 terms = " + ".join(
                     f"{_double(w)} * {array}[((ptrdiff_t)k - {i}) * {stride} + {column}]"
                     for i, w in enumerate(weights)
@@ -590,8 +607,8 @@ class CModule:
             earrs.exact if earrs else None,
             exact.psi_difference if exact and exact.poly is not None else None,
         )
-        orders = [o for t in tables if t is not None for _, _, o in t.sources]
-        return (max(orders) if orders else 0) + 2 if table is not None else 1
+        spans = [self._span(o) for t in tables if t is not None for _, _, o in t.sources]
+        return max([*spans, 2]) if table is not None else 1
 
     def _window_columns(self) -> int:
         """Columns of the streaming IEARR window: e, then (exact form) one nonlinear term

@@ -22,6 +22,7 @@ import numpy as np
 import sympy
 
 from bgc.bondgraph.diagnosis import Diagnosis
+from bgc.bondgraph.errors import ModelError, Problem
 from bgc.bondgraph.model import TIME
 from bgc.bondgraph.plant import Plant, slot_units
 from bgc.bondgraph.residuals import IEARR, SIGMA, WINDOW
@@ -296,12 +297,58 @@ def residual_kernels(
     model = plant.equations.model
     # one set for every kernel: each kernel then costs what its own expressions cost
     parameters = frozenset(model.symbols[p.name] for p in model.parameters)
+    groups = diagnosis_kernels(diagnosis, parameters)
+    check_derivative_degree(plant, groups)
     return ResidualKernels(
         info=module_info(plant, diagnosis),
         plant=_plant_kernels(plant, parameters),
         gain=gain,
-        **vars(diagnosis_kernels(diagnosis, parameters)),
+        **vars(groups),
     )
+
+
+def derivative_orders(groups: DiagnosisKernels) -> dict[str, int]:
+    """The highest derivative order of a sampled signal that each residual function reads
+    (its slot tables and their integrands), for the functions that read one."""
+
+    def highest(table: SlotTable | None) -> int:
+        if table is None:
+            return 0
+        orders = [o for kind, _, o in table.sources if kind == "signal"]
+        return max([*orders, *(highest(i) for i in table.integrands), 0])
+
+    earrs, exact = groups.earrs, groups.exact_window
+    found = {
+        "the ARRs": highest(groups.arrs),
+        "the linear EARRs": highest(earrs.linear if earrs else None),
+        "the exact EARRs": highest(earrs.exact if earrs else None),
+        "the exact IEARRs' nonlinear term": highest(exact.psi_difference if exact else None),
+    }
+    return {what: order for what, order in found.items() if order > 0}
+
+
+def check_derivative_degree(plant: Plant, groups: DiagnosisKernels) -> None:
+    """Raise ModelError when the Savitzky-Golay degree of ``detection.derivative`` is below
+    a derivative order the residuals read (its estimate would be zero)."""
+    detection = plant.equations.model.sections.detection
+    if detection is None or detection.derivative.get("method") != "savitzky-golay":
+        return
+    degree = int(detection.derivative["degree"])
+    short = {what: order for what, order in derivative_orders(groups).items() if order > degree}
+    if short:
+        order = max(short.values())
+        readers = ", ".join(f"{what} order {o}" for what, o in short.items())
+        raise ModelError(
+            [
+                Problem(
+                    plant.equations.model.file,
+                    detection.derivative_line,
+                    "detection.derivative.degree",
+                    f"expected a degree of at least {order}, the highest derivative order "
+                    f"the residuals read ({readers}), found {degree}",
+                )
+            ]
+        )
 
 
 def module_info(plant: Plant, diagnosis: Diagnosis | None) -> ModuleInfo:
@@ -409,9 +456,11 @@ def _detection_defaults(plant: Plant) -> dict[str, object]:
     detection, initial = sections.detection, sections.initial
     values: dict[str, object] = {"dt": None, "t0": 0, "L_w": None, "T": None, "margin": 1.0}
     values["thresholds"] = {}
+    values["derivative"] = {"method": "backward"}
     if detection is not None:
         values.update({key: getattr(detection, key) for key in ("dt", "t0", "L_w", "T", "margin")})
         values["thresholds"] = {k: dict(v) for k, v in sorted(detection.thresholds.items())}
+        values["derivative"] = dict(detection.derivative)
     values["x_hat0"] = list(initial.x_hat) if initial is not None and initial.x_hat else None
     return values
 

@@ -10,9 +10,10 @@ the slot tables of the ARRs, EARRs and Psi differences, the IEARRs' kernels), la
 the parameter values and evaluated by the runtime's functions (the table evaluator, the
 window and absolute IEARR sums). Derivatives, integrals and J_L come from
 :mod:`bgc.codegen.runtime` (the same code is copied into the generated residual modules): one
-causal estimator everywhere, the backward finite difference on the last ``order + 2`` samples
-(error O(dt²)), applied to y and u for ARRs and to e_y for EARRs; cumulative trapezoids;
-trapezoid-weighted sliding windows.
+causal estimator everywhere, the model's ``detection.derivative`` (by default the backward
+finite difference on the last ``order + 2`` samples, error O(dt²); or the causal
+Savitzky-Golay estimator), applied to y and u for ARRs and to e_y for EARRs; cumulative
+trapezoids; trapezoid-weighted sliding windows.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from bgc.codegen.runtime import (
     cumulative_integral,
     evaluation_function,
     sample_step,
+    savitzky_golay_weights,
     threshold,
     window_integral,
 )
@@ -71,14 +73,20 @@ class _Compiled:
     function: _Function
     slots: tuple[tuple[str, str, int], ...]
     integrands: tuple[tuple[_Function, tuple[tuple[str, str, int], ...]], ...]
+    #: the model's derivative estimator (``detection.derivative``)
+    estimator: dict | None = None
 
     def __call__(self, t: np.ndarray, signals: Mapping[str, np.ndarray], dt: float) -> np.ndarray:
-        return runtime._evaluate(self.function, self.slots, self.integrands, t, signals, dt, {})
+        return runtime._evaluate(
+            self.function, self.slots, self.integrands, t, signals, dt, {}, self.estimator
+        )
 
 
-def _compile(table: SlotTable, numbers: Mapping[sympy.Symbol, sympy.Float]) -> _Compiled:
+def _compile(
+    table: SlotTable, numbers: Mapping[sympy.Symbol, sympy.Float], estimator: dict | None = None
+) -> _Compiled:
     integrands = tuple((_compile(i, numbers).function, i.sources) for i in table.integrands)
-    return _Compiled(_function(table.kernel, numbers), table.sources, integrands)
+    return _Compiled(_function(table.kernel, numbers), table.sources, integrands, estimator)
 
 
 @dataclass(frozen=True)
@@ -208,6 +216,8 @@ def numeric_residuals(
     numbers = {s: sympy.Float(v) for s, v in values_of.items()}  # once for every expression
     ir = diagnosis_kernels(diagnosis)  # the IR's kernels and tables, as generated code has them
     earrs, window, exact, absolute = ir.earrs, ir.window, ir.exact_window, ir.absolute
+    detection = model.sections.detection
+    estimator = None if detection is None else dict(detection.derivative)
 
     def f(k: Kernel) -> _Function:
         return _function(k, numbers)
@@ -217,9 +227,9 @@ def numeric_residuals(
         inputs=tuple(u.func.__name__ for u in diagnosis.arrs.inputs),
         arr_rows=tuple(a.detector for a in diagnosis.arrs.arrs),
         rows=diagnosis.form.rows,
-        _arr=None if ir.arrs is None else _compile(ir.arrs, numbers),
-        _earr_exact=None if earrs is None else _compile(earrs.exact, numbers),
-        _earr_linear=None if earrs is None else _compile(earrs.linear, numbers),
+        _arr=None if ir.arrs is None else _compile(ir.arrs, numbers, estimator),
+        _earr_exact=None if earrs is None else _compile(earrs.exact, numbers, estimator),
+        _earr_linear=None if earrs is None else _compile(earrs.linear, numbers, estimator),
         _window=None if window is None else (f(window.weights), f(window.boundary)),
         _exact_window=(
             None
@@ -228,7 +238,7 @@ def numeric_residuals(
                 f(exact.weights),
                 f(exact.boundary),
                 f(exact.kernels),
-                _compile(exact.psi_difference, numbers),
+                _compile(exact.psi_difference, numbers, estimator),
             )
         ),
         _absolute=(
@@ -246,6 +256,7 @@ __all__ = [
     "cumulative_integral",
     "evaluation_function",
     "numeric_residuals",
+    "savitzky_golay_weights",
     "threshold",
     "window_integral",
 ]

@@ -10,9 +10,13 @@ constants, ``FEATURES``, the kernels and their slot tables), which the functions
 called. Imported as ``bgc.codegen.runtime``, the helpers work; the functions that read the
 model's names need a generated module.
 
-Derivatives of sampled signals use one causal estimator (:func:`causal_derivative`): the
-backward finite difference on the last ``order + 2`` samples, exact for polynomials of degree
-``order + 1`` (error O(dt^2)); the first ``order + 1`` samples have no estimate (NaN).
+Derivatives of sampled signals use one causal estimator (:func:`causal_derivative`), the
+model's ``detection.derivative`` (``DETECTION["derivative"]``): by default the backward
+finite difference on the last ``order + 2`` samples, exact for polynomials of degree
+``order + 1`` (error O(dt^2)), the first ``order + 1`` samples without an estimate (NaN); or
+the causal Savitzky-Golay estimator: the least-squares polynomial of degree d through the last
+W samples, differentiated at the newest, exact for polynomials of degree d, the first W - 1
+samples without an estimate (:func:`savitzky_golay_weights`).
 Integrals are cumulative trapezoids from the first sample; sliding-window integrals are
 trapezoid-weighted convolutions.
 """
@@ -111,14 +115,53 @@ def backward_weights(order: int) -> numpy.ndarray:
     return c[:, order]
 
 
-def causal_derivative(x: numpy.ndarray, dt: float, order: int) -> numpy.ndarray:
-    """The ``order``-th derivative of samples ``x`` (axis 0), from past samples only."""
+def savitzky_golay_weights(order: int, window: int, degree: int) -> numpy.ndarray:
+    """Weights w_i (i = 0 for the newest sample) with x^(order)(t_k) ≈ sum_i w_i x_{k-i} / dt^order:
+    the ``order``-th derivative at the newest sample of the least-squares polynomial of degree
+    ``degree`` through the last ``window`` samples (a causal Savitzky-Golay filter).
+
+    Exact for polynomials of degree <= ``degree``; needs ``window >= degree + 1`` (equality
+    interpolates: with ``degree = order + 1`` the backward stencil of :func:`backward_weights`)
+    and ``order <= degree``. The fit is solved on the nodes scaled to [-1, 0] (an orthogonal
+    factorisation of the scaled Vandermonde matrix), which keeps it well conditioned.
+
+    Examples
+    --------
+    >>> savitzky_golay_weights(1, 3, 2)  # = backward_weights(1)
+    array([ 1.5, -2. ,  0.5])
+    """
+    if not 0 <= order <= degree < window:
+        raise ValueError(
+            f"the Savitzky-Golay estimator needs order <= degree < window, found order "
+            f"{order}, degree {degree}, window {window}"
+        )
+    scale = max(window - 1, 1)
+    nodes = -numpy.arange(window, dtype=float) / scale
+    vandermonde = nodes[:, None] ** numpy.arange(degree + 1)
+    q, r = numpy.linalg.qr(vandermonde)
+    coefficients = numpy.linalg.solve(r, q.T)  # the fit's coefficients from the samples
+    return coefficients[order] * float(_math.factorial(order)) / scale**order
+
+
+def derivative_weights(order: int, estimator: dict | None = None) -> numpy.ndarray:
+    """The weights of the estimator (a ``detection.derivative`` mapping; None or method
+    ``backward``: the backward difference) for the ``order``-th derivative (order >= 1)."""
+    if estimator is None or estimator.get("method", "backward") == "backward":
+        return backward_weights(order)
+    return savitzky_golay_weights(order, int(estimator["window"]), int(estimator["degree"]))
+
+
+def causal_derivative(
+    x: numpy.ndarray, dt: float, order: int, estimator: dict | None = None
+) -> numpy.ndarray:
+    """The ``order``-th derivative of samples ``x`` (axis 0), from past samples only, by the
+    estimator (see :func:`derivative_weights`); NaN where it has too few samples."""
     x = numpy.asarray(x, dtype=float)
     if order == 0:  # the samples themselves, read-only (no copy)
         view = x.view()
         view.flags.writeable = False
         return view
-    weights = backward_weights(order)
+    weights = derivative_weights(order, estimator)
     span = len(weights)
     out = numpy.empty_like(x)
     if len(x) < span:
@@ -506,7 +549,7 @@ def _signals(y, u, e=None):
     return signals
 
 
-def _evaluate(kernel, slots, integrands, t, signals, dt, params):
+def _evaluate(kernel, slots, integrands, t, signals, dt, params, estimator=None):
     cache = {}
 
     def value(source):
@@ -516,18 +559,23 @@ def _evaluate(kernel, slots, integrands, t, signals, dt, params):
         if kind == "integral":
             integrand, inner = integrands[int(name)]
             return cumulative_integral(
-                _evaluate(integrand, inner, (), t, signals, dt, params)[:, 0], dt
+                _evaluate(integrand, inner, (), t, signals, dt, params, estimator)[:, 0], dt
             )
         if (name, order) not in cache:
             if name not in signals:
                 raise ValueError(f"signal {name!r} is needed but was not given")
             if (name, 0) not in cache:  # one contiguous copy of the column per signal
                 cache[name, 0] = causal_derivative(numpy.ascontiguousarray(signals[name]), dt, 0)
-            cache[name, order] = causal_derivative(cache[name, 0], dt, order)
+            cache[name, order] = causal_derivative(cache[name, 0], dt, order, estimator)
         return cache[name, order]
 
     columns = [value(s) for s in slots]
     return kernel(columns if columns else numpy.zeros((len(t), 0)), params)
+
+
+def _derivative_estimator():
+    """The model's derivative estimator (``detection.derivative``), None for the default."""
+    return DETECTION.get("derivative")
 
 
 def _time(t):
@@ -544,7 +592,16 @@ def arrs(t, y, u=None, params=None):
     if "arrs" not in FEATURES:
         raise ValueError(f"model {MODEL!r} has no ARRs")
     t, dt = _time(t)
-    return _evaluate(_arrs, _ARRS_SLOTS, _ARRS_INTEGRANDS, t, _signals(y, u), dt, _params(params))
+    return _evaluate(
+        _arrs,
+        _ARRS_SLOTS,
+        _ARRS_INTEGRANDS,
+        t,
+        _signals(y, u),
+        dt,
+        _params(params),
+        _derivative_estimator(),
+    )
 
 
 def earrs(t, e, y, u=None, form="linear", params=None):
@@ -556,7 +613,10 @@ def earrs(t, e, y, u=None, form="linear", params=None):
         raise ValueError(f"model {MODEL!r} has no {form} EARRs")
     t, dt = _time(t)
     kernel, slots, integrands = _earr_table(form)
-    return _evaluate(kernel, slots, integrands, t, _signals(y, u, e), dt, _params(params))
+    signals = _signals(y, u, e)
+    return _evaluate(
+        kernel, slots, integrands, t, signals, dt, _params(params), _derivative_estimator()
+    )
 
 
 def _earr_table(form):
@@ -589,7 +649,14 @@ def iearrs_window(t, e, window, params=None, y=None, u=None, form="linear"):
         raise ValueError("the exact IEARR needs y")
     signals = _signals(y, u, e)
     difference = _evaluate(
-        _psi_difference, _PSI_DIFFERENCE_SLOTS, _PSI_DIFFERENCE_INTEGRANDS, t, signals, dt, P
+        _psi_difference,
+        _PSI_DIFFERENCE_SLOTS,
+        _PSI_DIFFERENCE_INTEGRANDS,
+        t,
+        signals,
+        dt,
+        P,
+        _derivative_estimator(),
     )
     kernels = (_nonlinear_kernels, difference)
     return _window_iearr(
@@ -942,7 +1009,9 @@ class Detector:
                 f"model {MODEL!r}: the detector cannot stream an EARR that holds an integral"
             )
         # the derivative estimator: the last `depth` samples of each signal, newest first
-        self._depth = max([o for _, _, o in slots] + [0]) + 2
+        self._estimator = _derivative_estimator()
+        spans = [len(derivative_weights(o, self._estimator)) for _, _, o in slots if o > 0]
+        self._depth = max([*spans, 2])
         sources = {
             **{name: (0, j) for j, name in enumerate(OUTPUTS)},
             **{"e_" + name: (1, j) for j, name in enumerate(OUTPUTS)},
@@ -1073,8 +1142,13 @@ class Detector:
             if kind == "time":
                 plan.append((self._clock, None, 1, 1.0))
             else:
-                weights = tuple(backward_weights(order).tolist()) if order > 0 else None
-                plan.append((self._history[name], weights, order + 2, self.dt**order))
+                weights = (
+                    tuple(derivative_weights(order, self._estimator).tolist())
+                    if order > 0
+                    else None
+                )
+                span = 1 if weights is None else len(weights)
+                plan.append((self._history[name], weights, span, self.dt**order))
         return plan
 
     def _values(self, plan):
@@ -1343,7 +1417,7 @@ class Detector:
                 columns.append(t)
             else:
                 before, values = signals[name]
-                columns.append(causal_derivative(values, self.dt, order)[before:])
+                columns.append(causal_derivative(values, self.dt, order, self._estimator)[before:])
         return columns if columns else numpy.zeros((n, 0))
 
     def _iearr_block(self, z):

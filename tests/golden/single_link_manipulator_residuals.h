@@ -13,6 +13,8 @@
 #define SINGLE_LINK_MANIPULATOR_N_ROWS 2
 #define SINGLE_LINK_MANIPULATOR_N_PARAMS 8
 #define SINGLE_LINK_MANIPULATOR_READS_TIME 0
+/* The estimator of every derivative of a sampled signal (detection.derivative): backward, or savitzky-golay with its window W and degree d. */
+#define SINGLE_LINK_MANIPULATOR_DERIVATIVE "backward"
 /* The parameters (and their values) the model's observer gain was synthesised for, and their digest; change them and the gain no longer fits. */
 #define SINGLE_LINK_MANIPULATOR_GAIN_PARAMETERS "Jm=0.0037,Jl=0.0093,K=0.18,B=0.0046"
 #define SINGLE_LINK_MANIPULATOR_GAIN_DIGEST "5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310"
