@@ -256,10 +256,16 @@ class CModule:
         lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows))
         earrs = [ir.earrs.linear, ir.earrs.exact] if ir.earrs else [None]
         lines += self._residual_function("earrs", earrs, len(self.rows))
+        if self._streams_newest() and self.rows:
+            lines += self._residual_function("earrs", earrs, len(self.rows), newest=True)
         lines += self._window_function()
         if ir.exact_window is not None:
             difference = [ir.exact_window.psi_difference]
             lines += self._residual_function("psi_difference", difference, len(self.rows))
+            if self._streams_newest() and self._window_columns() > len(self.outputs):
+                lines += self._residual_function(
+                    "psi_difference", difference, len(self.rows), newest=True
+                )
         lines += self._exact_window_function()
         lines += self._absolute_function()
         lines += self._define("evaluation_function", _call(BY_NAME["evaluation_function"]))
@@ -399,16 +405,34 @@ class CModule:
                 )
         return lines, names
 
+    def _streams_newest(self) -> bool:
+        """Whether the detector's step evaluates the EARRs (and the exact IEARR's nonlinear
+        term) at the newest row of its history only: when they hold no integral (which
+        needs every row from the first)."""
+        earrs, exact = self.ir.earrs, self.ir.exact_window
+        tables = [earrs.linear, earrs.exact] if earrs else []
+        if exact is not None:
+            tables.append(exact.psi_difference)
+        return bool(tables) and bool(self.rows) and not any(t.integrands for t in tables)
+
     def _residual_function(
-        self, name: str, tables: Sequence[SlotTable | None], width: int
+        self, name: str, tables: Sequence[SlotTable | None], width: int, newest: bool = False
     ) -> list[str]:
+        """A residual function over n rows; ``newest``: a static ``<name>_newest`` with the
+        same parameters that computes the last row only (the detector's step; its history
+        rows give the derivative estimates)."""
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)
         arrays = [("y", ny), ("u", nu)]
         if name in ("earrs", "psi_difference"):
             arrays = [("e", ny), *arrays]
         function = _PSI_DIFFERENCE if name == "psi_difference" else BY_NAME[name]
-        signature = ("static " if function is _PSI_DIFFERENCE else "") + function.signature(m)
+        static = function is _PSI_DIFFERENCE or newest
+        if newest:
+            function = CFunction(
+                f"{name}_newest", "int", function.parameters, "The newest row of " + name
+            )
+        signature = ("static " if static else "") + function.signature(m)
         lines = [signature, "{"]
         if any(t is not None for t in tables):
             lines += [
@@ -424,7 +448,8 @@ class CModule:
         if name == "earrs":
             lines.append(f"    if (exact != 0 && exact != 1) return {M}EINVAL;")
         self._loop_arrays = [(a, w) for a, w in arrays if w]
-        loops = [self._table_loop(table, width) for table in tables if table is not None]
+        start = "n - 1" if newest else "0"
+        loops = [self._table_loop(table, width, start) for table in tables if table is not None]
         if len(loops) == 2:  # linear and exact form
             linear, exact = (["    " + line for line in loop] for loop in loops)
             loops = [["    if (exact == 0) {", *linear, "    } else {", *exact, "    }"]]
@@ -432,7 +457,7 @@ class CModule:
         lines += [f"    return bad ? {M}ENAN : {M}OK;", "}", ""]
         return lines
 
-    def _table_loop(self, table: SlotTable, width: int) -> list[str]:
+    def _table_loop(self, table: SlotTable, width: int, start: str = "0") -> list[str]:
         k = table.kernel
         lines = ["    {"]
         lines += _parameters([k, *(i.kernel for i in table.integrands)], "        ")
@@ -444,7 +469,7 @@ class CModule:
         slot_lines, slot_names = self._slot_code(table, integral_names)
         rename = _locals(k, slot_names)
         lines += _hoisted(k, rename, "        ")
-        lines.append("        for (k = 0; k < n; ++k) {")
+        lines.append(f"        for (k = {start}; k < n; ++k) {{")
         for i, integrand in enumerate(table.integrands):
             inner_lines, inner_names = self._slot_code(integrand, [])
             rename_i = _locals(integrand.kernel, inner_names)
@@ -833,6 +858,8 @@ class CModule:
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         ms, nr = len(self.signal_inputs), len(self.rows)
         width, D = self._window_columns(), self._window_order()
+        newest = "_newest" if self._streams_newest() else ""
+        earrs, psi = f"earrs{newest}", f"psi_difference{newest}"
         history = (
             f"&det->e[depth - rows][0], {p}, &det->y[depth - rows][0], {p}, "
             f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}"
@@ -857,7 +884,7 @@ class CModule:
             "&det->u[0][0], e, y, u);",
             "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
             "    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */",
-            f"    status = {m}earrs(&det->params, rows, t_first, det->dt, det->exact, {history}, "
+            f"    status = {m}{earrs}(&det->params, rows, t_first, det->dt, det->exact, {history}, "
             f"&out[0][0], {nr});",
             f"    if (status != {M}OK) return status;",
             f"    for (j = 0; j < {nr}; ++j) r[j] = out[rows - 1][j];",
@@ -893,7 +920,7 @@ class CModule:
                 lines += [
                     "        if (det->exact) { /* the nonlinear terms of this sample */",
                     f"            double psi[{M}DEPTH][{nr}];",
-                    f"            status = {m}psi_difference(&det->params, rows, t_first, det->dt, "
+                    f"            status = {m}{psi}(&det->params, rows, t_first, det->dt, "
                     f"{history}, &psi[0][0], {nr});",
                     f"            if (status != {M}OK) return status;",
                     f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",

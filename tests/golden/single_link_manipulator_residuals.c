@@ -231,6 +231,87 @@ int single_link_manipulator_earrs(const single_link_manipulator_params *params, 
     return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
 }
 
+static int single_link_manipulator_earrs_newest(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+{
+    size_t k;
+    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
+    if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (e == NULL || e_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (exact != 0 && exact != 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (exact == 0) {
+        {
+            const double p_B = params->p_B;
+            const double p_Jl = params->p_Jl;
+            const double p_Jm = params->p_Jm;
+            const double p_K = params->p_K;
+            const double p_g = params->p_g;
+            const double p_h = params->p_h;
+            const double p_m = params->p_m;
+            for (k = n - 1; k < n; ++k) {
+                const double vearr_linear_0 = e[(ptrdiff_t)k * e_stride + 0];
+                const double vearr_linear_1 = k >= 2 ? (1.5 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -2.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 0.5 * e[((ptrdiff_t)k - 2) * e_stride + 0]) / (dt) : NAN;
+                const double vearr_linear_2 = k >= 3 ? (2.0 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -5.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 4.0 * e[((ptrdiff_t)k - 2) * e_stride + 0] + -1.0 * e[((ptrdiff_t)k - 3) * e_stride + 0]) / (dt*dt) : NAN;
+                const double vearr_linear_3 = e[(ptrdiff_t)k * e_stride + 1];
+                const double vearr_linear_4 = k >= 3 ? (2.0 * e[((ptrdiff_t)k - 0) * e_stride + 1] + -5.0 * e[((ptrdiff_t)k - 1) * e_stride + 1] + 4.0 * e[((ptrdiff_t)k - 2) * e_stride + 1] + -1.0 * e[((ptrdiff_t)k - 3) * e_stride + 1]) / (dt*dt) : NAN;
+                (void)vearr_linear_0;
+                (void)vearr_linear_1;
+                (void)vearr_linear_2;
+                (void)vearr_linear_3;
+                (void)vearr_linear_4;
+                bad |= BGC_RT(nonfinite)(e[(ptrdiff_t)k * e_stride + 0]);
+                bad |= BGC_RT(nonfinite)(e[(ptrdiff_t)k * e_stride + 1]);
+                bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 0]);
+                bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 1]);
+                bad |= BGC_RT(nonfinite)(u[(ptrdiff_t)k * u_stride + 0]);
+                double *out = r + (ptrdiff_t)k * r_stride;
+                const double c_earr_linear_s0 = p_K*vearr_linear_0;
+                out[0] = c_earr_linear_s0 + p_B*vearr_linear_1 + p_Jm*vearr_linear_2 - p_K*vearr_linear_3;
+                out[1] = -c_earr_linear_s0 + p_Jl*vearr_linear_4 + vearr_linear_3*(p_K + p_g*p_h*p_m);
+            }
+        }
+    } else {
+        {
+            const double p_B = params->p_B;
+            const double p_Jl = params->p_Jl;
+            const double p_Jm = params->p_Jm;
+            const double p_K = params->p_K;
+            const double p_g = params->p_g;
+            const double p_h = params->p_h;
+            const double p_m = params->p_m;
+            const double c_earr_exact_p0 = p_g*p_h*p_m;
+            for (k = n - 1; k < n; ++k) {
+                const double vearr_exact_0 = e[(ptrdiff_t)k * e_stride + 0];
+                const double vearr_exact_1 = k >= 2 ? (1.5 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -2.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 0.5 * e[((ptrdiff_t)k - 2) * e_stride + 0]) / (dt) : NAN;
+                const double vearr_exact_2 = k >= 3 ? (2.0 * e[((ptrdiff_t)k - 0) * e_stride + 0] + -5.0 * e[((ptrdiff_t)k - 1) * e_stride + 0] + 4.0 * e[((ptrdiff_t)k - 2) * e_stride + 0] + -1.0 * e[((ptrdiff_t)k - 3) * e_stride + 0]) / (dt*dt) : NAN;
+                const double vearr_exact_3 = e[(ptrdiff_t)k * e_stride + 1];
+                const double vearr_exact_4 = k >= 3 ? (2.0 * e[((ptrdiff_t)k - 0) * e_stride + 1] + -5.0 * e[((ptrdiff_t)k - 1) * e_stride + 1] + 4.0 * e[((ptrdiff_t)k - 2) * e_stride + 1] + -1.0 * e[((ptrdiff_t)k - 3) * e_stride + 1]) / (dt*dt) : NAN;
+                const double vearr_exact_5 = y[(ptrdiff_t)k * y_stride + 1];
+                (void)vearr_exact_0;
+                (void)vearr_exact_1;
+                (void)vearr_exact_2;
+                (void)vearr_exact_3;
+                (void)vearr_exact_4;
+                (void)vearr_exact_5;
+                bad |= BGC_RT(nonfinite)(e[(ptrdiff_t)k * e_stride + 0]);
+                bad |= BGC_RT(nonfinite)(e[(ptrdiff_t)k * e_stride + 1]);
+                bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 0]);
+                bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 1]);
+                bad |= BGC_RT(nonfinite)(u[(ptrdiff_t)k * u_stride + 0]);
+                double *out = r + (ptrdiff_t)k * r_stride;
+                const double c_earr_exact_s0 = p_K*vearr_exact_0;
+                const double c_earr_exact_s1 = p_K*vearr_exact_3;
+                out[0] = c_earr_exact_s0 - c_earr_exact_s1 + p_B*vearr_exact_1 + p_Jm*vearr_exact_2;
+                out[1] = c_earr_exact_s1 - c_earr_exact_s0 + c_earr_exact_p0*sin(vearr_exact_5) + c_earr_exact_p0*sin(vearr_exact_3 - vearr_exact_5) + p_Jl*vearr_exact_4;
+            }
+        }
+    }
+    return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
+}
+
 size_t single_link_manipulator_iearrs_window_work_size(size_t window)
 {
     return (size_t)4 * (window + 1);
@@ -299,6 +380,39 @@ static int single_link_manipulator_psi_difference(const single_link_manipulator_
         const double p_m = params->p_m;
         const double c_psi_difference_p0 = p_g*p_h*p_m;
         for (k = 0; k < n; ++k) {
+            const double vpsi_difference_0 = e[(ptrdiff_t)k * e_stride + 1];
+            const double vpsi_difference_1 = y[(ptrdiff_t)k * y_stride + 1];
+            (void)vpsi_difference_0;
+            (void)vpsi_difference_1;
+            bad |= BGC_RT(nonfinite)(e[(ptrdiff_t)k * e_stride + 0]);
+            bad |= BGC_RT(nonfinite)(e[(ptrdiff_t)k * e_stride + 1]);
+            bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 0]);
+            bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 1]);
+            bad |= BGC_RT(nonfinite)(u[(ptrdiff_t)k * u_stride + 0]);
+            double *out = r + (ptrdiff_t)k * r_stride;
+            out[0] = 0;
+            out[1] = c_psi_difference_p0*sin(vpsi_difference_1) + c_psi_difference_p0*sin(vpsi_difference_0 - vpsi_difference_1);
+        }
+    }
+    return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
+}
+
+static int single_link_manipulator_psi_difference_newest(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+{
+    size_t k;
+    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
+    if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (e == NULL || e_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    {
+        const double p_g = params->p_g;
+        const double p_h = params->p_h;
+        const double p_m = params->p_m;
+        const double c_psi_difference_p0 = p_g*p_h*p_m;
+        for (k = n - 1; k < n; ++k) {
             const double vpsi_difference_0 = e[(ptrdiff_t)k * e_stride + 1];
             const double vpsi_difference_1 = y[(ptrdiff_t)k * y_stride + 1];
             (void)vpsi_difference_0;
@@ -590,7 +704,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     BGC_RT(history_push)(depth, 2, 1, &det->e[0][0], &det->y[0][0], &det->u[0][0], e, y, u);
     rows = det->k + 1 < depth ? det->k + 1 : depth;
     t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */
-    status = single_link_manipulator_earrs(&det->params, rows, t_first, det->dt, det->exact, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &out[0][0], 2);
+    status = single_link_manipulator_earrs_newest(&det->params, rows, t_first, det->dt, det->exact, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &out[0][0], 2);
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
     for (j = 0; j < 2; ++j) r[j] = out[rows - 1][j];
     BGC_RT(jl_step)(2, det->k, det->t0, det->samples, det->slot, det->dt, r, det->squares, det->sum, det->nans, J, thresholds, alarm);
@@ -605,7 +719,7 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         for (j = 0; j < 4; ++j) z[j] = j < 2 ? e[j] : 0.0;
         if (det->exact) { /* the nonlinear terms of this sample */
             double psi[SINGLE_LINK_MANIPULATOR_DEPTH][2];
-            status = single_link_manipulator_psi_difference(&det->params, rows, t_first, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &psi[0][0], 2);
+            status = single_link_manipulator_psi_difference_newest(&det->params, rows, t_first, det->dt, &det->e[depth - rows][0], 2, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &psi[0][0], 2);
             if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
             for (j = 0; j < 2; ++j) z[2 + j] = psi[rows - 1][j];
             BGC_RT(window_step)(2, 2, 4, 3, 4, 3, det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, det->binom, det->wc, det->wb, ie, scratch);
