@@ -114,8 +114,9 @@ int outputs(const {m}params *params, size_t n, const double *x, ptrdiff_t x_stri
 int arrs(const {m}params *params, size_t n, double t_start, double dt, const double *y,
     ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
   ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u
-  (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: backward differences on order
-  + 2 samples; rows without enough past samples are NaN.
+  (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: the model's estimator
+  (DERIVATIVE: backward differences on order + 2 samples, or Savitzky-Golay on W samples);
+  rows without enough past samples are NaN.
 
 int earrs(const {m}params *params, size_t n, double t_start, double dt, int exact,
     const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u,

@@ -96,7 +96,7 @@ int single_link_manipulator_state_derivative(const single_link_manipulator_param
 /* y at n samples (N_OUTPUTS values per row). */
 int single_link_manipulator_outputs(const single_link_manipulator_params *params, size_t n, const double *x, ptrdiff_t x_stride, const double *u, ptrdiff_t u_stride, const double *t, double *y, ptrdiff_t y_stride);
 
-/* ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: backward differences on order + 2 samples; rows without enough past samples are NaN. */
+/* ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: the model's estimator (DERIVATIVE: backward differences on order + 2 samples, or Savitzky-Golay on W samples); rows without enough past samples are NaN. */
 int single_link_manipulator_arrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
 
 /* EARR residuals (N_ROWS per row) from e = y - y_hat (N_OUTPUTS), y and u: exact = 0 for the linear form (18), 1 for the exact form (16). */
