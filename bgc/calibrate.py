@@ -149,7 +149,9 @@ def calibrate(
     if module.ROWS and module.OBSERVER_GAIN is not None:
         window = round(detection["T"] / dt) if detection["T"] else None
         try:
-            detector = module.Detector(dt, samples=samples, t0=t0, window=window, form=form)
+            detector = module.Detector(  # no thresholds: only the residuals are needed
+                dt, samples=samples, t0=t0, window=window, form=form, thresholds={}
+            )
         except ValueError as exc:
             raise BgcError(f"{compiled.model.name}: {exc}") from None
         inputs = u if module.INPUTS else None
