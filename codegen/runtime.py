@@ -26,6 +26,7 @@ import warnings as _warnings
 from collections import deque as _deque
 from collections.abc import Sequence
 from operator import add as _add
+from operator import gt as _gt
 from operator import mul as _mul
 from typing import TYPE_CHECKING, Any
 
@@ -999,6 +1000,11 @@ class Detector:
         self.window: Any = None if window is None else int(window)
         if self.iearr_thresholds is not None and self.window is None:
             raise ValueError("IEARR thresholds need an IEARR window (window= or detection.T)")
+        self._limits: Any = None  # the thresholds of both families as floats, for `step`
+        if self.thresholds is not None or self.iearr_thresholds is not None:
+            self._limits = [
+                None if a is None else a.tolist() for a in (self.thresholds, self.iearr_thresholds)
+            ]
         self._psi_slots: Slots = ()
         self._psi_point: Any = None
         if self.window is not None:
@@ -1201,7 +1207,7 @@ class Detector:
             r = self._point(*values)
         except (ZeroDivisionError, OverflowError):
             r = _point_or_array(self._point, self._kernel, values, self.params)
-        J = self._jl.step(self.k, r)
+        J, J_iearr = self._jl.step(self.k, r), None
         result: dict[str, Any] = {
             "e": numpy.array(e),
             "r": numpy.array(r, dtype=float),
@@ -1216,10 +1222,17 @@ class Detector:
                     )
                 )
             iearr = self._iearr(z)
+            J_iearr = self._jl_iearr.step(self.k, iearr)
             result["iearr"] = numpy.array(iearr)
-            result["J_iearr"] = numpy.array(self._jl_iearr.step(self.k, iearr))
-        if self.thresholds is not None or self.iearr_thresholds is not None:
-            self._alarms(result)
+            result["J_iearr"] = numpy.array(J_iearr)
+        if self._limits is not None:  # the alarms in floats (as `_alarms` on arrays)
+            fired = [False, False]
+            for family, (values, limits) in enumerate(zip((J, J_iearr), self._limits, strict=True)):
+                if limits is not None:
+                    flags = list(map(_gt, values or (), limits))
+                    result[("alarm", "alarm_iearr")[family]] = numpy.array(flags)
+                    fired[family] = any(flags)
+            result["fired"] = numpy.array(fired)
         px = x
         if self._region is not None:  # phi at the estimate projected into the region
             inside, seen = _in_region(x, yd, self._region)
