@@ -6,6 +6,7 @@ catches a small actuator fault."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 from pathlib import Path
@@ -227,3 +228,65 @@ def test_c_detector_gives_the_families_of_the_python_one(motor):
     alone = c.detector(dt, **options)
     steps = [alone.step(y[k], u[k], thresholds={"iearrs": limits["iearrs"]}) for k in range(999)]
     assert "alarm" not in steps[-1] and "alarm_iearr" in steps[-1]
+
+
+def test_calibrated_iearr_thresholds_catch_a_fourfold_load_friction_in_noise(tmp_path):
+    """The same noisy motor, with a sliding IEARR of 30 ms and J_L over 200 samples: from
+    t = 0.6 s the load friction b_L is four times its value. The plant is integrated by
+    solve_ivp through the module's state_derivative (checked against the symbolic equations
+    by the codegen tests) with b_L switched at the fault; `bgc calibrate` on the fault-free
+    run (margin 1.5); the calibrated detector raises no alarm before the fault and its IEARR
+    family fires within 50 ms of it."""
+    from scipy.integrate import solve_ivp
+
+    model = tmp_path / f"{NAME}.yaml"
+    model.write_text(
+        (MODELS / f"{NAME}.yaml")
+        .read_text(encoding="utf-8")
+        .replace(
+            "detection: {dt: 1.0e-4, t0: 0, L_w: 1000}",
+            "detection: {dt: 1.0e-4, L_w: 200, T: 0.03}",
+        ),
+        encoding="utf-8",
+    )
+    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
+    module = load_python(tmp_path / "out", NAME)
+    rng = np.random.default_rng(3)
+    sines = [(rng.uniform(1, 4), rng.uniform(2, 80), rng.uniform(0, 6.3)) for _ in range(6)]
+
+    def command(t):
+        return sum(a * np.sin(w * t + phase) for a, w, phase in sines)
+
+    dt, onset = 1e-4, 0.6
+    t = np.arange(12001) * dt
+    u = command(t)[:, None]
+    faulty_params = {"b_L": 4 * module.PARAMETERS["b_L"]}
+    noise = np.random.default_rng(11)
+
+    def measured(fault: bool) -> np.ndarray:
+        def rates(time, x):
+            params = faulty_params if fault and time >= onset else None
+            return module.state_derivative(x[None], np.array([[command(time)]]), params)[0]
+
+        with (
+            pytest.warns(UserWarning, match="differs from the value")
+            if fault
+            else contextlib.nullcontext()
+        ):
+            run_ = solve_ivp(
+                rates, (0, t[-1]), np.zeros(4), t_eval=t, rtol=1e-10, atol=1e-12, max_step=1e-3
+            )
+        y = module.outputs(run_.y.T, u)
+        return y + noise.normal(size=y.shape) * np.array([NOISE[n] for n in module.OUTPUTS])
+
+    data = tmp_path / "healthy.csv"
+    _write_csv(data, t, measured(False), u)
+    calibration = tmp_path / "calibration.json"
+    arguments = [str(model), str(data), "-o", str(calibration), "--margin", "1.5"]
+    assert main(["calibrate", *arguments]) == 0
+    detector = module.Detector(calibration=calibration)
+    assert detector.window == 300 and detector.samples == 200
+    fired = detector.run(measured(True), u)["fired"]
+    start = int(np.argmax(t >= onset))
+    assert not fired[:start].any()
+    assert fired[start : start + round(0.05 / dt), 1].any()
