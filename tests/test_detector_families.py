@@ -184,6 +184,7 @@ def test_calibrated_iearr_thresholds_catch_a_small_actuator_fault_in_noise(motor
     assert not fired[:onset].any()
     within = onset + round(0.05 / (t[1] - t[0]))
     assert fired[onset:within, 1].any()
+    assert not fired[:, 0].any()  # the EARRs' J_L, in the noise, never reaches its thresholds
 
 
 def test_bad_thresholds_are_refused(motor, tmp_path):
@@ -290,3 +291,4 @@ def test_calibrated_iearr_thresholds_catch_a_fourfold_load_friction_in_noise(tmp
     start = int(np.argmax(t >= onset))
     assert not fired[:start].any()
     assert fired[start : start + round(0.05 / dt), 1].any()
+    assert not fired[:, 0].any()  # the EARRs' J_L, in the noise, never reaches its thresholds
