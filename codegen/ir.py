@@ -354,6 +354,7 @@ def check_derivative_degree(plant: Plant, groups: DiagnosisKernels) -> None:
 def module_info(plant: Plant, diagnosis: Diagnosis | None) -> ModuleInfo:
     """The names, defaults and digest of the module of a compiled model."""
     model = plant.equations.model
+    detection = _detection_defaults(plant)
     return ModuleInfo(
         name=model.name,
         parameters={p.name: p.value for p in model.parameters},
@@ -369,9 +370,13 @@ def module_info(plant: Plant, diagnosis: Diagnosis | None) -> ModuleInfo:
         arr_rows=tuple(a.detector for a in diagnosis.arrs.arrs) if diagnosis else (),
         rows=tuple(diagnosis.form.rows) if diagnosis and diagnosis.earr is not None else (),
         slot_units=slot_units(plant),
-        detection=_detection_defaults(plant),
+        detection=detection,
         region=region_constant(plant),
-        digest=hashlib.sha256(f"{model_digest(plant)} {runtime_version()}".encode()).hexdigest(),
+        # the derivative estimator is part of what the code computes (thresholds depend on it)
+        digest=hashlib.sha256(
+            f"{model_digest(plant)} {runtime_version()} "
+            f"{json.dumps(detection['derivative'], sort_keys=True)}".encode()
+        ).hexdigest(),
     )
 
 

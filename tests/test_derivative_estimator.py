@@ -15,6 +15,7 @@ from numpy.polynomial import Polynomial
 
 from bgc.cli import main
 from bgc.codegen import load_c, load_python
+from bgc.codegen.ir import module_info
 from bgc.codegen.lambdified import numeric_residuals
 from bgc.codegen.runtime import backward_weights, causal_derivative, savitzky_golay_weights
 from bgc.pipeline import run
@@ -114,11 +115,13 @@ def _exact_columns(slots, polynomials, t):
 
 
 def test_the_estimator_is_recorded_and_used_by_every_path(smoothed):
-    """DETECTION and the C header record the estimator; on polynomial signals of degree 3
+    """DETECTION, DIGEST and the C header record the estimator; on polynomial signals of degree 3
     the ARRs and the EARRs of both forms, in the numpy module, the in-process route and C,
     equal the kernels at the exact derivatives (to 1e-9 of their scale) from sample W - 1."""
     model, out, module = smoothed
     assert module.DETECTION["derivative"] == _sg(9, 3)
+    plain = run(MODELS / f"{NAME}.yaml")  # the same equations with the backward difference
+    assert module_info(plain.plant, plain.diagnosis).digest != module.DIGEST
     header = (out / f"{NAME}_residuals.h").read_text(encoding="utf-8")
     assert f'#define {NAME.upper()}_DERIVATIVE "savitzky-golay W=9 d=3"' in header
     assert f"#define {NAME.upper()}_DEPTH 9" in header
