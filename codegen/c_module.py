@@ -31,7 +31,7 @@ from .c_interface import (
 from .ir import ResidualKernels, SlotTable, runtime_version
 from .kernels import Kernel
 from .printing import ExpressionPrinter
-from .runtime import backward_weights
+from .runtime import derivative_weights
 from .text import with_units
 
 #: The expression printer (sympy's C99 printer only for what it does not print itself).
@@ -157,6 +157,9 @@ class CModule:
             f'#define {M}DIGEST "{self.digest}"',
             *(f"#define {M}{key} {value}" for key, value in self.dimensions.items()),
             f"#define {M}READS_TIME {int(self._reads_time())}",
+            "/* The estimator of every derivative of a sampled signal (detection.derivative): "
+            "backward, or savitzky-golay with its window W and degree d. */",
+            f'#define {M}DERIVATIVE "{self._estimator_text()}"',
             "/* The parameters (and their values) the model's observer gain was synthesised "
             "for, and their digest; change them and the gain no longer fits. */",
             f'#define {M}GAIN_PARAMETERS "'
@@ -253,10 +256,16 @@ class CModule:
         lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows))
         earrs = [ir.earrs.linear, ir.earrs.exact] if ir.earrs else [None]
         lines += self._residual_function("earrs", earrs, len(self.rows))
+        if self._streams_newest() and self.rows:
+            lines += self._residual_function("earrs", earrs, len(self.rows), newest=True)
         lines += self._window_function()
         if ir.exact_window is not None:
             difference = [ir.exact_window.psi_difference]
             lines += self._residual_function("psi_difference", difference, len(self.rows))
+            if self._streams_newest() and self._window_columns() > len(self.outputs):
+                lines += self._residual_function(
+                    "psi_difference", difference, len(self.rows), newest=True
+                )
         lines += self._exact_window_function()
         lines += self._absolute_function()
         lines += self._define("evaluation_function", _call(BY_NAME["evaluation_function"]))
@@ -350,6 +359,20 @@ class CModule:
             return "y", self.outputs.index(name)
         return "u", self.signal_inputs.index(name)
 
+    def _estimator(self) -> Mapping[str, Any]:
+        """The derivative estimator of the model's detection section."""
+        return self.ir.info.detection.get("derivative") or {"method": "backward"}  # type: ignore[return-value]
+
+    def _estimator_text(self) -> str:
+        estimator = self._estimator()
+        if estimator["method"] == "backward":
+            return "backward"
+        return f"savitzky-golay W={estimator['window']} d={estimator['degree']}"
+
+    def _span(self, order: int) -> int:
+        """Samples the estimate of an ``order``-th derivative reads (1 for the sample)."""
+        return 1 if order == 0 else len(derivative_weights(order, dict(self._estimator())))
+
     def _slot_code(
         self, table: SlotTable, integral_names: Sequence[str]
     ) -> tuple[list[str], list[str]]:
@@ -370,7 +393,7 @@ class CModule:
                         f"const double {slot} = {array}[(ptrdiff_t)k * {stride} + {column}];"
                     )
                     continue
-                weights = backward_weights(order)
+                weights = derivative_weights(order, dict(self._estimator()))
                 terms = " + ".join(
                     f"{_double(w)} * {array}[((ptrdiff_t)k - {i}) * {stride} + {column}]"
                     for i, w in enumerate(weights)
@@ -382,16 +405,34 @@ class CModule:
                 )
         return lines, names
 
+    def _streams_newest(self) -> bool:
+        """Whether the detector's step evaluates the EARRs (and the exact IEARR's nonlinear
+        term) at the newest row of its history only: when they hold no integral (which
+        needs every row from the first)."""
+        earrs, exact = self.ir.earrs, self.ir.exact_window
+        tables = [earrs.linear, earrs.exact] if earrs else []
+        if exact is not None:
+            tables.append(exact.psi_difference)
+        return bool(tables) and bool(self.rows) and not any(t.integrands for t in tables)
+
     def _residual_function(
-        self, name: str, tables: Sequence[SlotTable | None], width: int
+        self, name: str, tables: Sequence[SlotTable | None], width: int, newest: bool = False
     ) -> list[str]:
+        """A residual function over n rows; ``newest``: a static ``<name>_newest`` with the
+        same parameters that computes the last row only (the detector's step; its history
+        rows give the derivative estimates)."""
         m, M = self.prefix, self.macro
         ny, nu = len(self.outputs), len(self.signal_inputs)
         arrays = [("y", ny), ("u", nu)]
         if name in ("earrs", "psi_difference"):
             arrays = [("e", ny), *arrays]
         function = _PSI_DIFFERENCE if name == "psi_difference" else BY_NAME[name]
-        signature = ("static " if function is _PSI_DIFFERENCE else "") + function.signature(m)
+        static = function is _PSI_DIFFERENCE or newest
+        if newest:
+            function = CFunction(
+                f"{name}_newest", "int", function.parameters, "The newest row of " + name
+            )
+        signature = ("static " if static else "") + function.signature(m)
         lines = [signature, "{"]
         if any(t is not None for t in tables):
             lines += [
@@ -407,7 +448,8 @@ class CModule:
         if name == "earrs":
             lines.append(f"    if (exact != 0 && exact != 1) return {M}EINVAL;")
         self._loop_arrays = [(a, w) for a, w in arrays if w]
-        loops = [self._table_loop(table, width) for table in tables if table is not None]
+        start = "n - 1" if newest else "0"
+        loops = [self._table_loop(table, width, start) for table in tables if table is not None]
         if len(loops) == 2:  # linear and exact form
             linear, exact = (["    " + line for line in loop] for loop in loops)
             loops = [["    if (exact == 0) {", *linear, "    } else {", *exact, "    }"]]
@@ -415,7 +457,7 @@ class CModule:
         lines += [f"    return bad ? {M}ENAN : {M}OK;", "}", ""]
         return lines
 
-    def _table_loop(self, table: SlotTable, width: int) -> list[str]:
+    def _table_loop(self, table: SlotTable, width: int, start: str = "0") -> list[str]:
         k = table.kernel
         lines = ["    {"]
         lines += _parameters([k, *(i.kernel for i in table.integrands)], "        ")
@@ -427,7 +469,7 @@ class CModule:
         slot_lines, slot_names = self._slot_code(table, integral_names)
         rename = _locals(k, slot_names)
         lines += _hoisted(k, rename, "        ")
-        lines.append("        for (k = 0; k < n; ++k) {")
+        lines.append(f"        for (k = {start}; k < n; ++k) {{")
         for i, integrand in enumerate(table.integrands):
             inner_lines, inner_names = self._slot_code(integrand, [])
             rename_i = _locals(integrand.kernel, inner_names)
@@ -590,8 +632,8 @@ class CModule:
             earrs.exact if earrs else None,
             exact.psi_difference if exact and exact.poly is not None else None,
         )
-        orders = [o for t in tables if t is not None for _, _, o in t.sources]
-        return (max(orders) if orders else 0) + 2 if table is not None else 1
+        spans = [self._span(o) for t in tables if t is not None for _, _, o in t.sources]
+        return max([*spans, 2]) if table is not None else 1
 
     def _window_columns(self) -> int:
         """Columns of the streaming IEARR window: e, then (exact form) one nonlinear term
@@ -627,6 +669,9 @@ class CModule:
             f"    double sum[{one(nr)}];",
             f"    size_t nans[{one(nr)}]; /* NaN squares in the J_L window */",
             "    double *squares; /* caller-owned: samples x N_ROWS doubles */",
+            f"    double iearr_sum[{one(nr)}]; /* J_L of the IEARRs: the same over theirs */",
+            f"    size_t iearr_nans[{one(nr)}];",
+            "    double *iearr_squares; /* caller-owned: samples x N_ROWS (with a window) */",
             f"    double wc[{one(nr * width * (order + 1))}], wb[{one(nr * p)}]; /* IEARR "
             "weights (powers of q) over the window columns, boundary */",
             f"    double moments[{one((order + 1) * width)}], binom[{(order + 1) ** 2}];",
@@ -635,6 +680,7 @@ class CModule:
             "then (exact form) Psi(y) - Psi(y - e) per row */",
             "    size_t window;",
             "    size_t k, samples, t0;",
+            "    size_t slot; /* (k - t0) % samples from sample t0 on: the J_L windows' row */",
             "    int exact;",
             "    size_t outside; /* samples whose estimate (or measured outputs) left the "
             "operating region */",
@@ -725,7 +771,10 @@ class CModule:
             *self._define("detector_outside", ["    return det == NULL ? 0 : det->outside;"]),
             *self._define(
                 "detector_work_size",
-                [f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * {width} : 0);"],
+                [
+                    f"    return samples * {max(nr, 1)} + (window > 0 ? (window + 1) * {width} + "
+                    f"samples * {max(nr, 1)} : 0);"
+                ],
             ),
         ]
         invalid = (
@@ -747,6 +796,7 @@ class CModule:
     def _init_body(self, invalid: str) -> list[str]:
         m, M, ir = self.prefix, self.macro, self.ir
         n, p, mi, nr = len(self.states), len(self.outputs), len(self.inputs), len(self.rows)
+        width = max(self._window_columns(), 1)
         plant = ir.plant
         rename = {
             sym: f"params->p_{sym.name}" for e in plant.linear_entries for sym in e.free_symbols
@@ -771,11 +821,17 @@ class CModule:
             f"return {M}EWORK;",
             "    det->params = *params;",
             "    det->dt = dt; det->samples = samples; det->t0 = t0; det->exact = exact;",
-            "    det->k = 0; det->squares = keep; det->window = window;",
+            "    det->k = 0; det->slot = 0; det->squares = keep; det->window = window;",
             f"    det->ring = window > 0 ? keep + samples * {nr} : NULL;",
+            f"    det->iearr_squares = window > 0 ? keep + samples * {nr} + (window + 1) * "
+            f"{width} : NULL;",
             *self._window_init(),
             f"    for (i = 0; i < samples * {nr}; ++i) keep[i] = 0.0;",
-            f"    for (i = 0; i < {nr}; ++i) {{ det->sum[i] = 0.0; det->nans[i] = 0; }}",
+            f"    for (i = 0; window > 0 && i < samples * {nr}; ++i) det->iearr_squares[i] = 0.0;",
+            f"    for (i = 0; i < {nr}; ++i) {{",
+            "        det->sum[i] = 0.0; det->nans[i] = 0;",
+            "        det->iearr_sum[i] = 0.0; det->iearr_nans[i] = 0;",
+            "    }",
             "    memset(det->A, 0, sizeof det->A);",
             "    memset(det->C, 0, sizeof det->C);",
             "    memset(det->D, 0, sizeof det->D);",
@@ -802,6 +858,8 @@ class CModule:
         n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
         ms, nr = len(self.signal_inputs), len(self.rows)
         width, D = self._window_columns(), self._window_order()
+        newest = "_newest" if self._streams_newest() else ""
+        earrs, psi = f"earrs{newest}", f"psi_difference{newest}"
         history = (
             f"&det->e[depth - rows][0], {p}, &det->y[depth - rows][0], {p}, "
             f"{'&det->u[depth - rows][0]' if ms else 'NULL'}, {max(ms, 1)}"
@@ -826,39 +884,43 @@ class CModule:
             "&det->u[0][0], e, y, u);",
             "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
             "    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */",
-            f"    status = {m}earrs(&det->params, rows, t_first, det->dt, det->exact, {history}, "
+            f"    status = {m}{earrs}(&det->params, rows, t_first, det->dt, det->exact, {history}, "
             f"&out[0][0], {nr});",
             f"    if (status != {M}OK) return status;",
             f"    for (j = 0; j < {nr}; ++j) r[j] = out[rows - 1][j];",
-            f"    BGC_RT(jl_step)({nr}, det->k, det->t0, det->samples, det->dt, r, det->squares, "
-            "det->sum, det->nans, J, thresholds, alarm);",
+            f"    BGC_RT(jl_step)({nr}, det->k, det->t0, det->samples, det->slot, det->dt, r, "
+            "det->squares, det->sum, det->nans, J, thresholds, alarm);",
         ]
         window, exact = ir.window, ir.exact_window
+        no_window = [
+            f"        for (j = 0; j < {nr}; ++j) {{",
+            "            if (iearr != NULL) iearr[j] = NAN;",
+            "            if (J_iearr != NULL) J_iearr[j] = NAN;",
+            "            if (iearr_thresholds != NULL && iearr_alarm != NULL) iearr_alarm[j] = 0;",
+            "        }",
+        ]
         if window is None:
-            lines += [
-                "    if (iearr != NULL)",
-                f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
-            ]
+            lines += ["    {", *no_window, "    }"]
         else:
             moments = (
                 "det->window, det->k, det->dt, z, e, det->ring, det->ring_nans, det->moments, "
-                "det->binom, det->wc, det->wb, iearr, scratch);"
+                "det->binom, det->wc, det->wb, ie, scratch);"
             )
             step = f"BGC_RT(window_step)({nr}, {p}, {width}, {D}, "
             linear = f"{step}{p}, {window.degree}, {moments}"
             exact_step = f"{step}{width}, {exact.degree if exact else 0}, {moments}"
             lines += [
-                "    if (iearr != NULL && det->window == 0)",
-                f"        for (j = 0; j < {nr}; ++j) iearr[j] = NAN;",
-                "    if (det->window > 0) {",
-                f"        double z[{width}], scratch[{(2 * D + 3) * width}];",
+                "    if (det->window == 0) {",
+                *no_window,
+                "    } else {",
+                f"        double z[{width}], scratch[{(2 * D + 3) * width}], ie[{nr}], je[{nr}];",
                 f"        for (j = 0; j < {width}; ++j) z[j] = j < {p} ? e[j] : 0.0;",
             ]
             if width > p:
                 lines += [
                     "        if (det->exact) { /* the nonlinear terms of this sample */",
                     f"            double psi[{M}DEPTH][{nr}];",
-                    f"            status = {m}psi_difference(&det->params, rows, t_first, det->dt, "
+                    f"            status = {m}{psi}(&det->params, rows, t_first, det->dt, "
                     f"{history}, &psi[0][0], {nr});",
                     f"            if (status != {M}OK) return status;",
                     f"            for (j = 0; j < {nr}; ++j) z[{p} + j] = psi[rows - 1][j];",
@@ -867,7 +929,17 @@ class CModule:
                 ]
             else:
                 lines.append(f"        {linear}")
-            lines.append("    }")
+            lines += [
+                "        /* J_L of the IEARRs and their alarms */",
+                f"        BGC_RT(jl_step)({nr}, det->k, det->t0, det->samples, det->slot, det->dt, "
+                "ie, det->iearr_squares, det->iearr_sum, det->iearr_nans, je, iearr_thresholds, "
+                "iearr_alarm);",
+                f"        for (j = 0; j < {nr}; ++j) {{",
+                "            if (iearr != NULL) iearr[j] = ie[j];",
+                "            if (J_iearr != NULL) J_iearr[j] = je[j];",
+                "        }",
+                "    }",
+            ]
         lines.append(f"    BGC_RT(measured)({p}, {mi}, det->D, y, u, yd);")
         if self.region is None:
             lines.append(f"    for (j = 0; j < {n}; ++j) px[j] = det->x_hat[j];")
@@ -895,6 +967,8 @@ class CModule:
             f"    if (status != {M}OK) return status;",
             f"    BGC_RT(observer_update)({n}, {p}, det->Phi, det->Gamma, det->A, det->L, f, px, "
             "yd, det->x_hat, rest, next);",
+            "    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : "
+            "det->slot + 1;",
             "    det->k += 1;",
             f"    return {M}OK;",
         ]
