@@ -92,7 +92,7 @@ def smoothed(tmp_path_factory):
     folder = tmp_path_factory.mktemp("sg")
     model = folder / f"{NAME}.yaml"
     model.write_text(
-        (MODELS / f"{NAME}.yaml").read_text(encoding="utf-8")
+        (MODELS / f"{NAME}.yaml").read_text(encoding="utf-8").split("\n# Detection")[0]
         + "\ndetection: {T: 0.05, derivative: {method: savitzky-golay, window: 9, degree: 3}}\n",
         encoding="utf-8",
     )
@@ -233,7 +233,9 @@ def _line(text: str, key: str) -> int:
 def test_bad_derivative_keys_are_model_errors(tmp_path, capsys, derivative, key, says):
     """Each bad `detection.derivative` is reported with its file and line, exit status 2."""
     entries = "\n".join(f"    {entry}" for entry in derivative.strip("{}").split(", "))
-    text = (MODELS / f"{NAME}.yaml").read_text(encoding="utf-8").rstrip("\n")
+    # the example without its own detection and scenario sections
+    text = (MODELS / f"{NAME}.yaml").read_text(encoding="utf-8").split("\n# Detection")[0]
+    text = text.rstrip("\n")
     text += f"\ndetection:\n  dt: 1.0e-3\n  derivative:\n{entries}\n"
     model = tmp_path / "bad.yaml"
     model.write_text(text, encoding="utf-8")

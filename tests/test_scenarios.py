@@ -340,6 +340,27 @@ def test_simulate_writes_deterministic_files(tmp_path, capsys):
     faulty = summary["scenarios"][1]["residuals"]["arrs"]["y"]
     assert faulty["false_alarms"] == 0 and faulty["delay"] is not None
     assert faulty["delay"] < 1e-4
+    # docs/json-format.md lists exactly the keys written, at each of the three levels
+    documented = _documented_summary_keys()
+    assert documented[0] == set(summary)
+    assert documented[1] == set(summary["scenarios"][1])
+    assert documented[2] == set(faulty)
+
+
+def _documented_summary_keys() -> list[set[str]]:
+    import re
+
+    text = (MODELS.parent / "docs" / "json-format.md").read_text(encoding="utf-8")
+    section = text.split("## Scenario summary", 1)[1].split("\n## ", 1)[0]
+    tables = []
+    for block in section.split("\n\n"):
+        rows = [line for line in block.splitlines() if line.startswith("| `")]
+        if rows:
+            keys = set()
+            for row in rows:
+                keys |= set(re.findall(r"`([^`]+)`", row.split("|")[1]))
+            tables.append(keys)
+    return tables
 
 
 def test_simulate_csv_without_plots(tmp_path):
