@@ -20,7 +20,7 @@ from scipy.integrate import solve_ivp
 
 from bgc.bondgraph.errors import NoSolutionError
 
-from .signals import Bound, parameter_values
+from .signals import Bound, parameter_values, parameter_values_at
 
 #: The integrator and its default relative tolerance.
 METHOD = "LSODA"
@@ -54,23 +54,24 @@ def _right_hand_side(module: ModuleType, bound: Bound):
     """dx/dt at one instant, from the generated per-sample kernel (slots: the states, the
     plant inputs, then t)."""
     base = module._params(None)
-    additive = [(f.state, f.f) for f in bound.faults if f.state is not None]
+    additive = [
+        (f.state, f.f_at) for f in bound.faults if f.state is not None and f.f_at is not None
+    ]
     varying = any(f.parameter is not None for f in bound.faults)
     point = module._state_derivative_point(base)
     D1 = bound.D1
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
-        times = np.array([t])
         kernel = (
-            module._state_derivative_point(parameter_values(bound, base, times))
-            if (varying)
+            module._state_derivative_point(parameter_values_at(bound, base, t))
+            if varying
             else point
         )
-        dx = np.array(kernel(*x, *bound.inputs(times)[0], t), dtype=float)
+        dx = np.array(kernel(*x, *bound.inputs_at(t), t), dtype=float)
         if D1.size:
-            dx += D1 @ bound.disturbances(times)[0]
-        for state, f in additive:
-            dx += state * f(times)[0]
+            dx += D1 @ bound.disturbances_at(t)
+        for state, f_at in additive:
+            dx += state * f_at(t)
         return dx
 
     return rhs

@@ -23,6 +23,8 @@ from bgc.bondgraph.scenarios import FaultEvent, Scenario, Signal
 from bgc.pipeline import Compiled
 
 Function = Callable[[np.ndarray], np.ndarray]
+#: The same at one instant: t (float) -> value (float); the integrator calls these.
+Scalar = Callable[[float], float]
 
 
 def _of_time(expression: sympy.Expr) -> Function:
@@ -42,6 +44,39 @@ def signal_function(signal: Signal, order: int = 0) -> Function:
         return lambda t: np.interp(t, times, values)
     # hold: the last sample at or before t (the first before the first sample)
     return lambda t: values[np.clip(np.searchsorted(times, t, side="right") - 1, 0, None)]
+
+
+def scalar_function(signal: Signal, order: int = 0) -> Scalar:
+    """:func:`signal_function` at one instant (no arrays: what the integrator calls)."""
+    if signal.expression is not None:
+        expression = sympy.diff(signal.expression, TIME, order) if order else signal.expression
+        if not expression.free_symbols:
+            value = float(expression)
+            return lambda t: value
+        compiled = sympy.lambdify(TIME, expression, "numpy")
+        return lambda t: float(compiled(t))
+    vector = signal_function(signal, order)
+    return lambda t: float(vector(np.array([t]))[0])
+
+
+def profile_at(event: FaultEvent) -> Scalar:
+    """:func:`profile` at one instant."""
+    start, size = event.start, float(event.size or 0.0)
+    if event.profile == "step":
+        return lambda t: size if t >= start else 0.0
+    if event.profile == "pulse":
+        assert event.width is not None
+        stop = start + event.width
+        return lambda t: size if start <= t < stop else 0.0
+    if event.profile == "ramp":
+        assert event.end is not None
+        span = event.end - start
+        return lambda t: size * min(max((t - start) / span, 0.0), 1.0)
+    if event.profile == "drift":
+        rate = float(event.rate or 0.0)
+        return lambda t: rate * (t - start) if t >= start else 0.0
+    vector = profile(event)
+    return lambda t: float(vector(np.array([t]))[0])
 
 
 def profile(event: FaultEvent) -> Function:
@@ -80,6 +115,8 @@ class Injected:
     state: np.ndarray | None = None
     output: np.ndarray | None = None
     parameter: str | None = None
+    #: ``f`` at one instant.
+    f_at: Scalar | None = None
 
     @property
     def label(self) -> str:
@@ -95,6 +132,9 @@ class Bound:
     inputs: Function
     #: t (k,) -> the model's inputs (k, len(model.inputs)): what the residuals read.
     signal_inputs: Function
+    #: The plant inputs and the disturbances at one instant, t -> list of floats.
+    inputs_at: Callable[[float], list[float]]
+    disturbances_at: Callable[[float], list[float]]
     #: Disturbance column names, t (k,) -> (k, columns), and the directions (n x m, p x m).
     disturbance_names: tuple[str, ...]
     disturbances: Function
@@ -161,6 +201,7 @@ def bind(scenario: Scenario, compiled: Compiled) -> Bound:
     given = {name: scenario.inputs.get(name, zero) for name in model.inputs}
     derivatives = {d.symbol: d for d in plant.equations.input_derivatives}
     columns: list[Function] = []
+    scalars: list[Scalar] = []
     for symbol in plant.inputs:
         if symbol in derivatives:
             d = derivatives[symbol]
@@ -175,20 +216,23 @@ def bind(scenario: Scenario, compiled: Compiled) -> Bound:
                 )
                 continue
             columns.append(signal_function(signal, d.order))
+            scalars.append(scalar_function(signal, d.order))
         else:
             columns.append(signal_function(given[str(symbol)]))
+            scalars.append(scalar_function(given[str(symbol)]))
     signal_columns = [signal_function(given[name]) for name in model.inputs]
     fault_columns, disturbance_columns = _columns(compiled)
     by_name = {c.name: c for c in fault_columns}
     injected = []
     for event in scenario.faults:
+        f, f_at = profile(event), profile_at(event)
         if event.kind == "parameter":
-            injected.append(Injected(event, profile(event), parameter=event.target))
+            injected.append(Injected(event, f, parameter=event.target, f_at=f_at))
             continue
         column = by_name[event.target]
         if column.kind == "parameter" and column.target is not None:
             # a component fault acts where it physically does: the parameter changes
-            injected.append(Injected(event, profile(event), parameter=column.target))
+            injected.append(Injected(event, f, parameter=column.target, f_at=f_at))
         elif column.evaluated_at is not None:
             add(
                 event.line,
@@ -199,10 +243,16 @@ def bind(scenario: Scenario, compiled: Compiled) -> Bound:
             )
         else:
             state, output = np.array(column.state, float), np.array(column.output, float)
-            injected.append(Injected(event, profile(event), state, output))
+            injected.append(Injected(event, f, state, output, f_at=f_at))
     names = tuple(c.name for c in disturbance_columns)
     drivers = [
         signal_function(scenario.disturbances[name]) if name in scenario.disturbances else None
+        for name in names
+    ]
+    driver_scalars = [
+        scalar_function(scenario.disturbances[name])
+        if name in scenario.disturbances
+        else (lambda t: 0.0)
         for name in names
     ]
     if problems:
@@ -217,6 +267,8 @@ def bind(scenario: Scenario, compiled: Compiled) -> Bound:
         scenario,
         _stack(columns),
         _stack(signal_columns),
+        lambda t: [f(t) for f in scalars],
+        lambda t: [f(t) for f in driver_scalars],
         names,
         _stack([d if d is not None else _zero for d in drivers]),
         D1,
@@ -244,13 +296,18 @@ def _stack(functions: list[Function]) -> Function:
 
 def parameter_values(bound: Bound, base: Mapping[str, float], t: np.ndarray) -> dict[str, Any]:
     """The parameters at the times ``t``: the model's, with each component fault's change
-    (an array over ``t`` for a parameter that changes, a float for one at time ``t[0]`` when
-    ``t`` has one element)."""
+    (an array over ``t`` for a parameter that changes)."""
     values: dict[str, Any] = dict(base)
     for fault in bound.faults:
         if fault.parameter is not None:
-            change = fault.f(t)
-            values[fault.parameter] = values[fault.parameter] + (
-                float(change[0]) if len(t) == 1 else change
-            )
+            values[fault.parameter] = values[fault.parameter] + fault.f(t)
+    return values
+
+
+def parameter_values_at(bound: Bound, base: Mapping[str, float], t: float) -> dict[str, float]:
+    """:func:`parameter_values` at one instant."""
+    values = dict(base)
+    for fault in bound.faults:
+        if fault.parameter is not None and fault.f_at is not None:
+            values[fault.parameter] = values[fault.parameter] + fault.f_at(t)
     return values
