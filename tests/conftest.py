@@ -1,16 +1,22 @@
-"""Shared helpers for the tests: paths and compiling zoo models."""
+"""Shared helpers for the tests: paths, compiling zoo models (once per session), running the
+command line and building linear plants for the observer design."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 import sympy
 
 from bgc.bondgraph.equations import Equations
 from bgc.bondgraph.model import Model
 from bgc.bondgraph.plant import Plant
-from bgc.pipeline import Compiled, run, run_text
+from bgc.cli import main
+from bgc.pipeline import COMPILE, Compiled, render, run, run_text, write_outputs
+from bgc.synthesis.lmi import PlantData
 
 # The test profiles (default; ci when CI is set): hypothesis settings, the slow tests and the
 # number of random cases. See tests/profiles.py.
@@ -18,6 +24,11 @@ pytest_plugins = ("tests.profiles",)
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
+#: The zoo: the stems of models/*.yaml.
+ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
+#: The paper's example (the single-link manipulator) as YAML, and its m g h.
+EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
+MGH = 0.21 * 9.8 * 0.15
 
 
 def compile_text(text: str) -> Plant:
@@ -40,6 +51,15 @@ def same(a: sympy.Expr, b: sympy.Expr) -> bool:
     return sympy.simplify(sympy.sympify(a) - sympy.sympify(b)) == 0
 
 
+def assert_evalf(value: float, expression: sympy.Expr, point: dict) -> None:
+    """A generated number is ``evalf(30)`` of its expression at the point, to 1e-12 of the
+    sum of the magnitudes of the expanded expression's terms there."""
+    reference = expression.xreplace(point).evalf(30)
+    terms = sympy.Add.make_args(sympy.expand(expression))
+    scale = float(sum(abs(t.xreplace(point).evalf(30)) for t in terms))
+    assert abs(value - float(reference)) <= 1e-12 * max(scale, 1e-300), (expression, point)
+
+
 def symbols_of(equations: Equations) -> dict[str, sympy.Symbol]:
     """Every model name and state as the symbol bgc uses (real=True)."""
     names = dict(equations.model.symbols)
@@ -51,6 +71,79 @@ def symbols_of(equations: Equations) -> dict[str, sympy.Symbol]:
 @pytest.fixture(scope="session")
 def manipulator() -> Plant:
     return compile_zoo("single_link_manipulator")
+
+
+@pytest.fixture(scope="session")
+def paper() -> PlantData:
+    """The numeric plant of the observer design of the paper's example."""
+    from bgc.synthesis.setup import observer_setup
+
+    return observer_setup(compile_text(EXAMPLE)).data
+
+
+@pytest.fixture(scope="session")
+def zoo() -> dict[str, Compiled]:
+    """Every zoo model through the chain of ``bgc compile`` (up to the ``ir`` stage). The
+    stages give frozen values and :func:`run` never changes a run, so the tests share them."""
+    return {name: run(MODELS / f"{name}.yaml", (*COMPILE, "ir")) for name in ZOO}
+
+
+@pytest.fixture(scope="session")
+def zoo_outdirs(zoo: dict[str, Compiled], tmp_path_factory: pytest.TempPathFactory):
+    """The folder of each zoo model with the files ``bgc compile`` writes for it (JSON,
+    report, Python and C residuals; not timings.json). Tests only read these files."""
+    result = {}
+    for name, compiled in zoo.items():
+        result[name] = tmp_path_factory.mktemp("zoo") / name
+        write_outputs(render(compiled), result[name])
+    return result
+
+
+def bgc(*args: object) -> int:
+    """``bgc ARGS...`` run in this process (arguments made strings): the exit status."""
+    return main([str(a) for a in args])
+
+
+def compile_cli(tmp_path: Path, model: str | Path, *options: str, status: int = 0) -> Path:
+    """``bgc compile -q`` of a model file (or of YAML text, written to tmp_path/model.yaml)
+    into tmp_path/out, checking the exit status; the output folder."""
+    if isinstance(model, str):
+        path = tmp_path / "model.yaml"
+        path.write_text(model, encoding="utf-8")
+        model = path
+    assert bgc("compile", model, "-o", tmp_path / "out", "-q", *options) == status
+    return tmp_path / "out"
+
+
+def document(out: Path) -> dict[str, Any]:
+    """The JSON document in an output folder of ``bgc compile``."""
+    (path,) = (p for p in out.glob("*.json") if p.name != "timings.json")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def linear_plant(
+    A: np.ndarray,
+    C: np.ndarray,
+    D1: np.ndarray | None = None,
+    Q1: np.ndarray | None = None,
+    G: np.ndarray | None = None,
+    H: np.ndarray | None = None,
+    lipschitz: float = 0.0,
+    psi_lipschitz: float = 0.0,
+    **blocks: Any,
+) -> PlantData:
+    """The observer-design plant ``x' = A x + D1 d + Q1 f + G psi(H x)``, ``y = C x + D2 d +
+    Q2 f`` with no columns for what is not given, and ``D2``, ``Q2`` zero unless given in
+    ``blocks`` (with the scales of balanced coordinates)."""
+    n, p = A.shape[0], C.shape[0]
+    D1 = np.zeros((n, 0)) if D1 is None else D1
+    Q1 = np.zeros((n, 0)) if Q1 is None else Q1
+    G = np.zeros((n, 0)) if G is None else G
+    H = np.zeros((0, n)) if H is None else H
+    parts = {"D2": np.zeros((p, D1.shape[1])), "Q2": np.zeros((p, Q1.shape[1])), **blocks}
+    return PlantData(
+        A=A, C=C, D1=D1, Q1=Q1, G=G, H=H, lipschitz=lipschitz, psi_lipschitz=psi_lipschitz, **parts
+    )
 
 
 def driven_rl(
@@ -71,3 +164,30 @@ elements:
   y: {{type: Df, measures: flow}}
 bonds: [src -> j, j -> r, j -> i, j -> y]
 {sections}"""
+
+
+#: The one-state RC circuit in SI units (charge in C, pressure in V), a disturbance on the
+#: voltage measurement; ``{cv}``, ``{rl}`` are the parameters.
+RC = """bgc: 1
+name: rc
+parameters:
+  Cv: {{value: {cv}}}
+  Rl: {{value: {rl}}}
+inputs: [Q]
+elements:
+  src: {{type: Sf, flow: Q}}
+  j: {{type: "0"}}
+  c: {{type: C, capacitance: Cv}}
+  r: {{type: R, resistance: Rl}}
+  P: {{type: De, measures: effort}}
+bonds: [src -> j, j -> c, j -> r, j -> P]
+{extra}observer: {{{observer}}}
+"""
+
+
+def rc_circuit(
+    cv: float = 1e-6, rl: float = 1000.0, observer: str = "", disturbance: bool = False
+) -> str:
+    """The RC circuit's YAML; ``disturbance`` adds one on the voltage measurement."""
+    extra = "disturbances: [{name: d_v, at: P}]\n" if disturbance else ""
+    return RC.format(cv=cv, rl=rl, extra=extra, observer=observer)

@@ -13,45 +13,32 @@ import numpy as np
 import pytest
 import sympy
 
-from bgc.cli import main
 from bgc.codegen import CompileError, CResidualError, load_c, load_python
 
-from .conftest import MODELS, driven_rl
+from .conftest import MODELS, ZOO, assert_evalf, bgc, compile_cli, document, driven_rl
 
-ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-pedantic"]
 CC = shutil.which("cc") or shutil.which("gcc") or ""
 pytestmark = pytest.mark.skipif(not CC, reason="no C compiler")
 
 
-@pytest.fixture(scope="module")
-def outdirs(tmp_path_factory) -> dict[str, Path]:
-    result = {}
-    for name in ZOO:
-        out = tmp_path_factory.mktemp(name)
-        assert main(["compile", str(MODELS / f"{name}.yaml"), "-o", str(out), "-q"]) == 0
-        result[name] = out
-    return result
-
-
-@pytest.mark.parametrize("name", ZOO)
-def test_generated_c_compiles_strictly(outdirs, name, tmp_path):
-    out = outdirs[name]
-    result = subprocess.run(
-        [CC, *STRICT, "-c", str(out / f"{name}_residuals.c"), "-o", str(tmp_path / "x.o")],
-        capture_output=True,
-        text=True,
-    )
+def _compiles_strictly(source: Path, tmp_path: Path) -> None:
+    """cc with the flags STRICT compiles the generated C file without a warning."""
+    command = [CC, *STRICT, "-c", str(source), "-o", str(tmp_path / "x.o")]
+    result = subprocess.run(command, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
 
 
 @pytest.mark.parametrize("name", ZOO)
-def test_c_matches_evalf_and_the_generatedload_python(outdirs, name):
-    from bgc.pipeline import run
+def test_generated_c_compiles_strictly(zoo_outdirs, name, tmp_path):
+    _compiles_strictly(zoo_outdirs[name] / f"{name}_residuals.c", tmp_path)
 
-    out = outdirs[name]
+
+@pytest.mark.parametrize("name", ZOO)
+def test_c_matches_evalf_and_the_generatedload_python(zoo, zoo_outdirs, name):
+    out = zoo_outdirs[name]
     c, py = load_c(out), load_python(out, name)
-    compiled = run(MODELS / f"{name}.yaml")
+    compiled = zoo[name]
     plant = compiled.plant
     rng = np.random.default_rng(2)
     x = rng.uniform(-2, 2, size=(5, len(plant.states)))
@@ -65,15 +52,7 @@ def test_c_matches_evalf_and_the_generatedload_python(outdirs, name):
             **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)},
         }
         for i, state in enumerate(plant.states):
-            expression = plant.equations.rates[state]
-            reference = float(expression.xreplace(point).evalf(30))
-            scale = float(
-                sum(
-                    abs(t.xreplace(point).evalf(30))
-                    for t in sympy.Add.make_args(sympy.expand(expression))
-                )
-            )
-            assert abs(rates[k, i] - reference) <= 1e-12 * max(scale, 1e-300)
+            assert_evalf(rates[k, i], plant.equations.rates[state], point)
     np.testing.assert_allclose(
         c.outputs(x, u if plant.inputs else None),
         py.outputs(x, u if plant.inputs else None),
@@ -110,8 +89,8 @@ def test_c_matches_evalf_and_the_generatedload_python(outdirs, name):
         )
 
 
-def test_bad_arguments_give_status_codes(outdirs):
-    c = load_c(outdirs["single_link_manipulator"])
+def test_bad_arguments_give_status_codes(zoo_outdirs):
+    c = load_c(zoo_outdirs["single_link_manipulator"])
     t = np.arange(0, 0.1, 1e-3)
     y = np.zeros((len(t), 2))
     y[5, 1] = np.nan
@@ -240,8 +219,8 @@ int main(void)
 @pytest.mark.parametrize(
     "name", ["single_link_manipulator", "series_rlc", "resistive_ladder", "chain_5"]
 )
-def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
-    py = load_python(outdirs[name], name)
+def test_driver_runs_clean_under_sanitizers(zoo_outdirs, name, tmp_path):
+    py = load_python(zoo_outdirs[name], name)
     dims = dict(
         ns=len(py.STATES),
         nu=max(len(py.INPUTS), 1),
@@ -268,9 +247,9 @@ def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
             "-fsanitize=address,undefined",
             "-fno-sanitize-recover=all",
             "-I",
-            str(outdirs[name]),
+            str(zoo_outdirs[name]),
             str(driver),
-            str(outdirs[name] / f"{name}_residuals.c"),
+            str(zoo_outdirs[name] / f"{name}_residuals.c"),
             "-lm",
             "-o",
             str(binary),
@@ -285,7 +264,7 @@ def test_driver_runs_clean_under_sanitizers(outdirs, name, tmp_path):
 
 
 def test_loader_caches_by_digest_and_rejects_stale_binaries(tmp_path):
-    assert main(["compile", str(MODELS / "series_rlc.yaml"), "-o", str(tmp_path), "-q"]) == 0
+    assert bgc("compile", MODELS / "series_rlc.yaml", "-o", tmp_path, "-q") == 0
     load_c(tmp_path)
     cached = sorted((tmp_path / ".bgc-cache").glob("*.so"))
     assert len(cached) == 1
@@ -301,8 +280,8 @@ def test_loader_caches_by_digest_and_rejects_stale_binaries(tmp_path):
         load_c(tmp_path)
 
 
-def test_c_detector_matches_the_python_detector(outdirs):
-    out = outdirs["single_link_manipulator"]
+def test_c_detector_matches_the_python_detector(zoo_outdirs):
+    out = zoo_outdirs["single_link_manipulator"]
     c, py = load_c(out), load_python(out, "single_link_manipulator")
     dt = 1e-3
     t = np.arange(0, 1, dt)
@@ -333,11 +312,11 @@ def test_c_detector_matches_the_python_detector(outdirs):
         c.detector(dt, unstable)
 
 
-def test_c_detector_accepts_a_slow_stable_observer(outdirs):
+def test_c_detector_accepts_a_slow_stable_observer(zoo_outdirs):
     """The zoo's motor at its detection dt = 1e-4: the observer is stable (spectral radius
     of Phi 0.99984, by numpy's eigenvalues) but not normal, so Phi^4096 still has entries
     above 1; the C detector must accept it like the Python one and step the same numbers."""
-    out = outdirs["dc_motor_flexible_shaft"]
+    out = zoo_outdirs["dc_motor_flexible_shaft"]
     c, py = load_c(out), load_python(out, "dc_motor_flexible_shaft")
     dt = py.DETECTION["dt"]
     ours = py.Detector(dt, t0=5, window=100)
@@ -360,7 +339,7 @@ def test_c_detector_accepts_a_slow_stable_observer(outdirs):
 
 
 @pytest.mark.parametrize("name", ["dc_motor_flexible_shaft", "single_link_manipulator"])
-def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(outdirs, name):
+def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(zoo, zoo_outdirs, name):
     """A long simulated run (solve_ivp) with an actuator fault from its middle: in both forms
     the C streaming step gives the EARRs, J_L and the sliding IEARR that the C batch functions
     give on the detector's own e (earrs over the whole record; evaluation_function;
@@ -370,18 +349,16 @@ def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(outdirs, name)
     step evaluates only the newest row of its short history (the stencil of the derivative
     estimates), and on the motor, whose nonlinear term is zero, its exact window has no
     columns for that term: the batch functions compute neither shortcut."""
-    from bgc.pipeline import run
-
     from .test_codegen_python import _healthy_run, _motor_run
 
-    compiled = run(MODELS / f"{name}.yaml")
+    compiled = zoo[name]
     if name == "dc_motor_flexible_shaft":
         t, y, u = _motor_run(compiled)  # 12001 samples at dt = 1e-4
         samples, window, start = 1000, 100, {}
     else:
         t, y, u = _healthy_run(compiled, t_end=6.0, fault=0.5)  # 6001 samples at dt = 1e-3
         samples, window, start = 300, 120, {"x_hat0": [0.01, 0, 0, 0.1]}
-    c = load_c(outdirs[name])
+    c = load_c(zoo_outdirs[name])
     dt, n, half = t[1] - t[0], len(t), len(t) // 2
     settled = n // 4  # the thresholds: twice the healthy J_L after the observer's transient
     checked = []
@@ -415,32 +392,30 @@ def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(outdirs, name)
         assert np.nanmax(np.abs(exact - linear)) > 1e-6 * np.nanmax(np.abs(linear))
 
 
-def test_c_library_carries_the_certified_gain(outdirs):
-    import json
+def test_c_library_carries_the_certified_gain(zoo_outdirs):
+    out = zoo_outdirs["single_link_manipulator"]
+    record = document(out)["observer"]
 
-    out = outdirs["single_link_manipulator"]
-    record = json.loads((out / "single_link_manipulator.json").read_text())["observer"]
     assert record["status"] == "certified"
     c = load_c(out)
     assert c.observer_gain is not None
     assert c.observer_gain.tolist() == record["L"]  # the JSON's numbers, bit for bit
-    plain = load_c(outdirs["series_rlc"])  # no observer section
+    plain = load_c(zoo_outdirs["series_rlc"])  # no observer section
     assert plain.observer_gain is None
     with pytest.raises(ValueError, match="no certified observer gain"):
         plain.detector(1e-3)
 
 
 @pytest.mark.parametrize("name", ZOO)
-def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
+def test_residuals_on_quadratic_signals_match_evalf(zoo, zoo_outdirs, name):
     """On quadratic signals the backward differences are exact, so the generated ARRs and
     EARRs (Python and C) must equal the symbolic expressions with exact derivatives, evaluated
     by evalf(30), to 1e-12 of the sum of the terms' magnitudes."""
     from bgc.codegen.kernels import signal_atoms
-    from bgc.pipeline import run
 
-    out = outdirs[name]
+    out = zoo_outdirs[name]
     c, py = load_c(out), load_python(out, name)
-    diagnosis = run(MODELS / f"{name}.yaml").diagnosis
+    diagnosis = zoo[name].diagnosis
     if diagnosis is None or not py.ARR_ROWS:
         pytest.skip("no ARRs")
     rng = np.random.default_rng(8)
@@ -463,10 +438,7 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
     for s, (a, b, q) in coefficients.items():
         a, b, q = (sympy.Float(v, 30) for v in (a, b, q))
         exact[s] = (a + b * T + q * T**2, b + 2 * q * T, 2 * q)
-    parameters = {
-        k: sympy.Float(v, 30)
-        for k, v in run(MODELS / f"{name}.yaml").model.parameter_values.items()
-    }
+    parameters = {k: sympy.Float(v, 30) for k, v in zoo[name].model.parameter_values.items()}
     cases = [
         ("arrs", [a.expression for a in diagnosis.arrs.arrs], c.arrs(t, y, u), py.arrs(t, y, u))
     ]
@@ -489,15 +461,8 @@ def test_residuals_on_quadratic_signals_match_evalf(outdirs, name):
             point = {**parameters, sympy.Symbol("t"): T}
             for (signal_name, order), atom in signal_atoms(expression).items():
                 point[atom] = exact[signal_name][order] if order <= 2 else sympy.Integer(0)
-            reference = float(expression.xreplace(point).evalf(30))
-            scale = float(
-                sum(
-                    abs(term.xreplace(point).evalf(30))
-                    for term in sympy.Add.make_args(sympy.expand(expression))
-                )
-            )
             for value in (from_c[-1, i], from_python[-1, i]):
-                assert abs(value - reference) <= 1e-12 * max(scale, 1e-300), (label, i)
+                assert_evalf(value, expression, point)
     with_integrals = sum(1 for _, ex, _, _ in cases if any(x.atoms(sympy.Integral) for x in ex))
     assert len(set(checked)) == len(cases) - with_integrals
 
@@ -522,20 +487,12 @@ def test_time_varying_sources_are_generated(tmp_path):
     from bgc.codegen.lambdified import numeric_residuals
     from bgc.pipeline import run
 
-    model = tmp_path / "tv.yaml"
-    model.write_text(TIME_VARYING)
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    result = subprocess.run(
-        [CC, *STRICT, "-c", str(out / "tv_residuals.c"), "-o", str(tmp_path / "tv.o")],
-        capture_output=True,
-        text=True,
-    )
-    assert result.returncode == 0, result.stderr
+    out = compile_cli(tmp_path, TIME_VARYING)
+    _compiles_strictly(out / "tv_residuals.c", tmp_path)
     py = load_python(out, "tv")
     t = np.arange(0, 1, 1e-2)
     y = np.sin(t)[:, None]
-    reference = numeric_residuals(run(model).diagnosis).arrs(t, y)
+    reference = numeric_residuals(run(tmp_path / "model.yaml").diagnosis).arrs(t, y)
     np.testing.assert_allclose(py.arrs(t, y), reference, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(load_c(out).arrs(t, y), reference, rtol=1e-12, atol=1e-15)
     rates = py.state_derivative(np.zeros((3, 1)), t=np.array([0.0, 1.0, 0.5]))
@@ -568,16 +525,8 @@ bonds: [src -> j, j -> r, j -> c, j -> y]
 def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
     """Units are the model's free text: they appear in the docstring and the header, and
     neither quotes nor comment ends nor line breaks in them can escape."""
-    model = tmp_path / "hu.yaml"
-    model.write_text(HOSTILE_UNITS, encoding="utf-8")
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    result = subprocess.run(
-        [CC, *STRICT, "-c", str(out / "hu_residuals.c"), "-o", str(tmp_path / "hu.o")],
-        capture_output=True,
-        text=True,
-    )
-    assert result.returncode == 0, result.stderr
+    out = compile_cli(tmp_path, HOSTILE_UNITS)
+    _compiles_strictly(out / "hu_residuals.c", tmp_path)
     header = (out / "hu_residuals.h").read_text(encoding="utf-8")
     assert "EVIL" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)  # only in comments
     assert "int evil" not in re.sub(r"/\*.*?\*/", "", header, flags=re.S)
@@ -596,7 +545,7 @@ def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
     assert record["slot_units"] == py.SLOT_UNITS
 
 
-def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
+def test_detectors_refuse_an_exact_window_they_cannot_stream(zoo, tmp_path):
     """Without the polynomial form of the exact weights (ExactWindowIearr.poly), the exact IEARR
     is refused by both detectors; the linear one and the exact EARR still stream."""
     import dataclasses
@@ -604,9 +553,9 @@ def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
     from bgc.codegen.c_module import c_files
     from bgc.codegen.ir import residual_kernels
     from bgc.codegen.python_module import python_module
-    from bgc.pipeline import certified, run
+    from bgc.pipeline import certified
 
-    compiled = run(MODELS / "single_link_manipulator.yaml")
+    compiled = zoo["single_link_manipulator"]
     ir = residual_kernels(compiled.plant, compiled.diagnosis, certified(compiled))
     assert ir.exact_window is not None
     ir = dataclasses.replace(
@@ -631,10 +580,7 @@ def test_detectors_refuse_an_exact_window_they_cannot_stream(tmp_path):
 
 def _compiled(tmp_path: Path, text: str, name: str):
     """``bgc compile`` a model given as text; its generated Python module and C library."""
-    model = tmp_path / f"{name}.yaml"
-    model.write_text(text, encoding="utf-8")
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    out = compile_cli(tmp_path, text)
     return load_python(out, name), load_c(out)
 
 
@@ -715,7 +661,7 @@ def test_detectors_evaluate_time_in_the_exact_earr(tmp_path):
         np.testing.assert_allclose(r, py.earrs(t, e, y, u, form="exact"), rtol=1e-9, atol=1e-12)
 
 
-def test_c_and_python_detectors_accept_the_same_gains(outdirs):
+def test_c_and_python_detectors_accept_the_same_gains(zoo_outdirs):
     """Every zoo model with a certified gain: at its detection dt the certified decay holds
     (Phi' P Phi < exp(-2 beta dt) P, checked here by the generalised eigenvalues, which the
     generated code does not use) and both detectors accept the gain; on the motor, random
@@ -723,7 +669,7 @@ def test_c_and_python_detectors_accept_the_same_gains(outdirs):
     when numpy's spectral radius of Phi is below 1 (none of them is within 1e-6 of it)."""
     import scipy.linalg
 
-    for name, out in outdirs.items():
+    for name, out in zoo_outdirs.items():
         py = load_python(out, name)
         if py.OBSERVER_GAIN is None or not py.ROWS:
             continue
@@ -733,7 +679,7 @@ def test_c_and_python_detectors_accept_the_same_gains(outdirs):
         rho = scipy.linalg.eigh(detector.Phi.T @ P @ detector.Phi, P, eigvals_only=True).max()
         assert rho < np.exp(-2 * py.OBSERVER_BETA * dt), name
         load_c(out).detector(dt, py.OBSERVER_GAIN)
-    out = outdirs["dc_motor_flexible_shaft"]
+    out = zoo_outdirs["dc_motor_flexible_shaft"]
     py, c = load_python(out, "dc_motor_flexible_shaft"), load_c(out)
     dt = py.DETECTION["dt"]
     A, C, _ = py.linear_part(None)
@@ -780,14 +726,14 @@ def test_the_docs_list_the_c_functions_of_the_interface_table():
     assert listed == table
 
 
-def test_two_models_link_into_one_program(outdirs, tmp_path):
+def test_two_models_link_into_one_program(zoo_outdirs, tmp_path):
     """Exported symbols are model-prefixed and the runtime static: two sources link together."""
     a, b = "series_rlc", "single_link_manipulator"
     (tmp_path / "main.c").write_text(
         f'#include <stdio.h>\n#include "{a}_residuals.h"\n#include "{b}_residuals.h"\n'
         f'int main(void) {{ printf("%d %d", (int){a}_dimensions()[0], (int){b}_dimensions()[0]); }}'
     )
-    sources = [str(outdirs[n] / f"{n}_residuals.c") for n in (a, b)]
-    flags = [*STRICT, f"-I{outdirs[a]}", f"-I{outdirs[b]}", "-o", str(tmp_path / "both")]
+    sources = [str(zoo_outdirs[n] / f"{n}_residuals.c") for n in (a, b)]
+    flags = [*STRICT, f"-I{zoo_outdirs[a]}", f"-I{zoo_outdirs[b]}", "-o", str(tmp_path / "both")]
     subprocess.run([CC, *flags, str(tmp_path / "main.c"), *sources, "-lm"], check=True)
     assert subprocess.run([str(tmp_path / "both")], capture_output=True, text=True).stdout == "2 4"

@@ -18,39 +18,17 @@ import numpy as np
 import pytest
 import sympy
 
-from bgc.cli import main
 from bgc.codegen import load_python
 from bgc.codegen.kernels import signal_atoms
 from bgc.codegen.lambdified import numeric_residuals
-from bgc.pipeline import Compiled, generated_python, run
+from bgc.pipeline import Compiled
 
-from .conftest import MODELS
-
-ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
+from .conftest import MODELS, ZOO, assert_evalf, bgc
 
 
 @pytest.fixture(scope="module")
-def generated(tmp_path_factory) -> dict[str, tuple[Compiled, ModuleType]]:
-    folder = tmp_path_factory.mktemp("generated")
-    result = {}
-    for name in ZOO:
-        compiled = run(MODELS / f"{name}.yaml")
-        path = folder / f"{name}_residuals.py"
-        path.write_text(generated_python(compiled), encoding="utf-8")
-        result[name] = (compiled, load_python(folder, name))
-    return result
-
-
-def _magnitude(expression: sympy.Expr, values: dict) -> float:
-    """Sum of the magnitudes of the terms of an expanded expression at a point."""
-    terms = sympy.Add.make_args(sympy.expand(expression))
-    return float(sum(abs(t.xreplace(values).evalf(30)) for t in terms))
-
-
-def _close(generated_value: float, expression: sympy.Expr, values: dict) -> None:
-    reference = expression.xreplace(values).evalf(30)
-    scale = max(_magnitude(expression, values), 1e-300)
-    assert abs(generated_value - float(reference)) <= 1e-12 * scale, (expression, values)
+def generated(zoo, zoo_outdirs) -> dict[str, tuple[Compiled, ModuleType]]:
+    return {name: (zoo[name], load_python(zoo_outdirs[name], name)) for name in ZOO}
 
 
 @pytest.mark.parametrize("name", ZOO)
@@ -71,9 +49,9 @@ def test_plant_functions_match_evalf(generated, name):
             **{s: sympy.Float(v, 30) for s, v in zip(plant.inputs, u[k], strict=True)},
         }
         for i, state in enumerate(plant.states):
-            _close(rates[k, i], equations.rates[state], point)
+            assert_evalf(rates[k, i], equations.rates[state], point)
         for i, output in enumerate(plant.outputs):
-            _close(outs[k, i], equations.outputs[output], point)
+            assert_evalf(outs[k, i], equations.outputs[output], point)
 
 
 @pytest.mark.parametrize("name", ZOO)
@@ -99,7 +77,7 @@ def test_arr_and_earr_kernels_match_evalf(generated, name):
                 for (signal, order), atom in signal_atoms(expression).items():
                     point[atom] = sympy.Float(S[k, slots.index(("signal", signal, order))], 30)
             for i, expression in enumerate(expressions):
-                _close(values[k, i], expression, point)
+                assert_evalf(values[k, i], expression, point)
 
 
 def test_batch_functions_agree_with_the_in_process_path(generated):
@@ -166,11 +144,8 @@ def test_bad_arguments_raise_clear_errors(generated, bad):
         module.state_derivative(bad, np.zeros((len(bad), 1)))
 
 
-def test_module_stands_alone(tmp_path: Path):
-    assert (
-        main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o", str(tmp_path), "-q"])
-        == 0
-    )
+def test_module_stands_alone(zoo_outdirs, tmp_path: Path):
+    module = zoo_outdirs["single_link_manipulator"] / "single_link_manipulator_residuals.py"
     script = f"""
 import importlib.abc, sys
 class Block(importlib.abc.MetaPathFinder):
@@ -179,8 +154,7 @@ class Block(importlib.abc.MetaPathFinder):
             raise ImportError(f"{{name}} is blocked")
 sys.meta_path.insert(0, Block())
 import importlib.util
-spec = importlib.util.spec_from_file_location(
-    "m", {str(tmp_path / "single_link_manipulator_residuals.py")!r})
+spec = importlib.util.spec_from_file_location("m", {str(module)!r})
 m = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(m)
 import numpy as np
@@ -197,29 +171,12 @@ print(r.shape)
 
 
 def test_generated_module_is_byte_identical(tmp_path: Path):
+    model = MODELS / "dc_motor_gearbox.yaml"
     for out in ("a", "b"):
-        assert (
-            main(
-                ["compile", str(MODELS / "dc_motor_gearbox.yaml"), "-o", str(tmp_path / out), "-q"]
-            )
-            == 0
-        )
+        assert bgc("compile", model, "-o", tmp_path / out, "-q") == 0
     first = (tmp_path / "a" / "dc_motor_gearbox_residuals.py").read_bytes()
     assert first == (tmp_path / "b" / "dc_motor_gearbox_residuals.py").read_bytes()
-    assert (
-        main(
-            [
-                "compile",
-                str(MODELS / "dc_motor_gearbox.yaml"),
-                "-o",
-                str(tmp_path / "c"),
-                "-q",
-                "--target",
-                "none",
-            ]
-        )
-        == 0
-    )
+    assert bgc("compile", model, "-o", tmp_path / "c", "-q", "--target", "none") == 0
     assert not (tmp_path / "c" / "dc_motor_gearbox_residuals.py").exists()
 
 
@@ -585,24 +542,9 @@ def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, cap
     data = tmp_path / "healthy.csv"
     _write_csv(data, t, y, u)
     output = tmp_path / "calibration.json"
-    assert (
-        main(
-            [
-                "calibrate",
-                str(MODELS / "single_link_manipulator.yaml"),
-                str(data),
-                "-o",
-                str(output),
-                "--samples",
-                "200",
-                "--t0",
-                "300",
-                "--margin",
-                "1.5",
-            ]
-        )
-        == 0
-    )
+    model = MODELS / "single_link_manipulator.yaml"
+    options = ("--samples", 200, "--t0", 300, "--margin", 1.5)
+    assert bgc("calibrate", model, data, "-o", output, *options) == 0
     record = json.loads(output.read_text())
     assert record["digest"] == module.DIGEST and record["margin"] == 1.5
     # the ARR thresholds, recomputed by the in-process (lambdified) route
@@ -636,24 +578,8 @@ def test_calibrate_for_the_exact_form(generated, tmp_path):
         encoding="utf-8",
     )
     output = tmp_path / "exact.json"
-    assert (
-        main(
-            [
-                "calibrate",
-                str(model),
-                str(tmp_path / "healthy.csv"),
-                "-o",
-                str(output),
-                "--samples",
-                "100",
-                "--t0",
-                "50",
-                "--form",
-                "exact",
-            ]
-        )
-        == 0
-    )
+    options = ("--samples", 100, "--t0", 50, "--form", "exact")
+    assert bgc("calibrate", model, tmp_path / "healthy.csv", "-o", output, *options) == 0
     record = json.loads(output.read_text())
     assert record["form"] == "exact"
     dt = t[1] - t[0]
@@ -679,22 +605,11 @@ def test_calibrate_reads_npz_like_csv(generated, tmp_path):
     t, y, u = _healthy_run(compiled, t_end=1.0)
     _write_csv(tmp_path / "healthy.csv", t, y, u)
     np.savez(tmp_path / "healthy.npz", t=t, y=y, u=u[:, 0])  # one input as a plain column
-    model = str(MODELS / "single_link_manipulator.yaml")
+    model = MODELS / "single_link_manipulator.yaml"
     for name in ("healthy.csv", "healthy.npz"):
+        output = tmp_path / f"{name}.json"
         assert (
-            main(
-                [
-                    "calibrate",
-                    model,
-                    str(tmp_path / name),
-                    "-o",
-                    str(tmp_path / f"{name}.json"),
-                    "--samples",
-                    "100",
-                    "--t0",
-                    "50",
-                ]
-            )
+            bgc("calibrate", model, tmp_path / name, "-o", output, "--samples", 100, "--t0", 50)
             == 0
         )
     from_csv = json.loads((tmp_path / "healthy.csv.json").read_text())["thresholds"]
@@ -703,10 +618,7 @@ def test_calibrate_reads_npz_like_csv(generated, tmp_path):
     for kind in from_csv:
         assert from_npz[kind] == pytest.approx(from_csv[kind], rel=1e-12)
     np.savez(tmp_path / "short.npz", t=t, y=y[:, 0], u=u)  # two outputs need two columns
-    assert (
-        main(["calibrate", model, str(tmp_path / "short.npz"), "-o", str(tmp_path / "short.json")])
-        == 2
-    )
+    assert bgc("calibrate", model, tmp_path / "short.npz", "-o", tmp_path / "short.json") == 2
     assert not (tmp_path / "short.json").exists()
 
 
@@ -715,36 +627,15 @@ def test_calibrate_reports_bad_data(generated, tmp_path, capsys):
     t, y, u = _healthy_run(compiled, t_end=0.5)
     data = tmp_path / "bad.csv"
     _write_csv(data, t, y, u, names=("t", "u", "y1", "y3"))
-    assert (
-        main(
-            [
-                "calibrate",
-                str(MODELS / "single_link_manipulator.yaml"),
-                str(data),
-                "-o",
-                str(tmp_path / "c.json"),
-            ]
-        )
-        == 2
-    )
+    model = MODELS / "single_link_manipulator.yaml"
+    assert bgc("calibrate", model, data, "-o", tmp_path / "c.json") == 2
     assert "missing column(s) y2" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
 
 
 def test_load_python_imports_by_path(tmp_path):
     assert (
-        main(
-            [
-                "compile",
-                str(MODELS / "series_rlc.yaml"),
-                "-o",
-                str(tmp_path),
-                "-q",
-                "--target",
-                "python",
-            ]
-        )
-        == 0
+        bgc("compile", MODELS / "series_rlc.yaml", "-o", tmp_path, "-q", "--target", "python") == 0
     )
     module = load_python(tmp_path)
     assert module.MODEL == "series_rlc" and str(tmp_path) not in sys.path
@@ -752,11 +643,12 @@ def test_load_python_imports_by_path(tmp_path):
         load_python(tmp_path / "nothing")
 
 
-def test_model_digest_follows_the_equations_and_the_parameters(tmp_path):
+def test_model_digest_follows_the_equations_and_the_parameters(zoo, tmp_path):
     from bgc.codegen.ir import model_digest
+    from bgc.pipeline import run
 
     source = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
-    reference = model_digest(run(MODELS / "single_link_manipulator.yaml").plant)
+    reference = model_digest(zoo["single_link_manipulator"].plant)
     for name, text in (
         ("same", source),
         ("stiffer", source.replace("K: {value: 0.18", "K: {value: 0.36")),
@@ -765,11 +657,12 @@ def test_model_digest_follows_the_equations_and_the_parameters(tmp_path):
     assert "K: {value: 0.18" in source
     assert model_digest(run(tmp_path / "same.yaml").plant) == reference
     assert model_digest(run(tmp_path / "stiffer.yaml").plant) != reference
-    voltage = run(MODELS / "single_link_manipulator_voltage.yaml").plant
-    assert model_digest(voltage) != reference  # other equations
+    assert (
+        model_digest(zoo["single_link_manipulator_voltage"].plant) != reference
+    )  # other equations
 
 
-def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
+def test_calibrate_notes_say_what_was_not_calibrated(zoo, tmp_path, capsys):
     """A model with ARRs and no EARRs (chain_5: every ARR keeps an integral, so none is of the
     form (8)) gets ARR thresholds only, and its notes say why there are no others."""
     import json
@@ -778,7 +671,7 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
 
     from .simulation import simulate
 
-    compiled = run(MODELS / "chain_5.yaml")
+    compiled = zoo["chain_5"]
     assert compiled.diagnosis is not None
     assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
     sim = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
@@ -793,20 +686,7 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
         + "\n"
     )
     output = tmp_path / "c.json"
-    assert (
-        main(
-            [
-                "calibrate",
-                str(MODELS / "chain_5.yaml"),
-                str(data),
-                "-o",
-                str(output),
-                "--samples",
-                "100",
-            ]
-        )
-        == 0
-    )
+    assert bgc("calibrate", MODELS / "chain_5.yaml", data, "-o", output, "--samples", 100) == 0
     record = json.loads(output.read_text())
     assert set(record["thresholds"]) == {"arrs"}
     assert record["notes"] == [
@@ -819,20 +699,8 @@ def test_calibrate_notes_say_what_was_not_calibrated(tmp_path, capsys):
         "bonds: [s -> r]\n"
     )
     (tmp_path / "v.csv").write_text("t,V\n0,0\n0.1,1\n0.2,2\n0.3,3\n")
-    assert (
-        main(
-            [
-                "calibrate",
-                str(bare),
-                str(tmp_path / "v.csv"),
-                "-o",
-                str(tmp_path / "b.json"),
-                "--samples",
-                "2",
-            ]
-        )
-        == 2
-    )
+    output = tmp_path / "b.json"
+    assert bgc("calibrate", bare, tmp_path / "v.csv", "-o", output, "--samples", 2) == 2
     assert "no detectors" in capsys.readouterr().err and not (tmp_path / "b.json").exists()
 
 
@@ -894,12 +762,13 @@ def test_the_runtime_helpers_work_on_their_own():
         runtime._columns(np.array([[np.inf, 0.0]]), 2, "y", ("a", "b"))
 
 
-def test_the_digest_follows_the_runtime(tmp_path, monkeypatch):
+def test_the_digest_follows_the_runtime(zoo, tmp_path, monkeypatch):
     """DIGEST covers the runtimes' text (Python and C): the same files give the same digest,
     an edit of any of them another."""
     from bgc.codegen import ir
 
-    plant = run(MODELS / "series_rlc.yaml").plant
+    plant = zoo["series_rlc"].plant
+
     before = ir.module_info(plant, None).digest
     copies = []
     for path in ir.RUNTIMES:

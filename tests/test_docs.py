@@ -35,7 +35,7 @@ from bgc.bondgraph.expr import FORM_VARIABLES, RESERVED_NAMES
 from bgc.cli import EXIT_INVALID, EXIT_NO_SOLUTION, EXIT_OK, _parser, main
 from bgc.codegen.diagnosis_report import parse_back_functions
 from bgc.codegen.json_report import compiled_document, parse_back
-from bgc.pipeline import run
+from bgc.pipeline import Compiled, run
 
 from .conftest import MODELS, ROOT
 
@@ -50,9 +50,8 @@ CODE_SPAN = re.compile(r"`([^`\n]+)`")
 PATH_TOKEN = re.compile(r"\.?(?:([A-Za-z_]\w*)|\[(\d*)\]|(\*))")
 
 
-def _document(path: Path) -> dict[str, Any]:
+def _document(compiled: Compiled) -> dict[str, Any]:
     """The compiled document as a reader of the JSON file sees it (as ``bgc compile`` writes it)."""
-    compiled = run(path)
     document = compiled_document(
         compiled.plant, compiled.diagnosis, compiled.diagnosis_error, compiled.observer
     )
@@ -128,21 +127,21 @@ def json_doc() -> str:
 
 
 @pytest.fixture(scope="module")
-def manipulator() -> dict[str, Any]:
-    return _document(MANIPULATOR)
+def manipulator(zoo) -> dict[str, Any]:
+    return _document(zoo["single_link_manipulator"])
 
 
 @pytest.fixture(scope="module")
-def documents(json_doc: str, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def documents(zoo, json_doc: str, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """The documents of every zoo model and of every model written in json-format.md."""
     folder = tmp_path_factory.mktemp("doc_models")
     lines = json_doc.splitlines()
-    result = {path.stem: _document(path) for path in sorted(MODELS.glob("*.yaml"))}
+    result = {name: _document(compiled) for name, compiled in zoo.items()}
     for kind, name, line in _markers(json_doc):
         if kind == "model":
             model = folder / f"{name}.yaml"
             model.write_text(_fenced_block(lines, line, "yaml") + "\n", encoding="utf-8")
-            result[f"@{name}"] = _document(model)
+            result[f"@{name}"] = _document(run(model))
     return result
 
 

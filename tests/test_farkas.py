@@ -17,7 +17,6 @@ import scipy.sparse as sp
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from bgc.cli import main
 from bgc.synthesis import farkas
 from bgc.synthesis import lmi as forms
 from bgc.synthesis import observer as ob
@@ -25,16 +24,8 @@ from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import INFEASIBLE, Settings, design
 from bgc.synthesis.setup import observer_setup
 
-from .conftest import MODELS, compile_text
+from .conftest import EXAMPLE, MGH, compile_cli, compile_text, linear_plant, rc_circuit
 from .profiles import examples
-
-MGH = 0.21 * 9.8 * 0.15
-EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
-
-
-@pytest.fixture(scope="module")
-def paper() -> PlantData:
-    return observer_setup(compile_text(EXAMPLE)).data
 
 
 def _toy(constants, coefficients, strict=True) -> farkas.AffineSystem:
@@ -212,21 +203,7 @@ def test_dilated_form_above_its_ceiling_hand_certificate_verifies(paper):
 
 def rc_plant(cv: float = 1e-6) -> tuple[PlantData, Settings]:
     """``Sf:Q -> 0{C: Cv, R: Rl = 1000, De: P}`` with ``observer: {}``, in SI units."""
-    text = f"""
-bgc: 1
-name: rc
-parameters: {{Cv: {cv!r}, Rl: 1000}}
-inputs: [Q]
-elements:
-  src: {{type: Sf, flow: Q}}
-  node: {{type: "0"}}
-  c: {{type: C, capacitance: Cv}}
-  r: {{type: R, resistance: Rl}}
-  p: {{type: De, measures: effort}}
-bonds: [src -> node, node -> c, node -> r, node -> p]
-observer: {{}}
-"""
-    setup = observer_setup(compile_text(text))
+    setup = observer_setup(compile_text(rc_circuit(cv)))
     return setup.data, setup.settings
 
 
@@ -292,19 +269,8 @@ def plants(draw):
     # states rescaled by `scale`: the same plant in other units
     S = np.diag(scale ** np.arange(n))
     Si = np.linalg.inv(S)
-    lipschitz = 0.05
-    return PlantData(
-        A=S @ A @ Si,
-        C=C @ Si,
-        D1=S @ D1,
-        D2=D2,
-        Q1=np.zeros((n, 0)),
-        Q2=np.zeros((p, 0)),
-        G=S @ G,
-        H=H @ Si,
-        lipschitz=lipschitz * float(np.linalg.norm(S @ G, 2) * np.linalg.norm(H @ Si, 2)),
-        psi_lipschitz=lipschitz,
-    )
+    lipschitz = 0.05 * float(np.linalg.norm(S @ G, 2) * np.linalg.norm(H @ Si, 2))
+    return linear_plant(S @ A @ Si, C @ Si, S @ D1, None, S @ G, H @ Si, lipschitz, 0.05, D2=D2)
 
 
 @settings(max_examples=examples(12, 150))
@@ -399,10 +365,7 @@ def test_a_certificate_of_a_congruent_system_maps_back(paper):
 
 
 def test_the_json_record_says_a_certificate_was_verified(tmp_path: Path):
-    model = tmp_path / "m.yaml"
-    model.write_text(EXAMPLE.replace("form: dilated", "form: printed"))
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 3
+    out = compile_cli(tmp_path, EXAMPLE.replace("form: dilated", "form: printed"), status=3)
     text = (out / "single_link_manipulator.json").read_text()
     record = json.loads(text)["observer"]
     assert record["status"] == "infeasible"

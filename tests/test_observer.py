@@ -19,7 +19,6 @@ from scipy.integrate import solve_ivp
 
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.loader import load_model_text
-from bgc.cli import main
 from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.lti import hinf_norm, sigma_min_band, unobservable_modes
 from bgc.synthesis.observer import (
@@ -33,19 +32,12 @@ from bgc.synthesis.observer import (
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
-from .conftest import MODELS, compile_text, driven_rl
+from .conftest import EXAMPLE, MGH, MODELS, bgc, compile_cli, compile_text, document, driven_rl
+from .conftest import linear_plant as plant_data
 from .sweeps import singular_values
 
-MGH = 0.21 * 9.8 * 0.15
-EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
 #: The example without its observer sections (everything from the comment on).
 BARE = EXAMPLE.split("# Observer design")[0]
-
-
-@pytest.fixture(scope="module")
-def paper() -> PlantData:
-    setup = observer_setup(compile_text(EXAMPLE))
-    return setup.data
 
 
 def condition_38(data: PlantData, found: Design, structured: bool = False) -> float:
@@ -209,19 +201,7 @@ def test_pbh_finds_unobservable_modes_and_design_refuses():
     c = np.array([[0.0, 1.0]])
     (mode,) = unobservable_modes(a, c)
     assert mode.eigenvalue == pytest.approx(0.5)
-    data = PlantData(
-        A=a,
-        C=c,
-        D1=np.eye(2),
-        D2=np.zeros((1, 2)),
-        Q1=np.zeros((2, 0)),
-        Q2=np.zeros((1, 0)),
-        G=np.zeros((2, 0)),
-        H=np.zeros((0, 2)),
-        lipschitz=0.0,
-        psi_lipschitz=0.0,
-    )
-    found = design(data, Settings(form="direct"))
+    found = design(plant_data(a, c, D1=np.eye(2)), Settings(form="direct"))
     assert found.status == UNDETECTABLE and "not detectable" in found.reason
 
 
@@ -238,18 +218,8 @@ def test_random_plants_are_certified(seed, form):
     g[n - 1, 0] = 1.0
     h = np.zeros((1, n))
     h[0, 0] = 1.0
-    data = PlantData(
-        A=a,
-        C=c,
-        D1=rng.normal(size=(n, 3)) * 0.1,
-        D2=rng.normal(size=(2, 3)) * 0.01,
-        Q1=rng.normal(size=(n, 1)),
-        Q2=np.zeros((2, 1)),
-        G=g * 0.2,
-        H=h,
-        lipschitz=0.2,
-        psi_lipschitz=1.0,
-    )
+    d1, d2 = rng.normal(size=(n, 3)) * 0.1, rng.normal(size=(2, 3)) * 0.01
+    data = plant_data(a, c, d1, rng.normal(size=(n, 1)), g * 0.2, h, 0.2, 1.0, D2=d2)
     found = design(data, Settings(form=form, beta=0.5, lam=0.1))
     assert found.certified, found.reason
     assert condition_38(data, found, structured=form == "structured") <= 1e-9
@@ -268,18 +238,7 @@ def test_plants_without_disturbances_are_designed(form, solver):
     g[n - 1, 0] = 0.2
     h = np.zeros((1, n))
     h[0, 0] = 1.0
-    data = PlantData(
-        A=a,
-        C=rng.normal(size=(2, n)),
-        D1=np.zeros((n, 0)),
-        D2=np.zeros((2, 0)),
-        Q1=rng.normal(size=(n, 1)),
-        Q2=np.zeros((2, 1)),
-        G=g,
-        H=h,
-        lipschitz=0.2,
-        psi_lipschitz=1.0,
-    )
+    data = plant_data(a, rng.normal(size=(2, n)), None, rng.normal(size=(n, 1)), g, h, 0.2, 1.0)
     found = design(data, Settings(form=form, beta=0.5, lam=0.1, solver=solver))
     assert found.certified, found.reason
     assert found.mu is None
@@ -293,10 +252,7 @@ NO_DISTURBANCES = driven_rl(
 
 
 def test_model_without_disturbances_compiles_a_certified_observer(tmp_path: Path):
-    model = tmp_path / "rl.yaml"
-    model.write_text(NO_DISTURBANCES, encoding="utf-8")
-    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
-    record = json.loads((tmp_path / "out" / "rl.json").read_text())["observer"]
+    record = document(compile_cli(tmp_path, NO_DISTURBANCES))["observer"]
     assert record["status"] == "certified" and record["mu"] is None
     # one state p_i: A = -R/L, phi = -(b/L) tanh(p/L), C = 1/L; A - L C below -beta
     (gain,) = record["L"][0]
@@ -314,18 +270,7 @@ def flexible_joint(scale: float = 1.0) -> PlantData:
     h = np.array([[0.0, 0.0, 1.0, 0.0]])
     d1 = np.zeros((4, 2))
     d1[1, 0] = d1[3, 1] = 0.1
-    return PlantData(
-        A=FJ_A,
-        C=np.eye(4)[:2],
-        D1=d1,
-        D2=np.zeros((2, 2)),
-        Q1=np.eye(4)[:, [1]],
-        Q2=np.zeros((2, 1)),
-        G=g,
-        H=h,
-        lipschitz=3.33 * scale,
-        psi_lipschitz=scale,
-    )
+    return plant_data(FJ_A, np.eye(4)[:2], d1, np.eye(4)[:, [1]], g, h, 3.33 * scale, scale)
 
 
 def test_flexible_joint_structured_form_goes_far_beyond_full_state():
@@ -441,72 +386,55 @@ observer: {}
 def test_nonlinear_output_is_refused(tmp_path: Path):
     result = observer_stage(compile_text(NONLINEAR_OUTPUT))
     assert result.design is None and "phi_y != 0" in result.refused
-    model = tmp_path / "cubic.yaml"
-    model.write_text(NONLINEAR_OUTPUT)
-    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 3
-    document = json.loads((tmp_path / "out" / "cubic.json").read_text())
-    assert document["observer"]["status"] == "refused"
+    out = compile_cli(tmp_path, NONLINEAR_OUTPUT, status=3)
+    assert document(out)["observer"]["status"] == "refused"
 
 
 # --- command line and outputs ----------------------------------------------------------------
 
 
 def test_compile_writes_the_observer_record(tmp_path: Path):
-    assert (
-        main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o", str(tmp_path), "-q"])
-        == 0
-    )
-    record = json.loads((tmp_path / "single_link_manipulator.json").read_text())["observer"]
+    out = compile_cli(tmp_path, MODELS / "single_link_manipulator.yaml")
+    record = document(out)["observer"]
     assert record["certified"] and record["form"] == "dilated"
     L = np.array(record["L"])
     A, C = np.array(record["matrices"]["A"]), np.array(record["matrices"]["C"])
     assert np.linalg.eigvals(A - L @ C).real.max() < -record["beta"]
     assert set(record["variables"]) == {"P", "X", "N", "eps"}
     assert record["mu"] == pytest.approx(math.sqrt(record["variables"]["eps"]))
-    timings = json.loads((tmp_path / "timings.json").read_text())
+    timings = json.loads((out / "timings.json").read_text())
     assert "observer_solve" in timings["stages_s"]
-    assert "## Observer" in (tmp_path / "single_link_manipulator.md").read_text()
+    assert "## Observer" in (out / "single_link_manipulator.md").read_text()
 
 
 def test_infeasible_observer_exits_3_and_still_writes(tmp_path: Path, capsys):
-    model = tmp_path / "m.yaml"
-    model.write_text(EXAMPLE.replace("form: dilated", "form: printed"))
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 3
+    out = compile_cli(tmp_path, EXAMPLE.replace("form: dilated", "form: printed"), status=3)
     assert "positive definite" in capsys.readouterr().err
-    record = json.loads((out / "single_link_manipulator.json").read_text())["observer"]
+    record = document(out)["observer"]
     assert record["status"] == "infeasible" and record["L"] is None
-    assert json.loads((out / "single_link_manipulator.json").read_text())["arrs"]
+    assert document(out)["arrs"]
 
 
 def test_observer_command_overrides_and_prints_json(capsys):
-    path = str(MODELS / "single_link_manipulator.yaml")
-    assert main(["observer", path, "--objective", "paper", "--json"]) == 0
+    path = MODELS / "single_link_manipulator.yaml"
+    assert bgc("observer", path, "--objective", "paper", "--json") == 0
     record = json.loads(capsys.readouterr().out)
     assert record["objective"] == "paper" and abs(record["gamma"] - 3.6529) < 0.01
-    assert main(["observer", path, "--form", "printed"]) == 3
-    assert main(["observer", path, "--beta", "-2"]) == 2
+    assert bgc("observer", path, "--form", "printed") == 3
+    assert bgc("observer", path, "--beta", "-2") == 2
 
 
 def test_observer_section_dimension_error_exits_2_and_writes_nothing(tmp_path: Path):
-    model = tmp_path / "m.yaml"
-    model.write_text(EXAMPLE.replace("[[0.08, 1], [0, 0], [0, 0], [0, 0]]", "[[0.08, 1]]"))
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 2
-    assert not out.exists()
-    assert main(["check", str(model)]) == 2
+    text = EXAMPLE.replace("[[0.08, 1], [0, 0], [0, 0], [0, 0]]", "[[0.08, 1]]")
+    assert not compile_cli(tmp_path, text, status=2).exists()
+    assert bgc("check", tmp_path / "model.yaml") == 2
 
 
 def test_sections_without_observer_are_checked_but_not_used(tmp_path: Path):
-    text = BARE + "faults:\n  Q1: [[1], [0], [0]]\n"
-    model = tmp_path / "m.yaml"
-    model.write_text(text)
-    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 2
-    model.write_text(BARE + "faults:\n  Q1: [[1], [0], [0], [0]]\n")
-    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
-    document = json.loads((tmp_path / "out" / "single_link_manipulator.json").read_text())
-    assert "observer" not in document
-    assert any("not used without an 'observer' section" in w for w in document["warnings"])
+    compile_cli(tmp_path, BARE + "faults:\n  Q1: [[1], [0], [0]]\n", status=2)
+    record = document(compile_cli(tmp_path, BARE + "faults:\n  Q1: [[1], [0], [0], [0]]\n"))
+    assert "observer" not in record
+    assert any("not used without an 'observer' section" in w for w in record["warnings"])
 
 
 @pytest.mark.parametrize("form", ["printed", "dilated", "direct", "structured"])
@@ -518,18 +446,8 @@ def test_lmi_rows_counts_the_posed_matrix(form):
         n = 5
         g = np.zeros((n, 2))
         g[0, 0] = g[1, 1] = 1.0
-        data = PlantData(
-            A=-np.eye(n),
-            C=rng.normal(size=(2, n)),
-            D1=rng.normal(size=(n, k)),
-            D2=rng.normal(size=(2, k)),
-            Q1=np.zeros((n, 0)),
-            Q2=np.zeros((2, 0)),
-            G=g,
-            H=np.eye(n)[:3],
-            lipschitz=1.0,
-            psi_lipschitz=1.0,
-        )
+        c, d1, d2 = rng.normal(size=(2, n)), rng.normal(size=(n, k)), rng.normal(size=(2, k))
+        data = plant_data(-np.eye(n), c, d1, None, g, np.eye(n)[:3], 1.0, 1.0, D2=d2)
         zeros = np.zeros((n, n))
         for fixed in (True, False):
             for nonlinear in (True, False):
@@ -555,18 +473,9 @@ def test_too_large_lmi_is_refused_before_solving():
     n = 60
     g = np.zeros((n, 1))
     g[n - 1, 0] = 0.1
-    data = PlantData(
-        A=-np.eye(n) + 0.1 * rng.normal(size=(n, n)) / math.sqrt(n),
-        C=rng.normal(size=(2, n)),
-        D1=rng.normal(size=(n, 3)),
-        D2=np.zeros((2, 3)),
-        Q1=np.zeros((n, 0)),
-        Q2=np.zeros((2, 0)),
-        G=g,
-        H=np.eye(n)[:1],
-        lipschitz=0.1,
-        psi_lipschitz=1.0,
-    )
+    a = -np.eye(n) + 0.1 * rng.normal(size=(n, n)) / math.sqrt(n)
+    c, d1 = rng.normal(size=(2, n)), rng.normal(size=(n, 3))
+    data = plant_data(a, c, d1, None, g, np.eye(n)[:1], 0.1, 1.0)
     found = design(data, Settings(form="dilated", beta=0.1))  # 3 n + 3 = 183 rows
     assert found.status == "too-large" and not found.certified
     assert "183 rows" in found.reason and "max_lmi_rows = 160" in found.reason
@@ -642,10 +551,8 @@ def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
     band = np.linspace(0.0, found.hminus_band, 4001)  # one column: H-minus is min |G|
     assert found.hminus_fault == pytest.approx(_sweep(a, q, c, d, band).min(), rel=1e-4)
     # and the whole model compiles, with the column and the note in its outputs
-    model = tmp_path / "motor.yaml"
-    model.write_text(_motor(), encoding="utf-8")
-    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
-    record = json.loads((tmp_path / "out" / "dc_motor_flexible_shaft.json").read_text())
+    out = compile_cli(tmp_path, _motor())
+    record = document(out)
     (fault,) = record["observer"]["faults"]
     assert fault["direction"] == {
         "states": ["-p_Jm/J_m", "p_La/L_a", "0", "0"],
@@ -666,7 +573,7 @@ def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
         "u": [12.0],
         "from": "observer.operating_point",
     }
-    assert f"- note: {note}" in (tmp_path / "out" / "dc_motor_flexible_shaft.md").read_text()
+    assert f"- note: {note}" in (out / "dc_motor_flexible_shaft.md").read_text()
 
 
 def test_the_operating_point_defaults_to_the_initial_state():

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bgc.cli import main
 from bgc.synthesis import observer as obs
 from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import CERTIFIED, SOLVER_FAILED, UNDETECTABLE, Design, design
@@ -24,27 +23,10 @@ from bgc.synthesis.scaling import balance
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
-from .conftest import MODELS, compile_text
+from .conftest import MODELS, compile_cli, compile_text, document, linear_plant
+from .conftest import rc_circuit as rc
 
 # --- models -------------------------------------------------------------------------------
-
-#: The one-state RC circuit in SI units (charge in C, pressure in V), a disturbance on the
-#: voltage measurement; ``{cv}``, ``{rl}`` are the parameters.
-RC = """bgc: 1
-name: rc
-parameters:
-  Cv: {{value: {cv}}}
-  Rl: {{value: {rl}}}
-inputs: [Q]
-elements:
-  src: {{type: Sf, flow: Q}}
-  j: {{type: "0"}}
-  c: {{type: C, capacitance: Cv}}
-  r: {{type: R, resistance: Rl}}
-  P: {{type: De, measures: effort}}
-bonds: [src -> j, j -> c, j -> r, j -> P]
-{extra}observer: {{{observer}}}
-"""
 
 #: A two-state plant: a chamber of compliance 7e-14 and leakage 1e11 driving a piston
 #: through a transformer of modulus 1e-3 (both states measured).
@@ -82,11 +64,6 @@ observer: {form: structured}
 detection: {dt: 1.0e-4}
 """
 )
-
-
-def rc(cv: float = 1e-6, rl: float = 1000.0, observer: str = "", disturbance: bool = False) -> str:
-    extra = "disturbances: [{name: d_v, at: P}]\n" if disturbance else ""
-    return RC.format(cv=cv, rl=rl, extra=extra, observer=observer)
 
 
 # --- independent references ---------------------------------------------------------------
@@ -263,9 +240,8 @@ def test_rescaling_a_linear_zoo_plant_changes_nothing_but_units():
 @pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
 def test_two_state_plant_gives_an_honest_status_never_a_traceback(form, tmp_path: Path, capsys):
     """Was: numpy.linalg.LinAlgError (singular X) for dilated and structured, exit 1."""
-    model = tmp_path / "two.yaml"
-    model.write_text(TWO_STATE.replace("observer: {}", f"observer: {{form: {form}}}"))
-    setup = observer_setup(compile_text(model.read_text()))
+    text = TWO_STATE.replace("observer: {}", f"observer: {{form: {form}}}")
+    setup = observer_setup(compile_text(text))
     found = design(setup.data, setup.settings)
     if form in ("direct", "structured"):
         assert found.status == CERTIFIED, found.reason
@@ -273,11 +249,8 @@ def test_two_state_plant_gives_an_honest_status_never_a_traceback(form, tmp_path
         assert error_decays(setup.data, found)
     else:  # Clarabel: numerical trouble, said as such (cvxopt certifies it)
         assert found.status in (CERTIFIED, SOLVER_FAILED), found.reason
-    out = tmp_path / "out"
-    code = main(["compile", str(model), "-o", str(out), "-q"])
-    assert code == (0 if found.certified else 3)
-    record = json.loads((out / "two_state.json").read_text())["observer"]
-    assert record["status"] == found.status
+    out = compile_cli(tmp_path, text, status=0 if found.certified else 3)
+    assert document(out)["observer"]["status"] == found.status
     assert "Traceback" not in capsys.readouterr().err
 
 
@@ -310,18 +283,7 @@ def test_pbh_has_a_scale():
     c = np.array([[1.4e13, 0.0], [0.0, 1.0]])
     from bgc.synthesis.lti import unobservable_modes
 
-    data = PlantData(
-        A=a,
-        C=c,
-        D1=np.zeros((2, 0)),
-        D2=np.zeros((2, 0)),
-        Q1=np.zeros((2, 0)),
-        Q2=np.zeros((2, 0)),
-        G=np.zeros((2, 0)),
-        H=np.zeros((0, 2)),
-        lipschitz=0.0,
-        psi_lipschitz=0.0,
-    )
+    data = linear_plant(a, c)
     assert unobservable_modes(a, c)  # without a scale: the slow mode is "invisible"
     scaled, _ = balance(data)
     assert not unobservable_modes(scaled.A, scaled.C)
@@ -346,15 +308,12 @@ def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
 
 
 def test_sampling_warning_reaches_the_compile_warnings(tmp_path: Path):
-    model = tmp_path / "rc.yaml"
-    model.write_text(rc(observer="form: direct, least_norm: false") + "detection: {dt: 0.01}\n")
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    document = json.loads((out / "rc.json").read_text())
-    record = document["observer"]
+    text = rc(observer="form: direct, least_norm: false") + "detection: {dt: 0.01}\n"
+    compiled = document(compile_cli(tmp_path, text))
+    record = compiled["observer"]
     fastest = max(abs(complex(*z)) for z in record["eigenvalues"])
     assert record["sampling"]["max_abs_eig_dt"] == pytest.approx(fastest * 0.01)
-    warned = any("max|eig(A - L C)| * dt" in w for w in document["warnings"])
+    warned = any("max|eig(A - L C)| * dt" in w for w in compiled["warnings"])
     assert warned == (fastest * 0.01 > 0.5)  # the RC's own mode is -1000 rad/s: 10 > 0.5
     assert warned
 
@@ -376,11 +335,8 @@ def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
     assert record["norm"] == pytest.approx(float(np.linalg.norm(with_step.L, 2)))
     assert record["norm_solved"] == pytest.approx(float(np.linalg.norm(without.L, 2)), rel=1e-3)
     assert negative_definite_by_equilibration(user_lmi_38(on.data, with_step))
-    model = tmp_path / "rc.yaml"
-    model.write_text(rc(observer="form: direct"))
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    least = json.loads((out / "rc.json").read_text())["observer"]["least_norm"]
+    out = compile_cli(tmp_path, rc(observer="form: direct"))
+    least = document(out)["observer"]["least_norm"]
     assert set(least) == {
         "applied",
         "norm_solved",
@@ -418,11 +374,9 @@ def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler")
-    model = tmp_path / "hydraulic.yaml"
-    model.write_text(HYDRAULIC)
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    out = compile_cli(tmp_path, HYDRAULIC)
     name = "hydraulic_cylinder"
+
     py, c = load_python(out, name), load_c(out)
     assert py.OBSERVER_GAIN is not None
     dt = 1e-4

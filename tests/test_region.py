@@ -14,14 +14,11 @@ from scipy.optimize import minimize
 
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.region import Region
-from bgc.cli import main
 from bgc.codegen import load_python
 from bgc.codegen.runtime import project_polyhedron
-from bgc.pipeline import run
 
-from .conftest import MODELS, compile_text
+from .conftest import compile_cli, compile_text, document
 
-TANK = MODELS / "three_tank_torricelli.yaml"
 A_TANK, SN, G = 0.0154, 5.0e-5, 9.81
 AZ13, AZ32, AZ20 = 0.5, 0.5, 0.6
 
@@ -95,9 +92,7 @@ def test_region_problems_are_reported_at_once_with_lines(tmp_path):
     assert "input" in by_line[17] and "Q" in by_line[17]
     assert "nope" in by_line[18]
     assert "reads no state" in by_line[19]
-    path = tmp_path / "bad.yaml"
-    path.write_text(text)
-    assert main(["compile", str(path), "-o", str(tmp_path / "out"), "-q"]) == 2
+    compile_cli(tmp_path, text, status=2)
 
 
 def test_an_empty_region_is_an_error():
@@ -163,11 +158,11 @@ def test_linear_ranges_are_rigorous_against_vertex_enumeration():
         assert enclosure.hi - enclosure.lo <= (max(values) - min(values)) + 1e-7
 
 
-def test_three_tank_lipschitz_bounds_hold_at_sampled_points():
+def test_three_tank_lipschitz_bounds_hold_at_sampled_points(zoo):
     """The bound of phi (2-norm, in x) and Upsilon's entries are at least every sampled
     Jacobian norm, from central differences of the hand-written phi at random points of the
     region; the bound is within a factor 2 of the largest sampled value here."""
-    compiled = run(TANK)
+    compiled = zoo["three_tank_torricelli"]
     plant = compiled.plant
     region = plant.region
     rng = np.random.default_rng(3)
@@ -242,12 +237,12 @@ def _inputs():
     return q1, AZ20 * k * math.sqrt(0.2) - q1
 
 
-def test_three_tank_observer_error_decays_in_the_region(tmp_path):
+def test_three_tank_observer_error_decays_in_the_region(zoo, zoo_outdirs):
     """The continuous observer x_hat' = A x_hat + B u + phi(P x_hat) + L (y - C x_hat), with
     bgc's certified L and P the projection, against the plant integrated by scipy from the
     physics: the error decays at least like the certificate's exp(-beta t) and the plant
     stays in the region. Then the generated Python detector on sampled data."""
-    compiled = run(TANK)
+    compiled = zoo["three_tank_torricelli"]
     assert compiled.observer is not None
     design = compiled.observer.design
     L, beta = design.L, design.settings.beta
@@ -280,9 +275,7 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
 
     # the generated detector, sampled at dt: same decay down to its sampling floor (phi and
     # y held over each period: the floor shrinks with dt)
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
-    module = load_python(out, "three_tank_torricelli")
+    module = load_python(zoo_outdirs["three_tank_torricelli"], "three_tank_torricelli")
     floors = []
     for dt in (0.02, 0.005):
         times = np.arange(0, 10, dt)
@@ -316,10 +309,8 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
     assert floors[1] < 0.5 * floors[0]
 
 
-def test_measured_outputs_outside_the_region_are_flagged(tmp_path):
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
-    module = load_python(out, "three_tank_torricelli")
+def test_measured_outputs_outside_the_region_are_flagged(zoo_outdirs):
+    module = load_python(zoo_outdirs["three_tank_torricelli"], "three_tank_torricelli")
     q1, q2 = _inputs()
     inside = np.array([0.6, 0.4, 0.2])
     detector = module.Detector(dt=0.01, x_hat0=inside * A_TANK, samples=5)
@@ -331,11 +322,10 @@ def test_measured_outputs_outside_the_region_are_flagged(tmp_path):
 @pytest.mark.skipif(
     shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
 )
-def test_c_detector_projects_and_flags_like_python(tmp_path):
+def test_c_detector_projects_and_flags_like_python(zoo_outdirs):
     from bgc.codegen.c_loader import load_c
 
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
+    out = zoo_outdirs["three_tank_torricelli"]
     py, c = load_python(out, "three_tank_torricelli"), load_c(out)
     q1, q2 = _inputs()
     dt = 0.01
@@ -365,14 +355,11 @@ def test_c_detector_projects_and_flags_like_python(tmp_path):
     )
 
 
-def test_json_and_report_say_the_guarantee_is_local(tmp_path):
-    import json
-
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
-    document = json.loads((out / "three_tank_torricelli.json").read_text())
-    lipschitz = document["plant"]["lipschitz"]
+def test_json_and_report_say_the_guarantee_is_local(zoo_outdirs):
+    out = zoo_outdirs["three_tank_torricelli"]
+    record = document(out)
+    lipschitz = record["plant"]["lipschitz"]
     assert lipschitz["local"] and "h1 - h3 >= 0.01" in lipschitz["region"]
-    assert document["observer"]["region"]["local"]
+    assert record["observer"]["region"]["local"]
     report = (out / "three_tank_torricelli.md").read_text()
     assert "local to the operating region" in report

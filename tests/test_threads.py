@@ -6,8 +6,9 @@ import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from bgc.synthesis import observer
-from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import Settings, design
+
+from .conftest import linear_plant
 
 
 def _blas_threads() -> int:
@@ -24,18 +25,8 @@ def test_design_runs_with_one_blas_thread_and_restores_the_callers(monkeypatch):
 
     monkeypatch.setattr(observer, "hinf_norm", spy)
     a = np.array([[-1.0, 1.0], [0.0, -2.0]])
-    plant = PlantData(
-        A=a,
-        C=np.array([[1.0, 0.0]]),
-        D1=np.eye(2)[:, :1],
-        D2=np.zeros((1, 1)),
-        Q1=np.zeros((2, 0)),
-        Q2=np.zeros((1, 0)),
-        G=np.zeros((2, 0)),
-        H=np.zeros((0, 2)),
-        lipschitz=0.0,
-        psi_lipschitz=0.0,
-    )
+    plant = linear_plant(a, np.array([[1.0, 0.0]]), D1=np.eye(2)[:, :1])
+
     with threadpool_limits(limits=2, user_api="blas"):
         found = design(plant, Settings(form="direct"))
         after = _blas_threads()
