@@ -108,7 +108,9 @@ def compile_cli(tmp_path: Path, model: str | Path, *options: str, status: int = 
     """``bgc compile -q`` of a model file (or of YAML text, written to tmp_path/model.yaml)
     into tmp_path/out, checking the exit status; the output folder."""
     if isinstance(model, str):
+        tmp_path.mkdir(parents=True, exist_ok=True)
         path = tmp_path / "model.yaml"
+
         path.write_text(model, encoding="utf-8")
         model = path
     assert bgc("compile", model, "-o", tmp_path / "out", "-q", *options) == status
@@ -191,3 +193,32 @@ def rc_circuit(
     """The RC circuit's YAML; ``disturbance`` adds one on the voltage measurement."""
     extra = "disturbances: [{name: d_v, at: P}]\n" if disturbance else ""
     return RC.format(cv=cv, rl=rl, extra=extra, observer=observer)
+
+
+def lmi_38(data: PlantData, found: Any, structured: bool = False) -> np.ndarray:
+    """The quadratic-form matrix of the paper's (38) in the user's units, from the design's P
+    and L (hand-written: the Lyapunov derivative, Lemma 2, e_y^T e_y and mu^2 d^T d).
+
+    ``e^T (A_cl^T P + P A_cl + 2 beta P + P P + gamma^2 I + C^T C) e + 2 e^T (P D_cl + C^T D2) d
+    + d^T (D2^T D2 - mu^2 I) d <= 0``; for the structured form phi's increment is ``G w`` with
+    ``|w| <= gamma |H e|``, and Young's inequality with weight tau gives
+    ``P G G^T P / tau + tau gamma^2 H^T H`` in place of ``P P + gamma^2 I`` (neither term
+    without a nonlinearity).
+    """
+    P, L, beta = found.variables["P"], found.L, found.settings.beta
+    gamma, mu = found.gamma, found.mu or 0.0
+    a_cl = data.A - L @ data.C
+    d_cl = data.D1 - L @ data.D2
+    tau = found.variables.get("tau", 1.0)
+    if data.G.shape[1] == 0 or gamma == 0:
+        bound = np.zeros_like(P)
+    elif structured:
+        bound = P @ data.G @ data.G.T @ P / tau + tau * gamma**2 * data.H.T @ data.H
+    else:
+        bound = P @ P + gamma**2 * np.eye(data.n)
+    corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
+    cross = P @ d_cl + data.C.T @ data.D2
+    full = np.block(
+        [[corner, cross], [cross.T, data.D2.T @ data.D2 - mu**2 * np.eye(data.disturbances)]]
+    )
+    return (full + full.T) / 2

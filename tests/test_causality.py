@@ -27,9 +27,8 @@ from bgc.bondgraph.errors import CausalityError
 from bgc.bondgraph.generators import chain_model_text
 from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import Bond, Model
-from bgc.cli import main
 
-from .conftest import MODELS, compile_text, same, symbols_of
+from .conftest import MODELS, bgc, compile_cli, compile_text, same, symbols_of
 from .profiles import examples
 from .random_bond_graphs import Brute, model_yaml, random_model, reference
 
@@ -493,10 +492,8 @@ def test_one_single_bond_junction_gives_the_same_equations():
 
 @pytest.mark.parametrize("text", [GYLOOP, TWO_CAPACITORS])
 def test_cli_compiles_the_models_the_greedy_refused(text, tmp_path: Path):
-    model = tmp_path / "model.yaml"
-    model.write_text(text)
-    assert main(["check", str(model)]) == 0
-    assert main(["compile", str(model), "-o", str(tmp_path / "out"), "-q"]) == 0
+    compile_cli(tmp_path, text)
+    assert bgc("check", tmp_path / "model.yaml") == 0
 
 
 def test_optional_sources_that_need_a_derivative_are_skipped_first():

@@ -14,7 +14,8 @@ import sympy
 from bgc.cli import main
 from bgc.codegen.json_report import parse_back
 
-from .conftest import MODELS, same
+from .conftest import MODELS, compile_cli, same
+from .conftest import document as compiled
 from .test_errors import GOOD, NONLINEAR_LOOP
 
 
@@ -155,11 +156,7 @@ def test_progress_on_stderr_for_a_slow_compile(
 
 
 def test_json_expressions_parse_back_with_the_symbol_table(tmp_path: Path):
-    assert (
-        main(["compile", str(MODELS / "single_link_manipulator.yaml"), "-o", str(tmp_path), "-q"])
-        == 0
-    )
-    document = json.loads((tmp_path / "single_link_manipulator.json").read_text())
+    document = compiled(compile_cli(tmp_path, MODELS / "single_link_manipulator.yaml"))
     symbols = document["symbols"]
     assert symbols["K"] == "parameter" and symbols["theta_l"] == "state"
     rate = parse_back(document["state_equations"]["p_I_l"], symbols)
@@ -175,10 +172,7 @@ def test_json_expressions_parse_back_with_the_symbol_table(tmp_path: Path):
 def test_names_that_are_sympy_builtins_parse_back(tmp_path: Path):
     text = GOOD.replace("{R: 1.0, C: 2.0}", "{R: 1.0, C: 2.0, E: 3.0, I: 4.0, S: 5.0}")
     text = text.replace("effort: V}", "effort: V*E*I*S}")
-    model = tmp_path / "builtin.yaml"
-    model.write_text(text)
-    assert main(["compile", str(model), "-o", str(tmp_path / "o"), "-q"]) == 0
-    document = json.loads((tmp_path / "o" / "rc.json").read_text())
+    document = compiled(compile_cli(tmp_path, text))
     rate = parse_back(document["state_equations"]["q_c"], document["symbols"])
     assert {s.name for s in rate.free_symbols} >= {"E", "I", "S", "V"}
     assert not rate.has(sympy.I) and not rate.has(sympy.E)
@@ -196,14 +190,9 @@ def test_generate_chain_is_a_valid_model(tmp_path: Path):
 def test_generate_chain_with_cell_parameters(tmp_path: Path):
     result = run("generate", "chain", "3", "--cell-parameters", "--velocity-sensors")
     assert result.returncode == 0, result.stderr
-    model = tmp_path / "chain.yaml"
-    model.write_text(result.stdout)
-    assert main(["compile", str(model), "-o", str(tmp_path / "cells"), "-q"]) == 0
-    shared = tmp_path / "shared.yaml"
-    shared.write_text(run("generate", "chain", "3", "--velocity-sensors").stdout)
-    assert main(["compile", str(shared), "-o", str(tmp_path / "shared"), "-q"]) == 0
-    cells = json.loads((tmp_path / "cells" / "chain_3.json").read_text())
-    same_values = json.loads((tmp_path / "shared" / "chain_3.json").read_text())
+    cells = compiled(compile_cli(tmp_path / "cells", result.stdout))
+    shared = run("generate", "chain", "3", "--velocity-sensors").stdout
+    same_values = compiled(compile_cli(tmp_path / "shared", shared))
     assert cells["parameters"] == {
         f"{name}_{k}": value
         for k in (1, 2, 3)

@@ -32,7 +32,17 @@ from bgc.synthesis.observer import (
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
-from .conftest import EXAMPLE, MGH, MODELS, bgc, compile_cli, compile_text, document, driven_rl
+from .conftest import (
+    EXAMPLE,
+    MGH,
+    MODELS,
+    bgc,
+    compile_cli,
+    compile_text,
+    document,
+    driven_rl,
+    lmi_38,
+)
 from .conftest import linear_plant as plant_data
 from .sweeps import singular_values
 
@@ -41,30 +51,8 @@ BARE = EXAMPLE.split("# Observer design")[0]
 
 
 def condition_38(data: PlantData, found: Design, structured: bool = False) -> float:
-    """Largest eigenvalue of the quadratic-form matrix of (38) at the design's P and L.
-
-    ``e^T (A_cl^T P + P A_cl + 2 beta P + P P + gamma^2 I + C^T C) e + 2 e^T (P D_cl + C^T D2) d
-    + d^T (D2^T D2 - mu^2 I) d <= 0``; for the structured form phi's increment is ``G w`` with
-    ``|w| <= gamma |H e|``, and Young's inequality with weight tau gives
-    ``P G G^T P / tau + tau gamma^2 H^T H`` in place of ``P P + gamma^2 I``.
-    """
-    P, L, beta = found.variables["P"], found.L, found.settings.beta
-    gamma, mu = found.gamma, found.mu or 0.0
-    a_cl = data.A - L @ data.C
-    d_cl = data.D1 - L @ data.D2
-    n = data.n
-    tau = found.variables.get("tau", 1.0)
-    bound = (
-        (P @ data.G @ data.G.T @ P / tau + tau * gamma**2 * data.H.T @ data.H)
-        if structured
-        else (P @ P + gamma**2 * np.eye(n))
-    )
-    corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
-    cross = P @ d_cl + data.C.T @ data.D2
-    full = np.block(
-        [[corner, cross], [cross.T, data.D2.T @ data.D2 - mu**2 * np.eye(data.disturbances)]]
-    )
-    return float(np.linalg.eigvalsh((full + full.T) / 2).max())
+    """Largest eigenvalue of the quadratic-form matrix of (38) at the design's P and L."""
+    return float(np.linalg.eigvalsh(lmi_38(data, found, structured)).max())
 
 
 # --- the paper's example ------------------------------------------------------------------

@@ -23,7 +23,7 @@ from bgc.synthesis.scaling import balance
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
-from .conftest import MODELS, compile_cli, compile_text, document, linear_plant
+from .conftest import MODELS, compile_cli, compile_text, document, linear_plant, lmi_38
 from .conftest import rc_circuit as rc
 
 # --- models -------------------------------------------------------------------------------
@@ -69,28 +69,6 @@ detection: {dt: 1.0e-4}
 # --- independent references ---------------------------------------------------------------
 
 
-def user_lmi_38(data: PlantData, found: Design, structured: bool = False) -> np.ndarray:
-    """The quadratic-form matrix of (38) in the user's units, from the design's P and L
-    (hand-written: the Lyapunov derivative, Lemma 2, e_y^T e_y and mu^2 d^T d)."""
-    P, L, beta = found.variables["P"], found.L, found.settings.beta
-    gamma, mu = found.gamma, found.mu or 0.0
-    a_cl = data.A - L @ data.C
-    d_cl = data.D1 - L @ data.D2
-    tau = found.variables.get("tau", 1.0)
-    if data.G.shape[1] == 0 or gamma == 0:
-        bound = np.zeros_like(P)
-    elif structured:
-        bound = P @ data.G @ data.G.T @ P / tau + tau * gamma**2 * data.H.T @ data.H
-    else:
-        bound = P @ P + gamma**2 * np.eye(data.n)
-    corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
-    cross = P @ d_cl + data.C.T @ data.D2
-    full = np.block(
-        [[corner, cross], [cross.T, data.D2.T @ data.D2 - mu**2 * np.eye(data.disturbances)]]
-    )
-    return (full + full.T) / 2
-
-
 def negative_definite_by_equilibration(matrix: np.ndarray) -> bool:
     """Negative definiteness of a badly scaled symmetric matrix: equilibrate it with its own
     diagonal (a congruence, ``D^-1/2 M D^-1/2``) and factor ``-M`` by Cholesky."""
@@ -133,7 +111,7 @@ def test_rc_circuit_in_si_units_certifies_every_form(form):
     setup = observer_setup(compile_text(rc(observer=f"form: {form}")))
     found = design(setup.data, setup.settings)
     assert found.status == CERTIFIED, found.reason
-    assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+    assert negative_definite_by_equilibration(lmi_38(setup.data, found))
     assert error_decays(setup.data, found)
 
 
@@ -147,7 +125,7 @@ def test_rc_circuit_in_other_units_gives_the_same_mu_and_verdict(form):
         setup = observer_setup(compile_text(rc(cv, rl, f"form: {form}", disturbance=True)))
         found = design(setup.data, setup.settings)
         assert found.status == CERTIFIED, found.reason
-        assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+        assert negative_definite_by_equilibration(lmi_38(setup.data, found))
         results.append(found)
     si, micro = results
     assert si.mu == pytest.approx(micro.mu, rel=1e-4, abs=1e-6)
@@ -215,7 +193,7 @@ def test_zoo_models_rescaled_give_the_same_mu_and_verdict(name):
         if first.certified:
             assert first.mu == pytest.approx(second.mu, rel=1e-3)
             assert negative_definite_by_equilibration(
-                user_lmi_38(other, second, structured=form == "structured")
+                lmi_38(other, second, structured=form == "structured")
             )
 
 
@@ -245,7 +223,7 @@ def test_two_state_plant_gives_an_honest_status_never_a_traceback(form, tmp_path
     found = design(setup.data, setup.settings)
     if form in ("direct", "structured"):
         assert found.status == CERTIFIED, found.reason
-        assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+        assert negative_definite_by_equilibration(lmi_38(setup.data, found))
         assert error_decays(setup.data, found)
     else:  # Clarabel: numerical trouble, said as such (cvxopt certifies it)
         assert found.status in (CERTIFIED, SOLVER_FAILED), found.reason
@@ -258,7 +236,7 @@ def test_dilated_two_state_plant_certifies_with_cvxopt():
     setup = observer_setup(compile_text(TWO_STATE))
     found = design(setup.data, replace(setup.settings, solver="cvxopt"))
     assert found.status == CERTIFIED, found.reason
-    assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+    assert negative_definite_by_equilibration(lmi_38(setup.data, found))
 
 
 def test_a_singular_gain_recovery_is_solver_failed_not_a_traceback():
@@ -297,7 +275,7 @@ def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
     result = observer_stage(compile_text(HYDRAULIC))
     found, data = result.design, result.setup.data
     assert found is not None and found.status == CERTIFIED, found.reason
-    assert negative_definite_by_equilibration(user_lmi_38(data, found, structured=True))
+    assert negative_definite_by_equilibration(lmi_38(data, found, structured=True))
     assert error_decays(data, found)
     fastest = float(np.abs(np.linalg.eigvals(data.A - found.L @ data.C)).max())
     assert found.sampling["dt"] == 1e-4
@@ -334,7 +312,7 @@ def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
     assert record["norm"] <= record["norm_solved"]
     assert record["norm"] == pytest.approx(float(np.linalg.norm(with_step.L, 2)))
     assert record["norm_solved"] == pytest.approx(float(np.linalg.norm(without.L, 2)), rel=1e-3)
-    assert negative_definite_by_equilibration(user_lmi_38(on.data, with_step))
+    assert negative_definite_by_equilibration(lmi_38(on.data, with_step))
     out = compile_cli(tmp_path, rc(observer="form: direct"))
     least = document(out)["observer"]["least_norm"]
     assert set(least) == {
