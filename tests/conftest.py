@@ -4,6 +4,8 @@ command line and building linear plants for the observer design."""
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +28,11 @@ ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
 #: The zoo: the stems of models/*.yaml.
 ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
+#: The C compiler the tests build generated C with ("" when there is none), the tests that
+#: need it, and the strict flags the generated C must compile with.
+CC = shutil.which("cc") or shutil.which("gcc") or ""
+needs_cc = pytest.mark.skipif(not CC, reason="no C compiler")
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-pedantic"]
 #: The paper's example (the single-link manipulator) as YAML, and its m g h.
 EXAMPLE = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
 MGH = 0.21 * 9.8 * 0.15
@@ -115,6 +122,14 @@ def compile_cli(tmp_path: Path, model: str | Path, *options: str, status: int = 
         model = path
     assert bgc("compile", model, "-o", tmp_path / "out", "-q", *options) == status
     return tmp_path / "out"
+
+
+def build_c(output: Path, *arguments: object) -> Path:
+    """``cc ARGUMENTS... -o OUTPUT``, which must succeed (its messages otherwise); OUTPUT."""
+    command = [CC, *map(str, arguments), "-o", str(output)]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return output
 
 
 def document(out: Path) -> dict[str, Any]:

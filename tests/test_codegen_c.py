@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -15,18 +14,25 @@ import sympy
 
 from bgc.codegen import CompileError, CResidualError, load_c, load_python
 
-from .conftest import MODELS, ZOO, assert_evalf, bgc, compile_cli, document, driven_rl
+from .conftest import (
+    MODELS,
+    STRICT,
+    ZOO,
+    assert_evalf,
+    bgc,
+    build_c,
+    compile_cli,
+    document,
+    driven_rl,
+    needs_cc,
+)
 
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-pedantic"]
-CC = shutil.which("cc") or shutil.which("gcc") or ""
-pytestmark = pytest.mark.skipif(not CC, reason="no C compiler")
+pytestmark = needs_cc
 
 
 def _compiles_strictly(source: Path, tmp_path: Path) -> None:
     """cc with the flags STRICT compiles the generated C file without a warning."""
-    command = [CC, *STRICT, "-c", str(source), "-o", str(tmp_path / "x.o")]
-    result = subprocess.run(command, capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr
+    build_c(tmp_path / "x.o", *STRICT, "-c", source)
 
 
 @pytest.mark.parametrize("name", ZOO)
@@ -238,26 +244,9 @@ def test_driver_runs_clean_under_sanitizers(zoo_outdirs, name, tmp_path):
     text = DRIVER.format(name=name, M=name.upper() + "_", **dims)
     driver = tmp_path / "driver.c"
     driver.write_text(text)
-    binary = tmp_path / "driver"
-    build = subprocess.run(
-        [
-            CC,
-            "-std=c99",
-            "-g",
-            "-fsanitize=address,undefined",
-            "-fno-sanitize-recover=all",
-            "-I",
-            str(zoo_outdirs[name]),
-            str(driver),
-            str(zoo_outdirs[name] / f"{name}_residuals.c"),
-            "-lm",
-            "-o",
-            str(binary),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert build.returncode == 0, build.stderr
+    flags = ["-std=c99", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
+    source = zoo_outdirs[name] / f"{name}_residuals.c"
+    binary = build_c(tmp_path / "driver", *flags, "-I", zoo_outdirs[name], driver, source, "-lm")
     run = subprocess.run([str(binary)], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stdout + run.stderr
     assert run.stdout.startswith("ok ")
@@ -733,7 +722,8 @@ def test_two_models_link_into_one_program(zoo_outdirs, tmp_path):
         f'#include <stdio.h>\n#include "{a}_residuals.h"\n#include "{b}_residuals.h"\n'
         f'int main(void) {{ printf("%d %d", (int){a}_dimensions()[0], (int){b}_dimensions()[0]); }}'
     )
-    sources = [str(zoo_outdirs[n] / f"{n}_residuals.c") for n in (a, b)]
-    flags = [*STRICT, f"-I{zoo_outdirs[a]}", f"-I{zoo_outdirs[b]}", "-o", str(tmp_path / "both")]
-    subprocess.run([CC, *flags, str(tmp_path / "main.c"), *sources, "-lm"], check=True)
+    sources = [zoo_outdirs[n] / f"{n}_residuals.c" for n in (a, b)]
+    flags = [*STRICT, f"-I{zoo_outdirs[a]}", f"-I{zoo_outdirs[b]}"]
+    build_c(tmp_path / "both", *flags, tmp_path / "main.c", *sources, "-lm")
+
     assert subprocess.run([str(tmp_path / "both")], capture_output=True, text=True).stdout == "2 4"

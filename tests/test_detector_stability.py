@@ -16,6 +16,8 @@ import scipy.linalg
 
 from bgc.codegen import runtime
 
+from .conftest import build_c, needs_cc
+
 
 def _stable(rng, n: int, spread: float = 1.0) -> np.ndarray:
     """A random stable, non-normal matrix; ``spread`` scales its states badly (by a diagonal
@@ -142,35 +144,22 @@ int main(void)
 """
 
 
+@needs_cc
 def test_c_runtime_makes_the_python_runtimes_decisions(tmp_path):
     """The C runtime's two tests (the static functions every generated source pastes in,
     called from a harness that includes the runtime) decide as the Python runtime on random
     cases around both boundaries: the decay test at beta = 0.9 and 1.1 times the largest
     certified rate, the power test at spectral radii 0.999 and 1.001."""
-    import shutil
     import subprocess
 
     from bgc.codegen.c_interface import RUNTIME_FILES
 
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        pytest.skip("no C compiler")
     (tmp_path / "harness.c").write_text(HARNESS)
-    exe = tmp_path / "harness"
-    subprocess.run(
-        [
-            cc,
-            "-std=c99",
-            "-O2",
-            "-I",
-            str(RUNTIME_FILES[0].parent),
-            str(tmp_path / "harness.c"),
-            "-o",
-            str(exe),
-            "-lm",
-        ],
-        check=True,
+    include = RUNTIME_FILES[0].parent
+    exe = build_c(
+        tmp_path / "harness", "-std=c99", "-O2", "-I", include, tmp_path / "harness.c", "-lm"
     )
+
     rng = np.random.default_rng(7)
     cases, expected = [], []
     for _ in range(60):

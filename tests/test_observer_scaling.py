@@ -23,7 +23,7 @@ from bgc.synthesis.scaling import balance
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
-from .conftest import MODELS, compile_cli, compile_text, document, linear_plant, lmi_38
+from .conftest import MODELS, compile_cli, compile_text, document, linear_plant, lmi_38, needs_cc
 from .conftest import rc_circuit as rc
 
 # --- models -------------------------------------------------------------------------------
@@ -340,18 +340,15 @@ def test_least_norm_must_be_a_boolean():
     "exp((A - L C) dt) of that size differs between the two runtimes' Pade "
     "schemes by 6e-7 of e",
 )
+@needs_cc
 def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
     """The SI plant whose gain is large (outputs from 1 to 1.5e13 in size): the C and Python
     detectors, each computing Phi and Gamma itself, give the same output errors and EARRs to
     1e-9 of their size over a run that excites every state (the agreement was 6e-8 at gains
     of 1e12 before the plant was balanced)."""
-    import shutil
-
     from bgc.codegen import load_python
     from bgc.codegen.c_loader import load_c
 
-    if shutil.which("cc") is None and shutil.which("gcc") is None:
-        pytest.skip("no C compiler")
     out = compile_cli(tmp_path, HYDRAULIC)
     name = "hydraulic_cylinder"
 

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import ctypes
 import random
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
@@ -21,6 +19,8 @@ from sympy.printing.c import C99CodePrinter
 from bgc.codegen.c_module import _PRINT as C
 from bgc.codegen.printing import ExpressionPrinter
 from bgc.codegen.python_module import _PRINT as PYTHON
+
+from .conftest import STRICT, build_c, needs_cc
 
 x, y, z = sympy.symbols("x y z")
 POINT = {x: sympy.Rational(7, 10), y: sympy.Rational(13, 10), z: sympy.Rational(23, 10)}
@@ -126,7 +126,7 @@ def test_python_text_evaluates_to_the_expression():
         assert _close(value, _reference(e)), (e, text, value)
 
 
-@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+@needs_cc
 def test_c_text_evaluates_to_the_expression(tmp_path):
     names = {x: "p->x", y: "p->y", z: "p->z"}
     lines = ["#include <math.h>", "struct point { double x, y, z; };"]
@@ -134,26 +134,9 @@ def test_c_text_evaluates_to_the_expression(tmp_path):
         lines.append(f"double f{i}(const struct point *p) {{ (void)p; return {C(e, names)}; }}")
     source = tmp_path / "printed.c"
     source.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    library = tmp_path / "printed.so"
-    subprocess.run(
-        [
-            "cc",
-            "-std=c99",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-pedantic",
-            "-shared",
-            "-fPIC",
-            "-O0",
-            str(source),
-            "-o",
-            str(library),
-            "-lm",
-        ],
-        check=True,
+    lib = ctypes.CDLL(
+        str(build_c(tmp_path / "printed.so", *STRICT, "-shared", "-fPIC", source, "-lm"))
     )
-    lib = ctypes.CDLL(str(library))
 
     class Point(ctypes.Structure):
         _fields_ = [("x", ctypes.c_double), ("y", ctypes.c_double), ("z", ctypes.c_double)]

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from bgc.bondgraph.region import Region
 from bgc.codegen import load_python
 from bgc.codegen.runtime import project_polyhedron
 
-from .conftest import compile_cli, compile_text, document
+from .conftest import compile_cli, compile_text, document, needs_cc
 
 A_TANK, SN, G = 0.0154, 5.0e-5, 9.81
 AZ13, AZ32, AZ20 = 0.5, 0.5, 0.6
@@ -319,9 +318,7 @@ def test_measured_outputs_outside_the_region_are_flagged(zoo_outdirs):
     assert detector.outside == 1
 
 
-@pytest.mark.skipif(
-    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
-)
+@needs_cc
 def test_c_detector_projects_and_flags_like_python(zoo_outdirs):
     from bgc.codegen.c_loader import load_c
 
