@@ -321,20 +321,21 @@ def test_arrs_vanish_on_simulated_healthy_runs(name, healthy):
         assert np.all(np.abs(value) <= 1e-9 * scale + 1e-12), (name, detector, value)
 
 
-def _with_fault(model: Model, element_id: str, sizes: dict | None = None) -> tuple[Model, dict]:
-    """The model with one element changed: laws and moduli by 25 %, sources by 25 % plus a
-    20 % oscillation, sensors offset by 5-10 % of their healthy peak (``sizes``)."""
+def _with_fault(
+    model: Model, element_id: str, sizes: dict | None = None, factor: float = 1.25
+) -> tuple[Model, dict]:
+    """The model with one element changed: laws by ``factor``, moduli by 25 %, sources by 25 %
+    plus a 20 % oscillation, sensors offset by 5-10 % of their healthy peak (``sizes``)."""
     element = model.by_id[element_id]
     attrs = dict(element.attrs)
     biases = {}
     if element.family in (Family.STORAGE, Family.RESISTOR):
         law = attrs["law"]
+        coefficient = law.linear_coefficient
         attrs["law"] = dataclasses.replace(
             law,
-            expression=1.25 * law.expression,
-            linear_coefficient=None
-            if law.linear_coefficient is None
-            else 1.25 * law.linear_coefficient,
+            expression=factor * law.expression,
+            linear_coefficient=None if coefficient is None else factor * coefficient,
         )
     elif element.family is Family.TWO_PORT:
         attrs["modulus"] = 1.25 * attrs["modulus"]
@@ -372,22 +373,8 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name, healthy):
     model, arrs, trajectory = run.model, run.arrs, run.trajectory
     fsm = fault_signature(arrs)
     floor = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in run.residuals.items()}
-    sizes = {
-        y: float(
-            np.max(
-                np.abs(
-                    sympy.lambdify(
-                        (TIME, trajectory.symbols),
-                        h[0].xreplace(
-                            {k: sympy.Float(v) for k, v in model.parameter_values.items()}
-                        ),
-                        "numpy",
-                    )(trajectory.times, trajectory.states)
-                )
-            )
-        )
-        for y, h in trajectory.outputs.items()
-    }
+    peaks = np.abs(trajectory.sampled(list(trajectory.outputs))).max(axis=0)
+    sizes = dict(zip(trajectory.outputs, map(float, peaks), strict=True))
     for j, element in enumerate(fsm.columns):
         faulty, biases = _with_fault(model, element, sizes)
         results = _evaluate(model, arrs, faulty, biases)
@@ -406,20 +393,7 @@ def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs(healthy):
     model, arrs = run.model, run.arrs
     floor = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in run.residuals.items()}
     for element, factor, quiet, loud in (("bm", 20, "w_L", "i_a"), ("Ks", 0.6, "i_a", "w_L")):
-        changed = dataclasses.replace(
-            model.by_id[element],
-            attrs={
-                **model.by_id[element].attrs,
-                "law": dataclasses.replace(
-                    model.by_id[element].attrs["law"],
-                    expression=factor * model.by_id[element].attrs["law"].expression,
-                    linear_coefficient=None,
-                ),
-            },
-        )
-        faulty = dataclasses.replace(
-            model, elements=tuple(changed if e.id == element else e for e in model.elements)
-        )
+        faulty, _ = _with_fault(model, element, factor=factor)
         peaks = {d: np.max(np.abs(v)) for d, (v, _) in _evaluate(model, arrs, faulty).items()}
         assert peaks[quiet] < 2 * floor[quiet], (element, peaks, floor)
         assert peaks[loud] > 10 * floor[loud], (element, peaks, floor)

@@ -60,14 +60,7 @@ def _sampled_run(samples: int):
     plant = compile_zoo("single_link_manipulator")
     u = sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t)
     run = simulate(plant, {"u": u}, 2.0, order=0, samples=samples)
-    numbers = {s: sympy.Float(v) for s, v in plant.equations.model.parameter_values.items()}
-    outputs = [
-        sympy.lambdify((t, run.symbols), run.outputs[name][0].xreplace(numbers), "numpy")
-        for name in ("y1", "y2")
-    ]
-    y = np.column_stack(
-        [[float(f(time, run.states[:, k])) for k, time in enumerate(run.times)] for f in outputs]
-    )
+    y = run.sampled(["y1", "y2"])
     uu = sympy.lambdify(t, u, "numpy")(run.times)
     return run.times, y, uu
 
