@@ -268,6 +268,16 @@ def stable_matrix(rng: np.random.Generator, n: int) -> np.ndarray:
     return m - (np.linalg.eigvals(m).real.max() + 0.5) * np.eye(n)
 
 
+def lyapunov_feasibility(seed: int, n: int) -> tuple[picos.Problem, np.ndarray, Any]:
+    """Find P >= 1e-3 I with A'P + PA <= -1e-3 I for a stable A (no objective)."""
+    a = stable_matrix(np.random.default_rng(seed), n)
+    p = picos.SymmetricVariable("P", n)
+    problem = picos.Problem()
+    problem += p >> 1e-3 * np.eye(n)
+    problem += a.T * p + p * a << -1e-3 * np.eye(n)
+    return problem, a, p
+
+
 # --------------------------------------------------------------------------- layout
 
 
@@ -321,8 +331,9 @@ def test_lp_duals_agree_with_cvxopt_and_satisfy_kkt(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_lp_infeasible(seed: int) -> None:
-    problem = lp_infeasible(np.random.default_rng(seed))
+@pytest.mark.parametrize("infeasible", [lp_infeasible, socp_infeasible, sdp_infeasible])
+def test_infeasible(infeasible: Any, seed: int) -> None:
+    problem = infeasible(np.random.default_rng(seed))
     for backend in BACKENDS:
         outcome = solve_safely(problem, backend)
         assert outcome.problem_status == "infeasible", outcome
@@ -362,16 +373,6 @@ def test_socp_feasible_agrees_with_cvxopt(seed: int) -> None:
     assert [type(c).__name__ for c in problem.constraints.values()].count("RSOCConstraint") == 1
     for ours, ref in zip(d_ours, d_ref, strict=True):  # includes the rotated cone's dual
         assert near(ours, ref)
-
-
-@pytest.mark.parametrize("seed", SEEDS)
-def test_socp_infeasible(seed: int) -> None:
-    problem = socp_infeasible(np.random.default_rng(seed))
-    for backend in BACKENDS:
-        outcome = solve_safely(problem, backend)
-        assert outcome.problem_status == "infeasible", outcome
-        if backend is ClarabelSolver:
-            assert_farkas_certificate(problem)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -429,16 +430,6 @@ def test_sdp_feasible_agrees_with_cvxopt_and_duals_certify(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_sdp_infeasible(seed: int) -> None:
-    problem = sdp_infeasible(np.random.default_rng(seed))
-    for backend in BACKENDS:
-        outcome = solve_safely(problem, backend)
-        assert outcome.problem_status == "infeasible", outcome
-        if backend is ClarabelSolver:
-            assert_farkas_certificate(problem)
-
-
-@pytest.mark.parametrize("seed", SEEDS)
 def test_sdp_unbounded_with_ray(seed: int) -> None:
     problem, x, mats, ray_dir = sdp_unbounded(np.random.default_rng(seed))
     for backend in BACKENDS:
@@ -473,11 +464,7 @@ def test_lyapunov_lmi_4x4(seed: int) -> None:
 
 
 def test_lyapunov_feasibility_problem_without_objective() -> None:
-    a = stable_matrix(np.random.default_rng(11), 4)
-    p = picos.SymmetricVariable("P", 4)
-    problem = picos.Problem()
-    problem += p >> 1e-3 * np.eye(4)
-    problem += a.T * p + p * a << -1e-3 * np.eye(4)
+    problem, a, p = lyapunov_feasibility(11, 4)
     solution = problem.solve(ad_hoc_solver=ClarabelSolver)
     assert solution.solver == "clarabel"
     pv = np.array(p.value)
@@ -487,11 +474,7 @@ def test_lyapunov_feasibility_problem_without_objective() -> None:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_feasibility_problem_through_solve_safely_has_no_value(backend: Any) -> None:
-    a = stable_matrix(np.random.default_rng(12), 3)
-    p = picos.SymmetricVariable("P", 3)
-    problem = picos.Problem()
-    problem += p >> 1e-3 * np.eye(3)
-    problem += a.T * p + p * a << -1e-3 * np.eye(3)
+    problem, a, p = lyapunov_feasibility(12, 3)
     outcome = solve_safely(problem, backend)
     assert outcome.error is None and outcome.optimal and outcome.value is None
     pv = np.array(p.value)
