@@ -132,6 +132,20 @@ def build_c(output: Path, *arguments: object) -> Path:
     return output
 
 
+def assert_same_steps(a: list[dict], b: list[dict], keys=("e", "r", "J", "iearr")) -> None:
+    """Two detectors' steps agree in each of ``keys`` to 1e-9 of the largest value of the
+    first's (NaN where it is NaN): e differs by round-off (C loops against numpy products),
+    and the derivative estimates divide it by powers of dt, so each key has its own scale."""
+    for key in keys:
+        reference = np.array([s[key] for s in a])
+        np.testing.assert_allclose(
+            np.array([s[key] for s in b]),
+            reference,
+            rtol=0,
+            atol=1e-9 * np.nanmax(np.abs(reference)),
+        )
+
+
 def document(out: Path) -> dict[str, Any]:
     """The JSON document in an output folder of ``bgc compile``."""
     (path,) = (p for p in out.glob("*.json") if p.name != "timings.json")

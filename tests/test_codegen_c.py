@@ -19,6 +19,7 @@ from .conftest import (
     STRICT,
     ZOO,
     assert_evalf,
+    assert_same_steps,
     bgc,
     build_c,
     compile_cli,
@@ -282,16 +283,7 @@ def test_c_detector_matches_the_python_detector(zoo_outdirs):
         theirs = c.detector(dt, x_hat0=[0.01, 0, 0, 0.1], samples=100, t0=10, form=form, window=50)
         a = [ours.step(y[k], u[k]) for k in range(len(t))]
         b = [theirs.step(y[k], u[k], thresholds=[1e-3, 1e-3]) for k in range(len(t))]
-        for key in ("e", "r", "J", "iearr"):
-            # e differs by round-off (C loops vs numpy products); the second-derivative
-            # estimate divides it by dt^2, so r and J are compared to their own scale
-            reference = np.array([s[key] for s in a])
-            np.testing.assert_allclose(
-                np.array([s[key] for s in b]),
-                reference,
-                rtol=0,
-                atol=1e-9 * np.nanmax(np.abs(reference)),
-            )
+        assert_same_steps(a, b)
         alarms = np.array([s["alarm"] for s in b])
         J = np.array([s["J"] for s in b])
         assert np.array_equal(alarms, np.nan_to_num(J, nan=-np.inf) > 1e-3) and alarms.any()
@@ -316,15 +308,7 @@ def test_c_detector_accepts_a_slow_stable_observer(zoo_outdirs):
     y = np.column_stack([np.sin(30 * t), np.cos(20 * t)])
     u = np.sin(31.4 * t)[:, None]
     a = [ours.step(y[k], u[k]) for k in range(len(t))]
-    b = [theirs.step(y[k], u[k]) for k in range(len(t))]
-    for key in ("e", "r", "J", "iearr"):
-        reference = np.array([s[key] for s in a])
-        np.testing.assert_allclose(
-            np.array([s[key] for s in b]),
-            reference,
-            rtol=0,
-            atol=1e-9 * np.nanmax(np.abs(reference)),
-        )
+    assert_same_steps(a, [theirs.step(y[k], u[k]) for k in range(len(t))])
 
 
 @pytest.mark.parametrize("name", ["dc_motor_flexible_shaft", "single_link_manipulator"])
@@ -601,12 +585,7 @@ def test_detectors_of_a_time_driven_plant(tmp_path):
         ours = py.Detector(dt, samples=100, window=50, form=form)
         theirs = c.detector(dt, samples=100, window=50, form=form)
         a = [ours.step(y[k]) for k in range(len(t))]
-        b_ = [theirs.step(y[k]) for k in range(len(t))]
-        for key in ("e", "r", "J", "iearr"):
-            mine = np.array([s[key] for s in a])
-            np.testing.assert_allclose(
-                np.array([s[key] for s in b_]), mine, rtol=0, atol=1e-9 * np.nanmax(np.abs(mine))
-            )
+        assert_same_steps(a, [theirs.step(y[k]) for k in range(len(t))])
         r = np.array([s["r"] for s in a])[:, 0]
         e = np.array([s["e"] for s in a])
         np.testing.assert_allclose(r, py.earrs(t, e, y, form=form)[:, 0], rtol=1e-9, atol=1e-12)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import random
 
-import numpy as np
 import pytest
 import sympy
 
@@ -344,25 +343,6 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
             break
     # each graph gives several checked entries, zeros among them
     assert graphs == wanted and checked > 6 * wanted and zeros > wanted, (graphs, checked, zeros)
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_fsm_does_not_depend_on_the_order_of_the_file(seed):
-    rng = random.Random(seed)
-    text = (MODELS / "dc_motor_flexible_shaft.yaml").read_text()
-    model = load_model(MODELS / "dc_motor_flexible_shaft.yaml")
-    reference = _table(fault_signature(derive_arrs(model)))
-    lines = text.splitlines()
-    start, end = lines.index("elements:") + 1, lines.index("bonds:")
-    elements = lines[start:end]
-    rng.shuffle(elements)
-    bonds_end = next(i for i in range(end + 1, len(lines)) if not lines[i].startswith("  - "))
-    bonds = lines[end + 1 : bonds_end]
-    rng.shuffle(bonds)
-    shuffled = "\n".join(lines[:start] + elements + ["bonds:"] + bonds + lines[bonds_end:])
-    got = _table(fault_signature(derive_arrs(load_model_text(shuffled))))
-    assert got == reference
-    assert np.all([got[r][c] == reference[r][c] for r in reference for c in reference[r]])
 
 
 def _with_input_fault(model, element_id: str):

@@ -16,7 +16,7 @@ from bgc.bondgraph.region import Region
 from bgc.codegen import load_python
 from bgc.codegen.runtime import project_polyhedron
 
-from .conftest import compile_cli, compile_text, document, needs_cc
+from .conftest import assert_same_steps, compile_cli, compile_text, document, needs_cc
 
 A_TANK, SN, G = 0.0154, 5.0e-5, 9.81
 AZ13, AZ32, AZ20 = 0.5, 0.5, 0.6
@@ -346,10 +346,7 @@ def test_c_detector_projects_and_flags_like_python(zoo_outdirs):
     b = [theirs.step(h[k], [q1, q2]) for k in range(len(times))]
     assert [s["outside"] for s in a] == [s["outside"] for s in b]
     assert theirs.outside == ours.outside >= 2  # the outlier, and the estimate it drives out
-    reference = np.array([s["e"] for s in a])
-    np.testing.assert_allclose(
-        np.array([s["e"] for s in b]), reference, rtol=0, atol=1e-9 * np.abs(reference).max()
-    )
+    assert_same_steps(a, b, keys=("e",))
 
 
 def test_json_and_report_say_the_guarantee_is_local(zoo_outdirs):
