@@ -15,11 +15,12 @@ import textwrap
 import numpy as np
 import pytest
 import sympy
+from scipy.integrate import quad
 
 from bgc.bondgraph.arr import ARRSet, derive_arrs, signal
 from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.elements import Family
-from bgc.bondgraph.errors import ModelError
+from bgc.bondgraph.errors import ModelError, NoSolutionError
 from bgc.bondgraph.fsm import fault_signature
 from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import TIME, Model
@@ -35,6 +36,7 @@ from bgc.bondgraph.residuals import (
 
 from .conftest import MODELS, driven_rl, plant_of, same
 from .simulation import Trajectory, derivative_order, residual, simulate
+from .test_errors import NONLINEAR_LOOP
 
 t = TIME
 
@@ -190,8 +192,6 @@ def test_absolute_iearr_equals_the_weighted_integral_of_the_earr():
 def _quad(integrand: sympy.Expr, s: sympy.Symbol, a: sympy.Expr, b: sympy.Expr) -> float:
     """The integral of a smooth function of ``s`` over [a, b] by adaptive Gauss-Kronrod
     quadrature (scipy), to about 1e-15 of the integrand's size."""
-    from scipy.integrate import quad
-
     value, error = quad(
         sympy.lambdify(s, integrand, "math"), float(a), float(b), epsabs=1e-15, epsrel=1e-14
     )
@@ -492,10 +492,6 @@ def test_arr_that_is_not_of_form_8_is_reported():
 
 
 def test_nonlinear_loop_of_the_inverted_causality_is_a_clear_error():
-    from bgc.bondgraph.errors import NoSolutionError
-
-    from .test_errors import NONLINEAR_LOOP
-
     text = NONLINEAR_LOOP.replace(
         "  cap: {type: C, capacitance: C}",
         "  cap: {type: C, capacitance: C}\n  vc: {type: De, measures: effort}",

@@ -15,6 +15,8 @@ import sys
 import warnings
 from typing import Any
 
+import clarabel
+import cvxopt
 import numpy as np
 import picos
 import pytest
@@ -558,8 +560,6 @@ def test_unsupported_problems_are_refused_clearly() -> None:
 
 
 def test_clarabel_exception_becomes_failure_status(monkeypatch: pytest.MonkeyPatch) -> None:
-    import clarabel
-
     def explode(*args: Any, **kwargs: Any) -> None:
         raise ZeroDivisionError("float division by zero")
 
@@ -575,8 +575,6 @@ def test_clarabel_exception_becomes_failure_status(monkeypatch: pytest.MonkeyPat
 
 
 def test_solve_safely_catches_backend_exceptions(monkeypatch: pytest.MonkeyPatch) -> None:
-    import cvxopt
-
     def explode(*args: Any, **kwargs: Any) -> None:
         raise ZeroDivisionError("float division by zero")
 

@@ -3,6 +3,7 @@ the generated Python, status codes, and the ctypes loader's cache."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -10,9 +11,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg
 import sympy
+from scipy.integrate import solve_ivp
 
 from bgc.codegen import CompileError, CResidualError, load_c, load_python
+from bgc.codegen.c_interface import FUNCTIONS
+from bgc.codegen.c_module import c_files
+from bgc.codegen.ir import residual_kernels
+from bgc.codegen.kernels import signal_atoms
+from bgc.codegen.lambdified import numeric_residuals
+from bgc.codegen.python_module import python_module
+from bgc.pipeline import certified, run
 
 from .conftest import (
     MODELS,
@@ -27,6 +37,7 @@ from .conftest import (
     driven_rl,
     needs_cc,
 )
+from .test_codegen_python import _healthy_run, _motor_run
 
 pytestmark = needs_cc
 
@@ -322,8 +333,6 @@ def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(zoo, zoo_outdi
     step evaluates only the newest row of its short history (the stencil of the derivative
     estimates), and on the motor, whose nonlinear term is zero, its exact window has no
     columns for that term: the batch functions compute neither shortcut."""
-    from .test_codegen_python import _healthy_run, _motor_run
-
     compiled = zoo[name]
     if name == "dc_motor_flexible_shaft":
         t, y, u = _motor_run(compiled)  # 12001 samples at dt = 1e-4
@@ -384,8 +393,6 @@ def test_residuals_on_quadratic_signals_match_evalf(zoo, zoo_outdirs, name):
     """On quadratic signals the backward differences are exact, so the generated ARRs and
     EARRs (Python and C) must equal the symbolic expressions with exact derivatives, evaluated
     by evalf(30), to 1e-12 of the sum of the terms' magnitudes."""
-    from bgc.codegen.kernels import signal_atoms
-
     out = zoo_outdirs[name]
     c, py = load_c(out), load_python(out, name)
     diagnosis = zoo[name].diagnosis
@@ -457,9 +464,6 @@ bonds: [src -> j, j -> r, j -> c, j -> y]
 def test_time_varying_sources_are_generated(tmp_path):
     """A source of time is a known function, not a measured signal (with pi and max, which
     C99 and the numpy-only module must spell themselves)."""
-    from bgc.codegen.lambdified import numeric_residuals
-    from bgc.pipeline import run
-
     out = compile_cli(tmp_path, TIME_VARYING)
     _compiles_strictly(out / "tv_residuals.c", tmp_path)
     py = load_python(out, "tv")
@@ -521,13 +525,6 @@ def test_declared_units_reach_the_code_and_cannot_break_it(tmp_path):
 def test_detectors_refuse_an_exact_window_they_cannot_stream(zoo, tmp_path):
     """Without the polynomial form of the exact weights (ExactWindowIearr.poly), the exact IEARR
     is refused by both detectors; the linear one and the exact EARR still stream."""
-    import dataclasses
-
-    from bgc.codegen.c_module import c_files
-    from bgc.codegen.ir import residual_kernels
-    from bgc.codegen.python_module import python_module
-    from bgc.pipeline import certified
-
     compiled = zoo["single_link_manipulator"]
     ir = residual_kernels(compiled.plant, compiled.diagnosis, certified(compiled))
     assert ir.exact_window is not None
@@ -564,8 +561,6 @@ def test_detectors_of_a_time_driven_plant(tmp_path):
     """A source sin(t) is known: the EARRs exist, the detectors advance the observer with t =
     k dt from the first sample (C and Python alike), and on an independent simulation of the
     plant the residuals stay small until a sensor fault."""
-    from scipy.integrate import solve_ivp
-
     py, c = _compiled(tmp_path, DRIVEN, "driven")
     assert py.ROWS == ("y",)
     R, L, b = 1.0, 0.5, 0.3
@@ -635,8 +630,6 @@ def test_c_and_python_detectors_accept_the_same_gains(zoo_outdirs):
     generated code does not use) and both detectors accept the gain; on the motor, random
     gains around the stability boundary are accepted or refused alike by both, and exactly
     when numpy's spectral radius of Phi is below 1 (none of them is within 1e-6 of it)."""
-    import scipy.linalg
-
     for name, out in zoo_outdirs.items():
         py = load_python(out, name)
         if py.OBSERVER_GAIN is None or not py.ROWS:
@@ -682,8 +675,6 @@ def test_c_and_python_detectors_accept_the_same_gains(zoo_outdirs):
 def test_the_docs_list_the_c_functions_of_the_interface_table():
     """docs/generated-code.md lists exactly the functions of the interface table, in its
     order, with the same parameters."""
-    from bgc.codegen.c_interface import FUNCTIONS
-
     docs = (Path(__file__).parents[1] / "docs" / "generated-code.md").read_text(encoding="utf-8")
     section = docs[docs.index("## The C code") : docs.index("## Not generated")]
     rows = re.findall(r"^\| `<name>_(\w+)\(([^)]*)\)` \|", section, flags=re.M)

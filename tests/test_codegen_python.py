@@ -8,6 +8,7 @@ simulated run, and a separate interpreter where sympy and bgc cannot be imported
 from __future__ import annotations
 
 import itertools
+import json
 import subprocess
 import sys
 import warnings
@@ -16,14 +17,20 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+import scipy.linalg
 import sympy
 
-from bgc.codegen import load_python
-from bgc.codegen.kernels import signal_atoms
+from bgc.bondgraph.model import TIME
+from bgc.codegen import ir, load_python, runtime
+from bgc.codegen.ir import model_digest
+from bgc.codegen.kernels import kernel, signal_atoms
 from bgc.codegen.lambdified import numeric_residuals
-from bgc.pipeline import Compiled
+from bgc.codegen.python_module import RUNTIME, _complex_prone, _kernel_source, _point_source
+from bgc.codegen.runtime import discretise, expm
+from bgc.pipeline import Compiled, run
 
 from .conftest import MODELS, ZOO, assert_evalf, bgc
+from .simulation import simulate
 
 
 @pytest.fixture(scope="module")
@@ -183,10 +190,6 @@ def test_generated_module_is_byte_identical(tmp_path: Path):
 def _healthy_run(compiled, t_end=3.0, dt=1e-3, fault=0.0):
     """An independent simulation (solve_ivp of the symbolic plant) sampled at 1/dt, with an
     optional additive actuator fault on u from t_end/2."""
-    from bgc.bondgraph.model import TIME
-
-    from .simulation import simulate
-
     command = sympy.sin(2 * TIME) + fault * sympy.Heaviside(TIME - t_end / 2, 1)
     run = simulate(compiled.plant, {"u": command}, t_end=t_end, samples=round(t_end / dt) + 1)
     y = run.sampled(compiled.plant.outputs)
@@ -228,10 +231,6 @@ def _motor_run(compiled, t_end=1.2, dt=1e-4, fault=0.5):
     """The flexible-shaft motor driven by a random voltage (six sines of seeded random
     amplitude, frequency and phase), simulated by solve_ivp; from t_end/2 the armature gets
     `fault` volts more than the command the detector sees."""
-    from bgc.bondgraph.model import TIME
-
-    from .simulation import simulate
-
     rng = np.random.default_rng(3)
     command = sum(
         float(rng.uniform(1, 4))
@@ -397,9 +396,6 @@ def test_point_kernels_keep_numpys_rules(generated):
     """The one-sample kernels of the detector compute with floats, where a division by zero
     raises and a fractional power of a negative number is complex: the detector then gets
     what the array kernel gives (inf, NaN), as the batch functions do."""
-    from bgc.codegen.kernels import kernel
-    from bgc.codegen.python_module import _complex_prone, _kernel_source, _point_source
-
     _, module = generated["dc_motor_flexible_shaft"]
     x, a = sympy.symbols("x a", real=True)
     plain = kernel("plain", [a / x, a * sympy.sqrt(x), x**2 / a], [x], [a])
@@ -512,10 +508,6 @@ def test_streaming_observer_is_stable_where_rk4_is_not(generated):
 
 
 def test_runtime_expm_matches_scipy():
-    import scipy.linalg
-
-    from bgc.codegen.runtime import discretise, expm
-
     rng = np.random.default_rng(4)
     for scale in (1e-3, 1.0, 20.0):
         a = rng.normal(size=(5, 5)) * scale
@@ -535,8 +527,6 @@ def _write_csv(path: Path, t, y, u, names=("t", "u", "y1", "y2")) -> None:
 
 
 def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, capsys):
-    import json
-
     compiled, module = generated["single_link_manipulator"]
     t, y, u = _healthy_run(compiled)
     data = tmp_path / "healthy.csv"
@@ -566,8 +556,6 @@ def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, cap
 
 
 def test_calibrate_for_the_exact_form(generated, tmp_path):
-    import json
-
     compiled, module = generated["single_link_manipulator"]
     t, y, u = _healthy_run(compiled, t_end=1.0)
     _write_csv(tmp_path / "healthy.csv", t, y, u)
@@ -599,8 +587,6 @@ def test_calibrate_for_the_exact_form(generated, tmp_path):
 
 
 def test_calibrate_reads_npz_like_csv(generated, tmp_path):
-    import json
-
     compiled, _ = generated["single_link_manipulator"]
     t, y, u = _healthy_run(compiled, t_end=1.0)
     _write_csv(tmp_path / "healthy.csv", t, y, u)
@@ -644,9 +630,6 @@ def test_load_python_imports_by_path(tmp_path):
 
 
 def test_model_digest_follows_the_equations_and_the_parameters(zoo, tmp_path):
-    from bgc.codegen.ir import model_digest
-    from bgc.pipeline import run
-
     source = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
     reference = model_digest(zoo["single_link_manipulator"].plant)
     for name, text in (
@@ -665,12 +648,6 @@ def test_model_digest_follows_the_equations_and_the_parameters(zoo, tmp_path):
 def test_calibrate_notes_say_what_was_not_calibrated(zoo, tmp_path, capsys):
     """A model with ARRs and no EARRs (chain_5: every ARR keeps an integral, so none is of the
     form (8)) gets ARR thresholds only, and its notes say why there are no others."""
-    import json
-
-    from bgc.bondgraph.model import TIME
-
-    from .simulation import simulate
-
     compiled = zoo["chain_5"]
     assert compiled.diagnosis is not None
     assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
@@ -708,9 +685,6 @@ def test_the_runtime_is_pasted_verbatim_and_the_module_says_what_it_offers(gener
     """Every module holds the runtime file as it is, and FEATURES names the functions that
     work: chain_5 has ARRs only (its model keeps an integral in every ARR, so it has no
     EARR rows), the single-link manipulator has every residual form."""
-    from bgc.codegen import runtime
-    from bgc.codegen.python_module import RUNTIME
-
     text = RUNTIME.read_text(encoding="utf-8")
     assert Path(runtime.__file__).resolve() == RUNTIME.resolve()
     for name in ZOO:
@@ -742,8 +716,6 @@ def test_the_runtime_is_pasted_verbatim_and_the_module_says_what_it_offers(gener
 def test_the_runtime_helpers_work_on_their_own():
     """The runtime imported as a module of bgc: the helpers that read no model's names,
     against direct computations."""
-    from bgc.codegen import runtime
-
     J = np.array([[0.5, np.nan], [2.0, 3.0]])
     assert runtime.alarms(J, [1.0, 1.0]).tolist() == [[False, False], [True, True]]
     with pytest.raises(ValueError, match=r"thresholds need shape \(2,\)"):
@@ -765,8 +737,6 @@ def test_the_runtime_helpers_work_on_their_own():
 def test_the_digest_follows_the_runtime(zoo, tmp_path, monkeypatch):
     """DIGEST covers the runtimes' text (Python and C): the same files give the same digest,
     an edit of any of them another."""
-    from bgc.codegen import ir
-
     plant = zoo["series_rlc"].plant
 
     before = ir.module_info(plant, None).digest

@@ -9,12 +9,15 @@ code does not use. The Python and C detectors make the same decisions.
 
 from __future__ import annotations
 
+import subprocess
+
 import mpmath
 import numpy as np
 import pytest
 import scipy.linalg
 
 from bgc.codegen import runtime
+from bgc.codegen.c_interface import RUNTIME_FILES
 
 from .conftest import build_c, needs_cc
 
@@ -150,10 +153,6 @@ def test_c_runtime_makes_the_python_runtimes_decisions(tmp_path):
     called from a harness that includes the runtime) decide as the Python runtime on random
     cases around both boundaries: the decay test at beta = 0.9 and 1.1 times the largest
     certified rate, the power test at spectral radii 0.999 and 1.001."""
-    import subprocess
-
-    from bgc.codegen.c_interface import RUNTIME_FILES
-
     (tmp_path / "harness.c").write_text(HARNESS)
     include = RUNTIME_FILES[0].parent
     exe = build_c(

@@ -8,10 +8,12 @@ from pathlib import Path
 import pytest
 import sympy
 
+from bgc.bondgraph import loader
 from bgc.bondgraph.causality import assign_causality
 from bgc.bondgraph.equations import state_equations
 from bgc.bondgraph.errors import CausalityError, ModelError, NoSolutionError
 from bgc.bondgraph.loader import load_model, load_model_text
+from bgc.bondgraph.yamlio import read_yaml
 
 GOOD = """\
 bgc: 1
@@ -455,9 +457,6 @@ def test_constant_parts_that_are_fine():
 def test_each_part_is_a_pure_function_of_the_document():
     """Checking a document twice finds the same problems and leaves the document as it was;
     the bonds' problems come from the bonds part alone."""
-    from bgc.bondgraph import loader
-    from bgc.bondgraph.yamlio import read_yaml
-
     text = GOOD.replace("- j -> c", "- j -> cc\n  - j -> j").replace("R: 1.0", "R: one")
     document = read_yaml(text, "m.yaml")
     before = repr(document)

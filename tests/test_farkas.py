@@ -26,6 +26,7 @@ from bgc.synthesis.setup import observer_setup
 
 from .conftest import EXAMPLE, MGH, compile_cli, compile_text, linear_plant, rc_circuit
 from .profiles import examples
+from .test_observer import flexible_joint
 
 
 def _toy(constants, coefficients, strict=True) -> farkas.AffineSystem:
@@ -150,8 +151,6 @@ def test_printed_form_is_proven_infeasible_by_either_solver(paper, solver):
 
 
 def test_printed_form_of_the_flexible_joint_is_proven_infeasible():
-    from .test_observer import flexible_joint
-
     plant = flexible_joint()
     system = farkas.lmi_system(plant, "printed", 0.1, 0.05, plant.lipschitz * 1.01, True, False)
     assert farkas.verify(system, printed_certificate(plant, 0.1, True), "hand").verified

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 from bgc.synthesis.lti import HINF_RTOL, hinf_norm, hinf_norm_bisection
 from bgc.synthesis.threads import one_blas_thread
@@ -17,8 +18,6 @@ def _sweep_peak(a, b, c, d, points: int = 4000) -> float:
     """The largest singular value over 0 and a log grid from 1e-3 below the slowest pole to
     1e3 above the fastest, each of the five best grid points refined by a bounded scalar
     search between its neighbours (a lower bound of the norm: values actually attained)."""
-    import scipy.optimize
-
     magnitudes = np.abs(np.linalg.eigvals(a))
     grid = np.concatenate(
         [

@@ -16,10 +16,13 @@ import numpy as np
 import pytest
 import sympy
 from scipy.integrate import solve_ivp
+from scipy.optimize import minimize_scalar
 
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.loader import load_model_text
-from bgc.synthesis.lmi import PlantData
+from bgc.codegen.json_report import parse_back
+from bgc.synthesis import lmi as forms
+from bgc.synthesis.lmi import PlantData, lmi_rows
 from bgc.synthesis.lti import hinf_norm, sigma_min_band, unobservable_modes
 from bgc.synthesis.observer import (
     INFEASIBLE,
@@ -427,8 +430,6 @@ def test_sections_without_observer_are_checked_but_not_used(tmp_path: Path):
 
 @pytest.mark.parametrize("form", ["printed", "dilated", "direct", "structured"])
 def test_lmi_rows_counts_the_posed_matrix(form):
-    from bgc.synthesis import lmi as forms
-
     rng = np.random.default_rng(3)
     for k in (0, 3):
         n = 5
@@ -468,8 +469,6 @@ def test_too_large_lmi_is_refused_before_solving():
     assert found.status == "too-large" and not found.certified
     assert "183 rows" in found.reason and "max_lmi_rows = 160" in found.reason
     assert found.solver == {}  # nothing was posed
-    from bgc.synthesis.lmi import lmi_rows
-
     assert lmi_rows("structured", data, True, True, True) == n + 1 + 3  # within the limit
 
 
@@ -494,8 +493,6 @@ def _sweep(a, b, c, d, omegas):
 
 
 def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
-    from scipy.optimize import minimize_scalar
-
     setup = observer_setup(compile_text(_motor()))
     (column,) = setup.faults
     plant_states = ("p_La", "p_Jm", "q_Ks", "p_JL")
@@ -547,8 +544,6 @@ def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
         "outputs": ["0", "0"],
     }
     assert fault["evaluated_at"] == {"x": list(POINT[0]), "u": list(POINT[1])}
-    from bgc.codegen.json_report import parse_back
-
     names = {n: sympy.Symbol(n, real=True) for n in ("p_Jm", "J_m", "p_La", "L_a")}
     assert [parse_back(e, record["symbols"]) for e in fault["direction"]["states"][:2]] == [
         -names["p_Jm"] / names["J_m"],

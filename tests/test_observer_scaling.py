@@ -15,9 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg
 
+from bgc.bondgraph.errors import ModelError
+from bgc.codegen import load_python
+from bgc.codegen.c_loader import load_c
 from bgc.synthesis import observer as obs
 from bgc.synthesis.lmi import PlantData
+from bgc.synthesis.lti import unobservable_modes
 from bgc.synthesis.observer import CERTIFIED, SOLVER_FAILED, UNDETECTABLE, Design, design
 from bgc.synthesis.scaling import balance
 from bgc.synthesis.setup import observer_setup
@@ -88,8 +93,6 @@ def error_decays(data: PlantData, found: Design) -> bool:
     from the unit vectors, at times from the fastest mode's time constant to ``3/beta``,
     against the certified decay ``V(t) <= exp(-2 beta t) V(0)`` in the norm of P. (An ODE
     integrator would need 1e10 steps on the two-state plant's 2.7e9 rad/s oscillation.)"""
-    import scipy.linalg
-
     a_cl, P, beta = data.A - found.L @ data.C, found.variables["P"], found.settings.beta
     fastest = float(np.abs(np.linalg.eigvals(a_cl)).max())
     for t in (1 / fastest, 10 / fastest, 1 / beta, 3 / beta):
@@ -259,8 +262,6 @@ def test_pbh_has_a_scale():
     """A mode seen only through an output of gain 1e13 is seen: was `undetectable`."""
     a = np.array([[-0.1, 0.0], [0.0, -50.0]])
     c = np.array([[1.4e13, 0.0], [0.0, 1.0]])
-    from bgc.synthesis.lti import unobservable_modes
-
     data = linear_plant(a, c)
     assert unobservable_modes(a, c)  # without a scale: the slow mode is "invisible"
     scaled, _ = balance(data)
@@ -327,8 +328,6 @@ def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
 
 
 def test_least_norm_must_be_a_boolean():
-    from bgc.bondgraph.errors import ModelError
-
     with pytest.raises(ModelError, match=r"least_norm.*true or false"):
         compile_text(rc(observer="least_norm: 3"))
 
@@ -346,9 +345,6 @@ def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
     detectors, each computing Phi and Gamma itself, give the same output errors and EARRs to
     1e-9 of their size over a run that excites every state (the agreement was 6e-8 at gains
     of 1e12 before the plant was balanced)."""
-    from bgc.codegen import load_python
-    from bgc.codegen.c_loader import load_c
-
     out = compile_cli(tmp_path, HYDRAULIC)
     name = "hydraulic_cylinder"
 

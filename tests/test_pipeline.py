@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import sympy
+from sympy.solvers.solveset import NonlinearError
 
 import bgc.bondgraph.yamlio as yamlio
 import bgc.cli as cli
@@ -311,8 +312,6 @@ def test_parse_law_raises_expression_error():
 
 
 def test_solve_linear_raises_nonlinear_error():
-    from sympy.solvers.solveset import NonlinearError
-
     x = sympy.Symbol("x")
     with pytest.raises(NonlinearError):
         solve_linear([x**2 - 1], [x])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 
 import numpy as np
 import sympy
@@ -138,8 +139,6 @@ def test_bounded_nonlinearity_with_several_terms():
       d3: {type: Df, measures: displacement, signal: x2}
     bonds: [s -> j, j -> i1, j -> d1, s2 -> n, n -> c2, n -> d2, n -> j2, j2 -> i2, j2 -> d3]
     """
-    import textwrap
-
     plant = compile_text(textwrap.dedent(text))
     lipschitz = plant.lipschitz
     assert lipschitz.globally_lipschitz

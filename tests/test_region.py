@@ -12,9 +12,12 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
 from bgc.bondgraph.errors import ModelError
+from bgc.bondgraph.loader import load_model_text
 from bgc.bondgraph.region import Region
 from bgc.codegen import load_python
+from bgc.codegen.c_loader import load_c
 from bgc.codegen.runtime import project_polyhedron
+from bgc.synthesis.stage import observer_stage
 
 from .conftest import assert_same_steps, compile_cli, compile_text, document, needs_cc
 
@@ -59,9 +62,6 @@ def sample_region(region: Region, count: int, rng) -> np.ndarray:
 
 
 def test_region_problems_are_reported_at_once_with_lines(tmp_path):
-    from bgc.bondgraph.loader import load_model_text
-    from bgc.synthesis.stage import observer_stage
-
     # the structure is checked when the model loads, with the rest of the model
     structure = ONE_TANK + 'observer:\n  region:\n    - "h == 1"\n    - 3\n    - "h >= "\n'
     with pytest.raises(ModelError) as caught:
@@ -95,8 +95,6 @@ def test_region_problems_are_reported_at_once_with_lines(tmp_path):
 
 
 def test_an_empty_region_is_an_error():
-    from bgc.synthesis.stage import observer_stage
-
     text = ONE_TANK + 'observer: {ranges: {q_C1: [0.0, 0.5]}, region: ["h >= 2"]}\n'
     with pytest.raises(ModelError, match="the region is empty"):
         observer_stage(compile_text(text))
@@ -114,8 +112,6 @@ def test_one_tank_bound_is_the_hand_derived_one():
 def test_without_a_region_the_observer_says_how_to_declare_one():
     """The square-root law without a region: min-mu has no gamma, and the reason names the
     sections that would give one (with the region the same plant certifies)."""
-    from bgc.synthesis.stage import observer_stage
-
     result = observer_stage(compile_text(ONE_TANK + "observer: {}\n"))
     assert result.design is not None and result.design.status == "not-lipschitz"
     assert "observer.ranges and observer.region" in result.design.reason
@@ -320,8 +316,6 @@ def test_measured_outputs_outside_the_region_are_flagged(zoo_outdirs):
 
 @needs_cc
 def test_c_detector_projects_and_flags_like_python(zoo_outdirs):
-    from bgc.codegen.c_loader import load_c
-
     out = zoo_outdirs["three_tank_torricelli"]
     py, c = load_python(out, "three_tank_torricelli"), load_c(out)
     q1, q2 = _inputs()

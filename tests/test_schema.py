@@ -22,8 +22,11 @@ from bgc.bondgraph import expr, loader, sections, spec
 from bgc.bondgraph.elements import TYPE_NAMES
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.generators import chain_model_text
+from bgc.bondgraph.model import Detection
 from bgc.bondgraph.yamlio import read_yaml
 from bgc.synthesis import vocabulary
+from bgc.synthesis.observer import Settings
+from bgc.synthesis.setup import SETTING_FIELDS
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMA_FILE = ROOT / "bondgraph" / "schema" / "model.schema.json"
@@ -413,10 +416,6 @@ def test_documented_key_tables_match_the_spec(first: str, table: spec.Table):
 
 def test_documented_defaults_are_the_ones_applied():
     """The spec's defaults (which the docs' tables show) are those the code applies."""
-    from bgc.bondgraph.model import Detection
-    from bgc.synthesis.observer import Settings
-    from bgc.synthesis.setup import SETTING_FIELDS
-
     applied = {
         **{f.name: f.default for f in dataclasses.fields(Settings)},
         **{f"detection.{f.name}": f.default for f in dataclasses.fields(Detection)},
