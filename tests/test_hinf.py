@@ -6,38 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.optimize
 
 from bgc.synthesis.lti import HINF_RTOL, hinf_norm, hinf_norm_bisection
 from bgc.synthesis.threads import one_blas_thread
 
-from .sweeps import sigma_max, singular_values
-
-
-def _sweep_peak(a, b, c, d, points: int = 4000) -> float:
-    """The largest singular value over 0 and a log grid from 1e-3 below the slowest pole to
-    1e3 above the fastest, each of the five best grid points refined by a bounded scalar
-    search between its neighbours (a lower bound of the norm: values actually attained)."""
-    magnitudes = np.abs(np.linalg.eigvals(a))
-    grid = np.concatenate(
-        [
-            [0.0],
-            np.logspace(np.log10(magnitudes.min() / 1e3), np.log10(magnitudes.max() * 1e3), points),
-        ]
-    )
-
-    values = singular_values(a, b, c, d, grid)[:, 0]
-    best = float(values.max())
-    for k in np.argsort(values)[-5:]:
-        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-        found = scipy.optimize.minimize_scalar(
-            lambda w: -sigma_max(a, b, c, d, w),
-            bounds=(lo, hi),
-            method="bounded",
-            options={"xatol": 1e-12 * max(hi, 1.0)},
-        )
-        best = max(best, -float(found.fun))
-    return best
+from .sweeps import sweep_peak
 
 
 def _system(rng, kind: str):
@@ -67,7 +40,7 @@ def test_hinf_norm_against_a_sweep_and_the_bisection(kind):
     for _ in range(6):
         a, b, c, d = _system(rng, kind)
         value = hinf_norm(a, b, c, d)
-        peak = _sweep_peak(a, b, c, d)
+        peak = sweep_peak(a, b, c, d)
         # an upper bound of every sampled value, to the accuracy of the eigenvalue test
         assert value >= peak * (1 - 4 * HINF_RTOL)
         assert value == pytest.approx(peak, rel=1e-7 if kind == "light" else 1e-8)

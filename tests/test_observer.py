@@ -16,14 +16,13 @@ import numpy as np
 import pytest
 import sympy
 from scipy.integrate import solve_ivp
-from scipy.optimize import minimize_scalar
 
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.loader import load_model_text
 from bgc.codegen.json_report import parse_back
 from bgc.synthesis import lmi as forms
 from bgc.synthesis.lmi import PlantData, lmi_rows
-from bgc.synthesis.lti import hinf_norm, sigma_min_band, unobservable_modes
+from bgc.synthesis.lti import sigma_min_band, unobservable_modes
 from bgc.synthesis.observer import (
     INFEASIBLE,
     NOT_COVERED,
@@ -47,7 +46,7 @@ from .conftest import (
     lmi_38,
 )
 from .conftest import linear_plant as plant_data
-from .sweeps import singular_values
+from .sweeps import singular_values, sweep_peak
 
 #: The example without its observer sections (everything from the comment on).
 BARE = EXAMPLE.split("# Observer design")[0]
@@ -158,27 +157,6 @@ def test_not_covered_when_gamma_is_below_the_plant_bound(paper):
 
 
 # --- LTI checks ---------------------------------------------------------------------------
-
-
-def _sweep_peak(a, b, c, d):
-    omegas = np.concatenate([[0], np.logspace(-3, 4, 20000)])
-    return float(singular_values(a, b, c, d, omegas)[:, 0].max())
-
-
-def test_hinf_norm_matches_closed_forms_and_sweeps():
-    zeta, wn = 0.05, 3.0  # wn^2/(s^2 + 2 zeta wn s + wn^2) peaks at 1/(2 zeta sqrt(1-zeta^2))
-    a = np.array([[0, 1], [-(wn**2), -2 * zeta * wn]])
-    b, c, d = np.array([[0], [wn**2]]), np.array([[1.0, 0]]), np.zeros((1, 1))
-    assert hinf_norm(a, b, c, d) == pytest.approx(1 / (2 * zeta * math.sqrt(1 - zeta**2)), rel=1e-7)
-    rng = np.random.default_rng(7)
-    for _ in range(5):
-        m = rng.normal(size=(4, 4))
-        a = m - (np.linalg.eigvals(m).real.max() + 0.5) * np.eye(4)
-        b, c, d = rng.normal(size=(4, 2)), rng.normal(size=(3, 4)), rng.normal(size=(3, 2))
-        exact = hinf_norm(a, b, c, d)
-        peak = _sweep_peak(a, b, c, d)
-        assert exact >= peak * (1 - 1e-9)
-        assert exact == pytest.approx(peak, rel=1e-4)
 
 
 def test_hminus_is_the_least_singular_value_over_the_band():
@@ -519,20 +497,7 @@ def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
     a = setup.data.A - found.L @ setup.data.C
     q = np.array(column.state)[:, None] - found.L @ np.array(column.output)[:, None]
     c, d = setup.data.C, np.array(column.output)[:, None]
-    # a grid with the poles' frequencies in it (where a resonance peaks), then refined
-    omegas = np.unique(
-        np.concatenate([[0.0], np.logspace(-3, 6, 4000), np.abs(np.linalg.eigvals(a).imag)])
-    )
-    gains = _sweep(a, q, c, d, omegas)
-    k = int(np.argmax(gains))
-    lo, hi = omegas[max(k - 1, 0)], omegas[min(k + 1, len(omegas) - 1)]
-    peak = -minimize_scalar(
-        lambda w: -_sweep(a, q, c, d, [w])[0],
-        bounds=(lo, hi),
-        method="bounded",
-        options={"xatol": 1e-10},
-    ).fun
-    assert found.hinf_fault == pytest.approx(max(peak, gains.max()), rel=1e-6)
+    assert found.hinf_fault == pytest.approx(sweep_peak(a, q, c, d), rel=1e-6)
     band = np.linspace(0.0, found.hminus_band, 4001)  # one column: H-minus is min |G|
     assert found.hminus_fault == pytest.approx(_sweep(a, q, c, d, band).min(), rel=1e-4)
     # and the whole model compiles, with the column and the note in its outputs

@@ -286,12 +286,8 @@ def test_base_document_is_valid():
 
 
 @pytest.mark.parametrize(("path", "value"), INVALID.values(), ids=list(INVALID))
-def test_invalid_document_is_rejected(path, value):
+def test_invalid_document_is_rejected_by_the_schema_and_the_loader(path, value):
     assert _errors(_changed(path, value)), "the schema accepted an invalid document"
-
-
-@pytest.mark.parametrize(("path", "value"), INVALID.values(), ids=list(INVALID))
-def test_loader_rejects_it_too(path, value):
     document = json.dumps(_changed(path, value))
     assert not _loads(document), "the loader accepted what the schema rejects"
 
