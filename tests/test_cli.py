@@ -79,20 +79,9 @@ def test_output_is_byte_identical_across_processes(tmp_path: Path):
     texts = []
     for seed in ("1", "2"):
         out = tmp_path / seed
-        subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "bgc.cli",
-                "compile",
-                str(MODELS / "dc_motor_gearbox.yaml"),
-                "-o",
-                str(out),
-                "-q",
-            ],
-            check=True,
-            env={"PYTHONHASHSEED": seed, "PATH": "/usr/bin:/bin"},
-        )
+        model = MODELS / "dc_motor_gearbox.yaml"
+        result = run("compile", str(model), "-o", str(out), "-q", env={"PYTHONHASHSEED": seed})
+        assert result.returncode == 0, result.stderr
         texts.append((out / "dc_motor_gearbox.json").read_bytes())
     assert texts[0] == texts[1]
 

@@ -232,6 +232,14 @@ def _inputs():
     return q1, AZ20 * k * math.sqrt(0.2) - q1
 
 
+def _levels(times: np.ndarray, h0, q1: float, q2: float) -> np.ndarray:
+    """The levels from h0 at the times, by scipy on the hand-written tank equations."""
+    run = solve_ivp(
+        _tank_rhs, (0, times[-1]), h0, t_eval=times, args=(q1, q2), rtol=1e-11, atol=1e-14
+    )
+    return run.y.T
+
+
 def test_three_tank_observer_error_decays_in_the_region(zoo, zoo_outdirs):
     """The continuous observer x_hat' = A x_hat + B u + phi(P x_hat) + L (y - C x_hat), with
     bgc's certified L and P the projection, against the plant integrated by scipy from the
@@ -274,15 +282,7 @@ def test_three_tank_observer_error_decays_in_the_region(zoo, zoo_outdirs):
     floors = []
     for dt in (0.02, 0.005):
         times = np.arange(0, 10, dt)
-        h = solve_ivp(
-            _tank_rhs,
-            (0, times[-1]),
-            x0 / A_TANK,
-            t_eval=times,
-            args=(q1, q2),
-            rtol=1e-11,
-            atol=1e-14,
-        ).y.T
+        h = _levels(times, x0 / A_TANK, q1, q2)
         detector = module.Detector(dt=dt, x_hat0=xh0, samples=50)
         u = np.array([q1, q2])
         estimates, flags = [], []
@@ -321,15 +321,7 @@ def test_c_detector_projects_and_flags_like_python(zoo_outdirs):
     q1, q2 = _inputs()
     dt = 0.01
     times = np.arange(0, 3, dt)
-    h = solve_ivp(
-        _tank_rhs,
-        (0, times[-1]),
-        [0.3, 0.2, 0.1],
-        t_eval=times,
-        args=(q1, q2),
-        rtol=1e-11,
-        atol=1e-14,
-    ).y.T
+    h = _levels(times, [0.3, 0.2, 0.1], q1, q2)
     h[100] = [0.3, 0.35, 0.1]  # a measured sample outside the region
     start = np.array([0.1, 0.3, 0.5]) * A_TANK
     ours, theirs = (
