@@ -518,12 +518,10 @@ def test_runtime_expm_matches_scipy():
 
 
 def _write_csv(path: Path, t, y, u, names=("t", "u", "y1", "y2")) -> None:
-    with path.open("w", encoding="utf-8") as handle:
-        handle.write(",".join(names) + "\n")
-        for k in range(len(t)):
-            handle.write(
-                f"{float(t[k])!r},{float(u[k, 0])!r},{float(y[k, 0])!r},{float(y[k, 1])!r}\n"
-            )
+    """A CSV of the columns t, u, y (every float as repr writes it) under ``names``."""
+    rows = np.column_stack([t, u, y])
+    lines = [",".join(names), *(",".join(repr(float(v)) for v in row) for row in rows)]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def test_calibrate_writes_thresholds_the_detector_reads(generated, tmp_path, capsys):
@@ -653,15 +651,8 @@ def test_calibrate_notes_say_what_was_not_calibrated(zoo, tmp_path, capsys):
     assert compiled.diagnosis.arrs.arrs and not compiled.diagnosis.form.rows
     sim = simulate(compiled.plant, {"F": sympy.sin(TIME)}, t_end=0.5, samples=501)
     y = sim.sampled(compiled.plant.outputs)
-    names = ["t", "F", *compiled.plant.outputs]
-    table = np.column_stack([sim.times, np.sin(sim.times), y])
     data = tmp_path / "healthy.csv"
-    data.write_text(
-        ",".join(names)
-        + "\n"
-        + "\n".join(",".join(repr(float(v)) for v in row) for row in table)
-        + "\n"
-    )
+    _write_csv(data, sim.times, y, np.sin(sim.times)[:, None], ["t", "F", *compiled.plant.outputs])
     output = tmp_path / "c.json"
     assert bgc("calibrate", MODELS / "chain_5.yaml", data, "-o", output, "--samples", 100) == 0
     record = json.loads(output.read_text())
