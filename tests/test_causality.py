@@ -28,7 +28,7 @@ from bgc.bondgraph.generators import chain_model_text
 from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import Bond, Model
 
-from .conftest import MODELS, bgc, compile_cli, compile_text, same, symbols_of
+from .conftest import MODELS, ZOO, bgc, compile_cli, compile_text, same, symbols_of
 from .profiles import examples
 from .random_bond_graphs import Brute, model_yaml, random_model, reference
 
@@ -371,9 +371,6 @@ def _solve_or_problems(model: Model, **options) -> CausalAssignment | str:
         return assign_causality(model, **options)
     except CausalityError as exc:
         return str(exc)
-
-
-ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
 
 
 @pytest.mark.parametrize("name", ZOO)

@@ -24,7 +24,7 @@ from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import TIME
 from bgc.bondgraph.sensitivity import UNDECIDED, fault_signal, sensitivity
 
-from .conftest import MODELS
+from .conftest import MODELS, ZOO
 from .profiles import examples
 
 t = TIME
@@ -370,9 +370,6 @@ def _with_input_fault(model, element_id: str):
         symbols={**model.symbols, name: d},
         elements=tuple(changed if e.id == element_id else e for e in model.elements),
     )
-
-
-ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
 
 
 @pytest.mark.parametrize("name", ZOO)

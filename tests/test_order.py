@@ -20,12 +20,11 @@ from bgc.bondgraph.fsm import fault_signature
 from bgc.bondgraph.loader import load_model, load_model_text
 from bgc.bondgraph.model import TIME
 
-from .conftest import MODELS
+from .conftest import MODELS, ZOO
 from .profiles import examples
 from .test_fsm import _random_spec
 
 t = TIME
-ZOO = sorted(p.stem for p in MODELS.glob("*.yaml"))
 
 
 def shuffled(text: str, rng: random.Random) -> str:
