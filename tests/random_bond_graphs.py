@@ -4,7 +4,8 @@
 tests run thousands): 0- and 1-junctions joined by bonds, TFs and GYs (also inside
 loops), with Se, Sf, C, I and R on the junctions, sometimes through a two-port,
 sometimes a source straight on a one-port. :func:`model_yaml` writes one as a model
-file (to check that the generator only makes models the loader accepts).
+file: for the messages of the causality tests, and, with a parameter for every coefficient
+and more detectors, for the fault-signature and file-order tests.
 
 :func:`reference` solves the causality problem by enumerating all 2^bonds strokes
 with numpy, from the textbook rules written here again (not from
@@ -127,31 +128,45 @@ def _attempt(rng: random.Random) -> Model | None:
     return Model("random.yaml", "random", "", (), (), tuple(elements), tuple(bonds), {})
 
 
-def model_yaml(model: Model) -> str:
-    """The model as a model file (laws as coefficients or written laws)."""
-    lines = ["bgc: 1", "name: random", "inputs: [u]", "elements:"]
+def model_yaml(model: Model, rng: random.Random | None = None) -> str:
+    """The model as a model file (laws as coefficients or written laws), every coefficient 2;
+    with ``rng``, every coefficient a parameter of its own, drawn from [0.5, 3], and two or
+    three more detectors on distinct junctions (for the fault-signature tests)."""
+    parameters: list[str] = []
+
+    def value() -> str:
+        if rng is None:
+            return "2"
+        parameters.append(f"p{len(parameters)}: {round(rng.uniform(0.5, 3.0), 3)}")
+        return f"p{len(parameters) - 1}"
+
+    lines, bonds = [], [f"{b.tail} -> {b.head}" for b in model.bonds]
     for e in model.elements:
         kind = e.type.name
         if kind in ("Se", "Sf"):
             field = "effort" if kind == "Se" else "flow"
             lines.append(f"  {e.id}: {{type: {kind}, {field}: u}}")
-        elif kind == "C":
-            lines.append(f"  {e.id}: {{type: C, capacitance: 2}}")
-        elif kind == "I":
-            lines.append(f"  {e.id}: {{type: I, inertance: 2}}")
+        elif kind in ("C", "I"):
+            field = "capacitance" if kind == "C" else "inertance"
+            lines.append(f"  {e.id}: {{type: {kind}, {field}: {value()}}}")
         elif kind == "R":
-            law = "e = 2*f" if e.attrs["law"].output == "e" else "f = e/2"
+            coefficient = value()
+            law = f"e = {coefficient}*f" if e.attrs["law"].output == "e" else f"f = e/{coefficient}"
             lines.append(f'  {e.id}: {{type: R, law: "{law}"}}')
         elif kind in ("TF", "GY"):
-            lines.append(f"  {e.id}: {{type: {kind}, modulus: 2}}")
+            lines.append(f"  {e.id}: {{type: {kind}, modulus: {value()}}}")
         elif kind in ("De", "Df"):
             measures = "effort" if kind == "De" else "flow"
             lines.append(f"  {e.id}: {{type: {kind}, measures: {measures}}}")
         else:
             lines.append(f'  {e.id}: {{type: "{kind}"}}')
-    lines.append("bonds:")
-    lines += [f"  - {b.tail} -> {b.head}" for b in model.bonds]
-    return "\n".join(lines) + "\n"
+    junctions = [e.id for e in model.elements if e.type.name in ("0", "1")]
+    for j in rng.sample(junctions, k=min(len(junctions), rng.randint(2, 3))) if rng else ():
+        kind, measures = ("De", "effort") if j.startswith("j0") else ("Df", "flow")
+        lines.append(f"  y_{j}: {{type: {kind}, measures: {measures}}}")
+        bonds.append(f"{j} -> y_{j}")
+    head = ["bgc: 1", "name: random", f"parameters: {{{', '.join(parameters)}}}", "inputs: [u]"]
+    return "\n".join([*head, "elements:", *lines, "bonds:", *(f"  - {b}" for b in bonds)]) + "\n"
 
 
 # --- the reference: every assignment -------------------------------------------------------

@@ -1,12 +1,13 @@
 """The fault signature matrix is the ARRs' real sensitivity to each element's fault.
 
 References: hand derivations (the DC motor with a flexible shaft, two dampers sharing a
-parameter), and on random bond graphs an independent construction of the rule: each element's
-fault is written into the model file as a known input ``d`` (a law ``e = R*f + d``, a source
-``u + d``, a modulus ``n + d``; a sensor fault substitutes ``y + d`` for ``y`` in the ARR), the
-ARRs of that model are derived, and the entry must be 1 exactly when they depend on ``d``
-(decided here by sympy and by floating-point evaluation at random points, not by
-:mod:`bgc.bondgraph.sensitivity`). The zoo's simulation test is in tests/test_arr.py.
+parameter), and on random bond graphs (tests/random_bond_graphs.py, with a parameter of its own
+for every coefficient and two or three detectors) and the zoo an independent construction of
+the rule: each element's fault is written into the model as a known input ``d`` (a law
+``e = R*f + d``, a source ``u + d``, a modulus ``n + d``; a sensor fault substitutes ``y + d``
+for ``y`` in the ARR), the ARRs of that model are derived, and the entry must be 1 exactly when
+they depend on ``d`` (decided here by sympy and by floating-point evaluation at random points,
+not by :mod:`bgc.bondgraph.sensitivity`). The zoo's simulation test is in tests/test_arr.py.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from bgc.bondgraph.sensitivity import UNDECIDED, fault_signal, sensitivity
 
 from .conftest import MODELS, ZOO
 from .profiles import examples
+from .random_bond_graphs import model_yaml, random_model
 
 t = TIME
 
@@ -138,103 +140,6 @@ def test_undecided_entries_make_db_and_ib_undecided():
 # --- random bond graphs against the independently built rule --------------------------------
 
 
-@dataclasses.dataclass
-class _Spec:
-    """A random bond graph as data, printable as a model file with or without one fault."""
-
-    elements: dict[str, dict]
-    bonds: list[str]
-    parameters: dict[str, float]
-    inputs: list[str]
-
-    def text(self, fault: str | None = None) -> str:
-        elements = {k: dict(v) for k, v in self.elements.items()}
-        inputs = list(self.inputs)
-        if fault is not None and elements[fault]["type"] not in ("Df", "De"):
-            inputs.append(f"d_{fault}")
-            spec = elements[fault]
-            d = f"d_{fault}"
-            kind = spec["type"]
-            if kind == "R":
-                spec["law"] = f"e = {spec.pop('resistance')}*f + {d}"
-            elif kind == "C":
-                spec["law"] = f"e = q/{spec.pop('capacitance')} + {d}"
-            elif kind == "I":
-                spec["law"] = f"f = p/{spec.pop('inertance')} + {d}"
-            elif kind in ("TF", "GY"):
-                spec["modulus"] = f"{spec['modulus']} + {d}"
-            elif kind == "Se":
-                spec["effort"] = f"{spec['effort']} + {d}"
-            elif kind == "Sf":
-                spec["flow"] = f"{spec['flow']} + {d}"
-        lines = ["bgc: 1", "name: random", "parameters:"]
-        lines += [f"  {k}: {v}" for k, v in self.parameters.items()]
-        lines.append(f"inputs: [{', '.join(inputs)}]")
-        lines.append("elements:")
-        for name, spec in elements.items():
-            fields = ", ".join(
-                f'{k}: "{v}"' if k in ("type", "law") or " " in str(v) else f"{k}: {v}"
-                for k, v in spec.items()
-            )
-            lines.append(f"  {name}: {{{fields}}}")
-        lines.append("bonds:")
-        lines += [f"  - {b}" for b in self.bonds]
-        return "\n".join(lines) + "\n"
-
-
-def _random_spec(rng: random.Random) -> _Spec:
-    """A tree of 2-4 junctions (some joined through a TF or GY) with one-ports, one or two
-    sources and two or three detectors."""
-    elements: dict[str, dict] = {}
-    bonds: list[str] = []
-    parameters: dict[str, float] = {}
-    inputs: list[str] = []
-
-    def parameter(prefix: str) -> str:
-        name = f"{prefix}{len(parameters)}"
-        parameters[name] = round(rng.uniform(0.5, 3.0), 3)
-        return name
-
-    junctions = [f"j{k}" for k in range(rng.randint(2, 4))]
-    for j in junctions:
-        elements[j] = {"type": rng.choice(["0", "1"])}
-    for k, j in enumerate(junctions[1:], start=1):
-        parent = junctions[rng.randrange(k)]
-        link = rng.random()
-        if link < 0.25:
-            name = f"tf{k}"
-            elements[name] = {"type": "TF", "modulus": parameter("n")}
-            bonds += [f"{parent} -> {name}", f"{name} -> {j}"]
-        elif link < 0.4:
-            name = f"gy{k}"
-            elements[name] = {"type": "GY", "modulus": parameter("r")}
-            bonds += [f"{parent} -> {name}", f"{name} -> {j}"]
-        else:
-            bonds.append(f"{parent} -> {j}")
-    for count, j in enumerate(junctions):
-        for _ in range(rng.randint(1, 2)):
-            kind = rng.choice(["R", "C", "I"])
-            name = f"{kind.lower()}{len(elements)}"
-            field = {"R": "resistance", "C": "capacitance", "I": "inertance"}[kind]
-            elements[name] = {"type": kind, field: parameter(kind.lower() + "p")}
-            bonds.append(f"{j} -> {name}")
-        if count == 0 or rng.random() < 0.2:
-            kind = rng.choice(["Se", "Sf"])
-            u = f"u{len(inputs)}"
-            inputs.append(u)
-            name = f"s{len(elements)}"
-            elements[name] = {"type": kind, ("effort" if kind == "Se" else "flow"): u}
-            bonds.append(f"{name} -> {j}")
-    detectors = rng.sample(junctions, k=min(len(junctions), rng.randint(2, 3)))
-    for j in detectors:
-        kind = "Df" if elements[j]["type"] == "1" else "De"
-        measures = "flow" if kind == "Df" else "effort"
-        name = f"y_{j}"
-        elements[name] = {"type": kind, "measures": measures}
-        bonds.append(f"{j} -> {name}")
-    return _Spec(elements, bonds, parameters, inputs)
-
-
 def _linear_integrals(expression: sympy.Expr) -> sympy.Expr:
     """The expression with each integral split by linearity: constant factors out, one
     integral per term of the integrand (so ``n*Integral(n*y, t)`` and ``n**2*Integral(y, t)``
@@ -301,9 +206,9 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
     wanted = examples(15, 150)
     checked = graphs = zeros = 0
     for _ in range(20 * wanted):
-        spec = _random_spec(rng)
+        text = model_yaml(random_model(rng), rng)
         try:
-            model = load_model_text(spec.text())
+            model = load_model_text(text)
             arrs = derive_arrs(model)
         except BgcError:
             continue
@@ -313,7 +218,7 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
         fsm = fault_signature(arrs)
         table = _table(fsm)
         nominal = {a.detector: a.expression for a in arrs.arrs}
-        sensors = [c for c in fsm.columns if spec.elements[c]["type"] in ("Df", "De")]
+        sensors = [c for c in fsm.columns if model.by_id[c].type.name in ("Df", "De")]
         others = [c for c in fsm.columns if c not in sensors]
         for column in sensors + rng.sample(others, k=min(3, len(others))):
             d = signal(f"d_{column}")
@@ -321,7 +226,7 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
                 faulty = {r: _sensor_faulty(e, column, d) for r, e in nominal.items()}
             else:
                 # The reference derivation carries no fault signals of bgc's own.
-                reference = derive_arrs(load_model_text(spec.text(column)), faults=False)
+                reference = derive_arrs(_with_input_fault(model, column), faults=False)
                 faulty = {a.detector: a.expression for a in reference.arrs}
                 assert set(faulty) == set(nominal)
                 for row, expression in faulty.items():  # the same ARRs at d = 0
@@ -333,10 +238,10 @@ def test_fsm_is_the_sensitivity_rule_on_random_graphs():
                         if abs(a - sign * _value(nominal[row], rng)) <= 1e-9 * (1 + abs(a)):
                             break
                     else:
-                        raise AssertionError((spec.text(column), row, expression))
+                        raise AssertionError((text, column, row, expression))
             for row, expression in faulty.items():
                 expected = _depends(expression, d, rng)
-                assert table[row][column] == int(expected), (spec.text(), row, column, expression)
+                assert table[row][column] == int(expected), (text, row, column, expression)
                 zeros += not expected
                 checked += 1
         if graphs >= wanted:

@@ -22,7 +22,7 @@ from bgc.bondgraph.model import TIME
 
 from .conftest import MODELS, ZOO
 from .profiles import examples
-from .test_fsm import _random_spec
+from .random_bond_graphs import model_yaml, random_model
 
 t = TIME
 
@@ -151,8 +151,7 @@ def test_shuffled_random_graphs_get_the_same_arrs_and_signature():
     rng = random.Random(7)
     compared = 0
     for _ in range(100):
-        spec = _random_spec(rng)
-        text = spec.text()
+        text = model_yaml(random_model(rng), rng)
         try:
             derived = derive_arrs(load_model_text(text))
         except BgcError:
