@@ -141,7 +141,8 @@ def lp_infeasible(rng: np.random.Generator) -> picos.Problem:
 
 
 def lp_unbounded(rng: np.random.Generator) -> tuple[picos.Problem, picos.RealVariable, Any]:
-    """Rows with a'd < 0 for a direction d, objective with c'd = -1, feasible at 0."""
+    """Rows with a'd < 0 for a direction d, objective with c'd = -1, feasible at 0; and the
+    test of a ray: in the recession cone, and the objective decreases along it."""
     n, m = 4, 8
     d = rng.normal(size=n)
     a = rng.normal(size=(m, n))
@@ -152,7 +153,7 @@ def lp_unbounded(rng: np.random.Generator) -> tuple[picos.Problem, picos.RealVar
     problem = picos.Problem()
     problem += a * x <= 1
     problem.minimize = c * x
-    return problem, x, (a, c)
+    return problem, x, lambda ray: (a @ np.ravel(ray)).max() < FEAS and c @ np.ravel(ray) < -1e-3
 
 
 def socp_feasible(rng: np.random.Generator) -> tuple[picos.Problem, picos.RealVariable]:
@@ -192,7 +193,8 @@ def socp_unbounded(rng: np.random.Generator) -> tuple[picos.Problem, picos.RealV
     """||A x + b|| <= c'x + d with A d_ = 0, c'd_ > 0 and an objective with f'd_ = -1.
 
     ``A`` has ``n - 1`` rows, so that ``[c'; A]`` has full column rank: the problem has no
-    lineality space (CVXOPT needs that, and otherwise fails or spins on such instances).
+    lineality space (CVXOPT needs that, and otherwise fails or spins on such instances). And
+    the test of a ray, as for the LP.
     """
     n = 4
     k = n - 1
@@ -207,7 +209,12 @@ def socp_unbounded(rng: np.random.Generator) -> tuple[picos.Problem, picos.RealV
     problem = picos.Problem()
     problem += abs(a * x + b) <= c * x + np.linalg.norm(b) + 1.0
     problem.minimize = f * x
-    return problem, x, (a, c, f)
+
+    def recedes(ray: np.ndarray) -> bool:
+        ray = np.ravel(ray)
+        return bool(np.linalg.norm(a @ ray) <= c @ ray + FEAS and f @ ray < -1e-3)
+
+    return problem, x, recedes
 
 
 def random_symmetric(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -246,8 +253,9 @@ def sdp_infeasible(rng: np.random.Generator) -> picos.Problem:
     return problem
 
 
-def sdp_unbounded(rng: np.random.Generator) -> tuple[picos.Problem, Any, list, np.ndarray]:
-    """min -<r r', X> over X >= 0 with <A_i, X> fixed and <A_i, r r'> = 0, feasible at I."""
+def sdp_unbounded(rng: np.random.Generator) -> tuple[picos.Problem, Any, Any]:
+    """min -<r r', X> over X >= 0 with <A_i, X> fixed and <A_i, r r'> = 0, feasible at I; and
+    the test of a ray, as for the LP."""
     n, m = 4, 3
     r = rng.normal(size=n)
     ray = np.outer(r, r)
@@ -261,7 +269,16 @@ def sdp_unbounded(rng: np.random.Generator) -> tuple[picos.Problem, Any, list, n
     for a in mats:
         problem += (picos.Constant(a) | x) == float(np.trace(a))
     problem.minimize = -(picos.Constant(ray) | x)
-    return problem, x, mats, ray
+
+    def recedes(direction: np.ndarray) -> bool:
+        psd = np.linalg.eigvalsh(direction).min() > -FEAS
+        return (
+            psd
+            and max(abs(np.sum(a * direction)) for a in mats) < FEAS
+            and -np.sum(ray * direction) < -1e-3
+        )
+
+    return problem, x, recedes
 
 
 def stable_matrix(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -345,15 +362,15 @@ def test_infeasible(infeasible: Any, seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_lp_unbounded_with_ray(seed: int) -> None:
-    problem, x, (a, c) = lp_unbounded(np.random.default_rng(seed))
+@pytest.mark.parametrize("unbounded", [lp_unbounded, socp_unbounded, sdp_unbounded])
+def test_unbounded_with_ray(unbounded: Any, seed: int) -> None:
+    problem, x, recedes = unbounded(np.random.default_rng(seed))
     for backend in BACKENDS:
         outcome = solve_safely(problem, backend)
         assert outcome.problem_status == "unbounded", outcome
         if backend is ClarabelSolver:
-            ray = np.ravel(x.value) / np.linalg.norm(np.ravel(x.value))
-            assert (a @ ray).max() < FEAS
-            assert c @ ray < -1e-3
+            value = np.array(x.value, dtype=float)
+            assert recedes(value / np.linalg.norm(value))
 
 
 # --------------------------------------------------------------------------- SOCP
@@ -375,18 +392,6 @@ def test_socp_feasible_agrees_with_cvxopt(seed: int) -> None:
     assert [type(c).__name__ for c in problem.constraints.values()].count("RSOCConstraint") == 1
     for ours, ref in zip(d_ours, d_ref, strict=True):  # includes the rotated cone's dual
         assert near(ours, ref)
-
-
-@pytest.mark.parametrize("seed", SEEDS)
-def test_socp_unbounded_with_ray(seed: int) -> None:
-    problem, x, (a, c, f) = socp_unbounded(np.random.default_rng(seed))
-    for backend in BACKENDS:
-        outcome = solve_safely(problem, backend)
-        assert outcome.problem_status == "unbounded", outcome
-        if backend is ClarabelSolver:
-            ray = np.ravel(x.value) / np.linalg.norm(np.ravel(x.value))
-            assert np.linalg.norm(a @ ray) <= c @ ray + FEAS  # in the recession cone
-            assert f @ ray < -1e-3
 
 
 def test_rotated_cone_alone_agrees_with_cvxopt() -> None:
@@ -429,19 +434,6 @@ def test_sdp_feasible_agrees_with_cvxopt_and_duals_certify(seed: int) -> None:
     residual = cost - sum(nu * a for nu, a in zip(nus, mats, strict=True)) - z
     assert np.abs(residual).max() < SOL  # stationarity: C - sum nu_i A_i = Z
     assert abs(np.sum(z * x_ours)) < SOL * max(1.0, abs(v_ours))  # complementarity
-
-
-@pytest.mark.parametrize("seed", SEEDS)
-def test_sdp_unbounded_with_ray(seed: int) -> None:
-    problem, x, mats, ray_dir = sdp_unbounded(np.random.default_rng(seed))
-    for backend in BACKENDS:
-        outcome = solve_safely(problem, backend)
-        assert outcome.problem_status == "unbounded", outcome
-        if backend is ClarabelSolver:
-            ray = np.array(x.value) / np.linalg.norm(np.array(x.value))
-            assert np.linalg.eigvalsh(ray).min() > -FEAS
-            assert max(abs(np.sum(a * ray)) for a in mats) < FEAS
-            assert -np.sum(ray_dir * ray) < -1e-3
 
 
 @pytest.mark.parametrize("seed", SEEDS)
