@@ -141,15 +141,6 @@ def test_printed_form_hand_certificate_verifies(paper, objective):
     assert found.residual < 1e-13
 
 
-@pytest.mark.parametrize("solver", ["clarabel", "cvxopt"])
-def test_printed_form_is_proven_infeasible_by_either_solver(paper, solver):
-    found = design(paper, Settings(form="printed", objective="paper", solver=solver))
-    assert found.status == INFEASIBLE
-    record = found.solver["certificate"]
-    assert record["verified"] and record["margin"] > 0 and record["radius"] >= farkas.RADIUS_MIN
-    assert "proven infeasible by a Farkas certificate" in found.reason
-
-
 def test_printed_form_of_the_flexible_joint_is_proven_infeasible():
     plant = flexible_joint()
     system = farkas.lmi_system(plant, "printed", 0.1, 0.05, plant.lipschitz * 1.01, True, False)

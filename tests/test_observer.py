@@ -20,6 +20,7 @@ from scipy.integrate import solve_ivp
 from bgc.bondgraph.errors import ModelError
 from bgc.bondgraph.loader import load_model_text
 from bgc.codegen.json_report import parse_back
+from bgc.synthesis import farkas
 from bgc.synthesis import lmi as forms
 from bgc.synthesis.lmi import PlantData, lmi_rows
 from bgc.synthesis.lti import sigma_min_band, unobservable_modes
@@ -61,11 +62,14 @@ def condition_38(data: PlantData, found: Design, structured: bool = False) -> fl
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "cvxopt"])
-def test_printed_form_is_infeasible_with_its_reason(paper, solver):
+def test_printed_form_is_infeasible_with_its_reason_and_a_verified_certificate(paper, solver):
     found = design(paper, Settings(form="printed", objective="paper", solver=solver))
     assert found.status == INFEASIBLE and found.L is None
     assert "C^T C + 2*beta*P" in found.reason and "positive definite" in found.reason
     assert "ERRATA 13" in found.reason
+    assert "proven infeasible by a Farkas certificate" in found.reason
+    record = found.solver["certificate"]
+    assert record["verified"] and record["margin"] > 0 and record["radius"] >= farkas.RADIUS_MIN
 
 
 def test_dilated_paper_objective_gives_the_papers_gamma(paper):
