@@ -38,6 +38,7 @@ from bgc.pipeline import CHAIN, Compiled, render, run, run_text
 from bgc.synthesis.stage import check_sections
 
 from .conftest import MODELS, driven_rl, same
+from .test_errors import NONLINEAR_LOOP
 
 #: A capacitor charged through a resistor by a current source; by hand the state is the
 #: charge q_c, d/dt q_c = i(t) - q_c/(R C), and the detector reads the voltage q_c / C.
@@ -53,20 +54,6 @@ elements:
   y: {type: De, measures: effort}
 bonds: [src -> j, j -> r, j -> c, j -> y]
 """
-
-NONLINEAR_LOOP = """
-bgc: 1
-name: loop
-elements:
-  src: {type: Se, effort: "1"}
-  j: {type: "1"}
-  r1: {type: R, law: "e = f**3"}
-  k: {type: "0"}
-  r2: {type: R, law: "f = e**3"}
-  r3: {type: R, law: "f = e**3"}
-bonds: [src -> j, j -> r1, j -> k, k -> r2, k -> r3]
-"""
-
 
 # --- the chain -----------------------------------------------------------------------------
 
