@@ -10,8 +10,6 @@ time) fails them, whatever the machine's speed.
 
 from __future__ import annotations
 
-import doctest
-import importlib
 import itertools
 from collections.abc import Iterator, Mapping
 from collections.abc import Set as AbstractSet
@@ -264,21 +262,3 @@ def test_part_of_a_product_is_sympys_own_product_of_the_factors(factors, mask):
     term = sympy.Mul(*factors)
     assume(term.is_Mul)
     _check_part_of(term, mask % 2 ** len(term.args))
-
-
-@pytest.mark.parametrize(
-    "module",
-    [
-        "bondgraph.generators",
-        "codegen.text",
-        "codegen.kernels",
-        "bondgraph.plant",
-        "bondgraph.residuals",
-        "bondgraph.intervals",
-    ],
-)
-def test_the_examples_in_these_modules_docstrings_hold(module: str):
-    # the suite does not run doctests; these modules' examples document the functions this
-    # file tests (the chain generator's among them)
-    result = doctest.testmod(importlib.import_module(f"bgc.{module}"))
-    assert result.attempted > 0 and result.failed == 0

@@ -47,6 +47,11 @@ def test_every_package_is_walked():
         for test in doctest.DocTestFinder().find(importlib.import_module(name), name)
     )
     assert examples >= 40  # a module's examples are not silently lost
+    # these modules' examples document functions that tests/test_cell_parameters.py tests
+    for name in ("generators", "plant", "residuals", "intervals"):
+        assert doctest.DocTestFinder().find(importlib.import_module(f"bgc.bondgraph.{name}"))
+    for name in ("text", "kernels"):
+        assert doctest.DocTestFinder().find(importlib.import_module(f"bgc.codegen.{name}"))
 
 
 @pytest.mark.parametrize("name", MODULES)
