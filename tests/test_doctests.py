@@ -48,10 +48,16 @@ def test_every_package_is_walked():
     )
     assert examples >= 40  # a module's examples are not silently lost
     # these modules' examples document functions that tests/test_cell_parameters.py tests
-    for name in ("generators", "plant", "residuals", "intervals"):
-        assert doctest.DocTestFinder().find(importlib.import_module(f"bgc.bondgraph.{name}"))
-    for name in ("text", "kernels"):
-        assert doctest.DocTestFinder().find(importlib.import_module(f"bgc.codegen.{name}"))
+    for name in (
+        "bondgraph.generators",
+        "bondgraph.plant",
+        "bondgraph.residuals",
+        "bondgraph.intervals",
+        "codegen.text",
+        "codegen.kernels",
+    ):
+        tests = doctest.DocTestFinder().find(importlib.import_module(f"bgc.{name}"))
+        assert any(test.examples for test in tests), name
 
 
 @pytest.mark.parametrize("name", MODULES)
