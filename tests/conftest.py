@@ -43,11 +43,6 @@ def compile_text(text: str) -> Plant:
     return run_text(text, "test.yaml", until="plant").plant
 
 
-def compile_zoo(name: str) -> Plant:
-    """The same for ``models/<name>.yaml``."""
-    return run(MODELS / f"{name}.yaml", until="plant").plant
-
-
 def plant_of(model: Model) -> Plant:
     """The same for a model built or changed in code."""
     return run(Compiled.of_model(model), until="plant").plant
@@ -76,8 +71,8 @@ def symbols_of(equations: Equations) -> dict[str, sympy.Symbol]:
 
 
 @pytest.fixture(scope="session")
-def manipulator() -> Plant:
-    return compile_zoo("single_link_manipulator")
+def manipulator(zoo: dict[str, Compiled]) -> Plant:
+    return zoo["single_link_manipulator"].plant
 
 
 @pytest.fixture(scope="session")

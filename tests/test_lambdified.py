@@ -18,7 +18,7 @@ from bgc.codegen.lambdified import (
     threshold,
 )
 
-from .conftest import MODELS, compile_zoo
+from .conftest import MODELS
 from .simulation import simulate
 
 t = TIME
@@ -56,8 +56,7 @@ def test_estimator_is_second_order_accurate():
     assert 3.5 < errors[0] / errors[1] < 4.5
 
 
-def _sampled_run(samples: int):
-    plant = compile_zoo("single_link_manipulator")
+def _sampled_run(plant, samples: int):
     u = sympy.sin(1.7 * t) + 0.5 * sympy.cos(0.6 * t)
     run = simulate(plant, {"u": u}, 2.0, order=0, samples=samples)
     y = run.sampled(["y1", "y2"])
@@ -65,11 +64,11 @@ def _sampled_run(samples: int):
     return run.times, y, uu
 
 
-def test_numeric_arrs_vanish_to_the_estimator_error_on_a_simulated_run(manipulator):
+def test_numeric_arrs_vanish_to_the_estimator_error_on_a_simulated_run(zoo, manipulator):
     _, residuals = manipulator
     peaks = []
     for samples in (2001, 4001):
-        times, y, u = _sampled_run(samples)
+        times, y, u = _sampled_run(zoo["single_link_manipulator"].plant, samples)
         r = residuals.arrs(times, y, u[:, None])
         assert r.shape == (samples, 2) and np.all(np.isnan(r[:3]))
         peaks.append(np.nanmax(np.abs(r), axis=0))

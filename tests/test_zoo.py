@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sympy
 
-from .conftest import compile_zoo, same, symbols_of
+from .conftest import same, symbols_of
 
 
 def check_rates(plant, expected: dict[str, str]) -> None:
@@ -50,9 +50,9 @@ def test_single_link_manipulator_is_the_paper_68_to_71(manipulator):
     )
 
 
-def test_manipulator_as_printed_has_three_states_and_dependent_motor_inertia():
+def test_manipulator_as_printed_has_three_states_and_dependent_motor_inertia(zoo):
     # ERRATA 7: Se:V -> GY:k_tau imposes omega_m = V/k_tau; I:Jm is dependent.
-    plant = compile_zoo("single_link_manipulator_voltage")
+    plant = zoo["single_link_manipulator_voltage"].plant
     check_rates(
         plant,
         {
@@ -69,18 +69,18 @@ def test_manipulator_as_printed_has_three_states_and_dependent_motor_inertia():
     assert any("I_m" in w and "derivative" in w for w in eqs.warnings)
 
 
-def test_series_rlc():
+def test_series_rlc(zoo):
     # L di/dt = V - R i - v_C, C dv_C/dt = i; p = L i, q = C v_C.
-    plant = compile_zoo("series_rlc")
+    plant = zoo["series_rlc"].plant
     check_rates(plant, {"p_l1": "V - R*p_l1/L - q_c1/C", "q_c1": "p_l1/L"})
     check_outputs(plant, {"ammeter": "p_l1/L", "voltmeter": "q_c1/C"})
 
 
-def test_dc_motor_with_rigid_gearbox():
+def test_dc_motor_with_rigid_gearbox(zoo):
     # Electrical: L_a di/dt = V - R_a i - k_m w.  Rigid gear w_L = n w: the reflected
     # load adds n^2 J_L to the rotor inertia and n^2 b_L to its friction:
     # (J_m + n^2 J_L) dw/dt = k_m i - (b_m + n^2 b_L) w, with p_Jm = J_m w.
-    plant = compile_zoo("dc_motor_gearbox")
+    plant = zoo["dc_motor_gearbox"].plant
     check_rates(
         plant,
         {
@@ -95,9 +95,9 @@ def test_dc_motor_with_rigid_gearbox():
     assert any("JL" in w for w in eqs.warnings)
 
 
-def test_resistive_ladder_algebraic_loop():
+def test_resistive_ladder_algebraic_loop(zoo):
     # Node a: (V - u_a)/R1 = u_a/R2 + (u_a - u_c)/R3, u_c = q/C; dq/dt = (u_a - u_c)/R3.
-    plant = compile_zoo("resistive_ladder")
+    plant = zoo["resistive_ladder"].plant
     names = symbols_of(plant.equations)
     V, R1, R2, R3, C, q = (names[k] for k in ("V", "R1", "R2", "R3", "C", "q_cap"))
     u_c = q / C
@@ -111,10 +111,10 @@ def test_resistive_ladder_algebraic_loop():
     assert any("algebraic loop" in w and "r1" in w for w in eqs.warnings)
 
 
-def test_chain_of_five_cells():
+def test_chain_of_five_cells(zoo):
     # Mass k: m v_k' = k_s (x_{k-1} - x_k) - b v_k (+ F for the first); spring k: x_k' =
     # v_k - v_{k+1}, the last spring tied to a wall.
-    plant = compile_zoo("chain_5")
+    plant = zoo["chain_5"].plant
     expected = {}
     for k in range(1, 6):
         force = "F" if k == 1 else f"k_s*q_C_{k - 1}"
@@ -129,10 +129,10 @@ def test_chain_of_five_cells():
     check_outputs(plant, {f"v{k}": f"p_I_{k}/m" for k in range(1, 6)})
 
 
-def test_dc_motor_with_a_flexible_shaft():
+def test_dc_motor_with_a_flexible_shaft(zoo):
     # Armature: L_a di/dt = V - R_a i - km w_m.  Rotor: J_m dw_m/dt = km i - b_m w_m - tau,
     # shaft torque tau = K_s * twist, d twist/dt = w_m - w_L.  Load: J_L dw_L/dt = tau - b_L w_L.
-    plant = compile_zoo("dc_motor_flexible_shaft")
+    plant = zoo["dc_motor_flexible_shaft"].plant
     check_rates(
         plant,
         {
@@ -145,10 +145,10 @@ def test_dc_motor_with_a_flexible_shaft():
     check_outputs(plant, {"i_a": "p_La/L_a", "w_L": "p_JL/J_L"})
 
 
-def test_hydraulic_cylinder():
+def test_hydraulic_cylinder(zoo):
     # Chamber (volume state V_f = C_h p): dV_f/dt = Q - A v - p/R_l.  Piston (momentum
     # m v): d(m v)/dt = A p - b v - F_c tanh(v/v_s) - k x, dx/dt = v.
-    plant = compile_zoo("hydraulic_cylinder")
+    plant = zoo["hydraulic_cylinder"].plant
     check_rates(
         plant,
         {
@@ -160,10 +160,10 @@ def test_hydraulic_cylinder():
     check_outputs(plant, {"p": "q_fluid/C_h", "v": "p_mass/m", "xpos": "q_spring"})
 
 
-def test_three_tank():
+def test_three_tank(zoo):
     # Levels h_i = V_i/A_i; laminar valves: q13 = (h1 - h3)/R13, q32 = (h3 - h2)/R32,
     # q20 = h2/R20.  dV1/dt = Q1 - q13, dV3/dt = q13 - q32, dV2/dt = Q2 + q32 - q20.
-    plant = compile_zoo("three_tank")
+    plant = zoo["three_tank"].plant
     h1, h2, h3 = "q_C1/A1", "q_C2/A2", "q_C3/A3"
     check_rates(
         plant,
