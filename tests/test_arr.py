@@ -22,7 +22,7 @@ from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.elements import Family
 from bgc.bondgraph.errors import ModelError, NoSolutionError
 from bgc.bondgraph.fsm import fault_signature
-from bgc.bondgraph.loader import load_model, load_model_text
+from bgc.bondgraph.loader import load_model_text
 from bgc.bondgraph.model import TIME, Model
 from bgc.bondgraph.residuals import (
     SIGMA,
@@ -41,21 +41,13 @@ from .test_errors import NONLINEAR_LOOP
 t = TIME
 
 
-def load(name: str) -> Model:
-    return load_model(MODELS / f"{name}.yaml")
-
-
-def names(model: Model) -> dict:
-    return dict(model.symbols)
-
-
 @pytest.fixture(scope="module")
-def manipulator_diagnosis():
-    return diagnose(load("single_link_manipulator"))
+def manipulator_diagnosis(zoo):
+    return diagnose(zoo["single_link_manipulator"].model)
 
 
 def test_manipulator_arrs_are_the_paper_59_60_with_errata_6(manipulator_diagnosis):
-    n = names(manipulator_diagnosis.arrs.model)
+    n = manipulator_diagnosis.arrs.model.symbols
     y1, y2, u = signal("y1"), signal("y2"), signal("u")
     Jm, Jl, B, K, k, m, g, h = (n[s] for s in ("Jm", "Jl", "B", "K", "k_tau", "m", "g", "h"))
     arr1 = Jm * y1.diff(t, 2) + B * y1.diff(t) + K * (y1 - y2) - k * u
@@ -69,7 +61,7 @@ def test_manipulator_arrs_are_the_paper_59_60_with_errata_6(manipulator_diagnosi
 
 def test_manipulator_residual_form_and_m3n(manipulator_diagnosis):
     form = manipulator_diagnosis.form
-    n = names(manipulator_diagnosis.arrs.model)
+    n = manipulator_diagnosis.arrs.model.symbols
     Jm, Jl, B, K, k, m, g, h = (n[s] for s in ("Jm", "Jl", "B", "K", "k_tau", "m", "g", "h"))
     assert form.M[2] == sympy.Matrix([[Jm, 0], [0, Jl]])  # the paper's M1
     assert form.M[1] == sympy.Matrix([[B, 0], [0, 0]])  # M2
@@ -95,7 +87,7 @@ def test_upsilon_goes_to_the_row_that_depends_on_the_output():
         .replace("  - gravity -> link", "  - gravity -> motor")
     )
     diagnosis = diagnose(load_model_text(text))
-    n = names(diagnosis.arrs.model)
+    n = diagnosis.arrs.model.symbols
     assert diagnosis.form.Psi[1] == 0 and diagnosis.form.Psi[0] != 0
     weights = diagnosis.upsilon.matrix
     assert same(weights[0, 1], n["m"] * n["g"] * n["h"]) and weights[1, 1] == 0
@@ -144,7 +136,7 @@ def test_third_order_integral_form_by_hand():
 
 
 def test_manipulator_iearr_is_65_to_67_with_k_plus_mgh(manipulator_diagnosis):
-    n = names(manipulator_diagnosis.arrs.model)
+    n = manipulator_diagnosis.arrs.model.symbols
     Jm, Jl, B, K, m, g, h = (n[s] for s in ("Jm", "Jl", "B", "K", "m", "g", "h"))
     absolute = manipulator_diagnosis.iearr.absolute
     row1 = {(x.output, x.integrations, x.t_power): x.coefficient for x in absolute[0]}
@@ -299,13 +291,13 @@ class _Healthy:
 
 
 @pytest.fixture(scope="module")
-def healthy():
+def healthy(zoo):
     """The healthy run of a zoo model by name, simulated once for the tests of this module."""
     runs: dict[str, _Healthy] = {}
 
     def run(name: str) -> _Healthy:
         if name not in runs:
-            model = load(name)
+            model = zoo[name].model
             arrs = derive_arrs(model)
             runs[name] = _Healthy(model, arrs, *_simulated(model, arrs))
         return runs[name]
