@@ -29,7 +29,7 @@ from bgc.codegen.python_module import RUNTIME, _complex_prone, _kernel_source, _
 from bgc.codegen.runtime import discretise, expm
 from bgc.pipeline import Compiled, run
 
-from .conftest import MODELS, ZOO, assert_evalf, bgc
+from .conftest import EXAMPLE, MODELS, ZOO, assert_evalf, bgc
 from .simulation import simulate
 
 
@@ -558,11 +558,7 @@ def test_calibrate_for_the_exact_form(generated, tmp_path):
     t, y, u = _healthy_run(compiled, t_end=1.0)
     _write_csv(tmp_path / "healthy.csv", t, y, u)
     model = tmp_path / "windowed.yaml"  # the example with an IEARR window of 50 samples
-    model.write_text(
-        (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
-        + "\ndetection: {T: 0.05}\n",
-        encoding="utf-8",
-    )
+    model.write_text(EXAMPLE + "\ndetection: {T: 0.05}\n", encoding="utf-8")
     output = tmp_path / "exact.json"
     options = ("--samples", 100, "--t0", 50, "--form", "exact")
     assert bgc("calibrate", model, tmp_path / "healthy.csv", "-o", output, *options) == 0
@@ -628,7 +624,7 @@ def test_load_python_imports_by_path(tmp_path):
 
 
 def test_model_digest_follows_the_equations_and_the_parameters(zoo, tmp_path):
-    source = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
+    source = EXAMPLE
     reference = model_digest(zoo["single_link_manipulator"].plant)
     for name, text in (
         ("same", source),

@@ -37,12 +37,12 @@ from bgc.codegen.diagnosis_report import parse_back_functions
 from bgc.codegen.json_report import compiled_document, parse_back
 from bgc.pipeline import Compiled, run
 
-from .conftest import MODELS, ROOT
+from .conftest import MODELS, ROOT, compile_cli
 
 JSON_DOC = ROOT / "docs" / "json-format.md"
 CLI_DOC = ROOT / "docs" / "cli.md"
 MODEL_DOC = ROOT / "docs" / "model-format.md"
-MANIPULATOR = MODELS / "single_link_manipulator.yaml"
+
 
 MARKER = re.compile(r"^<!--\s*(keys|example|model):\s*(.*?)\s*-->\s*$")
 FENCE = re.compile(r"^```(\w*)\s*$")
@@ -147,8 +147,7 @@ def documents(zoo, json_doc: str, tmp_path_factory: pytest.TempPathFactory) -> d
 
 @pytest.fixture(scope="module")
 def timings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    out = tmp_path_factory.mktemp("timings") / "out"
-    assert main(["compile", str(MANIPULATOR), "-o", str(out), "-q"]) == EXIT_OK
+    out = compile_cli(tmp_path_factory.mktemp("timings"), MODELS / "single_link_manipulator.yaml")
     return json.loads((out / "timings.json").read_text(encoding="utf-8"))
 
 
