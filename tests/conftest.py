@@ -141,6 +141,14 @@ def assert_same_steps(a: list[dict], b: list[dict], keys=("e", "r", "J", "iearr"
         )
 
 
+def assert_close(values: np.ndarray, reference: np.ndarray, rtol: float = 1e-9) -> None:
+    """NaN exactly where the reference is NaN, elsewhere equal to ``rtol`` (and to 1e-12 of
+    the reference's largest magnitude)."""
+    np.testing.assert_array_equal(np.isnan(values), np.isnan(reference))
+    atol = 1e-12 * np.nanmax(np.abs(reference))
+    np.testing.assert_allclose(values, reference, rtol=rtol, atol=atol)
+
+
 def document(out: Path) -> dict[str, Any]:
     """The JSON document in an output folder of ``bgc compile``."""
     (path,) = (p for p in out.glob("*.json") if p.name != "timings.json")

@@ -28,6 +28,7 @@ from .conftest import (
     MODELS,
     STRICT,
     ZOO,
+    assert_close,
     assert_evalf,
     assert_same_steps,
     bgc,
@@ -359,11 +360,7 @@ def test_c_detector_matches_the_c_batch_functions_on_a_faulty_run(zoo, zoo_outdi
         steps = [detector.step(y[k], u[k], thresholds=thresholds) for k in range(n)]
         np.testing.assert_array_equal(np.array([s["e"] for s in steps]), e)
         for key, reference in (("r", r), ("J", J), ("iearr", iearr)):
-            mine = np.array([s[key] for s in steps])
-            np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
-            np.testing.assert_allclose(
-                mine, reference, rtol=1e-9, atol=1e-12 * np.nanmax(np.abs(reference))
-            )
+            assert_close(np.array([s[key] for s in steps]), reference)
         flags = np.array([s["alarm"] for s in steps])
         np.testing.assert_array_equal(flags, c.alarms(J, thresholds))
         assert not flags[settled:half].any() and flags[half:].any()

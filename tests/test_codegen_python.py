@@ -29,7 +29,7 @@ from bgc.codegen.python_module import RUNTIME, _complex_prone, _kernel_source, _
 from bgc.codegen.runtime import discretise, expm
 from bgc.pipeline import Compiled, run
 
-from .conftest import EXAMPLE, MODELS, ZOO, assert_evalf, bgc
+from .conftest import EXAMPLE, MODELS, ZOO, assert_close, assert_evalf, bgc
 from .simulation import simulate
 
 
@@ -285,11 +285,7 @@ def test_motor_detector_matches_the_batch_functions(generated, motor_run):
             ("J", J),
             ("iearr", module.iearrs_window(t, e, window, y=y, u=u, form=form)),
         ):
-            mine = np.array([s[key] for s in steps])
-            np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
-            np.testing.assert_allclose(
-                mine, reference, rtol=1e-9, atol=1e-12 * np.nanmax(np.abs(reference))
-            )
+            assert_close(np.array([s[key] for s in steps]), reference)
         flags = np.array([s["alarm"] for s in steps])
         np.testing.assert_array_equal(flags, module.alarms(J, thresholds))
         assert not flags[:half].any() and flags[half + samples :].all(axis=0).any()
@@ -342,10 +338,7 @@ def test_block_runs_continue_the_detector_state(generated, motor_run, name, form
         if key == "alarm":
             np.testing.assert_array_equal(mine, reference)
             continue
-        np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
-        np.testing.assert_allclose(
-            mine, reference, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(reference))
-        )
+        assert_close(mine, reference, rtol=1e-12)
     assert np.array([s["alarm"] for s in steps]).any()  # the check saw both kinds of flags
 
 
@@ -386,10 +379,7 @@ def test_sliding_iearr_counts_nan_samples_in_its_window(generated, motor_run):
                 mixed._iearr_block(e[start:stop]) if block else [mixed._iearr(e[k].tolist())]
             )
     for values in (np.array(mine), np.concatenate(parts)):
-        np.testing.assert_array_equal(np.isnan(values), np.isnan(reference))
-        np.testing.assert_allclose(
-            values, reference, rtol=1e-9, atol=1e-12 * np.nanmax(np.abs(reference))
-        )
+        assert_close(values, reference)
 
 
 def test_point_kernels_keep_numpys_rules(generated):
