@@ -15,13 +15,14 @@ import textwrap
 import numpy as np
 import pytest
 import sympy
+from scipy.integrate import quad
 
 from bgc.bondgraph.arr import ARRSet, derive_arrs, signal
 from bgc.bondgraph.diagnosis import diagnose
 from bgc.bondgraph.elements import Family
-from bgc.bondgraph.errors import ModelError
+from bgc.bondgraph.errors import ModelError, NoSolutionError
 from bgc.bondgraph.fsm import fault_signature
-from bgc.bondgraph.loader import load_model, load_model_text
+from bgc.bondgraph.loader import load_model_text
 from bgc.bondgraph.model import TIME, Model
 from bgc.bondgraph.residuals import (
     SIGMA,
@@ -35,25 +36,18 @@ from bgc.bondgraph.residuals import (
 
 from .conftest import MODELS, driven_rl, plant_of, same
 from .simulation import Trajectory, derivative_order, residual, simulate
+from .test_errors import NONLINEAR_LOOP
 
 t = TIME
 
 
-def load(name: str) -> Model:
-    return load_model(MODELS / f"{name}.yaml")
-
-
-def names(model: Model) -> dict:
-    return dict(model.symbols)
-
-
 @pytest.fixture(scope="module")
-def manipulator_diagnosis():
-    return diagnose(load("single_link_manipulator"))
+def manipulator_diagnosis(zoo):
+    return diagnose(zoo["single_link_manipulator"].model)
 
 
 def test_manipulator_arrs_are_the_paper_59_60_with_errata_6(manipulator_diagnosis):
-    n = names(manipulator_diagnosis.arrs.model)
+    n = manipulator_diagnosis.arrs.model.symbols
     y1, y2, u = signal("y1"), signal("y2"), signal("u")
     Jm, Jl, B, K, k, m, g, h = (n[s] for s in ("Jm", "Jl", "B", "K", "k_tau", "m", "g", "h"))
     arr1 = Jm * y1.diff(t, 2) + B * y1.diff(t) + K * (y1 - y2) - k * u
@@ -67,7 +61,7 @@ def test_manipulator_arrs_are_the_paper_59_60_with_errata_6(manipulator_diagnosi
 
 def test_manipulator_residual_form_and_m3n(manipulator_diagnosis):
     form = manipulator_diagnosis.form
-    n = names(manipulator_diagnosis.arrs.model)
+    n = manipulator_diagnosis.arrs.model.symbols
     Jm, Jl, B, K, k, m, g, h = (n[s] for s in ("Jm", "Jl", "B", "K", "k_tau", "m", "g", "h"))
     assert form.M[2] == sympy.Matrix([[Jm, 0], [0, Jl]])  # the paper's M1
     assert form.M[1] == sympy.Matrix([[B, 0], [0, 0]])  # M2
@@ -93,7 +87,7 @@ def test_upsilon_goes_to_the_row_that_depends_on_the_output():
         .replace("  - gravity -> link", "  - gravity -> motor")
     )
     diagnosis = diagnose(load_model_text(text))
-    n = names(diagnosis.arrs.model)
+    n = diagnosis.arrs.model.symbols
     assert diagnosis.form.Psi[1] == 0 and diagnosis.form.Psi[0] != 0
     weights = diagnosis.upsilon.matrix
     assert same(weights[0, 1], n["m"] * n["g"] * n["h"]) and weights[1, 1] == 0
@@ -142,7 +136,7 @@ def test_third_order_integral_form_by_hand():
 
 
 def test_manipulator_iearr_is_65_to_67_with_k_plus_mgh(manipulator_diagnosis):
-    n = names(manipulator_diagnosis.arrs.model)
+    n = manipulator_diagnosis.arrs.model.symbols
     Jm, Jl, B, K, m, g, h = (n[s] for s in ("Jm", "Jl", "B", "K", "m", "g", "h"))
     absolute = manipulator_diagnosis.iearr.absolute
     row1 = {(x.output, x.integrations, x.t_power): x.coefficient for x in absolute[0]}
@@ -190,8 +184,6 @@ def test_absolute_iearr_equals_the_weighted_integral_of_the_earr():
 def _quad(integrand: sympy.Expr, s: sympy.Symbol, a: sympy.Expr, b: sympy.Expr) -> float:
     """The integral of a smooth function of ``s`` over [a, b] by adaptive Gauss-Kronrod
     quadrature (scipy), to about 1e-15 of the integrand's size."""
-    from scipy.integrate import quad
-
     value, error = quad(
         sympy.lambdify(s, integrand, "math"), float(a), float(b), epsabs=1e-15, epsrel=1e-14
     )
@@ -299,13 +291,13 @@ class _Healthy:
 
 
 @pytest.fixture(scope="module")
-def healthy():
+def healthy(zoo):
     """The healthy run of a zoo model by name, simulated once for the tests of this module."""
     runs: dict[str, _Healthy] = {}
 
     def run(name: str) -> _Healthy:
         if name not in runs:
-            model = load(name)
+            model = zoo[name].model
             arrs = derive_arrs(model)
             runs[name] = _Healthy(model, arrs, *_simulated(model, arrs))
         return runs[name]
@@ -321,20 +313,21 @@ def test_arrs_vanish_on_simulated_healthy_runs(name, healthy):
         assert np.all(np.abs(value) <= 1e-9 * scale + 1e-12), (name, detector, value)
 
 
-def _with_fault(model: Model, element_id: str, sizes: dict | None = None) -> tuple[Model, dict]:
-    """The model with one element changed: laws and moduli by 25 %, sources by 25 % plus a
-    20 % oscillation, sensors offset by 5-10 % of their healthy peak (``sizes``)."""
+def _with_fault(
+    model: Model, element_id: str, sizes: dict | None = None, factor: float = 1.25
+) -> tuple[Model, dict]:
+    """The model with one element changed: laws by ``factor``, moduli by 25 %, sources by 25 %
+    plus a 20 % oscillation, sensors offset by 5-10 % of their healthy peak (``sizes``)."""
     element = model.by_id[element_id]
     attrs = dict(element.attrs)
     biases = {}
     if element.family in (Family.STORAGE, Family.RESISTOR):
         law = attrs["law"]
+        coefficient = law.linear_coefficient
         attrs["law"] = dataclasses.replace(
             law,
-            expression=1.25 * law.expression,
-            linear_coefficient=None
-            if law.linear_coefficient is None
-            else 1.25 * law.linear_coefficient,
+            expression=factor * law.expression,
+            linear_coefficient=None if coefficient is None else factor * coefficient,
         )
     elif element.family is Family.TWO_PORT:
         attrs["modulus"] = 1.25 * attrs["modulus"]
@@ -372,22 +365,8 @@ def test_a_fault_shows_exactly_in_the_arrs_of_its_fsm_column(name, healthy):
     model, arrs, trajectory = run.model, run.arrs, run.trajectory
     fsm = fault_signature(arrs)
     floor = {d: np.max(np.abs(value)) + 1e-15 for d, (value, _) in run.residuals.items()}
-    sizes = {
-        y: float(
-            np.max(
-                np.abs(
-                    sympy.lambdify(
-                        (TIME, trajectory.symbols),
-                        h[0].xreplace(
-                            {k: sympy.Float(v) for k, v in model.parameter_values.items()}
-                        ),
-                        "numpy",
-                    )(trajectory.times, trajectory.states)
-                )
-            )
-        )
-        for y, h in trajectory.outputs.items()
-    }
+    peaks = np.abs(trajectory.sampled(list(trajectory.outputs))).max(axis=0)
+    sizes = dict(zip(trajectory.outputs, map(float, peaks), strict=True))
     for j, element in enumerate(fsm.columns):
         faulty, biases = _with_fault(model, element, sizes)
         results = _evaluate(model, arrs, faulty, biases)
@@ -406,20 +385,7 @@ def test_dc_motor_friction_and_stiffness_faults_stay_in_their_arrs(healthy):
     model, arrs = run.model, run.arrs
     floor = {d: np.max(np.abs(v)) + 1e-15 for d, (v, _) in run.residuals.items()}
     for element, factor, quiet, loud in (("bm", 20, "w_L", "i_a"), ("Ks", 0.6, "i_a", "w_L")):
-        changed = dataclasses.replace(
-            model.by_id[element],
-            attrs={
-                **model.by_id[element].attrs,
-                "law": dataclasses.replace(
-                    model.by_id[element].attrs["law"],
-                    expression=factor * model.by_id[element].attrs["law"].expression,
-                    linear_coefficient=None,
-                ),
-            },
-        )
-        faulty = dataclasses.replace(
-            model, elements=tuple(changed if e.id == element else e for e in model.elements)
-        )
+        faulty, _ = _with_fault(model, element, factor=factor)
         peaks = {d: np.max(np.abs(v)) for d, (v, _) in _evaluate(model, arrs, faulty).items()}
         assert peaks[quiet] < 2 * floor[quiet], (element, peaks, floor)
         assert peaks[loud] > 10 * floor[loud], (element, peaks, floor)
@@ -518,10 +484,6 @@ def test_arr_that_is_not_of_form_8_is_reported():
 
 
 def test_nonlinear_loop_of_the_inverted_causality_is_a_clear_error():
-    from bgc.bondgraph.errors import NoSolutionError
-
-    from .test_errors import NONLINEAR_LOOP
-
     text = NONLINEAR_LOOP.replace(
         "  cap: {type: C, capacitance: C}",
         "  cap: {type: C, capacitance: C}\n  vc: {type: De, measures: effort}",

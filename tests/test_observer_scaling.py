@@ -15,36 +15,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg
 
-from bgc.cli import main
+from bgc.bondgraph.errors import ModelError
+from bgc.codegen import load_python
+from bgc.codegen.c_loader import load_c
 from bgc.synthesis import observer as obs
 from bgc.synthesis.lmi import PlantData
+from bgc.synthesis.lti import unobservable_modes
 from bgc.synthesis.observer import CERTIFIED, SOLVER_FAILED, UNDETECTABLE, Design, design
 from bgc.synthesis.scaling import balance
 from bgc.synthesis.setup import observer_setup
 from bgc.synthesis.stage import observer_stage
 
-from .conftest import MODELS, compile_text
+from .conftest import MODELS, compile_cli, compile_text, document, linear_plant, lmi_38, needs_cc
+from .conftest import rc_circuit as rc
 
 # --- models -------------------------------------------------------------------------------
-
-#: The one-state RC circuit in SI units (charge in C, pressure in V), a disturbance on the
-#: voltage measurement; ``{cv}``, ``{rl}`` are the parameters.
-RC = """bgc: 1
-name: rc
-parameters:
-  Cv: {{value: {cv}}}
-  Rl: {{value: {rl}}}
-inputs: [Q]
-elements:
-  src: {{type: Sf, flow: Q}}
-  j: {{type: "0"}}
-  c: {{type: C, capacitance: Cv}}
-  r: {{type: R, resistance: Rl}}
-  P: {{type: De, measures: effort}}
-bonds: [src -> j, j -> c, j -> r, j -> P]
-{extra}observer: {{{observer}}}
-"""
 
 #: A two-state plant: a chamber of compliance 7e-14 and leakage 1e11 driving a piston
 #: through a transformer of modulus 1e-3 (both states measured).
@@ -84,34 +71,7 @@ detection: {dt: 1.0e-4}
 )
 
 
-def rc(cv: float = 1e-6, rl: float = 1000.0, observer: str = "", disturbance: bool = False) -> str:
-    extra = "disturbances: [{name: d_v, at: P}]\n" if disturbance else ""
-    return RC.format(cv=cv, rl=rl, extra=extra, observer=observer)
-
-
 # --- independent references ---------------------------------------------------------------
-
-
-def user_lmi_38(data: PlantData, found: Design, structured: bool = False) -> np.ndarray:
-    """The quadratic-form matrix of (38) in the user's units, from the design's P and L
-    (hand-written: the Lyapunov derivative, Lemma 2, e_y^T e_y and mu^2 d^T d)."""
-    P, L, beta = found.variables["P"], found.L, found.settings.beta
-    gamma, mu = found.gamma, found.mu or 0.0
-    a_cl = data.A - L @ data.C
-    d_cl = data.D1 - L @ data.D2
-    tau = found.variables.get("tau", 1.0)
-    if data.G.shape[1] == 0 or gamma == 0:
-        bound = np.zeros_like(P)
-    elif structured:
-        bound = P @ data.G @ data.G.T @ P / tau + tau * gamma**2 * data.H.T @ data.H
-    else:
-        bound = P @ P + gamma**2 * np.eye(data.n)
-    corner = a_cl.T @ P + P @ a_cl + 2 * beta * P + bound + data.C.T @ data.C
-    cross = P @ d_cl + data.C.T @ data.D2
-    full = np.block(
-        [[corner, cross], [cross.T, data.D2.T @ data.D2 - mu**2 * np.eye(data.disturbances)]]
-    )
-    return (full + full.T) / 2
 
 
 def negative_definite_by_equilibration(matrix: np.ndarray) -> bool:
@@ -133,8 +93,6 @@ def error_decays(data: PlantData, found: Design) -> bool:
     from the unit vectors, at times from the fastest mode's time constant to ``3/beta``,
     against the certified decay ``V(t) <= exp(-2 beta t) V(0)`` in the norm of P. (An ODE
     integrator would need 1e10 steps on the two-state plant's 2.7e9 rad/s oscillation.)"""
-    import scipy.linalg
-
     a_cl, P, beta = data.A - found.L @ data.C, found.variables["P"], found.settings.beta
     fastest = float(np.abs(np.linalg.eigvals(a_cl)).max())
     for t in (1 / fastest, 10 / fastest, 1 / beta, 3 / beta):
@@ -156,7 +114,7 @@ def test_rc_circuit_in_si_units_certifies_every_form(form):
     setup = observer_setup(compile_text(rc(observer=f"form: {form}")))
     found = design(setup.data, setup.settings)
     assert found.status == CERTIFIED, found.reason
-    assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+    assert negative_definite_by_equilibration(lmi_38(setup.data, found))
     assert error_decays(setup.data, found)
 
 
@@ -170,7 +128,7 @@ def test_rc_circuit_in_other_units_gives_the_same_mu_and_verdict(form):
         setup = observer_setup(compile_text(rc(cv, rl, f"form: {form}", disturbance=True)))
         found = design(setup.data, setup.settings)
         assert found.status == CERTIFIED, found.reason
-        assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+        assert negative_definite_by_equilibration(lmi_38(setup.data, found))
         results.append(found)
     si, micro = results
     assert si.mu == pytest.approx(micro.mu, rel=1e-4, abs=1e-6)
@@ -238,7 +196,7 @@ def test_zoo_models_rescaled_give_the_same_mu_and_verdict(name):
         if first.certified:
             assert first.mu == pytest.approx(second.mu, rel=1e-3)
             assert negative_definite_by_equilibration(
-                user_lmi_38(other, second, structured=form == "structured")
+                lmi_38(other, second, structured=form == "structured")
             )
 
 
@@ -263,21 +221,17 @@ def test_rescaling_a_linear_zoo_plant_changes_nothing_but_units():
 @pytest.mark.parametrize("form", ["dilated", "direct", "structured"])
 def test_two_state_plant_gives_an_honest_status_never_a_traceback(form, tmp_path: Path, capsys):
     """Was: numpy.linalg.LinAlgError (singular X) for dilated and structured, exit 1."""
-    model = tmp_path / "two.yaml"
-    model.write_text(TWO_STATE.replace("observer: {}", f"observer: {{form: {form}}}"))
-    setup = observer_setup(compile_text(model.read_text()))
+    text = TWO_STATE.replace("observer: {}", f"observer: {{form: {form}}}")
+    setup = observer_setup(compile_text(text))
     found = design(setup.data, setup.settings)
     if form in ("direct", "structured"):
         assert found.status == CERTIFIED, found.reason
-        assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+        assert negative_definite_by_equilibration(lmi_38(setup.data, found))
         assert error_decays(setup.data, found)
     else:  # Clarabel: numerical trouble, said as such (cvxopt certifies it)
         assert found.status in (CERTIFIED, SOLVER_FAILED), found.reason
-    out = tmp_path / "out"
-    code = main(["compile", str(model), "-o", str(out), "-q"])
-    assert code == (0 if found.certified else 3)
-    record = json.loads((out / "two_state.json").read_text())["observer"]
-    assert record["status"] == found.status
+    out = compile_cli(tmp_path, text, status=0 if found.certified else 3)
+    assert document(out)["observer"]["status"] == found.status
     assert "Traceback" not in capsys.readouterr().err
 
 
@@ -285,7 +239,7 @@ def test_dilated_two_state_plant_certifies_with_cvxopt():
     setup = observer_setup(compile_text(TWO_STATE))
     found = design(setup.data, replace(setup.settings, solver="cvxopt"))
     assert found.status == CERTIFIED, found.reason
-    assert negative_definite_by_equilibration(user_lmi_38(setup.data, found))
+    assert negative_definite_by_equilibration(lmi_38(setup.data, found))
 
 
 def test_a_singular_gain_recovery_is_solver_failed_not_a_traceback():
@@ -308,20 +262,7 @@ def test_pbh_has_a_scale():
     """A mode seen only through an output of gain 1e13 is seen: was `undetectable`."""
     a = np.array([[-0.1, 0.0], [0.0, -50.0]])
     c = np.array([[1.4e13, 0.0], [0.0, 1.0]])
-    from bgc.synthesis.lti import unobservable_modes
-
-    data = PlantData(
-        A=a,
-        C=c,
-        D1=np.zeros((2, 0)),
-        D2=np.zeros((2, 0)),
-        Q1=np.zeros((2, 0)),
-        Q2=np.zeros((2, 0)),
-        G=np.zeros((2, 0)),
-        H=np.zeros((0, 2)),
-        lipschitz=0.0,
-        psi_lipschitz=0.0,
-    )
+    data = linear_plant(a, c)
     assert unobservable_modes(a, c)  # without a scale: the slow mode is "invisible"
     scaled, _ = balance(data)
     assert not unobservable_modes(scaled.A, scaled.C)
@@ -335,7 +276,7 @@ def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
     result = observer_stage(compile_text(HYDRAULIC))
     found, data = result.design, result.setup.data
     assert found is not None and found.status == CERTIFIED, found.reason
-    assert negative_definite_by_equilibration(user_lmi_38(data, found, structured=True))
+    assert negative_definite_by_equilibration(lmi_38(data, found, structured=True))
     assert error_decays(data, found)
     fastest = float(np.abs(np.linalg.eigvals(data.A - found.L @ data.C)).max())
     assert found.sampling["dt"] == 1e-4
@@ -346,15 +287,12 @@ def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
 
 
 def test_sampling_warning_reaches_the_compile_warnings(tmp_path: Path):
-    model = tmp_path / "rc.yaml"
-    model.write_text(rc(observer="form: direct, least_norm: false") + "detection: {dt: 0.01}\n")
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    document = json.loads((out / "rc.json").read_text())
-    record = document["observer"]
+    text = rc(observer="form: direct, least_norm: false") + "detection: {dt: 0.01}\n"
+    compiled = document(compile_cli(tmp_path, text))
+    record = compiled["observer"]
     fastest = max(abs(complex(*z)) for z in record["eigenvalues"])
     assert record["sampling"]["max_abs_eig_dt"] == pytest.approx(fastest * 0.01)
-    warned = any("max|eig(A - L C)| * dt" in w for w in document["warnings"])
+    warned = any("max|eig(A - L C)| * dt" in w for w in compiled["warnings"])
     assert warned == (fastest * 0.01 > 0.5)  # the RC's own mode is -1000 rad/s: 10 > 0.5
     assert warned
 
@@ -375,12 +313,9 @@ def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
     assert record["norm"] <= record["norm_solved"]
     assert record["norm"] == pytest.approx(float(np.linalg.norm(with_step.L, 2)))
     assert record["norm_solved"] == pytest.approx(float(np.linalg.norm(without.L, 2)), rel=1e-3)
-    assert negative_definite_by_equilibration(user_lmi_38(on.data, with_step))
-    model = tmp_path / "rc.yaml"
-    model.write_text(rc(observer="form: direct"))
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
-    least = json.loads((out / "rc.json").read_text())["observer"]["least_norm"]
+    assert negative_definite_by_equilibration(lmi_38(on.data, with_step))
+    out = compile_cli(tmp_path, rc(observer="form: direct"))
+    least = document(out)["observer"]["least_norm"]
     assert set(least) == {
         "applied",
         "norm_solved",
@@ -393,8 +328,6 @@ def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
 
 
 def test_least_norm_must_be_a_boolean():
-    from bgc.bondgraph.errors import ModelError
-
     with pytest.raises(ModelError, match=r"least_norm.*true or false"):
         compile_text(rc(observer="least_norm: 3"))
 
@@ -406,23 +339,15 @@ def test_least_norm_must_be_a_boolean():
     "exp((A - L C) dt) of that size differs between the two runtimes' Pade "
     "schemes by 6e-7 of e",
 )
+@needs_cc
 def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
     """The SI plant whose gain is large (outputs from 1 to 1.5e13 in size): the C and Python
     detectors, each computing Phi and Gamma itself, give the same output errors and EARRs to
     1e-9 of their size over a run that excites every state (the agreement was 6e-8 at gains
     of 1e12 before the plant was balanced)."""
-    import shutil
-
-    from bgc.codegen import load_python
-    from bgc.codegen.c_loader import load_c
-
-    if shutil.which("cc") is None and shutil.which("gcc") is None:
-        pytest.skip("no C compiler")
-    model = tmp_path / "hydraulic.yaml"
-    model.write_text(HYDRAULIC)
-    out = tmp_path / "out"
-    assert main(["compile", str(model), "-o", str(out), "-q"]) == 0
+    out = compile_cli(tmp_path, HYDRAULIC)
     name = "hydraulic_cylinder"
+
     py, c = load_python(out, name), load_c(out)
     assert py.OBSERVER_GAIN is not None
     dt = 1e-4

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -13,15 +12,15 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
 from bgc.bondgraph.errors import ModelError
+from bgc.bondgraph.loader import load_model_text
 from bgc.bondgraph.region import Region
-from bgc.cli import main
 from bgc.codegen import load_python
+from bgc.codegen.c_loader import load_c
 from bgc.codegen.runtime import project_polyhedron
-from bgc.pipeline import run
+from bgc.synthesis.stage import observer_stage
 
-from .conftest import MODELS, compile_text
+from .conftest import assert_same_steps, compile_cli, compile_text, document, needs_cc
 
-TANK = MODELS / "three_tank_torricelli.yaml"
 A_TANK, SN, G = 0.0154, 5.0e-5, 9.81
 AZ13, AZ32, AZ20 = 0.5, 0.5, 0.6
 
@@ -63,9 +62,6 @@ def sample_region(region: Region, count: int, rng) -> np.ndarray:
 
 
 def test_region_problems_are_reported_at_once_with_lines(tmp_path):
-    from bgc.bondgraph.loader import load_model_text
-    from bgc.synthesis.stage import observer_stage
-
     # the structure is checked when the model loads, with the rest of the model
     structure = ONE_TANK + 'observer:\n  region:\n    - "h == 1"\n    - 3\n    - "h >= "\n'
     with pytest.raises(ModelError) as caught:
@@ -95,14 +91,10 @@ def test_region_problems_are_reported_at_once_with_lines(tmp_path):
     assert "input" in by_line[17] and "Q" in by_line[17]
     assert "nope" in by_line[18]
     assert "reads no state" in by_line[19]
-    path = tmp_path / "bad.yaml"
-    path.write_text(text)
-    assert main(["compile", str(path), "-o", str(tmp_path / "out"), "-q"]) == 2
+    compile_cli(tmp_path, text, status=2)
 
 
 def test_an_empty_region_is_an_error():
-    from bgc.synthesis.stage import observer_stage
-
     text = ONE_TANK + 'observer: {ranges: {q_C1: [0.0, 0.5]}, region: ["h >= 2"]}\n'
     with pytest.raises(ModelError, match="the region is empty"):
         observer_stage(compile_text(text))
@@ -120,8 +112,6 @@ def test_one_tank_bound_is_the_hand_derived_one():
 def test_without_a_region_the_observer_says_how_to_declare_one():
     """The square-root law without a region: min-mu has no gamma, and the reason names the
     sections that would give one (with the region the same plant certifies)."""
-    from bgc.synthesis.stage import observer_stage
-
     result = observer_stage(compile_text(ONE_TANK + "observer: {}\n"))
     assert result.design is not None and result.design.status == "not-lipschitz"
     assert "observer.ranges and observer.region" in result.design.reason
@@ -163,11 +153,11 @@ def test_linear_ranges_are_rigorous_against_vertex_enumeration():
         assert enclosure.hi - enclosure.lo <= (max(values) - min(values)) + 1e-7
 
 
-def test_three_tank_lipschitz_bounds_hold_at_sampled_points():
+def test_three_tank_lipschitz_bounds_hold_at_sampled_points(zoo):
     """The bound of phi (2-norm, in x) and Upsilon's entries are at least every sampled
     Jacobian norm, from central differences of the hand-written phi at random points of the
     region; the bound is within a factor 2 of the largest sampled value here."""
-    compiled = run(TANK)
+    compiled = zoo["three_tank_torricelli"]
     plant = compiled.plant
     region = plant.region
     rng = np.random.default_rng(3)
@@ -242,12 +232,20 @@ def _inputs():
     return q1, AZ20 * k * math.sqrt(0.2) - q1
 
 
-def test_three_tank_observer_error_decays_in_the_region(tmp_path):
+def _levels(times: np.ndarray, h0, q1: float, q2: float) -> np.ndarray:
+    """The levels from h0 at the times, by scipy on the hand-written tank equations."""
+    run = solve_ivp(
+        _tank_rhs, (0, times[-1]), h0, t_eval=times, args=(q1, q2), rtol=1e-11, atol=1e-14
+    )
+    return run.y.T
+
+
+def test_three_tank_observer_error_decays_in_the_region(zoo, zoo_outdirs):
     """The continuous observer x_hat' = A x_hat + B u + phi(P x_hat) + L (y - C x_hat), with
     bgc's certified L and P the projection, against the plant integrated by scipy from the
     physics: the error decays at least like the certificate's exp(-beta t) and the plant
     stays in the region. Then the generated Python detector on sampled data."""
-    compiled = run(TANK)
+    compiled = zoo["three_tank_torricelli"]
     assert compiled.observer is not None
     design = compiled.observer.design
     L, beta = design.L, design.settings.beta
@@ -280,21 +278,11 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
 
     # the generated detector, sampled at dt: same decay down to its sampling floor (phi and
     # y held over each period: the floor shrinks with dt)
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
-    module = load_python(out, "three_tank_torricelli")
+    module = load_python(zoo_outdirs["three_tank_torricelli"], "three_tank_torricelli")
     floors = []
     for dt in (0.02, 0.005):
         times = np.arange(0, 10, dt)
-        h = solve_ivp(
-            _tank_rhs,
-            (0, times[-1]),
-            x0 / A_TANK,
-            t_eval=times,
-            args=(q1, q2),
-            rtol=1e-11,
-            atol=1e-14,
-        ).y.T
+        h = _levels(times, x0 / A_TANK, q1, q2)
         detector = module.Detector(dt=dt, x_hat0=xh0, samples=50)
         u = np.array([q1, q2])
         estimates, flags = [], []
@@ -316,10 +304,8 @@ def test_three_tank_observer_error_decays_in_the_region(tmp_path):
     assert floors[1] < 0.5 * floors[0]
 
 
-def test_measured_outputs_outside_the_region_are_flagged(tmp_path):
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
-    module = load_python(out, "three_tank_torricelli")
+def test_measured_outputs_outside_the_region_are_flagged(zoo_outdirs):
+    module = load_python(zoo_outdirs["three_tank_torricelli"], "three_tank_torricelli")
     q1, q2 = _inputs()
     inside = np.array([0.6, 0.4, 0.2])
     detector = module.Detector(dt=0.01, x_hat0=inside * A_TANK, samples=5)
@@ -328,27 +314,14 @@ def test_measured_outputs_outside_the_region_are_flagged(tmp_path):
     assert detector.outside == 1
 
 
-@pytest.mark.skipif(
-    shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler"
-)
-def test_c_detector_projects_and_flags_like_python(tmp_path):
-    from bgc.codegen.c_loader import load_c
-
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
+@needs_cc
+def test_c_detector_projects_and_flags_like_python(zoo_outdirs):
+    out = zoo_outdirs["three_tank_torricelli"]
     py, c = load_python(out, "three_tank_torricelli"), load_c(out)
     q1, q2 = _inputs()
     dt = 0.01
     times = np.arange(0, 3, dt)
-    h = solve_ivp(
-        _tank_rhs,
-        (0, times[-1]),
-        [0.3, 0.2, 0.1],
-        t_eval=times,
-        args=(q1, q2),
-        rtol=1e-11,
-        atol=1e-14,
-    ).y.T
+    h = _levels(times, [0.3, 0.2, 0.1], q1, q2)
     h[100] = [0.3, 0.35, 0.1]  # a measured sample outside the region
     start = np.array([0.1, 0.3, 0.5]) * A_TANK
     ours, theirs = (
@@ -359,20 +332,14 @@ def test_c_detector_projects_and_flags_like_python(tmp_path):
     b = [theirs.step(h[k], [q1, q2]) for k in range(len(times))]
     assert [s["outside"] for s in a] == [s["outside"] for s in b]
     assert theirs.outside == ours.outside >= 2  # the outlier, and the estimate it drives out
-    reference = np.array([s["e"] for s in a])
-    np.testing.assert_allclose(
-        np.array([s["e"] for s in b]), reference, rtol=0, atol=1e-9 * np.abs(reference).max()
-    )
+    assert_same_steps(a, b, keys=("e",))
 
 
-def test_json_and_report_say_the_guarantee_is_local(tmp_path):
-    import json
-
-    out = tmp_path / "out"
-    assert main(["compile", str(TANK), "-o", str(out), "-q"]) == 0
-    document = json.loads((out / "three_tank_torricelli.json").read_text())
-    lipschitz = document["plant"]["lipschitz"]
+def test_json_and_report_say_the_guarantee_is_local(zoo_outdirs):
+    out = zoo_outdirs["three_tank_torricelli"]
+    record = document(out)
+    lipschitz = record["plant"]["lipschitz"]
     assert lipschitz["local"] and "h1 - h3 >= 0.01" in lipschitz["region"]
-    assert document["observer"]["region"]["local"]
+    assert record["observer"]["region"]["local"]
     report = (out / "three_tank_torricelli.md").read_text()
     assert "local to the operating region" in report
