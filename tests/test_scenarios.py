@@ -157,6 +157,64 @@ def test_a_ramp_fault_and_a_held_file_input(tmp_path):
     np.testing.assert_allclose(plant.y[:, 0], q / C, rtol=1e-6, atol=1e-9)
 
 
+def _ramp_response(t: np.ndarray, slope: float, start: float = 0.0) -> np.ndarray:
+    """q(t) of the current ``slope (t - start)`` from ``start`` on (zero before)."""
+    s = np.clip(t - start, 0.0, None)
+    return slope * TAU * (s - TAU * (1 - np.exp(-s / TAU)))
+
+
+def test_a_linear_npz_input_and_a_drift_fault(tmp_path):
+    # the current rises linearly (npz samples, linear interpolation) and a drift on the
+    # source adds rate (t - start): two ramp responses, superposed
+    slope, rate, start = 0.5, 0.25, 1.0e-3
+    np.savez(tmp_path / "ramp.npz", t=np.array([0.0, 4e-3]), i=np.array([0.0, 4e-3 * slope]))
+    plant = _run(
+        f"""\
+        faults: [{{name: f_in, at: src}}]
+        scenarios:
+          - name: drift
+            duration: 4.0e-3
+            dt: 1.0e-5
+            inputs: {{u: {{file: ramp.npz, column: i}}}}
+            faults: [{{fault: f_in, profile: drift, start: {start}, rate: {rate}}}]
+        """,
+        "drift",
+        tmp_path,
+    )
+    q = _ramp_response(plant.t, slope) + _ramp_response(plant.t, rate, start)
+    np.testing.assert_allclose(plant.y[:, 0], q / C, rtol=1e-6, atol=1e-9)
+
+
+def test_the_fault_profiles():
+    from bgc.bondgraph.scenarios import FaultEvent
+    from bgc.simulation.signals import profile, profile_at
+
+    t = np.array([0.0, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0])
+    events = {
+        "step": (FaultEvent("f", "fault", "step", 1.0, size=2.0), [0, 2, 2, 2, 2, 2, 2]),
+        "pulse": (
+            FaultEvent("f", "fault", "pulse", 1.0, size=2.0, width=1.0),
+            [0, 2, 2, 0, 0, 0, 0],
+        ),
+        "ramp": (
+            FaultEvent("f", "fault", "ramp", 1.0, size=4.0, end=3.0),
+            [0, 0, 1, 2, 3, 4, 4],
+        ),
+        "drift": (FaultEvent("f", "fault", "drift", 2.0, rate=0.5), [0, 0, 0, 0, 0.25, 0.5, 1]),
+    }
+    for name, (event, expected) in events.items():
+        np.testing.assert_allclose(profile(event)(t), expected, err_msg=name)
+        np.testing.assert_allclose([profile_at(event)(v) for v in t], expected, err_msg=name)
+    import sympy
+
+    from bgc.bondgraph.model import TIME
+
+    wave = FaultEvent("f", "fault", "expression", 2.0, expression=sympy.sin(TIME))
+    expected = np.where(t >= 2.0, np.sin(t), 0.0)
+    np.testing.assert_allclose(profile(wave)(t), expected)
+    np.testing.assert_allclose([profile_at(wave)(v) for v in t], expected)
+
+
 NOISY = """\
 scenarios:
   - name: noisy
