@@ -59,7 +59,8 @@ FORMS = ("dilated", "direct", "structured")
 RANK_RTOL = 1e-10
 #: The elimination is skipped when CVXOPT's dense coefficient matrices would take more bytes.
 MAX_COEFFICIENT_BYTES = 1.5e9
-#: False poses only the full problem (for benchmarks and comparisons).
+#: False poses only the full problem, and the least-norm step in picos (for benchmarks and
+#: comparisons).
 ENABLED = True
 #: CVXOPT's tolerances for the eliminated problem (the tolerances picos passes it on the
 #: full problem by default).
@@ -379,7 +380,6 @@ def solve(
         Lower bounds of scalars (``eps >= 0``, ``tau >= delta``, ...).
     """
     import cvxopt
-    import cvxopt.solvers
 
     s, n = problem.structure, problem.n
     blocks = coefficient_matrices(problem)
@@ -400,21 +400,8 @@ def solve(
             gl[r, first + index] = -1.0
             hl[r] = -value
         kwargs = {"Gl": cvxopt.matrix(gl), "hl": cvxopt.matrix(hl)}
-    options = dict(CVXOPT_OPTIONS)
     start = time.perf_counter()
-    result = None
-    # as picos does: the Cholesky KKT solver first, LDL when it fails or ends undecided
-    for kkt in KKT_SOLVERS:
-        try:
-            result = cvxopt.solvers.sdp(
-                cvxopt.matrix(c), Gs=gs, hs=hs, options=options, kktsolver=kkt, **kwargs
-            )
-        except (ValueError, ArithmeticError) as error:
-            failure = f"{type(error).__name__}: {error}"
-            result = None
-            continue
-        if result["status"] != "unknown":
-            break
+    result, failure = _sdp(c, gs, hs, kwargs)
     seconds = time.perf_counter() - start
     if result is None:
         return Solution("error", None, {}, seconds=seconds, error=failure)
@@ -434,6 +421,45 @@ def solve(
 
 #: CVXOPT's KKT solvers tried in turn (as picos does).
 KKT_SOLVERS = ("chol", "ldl")
+
+
+def _sdp(
+    c: np.ndarray,
+    gs: list[Any],
+    hs: list[Any],
+    kwargs: dict[str, Any],
+    kkt_solvers: tuple[str, ...] = KKT_SOLVERS,
+) -> tuple[dict[str, Any] | None, str | None]:
+    """CVXOPT's ``solvers.sdp`` with :data:`CVXOPT_OPTIONS`: its result (None when every KKT
+    solver raised) and the last failure in words. As picos does, the Cholesky KKT solver
+    first, LDL when it fails or ends undecided."""
+    import cvxopt
+    import cvxopt.solvers
+
+    result, failure = None, None
+    for kkt in kkt_solvers:
+        try:
+            result = cvxopt.solvers.sdp(
+                cvxopt.matrix(c),
+                Gs=gs,
+                hs=hs,
+                options=dict(CVXOPT_OPTIONS),
+                kktsolver=kkt,
+                **kwargs,
+            )
+        except (ValueError, ArithmeticError) as error:
+            failure = f"{type(error).__name__}: {error}"
+            result = None
+            continue
+        if result["status"] != "unknown":
+            break
+    return result, failure
+
+
+#: The KKT solvers of :func:`least_norm_gain`: Cholesky alone. Its last iterate is returned
+#: also when CVXOPT ends undecided (it is checked as any answer); LDL factors the whole
+#: KKT system densely and took 6.8 s where Cholesky took 0.01 s (dilated form, n = 20).
+GAIN_KKT_SOLVERS = ("chol",)
 #: The multiples of the least admissible rho tried by :func:`recover_gain`.
 RHO_FACTORS = (1.5, 4.0, 16.0, 100.0)
 
@@ -500,6 +526,171 @@ def values_of(
     if s.form == "dilated":
         return forms.Values(P=P, gamma=gamma, eps=eps, X=K[:, :n].T.copy(), N=K[:, n:].copy())
     return forms.Values(P=P, gamma=gamma, eps=eps, Y=K, tau=scalars.get("tau"))
+
+
+@dataclass(frozen=True)
+class GainStep:
+    """The outcome of :func:`least_norm_gain`: CVXOPT's status (``optimal``, or ``unknown``
+    with its last iterate), ``Ls`` (None when there is no iterate or CVXOPT found the problem
+    infeasible), the bound ``t`` it reached, tau (structured form with tau free)."""
+
+    status: str
+    Ls: np.ndarray | None
+    t: float | None = None
+    tau: float | None = None
+    seconds: float = 0.0
+    iterations: int = 0
+    error: str | None = None
+
+
+def gain_map(
+    s: Structure, P: np.ndarray, scalars: dict[str, float], X: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The full LMI at fixed ``P``, ``X`` and scalars as ``M0 + U Ls V + (U Ls V)^T``.
+
+    The gain variables are ``K = P Ls`` (direct, structured: ``Y = P Ls``) or ``K = [X^T,
+    X^T Ls]`` (dilated: ``N = X^T Ls``), so ``Gamma K Lambda = U Ls V`` with ``U = Gamma P``,
+    ``V = Lambda``, or ``U = Gamma X^T``, ``V`` the last ``p`` rows of ``Lambda`` and the
+    first ``n`` rows' term ``Gamma X^T Lambda_x`` moved into ``M0``. A scalar ``tau`` of the
+    structure is left out of ``M0`` (it is a variable of the step): ``M0`` is ``Psi`` at
+    ``tau = 0``.
+
+    Returns
+    -------
+    M0, U, V : numpy.ndarray
+    """
+    n = P.shape[0]
+    fixed = {name: value for name, value in scalars.items() if name != "tau"}
+    M0 = s.psi(P, {**fixed, "tau": 0.0})
+    if s.form == "dilated":
+        if X is None:
+            raise ValueError("the dilated form's step needs X")
+        U = s.Gamma @ X.T
+        term = U @ s.Lambda[:n]
+        M0 = M0 + term + term.T
+        V = s.Lambda[n:]
+    else:
+        U, V = s.Gamma @ P, s.Lambda
+    return M0, U, V
+
+
+def _gain_columns(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Column ``i p + j`` the column-major ``left_i right_j^T + right_j left_i^T`` (``left_i``
+    the ``i``-th column of ``left``, ``right_j`` the ``j``-th row of ``right``): the
+    coefficient of ``Ls[i, j]`` in ``He(left Ls right)``."""
+    term = np.einsum("ai,jb->ijab", left, right)
+    term = term + term.transpose(0, 1, 3, 2)
+    m = left.shape[0]
+    return term.reshape(-1, m * m).T
+
+
+def least_norm_gain(
+    s: Structure,
+    P: np.ndarray,
+    scalars: dict[str, float],
+    margin: float,
+    X: np.ndarray | None = None,
+    tau_floor: float | None = None,
+    gain_bound: tuple[float, np.ndarray, np.ndarray] | None = None,
+) -> GainStep:
+    """The gain ``Ls`` of least ``||Ls||_2`` for which the full LMI at fixed ``P`` (``X``),
+    gamma and eps is ``<= -margin I``: a small dense SDP solved by CVXOPT directly.
+
+    Minimise ``t`` over ``z = (Ls, t[, tau])`` (``n p + 1`` or ``n p + 2`` variables) subject
+    to ``M0 + He(U Ls V) + tau F_tau <= -margin I`` (:func:`gain_map`) and ``[[t I, Ls],
+    [Ls^T, t I]] >= 0``, ``tau >= tau_floor`` when the structure has a free tau. The first
+    block is divided by its largest coefficient (a positive factor changes no solution; the
+    margin is divided alike).
+
+    Parameters
+    ----------
+    s : Structure
+        Of the LMI that was solved (balanced coordinates, its weights).
+    P : numpy.ndarray
+        The fixed P (balanced).
+    scalars : dict
+        The fixed scalars (``eps``; ``gamma`` when it was free); ``tau`` is a variable.
+    margin : float
+        The margin of the strict inequality.
+    X : numpy.ndarray, optional
+        The fixed X (dilated form).
+    tau_floor : float, optional
+        The least tau (structured form with tau free).
+    gain_bound : (float, numpy.ndarray, numpy.ndarray), optional
+        ``(b, Wx, Wy)``: also ``[[b Wx, P Ls], [Ls^T P, b Wy]] >= 0`` (direct and structured
+        forms: the user's ``||L|| <= b`` with ``P >= Wx``, :func:`bgc.synthesis.observer`).
+
+    Returns
+    -------
+    GainStep
+
+    Examples
+    --------
+    >>> plant = forms.PlantData(A=np.eye(2), C=np.array([[1.0, 0.0], [0.0, 1.0]]),
+    ...     D1=np.zeros((2, 0)), D2=np.zeros((2, 0)), Q1=np.zeros((2, 0)),
+    ...     Q2=np.zeros((2, 0)), G=np.zeros((2, 0)), H=np.zeros((0, 2)), lipschitz=0.0,
+    ...     psi_lipschitz=0.0)
+    >>> s = structure("direct", plant, 0.0, 0.2, 0.0, nonlinear=False)
+    >>> step = least_norm_gain(s, np.eye(2), {}, 1e-6)
+    >>> step.status, bool(abs(step.t - 1.5) < 1e-5)  # A - L: 2 - 2 l + 1 < 0 needs l > 1.5
+    ('optimal', True)
+    """
+    import cvxopt
+
+    n = P.shape[0]
+    p = s.Lambda.shape[0] - (n if s.form == "dilated" else 0)
+    M0, U, V = gain_map(s, P, scalars, X)
+    m = M0.shape[0]
+    tau_free = "tau" in s.scalars
+    count = n * p + 1 + int(tau_free)
+    # the LMI block: columns (Ls, t, tau)
+    lmi = np.zeros((m * m, count))
+    lmi[:, : n * p] = _gain_columns(U, V)
+    if tau_free:
+        lmi[:, -1] = s.coefficients[s.scalars.index("tau")].reshape(-1, order="F")
+    scale = max(float(np.abs(M0).max()), float(np.abs(lmi).max()), np.finfo(float).tiny)
+    gs = [cvxopt.matrix(lmi / scale)]
+    hs = [cvxopt.matrix((-M0 - margin * np.eye(m)) / scale)]
+    # [[t I, Ls], [Ls^T, t I]] >= 0 as -(...) <= 0
+    size = n + p
+    norm = np.zeros((size, size, count))
+    for i in range(n):
+        for j in range(p):
+            norm[i, n + j, i * p + j] = norm[n + j, i, i * p + j] = -1.0
+    norm[np.arange(size), np.arange(size), n * p] = -1.0
+    gs.append(cvxopt.matrix(norm.reshape(size * size, count)))
+    hs.append(cvxopt.matrix(np.zeros((size, size))))
+    if gain_bound is not None:
+        bound, wx, wy = gain_bound
+        block = np.zeros((size * size, count))
+        block[:, : n * p] = -_gain_columns(np.vstack([P, np.zeros((p, n))]), np.eye(p, size, n))
+        gs.append(cvxopt.matrix(block))
+        hs.append(cvxopt.matrix(bound * np.block([[wx, np.zeros((n, p))], [np.zeros((p, n)), wy]])))
+    kwargs: dict[str, Any] = {}
+    if tau_free:
+        gl = np.zeros((1, count))
+        gl[0, -1] = -1.0
+        floor = 0.0 if tau_floor is None else tau_floor
+        kwargs = {"Gl": cvxopt.matrix(gl), "hl": cvxopt.matrix(np.array([-floor]))}
+    c = np.zeros(count)
+    c[n * p] = 1.0
+    start = time.perf_counter()
+    result, failure = _sdp(c, gs, hs, kwargs, GAIN_KKT_SOLVERS)
+    seconds = time.perf_counter() - start
+    if result is None:
+        return GainStep("error", None, seconds=seconds, error=failure)
+    iterations = int(result.get("iterations", 0))
+    if result["status"] not in ("optimal", "unknown") or result["x"] is None:
+        return GainStep(result["status"], None, seconds=seconds, iterations=iterations)
+    z = np.array(result["x"]).ravel()
+    return GainStep(
+        result["status"],
+        z[: n * p].reshape(n, p),
+        float(z[n * p]),
+        float(z[-1]) if tau_free else None,
+        seconds,
+        iterations,
+    )
 
 
 def lmi_rows(problem: Problem) -> int:

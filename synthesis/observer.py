@@ -334,11 +334,7 @@ def _eliminated_route(
     s = c.settings
     if not eliminated.ENABLED or s.form not in eliminated.FORMS or s.gain_bound is not None:
         return None
-    tx, ty, td = c.scaled.scales()
-    weights = eliminated.Weights(x=np.diag(tx * tx), y=np.diag(ty * ty), d=np.diag(td * td))
-    structure = eliminated.structure(
-        s.form, c.scaled, s.beta, s.lam, gamma_value, c.nonlinear, weights
-    )
+    structure = _structure(c, gamma_value)
     if gamma_value is None and "gamma" not in structure.scalars:
         return None  # gamma enters nowhere: the full problem reports it unbounded
     problem = eliminated.eliminate(structure, c.scaled.n)
@@ -393,6 +389,17 @@ def _eliminated_route(
         if not all(check.name in ("lmi", "P") for check in result.checks if not check.passed):
             return None
     return None
+
+
+def _structure(c: _Context, gamma_value: float | None) -> Any:
+    """The eliminated route's :class:`~bgc.synthesis.eliminated.Structure` of the balanced
+    LMI (the weights ``W_x = Tx^2``, ``W_y = Ty^2``, ``W_d = Td^2``)."""
+    from . import eliminated
+
+    s = c.settings
+    tx, ty, td = c.scaled.scales()
+    weights = eliminated.Weights(x=np.diag(tx * tx), y=np.diag(ty * ty), d=np.diag(td * td))
+    return eliminated.structure(s.form, c.scaled, s.beta, s.lam, gamma_value, c.nonlinear, weights)
 
 
 def _complex(z: complex) -> str:
@@ -826,9 +833,14 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
         if not c.plant.disturbances or s.objective != "min-mu"
         else (("fixed_p", _fixed_p_step),)
     )
+    routes: dict[str, str] = {}
     for name, step in chain:
+        routes[name] = "picos"
         try:
-            candidate, values, said = step(c, best, best_values, delta, common)
+            if name == "fixed_p":
+                candidate, values, said, routes[name] = step(c, best, best_values, delta, common)
+            else:
+                candidate, values, said = step(c, best, best_values, delta, common)
         except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
             candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
         if candidate is not None and candidate.L is not None and candidate.certified:
@@ -850,6 +862,7 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
         "norm": _norm(best.L),
         "balanced_norm": _norm(c.scaling.gain_to_balanced(best.L)),
         "steps": steps,
+        "routes": routes,
     }
     return replace(best, least_norm=record, least_norm_seconds=time.perf_counter() - began)
 
@@ -899,6 +912,84 @@ def _normalised_step(
 
 
 def _fixed_p_step(
+    c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
+):
+    """The fixed-P step: the small dense SDP in the gain alone (:func:`_fixed_p_cvxopt`)
+    first; the same problem posed in picos (:func:`_fixed_p_picos`) when that gives no
+    certified gain. Returns the checked design, its values, what happened and the route
+    (``"cvxopt"`` or ``"picos"``)."""
+    from . import eliminated
+
+    fast = None
+    if eliminated.ENABLED and c.settings.form in eliminated.FORMS:
+        try:
+            fast = _fixed_p_cvxopt(c, found, v, delta, common)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            fast = None, None, f"failed ({type(exc).__name__}: {exc})"
+        candidate, values, said = fast
+        if candidate is not None and candidate.certified:
+            return candidate, values, said, "cvxopt"
+        if candidate is not None:
+            said = f"does not certify ({candidate.status}: {candidate.reason})"
+    candidate, values, picos_said = _fixed_p_picos(c, found, v, delta, common)
+    if fast is not None:
+        picos_said = f"{picos_said} (the dense CVXOPT step: {said})"
+    return candidate, values, picos_said, "picos"
+
+
+def _fixed_p_cvxopt(
+    c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
+):
+    """The fixed-P step on the eliminated route's structure: P (X), gamma and eps fixed, the
+    full LMI ``M0 + He(U Ls V) (+ tau F_tau) <= -margin I`` is affine in the gain ``Ls``
+    (:func:`bgc.synthesis.eliminated.gain_map`), a dense SDP in ``n p + 1`` (``+ tau``)
+    variables solved by CVXOPT directly (:func:`bgc.synthesis.eliminated.least_norm_gain`).
+    The margin is at most half the one the found gain reaches on that matrix."""
+    from . import eliminated
+
+    s, scaled = c.settings, c.scaled
+    if s.gain_bound is not None and s.form == "dilated":
+        return None, None, "not posed (a gain bound in the dilated form)"
+    gamma_value = float(v.gamma) if s.objective == "min-mu" else None
+    structure = _structure(c, gamma_value)
+    P = np.asarray(v.P, dtype=float)
+    X = np.asarray(v.X, dtype=float) if s.form == "dilated" else None
+    scalars = {"eps": float(v.eps), "gamma": float(v.gamma)}
+    M0, U, V = eliminated.gain_map(structure, P, scalars, X)
+    found_gain = _gain(s, v)
+    term = U @ found_gain @ V
+    matrix = M0 + term + term.T
+    tau_free = "tau" in structure.scalars
+    if tau_free:
+        matrix = matrix + float(v.tau) * structure.coefficients[structure.scalars.index("tau")]
+    reached = float(np.linalg.eigvalsh((matrix + matrix.T) / 2).max())
+    if not reached < 0:
+        return None, None, f"not posed (the found gain reaches {reached:.3g} on its matrix)"
+    bound = None
+    if s.gain_bound is not None:
+        tx, ty, _ = scaled.scales()
+        bound = (float(s.gain_bound), np.diag(tx * tx), np.diag(ty * ty))
+    step = eliminated.least_norm_gain(
+        structure,
+        P,
+        scalars,
+        min(delta, -reached / 2),
+        X,
+        min(delta, float(v.tau)) if tau_free else None,
+        bound,
+    )
+    if step.Ls is None:
+        return None, None, f"not solved (CVXOPT status {step.status}, not checked)"
+    if s.form == "dilated":
+        assert X is not None
+        values = replace(v, N=X.T @ step.Ls)
+    else:
+        values = replace(v, Y=P @ step.Ls, tau=step.tau if tau_free else v.tau)
+    said = "solved" if step.status == "optimal" else f"CVXOPT's last iterate ({step.status})"
+    return _checked(c, values, common), values, said
+
+
+def _fixed_p_picos(
     c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
 ):
     import picos
