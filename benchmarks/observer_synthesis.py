@@ -4,9 +4,12 @@ Each run is the whole :func:`bgc.synthesis.observer.design` (pose, solve, recove
 every independent check; one BLAS thread, as ``design`` always runs) on a seeded random plant,
 by three routes in one process: bgc's default (the projection lemma's eliminated LMI solved by
 CVXOPT directly, :mod:`bgc.synthesis.eliminated`), and the full LMI posed in picos and solved
-by CVXOPT or by bgc's Clarabel interface (``eliminated.ENABLED = False``). The table gives the
-median wall time of each, the status, ``mu`` and ``||L||_2``, and the ratios of the full
-routes' times to the eliminated one's.
+by CVXOPT or by bgc's Clarabel interface (``eliminated.ENABLED = False``: the least-norm step
+is then posed in picos too). The repeats are interleaved (one run of each route in turn). The
+table ``routes`` gives the median wall time of each, the ratios of the full routes' times to
+the eliminated one's, the status, ``mu``, ``||L||_2`` and how the least-norm step was solved;
+``split`` the medians of the solve's time, the least-norm step's and the rest (the checks,
+posing, the gain) of each route.
 
 The plants and settings are those of ``benchmarks/observer_plants.py`` (seeded random plants
 with a stable ``A``, two outputs, three disturbances, one fault and a Lipschitz nonlinearity;
@@ -37,33 +40,42 @@ from bgc.synthesis import eliminated, observer
 from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import Design, Settings, design
 
+ROUTES = ("eliminated", "cvxopt", "clarabel")
 
-def timed(
-    plant: PlantData, settings: Settings, repeats: int, full: bool = False
-) -> tuple[float, Design]:
-    """Median seconds of ``repeats`` designs (``full``: the full LMI), and the last design."""
-    totals = []
-    eliminated.ENABLED = not full
+
+def run(plant: PlantData, form: str, route: str) -> tuple[float, Design]:
+    """One whole ``design()`` by a route: its wall seconds and the design."""
+    solver = "cvxopt" if route == "cvxopt" else "clarabel"
+    settings = Settings(form=form, beta=BETA, lam=LAMBDA, solver=solver)
+    eliminated.ENABLED = route == "eliminated"
     try:
-        for _ in range(repeats):
-            start = time.perf_counter()
-            found = design(plant, settings)
-            totals.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        found = design(plant, settings)
+        return time.perf_counter() - start, found
     finally:
         eliminated.ENABLED = True
-    return statistics.median(totals), found
 
 
 def _mu(found: Design) -> float | None:
     return significant(found.mu, 6) if found.mu is not None else None
 
 
-def _norm(found: Design) -> float | None:
-    return significant(float(np.linalg.norm(found.L, 2))) if found.L is not None else None
+def _norm(found: Design) -> str:
+    return f"{np.linalg.norm(found.L, 2):.3g}" if found.L is not None else "-"
+
+
+def _same(values: list[Cell]) -> Cell:
+    """One value when all agree, else all of them."""
+    return values[0] if len(set(values)) == 1 else " / ".join(str(v) for v in values)
+
+
+def _split(times: list[tuple[float, float, float]]) -> str:
+    """``solve / least-norm / rest`` (medians of the repeats) of one route."""
+    return " / ".join(f"{statistics.median(t[i] for t in times):.3f}" for i in range(3))
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Print the table; 0 if the routes agree on the verdict and on mu."""
+    """Print the tables; 0 if the routes agree on the verdict and on mu."""
     parser = plant_options(command_line("observer_synthesis", __doc__), [4, 10, 20, 40])
     parser.add_argument("--forms", nargs="+", default=["dilated", "direct", "structured"])
     parser.add_argument("--repeats", type=int, default=1)
@@ -81,55 +93,89 @@ def main(argv: list[str] | None = None) -> int:
         key, _, value = item.partition("=")
         observer.CLARABEL_SETTINGS[key] = json.loads(value)
     stamp = machine_stamp("picos", "clarabel", "cvxopt")
-    for solver in ("clarabel", "cvxopt"):  # warm-up: imports, first solves
-        for full in (False, True):
-            timed(random_plant(3, args.seed), Settings(beta=BETA, solver=solver), 1, full)
+    for form in args.forms:  # warm-up: imports, first solves
+        for route in ROUTES:
+            run(random_plant(3, args.seed), form, route)
     columns = [
         "form",
         "n",
         "eliminated s",
-        "status",
-        "mu",
-        "‖L‖",
         "picos + CVXOPT s (full)",
-        "status",
-        "mu",
-        "‖L‖",
         "ratio",
         "picos + Clarabel s (full)",
         "ratio",
-        "route",
+        "status (all three)",
+        "mu (all three)",
+        "‖L‖ eliminated / CVXOPT full",
+        "least-norm route",
+    ]
+    split_columns = [
+        "form",
+        "n",
+        "eliminated: solve / least-norm / rest s",
+        "picos + CVXOPT: solve / least-norm / rest s",
+        "picos + Clarabel: solve / least-norm / rest s",
     ]
     checks: list[bool] = []
+    splits: list[list[Cell]] = []
 
     def row(form: str, n: int) -> list[Cell]:
         plant = random_plant(n, args.seed)
-        settings = Settings(form=form, beta=BETA, lam=LAMBDA)
-        ours_total, ours = timed(plant, settings, args.repeats)
-        cells: list[Cell] = [form, n, round(ours_total, 3), ours.status, _mu(ours), _norm(ours)]
-        route = str(ours.solver.get("route", "-"))
-        if n > args.full_max_n:
-            return [*cells, "skipped", None, None, None, None, "skipped", None, route]
-        cvxopt = Settings(form=form, beta=BETA, lam=LAMBDA, solver="cvxopt")
-        ref_total, ref = timed(plant, cvxopt, args.repeats, full=True)
-        cl_total, cl = timed(plant, settings, args.repeats, full=True)
+        routes = ROUTES if n <= args.full_max_n else ROUTES[:1]
+        totals: dict[str, list[float]] = {route: [] for route in routes}
+        parts: dict[str, list[tuple[float, float, float]]] = {route: [] for route in routes}
+        last: dict[str, Design] = {}
+        for _ in range(args.repeats):  # interleaved, so that load affects every route alike
+            for route in routes:
+                seconds, found = run(plant, form, route)
+                totals[route].append(seconds)
+                rest = seconds - found.solve_seconds - found.least_norm_seconds
+                parts[route].append((found.solve_seconds, found.least_norm_seconds, rest))
+                last[route] = found
+        median = {route: statistics.median(totals[route]) for route in routes}
+        ours = last["eliminated"]
+        ln_route = ",".join(sorted(set(ours.least_norm.get("routes", {}).values()))) or None
+        splits.append([form, n, *(_split(parts[route]) for route in routes)])
+        if len(routes) == 1:
+            splits[-1] += ["skipped", "skipped"]
+            return [
+                form,
+                n,
+                round(median["eliminated"], 3),
+                "skipped",
+                None,
+                "skipped",
+                None,
+                ours.status,
+                _mu(ours),
+                _norm(ours),
+                ln_route,
+            ]
+        ref, cl = last["cvxopt"], last["clarabel"]
         checks.append(ref.status == ours.status == cl.status)
         if ref.mu is not None and ours.mu is not None:
             checks.append(abs(ours.mu**2 - ref.mu**2) <= 1e-5 * max(1.0, ref.mu**2))
+        mus = [_mu(d) for d in (ours, ref, cl)]
+        numbers = [m for m in mus if m is not None]
+        if len(numbers) == 3 and max(numbers) - min(numbers) <= 2e-6 * max(numbers):
+            mus = mus[:1]  # the same to solver accuracy
         return [
-            *cells,
-            round(ref_total, 3),
-            ref.status,
-            _mu(ref),
-            _norm(ref),
-            round(ref_total / ours_total, 1),
-            round(cl_total, 3),
-            round(cl_total / ours_total, 1),
-            route,
+            form,
+            n,
+            round(median["eliminated"], 3),
+            round(median["cvxopt"], 3),
+            round(median["cvxopt"] / median["eliminated"], 1),
+            round(median["clarabel"], 3),
+            round(median["clarabel"] / median["eliminated"], 1),
+            _same([d.status for d in (ours, ref, cl)]),
+            _same(mus),
+            f"{_norm(ours)} / {_norm(ref)}",
+            ln_route,
         ]
 
     rows = (row(form, n) for form in args.forms for n in args.n)
-    save(args, argv, stamp, [table("routes", columns, rows)])
+    routes_table = table("routes", columns, rows)
+    save(args, argv, stamp, [routes_table, table("split", split_columns, splits)])
     return 0 if all(checks) else 1
 
 

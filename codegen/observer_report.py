@@ -134,6 +134,7 @@ def _least_norm(record: dict[str, Any]) -> dict[str, Any] | None:
         "applied": bool(record["applied"]),
         **{key: float(record[key]) for key in norms},
         "steps": dict(record["steps"]),
+        "routes": dict(record["routes"]),
     }
 
 

@@ -835,14 +835,13 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     )
     routes: dict[str, str] = {}
     for name, step in chain:
-        routes[name] = "picos"
         try:
-            if name == "fixed_p":
-                candidate, values, said, routes[name] = step(c, best, best_values, delta, common)
-            else:
-                candidate, values, said = step(c, best, best_values, delta, common)
+            candidate, values, said, routes[name], earlier = step(
+                c, best, best_values, delta, common
+            )
         except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
             candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
+            routes[name], earlier = "picos", None
         if candidate is not None and candidate.L is not None and candidate.certified:
             if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
                 c.scaling.gain_to_balanced(best.L)  # type: ignore[arg-type]
@@ -853,7 +852,9 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
                 said = "certified, not smaller"
         elif candidate is not None:
             said = f"does not certify ({candidate.status}: {candidate.reason})"
-        steps[name] = said
+        steps[name] = (
+            said if earlier is None else f"{said}; the dense CVXOPT step before: {earlier}"
+        )
     assert best.L is not None
     record = {
         "applied": best is not found,
@@ -908,7 +909,7 @@ def _normalised_step(
     if tau is not None:
         problem += tau >= delta
     problem.minimize = bound
-    return _solved_step(c, problem, values, common)
+    return (*_solved_step(c, problem, values, common), "picos", None)
 
 
 def _fixed_p_step(
@@ -917,24 +918,21 @@ def _fixed_p_step(
     """The fixed-P step: the small dense SDP in the gain alone (:func:`_fixed_p_cvxopt`)
     first; the same problem posed in picos (:func:`_fixed_p_picos`) when that gives no
     certified gain. Returns the checked design, its values, what happened and the route
-    (``"cvxopt"`` or ``"picos"``)."""
+    (``"cvxopt"`` or ``"picos"``), and, when picos ran after the dense step, what that gave.
+    """
     from . import eliminated
 
-    fast = None
+    earlier = None
     if eliminated.ENABLED and c.settings.form in eliminated.FORMS:
         try:
-            fast = _fixed_p_cvxopt(c, found, v, delta, common)
+            candidate, values, earlier = _fixed_p_cvxopt(c, found, v, delta, common)
         except (ValueError, np.linalg.LinAlgError) as exc:
-            fast = None, None, f"failed ({type(exc).__name__}: {exc})"
-        candidate, values, said = fast
+            candidate, values, earlier = None, None, f"failed ({type(exc).__name__}: {exc})"
         if candidate is not None and candidate.certified:
-            return candidate, values, said, "cvxopt"
+            return candidate, values, earlier, "cvxopt", None
         if candidate is not None:
-            said = f"does not certify ({candidate.status}: {candidate.reason})"
-    candidate, values, picos_said = _fixed_p_picos(c, found, v, delta, common)
-    if fast is not None:
-        picos_said = f"{picos_said} (the dense CVXOPT step: {said})"
-    return candidate, values, picos_said, "picos"
+            earlier = f"does not certify ({candidate.status}: {candidate.reason})"
+    return (*_fixed_p_picos(c, found, v, delta, common), "picos", earlier)
 
 
 def _fixed_p_cvxopt(

@@ -388,6 +388,7 @@ def test_least_norm_gain_is_smaller_and_still_certified(tmp_path: Path):
         "balanced_norm_solved",
         "balanced_norm",
         "steps",
+        "routes",
     }
     assert "observer_least_norm" in json.loads((out / "timings.json").read_text())["stages_s"]
 
