@@ -356,7 +356,9 @@ class Solution:
     status: str  # CVXOPT's: "optimal", "primal infeasible", "dual infeasible", "unknown"
     P: np.ndarray | None
     scalars: dict[str, float]
-    #: the dual matrices of the LMIs (a Farkas vector when the problem is infeasible)
+    #: the dual matrices of the LMIs (a Farkas vector when the problem is infeasible), in the
+    #: order of :func:`coefficient_matrices`; ``extra["bound_duals"]`` those of the scalars'
+    #: bounds, by name
     duals: tuple[np.ndarray, ...] = ()
     seconds: float = 0.0
     iterations: int = 0
@@ -407,9 +409,11 @@ def solve(
         return Solution("error", None, {}, seconds=seconds, error=failure)
     status = result["status"]
     duals = tuple(np.array(z) for z in result["zs"]) if result.get("zs") is not None else ()
+    linear = np.array(result["zl"]).ravel() if rows and result.get("zl") is not None else []
+    extra = {"bound_duals": {s.scalars[index]: float(z) for (index, _), z in zip(rows, linear)}}
     iterations = int(result.get("iterations", 0))
     if result["x"] is None:
-        return Solution(status, None, {}, duals, seconds, iterations)
+        return Solution(status, None, {}, duals, seconds, iterations, extra=extra)
     z = np.array(result["x"]).ravel()
     P = np.zeros((n, n))
     iu, ju = _svec_pairs(n)
@@ -584,6 +588,65 @@ def _gain_columns(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return term.reshape(-1, m * m).T
 
 
+def _without_constant_rows(
+    M0: np.ndarray, U: np.ndarray, V: np.ndarray, F_tau: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The LMI ``M0 + He(U Ls V) + tau F_tau <= -margin I`` with its constant rows (no
+    variable enters them: the ``p`` row of ``P P``'s Schur factor, psi's ``h`` row, ...)
+    eliminated by the exact Schur complement: with ``M = [[A(x), B], [B^T, D]]``, ``B`` and
+    ``D`` constant and ``D + margin I < 0``, ``M <= -margin I`` exactly when ``A(x) - B (D +
+    margin I)^-1 B^T <= -margin I``. Unchanged when there is no such row or ``D + margin I``
+    is not negative definite (the LMI then has no solution, and the solver says so)."""
+    variable = np.any(U != 0, axis=1) | np.any(V != 0, axis=0) | np.any(F_tau != 0, axis=1)
+    if variable.all():
+        return M0, U, V, F_tau
+    fixed = ~variable
+    D = M0[np.ix_(fixed, fixed)] + margin * np.eye(int(fixed.sum()))
+    if not float(np.linalg.eigvalsh((D + D.T) / 2).max()) < 0:
+        return M0, U, V, F_tau
+    B = M0[np.ix_(variable, fixed)]
+    A = M0[np.ix_(variable, variable)] - B @ np.linalg.solve(D, B.T)
+    return (A + A.T) / 2, U[variable], V[:, variable], F_tau[np.ix_(variable, variable)]
+
+
+def _primal_start(
+    start: tuple[np.ndarray, float | None],
+    count: int,
+    n: int,
+    p: int,
+    gs: list[Any],
+    hs: list[Any],
+    kwargs: dict[str, Any],
+) -> dict[str, Any] | None:
+    """CVXOPT's ``primalstart`` (``x``, ``ss``, ``sl``) at the gain and tau of ``start``
+    with ``t`` a little above its norm; None unless every slack is positive definite."""
+    import cvxopt
+
+    gain, tau = start
+    x = np.zeros(count)
+    x[: n * p] = np.asarray(gain, dtype=float).ravel()
+    x[n * p] = 1.01 * float(np.linalg.norm(gain, 2)) + 1e-12
+    if count > n * p + 1:
+        if tau is None:
+            return None
+        x[-1] = tau
+    slacks = []
+    for g, h in zip(gs, hs, strict=True):
+        size = h.size[0]
+        slack = np.array(h) - (np.array(g) @ x).reshape(size, size, order="F")
+        slack = (slack + slack.T) / 2
+        if not float(np.linalg.eigvalsh(slack).min()) > 0:
+            return None
+        slacks.append(cvxopt.matrix(slack))
+    primal: dict[str, Any] = {"x": cvxopt.matrix(x), "ss": slacks}
+    if "Gl" in kwargs:
+        linear = np.array(kwargs["hl"]).ravel() - np.array(kwargs["Gl"]) @ x
+        if not float(linear.min()) > 0:
+            return None
+        primal["sl"] = cvxopt.matrix(linear)
+    return primal
+
+
 def least_norm_gain(
     s: Structure,
     P: np.ndarray,
@@ -592,15 +655,17 @@ def least_norm_gain(
     X: np.ndarray | None = None,
     tau_floor: float | None = None,
     gain_bound: tuple[float, np.ndarray, np.ndarray] | None = None,
+    start: tuple[np.ndarray, float | None] | None = None,
 ) -> GainStep:
     """The gain ``Ls`` of least ``||Ls||_2`` for which the full LMI at fixed ``P`` (``X``),
     gamma and eps is ``<= -margin I``: a small dense SDP solved by CVXOPT directly.
 
     Minimise ``t`` over ``z = (Ls, t[, tau])`` (``n p + 1`` or ``n p + 2`` variables) subject
     to ``M0 + He(U Ls V) + tau F_tau <= -margin I`` (:func:`gain_map`) and ``[[t I, Ls],
-    [Ls^T, t I]] >= 0``, ``tau >= tau_floor`` when the structure has a free tau. The first
-    block is divided by its largest coefficient (a positive factor changes no solution; the
-    margin is divided alike).
+    [Ls^T, t I]] >= 0``, ``tau >= tau_floor`` when the structure has a free tau. The rows no
+    variable enters are first taken out by their exact Schur complement
+    (:func:`_without_constant_rows`), and the LMI block is divided by its largest coefficient
+    (a positive factor changes no solution; the margin is divided alike).
 
     Parameters
     ----------
@@ -619,6 +684,10 @@ def least_norm_gain(
     gain_bound : (float, numpy.ndarray, numpy.ndarray), optional
         ``(b, Wx, Wy)``: also ``[[b Wx, P Ls], [Ls^T P, b Wy]] >= 0`` (direct and structured
         forms: the user's ``||L|| <= b`` with ``P >= Wx``, :func:`bgc.synthesis.observer`).
+    start : (numpy.ndarray, float or None), optional
+        A gain and tau to start from (the found one); used as CVXOPT's primal start when it
+        is strictly feasible (every slack positive definite), else ignored. From a strictly
+        feasible start the iterates stay feasible, and CVXOPT needs fewer steps.
 
     Returns
     -------
@@ -640,14 +709,16 @@ def least_norm_gain(
     n = P.shape[0]
     p = s.Lambda.shape[0] - (n if s.form == "dilated" else 0)
     M0, U, V = gain_map(s, P, scalars, X)
-    m = M0.shape[0]
     tau_free = "tau" in s.scalars
+    F_tau = s.coefficients[s.scalars.index("tau")] if tau_free else np.zeros_like(M0)
+    M0, U, V, F_tau = _without_constant_rows(M0, U, V, F_tau, margin)
+    m = M0.shape[0]
     count = n * p + 1 + int(tau_free)
     # the LMI block: columns (Ls, t, tau)
     lmi = np.zeros((m * m, count))
     lmi[:, : n * p] = _gain_columns(U, V)
     if tau_free:
-        lmi[:, -1] = s.coefficients[s.scalars.index("tau")].reshape(-1, order="F")
+        lmi[:, -1] = F_tau.reshape(-1, order="F")
     scale = max(float(np.abs(M0).max()), float(np.abs(lmi).max()), np.finfo(float).tiny)
     gs = [cvxopt.matrix(lmi / scale)]
     hs = [cvxopt.matrix((-M0 - margin * np.eye(m)) / scale)]
@@ -674,9 +745,13 @@ def least_norm_gain(
         kwargs = {"Gl": cvxopt.matrix(gl), "hl": cvxopt.matrix(np.array([-floor]))}
     c = np.zeros(count)
     c[n * p] = 1.0
-    start = time.perf_counter()
+    if start is not None:
+        primal = _primal_start(start, count, n, p, gs, hs, kwargs)
+        if primal is not None:
+            kwargs = {**kwargs, "primalstart": primal}
+    began = time.perf_counter()
     result, failure = _sdp(c, gs, hs, kwargs, GAIN_KKT_SOLVERS)
-    seconds = time.perf_counter() - start
+    seconds = time.perf_counter() - began
     if result is None:
         return GainStep("error", None, seconds=seconds, error=failure)
     iterations = int(result.get("iterations", 0))

@@ -216,9 +216,9 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
         )
     context = _Context(plant, scaled, scaling, s, nonlinear)
     fast = _eliminated_route(context, gamma_value, undetectable, bound)
-    if fast is not None:  # the gain eliminated (synthesis/eliminated.py), certified
-        result, values, delta = fast
-        if s.least_norm:
+    if fast is not None:  # the gain eliminated (synthesis/eliminated.py): certified, or
+        result, values, delta = fast  # infeasible with a verified certificate
+        if s.least_norm and values is not None:
             result = _least_norm(context, result, values, delta)
         return _sampled(result, dt)
     result, solution = _solve_and_check(context, gamma_value, undetectable, bound)
@@ -314,7 +314,7 @@ def _solve_and_check(
 
 def _eliminated_route(
     c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...], bound: float
-) -> tuple[Design, forms.Values, float] | None:
+) -> tuple[Design, forms.Values | None, float] | None:
     """A certified design from the eliminated LMI (:mod:`bgc.synthesis.eliminated`), its
     values in balanced coordinates and the delta used; None when there is none.
 
@@ -324,10 +324,12 @@ def _eliminated_route(
     the projection lemma's conditions for the very LMI the full route poses (its ``p`` row
     differs by the congruence ``diag(Tx)``, which changes no sign). The gain recovered in
     closed form goes through :func:`_checked`, the full route's checks in the user's units,
-    with the same strictness retries. Anything but a certified design (a form or setting the
-    elimination does not cover, an infeasible or undecided solve, a failed check) returns
-    None: the full LMI is then posed and decides, with its verified Farkas certificates, so
-    an ``infeasible`` verdict never rests on this route.
+    with the same strictness retries. An infeasible eliminated problem gives an
+    ``infeasible`` design only when CVXOPT's Farkas vector, mapped to the full LMI, passes
+    bgc's own check (:func:`_eliminated_infeasible`). Anything else (a form or setting the
+    elimination does not cover, an undecided solve, a certificate that does not verify, a
+    failed check) returns None: the full LMI is then posed and decides, with its verified
+    Farkas certificates.
     """
     from . import eliminated
 
@@ -350,6 +352,10 @@ def _eliminated_route(
             problem, {"eps": 1.0, "gamma": -1.0}, ELIM_FACTOR * strictness, bounds
         )
         seconds += found.seconds
+        if found.status == "primal infeasible":
+            return _eliminated_infeasible(
+                c, structure, problem, found, gamma_value, seconds, bound, undetectable
+            )
         if found.status != "optimal" or found.P is None:
             return None
         start = time.perf_counter()
@@ -389,6 +395,94 @@ def _eliminated_route(
         if not all(check.name in ("lmi", "P") for check in result.checks if not check.passed):
             return None
     return None
+
+
+def _eliminated_infeasible(
+    c: _Context,
+    structure: Any,
+    problem: Any,
+    found: Any,
+    gamma_value: float | None,
+    seconds: float,
+    bound: float,
+    undetectable: tuple[Mode, ...],
+) -> tuple[Design, None, float] | None:
+    """An ``infeasible`` design when CVXOPT's Farkas vector of the eliminated LMIs, mapped to
+    the full LMI, passes :func:`bgc.synthesis.farkas.verify`; None otherwise.
+
+    For the eliminated LMIs ``W_b^T S(x) W_b <= 0`` (``S`` the structure's matrix) the duals
+    ``Z_b`` give ``Z_S = sum_b W_b Z_b W_b^T``, a multiplier of the full LMI ``S(x) <= 0``
+    whose products with the gain terms vanish (``W_b^T Gamma = 0`` or ``Lambda W_b = 0``).
+    ``S = T M T`` for the balanced full matrix ``M`` of :func:`bgc.synthesis.lmi.lmi`, ``T``
+    the identity but ``Tx`` on the ``p`` row, so ``Z_M = T Z_S T``; with the duals of ``P >=
+    delta I`` and of the scalars' bounds that is a candidate certificate of the full system
+    (:func:`bgc.synthesis.farkas.lmi_system`, without delta), which ``verify`` checks with
+    numpy alone, as any other. (A proof for the margin-free strict LMI: the eliminated
+    problem's margin plays no part.)
+    """
+    s = c.settings
+    if len(found.duals) != len(problem.bases) + 1:
+        return None
+    began = time.perf_counter()
+    diagonal = np.ones(structure.size)
+    start = 0
+    for name, size in structure.rows:
+        if name == "p":
+            diagonal[start : start + size] = c.scaled.scales()[0]
+        start += size
+    z_s = sum(w @ z @ w.T for w, z in zip(problem.bases, found.duals[:-1], strict=True))
+    z_m = diagonal[:, None] * z_s * diagonal[None, :]
+    bound_duals = found.extra.get("bound_duals", {})
+    tau_free = "tau" in structure.scalars
+    system = farkas.lmi_system(
+        c.scaled, s.form, s.beta, s.lam, gamma_value, c.nonlinear, tau_free, None
+    )
+    multipliers = [found.duals[-1], z_m]
+    for block in system.blocks[2:]:
+        if block.name not in bound_duals:
+            return None
+        multipliers.append(np.array([[bound_duals[block.name]]]))
+    proof = farkas.verify(system, multipliers, "cvxopt's duals on the eliminated LMIs")
+    if not proof.verified:
+        return None
+    seconds += time.perf_counter() - began
+    solver: dict[str, Any] = {
+        "name": "cvxopt",
+        "route": "eliminated",
+        "problem_status": "infeasible",
+        "backend_status": found.status,
+        "primal_status": "infeasible",
+        "dual_status": "unknown",
+        "strictness_used": s.strictness,
+        "attempts": 1,
+        "certificate": proof.record(),
+        "variables": problem.variables,
+        "wall_s": seconds,
+        "search_s": 0.0,
+    }
+    outcome = _Said(None, "cvxopt (the eliminated LMIs)", "infeasible", "infeasible")
+    reason = _no_solution_reason(c.plant, s, outcome, gamma_value, None, proof)
+    design = Design(
+        s,
+        INFEASIBLE,
+        reason,
+        lipschitz=bound,
+        unobservable=undetectable,
+        solver=solver,
+        solve_seconds=seconds,
+        scaling=c.scaling,
+    )
+    return design, None, s.strictness
+
+
+@dataclass(frozen=True)
+class _Said:
+    """What :func:`_no_solution_reason` reads of a solve's outcome."""
+
+    error: Exception | None
+    backend: str
+    problem_status: str
+    primal_status: str
 
 
 def _structure(c: _Context, gamma_value: float | None) -> Any:
@@ -975,6 +1069,7 @@ def _fixed_p_cvxopt(
         X,
         min(delta, float(v.tau)) if tau_free else None,
         bound,
+        (found_gain, float(v.tau) if tau_free else None),
     )
     if step.Ls is None:
         return None, None, f"not solved (CVXOPT status {step.status}, not checked)"

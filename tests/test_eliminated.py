@@ -186,9 +186,10 @@ def test_paper_objective_is_eliminated_too(form):
     assert fast.mu**2 - fast.gamma == pytest.approx(full.mu**2 - full.gamma, abs=1e-6)
 
 
-def test_infeasibility_is_left_to_the_full_route_and_its_certificate():
-    # gamma above 1/lambda - beta: the dilated form cannot hold (ERRATA 14); the eliminated
-    # route gives no verdict, the full LMI's verified Farkas certificate does
+def test_infeasibility_is_proven_by_a_verified_certificate_of_the_full_lmi():
+    # gamma above 1/lambda - beta: the dilated form cannot hold (ERRATA 14); CVXOPT's Farkas
+    # vector of the eliminated LMIs, mapped to the full LMI, passes bgc's own check of the
+    # full system, and the full route (its own certificate) agrees
     plant = random_plant(3, 2024)
     plant = forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
     settings = Settings(form="dilated", beta=BETA, lam=0.2)
@@ -199,9 +200,34 @@ def test_infeasibility_is_left_to_the_full_route_and_its_certificate():
     alone = eliminated.solve(eliminated.eliminate(s, plant.n), {"eps": 1.0}, 1e-7, {"eps": 0.0})
     assert alone.status == "primal infeasible"  # the eliminated problem alone: no gain
     found = design(plant, settings)
-    assert found.status == INFEASIBLE and found.solver["route"] == "full"
+    assert found.status == INFEASIBLE and found.solver["route"] == "eliminated"
     assert found.solver["certificate"]["verified"]
-    assert "Farkas certificate" in found.reason
+    assert found.solver["certificate"]["source"] == "cvxopt's duals on the eliminated LMIs"
+    assert "Farkas certificate" in found.reason and "ERRATA 14" in found.reason
+    full = _full(plant, settings)
+    assert full.status == INFEASIBLE and full.solver["route"] == "full"
+    assert full.solver["certificate"]["verified"]
+
+
+def test_an_eliminated_certificate_that_does_not_verify_leaves_the_verdict_to_the_full_route(
+    monkeypatch,
+):
+    # the same plant, CVXOPT's Farkas vector spoilt (P's multiplier dropped): bgc's check
+    # refuses it, and the full route decides
+    plant = random_plant(3, 2024)
+    plant = forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
+    solve = eliminated.solve
+
+    def spoilt(*args, **kwargs):
+        found = solve(*args, **kwargs)
+        duals = (*found.duals[:-1], 0 * found.duals[-1] + np.eye(found.duals[-1].shape[0]))
+        return eliminated.Solution(
+            found.status, found.P, found.scalars, duals, found.seconds, 0, extra=found.extra
+        )
+
+    monkeypatch.setattr(eliminated, "solve", spoilt)
+    found = design(plant, Settings(form="dilated", beta=BETA, lam=0.2))
+    assert found.status == INFEASIBLE and found.solver["route"] == "full"
 
 
 def test_badly_scaled_units_same_mu_as_the_full_route():

@@ -144,6 +144,12 @@ def test_fast_step_satisfies_the_lmi_and_matches_the_picos_optimum(form, n, seed
     assert norm <= np.linalg.norm(Ls_found, 2) * (1 + RTOL)
     reference = _picos_reference(form, plant, P, gamma, eps, margin, X, tau_floor)
     assert norm == pytest.approx(reference, rel=RTOL, abs=1e-6)
+    # started from the found gain (strictly feasible): the same optimum
+    started = eliminated.least_norm_gain(
+        s, P, {"eps": eps}, margin, X, tau_floor, start=(Ls_found, tau)
+    )
+    assert started.Ls is not None
+    assert np.linalg.norm(started.Ls, 2) == pytest.approx(reference, rel=RTOL, abs=1e-6)
 
 
 def _least_p_ls(plant, P, gamma, eps, margin):
