@@ -31,6 +31,7 @@ import json
 import statistics
 import sys
 import time
+from collections.abc import Sequence
 
 import numpy as np
 from observer_plants import BETA, LAMBDA, plant_options, random_plant
@@ -64,7 +65,7 @@ def _norm(found: Design) -> str:
     return f"{np.linalg.norm(found.L, 2):.3g}" if found.L is not None else "-"
 
 
-def _same(values: list[Cell]) -> Cell:
+def _same(values: Sequence[Cell]) -> Cell:
     """One value when all agree, else all of them."""
     return values[0] if len(set(values)) == 1 else " / ".join(str(v) for v in values)
 

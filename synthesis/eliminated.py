@@ -409,8 +409,14 @@ def solve(
         return Solution("error", None, {}, seconds=seconds, error=failure)
     status = result["status"]
     duals = tuple(np.array(z) for z in result["zs"]) if result.get("zs") is not None else ()
-    linear = np.array(result["zl"]).ravel() if rows and result.get("zl") is not None else []
-    extra = {"bound_duals": {s.scalars[index]: float(z) for (index, _), z in zip(rows, linear)}}
+    linear: list[float] = (
+        np.array(result["zl"]).ravel().tolist() if rows and result.get("zl") is not None else []
+    )
+    extra = {
+        "bound_duals": {
+            s.scalars[index]: float(z) for (index, _), z in zip(rows, linear, strict=False)
+        }
+    }
     iterations = int(result.get("iterations", 0))
     if result["x"] is None:
         return Solution(status, None, {}, duals, seconds, iterations, extra=extra)
