@@ -4,7 +4,12 @@ On the seeded random plants of ``benchmarks/observer_plants.py`` (its settings),
 :func:`bgc.synthesis.observer.design` runs with ``least_norm`` off and on; the table
 gives the whole call's wall time for each, the solve's time and the least-norm step's (both
 from the design's record), ``||L||_2`` of the solver's gain and of the reported one, and
-whether the step's gain was used.
+whether the step's gain was used. The table ``feasibility`` takes the same plants without
+disturbances (min-mu is then a feasibility problem, and the solver's P is arbitrary) and
+times each of the step's two problems on the solve's answer: the fixed-P step alone, and the
+normalised step followed by the fixed-P one, with the balanced norm ``||Ls||_2`` each gives
+(``-`` when a step gave no certified gain; the design itself runs the normalised step only
+in the direct and structured forms).
 
 Run: ``.venv/bin/python benchmarks/observer_least_norm.py [--n 4 10 20] [--forms dilated
 direct structured] [--seed 2024]``. Timings are on demand only; tests never assert on them.
@@ -12,13 +17,18 @@ direct structured] [--seed 2024]``. Timings are on demand only; tests never asse
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import replace
+from typing import Any
 
+import numpy as np
 from observer_plants import BETA, LAMBDA, plant_options, random_plant
 from record import Cell, command_line, machine_stamp, save, significant, table
 
+from bgc.synthesis import observer
+from bgc.synthesis.lmi import PlantData
 from bgc.synthesis.observer import Settings, design
 
 
@@ -68,8 +78,82 @@ def main(argv: list[str] | None = None) -> int:
         ]
 
     rows = (row(n, form) for n in args.n for form in args.forms)
-    save(args, argv, stamp, [table("least-norm", columns, rows)])
+    least = table("least-norm", columns, rows)
+    feasibility = table(
+        "feasibility",
+        [
+            "n",
+            "form",
+            "solve s",
+            "‖Ls‖ solved",
+            "fixed P: s",
+            "‖Ls‖",
+            "normalised + fixed P: s",
+            "‖Ls‖",
+        ],
+        (_feasibility_row(n, form, base, args.seed) for n in args.n for form in args.forms),
+    )
+    save(args, argv, stamp, [least, feasibility])
     return 0
+
+
+def _captured(plant: PlantData, settings: Settings) -> dict[str, Any]:
+    """What design() hands to the least-norm step: context, found design, values, delta."""
+    seen: dict[str, Any] = {}
+    step = observer._least_norm
+
+    def capture(c: Any, found: Any, v: Any, delta: float) -> Any:
+        seen.update(c=c, found=found, v=v, delta=delta)
+        return found
+
+    observer._least_norm = capture
+    try:
+        design(plant, settings)
+    finally:
+        observer._least_norm = step
+    return seen
+
+
+def _feasibility_row(n: int, form: str, base: Settings, seed: int) -> list[Cell]:
+    plant = random_plant(n, seed)
+    plant = replace(plant, D1=np.zeros((n, 0)), D2=np.zeros((plant.outputs, 0)))
+    seen = _captured(plant, replace(base, form=form))
+    if not seen:
+        return [n, form, None, None, None, None, None, None]
+    c, found, v, delta = seen["c"], seen["found"], seen["v"], seen["delta"]
+    common = dict(
+        lipschitz=found.lipschitz,
+        unobservable=found.unobservable,
+        solver=found.solver,
+        solve_seconds=found.solve_seconds,
+        scaling=c.scaling,
+    )
+
+    def norm(candidate: Any) -> float | None:
+        if candidate is None or not candidate.certified:
+            return None
+        return significant(float(np.linalg.norm(c.scaling.gain_to_balanced(candidate.L), 2)), 4)
+
+    began = time.perf_counter()
+    alone = observer._fixed_p_step(c, found, v, delta, common)[0]
+    middle = time.perf_counter()
+    normalised, values = observer._normalised_step(c, found, v, delta, common)[:2]
+    if normalised is None or not normalised.certified:
+        normalised, values = found, v
+    after = observer._fixed_p_step(c, normalised, values, delta, common)[0]
+    end = time.perf_counter()
+    if norm(after) is None or (norm(normalised) or math.inf) < (norm(after) or math.inf):
+        after = normalised
+    return [
+        n,
+        form,
+        round(found.solve_seconds, 3),
+        norm(found),
+        round(middle - began, 3),
+        norm(alone),
+        round(end - middle, 3),
+        norm(after),
+    ]
 
 
 if __name__ == "__main__":
