@@ -54,6 +54,11 @@ RETRY_FACTOR = 100.0
 #: The eliminated route poses its LMIs with the margin ELIM_FACTOR * delta, so that the
 #: recovered gain can make the full LMI < -(ELIM_FACTOR - 1) delta I (exact arithmetic).
 ELIM_FACTOR = 2.0
+#: The eliminated route's infeasibility certificate is checked only for full LMIs of at most
+#: this many variables (the dilated form up to n = 20); above, the full route decides. The
+#: check's cost grows fast with the size: at n = 40 (dilated, 2501 variables) it took 822 s
+#: on a loaded machine and did not verify (radius 8e8), after a 21 s eliminated solve.
+CERTIFY_MAX_VARIABLES = 700
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
 #: A sampled detector is warned about when max|eig(A - L C)| * dt exceeds this: the fastest
@@ -422,6 +427,10 @@ def _eliminated_infeasible(
     """
     s = c.settings
     if len(found.duals) != len(problem.bases) + 1:
+        return None
+    n, p = c.scaled.n, c.scaled.outputs
+    full = n * (n + 1) // 2 + (n * n + n * p if s.form == "dilated" else n * p)
+    if full + len(structure.scalars) > CERTIFY_MAX_VARIABLES:
         return None
     began = time.perf_counter()
     diagonal = np.ones(structure.size)
