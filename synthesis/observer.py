@@ -916,8 +916,8 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     normalised step runs for feasibility problems (no disturbances) and the ``paper``
     objective; at min-mu's optimum with disturbances P is pinned by eps, and the step, as
     large as the solve, gained nothing measurable (benchmarks/observer_least_norm.py). The
-    fixed-P step is a small dense SDP
-    solved by CVXOPT directly, picos its fallback (:func:`_fixed_p_step`).
+    fixed-P step is a small dense SDP solved by CVXOPT directly, picos its fallback
+    (:func:`_fixed_p_step`).
     """
     began = time.perf_counter()
     s = c.settings
