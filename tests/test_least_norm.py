@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import picos
@@ -137,7 +138,7 @@ def test_fast_step_satisfies_the_lmi_and_matches_the_picos_optimum(form, n, seed
     ours = _hand_lmi(form, plant, P, step.Ls, gamma, eps, X, step.tau)
     assert np.linalg.eigvalsh(ours).max() < 0
     if step.tau is not None:
-        assert step.tau >= tau_floor * (1 - RTOL)
+        assert tau_floor is not None and step.tau >= tau_floor * (1 - RTOL)
     # its norm is the bound t, no larger than the found gain's, and the picos optimum
     norm = np.linalg.norm(step.Ls, 2)
     assert norm <= step.t * (1 + RTOL)
@@ -215,7 +216,7 @@ observer: {form: %s}
 
 def _captured(monkeypatch, data, settings):
     """The design's arguments of the least-norm step (context, found design, values, delta)."""
-    seen = {}
+    seen: dict[str, Any] = {}
 
     def capture(c, found, v, delta):
         seen.update(c=c, found=found, v=v, delta=delta)
