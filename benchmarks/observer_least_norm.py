@@ -6,10 +6,9 @@ gives the whole call's wall time for each, the solve's time and the least-norm s
 from the design's record), ``||L||_2`` of the solver's gain and of the reported one, and
 whether the step's gain was used. The table ``feasibility`` takes the same plants without
 disturbances (min-mu is then a feasibility problem, and the solver's P is arbitrary) and
-times each of the step's two problems on the solve's answer: the fixed-P step alone, and the
-normalised step followed by the fixed-P one, with the balanced norm ``||Ls||_2`` each gives
-(``-`` when a step gave no certified gain; the design itself runs the normalised step only
-in the direct and structured forms).
+times, on the solve's answer, the fixed-P step alone and the whole least-norm step (the
+normalised problem, then the fixed-P one from the better of its answer and the solve's), with
+the balanced norm ``||Ls||_2`` each gives (``-`` when a step gave no certified gain).
 
 Run: ``.venv/bin/python benchmarks/observer_least_norm.py [--n 4 10 20] [--forms dilated
 direct structured] [--seed 2024]``. Timings are on demand only; tests never assert on them.
@@ -17,7 +16,6 @@ direct structured] [--seed 2024]``. Timings are on demand only; tests never asse
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from dataclasses import replace
@@ -137,13 +135,9 @@ def _feasibility_row(n: int, form: str, base: Settings, seed: int) -> list[Cell]
     began = time.perf_counter()
     alone = observer._fixed_p_step(c, found, v, delta, common)[0]
     middle = time.perf_counter()
-    normalised, values = observer._normalised_step(c, found, v, delta, common)[:2]
-    if normalised is None or not normalised.certified:
-        normalised, values = found, v
-    after = observer._fixed_p_step(c, normalised, values, delta, common)[0]
+    after = observer._least_norm(c, found, v, delta)  # the chain: normalised, then fixed P
     end = time.perf_counter()
-    if norm(after) is None or (norm(normalised) or math.inf) < (norm(after) or math.inf):
-        after = normalised
+    assert set(after.least_norm["steps"]) == {"normalised", "fixed_p"}
     return [
         n,
         form,
