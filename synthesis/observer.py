@@ -54,6 +54,11 @@ RETRY_FACTOR = 100.0
 #: The eliminated route poses its LMIs with the margin ELIM_FACTOR * delta, so that the
 #: recovered gain can make the full LMI < -(ELIM_FACTOR - 1) delta I (exact arithmetic).
 ELIM_FACTOR = 2.0
+#: The eliminated route's infeasibility certificate is checked only for full LMIs of at most
+#: this many variables (the dilated form up to n = 20); above, the full route decides. The
+#: check's cost grows fast with the size: at n = 40 (dilated, 2501 variables) it took 822 s
+#: on a loaded machine and did not verify (radius 8e8), after a 21 s eliminated solve.
+CERTIFY_MAX_VARIABLES = 700
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
 #: A sampled detector is warned about when max|eig(A - L C)| * dt exceeds this: the fastest
@@ -216,9 +221,9 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
         )
     context = _Context(plant, scaled, scaling, s, nonlinear)
     fast = _eliminated_route(context, gamma_value, undetectable, bound)
-    if fast is not None:  # the gain eliminated (synthesis/eliminated.py), certified
-        result, values, delta = fast
-        if s.least_norm:
+    if fast is not None:  # the gain eliminated (synthesis/eliminated.py): certified, or
+        result, values, delta = fast  # infeasible with a verified certificate
+        if s.least_norm and values is not None:
             result = _least_norm(context, result, values, delta)
         return _sampled(result, dt)
     result, solution = _solve_and_check(context, gamma_value, undetectable, bound)
@@ -314,7 +319,7 @@ def _solve_and_check(
 
 def _eliminated_route(
     c: _Context, gamma_value: float | None, undetectable: tuple[Mode, ...], bound: float
-) -> tuple[Design, forms.Values, float] | None:
+) -> tuple[Design, forms.Values | None, float] | None:
     """A certified design from the eliminated LMI (:mod:`bgc.synthesis.eliminated`), its
     values in balanced coordinates and the delta used; None when there is none.
 
@@ -324,21 +329,19 @@ def _eliminated_route(
     the projection lemma's conditions for the very LMI the full route poses (its ``p`` row
     differs by the congruence ``diag(Tx)``, which changes no sign). The gain recovered in
     closed form goes through :func:`_checked`, the full route's checks in the user's units,
-    with the same strictness retries. Anything but a certified design (a form or setting the
-    elimination does not cover, an infeasible or undecided solve, a failed check) returns
-    None: the full LMI is then posed and decides, with its verified Farkas certificates, so
-    an ``infeasible`` verdict never rests on this route.
+    with the same strictness retries. An infeasible eliminated problem gives an
+    ``infeasible`` design only when CVXOPT's Farkas vector, mapped to the full LMI, passes
+    bgc's own check (:func:`_eliminated_infeasible`). Anything else (a form or setting the
+    elimination does not cover, an undecided solve, a certificate that does not verify, a
+    failed check) returns None: the full LMI is then posed and decides, with its verified
+    Farkas certificates.
     """
     from . import eliminated
 
     s = c.settings
     if not eliminated.ENABLED or s.form not in eliminated.FORMS or s.gain_bound is not None:
         return None
-    tx, ty, td = c.scaled.scales()
-    weights = eliminated.Weights(x=np.diag(tx * tx), y=np.diag(ty * ty), d=np.diag(td * td))
-    structure = eliminated.structure(
-        s.form, c.scaled, s.beta, s.lam, gamma_value, c.nonlinear, weights
-    )
+    structure = _structure(c, gamma_value)
     if gamma_value is None and "gamma" not in structure.scalars:
         return None  # gamma enters nowhere: the full problem reports it unbounded
     problem = eliminated.eliminate(structure, c.scaled.n)
@@ -354,6 +357,10 @@ def _eliminated_route(
             problem, {"eps": 1.0, "gamma": -1.0}, ELIM_FACTOR * strictness, bounds
         )
         seconds += found.seconds
+        if found.status == "primal infeasible":
+            return _eliminated_infeasible(
+                c, structure, problem, found, gamma_value, seconds, bound, undetectable
+            )
         if found.status != "optimal" or found.P is None:
             return None
         start = time.perf_counter()
@@ -393,6 +400,109 @@ def _eliminated_route(
         if not all(check.name in ("lmi", "P") for check in result.checks if not check.passed):
             return None
     return None
+
+
+def _eliminated_infeasible(
+    c: _Context,
+    structure: Any,
+    problem: Any,
+    found: Any,
+    gamma_value: float | None,
+    seconds: float,
+    bound: float,
+    undetectable: tuple[Mode, ...],
+) -> tuple[Design, None, float] | None:
+    """An ``infeasible`` design when CVXOPT's Farkas vector of the eliminated LMIs, mapped to
+    the full LMI, passes :func:`bgc.synthesis.farkas.verify`; None otherwise.
+
+    For the eliminated LMIs ``W_b^T S(x) W_b <= 0`` (``S`` the structure's matrix) the duals
+    ``Z_b`` give ``Z_S = sum_b W_b Z_b W_b^T``, a multiplier of the full LMI ``S(x) <= 0``
+    whose products with the gain terms vanish (``W_b^T Gamma = 0`` or ``Lambda W_b = 0``).
+    ``S = T M T`` for the balanced full matrix ``M`` of :func:`bgc.synthesis.lmi.lmi`, ``T``
+    the identity but ``Tx`` on the ``p`` row, so ``Z_M = T Z_S T``; with the duals of ``P >=
+    delta I`` and of the scalars' bounds that is a candidate certificate of the full system
+    (:func:`bgc.synthesis.farkas.lmi_system`, without delta), which ``verify`` checks with
+    numpy alone, as any other. (A proof for the margin-free strict LMI: the eliminated
+    problem's margin plays no part.)
+    """
+    s = c.settings
+    if len(found.duals) != len(problem.bases) + 1:
+        return None
+    n, p = c.scaled.n, c.scaled.outputs
+    full = n * (n + 1) // 2 + (n * n + n * p if s.form == "dilated" else n * p)
+    if full + len(structure.scalars) > CERTIFY_MAX_VARIABLES:
+        return None
+    began = time.perf_counter()
+    diagonal = np.ones(structure.size)
+    start = 0
+    for name, size in structure.rows:
+        if name == "p":
+            diagonal[start : start + size] = c.scaled.scales()[0]
+        start += size
+    z_s = sum(w @ z @ w.T for w, z in zip(problem.bases, found.duals[:-1], strict=True))
+    z_m = diagonal[:, None] * z_s * diagonal[None, :]
+    bound_duals = found.extra.get("bound_duals", {})
+    tau_free = "tau" in structure.scalars
+    system = farkas.lmi_system(
+        c.scaled, s.form, s.beta, s.lam, gamma_value, c.nonlinear, tau_free, None
+    )
+    multipliers = [found.duals[-1], z_m]
+    for block in system.blocks[2:]:
+        if block.name not in bound_duals:
+            return None
+        multipliers.append(np.array([[bound_duals[block.name]]]))
+    proof = farkas.verify(system, multipliers, "cvxopt's duals on the eliminated LMIs")
+    if not proof.verified:
+        return None
+    seconds += time.perf_counter() - began
+    solver: dict[str, Any] = {
+        "name": "cvxopt",
+        "route": "eliminated",
+        "problem_status": "infeasible",
+        "backend_status": found.status,
+        "primal_status": "infeasible",
+        "dual_status": "unknown",
+        "strictness_used": s.strictness,
+        "attempts": 1,
+        "certificate": proof.record(),
+        "variables": problem.variables,
+        "wall_s": seconds,
+        "search_s": 0.0,
+    }
+    outcome = _Said(None, "cvxopt (the eliminated LMIs)", "infeasible", "infeasible")
+    reason = _no_solution_reason(c.plant, s, outcome, gamma_value, None, proof)
+    design = Design(
+        s,
+        INFEASIBLE,
+        reason,
+        lipschitz=bound,
+        unobservable=undetectable,
+        solver=solver,
+        solve_seconds=seconds,
+        scaling=c.scaling,
+    )
+    return design, None, s.strictness
+
+
+@dataclass(frozen=True)
+class _Said:
+    """What :func:`_no_solution_reason` reads of a solve's outcome."""
+
+    error: Exception | None
+    backend: str
+    problem_status: str
+    primal_status: str
+
+
+def _structure(c: _Context, gamma_value: float | None) -> Any:
+    """The eliminated route's :class:`~bgc.synthesis.eliminated.Structure` of the balanced
+    LMI (the weights ``W_x = Tx^2``, ``W_y = Ty^2``, ``W_d = Td^2``)."""
+    from . import eliminated
+
+    s = c.settings
+    tx, ty, td = c.scaled.scales()
+    weights = eliminated.Weights(x=np.diag(tx * tx), y=np.diag(ty * ty), d=np.diag(td * td))
+    return eliminated.structure(s.form, c.scaled, s.beta, s.lam, gamma_value, c.nonlinear, weights)
 
 
 def _complex(z: complex) -> str:
@@ -805,7 +915,9 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     most half the margin the found matrix reaches, so that the found gain is inside). The
     normalised step runs for feasibility problems (no disturbances) and the ``paper``
     objective; at min-mu's optimum with disturbances P is pinned by eps, and the step, as
-    large as the solve, gained nothing measurable (benchmarks/observer_least_norm.py).
+    large as the solve, gained nothing measurable (benchmarks/observer_least_norm.py). The
+    fixed-P step is a small dense SDP solved by CVXOPT directly, picos its fallback
+    (:func:`_fixed_p_step`).
     """
     began = time.perf_counter()
     s = c.settings
@@ -826,11 +938,15 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
         if not c.plant.disturbances or s.objective != "min-mu"
         else (("fixed_p", _fixed_p_step),)
     )
+    routes: dict[str, str] = {}
     for name, step in chain:
         try:
-            candidate, values, said = step(c, best, best_values, delta, common)
+            candidate, values, said, routes[name], earlier = step(
+                c, best, best_values, delta, common
+            )
         except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
             candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
+            routes[name], earlier = "picos", None
         if candidate is not None and candidate.L is not None and candidate.certified:
             if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
                 c.scaling.gain_to_balanced(best.L)  # type: ignore[arg-type]
@@ -841,7 +957,9 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
                 said = "certified, not smaller"
         elif candidate is not None:
             said = f"does not certify ({candidate.status}: {candidate.reason})"
-        steps[name] = said
+        steps[name] = (
+            said if earlier is None else f"{said}; the dense CVXOPT step before: {earlier}"
+        )
     assert best.L is not None
     record = {
         "applied": best is not found,
@@ -850,6 +968,7 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
         "norm": _norm(best.L),
         "balanced_norm": _norm(c.scaling.gain_to_balanced(best.L)),
         "steps": steps,
+        "routes": routes,
     }
     return replace(best, least_norm=record, least_norm_seconds=time.perf_counter() - began)
 
@@ -895,10 +1014,86 @@ def _normalised_step(
     if tau is not None:
         problem += tau >= delta
     problem.minimize = bound
-    return _solved_step(c, problem, values, common)
+    return (*_solved_step(c, problem, values, common), "picos", None)
 
 
 def _fixed_p_step(
+    c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
+):
+    """The fixed-P step: the small dense SDP in the gain alone (:func:`_fixed_p_cvxopt`)
+    first; the same problem posed in picos (:func:`_fixed_p_picos`) when that gives no
+    certified gain. Returns the checked design, its values, what happened and the route
+    (``"cvxopt"`` or ``"picos"``), and, when picos ran after the dense step, what that gave.
+    """
+    from . import eliminated
+
+    earlier = None
+    if eliminated.ENABLED and c.settings.form in eliminated.FORMS:
+        try:
+            candidate, values, earlier = _fixed_p_cvxopt(c, found, v, delta, common)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            candidate, values, earlier = None, None, f"failed ({type(exc).__name__}: {exc})"
+        if candidate is not None and candidate.certified:
+            return candidate, values, earlier, "cvxopt", None
+        if candidate is not None:
+            earlier = f"does not certify ({candidate.status}: {candidate.reason})"
+    return (*_fixed_p_picos(c, found, v, delta, common), "picos", earlier)
+
+
+def _fixed_p_cvxopt(
+    c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
+):
+    """The fixed-P step on the eliminated route's structure: P (X), gamma and eps fixed, the
+    full LMI ``M0 + He(U Ls V) (+ tau F_tau) <= -margin I`` is affine in the gain ``Ls``
+    (:func:`bgc.synthesis.eliminated.gain_map`), a dense SDP in ``n p + 1`` (``+ tau``)
+    variables solved by CVXOPT directly (:func:`bgc.synthesis.eliminated.least_norm_gain`).
+    The margin is at most half the one the found gain reaches on that matrix."""
+    from . import eliminated
+
+    s, scaled = c.settings, c.scaled
+    if s.gain_bound is not None and s.form == "dilated":
+        return None, None, "not posed (a gain bound in the dilated form)"
+    gamma_value = float(v.gamma) if s.objective == "min-mu" else None
+    structure = _structure(c, gamma_value)
+    P = np.asarray(v.P, dtype=float)
+    X = np.asarray(v.X, dtype=float) if s.form == "dilated" else None
+    scalars = {"eps": float(v.eps), "gamma": float(v.gamma)}
+    M0, U, V = eliminated.gain_map(structure, P, scalars, X)
+    found_gain = _gain(s, v)
+    term = U @ found_gain @ V
+    matrix = M0 + term + term.T
+    tau_free = "tau" in structure.scalars
+    if tau_free:
+        matrix = matrix + float(v.tau) * structure.coefficients[structure.scalars.index("tau")]
+    reached = float(np.linalg.eigvalsh((matrix + matrix.T) / 2).max())
+    if not reached < 0:
+        return None, None, f"not posed (the found gain reaches {reached:.3g} on its matrix)"
+    bound = None
+    if s.gain_bound is not None:
+        tx, ty, _ = scaled.scales()
+        bound = (float(s.gain_bound), np.diag(tx * tx), np.diag(ty * ty))
+    step = eliminated.least_norm_gain(
+        structure,
+        P,
+        scalars,
+        min(delta, -reached / 2),
+        X,
+        min(delta, float(v.tau)) if tau_free else None,
+        bound,
+        (found_gain, float(v.tau) if tau_free else None),
+    )
+    if step.Ls is None:
+        return None, None, f"not solved (CVXOPT status {step.status}, not checked)"
+    if s.form == "dilated":
+        assert X is not None
+        values = replace(v, N=X.T @ step.Ls)
+    else:
+        values = replace(v, Y=P @ step.Ls, tau=step.tau if tau_free else v.tau)
+    said = "solved" if step.status == "optimal" else f"CVXOPT's last iterate ({step.status})"
+    return _checked(c, values, common), values, said
+
+
+def _fixed_p_picos(
     c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
 ):
     import picos
