@@ -190,7 +190,7 @@ def test_the_fault_profiles():
     from bgc.simulation.signals import profile, profile_at
 
     t = np.array([0.0, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0])
-    events = {
+    events: dict[str, tuple[FaultEvent, list[float]]] = {
         "step": (FaultEvent("f", "fault", "step", 1.0, size=2.0), [0, 2, 2, 2, 2, 2, 2]),
         "pulse": (
             FaultEvent("f", "fault", "pulse", 1.0, size=2.0, width=1.0),
@@ -210,9 +210,9 @@ def test_the_fault_profiles():
     from bgc.bondgraph.model import TIME
 
     wave = FaultEvent("f", "fault", "expression", 2.0, expression=sympy.sin(TIME))
-    expected = np.where(t >= 2.0, np.sin(t), 0.0)
-    np.testing.assert_allclose(profile(wave)(t), expected)
-    np.testing.assert_allclose([profile_at(wave)(v) for v in t], expected)
+    sine = np.where(t >= 2.0, np.sin(t), 0.0)
+    np.testing.assert_allclose(profile(wave)(t), sine)
+    np.testing.assert_allclose([profile_at(wave)(v) for v in t], sine)
 
 
 NOISY = """\
