@@ -193,6 +193,19 @@ int detector_step({m}detector *det, const double *y, const double *u, double *e,
   iearr (N_ROWS: the sliding IEARRs, NaN until their window is full or without a window) and
   J_iearr (N_ROWS: their J_L over the same samples from t0), and when iearr_thresholds is not
   NULL, iearr_alarm (N_ROWS: J_iearr > threshold; 0 where J_iearr is NaN).
+
+int detector_run({m}detector *det, size_t n, const double *y, ptrdiff_t y_stride,
+    const double *u, ptrdiff_t u_stride, double *e, ptrdiff_t e_stride, double *r,
+    ptrdiff_t r_stride, double *J, ptrdiff_t J_stride, double *iearr, ptrdiff_t iearr_stride,
+    const double *thresholds, int *alarm, ptrdiff_t alarm_stride, double *J_iearr,
+    ptrdiff_t J_iearr_stride, const double *iearr_thresholds, int *iearr_alarm,
+    ptrdiff_t iearr_alarm_stride, int *outside)
+  n samples, the numbers of n calls of detector_step: row k of y is y + k*y_stride (N_OUTPUTS
+  values), of u (N_INPUTS; may be NULL when N_INPUTS is 0), of e, r, J, iearr, alarm, J_iearr,
+  iearr_alarm likewise (iearr, J_iearr may be NULL; alarm is written when thresholds is not
+  NULL, iearr_alarm when iearr_thresholds is not NULL); outside (n flags, or NULL): whether
+  the sample left the operating region. Stops at the first sample whose step fails and
+  returns its status (the samples before it are taken).
 """
 _DECLARATOR = re.compile(r"(.*?[ *])(\w+)")
 

@@ -80,6 +80,13 @@ def _array(a, width: int, what: str, n: int | None = None) -> np.ndarray:
     return a
 
 
+def _limits(values, rows: int, kind: str) -> np.ndarray:
+    limits = np.ascontiguousarray(np.asarray(values, dtype=float))
+    if limits.shape != (rows,):
+        raise ValueError(f"the {kind} thresholds need shape ({rows},), found {limits.shape}")
+    return limits
+
+
 class CResiduals:
     """The generated C functions of one model, called with numpy arrays."""
 
@@ -323,6 +330,68 @@ class CDetector:
         if limits is not None or iearr_limits is not None:
             result["fired"] = fired
         result["outside"] = np.array(self.outside > before)
+        return result
+
+    def run(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
+        """A block of n samples in one C call (``<name>_detector_run``): y (n, N_OUTPUTS),
+        u (n, N_INPUTS); ``thresholds`` as for :meth:`step`. The keys of the Python
+        ``Detector.run`` (and ``outside``, per sample), one row per sample: the numbers of n
+        calls of :meth:`step`; the detector continues from its state and keeps it."""
+        r = self._r
+        y = _array(y, r.n_outputs, "y")
+        n = len(y)
+        if n == 0:
+            raise ValueError("y has no samples")
+        u = _array(np.zeros((n, 0)) if u is None else u, r.n_inputs, "u", n)
+        given = {} if thresholds is None else thresholds
+        if not isinstance(given, Mapping):
+            given = {"earrs": given}
+        limits, iearr_limits = (
+            None if given.get(kind) is None else _limits(given[kind], r.n_rows, kind)
+            for kind in ("earrs", "iearrs")
+        )
+        rows = max(r.n_rows, 1)
+        e = np.empty((n, max(r.n_outputs, 1)))
+        res, J = np.empty((n, rows)), np.empty((n, rows))
+        iearr, J_iearr = (np.empty((n, rows)), np.empty((n, rows))) if self.window else (None, None)
+        alarm, iearr_alarm = np.zeros((n, rows), np.intc), np.zeros((n, rows), np.intc)
+        outside = np.zeros(n, np.intc)
+        ints = ctypes.POINTER(ctypes.c_int)
+        r._call(
+            "detector_run",
+            self._state,
+            n,
+            *r._rows(y),
+            *r._rows(u),
+            *r._rows(e),
+            *r._rows(res),
+            *r._rows(J),
+            r._p(iearr),
+            rows,
+            r._p(limits),
+            alarm.ctypes.data_as(ints),
+            rows,
+            r._p(J_iearr),
+            rows,
+            r._p(iearr_limits),
+            iearr_alarm.ctypes.data_as(ints),
+            rows,
+            outside.ctypes.data_as(ints),
+        )
+        k = r.n_rows
+        result = {"e": e[:, : r.n_outputs], "r": res[:, :k], "J": J[:, :k]}
+        if iearr is not None and J_iearr is not None:
+            result["iearr"], result["J_iearr"] = iearr[:, :k], J_iearr[:, :k]
+        fired = np.zeros((n, 2), dtype=bool)
+        for column, (key, flags, given_limits) in enumerate(
+            (("alarm", alarm, limits), ("alarm_iearr", iearr_alarm, iearr_limits))
+        ):
+            if given_limits is not None:
+                result[key] = flags[:, :k].astype(bool)
+                fired[:, column] = result[key].any(axis=1)
+        if limits is not None or iearr_limits is not None:
+            result["fired"] = fired
+        result["outside"] = outside.astype(bool)
         return result
 
     @property

@@ -786,11 +786,54 @@ class CModule:
                 *lines,
                 *self._unavailable("detector_init", invalid),
                 *self._unavailable("detector_step"),
+                *self._unavailable("detector_run"),
             ]
         return [
             *lines,
             *self._define("detector_init", self._init_body(invalid)),
             *self._define("detector_step", self._step_body()),
+            *self._define("detector_run", self._run_body()),
+        ]
+
+    def _run_body(self) -> list[str]:
+        """n calls of detector_step on the rows of strided arrays."""
+        m, M = self.prefix, self.macro
+        p, mi, nr = len(self.outputs), len(self.inputs), len(self.rows)
+
+        def row(name: str) -> str:
+            return f"{name} == NULL ? NULL : {name} + (ptrdiff_t)k * {name}_stride"
+
+        return [
+            "    size_t k;",
+            "    int status;",
+            f"    if (det == NULL || n == 0 || y == NULL || y_stride < {p}) return {M}EINVAL;",
+            *(
+                [f"    if (u == NULL || u_stride < {mi}) return {M}EINVAL;"]
+                if mi
+                else ["    (void)u_stride;"]
+            ),
+            f"    if (e == NULL || e_stride < {p}) return {M}EINVAL;",
+            f"    if (r == NULL || r_stride < {nr} || J == NULL || J_stride < {nr}) "
+            f"return {M}EINVAL;",
+            f"    if ((iearr != NULL && iearr_stride < {nr}) || "
+            f"(J_iearr != NULL && J_iearr_stride < {nr})) return {M}EINVAL;",
+            f"    if (thresholds != NULL && (alarm == NULL || alarm_stride < {nr})) "
+            f"return {M}EINVAL;",
+            "    if (iearr_thresholds != NULL && (iearr_alarm == NULL || "
+            f"iearr_alarm_stride < {nr})) return {M}EINVAL;",
+            "    for (k = 0; k < n; ++k) {",
+            f"        status = {m}detector_step(det, y + (ptrdiff_t)k * y_stride, "
+            f"{'u + (ptrdiff_t)k * u_stride' if mi else 'u'}, e + (ptrdiff_t)k * e_stride, "
+            "r + (ptrdiff_t)k * r_stride, J + (ptrdiff_t)k * J_stride,",
+            f"            {row('iearr')}, thresholds,",
+            "            thresholds == NULL ? NULL : alarm + (ptrdiff_t)k * alarm_stride,",
+            f"            {row('J_iearr')}, iearr_thresholds,",
+            "            iearr_thresholds == NULL ? NULL : iearr_alarm + (ptrdiff_t)k * "
+            "iearr_alarm_stride);",
+            f"        if (status != {M}OK) return status;",
+            "        if (outside != NULL) outside[k] = det->last_outside;",
+            "    }",
+            f"    return {M}OK;",
         ]
 
     def _init_body(self, invalid: str) -> list[str]:

@@ -744,3 +744,26 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     det->k += 1;
     return SINGLE_LINK_MANIPULATOR_OK;
 }
+
+int single_link_manipulator_detector_run(single_link_manipulator_detector *det, size_t n, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *e, ptrdiff_t e_stride, double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride, double *iearr, ptrdiff_t iearr_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride, double *J_iearr, ptrdiff_t J_iearr_stride, const double *iearr_thresholds, int *iearr_alarm, ptrdiff_t iearr_alarm_stride, int *outside)
+{
+    size_t k;
+    int status;
+    if (det == NULL || n == 0 || y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (e == NULL || e_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (r == NULL || r_stride < 2 || J == NULL || J_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if ((iearr != NULL && iearr_stride < 2) || (J_iearr != NULL && J_iearr_stride < 2)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (thresholds != NULL && (alarm == NULL || alarm_stride < 2)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (iearr_thresholds != NULL && (iearr_alarm == NULL || iearr_alarm_stride < 2)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    for (k = 0; k < n; ++k) {
+        status = single_link_manipulator_detector_step(det, y + (ptrdiff_t)k * y_stride, u + (ptrdiff_t)k * u_stride, e + (ptrdiff_t)k * e_stride, r + (ptrdiff_t)k * r_stride, J + (ptrdiff_t)k * J_stride,
+            iearr == NULL ? NULL : iearr + (ptrdiff_t)k * iearr_stride, thresholds,
+            thresholds == NULL ? NULL : alarm + (ptrdiff_t)k * alarm_stride,
+            J_iearr == NULL ? NULL : J_iearr + (ptrdiff_t)k * J_iearr_stride, iearr_thresholds,
+            iearr_thresholds == NULL ? NULL : iearr_alarm + (ptrdiff_t)k * iearr_alarm_stride);
+        if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
+        if (outside != NULL) outside[k] = det->last_outside;
+    }
+    return SINGLE_LINK_MANIPULATOR_OK;
+}
