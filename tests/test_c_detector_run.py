@@ -4,6 +4,7 @@ C-vs-Python tolerance; blocks that continue each other; shapes refused."""
 
 from __future__ import annotations
 
+import itertools
 import shutil
 from pathlib import Path
 
@@ -105,7 +106,7 @@ def test_run_matches_the_python_detector_run(outdirs, name):
                 theirs[key], reference, rtol=0, atol=1e-9 * np.nanmax(np.abs(reference))
             )
         J = np.nan_to_num(theirs["J"], nan=-np.inf)
-        assert np.array_equal(theirs["alarm"], J > thresholds) and theirs["alarm"].any()
+        assert np.array_equal(theirs["alarm"], thresholds < J) and theirs["alarm"].any()
         assert np.array_equal(theirs["fired"][:, 0], theirs["alarm"].any(axis=1))
         assert not theirs["fired"][:, 1].any()
 
@@ -121,10 +122,7 @@ def test_blocks_continue_each_other(outdirs):
     for cuts in ([1], [50, 51, 400], [333, 699]):
         detector = c.detector(dt, **options)
         edges = [0, *cuts, len(y)]
-        parts = [
-            detector.run(y[a:b], u[a:b], [1e-3, 1e-3])
-            for a, b in zip(edges, edges[1:], strict=False)
-        ]
+        parts = [detector.run(y[a:b], u[a:b], [1e-3, 1e-3]) for a, b in itertools.pairwise(edges)]
         for key, value in whole.items():
             np.testing.assert_array_equal(np.concatenate([p[key] for p in parts]), value)
 
