@@ -3,7 +3,8 @@
 ``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
 ``bgc observer MODEL [--form F] [--objective O] [--beta B] [--lambda LAM] [--json]``,
 ``bgc calibrate MODEL DATA [-o FILE] [--margin M] [--samples L] [--t0 K] [--form F]``,
-``bgc simulate MODEL [--scenario NAME ...] [-o OUTDIR] [--format npz|csv] [--no-plots]``,
+``bgc simulate MODEL [--scenario NAME ...] [-o OUTDIR] [--format npz|csv] [--no-plots]
+[--engine auto|python|c]``,
 ``bgc generate chain N [--velocity-sensors] [--cell-parameters]``. Exit status: 0 success,
 2 invalid input (nothing written), 3 a valid model whose problem has no solution.
 User errors are printed without a traceback; a bug in bgc keeps its traceback.
@@ -159,6 +160,13 @@ def _parser() -> argparse.ArgumentParser:
         choices=("linear", "exact"),
         default="linear",
         help="the detector's EARR and IEARR form (default linear)",
+    )
+    simulate.add_argument(
+        "--engine",
+        choices=("auto", "python", "c"),
+        default="auto",
+        help="the streaming detector: the generated C (c), the generated Python (python), or "
+        "C when a C compiler is found (auto, the default)",
     )
     simulate.add_argument("--calibration", type=Path, help="thresholds from a bgc calibrate file")
     simulate.add_argument(
@@ -370,6 +378,7 @@ def _simulate(args: argparse.Namespace) -> int:
         rtol=args.rtol,
         atol=args.atol,
         progress=_Bar(args.quiet),
+        engine=args.engine,
     )
     files = study_files(result, args.format, not args.no_plots)
     outdir = args.outdir or Path("build") / compiled.model.name / "scenarios"

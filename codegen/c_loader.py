@@ -45,6 +45,12 @@ def generated_file(outdir: Path, name: str | None, suffix: str) -> Path:
     return paths[0]
 
 
+def compiler() -> str | None:
+    """The C compiler :func:`load_c` runs: ``$CC``, else ``cc`` or ``gcc`` on the PATH (None
+    when there is none)."""
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
 def _library(source: Path, cache: Path) -> Path:
     # the source holds the pasted runtime, so a new runtime is a new key
     key = source.read_bytes() + " ".join(CFLAGS).encode()
@@ -55,11 +61,11 @@ def _library(source: Path, cache: Path) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cache) as scratch:
         built = Path(scratch) / target.name
-        compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-        if not compiler:
+        cc = compiler()
+        if not cc:
             raise CompileError("no C compiler found (set CC)")
         result = subprocess.run(
-            [compiler, *CFLAGS, "-o", str(built), str(source), "-lm"],
+            [cc, *CFLAGS, "-o", str(built), str(source), "-lm"],
             capture_output=True,
             text=True,
         )

@@ -2,8 +2,9 @@
 
 :func:`residuals` runs the generated module on the sampled (noisy) outputs: the ARRs from
 ``y`` and ``u`` (the module's ``arrs``), and with a certified observer gain the streaming
-``Detector`` (the observer, the EARRs of its output error, the sliding IEARR), each residual
-evaluated by J_L (``evaluation_function``, window ``L_w`` from sample ``t0``).
+``Detector`` (the observer, the EARRs of its output error, the sliding IEARR; in Python, or
+the same model's generated C detector), each residual evaluated by J_L
+(``evaluation_function``, window ``L_w`` from sample ``t0``).
 :func:`evaluate` compares J_L with thresholds: the largest J_L before the first fault,
 false alarms before it, the first alarm after it (the detection delay) and whether the alarm
 is sustained while the fault lasts.
@@ -73,6 +74,7 @@ def residuals(
     u: np.ndarray,
     u_signal: np.ndarray,
     settings: Settings,
+    c: Any = None,
 ) -> Detected:
     """Every residual family the module offers, on one run's samples.
 
@@ -86,6 +88,10 @@ def residuals(
         The plant inputs (k, len(module.INPUTS)) and the model's inputs (k,
         len(module.SIGNAL_INPUTS)).
     settings : Settings
+    c : CResiduals, optional
+        The same model's generated C, bound by :func:`bgc.codegen.load_c`: the streaming
+        detector then runs in C (``CDetector.run``, one call per run) instead of the Python
+        ``Detector.run``; the ARRs and J_L stay the module's.
 
     Returns
     -------
@@ -106,14 +112,16 @@ def residuals(
         )
     y_hat = e = None
     if module.ROWS and module.OBSERVER_GAIN is not None:
-        detector = module.Detector(
-            s.dt,
-            samples=s.samples,
-            t0=s.t0,
-            window=s.window,
-            form=s.form,
-            x_hat0=None if s.x_hat0 is None else list(s.x_hat0),
-        )
+        options = {
+            "samples": s.samples,
+            "t0": s.t0,
+            "form": s.form,
+            "x_hat0": None if s.x_hat0 is None else list(s.x_hat0),
+        }
+        if c is None:
+            detector = module.Detector(s.dt, window=s.window, **options)
+        else:
+            detector = c.detector(s.dt, module.OBSERVER_GAIN, window=s.window or 0, **options)
         out = detector.run(y, u if module.INPUTS else None)
         e = np.asarray(out["e"], dtype=float)
         y_hat = y - e

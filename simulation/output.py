@@ -124,6 +124,7 @@ def summary(study: Study) -> dict[str, Any]:
         "digest": study.digest,
         "margin": study.margin,
         "integrator": dict(study.integrator),
+        "engine": study.engine,
         "scenarios": scenarios,
     }
 

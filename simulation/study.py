@@ -21,14 +21,17 @@ import numpy as np
 
 from bgc.bondgraph.errors import BgcError
 from bgc.bondgraph.scenarios import Scenario
-from bgc.codegen import load_python
-from bgc.pipeline import Compiled, generated_python
+from bgc.codegen import load_c, load_python
+from bgc.codegen.c_loader import CResiduals, compiler
+from bgc.pipeline import Compiled, generated_python, render
 
 from .detect import FAMILIES, Detected, Settings, evaluate, residuals, settings_of, sup
 from .plant import METHOD, RTOL, PlantRun, add_noise, simulate_plant
 from .signals import Bound, bind
 
 Progress = Callable[[str, int, int], None]
+#: The detector engines: ``auto`` is ``c`` when a C compiler is found, else ``python``.
+ENGINES = ("auto", "python", "c")
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +64,9 @@ class Study:
     #: The model's inputs and outputs (the columns of ``u_signal`` and ``y``).
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
+    #: The streaming detector's engine: ``python`` (the generated module's) or ``c`` (the
+    #: generated C, one call per run).
+    engine: str = "python"
 
 
 def generated_module(compiled: Compiled) -> ModuleType:
@@ -69,6 +75,37 @@ def generated_module(compiled: Compiled) -> ModuleType:
         path = Path(scratch) / f"{compiled.model.name}_residuals.py"
         path.write_text(generated_python(compiled), encoding="utf-8")
         return load_python(scratch, compiled.model.name)
+
+
+def resolve_engine(engine: str = "auto") -> str:
+    """The streaming detector's engine: ``c`` or ``python`` (``auto``: ``c`` when a C
+    compiler is found).
+
+    Raises
+    ------
+    BgcError
+        An unknown engine, or ``c`` without a C compiler.
+    """
+    if engine not in ENGINES:
+        raise BgcError(f"unknown detector engine {engine!r}; expected one of {', '.join(ENGINES)}")
+    if engine == "c" and not compiler():
+        raise BgcError("the detector engine c needs a C compiler: none found (set CC)")
+    return "c" if engine == "c" or (engine == "auto" and compiler()) else "python"
+
+
+def generated_c(compiled: Compiled) -> CResiduals:
+    """The model's generated C (``<name>_residuals.h`` and ``.c``), compiled and bound.
+
+    Raises
+    ------
+    CompileError
+        The generated C does not compile.
+    """
+    with tempfile.TemporaryDirectory() as scratch:
+        for name, text in render(compiled, "c").items():
+            if name.endswith(("_residuals.c", "_residuals.h")):
+                (Path(scratch) / name).write_text(text, encoding="utf-8")
+        return load_c(scratch, compiled.model.name)  # the library stays loaded
 
 
 def _fault_end(scenario: Scenario) -> float | None:
@@ -94,13 +131,16 @@ def study(
     atol: float | None = None,
     method: str = METHOD,
     progress: Progress | None = None,
+    engine: str = "auto",
 ) -> Study:
-    """Run the scenarios ``names`` (all the model's when empty).
+    """Run the scenarios ``names`` (all the model's when empty); the streaming detector of
+    the ``engine`` (:data:`ENGINES`, see :func:`resolve_engine`).
 
     Raises
     ------
     BgcError
-        An unknown scenario name, or a model without scenarios.
+        An unknown scenario name, a model without scenarios, or the engine ``c`` without a
+        C compiler.
     ModelError
         A scenario that does not fit the plant.
     NoSolutionError
@@ -129,6 +169,9 @@ def study(
             f"{str(calibration.get('digest'))[:16]}, the model's {module.DIGEST[:16]})"
         )
     bound = {s.name: bind(s, compiled) for s in order}  # every binding problem first
+    chosen = resolve_engine(engine)
+    streams = bool(module.ROWS) and module.OBSERVER_GAIN is not None
+    c = generated_c(compiled) if chosen == "c" and streams else None
     runs: dict[str, tuple[PlantRun, np.ndarray, np.ndarray, Detected, Settings]] = {}
     for index, scenario in enumerate(order):
         if progress is not None:
@@ -138,7 +181,7 @@ def study(
         std = _noise_std(module, b, plant, compiled, rtol, atol, method)
         y = add_noise(plant.y, std, scenario.seed)
         settings = settings_of(module, scenario.dt, form, tuple(b.x_hat0))
-        detected = residuals(module, plant.t, y, plant.u, plant.u_signal, settings)
+        detected = residuals(module, plant.t, y, plant.u, plant.u_signal, settings, c)
         runs[scenario.name] = (plant, y, std, detected, settings)
     if progress is not None:
         progress("", len(order), len(order))
@@ -182,6 +225,7 @@ def study(
         {"method": method, "rtol": rtol, "atol": "per state" if atol is None else atol},
         tuple(module.SIGNAL_INPUTS),
         tuple(module.OUTPUTS),
+        chosen,
     )
 
 

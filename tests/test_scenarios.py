@@ -415,3 +415,57 @@ def test_the_papers_orderings_hold_on_the_example():
     for name, family in (("actuator_pulse", "earrs"), ("friction", "iearrs")):
         for entry in by[name].evaluation[family].values():
             assert entry["false_alarms"] == 0 and entry["delay"] is not None
+
+
+def test_simulate_engines_c_and_python_agree(tmp_path):
+    """The C and the Python streaming detector on the same runs (an RC with an observer and
+    a sliding IEARR): the same alarms and delays, the residuals to round-off, and the engine
+    in the summary."""
+    import json
+    import shutil
+
+    if not (shutil.which("cc") or shutil.which("gcc")):
+        pytest.skip("no C compiler")
+    sections = CLI_MODEL.replace("margin: 1.5}", "margin: 1.5, T: 1.0e-4}")
+    model = tmp_path / "rc.yaml"
+    model.write_text(_model(sections + "observer: {form: direct, beta: 0.1}\n"), encoding="utf-8")
+    runs = {}
+    for engine in ("c", "python"):
+        out = tmp_path / engine
+        assert (
+            main(["simulate", str(model), "-o", str(out), "-q", "--no-plots", "--engine", engine])
+            == 0
+        )
+        summary = json.loads((out / "scenarios.json").read_text(encoding="utf-8"))
+        assert summary["engine"] == engine
+        with np.load(out / "faulty.npz") as data:
+            runs[engine] = (summary, {k: data[k] for k in data.files})
+    (c, c_data), (py, py_data) = runs["c"], runs["python"]
+    faulty = [s["residuals"] for s in (c["scenarios"][1], py["scenarios"][1])]
+    assert set(faulty[0]) == set(faulty[1]) == {"arrs", "earrs", "iearrs"}
+    for family in ("earrs", "iearrs"):
+        for row, mine in faulty[0][family].items():
+            theirs = faulty[1][family][row]
+            assert mine["delay"] is not None and mine["false_alarms"] == 0
+            for key in ("false_alarms", "first_alarm", "delay", "sustained"):
+                assert mine[key] == theirs[key], (family, row, key)
+            assert mine["sup"] == pytest.approx(theirs["sup"], rel=1e-9)
+    assert set(c_data) == set(py_data)
+    for key, reference in py_data.items():
+        np.testing.assert_array_equal(np.isnan(c_data[key]), np.isnan(reference), err_msg=key)
+        scale = np.nanmax(np.abs(reference)) if np.isfinite(reference).any() else 1.0
+        np.testing.assert_allclose(c_data[key], reference, rtol=0, atol=1e-9 * scale, err_msg=key)
+
+
+def test_simulate_engine_c_without_a_compiler_exits_2(tmp_path, capsys, monkeypatch):
+    model = tmp_path / "rc.yaml"
+    model.write_text(_model(CLI_MODEL), encoding="utf-8")
+    monkeypatch.setattr("bgc.simulation.study.compiler", lambda: None)
+    out = tmp_path / "out"
+    assert main(["simulate", str(model), "-o", str(out), "-q", "--engine", "c"]) == 2
+    assert "needs a C compiler" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["simulate", str(model), "-o", str(out), "-q", "--no-plots"]) == 0  # auto
+    import json
+
+    assert json.loads((out / "scenarios.json").read_text(encoding="utf-8"))["engine"] == "python"
