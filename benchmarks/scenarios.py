@@ -3,18 +3,22 @@
 For each scenario of ``models/single_link_manipulator.yaml`` (five, 10 s at dt = 1e-4 s:
 100,001 samples each), the seconds of the plant's integration (both passes: the loose one
 that sets each state's tolerance and the one at rtol 1e-8), of the generated Python
-detectors (the ARRs, the streaming Detector's observer, EARRs and sliding IEARRs, J_L of
-every residual) and of the rest (noise, thresholds, evaluation), measured inside one
-:func:`bgc.simulation.study.study` call; then the whole study, and the figures and files
-(:func:`bgc.simulation.output.study_files`) timed apart. The model is compiled once before
-(not timed).
+detectors (the ARRs, the streaming detector's observer, EARRs and sliding IEARRs, J_L of
+every residual), of building the generated C (engine ``c``: render, compile, load) and of the
+rest (noise, thresholds, evaluation), measured inside one :func:`bgc.simulation.study.study`
+call; then the whole study, and the figures and files
+(:func:`bgc.simulation.output.study_files`) timed apart. One row per detector engine: the
+generated Python module's ``Detector.run`` or the generated C's ``detector_run``, the
+engines interleaved in each repeat. The model is compiled once before (not timed).
 
-Run: ``.venv/bin/python benchmarks/scenarios.py [--repeat 1]``.
+Run: ``.venv/bin/python benchmarks/scenarios.py [--repeat 1] [--engine python --engine c]
+[--no-files]``.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from record import Cell, command_line, machine_stamp, save, significant, table
@@ -42,52 +46,77 @@ def _timed(module, name: str, spent: dict[str, float]):
     return original
 
 
+def _measure(compiled, engine: str, files: bool) -> tuple[dict[str, float], object, int]:
+    """One study with ``engine``: the seconds of each part, the study and its files' count."""
+    spent: dict[str, float] = {}
+    originals = {
+        name: _timed(study, name, spent) for name in ("simulate_plant", "residuals", "generated_c")
+    }
+    began = time.perf_counter()
+    result = study.study(compiled, engine=engine)
+    whole = time.perf_counter() - began
+    for name, original in originals.items():
+        setattr(study, name, original)
+    written, count = float("nan"), 0
+    if files:
+        began = time.perf_counter()
+        count = len(study_files(result, "npz", plots=True))
+        written = time.perf_counter() - began
+    return {**spent, "study": whole, "files": written}, result, count
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = command_line("scenarios", __doc__)
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument(
+        "--engine",
+        action="append",
+        choices=study.ENGINES,
+        help="the detector engine (repeatable; default python and c, interleaved)",
+    )
+    parser.add_argument("--no-files", action="store_true", help="do not time the files and figures")
     args = parser.parse_args(argv)
+    engines = args.engine or ["python", "c"]
     stamp = machine_stamp("numpy", "scipy", "matplotlib")
     compiled = run(MODEL, until=("arrs", "observer", "ir"))
-    best: dict[str, float] = {}
+    best: dict[str, dict[str, float]] = {engine: {} for engine in engines}
+    ran: dict[str, tuple[object, int]] = {}
     for _ in range(args.repeat):
-        spent: dict[str, float] = {}
-        originals = {
-            "simulate_plant": _timed(study, "simulate_plant", spent),
-            "residuals": _timed(study, "residuals", spent),
-        }
-        began = time.perf_counter()
-        result = study.study(compiled)
-        whole = time.perf_counter() - began
-        for name, original in originals.items():
-            setattr(study, name, original)
-        began = time.perf_counter()
-        files = study_files(result, "npz", plots=True)
-        written = time.perf_counter() - began
-        spent = {**spent, "study": whole, "files": written}
-        best = {k: min(v, best.get(k, float("inf"))) for k, v in spent.items()}
-    rows: list[list[Cell]] = [
-        [
-            len(result.results),
-            sum(r.scenario.samples + 1 for r in result.results),
-            significant(best["simulate_plant"]),
-            significant(best["residuals"]),
-            significant(best["study"] - best["simulate_plant"] - best["residuals"]),
-            significant(best["study"]),
-            significant(best["files"]),
-            len(files),
-        ]
-    ]
+        for engine in engines:  # interleaved, so that the load weighs on each alike
+            spent, result, count = _measure(compiled, engine, not args.no_files)
+            best[engine] = {k: min(v, best[engine].get(k, float("inf"))) for k, v in spent.items()}
+            ran[engine] = (result, count)
+
+    def rows() -> Iterator[list[Cell]]:
+        for engine in engines:
+            b, (result, count) = best[engine], ran[engine]
+            build = b.get("generated_c", 0.0)
+            yield [
+                result.engine,
+                len(result.results),
+                sum(r.scenario.samples + 1 for r in result.results),
+                significant(b["simulate_plant"]),
+                significant(b["residuals"]),
+                significant(build) if build else "-",
+                significant(b["study"] - b["simulate_plant"] - b["residuals"] - build),
+                significant(b["study"]),
+                significant(b["files"]) if count else "-",
+                count or "-",
+            ]
+
     columns = [
+        "engine",
         "scenarios",
         "samples",
         "plant s",
         "detectors s",
+        "C build s",
         "rest s",
         "study s",
         "files and figures s",
         "files",
     ]
-    save(args, argv, stamp, [table("study", columns, rows)])
+    save(args, argv, stamp, [table("study", columns, list(rows()))])
     return 0
 
 

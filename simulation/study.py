@@ -10,6 +10,8 @@ calibration file (``bgc calibrate``).
 
 from __future__ import annotations
 
+import hashlib
+import os
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -93,19 +95,55 @@ def resolve_engine(engine: str = "auto") -> str:
     return "c" if engine == "c" or (engine == "auto" and compiler()) else "python"
 
 
+def _cache_dir() -> Path:
+    """Where the generated C of :func:`generated_c` is kept between runs: ``$BGC_CACHE_DIR``,
+    else ``$XDG_CACHE_HOME/bgc``, else ``~/.cache/bgc``."""
+    given = os.environ.get("BGC_CACHE_DIR")
+    if given:
+        return Path(given)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "bgc"
+
+
 def generated_c(compiled: Compiled) -> CResiduals:
     """The model's generated C (``<name>_residuals.h`` and ``.c``), compiled and bound.
+
+    The sources go to a folder of the cache (:func:`_cache_dir`) named by their digest, so
+    that :func:`bgc.codegen.load_c` compiles them once and later runs reuse the library; a
+    temporary folder when the cache cannot be written.
 
     Raises
     ------
     CompileError
         The generated C does not compile.
     """
-    with tempfile.TemporaryDirectory() as scratch:
-        for name, text in render(compiled, "c").items():
-            if name.endswith(("_residuals.c", "_residuals.h")):
-                (Path(scratch) / name).write_text(text, encoding="utf-8")
-        return load_c(scratch, compiled.model.name)  # the library stays loaded
+    name = compiled.model.name
+    files = {
+        file: text.encode("utf-8")
+        for file, text in render(compiled, "c").items()
+        if file.endswith(("_residuals.c", "_residuals.h"))
+    }
+    digest = hashlib.sha256(b"".join(files[f] for f in sorted(files))).hexdigest()[:16]
+    folder = _cache_dir() / "c" / f"{name}_{digest}"
+    try:
+        _write_once(folder, files)
+        return load_c(folder, name)
+    except OSError:
+        with tempfile.TemporaryDirectory() as scratch:
+            _write_once(Path(scratch), files)
+            return load_c(scratch, name)  # the library stays loaded
+
+
+def _write_once(folder: Path, files: Mapping[str, bytes]) -> None:
+    """Write the files into ``folder`` unless they are there (each through a temporary file
+    and a rename, so that a concurrent run reads a whole file)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for file, data in files.items():
+        target = folder / file
+        if target.exists() and target.read_bytes() == data:
+            continue
+        with tempfile.NamedTemporaryFile(dir=folder, delete=False) as handle:
+            handle.write(data)
+        os.replace(handle.name, target)
 
 
 def _fault_end(scenario: Scenario) -> float | None:

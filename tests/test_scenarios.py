@@ -417,7 +417,7 @@ def test_the_papers_orderings_hold_on_the_example():
             assert entry["false_alarms"] == 0 and entry["delay"] is not None
 
 
-def test_simulate_engines_c_and_python_agree(tmp_path):
+def test_simulate_engines_c_and_python_agree(tmp_path, monkeypatch):
     """The C and the Python streaming detector on the same runs (an RC with an observer and
     a sliding IEARR): the same alarms and delays, the residuals to round-off, and the engine
     in the summary."""
@@ -426,6 +426,7 @@ def test_simulate_engines_c_and_python_agree(tmp_path):
 
     if not (shutil.which("cc") or shutil.which("gcc")):
         pytest.skip("no C compiler")
+    monkeypatch.setenv("BGC_CACHE_DIR", str(tmp_path / "cache"))
     sections = CLI_MODEL.replace("margin: 1.5}", "margin: 1.5, T: 1.0e-4}")
     model = tmp_path / "rc.yaml"
     model.write_text(_model(sections + "observer: {form: direct, beta: 0.1}\n"), encoding="utf-8")
@@ -440,6 +441,11 @@ def test_simulate_engines_c_and_python_agree(tmp_path):
         assert summary["engine"] == engine
         with np.load(out / "faulty.npz") as data:
             runs[engine] = (summary, {k: data[k] for k in data.files})
+    (folder,) = (tmp_path / "cache" / "c").iterdir()  # the C compiled once, kept for reuse
+    assert sorted(p.name for p in folder.glob("rc_residuals.*")) == [
+        "rc_residuals.c",
+        "rc_residuals.h",
+    ]
     (c, c_data), (py, py_data) = runs["c"], runs["python"]
     faulty = [s["residuals"] for s in (c["scenarios"][1], py["scenarios"][1])]
     assert set(faulty[0]) == set(faulty[1]) == {"arrs", "earrs", "iearrs"}
