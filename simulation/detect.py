@@ -91,7 +91,7 @@ def residuals(
     c : CResiduals, optional
         The same model's generated C, bound by :func:`bgc.codegen.load_c`: the streaming
         detector then runs in C (``CDetector.run``, one call per run) instead of the Python
-        ``Detector.run``; the ARRs and J_L stay the module's.
+        ``Detector.run``, whose J_L it takes; the ARRs and their J_L stay the module's.
 
     Returns
     -------
@@ -100,9 +100,11 @@ def residuals(
     s = settings
     families: dict[str, Family] = {}
 
-    def add(name: str, rows: tuple[str, ...], r: np.ndarray) -> None:
+    def add(name: str, rows: tuple[str, ...], r: np.ndarray, J: np.ndarray | None = None) -> None:
         r = np.asarray(r, dtype=float).reshape(len(t), len(rows))
-        families[name] = Family(name, rows, r, module.evaluation_function(r, s.dt, s.samples, s.t0))
+        if J is None:
+            J = module.evaluation_function(r, s.dt, s.samples, s.t0)
+        families[name] = Family(name, rows, r, np.asarray(J, dtype=float).reshape(r.shape))
 
     if module.ARR_ROWS:
         add(
@@ -125,9 +127,12 @@ def residuals(
         out = detector.run(y, u if module.INPUTS else None)
         e = np.asarray(out["e"], dtype=float)
         y_hat = y - e
-        add("earrs", tuple(module.ROWS), out["r"])
+        # the C detector's own J_L (the same sums over the same samples, streamed) spares
+        # evaluating the block again
+        streamed = c is not None
+        add("earrs", tuple(module.ROWS), out["r"], out["J"] if streamed else None)
         if s.window is not None:
-            add("iearrs", tuple(module.ROWS), out["iearr"])
+            add("iearrs", tuple(module.ROWS), out["iearr"], out["J_iearr"] if streamed else None)
     return Detected(families, y_hat, e)
 
 
