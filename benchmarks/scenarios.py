@@ -76,14 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-files", action="store_true", help="do not time the files and figures")
     args = parser.parse_args(argv)
-    engines = args.engine or ["python", "c"]
+    engines, files = args.engine or ["python", "c"], not args.no_files
     stamp = machine_stamp("numpy", "scipy", "matplotlib")
     compiled = run(MODEL, until=("arrs", "observer", "ir"))
     best: dict[str, dict[str, float]] = {engine: {} for engine in engines}
     ran: dict[str, tuple[object, int]] = {}
     for _ in range(args.repeat):
         for engine in engines:  # interleaved, so that the load weighs on each alike
-            spent, result, count = _measure(compiled, engine, not args.no_files)
+            spent, result, count = _measure(compiled, engine, files)
             best[engine] = {k: min(v, best[engine].get(k, float("inf"))) for k, v in spent.items()}
             ran[engine] = (result, count)
 
@@ -100,8 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                 significant(build) if build else "-",
                 significant(b["study"] - b["simulate_plant"] - b["residuals"] - build),
                 significant(b["study"]),
-                significant(b["files"]) if count else "-",
-                count or "-",
+                *([significant(b["files"]), count] if files else []),
             ]
 
     columns = [
@@ -113,8 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         "C build s",
         "rest s",
         "study s",
-        "files and figures s",
-        "files",
+        *(["files and figures s", "files"] if files else []),
     ]
     save(args, argv, stamp, [table("study", columns, list(rows()))])
     return 0
