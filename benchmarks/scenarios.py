@@ -46,7 +46,7 @@ def _timed(module, name: str, spent: dict[str, float]):
     return original
 
 
-def _measure(compiled, engine: str, files: bool) -> tuple[dict[str, float], object, int]:
+def _measure(compiled, engine: str, files: bool) -> tuple[dict[str, float], study.Study, int]:
     """One study with ``engine``: the seconds of each part, the study and its files' count."""
     spent: dict[str, float] = {}
     originals = {
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     stamp = machine_stamp("numpy", "scipy", "matplotlib")
     compiled = run(MODEL, until=("arrs", "observer", "ir"))
     best: dict[str, dict[str, float]] = {engine: {} for engine in engines}
-    ran: dict[str, tuple[object, int]] = {}
+    ran: dict[str, tuple[study.Study, int]] = {}
     for _ in range(args.repeat):
         for engine in engines:  # interleaved, so that the load weighs on each alike
             spent, result, count = _measure(compiled, engine, files)
