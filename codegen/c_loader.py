@@ -45,6 +45,12 @@ def generated_file(outdir: Path, name: str | None, suffix: str) -> Path:
     return paths[0]
 
 
+def compiler() -> str | None:
+    """The C compiler :func:`load_c` runs: ``$CC``, else ``cc`` or ``gcc`` on the PATH (None
+    when there is none)."""
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
 def _library(source: Path, cache: Path) -> Path:
     # the source holds the pasted runtime, so a new runtime is a new key
     key = source.read_bytes() + " ".join(CFLAGS).encode()
@@ -55,11 +61,11 @@ def _library(source: Path, cache: Path) -> Path:
     cache.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cache) as scratch:
         built = Path(scratch) / target.name
-        compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-        if not compiler:
+        cc = compiler()
+        if not cc:
             raise CompileError("no C compiler found (set CC)")
         result = subprocess.run(
-            [compiler, *CFLAGS, "-o", str(built), str(source), "-lm"],
+            [cc, *CFLAGS, "-o", str(built), str(source), "-lm"],
             capture_output=True,
             text=True,
         )
@@ -78,6 +84,13 @@ def _array(a, width: int, what: str, n: int | None = None) -> np.ndarray:
             f"{what} needs shape ({n if n is not None else 'n'}, {width}), found {a.shape}"
         )
     return a
+
+
+def _limits(values, rows: int, kind: str) -> np.ndarray:
+    limits = np.ascontiguousarray(np.asarray(values, dtype=float))
+    if limits.shape != (rows,):
+        raise ValueError(f"the {kind} thresholds need shape ({rows},), found {limits.shape}")
+    return limits
 
 
 class CResiduals:
@@ -323,6 +336,68 @@ class CDetector:
         if limits is not None or iearr_limits is not None:
             result["fired"] = fired
         result["outside"] = np.array(self.outside > before)
+        return result
+
+    def run(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
+        """A block of n samples in one C call (``<name>_detector_run``): y (n, N_OUTPUTS),
+        u (n, N_INPUTS); ``thresholds`` as for :meth:`step`. The keys of the Python
+        ``Detector.run`` (and ``outside``, per sample), one row per sample: the numbers of n
+        calls of :meth:`step`; the detector continues from its state and keeps it."""
+        r = self._r
+        y = _array(y, r.n_outputs, "y")
+        n = len(y)
+        if n == 0:
+            raise ValueError("y has no samples")
+        u = _array(np.zeros((n, 0)) if u is None else u, r.n_inputs, "u", n)
+        given = {} if thresholds is None else thresholds
+        if not isinstance(given, Mapping):
+            given = {"earrs": given}
+        limits, iearr_limits = (
+            None if given.get(kind) is None else _limits(given[kind], r.n_rows, kind)
+            for kind in ("earrs", "iearrs")
+        )
+        rows = max(r.n_rows, 1)
+        e = np.empty((n, max(r.n_outputs, 1)))
+        res, J = np.empty((n, rows)), np.empty((n, rows))
+        iearr, J_iearr = (np.empty((n, rows)), np.empty((n, rows))) if self.window else (None, None)
+        alarm, iearr_alarm = np.zeros((n, rows), np.intc), np.zeros((n, rows), np.intc)
+        outside = np.zeros(n, np.intc)
+        ints = ctypes.POINTER(ctypes.c_int)
+        r._call(
+            "detector_run",
+            self._state,
+            n,
+            *r._rows(y),
+            *r._rows(u),
+            *r._rows(e),
+            *r._rows(res),
+            *r._rows(J),
+            r._p(iearr),
+            rows,
+            r._p(limits),
+            alarm.ctypes.data_as(ints),
+            rows,
+            r._p(J_iearr),
+            rows,
+            r._p(iearr_limits),
+            iearr_alarm.ctypes.data_as(ints),
+            rows,
+            outside.ctypes.data_as(ints),
+        )
+        k = r.n_rows
+        result = {"e": e[:, : r.n_outputs], "r": res[:, :k], "J": J[:, :k]}
+        if iearr is not None and J_iearr is not None:
+            result["iearr"], result["J_iearr"] = iearr[:, :k], J_iearr[:, :k]
+        fired = np.zeros((n, 2), dtype=bool)
+        for column, (key, flags, given_limits) in enumerate(
+            (("alarm", alarm, limits), ("alarm_iearr", iearr_alarm, iearr_limits))
+        ):
+            if given_limits is not None:
+                result[key] = flags[:, :k].astype(bool)
+                fired[:, column] = result[key].any(axis=1)
+        if limits is not None or iearr_limits is not None:
+            result["fired"] = fired
+        result["outside"] = outside.astype(bool)
         return result
 
     @property

@@ -2,8 +2,9 @@
 
 :func:`residuals` runs the generated module on the sampled (noisy) outputs: the ARRs from
 ``y`` and ``u`` (the module's ``arrs``), and with a certified observer gain the streaming
-``Detector`` (the observer, the EARRs of its output error, the sliding IEARR), each residual
-evaluated by J_L (``evaluation_function``, window ``L_w`` from sample ``t0``).
+``Detector`` (the observer, the EARRs of its output error, the sliding IEARR; in Python, or
+the same model's generated C detector), each residual evaluated by J_L
+(``evaluation_function``, window ``L_w`` from sample ``t0``).
 :func:`evaluate` compares J_L with thresholds: the largest J_L before the first fault,
 false alarms before it, the first alarm after it (the detection delay) and whether the alarm
 is sustained while the fault lasts.
@@ -73,6 +74,7 @@ def residuals(
     u: np.ndarray,
     u_signal: np.ndarray,
     settings: Settings,
+    c: Any = None,
 ) -> Detected:
     """Every residual family the module offers, on one run's samples.
 
@@ -86,6 +88,10 @@ def residuals(
         The plant inputs (k, len(module.INPUTS)) and the model's inputs (k,
         len(module.SIGNAL_INPUTS)).
     settings : Settings
+    c : CResiduals, optional
+        The same model's generated C, bound by :func:`bgc.codegen.load_c`: the streaming
+        detector then runs in C (``CDetector.run``, one call per run) instead of the Python
+        ``Detector.run``, whose J_L it takes; the ARRs and their J_L stay the module's.
 
     Returns
     -------
@@ -94,9 +100,11 @@ def residuals(
     s = settings
     families: dict[str, Family] = {}
 
-    def add(name: str, rows: tuple[str, ...], r: np.ndarray) -> None:
+    def add(name: str, rows: tuple[str, ...], r: np.ndarray, J: np.ndarray | None = None) -> None:
         r = np.asarray(r, dtype=float).reshape(len(t), len(rows))
-        families[name] = Family(name, rows, r, module.evaluation_function(r, s.dt, s.samples, s.t0))
+        if J is None:
+            J = module.evaluation_function(r, s.dt, s.samples, s.t0)
+        families[name] = Family(name, rows, r, np.asarray(J, dtype=float).reshape(r.shape))
 
     if module.ARR_ROWS:
         add(
@@ -106,20 +114,25 @@ def residuals(
         )
     y_hat = e = None
     if module.ROWS and module.OBSERVER_GAIN is not None:
-        detector = module.Detector(
-            s.dt,
-            samples=s.samples,
-            t0=s.t0,
-            window=s.window,
-            form=s.form,
-            x_hat0=None if s.x_hat0 is None else list(s.x_hat0),
-        )
+        options = {
+            "samples": s.samples,
+            "t0": s.t0,
+            "form": s.form,
+            "x_hat0": None if s.x_hat0 is None else list(s.x_hat0),
+        }
+        if c is None:
+            detector = module.Detector(s.dt, window=s.window, **options)
+        else:
+            detector = c.detector(s.dt, module.OBSERVER_GAIN, window=s.window or 0, **options)
         out = detector.run(y, u if module.INPUTS else None)
         e = np.asarray(out["e"], dtype=float)
         y_hat = y - e
-        add("earrs", tuple(module.ROWS), out["r"])
+        # the C detector's own J_L (the same sums over the same samples, streamed) spares
+        # evaluating the block again
+        streamed = c is not None
+        add("earrs", tuple(module.ROWS), out["r"], out["J"] if streamed else None)
         if s.window is not None:
-            add("iearrs", tuple(module.ROWS), out["iearr"])
+            add("iearrs", tuple(module.ROWS), out["iearr"], out["J_iearr"] if streamed else None)
     return Detected(families, y_hat, e)
 
 

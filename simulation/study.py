@@ -10,6 +10,8 @@ calibration file (``bgc calibrate``).
 
 from __future__ import annotations
 
+import hashlib
+import os
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -21,14 +23,17 @@ import numpy as np
 
 from bgc.bondgraph.errors import BgcError
 from bgc.bondgraph.scenarios import Scenario
-from bgc.codegen import load_python
-from bgc.pipeline import Compiled, generated_python
+from bgc.codegen import load_c, load_python
+from bgc.codegen.c_loader import CResiduals, compiler
+from bgc.pipeline import Compiled, generated_python, render
 
 from .detect import FAMILIES, Detected, Settings, evaluate, residuals, settings_of, sup
 from .plant import METHOD, RTOL, PlantRun, add_noise, simulate_plant
 from .signals import Bound, bind
 
 Progress = Callable[[str, int, int], None]
+#: The detector engines: ``auto`` is ``c`` when a C compiler is found, else ``python``.
+ENGINES = ("auto", "python", "c")
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +66,9 @@ class Study:
     #: The model's inputs and outputs (the columns of ``u_signal`` and ``y``).
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
+    #: The streaming detector's engine: ``python`` (the generated module's) or ``c`` (the
+    #: generated C, one call per run).
+    engine: str = "python"
 
 
 def generated_module(compiled: Compiled) -> ModuleType:
@@ -69,6 +77,73 @@ def generated_module(compiled: Compiled) -> ModuleType:
         path = Path(scratch) / f"{compiled.model.name}_residuals.py"
         path.write_text(generated_python(compiled), encoding="utf-8")
         return load_python(scratch, compiled.model.name)
+
+
+def resolve_engine(engine: str = "auto") -> str:
+    """The streaming detector's engine: ``c`` or ``python`` (``auto``: ``c`` when a C
+    compiler is found).
+
+    Raises
+    ------
+    BgcError
+        An unknown engine, or ``c`` without a C compiler.
+    """
+    if engine not in ENGINES:
+        raise BgcError(f"unknown detector engine {engine!r}; expected one of {', '.join(ENGINES)}")
+    if engine == "c" and not compiler():
+        raise BgcError("the detector engine c needs a C compiler: none found (set CC)")
+    return "c" if engine == "c" or (engine == "auto" and compiler()) else "python"
+
+
+def _cache_dir() -> Path:
+    """Where the generated C of :func:`generated_c` is kept between runs: ``$BGC_CACHE_DIR``,
+    else ``$XDG_CACHE_HOME/bgc``, else ``~/.cache/bgc``."""
+    given = os.environ.get("BGC_CACHE_DIR")
+    if given:
+        return Path(given)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "bgc"
+
+
+def generated_c(compiled: Compiled) -> CResiduals:
+    """The model's generated C (``<name>_residuals.h`` and ``.c``), compiled and bound.
+
+    The sources go to a folder of the cache (:func:`_cache_dir`) named by their digest, so
+    that :func:`bgc.codegen.load_c` compiles them once and later runs reuse the library; a
+    temporary folder when the cache cannot be written.
+
+    Raises
+    ------
+    CompileError
+        The generated C does not compile.
+    """
+    name = compiled.model.name
+    files = {
+        file: text.encode("utf-8")
+        for file, text in render(compiled, "c").items()
+        if file.endswith(("_residuals.c", "_residuals.h"))
+    }
+    digest = hashlib.sha256(b"".join(files[f] for f in sorted(files))).hexdigest()[:16]
+    folder = _cache_dir() / "c" / f"{name}_{digest}"
+    try:
+        _write_once(folder, files)
+        return load_c(folder, name)
+    except OSError:
+        with tempfile.TemporaryDirectory() as scratch:
+            _write_once(Path(scratch), files)
+            return load_c(scratch, name)  # the library stays loaded
+
+
+def _write_once(folder: Path, files: Mapping[str, bytes]) -> None:
+    """Write the files into ``folder`` unless they are there (each through a temporary file
+    and a rename, so that a concurrent run reads a whole file)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for file, data in files.items():
+        target = folder / file
+        if target.exists() and target.read_bytes() == data:
+            continue
+        with tempfile.NamedTemporaryFile(dir=folder, delete=False) as handle:
+            handle.write(data)
+        os.replace(handle.name, target)
 
 
 def _fault_end(scenario: Scenario) -> float | None:
@@ -94,13 +169,16 @@ def study(
     atol: float | None = None,
     method: str = METHOD,
     progress: Progress | None = None,
+    engine: str = "auto",
 ) -> Study:
-    """Run the scenarios ``names`` (all the model's when empty).
+    """Run the scenarios ``names`` (all the model's when empty); the streaming detector of
+    the ``engine`` (:data:`ENGINES`, see :func:`resolve_engine`).
 
     Raises
     ------
     BgcError
-        An unknown scenario name, or a model without scenarios.
+        An unknown scenario name, a model without scenarios, or the engine ``c`` without a
+        C compiler.
     ModelError
         A scenario that does not fit the plant.
     NoSolutionError
@@ -129,6 +207,9 @@ def study(
             f"{str(calibration.get('digest'))[:16]}, the model's {module.DIGEST[:16]})"
         )
     bound = {s.name: bind(s, compiled) for s in order}  # every binding problem first
+    chosen = resolve_engine(engine)
+    streams = bool(module.ROWS) and module.OBSERVER_GAIN is not None
+    c = generated_c(compiled) if chosen == "c" and streams else None
     runs: dict[str, tuple[PlantRun, np.ndarray, np.ndarray, Detected, Settings]] = {}
     for index, scenario in enumerate(order):
         if progress is not None:
@@ -138,7 +219,7 @@ def study(
         std = _noise_std(module, b, plant, compiled, rtol, atol, method)
         y = add_noise(plant.y, std, scenario.seed)
         settings = settings_of(module, scenario.dt, form, tuple(b.x_hat0))
-        detected = residuals(module, plant.t, y, plant.u, plant.u_signal, settings)
+        detected = residuals(module, plant.t, y, plant.u, plant.u_signal, settings, c)
         runs[scenario.name] = (plant, y, std, detected, settings)
     if progress is not None:
         progress("", len(order), len(order))
@@ -182,6 +263,7 @@ def study(
         {"method": method, "rtol": rtol, "atol": "per state" if atol is None else atol},
         tuple(module.SIGNAL_INPUTS),
         tuple(module.OUTPUTS),
+        chosen,
     )
 
 
