@@ -9,6 +9,9 @@ MODEL  ?= models/single_link_manipulator.yaml
 
 .PHONY: run test lint bench bench-peers bench-observer bench-doc clean
 
+# test workers (pytest-xdist): one per core of this machine kind; TEST_WORKERS=0 runs in one process
+TEST_WORKERS ?= 2
+
 # chain sizes of bench-peers, e.g. `make bench-peers PEERS_N="5 10"` for a short check
 PEERS_N ?= 5 20 50
 
@@ -24,7 +27,7 @@ run: $(STAMP)
 	$(BIN)/bgc compile $(MODEL)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check bgc bondgraph codegen synthesis simulation tests benchmarks
