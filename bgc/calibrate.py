@@ -16,15 +16,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bgc.bondgraph.errors import BgcError
-from bgc.codegen import load_python
-from bgc.pipeline import Compiled, generated_python
+from bgc.pipeline import Compiled, generated_module
 
 FORMAT = "bgc-calibration/1"
 
@@ -90,15 +88,6 @@ def read_data(
     return t, y, u
 
 
-def _module(compiled: Compiled):
-    """The model's generated numpy module (the code the detector runs), imported by path."""
-    with tempfile.TemporaryDirectory() as scratch:
-        (Path(scratch) / f"{compiled.model.name}_residuals.py").write_text(
-            generated_python(compiled), encoding="utf-8"
-        )
-        return load_python(scratch, compiled.model.name)
-
-
 def calibrate(
     compiled: Compiled,
     data: Path,
@@ -109,7 +98,7 @@ def calibrate(
 ) -> dict[str, Any]:
     """The calibration record (see docs/generated-code.md#calibration); ``form`` is the EARR
     and IEARR form of the detector the thresholds are for."""
-    module = _module(compiled)
+    module = generated_module(compiled)
     detection = module.DETECTION
     margin = detection["margin"] if margin is None else margin
     if not module.OUTPUTS:

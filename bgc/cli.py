@@ -360,9 +360,6 @@ def _simulate(args: argparse.Namespace) -> int:
         if getattr(args, flag) is not None:
             _positive(flag, getattr(args, flag))
     compiled = run(args.model, (*COMPILE, "ir"))
-    calibration = None
-    if args.calibration is not None:
-        calibration = _read_calibration(args.calibration, compiled)
     if not args.no_plots:
         try:
             import matplotlib  # noqa: F401
@@ -374,7 +371,7 @@ def _simulate(args: argparse.Namespace) -> int:
         compiled,
         args.scenario,
         form=args.form,
-        calibration=calibration,
+        calibration=args.calibration,
         rtol=args.rtol,
         atol=args.atol,
         progress=_Bar(args.quiet),
@@ -393,22 +390,6 @@ def _simulate(args: argparse.Namespace) -> int:
     for reason in compiled.no_solution:
         print(f"bgc: no solution: {reason}", file=sys.stderr)
     return EXIT_OK
-
-
-def _read_calibration(path: Path, compiled) -> dict:
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise BgcError(f"cannot read {path}: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise BgcError(f"{path}: not JSON: {exc}") from None
-    if not isinstance(record, dict) or record.get("format") != "bgc-calibration/1":
-        raise BgcError(f"{path}: not a bgc calibration file (format bgc-calibration/1)")
-    if record.get("model") != compiled.model.name:
-        raise BgcError(
-            f"{path}: calibrated for the model {record.get('model')!r}, not {compiled.model.name!r}"
-        )
-    return record
 
 
 def _scenario_lines(result) -> list[str]:

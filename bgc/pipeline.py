@@ -42,6 +42,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -416,6 +417,17 @@ def generated_python(compiled: Compiled) -> str:
     from bgc.codegen.python_module import python_module
 
     return python_module(run(compiled, "ir").kernels)
+
+
+def generated_module(compiled: Compiled) -> ModuleType:
+    """The model's generated numpy module (the code a user deploys), written to a temporary
+    folder and imported by path."""
+    from bgc.codegen import load_python
+
+    with tempfile.TemporaryDirectory() as scratch:
+        path = Path(scratch) / f"{compiled.model.name}_residuals.py"
+        path.write_text(generated_python(compiled), encoding="utf-8")
+        return load_python(scratch, compiled.model.name)
 
 
 def write_outputs(files: Mapping[str, str | bytes], outdir: Path) -> None:

@@ -41,7 +41,7 @@ from .spec import (
     keep,
     read_table,
 )
-from .yamlio import LocatedMap, read_yaml
+from .yamlio import LocatedMap, percentage, read_yaml
 from .yamlio import describe as _describe
 from .yamlio import finite_number as _number
 from .yamlio import line_of as _line
@@ -337,10 +337,10 @@ def _uncertainty(
     node: Any, value: float, line: int | None, where: str, add: Add
 ) -> tuple[float, float] | None:
     """``uncertainty: 5%`` (relative, of the value) or ``[lo, hi]`` (containing the value)."""
-    if isinstance(node, str) and node.strip().endswith("%"):
-        percent = _number(_float_or_none(node.strip()[:-1]))
-        if percent is not None and percent >= 0:
-            half = abs(value) * percent / 100
+    fraction = percentage(node)
+    if fraction is not None:
+        if fraction >= 0:
+            half = abs(value) * fraction
             return (value - half, value + half)
     elif isinstance(node, list) and len(node) == 2:
         lo, hi = _number(node[0]), _number(node[1])
@@ -353,13 +353,6 @@ def _uncertainty(
         f"around the value {value:g}, found {_describe(node)}",
     )
     return None
-
-
-def _float_or_none(text: str) -> float | None:
-    try:
-        return float(text)
-    except ValueError:
-        return None
 
 
 def read_inputs(doc: LocatedMap) -> tuple[Inputs, tuple[Found, ...]]:

@@ -25,7 +25,6 @@ A scenario in a model (see docs/model-format.md#scenarios)::
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,10 +48,11 @@ from .spec import (
     Table,
     choice,
     is_mapping,
+    keep,
     read_table,
     samples,
 )
-from .yamlio import LocatedMap, describe, finite_number, line_of
+from .yamlio import LocatedMap, describe, finite_number, line_of, percentage
 
 #: How a file signal is read between its samples.
 INTERPOLATIONS = ("linear", "hold")
@@ -269,12 +269,9 @@ def channel_names(channels: Channels | None, prefix: str) -> tuple[str, ...]:
 
 
 def _percent(value: Any) -> float | None:
-    if isinstance(value, str) and value.strip().endswith("%"):
-        try:
-            percent = float(value.strip()[:-1])
-        except ValueError:
-            return None
-        return percent / 100 if math.isfinite(percent) else None
+    """``'2%'`` or a number (0.02) as a fraction."""
+    if isinstance(value, str):
+        return percentage(value)
     number = finite_number(value)
     return None if number is None else float(number)
 
@@ -526,11 +523,11 @@ def _scenario(
         SCENARIO,
         where,
         add,
-        inputs=_keep,
-        disturbances=_keep,
-        faults=_keep,
-        noise=_keep,
-        initial=_keep,
+        inputs=keep,
+        disturbances=keep,
+        faults=keep,
+        noise=keep,
+        initial=keep,
     )
     ok = True
     for key in SCENARIO.required:
@@ -562,27 +559,17 @@ def _scenario(
                 f"{duration:g} s = {ratio:.10g} samples",
             )
             ok = False
-    inputs = disturbances = {}
-    if "inputs" in node:
-        inputs = _signals(
-            node["inputs"],
-            line_of(node, "inputs"),
-            f"{where}.inputs",
-            names.inputs,
-            "input",
-            names,
-            add,
+    signals: dict[str, dict[str, Signal]] = {}
+    for key, allowed, what in (
+        ("inputs", names.inputs, "input"),
+        ("disturbances", names.disturbances, "disturbance"),
+    ):
+        signals[key] = (
+            _signals(node[key], line_of(node, key), f"{where}.{key}", allowed, what, names, add)
+            if key in node
+            else {}
         )
-    if "disturbances" in node:
-        disturbances = _signals(
-            node["disturbances"],
-            line_of(node, "disturbances"),
-            f"{where}.disturbances",
-            names.disturbances,
-            "disturbance",
-            names,
-            add,
-        )
+    inputs, disturbances = signals["inputs"], signals["disturbances"]
     faults = []
     if "faults" in node:
         events = node["faults"]
@@ -631,10 +618,6 @@ def _scenario(
         line,
         lines,
     )
-
-
-def _keep(value: Any, line: int | None, where: str, add: Add) -> Any:
-    return value
 
 
 def read_scenarios(

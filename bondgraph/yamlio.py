@@ -151,6 +151,17 @@ def finite_number(value: Any) -> float | None:
     return number if math.isfinite(number) else None
 
 
+def percentage(value: Any) -> float | None:
+    """A percentage written as text (``'5%'``) as a fraction (0.05), else None."""
+    if not isinstance(value, str) or not value.strip().endswith("%"):
+        return None
+    try:
+        number = float(value.strip()[:-1])
+    except ValueError:
+        return None
+    return number / 100 if math.isfinite(number) else None
+
+
 def read_yaml(text: str, file: str) -> Any:
     """Parse YAML 1.2 text into located plain data.
 

@@ -60,7 +60,7 @@ def scalar_function(signal: Signal, order: int = 0) -> Scalar:
 
 
 def profile_at(event: FaultEvent) -> Scalar:
-    """:func:`profile` at one instant."""
+    """The fault signal ``f(t)`` of an event at one instant: zero before its start."""
     start, size = event.start, float(event.size or 0.0)
     if event.profile == "step":
         return lambda t: size if t >= start else 0.0
@@ -75,34 +75,18 @@ def profile_at(event: FaultEvent) -> Scalar:
     if event.profile == "drift":
         rate = float(event.rate or 0.0)
         return lambda t: rate * (t - start) if t >= start else 0.0
-    vector = profile(event)
-    return lambda t: float(vector(np.array([t]))[0])
+    assert event.expression is not None
+    compiled = sympy.lambdify(TIME, event.expression, "numpy")
+    return lambda t: float(compiled(t)) if t >= start else 0.0
 
 
 def profile(event: FaultEvent) -> Function:
-    """The fault signal ``f(t)`` of an event: zero before its start."""
-    start = event.start
-
-    def shaped(t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t, dtype=float)
-        on = t >= start
-        if event.profile == "step":
-            value = np.full(t.shape, float(event.size or 0.0))
-        elif event.profile == "pulse":
-            assert event.width is not None
-            on = on & (t < start + event.width)
-            value = np.full(t.shape, float(event.size or 0.0))
-        elif event.profile == "ramp":
-            assert event.end is not None and event.size is not None
-            value = event.size * np.clip((t - start) / (event.end - start), 0.0, 1.0)
-        elif event.profile == "drift":
-            value = float(event.rate or 0.0) * (t - start)
-        else:
-            assert event.expression is not None
-            value = _of_time(event.expression)(t)
-        return np.where(on, value, 0.0)
-
-    return shaped
+    """:func:`profile_at` over the samples ``t`` (k,) -> (k,)."""
+    if event.profile != "expression":
+        return np.vectorize(profile_at(event), otypes=[float])
+    assert event.expression is not None
+    wave, start = _of_time(event.expression), event.start
+    return lambda t: np.where(np.asarray(t) >= start, wave(np.asarray(t, dtype=float)), 0.0)
 
 
 @dataclass(frozen=True)

@@ -23,9 +23,9 @@ import numpy as np
 
 from bgc.bondgraph.errors import BgcError
 from bgc.bondgraph.scenarios import Scenario
-from bgc.codegen import load_c, load_python
+from bgc.codegen import load_c
 from bgc.codegen.c_loader import CResiduals, compiler
-from bgc.pipeline import Compiled, generated_python, render
+from bgc.pipeline import Compiled, generated_module, render
 
 from .detect import FAMILIES, Detected, Settings, evaluate, residuals, settings_of, sup
 from .plant import METHOD, RTOL, PlantRun, add_noise, simulate_plant
@@ -69,14 +69,6 @@ class Study:
     #: The streaming detector's engine: ``python`` (the generated module's) or ``c`` (the
     #: generated C, one call per run).
     engine: str = "python"
-
-
-def generated_module(compiled: Compiled) -> ModuleType:
-    """The model's generated numpy module (what a user deploys), imported by path."""
-    with tempfile.TemporaryDirectory() as scratch:
-        path = Path(scratch) / f"{compiled.model.name}_residuals.py"
-        path.write_text(generated_python(compiled), encoding="utf-8")
-        return load_python(scratch, compiled.model.name)
 
 
 def resolve_engine(engine: str = "auto") -> str:
@@ -164,7 +156,7 @@ def study(
     names: Sequence[str] = (),
     *,
     form: str = "linear",
-    calibration: Mapping[str, Any] | None = None,
+    calibration: Path | None = None,
     rtol: float = RTOL,
     atol: float | None = None,
     method: str = METHOD,
@@ -201,11 +193,7 @@ def study(
             needed |= {s.name for s in _references(by_name[name], fault_free)}
     order = [s for s in scenarios if s.name in needed]
     module = generated_module(compiled)
-    if calibration is not None and calibration.get("digest") != module.DIGEST:
-        raise BgcError(
-            f"the calibration file is for another model or version (digest "
-            f"{str(calibration.get('digest'))[:16]}, the model's {module.DIGEST[:16]})"
-        )
+    record = _calibration(module, calibration) if calibration is not None else None
     bound = {s.name: bind(s, compiled) for s in order}  # every binding problem first
     chosen = resolve_engine(engine)
     streams = bool(module.ROWS) and module.OBSERVER_GAIN is not None
@@ -227,8 +215,8 @@ def study(
     results = []
     for scenario in order:
         plant, y, std, detected, settings = runs[scenario.name]
-        if calibration is not None:
-            thresholds = {k: dict(v) for k, v in calibration["thresholds"].items()}
+        if record is not None:
+            thresholds = {k: dict(v) for k, v in record["thresholds"].items()}
             source = "calibration file"
         else:
             references = _references(scenario, fault_free)
@@ -265,6 +253,17 @@ def study(
         tuple(module.OUTPUTS),
         chosen,
     )
+
+
+def _calibration(module: ModuleType, path: Path) -> dict[str, Any]:
+    """A ``bgc calibrate`` file, read by the generated module (which refuses one of another
+    format or digest)."""
+    try:
+        return module.load_calibration(path)
+    except OSError as exc:
+        raise BgcError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except ValueError as exc:  # not JSON, another format or another model's digest
+        raise BgcError(str(exc) if str(path) in str(exc) else f"{path}: {exc}") from None
 
 
 def _thresholds(references: Sequence[Detected], margin: float) -> dict[str, dict[str, float]]:

@@ -19,11 +19,11 @@ import pytest
 
 from bgc.bondgraph.errors import ModelError
 from bgc.cli import main
-from bgc.pipeline import run_text
+from bgc.pipeline import generated_module, run_text
 from bgc.simulation.detect import Family, evaluate
 from bgc.simulation.plant import simulate_plant
 from bgc.simulation.signals import bind
-from bgc.simulation.study import generated_module, study
+from bgc.simulation.study import study
 
 from .conftest import MODELS
 
@@ -435,6 +435,38 @@ def test_simulate_csv_without_plots(tmp_path):
     ]
     table = np.loadtxt(io.StringIO((out / "faulty.csv").read_text()), delimiter=",", skiprows=1)
     assert table.shape[0] == 201
+
+
+def test_simulate_takes_thresholds_from_a_calibration_file(tmp_path, capsys):
+    import json
+
+    model = tmp_path / "rc.yaml"
+    model.write_text(_model(CLI_MODEL), encoding="utf-8")
+    runs = tmp_path / "runs"
+    common = ["-q", "--format", "csv", "--no-plots"]
+    assert main(["simulate", str(model), "-o", str(runs), *common, "--scenario", "healthy"]) == 0
+    calibration = tmp_path / "rc_calibration.json"
+    data = runs / "healthy.csv"
+    assert main(["calibrate", str(model), str(data), "-o", str(calibration)]) == 0
+    out = tmp_path / "out"
+    args = ["simulate", str(model), "-o", str(out), *common, "--scenario", "faulty"]
+    assert main([*args, "--calibration", str(calibration)]) == 0
+    summary = json.loads((out / "scenarios.json").read_text(encoding="utf-8"))
+    # only the scenario asked for runs: its thresholds are the file's
+    assert [s["name"] for s in summary["scenarios"]] == ["faulty"]
+    (faulty,) = summary["scenarios"]
+    assert faulty["thresholds_from"] == "calibration file"
+    recorded = json.loads(calibration.read_text(encoding="utf-8"))["thresholds"]["arrs"]["y"]
+    assert faulty["residuals"]["arrs"]["y"]["threshold"] == recorded
+    # a file for another model (another digest) is refused, nothing written
+    other = tmp_path / "other.json"
+    record = json.loads(calibration.read_text(encoding="utf-8"))
+    other.write_text(json.dumps({**record, "digest": "0" * 64}), encoding="utf-8")
+    capsys.readouterr()
+    nowhere = ["simulate", str(model), "-o", str(tmp_path / "none"), *common]
+    assert main([*nowhere, "--calibration", str(other)]) == 2
+    assert "calibrated for another model or version" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()
 
 
 def test_simulate_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):
