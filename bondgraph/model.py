@@ -190,6 +190,9 @@ class Detection:
     #: "window": W, "degree": d}``, and the line of its degree (or of the mapping).
     derivative: Mapping[str, Any] = field(default_factory=lambda: {"method": "backward"})
     derivative_line: int | None = None
+    #: How the detector takes the inputs over a sample period: "foh" (linear between
+    #: samples) or "zoh" (held at the last sample).
+    input_hold: str = "foh"
 
 
 @dataclass(frozen=True)

@@ -90,7 +90,7 @@ SIGNAL_FILE = Table(
             "interpolate",
             choice(*INTERPOLATIONS),
             "Between samples: linear, or hold (the last sample's value).",
-            "linear",
+            "an input's: hold with detection.input_hold zoh, else linear; a disturbance's: linear",
         ),
     ),
     "unknown key{hint}; expected {keys}",
@@ -284,6 +284,8 @@ class _Names:
     faults: tuple[str, ...]
     disturbances: tuple[str, ...]
     base: Path
+    #: The interpolation of a file input that declares none: the detector's input hold.
+    hold: str = "linear"
 
 
 def _expression(text: Any, line: int | None, where: str, add: Add) -> sympy.Expr | None:
@@ -348,7 +350,9 @@ def _read_file(path: Path, column: str, line: int | None, where: str, add: Add):
     return times, values
 
 
-def _signal(name: str, node: Any, line: int | None, where: str, names: _Names, add: Add):
+def _signal(
+    name: str, node: Any, line: int | None, where: str, names: _Names, add: Add, default: str
+):
     if isinstance(node, LocatedMap):
         values = read_table(node, SIGNAL_FILE, where, add)
         if "file" not in values or not values["file"]:
@@ -364,7 +368,7 @@ def _signal(name: str, node: Any, line: int | None, where: str, names: _Names, a
             f"{values['file']}:{column}",
             times=read[0],
             values=read[1],
-            interpolate=values.get("interpolate", "linear"),
+            interpolate=values.get("interpolate", default),
             line=line,
         )
     expression = _expression(node, line, where, add)
@@ -372,7 +376,14 @@ def _signal(name: str, node: Any, line: int | None, where: str, names: _Names, a
 
 
 def _signals(
-    node: Any, line: int | None, where: str, allowed: tuple[str, ...], what: str, names, add
+    node: Any,
+    line: int | None,
+    where: str,
+    allowed: tuple[str, ...],
+    what: str,
+    names: _Names,
+    add: Add,
+    default: str,
 ) -> dict[str, Signal]:
     if not is_mapping(node, line, where, f"a mapping {what}: signal", add):
         return {}
@@ -387,7 +398,7 @@ def _signals(
                 key_line, at, f"no {what} named {key!r}{did_you_mean(str(key), allowed)}; {listing}"
             )
             continue
-        signal = _signal(str(key), value, key_line, at, names, add)
+        signal = _signal(str(key), value, key_line, at, names, add, default)
         if signal is not None:
             found[str(key)] = signal
     return found
@@ -560,12 +571,14 @@ def _scenario(
             )
             ok = False
     signals: dict[str, dict[str, Signal]] = {}
-    for key, allowed, what in (
-        ("inputs", names.inputs, "input"),
-        ("disturbances", names.disturbances, "disturbance"),
+    for key, allowed, what, default in (
+        ("inputs", names.inputs, "input", names.hold),
+        ("disturbances", names.disturbances, "disturbance", "linear"),
     ):
         signals[key] = (
-            _signals(node[key], line_of(node, key), f"{where}.{key}", allowed, what, names, add)
+            _signals(
+                node[key], line_of(node, key), f"{where}.{key}", allowed, what, names, add, default
+            )
             if key in node
             else {}
         )
@@ -633,6 +646,7 @@ def read_scenarios(
     initial: Any,
     base: Path,
     add: Add,
+    input_hold: str = "foh",
 ) -> tuple[Scenario, ...]:
     """Check and read the ``scenarios`` section.
 
@@ -650,6 +664,9 @@ def read_scenarios(
         The model's channel sections (their column names are what scenarios drive).
     dt : float or None
         ``detection.dt``, the default sample step.
+    input_hold : {"foh", "zoh"}
+        ``detection.input_hold``: a file input that declares no interpolation is linear
+        between its samples (foh) or held (zoh), as the detector takes it.
     initial : Initial or None
         The ``initial`` section, the default initial states.
     base : Path
@@ -672,6 +689,7 @@ def read_scenarios(
         channel_names(faults, "f"),
         channel_names(disturbances, "d"),
         base,
+        "hold" if input_hold == "zoh" else "linear",
     )
     found: list[Scenario] = []
     seen: dict[str, int | None] = {}

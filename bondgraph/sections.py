@@ -316,6 +316,7 @@ def read_sections(
             initial=initial,
             base=base,
             add=add,
+            input_hold=detection.input_hold if detection is not None else "foh",
         )
     sections = Sections(faults, disturbances, initial, observer, detection, scenarios, lines)
     return sections, tuple(found)

@@ -538,5 +538,14 @@ DETECTION = Table(
             "The estimator of every derivative of a sampled signal (method, window, degree).",
             "backward",
         ),
+        Key(
+            "input_hold",
+            choice("foh", "zoh"),
+            "How the observer takes the inputs over a sample period: foh, linear from one "
+            "sample to the next (smooth inputs); zoh, held at the last sample (a "
+            "digital-to-analogue converter). File inputs of a scenario that do not declare "
+            "their interpolation follow it.",
+            "foh",
+        ),
     )
 )

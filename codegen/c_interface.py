@@ -178,8 +178,9 @@ int detector_init({m}detector *det, const {m}params *params, double dt, const do
   Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros),
   J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none),
   exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of
-  Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt)
-  and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work;
+  Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt),
+  Gamma = its integral and Gamma1 (the first-order hold's) are computed here (Pade 13,
+  scaling and squaring) in init_work;
   returns EUNSTABLE unless the certified decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky;
   modules with a certified gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1,
   ENOTAVAIL without EARRs.
@@ -188,11 +189,13 @@ int detector_step({m}detector *det, const double *y, const double *u, double *e,
     double *J, double *iearr, const double *thresholds, int *alarm, double *J_iearr,
     const double *iearr_thresholds, int *iearr_alarm)
   One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals'
-  u). Writes e (N_OUTPUTS), r (N_ROWS: the EARRs), J (N_ROWS: their J_L, NaN until its window
-  is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold); when not NULL,
-  iearr (N_ROWS: the sliding IEARRs, NaN until their window is full or without a window) and
-  J_iearr (N_ROWS: their J_L over the same samples from t0), and when iearr_thresholds is not
-  NULL, iearr_alarm (N_ROWS: J_iearr > threshold; 0 where J_iearr is NaN).
+  u). The estimate advances to this sample (linear part exact, the forcing linear over the
+  period, Heun's predictor-corrector on phi; u held or linear as detection.input_hold says,
+  INPUT_HOLD). Writes e (N_OUTPUTS), r (N_ROWS: the EARRs), J (N_ROWS: their J_L, NaN until
+  its window is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold); when
+  not NULL, iearr (N_ROWS: the sliding IEARRs, NaN until their window is full or without a
+  window) and J_iearr (N_ROWS: their J_L over the same samples from t0), and when
+  iearr_thresholds is not NULL, iearr_alarm (N_ROWS: J_iearr > threshold; 0 where J_iearr is NaN).
 
 int detector_run({m}detector *det, size_t n, const double *y, ptrdiff_t y_stride,
     const double *u, ptrdiff_t u_stride, double *e, ptrdiff_t e_stride, double *r,

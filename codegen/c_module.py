@@ -160,6 +160,9 @@ class CModule:
             "/* The estimator of every derivative of a sampled signal (detection.derivative): "
             "backward, or savitzky-golay with its window W and degree d. */",
             f'#define {M}DERIVATIVE "{self._estimator_text()}"',
+            "/* How the detector takes the inputs over a sample period (detection.input_hold): "
+            "foh, linear between samples; zoh, held. */",
+            f'#define {M}INPUT_HOLD "{self.ir.info.detection.get("input_hold", "foh")}"',
             "/* The parameters (and their values) the model's observer gain was synthesised "
             "for, and their digest; change them and the gain no longer fits. */",
             f'#define {M}GAIN_PARAMETERS "'
@@ -662,7 +665,12 @@ class CModule:
             f"typedef struct {m}detector {{",
             f"    {m}params params;",
             "    double dt;",
-            f"    double Phi[{one(n * n)}], Gamma[{one(n * n)}], L[{one(n * p)}];",
+            f"    double Phi[{one(n * n)}], Gamma[{one(n * n)}], Gamma1[{one(n * n)}], "
+            f"L[{one(n * p)}];",
+            f"    double Gdiff[{one(n * n)}], G1A[{one(n * n)}], G1L[{one(n * p)}]; /* Gamma - "
+            "Gamma1, -Gamma1 A, Gamma1 L */",
+            f"    double w[{one(n)}], yd_last[{one(p)}], u_last[{one(mi)}]; /* the observer's "
+            "forcing at the last sample, its y - D u and u */",
             f"    double A[{one(n * n)}], C[{one(p * n)}], D[{one(p * mi)}];",
             f"    double x_hat[{one(n)}];",
             f"    double e[{M}DEPTH][{one(p)}], y[{M}DEPTH][{one(p)}], u[{M}DEPTH][{one(ms)}];",
@@ -766,7 +774,7 @@ class CModule:
         width = max(self._window_columns(), 1)
         lines = [
             *self._region_source(),
-            *self._define("detector_init_work_size", [f"    return (size_t){36 * n * n};"]),
+            *self._define("detector_init_work_size", [f"    return (size_t){81 * n * n};"]),
             *self._define("detector_size", [f"    return sizeof({m}detector);"]),
             *self._define("detector_outside", ["    return det == NULL ? 0 : det->outside;"]),
             *self._define(
@@ -889,11 +897,64 @@ class CModule:
             "    det->outside = 0;",
             "    det->last_outside = 0;",
             f"    if (!BGC_RT(discretise)({n}, {p}, det->A, det->C, det->L, dt, det->Phi, "
-            f"det->Gamma, init_work)) return {M}EINVAL;",
+            f"det->Gamma, det->Gamma1, init_work)) return {M}EINVAL;",
+            f"    for (i = 0; i < {n}; ++i) {{ /* Gamma - Gamma1, -Gamma1 A, Gamma1 L */",
+            f"        for (j = 0; j < {n}; ++j) {{",
+            "            double s = 0.0;",
+            f"            det->Gdiff[i * {n} + j] = det->Gamma[i * {n} + j] - "
+            f"det->Gamma1[i * {n} + j];",
+            f"            for (q = 0; q < {n}; ++q) s -= det->Gamma1[i * {n} + q] * "
+            f"det->A[q * {n} + j];",
+            f"            det->G1A[i * {n} + j] = s;",
+            "        }",
+            f"        for (j = 0; j < {p}; ++j) {{",
+            "            double s = 0.0;",
+            f"            for (q = 0; q < {n}; ++q) s += det->Gamma1[i * {n} + q] * "
+            f"det->L[q * {p} + j];",
+            f"            det->G1L[i * {p} + j] = s;",
+            "        }",
+            "    }",
             f"    if (!BGC_RT(sampled_stable)({n}, {p}, det->A, det->C, det->L, det->Phi, "
             f"det->Gamma, {certificate}, dt, init_work)) return {M}EUNSTABLE;",
             "    (void)j; (void)q;",
             f"    return {M}OK;",
+        ]
+
+    def _advance(self) -> list[str]:
+        """detector_step's first part: x_hat advanced from the last sample to this one (the
+        Python Detector's `_observer_setup` describes the update), u over the period held
+        (zoh) or linear (foh) as the model's detection.input_hold says."""
+        m, M = self.prefix, self.macro
+        n, p, mi = len(self.states), len(self.outputs), len(self.inputs)
+        hold = self.ir.info.detection.get("input_hold", "foh")
+        held = "det->u_last" if hold == "zoh" and mi else "u"
+        lines = [
+            f"    if (det->k > 0) {{ /* the period from the last sample to this one ({hold}) */",
+            f"        double xp[{n}], f1[{n}], ydr[{p}], dy[{p}], next[{n}];",
+            "        const double now = (double)det->k * det->dt;",
+            f"        BGC_RT(measured)({p}, {mi}, det->D, y, {held}, ydr);",
+            f"        BGC_RT(observer_predict)({n}, {p}, det->Phi, det->Gamma, det->G1L, "
+            "det->x_hat, det->w, det->yd_last, ydr, dy, xp);",
+        ]
+        if self.region is not None:
+            lines += [
+                "        {",
+                "            int outside;",
+                f"            double pxp[{n}], work[{n * n + 3 * n}];",
+                f"            size_t active[{n}];",
+                f"            if (BGC_RT(region_step)({n}, {p}, &{m}region, xp, ydr, pxp, "
+                f"&outside, active, work) != 0) return {M}EINVAL;",
+                f"            for (j = 0; j < {n}; ++j) xp[j] = pxp[j];",
+                "        }",
+            ]
+        return [
+            *lines,
+            f"        status = {m}state_derivative(&det->params, 1, xp, {n}, {held}, "
+            f"{max(mi, 1)}, &now, f1, {n});",
+            f"        if (status != {M}OK) return status;",
+            f"        BGC_RT(observer_correct)({n}, {p}, det->Phi, det->Gdiff, det->Gamma1, "
+            "det->G1A, det->G1L, det->w, f1, xp, ydr, det->x_hat, next);",
+            "    }",
         ]
 
     def _step_body(self) -> list[str]:
@@ -911,7 +972,7 @@ class CModule:
             f"    const size_t depth = {M}DEPTH;",
             "    size_t j, rows;",
             "    double t_first;",
-            f"    double f[{n}], rest[{n}], next[{n}], px[{n}], yd[{p}], out[{M}DEPTH][{nr}];",
+            f"    double f[{n}], px[{n}], yd[{p}], out[{M}DEPTH][{nr}];",
             "    int status;",
             "    if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) "
             f"return {M}EINVAL;",
@@ -922,6 +983,7 @@ class CModule:
                 if mi
                 else []
             ),
+            *self._advance(),
             f"    BGC_RT(output_error)({n}, {p}, {mi}, det->C, det->D, det->x_hat, y, u, e);",
             f"    BGC_RT(history_push)(depth, {p}, {ms}, &det->e[0][0], &det->y[0][0], "
             "&det->u[0][0], e, y, u);",
@@ -984,6 +1046,7 @@ class CModule:
                 "    }",
             ]
         lines.append(f"    BGC_RT(measured)({p}, {mi}, det->D, y, u, yd);")
+        lines.append("    /* the observer's forcing at this sample, for the next period */")
         if self.region is None:
             lines.append(f"    for (j = 0; j < {n}; ++j) px[j] = det->x_hat[j];")
         else:
@@ -1000,16 +1063,15 @@ class CModule:
             ]
         return [
             *lines,
-            "    /* observer: x_hat <- Phi x_hat + Gamma (f(P x_hat, u) - A P x_hat + L (y - D u)),"
-            " P the projection into the operating region (the identity without one) */",
             "    {",
             "        const double now = (double)det->k * det->dt;",
             f"        status = {m}state_derivative(&det->params, 1, px, {n}, u, {max(mi, 1)}, "
             f"&now, f, {n});",
             "    }",
             f"    if (status != {M}OK) return status;",
-            f"    BGC_RT(observer_update)({n}, {p}, det->Phi, det->Gamma, det->A, det->L, f, px, "
-            "yd, det->x_hat, rest, next);",
+            f"    BGC_RT(observer_forcing)({n}, {p}, det->A, det->L, f, px, yd, det->w);",
+            f"    for (j = 0; j < {p}; ++j) det->yd_last[j] = yd[j];",
+            *([f"    for (j = 0; j < {mi}; ++j) det->u_last[j] = u[j];"] if mi else []),
             "    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : "
             "det->slot + 1;",
             "    det->k += 1;",

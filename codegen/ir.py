@@ -372,10 +372,12 @@ def module_info(plant: Plant, diagnosis: Diagnosis | None) -> ModuleInfo:
         slot_units=slot_units(plant),
         detection=detection,
         region=region_constant(plant),
-        # the derivative estimator is part of what the code computes (thresholds depend on it)
+        # the derivative estimator and the input hold are part of what the code computes
+        # (thresholds depend on them)
         digest=hashlib.sha256(
             f"{model_digest(plant)} {runtime_version()} "
-            f"{json.dumps(detection['derivative'], sort_keys=True)}".encode()
+            f"{json.dumps(detection['derivative'], sort_keys=True)} "
+            f"{detection['input_hold']}".encode()
         ).hexdigest(),
     )
 
@@ -462,10 +464,12 @@ def _detection_defaults(plant: Plant) -> dict[str, object]:
     values: dict[str, object] = {"dt": None, "t0": 0, "L_w": None, "T": None, "margin": 1.0}
     values["thresholds"] = {}
     values["derivative"] = {"method": "backward"}
+    values["input_hold"] = "foh"
     if detection is not None:
         values.update({key: getattr(detection, key) for key in ("dt", "t0", "L_w", "T", "margin")})
         values["thresholds"] = {k: dict(v) for k, v in sorted(detection.thresholds.items())}
         values["derivative"] = dict(detection.derivative)
+        values["input_hold"] = detection.input_hold
     values["x_hat0"] = list(initial.x_hat) if initial is not None and initial.x_hat else None
     return values
 

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from operator import add as _add
 from operator import gt as _gt
 from operator import mul as _mul
+from operator import sub as _sub
 from typing import TYPE_CHECKING, Any
 
 import numpy
@@ -309,18 +310,23 @@ def expm(a: numpy.ndarray) -> numpy.ndarray:
     return result
 
 
-def discretise(m: numpy.ndarray, dt: float) -> tuple[numpy.ndarray, numpy.ndarray]:
-    """``Phi = exp(M dt)`` and ``Gamma = integral_0^dt exp(M s) ds`` (zero-order hold).
+def discretise(m: numpy.ndarray, dt: float) -> tuple[numpy.ndarray, numpy.ndarray, numpy.ndarray]:
+    """``Phi = exp(M dt)``, ``Gamma = integral_0^dt exp(M s) ds`` and ``Gamma1 = integral_0^dt
+    exp(M s) (dt - s) / dt ds``.
 
-    Exact for x' = M x + w with w constant over the step: x(t + dt) = Phi x(t) + Gamma w.
-    Computed from the exponential of the block matrix [[M, I], [0, 0]] dt.
+    Exact for x' = M x + w with w constant over the step (zero-order hold): x(t + dt) = Phi
+    x(t) + Gamma w; and with w linear over the step, from w0 to w1 (first-order hold): x(t +
+    dt) = Phi x(t) + Gamma w0 + Gamma1 (w1 - w0). Computed from the exponential of the block
+    matrix [[M dt, I dt, 0], [0, 0, I], [0, 0, 0]] (Van Loan), whose first block row is
+    [Phi, Gamma, Gamma1].
     """
     n = m.shape[0]
-    block = numpy.zeros((2 * n, 2 * n))
+    block = numpy.zeros((3 * n, 3 * n))
     block[:n, :n] = m * dt
-    block[:n, n:] = numpy.eye(n) * dt
+    block[:n, n : 2 * n] = numpy.eye(n) * dt
+    block[n : 2 * n, 2 * n :] = numpy.eye(n)
     e = expm(block)
-    return e[:n, :n], e[:n, n:]
+    return e[:n, :n], e[:n, n : 2 * n], e[:n, 2 * n :]
 
 
 #: Largest q of the power test: Phi^(2^q) for q = 0 .. POWER_STEPS.
@@ -385,17 +391,17 @@ def power_stable(phi: numpy.ndarray) -> bool:
 
 def stability_problem(
     a_cl: numpy.ndarray, dt: float, p: numpy.ndarray | None = None, beta: float | None = None
-) -> tuple[numpy.ndarray, numpy.ndarray, str | None]:
-    """``Phi, Gamma`` of :func:`discretise` for ``a_cl = A - L C`` and why the sampled observer
-    cannot be accepted (None when it can): accepted when the certified decay holds at this dt
-    (:func:`decay_certified`, when ``p`` and ``beta`` are given), else when :func:`power_stable`
-    proves the spectral radius below 1. The generated C ``detector_init`` makes the same two
-    tests in the same order."""
-    phi, gamma = discretise(a_cl, dt)
+) -> tuple[numpy.ndarray, numpy.ndarray, numpy.ndarray, str | None]:
+    """``Phi, Gamma, Gamma1`` of :func:`discretise` for ``a_cl = A - L C`` and why the sampled
+    observer cannot be accepted (None when it can): accepted when the certified decay holds at
+    this dt (:func:`decay_certified`, when ``p`` and ``beta`` are given), else when
+    :func:`power_stable` proves the spectral radius below 1. The generated C
+    ``detector_init`` makes the same two tests in the same order."""
+    phi, gamma, ramp = discretise(a_cl, dt)
     if p is not None and beta is not None and decay_certified(a_cl, gamma, p, beta, dt):
-        return phi, gamma, None
+        return phi, gamma, ramp, None
     if power_stable(phi):
-        return phi, gamma, None
+        return phi, gamma, ramp, None
     said = (
         f"the observer is not stable at dt = {dt:g}: no power exp((A - L C) dt)^(2^q), "
         f"q <= {POWER_STEPS}, has infinity norm below 1 (spectral radius >= 1, or too "
@@ -407,7 +413,7 @@ def stability_problem(
             f"certified P and beta = {beta:g} (a gain or parameters other than those the "
             f"observer was certified for?)"
         )
-    return phi, gamma, said
+    return phi, gamma, ramp, said
 
 
 def project_polyhedron(
@@ -901,11 +907,13 @@ class Detector:
     """A streaming fault detector: feed one sample (y, u) at a time with `step`, or a block of
     recorded samples with `run` (the same numbers; the two may be mixed).
 
-    The observer x_hat' = A x_hat + B u + phi(x_hat, u) + L (y - C x_hat - D u) advances over
-    each sample period by the exact discretisation of its linear part A - L C, with u, y and
-    phi held over the period (Phi = exp((A - L C) dt), Gamma = its integral): stable for any
-    dt when A - L C is (the constructor checks it: see `stability_problem`). Each step returns
-    the output error e = y - C x_hat - D u of the sample, the EARRs (same derivative estimator
+    The observer x_hat' = A x_hat + B u + phi(x_hat, u) + L (y - C x_hat - D u) advances to
+    each sample from the last by the exact discretisation of its linear part A - L C, the
+    rest taken linear over the period (the trapezoid rule on y, Heun's predictor-corrector on
+    phi, u held or linear as detection.input_hold says: see `_observer_setup`), second order
+    in dt and stable for any dt when A - L C is (the constructor checks it: see
+    `stability_problem`). Each step returns the output error e = y - C x_hat - D u of the
+    sample (x_hat at the sample, from y and u up to it), the EARRs (same derivative estimator
     as the batch `earrs`), J_L of the EARRs over the last `samples` samples (from sample t0),
     the sliding-window IEARRs over `window` samples in the detector's form (the exact form
     adds the window integral of Psi(y) - Psi(y - e)), J_L of the IEARRs, and each family's
@@ -973,24 +981,20 @@ class Detector:
         self.L = numpy.asarray(gain, dtype=float).reshape(n, p)
         self.A, self.C, self.D = linear_part(params)
         lyapunov = None if OBSERVER_P is None else numpy.array(OBSERVER_P, dtype=float)
-        self.Phi, self.Gamma, unstable = stability_problem(
+        self.Phi, self.Gamma, self.Gamma1, unstable = stability_problem(
             self.A - self.L @ self.C, dt, lyapunov, OBSERVER_BETA
         )
         if unstable is not None:
             raise ValueError(unstable)
         self.dt, self.samples, self.t0, self.form = dt, int(samples), int(t0), form
+        #: How u varies over a sample period: "zoh" (held) or "foh" (linear).
+        self.input_hold = settings.get("input_hold") or "foh"
         self.k = 0  # samples taken
-        self.x_hat = numpy.zeros(n) if x_hat0 is None else x_hat0
-        # the observer in floats, one row per state over (x_hat, f(x_hat, u, t), y - D u):
-        # x_hat <- (Phi - Gamma A) x_hat + Gamma f + Gamma L (y - D u), which is the update
-        # Phi x_hat + Gamma (f - A x_hat + L (y - D u)) above
-        self._advance = numpy.hstack(
-            [self.Phi - self.Gamma @ self.A, self.Gamma, self.Gamma @ self.L]
-        ).tolist()
-        self._region_setup()
         self._outputs = self.C.tolist()
         self._feedthrough = self.D.tolist() if self.D.any() else None  # None: D u = 0
         self._f = _state_derivative_point(self.params)
+        self._observer_setup()
+        self.x_hat = numpy.zeros(n) if x_hat0 is None else x_hat0
         self._y_shape, self._u_shape = (p,), (len(INPUTS),)
         self._kernel, self._slots, _ = _earr_table(form)
         point = _earr_linear_point if form == "linear" else _earr_exact_point
@@ -1039,17 +1043,75 @@ class Detector:
         if self.window is not None:
             self._jl_iearr = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
 
-    def _region_setup(self):
-        """With an operating region (REGION), phi is evaluated at the estimate projected
-        into it: x_hat <- Phi x_hat + Gamma (f(P x_hat) - A P x_hat + L (y - D u)), over
-        (x_hat, f(P x_hat, u, t), P x_hat, y - D u); `outside` counts the samples whose
+    def _observer_setup(self):
+        """The observer's update in floats. Over the period from the last sample to this one
+        the forcing w = f(P x_hat, u, t) - A P x_hat + L (y - D u) of x_hat' = (A - L C) x_hat
+        + w goes linearly from w0 to w1 (P the projection into the operating region REGION,
+        the identity without one): x_hat1 = Phi x_hat0 + Gamma w0 + Gamma1 (w1 - w0),
+        exact for the linear part and for y linear over the period (the trapezoid rule on
+        y). w1 reads x_hat1 through phi: a predictor x_p = Phi x_hat0 + Gamma w0 + Gamma1 L
+        (yd1 - yd0), phi held, gives w1 at P x_p (Heun's predictor-corrector: both steps
+        second order). u over the period is held at the last sample's value (input_hold
+        zoh: u and D u in w1 are u0) or linear to this sample's (foh). One row per state
+        over (x_hat0, w0, yd1 - yd0) for x_p, over (x_hat0, w0, f(P x_p, u1), P x_p, yd1)
+        for x_hat1, and over (f, P x_hat, yd) for w; `outside` counts the samples whose
         estimate, or the measured outputs, left the region."""
+        n, ramp = len(STATES), self.Gamma1
+        self._predict = numpy.hstack([self.Phi, self.Gamma, ramp @ self.L]).tolist()
+        self._correct = numpy.hstack(
+            [self.Phi, self.Gamma - ramp, ramp, -ramp @ self.A, ramp @ self.L]
+        ).tolist()
+        self._forcing = numpy.hstack([numpy.eye(n), -self.A, self.L]).tolist()
+        self._x: list[float] = []  # x_hat at the last sample (set with x_hat)
+        self._w: Any = None  # the forcing at the last sample; None before the first
+        self._last: Any = None  # its y - D u, u and t
         self._region = _region_rows()
         self.outside = 0
+
+    def _measured(self, y, u):
+        """y - D u of one sample (floats)."""
+        if self._feedthrough is None:
+            return y
+        return [v - sum(map(_mul, row, u)) for v, row in zip(y, self._feedthrough, strict=True)]
+
+    def _derivative(self, x, u, t):
+        try:
+            return self._f(*x, *u, t)
+        except (ZeroDivisionError, OverflowError):  # this sample with numpy's rules
+            return _point_or_array(self._f, _state_derivative, (*x, *u, t), self.params)
+
+    def _observe(self, y, u, t):
+        """Take one sample into the observer: x_hat advanced to it (the first sample keeps
+        x_hat0), then the forcing at it kept for the next period. Returns y - D u of the
+        sample and whether it left the operating region."""
+        x = self._x
+        if self._w is not None:
+            yd0, u0, _ = self._last
+            ur = u0 if self.input_hold == "zoh" else u
+            ydr = self._measured(y, ur)
+            xp = [
+                sum(map(_mul, row, (*x, *self._w, *map(_sub, ydr, yd0)))) for row in self._predict
+            ]
+            if self._region is not None and not _in_region(xp, ydr, self._region)[0]:
+                xp = _projected(xp, self._region)
+            state = (*x, *self._w, *self._derivative(xp, ur, t), *xp, *ydr)
+            x = self._x = [sum(map(_mul, row, state)) for row in self._correct]
+        yd = self._measured(y, u)
+        outside = self._keep_forcing(yd, u, t)
+        return yd, outside
+
+    def _keep_forcing(self, yd, u, t):
+        """w = f(P x_hat, u, t) - A P x_hat + L yd at x_hat, kept with (yd, u, t) for the next
+        period; whether x_hat or yd left the region."""
+        x, outside = self._x, False
         if self._region is not None:
-            self._advance = numpy.hstack(
-                [self.Phi, self.Gamma, -self.Gamma @ self.A, self.Gamma @ self.L]
-            ).tolist()
+            inside, seen = _in_region(x, yd, self._region)
+            outside = not (inside and seen)
+            x = x if inside else _projected(x, self._region)
+        state = (*self._derivative(x, u, t), *x, *yd)
+        self._w = [sum(map(_mul, row, state)) for row in self._forcing]
+        self._last = (yd, u, t)
+        return outside
 
     def _window_setup(self, form, dt, p):
         """The sliding IEARR's tables: the weights w(q) = sum_m c[i, j, m] q^m (q = sigma / dt)
@@ -1133,12 +1195,15 @@ class Detector:
 
     @property
     def x_hat(self):
-        """The observer's state estimate for the next sample."""
+        """The observer's state estimate at the last sample taken (before the first, the
+        initial estimate)."""
         return numpy.array(self._x)
 
     @x_hat.setter
     def x_hat(self, value):
         self._x = numpy.asarray(value, dtype=float).reshape(len(STATES)).tolist()
+        if self._w is not None:  # the forcing at the last sample, at the new estimate
+            self._keep_forcing(*self._last)
 
     def _plan(self, slots):
         """Per slot: (history, weights or None for the sample itself, the samples the
@@ -1187,17 +1252,10 @@ class Detector:
             raise ValueError(f"u needs {len(INPUTS)} values ({', '.join(INPUTS)})")
         if not all(map(_math.isfinite, y + u)):
             raise ValueError("y and u must be finite")
-        x, t = self._x, self.k * self.dt
-        if self._feedthrough is None:
-            e = [v - sum(map(_mul, row, x)) for v, row in zip(y, self._outputs, strict=False)]
-            yd = y
-        else:
-            du = [sum(map(_mul, row, u)) for row in self._feedthrough]
-            e = [
-                (v - sum(map(_mul, row, x))) - d
-                for v, row, d in zip(y, self._outputs, du, strict=False)
-            ]
-            yd = [v - d for v, d in zip(y, du, strict=False)]
+        t = self.k * self.dt
+        yd, outside = self._observe(y, u, t)
+        x = self._x
+        e = [v - sum(map(_mul, row, x)) for v, row in zip(yd, self._outputs, strict=False)]
         signals = (y, e, u)
         for _, history, source, j in self._sources:
             history.appendleft(signals[source][j])
@@ -1233,18 +1291,9 @@ class Detector:
                     result[("alarm", "alarm_iearr")[family]] = numpy.array(flags)
                     fired[family] = any(flags)
             result["fired"] = numpy.array(fired)
-        px = x
-        if self._region is not None:  # phi at the estimate projected into the region
-            inside, seen = _in_region(x, yd, self._region)
-            result["outside"] = not (inside and seen)
-            self.outside += result["outside"]
-            px = x if inside else _projected(x, self._region)
-        try:
-            f = self._f(*px, *u, t)
-        except (ZeroDivisionError, OverflowError):
-            f = _point_or_array(self._f, _state_derivative, (*px, *u, t), self.params)
-        state = (*x, *f, *yd) if self._region is None else (*x, *f, *px, *yd)
-        self._x = [sum(map(_mul, row, state)) for row in self._advance]
+        if self._region is not None:
+            result["outside"] = outside
+            self.outside += outside
         self.k += 1
         return result
 
@@ -1338,21 +1387,13 @@ class Detector:
         t = (K + numpy.arange(n)) * self.dt
         # what does not depend on x_hat first, over the block; then the observer, sample by
         # sample, keeping x_hat before each sample
-        du: Any = None
-        yd = y
-        if self._feedthrough is not None:
-            du = [_dots(row, u.T) for row in self._feedthrough]
-            yd = numpy.column_stack([y[:, j] - d for j, d in enumerate(du)])
-        states, x = self._trajectory(
-            list(zip(*u.T.tolist(), t.tolist(), strict=False)),
-            list(zip(*yd.T.tolist(), strict=False)),
-        )
+        states = self._trajectory(y.tolist(), u.tolist(), t.tolist())
         states = numpy.array(states).reshape(n, len(STATES)).T
         e = numpy.column_stack(
             [y[:, j] - _dots(row, states) for j, row in enumerate(self._outputs)]
         )
         if self._feedthrough is not None:
-            e = e - numpy.column_stack(du)
+            e = e - numpy.column_stack([_dots(row, u.T) for row in self._feedthrough])
         # each signal with the samples before the block that the estimator needs
         signals = {}
         for name, history, source, j in self._sources:
@@ -1377,51 +1418,24 @@ class Detector:
             self._alarms(result)
         if self._region is not None:
             result["outside"] = numpy.array(self._flags, dtype=bool)
-        # the state after the block
-        self._x = x
         for name, history, _, _ in self._sources:
             history.extendleft(signals[name][1][-self._depth :].tolist())
         self.k += n
         return result
 
-    def _trajectory(self, inputs, outputs):
-        """x_hat before each sample of a block (flat) and after it, from (u, t) and y - D u
-        per sample (tuples of floats: no containers for the garbage collector to track)."""
-        if self._region is not None:
-            return self._region_trajectory(inputs, outputs)
-        x, f, advance = self._x, self._f, self._advance
-        states: list[float] = []
-        keep = states.extend
-        for uk, yk in zip(inputs, outputs, strict=False):
-            try:
-                fx = f(*x, *uk)
-            except (ZeroDivisionError, OverflowError):  # this sample with numpy's rules
-                fx = _point_or_array(f, _state_derivative, (*x, *uk), self.params)
-            state = (*x, *fx, *yk)
-            keep(x)
-            x = [sum(map(_mul, row, state)) for row in advance]
-        return states, x
-
-    def _region_trajectory(self, inputs, outputs):
-        """`_trajectory` with phi at the projected estimate; the flags of the samples that
-        left the region go to self._flags."""
-        x, advance = self._x, self._advance
+    def _trajectory(self, y, u, t):
+        """x_hat at each sample of a block (flat), from y, u and t as lists of floats; the
+        flags of the samples that left the region go to self._flags."""
         states: list[float] = []
         flags: list[bool] = []
-        for uk, yk in zip(inputs, outputs, strict=False):
-            inside, seen = _in_region(x, yk, self._region)
-            flags.append(not (inside and seen))
-            px = x if inside else _projected(x, self._region)
-            try:
-                f = self._f(*px, *uk)
-            except (ZeroDivisionError, OverflowError):
-                f = _point_or_array(self._f, _state_derivative, (*px, *uk), self.params)
-            states.extend(x)
-            state = (*x, *f, *px, *yk)
-            x = [sum(map(_mul, row, state)) for row in advance]
-        self._flags = flags
-        self.outside += sum(flags)
-        return states, x
+        observe, keep, flag = self._observe, states.extend, flags.append
+        for yk, uk, tk in zip(y, u, t, strict=True):
+            flag(observe(yk, uk, tk)[1])
+            keep(self._x)
+        if self._region is not None:
+            self._flags = flags
+            self.outside += sum(flags)
+        return states
 
     def _block_columns(self, slots, signals, t, n):
         columns = []

@@ -2,9 +2,11 @@
 
 :func:`residuals` runs the generated module on the sampled (noisy) outputs: the ARRs from
 ``y`` and ``u`` (the module's ``arrs``), and with a certified observer gain the streaming
-``Detector`` (the observer, the EARRs of its output error, the sliding IEARR; in Python, or
-the same model's generated C detector), each residual evaluated by J_L
-(``evaluation_function``, window ``L_w`` from sample ``t0``).
+``Detector`` (the observer, the EARRs of its output error, the sliding IEARR, in the form of
+the settings; in Python, or the same model's generated C detector), and the EARRs and
+IEARRs of the other form from the same output error (the batch ``earrs`` and
+``iearrs_window``, which give the streaming detector's numbers), each residual evaluated by
+J_L (``evaluation_function``, window ``L_w`` from sample ``t0``).
 :func:`evaluate` compares J_L with thresholds: the largest J_L before the first fault,
 false alarms before it, the first alarm after it (the detection delay) and whether the alarm
 is sustained while the fault lasts.
@@ -20,8 +22,14 @@ from typing import Any
 
 import numpy as np
 
-#: The residual families, in the order they are reported.
-FAMILIES = ("arrs", "earrs", "iearrs")
+#: The residual families, in the order they are reported: the linear forms of the EARRs and
+#: IEARRs under their plain names, the exact forms with ``_exact``.
+FAMILIES = ("arrs", "earrs", "iearrs", "earrs_exact", "iearrs_exact")
+
+
+def family_name(family: str, form: str) -> str:
+    """The name of the EARR or IEARR ``family`` in ``form``: ``earrs``, ``earrs_exact``..."""
+    return family if form == "linear" else f"{family}_exact"
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,10 +138,19 @@ def residuals(
         # the C detector's own J_L (the same sums over the same samples, streamed) spares
         # evaluating the block again
         streamed = c is not None
-        add("earrs", tuple(module.ROWS), out["r"], out["J"] if streamed else None)
+        rows = tuple(module.ROWS)
+        add(family_name("earrs", s.form), rows, out["r"], out["J"] if streamed else None)
         if s.window is not None:
-            add("iearrs", tuple(module.ROWS), out["iearr"], out["J_iearr"] if streamed else None)
-    return Detected(families, y_hat, e)
+            J = out["J_iearr"] if streamed else None
+            add(family_name("iearrs", s.form), rows, out["iearr"], J)
+        # the other form, from the same output error
+        other = "exact" if s.form == "linear" else "linear"
+        signals = u_signal if module.SIGNAL_INPUTS else None
+        add(family_name("earrs", other), rows, module.earrs(t, e, y, signals, form=other))
+        if s.window is not None and (other == "linear" or "iearrs_window_exact" in module.FEATURES):
+            iearr = module.iearrs_window(t, e, s.window, y=y, u=signals, form=other)
+            add(family_name("iearrs", other), rows, iearr)
+    return Detected({name: families[name] for name in FAMILIES if name in families}, y_hat, e)
 
 
 def sup(J: np.ndarray, until: int | None = None) -> np.ndarray:

@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from .output import LABELS
 from .study import Result, Study
 
 POINTS = 4000
 FORMATS = ("png", "svg")
-_LABELS = {"arrs": "ARR", "earrs": "EARR", "iearrs": "IEARR"}
 
 
 def _pyplot():
@@ -88,7 +88,7 @@ def _residuals(plt, result: Result, evaluation: bool):
             threshold = result.thresholds.get(family.name, {}).get(row)
             if evaluation and threshold is not None:
                 ax.axhline(threshold, color=line.get_color(), linestyle="--", linewidth=0.8)
-        ax.set_ylabel(_LABELS[family.name] + (" J_L" if evaluation else ""))
+        ax.set_ylabel(LABELS[family.name] + (" J_L" if evaluation else ""))
         ax.legend(loc="upper right", fontsize=7)
         _onset(ax, result)
     axes[-1].set_xlabel("t [s]")

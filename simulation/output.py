@@ -23,7 +23,13 @@ PAPER_TABLE_2 = {
     "earrs": (6.1028e-4, 1.5012e-3),
     "iearrs": (1.5252e-3, 3.3191e-4),
 }
-_LABELS = {"arrs": "ARR", "earrs": "EARR", "iearrs": "IEARR"}
+LABELS = {
+    "arrs": "ARR",
+    "earrs": "EARR",
+    "iearrs": "IEARR",
+    "earrs_exact": "exact EARR",
+    "iearrs_exact": "exact IEARR",
+}
 
 
 def columns(result: Result, study: Study) -> dict[str, np.ndarray]:
@@ -171,7 +177,7 @@ def report(study: Study, figures: Mapping[str, list[str]]) -> str:
         for family, rows in result.evaluation.items():
             for row, entry in rows.items():
                 cells = [
-                    _LABELS[family],
+                    LABELS[family],
                     row,
                     _format(entry["sup_fault_free"]),
                     _format(entry["threshold"]),
@@ -209,9 +215,7 @@ def _table_2(study: Study) -> list[str]:
     for family, paper in PAPER_TABLE_2.items():
         values = list(reference.thresholds.get(family, {}).values())
         ours = [_format(v) for v in values[:2]] + ["-"] * (2 - len(values[:2]))
-        lines.append(
-            f"| {_LABELS[family]}s | {ours[0]} | {ours[1]} | {paper[0]:g} | {paper[1]:g} |"
-        )
+        lines.append(f"| {LABELS[family]}s | {ours[0]} | {ours[1]} | {paper[0]:g} | {paper[1]:g} |")
     return [*lines, ""]
 
 

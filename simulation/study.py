@@ -27,7 +27,16 @@ from bgc.codegen import load_c
 from bgc.codegen.c_loader import CResiduals, compiler
 from bgc.pipeline import Compiled, generated_module, render
 
-from .detect import FAMILIES, Detected, Settings, evaluate, residuals, settings_of, sup
+from .detect import (
+    FAMILIES,
+    Detected,
+    Settings,
+    evaluate,
+    family_name,
+    residuals,
+    settings_of,
+    sup,
+)
 from .plant import METHOD, RTOL, PlantRun, add_noise, simulate_plant
 from .signals import Bound, bind
 
@@ -216,7 +225,11 @@ def study(
     for scenario in order:
         plant, y, std, detected, settings = runs[scenario.name]
         if record is not None:
-            thresholds = {k: dict(v) for k, v in record["thresholds"].items()}
+            form = record.get("form", "linear")  # the calibrated form's EARRs and IEARRs
+            thresholds = {
+                k if k == "arrs" else family_name(k, form): dict(v)
+                for k, v in record["thresholds"].items()
+            }
             source = "calibration file"
         else:
             references = _references(scenario, fault_free)

@@ -63,7 +63,7 @@ CERTIFY_MAX_VARIABLES = 700
 NORM_RTOL = 1e-6
 #: A sampled detector is warned about when max|eig(A - L C)| * dt exceeds this: the fastest
 #: observer mode then moves by more than 1 - exp(-0.5) = 39 % within one sample, and the
-#: zero-order hold of phi(x_hat) and y over the step is no longer a small perturbation of the
+#: linear interpolation of phi(x_hat) and y over the step is no longer a small perturbation of the
 #: continuous error system the LMI certifies (docs/observer.md).
 SAMPLED_LIMIT = 0.5
 

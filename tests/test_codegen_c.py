@@ -196,7 +196,7 @@ int main(void)
     }}
     if ({nr_real} > 0) {{
         static {name}_detector det;
-        static double keep[20 * {nr} + 9 * ({ny} + {nr})], init_work[9 * 4 * {ns} * {ns}];
+        static double keep[20 * {nr} + 9 * ({ny} + {nr})], init_work[9 * 9 * {ns} * {ns}];
         static const double gain[] = {{ {gain} }};
         double ee[{ny}], rr[{nr}], JJ[{nr}], II[{nr}], JI[{nr}], limits[{nr}];
         int alarm[{nr}], ialarm[{nr}], status;

@@ -263,12 +263,23 @@ def test_motor_detector_matches_the_batch_functions(generated, motor_run):
     dt, n, half = t[1] - t[0], len(t), len(t) // 2
     A, C, D = module.linear_part()
     L = np.asarray(module.OBSERVER_GAIN)
-    Phi, Gamma = module.discretise(A - L @ C, dt)
-    x, e_reference = np.zeros(4), np.empty((n, 2))
+    # Phi, Gamma and Gamma1 (Van Loan's block, scipy's exponential) and Heun's
+    # predictor-corrector on the forcing w = f(x) - A x + L (y - D u), linear between samples
+    block = np.zeros((12, 12))
+    block[:4, :4], block[:4, 4:8], block[4:8, 8:] = (A - L @ C) * dt, np.eye(4) * dt, np.eye(4)
+    Phi, Gamma, Gamma1 = np.split(scipy.linalg.expm(block)[:4], 3, axis=1)
+
+    def forcing(x, k):
+        f = module.state_derivative(x[None], u[k][None], t=[[k * dt]])[0]
+        return f - A @ x + L @ (y[k] - D @ u[k])
+
+    x, e_reference, w = np.zeros(4), np.empty((n, 2)), np.zeros(4)
     for k in range(n):
+        if k:
+            predicted = Phi @ x + Gamma @ w + Gamma1 @ L @ (y[k] - y[k - 1] - D @ (u[k] - u[k - 1]))
+            x = Phi @ x + Gamma @ w + Gamma1 @ (forcing(predicted, k) - w)
         e_reference[k] = y[k] - C @ x - D @ u[k]
-        rest = module.state_derivative(x[None], u[k][None], t=[[k * dt]])[0] - A @ x
-        x = Phi @ x + Gamma @ (rest + L @ (y[k] - D @ u[k]))
+        w = forcing(x, k)
     for form, t0 in (("linear", 50), ("exact", 0)):  # t0 = 0: NaN EARRs start J_L's window
         window, samples = 200, 1000
         probe = module.Detector(dt, t0=t0, window=window, form=form)
@@ -454,11 +465,11 @@ def _assert_certified_decay(compiled, module, t, y, u):
     a = module.Detector(dt, x_hat0=[0.01, 0, 0, 0.1])
     b = module.Detector(dt)
     ratios = []
-    for k in range(len(t)):
-        d = a.x_hat - b.x_hat
-        ratios.append(float(d @ P @ d) * np.exp(2 * beta * t[k]))
+    for k in range(len(t)):  # x_hat: the estimate at the sample taken
         a.step(y[k], u[k])
         b.step(y[k], u[k])
+        d = a.x_hat - b.x_hat
+        ratios.append(float(d @ P @ d) * np.exp(2 * beta * t[k]))
     assert ratios[0] > 0 and max(ratios) <= ratios[0] * (1 + 1e-6)
 
 
@@ -503,8 +514,12 @@ def test_runtime_expm_matches_scipy():
         a = rng.normal(size=(5, 5)) * scale
         np.testing.assert_allclose(expm(a), scipy.linalg.expm(a), rtol=1e-12, atol=1e-14)
     m = rng.normal(size=(3, 3))
-    phi, gamma = discretise(m, 0.1)
+    phi, gamma, ramp = discretise(m, 0.1)
     np.testing.assert_allclose(gamma, np.linalg.solve(m, phi - np.eye(3)), rtol=1e-10)
+    # integral_0^dt exp(M s) (dt - s) ds = M^-1 (Gamma - dt I), by parts
+    np.testing.assert_allclose(
+        ramp, np.linalg.solve(m, gamma - 0.1 * np.eye(3)) / 0.1, rtol=1e-10, atol=1e-14
+    )
 
 
 def _write_csv(path: Path, t, y, u, names=("t", "u", "y1", "y2")) -> None:

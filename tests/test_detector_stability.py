@@ -63,7 +63,7 @@ def test_decay_certified_agrees_with_the_generalised_eigenvalues(spread, dt):
     for _ in range(5):
         n = int(rng.integers(1, 6))
         a, p = _stable_with_lyapunov(rng, n, spread)
-        _phi, gamma = runtime.discretise(a, dt)
+        _phi, gamma, _ = runtime.discretise(a, dt)
         rho = _rho(a, p, dt)
         best = -np.log(rho) / (2 * dt)  # the largest beta with rho <= exp(-2 beta dt)
         assert best > 0
@@ -79,11 +79,11 @@ def test_decay_certified_without_cancellation_at_a_tiny_step():
     p = scipy.linalg.solve_continuous_lyapunov(a.T, -np.eye(2))
     beta = 0.5 / (2 * np.linalg.eigvalsh(p).max())  # half the rate P certifies
     for dt in (1e-17, 1e-12, 1e-6):
-        phi, gamma = runtime.discretise(a, dt)
+        phi, gamma, _ = runtime.discretise(a, dt)
         assert runtime.decay_certified(a, gamma, p, beta, dt)
-        _, _, problem = runtime.stability_problem(a, dt, p, beta)
+        *_, problem = runtime.stability_problem(a, dt, p, beta)
         assert problem is None
-    phi, gamma = runtime.discretise(a, 1e-17)
+    phi, gamma, _ = runtime.discretise(a, 1e-17)
     naive = np.exp(-2 * beta * 1e-17) * p - phi.T @ p @ phi
     assert not runtime.cholesky_positive((naive + naive.T) / 2)
 
@@ -91,7 +91,7 @@ def test_decay_certified_without_cancellation_at_a_tiny_step():
 def test_an_unstable_gain_is_refused_with_its_cause():
     a = np.array([[0.5, 1.0], [0.0, -2.0]])
     p = np.eye(2)
-    _, _, problem = runtime.stability_problem(a, 1e-3, p, 1.0)
+    *_, problem = runtime.stability_problem(a, 1e-3, p, 1.0)
     assert problem is not None and "not stable at dt = 0.001" in problem
     assert "certified P and beta = 1" in problem
 
@@ -165,7 +165,7 @@ def test_c_runtime_makes_the_python_runtimes_decisions(tmp_path):
         n = int(rng.integers(1, 7))
         a, p = _stable_with_lyapunov(rng, n, float(rng.choice([1.0, 1e3])))
         dt = float(rng.choice([1e-5, 1e-3, 0.1]))
-        phi, gamma = runtime.discretise(a, dt)
+        phi, gamma, _ = runtime.discretise(a, dt)
         best = -np.log(_rho(a, p, dt)) / (2 * dt)
         radius = float(np.abs(np.linalg.eigvals(phi)).max())
         for beta, scale in ((0.9 * best, 0.999 / radius), (1.1 * best, 1.001 / radius)):

@@ -276,32 +276,45 @@ def test_three_tank_observer_error_decays_in_the_region(zoo, zoo_outdirs):
     assert np.all(np.exp(-2 * beta * t) * V[0] * (1 + 1e-6) + 1e-24 >= V)
     assert np.linalg.norm(e[-1]) < 1e-4 * np.linalg.norm(e[0])
 
-    # the generated detector, sampled at dt: same decay down to its sampling floor (phi and
-    # y held over each period: the floor shrinks with dt)
+    # the generated detector, sampled at dt: the continuous observer's estimate at the
+    # samples (the order in dt is tested on a plant that keeps moving: test_scenarios.py)
     module = load_python(zoo_outdirs["three_tank_torricelli"], "three_tank_torricelli")
-    floors = []
+    errors = []
     for dt in (0.02, 0.005):
         times = np.arange(0, 10, dt)
         h = _levels(times, x0 / A_TANK, q1, q2)
+        continuous = (
+            solve_ivp(
+                joint,
+                (0, times[-1]),
+                np.r_[x0, xh0],
+                t_eval=times,
+                rtol=1e-11,
+                atol=1e-14,
+                method="LSODA",
+            )
+            .y[3:]
+            .T
+        )
         detector = module.Detector(dt=dt, x_hat0=xh0, samples=50)
         u = np.array([q1, q2])
         estimates, flags = [], []
         for k in range(len(times)):
-            estimates.append(detector.x_hat)
             flags.append(detector.step(h[k], u)["outside"])
+            estimates.append(detector.x_hat)  # the estimate at sample k
         error = np.linalg.norm(np.array(estimates) - h * A_TANK, axis=1)
-        # flagged exactly while the estimate the step used is outside (the plant is inside);
+        # flagged exactly while the estimate at the sample is outside (the plant is inside);
         # the start is outside, and the estimate enters and stays
         outside = [not region.contains(v, tolerance=1e-12) for v in estimates]
         assert flags == outside and flags[0] and detector.outside == sum(flags)
         assert not any(flags[flags.index(False) :])
         assert error[-1] < 1e-3 * error[0]
-        floors.append(error[len(times) // 2 :].max())
+        errors.append(np.abs(np.array(estimates) - continuous).max())
         # run() gives the same numbers and flags as step()
         again = module.Detector(dt=dt, x_hat0=xh0, samples=50)
         block = again.run(h, np.tile(u, (len(times), 1)))
         assert list(block["outside"]) == flags
-    assert floors[1] < 0.5 * floors[0]
+        assert errors[-1] < 1e-6 * np.abs(continuous).max()
 
 
 def test_measured_outputs_outside_the_region_are_flagged(zoo_outdirs):

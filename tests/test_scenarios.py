@@ -157,6 +157,24 @@ def test_a_ramp_fault_and_a_held_file_input(tmp_path):
     np.testing.assert_allclose(plant.y[:, 0], q / C, rtol=1e-6, atol=1e-9)
 
 
+def test_a_file_input_without_interpolation_follows_the_detectors_hold(tmp_path):
+    """detection.input_hold: zoh holds a file input (the step response of the closed form);
+    the default (foh) interpolates it linearly; a disturbance file stays linear."""
+    (tmp_path / "current.csv").write_text("t,i\n0,1e-3\n2e-3,0\n", encoding="utf-8")
+    scenario = """\
+        scenarios:
+          - name: file
+            duration: 4.0e-3
+            dt: 1.0e-5
+            inputs: {u: {file: current.csv, column: i}}
+        """
+    held = _run("        detection: {input_hold: zoh}\n" + scenario, "file", tmp_path)
+    q = _piecewise(held.t, [(0, 2e-3, 1e-3), (2e-3, 4e-3, 0.0)])
+    np.testing.assert_allclose(held.y[:, 0], q / C, rtol=1e-6, atol=1e-9)
+    linear = _run(scenario, "file", tmp_path)
+    np.testing.assert_allclose(linear.u[:, 0], np.interp(linear.t, [0, 2e-3], [1e-3, 0]))
+
+
 def _ramp_response(t: np.ndarray, slope: float, start: float = 0.0) -> np.ndarray:
     """q(t) of the current ``slope (t - start)`` from ``start`` on (zero before)."""
     s = np.clip(t - start, 0.0, None)
@@ -538,8 +556,9 @@ def test_simulate_engines_c_and_python_agree(tmp_path, monkeypatch):
     ]
     (c, c_data), (py, py_data) = runs["c"], runs["python"]
     faulty = [s["residuals"] for s in (c["scenarios"][1], py["scenarios"][1])]
-    assert set(faulty[0]) == set(faulty[1]) == {"arrs", "earrs", "iearrs"}
-    for family in ("earrs", "iearrs"):
+    families = {"arrs", "earrs", "iearrs", "earrs_exact", "iearrs_exact"}
+    assert set(faulty[0]) == set(faulty[1]) == families
+    for family in ("earrs", "iearrs", "earrs_exact", "iearrs_exact"):
         for row, mine in faulty[0][family].items():
             theirs = faulty[1][family][row]
             assert mine["delay"] is not None and mine["false_alarms"] == 0

@@ -219,14 +219,15 @@ static int BGC_RT(expm)(size_t n, double *a, double *out, double *work)
     return 1;
 }
 
-/* Phi = exp((A - L C) dt) and Gamma = its integral over one step (A n x n, C p x n, L n x p),
-   the blocks of the exponential of [[(A - L C) dt, I dt], [0, 0]]; work: 9 (2n)^2 doubles;
-   0 if the exponential fails. */
+/* Phi = exp((A - L C) dt), Gamma = its integral over one step and Gamma1 = the integral of
+   exp((A - L C) s) (dt - s) / dt (A n x n, C p x n, L n x p): the first block row of the
+   exponential of [[(A - L C) dt, I dt, 0], [0, 0, I], [0, 0, 0]]; work: 9 (3n)^2 doubles; 0
+   if the exponential fails. */
 static int BGC_RT(discretise)(size_t n, size_t p, const double *A, const double *C,
                               const double *L, double dt, double *Phi, double *Gamma,
-                              double *work)
+                              double *Gamma1, double *work)
 {
-    const size_t w = 2 * n;
+    const size_t w = 3 * n;
     double *scratch = work, *block = work + 7 * w * w, *result = work + 8 * w * w;
     size_t i, j, q;
     for (i = 0; i < w * w; ++i) block[i] = 0.0;
@@ -237,12 +238,14 @@ static int BGC_RT(discretise)(size_t n, size_t p, const double *A, const double 
             block[i * w + j] = s * dt;
         }
         block[i * w + n + i] = dt;
+        block[(n + i) * w + 2 * n + i] = 1.0;
     }
     if (!BGC_RT(expm)(w, block, result, scratch)) return 0;
     for (i = 0; i < n; ++i)
         for (j = 0; j < n; ++j) {
             Phi[i * n + j] = result[i * w + j];
             Gamma[i * n + j] = result[i * w + n + j];
+            Gamma1[i * n + j] = result[i * w + 2 * n + j];
         }
     return 1;
 }
@@ -407,22 +410,55 @@ static void BGC_RT(measured)(size_t p, size_t mi, const double *D, const double 
     }
 }
 
-/* x_hat <- Phi x_hat + Gamma (f - A px + L yd) (L n x p); rest, next: n doubles. */
-static void BGC_RT(observer_update)(size_t n, size_t p, const double *Phi, const double *Gamma,
-                                    const double *A, const double *L, const double *f,
-                                    const double *px, const double *yd, double *x_hat,
-                                    double *rest, double *next)
+/* The observer's forcing at a sample, w = f - A px + L yd (A n x n, L n x p). */
+static void BGC_RT(observer_forcing)(size_t n, size_t p, const double *A, const double *L,
+                                     const double *f, const double *px, const double *yd,
+                                     double *w)
 {
     size_t i, j;
     for (i = 0; i < n; ++i) {
         double s = f[i];
         for (j = 0; j < n; ++j) s -= A[i * n + j] * px[j];
         for (j = 0; j < p; ++j) s += L[i * p + j] * yd[j];
-        rest[i] = s;
+        w[i] = s;
     }
+}
+
+/* The predictor over a sample period, phi held: xp = Phi x_hat + Gamma w + G1L (yd1 - yd0)
+   (G1L = Gamma1 L, n x p); dy: p doubles. */
+static void BGC_RT(observer_predict)(size_t n, size_t p, const double *Phi,
+                                     const double *Gamma, const double *G1L,
+                                     const double *x_hat, const double *w, const double *yd0,
+                                     const double *yd1, double *dy, double *xp)
+{
+    size_t i, j;
+    for (j = 0; j < p; ++j) dy[j] = yd1[j] - yd0[j];
     for (i = 0; i < n; ++i) {
         double s = 0.0;
-        for (j = 0; j < n; ++j) s += Phi[i * n + j] * x_hat[j] + Gamma[i * n + j] * rest[j];
+        for (j = 0; j < n; ++j) s += Phi[i * n + j] * x_hat[j];
+        for (j = 0; j < n; ++j) s += Gamma[i * n + j] * w[j];
+        for (j = 0; j < p; ++j) s += G1L[i * p + j] * dy[j];
+        xp[i] = s;
+    }
+}
+
+/* The corrector, the forcing linear over the period from w to f1 - A pxp + L yd1:
+   x_hat <- Phi x_hat + (Gamma - Gamma1) w + Gamma1 f1 - Gamma1 A pxp + Gamma1 L yd1 (Gdiff,
+   Gamma1, G1A = -Gamma1 A: n x n, G1L: n x p); next: n doubles. */
+static void BGC_RT(observer_correct)(size_t n, size_t p, const double *Phi,
+                                     const double *Gdiff, const double *Gamma1,
+                                     const double *G1A, const double *G1L, const double *w,
+                                     const double *f1, const double *pxp, const double *yd1,
+                                     double *x_hat, double *next)
+{
+    size_t i, j;
+    for (i = 0; i < n; ++i) {
+        double s = 0.0;
+        for (j = 0; j < n; ++j) s += Phi[i * n + j] * x_hat[j];
+        for (j = 0; j < n; ++j) s += Gdiff[i * n + j] * w[j];
+        for (j = 0; j < n; ++j) s += Gamma1[i * n + j] * f1[j];
+        for (j = 0; j < n; ++j) s += G1A[i * n + j] * pxp[j];
+        for (j = 0; j < p; ++j) s += G1L[i * p + j] * yd1[j];
         next[i] = s;
     }
     for (i = 0; i < n; ++i) x_hat[i] = next[i];

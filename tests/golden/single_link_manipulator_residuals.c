@@ -536,7 +536,7 @@ int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_
 
 size_t single_link_manipulator_detector_init_work_size(void)
 {
-    return (size_t)576;
+    return (size_t)1296;
 }
 
 size_t single_link_manipulator_detector_size(void)
@@ -683,7 +683,20 @@ int single_link_manipulator_detector_init(single_link_manipulator_detector *det,
     for (i = 0; i < 4; ++i) det->x_hat[i] = x_hat0 ? x_hat0[i] : 0.0;
     det->outside = 0;
     det->last_outside = 0;
-    if (!BGC_RT(discretise)(4, 2, det->A, det->C, det->L, dt, det->Phi, det->Gamma, init_work)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (!BGC_RT(discretise)(4, 2, det->A, det->C, det->L, dt, det->Phi, det->Gamma, det->Gamma1, init_work)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    for (i = 0; i < 4; ++i) { /* Gamma - Gamma1, -Gamma1 A, Gamma1 L */
+        for (j = 0; j < 4; ++j) {
+            double s = 0.0;
+            det->Gdiff[i * 4 + j] = det->Gamma[i * 4 + j] - det->Gamma1[i * 4 + j];
+            for (q = 0; q < 4; ++q) s -= det->Gamma1[i * 4 + q] * det->A[q * 4 + j];
+            det->G1A[i * 4 + j] = s;
+        }
+        for (j = 0; j < 2; ++j) {
+            double s = 0.0;
+            for (q = 0; q < 4; ++q) s += det->Gamma1[i * 4 + q] * det->L[q * 2 + j];
+            det->G1L[i * 2 + j] = s;
+        }
+    }
     if (!BGC_RT(sampled_stable)(4, 2, det->A, det->C, det->L, det->Phi, det->Gamma, single_link_manipulator_lyapunov_values, single_link_manipulator_lyapunov_beta, dt, init_work)) return SINGLE_LINK_MANIPULATOR_EUNSTABLE;
     (void)j; (void)q;
     return SINGLE_LINK_MANIPULATOR_OK;
@@ -694,12 +707,21 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
     const size_t depth = SINGLE_LINK_MANIPULATOR_DEPTH;
     size_t j, rows;
     double t_first;
-    double f[4], rest[4], next[4], px[4], yd[2], out[SINGLE_LINK_MANIPULATOR_DEPTH][2];
+    double f[4], px[4], yd[2], out[SINGLE_LINK_MANIPULATOR_DEPTH][2];
     int status;
     if (det == NULL || y == NULL || e == NULL || r == NULL || J == NULL) return SINGLE_LINK_MANIPULATOR_EINVAL;
     if (u == NULL) return SINGLE_LINK_MANIPULATOR_EINVAL;
     for (j = 0; j < 2; ++j) if (!isfinite(y[j])) return SINGLE_LINK_MANIPULATOR_ENAN;
     for (j = 0; j < 1; ++j) if (!isfinite(u[j])) return SINGLE_LINK_MANIPULATOR_ENAN;
+    if (det->k > 0) { /* the period from the last sample to this one (foh) */
+        double xp[4], f1[4], ydr[2], dy[2], next[4];
+        const double now = (double)det->k * det->dt;
+        BGC_RT(measured)(2, 1, det->D, y, u, ydr);
+        BGC_RT(observer_predict)(4, 2, det->Phi, det->Gamma, det->G1L, det->x_hat, det->w, det->yd_last, ydr, dy, xp);
+        status = single_link_manipulator_state_derivative(&det->params, 1, xp, 4, u, 1, &now, f1, 4);
+        if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
+        BGC_RT(observer_correct)(4, 2, det->Phi, det->Gdiff, det->Gamma1, det->G1A, det->G1L, det->w, f1, xp, ydr, det->x_hat, next);
+    }
     BGC_RT(output_error)(4, 2, 1, det->C, det->D, det->x_hat, y, u, e);
     BGC_RT(history_push)(depth, 2, 1, &det->e[0][0], &det->y[0][0], &det->u[0][0], e, y, u);
     rows = det->k + 1 < depth ? det->k + 1 : depth;
@@ -732,14 +754,16 @@ int single_link_manipulator_detector_step(single_link_manipulator_detector *det,
         }
     }
     BGC_RT(measured)(2, 1, det->D, y, u, yd);
+    /* the observer's forcing at this sample, for the next period */
     for (j = 0; j < 4; ++j) px[j] = det->x_hat[j];
-    /* observer: x_hat <- Phi x_hat + Gamma (f(P x_hat, u) - A P x_hat + L (y - D u)), P the projection into the operating region (the identity without one) */
     {
         const double now = (double)det->k * det->dt;
         status = single_link_manipulator_state_derivative(&det->params, 1, px, 4, u, 1, &now, f, 4);
     }
     if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
-    BGC_RT(observer_update)(4, 2, det->Phi, det->Gamma, det->A, det->L, f, px, yd, det->x_hat, rest, next);
+    BGC_RT(observer_forcing)(4, 2, det->A, det->L, f, px, yd, det->w);
+    for (j = 0; j < 2; ++j) det->yd_last[j] = yd[j];
+    for (j = 0; j < 1; ++j) det->u_last[j] = u[j];
     if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : det->slot + 1;
     det->k += 1;
     return SINGLE_LINK_MANIPULATOR_OK;

@@ -15,6 +15,8 @@
 #define SINGLE_LINK_MANIPULATOR_READS_TIME 0
 /* The estimator of every derivative of a sampled signal (detection.derivative): backward, or savitzky-golay with its window W and degree d. */
 #define SINGLE_LINK_MANIPULATOR_DERIVATIVE "backward"
+/* How the detector takes the inputs over a sample period (detection.input_hold): foh, linear between samples; zoh, held. */
+#define SINGLE_LINK_MANIPULATOR_INPUT_HOLD "foh"
 /* The parameters (and their values) the model's observer gain was synthesised for, and their digest; change them and the gain no longer fits. */
 #define SINGLE_LINK_MANIPULATOR_GAIN_PARAMETERS "Jm=0.0037,Jl=0.0093,K=0.18,B=0.0046"
 #define SINGLE_LINK_MANIPULATOR_GAIN_DIGEST "5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310"
@@ -53,7 +55,9 @@ typedef struct single_link_manipulator_params {
 typedef struct single_link_manipulator_detector {
     single_link_manipulator_params params;
     double dt;
-    double Phi[16], Gamma[16], L[8];
+    double Phi[16], Gamma[16], Gamma1[16], L[8];
+    double Gdiff[16], G1A[16], G1L[8]; /* Gamma - Gamma1, -Gamma1 A, Gamma1 L */
+    double w[4], yd_last[2], u_last[1]; /* the observer's forcing at the last sample, its y - D u and u */
     double A[16], C[8], D[2];
     double x_hat[4];
     double e[SINGLE_LINK_MANIPULATOR_DEPTH][2], y[SINGLE_LINK_MANIPULATOR_DEPTH][2], u[SINGLE_LINK_MANIPULATOR_DEPTH][1];
@@ -135,10 +139,10 @@ size_t single_link_manipulator_detector_work_size(size_t samples, size_t window)
 /* Samples so far whose estimate, or measured outputs, left the operating region (always 0 without a region); the last sample's flag is det->last_outside. */
 size_t single_link_manipulator_detector_outside(const single_link_manipulator_detector *det);
 
-/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt) and Gamma = its integral are computed here (Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, ENOTAVAIL without EARRs. */
+/* Initialise: gain L (N_STATES x N_OUTPUTS, row-major), x_hat0 (N_STATES, or NULL for zeros), J_L over `samples` samples from sample t0, sliding IEARR over `window` samples (0 for none), exact = 0/1 for the linear/exact EARR and IEARR (the exact IEARR adds the window integral of Psi(y) - Psi(y - e); ENOTAVAIL when the model's cannot be streamed). Phi = exp((A - L C) dt), Gamma = its integral and Gamma1 (the first-order hold's) are computed here (Pade 13, scaling and squaring) in init_work; returns EUNSTABLE unless the certified decay Phi' P Phi < exp(-2 beta dt) P holds (Cholesky; modules with a certified gain) or a power Phi^(2^q), q <= 62, has infinity norm below 1, ENOTAVAIL without EARRs. */
 int single_link_manipulator_detector_init(single_link_manipulator_detector *det, const single_link_manipulator_params *params, double dt, const double *L, const double *x_hat0, size_t samples, size_t t0, size_t window, int exact, double *keep, size_t keep_size, double *init_work, size_t init_work_size);
 
-/* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals' u). Writes e (N_OUTPUTS), r (N_ROWS: the EARRs), J (N_ROWS: their J_L, NaN until its window is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold); when not NULL, iearr (N_ROWS: the sliding IEARRs, NaN until their window is full or without a window) and J_iearr (N_ROWS: their J_L over the same samples from t0), and when iearr_thresholds is not NULL, iearr_alarm (N_ROWS: J_iearr > threshold; 0 where J_iearr is NaN). */
+/* One sample: y (N_OUTPUTS), u (N_INPUTS; the model's inputs come first and are the residuals' u). The estimate advances to this sample (linear part exact, the forcing linear over the period, Heun's predictor-corrector on phi; u held or linear as detection.input_hold says, INPUT_HOLD). Writes e (N_OUTPUTS), r (N_ROWS: the EARRs), J (N_ROWS: their J_L, NaN until its window is full) and, when thresholds is not NULL, alarm (N_ROWS: J > threshold); when not NULL, iearr (N_ROWS: the sliding IEARRs, NaN until their window is full or without a window) and J_iearr (N_ROWS: their J_L over the same samples from t0), and when iearr_thresholds is not NULL, iearr_alarm (N_ROWS: J_iearr > threshold; 0 where J_iearr is NaN). */
 int single_link_manipulator_detector_step(single_link_manipulator_detector *det, const double *y, const double *u, double *e, double *r, double *J, double *iearr, const double *thresholds, int *alarm, double *J_iearr, const double *iearr_thresholds, int *iearr_alarm);
 
 /* n samples, the numbers of n calls of detector_step: row k of y is y + k*y_stride (N_OUTPUTS values), of u (N_INPUTS; may be NULL when N_INPUTS is 0), of e, r, J, iearr, alarm, J_iearr, iearr_alarm likewise (iearr, J_iearr may be NULL; alarm is written when thresholds is not NULL, iearr_alarm when iearr_thresholds is not NULL); outside (n flags, or NULL): whether the sample left the operating region. Stops at the first sample whose step fails and returns its status (the samples before it are taken). */
