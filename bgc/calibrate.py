@@ -190,3 +190,166 @@ def _no_earrs_reason(compiled: Compiled) -> str:
 
 def calibration_text(record: dict[str, Any]) -> str:
     return json.dumps(record, indent=1, allow_nan=False) + "\n"
+
+
+def monte_carlo(
+    compiled: Compiled,
+    scenario: str,
+    runs: int,
+    *,
+    false_alarm: float | None = None,
+    confidence: float = 0.95,
+    seed: int = 0,
+    distribution: str = "uniform",
+    margin: float | None = None,
+    form: str = "linear",
+    engine: str = "auto",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """The calibration record from ``runs`` fault-free Monte-Carlo runs of ``scenario``
+    (its faults removed), the uncertain parameters drawn from ``distribution`` in their
+    box and fresh noise per run (see :mod:`bgc.simulation.montecarlo`).
+
+    Each residual's threshold is, with ``false_alarm`` P, the order statistic of its
+    ``runs`` per-run maxima of J_L whose per-run false-alarm probability is at most P by a
+    one-sided Clopper-Pearson bound at ``confidence``; without P, ``margin`` (default
+    detection.margin) times the largest of them.
+
+    Raises
+    ------
+    BgcError
+        An unknown scenario or distribution, bad numbers, a P smaller than ``runs`` runs
+        can support, a model without detectors.
+    """
+    from bgc.simulation import montecarlo as mc
+
+    module = generated_module(compiled)
+    detection = module.DETECTION
+    if not module.OUTPUTS:
+        raise BgcError(
+            f"{compiled.model.name}: the model has no detectors, so no residuals: "
+            f"nothing to calibrate"
+        )
+    check_monte_carlo(runs, false_alarm, confidence, distribution, workers)
+    chosen = mc.scenario_named(compiled.model, scenario)
+    order = None
+    if false_alarm is not None:
+        order = mc.order_statistic(runs, false_alarm, confidence)
+        if order is None:
+            smallest = mc.smallest_false_alarm(runs, confidence)
+            raise BgcError(
+                f"--false-alarm {false_alarm:g} is smaller than {runs} runs can support at "
+                f"{confidence:.0%} confidence (at least {smallest:.3g}, about 3/N at 95 %): "
+                f"run at least {_runs_for(false_alarm, confidence)} runs"
+            )
+    margin = float(detection["margin"] if margin is None else margin)
+    box = mc.parameter_box(compiled.model)
+    payload = mc.payload_of(compiled, form, engine)
+    case = mc.fault_free_case(chosen, box, distribution, seed, mc.CALIBRATION)
+    outcomes = mc.run_cases(
+        payload, [(case, runs)], workers=workers, scheduler=scheduler, progress=progress
+    )[case.label]
+    families = [f for f in ("arrs", "earrs", "iearrs") if f in outcomes[0].peaks]
+    rows = _rows(module)
+    sup: dict[str, dict[str, float]] = {}
+    thresholds: dict[str, dict[str, float]] = {}
+    maxima: dict[str, dict[str, Any]] = {}
+    notes: list[str] = []
+    for family in families:
+        peaks = np.array([o.peaks[family] for o in outcomes])  # (runs, rows)
+        maxima[family] = {}
+        for j, row in enumerate(rows[family]):
+            column = peaks[:, j]
+            summary = mc.maxima_summary(column)
+            maxima[family][row] = summary
+            value = mc.threshold_of(column, order, margin)
+            if value is None:
+                notes.append(f"{family}: no threshold for {row}: J_L is never finite")
+                continue
+            thresholds.setdefault(family, {})[row] = value
+            sup.setdefault(family, {})[row] = float(np.nanmax(column))
+    dt = chosen.dt
+    samples = int(detection["L_w"] or 1000)
+    exceed = None if order is None else runs - order
+    return {
+        "format": FORMAT,
+        "model": compiled.model.name,
+        "digest": module.DIGEST,
+        "data": None,
+        "dt": dt,
+        "t0": int(detection["t0"]),
+        "L_w": samples,
+        "T": detection["T"],
+        "form": form,
+        "margin": None if order is not None else margin,
+        "sup": sup,
+        "thresholds": thresholds,
+        "notes": notes,
+        "monte_carlo": {
+            "scenario": chosen.name,
+            "runs": runs,
+            "seed": seed,
+            "duration": chosen.duration,
+            "false_alarm": false_alarm,
+            "confidence": confidence if false_alarm is not None else None,
+            "rule": (
+                f"order statistic {order} of {runs} per-run maxima of J_L ({exceed} above "
+                f"it): per-run false-alarm probability <= "
+                f"{mc.upper_bound(exceed, runs, confidence):.6g} at {confidence:.0%} "
+                f"confidence (one-sided Clopper-Pearson)"
+                if order is not None and exceed is not None
+                else f"{margin:g} x the largest of {runs} per-run maxima of J_L"
+            ),
+            "order": order,
+            "bound": None if exceed is None else mc.upper_bound(exceed, runs, confidence),
+            "distribution": {"kind": distribution, "parameters": box.record()},
+            "noise": [
+                {"output": n.output, "relative": n.relative, "std": n.std} for n in chosen.noise
+            ],
+            "x_hat0": list(chosen.x_hat0 or [0.0] * len(module.STATES)),
+            "engine": "c" if payload.c_files else "python",
+            "maxima": maxima,
+        },
+    }
+
+
+def _rows(module: Any) -> dict[str, tuple[str, ...]]:
+    return {
+        "arrs": tuple(module.ARR_ROWS),
+        "earrs": tuple(module.ROWS),
+        "iearrs": tuple(module.ROWS),
+    }
+
+
+def _runs_for(false_alarm: float, confidence: float) -> int:
+    """The fewest runs whose largest maximum supports ``false_alarm``."""
+    return math.ceil(math.log(1 - confidence) / math.log(1 - false_alarm))
+
+
+def check_monte_carlo(
+    runs: int,
+    false_alarm: float | None,
+    confidence: float,
+    distribution: str,
+    workers: int | None,
+) -> None:
+    """Every problem of the Monte-Carlo options at once (raises BgcError)."""
+    from bgc.simulation.montecarlo import DISTRIBUTIONS
+
+    problems = []
+    if runs < 2:
+        problems.append(f"--monte-carlo needs at least 2 runs, found {runs}")
+    if false_alarm is not None and not (0 < false_alarm < 1):
+        problems.append(f"--false-alarm must lie in (0, 1), found {false_alarm}")
+    if not (0 < confidence < 1):
+        problems.append(f"--confidence must lie in (0, 1), found {confidence}")
+    if distribution not in DISTRIBUTIONS:
+        problems.append(
+            f"unknown distribution {distribution!r}; expected one of {', '.join(DISTRIBUTIONS)}"
+        )
+    if workers is not None and workers < 1:
+        problems.append(f"--workers must be at least 1, found {workers}")
+    if problems:
+        raise BgcError("; ".join(problems))

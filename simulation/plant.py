@@ -12,6 +12,7 @@ Measurement noise is added afterwards (:func:`add_noise`).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import ModuleType
 
@@ -50,10 +51,10 @@ class PlantRun:
     steps: int
 
 
-def _right_hand_side(module: ModuleType, bound: Bound):
+def _right_hand_side(module: ModuleType, bound: Bound, params: Mapping[str, float] | None = None):
     """dx/dt at one instant, from the generated per-sample kernel (slots: the states, the
-    plant inputs, then t)."""
-    base = module._params(None)
+    plant inputs, then t), with the model's parameters or ``params`` in their place."""
+    base = {**module._params(None), **(params or {})}
     additive = [
         (f.state, f.f_at) for f in bound.faults if f.state is not None and f.f_at is not None
     ]
@@ -102,7 +103,7 @@ def _integrate(rhs, bound: Bound, rtol: float, atol, method: str) -> tuple[np.nd
     return x, steps
 
 
-def state_tolerances(rhs, bound: Bound, rtol: float, method: str) -> np.ndarray:
+def state_tolerances(rhs, bound: Bound, rtol: float, method: str = METHOD) -> np.ndarray:
     """Absolute tolerances in each state's own scale: ``rtol`` times :data:`ATOL_FRACTION`
     of the state's largest magnitude over a first, loose pass; a state that stays near zero
     gets :data:`ATOL_FLOOR`."""
@@ -117,6 +118,7 @@ def simulate_plant(
     rtol: float = RTOL,
     atol: float | None = None,
     method: str = METHOD,
+    params: Mapping[str, float] | None = None,
 ) -> PlantRun:
     """Integrate the scenario's plant and sample it at every ``dt``.
 
@@ -134,6 +136,9 @@ def simulate_plant(
         angles of 1 rad) is integrated to ``rtol`` in every state.
     method : str
         A ``solve_ivp`` method.
+    params : mapping of str to float, optional
+        Parameter values of the true plant in place of the model's (a Monte-Carlo run's
+        draw); the others keep the model's.
 
     Returns
     -------
@@ -146,7 +151,7 @@ def simulate_plant(
         an explicit method cannot follow), with the time and the solver's message.
     """
     t = bound.times
-    rhs = _right_hand_side(module, bound)
+    rhs = _right_hand_side(module, bound, params)
     tolerance = state_tolerances(rhs, bound, rtol, method) if atol is None else atol
     x, steps = _integrate(rhs, bound, rtol, tolerance, method)
     u = bound.inputs(t)
@@ -158,7 +163,7 @@ def simulate_plant(
     )
     # the parameters a component fault changes, at every sample (arrays broadcast in the
     # generated kernels)
-    values = parameter_values(bound, module._params(None), t)
+    values = parameter_values(bound, {**module._params(None), **(params or {})}, t)
     y = np.asarray(module._outputs(module._plant_slots(x, u, t), values), dtype=float)
     if bound.D2.size:
         y = y + d @ bound.D2.T

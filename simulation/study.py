@@ -108,12 +108,20 @@ def generated_c(compiled: Compiled) -> CResiduals:
     CompileError
         The generated C does not compile.
     """
-    name = compiled.model.name
-    files = {
+    return load_c_sources(compiled.model.name, c_sources(compiled))
+
+
+def c_sources(compiled: Compiled) -> dict[str, bytes]:
+    """The model's generated C sources: file name -> bytes."""
+    return {
         file: text.encode("utf-8")
         for file, text in render(compiled, "c").items()
         if file.endswith(("_residuals.c", "_residuals.h"))
     }
+
+
+def load_c_sources(name: str, files: Mapping[str, bytes]) -> CResiduals:
+    """:func:`generated_c` from the sources (what a worker process is sent)."""
     digest = hashlib.sha256(b"".join(files[f] for f in sorted(files))).hexdigest()[:16]
     folder = _cache_dir() / "c" / f"{name}_{digest}"
     try:
