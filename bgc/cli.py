@@ -3,6 +3,10 @@
 ``bgc compile MODEL [-o OUTDIR] [-q]``, ``bgc check MODEL``,
 ``bgc observer MODEL [--form F] [--objective O] [--beta B] [--lambda LAM] [--json]``,
 ``bgc calibrate MODEL DATA [-o FILE] [--margin M] [--samples L] [--t0 K] [--form F]``,
+``bgc calibrate MODEL --monte-carlo N --scenario NAME [--false-alarm P] [--confidence C]
+[--seed S] [--distribution D] [--workers W] [--scheduler ADDRESS] [-o FILE]``,
+``bgc evaluate MODEL --monte-carlo N [--calibration FILE] [--scenario NAME ...]
+[--sizes F,F,...] [-o OUTDIR]``,
 ``bgc simulate MODEL [--scenario NAME ...] [-o OUTDIR] [--format npz|csv] [--no-plots]
 [--engine auto|python|c]``,
 ``bgc generate chain N [--velocity-sensors] [--cell-parameters]``. Exit status: 0 success,
@@ -48,6 +52,47 @@ def _observer_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--beta", type=float, help="decay rate beta > 0")
     parser.add_argument("--lambda", dest="lam", type=float, help="projection-lemma lambda > 0")
     parser.add_argument("--solver", choices=SOLVERS, help="LMI solver (default clarabel)")
+
+
+def _monte_carlo_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--monte-carlo", type=int, metavar="N", help="the number of Monte-Carlo runs"
+    )
+    parser.add_argument(
+        "--false-alarm",
+        type=float,
+        metavar="P",
+        help="the per-run false-alarm probability the thresholds hold (default: margin x sup)",
+    )
+    parser.add_argument(
+        "--confidence",
+        type=float,
+        default=0.95,
+        help="the confidence of the Clopper-Pearson bounds and intervals (default 0.95)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the runs' seed (default 0)")
+    parser.add_argument(
+        "--distribution",
+        choices=("uniform", "triangular"),
+        default="uniform",
+        help="the parameters' distribution in their uncertainty box: uniform (default) or "
+        "triangular with its mode at the nominal value",
+    )
+    parser.add_argument(
+        "--workers", type=int, help="local worker processes (default: one per core)"
+    )
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on the Dask distributed cluster of this scheduler (tcp://host:8786)",
+    )
+    parser.add_argument(
+        "--engine",
+        choices=("auto", "python", "c"),
+        default="auto",
+        help="the streaming detector: generated C, generated Python, or auto (C when a C "
+        "compiler is found)",
+    )
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -108,11 +153,17 @@ def _parser() -> argparse.ArgumentParser:
         "--json", action="store_true", help="print the observer record of the JSON output"
     )
     calibrate = commands.add_parser(
-        "calibrate", help="thresholds from fault-free recorded data (CSV or .npz of t, u, y)"
+        "calibrate",
+        help="thresholds from fault-free recorded data (CSV or .npz of t, u, y), or from "
+        "Monte-Carlo runs of a scenario (--monte-carlo N --scenario NAME)",
     )
     calibrate.add_argument("model", type=Path)
     calibrate.add_argument(
-        "data", type=Path, help="CSV with columns t, inputs, outputs, or .npz with arrays t, y, u"
+        "data",
+        type=Path,
+        nargs="?",
+        help="CSV with columns t, inputs, outputs, or .npz with arrays t, y, u (not with "
+        "--monte-carlo)",
     )
     calibrate.add_argument(
         "-o",
@@ -135,6 +186,48 @@ def _parser() -> argparse.ArgumentParser:
         default="linear",
         help="the EARR and IEARR form the detector will run (default linear)",
     )
+    calibrate.add_argument(
+        "--scenario",
+        metavar="NAME",
+        help="the scenario of the Monte-Carlo runs (its faults removed)",
+    )
+    _monte_carlo_options(calibrate)
+    evaluate = commands.add_parser(
+        "evaluate",
+        help="false-alarm and missed-detection rates and detection delays on fresh "
+        "Monte-Carlo runs, with and without each fault of the scenarios",
+    )
+    evaluate.add_argument("model", type=Path)
+    evaluate.add_argument(
+        "--scenario",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a scenario to evaluate (repeatable; default every scenario with faults)",
+    )
+    evaluate.add_argument(
+        "--calibration",
+        type=Path,
+        help="the thresholds (a bgc calibrate file; default: a Monte-Carlo calibration on the "
+        "first scenario, run first)",
+    )
+    evaluate.add_argument(
+        "--sizes",
+        default="0.25,0.5,1,2",
+        help="fault size factors, times each fault's declared size (default 0.25,0.5,1,2)",
+    )
+    evaluate.add_argument(
+        "--form",
+        choices=("linear", "exact"),
+        default="linear",
+        help="the detector's EARR and IEARR form (default linear; a calibration file's form)",
+    )
+    evaluate.add_argument(
+        "-o", "--outdir", type=Path, help="output folder (default build/<name>/evaluation/)"
+    )
+    evaluate.add_argument("--no-plots", action="store_true", help="write no figures")
+    evaluate.add_argument("-q", "--quiet", action="store_true", help="no progress, no summary")
+    _monte_carlo_options(evaluate)
     simulate = commands.add_parser(
         "simulate",
         help="run the model's scenarios: simulate the plant, run the detectors, evaluate",
@@ -308,7 +401,7 @@ def _observer(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from bgc.calibrate import calibrate, calibration_text
+    from bgc.calibrate import calibrate, calibration_text, monte_carlo
     from bgc.pipeline import COMPILE, run, write_outputs
 
     if args.margin is not None:
@@ -317,8 +410,51 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise BgcError(f"--samples must be at least 1, found {args.samples}")
     if args.t0 is not None and args.t0 < 0:
         raise BgcError(f"--t0 must be 0 or more, found {args.t0}")
+    monte = args.monte_carlo is not None
+    problems = []
+    if monte:
+        if args.data is not None:
+            problems.append("give recorded DATA or --monte-carlo N, not both")
+        if args.scenario is None:
+            problems.append("--monte-carlo needs --scenario NAME")
+        if args.samples is not None or args.t0 is not None:
+            problems.append(
+                "--samples and --t0 are for recorded data; the Monte-Carlo runs use the "
+                "model's detection section"
+            )
+        if args.false_alarm is not None and args.margin is not None:
+            problems.append("give --false-alarm P or --margin M, not both")
+    else:
+        if args.data is None:
+            problems.append("give recorded DATA, or --monte-carlo N --scenario NAME")
+        given = [
+            f"--{flag.replace('_', '-')}"
+            for flag in ("scenario", "false_alarm", "scheduler", "workers")
+            if getattr(args, flag) is not None
+        ]
+        if given:
+            problems.append(f"{', '.join(given)} go with --monte-carlo N")
+    if problems:
+        raise BgcError("; ".join(problems))
     compiled = run(args.model, (*COMPILE, "ir"))
-    record = calibrate(compiled, args.data, args.margin, args.samples, args.t0, args.form)
+    if monte:
+        record = monte_carlo(
+            compiled,
+            args.scenario,
+            args.monte_carlo,
+            false_alarm=args.false_alarm,
+            confidence=args.confidence,
+            seed=args.seed,
+            distribution=args.distribution,
+            margin=args.margin,
+            form=args.form,
+            engine=args.engine,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=_Bar(False),
+        )
+    else:
+        record = calibrate(compiled, args.data, args.margin, args.samples, args.t0, args.form)
     output = (
         args.output
         or Path("build") / compiled.model.name / f"{compiled.model.name}_calibration.json"
@@ -327,11 +463,72 @@ def _calibrate(args: argparse.Namespace) -> int:
         write_outputs({output.name: calibration_text(record)}, output.parent)
     except OSError as exc:
         raise BgcError(f"cannot write {output}: {exc.strerror or exc}") from None
+    if monte:
+        print(record["monte_carlo"]["rule"])
     for kind, rows in record["thresholds"].items():
         print(f"{kind}: " + ", ".join(f"{row} {value:.6g}" for row, value in rows.items()))
     for note in record["notes"]:
         print(f"  note: {note}")
     print(f"wrote {output}")
+    return EXIT_OK
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from bgc.evaluate import evaluate, evaluation_files
+    from bgc.pipeline import COMPILE, run, write_outputs
+
+    if args.monte_carlo is None:
+        raise BgcError("evaluate needs --monte-carlo N (the runs per case)")
+    try:
+        sizes = tuple(float(v) for v in args.sizes.split(",") if v.strip())
+    except ValueError:
+        raise BgcError(
+            f"--sizes needs comma-separated numbers (0.5,1,2), found {args.sizes!r}"
+        ) from None
+    if not args.no_plots:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise BgcError(
+                "figures need matplotlib (pip install 'bgc[plots]'); or pass --no-plots"
+            ) from None
+    compiled = run(args.model, (*COMPILE, "ir"))
+    record = evaluate(
+        compiled,
+        args.monte_carlo,
+        scenarios=args.scenario,
+        calibration=args.calibration,
+        sizes=sizes,
+        false_alarm=args.false_alarm,
+        confidence=args.confidence,
+        seed=args.seed,
+        distribution=args.distribution,
+        form=args.form,
+        engine=args.engine,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=_Bar(args.quiet),
+    )
+    files = evaluation_files(record, not args.no_plots)
+    outdir = args.outdir or Path("build") / compiled.model.name / "evaluation"
+    try:
+        write_outputs(files, outdir)
+    except OSError as exc:
+        raise BgcError(f"cannot write to {outdir}: {exc.strerror or exc}") from None
+    if not args.quiet:
+        for scenario in record["scenarios"]:
+            rates = ", ".join(
+                f"{family} {entry['rate']:.3g}" for family, entry in scenario["false_alarm"].items()
+            )
+            print(f"{scenario['name']}: false-alarm rate per run: {rates}")
+            for fault in scenario["faults"]:
+                for sized in fault["sizes"]:
+                    found = ", ".join(
+                        f"{family} {entry['detected']['rate']:.3g}"
+                        for family, entry in sized["families"].items()
+                    )
+                    print(f"  {fault['fault']} x {sized['factor']:g}: detection rate: {found}")
+        print(f"wrote {len(files)} files to {outdir} (report: evaluation.md)")
     return EXIT_OK
 
 
@@ -454,6 +651,7 @@ _COMMANDS = {
     "check": _check,
     "observer": _observer,
     "calibrate": _calibrate,
+    "evaluate": _evaluate,
     "simulate": _simulate,
     "generate": _generate,
 }
