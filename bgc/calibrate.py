@@ -207,6 +207,7 @@ def monte_carlo(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: Any = None,
+    box: Any = None,
 ) -> dict[str, Any]:
     """The calibration record from ``runs`` fault-free Monte-Carlo runs of ``scenario``
     (its faults removed), the uncertain parameters drawn from ``distribution`` in their
@@ -222,6 +223,11 @@ def monte_carlo(
     BgcError
         An unknown scenario or distribution, bad numbers, a P smaller than ``runs`` runs
         can support, a model without detectors.
+
+    Notes
+    -----
+    ``box`` (a :class:`bgc.simulation.montecarlo.Box`) replaces the parameters' declared
+    uncertainty (what a benchmark of a model without declared uncertainty draws from).
     """
     from bgc.simulation import montecarlo as mc
 
@@ -245,7 +251,7 @@ def monte_carlo(
                 f"run at least {_runs_for(false_alarm, confidence)} runs"
             )
     margin = float(detection["margin"] if margin is None else margin)
-    box = mc.parameter_box(compiled.model)
+    box = mc.parameter_box(compiled.model) if box is None else box
     payload = mc.payload_of(compiled, form, engine)
     case = mc.fault_free_case(chosen, box, distribution, seed, mc.CALIBRATION)
     outcomes = mc.run_cases(
