@@ -396,7 +396,15 @@ def test_every_command_and_option_is_documented():
     code = _code_text(markdown)
     parser = _parser()
     commands = dict(_commands(parser))
-    assert set(commands) == {"compile", "check", "observer", "calibrate", "simulate", "generate"}
+    assert set(commands) == {
+        "compile",
+        "check",
+        "observer",
+        "calibrate",
+        "evaluate",
+        "simulate",
+        "generate",
+    }
     missing = [t for t in _arguments(parser) if not _in_code(t, code)]
     for name, subparser in commands.items():
         if not re.search(rf"^#+ `bgc {name}`", markdown, flags=re.M):

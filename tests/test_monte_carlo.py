@@ -352,3 +352,37 @@ def test_bad_evaluate_options_exit_2_and_write_nothing(model, tmp_path, capsys, 
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not out.exists()
+
+
+def _tables(text: str) -> list[set[str]]:
+    """The keys (code spans of the first column) of each Markdown table of ``text``."""
+    import re
+
+    tables = []
+    for block in text.split("\n\n"):
+        rows = [line for line in block.splitlines() if line.startswith("| `")]
+        if rows:
+            keys: set[str] = set()
+            for row in rows:
+                keys |= set(re.findall(r"`([^`]+)`", row.split("|")[1]))
+            tables.append(keys)
+    return tables
+
+
+def test_the_files_have_the_documented_keys(compiled, tmp_path):
+    from .conftest import ROOT
+
+    calibration = monte_carlo(compiled, "faulty", 10, seed=1, workers=1)
+    path = tmp_path / "calibration.json"
+    path.write_text(json.dumps(calibration), encoding="utf-8")
+    record = evaluate(compiled, 4, calibration=path, sizes=(1.0,), workers=1)
+    record = json.loads(json.dumps(record))
+    page = (ROOT / "docs" / "json-format.md").read_text(encoding="utf-8")
+    section = page.split("## Evaluation summary", 1)[1].split("\n## ", 1)[0]
+    top, scenario = _tables(section)
+    assert top == set(record)
+    assert scenario == set(record["scenarios"][0])
+    code = (ROOT / "docs" / "generated-code.md").read_text(encoding="utf-8")
+    part = code.split("The `monte_carlo` object records", 1)[1].split("\n## ", 1)[0]
+    (facts,) = _tables(part)
+    assert facts == set(calibration["monte_carlo"])
