@@ -116,7 +116,7 @@ def simulate_plant(
     module: ModuleType,
     bound: Bound,
     rtol: float = RTOL,
-    atol: float | None = None,
+    atol: float | np.ndarray | None = None,
     method: str = METHOD,
     params: Mapping[str, float] | None = None,
 ) -> PlantRun:
@@ -130,8 +130,8 @@ def simulate_plant(
         The scenario bound to the plant.
     rtol : float
         The integrator's relative tolerance.
-    atol : float, optional
-        Its absolute tolerance in the states' units; by default each state's own
+    atol : float or ndarray, optional
+        Its absolute tolerance in the states' units (one, or one per state); by default each state's own
         (:func:`state_tolerances`), so that a plant in SI units (charges of 1e-9 C beside
         angles of 1 rad) is integrated to ``rtol`` in every state.
     method : str
