@@ -131,9 +131,9 @@ def simulate_plant(
     rtol : float
         The integrator's relative tolerance.
     atol : float or ndarray, optional
-        Its absolute tolerance in the states' units (one, or one per state); by default each state's own
-        (:func:`state_tolerances`), so that a plant in SI units (charges of 1e-9 C beside
-        angles of 1 rad) is integrated to ``rtol`` in every state.
+        Its absolute tolerance in the states' units (one, or one per state); by default
+        each state's own (:func:`state_tolerances`), so that a plant in SI units (charges
+        of 1e-9 C beside angles of 1 rad) is integrated to ``rtol`` in every state.
     method : str
         A ``solve_ivp`` method.
     params : mapping of str to float, optional
