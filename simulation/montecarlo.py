@@ -26,6 +26,7 @@ import hashlib
 import math
 import multiprocessing
 import os
+import pickle
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -48,6 +49,9 @@ DISTRIBUTIONS = ("uniform", "triangular")
 CALIBRATION, EVALUATION = 0, 1
 #: The environment variables that hold a worker to one BLAS/OpenMP thread.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+#: Seconds to wait for a Dask scheduler to answer.
+SCHEDULER_TIMEOUT = 10.0
 
 Progress = Callable[[str, int, int], None]
 
@@ -251,7 +255,8 @@ class _Context:
     compiled: Any
     module: ModuleType
     c: Any
-    prepared: dict[tuple[str, int], _Prepared] = field(default_factory=dict)
+    #: per scenario as run (the digest of its pickle: the scenario's whole value)
+    prepared: dict[str, _Prepared] = field(default_factory=dict)
 
 
 #: The worker's model, module and C library, keyed by the payload's digest: built once per
@@ -294,7 +299,7 @@ def _prepare(payload: Payload, context: _Context, case: Case) -> _Prepared:
     from .plant import _right_hand_side, simulate_plant, state_tolerances
     from .signals import bind
 
-    key = (case.label, case.number)
+    key = hashlib.sha256(pickle.dumps(case.scenario)).hexdigest()
     if key not in context.prepared:
         module, scenario = context.module, case.scenario
         bound = bind(scenario, context.compiled)
@@ -429,7 +434,7 @@ def _on_dask(payload: Payload, tasks, scheduler: str, collect) -> None:
             "--scheduler needs Dask distributed: pip install 'bgc[montecarlo]'"
         ) from None
     try:
-        client = Client(scheduler, timeout=10, set_as_default=False)
+        client = Client(scheduler, timeout=SCHEDULER_TIMEOUT, set_as_default=False)
     except (OSError, TimeoutError) as exc:
         raise BgcError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
     with client:
@@ -446,9 +451,14 @@ def _on_dask(payload: Payload, tasks, scheduler: str, collect) -> None:
 
 
 def fault_free_case(
-    scenario: Scenario, box: Box, distribution: str, seed: int, stream: int, thresholds=None
+    scenario: Scenario,
+    box: Box,
+    distribution: str,
+    seed: int,
+    stream: int,
+    thresholds: Mapping[str, Mapping[str, float]] | None = None,
 ) -> Case:
-    """The scenario without its faults."""
+    """The case of ``scenario`` without its faults (case number 0 of ``stream``)."""
     return Case(
         f"{scenario.name} (no fault)",
         0,
@@ -480,10 +490,6 @@ def scaled(event: FaultEvent, factor: float) -> FaultEvent:
         size=None if event.size is None else event.size * factor,
         rate=None if event.rate is None else event.rate * factor,
     )
-
-
-def fault_label(scenario: Scenario, event: FaultEvent) -> str:
-    return f"{scenario.name}: {event.target}"
 
 
 def payload_of(

@@ -185,6 +185,17 @@ def test_a_dask_cluster_gives_the_same_thresholds(compiled):
     assert remote["monte_carlo"]["maxima"] == local["monte_carlo"]["maxima"]
 
 
+def test_an_unreachable_scheduler_is_an_error(model, tmp_path, capsys, monkeypatch):
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(mc, "SCHEDULER_TIMEOUT", 0.5)
+    out = tmp_path / "cal.json"
+    args = ["calibrate", str(model), "--monte-carlo", "4", "--scenario", "healthy"]
+    assert main([*args, "--scheduler", "tcp://127.0.0.1:1", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:1" in err
+    assert "Traceback" not in err and not out.exists()
+
+
 def test_runs_draw_in_the_box_and_the_plant_follows_the_draw(compiled):
     payload = mc.payload_of(compiled, engine="python")
     box = mc.parameter_box(compiled.model)
@@ -386,3 +397,19 @@ def test_the_files_have_the_documented_keys(compiled, tmp_path):
     part = code.split("The `monte_carlo` object records", 1)[1].split("\n## ", 1)[0]
     (facts,) = _tables(part)
     assert facts == set(calibration["monte_carlo"])
+
+
+def test_evaluate_without_a_file_calibrates_first_on_other_seeds(compiled):
+    record = evaluate(compiled, 8, sizes=(10.0,), seed=3, workers=1)
+    assert record["threshold_source"].startswith("Monte-Carlo calibration")
+    assert record["calibration"]["runs"] == 8 and record["calibration"]["seed"] == 3
+    calibration = monte_carlo(compiled, "faulty", 8, seed=3, workers=1)
+    assert record["thresholds"] == calibration["thresholds"]
+    # the fresh runs are not the calibration's: their maxima differ from the calibration's
+    payload = mc.payload_of(compiled)
+    box = mc.parameter_box(compiled.model)
+    scenario = mc.scenario_named(compiled.model, "faulty")
+    first = mc.fault_free_case(scenario, box, "uniform", 3, mc.CALIBRATION)
+    fresh = mc.fault_free_case(scenario, box, "uniform", 3, mc.EVALUATION)
+    a, b = mc.run_chunk(payload, first, [0])[0], mc.run_chunk(payload, fresh, [0])[0]
+    assert not np.array_equal(a.parameters, b.parameters)
