@@ -276,6 +276,11 @@ def monte_carlo(
                 continue
             thresholds.setdefault(family, {})[row] = value
             sup.setdefault(family, {})[row] = float(np.nanmax(column))
+    if not box.names:
+        notes.append(
+            "no parameter declares an uncertainty: the runs differ by their noise alone"
+            + ("" if chosen.noise else ", and the scenario has none: every run is the same")
+        )
     dt = chosen.dt
     samples = int(detection["L_w"] or 1000)
     exceed = None if order is None else runs - order
