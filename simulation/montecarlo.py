@@ -363,6 +363,13 @@ def _dask_chunk(payload: Payload, case: Case, indices: Sequence[int]) -> list[Ou
     return run_chunk(payload, case, indices)
 
 
+def _cores() -> int:
+    """The cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0)) or 1
+    return os.cpu_count() or 1
+
+
 def _chunks(count: int, size: int) -> Iterator[tuple[int, ...]]:
     for start in range(0, count, size):
         yield tuple(range(start, min(start + size, count)))
@@ -376,8 +383,21 @@ def run_cases(
     scheduler: str | None = None,
     progress: Progress | None = None,
 ) -> dict[str, list[Outcome]]:
-    """Every run of each ``(case, runs)``, on local worker processes (``workers``, default
-    the machine's cores; 1: in this process) or on the Dask cluster at ``scheduler``.
+    """Every run of each ``(case, runs)``, on local worker processes or a Dask cluster.
+
+    Parameters
+    ----------
+    payload : Payload
+        The model, its generated module and C (:func:`payload_of`).
+    cases : sequence of (Case, int)
+        Each case and its number of runs (runs ``0 .. runs - 1``).
+    workers : int, optional
+        Local worker processes (default: the cores this process may use; 1: the runs in
+        this process, with one BLAS thread while they last).
+    scheduler : str, optional
+        The address of a Dask distributed scheduler: the runs go to its cluster instead.
+    progress : callable, optional
+        Called as ``progress(case label, runs done, runs in all)`` as runs complete.
 
     Returns
     -------
@@ -390,7 +410,7 @@ def run_cases(
         Dask is not installed, or the scheduler cannot be reached.
     """
     total = sum(n for _, n in cases)
-    width = workers or (1 if scheduler else os.cpu_count() or 1)
+    width = workers or (1 if scheduler else _cores())
     size = max(1, min(50, math.ceil(max(n for _, n in cases) / (4 * max(width, 1)))))
     tasks = [(case, chunk) for case, n in cases for chunk in _chunks(n, size)]
     results: dict[str, list[Outcome]] = {case.label: [] for case, _ in cases}
