@@ -83,6 +83,7 @@ def residuals(
     u_signal: np.ndarray,
     settings: Settings,
     c: Any = None,
+    both_forms: bool = True,
 ) -> Detected:
     """Every residual family the module offers, on one run's samples.
 
@@ -100,6 +101,9 @@ def residuals(
         The same model's generated C, bound by :func:`bgc.codegen.load_c`: the streaming
         detector then runs in C (``CDetector.run``, one call per run) instead of the Python
         ``Detector.run``, whose J_L it takes; the ARRs and their J_L stay the module's.
+    both_forms : bool
+        Also the EARRs and IEARRs of the form the detector does not run, from its output
+        error (False: only what the deployed detector computes).
 
     Returns
     -------
@@ -143,7 +147,8 @@ def residuals(
         if s.window is not None:
             J = out["J_iearr"] if streamed else None
             add(family_name("iearrs", s.form), rows, out["iearr"], J)
-        # the other form, from the same output error
+    if both_forms and e is not None:  # the other form, from the same output error
+        rows = tuple(module.ROWS)
         other = "exact" if s.form == "linear" else "linear"
         signals = u_signal if module.SIGNAL_INPUTS else None
         add(family_name("earrs", other), rows, module.earrs(t, e, y, signals, form=other))

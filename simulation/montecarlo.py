@@ -334,11 +334,14 @@ def one_run(payload: Payload, case: Case, index: int) -> Outcome:
     params = dict(zip(case.box.names, drawn.tolist(), strict=True))
     plant = simulate_plant(module, bound, payload.rtol, prepared.atol, payload.method, params)
     y = plant.y + rng.standard_normal(plant.y.shape) * prepared.std
-    detected = residuals(module, plant.t, y, plant.u, plant.u_signal, prepared.settings, context.c)
+    detected = residuals(
+        module, plant.t, y, plant.u, plant.u_signal, prepared.settings, context.c, both_forms=False
+    )
     onset = case.scenario.onset
     before = len(plant.t) if onset is None else int(np.searchsorted(plant.t, onset, side="left"))
     peaks, first = {}, {}
-    for name, family in detected.families.items():
+    for label, family in detected.families.items():
+        name = label.removesuffix("_exact")  # the detector's form: arrs, earrs, iearrs
         peaks[name] = sup(family.J, before)
         limits = (case.thresholds or {}).get(name)
         alarm_times = np.full(len(family.rows), np.nan)

@@ -259,6 +259,21 @@ def test_the_generated_detector_reads_a_monte_carlo_calibration(compiled, tmp_pa
     assert list(detector.iearr_thresholds) == [record["thresholds"]["iearrs"]["y"]]
 
 
+def test_an_exact_form_calibration_holds_the_exact_detectors_thresholds(compiled, tmp_path):
+    """Calibrated in the exact form, the file's EARR and IEARR thresholds are the exact
+    detector's: the largest J_L of the exact streaming detector on the same runs."""
+    record = monte_carlo(compiled, "healthy", 6, seed=1, workers=1, form="exact", margin=1.0)
+    linear = monte_carlo(compiled, "healthy", 6, seed=1, workers=1, margin=1.0)
+    assert record["form"] == "exact" and set(record["thresholds"]) == set(FAMILIES)
+    path = tmp_path / "exact.json"
+    path.write_text(json.dumps(record), encoding="utf-8")
+    detector = generated_module(compiled).Detector(calibration=str(path))
+    assert detector.form == "exact"
+    assert list(detector.thresholds) == [record["thresholds"]["earrs"]["y"]]
+    # the ARRs do not depend on the form; the exact IEARR adds Psi's window integral
+    assert record["thresholds"]["arrs"] == linear["thresholds"]["arrs"]
+
+
 # -- the command line ------------------------------------------------------------------------
 
 
