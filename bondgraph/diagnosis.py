@@ -11,6 +11,7 @@ from .arr import ARRSet, derive_arrs
 from .fsm import FaultSignature, fault_signature
 from .model import Model
 from .region import Region
+from .thresholds import AdaptiveThreshold, adaptive_thresholds
 from .residuals import (
     EARR,
     IEARR,
@@ -36,6 +37,8 @@ class Diagnosis:
     earr: EARR | None
     iearr: IEARR | None
     warnings: tuple[str, ...]
+    #: the ARRs' adaptive thresholds (:mod:`bgc.bondgraph.thresholds`), one per ARR
+    thresholds: tuple[AdaptiveThreshold, ...] = ()
 
     @property
     def m3n(self):
@@ -76,7 +79,13 @@ def diagnose(
         return None
     arrs = derive_arrs(model)
     form = residual_form(arrs)
+    thresholds = adaptive_thresholds(model, arrs.arrs, [y.func.__name__ for y in arrs.outputs])
     warnings = list(arrs.warnings)
+    warnings += [
+        f"the ARR of '{a.detector}' has no adaptive threshold: {a.reason}"
+        for a in thresholds
+        if a.method == "none"
+    ]
     for detector, problem in form.not_of_form.items():
         warnings.append(f"the ARR of '{detector}' is not of the form (8): {problem}")
     try:
@@ -89,7 +98,9 @@ def diagnose(
         )
     except NotLipschitzError as exc:
         warnings.append(f"no linear EARR or IEARR: {exc}")
-        return Diagnosis(arrs, form, fault_signature(arrs), None, None, None, tuple(warnings))
+        return Diagnosis(
+            arrs, form, fault_signature(arrs), None, None, None, tuple(warnings), thresholds
+        )
     errors = earr(form, weights)
     return Diagnosis(
         arrs,
@@ -99,6 +110,7 @@ def diagnose(
         errors,
         iearr(form, weights, errors),
         tuple(warnings),
+        thresholds,
     )
 
 
