@@ -190,6 +190,9 @@ class Detection:
     #: "window": W, "degree": d}``, and the line of its degree (or of the mapping).
     derivative: Mapping[str, Any] = field(default_factory=lambda: {"method": "backward"})
     derivative_line: int | None = None
+    #: The ARRs' noise margin: its factor k and each detector's noise standard deviation.
+    noise_k: float = 0.0
+    sigma_y: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ from .spec import (
     INVALID,
     MATRICES,
     PARAMETER,
+    NONNEGATIVE,
     POSITIVE,
     TEXT,
     THRESHOLDS,
@@ -247,8 +248,28 @@ def _detection(node: Any, line: int | None, detectors: set[str], add: Add) -> De
             return INVALID
         return {"method": method, **fit} if len(fit) == 2 else INVALID
 
+    def sigmas(node: Any, line: int | None, where: str, add: Add) -> Any:
+        if not is_mapping(node, line, where, "detector: standard deviation", add):
+            return {}
+        result = {}
+        for row, value in node.items():
+            if row not in detectors:
+                hint = did_you_mean(str(row), detectors)
+                add(line_of(node, row), f"{where}.{row}", f"no detector named {row!r}{hint}")
+                continue
+            number = NONNEGATIVE.check(value, line_of(node, row), f"{where}.{row}", "", add)
+            if number is not INVALID:
+                result[str(row)] = number
+        return result
+
     values = read_table(
-        node, DETECTION, "detection", add, thresholds=thresholds, derivative=derivative
+        node,
+        DETECTION,
+        "detection",
+        add,
+        thresholds=thresholds,
+        derivative=derivative,
+        sigma_y=sigmas,
     )
     return Detection(line=line, derivative_line=found.get("line"), **values)
 

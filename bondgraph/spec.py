@@ -538,5 +538,19 @@ DETECTION = Table(
             "The estimator of every derivative of a sampled signal (method, window, degree).",
             "backward",
         ),
+        Key(
+            "noise_k",
+            NONNEGATIVE,
+            "The ARRs' noise margin m(t): noise_k x the norm of the ARR's weights on the noisy "
+            "samples, each output's scaled by its sigma_y; the adaptive alarm is |r| > a(t) + "
+            "m(t).",
+            "0",
+        ),
+        Key(
+            "sigma_y",
+            Kind("", {"type": "object", "additionalProperties": NONNEGATIVE.schema}),
+            "detector: the standard deviation of its measurement noise, in its unit (for the "
+            "noise margin; a detector left out has none).",
+        ),
     )
 )
