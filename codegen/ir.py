@@ -28,6 +28,7 @@ from bgc.bondgraph.plant import Plant, slot_units
 from bgc.bondgraph.residuals import IEARR, SIGMA, WINDOW
 
 from .kernels import Kernel, kernel, signal_atoms
+from .runtime import derivative_weights
 
 #: The runtime files pasted verbatim into generated modules; their text enters every digest.
 RUNTIMES = (
@@ -35,6 +36,9 @@ RUNTIMES = (
     Path(__file__).parent / "c_runtime" / "bgc_runtime.h",
     Path(__file__).parent / "c_runtime" / "bgc_runtime.c",
 )
+
+#: The sample step dt in a slot table's expressions (the noise margins' derivative weights).
+STEP = sympy.Symbol("dt_step", positive=True)
 
 #: The rows of a matrix of floats.
 Rows = tuple[tuple[float, ...], ...]
@@ -111,6 +115,16 @@ class AbsoluteIearr:
 
 
 @dataclass(frozen=True)
+class ArrThresholds:
+    """The ARRs' adaptive thresholds a(t) (one column per ARR, then one noise margin m(t) per
+    ARR) over signal slots and the sample step (slot ``("step", "dt", 0)``), and how each
+    threshold bounds (``exact``, ``interval`` or ``none``: a(t) = inf, never an alarm)."""
+
+    table: SlotTable
+    methods: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class CertifiedGain:
     """The certified observer gain L (rows), the parameters it was synthesised for, and its
     certificate: the Lyapunov matrix P (rows) and decay rate beta, when known. The generated
@@ -172,6 +186,9 @@ def _table(
     if any(TIME in e.free_symbols for e in body):
         slots.append(TIME)
         sources.append(("time", "t", 0))
+    if any(STEP in e.free_symbols for e in body):
+        slots.append(STEP)
+        sources.append(("step", "dt", 0))
     slots += list(integral_slots.values())
     sources += [("integral", str(k), 0) for k in range(len(integrals))]
     integrands = tuple(
@@ -219,6 +236,7 @@ class DiagnosisKernels:
     window: WindowIearr | None = None
     exact_window: ExactWindowIearr | None = None
     absolute: AbsoluteIearr | None = None
+    arr_thresholds: ArrThresholds | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -287,7 +305,61 @@ def diagnosis_kernels(
             poly=poly,
             degree=degree,
         )
-    return DiagnosisKernels(arrs, earrs, window, exact_window, absolute)
+    return DiagnosisKernels(
+        arrs, earrs, window, exact_window, absolute, _arr_thresholds(diagnosis, parameters)
+    )
+
+
+def _arr_thresholds(
+    diagnosis: Diagnosis, parameters: Collection[sympy.Symbol]
+) -> ArrThresholds | None:
+    """The ARRs' adaptive thresholds and noise margins, when the model declares an uncertainty
+    that an ARR reads or a noise margin (``detection.noise_k`` with a ``sigma_y``)."""
+    thresholds = diagnosis.thresholds
+    detection = diagnosis.arrs.model.sections.detection
+    noise = {} if detection is None or not detection.noise_k else dict(detection.sigma_y)
+    if not thresholds or not (any(a.parameters for a in thresholds) or any(noise.values())):
+        return None
+    estimator = dict(detection.derivative) if detection is not None else None
+    k = detection.noise_k if detection is not None else 0.0
+    bounds = [sympy.oo if a.threshold is None else a.threshold for a in thresholds]
+    margins = [_noise_margin(a.sensitivities, noise, k, estimator) for a in thresholds]
+    return ArrThresholds(
+        _table("arr_thresholds", [*bounds, *margins], parameters),
+        tuple(a.method for a in thresholds),
+    )
+
+
+def _noise_margin(
+    sensitivities: Sequence[tuple[str, int, sympy.Expr]],
+    sigma: Mapping[str, float],
+    k: float,
+    estimator: dict | None,
+) -> sympy.Expr:
+    """m = k sqrt(sum_j sigma_j^2 sum_l (sum_o s_jo w_o[l] / dt^o)^2): k times the norm of the
+    ARR's weights on the noisy samples y_j[n - l] (s_jo = dr/dy_j^(o), w_o the estimator's
+    weights of order o, the sample itself for o = 0), each output's scaled by its sigma."""
+    total = sympy.S.Zero
+    for name in sorted({n for n, _, _ in sensitivities}):
+        if not sigma.get(name):
+            continue
+        terms = [(s, _weights(o, estimator), o) for n, o, s in sensitivities if n == name]
+        for lag in range(max(len(w) for _, w, _ in terms)):
+            weight = sum(
+                (
+                    sympy.Float(w[lag]) * s / STEP**o
+                    for s, w, o in terms
+                    if lag < len(w) and w[lag] != 0
+                ),
+                sympy.S.Zero,
+            )
+            total += sympy.Float(sigma[name] ** 2) * weight**2
+    return sympy.Float(k) * sympy.sqrt(total) if total != 0 else sympy.S.Zero
+
+
+def _weights(order: int, estimator: dict | None) -> np.ndarray:
+    """The derivative estimator's weights on the samples, newest first (1 for order 0)."""
+    return np.array([1.0]) if order == 0 else derivative_weights(order, estimator)
 
 
 def residual_kernels(

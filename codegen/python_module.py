@@ -148,6 +148,7 @@ def _features(ir: ResidualKernels) -> tuple[str, ...]:
         "iearrs_window_exact": exact is not None,
         "detector_window_exact": exact is not None and exact.poly is not None,
         "iearrs_absolute": ir.absolute is not None,
+        "arr_thresholds": ir.arr_thresholds is not None,
     }
     return tuple(name for name, present in offered.items() if present)
 
@@ -180,6 +181,7 @@ def python_module(ir: ResidualKernels) -> str:
         f"INPUTS = {info.inputs!r}",
         f"OUTPUTS = {info.outputs!r}",
         f"ARR_ROWS = {info.arr_rows!r}",
+        f"ARR_METHODS = {ir.arr_thresholds.methods if ir.arr_thresholds else ()!r}",
         f"ROWS = {info.rows!r}",
         f"SIGNAL_INPUTS = {info.signal_inputs!r}",
         f"PARAMETERS = {dict(info.parameters)!r}",
@@ -209,7 +211,8 @@ def python_module(ir: ResidualKernels) -> str:
     for plant_kernel in (plant.state_derivative, plant.outputs):
         lines += [*_kernel_source(plant_kernel), "", ""]
     earrs = (ir.earrs.exact, ir.earrs.linear) if ir.earrs else ()
-    for table in (ir.arrs, *earrs):
+    thresholds = ir.arr_thresholds.table if ir.arr_thresholds else None
+    for table in (ir.arrs, thresholds, *earrs):
         if table is not None:
             lines += [*_table_source(table), "", ""]
     window, exact, absolute = ir.window, ir.exact_window, ir.absolute
@@ -230,4 +233,7 @@ def python_module(ir: ResidualKernels) -> str:
             if table is not None:
                 lines += [*_point_source(table.kernel), "", ""]
         lines += [*_point_source(plant.state_derivative), "", ""]
+        if ir.arrs is not None and thresholds is not None:  # the streamed ARR family
+            lines += [*_point_source(ir.arrs.kernel), "", ""]
+            lines += [*_point_source(thresholds.kernel), "", ""]
     return "\n".join(lines).rstrip() + "\n"

@@ -35,6 +35,8 @@ import numpy
 if TYPE_CHECKING:  # the model's part of a generated module defines these
     from ._model import (
         _ABSOLUTE_TERMS,
+        _ARR_THRESHOLDS_INTEGRANDS,
+        _ARR_THRESHOLDS_SLOTS,
         _ARRS_INTEGRANDS,
         _ARRS_SLOTS,
         _EARR_EXACT_INTEGRANDS,
@@ -44,6 +46,8 @@ if TYPE_CHECKING:  # the model's part of a generated module defines these
         _LINEAR_INDEX,
         _PSI_DIFFERENCE_INTEGRANDS,
         _PSI_DIFFERENCE_SLOTS,
+        ARR_METHODS,
+        ARR_ROWS,
         DETECTION,
         DIGEST,
         EXACT_WINDOW_DEGREE,
@@ -63,7 +67,10 @@ if TYPE_CHECKING:  # the model's part of a generated module defines these
         WINDOW_DEGREE,
         Slots,
         _absolute_coefficients,
+        _arr_thresholds,
+        _arr_thresholds_point,
         _arrs,
+        _arrs_point,
         _earr_exact,
         _earr_exact_point,
         _earr_linear,
@@ -557,6 +564,8 @@ def _evaluate(kernel, slots, integrands, t, signals, dt, params, estimator=None)
         kind, name, order = source
         if kind == "time":
             return t
+        if kind == "step":
+            return numpy.full(len(t), dt)
         if kind == "integral":
             integrand, inner = integrands[int(name)]
             return cumulative_integral(
@@ -603,6 +612,41 @@ def arrs(t, y, u=None, params=None):
         _params(params),
         _derivative_estimator(),
     )
+
+
+def _arr_threshold_columns(t, y, u, params):
+    """a(t) then m(t) per ARR (n, 2 len(ARR_ROWS)): the adaptive thresholds' table."""
+    if "arr_thresholds" not in FEATURES:
+        raise ValueError(
+            f"model {MODEL!r} has no adaptive ARR thresholds (no parameter uncertainty "
+            "that an ARR reads, and no detection.noise_k with sigma_y)"
+        )
+    t, dt = _time(t)
+    return _evaluate(
+        _arr_thresholds,
+        _ARR_THRESHOLDS_SLOTS,
+        _ARR_THRESHOLDS_INTEGRANDS,
+        t,
+        _signals(y, u),
+        dt,
+        _params(params),
+        _derivative_estimator(),
+    )
+
+
+def arr_thresholds(t, y, u=None, params=None):
+    """The ARRs' adaptive thresholds a(t) (n, len(ARR_ROWS)) from the same samples as `arrs`:
+    a(t) >= |r(theta) - r(theta0)| for every parameter theta in the declared uncertainty box
+    (exact or interval bound per ARR: ARR_METHODS; inf for an ARR without a bound). The
+    declared values and boxes are those of the model; `params` sets the other parameters."""
+    return _arr_threshold_columns(t, y, u, params)[:, : len(ARR_ROWS)]
+
+
+def arr_noise_margins(t, y, u=None, params=None):
+    """The ARRs' declared noise margins m(t) (n, len(ARR_ROWS)): detection.noise_k times the
+    norm of each ARR's weights on the noisy samples (scaled by detection.sigma_y); the adaptive
+    alarm is |r| > a(t) + m(t)."""
+    return _arr_threshold_columns(t, y, u, params)[:, len(ARR_ROWS) :]
 
 
 def earrs(t, e, y, u=None, form="linear", params=None):
@@ -930,6 +974,7 @@ class Detector:
         thresholds=None,
         form=None,
         calibration=None,
+        arrs=None,
     ):
         if "detector" not in FEATURES:
             raise ValueError(f"model {MODEL!r} has no EARRs")
@@ -1009,7 +1054,8 @@ class Detector:
         self._psi_point: Any = None
         if self.window is not None:
             self._window_setup(form, dt, p)
-        slots = self._slots + self._psi_slots
+        self._arr_setup(arrs)
+        slots = self._slots + self._psi_slots + self._arr_slots
         if any(kind == "integral" for kind, _, _ in slots):
             raise ValueError(
                 f"model {MODEL!r}: the detector cannot stream an EARR that holds an integral"
@@ -1033,11 +1079,65 @@ class Detector:
         self._sources = [(name, self._history[name]) + sources[name] for name in used]
         self._clock = _deque([0.0], maxlen=1)  # the time slot: t = k dt, as the observer's
         self._plans = [self._plan(self._slots), self._plan(self._psi_slots)]
+        self._plans.append(self._plan(self._arr_slots))
         # J_L of each family's residuals, from sample t0 over `samples` samples
         self._jl = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
         self._jl_iearr: Any = None
         if self.window is not None:
             self._jl_iearr = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
+
+    def _arr_setup(self, arrs):
+        """The streamed ARR family: the ARRs r, their adaptive thresholds a(t) and noise
+        margins m(t) at each sample, with the alarm |r| > a(t) + m(t) (no calibration: the
+        bound comes from the declared uncertainty and noise). ``arrs``: None streams them when
+        the module has adaptive thresholds, True requires them, False leaves them out."""
+        self._arr_slots: Slots = ()
+        self._arr_point: Any = None
+        if arrs is False or (arrs is None and "arr_thresholds" not in FEATURES):
+            return
+        if "arr_thresholds" not in FEATURES:
+            raise ValueError(f"model {MODEL!r} has no adaptive ARR thresholds to stream")
+        if _ARRS_INTEGRANDS or _ARR_THRESHOLDS_INTEGRANDS:
+            if arrs is None:
+                return
+            raise ValueError(f"model {MODEL!r}: the detector cannot stream an ARR with an integral")
+        self._arr_slots = _ARRS_SLOTS + _ARR_THRESHOLDS_SLOTS
+        self._arr_split = len(_ARRS_SLOTS)
+        self._arr_point = (_arrs_point(self.params), _arr_thresholds_point(self.params))
+
+    def _arr_sample(self):
+        """The ARR family at this sample (floats; NaN raises no alarm)."""
+        values = self._values(self._plans[2])
+        split, rows = self._arr_split, len(ARR_ROWS)
+        (r_point, a_point), tables = self._arr_point, (_arrs, _arr_thresholds)
+        found = []
+        for point, table, part in zip(
+            (r_point, a_point), tables, (values[:split], values[split:]), strict=True
+        ):
+            try:
+                found.append(point(*part))
+            except (ZeroDivisionError, OverflowError, ValueError):  # with numpy's rules
+                array = numpy.array([part], dtype=float).reshape(1, -1)
+                found.append(tuple(table(array, self.params)[0]))
+        r, am = found
+        bound = [a + m for a, m in zip(am[:rows], am[rows:], strict=True)]
+        alarm = [abs(v) > b for v, b in zip(r, bound, strict=True)]
+        return {
+            "arr": numpy.array(r, dtype=float),
+            "arr_bound": numpy.array(bound, dtype=float),
+            "alarm_arr": numpy.array(alarm),
+            "fired_arr": any(alarm),
+        }
+
+    def _arr_block(self, signals, t, n):
+        """The ARR family over a block (as `_arr_sample` sample by sample)."""
+        slots, split, rows = self._arr_slots, self._arr_split, len(ARR_ROWS)
+        r = _arrs(self._block_columns(slots[:split], signals, t, n), self.params)
+        am = _arr_thresholds(self._block_columns(slots[split:], signals, t, n), self.params)
+        bound = am[:, :rows] + am[:, rows:]
+        with numpy.errstate(invalid="ignore"):
+            alarm = numpy.abs(r) > bound
+        return {"arr": r, "arr_bound": bound, "alarm_arr": alarm, "fired_arr": alarm.any(axis=1)}
 
     def _region_setup(self):
         """With an operating region (REGION), phi is evaluated at the estimate projected
@@ -1147,6 +1247,8 @@ class Detector:
         for kind, name, order in slots:
             if kind == "time":
                 plan.append((self._clock, None, 1, 1.0))
+            elif kind == "step":
+                plan.append(((self.dt,), None, 1, 1.0))
             else:
                 weights = (
                     tuple(derivative_weights(order, self._estimator).tolist())
@@ -1225,6 +1327,8 @@ class Detector:
             J_iearr = self._jl_iearr.step(self.k, iearr)
             result["iearr"] = numpy.array(iearr)
             result["J_iearr"] = numpy.array(J_iearr)
+        if self._arr_point is not None:
+            result.update(self._arr_sample())
         if self._limits is not None:  # the alarms in floats (as `_alarms` on arrays)
             fired = [False, False]
             for family, (values, limits) in enumerate(zip((J, J_iearr), self._limits, strict=True)):
@@ -1373,6 +1477,8 @@ class Detector:
                 )
             result["iearr"] = self._iearr_block(z)
             result["J_iearr"] = self._jl_iearr.block(self.k, result["iearr"])
+        if self._arr_point is not None:
+            result.update(self._arr_block(signals, t, n))
         if self.thresholds is not None or self.iearr_thresholds is not None:
             self._alarms(result)
         if self._region is not None:
@@ -1428,6 +1534,8 @@ class Detector:
         for kind, name, order in slots:
             if kind == "time":
                 columns.append(t)
+            elif kind == "step":
+                columns.append(numpy.full(n, self.dt))
             else:
                 before, values = signals[name]
                 columns.append(causal_derivative(values, self.dt, order, self._estimator)[before:])
