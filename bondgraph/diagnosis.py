@@ -11,7 +11,6 @@ from .arr import ARRSet, derive_arrs
 from .fsm import FaultSignature, fault_signature
 from .model import Model
 from .region import Region
-from .thresholds import AdaptiveThreshold, adaptive_thresholds
 from .residuals import (
     EARR,
     IEARR,
@@ -24,6 +23,7 @@ from .residuals import (
     residual_form,
     upsilon,
 )
+from .thresholds import AdaptiveThreshold, adaptive_thresholds
 
 
 @dataclass(frozen=True, eq=False)

@@ -46,7 +46,6 @@ if TYPE_CHECKING:  # the model's part of a generated module defines these
         _LINEAR_INDEX,
         _PSI_DIFFERENCE_INTEGRANDS,
         _PSI_DIFFERENCE_SLOTS,
-        ARR_METHODS,
         ARR_ROWS,
         DETECTION,
         DIGEST,
