@@ -118,6 +118,13 @@ int arrs(const {m}params *params, size_t n, double t_start, double dt, const dou
   (DERIVATIVE: backward differences on order + 2 samples, or Savitzky-Golay on W samples);
   rows without enough past samples are NaN.
 
+int arr_thresholds(const {m}params *params, size_t n, double t_start, double dt,
+    const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r,
+    ptrdiff_t r_stride)
+  The ARRs' adaptive thresholds from the same samples as arrs: 2 N_ARRS values per row of r, a(t)
+  (the bound over the declared parameter uncertainty; INFINITY for an ARR without one) then the
+  noise margin m(t) per ARR; ENOTAVAIL without adaptive thresholds (HAS_ARR_THRESHOLDS 0).
+
 int earrs(const {m}params *params, size_t n, double t_start, double dt, int exact,
     const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u,
     ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)

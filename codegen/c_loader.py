@@ -194,6 +194,16 @@ class CResiduals:
         self._call("arrs", p, len(t), t[0], dt, *self._rows(y), *self._rows(u), *self._rows(out))
         return out
 
+    def arr_thresholds(self, t, y, u=None, params=None) -> np.ndarray:
+        """a(t) then m(t) per ARR: (n, 2 n_arrs)."""
+        t, dt, y, u = self._signals(t, y, u)
+        out = np.empty((len(t), 2 * self.n_arrs))
+        p = ctypes.byref(self.params(params))
+        self._call(
+            "arr_thresholds", p, len(t), t[0], dt, *self._rows(y), *self._rows(u), *self._rows(out)
+        )
+        return out
+
     def earrs(self, t, e, y, u=None, form="linear", params=None) -> np.ndarray:
         t, dt, y, u = self._signals(t, y, u)
         e = _array(e, self.n_outputs, "e", len(t))

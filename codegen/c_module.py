@@ -167,6 +167,8 @@ class CModule:
             + '"',
             f'#define {M}GAIN_DIGEST "{(self.ir.gain and self.ir.gain.digest) or ""}"',
             f"#define {M}HAS_OBSERVER_GAIN {int(self.gain is not None)}",
+            "/* Whether arr_thresholds is available (declared uncertainty or noise margin). */",
+            f"#define {M}HAS_ARR_THRESHOLDS {int(self.ir.arr_thresholds is not None)}",
             "",
             "/* Status codes. */",
             *(
@@ -254,6 +256,8 @@ class CModule:
         )
         lines += self._plant_function("outputs", ir.plant.outputs, "y", len(self.outputs))
         lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows))
+        thresholds = ir.arr_thresholds.table if ir.arr_thresholds else None
+        lines += self._residual_function("arr_thresholds", [thresholds], 2 * len(self.arr_rows))
         earrs = [ir.earrs.linear, ir.earrs.exact] if ir.earrs else [None]
         lines += self._residual_function("earrs", earrs, len(self.rows))
         if self._streams_newest() and self.rows:
@@ -383,6 +387,8 @@ class CModule:
             names.append(slot)
             if kind == "time":
                 lines.append(f"const double {slot} = t_start + (double)k * dt;")
+            elif kind == "step":
+                lines.append(f"const double {slot} = dt;")
             elif kind == "integral":
                 lines.append(f"const double {slot} = {integral_names[int(name)]};")
             else:

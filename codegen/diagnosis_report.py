@@ -63,13 +63,63 @@ def _window(form: WindowForm, kernel: sympy.Expr) -> dict[str, Any]:
     }
 
 
+ADAPTIVE_NOTE = (
+    "a(t) >= |r(theta) - r(theta0)| for every theta in the declared uncertainty box, from the "
+    "measured signals at each sample: exact (the supremum, attained at a vertex of the box) "
+    "where the ARR is affine in the uncertain parameters, a = |sum_i c_i (thetac_i - theta0_i)| "
+    "+ sum_i |c_i| w_i; interval (a guaranteed bound, sum_k M_k |g_k|, M_k >= sup |h_k(theta) - "
+    "h_k(theta0)| by interval arithmetic) otherwise; none when no guaranteed bound is derived. "
+    "Disturbances and the derivative estimator's error are not in a(t). The adaptive alarm is "
+    "|r| > a(t) + m(t), m(t) = noise_k times the norm of the ARR's weights on the noisy samples."
+)
+
+
+def adaptive_document(diagnosis: Diagnosis) -> list[dict[str, Any]]:
+    """The JSON ``adaptive_thresholds``: per ARR, how it is bounded and by what."""
+    detection = diagnosis.arrs.model.sections.detection
+    noise_k = detection.noise_k if detection is not None else 0.0
+    sigma = dict(detection.sigma_y) if detection is not None else {}
+    return [
+        {
+            "detector": a.detector,
+            "method": a.method,
+            "parameters": [
+                {"name": p.name, "value": p.value, "lo": p.lo, "hi": p.hi} for p in a.parameters
+            ],
+            "coefficients": {
+                p.name: expression_text(c)
+                for p, c in zip(a.parameters, a.coefficients, strict=False)
+            },
+            "terms": [
+                {
+                    "factor": expression_text(t.factor),
+                    "signal": expression_text(t.signal),
+                    "bound": t.bound,
+                }
+                for t in a.terms
+            ],
+            "threshold": None if a.threshold is None else expression_text(a.threshold),
+            "reason": a.reason or None,
+            "noise_margin": {
+                "noise_k": noise_k,
+                "sigma_y": {name: sigma[name] for name in sorted(sigma)},
+                "sensitivities": [
+                    {"output": name, "order": order, "expression": expression_text(e)}
+                    for name, order, e in a.sensitivities
+                ],
+            },
+        }
+        for a in diagnosis.thresholds
+    ]
+
+
 def diagnosis_document(
     diagnosis: Diagnosis | None, values: Mapping[sympy.Symbol, float]
 ) -> dict[str, Any]:
     """The JSON sections ``arrs`` ... ``fsm`` (empty ones when there is no detector)."""
     if diagnosis is None:
         empty = dict.fromkeys(("residual_form", "earr", "iearr", "fsm"))
-        return {"arrs": [], "no_arr": {}, "functions": [], **empty}
+        return {"arrs": [], "no_arr": {}, "functions": [], "adaptive_thresholds": [], **empty}
     arrs, form = diagnosis.arrs, diagnosis.form
     functions = [f.func.__name__ for f in (*arrs.outputs, *arrs.inputs)]
     functions += [e.id for e in arrs.model.elements if not e.attrs.get("known", True)]
@@ -98,6 +148,7 @@ def diagnosis_document(
         ],
         "no_arr": dict(arrs.no_arr),
         "functions": functions,
+        "adaptive_thresholds": adaptive_document(diagnosis),
         "residual_form": residual,
         "earr": None,
         "iearr": None,
@@ -171,6 +222,25 @@ def _entry(value: int | bool | None) -> str:
     return "?" if value is None else str(int(value))
 
 
+def _adaptive_markdown(diagnosis: Diagnosis, show) -> list[str]:
+    """The adaptive thresholds' section (none when no ARR reads an uncertain parameter)."""
+    thresholds = diagnosis.thresholds
+    if not any(a.parameters for a in thresholds):
+        return []
+    lines = ["", "### Adaptive thresholds", "", ADAPTIVE_NOTE, ""]
+    lines += ["| ARR | bound | uncertain parameters |", "|---|---|---|"]
+    for a in thresholds:
+        names = ", ".join(f"`{p.name}` [{p.lo:.6g}, {p.hi:.6g}]" for p in a.parameters) or "none"
+        lines.append(f"| `{a.detector}` | {a.method} | {names} |")
+    lines.append("")
+    for a in thresholds:
+        if a.threshold is not None:
+            lines += [f"a(t) of `{a.detector}` ({a.method}):", "", *show(a.threshold)]
+        else:
+            lines += [f"- `{a.detector}`: no adaptive threshold: {a.reason}", ""]
+    return lines
+
+
 def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) -> list[str]:
     """The report's fault-diagnosis sections, as lines (LaTeX for small models)."""
     if diagnosis is None:
@@ -204,6 +274,7 @@ def diagnosis_markdown(diagnosis: Diagnosis | None, error: str | None = None) ->
             f"- `{offset.state}` (of `{offset.element}`) = `{offset.combination}` + "
             f"`{offset.parameter}` ({how})"
         )
+    lines += _adaptive_markdown(diagnosis, show)
     lines += ["", "## Residual form (8)", ""]
     for label, matrices in (("M", form.M), ("N", form.N)):
         for k, m in enumerate(matrices):
