@@ -1,6 +1,8 @@
 bgc: 1
 name: single_link_manipulator
 description: Single-link manipulator with a flexible joint, driven by a DC motor (paper, sec. 4).
+# The parametric uncertainty of sec. 3.4 (for the ARRs' adaptive thresholds) is declared in
+# single_link_manipulator_uncertain.yaml, so that this model's observer stays the paper's.
 parameters:                      # name: number, or {value, unit, description}
   Jm: {value: 3.7e-3, unit: kg*m^2, description: motor inertia}
   Jl: {value: 9.3e-3, unit: kg*m^2, description: link inertia}
