@@ -164,6 +164,25 @@ int alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double
     int *alarm, ptrdiff_t alarm_stride)
   Threshold decisions: alarm = J > thresholds (k values), NaN J raises none.
 
+size_t arr_detector_size(void)
+  sizeof(arr_detector), for callers that allocate it opaquely.
+
+int arr_detector_init({m}arr_detector *det, const {m}params *params, double dt)
+  Initialise the streamed ARR family (no observer: the ARRs read y and u only), samples dt
+  apart from t = 0; ENOTAVAIL without adaptive thresholds (HAS_ARR_THRESHOLDS 0) or when an ARR
+  holds an integral.
+
+int arr_detector_step({m}arr_detector *det, const double *y, const double *u, double *r,
+    double *bound, int *alarm)
+  One sample: y (N_OUTPUTS), u (N_INPUTS; the residuals' u come first). Writes r (N_ARRS: the
+  ARRs, NaN until the derivative estimator has its samples), bound (N_ARRS: a(t) + m(t)) and
+  alarm (N_ARRS: |r| > bound; 0 where r is NaN).
+
+int arr_detector_run({m}arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride,
+    const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *bound,
+    ptrdiff_t bound_stride, int *alarm, ptrdiff_t alarm_stride)
+  n samples, the numbers of n calls of arr_detector_step (rows strided as in detector_run).
+
 size_t detector_size(void)
   sizeof(detector), for callers that allocate it opaquely.
 

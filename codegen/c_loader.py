@@ -19,6 +19,7 @@ import subprocess
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +32,7 @@ CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 #: The message of each status code.
 STATUS = {code: message or what for code, (_, what, message) in enumerate(C_STATUS)}
+_ENOTAVAIL = [name for name, _, _ in C_STATUS].index("ENOTAVAIL")
 
 
 def generated_file(outdir: Path, name: str | None, suffix: str) -> Path:
@@ -277,9 +279,11 @@ class CDetector:
         form: str = "linear",
         params=None,
         window: int = 0,
+        arrs: bool | None = None,
     ):
         functions = residuals.functions
         self._r = residuals
+        self._arr_setup(residuals, dt, params, arrs)
         self._outside = functions["detector_outside"]
         self._state = (ctypes.c_char * functions["detector_size"]())()
         self._keep = np.zeros(functions["detector_work_size"](samples, window))
@@ -300,6 +304,73 @@ class CDetector:
         self._rbuf, self._J, self._iearr = np.zeros(rows), np.zeros(rows), np.zeros(rows)
         self._J_iearr = np.zeros(rows)
         self._alarm, self._iearr_alarm = (ctypes.c_int * rows)(), (ctypes.c_int * rows)()
+
+    def _arr_setup(self, residuals: CResiduals, dt: float, params, arrs: bool | None) -> None:
+        """The streamed ARR family (``<name>_arr_detector_*``): None streams it when the module
+        has it, True requires it, False leaves it out (the Python Detector's ``arrs``)."""
+        self._arr_state: Any = None
+        if arrs is False:
+            return
+        functions = residuals.functions
+        state = (ctypes.c_char * functions["arr_detector_size"]())()
+        p = ctypes.byref(residuals.params(params))
+        status = functions["arr_detector_init"](state, p, float(dt))
+        if status == _ENOTAVAIL and arrs is None:
+            return
+        if status != 0:
+            raise CResidualError(
+                f"{residuals.name}_arr_detector_init: {STATUS.get(status, status)}"
+            )
+        self._arr_state = state
+        na = max(residuals.n_arrs, 1)
+        self._arr_r, self._arr_bound, self._arr_alarm = (
+            np.zeros(na),
+            np.zeros(na),
+            (ctypes.c_int * na)(),
+        )
+
+    def _arr_step(self, y: np.ndarray, u: np.ndarray) -> dict[str, Any]:
+        r, k = self._r, self._r.n_arrs
+        r._call(
+            "arr_detector_step",
+            self._arr_state,
+            r._p(y),
+            r._p(u),
+            r._p(self._arr_r),
+            r._p(self._arr_bound),
+            self._arr_alarm,
+        )
+        alarm = np.array(self._arr_alarm[:k], dtype=bool)
+        return {
+            "arr": self._arr_r[:k].copy(),
+            "arr_bound": self._arr_bound[:k].copy(),
+            "alarm_arr": alarm,
+            "fired_arr": bool(alarm.any()),
+        }
+
+    def _arr_run(self, y: np.ndarray, u: np.ndarray) -> dict[str, Any]:
+        r, n, k = self._r, len(y), self._r.n_arrs
+        rows = max(k, 1)
+        out, bound = np.empty((n, rows)), np.empty((n, rows))
+        alarm = np.zeros((n, rows), np.intc)
+        r._call(
+            "arr_detector_run",
+            self._arr_state,
+            n,
+            *r._rows(y),
+            *r._rows(u),
+            *r._rows(out),
+            *r._rows(bound),
+            alarm.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+            rows,
+        )
+        flags = alarm[:, :k].astype(bool)
+        return {
+            "arr": out[:, :k],
+            "arr_bound": bound[:, :k],
+            "alarm_arr": flags,
+            "fired_arr": flags.any(axis=1),
+        }
 
     def step(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
         """One sample; ``thresholds``: the EARRs' (N_ROWS values), or a mapping kind
@@ -346,6 +417,8 @@ class CDetector:
         if limits is not None or iearr_limits is not None:
             result["fired"] = fired
         result["outside"] = np.array(self.outside > before)
+        if self._arr_state is not None:
+            result.update(self._arr_step(y, u))
         return result
 
     def run(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
@@ -408,6 +481,8 @@ class CDetector:
         if limits is not None or iearr_limits is not None:
             result["fired"] = fired
         result["outside"] = outside.astype(bool)
+        if self._arr_state is not None:
+            result.update(self._arr_run(y, u))
         return result
 
     @property

@@ -195,7 +195,7 @@ class CModule:
             f"    double p_{name}; /* default {_double(self.values[name])} */"
             for name in self.parameters
         ] or ["    double unused;"]
-        lines += [f"}} {m}params;", "", *self._detector_struct()]
+        lines += [f"}} {m}params;", "", *self._detector_struct(), *self._arr_detector_struct()]
         for function in FUNCTIONS:
             lines += [f"/* {function.doc} */", f"{function.signature(m)};", ""]
         lines += [f"#endif /* {guard} */", ""]
@@ -258,6 +258,11 @@ class CModule:
         lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows))
         thresholds = ir.arr_thresholds.table if ir.arr_thresholds else None
         lines += self._residual_function("arr_thresholds", [thresholds], 2 * len(self.arr_rows))
+        if self._streams_arrs():
+            lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows), newest=True)
+            lines += self._residual_function(
+                "arr_thresholds", [thresholds], 2 * len(self.arr_rows), newest=True
+            )
         earrs = [ir.earrs.linear, ir.earrs.exact] if ir.earrs else [None]
         lines += self._residual_function("earrs", earrs, len(self.rows))
         if self._streams_newest() and self.rows:
@@ -275,6 +280,7 @@ class CModule:
         lines += self._define("evaluation_function", _call(BY_NAME["evaluation_function"]))
         lines += self._define("alarms", _call(BY_NAME["alarms"]))
         lines += self._detector_source()
+        lines += self._arr_detector_source()
         return "\n".join(lines).rstrip() + "\n"
 
     def _gain_source(self) -> list[str]:
@@ -627,6 +633,137 @@ class CModule:
             f"    return {M}OK;",
         ]
         return self._define("iearrs_absolute", body)
+
+    # --- streamed ARR family ---------------------------------------------------------------
+
+    def _streams_arrs(self) -> bool:
+        """Whether the ARR family streams: adaptive thresholds, and no ARR with an integral."""
+        ir = self.ir
+        tables = (ir.arrs, ir.arr_thresholds.table if ir.arr_thresholds else None)
+        return all(t is not None and not t.integrands for t in tables)
+
+    def _arr_depth(self) -> int:
+        if not self._streams_arrs():
+            return 1
+        assert self.ir.arrs is not None and self.ir.arr_thresholds is not None
+        tables = (self.ir.arrs, self.ir.arr_thresholds.table)
+        return max([self._span(o) for t in tables for _, _, o in t.sources] + [2])
+
+    def _arr_detector_struct(self) -> list[str]:
+        m, M = self.prefix, self.macro
+        p, ms = len(self.outputs), len(self.signal_inputs)
+        return [
+            f"/* Streamed ARR family: depth of its derivative estimates ({M}ARR_DEPTH samples). */",
+            f"#define {M}ARR_DEPTH {self._arr_depth()}",
+            "",
+            f"typedef struct {m}arr_detector {{",
+            f"    {m}params params;",
+            "    double dt;",
+            "    size_t k;",
+            f"    double y[{M}ARR_DEPTH][{max(p, 1)}], u[{M}ARR_DEPTH][{max(ms, 1)}];",
+            f"}} {m}arr_detector;",
+            "",
+        ]
+
+    def _arr_detector_source(self) -> list[str]:
+        m, M = self.prefix, self.macro
+        p, mi, ms, na = (
+            len(self.outputs),
+            len(self.inputs),
+            len(self.signal_inputs),
+            len(self.arr_rows),
+        )
+        lines = self._define("arr_detector_size", [f"    return sizeof({m}arr_detector);"])
+        invalid = f"    if (det == NULL || params == NULL || !(dt > 0.0)) return {M}EINVAL;"
+        if not self._streams_arrs():
+            return [
+                *lines,
+                *self._unavailable("arr_detector_init", invalid),
+                *self._unavailable("arr_detector_step"),
+                *self._unavailable("arr_detector_run"),
+            ]
+        history = (
+            f"&det->y[depth - rows][0], {p}, {'&det->u[depth - rows][0]' if ms else 'NULL'}, "
+            f"{max(ms, 1)}"
+        )
+        init = [
+            invalid,
+            "    det->params = *params;",
+            "    det->dt = dt;",
+            "    det->k = 0;",
+            "    memset(det->y, 0, sizeof det->y);",
+            "    memset(det->u, 0, sizeof det->u);",
+            f"    return {M}OK;",
+        ]
+        step = [
+            f"    const size_t depth = {M}ARR_DEPTH;",
+            "    size_t i, j, rows;",
+            "    double t_first;",
+            f"    double out[{M}ARR_DEPTH][{na}], th[{M}ARR_DEPTH][{2 * na}];",
+            "    int status;",
+            "    if (det == NULL || y == NULL || r == NULL || bound == NULL || alarm == NULL) "
+            f"return {M}EINVAL;",
+            *([f"    if (u == NULL) return {M}EINVAL;"] if mi else ["    (void)u;"]),
+            f"    for (j = 0; j < {p}; ++j) if (!isfinite(y[j])) return {M}ENAN;",
+            *(
+                [f"    for (j = 0; j < {mi}; ++j) if (!isfinite(u[j])) return {M}ENAN;"]
+                if mi
+                else []
+            ),
+            "    for (i = 0; i + 1 < depth; ++i) {",
+            f"        for (j = 0; j < {p}; ++j) det->y[i][j] = det->y[i + 1][j];",
+            *(
+                [f"        for (j = 0; j < {ms}; ++j) det->u[i][j] = det->u[i + 1][j];"]
+                if ms
+                else []
+            ),
+            "    }",
+            f"    for (j = 0; j < {p}; ++j) det->y[depth - 1][j] = y[j];",
+            *([f"    for (j = 0; j < {ms}; ++j) det->u[depth - 1][j] = u[j];"] if ms else []),
+            "    rows = det->k + 1 < depth ? det->k + 1 : depth;",
+            "    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */",
+            f"    status = {m}arrs_newest(&det->params, rows, t_first, det->dt, {history}, "
+            f"&out[0][0], {na});",
+            f"    if (status != {M}OK) return status;",
+            f"    status = {m}arr_thresholds_newest(&det->params, rows, t_first, det->dt, "
+            f"{history}, &th[0][0], {2 * na});",
+            f"    if (status != {M}OK) return status;",
+            f"    for (j = 0; j < {na}; ++j) {{",
+            "        r[j] = out[rows - 1][j];",
+            f"        bound[j] = th[rows - 1][j] + th[rows - 1][{na} + j];",
+            "        alarm[j] = fabs(r[j]) > bound[j];",
+            "    }",
+            "    det->k += 1;",
+            f"    return {M}OK;",
+        ]
+
+        def row(name: str) -> str:
+            return f"{name} + (ptrdiff_t)k * {name}_stride"
+
+        run = [
+            "    size_t k;",
+            "    int status;",
+            f"    if (det == NULL || n == 0 || y == NULL || y_stride < {p}) return {M}EINVAL;",
+            *(
+                [f"    if (u == NULL || u_stride < {mi}) return {M}EINVAL;"]
+                if mi
+                else ["    (void)u_stride;"]
+            ),
+            f"    if (r == NULL || r_stride < {na} || bound == NULL || bound_stride < {na} || "
+            f"alarm == NULL || alarm_stride < {na}) return {M}EINVAL;",
+            "    for (k = 0; k < n; ++k) {",
+            f"        status = {m}arr_detector_step(det, {row('y')}, "
+            f"{row('u') if mi else 'NULL'}, {row('r')}, {row('bound')}, {row('alarm')});",
+            f"        if (status != {M}OK) return status;",
+            "    }",
+            f"    return {M}OK;",
+        ]
+        return [
+            *lines,
+            *self._define("arr_detector_init", init),
+            *self._define("arr_detector_step", step),
+            *self._define("arr_detector_run", run),
+        ]
 
     # --- streaming detector ---------------------------------------------------------------
 
