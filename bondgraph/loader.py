@@ -346,6 +346,14 @@ def _uncertainty(
         lo, hi = _number(node[0]), _number(node[1])
         if lo is not None and hi is not None and lo <= value <= hi:
             return (lo, hi)
+        if lo is not None and hi is not None:
+            add(
+                line,
+                where,
+                f"expected uncertainty [lo, hi] with lo <= {value:g} <= hi (the box must "
+                f"contain the value), found [{lo:g}, {hi:g}]",
+            )
+            return None
     add(
         line,
         where,
