@@ -365,6 +365,7 @@ def test_a_parameter_inside_a_function_of_a_signal_gets_no_pretended_bound():
     assert found["am"].method == "none"
     assert found["am"].threshold is None
     assert "mixes uncertain parameters with the signals" in found["am"].reason
+    assert compiled.diagnosis is not None
     warnings = compiled.diagnosis.warnings
     assert any("the ARR of 'am' has no adaptive threshold" in w for w in warnings)
     module = generated_module(compiled)
