@@ -446,7 +446,8 @@ PARAMETER = Table(
             "uncertainty",
             CHECKED_THERE,
             "A percentage of the value such as '5%', or [lo, hi] containing the value; the "
-            "observer treats it as a norm-bounded disturbance channel.",
+            "observer treats it as a norm-bounded disturbance channel, and the ARRs' adaptive "
+            "thresholds bound their deviation over it.",
         ),
     ),
     unknown="unknown key '{key}'{hint}; expected {keys}",
