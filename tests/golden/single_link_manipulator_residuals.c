@@ -150,6 +150,12 @@ int single_link_manipulator_arrs(const single_link_manipulator_params *params, s
     return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
 }
 
+int single_link_manipulator_arr_thresholds(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+{
+    (void)params; (void)n; (void)t_start; (void)dt; (void)y; (void)y_stride; (void)u; (void)u_stride; (void)r; (void)r_stride;
+    return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
+}
+
 int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
 {
     size_t k;
@@ -766,4 +772,28 @@ int single_link_manipulator_detector_run(single_link_manipulator_detector *det, 
         if (outside != NULL) outside[k] = det->last_outside;
     }
     return SINGLE_LINK_MANIPULATOR_OK;
+}
+
+size_t single_link_manipulator_arr_detector_size(void)
+{
+    return sizeof(single_link_manipulator_arr_detector);
+}
+
+int single_link_manipulator_arr_detector_init(single_link_manipulator_arr_detector *det, const single_link_manipulator_params *params, double dt)
+{
+    (void)det; (void)params; (void)dt;
+    if (det == NULL || params == NULL || !(dt > 0.0)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
+}
+
+int single_link_manipulator_arr_detector_step(single_link_manipulator_arr_detector *det, const double *y, const double *u, double *r, double *bound, int *alarm)
+{
+    (void)det; (void)y; (void)u; (void)r; (void)bound; (void)alarm;
+    return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
+}
+
+int single_link_manipulator_arr_detector_run(single_link_manipulator_arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *bound, ptrdiff_t bound_stride, int *alarm, ptrdiff_t alarm_stride)
+{
+    (void)det; (void)n; (void)y; (void)y_stride; (void)u; (void)u_stride; (void)r; (void)r_stride; (void)bound; (void)bound_stride; (void)alarm; (void)alarm_stride;
+    return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
 }

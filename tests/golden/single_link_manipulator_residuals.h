@@ -19,6 +19,8 @@
 #define SINGLE_LINK_MANIPULATOR_GAIN_PARAMETERS "Jm=0.0037,Jl=0.0093,K=0.18,B=0.0046"
 #define SINGLE_LINK_MANIPULATOR_GAIN_DIGEST "5642646baacc3564e40efc04214d010c55c5a3cbcda49d7f972cddb3ab525310"
 #define SINGLE_LINK_MANIPULATOR_HAS_OBSERVER_GAIN 1
+/* Whether arr_thresholds is available (declared uncertainty or noise margin). */
+#define SINGLE_LINK_MANIPULATOR_HAS_ARR_THRESHOLDS 0
 
 /* Status codes. */
 #define SINGLE_LINK_MANIPULATOR_OK 0
@@ -75,6 +77,16 @@ typedef struct single_link_manipulator_detector {
     int last_outside; /* whether the last sample did */
 } single_link_manipulator_detector;
 
+/* Streamed ARR family: depth of its derivative estimates (SINGLE_LINK_MANIPULATOR_ARR_DEPTH samples). */
+#define SINGLE_LINK_MANIPULATOR_ARR_DEPTH 1
+
+typedef struct single_link_manipulator_arr_detector {
+    single_link_manipulator_params params;
+    double dt;
+    size_t k;
+    double y[SINGLE_LINK_MANIPULATOR_ARR_DEPTH][2], u[SINGLE_LINK_MANIPULATOR_ARR_DEPTH][1];
+} single_link_manipulator_arr_detector;
+
 /* Fill params with the model's values. */
 void single_link_manipulator_params_default(single_link_manipulator_params *params);
 
@@ -99,6 +111,9 @@ int single_link_manipulator_outputs(const single_link_manipulator_params *params
 /* ARR residuals (N_ARRS per row) from n equally spaced samples of y (N_OUTPUTS) and u (N_SIGNAL_INPUTS), the first at t_start, dt apart. Derivatives: the model's estimator (DERIVATIVE: backward differences on order + 2 samples, or Savitzky-Golay on W samples); rows without enough past samples are NaN. */
 int single_link_manipulator_arrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
 
+/* The ARRs' adaptive thresholds from the same samples as arrs: 2 N_ARRS values per row of r, a(t) (the bound over the declared parameter uncertainty; INFINITY for an ARR without one) then the noise margin m(t) per ARR; ENOTAVAIL without adaptive thresholds (HAS_ARR_THRESHOLDS 0). */
+int single_link_manipulator_arr_thresholds(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
+
 /* EARR residuals (N_ROWS per row) from e = y - y_hat (N_OUTPUTS), y and u: exact = 0 for the linear form (18), 1 for the exact form (16). */
 int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride);
 
@@ -122,6 +137,18 @@ int single_link_manipulator_evaluation_function(size_t n, size_t k, double dt, s
 
 /* Threshold decisions: alarm = J > thresholds (k values), NaN J raises none. */
 int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride);
+
+/* sizeof(arr_detector), for callers that allocate it opaquely. */
+size_t single_link_manipulator_arr_detector_size(void);
+
+/* Initialise the streamed ARR family (no observer: the ARRs read y and u only), samples dt apart from t = 0; ENOTAVAIL without adaptive thresholds (HAS_ARR_THRESHOLDS 0) or when an ARR holds an integral. */
+int single_link_manipulator_arr_detector_init(single_link_manipulator_arr_detector *det, const single_link_manipulator_params *params, double dt);
+
+/* One sample: y (N_OUTPUTS), u (N_INPUTS; the residuals' u come first). Writes r (N_ARRS: the ARRs, NaN until the derivative estimator has its samples), bound (N_ARRS: a(t) + m(t)) and alarm (N_ARRS: |r| > bound; 0 where r is NaN). */
+int single_link_manipulator_arr_detector_step(single_link_manipulator_arr_detector *det, const double *y, const double *u, double *r, double *bound, int *alarm);
+
+/* n samples, the numbers of n calls of arr_detector_step (rows strided as in detector_run). */
+int single_link_manipulator_arr_detector_run(single_link_manipulator_arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *bound, ptrdiff_t bound_stride, int *alarm, ptrdiff_t alarm_stride);
 
 /* sizeof(detector), for callers that allocate it opaquely. */
 size_t single_link_manipulator_detector_size(void);

@@ -20,6 +20,7 @@ STATES = ('p_I_m', 'q_C_s', 'p_I_l', 'theta_l')
 INPUTS = ('u',)
 OUTPUTS = ('y1', 'y2')
 ARR_ROWS = ('y1', 'y2')
+ARR_METHODS = ()
 ROWS = ('y1', 'y2')
 SIGNAL_INPUTS = ('u',)
 PARAMETERS = {'Jm': 0.0037, 'Jl': 0.0093, 'K': 0.18, 'B': 0.0046, 'k_tau': 0.08, 'm': 0.21, 'h': 0.15, 'g': 9.8}
