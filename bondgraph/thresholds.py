@@ -88,7 +88,7 @@ class AdaptiveThreshold:
         ``a(t)`` in the ARR's signals and its exactly known parameters; None for ``none``.
     sensitivities : tuple of (str, int, sympy.Expr)
         ``(output, order, dr/dy^(order))`` for each measured output's sample or derivative
-        the ARR reads (with the parameters at their declared values symbolic).
+        the ARR reads (parameters symbolic); empty without a declared noise margin.
     reason : str
         Why there is no bound (``none``), else empty.
     """
@@ -114,7 +114,9 @@ def adaptive_thresholds(
         For the parameters' values and declared uncertainty.
     arrs : sequence of ARR
     outputs : sequence of str
-        The measured outputs (signal names): the noisy samples of the noise margin.
+        The measured outputs (signal names): the noisy samples of the noise margin (whose
+        sensitivities are derived when the model declares ``detection.noise_k`` and a
+        ``sigma_y``).
 
     Examples
     --------
@@ -142,7 +144,11 @@ def adaptive_thresholds(
         for p in model.parameters
         if p.uncertainty is not None and p.uncertainty[0] < p.uncertainty[1]
     }
-    return tuple(_threshold(model, a, uncertain, tuple(outputs)) for a in arrs)
+    # the sensitivities only for a declared noise margin (a large model pays nothing)
+    detection = model.sections.detection
+    noisy = detection is not None and detection.noise_k > 0 and any(detection.sigma_y.values())
+    measured = tuple(outputs) if noisy else ()
+    return tuple(_threshold(model, a, uncertain, measured) for a in arrs)
 
 
 def _threshold(

@@ -422,3 +422,14 @@ def test_the_json_and_the_report_record_the_thresholds(tmp_path):
     report = (tmp_path / "out" / "rc_adaptive.md").read_text()
     assert "### Adaptive thresholds" in report
     assert "| `am` | exact | `R` [900, 1200] |" in report
+
+
+def test_a_module_without_adaptive_thresholds_says_so(zoo_outdirs):
+    module = load_python(zoo_outdirs["single_link_manipulator"])
+    assert "arr_thresholds" not in module.FEATURES and module.ARR_METHODS == ()
+    t = np.arange(10) * 1e-4
+    with pytest.raises(ValueError, match="has no adaptive ARR thresholds"):
+        module.arr_thresholds(t, np.zeros((10, 2)), np.zeros((10, 1)))
+    with pytest.raises(ValueError, match="no adaptive ARR thresholds to stream"):
+        module.Detector(arrs=True)
+    assert "arr" not in module.Detector().step([0.0, 0.0], [0.0])
