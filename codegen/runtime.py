@@ -956,7 +956,9 @@ class Detector:
     the IEARR cost constant work per sample: each window is the end of one block of samples
     plus the start of the next, both summed within their block (the scheme of the batch
     `evaluation_function`), so nothing drifts however long the run. Per sample the detector
-    computes with Python floats (numpy's per-call overhead dominates on a few values).
+    computes with Python floats (numpy's per-call overhead dominates on a few values). With
+    adaptive ARR thresholds (see `_arr_setup`, argument `arrs`) it also streams the ARRs and
+    their adaptive alarm |r| > a(t) + m(t): keys arr, arr_bound, alarm_arr and fired_arr.
     """
 
     _chunk = 1 << 15  # samples `run` takes at a time (bounded memory; each continues the state)
