@@ -193,6 +193,9 @@ class Detection:
     #: How the detector takes the inputs over a sample period: "foh" (linear between
     #: samples) or "zoh" (held at the last sample).
     input_hold: str = "foh"
+    #: The ARRs' noise margin: its factor k and each detector's noise standard deviation.
+    noise_k: float = 0.0
+    sigma_y: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -446,7 +446,8 @@ PARAMETER = Table(
             "uncertainty",
             CHECKED_THERE,
             "A percentage of the value such as '5%', or [lo, hi] containing the value; the "
-            "observer treats it as a norm-bounded disturbance channel.",
+            "observer treats it as a norm-bounded disturbance channel, and the ARRs' adaptive "
+            "thresholds bound their deviation over it.",
         ),
     ),
     unknown="unknown key '{key}'{hint}; expected {keys}",
@@ -546,6 +547,20 @@ DETECTION = Table(
             "digital-to-analogue converter). File inputs of a scenario that do not declare "
             "their interpolation follow it.",
             "foh",
+        ),
+        Key(
+            "noise_k",
+            NONNEGATIVE,
+            "The ARRs' noise margin m(t): noise_k x the norm of the ARR's weights on the noisy "
+            "samples, each output's scaled by its sigma_y; the adaptive alarm is |r| > a(t) + "
+            "m(t).",
+            "0",
+        ),
+        Key(
+            "sigma_y",
+            Kind("", {"type": "object", "additionalProperties": NONNEGATIVE.schema}),
+            "detector: the standard deviation of its measurement noise, in its unit (for the "
+            "noise margin; a detector left out has none).",
         ),
     )
 )
