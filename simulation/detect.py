@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from bgc.codegen.c_loader import CResidualError
+
 #: The residual families, in the order they are reported: the linear forms of the EARRs and
 #: IEARRs under their plain names, the exact forms with ``_exact``.
 FAMILIES = ("arrs", "earrs", "iearrs", "earrs_exact", "iearrs_exact")
@@ -124,37 +126,55 @@ def residuals(
             tuple(module.ARR_ROWS),
             module.arrs(t, y, u_signal if module.SIGNAL_INPUTS else None),
         )
-    y_hat = e = None
-    if module.ROWS and module.OBSERVER_GAIN is not None:
+    rows = tuple(module.ROWS)
+
+    def stream(form: str) -> dict[str, Any]:
+        """The streaming detector in ``form`` over the run (C when given, else Python)."""
         options = {
             "samples": s.samples,
             "t0": s.t0,
-            "form": s.form,
+            "form": form,
             "x_hat0": None if s.x_hat0 is None else list(s.x_hat0),
         }
         if c is None:
             detector = module.Detector(s.dt, window=s.window, **options)
         else:
             detector = c.detector(s.dt, module.OBSERVER_GAIN, window=s.window or 0, **options)
-        out = detector.run(y, u if module.INPUTS else None)
-        e = np.asarray(out["e"], dtype=float)
-        y_hat = y - e
+        return detector.run(y, u if module.INPUTS else None)
+
+    def add_stream(out: dict[str, Any], form: str) -> None:
         # the C detector's own J_L (the same sums over the same samples, streamed) spares
         # evaluating the block again
-        streamed = c is not None
-        rows = tuple(module.ROWS)
-        add(family_name("earrs", s.form), rows, out["r"], out["J"] if streamed else None)
+        from_c = c is not None
+        add(family_name("earrs", form), rows, out["r"], out["J"] if from_c else None)
         if s.window is not None:
-            J = out["J_iearr"] if streamed else None
-            add(family_name("iearrs", s.form), rows, out["iearr"], J)
+            J = out["J_iearr"] if from_c else None
+            add(family_name("iearrs", form), rows, out["iearr"], J)
+
+    y_hat = e = None
+    if module.ROWS and module.OBSERVER_GAIN is not None:
+        out = stream(s.form)
+        e = np.asarray(out["e"], dtype=float)
+        y_hat = y - e
+        add_stream(out, s.form)
     if both_forms and e is not None:  # the other form, from the same output error
-        rows = tuple(module.ROWS)
         other = "exact" if s.form == "linear" else "linear"
-        signals = u_signal if module.SIGNAL_INPUTS else None
-        add(family_name("earrs", other), rows, module.earrs(t, e, y, signals, form=other))
-        if s.window is not None and (other == "linear" or "iearrs_window_exact" in module.FEATURES):
-            iearr = module.iearrs_window(t, e, s.window, y=y, u=signals, form=other)
-            add(family_name("iearrs", other), rows, iearr)
+        streamed: dict[str, Any] | None = None
+        if c is not None:  # in C the observer costs little: stream the other form too
+            try:
+                streamed = stream(other)
+            except CResidualError:  # the model's C does not stream it
+                streamed = None
+        if streamed is not None:
+            add_stream(streamed, other)
+        else:  # the batch functions (the streaming detector's numbers)
+            signals = u_signal if module.SIGNAL_INPUTS else None
+            add(family_name("earrs", other), rows, module.earrs(t, e, y, signals, form=other))
+            if s.window is not None and (
+                other == "linear" or "iearrs_window_exact" in module.FEATURES
+            ):
+                iearr = module.iearrs_window(t, e, s.window, y=y, u=signals, form=other)
+                add(family_name("iearrs", other), rows, iearr)
     return Detected({name: families[name] for name in FAMILIES if name in families}, y_hat, e)
 
 

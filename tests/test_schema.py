@@ -434,4 +434,4 @@ def test_documented_defaults_are_the_ones_applied():
             assert key.default == (str(value).lower() if isinstance(value, bool) else value)
         else:
             assert float(key.default) == value, key.name
-    assert compared == 17
+    assert compared == 18
