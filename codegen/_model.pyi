@@ -36,6 +36,8 @@ WINDOW_DEGREE: int
 EXACT_WINDOW_DEGREE: int
 DETECTION: dict[str, Any]
 REGION: dict[str, Any] | None
+#: whether the plant's phi reads a state (else the observer's forcing does not read x_hat)
+PHI_READS_STATE: bool
 #: what the module offers: "arrs", "earrs", "detector", "iearrs_window",
 #: "iearrs_window_exact", "detector_window_exact", "iearrs_absolute", "arr_thresholds"
 FEATURES: tuple[str, ...]

@@ -219,6 +219,7 @@ class CModule:
             "WINDOW_SUMS": ir.window is not None or ir.exact_window is not None,
             "ABSOLUTE": ir.absolute is not None and bool(ir.absolute.terms),
             "STREAM": bool(self.rows),
+            "PREDICTOR": bool(self.rows) and ir.plant.phi_reads_state,
             "REGION": self.region is not None,
             "WINDOW_MOMENTS": bool(self.rows) and ir.window is not None,
         }
@@ -1076,10 +1077,18 @@ class CModule:
             f"        double xp[{n}], f1[{n}], ydr[{p}], dy[{p}], next[{n}];",
             "        const double now = (double)det->k * det->dt;",
             f"        BGC_RT(measured)({p}, {mi}, det->D, y, {held}, ydr);",
-            f"        BGC_RT(observer_predict)({n}, {p}, det->Phi, det->Gamma, det->G1L, "
-            "det->x_hat, det->w, det->yd_last, ydr, dy, xp);",
         ]
-        if self.region is not None:
+        if not self.ir.plant.phi_reads_state:  # the forcing is f(0, u, t) + L yd: no predictor
+            lines += [
+                f"        for (j = 0; j < {n}; ++j) xp[j] = 0.0;",
+                "        (void)dy;",
+            ]
+        else:
+            lines += [
+                f"        BGC_RT(observer_predict)({n}, {p}, det->Phi, det->Gamma, det->G1L, "
+                "det->x_hat, det->w, det->yd_last, ydr, dy, xp);",
+            ]
+        if self.region is not None and self.ir.plant.phi_reads_state:
             lines += [
                 "        {",
                 "            int outside;",
@@ -1204,6 +1213,8 @@ class CModule:
                 "        det->outside += (size_t)outside;",
                 "    }",
             ]
+        if not self.ir.plant.phi_reads_state:  # the forcing does not read the estimate
+            lines.append(f"    for (j = 0; j < {n}; ++j) px[j] = 0.0;")
         return [
             *lines,
             "    {",

@@ -67,6 +67,9 @@ class PlantKernels:
     linear_index: tuple[tuple[str, int, int], ...]
     #: the same entries as expressions in the parameters (before cse)
     linear_entries: tuple[sympy.Expr, ...]
+    #: whether phi reads a state: else dx/dt - A x = f(0, u, t), and the observer's forcing
+    #: does not depend on its estimate
+    phi_reads_state: bool = True
 
 
 @dataclass(frozen=True)
@@ -224,6 +227,7 @@ def _plant_kernels(plant: Plant, parameters: Collection[sympy.Symbol]) -> PlantK
         linear_part=kernel("linear_part", list(entries), [], parameters),
         linear_index=index,
         linear_entries=entries,
+        phi_reads_state=any(sympy.sympify(e).free_symbols & set(plant.states) for e in plant.phi),
     )
 
 

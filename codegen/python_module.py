@@ -196,6 +196,7 @@ def python_module(ir: ResidualKernels) -> str:
         f"EXACT_WINDOW_DEGREE = {ir.exact_window.degree if ir.exact_window else 0}",
         f"DETECTION = {dict(info.detection)!r}",
         f"REGION = {info.region!r}",
+        f"PHI_READS_STATE = {plant.phi_reads_state!r}",
         f"FEATURES = {_features(ir)!r}",
         f"_LINEAR_INDEX = {plant.linear_index!r}",
         f"_ABSOLUTE_TERMS = {ir.absolute.terms if ir.absolute else ()!r}",

@@ -60,6 +60,7 @@ if TYPE_CHECKING:  # the model's part of a generated module defines these
         OBSERVER_P,
         OUTPUTS,
         PARAMETERS,
+        PHI_READS_STATE,
         REGION,
         ROWS,
         SIGNAL_INPUTS,
@@ -1156,13 +1157,23 @@ class Detector:
         zoh: u and D u in w1 are u0) or linear to this sample's (foh). One row per state
         over (x_hat0, w0, yd1 - yd0) for x_p, over (x_hat0, w0, f(P x_p, u1), P x_p, yd1)
         for x_hat1, and over (f, P x_hat, yd) for w; `outside` counts the samples whose
-        estimate, or the measured outputs, left the region."""
+        estimate, or the measured outputs, left the region. When phi reads no state
+        (PHI_READS_STATE), w = f(0, u, t) + L (y - D u) does not depend on x_hat: no predictor,
+        and the update, over (x_hat0, w0, f(0, u1, t1), yd1), is exact for w linear over the
+        period (with foh the same f serves as the next period's w0)."""
         n, ramp = len(STATES), self.Gamma1
+        self._affine = not PHI_READS_STATE
+        self._zero = [0.0] * n
         self._predict = numpy.hstack([self.Phi, self.Gamma, ramp @ self.L]).tolist()
         self._correct = numpy.hstack(
             [self.Phi, self.Gamma - ramp, ramp, -ramp @ self.A, ramp @ self.L]
         ).tolist()
         self._forcing = numpy.hstack([numpy.eye(n), -self.A, self.L]).tolist()
+        if self._affine:
+            self._correct = numpy.hstack(
+                [self.Phi, self.Gamma - ramp, ramp, ramp @ self.L]
+            ).tolist()
+            self._forcing = self.L.tolist()
         self._x: list[float] = []  # x_hat at the last sample (set with x_hat)
         self._w: Any = None  # the forcing at the last sample; None before the first
         self._last: Any = None  # its y - D u, u and t
@@ -1190,27 +1201,38 @@ class Detector:
             yd0, u0, _ = self._last
             ur = u0 if self.input_hold == "zoh" else u
             ydr = self._measured(y, ur)
-            xp = [
-                sum(map(_mul, row, (*x, *self._w, *map(_sub, ydr, yd0)))) for row in self._predict
-            ]
-            if self._region is not None and not _in_region(xp, ydr, self._region)[0]:
-                xp = _projected(xp, self._region)
-            state = (*x, *self._w, *self._derivative(xp, ur, t), *xp, *ydr)
+            if self._affine:  # the forcing does not read the estimate: f(0, u, t)
+                f1 = self._derivative(self._zero, ur, t)
+                state = (*x, *self._w, *f1, *ydr)
+                reuse = f1 if ur is u else None  # foh: the same f(0, u1, t1)
+            else:
+                known = (*x, *self._w, *map(_sub, ydr, yd0))
+                xp = [sum(map(_mul, row, known)) for row in self._predict]
+                if self._region is not None and not _in_region(xp, ydr, self._region)[0]:
+                    xp = _projected(xp, self._region)
+                state = (*x, *self._w, *self._derivative(xp, ur, t), *xp, *ydr)
             x = self._x = [sum(map(_mul, row, state)) for row in self._correct]
+        else:
+            reuse = None
         yd = self._measured(y, u)
-        outside = self._keep_forcing(yd, u, t)
+        outside = self._keep_forcing(yd, u, t, reuse if self._affine else None)
         return yd, outside
 
-    def _keep_forcing(self, yd, u, t):
+    def _keep_forcing(self, yd, u, t, f=None):
         """w = f(P x_hat, u, t) - A P x_hat + L yd at x_hat, kept with (yd, u, t) for the next
-        period; whether x_hat or yd left the region."""
+        period (`f`: f(0, u, t) when the caller has it and the forcing reads no state);
+        whether x_hat or yd left the region."""
         x, outside = self._x, False
         if self._region is not None:
             inside, seen = _in_region(x, yd, self._region)
             outside = not (inside and seen)
-            x = x if inside else _projected(x, self._region)
-        state = (*self._derivative(x, u, t), *x, *yd)
-        self._w = [sum(map(_mul, row, state)) for row in self._forcing]
+            x = x if inside or self._affine else _projected(x, self._region)
+        if self._affine:  # w = f(0, u, t) + L yd
+            f = self._derivative(self._zero, u, t) if f is None else f
+            self._w = [sum(map(_mul, row, yd), a) for a, row in zip(f, self._forcing, strict=True)]
+        else:
+            state = (*self._derivative(x, u, t), *x, *yd)
+            self._w = [sum(map(_mul, row, state)) for row in self._forcing]
         self._last = (yd, u, t)
         return outside
 

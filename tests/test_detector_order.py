@@ -6,7 +6,9 @@ u) from sample to sample with the linear part exact, the forcing taken linear ov
 (``detection.input_hold: foh``) or held (``zoh``). The reference is the continuous observer
 integrated by scipy beside the plant, fed the same y(t) and u(t), without disturbances or
 noise: the detectors' output errors e = y - C x_hat - D u, Python's and C's, must approach its
-own as dt^2 (a slope of 1.9 or more on a log-log plot over dt = 1e-2 .. 1e-3).
+own as dt^2 (a slope of 1.9 or more on a log-log plot over dt = 1e-2 .. 1e-3). On the example
+(phi reads a state: the predictor-corrector) with both holds, and on the zoo's motor (phi
+reads none: no predictor).
 """
 
 from __future__ import annotations
@@ -32,21 +34,31 @@ def _u(t):
     return 2.0 * np.sin(3.0 * t) + np.cos(7.0 * t)
 
 
-def _example(hold: str) -> str:
-    text = (MODELS / "single_link_manipulator.yaml").read_text(encoding="utf-8")
-    old = "detection: {dt: 1.0e-4, t0: 80, L_w: 1000, T: 0.5, margin: 1.2}"
-    assert old in text
-    return text.replace(old, f"detection: {{dt: 1.0e-4, L_w: 100, input_hold: {hold}}}")
+def _model(name: str, hold: str) -> str:
+    """A zoo model's text with the detection section of the test."""
+    text = (MODELS / f"{name}.yaml").read_text(encoding="utf-8")
+    (line,) = [line for line in text.splitlines() if line.startswith("detection:")]
+    return text.replace(line, f"detection: {{dt: 1.0e-4, L_w: 100, input_hold: {hold}}}")
 
 
-@pytest.fixture(scope="module", params=["foh", "zoh"])
+#: The example (phi reads the link angle: the predictor-corrector) with both holds, and the
+#: zoo's motor (phi reads no state: the forcing is known before the estimate is).
+CASES = [
+    ("single_link_manipulator", "foh"),
+    ("single_link_manipulator", "zoh"),
+    ("dc_motor_flexible_shaft", "foh"),
+]
+
+
+@pytest.fixture(scope="module", params=CASES, ids=["-".join(c) for c in CASES])
 def example(request, tmp_path_factory):
-    hold = request.param
-    compiled = run_text(_example(hold), "single_link_manipulator.yaml", (*COMPILE, "ir"))
+    name, hold = request.param
+    compiled = run_text(_model(name, hold), f"{name}.yaml", (*COMPILE, "ir"))
     module = generated_module(compiled)
+    assert module.PHI_READS_STATE == (name == "single_link_manipulator")
     c = None
     if shutil.which("cc") or shutil.which("gcc"):
-        out = tmp_path_factory.mktemp(f"order_{hold}")
+        out = tmp_path_factory.mktemp(f"order_{name}_{hold}")
         write_outputs(render(compiled), out)
         c = load_c(out)
     return hold, module, c

@@ -424,6 +424,7 @@ static void BGC_RT(observer_forcing)(size_t n, size_t p, const double *A, const 
     }
 }
 
+#ifdef BGC_RT_WITH_PREDICTOR
 /* The predictor over a sample period, phi held: xp = Phi x_hat + Gamma w + G1L (yd1 - yd0)
    (G1L = Gamma1 L, n x p); dy: p doubles. */
 static void BGC_RT(observer_predict)(size_t n, size_t p, const double *Phi,
@@ -441,6 +442,7 @@ static void BGC_RT(observer_predict)(size_t n, size_t p, const double *Phi,
         xp[i] = s;
     }
 }
+#endif
 
 /* The corrector, the forcing linear over the period from w to f1 - A pxp + L yd1:
    x_hat <- Phi x_hat + (Gamma - Gamma1) w + Gamma1 f1 - Gamma1 A pxp + Gamma1 L yd1 (Gdiff,

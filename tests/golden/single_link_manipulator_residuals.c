@@ -6,6 +6,7 @@
 #define BGC_RT_WITH_WINDOW_SUMS
 #define BGC_RT_WITH_ABSOLUTE
 #define BGC_RT_WITH_STREAM
+#define BGC_RT_WITH_PREDICTOR
 #define BGC_RT_WITH_WINDOW_MOMENTS
 /* <codegen/c_runtime, verbatim> */
 

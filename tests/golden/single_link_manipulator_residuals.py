@@ -35,6 +35,7 @@ WINDOW_DEGREE = 3
 EXACT_WINDOW_DEGREE = 3
 DETECTION = {'dt': 0.0001, 't0': 80, 'L_w': 1000, 'T': 0.5, 'margin': 1.2, 'thresholds': {}, 'derivative': {'method': 'backward'}, 'input_hold': 'foh', 'x_hat0': [0.0, 0.0, 0.0, 0.0]}
 REGION = None
+PHI_READS_STATE = True
 FEATURES = ('arrs', 'earrs', 'detector', 'iearrs_window', 'iearrs_window_exact', 'detector_window_exact', 'iearrs_absolute')
 _LINEAR_INDEX = (('A', 0, 0), ('A', 0, 1), ('A', 1, 0), ('A', 1, 2), ('A', 2, 1), ('A', 3, 2), ('C', 0, 1), ('C', 0, 3), ('C', 1, 3))
 _ABSOLUTE_TERMS = ((0, 0, 2, 0), (0, 0, 2, 1), (0, 0, 2, 2), (0, 0, 1, 1), (0, 0, 1, 2), (0, 0, 0, 2), (0, 1, 2, 2), (1, 0, 2, 2), (1, 1, 2, 0), (1, 1, 2, 2), (1, 1, 1, 1), (1, 1, 0, 2))
