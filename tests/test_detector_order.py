@@ -55,7 +55,8 @@ def example(request, tmp_path_factory):
     name, hold = request.param
     compiled = run_text(_model(name, hold), f"{name}.yaml", (*COMPILE, "ir"))
     module = generated_module(compiled)
-    assert module.PHI_READS_STATE == (name == "single_link_manipulator")
+    reads_state = name == "single_link_manipulator"
+    assert module.PHI_READS_STATE is reads_state
     c = None
     if shutil.which("cc") or shutil.which("gcc"):
         out = tmp_path_factory.mktemp(f"order_{name}_{hold}")
