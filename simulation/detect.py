@@ -25,8 +25,11 @@ import numpy as np
 from bgc.codegen.c_loader import CResidualError
 
 #: The residual families, in the order they are reported: the linear forms of the EARRs and
-#: IEARRs under their plain names, the exact forms with ``_exact``.
-FAMILIES = ("arrs", "earrs", "iearrs", "earrs_exact", "iearrs_exact")
+#: IEARRs under their plain names, the exact forms with ``_exact``; ``arrs_adaptive``, for a
+#: model whose ARRs have adaptive thresholds, is |r| / (a(t) + m(t)), whose threshold is 1.
+FAMILIES = ("arrs", "arrs_adaptive", "earrs", "iearrs", "earrs_exact", "iearrs_exact")
+#: The families whose threshold is fixed, not set from fault-free runs.
+FIXED_THRESHOLDS = {"arrs_adaptive": 1.0}
 
 
 def family_name(family: str, form: str) -> str:
@@ -121,11 +124,14 @@ def residuals(
         families[name] = Family(name, rows, r, np.asarray(J, dtype=float).reshape(r.shape))
 
     if module.ARR_ROWS:
-        add(
-            "arrs",
-            tuple(module.ARR_ROWS),
-            module.arrs(t, y, u_signal if module.SIGNAL_INPUTS else None),
-        )
+        signals = u_signal if module.SIGNAL_INPUTS else None
+        r = module.arrs(t, y, signals)
+        add("arrs", tuple(module.ARR_ROWS), r)
+        if "arr_thresholds" in module.FEATURES:  # the adaptive alarm |r| > a(t) + m(t)
+            bound = module.arr_thresholds(t, y, signals) + module.arr_noise_margins(t, y, signals)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.abs(r) / bound
+            add("arrs_adaptive", tuple(module.ARR_ROWS), ratio, ratio)
     rows = tuple(module.ROWS)
 
     def stream(form: str) -> dict[str, Any]:

@@ -25,6 +25,7 @@ PAPER_TABLE_2 = {
 }
 LABELS = {
     "arrs": "ARR",
+    "arrs_adaptive": "adaptive ARR",
     "earrs": "EARR",
     "iearrs": "IEARR",
     "earrs_exact": "exact EARR",

@@ -29,6 +29,7 @@ from bgc.pipeline import Compiled, generated_module, render
 
 from .detect import (
     FAMILIES,
+    FIXED_THRESHOLDS,
     Detected,
     Settings,
     evaluate,
@@ -238,6 +239,9 @@ def study(
                 k if k == "arrs" else family_name(k, form): dict(v)
                 for k, v in record["thresholds"].items()
             }
+            for name, value in FIXED_THRESHOLDS.items():
+                if name in detected.families:
+                    thresholds[name] = dict.fromkeys(detected.families[name].rows, value)
             source = "calibration file"
         else:
             references = _references(scenario, fault_free)
@@ -293,6 +297,9 @@ def _thresholds(references: Sequence[Detected], margin: float) -> dict[str, dict
     for family in FAMILIES:
         present = [d.families[family] for d in references if family in d.families]
         if not present:
+            continue
+        if family in FIXED_THRESHOLDS:
+            thresholds[family] = dict.fromkeys(present[0].rows, FIXED_THRESHOLDS[family])
             continue
         largest = np.nanmax(np.vstack([sup(f.J) for f in present]), axis=0)
         thresholds[family] = {

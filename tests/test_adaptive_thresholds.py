@@ -433,3 +433,38 @@ def test_a_module_without_adaptive_thresholds_says_so(zoo_outdirs):
     with pytest.raises(ValueError, match="no adaptive ARR thresholds to stream"):
         module.Detector(arrs=True)
     assert "arr" not in module.Detector().step([0.0, 0.0], [0.0])
+
+
+def test_simulate_evaluates_the_adaptive_alarm():
+    """`bgc simulate`'s study evaluates |r| / (a(t) + m(t)) against 1: no alarm while R stays
+    in its box (nominal, then ramped to 1100 inside [900, 1200]), an alarm soon after R leaves
+    it on its way to 1500; noise-free, so m(t) = 0, and ramps (no jump of the current for the
+    derivative estimates to straddle: their error is not in a(t))."""
+    from bgc.simulation.study import study
+
+    scenarios = """\
+        detection: {dt: 1.0e-6, L_w: 50}
+        scenarios:
+          - name: healthy
+            duration: 2.0e-3
+            inputs: {v_in: "sin(2000*t)"}
+          - name: inside
+            duration: 2.0e-3
+            inputs: {v_in: "sin(2000*t)"}
+            faults: [{parameter: R, profile: ramp, start: 1.0e-3, end: 1.5e-3, size: 100}]
+          - name: outside
+            duration: 2.0e-3
+            inputs: {v_in: "sin(2000*t)"}
+            faults: [{parameter: R, profile: ramp, start: 1.0e-3, end: 1.5e-3, size: 500}]
+        """
+    compiled = run_text(_rc(scenarios), "rc_adaptive.yaml", until=("arrs", "ir"))
+    found = {r.scenario.name: r for r in study(compiled, engine="python").results}
+    for name in ("healthy", "inside", "outside"):
+        evaluation = found[name].evaluation["arrs_adaptive"]["am"]
+        assert evaluation["threshold"] == 1.0
+        assert evaluation["false_alarms"] == 0, name
+        if name == "inside":
+            assert evaluation["first_alarm"] is None
+            assert found[name].evaluation["arrs_adaptive"]["vc"]["first_alarm"] is None
+        if name == "outside":  # R leaves the box (1200) 0.2 ms after the ramp starts
+            assert evaluation["delay"] is not None and 1.9e-4 < evaluation["delay"] < 3.0e-4
