@@ -86,12 +86,16 @@ def _monte_carlo_options(parser: argparse.ArgumentParser) -> None:
         metavar="ADDRESS",
         help="run on the Dask distributed cluster of this scheduler (tcp://host:8786)",
     )
+    _engine_option(parser)
+
+
+def _engine_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--engine",
         choices=("auto", "python", "c"),
         default="auto",
-        help="the streaming detector: generated C, generated Python, or auto (C when a C "
-        "compiler is found)",
+        help="the streaming detector: the generated C (c), the generated Python (python), or "
+        "C when a C compiler is found (auto, the default)",
     )
 
 
@@ -254,13 +258,7 @@ def _parser() -> argparse.ArgumentParser:
         default="linear",
         help="the detector's EARR and IEARR form (default linear)",
     )
-    simulate.add_argument(
-        "--engine",
-        choices=("auto", "python", "c"),
-        default="auto",
-        help="the streaming detector: the generated C (c), the generated Python (python), or "
-        "C when a C compiler is found (auto, the default)",
-    )
+    _engine_option(simulate)
     simulate.add_argument("--calibration", type=Path, help="thresholds from a bgc calibrate file")
     simulate.add_argument(
         "--rtol", type=float, default=1e-8, help="the integrator's relative tolerance (1e-8)"

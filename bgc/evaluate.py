@@ -14,7 +14,6 @@ calibration on the first scenario run first (the calibration stream of the same 
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -345,7 +344,7 @@ def evaluation_markdown(record: Mapping[str, Any], figures: Sequence[str] = ()) 
 def evaluation_figures(record: Mapping[str, Any]) -> dict[str, bytes]:
     """Detection rate against fault size factor, a line per family with its intervals, one
     figure per scenario and fault: ``<scenario>-<fault>-detection.png`` and ``.svg``."""
-    from bgc.simulation.figures import FORMATS, _pyplot
+    from bgc.simulation.figures import _pyplot, figure_files
 
     plt = _pyplot()
     files: dict[str, bytes] = {}
@@ -377,12 +376,7 @@ def evaluation_figures(record: Mapping[str, Any]) -> dict[str, bytes]:
             axes.legend(loc="lower right", fontsize=7)
             figure.tight_layout()
             stem = f"{scenario['name']}-{fault['fault']}-detection"
-            for fmt in FORMATS:
-                buffer = io.BytesIO()
-                metadata = {"Date": None} if fmt == "svg" else {"Software": None}
-                figure.savefig(buffer, format=fmt, metadata=metadata)
-                files[f"{stem}.{fmt}"] = buffer.getvalue()
-            plt.close(figure)
+            files.update(figure_files(plt, figure, stem))
     return files
 
 

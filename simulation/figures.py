@@ -23,6 +23,19 @@ POINTS = 4000
 FORMATS = ("png", "svg")
 
 
+def figure_files(plt: Any, figure: Any, stem: str) -> dict[str, bytes]:
+    """``<stem>.png`` and ``<stem>.svg`` of a figure, without time stamps or version strings
+    (the same figure, the same bytes); the figure is closed."""
+    files = {}
+    for fmt in FORMATS:
+        buffer = io.BytesIO()
+        metadata = {"Date": None} if fmt == "svg" else {"Software": None}
+        figure.savefig(buffer, format=fmt, metadata=metadata)
+        files[f"{stem}.{fmt}"] = buffer.getvalue()
+    plt.close(figure)
+    return files
+
+
 def _pyplot():
     try:
         import matplotlib
@@ -121,11 +134,6 @@ def figures(study: Study) -> tuple[dict[str, bytes], dict[str, list[str]]]:
         if result.bound.faults:
             drawn = {**drawn, f"{name}-faults": _faults(plt, result)}
         for stem, figure in drawn.items():
-            for fmt in FORMATS:
-                buffer = io.BytesIO()
-                metadata = {"Date": None} if fmt == "svg" else {"Software": None}
-                figure.savefig(buffer, format=fmt, metadata=metadata)
-                files[f"{stem}.{fmt}"] = buffer.getvalue()
-            plt.close(figure)
+            files.update(figure_files(plt, figure, stem))
             listed.setdefault(name, []).append(f"{stem}.png")
     return files, listed
