@@ -167,21 +167,31 @@ int alarms(size_t n, size_t k, const double *J, ptrdiff_t J_stride, const double
 size_t arr_detector_size(void)
   sizeof(arr_detector), for callers that allocate it opaquely.
 
-int arr_detector_init({m}arr_detector *det, const {m}params *params, double dt)
+size_t arr_detector_work_size(size_t samples)
+  Doubles of the memory arr_detector_init keeps for the J_L window of `samples` samples.
+
+int arr_detector_init({m}arr_detector *det, const {m}params *params, double dt,
+    size_t samples, size_t t0, double *keep, size_t keep_size)
   Initialise the streamed ARR family (no observer: the ARRs read y and u only), samples dt
-  apart from t = 0; ENOTAVAIL without adaptive thresholds (HAS_ARR_THRESHOLDS 0) or when an ARR
-  holds an integral.
+  apart from t = 0, J_L over `samples` samples from sample t0 (keep: arr_detector_work_size
+  doubles, the caller's, for the detector's life); ENOTAVAIL when the model has no ARRs or
+  one holds an integral.
 
 int arr_detector_step({m}arr_detector *det, const double *y, const double *u, double *r,
-    double *bound, int *alarm)
+    double *J, const double *thresholds, int *alarm, double *bound, int *adaptive_alarm)
   One sample: y (N_OUTPUTS), u (N_INPUTS; the residuals' u come first). Writes r (N_ARRS: the
-  ARRs, NaN until the derivative estimator has its samples), bound (N_ARRS: a(t) + m(t)) and
-  alarm (N_ARRS: |r| > bound; 0 where r is NaN).
+  ARRs, NaN until the derivative estimator has its samples), J (N_ARRS: their J_L, NaN until
+  its window is full) and, when thresholds is not NULL, alarm (N_ARRS: J > threshold); with
+  adaptive thresholds (HAS_ARR_THRESHOLDS), when not NULL, bound (N_ARRS: a(t) + m(t)) and
+  adaptive_alarm (N_ARRS: |r| > bound; 0 where r is NaN), else bound is NaN and
+  adaptive_alarm 0.
 
 int arr_detector_run({m}arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride,
-    const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *bound,
-    ptrdiff_t bound_stride, int *alarm, ptrdiff_t alarm_stride)
-  n samples, the numbers of n calls of arr_detector_step (rows strided as in detector_run).
+    const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *J,
+    ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride,
+    double *bound, ptrdiff_t bound_stride, int *adaptive_alarm, ptrdiff_t adaptive_stride)
+  n samples, the numbers of n calls of arr_detector_step (rows strided as in detector_run;
+  alarm written when thresholds is not NULL, bound and adaptive_alarm when not NULL).
 
 size_t detector_size(void)
   sizeof(detector), for callers that allocate it opaquely.

@@ -120,6 +120,8 @@ class CResiduals:
         self.n_states, self.n_inputs = sizes["N_STATES"], sizes["N_INPUTS"]
         self.n_outputs, self.n_signal_inputs = sizes["N_OUTPUTS"], sizes["N_SIGNAL_INPUTS"]
         self.n_arrs, self.n_rows = sizes["N_ARRS"], sizes["N_ROWS"]
+        #: whether the ARRs have adaptive thresholds (HAS_ARR_THRESHOLDS; load_c reads it)
+        self.has_arr_thresholds = False
         pointer = self.functions["observer_gain"]()
         #: the certified observer gain compiled into the library, (states, outputs), or None
         self.observer_gain = (
@@ -283,7 +285,7 @@ class CDetector:
     ):
         functions = residuals.functions
         self._r = residuals
-        self._arr_setup(residuals, dt, params, arrs)
+        self._arr_setup(residuals, dt, params, arrs, samples, t0)
         self._outside = functions["detector_outside"]
         self._state = (ctypes.c_char * functions["detector_size"]())()
         self._keep = np.zeros(functions["detector_work_size"](samples, window))
@@ -305,16 +307,22 @@ class CDetector:
         self._J_iearr = np.zeros(rows)
         self._alarm, self._iearr_alarm = (ctypes.c_int * rows)(), (ctypes.c_int * rows)()
 
-    def _arr_setup(self, residuals: CResiduals, dt: float, params, arrs: bool | None) -> None:
+    def _arr_setup(
+        self, residuals: CResiduals, dt: float, params, arrs: bool | None, samples: int, t0: int
+    ) -> None:
         """The streamed ARR family (``<name>_arr_detector_*``): None streams it when the module
-        has it, True requires it, False leaves it out (the Python Detector's ``arrs``)."""
+        has adaptive ARR thresholds, True requires it (for the ARRs' J_L against thresholds),
+        False leaves it out (the Python Detector's ``arrs``)."""
         self._arr_state: Any = None
-        if arrs is False:
+        self._adaptive = residuals.has_arr_thresholds
+        if arrs is False or (arrs is None and not self._adaptive):
             return
         functions = residuals.functions
         state = (ctypes.c_char * functions["arr_detector_size"]())()
+        self._arr_keep = np.zeros(max(functions["arr_detector_work_size"](samples), 1))
         p = ctypes.byref(residuals.params(params))
-        status = functions["arr_detector_init"](state, p, float(dt))
+        keep = (residuals._p(self._arr_keep), len(self._arr_keep))
+        status = functions["arr_detector_init"](state, p, float(dt), samples, t0, *keep)
         if status == _ENOTAVAIL and arrs is None:
             return
         if status != 0:
@@ -323,36 +331,54 @@ class CDetector:
             )
         self._arr_state = state
         na = max(residuals.n_arrs, 1)
-        self._arr_r, self._arr_bound, self._arr_alarm = (
-            np.zeros(na),
-            np.zeros(na),
-            (ctypes.c_int * na)(),
-        )
+        self._arr_r, self._arr_J, self._arr_bound = np.zeros(na), np.zeros(na), np.zeros(na)
+        self._arr_alarm, self._arr_adaptive = (ctypes.c_int * na)(), (ctypes.c_int * na)()
 
-    def _arr_step(self, y: np.ndarray, u: np.ndarray) -> dict[str, Any]:
-        r, k = self._r, self._r.n_arrs
+    def _arr_keys(self, r, J, alarm, bound, adaptive, limits) -> dict[str, Any]:
+        """The ARR family's keys (as the Python Detector's) from the C outputs (rows first)."""
+        k = self._r.n_arrs
+        result: dict[str, Any] = {"arr": r[..., :k], "J_arr": J[..., :k]}
+        if limits is not None:
+            result["alarm_arr"] = alarm[..., :k].astype(bool)
+        if self._adaptive:
+            flags = adaptive[..., :k].astype(bool)
+            result["arr_bound"] = bound[..., :k]
+            result["alarm_arr_adaptive"] = flags
+            result["fired_arr_adaptive"] = flags.any(axis=-1)
+        return result
+
+    def _arr_step(self, y: np.ndarray, u: np.ndarray, limits) -> dict[str, Any]:
+        r = self._r
         r._call(
             "arr_detector_step",
             self._arr_state,
             r._p(y),
             r._p(u),
             r._p(self._arr_r),
-            r._p(self._arr_bound),
+            r._p(self._arr_J),
+            r._p(limits),
             self._arr_alarm,
+            r._p(self._arr_bound),
+            self._arr_adaptive,
         )
-        alarm = np.array(self._arr_alarm[:k], dtype=bool)
-        return {
-            "arr": self._arr_r[:k].copy(),
-            "arr_bound": self._arr_bound[:k].copy(),
-            "alarm_arr": alarm,
-            "fired_arr": bool(alarm.any()),
-        }
+        result = self._arr_keys(
+            self._arr_r.copy(),
+            self._arr_J.copy(),
+            np.array(self._arr_alarm[:]),
+            self._arr_bound.copy(),
+            np.array(self._arr_adaptive[:]),
+            limits,
+        )
+        if "fired_arr_adaptive" in result:
+            result["fired_arr_adaptive"] = bool(result["fired_arr_adaptive"])
+        return result
 
-    def _arr_run(self, y: np.ndarray, u: np.ndarray) -> dict[str, Any]:
-        r, n, k = self._r, len(y), self._r.n_arrs
-        rows = max(k, 1)
-        out, bound = np.empty((n, rows)), np.empty((n, rows))
-        alarm = np.zeros((n, rows), np.intc)
+    def _arr_run(self, y: np.ndarray, u: np.ndarray, limits) -> dict[str, Any]:
+        r, n = self._r, len(y)
+        rows = max(r.n_arrs, 1)
+        out, J, bound = np.empty((n, rows)), np.empty((n, rows)), np.empty((n, rows))
+        alarm, adaptive = np.zeros((n, rows), np.intc), np.zeros((n, rows), np.intc)
+        ints = ctypes.POINTER(ctypes.c_int)
         r._call(
             "arr_detector_run",
             self._arr_state,
@@ -360,21 +386,20 @@ class CDetector:
             *r._rows(y),
             *r._rows(u),
             *r._rows(out),
+            *r._rows(J),
+            r._p(limits),
+            alarm.ctypes.data_as(ints),
+            rows,
             *r._rows(bound),
-            alarm.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+            adaptive.ctypes.data_as(ints),
             rows,
         )
-        flags = alarm[:, :k].astype(bool)
-        return {
-            "arr": out[:, :k],
-            "arr_bound": bound[:, :k],
-            "alarm_arr": flags,
-            "fired_arr": flags.any(axis=1),
-        }
+        return self._arr_keys(out, J, alarm, bound, adaptive, limits)
 
     def step(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
         """One sample; ``thresholds``: the EARRs' (N_ROWS values), or a mapping kind
-        (``earrs``, ``iearrs``) -> N_ROWS values. The keys of the Python ``Detector.step``."""
+        (``earrs``, ``iearrs``: N_ROWS values; ``arrs``: N_ARRS values, with the ARRs
+        streamed) -> thresholds. The keys of the Python ``Detector.step``."""
         r = self._r
         y = np.ascontiguousarray(np.asarray(y, dtype=float).reshape(r.n_outputs))
         u = np.ascontiguousarray(np.zeros(0) if u is None else np.asarray(u, dtype=float))
@@ -385,6 +410,7 @@ class CDetector:
             None if given.get(kind) is None else np.ascontiguousarray(given[kind], dtype=float)
             for kind in ("earrs", "iearrs")
         )
+        arr_limits = self._arr_limits(given)
         before = self.outside
         buffers = map(r._p, (self._e, self._rbuf, self._J, self._iearr))
         r._call(
@@ -407,19 +433,29 @@ class CDetector:
         if self.window:
             result["iearr"] = self._iearr[: r.n_rows].copy()
             result["J_iearr"] = self._J_iearr[: r.n_rows].copy()
-        fired = np.zeros(2, dtype=bool)
+        if self._arr_state is not None:
+            result.update(self._arr_step(y, u, arr_limits))
+        fired = np.zeros(3, dtype=bool)
         for k, (key, flags, given_limits) in enumerate(
             (("alarm", self._alarm, limits), ("alarm_iearr", self._iearr_alarm, iearr_limits))
         ):
             if given_limits is not None:
                 result[key] = np.array(flags[: r.n_rows], dtype=bool)
                 fired[k] = result[key].any()
-        if limits is not None or iearr_limits is not None:
+        if arr_limits is not None:
+            fired[2] = result["alarm_arr"].any()
+        if limits is not None or iearr_limits is not None or arr_limits is not None:
             result["fired"] = fired
         result["outside"] = np.array(self.outside > before)
-        if self._arr_state is not None:
-            result.update(self._arr_step(y, u))
         return result
+
+    def _arr_limits(self, given: Mapping[str, Any]) -> np.ndarray | None:
+        """The ARRs' thresholds of a ``thresholds`` mapping (None without)."""
+        if given.get("arrs") is None:
+            return None
+        if self._arr_state is None:
+            raise ValueError("ARR thresholds need the streamed ARRs (detector(..., arrs=True))")
+        return _limits(given["arrs"], self._r.n_arrs, "arrs")
 
     def run(self, y, u=None, thresholds=None) -> dict[str, np.ndarray]:
         """A block of n samples in one C call (``<name>_detector_run``): y (n, N_OUTPUTS),
@@ -439,6 +475,7 @@ class CDetector:
             None if given.get(kind) is None else _limits(given[kind], r.n_rows, kind)
             for kind in ("earrs", "iearrs")
         )
+        arr_limits = self._arr_limits(given)
         rows = max(r.n_rows, 1)
         e = np.empty((n, max(r.n_outputs, 1)))
         res, J = np.empty((n, rows)), np.empty((n, rows))
@@ -471,18 +508,20 @@ class CDetector:
         result = {"e": e[:, : r.n_outputs], "r": res[:, :k], "J": J[:, :k]}
         if iearr is not None and J_iearr is not None:
             result["iearr"], result["J_iearr"] = iearr[:, :k], J_iearr[:, :k]
-        fired = np.zeros((n, 2), dtype=bool)
+        if self._arr_state is not None:
+            result.update(self._arr_run(y, u, arr_limits))
+        fired = np.zeros((n, 3), dtype=bool)
         for column, (key, flags, given_limits) in enumerate(
             (("alarm", alarm, limits), ("alarm_iearr", iearr_alarm, iearr_limits))
         ):
             if given_limits is not None:
                 result[key] = flags[:, :k].astype(bool)
                 fired[:, column] = result[key].any(axis=1)
-        if limits is not None or iearr_limits is not None:
+        if arr_limits is not None:
+            fired[:, 2] = result["alarm_arr"].any(axis=1)
+        if limits is not None or iearr_limits is not None or arr_limits is not None:
             result["fired"] = fired
         result["outside"] = outside.astype(bool)
-        if self._arr_state is not None:
-            result.update(self._arr_run(y, u))
         return result
 
     @property
@@ -514,6 +553,8 @@ def load_c(outdir: str | Path, name: str | None = None) -> CResiduals:
     header = source.with_suffix(".h").read_text(encoding="utf-8")
     library = ctypes.CDLL(str(_library(source, outdir / ".bgc-cache")))
     bound = CResiduals(library, model)
+    flag = re.search(rf"#define {model.upper()}_HAS_ARR_THRESHOLDS (\d)", header)
+    bound.has_arr_thresholds = flag is not None and flag.group(1) == "1"
     expected = re.search(rf'#define {model.upper()}_DIGEST "(\w+)"', header)
     if expected is None or bound.digest != expected.group(1):
         raise CompileError(

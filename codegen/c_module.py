@@ -219,6 +219,7 @@ class CModule:
             "WINDOW_SUMS": ir.window is not None or ir.exact_window is not None,
             "ABSOLUTE": ir.absolute is not None and bool(ir.absolute.terms),
             "STREAM": bool(self.rows),
+            "JL": bool(self.rows) or self._streams_arrs(),
             "PREDICTOR": bool(self.rows) and ir.plant.phi_reads_state,
             "REGION": self.region is not None,
             "WINDOW_MOMENTS": bool(self.rows) and ir.window is not None,
@@ -264,6 +265,7 @@ class CModule:
         lines += self._residual_function("arr_thresholds", [thresholds], 2 * len(self.arr_rows))
         if self._streams_arrs():
             lines += self._residual_function("arrs", [ir.arrs], len(self.arr_rows), newest=True)
+        if self._streams_arrs() and thresholds is not None:
             lines += self._residual_function(
                 "arr_thresholds", [thresholds], 2 * len(self.arr_rows), newest=True
             )
@@ -640,17 +642,22 @@ class CModule:
 
     # --- streamed ARR family ---------------------------------------------------------------
 
-    def _streams_arrs(self) -> bool:
-        """Whether the ARR family streams: adaptive thresholds, and no ARR with an integral."""
+    def _arr_tables(self) -> list[SlotTable]:
+        """The tables the streamed ARR family evaluates: the ARRs, and their adaptive
+        thresholds when the model has them."""
         ir = self.ir
-        tables = (ir.arrs, ir.arr_thresholds.table if ir.arr_thresholds else None)
-        return all(t is not None and not t.integrands for t in tables)
+        thresholds = [ir.arr_thresholds.table] if ir.arr_thresholds else []
+        return [ir.arrs, *thresholds] if ir.arrs is not None else []
+
+    def _streams_arrs(self) -> bool:
+        """Whether the ARR family streams: ARRs (and thresholds) without an integral."""
+        tables = self._arr_tables()
+        return bool(tables) and bool(self.arr_rows) and not any(t.integrands for t in tables)
 
     def _arr_depth(self) -> int:
         if not self._streams_arrs():
             return 1
-        assert self.ir.arrs is not None and self.ir.arr_thresholds is not None
-        tables = (self.ir.arrs, self.ir.arr_thresholds.table)
+        tables = self._arr_tables()
         return max([self._span(o) for t in tables for _, _, o in t.sources] + [2])
 
     def _arr_detector_struct(self) -> list[str]:
@@ -663,7 +670,11 @@ class CModule:
             f"typedef struct {m}arr_detector {{",
             f"    {m}params params;",
             "    double dt;",
-            "    size_t k;",
+            "    size_t k, samples, t0;",
+            "    size_t slot; /* (k - t0) % samples from sample t0 on: the J_L window's row */",
+            f"    double sum[{max(len(self.arr_rows), 1)}];",
+            f"    size_t nans[{max(len(self.arr_rows), 1)}]; /* NaN squares in the J_L window */",
+            "    double *squares; /* caller-owned: samples x N_ARRS doubles */",
             f"    double y[{M}ARR_DEPTH][{max(p, 1)}], u[{M}ARR_DEPTH][{max(ms, 1)}];",
             f"}} {m}arr_detector;",
             "",
@@ -677,8 +688,14 @@ class CModule:
             len(self.signal_inputs),
             len(self.arr_rows),
         )
-        lines = self._define("arr_detector_size", [f"    return sizeof({m}arr_detector);"])
-        invalid = f"    if (det == NULL || params == NULL || !(dt > 0.0)) return {M}EINVAL;"
+        lines = [
+            *self._define("arr_detector_size", [f"    return sizeof({m}arr_detector);"]),
+            *self._define("arr_detector_work_size", [f"    return samples * {max(na, 1)};"]),
+        ]
+        invalid = (
+            "    if (det == NULL || params == NULL || !(dt > 0.0) || samples == 0) "
+            f"return {M}EINVAL;"
+        )
         if not self._streams_arrs():
             return [
                 *lines,
@@ -686,27 +703,51 @@ class CModule:
                 *self._unavailable("arr_detector_step"),
                 *self._unavailable("arr_detector_run"),
             ]
+        adaptive = self.ir.arr_thresholds is not None
         history = (
             f"&det->y[depth - rows][0], {p}, {'&det->u[depth - rows][0]' if ms else 'NULL'}, "
             f"{max(ms, 1)}"
         )
         init = [
+            "    size_t i;",
             invalid,
+            f"    if (keep == NULL || keep_size < {m}arr_detector_work_size(samples)) "
+            f"return {M}EWORK;",
             "    det->params = *params;",
             "    det->dt = dt;",
-            "    det->k = 0;",
+            "    det->k = 0; det->samples = samples; det->t0 = t0; det->slot = 0;",
+            "    det->squares = keep;",
+            f"    for (i = 0; i < samples * {na}; ++i) keep[i] = 0.0;",
+            f"    for (i = 0; i < {na}; ++i) {{ det->sum[i] = 0.0; det->nans[i] = 0; }}",
             "    memset(det->y, 0, sizeof det->y);",
             "    memset(det->u, 0, sizeof det->u);",
             f"    return {M}OK;",
         ]
+        if adaptive:
+            bounds = [
+                f"    status = {m}arr_thresholds_newest(&det->params, rows, t_first, det->dt, "
+                f"{history}, &th[0][0], {2 * na});",
+                f"    if (status != {M}OK) return status;",
+                f"    for (j = 0; bound != NULL && j < {na}; ++j) {{",
+                f"        bound[j] = th[rows - 1][j] + th[rows - 1][{na} + j];",
+                "        if (adaptive_alarm != NULL) adaptive_alarm[j] = fabs(r[j]) > bound[j];",
+                "    }",
+            ]
+        else:
+            bounds = [
+                f"    for (j = 0; j < {na}; ++j) {{",
+                "        if (bound != NULL) bound[j] = NAN;",
+                "        if (adaptive_alarm != NULL) adaptive_alarm[j] = 0;",
+                "    }",
+            ]
+        th = f", th[{M}ARR_DEPTH][{2 * na}]" if adaptive else ""
         step = [
             f"    const size_t depth = {M}ARR_DEPTH;",
             "    size_t i, j, rows;",
             "    double t_first;",
-            f"    double out[{M}ARR_DEPTH][{na}], th[{M}ARR_DEPTH][{2 * na}];",
+            f"    double out[{M}ARR_DEPTH][{na}]{th};",
             "    int status;",
-            "    if (det == NULL || y == NULL || r == NULL || bound == NULL || alarm == NULL) "
-            f"return {M}EINVAL;",
+            f"    if (det == NULL || y == NULL || r == NULL || J == NULL) return {M}EINVAL;",
             *([f"    if (u == NULL) return {M}EINVAL;"] if mi else ["    (void)u;"]),
             f"    for (j = 0; j < {p}; ++j) if (!isfinite(y[j])) return {M}ENAN;",
             *(
@@ -729,20 +770,18 @@ class CModule:
             f"    status = {m}arrs_newest(&det->params, rows, t_first, det->dt, {history}, "
             f"&out[0][0], {na});",
             f"    if (status != {M}OK) return status;",
-            f"    status = {m}arr_thresholds_newest(&det->params, rows, t_first, det->dt, "
-            f"{history}, &th[0][0], {2 * na});",
-            f"    if (status != {M}OK) return status;",
-            f"    for (j = 0; j < {na}; ++j) {{",
-            "        r[j] = out[rows - 1][j];",
-            f"        bound[j] = th[rows - 1][j] + th[rows - 1][{na} + j];",
-            "        alarm[j] = fabs(r[j]) > bound[j];",
-            "    }",
+            f"    for (j = 0; j < {na}; ++j) r[j] = out[rows - 1][j];",
+            *bounds,
+            f"    BGC_RT(jl_step)({na}, det->k, det->t0, det->samples, det->slot, det->dt, r, "
+            "det->squares, det->sum, det->nans, J, thresholds, alarm);",
+            "    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : "
+            "det->slot + 1;",
             "    det->k += 1;",
             f"    return {M}OK;",
         ]
 
-        def row(name: str) -> str:
-            return f"{name} + (ptrdiff_t)k * {name}_stride"
+        def row(name: str, stride: str | None = None) -> str:
+            return f"{name} == NULL ? NULL : {name} + (ptrdiff_t)k * {stride or name + '_stride'}"
 
         run = [
             "    size_t k;",
@@ -753,11 +792,18 @@ class CModule:
                 if mi
                 else ["    (void)u_stride;"]
             ),
-            f"    if (r == NULL || r_stride < {na} || bound == NULL || bound_stride < {na} || "
-            f"alarm == NULL || alarm_stride < {na}) return {M}EINVAL;",
+            f"    if (r == NULL || r_stride < {na} || J == NULL || J_stride < {na}) "
+            f"return {M}EINVAL;",
+            f"    if (thresholds != NULL && (alarm == NULL || alarm_stride < {na})) "
+            f"return {M}EINVAL;",
+            f"    if ((bound != NULL && bound_stride < {na}) || (adaptive_alarm != NULL && "
+            f"adaptive_stride < {na})) return {M}EINVAL;",
             "    for (k = 0; k < n; ++k) {",
-            f"        status = {m}arr_detector_step(det, {row('y')}, "
-            f"{row('u') if mi else 'NULL'}, {row('r')}, {row('bound')}, {row('alarm')});",
+            f"        status = {m}arr_detector_step(det, y + (ptrdiff_t)k * y_stride, "
+            f"{'u + (ptrdiff_t)k * u_stride' if mi else 'NULL'}, r + (ptrdiff_t)k * r_stride, "
+            "J + (ptrdiff_t)k * J_stride, thresholds,",
+            "            thresholds == NULL ? NULL : alarm + (ptrdiff_t)k * alarm_stride,",
+            f"            {row('bound')}, {row('adaptive_alarm', 'adaptive_stride')});",
             f"        if (status != {M}OK) return status;",
             "    }",
             f"    return {M}OK;",

@@ -234,7 +234,8 @@ def python_module(ir: ResidualKernels) -> str:
             if table is not None:
                 lines += [*_point_source(table.kernel), "", ""]
         lines += [*_point_source(plant.state_derivative), "", ""]
-        if ir.arrs is not None and thresholds is not None:  # the streamed ARR family
+        if ir.arrs is not None:  # the streamed ARR family
             lines += [*_point_source(ir.arrs.kernel), "", ""]
+        if ir.arrs is not None and thresholds is not None:
             lines += [*_point_source(thresholds.kernel), "", ""]
     return "\n".join(lines).rstrip() + "\n"

@@ -788,11 +788,12 @@ def _floats(values, shape):
 
 
 def _point_or_array(point, kernel, values, params):
-    """A kernel at one sample: floats first; a division by zero or an overflow of the floats
-    is evaluated again by the array kernel, with numpy's rules (inf, NaN and a warning)."""
+    """A kernel at one sample: floats first; a division by zero, an overflow or a domain error
+    of the floats is evaluated again by the array kernel, with numpy's rules (inf, NaN and a
+    warning)."""
     try:
         return point(*values)
-    except (ZeroDivisionError, OverflowError):
+    except (ZeroDivisionError, OverflowError, ValueError):
         return tuple(kernel(numpy.array([values], dtype=float).reshape(1, -1), params)[0])
 
 
@@ -827,42 +828,43 @@ def _projected(x, rows):
 
 
 #: The residual families of the streaming detector's alarms, in the order of ``fired``.
-ALARM_FAMILIES = ("earrs", "iearrs")
+ALARM_FAMILIES = ("earrs", "iearrs", "arrs")
 
 
 def _family_thresholds(given):
-    """The thresholds of each family of ALARM_FAMILIES (an array over ROWS, or None): from a
-    mapping kind -> (a mapping row -> threshold, or a sequence over ROWS), where the ARRs' kind
-    is ignored (the detector computes no ARRs) and a row without a value never alarms, or
-    from a sequence over ROWS, the EARRs' thresholds."""
+    """The thresholds of each family of ALARM_FAMILIES (an array over its rows: ROWS, or
+    ARR_ROWS for the ARRs; or None): from a mapping kind -> (a mapping row -> threshold, or a
+    sequence over the rows), where a row without a value never alarms, or from a sequence
+    over ROWS, the EARRs' thresholds."""
     found: dict[str, Any] = dict.fromkeys(ALARM_FAMILIES)
     if given is None:
         return found
     if not hasattr(given, "items"):
         given = {"earrs": given}
-    unknown = [kind for kind in given if kind not in (*ALARM_FAMILIES, "arrs")]
+    unknown = [kind for kind in given if kind not in ALARM_FAMILIES]
     if unknown:
         raise ValueError(
             f"thresholds: unknown residual kind {unknown[0]!r}; expected "
-            f"{', '.join(ALARM_FAMILIES)} (or arrs, which the detector ignores)"
+            f"{', '.join(ALARM_FAMILIES)}"
         )
     for kind in ALARM_FAMILIES:
         values = given.get(kind)
+        rows = ARR_ROWS if kind == "arrs" else ROWS
         if values is None or (hasattr(values, "items") and not values):
             continue
         if hasattr(values, "items"):
-            strangers = [row for row in values if row not in ROWS]
+            strangers = [row for row in values if row not in rows]
             if strangers:
                 raise ValueError(
                     f"thresholds.{kind}: unknown row {strangers[0]!r}; the rows are "
-                    f"{', '.join(ROWS)}"
+                    f"{', '.join(rows)}"
                 )
-            values = [values.get(row, numpy.inf) for row in ROWS]
+            values = [values.get(row, numpy.inf) for row in rows]
         array = numpy.asarray(values, dtype=float).reshape(-1)
-        if array.shape != (len(ROWS),) or numpy.isnan(array).any():
+        if array.shape != (len(rows),) or numpy.isnan(array).any():
             raise ValueError(
-                f"thresholds.{kind}: expected {len(ROWS)} numbers (rows "
-                f"{', '.join(ROWS)}), found {values!r}"
+                f"thresholds.{kind}: expected {len(rows)} numbers (rows "
+                f"{', '.join(rows)}), found {values!r}"
             )
         found[kind] = array
     return found
@@ -966,8 +968,10 @@ class Detector:
     plus the start of the next, both summed within their block (the scheme of the batch
     `evaluation_function`), so nothing drifts however long the run. Per sample the detector
     computes with Python floats (numpy's per-call overhead dominates on a few values). With
-    adaptive ARR thresholds (see `_arr_setup`, argument `arrs`) it also streams the ARRs and
-    their adaptive alarm |r| > a(t) + m(t): keys arr, arr_bound, alarm_arr and fired_arr.
+    ARR thresholds or adaptive ARR thresholds (see `_arr_setup`, argument `arrs`) it also
+    streams the ARRs (key arr), their J_L (J_arr) and alarms (alarm_arr, the third family of
+    `fired`), and with adaptive thresholds the adaptive alarm |r| > a(t) + m(t) (arr_bound,
+    alarm_arr_adaptive, fired_arr_adaptive).
     """
 
     _chunk = 1 << 15  # samples `run` takes at a time (bounded memory; each continues the state)
@@ -1046,21 +1050,22 @@ class Detector:
         self._kernel, self._slots, _ = _earr_table(form)
         point = _earr_linear_point if form == "linear" else _earr_exact_point
         self._point = point(self.params)
-        #: the alarm thresholds of the EARRs' and the IEARRs' J_L (one per row), or None
+        #: the alarm thresholds of the EARRs', the IEARRs' and the ARRs' J_L (one per row),
+        #: or None
         self.thresholds, self.iearr_thresholds = families["earrs"], families["iearrs"]
+        self.arr_thresholds = families["arrs"]
         self.window: Any = None if window is None else int(window)
         if self.iearr_thresholds is not None and self.window is None:
             raise ValueError("IEARR thresholds need an IEARR window (window= or detection.T)")
-        self._limits: Any = None  # the thresholds of both families as floats, for `step`
-        if self.thresholds is not None or self.iearr_thresholds is not None:
-            self._limits = [
-                None if a is None else a.tolist() for a in (self.thresholds, self.iearr_thresholds)
-            ]
         self._psi_slots: Slots = ()
         self._psi_point: Any = None
         if self.window is not None:
             self._window_setup(form, dt, p)
         self._arr_setup(arrs)
+        self._limits: Any = None  # the thresholds of the families as floats, for `step`
+        limits = (self.thresholds, self.iearr_thresholds, self.arr_thresholds)
+        if any(a is not None for a in limits):
+            self._limits = [None if a is None else a.tolist() for a in limits]
         slots = self._slots + self._psi_slots + self._arr_slots
         if any(kind == "integral" for kind, _, _ in slots):
             raise ValueError(
@@ -1093,57 +1098,65 @@ class Detector:
             self._jl_iearr = _EvaluationWindow(len(ROWS), self.samples, self.t0, dt)
 
     def _arr_setup(self, arrs):
-        """The streamed ARR family: the ARRs r, their adaptive thresholds a(t) and noise
-        margins m(t) at each sample, with the alarm |r| > a(t) + m(t) (no calibration: the
-        bound comes from the declared uncertainty and noise). ``arrs``: None streams them when
-        the module has adaptive thresholds, True requires them, False leaves them out."""
+        """The streamed ARR family: the ARRs r and their J_L (from sample t0 over `samples`,
+        alarmed against `arr_thresholds`), and with adaptive thresholds a(t) and noise margins
+        m(t) the adaptive alarm |r| > a(t) + m(t) (no calibration: the bound comes from the
+        declared uncertainty and noise). ``arrs``: None streams them when the module has
+        adaptive thresholds or ARR thresholds are given, True requires them, False leaves
+        them out."""
         self._arr_slots: Slots = ()
         self._arr_point: Any = None
-        if arrs is False or (arrs is None and "arr_thresholds" not in FEATURES):
+        self._jl_arr: Any = None
+        adaptive = "arr_thresholds" in FEATURES
+        given = self.arr_thresholds is not None
+        if arrs is False or (arrs is None and not (adaptive or given)):
+            self.arr_thresholds = None  # not streamed: no ARR alarms
             return
-        if "arr_thresholds" not in FEATURES:
-            raise ValueError(f"model {MODEL!r} has no adaptive ARR thresholds to stream")
-        if _ARRS_INTEGRANDS or _ARR_THRESHOLDS_INTEGRANDS:
-            if arrs is None:
+        if not ARR_ROWS or _ARRS_INTEGRANDS or (adaptive and _ARR_THRESHOLDS_INTEGRANDS):
+            if arrs is None:  # thresholds of a calibration, say, for ARRs it cannot stream
+                self.arr_thresholds = None
                 return
-            raise ValueError(f"model {MODEL!r}: the detector cannot stream an ARR with an integral")
-        self._arr_slots = _ARRS_SLOTS + _ARR_THRESHOLDS_SLOTS
+            raise ValueError(
+                f"model {MODEL!r}: the detector cannot stream its ARRs (none, or one holds "
+                "an integral)"
+            )
+        self._arr_slots = _ARRS_SLOTS + (_ARR_THRESHOLDS_SLOTS if adaptive else ())
         self._arr_split = len(_ARRS_SLOTS)
-        self._arr_point = (_arrs_point(self.params), _arr_thresholds_point(self.params))
+        bounds = _arr_thresholds_point(self.params) if adaptive else None
+        self._arr_point = (_arrs_point(self.params), bounds)
+        self._jl_arr = _EvaluationWindow(len(ARR_ROWS), self.samples, self.t0, self.dt)
 
     def _arr_sample(self):
         """The ARR family at this sample (floats; NaN raises no alarm)."""
         values = self._values(self._plans[2])
         split, rows = self._arr_split, len(ARR_ROWS)
-        (r_point, a_point), tables = self._arr_point, (_arrs, _arr_thresholds)
-        found = []
-        for point, table, part in zip(
-            (r_point, a_point), tables, (values[:split], values[split:]), strict=True
-        ):
-            try:
-                found.append(point(*part))
-            except (ZeroDivisionError, OverflowError, ValueError):  # with numpy's rules
-                array = numpy.array([part], dtype=float).reshape(1, -1)
-                found.append(tuple(table(array, self.params)[0]))
-        r, am = found
-        bound = [a + m for a, m in zip(am[:rows], am[rows:], strict=True)]
-        alarm = [abs(v) > b for v, b in zip(r, bound, strict=True)]
-        return {
-            "arr": numpy.array(r, dtype=float),
-            "arr_bound": numpy.array(bound, dtype=float),
-            "alarm_arr": numpy.array(alarm),
-            "fired_arr": any(alarm),
-        }
+        r_point, a_point = self._arr_point
+        r = _point_or_array(r_point, _arrs, values[:split], self.params)
+        result: dict[str, Any] = {"arr": numpy.array(r, dtype=float)}
+        result["J_arr"] = numpy.array(self._jl_arr.step(self.k, r))
+        if a_point is not None:
+            am = _point_or_array(a_point, _arr_thresholds, values[split:], self.params)
+            bound = [a + m for a, m in zip(am[:rows], am[rows:], strict=True)]
+            alarm = [abs(v) > b for v, b in zip(r, bound, strict=True)]
+            result["arr_bound"] = numpy.array(bound, dtype=float)
+            result["alarm_arr_adaptive"] = numpy.array(alarm)
+            result["fired_arr_adaptive"] = any(alarm)
+        return result
 
     def _arr_block(self, signals, t, n):
         """The ARR family over a block (as `_arr_sample` sample by sample)."""
         slots, split, rows = self._arr_slots, self._arr_split, len(ARR_ROWS)
         r = _arrs(self._block_columns(slots[:split], signals, t, n), self.params)
-        am = _arr_thresholds(self._block_columns(slots[split:], signals, t, n), self.params)
-        bound = am[:, :rows] + am[:, rows:]
-        with numpy.errstate(invalid="ignore"):
-            alarm = numpy.abs(r) > bound
-        return {"arr": r, "arr_bound": bound, "alarm_arr": alarm, "fired_arr": alarm.any(axis=1)}
+        result = {"arr": r, "J_arr": self._jl_arr.block(self.k, r)}
+        if self._arr_point[1] is not None:
+            am = _arr_thresholds(self._block_columns(slots[split:], signals, t, n), self.params)
+            bound = am[:, :rows] + am[:, rows:]
+            with numpy.errstate(invalid="ignore"):
+                alarm = numpy.abs(r) > bound
+            result["arr_bound"] = bound
+            result["alarm_arr_adaptive"] = alarm
+            result["fired_arr_adaptive"] = alarm.any(axis=1)
+        return result
 
     def _observer_setup(self):
         """The observer's update in floats. Over the period from the last sample to this one
@@ -1411,11 +1424,14 @@ class Detector:
         if self._arr_point is not None:
             result.update(self._arr_sample())
         if self._limits is not None:  # the alarms in floats (as `_alarms` on arrays)
-            fired = [False, False]
-            for family, (values, limits) in enumerate(zip((J, J_iearr), self._limits, strict=True)):
+            fired = [False, False, False]
+            J_arr = result["J_arr"].tolist() if "J_arr" in result else None
+            for family, (values, limits) in enumerate(
+                zip((J, J_iearr, J_arr), self._limits, strict=True)
+            ):
                 if limits is not None:
                     flags = list(map(_gt, values or (), limits))
-                    result[("alarm", "alarm_iearr")[family]] = numpy.array(flags)
+                    result[("alarm", "alarm_iearr", "alarm_arr")[family]] = numpy.array(flags)
                     fired[family] = any(flags)
             result["fired"] = numpy.array(fired)
         if self._region is not None:
@@ -1431,6 +1447,7 @@ class Detector:
         for family, J, limits in (
             ("alarm", "J", self.thresholds),
             ("alarm_iearr", "J_iearr", self.iearr_thresholds),
+            ("alarm_arr", "J_arr", self.arr_thresholds),
         ):
             if limits is None:
                 fired.append(numpy.zeros(result["J"].shape[:-1], dtype=bool))
@@ -1543,7 +1560,7 @@ class Detector:
             result["J_iearr"] = self._jl_iearr.block(self.k, result["iearr"])
         if self._arr_point is not None:
             result.update(self._arr_block(signals, t, n))
-        if self.thresholds is not None or self.iearr_thresholds is not None:
+        if self._limits is not None:
             self._alarms(result)
         if self._region is not None:
             result["outside"] = numpy.array(self._flags, dtype=bool)

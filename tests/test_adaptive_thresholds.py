@@ -305,14 +305,14 @@ def test_a_fault_beyond_the_bound_alarms_and_the_box_does_not(resistance, alarms
     assert main(["compile", str(source), "-o", str(compiled_dir)]) == 0
     for engine, detector in _detectors(load_python(compiled_dir), compiled_dir):
         result = detector.run(y, u)
-        flags = result["alarm_arr"][:, col]
+        flags = result["alarm_arr_adaptive"][:, col]
         np.testing.assert_allclose(result["arr"][:, col], module.arrs(t, y, u)[:, col], rtol=1e-12)
         if alarms:
             expected = 300 * np.abs(current) > margin * (1 + 1e-6)
             assert flags[expected].all(), engine
             assert expected.mean() > 0.5
         else:
-            assert not result["fired_arr"].any(), engine
+            assert not result["fired_arr_adaptive"].any(), engine
 
 
 def test_python_and_c_stream_the_same_arr_family(zoo_outdirs):
@@ -334,7 +334,7 @@ def test_python_and_c_stream_the_same_arr_family(zoo_outdirs):
     more = [python.step(y[k], u[k]) for k in range(1200, len(t))]
     theirs = c_block.run(y, u)
     stepped = [c_steps.step(y[k], u[k]) for k in range(len(t))]
-    for key in ("arr", "arr_bound", "alarm_arr", "fired_arr"):
+    for key in ("arr", "J_arr", "arr_bound", "alarm_arr_adaptive", "fired_arr_adaptive"):
         mine = np.concatenate(
             [np.asarray(ours[key], float), [np.asarray(s[key], float) for s in more]]
         )
@@ -430,9 +430,9 @@ def test_a_module_without_adaptive_thresholds_says_so(zoo_outdirs):
     t = np.arange(10) * 1e-4
     with pytest.raises(ValueError, match="has no adaptive ARR thresholds"):
         module.arr_thresholds(t, np.zeros((10, 2)), np.zeros((10, 1)))
-    with pytest.raises(ValueError, match="no adaptive ARR thresholds to stream"):
-        module.Detector(arrs=True)
     assert "arr" not in module.Detector().step([0.0, 0.0], [0.0])
+    streamed = module.Detector(arrs=True).step([0.0, 0.0], [0.0])  # r and J_L, no bound
+    assert "arr" in streamed and "J_arr" in streamed and "arr_bound" not in streamed
 
 
 def test_simulate_evaluates_the_adaptive_alarm():

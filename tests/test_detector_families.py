@@ -68,20 +68,33 @@ def test_each_family_j_l_matches_its_definition(motor):
     """Over the noisy faulty run, stepping sample by sample: J of the EARRs and J_iearr of the
     IEARRs equal J_L computed from its definition over the detector's own r and iearr (and
     the runtime's batch evaluation_function), each family's alarms are its J_L above its own
-    thresholds, and `fired` says which family alarmed; the ARRs' J_L and alarms come from the
-    batch path, checked the same way."""
+    thresholds, and `fired` says which family alarmed; the ARRs, streamed because they have
+    thresholds, are the batch ARRs, and their J_L and alarms are checked the same way."""
     module = motor["module"]
     t, y, u = motor["runs"]["faulty"]
     dt, samples, t0, window = t[1] - t[0], 500, 40, 100
-    limits = {"earrs": [8.5, 690.0], "iearrs": {"i_a": 3e-12, "w_L": 3e-10}}
+    arr_limits = np.nanmedian(
+        module.evaluation_function(module.arrs(t, y, u), dt, samples, t0), axis=0
+    )
+    limits = {
+        "earrs": [8.5, 690.0],
+        "iearrs": {"i_a": 3e-12, "w_L": 3e-10},
+        "arrs": dict(zip(module.ARR_ROWS, arr_limits.tolist(), strict=True)),
+    }
     detector = module.Detector(dt, samples=samples, t0=t0, window=window, thresholds=limits)
     steps = [detector.step(y[k], u[k]) for k in range(len(t))]
     got = {key: np.array([s[key] for s in steps]) for key in steps[0]}
-    thresholds = {"earrs": np.array([8.5, 690.0]), "iearrs": np.array([3e-12, 3e-10])}
+    thresholds = {
+        "earrs": np.array([8.5, 690.0]),
+        "iearrs": np.array([3e-12, 3e-10]),
+        "arrs": arr_limits,
+    }
+    np.testing.assert_allclose(got["arr"], module.arrs(t, y, u), rtol=1e-12, atol=0)
     fired = []
     for residual, J, alarm, kind in (
         ("r", "J", "alarm", "earrs"),
         ("iearr", "J_iearr", "alarm_iearr", "iearrs"),
+        ("arr", "J_arr", "alarm_arr", "arrs"),
     ):
         reference = _reference_jl(got[residual], dt, samples, t0)
         np.testing.assert_array_equal(np.isnan(got[J]), np.isnan(reference))
@@ -205,26 +218,33 @@ def test_bad_thresholds_are_refused(motor, tmp_path):
 
 @pytest.mark.skipif(not CC, reason="no C compiler")
 def test_c_detector_gives_the_families_of_the_python_one(motor):
-    """The C detector, given both families' thresholds, writes the J_iearr, the alarms of
-    each family and `fired` of the Python detector on the noisy faulty run."""
+    """The C detector, given the three families' thresholds, writes the J_iearr, the ARRs and
+    their J_L, the alarms of each family and `fired` of the Python detector on the noisy
+    faulty run, step by step and in one block."""
     module, c = motor["module"], load_c(motor["out"])
     t, y, u = motor["runs"]["faulty"]
     dt, options = t[1] - t[0], {"samples": 500, "t0": 40, "window": 100}
-    limits = {"earrs": [8.5, 690.0], "iearrs": [3e-12, 3e-10]}
+    arr_limits = np.nanmedian(
+        module.evaluation_function(module.arrs(t, y, u), dt, 500, 40), axis=0
+    ).tolist()
+    limits = {"earrs": [8.5, 690.0], "iearrs": [3e-12, 3e-10], "arrs": arr_limits}
     ours = module.Detector(dt, thresholds=limits, **options)
-    theirs = c.detector(dt, **options)
+    theirs = c.detector(dt, arrs=True, **options)
     a = [ours.step(y[k], u[k]) for k in range(len(t))]
     b = [theirs.step(y[k], u[k], thresholds=limits) for k in range(len(t))]
-    for key in ("J", "iearr", "J_iearr"):
+    block = c.detector(dt, arrs=True, **options).run(y, u, thresholds=limits)
+    for key in ("J", "iearr", "J_iearr", "arr", "J_arr"):
         reference = np.array([s[key] for s in a])
         mine = np.array([s[key] for s in b])
         np.testing.assert_array_equal(np.isnan(mine), np.isnan(reference))
         # round-off of the C loops against Python's sums, to the scale of each quantity
         scale = np.nanmax(np.abs(reference))
         np.testing.assert_allclose(mine, reference, rtol=1e-9, atol=1e-9 * scale)
-    for key in ("alarm", "alarm_iearr", "fired"):
+        np.testing.assert_allclose(block[key], reference, rtol=1e-9, atol=1e-9 * scale)
+    for key in ("alarm", "alarm_iearr", "alarm_arr", "fired"):
         reference = np.array([s[key] for s in a])
         np.testing.assert_array_equal(np.array([s[key] for s in b]), reference)
+        np.testing.assert_array_equal(block[key], reference)
         assert reference.any()
     alone = c.detector(dt, **options)
     steps = [alone.step(y[k], u[k], thresholds={"iearrs": limits["iearrs"]}) for k in range(999)]

@@ -365,6 +365,9 @@ static void BGC_RT(history_push)(size_t depth, size_t p, size_t ms, double *e_ro
     for (i = 0; i < ms; ++i) u_rows[last * ms + i] = u[i];
 }
 
+#endif
+
+#ifdef BGC_RT_WITH_JL
 /* J_L at sample k: the running sum over the last `samples` squares r^2 dt (squares: samples
    rows of nr), re-synchronised each window; NaN before a full window or with a NaN square
    in it; alarm = J > thresholds when both are not NULL. slot = (k - t0) % samples (kept by
@@ -398,7 +401,9 @@ BGC_RT_INLINE void BGC_RT(jl_step)(size_t nr, size_t k, size_t t0, size_t sample
         if (thresholds != NULL && alarm != NULL) alarm[j] = J[j] > thresholds[j];
     }
 }
+#endif
 
+#ifdef BGC_RT_WITH_STREAM
 /* yd = y - D u (D p x mi), the outputs the plant's state decides. */
 static void BGC_RT(measured)(size_t p, size_t mi, const double *D, const double *y,
                              const double *u, double *yd)

@@ -6,6 +6,7 @@
 #define BGC_RT_WITH_WINDOW_SUMS
 #define BGC_RT_WITH_ABSOLUTE
 #define BGC_RT_WITH_STREAM
+#define BGC_RT_WITH_JL
 #define BGC_RT_WITH_PREDICTOR
 #define BGC_RT_WITH_WINDOW_MOMENTS
 /* <codegen/c_runtime, verbatim> */
@@ -155,6 +156,50 @@ int single_link_manipulator_arr_thresholds(const single_link_manipulator_params 
 {
     (void)params; (void)n; (void)t_start; (void)dt; (void)y; (void)y_stride; (void)u; (void)u_stride; (void)r; (void)r_stride;
     return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
+}
+
+static int single_link_manipulator_arrs_newest(const single_link_manipulator_params *params, size_t n, double t_start, double dt, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
+{
+    size_t k;
+    uint64_t bad = 0; /* non-finite inputs, checked in the sample loop */
+    if (params == NULL || n == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (r == NULL || r_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (!(dt > 0.0) || !isfinite(t_start)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    {
+        const double p_B = params->p_B;
+        const double p_Jl = params->p_Jl;
+        const double p_Jm = params->p_Jm;
+        const double p_K = params->p_K;
+        const double p_g = params->p_g;
+        const double p_h = params->p_h;
+        const double p_k_tau = params->p_k_tau;
+        const double p_m = params->p_m;
+        for (k = n - 1; k < n; ++k) {
+            const double varrs_0 = u[(ptrdiff_t)k * u_stride + 0];
+            const double varrs_1 = y[(ptrdiff_t)k * y_stride + 0];
+            const double varrs_2 = k >= 2 ? (1.5 * y[((ptrdiff_t)k - 0) * y_stride + 0] + -2.0 * y[((ptrdiff_t)k - 1) * y_stride + 0] + 0.5 * y[((ptrdiff_t)k - 2) * y_stride + 0]) / (dt) : NAN;
+            const double varrs_3 = k >= 3 ? (2.0 * y[((ptrdiff_t)k - 0) * y_stride + 0] + -5.0 * y[((ptrdiff_t)k - 1) * y_stride + 0] + 4.0 * y[((ptrdiff_t)k - 2) * y_stride + 0] + -1.0 * y[((ptrdiff_t)k - 3) * y_stride + 0]) / (dt*dt) : NAN;
+            const double varrs_4 = y[(ptrdiff_t)k * y_stride + 1];
+            const double varrs_5 = k >= 3 ? (2.0 * y[((ptrdiff_t)k - 0) * y_stride + 1] + -5.0 * y[((ptrdiff_t)k - 1) * y_stride + 1] + 4.0 * y[((ptrdiff_t)k - 2) * y_stride + 1] + -1.0 * y[((ptrdiff_t)k - 3) * y_stride + 1]) / (dt*dt) : NAN;
+            (void)varrs_0;
+            (void)varrs_1;
+            (void)varrs_2;
+            (void)varrs_3;
+            (void)varrs_4;
+            (void)varrs_5;
+            bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 0]);
+            bad |= BGC_RT(nonfinite)(y[(ptrdiff_t)k * y_stride + 1]);
+            bad |= BGC_RT(nonfinite)(u[(ptrdiff_t)k * u_stride + 0]);
+            double *out = r + (ptrdiff_t)k * r_stride;
+            const double c_arrs_s0 = p_K*varrs_1;
+            const double c_arrs_s1 = p_K*varrs_4;
+            out[0] = c_arrs_s0 - c_arrs_s1 + p_B*varrs_2 + p_Jm*varrs_3 - p_k_tau*varrs_0;
+            out[1] = c_arrs_s1 - c_arrs_s0 + p_Jl*varrs_5 + p_g*p_h*p_m*sin(varrs_4);
+        }
+    }
+    return bad ? SINGLE_LINK_MANIPULATOR_ENAN : SINGLE_LINK_MANIPULATOR_OK;
 }
 
 int single_link_manipulator_earrs(const single_link_manipulator_params *params, size_t n, double t_start, double dt, int exact, const double *e, ptrdiff_t e_stride, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride)
@@ -804,21 +849,73 @@ size_t single_link_manipulator_arr_detector_size(void)
     return sizeof(single_link_manipulator_arr_detector);
 }
 
-int single_link_manipulator_arr_detector_init(single_link_manipulator_arr_detector *det, const single_link_manipulator_params *params, double dt)
+size_t single_link_manipulator_arr_detector_work_size(size_t samples)
 {
-    (void)det; (void)params; (void)dt;
-    if (det == NULL || params == NULL || !(dt > 0.0)) return SINGLE_LINK_MANIPULATOR_EINVAL;
-    return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
+    return samples * 2;
 }
 
-int single_link_manipulator_arr_detector_step(single_link_manipulator_arr_detector *det, const double *y, const double *u, double *r, double *bound, int *alarm)
+int single_link_manipulator_arr_detector_init(single_link_manipulator_arr_detector *det, const single_link_manipulator_params *params, double dt, size_t samples, size_t t0, double *keep, size_t keep_size)
 {
-    (void)det; (void)y; (void)u; (void)r; (void)bound; (void)alarm;
-    return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
+    size_t i;
+    if (det == NULL || params == NULL || !(dt > 0.0) || samples == 0) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (keep == NULL || keep_size < single_link_manipulator_arr_detector_work_size(samples)) return SINGLE_LINK_MANIPULATOR_EWORK;
+    det->params = *params;
+    det->dt = dt;
+    det->k = 0; det->samples = samples; det->t0 = t0; det->slot = 0;
+    det->squares = keep;
+    for (i = 0; i < samples * 2; ++i) keep[i] = 0.0;
+    for (i = 0; i < 2; ++i) { det->sum[i] = 0.0; det->nans[i] = 0; }
+    memset(det->y, 0, sizeof det->y);
+    memset(det->u, 0, sizeof det->u);
+    return SINGLE_LINK_MANIPULATOR_OK;
 }
 
-int single_link_manipulator_arr_detector_run(single_link_manipulator_arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *bound, ptrdiff_t bound_stride, int *alarm, ptrdiff_t alarm_stride)
+int single_link_manipulator_arr_detector_step(single_link_manipulator_arr_detector *det, const double *y, const double *u, double *r, double *J, const double *thresholds, int *alarm, double *bound, int *adaptive_alarm)
 {
-    (void)det; (void)n; (void)y; (void)y_stride; (void)u; (void)u_stride; (void)r; (void)r_stride; (void)bound; (void)bound_stride; (void)alarm; (void)alarm_stride;
-    return SINGLE_LINK_MANIPULATOR_ENOTAVAIL;
+    const size_t depth = SINGLE_LINK_MANIPULATOR_ARR_DEPTH;
+    size_t i, j, rows;
+    double t_first;
+    double out[SINGLE_LINK_MANIPULATOR_ARR_DEPTH][2];
+    int status;
+    if (det == NULL || y == NULL || r == NULL || J == NULL) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (u == NULL) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    for (j = 0; j < 2; ++j) if (!isfinite(y[j])) return SINGLE_LINK_MANIPULATOR_ENAN;
+    for (j = 0; j < 1; ++j) if (!isfinite(u[j])) return SINGLE_LINK_MANIPULATOR_ENAN;
+    for (i = 0; i + 1 < depth; ++i) {
+        for (j = 0; j < 2; ++j) det->y[i][j] = det->y[i + 1][j];
+        for (j = 0; j < 1; ++j) det->u[i][j] = det->u[i + 1][j];
+    }
+    for (j = 0; j < 2; ++j) det->y[depth - 1][j] = y[j];
+    for (j = 0; j < 1; ++j) det->u[depth - 1][j] = u[j];
+    rows = det->k + 1 < depth ? det->k + 1 : depth;
+    t_first = (double)(det->k + 1 - rows) * det->dt; /* time of the oldest row */
+    status = single_link_manipulator_arrs_newest(&det->params, rows, t_first, det->dt, &det->y[depth - rows][0], 2, &det->u[depth - rows][0], 1, &out[0][0], 2);
+    if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
+    for (j = 0; j < 2; ++j) r[j] = out[rows - 1][j];
+    for (j = 0; j < 2; ++j) {
+        if (bound != NULL) bound[j] = NAN;
+        if (adaptive_alarm != NULL) adaptive_alarm[j] = 0;
+    }
+    BGC_RT(jl_step)(2, det->k, det->t0, det->samples, det->slot, det->dt, r, det->squares, det->sum, det->nans, J, thresholds, alarm);
+    if (det->k >= det->t0) det->slot = det->slot + 1 == det->samples ? 0 : det->slot + 1;
+    det->k += 1;
+    return SINGLE_LINK_MANIPULATOR_OK;
+}
+
+int single_link_manipulator_arr_detector_run(single_link_manipulator_arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride, double *bound, ptrdiff_t bound_stride, int *adaptive_alarm, ptrdiff_t adaptive_stride)
+{
+    size_t k;
+    int status;
+    if (det == NULL || n == 0 || y == NULL || y_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (u == NULL || u_stride < 1) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (r == NULL || r_stride < 2 || J == NULL || J_stride < 2) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if (thresholds != NULL && (alarm == NULL || alarm_stride < 2)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    if ((bound != NULL && bound_stride < 2) || (adaptive_alarm != NULL && adaptive_stride < 2)) return SINGLE_LINK_MANIPULATOR_EINVAL;
+    for (k = 0; k < n; ++k) {
+        status = single_link_manipulator_arr_detector_step(det, y + (ptrdiff_t)k * y_stride, u + (ptrdiff_t)k * u_stride, r + (ptrdiff_t)k * r_stride, J + (ptrdiff_t)k * J_stride, thresholds,
+            thresholds == NULL ? NULL : alarm + (ptrdiff_t)k * alarm_stride,
+            bound == NULL ? NULL : bound + (ptrdiff_t)k * bound_stride, adaptive_alarm == NULL ? NULL : adaptive_alarm + (ptrdiff_t)k * adaptive_stride);
+        if (status != SINGLE_LINK_MANIPULATOR_OK) return status;
+    }
+    return SINGLE_LINK_MANIPULATOR_OK;
 }

@@ -82,12 +82,16 @@ typedef struct single_link_manipulator_detector {
 } single_link_manipulator_detector;
 
 /* Streamed ARR family: depth of its derivative estimates (SINGLE_LINK_MANIPULATOR_ARR_DEPTH samples). */
-#define SINGLE_LINK_MANIPULATOR_ARR_DEPTH 1
+#define SINGLE_LINK_MANIPULATOR_ARR_DEPTH 4
 
 typedef struct single_link_manipulator_arr_detector {
     single_link_manipulator_params params;
     double dt;
-    size_t k;
+    size_t k, samples, t0;
+    size_t slot; /* (k - t0) % samples from sample t0 on: the J_L window's row */
+    double sum[2];
+    size_t nans[2]; /* NaN squares in the J_L window */
+    double *squares; /* caller-owned: samples x N_ARRS doubles */
     double y[SINGLE_LINK_MANIPULATOR_ARR_DEPTH][2], u[SINGLE_LINK_MANIPULATOR_ARR_DEPTH][1];
 } single_link_manipulator_arr_detector;
 
@@ -145,14 +149,17 @@ int single_link_manipulator_alarms(size_t n, size_t k, const double *J, ptrdiff_
 /* sizeof(arr_detector), for callers that allocate it opaquely. */
 size_t single_link_manipulator_arr_detector_size(void);
 
-/* Initialise the streamed ARR family (no observer: the ARRs read y and u only), samples dt apart from t = 0; ENOTAVAIL without adaptive thresholds (HAS_ARR_THRESHOLDS 0) or when an ARR holds an integral. */
-int single_link_manipulator_arr_detector_init(single_link_manipulator_arr_detector *det, const single_link_manipulator_params *params, double dt);
+/* Doubles of the memory arr_detector_init keeps for the J_L window of `samples` samples. */
+size_t single_link_manipulator_arr_detector_work_size(size_t samples);
 
-/* One sample: y (N_OUTPUTS), u (N_INPUTS; the residuals' u come first). Writes r (N_ARRS: the ARRs, NaN until the derivative estimator has its samples), bound (N_ARRS: a(t) + m(t)) and alarm (N_ARRS: |r| > bound; 0 where r is NaN). */
-int single_link_manipulator_arr_detector_step(single_link_manipulator_arr_detector *det, const double *y, const double *u, double *r, double *bound, int *alarm);
+/* Initialise the streamed ARR family (no observer: the ARRs read y and u only), samples dt apart from t = 0, J_L over `samples` samples from sample t0 (keep: arr_detector_work_size doubles, the caller's, for the detector's life); ENOTAVAIL when the model has no ARRs or one holds an integral. */
+int single_link_manipulator_arr_detector_init(single_link_manipulator_arr_detector *det, const single_link_manipulator_params *params, double dt, size_t samples, size_t t0, double *keep, size_t keep_size);
 
-/* n samples, the numbers of n calls of arr_detector_step (rows strided as in detector_run). */
-int single_link_manipulator_arr_detector_run(single_link_manipulator_arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *bound, ptrdiff_t bound_stride, int *alarm, ptrdiff_t alarm_stride);
+/* One sample: y (N_OUTPUTS), u (N_INPUTS; the residuals' u come first). Writes r (N_ARRS: the ARRs, NaN until the derivative estimator has its samples), J (N_ARRS: their J_L, NaN until its window is full) and, when thresholds is not NULL, alarm (N_ARRS: J > threshold); with adaptive thresholds (HAS_ARR_THRESHOLDS), when not NULL, bound (N_ARRS: a(t) + m(t)) and adaptive_alarm (N_ARRS: |r| > bound; 0 where r is NaN), else bound is NaN and adaptive_alarm 0. */
+int single_link_manipulator_arr_detector_step(single_link_manipulator_arr_detector *det, const double *y, const double *u, double *r, double *J, const double *thresholds, int *alarm, double *bound, int *adaptive_alarm);
+
+/* n samples, the numbers of n calls of arr_detector_step (rows strided as in detector_run; alarm written when thresholds is not NULL, bound and adaptive_alarm when not NULL). */
+int single_link_manipulator_arr_detector_run(single_link_manipulator_arr_detector *det, size_t n, const double *y, ptrdiff_t y_stride, const double *u, ptrdiff_t u_stride, double *r, ptrdiff_t r_stride, double *J, ptrdiff_t J_stride, const double *thresholds, int *alarm, ptrdiff_t alarm_stride, double *bound, ptrdiff_t bound_stride, int *adaptive_alarm, ptrdiff_t adaptive_stride);
 
 /* sizeof(detector), for callers that allocate it opaquely. */
 size_t single_link_manipulator_detector_size(void);

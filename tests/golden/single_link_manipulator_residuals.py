@@ -548,3 +548,23 @@ def _state_derivative_point(P):
         return (-_s0 + p_k_tau*s4 - _s1*p_B, _s1 - _s2, _s0 - p_g*p_h*p_m*numpy.sin(s3), _s2)
 
     return point
+
+
+def _arrs_point(P):
+    """Kernel arrs at one sample: a function of the slot values (floats) with
+    the parameters P bound, returning a tuple."""
+    p_B = P['B']
+    p_Jl = P['Jl']
+    p_Jm = P['Jm']
+    p_K = P['K']
+    p_g = P['g']
+    p_h = P['h']
+    p_k_tau = P['k_tau']
+    p_m = P['m']
+
+    def point(s0, s1, s2, s3, s4, s5, *unused):
+        _s0 = p_K*s1
+        _s1 = p_K*s4
+        return (_s0 - _s1 + p_B*s2 + p_Jm*s3 - p_k_tau*s0, _s1 - _s0 + p_Jl*s5 + p_g*p_h*p_m*numpy.sin(s4))
+
+    return point
