@@ -204,21 +204,6 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
     rows = forms.lmi_rows(
         s.form, plant, fixed_gamma, nonlinear, s.form == "structured" and fixed_gamma and nonlinear
     )
-    if s.solver == "clarabel" and rows > s.max_lmi_rows:
-        triangle = rows * (rows + 1) // 2
-        return Design(
-            s,
-            TOO_LARGE,
-            f"the {s.form} LMI has {rows} rows, more than "
-            f"observer.max_lmi_rows = {s.max_lmi_rows}: Clarabel's interior-point "
-            f"step would factor a dense block of {triangle}^2 doubles (about "
-            f"{8 * triangle**2 / 1e9:.3g} GB, {triangle**3 / 3e12:.3g} TFLOP per "
-            f"iteration); use the structured form, a smaller model, or raise "
-            f"max_lmi_rows",
-            lipschitz=bound,
-            unobservable=undetectable,
-            scaling=scaling,
-        )
     context = _Context(plant, scaled, scaling, s, nonlinear)
     fast = _eliminated_route(context, gamma_value, undetectable, bound)
     if fast is not None:  # the gain eliminated (synthesis/eliminated.py): certified, or
@@ -226,6 +211,21 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
         if s.least_norm and values is not None:
             result = _least_norm(context, result, values, delta)
         return _sampled(result, dt)
+    if s.solver == "clarabel" and rows > s.max_lmi_rows:  # the full LMI, too large
+        triangle = rows * (rows + 1) // 2
+        return Design(
+            s,
+            TOO_LARGE,
+            f"the {s.form} LMI has {rows} rows, more than "
+            f"observer.max_lmi_rows = {s.max_lmi_rows}, and the gain could not be "
+            f"eliminated: Clarabel's interior-point step would factor a dense block of "
+            f"{triangle}^2 doubles (about {8 * triangle**2 / 1e9:.3g} GB, "
+            f"{triangle**3 / 3e12:.3g} TFLOP per iteration); use the structured form, a "
+            f"smaller model, or raise max_lmi_rows",
+            lipschitz=bound,
+            unobservable=undetectable,
+            scaling=scaling,
+        )
     result, solution = _solve_and_check(context, gamma_value, undetectable, bound)
     if result.certified and s.least_norm and solution is not None:
         result = _least_norm(context, result, *solution)

@@ -67,7 +67,12 @@ OBSERVER = Table(
             "Constraints '<expression> >= <expression>' (or <=) linear in the states: the rest "
             "of the operating region.",
         ),
-        Key("max_lmi_rows", COUNT, "The largest LMI (in rows) posed to Clarabel.", "160"),
+        Key(
+            "max_lmi_rows",
+            COUNT,
+            "The largest full LMI (in rows) posed to Clarabel when the gain cannot be eliminated.",
+            "160",
+        ),
         Key(
             "operating_point",
             POINT,
