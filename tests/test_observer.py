@@ -439,16 +439,22 @@ def test_lmi_rows_counts_the_posed_matrix(form):
                 assert forms.lmi_rows(form, data, fixed, nonlinear, tau_free) == built
 
 
-def test_too_large_lmi_is_refused_before_solving():
-    """A full LMI above max_lmi_rows is not posed to Clarabel: with a gain bound, which the
-    elimination of the gain does not cover, the 183-row dilated LMI is refused unsolved."""
-    rng = np.random.default_rng([1, 60])
-    n = 60
+def _stable_plant(n: int):
+    """A random stable n-state plant with two outputs, three disturbances and a Lipschitz
+    term on its last state; A and C."""
+    rng = np.random.default_rng([1, n])
     g = np.zeros((n, 1))
     g[n - 1, 0] = 0.1
     a = -np.eye(n) + 0.1 * rng.normal(size=(n, n)) / math.sqrt(n)
     c, d1 = rng.normal(size=(2, n)), rng.normal(size=(n, 3))
-    data = plant_data(a, c, d1, None, g, np.eye(n)[:1], 0.1, 1.0)
+    return plant_data(a, c, d1, None, g, np.eye(n)[:1], 0.1, 1.0), a, c
+
+
+def test_too_large_lmi_is_refused_before_solving():
+    """A full LMI above max_lmi_rows is not posed to Clarabel: with a gain bound, which the
+    elimination of the gain does not cover, the 183-row dilated LMI is refused unsolved."""
+    n = 60
+    data, _, _ = _stable_plant(n)
     found = design(data, Settings(form="dilated", beta=0.1, gain_bound=10.0))  # 3 n + 3 rows
     assert found.status == "too-large" and not found.certified
     assert "183 rows" in found.reason and "max_lmi_rows = 160" in found.reason
@@ -460,13 +466,7 @@ def test_an_lmi_above_max_lmi_rows_is_solved_with_the_gain_eliminated():
     """The limit is on the full LMI posed to Clarabel: the eliminated LMI of the same plant
     (no gain variables, dense CVXOPT) certifies past it, with every check in the user's
     units; the full route alone (a gain bound) is refused."""
-    rng = np.random.default_rng([1, 6])
-    n = 6
-    g = np.zeros((n, 1))
-    g[n - 1, 0] = 0.1
-    a = -np.eye(n) + 0.1 * rng.normal(size=(n, n)) / math.sqrt(n)
-    c, d1 = rng.normal(size=(2, n)), rng.normal(size=(n, 3))
-    data = plant_data(a, c, d1, None, g, np.eye(n)[:1], 0.1, 1.0)
+    data, a, c = _stable_plant(6)
     rows = lmi_rows("direct", data, True, True, False)
     settings = Settings(form="direct", beta=0.1, max_lmi_rows=rows - 1)
     found = design(data, settings)
