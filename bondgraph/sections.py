@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,7 @@ from .spec import (
     TEXT,
     THRESHOLDS,
     Add,
+    Kind,
     Table,
     collecting,
     is_mapping,
@@ -207,19 +208,26 @@ def _detection(node: Any, line: int | None, detectors: set[str], add: Add) -> De
             return {}
         return read_table(node, THRESHOLDS, where, add, **dict.fromkeys(THRESHOLDS.names, rows))
 
-    def rows(node: Any, line: int | None, where: str, add: Add) -> Any:
-        if not is_mapping(node, line, where, "detector: threshold", add):
-            return {}
-        result = {}
-        for row, value in node.items():
-            if row not in detectors:
-                hint = did_you_mean(str(row), detectors)
-                add(line_of(node, row), f"{where}.{row}", f"no detector named {row!r}{hint}")
-                continue
-            number = POSITIVE.check(value, line_of(node, row), f"{where}.{row}", "", add)
-            if number is not INVALID:
-                result[str(row)] = number
-        return result
+    def by_detector(kind: Kind, what: str) -> Callable[..., Any]:
+        """A reader of a mapping detector -> number of ``kind`` (``what`` names the value)."""
+
+        def read(node: Any, line: int | None, where: str, add: Add) -> Any:
+            if not is_mapping(node, line, where, f"detector: {what}", add):
+                return {}
+            result = {}
+            for row, value in node.items():
+                if row not in detectors:
+                    hint = did_you_mean(str(row), detectors)
+                    add(line_of(node, row), f"{where}.{row}", f"no detector named {row!r}{hint}")
+                    continue
+                number = kind.check(value, line_of(node, row), f"{where}.{row}", "", add)
+                if number is not INVALID:
+                    result[str(row)] = number
+            return result
+
+        return read
+
+    rows = by_detector(POSITIVE, "threshold")
 
     found: dict[str, Any] = {}
 
@@ -248,19 +256,7 @@ def _detection(node: Any, line: int | None, detectors: set[str], add: Add) -> De
             return INVALID
         return {"method": method, **fit} if len(fit) == 2 else INVALID
 
-    def sigmas(node: Any, line: int | None, where: str, add: Add) -> Any:
-        if not is_mapping(node, line, where, "detector: standard deviation", add):
-            return {}
-        result = {}
-        for row, value in node.items():
-            if row not in detectors:
-                hint = did_you_mean(str(row), detectors)
-                add(line_of(node, row), f"{where}.{row}", f"no detector named {row!r}{hint}")
-                continue
-            number = NONNEGATIVE.check(value, line_of(node, row), f"{where}.{row}", "", add)
-            if number is not INVALID:
-                result[str(row)] = number
-        return result
+    sigmas = by_detector(NONNEGATIVE, "standard deviation")
 
     values = read_table(
         node,

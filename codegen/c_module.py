@@ -59,6 +59,11 @@ def _doubles(values) -> str:
     return ", ".join(_double(v) for v in values)
 
 
+def _strided(name: str, stride: str | None = None) -> str:
+    """Row k of a strided argument of a block function, or NULL when it is NULL."""
+    return f"{name} == NULL ? NULL : {name} + (ptrdiff_t)k * {stride or name + '_stride'}"
+
+
 def _unused(function: CFunction) -> str:
     """``(void)parameter;`` for each parameter of a function that only returns a status."""
     return "    " + " ".join(f"(void){name};" for _, name in function.parameters)
@@ -680,6 +685,21 @@ class CModule:
             "",
         ]
 
+    def _run_head(self) -> list[str]:
+        """The first lines of a block function (``detector_run``, ``arr_detector_run``): its
+        counters and the checks of det, n, y and u."""
+        M, p, mi = self.macro, len(self.outputs), len(self.inputs)
+        return [
+            "    size_t k;",
+            "    int status;",
+            f"    if (det == NULL || n == 0 || y == NULL || y_stride < {p}) return {M}EINVAL;",
+            *(
+                [f"    if (u == NULL || u_stride < {mi}) return {M}EINVAL;"]
+                if mi
+                else ["    (void)u_stride;"]
+            ),
+        ]
+
     def _arr_detector_source(self) -> list[str]:
         m, M = self.prefix, self.macro
         p, mi, ms, na = (
@@ -780,18 +800,8 @@ class CModule:
             f"    return {M}OK;",
         ]
 
-        def row(name: str, stride: str | None = None) -> str:
-            return f"{name} == NULL ? NULL : {name} + (ptrdiff_t)k * {stride or name + '_stride'}"
-
         run = [
-            "    size_t k;",
-            "    int status;",
-            f"    if (det == NULL || n == 0 || y == NULL || y_stride < {p}) return {M}EINVAL;",
-            *(
-                [f"    if (u == NULL || u_stride < {mi}) return {M}EINVAL;"]
-                if mi
-                else ["    (void)u_stride;"]
-            ),
+            *self._run_head(),
             f"    if (r == NULL || r_stride < {na} || J == NULL || J_stride < {na}) "
             f"return {M}EINVAL;",
             f"    if (thresholds != NULL && (alarm == NULL || alarm_stride < {na})) "
@@ -803,7 +813,7 @@ class CModule:
             f"{'u + (ptrdiff_t)k * u_stride' if mi else 'NULL'}, r + (ptrdiff_t)k * r_stride, "
             "J + (ptrdiff_t)k * J_stride, thresholds,",
             "            thresholds == NULL ? NULL : alarm + (ptrdiff_t)k * alarm_stride,",
-            f"            {row('bound')}, {row('adaptive_alarm', 'adaptive_stride')});",
+            f"            {_strided('bound')}, {_strided('adaptive_alarm', 'adaptive_stride')});",
             f"        if (status != {M}OK) return status;",
             "    }",
             f"    return {M}OK;",
@@ -998,18 +1008,8 @@ class CModule:
         m, M = self.prefix, self.macro
         p, mi, nr = len(self.outputs), len(self.inputs), len(self.rows)
 
-        def row(name: str) -> str:
-            return f"{name} == NULL ? NULL : {name} + (ptrdiff_t)k * {name}_stride"
-
         return [
-            "    size_t k;",
-            "    int status;",
-            f"    if (det == NULL || n == 0 || y == NULL || y_stride < {p}) return {M}EINVAL;",
-            *(
-                [f"    if (u == NULL || u_stride < {mi}) return {M}EINVAL;"]
-                if mi
-                else ["    (void)u_stride;"]
-            ),
+            *self._run_head(),
             f"    if (e == NULL || e_stride < {p}) return {M}EINVAL;",
             f"    if (r == NULL || r_stride < {nr} || J == NULL || J_stride < {nr}) "
             f"return {M}EINVAL;",
@@ -1023,9 +1023,9 @@ class CModule:
             f"        status = {m}detector_step(det, y + (ptrdiff_t)k * y_stride, "
             f"{'u + (ptrdiff_t)k * u_stride' if mi else 'u'}, e + (ptrdiff_t)k * e_stride, "
             "r + (ptrdiff_t)k * r_stride, J + (ptrdiff_t)k * J_stride,",
-            f"            {row('iearr')}, thresholds,",
+            f"            {_strided('iearr')}, thresholds,",
             "            thresholds == NULL ? NULL : alarm + (ptrdiff_t)k * alarm_stride,",
-            f"            {row('J_iearr')}, iearr_thresholds,",
+            f"            {_strided('J_iearr')}, iearr_thresholds,",
             "            iearr_thresholds == NULL ? NULL : iearr_alarm + (ptrdiff_t)k * "
             "iearr_alarm_stride);",
             f"        if (status != {M}OK) return status;",

@@ -1177,16 +1177,17 @@ class Detector:
         n, ramp = len(STATES), self.Gamma1
         self._affine = not PHI_READS_STATE
         self._zero = [0.0] * n
-        self._predict = numpy.hstack([self.Phi, self.Gamma, ramp @ self.L]).tolist()
-        self._correct = numpy.hstack(
-            [self.Phi, self.Gamma - ramp, ramp, -ramp @ self.A, ramp @ self.L]
-        ).tolist()
-        self._forcing = numpy.hstack([numpy.eye(n), -self.A, self.L]).tolist()
-        if self._affine:
+        if self._affine:  # over (x_hat0, w0, f(0, u1, t1), yd1); w = f + L yd
             self._correct = numpy.hstack(
                 [self.Phi, self.Gamma - ramp, ramp, ramp @ self.L]
             ).tolist()
             self._forcing = self.L.tolist()
+        else:
+            self._predict = numpy.hstack([self.Phi, self.Gamma, ramp @ self.L]).tolist()
+            self._correct = numpy.hstack(
+                [self.Phi, self.Gamma - ramp, ramp, -ramp @ self.A, ramp @ self.L]
+            ).tolist()
+            self._forcing = numpy.hstack([numpy.eye(n), -self.A, self.L]).tolist()
         self._x: list[float] = []  # x_hat at the last sample (set with x_hat)
         self._w: Any = None  # the forcing at the last sample; None before the first
         self._last: Any = None  # its y - D u, u and t

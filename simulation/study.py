@@ -239,14 +239,14 @@ def study(
                 k if k == "arrs" else family_name(k, form): dict(v)
                 for k, v in record["thresholds"].items()
             }
-            for name, value in FIXED_THRESHOLDS.items():
-                if name in detected.families:
-                    thresholds[name] = dict.fromkeys(detected.families[name].rows, value)
             source = "calibration file"
         else:
             references = _references(scenario, fault_free)
             thresholds = _thresholds([runs[r.name][3] for r in references], margin)
             source = f"{margin:g} x sup J_L over " + ", ".join(r.name for r in references)
+        for name, value in FIXED_THRESHOLDS.items():  # whatever else gives the thresholds
+            if name in detected.families:
+                thresholds[name] = dict.fromkeys(detected.families[name].rows, value)
         evaluation = {
             name: evaluate(
                 family, thresholds.get(name, {}), plant.t, scenario.onset, _fault_end(scenario)
@@ -299,7 +299,6 @@ def _thresholds(references: Sequence[Detected], margin: float) -> dict[str, dict
         if not present:
             continue
         if family in FIXED_THRESHOLDS:
-            thresholds[family] = dict.fromkeys(present[0].rows, FIXED_THRESHOLDS[family])
             continue
         largest = np.nanmax(np.vstack([sup(f.J) for f in present]), axis=0)
         thresholds[family] = {
