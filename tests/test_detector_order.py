@@ -115,6 +115,7 @@ def test_the_sampled_observer_is_second_order_in_dt(example):
         for language, detector in detectors.items():
             found = np.asarray(detector.run(y, u)["e"])
             errors[language].append(float((np.abs(found - e) / scale).max()))
+    print(f"{hold}: slopes {', '.join(f'{k} {_slope(v):.3f}' for k, v in errors.items() if v)}")
     assert _slope(errors["python"]) >= 1.9, (hold, errors["python"])
     if c is not None:
         assert _slope(errors["c"]) >= 1.9, (hold, errors["c"])
