@@ -45,7 +45,7 @@ dense coefficient matrices (:func:`solve`).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -303,6 +303,20 @@ class Problem:
     def coefficient_bytes(self) -> float:
         return 8.0 * self.variables * sum(m * m for m in self.sizes())
 
+    def dense_flops(self) -> float:
+        """The flops of the Gram matrix CVXOPT's dense KKT solver forms per iteration."""
+        return float(self.variables) ** 2 * sum(m * m for m in self.sizes())
+
+    def solvable(self) -> bool:
+        """Whether :func:`solve` has a KKT solver whose memory fits (see
+        :data:`MAX_COEFFICIENT_BYTES`, :data:`MAX_STRUCTURED_BYTES`)."""
+        from . import kronecker
+
+        return (
+            self.coefficient_bytes() <= MAX_COEFFICIENT_BYTES
+            or kronecker.memory_bytes(self.n, self.variables) <= MAX_STRUCTURED_BYTES
+        )
+
 
 def eliminate(s: Structure, n: int) -> Problem:
     """The projection lemma's two LMIs (bases of ker Gamma^T and ker Lambda)."""
@@ -366,10 +380,77 @@ class Solution:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def operator(problem: Problem, delta: float, bounds: dict[str, float]) -> Any:
+    """The problem as a :class:`bgc.synthesis.kronecker.Operator` and its ``h``: the
+    eliminated LMIs ``<= -delta I`` and ``P >= delta I`` (the blocks of
+    :func:`coefficient_matrices`, in that order), the scalars' lower bounds."""
+    from . import kronecker
+
+    s, n = problem.structure, problem.n
+    e = s.select("e")
+    blocks = [
+        kronecker.Block(
+            e @ w,
+            s.R @ w,
+            w.T @ s.constant @ w,
+            tuple(w.T @ f @ w for f in s.coefficients),
+        )
+        for w in problem.bases
+    ]
+    count = len(s.scalars)
+    blocks.append(
+        kronecker.Block(
+            np.eye(n),
+            -0.5 * np.eye(n),
+            np.zeros((n, n)),
+            tuple(np.zeros((n, n)) for _ in s.scalars),
+        )
+    )
+    rows = [(s.scalars.index(name), value) for name, value in bounds.items() if name in s.scalars]
+    op = kronecker.Operator(
+        n,
+        tuple(blocks),
+        np.array([i for i, _ in rows], dtype=int),
+        np.array([v for _, v in rows], dtype=float),
+    )
+    h = [-op.floors]
+    for block in op.blocks:
+        h.append((-block.constant - delta * np.eye(block.size)).reshape(-1, order="F"))
+    assert count == op.scalars
+    return op, np.concatenate(h)
+
+
+#: The KKT solver of :func:`solve` first: ``"structured"``
+#: (:mod:`bgc.synthesis.kronecker`), ``"dense"`` (CVXOPT's own on the dense coefficient
+#: matrices) or ``"auto"``: structured when the dense one's Gram matrix would take more than
+#: :data:`STRUCTURED_FLOPS` per iteration (by measurement on the random plants of
+#: ``benchmarks/observer_synthesis.py``: below that the two take about as long, dense
+#: mostly faster; the direct form's solve at n = 30, 1.2e9, took 0.37 s structured against
+#: 0.89 s dense, at n = 80 17 s against 130 s).
+KKT = "auto"
+#: The crossover of ``"auto"`` (see :data:`KKT`).
+STRUCTURED_FLOPS = 1e9
+#: The structured KKT solver is skipped when its factorisation would hold more bytes.
+MAX_STRUCTURED_BYTES = 4e9
+
+
+def kkt_choice(problem: Problem) -> str:
+    """The KKT solver :func:`solve` tries first for ``problem`` (:data:`KKT`)."""
+    if KKT != "auto":
+        return KKT
+    return "structured" if problem.dense_flops() > STRUCTURED_FLOPS else "dense"
+
+
 def solve(
     problem: Problem, objective: dict[str, float], delta: float, bounds: dict[str, float]
 ) -> Solution:
-    """Solve the eliminated problem with CVXOPT's ``solvers.sdp`` (dense coefficients).
+    """Solve the eliminated problem with CVXOPT's cone solver.
+
+    First with the structured KKT solver (:mod:`bgc.synthesis.kronecker`, when :data:`KKT`
+    is ``"structured"`` and its factorisation fits :data:`MAX_STRUCTURED_BYTES`); when that
+    raises or ends undecided, with CVXOPT's own KKT solvers on the dense coefficient
+    matrices (:func:`solve_dense`), if those fit :data:`MAX_COEFFICIENT_BYTES`.
+    ``extra["kkt"]`` says which one answered.
 
     Parameters
     ----------
@@ -381,16 +462,102 @@ def solve(
     bounds : dict
         Lower bounds of scalars (``eps >= 0``, ``tau >= delta``, ...).
     """
+    structured = None
+    if kkt_choice(problem) == "structured":
+        structured = solve_structured(problem, objective, delta, bounds)
+        if structured.status in ("optimal", "primal infeasible", "dual infeasible"):
+            return structured
+    if problem.coefficient_bytes() > MAX_COEFFICIENT_BYTES:
+        if structured is not None:
+            return structured
+        return Solution("error", None, {}, error="the dense coefficients do not fit")
+    dense = solve_dense(problem, objective, delta, bounds)
+    if structured is not None:
+        extra = {**dense.extra, "structured": structured.status}
+        return replace(dense, seconds=dense.seconds + structured.seconds, extra=extra)
+    return dense
+
+
+def _objective(s: Structure, variables: int, first: int, objective: dict[str, float]) -> np.ndarray:
+    c = np.zeros(variables)
+    for name, cost in objective.items():
+        if name in s.scalars:
+            c[first + s.scalars.index(name)] = cost
+    return c
+
+
+def _unpacked(s: Structure, n: int, x: Any) -> tuple[np.ndarray, dict[str, float]]:
+    z = np.array(x).ravel()
+    first = n * (n + 1) // 2
+    P = np.zeros((n, n))
+    iu, ju = _svec_pairs(n)
+    P[iu, ju] = z[:first]
+    P[ju, iu] = z[:first]
+    return P, {name: float(z[first + i]) for i, name in enumerate(s.scalars)}
+
+
+def solve_structured(
+    problem: Problem, objective: dict[str, float], delta: float, bounds: dict[str, float]
+) -> Solution:
+    """:func:`solve` by CVXOPT's ``conelp`` with the structured KKT solver alone."""
+    from . import kronecker
+
+    s, n = problem.structure, problem.n
+    op, h = operator(problem, delta, bounds)
+    if kronecker.memory_bytes(n, op.variables) > MAX_STRUCTURED_BYTES:
+        return Solution("error", None, {}, error="the structured KKT system does not fit")
+    c = _objective(s, problem.variables, n * (n + 1) // 2, objective)
+    start = time.perf_counter()
+    try:
+        result, used = kronecker.conelp(op, c, h, CVXOPT_OPTIONS)
+    except (ValueError, ArithmeticError) as error:
+        return Solution(
+            "error",
+            None,
+            {},
+            seconds=time.perf_counter() - start,
+            error=f"{type(error).__name__}: {error}",
+            extra={"kkt": "structured"},
+        )
+    seconds = time.perf_counter() - start
+    status = result["status"]
+    rows = [name for name in bounds if name in s.scalars]
+    duals: tuple[np.ndarray, ...] = ()
+    linear: list[float] = []
+    if result.get("z") is not None:
+        z = np.array(result["z"]).ravel()
+        linear = z[: len(rows)].tolist()
+        start_at, blocks = len(rows), []
+        for block in op.blocks:
+            m = block.size
+            blocks.append(kronecker._lower_symmetric(z[start_at : start_at + m * m], m))
+            start_at += m * m
+        duals = tuple(blocks)
+    extra = {
+        "kkt": "structured",
+        "factorisations": used.factorisations,
+        "shifted": used.shifted,
+        "bound_duals": {name: float(v) for name, v in zip(rows, linear, strict=False)},
+    }
+    iterations = int(result.get("iterations", 0))
+    if result["x"] is None:
+        return Solution(status, None, {}, duals, seconds, iterations, extra=extra)
+    P, scalars = _unpacked(s, n, result["x"])
+    return Solution(status, P, scalars, duals, seconds, iterations, extra=extra)
+
+
+def solve_dense(
+    problem: Problem, objective: dict[str, float], delta: float, bounds: dict[str, float]
+) -> Solution:
+    """:func:`solve` by CVXOPT's ``solvers.sdp`` with dense coefficient matrices and its own
+    KKT solvers (:data:`KKT_SOLVERS`)."""
     import cvxopt
 
     s, n = problem.structure, problem.n
     blocks = coefficient_matrices(problem)
     variables = problem.variables
     first = n * (n + 1) // 2
-    c = np.zeros(variables)
-    for name, cost in objective.items():
-        if name in s.scalars:
-            c[first + s.scalars.index(name)] = cost
+    c = _objective(s, variables, first, objective)
     gs = [cvxopt.matrix(g) for _, g in blocks]
     hs = [cvxopt.matrix(-f0 - delta * np.eye(f0.shape[0])) for f0, _ in blocks]
     rows = [(s.scalars.index(name), value) for name, value in bounds.items() if name in s.scalars]
@@ -406,27 +573,23 @@ def solve(
     result, failure = _sdp(c, gs, hs, kwargs)
     seconds = time.perf_counter() - start
     if result is None:
-        return Solution("error", None, {}, seconds=seconds, error=failure)
+        return Solution("error", None, {}, seconds=seconds, error=failure, extra={"kkt": "dense"})
     status = result["status"]
     duals = tuple(np.array(z) for z in result["zs"]) if result.get("zs") is not None else ()
     linear: list[float] = (
         np.array(result["zl"]).ravel().tolist() if rows and result.get("zl") is not None else []
     )
     extra = {
+        "kkt": "dense",
         "bound_duals": {
             s.scalars[index]: float(z) for (index, _), z in zip(rows, linear, strict=False)
-        }
+        },
     }
     iterations = int(result.get("iterations", 0))
     if result["x"] is None:
         return Solution(status, None, {}, duals, seconds, iterations, extra=extra)
-    z = np.array(result["x"]).ravel()
-    P = np.zeros((n, n))
-    iu, ju = _svec_pairs(n)
-    P[iu, ju] = z[:first]
-    P[ju, iu] = z[:first]
-    scalars = {name: float(z[first + i]) for i, name in enumerate(s.scalars)}
-    return Solution(status, P, scalars, duals, seconds, iterations)
+    P, scalars = _unpacked(s, n, result["x"])
+    return Solution(status, P, scalars, duals, seconds, iterations, extra=extra)
 
 
 #: CVXOPT's KKT solvers tried in turn (as picos does).

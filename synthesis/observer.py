@@ -345,7 +345,7 @@ def _eliminated_route(
     if gamma_value is None and "gamma" not in structure.scalars:
         return None  # gamma enters nowhere: the full problem reports it unbounded
     problem = eliminated.eliminate(structure, c.scaled.n)
-    if problem.coefficient_bytes() > eliminated.MAX_COEFFICIENT_BYTES:
+    if not problem.solvable():
         return None
     seconds = 0.0
     for attempt in range(RETRIES + 1):

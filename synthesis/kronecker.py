@@ -1,0 +1,318 @@
+"""The eliminated observer LMIs solved by CVXOPT with a KKT solver that uses their structure.
+
+Every eliminated LMI of :mod:`bgc.synthesis.eliminated` has the form
+``F(P, s) = F0 + He(L^T P R) + sum_i s_i F_i`` (``He(M) = M + M^T``) with ``P`` symmetric
+(n x n), ``L`` and ``R`` fixed n x m matrices (``L = S_e W``, ``R = R W`` on the basis ``W``)
+and a few scalars ``s``; ``P >= delta I`` is the same with ``L = I``, ``R = -I/2``. CVXOPT's
+cone solver (:func:`cvxopt.solvers.conelp`) spends its time in the KKT system of each
+iteration, ``H dx = rhs`` with ``H = G^T W^-1 W^-T G`` for its Nesterov-Todd scaling ``W``
+(on a semidefinite block ``W^-T X = r^-1 X r^-T``, ``rti = r^-T``). Its ``chol`` solver
+forms ``H`` from the dense coefficient matrix: ``(sum m^2) N^2`` flops per iteration for
+``N = n (n + 1) / 2`` entries of ``P`` (2.4e11 for the direct form at n = 80). The structure
+gives ``H`` in ``O(n^4)``:
+
+with ``Lt = L rti``, ``Rt = R rti`` the block's map is ``P -> He(Lt^T P Rt)`` and, for
+symmetric ``P1``, ``P2``,
+
+    <He(Lt^T P1 Rt), He(Lt^T P2 Rt)> = 2 tr(P1 A P2 A) + 2 tr(P1 B P2 C),
+
+``A = Rt Lt^T``, ``B = Rt Rt^T``, ``C = Lt Lt^T``. The bilinear form ``tr(P1 X P2 Y)`` is
+``vec(P1)^T kron(X, Y^T) vec'(P2)`` (rows ``b n + a`` for ``P1[a, b]``, columns ``c n + d``
+for ``P2[c, d]``), so the ``P`` block of ``H`` is a sum of two Kronecker products per LMI,
+``n^4`` entries, reduced to the entries ``P[i, j]``, ``i <= j``, by adding the rows and
+columns of ``(i, j)`` and ``(j, i)``. The columns of the scalars are formed as dense
+matrices ``rti^T F_i rti``. ``H`` is then factored by Cholesky (``N^3 / 3`` flops).
+
+The coefficient operator ``G`` is passed to CVXOPT as a function too (``O(n m^2)`` per
+product), so the dense coefficient matrices are never formed. The iterates are those of
+CVXOPT's own ``chol`` solver up to round-off (the same algorithm, the same ``H``), which the
+tests check against it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+#: The relative diagonal shifts tried when the KKT matrix does not factor (see
+#: :meth:`Structured._factor`).
+SHIFTS = (1e-14, 1e-12, 1e-10)
+#: CVXOPT's iterative refinement steps per KKT solve (its default for semidefinite cones
+#: is 1; the structured matrix, formed in O(n^4) rather than as a Gram matrix, is less
+#: accurate near the optimum, and a second step restores the dense solver's iterates).
+REFINEMENT = 4
+#: The entries of P whose rows of the KKT matrix are formed at a time.
+CHUNK = 64
+
+
+@dataclass(frozen=True)
+class Block:
+    """``F(P, s) = constant + He(left^T P right) + sum_i s_i coefficients[i]`` (m x m)."""
+
+    left: np.ndarray
+    right: np.ndarray
+    constant: np.ndarray
+    coefficients: tuple[np.ndarray, ...]
+
+    @property
+    def size(self) -> int:
+        return self.constant.shape[0]
+
+
+@dataclass(frozen=True)
+class Operator:
+    """The constraints ``G z + s = h`` of the eliminated problem, ``s`` in the cone.
+
+    ``z = (svec P, scalars)``, ``svec P`` the entries ``P[i, j]``, ``i <= j``, in the order
+    of ``numpy.triu_indices(n)``. The cone is ``bounds.shape[0]`` nonnegative entries
+    (``-scalars[bounds[r]] >= -floors[r]``), then one semidefinite block per
+    :class:`Block`: ``G z = (-s_b, vec(He(left^T P right) + sum s F_i))`` and
+    ``h = (-floors, -constant - margin I)``.
+    """
+
+    n: int
+    blocks: tuple[Block, ...]
+    bounds: np.ndarray  # scalar index of each linear row
+    floors: np.ndarray
+
+    @property
+    def scalars(self) -> int:
+        return len(self.blocks[0].coefficients) if self.blocks else 0
+
+    @property
+    def entries(self) -> int:
+        return self.n * (self.n + 1) // 2
+
+    @property
+    def variables(self) -> int:
+        return self.entries + self.scalars
+
+    def dims(self) -> dict[str, Any]:
+        return {"l": int(self.bounds.size), "q": [], "s": [b.size for b in self.blocks]}
+
+
+def memory_bytes(n: int, variables: int) -> float:
+    """About the bytes one structured KKT factorisation holds: ``H`` and its factor, and the
+    rows of :data:`CHUNK` entries."""
+    return 8.0 * (2.0 * float(variables) ** 2 + 3.0 * CHUNK * float(n) ** 2)
+
+
+def _svec_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    iu, ju = np.triu_indices(n)
+    return iu, ju, np.where(iu == ju, 1.0, 2.0)  # tr(E_t S) = weight * S[i, j]
+
+
+def _lower_symmetric(v: np.ndarray, m: int) -> np.ndarray:
+    """The symmetric matrix of CVXOPT's ``'L'`` storage (column-major, lower triangle read)."""
+    x = v.reshape(m, m, order="F")
+    lower = np.tril(x)
+    return lower + np.tril(x, -1).T
+
+
+class _Layout:
+    """Where each part of a cone vector lives."""
+
+    def __init__(self, op: Operator):
+        self.linear = int(op.bounds.size)
+        self.offsets = []
+        start = self.linear
+        for block in op.blocks:
+            self.offsets.append((start, start + block.size * block.size))
+            start += block.size * block.size
+        self.size = start
+
+
+class Structured:
+    """CVXOPT's ``G`` as a function and the structured ``kktsolver`` of an :class:`Operator`."""
+
+    def __init__(self, op: Operator):
+        self.op = op
+        self.layout = _Layout(op)
+        self.iu, self.ju, self.weight = _svec_indices(op.n)
+        n = op.n
+        self.rows1 = self.iu * n + self.ju
+        self.rows2 = self.ju * n + self.iu
+        self.factorisations = 0
+        self.shifted = 0
+
+    # --- the operator ---------------------------------------------------------------------
+
+    def smat(self, x: np.ndarray) -> np.ndarray:
+        n = self.op.n
+        P = np.zeros((n, n))
+        P[self.iu, self.ju] = x[: self.op.entries]
+        P[self.ju, self.iu] = x[: self.op.entries]
+        return P
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """``G x`` (full symmetric blocks)."""
+        op, out = self.op, np.empty(self.layout.size)
+        P, s = self.smat(x), x[op.entries :]
+        out[: self.layout.linear] = -s[op.bounds]
+        for block, (a, b) in zip(op.blocks, self.layout.offsets, strict=True):
+            term = block.left.T @ P @ block.right
+            value = term + term.T
+            for si, f in zip(s, block.coefficients, strict=True):
+                value += si * f
+            out[a:b] = value.reshape(-1, order="F")
+        return out
+
+    def _adjoint_block(self, block: Block, Z: np.ndarray) -> np.ndarray:
+        """``(tr(F_t Z))_t`` over the entries and the scalars of one block, Z symmetric."""
+        q = block.right @ Z @ block.left.T
+        svec = (q + q.T)[self.iu, self.ju] * self.weight
+        scalars = np.array([float(np.vdot(f, Z)) for f in block.coefficients])
+        return np.concatenate([svec, scalars])
+
+    def adjoint(self, z: np.ndarray) -> np.ndarray:
+        """``G^T z``, the semidefinite parts read from their lower triangles."""
+        op = self.op
+        out = np.zeros(op.variables)
+        np.subtract.at(out, op.entries + op.bounds, z[: self.layout.linear])
+        for block, (a, b) in zip(op.blocks, self.layout.offsets, strict=True):
+            out += self._adjoint_block(block, _lower_symmetric(z[a:b], block.size))
+        return out
+
+    def G(self, x: Any, y: Any, trans: str = "N", alpha: float = 1.0, beta: float = 0.0) -> None:
+        """CVXOPT's function form: ``y := alpha G x + beta y`` (``trans`` 'T': ``G^T``)."""
+        u = np.array(x, dtype=float).ravel()
+        value = self.apply(u) if trans == "N" else self.adjoint(u)
+        result = alpha * value
+        if beta:
+            result += beta * np.array(y, dtype=float).ravel()
+        _assign(y, result)
+
+    # --- the KKT system -------------------------------------------------------------------
+
+    def _entries_block(self, H: np.ndarray, pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Write into ``H`` the block of the entries of ``P``: ``2 sum_q tr(P1 X_q P2 Y_q)``
+        for the pairs ``(X_q, Y_q^T)``, on the basis ``E_t`` of the entries ``t = (i, j)``.
+
+        The rows of ``kron(X, Y^T)`` for ``P1[j, i]`` and ``P1[i, j]`` are the rowwise
+        Kronecker products of the rows ``X[i]``, ``Y^T[j]`` and ``X[j]``, ``Y^T[i]``; their sum
+        is formed for :data:`CHUNK` entries at a time (never the whole ``n^2 x n^2``
+        matrix) and reduced to the columns ``(k, l)`` and ``(l, k)`` of the entries."""
+        n, iu, ju = self.op.n, self.iu, self.ju
+        entries = self.op.entries
+        half = self.weight / 2  # 1/2 on the diagonal: E_ii has one entry, not two
+        for start in range(0, entries, CHUNK):
+            stop = min(start + CHUNK, entries)
+            i, j = iu[start:stop], ju[start:stop]
+            rows = np.zeros((stop - start, n, n))
+            for x, yt in pairs:
+                rows += x[i][:, :, None] * yt[j][:, None, :]
+                rows += x[j][:, :, None] * yt[i][:, None, :]
+            flat = rows.reshape(stop - start, n * n)
+            block = flat[:, self.rows1] + flat[:, self.rows2]
+            H[start:stop, :entries] = 2.0 * half[start:stop, None] * block * half[None, :]
+
+    def _factor(self, H: np.ndarray) -> Any:
+        """Cholesky of ``H``; when round-off has made it indefinite (near the optimum ``H``
+        is ill-conditioned, and a sum of Kronecker products, unlike a Gram matrix, is not
+        positive semidefinite by construction), of ``H + shift I`` with the least of
+        :data:`SHIFTS` (times the mean diagonal) that factors. CVXOPT's iterative
+        refinement (:data:`REFINEMENT` steps) corrects the solve for the shift."""
+        self.factorisations += 1
+        try:
+            return scipy.linalg.cho_factor(H, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            pass
+        mean = float(np.trace(H)) / H.shape[0]
+        for shift in SHIFTS:
+            try:
+                factor = scipy.linalg.cho_factor(
+                    H + shift * mean * np.eye(H.shape[0]), lower=True, check_finite=False
+                )
+            except np.linalg.LinAlgError:
+                continue
+            self.shifted += 1
+            return factor
+        raise ArithmeticError("the structured KKT matrix is not positive definite")
+
+    def kktsolver(self, W: dict[str, Any]) -> Any:
+        """Factor ``H = G^T W^-1 W^-T G`` and return CVXOPT's ``solve(x, y, z)``."""
+        op = self.op
+        entries, count = op.entries, op.variables
+        di = np.array(W["di"], dtype=float).ravel()
+        scaled: list[tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]] = []
+        H = np.zeros((count, count))
+        pairs: list[tuple[np.ndarray, np.ndarray]] = []
+        for block, rti_c in zip(op.blocks, W["rti"], strict=True):
+            rti = np.array(rti_c, dtype=float)
+            lt, rt = block.left @ rti, block.right @ rti
+            ft = [rti.T @ f @ rti for f in block.coefficients]
+            scaled.append((rti, lt, rt, ft))
+            a = rt @ lt.T
+            pairs += [(a, a.T), (rt @ rt.T, lt @ lt.T)]
+            for i, fi in enumerate(ft):
+                q = rt @ fi @ lt.T
+                column = (q + q.T)[self.iu, self.ju] * self.weight
+                H[:entries, entries + i] += column
+                for j, fj in enumerate(ft):
+                    H[entries + i, entries + j] += float(np.vdot(fi, fj))
+        self._entries_block(H, pairs)
+        H[entries:, :entries] = H[:entries, entries:].T
+        bounds = op.bounds
+        np.add.at(H, (entries + bounds, entries + bounds), di**2)
+        factor = self._factor(H)
+        layout = self.layout
+
+        def solve(x: Any, y: Any, z: Any) -> None:
+            bx = np.array(x, dtype=float).ravel()
+            bz = np.array(z, dtype=float).ravel()
+            rhs = bx.copy()
+            zl = di * bz[: layout.linear]  # W^-T bz on the linear rows
+            np.subtract.at(rhs, entries + bounds, di * zl)
+            ys = []
+            for block, (rti, lt, rt, ft), (a, b) in zip(
+                op.blocks, scaled, layout.offsets, strict=True
+            ):
+                Y = rti.T @ _lower_symmetric(bz[a:b], block.size) @ rti  # W^-T bz
+                ys.append(Y)
+                q = rt @ Y @ lt.T
+                rhs[:entries] += (q + q.T)[self.iu, self.ju] * self.weight
+                rhs[entries:] += [float(np.vdot(f, Y)) for f in ft]
+            ux = scipy.linalg.cho_solve(factor, rhs, check_finite=False)
+            out = np.empty(layout.size)
+            P, s = self.smat(ux), ux[entries:]
+            out[: layout.linear] = di * (-s[bounds]) - zl
+            for (_, lt, rt, ft), Y, (a, b) in zip(scaled, ys, layout.offsets, strict=True):
+                term = lt.T @ P @ rt
+                value = term + term.T - Y
+                for si, f in zip(s, ft, strict=True):
+                    value += si * f
+                out[a:b] = value.reshape(-1, order="F")
+            _assign(x, ux)
+            _assign(z, out)
+
+        return solve
+
+
+def _assign(target: Any, values: np.ndarray) -> None:
+    """Write ``values`` into the CVXOPT column ``target`` in place."""
+    import cvxopt
+
+    target[:] = cvxopt.matrix(np.ascontiguousarray(values, dtype=float))
+
+
+def conelp(
+    op: Operator, c: np.ndarray, h: np.ndarray, options: dict[str, Any]
+) -> tuple[dict[str, Any], Structured]:
+    """CVXOPT's ``conelp`` on ``op`` with the structured KKT solver; its result dictionary
+    (``z`` unsplit) and the :class:`Structured` it used."""
+    import cvxopt
+    import cvxopt.solvers
+
+    structured = Structured(op)
+    result = cvxopt.solvers.conelp(
+        cvxopt.matrix(c),
+        structured.G,
+        cvxopt.matrix(h),
+        op.dims(),
+        kktsolver=structured.kktsolver,
+        options={"refinement": REFINEMENT, **options},
+    )
+    return result, structured
