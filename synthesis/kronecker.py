@@ -41,8 +41,9 @@ import scipy.linalg
 #: :meth:`Structured._factor`).
 SHIFTS = (1e-14, 1e-12, 1e-10)
 #: CVXOPT's iterative refinement steps per KKT solve (its default for semidefinite cones
-#: is 1; the structured matrix, formed in O(n^4) rather than as a Gram matrix, is less
-#: accurate near the optimum, and a second step restores the dense solver's iterates).
+#: is 1). The structured matrix, a sum of Kronecker products rather than a Gram matrix, is
+#: less accurate near the optimum: with one step the benchmark's direct plant at n = 20 lost
+#: definiteness, with two the one at n = 80 stalled an iteration short of the tolerances.
 REFINEMENT = 4
 #: The entries of P whose rows of the KKT matrix are formed at a time.
 CHUNK = 64

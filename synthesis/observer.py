@@ -382,6 +382,7 @@ def _eliminated_route(
             "attempts": attempt + 1,
             "certificate": None,
             "variables": problem.variables,
+            "kkt": found.extra.get("kkt"),
             "wall_s": seconds,
             "search_s": 0.0,
             "gain_s": gain_seconds,
@@ -466,6 +467,7 @@ def _eliminated_infeasible(
         "attempts": 1,
         "certificate": proof.record(),
         "variables": problem.variables,
+        "kkt": found.extra.get("kkt"),
         "wall_s": seconds,
         "search_s": 0.0,
     }
