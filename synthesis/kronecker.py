@@ -20,13 +20,14 @@ symmetric ``P1``, ``P2``,
 ``vec(P1)^T kron(X, Y^T) vec'(P2)`` (rows ``b n + a`` for ``P1[a, b]``, columns ``c n + d``
 for ``P2[c, d]``), so the ``P`` block of ``H`` is a sum of two Kronecker products per LMI,
 ``n^4`` entries, reduced to the entries ``P[i, j]``, ``i <= j``, by adding the rows and
-columns of ``(i, j)`` and ``(j, i)``. The columns of the scalars are formed as dense
+columns of ``(i, j)`` and ``(j, i)`` (formed a few rows at a time, never the whole
+``n^2 x n^2`` matrix). The columns of the scalars are formed as dense
 matrices ``rti^T F_i rti``. ``H`` is then factored by Cholesky (``N^3 / 3`` flops).
 
 The coefficient operator ``G`` is passed to CVXOPT as a function too (``O(n m^2)`` per
 product), so the dense coefficient matrices are never formed. The iterates are those of
-CVXOPT's own ``chol`` solver up to round-off (the same algorithm, the same ``H``), which the
-tests check against it.
+CVXOPT's own ``chol`` solver up to round-off (the same algorithm, the same ``H``; near the
+optimum round-off parts them by an iteration or two), which the tests check against it.
 """
 
 from __future__ import annotations
