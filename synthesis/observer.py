@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -981,6 +982,28 @@ def _norm_block(picos: Any, t: Any, gain: Any, n: int, p: int) -> Any:
 def _normalised_step(
     c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
 ):
+    """The normalised step: P free with ``Ps >= I`` (``Xs + Xs^T >= 2 I``), minimise ``k``
+    with ``||Ys|| <= k`` (``||Ns|| <= k``), the LMI's constant terms weighted by a free
+    ``sigma > 0``.
+
+    Every term of the LMI at fixed gamma is linear in the decision values ``z = (P, Y | X, N,
+    eps, tau)`` but the constants ``M(0)`` (``Cs^T Ty^2 Cs``, ``D2s^T Ty^2 D2s``, a fixed
+    gamma's ``gamma^2 Tx^2``, the ``-I`` of the Schur rows): ``M(z) = M_z(z) + M(0)``. So
+    ``sigma M(z / sigma) = M_z(z) + sigma M(0)``, an LMI in ``(z, sigma)``, and a solution
+    ``z`` maps back to ``z / sigma`` with the same gain ``Ls = Ps^-1 Ys`` (``Xs^-T Ns``) and
+    ``M(z / sigma) <= -delta / sigma I``. Without ``sigma`` (``sigma = 1``) the constants pin
+    the scale of P: ``He(Ys Cs) >= Cs^T Ty^2 Cs`` asks ``||Ys||`` of the size of the
+    largest output weight whatever P is (7e9 on the SI hydraulic cylinder, whose least
+    certified balanced gain is below 1e3), and constants ten orders above the rest of the
+    matrix made the interior point call the problem infeasible. ``sigma`` enters as ``s =
+    sigma m0`` (``m0`` the largest entry of ``M(0)``) with ``s >= min(delta, m0)``, so its
+    coefficient is of size 1; an upper bound ``s <= m0`` would keep ``sigma <= 1``, but such
+    a bound, ten orders above the other data, again made Clarabel claim infeasibility in its
+    first iteration, and the map back only needs ``sigma > 0``. eps (with disturbances)
+    enters as ``sigma eps``: ``0 <= eps_s <= sigma eps_found``. The gain bound
+    (``gain_bound``) is a condition on the ratio ``Ps^-1 Ys`` and holds for ``z`` as for
+    ``z / sigma``.
+    """
     import picos
 
     s, scaled = c.settings, c.scaled
@@ -993,28 +1016,69 @@ def _normalised_step(
     if s.form in ("printed", "dilated"):
         X, N = picos.RealVariable("X", (n, n)), picos.RealVariable("N", (n, p))
         values = forms.Values(P=P, gamma=float(v.gamma), eps=eps, X=X, N=N)
+        zero = forms.Values(
+            P=np.zeros((n, n)),
+            gamma=float(v.gamma),
+            eps=0.0,
+            X=np.zeros((n, n)),
+            N=np.zeros((n, p)),
+        )
         problem += X + X.T >> 2 * np.eye(n)  # sigma_min(X) >= 1: ||X^-T N|| <= ||N||
         problem += _norm_block(picos, bound, N, n, p)
     else:
         Y = picos.RealVariable("Y", (n, p))
         values = forms.Values(P=P, gamma=float(v.gamma), eps=eps, Y=Y, tau=tau)
+        zero = forms.Values(
+            P=np.zeros((n, n)),
+            gamma=float(v.gamma),
+            eps=0.0,
+            Y=np.zeros((n, p)),
+            tau=None if tau is None else 0.0,
+        )
         problem += P >> np.eye(n)  # ||P^-1 Y|| <= ||Y||
         problem += _norm_block(picos, bound, Y, n, p)
         if s.gain_bound is not None:
             _gain_bound(problem, scaled, P, Y, s.gain_bound)
-    matrix = forms.lmi(
-        s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau is not None
+    tau_free = tau is not None
+    matrix = forms.assemble(
+        forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau_free),
+        "picos",
     )
-    size = sum(rows for _, rows in matrix.rows)
+    constant = forms.assemble(
+        forms.lmi(s.form, scaled, zero, s.beta, s.lam, forms.numpy_mul, c.nonlinear, tau_free),
+        "numpy",
+    )
+    size = constant.shape[0]
+    m0 = float(np.abs(constant).max())
+    weight: Any = None
+    if m0 > 0:
+        weight = picos.RealVariable("sigma_m0")
+        matrix = matrix - constant + weight * (constant / m0)
+        problem += weight >= min(delta, m0)
     problem += P >> delta * np.eye(n)
-    problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
+    problem += matrix << -delta * np.eye(size)
     if k:
         problem += eps >= 0
-        problem += eps <= float(v.eps)
+        problem += eps <= (float(v.eps) / m0) * weight if weight is not None else float(v.eps)
     if tau is not None:
         problem += tau >= delta
     problem.minimize = bound
-    return (*_solved_step(c, problem, values, common), "picos", None)
+
+    def mapped_back(numbers: forms.Values) -> forms.Values:
+        sigma = 1.0 if weight is None else float(weight.value) / m0
+        if not (math.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"the weight of the constants sigma = {sigma:g} is not positive")
+
+        def unscaled(value: Any) -> Any:
+            return None if value is None else value / sigma
+
+        return replace(
+            numbers,
+            **{name: unscaled(getattr(numbers, name)) for name in ("P", "X", "N", "Y", "tau")},
+            eps=numbers.eps / sigma if k else numbers.eps,
+        )
+
+    return (*_solved_step(c, problem, values, common, mapped_back), "picos", None)
 
 
 def _fixed_p_step(
@@ -1132,12 +1196,21 @@ def _fixed_p_picos(
     return _solved_step(c, problem, values, common)
 
 
-def _solved_step(c: _Context, problem: Any, values: forms.Values, common: dict[str, Any]):
-    """Solve one least-norm problem: its checked design, its values and what happened."""
+def _solved_step(
+    c: _Context,
+    problem: Any,
+    values: forms.Values,
+    common: dict[str, Any],
+    mapped: Callable[[forms.Values], forms.Values] | None = None,
+):
+    """Solve one least-norm problem: its checked design, its values (through ``mapped``,
+    the map of the problem's variables to the LMI's, when there is one) and what happened."""
     outcome = _solve(problem, c.settings.solver)
     if not outcome.optimal:
         return None, None, f"not solved (solver status {outcome.problem_status}, not checked)"
     numbers = _numbers(values)
+    if mapped is not None:
+        numbers = mapped(numbers)
     return _checked(c, numbers, common), numbers, "solved"
 
 
