@@ -274,16 +274,62 @@ def sample_step(t: numpy.ndarray) -> float:
     return dt
 
 
+#: The most sweeps of :func:`balance` (a safeguard: it settles in a few).
+BALANCE_SWEEPS = 64
+
+
+def balance(a: numpy.ndarray) -> tuple[numpy.ndarray, numpy.ndarray]:
+    """``D^-1 a D`` and the diagonal ``d`` of ``D``, powers of two that bring each row's and
+    column's off-diagonal 1-norms within a factor 2 of each other (Parlett & Reinsch 1969, as
+    LAPACK's dgebal without permutations). The similarity is exact (powers of two), and the
+    balanced matrix of a plant in SI units (entries from 1e-4 to 3e10 in one A - L C) has a
+    norm of the size of its eigenvalues. The C runtime's ``balance`` is the same loop.
+    """
+    n = a.shape[0]
+    rows = numpy.array(a, dtype=float).tolist()
+    d = [1.0] * n
+    for _ in range(BALANCE_SWEEPS):
+        converged = True
+        for i in range(n):
+            c = r = 0.0
+            for j in range(n):
+                if j != i:
+                    c += abs(rows[j][i])
+                    r += abs(rows[i][j])
+            if c == 0.0 or r == 0.0:
+                continue
+            f, s = 1.0, c + r
+            while c < r / 2.0 and f < 1e150:
+                f *= 2.0
+                c *= 4.0
+            while c >= r * 2.0 and f > 1e-150:
+                f /= 2.0
+                c /= 4.0
+            if (c + r) / f < 0.95 * s:
+                converged = False
+                d[i] *= f
+                for j in range(n):
+                    rows[i][j] /= f
+                    rows[j][i] *= f
+        if converged:
+            break
+    return numpy.array(rows, dtype=float).reshape(n, n), numpy.array(d)
+
+
 def expm(a: numpy.ndarray) -> numpy.ndarray:
-    """The matrix exponential by scaling and squaring with a degree-13 Pade approximant.
+    """The matrix exponential by scaling and squaring with a degree-13 Pade approximant, of
+    the balanced matrix (:func:`balance`; ``exp(a) = D exp(D^-1 a D) D^-1``).
 
     Higham's 2005 algorithm with its fixed choice for the largest scaling (numpy only; the
-    tests compare it with scipy.linalg.expm).
+    tests compare it with scipy.linalg.expm). Its scaling follows the 1-norm, which on a
+    badly scaled matrix is far above the eigenvalues: 20 squarings instead of none, and
+    2e-4 of relative error, before the matrix is balanced.
     """
     a = numpy.asarray(a, dtype=float)
     n = a.shape[0]
     if n == 0:
         return numpy.zeros((0, 0))
+    a, d = balance(a)
     b = (
         64764752532480000.0,
         32382376266240000.0,
@@ -314,7 +360,7 @@ def expm(a: numpy.ndarray) -> numpy.ndarray:
     result = numpy.linalg.solve(v - u, v + u)
     for _ in range(squarings):
         result = result @ result
-    return result
+    return result * d[:, None] / d[None, :]
 
 
 def discretise(m: numpy.ndarray, dt: float) -> tuple[numpy.ndarray, numpy.ndarray, numpy.ndarray]:

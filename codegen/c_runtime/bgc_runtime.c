@@ -177,8 +177,45 @@ static int BGC_RT(solve)(size_t n, double *a, double *b)
     return 1;
 }
 
+/* a <- D^-1 a D for n x n row-major a, d the diagonal of D: powers of two that bring each
+   row's and column's off-diagonal 1-norms within a factor 2 of each other (Parlett & Reinsch
+   1969, as LAPACK's dgebal without permutations); an exact similarity. The same loop as
+   bgc.codegen.runtime.balance (at most 64 sweeps). */
+static void BGC_RT(balance)(size_t n, double *a, double *d)
+{
+    size_t i, j;
+    int sweep, converged = 0;
+    for (i = 0; i < n; ++i) d[i] = 1.0;
+    for (sweep = 0; sweep < 64 && !converged; ++sweep) {
+        converged = 1;
+        for (i = 0; i < n; ++i) {
+            double c = 0.0, r = 0.0, f = 1.0, s;
+            for (j = 0; j < n; ++j) {
+                if (j != i) {
+                    c += fabs(a[j * n + i]);
+                    r += fabs(a[i * n + j]);
+                }
+            }
+            if (c == 0.0 || r == 0.0) continue;
+            s = c + r;
+            while (c < r / 2.0 && f < 1e150) { f *= 2.0; c *= 4.0; }
+            while (c >= r * 2.0 && f > 1e-150) { f /= 2.0; c /= 4.0; }
+            if ((c + r) / f < 0.95 * s) {
+                converged = 0;
+                d[i] *= f;
+                for (j = 0; j < n; ++j) {
+                    a[i * n + j] /= f;
+                    a[j * n + i] *= f;
+                }
+            }
+        }
+    }
+}
+
 /* exp(a) for n x n row-major a (destroyed), by Pade 13 with scaling and squaring (Higham
-   2005, as bgc.codegen.runtime.expm); work holds 7 n x n matrices; 0 if a is not finite. */
+   2005) of the balanced matrix (balance: exp(a) = D exp(D^-1 a D) D^-1), as
+   bgc.codegen.runtime.expm; work holds 7 n x n matrices (D's diagonal is kept in v until
+   u is formed, then in a); 0 if a is not finite. */
 static int BGC_RT(expm)(size_t n, double *a, double *out, double *work)
 {
     static const double b[14] = {64764752532480000.0, 32382376266240000.0, 7771770303897600.0,
@@ -189,6 +226,9 @@ static int BGC_RT(expm)(size_t n, double *a, double *out, double *work)
     double norm = 0.0, scale;
     size_t i, j;
     int squarings = 0;
+    for (i = 0; i < n * n; ++i)
+        if (!isfinite(a[i])) return 0;
+    BGC_RT(balance)(n, a, v);
     for (j = 0; j < n; ++j) {
         double col = 0.0;
         for (i = 0; i < n; ++i) col += fabs(a[i * n + j]);
@@ -206,6 +246,7 @@ static int BGC_RT(expm)(size_t n, double *a, double *out, double *work)
     for (i = 0; i < n * n; ++i)
         t2[i] += b[7] * a6[i] + b[5] * a4[i] + b[3] * a2[i] + (i % (n + 1) == 0 ? b[1] : 0.0);
     BGC_RT(matmul)(n, a, t2, u);
+    for (i = 0; i < n; ++i) a[i] = v[i]; /* D's diagonal: a is free from here */
     for (i = 0; i < n * n; ++i) t1[i] = b[12] * a6[i] + b[10] * a4[i] + b[8] * a2[i];
     BGC_RT(matmul)(n, a6, t1, v);
     for (i = 0; i < n * n; ++i)
@@ -216,6 +257,8 @@ static int BGC_RT(expm)(size_t n, double *a, double *out, double *work)
         BGC_RT(matmul)(n, out, out, t1);
         for (i = 0; i < n * n; ++i) out[i] = t1[i];
     }
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j) out[i * n + j] = out[i * n + j] * a[i] / a[j];
     return 1;
 }
 
