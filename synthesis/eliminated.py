@@ -594,30 +594,47 @@ def _gain_columns(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return term.reshape(-1, m * m).T
 
 
+def row_scales(matrix: np.ndarray) -> np.ndarray:
+    """Powers of two ``d`` that make the congruence ``diag(d) M diag(d)`` of a symmetric
+    ``M`` equilibrated: ``d_i^2`` the inverse of row ``i``'s largest entry, rounded to a
+    power of two (a row of zeros keeps 1). A congruence changes no eigenvalue's sign, and
+    the powers of two change no digit."""
+    largest = np.abs(matrix).max(axis=1) if matrix.size else np.zeros(0)
+    largest = np.where((largest > 0) & np.isfinite(largest), largest, 1.0)
+    return np.ldexp(1.0, -np.rint(np.log2(largest) / 2).astype(int))
+
+
 def _without_constant_rows(
-    M0: np.ndarray, U: np.ndarray, V: np.ndarray, F_tau: np.ndarray, margin: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The LMI ``M0 + He(U Ls V) + tau F_tau <= -margin I`` with its constant rows (no
+    M0: np.ndarray, U: np.ndarray, V: np.ndarray, F_tau: np.ndarray, margins: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The LMI ``M0 + He(U Ls V) + tau F_tau <= -diag(margins)`` with its constant rows (no
     variable enters them: the ``p`` row of ``P P``'s Schur factor, psi's ``h`` row, ...)
     eliminated by the exact Schur complement: with ``M = [[A(x), B], [B^T, D]]``, ``B`` and
-    ``D`` constant and ``D + margin I < 0``, ``M <= -margin I`` exactly when ``A(x) - B (D +
-    margin I)^-1 B^T <= -margin I``. Unchanged when there is no such row or ``D + margin I``
-    is not negative definite (the LMI then has no solution, and the solver says so)."""
+    ``D`` constant and ``D + diag(m_D) < 0``, ``M <= -diag(m)`` exactly when ``A(x) - B (D +
+    diag(m_D))^-1 B^T <= -diag(m_A)``. Unchanged when there is no such row or ``D +
+    diag(m_D)`` is not negative definite (the LMI then has no solution, and the solver says
+    so). Returns the matrices and the margins of the rows kept."""
     variable = np.any(U != 0, axis=1) | np.any(V != 0, axis=0) | np.any(F_tau != 0, axis=1)
     if variable.all():
-        return M0, U, V, F_tau
+        return M0, U, V, F_tau, margins
     fixed = ~variable
-    D = M0[np.ix_(fixed, fixed)] + margin * np.eye(int(fixed.sum()))
+    D = M0[np.ix_(fixed, fixed)] + np.diag(margins[fixed])
     if not float(np.linalg.eigvalsh((D + D.T) / 2).max()) < 0:
-        return M0, U, V, F_tau
+        return M0, U, V, F_tau, margins
     B = M0[np.ix_(variable, fixed)]
     A = M0[np.ix_(variable, variable)] - B @ np.linalg.solve(D, B.T)
-    return (A + A.T) / 2, U[variable], V[:, variable], F_tau[np.ix_(variable, variable)]
+    return (
+        (A + A.T) / 2,
+        U[variable],
+        V[:, variable],
+        F_tau[np.ix_(variable, variable)],
+        margins[variable],
+    )
 
 
 def _primal_start(
     start: tuple[np.ndarray, float | None],
-    count: int,
+    columns: np.ndarray,
     n: int,
     p: int,
     gs: list[Any],
@@ -625,17 +642,20 @@ def _primal_start(
     kwargs: dict[str, Any],
 ) -> dict[str, Any] | None:
     """CVXOPT's ``primalstart`` (``x``, ``ss``, ``sl``) at the gain and tau of ``start``
-    with ``t`` a little above its norm; None unless every slack is positive definite."""
+    with ``t`` a little above its norm, in CVXOPT's variables ``x = z / columns``; None
+    unless every slack is positive definite."""
     import cvxopt
 
     gain, tau = start
-    x = np.zeros(count)
-    x[: n * p] = np.asarray(gain, dtype=float).ravel()
-    x[n * p] = 1.01 * float(np.linalg.norm(gain, 2)) + 1e-12
+    count = columns.size
+    z = np.zeros(count)
+    z[: n * p] = np.asarray(gain, dtype=float).ravel()
+    z[n * p] = 1.01 * float(np.linalg.norm(gain, 2)) + 1e-12 * columns[n * p]
     if count > n * p + 1:
         if tau is None:
             return None
-        x[-1] = tau
+        z[-1] = tau
+    x = z / columns
     slacks = []
     for g, h in zip(gs, hs, strict=True):
         size = h.size[0]
@@ -717,7 +737,14 @@ def least_norm_gain(
     M0, U, V = gain_map(s, P, scalars, X)
     tau_free = "tau" in s.scalars
     F_tau = s.coefficients[s.scalars.index("tau")] if tau_free else np.zeros_like(M0)
-    M0, U, V, F_tau = _without_constant_rows(M0, U, V, F_tau, margin)
+    # equilibrated by the congruence diag(d) (rows of the SI hydraulic cylinder's LMI
+    # differ by ten orders: CVXOPT then called the problem primal infeasible), the margin
+    # kept exactly: diag(d) M diag(d) <= -margin diag(d)^2
+    tau0 = start[1] if start is not None and start[1] is not None else tau_floor
+    d = row_scales(M0 + (1.0 if tau0 is None else float(tau0)) * F_tau)
+    M0, U, V, F_tau = d[:, None] * M0 * d[None, :], d[:, None] * U, V * d[None, :], F_tau
+    F_tau = d[:, None] * F_tau * d[None, :]
+    M0, U, V, F_tau, margins = _without_constant_rows(M0, U, V, F_tau, margin * d * d)
     m = M0.shape[0]
     count = n * p + 1 + int(tau_free)
     # the LMI block: columns (Ls, t, tau)
@@ -725,34 +752,49 @@ def least_norm_gain(
     lmi[:, : n * p] = _gain_columns(U, V)
     if tau_free:
         lmi[:, -1] = F_tau.reshape(-1, order="F")
+    # the variables scaled alike, z = columns * x with x CVXOPT's: each gain entry and tau by
+    # its column's largest coefficient (a power of two), t by the largest gain entry's scale
+    # (the norm block's coefficients then at most 1)
+    columns = np.ones(count)
+    largest = np.abs(lmi).max(axis=0)
+    columns[: n * p] = row_scales(np.diag(largest[: n * p])) ** 2
+    if tau_free:
+        columns[-1] = row_scales(np.diag(largest[-1:]))[0] ** 2
+    columns[n * p] = columns[: n * p].max() if n * p else 1.0
+    lmi = lmi * columns[None, :]
     scale = max(float(np.abs(M0).max()), float(np.abs(lmi).max()), np.finfo(float).tiny)
-    gs = [cvxopt.matrix(lmi / scale)]
-    hs = [cvxopt.matrix((-M0 - margin * np.eye(m)) / scale)]
-    # [[t I, Ls], [Ls^T, t I]] >= 0 as -(...) <= 0
+    blocks = [(lmi / scale, (-M0 - np.diag(margins)) / scale)]
+    # [[t I, Ls], [Ls^T, t I]] >= 0 as -(...) <= 0, divided by t's scale
     size = n + p
     norm = np.zeros((size, size, count))
     for i in range(n):
         for j in range(p):
             norm[i, n + j, i * p + j] = norm[n + j, i, i * p + j] = -1.0
     norm[np.arange(size), np.arange(size), n * p] = -1.0
-    gs.append(cvxopt.matrix(norm.reshape(size * size, count)))
-    hs.append(cvxopt.matrix(np.zeros((size, size))))
+    blocks.append(
+        (
+            norm.reshape(size * size, count) * columns[None, :] / columns[n * p],
+            np.zeros((size, size)),
+        )
+    )
     if gain_bound is not None:
         bound, wx, wy = gain_bound
         block = np.zeros((size * size, count))
         block[:, : n * p] = -_gain_columns(np.vstack([P, np.zeros((p, n))]), np.eye(p, size, n))
-        gs.append(cvxopt.matrix(block))
-        hs.append(cvxopt.matrix(bound * np.block([[wx, np.zeros((n, p))], [np.zeros((p, n)), wy]])))
+        limit = bound * np.block([[wx, np.zeros((n, p))], [np.zeros((p, n)), wy]])
+        blocks.append((block * columns[None, :], limit))
+    gs = [cvxopt.matrix(g) for g, _ in blocks]
+    hs = [cvxopt.matrix(h) for _, h in blocks]
     kwargs: dict[str, Any] = {}
     if tau_free:
         gl = np.zeros((1, count))
         gl[0, -1] = -1.0
         floor = 0.0 if tau_floor is None else tau_floor
-        kwargs = {"Gl": cvxopt.matrix(gl), "hl": cvxopt.matrix(np.array([-floor]))}
+        kwargs = {"Gl": cvxopt.matrix(gl), "hl": cvxopt.matrix(np.array([-floor / columns[-1]]))}
     c = np.zeros(count)
     c[n * p] = 1.0
     if start is not None:
-        primal = _primal_start(start, count, n, p, gs, hs, kwargs)
+        primal = _primal_start(start, columns, n, p, gs, hs, kwargs)
         if primal is not None:
             kwargs = {**kwargs, "primalstart": primal}
     began = time.perf_counter()
@@ -763,7 +805,7 @@ def least_norm_gain(
     iterations = int(result.get("iterations", 0))
     if result["status"] not in ("optimal", "unknown") or result["x"] is None:
         return GainStep(result["status"], None, seconds=seconds, iterations=iterations)
-    z = np.array(result["x"]).ravel()
+    z = np.array(result["x"]).ravel() * columns
     return GainStep(
         result["status"],
         z[: n * p].reshape(n, p),

@@ -1140,7 +1140,7 @@ def _fixed_p_cvxopt(
         structure,
         P,
         scalars,
-        min(delta, -reached / 2),
+        _fixed_p_margin(delta, reached, M0),
         X,
         min(delta, float(v.tau)) if tau_free else None,
         bound,
@@ -1160,40 +1160,109 @@ def _fixed_p_cvxopt(
 def _fixed_p_picos(
     c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
 ):
+    """The fixed-P step posed in picos on :func:`bgc.synthesis.lmi.lmi`'s matrix ``M(Ls,
+    tau)``, equilibrated and scaled as the dense step is
+    (:func:`bgc.synthesis.eliminated.least_norm_gain`): ``diag(d) M diag(d) <= -margin
+    diag(d)^2`` with ``d`` from ``M(0, tau_found)``
+    (:func:`bgc.synthesis.eliminated.row_scales`), each gain entry and tau a power of two
+    times its variable so that its largest coefficient there is about 1; the margin is
+    :func:`_fixed_p_margin`'s."""
     import picos
+
+    from .eliminated import row_scales
 
     s, scaled = c.settings, c.scaled
     n, p = scaled.n, scaled.outputs
-    ls = picos.RealVariable("Ls", (n, p))
-    t = picos.RealVariable("t")
     P = np.asarray(v.P, dtype=float)
-    tau = picos.RealVariable("tau") if v.tau is not None else None
-    if s.form in ("printed", "dilated"):
-        X = np.asarray(v.X, dtype=float)
-        values = forms.Values(
-            P=P, gamma=float(v.gamma), eps=float(v.eps), X=X, N=forms.picos_mul(X.T, ls)
+    dilated = s.form in ("printed", "dilated")
+    X = np.asarray(v.X, dtype=float) if dilated else None
+    tau_found = None if v.tau is None else float(v.tau)
+    tau_free = tau_found is not None
+
+    def numeric(gain: np.ndarray, tau: float | None) -> np.ndarray:
+        values = (
+            forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X, N=X.T @ gain)
+            if X is not None
+            else forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), Y=P @ gain, tau=tau)
         )
-    else:
-        values = forms.Values(
+        matrix = forms.lmi(
+            s.form, scaled, values, s.beta, s.lam, forms.numpy_mul, c.nonlinear, tau_free
+        )
+        return forms.assemble(matrix, "numpy")
+
+    base = numeric(np.zeros((n, p)), tau_found)
+    d = row_scales(base)
+    equilibrated = d[:, None] * base * d[None, :]
+
+    def largest(other: np.ndarray) -> float:
+        return float(np.abs(d[:, None] * other * d[None, :] - equilibrated).max())
+
+    entries = np.ones((n, p))
+    for i in range(n):
+        for j in range(p):
+            unit = np.zeros((n, p))
+            unit[i, j] = 1.0
+            entries[i, j] = largest(numeric(unit, tau_found))
+    gain_scale = row_scales(np.diag(entries.ravel())).reshape(n, p) ** 2
+    t_scale = float(gain_scale.max()) if gain_scale.size else 1.0
+    z = picos.RealVariable("Ls", (n, p))
+    ls = picos.Constant(gain_scale) ^ z
+    tau: Any = None
+    if tau_free:
+        assert tau_found is not None
+        tau_scale = row_scales(np.array([[largest(numeric(np.zeros((n, p)), tau_found + 1))]]))
+        tau = float(tau_scale[0] ** 2) * picos.RealVariable("tau")
+    t = picos.RealVariable("t")
+    values = (
+        forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X, N=forms.picos_mul(X.T, ls))
+        if X is not None
+        else forms.Values(
             P=P, gamma=float(v.gamma), eps=float(v.eps), Y=forms.picos_mul(P, ls), tau=tau
         )
-    matrix = forms.lmi(
-        s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau is not None
     )
-    size = sum(rows for _, rows in matrix.rows)
-    # the found gain is strictly feasible at the margin its matrix reaches (the solver may
-    # have stopped short of delta, relative to the matrix's scale): never ask for more
+    matrix = forms.assemble(
+        forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau_free),
+        "picos",
+    )
     assert found.lmi_max_eigenvalue is not None
-    margin = min(delta, -found.lmi_max_eigenvalue / 2)
+    margin = _fixed_p_margin(delta, found.lmi_max_eigenvalue, base)
     problem = picos.Problem()
-    problem += forms.assemble(matrix, "picos") << -margin * np.eye(size)
-    problem += _norm_block(picos, t, ls, n, p)
+    problem += forms.picos_mul(forms.picos_mul(np.diag(d), matrix), np.diag(d)) << np.diag(
+        -margin * d * d
+    )
+    # ||Ls|| <= t_scale t
+    problem += _norm_block(picos, t, picos.Constant(gain_scale / t_scale) ^ z, n, p)
     if tau is not None:
-        problem += tau >= min(delta, float(v.tau))
+        assert tau_found is not None
+        problem += tau >= min(delta, tau_found)
     if s.gain_bound is not None:
         _gain_bound(problem, scaled, P, values.Y, s.gain_bound)
     problem.minimize = t
-    return _solved_step(c, problem, values, common)
+    numbers = forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X)
+
+    def mapped(_: forms.Values) -> forms.Values:
+        gain = gain_scale * np.array(z.value, dtype=float).reshape(n, p)
+        if X is not None:
+            return replace(numbers, N=X.T @ gain)
+        return replace(numbers, Y=P @ gain, tau=None if tau is None else float(tau.value))
+
+    return _solved_step(c, problem, numbers, common, mapped)
+
+
+#: The fixed-P step's margin, relative to the largest entry of its matrix at zero gain: the
+#: matrix at the least-norm gain is a difference of terms of that size, so its largest
+#: eigenvalue is known to about 1e-16 of it, and a margin of delta alone may be below that
+#: (the SI hydraulic cylinder's LMI has entries of 1e10 at P = I, 1e21 after the normalised
+#: step).
+MARGIN_RTOL = 1e-12
+
+
+def _fixed_p_margin(delta: float, reached: float, matrix: np.ndarray) -> float:
+    """The margin of the fixed-P step: ``delta``, or :data:`MARGIN_RTOL` of the largest entry
+    of ``matrix`` when that is more, and at most half the margin ``-reached`` the found
+    gain reaches (which stays inside)."""
+    scale = float(np.abs(matrix).max()) if matrix.size else 0.0
+    return min(max(delta, MARGIN_RTOL * scale), -reached / 2)
 
 
 def _solved_step(
