@@ -12,13 +12,16 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
+import mpmath
 import numpy as np
 import pytest
 import scipy.linalg
 
 from bgc.bondgraph.errors import ModelError
-from bgc.codegen import load_python
+from bgc.codegen import load_python, runtime
 from bgc.codegen.c_loader import load_c
 from bgc.synthesis import observer as obs
 from bgc.synthesis.lmi import PlantData
@@ -286,6 +289,117 @@ def test_hydraulic_plant_in_si_units_certifies_and_warns_about_sampling():
     )
 
 
+#: The SI hydraulic cylinder's parameters (models/hydraulic_cylinder.yaml).
+M_MASS, C_H, K_SPRING, F_C = 5.0, 6.7e-14, 1.0e4, 50.0
+
+
+def _hand_certificate(gamma: float, beta: float) -> SimpleNamespace:
+    """A certifying observer of the SI hydraulic cylinder written by hand (user's units).
+
+    With ``P = s diag(m / C_h, 1, k m)`` the couplings of ``P A`` are skew (``p1 A/m = p2
+    A/C_h``, ``p2 k = p3 / m``), so with a diagonal ``L = diag(l1, l2, l3)`` the structured
+    LMI is diagonal: row 1 ``2 p1 (-1/(C_h R_l) - l1/C_h + beta) + 1/C_h^2``, row 2 ``2
+    p2 (beta - (b + l2)/m) + 1/m^2 + p2^2 F_c^2 / tau + tau gamma^2`` (least at ``tau = s F_c
+    / gamma``: ``s (2 (beta - (b + l2)/m) + 2 F_c gamma) + 1/m^2``, negative for ``l2 >
+    m (F_c gamma + beta) - b``, 4855 at gamma = 20.2), row 3 ``2 p3 (beta - l3) + 1``. With
+    ``s = 1e12`` the constants ``1/C_h^2``, ``1/m^2`` and 1 are beaten by P alone: ``l1 =
+    0``, ``l2 = 5000``, ``l3 = 1.5``."""
+    s = 1e12
+    return SimpleNamespace(
+        L=np.diag([0.0, 5000.0, 1.5]),
+        variables={
+            "P": s * np.diag([M_MASS / C_H, 1.0, K_SPRING * M_MASS]),
+            "tau": s * F_C / gamma,
+        },
+        settings=SimpleNamespace(beta=beta),
+        gamma=gamma,
+        mu=None,
+    )
+
+
+def test_hydraulic_least_norm_gain_is_below_a_certificate_by_hand():
+    """The solve's gain on this plant (no disturbances: a feasibility problem) was 6.2e10 in
+    balanced coordinates, observer modes of -4.9e10 rad/s, max|eig| dt = 4.9e6; the
+    least-norm step gives a gain no larger than a certifying gain written by hand, which the
+    LMI (by hand, checked by equilibrated Cholesky) and the error flow confirm, and the
+    sampled detector's figure is below the warning limit."""
+    result = observer_stage(compile_text(HYDRAULIC))
+    found, data = result.design, result.setup.data
+    assert found is not None and found.status == CERTIFIED, found.reason
+    hand = _hand_certificate(found.gamma, found.settings.beta)
+    assert negative_definite_by_equilibration(lmi_38(data, hand, structured=True))
+    assert negative_definite_by_equilibration(lmi_38(data, found, structured=True))
+    assert error_decays(data, found)
+    to_balanced = found.scaling.gain_to_balanced
+    norm = float(np.linalg.norm(to_balanced(found.L), 2))
+    assert norm <= float(np.linalg.norm(to_balanced(hand.L), 2))
+    assert found.least_norm["balanced_norm"] == pytest.approx(norm)
+    assert found.least_norm["steps"]["normalised"] == "applied"
+    fastest = float(np.abs(np.linalg.eigvals(data.A - found.L @ data.C)).max())
+    assert fastest * 1e-4 < obs.SAMPLED_LIMIT
+    assert not any("max|eig(A - L C)| * dt" in w for w in result.warnings)
+
+
+def _solve_point(monkeypatch):
+    """The least-norm step's arguments on the SI hydraulic cylinder (context, the solve's
+    design, its balanced values, delta): the step itself is not run."""
+    seen: dict[str, Any] = {}
+
+    def capture(c, found, v, delta):
+        seen.update(c=c, found=found, v=v, delta=delta)
+        return found
+
+    monkeypatch.setattr(obs, "_least_norm", capture)
+    observer_stage(compile_text(HYDRAULIC))
+    monkeypatch.undo()
+    return seen["c"], seen["found"], seen["v"], seen["delta"]
+
+
+@pytest.mark.parametrize("route", ["cvxopt", "picos"])
+def test_fixed_p_step_at_the_solves_p_reaches_its_bound_by_hand(monkeypatch, route):
+    """At the solve's P (diagonal), the LMI's entry (1, 1) in the user's units, ``2 P11 (A11
+    - L11 C11 + beta) + C11^2 < 0`` (G and H do not reach the chamber's state), bounds
+    ``L11`` from below, and so ``||Ls|| >= |Ls11|``; the other entries can stay small (rows
+    2 and 3 need about 1e3), so the least norm is that bound to a fraction of 1e-3. Both
+    fixed-P routes reported this problem infeasible (an LMI whose rows differ by ten
+    orders)."""
+    c, found, v, delta = _solve_point(monkeypatch)
+    data = c.plant
+    P = found.variables["P"]
+    assert np.count_nonzero(P - np.diag(np.diag(P))) == 0
+    beta, a11, c11 = found.settings.beta, data.A[0, 0], data.C[0, 0]
+    least_l11 = (P[0, 0] * (a11 + beta) + c11**2 / 2) / (P[0, 0] * c11)
+    to_balanced = found.scaling.gain_to_balanced
+    least = float(to_balanced(np.diag([least_l11, 0.0, 0.0]))[0, 0])
+    common = dict(
+        lipschitz=found.lipschitz,
+        unobservable=found.unobservable,
+        solver=found.solver,
+        solve_seconds=found.solve_seconds,
+        scaling=found.scaling,
+    )
+    step = obs._fixed_p_cvxopt if route == "cvxopt" else obs._fixed_p_picos
+    ours, _, said = step(c, found, v, delta, common)
+    assert ours is not None and ours.certified, said
+    assert negative_definite_by_equilibration(lmi_38(data, ours, structured=True))
+    norm = float(np.linalg.norm(to_balanced(ours.L), 2))
+    assert least <= norm <= least * (1 + 1e-3)
+    assert norm < float(np.linalg.norm(to_balanced(found.L), 2)) / 8
+
+
+def test_runtime_expm_of_an_si_observer_matches_mpmath():
+    """exp((A - L C) dt) of the SI hydraulic cylinder with the hand-written gain (entries
+    from 4e-4 to 3e10, dt = 1e-4): the runtimes' Pade scheme scaled by the 1-norm took 20
+    squarings and lost 2e-4 of relative accuracy; against mpmath at 40 digits."""
+    data = observer_setup(compile_text(HYDRAULIC)).data
+    hand = _hand_certificate(20.0, 1.0)
+    a = (data.A - hand.L @ data.C) * 1e-4
+    with mpmath.workdps(40):
+        reference = np.array(mpmath.expm(mpmath.matrix(a.tolist())).tolist(), dtype=float)
+    ours = runtime.expm(a)
+    assert np.all(np.abs(ours - reference) <= 1e-12 * np.abs(reference) + 1e-300)
+
+
 def test_sampling_warning_reaches_the_compile_warnings(tmp_path: Path):
     text = rc(observer="form: direct, least_norm: false") + "detection: {dt: 0.01}\n"
     compiled = document(compile_cli(tmp_path, text))
@@ -333,19 +447,13 @@ def test_least_norm_must_be_a_boolean():
         compile_text(rc(observer="least_norm: 3"))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: the least-norm step does not lower this plant's "
-    "gain (4e11 in balanced coordinates, an observer mode of -3.4e11 rad/s), and "
-    "exp((A - L C) dt) of that size differs between the two runtimes' Pade "
-    "schemes by 6e-7 of e",
-)
 @needs_cc
 def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
-    """The SI plant whose gain is large (outputs from 1 to 1.5e13 in size): the C and Python
-    detectors, each computing Phi and Gamma itself, give the same output errors and EARRs to
-    1e-9 of their size over a run that excites every state (the agreement was 6e-8 at gains
-    of 1e12 before the plant was balanced)."""
+    """The SI plant (outputs from 1 to 1.5e13 in size, A - L C with entries from 4e-4 to
+    3e10): the C and Python detectors, each computing Phi and Gamma itself, give the same
+    output errors and EARRs to 1e-9 of their size over a run that excites every state. (With
+    the solve's gain of 6e10 and, at the least-norm gain, with exponentials scaled by the
+    unbalanced 1-norm, the two differed by 1e-4 of e.)"""
     out = compile_cli(tmp_path, HYDRAULIC)
     name = "hydraulic_cylinder"
 
