@@ -688,10 +688,16 @@ def least_norm_gain(
 
     Minimise ``t`` over ``z = (Ls, t[, tau])`` (``n p + 1`` or ``n p + 2`` variables) subject
     to ``M0 + He(U Ls V) + tau F_tau <= -margin I`` (:func:`gain_map`) and ``[[t I, Ls],
-    [Ls^T, t I]] >= 0``, ``tau >= tau_floor`` when the structure has a free tau. The rows no
-    variable enters are first taken out by their exact Schur complement
-    (:func:`_without_constant_rows`), and the LMI block is divided by its largest coefficient
-    (a positive factor changes no solution; the margin is divided alike).
+    [Ls^T, t I]] >= 0``, ``tau >= tau_floor`` when the structure has a free tau. The LMI
+    is first equilibrated by the congruence ``diag(d)`` (:func:`row_scales` of ``M0 + tau0
+    F_tau``, ``tau0`` the start's tau or ``tau_floor``), which keeps the inequality exactly
+    as ``diag(d) M diag(d) <= -margin diag(d)^2`` (rows ten orders apart, as the SI hydraulic
+    cylinder's at P = I, made CVXOPT call the problem primal infeasible); each gain entry and
+    tau is a power of two times CVXOPT's variable, so that its largest coefficient there is
+    about 1, and ``t`` is scaled as the largest gain entry. The rows no variable enters are
+    then taken out by their exact Schur complement (:func:`_without_constant_rows`), and the
+    LMI block is divided by its largest coefficient (a positive factor changes no solution;
+    the margin is divided alike).
 
     Parameters
     ----------

@@ -908,17 +908,21 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
        dilated forms), gamma fixed, ``eps <= `` the eps found, minimise ``k`` with ``||Ys||
        <= k`` (``||Ns|| <= k``), which bounds ``||Ls|| = ||Ps^-1 Ys|| <= k``. The LMI has
        constant terms (``Cs^T Ty^2 Cs``) that a small P must beat with a large gain; this step
-       lets P grow instead.
+       weights them by a free ``sigma > 0`` and maps its answer back to ``z / sigma``
+       (:func:`_normalised_step`), which lets P grow instead.
     2. *fixed P*: P (and X), gamma and eps fixed at the best values so far, the gain ``Ls``
-       free (``Ys = Ps Ls``, ``Ns = Xs^T Ls``; tau free), minimise ``t`` with ``||Ls|| <= t``.
+       free (``Ys = Ps Ls``, ``Ns = Xs^T Ls``; tau free), minimise ``t`` with ``||Ls|| <= t``,
+       the LMI equilibrated and the variables scaled (:func:`_fixed_p_picos`,
+       :func:`bgc.synthesis.eliminated.least_norm_gain`).
 
-    Both keep the LMI ``<= -delta I`` with the delta of the solve (the fixed-P step with at
-    most half the margin the found matrix reaches, so that the found gain is inside). The
-    normalised step runs for feasibility problems (no disturbances) and the ``paper``
-    objective; at min-mu's optimum with disturbances P is pinned by eps, and the step, as
-    large as the solve, gained nothing measurable (benchmarks/observer_least_norm.py). The
-    fixed-P step is a small dense SDP solved by CVXOPT directly, picos its fallback
-    (:func:`_fixed_p_step`).
+    The normalised step keeps the LMI ``<= -delta I`` with the delta of the solve (``<=
+    -delta / sigma I`` once mapped back), the fixed-P step the margin of
+    :func:`_fixed_p_margin` (relative to its matrix's size, at most half the margin the found
+    matrix reaches, so that the found gain is inside). The normalised step runs for
+    feasibility problems (no disturbances) and the ``paper`` objective; at min-mu's optimum
+    with disturbances P is pinned by eps, and the step, as large as the solve, gained nothing
+    measurable (benchmarks/observer_least_norm.py). The fixed-P step is a small dense SDP
+    solved by CVXOPT directly, picos its fallback (:func:`_fixed_p_step`).
     """
     began = time.perf_counter()
     s = c.settings
@@ -1111,7 +1115,8 @@ def _fixed_p_cvxopt(
     full LMI ``M0 + He(U Ls V) (+ tau F_tau) <= -margin I`` is affine in the gain ``Ls``
     (:func:`bgc.synthesis.eliminated.gain_map`), a dense SDP in ``n p + 1`` (``+ tau``)
     variables solved by CVXOPT directly (:func:`bgc.synthesis.eliminated.least_norm_gain`).
-    The margin is at most half the one the found gain reaches on that matrix."""
+    The margin is :func:`_fixed_p_margin`'s: relative to ``M0``'s size, at most half the
+    one the found gain reaches on that matrix."""
     from . import eliminated
 
     s, scaled = c.settings, c.scaled
