@@ -284,6 +284,22 @@ def balance(a: numpy.ndarray) -> tuple[numpy.ndarray, numpy.ndarray]:
     LAPACK's dgebal without permutations). The similarity is exact (powers of two), and the
     balanced matrix of a plant in SI units (entries from 1e-4 to 3e10 in one A - L C) has a
     norm of the size of its eigenvalues. The C runtime's ``balance`` is the same loop.
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+        A square matrix.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        The balanced matrix and ``d``.
+
+    Examples
+    --------
+    >>> b, d = balance(numpy.array([[-1.0, 1e6], [1e-6, -2.0]]))
+    >>> b.tolist(), d.tolist()
+    ([[-1.0, 0.95367431640625], [1.048576, -2.0]], [1048576.0, 1.0])
     """
     n = a.shape[0]
     rows = numpy.array(a, dtype=float).tolist()

@@ -598,7 +598,23 @@ def row_scales(matrix: np.ndarray) -> np.ndarray:
     """Powers of two ``d`` that make the congruence ``diag(d) M diag(d)`` of a symmetric
     ``M`` equilibrated: ``d_i^2`` the inverse of row ``i``'s largest entry, rounded to a
     power of two (a row of zeros keeps 1). A congruence changes no eigenvalue's sign, and
-    the powers of two change no digit."""
+    the powers of two change no digit.
+
+    Parameters
+    ----------
+    matrix : numpy.ndarray
+        The symmetric matrix (square).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``d``, one power of two per row.
+
+    Examples
+    --------
+    >>> row_scales(np.array([[1.2e10, 3.0], [3.0, 2.0]])).tolist()
+    [7.62939453125e-06, 0.5]
+    """
     largest = np.abs(matrix).max(axis=1) if matrix.size else np.zeros(0)
     largest = np.where((largest > 0) & np.isfinite(largest), largest, 1.0)
     return np.ldexp(1.0, -np.rint(np.log2(largest) / 2).astype(int))
