@@ -135,9 +135,10 @@ def _feasibility_row(n: int, form: str, base: Settings, seed: int) -> list[Cell]
     began = time.perf_counter()
     alone = observer._fixed_p_step(c, found, v, delta, common)[0]
     middle = time.perf_counter()
-    after = observer._least_norm(c, found, v, delta)  # the chain: normalised, then fixed P
+    # the chain: normalised, then fixed P (also from the solve's P when normalised applied)
+    after = observer._least_norm(c, found, v, delta)
     end = time.perf_counter()
-    assert set(after.least_norm["steps"]) == {"normalised", "fixed_p"}
+    assert {"normalised", "fixed_p"} <= set(after.least_norm["steps"])
     return [
         n,
         form,

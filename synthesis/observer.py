@@ -945,26 +945,32 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     )
     routes: dict[str, str] = {}
     for name, step in chain:
-        try:
-            candidate, values, said, routes[name], earlier = step(
-                c, best, best_values, delta, common
+        starts = [(name, best, best_values)]
+        if name == "fixed_p" and best is not found:
+            # from the normalised step's P and from the solve's: neither P is better for
+            # every plant (the dilated form at n = 20, benchmarks/observer_least_norm.py)
+            starts.append(("fixed_p_solve", found, v))
+        for key, start, start_values in starts:
+            try:
+                candidate, values, said, routes[key], earlier = step(
+                    c, start, start_values, delta, common
+                )
+            except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
+                candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
+                routes[key], earlier = "picos", None
+            if candidate is not None and candidate.L is not None and candidate.certified:
+                if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
+                    c.scaling.gain_to_balanced(best.L)  # type: ignore[arg-type]
+                ):
+                    best, best_values = candidate, values
+                    said = "applied"
+                else:
+                    said = "certified, not smaller"
+            elif candidate is not None:
+                said = f"does not certify ({candidate.status}: {candidate.reason})"
+            steps[key] = (
+                said if earlier is None else f"{said}; the dense CVXOPT step before: {earlier}"
             )
-        except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
-            candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
-            routes[name], earlier = "picos", None
-        if candidate is not None and candidate.L is not None and candidate.certified:
-            if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
-                c.scaling.gain_to_balanced(best.L)  # type: ignore[arg-type]
-            ):
-                best, best_values = candidate, values
-                said = "applied"
-            else:
-                said = "certified, not smaller"
-        elif candidate is not None:
-            said = f"does not certify ({candidate.status}: {candidate.reason})"
-        steps[name] = (
-            said if earlier is None else f"{said}; the dense CVXOPT step before: {earlier}"
-        )
     assert best.L is not None
     record = {
         "applied": best is not found,
