@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -909,17 +910,21 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
        dilated forms), gamma fixed, ``eps <= `` the eps found, minimise ``k`` with ``||Ys||
        <= k`` (``||Ns|| <= k``), which bounds ``||Ls|| = ||Ps^-1 Ys|| <= k``. The LMI has
        constant terms (``Cs^T Ty^2 Cs``) that a small P must beat with a large gain; this step
-       lets P grow instead.
+       weights them by a free ``sigma > 0`` and maps its answer back to ``z / sigma``
+       (:func:`_normalised_step`), which lets P grow instead.
     2. *fixed P*: P (and X), gamma and eps fixed at the best values so far, the gain ``Ls``
-       free (``Ys = Ps Ls``, ``Ns = Xs^T Ls``; tau free), minimise ``t`` with ``||Ls|| <= t``.
+       free (``Ys = Ps Ls``, ``Ns = Xs^T Ls``; tau free), minimise ``t`` with ``||Ls|| <= t``,
+       the LMI equilibrated and the variables scaled (:func:`_fixed_p_picos`,
+       :func:`bgc.synthesis.eliminated.least_norm_gain`).
 
-    Both keep the LMI ``<= -delta I`` with the delta of the solve (the fixed-P step with at
-    most half the margin the found matrix reaches, so that the found gain is inside). The
-    normalised step runs for feasibility problems (no disturbances) and the ``paper``
-    objective; at min-mu's optimum with disturbances P is pinned by eps, and the step, as
-    large as the solve, gained nothing measurable (benchmarks/observer_least_norm.py). The
-    fixed-P step is a small dense SDP solved by CVXOPT directly, picos its fallback
-    (:func:`_fixed_p_step`).
+    The normalised step keeps the LMI ``<= -delta I`` with the delta of the solve (``<=
+    -delta / sigma I`` once mapped back), the fixed-P step the margin of
+    :func:`_fixed_p_margin` (relative to its matrix's size, at most half the margin the found
+    matrix reaches, so that the found gain is inside). The normalised step runs for
+    feasibility problems (no disturbances) and the ``paper`` objective; at min-mu's optimum
+    with disturbances P is pinned by eps, and the step, as large as the solve, gained nothing
+    measurable (benchmarks/observer_least_norm.py). The fixed-P step is a small dense SDP
+    solved by CVXOPT directly, picos its fallback (:func:`_fixed_p_step`).
     """
     began = time.perf_counter()
     s = c.settings
@@ -942,26 +947,32 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     )
     routes: dict[str, str] = {}
     for name, step in chain:
-        try:
-            candidate, values, said, routes[name], earlier = step(
-                c, best, best_values, delta, common
+        starts = [(name, best, best_values)]
+        if name == "fixed_p" and best is not found:
+            # from the normalised step's P and from the solve's: neither P is better for
+            # every plant (the dilated form at n = 20, benchmarks/observer_least_norm.py)
+            starts.append(("fixed_p_solve", found, v))
+        for key, start, start_values in starts:
+            try:
+                candidate, values, said, routes[key], earlier = step(
+                    c, start, start_values, delta, common
+                )
+            except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
+                candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
+                routes[key], earlier = "picos", None
+            if candidate is not None and candidate.L is not None and candidate.certified:
+                if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
+                    c.scaling.gain_to_balanced(best.L)  # type: ignore[arg-type]
+                ):
+                    best, best_values = candidate, values
+                    said = "applied"
+                else:
+                    said = "certified, not smaller"
+            elif candidate is not None:
+                said = f"does not certify ({candidate.status}: {candidate.reason})"
+            steps[key] = (
+                said if earlier is None else f"{said}; the dense CVXOPT step before: {earlier}"
             )
-        except (TypeError, ValueError, AttributeError, np.linalg.LinAlgError) as exc:
-            candidate, values, said = None, None, f"failed ({type(exc).__name__}: {exc})"
-            routes[name], earlier = "picos", None
-        if candidate is not None and candidate.L is not None and candidate.certified:
-            if _norm(c.scaling.gain_to_balanced(candidate.L)) < _norm(
-                c.scaling.gain_to_balanced(best.L)  # type: ignore[arg-type]
-            ):
-                best, best_values = candidate, values
-                said = "applied"
-            else:
-                said = "certified, not smaller"
-        elif candidate is not None:
-            said = f"does not certify ({candidate.status}: {candidate.reason})"
-        steps[name] = (
-            said if earlier is None else f"{said}; the dense CVXOPT step before: {earlier}"
-        )
     assert best.L is not None
     record = {
         "applied": best is not found,
@@ -983,6 +994,28 @@ def _norm_block(picos: Any, t: Any, gain: Any, n: int, p: int) -> Any:
 def _normalised_step(
     c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
 ):
+    """The normalised step: P free with ``Ps >= I`` (``Xs + Xs^T >= 2 I``), minimise ``k``
+    with ``||Ys|| <= k`` (``||Ns|| <= k``), the LMI's constant terms weighted by a free
+    ``sigma > 0``.
+
+    Every term of the LMI at fixed gamma is linear in the decision values ``z = (P, Y | X, N,
+    eps, tau)`` but the constants ``M(0)`` (``Cs^T Ty^2 Cs``, ``D2s^T Ty^2 D2s``, a fixed
+    gamma's ``gamma^2 Tx^2``, the ``-I`` of the Schur rows): ``M(z) = M_z(z) + M(0)``. So
+    ``sigma M(z / sigma) = M_z(z) + sigma M(0)``, an LMI in ``(z, sigma)``, and a solution
+    ``z`` maps back to ``z / sigma`` with the same gain ``Ls = Ps^-1 Ys`` (``Xs^-T Ns``) and
+    ``M(z / sigma) <= -delta / sigma I``. Without ``sigma`` (``sigma = 1``) the constants pin
+    the scale of P: ``He(Ys Cs) >= Cs^T Ty^2 Cs`` asks ``||Ys||`` of the size of the
+    largest output weight whatever P is (7e9 on the SI hydraulic cylinder, whose least
+    certified balanced gain is below 1e3), and constants ten orders above the rest of the
+    matrix made the interior point call the problem infeasible. ``sigma`` enters as ``s =
+    sigma m0`` (``m0`` the largest entry of ``M(0)``) with ``s >= min(delta, m0)``, so its
+    coefficient is of size 1; an upper bound ``s <= m0`` would keep ``sigma <= 1``, but such
+    a bound, ten orders above the other data, again made Clarabel claim infeasibility in its
+    first iteration, and the map back only needs ``sigma > 0``. eps (with disturbances)
+    enters as ``sigma eps``: ``0 <= eps_s <= sigma eps_found``. The gain bound
+    (``gain_bound``) is a condition on the ratio ``Ps^-1 Ys`` and holds for ``z`` as for
+    ``z / sigma``.
+    """
     import picos
 
     s, scaled = c.settings, c.scaled
@@ -995,28 +1028,69 @@ def _normalised_step(
     if s.form in ("printed", "dilated"):
         X, N = picos.RealVariable("X", (n, n)), picos.RealVariable("N", (n, p))
         values = forms.Values(P=P, gamma=float(v.gamma), eps=eps, X=X, N=N)
+        zero = forms.Values(
+            P=np.zeros((n, n)),
+            gamma=float(v.gamma),
+            eps=0.0,
+            X=np.zeros((n, n)),
+            N=np.zeros((n, p)),
+        )
         problem += X + X.T >> 2 * np.eye(n)  # sigma_min(X) >= 1: ||X^-T N|| <= ||N||
         problem += _norm_block(picos, bound, N, n, p)
     else:
         Y = picos.RealVariable("Y", (n, p))
         values = forms.Values(P=P, gamma=float(v.gamma), eps=eps, Y=Y, tau=tau)
+        zero = forms.Values(
+            P=np.zeros((n, n)),
+            gamma=float(v.gamma),
+            eps=0.0,
+            Y=np.zeros((n, p)),
+            tau=None if tau is None else 0.0,
+        )
         problem += P >> np.eye(n)  # ||P^-1 Y|| <= ||Y||
         problem += _norm_block(picos, bound, Y, n, p)
         if s.gain_bound is not None:
             _gain_bound(problem, scaled, P, Y, s.gain_bound)
-    matrix = forms.lmi(
-        s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau is not None
+    tau_free = tau is not None
+    matrix = forms.assemble(
+        forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau_free),
+        "picos",
     )
-    size = sum(rows for _, rows in matrix.rows)
+    constant = forms.assemble(
+        forms.lmi(s.form, scaled, zero, s.beta, s.lam, forms.numpy_mul, c.nonlinear, tau_free),
+        "numpy",
+    )
+    size = constant.shape[0]
+    m0 = float(np.abs(constant).max())
+    weight: Any = None
+    if m0 > 0:
+        weight = picos.RealVariable("sigma_m0")
+        matrix = matrix - constant + weight * (constant / m0)
+        problem += weight >= min(delta, m0)
     problem += P >> delta * np.eye(n)
-    problem += forms.assemble(matrix, "picos") << -delta * np.eye(size)
+    problem += matrix << -delta * np.eye(size)
     if k:
         problem += eps >= 0
-        problem += eps <= float(v.eps)
+        problem += eps <= (float(v.eps) / m0) * weight if weight is not None else float(v.eps)
     if tau is not None:
         problem += tau >= delta
     problem.minimize = bound
-    return (*_solved_step(c, problem, values, common), "picos", None)
+
+    def mapped_back(numbers: forms.Values) -> forms.Values:
+        sigma = 1.0 if weight is None else float(weight.value) / m0
+        if not (math.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"the weight of the constants sigma = {sigma:g} is not positive")
+
+        def unscaled(value: Any) -> Any:
+            return None if value is None else value / sigma
+
+        return replace(
+            numbers,
+            **{name: unscaled(getattr(numbers, name)) for name in ("P", "X", "N", "Y", "tau")},
+            eps=numbers.eps / sigma if k else numbers.eps,
+        )
+
+    return (*_solved_step(c, problem, values, common, mapped_back), "picos", None)
 
 
 def _fixed_p_step(
@@ -1049,7 +1123,8 @@ def _fixed_p_cvxopt(
     full LMI ``M0 + He(U Ls V) (+ tau F_tau) <= -margin I`` is affine in the gain ``Ls``
     (:func:`bgc.synthesis.eliminated.gain_map`), a dense SDP in ``n p + 1`` (``+ tau``)
     variables solved by CVXOPT directly (:func:`bgc.synthesis.eliminated.least_norm_gain`).
-    The margin is at most half the one the found gain reaches on that matrix."""
+    The margin is :func:`_fixed_p_margin`'s: relative to ``M0``'s size, at most half the
+    one the found gain reaches on that matrix."""
     from . import eliminated
 
     s, scaled = c.settings, c.scaled
@@ -1078,7 +1153,7 @@ def _fixed_p_cvxopt(
         structure,
         P,
         scalars,
-        min(delta, -reached / 2),
+        _fixed_p_margin(delta, reached, M0),
         X,
         min(delta, float(v.tau)) if tau_free else None,
         bound,
@@ -1098,48 +1173,126 @@ def _fixed_p_cvxopt(
 def _fixed_p_picos(
     c: _Context, found: Design, v: forms.Values, delta: float, common: dict[str, Any]
 ):
+    """The fixed-P step posed in picos on :func:`bgc.synthesis.lmi.lmi`'s matrix ``M(Ls,
+    tau)``, equilibrated and scaled as the dense step is
+    (:func:`bgc.synthesis.eliminated.least_norm_gain`): ``diag(d) M diag(d) <= -margin
+    diag(d)^2`` with ``d`` from ``M(0, tau_found)``
+    (:func:`bgc.synthesis.eliminated.row_scales`), each gain entry and tau a power of two
+    times its variable so that its largest coefficient there is about 1; the margin is
+    :func:`_fixed_p_margin`'s."""
     import picos
+
+    from .eliminated import row_scales
 
     s, scaled = c.settings, c.scaled
     n, p = scaled.n, scaled.outputs
-    ls = picos.RealVariable("Ls", (n, p))
-    t = picos.RealVariable("t")
     P = np.asarray(v.P, dtype=float)
-    tau = picos.RealVariable("tau") if v.tau is not None else None
-    if s.form in ("printed", "dilated"):
-        X = np.asarray(v.X, dtype=float)
-        values = forms.Values(
-            P=P, gamma=float(v.gamma), eps=float(v.eps), X=X, N=forms.picos_mul(X.T, ls)
+    dilated = s.form in ("printed", "dilated")
+    X = np.asarray(v.X, dtype=float) if dilated else None
+    tau_found = None if v.tau is None else float(v.tau)
+    tau_free = tau_found is not None
+
+    def numeric(gain: np.ndarray, tau: float | None) -> np.ndarray:
+        values = (
+            forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X, N=X.T @ gain)
+            if X is not None
+            else forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), Y=P @ gain, tau=tau)
         )
-    else:
-        values = forms.Values(
+        matrix = forms.lmi(
+            s.form, scaled, values, s.beta, s.lam, forms.numpy_mul, c.nonlinear, tau_free
+        )
+        return forms.assemble(matrix, "numpy")
+
+    base = numeric(np.zeros((n, p)), tau_found)
+    d = row_scales(base)
+    equilibrated = d[:, None] * base * d[None, :]
+
+    def largest(other: np.ndarray) -> float:
+        return float(np.abs(d[:, None] * other * d[None, :] - equilibrated).max())
+
+    entries = np.ones((n, p))
+    for i in range(n):
+        for j in range(p):
+            unit = np.zeros((n, p))
+            unit[i, j] = 1.0
+            entries[i, j] = largest(numeric(unit, tau_found))
+    gain_scale = row_scales(np.diag(entries.ravel())).reshape(n, p) ** 2
+    t_scale = float(gain_scale.max()) if gain_scale.size else 1.0
+    z = picos.RealVariable("Ls", (n, p))
+    ls = picos.Constant(gain_scale) ^ z
+    tau: Any = None
+    if tau_free:
+        assert tau_found is not None
+        tau_scale = row_scales(np.array([[largest(numeric(np.zeros((n, p)), tau_found + 1))]]))
+        tau = float(tau_scale[0] ** 2) * picos.RealVariable("tau")
+    t = picos.RealVariable("t")
+    values = (
+        forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X, N=forms.picos_mul(X.T, ls))
+        if X is not None
+        else forms.Values(
             P=P, gamma=float(v.gamma), eps=float(v.eps), Y=forms.picos_mul(P, ls), tau=tau
         )
-    matrix = forms.lmi(
-        s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau is not None
     )
-    size = sum(rows for _, rows in matrix.rows)
-    # the found gain is strictly feasible at the margin its matrix reaches (the solver may
-    # have stopped short of delta, relative to the matrix's scale): never ask for more
+    matrix = forms.assemble(
+        forms.lmi(s.form, scaled, values, s.beta, s.lam, forms.picos_mul, c.nonlinear, tau_free),
+        "picos",
+    )
     assert found.lmi_max_eigenvalue is not None
-    margin = min(delta, -found.lmi_max_eigenvalue / 2)
+    margin = _fixed_p_margin(delta, found.lmi_max_eigenvalue, base)
     problem = picos.Problem()
-    problem += forms.assemble(matrix, "picos") << -margin * np.eye(size)
-    problem += _norm_block(picos, t, ls, n, p)
+    problem += forms.picos_mul(forms.picos_mul(np.diag(d), matrix), np.diag(d)) << np.diag(
+        -margin * d * d
+    )
+    # ||Ls|| <= t_scale t
+    problem += _norm_block(picos, t, picos.Constant(gain_scale / t_scale) ^ z, n, p)
     if tau is not None:
-        problem += tau >= min(delta, float(v.tau))
+        assert tau_found is not None
+        problem += tau >= min(delta, tau_found)
     if s.gain_bound is not None:
         _gain_bound(problem, scaled, P, values.Y, s.gain_bound)
     problem.minimize = t
-    return _solved_step(c, problem, values, common)
+    numbers = forms.Values(P=P, gamma=float(v.gamma), eps=float(v.eps), X=X)
+
+    def mapped(_: forms.Values) -> forms.Values:
+        gain = gain_scale * np.array(z.value, dtype=float).reshape(n, p)
+        if X is not None:
+            return replace(numbers, N=X.T @ gain)
+        return replace(numbers, Y=P @ gain, tau=None if tau is None else float(tau.value))
+
+    return _solved_step(c, problem, numbers, common, mapped)
 
 
-def _solved_step(c: _Context, problem: Any, values: forms.Values, common: dict[str, Any]):
-    """Solve one least-norm problem: its checked design, its values and what happened."""
+#: The fixed-P step's margin, relative to the largest entry of its matrix at zero gain: the
+#: matrix at the least-norm gain is a difference of terms of that size, so its largest
+#: eigenvalue is known to about 1e-16 of it, and a margin of delta alone may be below that
+#: (the SI hydraulic cylinder's LMI has entries of 1e10 at P = I, 1e21 after the normalised
+#: step).
+MARGIN_RTOL = 1e-12
+
+
+def _fixed_p_margin(delta: float, reached: float, matrix: np.ndarray) -> float:
+    """The margin of the fixed-P step: ``delta``, or :data:`MARGIN_RTOL` of the largest entry
+    of ``matrix`` when that is more, and at most half the margin ``-reached`` the found
+    gain reaches (which stays inside)."""
+    scale = float(np.abs(matrix).max()) if matrix.size else 0.0
+    return min(max(delta, MARGIN_RTOL * scale), -reached / 2)
+
+
+def _solved_step(
+    c: _Context,
+    problem: Any,
+    values: forms.Values,
+    common: dict[str, Any],
+    mapped: Callable[[forms.Values], forms.Values] | None = None,
+):
+    """Solve one least-norm problem: its checked design, its values (through ``mapped``,
+    the map of the problem's variables to the LMI's, when there is one) and what happened."""
     outcome = _solve(problem, c.settings.solver)
     if not outcome.optimal:
         return None, None, f"not solved (solver status {outcome.problem_status}, not checked)"
     numbers = _numbers(values)
+    if mapped is not None:
+        numbers = mapped(numbers)
     return _checked(c, numbers, common), numbers, "solved"
 
 
