@@ -49,7 +49,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
+from . import farkas
 from . import lmi as forms
 
 #: The forms the elimination covers (``printed`` has no solution, ERRATA 13).
@@ -347,6 +349,56 @@ def coefficient_matrices(problem: Problem) -> list[tuple[np.ndarray, np.ndarray]
         )
     )
     return out
+
+
+def farkas_system(problem: Problem) -> farkas.AffineSystem:
+    """The eliminated LMIs without delta, for :func:`bgc.synthesis.farkas.verify`.
+
+    In the variables ``z = (P[i, j] for i <= j (row by row), the scalars)`` of
+    :func:`coefficient_matrices`, the blocks ``-(F0 + sum_i z_i F_i) > 0`` of each basis, then
+    ``P > 0``, then one block per scalar: ``eps >= 0``, ``gamma >= 0``, ``tau > 0`` (the
+    bounds of :func:`solve` without delta). A certificate of this system proves the eliminated
+    LMIs infeasible for the computed bases ``W_b``; the observer maps it to the full LMI and
+    measures it there (:func:`lifted`), which does not rely on ``W_b`` spanning the kernels.
+
+    Examples
+    --------
+    >>> plant = forms.PlantData(A=-np.eye(2), C=np.array([[1.0, 0.0]]), D1=np.zeros((2, 1)),
+    ...     D2=np.zeros((1, 1)), Q1=np.zeros((2, 0)), Q2=np.zeros((1, 0)), G=np.zeros((2, 0)),
+    ...     H=np.zeros((0, 2)), lipschitz=0.0, psi_lipschitz=0.0)
+    >>> s = structure("direct", plant, 0.5, 0.2, 0.0, nonlinear=False)
+    >>> system = farkas_system(eliminate(s, 2))
+    >>> [(b.name, b.size) for b in system.blocks]
+    [('ker Gamma^T', 1), ('ker Lambda', 2), ('P', 2), ('eps', 1)]
+    >>> system.variables
+    ('P[0,0]', 'P[0,1]', 'P[1,1]', 'eps')
+    """
+    s, n = problem.structure, problem.n
+    iu, ju = _svec_pairs(n)
+    names = tuple(f"P[{i},{j}]" for i, j in zip(iu, ju, strict=True)) + s.scalars
+    labels = ["ker Gamma^T", "ker Lambda"] if len(problem.bases) == 2 else []
+    if not labels:  # one basis: the other kernel is empty
+        labels = ["ker Gamma^T" if null_space(s.Gamma.T)[0].shape[1] else "ker Lambda"]
+    blocks = []
+    for label, (f0, g) in zip([*labels, "P"], coefficient_matrices(problem), strict=True):
+        m = f0.shape[0]
+        columns = g.reshape(m, m, -1, order="F").transpose(2, 0, 1)
+        columns = (columns + columns.transpose(0, 2, 1)) / 2
+        blocks.append(
+            farkas.Block(label, -(f0 + f0.T) / 2, sp.csr_matrix(-farkas.svec(columns).T), True)
+        )
+    first = n * (n + 1) // 2
+    for i, name in enumerate(s.scalars):
+        column = sp.csr_matrix(([1.0], ([0], [first + i])), shape=(1, len(names)))
+        blocks.append(farkas.Block(name, np.zeros((1, 1)), column, name == "tau"))
+    return farkas.AffineSystem(names, tuple(blocks))
+
+
+def lifted(problem: Problem, factors: list[np.ndarray] | tuple[np.ndarray, ...]) -> np.ndarray:
+    """A factor of the full LMI's multiplier from those of the eliminated LMIs:
+    ``[W_1 V_1, W_2 V_2]``, so that ``Z_S = sum_b W_b V_b V_b^T W_b^T`` (``factors`` in the
+    order of the bases)."""
+    return np.hstack([w @ v for w, v in zip(problem.bases, factors, strict=True)])
 
 
 @dataclass(frozen=True)

@@ -152,6 +152,8 @@ class Certificate:
     dropped: float
     multipliers: tuple[np.ndarray, ...]
     detail: str
+    #: ``V_j`` with ``multipliers[j] = V_j V_j^T`` (the factors that were measured).
+    factors: tuple[np.ndarray, ...] = ()
 
     def record(self) -> dict[str, Any]:
         """The JSON form (``observer.solver.certificate``)."""
@@ -432,9 +434,10 @@ def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str)
     norms = np.sqrt(np.asarray(K.multiply(K).sum(axis=0)).ravel())
     used = norms > 0
     normalised = (K[:, used] @ sp.diags(1 / norms[used])).tocsc()
-    project = _projector(normalised)
+    project = _projector(normalised, sizes)
     z = project(project(z / np.linalg.norm(z)))
-    matrices = _split(z, sizes)
+    forced = _forced(K, sizes)
+    matrices = [_annihilate(m, u, both=True) for m, u in zip(_split(z, sizes), forced, strict=True)]
     best: Certificate | None = None
     spectra = [np.linalg.eigvalsh(m) for m in matrices]
     top = max((float(w.max()) for w in spectra if w.size), default=0.0)
@@ -444,7 +447,7 @@ def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str)
         if ranks in tried:  # the same face as a threshold already tried
             continue
         tried.add(ranks)
-        factors, dropped = _face(matrices, threshold, normalised, sizes)
+        factors, dropped = _face(matrices, threshold, normalised, sizes, forced)
         found = _measured(system, K, norms, factors, dropped, source)
         if found.verified:
             return found
@@ -457,6 +460,9 @@ def verify(system: AffineSystem, multipliers: Sequence[np.ndarray], source: str)
 #: Relative thresholds of the eigenvalues that span the face of a candidate (see
 #: :func:`verify`); 0 keeps every positive eigenvalue.
 FACES = (0.0, 1e-12, 1e-10, 1e-8, 1e-6)
+#: :func:`verify` works with a block's coefficients as dense matrices when more than this
+#: part of their entries are not zero (e.g. an eliminated LMI on ker Lambda).
+DENSE_FILL = 0.1
 
 
 def _split(z: np.ndarray, sizes: Sequence[int]) -> list[np.ndarray]:
@@ -469,7 +475,11 @@ def _split(z: np.ndarray, sizes: Sequence[int]) -> list[np.ndarray]:
 
 
 def _face(
-    matrices: Sequence[np.ndarray], threshold: float, K: sp.csc_matrix, sizes: Sequence[int]
+    matrices: Sequence[np.ndarray],
+    threshold: float,
+    K: sp.csc_matrix,
+    sizes: Sequence[int],
+    forced: Sequence[np.ndarray],
 ) -> tuple[list[np.ndarray], float]:
     """Factors ``V_j`` (``Z_j = V_j V_j^T``) that meet the equalities, near the candidate.
 
@@ -489,14 +499,22 @@ def _face(
         factors.append(q[:, keep] * np.sqrt(w[keep]))
         dropped += float(np.abs(w[~keep]).sum())
         kept += float(w[keep].sum())
-    return _gauss_newton(factors, K, sizes), dropped / kept
+    factors = [_annihilate(v, u) for v, u in zip(factors, forced, strict=True)]
+    return _gauss_newton(factors, K, sizes, forced), dropped / kept
 
 
 def _gauss_newton(
-    factors: list[np.ndarray], K: sp.csc_matrix, sizes: Sequence[int], rounds: int = 40
+    factors: list[np.ndarray],
+    K: sp.csc_matrix,
+    sizes: Sequence[int],
+    forced: Sequence[np.ndarray],
+    rounds: int = 40,
 ) -> list[np.ndarray]:
     """Minimum-norm Gauss-Newton steps on ``K^T svec(V V^T) = 0``, halved until the residual
-    falls, while it falls by a tenth at least."""
+    falls, while it falls by a tenth at least; the steps keep ``V_j`` orthogonal to the
+    directions ``forced[j]`` (:func:`_forced`). ``K`` sparse or dense (then the Jacobian
+    ``2 F_i V`` of a dense block is formed from its coefficient matrices)."""
+    parts = _block_parts(K, sizes)
 
     def residual(vs: list[np.ndarray]) -> float:
         return float(np.linalg.norm(K.T @ np.concatenate([svec(v @ v.T) for v in vs])))
@@ -506,13 +524,25 @@ def _gauss_newton(
         z = np.concatenate([svec(v @ v.T) for v in factors])
         if norm <= 16 * UNIT_ROUNDOFF * float(np.linalg.norm(z)):
             break
-        D = sp.block_diag([_svec_derivative(v) for v in factors], format="csc")
-        J = (K.T @ D).toarray()
-        step = np.linalg.lstsq(J, -(K.T @ z), rcond=None)[0]
+        columns = []
+        for (kind, part), v in zip(parts, factors, strict=True):
+            if kind == "dense":  # d <F_i, V V^T> / dV = 2 F_i V
+                columns.append(2 * (part.reshape(-1, v.shape[0]) @ v).reshape(len(part), v.size))
+            else:
+                columns.append((part @ _svec_derivative(v)).toarray())
+        J = np.hstack(columns)
+        at = 0
+        for v, u in zip(factors, forced, strict=True):  # steps orthogonal to the forced
+            if u.shape[1] and v.size:  # directions: J (I - U U^T) on V's rows
+                part = J[:, at : at + v.size].reshape(-1, *v.shape)
+                part -= np.einsum("msr,st,ut->mur", part, u, u, optimize=True)
+            at += v.size
+        step = _least_norm(J, -(K.T @ z))
         for length in (1.0, 0.5, 0.25, 0.125):
             trial, at = [], 0
-            for v in factors:
-                trial.append(v + length * step[at : at + v.size].reshape(v.shape))
+            for v, u in zip(factors, forced, strict=True):
+                move = _annihilate(step[at : at + v.size].reshape(v.shape), u)
+                trial.append(v + length * move)
                 at += v.size
             trial_norm = residual(trial)
             if trial_norm < norm:
@@ -523,6 +553,100 @@ def _gauss_newton(
             break
         factors, norm = trial, trial_norm
     return factors
+
+
+def _block_parts(K: sp.csc_matrix, sizes: Sequence[int]) -> list[tuple[str, Any]]:
+    """Per block, its coefficients as ``("dense", (variables, size, size) matrices)`` when
+    more than :data:`DENSE_FILL` of them is not zero, else ``("sparse", K_block^T)``."""
+    out: list[tuple[str, Any]] = []
+    at = 0
+    rows = K.tocsr()
+    for n in sizes:
+        count = n * (n + 1) // 2
+        block = rows[at : at + count]
+        if block.nnz > DENSE_FILL * count * K.shape[1]:
+            out.append(("dense", smat(block.toarray().T, n)))
+        else:
+            out.append(("sparse", block.T.tocsr()))
+        at += count
+    return out
+
+
+def _least_norm(J: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The least-norm least-squares solution of ``J x = b`` by the normal equations ``J J^T``
+    (rank-revealing eigendecomposition) with one step of refinement: four times faster than
+    LAPACK's SVD solver at the Gauss-Newton steps' shapes (e.g. 821 x 14720), and accurate
+    enough for a step that is checked by the residual it leaves."""
+    gram = J @ J.T
+    w, q = np.linalg.eigh(gram)
+    keep = w > max(float(w.max(initial=0.0)), 0.0) * gram.shape[0] * np.finfo(float).eps
+    q, w = q[:, keep], w[keep]
+
+    def solve(rhs: np.ndarray) -> np.ndarray:
+        return J.T @ (q @ ((q.T @ rhs) / w))
+
+    x = solve(b)
+    return x + solve(b - J @ x)
+
+
+#: A coefficient's eigenvalue below this times its largest counts as zero (:func:`_forced`).
+FORCED_RTOL = 1e-12
+
+
+def _forced(K: sp.csc_matrix, sizes: Sequence[int]) -> list[np.ndarray]:
+    """Per block, an orthonormal basis of the directions that every certificate annihilates.
+
+    When a variable's coefficients ``F_ji`` are positive semidefinite in every block (or
+    negative semidefinite in every block), its equality ``sum_j <Z_j, F_ji> = 0`` is a sum of
+    terms of one sign, so every term vanishes: ``Z_j F_ji = 0``, the range of ``Z_j`` is
+    orthogonal to that of ``F_ji`` (e.g. ``eps``: ``eps >= 0`` and ``-eps Td^2`` in the
+    LMI's ``d`` block, so no certificate weighs the ``d`` rows). A factor ``V_j`` whose
+    columns are orthogonal to that range to round-off ``u`` leaves the residual ``||F^(1/2)
+    V||^2``, of order ``u^2``, where Gauss-Newton alone stalls near the boundary of the cone
+    (the equality's derivative vanishes with ``V``'s part in that range). Only a choice of
+    candidate: the check (:func:`_measured`) does not rely on it.
+    """
+    offsets = np.concatenate([[0], np.cumsum([s * (s + 1) // 2 for s in sizes])])
+    owner = np.repeat(np.arange(len(sizes)), np.diff(offsets))
+    diagonal = np.concatenate([np.equal(*np.tril_indices(s)) for s in sizes]) if sizes else []
+    ranges: list[list[np.ndarray]] = [[] for _ in sizes]
+    for i in range(K.shape[1]):
+        rows = K.indices[K.indptr[i] : K.indptr[i + 1]]
+        values = K.data[K.indptr[i] : K.indptr[i + 1]]
+        on = diagonal[rows] & (values != 0)
+        signs = np.sign(values[on])
+        if not on.any() or signs.min() != signs.max():
+            continue  # a zero diagonal (with entries off it) or mixed signs: indefinite
+        sign = float(signs[0])
+        parts = []
+        for j in np.unique(owner[rows]):
+            mask = owner[rows] == j
+            column = np.zeros(offsets[j + 1] - offsets[j])
+            column[rows[mask] - offsets[j]] = sign * values[mask]
+            w, q = np.linalg.eigh(smat(column, sizes[j]))
+            top = float(np.abs(w).max())
+            if not w.min() >= -FORCED_RTOL * top:
+                break
+            parts.append((j, q[:, w > FORCED_RTOL * top]))
+        else:
+            for j, q in parts:
+                ranges[j].append(q)
+    out = []
+    for size, found in zip(sizes, ranges, strict=True):
+        if not found:
+            out.append(np.zeros((size, 0)))
+            continue
+        u, values, _ = np.linalg.svd(np.hstack(found), full_matrices=False)
+        out.append(u[:, values > 1e-8 * values[0]])
+    return out
+
+
+def _annihilate(m: np.ndarray, u: np.ndarray, both: bool = False) -> np.ndarray:
+    """``(I - U U^T) m`` (and ``(...) (I - U U^T)`` with ``both``)."""
+    if not u.shape[1]:
+        return m
+    m = m - u @ (u.T @ m)
+    return m - (m @ u) @ u.T if both else m
 
 
 def _svec_derivative(V: np.ndarray) -> sp.csr_matrix:
@@ -543,6 +667,75 @@ def _svec_derivative(V: np.ndarray) -> sp.csr_matrix:
     )
 
 
+def measure(
+    system: AffineSystem,
+    factors: Sequence[np.ndarray],
+    source: str,
+    dropped: float = 0.0,
+) -> Certificate:
+    """The measures of the multipliers ``Z_j = V_j V_j^T`` exactly, without projecting them.
+
+    What :func:`verify` ends with, for factors found elsewhere: e.g. a certificate of the
+    eliminated LMIs mapped to the full system (:mod:`bgc.synthesis.eliminated`). ``Z_j`` is
+    positive semidefinite by construction, whatever the round-off in ``V_j``; the residuals
+    and ``c`` are evaluated with their rigorous error bounds (module docstring, step 3).
+
+    Parameters
+    ----------
+    system : AffineSystem
+    factors : sequence of numpy.ndarray
+        One ``V_j`` per block (``size_j`` rows, any number of columns).
+    source : str
+        Where the factors came from, for the record.
+    dropped : float, optional
+        The part of the candidate's trace left out of the factors, for the record.
+
+    Returns
+    -------
+    Certificate
+
+    Examples
+    --------
+    >>> system = AffineSystem(("x",), (
+    ...     Block("x > 0", np.zeros((1, 1)), sp.csr_matrix([[1.0]]), True),
+    ...     Block("-1 - x > 0", -np.ones((1, 1)), sp.csr_matrix([[-1.0]]), True)))
+    >>> measure(system, [np.ones((1, 1)), np.ones((1, 1))], "by hand").verified
+    True
+    >>> measure(system, [np.ones((1, 1)), 0.9 * np.ones((1, 1))], "by hand").radius < 100
+    True
+    """
+    blocks = system.blocks
+    if len(factors) != len(blocks) or any(
+        np.ndim(v) != 2 or np.shape(v)[0] != b.size for v, b in zip(factors, blocks, strict=True)
+    ):
+        return _rejected(source, "the factors do not have the shape of the system")
+    factors = [np.asarray(v, dtype=float) for v in factors]
+    if not all(np.all(np.isfinite(v)) for v in factors):
+        return _rejected(source, "the factors are not finite")
+    K = sp.vstack([b.coefficients for b in blocks], format="csc")
+    norms = np.sqrt(np.asarray(K.multiply(K).sum(axis=0)).ravel())
+    return _measured(system, K, norms, factors, dropped, source)
+
+
+#: The extended precision of the residuals in :func:`_measured`: numpy's ``longdouble`` where
+#: it is IEEE extended (64-bit significand, x86) or quadruple precision, else double.
+EXTENDED: Any = np.longdouble if np.finfo(np.longdouble).nmant in (63, 112) else np.float64
+#: Its unit round-off.
+EXTENDED_ROUNDOFF = 2.0 ** -(np.finfo(EXTENDED).nmant + 1)
+
+
+def _gamma(k: np.ndarray | float) -> np.ndarray:
+    """Higham's ``gamma_k = k u / (1 - k u)`` in the extended precision."""
+    ku = np.asarray(k, dtype=float) * EXTENDED_ROUNDOFF
+    return ku / (1 - ku)
+
+
+def _upper(x: Any) -> np.ndarray:
+    """A double at least the extended value ``x`` (elementwise)."""
+    d = np.asarray(x, dtype=float)
+    return np.where(d < np.asarray(x), np.nextafter(d, np.inf), d)
+
+
 def _measured(
     system: AffineSystem,
     K: sp.csc_matrix,
@@ -551,20 +744,42 @@ def _measured(
     dropped: float,
     source: str,
 ) -> Certificate:
-    """The measures of the exactly semidefinite ``Z_j = V_j V_j^T`` (module docstring)."""
+    """The measures of the exactly semidefinite ``Z_j = V_j V_j^T`` (module docstring).
+
+    The sums are formed in :data:`EXTENDED` precision from the doubles ``V_j`` and ``K``, and
+    each gets the rigorous bound of its error: ``|<Z, F_i> - r_i| <= (2 gamma_(m_i + r + 4)
+    + 6 u) (|K_i|^T (|z| + a))`` with ``z = svec(V V^T)``, ``a = svec(|V| |V|^T)``, ``m_i``
+    the nonzeros of column ``i``, ``r`` the widest factor, ``gamma`` of the extended
+    round-off and ``u`` the double one (``K`` holds ``svec(F_i)`` rounded to double: its
+    sqrt(2) and the product by it, two roundings, met twice). Every term is a sum of
+    nonnegative numbers, so the factor 2 covers their own round-off."""
     blocks = system.blocks
-    kept = tuple(v @ v.T for v in factors)
     trace = sum(float(np.sum(v * v)) for v in factors)
     if not trace > 0:
         return _rejected(source, "the projected candidate has no positive semidefinite part")
-    zk = np.concatenate([svec(m) for m in kept])
+    root2 = np.sqrt(EXTENDED(2))
+    zs, absolute = [], []
+    for v in factors:
+        ve = v.astype(EXTENDED)
+        zs.append(_svec_with(ve @ ve.T, root2))
+        absolute.append(_svec_with(np.abs(ve) @ np.abs(ve).T, root2))
+    z = np.concatenate(zs)
+    a = np.concatenate(absolute)
     f0 = np.concatenate([svec(b.constant) for b in blocks])
-    biggest = max(b.size for b in blocks)
+    width = max((v.shape[1] for v in factors), default=0)
+    Ke = K.astype(EXTENDED)
+    spread = np.abs(z) + a
+    weight = (np.abs(Ke).T @ spread).astype(EXTENDED)
     nnz = np.diff(K.indptr)
+    error = (2 * _gamma(nnz + width + 4) + 6 * UNIT_ROUNDOFF) * weight
+    residual = _upper(np.abs(Ke.T @ z) + error)
+    f0e = f0.astype(EXTENDED)
+    error0 = (2 * _gamma(np.count_nonzero(f0) + width + 4) + 6 * UNIT_ROUNDOFF) * (
+        np.abs(f0e) @ spread
+    )
+    c = float(_upper(f0e @ z + error0))
     used = norms > 0
-    residual = np.abs(K.T @ zk) + 2 * (biggest + nnz + 4) * UNIT_ROUNDOFF * norms * trace
     norm0 = float(np.linalg.norm(f0))
-    c = float(f0 @ zk) + 2 * (biggest + np.count_nonzero(f0) + 4) * UNIT_ROUNDOFF * norm0 * trace
     value = c / trace
     margin = -value / norm0 if norm0 > 0 else (math.inf if value < 0 else -math.inf)
     rho = float(np.max(residual[used] / (norms[used] * trace))) if used.any() else 0.0
@@ -586,6 +801,7 @@ def _measured(
             f"the candidate ({source}) is too inexact: residual {rho:.3g} against "
             f"margin {margin:.3g} (radius {radius:.3g} < {RADIUS_MIN:g})"
         )
+    scale = math.sqrt(trace)
     return Certificate(
         verified,
         source,
@@ -594,9 +810,18 @@ def _measured(
         rho,
         float(radius),
         float(dropped),
-        tuple(m / trace for m in kept),
+        tuple((v @ v.T) / trace for v in factors),
         detail,
+        tuple(v / scale for v in factors),
     )
+
+
+def _svec_with(matrix: np.ndarray, root2: Any) -> np.ndarray:
+    """:func:`svec` in the precision of ``matrix``, with its ``sqrt(2)``."""
+    n = matrix.shape[-1]
+    cols, rows = np.tril_indices(n)
+    values = matrix[rows, cols]
+    return np.where(rows == cols, values, values * root2)
 
 
 def _rejected(source: str, why: str) -> Certificate:
@@ -613,9 +838,21 @@ def _rejected(source: str, why: str) -> Certificate:
     )
 
 
-def _projector(K: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:
-    """The orthogonal projection onto ``{z : K^T z = 0}`` (least squares, rank-revealing)."""
-    gram = (K.T @ K).toarray()
+def _projector(K: sp.csc_matrix, sizes: Sequence[int]) -> Callable[[np.ndarray], np.ndarray]:
+    """The orthogonal projection onto ``{z : K^T z = 0}`` (least squares, rank-revealing).
+    The Gram matrix is summed block by block, dense blocks by a dense product."""
+    gram = np.zeros((K.shape[1], K.shape[1]))
+    at = 0
+    rows = K.tocsr()
+    for n in sizes:
+        count = n * (n + 1) // 2
+        block = rows[at : at + count]
+        if block.nnz > DENSE_FILL * count * K.shape[1]:
+            dense = block.toarray()
+            gram += dense.T @ dense
+        else:
+            gram += (block.T @ block).toarray()
+        at += count
     if gram.size == 0:
         return lambda z: z
     w, q = np.linalg.eigh(gram)

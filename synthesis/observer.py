@@ -54,11 +54,11 @@ RETRY_FACTOR = 100.0
 #: The eliminated route poses its LMIs with the margin ELIM_FACTOR * delta, so that the
 #: recovered gain can make the full LMI < -(ELIM_FACTOR - 1) delta I (exact arithmetic).
 ELIM_FACTOR = 2.0
-#: The eliminated route's infeasibility certificate is checked only for full LMIs of at most
-#: this many variables (the dilated form up to n = 20); above, the full route decides. The
-#: check's cost grows fast with the size: at n = 40 (dilated, 2501 variables) it took 822 s
-#: on a loaded machine and did not verify (radius 8e8), after a 21 s eliminated solve.
-CERTIFY_MAX_VARIABLES = 700
+#: The eliminated route's infeasibility certificate is checked only for eliminated problems
+#: of at most this many variables (svec P and the scalars: n = 40 has 823); above, the full
+#: route decides. The check's Gauss-Newton steps on the eliminated system grow as about the
+#: sixth power of n (1.8 s at n = 40).
+CERTIFY_MAX_VARIABLES = 2000
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
 #: A sampled detector is warned about when max|eig(A - L C)| * dt exceeds this: the fastest
@@ -412,46 +412,70 @@ def _eliminated_infeasible(
     bound: float,
     undetectable: tuple[Mode, ...],
 ) -> tuple[Design, None, float] | None:
-    """An ``infeasible`` design when CVXOPT's Farkas vector of the eliminated LMIs, mapped to
-    the full LMI, passes :func:`bgc.synthesis.farkas.verify`; None otherwise.
+    """An ``infeasible`` design when CVXOPT's Farkas vector of the eliminated LMIs, verified
+    on them and mapped to the full LMI, is a verified certificate of the full system; None
+    otherwise.
 
-    For the eliminated LMIs ``W_b^T S(x) W_b <= 0`` (``S`` the structure's matrix) the duals
-    ``Z_b`` give ``Z_S = sum_b W_b Z_b W_b^T``, a multiplier of the full LMI ``S(x) <= 0``
-    whose products with the gain terms vanish (``W_b^T Gamma = 0`` or ``Lambda W_b = 0``).
-    ``S = T M T`` for the balanced full matrix ``M`` of :func:`bgc.synthesis.lmi.lmi`, ``T``
-    the identity but ``Tx`` on the ``p`` row, so ``Z_M = T Z_S T``; with the duals of ``P >=
-    delta I`` and of the scalars' bounds that is a candidate certificate of the full system
-    (:func:`bgc.synthesis.farkas.lmi_system`, without delta), which ``verify`` checks with
-    numpy alone, as any other. (A proof for the margin-free strict LMI: the eliminated
-    problem's margin plays no part.)
+    1. The duals ``Z_b`` of the eliminated LMIs ``W_b^T S(x) W_b <= 0``, of ``P >= delta I``
+       and of the scalars' bounds are checked by :func:`bgc.synthesis.farkas.verify` on the
+       eliminated system without delta (:func:`bgc.synthesis.eliminated.farkas_system`: svec
+       P and the scalars, 823 variables for the dilated form at n = 40 where the full system
+       has 2,501). That gives factors ``Z_b = V_b V_b^T`` meeting its equalities to
+       round-off.
+    2. They are mapped to the full system (:func:`bgc.synthesis.farkas.lmi_system`, the
+       margin-free strict LMI the full route poses): ``V_S = [W_1 V_1, W_2 V_2]``
+       (:func:`bgc.synthesis.eliminated.lifted`) and ``V_M = T V_S`` with ``T`` the identity
+       but ``Tx`` on the ``p`` row (``S = T M T`` for the balanced full matrix ``M``), ``P``'s
+       and the scalars' factors unchanged.
+    3. :func:`bgc.synthesis.farkas.measure` measures ``Z = V V^T`` on the full system as it
+       is, with its rigorous round-off bounds, and decides. No step of the argument rests on
+       the projection lemma or on the bases: ``Z_M = V_M V_M^T`` is positive semidefinite by
+       construction, and its residuals on the gain variables, ``2 Gamma^T Z_S Lambda^T`` in
+       exact arithmetic, of the order of ``u`` since ``W_G^T Gamma`` and ``Lambda W_L`` are
+       zero to round-off, are computed and bounded like every other residual, as are those
+       on ``P`` and the scalars (the eliminated ones, up to the rounding of ``W_b V_b``). So
+       the record's margin, residual and radius are those of the full strict LMI, as for a
+       certificate of the full route.
     """
+    from . import eliminated
+
     s = c.settings
     if len(found.duals) != len(problem.bases) + 1:
         return None
-    n, p = c.scaled.n, c.scaled.outputs
-    full = n * (n + 1) // 2 + (n * n + n * p if s.form == "dilated" else n * p)
-    if full + len(structure.scalars) > CERTIFY_MAX_VARIABLES:
+    if problem.variables > CERTIFY_MAX_VARIABLES:
         return None
     began = time.perf_counter()
+    bound_duals = found.extra.get("bound_duals", {})
+    if any(name not in bound_duals for name in structure.scalars):
+        return None
+    reduced = eliminated.farkas_system(problem)
+    candidate = [*found.duals, *(np.array([[bound_duals[name]]]) for name in structure.scalars)]
+    source = "cvxopt's duals on the eliminated LMIs"
+    first = farkas.verify(reduced, candidate, source)
+    if not first.verified:
+        return None
+    count = len(problem.bases)
     diagonal = np.ones(structure.size)
     start = 0
     for name, size in structure.rows:
         if name == "p":
             diagonal[start : start + size] = c.scaled.scales()[0]
         start += size
-    z_s = sum(w @ z @ w.T for w, z in zip(problem.bases, found.duals[:-1], strict=True))
-    z_m = diagonal[:, None] * z_s * diagonal[None, :]
-    bound_duals = found.extra.get("bound_duals", {})
     tau_free = "tau" in structure.scalars
     system = farkas.lmi_system(
         c.scaled, s.form, s.beta, s.lam, gamma_value, c.nonlinear, tau_free, None
     )
-    multipliers = [found.duals[-1], z_m]
-    for block in system.blocks[2:]:
-        if block.name not in bound_duals:
-            return None
-        multipliers.append(np.array([[bound_duals[block.name]]]))
-    proof = farkas.verify(system, multipliers, "cvxopt's duals on the eliminated LMIs")
+    if system.blocks[1].size != structure.size:
+        return None
+    of_scalar = dict(zip(structure.scalars, first.factors[count + 1 :], strict=True))
+    if any(block.name not in of_scalar for block in system.blocks[2:]):
+        return None
+    factors = [
+        first.factors[count],
+        diagonal[:, None] * eliminated.lifted(problem, first.factors[:count]),
+        *(of_scalar[block.name] for block in system.blocks[2:]),
+    ]
+    proof = farkas.measure(system, factors, source, first.dropped)
     if not proof.verified:
         return None
     seconds += time.perf_counter() - began
