@@ -746,38 +746,51 @@ def _measured(
 ) -> Certificate:
     """The measures of the exactly semidefinite ``Z_j = V_j V_j^T`` (module docstring).
 
-    The sums are formed in :data:`EXTENDED` precision from the doubles ``V_j`` and ``K``, and
-    each gets the rigorous bound of its error: ``|<Z, F_i> - r_i| <= (2 gamma_(m_i + r + 4)
-    + 6 u) (|K_i|^T (|z| + a))`` with ``z = svec(V V^T)``, ``a = svec(|V| |V|^T)``, ``m_i``
-    the nonzeros of column ``i``, ``r`` the widest factor, ``gamma`` of the extended
-    round-off and ``u`` the double one (``K`` holds ``svec(F_i)`` rounded to double: its
-    sqrt(2) and the product by it, two roundings, met twice). Every term is a sum of
-    nonnegative numbers, so the factor 2 covers their own round-off."""
+    The sums are formed in :data:`EXTENDED` precision (unit round-off ``v``) from the doubles
+    ``V_j`` and ``K`` (``u``), and each gets a rigorous bound of its error. With ``s =
+    svec(V V^T)`` exactly, ``z`` and ``a`` the computed ``svec(V V^T)`` and ``svec(|V|
+    |V|^T)`` (``|z - s| <= gamma_(r+3) a``, ``r`` the widest factor, ``gamma_k = k v / (1 -
+    k v)``), and ``K_i`` the column ``svec(F_i)`` rounded to double (exact on the diagonal;
+    off it ``fl(fl(sqrt 2) f)``, within ``2.01 u`` of ``sqrt(2) f``)::
+
+        |<Z, F_i> - fl(K_i^T z)| <= gamma_(m_i) |K_i|^T |z| + gamma_(r+3) |K_i|^T a
+                                    + 2.01 u |K_i|_off^T (|z| + a)
+                                 <= 2 gamma_(m_i+r+4) w_i + 6 u w_off,i
+
+    with ``m_i`` the nonzeros of the column, ``w = fl(|K|^T (|z| + a))`` and ``w_off`` its
+    part over the off-diagonal entries (sums of nonnegative terms: the factors 2 and 6 cover
+    their own round-off, which is at most ``gamma_(m_i+1)`` relative). The same for ``c``
+    with the constants ``svec(F_j0)``; the sum with ``|fl(K_i^T z)|`` gets ``2 v`` of it."""
     blocks = system.blocks
     trace = sum(float(np.sum(v * v)) for v in factors)
     if not trace > 0:
         return _rejected(source, "the projected candidate has no positive semidefinite part")
     root2 = np.sqrt(EXTENDED(2))
-    zs, absolute = [], []
+    zs, absolute, off = [], [], []
     for v in factors:
         ve = v.astype(EXTENDED)
         zs.append(_svec_with(ve @ ve.T, root2))
         absolute.append(_svec_with(np.abs(ve) @ np.abs(ve).T, root2))
+        off.append(np.not_equal(*np.tril_indices(v.shape[0])))
     z = np.concatenate(zs)
-    a = np.concatenate(absolute)
+    spread = np.abs(z) + np.concatenate(absolute)
+    spread_off = np.where(np.concatenate(off), spread, 0)
     f0 = np.concatenate([svec(b.constant) for b in blocks])
     width = max((v.shape[1] for v in factors), default=0)
     Ke = K.astype(EXTENDED)
-    spread = np.abs(z) + a
-    weight = (np.abs(Ke).T @ spread).astype(EXTENDED)
+    magnitude = abs(Ke).T
     nnz = np.diff(K.indptr)
-    error = (2 * _gamma(nnz + width + 4) + 6 * UNIT_ROUNDOFF) * weight
-    residual = _upper(np.abs(Ke.T @ z) + error)
-    f0e = f0.astype(EXTENDED)
-    error0 = (2 * _gamma(np.count_nonzero(f0) + width + 4) + 6 * UNIT_ROUNDOFF) * (
-        np.abs(f0e) @ spread
+    error = 2 * _gamma(nnz + width + 4) * (magnitude @ spread) + 6 * UNIT_ROUNDOFF * (
+        magnitude @ spread_off
     )
-    c = float(_upper(f0e @ z + error0))
+    product = np.abs(Ke.T @ z)
+    residual = _upper(product * (1 + 2 * EXTENDED_ROUNDOFF) + error)
+    f0e = f0.astype(EXTENDED)
+    error0 = 2 * _gamma(np.count_nonzero(f0) + width + 4) * (np.abs(f0e) @ spread) + (
+        6 * UNIT_ROUNDOFF * (np.abs(f0e) @ spread_off)
+    )
+    value0 = f0e @ z
+    c = float(_upper(value0 + abs(value0) * 2 * EXTENDED_ROUNDOFF + error0))
     used = norms > 0
     norm0 = float(np.linalg.norm(f0))
     value = c / trace
