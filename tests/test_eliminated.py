@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bgc.synthesis import eliminated
+from bgc.synthesis import eliminated, farkas
 from bgc.synthesis import lmi as forms
 from bgc.synthesis.observer import CERTIFIED, INFEASIBLE, Settings, design
 from bgc.synthesis.scaling import balance
@@ -190,8 +190,7 @@ def test_infeasibility_is_proven_by_a_verified_certificate_of_the_full_lmi():
     # gamma above 1/lambda - beta: the dilated form cannot hold (ERRATA 14); CVXOPT's Farkas
     # vector of the eliminated LMIs, mapped to the full LMI, passes bgc's own check of the
     # full system, and the full route (its own certificate) agrees
-    plant = random_plant(3, 2024)
-    plant = forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
+    plant = _infeasible_plant()
     settings = Settings(form="dilated", beta=BETA, lam=0.2)
     scaled, _ = balance(plant)
     s = eliminated.structure(
@@ -212,22 +211,144 @@ def test_infeasibility_is_proven_by_a_verified_certificate_of_the_full_lmi():
 def test_an_eliminated_certificate_that_does_not_verify_leaves_the_verdict_to_the_full_route(
     monkeypatch,
 ):
-    # the same plant, CVXOPT's Farkas vector spoilt (P's multiplier dropped): bgc's check
-    # refuses it, and the full route decides
-    plant = random_plant(3, 2024)
-    plant = forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
-    solve = eliminated.solve
+    # the same plant, the basis of ker Lambda turned out of the kernel (by 1e-3): the
+    # eliminated LMIs on it are still infeasible and their certificate verifies on them, but
+    # mapped to the full LMI its products with the gain terms are 1e-3, not round-off: the
+    # full system's check refuses it, and the full route decides
+    plant = _infeasible_plant()
+    eliminate = eliminated.eliminate
 
-    def spoilt(*args, **kwargs):
-        found = solve(*args, **kwargs)
-        duals = (*found.duals[:-1], 0 * found.duals[-1] + np.eye(found.duals[-1].shape[0]))
-        return eliminated.Solution(
-            found.status, found.P, found.scalars, duals, found.seconds, 0, extra=found.extra
-        )
+    def turned(s, n):
+        problem = eliminate(s, n)
+        *rest, basis = problem.bases
+        rng = np.random.default_rng(5)
+        basis, _ = np.linalg.qr(basis + 1e-3 * rng.normal(size=basis.shape))
+        return eliminated.Problem(s, (*rest, basis), problem.truncated, n)
 
-    monkeypatch.setattr(eliminated, "solve", spoilt)
+    monkeypatch.setattr(eliminated, "eliminate", turned)
     found = design(plant, Settings(form="dilated", beta=BETA, lam=0.2))
     assert found.status == INFEASIBLE and found.solver["route"] == "full"
+
+
+def _infeasible_plant(n: int = 3):
+    # gamma above 1/lambda - beta: the dilated form cannot hold (ERRATA 14)
+    plant = random_plant(n, 2024)
+    return forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
+
+
+def _eliminated_infeasible(plant, gamma):
+    scaled, _ = balance(plant)
+    s = eliminated.structure("dilated", scaled, BETA, 0.2, gamma, True, _balanced_weights(scaled))
+    problem = eliminated.eliminate(s, plant.n)
+    found = eliminated.solve(problem, {"eps": 1.0}, 2e-7, {"eps": 0.0})
+    assert found.status == "primal infeasible"
+    candidate = [*found.duals, np.array([[found.extra["bound_duals"]["eps"]]])]
+    return scaled, s, problem, candidate
+
+
+def _full_factors(scaled, s, problem, factors):
+    """The full system's factors from the eliminated ones (P, the LMI, eps): V_M = T [W_b
+    V_b], T = Tx on the p row."""
+    count = len(problem.bases)
+    rows = dict(s.rows)
+    t = np.concatenate(
+        [scaled.scales()[0] if name == "p" else np.ones(size) for name, size in s.rows]
+    )
+    assert set(rows) == {"e", "p", "x", "d"}
+    return [factors[count], t[:, None] * eliminated.lifted(problem, factors[:count]), factors[-1]]
+
+
+def _plain_measures(system, factors):
+    """margin and residual of Z = V V^T in plain float64 from the coefficient matrices (not
+    farkas' svec sums): <Z_j, F_ji> entry by entry."""
+    Z = [v @ v.T for v in factors]
+    trace = sum(np.trace(z) for z in Z)
+    c = sum(np.sum(z * b.constant) for z, b in zip(Z, system.blocks, strict=True))
+    norm0 = np.sqrt(sum(np.sum(b.constant**2) for b in system.blocks))
+    worst = 0.0
+    for i in range(len(system.variables)):
+        mats = [farkas.smat(b.coefficients[:, i].toarray().ravel(), b.size) for b in system.blocks]
+        r = sum(np.sum(z * f) for z, f in zip(Z, mats, strict=True))
+        norm = np.sqrt(sum(np.sum(f**2) for f in mats))
+        if norm > 0:
+            worst = max(worst, abs(r) / (norm * trace))
+    return -c / (trace * norm0), worst
+
+
+def test_the_eliminated_certificate_verifies_there_and_maps_to_a_full_certificate():
+    # CVXOPT's Farkas vector of the eliminated LMIs is verified on the eliminated system (svec
+    # P and eps: 7 variables, where the full system has 22), mapped to the full LMI and
+    # measured there as it is; the plain float64 sums over the coefficient matrices agree
+    # (margin 1e-2, residual at round-off, on the gain variables too), and the full route's
+    # own check (the auxiliary problem on the full system) finds the system infeasible too
+    plant = _infeasible_plant()
+    scaled, s, problem, candidate = _eliminated_infeasible(plant, 6.0 * 1.01)
+    reduced = eliminated.farkas_system(problem)
+    assert len(reduced.variables) == 7
+    first = farkas.verify(reduced, candidate, "cvxopt")
+    assert first.verified, first.detail
+    full = farkas.lmi_system(scaled, "dilated", BETA, 0.2, 6.0 * 1.01, True, False)
+    assert len(full.variables) == 22 and [b.name for b in full.blocks] == ["P", "lmi", "eps"]
+    factors = _full_factors(scaled, s, problem, first.factors)
+    proof = farkas.measure(full, factors, "mapped")
+    assert proof.verified and proof.radius > 1e12, proof.detail
+    margin, residual = _plain_measures(full, factors)
+    assert margin == pytest.approx(proof.margin, rel=1e-9)
+    assert residual <= 1e-14 and proof.residual <= 1e-14
+    assert farkas.certify(full, []).verified  # the full route's own certificate
+
+
+def test_a_wrong_multiplier_is_not_a_full_certificate():
+    # the verified mapped certificate spoilt: its LMI factor moved by 1e-6 (the equalities
+    # then fail by 1e-6 against a margin of 1e-2), or a random semidefinite multiplier: the
+    # full system's check refuses both, as the plain sums say
+    plant = _infeasible_plant()
+    scaled, s, problem, candidate = _eliminated_infeasible(plant, 6.0 * 1.01)
+    first = farkas.verify(eliminated.farkas_system(problem), candidate, "cvxopt")
+    full = farkas.lmi_system(scaled, "dilated", BETA, 0.2, 6.0 * 1.01, True, False)
+    factors = _full_factors(scaled, s, problem, first.factors)
+    rng = np.random.default_rng(3)
+    moved = [factors[0], factors[1] + 1e-6 * rng.normal(size=factors[1].shape), factors[2]]
+    random = [rng.normal(size=(b.size, b.size)) for b in full.blocks]
+    for spoilt in (moved, random):
+        proof = farkas.measure(full, spoilt, "spoilt")
+        margin, residual = _plain_measures(full, spoilt)
+        assert not proof.verified
+        assert not (margin > 0 and margin / residual >= farkas.RADIUS_MIN)
+    assert _plain_measures(full, moved)[1] > 1e-9
+
+
+def test_a_basis_out_of_the_kernel_is_caught_on_the_full_system():
+    # the eliminated LMI on a basis turned out of ker Lambda by 1e-3: its certificate verifies
+    # on that eliminated system, but mapped to the full LMI the residuals on the gain
+    # variables (2 Gamma^T Z Lambda^T) are of order 1e-3, and the check on the full system
+    # refuses it: the proof does not rest on the bases
+    plant = _infeasible_plant()
+    scaled, s, problem, _ = _eliminated_infeasible(plant, 6.0 * 1.01)
+    *rest, basis = problem.bases
+    basis, _ = np.linalg.qr(basis + 1e-3 * np.random.default_rng(5).normal(size=basis.shape))
+    turned = eliminated.Problem(s, (*rest, basis), problem.truncated, plant.n)
+    found = eliminated.solve(turned, {"eps": 1.0}, 2e-7, {"eps": 0.0})
+    assert found.status == "primal infeasible"
+    candidate = [*found.duals, np.array([[found.extra["bound_duals"]["eps"]]])]
+    first = farkas.verify(eliminated.farkas_system(turned), candidate, "cvxopt")
+    assert first.verified, first.detail
+    full = farkas.lmi_system(scaled, "dilated", BETA, 0.2, 6.0 * 1.01, True, False)
+    factors = _full_factors(scaled, s, turned, first.factors)
+    proof = farkas.measure(full, factors, "turned")
+    assert not proof.verified and proof.residual > 1e-6, proof.detail
+    assert _plain_measures(full, factors)[1] > 1e-6
+
+
+def test_a_larger_infeasible_plant_gets_its_verdict_from_the_eliminated_route():
+    # the benchmark's random plant at n = 24 (dilated form): the full system has 924
+    # variables, the eliminated one 301; its certificate's margin is 1.5e-6 of the constant
+    # part, and verifies on the full system with a radius above 1e10
+    found = design(random_plant(24, 2024), Settings(form="dilated", beta=BETA, lam=0.2))
+    assert found.status == INFEASIBLE and found.solver["route"] == "eliminated", found.reason
+    certificate = found.solver["certificate"]
+    assert certificate["verified"] and certificate["radius"] >= farkas.RADIUS_MIN
+    assert certificate["margin"] > 0 and certificate["residual"] < 1e-15
 
 
 def test_badly_scaled_units_same_mu_as_the_full_route():

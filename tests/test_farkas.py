@@ -82,6 +82,118 @@ def test_the_residual_is_not_paid_for_by_the_margin():
     assert not found.verified
 
 
+def test_an_exact_certificate_with_a_small_margin_verifies():
+    """x > 0 and [[-1e-6 - x, 0], [0, 1]] > 0: Z = (1, diag(1, 0)) meets the equality exactly
+    and c = -1e-6, a margin of 5e-7 of the constant part. The residuals are summed in
+    extended precision with a bound of their error at that level, so the radius is not
+    capped by the double round-off (a bound of (n + nnz + 4) u would cap it at 3e8); the
+    same factors on the feasible twin (1e-6 - x: x = 5e-7 solves it) give c > 0."""
+
+    def system(c0):
+        return farkas.AffineSystem(
+            ("x",),
+            (
+                farkas.Block("x", np.zeros((1, 1)), sp.csr_matrix([[1.0]]), True),
+                farkas.Block(
+                    "2x2",
+                    np.diag([c0, 1.0]),
+                    sp.csr_matrix(farkas.svec(np.diag([-1.0, 0.0]))[:, None]),
+                    True,
+                ),
+            ),
+        )
+
+    factors = [np.ones((1, 1)), np.array([[1.0], [0.0]])]
+    found = farkas.measure(system(-1e-6), factors, "hand")
+    assert found.verified and found.margin == pytest.approx(2.5e-7 * 2, rel=1e-9)
+    assert found.radius > 1e11
+    assert farkas.verify(system(-1e-6), [f @ f.T for f in factors], "hand").verified
+    assert not farkas.measure(system(1e-6), factors, "hand").verified
+
+
+def test_the_measures_bound_the_exact_sums():
+    """The residuals and c of Z = V V^T against exact rational arithmetic: a random system
+    whose coefficients are made orthogonal to Z in floating point (the residuals are then
+    round-off, 1e-17 .. 1e-16 relative), summed exactly over the coefficient matrices'
+    entries with fractions. The reported bounds are at least the exact values, and not
+    vacuous (below 1e-14)."""
+    from fractions import Fraction
+
+    rng = np.random.default_rng(11)
+    sizes, variables = (3, 4, 1), 5
+    factors = [rng.normal(size=(n, r)) for n, r in zip(sizes, (2, 3, 1), strict=True)]
+    Z = [v @ v.T for v in factors]
+    weight = sum(float(np.sum(z * z)) for z in Z)
+
+    def orthogonal():  # G - (<G, Z> / <Z, Z>) Z, block by block
+        g = [(lambda m: m + m.T)(rng.normal(size=(n, n))) for n in sizes]
+        alpha = sum(float(np.sum(a * z)) for a, z in zip(g, Z, strict=True)) / weight
+        return [a - alpha * z for a, z in zip(g, Z, strict=True)]
+
+    coefficients = [orthogonal() for _ in range(variables)]
+    constants = orthogonal()
+    blocks = tuple(
+        farkas.Block(
+            f"b{j}",
+            constants[j],
+            sp.csr_matrix(np.array([farkas.svec(f[j]) for f in coefficients]).T),
+            True,
+        )
+        for j in range(len(sizes))
+    )
+    system = farkas.AffineSystem(tuple(f"x{i}" for i in range(variables)), blocks)
+    found = farkas.measure(system, factors, "random")
+
+    def exact(matrices):
+        total = Fraction(0)
+        for v, f in zip(factors, matrices, strict=True):
+            vf = [[Fraction(float(x)) for x in row] for row in v]
+            for a in range(len(vf)):
+                for b in range(len(vf)):
+                    zab = sum((vf[a][k] * vf[b][k] for k in range(len(vf[a]))), Fraction(0))
+                    total += zab * Fraction(float(f[a, b]))
+        return total
+
+    trace = sum(float(np.sum(v * v)) for v in factors)
+    for f in coefficients:
+        norm = float(np.sqrt(sum(np.sum(m * m) for m in f)))
+        assert abs(exact(f)) <= found.residual * norm * trace * (1 + 1e-12)
+    c = exact(constants)
+    assert c <= Fraction(found.value) * Fraction(trace) * (1 + Fraction(1, 10**12))
+    assert found.residual < 1e-14
+    assert abs(float(c)) / trace < 1e-14
+
+
+def test_a_variable_of_one_sign_keeps_the_certificate_off_its_rows():
+    """eps enters the dilated system with semidefinite coefficients of one sign (1 in its
+    bound, Td^2 on the LMI's d block), so its equality is a sum of nonnegative terms and
+    every certificate has Z_eps = 0 and zero d rows in the LMI's multiplier (by hand). The
+    verified certificate of an infeasible plant has them zero to round-off, and its residual
+    is at round-off too (Gauss-Newton alone stalls there: that equality's derivative
+    vanishes with the d rows)."""
+    base = forms.PlantData(
+        A=np.array([[-1.0, 0.4, 0.0], [0.1, -1.3, 0.5], [0.0, 0.2, -0.8]]),
+        C=np.array([[1.0, 0.0, 0.3], [0.0, 1.0, -0.2]]),
+        D1=np.array([[0.5, 0.0], [0.1, 0.3], [0.0, 0.4]]),
+        D2=np.array([[0.01, 0.0], [0.0, 0.02]]),
+        Q1=np.zeros((3, 1)),
+        Q2=np.zeros((2, 1)),
+        G=np.array([[0.0], [0.0], [6.0]]),
+        H=np.array([[1.0, 0.0, 0.0]]),
+        lipschitz=6.0,
+        psi_lipschitz=1.0,
+    )
+    system = farkas.lmi_system(base, "dilated", 0.1, 0.2, 6.0 * 1.01, True, False)
+    assert [b.name for b in system.blocks] == ["P", "lmi", "eps"]
+    found = farkas.certify(system, [])
+    assert found.verified, found.detail
+    _, lmi, eps = found.multipliers
+    d = slice(lmi.shape[0] - 2, None)  # the d rows come last
+    assert float(eps[0, 0]) == 0.0
+    assert np.abs(lmi[d]).max() <= 1e-15
+    assert found.residual <= 1e-14
+
+
 def test_coefficients_are_extracted_exactly_beside_huge_constants(paper):
     system = farkas.lmi_system(paper, "dilated", 1.0, 0.2, None, True, False)
     rng = np.random.default_rng(1)
