@@ -15,9 +15,10 @@ orthonormal bases ``W_G`` of ker(Gamma^T) and ``W_L`` of ker(Lambda): two smalle
 ``P`` and the scalars alone (211 variables instead of 651 for the dilated form at n = 20).
 With the margin ``delta`` of :mod:`bgc.synthesis.observer`, the full LMI ``<= -delta I``
 implies both eliminated ones ``<= -delta I`` (the bases are orthonormal), so the eliminated
-problem's optimum is at least as good (its infeasibility would prove the full problem's,
-but :mod:`bgc.synthesis.observer` leaves every infeasibility verdict to the full LMI and its
-verified Farkas certificates, :mod:`bgc.synthesis.farkas`). The
+problem's optimum is at least as good (its infeasibility would prove the full problem's
+for exact kernels; :mod:`bgc.synthesis.observer` reports it only with a certificate verified
+here, :func:`farkas_system`, and then on the full LMI, :func:`lifted` and
+:mod:`bgc.synthesis.farkas`). The
 dilated form's condition on ker(Lambda) is the direct form's (``x = A e + D1 d`` on it):
 the dilated form is the direct one plus the condition on ker(Gamma^T).
 

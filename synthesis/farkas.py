@@ -44,11 +44,21 @@ The check
    squares, the coefficient columns normalised);
 2. writes each block as ``Z_j = V_j V_j^T`` from its leading eigenvectors (positive
    semidefinite by construction, whatever the round-off in ``V_j``) and moves ``V`` onto the
-   equalities by Gauss-Newton steps (:func:`verify`);
-3. computes the residuals ``r_i = sum_j <Z_j, F_ji>`` and ``c = sum_j <Z_j, F_j0>`` and adds
-   to them the a-priori bound of their floating-point error (``(n + nnz + 4) u`` times the
-   norms, ``u`` the unit round-off);
+   equalities by Gauss-Newton steps (:func:`verify`). A variable whose coefficients are
+   semidefinite of one sign in every block (``eps``: its bound and ``-eps Td^2`` in the LMI)
+   forces every certificate off their ranges (its equality is a sum of terms of one sign);
+   ``V`` is kept orthogonal to them (:func:`_forced`), where Gauss-Newton alone stalls (that
+   equality's derivative vanishes with ``V``'s part in those ranges);
+3. computes the residuals ``r_i = sum_j <Z_j, F_ji>`` and ``c = sum_j <Z_j, F_j0>`` in
+   extended precision (:data:`EXTENDED`, 64-bit significands on x86) from the doubles ``V_j``
+   and ``F_ji``, and adds to them a rigorous bound of their error (:func:`_measured`: of the
+   order of ``(nnz + rank) v + u`` relative to the sums of absolute values, ``v`` the extended
+   and ``u`` the double unit round-off, the ``u`` only for the rounded ``sqrt(2)`` of the
+   off-diagonal entries);
 4. accepts when ``c < 0`` and the *radius* ``R`` below is at least :data:`RADIUS_MIN`.
+
+:func:`measure` is step 3 and 4 alone, for factors found elsewhere (a certificate of the
+observer's eliminated LMIs mapped to the full system, :mod:`bgc.synthesis.eliminated`).
 
 A semidefinite ``Z`` never meets the equalities exactly in floating point, and a nonzero
 residual cannot be paid for by a margin on ``c`` alone (clipping negative eigenvalues after
@@ -512,8 +522,9 @@ def _gauss_newton(
 ) -> list[np.ndarray]:
     """Minimum-norm Gauss-Newton steps on ``K^T svec(V V^T) = 0``, halved until the residual
     falls, while it falls by a tenth at least; the steps keep ``V_j`` orthogonal to the
-    directions ``forced[j]`` (:func:`_forced`). ``K`` sparse or dense (then the Jacobian
-    ``2 F_i V`` of a dense block is formed from its coefficient matrices)."""
+    directions ``forced[j]`` (the Jacobian restricted to their complement, so that the step
+    solves the linearised equalities there, :func:`_forced`). The Jacobian of a dense block
+    is ``2 F_i V`` from its coefficient matrices (:func:`_block_parts`)."""
     parts = _block_parts(K, sizes)
 
     def residual(vs: list[np.ndarray]) -> float:
@@ -534,8 +545,8 @@ def _gauss_newton(
         at = 0
         for v, u in zip(factors, forced, strict=True):  # steps orthogonal to the forced
             if u.shape[1] and v.size:  # directions: J (I - U U^T) on V's rows
-                part = J[:, at : at + v.size].reshape(-1, *v.shape)
-                part -= np.einsum("msr,st,ut->mur", part, u, u, optimize=True)
+                piece = J[:, at : at + v.size].reshape(-1, *v.shape)
+                piece -= np.einsum("msr,st,ut->mur", piece, u, u, optimize=True)
             at += v.size
         step = _least_norm(J, -(K.T @ z))
         for length in (1.0, 0.5, 0.25, 0.125):
@@ -608,7 +619,7 @@ def _forced(K: sp.csc_matrix, sizes: Sequence[int]) -> list[np.ndarray]:
     """
     offsets = np.concatenate([[0], np.cumsum([s * (s + 1) // 2 for s in sizes])])
     owner = np.repeat(np.arange(len(sizes)), np.diff(offsets))
-    diagonal = np.concatenate([np.equal(*np.tril_indices(s)) for s in sizes]) if sizes else []
+    diagonal = np.concatenate([np.equal(*np.tril_indices(s)) for s in sizes] or [np.zeros(0, bool)])
     ranges: list[list[np.ndarray]] = [[] for _ in sizes]
     for i in range(K.shape[1]):
         rows = K.indices[K.indptr[i] : K.indptr[i + 1]]
@@ -724,7 +735,7 @@ EXTENDED: Any = np.longdouble if np.finfo(np.longdouble).nmant in (63, 112) else
 EXTENDED_ROUNDOFF = 2.0 ** -(np.finfo(EXTENDED).nmant + 1)
 
 
-def _gamma(k: np.ndarray | float) -> np.ndarray:
+def _gamma(k: Any) -> np.ndarray:
     """Higham's ``gamma_k = k u / (1 - k u)`` in the extended precision."""
     ku = np.asarray(k, dtype=float) * EXTENDED_ROUNDOFF
     return ku / (1 - ku)
