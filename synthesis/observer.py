@@ -55,9 +55,10 @@ RETRY_FACTOR = 100.0
 #: recovered gain can make the full LMI < -(ELIM_FACTOR - 1) delta I (exact arithmetic).
 ELIM_FACTOR = 2.0
 #: The eliminated route's infeasibility certificate is checked only for eliminated problems
-#: of at most this many variables (svec P and the scalars: n = 40 has 823); above, the full
-#: route decides. The check's Gauss-Newton steps on the eliminated system grow as about the
-#: sixth power of n (1.8 s at n = 40).
+#: of at most this many variables (svec P and the scalars: the dilated form at n = 40 has
+#: 823, n = 62 has 1,954); above, the full route decides. The check's Gauss-Newton steps on
+#: the eliminated system grow as about the sixth power of n, their Jacobian (variables times
+#: the entries of the factors) as the fourth: 0.5 GB at n = 62.
 CERTIFY_MAX_VARIABLES = 2000
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
