@@ -275,6 +275,31 @@ def _plain_measures(system, factors):
     return -c / (trace * norm0), worst
 
 
+@pytest.mark.parametrize("form", eliminated.FORMS)
+def test_the_eliminated_farkas_system_is_the_eliminated_lmis(form):
+    # evaluated at a random P and scalars, the system's blocks are -W_b^T Psi W_b on each
+    # basis (Psi from Structure.psi, not from the coefficient matrices), P, and the scalars
+    plant = random_plant(4, 7)
+    scaled, _ = balance(plant)
+    s = eliminated.structure(form, scaled, BETA, 0.2, 0.3, True, _balanced_weights(scaled))
+    problem = eliminated.eliminate(s, plant.n)
+    system = eliminated.farkas_system(problem)
+    rng = np.random.default_rng(2)
+    z = rng.normal(size=len(system.variables))
+    n = plant.n
+    iu, ju = np.triu_indices(n)
+    P = np.zeros((n, n))
+    P[iu, ju] = P[ju, iu] = z[: len(iu)]
+    scalars = dict(zip(s.scalars, z[len(iu) :], strict=True))
+    psi = s.psi(P, scalars)
+    expected = [-w.T @ psi @ w for w in problem.bases] + [P]
+    expected += [np.array([[scalars[name]]]) for name in s.scalars]
+    assert [b.name for b in system.blocks[len(problem.bases) :]] == ["P", *s.scalars]
+    for block, want in zip(system.blocks, expected, strict=True):
+        value = block.constant + farkas.smat(block.coefficients @ z, block.size)
+        assert np.allclose(value, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
 def test_the_eliminated_certificate_verifies_there_and_maps_to_a_full_certificate():
     # CVXOPT's Farkas vector of the eliminated LMIs is verified on the eliminated system (svec
     # P and eps: 7 variables, where the full system has 22), mapped to the full LMI and
