@@ -362,6 +362,16 @@ def farkas_system(problem: Problem) -> farkas.AffineSystem:
     LMIs infeasible for the computed bases ``W_b``; the observer maps it to the full LMI and
     measures it there (:func:`lifted`), which does not rely on ``W_b`` spanning the kernels.
 
+    Parameters
+    ----------
+    problem : Problem
+
+    Returns
+    -------
+    bgc.synthesis.farkas.AffineSystem
+        Its blocks in the order of :class:`Solution`'s ``duals`` (the bases, ``P``), then the
+        scalars in the order of ``problem.structure.scalars``.
+
     Examples
     --------
     >>> plant = forms.PlantData(A=-np.eye(2), C=np.array([[1.0, 0.0]]), D1=np.zeros((2, 1)),
@@ -396,9 +406,20 @@ def farkas_system(problem: Problem) -> farkas.AffineSystem:
 
 
 def lifted(problem: Problem, factors: list[np.ndarray] | tuple[np.ndarray, ...]) -> np.ndarray:
-    """A factor of the full LMI's multiplier from those of the eliminated LMIs:
-    ``[W_1 V_1, W_2 V_2]``, so that ``Z_S = sum_b W_b V_b V_b^T W_b^T`` (``factors`` in the
-    order of the bases)."""
+    """A factor of the full LMI's multiplier from those of the eliminated LMIs.
+
+    Parameters
+    ----------
+    problem : Problem
+    factors : sequence of numpy.ndarray
+        ``V_b`` with ``Z_b = V_b V_b^T``, in the order of ``problem.bases``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``V_S = [W_1 V_1, W_2 V_2]``, so that ``V_S V_S^T = sum_b W_b Z_b W_b^T`` (in the
+        structure's rows).
+    """
     return np.hstack([w @ v for w, v in zip(problem.bases, factors, strict=True)])
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bgc.synthesis import eliminated, farkas
+from bgc.synthesis import eliminated, farkas, observer
 from bgc.synthesis import lmi as forms
 from bgc.synthesis.observer import CERTIFIED, INFEASIBLE, Settings, design
 from bgc.synthesis.scaling import balance
@@ -227,6 +227,13 @@ def test_an_eliminated_certificate_that_does_not_verify_leaves_the_verdict_to_th
 
     monkeypatch.setattr(eliminated, "eliminate", turned)
     found = design(plant, Settings(form="dilated", beta=BETA, lam=0.2))
+    assert found.status == INFEASIBLE and found.solver["route"] == "full"
+
+
+def test_above_the_certificate_limit_the_full_route_decides(monkeypatch):
+    # the eliminated problem (7 variables) above CERTIFY_MAX_VARIABLES: no verdict from it
+    monkeypatch.setattr(observer, "CERTIFY_MAX_VARIABLES", 6)
+    found = design(_infeasible_plant(), Settings(form="dilated", beta=BETA, lam=0.2))
     assert found.status == INFEASIBLE and found.solver["route"] == "full"
 
 
