@@ -32,6 +32,7 @@ optimum round-off parts them by an iteration or two), which the tests check agai
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -110,8 +111,12 @@ def _svec_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _lower_symmetric(v: np.ndarray, m: int) -> np.ndarray:
     """The symmetric matrix of CVXOPT's ``'L'`` storage (column-major, lower triangle read)."""
     x = v.reshape(m, m, order="F")
-    lower = np.tril(x)
-    return lower + np.tril(x, -1).T
+    return np.where(_lower_mask(m), x, x.T)
+
+
+@functools.lru_cache(maxsize=64)
+def _lower_mask(m: int) -> np.ndarray:
+    return np.tri(m, dtype=bool)
 
 
 class _Layout:
