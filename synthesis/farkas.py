@@ -98,7 +98,7 @@ Examples
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -569,18 +569,22 @@ def _gauss_newton(
 def _block_parts(K: sp.csc_matrix, sizes: Sequence[int]) -> list[tuple[str, Any]]:
     """Per block, its coefficients as ``("dense", (variables, size, size) matrices)`` when
     more than :data:`DENSE_FILL` of them is not zero, else ``("sparse", K_block^T)``."""
-    out: list[tuple[str, Any]] = []
+    return [
+        ("dense", smat(block.toarray().T, n)) if dense else ("sparse", block.T.tocsr())
+        for n, block, dense in _row_blocks(K, sizes)
+    ]
+
+
+def _row_blocks(K: sp.csc_matrix, sizes: Sequence[int]) -> Iterator[tuple[int, Any, bool]]:
+    """Per block of order ``n``: ``n``, its rows of ``K`` and whether more than
+    :data:`DENSE_FILL` of them is not zero."""
     at = 0
     rows = K.tocsr()
     for n in sizes:
         count = n * (n + 1) // 2
         block = rows[at : at + count]
-        if block.nnz > DENSE_FILL * count * K.shape[1]:
-            out.append(("dense", smat(block.toarray().T, n)))
-        else:
-            out.append(("sparse", block.T.tocsr()))
+        yield n, block, bool(block.nnz > DENSE_FILL * count * K.shape[1])
         at += count
-    return out
 
 
 def _least_norm(J: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -866,17 +870,12 @@ def _projector(K: sp.csc_matrix, sizes: Sequence[int]) -> Callable[[np.ndarray],
     """The orthogonal projection onto ``{z : K^T z = 0}`` (least squares, rank-revealing).
     The Gram matrix is summed block by block, dense blocks by a dense product."""
     gram = np.zeros((K.shape[1], K.shape[1]))
-    at = 0
-    rows = K.tocsr()
-    for n in sizes:
-        count = n * (n + 1) // 2
-        block = rows[at : at + count]
-        if block.nnz > DENSE_FILL * count * K.shape[1]:
-            dense = block.toarray()
-            gram += dense.T @ dense
+    for _, block, dense in _row_blocks(K, sizes):
+        if dense:
+            values = block.toarray()
+            gram += values.T @ values
         else:
             gram += (block.T @ block).toarray()
-        at += count
     if gram.size == 0:
         return lambda z: z
     w, q = np.linalg.eigh(gram)

@@ -67,12 +67,15 @@ def test_operator_is_the_eliminated_lmis_of_psi(form, gamma):
     assert np.allclose(gx[a:b].reshape(problem.n, problem.n, order="F"), -P)
 
 
+def _structured(form: str, n: int = 4):
+    op, _ = eliminated.operator(_problem(form, n), 0.0, BOUNDS)
+    return op, kronecker.Structured(op)
+
+
 @pytest.mark.parametrize("form", eliminated.FORMS)
 def test_adjoint_reads_the_lower_triangles(form):
     # <G x, Z> = x . G^T z for symmetric Z, whatever the upper triangles of z hold
-    problem = _problem(form, 4)
-    op, _ = eliminated.operator(problem, 0.0, BOUNDS)
-    structured = kronecker.Structured(op)
+    op, structured = _structured(form)
     rng = np.random.default_rng(2)
     x = rng.normal(size=op.variables)
     z = rng.normal(size=structured.layout.size)
@@ -106,9 +109,7 @@ def _scaling(op, rng):
 def test_kkt_solve_against_the_dense_system(form):
     # [0, G^T; G, -W^T W] [ux; uz] = [bx; bz] written out densely (G column by column,
     # W^T W from r and d) and solved by numpy; the solver returns ux and W uz
-    problem = _problem(form, 4)
-    op, _ = eliminated.operator(problem, 0.0, BOUNDS)
-    structured = kronecker.Structured(op)
+    op, structured = _structured(form)
     rng = np.random.default_rng(3)
     W, d, rs = _scaling(op, rng)
     count, size = op.variables, structured.layout.size
@@ -181,8 +182,7 @@ def test_infeasible_problem_same_verdict_and_a_farkas_vector():
 
 
 def test_an_indefinite_kkt_matrix_is_shifted_or_refused():
-    op, _ = eliminated.operator(_problem("direct", 3), 0.0, BOUNDS)
-    structured = kronecker.Structured(op)
+    _, structured = _structured("direct", 3)
     rng = np.random.default_rng(4)
     J = rng.normal(size=(5, 8))
     gram = J.T @ J  # rank 5 of 8: semidefinite, made indefinite by round-off
