@@ -471,7 +471,6 @@ def operator(problem: Problem, delta: float, bounds: dict[str, float]) -> Any:
         )
         for w in problem.bases
     ]
-    count = len(s.scalars)
     blocks.append(
         kronecker.Block(
             np.eye(n),
@@ -490,7 +489,6 @@ def operator(problem: Problem, delta: float, bounds: dict[str, float]) -> Any:
     h = [-op.floors]
     for block in op.blocks:
         h.append((-block.constant - delta * np.eye(block.size)).reshape(-1, order="F"))
-    assert count == op.scalars
     return op, np.concatenate(h)
 
 
@@ -601,12 +599,10 @@ def solve_structured(
     if result.get("z") is not None:
         z = np.array(result["z"]).ravel()
         linear = z[: len(rows)].tolist()
-        start_at, blocks = len(rows), []
-        for block in op.blocks:
-            m = block.size
-            blocks.append(kronecker._lower_symmetric(z[start_at : start_at + m * m], m))
-            start_at += m * m
-        duals = tuple(blocks)
+        duals = tuple(
+            kronecker.from_lower(z[a:b], block.size)
+            for block, (a, b) in zip(op.blocks, used.layout.offsets, strict=True)
+        )
     extra = {
         "kkt": "structured",
         "factorisations": used.factorisations,

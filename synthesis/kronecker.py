@@ -108,7 +108,7 @@ def _svec_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return iu, ju, np.where(iu == ju, 1.0, 2.0)  # tr(E_t S) = weight * S[i, j]
 
 
-def _lower_symmetric(v: np.ndarray, m: int) -> np.ndarray:
+def from_lower(v: np.ndarray, m: int) -> np.ndarray:
     """The symmetric matrix of CVXOPT's ``'L'`` storage (column-major, lower triangle read)."""
     x = v.reshape(m, m, order="F")
     return np.where(_lower_mask(m), x, x.T)
@@ -180,7 +180,7 @@ class Structured:
         out = np.zeros(op.variables)
         np.subtract.at(out, op.entries + op.bounds, z[: self.layout.linear])
         for block, (a, b) in zip(op.blocks, self.layout.offsets, strict=True):
-            out += self._adjoint_block(block, _lower_symmetric(z[a:b], block.size))
+            out += self._adjoint_block(block, from_lower(z[a:b], block.size))
         return out
 
     def G(self, x: Any, y: Any, trans: str = "N", alpha: float = 1.0, beta: float = 0.0) -> None:
@@ -277,7 +277,7 @@ class Structured:
             for block, (rti, lt, rt, ft), (a, b) in zip(
                 op.blocks, scaled, layout.offsets, strict=True
             ):
-                Y = rti.T @ _lower_symmetric(bz[a:b], block.size) @ rti  # W^-T bz
+                Y = rti.T @ from_lower(bz[a:b], block.size) @ rti  # W^-T bz
                 ys.append(Y)
                 q = rt @ Y @ lt.T
                 rhs[:entries] += (q + q.T)[self.iu, self.ju] * self.weight

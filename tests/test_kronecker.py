@@ -185,8 +185,8 @@ def test_an_indefinite_kkt_matrix_is_shifted_or_refused():
     _, structured = _structured("direct", 3)
     rng = np.random.default_rng(4)
     J = rng.normal(size=(5, 8))
-    gram = J.T @ J  # rank 5 of 8: semidefinite, made indefinite by round-off
-    gram -= 1e-15 * np.trace(gram) * np.eye(8)
+    gram = J.T @ J  # rank 5 of 8: semidefinite, made indefinite as round-off would
+    gram -= 1e-12 * np.trace(gram) * np.eye(8)  # clearly indefinite, far above round-off
     factor = structured._factor(gram)
     assert structured.shifted == 1
     lower = np.tril(factor[0])
