@@ -496,12 +496,12 @@ def operator(problem: Problem, delta: float, bounds: dict[str, float]) -> Any:
 #: (:mod:`bgc.synthesis.kronecker`), ``"dense"`` (CVXOPT's own on the dense coefficient
 #: matrices) or ``"auto"``: structured when the dense one's Gram matrix would take more than
 #: :data:`STRUCTURED_FLOPS` per iteration (by measurement on the random plants of
-#: ``benchmarks/observer_synthesis.py``: below that the two take about as long, dense
-#: mostly faster; the direct form's solve at n = 30, 1.2e9, took 0.37 s structured against
-#: 0.89 s dense, at n = 80 17 s against 130 s).
+#: ``benchmarks/observer_synthesis.py``, ``benchmarks/kkt_solvers.py``: below that, n up
+#: to about 12, CVXOPT's own is as fast or faster; the direct form's solve at n = 20,
+#: 1.2e8 flops, took 0.107 s structured against 0.177 s dense, at n = 80 17 s against 130 s).
 KKT = "auto"
 #: The crossover of ``"auto"`` (see :data:`KKT`).
-STRUCTURED_FLOPS = 1e9
+STRUCTURED_FLOPS = 1e7
 #: The structured KKT solver is skipped when its factorisation would hold more bytes.
 MAX_STRUCTURED_BYTES = 4e9
 
@@ -605,6 +605,7 @@ def solve_structured(
         )
     extra = {
         "kkt": "structured",
+        "operator": "function" if used.dense is None else "dense",
         "factorisations": used.factorisations,
         "shifted": used.shifted,
         "bound_duals": {name: float(v) for name, v in zip(rows, linear, strict=False)},

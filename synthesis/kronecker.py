@@ -24,10 +24,14 @@ columns of ``(i, j)`` and ``(j, i)`` (formed a few rows at a time, never the who
 ``n^2 x n^2`` matrix). The columns of the scalars are formed as dense
 matrices ``rti^T F_i rti``. ``H`` is then factored by Cholesky (``N^3 / 3`` flops).
 
-The coefficient operator ``G`` is passed to CVXOPT as a function too (``O(n m^2)`` per
-product), so the dense coefficient matrices are never formed. The iterates are those of
-CVXOPT's own ``chol`` solver up to round-off (the same algorithm, the same ``H``; near the
-optimum round-off parts them by an iteration or two), which the tests check against it.
+The coefficient operator ``G`` is passed to CVXOPT either as a function (``O(n m^2)`` per
+product, so the dense coefficient matrices are never formed) or, when they are small (at
+most :data:`DENSE_OPERATOR_BYTES`), as the dense matrix itself: its products are then single
+BLAS calls and the KKT solve is CVXOPT's own sequence on it (scale by ``W^-T``, ``G^T``, the
+Cholesky solve, ``G``), which at n = 20 is a third of the time of the function form's. The
+iterates are those of CVXOPT's own ``chol`` solver up to round-off (the same algorithm, the
+same ``H``; near the optimum round-off parts them by an iteration or two), which the tests
+check against it.
 """
 
 from __future__ import annotations
@@ -47,8 +51,23 @@ SHIFTS = (1e-14, 1e-12, 1e-10)
 #: less accurate near the optimum: with one step the benchmark's direct plant at n = 20 lost
 #: definiteness, with two the one at n = 80 stalled an iteration short of the tolerances.
 REFINEMENT = 4
+#: The refinement steps when ``G`` is the dense matrix (:data:`DENSE_OPERATOR_BYTES`), whose
+#: products and solve are CVXOPT's own: with one (CVXOPT's default) the direct plant of
+#: n = 10 (seed 2024) ran out of iterations, its matrix shifted 86 times; with two, all 27
+#: benchmark plants of n = 10, 20, 30 (three seeds, three forms) took the dense solver's
+#: iterations.
+REFINEMENT_DENSE = 2
 #: The entries of P whose rows of the KKT matrix are formed at a time.
 CHUNK = 64
+#: The block of the entries of P is formed whole (one product, four gathers of ``n^4``
+#: entries) when ``n^4`` doubles take at most this many bytes (n <= 53), else :data:`CHUNK`
+#: rows at a time.
+WHOLE_BYTES = 64e6
+#: ``G`` is passed to CVXOPT as the dense matrix when that takes at most this many bytes
+#: (by measurement: the direct form's solve at n = 20, 4.4e6 bytes, took 0.107 s with it
+#: against 0.147 s as a function; at n = 30, 2.1e7 bytes, and n = 40 the function was
+#: faster, its products being O(n m^2) against the matrix's O(n^2 m^2)).
+DENSE_OPERATOR_BYTES = 1e7
 
 
 @dataclass(frozen=True)
@@ -135,15 +154,34 @@ class _Layout:
 class Structured:
     """CVXOPT's ``G`` as a function and the structured ``kktsolver`` of an :class:`Operator`."""
 
-    def __init__(self, op: Operator):
+    def __init__(self, op: Operator, dense: np.ndarray | None = None):
         self.op = op
         self.layout = _Layout(op)
         self.iu, self.ju, self.weight = _svec_indices(op.n)
         n = op.n
         self.rows1 = self.iu * n + self.ju
         self.rows2 = self.ju * n + self.iu
+        #: ``G`` as a CVXOPT matrix (:meth:`dense_operator`), or None: the function form
+        self.dense = None if dense is None else _cvxopt_matrix(dense)
         self.factorisations = 0
         self.shifted = 0
+
+    def dense_operator(self) -> np.ndarray:
+        """``G`` as a dense matrix (rows in the layout of :meth:`apply`)."""
+        op, iu, ju = self.op, self.iu, self.ju
+        out = np.zeros((self.layout.size, op.variables))
+        out[np.arange(self.layout.linear), op.entries + op.bounds] = -1.0
+        for block, (a, b) in zip(op.blocks, self.layout.offsets, strict=True):
+            left, right, m = block.left, block.right, block.size
+            # the entry (i, j): He(left_i^T right_j + left_j^T right_i), i = j counted once
+            pair = left[iu][:, :, None] * right[ju][:, None, :]
+            pair += left[ju][:, :, None] * right[iu][:, None, :]
+            pair[iu == ju] /= 2
+            pair += pair.transpose(0, 2, 1).copy()
+            out[a:b, : op.entries] = pair.reshape(op.entries, m * m).T
+            for index, f in enumerate(block.coefficients):
+                out[a:b, op.entries + index] = f.reshape(-1, order="F")
+        return out
 
     # --- the operator ---------------------------------------------------------------------
 
@@ -205,6 +243,10 @@ class Structured:
         n, iu, ju = self.op.n, self.iu, self.ju
         entries = self.op.entries
         half = self.weight / 2  # 1/2 on the diagonal: E_ii has one entry, not two
+        if 8.0 * n**4 <= WHOLE_BYTES:
+            block = _whole_entries_block(n, pairs)
+            H[:entries, :entries] = 2.0 * half[:, None] * block * half[None, :]
+            return
         for start in range(0, entries, CHUNK):
             stop = min(start + CHUNK, entries)
             i, j = iu[start:stop], ju[start:stop]
@@ -265,6 +307,8 @@ class Structured:
         bounds = op.bounds
         np.add.at(H, (entries + bounds, entries + bounds), di**2)
         factor = self._factor(H)
+        if self.dense is not None:
+            return _dense_solve(self.dense, W, factor[0], op.dims())
         layout = self.layout
 
         def solve(x: Any, y: Any, z: Any) -> None:
@@ -298,6 +342,64 @@ class Structured:
         return solve
 
 
+@functools.lru_cache(maxsize=8)
+def _whole_indices(n: int) -> np.ndarray:
+    """For the entries ``t = (i, j)``, ``u = (k, h)`` (``i <= j``, ``k <= h``): the flat
+    positions in ``M[a, c, b, d] = sum_q X_q[a, c] Y_q[b, d]`` of ``(i, k, j, h)``,
+    ``(i, h, j, k)``, ``(j, k, i, h)`` and ``(j, h, i, k)`` (``u = (k, h)``)."""
+    iu, ju = np.triu_indices(n)
+    i, j, k, h = iu[:, None], ju[:, None], iu[None, :], ju[None, :]
+
+    def flat(a: np.ndarray, c: np.ndarray, b: np.ndarray, d: np.ndarray) -> np.ndarray:
+        return ((a * n + c) * n + b) * n + d
+
+    return np.stack([flat(i, k, j, h), flat(i, h, j, k), flat(j, k, i, h), flat(j, h, i, k)])
+
+
+def _whole_entries_block(n: int, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """``sum_q tr(E_t X_q E_u Y_q)`` over the entries ``t``, ``u`` (each ``E`` with both of
+    its off-diagonal ones), from the whole ``n^4`` array: the rows of ``t = (i, j)`` and the
+    columns of ``u = (k, l)`` of :meth:`Structured._entries_block`, gathered in four takes."""
+    x = np.stack([p[0] for p in pairs]).reshape(len(pairs), n * n)
+    y = np.stack([p[1] for p in pairs]).reshape(len(pairs), n * n)
+    whole = (x.T @ y).ravel()
+    indices = _whole_indices(n)
+    block = whole.take(indices[0])
+    for index in indices[1:]:
+        block += whole.take(index)
+    return block
+
+
+def _dense_solve(G: Any, W: dict[str, Any], lower: np.ndarray, dims: dict[str, Any]) -> Any:
+    """CVXOPT's ``solve(x, y, z)`` of the KKT system with the dense ``G`` and the Cholesky
+    factor ``lower`` of ``H``: ``ux = H^-1 (bx + G^T W^-1 W^-T bz)``, ``W uz = W^-T (G ux -
+    bz)``, in CVXOPT's own operations (its ``kkt_chol`` sequence on the unscaled ``G``)."""
+    import cvxopt
+    from cvxopt import blas, lapack, misc
+
+    factor = _cvxopt_matrix(lower)
+    work = cvxopt.matrix(0.0, (G.size[0], 1))
+
+    def solve(x: Any, y: Any, z: Any) -> None:
+        misc.scale(z, W, trans="T", inverse="I")  # z := W^-T bz
+        blas.copy(z, work)
+        misc.scale(work, W, inverse="I")  # W^-1 W^-T bz
+        misc.sgemv(G, work, x, dims, trans="T", beta=1.0)
+        lapack.potrs(factor, x)
+        misc.sgemv(G, x, work, dims)
+        misc.scale(work, W, trans="T", inverse="I")  # W^-T G ux
+        blas.axpy(z, work, alpha=-1.0)
+        blas.copy(work, z)
+
+    return solve
+
+
+def _cvxopt_matrix(values: np.ndarray) -> Any:
+    import cvxopt
+
+    return cvxopt.matrix(np.asfortranarray(values, dtype=float))
+
+
 def _assign(target: Any, values: np.ndarray) -> None:
     """Write ``values`` into the CVXOPT column ``target`` in place."""
     import cvxopt
@@ -314,12 +416,16 @@ def conelp(
     import cvxopt.solvers
 
     structured = Structured(op)
+    if 8.0 * structured.layout.size * op.variables <= DENSE_OPERATOR_BYTES:
+        structured = Structured(op, structured.dense_operator())
+    operator = structured.G if structured.dense is None else structured.dense
+    refinement = REFINEMENT if structured.dense is None else REFINEMENT_DENSE
     result = cvxopt.solvers.conelp(
         cvxopt.matrix(c),
-        structured.G,
+        operator,
         cvxopt.matrix(h),
         op.dims(),
         kktsolver=structured.kktsolver,
-        options={"refinement": REFINEMENT, **options},
+        options={"refinement": refinement, **options},
     )
     return result, structured

@@ -106,14 +106,38 @@ def _scaling(op, rng):
 
 
 @pytest.mark.parametrize("form", eliminated.FORMS)
-def test_kkt_solve_against_the_dense_system(form):
+def test_dense_operator_is_the_coefficient_matrices(form):
+    # the dense G CVXOPT is given for small problems against eliminated's own (separately
+    # written) coefficient matrices, and against the operator column by column
+    problem = _problem(form, 4)
+    op, _ = eliminated.operator(problem, 0.0, BOUNDS)
+    structured = kronecker.Structured(op)
+    dense = structured.dense_operator()
+    count = op.variables
+    columns = np.column_stack([structured.apply(np.eye(count)[i]) for i in range(count)])
+    assert np.allclose(dense, columns, rtol=0, atol=1e-13 * np.abs(columns).max())
+    linear = structured.layout.linear
+    reference = np.vstack([g for _, g in eliminated.coefficient_matrices(problem)])
+    assert np.allclose(dense[linear:], reference, rtol=0, atol=1e-13 * np.abs(reference).max())
+
+
+@pytest.mark.parametrize("form", eliminated.FORMS)
+@pytest.mark.parametrize("operator", ["function", "dense"])
+@pytest.mark.parametrize("whole", [True, False])
+def test_kkt_solve_against_the_dense_system(form, operator, whole, monkeypatch):
     # [0, G^T; G, -W^T W] [ux; uz] = [bx; bz] written out densely (G column by column,
-    # W^T W from r and d) and solved by numpy; the solver returns ux and W uz
+    # W^T W from r and d) and solved by numpy; the solver returns ux and W uz. Both forms
+    # of G (CVXOPT's solve on the dense matrix, bgc's on the function), both ways of
+    # forming the entries' block of H (whole, by chunks)
+    if not whole:
+        monkeypatch.setattr(kronecker, "WHOLE_BYTES", 0.0)
     op, structured = _structured(form)
     rng = np.random.default_rng(3)
     W, d, rs = _scaling(op, rng)
     count, size = op.variables, structured.layout.size
     G = np.column_stack([structured.apply(np.eye(count)[i]) for i in range(count)])
+    if operator == "dense":
+        structured = kronecker.Structured(op, G)
     # W on the cone vector: d on the linear rows, X -> r^T X r on each block (full vec)
     w = np.zeros((size, size))
     w[: op.bounds.size, : op.bounds.size] = np.diag(d)
@@ -132,20 +156,37 @@ def test_kkt_solve_against_the_dense_system(form):
     x, z = cvxopt.matrix(bx), cvxopt.matrix(bz)
     solve(x, cvxopt.matrix(0.0, (0, 1)), z)
     assert np.allclose(np.array(x).ravel(), ux, rtol=1e-7, atol=1e-9 * np.abs(ux).max())
-    wuz = w @ uz
-    assert np.allclose(np.array(z).ravel(), wuz, rtol=1e-7, atol=1e-9 * np.abs(wuz).max())
+    # CVXOPT reads the lower triangles of a cone vector's blocks only (CVXOPT's own scaling,
+    # which the dense operator's solve uses, leaves the upper ones as they were)
+    wuz, ours = w @ uz, np.array(z).ravel()
+    lower = np.ones(size, dtype=bool)
+    for block, (a, b) in zip(op.blocks, structured.layout.offsets, strict=True):
+        lower[a:b] = np.tri(block.size, dtype=bool).reshape(-1, order="F")
+    assert np.allclose(ours[lower], wuz[lower], rtol=1e-7, atol=1e-9 * np.abs(wuz).max())
 
 
 @pytest.mark.parametrize(
     "form,n,seed",
-    [("direct", 6, 2024), ("dilated", 6, 2024), ("structured", 6, 2024), ("direct", 12, 5)],
+    [
+        ("direct", 6, 2024),
+        ("dilated", 6, 2024),
+        ("structured", 6, 2024),
+        ("direct", 12, 5),
+        ("direct", 10, 2024),
+    ],
 )
-def test_same_iterates_as_cvxopts_dense_kkt_solver(form, n, seed):
+@pytest.mark.parametrize("operator", ["function", "dense"])
+def test_same_iterates_as_cvxopts_dense_kkt_solver(form, n, seed, operator, monkeypatch):
+    # (the direct plant of n = 10 is the one that needs REFINEMENT_DENSE = 2)
+    monkeypatch.setattr(
+        kronecker, "DENSE_OPERATOR_BYTES", float("inf") if operator == "dense" else 0.0
+    )
     problem = _problem(form, n, seed)
     args = (problem, {"eps": 1.0, "gamma": -1.0}, 2e-7, BOUNDS)
     ours = eliminated.solve_structured(*args)
     theirs = eliminated.solve_dense(*args)
     assert ours.extra["kkt"] == "structured" and theirs.extra["kkt"] == "dense"
+    assert ours.extra["operator"] == operator
     assert ours.status == theirs.status == "optimal"
     # the same algorithm: the iterates part only by round-off, near the optimum
     assert abs(ours.iterations - theirs.iterations) <= 2
@@ -158,10 +199,14 @@ def test_same_iterates_as_cvxopts_dense_kkt_solver(form, n, seed):
     assert np.linalg.eigvalsh(ours.P).min() > 0
 
 
-def test_infeasible_problem_same_verdict_and_a_farkas_vector():
+@pytest.mark.parametrize("operator", ["function", "dense"])
+def test_infeasible_problem_same_verdict_and_a_farkas_vector(operator, monkeypatch):
     # the dilated form with gamma above 1/lambda - beta (ERRATA 14): both solvers say
     # primal infeasible; the structured one's duals are a Farkas vector of the eliminated
     # LMIs (checked here by hand: Z_b >= 0 and sum_b <Z_b, G_b e_i> = 0 for every variable)
+    monkeypatch.setattr(
+        kronecker, "DENSE_OPERATOR_BYTES", float("inf") if operator == "dense" else 0.0
+    )
     plant = random_plant(3, 2024)
     plant = forms.PlantData(**{**plant.__dict__, "G": plant.G * 60, "lipschitz": 6.0})
     scaled, _ = balance(plant)
@@ -198,7 +243,8 @@ def test_an_indefinite_kkt_matrix_is_shifted_or_refused():
 
 def test_design_records_the_structured_solver_and_matches_the_dense_one(monkeypatch):
     # at n = 30 the direct form's dense Gram matrix takes 1.2e9 flops: "auto" picks the
-    # structured solver; the same plant with the dense one forced certifies the same mu
+    # structured solver (G as a function: the dense matrix would take 2.1e7 bytes); the
+    # same plant with the dense one forced certifies the same mu
     plant = random_plant(30)
     settings = Settings(form="direct", beta=BETA, lam=LAMBDA)
     found = design(plant, settings)
