@@ -32,6 +32,34 @@ def frequency_response(
     return c @ np.linalg.solve(1j * omega * np.eye(n) - a, b.astype(complex)) + d
 
 
+def frequency_responses(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, omegas: np.ndarray
+) -> np.ndarray:
+    """``G(j omega)`` at each of ``omegas`` (stacked: ``len(omegas) x p x m``), by one batched
+    solve per :data:`BATCH` frequencies."""
+    n = a.shape[0]
+    omegas = np.asarray(omegas, dtype=float)
+    out = np.empty((omegas.size, c.shape[0], b.shape[1]), dtype=complex)
+    rhs = b.astype(complex)
+    for start in range(0, omegas.size, BATCH):
+        w = omegas[start : start + BATCH]
+        pencil = 1j * w[:, None, None] * np.eye(n) - a
+        out[start : start + w.size] = (
+            c @ np.linalg.solve(pencil, np.broadcast_to(rhs, (w.size, *rhs.shape))) + d
+        )
+    return out
+
+
+#: Frequencies per batched solve of :func:`frequency_responses`.
+BATCH = 64
+
+
+def _sigmas(a, b, c, d, omegas: np.ndarray, smallest: bool = False) -> np.ndarray:
+    """The largest (``smallest``: the least) singular value of ``G(j omega)`` at each omega."""
+    values = np.linalg.svd(frequency_responses(a, b, c, d, omegas), compute_uv=False)
+    return values[:, -1] if smallest else values[:, 0]
+
+
 def _sweep_grid(a: np.ndarray, upper: float | None = None) -> np.ndarray:
     """Frequencies 0 and a log grid spanning the system's modes (and up to ``upper``)."""
     magnitudes = np.abs(np.linalg.eigvals(a)) if a.size else np.array([1.0])
@@ -100,7 +128,7 @@ def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> flo
     if poles.real.max() >= 0:
         return float("inf")
     lower = max(
-        float(np.linalg.norm(d, 2)), max(_sigma(a, b, c, d, w) for w in _pole_frequencies(poles))
+        float(np.linalg.norm(d, 2)), float(_sigmas(a, b, c, d, _pole_frequencies(poles)).max())
     )
     if lower == 0:
         return 0.0
@@ -112,7 +140,7 @@ def hinf_norm(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> flo
         middles = (
             np.unique(np.abs((omegas[:-1] + omegas[1:]) / 2)) if omegas.size > 1 else np.abs(omegas)
         )
-        best = max(_sigma(a, b, c, d, w) for w in middles)
+        best = float(_sigmas(a, b, c, d, middles).max())
         if best <= lower:  # no progress: round-off in the eigenvalues near a narrow peak
             break
         lower = best
@@ -162,7 +190,7 @@ def hinf_norm_bisection(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarr
         return float("inf")
     if a.size == 0:
         return float(np.linalg.norm(d, 2))
-    lower = max(float(np.linalg.norm(d, 2)), max(_sigma(a, b, c, d, w) for w in _sweep_grid(a)))
+    lower = max(float(np.linalg.norm(d, 2)), float(_sigmas(a, b, c, d, _sweep_grid(a)).max()))
     return 0.0 if lower == 0 else _bisection(a, b, c, d, lower, 1.0)
 
 
@@ -213,7 +241,7 @@ def sigma_min_band(
         return 0.0, 0.0
     grid = _sweep_grid(a, band)
     grid = grid[grid <= band]
-    values = np.array([_sigma(a, b, c, d, w, smallest=True) for w in grid])
+    values = _sigmas(a, b, c, d, grid, smallest=True)
     k = int(values.argmin())
     best, where = float(values[k]), float(grid[k])
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]

@@ -69,3 +69,24 @@ def test_unstable_and_empty_systems():
     assert hinf_norm(
         np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), np.array([[3.0, 4.0]])
     ) == pytest.approx(5.0)
+
+
+def test_batched_frequency_responses_match_the_pointwise_ones_and_a_hand_case():
+    # across the batch boundary (150 frequencies, BATCH 64): the same values as the solve at
+    # each frequency; and G(s) = [1/(s+1); 2/(s+2)] at omega = 1, 3 by hand
+    from bgc.synthesis import lti
+
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(6, 6)) - 8 * np.eye(6)
+    b, c, d = rng.normal(size=(6, 2)), rng.normal(size=(3, 6)), rng.normal(size=(3, 2))
+    omegas = np.concatenate([[0.0], np.logspace(-2, 3, 149)])
+    assert omegas.size > lti.BATCH
+    batched = lti.frequency_responses(a, b, c, d, omegas)
+    for k, omega in enumerate(omegas):
+        assert np.allclose(batched[k], lti.frequency_response(a, b, c, d, omega), rtol=1e-13)
+    a2 = np.diag([-1.0, -2.0])
+    b2, c2, d2 = np.array([[1.0], [2.0]]), np.eye(2), np.zeros((2, 1))
+    values = lti.frequency_responses(a2, b2, c2, d2, np.array([1.0, 3.0]))
+    for k, omega in enumerate([1.0, 3.0]):
+        s = 1j * omega
+        assert np.allclose(values[k].ravel(), [1 / (s + 1), 2 / (s + 2)], rtol=1e-14)
