@@ -154,7 +154,7 @@ class _Layout:
 class Structured:
     """CVXOPT's ``G`` as a function and the structured ``kktsolver`` of an :class:`Operator`."""
 
-    def __init__(self, op: Operator, dense: np.ndarray | None = None):
+    def __init__(self, op: Operator, dense: Any = None):
         self.op = op
         self.layout = _Layout(op)
         self.iu, self.ju, self.weight = _svec_indices(op.n)
@@ -162,26 +162,29 @@ class Structured:
         self.rows1 = self.iu * n + self.ju
         self.rows2 = self.ju * n + self.iu
         #: ``G`` as a CVXOPT matrix (:meth:`dense_operator`), or None: the function form
-        self.dense = None if dense is None else _cvxopt_matrix(dense)
+        self.dense = dense if dense is None or _is_cvxopt(dense) else _cvxopt_matrix(dense)
         self.factorisations = 0
         self.shifted = 0
 
-    def dense_operator(self) -> np.ndarray:
-        """``G`` as a dense matrix (rows in the layout of :meth:`apply`)."""
+    def dense_operator(self, into: Any = None) -> np.ndarray:
+        """``G`` as a dense matrix (rows in the layout of :meth:`apply`), written into the
+        CVXOPT matrix ``into`` (zero, of that shape) when given."""
         op, iu, ju = self.op, self.iu, self.ju
-        out = np.zeros((self.layout.size, op.variables))
-        out[np.arange(self.layout.linear), op.entries + op.bounds] = -1.0
+        # formed transposed (a row per variable), so that every write is contiguous; a
+        # CVXOPT matrix is column-major, so its transpose is such an array
+        out = np.zeros((op.variables, self.layout.size)) if into is None else np.asarray(into).T
+        out[op.entries + op.bounds, np.arange(self.layout.linear)] = -1.0
         for block, (a, b) in zip(op.blocks, self.layout.offsets, strict=True):
             left, right, m = block.left, block.right, block.size
             # the entry (i, j): He(left_i^T right_j + left_j^T right_i), i = j counted once
-            pair = left[iu][:, :, None] * right[ju][:, None, :]
+            pair = out[: op.entries, a:b].reshape(op.entries, m, m)
+            np.multiply(left[iu][:, :, None], right[ju][:, None, :], out=pair)
             pair += left[ju][:, :, None] * right[iu][:, None, :]
             pair[iu == ju] /= 2
             pair += pair.transpose(0, 2, 1).copy()
-            out[a:b, : op.entries] = pair.reshape(op.entries, m * m).T
             for index, f in enumerate(block.coefficients):
-                out[a:b, op.entries + index] = f.reshape(-1, order="F")
-        return out
+                out[op.entries + index, a:b] = f.reshape(-1, order="F")
+        return out.T
 
     # --- the operator ---------------------------------------------------------------------
 
@@ -394,6 +397,12 @@ def _dense_solve(G: Any, W: dict[str, Any], lower: np.ndarray, dims: dict[str, A
     return solve
 
 
+def _is_cvxopt(value: Any) -> bool:
+    import cvxopt
+
+    return isinstance(value, cvxopt.matrix)
+
+
 def _cvxopt_matrix(values: np.ndarray) -> Any:
     import cvxopt
 
@@ -417,7 +426,9 @@ def conelp(
 
     structured = Structured(op)
     if 8.0 * structured.layout.size * op.variables <= DENSE_OPERATOR_BYTES:
-        structured = Structured(op, structured.dense_operator())
+        dense = cvxopt.matrix(0.0, (structured.layout.size, op.variables))
+        structured.dense_operator(dense)
+        structured = Structured(op, dense)
     operator = structured.G if structured.dense is None else structured.dense
     refinement = REFINEMENT if structured.dense is None else REFINEMENT_DENSE
     result = cvxopt.solvers.conelp(

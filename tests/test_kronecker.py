@@ -119,6 +119,9 @@ def test_dense_operator_is_the_coefficient_matrices(form):
     linear = structured.layout.linear
     reference = np.vstack([g for _, g in eliminated.coefficient_matrices(problem)])
     assert np.allclose(dense[linear:], reference, rtol=0, atol=1e-13 * np.abs(reference).max())
+    into = cvxopt.matrix(0.0, dense.shape)  # written in place, as conelp is given it
+    structured.dense_operator(into)
+    assert np.array_equal(np.array(into), dense)
 
 
 @pytest.mark.parametrize("form", eliminated.FORMS)
