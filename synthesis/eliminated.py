@@ -581,7 +581,7 @@ def solve_structured(
     c = _objective(s, problem.variables, n * (n + 1) // 2, objective)
     start = time.perf_counter()
     try:
-        result, used = kronecker.conelp(op, c, h, CVXOPT_OPTIONS)
+        result, used, earlier = kronecker.conelp(op, c, h, CVXOPT_OPTIONS)
     except (ValueError, ArithmeticError) as error:
         return Solution(
             "error",
@@ -606,6 +606,7 @@ def solve_structured(
     extra = {
         "kkt": "structured",
         "operator": "function" if used.dense is None else "dense",
+        "dense_operator": earlier,
         "factorisations": used.factorisations,
         "shifted": used.shifted,
         "bound_duals": {name: float(v) for name, v in zip(rows, linear, strict=False)},

@@ -52,11 +52,17 @@ SHIFTS = (1e-14, 1e-12, 1e-10)
 #: definiteness, with two the one at n = 80 stalled an iteration short of the tolerances.
 REFINEMENT = 4
 #: The refinement steps when ``G`` is the dense matrix (:data:`DENSE_OPERATOR_BYTES`), whose
-#: products and solve are CVXOPT's own: with one (CVXOPT's default) the direct plant of
-#: n = 10 (seed 2024) ran out of iterations, its matrix shifted 86 times; with two, all 27
-#: benchmark plants of n = 10, 20, 30 (three seeds, three forms) took the dense solver's
-#: iterations.
-REFINEMENT_DENSE = 2
+#: products and solve are CVXOPT's own: one, CVXOPT's default. On the 27 benchmark plants of
+#: n = 10, 20, 30 (three seeds, three forms; ``benchmarks/kkt_refinement.py``) one step took
+#: the dense solver's iteration counts on all but the direct plant of n = 10, seed 2024,
+#: whose KKT matrix lost definiteness near the optimum (86 shifts, no convergence in 100
+#: iterations); two steps took them on all 27, about 15 % slower. That plant is caught by
+#: :data:`MAX_SHIFTED_DENSE` and solved again with the function form (:func:`conelp`).
+REFINEMENT_DENSE = 1
+#: With the dense ``G``, a solve whose KKT matrix needed a shift more than this many times
+#: raises (and :func:`conelp` solves again with the function form): one refinement step does
+#: not correct repeated shifts (the plant above); the converging plants needed at most one.
+MAX_SHIFTED_DENSE = 3
 #: The entries of P whose rows of the KKT matrix are formed at a time.
 CHUNK = 64
 #: The block of the entries of P is formed whole (one product, four gathers of ``n^4``
@@ -311,6 +317,10 @@ class Structured:
         np.add.at(H, (entries + bounds, entries + bounds), di**2)
         factor = self._factor(H)
         if self.dense is not None:
+            if self.shifted > MAX_SHIFTED_DENSE:
+                raise ArithmeticError(
+                    f"the structured KKT matrix needed a shift {self.shifted} times"
+                )
             return _dense_solve(self.dense, W, factor[0], op.dims())
         layout = self.layout
 
@@ -416,27 +426,55 @@ def _assign(target: Any, values: np.ndarray) -> None:
     target[:] = cvxopt.matrix(np.ascontiguousarray(values, dtype=float))
 
 
+#: CVXOPT's statuses that decide a problem.
+DECIDED = ("optimal", "primal infeasible", "dual infeasible")
+
+
 def conelp(
     op: Operator, c: np.ndarray, h: np.ndarray, options: dict[str, Any]
-) -> tuple[dict[str, Any], Structured]:
+) -> tuple[dict[str, Any], Structured, str | None]:
     """CVXOPT's ``conelp`` on ``op`` with the structured KKT solver; its result dictionary
-    (``z`` unsplit) and the :class:`Structured` it used."""
-    import cvxopt
-    import cvxopt.solvers
+    (``z`` unsplit), the :class:`Structured` it used, and what the dense ``G`` gave when it
+    was tried first and did not decide (its status or error, in words; None otherwise).
 
-    structured = Structured(op)
-    if 8.0 * structured.layout.size * op.variables <= DENSE_OPERATOR_BYTES:
+    With ``G`` small enough for the dense matrix (:data:`DENSE_OPERATOR_BYTES`) that is tried
+    first, with :data:`REFINEMENT_DENSE` steps; when it raises or ends undecided, the
+    function form with :data:`REFINEMENT` steps solves the problem again (on the benchmark's
+    direct plant of n = 16, seed 7, CVXOPT's own dense solver and the dense ``G`` end
+    undecided where the function form reaches the optimum: ``benchmarks/kkt_refinement.py``).
+    Errors of the function form propagate."""
+    earlier = None
+    if 8.0 * _Layout(op).size * op.variables <= DENSE_OPERATOR_BYTES:
+        import cvxopt
+
+        structured = Structured(op)
         dense = cvxopt.matrix(0.0, (structured.layout.size, op.variables))
         structured.dense_operator(dense)
         structured = Structured(op, dense)
+        try:
+            result = _conelp(structured, c, h, REFINEMENT_DENSE, options)
+        except (ValueError, ArithmeticError) as error:
+            earlier = f"{type(error).__name__}: {error}"
+        else:
+            if result["status"] in DECIDED:
+                return result, structured, None
+            earlier = str(result["status"])
+    structured = Structured(op)
+    return _conelp(structured, c, h, REFINEMENT, options), structured, earlier
+
+
+def _conelp(
+    structured: Structured, c: np.ndarray, h: np.ndarray, refinement: int, options: dict[str, Any]
+) -> dict[str, Any]:
+    import cvxopt
+    import cvxopt.solvers
+
     operator = structured.G if structured.dense is None else structured.dense
-    refinement = REFINEMENT if structured.dense is None else REFINEMENT_DENSE
-    result = cvxopt.solvers.conelp(
+    return cvxopt.solvers.conelp(
         cvxopt.matrix(c),
         operator,
         cvxopt.matrix(h),
-        op.dims(),
+        structured.op.dims(),
         kktsolver=structured.kktsolver,
         options={"refinement": refinement, **options},
     )
-    return result, structured

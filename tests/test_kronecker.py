@@ -175,12 +175,11 @@ def test_kkt_solve_against_the_dense_system(form, operator, whole, monkeypatch):
         ("dilated", 6, 2024),
         ("structured", 6, 2024),
         ("direct", 12, 5),
-        ("direct", 10, 2024),
+        ("direct", 18, 5),
     ],
 )
 @pytest.mark.parametrize("operator", ["function", "dense"])
 def test_same_iterates_as_cvxopts_dense_kkt_solver(form, n, seed, operator, monkeypatch):
-    # (the direct plant of n = 10 is the one that needs REFINEMENT_DENSE = 2)
     monkeypatch.setattr(
         kronecker, "DENSE_OPERATOR_BYTES", float("inf") if operator == "dense" else 0.0
     )
@@ -200,6 +199,34 @@ def test_same_iterates_as_cvxopts_dense_kkt_solver(form, n, seed, operator, monk
     for w in problem.bases:
         assert np.linalg.eigvalsh(w.T @ psi @ w).max() < 1e-6
     assert np.linalg.eigvalsh(ours.P).min() > 0
+
+
+def test_repeated_shifts_stop_the_dense_operator_solve_and_the_function_form_answers(
+    monkeypatch,
+):
+    # every factorisation counted as shifted (as on the direct plant of n = 10, seed 2024,
+    # benchmarks/kkt_refinement.py, whose matrix loses definiteness near the optimum): the
+    # solve with the dense G stops after MAX_SHIFTED_DENSE shifts, early, and the function
+    # form (whose shifts are not capped) solves the problem again, to CVXOPT's dense optimum
+    original = kronecker.Structured._factor
+    calls = []
+
+    def shifted(self, H):
+        factor = original(self, H)
+        calls.append(self.dense is not None)
+        if self.dense is not None:
+            self.shifted += 1
+        return factor
+
+    monkeypatch.setattr(kronecker.Structured, "_factor", shifted)
+    problem = _problem("direct", 6)
+    args = (problem, {"eps": 1.0, "gamma": -1.0}, 2e-7, BOUNDS)
+    ours = eliminated.solve_structured(*args)
+    assert calls.count(True) == kronecker.MAX_SHIFTED_DENSE + 1  # then it stopped
+    assert ours.extra["dense_operator"] == "unknown" and ours.extra["operator"] == "function"
+    dense = eliminated.solve_dense(*args)
+    assert ours.status == dense.status == "optimal"
+    assert ours.scalars["eps"] == pytest.approx(dense.scalars["eps"], rel=1e-6, abs=1e-9)
 
 
 @pytest.mark.parametrize("operator", ["function", "dense"])
