@@ -52,16 +52,18 @@ SHIFTS = (1e-14, 1e-12, 1e-10)
 #: definiteness, with two the one at n = 80 stalled an iteration short of the tolerances.
 REFINEMENT = 4
 #: The refinement steps when ``G`` is the dense matrix (:data:`DENSE_OPERATOR_BYTES`), whose
-#: products and solve are CVXOPT's own: one, CVXOPT's default. On the 27 benchmark plants of
-#: n = 10, 20, 30 (three seeds, three forms; ``benchmarks/kkt_refinement.py``) one step took
-#: the dense solver's iteration counts on all but the direct plant of n = 10, seed 2024,
-#: whose KKT matrix lost definiteness near the optimum (86 shifts, no convergence in 100
-#: iterations); two steps took them on all 27, about 15 % slower. That plant is caught by
-#: :data:`MAX_SHIFTED_DENSE` and solved again with the function form (:func:`conelp`).
-REFINEMENT_DENSE = 1
+#: products and solve are CVXOPT's own. On the 27 benchmark plants of n = 10, 20, 30 (three
+#: seeds, three forms; ``benchmarks/kkt_refinement.py``) two steps took the dense solver's
+#: iteration counts on all 27. One step (CVXOPT's default, about 15 % faster) failed on one
+#: or two of them, and which ones changed with the round-off of the products (with the
+#: products on the lower triangles only, another plant failed): the direct plant of n = 10,
+#: seed 2024, lost definiteness near the optimum (86 shifts, no convergence in 100
+#: iterations).
+REFINEMENT_DENSE = 2
 #: With the dense ``G``, a solve whose KKT matrix needed a shift more than this many times
-#: raises (and :func:`conelp` solves again with the function form): one refinement step does
-#: not correct repeated shifts (the plant above); the converging plants needed at most one.
+#: raises (and :func:`conelp` solves again with the function form): repeated shifts mean
+#: the matrix has lost definiteness for good (the plant above, with one refinement step);
+#: the converging plants needed at most one.
 MAX_SHIFTED_DENSE = 3
 #: The entries of P whose rows of the KKT matrix are formed at a time.
 CHUNK = 64
