@@ -28,7 +28,7 @@ The coefficient operator ``G`` is passed to CVXOPT either as a function (``O(n m
 product, so the dense coefficient matrices are never formed) or, when they are small (at
 most :data:`DENSE_OPERATOR_BYTES`), as the dense matrix itself: its products are then single
 BLAS calls and the KKT solve is CVXOPT's own sequence on it (scale by ``W^-T``, ``G^T``, the
-Cholesky solve, ``G``), which at n = 20 is a third of the time of the function form's. The
+Cholesky solve, ``G``), faster than the function form's Python calls at that size. The
 iterates are those of CVXOPT's own ``chol`` solver up to round-off (the same algorithm, the
 same ``H``; near the optimum round-off parts them by an iteration or two), which the tests
 check against it.
@@ -72,9 +72,10 @@ CHUNK = 64
 #: rows at a time.
 WHOLE_BYTES = 64e6
 #: ``G`` is passed to CVXOPT as the dense matrix when that takes at most this many bytes
-#: (by measurement: the direct form's solve at n = 20, 4.4e6 bytes, took 0.107 s with it
-#: against 0.147 s as a function; at n = 30, 2.1e7 bytes, and n = 40 the function was
-#: faster, its products being O(n m^2) against the matrix's O(n^2 m^2)).
+#: (by scratch measurements on the benchmark plants: the direct form's solve at n = 20,
+#: 4.4e6 bytes, took 0.107 s with it against 0.147 s as a function; at n = 30, 2.1e7 bytes,
+#: and n = 40 the function was faster, its products being O(n m^2) against the matrix's
+#: O(n^2 m^2)).
 DENSE_OPERATOR_BYTES = 1e7
 
 
@@ -160,7 +161,8 @@ class _Layout:
 
 
 class Structured:
-    """CVXOPT's ``G`` as a function and the structured ``kktsolver`` of an :class:`Operator`."""
+    """CVXOPT's ``G`` (as a function, or the dense matrix ``dense``) and the structured
+    ``kktsolver`` of an :class:`Operator`."""
 
     def __init__(self, op: Operator, dense: Any = None):
         self.op = op
@@ -374,7 +376,7 @@ def _whole_indices(n: int) -> np.ndarray:
 def _whole_entries_block(n: int, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """``sum_q tr(E_t X_q E_u Y_q)`` over the entries ``t``, ``u`` (each ``E`` with both of
     its off-diagonal ones), from the whole ``n^4`` array: the rows of ``t = (i, j)`` and the
-    columns of ``u = (k, l)`` of :meth:`Structured._entries_block`, gathered in four takes."""
+    columns of ``u = (k, h)`` of :meth:`Structured._entries_block`, gathered in four takes."""
     x = np.stack([p[0] for p in pairs]).reshape(len(pairs), n * n)
     y = np.stack([p[1] for p in pairs]).reshape(len(pairs), n * n)
     whole = (x.T @ y).ravel()
