@@ -475,3 +475,31 @@ def test_c_and_python_detectors_agree_on_the_si_hydraulic_plant(tmp_path: Path):
         scale = np.nanmax(np.abs(reference), axis=0)
         assert np.all(np.isnan(got) == np.isnan(reference))
         np.testing.assert_array_less(np.nanmax(np.abs(got - reference), axis=0), 1e-9 * scale)
+
+
+def test_a_sixteen_state_plant_in_other_units_gives_the_same_mu_by_the_structured_solver():
+    """The benchmark's random plant of n = 16 made linear, its states rescaled over 10^-33 to
+    10^33: in every form both designs take the structured KKT solver (the default from about
+    13 states, with CVXOPT given the dense coefficient matrix) and give the same verdict and
+    mu; the congruence makes them the same LMI."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from observer_plants import BETA, LAMBDA, random_plant
+
+    plant = random_plant(16)
+    data = replace(
+        plant, G=np.zeros((16, 0)), H=np.zeros((0, 16)), lipschitz=0.0, psi_lipschitz=0.0
+    )
+    other = rescaled(data, _factors(16, []))
+    for form in ("dilated", "direct", "structured"):
+        settings = obs.Settings(form=form, beta=BETA, lam=LAMBDA)
+        first, second = design(data, settings), design(other, settings)
+        assert first.status == second.status == CERTIFIED, (form, first.reason, second.reason)
+        assert first.solver["kkt"] == second.solver["kkt"] == "structured"
+        # the dilated form's recovered gain needs the strictness retries here (delta 1e-5 in
+        # both units), whose margin moves mu by about 2e-4; the others certify at 1e-7
+        same = first.solver["strictness_used"] == second.solver["strictness_used"]
+        assert same
+        rel = 1e-6 if first.solver["strictness_used"] <= 1e-7 else 1e-3
+        assert first.mu == pytest.approx(second.mu, rel=rel)
