@@ -119,13 +119,7 @@ def _feasibility_row(n: int, form: str, base: Settings, seed: int) -> list[Cell]
     if not seen:
         return [n, form, None, None, None, None, None, None]
     c, found, v, delta = seen["c"], seen["found"], seen["v"], seen["delta"]
-    common = dict(
-        lipschitz=found.lipschitz,
-        unobservable=found.unobservable,
-        solver=found.solver,
-        solve_seconds=found.solve_seconds,
-        scaling=c.scaling,
-    )
+    common = observer.carried(found)
 
     def norm(candidate: Any) -> float | None:
         if candidate is None or not candidate.certified:

@@ -448,13 +448,13 @@ def conelp(
     undecided where the function form reaches the optimum: ``benchmarks/kkt_refinement.py``).
     Errors of the function form propagate."""
     earlier = None
-    if 8.0 * _Layout(op).size * op.variables <= DENSE_OPERATOR_BYTES:
+    rows = _Layout(op).size
+    if 8.0 * rows * op.variables <= DENSE_OPERATOR_BYTES:
         import cvxopt
 
-        structured = Structured(op)
-        dense = cvxopt.matrix(0.0, (structured.layout.size, op.variables))
-        structured.dense_operator(dense)
+        dense = cvxopt.matrix(0.0, (rows, op.variables))
         structured = Structured(op, dense)
+        structured.dense_operator(dense)  # written in place, the matrix CVXOPT is given
         try:
             result = _conelp(structured, c, h, REFINEMENT_DENSE, options)
         except (ValueError, ArithmeticError) as error:

@@ -919,6 +919,19 @@ def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, An
     )
 
 
+def carried(found: Design) -> dict[str, Any]:
+    """What a design derived from ``found`` for the same plant (the least-norm steps) carries
+    over unchanged: the Lipschitz bound, the unobservable modes, the solver record, the solve's
+    seconds and the scaling (the ``common`` fields of :func:`_checked`)."""
+    return dict(
+        lipschitz=found.lipschitz,
+        unobservable=found.unobservable,
+        solver=found.solver,
+        solve_seconds=found.solve_seconds,
+        scaling=found.scaling,
+    )
+
+
 def _norm(matrix: np.ndarray) -> float:
     return float(np.linalg.norm(matrix, 2)) if matrix.size else 0.0
 
@@ -954,13 +967,7 @@ def _least_norm(c: _Context, found: Design, v: forms.Values, delta: float) -> De
     began = time.perf_counter()
     s = c.settings
     assert found.L is not None
-    common = dict(
-        lipschitz=found.lipschitz,
-        unobservable=found.unobservable,
-        solver=found.solver,
-        solve_seconds=found.solve_seconds,
-        scaling=c.scaling,
-    )
+    common = carried(found)
     best, best_values = found, v
     steps: dict[str, str] = {}
     # with disturbances, min-mu's optimum pins P (eps may not grow), so the normalised step

@@ -228,16 +228,6 @@ def _captured(monkeypatch, data, settings):
     return seen
 
 
-def _common(found):
-    return dict(
-        lipschitz=found.lipschitz,
-        unobservable=found.unobservable,
-        solver=found.solver,
-        solve_seconds=found.solve_seconds,
-        scaling=found.scaling,
-    )
-
-
 def _balanced_direct_lmi(scaled, P, Ls, gamma, eps, beta, nonlinear):
     """The direct form in balanced coordinates, by hand from lmi.py's module notes: the
     user's norms as weights (``Cs^T Ty^2 Cs``, ``gamma^2 Tx^2``, ``eps Td^2``) and, with a
@@ -268,9 +258,9 @@ def test_si_units_fast_step_certifies_and_matches_picos(monkeypatch, form):
     seen = _captured(monkeypatch, setup.data, setup.settings)
     c, found, v, delta = seen["c"], seen["found"], seen["v"], seen["delta"]
     assert found.certified and found.solver["route"] == "eliminated"
-    ours, values, said = obs._fixed_p_cvxopt(c, found, v, delta, _common(found))
+    ours, values, said = obs._fixed_p_cvxopt(c, found, v, delta, obs.carried(found))
     by_picos = replace(c, settings=replace(c.settings, solver="cvxopt"))
-    reference, _, _ = obs._fixed_p_picos(by_picos, found, v, delta, _common(found))
+    reference, _, _ = obs._fixed_p_picos(by_picos, found, v, delta, obs.carried(found))
     assert ours is not None and ours.certified, said
     assert reference is not None and reference.certified
     to_balanced = c.scaling.gain_to_balanced

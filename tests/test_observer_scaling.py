@@ -371,13 +371,7 @@ def test_fixed_p_step_at_the_solves_p_reaches_its_bound_by_hand(monkeypatch, rou
     least_l11 = (P[0, 0] * (a11 + beta) + c11**2 / 2) / (P[0, 0] * c11)
     to_balanced = found.scaling.gain_to_balanced
     least = float(to_balanced(np.diag([least_l11, 0.0, 0.0]))[0, 0])
-    common = dict(
-        lipschitz=found.lipschitz,
-        unobservable=found.unobservable,
-        solver=found.solver,
-        solve_seconds=found.solve_seconds,
-        scaling=found.scaling,
-    )
+    common = obs.carried(found)
     step = obs._fixed_p_cvxopt if route == "cvxopt" else obs._fixed_p_picos
     ours, _, said = step(c, found, v, delta, common)
     assert ours is not None and ours.certified, said
