@@ -51,15 +51,18 @@ SHIFTS = (1e-14, 1e-12, 1e-10)
 #: less accurate near the optimum: with one step the benchmark's direct plant at n = 20 lost
 #: definiteness, with two the one at n = 80 stalled an iteration short of the tolerances.
 REFINEMENT = 4
-#: The refinement steps when ``G`` is the dense matrix (:data:`DENSE_OPERATOR_BYTES`), whose
-#: products and solve are CVXOPT's own. On the 27 benchmark plants of n = 10, 20, 30 (three
-#: seeds, three forms; ``benchmarks/kkt_refinement.py``) two steps took the dense solver's
-#: iteration counts on all 27. One step (CVXOPT's default, about 15 % faster) failed on one
-#: or two of them, and which ones changed with the round-off of the products (with the
-#: products on the lower triangles only, another plant failed): the direct plant of n = 10,
-#: seed 2024, lost definiteness near the optimum (86 shifts, no convergence in 100
-#: iterations).
-REFINEMENT_DENSE = 2
+#: The refinement steps tried in turn when ``G`` is the dense matrix
+#: (:data:`DENSE_OPERATOR_BYTES`), whose products and solve are CVXOPT's own: one step
+#: (CVXOPT's default; each step costs two products with ``G`` and two scalings), then two
+#: when one step raises or ends undecided. On 90 seeded plants (n = 8 to 24, six seeds,
+#: three forms; ``benchmarks/kkt_refinement.py``) one step took CVXOPT's dense solver's
+#: statuses and iteration counts on 86, and its failures showed early (undecided after
+#: 10-40 KKT factorisations), so trying it first took less time over the 90 than two steps
+#: alone. Which plants fail with one step changes with round-off (the direct plant of n =
+#: 10, seed 2024, lost definiteness near the optimum in one record, not in another), so
+#: one step is never the only one: two steps, and then the function form with
+#: :data:`REFINEMENT` steps, solve again.
+REFINEMENT_DENSE: tuple[int, ...] = (1, 2)
 #: With the dense ``G``, a solve whose KKT matrix needed a shift more than this many times
 #: raises (and :func:`conelp` solves again with the function form): repeated shifts mean
 #: the matrix has lost definiteness for good (the plant above, with one refinement step);
@@ -184,14 +187,18 @@ class Structured:
         # CVXOPT matrix is column-major, so its transpose is such an array
         out = np.zeros((op.variables, self.layout.size)) if into is None else np.asarray(into).T
         out[op.entries + op.bounds, np.arange(self.layout.linear)] = -1.0
+        diagonal = iu == ju
         for block, (a, b) in zip(op.blocks, self.layout.offsets, strict=True):
             left, right, m = block.left, block.right, block.size
-            # the entry (i, j): He(left_i^T right_j + left_j^T right_i), i = j counted once
+            # the entry (i, j): He(l_i^T r_j + l_j^T r_i) for the rows l_i, r_j of left and
+            # right, the sum of four outer products, formed as one batched product of rank
+            # 4 (entries x m x 4 times entries x 4 x m); i = j counted once
+            li, lj, ri, rj = left[iu], left[ju], right[iu], right[ju]
             pair = out[: op.entries, a:b].reshape(op.entries, m, m)
-            np.multiply(left[iu][:, :, None], right[ju][:, None, :], out=pair)
-            pair += left[ju][:, :, None] * right[iu][:, None, :]
-            pair[iu == ju] /= 2
-            pair += pair.transpose(0, 2, 1).copy()
+            np.matmul(
+                np.stack([li, lj, rj, ri], axis=2), np.stack([rj, ri, li, lj], axis=1), out=pair
+            )
+            pair[diagonal] /= 2
             for index, f in enumerate(block.coefficients):
                 out[op.entries + index, a:b] = f.reshape(-1, order="F")
         return out.T
@@ -438,33 +445,42 @@ def conelp(
     op: Operator, c: np.ndarray, h: np.ndarray, options: dict[str, Any]
 ) -> tuple[dict[str, Any], Structured, str | None]:
     """CVXOPT's ``conelp`` on ``op`` with the structured KKT solver; its result dictionary
-    (``z`` unsplit), the :class:`Structured` it used, and what the dense ``G`` gave when it
-    was tried first and did not decide (its status or error, in words; None otherwise).
+    (``z`` unsplit), the :class:`Structured` it used, and what the runs before it gave when
+    they did not decide (their statuses or errors, in words; None when the first decided).
 
     With ``G`` small enough for the dense matrix (:data:`DENSE_OPERATOR_BYTES`) that is tried
-    first, with :data:`REFINEMENT_DENSE` steps; when it raises or ends undecided, the
-    function form with :data:`REFINEMENT` steps solves the problem again (on the benchmark's
-    direct plant of n = 16, seed 7, CVXOPT's own dense solver and the dense ``G`` end
-    undecided where the function form reaches the optimum: ``benchmarks/kkt_refinement.py``).
-    Errors of the function form propagate."""
-    earlier = None
+    first, with each count of :data:`REFINEMENT_DENSE` steps in turn; when every one raises
+    or ends undecided, the function form with :data:`REFINEMENT` steps solves the problem
+    again (on the benchmark's direct plant of n = 16, seed 7, CVXOPT's own dense solver and
+    the dense ``G`` end undecided where the function form reaches the optimum:
+    ``benchmarks/kkt_refinement.py``). Errors of the function form propagate."""
+    failures = []
     rows = _Layout(op).size
     if 8.0 * rows * op.variables <= DENSE_OPERATOR_BYTES:
         import cvxopt
 
         dense = cvxopt.matrix(0.0, (rows, op.variables))
-        structured = Structured(op, dense)
-        structured.dense_operator(dense)  # written in place, the matrix CVXOPT is given
-        try:
-            result = _conelp(structured, c, h, REFINEMENT_DENSE, options)
-        except (ValueError, ArithmeticError) as error:
-            earlier = f"{type(error).__name__}: {error}"
-        else:
+        Structured(op, dense).dense_operator(dense)  # in place: the matrix CVXOPT is given
+        for steps in REFINEMENT_DENSE:
+            structured = Structured(op, dense)
+            try:
+                result = _conelp(structured, c, h, steps, options)
+            except (ValueError, ArithmeticError) as error:
+                failures.append(f"{_steps(steps)}: {type(error).__name__}: {error}")
+                continue
             if result["status"] in DECIDED:
-                return result, structured, None
-            earlier = str(result["status"])
+                return result, structured, "; ".join(failures) or None
+            failures.append(f"{_steps(steps)}: {result['status']}")
     structured = Structured(op)
-    return _conelp(structured, c, h, REFINEMENT, options), structured, earlier
+    return (
+        _conelp(structured, c, h, REFINEMENT, options),
+        structured,
+        "; ".join(failures) or None,
+    )
+
+
+def _steps(count: int) -> str:
+    return f"{count} refinement step{'s' if count != 1 else ''}"
 
 
 def _conelp(

@@ -291,11 +291,18 @@ def unobservable_modes(a: np.ndarray, c: np.ndarray, rtol: float = 1e-9) -> tupl
     [(1+0j)]
     """
     n = a.shape[0]
-    found = []
-    for eigenvalue in np.linalg.eigvals(a):
-        stacked = np.vstack([eigenvalue * np.eye(n) - a, c.astype(complex)])
-        values = np.linalg.svd(stacked, compute_uv=False)
-        margin = float(values[-1] / max(values[0], 1e-300))
-        if margin < rtol:
-            found.append(Mode(complex(eigenvalue), margin))
+    eigenvalues = np.linalg.eigvals(a)
+    if not eigenvalues.size:
+        return ()
+    # [lambda I - A; C] for every eigenvalue, stacked: one batched SVD
+    stacked = np.empty((eigenvalues.size, n + c.shape[0], n), dtype=complex)
+    stacked[:, :n] = eigenvalues[:, None, None] * np.eye(n) - a
+    stacked[:, n:] = c
+    values = np.linalg.svd(stacked, compute_uv=False)
+    margins = values[:, -1] / np.maximum(values[:, 0], 1e-300)
+    found = [
+        Mode(complex(eigenvalue), float(margin))
+        for eigenvalue, margin in zip(eigenvalues, margins, strict=True)
+        if margin < rtol
+    ]
     return tuple(sorted(found, key=lambda m: (-m.eigenvalue.real, m.eigenvalue.imag)))

@@ -212,7 +212,7 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
         result, values, delta = fast  # infeasible with a verified certificate
         if s.least_norm and values is not None:
             result = _least_norm(context, result, values, delta)
-        return _sampled(result, dt)
+        return _sampled(_with_figures(context, result), dt)
     if s.solver == "clarabel" and rows > s.max_lmi_rows:  # the full LMI, too large
         triangle = rows * (rows + 1) // 2
         return Design(
@@ -231,7 +231,7 @@ def design(plant: forms.PlantData, settings: Settings, dt: float | None = None) 
     result, solution = _solve_and_check(context, gamma_value, undetectable, bound)
     if result.certified and s.least_norm and solution is not None:
         result = _least_norm(context, result, *solution)
-    return _sampled(result, dt)
+    return _sampled(_with_figures(context, result), dt)
 
 
 @dataclass(frozen=True)
@@ -828,7 +828,6 @@ def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, An
     a_cl = (plant.A - gain @ plant.C) / tx[:, None] * tx[None, :]
     c_s = plant.C * tx[None, :]
     b_d = (plant.D1 - gain @ plant.D2) / tx[:, None]
-    b_f = (plant.Q1 - gain @ plant.Q2) / tx[:, None]
     eigenvalues = np.linalg.eigvals(a_cl)
     eigenvalues = eigenvalues[np.lexsort((eigenvalues.imag, eigenvalues.real))]
     abscissa = float(eigenvalues.real.max())
@@ -836,9 +835,6 @@ def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, An
     mu = math.sqrt(max(float(v.eps), 0.0)) if plant.disturbances else None
     stable = abscissa < 0
     hinf_d = hinf_norm(a_cl, b_d, c_s, plant.D2) if stable else None
-    hinf_f = hinf_norm(a_cl, b_f, c_s, plant.Q2) if stable else None
-    band = s.band if s.band is not None else float(np.abs(eigenvalues).min())
-    hminus, at = sigma_min_band(a_cl, b_f, c_s, plant.Q2, band) if stable else (None, None)
     bound = common["lipschitz"]
     checks = [
         Check(
@@ -910,13 +906,40 @@ def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, An
         eigenvalues=eigenvalues,
         lmi_max_eigenvalue=lmi_max,
         hinf_disturbance=hinf_d,
-        hinf_fault=hinf_f,
-        hminus_fault=hminus,
-        hminus_band=band,
-        hminus_at=at,
         checks=tuple(checks),
         **common,
     )
+
+
+def _with_figures(c: _Context, found: Design) -> Design:
+    """``found`` with its fault-sensitivity figures: the H-infinity norm f -> e_y and the
+    H-minus index over the band (``hinf_fault``, ``hminus_*``; reported, not checked).
+
+    They are computed once, for the design :func:`design` returns, not for each answer the
+    checks and the least-norm step weigh (about half the time of the checks at n = 20), on
+    the balanced realisation of :func:`_checked` (the user's transfer function from f to
+    e_y). A design without a gain, or whose ``A - L C`` is not Hurwitz, has none."""
+    if found.L is None or found.eigenvalues is None or not found.eigenvalues.size:
+        return found
+    if not float(found.eigenvalues.real.max()) < 0:
+        return found
+    s, plant, tx = c.settings, c.plant, c.scaling.tx
+    a_cl = (plant.A - found.L @ plant.C) / tx[:, None] * tx[None, :]
+    c_s = plant.C * tx[None, :]
+    b_f = (plant.Q1 - found.L @ plant.Q2) / tx[:, None]
+    band = s.band if s.band is not None else float(np.abs(found.eigenvalues).min())
+    try:
+        hinf_f = hinf_norm(a_cl, b_f, c_s, plant.Q2)
+        hminus, at = sigma_min_band(a_cl, b_f, c_s, plant.Q2, band)
+    except np.linalg.LinAlgError as exc:  # an eigensolver that does not converge
+        return replace(
+            found,
+            warnings=(
+                *found.warnings,
+                f"the fault-sensitivity figures could not be computed (numpy: {exc})",
+            ),
+        )
+    return replace(found, hinf_fault=hinf_f, hminus_fault=hminus, hminus_band=band, hminus_at=at)
 
 
 def carried(found: Design) -> dict[str, Any]:

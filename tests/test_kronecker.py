@@ -222,10 +222,42 @@ def test_repeated_shifts_stop_the_dense_operator_solve_and_the_function_form_ans
     problem = _problem("direct", 6)
     args = (problem, {"eps": 1.0, "gamma": -1.0}, 2e-7, BOUNDS)
     ours = eliminated.solve_structured(*args)
-    assert calls.count(True) == kronecker.MAX_SHIFTED_DENSE + 1  # then it stopped
-    assert ours.extra["dense_operator"] == "unknown" and ours.extra["operator"] == "function"
+    # each count of refinement steps stopped after MAX_SHIFTED_DENSE + 1 factorisations
+    tiers = len(kronecker.REFINEMENT_DENSE)
+    assert calls.count(True) == tiers * (kronecker.MAX_SHIFTED_DENSE + 1)
+    assert ours.extra["dense_operator"] == "1 refinement step: unknown; 2 refinement steps: unknown"
+    assert ours.extra["operator"] == "function"
     dense = eliminated.solve_dense(*args)
     assert ours.status == dense.status == "optimal"
+    assert ours.scalars["eps"] == pytest.approx(dense.scalars["eps"], rel=1e-6, abs=1e-9)
+
+
+def test_one_refinement_step_that_fails_is_followed_by_two_with_the_dense_operator(monkeypatch):
+    # every factorisation of the first run (one refinement step) counted as shifted: it stops,
+    # and the run with two steps, the dense G again with its own count, reaches CVXOPT's
+    # dense optimum
+    assert kronecker.REFINEMENT_DENSE == (1, 2)
+    original = kronecker.Structured._factor
+    runs: list[kronecker.Structured] = []  # held, so that no run's id is reused
+
+    def shifted(self, H):
+        factor = original(self, H)
+        if not any(run is self for run in runs):
+            runs.append(self)
+        if runs[0] is self:
+            self.shifted += 1
+        return factor
+
+    monkeypatch.setattr(kronecker.Structured, "_factor", shifted)
+    problem = _problem("direct", 6)
+    args = (problem, {"eps": 1.0, "gamma": -1.0}, 2e-7, BOUNDS)
+    ours = eliminated.solve_structured(*args)
+    assert len(runs) == 2
+    assert ours.extra["dense_operator"] == "1 refinement step: unknown"
+    assert ours.extra["operator"] == "dense" and ours.extra["shifted"] == 0
+    dense = eliminated.solve_dense(*args)
+    assert ours.status == dense.status == "optimal"
+    assert abs(ours.iterations - dense.iterations) <= 2
     assert ours.scalars["eps"] == pytest.approx(dense.scalars["eps"], rel=1e-6, abs=1e-9)
 
 
