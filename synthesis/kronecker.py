@@ -254,18 +254,22 @@ class Structured:
 
     def _entries_block(self, H: np.ndarray, pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
         """Write into ``H`` the block of the entries of ``P``: ``2 sum_q tr(P1 X_q P2 Y_q)``
-        for the pairs ``(X_q, Y_q^T)``, on the basis ``E_t`` of the entries ``t = (i, j)``.
+        for the pairs ``(X_q, Y_q^T)``, on the basis ``E_t`` of the entries ``t = (i, j)``;
+        its lower triangle only (the Cholesky factorisation reads no more).
 
         The rows of ``kron(X, Y^T)`` for ``P1[j, i]`` and ``P1[i, j]`` are the rowwise
         Kronecker products of the rows ``X[i]``, ``Y^T[j]`` and ``X[j]``, ``Y^T[i]``; their sum
         is formed for :data:`CHUNK` entries at a time (never the whole ``n^2 x n^2``
-        matrix) and reduced to the columns ``(k, l)`` and ``(l, k)`` of the entries."""
+        matrix) and reduced to the columns ``(k, l)`` and ``(l, k)`` of the entries up to
+        the chunk's last."""
         n, iu, ju = self.op.n, self.iu, self.ju
         entries = self.op.entries
         half = self.weight / 2  # 1/2 on the diagonal: E_ii has one entry, not two
         if 8.0 * n**4 <= WHOLE_BYTES:
-            block = _whole_entries_block(n, pairs)
-            H[:entries, :entries] = 2.0 * half[:, None] * block * half[None, :]
+            lower, factors, _ = _whole_indices(n)
+            values = _whole_entries_block(n, pairs)
+            values *= factors
+            H[:entries, :entries][lower] = values  # row by row, as np.tril_indices
             return
         for start in range(0, entries, CHUNK):
             stop = min(start + CHUNK, entries)
@@ -275,8 +279,8 @@ class Structured:
                 rows += x[i][:, :, None] * yt[j][:, None, :]
                 rows += x[j][:, :, None] * yt[i][:, None, :]
             flat = rows.reshape(stop - start, n * n)
-            block = flat[:, self.rows1] + flat[:, self.rows2]
-            H[start:stop, :entries] = 2.0 * half[start:stop, None] * block * half[None, :]
+            block = flat[:, self.rows1[:stop]] + flat[:, self.rows2[:stop]]
+            H[start:stop, :stop] = 2.0 * half[start:stop, None] * block * half[None, :stop]
 
     def _factor(self, H: np.ndarray) -> Any:
         """Cholesky of ``H``; when round-off has made it indefinite (near the optimum ``H``
@@ -367,29 +371,37 @@ class Structured:
 
 
 @functools.lru_cache(maxsize=8)
-def _whole_indices(n: int) -> np.ndarray:
-    """For the entries ``t = (i, j)``, ``u = (k, h)`` (``i <= j``, ``k <= h``): the flat
-    positions in ``M[a, c, b, d] = sum_q X_q[a, c] Y_q[b, d]`` of ``(i, k, j, h)``,
-    ``(i, h, j, k)``, ``(j, k, i, h)`` and ``(j, h, i, k)`` (``u = (k, h)``)."""
+def _whole_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the lower triangle of the entries' block (the positions ``(t, u)``, ``u <= t``, row
+    by row, as ``numpy.tril_indices``): its mask, the factor of each position (``2 w_t w_u``,
+    ``w`` 1/2 for a diagonal entry of P, else 1: ``E_ii`` has one entry, not two), and the
+    flat positions in ``M[a, c, b, d] = sum_q X_q[a, c] Y_q[b, d]`` of ``(i, k, j, h)``,
+    ``(i, h, j, k)``, ``(j, k, i, h)`` and ``(j, h, i, k)`` for the entries ``t = (i, j)``,
+    ``u = (k, h)`` (``i <= j``, ``k <= h``)."""
     iu, ju = np.triu_indices(n)
-    i, j, k, h = iu[:, None], ju[:, None], iu[None, :], ju[None, :]
+    entries = iu.size
+    rows, columns = np.tril_indices(entries)
+    i, j, k, h = iu[rows], ju[rows], iu[columns], ju[columns]
 
     def flat(a: np.ndarray, c: np.ndarray, b: np.ndarray, d: np.ndarray) -> np.ndarray:
         return ((a * n + c) * n + b) * n + d
 
-    return np.stack([flat(i, k, j, h), flat(i, h, j, k), flat(j, k, i, h), flat(j, h, i, k)])
+    gathers = np.stack([flat(i, k, j, h), flat(i, h, j, k), flat(j, k, i, h), flat(j, h, i, k)])
+    half = np.where(iu == ju, 0.5, 1.0)
+    return np.tri(entries, dtype=bool), 2.0 * half[rows] * half[columns], gathers
 
 
 def _whole_entries_block(n: int, pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """``sum_q tr(E_t X_q E_u Y_q)`` over the entries ``t``, ``u`` (each ``E`` with both of
-    its off-diagonal ones), from the whole ``n^4`` array: the rows of ``t = (i, j)`` and the
-    columns of ``u = (k, h)`` of :meth:`Structured._entries_block`, gathered in four takes."""
+    """``sum_q tr(E_t X_q E_u Y_q)`` over the entries ``t >= u`` of the lower triangle (each
+    ``E`` with both of its off-diagonal ones, in the order of :func:`_whole_indices`), from
+    the whole ``n^4`` array: the rows of ``t = (i, j)`` and the columns of ``u = (k, h)`` of
+    :meth:`Structured._entries_block`, gathered in four takes."""
     x = np.stack([p[0] for p in pairs]).reshape(len(pairs), n * n)
     y = np.stack([p[1] for p in pairs]).reshape(len(pairs), n * n)
     whole = (x.T @ y).ravel()
-    indices = _whole_indices(n)
-    block = whole.take(indices[0])
-    for index in indices[1:]:
+    gathers = _whole_indices(n)[2]
+    block = whole.take(gathers[0])
+    for index in gathers[1:]:
         block += whole.take(index)
     return block
 
