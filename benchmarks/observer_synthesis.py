@@ -15,11 +15,15 @@ The plants and settings are those of ``benchmarks/observer_plants.py`` (seeded r
 with a stable ``A``, two outputs, three disturbances, one fault and a Lipschitz nonlinearity;
 ``min-mu``, ``beta = 0.1``, ``lambda = 0.2``).
 
-The full routes run only up to ``--full-max-n`` (default 40).
+The full routes run only up to ``--full-max-n`` (default 40). With ``--full-timeout T`` each
+run of a full route is made in a forked process and stopped after T seconds: its cells then
+say ``> T (stopped)``, its ratio is a lower bound and its status ``not finished``. The exit
+status is 0 when the routes that decided (not stopped, not ``too-large``) agree on the
+verdict and, where both give one, the eliminated route and picos + CVXOPT on mu.
 
 Run: ``.venv/bin/python benchmarks/observer_synthesis.py [--n 4 10 20 40]
 [--forms dilated direct structured] [--repeats 1] [--seed 2024] [--full-max-n 40]
-[--clarabel KEY=JSON ...]`` (``--clarabel`` changes bgc's Clarabel
+[--full-timeout SECONDS] [--clarabel KEY=JSON ...]`` (``--clarabel`` changes bgc's Clarabel
 settings for the run, e.g.
 ``iterative_refinement_enable=false``, ``direct_solve_method='"qdldl"'``).
 Timings are on demand only; tests never assert on them.
@@ -28,6 +32,7 @@ Timings are on demand only; tests never assert on them.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import statistics
 import sys
 import time
@@ -39,7 +44,7 @@ from record import Cell, command_line, machine_stamp, save, significant, table
 
 from bgc.synthesis import eliminated, observer
 from bgc.synthesis.lmi import PlantData
-from bgc.synthesis.observer import Design, Settings, design
+from bgc.synthesis.observer import TOO_LARGE, Design, Settings, design
 
 ROUTES = ("eliminated", "cvxopt", "clarabel")
 
@@ -57,12 +62,38 @@ def run(plant: PlantData, form: str, route: str) -> tuple[float, Design]:
         eliminated.ENABLED = True
 
 
-def _mu(found: Design) -> float | None:
-    return significant(found.mu, 6) if found.mu is not None else None
+def run_limited(
+    plant: PlantData, form: str, route: str, limit: float
+) -> tuple[float, Design | None]:
+    """:func:`run` in a forked process, stopped after ``limit`` seconds: its wall seconds and
+    design, or ``(limit, None)`` when it did not finish."""
+    context = multiprocessing.get_context("fork")
+    receiver, sender = context.Pipe(duplex=False)
+
+    def child() -> None:
+        sender.send(run(plant, form, route))
+
+    process = context.Process(target=child)
+    process.start()
+    try:
+        if receiver.poll(limit):
+            return receiver.recv()
+        return limit, None
+    finally:
+        process.kill()
+        process.join()
 
 
-def _norm(found: Design) -> str:
-    return f"{np.linalg.norm(found.L, 2):.3g}" if found.L is not None else "-"
+def _mu(found: Design | None) -> float | None:
+    return significant(found.mu, 6) if found is not None and found.mu is not None else None
+
+
+def _norm(found: Design | None) -> str:
+    return f"{np.linalg.norm(found.L, 2):.3g}" if found is not None and found.L is not None else "-"
+
+
+def _status(found: Design | None) -> str:
+    return found.status if found is not None else "not finished"
 
 
 def _same(values: Sequence[Cell]) -> Cell:
@@ -70,9 +101,11 @@ def _same(values: Sequence[Cell]) -> Cell:
     return values[0] if len(set(values)) == 1 else " / ".join(str(v) for v in values)
 
 
-def _split(times: list[tuple[float, float, float]]) -> str:
+def _split(times: list[tuple[float, float, float] | None]) -> str:
     """``solve / least-norm / rest`` (medians of the repeats) of one route."""
-    return " / ".join(f"{statistics.median(t[i] for t in times):.3f}" for i in range(3))
+    if any(t is None for t in times):
+        return "not finished"
+    return " / ".join(f"{statistics.median(t[i] for t in times):.3f}" for i in range(3))  # type: ignore[index]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,6 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--forms", nargs="+", default=["dilated", "direct", "structured"])
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--full-max-n", type=int, default=40, help="largest n of the full routes")
+    parser.add_argument(
+        "--full-timeout",
+        type=float,
+        default=None,
+        help="stop each run of a full route after this many seconds (in a forked process)",
+    )
     parser.add_argument(
         "--clarabel",
         nargs="*",
@@ -124,17 +163,26 @@ def main(argv: list[str] | None = None) -> int:
         plant = random_plant(n, args.seed)
         routes = ROUTES if n <= args.full_max_n else ROUTES[:1]
         totals: dict[str, list[float]] = {route: [] for route in routes}
-        parts: dict[str, list[tuple[float, float, float]]] = {route: [] for route in routes}
-        last: dict[str, Design] = {}
+        parts: dict[str, list[tuple[float, float, float] | None]] = {r: [] for r in routes}
+        last: dict[str, Design | None] = {}
+        stopped: set[str] = set()
         for _ in range(args.repeats):  # interleaved, so that load affects every route alike
             for route in routes:
-                seconds, found = run(plant, form, route)
+                if route == "eliminated" or args.full_timeout is None:
+                    seconds, found = run(plant, form, route)
+                else:
+                    seconds, found = run_limited(plant, form, route, args.full_timeout)
                 totals[route].append(seconds)
+                last[route] = found
+                if found is None:
+                    stopped.add(route)
+                    parts[route].append(None)
+                    continue
                 rest = seconds - found.solve_seconds - found.least_norm_seconds
                 parts[route].append((found.solve_seconds, found.least_norm_seconds, rest))
-                last[route] = found
         median = {route: statistics.median(totals[route]) for route in routes}
         ours = last["eliminated"]
+        assert ours is not None
         ln_route = ",".join(sorted(set(ours.least_norm.get("routes", {}).values()))) or None
         splits.append([form, n, *(_split(parts[route]) for route in routes)])
         if len(routes) == 1:
@@ -153,22 +201,32 @@ def main(argv: list[str] | None = None) -> int:
                 ln_route,
             ]
         ref, cl = last["cvxopt"], last["clarabel"]
-        checks.append(ref.status == ours.status == cl.status)
-        if ref.mu is not None and ours.mu is not None:
+        decided = [d for d in (ours, ref, cl) if d is not None and d.status != TOO_LARGE]
+        checks.append(len({d.status for d in decided}) == 1)
+        if ref is not None and ref.mu is not None and ours.mu is not None:
             checks.append(abs(ours.mu**2 - ref.mu**2) <= 1e-5 * max(1.0, ref.mu**2))
         mus = [_mu(d) for d in (ours, ref, cl)]
         numbers = [m for m in mus if m is not None]
         if len(numbers) == 3 and max(numbers) - min(numbers) <= 2e-6 * max(numbers):
             mus = mus[:1]  # the same to solver accuracy
+
+        def seconds(route: str) -> Cell:
+            value = round(median[route], 3)
+            return f"> {value:g} (stopped)" if route in stopped else value
+
+        def ratio(route: str) -> Cell:
+            value = round(median[route] / median["eliminated"], 1)
+            return f"> {value:g}" if route in stopped else value
+
         return [
             form,
             n,
             round(median["eliminated"], 3),
-            round(median["cvxopt"], 3),
-            round(median["cvxopt"] / median["eliminated"], 1),
-            round(median["clarabel"], 3),
-            round(median["clarabel"] / median["eliminated"], 1),
-            _same([d.status for d in (ours, ref, cl)]),
+            seconds("cvxopt"),
+            ratio("cvxopt"),
+            seconds("clarabel"),
+            ratio("clarabel"),
+            _same([_status(d) for d in (ours, ref, cl)]),
             _same(mus),
             f"{_norm(ours)} / {_norm(ref)}",
             ln_route,

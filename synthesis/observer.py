@@ -57,10 +57,14 @@ RETRY_FACTOR = 100.0
 ELIM_FACTOR = 2.0
 #: The eliminated route's infeasibility certificate is checked only for eliminated problems
 #: of at most this many variables (svec P and the scalars: the dilated form at n = 40 has
-#: 823, n = 62 has 1,954); above, the full route decides. The check's Gauss-Newton steps on
-#: the eliminated system grow as about the sixth power of n, their Jacobian (variables times
-#: the entries of the factors) as the fourth: 0.5 GB at n = 62.
-CERTIFY_MAX_VARIABLES = 2000
+#: 823, n = 80 has 3,242, n = 83 3,488); above, the full route decides. The check's
+#: Gauss-Newton steps on the eliminated system grow as about the sixth power of n, their
+#: Jacobian (variables times the entries of the factors) as the fourth: the dilated form's
+#: verdict at n = 80 took about 2 minutes, 70 s of them the check, and 5.7 GB at its peak
+#: (benchmarks/observer_synthesis.py --n 80 --forms dilated); the full route there is not
+#: posed to Clarabel (max_lmi_rows) and takes picos + CVXOPT longer than the benchmark's
+#: time limit.
+CERTIFY_MAX_VARIABLES = 3500
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
 #: A sampled detector is warned about when max|eig(A - L C)| * dt exceeds this: the fastest
