@@ -22,6 +22,7 @@ from bgc.bondgraph.loader import load_model_text
 from bgc.codegen.json_report import parse_back
 from bgc.synthesis import farkas
 from bgc.synthesis import lmi as forms
+from bgc.synthesis import observer as obs
 from bgc.synthesis.lmi import PlantData, lmi_rows
 from bgc.synthesis.lti import sigma_min_band, unobservable_modes
 from bgc.synthesis.observer import (
@@ -494,6 +495,29 @@ def _motor(
 def _sweep(a, b, c, d, omegas):
     """|G(j w)| of a one-column transfer at each frequency (numpy, not bgc's lti)."""
     return singular_values(a, b, c, d, np.asarray(omegas))[:, 0]
+
+
+def test_fault_figures_belong_to_the_returned_gain_and_their_failure_is_a_warning(monkeypatch):
+    """The H-infinity norm and H-minus index from f are those of the gain reported (after the
+    least-norm step), by numpy sweeps; an eigensolver failing on them leaves them empty with
+    a warning, the design still certified (they are figures, not checks)."""
+    setup = observer_setup(compile_text(_motor()))
+    found = design(setup.data, setup.settings)
+    assert found.certified and found.least_norm["applied"], found.reason
+    a = setup.data.A - found.L @ setup.data.C
+    q = setup.data.Q1 - found.L @ setup.data.Q2
+    assert found.hinf_fault == pytest.approx(
+        sweep_peak(a, q, setup.data.C, setup.data.Q2), rel=1e-6
+    )
+
+    def fails(*_):
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+
+    monkeypatch.setattr(obs, "sigma_min_band", fails)
+    failed = design(setup.data, setup.settings)
+    assert failed.certified and failed.hminus_fault is None and failed.hinf_fault is None
+    assert any("fault-sensitivity figures" in w for w in failed.warnings)
+    assert [c.name for c in failed.checks] == [c.name for c in found.checks]
 
 
 def test_a_parameter_fault_along_a_state_dependent_direction(tmp_path: Path):
