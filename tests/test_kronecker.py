@@ -201,35 +201,45 @@ def test_same_iterates_as_cvxopts_dense_kkt_solver(form, n, seed, operator, monk
     assert np.linalg.eigvalsh(ours.P).min() > 0
 
 
-def test_repeated_shifts_stop_the_dense_operator_solve_and_the_function_form_answers(
-    monkeypatch,
-):
-    # every factorisation counted as shifted (as on the direct plant of n = 10, seed 2024,
-    # benchmarks/kkt_refinement.py, whose matrix loses definiteness near the optimum): the
-    # solve with the dense G stops after MAX_SHIFTED_DENSE shifts, early, and the function
-    # form (whose shifts are not capped) solves the problem again, to CVXOPT's dense optimum
+def _solved_with_shifts(monkeypatch, counted):
+    """``solve_structured`` on the direct plant of n = 6 with every factorisation of the
+    runs (:class:`kronecker.Structured`, in order) for which ``counted(index, run)`` holds
+    counted as shifted; bgc's solution, CVXOPT's dense one and the runs."""
     original = kronecker.Structured._factor
-    calls = []
+    runs: list[kronecker.Structured] = []  # held, so that no run's id is reused
 
-    def shifted(self, H):
-        factor = original(self, H)
-        calls.append(self.dense is not None)
-        if self.dense is not None:
+    def factor(self, H):
+        result = original(self, H)
+        if not any(run is self for run in runs):
+            runs.append(self)
+        if counted(next(i for i, run in enumerate(runs) if run is self), self):
             self.shifted += 1
-        return factor
+        return result
 
-    monkeypatch.setattr(kronecker.Structured, "_factor", shifted)
-    problem = _problem("direct", 6)
-    args = (problem, {"eps": 1.0, "gamma": -1.0}, 2e-7, BOUNDS)
+    monkeypatch.setattr(kronecker.Structured, "_factor", factor)
+    args = (_problem("direct", 6), {"eps": 1.0, "gamma": -1.0}, 2e-7, BOUNDS)
     ours = eliminated.solve_structured(*args)
-    # each count of refinement steps stopped after MAX_SHIFTED_DENSE + 1 factorisations
-    tiers = len(kronecker.REFINEMENT_DENSE)
-    assert calls.count(True) == tiers * (kronecker.MAX_SHIFTED_DENSE + 1)
-    assert ours.extra["dense_operator"] == "1 refinement step: unknown; 2 refinement steps: unknown"
-    assert ours.extra["operator"] == "function"
+    monkeypatch.undo()
     dense = eliminated.solve_dense(*args)
     assert ours.status == dense.status == "optimal"
     assert ours.scalars["eps"] == pytest.approx(dense.scalars["eps"], rel=1e-6, abs=1e-9)
+    return ours, dense, runs
+
+
+def test_repeated_shifts_stop_the_dense_operator_solve_and_the_function_form_answers(
+    monkeypatch,
+):
+    # every factorisation with the dense G counted as shifted (as on the direct plant of
+    # n = 10, seed 2024, benchmarks/kkt_refinement.py, whose matrix lost definiteness near
+    # the optimum): each count of refinement steps stops after MAX_SHIFTED_DENSE shifts,
+    # early, and the function form (whose shifts are not capped) solves the problem again,
+    # to CVXOPT's dense optimum
+    ours, _, runs = _solved_with_shifts(monkeypatch, lambda _, run: run.dense is not None)
+    dense_runs = [run for run in runs if run.dense is not None]
+    assert len(dense_runs) == len(kronecker.REFINEMENT_DENSE) == 2
+    assert all(run.factorisations == kronecker.MAX_SHIFTED_DENSE + 1 for run in dense_runs)
+    assert ours.extra["dense_operator"] == "1 refinement step: unknown; 2 refinement steps: unknown"
+    assert ours.extra["operator"] == "function"
 
 
 def test_one_refinement_step_that_fails_is_followed_by_two_with_the_dense_operator(monkeypatch):
@@ -237,28 +247,11 @@ def test_one_refinement_step_that_fails_is_followed_by_two_with_the_dense_operat
     # and the run with two steps, the dense G again with its own count, reaches CVXOPT's
     # dense optimum
     assert kronecker.REFINEMENT_DENSE == (1, 2)
-    original = kronecker.Structured._factor
-    runs: list[kronecker.Structured] = []  # held, so that no run's id is reused
-
-    def shifted(self, H):
-        factor = original(self, H)
-        if not any(run is self for run in runs):
-            runs.append(self)
-        if runs[0] is self:
-            self.shifted += 1
-        return factor
-
-    monkeypatch.setattr(kronecker.Structured, "_factor", shifted)
-    problem = _problem("direct", 6)
-    args = (problem, {"eps": 1.0, "gamma": -1.0}, 2e-7, BOUNDS)
-    ours = eliminated.solve_structured(*args)
+    ours, dense, runs = _solved_with_shifts(monkeypatch, lambda index, _: index == 0)
     assert len(runs) == 2
     assert ours.extra["dense_operator"] == "1 refinement step: unknown"
     assert ours.extra["operator"] == "dense" and ours.extra["shifted"] == 0
-    dense = eliminated.solve_dense(*args)
-    assert ours.status == dense.status == "optimal"
     assert abs(ours.iterations - dense.iterations) <= 2
-    assert ours.scalars["eps"] == pytest.approx(dense.scalars["eps"], rel=1e-6, abs=1e-9)
 
 
 @pytest.mark.parametrize("operator", ["function", "dense"])
