@@ -605,11 +605,21 @@ CLARABEL_SETTINGS: dict[str, Any] = {
 }
 
 
-def _solve(problem: Any, solver: str):
+def _solve(problem: Any, solver: str, **options: Any):
     from .clarabel_picos import ClarabelSolver, solve_safely
 
     backend = ClarabelSolver.with_settings(**CLARABEL_SETTINGS) if solver == "clarabel" else solver
-    return solve_safely(problem, backend)
+    return solve_safely(problem, backend, **options)
+
+
+#: picos options of the least-norm steps posed in picos and solved by CVXOPT. picos retries
+#: a CVXOPT solve that ends undecided with CVXOPT's LDL KKT solver, which factors the whole
+#: KKT system densely: on the full route's fixed-P step of the direct form at n = 80 (an LMI
+#: of 243 rows, a KKT system of about 33,000) it ran for more than ten minutes, where the
+#: same step had taken 8 s with Cholesky. The least-norm steps take Cholesky alone, as the
+#: eliminated route's dense step does (:data:`bgc.synthesis.eliminated.GAIN_KKT_SOLVERS`);
+#: an undecided answer is not used (the solve's gain stays).
+LEAST_NORM_CVXOPT: dict[str, Any] = {"cvxopt_kktsolver": "chol"}
 
 
 #: The scalar decision variables; the others are matrices, 1 x 1 ones included.
@@ -1346,7 +1356,8 @@ def _solved_step(
 ):
     """Solve one least-norm problem: its checked design, its values (through ``mapped``,
     the map of the problem's variables to the LMI's, when there is one) and what happened."""
-    outcome = _solve(problem, c.settings.solver)
+    options = LEAST_NORM_CVXOPT if c.settings.solver == "cvxopt" else {}
+    outcome = _solve(problem, c.settings.solver, **options)
     if not outcome.optimal:
         return None, None, f"not solved (solver status {outcome.problem_status}, not checked)"
     numbers = _numbers(values)

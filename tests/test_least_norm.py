@@ -330,3 +330,39 @@ def test_full_route_uses_the_dense_step_too():
     if found.certified:
         assert found.least_norm["routes"]["fixed_p"] == "cvxopt"
         assert np.linalg.norm(found.L, 2) <= bound * (1 + 1e-6)
+
+
+def test_picos_step_with_cvxopt_takes_cholesky_alone(monkeypatch):
+    """picos retries an undecided CVXOPT solve with LDL, which factors the whole KKT system
+    densely (at n = 80 for more than ten minutes): the least-norm step posed in picos takes
+    Cholesky alone. Here its Cholesky run is made to end undecided; no LDL run follows, and
+    the solve's certified gain stays."""
+    import cvxopt.solvers
+
+    original = cvxopt.solvers.conelp
+    calls: list[tuple[bool, str | None]] = []
+    in_step = [False]
+
+    def conelp(*args, **kwargs):
+        result = original(*args, **kwargs)
+        calls.append((in_step[0], kwargs.get("kktsolver")))
+        return {**result, "status": "unknown"} if in_step[0] else result
+
+    def step(*args, **kwargs):
+        in_step[0] = True
+        try:
+            return solved_step(*args, **kwargs)
+        finally:
+            in_step[0] = False
+
+    solved_step = obs._solved_step
+    monkeypatch.setattr(cvxopt.solvers, "conelp", conelp)
+    monkeypatch.setattr(obs, "_solved_step", step)
+    monkeypatch.setattr(eliminated, "ENABLED", False)
+    found = design(
+        random_plant(5, 5), Settings(form="direct", beta=BETA, lam=LAMBDA, solver="cvxopt")
+    )
+    assert found.certified and found.solver["route"] == "full"
+    assert [kkt for inside, kkt in calls if inside] == ["chol"]
+    assert not found.least_norm["applied"]
+    assert found.least_norm["steps"]["fixed_p"].startswith("not solved")
