@@ -60,10 +60,10 @@ ELIM_FACTOR = 2.0
 #: 823, n = 80 has 3,242, n = 83 3,488); above, the full route decides. The check's
 #: Gauss-Newton steps on the eliminated system grow as about the sixth power of n, their
 #: Jacobian (variables times the entries of the factors) as the fourth: the dilated form's
-#: verdict at n = 80 took about 2 minutes, 70 s of them the check, and 5.7 GB at its peak
-#: (benchmarks/observer_synthesis.py --n 80 --forms dilated); the full route there is not
-#: posed to Clarabel (max_lmi_rows) and takes picos + CVXOPT longer than the benchmark's
-#: time limit.
+#: verdict at n = 80 took 126 s (benchmarks/observer_synthesis.py --n 80 --forms dilated;
+#: about 70 s of it the check and 5.7 GB at its peak, in a scratch run), where the full
+#: route is not posed to Clarabel (max_lmi_rows) and picos + CVXOPT had no verdict after
+#: 900 s.
 CERTIFY_MAX_VARIABLES = 3500
 #: Relative slack of the check ``||G_d||_inf <= mu``.
 NORM_RTOL = 1e-6
