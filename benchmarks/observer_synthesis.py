@@ -210,11 +210,11 @@ def main(argv: list[str] | None = None) -> int:
         if len(numbers) == 3 and max(numbers) - min(numbers) <= 2e-6 * max(numbers):
             mus = mus[:1]  # the same to solver accuracy
 
-        def seconds(route: str) -> Cell:
+        def time_cell(route: str) -> Cell:
             value = round(median[route], 3)
             return f"> {value:g} (stopped)" if route in stopped else value
 
-        def ratio(route: str) -> Cell:
+        def ratio_cell(route: str) -> Cell:
             value = round(median[route] / median["eliminated"], 1)
             return f"> {value:g}" if route in stopped else value
 
@@ -222,10 +222,10 @@ def main(argv: list[str] | None = None) -> int:
             form,
             n,
             round(median["eliminated"], 3),
-            seconds("cvxopt"),
-            ratio("cvxopt"),
-            seconds("clarabel"),
-            ratio("clarabel"),
+            time_cell("cvxopt"),
+            ratio_cell("cvxopt"),
+            time_cell("clarabel"),
+            ratio_cell("clarabel"),
             _same([_status(d) for d in (ours, ref, cl)]),
             _same(mus),
             f"{_norm(ours)} / {_norm(ref)}",

@@ -22,8 +22,9 @@ for ``P2[c, d]``), so the ``P`` block of ``H`` is a sum of two Kronecker product
 ``n^4`` entries, reduced to the entries ``P[i, j]``, ``i <= j``, by adding the rows and
 columns of ``(i, j)`` and ``(j, i)`` (the ``n^2 x n^2`` sum formed whole up to
 :data:`WHOLE_BYTES`, above that a few rows at a time; the reduced block on its lower
-triangle only, which is all the Cholesky factorisation reads). The columns of the scalars are formed as dense
-matrices ``rti^T F_i rti``. ``H`` is then factored by Cholesky (``N^3 / 3`` flops).
+triangle only, which is all the Cholesky factorisation reads). The columns of the scalars
+are formed as dense matrices ``rti^T F_i rti``. ``H`` is then factored by Cholesky
+(``N^3 / 3`` flops).
 
 The coefficient operator ``G`` is passed to CVXOPT either as a function (``O(n m^2)`` per
 product, so the dense coefficient matrices are never formed) or, when they are small (at
@@ -72,8 +73,8 @@ MAX_SHIFTED_DENSE = 3
 #: The entries of P whose rows of the KKT matrix are formed at a time.
 CHUNK = 64
 #: The block of the entries of P is formed whole (one product, four gathers on its lower
-#: triangle from the ``n^4`` entries) when ``n^4`` doubles take at most this many bytes (n <= 53), else :data:`CHUNK`
-#: rows at a time.
+#: triangle from the ``n^4`` entries) when ``n^4`` doubles take at most this many bytes
+#: (n <= 53), else :data:`CHUNK` rows at a time.
 WHOLE_BYTES = 64e6
 #: ``G`` is passed to CVXOPT as the dense matrix when that takes at most this many bytes
 #: (by scratch measurements on the benchmark plants: the direct form's solve at n = 20,
