@@ -103,9 +103,10 @@ def _same(values: Sequence[Cell]) -> Cell:
 
 def _split(times: list[tuple[float, float, float] | None]) -> str:
     """``solve / least-norm / rest`` (medians of the repeats) of one route."""
-    if any(t is None for t in times):
+    finished = [t for t in times if t is not None]
+    if len(finished) < len(times):
         return "not finished"
-    return " / ".join(f"{statistics.median(t[i] for t in times):.3f}" for i in range(3))  # type: ignore[index]
+    return " / ".join(f"{statistics.median(t[i] for t in finished):.3f}" for i in range(3))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,7 +166,6 @@ def main(argv: list[str] | None = None) -> int:
         totals: dict[str, list[float]] = {route: [] for route in routes}
         parts: dict[str, list[tuple[float, float, float] | None]] = {r: [] for r in routes}
         last: dict[str, Design | None] = {}
-        stopped: set[str] = set()
         for _ in range(args.repeats):  # interleaved, so that load affects every route alike
             for route in routes:
                 if route == "eliminated" or args.full_timeout is None:
@@ -175,12 +175,12 @@ def main(argv: list[str] | None = None) -> int:
                 totals[route].append(seconds)
                 last[route] = found
                 if found is None:
-                    stopped.add(route)
                     parts[route].append(None)
                     continue
                 rest = seconds - found.solve_seconds - found.least_norm_seconds
                 parts[route].append((found.solve_seconds, found.least_norm_seconds, rest))
         median = {route: statistics.median(totals[route]) for route in routes}
+        stopped = {route for route in routes if None in parts[route]}
         ours = last["eliminated"]
         assert ours is not None
         ln_route = ",".join(sorted(set(ours.least_norm.get("routes", {}).values()))) or None

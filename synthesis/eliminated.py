@@ -498,7 +498,8 @@ def operator(problem: Problem, delta: float, bounds: dict[str, float]) -> Any:
 #: :data:`STRUCTURED_FLOPS` per iteration (by measurement on the random plants of
 #: ``benchmarks/observer_synthesis.py``, ``benchmarks/kkt_solvers.py``: below that, n up
 #: to about 12, CVXOPT's own is as fast or faster; the direct form's solve at n = 20,
-#: 1.2e8 flops, took 0.096 s structured against 0.142 s dense, at n = 60 4.3 s against 36 s).
+#: 1.2e8 flops, took 0.091 s structured against 0.155 s dense, at n = 60 4.5 s against 35 s,
+#: the record ``kkt_solvers.json``).
 KKT = "auto"
 #: The crossover of ``"auto"`` (see :data:`KKT`).
 STRUCTURED_FLOPS = 1e7

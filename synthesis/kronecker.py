@@ -57,16 +57,18 @@ REFINEMENT = 4
 #: (:data:`DENSE_OPERATOR_BYTES`), whose products and solve are CVXOPT's own: one step
 #: (CVXOPT's default; each step costs two products with ``G`` and two scalings), then two
 #: when one step raises or ends undecided. On 90 seeded plants (n = 8 to 24, six seeds,
-#: three forms; ``benchmarks/kkt_refinement.py``) one step took CVXOPT's dense solver's
-#: statuses and iteration counts on 86, and its failures showed early (undecided after
-#: 10-40 KKT factorisations), so trying it first took less time over the 90 than two steps
-#: alone. Which plants fail with one step changes with round-off (the direct plant of n =
-#: 10, seed 2024, lost definiteness near the optimum in one record, not in another), so
-#: one step is never the only one: two steps, and then the function form with
-#: :data:`REFINEMENT` steps, solve again.
+#: three forms; ``benchmarks/kkt_refinement.py``, its record
+#: ``kkt_refinement-population.json``) one step took CVXOPT's dense solver's statuses and
+#: iteration counts on 85, two steps on 87; one step's failures showed early (undecided
+#: after 20-40 KKT factorisations, a scratch count), so trying it first took less time over
+#: the 90 than two steps alone (7.4 s against 8.3 s). Which plants fail with one step
+#: changes with round-off (the direct plant of n = 10, seed 2024, lost definiteness near
+#: the optimum in one record, not in another), so one step is never the only one: two
+#: steps, and then the function form with :data:`REFINEMENT` steps, solve again.
 REFINEMENT_DENSE: tuple[int, ...] = (1, 2)
 #: With the dense ``G``, a solve whose KKT matrix needed a shift more than this many times
-#: raises (and :func:`conelp` solves again with the function form): repeated shifts mean
+#: raises (and :func:`conelp` solves again with the next count of refinement steps, at last
+#: with the function form): repeated shifts mean
 #: the matrix has lost definiteness for good (the plant above, with one refinement step);
 #: the converging plants needed at most one.
 MAX_SHIFTED_DENSE = 3
@@ -261,9 +263,9 @@ class Structured:
 
         The rows of ``kron(X, Y^T)`` for ``P1[j, i]`` and ``P1[i, j]`` are the rowwise
         Kronecker products of the rows ``X[i]``, ``Y^T[j]`` and ``X[j]``, ``Y^T[i]``; their sum
-        is formed for :data:`CHUNK` entries at a time (never the whole ``n^2 x n^2``
-        matrix) and reduced to the columns ``(k, l)`` and ``(l, k)`` of the entries up to
-        the chunk's last."""
+        is formed whole up to :data:`WHOLE_BYTES` (:func:`_whole_entries_block`), above that
+        for :data:`CHUNK` entries at a time, and reduced to the columns ``(k, l)`` and
+        ``(l, k)`` of the entries up to the chunk's last."""
         n, iu, ju = self.op.n, self.iu, self.ju
         entries = self.op.entries
         half = self.weight / 2  # 1/2 on the diagonal: E_ii has one entry, not two

@@ -832,16 +832,13 @@ def _checked(c: _Context, v: forms.Values, common: dict[str, Any]) -> Design:
 
 def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, Any]) -> Design:
     s, plant, scaled = c.settings, c.plant, c.scaled
-    tx = c.scaling.tx
     tau_free = v.tau is not None
     matrix = forms.assemble(
         forms.lmi(s.form, scaled, v, s.beta, s.lam, forms.numpy_mul, c.nonlinear, tau_free), "numpy"
     )
     lmi_max = float(np.linalg.eigvalsh(matrix).max())
     p_min = float(np.linalg.eigvalsh((v.P + v.P.T) / 2).min())
-    a_cl = (plant.A - gain @ plant.C) / tx[:, None] * tx[None, :]
-    c_s = plant.C * tx[None, :]
-    b_d = (plant.D1 - gain @ plant.D2) / tx[:, None]
+    a_cl, b_d, c_s = _error_system(c, gain, plant.D1, plant.D2)
     eigenvalues = np.linalg.eigvals(a_cl)
     eigenvalues = eigenvalues[np.lexsort((eigenvalues.imag, eigenvalues.real))]
     abscissa = float(eigenvalues.real.max())
@@ -925,6 +922,17 @@ def _checks(c: _Context, v: forms.Values, gain: np.ndarray, common: dict[str, An
     )
 
 
+def _error_system(
+    c: _Context, gain: np.ndarray, inputs: np.ndarray, feedthrough: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A - L C, B - L D, C)`` of the linear error system from an input with columns
+    ``B`` (state) and ``D`` (output) to e_y, in the user's ``L`` and plant, realised with the
+    balanced state ``Tx^-1 e`` (:func:`_checked`)."""
+    plant, tx = c.plant, c.scaling.tx
+    a_cl = (plant.A - gain @ plant.C) / tx[:, None] * tx[None, :]
+    return a_cl, (inputs - gain @ feedthrough) / tx[:, None], plant.C * tx[None, :]
+
+
 def _with_figures(c: _Context, found: Design) -> Design:
     """``found`` with its fault-sensitivity figures: the H-infinity norm f -> e_y and the
     H-minus index over the band (``hinf_fault``, ``hminus_*``; reported, not checked).
@@ -937,10 +945,8 @@ def _with_figures(c: _Context, found: Design) -> Design:
         return found
     if not float(found.eigenvalues.real.max()) < 0:
         return found
-    s, plant, tx = c.settings, c.plant, c.scaling.tx
-    a_cl = (plant.A - found.L @ plant.C) / tx[:, None] * tx[None, :]
-    c_s = plant.C * tx[None, :]
-    b_f = (plant.Q1 - found.L @ plant.Q2) / tx[:, None]
+    s, plant = c.settings, c.plant
+    a_cl, b_f, c_s = _error_system(c, found.L, plant.Q1, plant.Q2)
     band = s.band if s.band is not None else float(np.abs(found.eigenvalues).min())
     try:
         hinf_f = hinf_norm(a_cl, b_f, c_s, plant.Q2)
